@@ -1,0 +1,54 @@
+"""All errors raised by the modelerr core.
+
+Every error message names the thing that is wrong and how to fix it. Shape and value errors
+subclass :class:`ValueError` so that callers that only know Python's built-ins still catch them.
+"""
+
+
+class ModelerrError(Exception):
+    """Base class of every error this package raises on bad input."""
+
+
+class ModelError(ModelerrError, ValueError):
+    """The model file or model matrices are invalid (shape, names, values, stability)."""
+
+
+class ShapeError(ModelError):
+    """A matrix has the wrong shape.
+
+    Parameters
+    ----------
+    what : str
+        Name of the matrix, e.g. ``'B'``.
+    expected : tuple
+        Expected shape.
+    found : tuple
+        Shape found.
+    hint : str, optional
+        How to fix it.
+    """
+
+    def __init__(self, what: str, expected: tuple, found: tuple, hint: str = '') -> None:
+        self.what = what
+        self.expected = tuple(expected)
+        self.found = tuple(found)
+        msg = f'{what} has shape {self.found}, expected {self.expected}'
+        if hint:
+            msg += f': {hint}'
+        super().__init__(msg)
+
+
+class DataError(ModelerrError, ValueError):
+    """A data record (CSV rows, samples) is invalid."""
+
+
+class EstimateError(ModelerrError, ValueError):
+    """An estimate file is invalid or does not belong to the given model."""
+
+
+class InfeasibleError(ModelerrError, ValueError):
+    """The tolerance LP cannot be satisfied (a residual no parameter can explain)."""
+
+
+class SolverError(ModelerrError, RuntimeError):
+    """The LP or least-squares solver failed for a reason other than bad input."""

@@ -1,0 +1,282 @@
+"""The :class:`Estimate` result (frozen) and its JSON form."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+import json
+import math
+import os
+from pathlib import Path
+import tempfile
+from typing import Any, Mapping
+
+import numpy as np
+
+from .errors import EstimateError, ModelerrError
+from .model import LinearModel, model_from_dict
+
+FORMAT = 'modelerr-estimate/1'
+
+
+@dataclass(frozen=True)
+class ParameterEstimate:
+    """Correction and tolerance of one uncertain entry."""
+
+    name: str
+    matrix: str
+    row: int
+    col: int
+    nominal: float
+    correction: float
+    tolerance: float
+    variation: str
+    weight: float
+
+    @property
+    def corrected(self) -> float:
+        """Nominal plus correction."""
+        return self.nominal + self.correction
+
+
+@dataclass(frozen=True)
+class LPSummary:
+    """What the LP stage did (no raw solver object)."""
+
+    status: str
+    objective: float
+    rows: int
+    rows_positive: int
+    rows_used: int
+    rows_active: int
+    iterations: int
+    seconds: float
+    method: str
+    bump: float
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """How many training samples lie outside their intervals (0 by construction)."""
+
+    samples: int
+    rows: int
+    outside: int
+    rows_outside: int
+
+
+@dataclass(frozen=True)
+class CorrectionInfo:
+    """What the constant-correction stage did."""
+
+    enabled: bool
+    g: float
+    iterations: int
+    converged: bool
+    steps: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class Outlier:
+    """A row rejected by the ratio test before the LP."""
+
+    record: str
+    sample: int
+    time: float
+    output: str
+    ratio: float
+    reference: float
+
+
+@dataclass(frozen=True)
+class RecordInfo:
+    """One training record."""
+
+    name: str
+    samples: int
+    start: float
+    end: float
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Constant correction, tolerances and the corrected model, with how they were obtained.
+
+    Attributes
+    ----------
+    model : LinearModel
+        The corrected model (nominal plus correction); its uncertain entries keep the original
+        nominal values and weights.
+    parameters : tuple of ParameterEstimate
+    lp : LPSummary
+    coverage : Coverage
+    correction : CorrectionInfo
+    noise : ndarray (m,)
+        Noise allowance per output.
+    margin : float
+        Factor applied to the tolerance part of every interval (1.0 unless calibrated).
+    window : int
+        Rapid-sensitivity window (samples).
+    records : tuple of RecordInfo
+    outliers : tuple of Outlier
+    timings : dict
+        Seconds per stage.
+    """
+
+    model: LinearModel
+    parameters: tuple[ParameterEstimate, ...]
+    lp: LPSummary
+    coverage: Coverage
+    correction: CorrectionInfo
+    noise: np.ndarray
+    margin: float = 1.0
+    window: int = 1
+    records: tuple[RecordInfo, ...] = ()
+    outliers: tuple[Outlier, ...] = ()
+    timings: Mapping[str, float] = field(default_factory=dict)
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def tolerances(self) -> np.ndarray:
+        """Tolerances in entry order."""
+        return np.array([p.tolerance for p in self.parameters])
+
+    @property
+    def corrections(self) -> np.ndarray:
+        """Corrections in entry order."""
+        return np.array([p.correction for p in self.parameters])
+
+    def with_margin(self, margin: float) -> 'Estimate':
+        """Copy with another margin factor (>= 0)."""
+        if not (math.isfinite(margin) and margin >= 0):
+            raise EstimateError(f'margin {margin} must be finite and >= 0')
+        return replace(self, margin=float(margin))
+
+    # ------------------------------------------------------------------ JSON
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary (the format ``modelerr estimate`` writes)."""
+        m = self.model
+        return {
+            'format': FORMAT,
+            'model': {**m.to_dict(), 'corrected': self.correction.enabled},
+            'parameters': [
+                {'name': p.name, 'matrix': p.matrix, 'row': p.row, 'col': p.col,
+                 'nominal': p.nominal, 'correction': p.correction, 'tolerance': p.tolerance,
+                 'tolerance_percent': (100.0 * p.tolerance / abs(p.nominal)
+                                       if p.nominal else None),
+                 'variation': p.variation, 'weight': p.weight}
+                for p in self.parameters],
+            'lp': {'status': self.lp.status, 'objective': self.lp.objective,
+                   'rows': self.lp.rows, 'rows_positive': self.lp.rows_positive,
+                   'rows_used': self.lp.rows_used, 'rows_active': self.lp.rows_active,
+                   'iterations': self.lp.iterations, 'seconds': self.lp.seconds,
+                   'method': self.lp.method, 'bump': self.lp.bump},
+            'coverage': {'samples': self.coverage.samples, 'rows': self.coverage.rows,
+                         'outside': self.coverage.outside,
+                         'rows_outside': self.coverage.rows_outside},
+            'correction': {'enabled': self.correction.enabled, 'g': self.correction.g,
+                           'iterations': self.correction.iterations,
+                           'converged': self.correction.converged,
+                           'steps': list(self.correction.steps)},
+            'noise': {o: float(v) for o, v in zip(m.outputs, self.noise)},
+            'margin': self.margin,
+            'window': self.window,
+            'records': [{'name': r.name, 'samples': r.samples, 'start': r.start, 'end': r.end}
+                        for r in self.records],
+            'outliers': [{'record': o.record, 'sample': o.sample, 'time': o.time,
+                          'output': o.output, 'ratio': o.ratio, 'reference': o.reference}
+                         for o in self.outliers],
+            'timings': dict(self.timings),
+            **({'extra': dict(self.extra)} if self.extra else {}),
+        }
+
+    def save(self, path: str | Path) -> None:
+        """Write the JSON atomically (temporary file in the same folder, then rename)."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        text = json.dumps(self.to_dict(), indent=1, allow_nan=False)
+        fd, tmp = tempfile.mkstemp(prefix=f'.{p.name}.', dir=str(p.parent))
+        try:
+            with os.fdopen(fd, 'w') as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, p)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str = 'estimate') -> 'Estimate':
+        """Rebuild from :meth:`to_dict` output."""
+        try:
+            if d.get('format') != FORMAT:
+                raise EstimateError(f'{source}: not a modelerr estimate (format '
+                                    f'{d.get("format")!r}, expected {FORMAT!r})')
+            md = dict(d['model'])
+            md.pop('corrected', None)
+            model = model_from_dict(md, source=f'{source}: model')
+            params = tuple(ParameterEstimate(
+                name=str(p['name']), matrix=str(p['matrix']), row=int(p['row']),
+                col=int(p['col']), nominal=float(p['nominal']),
+                correction=float(p['correction']), tolerance=float(p['tolerance']),
+                variation=str(p['variation']), weight=float(p['weight']))
+                for p in d['parameters'])
+            if tuple(p.name for p in params) != model.entry_names:
+                raise EstimateError(f'{source}: parameters {[p.name for p in params]} do not '
+                                    f'match the model entries {list(model.entry_names)}')
+            tol = np.array([p.tolerance for p in params])
+            if not np.all(np.isfinite(tol)) or np.any(tol < 0):
+                raise EstimateError(f'{source}: tolerances must be finite and >= 0')
+            lp = LPSummary(**{k: d['lp'][k] for k in LPSummary.__dataclass_fields__})
+            cov = Coverage(**{k: d['coverage'][k] for k in Coverage.__dataclass_fields__})
+            cd = d['correction']
+            corr = CorrectionInfo(enabled=bool(cd['enabled']), g=float(cd['g']),
+                                  iterations=int(cd['iterations']),
+                                  converged=bool(cd['converged']),
+                                  steps=tuple(float(v) for v in cd.get('steps', ())))
+            noise = np.array([float(d['noise'].get(o, 0.0)) for o in model.outputs])
+            recs = tuple(RecordInfo(str(r['name']), int(r['samples']), float(r['start']),
+                                    float(r['end'])) for r in d.get('records', ()))
+            outl = tuple(Outlier(**o) for o in d.get('outliers', ()))
+            margin = float(d.get('margin', 1.0))
+            if not (math.isfinite(margin) and margin >= 0):
+                raise EstimateError(f'{source}: margin {margin} must be finite and >= 0')
+            return cls(model=model, parameters=params, lp=lp, coverage=cov, correction=corr,
+                       noise=noise, margin=margin, window=int(d.get('window', 1)),
+                       records=recs, outliers=outl, timings=dict(d.get('timings', {})),
+                       extra=dict(d.get('extra', {})))
+        except ModelerrError:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:
+            raise EstimateError(f'{source}: malformed estimate ({type(exc).__name__}: {exc}); '
+                                'write it again with modelerr estimate') from None
+
+    @classmethod
+    def load(cls, path: str | Path) -> 'Estimate':
+        """Read an estimate JSON file."""
+        p = Path(path)
+        if not p.is_file():
+            raise EstimateError(f'estimate file {str(p)!r} does not exist')
+        try:
+            d = json.loads(p.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise EstimateError(f'estimate file {str(p)!r} is not valid JSON ({exc})') from None
+        if not isinstance(d, Mapping):
+            raise EstimateError(f'estimate file {str(p)!r} is not a JSON object')
+        return cls.from_dict(d, source=str(p))
+
+    def check_model(self, model: LinearModel) -> None:
+        """Raise :class:`EstimateError` if this estimate was not made for ``model``."""
+        mine = self.model
+        for key in ('states', 'inputs', 'outputs'):
+            if getattr(mine, key) != getattr(model, key):
+                raise EstimateError(f'the estimate was made for {key} {list(getattr(mine, key))}'
+                                    f', the model has {list(getattr(model, key))}: use the '
+                                    'estimate made from this model')
+        if mine.entry_names != model.entry_names:
+            raise EstimateError(f'the estimate has entries {list(mine.entry_names)}, the model '
+                                f'{list(model.entry_names)}: use the estimate made from this '
+                                'model')
+        if not math.isclose(mine.dt, model.dt, rel_tol=1e-9):
+            raise EstimateError(f'the estimate has dt {mine.dt}, the model {model.dt}')

@@ -1,0 +1,567 @@
+"""The nominal linear model, its uncertain entries, YAML loading and zero-order-hold discretisation.
+
+A :class:`LinearModel` is validated once when it is built; everything downstream can rely on
+consistent shapes, finite values, a stable nominal system and resolvable uncertain entries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+import math
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import numpy.typing as npt
+import scipy.linalg
+
+from .errors import ModelError, ShapeError
+
+MATRICES = ('A', 'B', 'C', 'D')
+VARIATIONS = ('slow', 'rapid')
+TOP_KEYS = {
+    'name', 'dt', 'time_domain', 'states', 'inputs', 'outputs', 'A', 'B', 'C', 'D', 'x0',
+    'uncertain', 'noise', 'correction', 'rapid_window', 'rapid_window_max', 'description',
+}
+ENTRY_KEYS = {'name', 'matrix', 'row', 'col', 'variation', 'weight', 'upper'}
+CORRECTION_KEYS = {'enabled', 'g', 'iterations', 'tol', 'output_weights'}
+DEFAULT_WINDOW_MAX = 1000
+
+
+def _frozen(a: npt.ArrayLike) -> np.ndarray:
+    arr = np.array(a, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class UncertainEntry:
+    """One uncertain element of A, B, C or D.
+
+    Attributes
+    ----------
+    name : str
+        User's name for the entry, e.g. ``'M_alpha'``.
+    matrix : str
+        ``'A'``, ``'B'``, ``'C'`` or ``'D'``.
+    row, col : int
+        0-based position in the matrix.
+    nominal : float
+        Nominal value of the element.
+    variation : str
+        ``'slow'`` or ``'rapid'``.
+    weight : float
+        LP cost coefficient and least-squares regularisation weight (default ``1/|nominal|``).
+    upper : float
+        Upper bound on the tolerance (``inf`` when unbounded).
+    """
+
+    name: str
+    matrix: str
+    row: int
+    col: int
+    nominal: float
+    variation: str = 'slow'
+    weight: float = 1.0
+    upper: float = math.inf
+
+    @property
+    def dynamic(self) -> bool:
+        """True for A and B entries, whose effect passes through the state dynamics."""
+        return self.matrix in ('A', 'B')
+
+
+@dataclass(frozen=True)
+class CorrectionSettings:
+    """Settings of the constant correction (least squares, paper Eqs. 23-24)."""
+
+    enabled: bool = True
+    g: float = 0.01
+    iterations: int = 5
+    tol: float = 1e-6
+    output_weights: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class Discretization:
+    """Zero-order-hold equivalents and the exact derivatives of the sampled model.
+
+    Attributes
+    ----------
+    Ad, Bd : ndarray
+        ``e^{AT}`` and ``int_0^T e^{As} ds B``.
+    BId : ndarray
+        ``int_0^T e^{As} ds`` (the discrete equivalent of an identity input matrix).
+    G, H : ndarray
+        ``dAd/dtheta_q`` (Q_dyn, n, n) and ``dBd/dtheta_q`` (Q_dyn, n, r) for the dynamic
+        (A and B) entries, in the order of :attr:`LinearModel.dynamic_index`.
+    """
+
+    Ad: np.ndarray
+    Bd: np.ndarray
+    BId: np.ndarray
+    G: np.ndarray
+    H: np.ndarray
+
+
+@dataclass(frozen=True)
+class LinearModel:
+    """A validated nominal LTI model with its uncertain entries.
+
+    Build it with :func:`load_model`, :func:`model_from_dict` or the constructor followed by
+    :meth:`validated`. Arrays are read-only.
+    """
+
+    name: str
+    dt: float
+    time_domain: str
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    x0: np.ndarray
+    uncertain: tuple[UncertainEntry, ...]
+    noise: np.ndarray
+    correction: CorrectionSettings = field(default_factory=CorrectionSettings)
+    rapid_window: int | None = None
+    rapid_window_max: int = DEFAULT_WINDOW_MAX
+
+    # ----------------------------------------------------------------- sizes and lookups
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return len(self.states)
+
+    @property
+    def r(self) -> int:
+        """Number of inputs."""
+        return len(self.inputs)
+
+    @property
+    def m(self) -> int:
+        """Number of outputs."""
+        return len(self.outputs)
+
+    @property
+    def Q(self) -> int:  # noqa: N802 (the paper's symbol)
+        """Number of uncertain entries."""
+        return len(self.uncertain)
+
+    @property
+    def entry_names(self) -> tuple[str, ...]:
+        """Names of the uncertain entries in order."""
+        return tuple(e.name for e in self.uncertain)
+
+    @property
+    def dynamic_index(self) -> np.ndarray:
+        """Indices (into :attr:`uncertain`) of the A and B entries."""
+        return np.array([q for q, e in enumerate(self.uncertain) if e.dynamic], dtype=int)
+
+    @property
+    def nominal_values(self) -> np.ndarray:
+        """Current values of the uncertain entries in this model."""
+        return np.array([self.matrix(e.matrix)[e.row, e.col] for e in self.uncertain])
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Weights of the uncertain entries."""
+        return np.array([e.weight for e in self.uncertain])
+
+    @property
+    def uppers(self) -> np.ndarray:
+        """Upper bounds of the tolerances."""
+        return np.array([e.upper for e in self.uncertain])
+
+    def matrix(self, key: str) -> np.ndarray:
+        """Return matrix ``key`` (``'A'``, ``'B'``, ``'C'`` or ``'D'``)."""
+        return {'A': self.A, 'B': self.B, 'C': self.C, 'D': self.D}[key]
+
+    # ----------------------------------------------------------------- derived models
+    def with_matrices(self, **mats: npt.ArrayLike) -> 'LinearModel':
+        """Return a copy with some of A, B, C, D replaced (entries keep their positions)."""
+        new = {k: _frozen(v) for k, v in mats.items()}
+        return replace(self, **new).validated()
+
+    def with_correction(self, correction: npt.ArrayLike) -> 'LinearModel':
+        """Return the model with ``correction[q]`` added to uncertain entry ``q``.
+
+        Parameters
+        ----------
+        correction : array_like, shape (Q,)
+            Constant correction of each uncertain entry.
+        """
+        c = np.asarray(correction, dtype=float)
+        if c.shape != (self.Q,):
+            raise ShapeError('correction', (self.Q,), c.shape, 'one value per uncertain entry')
+        mats = {k: np.array(self.matrix(k)) for k in MATRICES}
+        for q, e in enumerate(self.uncertain):
+            mats[e.matrix][e.row, e.col] += c[q]
+        return replace(self, **{k: _frozen(v) for k, v in mats.items()})
+
+    def with_variation(self, variation: str) -> 'LinearModel':
+        """Return a copy whose every uncertain entry has variation ``variation``."""
+        if variation not in VARIATIONS:
+            raise ModelError(f'variation {variation!r} is unknown: use slow or rapid')
+        return replace(self, uncertain=tuple(replace(e, variation=variation)
+                                             for e in self.uncertain))
+
+    # ----------------------------------------------------------------- validation
+    def validated(self) -> 'LinearModel':
+        """Check shapes, finiteness and stability; return ``self``."""
+        n, r, m = self.n, self.r, self.m
+        if n == 0:
+            raise ModelError('states is empty: list at least one state name')
+        if m == 0:
+            raise ModelError('outputs is empty: list at least one output name')
+        for key, shape in (('A', (n, n)), ('B', (n, r)), ('C', (m, n)), ('D', (m, r)),
+                           ('x0', (n,)), ('noise', (m,))):
+            arr = getattr(self, key)
+            if arr.shape != shape:
+                raise ShapeError(key, shape, arr.shape,
+                                 f'the model has {n} states, {r} inputs and {m} outputs')
+            if not np.all(np.isfinite(arr)):
+                bad = np.argwhere(~np.isfinite(arr))[0]
+                raise ModelError(f'{key}{list(bad)} is not finite: give a finite number')
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ModelError(f'dt = {self.dt} is invalid: give the sampling period in seconds (> 0)')
+        if np.any(self.noise < 0):
+            raise ModelError('noise allowances must be >= 0')
+        check_stable(self)
+        return self
+
+    # ----------------------------------------------------------------- discretisation
+    def discretize(self) -> Discretization:
+        """Zero-order-hold discretisation with BId and the exact entry derivatives.
+
+        For a continuous model the block matrix ``[[A, I, B], [0, 0, 0], [0, 0, 0]] T`` gives
+        ``Ad``, ``BId`` and ``Bd`` in one ``expm``. The derivative of ``(Ad, Bd)`` with respect
+        to an A or B entry is the Frechet derivative of ``expm([[A, B], [0, 0]] T)`` in the
+        direction of that entry (Van Loan). For B entries it equals ``BId[:, i] e_l^T``; for A
+        entries it also carries the evolution of the state inside the sample interval, which
+        the first-order form ``BId[:, i] x_j`` of METHOD.md neglects.
+        """
+        n, r = self.n, self.r
+        dyn = [self.uncertain[q] for q in self.dynamic_index]
+        G = np.zeros((len(dyn), n, n))
+        H = np.zeros((len(dyn), n, r))
+        if self.time_domain == 'discrete':
+            Ad, Bd, BId = np.array(self.A), np.array(self.B), np.eye(n)
+            for k, e in enumerate(dyn):
+                (G if e.matrix == 'A' else H)[k, e.row, e.col] = 1.0
+        else:
+            T = self.dt
+            big = np.zeros((2 * n + r, 2 * n + r))
+            big[:n, :n] = self.A
+            big[:n, n:2 * n] = np.eye(n)
+            big[:n, 2 * n:] = self.B
+            E = scipy.linalg.expm(big * T)
+            Ad, BId, Bd = E[:n, :n], E[:n, n:2 * n], E[:n, 2 * n:]
+            M = np.zeros((n + r, n + r))
+            M[:n, :n] = self.A
+            M[:n, n:] = self.B
+            for k, e in enumerate(dyn):
+                direction = np.zeros_like(M)
+                direction[e.row, e.col if e.matrix == 'A' else n + e.col] = T
+                _, L = scipy.linalg.expm_frechet(M * T, direction)
+                G[k], H[k] = L[:n, :n], L[:n, n:]
+        return Discretization(Ad=Ad, Bd=Bd, BId=BId, G=G, H=H)
+
+    def default_window(self) -> int:
+        """Rapid-sensitivity window: the slowest mode decayed to 1 %, capped.
+
+        Returns ``rapid_window`` when the model sets it.
+        """
+        if self.rapid_window is not None:
+            return int(self.rapid_window)
+        eig = np.linalg.eigvals(self.A)
+        if self.time_domain == 'discrete':
+            rho = float(np.max(np.abs(eig)))
+            steps = math.inf if rho >= 1.0 else math.log(0.01) / math.log(max(rho, 1e-300))
+        else:
+            slow = float(np.min(-eig.real))
+            steps = math.inf if slow <= 0 else math.log(100.0) / (slow * self.dt)
+        return int(max(1, min(self.rapid_window_max, math.ceil(steps))))
+
+    # ----------------------------------------------------------------- export
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dictionary in the model-file format (round-trips through :func:`model_from_dict`)."""
+        d: dict[str, Any] = {
+            'name': self.name, 'dt': self.dt, 'time_domain': self.time_domain,
+            'states': list(self.states), 'inputs': list(self.inputs),
+            'outputs': list(self.outputs),
+            'A': self.A.tolist(), 'B': self.B.tolist(), 'C': self.C.tolist(),
+            'D': self.D.tolist(), 'x0': self.x0.tolist(),
+            'uncertain': [
+                {'name': e.name, 'matrix': e.matrix, 'row': e.row, 'col': e.col,
+                 'variation': e.variation, 'weight': e.weight,
+                 **({'upper': e.upper} if math.isfinite(e.upper) else {})}
+                for e in self.uncertain],
+            'noise': {o: float(v) for o, v in zip(self.outputs, self.noise)},
+            'correction': {'enabled': self.correction.enabled, 'g': self.correction.g,
+                           'iterations': self.correction.iterations,
+                           'tol': self.correction.tol},
+            'rapid_window_max': self.rapid_window_max,
+        }
+        if self.correction.output_weights is not None:
+            d['correction']['output_weights'] = dict(zip(self.outputs,
+                                                         self.correction.output_weights))
+        if self.rapid_window is not None:
+            d['rapid_window'] = self.rapid_window
+        return d
+
+
+def check_stable(model: LinearModel) -> None:
+    """Raise :class:`ModelError` when the nominal model is unstable.
+
+    Marginally stable modes (integrators) are accepted; the rapid window is then capped.
+    """
+    eig = np.linalg.eigvals(model.A)
+    scale = max(1.0, float(np.linalg.norm(model.A, 1)))
+    if model.time_domain == 'discrete':
+        worst = float(np.max(np.abs(eig)))
+        if worst > 1.0 + 1e-9:
+            raise ModelError(
+                f'model {model.name!r} is unstable: A has an eigenvalue of magnitude '
+                f'{worst:.6g} > 1; the method needs a stable nominal model (use the closed-loop '
+                'model, or the model with its stabilising controller)')
+    else:
+        worst = float(np.max(eig.real))
+        if worst > 1e-9 * scale:
+            raise ModelError(
+                f'model {model.name!r} is unstable: A has an eigenvalue with real part '
+                f'{worst:.6g} > 0; the method needs a stable nominal model (use the closed-loop '
+                'model, or the model with its stabilising controller)')
+
+
+# --------------------------------------------------------------------- loading
+def _names(d: Mapping[str, Any], key: str) -> tuple[str, ...]:
+    val = d.get(key)
+    if val is None:
+        if key == 'inputs':
+            return ()
+        raise ModelError(f'model key {key!r} is missing: give a list of {key[:-1]} names')
+    if isinstance(val, str) or not isinstance(val, Sequence):
+        raise ModelError(f'model key {key!r} must be a list of names, got {type(val).__name__}')
+    names = tuple(str(v) for v in val)
+    dup = {v for v in names if names.count(v) > 1}
+    if dup:
+        raise ModelError(f'model key {key!r} repeats the name(s) {sorted(dup)}: names must be unique')
+    return names
+
+
+def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int]) -> np.ndarray:
+    if key not in d or d[key] is None:
+        if key == 'D' or 0 in shape:
+            return np.zeros(shape)
+        raise ModelError(f'model key {key!r} is missing: give {key} as a nested list of shape '
+                         f'{shape}')
+    try:
+        arr = np.array(d[key], dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f'model key {key!r} is not a numeric nested list of shape {shape} '
+                         f'(rows of equal length): {exc}') from None
+    if arr.ndim == 1 and shape[1] == 1 and arr.shape[0] == shape[0]:
+        arr = arr.reshape(shape)
+    if arr.size == 0 and 0 in shape:
+        arr = np.zeros(shape)
+    if arr.shape != shape:
+        raise ShapeError(key, shape, arr.shape, 'its size must agree with the names in states, '
+                         'inputs and outputs')
+    if not np.all(np.isfinite(arr)):
+        bad = [int(i) for i in np.argwhere(~np.isfinite(arr))[0]]
+        raise ModelError(f'{key}{bad} is not finite: give a finite number')
+    return arr
+
+
+def _index(value: Any, names: tuple[str, ...], what: str, where: str) -> int:
+    if isinstance(value, bool):
+        raise ModelError(f'{where}: {what} {value!r} is not an index or a name')
+    if isinstance(value, (int, np.integer)):
+        if not 0 <= int(value) < len(names):
+            raise ModelError(f'{where}: {what} index {value} is out of range 0..{len(names) - 1}')
+        return int(value)
+    if isinstance(value, str):
+        if value not in names:
+            raise ModelError(f'{where}: {what} {value!r} is not one of {list(names)}')
+        return names.index(value)
+    raise ModelError(f'{where}: {what} {value!r} must be a 0-based index or a name')
+
+
+def _float(value: Any, where: str) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ModelError(f'{where} = {value!r} is not a number') from None
+    if math.isnan(out):
+        raise ModelError(f'{where} is NaN: give a number')
+    return out
+
+
+def _entries(d: Mapping[str, Any], mats: dict[str, np.ndarray], states: tuple[str, ...],
+             inputs: tuple[str, ...], outputs: tuple[str, ...]) -> tuple[UncertainEntry, ...]:
+    raw = d.get('uncertain') or []
+    if not isinstance(raw, Sequence) or isinstance(raw, str):
+        raise ModelError("model key 'uncertain' must be a list of entries")
+    axes = {'A': (states, states, 'state', 'state'), 'B': (states, inputs, 'state', 'input'),
+            'C': (outputs, states, 'output', 'state'), 'D': (outputs, inputs, 'output', 'input')}
+    entries: list[UncertainEntry] = []
+    seen: dict[tuple[str, int, int], str] = {}
+    for k, item in enumerate(raw):
+        where = f'uncertain[{k}]'
+        if not isinstance(item, Mapping):
+            raise ModelError(f'{where} must be a mapping with name, matrix, row, col')
+        unknown = set(item) - ENTRY_KEYS
+        if unknown:
+            raise ModelError(f'{where} has unknown key(s) {sorted(unknown)}: allowed are '
+                             f'{sorted(ENTRY_KEYS)}')
+        name = str(item.get('name', f'entry{k}'))
+        where = f'uncertain[{k}] ({name})'
+        mat = str(item.get('matrix', '')).upper()
+        if mat not in MATRICES:
+            raise ModelError(f'{where}: matrix {item.get("matrix")!r} must be one of A, B, C, D')
+        for key in ('row', 'col'):
+            if key not in item:
+                raise ModelError(f'{where}: {key} is missing')
+        rn, cn, rw, cw = axes[mat]
+        row = _index(item['row'], rn, f'row ({rw})', where)
+        col = _index(item['col'], cn, f'col ({cw})', where)
+        if (mat, row, col) in seen:
+            raise ModelError(f'{where}: {mat}[{row},{col}] is already uncertain entry '
+                             f'{seen[(mat, row, col)]!r}; list each element once')
+        seen[(mat, row, col)] = name
+        variation = str(item.get('variation', 'slow'))
+        if variation not in VARIATIONS:
+            raise ModelError(f'{where}: variation {variation!r} must be slow or rapid')
+        nominal = float(mats[mat][row, col])
+        if 'weight' in item and item['weight'] is not None:
+            weight = _float(item['weight'], f'{where}: weight')
+            if not (math.isfinite(weight) and weight > 0):
+                raise ModelError(f'{where}: weight {weight} must be finite and > 0')
+        elif nominal == 0.0:
+            raise ModelError(f'{where}: the nominal {mat}[{row},{col}] is 0, so the default '
+                             'weight 1/|nominal| is undefined: give a weight (> 0)')
+        else:
+            weight = 1.0 / abs(nominal)
+        upper = math.inf
+        if item.get('upper') is not None:
+            upper = _float(item['upper'], f'{where}: upper')
+            if not upper > 0:
+                raise ModelError(f'{where}: upper {upper} must be > 0')
+        entries.append(UncertainEntry(name=name, matrix=mat, row=row, col=col, nominal=nominal,
+                                      variation=variation, weight=weight, upper=upper))
+    names = [e.name for e in entries]
+    dup = {v for v in names if names.count(v) > 1}
+    if dup:
+        raise ModelError(f'uncertain entry name(s) {sorted(dup)} repeat: names must be unique')
+    return tuple(entries)
+
+
+def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
+    """Build and validate a :class:`LinearModel` from a model-file dictionary.
+
+    Parameters
+    ----------
+    d : mapping
+        Parsed YAML (see README, "Model file").
+    source : str
+        Used in error messages (usually the file name).
+    """
+    if not isinstance(d, Mapping):
+        raise ModelError(f'{source}: the model file must be a YAML mapping of keys')
+    unknown = set(d) - TOP_KEYS
+    if unknown:
+        raise ModelError(f'{source}: unknown key(s) {sorted(unknown)}: allowed are '
+                         f'{sorted(TOP_KEYS)}')
+    if 'dt' not in d:
+        raise ModelError(f"{source}: key 'dt' is missing: give the sampling period in seconds")
+    dt = _float(d['dt'], 'dt')
+    if not (math.isfinite(dt) and dt > 0):
+        raise ModelError(f'dt = {d["dt"]!r} is invalid: give the sampling period in seconds (> 0)')
+    domain = str(d.get('time_domain', 'continuous'))
+    if domain not in ('continuous', 'discrete'):
+        raise ModelError(f'time_domain {domain!r} must be continuous or discrete')
+    states, inputs, outputs = _names(d, 'states'), _names(d, 'inputs'), _names(d, 'outputs')
+    n, r, m = len(states), len(inputs), len(outputs)
+    mats = {'A': _matrix(d, 'A', (n, n)), 'B': _matrix(d, 'B', (n, r)),
+            'C': _matrix(d, 'C', (m, n)), 'D': _matrix(d, 'D', (m, r))}
+    x0 = np.zeros(n)
+    if d.get('x0') is not None:
+        x0 = np.array(_matrix({'x0': d['x0']}, 'x0', (n, 1))).reshape(n)
+    entries = _entries(d, mats, states, inputs, outputs)
+    noise = np.zeros(m)
+    raw_noise = d.get('noise') or {}
+    if not isinstance(raw_noise, Mapping):
+        raise ModelError("model key 'noise' must map output names to allowances")
+    for key, val in raw_noise.items():
+        if key not in outputs:
+            raise ModelError(f'noise: {key!r} is not an output; outputs are {list(outputs)}')
+        noise[outputs.index(key)] = _float(val, f'noise[{key}]')
+    if not np.all(np.isfinite(noise)) or np.any(noise < 0):
+        raise ModelError('noise allowances must be finite and >= 0')
+    corr = d.get('correction') or {}
+    if not isinstance(corr, Mapping):
+        raise ModelError("model key 'correction' must be a mapping (enabled, g, iterations, tol)")
+    unknown = set(corr) - CORRECTION_KEYS
+    if unknown:
+        raise ModelError(f'correction has unknown key(s) {sorted(unknown)}: allowed are '
+                         f'{sorted(CORRECTION_KEYS)}')
+    g = _float(corr.get('g', 0.01), 'correction.g')
+    if not (math.isfinite(g) and g > 0):
+        raise ModelError(f'correction.g = {g} must be finite and > 0')
+    iterations = int(corr.get('iterations', 5))
+    if iterations < 1:
+        raise ModelError('correction.iterations must be >= 1')
+    ow = None
+    if corr.get('output_weights') is not None:
+        raw_ow = corr['output_weights']
+        if not isinstance(raw_ow, Mapping):
+            raise ModelError('correction.output_weights must map output names to weights')
+        w = np.ones(m)
+        for key, val in raw_ow.items():
+            if key not in outputs:
+                raise ModelError(f'correction.output_weights: {key!r} is not an output')
+            w[outputs.index(key)] = _float(val, f'correction.output_weights[{key}]')
+        if np.any(w <= 0) or not np.all(np.isfinite(w)):
+            raise ModelError('correction.output_weights must be finite and > 0')
+        ow = tuple(float(v) for v in w)
+    settings = CorrectionSettings(enabled=bool(corr.get('enabled', True)), g=g,
+                                  iterations=iterations,
+                                  tol=_float(corr.get('tol', 1e-6), 'correction.tol'),
+                                  output_weights=ow)
+    window = d.get('rapid_window')
+    if window is not None and (not isinstance(window, int) or window < 1):
+        raise ModelError(f'rapid_window = {window!r} must be a whole number of samples >= 1')
+    wmax = d.get('rapid_window_max', DEFAULT_WINDOW_MAX)
+    if not isinstance(wmax, int) or wmax < 1:
+        raise ModelError(f'rapid_window_max = {wmax!r} must be a whole number of samples >= 1')
+    model = LinearModel(
+        name=str(d.get('name', Path(source).stem)), dt=dt, time_domain=domain, states=states,
+        inputs=inputs, outputs=outputs, A=_frozen(mats['A']), B=_frozen(mats['B']),
+        C=_frozen(mats['C']), D=_frozen(mats['D']), x0=_frozen(x0), uncertain=entries,
+        noise=_frozen(noise), correction=settings, rapid_window=window, rapid_window_max=wmax)
+    return model.validated()
+
+
+def load_model(path: str | Path) -> LinearModel:
+    """Load and validate a model YAML file.
+
+    Raises
+    ------
+    ModelError
+        When the file is missing, is not YAML, or fails validation.
+    """
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise ModelError(f'model file {str(p)!r} does not exist')
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, 'problem_mark', None), 'line', None)
+        where = f' at line {line + 1}' if line is not None else ''
+        raise ModelError(f'model file {str(p)!r} is not valid YAML{where}') from None
+    return model_from_dict(data, source=str(p))

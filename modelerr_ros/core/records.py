@@ -1,0 +1,159 @@
+"""Records: one continuous recording of inputs and outputs on the model's sample grid."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from .errors import DataError, ShapeError
+from .model import LinearModel
+
+DT_RTOL = 1e-6
+
+
+@dataclass(frozen=True)
+class Record:
+    """One continuous record sampled at the model's ``dt``.
+
+    Attributes
+    ----------
+    time : ndarray, shape (N,)
+    u : ndarray, shape (N, r)
+    y : ndarray, shape (N, m)
+    name : str
+    """
+
+    time: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    name: str = 'record'
+
+    @property
+    def N(self) -> int:  # noqa: N802
+        """Number of samples."""
+        return int(self.time.shape[0])
+
+
+def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: npt.ArrayLike,
+                name: str = 'record', row_offset: int = 0) -> Record:
+    """Validate arrays against ``model`` and return a :class:`Record`.
+
+    Parameters
+    ----------
+    row_offset : int
+        Added to sample indices in messages (a CSV file's header is line 1, its first data
+        row line 2).
+
+    Raises
+    ------
+    ShapeError, DataError
+    """
+    t = np.array(time, dtype=float).reshape(-1)
+    U = np.array(u, dtype=float)
+    Y = np.array(y, dtype=float)
+    N = t.shape[0]
+    if U.ndim == 1 and model.r == 1:
+        U = U.reshape(-1, 1)
+    if Y.ndim == 1 and model.m == 1:
+        Y = Y.reshape(-1, 1)
+    if model.r == 0 and U.size == 0:
+        U = np.zeros((N, 0))
+    if U.shape != (N, model.r):
+        raise ShapeError(f'{name}: u', (N, model.r), U.shape, 'one row per sample, one column '
+                         'per model input')
+    if Y.shape != (N, model.m):
+        raise ShapeError(f'{name}: y', (N, model.m), Y.shape, 'one row per sample, one column '
+                         'per model output')
+    if N < 2:
+        raise DataError(f'{name}: {N} sample(s); a record needs at least 2')
+    label = 'line' if row_offset else 'sample'
+    for arr, what in ((t, 'time'), (U, 'input'), (Y, 'output')):
+        bad = ~np.isfinite(arr) if arr.ndim == 1 else ~np.all(np.isfinite(arr), axis=1)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise DataError(f'{name}: {label} {k + row_offset} has a non-finite {what} value; '
+                            'remove or repair that row (no value is ever interpolated)')
+    steps = np.diff(t)
+    back = steps <= 0
+    if np.any(back):
+        k = int(np.argmax(back)) + 1
+        raise DataError(f'{name}: {label} {k + row_offset}: time {t[k]:.9g} does not increase '
+                        f'(previous {t[k - 1]:.9g}); sort the data or split it into records')
+    off = np.abs(steps - model.dt) > DT_RTOL * model.dt
+    if np.any(off):
+        k = int(np.argmax(off)) + 1
+        raise DataError(f'{name}: {label} {k + row_offset}: time step {steps[k - 1]:.9g} s is '
+                        f'not the model dt {model.dt:.9g} s; resample the data to dt or split '
+                        'the record at the gap (nothing is resampled silently)')
+    for arr in (t, U, Y):
+        arr.setflags(write=False)
+    return Record(time=t, u=U, y=Y, name=name)
+
+
+def read_csv(path: str | Path, model: LinearModel) -> Record:
+    """Read a CSV record with header ``time,<inputs>,<outputs>`` in any column order.
+
+    Extra columns are ignored. Every row must be at the model's ``dt``.
+
+    Raises
+    ------
+    DataError
+        Missing file or columns, a non-numeric cell, a bad row (named by its line number).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f'data file {str(p)!r} does not exist')
+    with p.open(newline='') as fh:
+        reader = csv.reader(fh)
+        try:
+            header = [h.strip() for h in next(reader)]
+        except StopIteration:
+            raise DataError(f'{p}: the file is empty; expected a header line '
+                            f'time,{",".join(model.inputs + model.outputs)}') from None
+        need = ('time',) + model.inputs + model.outputs
+        missing = [c for c in need if c not in header]
+        if missing:
+            raise DataError(f'{p}: column(s) {missing} missing from the header {header}; the '
+                            f'model {model.name!r} needs time, inputs {list(model.inputs)} and '
+                            f'outputs {list(model.outputs)}')
+        cols = [header.index(c) for c in need]
+        rows: list[list[float]] = []
+        for line, row in enumerate(reader, start=2):
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(row) < len(header):
+                raise DataError(f'{p}: line {line} has {len(row)} fields, the header has '
+                                f'{len(header)}')
+            try:
+                rows.append([float(row[c]) for c in cols])
+            except ValueError:
+                raise DataError(f'{p}: line {line} has a non-numeric value') from None
+    if not rows:
+        raise DataError(f'{p}: no data rows after the header')
+    arr = np.array(rows)
+    r = model.r
+    return make_record(model, arr[:, 0], arr[:, 1:1 + r], arr[:, 1 + r:], name=p.stem,
+                       row_offset=2)
+
+
+def write_csv(path: str | Path, columns: Sequence[str], data: npt.ArrayLike) -> None:
+    """Write a table with a header line; floats with full precision (``repr``)."""
+    arr = np.asarray(data, dtype=float)
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    with p.open('w', newline='') as fh:
+        w = csv.writer(fh)
+        w.writerow(list(columns))
+        for row in arr:
+            w.writerow([repr(float(v)) for v in row])
+
+
+def write_record_csv(path: str | Path, model: LinearModel, rec: Record) -> None:
+    """Write a record in the CSV format :func:`read_csv` reads."""
+    cols = ('time',) + model.inputs + model.outputs
+    write_csv(path, cols, np.column_stack([rec.time, rec.u, rec.y]))

@@ -1,0 +1,149 @@
+"""Reachable measurement intervals (RMI) and the persistence alarm rule.
+
+Interval of output ``o`` at sample ``p``:
+``y_n,o(p) +- (margin * sum_q coef_oq(p) t_q + nu_o)`` with the corrected model.
+An alarm is raised at a sample where some output has been outside its interval for ``k``
+consecutive samples (a single exceedance is treated as noise).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from .errors import DataError
+from .estimate import Estimate
+from .records import Record
+from .sensitivity import SensitivityFilter, sensitivities
+
+DEFAULT_K = 3
+INSIDE_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class Intervals:
+    """Intervals of one record.
+
+    Attributes
+    ----------
+    time : ndarray (N,)
+    y, nominal, lower, upper : ndarray (N, m)
+    outside : ndarray (N, m) of bool
+    alarm : ndarray (N,) of bool
+    """
+
+    time: np.ndarray
+    y: np.ndarray
+    nominal: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    outside: np.ndarray
+    alarm: np.ndarray
+
+    @property
+    def width(self) -> np.ndarray:
+        """Full interval width per sample and output."""
+        return self.upper - self.lower
+
+    @property
+    def first_alarm(self) -> float | None:
+        """Time of the first alarm sample, or None."""
+        idx = np.flatnonzero(self.alarm)
+        return float(self.time[idx[0]]) if idx.size else None
+
+    @property
+    def alarm_episodes(self) -> int:
+        """Number of separate alarm episodes (rising edges)."""
+        a = self.alarm.astype(int)
+        return int(np.count_nonzero(np.diff(np.concatenate([[0], a])) == 1))
+
+
+def is_outside(y: npt.ArrayLike, nominal: npt.ArrayLike, half: npt.ArrayLike) -> np.ndarray:
+    """Outside test with a relative slack of 1e-9 on the half-width (float rounding only)."""
+    y, nominal, half = (np.asarray(v, dtype=float) for v in (y, nominal, half))
+    return np.abs(y - nominal) > half * (1.0 + INSIDE_RTOL)
+
+
+def alarm_rule(outside: npt.ArrayLike, k: int = DEFAULT_K) -> np.ndarray:
+    """Alarm where some output has been outside for ``k`` consecutive samples.
+
+    Parameters
+    ----------
+    outside : array_like (N, m) of bool
+    k : int
+        Persistence (>= 1).
+    """
+    if k < 1:
+        raise DataError(f'persistence k = {k} must be >= 1')
+    out = np.asarray(outside, dtype=bool)
+    if out.ndim == 1:
+        out = out[:, None]
+    run = np.zeros(out.shape[1], dtype=int)
+    alarm = np.zeros(out.shape[0], dtype=bool)
+    for p in range(out.shape[0]):
+        run = np.where(out[p], run + 1, 0)
+        alarm[p] = bool(np.any(run >= k))
+    return alarm
+
+
+def half_widths(estimate: Estimate, coef: np.ndarray, margin: float | None = None) -> np.ndarray:
+    """``margin * coef @ t + nu`` for coefficient rows ``coef`` (..., m, Q)."""
+    mg = estimate.margin if margin is None else float(margin)
+    return mg * (coef @ estimate.tolerances) + estimate.noise
+
+
+def intervals(estimate: Estimate, record: Record, k: int = DEFAULT_K,
+              x0: npt.ArrayLike | None = None, margin: float | None = None) -> Intervals:
+    """Reachable measurement intervals of ``record`` with the estimate's corrected model."""
+    model = estimate.model
+    if record.u.shape[1] != model.r or record.y.shape[1] != model.m:
+        raise DataError(f'record {record.name!r} does not fit the model {model.name!r}')
+    sens = sensitivities(model, record.u, x0, estimate.window)
+    half = half_widths(estimate, sens.coef, margin)
+    outside = is_outside(record.y, sens.yn, half)
+    return Intervals(time=np.array(record.time), y=np.array(record.y), nominal=sens.yn,
+                     lower=sens.yn - half, upper=sens.yn + half, outside=outside,
+                     alarm=alarm_rule(outside, k))
+
+
+class IntervalMonitor:
+    """Streaming RMI: one sample in, its interval and the alarm state out.
+
+    Bounded work per sample; gives the same numbers as :func:`intervals`.
+    """
+
+    def __init__(self, estimate: Estimate, k: int = DEFAULT_K,
+                 x0: npt.ArrayLike | None = None) -> None:
+        if k < 1:
+            raise DataError(f'persistence k = {k} must be >= 1')
+        self.estimate = estimate
+        self.k = int(k)
+        self.filter = SensitivityFilter(estimate.model, x0, estimate.window)
+        self.run = np.zeros(estimate.model.m, dtype=int)
+        self.alarm = False
+        self.alarm_since: int | None = None
+
+    def step(self, u: npt.ArrayLike, y: npt.ArrayLike
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+        """Advance one sample.
+
+        Returns
+        -------
+        nominal, lower, upper : ndarray (m,)
+        outside : ndarray (m,) of bool
+        alarm : bool
+        """
+        yy = np.asarray(y, dtype=float)
+        _, yn, _, coef = self.filter.step(u)
+        half = half_widths(self.estimate, coef)
+        out = is_outside(yy, yn, half)
+        self.run = np.where(out, self.run + 1, 0)
+        alarm = bool(np.any(self.run >= self.k))
+        if alarm and not self.alarm:
+            self.alarm_since = self.filter.samples - 1
+        if not alarm:
+            self.alarm_since = None
+        self.alarm = alarm
+        return yn, yn - half, yn + half, out, alarm

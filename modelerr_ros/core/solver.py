@@ -1,0 +1,257 @@
+"""The estimation pipeline: correction, re-simulation, rows, outliers, LP, coverage.
+
+One function, :func:`estimate`, serves the CLI, the streaming estimator and the nodes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import time
+from typing import Sequence
+
+import numpy as np
+
+from .correction import correction_step
+from .errors import DataError, ModelError
+from .estimate import (
+    Coverage, CorrectionInfo, Estimate, LPSummary, Outlier, ParameterEstimate, RecordInfo,
+)
+from .lp import METHODS, solve_tolerances
+from .model import LinearModel
+from .records import Record
+from .sensitivity import Sensitivities, sensitivities
+
+COVERAGE_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class EstimateOptions:
+    """How to estimate (defaults follow the model file and the paper).
+
+    Attributes
+    ----------
+    correction : bool or None
+        Apply the constant correction first (None: the model file's ``correction.enabled``).
+    variation : str or None
+        Override every entry's variation (``'slow'`` or ``'rapid'``).
+    window : int or None
+        Rapid window in samples (None: the model's default).
+    lp_method : str
+        ``'generation'`` (exact, default), ``'full'`` or ``'heuristic'``.
+    reject_outliers : bool
+        Apply the ratio test before the LP.
+    outlier_ratio : float
+        A row is an outlier when its ratio exceeds this many times its neighbours' median.
+    outlier_window : int
+        Neighbours on each side used for the reference median.
+    iterations : int or None
+        Maximum correction iterations (None: the model file's value).
+    """
+
+    correction: bool | None = None
+    variation: str | None = None
+    window: int | None = None
+    lp_method: str = 'generation'
+    reject_outliers: bool = False
+    outlier_ratio: float = 10.0
+    outlier_window: int = 5
+    iterations: int | None = None
+
+
+def check_records(model: LinearModel, records: Sequence[Record]) -> None:
+    """Every record must fit the model's inputs and outputs."""
+    if not records:
+        raise DataError('no records given: pass at least one data file')
+    for rec in records:
+        if rec.u.shape[1] != model.r or rec.y.shape[1] != model.m:
+            raise DataError(f'record {rec.name!r} has {rec.u.shape[1]} inputs and '
+                            f'{rec.y.shape[1]} outputs, the model {model.r} and {model.m}')
+
+
+def _rows(sens: Sequence[Sensitivities], records: Sequence[Record], noise: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    coef = np.concatenate([s.coef.reshape(-1, s.coef.shape[2]) for s in sens])
+    e = np.concatenate([(r.y - s.yn).reshape(-1) for r, s in zip(records, sens)])
+    m = noise.size
+    b = np.maximum(np.abs(e) - np.tile(noise, e.size // m), 0.0)
+    return coef, b, e
+
+
+def _outliers(coef: np.ndarray, b: np.ndarray, scale: np.ndarray, records: Sequence[Record],
+              outputs: Sequence[str], factor: float, half: int) -> tuple[np.ndarray, list]:
+    """Ratio test (paper): b / sum_q |coef_q| |nominal_q| against the neighbours' median."""
+    m = len(outputs)
+    denom = coef @ scale
+    with np.errstate(divide='ignore', invalid='ignore'):
+        ratio = np.where(b > 0, np.where(denom > 0, b / denom, np.inf), 0.0)
+    reject = np.zeros(b.size, dtype=bool)
+    found = []
+    start = 0
+    for rec in records:
+        N = rec.N
+        block = ratio[start:start + N * m].reshape(N, m)
+        for o in range(m):
+            series = block[:, o]
+            for p in np.flatnonzero(series > 0):
+                lo, hi = max(0, p - half), min(N, p + half + 1)
+                neigh = np.concatenate([series[lo:p], series[p + 1:hi]])
+                ref = float(np.median(neigh)) if neigh.size else 0.0
+                if series[p] > factor * ref:
+                    reject[start + p * m + o] = True
+                    found.append(Outlier(record=rec.name, sample=int(p),
+                                         time=float(rec.time[p]), output=outputs[o],
+                                         ratio=float(series[p]), reference=ref))
+        start += N * m
+    return reject, found
+
+
+def _row_labeler(records: Sequence[Record], outputs: Sequence[str]):
+    m = len(outputs)
+    offsets = np.cumsum([0] + [r.N * m for r in records])
+
+    def label(row: int) -> str:
+        k = int(np.searchsorted(offsets, row, side='right') - 1)
+        rec = records[k]
+        p, o = divmod(row - int(offsets[k]), m)
+        return (f'record {rec.name!r} sample {p} (time {rec.time[p]:.6g} s), output '
+                f'{outputs[o]!r}')
+    return label
+
+
+def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOptions | None = None,
+             base: Sequence[Sensitivities] | None = None,
+             x0s: Sequence[np.ndarray | None] | None = None) -> Estimate:
+    """Estimate the constant correction and the tolerances from one or more records.
+
+    Parameters
+    ----------
+    model : LinearModel
+        Nominal model with its uncertain entries.
+    records : sequence of Record
+        Training records (each simulated from its own initial state).
+    options : EstimateOptions, optional
+    base : sequence of Sensitivities, optional
+        Sensitivities of ``records`` under ``model`` (after ``options.variation``) with the
+        window ``options.window``, already computed by the streaming estimator; computed here
+        otherwise.
+    x0s : sequence, optional
+        Initial nominal state of each record (default ``model.x0``).
+
+    Returns
+    -------
+    Estimate
+
+    Raises
+    ------
+    InfeasibleError
+        A residual that no tolerance can explain (names record, sample and output).
+    """
+    opts = options or EstimateOptions()
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    check_records(model, records)
+    if model.Q == 0:
+        raise ModelError(f'model {model.name!r} has no uncertain entries: list them under '
+                         "'uncertain'")
+    if opts.lp_method not in METHODS:
+        raise ModelError(f'LP method {opts.lp_method!r} is unknown: use one of {METHODS}')
+    if opts.variation is not None:
+        model = model.with_variation(opts.variation)
+    window = model.default_window() if opts.window is None else int(opts.window)
+    if window < 1:
+        raise ModelError(f'rapid window {window} must be >= 1 sample')
+    x0s = list(x0s) if x0s is not None else [None] * len(records)
+    W = model.weights
+    settings = model.correction
+    do_corr = settings.enabled if opts.correction is None else bool(opts.correction)
+    max_it = settings.iterations if opts.iterations is None else int(opts.iterations)
+
+    t0 = time.perf_counter()
+    if base is None:
+        disc = model.discretize()
+        sens = [sensitivities(model, r.u, x0, window, disc) for r, x0 in zip(records, x0s)]
+    else:
+        sens = list(base)
+    timings['sensitivities'] = time.perf_counter() - t0
+
+    c = np.zeros(model.Q)
+    steps: list[float] = []
+    converged = False
+    current = model
+    t0 = time.perf_counter()
+    if do_corr:
+        for _ in range(max_it):
+            d = correction_step([s.S for s in sens], [r.y - s.yn for r, s in zip(records, sens)],
+                                W, settings.g, c, settings.output_weights)
+            c = c + d
+            steps.append(float(np.max(np.abs(W * d))))
+            current = model.with_correction(c)
+            try:
+                current.validated()
+            except ModelError as exc:
+                raise ModelError(f'the constant correction makes the model unstable ({exc}); '
+                                 'disable it (--no-correction) or raise correction.g') from None
+            disc = current.discretize()
+            sens = [sensitivities(current, r.u, x0, window, disc)
+                    for r, x0 in zip(records, x0s)]
+            if steps[-1] <= settings.tol:
+                converged = True
+                break
+    timings['correction'] = time.perf_counter() - t0
+
+    coef, b, _ = _rows(sens, records, model.noise)
+    outliers: list[Outlier] = []
+    lp_coef, lp_b = coef, b
+    if opts.reject_outliers:
+        reject, outliers = _outliers(coef, b, 1.0 / W, records, model.outputs,
+                                     opts.outlier_ratio, opts.outlier_window)
+        lp_b = np.where(reject, 0.0, b)
+    m = model.m
+    groups = np.concatenate([np.arange(r.N * m) // m // 3 * m + np.arange(r.N * m) % m
+                             + k * 10 ** 12 for k, r in enumerate(records)])
+    res = solve_tolerances(lp_coef, lp_b, W, model.uppers, method=opts.lp_method,
+                           row_label=_row_labeler(records, model.outputs), groups=groups)
+    timings['lp'] = res.seconds
+    t = res.tolerances
+
+    half = coef @ t
+    rows_out = b > half * (1.0 + COVERAGE_RTOL)
+    per_sample = rows_out.reshape(-1, m).any(axis=1)
+    coverage = Coverage(samples=int(sum(r.N for r in records)), rows=int(b.size),
+                        outside=int(per_sample.sum()), rows_outside=int(rows_out.sum()))
+    params = tuple(ParameterEstimate(name=e.name, matrix=e.matrix, row=e.row, col=e.col,
+                                     nominal=float(model.matrix(e.matrix)[e.row, e.col]),
+                                     correction=float(c[q]), tolerance=float(t[q]),
+                                     variation=e.variation, weight=e.weight)
+                   for q, e in enumerate(model.uncertain))
+    lp = LPSummary(status=res.status, objective=res.objective, rows=res.rows,
+                   rows_positive=res.rows_positive, rows_used=res.rows_used,
+                   rows_active=res.rows_active, iterations=res.iterations, seconds=res.seconds,
+                   method=res.method, bump=res.bump)
+    timings['total'] = time.perf_counter() - t_start
+    return Estimate(
+        model=current, parameters=params, lp=lp, coverage=coverage,
+        correction=CorrectionInfo(enabled=do_corr, g=settings.g, iterations=len(steps),
+                                  converged=converged, steps=tuple(steps)),
+        noise=np.array(model.noise), margin=1.0, window=window,
+        records=tuple(RecordInfo(r.name, r.N, float(r.time[0]), float(r.time[-1]))
+                      for r in records),
+        outliers=tuple(outliers), timings=timings)
+
+
+def tolerance_estimate(model: LinearModel, tolerances: np.ndarray, window: int | None = None
+                       ) -> Estimate:
+    """An :class:`Estimate` with given tolerances and no correction (e.g. nominal +-5 %)."""
+    t = np.asarray(tolerances, dtype=float)
+    params = tuple(ParameterEstimate(name=e.name, matrix=e.matrix, row=e.row, col=e.col,
+                                     nominal=float(model.matrix(e.matrix)[e.row, e.col]),
+                                     correction=0.0, tolerance=float(t[q]),
+                                     variation=e.variation, weight=e.weight)
+                   for q, e in enumerate(model.uncertain))
+    return Estimate(model=model, parameters=params,
+                    lp=LPSummary('given', float(np.sum(model.weights * t)), 0, 0, 0, 0, 0, 0.0,
+                                 'none', 1.0),
+                    coverage=Coverage(0, 0, 0, 0),
+                    correction=CorrectionInfo(False, model.correction.g, 0, False),
+                    noise=np.array(model.noise), margin=1.0,
+                    window=model.default_window() if window is None else int(window))

@@ -1,0 +1,192 @@
+"""The paper's reference case: longitudinal F-16 model, simulator with slowly varying entries.
+
+The model (METHOD.md section 7) is a linearisation at 502 ft/s, sea level, x_cg = 0.30:
+states [Vt ft/s, alpha rad, theta rad, q rad/s, h ft], input elevator (deg), outputs theta, q,
+alpha. Seven aerodynamic entries are uncertain.
+
+The simulator integrates the continuous-time equations with RK4 (ten steps per sample), with
+the seven entries varying slowly and randomly within +-5 % of nominal around a random bias, the
+elevator held constant over each sample interval, and optional sensor noise and damage.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import re
+from typing import Sequence
+
+import numpy as np
+
+from ..core.errors import DataError
+from ..core.model import LinearModel, model_from_dict
+from ..core.records import Record, make_record
+
+F16_MODEL = {
+    'name': 'f16_longitudinal',
+    'description': 'Longitudinal F-16, 502 ft/s, sea level, x_cg = 0.30 (Stevens & Lewis)',
+    'dt': 0.2,
+    'time_domain': 'continuous',
+    'states': ['Vt', 'alpha', 'theta', 'q', 'h'],
+    'inputs': ['elevator'],
+    'outputs': ['theta', 'q', 'alpha'],
+    'A': [[-2.02456e-2, 7.87686, -32.170, -0.654002, 5.6726e-5],
+          [-2.53720e-4, -1.015759, 0.0, 0.904827, 1.8606e-6],
+          [0.0, 0.0, 0.0, 1.0, 0.0],
+          [0.0, -2.487751, 0.0, -1.386168, 0.0],
+          [0.0, -502.0, 502.0, 0.0, 0.0]],
+    'B': [[0.170228], [-0.00215075], [0.0], [-0.182432], [0.0]],
+    'C': [[0, 0, 1, 0, 0], [0, 0, 0, 1, 0], [0, 1, 0, 0, 0]],
+    'uncertain': [
+        {'name': 'X_V', 'matrix': 'A', 'row': 'Vt', 'col': 'Vt'},
+        {'name': 'Z_V', 'matrix': 'A', 'row': 'alpha', 'col': 'Vt'},
+        {'name': 'Z_alpha', 'matrix': 'A', 'row': 'alpha', 'col': 'alpha'},
+        {'name': 'Z_q', 'matrix': 'A', 'row': 'alpha', 'col': 'q'},
+        {'name': 'M_alpha', 'matrix': 'A', 'row': 'q', 'col': 'alpha'},
+        {'name': 'M_q', 'matrix': 'A', 'row': 'q', 'col': 'q'},
+        {'name': 'M_de', 'matrix': 'B', 'row': 'q', 'col': 'elevator'},
+    ],
+}
+
+#: sensor noise standard deviations (rad, rad/s, rad) used by ``simulate --noise``
+NOISE_SIGMA = {'theta': 2e-4, 'q': 3e-4, 'alpha': 5e-4}
+#: largest deviation of an entry from nominal (fraction), as in the paper
+VARIATION = 0.05
+SUBSTEPS = 10
+
+
+def f16_model() -> LinearModel:
+    """The F-16 reference model."""
+    return model_from_dict(F16_MODEL, source='f16')
+
+
+@dataclass(frozen=True)
+class Damage:
+    """Entry ``name`` multiplied by ``factor`` from time ``time`` on."""
+
+    name: str
+    factor: float
+    time: float
+
+
+_DAMAGE = re.compile(r'^\s*([A-Za-z_][A-Za-z0-9_]*)\s*=\s*([-+0-9.eE]+)\s*@\s*([-+0-9.eE]+)\s*$')
+
+
+def parse_damage(text: str, model: LinearModel | None = None) -> Damage:
+    """Parse ``NAME=FACTOR@T`` (e.g. ``M_de=0.8@250``)."""
+    mt = _DAMAGE.match(text)
+    if not mt:
+        raise DataError(f'damage {text!r} must look like NAME=FACTOR@T, e.g. M_de=0.8@250')
+    name, factor, t = mt.group(1), float(mt.group(2)), float(mt.group(3))
+    names = (model or f16_model()).entry_names
+    if name not in names:
+        raise DataError(f'damage {text!r}: {name!r} is not an uncertain entry; use one of '
+                        f'{list(names)}')
+    if not np.isfinite(factor) or not np.isfinite(t) or t < 0:
+        raise DataError(f'damage {text!r}: FACTOR must be finite and T >= 0')
+    return Damage(name, factor, t)
+
+
+def elevator_sequence(N: int, dt: float, rng: np.random.Generator) -> np.ndarray:
+    """Pilot-like elevator input (deg): doublets and short steps with quiet gaps."""
+    u = np.zeros(N)
+    p = int(round(5.0 / dt))
+    while p < N:
+        kind = rng.random()
+        amp = rng.uniform(0.5, 2.5) * rng.choice([-1.0, 1.0])
+        half = max(1, int(round(rng.uniform(1.0, 4.0) / dt)))
+        if kind < 0.6:
+            u[p:p + half] = amp
+            u[p + half:p + 2 * half] = -amp
+            p += 2 * half
+        else:
+            length = max(1, int(round(rng.uniform(2.0, 8.0) / dt)))
+            u[p:p + length] = 0.5 * amp
+            p += length
+        p += int(round(rng.uniform(4.0, 15.0) / dt))
+    return u
+
+
+def parameter_paths(t: np.ndarray, Q: int, rng: np.random.Generator) -> np.ndarray:
+    """Relative deviations ``delta_q(t)``, shape (len(t), Q), ``|delta| <= VARIATION``.
+
+    A random bias (up to 60 % of the range) plus a slow random part: three sinusoids per entry
+    with periods of 40-200 s and random phases, scaled to the rest of the range.
+    """
+    bias = rng.uniform(-0.6, 0.6, Q) * VARIATION
+    out = np.empty((t.size, Q))
+    for q in range(Q):
+        periods = rng.uniform(40.0, 200.0, 3)
+        phases = rng.uniform(0, 2 * np.pi, 3)
+        amps = rng.uniform(0.3, 1.0, 3)
+        v = sum(a * np.sin(2 * np.pi * t / T + ph) for a, T, ph in zip(amps, periods, phases))
+        v = v / amps.sum()
+        room = VARIATION - abs(bias[q])
+        out[:, q] = bias[q] + room * v
+    return out
+
+
+def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = (),
+             noise: bool = False, model: LinearModel | None = None
+             ) -> tuple[Record, dict[str, np.ndarray]]:
+    """Simulate one F-16 flight.
+
+    Parameters
+    ----------
+    duration : float
+        Seconds (samples at the model's dt from 0 to duration inclusive of 0).
+    seed : int
+        Seed of the random generator (inputs, parameter paths, noise).
+    damage : sequence of Damage
+    noise : bool
+        Add Gaussian sensor noise with :data:`NOISE_SIGMA`.
+
+    Returns
+    -------
+    record : Record
+    truth : dict
+        ``'delta'`` (N, Q) relative deviations at the samples (damage included), ``'x'``
+        (N, n) true state, ``'y_clean'`` (N, m) outputs without noise.
+    """
+    model = model or f16_model()
+    dt = model.dt
+    N = int(round(duration / dt)) + 1
+    if N < 2:
+        raise DataError(f'duration {duration} s gives fewer than 2 samples')
+    rng = np.random.default_rng(seed)
+    u = elevator_sequence(N, dt, rng)
+    h = dt / SUBSTEPS
+    fine = np.arange(2 * SUBSTEPS * (N - 1) + 1) * (h / 2)  # every half step
+    delta = parameter_paths(fine, model.Q, rng)
+    scale = 1.0 + delta
+    for dmg in damage:
+        q = model.entry_names.index(dmg.name)
+        scale[fine >= dmg.time - 1e-12, q] *= dmg.factor
+    A0, B0 = np.array(model.A), np.array(model.B)
+    As = np.repeat(A0[None], fine.size, axis=0)
+    Bs = np.repeat(B0[None], fine.size, axis=0)
+    for q, e in enumerate(model.uncertain):
+        target = As if e.matrix == 'A' else Bs
+        target[:, e.row, e.col] = e.nominal * scale[:, q]
+    x = np.zeros((N, model.n))
+    x[0] = model.x0
+    xc = x[0].copy()
+    for p in range(N - 1):
+        up = u[p:p + 1]
+        for s in range(SUBSTEPS):
+            i = 2 * (p * SUBSTEPS + s)
+            f = lambda j, z: As[j] @ z + Bs[j] @ up  # noqa: E731
+            k1 = f(i, xc)
+            k2 = f(i + 1, xc + 0.5 * h * k1)
+            k3 = f(i + 1, xc + 0.5 * h * k2)
+            k4 = f(i + 2, xc + h * k3)
+            xc = xc + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        x[p + 1] = xc
+    y_clean = x @ model.C.T + u[:, None] @ model.D.T
+    y = y_clean.copy()
+    if noise:
+        sigma = np.array([NOISE_SIGMA.get(o, 0.0) for o in model.outputs])
+        y = y + rng.standard_normal(y.shape) * sigma[None, :]
+    t = np.arange(N) * dt
+    rec = make_record(model, t, u[:, None], y, name=f'f16_seed{seed}')
+    truth = {'delta': scale[::2 * SUBSTEPS] - 1.0, 'x': x, 'y_clean': y_clean}
+    return rec, truth
