@@ -52,3 +52,7 @@ class InfeasibleError(ModelerrError, ValueError):
 
 class SolverError(ModelerrError, RuntimeError):
     """The LP or least-squares solver failed for a reason other than bad input."""
+
+
+class UsageError(ModelerrError, ValueError):
+    """A bad command-line or parameter value."""

@@ -87,22 +87,24 @@ def parse_damage(text: str, model: LinearModel | None = None) -> Damage:
 
 
 def elevator_sequence(N: int, dt: float, rng: np.random.Generator) -> np.ndarray:
-    """Pilot-like elevator input (deg): doublets and short steps with quiet gaps."""
+    """Flight-test elevator input (deg): doublets and 3-2-1-1 sequences with quiet gaps.
+
+    Both maneuvers have zero net area, as flight-test inputs do, so the slow phugoid is
+    excited without a sustained climb or dive.
+    """
     u = np.zeros(N)
     p = int(round(5.0 / dt))
     while p < N:
-        kind = rng.random()
-        amp = rng.uniform(0.5, 2.5) * rng.choice([-1.0, 1.0])
-        half = max(1, int(round(rng.uniform(1.0, 4.0) / dt)))
-        if kind < 0.6:
-            u[p:p + half] = amp
-            u[p + half:p + 2 * half] = -amp
-            p += 2 * half
+        amp = rng.uniform(0.25, 1.0) * rng.choice([-1.0, 1.0])
+        width = max(1, int(round(rng.uniform(0.6, 1.6) / dt)))
+        if rng.random() < 0.5:
+            pattern = [(1, 1.0), (1, -1.0)]  # doublet
         else:
-            length = max(1, int(round(rng.uniform(2.0, 8.0) / dt)))
-            u[p:p + length] = 0.5 * amp
-            p += length
-        p += int(round(rng.uniform(4.0, 15.0) / dt))
+            pattern = [(3, 1.0), (2, -1.0), (1, 1.0), (1, -1.0)]  # 3-2-1-1
+        for mult, sign in pattern:
+            u[p:p + mult * width] = sign * amp
+            p += mult * width
+        p += int(round(rng.uniform(5.0, 15.0) / dt))
     return u
 
 

@@ -1,0 +1,116 @@
+"""``modelerr demo f16``: the paper's example end to end, with figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+import time
+
+import numpy as np
+
+from .cli import estimate_table, table
+from .core.records import write_record_csv
+from .core.rmi import intervals
+from .core.solver import EstimateOptions, estimate, tolerance_estimate
+from .examples import f16
+
+NOMINAL_FRACTION = 0.05
+
+
+def width_comparison(model, rec, est_plain, est_corr):
+    """Mean interval width per output: nominal +-5 %, estimated, corrected + estimated."""
+    nominal = tolerance_estimate(model, NOMINAL_FRACTION * np.abs(model.nominal_values),
+                                 window=est_plain.window)
+    ivs = {'nominal': intervals(nominal, rec), 'estimated': intervals(est_plain, rec),
+           'corrected': intervals(est_corr, rec)}
+    widths = {k: iv.width.mean(axis=0) for k, iv in ivs.items()}
+    return ivs, widths
+
+
+def plot_intervals(path: Path, iv, output: int, title: str, window: tuple[float, float] | None,
+                   alarm: bool = False, onset: float | None = None) -> None:
+    """Measured output with its reachable interval (degrees for angles)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    t = iv.time
+    sel = np.ones(t.size, dtype=bool) if window is None else (t >= window[0]) & (t <= window[1])
+    k = 180.0 / np.pi
+    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
+    ax.fill_between(t[sel], k * iv.lower[sel, output], k * iv.upper[sel, output],
+                    color='tab:blue', alpha=0.25, label='reachable interval')
+    ax.plot(t[sel], k * iv.upper[sel, output], color='tab:blue', lw=0.8)
+    ax.plot(t[sel], k * iv.lower[sel, output], color='tab:blue', lw=0.8)
+    ax.plot(t[sel], k * iv.y[sel, output], 'k.', ms=2.5, label='measurement')
+    if alarm and iv.alarm.any():
+        ta = t[sel & iv.alarm]
+        ax.plot(ta, np.full(ta.size, ax.get_ylim()[1]), 'r|', ms=8, label='alarm')
+    if onset is not None:
+        ax.axvline(onset, color='tab:red', ls='--', lw=1, label='damage onset')
+    ax.set_xlabel('time (s)')
+    ax.set_ylabel('pitch angle (deg)')
+    ax.set_title(title, fontsize=10)
+    ax.legend(loc='lower left', fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def run_f16_demo(out: Path, seed: int = 0, duration: float = 500.0) -> int:
+    """Simulate, estimate with and without correction, monitor, compare, plot."""
+    out.mkdir(parents=True, exist_ok=True)
+    model = f16.f16_model()
+    print(f'F-16 longitudinal, {model.Q} uncertain entries varying slowly within +-5 % '
+          f'(seed {seed}, {duration:g} s at {model.dt} s)')
+    t0 = time.perf_counter()
+    rec, truth = f16.simulate(duration=duration, seed=seed, model=model)
+    write_record_csv(out / 'flight.csv', model, rec)
+    print(f'simulated {rec.N} samples in {time.perf_counter() - t0:.2f} s -> '
+          f'{out / "flight.csv"}')
+
+    est_plain = estimate(model, [rec], EstimateOptions(correction=False))
+    est_corr = estimate(model, [rec], EstimateOptions(correction=True))
+    est_plain.save(out / 'estimate_no_correction.json')
+    est_corr.save(out / 'estimate.json')
+    print('\n== estimated tolerances without correction')
+    print(estimate_table(est_plain))
+    print('\n== constant correction, then estimated tolerances')
+    print(estimate_table(est_corr))
+    true_mean = truth['delta'].mean(axis=0)
+    print('\n== correction against the simulated mean deviation of each entry')
+    print(table(['entry', 'true mean dev %', 'correction %'],
+                [[e.name, 100 * true_mean[q] * np.sign(e.nominal),
+                  100 * est_corr.parameters[q].correction / abs(e.nominal)]
+                 for q, e in enumerate(model.uncertain)]))
+
+    ivs, widths = width_comparison(model, rec, est_plain, est_corr)
+    rows = []
+    for o, name in enumerate(model.outputs):
+        wn, we, wc = widths['nominal'][o], widths['estimated'][o], widths['corrected'][o]
+        rows.append([name, wn, we, wc, f'{wn / we:.2f}x', f'{wn / wc:.2f}x'])
+    print('\n== mean interval width on the training flight (paper: ~3x with estimated '
+          'tolerances, 5-8x with correction)')
+    print(table(['output', 'nominal +-5%', 'estimated', 'corr.+estimated', 'nominal/est',
+                 'nominal/corr'], rows))
+    cov = {k: int(iv.outside.any(axis=1).sum()) for k, iv in ivs.items()}
+    print(f'training samples outside their intervals: nominal +-5% {cov["nominal"]}, '
+          f'estimated {cov["estimated"]}, corrected+estimated {cov["corrected"]}')
+    ordered = all(widths['corrected'][o] < widths['estimated'][o] < widths['nominal'][o]
+                  for o in range(model.m))
+    print(f'width order corrected < estimated < nominal for every output: '
+          f'{"yes" if ordered else "NO"}')
+    lo, hi = 30.0, 50.0
+    titles = {'nominal': 'Fig. 1: tolerances at +-5 % of nominal',
+              'estimated': 'Fig. 2: estimated tolerances, no correction',
+              'corrected': 'Fig. 3: constant correction + estimated tolerances'}
+    o = model.outputs.index('theta')
+    for i, (key, iv) in enumerate(ivs.items(), start=1):
+        plot_intervals(out / f'fig{i}_{key}.png', iv, o, titles[key], (lo, hi))
+        plot_intervals(out / f'fig{i}_{key}_full.png', iv, o, titles[key] + ' (whole flight)',
+                       None)
+    print(f'figures: {", ".join(str(out / f"fig{i}_{k}.png") for i, k in enumerate(ivs, 1))}')
+    if cov['estimated'] or cov['corrected']:
+        print('ERROR: a training sample lies outside its interval')
+        return 1
+    return 0

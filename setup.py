@@ -1,0 +1,37 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'modelerr_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*', 'benchmarks']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
+        # ros2 run looks only in <prefix>/lib/<package>; pip ignores setup.cfg [install],
+        # so ship executable wrappers there as data files (pip keeps the exec bit)
+        ('lib/' + package_name, glob('scripts/*')),
+    ],
+    install_requires=['setuptools', 'numpy>=1.24', 'scipy>=1.11', 'pyyaml>=6'],
+    extras_require={
+        'test': ['pytest>=7'],
+        'plot': ['matplotlib>=3.6'],
+        'bags': ['rosbags>=0.10'],
+    },
+    zip_safe=True,
+    maintainer='modelerr_ros developers',
+    maintainer_email='modelerr-ros@example.com',
+    description='Experimental estimation of modeling errors (Horak) and reachable measurement '
+                'intervals for failure detection, as a ROS 2 package and a CLI.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'modelerr = modelerr_ros.cli:main',
+        ],
+    },
+)
