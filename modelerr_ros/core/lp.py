@@ -28,7 +28,7 @@ from scipy.optimize import linprog
 from .errors import InfeasibleError, SolverError
 
 METHODS = ('generation', 'full', 'heuristic')
-_HIGHS_OPTIONS = {'primal_feasibility_tolerance': 1e-10, 'dual_feasibility_tolerance': 1e-10,
+_HIGHS_OPTIONS = {'primal_feasibility_tolerance': 1e-9, 'dual_feasibility_tolerance': 1e-9,
                   'presolve': True}
 
 
@@ -79,7 +79,10 @@ class LPResult:
 
 def _solve(a: np.ndarray, ub: np.ndarray) -> np.ndarray:
     Q = a.shape[1]
-    res = linprog(np.ones(Q), A_ub=-a, b_ub=-np.ones(a.shape[0]),
+    # rows with a tiny residual have huge coefficients; normalise each row by its largest
+    # coefficient so the matrix lies in [0, 1] (the bump afterwards restores exactness)
+    big = a.max(axis=1)
+    res = linprog(np.ones(Q), A_ub=-(a / big[:, None]), b_ub=-1.0 / big,
                   bounds=list(zip(np.zeros(Q), np.where(np.isfinite(ub), ub, None))),
                   method='highs', options=_HIGHS_OPTIONS)
     if res.status == 2:
@@ -140,7 +143,8 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
         return LPResult(np.zeros(Q), 'trivial', 0.0, R, 0, 0, 0, 0,
                         time.perf_counter() - t0, method, 1.0, 0)
     a = coef[pos] / (b[pos, None] * F[None, :])
-    reach = np.where(a > 0, a * ub[None, :], 0.0).sum(axis=1)
+    with np.errstate(invalid='ignore'):
+        reach = np.where(a > 0, a * ub[None, :], 0.0).sum(axis=1)
     bad = np.flatnonzero(reach < 1.0)
     if bad.size:
         r0 = int(pos[bad[0]])
@@ -188,9 +192,16 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
             bump = 1.0 / low
             tau = tau * bump
             lhs = lhs * bump
+    t = tau / F
+    if method != 'heuristic':
+        # close the last rounding gap in the unscaled rows themselves
+        worst = float(np.max(b[pos] / (coef[pos] @ t)))
+        if worst > 1.0:
+            t = t * (worst * (1.0 + 4 * np.finfo(float).eps))
+            bump *= worst * (1.0 + 4 * np.finfo(float).eps)
+            tau = t * F
     outside = int(np.count_nonzero(lhs < 1.0 - 1e-9))
     active = int(np.count_nonzero(np.abs(lhs - 1.0) <= 1e-7))
-    t = tau / F
     return LPResult(tolerances=t, status='optimal', objective=float(tau.sum()), rows=R,
                     rows_positive=int(pos.size), rows_used=int(len(used)), rows_active=active,
                     iterations=iterations, seconds=time.perf_counter() - t0, method=method,

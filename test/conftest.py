@@ -1,0 +1,62 @@
+"""Shared fixtures: small models and seeded records."""
+
+import numpy as np
+import pytest
+
+from modelerr_ros.core.model import model_from_dict
+from modelerr_ros.core.records import make_record
+from modelerr_ros.examples import f16
+
+SMALL = {
+    'name': 'small', 'dt': 0.1, 'states': ['x1', 'x2'], 'inputs': ['u1', 'u2'],
+    'outputs': ['y1', 'y2'],
+    'A': [[-0.5, 1.0], [-2.0, -0.8]], 'B': [[0.0, 0.3], [1.0, 0.2]],
+    'C': [[1.0, 0.0], [0.4, 1.0]], 'D': [[0.0, 0.0], [0.1, 0.0]],
+    'uncertain': [
+        {'name': 'a11', 'matrix': 'A', 'row': 0, 'col': 0},
+        {'name': 'a21', 'matrix': 'A', 'row': 'x2', 'col': 'x1'},
+        {'name': 'b21', 'matrix': 'B', 'row': 'x2', 'col': 'u1'},
+        {'name': 'c21', 'matrix': 'C', 'row': 'y2', 'col': 'x1'},
+        {'name': 'd21', 'matrix': 'D', 'row': 'y2', 'col': 'u1'},
+        {'name': 'd12', 'matrix': 'D', 'row': 'y1', 'col': 'u2', 'weight': 10.0},
+    ],
+}
+
+
+@pytest.fixture
+def small_dict():
+    import copy
+    return copy.deepcopy(SMALL)
+
+
+@pytest.fixture
+def small_model():
+    return model_from_dict(SMALL)
+
+
+def random_input(N, r, seed):
+    rng = np.random.default_rng(seed)
+    # piecewise-constant random levels, held 1-10 samples
+    u = np.zeros((N, r))
+    p = 0
+    while p < N:
+        k = int(rng.integers(1, 10))
+        u[p:p + k] = rng.normal(size=r)
+        p += k
+    return u
+
+
+@pytest.fixture
+def small_record(small_model):
+    N = 400
+    u = random_input(N, small_model.r, seed=1)
+    rng = np.random.default_rng(2)
+    y = rng.normal(scale=0.01, size=(N, small_model.m))
+    return make_record(small_model, np.arange(N) * small_model.dt, u, y, name='small')
+
+
+@pytest.fixture(scope='session')
+def f16_flight():
+    model = f16.f16_model()
+    rec, truth = f16.simulate(duration=500.0, seed=0, model=model)
+    return model, rec, truth

@@ -1,0 +1,37 @@
+"""The numerical core imports with rclpy unavailable and pulls in no ROS module."""
+
+import subprocess
+import sys
+
+CODE = r'''
+import sys
+
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in ('rclpy', 'rosbags', 'std_msgs', 'sensor_msgs', 'matplotlib'):
+            raise ImportError('blocked for the test: ' + name)
+        return None
+
+sys.meta_path.insert(0, Block())
+import modelerr_ros.core as core
+from modelerr_ros.examples import f16
+model = f16.f16_model()
+rec, _ = f16.simulate(duration=20.0, seed=3, model=model)
+est = core.estimate(model, [rec])
+assert est.coverage.outside == 0
+third = {m.split('.')[0] for m in sys.modules} - set(sys.stdlib_module_names)
+print(sorted(third))
+'''
+
+
+def test_core_imports_without_rclpy():
+    out = subprocess.run([sys.executable, '-c', CODE], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    mods = set(eval(out.stdout.strip().splitlines()[-1]))
+    assert 'rclpy' not in mods
+    # only the package itself, numpy and scipy (and what they load) may appear
+    allowed_roots = {'modelerr_ros', 'numpy', 'scipy', '_distutils_hack', 'mpl_toolkits',
+                     'cython_runtime', 'ros_wheels_bootstrapper', 'sitecustomize', 'usercustomize', '_virtualenv'}
+    unexpected = {m for m in mods if m not in allowed_roots and not m.startswith('_')}
+    assert unexpected == set(), unexpected
