@@ -1,0 +1,207 @@
+"""The estimation pipeline: correction recovers offsets, F-16 coverage and width order,
+streaming equals batch, JSON round trip, outliers, noise."""
+
+import numpy as np
+import pytest
+
+from modelerr_ros.core.errors import InfeasibleError
+from modelerr_ros.core.estimate import Estimate
+from modelerr_ros.core.records import make_record
+from modelerr_ros.core.rmi import alarm_rule, intervals, IntervalMonitor
+from modelerr_ros.core.sensitivity import simulate
+from modelerr_ros.core.solver import EstimateOptions, estimate, tolerance_estimate
+from modelerr_ros.core.stream import StreamingEstimator
+from modelerr_ros.demo import width_comparison
+from conftest import random_input
+
+
+def _linear_truth(model, offsets, N=600, seed=11):
+    """Data from the model itself with constant offsets of the uncertain entries."""
+    u = random_input(N, model.r, seed)
+    truth = model.with_correction(offsets)
+    _, y = simulate(truth, truth.discretize(), u)
+    return make_record(model, np.arange(N) * model.dt, u, y, name='truth')
+
+
+def test_correction_recovers_constant_offsets(small_model):
+    offsets = 0.03 * np.abs(small_model.nominal_values + (small_model.nominal_values == 0))
+    offsets *= np.array([1, -1, 1, -1, 1, 1])
+    rec = _linear_truth(small_model, offsets)
+    one = estimate(small_model, [rec], EstimateOptions(iterations=1))
+    err1 = np.max(np.abs(one.corrections - offsets) * small_model.weights)
+    # first order: the error of one Gauss-Newton step is second order in the 3 % offsets
+    assert err1 < 0.03 ** 2 * 5
+    full = estimate(small_model, [rec], EstimateOptions(iterations=20))
+    assert full.correction.converged
+    # iterated: converges to the offsets (limited by the tiny regularisation g = 0.01)
+    np.testing.assert_allclose(full.corrections, offsets, rtol=1e-4, atol=1e-8)
+    steps = np.array(full.correction.steps)
+    assert np.all(steps[1:] < steps[:-1]), 'the steps shrink'
+    # and the tolerances drop to ~0: less than 1e-4 of nominal for every entry
+    assert np.all(full.tolerances * small_model.weights < 1e-4)
+    assert full.coverage.outside == 0
+
+
+def test_f16_training_coverage_and_width_order(f16_flight):
+    model, rec, _ = f16_flight
+    plain = estimate(model, [rec], EstimateOptions(correction=False))
+    corr = estimate(model, [rec])
+    for est in (plain, corr):
+        assert est.coverage.outside == 0 and est.coverage.rows_outside == 0
+        iv = intervals(est, rec)
+        # exact coverage: no slack beyond 1e-9 relative of the half-width
+        half = (iv.upper - iv.lower) / 2
+        assert np.all(np.abs(iv.y - iv.nominal) <= half * (1 + 1e-9))
+        assert not iv.alarm.any()
+    _, widths = width_comparison(model, rec, plain, corr)
+    assert np.all(widths['corrected'] < widths['estimated'])
+    assert np.all(widths['estimated'] < widths['nominal'])
+
+
+def test_reduced_lp_equals_full_lp_on_f16(f16_flight):
+    model, rec, _ = f16_flight
+    gen = estimate(model, [rec], EstimateOptions(lp_method='generation'))
+    full = estimate(model, [rec], EstimateOptions(lp_method='full'))
+    np.testing.assert_allclose(gen.lp.objective, full.lp.objective, rtol=1e-7)
+    assert gen.coverage == full.coverage
+    heur = estimate(model, [rec], EstimateOptions(lp_method='heuristic'))
+    # the heuristic is a relaxation: its objective is not above the optimum
+    assert heur.lp.objective <= full.lp.objective * (1 + 1e-9)
+    assert heur.coverage.rows_outside >= 0  # reported, whatever it is
+
+
+@pytest.mark.parametrize('correction,variation', [(False, 'slow'), (True, 'slow'),
+                                                  (True, 'rapid')],
+                         ids=['plain-slow', 'corrected-slow', 'corrected-rapid'])
+def test_streaming_equals_batch(f16_flight, correction, variation):
+    model, rec, _ = f16_flight
+    n = 1500
+    part = make_record(model, rec.time[:n], rec.u[:n], rec.y[:n], name='part')
+    opts = EstimateOptions(correction=correction, variation=variation,
+                           window=150 if variation == 'rapid' else None)
+    batch = estimate(model, [part], opts)
+    stream = StreamingEstimator(model, opts)
+    stream.new_record('part')
+    half = n // 2
+    for p in range(half):
+        stream.ingest(part.time[p], part.u[p], part.y[p])
+    stream.ingest_chunk(part.time[half:], part.u[half:], part.y[half:])
+    got = stream.estimate()
+    # the issue's rtol, on tolerances relative to nominal; atol for entries at 0
+    W = model.weights
+    np.testing.assert_allclose(got.tolerances * W, batch.tolerances * W, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(got.corrections * W, batch.corrections * W, rtol=1e-6, atol=1e-9)
+    assert got.coverage == batch.coverage
+
+
+def test_solving_does_not_change_ingest_state(small_model, small_record):
+    stream = StreamingEstimator(small_model)
+    rec = small_record
+    for p in range(200):
+        stream.ingest(rec.time[p], rec.u[p], rec.y[p])
+    snap = stream.snapshot()
+    before = [s.sens.coef.copy() for s in snap]
+    first = stream.estimate(snap)
+    for p in range(200, rec.N):
+        stream.ingest(rec.time[p], rec.u[p], rec.y[p])
+    again = stream.estimate(snap)
+    np.testing.assert_array_equal(first.tolerances, again.tolerances)
+    for b, s in zip(before, snap):
+        np.testing.assert_array_equal(b, s.sens.coef)
+    assert stream.samples == rec.N
+
+
+def test_streaming_rejects_gap_without_losing_data(small_model, small_record):
+    from modelerr_ros.core.errors import DataError
+    stream = StreamingEstimator(small_model)
+    rec = small_record
+    for p in range(10):
+        stream.ingest(rec.time[p], rec.u[p], rec.y[p])
+    with pytest.raises(DataError, match='expected time'):
+        stream.ingest(rec.time[12], rec.u[12], rec.y[12])
+    with pytest.raises(DataError, match='non-finite'):
+        stream.ingest(rec.time[10], [np.nan, 0.0], rec.y[10])
+    assert stream.samples == 10
+    stream.new_record('second')
+    for p in range(12, 30):
+        stream.ingest(rec.time[p], rec.u[p], rec.y[p])
+    snap = stream.snapshot()
+    assert [s.record.N for s in snap] == [10, 18]
+
+
+def test_json_round_trip_gives_identical_intervals(f16_flight, tmp_path):
+    model, rec, _ = f16_flight
+    est = estimate(model, [rec])
+    est.save(tmp_path / 'e.json')
+    back = Estimate.load(tmp_path / 'e.json')
+    np.testing.assert_array_equal(back.tolerances, est.tolerances)
+    np.testing.assert_array_equal(back.model.A, est.model.A)
+    a, b = intervals(est, rec), intervals(back, rec)
+    np.testing.assert_array_equal(a.lower, b.lower)
+    np.testing.assert_array_equal(a.upper, b.upper)
+
+
+def test_outlier_rejection_reports_the_spike(small_model):
+    offsets = 0.02 * np.abs(small_model.nominal_values + (small_model.nominal_values == 0))
+    rec = _linear_truth(small_model, offsets)
+    y = np.array(rec.y)
+    y[300, 0] += 0.5
+    spiky = make_record(small_model, rec.time, rec.u, y, name='spiky')
+    kept = estimate(small_model, [spiky], EstimateOptions(correction=False))
+    dropped = estimate(small_model, [spiky], EstimateOptions(correction=False,
+                                                             reject_outliers=True))
+    assert any(o.sample == 300 and o.output == 'y1' for o in dropped.outliers)
+    assert dropped.lp.objective < 0.5 * kept.lp.objective
+    assert dropped.coverage.outside >= 1  # the rejected spike is reported outside
+
+
+def test_noise_allowance_shrinks_tolerances(small_model, small_dict):
+    from modelerr_ros.core.model import model_from_dict
+    offsets = 0.02 * np.abs(small_model.nominal_values + (small_model.nominal_values == 0))
+    rec = _linear_truth(small_model, offsets)
+    rng = np.random.default_rng(4)
+    noisy = make_record(small_model, rec.time, rec.u,
+                        rec.y + rng.normal(scale=1e-3, size=rec.y.shape), name='noisy')
+    small_dict['noise'] = {'y1': 3e-3, 'y2': 3e-3}
+    with_nu = model_from_dict(small_dict)
+    a = estimate(small_model, [noisy], EstimateOptions(correction=False))
+    b = estimate(with_nu, [noisy], EstimateOptions(correction=False))
+    assert b.lp.objective < a.lp.objective
+    iv = intervals(b, noisy)
+    assert not iv.outside.any()
+    # the allowance is added to every half-width
+    assert np.all((iv.upper - iv.lower) / 2 >= 3e-3)
+
+
+def test_unexplainable_residual_is_named(small_dict):
+    from modelerr_ros.core.model import model_from_dict
+    small_dict['uncertain'] = [small_dict['uncertain'][3]]  # only c21: acts on y2 only
+    model = model_from_dict(small_dict)
+    N = 50
+    u = random_input(N, 2, 3)
+    _, y = simulate(model, model.discretize(), u)
+    y[20, 0] += 1.0  # y1 residual that no entry affects
+    rec = make_record(model, np.arange(N) * model.dt, u, y, name='r')
+    with pytest.raises(InfeasibleError, match=r"record 'r' sample 20 .*output 'y1'"):
+        estimate(model, [rec], EstimateOptions(correction=False))
+
+
+def test_alarm_rule_persistence():
+    out = np.array([0, 1, 1, 0, 1, 1, 1, 1, 0], dtype=bool)
+    np.testing.assert_array_equal(alarm_rule(out, 3), [0, 0, 0, 0, 0, 0, 1, 1, 0])
+    np.testing.assert_array_equal(alarm_rule(out, 1), out)
+    two = np.array([[1, 0], [0, 1], [1, 0], [1, 1], [1, 0]], dtype=bool)
+    np.testing.assert_array_equal(alarm_rule(two, 2), [0, 0, 0, 1, 1])
+
+
+def test_streaming_monitor_equals_batch_intervals(f16_flight):
+    model, rec, _ = f16_flight
+    est = tolerance_estimate(model, 0.01 * np.abs(model.nominal_values))
+    iv = intervals(est, rec, k=3)
+    mon = IntervalMonitor(est, k=3)
+    for p in range(300):
+        nominal, lower, upper, out, alarm = mon.step(rec.u[p], rec.y[p])
+        np.testing.assert_allclose(lower, iv.lower[p], rtol=1e-9, atol=1e-14)
+        np.testing.assert_allclose(upper, iv.upper[p], rtol=1e-9, atol=1e-14)
+        assert alarm == iv.alarm[p]
+    assert iv.alarm.any(), '1 % tolerances are too tight for this flight: alarms expected'

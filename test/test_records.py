@@ -1,0 +1,59 @@
+"""CSV records: a table of bad data, each with its clear error (row numbers named)."""
+
+import numpy as np
+import pytest
+
+from modelerr_ros.core.errors import DataError, ShapeError
+from modelerr_ros.core.records import make_record, read_csv, write_record_csv
+
+HEADER = 'time,u1,u2,y1,y2\n'
+GOOD = ['0.0,1,0,0.1,0.2', '0.1,1,0,0.1,0.2', '0.2,1,0,0.1,0.2', '0.3,1,0,0.1,0.2']
+
+
+def _rows(*changes):
+    rows = list(GOOD)
+    for i, text in changes:
+        rows[i] = text
+    return HEADER + '\n'.join(rows) + '\n'
+
+
+BAD_CSV = [
+    ('nan', _rows((2, '0.2,1,0,nan,0.2')), r'line 4 has a non-finite output value'),
+    ('inf-input', _rows((1, '0.1,inf,0,0.1,0.2')), r'line 3 has a non-finite input value'),
+    ('time-back', _rows((2, '0.05,1,0,0.1,0.2')), r'line 4: time 0.05 does not increase'),
+    ('step', _rows((3, '0.45,1,0,0.1,0.2')), r'line 5: time step 0.25 s is not the model dt'),
+    ('text', _rows((1, '0.1,one,0,0.1,0.2')), r'line 3 has a non-numeric value'),
+    ('short', _rows((1, '0.1,1')), r'line 3 has 2 fields'),
+    ('missing-column', 'time,u1,y1,y2\n0,1,0,0\n', r"column\(s\) \['u2'\] missing"),
+    ('empty', '', r'the file is empty'),
+    ('header-only', HEADER, r'no data rows'),
+]
+
+
+@pytest.mark.parametrize('text,match', [b[1:] for b in BAD_CSV], ids=[b[0] for b in BAD_CSV])
+def test_bad_csv_names_the_row(tmp_path, small_model, text, match):
+    p = tmp_path / 'd.csv'
+    p.write_text(text)
+    with pytest.raises(DataError, match=match):
+        read_csv(p, small_model)
+
+
+def test_columns_in_any_order_and_extra_columns_ignored(tmp_path, small_model):
+    p = tmp_path / 'd.csv'
+    p.write_text('y2,extra,time,u2,y1,u1\n' + '\n'.join(
+        f'{0.2 + k},9,{0.1 * k},{k},{0.1},{1}' for k in range(4)) + '\n')
+    rec = read_csv(p, small_model)
+    np.testing.assert_allclose(rec.y[:, 1], [0.2, 1.2, 2.2, 3.2])
+    np.testing.assert_allclose(rec.u[:, 1], [0, 1, 2, 3])
+
+
+def test_round_trip_is_exact(tmp_path, small_model, small_record):
+    write_record_csv(tmp_path / 'r.csv', small_model, small_record)
+    back = read_csv(tmp_path / 'r.csv', small_model)
+    np.testing.assert_array_equal(back.u, small_record.u)
+    np.testing.assert_array_equal(back.y, small_record.y)
+
+
+def test_array_shapes_named(small_model):
+    with pytest.raises(ShapeError, match=r'u has shape \(3, 1\), expected \(3, 2\)'):
+        make_record(small_model, [0, 0.1, 0.2], np.zeros((3, 1)), np.zeros((3, 2)))
