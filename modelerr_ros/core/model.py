@@ -241,7 +241,8 @@ class LinearModel:
         to an A or B entry is the Frechet derivative of ``expm([[A, B], [0, 0]] T)`` in the
         direction of that entry (Van Loan). For B entries it equals ``BId[:, i] e_l^T``; for A
         entries it also carries the evolution of the state inside the sample interval, which
-        the first-order form ``BId[:, i] x_j`` of METHOD.md neglects.
+        the first-order form ``BId[:, i] x_j`` of METHOD.md neglects. All derivatives come
+        from one ``expm`` of a block upper-triangular matrix.
         """
         n, r = self.n, self.r
         dyn = [self.uncertain[q] for q in self.dynamic_index]
@@ -259,14 +260,21 @@ class LinearModel:
             big[:n, 2 * n:] = self.B
             E = scipy.linalg.expm(big * T)
             Ad, BId, Bd = E[:n, :n], E[:n, n:2 * n], E[:n, 2 * n:]
-            M = np.zeros((n + r, n + r))
-            M[:n, :n] = self.A
-            M[:n, n:] = self.B
-            for k, e in enumerate(dyn):
-                direction = np.zeros_like(M)
-                direction[e.row, e.col if e.matrix == 'A' else n + e.col] = T
-                _, L = scipy.linalg.expm_frechet(M * T, direction)
-                G[k], H[k] = L[:n, :n], L[:n, n:]
+            if dyn:
+                # all Frechet derivatives from one expm: for the block upper-triangular
+                # [[M, E_1, .., E_k], [0, M, 0, ..], ...] T, block (0, j) is L(MT, E_j T)
+                d = n + r
+                k = len(dyn)
+                big = np.zeros(((k + 1) * d, (k + 1) * d))
+                for j in range(k + 1):
+                    big[j * d:j * d + n, j * d:j * d + n] = self.A * T
+                    big[j * d:j * d + n, j * d + n:(j + 1) * d] = self.B * T
+                for j, e in enumerate(dyn, start=1):
+                    big[e.row, j * d + (e.col if e.matrix == 'A' else n + e.col)] = T
+                E = scipy.linalg.expm(big)
+                for j in range(k):
+                    L = E[:d, (j + 1) * d:(j + 2) * d]
+                    G[j], H[j] = L[:n, :n], L[:n, n:]
         return Discretization(Ad=Ad, Bd=Bd, BId=BId, G=G, H=H)
 
     def default_window(self) -> int:

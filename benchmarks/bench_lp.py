@@ -1,0 +1,111 @@
+"""Benchmark of the tolerance LP and the F-16 pipeline.
+
+Prints a table: for each problem size, the plain full-LP solve (baseline) and the exact
+reduction by constraint generation, measured in the same run: time, speed-up, objective
+agreement, peak memory of the reduced solve. Then the F-16 estimate end to end (correction +
+LP, 7500 rows; simulation excluded).
+
+Rows come from F-16 flights (sensitivities and residuals of simulated records, tiled with a
+fresh seed per flight) so the LP has the structure of the real problem.
+
+Usage: python benchmarks/bench_lp.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import tracemalloc
+
+import numpy as np
+
+from modelerr_ros.core.lp import solve_tolerances
+from modelerr_ros.core.solver import EstimateOptions, _rows, estimate
+from modelerr_ros.core.sensitivity import sensitivities
+from modelerr_ros.examples import f16
+
+
+def f16_rows(n_rows: int, Q: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """LP rows from simulated F-16 flights; Q > 7 adds random mixtures of the 7 columns."""
+    model = f16.f16_model()
+    coefs, bs = [], []
+    total, k = 0, 0
+    rec, _ = f16.simulate(duration=500.0, seed=seed, model=model)
+    sens = sensitivities(model, rec.u)
+    coef, b, _ = _rows([sens], [rec], model.noise)
+    rng = np.random.default_rng(seed)
+    while total < n_rows:
+        # each tile: the flight's rows with every entry's effect rescaled by up to +-30 %,
+        # as another flight of the same aircraft would give
+        scale = rng.uniform(0.7, 1.3, coef.shape[1])
+        coefs.append(coef * scale)
+        bs.append(b * rng.uniform(0.8, 1.2))
+        total += b.size
+        k += 1
+    C = np.concatenate(coefs)[:n_rows]
+    B = np.concatenate(bs)[:n_rows]
+    if Q > C.shape[1]:
+        mix = np.abs(rng.normal(size=(C.shape[1], Q - C.shape[1])))
+        C = np.hstack([C, C @ mix * rng.uniform(0.5, 1.5, Q - C.shape[1])])
+    cost = 1.0 / np.abs(np.concatenate([model.nominal_values,
+                                         rng.uniform(0.1, 2.0, max(0, Q - 7))]))
+    return C, B, cost[:Q]
+
+
+def timed(fn):
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    out = fn()
+    dt = time.perf_counter() - t0
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return out, dt, peak
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--quick', action='store_true', help='skip the 1M-row full LP')
+    args = ap.parse_args()
+    cases = [(7_500, 7), (100_000, 7), (1_000_000, 7), (100_000, 30)]
+    print(f'{"rows":>9} {"Q":>3} {"full LP s":>10} {"reduced s":>10} {"speed-up":>9} '
+          f'{"obj rel diff":>12} {"rows used":>9} {"full MB":>8} {"reduced MB":>10} '
+          f'{"input MB":>8}')
+    for rows, Q in cases:
+        C, B, cost = f16_rows(rows, Q)
+        in_mb = (C.nbytes + B.nbytes) / 1e6
+        if args.quick and rows >= 1_000_000:
+            full, t_full, peak_full = None, float('nan'), 0
+        else:
+            full, t_full, peak_full = timed(lambda: solve_tolerances(C, B, cost, method='full'))
+        gen, t_gen, peak_gen = timed(lambda: solve_tolerances(C, B, cost, method='generation'))
+        diff = abs(gen.objective - full.objective) / full.objective if full else float('nan')
+        print(f'{rows:>9} {Q:>3} {t_full:>10.3f} {t_gen:>10.3f} {t_full / t_gen:>8.1f}x '
+              f'{diff:>12.2e} {gen.rows_used:>9} {peak_full / 1e6:>8.1f} '
+              f'{peak_gen / 1e6:>10.1f} {in_mb:>8.1f}')
+    print()
+    model = f16.f16_model()
+    rec, _ = f16.simulate(duration=500.0, seed=0, model=model)
+    t0 = time.perf_counter()
+    estimate(model, [rec])
+    cold = time.perf_counter() - t0
+    for _ in range(5):  # warm-up: the allocator settles after the first few large arrays
+        estimate(model, [rec])
+    print(f'F-16 estimate, first (cold) call in this process: {1e3 * cold:.1f} ms')
+    reps = 20
+    for label, opts in (('F-16 estimate, correction + LP', EstimateOptions()),
+                        ('F-16 estimate, LP only', EstimateOptions(correction=False))):
+        times = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            est = estimate(model, [rec], opts)
+            times.append(time.perf_counter() - t0)
+        st = est.timings
+        print(f'{label} ({est.lp.rows} rows): median {1e3 * np.median(times):.1f} ms, '
+              f'best {1e3 * min(times):.1f} ms over {reps} runs '
+              f'(sensitivities {1e3 * st["sensitivities"]:.1f}, correction '
+              f'{1e3 * st["correction"]:.1f} in {est.correction.iterations} iterations, '
+              f'LP {1e3 * st["lp"]:.1f} ms)')
+
+
+if __name__ == '__main__':
+    main()
