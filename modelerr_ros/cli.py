@@ -113,12 +113,86 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.model import load_model
     from .core.solver import estimate
 
+    from .core.validate import calibrate, cross_validate
+
     model = load_model(args.model)
     records = _load_records(model, args.data)
-    est = estimate(model, records, _options(args))
+    opts = _options(args)
+    est = estimate(model, records, opts)
+    note = ''
+    if args.calibrate:
+        held = _load_records(model, args.calibrate)
+        margin = calibrate(est, held, args.k)
+        est = est.with_margin(margin)
+        note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on the '
+                f'{len(held)} held-out record(s)')
+    elif args.cross_validate is not None:
+        margin, per = cross_validate(model, records, opts, args.k, args.cross_validate)
+        est = est.with_margin(margin)
+        note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on every '
+                f'left-out fold of {args.cross_validate} (per fold: '
+                f'{", ".join(f"{m:.3g}" for m in per)})')
     est.save(args.output)
     print(estimate_table(est))
+    print(f'records: {", ".join(f"{r.name} ({r.samples})" for r in est.records)}')
+    if note:
+        print(note)
     print(f'wrote {args.output}')
+    return 0
+
+
+def _faulty(text: str) -> tuple[str, float | None]:
+    path, sep, onset = text.rpartition('@')
+    if not sep:
+        return text, None
+    try:
+        return path, float(onset)
+    except ValueError:
+        raise UsageError(f'--faulty {text!r}: expected FILE or FILE@ONSET_SECONDS') from None
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from .core.estimate import Estimate
+    from .core.model import load_model
+    from .core.validate import validate_record
+
+    model = load_model(args.model)
+    est = Estimate.load(args.estimate)
+    est.check_model(model)
+    if args.margin is not None:
+        est = est.with_margin(args.margin)
+    healthy = [validate_record(est, r, args.k) for r in _load_records(model, args.data)]
+    faulty = []
+    for text in args.faulty:
+        path, onset = _faulty(text)
+        rec = _load_records(model, [path])[0]
+        faulty.append(validate_record(est, rec, args.k, onset))
+
+    def rows(vals):
+        return [[v.name, v.samples, v.outside, v.alarm_samples,
+                 '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
+                 f'{v.margin_needed:.4g}'] for v in vals]
+    hdr = ['record', 'samples', 'outside', 'alarm samples', 'first alarm s', 'margin needed']
+    print(f'estimate margin {est.margin:g}, k={args.k}')
+    if healthy:
+        print(table(hdr, rows(healthy)))
+        worst = max(v.margin_needed for v in healthy)
+        print(f'overall: {sum(v.outside for v in healthy)} outside, '
+              f'{sum(v.alarm_samples for v in healthy)} alarm samples, margin needed '
+              f'{worst:.4g}')
+        for v in healthy:
+            for out, dom in v.dominant.items():
+                terms = ', '.join(f'{n} {100 * sh:.0f}%' for n, sh in dom)
+                print(f'  {v.name} {out}: exceedances dominated by {terms}')
+    if faulty:
+        print('faulty records (detection with this margin):')
+        print(table(['record', 'onset s', 'detected', 'delay s', 'first alarm s'],
+                    [[v.name, '-' if v.onset is None else f'{v.onset:g}',
+                      'yes' if (v.delay is not None or (v.onset is None and v.first_alarm
+                                                        is not None)) else 'no',
+                      '-' if v.delay is None else f'{v.delay:.4g}',
+                      '-' if v.first_alarm is None else f'{v.first_alarm:.4g}']
+                     for v in faulty]))
     return 0
 
 
@@ -196,7 +270,24 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--reject-outliers', action='store_true',
                     help='drop isolated spikes by the ratio test before the LP')
     sp.add_argument('--iterations', type=int, help='maximum correction iterations')
+    cal = sp.add_mutually_exclusive_group()
+    cal.add_argument('--calibrate', nargs='+', metavar='HELDOUT',
+                     help='held-out healthy records: store the smallest margin with no alarm')
+    cal.add_argument('--cross-validate', type=int, metavar='K',
+                     help='K-fold leave-records-out margin over the training records '
+                          '(K = number of records: leave-one-record-out)')
+    sp.add_argument('-k', type=int, default=3, help='alarm persistence for calibration')
     sp.set_defaults(func=cmd_estimate)
+
+    sp = sub.add_parser('validate', help='check records against an estimate')
+    sp.add_argument('model', help='model YAML file')
+    sp.add_argument('estimate', help='estimate JSON')
+    sp.add_argument('data', nargs='*', help='healthy CSV record(s)')
+    sp.add_argument('--faulty', action='append', default=[], metavar='FILE[@ONSET]',
+                    help='a record with a known fault (onset time in s for the delay)')
+    sp.add_argument('-k', type=int, default=3, help='alarm persistence (default 3)')
+    sp.add_argument('--margin', type=float, help="override the estimate's margin")
+    sp.set_defaults(func=cmd_validate)
 
     sp = sub.add_parser('monitor', help='reachable intervals and alarms for a record')
     sp.add_argument('model', help='model YAML file')
@@ -222,7 +313,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        for key in ('k', 'iterations', 'window'):
+        for key in ('k', 'iterations', 'window', 'cross_validate'):
             val = getattr(args, key, None)
             if val is not None and val < 1:
                 raise UsageError(f'--{key} must be >= 1')

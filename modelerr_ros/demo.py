@@ -113,4 +113,34 @@ def run_f16_demo(out: Path, seed: int = 0, duration: float = 500.0) -> int:
     if cov['estimated'] or cov['corrected']:
         print('ERROR: a training sample lies outside its interval')
         return 1
+    held_out_section(model, est_corr, duration)
     return 0
+
+
+def held_out_section(model, one_flight, duration: float, loss: float = 0.2) -> dict:
+    """One-flight tolerances vs five flights + leave-one-out margin, on held-out flights."""
+    from .core.validate import cross_validate, validate_record
+
+    print('\n== tolerances on new flights (held-out seeds 101-103, healthy and with a '
+          f'{100 * loss:.0f} % elevator loss from {duration / 2:g} s)')
+    train = [f16.simulate(duration=duration, seed=s, model=model)[0] for s in range(1, 6)]
+    margin, per = cross_validate(model, train)
+    joint = estimate(model, train).with_margin(margin)
+    onset = duration / 2
+    rows, result = [], {'one': [], 'joint': []}
+    for s in (101, 102, 103):
+        healthy = f16.simulate(duration=duration, seed=s, model=model)[0]
+        damaged = f16.simulate(duration=duration, seed=s, model=model,
+                               damage=[f16.Damage('M_de', 1.0 - loss, onset)])[0]
+        for key, est in (('one', one_flight), ('joint', joint)):
+            h = validate_record(est, healthy)
+            d = validate_record(est, damaged, onset=onset)
+            result[key].append((h, d))
+            rows.append([f'seed {s}', 'one flight, margin 1' if key == 'one'
+                         else f'5 flights, margin {margin:.3g}', h.alarm_samples,
+                         '-' if h.first_alarm is None else f'{h.first_alarm:.4g}',
+                         '-' if d.delay is None else f'{d.delay:.4g}'])
+    print(table(['flight', 'estimate', 'false alarm samples', 'first false alarm s',
+                 'damage detected after s'], rows))
+    print(f'leave-one-flight-out margins: {", ".join(f"{m:.3g}" for m in per)} -> {margin:.3g}')
+    return result
