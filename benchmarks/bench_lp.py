@@ -105,6 +105,28 @@ def main() -> None:
               f'(sensitivities {1e3 * st["sensitivities"]:.1f}, correction '
               f'{1e3 * st["correction"]:.1f} in {est.correction.iterations} iterations, '
               f'LP {1e3 * st["lp"]:.1f} ms)')
+    records_cost()
+
+
+def records_cost() -> None:
+    """Joint estimate over 20 records of 500 s against one record (issue 5)."""
+    model = f16.f16_model()
+    recs = [f16.simulate(duration=500.0, seed=s, model=model)[0] for s in range(20)]
+    for _ in range(3):
+        estimate(model, recs[:1])
+    print(f'\n{"records":>7} {"rows":>7} {"estimate ms":>11} {"LP ms":>7} {"LP rows used":>12} '
+          f'{"ratio to 1":>10}')
+    base = None
+    for n in (1, 5, 20):
+        times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            est = estimate(model, recs[:n])
+            times.append(time.perf_counter() - t0)
+        t = float(np.median(times))
+        base = base or t
+        print(f'{n:>7} {est.lp.rows:>7} {1e3 * t:>11.1f} {1e3 * est.lp.seconds:>7.1f} '
+              f'{est.lp.rows_used:>12} {t / base:>9.1f}x')
 
 
 if __name__ == '__main__':
