@@ -151,16 +151,23 @@ def _faulty(text: str) -> tuple[str, float | None]:
         raise UsageError(f'--faulty {text!r}: expected FILE or FILE@ONSET_SECONDS') from None
 
 
-def cmd_validate(args: argparse.Namespace) -> int:
+def _model_and_estimate(args: argparse.Namespace):
+    """The model file and the estimate made for it, with an optional margin override."""
     from .core.estimate import Estimate
     from .core.model import load_model
-    from .core.validate import validate_record
 
     model = load_model(args.model)
     est = Estimate.load(args.estimate)
     est.check_model(model)
     if args.margin is not None:
         est = est.with_margin(args.margin)
+    return model, est
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from .core.validate import validate_record
+
+    model, est = _model_and_estimate(args)
     healthy = [validate_record(est, r, args.k) for r in _load_records(model, args.data)]
     faulty = []
     for text in args.faulty:
@@ -197,16 +204,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
-    from .core.estimate import Estimate
-    from .core.model import load_model
     from .core.records import read_csv, write_csv
     from .core.rmi import intervals
 
-    model = load_model(args.model)
-    est = Estimate.load(args.estimate)
-    est.check_model(model)
-    if args.margin is not None:
-        est = est.with_margin(args.margin)
+    model, est = _model_and_estimate(args)
     rec = read_csv(args.data, model)
     iv = intervals(est, rec, k=args.k)
     cols = ['time']
