@@ -22,6 +22,7 @@ from .records import Record
 from .sensitivity import Sensitivities, sensitivities
 
 COVERAGE_RTOL = 1e-9
+HEURISTIC_MERGE = 3  # adjacent samples per representative (the paper: 7500 -> 2500)
 
 
 @dataclass(frozen=True)
@@ -103,6 +104,17 @@ def _outliers(coef: np.ndarray, b: np.ndarray, scale: np.ndarray, records: Seque
                                          ratio=float(series[p]), reference=ref))
         start += N * m
     return reject, found
+
+
+def _parameters(model: LinearModel, correction: np.ndarray, tolerances: np.ndarray
+                ) -> tuple[ParameterEstimate, ...]:
+    """Per-entry results; ``nominal`` is read from ``model`` (the uncorrected one)."""
+    return tuple(ParameterEstimate(name=e.name, matrix=e.matrix, row=e.row, col=e.col,
+                                   nominal=float(model.matrix(e.matrix)[e.row, e.col]),
+                                   correction=float(correction[q]),
+                                   tolerance=float(tolerances[q]), variation=e.variation,
+                                   weight=e.weight)
+                 for q, e in enumerate(model.uncertain))
 
 
 def _row_labeler(records: Sequence[Record], outputs: Sequence[str]):
@@ -207,8 +219,11 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
                                      opts.outlier_ratio, opts.outlier_window)
         lp_b = np.where(reject, 0.0, b)
     m = model.m
-    groups = np.concatenate([np.arange(r.N * m) // m // 3 * m + np.arange(r.N * m) % m
-                             + k * 10 ** 12 for k, r in enumerate(records)])
+    # heuristic merge groups: (record, block of HEURISTIC_MERGE samples, output)
+    starts = np.cumsum([0] + [r.N for r in records])  # no block spans two records
+    groups = np.concatenate([
+        (start + np.arange(r.N) // HEURISTIC_MERGE)[:, None] * m + np.arange(m)[None, :]
+        for start, r in zip(starts, records)]).reshape(-1)
     res = solve_tolerances(lp_coef, lp_b, W, model.uppers, method=opts.lp_method,
                            row_label=_row_labeler(records, model.outputs), groups=groups)
     timings['lp'] = res.seconds
@@ -219,11 +234,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     per_sample = rows_out.reshape(-1, m).any(axis=1)
     coverage = Coverage(samples=int(sum(r.N for r in records)), rows=int(b.size),
                         outside=int(per_sample.sum()), rows_outside=int(rows_out.sum()))
-    params = tuple(ParameterEstimate(name=e.name, matrix=e.matrix, row=e.row, col=e.col,
-                                     nominal=float(model.matrix(e.matrix)[e.row, e.col]),
-                                     correction=float(c[q]), tolerance=float(t[q]),
-                                     variation=e.variation, weight=e.weight)
-                   for q, e in enumerate(model.uncertain))
+    params = _parameters(model, c, t)
     lp = LPSummary(status=res.status, objective=res.objective, rows=res.rows,
                    rows_positive=res.rows_positive, rows_used=res.rows_used,
                    rows_active=res.rows_active, iterations=res.iterations, seconds=res.seconds,
@@ -243,11 +254,7 @@ def tolerance_estimate(model: LinearModel, tolerances: np.ndarray, window: int |
                        ) -> Estimate:
     """An :class:`Estimate` with given tolerances and no correction (e.g. nominal +-5 %)."""
     t = np.asarray(tolerances, dtype=float)
-    params = tuple(ParameterEstimate(name=e.name, matrix=e.matrix, row=e.row, col=e.col,
-                                     nominal=float(model.matrix(e.matrix)[e.row, e.col]),
-                                     correction=0.0, tolerance=float(t[q]),
-                                     variation=e.variation, weight=e.weight)
-                   for q, e in enumerate(model.uncertain))
+    params = _parameters(model, np.zeros(model.Q), t)
     return Estimate(model=model, parameters=params,
                     lp=LPSummary('given', float(np.sum(model.weights * t)), 0, 0, 0, 0, 0, 0.0,
                                  'none', 1.0),

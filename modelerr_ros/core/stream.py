@@ -101,6 +101,7 @@ class StreamingEstimator:
                        else int(self.options.window))
         self._records: list[_RecordStore] = []
         self._current: _RecordStore | None = None
+        self._pending: tuple[str | None, npt.ArrayLike | None] = (None, None)
         self._lock = threading.Lock()
         self.samples = 0
 
@@ -112,7 +113,7 @@ class StreamingEstimator:
             self._pending = (name, x0)
 
     def _open(self) -> _RecordStore:
-        name, x0 = getattr(self, '_pending', (None, None))
+        name, x0 = self._pending
         self._pending = (None, None)
         store = _RecordStore(self.model, name or f'record{len(self._records)}',
                              self.model.x0 if x0 is None else np.asarray(x0, dtype=float),
