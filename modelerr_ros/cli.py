@@ -133,11 +133,14 @@ def cmd_estimate(args: argparse.Namespace) -> int:
                 f'left-out fold of {args.cross_validate} (per fold: '
                 f'{", ".join(f"{m:.3g}" for m in per)})')
     est.save(args.output)
+    # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
+    from .core.stream import samples_path, save_samples
+    save_samples(samples_path(args.output), [(r, None) for r in records], model)
     print(estimate_table(est))
     print(f'records: {", ".join(f"{r.name} ({r.samples})" for r in est.records)}')
     if note:
         print(note)
-    print(f'wrote {args.output}')
+    print(f'wrote {args.output} (samples: {samples_path(args.output)})')
     return 0
 
 
@@ -232,6 +235,32 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     return 0
 
 
+def _signals(model, path: str):
+    from .signals import load_params_file, sampler_settings, signal_specs
+
+    params = load_params_file(path)
+    return signal_specs(model, params), sampler_settings(model, params)
+
+
+def cmd_publish(args: argparse.Namespace) -> int:
+    from .core.model import load_model
+    from .core.records import read_csv
+    from .nodes.common import default_model
+    from .player import play
+
+    model = load_model(args.model) if args.model else default_model()
+    rec = read_csv(args.data, model)
+    specs, _ = _signals(model, args.signals)
+    if args.rate < 0:
+        raise UsageError('--rate must be >= 0 (0: as fast as possible)')
+    start_ns = int(round(args.start * 1e9))
+    n = play(rec, specs, start_ns, args.rate, wait_subscribers=args.wait, clock=args.clock,
+             progress=not args.quiet)
+    if args.quiet:
+        print(f'published {n} messages ({rec.N} samples)')
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_f16_demo
 
@@ -306,6 +335,22 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--seed', type=int, default=0)
     sp.add_argument('--duration', type=float, default=500.0)
     sp.set_defaults(func=cmd_demo)
+
+    sp = sub.add_parser('publish', help='play a CSV record on the configured ROS topics, '
+                                        'stamped (needs rclpy)')
+    sp.add_argument('data', help='CSV record (e.g. from modelerr simulate)')
+    sp.add_argument('--signals', required=True,
+                    help="the nodes' params file naming topic and field of every signal")
+    sp.add_argument('--model', help='model YAML (default: the shipped F-16 model)')
+    sp.add_argument('--rate', type=float, default=1.0,
+                    help='times real time (default 1; 0: as fast as possible)')
+    sp.add_argument('--start', type=float, default=1000.0,
+                    help='stamp of the first sample, seconds (default 1000)')
+    sp.add_argument('--wait', type=int, default=1,
+                    help='wait for this many subscribers on every topic (default 1)')
+    sp.add_argument('--clock', action='store_true', help='publish /clock (for use_sim_time)')
+    sp.add_argument('--quiet', action='store_true', help='no progress line')
+    sp.set_defaults(func=cmd_publish)
     return ap
 
 

@@ -1,4 +1,4 @@
-"""ROS messages to and from arrays (field extraction and encoders), for the nodes (issue 3).
+"""ROS messages to and from arrays: field extraction (``fields``) and encoders (``encode``).
 
-Nothing is implemented here yet; the package exists so the layout matches ROS conventions.
+Nothing here decides anything: the sampling rules live in :mod:`modelerr_ros.core.sampler`.
 """

@@ -74,8 +74,25 @@ def _rows(sens: Sequence[Sensitivities], records: Sequence[Record], noise: np.nd
     coef = np.concatenate([s.coef.reshape(-1, s.coef.shape[2]) for s in sens])
     e = np.concatenate([(r.y - s.yn).reshape(-1) for r, s in zip(records, sens)])
     m = noise.size
-    b = np.maximum(np.abs(e) - np.tile(noise, e.size // m), 0.0)
+    # a missing output (NaN, e.g. a sensor message that did not arrive) gives no row: b = 0
+    b = np.where(np.isnan(e), 0.0, np.maximum(np.abs(e) - np.tile(noise, e.size // m), 0.0))
     return coef, b, e
+
+
+def _masked(sens: Sequence[Sensitivities], records: Sequence[Record]
+            ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Signed sensitivities and residuals with missing outputs (NaN) zeroed."""
+    S_list, e_list = [], []
+    for r, s in zip(records, sens):
+        e = r.y - s.yn
+        miss = np.isnan(e)
+        if miss.any():
+            e = np.where(miss, 0.0, e)
+            S_list.append(np.where(miss[:, :, None], 0.0, s.S))
+        else:
+            S_list.append(s.S)
+        e_list.append(e)
+    return S_list, e_list
 
 
 def _outliers(coef: np.ndarray, b: np.ndarray, scale: np.ndarray, records: Sequence[Record],
@@ -193,8 +210,8 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     t0 = time.perf_counter()
     if do_corr:
         for _ in range(max_it):
-            d = correction_step([s.S for s in sens], [r.y - s.yn for r, s in zip(records, sens)],
-                                W, settings.g, c, settings.output_weights)
+            S_list, e_list = _masked(sens, records)
+            d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
             c = c + d
             steps.append(float(np.max(np.abs(W * d))))
             current = model.with_correction(c)

@@ -9,15 +9,21 @@ arriving.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
+import json
 import math
+import os
+from pathlib import Path
+import tempfile
 import threading
-from typing import Sequence
+from typing import Any, Sequence
+import zipfile
 
 import numpy as np
 import numpy.typing as npt
 
-from .errors import DataError
+from .errors import DataError, EstimateError
 from .estimate import Estimate
 from .model import LinearModel
 from .records import DT_RTOL, Record
@@ -125,6 +131,9 @@ class StreamingEstimator:
     def ingest(self, t: float, u: npt.ArrayLike, y: npt.ArrayLike) -> None:
         """Add one sample (time ``t``, inputs ``u``, outputs ``y``).
 
+        An output given as NaN is missing: the nominal state and the sensitivities advance,
+        but that output gives no row (no LP constraint, no least-squares term).
+
         Raises
         ------
         DataError
@@ -139,8 +148,11 @@ class StreamingEstimator:
         if uu.size != model.r or yy.size != model.m:
             raise DataError(f'sample at time {tt}: {uu.size} inputs and {yy.size} outputs, the '
                             f'model has {model.r} and {model.m}')
-        if not (math.isfinite(tt) and np.all(np.isfinite(uu)) and np.all(np.isfinite(yy))):
-            raise DataError(f'sample at time {tt}: non-finite value rejected')
+        if not (math.isfinite(tt) and np.all(np.isfinite(uu))):
+            raise DataError(f'sample at time {tt}: non-finite time or input rejected')
+        if np.any(np.isinf(yy)):
+            raise DataError(f'sample at time {tt}: infinite output rejected (NaN marks a '
+                            'missing output)')
         with self._lock:
             store = self._current
             if store is not None and store.count:
@@ -187,9 +199,106 @@ class StreamingEstimator:
                        base=[s.sens for s in snaps], x0s=[s.x0 for s in snaps])
         return est
 
+    def restore(self, records: Sequence[tuple[Record, npt.ArrayLike | None]]) -> int:
+        """Re-ingest saved records (e.g. from :func:`load_samples`) as closed records.
+
+        Returns the number of samples restored. The next :meth:`ingest` starts a new record.
+        """
+        count = 0
+        for rec, x0 in records:
+            self.new_record(rec.name, x0)
+            self.ingest_chunk(rec.time, rec.u, rec.y)
+            count += rec.N
+        self.new_record()
+        return count
+
+    @property
+    def record_count(self) -> int:
+        """Records held (including the open one)."""
+        return len(self._records)
+
     def reset(self) -> None:
         """Forget every sample."""
         with self._lock:
             self._records = []
             self._current = None
             self.samples = 0
+
+
+# ---------------------------------------------------------------------- sample files
+SAMPLES_FORMAT = 'modelerr-samples/1'
+
+
+def samples_path(estimate_path: str | Path) -> Path:
+    """The samples file kept beside an estimate file (``est.json`` -> ``est.samples.npz``)."""
+    p = Path(estimate_path)
+    return p.with_name(p.stem + '.samples.npz')
+
+
+def save_samples(path: str | Path, rows: Sequence[RecordRows] | Sequence[tuple[Record, Any]],
+                 model: LinearModel) -> None:
+    """Write every record's samples (time, u, y with NaN for missing outputs, x0) atomically.
+
+    With these, a restarted estimator rebuilds exactly the rows it had (sensitivities are
+    recomputed from the samples).
+    """
+    arrays: dict[str, np.ndarray] = {}
+    names = []
+    for k, item in enumerate(rows):
+        rec, x0 = (item.record, item.x0) if isinstance(item, RecordRows) else item
+        x0 = model.x0 if x0 is None else np.asarray(x0, dtype=float)
+        arrays[f'r{k}_t'] = np.asarray(rec.time, dtype=float)
+        arrays[f'r{k}_u'] = np.asarray(rec.u, dtype=float)
+        arrays[f'r{k}_y'] = np.asarray(rec.y, dtype=float)
+        arrays[f'r{k}_x0'] = np.asarray(x0, dtype=float)
+        names.append(rec.name)
+    meta = {'format': SAMPLES_FORMAT, 'model': model.name, 'inputs': list(model.inputs),
+            'outputs': list(model.outputs), 'dt': model.dt, 'names': names}
+    arrays['meta'] = np.array(json.dumps(meta))
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=p.name + '.', suffix='.tmp', dir=p.parent)
+    try:
+        with os.fdopen(fd, 'wb') as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def load_samples(path: str | Path, model: LinearModel) -> list[tuple[Record, np.ndarray]]:
+    """Read a samples file written by :func:`save_samples`; checks it fits ``model``.
+
+    Raises
+    ------
+    EstimateError
+        Unreadable file, another format, or samples of another model.
+    """
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            meta = json.loads(str(z['meta']))
+            data = {k: np.array(z[k]) for k in z.files if k != 'meta'}
+    except FileNotFoundError:
+        raise EstimateError(f'samples file {str(p)!r} not found') from None
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+        raise EstimateError(f'samples file {str(p)!r} is unreadable ({exc}); delete it to '
+                            'start learning afresh') from None
+    if meta.get('format') != SAMPLES_FORMAT:
+        raise EstimateError(f'samples file {str(p)!r}: format {meta.get("format")!r}, expected '
+                            f'{SAMPLES_FORMAT!r}')
+    if (meta.get('inputs') != list(model.inputs) or meta.get('outputs') != list(model.outputs)
+            or abs(float(meta.get('dt', 0)) - model.dt) > DT_RTOL * model.dt):
+        raise EstimateError(f'samples file {str(p)!r} is for model {meta.get("model")!r} '
+                            f'(inputs {meta.get("inputs")}, outputs {meta.get("outputs")}, dt '
+                            f'{meta.get("dt")}), not for {model.name!r}')
+    out = []
+    for k, name in enumerate(meta['names']):
+        rec = Record(time=data[f'r{k}_t'], u=data[f'r{k}_u'].reshape(-1, model.r),
+                     y=data[f'r{k}_y'].reshape(-1, model.m), name=str(name))
+        out.append((rec, data[f'r{k}_x0']))
+    return out

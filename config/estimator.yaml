@@ -1,0 +1,41 @@
+# Estimator node for the F-16 reference case (ros2 run modelerr_ros estimator --ros-args
+# --params-file config/estimator.yaml). The same file tells `modelerr estimate --signals` which
+# topic and field is which model input and output.
+estimator:
+  ros__parameters:
+    model_file: ''                 # empty: the shipped F-16 model (config/f16_longitudinal.yaml)
+    estimate_file: /tmp/modelerr/f16_estimate.json
+    resume: false
+    mode: adaptive                 # or learn_then_monitor
+    learn_duration_s: 300.0
+    solve_period_s: 120.0
+    min_samples: 10
+    correction: model              # model | on | off
+    lp_method: generation
+    pause_on_alarm: true
+    qos_depth: 1000
+    signals:
+      elevator:                    # model input, deg; the surfaces topic carries rad
+        topic: /fcs/surfaces
+        type: sensor_msgs/msg/JointState
+        field: position[elevator]
+        scale: 57.29577951308232
+      theta:                       # pitch angle, rad
+        topic: /attitude
+        type: geometry_msgs/msg/QuaternionStamped
+        field: quaternion.pitch
+        scale: 1.0
+      q:                           # pitch rate, rad/s
+        topic: /imu
+        type: sensor_msgs/msg/Imu
+        field: angular_velocity.y
+        scale: 1.0
+      alpha:                       # angle of attack, rad (air data: x airspeed, y alpha, z beta)
+        topic: /air_data
+        type: geometry_msgs/msg/Vector3Stamped
+        field: vector.y
+        scale: 1.0
+    sampling:
+      tolerance_s: 0.1             # output message within 0.1 s of the grid instant
+      mode: nearest                # or linear
+      max_gap_s: 1.0               # longer gaps end the record

@@ -1,0 +1,315 @@
+"""Stamped values to samples on the model's grid: one implementation for nodes, bags and CLI.
+
+Every signal (each model input, then each model output) delivers ``(stamp, value)`` pairs,
+stamps in integer nanoseconds. The sampler turns them into samples at the grid instants
+``t_k = origin + k dt`` of the current record, driven only by the stamps (never by arrival
+times), so a replay at any speed gives identical samples.
+
+Rules
+-----
+* **Origin.** A record starts at the first instant at which every input has a value: the
+  latest of the inputs' first stamps.
+* **Inputs** are held (zero-order hold, as in the discretisation): the value at ``t_k`` is the
+  last message stamped at or before ``t_k``. A held value older than ``max_gap`` is *missing*.
+* **Outputs** are taken at the instant: ``'nearest'`` message within ``tolerance`` of ``t_k``
+  (ties: the earlier one), or ``'linear'`` interpolation between the messages either side when
+  both lie within ``tolerance``. An output with no such message is *missing*: the sample is
+  still produced with NaN for it (no row for that output; state and sensitivities go on).
+* **When.** Sample ``k`` is produced once every signal has a message stamped at or after
+  ``t_k`` (messages of one signal arrive in stamp order), or once any signal is ``max_gap``
+  past ``t_k`` (a signal that stopped does not stall the others).
+* **Missing input** at ``t_k`` (no value, a held value older than ``max_gap``, or ``t_k``
+  inside a gap longer than ``max_gap`` between two messages of that input): the record ends
+  before ``t_k`` (counted ``record_reset``); a new one starts where every input has a message
+  after the gap, from the model's initial state.
+* **Rejected messages** (dropped, counted by reason): ``non_finite`` value; ``duplicate`` stamp
+  (equal to that signal's previous stamp); ``out_of_order`` (older than that signal's previous
+  stamp); ``late`` (at or before an instant already produced). A stamp more than ``max_gap``
+  *before* that signal's previous stamp means time went backwards (a replay restarted, the
+  clock was reset): every record is closed and the sampler starts afresh (``time_reset``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+import math
+from typing import Sequence
+
+import numpy as np
+
+from .errors import DataError
+
+REASONS = ('non_finite', 'duplicate', 'out_of_order', 'late', 'time_reset', 'record_reset',
+           'output_missing', 'field_missing', 'no_stamp')
+OUTPUT_MODES = ('nearest', 'linear')
+
+
+@dataclass(frozen=True)
+class SamplerSettings:
+    """How stamped values become samples.
+
+    Attributes
+    ----------
+    dt : float
+        The model's sampling period (s).
+    tolerance : float
+        Largest distance (s) between an output message and the grid instant it is used for
+        (default ``dt / 2``).
+    mode : str
+        ``'nearest'`` or ``'linear'``.
+    max_gap : float
+        Longest hold of an input and longest wait for a stalled signal (s); default ``5 dt``.
+    """
+
+    dt: float
+    tolerance: float | None = None
+    mode: str = 'nearest'
+    max_gap: float | None = None
+
+    def resolved(self) -> 'SamplerSettings':
+        """A copy with defaults filled in and values checked."""
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise DataError(f'sampling period dt = {self.dt} must be a positive number')
+        tol = 0.5 * self.dt if self.tolerance in (None, 0) else float(self.tolerance)
+        gap = 5.0 * self.dt if self.max_gap in (None, 0) else float(self.max_gap)
+        if not (tol > 0 and math.isfinite(tol)):
+            raise DataError(f'output tolerance {tol} s must be a positive number')
+        if not (gap >= self.dt and math.isfinite(gap)):
+            raise DataError(f'max_gap {gap} s must be at least dt = {self.dt} s')
+        if self.mode not in OUTPUT_MODES:
+            raise DataError(f'output sampling mode {self.mode!r} is unknown: use one of '
+                            f'{OUTPUT_MODES}')
+        return SamplerSettings(dt=float(self.dt), tolerance=tol, mode=self.mode, max_gap=gap)
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One grid instant.
+
+    Attributes
+    ----------
+    stamp_ns : int
+        The instant (same clock as the message stamps).
+    u : ndarray (r,)
+    y : ndarray (m,)
+        NaN where an output is missing.
+    record : int
+        Record counter (increments at every new record, first record 0).
+    index : int
+        Sample index within the record.
+    time : float
+        Seconds since the first record's origin (monotonic within a record).
+    """
+
+    stamp_ns: int
+    u: np.ndarray
+    y: np.ndarray
+    record: int
+    index: int
+    time: float
+
+
+class _Signal:
+    __slots__ = ('buf', 'latest')
+
+    def __init__(self) -> None:
+        self.buf: deque[tuple[int, float]] = deque()
+        self.latest: int | None = None
+
+
+class Sampler:
+    """Grid sampler for ``n_inputs`` inputs and ``n_outputs`` outputs.
+
+    Signals are numbered inputs first (0 .. r-1), then outputs (r .. r+m-1).
+
+    Parameters
+    ----------
+    settings : SamplerSettings
+    n_inputs, n_outputs : int
+    names : sequence of str, optional
+        Signal names for messages.
+    """
+
+    def __init__(self, settings: SamplerSettings, n_inputs: int, n_outputs: int,
+                 names: Sequence[str] | None = None) -> None:
+        self.settings = settings.resolved()
+        self.r, self.m = int(n_inputs), int(n_outputs)
+        if self.r < 1:
+            raise DataError('the sampler needs at least one input signal')
+        self.names = list(names) if names is not None else (
+            [f'u{j}' for j in range(self.r)] + [f'y{o}' for o in range(self.m)])
+        self.dt_ns = int(round(self.settings.dt * 1e9))
+        self.tol_ns = int(round(self.settings.tolerance * 1e9))
+        self.gap_ns = int(round(self.settings.max_gap * 1e9))
+        self.counts = {reason: 0 for reason in REASONS}
+        self.accepted = 0
+        self.produced = 0
+        self.records = 0
+        self._epoch: int | None = None
+        self._reset_all()
+
+    # ------------------------------------------------------------------ state
+    def _reset_all(self) -> None:
+        self._sig = [_Signal() for _ in range(self.r + self.m)]
+        self._origin: int | None = None
+        self._k = 0
+        self._last_done: int | None = None   # last instant produced (or given up)
+        self._epoch = None
+
+    def reject(self, reason: str) -> None:
+        """Count a message rejected before it reached the sampler (e.g. ``field_missing``)."""
+        self.counts[reason] += 1
+
+    @property
+    def rejected(self) -> int:
+        """Messages dropped (every reason except the sample-level ones)."""
+        return sum(v for k, v in self.counts.items()
+                   if k not in ('record_reset', 'output_missing', 'time_reset'))
+
+    # ------------------------------------------------------------------ input
+    def add(self, signal: int, stamp_ns: int, value: float) -> list[Sample]:
+        """Add one stamped value; returns the samples that became complete (maybe none)."""
+        sig = self._sig[signal]
+        stamp = int(stamp_ns)
+        v = float(value)
+        if not math.isfinite(v):
+            self.counts['non_finite'] += 1
+            return []
+        if sig.latest is not None:
+            if stamp == sig.latest:
+                self.counts['duplicate'] += 1
+                return []
+            if stamp < sig.latest:
+                if sig.latest - stamp > self.gap_ns:
+                    self.counts['time_reset'] += 1
+                    self._reset_all()
+                    sig = self._sig[signal]
+                else:
+                    self.counts['out_of_order'] += 1
+                    return []
+        if self._last_done is not None and stamp <= self._last_done:
+            self.counts['late'] += 1
+            return []
+        sig.buf.append((stamp, v))
+        sig.latest = stamp
+        self.accepted += 1
+        return self._advance(force_end=False)
+
+    def flush(self) -> list[Sample]:
+        """End of data: produce every instant the data still determines."""
+        return self._advance(force_end=True)
+
+    # ------------------------------------------------------------------ grid
+    def _start(self) -> bool:
+        inputs = self._sig[:self.r]
+        if any(not s.buf for s in inputs):
+            # waiting for an input that has not started: keep only the last max_gap of the others
+            for s in self._sig:
+                while len(s.buf) > 1 and s.latest - s.buf[0][0] > self.gap_ns + self.tol_ns:
+                    s.buf.popleft()
+            return False
+        origin = max(s.buf[0][0] for s in inputs)
+        # an input value stamped more than max_gap before the origin is stale: drop it
+        for s in inputs:
+            while len(s.buf) > 1 and s.buf[1][0] <= origin:
+                s.buf.popleft()
+        if any(origin - s.buf[0][0] > self.gap_ns for s in inputs):
+            for s in inputs:
+                while s.buf and origin - s.buf[0][0] > self.gap_ns:
+                    s.buf.popleft()
+            return self._start()
+        self._origin = origin
+        self._k = 0
+        if self._epoch is None:
+            self._epoch = origin
+        self.records += 1
+        return True
+
+    def _advance(self, force_end: bool) -> list[Sample]:
+        out: list[Sample] = []
+        while True:
+            if self._origin is None and not self._start():
+                return out
+            t = self._origin + self._k * self.dt_ns
+            latest = [s.latest if s.latest is not None else -(1 << 62) for s in self._sig]
+            newest = max(latest)
+            ready = all(x >= t for x in latest) or newest >= t + self.gap_ns
+            if not ready:
+                if not force_end or newest < t:
+                    return out
+            u = np.empty(self.r)
+            missing_input = False
+            for j in range(self.r):
+                prev = self._prev(self._sig[j], t)
+                nxt = self._next(self._sig[j], t + 1)
+                if (prev is None or t - prev[0] > self.gap_ns
+                        or (nxt is not None and nxt[0] - prev[0] > self.gap_ns)):
+                    missing_input = True
+                    break
+                u[j] = prev[1]
+            if missing_input:
+                if force_end and not ready:
+                    return out
+                self._last_done = t
+                self._origin = None
+                self.counts['record_reset'] += 1
+                # the next record starts after the gap: drop every input value up to t
+                for s in self._sig[:self.r]:
+                    while s.buf and s.buf[0][0] <= t:
+                        s.buf.popleft()
+                for s in self._sig[self.r:]:
+                    self._prune(s, t)
+                continue
+            y = np.empty(self.m)
+            for o in range(self.m):
+                y[o] = self._output(self._sig[self.r + o], t)
+            nmiss = int(np.count_nonzero(np.isnan(y)))
+            if nmiss:
+                self.counts['output_missing'] += nmiss
+            out.append(Sample(stamp_ns=t, u=u, y=y, record=self.records - 1, index=self._k,
+                              time=(t - self._epoch) * 1e-9))
+            self.produced += 1
+            self._last_done = t
+            self._k += 1
+            for s in self._sig:
+                self._prune(s, t)
+
+    @staticmethod
+    def _prev(sig: _Signal, t: int) -> tuple[int, float] | None:
+        best = None
+        for item in sig.buf:
+            if item[0] <= t:
+                best = item
+            else:
+                break
+        return best
+
+    @staticmethod
+    def _next(sig: _Signal, t: int) -> tuple[int, float] | None:
+        for item in sig.buf:
+            if item[0] >= t:
+                return item
+        return None
+
+    def _output(self, sig: _Signal, t: int) -> float:
+        prev, nxt = self._prev(sig, t), self._next(sig, t)
+        tol = self.tol_ns
+        if prev is not None and prev[0] == t:
+            return prev[1]
+        if self.settings.mode == 'linear':
+            if prev is None or nxt is None or t - prev[0] > tol or nxt[0] - t > tol:
+                return math.nan
+            w = (t - prev[0]) / (nxt[0] - prev[0])
+            return prev[1] + w * (nxt[1] - prev[1])
+        cands = [c for c in (prev, nxt) if c is not None and abs(c[0] - t) <= tol]
+        if not cands:
+            return math.nan
+        return min(cands, key=lambda c: (abs(c[0] - t), c[0]))[1]
+
+    @staticmethod
+    def _prune(sig: _Signal, t: int) -> None:
+        """Keep the last message at or before ``t`` and everything after it."""
+        buf = sig.buf
+        while len(buf) > 1 and buf[1][0] <= t:
+            buf.popleft()

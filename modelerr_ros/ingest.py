@@ -1,0 +1,70 @@
+"""Messages to samples: route each topic's messages to its signals and the grid sampler.
+
+Shared by the nodes (live subscriptions) and the bag tools (messages read from a bag), so both
+give the same samples from the same messages.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+from .core.errors import UsageError
+from .core.model import LinearModel
+from .core.sampler import Sample, Sampler, SamplerSettings
+
+
+class TopicRouter:
+    """Signals grouped by topic, feeding one :class:`Sampler`.
+
+    Parameters
+    ----------
+    model : LinearModel
+    specs : sequence of msg_adapters.fields.Signal
+        Inputs first, then outputs, in model order.
+    settings : SamplerSettings
+    """
+
+    def __init__(self, model: LinearModel, specs: Sequence[Any], settings: SamplerSettings
+                 ) -> None:
+        names = list(model.inputs) + list(model.outputs)
+        if [s.name for s in specs] != names:
+            raise UsageError(f'signals {[s.name for s in specs]} do not match the model\'s '
+                             f'inputs and outputs {names}')
+        self.bound = [s.bind() for s in specs]
+        self.sampler = Sampler(settings, model.r, model.m, names)
+        self.topics: dict[str, list[tuple[int, Any]]] = {}
+        self.types: dict[str, type] = {}
+        for idx, b in enumerate(self.bound):
+            t = b.spec.topic
+            if t in self.types and self.types[t] is not b.cls:
+                raise UsageError(f'topic {t!r} is configured with two types: '
+                                 f'{self.types[t].__name__} and {b.cls.__name__} (signal '
+                                 f'{b.spec.name!r}); one topic has one type')
+            self.types[t] = b.cls
+            self.topics.setdefault(t, []).append((idx, b))
+
+    def feed(self, topic: str, msg: Any, receive_ns: int | None = None) -> list[Sample]:
+        """One message of ``topic``: every signal on it, stamped by its header (or, for a type
+        without one or a zero stamp, by ``receive_ns``)."""
+        from msg_adapters.fields import stamp_ns
+
+        sigs = self.topics.get(topic)
+        if not sigs:
+            return []
+        stamp = stamp_ns(msg)
+        if stamp is None or stamp == 0:
+            if stamp == 0:
+                self.sampler.reject('no_stamp')
+                return []
+            if receive_ns is None:
+                self.sampler.reject('no_stamp')
+                return []
+            stamp = receive_ns
+        out: list[Sample] = []
+        for idx, b in sigs:
+            v = b.value(msg)
+            if v is None:
+                self.sampler.reject('field_missing')
+                continue
+            out.extend(self.sampler.add(idx, stamp, v))
+        return out

@@ -1,0 +1,356 @@
+"""The online estimator node: learn the model's errors from the input and output topics.
+
+Subscriptions feed the grid sampler and the streaming estimator (bounded work per message);
+a worker thread solves (correction + LP) on a snapshot of the rows every ``solve_period_s`` of
+node time, so callbacks never wait for a solve. Each estimate is published on latched topics
+and written atomically to ``estimate_file`` (plus the samples beside it, so a restart with
+``resume`` loses nothing learned before the last write).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from std_msgs.msg import Bool, Float64MultiArray, String
+from std_srvs.srv import SetBool, Trigger
+from diagnostic_msgs.msg import DiagnosticArray
+
+from msg_adapters import encode
+from ..core.errors import ModelerrError, UsageError
+from ..core.estimate import Estimate
+from ..core.solver import EstimateOptions
+from ..core.stream import StreamingEstimator, load_samples, samples_path, save_samples
+from . import common
+
+MODES = ('adaptive', 'learn_then_monitor')
+OK, WARN, ERROR = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """The estimator's parameters, read once at startup."""
+
+    model_file: str
+    estimate_file: str
+    resume: bool
+    solve_period_s: float
+    mode: str
+    learn_duration_s: float
+    min_samples: int
+    correction: str
+    lp_method: str
+    window: int
+    pause_on_alarm: bool
+    alarm_topic: str
+    diagnostics_period_s: float
+    qos_depth: int
+    qos_reliability: str
+
+    def options(self) -> EstimateOptions:
+        corr = {'model': None, 'on': True, 'off': False}[self.correction]
+        return EstimateOptions(correction=corr, lp_method=self.lp_method,
+                               window=self.window or None)
+
+
+def read_config(node: Node) -> EstimatorConfig:
+    d = common.declare
+    cfg = EstimatorConfig(
+        model_file=d(node, 'model_file', '', 'model YAML file (empty: the shipped F-16 model)'),
+        estimate_file=d(node, 'estimate_file', '', 'estimate JSON written after every solve '
+                        '(samples beside it as .samples.npz); empty: no file'),
+        resume=d(node, 'resume', False, 'start from estimate_file and its samples: publish the '
+                 'estimate at once and keep its rows'),
+        solve_period_s=float(d(node, 'solve_period_s', 120.0, 'seconds of node time between '
+                               'solves', dynamic=True)),
+        mode=d(node, 'mode', 'adaptive', 'adaptive (keep learning) or learn_then_monitor '
+               '(learn for learn_duration_s of data, solve, then freeze)'),
+        learn_duration_s=float(d(node, 'learn_duration_s', 300.0, 'seconds of data to learn '
+                                 'from in learn_then_monitor mode', dynamic=True)),
+        min_samples=int(d(node, 'min_samples', 10, 'samples needed before the first solve')),
+        correction=d(node, 'correction', 'model', 'constant correction: model (as the model '
+                     'file says), on or off'),
+        lp_method=d(node, 'lp_method', 'generation', 'LP: generation, full or heuristic'),
+        window=int(d(node, 'window', 0, 'rapid-sensitivity window in samples (0: default)')),
+        pause_on_alarm=d(node, 'pause_on_alarm', True, 'stop learning while the RMI node '
+                         'reports an alarm'),
+        alarm_topic=d(node, 'alarm_topic', common.ALARM_TOPIC, 'the RMI alarm (std_msgs/Bool)'),
+        diagnostics_period_s=float(d(node, 'diagnostics_period_s', 1.0, 'seconds between '
+                                     'status messages on /diagnostics', dynamic=True)),
+        qos_depth=int(d(node, 'qos_depth', 1000, 'subscription queue depth')),
+        qos_reliability=d(node, 'qos_reliability', 'reliable', 'reliable or best_effort'),
+    )
+    if cfg.mode not in MODES:
+        raise UsageError(f'mode {cfg.mode!r} is unknown: use one of {MODES}')
+    if cfg.correction not in ('model', 'on', 'off'):
+        raise UsageError(f'correction {cfg.correction!r} is unknown: use model, on or off')
+    if not cfg.solve_period_s > 0:
+        raise UsageError(f'solve_period_s = {cfg.solve_period_s} must be > 0')
+    if cfg.resume and not cfg.estimate_file:
+        raise UsageError('resume is true but estimate_file is empty: name the file to resume')
+    return cfg
+
+
+class EstimatorNode(Node):
+    """Learn tolerances and the constant correction online."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('estimator', **kwargs)
+        self.cfg = read_config(self)
+        self.model = common.load_node_model(self.cfg.model_file)
+        params = common.declare_signals(self, self.model)
+        self.router = common.make_router(self.model, params)
+        self.core = StreamingEstimator(self.model, self.cfg.options())
+        self.sampler = self.router.sampler
+        self._record_id: int | None = None
+        self._lock = threading.Lock()
+        self.rejected_core = 0
+        self.frozen = False
+        self.alarm = False
+        self.learned_out = False
+        self.learned_samples = 0
+        self.latest: Estimate | None = None
+        self.last_solve: dict[str, Any] = {}
+        self.solves = 0
+        self.last_error = ''
+        self._rows_at_solve = -1
+
+        self.pub_estimate = self.create_publisher(String, common.ESTIMATE_TOPIC,
+                                                  common.latched())
+        self.pub_tol = self.create_publisher(Float64MultiArray, common.TOLERANCES_TOPIC,
+                                             common.latched())
+        self.pub_model = {k: self.create_publisher(Float64MultiArray,
+                                                   f'{common.MODEL_TOPIC}/{k}', common.latched())
+                          for k in 'ABCD'}
+        self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC, 10)
+
+        if self.cfg.resume:
+            self._resume()
+        qos = common.stream_qos(self.cfg.qos_depth, self.cfg.qos_reliability)
+        self.subs = common.subscribe_signals(self, self.router, qos, self.on_message)
+        if self.cfg.pause_on_alarm:
+            self.create_subscription(Bool, self.cfg.alarm_topic, self.on_alarm, common.latched())
+        self.create_service(SetBool, '~/freeze', self.on_freeze)
+        self.create_service(Trigger, '~/reset', self.on_reset)
+        self.create_service(Trigger, '~/solve_now', self.on_solve_now)
+        self.create_timer(self.cfg.solve_period_s, self.request_solve)
+        self.create_timer(self.cfg.diagnostics_period_s, self.publish_diagnostics)
+
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._busy = False
+        self._worker = threading.Thread(target=self._work, name='modelerr-solver', daemon=True)
+        self._worker.start()
+        topics = ', '.join(f'{t} ({c.__name__})' for t, c in self.router.types.items())
+        self.get_logger().info(f'model {self.model.name!r}, mode {self.cfg.mode}, solving every '
+                               f'{self.cfg.solve_period_s:g} s; listening on {topics}')
+
+    # ------------------------------------------------------------------ learning state
+    @property
+    def learning(self) -> bool:
+        return not (self.frozen or self.alarm or self.learned_out)
+
+    def pause_reason(self) -> str:
+        reasons = []
+        if self.frozen:
+            reasons.append('frozen by service')
+        if self.alarm:
+            reasons.append('RMI alarm (damage is not learned)')
+        if self.learned_out:
+            reasons.append(f'learned {self.cfg.learn_duration_s:g} s, now monitoring')
+        return '; '.join(reasons)
+
+    # ------------------------------------------------------------------ callbacks
+    def on_message(self, topic: str, msg: Any) -> None:
+        now = self.get_clock().now().nanoseconds
+        samples = self.router.feed(topic, msg, now)
+        for s in samples:
+            self.ingest(s)
+
+    def ingest(self, s) -> None:
+        """One grid sample into the core; while not learning its outputs are masked (NaN),
+        so the nominal state goes on but no row is added."""
+        if s.record != self._record_id:
+            self._record_id = s.record
+            self.core.new_record(f'live{self.core.record_count}')
+        learning = self.learning
+        y = s.y if learning else np.full(self.model.m, np.nan)
+        try:
+            self.core.ingest(s.time, s.u, y)
+        except ModelerrError as exc:
+            self.rejected_core += 1
+            self.get_logger().warning(f'sample rejected: {exc}', throttle_duration_sec=5.0)
+            return
+        if learning:
+            self.learned_samples += 1
+        if self.cfg.mode == 'learn_then_monitor' and not self.learned_out:
+            if self.learned_samples * self.model.dt >= self.cfg.learn_duration_s:
+                self.learned_out = True
+                self.get_logger().info(f'learned {self.cfg.learn_duration_s:g} s of data: '
+                                       'final solve, then monitoring only')
+                self.request_solve()
+
+    def on_alarm(self, msg: Bool) -> None:
+        if bool(msg.data) != self.alarm:
+            self.alarm = bool(msg.data)
+            self.get_logger().warning('RMI alarm: learning paused' if self.alarm else
+                                      'RMI alarm cleared: learning again')
+
+    def on_freeze(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
+        self.frozen = bool(req.data)
+        resp.success = True
+        resp.message = 'learning frozen' if self.frozen else (
+            'learning unfrozen' + (f' (still paused: {self.pause_reason()})'
+                                   if not self.learning else ''))
+        return resp
+
+    def on_reset(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            n = self.core.samples
+            self.core.reset()
+            self._record_id = None
+            self._rows_at_solve = -1
+            self.learned_samples = 0
+            self.learned_out = False
+        resp.success = True
+        resp.message = f'forgot {n} samples (the estimate file is kept until the next solve)'
+        return resp
+
+    def on_solve_now(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        n = self.core.samples
+        if n < self.cfg.min_samples:
+            resp.success = False
+            resp.message = f'only {n} samples, need {self.cfg.min_samples}'
+            return resp
+        self.request_solve(force=True)
+        resp.success = True
+        resp.message = f'solving on {n} samples'
+        return resp
+
+    def request_solve(self, force: bool = False) -> None:
+        if force:
+            self._rows_at_solve = -1
+        self._wake.set()
+
+    # ------------------------------------------------------------------ worker
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            if not self._wake.wait(0.2):
+                continue
+            self._wake.clear()
+            if self._stop.is_set():
+                break
+            with self._lock:
+                snap = self.core.snapshot()
+            n = sum(s.record.N for s in snap)
+            if n < self.cfg.min_samples or (n == self._rows_at_solve and self.latest):
+                continue
+            self._busy = True
+            t0 = time.perf_counter()
+            try:
+                est = self.core.estimate(snap)
+            except ModelerrError as exc:
+                self.last_error = str(exc)
+                self.get_logger().error(f'solve on {n} samples failed: {exc}')
+                self._busy = False
+                continue
+            except Exception as exc:  # noqa: BLE001 - keep the node and its rows alive
+                self.last_error = f'internal error: {exc!r}'
+                self.get_logger().error(f'solve on {n} samples failed: {exc!r}')
+                self._busy = False
+                continue
+            seconds = time.perf_counter() - t0
+            self._rows_at_solve = n
+            self.last_error = ''
+            self.solves += 1
+            self.last_solve = {'samples': n, 'seconds': seconds, 'lp_status': est.lp.status,
+                               'stamp_ns': self.get_clock().now().nanoseconds}
+            self.publish_estimate(est)
+            if self.cfg.estimate_file:
+                try:
+                    save_samples(samples_path(self.cfg.estimate_file), snap, self.model)
+                    est.save(self.cfg.estimate_file)
+                except OSError as exc:
+                    self.last_error = f'cannot write {self.cfg.estimate_file}: {exc}'
+                    self.get_logger().error(self.last_error)
+            self._busy = False
+            self.get_logger().info(f'estimate from {n} samples in {1e3 * seconds:.0f} ms, LP '
+                                   f'{est.lp.status}')
+
+    def publish_estimate(self, est: Estimate) -> None:
+        self.latest = est
+        self.pub_estimate.publish(encode.estimate_msg(est))
+        self.pub_tol.publish(encode.tolerances_msg(est))
+        for k, msg in encode.model_msgs(est).items():
+            self.pub_model[k].publish(msg)
+
+    def _resume(self) -> None:
+        path = self.cfg.estimate_file
+        try:
+            est = Estimate.load(path)
+            est.check_model(self.model)
+        except ModelerrError as exc:
+            raise UsageError(f'cannot resume from {path!r}: {exc}') from None
+        spath = samples_path(path)
+        if spath.exists():
+            n = self.core.restore(load_samples(spath, self.model))
+            self._rows_at_solve = n
+            self.get_logger().info(f'resumed from {path}: {n} samples in '
+                                   f'{self.core.record_count} record(s)')
+        else:
+            self.get_logger().warning(f'resumed from {path} without samples ({spath} missing): '
+                                      'earlier rows are not kept')
+        self.publish_estimate(est)
+
+    # ------------------------------------------------------------------ status
+    def status_values(self) -> dict[str, Any]:
+        c = self.sampler.counts
+        vals: dict[str, Any] = {
+            'mode': self.cfg.mode, 'learning': self.learning, 'paused': self.pause_reason(),
+            'samples_ingested': self.core.samples, 'samples_learned': self.learned_samples,
+            'records': self.core.record_count, 'messages_accepted': self.sampler.accepted,
+            'solves': self.solves, 'solving': self._busy,
+        }
+        for reason, v in c.items():
+            vals[f'rejected_{reason}' if reason not in ('record_reset', 'time_reset',
+                                                        'output_missing') else reason] = v
+        vals['rejected_core'] = self.rejected_core
+        if self.last_solve:
+            vals['last_solve_samples'] = self.last_solve['samples']
+            vals['last_solve_seconds'] = f'{self.last_solve["seconds"]:.4f}'
+            vals['last_solve_stamp_ns'] = self.last_solve['stamp_ns']
+            vals['lp_status'] = self.last_solve['lp_status']
+        if self.last_error:
+            vals['last_error'] = self.last_error
+        return vals
+
+    def publish_diagnostics(self) -> None:
+        if self.last_error:
+            level, text = ERROR, f'last solve failed: {self.last_error}'
+        elif not self.learning:
+            level, text = WARN, f'learning paused: {self.pause_reason()}'
+        elif self.latest is None:
+            level, text = WARN, f'learning, no estimate yet ({self.core.samples} samples)'
+        else:
+            level, text = OK, f'learning, {self.core.samples} samples, {self.solves} solves'
+        st = encode.diagnostic_status(f'{self.get_name()}: modelerr estimator', level, text,
+                                      self.status_values())
+        self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._worker.join(timeout=30.0)
+
+
+def main(args=None) -> int:
+    return common.run(EstimatorNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,239 @@
+"""The RMI node: reachable measurement intervals for every sample, and the alarm.
+
+Gets its estimate from ``estimate_file`` and/or the estimator's latched estimate topic. Samples
+come from the same signal configuration and sampler as the estimator. Each sample's interval is
+published stamped with the sample's instant; the alarm (k consecutive samples outside) goes out
+as std_msgs/Bool (latched) and on /diagnostics.
+
+When a new estimate arrives mid-record, the current record is run again from its start with
+the new corrected model, so the switch carries no transient and raises no spurious alarm; the
+intervals from then on are exactly what ``modelerr monitor`` gives on the record with the new
+estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, String
+from diagnostic_msgs.msg import DiagnosticArray
+
+from msg_adapters import encode
+from ..core.errors import ModelerrError, UsageError
+from ..core.estimate import Estimate
+from ..core.rmi import IntervalMonitor
+from . import common
+
+OK, WARN, ERROR = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class RmiConfig:
+    """The RMI node's parameters, read once at startup."""
+
+    model_file: str
+    estimate_file: str
+    estimate_topic: str
+    follow_topic: bool
+    k: int
+    margin: float
+    history_max_samples: int
+    diagnostics_period_s: float
+    qos_depth: int
+    qos_reliability: str
+
+
+def read_config(node: Node) -> RmiConfig:
+    d = common.declare
+    cfg = RmiConfig(
+        model_file=d(node, 'model_file', '', 'nominal model YAML (names the signals; empty: '
+                     'the shipped F-16 model)'),
+        estimate_file=d(node, 'estimate_file', '', 'estimate JSON to load at startup (empty: '
+                        'wait for estimate_topic)'),
+        estimate_topic=d(node, 'estimate_topic', common.ESTIMATE_TOPIC, 'latched estimate '
+                         'topic of the estimator (std_msgs/String JSON)'),
+        follow_topic=d(node, 'follow_topic', True, 'switch to every new estimate published on '
+                       'estimate_topic'),
+        k=int(d(node, 'k', 3, 'alarm persistence: consecutive samples outside')),
+        margin=float(d(node, 'margin', 0.0, 'factor on the tolerances (0: the estimate\'s own '
+                       'margin)', dynamic=True)),
+        history_max_samples=int(d(node, 'history_max_samples', 200000, 'samples of the '
+                                  'current record kept to re-run it when the estimate changes')),
+        diagnostics_period_s=float(d(node, 'diagnostics_period_s', 1.0, 'seconds between '
+                                     'status messages on /diagnostics', dynamic=True)),
+        qos_depth=int(d(node, 'qos_depth', 1000, 'subscription queue depth')),
+        qos_reliability=d(node, 'qos_reliability', 'reliable', 'reliable or best_effort'),
+    )
+    if cfg.k < 1:
+        raise UsageError(f'k = {cfg.k} must be >= 1')
+    if cfg.margin < 0:
+        raise UsageError(f'margin = {cfg.margin} must be >= 0 (0: the estimate\'s own)')
+    if not cfg.estimate_file and not cfg.follow_topic:
+        raise UsageError('no estimate source: set estimate_file or follow_topic')
+    return cfg
+
+
+class RmiMonitorNode(Node):
+    """Intervals and alarms from the latest estimate."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('rmi_monitor', **kwargs)
+        self.cfg = read_config(self)
+        self.model = common.load_node_model(self.cfg.model_file)
+        params = common.declare_signals(self, self.model)
+        self.router = common.make_router(self.model, params)
+        self.sampler = self.router.sampler
+        self.names = encode.interval_names(self.model.outputs)
+        self.estimate: Estimate | None = None
+        self.monitor: IntervalMonitor | None = None
+        self.history_u: list[np.ndarray] = []
+        self.history_y: list[np.ndarray] = []
+        self.history_full = False
+        self._record_id: int | None = None
+        self.samples = 0
+        self.published = 0
+        self.unmonitored = 0
+        self.switches = 0
+        self.rejected_estimates = 0
+        self.alarm = False
+        self.alarm_since_ns: int | None = None
+        self.outside = np.zeros(self.model.m, dtype=bool)
+        self.alarms = 0
+
+        self.pub_iv = self.create_publisher(JointState, common.INTERVALS_TOPIC,
+                                            common.stream_qos(self.cfg.qos_depth))
+        self.pub_alarm = self.create_publisher(Bool, common.ALARM_TOPIC, common.latched())
+        self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC, 10)
+        self.pub_alarm.publish(Bool(data=False))
+        if self.cfg.estimate_file:
+            try:
+                self.set_estimate(Estimate.load(self.cfg.estimate_file), 'file')
+            except ModelerrError as exc:
+                raise UsageError(f'estimate_file {self.cfg.estimate_file!r}: {exc}') from None
+        if self.cfg.follow_topic:
+            self.create_subscription(String, self.cfg.estimate_topic, self.on_estimate,
+                                     common.latched())
+        qos = common.stream_qos(self.cfg.qos_depth, self.cfg.qos_reliability)
+        self.subs = common.subscribe_signals(self, self.router, qos, self.on_message)
+        self.create_timer(self.cfg.diagnostics_period_s, self.publish_diagnostics)
+        self.get_logger().info(
+            f'k = {self.cfg.k}; estimate: '
+            f'{"from " + self.cfg.estimate_file if self.estimate else "waiting for topic"}')
+
+    # ------------------------------------------------------------------ estimates
+    def _margin(self) -> float | None:
+        return self.cfg.margin if self.cfg.margin > 0 else None
+
+    def set_estimate(self, est: Estimate, source: str) -> None:
+        """Switch to ``est``: re-run the current record with it (no transient)."""
+        m = est.model
+        if list(m.inputs) != list(self.model.inputs) or list(m.outputs) != list(self.model.outputs):
+            raise UsageError(f'estimate from {source} is for inputs {list(m.inputs)} and outputs '
+                             f'{list(m.outputs)}; the node is configured for '
+                             f'{list(self.model.inputs)} and {list(self.model.outputs)}')
+        if self._margin() is not None:
+            est = est.with_margin(self._margin())
+        self.estimate = est
+        self.monitor = IntervalMonitor(est, self.cfg.k)
+        for u, y in zip(self.history_u, self.history_y):
+            self.monitor.step(u, y)
+        self.switches += 1
+        if self.monitor.alarm != self.alarm:
+            self.alarm = self.monitor.alarm
+            self.alarm_since_ns = None
+            self.pub_alarm.publish(Bool(data=self.alarm))
+        self.get_logger().info(f'estimate from {source} ({len(est.records)} record(s), margin '
+                               f'{est.margin:g}); re-ran {len(self.history_u)} samples')
+
+    def on_estimate(self, msg: String) -> None:
+        try:
+            est = encode.decode_estimate(msg)
+            self.set_estimate(est, 'topic')
+        except (ModelerrError, ValueError) as exc:
+            self.rejected_estimates += 1
+            self.get_logger().error(f'estimate on {self.cfg.estimate_topic} rejected: {exc}')
+
+    # ------------------------------------------------------------------ samples
+    def on_message(self, topic: str, msg: Any) -> None:
+        now = self.get_clock().now().nanoseconds
+        for s in self.router.feed(topic, msg, now):
+            self.step(s)
+
+    def step(self, s) -> None:
+        if s.record != self._record_id:
+            self._record_id = s.record
+            self.history_u, self.history_y = [], []
+            self.history_full = False
+            if self.estimate is not None:
+                self.monitor = IntervalMonitor(self.estimate, self.cfg.k)
+        self.samples += 1
+        if len(self.history_u) < self.cfg.history_max_samples:
+            self.history_u.append(s.u)
+            self.history_y.append(s.y)
+        elif not self.history_full:
+            self.history_full = True
+            self.get_logger().warning('history_max_samples reached: a new estimate will apply '
+                                      'from the start of the kept history')
+        if self.monitor is None:
+            self.unmonitored += 1
+            return
+        nominal, lower, upper, outside, alarm = self.monitor.step(s.u, s.y)
+        self.outside = outside
+        self.pub_iv.publish(encode.intervals_msg(s.stamp_ns, self.names, lower, nominal, upper,
+                                                 s.y))
+        self.published += 1
+        if alarm != self.alarm:
+            self.alarm = alarm
+            self.alarm_since_ns = s.stamp_ns if alarm else None
+            if alarm:
+                self.alarms += 1
+                which = [o for o, b in zip(self.model.outputs, self.monitor.run >= self.cfg.k)
+                         if b]
+                self.get_logger().error(f'ALARM at {s.stamp_ns * 1e-9:.3f} s: '
+                                        f'{", ".join(which)} outside for {self.cfg.k} samples')
+            self.pub_alarm.publish(Bool(data=alarm))
+            self.publish_diagnostics()
+
+    # ------------------------------------------------------------------ status
+    def publish_diagnostics(self) -> None:
+        vals: dict[str, Any] = {'samples': self.samples, 'intervals_published': self.published,
+                                'samples_without_estimate': self.unmonitored,
+                                'estimate_switches': self.switches,
+                                'estimates_rejected': self.rejected_estimates,
+                                'alarm_episodes': self.alarms,
+                                'messages_accepted': self.sampler.accepted}
+        for reason, v in self.sampler.counts.items():
+            vals[reason if reason in ('record_reset', 'time_reset', 'output_missing')
+                 else f'rejected_{reason}'] = v
+        outside = [o for o, b in zip(self.model.outputs, self.outside) if b]
+        vals['outputs_outside'] = ','.join(outside)
+        if self.monitor is not None:
+            persisting = [o for o, b in zip(self.model.outputs, self.monitor.run >= self.cfg.k)
+                          if b]
+            vals['outputs_in_alarm'] = ','.join(persisting)
+        if self.alarm_since_ns is not None:
+            vals['alarm_since_ns'] = self.alarm_since_ns
+        if self.estimate is None:
+            level, text = WARN, 'no estimate yet: no intervals'
+        elif self.alarm:
+            level, text = ERROR, (f'ALARM: {vals.get("outputs_in_alarm", "")} outside for '
+                                  f'{self.cfg.k}+ samples since '
+                                  f'{self.alarm_since_ns * 1e-9:.3f} s')
+        elif outside:
+            level, text = WARN, f'{", ".join(outside)} outside (not persistent)'
+        else:
+            level, text = OK, 'all outputs inside their intervals'
+        st = encode.diagnostic_status(f'{self.get_name()}: modelerr rmi', level, text, vals)
+        self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
+
+
+def main(args=None) -> int:
+    return common.run(RmiMonitorNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,101 @@
+"""A record (CSV samples) as stamped messages on the configured topics, and a live player.
+
+:func:`record_messages` is the inverse of the sampler for grid-aligned data: every sample
+becomes one message per topic stamped ``start_ns + time``, each signal written into its field
+(in the field's units: values are divided by the signal's scale). The bag writer uses it too.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Iterator, Sequence
+
+from .core.errors import UsageError
+from .core.records import Record
+
+
+def record_messages(record: Record, specs: Sequence[Any], start_ns: int
+                    ) -> Iterator[tuple[int, str, Any]]:
+    """Yield ``(stamp_ns, topic, message)`` in time order, inputs' topics first per sample."""
+    bound = [s.bind() for s in specs]
+    r = record.u.shape[1]
+    topics: dict[str, list[tuple[int, Any]]] = {}
+    for idx, b in enumerate(bound):
+        topics.setdefault(b.spec.topic, []).append((idx, b))
+    order = sorted(topics, key=lambda t: min(i for i, _ in topics[t]))
+    if start_ns <= 0:
+        raise UsageError('the first stamp must be > 0 (a zero stamp means unstamped)')
+    from msg_adapters.fields import set_stamp
+
+    for k in range(record.N):
+        stamp = int(start_ns) + int(round(float(record.time[k] - record.time[0]) * 1e9))
+        for topic in order:
+            sigs = topics[topic]
+            msg = sigs[0][1].cls()
+            set_stamp(msg, stamp)
+            for idx, b in sigs:
+                v = record.u[k, idx] if idx < r else record.y[k, idx - r]
+                if v == v:  # NaN: a missing measurement, not published
+                    b.put(msg, float(v))
+            yield stamp, topic, msg
+
+
+def play(record: Record, specs: Sequence[Any], start_ns: int, rate: float,
+         wait_subscribers: int = 1, wait_timeout: float = 20.0, clock: bool = False,
+         depth: int = 10000, progress: bool = True) -> int:
+    """Publish ``record`` at ``rate`` times real time (0: as fast as possible)."""
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    from msg_adapters.fields import import_type
+
+    rclpy.init()
+    node = rclpy.create_node('modelerr_player')
+    try:
+        qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+        types: dict[str, type] = {}
+        for s in specs:
+            types.setdefault(s.topic, import_type(s.type))
+        pubs = {t: node.create_publisher(c, t, qos) for t, c in types.items()}
+        clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
+        deadline = time.monotonic() + wait_timeout
+        while wait_subscribers > 0 and time.monotonic() < deadline:
+            if all(p.get_subscription_count() >= wait_subscribers for p in pubs.values()):
+                break
+            time.sleep(0.05)
+        else:
+            if wait_subscribers > 0:
+                missing = [t for t, p in pubs.items()
+                           if p.get_subscription_count() < wait_subscribers]
+                raise UsageError(f'no {wait_subscribers} subscriber(s) on {", ".join(missing)} '
+                                 f'after {wait_timeout:g} s: are the nodes running?')
+        time.sleep(0.3)   # discovery settles both ways
+        t_wall0 = time.monotonic()
+        n = 0
+        last_print = 0.0
+        for stamp, topic, msg in record_messages(record, specs, start_ns):
+            if rate > 0:
+                due = t_wall0 + (stamp - start_ns) * 1e-9 / rate
+                delay = due - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            if clock_pub is not None:
+                c = Clock()
+                c.clock.sec, c.clock.nanosec = divmod(stamp, 1_000_000_000)
+                clock_pub.publish(c)
+            pubs[topic].publish(msg)
+            n += 1
+            if progress and time.monotonic() - last_print > 1.0:
+                last_print = time.monotonic()
+                print(f'\rplayed {(stamp - start_ns) * 1e-9:8.1f} s, {n} messages', end='',
+                      flush=True)
+        for p in pubs.values():
+            p.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+        if progress:
+            print(f'\rplayed {record.time[-1] - record.time[0]:8.1f} s, {n} messages: done',
+                  flush=True)
+        return n
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

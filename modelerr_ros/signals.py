@@ -1,0 +1,116 @@
+"""Which topic and field is which model input and output, read from the nodes' params file.
+
+The nodes declare ``signals.<name>.topic``, ``.type``, ``.field`` and ``.scale`` for every
+model input and output, and ``sampling.tolerance_s``, ``sampling.mode``, ``sampling.max_gap_s``.
+The CLI and the bag tools read the same file with :func:`load_params_file`, so offline and live
+use one configuration.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+from .core.errors import UsageError
+from .core.model import LinearModel
+from .core.sampler import SamplerSettings
+
+SIGNAL_KEYS = ('topic', 'type', 'field', 'scale')
+
+
+def _flatten(d: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f'{prefix}{k}'
+        if isinstance(v, Mapping):
+            out.update(_flatten(v, key + '.'))
+        else:
+            out[key] = v
+    return out
+
+
+def load_params_file(path: str | Path, node: str | None = None) -> dict[str, Any]:
+    """Flattened ``ros__parameters`` of a ROS 2 params file.
+
+    Parameters
+    ----------
+    node : str, optional
+        Node name to pick (with or without namespace); default: the first node in the file,
+        with ``/**`` entries merged underneath.
+    """
+    import yaml
+
+    p = Path(path)
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except FileNotFoundError:
+        raise UsageError(f'params file {str(p)!r} not found') from None
+    except yaml.YAMLError as exc:
+        raise UsageError(f'params file {str(p)!r} is not valid YAML: {exc}') from None
+    if not isinstance(doc, Mapping):
+        raise UsageError(f'params file {str(p)!r}: expected "<node>: ros__parameters: ..."')
+    params: dict[str, Any] = {}
+    nodes = {k: v for k, v in doc.items()
+             if isinstance(v, Mapping) and 'ros__parameters' in v}
+    if not nodes:
+        raise UsageError(f'params file {str(p)!r} has no "<node>: ros__parameters:" section')
+    if '/**' in nodes:
+        params.update(_flatten(nodes['/**']['ros__parameters'] or {}))
+    chosen = None
+    for k in nodes:
+        if k == '/**':
+            continue
+        if node is None or k.rsplit('/', 1)[-1] == node.rsplit('/', 1)[-1]:
+            chosen = k
+            break
+    if chosen is None and node is not None and '/**' not in nodes:
+        raise UsageError(f'params file {str(p)!r} has no section for node {node!r} (found '
+                         f'{", ".join(nodes)})')
+    if chosen is not None:
+        params.update(_flatten(nodes[chosen]['ros__parameters'] or {}))
+    return params
+
+
+def signal_specs(model: LinearModel, params: Mapping[str, Any]):
+    """Signals of the model's inputs then outputs from flattened parameters.
+
+    Returns
+    -------
+    list of msg_adapters.fields.Signal
+    """
+    from msg_adapters.fields import Signal
+
+    specs = []
+    missing = []
+    for name in list(model.inputs) + list(model.outputs):
+        vals = {k: params.get(f'signals.{name}.{k}') for k in SIGNAL_KEYS}
+        if not vals['topic'] or not vals['type'] or not vals['field']:
+            missing.append(name)
+            continue
+        try:
+            scale = 1.0 if vals['scale'] in (None, '') else float(vals['scale'])
+        except (TypeError, ValueError):
+            raise UsageError(f'signals.{name}.scale = {vals["scale"]!r} is not a number') \
+                from None
+        specs.append(Signal(name=name, topic=str(vals['topic']), type=str(vals['type']),
+                            field=str(vals['field']), scale=scale))
+    if missing:
+        raise UsageError(f'no signal configured for {", ".join(missing)} of model '
+                         f'{model.name!r}: set signals.<name>.topic, .type and .field for '
+                         'every model input and output')
+    return specs
+
+
+def sampler_settings(model: LinearModel, params: Mapping[str, Any]) -> SamplerSettings:
+    """Sampling settings from flattened parameters (0 or absent: the default)."""
+    def num(key: str) -> float | None:
+        v = params.get(key)
+        if v in (None, ''):
+            return None
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            raise UsageError(f'{key} = {v!r} is not a number') from None
+    return SamplerSettings(dt=model.dt, tolerance=num('sampling.tolerance_s'),
+                           mode=str(params.get('sampling.mode') or 'nearest'),
+                           max_gap=num('sampling.max_gap_s')).resolved()
