@@ -22,6 +22,8 @@ setup(
         'test': ['pytest>=7'],
         'plot': ['matplotlib>=3.6'],
         'bags': ['rosbags>=0.10'],
+        # ROS 2 Jazzy from PyPI (in a ROS workspace these come from the distribution)
+        'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
     },
     zip_safe=True,
     maintainer='modelerr_ros developers',
@@ -32,6 +34,8 @@ setup(
     entry_points={
         'console_scripts': [
             'modelerr = modelerr_ros.cli:main',
+            'modelerr-estimator = modelerr_ros.nodes.estimator:main',
+            'modelerr-rmi-monitor = modelerr_ros.nodes.rmi_monitor:main',
         ],
     },
 )

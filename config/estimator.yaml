@@ -13,6 +13,7 @@ estimator:
     correction: model              # model | on | off
     lp_method: generation
     pause_on_alarm: true
+    alarm_hold_s: 30.0            # data seconds after an alarm clears before learning resumes
     qos_depth: 1000
     signals:
       elevator:                    # model input, deg; the surfaces topic carries rad
@@ -38,4 +39,5 @@ estimator:
     sampling:
       tolerance_s: 0.1             # output message within 0.1 s of the grid instant
       mode: nearest                # or linear
-      max_gap_s: 1.0               # longer gaps end the record
+      max_gap_s: 1.0               # longer input gaps end the record
+      wait_s: 2.0                  # longest wait for a lagging topic (stamp time)

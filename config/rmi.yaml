@@ -32,4 +32,5 @@ rmi_monitor:
     sampling:
       tolerance_s: 0.1             # output message within 0.1 s of the grid instant
       mode: nearest                # or linear
-      max_gap_s: 1.0               # longer gaps end the record
+      max_gap_s: 1.0               # longer input gaps end the record
+      wait_s: 2.0                  # longest wait for a lagging topic (stamp time)

@@ -1,7 +1,7 @@
 """Which topic and field is which model input and output, read from the nodes' params file.
 
 The nodes declare ``signals.<name>.topic``, ``.type``, ``.field`` and ``.scale`` for every
-model input and output, and ``sampling.tolerance_s``, ``sampling.mode``, ``sampling.max_gap_s``.
+model input and output, and ``sampling.tolerance_s``, ``sampling.mode``, ``sampling.max_gap_s``, ``sampling.wait_s``.
 The CLI and the bag tools read the same file with :func:`load_params_file`, so offline and live
 use one configuration.
 """
@@ -113,4 +113,5 @@ def sampler_settings(model: LinearModel, params: Mapping[str, Any]) -> SamplerSe
             raise UsageError(f'{key} = {v!r} is not a number') from None
     return SamplerSettings(dt=model.dt, tolerance=num('sampling.tolerance_s'),
                            mode=str(params.get('sampling.mode') or 'nearest'),
-                           max_gap=num('sampling.max_gap_s')).resolved()
+                           max_gap=num('sampling.max_gap_s'),
+                           wait=num('sampling.wait_s')).resolved()

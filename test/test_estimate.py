@@ -205,3 +205,41 @@ def test_streaming_monitor_equals_batch_intervals(f16_flight):
         np.testing.assert_allclose(upper, iv.upper[p], rtol=1e-9, atol=1e-14)
         assert alarm == iv.alarm[p]
     assert iv.alarm.any(), '1 % tolerances are too tight for this flight: alarms expected'
+
+
+def test_missing_outputs_give_no_rows(f16_flight):
+    """NaN outputs in the second half: same estimate as the first half alone (rows, LS)."""
+    from dataclasses import replace
+    from modelerr_ros.core.solver import estimate
+    model, rec, _ = f16_flight
+    h = rec.N // 2
+    y = np.array(rec.y)
+    y[h:] = np.nan
+    masked = estimate(model, [replace(rec, y=y)])
+    first = estimate(model, [replace(rec, time=rec.time[:h], u=rec.u[:h], y=rec.y[:h])])
+    # identical rows and least-squares terms; only solver rounding differs
+    np.testing.assert_allclose(masked.tolerances, first.tolerances, rtol=1e-9, atol=1e-14)
+    assert masked.coverage.outside == 0
+
+
+def test_samples_file_round_trip_and_restore_equals_ingest(tmp_path, f16_flight):
+    from modelerr_ros.core.errors import EstimateError
+    from modelerr_ros.core.stream import (
+        StreamingEstimator, load_samples, samples_path, save_samples,
+    )
+    model, rec, _ = f16_flight
+    live = StreamingEstimator(model)
+    live.ingest_chunk(rec.time[:300], rec.u[:300], rec.y[:300])
+    live.new_record('second')
+    live.ingest_chunk(rec.time[:200], rec.u[:200], rec.y[:200])
+    path = samples_path(tmp_path / 'est.json')
+    assert path.name == 'est.samples.npz'
+    save_samples(path, live.snapshot(), model)
+    back = StreamingEstimator(model)
+    assert back.restore(load_samples(path, model)) == 500
+    # batch restore vs per-sample ingest: the same rows up to summation order
+    np.testing.assert_allclose(back.estimate().tolerances, live.estimate().tolerances,
+                               rtol=1e-9, atol=1e-14)
+    path.write_bytes(b'not a zip')
+    with pytest.raises(EstimateError, match='unreadable'):
+        load_samples(path, model)

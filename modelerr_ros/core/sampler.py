@@ -16,8 +16,9 @@ Rules
   both lie within ``tolerance``. An output with no such message is *missing*: the sample is
   still produced with NaN for it (no row for that output; state and sensitivities go on).
 * **When.** Sample ``k`` is produced once every signal has a message stamped at or after
-  ``t_k`` (messages of one signal arrive in stamp order), or once any signal is ``max_gap``
-  past ``t_k`` (a signal that stopped does not stall the others).
+  ``t_k`` (messages of one signal arrive in stamp order), or once any signal is ``wait``
+  past ``t_k`` (a signal that stopped does not stall the others; a signal that merely lags
+  must not lag by more than ``wait`` of stamp time, or its messages count as ``late``).
 * **Missing input** at ``t_k`` (no value, a held value older than ``max_gap``, or ``t_k``
   inside a gap longer than ``max_gap`` between two messages of that input): the record ends
   before ``t_k`` (counted ``record_reset``); a new one starts where every input has a message
@@ -59,13 +60,17 @@ class SamplerSettings:
     mode : str
         ``'nearest'`` or ``'linear'``.
     max_gap : float
-        Longest hold of an input and longest wait for a stalled signal (s); default ``5 dt``.
+        Longest hold of an input (s); a longer gap ends the record. Default ``5 dt``.
+    wait : float
+        Longest a lagging signal is waited for (s of stamp time); default
+        ``max(2 s, max_gap)``.
     """
 
     dt: float
     tolerance: float | None = None
     mode: str = 'nearest'
     max_gap: float | None = None
+    wait: float | None = None
 
     def resolved(self) -> 'SamplerSettings':
         """A copy with defaults filled in and values checked."""
@@ -77,10 +82,14 @@ class SamplerSettings:
             raise DataError(f'output tolerance {tol} s must be a positive number')
         if not (gap >= self.dt and math.isfinite(gap)):
             raise DataError(f'max_gap {gap} s must be at least dt = {self.dt} s')
+        wait = max(2.0, gap) if self.wait in (None, 0) else float(self.wait)
+        if not (wait >= self.dt and math.isfinite(wait)):
+            raise DataError(f'wait {wait} s must be at least dt = {self.dt} s')
         if self.mode not in OUTPUT_MODES:
             raise DataError(f'output sampling mode {self.mode!r} is unknown: use one of '
                             f'{OUTPUT_MODES}')
-        return SamplerSettings(dt=float(self.dt), tolerance=tol, mode=self.mode, max_gap=gap)
+        return SamplerSettings(dt=float(self.dt), tolerance=tol, mode=self.mode, max_gap=gap,
+                               wait=wait)
 
 
 @dataclass(frozen=True)
@@ -142,6 +151,7 @@ class Sampler:
         self.dt_ns = int(round(self.settings.dt * 1e9))
         self.tol_ns = int(round(self.settings.tolerance * 1e9))
         self.gap_ns = int(round(self.settings.max_gap * 1e9))
+        self.wait_ns = int(round(self.settings.wait * 1e9))
         self.counts = {reason: 0 for reason in REASONS}
         self.accepted = 0
         self.produced = 0
@@ -206,7 +216,7 @@ class Sampler:
         if any(not s.buf for s in inputs):
             # waiting for an input that has not started: keep only the last max_gap of the others
             for s in self._sig:
-                while len(s.buf) > 1 and s.latest - s.buf[0][0] > self.gap_ns + self.tol_ns:
+                while len(s.buf) > 1 and s.latest - s.buf[0][0] > self.wait_ns + self.tol_ns:
                     s.buf.popleft()
             return False
         origin = max(s.buf[0][0] for s in inputs)
@@ -234,7 +244,7 @@ class Sampler:
             t = self._origin + self._k * self.dt_ns
             latest = [s.latest if s.latest is not None else -(1 << 62) for s in self._sig]
             newest = max(latest)
-            ready = all(x >= t for x in latest) or newest >= t + self.gap_ns
+            ready = all(x >= t for x in latest) or newest >= t + self.wait_ns
             if not ready:
                 if not force_end or newest < t:
                     return out

@@ -200,16 +200,41 @@ class StreamingEstimator:
         return est
 
     def restore(self, records: Sequence[tuple[Record, npt.ArrayLike | None]]) -> int:
-        """Re-ingest saved records (e.g. from :func:`load_samples`) as closed records.
+        """Add saved records (e.g. from :func:`load_samples`) as closed records.
 
-        Returns the number of samples restored. The next :meth:`ingest` starts a new record.
+        Their rows are computed in one batch (the same numbers as ingesting them one by one).
+        Returns the number of samples restored; the next :meth:`ingest` starts a new record.
         """
+        from .sensitivity import sensitivities
+
+        model = self.model
+        disc = model.discretize()
         count = 0
+        stores = []
         for rec, x0 in records:
-            self.new_record(rec.name, x0)
-            self.ingest_chunk(rec.time, rec.u, rec.y)
-            count += rec.N
-        self.new_record()
+            U = np.asarray(rec.u, dtype=float).reshape(-1, model.r)
+            Y = np.asarray(rec.y, dtype=float).reshape(-1, model.m)
+            T = np.asarray(rec.time, dtype=float).reshape(-1)
+            if not (np.all(np.isfinite(U)) and np.all(np.isfinite(T))
+                    and not np.any(np.isinf(Y))):
+                raise DataError(f'saved record {rec.name!r}: non-finite time or input')
+            if T.size > 1 and np.any(np.abs(np.diff(T) - model.dt) > DT_RTOL * model.dt):
+                raise DataError(f'saved record {rec.name!r}: times are not spaced by dt')
+            x0v = model.x0 if x0 is None else np.asarray(x0, dtype=float)
+            sens = sensitivities(model, U, x0v, self.window, disc)
+            store = _RecordStore(model, rec.name, x0v, self.window)
+            for grow, arr in ((store.t, T), (store.u, U), (store.y, Y), (store.x, sens.x),
+                              (store.yn, sens.yn), (store.S, sens.S), (store.coef, sens.coef)):
+                grow.data = np.array(arr, dtype=float)
+                grow.size = arr.shape[0]
+            store.count = T.size
+            stores.append(store)
+            count += T.size
+        with self._lock:
+            self._records.extend(stores)
+            self._current = None
+            self._pending = (None, None)
+            self.samples += count
         return count
 
     @property

@@ -91,6 +91,9 @@ def declare_signals(node: Node, model: LinearModel) -> dict[str, Any]:
     params['sampling.max_gap_s'] = declare_untyped(
         node, 'sampling.max_gap_s', 'longest input hold and longest wait for a stalled signal '
         '(s); a longer gap ends the record (default 5 dt)')
+    params['sampling.wait_s'] = declare_untyped(
+        node, 'sampling.wait_s', 'longest wait (s of stamp time) for a signal lagging behind '
+        'the others before its value counts as missing (default max(2 s, max_gap))')
     return params
 
 

@@ -47,6 +47,7 @@ class EstimatorConfig:
     lp_method: str
     window: int
     pause_on_alarm: bool
+    alarm_hold_s: float
     alarm_topic: str
     diagnostics_period_s: float
     qos_depth: int
@@ -79,6 +80,8 @@ def read_config(node: Node) -> EstimatorConfig:
         window=int(d(node, 'window', 0, 'rapid-sensitivity window in samples (0: default)')),
         pause_on_alarm=d(node, 'pause_on_alarm', True, 'stop learning while the RMI node '
                          'reports an alarm'),
+        alarm_hold_s=float(d(node, 'alarm_hold_s', 30.0, 'seconds of data after an alarm '
+                             'clears before learning resumes', dynamic=True)),
         alarm_topic=d(node, 'alarm_topic', common.ALARM_TOPIC, 'the RMI alarm (std_msgs/Bool)'),
         diagnostics_period_s=float(d(node, 'diagnostics_period_s', 1.0, 'seconds between '
                                      'status messages on /diagnostics', dynamic=True)),
@@ -119,6 +122,7 @@ class EstimatorNode(Node):
         self.solves = 0
         self.last_error = ''
         self._rows_at_solve = -1
+        self._hold_from: float | None = None
 
         self.pub_estimate = self.create_publisher(String, common.ESTIMATE_TOPIC,
                                                   common.latched())
@@ -152,8 +156,12 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------------ learning state
     @property
+    def _holding(self) -> bool:
+        return self._hold_from is not None and not self.alarm
+
+    @property
     def learning(self) -> bool:
-        return not (self.frozen or self.alarm or self.learned_out)
+        return not (self.frozen or self.alarm or self.learned_out or self._holding)
 
     def pause_reason(self) -> str:
         reasons = []
@@ -161,6 +169,8 @@ class EstimatorNode(Node):
             reasons.append('frozen by service')
         if self.alarm:
             reasons.append('RMI alarm (damage is not learned)')
+        elif self._holding:
+            reasons.append(f'RMI alarm cleared less than {self.cfg.alarm_hold_s:g} s ago')
         if self.learned_out:
             reasons.append(f'learned {self.cfg.learn_duration_s:g} s, now monitoring')
         return '; '.join(reasons)
@@ -178,6 +188,11 @@ class EstimatorNode(Node):
         if s.record != self._record_id:
             self._record_id = s.record
             self.core.new_record(f'live{self.core.record_count}')
+        if self._hold_from is not None:
+            if self._hold_from < 0:
+                self._hold_from = s.time
+            if s.time - self._hold_from >= self.cfg.alarm_hold_s:
+                self._hold_from = None
         learning = self.learning
         y = s.y if learning else np.full(self.model.m, np.nan)
         try:
@@ -198,6 +213,8 @@ class EstimatorNode(Node):
     def on_alarm(self, msg: Bool) -> None:
         if bool(msg.data) != self.alarm:
             self.alarm = bool(msg.data)
+            # learning resumes alarm_hold_s of data after the alarm clears (-1: from next sample)
+            self._hold_from = None if self.alarm else -1.0
             self.get_logger().warning('RMI alarm: learning paused' if self.alarm else
                                       'RMI alarm cleared: learning again')
 

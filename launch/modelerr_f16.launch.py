@@ -1,0 +1,35 @@
+"""Start the estimator and the RMI node with the F-16 configuration.
+
+    ros2 launch modelerr_ros modelerr_f16.launch.py [mode:=learn_then_monitor]
+        [estimate_file:=/tmp/modelerr/f16_estimate.json] [use_sim_time:=true]
+"""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    config = os.path.join(get_package_share_directory('modelerr_ros'), 'config')
+    mode = LaunchConfiguration('mode')
+    estimate_file = LaunchConfiguration('estimate_file')
+    sim_time = LaunchConfiguration('use_sim_time')
+    return LaunchDescription([
+        DeclareLaunchArgument('mode', default_value='adaptive',
+                              description='adaptive or learn_then_monitor'),
+        DeclareLaunchArgument('estimate_file', default_value='/tmp/modelerr/f16_estimate.json',
+                              description='estimate JSON written after every solve'),
+        DeclareLaunchArgument('use_sim_time', default_value='false',
+                              description='follow /clock (bag replay)'),
+        Node(package='modelerr_ros', executable='estimator', name='estimator', output='screen',
+             parameters=[os.path.join(config, 'estimator.yaml'),
+                         {'mode': mode, 'estimate_file': estimate_file,
+                          'use_sim_time': sim_time}]),
+        Node(package='modelerr_ros', executable='rmi_monitor', name='rmi_monitor',
+             output='screen',
+             parameters=[os.path.join(config, 'rmi.yaml'), {'use_sim_time': sim_time}]),
+    ])

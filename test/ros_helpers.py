@@ -1,0 +1,176 @@
+"""Helpers for multi-process tests over real DDS: node processes, a listener node, services.
+
+Every test module gets its own ROS_DOMAIN_ID (from the pid) and discovery stays on this host.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / 'config'
+
+
+def domain_id() -> int:
+    return 20 + os.getpid() % 80
+
+
+def ros_env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+class Proc:
+    """A node or tool started as a separate process (the same venv's python)."""
+
+    def __init__(self, args: list[str], log: Path, domain: int) -> None:
+        self.log_path = log
+        self._fh = open(log, 'w')
+        self.p = subprocess.Popen([sys.executable, *args], stdout=self._fh,
+                                  stderr=subprocess.STDOUT, env=ros_env(domain),
+                                  cwd=str(log.parent))
+
+    def log(self) -> str:
+        if not self._fh.closed:
+            self._fh.flush()
+        return self.log_path.read_text()
+
+    def wait(self, timeout: float) -> int:
+        return self.p.wait(timeout=timeout)
+
+    def stop(self) -> None:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGINT)
+            try:
+                self.p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait(timeout=10)
+        self._fh.close()
+
+    def kill(self) -> None:
+        self.p.kill()
+        self.p.wait(timeout=10)
+        self._fh.close()
+
+
+def start_node(module: str, tmp: Path, name: str, domain: int, params: list[str],
+               overrides: dict[str, Any] | None = None) -> Proc:
+    args = ['-m', f'modelerr_ros.nodes.{module}', '--ros-args']
+    for p in params:
+        args += ['--params-file', str(p)]
+    for k, v in (overrides or {}).items():
+        args += ['-p', f'{k}:={v}']
+    return Proc(args, tmp / f'{name}.log', domain)
+
+
+def play(tmp: Path, csv: Path, domain: int, start: float, rate: float = 50.0, wait: int = 2,
+         signals: Path = CONFIG / 'estimator.yaml', timeout: float = 120.0) -> str:
+    proc = Proc(['-m', 'modelerr_ros.cli', 'publish', str(csv), '--signals', str(signals),
+                 '--rate', str(rate), '--start', str(start), '--wait', str(wait), '--quiet'],
+                tmp / f'play_{csv.stem}_{int(start)}.log', domain)
+    rc = proc.wait(timeout)
+    out = proc.log()
+    proc.stop()
+    assert rc == 0, out
+    return out
+
+
+def modelerr(*args: str, cwd: Path) -> str:
+    r = subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', *args], cwd=cwd,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
+class Listener:
+    """An rclpy node in the test process collecting messages; spins in a thread."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node(f'test_listener_{os.getpid()}', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.lock = threading.Lock()
+        self.msgs: dict[str, list] = {}
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - context shut down
+                break
+
+    def subscribe(self, cls: type, topic: str, qos) -> None:
+        self.msgs.setdefault(topic, [])
+
+        def cb(msg, topic=topic):
+            with self.lock:
+                self.msgs[topic].append((time.monotonic(), msg))
+        self.node.create_subscription(cls, topic, cb, qos)
+
+    def get(self, topic: str) -> list:
+        with self.lock:
+            return [m for _, m in self.msgs.get(topic, [])]
+
+    def wait_for(self, pred: Callable[[], Any], timeout: float, what: str) -> Any:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            v = pred()
+            if v:
+                return v
+            time.sleep(0.05)
+        raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+
+    def status(self, node_name: str) -> dict[str, str] | None:
+        """Key/values of the latest /diagnostics status whose name starts with node_name."""
+        for msg in reversed(self.get('/diagnostics')):
+            for st in msg.status:
+                if st.name.startswith(node_name + ':'):
+                    return {kv.key: kv.value for kv in st.values} | {
+                        '_level': st.level[0] if isinstance(st.level, bytes) else st.level,
+                        '_message': st.message}
+        return None
+
+    def statuses(self, node_name: str) -> list[dict[str, str]]:
+        out = []
+        for msg in self.get('/diagnostics'):
+            for st in msg.status:
+                if st.name.startswith(node_name + ':'):
+                    out.append({kv.key: kv.value for kv in st.values})
+        return out
+
+    def call_trigger(self, service: str, timeout: float = 10.0):
+        from std_srvs.srv import Trigger
+
+        cli = self.node.create_client(Trigger, service)
+        assert cli.wait_for_service(timeout_sec=timeout), f'service {service} not available'
+        fut = cli.call_async(Trigger.Request())
+        deadline = time.monotonic() + timeout
+        while not fut.done() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert fut.done(), f'no response from {service}'
+        return fut.result()
+
+    def close(self) -> None:
+        import rclpy
+
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5)

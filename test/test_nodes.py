@@ -1,0 +1,258 @@
+"""The estimator and RMI nodes as separate processes over real DDS (issue 3 tests 1, 3, 4).
+
+A player process (``modelerr publish``) plays F-16 flights from ``modelerr simulate`` on the
+shipped topics (JointState surfaces, QuaternionStamped attitude, Imu, Vector3Stamped air data),
+stamped, 50x faster than real time. Results are compared with the CLI on the same samples.
+"""
+
+import csv
+import json
+import time
+
+import numpy as np
+import pytest
+
+from ros_helpers import CONFIG, Listener, domain_id, modelerr, play, start_node
+
+FLIGHT_S = 150.0
+ONSET = 75.0
+N = int(FLIGHT_S / 0.2) + 1
+MODEL = str(CONFIG / 'f16_longitudinal.yaml')
+
+
+@pytest.fixture(scope='module')
+def domain():
+    return domain_id()
+
+
+@pytest.fixture(scope='module')
+def listener(domain):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool, Float64MultiArray, String
+
+    from modelerr_ros.nodes.common import latched, stream_qos
+
+    lis = Listener(domain)
+    lis.subscribe(String, '/modelerr/estimate', latched())
+    lis.subscribe(Float64MultiArray, '/modelerr/tolerances', latched())
+    lis.subscribe(Bool, '/modelerr/alarm', latched())
+    lis.subscribe(JointState, '/modelerr/intervals', stream_qos(20000))
+    lis.subscribe(DiagnosticArray, '/diagnostics', stream_qos(1000))
+    yield lis
+    lis.close()
+
+
+@pytest.fixture(scope='module')
+def flights(tmp_path_factory):
+    d = tmp_path_factory.mktemp('flights')
+    for name, extra in (('a', []), ('d', ['--damage', f'M_de=0.6@{ONSET}']),
+                        ('b', []), ('c', [])):
+        seed = {'a': '21', 'd': '21', 'b': '22', 'c': '23'}[name]
+        modelerr('simulate', 'f16', '-o', str(d / f'{name}.csv'), '--duration', str(FLIGHT_S),
+                 '--seed', seed, *extra, cwd=d)
+    return d
+
+
+def read_monitor_csv(path):
+    with open(path) as fh:
+        rows = list(csv.reader(fh))
+    head, data = rows[0], np.array(rows[1:], dtype=float)
+    return {h: data[:, i] for i, h in enumerate(head)}
+
+
+def intervals_between(listener, start_ns, end_ns):
+    from msg_adapters.encode import decode_intervals
+    from msg_adapters.fields import stamp_ns
+
+    got = {}
+    for m in listener.get('/modelerr/intervals'):
+        st = stamp_ns(m)
+        if start_ns <= st <= end_ns:
+            got[st] = decode_intervals(m)
+    return [got[k] for k in sorted(got)], sorted(got)
+
+
+def ingested(listener, node='estimator'):
+    st = listener.status(node)
+    return int(st['samples_ingested']) if st else -1
+
+
+def test_end_to_end_estimator_rmi_and_cli_agree(tmp_path, flights, domain, listener):
+    node_yaml = tmp_path / 'test_params.yaml'
+    est_file = tmp_path / 'node_estimate.json'
+    node_yaml.write_text(
+        'estimator:\n  ros__parameters:\n'
+        f'    estimate_file: {est_file}\n    solve_period_s: 1000.0\n'
+        '    diagnostics_period_s: 0.2\n    alarm_hold_s: 1000.0\n'
+        'rmi_monitor:\n  ros__parameters:\n    diagnostics_period_s: 0.2\n')
+    est = start_node('estimator', tmp_path, 'estimator', domain,
+                     [CONFIG / 'estimator.yaml', node_yaml])
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi', domain, [CONFIG / 'rmi.yaml', node_yaml])
+    try:
+        # 1. learn from flight a; solve on demand
+        play(tmp_path, flights / 'a.csv', domain, start=1000.0)
+        listener.wait_for(lambda: ingested(listener) == N, 30, f'{N} samples ingested')
+        resp = listener.call_trigger('/estimator/solve_now')
+        assert resp.success, resp.message
+        listener.wait_for(lambda: listener.get('/modelerr/tolerances'), 30, 'tolerances')
+        from msg_adapters.encode import decode_estimate, decode_tolerances
+        published = decode_tolerances(listener.get('/modelerr/tolerances')[-1])
+        node_est = decode_estimate(listener.get('/modelerr/estimate')[-1])
+        modelerr('estimate', MODEL, str(flights / 'a.csv'), '-o', str(tmp_path / 'cli.json'),
+                 cwd=tmp_path)
+        cli = json.loads((tmp_path / 'cli.json').read_text())
+        cli_tol = np.array([p['tolerance'] for p in cli['parameters']])
+        cli_corr = np.array([p['correction'] for p in cli['parameters']])
+        node_tol = np.array([published[p['name']][2] for p in cli['parameters']])
+        node_corr = np.array([published[p['name']][1] for p in cli['parameters']])
+        # same samples, same code: only float rounding differs (issue: rtol 1e-6)
+        np.testing.assert_allclose(node_tol, cli_tol, rtol=1e-6, atol=1e-12)
+        np.testing.assert_allclose(node_corr, cli_corr, rtol=1e-6, atol=1e-12)
+        assert node_est.coverage.samples == N
+        listener.wait_for(est_file.exists, 10, 'estimate file')
+
+        # 2. the RMI node switched to the estimate; replay flight a as a healthy flight
+        listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get(
+            'estimate_switches') == '1', 20, 'RMI took the estimate')
+        play(tmp_path, flights / 'a.csv', domain, start=2000.0)
+        # 3. the damaged flight: the same flight with 40 % elevator loss from ONSET
+        play(tmp_path, flights / 'd.csv', domain, start=3000.0)
+        listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get('samples')
+                          == str(3 * N), 30, 'RMI saw every sample')
+        for name, start in (('a', 2000.0), ('d', 3000.0)):
+            out = tmp_path / f'monitor_{name}.csv'
+            modelerr('monitor', MODEL, str(est_file), str(flights / f'{name}.csv'), '-o',
+                     str(out), cwd=tmp_path)
+            ref = read_monitor_csv(out)
+            ivs, stamps = intervals_between(listener, int(start * 1e9),
+                                            int((start + FLIGHT_S) * 1e9))
+            assert len(ivs) == N, f'flight {name}: {len(ivs)} intervals received of {N}'
+            np.testing.assert_array_equal(np.diff(stamps), 200_000_000)
+            for o, out_name in enumerate(['theta', 'q', 'alpha']):
+                for field, col in (('lower', '_lower'), ('upper', '_upper'),
+                                   ('nominal', '_nominal'), ('measured', '')):
+                    got = np.array([iv[field][o] for iv in ivs])
+                    # CSV holds 17 significant digits; the live path reorders a few sums
+                    np.testing.assert_allclose(got, ref[out_name + col], rtol=1e-9,
+                                               atol=1e-13, err_msg=f'{name} {out_name} {field}')
+        # the alarm: never on the healthy replay, raised after the onset on the damaged flight
+        from modelerr_ros.core.rmi import alarm_rule, is_outside
+        alarm_times = []
+        for name, start in (('a', 2000.0), ('d', 3000.0)):
+            ivs, stamps = intervals_between(listener, int(start * 1e9),
+                                            int((start + FLIGHT_S) * 1e9))
+            y = np.array([iv['measured'] for iv in ivs])
+            nom = np.array([iv['nominal'] for iv in ivs])
+            half = np.array([iv['upper'] for iv in ivs]) - nom
+            alarm = alarm_rule(is_outside(y, nom, half), 3)
+            alarm_times.append(np.array(stamps)[alarm] * 1e-9 - start)
+        assert alarm_times[0].size == 0, 'false alarm on the healthy flight'
+        assert alarm_times[1].size > 0, 'damage not detected'
+        assert alarm_times[1][0] > ONSET
+        rmi_status = listener.status('rmi_monitor')
+        assert int(rmi_status['alarm_episodes']) >= 1
+        # the estimator paused learning on the RMI alarm and said so
+        paused = [s for s in listener.statuses('estimator') if 'RMI alarm' in s.get('paused', '')]
+        assert paused, 'estimator never reported the alarm pause'
+        assert int(listener.status('estimator')['samples_learned']) < 3 * N
+    finally:
+        est.stop()
+        rmi.stop()
+    assert 'Traceback' not in est.log() + rmi.log(), est.log() + rmi.log()
+
+
+def test_restart_resumes_without_losing_learned_rows(tmp_path, flights, domain, listener):
+    est_file = tmp_path / 'resume.json'
+    node_yaml = tmp_path / 'resume_params.yaml'
+    node_yaml.write_text(
+        'estimator:\n  ros__parameters:\n'
+        f'    estimate_file: {est_file}\n    solve_period_s: 1000.0\n'
+        '    diagnostics_period_s: 0.2\n    pause_on_alarm: false\n')
+    proc = start_node('estimator', tmp_path, 'estimator1', domain,
+                      [CONFIG / 'estimator.yaml', node_yaml])
+    try:
+        n0 = len(listener.get('/modelerr/estimate'))
+        play(tmp_path, flights / 'b.csv', domain, start=5000.0, wait=1)
+        listener.wait_for(lambda: ingested(listener) == N, 30, 'flight b ingested')
+        assert listener.call_trigger('/estimator/solve_now').success
+        listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n0, 30, 'estimate')
+        listener.wait_for(est_file.exists, 10, 'estimate file')
+        written = json.loads(est_file.read_text())
+        # more data after the last write, then a hard kill (no shutdown handler runs)
+        play(tmp_path, flights / 'c.csv', domain, start=6000.0, wait=1)
+    finally:
+        proc.kill()
+    listener.msgs['/diagnostics'].clear()
+    n1 = len(listener.get('/modelerr/estimate'))
+    proc = start_node('estimator', tmp_path, 'estimator2', domain,
+                      [CONFIG / 'estimator.yaml', node_yaml], {'resume': 'true'})
+    try:
+        # the restarted node publishes the saved estimate at once and holds its rows
+        listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n1, 30,
+                          'resumed estimate')
+        from msg_adapters.encode import decode_estimate
+        resumed = decode_estimate(listener.get('/modelerr/estimate')[-1])
+        np.testing.assert_array_equal(resumed.tolerances,
+                                      [p['tolerance'] for p in written['parameters']])
+        listener.wait_for(lambda: ingested(listener) == N, 30, 'restored rows')
+        play(tmp_path, flights / 'c.csv', domain, start=7000.0, wait=1)
+        listener.wait_for(lambda: ingested(listener) == 2 * N, 30, 'flight c ingested')
+        assert listener.call_trigger('/estimator/solve_now').success
+        listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n1 + 1, 30,
+                          'new estimate')
+        after = decode_estimate(listener.get('/modelerr/estimate')[-1])
+        assert [r.samples for r in after.records] == [N, N]
+        modelerr('estimate', MODEL, str(flights / 'b.csv'), str(flights / 'c.csv'), '-o',
+                 str(tmp_path / 'bc.json'), cwd=tmp_path)
+        ref = json.loads((tmp_path / 'bc.json').read_text())
+        np.testing.assert_allclose(after.tolerances,
+                                   [p['tolerance'] for p in ref['parameters']],
+                                   rtol=1e-6, atol=1e-12)
+    finally:
+        proc.stop()
+
+
+def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, listener):
+    """A deliberately large accumulated set (restored): samples keep flowing during the solve."""
+    from modelerr_ros.core.records import read_csv
+    from modelerr_ros.core.stream import samples_path, save_samples
+    from modelerr_ros.examples.f16 import f16_model
+    model = f16_model()
+    rec = read_csv(flights / 'b.csv', model)
+    copies = 160   # 160 records x 751 samples = 120k samples, 360k rows
+    from dataclasses import replace
+    est_file = tmp_path / 'big.json'
+    modelerr('estimate', MODEL, str(flights / 'b.csv'), '-o', str(est_file), cwd=tmp_path)
+    save_samples(samples_path(est_file), [(replace(rec, name=f'r{k}'), None)
+                                          for k in range(copies)], model)
+    node_yaml = tmp_path / 'big_params.yaml'
+    node_yaml.write_text(
+        'estimator:\n  ros__parameters:\n'
+        f'    estimate_file: {tmp_path / "big_out.json"}\n    solve_period_s: 1000.0\n'
+        '    diagnostics_period_s: 0.05\n    pause_on_alarm: false\n')
+    # resume from big.json's samples (the node writes its own results elsewhere)
+    proc = start_node('estimator', tmp_path, 'estimator_big', domain,
+                      [CONFIG / 'estimator.yaml', node_yaml],
+                      {'resume': 'true', 'estimate_file': str(est_file)})
+    try:
+        base = copies * N
+        listener.wait_for(lambda: ingested(listener) == base, 60, 'restored rows')
+        listener.msgs['/diagnostics'].clear()
+        assert listener.call_trigger('/estimator/solve_now').success
+        listener.wait_for(lambda: (listener.status('estimator') or {}).get('solving') == 'True',
+                          10, 'solve started')
+        play(tmp_path, flights / 'c.csv', domain, start=9000.0, rate=50.0, wait=1)
+        listener.wait_for(lambda: ingested(listener) == base + N, 30, 'every sample')
+        listener.wait_for(lambda: (listener.status('estimator') or {}).get('solving')
+                          == 'False', 120, 'solve finished')
+        during = [int(s['samples_ingested']) for s in listener.statuses('estimator')
+                  if s['solving'] == 'True']
+        # several status messages during the solve, with the count growing between them
+        assert len(during) >= 3
+        assert max(during) - min(during) > 100, during
+        final = listener.status('estimator')
+        assert int(final['rejected_late']) == 0
+        assert int(final['rejected_out_of_order']) == 0
+    finally:
+        proc.stop()

@@ -1,0 +1,193 @@
+"""Grid sampler: stamps, holds, interpolation, rejections and gaps (pure Python, no ROS)."""
+
+import numpy as np
+import pytest
+
+from modelerr_ros.core.errors import DataError
+from modelerr_ros.core.sampler import Sampler, SamplerSettings
+
+DT = 0.2
+NS = 1_000_000_000
+BASE = 1000 * NS
+STEP = int(DT * NS)
+
+
+def feed(sampler, events):
+    out = []
+    for sig, stamp, value in events:
+        out += sampler.add(sig, stamp, value)
+    return out
+
+
+def grid_events(N, r=1, m=2, seed=0, order='inputs_first'):
+    """Exact grid data: input j value 10*k + j, output o value 100*k + o."""
+    events = []
+    for k in range(N):
+        st = BASE + k * STEP
+        ins = [(j, st, 10.0 * k + j) for j in range(r)]
+        outs = [(r + o, st, 100.0 * k + o) for o in range(m)]
+        events += (ins + outs) if order == 'inputs_first' else (outs + ins)
+    return events
+
+
+@pytest.mark.parametrize('order', ['inputs_first', 'outputs_first'])
+def test_exact_grid_gives_every_sample(order):
+    s = Sampler(SamplerSettings(dt=DT), 1, 2)
+    out = feed(s, grid_events(50, order=order))
+    assert len(out) == 50
+    assert [x.index for x in out] == list(range(50))
+    np.testing.assert_array_equal([x.u[0] for x in out], 10.0 * np.arange(50))
+    np.testing.assert_array_equal([x.y[1] for x in out], 100.0 * np.arange(50) + 1)
+    # time: seconds from the first origin, exact multiples of dt up to rounding
+    np.testing.assert_allclose([x.time for x in out], DT * np.arange(50), rtol=0, atol=1e-12)
+    assert s.rejected == 0
+
+
+def test_speed_independent_result_is_a_function_of_stamps_only():
+    """Interleaving across signals (as DDS may deliver topics) does not change the samples."""
+    rng = np.random.default_rng(3)
+    events = grid_events(80, r=2, m=3)
+    ref = feed(Sampler(SamplerSettings(dt=DT), 2, 3), events)
+    # shuffle across signals but keep each signal's own order (per-writer order in DDS)
+    per = {}
+    for e in events:
+        per.setdefault(e[0], []).append(e)
+    mixed = []
+    while any(per.values()):
+        # a signal may run ahead of the slowest by a few samples (well inside `wait`)
+        low = min(v[0][1] for v in per.values() if v)
+        ok = [k for k, v in per.items() if v and v[0][1] <= low + 4 * STEP]
+        sig = rng.choice(ok)
+        mixed.append(per[sig].pop(0))
+    got = feed(Sampler(SamplerSettings(dt=DT), 2, 3), mixed)
+    assert len(got) == len(ref)
+    for a, b in zip(ref, got):
+        assert a.stamp_ns == b.stamp_ns
+        np.testing.assert_array_equal(a.u, b.u)
+        np.testing.assert_array_equal(a.y, b.y)
+
+
+def test_input_held_between_slow_messages_and_output_nearest():
+    """Input every 3 dt (held), output at 4x the rate with jitter: nearest within tolerance."""
+    s = Sampler(SamplerSettings(dt=DT, tolerance=0.03), 1, 1)
+    events = []
+    for k in range(0, 30, 3):
+        events.append((0, BASE + k * STEP, float(k)))
+    for j in range(0, 30 * 4):
+        events.append((1, BASE + j * STEP // 4 + 7_000_000, float(j)))   # 7 ms late
+    events.sort(key=lambda e: e[1])
+    out = feed(s, events)
+    assert len(out) >= 25
+    for x in out:
+        k = x.index
+        assert x.u[0] == 3 * (k // 3)                 # zero-order hold
+        assert x.y[0] == 4 * k                         # the message 7 ms after the instant
+
+
+def test_linear_interpolation_matches_closed_form():
+    s = Sampler(SamplerSettings(dt=DT, tolerance=0.2, mode='linear'), 1, 1)
+    events = []
+    for k in range(20):
+        events.append((0, BASE + k * STEP, 1.0))
+    # output y(t) = 3 t + 1 sampled at instants offset by 50 ms
+    for k in range(21):
+        t = k * STEP + 50_000_000
+        events.append((1, BASE + t, 3.0 * t / NS + 1.0))
+    events.sort(key=lambda e: e[1])
+    out = feed(s, events)
+    for x in out[1:]:
+        t = x.index * STEP / NS
+        assert x.y[0] == pytest.approx(3.0 * t + 1.0, rel=1e-12)   # exact up to rounding
+    assert np.isnan(out[0].y[0])          # no message before the first instant: missing
+
+
+@pytest.mark.parametrize('case, reason', [
+    ('duplicate', 'duplicate'),
+    ('out_of_order', 'out_of_order'),
+    ('non_finite', 'non_finite'),
+], ids=['duplicate', 'out-of-order', 'nan-value'])
+def test_bad_messages_are_counted_and_dropped(case, reason):
+    s = Sampler(SamplerSettings(dt=DT), 1, 1)
+    events = grid_events(10, m=1)
+    if case == 'duplicate':
+        events.insert(6, events[4])
+    elif case == 'out_of_order':
+        events.insert(8, (0, events[2][1] + 1, 99.0))
+    else:
+        events.insert(5, (1, events[5][1] + 5, float('nan')))
+    out = feed(s, events)
+    assert s.counts[reason] == 1
+    assert len(out) == 10
+    np.testing.assert_array_equal([x.u[0] for x in out], 10.0 * np.arange(10))
+
+
+def test_late_message_after_the_instant_was_produced():
+    s = Sampler(SamplerSettings(dt=DT, max_gap=0.4, wait=0.4), 1, 1)
+    feed(s, grid_events(5, m=1))
+    # output stops; input goes on: instants are forced once the input is `wait` ahead
+    out = feed(s, [(0, BASE + k * STEP, 1.0) for k in range(5, 10)])
+    assert out and np.isnan(out[0].y[0])
+    s.add(1, BASE + 5 * STEP, 5.0)     # the output's message for an instant already produced
+    assert s.counts['late'] == 1
+
+
+def test_gap_ends_the_record_and_a_new_one_starts():
+    s = Sampler(SamplerSettings(dt=DT, max_gap=1.0), 1, 1)
+    first = grid_events(10, m=1)
+    second = [(sig, st + 60 * NS, v) for sig, st, v in grid_events(10, m=1)]
+    out = feed(s, first + second)
+    assert len(out) == 20
+    assert [x.record for x in out] == [0] * 10 + [1] * 10
+    assert out[10].index == 0 and out[10].stamp_ns == BASE + 60 * NS
+    assert s.counts['record_reset'] == 1
+
+
+def test_time_going_backwards_restarts():
+    s = Sampler(SamplerSettings(dt=DT, max_gap=1.0), 1, 1)
+    out = feed(s, grid_events(20, m=1) + grid_events(20, m=1))   # the same data again
+    assert s.counts['time_reset'] == 1
+    assert len(out) == 40
+    assert out[20].record == 1 and out[20].index == 0
+
+
+def test_missing_output_is_nan_not_shifted():
+    s = Sampler(SamplerSettings(dt=DT, tolerance=0.05), 1, 1)
+    events = [e for e in grid_events(10, m=1) if not (e[0] == 1 and e[1] == BASE + 4 * STEP)]
+    out = feed(s, events)
+    assert len(out) == 10
+    assert np.isnan(out[4].y[0])
+    assert out[5].y[0] == 500.0
+    assert s.counts['output_missing'] == 1
+
+
+def test_random_streams_terminate_and_stay_on_the_grid():
+    """Brute force: random stamps, drops and reorderings never loop, never misalign."""
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        s = Sampler(SamplerSettings(dt=DT, max_gap=0.6, wait=0.6), 2, 2)
+        events = []
+        for sig in range(4):
+            t = BASE + int(rng.integers(0, STEP))
+            for _ in range(int(rng.integers(5, 60))):
+                t += int(rng.integers(1, 3 * STEP))
+                events.append((sig, t, float(rng.normal())))
+        rng.shuffle(events)
+        out = feed(s, events) + s.flush()
+        for rec in {x.record for x in out}:
+            xs = [x for x in out if x.record == rec]
+            stamps = np.array([x.stamp_ns for x in xs])
+            assert np.all(np.diff(stamps) == STEP)
+            assert [x.index for x in xs] == list(range(len(xs)))
+            assert all(np.all(np.isfinite(x.u)) for x in xs)
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'dt': 0.0}, 'dt'),
+    ({'dt': 0.2, 'mode': 'cubic'}, 'mode'),
+    ({'dt': 0.2, 'tolerance': -1.0}, 'tolerance'),
+    ({'dt': 0.2, 'max_gap': 0.1}, 'max_gap'),
+    ({'dt': 0.2, 'wait': 0.1}, 'wait'),
+], ids=['zero-dt', 'bad-mode', 'negative-tolerance', 'gap-below-dt', 'wait-below-dt'])
+def test_bad_settings(kwargs, match):
+    with pytest.raises(DataError, match=match):
+        SamplerSettings(**kwargs).resolved()
