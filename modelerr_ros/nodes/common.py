@@ -120,7 +120,12 @@ def run(node_factory: Callable[[], Node], args=None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except Exception as exc:  # noqa: BLE001 - rcl's own argument errors (RCLError)
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f'error: invalid ROS arguments: {first}', file=sys.stderr)
+        return 2
     node = None
     try:
         node = node_factory()
