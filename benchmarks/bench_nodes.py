@@ -1,0 +1,297 @@
+"""Benchmark of the nodes over DDS: lossless ingest rate with re-solves running, RMI latency.
+
+1. Estimator throughput. The estimator runs as its own process; this process publishes F-16
+   samples (one JointState input, three stamped outputs: four messages per sample) at a fixed
+   rate for a few seconds, then reads /diagnostics: lossless means every sample was ingested
+   and nothing was rejected. Baseline: the same node with no solve running. Loaded: the node
+   resumed from a large saved set (so each solve takes about a second) and re-solving every
+   0.2 s, so a solve is running nearly all the time.
+2. RMI latency. The RMI node runs with an estimate file; this process publishes samples and
+   takes the time from publishing a sample's last message to receiving its interval (two DDS
+   hops, so an upper bound on the node's own arrival-to-publish time), p50 / p99, at several
+   rates.
+
+Usage: python benchmarks/bench_nodes.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+import os
+from pathlib import Path
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / 'config'
+DOMAIN = 90 + os.getpid() % 10
+
+
+def env() -> dict[str, str]:
+    e = dict(os.environ)
+    e.update(ROS_DOMAIN_ID=str(DOMAIN), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+             PYTHONUNBUFFERED='1')
+    return e
+
+
+def start(module: str, params: list[Path], overrides: dict[str, str], log: Path):
+    args = [sys.executable, '-m', f'modelerr_ros.nodes.{module}', '--ros-args']
+    for p in params:
+        args += ['--params-file', str(p)]
+    for k, v in overrides.items():
+        args += ['-p', f'{k}:={v}']
+    return subprocess.Popen(args, stdout=open(log, 'w'), stderr=subprocess.STDOUT, env=env())
+
+
+def stop(p) -> None:
+    p.send_signal(2)
+    try:
+        p.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        p.kill()
+
+
+class Bench:
+    """Publisher + listener node in this process."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        from modelerr_ros.core.records import Record
+        from modelerr_ros.examples.f16 import f16_model, simulate
+        from modelerr_ros.nodes.common import stream_qos
+        from modelerr_ros.signals import load_params_file, signal_specs
+        from msg_adapters.fields import import_type
+
+        rclpy.init(domain_id=DOMAIN)
+        self.rclpy = rclpy
+        self.node = rclpy.create_node('bench')
+        self.model = f16_model()
+        self.specs = signal_specs(self.model, load_params_file(CONFIG / 'estimator.yaml'))
+        rec, _ = simulate(duration=1500.0, seed=5, model=self.model)
+        self.rec = rec
+        qos = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
+        self.pubs = {}
+        for s in self.specs:
+            self.pubs.setdefault(s.topic, self.node.create_publisher(import_type(s.type),
+                                                                      s.topic, qos))
+        self.status: dict[str, dict[str, str]] = {}
+        self.iv_times: dict[int, float] = {}
+        self.lock = threading.Lock()
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._diag,
+                                      stream_qos(100))
+        self.node.create_subscription(JointState, 'modelerr/intervals', self._iv,
+                                      stream_qos(20000))
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        self._stop = False
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+        self.record_cls = Record
+        self.stamp0 = 10_000 * 10**9
+
+    def _spin(self) -> None:
+        while self.rclpy.ok() and not self._stop:
+            try:
+                self.ex.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001
+                break
+
+    def _diag(self, msg) -> None:
+        for st in msg.status:
+            with self.lock:
+                self.status[st.name.split(':')[0]] = {kv.key: kv.value for kv in st.values}
+
+    def _iv(self, msg) -> None:
+        t = time.perf_counter()
+        ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        with self.lock:
+            self.iv_times[ns] = t
+
+    def wait_subscribers(self, n: int, timeout: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(p.get_subscription_count() >= n for p in self.pubs.values()):
+                time.sleep(0.5)
+                return
+            time.sleep(0.05)
+        raise RuntimeError('node did not subscribe')
+
+    def get(self, node: str, key: str, default: int = -1) -> int:
+        with self.lock:
+            v = self.status.get(node, {}).get(key)
+        return default if v is None else int(v == 'True') if v in ('True', 'False') else int(v)
+
+    def publish(self, first: int, count: int, rate: float) -> dict[int, float]:
+        """Samples first .. first+count-1 at ``rate`` samples/s; returns stamp -> send time."""
+        from modelerr_ros.player import record_messages
+
+        rec = self.rec
+        sl = slice(first, first + count)
+        part = self.record_cls(time=rec.time[sl], u=rec.u[sl], y=rec.y[sl])
+        start_ns = self.stamp0 + int(round(rec.time[first] * 1e9))
+        msgs = list(record_messages(part, self.specs, start_ns))
+        per = len(self.pubs)
+        sent: dict[int, float] = {}
+        t0 = time.perf_counter()
+        for i in range(0, len(msgs), per):
+            delay = t0 + (i // per) / rate - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)       # sleep, not spin: the listener thread needs the GIL
+            for stamp, topic, msg in msgs[i:i + per]:
+                self.pubs[topic].publish(msg)
+            sent[msgs[i][0]] = time.perf_counter()
+        return sent
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(timeout=5)
+        self.ex.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+
+
+def throughput(bench: Bench, rates: list[float], seconds: float, loaded: bool, tmp: Path,
+               big_records: int) -> list[tuple]:
+    from modelerr_ros.core.stream import samples_path, save_samples
+    from modelerr_ros.core.solver import estimate
+
+    over = {'diagnostics_period_s': '0.2', 'pause_on_alarm': 'false', 'qos_depth': '20000'}
+    if loaded:
+        est_file = tmp / 'big.json'
+        rec = bench.rec
+        part = replace(rec, time=rec.time[:2501], u=rec.u[:2501], y=rec.y[:2501])
+        estimate(bench.model, [part]).save(est_file)
+        save_samples(samples_path(est_file), [(replace(part, name=f'r{k}'), None)
+                                              for k in range(big_records)], bench.model)
+        over.update(resume='true', estimate_file=str(est_file), solve_period_s='0.2')
+    else:
+        over.update(solve_period_s='100000.0')
+    proc = start('estimator', [CONFIG / 'estimator.yaml'], over,
+                 tmp / f'estimator_{"loaded" if loaded else "base"}.log')
+    rows = []
+    try:
+        bench.wait_subscribers(1)
+        deadline = time.monotonic() + 120
+        while bench.get('estimator', 'samples_ingested') < 0 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        base0 = bench.get('estimator', 'samples_ingested')
+        for rate in rates:
+            count = min(int(rate * seconds), bench.rec.N)
+            # every block is the flight from its start (trim), as a new record after a gap
+            bench.stamp0 += 10**13
+            first = 0
+            before = bench.get('estimator', 'samples_ingested')
+            solves0 = bench.get('estimator', 'solves')
+            t0 = time.perf_counter()
+            bench.publish(first, count, rate)
+            achieved = count / (time.perf_counter() - t0)
+            # wait for the node to drain its queue
+            deadline = time.monotonic() + 30
+            last, stable = -1, 0
+            while time.monotonic() < deadline:
+                time.sleep(0.3)
+                now = bench.get('estimator', 'samples_ingested')
+                stable = stable + 1 if now == last else 0
+                last = now
+                if now - before >= count or stable >= 5:
+                    break
+            got = bench.get('estimator', 'samples_ingested') - before
+            solves = bench.get('estimator', 'solves') - solves0
+            rejected = sum(bench.get('estimator', f'rejected_{r}', 0)
+                           for r in ('late', 'out_of_order', 'duplicate'))
+            failed = bench.status.get('estimator', {}).get('last_error', '')
+            lossless = got == count and rejected == 0
+            rows.append(('re-solving' if loaded else 'baseline (no solve)', rate, 4 * rate,
+                         achieved, count, got, solves, 'yes' if lossless else 'NO'))
+            if failed:
+                print(f'solve error: {failed}')
+            if not lossless:
+                break
+        _ = base0
+    finally:
+        stop(proc)
+    return rows
+
+
+def latency(bench: Bench, rates: list[float], count: int, tmp: Path) -> list[tuple]:
+    from modelerr_ros.core.solver import estimate
+
+    rec = bench.rec
+    part = replace(rec, time=rec.time[:2501], u=rec.u[:2501], y=rec.y[:2501])
+    est_file = tmp / 'rmi.json'
+    estimate(bench.model, [part]).save(est_file)
+    proc = start('rmi_monitor', [CONFIG / 'rmi.yaml'],
+                 {'estimate_file': str(est_file), 'follow_topic': 'false',
+                  'qos_depth': '20000'}, tmp / 'rmi.log')
+    rows = []
+    try:
+        bench.wait_subscribers(1)
+        first = 0
+        for rate in rates:
+            bench.stamp0 += 10**13
+            first = 0
+            with bench.lock:
+                bench.iv_times.clear()
+            sent = bench.publish(first, count, rate)
+            time.sleep(1.0)
+            with bench.lock:
+                got = dict(bench.iv_times)
+            lat = np.array([got[s] - t for s, t in sent.items() if s in got]) * 1e3
+            rows.append((rate, len(sent), lat.size, float(np.percentile(lat, 50)),
+                         float(np.percentile(lat, 99)), float(lat.max())))
+    finally:
+        stop(proc)
+    return rows
+
+
+def table(headers, rows) -> str:
+    def f(v):
+        return f'{v:.4g}' if isinstance(v, float) else str(v)
+    cells = [[f(v) for v in r] for r in rows]
+    w = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(headers)]
+    out = ['  '.join(h.rjust(x) for h, x in zip(headers, w)),
+           '  '.join('-' * x for x in w)]
+    out += ['  '.join(c.rjust(x) for c, x in zip(r, w)) for r in cells]
+    return '\n'.join(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--quick', action='store_true', help='fewer rates, shorter runs')
+    args = ap.parse_args()
+    rates = [100.0, 200.0, 400.0] if args.quick else [100.0, 200.0, 400.0, 600.0, 800.0,
+                                                      1200.0]
+    seconds = 3.0 if args.quick else 5.0
+    tmp = Path(tempfile.mkdtemp(prefix='bench_nodes_'))
+    bench = Bench()
+    try:
+        rows = throughput(bench, rates, seconds, False, tmp, 0)
+        rows += throughput(bench, rates, seconds, True, tmp, 20 if args.quick else 40)
+        print('Estimator ingest over DDS (4 messages per sample: 1 input + 3 outputs)')
+        print(table(['condition', 'samples/s', 'msgs/s', 'achieved/s', 'sent', 'ingested',
+                     'solves', 'lossless'], rows))
+        for cond in ('baseline (no solve)', 're-solving'):
+            ok = [r[1] for r in rows if r[0] == cond and r[-1] == 'yes']
+            print(f'highest lossless rate, {cond}: '
+                  f'{max(ok) if ok else 0:g} samples/s ({4 * max(ok) if ok else 0:g} msgs/s)')
+        lat = latency(bench, [5.0, 50.0, 200.0], 300 if args.quick else 1000, tmp)
+        print('\nRMI: publish of a sample\'s last message -> its interval received (2 hops)')
+        print(table(['samples/s', 'sent', 'received', 'p50 ms', 'p99 ms', 'max ms'], lat))
+        print(f'(logs in {tmp})')
+    finally:
+        bench.close()
+
+
+if __name__ == '__main__':
+    main()
