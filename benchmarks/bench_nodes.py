@@ -166,7 +166,8 @@ def throughput(bench: Bench, rates: list[float], seconds: float, loaded: bool, t
     from modelerr_ros.core.stream import samples_path, save_samples
     from modelerr_ros.core.solver import estimate
 
-    over = {'diagnostics_period_s': '0.2', 'pause_on_alarm': 'false', 'qos_depth': '20000'}
+    # the node's default queue depth (1000 messages per topic): what a user gets
+    over = {'diagnostics_period_s': '0.2', 'pause_on_alarm': 'false'}
     if loaded:
         est_file = tmp / 'big.json'
         rec = bench.rec
@@ -243,7 +244,7 @@ def latency(bench: Bench, rates: list[float], count: int, tmp: Path) -> list[tup
             first = 0
             with bench.lock:
                 bench.iv_times.clear()
-            sent = bench.publish(first, count, rate)
+            sent = bench.publish(first, min(count, int(rate * 20)), rate)
             time.sleep(1.0)
             with bench.lock:
                 got = dict(bench.iv_times)
@@ -270,8 +271,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='fewer rates, shorter runs')
     args = ap.parse_args()
-    rates = [100.0, 200.0, 400.0] if args.quick else [100.0, 200.0, 400.0, 600.0, 800.0,
-                                                      1200.0]
+    rates = [100.0, 200.0, 400.0] if args.quick else [200.0, 400.0, 800.0, 1200.0, 1600.0,
+                                                      2400.0]
     seconds = 3.0 if args.quick else 5.0
     tmp = Path(tempfile.mkdtemp(prefix='bench_nodes_'))
     bench = Bench()

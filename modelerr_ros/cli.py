@@ -67,14 +67,38 @@ def estimate_table(est) -> str:
 
 
 # ---------------------------------------------------------------------- commands
-def _load_records(model, paths: Sequence[str]):
+def _load_records(model, paths: Sequence[str], args: argparse.Namespace | None = None):
+    """CSV files and bags (a bag may hold several records: one per continuous stretch)."""
     from .core.records import read_csv
 
-    recs = [read_csv(p, model) for p in paths]
+    recs = []
+    for p in paths:
+        from .bag import is_bag
+        if is_bag(p):
+            recs.extend(_bag_records(model, p, args))
+        else:
+            recs.append(read_csv(p, model))
     names = [r.name for r in recs]
     if len(set(names)) != len(names):
         from dataclasses import replace
         recs = [replace(r, name=f'{r.name}#{k}') for k, r in enumerate(recs)]
+    return recs
+
+
+def _bag_records(model, path: str, args: argparse.Namespace | None):
+    from .bag import read_bag
+
+    signals = getattr(args, 'signals', None)
+    if not signals:
+        raise UsageError(f'{path} is a bag: pass --signals PARAMS.yaml (e.g. '
+                         'config/estimator.yaml) to say which topic is which signal')
+    specs, settings = _signals(model, signals)
+    recs, report = read_bag(model, path, specs, settings,
+                            skip_bad_stamps=getattr(args, 'skip_bad_stamps', False))
+    for w in report.warnings:
+        print(f'modelerr: warning: {w}', file=sys.stderr)
+    print(f'{path}: {report.messages} messages -> {report.samples} samples in '
+          f'{report.records} record(s)')
     return recs
 
 
@@ -86,9 +110,20 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     damage = [f16.parse_damage(d, model) for d in args.damage]
     if args.duration <= 0:
         raise UsageError('--duration must be > 0 seconds')
+    if not args.output and not args.bag:
+        raise UsageError('give -o FILE.csv and/or --bag DIR')
     rec, _ = f16.simulate(duration=args.duration, seed=args.seed, damage=damage,
                           noise=args.noise, model=model)
-    write_record_csv(args.output, model, rec)
+    if args.output:
+        write_record_csv(args.output, model, rec)
+    if args.bag:
+        from .bag import write_bag
+        from .player import record_messages
+        specs, _ = _signals(model, args.signals)
+        n = write_bag(args.bag, record_messages(rec, specs, int(round(args.start * 1e9))),
+                      storage=args.storage)
+        print(f'wrote {args.bag}: {n} messages on {len({s.topic for s in specs})} topics '
+              f'({args.storage})')
     extra = ''
     if damage:
         extra = ', damage ' + ', '.join(f'{d.name} x{d.factor:g} from {d.time:g} s'
@@ -96,7 +131,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.noise:
         extra += ', sensor noise sigma ' + ', '.join(f'{k}={v:g}'
                                                      for k, v in f16.NOISE_SIGMA.items())
-    print(f'wrote {args.output}: {rec.N} samples at {model.dt} s, seed {args.seed}{extra}')
+    print(f'simulated {rec.N} samples at {model.dt} s, seed {args.seed}{extra}'
+          + (f'; wrote {args.output}' if args.output else ''))
     return 0
 
 
@@ -116,12 +152,12 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.validate import calibrate, cross_validate
 
     model = load_model(args.model)
-    records = _load_records(model, args.data)
+    records = _load_records(model, args.data, args)
     opts = _options(args)
     est = estimate(model, records, opts)
     note = ''
     if args.calibrate:
-        held = _load_records(model, args.calibrate)
+        held = _load_records(model, args.calibrate, args)
         margin = calibrate(est, held, args.k)
         est = est.with_margin(margin)
         note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on the '
@@ -171,11 +207,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from .core.validate import validate_record
 
     model, est = _model_and_estimate(args)
-    healthy = [validate_record(est, r, args.k) for r in _load_records(model, args.data)]
+    healthy = [validate_record(est, r, args.k) for r in _load_records(model, args.data, args)]
     faulty = []
     for text in args.faulty:
         path, onset = _faulty(text)
-        rec = _load_records(model, [path])[0]
+        rec = _load_records(model, [path], args)[0]
         faulty.append(validate_record(est, rec, args.k, onset))
 
     def rows(vals):
@@ -207,38 +243,40 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
-    from .core.records import read_csv, write_csv
+    from .core.records import write_csv
     from .core.rmi import intervals
 
     model, est = _model_and_estimate(args)
-    rec = read_csv(args.data, model)
-    iv = intervals(est, rec, k=args.k)
+    recs = _load_records(model, [args.data], args)
+    ivs = [intervals(est, rec, k=args.k) for rec in recs]   # each record from its own state
     cols = ['time']
-    blocks = [iv.time[:, None]]
+    blocks = [np.concatenate([iv.time for iv in ivs])[:, None]]
     for o, name in enumerate(model.outputs):
         cols += [name, f'{name}_nominal', f'{name}_lower', f'{name}_upper']
-        blocks.append(np.column_stack([iv.y[:, o], iv.nominal[:, o], iv.lower[:, o],
-                                       iv.upper[:, o]]))
+        blocks.append(np.column_stack([np.concatenate([getattr(iv, f)[:, o] for iv in ivs])
+                                       for f in ('y', 'nominal', 'lower', 'upper')]))
     cols.append('alarm')
-    blocks.append(iv.alarm[:, None].astype(float))
+    blocks.append(np.concatenate([iv.alarm for iv in ivs])[:, None].astype(float))
     write_csv(args.output, cols, np.hstack(blocks))
-    outside = int(iv.outside.any(axis=1).sum())
-    first = iv.first_alarm
-    rows = [[name, int(iv.outside[:, o].sum()), float(iv.width[:, o].mean())]
+    outside = sum(int(iv.outside.any(axis=1).sum()) for iv in ivs)
+    firsts = [iv.first_alarm for iv in ivs if iv.first_alarm is not None]
+    rows = [[name, sum(int(iv.outside[:, o].sum()) for iv in ivs),
+             float(np.mean(np.concatenate([iv.width[:, o] for iv in ivs])))]
             for o, name in enumerate(model.outputs)]
     print(table(['output', 'outside', 'mean width'], rows))
-    print(f'{rec.N} samples, {outside} with an output outside its interval; '
-          f'{int(iv.alarm.sum())} alarm sample(s) in {iv.alarm_episodes} episode(s) '
-          f'(k={args.k}, margin {est.margin:g}); first alarm: '
-          f'{"none" if first is None else f"{first:.6g} s"}')
+    n = sum(r.N for r in recs)
+    print(f'{n} samples{f" in {len(recs)} records" if len(recs) > 1 else ""}, {outside} with '
+          f'an output outside its interval; {sum(int(iv.alarm.sum()) for iv in ivs)} alarm '
+          f'sample(s) in {sum(iv.alarm_episodes for iv in ivs)} episode(s) (k={args.k}, margin '
+          f'{est.margin:g}); first alarm: {"none" if not firsts else f"{firsts[0]:.6g} s"}')
     print(f'wrote {args.output}')
     return 0
 
 
-def _signals(model, path: str):
-    from .signals import load_params_file, sampler_settings, signal_specs
+def _signals(model, path: str | None):
+    from .signals import load_params_file, sampler_settings, shipped_config, signal_specs
 
-    params = load_params_file(path)
+    params = load_params_file(path or shipped_config('estimator.yaml'))
     return signal_specs(model, params), sampler_settings(model, params)
 
 
@@ -268,6 +306,58 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------- parser
+def _bag_options(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument('--signals', metavar='PARAMS.yaml',
+                    help="for bags: the nodes' params file naming topic and field of every "
+                         'signal (e.g. config/estimator.yaml)')
+    sp.add_argument('--skip-bad-stamps', action='store_true',
+                    help='for bags: drop messages whose stamps go backwards (with a warning) '
+                         'instead of stopping')
+
+
+def cmd_bag_info(args: argparse.Namespace) -> int:
+    from .bag import bag_info
+    from .core.model import load_model
+    from .nodes.common import default_model
+
+    specs = None
+    if args.signals or args.model:
+        model = load_model(args.model) if args.model else default_model()
+        specs, _ = _signals(model, args.signals)
+    print(bag_info(args.bag, specs=specs))
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from .bag import replay
+
+    if args.rate < 0:
+        raise UsageError('--rate must be >= 0 (0: as fast as possible)')
+    n = replay(args.bag, rate=args.rate, start=args.start, topics=args.topics or None,
+               clock=args.clock, wait_subscribers=args.wait, progress=not args.quiet)
+    print(f'replayed {n} messages from {args.bag}')
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from .bag import DEFAULT_RECORD_TOPICS, record
+
+    topics = None
+    if args.topics:
+        topics = {}
+        for t in args.topics:
+            name, sep, ty = t.partition(':')
+            if not sep:
+                ty = DEFAULT_RECORD_TOPICS.get(name)
+                if ty is None:
+                    raise UsageError(f'topic {name!r}: give its type as TOPIC:pkg/msg/Type')
+            topics[name] = ty
+    n = record(args.output, topics, duration=args.duration, storage=args.storage,
+               idle=args.idle, stop_file=args.stop_file, progress=not args.quiet)
+    print(f'recorded {n} messages into {args.output}')
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog='modelerr',
@@ -277,7 +367,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser('simulate', help='simulate the F-16 reference case to CSV')
     sp.add_argument('case', choices=['f16'])
-    sp.add_argument('-o', '--output', required=True, help='CSV file to write')
+    sp.add_argument('-o', '--output', help='CSV file to write')
+    sp.add_argument('--bag', help='also (or instead) write a rosbag2 bag on the topics of '
+                                  '--signals')
+    sp.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap',
+                    help='bag storage (default mcap)')
+    sp.add_argument('--signals',
+                    help="params file naming topic and field of every signal (default: the "
+                         "shipped config/estimator.yaml)")
+    sp.add_argument('--start', type=float, default=1000.0,
+                    help='bag stamp of the first sample, seconds (default 1000)')
     sp.add_argument('--duration', type=float, default=500.0, help='seconds (default 500)')
     sp.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
     sp.add_argument('--damage', action='append', default=[], metavar='NAME=FACTOR@T',
@@ -287,6 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_simulate)
 
     sp = sub.add_parser('estimate', help='estimate correction and tolerances from records')
+    _bag_options(sp)
     sp.add_argument('model', help='model YAML file')
     sp.add_argument('data', nargs='+', help='CSV record(s); several are estimated jointly')
     sp.add_argument('-o', '--output', required=True, help='estimate JSON to write')
@@ -310,6 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_estimate)
 
     sp = sub.add_parser('validate', help='check records against an estimate')
+    _bag_options(sp)
     sp.add_argument('model', help='model YAML file')
     sp.add_argument('estimate', help='estimate JSON')
     sp.add_argument('data', nargs='*', help='healthy CSV record(s)')
@@ -320,6 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_validate)
 
     sp = sub.add_parser('monitor', help='reachable intervals and alarms for a record')
+    _bag_options(sp)
     sp.add_argument('model', help='model YAML file')
     sp.add_argument('estimate', help='estimate JSON from modelerr estimate')
     sp.add_argument('data', help='CSV record to check')
@@ -351,6 +453,42 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--clock', action='store_true', help='publish /clock (for use_sim_time)')
     sp.add_argument('--quiet', action='store_true', help='no progress line')
     sp.set_defaults(func=cmd_publish)
+
+    sp = sub.add_parser('bag-info', help='topics, types, counts, duration of a bag and which '
+                                         'configured signals it has')
+    sp.add_argument('bag', help='rosbag2 folder, or a .mcap / .db3 file')
+    sp.add_argument('--signals', help="the nodes' params file (default: the shipped "
+                                      'config/estimator.yaml)')
+    sp.add_argument('--model', help='model YAML (default: the shipped F-16 model)')
+    sp.set_defaults(func=cmd_bag_info)
+
+    sp = sub.add_parser('replay', help="publish a bag's messages on their topics (raw bytes), "
+                                       'with /clock, at a chosen rate (needs rclpy)')
+    sp.add_argument('bag', help='rosbag2 folder, or a .mcap / .db3 file')
+    sp.add_argument('--rate', type=float, default=1.0,
+                    help='times real time (default 1; 0: as fast as possible)')
+    sp.add_argument('--start', type=float, default=0.0, help='seconds into the bag')
+    sp.add_argument('--topics', nargs='+', help='only these topics')
+    sp.add_argument('--clock', action='store_true',
+                    help='publish /clock from the bag time (for use_sim_time nodes)')
+    sp.add_argument('--wait', type=int, default=0,
+                    help='wait for this many subscribers on every topic first')
+    sp.add_argument('--quiet', action='store_true', help='no progress line')
+    sp.set_defaults(func=cmd_replay)
+
+    sp = sub.add_parser('record', help="record the nodes' outputs (or any topics) into a bag "
+                                       '(needs rclpy)')
+    sp.add_argument('output', help='new bag folder')
+    sp.add_argument('--topics', nargs='+', metavar='TOPIC[:TYPE]',
+                    help='default: /modelerr/estimate, tolerances, intervals, alarm and '
+                         '/diagnostics')
+    sp.add_argument('--duration', type=float, default=0.0, help='stop after this many seconds')
+    sp.add_argument('--idle', type=float, default=0.0,
+                    help='stop after this many seconds without a message')
+    sp.add_argument('--stop-file', help='stop when this file appears')
+    sp.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
+    sp.add_argument('--quiet', action='store_true', help='no progress line')
+    sp.set_defaults(func=cmd_record)
     return ap
 
 

@@ -18,6 +18,19 @@ from .core.sampler import SamplerSettings
 SIGNAL_KEYS = ('topic', 'type', 'field', 'scale')
 
 
+def shipped_config(name: str) -> Path:
+    """A file of the package's ``config/`` (source tree, or ``share/modelerr_ros/config``)."""
+    import sys
+
+    here = Path(__file__).resolve().parents[1] / 'config' / name
+    candidates = [here, Path(sys.prefix) / 'share' / 'modelerr_ros' / 'config' / name]
+    for c in candidates:
+        if c.exists():
+            return c
+    raise UsageError(f'the shipped {name} was not found (looked in '
+                     f'{", ".join(str(c.parent) for c in candidates)}); pass --signals')
+
+
 def _flatten(d: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in d.items():

@@ -1,0 +1,394 @@
+"""rosbag2 bags (MCAP or sqlite3) with the ``rosbags`` library: read into records, write,
+summarise, replay onto live topics, record live topics.
+
+Reading uses the nodes' own path (:class:`modelerr_ros.ingest.TopicRouter` and the grid
+sampler), with the bag's log time as the receive time for types without a header, so offline
+and live give the same samples. Message bytes are CDR; they are deserialized with
+``rclpy.serialization`` into the same classes the nodes receive.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+import sys
+import time
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+
+from .core.errors import DataError, UsageError
+from .core.model import LinearModel
+from .core.records import Record
+from .core.sampler import SamplerSettings
+
+BAG_SUFFIXES = ('.mcap', '.db3')
+STORAGES = ('mcap', 'sqlite3')
+
+
+def is_bag(path: str | Path) -> bool:
+    """A rosbag2 directory (with metadata.yaml) or a single .mcap / .db3 file."""
+    p = Path(path)
+    return (p.is_dir() and (p / 'metadata.yaml').exists()) or p.suffix in BAG_SUFFIXES
+
+
+def _reader(path: str | Path):
+    from rosbags.rosbag2 import Reader
+
+    p = Path(path)
+    if not p.exists():
+        raise UsageError(f'bag {str(p)!r} not found')
+    if p.is_dir() and not (p / 'metadata.yaml').exists():
+        raise DataError(f'bag {str(p)!r}: no metadata.yaml in the folder; pass the .mcap or '
+                        '.db3 file itself')
+    try:
+        reader = Reader(p)
+        reader.open()
+    except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds
+        raise DataError(f'bag {str(p)!r} cannot be opened ({type(exc).__name__}: {exc}); is it '
+                        'a complete rosbag2 recording?') from None
+    return reader
+
+
+@dataclass
+class BagReport:
+    """What reading a bag did."""
+
+    path: str
+    messages: int = 0
+    topics: dict[str, tuple[str, int]] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    records: int = 0
+    samples: int = 0
+
+
+def _check_topics(reader, specs: Sequence[Any], path: str) -> dict[str, Any]:
+    by_topic: dict[str, Any] = {}
+    for c in reader.connections:
+        by_topic.setdefault(c.topic, c)
+    found = ', '.join(f'{t} ({c.msgtype})' for t, c in sorted(by_topic.items())) or 'none'
+    for s in specs:
+        c = by_topic.get(s.topic)
+        if c is None:
+            raise DataError(f'bag {path!r} has no topic {s.topic!r} for signal {s.name!r}; its '
+                            f'topics: {found}')
+        if c.msgtype != s.type:
+            raise DataError(f'bag {path!r}: topic {s.topic!r} is {c.msgtype}, the signal '
+                            f'{s.name!r} expects {s.type}; fix signals.{s.name}.type')
+    return by_topic
+
+
+def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
+             settings: SamplerSettings, skip_bad_stamps: bool = False
+             ) -> tuple[list[Record], BagReport]:
+    """Records (one per continuous stretch) from a bag, sampled as the nodes sample.
+
+    Raises
+    ------
+    DataError
+        Missing topic, wrong type, unreadable or empty bag, stamps going backwards (unless
+        ``skip_bad_stamps``), no complete sample.
+    """
+    from rclpy.serialization import deserialize_message
+
+    from .ingest import TopicRouter
+
+    p = str(path)
+    router = TopicRouter(model, specs, settings)
+    reader = _reader(path)
+    report = BagReport(path=p)
+    samples: list = []
+    try:
+        by_topic = _check_topics(reader, specs, p)
+        conns = [by_topic[t] for t in router.topics]
+        for c in reader.connections:
+            report.topics[c.topic] = (c.msgtype, c.msgcount)
+        try:
+            for conn, stamp, raw in reader.messages(connections=conns):
+                cls = router.types[conn.topic]
+                try:
+                    msg = deserialize_message(bytes(raw), cls)
+                except Exception as exc:  # noqa: BLE001
+                    report.counts['undecodable'] = report.counts.get('undecodable', 0) + 1
+                    if report.counts['undecodable'] == 1:
+                        report.warnings.append(f'message on {conn.topic} at log time '
+                                               f'{stamp * 1e-9:.6f} s cannot be decoded ({exc})')
+                    continue
+                report.messages += 1
+                samples.extend(router.feed(conn.topic, msg, receive_ns=int(stamp)))
+        except Exception as exc:  # noqa: BLE001 - truncated or corrupt storage
+            if not samples:
+                raise DataError(f'bag {p!r} is unreadable after {report.messages} messages '
+                                f'({type(exc).__name__}: {exc})') from None
+            report.warnings.append(
+                f'bag {p!r} is truncated or corrupt after {report.messages} messages '
+                f'({type(exc).__name__}: {exc}); using the {len(samples)} samples read before '
+                'that')
+    finally:
+        reader.close()
+    samples.extend(router.sampler.flush())
+    counts = dict(router.sampler.counts)
+    report.counts.update({k: v for k, v in counts.items() if v})
+    if report.messages == 0:
+        raise DataError(f'bag {p!r} has no messages on the configured topics '
+                        f'({", ".join(router.topics)})')
+    back = counts.get('out_of_order', 0) + counts.get('time_reset', 0)
+    if back and not skip_bad_stamps:
+        raise DataError(f'bag {p!r}: stamps go backwards ({counts.get("out_of_order", 0)} '
+                        f'message(s) older than their predecessor, {counts.get("time_reset", 0)} '
+                        'jump(s) back); fix the recording or pass --skip-bad-stamps to drop '
+                        'them')
+    records: list[Record] = []
+    groups: dict[int, list] = {}
+    for s in samples:
+        groups.setdefault(s.record, []).append(s)
+    name = Path(p).name
+    for k, (rid, ss) in enumerate(sorted(groups.items())):
+        if len(ss) < 2:
+            report.warnings.append(f'record {rid} of {name} has only {len(ss)} sample: skipped')
+            continue
+        records.append(Record(time=np.array([s.time for s in ss]),
+                              u=np.array([s.u for s in ss]), y=np.array([s.y for s in ss]),
+                              name=f'{name}#{rid}' if len(groups) > 1 else name))
+    skipped = {k: v for k, v in counts.items() if v and k not in ('record_reset',)}
+    if skipped:
+        report.warnings.append('skipped: ' + ', '.join(f'{v} {k.replace("_", " ")}'
+                                                       for k, v in skipped.items()))
+    if not records:
+        raise DataError(f'bag {p!r} gives no complete record: every input needs messages and '
+                        'two consecutive grid instants')
+    report.records = len(records)
+    report.samples = sum(r.N for r in records)
+    return records, report
+
+
+def write_bag(path: str | Path, messages: Iterator[tuple[int, str, Any]],
+              storage: str = 'mcap') -> int:
+    """Write ``(stamp_ns, topic, message)`` (rclpy messages) to a new rosbag2 bag."""
+    from rclpy.serialization import serialize_message
+    from rosbags.rosbag2 import Writer
+    from rosbags.rosbag2.enums import StoragePlugin
+    from rosbags.typesys import Stores, get_typestore
+
+    from msg_adapters.fields import type_name
+
+    if storage not in STORAGES:
+        raise UsageError(f'storage {storage!r} is unknown: use one of {STORAGES}')
+    p = Path(path)
+    if p.exists():
+        raise UsageError(f'{str(p)!r} exists: rosbag2 writes a new folder; remove it or choose '
+                         'another name')
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+    n = 0
+    with Writer(p, version=9, storage_plugin=plugin) as writer:
+        conns: dict[str, Any] = {}
+        for stamp, topic, msg in messages:
+            conn = conns.get(topic)
+            if conn is None:
+                conn = writer.add_connection(topic, type_name(type(msg)), typestore=typestore)
+                conns[topic] = conn
+            writer.write(conn, int(stamp), serialize_message(msg))
+            n += 1
+    return n
+
+
+def bag_info(path: str | Path, model: LinearModel | None = None,
+             specs: Sequence[Any] | None = None) -> str:
+    """Topics, types, counts, duration, and which configured signals the bag has."""
+    reader = _reader(path)
+    try:
+        lines = [f'bag: {path}', f'storage: {Path(path).suffix or "folder"}, '
+                 f'{reader.message_count} messages']
+        if reader.message_count:
+            start, end = reader.start_time * 1e-9, reader.end_time * 1e-9
+            lines.append(f'start {start:.3f} s, end {end:.3f} s, duration {end - start:.3f} s')
+        lines.append('topics:')
+        by_topic: dict[str, Any] = {}
+        for c in reader.connections:
+            by_topic.setdefault(c.topic, c)
+            lines.append(f'  {c.topic:30s} {c.msgtype:40s} {c.msgcount:8d}')
+        if specs is not None:
+            lines.append('signals:')
+            for s in specs:
+                c = by_topic.get(s.topic)
+                if c is None:
+                    state = 'MISSING topic'
+                elif c.msgtype != s.type:
+                    state = f'WRONG type {c.msgtype}'
+                else:
+                    state = f'ok ({c.msgcount} messages)'
+                lines.append(f'  {s.name:10s} {s.topic} {s.field} -> {state}')
+        return '\n'.join(lines)
+    finally:
+        reader.close()
+
+
+def replay(path: str | Path, rate: float = 1.0, start: float = 0.0,
+           topics: Sequence[str] | None = None, clock: bool = False, wait_subscribers: int = 0,
+           wait_timeout: float = 20.0, progress: bool = True) -> int:
+    """Publish the bag's messages on their topics in log-time order, as raw CDR bytes.
+
+    ``rate`` times real time (0: as fast as possible); ``start`` seconds into the bag;
+    ``/clock`` (rosgraph_msgs/Clock) for ``use_sim_time`` nodes when ``clock``.
+    """
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    from msg_adapters.fields import import_type
+
+    reader = _reader(path)
+    rclpy.init()
+    node = rclpy.create_node('modelerr_replay')
+    try:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        if topics:
+            missing = sorted(set(topics) - {c.topic for c in conns})
+            if missing:
+                raise DataError(f'bag {str(path)!r} has no topic {", ".join(missing)}; its '
+                                f'topics: {", ".join(sorted({c.topic for c in reader.connections}))}')
+        if not conns:
+            raise DataError(f'bag {str(path)!r} has no topics to replay')
+        qos = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+        pubs = {}
+        for c in conns:
+            if c.topic not in pubs:
+                pubs[c.topic] = node.create_publisher(import_type(c.msgtype), c.topic, qos)
+        clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
+        deadline = time.monotonic() + wait_timeout
+        while wait_subscribers > 0:
+            if all(p.get_subscription_count() >= wait_subscribers for p in pubs.values()):
+                break
+            if time.monotonic() > deadline:
+                raise UsageError(f'no subscriber on some topics after {wait_timeout:g} s')
+            time.sleep(0.05)
+        time.sleep(0.3 if wait_subscribers else 0.0)
+        t0_bag = reader.start_time + int(start * 1e9)
+        duration = max(1e-9, (reader.end_time - t0_bag) * 1e-9)
+        t_wall0 = time.monotonic()
+        n, last = 0, 0.0
+        for conn, stamp, raw in reader.messages(connections=conns):
+            if stamp < t0_bag:
+                continue
+            if rate > 0:
+                delay = t_wall0 + (stamp - t0_bag) * 1e-9 / rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            if clock_pub is not None:
+                c = Clock()
+                c.clock.sec, c.clock.nanosec = divmod(int(stamp), 1_000_000_000)
+                clock_pub.publish(c)
+            pubs[conn.topic].publish(bytes(raw))
+            n += 1
+            if progress and time.monotonic() - last > 0.5:
+                last = time.monotonic()
+                done = (stamp - t0_bag) * 1e-9
+                print(f'\rreplay {done:8.1f} / {duration:.1f} s  {n} messages', end='',
+                      file=sys.stderr, flush=True)
+        for p in pubs.values():
+            p.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+        if progress:
+            print(f'\rreplay {duration:8.1f} / {duration:.1f} s  {n} messages: done',
+                  file=sys.stderr, flush=True)
+        return n
+    finally:
+        reader.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+DEFAULT_RECORD_TOPICS = {
+    '/modelerr/estimate': 'std_msgs/msg/String',
+    '/modelerr/tolerances': 'std_msgs/msg/Float64MultiArray',
+    '/modelerr/intervals': 'sensor_msgs/msg/JointState',
+    '/modelerr/alarm': 'std_msgs/msg/Bool',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+}
+LATCHED = ('/modelerr/estimate', '/modelerr/tolerances', '/modelerr/alarm')
+
+
+def record(out: str | Path, topics: dict[str, str] | None = None, duration: float = 0.0,
+           storage: str = 'mcap', idle: float = 0.0, stop_file: str | None = None,
+           progress: bool = True) -> int:
+    """Record topics (name -> type) into a new bag until ``duration`` s, ``idle`` s without a
+    message after the first one, ``stop_file`` appears, or Ctrl-C. Raw bytes, no re-encoding.
+    """
+    import threading
+
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosbags.rosbag2 import Writer
+    from rosbags.rosbag2.enums import StoragePlugin
+    from rosbags.typesys import Stores, get_typestore
+
+    from msg_adapters.fields import import_type
+
+    topics = dict(DEFAULT_RECORD_TOPICS if topics is None else topics)
+    p = Path(out)
+    if p.exists():
+        raise UsageError(f'{str(p)!r} exists: choose a new name for the bag')
+    if storage not in STORAGES:
+        raise UsageError(f'storage {storage!r} is unknown: use one of {STORAGES}')
+    classes = {t: import_type(ty) for t, ty in topics.items()}
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+    rclpy.init()
+    node = rclpy.create_node('modelerr_record')
+    lock = threading.Lock()
+    buf: list[tuple[str, int, bytes]] = []
+    first = [0.0]
+    last = [0.0]
+
+    def cb(raw, topic):
+        now = time.monotonic()
+        with lock:
+            buf.append((topic, node.get_clock().now().nanoseconds, raw))
+            last[0] = now
+            if not first[0]:
+                first[0] = now
+    for t, cls in classes.items():
+        durability = (DurabilityPolicy.TRANSIENT_LOCAL if t in LATCHED
+                      else DurabilityPolicy.VOLATILE)
+        qos = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=durability)
+        node.create_subscription(cls, t, lambda raw, t=t: cb(raw, t), qos, raw=True)
+    n = 0
+    t_start = time.monotonic()
+    try:
+        with Writer(p, version=9, storage_plugin=plugin) as writer:
+            conns = {t: writer.add_connection(t, ty, typestore=typestore)
+                     for t, ty in topics.items()}
+            while rclpy.ok():
+                rclpy.spin_once(node, timeout_sec=0.05)
+                with lock:
+                    items, buf[:] = list(buf), []
+                for topic, stamp, raw in items:
+                    writer.write(conns[topic], stamp, raw)
+                    n += 1
+                now = time.monotonic()
+                if duration and now - t_start >= duration:
+                    break
+                if idle and first[0] and now - last[0] >= idle:
+                    break
+                if stop_file and Path(stop_file).exists():
+                    # drain what is already queued
+                    for _ in range(20):
+                        rclpy.spin_once(node, timeout_sec=0.02)
+                    with lock:
+                        items, buf[:] = list(buf), []
+                    for topic, stamp, raw in items:
+                        writer.write(conns[topic], stamp, raw)
+                        n += 1
+                    break
+                if progress and int(now - t_start) != int(now - t_start - 0.05):
+                    print(f'\rrecorded {n} messages', end='', file=sys.stderr, flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    if progress:
+        print(f'\rrecorded {n} messages into {p}', file=sys.stderr, flush=True)
+    return n
