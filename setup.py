@@ -21,7 +21,7 @@ setup(
     extras_require={
         'test': ['pytest>=7'],
         'plot': ['matplotlib>=3.6'],
-        'bags': ['rosbags>=0.10'],
+        'bags': ['rosbags>=0.10', 'mcap>=1.1'],
         # ROS 2 Jazzy from PyPI (in a ROS workspace these come from the distribution)
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
     },

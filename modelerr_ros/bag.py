@@ -29,7 +29,7 @@ STORAGES = ('mcap', 'sqlite3')
 def is_bag(path: str | Path) -> bool:
     """A rosbag2 directory (with metadata.yaml) or a single .mcap / .db3 file."""
     p = Path(path)
-    return (p.is_dir() and (p / 'metadata.yaml').exists()) or p.suffix in BAG_SUFFIXES
+    return p.is_dir() or p.suffix in BAG_SUFFIXES
 
 
 def _reader(path: str | Path):
@@ -48,6 +48,59 @@ def _reader(path: str | Path):
         raise DataError(f'bag {str(p)!r} cannot be opened ({type(exc).__name__}: {exc}); is it '
                         'a complete rosbag2 recording?') from None
     return reader
+
+
+def _mcap_file(path: Path) -> Path | None:
+    if path.is_file() and path.suffix == '.mcap':
+        return path
+    if path.is_dir():
+        files = sorted(path.glob('*.mcap'))
+        return files[0] if len(files) == 1 else None
+    return None
+
+
+class _StreamConn:
+    def __init__(self, topic: str, msgtype: str) -> None:
+        self.topic, self.msgtype, self.msgcount = topic, msgtype, 0
+
+
+class _McapStream:
+    """Sequential reader for an MCAP file without a valid end (a recorder that died):
+    yields what is there, chunk by chunk, and stops at the damage."""
+
+    def __init__(self, path: Path) -> None:
+        from mcap.records import Channel, Message, Schema
+        from mcap.stream_reader import StreamReader
+
+        self.path = path
+        self.error: str | None = None
+        self.items: list[tuple[_StreamConn, int, bytes]] = []
+        schemas: dict[int, str] = {}
+        chans: dict[int, _StreamConn] = {}
+        try:
+            with open(path, 'rb') as fh:
+                for rec in StreamReader(fh).records:
+                    if isinstance(rec, Schema):
+                        schemas[rec.id] = rec.name
+                    elif isinstance(rec, Channel):
+                        chans[rec.id] = _StreamConn(rec.topic, schemas.get(rec.schema_id, ''))
+                    elif isinstance(rec, Message) and rec.channel_id in chans:
+                        c = chans[rec.channel_id]
+                        c.msgcount += 1
+                        self.items.append((c, rec.log_time, rec.data))
+        except Exception as exc:  # noqa: BLE001 - the damage itself
+            self.error = f'{type(exc).__name__}: {exc}' if str(exc) else type(exc).__name__
+        self.items.sort(key=lambda it: it[1])
+        self.connections = list(chans.values())
+
+    def messages(self, connections=None):
+        wanted = None if connections is None else {id(c) for c in connections}
+        for c, t, data in self.items:
+            if wanted is None or id(c) in wanted:
+                yield c, t, data
+
+    def close(self) -> None:
+        pass
 
 
 @dataclass
@@ -96,8 +149,23 @@ def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
 
     p = str(path)
     router = TopicRouter(model, specs, settings)
-    reader = _reader(path)
     report = BagReport(path=p)
+    try:
+        reader = _reader(path)
+    except DataError as exc:
+        mfile = _mcap_file(Path(path))
+        if mfile is None:
+            raise
+        try:
+            reader = _McapStream(mfile)
+        except ImportError:
+            raise exc from None
+        if not reader.items:
+            raise DataError(f'{exc}; no complete chunk of messages could be read either') \
+                from None
+        report.warnings.append(f'bag {p!r} has no valid end (truncated or corrupt: '
+                               f'{reader.error}); read the {len(reader.items)} messages before '
+                               'the damage sequentially, everything after is skipped')
     samples: list = []
     try:
         by_topic = _check_topics(reader, specs, p)

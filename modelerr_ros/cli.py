@@ -320,10 +320,8 @@ def cmd_bag_info(args: argparse.Namespace) -> int:
     from .core.model import load_model
     from .nodes.common import default_model
 
-    specs = None
-    if args.signals or args.model:
-        model = load_model(args.model) if args.model else default_model()
-        specs, _ = _signals(model, args.signals)
+    model = load_model(args.model) if args.model else default_model()
+    specs, _ = _signals(model, args.signals)
     print(bag_info(args.bag, specs=specs))
     return 0
 

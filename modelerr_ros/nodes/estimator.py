@@ -204,7 +204,7 @@ class EstimatorNode(Node):
         if learning:
             self.learned_samples += 1
         if self.cfg.mode == 'learn_then_monitor' and not self.learned_out:
-            if self.learned_samples * self.model.dt >= self.cfg.learn_duration_s:
+            if self.learned_samples * self.model.dt >= self.cfg.learn_duration_s - 1e-9:
                 self.learned_out = True
                 self.get_logger().info(f'learned {self.cfg.learn_duration_s:g} s of data: '
                                        'final solve, then monitoring only')

@@ -1,0 +1,220 @@
+"""Bags (rosbags, MCAP and sqlite3): round trip, bad bags, replay through the live nodes."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modelerr_ros.cli import main as cli
+from ros_helpers import CONFIG, Listener, Proc, domain_id, start_node
+
+MODEL = str(CONFIG / 'f16_longitudinal.yaml')
+SIGNALS = str(CONFIG / 'estimator.yaml')
+
+
+def tolerances(path):
+    return np.array([p['tolerance'] for p in json.loads(Path(path).read_text())['parameters']])
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_bag_round_trip_equals_csv(tmp_path, storage):
+    bag, csv = tmp_path / 'flight_bag', tmp_path / 'flight.csv'
+    assert cli(['simulate', 'f16', '-o', str(csv), '--bag', str(bag), '--storage', storage,
+                '--duration', '120', '--seed', '7']) == 0
+    assert cli(['estimate', MODEL, str(bag), '--signals', SIGNALS, '-o',
+                str(tmp_path / 'bag.json')]) == 0
+    assert cli(['estimate', MODEL, str(csv), '-o', str(tmp_path / 'csv.json')]) == 0
+    # the same samples up to the rad<->deg scale and quaternion round trips (a few ulps)
+    np.testing.assert_allclose(tolerances(tmp_path / 'bag.json'),
+                               tolerances(tmp_path / 'csv.json'), rtol=1e-9, atol=1e-15)
+    single = next(bag.glob('*.mcap' if storage == 'mcap' else '*.db3'))
+    assert cli(['estimate', MODEL, str(single), '--signals', SIGNALS, '-o',
+                str(tmp_path / 'single.json')]) == 0
+    np.testing.assert_array_equal(tolerances(tmp_path / 'single.json'),
+                                  tolerances(tmp_path / 'bag.json'))
+    assert cli(['monitor', MODEL, str(tmp_path / 'bag.json'), str(bag), '--signals', SIGNALS,
+                '-o', str(tmp_path / 'iv.csv')]) == 0
+
+
+def test_bag_info(tmp_path, capsys):
+    bag = tmp_path / 'b'
+    assert cli(['simulate', 'f16', '--bag', str(bag), '--duration', '10']) == 0
+    assert cli(['bag-info', str(bag)]) == 0
+    out = capsys.readouterr().out
+    assert 'sensor_msgs/msg/Imu' in out and 'duration 10.000 s' in out
+    assert 'q          /imu angular_velocity.y -> ok (51 messages)' in out
+
+
+def _write(path, items, storage='mcap'):
+    from modelerr_ros.bag import write_bag
+    return write_bag(path, iter(items), storage=storage)
+
+
+def _flight_messages(duration=30.0, seed=3):
+    from modelerr_ros.examples.f16 import simulate
+    from modelerr_ros.player import record_messages
+    from modelerr_ros.signals import load_params_file, signal_specs
+    from modelerr_ros.nodes.common import default_model
+    model = default_model()
+    rec, _ = simulate(duration=duration, seed=seed, model=model)
+    specs = signal_specs(model, load_params_file(SIGNALS))
+    return list(record_messages(rec, specs, 10**12)), rec
+
+
+def _bad_bag(kind, tmp_path):
+    msgs, _ = _flight_messages()
+    path = tmp_path / kind
+    if kind == 'missing-topic':
+        _write(path, [m for m in msgs if m[1] != '/imu'])
+    elif kind == 'wrong-type':
+        from geometry_msgs.msg import Vector3Stamped
+        _write(path, [(s, t, Vector3Stamped() if t == '/imu' else m) for s, t, m in msgs])
+    elif kind == 'empty':
+        from modelerr_ros.bag import write_bag
+        write_bag(path, iter([]))
+    elif kind == 'backwards':
+        imu = [i for i, m in enumerate(msgs) if m[1] == '/imu']
+        a, b = imu[40], imu[41]
+        # swap the stamps of two consecutive Imu messages (recorded out of order)
+        from msg_adapters.fields import set_stamp
+        set_stamp(msgs[a][2], msgs[b][0])
+        set_stamp(msgs[b][2], msgs[a][0])
+        _write(path, msgs)
+    elif kind == 'garbage':
+        path = tmp_path / 'garbage.mcap'
+        path.write_bytes(b'\x89MCAP0\r\n' + bytes(range(256)) * 8)
+    elif kind == 'not-a-bag-folder':
+        path.mkdir()
+    return path
+
+
+@pytest.mark.parametrize('kind, match', [
+    ('missing-topic', r"has no topic '/imu' for signal 'q'; its topics: /air_data"),
+    ('wrong-type', r"topic '/imu' is geometry_msgs/msg/Vector3Stamped, the signal 'q' expects "
+                   r'sensor_msgs/msg/Imu'),
+    ('empty', r'has no topic|no messages'),
+    ('backwards', r'stamps go backwards .*--skip-bad-stamps'),
+    ('garbage', r'cannot be opened|unreadable'),
+    ('not-a-bag-folder', r'no metadata.yaml'),
+], ids=['missing-topic', 'wrong-type', 'empty', 'backwards', 'garbage', 'folder'])
+def test_bad_bags_give_one_clear_line(tmp_path, capsys, kind, match):
+    path = _bad_bag(kind, tmp_path)
+    rc = cli(['estimate', MODEL, str(path), '--signals', SIGNALS, '-o',
+              str(tmp_path / 'e.json')])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert len(err.strip().splitlines()) == 1, err
+    assert 'Traceback' not in err
+    import re
+    assert re.search(match, err), err
+
+
+def test_backwards_stamps_can_be_skipped_with_a_warning(tmp_path, capsys):
+    path = _bad_bag('backwards', tmp_path)
+    rc = cli(['estimate', MODEL, str(path), '--signals', SIGNALS, '--skip-bad-stamps', '-o',
+              str(tmp_path / 'e.json')])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert 'warning' in err and 'out of order' in err
+
+
+def test_truncated_bag_yields_what_it_holds_with_a_warning(tmp_path, capsys):
+    msgs, rec = _flight_messages(duration=600.0)   # several MCAP chunks
+    bag = tmp_path / 'full'
+    _write(bag, msgs)
+    mcap = next(bag.glob('*.mcap'))
+    data = mcap.read_bytes()
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(data[:int(len(data) * 0.6)])
+    rc = cli(['estimate', MODEL, str(cut), '--signals', SIGNALS, '-o',
+              str(tmp_path / 'e.json')])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert 'truncated or corrupt' in cap.err and 'skipped' in cap.err
+    got = json.loads((tmp_path / 'e.json').read_text())['coverage']['samples']
+    assert 0 < got < rec.N
+
+
+# ---------------------------------------------------------------------- replay (live nodes)
+LEARN_S = 20.0
+
+
+@pytest.fixture(scope='module')
+def replay_bag(tmp_path_factory):
+    d = tmp_path_factory.mktemp('replay')
+    bag = d / 'flight'
+    assert cli(['simulate', 'f16', '--bag', str(bag), '--duration', '30', '--seed', '12']) == 0
+    return bag
+
+
+def _offline_first(bag, seconds):
+    """Offline estimate on the first `seconds` of the bag (what learn_then_monitor learns)."""
+    from dataclasses import replace
+    from modelerr_ros.bag import read_bag
+    from modelerr_ros.core.solver import estimate
+    from modelerr_ros.nodes.common import default_model
+    from modelerr_ros.signals import load_params_file, sampler_settings, signal_specs
+    model = default_model()
+    params = load_params_file(SIGNALS)
+    recs, _ = read_bag(model, bag, signal_specs(model, params), sampler_settings(model, params))
+    n = int(round(seconds / model.dt))
+    r = recs[0]
+    return estimate(model, [replace(r, time=r.time[:n], u=r.u[:n], y=r.y[:n])])
+
+
+@pytest.mark.parametrize('rate', [1.0, 5.0, 20.0], ids=['rate1', 'rate5', 'rate20'])
+def test_replay_through_live_nodes_records_the_offline_estimate(tmp_path, replay_bag, rate):
+    from modelerr_ros.bag import read_bag  # noqa: F401 - rosbags present
+    from msg_adapters.encode import decode_tolerances
+    dom = domain_id() + int(rate)
+    params = tmp_path / 'p.yaml'
+    params.write_text('estimator:\n  ros__parameters:\n    mode: learn_then_monitor\n'
+                      f'    learn_duration_s: {LEARN_S}\n    solve_period_s: 1000.0\n'
+                      '    use_sim_time: true\n'
+                      'rmi_monitor:\n  ros__parameters:\n    use_sim_time: true\n')
+    est = start_node('estimator', tmp_path, 'estimator', dom, [CONFIG / 'estimator.yaml', params])
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi', dom, [CONFIG / 'rmi.yaml', params])
+    out = tmp_path / 'outputs'
+    stop = tmp_path / 'stop'
+    rec = Proc(['-m', 'modelerr_ros.cli', 'record', str(out), '--stop-file', str(stop),
+                '--quiet'], tmp_path / 'record.log', dom)
+    try:
+        rp = Proc(['-m', 'modelerr_ros.cli', 'replay', str(replay_bag), '--rate', str(rate),
+                   '--clock', '--wait', '2', '--quiet'], tmp_path / 'replay.log', dom)
+        assert rp.wait(120) == 0, rp.log()
+        rp.stop()
+        lis = Listener(dom)
+        try:
+            from rclpy.qos import QoSProfile
+            from std_msgs.msg import Float64MultiArray
+            from modelerr_ros.nodes.common import latched
+            lis.subscribe(Float64MultiArray, '/modelerr/tolerances', latched())
+            lis.wait_for(lambda: lis.get('/modelerr/tolerances'), 30, 'tolerances')
+        finally:
+            lis.close()
+        import time
+        time.sleep(1.0)
+        stop.write_text('')
+        assert rec.wait(30) == 0, rec.log()
+    finally:
+        rec.stop()
+        est.stop()
+        rmi.stop()
+    # read the recorded bag: its tolerances equal the offline estimate on the same 20 s
+    from rclpy.serialization import deserialize_message
+    from rosbags.rosbag2 import Reader
+    from std_msgs.msg import Float64MultiArray
+    from sensor_msgs.msg import JointState
+    with Reader(out) as reader:
+        tol = [deserialize_message(bytes(raw), Float64MultiArray)
+               for c, t, raw in reader.messages() if c.topic == '/modelerr/tolerances']
+        ivs = [deserialize_message(bytes(raw), JointState)
+               for c, t, raw in reader.messages() if c.topic == '/modelerr/intervals']
+    assert tol, 'no tolerances recorded'
+    got = decode_tolerances(tol[-1])
+    ref = _offline_first(replay_bag, LEARN_S)
+    np.testing.assert_allclose([got[p.name][2] for p in ref.parameters], ref.tolerances,
+                               rtol=1e-6, atol=1e-12)
+    assert len(ivs) > 0
+    assert 'Traceback' not in est.log() + rmi.log()
