@@ -296,6 +296,7 @@ def bag_info(path: str | Path, model: LinearModel | None = None,
 def replay(path: str | Path, rate: float = 1.0, start: float = 0.0,
            topics: Sequence[str] | None = None, clock: bool = False, wait_subscribers: int = 0,
            wait_timeout: float = 20.0, progress: bool = True) -> int:
+    progress = progress and sys.stderr.isatty()
     """Publish the bag's messages on their topics in log-time order, as raw CDR bytes.
 
     ``rate`` times real time (0: as fast as possible); ``start`` seconds into the bag;
@@ -393,6 +394,7 @@ def record(out: str | Path, topics: dict[str, str] | None = None, duration: floa
 
     from msg_adapters.fields import import_type
 
+    progress = progress and sys.stderr.isatty()
     topics = dict(DEFAULT_RECORD_TOPICS if topics is None else topics)
     p = Path(out)
     if p.exists():

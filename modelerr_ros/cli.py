@@ -300,9 +300,17 @@ def cmd_publish(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    if args.case == 'mission':
+        from .mission import run_mission_demo
+
+        if args.rate <= 0:
+            raise UsageError('--rate must be > 0 for the mission demo')
+        return run_mission_demo(Path(args.out), rate=args.rate,
+                                seed=301 if args.seed is None else args.seed)
     from .demo import run_f16_demo
 
-    return run_f16_demo(Path(args.out), seed=args.seed, duration=args.duration)
+    return run_f16_demo(Path(args.out), seed=0 if args.seed is None else args.seed,
+                        duration=args.duration)
 
 
 # ---------------------------------------------------------------------- parser
@@ -429,10 +437,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
     sp.set_defaults(func=cmd_monitor)
 
-    sp = sub.add_parser('demo', help="the paper's F-16 example end to end")
-    sp.add_argument('case', choices=['f16'])
+    sp = sub.add_parser('demo', help="f16: the paper's example end to end; mission: battle "
+                                     'damage monitored by the live nodes from a bag')
+    sp.add_argument('case', choices=['f16', 'mission'])
     sp.add_argument('--out', default='demo_out', help='folder for data, estimates, figures')
-    sp.add_argument('--seed', type=int, default=0)
+    sp.add_argument('--seed', type=int, help='flight seed (default 0 for f16, 301 for mission)')
+    sp.add_argument('--rate', type=float, default=20.0,
+                    help='mission: replay speed, times real time (default 20)')
     sp.add_argument('--duration', type=float, default=500.0)
     sp.set_defaults(func=cmd_demo)
 

@@ -7,6 +7,7 @@ becomes one message per topic stamped ``start_ns + time``, each signal written i
 
 from __future__ import annotations
 
+import sys
 import time
 from typing import Any, Iterator, Sequence
 
@@ -50,6 +51,7 @@ def play(record: Record, specs: Sequence[Any], start_ns: int, rate: float,
 
     from msg_adapters.fields import import_type
 
+    progress = progress and sys.stdout.isatty()
     rclpy.init()
     node = rclpy.create_node('modelerr_player')
     try:

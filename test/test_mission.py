@@ -1,0 +1,20 @@
+"""`modelerr demo mission` end to end: live nodes, replay with /clock, recorded outputs."""
+
+import json
+
+from modelerr_ros.cli import main as cli
+
+
+def test_mission_demo(tmp_path, capsys):
+    out = tmp_path / 'mission'
+    rc = cli(['demo', 'mission', '--out', str(out), '--rate', '20'])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    s = json.loads((out / 'mission_summary.json').read_text())
+    assert s['false_alarms_before_damage'] == 0
+    assert s['intervals_recorded'] == s['samples']        # every sample's interval recorded
+    assert s['detection_delay_s'] is not None and s['detection_delay_s'] < 20.0
+    assert s['healthy_alarm_samples']['estimated'] == 0
+    assert (out / 'mission_theta.png').stat().st_size > 10_000
+    assert (out / 'mission_outputs' / 'metadata.yaml').exists()
+    assert 'reduction of the smallest detectable failure' in text
