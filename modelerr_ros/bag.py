@@ -316,8 +316,9 @@ def replay(path: str | Path, rate: float = 1.0, start: float = 0.0,
         if topics:
             missing = sorted(set(topics) - {c.topic for c in conns})
             if missing:
+                have = ', '.join(sorted({c.topic for c in reader.connections}))
                 raise DataError(f'bag {str(path)!r} has no topic {", ".join(missing)}; its '
-                                f'topics: {", ".join(sorted({c.topic for c in reader.connections}))}')
+                                f'topics: {have}')
         if not conns:
             raise DataError(f'bag {str(path)!r} has no topics to replay')
         qos = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)

@@ -114,7 +114,8 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     prior.save(out / 'prior_estimate.json')
     prior.save(est_file)
     save_samples(samples_path(est_file), [(r, None) for r in train], model)
-    print(f'5 flights x 500 s, margin {margin:.3g} (per flight {", ".join(f"{m:.3g}" for m in per)})')
+    per_text = ', '.join(f'{m:.3g}' for m in per)
+    print(f'5 flights x 500 s, margin {margin:.3g} (per flight {per_text})')
 
     print(f'\n== 2. mission flight: seed {seed}, {DURATION:g} s, elevator effectiveness '
           f'-{100 * LOSS:.0f} % from {ONSET:g} s')
@@ -218,7 +219,8 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     summary = {
         'false_alarms_before_damage': false_alarms, 'onset_s': ONSET, 'loss': LOSS,
         'detection_delay_s': delay, 'learn_s': LEARN_S, 'margin': margin, 'rate': rate,
-        'smallest_detectable_loss_estimated': se, 'smallest_detectable_loss_nominal': sn,
+        'smallest_detectable_loss_estimated': se,
+        'smallest_detectable_loss_nominal_widened': sn,
         'reduction_factor': factor, 'intervals_recorded': int(len(stamps)),
         'samples': rec.N, 'seconds': time.perf_counter() - t_all,
         'healthy_alarm_samples': false_h, 'detection_by_loss': rows,

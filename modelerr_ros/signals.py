@@ -1,7 +1,8 @@
 """Which topic and field is which model input and output, read from the nodes' params file.
 
 The nodes declare ``signals.<name>.topic``, ``.type``, ``.field`` and ``.scale`` for every
-model input and output, and ``sampling.tolerance_s``, ``sampling.mode``, ``sampling.max_gap_s``, ``sampling.wait_s``.
+model input and output, and ``sampling.tolerance_s``, ``sampling.mode``, ``sampling.max_gap_s``
+and ``sampling.wait_s``.
 The CLI and the bag tools read the same file with :func:`load_params_file`, so offline and live
 use one configuration.
 """

@@ -165,7 +165,6 @@ def _offline_first(bag, seconds):
 
 @pytest.mark.parametrize('rate', [1.0, 5.0, 20.0], ids=['rate1', 'rate5', 'rate20'])
 def test_replay_through_live_nodes_records_the_offline_estimate(tmp_path, replay_bag, rate):
-    from modelerr_ros.bag import read_bag  # noqa: F401 - rosbags present
     from msg_adapters.encode import decode_tolerances
     dom = domain_id() + int(rate)
     params = tmp_path / 'p.yaml'
@@ -186,7 +185,6 @@ def test_replay_through_live_nodes_records_the_offline_estimate(tmp_path, replay
         rp.stop()
         lis = Listener(dom)
         try:
-            from rclpy.qos import QoSProfile
             from std_msgs.msg import Float64MultiArray
             from modelerr_ros.nodes.common import latched
             lis.subscribe(Float64MultiArray, '/modelerr/tolerances', latched())

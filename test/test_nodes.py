@@ -7,7 +7,6 @@ stamped, 50x faster than real time. Results are compared with the CLI on the sam
 
 import csv
 import json
-import time
 
 import numpy as np
 import pytest
@@ -254,5 +253,40 @@ def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, li
         final = listener.status('estimator')
         assert int(final['rejected_late']) == 0
         assert int(final['rejected_out_of_order']) == 0
+    finally:
+        proc.stop()
+
+
+def test_started_from_an_offline_estimate_keeps_earlier_flights(tmp_path, flights, domain,
+                                                                 listener):
+    """Issue 5: `modelerr estimate` over earlier flights, then the node learns on in adaptive
+    mode without forgetting them."""
+    est_file = tmp_path / 'offline.json'
+    modelerr('estimate', MODEL, str(flights / 'a.csv'), str(flights / 'b.csv'), '-o',
+             str(est_file), cwd=tmp_path)
+    node_yaml = tmp_path / 'offline_params.yaml'
+    node_yaml.write_text(
+        'estimator:\n  ros__parameters:\n'
+        f'    estimate_file: {est_file}\n    resume: true\n    solve_period_s: 1000.0\n'
+        '    diagnostics_period_s: 0.2\n    pause_on_alarm: false\n')
+    proc = start_node('estimator', tmp_path, 'estimator_offline', domain,
+                      [CONFIG / 'estimator.yaml', node_yaml])
+    try:
+        listener.msgs['/diagnostics'].clear()
+        listener.wait_for(lambda: ingested(listener) == 2 * N, 30, 'earlier flights restored')
+        n0 = len(listener.get('/modelerr/estimate'))
+        play(tmp_path, flights / 'c.csv', domain, start=8000.0, wait=1)
+        listener.wait_for(lambda: ingested(listener) == 3 * N, 30, 'flight c ingested')
+        assert listener.call_trigger('/estimator/solve_now').success
+        listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n0, 30, 'estimate')
+        from msg_adapters.encode import decode_estimate
+        after = decode_estimate(listener.get('/modelerr/estimate')[-1])
+        assert [r.samples for r in after.records] == [N, N, N]
+        modelerr('estimate', MODEL, *(str(flights / f'{x}.csv') for x in 'abc'), '-o',
+                 str(tmp_path / 'abc.json'), cwd=tmp_path)
+        ref = json.loads((tmp_path / 'abc.json').read_text())
+        np.testing.assert_allclose(after.tolerances,
+                                   [p['tolerance'] for p in ref['parameters']],
+                                   rtol=1e-6, atol=1e-12)
     finally:
         proc.stop()

@@ -74,7 +74,7 @@ def declare_signals(node: Node, model: LinearModel) -> dict[str, Any]:
     for name in list(model.inputs) + list(model.outputs):
         kind = 'input' if name in model.inputs else 'output'
         for key, desc in (('topic', f'topic carrying model {kind} {name!r}'),
-                          ('type', f'message type of that topic, e.g. sensor_msgs/msg/Imu'),
+                          ('type', 'message type of that topic, e.g. sensor_msgs/msg/Imu'),
                           ('field', f'field path to {name!r} in that message, e.g. '
                                     'angular_velocity.y, position[elevator], '
                                     'quaternion.pitch')):

@@ -131,7 +131,8 @@ class RmiMonitorNode(Node):
     def set_estimate(self, est: Estimate, source: str) -> None:
         """Switch to ``est``: re-run the current record with it (no transient)."""
         m = est.model
-        if list(m.inputs) != list(self.model.inputs) or list(m.outputs) != list(self.model.outputs):
+        if (list(m.inputs) != list(self.model.inputs)
+                or list(m.outputs) != list(self.model.outputs)):
             raise UsageError(f'estimate from {source} is for inputs {list(m.inputs)} and outputs '
                              f'{list(m.outputs)}; the node is configured for '
                              f'{list(self.model.inputs)} and {list(self.model.outputs)}')
