@@ -14,6 +14,7 @@ class Block:
 
 sys.meta_path.insert(0, Block())
 import modelerr_ros.core as core
+import modelerr_ros.core.sampler, modelerr_ros.core.stream, modelerr_ros.core.validate
 from modelerr_ros.examples import f16
 model = f16.f16_model()
 rec, _ = f16.simulate(duration=20.0, seed=3, model=model)
@@ -32,6 +33,7 @@ def test_core_imports_without_rclpy():
     assert 'rclpy' not in mods
     # only the package itself, numpy and scipy (and what they load) may appear
     allowed_roots = {'modelerr_ros', 'numpy', 'scipy', '_distutils_hack', 'mpl_toolkits',
-                     'cython_runtime', 'ros_wheels_bootstrapper', 'sitecustomize', 'usercustomize', '_virtualenv'}
+                     'cython_runtime', 'ros_wheels_bootstrapper', 'sitecustomize',
+                     'usercustomize', '_virtualenv'}
     unexpected = {m for m in mods if m not in allowed_roots and not m.startswith('_')}
     assert unexpected == set(), unexpected

@@ -11,7 +11,7 @@ import json
 import numpy as np
 import pytest
 
-from ros_helpers import CONFIG, Listener, domain_id, modelerr, play, start_node
+from ros_helpers import CONFIG, Listener, Proc, domain_id, modelerr, play, start_node
 
 FLIGHT_S = 150.0
 ONSET = 75.0
@@ -237,11 +237,19 @@ def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, li
     try:
         base = copies * N
         listener.wait_for(lambda: ingested(listener) == base, 60, 'restored rows')
-        listener.msgs['/diagnostics'].clear()
-        assert listener.call_trigger('/estimator/solve_now').success
-        listener.wait_for(lambda: (listener.status('estimator') or {}).get('solving') == 'True',
-                          10, 'solve started')
-        play(tmp_path, flights / 'c.csv', domain, start=9000.0, rate=50.0, wait=1)
+        # the flight plays for 15 s (50x); the solve is requested once samples are flowing
+        player = Proc(['-m', 'modelerr_ros.cli', 'publish', str(flights / 'c.csv'), '--signals',
+                       str(CONFIG / 'estimator.yaml'), '--rate', '50', '--start', '9000',
+                       '--wait', '1', '--quiet'], tmp_path / 'play_big.log', domain)
+        try:
+            listener.wait_for(lambda: ingested(listener) > base + 20, 60, 'samples flowing')
+            listener.msgs['/diagnostics'].clear()
+            assert listener.call_trigger('/estimator/solve_now').success
+            listener.wait_for(lambda: (listener.status('estimator') or {}).get('solving')
+                              == 'True', 10, 'solve started')
+            assert player.wait(120) == 0, player.log()
+        finally:
+            player.stop()
         listener.wait_for(lambda: ingested(listener) == base + N, 30, 'every sample')
         listener.wait_for(lambda: (listener.status('estimator') or {}).get('solving')
                           == 'False', 120, 'solve finished')
