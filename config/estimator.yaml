@@ -15,6 +15,9 @@ estimator:
     pause_on_alarm: true
     alarm_hold_s: 30.0            # data seconds after an alarm clears before learning resumes
     qos_depth: 1000
+    record_start: model            # model: records start at the model's x0 (trim, at takeoff);
+                                   # estimate: fit x0 to the first warmup_s (start mid-flight)
+    warmup_s: 20.0
     signals:
       elevator:                    # model input, deg; the surfaces topic carries rad
         topic: /fcs/surfaces

@@ -8,6 +8,9 @@ rmi_monitor:
     k: 3                           # alarm after k consecutive samples outside
     margin: 0.0                    # 0: the estimate's own (calibrated) margin
     qos_depth: 1000
+    record_start: model            # model: records start at the model's x0 (trim, at takeoff);
+                                   # estimate: fit x0 to the first warmup_s (start mid-flight)
+    warmup_s: 20.0
     signals:
       elevator:                    # model input, deg; the surfaces topic carries rad
         topic: /fcs/surfaces

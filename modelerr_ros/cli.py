@@ -154,7 +154,17 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     records = _load_records(model, args.data, args)
     opts = _options(args)
-    est = estimate(model, records, opts)
+    warm = _warmup_samples(model, args)
+    x0s = warmups = None
+    if warm:
+        from .core.initial import estimate_x0
+
+        if args.calibrate or args.cross_validate is not None:
+            raise UsageError('--start-state estimate cannot be combined with --calibrate or '
+                             '--cross-validate yet')
+        warmups = [warm] * len(records)
+        x0s = [estimate_x0(model, r.u[:warm], r.y[:warm]) for r in records]
+    est = estimate(model, records, opts, x0s=x0s, warmups=warmups)
     note = ''
     if args.calibrate:
         held = _load_records(model, args.calibrate, args)
@@ -171,7 +181,9 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     est.save(args.output)
     # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
     from .core.stream import samples_path, save_samples
-    save_samples(samples_path(args.output), [(r, None) for r in records], model)
+    save_samples(samples_path(args.output),
+                 [(r, None if x0s is None else x0s[i], warm) for i, r in enumerate(records)],
+                 model)
     print(estimate_table(est))
     print(f'records: {", ".join(f"{r.name} ({r.samples})" for r in est.records)}')
     if note:
@@ -248,7 +260,9 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
     model, est = _model_and_estimate(args)
     recs = _load_records(model, [args.data], args)
-    ivs = [intervals(est, rec, k=args.k) for rec in recs]   # each record from its own state
+    recs, x0s = _warm(est.model, recs, args)
+    ivs = [intervals(est, rec, k=args.k, x0=x0)   # each record from its own state
+           for rec, x0 in zip(recs, x0s or [None] * len(recs))]
     cols = ['time']
     blocks = [np.concatenate([iv.time for iv in ivs])[:, None]]
     for o, name in enumerate(model.outputs):
@@ -314,6 +328,35 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------- parser
+def _warmup_samples(model, args: argparse.Namespace) -> int:
+    """0, or the warm-up in samples with ``--start-state estimate``."""
+    if getattr(args, 'start_state', 'model') != 'estimate':
+        return 0
+    if not args.warmup > 0:
+        raise UsageError('--warmup must be > 0 seconds')
+    return max(1, int(round(args.warmup / model.dt)))
+
+
+def _warm(model, records, args: argparse.Namespace):
+    """For monitoring with ``--start-state estimate``: masked warm-up, fitted states."""
+    W = _warmup_samples(model, args)
+    if not W:
+        return records, None
+    from .core.initial import warm_start
+
+    pairs = [warm_start(model, r, W) for r in records]
+    return [p[0] for p in pairs], [p[1] for p in pairs]
+
+
+def _start_options(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument('--start-state', choices=['model', 'estimate'], default='model',
+                    help="initial state of each record: the model's x0 (default) or fitted to "
+                         'the first --warmup seconds of outputs (records cut mid-flight)')
+    sp.add_argument('--warmup', type=float, default=20.0,
+                    help='seconds used for the initial-state fit; they give no rows and no '
+                         'alarm test (default 20)')
+
+
 def _bag_options(sp: argparse.ArgumentParser) -> None:
     sp.add_argument('--signals', metavar='PARAMS.yaml',
                     help="for bags: the nodes' params file naming topic and field of every "
@@ -392,6 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_simulate)
 
     sp = sub.add_parser('estimate', help='estimate correction and tolerances from records')
+    _start_options(sp)
     _bag_options(sp)
     sp.add_argument('model', help='model YAML file')
     sp.add_argument('data', nargs='+', help='CSV record(s); several are estimated jointly')
@@ -427,6 +471,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_validate)
 
     sp = sub.add_parser('monitor', help='reachable intervals and alarms for a record')
+    _start_options(sp)
     _bag_options(sp)
     sp.add_argument('model', help='model YAML file')
     sp.add_argument('estimate', help='estimate JSON from modelerr estimate')

@@ -298,3 +298,66 @@ def test_started_from_an_offline_estimate_keeps_earlier_flights(tmp_path, flight
                                    rtol=1e-6, atol=1e-12)
     finally:
         proc.stop()
+
+
+def test_mid_flight_start_fits_the_initial_state(tmp_path, flights, domain, listener):
+    """Nodes started mid-flight (record_start: estimate): a cut of a flight gives a feasible
+    estimate equal to `modelerr estimate --start-state estimate`, and RMI intervals equal to
+    `modelerr monitor --start-state estimate` (no intervals during the warm-up)."""
+    from modelerr_ros.core.records import read_csv, write_record_csv
+    from modelerr_ros.examples.f16 import f16_model
+    from dataclasses import replace
+    model = f16_model()
+    full = read_csv(flights / 'a.csv', model)
+    cut = replace(full, time=full.time[300:] - full.time[300], u=full.u[300:], y=full.y[300:])
+    cut_csv = tmp_path / 'cut.csv'
+    write_record_csv(cut_csv, model, cut)
+    est_file = tmp_path / 'mid.json'
+    node_yaml = tmp_path / 'mid_params.yaml'
+    node_yaml.write_text(
+        'estimator:\n  ros__parameters:\n'
+        f'    estimate_file: {est_file}\n    solve_period_s: 1000.0\n'
+        '    diagnostics_period_s: 0.2\n    pause_on_alarm: false\n'
+        '    record_start: estimate\n    warmup_s: 20.0\n'
+        'rmi_monitor:\n  ros__parameters:\n    diagnostics_period_s: 0.2\n'
+        '    record_start: estimate\n    warmup_s: 20.0\n')
+    est = start_node('estimator', tmp_path, 'estimator_mid', domain,
+                     [CONFIG / 'estimator.yaml', node_yaml])
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_mid', domain, [CONFIG / 'rmi.yaml', node_yaml])
+    try:
+        listener.msgs['/diagnostics'].clear()
+        n0 = len(listener.get('/modelerr/estimate'))
+        play(tmp_path, cut_csv, domain, start=11000.0)
+        listener.wait_for(lambda: ingested(listener) == cut.N, 30, 'cut ingested')
+        assert listener.call_trigger('/estimator/solve_now').success
+        listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n0, 30, 'estimate')
+        listener.wait_for(est_file.exists, 10, 'estimate file')
+        modelerr('estimate', MODEL, str(cut_csv), '-o', str(tmp_path / 'cli_mid.json'),
+                 '--start-state', 'estimate', '--warmup', '20', cwd=tmp_path)
+        from msg_adapters.encode import decode_estimate
+        node_est = decode_estimate(listener.get('/modelerr/estimate')[-1])
+        ref = json.loads((tmp_path / 'cli_mid.json').read_text())
+        np.testing.assert_allclose(node_est.tolerances,
+                                   [p['tolerance'] for p in ref['parameters']],
+                                   rtol=1e-6, atol=1e-12)
+        assert node_est.coverage.outside == 0
+        listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get(
+            'estimate_switches') == '1', 20, 'RMI took the estimate')
+        play(tmp_path, cut_csv, domain, start=12000.0)
+        listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get('samples')
+                          == str(2 * cut.N), 30, 'RMI saw every sample')
+        out = tmp_path / 'monitor_mid.csv'
+        modelerr('monitor', MODEL, str(est_file), str(cut_csv), '-o', str(out),
+                 '--start-state', 'estimate', '--warmup', '20', cwd=tmp_path)
+        ref_iv = read_monitor_csv(out)
+        W = 100
+        ivs, stamps = intervals_between(listener, int(12000e9), int((12000 + 1000) * 1e9))
+        assert len(ivs) == cut.N - W
+        for o, name in enumerate(['theta', 'q', 'alpha']):
+            got = np.array([iv['upper'][o] for iv in ivs])
+            np.testing.assert_allclose(got, ref_iv[name + '_upper'][W:], rtol=1e-9, atol=1e-13)
+        assert ref_iv['alarm'].sum() == 0
+    finally:
+        est.stop()
+        rmi.stop()
+    assert 'Traceback' not in est.log() + rmi.log()

@@ -149,7 +149,8 @@ def _row_labeler(records: Sequence[Record], outputs: Sequence[str]):
 
 def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOptions | None = None,
              base: Sequence[Sensitivities] | None = None,
-             x0s: Sequence[np.ndarray | None] | None = None) -> Estimate:
+             x0s: Sequence[np.ndarray | None] | None = None,
+             warmups: Sequence[int] | None = None) -> Estimate:
     """Estimate the constant correction and the tolerances from one or more records.
 
     Parameters
@@ -165,6 +166,11 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
         otherwise.
     x0s : sequence, optional
         Initial nominal state of each record (default ``model.x0``).
+    warmups : sequence of int, optional
+        Per record, 0 or a warm-up of ``W`` samples: that record's initial state is fitted to
+        its first ``W`` outputs under the current model (refitted after every correction
+        step; :func:`modelerr_ros.core.initial.estimate_x0`) and those samples give no rows.
+        ``x0s`` is then only the state the given ``base`` sensitivities were computed from.
 
     Returns
     -------
@@ -190,6 +196,25 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     if window < 1:
         raise ModelError(f'rapid window {window} must be >= 1 sample')
     x0s = list(x0s) if x0s is not None else [None] * len(records)
+    warm = [int(w) for w in warmups] if warmups is not None else [0] * len(records)
+    fit_records = list(records)
+    if any(warm):
+        from dataclasses import replace
+
+        from .initial import estimate_x0
+
+        for i, (r, w) in enumerate(zip(fit_records, warm)):
+            if w and r.N <= w:
+                raise DataError(f'record {r.name!r} has {r.N} samples, not more than its '
+                                f'warm-up of {w}')
+        records = [r if not w else replace(r, y=np.concatenate([np.full((w, r.y.shape[1]),
+                                                                        np.nan), r.y[w:]]))
+                   for r, w in zip(fit_records, warm)]
+
+    def refit(current: LinearModel, disc) -> None:
+        for i, (r, w) in enumerate(zip(fit_records, warm)):
+            if w:
+                x0s[i] = estimate_x0(current, r.u[:w], r.y[:w], disc=disc)
     W = model.weights
     settings = model.correction
     do_corr = settings.enabled if opts.correction is None else bool(opts.correction)
@@ -198,6 +223,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     t0 = time.perf_counter()
     if base is None:
         disc = model.discretize()
+        refit(model, disc)
         sens = [sensitivities(model, r.u, x0, window, disc) for r, x0 in zip(records, x0s)]
     else:
         sens = list(base)
@@ -221,6 +247,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
                 raise ModelError(f'the constant correction makes the model unstable ({exc}); '
                                  'disable it (--no-correction) or raise correction.g') from None
             disc = current.discretize()
+            refit(current, disc)
             sens = [sensitivities(current, r.u, x0, window, disc)
                     for r, x0 in zip(records, x0s)]
             if steps[-1] <= settings.tol:

@@ -60,11 +60,14 @@ class RecordRows:
     record: Record
     sens: Sensitivities
     x0: np.ndarray
+    warmup: int = 0
 
 
 class _RecordStore:
-    def __init__(self, model: LinearModel, name: str, x0: np.ndarray, window: int) -> None:
+    def __init__(self, model: LinearModel, name: str, x0: np.ndarray, window: int,
+                 warmup: int = 0) -> None:
         self.name = name
+        self.warmup = int(warmup)
         self.x0 = np.array(x0, dtype=float)
         n, r, m, Q = model.n, model.r, model.m, model.Q
         self.t = _Grow(())
@@ -84,7 +87,7 @@ class _RecordStore:
         rec = Record(time=self.t.view(n), u=self.u.view(n), y=self.y.view(n), name=self.name)
         sens = Sensitivities(x=self.x.view(n), yn=self.yn.view(n), S=self.S.view(n),
                              coef=self.coef.view(n))
-        return RecordRows(rec, sens, self.x0)
+        return RecordRows(rec, sens, self.x0, self.warmup)
 
 
 class StreamingEstimator:
@@ -96,9 +99,16 @@ class StreamingEstimator:
     options : EstimateOptions, optional
         Passed to :func:`modelerr_ros.core.solver.estimate`; ``variation`` and ``window`` are
         applied at ingest.
+    warmup : int, optional
+        0 (default): a record starts from the model's ``x0`` (or the one given to
+        :meth:`new_record`). ``W > 0``: a record without a given ``x0`` (e.g. started
+        mid-flight) waits for ``W`` samples, fits its initial state to them
+        (:func:`modelerr_ros.core.initial.estimate_x0`) and stores them with their outputs
+        masked, so they give no rows.
     """
 
-    def __init__(self, model: LinearModel, options: EstimateOptions | None = None) -> None:
+    def __init__(self, model: LinearModel, options: EstimateOptions | None = None,
+                 warmup: int = 0) -> None:
         self.options = options or EstimateOptions()
         if self.options.variation is not None:
             model = model.with_variation(self.options.variation)
@@ -110,6 +120,8 @@ class StreamingEstimator:
         self._pending: tuple[str | None, npt.ArrayLike | None] = (None, None)
         self._lock = threading.Lock()
         self.samples = 0
+        self.warmup = int(warmup)
+        self._warm: list[tuple[float, np.ndarray, np.ndarray]] = []
 
     # ------------------------------------------------------------------ ingest
     def new_record(self, name: str | None = None, x0: npt.ArrayLike | None = None) -> None:
@@ -117,13 +129,14 @@ class StreamingEstimator:
         with self._lock:
             self._current = None
             self._pending = (name, x0)
+            self._warm = []
 
-    def _open(self) -> _RecordStore:
+    def _open(self, warmup: int = 0) -> _RecordStore:
         name, x0 = self._pending
         self._pending = (None, None)
         store = _RecordStore(self.model, name or f'record{len(self._records)}',
                              self.model.x0 if x0 is None else np.asarray(x0, dtype=float),
-                             self.window)
+                             self.window, warmup)
         self._records.append(store)
         self._current = store
         return store
@@ -155,23 +168,44 @@ class StreamingEstimator:
                             'missing output)')
         with self._lock:
             store = self._current
+            last = None
             if store is not None and store.count:
                 last = store.t.data[store.count - 1]
-                if abs((tt - last) - model.dt) > DT_RTOL * model.dt:
-                    raise DataError(f'sample at time {tt}: expected time {last + model.dt:.9g} '
-                                    f'(previous + dt); call new_record() after a gap')
+            elif store is None and self._warm:
+                last = self._warm[-1][0]
+            if last is not None and abs((tt - last) - model.dt) > DT_RTOL * model.dt:
+                raise DataError(f'sample at time {tt}: expected time {last + model.dt:.9g} '
+                                f'(previous + dt); call new_record() after a gap')
+            if store is None and self.warmup and self._pending[1] is None:
+                self._warm.append((tt, uu, yy))
+                if len(self._warm) < self.warmup:
+                    return
+                from .initial import estimate_x0
+
+                W = self._warm
+                x0 = estimate_x0(model, np.array([w[1] for w in W]), np.array([w[2] for w in W]))
+                self._warm = []
+                self._pending = (self._pending[0], x0)
+                store = self._open(self.warmup)
+                for t_w, u_w, y_w in W:   # outputs kept: the solver masks and refits
+                    self._store(store, t_w, u_w, y_w)
+                return
             if store is None:
                 store = self._open()
-            x, yn, S, coef = store.filter.step(uu)
-            store.t.append(tt)
-            store.u.append(uu)
-            store.y.append(yy)
-            store.x.append(x)
-            store.yn.append(yn)
-            store.S.append(S)
-            store.coef.append(coef)
-            store.count += 1
-            self.samples += 1
+            self._store(store, tt, uu, yy)
+
+    def _store(self, store: _RecordStore, tt: float, uu: np.ndarray, yy: np.ndarray) -> None:
+        """Advance the record's filter and append the sample's rows (lock held)."""
+        x, yn, S, coef = store.filter.step(uu)
+        store.t.append(tt)
+        store.u.append(uu)
+        store.y.append(yy)
+        store.x.append(x)
+        store.yn.append(yn)
+        store.S.append(S)
+        store.coef.append(coef)
+        store.count += 1
+        self.samples += 1
 
     def ingest_chunk(self, t: npt.ArrayLike, u: npt.ArrayLike, y: npt.ArrayLike) -> None:
         """Add several consecutive samples (rows of ``t``, ``u``, ``y``)."""
@@ -196,7 +230,8 @@ class StreamingEstimator:
         opts = EstimateOptions(**{**self.options.__dict__, 'variation': None,
                                   'window': self.window})
         est = estimate(self.model, [s.record for s in snaps], opts,
-                       base=[s.sens for s in snaps], x0s=[s.x0 for s in snaps])
+                       base=[s.sens for s in snaps], x0s=[s.x0 for s in snaps],
+                       warmups=[s.warmup for s in snaps])
         return est
 
     def restore(self, records: Sequence[tuple[Record, npt.ArrayLike | None]]) -> int:
@@ -211,7 +246,9 @@ class StreamingEstimator:
         disc = model.discretize()
         count = 0
         stores = []
-        for rec, x0 in records:
+        for item in records:
+            rec, x0 = item[0], item[1]
+            warm = int(item[2]) if len(item) > 2 else 0
             U = np.asarray(rec.u, dtype=float).reshape(-1, model.r)
             Y = np.asarray(rec.y, dtype=float).reshape(-1, model.m)
             T = np.asarray(rec.time, dtype=float).reshape(-1)
@@ -222,7 +259,7 @@ class StreamingEstimator:
                 raise DataError(f'saved record {rec.name!r}: times are not spaced by dt')
             x0v = model.x0 if x0 is None else np.asarray(x0, dtype=float)
             sens = sensitivities(model, U, x0v, self.window, disc)
-            store = _RecordStore(model, rec.name, x0v, self.window)
+            store = _RecordStore(model, rec.name, x0v, self.window, warm)
             for grow, arr in ((store.t, T), (store.u, U), (store.y, Y), (store.x, sens.x),
                               (store.yn, sens.yn), (store.S, sens.S), (store.coef, sens.coef)):
                 grow.data = np.array(arr, dtype=float)
@@ -270,8 +307,13 @@ def save_samples(path: str | Path, rows: Sequence[RecordRows] | Sequence[tuple[R
     arrays: dict[str, np.ndarray] = {}
     names = []
     for k, item in enumerate(rows):
-        rec, x0 = (item.record, item.x0) if isinstance(item, RecordRows) else item
+        if isinstance(item, RecordRows):
+            rec, x0, warm = item.record, item.x0, item.warmup
+        else:
+            rec, x0 = item[0], item[1]
+            warm = int(item[2]) if len(item) > 2 else 0
         x0 = model.x0 if x0 is None else np.asarray(x0, dtype=float)
+        arrays[f'r{k}_warmup'] = np.array(warm)
         arrays[f'r{k}_t'] = np.asarray(rec.time, dtype=float)
         arrays[f'r{k}_u'] = np.asarray(rec.u, dtype=float)
         arrays[f'r{k}_y'] = np.asarray(rec.y, dtype=float)
@@ -295,7 +337,8 @@ def save_samples(path: str | Path, rows: Sequence[RecordRows] | Sequence[tuple[R
         raise
 
 
-def load_samples(path: str | Path, model: LinearModel) -> list[tuple[Record, np.ndarray]]:
+def load_samples(path: str | Path, model: LinearModel
+                 ) -> list[tuple[Record, np.ndarray, int]]:
     """Read a samples file written by :func:`save_samples`; checks it fits ``model``.
 
     Raises
@@ -325,5 +368,5 @@ def load_samples(path: str | Path, model: LinearModel) -> list[tuple[Record, np.
     for k, name in enumerate(meta['names']):
         rec = Record(time=data[f'r{k}_t'], u=data[f'r{k}_u'].reshape(-1, model.r),
                      y=data[f'r{k}_y'].reshape(-1, model.m), name=str(name))
-        out.append((rec, data[f'r{k}_x0']))
+        out.append((rec, data[f'r{k}_x0'], int(data.get(f'r{k}_warmup', 0))))
     return out

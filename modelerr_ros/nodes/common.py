@@ -97,6 +97,23 @@ def declare_signals(node: Node, model: LinearModel) -> dict[str, Any]:
     return params
 
 
+def check_start(record_start: str, warmup_s: float) -> None:
+    """Validate ``record_start`` and ``warmup_s``."""
+    from ..core.initial import START_MODES
+
+    if record_start not in START_MODES:
+        raise UsageError(f'record_start {record_start!r} is unknown: use one of {START_MODES}')
+    if record_start == 'estimate' and not warmup_s > 0:
+        raise UsageError(f'warmup_s = {warmup_s} must be > 0 when record_start is estimate')
+
+
+def warmup_samples(model: LinearModel, record_start: str, warmup_s: float) -> int:
+    """Warm-up length in samples (0 when records start from the model's x0)."""
+    if record_start != 'estimate':
+        return 0
+    return max(1, int(round(warmup_s / model.dt)))
+
+
 def make_router(model: LinearModel, params: dict[str, Any]) -> TopicRouter:
     """Signals and sampler from declared parameters (UsageError names what is wrong)."""
     assert all(k in SIGNAL_KEYS for k in ('topic', 'type', 'field', 'scale'))

@@ -51,6 +51,8 @@ class EstimatorConfig:
     diagnostics_period_s: float
     qos_depth: int
     qos_reliability: str
+    record_start: str
+    warmup_s: float
 
     def options(self) -> EstimateOptions:
         corr = {'model': None, 'on': True, 'off': False}[self.correction]
@@ -86,7 +88,14 @@ def read_config(node: Node) -> EstimatorConfig:
                                      'status messages on /diagnostics', dynamic=True)),
         qos_depth=int(d(node, 'qos_depth', 1000, 'subscription queue depth')),
         qos_reliability=d(node, 'qos_reliability', 'reliable', 'reliable or best_effort'),
+        record_start=d(node, 'record_start', 'model', 'initial state of a new record: model '
+                       '(the model file\'s x0, e.g. trim at takeoff) or estimate (fitted to the '
+                       'first warmup_s of outputs, for a start mid-flight)'),
+        warmup_s=float(d(node, 'warmup_s', 20.0, 'seconds of data used to fit the initial '
+                         'state when record_start is estimate (they give no rows)',
+                         dynamic=True)),
     )
+    common.check_start(cfg.record_start, cfg.warmup_s)
     if cfg.mode not in MODES:
         raise UsageError(f'mode {cfg.mode!r} is unknown: use one of {MODES}')
     if cfg.correction not in ('model', 'on', 'off'):
@@ -107,7 +116,9 @@ class EstimatorNode(Node):
         self.model = common.load_node_model(self.cfg.model_file)
         params = common.declare_signals(self, self.model)
         self.router = common.make_router(self.model, params)
-        self.core = StreamingEstimator(self.model, self.cfg.options())
+        self.core = StreamingEstimator(
+            self.model, self.cfg.options(),
+            warmup=common.warmup_samples(self.model, self.cfg.record_start, self.cfg.warmup_s))
         self.sampler = self.router.sampler
         self._record_id: int | None = None
         self._lock = threading.Lock()

@@ -45,6 +45,8 @@ class RmiConfig:
     diagnostics_period_s: float
     qos_depth: int
     qos_reliability: str
+    record_start: str
+    warmup_s: float
 
 
 def read_config(node: Node) -> RmiConfig:
@@ -67,7 +69,13 @@ def read_config(node: Node) -> RmiConfig:
                                      'status messages on /diagnostics', dynamic=True)),
         qos_depth=int(d(node, 'qos_depth', 1000, 'subscription queue depth')),
         qos_reliability=d(node, 'qos_reliability', 'reliable', 'reliable or best_effort'),
+        record_start=d(node, 'record_start', 'model', 'initial state of a new record: model '
+                       '(x0 of the estimate\'s model) or estimate (fitted to the first '
+                       'warmup_s of outputs; no intervals during the warm-up)'),
+        warmup_s=float(d(node, 'warmup_s', 20.0, 'seconds of data used to fit the initial '
+                         'state when record_start is estimate', dynamic=True)),
     )
+    common.check_start(cfg.record_start, cfg.warmup_s)
     if cfg.k < 1:
         raise UsageError(f'k = {cfg.k} must be >= 1')
     if cfg.margin < 0:
@@ -103,6 +111,9 @@ class RmiMonitorNode(Node):
         self.alarm_since_ns: int | None = None
         self.outside = np.zeros(self.model.m, dtype=bool)
         self.alarms = 0
+        self.warmup = common.warmup_samples(self.model, self.cfg.record_start,
+                                            self.cfg.warmup_s)
+        self.warming = 0
 
         self.pub_iv = self.create_publisher(JointState, common.INTERVALS_TOPIC,
                                             common.stream_qos(self.cfg.qos_depth))
@@ -139,9 +150,7 @@ class RmiMonitorNode(Node):
         if self._margin() is not None:
             est = est.with_margin(self._margin())
         self.estimate = est
-        self.monitor = IntervalMonitor(est, self.cfg.k)
-        for u, y in zip(self.history_u, self.history_y):
-            self.monitor.step(u, y)
+        self.monitor = self._new_monitor()
         self.switches += 1
         if self.monitor.alarm != self.alarm:
             self.alarm = self.monitor.alarm
@@ -149,6 +158,29 @@ class RmiMonitorNode(Node):
             self.pub_alarm.publish(Bool(data=self.alarm))
         self.get_logger().info(f'estimate from {source} ({len(est.records)} record(s), margin '
                                f'{est.margin:g}); re-ran {len(self.history_u)} samples')
+
+    def _new_monitor(self) -> IntervalMonitor | None:
+        """A monitor for the current record, run over its history (no publishing).
+
+        With ``record_start: estimate`` the record's initial state is fitted to its first
+        ``warmup`` samples under the estimate's corrected model; before that, no monitor.
+        """
+        est = self.estimate
+        if est is None:
+            return None
+        x0 = None
+        if self.warmup:
+            if len(self.history_u) < self.warmup:
+                return None
+            from ..core.initial import estimate_x0
+
+            x0 = estimate_x0(est.model, np.array(self.history_u[:self.warmup]),
+                             np.array(self.history_y[:self.warmup]))
+        mon = IntervalMonitor(est, self.cfg.k, x0)
+        nan = np.full(self.model.m, np.nan)
+        for i, (u, y) in enumerate(zip(self.history_u, self.history_y)):
+            mon.step(u, nan if i < self.warmup else y)   # warm-up outputs: no alarm test
+        return mon
 
     def on_estimate(self, msg: String) -> None:
         try:
@@ -169,8 +201,7 @@ class RmiMonitorNode(Node):
             self._record_id = s.record
             self.history_u, self.history_y = [], []
             self.history_full = False
-            if self.estimate is not None:
-                self.monitor = IntervalMonitor(self.estimate, self.cfg.k)
+            self.monitor = None if self.warmup else self._new_monitor()
         self.samples += 1
         if len(self.history_u) < self.cfg.history_max_samples:
             self.history_u.append(s.u)
@@ -180,6 +211,8 @@ class RmiMonitorNode(Node):
             self.get_logger().warning('history_max_samples reached: a new estimate will apply '
                                       'from the start of the kept history')
         if self.monitor is None:
+            if self.warmup and len(self.history_u) == self.warmup:
+                self.monitor = self._new_monitor()   # warm-up done: fit x0, catch up
             self.unmonitored += 1
             return
         nominal, lower, upper, outside, alarm = self.monitor.step(s.u, s.y)
