@@ -431,13 +431,16 @@ def record(out: str | Path, topics: dict[str, str] | None = None, duration: floa
         with Writer(p, version=9, storage_plugin=plugin) as writer:
             conns = {t: writer.add_connection(t, ty, typestore=typestore)
                      for t, ty in topics.items()}
-            while rclpy.ok():
-                rclpy.spin_once(node, timeout_sec=0.05)
+
+            def drain() -> int:
                 with lock:
                     items, buf[:] = list(buf), []
                 for topic, stamp, raw in items:
                     writer.write(conns[topic], stamp, raw)
-                    n += 1
+                return len(items)
+            while rclpy.ok():
+                rclpy.spin_once(node, timeout_sec=0.05)
+                n += drain()
                 now = time.monotonic()
                 if duration and now - t_start >= duration:
                     break
@@ -447,11 +450,7 @@ def record(out: str | Path, topics: dict[str, str] | None = None, duration: floa
                     # drain what is already queued
                     for _ in range(20):
                         rclpy.spin_once(node, timeout_sec=0.02)
-                    with lock:
-                        items, buf[:] = list(buf), []
-                    for topic, stamp, raw in items:
-                        writer.write(conns[topic], stamp, raw)
-                        n += 1
+                    n += drain()
                     break
                 if progress and int(now - t_start) != int(now - t_start - 0.05):
                     print(f'\rrecorded {n} messages', end='', file=sys.stderr, flush=True)

@@ -77,6 +77,23 @@ def ingested(listener, node='estimator'):
     return int(st['samples_ingested']) if st else -1
 
 
+def solve_and_match_cli(listener, tmp_path, csvs, name, extra=()):
+    """solve_now, wait for the new estimate; it must equal `modelerr estimate` on ``csvs``
+    (same samples, same code: rtol 1e-6 as the issue asks). Returns the node's estimate."""
+    from msg_adapters.encode import decode_estimate
+    n0 = len(listener.get('/modelerr/estimate'))
+    resp = listener.call_trigger('/estimator/solve_now')
+    assert resp.success, resp.message
+    listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n0, 30, 'new estimate')
+    node_est = decode_estimate(listener.get('/modelerr/estimate')[-1])
+    out = tmp_path / f'{name}.json'
+    modelerr('estimate', MODEL, *map(str, csvs), '-o', str(out), *extra, cwd=tmp_path)
+    ref = json.loads(out.read_text())
+    np.testing.assert_allclose(node_est.tolerances, [p['tolerance'] for p in ref['parameters']],
+                               rtol=1e-6, atol=1e-12)
+    return node_est
+
+
 def test_end_to_end_estimator_rmi_and_cli_agree(tmp_path, flights, domain, listener):
     node_yaml = tmp_path / 'test_params.yaml'
     est_file = tmp_path / 'node_estimate.json'
@@ -197,17 +214,9 @@ def test_restart_resumes_without_losing_learned_rows(tmp_path, flights, domain, 
         listener.wait_for(lambda: ingested(listener) == N, 30, 'restored rows')
         play(tmp_path, flights / 'c.csv', domain, start=7000.0, wait=1)
         listener.wait_for(lambda: ingested(listener) == 2 * N, 30, 'flight c ingested')
-        assert listener.call_trigger('/estimator/solve_now').success
-        listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n1 + 1, 30,
-                          'new estimate')
-        after = decode_estimate(listener.get('/modelerr/estimate')[-1])
+        after = solve_and_match_cli(listener, tmp_path, [flights / 'b.csv', flights / 'c.csv'],
+                                    'bc')
         assert [r.samples for r in after.records] == [N, N]
-        modelerr('estimate', MODEL, str(flights / 'b.csv'), str(flights / 'c.csv'), '-o',
-                 str(tmp_path / 'bc.json'), cwd=tmp_path)
-        ref = json.loads((tmp_path / 'bc.json').read_text())
-        np.testing.assert_allclose(after.tolerances,
-                                   [p['tolerance'] for p in ref['parameters']],
-                                   rtol=1e-6, atol=1e-12)
     finally:
         proc.stop()
 
@@ -282,20 +291,11 @@ def test_started_from_an_offline_estimate_keeps_earlier_flights(tmp_path, flight
     try:
         listener.msgs['/diagnostics'].clear()
         listener.wait_for(lambda: ingested(listener) == 2 * N, 30, 'earlier flights restored')
-        n0 = len(listener.get('/modelerr/estimate'))
         play(tmp_path, flights / 'c.csv', domain, start=8000.0, wait=1)
         listener.wait_for(lambda: ingested(listener) == 3 * N, 30, 'flight c ingested')
-        assert listener.call_trigger('/estimator/solve_now').success
-        listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n0, 30, 'estimate')
-        from msg_adapters.encode import decode_estimate
-        after = decode_estimate(listener.get('/modelerr/estimate')[-1])
+        after = solve_and_match_cli(listener, tmp_path, [flights / f'{x}.csv' for x in 'abc'],
+                                    'abc')
         assert [r.samples for r in after.records] == [N, N, N]
-        modelerr('estimate', MODEL, *(str(flights / f'{x}.csv') for x in 'abc'), '-o',
-                 str(tmp_path / 'abc.json'), cwd=tmp_path)
-        ref = json.loads((tmp_path / 'abc.json').read_text())
-        np.testing.assert_allclose(after.tolerances,
-                                   [p['tolerance'] for p in ref['parameters']],
-                                   rtol=1e-6, atol=1e-12)
     finally:
         proc.stop()
 
@@ -326,20 +326,11 @@ def test_mid_flight_start_fits_the_initial_state(tmp_path, flights, domain, list
     rmi = start_node('rmi_monitor', tmp_path, 'rmi_mid', domain, [CONFIG / 'rmi.yaml', node_yaml])
     try:
         listener.msgs['/diagnostics'].clear()
-        n0 = len(listener.get('/modelerr/estimate'))
         play(tmp_path, cut_csv, domain, start=11000.0)
         listener.wait_for(lambda: ingested(listener) == cut.N, 30, 'cut ingested')
-        assert listener.call_trigger('/estimator/solve_now').success
-        listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n0, 30, 'estimate')
+        node_est = solve_and_match_cli(listener, tmp_path, [cut_csv], 'cli_mid',
+                                       ('--start-state', 'estimate', '--warmup', '20'))
         listener.wait_for(est_file.exists, 10, 'estimate file')
-        modelerr('estimate', MODEL, str(cut_csv), '-o', str(tmp_path / 'cli_mid.json'),
-                 '--start-state', 'estimate', '--warmup', '20', cwd=tmp_path)
-        from msg_adapters.encode import decode_estimate
-        node_est = decode_estimate(listener.get('/modelerr/estimate')[-1])
-        ref = json.loads((tmp_path / 'cli_mid.json').read_text())
-        np.testing.assert_allclose(node_est.tolerances,
-                                   [p['tolerance'] for p in ref['parameters']],
-                                   rtol=1e-6, atol=1e-12)
         assert node_est.coverage.outside == 0
         listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get(
             'estimate_switches') == '1', 20, 'RMI took the estimate')

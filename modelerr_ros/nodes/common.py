@@ -114,6 +114,12 @@ def warmup_samples(model: LinearModel, record_start: str, warmup_s: float) -> in
     return max(1, int(round(warmup_s / model.dt)))
 
 
+def model_and_router(node: Node, model_file: str) -> tuple[LinearModel, TopicRouter]:
+    """Load the model, declare its signal parameters and build the router."""
+    model = load_node_model(model_file)
+    return model, make_router(model, declare_signals(node, model))
+
+
 def make_router(model: LinearModel, params: dict[str, Any]) -> TopicRouter:
     """Signals and sampler from declared parameters (UsageError names what is wrong)."""
     assert all(k in SIGNAL_KEYS for k in ('topic', 'type', 'field', 'scale'))

@@ -113,9 +113,7 @@ class EstimatorNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('estimator', **kwargs)
         self.cfg = read_config(self)
-        self.model = common.load_node_model(self.cfg.model_file)
-        params = common.declare_signals(self, self.model)
-        self.router = common.make_router(self.model, params)
+        self.model, self.router = common.model_and_router(self, self.cfg.model_file)
         self.core = StreamingEstimator(
             self.model, self.cfg.options(),
             warmup=common.warmup_samples(self.model, self.cfg.record_start, self.cfg.warmup_s))

@@ -91,9 +91,7 @@ class RmiMonitorNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('rmi_monitor', **kwargs)
         self.cfg = read_config(self)
-        self.model = common.load_node_model(self.cfg.model_file)
-        params = common.declare_signals(self, self.model)
-        self.router = common.make_router(self.model, params)
+        self.model, self.router = common.model_and_router(self, self.cfg.model_file)
         self.sampler = self.router.sampler
         self.names = encode.interval_names(self.model.outputs)
         self.estimate: Estimate | None = None
