@@ -216,3 +216,29 @@ def test_replay_through_live_nodes_records_the_offline_estimate(tmp_path, replay
                                rtol=1e-6, atol=1e-12)
     assert len(ivs) > 0
     assert 'Traceback' not in est.log() + rmi.log()
+
+
+def test_bag_metadata_type_hashes_match_what_ros_reports(tmp_path):
+    """`ros2 bag play` checks the RIHS01 hashes in metadata.yaml against the types it loads:
+    they equal the hashes rclpy's own publishers announce over DDS."""
+    import yaml
+    import rclpy
+    from msg_adapters.fields import import_type
+    bag = tmp_path / 'h'
+    assert cli(['simulate', 'f16', '--bag', str(bag), '--duration', '5']) == 0
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['version'] == 9
+    topics = {t['topic_metadata']['name']: t['topic_metadata']
+              for t in meta['topics_with_message_count']}
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=domain_id())
+    node = rclpy.create_node('hash_check', context=ctx)
+    try:
+        for name, tm in topics.items():
+            node.create_publisher(import_type(tm['type']), f'/hash_check{name}', 1)
+            info = node.get_publishers_info_by_topic(f'/hash_check{name}')
+            assert info, name
+            assert str(info[0].topic_type_hash) == tm['type_description_hash'], name
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)

@@ -42,7 +42,7 @@ import numpy as np
 from .errors import DataError
 
 REASONS = ('non_finite', 'duplicate', 'out_of_order', 'late', 'time_reset', 'record_reset',
-           'output_missing', 'field_missing', 'no_stamp')
+           'output_missing', 'field_missing', 'no_stamp', 'internal_error')
 OUTPUT_MODES = ('nearest', 'linear')
 
 

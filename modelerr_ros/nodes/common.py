@@ -128,10 +128,22 @@ def make_router(model: LinearModel, params: dict[str, Any]) -> TopicRouter:
 
 def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
                       handler: Callable[[str, Any], None], group=None) -> list:
-    """One subscription per configured topic; ``handler(topic, msg)``."""
+    """One subscription per configured topic; ``handler(topic, msg)``.
+
+    An unexpected error in the handler is logged (throttled) and counted in
+    ``router.sampler.counts['internal_error']``; it never ends the node.
+    """
+    def safe(topic: str, msg: Any) -> None:
+        try:
+            handler(topic, msg)
+        except Exception as exc:  # noqa: BLE001 - keep the node and its data alive
+            router.sampler.reject('internal_error')
+            node.get_logger().error(f'message on {topic} not processed: '
+                                    f'{type(exc).__name__}: {exc}', throttle_duration_sec=5.0)
+
     subs = []
     for topic, cls in router.types.items():
-        subs.append(node.create_subscription(cls, topic, lambda msg, t=topic: handler(t, msg),
+        subs.append(node.create_subscription(cls, topic, lambda msg, t=topic: safe(t, msg),
                                              qos, callback_group=group))
     return subs
 

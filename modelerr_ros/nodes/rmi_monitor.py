@@ -148,7 +148,11 @@ class RmiMonitorNode(Node):
         if self._margin() is not None:
             est = est.with_margin(self._margin())
         self.estimate = est
-        self.monitor = self._new_monitor()
+        try:
+            self.monitor = self._new_monitor()
+        except ModelerrError as exc:
+            self.monitor = None
+            self.get_logger().warning(f'initial-state fit: {exc}; waiting')
         self.switches += 1
         if self.monitor.alarm != self.alarm:
             self.alarm = self.monitor.alarm
@@ -175,6 +179,8 @@ class RmiMonitorNode(Node):
             x0 = estimate_x0(est.model, np.array(self.history_u[:self.warmup]),
                              np.array(self.history_y[:self.warmup]))
         mon = IntervalMonitor(est, self.cfg.k, x0)
+        # (estimate_x0 raises DataError when the warm-up has no finite output: the caller
+        # keeps waiting for one)
         nan = np.full(self.model.m, np.nan)
         for i, (u, y) in enumerate(zip(self.history_u, self.history_y)):
             mon.step(u, nan if i < self.warmup else y)   # warm-up outputs: no alarm test
@@ -209,8 +215,12 @@ class RmiMonitorNode(Node):
             self.get_logger().warning('history_max_samples reached: a new estimate will apply '
                                       'from the start of the kept history')
         if self.monitor is None:
-            if self.warmup and len(self.history_u) == self.warmup:
-                self.monitor = self._new_monitor()   # warm-up done: fit x0, catch up
+            if self.warmup and len(self.history_u) >= self.warmup:
+                try:
+                    self.monitor = self._new_monitor()   # warm-up done: fit x0, catch up
+                except ModelerrError as exc:
+                    self.get_logger().warning(f'initial-state fit: {exc}; waiting',
+                                              throttle_duration_sec=5.0)
             self.unmonitored += 1
             return
         nominal, lower, upper, outside, alarm = self.monitor.step(s.u, s.y)
