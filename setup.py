@@ -19,7 +19,7 @@ setup(
     ],
     install_requires=['setuptools', 'numpy>=1.24', 'scipy>=1.11', 'pyyaml>=6'],
     extras_require={
-        'test': ['pytest>=7'],
+        'test': ['pytest>=7', 'pytest-timeout>=2'],
         'plot': ['matplotlib>=3.6'],
         'bags': ['rosbags>=0.10', 'mcap>=1.1'],
         # ROS 2 Jazzy from PyPI (in a ROS workspace these come from the distribution)

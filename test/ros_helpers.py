@@ -18,8 +18,9 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
 
 
-def domain_id() -> int:
-    return 20 + os.getpid() % 80
+def domain_id(offset: int = 0) -> int:
+    """A domain for this test run: 20..99 (ids above 101 can collide with ephemeral ports)."""
+    return 20 + (os.getpid() + offset) % 80
 
 
 def ros_env(domain: int) -> dict[str, str]:

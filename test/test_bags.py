@@ -166,7 +166,7 @@ def _offline_first(bag, seconds):
 @pytest.mark.parametrize('rate', [1.0, 5.0, 20.0], ids=['rate1', 'rate5', 'rate20'])
 def test_replay_through_live_nodes_records_the_offline_estimate(tmp_path, replay_bag, rate):
     from msg_adapters.encode import decode_tolerances
-    dom = domain_id() + int(rate)
+    dom = domain_id(offset=int(rate))
     params = tmp_path / 'p.yaml'
     params.write_text('estimator:\n  ros__parameters:\n    mode: learn_then_monitor\n'
                       f'    learn_duration_s: {LEARN_S}\n    solve_period_s: 1000.0\n'
