@@ -352,3 +352,71 @@ def test_mid_flight_start_fits_the_initial_state(tmp_path, flights, domain, list
         est.stop()
         rmi.stop()
     assert 'Traceback' not in est.log() + rmi.log()
+
+
+def test_rmi_switches_estimate_mid_record_without_spurious_alarm(tmp_path, flights, domain,
+                                                                 listener):
+    """A new estimate arrives in the middle of a monitored record: the RMI node re-runs the
+    record with it, so every interval equals `modelerr monitor` with the estimate in force at
+    that sample (the old one up to the switch, the new one from it on). A node that restarted
+    its filter at the switch would differ from there on (and raise a spurious alarm)."""
+    node_yaml = tmp_path / 'switch_params.yaml'
+    node_yaml.write_text(
+        'estimator:\n  ros__parameters:\n'
+        f'    estimate_file: {tmp_path / "switch.json"}\n    solve_period_s: 1000.0\n'
+        '    diagnostics_period_s: 0.1\n    pause_on_alarm: false\n'
+        'rmi_monitor:\n  ros__parameters:\n    diagnostics_period_s: 0.1\n')
+    est = start_node('estimator', tmp_path, 'estimator_sw', domain,
+                     [CONFIG / 'estimator.yaml', node_yaml])
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_sw', domain, [CONFIG / 'rmi.yaml', node_yaml])
+    from msg_adapters.encode import decode_estimate
+    try:
+        listener.msgs['/diagnostics'].clear()
+        play(tmp_path, flights / 'b.csv', domain, start=14000.0)
+        listener.wait_for(lambda: ingested(listener) == N, 30, 'flight b ingested')
+        n0 = len(listener.get('/modelerr/estimate'))
+        assert listener.call_trigger('/estimator/solve_now').success
+        listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n0, 30, 'estimate 1')
+        est1 = decode_estimate(listener.get('/modelerr/estimate')[-1])
+        listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get(
+            'estimate_switches') == '1', 20, 'RMI took estimate 1')
+        # flight a, slowly enough to solve in the middle of it
+        player = Proc(['-m', 'modelerr_ros.cli', 'publish', str(flights / 'a.csv'),
+                       '--signals', str(CONFIG / 'estimator.yaml'), '--rate', '25', '--start',
+                       '15000', '--wait', '2', '--quiet'], tmp_path / 'play_sw.log', domain)
+        try:
+            listener.wait_for(lambda: ingested(listener) > N + N // 3, 60, 'flight a under way')
+            n1 = len(listener.get('/modelerr/estimate'))
+            assert listener.call_trigger('/estimator/solve_now').success
+            listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n1, 30,
+                              'estimate 2')
+            assert player.wait(120) == 0, player.log()
+        finally:
+            player.stop()
+        est2 = decode_estimate(listener.get('/modelerr/estimate')[-1])
+        listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get('samples')
+                          == str(2 * N), 30, 'RMI saw every sample')
+        assert (listener.status('rmi_monitor') or {}).get('estimate_switches') == '2'
+    finally:
+        est.stop()
+        rmi.stop()
+    assert not np.allclose(est1.tolerances, est2.tolerances)
+    refs = []
+    for k, e in enumerate((est1, est2)):
+        e.save(tmp_path / f'e{k}.json')
+        out = tmp_path / f'mon{k}.csv'
+        modelerr('monitor', MODEL, str(tmp_path / f'e{k}.json'), str(flights / 'a.csv'), '-o',
+                 str(out), cwd=tmp_path)
+        refs.append(read_monitor_csv(out))
+    ivs, _ = intervals_between(listener, int(15000e9), int((15000 + FLIGHT_S) * 1e9))
+    assert len(ivs) == N
+    names = ('theta', 'q', 'alpha')
+
+    def same(p, ref):
+        return np.allclose(ivs[p]['upper'], [ref[n + '_upper'][p] for n in names],
+                           rtol=1e-9, atol=1e-13)
+    old = [same(p, refs[0]) for p in range(N)]
+    new = [same(p, refs[1]) for p in range(N)]
+    switch = old.index(False)
+    assert 10 < switch < N - 10, switch
+    assert all(old[:switch]) and all(new[switch:])
