@@ -168,6 +168,10 @@ def test_end_to_end_estimator_rmi_and_cli_agree(tmp_path, flights, domain, liste
         assert alarm_times[1][0] > ONSET
         rmi_status = listener.status('rmi_monitor')
         assert int(rmi_status['alarm_episodes']) >= 1
+        from diagnostic_msgs.msg import DiagnosticStatus
+        levels = {st.level for m in listener.get('/diagnostics') for st in m.status
+                  if st.name.startswith('rmi_monitor:')}
+        assert DiagnosticStatus.ERROR in levels and DiagnosticStatus.OK in levels
         # the estimator paused learning on the RMI alarm and said so
         paused = [s for s in listener.statuses('estimator') if 'RMI alarm' in s.get('paused', '')]
         assert paused, 'estimator never reported the alarm pause'
@@ -420,3 +424,42 @@ def test_rmi_switches_estimate_mid_record_without_spurious_alarm(tmp_path, fligh
     switch = old.index(False)
     assert 10 < switch < N - 10, switch
     assert all(old[:switch]) and all(new[switch:])
+
+
+def test_infeasible_solve_is_reported_and_keeps_the_data(tmp_path, flights, domain, listener):
+    """A record cut mid-flight, started from trim (record_start: model): no tolerance can
+    explain its first samples. The solve fails with the LP's message on /diagnostics (ERROR),
+    the node keeps running and keeps every sample."""
+    from modelerr_ros.core.records import read_csv, write_record_csv
+    from modelerr_ros.examples.f16 import f16_model
+    from dataclasses import replace
+    model = f16_model()
+    full = read_csv(flights / 'c.csv', model)
+    cut = replace(full, time=full.time[400:] - full.time[400], u=full.u[400:], y=full.y[400:])
+    cut_csv = tmp_path / 'cut.csv'
+    write_record_csv(cut_csv, model, cut)
+    node_yaml = tmp_path / 'bad_params.yaml'
+    node_yaml.write_text('estimator:\n  ros__parameters:\n    solve_period_s: 1000.0\n'
+                         '    diagnostics_period_s: 0.1\n    pause_on_alarm: false\n')
+    proc = start_node('estimator', tmp_path, 'estimator_bad', domain,
+                      [CONFIG / 'estimator.yaml', node_yaml])
+    try:
+        listener.msgs['/diagnostics'].clear()
+        play(tmp_path, cut_csv, domain, start=16000.0, wait=1)
+        listener.wait_for(lambda: ingested(listener) == cut.N, 30, 'cut ingested')
+        assert listener.call_trigger('/estimator/solve_now').success
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        def failed():
+            for m in reversed(listener.get('/diagnostics')):
+                for st in m.status:
+                    if st.name.startswith('estimator:') and st.level == DiagnosticStatus.ERROR:
+                        return {kv.key: kv.value for kv in st.values}
+            return None
+        st = listener.wait_for(failed, 30, 'ERROR status')
+        assert 'infeasible' in st['last_error'] or 'unstable' in st['last_error']
+        assert int(st['samples_ingested']) == cut.N
+        assert proc.p.poll() is None, 'the node ended'
+    finally:
+        proc.stop()
+    assert 'Traceback' not in proc.log()
