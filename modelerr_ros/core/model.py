@@ -1,4 +1,5 @@
-"""The nominal linear model, its uncertain entries, YAML loading and zero-order-hold discretisation.
+"""The nominal linear model, its uncertain entries, YAML loading and zero-order-hold
+discretisation.
 
 A :class:`LinearModel` is validated once when it is built; everything downstream can rely on
 consistent shapes, finite values, a stable nominal system and resolvable uncertain entries.
@@ -226,7 +227,8 @@ class LinearModel:
                 bad = np.argwhere(~np.isfinite(arr))[0]
                 raise ModelError(f'{key}{list(bad)} is not finite: give a finite number')
         if not (math.isfinite(self.dt) and self.dt > 0):
-            raise ModelError(f'dt = {self.dt} is invalid: give the sampling period in seconds (> 0)')
+            raise ModelError(f'dt = {self.dt} is invalid: give the sampling period in seconds '
+                             '(> 0)')
         if np.any(self.noise < 0):
             raise ModelError('noise allowances must be >= 0')
         check_stable(self)
@@ -295,7 +297,8 @@ class LinearModel:
 
     # ----------------------------------------------------------------- export
     def to_dict(self) -> dict[str, Any]:
-        """Plain dictionary in the model-file format (round-trips through :func:`model_from_dict`)."""
+        """Plain dictionary in the model-file format (round-trips through
+        :func:`model_from_dict`)."""
         d: dict[str, Any] = {
             'name': self.name, 'dt': self.dt, 'time_domain': self.time_domain,
             'states': list(self.states), 'inputs': list(self.inputs),
@@ -356,7 +359,8 @@ def _names(d: Mapping[str, Any], key: str) -> tuple[str, ...]:
     names = tuple(str(v) for v in val)
     dup = {v for v in names if names.count(v) > 1}
     if dup:
-        raise ModelError(f'model key {key!r} repeats the name(s) {sorted(dup)}: names must be unique')
+        raise ModelError(f'model key {key!r} repeats the name(s) {sorted(dup)}: names must be '
+                         'unique')
     return names
 
 
