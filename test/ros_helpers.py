@@ -157,12 +157,15 @@ class Listener:
                     out.append({kv.key: kv.value for kv in st.values})
         return out
 
-    def call_trigger(self, service: str, timeout: float = 10.0):
-        from std_srvs.srv import Trigger
+    def call_trigger(self, service: str, timeout: float = 10.0, data: bool | None = None):
+        """Call a std_srvs/Trigger service (or SetBool with ``data``)."""
+        from std_srvs.srv import SetBool, Trigger
 
-        cli = self.node.create_client(Trigger, service)
+        srv = Trigger if data is None else SetBool
+        cli = self.node.create_client(srv, service)
         assert cli.wait_for_service(timeout_sec=timeout), f'service {service} not available'
-        fut = cli.call_async(Trigger.Request())
+        req = srv.Request() if data is None else SetBool.Request(data=data)
+        fut = cli.call_async(req)
         deadline = time.monotonic() + timeout
         while not fut.done() and time.monotonic() < deadline:
             time.sleep(0.02)

@@ -463,3 +463,35 @@ def test_infeasible_solve_is_reported_and_keeps_the_data(tmp_path, flights, doma
     finally:
         proc.stop()
     assert 'Traceback' not in proc.log()
+
+
+def test_freeze_and_reset_services(tmp_path, flights, domain, listener):
+    """~/freeze stops learning (samples still advance the state, no rows), ~/reset forgets."""
+    node_yaml = tmp_path / 'svc_params.yaml'
+    node_yaml.write_text('estimator:\n  ros__parameters:\n    solve_period_s: 1000.0\n'
+                         '    diagnostics_period_s: 0.1\n    pause_on_alarm: false\n')
+    proc = start_node('estimator', tmp_path, 'estimator_svc', domain,
+                      [CONFIG / 'estimator.yaml', node_yaml])
+    try:
+        listener.msgs['/diagnostics'].clear()
+        resp = listener.call_trigger('/estimator/freeze', data=True)
+        assert resp.success and 'frozen' in resp.message
+        listener.wait_for(lambda: (listener.status('estimator') or {}).get('learning')
+                          == 'False', 10, 'frozen status')
+        assert 'frozen by service' in listener.status('estimator')['paused']
+        play(tmp_path, flights / 'b.csv', domain, start=17000.0, wait=1)
+        listener.wait_for(lambda: ingested(listener) == N, 30, 'samples ingested')
+        st = listener.status('estimator')
+        assert st['samples_learned'] == '0'
+        assert listener.call_trigger('/estimator/freeze', data=False).success
+        play(tmp_path, flights / 'c.csv', domain, start=18000.0, wait=1)
+        listener.wait_for(lambda: ingested(listener) == 2 * N, 30, 'second flight')
+        assert listener.status('estimator')['samples_learned'] == str(N)
+        resp = listener.call_trigger('/estimator/reset')
+        assert resp.success and f'forgot {2 * N} samples' in resp.message
+        listener.wait_for(lambda: ingested(listener) == 0, 10, 'reset')
+        resp = listener.call_trigger('/estimator/solve_now')
+        assert not resp.success and 'only 0 samples' in resp.message
+    finally:
+        proc.stop()
+    assert 'Traceback' not in proc.log()
