@@ -77,6 +77,25 @@ def ingested(listener, node='estimator'):
     return int(st['samples_ingested']) if st else -1
 
 
+def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None):
+    """Estimator (and RMI node, when ``rmi`` is a dict) with the shipped F-16 config plus
+    this test's overrides; defaults: no periodic solve, status every 0.1 s, no alarm pause."""
+    base = {'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1, 'pause_on_alarm': 'false'}
+    text = 'estimator:\n  ros__parameters:\n' + ''.join(
+        f'    {k}: {v}\n' for k, v in {**base, **(estimator or {})}.items())
+    if rmi is not None:
+        text += 'rmi_monitor:\n  ros__parameters:\n' + ''.join(
+            f'    {k}: {v}\n' for k, v in {'diagnostics_period_s': 0.1, **rmi}.items())
+    params = tmp_path / f'{tag}_params.yaml'
+    params.write_text(text)
+    est = start_node('estimator', tmp_path, f'estimator_{tag}', domain,
+                     [CONFIG / 'estimator.yaml', params])
+    if rmi is None:
+        return est
+    return est, start_node('rmi_monitor', tmp_path, f'rmi_{tag}', domain,
+                           [CONFIG / 'rmi.yaml', params])
+
+
 def solve_and_match_cli(listener, tmp_path, csvs, name, extra=()):
     """solve_now, wait for the new estimate; it must equal `modelerr estimate` on ``csvs``
     (same samples, same code: rtol 1e-6 as the issue asks). Returns the node's estimate."""
@@ -95,16 +114,10 @@ def solve_and_match_cli(listener, tmp_path, csvs, name, extra=()):
 
 
 def test_end_to_end_estimator_rmi_and_cli_agree(tmp_path, flights, domain, listener):
-    node_yaml = tmp_path / 'test_params.yaml'
     est_file = tmp_path / 'node_estimate.json'
-    node_yaml.write_text(
-        'estimator:\n  ros__parameters:\n'
-        f'    estimate_file: {est_file}\n    solve_period_s: 1000.0\n'
-        '    diagnostics_period_s: 0.2\n    alarm_hold_s: 1000.0\n'
-        'rmi_monitor:\n  ros__parameters:\n    diagnostics_period_s: 0.2\n')
-    est = start_node('estimator', tmp_path, 'estimator', domain,
-                     [CONFIG / 'estimator.yaml', node_yaml])
-    rmi = start_node('rmi_monitor', tmp_path, 'rmi', domain, [CONFIG / 'rmi.yaml', node_yaml])
+    est, rmi = start_nodes(tmp_path, 'e2e', domain,
+                           {'estimate_file': est_file, 'pause_on_alarm': 'true',
+                            'alarm_hold_s': 1000.0}, {})
     try:
         # 1. learn from flight a; solve on demand
         play(tmp_path, flights / 'a.csv', domain, start=1000.0)
@@ -184,13 +197,7 @@ def test_end_to_end_estimator_rmi_and_cli_agree(tmp_path, flights, domain, liste
 
 def test_restart_resumes_without_losing_learned_rows(tmp_path, flights, domain, listener):
     est_file = tmp_path / 'resume.json'
-    node_yaml = tmp_path / 'resume_params.yaml'
-    node_yaml.write_text(
-        'estimator:\n  ros__parameters:\n'
-        f'    estimate_file: {est_file}\n    solve_period_s: 1000.0\n'
-        '    diagnostics_period_s: 0.2\n    pause_on_alarm: false\n')
-    proc = start_node('estimator', tmp_path, 'estimator1', domain,
-                      [CONFIG / 'estimator.yaml', node_yaml])
+    proc = start_nodes(tmp_path, 'resume1', domain, {'estimate_file': est_file})
     try:
         n0 = len(listener.get('/modelerr/estimate'))
         play(tmp_path, flights / 'b.csv', domain, start=5000.0, wait=1)
@@ -205,8 +212,8 @@ def test_restart_resumes_without_losing_learned_rows(tmp_path, flights, domain, 
         proc.kill()
     listener.msgs['/diagnostics'].clear()
     n1 = len(listener.get('/modelerr/estimate'))
-    proc = start_node('estimator', tmp_path, 'estimator2', domain,
-                      [CONFIG / 'estimator.yaml', node_yaml], {'resume': 'true'})
+    proc = start_nodes(tmp_path, 'resume2', domain,
+                       {'estimate_file': est_file, 'resume': 'true'})
     try:
         # the restarted node publishes the saved estimate at once and holds its rows
         listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n1, 30,
@@ -238,15 +245,9 @@ def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, li
     modelerr('estimate', MODEL, str(flights / 'b.csv'), '-o', str(est_file), cwd=tmp_path)
     save_samples(samples_path(est_file), [(replace(rec, name=f'r{k}'), None)
                                           for k in range(copies)], model)
-    node_yaml = tmp_path / 'big_params.yaml'
-    node_yaml.write_text(
-        'estimator:\n  ros__parameters:\n'
-        f'    estimate_file: {tmp_path / "big_out.json"}\n    solve_period_s: 1000.0\n'
-        '    diagnostics_period_s: 0.05\n    pause_on_alarm: false\n')
-    # resume from big.json's samples (the node writes its own results elsewhere)
-    proc = start_node('estimator', tmp_path, 'estimator_big', domain,
-                      [CONFIG / 'estimator.yaml', node_yaml],
-                      {'resume': 'true', 'estimate_file': str(est_file)})
+    # resume from big.json and its 120k samples
+    proc = start_nodes(tmp_path, 'big', domain, {'estimate_file': est_file, 'resume': 'true',
+                                                  'diagnostics_period_s': 0.05})
     try:
         base = copies * N
         listener.wait_for(lambda: ingested(listener) == base, 60, 'restored rows')
@@ -285,13 +286,8 @@ def test_started_from_an_offline_estimate_keeps_earlier_flights(tmp_path, flight
     est_file = tmp_path / 'offline.json'
     modelerr('estimate', MODEL, str(flights / 'a.csv'), str(flights / 'b.csv'), '-o',
              str(est_file), cwd=tmp_path)
-    node_yaml = tmp_path / 'offline_params.yaml'
-    node_yaml.write_text(
-        'estimator:\n  ros__parameters:\n'
-        f'    estimate_file: {est_file}\n    resume: true\n    solve_period_s: 1000.0\n'
-        '    diagnostics_period_s: 0.2\n    pause_on_alarm: false\n')
-    proc = start_node('estimator', tmp_path, 'estimator_offline', domain,
-                      [CONFIG / 'estimator.yaml', node_yaml])
+    proc = start_nodes(tmp_path, 'offline', domain, {'estimate_file': est_file,
+                                                      'resume': 'true'})
     try:
         listener.msgs['/diagnostics'].clear()
         listener.wait_for(lambda: ingested(listener) == 2 * N, 30, 'earlier flights restored')
@@ -317,17 +313,8 @@ def test_mid_flight_start_fits_the_initial_state(tmp_path, flights, domain, list
     cut_csv = tmp_path / 'cut.csv'
     write_record_csv(cut_csv, model, cut)
     est_file = tmp_path / 'mid.json'
-    node_yaml = tmp_path / 'mid_params.yaml'
-    node_yaml.write_text(
-        'estimator:\n  ros__parameters:\n'
-        f'    estimate_file: {est_file}\n    solve_period_s: 1000.0\n'
-        '    diagnostics_period_s: 0.2\n    pause_on_alarm: false\n'
-        '    record_start: estimate\n    warmup_s: 20.0\n'
-        'rmi_monitor:\n  ros__parameters:\n    diagnostics_period_s: 0.2\n'
-        '    record_start: estimate\n    warmup_s: 20.0\n')
-    est = start_node('estimator', tmp_path, 'estimator_mid', domain,
-                     [CONFIG / 'estimator.yaml', node_yaml])
-    rmi = start_node('rmi_monitor', tmp_path, 'rmi_mid', domain, [CONFIG / 'rmi.yaml', node_yaml])
+    warm = {'record_start': 'estimate', 'warmup_s': 20.0}
+    est, rmi = start_nodes(tmp_path, 'mid', domain, {'estimate_file': est_file, **warm}, warm)
     try:
         listener.msgs['/diagnostics'].clear()
         play(tmp_path, cut_csv, domain, start=11000.0)
@@ -364,15 +351,7 @@ def test_rmi_switches_estimate_mid_record_without_spurious_alarm(tmp_path, fligh
     record with it, so every interval equals `modelerr monitor` with the estimate in force at
     that sample (the old one up to the switch, the new one from it on). A node that restarted
     its filter at the switch would differ from there on (and raise a spurious alarm)."""
-    node_yaml = tmp_path / 'switch_params.yaml'
-    node_yaml.write_text(
-        'estimator:\n  ros__parameters:\n'
-        f'    estimate_file: {tmp_path / "switch.json"}\n    solve_period_s: 1000.0\n'
-        '    diagnostics_period_s: 0.1\n    pause_on_alarm: false\n'
-        'rmi_monitor:\n  ros__parameters:\n    diagnostics_period_s: 0.1\n')
-    est = start_node('estimator', tmp_path, 'estimator_sw', domain,
-                     [CONFIG / 'estimator.yaml', node_yaml])
-    rmi = start_node('rmi_monitor', tmp_path, 'rmi_sw', domain, [CONFIG / 'rmi.yaml', node_yaml])
+    est, rmi = start_nodes(tmp_path, 'sw', domain, {}, {})
     from msg_adapters.encode import decode_estimate
     try:
         listener.msgs['/diagnostics'].clear()
@@ -438,11 +417,7 @@ def test_infeasible_solve_is_reported_and_keeps_the_data(tmp_path, flights, doma
     cut = replace(full, time=full.time[400:] - full.time[400], u=full.u[400:], y=full.y[400:])
     cut_csv = tmp_path / 'cut.csv'
     write_record_csv(cut_csv, model, cut)
-    node_yaml = tmp_path / 'bad_params.yaml'
-    node_yaml.write_text('estimator:\n  ros__parameters:\n    solve_period_s: 1000.0\n'
-                         '    diagnostics_period_s: 0.1\n    pause_on_alarm: false\n')
-    proc = start_node('estimator', tmp_path, 'estimator_bad', domain,
-                      [CONFIG / 'estimator.yaml', node_yaml])
+    proc = start_nodes(tmp_path, 'bad', domain)
     try:
         listener.msgs['/diagnostics'].clear()
         play(tmp_path, cut_csv, domain, start=16000.0, wait=1)
@@ -467,11 +442,7 @@ def test_infeasible_solve_is_reported_and_keeps_the_data(tmp_path, flights, doma
 
 def test_freeze_and_reset_services(tmp_path, flights, domain, listener):
     """~/freeze stops learning (samples still advance the state, no rows), ~/reset forgets."""
-    node_yaml = tmp_path / 'svc_params.yaml'
-    node_yaml.write_text('estimator:\n  ros__parameters:\n    solve_period_s: 1000.0\n'
-                         '    diagnostics_period_s: 0.1\n    pause_on_alarm: false\n')
-    proc = start_node('estimator', tmp_path, 'estimator_svc', domain,
-                      [CONFIG / 'estimator.yaml', node_yaml])
+    proc = start_nodes(tmp_path, 'svc', domain)
     try:
         listener.msgs['/diagnostics'].clear()
         resp = listener.call_trigger('/estimator/freeze', data=True)
