@@ -201,6 +201,9 @@ class EstimatorNode(Node):
                 self._hold_from = s.time
             if s.time - self._hold_from >= self.cfg.alarm_hold_s:
                 self._hold_from = None
+                if self.learning:
+                    self.get_logger().info(f'no RMI alarm for {self.cfg.alarm_hold_s:g} s of '
+                                           'data: learning again')
         learning = self.learning
         y = s.y if learning else np.full(self.model.m, np.nan)
         try:
@@ -220,11 +223,14 @@ class EstimatorNode(Node):
 
     def on_alarm(self, msg: Bool) -> None:
         if bool(msg.data) != self.alarm:
+            was_learning = self.learning
             self.alarm = bool(msg.data)
             # learning resumes alarm_hold_s of data after the alarm clears (-1: from next sample)
             self._hold_from = None if self.alarm else -1.0
-            self.get_logger().warning('RMI alarm: learning paused' if self.alarm else
-                                      'RMI alarm cleared: learning again')
+            if self.alarm and was_learning:
+                self.get_logger().warning(
+                    'RMI alarm: learning paused until the alarm has been clear for '
+                    f'{self.cfg.alarm_hold_s:g} s of data (see /diagnostics)')
 
     def on_freeze(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
         self.frozen = bool(req.data)
