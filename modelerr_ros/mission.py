@@ -151,6 +151,9 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     rec_p = _spawn(['-m', 'modelerr_ros.cli', 'record', str(outputs), '--stop-file',
                     str(stop_file), '--quiet'], out / 'record.log')
     try:
+        # the replay waits for the nodes' subscriptions; give the recorder the same time to
+        # discover the nodes' publishers (intervals are volatile: early ones would be lost)
+        time.sleep(2.0)
         rp = subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', 'replay', str(bag),
                              '--rate', str(rate), '--clock', '--wait', '2'], env=_env(),
                             timeout=DURATION / max(rate, 0.1) + 120)
