@@ -307,6 +307,7 @@ def replay(path: str | Path, rate: float = 1.0, start: float = 0.0,
     from rosgraph_msgs.msg import Clock
 
     from msg_adapters.fields import import_type
+    from .player import publish_paced, wait_for_subscribers
 
     reader = _reader(path)
     rclpy.init()
@@ -327,38 +328,16 @@ def replay(path: str | Path, rate: float = 1.0, start: float = 0.0,
             if c.topic not in pubs:
                 pubs[c.topic] = node.create_publisher(import_type(c.msgtype), c.topic, qos)
         clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
-        deadline = time.monotonic() + wait_timeout
-        while wait_subscribers > 0:
-            if all(p.get_subscription_count() >= wait_subscribers for p in pubs.values()):
-                break
-            if time.monotonic() > deadline:
-                raise UsageError(f'no subscriber on some topics after {wait_timeout:g} s')
-            time.sleep(0.05)
-        time.sleep(0.3 if wait_subscribers else 0.0)
+        wait_for_subscribers(pubs, wait_subscribers, wait_timeout)
         t0_bag = reader.start_time + int(start * 1e9)
         duration = max(1e-9, (reader.end_time - t0_bag) * 1e-9)
-        t_wall0 = time.monotonic()
-        n, last = 0, 0.0
-        for conn, stamp, raw in reader.messages(connections=conns):
-            if stamp < t0_bag:
-                continue
-            if rate > 0:
-                delay = t_wall0 + (stamp - t0_bag) * 1e-9 / rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-            if clock_pub is not None:
-                c = Clock()
-                c.clock.sec, c.clock.nanosec = divmod(int(stamp), 1_000_000_000)
-                clock_pub.publish(c)
-            pubs[conn.topic].publish(bytes(raw))
-            n += 1
-            if progress and time.monotonic() - last > 0.5:
-                last = time.monotonic()
-                done = (stamp - t0_bag) * 1e-9
-                print(f'\rreplay {done:8.1f} / {duration:.1f} s  {n} messages', end='',
-                      file=sys.stderr, flush=True)
-        for p in pubs.values():
-            p.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+
+        def show(stamp: int, n: int) -> None:
+            print(f'\rreplay {(stamp - t0_bag) * 1e-9:8.1f} / {duration:.1f} s  {n} messages',
+                  end='', file=sys.stderr, flush=True)
+        items = ((stamp, conn.topic, bytes(raw))
+                 for conn, stamp, raw in reader.messages(connections=conns) if stamp >= t0_bag)
+        n = publish_paced(pubs, items, t0_bag, rate, clock_pub, show if progress else None)
         if progress:
             print(f'\rreplay {duration:8.1f} / {duration:.1f} s  {n} messages: done',
                   file=sys.stderr, flush=True)

@@ -334,7 +334,9 @@ def _warmup_samples(model, args: argparse.Namespace) -> int:
         return 0
     if not args.warmup > 0:
         raise UsageError('--warmup must be > 0 seconds')
-    return max(1, int(round(args.warmup / model.dt)))
+    from .core.initial import warmup_samples
+
+    return warmup_samples(model.dt, args.warmup)
 
 
 def _warm(model, records, args: argparse.Namespace):

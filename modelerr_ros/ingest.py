@@ -44,22 +44,20 @@ class TopicRouter:
             self.topics.setdefault(t, []).append((idx, b))
 
     def feed(self, topic: str, msg: Any, receive_ns: int | None = None) -> list[Sample]:
-        """One message of ``topic``: every signal on it, stamped by its header (or, for a type
-        without one or a zero stamp, by ``receive_ns``)."""
+        """One message of ``topic``: every signal on it, stamped by its header, or by
+        ``receive_ns`` for a type without one. A zero header stamp (never set) is rejected as
+        ``no_stamp``, as is a header-less message without a receive time."""
         from msg_adapters.fields import stamp_ns
 
         sigs = self.topics.get(topic)
         if not sigs:
             return []
         stamp = stamp_ns(msg)
-        if stamp is None or stamp == 0:
-            if stamp == 0:
-                self.sampler.reject('no_stamp')
-                return []
-            if receive_ns is None:
-                self.sampler.reject('no_stamp')
-                return []
+        if stamp is None:
             stamp = receive_ns
+        if not stamp:   # a zero header stamp, or no stamp at all
+            self.sampler.reject('no_stamp')
+            return []
         out: list[Sample] = []
         for idx, b in sigs:
             v = b.value(msg)

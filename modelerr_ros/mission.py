@@ -84,12 +84,13 @@ def _read_outputs(bag: Path, model):
     return np.array(stamps), get, estimates
 
 
-def _detect(est, damaged, healthy, onset: float, k: int = DEFAULT_K) -> float | None:
+def _detect(est, damaged, healthy_alarm: np.ndarray, onset: float,
+            k: int = DEFAULT_K) -> float | None:
     """Delay of the first alarm after onset that the same flight without damage does not
-    have (an alarm the healthy flight also raises is not a detection), or None."""
+    have (``healthy_alarm``: its alarm samples; an alarm it also raises is not a detection),
+    or None."""
     iv_d = intervals(est, damaged, k=k)
-    iv_h = intervals(est, healthy, k=k)
-    new = np.flatnonzero(iv_d.alarm & ~iv_h.alarm & (iv_d.time >= onset))
+    new = np.flatnonzero(iv_d.alarm & ~healthy_alarm & (iv_d.time >= onset))
     return float(iv_d.time[new[0]] - onset) if new.size else None
 
 
@@ -191,7 +192,8 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     nominal_f = margin_needed(nominal, healthy, k)
     sets = {'estimated': final_m, 'estimated_margin1': final,
             'nominal': nominal, 'nominal_valid': nominal.with_margin(nominal_f)}
-    false_h = {key: int(intervals(e, healthy, k=k).alarm.sum()) for key, e in sets.items()}
+    healthy_alarm = {key: intervals(e, healthy, k=k).alarm for key, e in sets.items()}
+    false_h = {key: int(a.sum()) for key, a in healthy_alarm.items()}
     rows = []
     smallest: dict[str, float | None] = {key: None for key in sets}
     for loss in LEVELS:
@@ -199,7 +201,7 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
                             damage=[f16.Damage('M_de', 1.0 - loss, ONSET)])
         row = [f'{100 * loss:.0f} %']
         for key, e in sets.items():
-            d = _detect(e, r, healthy, ONSET, k)
+            d = _detect(e, r, healthy_alarm[key], ONSET, k)
             row.append('-' if d is None else f'{d:.4g}')
             if d is not None and smallest[key] is None:
                 smallest[key] = loss

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 from .core.errors import UsageError
 from .core.records import Record
@@ -41,6 +41,53 @@ def record_messages(record: Record, specs: Sequence[Any], start_ns: int
             yield stamp, topic, msg
 
 
+def wait_for_subscribers(pubs: dict[str, Any], n: int, timeout: float) -> None:
+    """Wait until every publisher has ``n`` subscribers (none to wait for when ``n`` is 0),
+    then let discovery settle both ways."""
+    if n <= 0:
+        return
+    deadline = time.monotonic() + timeout
+    while True:
+        missing = [t for t, p in pubs.items() if p.get_subscription_count() < n]
+        if not missing:
+            break
+        if time.monotonic() > deadline:
+            raise UsageError(f'no {n} subscriber(s) on {", ".join(missing)} after '
+                             f'{timeout:g} s: are the nodes running?')
+        time.sleep(0.05)
+    time.sleep(0.3)
+
+
+def publish_paced(pubs: dict[str, Any], items: Iterable[tuple[int, str, Any]], t0_ns: int,
+                  rate: float, clock_pub: Any = None,
+                  progress: Callable[[int, int], None] | None = None) -> int:
+    """Publish ``(stamp_ns, topic, message or raw bytes)`` at ``rate`` times real time from
+    stamp ``t0_ns`` (0: as fast as possible), with /clock from the stamps when ``clock_pub``
+    is given; waits for every publisher's messages to be acknowledged. Returns the count."""
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+
+    t_wall0 = time.monotonic()
+    n, last = 0, 0.0
+    for stamp, topic, msg in items:
+        if rate > 0:
+            delay = t_wall0 + (stamp - t0_ns) * 1e-9 / rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        if clock_pub is not None:
+            c = Clock()
+            c.clock.sec, c.clock.nanosec = divmod(int(stamp), 1_000_000_000)
+            clock_pub.publish(c)
+        pubs[topic].publish(msg)
+        n += 1
+        if progress is not None and time.monotonic() - last > 0.5:
+            last = time.monotonic()
+            progress(stamp, n)
+    for p in pubs.values():
+        p.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+    return n
+
+
 def play(record: Record, specs: Sequence[Any], start_ns: int, rate: float,
          wait_subscribers: int = 1, wait_timeout: float = 20.0, clock: bool = False,
          depth: int = 10000, progress: bool = True) -> int:
@@ -61,39 +108,13 @@ def play(record: Record, specs: Sequence[Any], start_ns: int, rate: float,
             types.setdefault(s.topic, import_type(s.type))
         pubs = {t: node.create_publisher(c, t, qos) for t, c in types.items()}
         clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
-        deadline = time.monotonic() + wait_timeout
-        while wait_subscribers > 0 and time.monotonic() < deadline:
-            if all(p.get_subscription_count() >= wait_subscribers for p in pubs.values()):
-                break
-            time.sleep(0.05)
-        else:
-            if wait_subscribers > 0:
-                missing = [t for t, p in pubs.items()
-                           if p.get_subscription_count() < wait_subscribers]
-                raise UsageError(f'no {wait_subscribers} subscriber(s) on {", ".join(missing)} '
-                                 f'after {wait_timeout:g} s: are the nodes running?')
-        time.sleep(0.3)   # discovery settles both ways
-        t_wall0 = time.monotonic()
-        n = 0
-        last_print = 0.0
-        for stamp, topic, msg in record_messages(record, specs, start_ns):
-            if rate > 0:
-                due = t_wall0 + (stamp - start_ns) * 1e-9 / rate
-                delay = due - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-            if clock_pub is not None:
-                c = Clock()
-                c.clock.sec, c.clock.nanosec = divmod(stamp, 1_000_000_000)
-                clock_pub.publish(c)
-            pubs[topic].publish(msg)
-            n += 1
-            if progress and time.monotonic() - last_print > 1.0:
-                last_print = time.monotonic()
-                print(f'\rplayed {(stamp - start_ns) * 1e-9:8.1f} s, {n} messages', end='',
-                      flush=True)
-        for p in pubs.values():
-            p.wait_for_all_acked(rclpy.duration.Duration(seconds=10))
+        wait_for_subscribers(pubs, wait_subscribers, wait_timeout)
+
+        def show(stamp: int, n: int) -> None:
+            print(f'\rplayed {(stamp - start_ns) * 1e-9:8.1f} s, {n} messages', end='',
+                  flush=True)
+        n = publish_paced(pubs, record_messages(record, specs, start_ns), start_ns, rate,
+                          clock_pub, show if progress else None)
         if progress:
             print(f'\rplayed {record.time[-1] - record.time[0]:8.1f} s, {n} messages: done',
                   flush=True)

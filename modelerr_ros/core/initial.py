@@ -24,6 +24,11 @@ RCOND = 1e-9
 START_MODES = ('model', 'estimate')
 
 
+def warmup_samples(dt: float, seconds: float) -> int:
+    """A warm-up of ``seconds`` in samples of ``dt`` (at least 1)."""
+    return max(1, int(round(seconds / dt)))
+
+
 def estimate_x0(model: LinearModel, u: npt.ArrayLike, y: npt.ArrayLike,
                 prior: npt.ArrayLike | None = None, disc: Discretization | None = None,
                 rcond: float = RCOND) -> np.ndarray:

@@ -203,7 +203,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
 
         from .initial import estimate_x0
 
-        for i, (r, w) in enumerate(zip(fit_records, warm)):
+        for r, w in zip(fit_records, warm):
             if w and r.N <= w:
                 raise DataError(f'record {r.name!r} has {r.N} samples, not more than its '
                                 f'warm-up of {w}')

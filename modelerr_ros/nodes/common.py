@@ -5,6 +5,7 @@ Topic names are relative (``modelerr/...``) so that a namespace or a remap moves
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Callable
 
 from rclpy.node import Node
@@ -14,7 +15,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from ..core.errors import UsageError
 from ..core.model import LinearModel, load_model
 from ..ingest import TopicRouter
-from ..signals import SIGNAL_KEYS, sampler_settings, signal_specs
+from ..signals import sampler_settings, signal_specs
 
 ESTIMATE_TOPIC = 'modelerr/estimate'
 TOLERANCES_TOPIC = 'modelerr/tolerances'
@@ -97,21 +98,65 @@ def declare_signals(node: Node, model: LinearModel) -> dict[str, Any]:
     return params
 
 
-def check_start(record_start: str, warmup_s: float) -> None:
-    """Validate ``record_start`` and ``warmup_s``."""
+@dataclass(frozen=True)
+class InputConfig:
+    """Parameters both nodes share: how they subscribe, report and start records."""
+
+    diagnostics_period_s: float
+    qos_depth: int
+    qos_reliability: str
+    record_start: str
+    warmup_s: float
+
+    def qos(self) -> QoSProfile:
+        """QoS of the signal subscriptions."""
+        return stream_qos(self.qos_depth, self.qos_reliability)
+
+    def warmup(self, model: LinearModel) -> int:
+        """Warm-up length in samples (0 when records start from the model's x0)."""
+        from ..core.initial import warmup_samples
+
+        return warmup_samples(model.dt, self.warmup_s) if self.record_start == 'estimate' else 0
+
+
+def read_input_config(node: Node, warmup_note: str) -> InputConfig:
+    """Declare and check the shared parameters; ``warmup_note`` says what the warm-up
+    samples do in this node."""
     from ..core.initial import START_MODES
 
-    if record_start not in START_MODES:
-        raise UsageError(f'record_start {record_start!r} is unknown: use one of {START_MODES}')
-    if record_start == 'estimate' and not warmup_s > 0:
-        raise UsageError(f'warmup_s = {warmup_s} must be > 0 when record_start is estimate')
+    cfg = InputConfig(
+        diagnostics_period_s=float(declare(node, 'diagnostics_period_s', 1.0, 'seconds '
+                                           'between status messages on /diagnostics',
+                                           dynamic=True)),
+        qos_depth=int(declare(node, 'qos_depth', 1000, 'subscription queue depth')),
+        qos_reliability=declare(node, 'qos_reliability', 'reliable',
+                                'reliable or best_effort'),
+        record_start=declare(node, 'record_start', 'model', 'initial state of a new record: '
+                             "model (the model's x0, e.g. trim at takeoff) or estimate (fitted "
+                             'to the first warmup_s of outputs, for a start mid-flight)'),
+        warmup_s=float(declare(node, 'warmup_s', 20.0, 'seconds of data used to fit the '
+                               f'initial state when record_start is estimate ({warmup_note})',
+                               dynamic=True)),
+    )
+    if cfg.record_start not in START_MODES:
+        raise UsageError(f'record_start {cfg.record_start!r} is unknown: use one of '
+                         f'{START_MODES}')
+    if cfg.record_start == 'estimate' and not cfg.warmup_s > 0:
+        raise UsageError(f'warmup_s = {cfg.warmup_s} must be > 0 when record_start is '
+                         'estimate')
+    return cfg
 
 
-def warmup_samples(model: LinearModel, record_start: str, warmup_s: float) -> int:
-    """Warm-up length in samples (0 when records start from the model's x0)."""
-    if record_start != 'estimate':
-        return 0
-    return max(1, int(round(warmup_s / model.dt)))
+SAMPLE_LEVEL = ('record_reset', 'time_reset', 'output_missing')
+
+
+def sampler_status(sampler: Any) -> dict[str, Any]:
+    """The sampler's counts for /diagnostics: ``rejected_<reason>`` for dropped messages,
+    the sample-level events under their own names."""
+    vals: dict[str, Any] = {'messages_accepted': sampler.accepted}
+    for reason, v in sampler.counts.items():
+        vals[reason if reason in SAMPLE_LEVEL else f'rejected_{reason}'] = v
+    return vals
 
 
 def model_and_router(node: Node, model_file: str) -> tuple[LinearModel, TopicRouter]:
@@ -122,7 +167,6 @@ def model_and_router(node: Node, model_file: str) -> tuple[LinearModel, TopicRou
 
 def make_router(model: LinearModel, params: dict[str, Any]) -> TopicRouter:
     """Signals and sampler from declared parameters (UsageError names what is wrong)."""
-    assert all(k in SIGNAL_KEYS for k in ('topic', 'type', 'field', 'scale'))
     return TopicRouter(model, signal_specs(model, params), sampler_settings(model, params))
 
 

@@ -48,11 +48,7 @@ class EstimatorConfig:
     pause_on_alarm: bool
     alarm_hold_s: float
     alarm_topic: str
-    diagnostics_period_s: float
-    qos_depth: int
-    qos_reliability: str
-    record_start: str
-    warmup_s: float
+    inputs: common.InputConfig
 
     def options(self) -> EstimateOptions:
         corr = {'model': None, 'on': True, 'off': False}[self.correction]
@@ -84,18 +80,8 @@ def read_config(node: Node) -> EstimatorConfig:
         alarm_hold_s=float(d(node, 'alarm_hold_s', 30.0, 'seconds of data after an alarm '
                              'clears before learning resumes', dynamic=True)),
         alarm_topic=d(node, 'alarm_topic', common.ALARM_TOPIC, 'the RMI alarm (std_msgs/Bool)'),
-        diagnostics_period_s=float(d(node, 'diagnostics_period_s', 1.0, 'seconds between '
-                                     'status messages on /diagnostics', dynamic=True)),
-        qos_depth=int(d(node, 'qos_depth', 1000, 'subscription queue depth')),
-        qos_reliability=d(node, 'qos_reliability', 'reliable', 'reliable or best_effort'),
-        record_start=d(node, 'record_start', 'model', 'initial state of a new record: model '
-                       '(the model file\'s x0, e.g. trim at takeoff) or estimate (fitted to the '
-                       'first warmup_s of outputs, for a start mid-flight)'),
-        warmup_s=float(d(node, 'warmup_s', 20.0, 'seconds of data used to fit the initial '
-                         'state when record_start is estimate (they give no rows)',
-                         dynamic=True)),
+        inputs=common.read_input_config(node, 'they give no rows'),
     )
-    common.check_start(cfg.record_start, cfg.warmup_s)
     if cfg.mode not in MODES:
         raise UsageError(f'mode {cfg.mode!r} is unknown: use one of {MODES}')
     if cfg.correction not in ('model', 'on', 'off'):
@@ -116,10 +102,9 @@ class EstimatorNode(Node):
         self.model, self.router = common.model_and_router(self, self.cfg.model_file)
         self.core = StreamingEstimator(
             self.model, self.cfg.options(),
-            warmup=common.warmup_samples(self.model, self.cfg.record_start, self.cfg.warmup_s))
+            warmup=self.cfg.inputs.warmup(self.model))
         self.sampler = self.router.sampler
         self._record_id: int | None = None
-        self._lock = threading.Lock()
         self.rejected_core = 0
         self.frozen = False
         self.alarm = False
@@ -143,15 +128,15 @@ class EstimatorNode(Node):
 
         if self.cfg.resume:
             self._resume()
-        qos = common.stream_qos(self.cfg.qos_depth, self.cfg.qos_reliability)
-        self.subs = common.subscribe_signals(self, self.router, qos, self.on_message)
+        self.subs = common.subscribe_signals(self, self.router, self.cfg.inputs.qos(),
+                                             self.on_message)
         if self.cfg.pause_on_alarm:
             self.create_subscription(Bool, self.cfg.alarm_topic, self.on_alarm, common.latched())
         self.create_service(SetBool, '~/freeze', self.on_freeze)
         self.create_service(Trigger, '~/reset', self.on_reset)
         self.create_service(Trigger, '~/solve_now', self.on_solve_now)
         self.create_timer(self.cfg.solve_period_s, self.request_solve)
-        self.create_timer(self.cfg.diagnostics_period_s, self.publish_diagnostics)
+        self.create_timer(self.cfg.inputs.diagnostics_period_s, self.publish_diagnostics)
 
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -241,13 +226,12 @@ class EstimatorNode(Node):
         return resp
 
     def on_reset(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
-        with self._lock:
-            n = self.core.samples
-            self.core.reset()
-            self._record_id = None
-            self._rows_at_solve = -1
-            self.learned_samples = 0
-            self.learned_out = False
+        n = self.core.samples
+        self.core.reset()
+        self._record_id = None
+        self._rows_at_solve = -1
+        self.learned_samples = 0
+        self.learned_out = False
         resp.success = True
         resp.message = f'forgot {n} samples (the estimate file is kept until the next solve)'
         return resp
@@ -276,42 +260,42 @@ class EstimatorNode(Node):
             self._wake.clear()
             if self._stop.is_set():
                 break
-            with self._lock:
-                snap = self.core.snapshot()
+            snap = self.core.snapshot()
             n = sum(s.record.N for s in snap)
             if n < self.cfg.min_samples or (n == self._rows_at_solve and self.latest):
                 continue
             self._busy = True
-            t0 = time.perf_counter()
             try:
-                est = self.core.estimate(snap)
-            except ModelerrError as exc:
-                self.last_error = str(exc)
-                self.get_logger().error(f'solve on {n} samples failed: {exc}')
+                self._solve(snap, n)
+            finally:
                 self._busy = False
-                continue
-            except Exception as exc:  # noqa: BLE001 - keep the node and its rows alive
-                self.last_error = f'internal error: {exc!r}'
-                self.get_logger().error(f'solve on {n} samples failed: {exc!r}')
-                self._busy = False
-                continue
-            seconds = time.perf_counter() - t0
-            self._rows_at_solve = n
-            self.last_error = ''
-            self.solves += 1
-            self.last_solve = {'samples': n, 'seconds': seconds, 'lp_status': est.lp.status,
-                               'stamp_ns': self.get_clock().now().nanoseconds}
-            self.publish_estimate(est)
-            if self.cfg.estimate_file:
-                try:
-                    save_samples(samples_path(self.cfg.estimate_file), snap, self.model)
-                    est.save(self.cfg.estimate_file)
-                except OSError as exc:
-                    self.last_error = f'cannot write {self.cfg.estimate_file}: {exc}'
-                    self.get_logger().error(self.last_error)
-            self._busy = False
-            self.get_logger().info(f'estimate from {n} samples in {1e3 * seconds:.0f} ms, LP '
-                                   f'{est.lp.status}')
+
+    def _solve(self, snap, n: int) -> None:
+        """One solve on a snapshot: publish, write the files, or report the failure."""
+        t0 = time.perf_counter()
+        try:
+            est = self.core.estimate(snap)
+        except Exception as exc:  # noqa: BLE001 - keep the node and its rows alive
+            self.last_error = (str(exc) if isinstance(exc, ModelerrError)
+                               else f'internal error: {exc!r}')
+            self.get_logger().error(f'solve on {n} samples failed: {self.last_error}')
+            return
+        seconds = time.perf_counter() - t0
+        self._rows_at_solve = n
+        self.last_error = ''
+        self.solves += 1
+        self.last_solve = {'samples': n, 'seconds': seconds, 'lp_status': est.lp.status,
+                           'stamp_ns': self.get_clock().now().nanoseconds}
+        self.publish_estimate(est)
+        if self.cfg.estimate_file:
+            try:
+                save_samples(samples_path(self.cfg.estimate_file), snap, self.model)
+                est.save(self.cfg.estimate_file)
+            except OSError as exc:
+                self.last_error = f'cannot write {self.cfg.estimate_file}: {exc}'
+                self.get_logger().error(self.last_error)
+        self.get_logger().info(f'estimate from {n} samples in {1e3 * seconds:.0f} ms, LP '
+                               f'{est.lp.status}')
 
     def publish_estimate(self, est: Estimate) -> None:
         self.latest = est
@@ -340,16 +324,12 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------------ status
     def status_values(self) -> dict[str, Any]:
-        c = self.sampler.counts
         vals: dict[str, Any] = {
             'mode': self.cfg.mode, 'learning': self.learning, 'paused': self.pause_reason(),
             'samples_ingested': self.core.samples, 'samples_learned': self.learned_samples,
-            'records': self.core.record_count, 'messages_accepted': self.sampler.accepted,
-            'solves': self.solves, 'solving': self._busy,
+            'records': self.core.record_count, 'solves': self.solves, 'solving': self._busy,
+            **common.sampler_status(self.sampler),
         }
-        for reason, v in c.items():
-            vals[f'rejected_{reason}' if reason not in ('record_reset', 'time_reset',
-                                                        'output_missing') else reason] = v
         vals['rejected_core'] = self.rejected_core
         if self.last_solve:
             vals['last_solve_samples'] = self.last_solve['samples']

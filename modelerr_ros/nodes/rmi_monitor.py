@@ -42,11 +42,7 @@ class RmiConfig:
     k: int
     margin: float
     history_max_samples: int
-    diagnostics_period_s: float
-    qos_depth: int
-    qos_reliability: str
-    record_start: str
-    warmup_s: float
+    inputs: common.InputConfig
 
 
 def read_config(node: Node) -> RmiConfig:
@@ -65,17 +61,8 @@ def read_config(node: Node) -> RmiConfig:
                        'margin)', dynamic=True)),
         history_max_samples=int(d(node, 'history_max_samples', 200000, 'samples of the '
                                   'current record kept to re-run it when the estimate changes')),
-        diagnostics_period_s=float(d(node, 'diagnostics_period_s', 1.0, 'seconds between '
-                                     'status messages on /diagnostics', dynamic=True)),
-        qos_depth=int(d(node, 'qos_depth', 1000, 'subscription queue depth')),
-        qos_reliability=d(node, 'qos_reliability', 'reliable', 'reliable or best_effort'),
-        record_start=d(node, 'record_start', 'model', 'initial state of a new record: model '
-                       '(x0 of the estimate\'s model) or estimate (fitted to the first '
-                       'warmup_s of outputs; no intervals during the warm-up)'),
-        warmup_s=float(d(node, 'warmup_s', 20.0, 'seconds of data used to fit the initial '
-                         'state when record_start is estimate', dynamic=True)),
+        inputs=common.read_input_config(node, 'no intervals during the warm-up'),
     )
-    common.check_start(cfg.record_start, cfg.warmup_s)
     if cfg.k < 1:
         raise UsageError(f'k = {cfg.k} must be >= 1')
     if cfg.margin < 0:
@@ -109,12 +96,11 @@ class RmiMonitorNode(Node):
         self.alarm_since_ns: int | None = None
         self.outside = np.zeros(self.model.m, dtype=bool)
         self.alarms = 0
-        self.warmup = common.warmup_samples(self.model, self.cfg.record_start,
-                                            self.cfg.warmup_s)
+        self.warmup = self.cfg.inputs.warmup(self.model)
         self.warming = 0
 
         self.pub_iv = self.create_publisher(JointState, common.INTERVALS_TOPIC,
-                                            common.stream_qos(self.cfg.qos_depth))
+                                            common.stream_qos(self.cfg.inputs.qos_depth))
         self.pub_alarm = self.create_publisher(Bool, common.ALARM_TOPIC, common.latched())
         self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC, 10)
         self.pub_alarm.publish(Bool(data=False))
@@ -126,9 +112,9 @@ class RmiMonitorNode(Node):
         if self.cfg.follow_topic:
             self.create_subscription(String, self.cfg.estimate_topic, self.on_estimate,
                                      common.latched())
-        qos = common.stream_qos(self.cfg.qos_depth, self.cfg.qos_reliability)
-        self.subs = common.subscribe_signals(self, self.router, qos, self.on_message)
-        self.create_timer(self.cfg.diagnostics_period_s, self.publish_diagnostics)
+        self.subs = common.subscribe_signals(self, self.router, self.cfg.inputs.qos(),
+                                             self.on_message)
+        self.create_timer(self.cfg.inputs.diagnostics_period_s, self.publish_diagnostics)
         self.get_logger().info(
             f'k = {self.cfg.k}; estimate: '
             f'{"from " + self.cfg.estimate_file if self.estimate else "waiting for topic"}')
@@ -247,10 +233,7 @@ class RmiMonitorNode(Node):
                                 'estimate_switches': self.switches,
                                 'estimates_rejected': self.rejected_estimates,
                                 'alarm_episodes': self.alarms,
-                                'messages_accepted': self.sampler.accepted}
-        for reason, v in self.sampler.counts.items():
-            vals[reason if reason in ('record_reset', 'time_reset', 'output_missing')
-                 else f'rejected_{reason}'] = v
+                                **common.sampler_status(self.sampler)}
         outside = [o for o, b in zip(self.model.outputs, self.outside) if b]
         vals['outputs_outside'] = ','.join(outside)
         if self.monitor is not None:
