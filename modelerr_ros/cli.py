@@ -297,10 +297,10 @@ def _signals(model, path: str | None):
 def cmd_publish(args: argparse.Namespace) -> int:
     from .core.model import load_model
     from .core.records import read_csv
-    from .nodes.common import default_model
+    from .examples.f16 import f16_model
     from .player import play
 
-    model = load_model(args.model) if args.model else default_model()
+    model = load_model(args.model) if args.model else f16_model()
     rec = read_csv(args.data, model)
     specs, _ = _signals(model, args.signals)
     if args.rate < 0:
@@ -371,9 +371,9 @@ def _bag_options(sp: argparse.ArgumentParser) -> None:
 def cmd_bag_info(args: argparse.Namespace) -> int:
     from .bag import bag_info
     from .core.model import load_model
-    from .nodes.common import default_model
+    from .examples.f16 import f16_model
 
-    model = load_model(args.model) if args.model else default_model()
+    model = load_model(args.model) if args.model else f16_model()
     specs, _ = _signals(model, args.signals)
     print(bag_info(args.bag, specs=specs))
     return 0
@@ -568,6 +568,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print('modelerr: interrupted', file=sys.stderr)
         return 130
+    except ImportError as exc:
+        root = (exc.name or '').split('.')[0]
+        extra = {'rosbags': 'bags', 'mcap': 'bags', 'matplotlib': 'plot'}.get(root, 'ros')
+        if root and root != 'modelerr_ros':
+            print(f'modelerr: error: {args.command} needs {root!r}, which is not installed: '
+                  f"pip install 'modelerr_ros[{extra}]' (or use a ROS 2 installation)",
+                  file=sys.stderr)
+            return 2
+        raise
     except Exception as exc:  # noqa: BLE001 - the user never sees a traceback
         if os.environ.get('MODELERR_DEBUG'):
             raise

@@ -55,8 +55,8 @@ def _flight_messages(duration=30.0, seed=3):
     from modelerr_ros.examples.f16 import simulate
     from modelerr_ros.player import record_messages
     from modelerr_ros.signals import load_params_file, signal_specs
-    from modelerr_ros.nodes.common import default_model
-    model = default_model()
+    from modelerr_ros.examples.f16 import f16_model
+    model = f16_model()
     rec, _ = simulate(duration=duration, seed=seed, model=model)
     specs = signal_specs(model, load_params_file(SIGNALS))
     return list(record_messages(rec, specs, 10**12)), rec
@@ -153,9 +153,9 @@ def _offline_first(bag, seconds):
     from dataclasses import replace
     from modelerr_ros.bag import read_bag
     from modelerr_ros.core.solver import estimate
-    from modelerr_ros.nodes.common import default_model
+    from modelerr_ros.examples.f16 import f16_model
     from modelerr_ros.signals import load_params_file, sampler_settings, signal_specs
-    model = default_model()
+    model = f16_model()
     params = load_params_file(SIGNALS)
     recs, _ = read_bag(model, bag, signal_specs(model, params), sampler_settings(model, params))
     n = int(round(seconds / model.dt))

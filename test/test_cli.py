@@ -105,3 +105,31 @@ def test_estimate_for_another_model_is_refused(files, tmp_path):
     r = run('monitor', other, files['dir'] / 'est.json', files['dir'] / 'train.csv',
             '-o', tmp_path / 'x.csv')
     assert r.returncode == 2 and 'estimate has entries' in r.stderr
+
+
+def test_missing_ros_packages_give_an_install_hint(tmp_path):
+    """Without rclpy (a core-only install), ROS commands say what to install, in one line."""
+    import subprocess
+    import sys
+    code = r'''
+import sys
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in ('rclpy', 'rosbags'):
+            raise ImportError('blocked for the test: ' + name, name=name)
+sys.meta_path.insert(0, Block())
+from modelerr_ros.cli import main
+sys.exit(main(sys.argv[1:]))
+'''
+    csv = tmp_path / 'f.csv'
+    assert subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', 'simulate', 'f16', '-o',
+                           str(csv), '--duration', '5'], capture_output=True).returncode == 0
+    cfg = str(__import__('pathlib').Path(__file__).resolve().parents[1] / 'config'
+              / 'estimator.yaml')
+    for argv, pkg in ((['publish', str(csv), '--signals', cfg], 'rclpy'),
+                      (['bag-info', str(tmp_path)], 'rosbags')):
+        r = subprocess.run([sys.executable, '-c', code, *argv], capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 2, r.stderr
+        assert f"needs '{pkg}'" in r.stderr and 'pip install' in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and 'Traceback' not in r.stderr
