@@ -1,29 +1,74 @@
-"""ros2 run finds the executables: a plain pip install puts wrappers in <prefix>/lib/modelerr_ros.
+"""The package as users install it: a wheel in a fresh venv, started the way ``ros2 run`` does.
 
-ros2cli is not on PyPI, so this checks what ``ros2 run modelerr_ros <exe>`` looks at: the files
-under ``<prefix>/lib/modelerr_ros`` (executable), the ament index marker, config and launch
-files under ``share/modelerr_ros``, and that a wrapper really starts the node's ``main``.
+ros2cli is not on PyPI, so this does what ``ros2 run modelerr_ros <exe>`` does: it executes
+``<prefix>/lib/modelerr_ros/<exe>`` directly. The wheel is built from a copy of the source tree
+and installed (with its ``ros`` extra) into a new venv; every process runs with its working
+directory outside the checkout, no PYTHONPATH, and a PATH without the venv, so neither the
+source tree nor the development interpreter can hide a packaging bug.
 """
 
+import json
 import os
 from pathlib import Path
+import shutil
 import subprocess
 import sys
 import venv
 
+import numpy as np
 import pytest
 
+from ros_helpers import Listener, domain_id
+
 REPO = Path(__file__).resolve().parents[1]
+SKIP_COPY = {'.git', '.venv', 'build', 'install', 'log', '__pycache__', '.pytest_cache',
+             'demo_out', 'out', 'mission_out'}
+
+
+def clean_env(domain: int) -> dict[str, str]:
+    """The environment of a user's shell: no venv on PATH, no PYTHONPATH."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ('PYTHONPATH', 'VIRTUAL_ENV', 'PYTHONHOME', 'AMENT_PREFIX_PATH')}
+    env['PATH'] = '/usr/local/bin:/usr/bin:/bin'
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
 
 
 @pytest.fixture(scope='module')
 def prefix(tmp_path_factory):
-    root = tmp_path_factory.mktemp('pipinstall') / 'venv'
+    """A fresh venv with the wheel of this tree and its ``ros`` extra installed."""
+    tmp = tmp_path_factory.mktemp('wheel')
+    src = tmp / 'src'
+    shutil.copytree(REPO, src, ignore=lambda d, names: [
+        n for n in names if n in SKIP_COPY or n.endswith('.egg-info')])
+    r = subprocess.run([sys.executable, '-m', 'pip', 'wheel', '-q', '--no-deps', '-w',
+                        str(tmp / 'dist'), str(src)], capture_output=True, text=True,
+                       timeout=300, cwd=tmp)
+    assert r.returncode == 0, r.stderr
+    wheels = list((tmp / 'dist').glob('modelerr_ros-*.whl'))
+    assert len(wheels) == 1, wheels
+    root = tmp / 'venv'
     venv.EnvBuilder(with_pip=True).create(root)
-    r = subprocess.run([str(root / 'bin' / 'python'), '-m', 'pip', 'install', '-q', '--no-deps',
-                        str(REPO)], capture_output=True, text=True, timeout=300)
+    r = subprocess.run([str(root / 'bin' / 'python'), '-m', 'pip', 'install', '-q',
+                        f'{wheels[0]}[ros]'], capture_output=True, text=True, timeout=600,
+                       cwd=tmp)
     assert r.returncode == 0, r.stderr
     return root
+
+
+@pytest.fixture(scope='module')
+def outside(tmp_path_factory):
+    """A working directory outside the checkout."""
+    return tmp_path_factory.mktemp('user')
+
+
+def run_exe(prefix: Path, exe: str, *args: str, cwd: Path, domain: int = 97,
+            timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([str(prefix / 'lib' / 'modelerr_ros' / exe), *args],
+                          capture_output=True, text=True, timeout=timeout,
+                          env=clean_env(domain), cwd=cwd)
 
 
 @pytest.mark.parametrize('exe', ['estimator', 'rmi_monitor', 'modelerr'])
@@ -31,6 +76,12 @@ def test_wrappers_installed_where_ros2_run_looks(prefix, exe):
     path = prefix / 'lib' / 'modelerr_ros' / exe
     assert path.is_file()
     assert os.access(path, os.X_OK), f'{path} is not executable'
+
+
+def test_ros2_run_lists_each_executable_once(prefix):
+    """``ros2 pkg executables`` lists <prefix>/lib/modelerr_ros: one entry per executable."""
+    assert sorted(p.name for p in (prefix / 'lib' / 'modelerr_ros').iterdir()) == [
+        'estimator', 'modelerr', 'rmi_monitor']
 
 
 def test_share_files_and_ament_index(prefix):
@@ -44,7 +95,23 @@ def test_share_files_and_ament_index(prefix):
         assert (prefix / 'bin' / exe).is_file(), exe
 
 
-CFG = REPO / 'config'
+def test_installed_package_comes_from_the_venv_not_the_checkout(prefix, outside):
+    r = subprocess.run([str(prefix / 'bin' / 'python'), '-c',
+                        'import modelerr_ros.nodes.estimator, modelerr_ros.nodes.rmi_monitor, '
+                        'msg_adapters.fields, modelerr_ros; print(modelerr_ros.__file__)'],
+                       capture_output=True, text=True, timeout=60, cwd=outside,
+                       env=clean_env(97))
+    assert r.returncode == 0, r.stderr
+    assert Path(r.stdout.strip()).is_relative_to(prefix), r.stdout
+
+
+def test_cli_wrapper_runs(prefix, outside):
+    r = run_exe(prefix, 'modelerr', '--help', cwd=outside)
+    assert r.returncode == 0, r.stderr
+    assert 'estimate' in r.stdout
+
+
+CFG_NAMES = {'estimator': 'estimator.yaml', 'rmi_monitor': 'rmi.yaml'}
 
 
 @pytest.mark.parametrize('exe, arg, match', [
@@ -61,14 +128,100 @@ CFG = REPO / 'config'
     ('estimator', 'sampling.mode:=cubic', "mode 'cubic' is unknown"),
 ], ids=['estimator-mode', 'rmi-k', 'field-typo', 'type-typo', 'no-topic', 'bad-ros-args',
         'no-model', 'no-estimate', 'sampling-mode'])
-def test_wrapper_runs_the_node_and_reports_bad_parameters(prefix, exe, arg, match):
-    """The installed wrapper starts the node (run with this venv's python, which has rclpy)."""
-    wrapper = prefix / 'lib' / 'modelerr_ros' / exe
-    env = dict(os.environ, ROS_DOMAIN_ID='97', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    params = CFG / ('estimator.yaml' if exe == 'estimator' else 'rmi.yaml')
-    r = subprocess.run([sys.executable, str(wrapper), '--ros-args', '--params-file',
-                        str(params), '-p', arg],
-                       capture_output=True, text=True, timeout=60, env=env, cwd=REPO)
+def test_wrapper_runs_the_node_and_reports_bad_parameters(prefix, outside, exe, arg, match):
+    """The installed wrapper starts the installed node, which reads the installed config."""
+    params = prefix / 'share' / 'modelerr_ros' / 'config' / CFG_NAMES[exe]
+    r = run_exe(prefix, exe, '--ros-args', '--params-file', str(params), '-p', arg,
+                cwd=outside, timeout=60)
     assert r.returncode == 2, r.stdout + r.stderr
     assert match in r.stderr
     assert 'Traceback' not in r.stderr
+
+
+def test_installed_nodes_learn_and_publish_intervals_over_dds(prefix, outside):
+    """Wrappers started from outside the checkout: the estimator learns a short flight and
+    answers solve_now with tolerances; the RMI node, started from an offline estimate made by
+    the installed CLI, publishes one interval per sample, equal to the installed monitor."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from msg_adapters.encode import decode_intervals, decode_tolerances
+    from msg_adapters.fields import stamp_ns
+    from modelerr_ros.nodes.common import latched, stream_qos
+
+    domain = domain_id(41)
+    cfg = prefix / 'share' / 'modelerr_ros' / 'config'
+    duration, n = 60.0, int(60.0 / 0.2) + 1
+    for args in (('simulate', 'f16', '-o', 'train.csv', '--duration', '120', '--seed', '3'),
+                 ('simulate', 'f16', '-o', 'fly.csv', '--duration', str(duration), '--seed',
+                  '4'),
+                 ('estimate', str(cfg / 'f16_longitudinal.yaml'), 'train.csv', '-o',
+                  'est.json'),
+                 ('monitor', str(cfg / 'f16_longitudinal.yaml'), 'est.json', 'fly.csv', '-o',
+                  'ref.csv')):
+        r = run_exe(prefix, 'modelerr', *args, cwd=outside)
+        assert r.returncode == 0, r.stderr
+    params = outside / 'params.yaml'
+    params.write_text(f'/**:\n  ros__parameters:\n    solve_period_s: 1000.0\n'
+                      f'    diagnostics_period_s: 0.2\n    estimate_file: {outside}/node.json\n'
+                      f'    pause_on_alarm: false\n')
+    rmi_params = outside / 'rmi_params.yaml'
+    rmi_params.write_text(f'/**:\n  ros__parameters:\n    estimate_file: {outside}/est.json\n'
+                          f'    follow_topic: false\n')
+    lis = Listener(domain)
+    lis.subscribe(JointState, '/modelerr/intervals', stream_qos(5000))
+    lis.subscribe(Float64MultiArray, '/modelerr/tolerances', latched())
+    procs = []
+    try:
+        for exe, files in (('estimator', [cfg / 'estimator.yaml', params]),
+                           ('rmi_monitor', [cfg / 'rmi.yaml', rmi_params])):
+            args = [str(prefix / 'lib' / 'modelerr_ros' / exe), '--ros-args']
+            for f in files:
+                args += ['--params-file', str(f)]
+            log = open(outside / f'{exe}.log', 'w')
+            procs.append((subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT,
+                                           env=clean_env(domain), cwd=outside), log))
+        # the graph first: our subscriptions see the nodes' publishers; then the player waits
+        # for two subscribers (estimator and RMI node) on every input topic
+        lis.wait_for(lambda: lis.node.count_publishers('/modelerr/intervals') == 1
+                     and lis.node.count_publishers('/modelerr/tolerances') == 1, 60,
+                     'the nodes\' publishers')
+        r = run_exe(prefix, 'modelerr', 'publish', 'fly.csv', '--signals',
+                    str(cfg / 'estimator.yaml'), '--rate', '50', '--wait', '2', '--quiet',
+                    cwd=outside, domain=domain, timeout=180)
+        assert r.returncode == 0, r.stderr
+        lis.wait_for(lambda: len(lis.get('/modelerr/intervals')) >= n, 60,
+                     f'{n} intervals')
+        ivs = sorted(lis.get('/modelerr/intervals'), key=stamp_ns)
+        assert len(ivs) == n
+        import csv
+        with open(outside / 'ref.csv') as fh:
+            rows = list(csv.reader(fh))
+        head, data = rows[0], np.array(rows[1:], dtype=float)
+        for o, name in enumerate(['theta', 'q', 'alpha']):
+            for field, col in (('lower', '_lower'), ('upper', '_upper')):
+                got = np.array([decode_intervals(m)[field][o] for m in ivs])
+                # CSV keeps 17 significant digits; the live path reorders a few sums
+                np.testing.assert_allclose(got, data[:, head.index(name + col)], rtol=1e-9,
+                                           atol=1e-13, err_msg=f'{name} {field}')
+        resp = lis.call_trigger('/estimator/solve_now', timeout=30)
+        assert resp.success, resp.message
+        lis.wait_for(lambda: lis.get('/modelerr/tolerances'), 60, 'tolerances')
+        tol = decode_tolerances(lis.get('/modelerr/tolerances')[-1])
+        est = json.loads((outside / 'est.json').read_text())
+        assert set(tol) == {p['name'] for p in est['parameters']}
+        assert all(np.isfinite(v[2]) and v[2] >= 0 for v in tol.values())
+    finally:
+        for p, log in procs:
+            if p.poll() is None:
+                p.send_signal(2)
+                try:
+                    p.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+            log.close()
+        lis.close()
+    logs = ''.join((outside / f'{exe}.log').read_text() for exe in CFG_NAMES)
+    assert 'Traceback' not in logs, logs
+    assert [p.returncode for p, _ in procs] == [0, 0], logs
