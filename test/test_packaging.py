@@ -1,3 +1,17 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The package as users install it: a wheel in a fresh venv, started the way ``ros2 run`` does.
 
 ros2cli is not on PyPI, so this does what ``ros2 run modelerr_ros <exe>`` does: it executes
@@ -25,24 +39,29 @@ SKIP_COPY = {'.git', '.venv', 'build', 'install', 'log', '__pycache__', '.pytest
              'demo_out', 'out', 'mission_out'}
 
 
-def clean_env(domain: int) -> dict[str, str]:
-    """The environment of a user's shell: no venv on PATH, no PYTHONPATH."""
+def clean_env(domain: int, extra: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of a user's shell: no venv on PATH, no PYTHONPATH (plus ``extra``)."""
     env = {k: v for k, v in os.environ.items()
            if k not in ('PYTHONPATH', 'VIRTUAL_ENV', 'PYTHONHOME', 'AMENT_PREFIX_PATH')}
     env['PATH'] = '/usr/local/bin:/usr/bin:/bin'
+    env.update(extra or {})
     env['ROS_DOMAIN_ID'] = str(domain)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['PYTHONUNBUFFERED'] = '1'
     return env
 
 
+def copy_tree(dest: Path) -> Path:
+    shutil.copytree(REPO, dest, ignore=lambda d, names: [
+        n for n in names if n in SKIP_COPY or n.endswith('.egg-info')])
+    return dest
+
+
 @pytest.fixture(scope='module')
 def prefix(tmp_path_factory):
     """A fresh venv with the wheel of this tree and its ``ros`` extra installed."""
     tmp = tmp_path_factory.mktemp('wheel')
-    src = tmp / 'src'
-    shutil.copytree(REPO, src, ignore=lambda d, names: [
-        n for n in names if n in SKIP_COPY or n.endswith('.egg-info')])
+    src = copy_tree(tmp / 'src')
     r = subprocess.run([sys.executable, '-m', 'pip', 'wheel', '-q', '--no-deps', '-w',
                         str(tmp / 'dist'), str(src)], capture_output=True, text=True,
                        timeout=300, cwd=tmp)
@@ -59,32 +78,64 @@ def prefix(tmp_path_factory):
 
 
 @pytest.fixture(scope='module')
+def colcon_ws(tmp_path_factory):
+    """A colcon workspace with this tree in src/, built without --symlink-install; returns
+    (install prefix of the package, environment after sourcing install/local_setup.sh)."""
+    ws = tmp_path_factory.mktemp('colcon_ws')
+    copy_tree(ws / 'src' / 'modelerr_ros')
+    colcon = str(Path(sys.executable).parent / 'colcon')
+    r = subprocess.run([colcon, 'list'], capture_output=True, text=True, timeout=120, cwd=ws)
+    assert r.returncode == 0, r.stderr
+    # catkin_pkg must accept package.xml, or colcon silently builds plain Python
+    assert '(ros.ament_python)' in r.stdout, r.stdout
+    r = subprocess.run([colcon, 'build'], capture_output=True, text=True, timeout=300, cwd=ws)
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = subprocess.run(['sh', '-c', f'. {ws}/install/local_setup.sh && env -0'],
+                       capture_output=True, text=True, timeout=60, cwd=ws,
+                       env=clean_env(97))
+    assert r.returncode == 0, r.stderr
+    env = dict(kv.split('=', 1) for kv in r.stdout.split('\0') if '=' in kv)
+    keep = ('PATH', 'PYTHONPATH', 'AMENT_PREFIX_PATH', 'COLCON_PREFIX_PATH')
+    return ws / 'install' / 'modelerr_ros', {k: env[k] for k in keep if k in env}
+
+
+@pytest.fixture(scope='module', params=['wheel', 'colcon'])
+def installed(request):
+    """(prefix, extra environment) of the package installed one way or the other."""
+    if request.param == 'wheel':
+        return request.getfixturevalue('prefix'), {}
+    return request.getfixturevalue('colcon_ws')
+
+
+@pytest.fixture(scope='module')
 def outside(tmp_path_factory):
     """A working directory outside the checkout."""
     return tmp_path_factory.mktemp('user')
 
 
 def run_exe(prefix: Path, exe: str, *args: str, cwd: Path, domain: int = 97,
-            timeout: float = 120) -> subprocess.CompletedProcess:
+            timeout: float = 120, env: dict[str, str] | None = None
+            ) -> subprocess.CompletedProcess:
     return subprocess.run([str(prefix / 'lib' / 'modelerr_ros' / exe), *args],
                           capture_output=True, text=True, timeout=timeout,
-                          env=clean_env(domain), cwd=cwd)
+                          env=clean_env(domain, env), cwd=cwd)
 
 
 @pytest.mark.parametrize('exe', ['estimator', 'rmi_monitor', 'modelerr'])
-def test_wrappers_installed_where_ros2_run_looks(prefix, exe):
-    path = prefix / 'lib' / 'modelerr_ros' / exe
+def test_wrappers_installed_where_ros2_run_looks(installed, exe):
+    path = installed[0] / 'lib' / 'modelerr_ros' / exe
     assert path.is_file()
     assert os.access(path, os.X_OK), f'{path} is not executable'
 
 
-def test_ros2_run_lists_each_executable_once(prefix):
+def test_ros2_run_lists_each_executable_once(installed):
     """``ros2 pkg executables`` lists <prefix>/lib/modelerr_ros: one entry per executable."""
-    assert sorted(p.name for p in (prefix / 'lib' / 'modelerr_ros').iterdir()) == [
+    assert sorted(p.name for p in (installed[0] / 'lib' / 'modelerr_ros').iterdir()) == [
         'estimator', 'modelerr', 'rmi_monitor']
 
 
-def test_share_files_and_ament_index(prefix):
+def test_share_files_and_ament_index(installed):
+    prefix = installed[0]
     share = prefix / 'share' / 'modelerr_ros'
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages'
             / 'modelerr_ros').is_file()
@@ -95,18 +146,21 @@ def test_share_files_and_ament_index(prefix):
         assert (prefix / 'bin' / exe).is_file(), exe
 
 
-def test_installed_package_comes_from_the_venv_not_the_checkout(prefix, outside):
-    r = subprocess.run([str(prefix / 'bin' / 'python'), '-c',
+def test_installed_package_comes_from_the_install_not_the_checkout(installed, outside):
+    prefix, extra = installed
+    # the console script's own interpreter (its first line), as the wrappers run it
+    python = (prefix / 'bin' / 'modelerr').read_text().splitlines()[0][2:].strip()
+    r = subprocess.run([python, '-c',
                         'import modelerr_ros.nodes.estimator, modelerr_ros.nodes.rmi_monitor, '
                         'msg_adapters.fields, modelerr_ros; print(modelerr_ros.__file__)'],
                        capture_output=True, text=True, timeout=60, cwd=outside,
-                       env=clean_env(97))
+                       env=clean_env(97, extra))
     assert r.returncode == 0, r.stderr
     assert Path(r.stdout.strip()).is_relative_to(prefix), r.stdout
 
 
-def test_cli_wrapper_runs(prefix, outside):
-    r = run_exe(prefix, 'modelerr', '--help', cwd=outside)
+def test_cli_wrapper_runs(installed, outside):
+    r = run_exe(installed[0], 'modelerr', '--help', cwd=outside, env=installed[1])
     assert r.returncode == 0, r.stderr
     assert 'estimate' in r.stdout
 
@@ -138,7 +192,7 @@ def test_wrapper_runs_the_node_and_reports_bad_parameters(prefix, outside, exe, 
     assert 'Traceback' not in r.stderr
 
 
-def test_installed_nodes_learn_and_publish_intervals_over_dds(prefix, outside):
+def test_installed_nodes_learn_and_publish_intervals_over_dds(installed, tmp_path):
     """Wrappers started from outside the checkout: the estimator learns a short flight and
     answers solve_now with tolerances; the RMI node, started from an offline estimate made by
     the installed CLI, publishes one interval per sample, equal to the installed monitor."""
@@ -149,6 +203,8 @@ def test_installed_nodes_learn_and_publish_intervals_over_dds(prefix, outside):
     from msg_adapters.fields import stamp_ns
     from modelerr_ros.nodes.common import latched, stream_qos
 
+    prefix, extra = installed
+    outside = tmp_path
     domain = domain_id(41)
     cfg = prefix / 'share' / 'modelerr_ros' / 'config'
     duration, n = 60.0, int(60.0 / 0.2) + 1
@@ -159,7 +215,7 @@ def test_installed_nodes_learn_and_publish_intervals_over_dds(prefix, outside):
                   'est.json'),
                  ('monitor', str(cfg / 'f16_longitudinal.yaml'), 'est.json', 'fly.csv', '-o',
                   'ref.csv')):
-        r = run_exe(prefix, 'modelerr', *args, cwd=outside)
+        r = run_exe(prefix, 'modelerr', *args, cwd=outside, env=extra)
         assert r.returncode == 0, r.stderr
     params = outside / 'params.yaml'
     params.write_text(f'/**:\n  ros__parameters:\n    solve_period_s: 1000.0\n'
@@ -180,7 +236,7 @@ def test_installed_nodes_learn_and_publish_intervals_over_dds(prefix, outside):
                 args += ['--params-file', str(f)]
             log = open(outside / f'{exe}.log', 'w')
             procs.append((subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT,
-                                           env=clean_env(domain), cwd=outside), log))
+                                           env=clean_env(domain, extra), cwd=outside), log))
         # the graph first: our subscriptions see the nodes' publishers; then the player waits
         # for two subscribers (estimator and RMI node) on every input topic
         lis.wait_for(lambda: lis.node.count_publishers('/modelerr/intervals') == 1
@@ -188,7 +244,7 @@ def test_installed_nodes_learn_and_publish_intervals_over_dds(prefix, outside):
                      'the nodes\' publishers')
         r = run_exe(prefix, 'modelerr', 'publish', 'fly.csv', '--signals',
                     str(cfg / 'estimator.yaml'), '--rate', '50', '--wait', '2', '--quiet',
-                    cwd=outside, domain=domain, timeout=180)
+                    cwd=outside, domain=domain, timeout=180, env=extra)
         assert r.returncode == 0, r.stderr
         lis.wait_for(lambda: len(lis.get('/modelerr/intervals')) >= n, 60,
                      f'{n} intervals')
