@@ -28,8 +28,8 @@ Writes a simulated F-16 flight (``modelerr simulate f16``, 5 Hz), then times in 
   (``scipy.optimize.linprog``) on the rows with a positive right-hand side.
 
 Both must reach the same LP objective (rtol 1e-5: the transfer-function form of the
-straightforward filters loses a few digits for the poles near 1, the phugoid and altitude); the table prints the times and the ratio.
-With ``--bag`` the flight is also written as an MCAP bag and estimated from it; the bag read is
+straightforward filters loses a few digits for the poles near 1, the phugoid and altitude); the
+table prints the times and the ratio. With ``--bag`` the flight is also written as an MCAP bag and estimated from it; the bag read is
 compared with ``rosbags``' own iteration over the same bag (the floor). ``--rapid`` adds the
 rapid-variation estimate.
 """
@@ -67,7 +67,7 @@ def cli(*args: str, cwd: Path) -> float:
 
 
 def straightforward(csv_path: Path, model_path: Path, iterations: int) -> dict:
-    """The method as a short script: returns the LP objective, tolerances and timings."""
+    """Run the method as a short script: return the LP objective, tolerances and timings."""
     timings = {}
     t_all = time.perf_counter()
     spec = yaml.safe_load(model_path.read_text())
