@@ -29,9 +29,9 @@ Writes a simulated F-16 flight (``modelerr simulate f16``, 5 Hz), then times in 
 
 Both must reach the same LP objective (rtol 1e-5: the transfer-function form of the
 straightforward filters loses a few digits for the poles near 1, the phugoid and altitude); the
-table prints the times and the ratio. With ``--bag`` the flight is also written as an MCAP bag and estimated from it; the bag read is
-compared with ``rosbags``' own iteration over the same bag (the floor). ``--rapid`` adds the
-rapid-variation estimate.
+table prints the times and the ratio. With ``--bag`` the flight is also written as an MCAP
+bag and estimated from it; the bag read is compared with ``rosbags``' own iteration over the
+same bag (the floor). ``--rapid`` adds the rapid-variation estimate.
 """
 
 from __future__ import annotations
