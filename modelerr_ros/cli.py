@@ -313,6 +313,22 @@ def cmd_publish(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_status(args: argparse.Namespace) -> int:
+    from .ops import status
+
+    if not (args.timeout > 0 and args.period > 0):
+        raise UsageError('--timeout and --period must be > 0 seconds')
+    return status(once=args.once, timeout=args.timeout, period=args.period)
+
+
+def cmd_call(args: argparse.Namespace) -> int:
+    from .ops import call
+
+    if not args.timeout > 0:
+        raise UsageError('--timeout must be > 0 seconds')
+    return call(args.service, node=args.node, timeout=args.timeout)
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     if args.case == 'mission':
         from .mission import run_mission_demo
@@ -545,6 +561,24 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
     sp.add_argument('--quiet', action='store_true', help='no progress line')
     sp.set_defaults(func=cmd_record)
+
+    sp = sub.add_parser('status', help="the running nodes' /diagnostics as a table, refreshing "
+                                       '(needs rclpy)')
+    sp.add_argument('--once', action='store_true', help='print one table and exit')
+    sp.add_argument('--timeout', type=float, default=10.0,
+                    help='seconds to wait for a first status (default 10)')
+    sp.add_argument('--period', type=float, default=1.0,
+                    help='seconds between refreshes (default 1)')
+    sp.set_defaults(func=cmd_status)
+
+    sp = sub.add_parser('call', help="call an estimator service: solve_now, freeze, unfreeze, "
+                                     'reset (needs rclpy)')
+    sp.add_argument('service', choices=['solve_now', 'freeze', 'unfreeze', 'reset'])
+    sp.add_argument('--node', default='estimator',
+                    help='node name with its namespace, e.g. /f16/estimator (default estimator)')
+    sp.add_argument('--timeout', type=float, default=10.0,
+                    help='seconds to wait for the service and its answer (default 10)')
+    sp.set_defaults(func=cmd_call)
     return ap
 
 
