@@ -82,6 +82,7 @@ def status_table(statuses: dict[str, Any]) -> str:
     Returns
     -------
     str
+
     """
     names = sorted(statuses)
     rows: list[list[str]] = [['level'] + [LEVELS.get(_level(statuses[n].level), '?')
@@ -126,6 +127,7 @@ def status(once: bool = False, timeout: float = 10.0, period: float = 1.0,
     -------
     int
         0, or 2 when no modelerr node published a status within ``timeout``.
+
     """
     from diagnostic_msgs.msg import DiagnosticArray
 
@@ -183,6 +185,7 @@ def call(service: str, node: str = 'estimator', timeout: float = 10.0,
     -------
     int
         0 when the node answered success, 1 when it answered failure.
+
     """
     from std_srvs.srv import SetBool, Trigger
 
