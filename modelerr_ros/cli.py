@@ -313,6 +313,22 @@ def cmd_publish(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot(args: argparse.Namespace) -> int:
+    from .plot import plot_intervals_csv
+
+    out = Path(args.output) if args.output else Path(args.intervals).with_suffix('.png')
+    if out.resolve() == Path(args.intervals).resolve():
+        raise UsageError(f'-o {out} is the input file: choose another name')
+    if out.suffix.lower() not in ('.png', '.pdf', '.svg'):
+        raise UsageError(f'-o {out}: use a .png, .pdf or .svg file name')
+    counts = plot_intervals_csv(args.intervals, out, title=args.title, start=args.start,
+                                end=args.end)
+    alarms = counts.pop('alarm')
+    print(', '.join(f'{k}: {v} outside' for k, v in counts.items()) + f'; {alarms} alarm '
+          f'samples\nwrote {out}')
+    return 0
+
+
 def cmd_status(args: argparse.Namespace) -> int:
     from .ops import status
 
@@ -561,6 +577,16 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
     sp.add_argument('--quiet', action='store_true', help='no progress line')
     sp.set_defaults(func=cmd_record)
+
+    sp = sub.add_parser('plot', help='a figure of the intervals CSV that monitor wrote: every '
+                                     'output, samples outside, alarms (needs matplotlib)')
+    sp.add_argument('intervals', help='CSV from modelerr monitor -o')
+    sp.add_argument('-o', '--output', help='figure file, .png/.pdf/.svg (default: the CSV '
+                                           'name with .png)')
+    sp.add_argument('--start', type=float, help='first time to draw, s')
+    sp.add_argument('--end', type=float, help='last time to draw, s')
+    sp.add_argument('--title', help='figure title (default: the CSV name)')
+    sp.set_defaults(func=cmd_plot)
 
     sp = sub.add_parser('status', help="the running nodes' /diagnostics as a table, refreshing "
                                        '(needs rclpy)')
