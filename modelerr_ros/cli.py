@@ -441,12 +441,31 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """Show every option's default, unless its help already states one."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ''
+        if ('default' not in text and action.default not in (None, False, argparse.SUPPRESS)
+                and action.option_strings and action.nargs != 0):
+            text += ' (default: %(default)s)'
+        return text
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     ap = argparse.ArgumentParser(
-        prog='modelerr',
+        prog='modelerr', formatter_class=_HelpFormatter,
         description='Estimate modeling errors of a linear model from flight data (Horak) and '
                     'monitor new data with reachable measurement intervals.')
+    ap.add_argument('--version', action='version', version=f'modelerr {__version__}')
     sub = ap.add_subparsers(dest='command', required=True, metavar='COMMAND')
+    sub_add = sub.add_parser
+
+    def add_parser(name: str, **kw) -> argparse.ArgumentParser:
+        return sub_add(name, formatter_class=_HelpFormatter, **kw)
+    sub.add_parser = add_parser  # every command's --help shows its defaults
 
     sp = sub.add_parser('simulate', help='simulate the F-16 reference case to CSV')
     sp.add_argument('case', choices=['f16'])
@@ -478,12 +497,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help='skip the constant correction')
     sp.add_argument('--variation', choices=['slow', 'rapid'],
                     help='override the variation of every entry')
-    sp.add_argument('--window', type=int, help='rapid-sensitivity window (samples)')
+    sp.add_argument('--window', type=int,
+                    help="rapid-sensitivity window in samples (default: the model file's "
+                         "rapid_window, else the slowest mode decayed to 1 %%, capped)")
     sp.add_argument('--lp', choices=['generation', 'full', 'heuristic'], default='generation',
                     help='LP reduction: generation (exact, default), full, heuristic (paper)')
     sp.add_argument('--reject-outliers', action='store_true',
                     help='drop isolated spikes by the ratio test before the LP')
-    sp.add_argument('--iterations', type=int, help='maximum correction iterations')
+    sp.add_argument('--iterations', type=int,
+                    help="maximum correction iterations (default: the model file's "
+                         'correction.iterations, 5 when absent)')
     cal = sp.add_mutually_exclusive_group()
     cal.add_argument('--calibrate', nargs='+', metavar='HELDOUT',
                      help='held-out healthy records: store the smallest margin with no alarm')
@@ -523,7 +546,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--seed', type=int, help='flight seed (default 0 for f16, 301 for mission)')
     sp.add_argument('--rate', type=float, default=20.0,
                     help='mission: replay speed, times real time (default 20)')
-    sp.add_argument('--duration', type=float, default=500.0)
+    sp.add_argument('--duration', type=float, default=500.0,
+                    help='f16: length of each simulated flight, s')
     sp.set_defaults(func=cmd_demo)
 
     sp = sub.add_parser('publish', help='play a CSV record on the configured ROS topics, '
@@ -574,7 +598,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--idle', type=float, default=0.0,
                     help='stop after this many seconds without a message')
     sp.add_argument('--stop-file', help='stop when this file appears')
-    sp.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
+    sp.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap',
+                    help='bag storage format')
     sp.add_argument('--quiet', action='store_true', help='no progress line')
     sp.set_defaults(func=cmd_record)
 

@@ -63,3 +63,17 @@ def test_plot_bad_input(tmp_path, capsys, content, args, match):
     err = capsys.readouterr().err
     assert match in err and err.count('\n') == 1
     assert not (tmp_path / 'iv.png').exists()
+
+
+def test_version_and_help_show_defaults(capsys):
+    from modelerr_ros import __version__
+
+    with pytest.raises(SystemExit) as exc:
+        main(['--version'])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f'modelerr {__version__}'
+    with pytest.raises(SystemExit):
+        main(['estimate', '--help'])
+    text = ' '.join(capsys.readouterr().out.split())
+    assert '-k K alarm persistence for calibration (default: 3)' in text
+    assert "correction.iterations, 5 when absent" in text
