@@ -74,6 +74,8 @@ def _mcap_file(path: Path) -> Path | None:
 
 
 class _StreamConn:
+    """A damaged MCAP file's channel, shaped like a rosbags connection."""
+
     def __init__(self, topic: str, msgtype: str) -> None:
         self.topic, self.msgtype, self.msgcount = topic, msgtype, 0
 

@@ -42,7 +42,7 @@ class TopicRouter:
                  ) -> None:
         names = list(model.inputs) + list(model.outputs)
         if [s.name for s in specs] != names:
-            raise UsageError(f'signals {[s.name for s in specs]} do not match the model\'s '
+            raise UsageError(f"signals {[s.name for s in specs]} do not match the model's "
                              f'inputs and outputs {names}')
         self.bound = [s.bind() for s in specs]
         self.sampler = Sampler(settings, model.r, model.m, names)

@@ -31,10 +31,9 @@ from __future__ import annotations
 import json
 from typing import Sequence
 
+from modelerr_ros.core.estimate import Estimate
 import numpy as np
 import numpy.typing as npt
-
-from modelerr_ros.core.estimate import Estimate
 
 from .fields import set_stamp
 

@@ -264,7 +264,9 @@ class Signal:
 
     name: str
     topic: str
-    type: str
+    # annotation only: binds no class attribute, so nothing shadows the builtin; the field
+    # mirrors the signals.<name>.type parameter that users write
+    type: str  # noqa: A003
     field: str
     scale: float = 1.0
 

@@ -14,12 +14,11 @@
 
 """Shared fixtures: small models and seeded records."""
 
-import numpy as np
-import pytest
-
 from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.core.records import make_record
 from modelerr_ros.examples import f16
+import numpy as np
+import pytest
 
 SMALL = {
     'name': 'small', 'dt': 0.1, 'states': ['x1', 'x2'], 'inputs': ['u1', 'u2'],

@@ -16,16 +16,15 @@
 
 import math
 
-import numpy as np
-import pytest
-
 from modelerr_ros.core.errors import UsageError
 from modelerr_ros.core.sampler import SamplerSettings
 from modelerr_ros.ingest import TopicRouter
 from msg_adapters import encode
 from msg_adapters.fields import (
-    SUPPORTED, FieldPath, Signal, euler_quaternion, import_type, quaternion_euler, stamp_ns,
+    euler_quaternion, FieldPath, import_type, quaternion_euler, Signal, stamp_ns, SUPPORTED,
 )
+import numpy as np
+import pytest
 
 # (type, path, how to set the value on a fresh message)
 CASES = [

@@ -17,11 +17,10 @@
 import json
 from pathlib import Path
 
+from modelerr_ros.cli import main as cli
 import numpy as np
 import pytest
-
-from modelerr_ros.cli import main as cli
-from ros_helpers import CONFIG, Listener, Proc, domain_id, start_node
+from ros_helpers import CONFIG, domain_id, Listener, Proc, start_node
 
 MODEL = str(CONFIG / 'f16_longitudinal.yaml')
 SIGNALS = str(CONFIG / 'estimator.yaml')

@@ -24,7 +24,7 @@ import re
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-HEADER = '''\
+HEADER = """\
 #
 # Licensed under the Apache License, Version 2.0 (the "License");
 # you may not use this file except in compliance with the License.
@@ -37,7 +37,7 @@ HEADER = '''\
 # WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
 # See the License for the specific language governing permissions and
 # limitations under the License.
-'''
+"""
 COPYRIGHT = re.compile(r'# Copyright 20\d\d(-20\d\d)? modelerr_ros developers\n')
 SOURCES = sorted(
     [p for d in ('modelerr_ros', 'msg_adapters', 'test', 'benchmarks', 'launch', 'tools')

@@ -17,7 +17,7 @@
 import subprocess
 import sys
 
-CODE = r'''
+CODE = r"""
 import sys
 
 class Block:
@@ -36,7 +36,7 @@ est = core.estimate(model, [rec])
 assert est.coverage.outside == 0
 third = {m.split('.')[0] for m in sys.modules} - set(sys.stdlib_module_names)
 print(sorted(third))
-'''
+"""
 
 
 def test_core_imports_without_rclpy():

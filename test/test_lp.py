@@ -16,11 +16,10 @@
 
 import itertools
 
-import numpy as np
-import pytest
-
 from modelerr_ros.core.errors import InfeasibleError
 from modelerr_ros.core.lp import solve_tolerances
+import numpy as np
+import pytest
 
 
 def _problem(R, Q, seed):

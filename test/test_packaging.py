@@ -32,7 +32,7 @@ import venv
 import numpy as np
 import pytest
 
-from ros_helpers import Listener, domain_id
+from ros_helpers import domain_id, Listener
 
 REPO = Path(__file__).resolve().parents[1]
 SKIP_COPY = {'.git', '.venv', 'build', 'install', 'log', '__pycache__', '.pytest_cache',
@@ -175,7 +175,7 @@ CFG_NAMES = {'estimator': 'estimator.yaml', 'rmi_monitor': 'rmi.yaml'}
      "field 'angular_velocty' does not exist in sensor_msgs/msg/Imu"),
     ('estimator', 'signals.q.type:=sensor_msgs/msg/Imus', "'sensor_msgs/msg/Imus' is not "
      'installed'),
-    ('rmi_monitor', "signals.q.topic:=''", "no signal configured for q"),
+    ('rmi_monitor', "signals.q.topic:=''", 'no signal configured for q'),
     ('rmi_monitor', 'signals.q.topic:=', 'invalid ROS arguments'),
     ('estimator', 'model_file:=/nonexistent/model.yaml', 'does not exist'),
     ('rmi_monitor', 'estimate_file:=/nonexistent/est.json', 'est.json'),
@@ -241,7 +241,7 @@ def test_installed_nodes_learn_and_publish_intervals_over_dds(installed, tmp_pat
         # for two subscribers (estimator and RMI node) on every input topic
         lis.wait_for(lambda: lis.node.count_publishers('/modelerr/intervals') == 1
                      and lis.node.count_publishers('/modelerr/tolerances') == 1, 60,
-                     'the nodes\' publishers')
+                     "the nodes' publishers")
         r = run_exe(prefix, 'modelerr', 'publish', 'fly.csv', '--signals',
                     str(cfg / 'estimator.yaml'), '--rate', '50', '--wait', '2', '--quiet',
                     cwd=outside, domain=domain, timeout=180, env=extra)

@@ -14,11 +14,10 @@
 
 """CSV records: a table of bad data, each with its clear error (row numbers named)."""
 
-import numpy as np
-import pytest
-
 from modelerr_ros.core.errors import DataError, ShapeError
 from modelerr_ros.core.records import make_record, read_csv, write_record_csv
+import numpy as np
+import pytest
 
 HEADER = 'time,u1,u2,y1,y2\n'
 GOOD = ['0.0,1,0,0.1,0.2', '0.1,1,0,0.1,0.2', '0.2,1,0,0.1,0.2', '0.3,1,0,0.1,0.2']

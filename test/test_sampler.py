@@ -14,11 +14,10 @@
 
 """Grid sampler: stamps, holds, interpolation, rejections and gaps (pure Python, no ROS)."""
 
-import numpy as np
-import pytest
-
 from modelerr_ros.core.errors import DataError
 from modelerr_ros.core.sampler import Sampler, SamplerSettings
+import numpy as np
+import pytest
 
 DT = 0.2
 NS = 1_000_000_000

@@ -23,14 +23,14 @@ The public API::
 """
 
 from .errors import (  # noqa: F401
-    DataError, EstimateError, InfeasibleError, ModelError, ModelerrError, ShapeError,
+    DataError, EstimateError, InfeasibleError, ModelerrError, ModelError, ShapeError,
     SolverError,
 )
 from .estimate import Estimate, ParameterEstimate  # noqa: F401
 from .lp import LPResult, solve_tolerances  # noqa: F401
-from .model import LinearModel, UncertainEntry, load_model, model_from_dict  # noqa: F401
-from .records import Record, make_record, read_csv, write_record_csv  # noqa: F401
-from .rmi import IntervalMonitor, Intervals, alarm_rule, intervals  # noqa: F401
-from .sensitivity import SensitivityFilter, Sensitivities, sensitivities, simulate  # noqa: F401
-from .solver import EstimateOptions, estimate, tolerance_estimate  # noqa: F401
+from .model import LinearModel, load_model, model_from_dict, UncertainEntry  # noqa: F401
+from .records import make_record, read_csv, Record, write_record_csv  # noqa: F401
+from .rmi import alarm_rule, IntervalMonitor, Intervals, intervals  # noqa: F401
+from .sensitivity import Sensitivities, sensitivities, SensitivityFilter, simulate  # noqa: F401
+from .solver import estimate, EstimateOptions, tolerance_estimate  # noqa: F401
 from .stream import StreamingEstimator  # noqa: F401

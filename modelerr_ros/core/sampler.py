@@ -166,7 +166,7 @@ class Sampler:
         self.tol_ns = int(round(self.settings.tolerance * 1e9))
         self.gap_ns = int(round(self.settings.max_gap * 1e9))
         self.wait_ns = int(round(self.settings.wait * 1e9))
-        self.counts = {reason: 0 for reason in REASONS}
+        self.counts = dict.fromkeys(REASONS, 0)
         self.accepted = 0
         self.produced = 0
         self.records = 0

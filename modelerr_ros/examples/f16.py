@@ -33,7 +33,7 @@ import numpy as np
 
 from ..core.errors import DataError
 from ..core.model import LinearModel, model_from_dict
-from ..core.records import Record, make_record
+from ..core.records import make_record, Record
 
 F16_MODEL = {
     'name': 'f16_longitudinal',
