@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""modelerr_ros: experimental estimation of modeling errors and reachable measurement intervals.
+"""
+modelerr_ros: experimental estimation of modeling errors and reachable measurement intervals.
 
 The numerical core lives in :mod:`modelerr_ros.core` and imports only numpy and scipy.
 """

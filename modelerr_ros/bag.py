@@ -12,8 +12,11 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""rosbag2 bags (MCAP or sqlite3) with the ``rosbags`` library: read into records, write,
-summarise, replay onto live topics, record live topics.
+"""
+rosbag2 bags (MCAP or sqlite3) with the ``rosbags`` library.
+
+Bags are read into records, written, summarised, replayed onto live topics and recorded from
+live topics.
 
 Reading uses the nodes' own path (:class:`modelerr_ros.ingest.TopicRouter` and the grid
 sampler), with the bag's log time as the receive time for types without a header, so offline
@@ -41,7 +44,7 @@ STORAGES = ('mcap', 'sqlite3')
 
 
 def is_bag(path: str | Path) -> bool:
-    """A rosbag2 directory (with metadata.yaml) or a single .mcap / .db3 file."""
+    """Tell whether ``path`` is a rosbag2 directory (with metadata.yaml) or a .mcap / .db3 file."""
     p = Path(path)
     return p.is_dir() or p.suffix in BAG_SUFFIXES
 
@@ -81,8 +84,11 @@ class _StreamConn:
 
 
 class _McapStream:
-    """Sequential reader for an MCAP file without a valid end (a recorder that died):
-    yields what is there, chunk by chunk, and stops at the damage."""
+    """
+    Sequential reader for an MCAP file without a valid end (a recorder that died).
+
+    It yields what is there, chunk by chunk, and stops at the damage.
+    """
 
     def __init__(self, path: Path) -> None:
         from mcap.records import Channel, Message, Schema
@@ -151,13 +157,15 @@ def _check_topics(reader, specs: Sequence[Any], path: str) -> dict[str, Any]:
 def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
              settings: SamplerSettings, skip_bad_stamps: bool = False
              ) -> tuple[list[Record], BagReport]:
-    """Records (one per continuous stretch) from a bag, sampled as the nodes sample.
+    """
+    Read the records (one per continuous stretch) from a bag, sampled as the nodes sample.
 
     Raises
     ------
     DataError
         Missing topic, wrong type, unreadable or empty bag, stamps going backwards (unless
         ``skip_bad_stamps``), no complete sample.
+
     """
     from rclpy.serialization import deserialize_message
 
@@ -377,8 +385,11 @@ LATCHED = ('/modelerr/estimate', '/modelerr/tolerances', '/modelerr/alarm')
 def record(out: str | Path, topics: dict[str, str] | None = None, duration: float = 0.0,
            storage: str = 'mcap', idle: float = 0.0, stop_file: str | None = None,
            progress: bool = True) -> int:
-    """Record topics (name -> type) into a new bag until ``duration`` s, ``idle`` s without a
-    message after the first one, ``stop_file`` appears, or Ctrl-C. Raw bytes, no re-encoding.
+    """
+    Record topics (name -> type) into a new bag: raw bytes, no re-encoding.
+
+    Recording stops after ``duration`` s, after ``idle`` s without a message once the first one
+    came, when ``stop_file`` appears, or on Ctrl-C.
     """
     import threading
 

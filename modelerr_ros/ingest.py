@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Messages to samples: route each topic's messages to its signals and the grid sampler.
+"""
+Messages to samples: route each topic's messages to its signals and the grid sampler.
 
 Shared by the nodes (live subscriptions) and the bag tools (messages read from a bag), so both
 give the same samples from the same messages.
@@ -28,7 +29,8 @@ from .core.sampler import Sample, Sampler, SamplerSettings
 
 
 class TopicRouter:
-    """Signals grouped by topic, feeding one :class:`Sampler`.
+    """
+    Signals grouped by topic, feeding one :class:`Sampler`.
 
     Parameters
     ----------
@@ -36,6 +38,7 @@ class TopicRouter:
     specs : sequence of msg_adapters.fields.Signal
         Inputs first, then outputs, in model order.
     settings : SamplerSettings
+
     """
 
     def __init__(self, model: LinearModel, specs: Sequence[Any], settings: SamplerSettings
@@ -58,9 +61,12 @@ class TopicRouter:
             self.topics.setdefault(t, []).append((idx, b))
 
     def feed(self, topic: str, msg: Any, receive_ns: int | None = None) -> list[Sample]:
-        """One message of ``topic``: every signal on it, stamped by its header, or by
-        ``receive_ns`` for a type without one. A zero header stamp (never set) is rejected as
-        ``no_stamp``, as is a header-less message without a receive time."""
+        """
+        Feed one message of ``topic``: every signal on it, stamped by its header.
+
+        A type without a header is stamped by ``receive_ns``. A zero header stamp (never set)
+        is rejected as ``no_stamp``, as is a header-less message without a receive time.
+        """
         from msg_adapters.fields import stamp_ns
 
         sigs = self.topics.get(topic)

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""A record (CSV samples) as stamped messages on the configured topics, and a live player.
+"""
+A record (CSV samples) as stamped messages on the configured topics, and a live player.
 
 :func:`record_messages` is the inverse of the sampler for grid-aligned data: every sample
 becomes one message per topic stamped ``start_ns + time``, each signal written into its field
@@ -56,8 +57,11 @@ def record_messages(record: Record, specs: Sequence[Any], start_ns: int
 
 
 def wait_for_subscribers(pubs: dict[str, Any], n: int, timeout: float) -> None:
-    """Wait until every publisher has ``n`` subscribers (none to wait for when ``n`` is 0),
-    then let discovery settle both ways."""
+    """
+    Wait until every publisher has ``n`` subscribers, then let discovery settle both ways.
+
+    There is nothing to wait for when ``n`` is 0.
+    """
     if n <= 0:
         return
     deadline = time.monotonic() + timeout
@@ -75,9 +79,13 @@ def wait_for_subscribers(pubs: dict[str, Any], n: int, timeout: float) -> None:
 def publish_paced(pubs: dict[str, Any], items: Iterable[tuple[int, str, Any]], t0_ns: int,
                   rate: float, clock_pub: Any = None,
                   progress: Callable[[int, int], None] | None = None) -> int:
-    """Publish ``(stamp_ns, topic, message or raw bytes)`` at ``rate`` times real time from
-    stamp ``t0_ns`` (0: as fast as possible), with /clock from the stamps when ``clock_pub``
-    is given; waits for every publisher's messages to be acknowledged. Returns the count."""
+    """
+    Publish ``(stamp_ns, topic, message or raw bytes)`` at ``rate`` times real time.
+
+    Time counts from stamp ``t0_ns``; a ``rate`` of 0 publishes as fast as possible. /clock
+    follows the stamps when ``clock_pub`` is given. Waits for every publisher's messages to be
+    acknowledged and returns the count.
+    """
     import rclpy
     from rosgraph_msgs.msg import Clock
 

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Which topic and field is which model input and output, read from the nodes' params file.
+"""
+Which topic and field is which model input and output, read from the nodes' params file.
 
 The nodes declare ``signals.<name>.topic``, ``.type``, ``.field`` and ``.scale`` for every
 model input and output, and ``sampling.tolerance_s``, ``sampling.mode``, ``sampling.max_gap_s``
@@ -34,7 +35,7 @@ SIGNAL_KEYS = ('topic', 'type', 'field', 'scale')
 
 
 def shipped_config(name: str) -> Path:
-    """A file of the package's ``config/`` (source tree, or ``share/modelerr_ros/config``)."""
+    """Find a file of the package's ``config/`` (source tree or ``share/modelerr_ros/config``)."""
     import sys
 
     here = Path(__file__).resolve().parents[1] / 'config' / name
@@ -58,13 +59,17 @@ def _flatten(d: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
 
 
 def load_params_file(path: str | Path, node: str | None = None) -> dict[str, Any]:
-    """Flattened ``ros__parameters`` of a ROS 2 params file.
+    """
+    Flattened ``ros__parameters`` of a ROS 2 params file.
 
     Parameters
     ----------
+    path : str or Path
+        The params file (YAML: ``<node>: ros__parameters: ...``).
     node : str, optional
         Node name to pick (with or without namespace); default: the first node in the file,
         with ``/**`` entries merged underneath.
+
     """
     import yaml
 
@@ -100,11 +105,13 @@ def load_params_file(path: str | Path, node: str | None = None) -> dict[str, Any
 
 
 def signal_specs(model: LinearModel, params: Mapping[str, Any]):
-    """Signals of the model's inputs then outputs from flattened parameters.
+    """
+    Signals of the model's inputs then outputs from flattened parameters.
 
     Returns
     -------
     list of msg_adapters.fields.Signal
+
     """
     from msg_adapters.fields import Signal
 
@@ -130,7 +137,7 @@ def signal_specs(model: LinearModel, params: Mapping[str, Any]):
 
 
 def sampler_settings(model: LinearModel, params: Mapping[str, Any]) -> SamplerSettings:
-    """Sampling settings from flattened parameters (0 or absent: the default)."""
+    """Build the sampling settings from flattened parameters (0 or absent: the default)."""
     def num(key: str) -> float | None:
         v = params.get(key)
         if v in (None, ''):

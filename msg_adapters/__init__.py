@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""ROS messages to and from arrays: field extraction (``fields``) and encoders (``encode``).
+"""
+ROS messages to and from arrays: field extraction (``fields``) and encoders (``encode``).
 
 Nothing here decides anything: the sampling rules live in :mod:`modelerr_ros.core.sampler`.
 """

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Estimate, model, intervals and alarm state as standard ROS messages (and back).
+"""
+Estimate, model, intervals and alarm state as standard ROS messages (and back).
 
 The layouts are the topic contract documented in the README:
 
@@ -71,7 +72,7 @@ def decode_tolerances(msg) -> dict[str, tuple[float, float, float]]:
 
 
 def model_msgs(est: Estimate) -> dict[str, object]:
-    """The corrected model's A, B, C, D as Float64MultiArray messages with names."""
+    """Encode the corrected model's A, B, C, D as Float64MultiArray messages with names."""
     m = est.model
     names = {'A': (m.states, m.states), 'B': (m.states, m.inputs), 'C': (m.outputs, m.states),
              'D': (m.outputs, m.inputs)}
@@ -80,7 +81,7 @@ def model_msgs(est: Estimate) -> dict[str, object]:
 
 
 def estimate_msg(est: Estimate):
-    """The whole estimate as JSON in a std_msgs/String."""
+    """Encode the whole estimate as JSON in a std_msgs/String."""
     from std_msgs.msg import String
 
     return String(data=json.dumps(est.to_dict(), allow_nan=False))
@@ -92,7 +93,7 @@ def decode_estimate(msg) -> Estimate:
 
 
 def interval_names(outputs: Sequence[str]) -> list[str]:
-    """The ``name`` list of an intervals message."""
+    """Return the ``name`` list of an intervals message."""
     return [f'{o}.{f}' for o in outputs for f in INTERVAL_FIELDS]
 
 
@@ -116,7 +117,7 @@ def decode_intervals(msg) -> dict[str, np.ndarray]:
 
 def diagnostic_status(name: str, level: int, message: str, values: dict[str, object],
                       hardware_id: str = 'modelerr_ros'):
-    """A diagnostic_msgs/DiagnosticStatus with key/value strings."""
+    """Build a diagnostic_msgs/DiagnosticStatus with key/value strings."""
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
     st = DiagnosticStatus()
@@ -129,7 +130,7 @@ def diagnostic_status(name: str, level: int, message: str, values: dict[str, obj
 
 
 def diagnostic_array(stamp_ns: int, statuses: Sequence[object]):
-    """A diagnostic_msgs/DiagnosticArray."""
+    """Build a stamped diagnostic_msgs/DiagnosticArray of ``statuses``."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     msg = DiagnosticArray()

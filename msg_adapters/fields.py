@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Field paths into ROS messages: message -> float, and float -> message (for players, bags).
+"""
+Field paths into ROS messages: message -> float, and float -> message (for players, bags).
 
 A signal is ``(topic, type, field, scale)``. The field path is attribute names separated by
 dots, each optionally indexed: ``angular_velocity.y``, ``data[0]``, ``position[elevator]`` (by
@@ -47,7 +48,7 @@ _TOKEN = re.compile(r'^([A-Za-z_][A-Za-z0-9_]*)(?:\[([^\]]+)\])?$')
 
 
 def import_type(type_name: str) -> type:
-    """The rclpy message class for ``'pkg/msg/Type'`` (or ``'pkg/Type'``)."""
+    """Import the rclpy message class for ``'pkg/msg/Type'`` (or ``'pkg/Type'``)."""
     parts = type_name.strip().split('/')
     if len(parts) == 2:
         parts = [parts[0], 'msg', parts[1]]
@@ -112,15 +113,19 @@ def _element(field_type: str) -> str | None:
 
 @dataclass(frozen=True)
 class FieldPath:
-    """A validated path: steps of ``(kind, arg)`` with kind ``attr``, ``index``, ``key``,
-    ``euler``."""
+    """
+    A validated field path: steps of ``(kind, arg)``.
+
+    ``kind`` is ``attr``, ``index``, ``key`` or ``euler``.
+    """
 
     text: str
     steps: tuple[tuple[str, Any], ...]
 
     @classmethod
     def parse(cls, text: str, msg_type: type, signal: str = '') -> 'FieldPath':
-        """Parse ``text`` and check it against ``msg_type``'s fields.
+        """
+        Parse ``text`` and check it against ``msg_type``'s fields.
 
         Raises
         ------
@@ -128,6 +133,7 @@ class FieldPath:
             A field that does not exist (names the type and its fields), an index on a
             non-sequence, a by-name index where the message has no ``name`` list, or a path
             that does not end at a number.
+
         """
         who = f'signal {signal!r}: ' if signal else ''
         tname = type_name(msg_type)
@@ -187,7 +193,7 @@ class FieldPath:
         return cls(text=text.strip(), steps=tuple(steps))
 
     def extract(self, msg: Any) -> float | None:
-        """The field's value, or None when an index or name is not in this message."""
+        """Return the field's value, or None when an index or name is not in this message."""
         obj = msg
         parent = None
         for kind, arg in self.steps:
@@ -210,8 +216,12 @@ class FieldPath:
         return float(obj)
 
     def assign(self, msg: Any, value: float) -> None:
-        """Set the field to ``value`` (grows sequences, appends a name for a by-name index;
-        an Euler angle sets the quaternion with the other two angles zero)."""
+        """
+        Set the field to ``value``.
+
+        Sequences grow, a by-name index appends its name; an Euler angle sets the quaternion
+        with the other two angles zero.
+        """
         steps = self.steps
         obj = msg
         for depth, (kind, arg) in enumerate(steps):
@@ -247,7 +257,8 @@ class FieldPath:
 
 @dataclass(frozen=True)
 class Signal:
-    """One model input or output read from a topic.
+    """
+    One model input or output read from a topic.
 
     Attributes
     ----------
@@ -260,6 +271,7 @@ class Signal:
         Field path (see the module docstring).
     scale : float
         Multiplies the field (e.g. 57.29577951308232 for rad to deg).
+
     """
 
     name: str

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Helpers for multi-process tests over real DDS: node processes, a listener node, services.
+"""
+Helpers for multi-process tests over real DDS: node processes, a listener node, services.
 
 Every test module gets its own ROS_DOMAIN_ID (from the pid) and discovery stays on this host.
 """
@@ -33,7 +34,7 @@ CONFIG = REPO / 'config'
 
 
 def domain_id(offset: int = 0) -> int:
-    """A domain for this test run: 20..99 (ids above 101 can collide with ephemeral ports)."""
+    """Pick this test run's domain: 20..99 (ids above 101 can collide with ephemeral ports)."""
     return 20 + (os.getpid() + offset) % 80
 
 

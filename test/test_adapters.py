@@ -150,7 +150,7 @@ F16_SIGNALS = [
 
 
 def test_router_shared_topic_and_record_round_trip(f16_flight):
-    """record -> messages -> router gives the record back (scales, shared topic, stamps)."""
+    """Check that record -> messages -> router gives the record back (scales, topic, stamps)."""
     from modelerr_ros.player import record_messages
     model, rec, _ = f16_flight
     router = _router(model, F16_SIGNALS)

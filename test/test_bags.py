@@ -232,8 +232,12 @@ def test_replay_through_live_nodes_records_the_offline_estimate(tmp_path, replay
 
 
 def test_bag_metadata_type_hashes_match_what_ros_reports(tmp_path):
-    """`ros2 bag play` checks the RIHS01 hashes in metadata.yaml against the types it loads:
-    they equal the hashes rclpy's own publishers announce over DDS."""
+    """
+    Check that the bag's type hashes equal the ones rclpy announces over DDS.
+
+    `ros2 bag play` checks the RIHS01 hashes in metadata.yaml against the types it loads;
+    they must equal the hashes rclpy's own publishers announce over DDS.
+    """
     import yaml
     import rclpy
     from msg_adapters.fields import import_type

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Every source file carries the Apache-2.0 header that ament_copyright expects.
+"""
+Every source file carries the Apache-2.0 header that ament_copyright expects.
 
 ament_copyright is not on PyPI, so this checks the same header text (its ``apache2`` license
 template, the copyright line first) on the files that the package ships and tests.

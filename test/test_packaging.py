@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The package as users install it: a wheel in a fresh venv, started the way ``ros2 run`` does.
+"""
+The package as users install it: a wheel in a fresh venv, started the way ``ros2 run`` does.
 
 ros2cli is not on PyPI, so this does what ``ros2 run modelerr_ros <exe>`` does: it executes
 ``<prefix>/lib/modelerr_ros/<exe>`` directly. The wheel is built from a copy of the source tree
@@ -40,7 +41,7 @@ SKIP_COPY = {'.git', '.venv', 'build', 'install', 'log', '__pycache__', '.pytest
 
 
 def clean_env(domain: int, extra: dict[str, str] | None = None) -> dict[str, str]:
-    """The environment of a user's shell: no venv on PATH, no PYTHONPATH (plus ``extra``)."""
+    """Return a user shell's environment: no venv on PATH, no PYTHONPATH (plus ``extra``)."""
     env = {k: v for k, v in os.environ.items()
            if k not in ('PYTHONPATH', 'VIRTUAL_ENV', 'PYTHONHOME', 'AMENT_PREFIX_PATH')}
     env['PATH'] = '/usr/local/bin:/usr/bin:/bin'
@@ -59,7 +60,7 @@ def copy_tree(dest: Path) -> Path:
 
 @pytest.fixture(scope='module')
 def prefix(tmp_path_factory):
-    """A fresh venv with the wheel of this tree and its ``ros`` extra installed."""
+    """Create a fresh venv with the wheel of this tree and its ``ros`` extra installed."""
     tmp = tmp_path_factory.mktemp('wheel')
     src = copy_tree(tmp / 'src')
     r = subprocess.run([sys.executable, '-m', 'pip', 'wheel', '-q', '--no-deps', '-w',
@@ -79,8 +80,12 @@ def prefix(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def colcon_ws(tmp_path_factory):
-    """A colcon workspace with this tree in src/, built without --symlink-install; returns
-    (install prefix of the package, environment after sourcing install/local_setup.sh)."""
+    """
+    Build a colcon workspace with this tree in src/, without --symlink-install.
+
+    Returns (install prefix of the package, environment after sourcing
+    install/local_setup.sh).
+    """
     ws = tmp_path_factory.mktemp('colcon_ws')
     copy_tree(ws / 'src' / 'modelerr_ros')
     colcon = str(Path(sys.executable).parent / 'colcon')
@@ -109,7 +114,7 @@ def installed(request):
 
 @pytest.fixture(scope='module')
 def outside(tmp_path_factory):
-    """A working directory outside the checkout."""
+    """Make a working directory outside the checkout."""
     return tmp_path_factory.mktemp('user')
 
 
@@ -193,9 +198,13 @@ def test_wrapper_runs_the_node_and_reports_bad_parameters(prefix, outside, exe, 
 
 
 def test_installed_nodes_learn_and_publish_intervals_over_dds(installed, tmp_path):
-    """Wrappers started from outside the checkout: the estimator learns a short flight and
-    answers solve_now with tolerances; the RMI node, started from an offline estimate made by
-    the installed CLI, publishes one interval per sample, equal to the installed monitor."""
+    """
+    Start the installed wrappers outside the checkout: they learn and publish over DDS.
+
+    The estimator learns a short flight and answers solve_now with tolerances; the RMI node,
+    started from an offline estimate made by the installed CLI, publishes one interval per
+    sample, equal to the installed monitor.
+    """
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 

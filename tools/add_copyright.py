@@ -12,9 +12,10 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Add the Apache-2.0 copyright header to source files that lack it (after any shebang).
+"""
+Add the Apache-2.0 copyright header to source files that lack it (after any shebang).
 
-    python tools/add_copyright.py FILE...
+Usage: ``python tools/add_copyright.py FILE...``
 """
 
 from pathlib import Path

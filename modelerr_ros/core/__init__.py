@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""ROS-free numerical core of modelerr_ros (imports only numpy and scipy).
+"""
+ROS-free numerical core of modelerr_ros (imports only numpy and scipy).
 
 The public API::
 

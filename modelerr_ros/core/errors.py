@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""All errors raised by the modelerr core.
+"""
+All errors raised by the modelerr core.
 
 Every error message names the thing that is wrong and how to fix it. Shape and value errors
 subclass :class:`ValueError` so that callers that only know Python's built-ins still catch them.
@@ -28,7 +29,8 @@ class ModelError(ModelerrError, ValueError):
 
 
 class ShapeError(ModelError):
-    """A matrix has the wrong shape.
+    """
+    A matrix has the wrong shape.
 
     Parameters
     ----------
@@ -40,6 +42,7 @@ class ShapeError(ModelError):
         Shape found.
     hint : str, optional
         How to fix it.
+
     """
 
     def __init__(self, what: str, expected: tuple, found: tuple, hint: str = '') -> None:

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The tolerance linear program (paper Eqs. 19-22) with HiGHS.
+"""
+The tolerance linear program (paper Eqs. 19-22) with HiGHS.
 
 Rows ``sum_q |coef_rq| t_q >= b_r`` are scaled by ``b_r`` and the unknowns by the cost weights
 ``F_q`` (``tau_q = F_q t_q``), so every row reads ``a_r . tau >= 1`` and the solver's absolute
@@ -48,7 +49,8 @@ _HIGHS_OPTIONS = {'primal_feasibility_tolerance': 1e-9, 'dual_feasibility_tolera
 
 @dataclass(frozen=True)
 class LPResult:
-    """Outcome of the tolerance LP.
+    """
+    Outcome of the tolerance LP.
 
     Attributes
     ----------
@@ -75,6 +77,7 @@ class LPResult:
         Factor applied after solving to close the solver's feasibility tolerance (>= 1).
     outside : int
         Rows violated by the returned tolerances (0 except for ``heuristic``).
+
     """
 
     tolerances: np.ndarray
@@ -113,7 +116,8 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
                      row_label: Callable[[int], str] | None = None,
                      groups: npt.ArrayLike | None = None, skip_fraction: float = 0.05,
                      merge: int = 3, batch: int | None = None) -> LPResult:
-    """Smallest weighted tolerances with ``coef @ t >= b`` row by row.
+    """
+    Smallest weighted tolerances with ``coef @ t >= b`` row by row.
 
     Parameters
     ----------
@@ -126,6 +130,7 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     upper : array_like (Q,), optional
         Upper bounds ``G_q`` (``inf`` for none).
     method : {'generation', 'full', 'heuristic'}
+        Reduction of the rows (see the module docstring); ``'generation'`` is exact.
     row_label : callable, optional
         Maps a row index to a description (record, sample, time, output) for error messages.
     groups : array_like (R,), optional
@@ -142,6 +147,7 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     ------
     InfeasibleError
         A row with ``b > 0`` cannot be met by any tolerances within the bounds.
+
     """
     t0 = time.perf_counter()
     if method not in METHODS:
@@ -224,7 +230,7 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
 
 def _heuristic_rows(a: np.ndarray, b: np.ndarray, pos: np.ndarray, groups: npt.ArrayLike | None,
                     skip_fraction: float, merge: int) -> np.ndarray:
-    """The paper's reduction: skip small residuals, one representative per group."""
+    """Select rows by the paper's reduction: skip small residuals, one per group."""
     keep = np.flatnonzero(b >= skip_fraction * b.max())
     key = (np.asarray(groups)[pos] if groups is not None else pos // max(1, merge))[keep]
     ratio = 1.0 / a[keep].sum(axis=1)  # b / sum |coef| (1/F): the paper's ratio

@@ -32,7 +32,8 @@ DT_RTOL = 1e-6
 
 @dataclass(frozen=True)
 class Record:
-    """One continuous record sampled at the model's ``dt``.
+    """
+    One continuous record sampled at the model's ``dt``.
 
     Attributes
     ----------
@@ -40,6 +41,7 @@ class Record:
     u : ndarray, shape (N, r)
     y : ndarray, shape (N, m)
     name : str
+
     """
 
     time: np.ndarray
@@ -49,16 +51,27 @@ class Record:
 
     @property
     def N(self) -> int:  # noqa: N802
-        """Number of samples."""
+        """Return the number of samples."""
         return int(self.time.shape[0])
 
 
 def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: npt.ArrayLike,
                 name: str = 'record', row_offset: int = 0) -> Record:
-    """Validate arrays against ``model`` and return a :class:`Record`.
+    """
+    Validate arrays against ``model`` and return a :class:`Record`.
 
     Parameters
     ----------
+    model : LinearModel
+        Gives the number of inputs and outputs and the sampling period ``dt``.
+    time : array_like (N,)
+        Sample times in seconds, increasing in steps of ``model.dt``.
+    u : array_like (N, r)
+        Inputs, one column per model input (a 1-D array when there is one input).
+    y : array_like (N, m)
+        Outputs, one column per model output (a 1-D array when there is one output).
+    name : str
+        Name of the record, kept in it and used in error messages.
     row_offset : int
         Added to sample indices in messages (a CSV file's header is line 1, its first data
         row line 2).
@@ -66,6 +79,7 @@ def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: np
     Raises
     ------
     ShapeError, DataError
+
     """
     t = np.array(time, dtype=float).reshape(-1)
     U = np.array(u, dtype=float)
@@ -110,7 +124,8 @@ def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: np
 
 
 def read_csv(path: str | Path, model: LinearModel) -> Record:
-    """Read a CSV record with header ``time,<inputs>,<outputs>`` in any column order.
+    """
+    Read a CSV record with header ``time,<inputs>,<outputs>`` in any column order.
 
     Extra columns are ignored. Every row must be at the model's ``dt``.
 
@@ -118,6 +133,7 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
     ------
     DataError
         Missing file or columns, a non-numeric cell, a bad row (named by its line number).
+
     """
     p = Path(path)
     if not p.is_file():

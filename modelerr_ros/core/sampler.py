@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Stamped values to samples on the model's grid: one implementation for nodes, bags and CLI.
+"""
+Stamped values to samples on the model's grid: one implementation for nodes, bags and CLI.
 
 Every signal (each model input, then each model output) delivers ``(stamp, value)`` pairs,
 stamps in integer nanoseconds. The sampler turns them into samples at the grid instants
@@ -62,7 +63,8 @@ OUTPUT_MODES = ('nearest', 'linear')
 
 @dataclass(frozen=True)
 class SamplerSettings:
-    """How stamped values become samples.
+    """
+    How stamped values become samples.
 
     Attributes
     ----------
@@ -78,6 +80,7 @@ class SamplerSettings:
     wait : float
         Longest a lagging signal is waited for (s of stamp time); default
         ``max(2 s, max_gap)``.
+
     """
 
     dt: float
@@ -87,7 +90,7 @@ class SamplerSettings:
     wait: float | None = None
 
     def resolved(self) -> 'SamplerSettings':
-        """A copy with defaults filled in and values checked."""
+        """Return a copy with defaults filled in and values checked."""
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise DataError(f'sampling period dt = {self.dt} must be a positive number')
         tol = 0.5 * self.dt if self.tolerance in (None, 0) else float(self.tolerance)
@@ -108,7 +111,8 @@ class SamplerSettings:
 
 @dataclass(frozen=True)
 class Sample:
-    """One grid instant.
+    """
+    One grid instant.
 
     Attributes
     ----------
@@ -123,6 +127,7 @@ class Sample:
         Sample index within the record.
     time : float
         Seconds since the first record's origin (monotonic within a record).
+
     """
 
     stamp_ns: int
@@ -142,7 +147,8 @@ class _Signal:
 
 
 class Sampler:
-    """Grid sampler for ``n_inputs`` inputs and ``n_outputs`` outputs.
+    """
+    Grid sampler for ``n_inputs`` inputs and ``n_outputs`` outputs.
 
     Signals are numbered inputs first (0 .. r-1), then outputs (r .. r+m-1).
 
@@ -152,6 +158,7 @@ class Sampler:
     n_inputs, n_outputs : int
     names : sequence of str, optional
         Signal names for messages.
+
     """
 
     def __init__(self, settings: SamplerSettings, n_inputs: int, n_outputs: int,

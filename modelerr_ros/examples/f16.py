@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The paper's reference case: longitudinal F-16 model, simulator with slowly varying entries.
+"""
+The paper's reference case: longitudinal F-16 model, simulator with slowly varying entries.
 
 The model (METHOD.md section 7) is a linearisation at 502 ft/s, sea level, x_cg = 0.30:
 states [Vt ft/s, alpha rad, theta rad, q rad/s, h ft], input elevator (deg), outputs theta, q,
@@ -69,7 +70,7 @@ SUBSTEPS = 10
 
 
 def f16_model() -> LinearModel:
-    """The F-16 reference model."""
+    """Return the F-16 reference model."""
     return model_from_dict(F16_MODEL, source='f16')
 
 
@@ -101,7 +102,8 @@ def parse_damage(text: str, model: LinearModel | None = None) -> Damage:
 
 
 def elevator_sequence(N: int, dt: float, rng: np.random.Generator) -> np.ndarray:
-    """Flight-test elevator input (deg): doublets and 3-2-1-1 sequences with quiet gaps.
+    """
+    Flight-test elevator input (deg): doublets and 3-2-1-1 sequences with quiet gaps.
 
     Both maneuvers have zero net area, as flight-test inputs do, so the slow phugoid is
     excited without a sustained climb or dive.
@@ -123,7 +125,8 @@ def elevator_sequence(N: int, dt: float, rng: np.random.Generator) -> np.ndarray
 
 
 def parameter_paths(t: np.ndarray, Q: int, rng: np.random.Generator) -> np.ndarray:
-    """Relative deviations ``delta_q(t)``, shape (len(t), Q), ``|delta| <= VARIATION``.
+    """
+    Relative deviations ``delta_q(t)``, shape (len(t), Q), ``|delta| <= VARIATION``.
 
     A random bias (up to 60 % of the range) plus a slow random part: three sinusoids per entry
     with periods of 40-200 s and random phases, scaled to the rest of the range.
@@ -144,7 +147,8 @@ def parameter_paths(t: np.ndarray, Q: int, rng: np.random.Generator) -> np.ndarr
 def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = (),
              noise: bool = False, model: LinearModel | None = None
              ) -> tuple[Record, dict[str, np.ndarray]]:
-    """Simulate one F-16 flight.
+    """
+    Simulate one F-16 flight.
 
     Parameters
     ----------
@@ -153,8 +157,11 @@ def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = 
     seed : int
         Seed of the random generator (inputs, parameter paths, noise).
     damage : sequence of Damage
+        Uncertain entries multiplied by a factor from a given time on (see :class:`Damage`).
     noise : bool
         Add Gaussian sensor noise with :data:`NOISE_SIGMA`.
+    model : LinearModel, optional
+        The model to simulate; default: :func:`f16_model`.
 
     Returns
     -------
@@ -162,6 +169,7 @@ def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = 
     truth : dict
         ``'delta'`` (N, Q) relative deviations at the samples (damage included), ``'x'``
         (N, n) true state, ``'y_clean'`` (N, m) outputs without noise.
+
     """
     model = model or f16_model()
     dt = model.dt
