@@ -1,4 +1,19 @@
-"""Estimate, model, intervals and alarm state as standard ROS messages (and back).
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Estimate, model, intervals and alarm state as standard ROS messages (and back).
 
 The layouts are the topic contract documented in the README:
 
@@ -17,10 +32,9 @@ from __future__ import annotations
 import json
 from typing import Sequence
 
+from modelerr_ros.core.estimate import Estimate
 import numpy as np
 import numpy.typing as npt
-
-from modelerr_ros.core.estimate import Estimate
 
 from .fields import set_stamp
 
@@ -58,7 +72,7 @@ def decode_tolerances(msg) -> dict[str, tuple[float, float, float]]:
 
 
 def model_msgs(est: Estimate) -> dict[str, object]:
-    """The corrected model's A, B, C, D as Float64MultiArray messages with names."""
+    """Encode the corrected model's A, B, C, D as Float64MultiArray messages with names."""
     m = est.model
     names = {'A': (m.states, m.states), 'B': (m.states, m.inputs), 'C': (m.outputs, m.states),
              'D': (m.outputs, m.inputs)}
@@ -67,7 +81,7 @@ def model_msgs(est: Estimate) -> dict[str, object]:
 
 
 def estimate_msg(est: Estimate):
-    """The whole estimate as JSON in a std_msgs/String."""
+    """Encode the whole estimate as JSON in a std_msgs/String."""
     from std_msgs.msg import String
 
     return String(data=json.dumps(est.to_dict(), allow_nan=False))
@@ -79,7 +93,7 @@ def decode_estimate(msg) -> Estimate:
 
 
 def interval_names(outputs: Sequence[str]) -> list[str]:
-    """The ``name`` list of an intervals message."""
+    """Return the ``name`` list of an intervals message."""
     return [f'{o}.{f}' for o in outputs for f in INTERVAL_FIELDS]
 
 
@@ -103,7 +117,7 @@ def decode_intervals(msg) -> dict[str, np.ndarray]:
 
 def diagnostic_status(name: str, level: int, message: str, values: dict[str, object],
                       hardware_id: str = 'modelerr_ros'):
-    """A diagnostic_msgs/DiagnosticStatus with key/value strings."""
+    """Build a diagnostic_msgs/DiagnosticStatus with key/value strings."""
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
     st = DiagnosticStatus()
@@ -116,7 +130,7 @@ def diagnostic_status(name: str, level: int, message: str, values: dict[str, obj
 
 
 def diagnostic_array(stamp_ns: int, statuses: Sequence[object]):
-    """A diagnostic_msgs/DiagnosticArray."""
+    """Build a stamped diagnostic_msgs/DiagnosticArray of ``statuses``."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     msg = DiagnosticArray()

@@ -1,11 +1,24 @@
-"""Shared fixtures: small models and seeded records."""
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
 
-import numpy as np
-import pytest
+"""Shared fixtures: small models and seeded records."""
 
 from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.core.records import make_record
 from modelerr_ros.examples import f16
+import numpy as np
+import pytest
 
 SMALL = {
     'name': 'small', 'dt': 0.1, 'states': ['x1', 'x2'], 'inputs': ['u1', 'u2'],

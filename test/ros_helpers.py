@@ -1,4 +1,19 @@
-"""Helpers for multi-process tests over real DDS: node processes, a listener node, services.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Helpers for multi-process tests over real DDS: node processes, a listener node, services.
 
 Every test module gets its own ROS_DOMAIN_ID (from the pid) and discovery stays on this host.
 """
@@ -19,7 +34,7 @@ CONFIG = REPO / 'config'
 
 
 def domain_id(offset: int = 0) -> int:
-    """A domain for this test run: 20..99 (ids above 101 can collide with ephemeral ports)."""
+    """Pick this test run's domain: 20..99 (ids above 101 can collide with ephemeral ports)."""
     return 20 + (os.getpid() + offset) % 80
 
 

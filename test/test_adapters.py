@@ -1,17 +1,30 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """msg_adapters: field paths on every supported type, bad paths, stamps, encoders (real types)."""
 
 import math
-
-import numpy as np
-import pytest
 
 from modelerr_ros.core.errors import UsageError
 from modelerr_ros.core.sampler import SamplerSettings
 from modelerr_ros.ingest import TopicRouter
 from msg_adapters import encode
 from msg_adapters.fields import (
-    SUPPORTED, FieldPath, Signal, euler_quaternion, import_type, quaternion_euler, stamp_ns,
+    euler_quaternion, FieldPath, import_type, quaternion_euler, Signal, stamp_ns, SUPPORTED,
 )
+import numpy as np
+import pytest
 
 # (type, path, how to set the value on a fresh message)
 CASES = [
@@ -137,7 +150,7 @@ F16_SIGNALS = [
 
 
 def test_router_shared_topic_and_record_round_trip(f16_flight):
-    """record -> messages -> router gives the record back (scales, shared topic, stamps)."""
+    """Check that record -> messages -> router gives the record back (scales, topic, stamps)."""
     from modelerr_ros.player import record_messages
     model, rec, _ = f16_flight
     router = _router(model, F16_SIGNALS)

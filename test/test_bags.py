@@ -1,13 +1,26 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Bags (rosbags, MCAP and sqlite3): round trip, bad bags, replay through the live nodes."""
 
 import json
 from pathlib import Path
 
+from modelerr_ros.cli import main as cli
 import numpy as np
 import pytest
-
-from modelerr_ros.cli import main as cli
-from ros_helpers import CONFIG, Listener, Proc, domain_id, start_node
+from ros_helpers import CONFIG, domain_id, Listener, Proc, start_node
 
 MODEL = str(CONFIG / 'f16_longitudinal.yaml')
 SIGNALS = str(CONFIG / 'estimator.yaml')
@@ -219,8 +232,12 @@ def test_replay_through_live_nodes_records_the_offline_estimate(tmp_path, replay
 
 
 def test_bag_metadata_type_hashes_match_what_ros_reports(tmp_path):
-    """`ros2 bag play` checks the RIHS01 hashes in metadata.yaml against the types it loads:
-    they equal the hashes rclpy's own publishers announce over DDS."""
+    """
+    Check that the bag's type hashes equal the ones rclpy announces over DDS.
+
+    `ros2 bag play` checks the RIHS01 hashes in metadata.yaml against the types it loads;
+    they must equal the hashes rclpy's own publishers announce over DDS.
+    """
     import yaml
     import rclpy
     from msg_adapters.fields import import_type

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Every source file carries the Apache-2.0 header that ament_copyright expects.
+"""
+Every source file carries the Apache-2.0 header that ament_copyright expects.
 
 ament_copyright is not on PyPI, so this checks the same header text (its ``apache2`` license
 template, the copyright line first) on the files that the package ships and tests.
@@ -24,7 +25,7 @@ import re
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-HEADER = '''\
+HEADER = """\
 #
 # Licensed under the Apache License, Version 2.0 (the "License");
 # you may not use this file except in compliance with the License.
@@ -37,7 +38,7 @@ HEADER = '''\
 # WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
 # See the License for the specific language governing permissions and
 # limitations under the License.
-'''
+"""
 COPYRIGHT = re.compile(r'# Copyright 20\d\d(-20\d\d)? modelerr_ros developers\n')
 SOURCES = sorted(
     [p for d in ('modelerr_ros', 'msg_adapters', 'test', 'benchmarks', 'launch', 'tools')

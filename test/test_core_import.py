@@ -1,9 +1,23 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The numerical core imports with rclpy unavailable and pulls in no ROS module."""
 
 import subprocess
 import sys
 
-CODE = r'''
+CODE = r"""
 import sys
 
 class Block:
@@ -22,7 +36,7 @@ est = core.estimate(model, [rec])
 assert est.coverage.outside == 0
 third = {m.split('.')[0] for m in sys.modules} - set(sys.stdlib_module_names)
 print(sorted(third))
-'''
+"""
 
 
 def test_core_imports_without_rclpy():

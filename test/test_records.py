@@ -1,10 +1,23 @@
-"""CSV records: a table of bad data, each with its clear error (row numbers named)."""
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
 
-import numpy as np
-import pytest
+"""CSV records: a table of bad data, each with its clear error (row numbers named)."""
 
 from modelerr_ros.core.errors import DataError, ShapeError
 from modelerr_ros.core.records import make_record, read_csv, write_record_csv
+import numpy as np
+import pytest
 
 HEADER = 'time,u1,u2,y1,y2\n'
 GOOD = ['0.0,1,0,0.1,0.2', '0.1,1,0,0.1,0.2', '0.2,1,0,0.1,0.2', '0.3,1,0,0.1,0.2']

@@ -1,4 +1,19 @@
-"""All errors raised by the modelerr core.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+All errors raised by the modelerr core.
 
 Every error message names the thing that is wrong and how to fix it. Shape and value errors
 subclass :class:`ValueError` so that callers that only know Python's built-ins still catch them.
@@ -14,7 +29,8 @@ class ModelError(ModelerrError, ValueError):
 
 
 class ShapeError(ModelError):
-    """A matrix has the wrong shape.
+    """
+    A matrix has the wrong shape.
 
     Parameters
     ----------
@@ -26,6 +42,7 @@ class ShapeError(ModelError):
         Shape found.
     hint : str, optional
         How to fix it.
+
     """
 
     def __init__(self, what: str, expected: tuple, found: tuple, hint: str = '') -> None:
