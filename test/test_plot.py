@@ -76,4 +76,4 @@ def test_version_and_help_show_defaults(capsys):
         main(['estimate', '--help'])
     text = ' '.join(capsys.readouterr().out.split())
     assert '-k K alarm persistence for calibration (default: 3)' in text
-    assert "correction.iterations, 5 when absent" in text
+    assert 'correction.iterations, 5 when absent' in text
