@@ -144,6 +144,62 @@ def parameter_paths(t: np.ndarray, Q: int, rng: np.random.Generator) -> np.ndarr
     return out
 
 
+def _rk4_transitions(model: LinearModel, scale: np.ndarray, h: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Compose the classic RK4 steps of one sample interval into ``x+ = Phi x + Gam u``.
+
+    The parameters vary within the interval (``scale`` holds every half step), the input is
+    held. RK4 of a linear system is linear in the state and the input, so each step is a
+    matrix pair and the ``SUBSTEPS`` steps of a sample compose into one; all samples of the
+    batch at once.
+
+    Parameters
+    ----------
+    model : LinearModel
+        Nominal model (its entries are scaled by ``scale``).
+    scale : ndarray (2 SUBSTEPS K + 1, Q)
+        Factor on each uncertain entry at every half step of K sample intervals.
+    h : float
+        RK4 step (s).
+
+    Returns
+    -------
+    Phi : ndarray (K, n, n)
+    Gam : ndarray (K, n)
+        For the single input.
+
+    """
+    n = model.n
+    K = (scale.shape[0] - 1) // (2 * SUBSTEPS)
+    As = np.repeat(np.array(model.A)[None], scale.shape[0], axis=0)
+    Bs = np.repeat(np.array(model.B)[None, :, 0], scale.shape[0], axis=0)
+    for q, e in enumerate(model.uncertain):
+        if e.matrix == 'A':
+            As[:, e.row, e.col] = e.nominal * scale[:, q]
+        else:
+            Bs[:, e.row] = e.nominal * scale[:, q]
+    eye = np.eye(n)
+    Phi = np.repeat(eye[None], K, axis=0)
+    Gam = np.zeros((K, n))
+    for s in range(SUBSTEPS):
+        i = 2 * SUBSTEPS * np.arange(K) + 2 * s
+        A1, A2, A3 = As[i], As[i + 1], As[i + 2]
+        B1, B2, B3 = Bs[i], Bs[i + 1], Bs[i + 2]
+        k1x, k1u = A1, B1
+        k2x = A2 @ (eye + 0.5 * h * k1x)
+        k2u = np.einsum('kij,kj->ki', A2, 0.5 * h * k1u) + B2
+        k3x = A2 @ (eye + 0.5 * h * k2x)
+        k3u = np.einsum('kij,kj->ki', A2, 0.5 * h * k2u) + B2
+        k4x = A3 @ (eye + h * k3x)
+        k4u = np.einsum('kij,kj->ki', A3, h * k3u) + B3
+        P = eye + (h / 6.0) * (k1x + 2 * k2x + 2 * k3x + k4x)
+        R = (h / 6.0) * (k1u + 2 * k2u + 2 * k3u + k4u)
+        Phi = P @ Phi
+        Gam = np.einsum('kij,kj->ki', P, Gam) + R
+    return Phi, Gam
+
+
 def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = (),
              noise: bool = False, model: LinearModel | None = None
              ) -> tuple[Record, dict[str, np.ndarray]]:
@@ -185,26 +241,16 @@ def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = 
     for dmg in damage:
         q = model.entry_names.index(dmg.name)
         scale[fine >= dmg.time - 1e-12, q] *= dmg.factor
-    A0, B0 = np.array(model.A), np.array(model.B)
-    As = np.repeat(A0[None], fine.size, axis=0)
-    Bs = np.repeat(B0[None], fine.size, axis=0)
-    for q, e in enumerate(model.uncertain):
-        target = As if e.matrix == 'A' else Bs
-        target[:, e.row, e.col] = e.nominal * scale[:, q]
     x = np.zeros((N, model.n))
     x[0] = model.x0
     xc = x[0].copy()
-    for p in range(N - 1):
-        up = u[p:p + 1]
-        for s in range(SUBSTEPS):
-            i = 2 * (p * SUBSTEPS + s)
-            f = lambda j, z: As[j] @ z + Bs[j] @ up  # noqa: E731
-            k1 = f(i, xc)
-            k2 = f(i + 1, xc + 0.5 * h * k1)
-            k3 = f(i + 1, xc + 0.5 * h * k2)
-            k4 = f(i + 2, xc + h * k3)
-            xc = xc + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        x[p + 1] = xc
+    chunk = 4096  # samples per batch of step matrices (bounded memory on long flights)
+    for p0 in range(0, N - 1, chunk):
+        p1 = min(N - 1, p0 + chunk)
+        Phi, Gam = _rk4_transitions(model, scale[2 * SUBSTEPS * p0:2 * SUBSTEPS * p1 + 1], h)
+        for p in range(p0, p1):
+            xc = Phi[p - p0] @ xc + Gam[p - p0] * u[p]
+            x[p + 1] = xc
     y_clean = x @ model.C.T + u[:, None] @ model.D.T
     y = y_clean.copy()
     if noise:
