@@ -112,8 +112,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UsageError('--duration must be > 0 seconds')
     if not args.output and not args.bag:
         raise UsageError('give -o FILE.csv and/or --bag DIR')
-    rec, _ = f16.simulate(duration=args.duration, seed=args.seed, damage=damage,
-                          noise=args.noise, model=model)
+    from .progress import Progress
+
+    with Progress('simulate', int(round(args.duration / model.dt)) + 1, 'samples') as bar:
+        rec, _ = f16.simulate(duration=args.duration, seed=args.seed, damage=damage,
+                              noise=args.noise, model=model, progress=bar.callback())
     if args.output:
         write_record_csv(args.output, model, rec)
     if args.bag:

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import re
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -201,7 +201,8 @@ def _rk4_transitions(model: LinearModel, scale: np.ndarray, h: float
 
 
 def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = (),
-             noise: bool = False, model: LinearModel | None = None
+             noise: bool = False, model: LinearModel | None = None,
+             progress: Callable[[int, int], None] | None = None
              ) -> tuple[Record, dict[str, np.ndarray]]:
     """
     Simulate one F-16 flight.
@@ -218,6 +219,8 @@ def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = 
         Add Gaussian sensor noise with :data:`NOISE_SIGMA`.
     model : LinearModel, optional
         The model to simulate; default: :func:`f16_model`.
+    progress : callable, optional
+        Called as ``progress(samples_done, samples)`` along the way.
 
     Returns
     -------
@@ -251,6 +254,8 @@ def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = 
         for p in range(p0, p1):
             xc = Phi[p - p0] @ xc + Gam[p - p0] * u[p]
             x[p + 1] = xc
+        if progress is not None:
+            progress(p1 + 1, N)
     y_clean = x @ model.C.T + u[:, None] @ model.D.T
     y = y_clean.copy()
     if noise:
