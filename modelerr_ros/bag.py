@@ -10,8 +10,11 @@ and live give the same samples. Message bytes are CDR; they are deserialized wit
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import os
 from pathlib import Path
+import shutil
 import sys
+import tempfile
 import time
 from typing import Any, Iterator, Sequence
 
@@ -250,15 +253,24 @@ def write_bag(path: str | Path, messages: Iterator[tuple[int, str, Any]],
     typestore = get_typestore(Stores.ROS2_JAZZY)
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
     n = 0
-    with Writer(p, version=9, storage_plugin=plugin) as writer:
-        conns: dict[str, Any] = {}
-        for stamp, topic, msg in messages:
-            conn = conns.get(topic)
-            if conn is None:
-                conn = writer.add_connection(topic, type_name(type(msg)), typestore=typestore)
-                conns[topic] = conn
-            writer.write(conn, int(stamp), serialize_message(msg))
-            n += 1
+    # written in a hidden folder beside the target and renamed when complete: a failure never
+    # leaves a partial bag under the requested name
+    p.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f'.{p.name}.', suffix='.tmp', dir=str(p.parent)))
+    try:
+        with Writer(stage / p.name, version=9, storage_plugin=plugin) as writer:
+            conns: dict[str, Any] = {}
+            for stamp, topic, msg in messages:
+                conn = conns.get(topic)
+                if conn is None:
+                    conn = writer.add_connection(topic, type_name(type(msg)),
+                                                 typestore=typestore)
+                    conns[topic] = conn
+                writer.write(conn, int(stamp), serialize_message(msg))
+                n += 1
+        os.rename(stage / p.name, p)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
     return n
 
 

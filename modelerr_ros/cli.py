@@ -7,6 +7,7 @@ Exit codes: 0 success, 2 bad input (one line on stderr), 1 internal error (no tr
 from __future__ import annotations
 
 import argparse
+import math
 import os
 from pathlib import Path
 import sys
@@ -14,7 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .core.errors import ModelerrError, UsageError
+from .core.errors import DataError, ModelerrError, UsageError
 
 
 # ---------------------------------------------------------------------- output helpers
@@ -112,8 +113,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UsageError('--duration must be > 0 seconds')
     if not args.output and not args.bag:
         raise UsageError('give -o FILE.csv and/or --bag DIR')
-    rec, _ = f16.simulate(duration=args.duration, seed=args.seed, damage=damage,
-                          noise=args.noise, model=model)
+    _check_outputs({'-o': args.output, '--bag': args.bag}, [args.signals])
+    with np.errstate(all='ignore'):   # a diverging damaged flight is reported below
+        try:
+            rec, _ = f16.simulate(duration=args.duration, seed=args.seed, damage=damage,
+                                  noise=args.noise, model=model)
+        except DataError as exc:
+            if 'non-finite' not in str(exc) and 'larger than' not in str(exc):
+                raise
+            raise UsageError('the damaged flight diverges (values overflow): use a damage '
+                             'factor that keeps the aircraft flyable') from None
     if args.output:
         write_record_csv(args.output, model, rec)
     if args.bag:
@@ -151,6 +160,10 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
     from .core.validate import calibrate, cross_validate
 
+    from .core.stream import samples_path
+
+    _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
+                   [args.model, *args.data, *(args.calibrate or []), args.signals])
     model = load_model(args.model)
     records = _load_records(model, args.data, args)
     opts = _options(args)
@@ -178,12 +191,11 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on every '
                 f'left-out fold of {args.cross_validate} (per fold: '
                 f'{", ".join(f"{m:.3g}" for m in per)})')
-    est.save(args.output)
     # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
     from .core.stream import samples_path, save_samples
-    save_samples(samples_path(args.output),
-                 [(r, None if x0s is None else x0s[i], warm) for i, r in enumerate(records)],
-                 model)
+    _save_pair(args.output, est.save, samples_path(args.output),
+               lambda p: save_samples(p, [(r, None if x0s is None else x0s[i], warm)
+                                          for i, r in enumerate(records)], model))
     print(estimate_table(est))
     print(f'records: {", ".join(f"{r.name} ({r.samples})" for r in est.records)}')
     if note:
@@ -192,14 +204,72 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _save_pair(path: str, save, path2: Path, save2) -> None:
+    """Write two files that belong together (estimate and samples): both or neither.
+
+    Each is written to a hidden temporary file beside its target; only when both are complete
+    are they renamed over the targets, so a failure leaves the old pair (or nothing).
+    """
+    from .core.fileio import temp_sibling
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    tmp, tmp2 = temp_sibling(path), temp_sibling(path2)
+    try:
+        save(tmp)
+        save2(tmp2)
+        os.replace(tmp2, path2)
+        os.replace(tmp, path)
+    finally:
+        for t in (tmp, tmp2):
+            if os.path.lexists(t):
+                os.unlink(t)
+
+
+def _check_outputs(outputs: dict[str, str | Path | None],
+                   inputs: Sequence[str | Path | None]) -> None:
+    """Refuse, before anything is read or written, an output that is one of the inputs.
+
+    Paths are compared resolved (symbolic links, ``..``) and by inode (hard links); an output
+    that is an existing folder is refused too.
+    """
+    from .core.fileio import short
+
+    def same(a: Path, b: Path) -> bool:
+        if a.resolve() == b.resolve():
+            return True
+        try:
+            return a.exists() and b.exists() and os.path.samefile(a, b)
+        except OSError:
+            return False
+    ins = [Path(p) for p in inputs if p]
+    outs = {k: Path(v) for k, v in outputs.items() if v}
+    for what, out in outs.items():
+        if out.is_dir():
+            raise UsageError(f'{what} {short(str(out))} is a folder: give a file name')
+        for inp in ins:
+            if same(out, inp):
+                raise UsageError(f'{what} {short(str(out))} is also an input ({short(str(inp))}):'
+                                 ' choose another output name (inputs are never overwritten)')
+    keys = list(outs)
+    for i, a in enumerate(keys):
+        for b in keys[i + 1:]:
+            if same(outs[a], outs[b]):
+                raise UsageError(f'{a} and {b} are the same path {short(str(outs[a]))}')
+
+
 def _faulty(text: str) -> tuple[str, float | None]:
     path, sep, onset = text.rpartition('@')
     if not sep:
         return text, None
     try:
-        return path, float(onset)
+        value = float(onset)
     except ValueError:
-        raise UsageError(f'--faulty {text!r}: expected FILE or FILE@ONSET_SECONDS') from None
+        raise UsageError(f'--faulty {text[:200]!r}: expected FILE or FILE@ONSET_SECONDS') \
+            from None
+    if not (math.isfinite(value) and value >= 0):
+        raise UsageError(f'--faulty {text[:200]!r}: the onset must be a finite number of seconds '
+                         '>= 0')
+    return path, value
 
 
 def _model_and_estimate(args: argparse.Namespace):
@@ -258,6 +328,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     from .core.records import write_csv
     from .core.rmi import intervals
 
+    _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
     model, est = _model_and_estimate(args)
     recs = _load_records(model, [args.data], args)
     recs, x0s = _warm(est.model, recs, args)
@@ -409,8 +480,15 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (a UsageError), not usage + exit."""
+
+    def error(self, message: str):  # noqa: D102
+        raise UsageError(f'{message} (see {self.prog} --help)')
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog='modelerr',
         description='Estimate modeling errors of a linear model from flight data (Horak) and '
                     'monitor new data with reachable measurement intervals.')
@@ -548,22 +626,66 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+# limits of the numeric options: dest -> (low, low included, high, unit); per command where
+# the meaning differs. Every number is also refused when it is NaN or infinite.
+MAX_SIM_SECONDS = 3600.0
+_LIMITS: dict[str, tuple[float, bool, float, str]] = {
+    'k': (1, True, 10 ** 6, ''),
+    'iterations': (1, True, 1000, ''),
+    'window': (1, True, 10000, ' samples'),
+    'cross_validate': (1, True, 1000, ''),
+    'seed': (0, True, 2 ** 63 - 1, ''),
+    'duration': (0, False, MAX_SIM_SECONDS, ' seconds'),
+    'start': (0, True, 1e9, ' seconds'),
+    'rate': (0, True, 1e6, ''),
+    'margin': (0, True, 1e12, ''),
+    'warmup': (0, False, 1e6, ' seconds'),
+    'idle': (0, True, 1e7, ' seconds'),
+    'wait': (0, True, 1000, ''),
+}
+_COMMAND_LIMITS = {('record', 'duration'): (0, True, 1e7, ' seconds')}
+MAX_MESSAGE = 600
+
+
+def _check_numbers(args: argparse.Namespace) -> None:
+    """Refuse out-of-range, NaN or infinite numeric options, naming the option and range."""
+    for key, default in _LIMITS.items():
+        val = getattr(args, key, None)
+        if val is None or isinstance(val, bool):
+            continue
+        lo, incl, hi, unit = _COMMAND_LIMITS.get((args.command, key), default)
+        ok = math.isfinite(val) and (val >= lo if incl else val > lo) and val <= hi
+        if not ok:
+            cond = f'{">=" if incl else ">"} {lo:g} and <= {hi:g}{unit}'
+            raise UsageError(f'--{key.replace("_", "-")} must be {cond} (got {val!r:.40})')
+
+
+def _one_line(text: str) -> str:
+    """The message on one line, at most :data:`MAX_MESSAGE` characters."""
+    text = ' '.join(str(text).split())
+    if len(text) > MAX_MESSAGE:
+        text = f'{text[:MAX_MESSAGE - 120]} ...({len(text)} chars)... {text[-80:]}'
+    return text
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``modelerr``."""
+    """Entry point of ``modelerr``.
+
+    Returns the exit code (0 success, 2 bad input, 1 internal error, 130 interrupted); only
+    ``--help`` and ``--version``-like actions of argparse raise SystemExit(0).
+    """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = argparse.Namespace(command=None)
     try:
-        for key in ('k', 'iterations', 'window', 'cross_validate'):
-            val = getattr(args, key, None)
-            if val is not None and val < 1:
-                raise UsageError(f'--{key} must be >= 1')
+        args = parser.parse_args(argv)
+        _check_numbers(args)
         return int(args.func(args) or 0)
     except ModelerrError as exc:
-        print(f'modelerr: error: {exc}', file=sys.stderr)
+        print(f'modelerr: error: {_one_line(exc)}', file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f'modelerr: error: {exc.strerror or exc}: {exc.filename or ""}'.rstrip(': '),
-              file=sys.stderr)
+        what = _one_line(f'{exc.strerror or exc}: {exc.filename or ""}'.rstrip(': '))
+        print(f'modelerr: error: {what}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print('modelerr: interrupted', file=sys.stderr)
@@ -580,8 +702,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - the user never sees a traceback
         if os.environ.get('MODELERR_DEBUG'):
             raise
-        print(f'modelerr: internal error: {type(exc).__name__}: {exc} (set MODELERR_DEBUG=1 '
-              'for the traceback and report it)', file=sys.stderr)
+        print(f'modelerr: internal error: {type(exc).__name__}: {_one_line(exc)} (set '
+              'MODELERR_DEBUG=1 for the traceback and report it)', file=sys.stderr)
         return 1
 
 

@@ -9,6 +9,7 @@ use one configuration.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -52,15 +53,13 @@ def load_params_file(path: str | Path, node: str | None = None) -> dict[str, Any
         Node name to pick (with or without namespace); default: the first node in the file,
         with ``/**`` entries merged underneath.
     """
-    import yaml
+    from .core.fileio import load_yaml, read_text, short
 
     p = Path(path)
-    try:
-        doc = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise UsageError(f'params file {str(p)!r} not found') from None
-    except yaml.YAMLError as exc:
-        raise UsageError(f'params file {str(p)!r} is not valid YAML: {exc}') from None
+    if not p.exists():
+        raise UsageError(f'params file {short(str(p))} not found')
+    doc = load_yaml(read_text(p, 'params file', UsageError), f'params file {short(str(p))}',
+                    UsageError)
     if not isinstance(doc, Mapping):
         raise UsageError(f'params file {str(p)!r}: expected "<node>: ros__parameters: ..."')
     params: dict[str, Any] = {}
@@ -101,11 +100,14 @@ def signal_specs(model: LinearModel, params: Mapping[str, Any]):
         if not vals['topic'] or not vals['type'] or not vals['field']:
             missing.append(name)
             continue
-        try:
-            scale = 1.0 if vals['scale'] in (None, '') else float(vals['scale'])
-        except (TypeError, ValueError):
-            raise UsageError(f'signals.{name}.scale = {vals["scale"]!r} is not a number') \
-                from None
+        scale = 1.0 if vals['scale'] in (None, '') else _number(vals['scale'],
+                                                                 f'signals.{name}.scale')
+        if scale == 0.0:
+            raise UsageError(f'signals.{name}.scale is 0: give the factor from the message '
+                             'field to the model unit')
+        for key in ('topic', 'type', 'field'):
+            if not isinstance(vals[key], str):
+                raise UsageError(f'signals.{name}.{key} = {_short(vals[key])} must be a string')
         specs.append(Signal(name=name, topic=str(vals['topic']), type=str(vals['type']),
                             field=str(vals['field']), scale=scale))
     if missing:
@@ -115,16 +117,30 @@ def signal_specs(model: LinearModel, params: Mapping[str, Any]):
     return specs
 
 
+def _short(value: Any) -> str:
+    from .core.fileio import short
+
+    return short(value)
+
+
+def _number(value: Any, key: str) -> float:
+    """A finite number of at most 1e12 in magnitude (a bool or a string is refused)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise UsageError(f'{key} = {_short(value)} is not a number')
+    out = float(value)
+    if not (math.isfinite(out) and abs(out) <= 1e12):
+        raise UsageError(f'{key} = {_short(value)} must be finite and at most 1e12 in '
+                         'magnitude')
+    return out
+
+
 def sampler_settings(model: LinearModel, params: Mapping[str, Any]) -> SamplerSettings:
     """Sampling settings from flattened parameters (0 or absent: the default)."""
     def num(key: str) -> float | None:
         v = params.get(key)
         if v in (None, ''):
             return None
-        try:
-            return float(v)
-        except (TypeError, ValueError):
-            raise UsageError(f'{key} = {v!r} is not a number') from None
+        return _number(v, key)
     return SamplerSettings(dt=model.dt, tolerance=num('sampling.tolerance_s'),
                            mode=str(params.get('sampling.mode') or 'nearest'),
                            max_gap=num('sampling.max_gap_s'),

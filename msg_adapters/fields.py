@@ -29,24 +29,61 @@ SUPPORTED = ('std_msgs/msg/Float64', 'std_msgs/msg/Float32', 'std_msgs/msg/Float
              'geometry_msgs/msg/PointStamped', 'geometry_msgs/msg/PoseStamped',
              'geometry_msgs/msg/QuaternionStamped', 'sensor_msgs/msg/Imu',
              'sensor_msgs/msg/JointState')
+_TYPE = re.compile(r'^[a-z][a-z0-9_]*/msg/[A-Z][A-Za-z0-9]*$')
+_PACKAGE = re.compile(r'^[a-z][a-z0-9_]*$')
 _TOKEN = re.compile(r'^([A-Za-z_][A-Za-z0-9_]*)(?:\[([^\]]+)\])?$')
 
 
 def import_type(type_name: str) -> type:
     """The rclpy message class for ``'pkg/msg/Type'`` (or ``'pkg/Type'``)."""
-    parts = type_name.strip().split('/')
+    text = str(type_name).strip()
+    shown = repr(text if len(text) <= 120 else text[:100] + '...')
+    parts = text.split('/')
     if len(parts) == 2:
         parts = [parts[0], 'msg', parts[1]]
-    if len(parts) != 3 or parts[1] != 'msg' or not all(parts):
-        raise UsageError(f'message type {type_name!r} is not of the form pkg/msg/Type, e.g. '
+    if not _TYPE.match('/'.join(parts)):
+        raise UsageError(f'message type {shown} is not of the form pkg/msg/Type, e.g. '
                          'sensor_msgs/msg/Imu')
+    if not is_interface_package(parts[0]):
+        raise UsageError(f'message type {shown}: {parts[0]!r} is not an installed ROS interface '
+                         f'package (no generated msg module); supported types: '
+                         f'{", ".join(SUPPORTED)}')
     try:
         module = importlib.import_module(f'{parts[0]}.msg')
         cls = getattr(module, parts[2])
     except (ImportError, AttributeError):
-        raise UsageError(f'message type {type_name!r} is not installed; supported types: '
+        raise UsageError(f'message type {shown} is not installed; supported types: '
                          f'{", ".join(SUPPORTED)}') from None
+    if not (isinstance(cls, type) and hasattr(cls, 'get_fields_and_field_types')):
+        raise UsageError(f'message type {shown} is not a ROS message class')
     return cls
+
+
+def is_interface_package(pkg: str) -> bool:
+    """Whether ``pkg`` is an installed ROS interface package, found without importing it.
+
+    Such a package is a folder with a ``msg`` subpackage and the rosidl type-support libraries
+    (``<pkg>_s__rosidl_typesupport_c...``) that rosidl generates beside it; any other module
+    named in a bag or a params file is never imported.
+    """
+    import importlib.util
+
+    if not _PACKAGE.match(pkg):
+        return False
+    try:
+        spec = importlib.util.find_spec(pkg)
+    except (ImportError, ValueError):
+        return False
+    if spec is None or not spec.submodule_search_locations:
+        return False
+    from pathlib import Path
+
+    for loc in spec.submodule_search_locations:
+        base = Path(loc)
+        if ((base / 'msg' / '__init__.py').is_file()
+                and any(base.glob(f'{pkg}_s__rosidl_typesupport_c*'))):
+            return True
+    return False
 
 
 def type_name(cls: type) -> str:

@@ -5,15 +5,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 import json
 import math
-import os
 from pathlib import Path
-import tempfile
 from typing import Any, Mapping
 
 import numpy as np
 
 from .errors import EstimateError, ModelerrError
-from .model import LinearModel, model_from_dict
+from .fileio import atomic_file, read_text, short
+from .model import MAX_WINDOW, LinearModel, model_from_dict
 
 FORMAT = 'modelerr-estimate/1'
 
@@ -191,20 +190,9 @@ class Estimate:
 
     def save(self, path: str | Path) -> None:
         """Write the JSON atomically (temporary file in the same folder, then rename)."""
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
         text = json.dumps(self.to_dict(), indent=1, allow_nan=False)
-        fd, tmp = tempfile.mkstemp(prefix=f'.{p.name}.', dir=str(p.parent))
-        try:
-            with os.fdopen(fd, 'w') as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, p)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_file(path) as fh:
+            fh.write(text)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str = 'estimate') -> 'Estimate':
@@ -223,8 +211,12 @@ class Estimate:
                 variation=str(p['variation']), weight=float(p['weight']))
                 for p in d['parameters'])
             if tuple(p.name for p in params) != model.entry_names:
-                raise EstimateError(f'{source}: parameters {[p.name for p in params]} do not '
-                                    f'match the model entries {list(model.entry_names)}')
+                raise EstimateError(f'{source}: parameters {short([p.name for p in params])} do '
+                                    f'not match the model entries {list(model.entry_names)}')
+            for p, e in zip(params, model.uncertain):
+                if (p.matrix, p.row, p.col) != (e.matrix, e.row, e.col):
+                    raise EstimateError(f'{source}: parameter {p.name!r} is {p.matrix}[{p.row},'
+                                        f'{p.col}], its model entry {e.matrix}[{e.row},{e.col}]')
             tol = np.array([p.tolerance for p in params])
             if not np.all(np.isfinite(tol)) or np.any(tol < 0):
                 raise EstimateError(f'{source}: tolerances must be finite and >= 0')
@@ -236,6 +228,14 @@ class Estimate:
                                   converged=bool(cd['converged']),
                                   steps=tuple(float(v) for v in cd.get('steps', ())))
             noise = np.array([float(d['noise'].get(o, 0.0)) for o in model.outputs])
+            if not np.all(np.isfinite(noise)) or np.any(noise < 0):
+                raise EstimateError(f'{source}: noise allowances must be finite and >= 0, got '
+                                    f'{short(noise.tolist())}')
+            window = d.get('window', 1)
+            if (isinstance(window, bool) or not isinstance(window, int)
+                    or not 1 <= window <= MAX_WINDOW):
+                raise EstimateError(f'{source}: window {short(window)} must be a whole number '
+                                    f'of samples from 1 to {MAX_WINDOW}')
             recs = tuple(RecordInfo(str(r['name']), int(r['samples']), float(r['start']),
                                     float(r['end'])) for r in d.get('records', ()))
             outl = tuple(Outlier(**o) for o in d.get('outliers', ()))
@@ -243,25 +243,30 @@ class Estimate:
             if not (math.isfinite(margin) and margin >= 0):
                 raise EstimateError(f'{source}: margin {margin} must be finite and >= 0')
             return cls(model=model, parameters=params, lp=lp, coverage=cov, correction=corr,
-                       noise=noise, margin=margin, window=int(d.get('window', 1)),
+                       noise=noise, margin=margin, window=window,
                        records=recs, outliers=outl, timings=dict(d.get('timings', {})),
                        extra=dict(d.get('extra', {})))
         except ModelerrError:
             raise
         except (KeyError, TypeError, ValueError) as exc:
-            raise EstimateError(f'{source}: malformed estimate ({type(exc).__name__}: {exc}); '
-                                'write it again with modelerr estimate') from None
+            raise EstimateError(f'{source}: malformed estimate ({type(exc).__name__}: '
+                                f'{short(str(exc), 100)}); write it again with modelerr '
+                                'estimate') from None
 
     @classmethod
     def load(cls, path: str | Path) -> 'Estimate':
         """Read an estimate JSON file."""
         p = Path(path)
-        if not p.is_file():
-            raise EstimateError(f'estimate file {str(p)!r} does not exist')
+        text = read_text(p, 'estimate file', EstimateError)
+
+        def constant(name: str) -> None:
+            raise ValueError(f'{name} is not a number JSON allows')
         try:
-            d = json.loads(p.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise EstimateError(f'estimate file {str(p)!r} is not valid JSON ({exc})') from None
+            d = json.loads(text, parse_constant=constant)
+        except (ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
+            why = 'nested too deeply' if isinstance(exc, RecursionError) else short(str(exc), 100)
+            raise EstimateError(f'estimate file {short(str(p))} is not valid JSON ({why})') \
+                from None
         if not isinstance(d, Mapping):
             raise EstimateError(f'estimate file {str(p)!r} is not a JSON object')
         return cls.from_dict(d, source=str(p))
@@ -269,6 +274,9 @@ class Estimate:
     def check_model(self, model: LinearModel) -> None:
         """Raise :class:`EstimateError` if this estimate was not made for ``model``."""
         mine = self.model
+        if mine.name != model.name:
+            raise EstimateError(f'the estimate was made for model {short(mine.name)}, not for '
+                                f'{short(model.name)}: use the estimate made from this model')
         for key in ('states', 'inputs', 'outputs'):
             if getattr(mine, key) != getattr(model, key):
                 raise EstimateError(f'the estimate was made for {key} {list(getattr(mine, key))}'
@@ -280,3 +288,20 @@ class Estimate:
                                 'model')
         if not math.isclose(mine.dt, model.dt, rel_tol=1e-9):
             raise EstimateError(f'the estimate has dt {mine.dt}, the model {model.dt}')
+        if mine.time_domain != model.time_domain:
+            raise EstimateError(f'the estimate is for a {mine.time_domain} model, the model is '
+                                f'{model.time_domain}')
+        for a, b in zip(mine.uncertain, model.uncertain):
+            if (a.matrix, a.row, a.col) != (b.matrix, b.row, b.col):
+                raise EstimateError(f'entry {a.name!r} is {a.matrix}[{a.row},{a.col}] in the '
+                                    f'estimate, {b.matrix}[{b.row},{b.col}] in the model: use '
+                                    'the estimate made from this model')
+        for key in ('A', 'B', 'C', 'D'):
+            fixed = np.ones(getattr(model, key).shape, dtype=bool)
+            for e in model.uncertain:
+                if e.matrix == key:
+                    fixed[e.row, e.col] = False
+            if not np.allclose(getattr(mine, key)[fixed], getattr(model, key)[fixed],
+                               rtol=1e-9, atol=0.0):
+                raise EstimateError(f'the estimate\'s {key} differs from the model\'s outside '
+                                    'the uncertain entries: use the estimate made from this model')

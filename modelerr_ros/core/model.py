@@ -17,6 +17,7 @@ import numpy.typing as npt
 import scipy.linalg
 
 from .errors import ModelError, ShapeError
+from .fileio import load_yaml, read_text, short
 
 MATRICES = ('A', 'B', 'C', 'D')
 VARIATIONS = ('slow', 'rapid')
@@ -27,6 +28,13 @@ TOP_KEYS = {
 ENTRY_KEYS = {'name', 'matrix', 'row', 'col', 'variation', 'weight', 'upper'}
 CORRECTION_KEYS = {'enabled', 'g', 'iterations', 'tol', 'output_weights'}
 DEFAULT_WINDOW_MAX = 1000
+# size and value limits (stated in the README): beyond them the work or the numbers blow up
+MAX_STATES = 100            # sensitivities and the block expm grow with the square of n
+MAX_ENTRIES = 50            # uncertain entries
+MAX_BLOCK = 2000            # (A/B entries + 1) * (states + inputs): the one-expm derivatives
+MAX_WINDOW = 10000          # rapid_window and rapid_window_max, samples
+MAX_ABS = 1e12              # magnitude of any model number (matrices, x0, noise, weights)
+MAX_DT = 1e6                # seconds
 
 
 def _frozen(a: npt.ArrayLike) -> np.ndarray:
@@ -293,6 +301,8 @@ class LinearModel:
         else:
             slow = float(np.min(-eig.real))
             steps = math.inf if slow <= 0 else math.log(100.0) / (slow * self.dt)
+        if not math.isfinite(steps):   # an exact integrator never decays: the cap
+            return int(self.rapid_window_max)
         return int(max(1, min(self.rapid_window_max, math.ceil(steps))))
 
     # ----------------------------------------------------------------- export
@@ -356,7 +366,11 @@ def _names(d: Mapping[str, Any], key: str) -> tuple[str, ...]:
         raise ModelError(f'model key {key!r} is missing: give a list of {key[:-1]} names')
     if isinstance(val, str) or not isinstance(val, Sequence):
         raise ModelError(f'model key {key!r} must be a list of names, got {type(val).__name__}')
-    names = tuple(str(v) for v in val)
+    bad = [v for v in val if not isinstance(v, str) or not v]
+    if bad:
+        raise ModelError(f'model key {key!r}: {short(bad[0])} is not a name: give non-empty '
+                         'strings (quote numbers)')
+    names = tuple(val)
     dup = {v for v in names if names.count(v) > 1}
     if dup:
         raise ModelError(f'model key {key!r} repeats the name(s) {sorted(dup)}: names must be '
@@ -372,9 +386,9 @@ def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int]) -> np.ndarra
                          f'{shape}')
     try:
         arr = np.array(d[key], dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ModelError(f'model key {key!r} is not a numeric nested list of shape {shape} '
-                         f'(rows of equal length): {exc}') from None
+                         f'(rows of equal length): {short(str(exc), 100)}') from None
     if arr.ndim == 1 and shape[1] == 1 and arr.shape[0] == shape[0]:
         arr = arr.reshape(shape)
     if arr.size == 0 and 0 in shape:
@@ -385,6 +399,10 @@ def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int]) -> np.ndarra
     if not np.all(np.isfinite(arr)):
         bad = [int(i) for i in np.argwhere(~np.isfinite(arr))[0]]
         raise ModelError(f'{key}{bad} is not finite: give a finite number')
+    if arr.size and float(np.max(np.abs(arr))) > MAX_ABS:
+        bad = [int(i) for i in np.argwhere(np.abs(arr) > MAX_ABS)[0]]
+        raise ModelError(f'{key}{bad} = {arr[tuple(bad)]:.6g} is larger than {MAX_ABS:g} in '
+                         'magnitude: rescale the units')
     return arr
 
 
@@ -403,13 +421,34 @@ def _index(value: Any, names: tuple[str, ...], what: str, where: str) -> int:
 
 
 def _float(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ModelError(f'{where} = {short(value)} is not a number')
     try:
         out = float(value)
-    except (TypeError, ValueError):
-        raise ModelError(f'{where} = {value!r} is not a number') from None
+    except OverflowError:
+        raise ModelError(f'{where} = {short(value)} is too large') from None
     if math.isnan(out):
         raise ModelError(f'{where} is NaN: give a number')
+    if math.isfinite(out) and abs(out) > MAX_ABS:
+        raise ModelError(f'{where} = {out:.6g} is larger than {MAX_ABS:g} in magnitude: rescale '
+                         'the units')
     return out
+
+
+def _int(value: Any, where: str, lo: int, hi: int) -> int:
+    """A whole number in ``[lo, hi]`` (not a bool, not a float)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ModelError(f'{where} = {short(value)} must be a whole number from {lo} to {hi}')
+    if not lo <= int(value) <= hi:
+        raise ModelError(f'{where} = {short(value)} is out of range: give {lo} to {hi}')
+    return int(value)
+
+
+def _bool(value: Any, where: str) -> bool:
+    """``true`` or ``false`` (a string such as ``"false"`` is refused, not truthy)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ModelError(f'{where} = {short(value)} must be true or false (unquoted)')
+    return bool(value)
 
 
 def _entries(d: Mapping[str, Any], mats: dict[str, np.ndarray], states: tuple[str, ...],
@@ -485,18 +524,20 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
         raise ModelError(f'{source}: the model file must be a YAML mapping of keys')
     unknown = set(d) - TOP_KEYS
     if unknown:
-        raise ModelError(f'{source}: unknown key(s) {sorted(unknown)}: allowed are '
-                         f'{sorted(TOP_KEYS)}')
+        raise ModelError(f'{source}: unknown key(s) {short(sorted(map(str, unknown)))}: '
+                         f'allowed are {sorted(TOP_KEYS)}')
     if 'dt' not in d:
         raise ModelError(f"{source}: key 'dt' is missing: give the sampling period in seconds")
     dt = _float(d['dt'], 'dt')
-    if not (math.isfinite(dt) and dt > 0):
-        raise ModelError(f'dt = {d["dt"]!r} is invalid: give the sampling period in seconds (> 0)')
-    domain = str(d.get('time_domain', 'continuous'))
+    if not (math.isfinite(dt) and 0 < dt <= MAX_DT):
+        raise ModelError(f'dt = {short(d["dt"])} is invalid: give the sampling period in seconds '
+                         f'(> 0, <= {MAX_DT:g})')
+    domain = d.get('time_domain', 'continuous')
     if domain not in ('continuous', 'discrete'):
-        raise ModelError(f'time_domain {domain!r} must be continuous or discrete')
+        raise ModelError(f'time_domain {short(domain)} must be continuous or discrete')
     states, inputs, outputs = _names(d, 'states'), _names(d, 'inputs'), _names(d, 'outputs')
     n, r, m = len(states), len(inputs), len(outputs)
+    _check_size(d, n, r, m)
     mats = {'A': _matrix(d, 'A', (n, n)), 'B': _matrix(d, 'B', (n, r)),
             'C': _matrix(d, 'C', (m, n)), 'D': _matrix(d, 'D', (m, r))}
     x0 = np.zeros(n)
@@ -523,9 +564,10 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
     g = _float(corr.get('g', 0.01), 'correction.g')
     if not (math.isfinite(g) and g > 0):
         raise ModelError(f'correction.g = {g} must be finite and > 0')
-    iterations = int(corr.get('iterations', 5))
-    if iterations < 1:
-        raise ModelError('correction.iterations must be >= 1')
+    iterations = _int(corr.get('iterations', 5), 'correction.iterations', 1, 1000)
+    tol = _float(corr.get('tol', 1e-6), 'correction.tol')
+    if not (math.isfinite(tol) and tol >= 0):
+        raise ModelError(f'correction.tol = {tol} must be finite and >= 0 (a relative step)')
     ow = None
     if corr.get('output_weights') is not None:
         raw_ow = corr['output_weights']
@@ -539,18 +581,16 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
         if np.any(w <= 0) or not np.all(np.isfinite(w)):
             raise ModelError('correction.output_weights must be finite and > 0')
         ow = tuple(float(v) for v in w)
-    settings = CorrectionSettings(enabled=bool(corr.get('enabled', True)), g=g,
-                                  iterations=iterations,
-                                  tol=_float(corr.get('tol', 1e-6), 'correction.tol'),
-                                  output_weights=ow)
+    settings = CorrectionSettings(enabled=_bool(corr.get('enabled', True),
+                                                'correction.enabled'), g=g,
+                                  iterations=iterations, tol=tol, output_weights=ow)
     window = d.get('rapid_window')
-    if window is not None and (not isinstance(window, int) or window < 1):
-        raise ModelError(f'rapid_window = {window!r} must be a whole number of samples >= 1')
-    wmax = d.get('rapid_window_max', DEFAULT_WINDOW_MAX)
-    if not isinstance(wmax, int) or wmax < 1:
-        raise ModelError(f'rapid_window_max = {wmax!r} must be a whole number of samples >= 1')
+    if window is not None:
+        window = _int(window, 'rapid_window (samples)', 1, MAX_WINDOW)
+    wmax = _int(d.get('rapid_window_max', DEFAULT_WINDOW_MAX), 'rapid_window_max (samples)',
+                1, MAX_WINDOW)
     model = LinearModel(
-        name=str(d.get('name', Path(source).stem)), dt=dt, time_domain=domain, states=states,
+        name=_name(d.get('name', Path(source).stem)), dt=dt, time_domain=domain, states=states,
         inputs=inputs, outputs=outputs, A=_frozen(mats['A']), B=_frozen(mats['B']),
         C=_frozen(mats['C']), D=_frozen(mats['D']), x0=_frozen(x0), uncertain=entries,
         noise=_frozen(noise), correction=settings, rapid_window=window, rapid_window_max=wmax)
@@ -565,15 +605,32 @@ def load_model(path: str | Path) -> LinearModel:
     ModelError
         When the file is missing, is not YAML, or fails validation.
     """
-    import yaml
-
     p = Path(path)
-    if not p.is_file():
-        raise ModelError(f'model file {str(p)!r} does not exist')
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, 'problem_mark', None), 'line', None)
-        where = f' at line {line + 1}' if line is not None else ''
-        raise ModelError(f'model file {str(p)!r} is not valid YAML{where}') from None
+    text = read_text(p, 'model file', ModelError)
+    data = load_yaml(text, f'model file {short(str(p))}', ModelError)
     return model_from_dict(data, source=str(p))
+
+
+def _name(value: Any) -> str:
+    if not isinstance(value, str) or not value or len(value) > 200:
+        raise ModelError(f'model name {short(value)} must be a non-empty string of at most 200 '
+                         'characters')
+    return value
+
+
+def _check_size(d: Mapping[str, Any], n: int, r: int, m: int) -> None:
+    """Refuse models beyond the stated size limits (before any matrix work)."""
+    raw = d.get('uncertain') or []
+    q = len(raw) if isinstance(raw, Sequence) and not isinstance(raw, str) else 0
+    q_dyn = sum(1 for e in raw if isinstance(e, Mapping)
+                and str(e.get('matrix', '')).upper() in ('A', 'B')) if q else 0
+    for count, what, limit in ((n, 'states', MAX_STATES), (r, 'inputs', MAX_STATES),
+                               (m, 'outputs', MAX_STATES), (q, 'uncertain entries', MAX_ENTRIES)):
+        if count > limit:
+            raise ModelError(f'the model has {count} {what}; the limit is {limit} (the '
+                             'sensitivities and the discretisation grow with the square of the '
+                             'size): reduce the model')
+    if (q_dyn + 1) * (n + r) > MAX_BLOCK:
+        raise ModelError(f'the model has {q_dyn} uncertain A/B entries and {n + r} states plus '
+                         f'inputs; ({q_dyn} + 1) x {n + r} = {(q_dyn + 1) * (n + r)} is over the '
+                         f'limit {MAX_BLOCK} of the exact discretisation: use fewer entries')

@@ -11,9 +11,11 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import DataError, ShapeError
+from .fileio import atomic_file, short
 from .model import LinearModel
 
 DT_RTOL = 1e-6
+MAX_VALUE = 1e12   # magnitude of any time, input or output value
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,12 @@ def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: np
             k = int(np.argmax(bad))
             raise DataError(f'{name}: {label} {k + row_offset} has a non-finite {what} value; '
                             'remove or repair that row (no value is ever interpolated)')
+        big = np.abs(arr) > MAX_VALUE if arr.ndim == 1 else np.any(np.abs(arr) > MAX_VALUE,
+                                                                     axis=1)
+        if np.any(big):
+            k = int(np.argmax(big))
+            raise DataError(f'{name}: {label} {k + row_offset} has a {what} value larger than '
+                            f'{MAX_VALUE:g} in magnitude; rescale the units or repair that row')
     steps = np.diff(t)
     back = steps <= 0
     if np.any(back):
@@ -107,8 +115,25 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
     """
     p = Path(path)
     if not p.is_file():
-        raise DataError(f'data file {str(p)!r} does not exist')
-    with p.open(newline='') as fh:
+        raise DataError(f'data file {short(str(p))} does not exist')
+    try:
+        rows, header = _read_rows(p, model)
+    except UnicodeDecodeError as exc:
+        raise DataError(f'{short(str(p))}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x}); '
+                        'save the CSV as UTF-8') from None
+    except csv.Error as exc:
+        raise DataError(f'{short(str(p))}: not a readable CSV ({short(str(exc), 80)})') from None
+    if not rows:
+        raise DataError(f'{p}: no data rows after the header')
+    arr = np.array(rows)
+    r = model.r
+    return make_record(model, arr[:, 0], arr[:, 1:1 + r], arr[:, 1 + r:], name=p.stem,
+                       row_offset=2)
+
+
+def _read_rows(p: Path, model: LinearModel) -> tuple[list[list[float]], list[str]]:
+    """Header and the needed columns of every data row (UTF-8, a BOM is accepted)."""
+    with p.open(newline='', encoding='utf-8-sig') as fh:
         reader = csv.reader(fh)
         try:
             header = [h.strip() for h in next(reader)]
@@ -118,35 +143,35 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
         need = ('time',) + model.inputs + model.outputs
         missing = [c for c in need if c not in header]
         if missing:
-            raise DataError(f'{p}: column(s) {missing} missing from the header {header}; the '
-                            f'model {model.name!r} needs time, inputs {list(model.inputs)} and '
-                            f'outputs {list(model.outputs)}')
+            raise DataError(f'{p}: column(s) {missing} missing from the header '
+                            f'{short(header)}; the model {model.name!r} needs time, inputs '
+                            f'{list(model.inputs)} and outputs {list(model.outputs)}')
+        dup = [c for c in need if header.count(c) > 1]
+        if dup:
+            raise DataError(f'{p}: column(s) {dup} appear more than once in the header; keep '
+                            'one column per signal')
         cols = [header.index(c) for c in need]
         rows: list[list[float]] = []
         for line, row in enumerate(reader, start=2):
             if not row or all(not c.strip() for c in row):
                 continue
-            if len(row) < len(header):
+            if len(row) != len(header):
                 raise DataError(f'{p}: line {line} has {len(row)} fields, the header has '
                                 f'{len(header)}')
             try:
                 rows.append([float(row[c]) for c in cols])
             except ValueError:
                 raise DataError(f'{p}: line {line} has a non-numeric value') from None
-    if not rows:
-        raise DataError(f'{p}: no data rows after the header')
-    arr = np.array(rows)
-    r = model.r
-    return make_record(model, arr[:, 0], arr[:, 1:1 + r], arr[:, 1 + r:], name=p.stem,
-                       row_offset=2)
+    return rows, header
 
 
 def write_csv(path: str | Path, columns: Sequence[str], data: npt.ArrayLike) -> None:
-    """Write a table with a header line; floats with full precision (``repr``)."""
+    """Write a table with a header line; floats with full precision (``repr``).
+
+    The file is written atomically (a temporary file renamed over ``path``).
+    """
     arr = np.asarray(data, dtype=float)
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    with p.open('w', newline='') as fh:
+    with atomic_file(path) as fh:
         w = csv.writer(fh)
         w.writerow(list(columns))
         for row in arr:

@@ -9,13 +9,10 @@ arriving.
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 import json
 import math
-import os
 from pathlib import Path
-import tempfile
 import threading
 from typing import Any, Sequence
 import zipfile
@@ -25,6 +22,7 @@ import numpy.typing as npt
 
 from .errors import DataError, EstimateError
 from .estimate import Estimate
+from .fileio import atomic_file
 from .model import LinearModel
 from .records import DT_RTOL, Record
 from .sensitivity import Sensitivities, SensitivityFilter
@@ -322,19 +320,8 @@ def save_samples(path: str | Path, rows: Sequence[RecordRows] | Sequence[tuple[R
     meta = {'format': SAMPLES_FORMAT, 'model': model.name, 'inputs': list(model.inputs),
             'outputs': list(model.outputs), 'dt': model.dt, 'names': names}
     arrays['meta'] = np.array(json.dumps(meta))
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=p.name + '.', suffix='.tmp', dir=p.parent)
-    try:
-        with os.fdopen(fd, 'wb') as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, binary=True) as fh:
+        np.savez(fh, **arrays)
 
 
 def load_samples(path: str | Path, model: LinearModel

@@ -71,6 +71,9 @@ class Damage:
 _DAMAGE = re.compile(r'^\s*([A-Za-z_][A-Za-z0-9_]*)\s*=\s*([-+0-9.eE]+)\s*@\s*([-+0-9.eE]+)\s*$')
 
 
+MAX_FACTOR = 100.0
+
+
 def parse_damage(text: str, model: LinearModel | None = None) -> Damage:
     """Parse ``NAME=FACTOR@T`` (e.g. ``M_de=0.8@250``)."""
     mt = _DAMAGE.match(text)
@@ -81,8 +84,9 @@ def parse_damage(text: str, model: LinearModel | None = None) -> Damage:
     if name not in names:
         raise DataError(f'damage {text!r}: {name!r} is not an uncertain entry; use one of '
                         f'{list(names)}')
-    if not np.isfinite(factor) or not np.isfinite(t) or t < 0:
-        raise DataError(f'damage {text!r}: FACTOR must be finite and T >= 0')
+    if not np.isfinite(factor) or not np.isfinite(t) or t < 0 or abs(factor) > MAX_FACTOR:
+        raise DataError(f'damage {text[:100]!r}: FACTOR must be finite and at most '
+                        f'{MAX_FACTOR:g} in magnitude, T finite and >= 0')
     return Damage(name, factor, t)
 
 

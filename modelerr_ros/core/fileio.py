@@ -1,0 +1,154 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Bounded reading and atomic writing of the package's files.
+
+Input files (model and params YAML, estimate JSON) are read with a size limit, as strict UTF-8
+(a byte-order mark is accepted), and YAML without aliases and with bounded nesting, so a small
+hostile file cannot cost unbounded time or memory. Outputs are written to a temporary file in
+the same folder and renamed over the target, so a failure never leaves a partial file; they get
+the permissions of the umask (as ``open`` gives), not ``mkstemp``'s 0600.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from pathlib import Path
+import tempfile
+from typing import Any, Iterator
+
+from .errors import ModelerrError
+
+MAX_TEXT_BYTES = 16 * 2 ** 20   # model, params and estimate files
+MAX_YAML_DEPTH = 32             # nesting of sequences and mappings
+MAX_YAML_NODES = 4_000_000      # scalars, sequences and mappings in one document
+EXCERPT = 200                   # characters of a value or file excerpt quoted in a message
+
+
+def short(value: Any, limit: int = EXCERPT) -> str:
+    """``repr(value)`` cut to about ``limit`` characters (for error messages)."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    return f'{text[:limit - 20]}...({len(text)} chars)'
+
+
+def read_text(path: str | Path, what: str, error: type[ModelerrError],
+              limit: int = MAX_TEXT_BYTES) -> str:
+    """The text of a UTF-8 file of at most ``limit`` bytes (a leading BOM is dropped).
+
+    Raises
+    ------
+    error
+        Missing or unreadable file, a file over the limit, bytes that are not UTF-8.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise error(f'{what} {short(str(p))} does not exist')
+    size = p.stat().st_size
+    if size > limit:
+        raise error(f'{what} {short(str(p))} is {size / 2 ** 20:.1f} MB, over the '
+                    f'{limit / 2 ** 20:.0f} MB limit for {what}s')
+    data = p.read_bytes()
+    try:
+        return data.decode('utf-8-sig')
+    except UnicodeDecodeError as exc:
+        line = data.count(b'\n', 0, exc.start) + 1
+        raise error(f'{what} {short(str(p))} is not UTF-8 text (byte 0x{data[exc.start]:02x} '
+                    f'on line {line}); save it as UTF-8') from None
+
+
+def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
+    """Parse one YAML document with the safe loader, refusing aliases and deep nesting.
+
+    The events are checked first (libyaml's parser when available, no recursion), so an alias
+    bomb or a deeply nested file is refused before anything is built.
+    """
+    import yaml
+
+    loader_cls = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+    depth = nodes = 0
+    try:
+        for ev in yaml.parse(text, Loader=loader_cls):
+            if isinstance(ev, yaml.AliasEvent) or getattr(ev, 'anchor', None):
+                mark = ev.start_mark
+                raise error(f'{source}: YAML anchors and aliases (&name, *name, <<) are not '
+                            f'allowed (line {mark.line + 1}); write the values out')
+            if isinstance(ev, (yaml.SequenceStartEvent, yaml.MappingStartEvent)):
+                depth += 1
+                if depth > MAX_YAML_DEPTH:
+                    raise error(f'{source}: nested deeper than {MAX_YAML_DEPTH} levels (line '
+                                f'{ev.start_mark.line + 1})')
+            elif isinstance(ev, (yaml.SequenceEndEvent, yaml.MappingEndEvent)):
+                depth -= 1
+            if isinstance(ev, yaml.NodeEvent):
+                nodes += 1
+                if nodes > MAX_YAML_NODES:
+                    raise error(f'{source}: more than {MAX_YAML_NODES} YAML values')
+        return yaml.load(text, Loader=loader_cls)  # noqa: S506 - a safe loader
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark is not None else ''
+        problem = getattr(exc, 'problem', None) or type(exc).__name__
+        raise error(f'{source} is not valid YAML{where} ({short(str(problem), 80)})') from None
+    except RecursionError:
+        raise error(f'{source}: nested too deeply') from None
+
+
+def _mode() -> int:
+    """``0o666`` minus the process umask (read without changing it where Linux allows)."""
+    try:
+        with open('/proc/self/status') as fh:
+            for line in fh:
+                if line.startswith('Umask:'):
+                    return 0o666 & ~int(line.split()[1], 8)
+    except OSError:
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+@contextlib.contextmanager
+def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
+    """Open a temporary file beside ``path`` for writing; on success rename it over ``path``.
+
+    On any error (or interrupt) the temporary file is removed and ``path`` is untouched. The
+    file gets the umask's permissions.
+    """
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f'.{p.name}.', suffix='.tmp', dir=str(p.parent))
+    try:
+        os.fchmod(fd, _mode())
+        with os.fdopen(fd, 'wb' if binary else 'w', **({} if binary else {'newline': ''})
+                       ) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def temp_sibling(path: str | Path, tag: str = 'tmp') -> Path:
+    """A new, unused hidden path beside ``path`` (for staging a write; nothing is created)."""
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f'.{p.name}.', suffix=f'.{tag}', dir=str(p.parent))
+    os.close(fd)
+    os.unlink(tmp)
+    return Path(tmp)
