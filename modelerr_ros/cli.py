@@ -114,6 +114,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if not args.output and not args.bag:
         raise UsageError('give -o FILE.csv and/or --bag DIR')
     _check_outputs({'-o': args.output, '--bag': args.bag}, [args.signals])
+    specs = None
+    if args.bag:   # the signals (types, fields) are checked before anything is simulated
+        specs, _ = _signals(model, args.signals)
+        for s in specs:
+            s.bind()
     with np.errstate(all='ignore'):   # a diverging damaged flight is reported below
         try:
             rec, _ = f16.simulate(duration=args.duration, seed=args.seed, damage=damage,
@@ -123,16 +128,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                 raise
             raise UsageError('the damaged flight diverges (values overflow): use a damage '
                              'factor that keeps the aircraft flyable') from None
-    if args.output:
-        write_record_csv(args.output, model, rec)
     if args.bag:
         from .bag import write_bag
         from .player import record_messages
-        specs, _ = _signals(model, args.signals)
         n = write_bag(args.bag, record_messages(rec, specs, int(round(args.start * 1e9))),
                       storage=args.storage)
         print(f'wrote {args.bag}: {n} messages on {len({s.topic for s in specs})} topics '
               f'({args.storage})')
+    if args.output:
+        write_record_csv(args.output, model, rec)
     extra = ''
     if damage:
         extra = ', damage ' + ', '.join(f'{d.name} x{d.factor:g} from {d.time:g} s'

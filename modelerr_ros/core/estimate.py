@@ -250,7 +250,7 @@ class Estimate:
             raise
         except (KeyError, TypeError, ValueError) as exc:
             raise EstimateError(f'{source}: malformed estimate ({type(exc).__name__}: '
-                                f'{short(str(exc), 100)}); write it again with modelerr '
+                                f'{str(exc)[:100]}); write it again with modelerr '
                                 'estimate') from None
 
     @classmethod
@@ -264,7 +264,7 @@ class Estimate:
         try:
             d = json.loads(text, parse_constant=constant)
         except (ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
-            why = 'nested too deeply' if isinstance(exc, RecursionError) else short(str(exc), 100)
+            why = 'nested too deeply' if isinstance(exc, RecursionError) else str(exc)[:100]
             raise EstimateError(f'estimate file {short(str(p))} is not valid JSON ({why})') \
                 from None
         if not isinstance(d, Mapping):

@@ -102,7 +102,7 @@ def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
         mark = getattr(exc, 'problem_mark', None)
         where = f' at line {mark.line + 1}' if mark is not None else ''
         problem = getattr(exc, 'problem', None) or type(exc).__name__
-        raise error(f'{source} is not valid YAML{where} ({short(str(problem), 80)})') from None
+        raise error(f'{source} is not valid YAML{where} ({str(problem)[:80]})') from None
     except RecursionError:
         raise error(f'{source}: nested too deeply') from None
 

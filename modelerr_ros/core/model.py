@@ -388,7 +388,7 @@ def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int]) -> np.ndarra
         arr = np.array(d[key], dtype=float)
     except (TypeError, ValueError, OverflowError) as exc:
         raise ModelError(f'model key {key!r} is not a numeric nested list of shape {shape} '
-                         f'(rows of equal length): {short(str(exc), 100)}') from None
+                         f'(rows of equal length): {str(exc)[:100]}') from None
     if arr.ndim == 1 and shape[1] == 1 and arr.shape[0] == shape[0]:
         arr = arr.reshape(shape)
     if arr.size == 0 and 0 in shape:

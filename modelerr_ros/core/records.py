@@ -122,7 +122,7 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
         raise DataError(f'{short(str(p))}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x}); '
                         'save the CSV as UTF-8') from None
     except csv.Error as exc:
-        raise DataError(f'{short(str(p))}: not a readable CSV ({short(str(exc), 80)})') from None
+        raise DataError(f'{short(str(p))}: not a readable CSV ({str(exc)[:80]})') from None
     if not rows:
         raise DataError(f'{p}: no data rows after the header')
     arr = np.array(rows)

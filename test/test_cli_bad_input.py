@@ -1,0 +1,488 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Bad input to the ``modelerr`` command line: a table of cases, each refused the same way.
+
+Every case must exit 2 with exactly one line on stderr, no traceback, a message naming the
+thing, and leave its folder exactly as it was (inputs byte-identical with the same mtime, no
+output and no temporary file created). The cases run in-process (``cli.main`` returns the exit
+code); a few also run through the real entry point in a subprocess. Then: the unusual but valid
+inputs work (a BOM before the CSV header, a model with an exact integrator), outputs get the
+umask's permissions, and a failed write leaves nothing behind.
+"""
+
+import copy
+import json
+import os
+from pathlib import Path
+import re
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from modelerr_ros import cli
+
+REPO = Path(__file__).resolve().parents[1]
+MODEL = REPO / 'config' / 'f16_longitudinal.yaml'
+PARAMS = REPO / 'config' / 'estimator.yaml'
+
+
+@pytest.fixture(scope='module')
+def base(tmp_path_factory):
+    """A folder with the model, a params file, a training CSV and its estimate."""
+    d = tmp_path_factory.mktemp('base')
+    shutil.copy(MODEL, d / 'model.yaml')
+    shutil.copy(PARAMS, d / 'params.yaml')
+    assert cli.main(['simulate', 'f16', '-o', str(d / 'train.csv'), '--duration', '40',
+                     '--seed', '1']) == 0
+    assert cli.main(['estimate', str(d / 'model.yaml'), str(d / 'train.csv'), '-o',
+                     str(d / 'est.json')]) == 0
+    return d
+
+
+def model_dict():
+    return yaml.safe_load(MODEL.read_text())
+
+
+def model_with(**changes):
+    """Model YAML text with top-level keys changed (None deletes)."""
+    d = model_dict()
+    for k, v in changes.items():
+        if v is None:
+            d.pop(k, None)
+        else:
+            d[k] = v
+    return yaml.safe_dump(d)
+
+
+def model_edit(fn):
+    d = model_dict()
+    fn(d)
+    return yaml.safe_dump(d)
+
+
+def correction(**kw):
+    return model_with(correction={'enabled': True, 'g': 0.01, 'iterations': 5, 'tol': 1e-6,
+                                  **kw})
+
+
+def big_model(n):
+    d = model_dict()
+    d['states'] = [f'x{i}' for i in range(n)]
+    d['A'] = (-np.eye(n)).tolist()
+    d['B'] = [[1.0]] * n
+    d['C'] = [[1.0] + [0.0] * (n - 1)] * 3
+    d['uncertain'] = [{'name': 'a0', 'matrix': 'A', 'row': 0, 'col': 0}]
+    return json.dumps(d)   # JSON is YAML, and far faster to write
+
+
+def alias_bomb():
+    lines = ['a: &a ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    for i in range(1, 9):
+        prev, cur = chr(96 + i), chr(97 + i)
+        lines.append(f'{cur}: &{cur} [' + ', '.join([f'*{prev}'] * 9) + ']')
+    lines.append('states: *i')
+    return '\n'.join(lines) + '\n'
+
+
+def csv_text(base, fn):
+    lines = (base / 'train.csv').read_text().splitlines()
+    return '\n'.join(fn(lines)) + '\n'
+
+
+def est_edit(base, fn):
+    d = json.loads((base / 'est.json').read_text())
+    fn(d)
+    return json.dumps(d)
+
+
+def params_edit(fn):
+    d = yaml.safe_load(PARAMS.read_text())
+    fn(d['estimator']['ros__parameters'])
+    return yaml.safe_dump(d)
+
+
+def _set(d, path, value):
+    keys = path.split('.')
+    for k in keys[:-1]:
+        d = d[k]
+    d[keys[-1]] = value
+
+
+E = 'estimate model.yaml train.csv -o out.json'
+MON = 'monitor model.yaml est.json train.csv -o iv.csv'
+SIM = 'simulate f16 -o sim.csv --duration 5'
+
+# id, argv, files {name: text | bytes | callable(base) -> text | bytes}, match (regex)
+CASES = [
+    # ---- model files
+    ('model-enabled-string', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': correction(enabled='false')}, r"correction\.enabled = 'false' must be true"),
+    ('model-tol-negative', E.replace('model.yaml', 'm.yaml'), {'m.yaml': correction(tol=-1)},
+     r'correction\.tol = -1'),
+    ('model-iterations-float', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': correction(iterations=2.9)}, r'correction\.iterations = 2\.9 must be a whole'),
+    ('model-iterations-string', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': correction(iterations='x')}, r'correction\.iterations'),
+    ('model-integer-key', E.replace('model.yaml', 'm.yaml'), {'m.yaml': model_with(**{'1': 2})
+                                                              .replace("'1'", '1')},
+     r"unknown key\(s\) \['1'\]"),
+    ('model-rapid-window-1e9', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with(rapid_window=10 ** 9)}, r'rapid_window .* out of range'),
+    ('model-rapid-window-bool', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with(rapid_window=True)}, r'rapid_window .* whole number'),
+    ('model-rapid-window-max-1e9', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with(rapid_window_max=10 ** 9)}, r'rapid_window_max'),
+    ('model-A-1e308', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_edit(lambda d: d['A'][0].__setitem__(0, -1e308))},
+     r'A\[0, 0\] = -1e\+308 is larger than'),
+    ('model-dt-1e308', E.replace('model.yaml', 'm.yaml'), {'m.yaml': model_with(dt=1e308)},
+     r'dt = .* is larger than|dt = .* invalid'),
+    ('model-dt-string', E.replace('model.yaml', 'm.yaml'), {'m.yaml': model_with(dt='0.2')},
+     r"dt = '0\.2' is not a number"),
+    ('model-states-not-a-list', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with(states=5)}, r"'states' must be a list"),
+    ('model-state-name-number', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with(states=[1, 2, 3, 4, 5])}, r"'states': 1 is not a name"),
+    ('model-weight-bool', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_edit(lambda d: d['uncertain'][0].__setitem__('weight', True))},
+     r'weight = True is not a number'),
+    ('model-not-utf8', E.replace('model.yaml', 'm.yaml'), {'m.yaml': b'name: \xff\xfe\n'},
+     r"model file 'm\.yaml' is not UTF-8"),
+    ('model-deep-nesting', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': 'A: ' + '[' * 100000 + ']' * 100000 + '\n'}, r'(?i)nest'),
+    ('model-alias-bomb', E.replace('model.yaml', 'm.yaml'), {'m.yaml': alias_bomb()},
+     r'aliases .* are not allowed'),
+    ('model-huge-field', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with(time_domain='x' * 200000)}, r'time_domain .*chars'),
+    ('model-file-over-limit', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': '#' * (17 * 2 ** 20) + '\n'}, r'over the 16 MB limit'),
+    ('model-400-states', E.replace('model.yaml', 'm.yaml'), {'m.yaml': big_model(400)},
+     r'400 states; the limit is 100'),
+    ('model-not-a-mapping', E.replace('model.yaml', 'm.yaml'), {'m.yaml': '- 1\n- 2\n'},
+     r'must be a YAML mapping'),
+    ('model-missing', 'estimate nope.yaml train.csv -o out.json', {},
+     r"model file 'nope\.yaml' does not exist"),
+    # ---- CSV records
+    ('csv-duplicate-column', E.replace('train.csv', 'd.csv'),
+     {'d.csv': lambda b: csv_text(b, lambda ls: [ls[0] + ',theta']
+                                  + [x + ',1.0' for x in ls[1:]])},
+     r"column\(s\) \['theta'\] appear more than once"),
+    ('csv-row-longer-than-header', E.replace('train.csv', 'd.csv'),
+     {'d.csv': lambda b: csv_text(b, lambda ls: ls[:2] + [ls[2] + ',7'] + ls[3:])},
+     r'line 3 has 6 fields, the header has 5'),
+    ('csv-not-utf8', E.replace('train.csv', 'd.csv'),
+     {'d.csv': lambda b: (b / 'train.csv').read_bytes().replace(b'time', b'ti\xffme', 1)},
+     r'd\.csv.*not UTF-8'),
+    ('csv-huge-field', E.replace('train.csv', 'd.csv'),
+     {'d.csv': lambda b: csv_text(b, lambda ls: ls[:2] + ['1' * 300000 + ls[2]] + ls[3:])},
+     r'not a readable CSV \(field larger than field limit'),
+    ('csv-1e308-value', E.replace('train.csv', 'd.csv'),
+     {'d.csv': lambda b: csv_text(b, lambda ls: ls[:3] + [re.sub(r',[^,]+$', ',1e308', ls[3])]
+                                  + ls[4:])},
+     r'line 4 has a output value larger than 1e\+12|line 4 has an? \w+ value larger'),
+    ('csv-nan-value', E.replace('train.csv', 'd.csv'),
+     {'d.csv': lambda b: csv_text(b, lambda ls: ls[:3] + [re.sub(r',[^,]+$', ',nan', ls[3])]
+                                  + ls[4:])},
+     r'line 4 has a non-finite'),
+    ('csv-empty', E.replace('train.csv', 'd.csv'), {'d.csv': ''}, r'the file is empty'),
+    # ---- estimate files
+    ('estimate-of-other-entries', MON.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_edit(lambda d: d.__setitem__('uncertain', d['uncertain'][:3]))},
+     r'the estimate has entries'),
+    ('estimate-of-other-name', MON.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with(name='another_aircraft')},
+     r"made for model 'f16_longitudinal', not for 'another_aircraft'"),
+    ('estimate-of-other-fixed-entry', MON.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_edit(lambda d: d['A'][0].__setitem__(2, -32.0))},
+     r"estimate's A differs from the model's"),
+    ('validate-estimate-of-other-model', 'validate m.yaml est.json train.csv',
+     {'m.yaml': model_edit(lambda d: d['A'][0].__setitem__(2, -32.0))},
+     r"estimate's A differs"),
+    ('estimate-noise-nan', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['noise'].__setitem__('theta', float('nan')))},
+     r'not valid JSON \(NaN is not a number JSON allows'),
+    ('estimate-noise-negative', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['noise'].__setitem__('theta', -1.0))},
+     r'noise allowances must be finite and >= 0'),
+    ('estimate-window-zero', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('window', 0))},
+     r'window 0 must be a whole number'),
+    ('estimate-window-1e9', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('window', 10 ** 9))},
+     r'window 1000000000 must be'),
+    ('estimate-parameter-moved', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['parameters'][0].__setitem__('row', 4))},
+     r"parameter 'X_V' is A\[4,0\], its model entry A\[0,0\]"),
+    ('estimate-deep-json', MON.replace('est.json', 'e.json'),
+     {'e.json': '[' * 200000 + ']' * 200000}, r'nested too deeply'),
+    ('estimate-not-utf8', MON.replace('est.json', 'e.json'), {'e.json': b'{"a": "\xff"}'},
+     r'not UTF-8'),
+    # ---- numbers on the command line
+    ('duration-nan', SIM.replace('5', 'nan'), {}, r'--duration must be > 0 .*\(got nan\)'),
+    ('duration-inf', SIM.replace('5', 'inf'), {}, r'--duration must be .*\(got inf\)'),
+    ('duration-1e8', SIM.replace('5', '1e8'), {}, r'--duration must be > 0 and <= 3600'),
+    ('seed-negative', SIM + ' --seed -1', {}, r'--seed must be >= 0'),
+    ('start-nan', SIM + ' --start nan', {}, r'--start must be >= 0'),
+    ('window-1e9-text', E + ' --window 1e9', {}, r"--window: invalid int value: '1e9'"),
+    ('window-1e9', E + ' --window 1000000000', {}, r'--window must be >= 1 and <= 10000'),
+    ('warmup-inf', E + ' --start-state estimate --warmup inf', {}, r'--warmup must be > 0'),
+    ('k-zero', MON + ' -k 0', {}, r'--k must be >= 1'),
+    ('faulty-onset-nan', 'validate model.yaml est.json train.csv --faulty train.csv@nan', {},
+     r"--faulty 'train\.csv@nan': the onset must be a finite"),
+    ('margin-nan', MON + ' --margin nan', {}, r'--margin must be >= 0'),
+    ('publish-rate-nan', 'publish train.csv --signals params.yaml --rate nan', {},
+     r'--rate must be >= 0'),
+    ('replay-rate-inf', 'replay nobag --rate inf', {}, r'--rate must be'),
+    ('demo-rate-nan', 'demo mission --out demo --rate nan', {}, r'--rate must be'),
+    ('damage-1e308', SIM + ' --damage M_de=1e308@1', {}, r'FACTOR must be finite and at most'),
+    ('damage-diverges', 'simulate f16 -o sim.csv --duration 60 --damage M_q=-100@1', {},
+     r'the damaged flight diverges'),
+    ('unknown-option', E + ' --bogus', {}, r'unrecognized arguments: --bogus'),
+    ('missing-output', 'estimate model.yaml train.csv', {},
+     r'the following arguments are required: -o/--output'),
+    # ---- outputs that are inputs
+    ('output-is-data', 'estimate model.yaml train.csv -o train.csv', {},
+     r"-o 'train\.csv' is also an input"),
+    ('output-is-model', 'estimate model.yaml train.csv -o model.yaml', {},
+     r"-o 'model\.yaml' is also an input"),
+    ('output-is-data-other-spelling', 'estimate model.yaml train.csv -o sub/../train.csv',
+     {'sub/keep': ''}, r'is also an input'),
+    ('output-is-hard-link', 'estimate model.yaml train.csv -o link.csv',
+     {'link.csv': lambda b: os.link(b / 'train.csv', b / 'link.csv')}, r'is also an input'),
+    ('samples-file-is-input', 'estimate model.yaml out.samples.npz -o out.json',
+     {'out.samples.npz': lambda b: (b / 'train.csv').read_text()},
+     r"samples file 'out\.samples\.npz' is also an input"),
+    ('output-is-folder', 'estimate model.yaml train.csv -o sub', {'sub/keep': ''},
+     r"-o 'sub' is a folder"),
+    ('monitor-output-is-estimate', 'monitor model.yaml est.json train.csv -o est.json', {},
+     r"-o 'est\.json' is also an input"),
+    ('monitor-output-is-data', 'monitor model.yaml est.json train.csv -o ./train.csv', {},
+     r'is also an input'),
+    ('simulate-output-is-bag', 'simulate f16 -o s.csv --bag s.csv --duration 5', {},
+     r'-o and --bag are the same path'),
+    ('simulate-output-is-params', 'simulate f16 -o params.yaml --duration 5 --bag b '
+     '--signals params.yaml', {}, r"-o 'params\.yaml' is also an input"),
+    # ---- params files (signals)
+    ('params-scale-nan', 'simulate f16 --bag b --duration 5 --signals p.yaml',
+     {'p.yaml': params_edit(lambda p: _set(p, 'signals.theta.scale', float('nan')))},
+     r'signals\.theta\.scale = nan must be finite'),
+    ('params-scale-bool', 'simulate f16 --bag b --duration 5 --signals p.yaml',
+     {'p.yaml': params_edit(lambda p: _set(p, 'signals.theta.scale', True))},
+     r'signals\.theta\.scale = True is not a number'),
+    ('params-type-not-ros', 'simulate f16 --bag b --duration 5 --signals p.yaml',
+     {'p.yaml': params_edit(lambda p: _set(p, 'signals.q.type', 'this/msg/Imu'))},
+     r"'this' is not an installed ROS interface package"),
+    ('params-alias', 'simulate f16 --bag b --duration 5 --signals p.yaml',
+     {'p.yaml': 'x: &a {ros__parameters: {}}\ny: *a\n'}, r'aliases .* are not allowed'),
+    ('params-sampling-nan', 'simulate f16 --bag b --duration 5 --signals p.yaml',
+     {'p.yaml': params_edit(lambda p: _set(p, 'sampling.max_gap_s', float('nan')))},
+     r'sampling\.max_gap_s = nan must be finite'),
+]
+
+
+def snapshot(d: Path) -> dict:
+    """Every file under ``d`` (hidden ones too): bytes and mtime."""
+    return {str(p.relative_to(d)): (p.read_bytes(), p.stat().st_mtime_ns)
+            for p in sorted(d.rglob('*')) if p.is_file()}
+
+
+def prepare(base: Path, d: Path, files: dict) -> None:
+    for name in ('model.yaml', 'params.yaml', 'train.csv', 'est.json', 'est.samples.npz'):
+        shutil.copy2(base / name, d / name)
+    for name, content in files.items():
+        (d / name).parent.mkdir(parents=True, exist_ok=True)
+        if callable(content):
+            content = content(d)
+            if content is None:
+                continue
+        if isinstance(content, bytes):
+            (d / name).write_bytes(content)
+        else:
+            (d / name).write_text(content)
+
+
+def check_refused(code, err, match, before, after):
+    assert code == 2, err
+    lines = err.splitlines()
+    assert len(lines) == 1, err[:2000]
+    assert 'Traceback' not in err
+    assert lines[0].startswith('modelerr: error: '), lines[0]
+    assert len(lines[0]) <= 700, f'{len(lines[0])} characters'
+    assert re.search(match, lines[0]), lines[0]
+    assert before.keys() == after.keys(), 'files created or removed: ' + str(
+        sorted(set(before) ^ set(after)))
+    changed = [k for k in before if before[k] != after[k]]
+    assert not changed, f'files changed: {changed}'
+
+
+def test_at_least_40_cases():
+    assert len(CASES) >= 40
+    assert len({c[0] for c in CASES}) == len(CASES)
+
+
+@pytest.mark.parametrize('argv,files,match', [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input_in_process(base, tmp_path, monkeypatch, capsys, argv, files, match):
+    prepare(base, tmp_path, files)
+    monkeypatch.chdir(tmp_path)
+    before = snapshot(tmp_path)
+    code = cli.main(argv.split())
+    out, err = capsys.readouterr()
+    check_refused(code, err, match, before, snapshot(tmp_path))
+
+
+SUBPROCESS = ('model-alias-bomb', 'csv-duplicate-column', 'duration-nan', 'output-is-data',
+              'window-1e9-text', 'estimate-of-other-fixed-entry')
+
+
+def entry_point():
+    exe = Path(sys.executable).with_name('modelerr')
+    return [str(exe)] if exe.exists() else [sys.executable, '-m', 'modelerr_ros.cli']
+
+
+@pytest.mark.parametrize('case', SUBPROCESS)
+def test_bad_input_real_entry_point(base, tmp_path, case):
+    """The installed ``modelerr`` script gives the same exit code, line and untouched files."""
+    argv, files, match = {c[0]: c[1:] for c in CASES}[case]
+    prepare(base, tmp_path, files)
+    before = snapshot(tmp_path)
+    r = subprocess.run(entry_point() + argv.split(), capture_output=True, text=True,
+                       cwd=tmp_path, timeout=120)
+    check_refused(r.returncode, r.stderr, match, before, snapshot(tmp_path))
+
+
+def test_bag_with_a_non_ros_type_imports_nothing(tmp_path):
+    """A bag whose type is ``this/msg/Imu`` is refused; the module ``this`` is never run."""
+    pytest.importorskip('rosbags')
+    pytest.importorskip('rclpy')
+    from rosbags.rosbag2 import Writer
+
+    with Writer(tmp_path / 'bag', version=9) as w:
+        c = w.add_connection('/imu', 'this/msg/Imu', msgdef='float64 x',
+                             rihs01='RIHS01_' + '0' * 64)
+        w.write(c, 1000, bytes(12))
+    before = snapshot(tmp_path)
+    r = subprocess.run(entry_point() + ['replay', str(tmp_path / 'bag'), '--rate', '0',
+                                        '--quiet'],
+                       capture_output=True, text=True, timeout=120)
+    check_refused(r.returncode, r.stderr, r"'this' is not an installed ROS interface package",
+                  before, snapshot(tmp_path))
+    assert 'Zen of Python' not in r.stdout   # what importing `this` prints
+
+
+# ---------------------------------------------------------------------- unusual but valid
+def test_bom_before_the_header_is_read(base, tmp_path, monkeypatch, capsys):
+    """A UTF-8 BOM (as spreadsheet programs write) gives the same estimate as without it."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / 'bom.csv').write_bytes(b'\xef\xbb\xbf' + (base / 'train.csv').read_bytes())
+    assert cli.main(['estimate', str(base / 'model.yaml'), 'bom.csv', '-o', 'bom.json']) == 0
+    a = json.loads((tmp_path / 'bom.json').read_text())
+    b = json.loads((base / 'est.json').read_text())
+    # same samples, same solver: equal to rounding of the LP (rtol 1e-9)
+    np.testing.assert_allclose([p['tolerance'] for p in a['parameters']],
+                               [p['tolerance'] for p in b['parameters']], rtol=1e-9)
+    assert a['coverage']['samples'] == b['coverage']['samples']
+
+
+@pytest.mark.parametrize('variation', ['slow', 'rapid'])
+def test_exact_integrator_model_works(base, tmp_path, monkeypatch, capsys, variation):
+    """A model with an exact integrator (eigenvalue 0): the rapid window is the cap."""
+    monkeypatch.chdir(tmp_path)
+    d = model_dict()
+    d['A'][0][4] = d['A'][1][4] = 0.0   # altitude no longer feeds back: h is a pure integrator
+    d['name'] = 'f16_integrator'
+    d['rapid_window_max'] = 300
+    (tmp_path / 'int.yaml').write_text(yaml.safe_dump(d))
+    from modelerr_ros.core.model import load_model
+    model = load_model(tmp_path / 'int.yaml')
+    assert np.min(np.abs(np.linalg.eigvals(model.A))) == 0.0
+    assert model.default_window() == 300
+    assert cli.main(['estimate', 'int.yaml', str(base / 'train.csv'), '-o', 'int.json',
+                     '--variation', variation]) == 0
+    est = json.loads((tmp_path / 'int.json').read_text())
+    assert est['window'] == 300 and est['coverage']['outside'] == 0
+    assert cli.main(['monitor', 'int.yaml', 'int.json', str(base / 'train.csv'), '-o',
+                     'iv.csv']) == 0
+    assert 'first alarm: none' in capsys.readouterr().out
+
+
+def test_outputs_get_the_umask_permissions(base, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    old = os.umask(0o022)
+    try:
+        assert cli.main(['estimate', str(base / 'model.yaml'), str(base / 'train.csv'), '-o',
+                         'e.json']) == 0
+        assert cli.main(['monitor', str(base / 'model.yaml'), 'e.json',
+                         str(base / 'train.csv'), '-o', 'iv.csv']) == 0
+    finally:
+        os.umask(old)
+    for name in ('e.json', 'e.samples.npz', 'iv.csv'):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o644, name
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['e.json', 'e.samples.npz', 'iv.csv']
+
+
+def test_failed_samples_write_leaves_the_old_pair(base, tmp_path, monkeypatch, capsys):
+    """The estimate and its samples file are replaced together or not at all."""
+    monkeypatch.chdir(tmp_path)
+    for name in ('est.json', 'est.samples.npz'):
+        shutil.copy2(base / name, tmp_path / name)
+    before = snapshot(tmp_path)
+    import modelerr_ros.core.stream as stream
+
+    real = stream.np.savez
+
+    def savez_then_fail(fh, **arrays):
+        real(fh, **arrays)
+        fh.write(b'partial')
+        raise OSError(28, 'No space left on device')
+    monkeypatch.setattr(stream.np, 'savez', savez_then_fail)
+    code = cli.main(['estimate', str(base / 'model.yaml'), str(base / 'train.csv'), '-o',
+                     'est.json', '--no-correction'])
+    err = capsys.readouterr().err
+    assert code == 2 and 'No space left on device' in err and len(err.splitlines()) == 1
+    assert snapshot(tmp_path) == before   # the old estimate and samples, no temporary file
+
+
+def test_failed_csv_write_leaves_no_partial_file(base, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    shutil.copy2(base / 'train.csv', tmp_path / 'old.csv')
+    before = snapshot(tmp_path)
+    import csv as csv_module
+    from types import SimpleNamespace
+
+    import modelerr_ros.core.records as records
+    monkeypatch.setattr(records, 'csv', SimpleNamespace(
+        writer=_Failing, reader=csv_module.reader, Error=csv_module.Error))
+    code = cli.main(['simulate', 'f16', '-o', 'old.csv', '--duration', '20'])
+    err = capsys.readouterr().err
+    assert code == 2 and 'No space left on device' in err
+    assert snapshot(tmp_path) == before   # the old file intact, no temporary file left
+
+
+class _Failing:
+    """A csv writer that fails after 50 rows (a full disk)."""
+
+    def __init__(self, fh):
+        import csv as csv_module
+        self.w, self.rows = csv_module.writer(fh), 0
+
+    def writerow(self, row):
+        self.rows += 1
+        if self.rows > 50:
+            raise OSError(28, 'No space left on device')
+        self.w.writerow(row)
