@@ -665,7 +665,7 @@ def _check_numbers(args: argparse.Namespace) -> None:
 
 
 def _one_line(text: str) -> str:
-    """The message on one line, at most :data:`MAX_MESSAGE` characters."""
+    """Return the message on one line, at most :data:`MAX_MESSAGE` characters."""
     text = ' '.join(str(text).split())
     if len(text) > MAX_MESSAGE:
         text = f'{text[:MAX_MESSAGE - 120]} ...({len(text)} chars)... {text[-80:]}'

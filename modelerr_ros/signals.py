@@ -100,8 +100,8 @@ def signal_specs(model: LinearModel, params: Mapping[str, Any]):
         if not vals['topic'] or not vals['type'] or not vals['field']:
             missing.append(name)
             continue
-        scale = 1.0 if vals['scale'] in (None, '') else _number(vals['scale'],
-                                                                 f'signals.{name}.scale')
+        scale = (1.0 if vals['scale'] in (None, '')
+                 else _number(vals['scale'], f'signals.{name}.scale'))
         if scale == 0.0:
             raise UsageError(f'signals.{name}.scale is 0: give the factor from the message '
                              'field to the model unit')
@@ -124,7 +124,7 @@ def _short(value: Any) -> str:
 
 
 def _number(value: Any, key: str) -> float:
-    """A finite number of at most 1e12 in magnitude (a bool or a string is refused)."""
+    """Return ``value`` as a float: finite, at most 1e12 in magnitude, not a bool or a string."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise UsageError(f'{key} = {_short(value)} is not a number')
     out = float(value)

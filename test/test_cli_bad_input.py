@@ -22,7 +22,6 @@ inputs work (a BOM before the CSV header, a model with an exact integrator), out
 umask's permissions, and a failed write leaves nothing behind.
 """
 
-import copy
 import json
 import os
 from pathlib import Path
@@ -31,11 +30,10 @@ import shutil
 import subprocess
 import sys
 
+from modelerr_ros import cli
 import numpy as np
 import pytest
 import yaml
-
-from modelerr_ros import cli
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / 'config' / 'f16_longitudinal.yaml'
@@ -44,7 +42,7 @@ PARAMS = REPO / 'config' / 'estimator.yaml'
 
 @pytest.fixture(scope='module')
 def base(tmp_path_factory):
-    """A folder with the model, a params file, a training CSV and its estimate."""
+    """Make a folder with the model, a params file, a training CSV and its estimate."""
     d = tmp_path_factory.mktemp('base')
     shutil.copy(MODEL, d / 'model.yaml')
     shutil.copy(PARAMS, d / 'params.yaml')

@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import EstimateError, ModelerrError
 from .fileio import atomic_file, read_text, short
-from .model import MAX_WINDOW, LinearModel, model_from_dict
+from .model import LinearModel, MAX_WINDOW, model_from_dict
 
 FORMAT = 'modelerr-estimate/1'
 
@@ -303,5 +303,5 @@ class Estimate:
                     fixed[e.row, e.col] = False
             if not np.allclose(getattr(mine, key)[fixed], getattr(model, key)[fixed],
                                rtol=1e-9, atol=0.0):
-                raise EstimateError(f'the estimate\'s {key} differs from the model\'s outside '
+                raise EstimateError(f"the estimate's {key} differs from the model's outside "
                                     'the uncertain entries: use the estimate made from this model')

@@ -38,7 +38,7 @@ EXCERPT = 200                   # characters of a value or file excerpt quoted i
 
 
 def short(value: Any, limit: int = EXCERPT) -> str:
-    """``repr(value)`` cut to about ``limit`` characters (for error messages)."""
+    """Return ``repr(value)`` cut to about ``limit`` characters (for error messages)."""
     text = repr(value)
     if len(text) <= limit:
         return text
@@ -47,7 +47,7 @@ def short(value: Any, limit: int = EXCERPT) -> str:
 
 def read_text(path: str | Path, what: str, error: type[ModelerrError],
               limit: int = MAX_TEXT_BYTES) -> str:
-    """The text of a UTF-8 file of at most ``limit`` bytes (a leading BOM is dropped).
+    """Return the text of a UTF-8 file of at most ``limit`` bytes (a leading BOM is dropped).
 
     Raises
     ------
@@ -108,7 +108,7 @@ def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
 
 
 def _mode() -> int:
-    """``0o666`` minus the process umask (read without changing it where Linux allows)."""
+    """Return ``0o666`` minus the process umask (read without changing it on Linux)."""
     try:
         with open('/proc/self/status') as fh:
             for line in fh:
@@ -146,7 +146,7 @@ def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
 
 
 def temp_sibling(path: str | Path, tag: str = 'tmp') -> Path:
-    """A new, unused hidden path beside ``path`` (for staging a write; nothing is created)."""
+    """Return a new, unused hidden path beside ``path`` (to stage a write; nothing is made)."""
     p = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f'.{p.name}.', suffix=f'.{tag}', dir=str(p.parent))
     os.close(fd)

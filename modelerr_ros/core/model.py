@@ -436,7 +436,7 @@ def _float(value: Any, where: str) -> float:
 
 
 def _int(value: Any, where: str, lo: int, hi: int) -> int:
-    """A whole number in ``[lo, hi]`` (not a bool, not a float)."""
+    """Return ``value`` if it is a whole number in ``[lo, hi]`` (not a bool, not a float)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise ModelError(f'{where} = {short(value)} must be a whole number from {lo} to {hi}')
     if not lo <= int(value) <= hi:
@@ -445,7 +445,7 @@ def _int(value: Any, where: str, lo: int, hi: int) -> int:
 
 
 def _bool(value: Any, where: str) -> bool:
-    """``true`` or ``false`` (a string such as ``"false"`` is refused, not truthy)."""
+    """Return ``value`` if it is ``true`` or ``false`` (a string like ``"false"`` is refused)."""
     if not isinstance(value, (bool, np.bool_)):
         raise ModelError(f'{where} = {short(value)} must be true or false (unquoted)')
     return bool(value)

@@ -80,8 +80,9 @@ def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: np
             k = int(np.argmax(bad))
             raise DataError(f'{name}: {label} {k + row_offset} has a non-finite {what} value; '
                             'remove or repair that row (no value is ever interpolated)')
-        big = np.abs(arr) > MAX_VALUE if arr.ndim == 1 else np.any(np.abs(arr) > MAX_VALUE,
-                                                                     axis=1)
+        big = np.abs(arr) > MAX_VALUE
+        if arr.ndim > 1:
+            big = np.any(big, axis=1)
         if np.any(big):
             k = int(np.argmax(big))
             raise DataError(f'{name}: {label} {k + row_offset} has a {what} value larger than '
