@@ -249,7 +249,7 @@ def _check_outputs(outputs: dict[str, str | Path | None],
     outs = {k: Path(v) for k, v in outputs.items() if v}
     for what, out in outs.items():
         if out.is_dir():
-            raise UsageError(f'{what} {short(str(out))} is a folder: give a file name')
+            raise UsageError(f'{what} {short(str(out))} is an existing folder: give a new name')
         for inp in ins:
             if same(out, inp):
                 raise UsageError(f'{what} {short(str(out))} is also an input ({short(str(inp))}):'
@@ -292,6 +292,9 @@ def _model_and_estimate(args: argparse.Namespace):
 def cmd_validate(args: argparse.Namespace) -> int:
     from .core.validate import validate_record
 
+    if not args.data and not args.faulty:
+        raise UsageError('nothing to validate: give healthy DATA record(s) and/or --faulty '
+                         'FILE[@ONSET]')
     model, est = _model_and_estimate(args)
     healthy = [validate_record(est, r, args.k) for r in _load_records(model, args.data, args)]
     faulty = []

@@ -251,6 +251,12 @@ CASES = [
     ('damage-1e308', SIM + ' --damage M_de=1e308@1', {}, r'FACTOR must be finite and at most'),
     ('damage-diverges', 'simulate f16 -o sim.csv --duration 60 --damage M_q=-100@1', {},
      r'the damaged flight diverges'),
+    ('warmup-longer-than-record', MON + ' --start-state estimate --warmup 100000', {},
+     r"record 'train' has 201 samples, not more than the warm-up"),
+    ('cross-validate-one-record', E + ' --cross-validate 3', {},
+     r'cross-validation needs at least 2 training records'),
+    ('validate-nothing', 'validate model.yaml est.json', {}, r'nothing to validate'),
+    ('bag-info-not-a-bag', 'bag-info train.csv', {}, r"bag 'train\.csv' cannot be opened"),
     ('unknown-option', E + ' --bogus', {}, r'unrecognized arguments: --bogus'),
     ('missing-output', 'estimate model.yaml train.csv', {},
      r'the following arguments are required: -o/--output'),
@@ -267,11 +273,13 @@ CASES = [
      {'out.samples.npz': lambda b: (b / 'train.csv').read_text()},
      r"samples file 'out\.samples\.npz' is also an input"),
     ('output-is-folder', 'estimate model.yaml train.csv -o sub', {'sub/keep': ''},
-     r"-o 'sub' is a folder"),
+     r"-o 'sub' is an existing folder"),
     ('monitor-output-is-estimate', 'monitor model.yaml est.json train.csv -o est.json', {},
      r"-o 'est\.json' is also an input"),
     ('monitor-output-is-data', 'monitor model.yaml est.json train.csv -o ./train.csv', {},
      r'is also an input'),
+    ('simulate-bag-exists', 'simulate f16 -o s.csv --bag sub --duration 5', {'sub/keep': ''},
+     r"--bag 'sub' is an existing folder"),
     ('simulate-output-is-bag', 'simulate f16 -o s.csv --bag s.csv --duration 5', {},
      r'-o and --bag are the same path'),
     ('simulate-output-is-params', 'simulate f16 -o params.yaml --duration 5 --bag b '
@@ -366,8 +374,6 @@ def test_bad_input_real_entry_point(base, tmp_path, case):
 
 def test_bag_with_a_non_ros_type_imports_nothing(tmp_path):
     """A bag whose type is ``this/msg/Imu`` is refused; the module ``this`` is never run."""
-    pytest.importorskip('rosbags')
-    pytest.importorskip('rclpy')
     from rosbags.rosbag2 import Writer
 
     with Writer(tmp_path / 'bag', version=9) as w:
@@ -381,6 +387,33 @@ def test_bag_with_a_non_ros_type_imports_nothing(tmp_path):
     check_refused(r.returncode, r.stderr, r"'this' is not an installed ROS interface package",
                   before, snapshot(tmp_path))
     assert 'Zen of Python' not in r.stdout   # what importing `this` prints
+
+
+@pytest.mark.parametrize('fail', [False, True], ids=['complete', 'failed'])
+def test_simulated_bag_appears_only_when_complete(tmp_path, monkeypatch, capsys, fail):
+    """``simulate --bag`` writes in a hidden folder; the bag's name appears only when closed."""
+    monkeypatch.chdir(tmp_path)
+    if fail:
+        import modelerr_ros.player as player
+        real = player.record_messages
+
+        def fail_midway(*a, **kw):
+            for i, item in enumerate(real(*a, **kw)):
+                if i == 100:
+                    raise OSError(28, 'No space left on device')
+                yield item
+        monkeypatch.setattr(player, 'record_messages', fail_midway)
+    code = cli.main(['simulate', 'f16', '--bag', 'b', '-o', 'b.csv', '--duration', '10'])
+    err = capsys.readouterr().err
+    if fail:
+        assert code == 2 and 'No space left on device' in err
+        assert list(tmp_path.iterdir()) == []   # no bag, no CSV, no hidden folder
+    else:
+        assert code == 0, err
+        assert sorted(p.name for p in tmp_path.iterdir()) == ['b', 'b.csv']
+        assert cli.main(['bag-info', 'b']) == 0
+        # 51 samples on 4 topics, readable under the bag's own name
+        assert 'storage: folder, 204 messages' in capsys.readouterr().out
 
 
 # ---------------------------------------------------------------------- unusual but valid
