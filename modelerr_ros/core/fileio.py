@@ -121,6 +121,14 @@ def _mode() -> int:
     return 0o666 & ~mask
 
 
+def _mkstemp(p: Path, tag: str) -> tuple[int, str]:
+    """Create the temporary file beside ``p``; an error names ``p``, not the temporary."""
+    try:
+        return tempfile.mkstemp(prefix=f'.{p.name}.', suffix=f'.{tag}', dir=str(p.parent))
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(p)) from None
+
+
 @contextlib.contextmanager
 def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
     """Open a temporary file beside ``path`` for writing; on success rename it over ``path``.
@@ -130,7 +138,7 @@ def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
     """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f'.{p.name}.', suffix='.tmp', dir=str(p.parent))
+    fd, tmp = _mkstemp(p, 'tmp')
     try:
         os.fchmod(fd, _mode())
         with os.fdopen(fd, 'wb' if binary else 'w', **({} if binary else {'newline': ''})
@@ -148,7 +156,7 @@ def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
 def temp_sibling(path: str | Path, tag: str = 'tmp') -> Path:
     """Return a new, unused hidden path beside ``path`` (to stage a write; nothing is made)."""
     p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f'.{p.name}.', suffix=f'.{tag}', dir=str(p.parent))
+    fd, tmp = _mkstemp(p, tag)
     os.close(fd)
     os.unlink(tmp)
     return Path(tmp)
