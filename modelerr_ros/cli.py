@@ -196,7 +196,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
                 f'left-out fold of {args.cross_validate} (per fold: '
                 f'{", ".join(f"{m:.3g}" for m in per)})')
     # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
-    from .core.stream import samples_path, save_samples
+    from .core.stream import save_samples
     _save_pair(args.output, est.save, samples_path(args.output),
                lambda p: save_samples(p, [(r, None if x0s is None else x0s[i], warm)
                                           for i, r in enumerate(records)], model))
@@ -239,11 +239,10 @@ def _check_outputs(outputs: dict[str, str | Path | None],
     from .core.fileio import short
 
     def same(a: Path, b: Path) -> bool:
-        if a.resolve() == b.resolve():
-            return True
         try:
-            return a.exists() and b.exists() and os.path.samefile(a, b)
-        except OSError:
+            return a.resolve() == b.resolve() or (a.exists() and b.exists()
+                                                  and os.path.samefile(a, b))
+        except (OSError, RuntimeError):   # RuntimeError: a symbolic link loop
             return False
     ins = [Path(p) for p in inputs if p]
     outs = {k: Path(v) for k, v in outputs.items() if v}
