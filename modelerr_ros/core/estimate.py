@@ -14,6 +14,7 @@ import numpy as np
 
 from .errors import EstimateError, ModelerrError
 from .model import LinearModel, model_from_dict
+from .observer import ObserverInfo
 
 FORMAT = 'modelerr-estimate/1'
 
@@ -111,7 +112,8 @@ class Estimate:
     coverage : Coverage
     correction : CorrectionInfo
     noise : ndarray (m,)
-        Noise allowance per output.
+        Noise allowance per output used by the rows and the intervals (with an observer:
+        ``observer.allowance``, which includes the noise passed on through the gain).
     margin : float
         Factor applied to the tolerance part of every interval (1.0 unless calibrated).
     window : int
@@ -120,6 +122,9 @@ class Estimate:
     outliers : tuple of Outlier
     timings : dict
         Seconds per stage.
+    observer : ObserverInfo or None
+        The one-step predictor (gain, noise allowance, settling) the estimate was made with
+        and that its intervals use; None: open loop.
     """
 
     model: LinearModel
@@ -134,6 +139,17 @@ class Estimate:
     outliers: tuple[Outlier, ...] = ()
     timings: Mapping[str, float] = field(default_factory=dict)
     extra: Mapping[str, Any] = field(default_factory=dict)
+    observer: ObserverInfo | None = None
+
+    @property
+    def gain(self) -> np.ndarray | None:
+        """The observer gain ``L`` (None: open loop)."""
+        return None if self.observer is None else self.observer.L
+
+    @property
+    def settle(self) -> int:
+        """Samples at a record's start without rows or alarm test (0 open loop)."""
+        return 0 if self.observer is None else self.observer.settle
 
     @property
     def tolerances(self) -> np.ndarray:
@@ -187,6 +203,8 @@ class Estimate:
                          for o in self.outliers],
             'timings': dict(self.timings),
             **({'extra': dict(self.extra)} if self.extra else {}),
+            **({'observer': self.observer.to_dict(m.outputs)} if self.observer is not None
+               else {}),
         }
 
     def save(self, path: str | Path) -> None:
@@ -242,10 +260,20 @@ class Estimate:
             margin = float(d.get('margin', 1.0))
             if not (math.isfinite(margin) and margin >= 0):
                 raise EstimateError(f'{source}: margin {margin} must be finite and >= 0')
+            obs = None
+            if d.get('observer') is not None:
+                if model.observer is None:
+                    raise EstimateError(f'{source}: an observer block without observer '
+                                        'settings in the model; write it again')
+                obs = ObserverInfo.from_dict(d['observer'], model.n, model.m, model.outputs,
+                                             source)
+            elif model.observer is not None:
+                raise EstimateError(f'{source}: the model has an observer but the estimate '
+                                    'has no observer block; write it again')
             return cls(model=model, parameters=params, lp=lp, coverage=cov, correction=corr,
                        noise=noise, margin=margin, window=int(d.get('window', 1)),
                        records=recs, outliers=outl, timings=dict(d.get('timings', {})),
-                       extra=dict(d.get('extra', {})))
+                       extra=dict(d.get('extra', {})), observer=obs)
         except ModelerrError:
             raise
         except (KeyError, TypeError, ValueError) as exc:

@@ -17,12 +17,14 @@ import numpy.typing as npt
 import scipy.linalg
 
 from .errors import ModelError, ShapeError
+from .observer import ObserverInfo, ObserverSettings, observer_info, parse_observer
 
 MATRICES = ('A', 'B', 'C', 'D')
 VARIATIONS = ('slow', 'rapid')
 TOP_KEYS = {
     'name', 'dt', 'time_domain', 'states', 'inputs', 'outputs', 'A', 'B', 'C', 'D', 'x0',
     'uncertain', 'noise', 'correction', 'rapid_window', 'rapid_window_max', 'description',
+    'observer',
 }
 ENTRY_KEYS = {'name', 'matrix', 'row', 'col', 'variation', 'weight', 'upper'}
 CORRECTION_KEYS = {'enabled', 'g', 'iterations', 'tol', 'output_weights'}
@@ -129,6 +131,7 @@ class LinearModel:
     correction: CorrectionSettings = field(default_factory=CorrectionSettings)
     rapid_window: int | None = None
     rapid_window_max: int = DEFAULT_WINDOW_MAX
+    observer: ObserverSettings | None = None
 
     # ----------------------------------------------------------------- sizes and lookups
     @property
@@ -234,6 +237,31 @@ class LinearModel:
         check_stable(self)
         return self
 
+    def without_observer(self) -> 'LinearModel':
+        """Copy that runs open loop (no ``observer``)."""
+        return replace(self, observer=None)
+
+    def with_observer(self, settings: ObserverSettings | None) -> 'LinearModel':
+        """Copy with other observer settings (checked against this model)."""
+        out = replace(self, observer=settings)
+        out.observer_info()
+        return out
+
+    def observer_info(self, disc: 'Discretization | None' = None) -> ObserverInfo | None:
+        """The predictor of this model (gain, noise allowance, settling), or None.
+
+        Raises
+        ------
+        ModelError
+            The pair (C, A) is not detectable, the given gain does not stabilise
+            ``Ad - L C``, or the sensor noise is 0.
+        """
+        if self.observer is None:
+            return None
+        disc = self.discretize() if disc is None else disc
+        return observer_info(self.observer, disc.Ad, self.C, self.noise, self.states,
+                             self.outputs)
+
     # ----------------------------------------------------------------- discretisation
     def discretize(self) -> Discretization:
         """Zero-order-hold discretisation with BId and the exact entry derivatives.
@@ -321,6 +349,8 @@ class LinearModel:
                                                          self.correction.output_weights))
         if self.rapid_window is not None:
             d['rapid_window'] = self.rapid_window
+        if self.observer is not None:
+            d['observer'] = self.observer.to_dict(self.states, self.outputs)
         return d
 
 
@@ -549,12 +579,17 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
     wmax = d.get('rapid_window_max', DEFAULT_WINDOW_MAX)
     if not isinstance(wmax, int) or wmax < 1:
         raise ModelError(f'rapid_window_max = {wmax!r} must be a whole number of samples >= 1')
+    obs = parse_observer(d.get('observer'), states, outputs)
     model = LinearModel(
         name=str(d.get('name', Path(source).stem)), dt=dt, time_domain=domain, states=states,
         inputs=inputs, outputs=outputs, A=_frozen(mats['A']), B=_frozen(mats['B']),
         C=_frozen(mats['C']), D=_frozen(mats['D']), x0=_frozen(x0), uncertain=entries,
-        noise=_frozen(noise), correction=settings, rapid_window=window, rapid_window_max=wmax)
-    return model.validated()
+        noise=_frozen(noise), correction=settings, rapid_window=window, rapid_window_max=wmax,
+        observer=obs)
+    model = model.validated()
+    if obs is not None:
+        model.observer_info()   # refuse an undetectable pair or a destabilising gain now
+    return model
 
 
 def load_model(path: str | Path) -> LinearModel:

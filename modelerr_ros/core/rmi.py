@@ -4,6 +4,10 @@ Interval of output ``o`` at sample ``p``:
 ``y_n,o(p) +- (margin * sum_q coef_oq(p) t_q + nu_o)`` with the corrected model.
 An alarm is raised at a sample where some output has been outside its interval for ``k``
 consecutive samples (a single exceedance is treated as noise).
+
+With an observer (``estimate.observer``) ``y_n`` is the one-step prediction with the stored gain,
+``nu`` the allowance that includes the noise passed on through the gain, and the first
+``estimate.settle`` samples of a record get no outside test (the predictor converges there).
 """
 
 from __future__ import annotations
@@ -94,15 +98,24 @@ def half_widths(estimate: Estimate, coef: np.ndarray, margin: float | None = Non
     return mg * (coef @ estimate.tolerances) + estimate.noise
 
 
+def record_sensitivities(estimate: Estimate, record: Record, x0: npt.ArrayLike | None = None):
+    """Nominal response (open loop or the estimate's predictor) and coefficients of a record."""
+    if estimate.gain is None:
+        return sensitivities(estimate.model, record.u, x0, estimate.window)
+    return sensitivities(estimate.model, record.u, x0, estimate.window, y=record.y,
+                         gain=estimate.gain)
+
+
 def intervals(estimate: Estimate, record: Record, k: int = DEFAULT_K,
               x0: npt.ArrayLike | None = None, margin: float | None = None) -> Intervals:
     """Reachable measurement intervals of ``record`` with the estimate's corrected model."""
     model = estimate.model
     if record.u.shape[1] != model.r or record.y.shape[1] != model.m:
         raise DataError(f'record {record.name!r} does not fit the model {model.name!r}')
-    sens = sensitivities(model, record.u, x0, estimate.window)
+    sens = record_sensitivities(estimate, record, x0)
     half = half_widths(estimate, sens.coef, margin)
     outside = is_outside(record.y, sens.yn, half)
+    outside[:estimate.settle] = False
     return Intervals(time=np.array(record.time), y=np.array(record.y), nominal=sens.yn,
                      lower=sens.yn - half, upper=sens.yn + half, outside=outside,
                      alarm=alarm_rule(outside, k))
@@ -120,7 +133,8 @@ class IntervalMonitor:
             raise DataError(f'persistence k = {k} must be >= 1')
         self.estimate = estimate
         self.k = int(k)
-        self.filter = SensitivityFilter(estimate.model, x0, estimate.window)
+        self.filter = SensitivityFilter(estimate.model, x0, estimate.window,
+                                        gain=estimate.gain)
         self.run = np.zeros(estimate.model.m, dtype=int)
         self.alarm = False
         self.alarm_since: int | None = None
@@ -136,9 +150,12 @@ class IntervalMonitor:
         alarm : bool
         """
         yy = np.asarray(y, dtype=float)
-        _, yn, _, coef = self.filter.step(u)
+        settling = self.filter.samples < self.estimate.settle
+        _, yn, _, coef = self.filter.step(u, yy)
         half = half_widths(self.estimate, coef)
         out = is_outside(yy, yn, half)
+        if settling:
+            out = np.zeros_like(out)
         self.run = np.where(out, self.run + 1, 0)
         alarm = bool(np.any(self.run >= self.k))
         if alarm and not self.alarm:

@@ -12,6 +12,14 @@ entry this is ``BId[:, i] u_l(q)``).
 
 Batch functions are vectorised over samples; :class:`SensitivityFilter` does the same recursion
 one sample at a time with bounded work per sample. Both give the same numbers.
+
+With an observer gain ``L`` (:mod:`modelerr_ros.core.observer`) the nominal response is the
+one-step prediction ``yhat`` and the sensitivities are those of ``yhat`` with ``L`` fixed. The
+state transition of every sensitivity is ``M = Ad - L C``; A and B entries keep their forcing
+(from ``xhat``); a C entry ``(o, i)`` gains the forcing ``-L[:, o] xhat_i(p)`` and a D entry
+``(o, l)`` the forcing ``-L[:, o] u_l(p)`` besides their direct term. An output that is missing
+(NaN) at sample ``p`` gives no innovation: there ``M`` is ``Ad - L diag(finite) C``. Rapid
+coefficients are ``|direct| + sum_{j < P} |C M^j f(p - 1 - j)|`` (with the steady ``M``).
 """
 
 from __future__ import annotations
@@ -47,13 +55,15 @@ class Sensitivities:
     coef: np.ndarray
 
 
-def window_kernels(model: LinearModel, disc: Discretization, window: int) -> np.ndarray:
-    """``C Ad^j`` for ``j = 0 .. window-1``, shape (window, m, n)."""
+def window_kernels(model: LinearModel, disc: Discretization, window: int,
+                   transition: np.ndarray | None = None) -> np.ndarray:
+    """``C Ad^j`` (or ``C transition^j``) for ``j = 0 .. window-1``, shape (window, m, n)."""
     K = np.empty((window, model.m, model.n))
     P = np.array(model.C, dtype=float)
+    T = disc.Ad if transition is None else transition
     for j in range(window):
         K[j] = P
-        P = P @ disc.Ad
+        P = P @ T
     return K
 
 
@@ -134,7 +144,8 @@ def _static_columns(model: LinearModel, x: np.ndarray, u: np.ndarray, out: np.nd
 
 
 def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None = None,
-                  window: int | None = None, disc: Discretization | None = None
+                  window: int | None = None, disc: Discretization | None = None,
+                  y: npt.ArrayLike | None = None, gain: npt.ArrayLike | None = None
                   ) -> Sensitivities:
     """Batch nominal simulation, slow and rapid sensitivities for one record.
 
@@ -149,11 +160,17 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
         Rapid window in samples (default :meth:`LinearModel.default_window`).
     disc : Discretization, optional
         Reuse a discretisation of ``model``.
+    y : array_like, shape (N, m), optional
+        Measured outputs (NaN: missing); needed with ``gain``.
+    gain : array_like, shape (n, m), optional
+        Observer gain ``L``: the nominal response is the one-step predictor (None: open loop).
     """
     U = np.asarray(u, dtype=float)
     if U.ndim != 2 or U.shape[1] != model.r:
         raise ShapeError('u', (U.shape[0] if U.ndim else 0, model.r), U.shape)
     disc = model.discretize() if disc is None else disc
+    if gain is not None:
+        return _predictor_sensitivities(model, disc, U, y, x0, window, gain)
     x, yn = simulate(model, disc, U, x0)
     N, Q = U.shape[0], model.Q
     S = np.zeros((N, model.m, Q))
@@ -176,6 +193,76 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
     return Sensitivities(x=x, yn=yn, S=S, coef=coef)
 
 
+def _entry_forcing(model: LinearModel, disc: Discretization, L: np.ndarray, x: np.ndarray,
+                   u: np.ndarray, fin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forcing (N, n, Q) and direct term (N, m, Q) of every entry's predictor sensitivity.
+
+    ``fin`` (N, m) marks the outputs that give an innovation.
+    """
+    N, Q = x.shape[0], model.Q
+    F = np.zeros((N, model.n, Q))
+    Dt = np.zeros((N, model.m, Q))
+    dyn = model.dynamic_index
+    if dyn.size:
+        F[:, :, dyn] = forcing(disc, x, u)
+    for q, e in enumerate(model.uncertain):
+        if e.matrix in ('C', 'D'):
+            w = x[:, e.col] if e.matrix == 'C' else u[:, e.col]
+            Dt[:, e.row, q] = w
+            F[:, :, q] = -(w * fin[:, e.row])[:, None] * L[None, :, e.row]
+    return F, Dt
+
+
+def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.ndarray,
+                             y: npt.ArrayLike | None, x0: npt.ArrayLike | None,
+                             window: int | None, gain: npt.ArrayLike) -> Sensitivities:
+    """Batch one-step predictor and its sensitivities with the gain held fixed."""
+    if y is None:
+        raise ValueError('the predictor needs the measured outputs y')
+    Y = np.asarray(y, dtype=float)
+    N = U.shape[0]
+    if Y.shape != (N, model.m):
+        raise ShapeError('y', (N, model.m), Y.shape)
+    L = np.asarray(gain, dtype=float)
+    if L.shape != (model.n, model.m):
+        raise ShapeError('observer gain L', (model.n, model.m), L.shape)
+    C, D, Ad, Bd = model.C, model.D, disc.Ad, disc.Bd
+    fin = np.isfinite(Y)
+    M = Ad - L @ C
+    z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
+    if fin.all():
+        x = lti_response(M, U @ (Bd - L @ D).T + Y @ L.T, z0)
+    else:
+        x = np.empty((N, model.n))
+        x[0] = z0
+        Y0 = np.where(fin, Y, 0.0)
+        for p in range(N - 1):
+            e = np.where(fin[p], Y0[p] - C @ x[p] - D @ U[p], 0.0)
+            x[p + 1] = Ad @ x[p] + Bd @ U[p] + L @ e
+    yn = x @ C.T + U @ D.T
+    F, Dt = _entry_forcing(model, disc, L, x, U, fin)
+    Q = model.Q
+    if fin.all():
+        s = lti_response(M, F, np.zeros((model.n, Q)))
+    else:
+        s = np.zeros((N, model.n, Q))
+        for p in range(N - 1):
+            Mp = Ad - (L * fin[p][None, :]) @ C
+            s[p + 1] = Mp @ s[p] + F[p]
+    S = np.einsum('oa,pak->pok', C, s) + Dt
+    coef = np.abs(S)
+    rapid = [q for q, e in enumerate(model.uncertain) if e.variation == 'rapid']
+    if rapid:
+        P = model.default_window() if window is None else int(window)
+        K = window_kernels(model, disc, P, M)
+        Fr = F[:, :, rapid]
+        R = np.abs(Dt[:, :, rapid])
+        for j in range(min(P, N - 1)):
+            R[j + 1:] += np.abs(np.einsum('oa,pak->pok', K[j], Fr[:N - 1 - j]))
+        coef[:, :, rapid] = R
+    return Sensitivities(x=x, yn=yn, S=S, coef=coef)
+
+
 class SensitivityFilter:
     """Streaming nominal simulation and sensitivities: one sample in, one row set out.
 
@@ -190,12 +277,23 @@ class SensitivityFilter:
     window : int, optional
         Rapid window in samples.
     disc : Discretization, optional
+    gain : array_like (n, m), optional
+        Observer gain: the nominal response is the one-step predictor, and :meth:`step` needs
+        the measured outputs.
     """
 
     def __init__(self, model: LinearModel, x0: npt.ArrayLike | None = None,
-                 window: int | None = None, disc: Discretization | None = None) -> None:
+                 window: int | None = None, disc: Discretization | None = None,
+                 gain: npt.ArrayLike | None = None) -> None:
         self.model = model
         self.disc = model.discretize() if disc is None else disc
+        self.gain = None if gain is None else np.asarray(gain, dtype=float)
+        self.window_arg = None if window is None else int(window)
+        if self.gain is not None:
+            if self.gain.shape != (model.n, model.m):
+                raise ShapeError('observer gain L', (model.n, model.m), self.gain.shape)
+            self._init_observer(x0)
+            return
         self.dyn = model.dynamic_index
         self.rapid = np.array([k for k, q in enumerate(self.dyn)
                                if model.uncertain[q].variation == 'rapid'], dtype=int)
@@ -210,8 +308,57 @@ class SensitivityFilter:
             self._pos = 0
         self.samples = 0
 
-    def step(self, u: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Advance by one sample with input ``u`` (shape (r,)).
+    def _init_observer(self, x0: npt.ArrayLike | None) -> None:
+        model = self.model
+        self.dyn = model.dynamic_index
+        self.window = model.default_window() if self.window_arg is None else self.window_arg
+        self.x = np.array(model.x0 if x0 is None else x0, dtype=float)
+        self.s = np.zeros((model.n, model.Q))
+        self.M = self.disc.Ad - self.gain @ model.C
+        self.rapid = np.array([q for q, e in enumerate(model.uncertain)
+                               if e.variation == 'rapid'], dtype=int)
+        if self.rapid.size:
+            self._K = window_kernels(model, self.disc, self.window, self.M)[::-1].copy()
+            self._buf = np.zeros((2 * self.window, model.n, self.rapid.size))
+            self._pos = 0
+        self.samples = 0
+
+    def _step_observer(self, uu: np.ndarray, y: npt.ArrayLike | None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        model, disc, L = self.model, self.disc, self.gain
+        if y is None:
+            raise ValueError('the predictor needs the measured outputs y at every step')
+        yy = np.asarray(y, dtype=float).reshape(model.m)
+        fin = np.isfinite(yy)
+        x = self.x
+        yn = model.C @ x + model.D @ uu
+        F, Dt = _entry_forcing(model, disc, L, x[None, :], uu[None, :], fin[None, :])
+        f, direct = F[0], Dt[0]
+        S = model.C @ self.s + direct
+        coef = np.abs(S)
+        if self.rapid.size:
+            P = self.window
+            win = self._buf[self._pos:self._pos + P]
+            R = np.abs(np.einsum('joa,jak->jok', self._K, win)).sum(axis=0)
+            coef[:, self.rapid] = np.abs(direct[:, self.rapid]) + R
+            fr = f[:, self.rapid]
+            self._buf[self._pos] = fr
+            self._buf[self._pos + P] = fr
+            self._pos = (self._pos + 1) % P
+        if fin.all():
+            self.s = self.M @ self.s + f
+            e = yy - yn
+        else:
+            self.s = (disc.Ad - (L * fin[None, :]) @ model.C) @ self.s + f
+            e = np.where(fin, yy - yn, 0.0)
+        self.x = disc.Ad @ x + disc.Bd @ uu + L @ e
+        self.samples += 1
+        return x.copy(), yn, S, coef
+
+    def step(self, u: npt.ArrayLike, y: npt.ArrayLike | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Advance by one sample with input ``u`` (shape (r,)) and, with an observer, the
+        measured outputs ``y`` (shape (m,), NaN: missing).
 
         Returns
         -------
@@ -226,6 +373,8 @@ class SensitivityFilter:
         """
         model, disc = self.model, self.disc
         uu = np.asarray(u, dtype=float).reshape(model.r)
+        if self.gain is not None:
+            return self._step_observer(uu, y)
         x = self.x
         yn = model.C @ x + model.D @ uu
         S = np.zeros((model.m, model.Q))

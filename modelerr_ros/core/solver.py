@@ -69,22 +69,32 @@ def check_records(model: LinearModel, records: Sequence[Record]) -> None:
                             f'{rec.y.shape[1]} outputs, the model {model.r} and {model.m}')
 
 
-def _rows(sens: Sequence[Sensitivities], records: Sequence[Record], noise: np.ndarray
-          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _residual(rec: Record, sens: Sensitivities, settle: int = 0) -> np.ndarray:
+    """``y - y_n``; NaN (no row) where an output is missing and at the first ``settle``
+    samples (the predictor has not converged there)."""
+    e = rec.y - sens.yn
+    if settle:
+        e = np.array(e)
+        e[:settle] = np.nan
+    return e
+
+
+def _rows(sens: Sequence[Sensitivities], records: Sequence[Record], noise: np.ndarray,
+          settle: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     coef = np.concatenate([s.coef.reshape(-1, s.coef.shape[2]) for s in sens])
-    e = np.concatenate([(r.y - s.yn).reshape(-1) for r, s in zip(records, sens)])
+    e = np.concatenate([_residual(r, s, settle).reshape(-1) for r, s in zip(records, sens)])
     m = noise.size
     # a missing output (NaN, e.g. a sensor message that did not arrive) gives no row: b = 0
     b = np.where(np.isnan(e), 0.0, np.maximum(np.abs(e) - np.tile(noise, e.size // m), 0.0))
     return coef, b, e
 
 
-def _masked(sens: Sequence[Sensitivities], records: Sequence[Record]
+def _masked(sens: Sequence[Sensitivities], records: Sequence[Record], settle: int = 0
             ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Signed sensitivities and residuals with missing outputs (NaN) zeroed."""
     S_list, e_list = [], []
     for r, s in zip(records, sens):
-        e = r.y - s.yn
+        e = _residual(r, s, settle)
         miss = np.isnan(e)
         if miss.any():
             e = np.where(miss, 0.0, e)
@@ -215,16 +225,34 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
         for i, (r, w) in enumerate(zip(fit_records, warm)):
             if w:
                 x0s[i] = estimate_x0(current, r.u[:w], r.y[:w], disc=disc)
+
+    def observer(current: LinearModel, disc):
+        try:
+            return current.observer_info(disc)
+        except ModelError as exc:
+            if current is model:
+                raise
+            raise ModelError(f'with the constant correction applied, {exc}; disable the '
+                             'correction (--no-correction) or raise correction.g') from None
+
+    def simulate_all(current: LinearModel, disc, info) -> list[Sensitivities]:
+        # the predictor uses every measured output (also the masked warm-up ones)
+        if info is None:
+            return [sensitivities(current, r.u, x0, window, disc)
+                    for r, x0 in zip(records, x0s)]
+        return [sensitivities(current, r.u, x0, window, disc, y=f.y, gain=info.L)
+                for r, f, x0 in zip(records, fit_records, x0s)]
     W = model.weights
     settings = model.correction
     do_corr = settings.enabled if opts.correction is None else bool(opts.correction)
     max_it = settings.iterations if opts.iterations is None else int(opts.iterations)
 
     t0 = time.perf_counter()
+    disc = model.discretize()
+    info = observer(model, disc)
     if base is None:
-        disc = model.discretize()
         refit(model, disc)
-        sens = [sensitivities(model, r.u, x0, window, disc) for r, x0 in zip(records, x0s)]
+        sens = simulate_all(model, disc, info)
     else:
         sens = list(base)
     timings['sensitivities'] = time.perf_counter() - t0
@@ -236,7 +264,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     t0 = time.perf_counter()
     if do_corr:
         for _ in range(max_it):
-            S_list, e_list = _masked(sens, records)
+            S_list, e_list = _masked(sens, records, 0 if info is None else info.settle)
             d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
             c = c + d
             steps.append(float(np.max(np.abs(W * d))))
@@ -247,15 +275,16 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
                 raise ModelError(f'the constant correction makes the model unstable ({exc}); '
                                  'disable it (--no-correction) or raise correction.g') from None
             disc = current.discretize()
+            info = observer(current, disc)
             refit(current, disc)
-            sens = [sensitivities(current, r.u, x0, window, disc)
-                    for r, x0 in zip(records, x0s)]
+            sens = simulate_all(current, disc, info)
             if steps[-1] <= settings.tol:
                 converged = True
                 break
     timings['correction'] = time.perf_counter() - t0
 
-    coef, b, _ = _rows(sens, records, model.noise)
+    noise = model.noise if info is None else info.allowance
+    coef, b, _ = _rows(sens, records, noise, 0 if info is None else info.settle)
     outliers: list[Outlier] = []
     lp_coef, lp_b = coef, b
     if opts.reject_outliers:
@@ -288,10 +317,10 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
         model=current, parameters=params, lp=lp, coverage=coverage,
         correction=CorrectionInfo(enabled=do_corr, g=settings.g, iterations=len(steps),
                                   converged=converged, steps=tuple(steps)),
-        noise=np.array(model.noise), margin=1.0, window=window,
+        noise=np.array(noise), margin=1.0, window=window,
         records=tuple(RecordInfo(r.name, r.N, float(r.time[0]), float(r.time[-1]))
                       for r in records),
-        outliers=tuple(outliers), timings=timings)
+        outliers=tuple(outliers), timings=timings, observer=info)
 
 
 def tolerance_estimate(model: LinearModel, tolerances: np.ndarray, window: int | None = None
@@ -299,10 +328,12 @@ def tolerance_estimate(model: LinearModel, tolerances: np.ndarray, window: int |
     """An :class:`Estimate` with given tolerances and no correction (e.g. nominal +-5 %)."""
     t = np.asarray(tolerances, dtype=float)
     params = _parameters(model, np.zeros(model.Q), t)
+    info = model.observer_info()
     return Estimate(model=model, parameters=params,
                     lp=LPSummary('given', float(np.sum(model.weights * t)), 0, 0, 0, 0, 0, 0.0,
                                  'none', 1.0),
                     coverage=Coverage(0, 0, 0, 0),
                     correction=CorrectionInfo(False, model.correction.g, 0, False),
-                    noise=np.array(model.noise), margin=1.0,
+                    noise=np.array(model.noise if info is None else info.allowance),
+                    margin=1.0, observer=info,
                     window=model.default_window() if window is None else int(window))

@@ -65,7 +65,7 @@ class RecordRows:
 
 class _RecordStore:
     def __init__(self, model: LinearModel, name: str, x0: np.ndarray, window: int,
-                 warmup: int = 0) -> None:
+                 warmup: int = 0, gain: np.ndarray | None = None) -> None:
         self.name = name
         self.warmup = int(warmup)
         self.x0 = np.array(x0, dtype=float)
@@ -77,7 +77,7 @@ class _RecordStore:
         self.yn = _Grow((m,))
         self.S = _Grow((m, Q))
         self.coef = _Grow((m, Q))
-        self.filter = SensitivityFilter(model, x0, window)
+        self.filter = SensitivityFilter(model, x0, window, gain=gain)
         self.count = 0
 
     def snapshot(self) -> RecordRows | None:
@@ -115,6 +115,9 @@ class StreamingEstimator:
         self.model = model
         self.window = (model.default_window() if self.options.window is None
                        else int(self.options.window))
+        # the nominal model's predictor (the solver recomputes it after each correction step)
+        info = model.observer_info()
+        self.gain = None if info is None else info.L
         self._records: list[_RecordStore] = []
         self._current: _RecordStore | None = None
         self._pending: tuple[str | None, npt.ArrayLike | None] = (None, None)
@@ -136,7 +139,7 @@ class StreamingEstimator:
         self._pending = (None, None)
         store = _RecordStore(self.model, name or f'record{len(self._records)}',
                              self.model.x0 if x0 is None else np.asarray(x0, dtype=float),
-                             self.window, warmup)
+                             self.window, warmup, self.gain)
         self._records.append(store)
         self._current = store
         return store
@@ -196,7 +199,7 @@ class StreamingEstimator:
 
     def _store(self, store: _RecordStore, tt: float, uu: np.ndarray, yy: np.ndarray) -> None:
         """Advance the record's filter and append the sample's rows (lock held)."""
-        x, yn, S, coef = store.filter.step(uu)
+        x, yn, S, coef = store.filter.step(uu, yy)
         store.t.append(tt)
         store.u.append(uu)
         store.y.append(yy)
@@ -258,8 +261,9 @@ class StreamingEstimator:
             if T.size > 1 and np.any(np.abs(np.diff(T) - model.dt) > DT_RTOL * model.dt):
                 raise DataError(f'saved record {rec.name!r}: times are not spaced by dt')
             x0v = model.x0 if x0 is None else np.asarray(x0, dtype=float)
-            sens = sensitivities(model, U, x0v, self.window, disc)
-            store = _RecordStore(model, rec.name, x0v, self.window, warm)
+            sens = sensitivities(model, U, x0v, self.window, disc,
+                                 **({} if self.gain is None else {'y': Y, 'gain': self.gain}))
+            store = _RecordStore(model, rec.name, x0v, self.window, warm, self.gain)
             for grow, arr in ((store.t, T), (store.u, U), (store.y, Y), (store.x, sens.x),
                               (store.yn, sens.yn), (store.S, sens.S), (store.coef, sens.coef)):
                 grow.data = np.array(arr, dtype=float)

@@ -19,8 +19,7 @@ import numpy as np
 from .errors import DataError
 from .estimate import Estimate
 from .records import Record
-from .rmi import DEFAULT_K, intervals
-from .sensitivity import sensitivities
+from .rmi import DEFAULT_K, intervals, record_sensitivities
 from .solver import EstimateOptions, estimate
 
 
@@ -66,9 +65,10 @@ class RecordValidation:
 
 
 def _ratios(est: Estimate, rec: Record) -> tuple[np.ndarray, np.ndarray]:
-    sens = sensitivities(est.model, rec.u, None, est.window)
+    sens = record_sensitivities(est, rec)
     w = sens.coef @ est.tolerances
     b = np.maximum(np.abs(rec.y - sens.yn) - est.noise, 0.0)
+    b[:est.settle] = 0.0
     with np.errstate(divide='ignore', invalid='ignore'):
         rho = np.where(b > 0, np.where(w > 0, b / w, np.inf), 0.0)
     return rho, sens.coef * est.tolerances

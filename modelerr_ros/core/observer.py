@@ -1,0 +1,346 @@
+"""One-step predictor with a fixed gain: settings, gain, noise allowance, settling.
+
+With an observer the nominal model runs as a one-step predictor corrected by the measured
+outputs through a fixed gain ``L`` (n x m)::
+
+    xhat(p+1) = Ad xhat(p) + Bd u(p) + L (y(p) - C xhat(p) - D u(p))
+    yhat(p)   = C xhat(p) + D u(p)          (measurements up to p-1 only)
+
+``L`` is either given (``kind: gain``) or the steady-state Kalman predictor gain of the model
+(``kind: kalman``): with ``P`` the stabilising solution of the discrete Riccati equation for
+process-noise covariance ``W`` (per state per sample) and sensor-noise covariance ``V``,
+``L = Ad P C^T (C P C^T + V)^-1``. The memory of the residual is that of ``M = Ad - L C``.
+
+Measurement noise enters the prediction through ``L``: a noise ``|n_o(p)| <= nu_o`` moves
+``yhat_o(p)`` by at most ``sum_j sum_o' |C M^j L|_oo' nu_o'``, so the allowance of output ``o``
+becomes ``nu_o + sum_j sum_o' |C M^j L|_oo' nu_o'``. ``L = 0`` gives ``nu`` (the paper).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any, Mapping
+
+import numpy as np
+import numpy.typing as npt
+import scipy.linalg
+
+from .errors import ModelError
+
+KINDS = ('kalman', 'gain')
+OBSERVER_KEYS = {'kind', 'sensor_noise', 'process_noise', 'process_scale', 'L'}
+#: time constants of the predictor's output response masked at a record's start
+SETTLE_TIME_CONSTANTS = 5.0
+#: the masked start ends when the innovation response has decayed to this fraction of its peak
+SETTLE_FRACTION = math.exp(-SETTLE_TIME_CONSTANTS)
+#: terms of sum_j |C M^j L| summed exactly (at most); the rest is bounded by the eigenvalues
+MAX_TERMS = 20_000
+#: exact summation stops once a term's largest entry is below this fraction of the sum
+TAIL_START = 1e-6
+
+
+@dataclass(frozen=True)
+class ObserverSettings:
+    """The model file's ``observer`` key, resolved.
+
+    Attributes
+    ----------
+    kind : str
+        ``'kalman'`` or ``'gain'``.
+    sensor_noise : tuple of float or None
+        Sensor-noise standard deviation per output (kalman; None: the noise allowance / 3).
+    process_noise : float
+        Process-noise variance per sample (kalman), multiplied by ``process_scale``.
+    process_scale : tuple of float
+        Per-state factor of ``process_noise`` (kalman).
+    L : ndarray or None
+        The explicit gain (kind ``gain``), shape (n, m).
+    """
+
+    kind: str = 'kalman'
+    sensor_noise: tuple[float, ...] | None = None
+    process_noise: float = 1.0
+    process_scale: tuple[float, ...] = ()
+    L: np.ndarray | None = None
+
+    def with_process_noise(self, value: float) -> 'ObserverSettings':
+        """Copy with another process-noise scale (kalman)."""
+        from dataclasses import replace
+
+        return replace(self, process_noise=float(value))
+
+    def to_dict(self, states: tuple[str, ...], outputs: tuple[str, ...]) -> dict[str, Any]:
+        """The model-file form."""
+        if self.kind == 'gain':
+            return {'kind': 'gain', 'L': np.asarray(self.L).tolist()}
+        d: dict[str, Any] = {'kind': 'kalman', 'process_noise': self.process_noise,
+                             'process_scale': dict(zip(states, self.process_scale))}
+        if self.sensor_noise is not None:
+            d['sensor_noise'] = dict(zip(outputs, self.sensor_noise))
+        return d
+
+
+@dataclass(frozen=True)
+class ObserverInfo:
+    """The predictor an estimate was made with (stored in the estimate JSON).
+
+    Attributes
+    ----------
+    kind : str
+    settings : dict
+        The model-file form of the settings.
+    L : ndarray (n, m)
+        The gain used (computed from the corrected model for kind ``kalman``).
+    allowance : ndarray (m,)
+        Noise allowance per output, ``nu_o + sum_j sum_o' |C M^j L|_oo' nu_o'``.
+    settle : int
+        Samples at a record's start that give no rows and no alarm test.
+    """
+
+    kind: str
+    settings: Mapping[str, Any]
+    L: np.ndarray
+    allowance: np.ndarray
+    settle: int
+
+    def to_dict(self, outputs: tuple[str, ...]) -> dict[str, Any]:
+        """JSON-ready form."""
+        return {'kind': self.kind, 'settings': dict(self.settings), 'L': self.L.tolist(),
+                'noise_allowance': {o: float(v) for o, v in zip(outputs, self.allowance)},
+                'settle_samples': int(self.settle)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], n: int, m: int, outputs: tuple[str, ...],
+                  source: str = 'estimate') -> 'ObserverInfo':
+        """Rebuild from :meth:`to_dict` output (the gain is used as stored)."""
+        L = np.array(d['L'], dtype=float).reshape(n, m) if np.size(d['L']) == n * m else None
+        if L is None:
+            raise ModelError(f'{source}: observer.L has {np.size(d["L"])} values, expected '
+                             f'{n} x {m}; write the estimate again')
+        if not np.all(np.isfinite(L)):
+            raise ModelError(f'{source}: observer.L is not finite; write the estimate again')
+        allowance = np.array([float(d['noise_allowance'][o]) for o in outputs])
+        L.setflags(write=False)
+        allowance.setflags(write=False)
+        return cls(kind=str(d['kind']), settings=dict(d.get('settings', {})), L=L,
+                   allowance=allowance, settle=int(d['settle_samples']))
+
+
+# --------------------------------------------------------------------- parsing
+def _nonneg(value: Any, where: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ModelError(f'{where} = {value!r} is not a number: give a finite value >= 0') \
+            from None
+    if not (math.isfinite(v) and v >= 0):
+        raise ModelError(f'{where} = {value!r} must be finite and >= 0')
+    return v
+
+
+def _per_name(raw: Any, names: tuple[str, ...], what: str, where: str, default: float
+              ) -> tuple[float, ...]:
+    if isinstance(raw, Mapping):
+        out = [default] * len(names)
+        for key, val in raw.items():
+            if key not in names:
+                raise ModelError(f'{where}: {key!r} is not a{"n" if what[0] in "aeiou" else ""} '
+                                 f'{what}; {what}s are {list(names)}')
+            out[names.index(key)] = _nonneg(val, f'{where}[{key}]')
+        return tuple(out)
+    if isinstance(raw, (list, tuple)):
+        if len(raw) != len(names):
+            raise ModelError(f'{where} has {len(raw)} values, expected one per {what} '
+                             f'({len(names)}): or map {what} names to values')
+        return tuple(_nonneg(v, f'{where}[{k}]') for k, v in enumerate(raw))
+    v = _nonneg(raw, where)
+    return (v,) * len(names)
+
+
+def parse_observer(raw: Any, states: tuple[str, ...], outputs: tuple[str, ...]
+                   ) -> ObserverSettings | None:
+    """Resolve the model file's ``observer`` key (None or absent: open loop)."""
+    if raw is None:
+        return None
+    if not isinstance(raw, Mapping):
+        raise ModelError("model key 'observer' must be a mapping (kind: kalman with "
+                         'sensor_noise and process_noise, or kind: gain with L)')
+    unknown = set(raw) - OBSERVER_KEYS
+    if unknown:
+        raise ModelError(f'observer has unknown key(s) {sorted(unknown)}: allowed are '
+                         f'{sorted(OBSERVER_KEYS)}')
+    kind = str(raw.get('kind', 'kalman'))
+    if kind not in KINDS:
+        raise ModelError(f'observer.kind {kind!r} is unknown: use kalman or gain')
+    n, m = len(states), len(outputs)
+    if kind == 'gain':
+        extra = set(raw) - {'kind', 'L'}
+        if extra:
+            raise ModelError(f'observer kind gain takes only L; remove {sorted(extra)}')
+        if raw.get('L') is None:
+            raise ModelError(f'observer kind gain needs L: a nested list of shape ({n}, {m}) '
+                             '(states x outputs)')
+        try:
+            L = np.array(raw['L'], dtype=float)
+        except (TypeError, ValueError):
+            raise ModelError(f'observer.L must be a numeric nested list of shape ({n}, {m}) '
+                             '(states x outputs)') from None
+        if L.ndim == 1 and m == 1 and L.size == n:
+            L = L.reshape(n, 1)
+        if L.shape != (n, m):
+            raise ModelError(f'observer.L has shape {L.shape}, expected ({n}, {m}) (one row '
+                             'per state, one column per output)')
+        if not np.all(np.isfinite(L)):
+            raise ModelError('observer.L is not finite: give finite numbers')
+        L.setflags(write=False)
+        return ObserverSettings(kind='gain', L=L)
+    if 'L' in raw:
+        raise ModelError('observer.L is only for kind: gain (kind kalman computes it)')
+    sensor = None
+    if raw.get('sensor_noise') is not None:
+        sensor = _per_name(raw['sensor_noise'], outputs, 'output', 'observer.sensor_noise',
+                           math.nan)
+        missing = [o for o, v in zip(outputs, sensor) if math.isnan(v)]
+        if missing:
+            raise ModelError(f'observer.sensor_noise has no value for {missing}: give sigma '
+                             'for every output')
+    scale = (1.0,) * n
+    pn = raw.get('process_noise', 1.0)
+    if isinstance(pn, (Mapping, list, tuple)):
+        if raw.get('process_scale') is not None:
+            raise ModelError('observer: give process_noise per state or process_noise (one '
+                             'number) with process_scale, not both per state')
+        scale = _per_name(pn, states, 'state', 'observer.process_noise', 0.0)
+        pn = 1.0
+    else:
+        pn = _nonneg(pn, 'observer.process_noise')
+        if raw.get('process_scale') is not None:
+            scale = _per_name(raw['process_scale'], states, 'state', 'observer.process_scale',
+                              1.0)
+    return ObserverSettings(kind='kalman', sensor_noise=sensor, process_noise=float(pn),
+                            process_scale=tuple(scale))
+
+
+# --------------------------------------------------------------------- gain and bounds
+def observer_gain(settings: ObserverSettings, Ad: np.ndarray, C: np.ndarray,
+                  noise: npt.ArrayLike, outputs: tuple[str, ...] = ()) -> np.ndarray:
+    """The predictor gain ``L`` (n x m); checks that ``Ad - L C`` is stable.
+
+    Parameters
+    ----------
+    settings : ObserverSettings
+    Ad, C : ndarray
+        Sampled model.
+    noise : array_like (m,)
+        Noise allowance per output (the default sensor sigma is a third of it).
+
+    Raises
+    ------
+    ModelError
+        Zero or missing sensor noise, a (C, A) pair that is not detectable, or an unstable
+        ``Ad - L C``.
+    """
+    n, m = Ad.shape[0], C.shape[0]
+    outputs = tuple(outputs) or tuple(f'output {o}' for o in range(m))
+    if settings.kind == 'gain':
+        L = np.array(settings.L, dtype=float)
+        rho = spectral_radius(Ad - L @ C)
+        if not rho < 1.0:
+            raise ModelError(f'observer.L gives Ad - L C a spectral radius of {rho:.6g} >= 1 '
+                             '(the predictor diverges): give a stabilising gain, or use '
+                             'kind: kalman')
+        return L
+    sigma = (np.asarray(noise, dtype=float) / 3.0 if settings.sensor_noise is None
+             else np.array(settings.sensor_noise))
+    if np.any(sigma <= 0):
+        bad = [o for o, s in zip(outputs, sigma) if s <= 0]
+        src = ('the noise allowance / 3' if settings.sensor_noise is None
+               else 'observer.sensor_noise')
+        raise ModelError(f'observer: the sensor noise of {bad} is 0 ({src}): give '
+                         'observer.sensor_noise > 0 for every output')
+    V = np.diag(sigma ** 2)
+    W = settings.process_noise * np.diag(np.asarray(settings.process_scale, dtype=float))
+    try:
+        P = scipy.linalg.solve_discrete_are(Ad.T, C.T, W, V)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ModelError(f'observer: the Riccati equation has no stabilising solution ((C, A) '
+                         f'is not detectable, or a mode on the unit circle has no process '
+                         f'noise): {exc}; measure more states or use kind: gain') from None
+    if not np.all(np.isfinite(P)):
+        raise ModelError('observer: the Riccati solution is not finite ((C, A) is not '
+                         'detectable); measure more states or use kind: gain')
+    L = Ad @ P @ C.T @ np.linalg.inv(C @ P @ C.T + V)
+    rho = spectral_radius(Ad - L @ C)
+    if not rho < 1.0:
+        raise ModelError(f'observer: (C, A) is not detectable (Ad - L C has spectral radius '
+                         f'{rho:.6g} >= 1); measure more states or use kind: gain')
+    return L
+
+
+def spectral_radius(M: np.ndarray) -> float:
+    """Largest eigenvalue magnitude."""
+    return float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
+
+
+def noise_terms(Ad: np.ndarray, C: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, int]:
+    """An upper bound of ``sum_j |C (Ad - L C)^j L|`` (m x m) and the settling length.
+
+    The first terms are summed exactly, until the largest entry of a term is below
+    ``TAIL_START`` of the sum so far (at most ``MAX_TERMS``); the rest is bounded through the
+    eigen decomposition ``M = V diag(lambda) V^-1``: ``|C M^j L| <= sum_i |C v_i| |w_i L|
+    |lambda_i|^j`` elementwise, a geometric series per mode.
+
+    The settling length is the first ``j`` from which every term's largest entry stays below
+    ``SETTLE_FRACTION`` of the largest entry of all terms (the predictor's output response to
+    an innovation, e.g. to its initial-state error, has died out); beyond the summed terms the
+    eigen bound decides.
+    """
+    M = Ad - L @ C
+    m = C.shape[0]
+    total = np.zeros((m, m))
+    if not np.any(L):
+        return total, 0
+    CM = np.array(C, dtype=float)     # C M^j
+    peak, last_big, j = 0.0, 0, 0
+    for j in range(MAX_TERMS):
+        a = np.abs(CM @ L)
+        total += a
+        big = float(a.max())
+        peak = max(peak, big)
+        if big > SETTLE_FRACTION * peak:
+            last_big = j
+        CM = CM @ M
+        if big <= TAIL_START * float(total.max()) and j > 10:
+            break
+    J = j + 1
+    lam, V = np.linalg.eig(M)
+    Winv = np.linalg.inv(V)
+    mag = np.abs(lam)
+    left = np.abs(C @ V)                 # (m, n)
+    right = np.abs(Winv @ L)             # (n, m)
+    weight = mag ** J / (1.0 - mag)      # sum_{j >= J} |lambda|^j
+    total += np.einsum('oi,i,ik->ok', left, weight, right)
+    # settling beyond the summed terms: the slowest mode with a visible share above the level
+    level = SETTLE_FRACTION * peak
+    share = np.einsum('oi,ik->iok', left, right).reshape(mag.size, -1).max(axis=1)
+    settle = last_big + 1
+    for i in range(mag.size):
+        if share[i] * mag[i] ** J > level and 0 < mag[i] < 1:
+            settle = max(settle, int(math.ceil(math.log(level / share[i]) / math.log(mag[i]))))
+    return total, settle
+
+
+def observer_info(settings: ObserverSettings, Ad: np.ndarray, C: np.ndarray,
+                  noise: npt.ArrayLike, states: tuple[str, ...], outputs: tuple[str, ...]
+                  ) -> ObserverInfo:
+    """Gain, noise allowance and settling length for a sampled model."""
+    L = observer_gain(settings, Ad, C, noise, outputs)
+    nu = np.asarray(noise, dtype=float)
+    terms, settle = noise_terms(Ad, C, L)
+    allowance = nu + terms @ nu
+    L = np.array(L)
+    L.setflags(write=False)
+    allowance.setflags(write=False)
+    return ObserverInfo(kind=settings.kind, settings=settings.to_dict(states, outputs), L=L,
+                        allowance=allowance, settle=int(settle))
