@@ -21,6 +21,9 @@ from ..core.errors import DataError
 from ..core.model import LinearModel, model_from_dict
 from ..core.records import Record, make_record
 
+#: sensor noise standard deviations (rad, rad/s, rad) used by ``simulate --noise``
+NOISE_SIGMA = {'theta': 2e-4, 'q': 3e-4, 'alpha': 5e-4}
+
 F16_MODEL = {
     'name': 'f16_longitudinal',
     'description': 'Longitudinal F-16, 502 ft/s, sea level, x_cg = 0.30 (Stevens & Lewis)',
@@ -47,8 +50,6 @@ F16_MODEL = {
     ],
 }
 
-#: sensor noise standard deviations (rad, rad/s, rad) used by ``simulate --noise``
-NOISE_SIGMA = {'theta': 2e-4, 'q': 3e-4, 'alpha': 5e-4}
 #: largest deviation of an entry from nominal (fraction), as in the paper
 VARIATION = 0.05
 SUBSTEPS = 10
@@ -57,6 +58,31 @@ SUBSTEPS = 10
 def f16_model() -> LinearModel:
     """The F-16 reference model."""
     return model_from_dict(F16_MODEL, source='f16')
+
+
+#: process-noise variance per state per sample of the F-16 observer (``modelerr estimate
+#: --tune-observer`` picks it from a grid by leave-one-record-out)
+OBSERVER_PROCESS_NOISE = 1e-8
+
+
+def f16_observer_dict(process_noise: float = OBSERVER_PROCESS_NOISE) -> dict:
+    """The F-16 model file with the sensor noise of ``simulate --noise`` and an observer.
+
+    Noise allowance 3 sigma per output; the observer is the steady-state Kalman predictor with
+    the sensor sigma (allowance / 3) and ``process_noise`` on every state.
+    """
+    import copy
+
+    d = copy.deepcopy(F16_MODEL)
+    d['name'] = 'f16_longitudinal_observer'
+    d['noise'] = {k: 3.0 * v for k, v in NOISE_SIGMA.items()}
+    d['observer'] = {'kind': 'kalman', 'process_noise': float(process_noise)}
+    return d
+
+
+def f16_observer_model(process_noise: float = OBSERVER_PROCESS_NOISE) -> LinearModel:
+    """The F-16 model with the one-step predictor (see :func:`f16_observer_dict`)."""
+    return model_from_dict(f16_observer_dict(process_noise), source='f16_observer')
 
 
 @dataclass(frozen=True)
