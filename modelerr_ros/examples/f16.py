@@ -60,29 +60,55 @@ def f16_model() -> LinearModel:
     return model_from_dict(F16_MODEL, source='f16')
 
 
-#: process-noise variance per state per sample of the F-16 observer (``modelerr estimate
-#: --tune-observer`` picks it from a grid by leave-one-record-out)
-OBSERVER_PROCESS_NOISE = 1e-8
+#: process-noise scale of the F-16 observer (``modelerr estimate --tune-observer`` picks it from
+#: a grid by leave-one-record-out); the variance per state per sample is this times
+#: :data:`OBSERVER_PROCESS_SCALE`
+OBSERVER_PROCESS_NOISE = 1e-4
+OBSERVER_PROCESS_SCALE = 1e-6
+#: noise allowance in sensor sigmas: 3 with the observer; the open-loop intervals need 4 (with
+#: 3 a noise sample above 3 sigma before the first maneuver, where every sensitivity is zero,
+#: makes the LP infeasible)
+OBSERVER_SIGMAS = 3.0
+OPEN_LOOP_SIGMAS = 4.0
 
 
-def f16_observer_dict(process_noise: float = OBSERVER_PROCESS_NOISE) -> dict:
-    """The F-16 model file with the sensor noise of ``simulate --noise`` and an observer.
+def f16_noisy_dict(process_noise: float | None = OBSERVER_PROCESS_NOISE,
+                   sigmas: float | None = None) -> dict:
+    """The F-16 model file for the flights of ``simulate --noise``.
 
-    Noise allowance 3 sigma per output; the observer is the steady-state Kalman predictor with
-    the sensor sigma (allowance / 3) and ``process_noise`` on every state.
+    Parameters
+    ----------
+    process_noise : float or None
+        With a number: the steady-state Kalman predictor with the sensor sigma of the
+        simulator and ``process_noise * OBSERVER_PROCESS_SCALE`` per state per sample.
+        None: open loop (the paper).
+    sigmas : float, optional
+        Noise allowance in sensor sigmas (default :data:`OBSERVER_SIGMAS` with the observer,
+        :data:`OPEN_LOOP_SIGMAS` without).
     """
     import copy
 
     d = copy.deepcopy(F16_MODEL)
-    d['name'] = 'f16_longitudinal_observer'
-    d['noise'] = {k: 3.0 * v for k, v in NOISE_SIGMA.items()}
-    d['observer'] = {'kind': 'kalman', 'process_noise': float(process_noise)}
+    if sigmas is None:
+        sigmas = OPEN_LOOP_SIGMAS if process_noise is None else OBSERVER_SIGMAS
+    d['noise'] = {k: sigmas * v for k, v in NOISE_SIGMA.items()}
+    if process_noise is not None:
+        d['name'] = 'f16_longitudinal_observer'
+        d['observer'] = {'kind': 'kalman', 'sensor_noise': dict(NOISE_SIGMA),
+                         'process_noise': float(process_noise),
+                         'process_scale': OBSERVER_PROCESS_SCALE}
     return d
 
 
-def f16_observer_model(process_noise: float = OBSERVER_PROCESS_NOISE) -> LinearModel:
-    """The F-16 model with the one-step predictor (see :func:`f16_observer_dict`)."""
-    return model_from_dict(f16_observer_dict(process_noise), source='f16_observer')
+def f16_observer_model(process_noise: float = OBSERVER_PROCESS_NOISE,
+                       sigmas: float | None = None) -> LinearModel:
+    """The F-16 model with the one-step predictor (see :func:`f16_noisy_dict`)."""
+    return model_from_dict(f16_noisy_dict(process_noise, sigmas), source='f16_observer')
+
+
+def f16_noisy_model(sigmas: float | None = None) -> LinearModel:
+    """The open-loop F-16 model with a noise allowance for ``simulate --noise`` flights."""
+    return model_from_dict(f16_noisy_dict(None, sigmas), source='f16_noisy')
 
 
 @dataclass(frozen=True)
