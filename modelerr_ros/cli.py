@@ -155,6 +155,23 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     records = _load_records(model, args.data, args)
     opts = _options(args)
     warm = _warmup_samples(model, args)
+    tuned = None
+    if getattr(args, 'tune_observer', False):
+        from .core.validate import tune_observer
+
+        if warm:
+            raise UsageError('--start-state estimate cannot be combined with --tune-observer '
+                             'yet')
+        scale, margin, grid = tune_observer(model, records, opts, args.k)
+        print(table(['process noise scale', 'margin', *[f'mean width {o}'
+                                                        for o in model.outputs],
+                     'width / noise', 'note'],
+                    [[f'{r.scale:.0e}', '-' if r.error else f'{r.margin:.4g}',
+                      *(['-'] * model.m if r.error else [float(w) for w in r.width]),
+                      '-' if r.error else f'{r.score:.4g}',
+                      r.error or ('chosen' if r.scale == scale else '')] for r in grid]))
+        model = model.with_observer(model.observer.with_process_noise(scale))
+        tuned = (scale, margin)
     x0s = warmups = None
     if warm:
         from .core.initial import estimate_x0
@@ -166,7 +183,12 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         x0s = [estimate_x0(model, r.u[:warm], r.y[:warm]) for r in records]
     est = estimate(model, records, opts, x0s=x0s, warmups=warmups)
     note = ''
-    if args.calibrate:
+    if tuned is not None:
+        est = est.with_margin(tuned[1])
+        note = (f'observer process noise scale {tuned[0]:.0e}, margin {tuned[1]:.4g}: the '
+                'narrowest left-out intervals with no left-out alarm (k='
+                f'{args.k}, leave-one-record-out)')
+    elif args.calibrate:
         held = _load_records(model, args.calibrate, args)
         margin = calibrate(est, held, args.k)
         est = est.with_margin(margin)
@@ -458,6 +480,10 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument('--cross-validate', type=int, metavar='K',
                      help='K-fold leave-records-out margin over the training records '
                           '(K = number of records: leave-one-record-out)')
+    cal.add_argument('--tune-observer', action='store_true',
+                     help='pick the observer process-noise scale from 1e-8 .. 1 (decades) by '
+                          'leave-one-record-out: the narrowest left-out intervals with no '
+                          'left-out alarm, stored with its margin; prints the grid')
     sp.add_argument('-k', type=int, default=3, help='alarm persistence for calibration')
     sp.set_defaults(func=cmd_estimate)
 

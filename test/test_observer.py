@@ -340,3 +340,60 @@ def test_cli_refuses_an_undetectable_model_in_one_line(tmp_path):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and 'not detectable' in lines[0], r.stderr
+
+
+def test_shipped_observer_config_equals_the_builtin_model():
+    from pathlib import Path
+    from modelerr_ros.core.model import load_model
+    a = load_model(Path(__file__).parents[1] / 'config' / 'f16_observer.yaml')
+    b = f16.f16_observer_model()
+    for key in ('A', 'B', 'C', 'D'):
+        np.testing.assert_array_equal(a.matrix(key), b.matrix(key))
+    np.testing.assert_allclose(a.noise, b.noise, rtol=1e-15)
+    assert a.observer == b.observer
+    np.testing.assert_array_equal(a.observer_info().L, b.observer_info().L)
+
+
+def test_tune_observer_picks_the_narrowest_scale_without_left_out_alarms():
+    from modelerr_ros.core.validate import margin_needed, tune_observer
+    model = f16_observer()
+    recs = [f16.simulate(duration=200.0, seed=s, noise=True)[0] for s in (1, 2, 3)]
+    grid = (1e-6, 1e-4, 1e-2)
+    scale, margin, rows = tune_observer(model, recs, grid=grid)
+    assert [r.scale for r in rows] == list(grid)
+    ok = [r for r in rows if not r.error]
+    best = min(ok, key=lambda r: r.score)
+    assert scale == best.scale and margin == best.margin
+    # second method: the chosen margin is the largest leave-one-out margin_needed
+    m = model.with_observer(model.observer.with_process_noise(scale))
+    again = max(margin_needed(estimate(m, [r for j, r in enumerate(recs) if j != i]), recs[i])
+                for i in range(len(recs)))
+    assert margin == pytest.approx(again, rel=1e-12)
+
+
+def test_tune_observer_needs_a_kalman_observer():
+    from modelerr_ros.core.validate import tune_observer
+    with pytest.raises(ModelError, match='needs an observer of kind kalman'):
+        tune_observer(_small(), [_record(_small())] * 2)
+
+
+def test_cli_tune_observer_prints_the_grid_and_stores_the_choice(tmp_path):
+    from pathlib import Path
+    model = Path(__file__).parents[1] / 'config' / 'f16_observer.yaml'
+    cli = [sys.executable, '-m', 'modelerr_ros.cli']
+    for s in (1, 2):
+        r = subprocess.run([*cli, 'simulate', 'f16', '--noise', '--duration', '300', '--seed',
+                            str(s), '-o', str(tmp_path / f'f{s}.csv')], capture_output=True,
+                           text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+    r = subprocess.run([*cli, 'estimate', str(model), str(tmp_path / 'f1.csv'),
+                        str(tmp_path / 'f2.csv'), '-o', str(tmp_path / 'e.json'),
+                        '--tune-observer'], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if ln[:5] in ('1e-08', '1e-04', '1e+00')]
+    assert len(lines) == 3
+    chosen = [ln.split()[0] for ln in r.stdout.splitlines() if ln.rstrip().endswith('chosen')]
+    assert len(chosen) == 1
+    est = Estimate.load(tmp_path / 'e.json')
+    assert est.model.observer.process_noise == float(chosen[0])
+    assert est.margin >= 1.0 and est.observer is not None

@@ -228,12 +228,18 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
 
     def observer(current: LinearModel, disc):
         try:
-            return current.observer_info(disc)
+            info = current.observer_info(disc)
         except ModelError as exc:
             if current is model:
                 raise
             raise ModelError(f'with the constant correction applied, {exc}; disable the '
                              'correction (--no-correction) or raise correction.g') from None
+        if info is not None and all(r.N <= info.settle for r in records):
+            raise DataError(f'observer: the predictor settles in {info.settle} samples (its '
+                            'output response to an innovation decays that slowly), every '
+                            'record is shorter, so no sample gives a row: raise '
+                            'observer.process_noise or give longer records')
+        return info
 
     def simulate_all(current: LinearModel, disc, info) -> list[Sensitivities]:
         # the predictor uses every measured output (also the masked warm-up ones)

@@ -154,3 +154,90 @@ def cross_validate(model, records: Sequence[Record], options: EstimateOptions | 
         est = estimate(model, train, options)
         per_fold.append(calibrate(est, held, k))
     return max(per_fold), per_fold
+
+
+#: process-noise scales tried by :func:`tune_observer` (decades)
+TUNE_GRID = tuple(10.0 ** e for e in range(-8, 1))
+
+
+@dataclass(frozen=True)
+class TuneRow:
+    """One process-noise scale of :func:`tune_observer`.
+
+    Attributes
+    ----------
+    scale : float
+    margin : float
+        Smallest margin with no alarm on any left-out record (``nan`` when the scale failed).
+    width : ndarray (m,)
+        Mean interval width per output on the left-out records with that margin.
+    score : float
+        Mean over outputs of ``width / nu`` (the width in units of the noise allowance).
+    error : str
+        Why the scale failed (empty when it did not).
+    """
+
+    scale: float
+    margin: float
+    width: np.ndarray
+    score: float
+    error: str = ''
+
+
+def tune_observer(model, records: Sequence[Record], options: EstimateOptions | None = None,
+                  k: int = DEFAULT_K, grid: Sequence[float] = TUNE_GRID
+                  ) -> tuple[float, float, list[TuneRow]]:
+    """Pick the observer's process-noise scale by leave-one-record-out.
+
+    For every scale of ``grid`` each record is left out in turn, the estimate made from the
+    others and the margin it needs for no alarm measured; the scale's margin is the largest of
+    these and its width the mean interval width on the left-out records with that margin. The
+    chosen scale has the smallest width (mean over outputs, each in units of its noise
+    allowance) at zero left-out alarms.
+
+    Returns
+    -------
+    scale, margin : float
+    rows : list of TuneRow
+
+    Raises
+    ------
+    DataError
+        Fewer than 2 records, or no scale of the grid works.
+    ModelError
+        The model has no ``observer`` of kind ``kalman``.
+    """
+    from .errors import ModelError, ModelerrError
+
+    if model.observer is None or model.observer.kind != 'kalman':
+        raise ModelError('--tune-observer needs an observer of kind kalman in the model file '
+                         "(add 'observer: {kind: kalman}')")
+    if len(records) < 2:
+        raise DataError('--tune-observer needs at least 2 training records (leave-one-out)')
+    rows = []
+    for scale in grid:
+        try:
+            m = model.with_observer(model.observer.with_process_noise(scale))
+            folds = []
+            for i, held in enumerate(records):
+                est = estimate(m, [r for j, r in enumerate(records) if j != i], options)
+                folds.append((est, held, margin_needed(est, held, k)))
+            margin = max(f[2] for f in folds)
+            if not math.isfinite(margin):
+                raise DataError('a left-out record has a residual no margin covers')
+            widths = []
+            for est, held, _ in folds:
+                iv = intervals(est.with_margin(margin), held, k=k)
+                widths.append(iv.width[est.settle:])
+            width = np.concatenate(widths).mean(axis=0)
+            nu = np.where(model.noise > 0, model.noise, 1.0)
+            rows.append(TuneRow(scale, margin, width, float(np.mean(width / nu))))
+        except ModelerrError as exc:
+            rows.append(TuneRow(scale, math.nan, np.full(model.m, math.nan), math.inf,
+                                str(exc).split(':')[0][:70]))
+    ok = [r for r in rows if not r.error]
+    if not ok:
+        raise DataError('--tune-observer: no process-noise scale of the grid works ('
+                        f'{rows[0].error}); check the observer settings')
+    best = min(ok, key=lambda r: r.score)
+    return best.scale, best.margin, rows
