@@ -10,6 +10,7 @@ and the interval width, the same flights with an elevator loss from ``onset`` fo
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import functools
 from typing import Sequence
 
 import numpy as np
@@ -54,6 +55,7 @@ class Arm:
     delays: dict = field(default_factory=dict)
     smallest: tuple[float | None, ...] = ()
     seconds: float = 0.0
+    estimate: object = None
 
     @property
     def mean_half_deg(self) -> float:
@@ -65,10 +67,16 @@ class Arm:
         return sum(d is not None and d <= within for d in self.delays.get(loss, ()))
 
 
+@functools.lru_cache(maxsize=256)
+def flight(seed: int, loss: float = 0.0, duration: float = DURATION, onset: float = ONSET):
+    """One ``simulate f16 --noise`` flight, with an elevator loss from ``onset`` (cached)."""
+    dmg = [f16.Damage('M_de', 1.0 - loss, onset)] if loss else []
+    return f16.simulate(duration=duration, seed=seed, noise=True, damage=dmg)[0]
+
+
 def _flights(seeds: Sequence[int], loss: float = 0.0, duration: float = DURATION,
              onset: float = ONSET):
-    dmg = [f16.Damage('M_de', 1.0 - loss, onset)] if loss else []
-    return [f16.simulate(duration=duration, seed=s, noise=True, damage=dmg)[0] for s in seeds]
+    return [flight(s, loss, duration, onset) for s in seeds]
 
 
 def _measure(name: str, est, healthy, damaged: dict, onset: float, search: bool,
@@ -84,22 +92,21 @@ def _measure(name: str, est, healthy, damaged: dict, onset: float, search: bool,
               for loss, recs in damaged.items()}
     smallest: list[float | None] = []
     if search:
-        for i, rec in enumerate(healthy):
+        for i, seed in enumerate(HELDOUT_SEEDS):
             found = None
             for loss in STEPS:
                 if loss in damaged:
                     d = delays[loss][i]
                 else:
-                    r = f16.simulate(duration=duration, seed=int(rec.name.split('seed')[-1]),
-                                     noise=True, damage=[f16.Damage('M_de', 1 - loss, onset)])[0]
-                    d = validate_record(est, r, k, onset).delay
+                    d = validate_record(est, flight(seed, loss, duration, onset), k,
+                                        onset).delay
                 if d is not None and d <= WITHIN_S:
                     found = loss
                     break
             smallest.append(found)
     return Arm(name=name, margin=est.margin, theta_half_deg=tuple(half),
                false_alarms=tuple(alarms), delays=delays, smallest=tuple(smallest),
-               seconds=seconds)
+               seconds=seconds, estimate=est)
 
 
 def compare(losses: Sequence[float] = (0.05, 0.10, 0.15), nominal: bool = False,

@@ -114,7 +114,43 @@ def run_f16_demo(out: Path, seed: int = 0, duration: float = 500.0) -> int:
         print('ERROR: a training sample lies outside its interval')
         return 1
     held_out_section(model, est_corr, duration)
+    observer_section(out)
     return 0
+
+
+def observer_section(out: Path) -> dict:
+    """Open loop against the one-step predictor on noisy held-out flights, with figures."""
+    from .comparison import HELDOUT_SEEDS, ONSET, WITHIN_S, compare, comparison_table, flight
+
+    out.mkdir(parents=True, exist_ok=True)
+    losses = (0.05, 0.10, 0.15)
+    print('\n== open loop against the observer (one-step predictor, steady-state Kalman gain) '
+          f'on noisy flights: train seeds 1-5 (leave-one-flight-out margin), held-out seeds '
+          f'{", ".join(map(str, HELDOUT_SEEDS))}, elevator loss from {ONSET:g} s')
+    t0 = time.perf_counter()
+    arms = compare(losses, nominal=True, search=True)
+    headers, rows = comparison_table(arms, losses)
+    print(table(headers, rows))
+    ol = next(a for a in arms if a.name.startswith('open loop, est'))
+    ob = next(a for a in arms if a.name.startswith('observer, est'))
+    print(f'mean theta half-width: open loop {ol.mean_half_deg:.3g} deg, observer '
+          f'{ob.mean_half_deg:.3g} deg ({ol.mean_half_deg / ob.mean_half_deg:.1f}x narrower); '
+          f'"found" = first alarm within {WITHIN_S:g} s of the onset; nominal +-5 % widened by '
+          f'the smallest factor with no alarm on the held-out healthy flights; '
+          f'{time.perf_counter() - t0:.0f} s')
+    seed, loss = HELDOUT_SEEDS[0], 0.10
+    rec = flight(seed, loss)
+    o = 0
+    for i, a in enumerate((ol, ob), start=4):
+        iv = intervals(a.estimate, rec)
+        o = a.estimate.model.outputs.index('theta')
+        key = 'open_loop' if a is ol else 'observer'
+        plot_intervals(out / f'fig{i}_{key}.png', iv, o,
+                       f'Fig. {i}: {a.name} x{a.margin:.3g}, held-out seed {seed}, elevator '
+                       f'-{100 * loss:.0f} % at {ONSET:g} s', (ONSET - 50.0, ONSET + 50.0),
+                       alarm=True, onset=ONSET)
+    print(f'figures: {out / "fig4_open_loop.png"}, {out / "fig5_observer.png"}')
+    return {'arms': arms}
 
 
 def held_out_section(model, one_flight, duration: float, loss: float = 0.2) -> dict:

@@ -96,7 +96,7 @@ def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None):
                            [CONFIG / 'rmi.yaml', params])
 
 
-def solve_and_match_cli(listener, tmp_path, csvs, name, extra=()):
+def solve_and_match_cli(listener, tmp_path, csvs, name, extra=(), model=MODEL):
     """solve_now, wait for the new estimate; it must equal `modelerr estimate` on ``csvs``
     (same samples, same code: rtol 1e-6 as the issue asks). Returns the node's estimate."""
     from msg_adapters.encode import decode_estimate
@@ -106,7 +106,7 @@ def solve_and_match_cli(listener, tmp_path, csvs, name, extra=()):
     listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n0, 30, 'new estimate')
     node_est = decode_estimate(listener.get('/modelerr/estimate')[-1])
     out = tmp_path / f'{name}.json'
-    modelerr('estimate', MODEL, *map(str, csvs), '-o', str(out), *extra, cwd=tmp_path)
+    modelerr('estimate', model, *map(str, csvs), '-o', str(out), *extra, cwd=tmp_path)
     ref = json.loads(out.read_text())
     np.testing.assert_allclose(node_est.tolerances, [p['tolerance'] for p in ref['parameters']],
                                rtol=1e-6, atol=1e-12)
@@ -466,3 +466,46 @@ def test_freeze_and_reset_services(tmp_path, flights, domain, listener):
     finally:
         proc.stop()
     assert 'Traceback' not in proc.log()
+
+
+def test_rmi_intervals_with_the_observer_equal_cli_monitor(tmp_path, domain, listener):
+    """A model file with an observer reaches both nodes through model_file alone: the
+    estimator's estimate equals `modelerr estimate` (with its observer block), and the RMI
+    node's intervals with it equal `modelerr monitor` on a noisy flight."""
+    obs_model = str(CONFIG / 'f16_observer.yaml')
+    flight = tmp_path / 'noisy.csv'
+    modelerr('simulate', 'f16', '--noise', '-o', str(flight), '--duration', str(FLIGHT_S),
+             '--seed', '24', cwd=tmp_path)
+    est, rmi = start_nodes(tmp_path, 'obs', domain, {'model_file': obs_model},
+                           {'model_file': obs_model})
+    try:
+        n0 = len(listener.get('/modelerr/estimate'))
+        play(tmp_path, flight, domain, start=20000.0)
+        listener.wait_for(lambda: ingested(listener) == N, 30, 'noisy flight ingested')
+        node_est = solve_and_match_cli(listener, tmp_path, [flight], 'cli_obs', model=obs_model)
+        assert len(listener.get('/modelerr/estimate')) > n0
+        assert node_est.observer is not None and node_est.settle > 0
+        cli = json.loads((tmp_path / 'cli_obs.json').read_text())
+        np.testing.assert_allclose(node_est.observer.L, cli['observer']['L'], rtol=1e-6)
+        listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get(
+            'estimate_switches') == '1', 20, 'RMI took the estimate')
+        play(tmp_path, flight, domain, start=21000.0)
+        listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get('samples')
+                          == str(2 * N), 30, 'RMI saw every sample')
+    finally:
+        est.stop()
+        rmi.stop()
+    assert 'Traceback' not in est.log() + rmi.log(), est.log() + rmi.log()
+    node_est.save(tmp_path / 'node_obs.json')
+    out = tmp_path / 'monitor_obs.csv'
+    modelerr('monitor', obs_model, str(tmp_path / 'node_obs.json'), str(flight), '-o', str(out),
+             cwd=tmp_path)
+    ref = read_monitor_csv(out)
+    ivs, _ = intervals_between(listener, int(21000e9), int((21000 + FLIGHT_S) * 1e9))
+    assert len(ivs) == N
+    for o, out_name in enumerate(['theta', 'q', 'alpha']):
+        for field, col in (('lower', '_lower'), ('upper', '_upper'), ('nominal', '_nominal')):
+            got = np.array([iv[field][o] for iv in ivs])
+            # CSV holds 17 significant digits; the live path reorders a few sums
+            np.testing.assert_allclose(got, ref[out_name + col], rtol=1e-9, atol=1e-13,
+                                       err_msg=f'{out_name} {field}')
