@@ -8,7 +8,10 @@ LP, 7500 rows; simulation excluded).
 Rows come from F-16 flights (sensitivities and residuals of simulated records, tiled with a
 fresh seed per flight) so the LP has the structure of the real problem.
 
-Usage: python benchmarks/bench_lp.py [--quick]
+Last: the observer's cost, the F-16 estimate on five noisy flights open loop and with the
+one-step predictor (median of 5 runs each, measured in the same run).
+
+Usage: python benchmarks/bench_lp.py [--quick] [--observer-only]
 """
 
 from __future__ import annotations
@@ -65,7 +68,12 @@ def timed(fn):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='skip the 1M-row full LP')
+    ap.add_argument('--observer-only', action='store_true',
+                    help="only the observer's cost (open loop vs observer)")
     args = ap.parse_args()
+    if args.observer_only:
+        observer_cost()
+        return
     cases = [(7_500, 7), (100_000, 7), (1_000_000, 7), (100_000, 30)]
     print(f'{"rows":>9} {"Q":>3} {"full LP s":>10} {"reduced s":>10} {"speed-up":>9} '
           f'{"obj rel diff":>12} {"rows used":>9} {"full MB":>8} {"reduced MB":>10} '
@@ -106,6 +114,33 @@ def main() -> None:
               f'{1e3 * st["correction"]:.1f} in {est.correction.iterations} iterations, '
               f'LP {1e3 * st["lp"]:.1f} ms)')
     records_cost()
+    observer_cost()
+
+
+def observer_cost() -> None:
+    """F-16 estimate end to end on five noisy flights: open loop against the observer."""
+    open_loop, observer = f16.f16_noisy_model(), f16.f16_observer_model()
+    recs = [f16.simulate(duration=500.0, seed=s, noise=True)[0] for s in range(1, 6)]
+    print(f'\n{"F-16, 5 noisy flights":<22} {"estimate ms":>11} {"sensitivities ms":>16} '
+          f'{"correction ms":>13} {"LP ms":>7} {"LP rows used":>12} {"ratio to open loop":>18}')
+    base = None
+    for label, model in (('open loop', open_loop), ('observer', observer)):
+        estimate(model, recs)    # warm-up
+        times, est = [], None
+        for _ in range(5):
+            t0 = time.perf_counter()
+            est = estimate(model, recs)
+            times.append(time.perf_counter() - t0)
+        med = float(np.median(times))
+        base = med if base is None else base
+        st = est.timings
+        print(f'{label:<22} {1e3 * med:>11.1f} {1e3 * st["sensitivities"]:>16.1f} '
+              f'{1e3 * st["correction"]:>13.1f} {1e3 * st["lp"]:>7.1f} '
+              f'{est.lp.rows_used:>12} {med / base:>17.2f}x')
+    t0 = time.perf_counter()
+    info = observer.observer_info()
+    print(f'observer gain, noise allowance and settling (Riccati + sum over j): '
+          f'{1e3 * (time.perf_counter() - t0):.1f} ms; {info.settle} samples masked per record')
 
 
 def records_cost() -> None:

@@ -190,8 +190,17 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
 
     healthy, _ = f16.simulate(duration=DURATION, seed=seed, model=model)
     nominal_f = margin_needed(nominal, healthy, k)
+    # the same flights with the one-step predictor (offline): the five earlier flights, their
+    # leave-one-flight-out margin; nominal +-5 % with the predictor widened like the above
+    obs_model = f16.f16_observer_model()
+    obs_margin, _ = cross_validate(obs_model, train)
+    obs_est = estimate(obs_model, train).with_margin(obs_margin)
+    obs_nom = tolerance_estimate(obs_model, 0.05 * np.abs(obs_model.nominal_values),
+                                 window=obs_est.window)
+    obs_f = margin_needed(obs_nom, healthy, k)
     sets = {'estimated': final_m, 'estimated_margin1': final,
-            'nominal': nominal, 'nominal_valid': nominal.with_margin(nominal_f)}
+            'nominal': nominal, 'nominal_valid': nominal.with_margin(nominal_f),
+            'observer': obs_est, 'observer_nominal_valid': obs_nom.with_margin(obs_f)}
     healthy_alarm = {key: intervals(e, healthy, k=k).alarm for key, e in sets.items()}
     false_h = {key: int(a.sum()) for key, a in healthy_alarm.items()}
     rows = []
@@ -207,19 +216,23 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
                 smallest[key] = loss
         rows.append(row)
     print(table(['loss', f'estimated x{margin:.3g} (deployed)', 'estimated x1',
-                 'nominal +-5 %', f'nominal +-5 % x{nominal_f:.3g}'], rows))
+                 'nominal +-5 %', f'nominal +-5 % x{nominal_f:.3g}',
+                 f'observer, estimated x{obs_margin:.3g}',
+                 f'observer, nominal +-5 % x{obs_f:.3g}'], rows))
     print('detection delay (s) of the first alarm after onset that the same flight without '
           'damage does not raise; alarm samples on that healthy flight: '
           + ', '.join(f'{key} {v}' for key, v in false_h.items()))
     print(f'(x{nominal_f:.3g} is the smallest widening of the nominal +-5 % tolerances with no '
           'alarm on the healthy flight, found on that flight itself)')
+    def ratio(se, sn):
+        if se and sn:
+            return f'{sn / se:.3g}x'
+        if se:
+            return f'> {LEVELS[-1] / se:.3g}x (nominal detects none up to {100 * LEVELS[-1]:.0f} %)'
+        return 'n/a'
     se, sn = smallest['estimated'], smallest['nominal_valid']
-    if se and sn:
-        factor = f'{sn / se:.3g}x'
-    elif se:
-        factor = f'> {LEVELS[-1] / se:.3g}x (nominal detects none up to {100 * LEVELS[-1]:.0f} %)'
-    else:
-        factor = 'n/a'
+    factor = ratio(se, sn)
+    so, son = smallest['observer'], smallest['observer_nominal_valid']
     _plot(out / 'mission_theta.png', t, iv, alarm, model.outputs.index('theta'))
     summary = {
         'false_alarms_before_damage': false_alarms, 'onset_s': ONSET, 'loss': LOSS,
@@ -231,6 +244,8 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
         'healthy_alarm_samples': false_h, 'detection_by_loss': rows,
         'nominal_widening_for_no_false_alarm': nominal_f,
         'smallest_detectable': smallest,
+        'observer_margin': obs_margin, 'observer_nominal_widening': obs_f,
+        'observer_reduction_factor': ratio(so, son),
     }
     (out / 'mission_summary.json').write_text(json.dumps(summary, indent=1))
     print('\n== mission summary')
@@ -243,6 +258,11 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
         [f'smallest detectable loss, nominal +-5 % x{nominal_f:.3g} (no false alarm)',
          '-' if sn is None else f'{100 * sn:.0f} %'],
         ['reduction of the smallest detectable failure', factor],
+        ['observer (offline): smallest detectable loss, estimated tolerances',
+         '-' if so is None else f'{100 * so:.0f} %'],
+        [f'observer (offline): smallest detectable loss, nominal +-5 % x{obs_f:.3g}',
+         '-' if son is None else f'{100 * son:.0f} %'],
+        ['observer: reduction of the smallest detectable failure', ratio(so, son)],
         ['alarm samples on the healthy flight with nominal +-5 % as is', false_h['nominal']]]))
     print(f'figure: {out / "mission_theta.png"}; recorded outputs: {outputs}; '
           f'{summary["seconds"]:.0f} s in all')
