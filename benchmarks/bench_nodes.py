@@ -9,9 +9,10 @@
 2. RMI latency. The RMI node runs with an estimate file; this process publishes samples and
    takes the time from publishing a sample's last message to receiving its interval (two DDS
    hops, so an upper bound on the node's own arrival-to-publish time), p50 / p99, at several
-   rates.
+   rates; open loop (config/f16_longitudinal.yaml) and with the one-step predictor
+   (config/f16_observer.yaml).
 
-Usage: python benchmarks/bench_nodes.py [--quick]
+Usage: python benchmarks/bench_nodes.py [--quick] [--rmi-only]
 """
 
 from __future__ import annotations
@@ -225,16 +226,23 @@ def throughput(bench: Bench, rates: list[float], seconds: float, loaded: bool, t
     return rows
 
 
-def latency(bench: Bench, rates: list[float], count: int, tmp: Path) -> list[tuple]:
+def latency(bench: Bench, rates: list[float], count: int, tmp: Path,
+            observer: bool = False) -> list[tuple]:
+    """RMI latency; with ``observer`` the node runs config/f16_observer.yaml (the one-step
+    predictor) with an estimate made from it."""
     from modelerr_ros.core.solver import estimate
+    from modelerr_ros.examples.f16 import f16_observer_model
 
     rec = bench.rec
     part = replace(rec, time=rec.time[:2501], u=rec.u[:2501], y=rec.y[:2501])
-    est_file = tmp / 'rmi.json'
-    estimate(bench.model, [part]).save(est_file)
-    proc = start('rmi_monitor', [CONFIG / 'rmi.yaml'],
-                 {'estimate_file': str(est_file), 'follow_topic': 'false',
-                  'qos_depth': '20000'}, tmp / 'rmi.log')
+    tag = 'observer' if observer else 'open_loop'
+    est_file = tmp / f'rmi_{tag}.json'
+    model = f16_observer_model() if observer else bench.model
+    estimate(model, [part]).save(est_file)
+    over = {'estimate_file': str(est_file), 'follow_topic': 'false', 'qos_depth': '20000'}
+    if observer:
+        over['model_file'] = str(CONFIG / 'f16_observer.yaml')
+    proc = start('rmi_monitor', [CONFIG / 'rmi.yaml'], over, tmp / f'rmi_{tag}.log')
     rows = []
     try:
         bench.wait_subscribers(1)
@@ -249,7 +257,7 @@ def latency(bench: Bench, rates: list[float], count: int, tmp: Path) -> list[tup
             with bench.lock:
                 got = dict(bench.iv_times)
             lat = np.array([got[s] - t for s, t in sent.items() if s in got]) * 1e3
-            rows.append((rate, len(sent), lat.size, float(np.percentile(lat, 50)),
+            rows.append((tag, rate, len(sent), lat.size, float(np.percentile(lat, 50)),
                          float(np.percentile(lat, 99)), float(lat.max())))
     finally:
         stop(proc)
@@ -270,6 +278,8 @@ def table(headers, rows) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='fewer rates, shorter runs')
+    ap.add_argument('--rmi-only', action='store_true',
+                    help='only the RMI latency (open loop and observer)')
     args = ap.parse_args()
     rates = [100.0, 200.0, 400.0] if args.quick else [200.0, 400.0, 800.0, 1200.0, 1600.0,
                                                       2400.0]
@@ -277,6 +287,9 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix='bench_nodes_'))
     bench = Bench()
     try:
+        if args.rmi_only:
+            rmi_latency(bench, args, tmp)
+            return
         rows = throughput(bench, rates, seconds, False, tmp, 0)
         rows += throughput(bench, rates, seconds, True, tmp, 20 if args.quick else 40)
         print('Estimator ingest over DDS (4 messages per sample: 1 input + 3 outputs)')
@@ -286,12 +299,17 @@ def main() -> None:
             ok = [r[1] for r in rows if r[0] == cond and r[-1] == 'yes']
             print(f'highest lossless rate, {cond}: '
                   f'{max(ok) if ok else 0:g} samples/s ({4 * max(ok) if ok else 0:g} msgs/s)')
-        lat = latency(bench, [5.0, 50.0, 200.0], 300 if args.quick else 1000, tmp)
-        print('\nRMI: publish of a sample\'s last message -> its interval received (2 hops)')
-        print(table(['samples/s', 'sent', 'received', 'p50 ms', 'p99 ms', 'max ms'], lat))
-        print(f'(logs in {tmp})')
+        rmi_latency(bench, args, tmp)
     finally:
         bench.close()
+
+
+def rmi_latency(bench: Bench, args, tmp: Path) -> None:
+    lat = latency(bench, [5.0, 50.0, 200.0], 300 if args.quick else 1000, tmp)
+    lat += latency(bench, [5.0, 50.0, 200.0], 300 if args.quick else 1000, tmp, observer=True)
+    print('\nRMI: publish of a sample\'s last message -> its interval received (2 hops)')
+    print(table(['model', 'samples/s', 'sent', 'received', 'p50 ms', 'p99 ms', 'max ms'], lat))
+    print(f'(logs in {tmp})')
 
 
 if __name__ == '__main__':

@@ -35,7 +35,7 @@ SETTLE_TIME_CONSTANTS = 5.0
 #: the masked start ends when the innovation response has decayed to this fraction of its peak
 SETTLE_FRACTION = math.exp(-SETTLE_TIME_CONSTANTS)
 #: terms of sum_j |C M^j L| summed exactly (at most); the rest is bounded by the eigenvalues
-MAX_TERMS = 20_000
+MAX_TERMS = 2_000
 #: exact summation stops once a term's largest entry is below this fraction of the sum
 TAIL_START = 1e-6
 
