@@ -234,7 +234,7 @@ def tune_observer(model, records: Sequence[Record], options: EstimateOptions | N
             rows.append(TuneRow(scale, margin, width, float(np.mean(width / nu))))
         except ModelerrError as exc:
             rows.append(TuneRow(scale, math.nan, np.full(model.m, math.nan), math.inf,
-                                str(exc).split(':')[0][:70]))
+                                str(exc).split(' (')[0][:70]))
     ok = [r for r in rows if not r.error]
     if not ok:
         raise DataError('--tune-observer: no process-noise scale of the grid works ('
