@@ -228,12 +228,19 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
         if se and sn:
             return f'{sn / se:.3g}x'
         if se:
-            return f'> {LEVELS[-1] / se:.3g}x (nominal detects none up to {100 * LEVELS[-1]:.0f} %)'
+            return (f'> {LEVELS[-1] / se:.3g}x (nominal detects none up to '
+                    f'{100 * LEVELS[-1]:.0f} %)')
         return 'n/a'
     se, sn = smallest['estimated'], smallest['nominal_valid']
     factor = ratio(se, sn)
     so, son = smallest['observer'], smallest['observer_nominal_valid']
     _plot(out / 'mission_theta.png', t, iv, alarm, model.outputs.index('theta'))
+    from .demo import plot_intervals
+    plot_intervals(out / 'mission_theta_observer.png', intervals(obs_est, rec, k=k),
+                   model.outputs.index('theta'),
+                   f'Mission flight offline with the observer (x{obs_margin:.3g}), elevator '
+                   f'-{100 * LOSS:.0f} % at {ONSET:g} s', (ONSET - 120.0, DURATION), alarm=True,
+                   onset=ONSET)
     summary = {
         'false_alarms_before_damage': false_alarms, 'onset_s': ONSET, 'loss': LOSS,
         'detection_delay_s': delay, 'learn_s': LEARN_S, 'margin': margin, 'rate': rate,
@@ -264,7 +271,8 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
          '-' if son is None else f'{100 * son:.0f} %'],
         ['observer: reduction of the smallest detectable failure', ratio(so, son)],
         ['alarm samples on the healthy flight with nominal +-5 % as is', false_h['nominal']]]))
-    print(f'figure: {out / "mission_theta.png"}; recorded outputs: {outputs}; '
+    print(f'figures: {out / "mission_theta.png"}, {out / "mission_theta_observer.png"}; '
+          f'recorded outputs: {outputs}; '
           f'{summary["seconds"]:.0f} s in all')
     return 0 if false_alarms == 0 else 1
 

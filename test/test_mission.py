@@ -18,3 +18,7 @@ def test_mission_demo(tmp_path, capsys):
     assert (out / 'mission_theta.png').stat().st_size > 10_000
     assert (out / 'mission_outputs' / 'metadata.yaml').exists()
     assert 'reduction of the smallest detectable failure' in text
+    # the observer columns, offline on the same flight: quiet on the healthy flight
+    assert s['healthy_alarm_samples']['observer'] == 0
+    assert s['smallest_detectable']['observer'] is not None
+    assert (out / 'mission_theta_observer.png').stat().st_size > 10_000
