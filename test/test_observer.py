@@ -397,3 +397,52 @@ def test_cli_tune_observer_prints_the_grid_and_stores_the_choice(tmp_path):
     est = Estimate.load(tmp_path / 'e.json')
     assert est.model.observer.process_noise == float(chosen[0])
     assert est.margin >= 1.0 and est.observer is not None
+
+
+def test_restarted_estimator_rebuilds_the_same_predictor_rows(tmp_path, f16_noisy):
+    from modelerr_ros.core.stream import load_samples, save_samples
+    model, recs, est = f16_noisy
+    live = StreamingEstimator(model)
+    for rec in recs:
+        live.new_record(rec.name)
+        live.ingest_chunk(rec.time, rec.u, rec.y)
+    save_samples(tmp_path / 's.npz', live.snapshot(), model)
+    again = StreamingEstimator(model)
+    again.restore(load_samples(tmp_path / 's.npz', model))
+    for a, b in zip(live.snapshot(), again.snapshot()):
+        for name in ('yn', 'S', 'coef'):
+            # batch (restore) against recursion (ingest): rounding only
+            np.testing.assert_allclose(getattr(b.sens, name), getattr(a.sens, name),
+                                       rtol=1e-9, atol=1e-13, err_msg=name)
+    e1, e2 = live.estimate(), again.estimate()
+    # the rows agree to rounding, so the correction and the gain computed from it do too
+    np.testing.assert_allclose(e2.tolerances, e1.tolerances, rtol=1e-7, atol=1e-12)
+    np.testing.assert_allclose(e2.observer.L, e1.observer.L, rtol=1e-7, atol=1e-12)
+
+
+def test_cli_monitor_and_validate_use_the_stored_predictor(tmp_path):
+    from pathlib import Path
+    model = Path(__file__).parents[1] / 'config' / 'f16_observer.yaml'
+    cli = [sys.executable, '-m', 'modelerr_ros.cli']
+
+    def run(*args):
+        r = subprocess.run([*cli, *map(str, args)], capture_output=True, text=True,
+                           timeout=300)
+        assert r.returncode == 0, r.stderr
+        return r.stdout
+    run('simulate', 'f16', '--noise', '--duration', 200, '--seed', 3, '-o', tmp_path / 't.csv')
+    run('simulate', 'f16', '--noise', '--duration', 200, '--seed', 3, '--damage',
+        'M_de=0.6@150', '-o', tmp_path / 'd.csv')
+    run('estimate', model, tmp_path / 't.csv', '-o', tmp_path / 'e.json')
+    out = run('monitor', model, tmp_path / 'e.json', tmp_path / 't.csv', '-o', tmp_path / 'i.csv')
+    assert 'first alarm: none' in out
+    est = Estimate.load(tmp_path / 'e.json')
+    from modelerr_ros.core.records import read_csv
+    rec = read_csv(tmp_path / 't.csv', est.model)
+    iv = intervals(est, rec)
+    data = np.genfromtxt(tmp_path / 'i.csv', delimiter=',', names=True)
+    # the CSV holds 17 significant digits
+    np.testing.assert_allclose(data['theta_upper'], iv.upper[:, 0], rtol=1e-12, atol=1e-15)
+    out = run('validate', model, tmp_path / 'e.json', tmp_path / 't.csv', '--faulty',
+              f'{tmp_path / "d.csv"}@150')
+    assert 'yes' in out.split('faulty records')[1]
