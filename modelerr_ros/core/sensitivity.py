@@ -315,6 +315,12 @@ class SensitivityFilter:
         self.x = np.array(model.x0 if x0 is None else x0, dtype=float)
         self.s = np.zeros((model.n, model.Q))
         self.M = self.disc.Ad - self.gain @ model.C
+        cd = [(q, e) for q, e in enumerate(model.uncertain) if e.matrix in ('C', 'D')]
+        self._cd = np.array([q for q, _ in cd], dtype=int)
+        self._cd_row = np.array([e.row for _, e in cd], dtype=int)
+        self._cd_x = np.array([e.col if e.matrix == 'C' else 0 for _, e in cd], dtype=int)
+        self._cd_u = np.array([e.col if e.matrix == 'D' else 0 for _, e in cd], dtype=int)
+        self._cd_is_c = np.array([e.matrix == 'C' for _, e in cd], dtype=bool)
         self.rapid = np.array([q for q, e in enumerate(model.uncertain)
                                if e.variation == 'rapid'], dtype=int)
         if self.rapid.size:
@@ -332,8 +338,19 @@ class SensitivityFilter:
         fin = np.isfinite(yy)
         x = self.x
         yn = model.C @ x + model.D @ uu
-        F, Dt = _entry_forcing(model, disc, L, x[None, :], uu[None, :], fin[None, :])
-        f, direct = F[0], Dt[0]
+        # one sample of _entry_forcing
+        f = np.zeros((model.n, model.Q))
+        direct = np.zeros((model.m, model.Q))
+        if self.dyn.size:
+            fd = np.einsum('kab,b->ak', disc.G, x)
+            if disc.H.size:
+                fd += np.einsum('kab,b->ak', disc.H, uu)
+            f[:, self.dyn] = fd
+        if self._cd.size:
+            w = np.where(self._cd_is_c, x[self._cd_x],
+                         uu[self._cd_u] if uu.size else 0.0)
+            direct[self._cd_row, self._cd] = w
+            f[:, self._cd] = -L[:, self._cd_row] * (w * fin[self._cd_row])[None, :]
         S = model.C @ self.s + direct
         coef = np.abs(S)
         if self.rapid.size:
