@@ -446,3 +446,32 @@ def test_cli_monitor_and_validate_use_the_stored_predictor(tmp_path):
     out = run('validate', model, tmp_path / 'e.json', tmp_path / 't.csv', '--faulty',
               f'{tmp_path / "d.csv"}@150')
     assert 'yes' in out.split('faulty records')[1]
+
+
+def test_warm_up_with_observer_streaming_equals_batch_and_restore(tmp_path):
+    """Mid-flight records with a warm-up fit: the warm-up outputs serve the fit only (no
+    innovation), in the streaming estimator, its restore and the batch solver alike."""
+    from dataclasses import replace
+    from modelerr_ros.core.initial import estimate_x0
+    from modelerr_ros.core.stream import load_samples, save_samples
+    model = f16_observer()
+    W = 100
+    cuts = []
+    for s in (1, 2):
+        full, _ = f16.simulate(duration=400.0, seed=s, noise=True)
+        k = int(round(100.0 / model.dt))
+        cuts.append(replace(full, time=full.time[k:], u=full.u[k:], y=full.y[k:]))
+    se = StreamingEstimator(model, warmup=W)
+    for rec in cuts:
+        se.new_record(rec.name)
+        se.ingest_chunk(rec.time, rec.u, rec.y)
+    got = se.estimate()
+    ref = estimate(model, cuts, x0s=[estimate_x0(model, r.u[:W], r.y[:W]) for r in cuts],
+                   warmups=[W, W])
+    np.testing.assert_allclose(got.tolerances, ref.tolerances, rtol=1e-7, atol=1e-12)
+    assert ref.coverage.outside == 0
+    save_samples(tmp_path / 's.npz', se.snapshot(), model)
+    again = StreamingEstimator(model, warmup=W)
+    again.restore(load_samples(tmp_path / 's.npz', model))
+    for a, b in zip(se.snapshot(), again.snapshot()):
+        np.testing.assert_allclose(b.sens.yn, a.sens.yn, rtol=1e-9, atol=1e-13)

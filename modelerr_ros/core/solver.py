@@ -242,12 +242,13 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
         return info
 
     def simulate_all(current: LinearModel, disc, info) -> list[Sensitivities]:
-        # the predictor uses every measured output (also the masked warm-up ones)
+        # warm-up outputs (masked in records) only serve the initial-state fit, as in
+        # monitor --start-state estimate and the RMI node: they correct no predictor
         if info is None:
             return [sensitivities(current, r.u, x0, window, disc)
                     for r, x0 in zip(records, x0s)]
-        return [sensitivities(current, r.u, x0, window, disc, y=f.y, gain=info.L)
-                for r, f, x0 in zip(records, fit_records, x0s)]
+        return [sensitivities(current, r.u, x0, window, disc, y=r.y, gain=info.L)
+                for r, x0 in zip(records, x0s)]
     W = model.weights
     settings = model.correction
     do_corr = settings.enabled if opts.correction is None else bool(opts.correction)

@@ -191,15 +191,20 @@ class StreamingEstimator:
                 self._pending = (self._pending[0], x0)
                 store = self._open(self.warmup)
                 for t_w, u_w, y_w in W:   # outputs kept: the solver masks and refits
-                    self._store(store, t_w, u_w, y_w)
+                    self._store(store, t_w, u_w, y_w, warm=True)
                 return
             if store is None:
                 store = self._open()
             self._store(store, tt, uu, yy)
 
-    def _store(self, store: _RecordStore, tt: float, uu: np.ndarray, yy: np.ndarray) -> None:
-        """Advance the record's filter and append the sample's rows (lock held)."""
-        x, yn, S, coef = store.filter.step(uu, yy)
+    def _store(self, store: _RecordStore, tt: float, uu: np.ndarray, yy: np.ndarray,
+               warm: bool = False) -> None:
+        """Advance the record's filter and append the sample's rows (lock held).
+
+        Warm-up outputs are stored (the solver refits the initial state to them) but do not
+        correct a predictor: they only serve the fit.
+        """
+        x, yn, S, coef = store.filter.step(uu, np.full_like(yy, np.nan) if warm else yy)
         store.t.append(tt)
         store.u.append(uu)
         store.y.append(yy)
@@ -261,8 +266,12 @@ class StreamingEstimator:
             if T.size > 1 and np.any(np.abs(np.diff(T) - model.dt) > DT_RTOL * model.dt):
                 raise DataError(f'saved record {rec.name!r}: times are not spaced by dt')
             x0v = model.x0 if x0 is None else np.asarray(x0, dtype=float)
+            Yp = Y
+            if warm and self.gain is not None:   # warm-up outputs only serve the fit
+                Yp = np.array(Y)
+                Yp[:warm] = np.nan
             sens = sensitivities(model, U, x0v, self.window, disc,
-                                 **({} if self.gain is None else {'y': Y, 'gain': self.gain}))
+                                 **({} if self.gain is None else {'y': Yp, 'gain': self.gain}))
             store = _RecordStore(model, rec.name, x0v, self.window, warm, self.gain)
             for grow, arr in ((store.t, T), (store.u, U), (store.y, Y), (store.x, sens.x),
                               (store.yn, sens.yn), (store.S, sens.S), (store.coef, sens.coef)):
