@@ -15,6 +15,7 @@ from .errors import (  # noqa: F401
 from .estimate import Estimate, ParameterEstimate  # noqa: F401
 from .lp import LPResult, solve_tolerances  # noqa: F401
 from .model import LinearModel, UncertainEntry, load_model, model_from_dict  # noqa: F401
+from .observer import ObserverInfo, ObserverSettings  # noqa: F401
 from .records import Record, make_record, read_csv, write_record_csv  # noqa: F401
 from .rmi import IntervalMonitor, Intervals, alarm_rule, intervals  # noqa: F401
 from .sensitivity import SensitivityFilter, Sensitivities, sensitivities, simulate  # noqa: F401
