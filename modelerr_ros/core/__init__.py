@@ -30,6 +30,7 @@ from .errors import (  # noqa: F401
 from .estimate import Estimate, ParameterEstimate  # noqa: F401
 from .lp import LPResult, solve_tolerances  # noqa: F401
 from .model import LinearModel, load_model, model_from_dict, UncertainEntry  # noqa: F401
+from .observer import ObserverInfo, ObserverSettings  # noqa: F401
 from .records import make_record, read_csv, Record, write_record_csv  # noqa: F401
 from .rmi import alarm_rule, IntervalMonitor, Intervals, intervals  # noqa: F401
 from .sensitivity import Sensitivities, sensitivities, SensitivityFilter, simulate  # noqa: F401

@@ -36,6 +36,9 @@ from ..core.errors import DataError
 from ..core.model import LinearModel, model_from_dict
 from ..core.records import make_record, Record
 
+#: sensor noise standard deviations (rad, rad/s, rad) used by ``simulate --noise``
+NOISE_SIGMA = {'theta': 2e-4, 'q': 3e-4, 'alpha': 5e-4}
+
 F16_MODEL = {
     'name': 'f16_longitudinal',
     'description': 'Longitudinal F-16, 502 ft/s, sea level, x_cg = 0.30 (Stevens & Lewis)',
@@ -62,8 +65,6 @@ F16_MODEL = {
     ],
 }
 
-#: sensor noise standard deviations (rad, rad/s, rad) used by ``simulate --noise``
-NOISE_SIGMA = {'theta': 2e-4, 'q': 3e-4, 'alpha': 5e-4}
 #: largest deviation of an entry from nominal (fraction), as in the paper
 VARIATION = 0.05
 SUBSTEPS = 10
@@ -72,6 +73,57 @@ SUBSTEPS = 10
 def f16_model() -> LinearModel:
     """Return the F-16 reference model."""
     return model_from_dict(F16_MODEL, source='f16')
+
+
+#: process-noise scale of the F-16 observer (``modelerr estimate --tune-observer`` picks it from
+#: a grid by leave-one-record-out); the variance per state per sample is this times
+#: :data:`OBSERVER_PROCESS_SCALE`
+OBSERVER_PROCESS_NOISE = 1e-4
+OBSERVER_PROCESS_SCALE = 1e-6
+#: noise allowance in sensor sigmas: 3 with the observer; the open-loop intervals need 4 (with
+#: 3 a noise sample above 3 sigma before the first maneuver, where every sensitivity is zero,
+#: makes the LP infeasible)
+OBSERVER_SIGMAS = 3.0
+OPEN_LOOP_SIGMAS = 4.0
+
+
+def f16_noisy_dict(process_noise: float | None = OBSERVER_PROCESS_NOISE,
+                   sigmas: float | None = None) -> dict:
+    """The F-16 model file for the flights of ``simulate --noise``.
+
+    Parameters
+    ----------
+    process_noise : float or None
+        With a number: the steady-state Kalman predictor with the sensor sigma of the
+        simulator and ``process_noise * OBSERVER_PROCESS_SCALE`` per state per sample.
+        None: open loop (the paper).
+    sigmas : float, optional
+        Noise allowance in sensor sigmas (default :data:`OBSERVER_SIGMAS` with the observer,
+        :data:`OPEN_LOOP_SIGMAS` without).
+    """
+    import copy
+
+    d = copy.deepcopy(F16_MODEL)
+    if sigmas is None:
+        sigmas = OPEN_LOOP_SIGMAS if process_noise is None else OBSERVER_SIGMAS
+    d['noise'] = {k: sigmas * v for k, v in NOISE_SIGMA.items()}
+    if process_noise is not None:
+        d['name'] = 'f16_longitudinal_observer'
+        d['observer'] = {'kind': 'kalman', 'sensor_noise': dict(NOISE_SIGMA),
+                         'process_noise': float(process_noise),
+                         'process_scale': OBSERVER_PROCESS_SCALE}
+    return d
+
+
+def f16_observer_model(process_noise: float = OBSERVER_PROCESS_NOISE,
+                       sigmas: float | None = None) -> LinearModel:
+    """The F-16 model with the one-step predictor (see :func:`f16_noisy_dict`)."""
+    return model_from_dict(f16_noisy_dict(process_noise, sigmas), source='f16_observer')
+
+
+def f16_noisy_model(sigmas: float | None = None) -> LinearModel:
+    """The open-loop F-16 model with a noise allowance for ``simulate --noise`` flights."""
+    return model_from_dict(f16_noisy_dict(None, sigmas), source='f16_noisy')
 
 
 @dataclass(frozen=True)
