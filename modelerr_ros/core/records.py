@@ -17,9 +17,11 @@
 from __future__ import annotations
 
 import csv
+import io
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
+import warnings
 
 import numpy as np
 import numpy.typing as npt
@@ -147,6 +149,11 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
     p = Path(path)
     if not p.is_file():
         raise DataError(f'data file {short(str(p))} does not exist')
+    arr = _read_fast(p, model)
+    if arr is not None:
+        r = model.r
+        return make_record(model, arr[:, 0], arr[:, 1:1 + r], arr[:, 1 + r:], name=p.stem,
+                           row_offset=2)
     try:
         rows, header = _read_rows(p, model)
     except UnicodeDecodeError as exc:
@@ -160,6 +167,46 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
     r = model.r
     return make_record(model, arr[:, 0], arr[:, 1:1 + r], arr[:, 1 + r:], name=p.stem,
                        row_offset=2)
+
+
+def _read_fast(p: Path, model: LinearModel) -> np.ndarray | None:
+    """The needed columns of a plain all-numeric CSV by numpy's C reader, else None.
+
+    Only a file the row-by-row reader would accept with the same numbers takes this path: a
+    header of plain names on the first line (no quotes), every data line with the header's
+    number of numeric fields (numpy checks the count and every value). Anything else (text in
+    an extra column, quotes, blank-cell rows, a decoding error, a bad line) returns None and
+    :func:`_read_rows` reads the file again, with its checks and line-numbered messages.
+    """
+    try:
+        raw = p.read_bytes()
+        ends = np.flatnonzero(np.frombuffer(raw, dtype=np.uint8) == 10)
+        # a line longer than the csv module's field limit: let the row reader name it
+        if ends.size and max(int(ends[0]), int(np.diff(ends).max(initial=0)),
+                             len(raw) - 1 - int(ends[-1])) >= csv.field_size_limit():
+            return None
+        text = raw.decode('utf-8-sig')
+    except (UnicodeDecodeError, OSError):
+        return None
+    cut = text.find('\n')
+    first = text[:cut]
+    if cut < 0 or '"' in first or '\r' in first.rstrip('\r'):
+        return None
+    header = [h.strip() for h in first.rstrip('\r').split(',')]
+    need = ('time',) + model.inputs + model.outputs
+    if any(header.count(c) != 1 for c in need):
+        return None
+    cols = [header.index(c) for c in need]
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore')     # 'no data': the row reader says it
+            data = np.loadtxt(io.StringIO(text[cut + 1:], newline=''), dtype=float,
+                              delimiter=',', comments=None, ndmin=2, quotechar=None)
+    except ValueError:
+        return None
+    if data.shape[0] == 0 or data.shape[1] != len(header):
+        return None
+    return data[:, cols]
 
 
 def _read_rows(p: Path, model: LinearModel) -> tuple[list[list[float]], list[str]]:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg import lapack
 
 from .errors import ShapeError
 from .model import Discretization, LinearModel
@@ -67,12 +68,61 @@ def window_kernels(model: LinearModel, disc: Discretization, window: int,
     return K
 
 
-def lti_response(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray, block: int = 64) -> np.ndarray:
+def _band(Ad: np.ndarray, N: int) -> np.ndarray:
+    """Band storage (LAPACK, lower) of the unit lower block-bidiagonal matrix of the
+    recursion: unknowns ``z(1) .. z(N-1)`` in sample-major order, ``-Ad`` below the
+    diagonal blocks."""
+    d = Ad.shape[0]
+    n = (N - 1) * d
+    ab = np.zeros((2 * d, n), order='F')
+    ab[0] = 1.0
+    for i in range(d):
+        for j in range(d):
+            ab[d + i - j, j:n - d:d] = -Ad[i, j]
+    return ab
+
+
+def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None) -> np.ndarray:
+    """States of ``z(p+1) = Ad z(p) + B[k, p]`` for ``c`` systems stacked on the first axis.
+
+    The recursion is the forward substitution of a banded unit lower-triangular system
+    (LAPACK ``dtbtrs``, no pivoting): row by row the arithmetic of the plain recursion, run
+    in compiled code over all samples.
+
+    Parameters
+    ----------
+    Ad : ndarray (d, d)
+    B : ndarray (c, N, d)
+        Forcing of each sample interval (sample ``N-1`` unused).
+    z0 : ndarray (c, d), optional
+        Initial states (default zero).
+
+    Returns
+    -------
+    ndarray (c, N, d)
+    """
+    c, N, d = B.shape
+    Z = np.empty((c, N, d))
+    Z[:, 0] = 0.0 if z0 is None else z0
+    if N == 1 or c == 0 or d == 0:
+        return Z
+    rhs = np.array(B[:, :N - 1])                      # (c, N-1, d), copied: overwritten
+    if z0 is not None:
+        rhs[:, 0] += np.asarray(z0) @ Ad.T
+    sol, info = lapack.dtbtrs(_band(Ad, N), rhs.reshape(c, -1).T, uplo='L', diag='U',
+                              overwrite_b=1)
+    if info != 0:  # pragma: no cover - unit diagonal: never singular
+        raise ValueError(f'dtbtrs failed (info {info})')
+    Z[:, 1:] = sol.T.reshape(c, N - 1, d)
+    return Z
+
+
+def lti_response(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray, block: int = 64,
+                 output: np.ndarray | None = None) -> np.ndarray:
     """States of ``z(p+1) = Ad z(p) + Bu(p)`` for ``p = 0 .. N-1`` given ``z(0) = z0``.
 
-    Processes ``block`` samples per step with precomputed powers of ``Ad`` (a block Toeplitz
-    product), so the Python loop runs ``N / block`` times instead of ``N``. Several systems
-    with the same ``Ad`` run at once when ``Bu`` has a third axis.
+    Several systems with the same ``Ad`` run at once when ``Bu`` has a third axis (see
+    :func:`lti_columns`, which takes the systems on the first axis and avoids the copies).
 
     Parameters
     ----------
@@ -80,33 +130,32 @@ def lti_response(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray, block: int = 64
     Bu : ndarray (N, d) or (N, d, c)
         Forcing of each sample interval (the last row is unused).
     z0 : ndarray (d,) or (d, c)
+    block : int
+        Unused (kept for callers of the former blocked recursion).
+    output : ndarray (o, d), optional
+        Return ``output @ z(p)`` instead of the states (shape (N, o) or (N, o, c)).
     """
+    squeeze = Bu.ndim == 2
+    F = Bu[:, :, None] if squeeze else Bu
+    N, d, c = F.shape
+    Ad = np.asarray(Ad, dtype=float)
+    z = np.broadcast_to(np.asarray(z0, dtype=float).reshape(d, -1), (d, c))
+    Z = lti_columns(Ad, F.transpose(2, 0, 1), z.T)              # (c, N, d)
+    if output is not None:
+        Z = Z @ np.asarray(output, dtype=float).T
+    Z = Z.transpose(1, 2, 0)
+    return Z[:, :, 0] if squeeze else Z
+
+
+def lti_response_plain(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray) -> np.ndarray:
+    """The same states by the plain sample-by-sample recursion (reference, slow)."""
     squeeze = Bu.ndim == 2
     F = Bu[:, :, None] if squeeze else Bu
     N, d, c = F.shape
     Z = np.empty((N, d, c))
     Z[0] = np.asarray(z0, dtype=float).reshape(d, -1)
-    L = max(1, min(block, N - 1))
-    powers = np.empty((L + 1, d, d))
-    powers[0] = np.eye(d)
-    for k in range(1, L + 1):
-        powers[k] = Ad @ powers[k - 1]
-    # T[i, j] = Ad^(i - j) for j <= i: the block's state i+1 from forcing j
-    T = np.zeros((L, L, d, d))
-    for i in range(L):
-        T[i, :i + 1] = powers[i::-1]
-    T2 = T.transpose(0, 2, 1, 3).reshape(L * d, L * d)
-    P = powers[1:].reshape(L * d, d)
-    p = 0
-    while p < N - 1:
-        k = min(L, N - 1 - p)
-        if k == L:
-            blk = P @ Z[p] + T2 @ F[p:p + L].reshape(L * d, c)
-            Z[p + 1:p + 1 + L] = blk.reshape(L, d, c)
-        else:
-            for i in range(k):
-                Z[p + 1 + i] = Ad @ Z[p + i] + F[p + i]
-        p += k
+    for p in range(N - 1):
+        Z[p + 1] = Ad @ Z[p] + F[p]
     return Z[:, :, 0] if squeeze else Z
 
 
@@ -121,16 +170,25 @@ def simulate(model: LinearModel, disc: Discretization, u: npt.ArrayLike,
     """
     U = np.asarray(u, dtype=float)
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
-    x = lti_response(disc.Ad, U @ disc.Bd.T, z0)
+    x = lti_columns(disc.Ad, (U @ disc.Bd.T)[None], z0[None])[0]
     y = x @ model.C.T + U @ model.D.T
     return x, y
 
 
 def forcing(disc: Discretization, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Forcing of the dynamic entries' sensitivity states, shape (N, n, Q_dyn)."""
-    F = np.einsum('kab,pb->pak', disc.G, x)
-    if disc.H.size:
-        F += np.einsum('kab,pb->pak', disc.H, u)
+    return forcing_columns(disc, x, u).transpose(1, 2, 0)
+
+
+def forcing_columns(disc: Discretization, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The same forcing with the entries first, shape (Q_dyn, N, n): one product per entry
+    ``x G_k^T + u H_k^T``."""
+    Qd = disc.G.shape[0]
+    F = np.empty((Qd, x.shape[0], x.shape[1]))
+    for k in range(Qd):
+        np.matmul(x, disc.G[k].T, out=F[k])
+        if disc.H.size:
+            F[k] += u @ disc.H[k].T
     return F
 
 
@@ -143,10 +201,77 @@ def _static_columns(model: LinearModel, x: np.ndarray, u: np.ndarray, out: np.nd
             out[:, e.row, q] = u[:, e.col]
 
 
+def _separable(disc: Discretization, k: int) -> tuple[np.ndarray, int] | None:
+    """For a dynamic entry whose forcing is one fixed vector times one regressor (exactly one
+    nonzero column of ``[G_k H_k]``: B entries, A entries of discrete-time models), that
+    vector and the regressor's index in ``[x, u]``; None otherwise."""
+    Mk = np.concatenate([disc.G[k], disc.H[k]], axis=1) if disc.H.size else disc.G[k]
+    cols = np.flatnonzero(np.any(Mk != 0.0, axis=0))
+    if cols.size != 1:
+        return None
+    return Mk[:, cols[0]].copy(), int(cols[0])
+
+
+ROWS_PER_CHUNK_BYTES = 64 * 2 ** 20   # work array of the windowed sums
+
+
+def rapid_window_sums(K: np.ndarray, F: np.ndarray, terms: list) -> np.ndarray:
+    """``R[p, o, k] = sum_{j < P} |K[j, o] . f_k(p - 1 - j)|`` for every entry ``k``.
+
+    Parameters
+    ----------
+    K : ndarray (P, m, n)
+        Window kernels (``C Ad^j`` or ``C M^j``).
+    F : ndarray (c, N, n)
+        Forcing of each entry.
+    terms : list of length c
+        Per entry, None or ``(b, w)`` when ``f_k(q) = b w(q)`` (``w`` of shape (N,)): then
+        ``|K_j b| |w|`` is a correlation with nonnegative taps, summed directly by
+        :func:`numpy.convolve`. Other entries: all products ``K_j f_k(q)`` of a chunk of
+        samples as one matrix product, their absolute values summed along the anti-diagonals
+        (a strided view), the same terms as the loop over taps.
+
+    Returns
+    -------
+    ndarray (N, m, c)
+    """
+    P, m, n = K.shape
+    c, N, _ = F.shape
+    R = np.zeros((N, m, c))
+    P = min(P, N - 1)
+    if P < 1:
+        return R
+    K = K[:P]
+    Kflat = K.reshape(P * m, n)
+    B = max(P, ROWS_PER_CHUNK_BYTES // (8 * P * m) - P)     # outputs per chunk
+    for k in range(c):
+        sep = terms[k]
+        if sep is not None:
+            b, w = sep
+            h = np.abs(K @ b)                                  # (P, m) nonnegative taps
+            aw = np.abs(w[:N - 1])
+            for o in range(m):
+                R[1:, o, k] = np.convolve(aw, h[:, o])[:N - 1]
+            continue
+        # forcing rows q = p - 1 - j; P zero rows before sample 0
+        Fp = np.concatenate([np.zeros((P, n)), F[k, :N - 1]])
+        for p0 in range(1, N, B):
+            nb = min(B, N - p0)
+            # forcing rows q = p0-P .. p0+nb-2 (Fp rows p0 .. p0+nb+P-2)
+            Z = Fp[p0:p0 + nb + P - 1] @ Kflat.T              # (nb+P-1, P*m)
+            np.abs(Z, out=Z)
+            rs = Z.strides[0]
+            # V[t, j, o] = Z[t + P - 1 - j, j, o]: output p0 + t, tap j
+            V = np.lib.stride_tricks.as_strided(
+                Z[P - 1:], shape=(nb, P, m), strides=(rs, 8 * m - rs, 8), writeable=False)
+            R[p0:p0 + nb, :, k] = V.sum(axis=1)
+    return R
+
+
 def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None = None,
                   window: int | None = None, disc: Discretization | None = None,
-                  y: npt.ArrayLike | None = None, gain: npt.ArrayLike | None = None
-                  ) -> Sensitivities:
+                  y: npt.ArrayLike | None = None, gain: npt.ArrayLike | None = None,
+                  rapid: bool = True) -> Sensitivities:
     """Batch nominal simulation, slow and rapid sensitivities for one record.
 
     Parameters
@@ -164,58 +289,72 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
         Measured outputs (NaN: missing); needed with ``gain``.
     gain : array_like, shape (n, m), optional
         Observer gain ``L``: the nominal response is the one-step predictor (None: open loop).
+    rapid : bool
+        Compute the rapid coefficients (False: ``coef`` is ``|S|`` for every entry, for
+        callers that use only ``S``, e.g. the correction iterations).
     """
     U = np.asarray(u, dtype=float)
     if U.ndim != 2 or U.shape[1] != model.r:
         raise ShapeError('u', (U.shape[0] if U.ndim else 0, model.r), U.shape)
     disc = model.discretize() if disc is None else disc
     if gain is not None:
-        return _predictor_sensitivities(model, disc, U, y, x0, window, gain)
+        return _predictor_sensitivities(model, disc, U, y, x0, window, gain, rapid)
     x, yn = simulate(model, disc, U, x0)
     N, Q = U.shape[0], model.Q
     S = np.zeros((N, model.m, Q))
     dyn = model.dynamic_index
     if dyn.size:
-        F = forcing(disc, x, U)
-        s = lti_response(disc.Ad, F, np.zeros((model.n, dyn.size)))
-        S[:, :, dyn] = np.einsum('oa,pak->pok', model.C, s)
+        F = forcing_columns(disc, x, U)                         # (Qd, N, n)
+        s = lti_columns(disc.Ad, F)
+        S[:, :, dyn] = (s @ model.C.T).transpose(1, 2, 0)
     _static_columns(model, x, U, S)
     coef = np.abs(S)
-    rapid = [k for k, q in enumerate(dyn) if model.uncertain[q].variation == 'rapid']
-    if rapid:
+    fast = [k for k, q in enumerate(dyn) if model.uncertain[q].variation == 'rapid']
+    if fast and rapid:
         P = model.default_window() if window is None else int(window)
         K = window_kernels(model, disc, P)
-        Fr = F[:, :, rapid]
-        R = np.zeros((N, model.m, len(rapid)))
-        for j in range(min(P, N - 1)):
-            R[j + 1:] += np.abs(np.einsum('oa,pak->pok', K[j], Fr[:N - 1 - j]))
-        coef[:, :, dyn[rapid]] = R
+        v = np.concatenate([x, U], axis=1)
+        terms = []
+        for k in fast:
+            sep = _separable(disc, k)
+            terms.append(None if sep is None else (sep[0], v[:, sep[1]]))
+        coef[:, :, dyn[fast]] = rapid_window_sums(K, F[fast], terms)
     return Sensitivities(x=x, yn=yn, S=S, coef=coef)
 
 
 def _entry_forcing(model: LinearModel, disc: Discretization, L: np.ndarray, x: np.ndarray,
-                   u: np.ndarray, fin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Forcing (N, n, Q) and direct term (N, m, Q) of every entry's predictor sensitivity.
+                   u: np.ndarray, fin: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
+    """Forcing (Q, N, n), direct term (N, m, Q) and separable form (None or ``(b, w)``) of
+    every entry's predictor sensitivity.
 
     ``fin`` (N, m) marks the outputs that give an innovation.
     """
     N, Q = x.shape[0], model.Q
-    F = np.zeros((N, model.n, Q))
+    F = np.zeros((Q, N, model.n))
     Dt = np.zeros((N, model.m, Q))
+    terms: list = [None] * Q
     dyn = model.dynamic_index
     if dyn.size:
-        F[:, :, dyn] = forcing(disc, x, u)
+        F[dyn] = forcing_columns(disc, x, u)
+        v = np.concatenate([x, u], axis=1)
+        for k, q in enumerate(dyn):
+            sep = _separable(disc, k)
+            if sep is not None:
+                terms[q] = (sep[0], v[:, sep[1]])
     for q, e in enumerate(model.uncertain):
         if e.matrix in ('C', 'D'):
             w = x[:, e.col] if e.matrix == 'C' else u[:, e.col]
             Dt[:, e.row, q] = w
-            F[:, :, q] = -(w * fin[:, e.row])[:, None] * L[None, :, e.row]
-    return F, Dt
+            wf = w * fin[:, e.row]
+            F[q] = -wf[:, None] * L[None, :, e.row]
+            terms[q] = (-L[:, e.row].copy(), wf)
+    return F, Dt, terms
 
 
 def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.ndarray,
                              y: npt.ArrayLike | None, x0: npt.ArrayLike | None,
-                             window: int | None, gain: npt.ArrayLike) -> Sensitivities:
+                             window: int | None, gain: npt.ArrayLike,
+                             rapid: bool = True) -> Sensitivities:
     """Batch one-step predictor and its sensitivities with the gain held fixed."""
     if y is None:
         raise ValueError('the predictor needs the measured outputs y')
@@ -231,7 +370,7 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
     M = Ad - L @ C
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
     if fin.all():
-        x = lti_response(M, U @ (Bd - L @ D).T + Y @ L.T, z0)
+        x = lti_columns(M, (U @ (Bd - L @ D).T + Y @ L.T)[None], z0[None])[0]
     else:
         x = np.empty((N, model.n))
         x[0] = z0
@@ -240,26 +379,24 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
             e = np.where(fin[p], Y0[p] - C @ x[p] - D @ U[p], 0.0)
             x[p + 1] = Ad @ x[p] + Bd @ U[p] + L @ e
     yn = x @ C.T + U @ D.T
-    F, Dt = _entry_forcing(model, disc, L, x, U, fin)
+    F, Dt, terms = _entry_forcing(model, disc, L, x, U, fin)
     Q = model.Q
     if fin.all():
-        s = lti_response(M, F, np.zeros((model.n, Q)))
+        S = (lti_columns(M, F) @ C.T).transpose(1, 2, 0) + Dt
     else:
         s = np.zeros((N, model.n, Q))
+        Ft = F.transpose(1, 2, 0)
         for p in range(N - 1):
             Mp = Ad - (L * fin[p][None, :]) @ C
-            s[p + 1] = Mp @ s[p] + F[p]
-    S = np.einsum('oa,pak->pok', C, s) + Dt
+            s[p + 1] = Mp @ s[p] + Ft[p]
+        S = np.einsum('oa,pak->pok', C, s) + Dt
     coef = np.abs(S)
-    rapid = [q for q, e in enumerate(model.uncertain) if e.variation == 'rapid']
-    if rapid:
+    fast = [q for q, e in enumerate(model.uncertain) if e.variation == 'rapid']
+    if fast and rapid:
         P = model.default_window() if window is None else int(window)
         K = window_kernels(model, disc, P, M)
-        Fr = F[:, :, rapid]
-        R = np.abs(Dt[:, :, rapid])
-        for j in range(min(P, N - 1)):
-            R[j + 1:] += np.abs(np.einsum('oa,pak->pok', K[j], Fr[:N - 1 - j]))
-        coef[:, :, rapid] = R
+        R = rapid_window_sums(K, F[fast], [terms[q] for q in fast])
+        coef[:, :, fast] = np.abs(Dt[:, :, fast]) + R
     return Sensitivities(x=x, yn=yn, S=S, coef=coef)
 
 

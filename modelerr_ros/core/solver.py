@@ -241,13 +241,17 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
                             'observer.process_noise or give longer records')
         return info
 
-    def simulate_all(current: LinearModel, disc, info) -> list[Sensitivities]:
+    def simulate_all(current: LinearModel, disc, info, rapid: bool = True
+                     ) -> list[Sensitivities]:
         # warm-up outputs (masked in records) only serve the initial-state fit, as in
-        # monitor --start-state estimate and the RMI node: they correct no predictor
+        # monitor --start-state estimate and the RMI node: they correct no predictor.
+        # rapid=False: the correction uses only S, so its intermediate re-simulations skip
+        # the rapid windows (the LP's coefficients come from the last one)
+        kw = {} if rapid else {'rapid': False}
         if info is None:
-            return [sensitivities(current, r.u, x0, window, disc)
+            return [sensitivities(current, r.u, x0, window, disc, **kw)
                     for r, x0 in zip(records, x0s)]
-        return [sensitivities(current, r.u, x0, window, disc, y=r.y, gain=info.L)
+        return [sensitivities(current, r.u, x0, window, disc, y=r.y, gain=info.L, **kw)
                 for r, x0 in zip(records, x0s)]
     W = model.weights
     settings = model.correction
@@ -259,7 +263,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     info = observer(model, disc)
     if base is None:
         refit(model, disc)
-        sens = simulate_all(model, disc, info)
+        sens = simulate_all(model, disc, info, rapid=not (do_corr and max_it > 0))
     else:
         sens = list(base)
     timings['sensitivities'] = time.perf_counter() - t0
@@ -270,7 +274,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     current = model
     t0 = time.perf_counter()
     if do_corr:
-        for _ in range(max_it):
+        for it in range(max_it):
             S_list, e_list = _masked(sens, records, 0 if info is None else info.settle)
             d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
             c = c + d
@@ -284,7 +288,8 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
             disc = current.discretize()
             info = observer(current, disc)
             refit(current, disc)
-            sens = simulate_all(current, disc, info)
+            last = steps[-1] <= settings.tol or it == max_it - 1
+            sens = simulate_all(current, disc, info, rapid=last)
             if steps[-1] <= settings.tol:
                 converged = True
                 break
