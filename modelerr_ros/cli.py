@@ -13,9 +13,16 @@ from pathlib import Path
 import sys
 from typing import Sequence
 
-import numpy as np
+# one BLAS thread unless the user says otherwise: the products here are skinny (N x 5 by
+# 5 x 35), threads gain nothing on them and, on a machine shared with other work, spin
+# against each other (measured 20x slower on a loaded 2-core VM). Effective only when numpy
+# is first imported here (the ``modelerr`` command).
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
 
-from .core.errors import DataError, ModelerrError, UsageError
+import numpy as np  # noqa: E402
+
+from .core.errors import DataError, ModelerrError, UsageError  # noqa: E402
 
 
 # ---------------------------------------------------------------------- output helpers

@@ -73,13 +73,16 @@ def _band(Ad: np.ndarray, N: int) -> np.ndarray:
     recursion: unknowns ``z(1) .. z(N-1)`` in sample-major order, ``-Ad`` below the
     diagonal blocks."""
     d = Ad.shape[0]
-    n = (N - 1) * d
-    ab = np.zeros((2 * d, n), order='F')
-    ab[0] = 1.0
+    # column j = (p, jj) of the matrix holds 1 on the diagonal and -Ad[i, jj] in row
+    # (p + 1, i), i.e. at band offset d + i - jj; entries past the last row are unreferenced
+    pattern = np.zeros((d, 2 * d))
+    pattern[:, 0] = 1.0
     for i in range(d):
-        for j in range(d):
-            ab[d + i - j, j:n - d:d] = -Ad[i, j]
-    return ab
+        for jj in range(d):
+            pattern[jj, d + i - jj] = -Ad[i, jj]
+    abT = np.empty((N - 1, d, 2 * d))
+    abT[:] = pattern
+    return abT.reshape((N - 1) * d, 2 * d).T
 
 
 def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None) -> np.ndarray:
@@ -181,15 +184,13 @@ def forcing(disc: Discretization, x: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def forcing_columns(disc: Discretization, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """The same forcing with the entries first, shape (Q_dyn, N, n): one product per entry
-    ``x G_k^T + u H_k^T``."""
-    Qd = disc.G.shape[0]
-    F = np.empty((Qd, x.shape[0], x.shape[1]))
-    for k in range(Qd):
-        np.matmul(x, disc.G[k].T, out=F[k])
-        if disc.H.size:
-            F[k] += u @ disc.H[k].T
-    return F
+    """The same forcing with the entries first, shape (Q_dyn, N, n) (a view): one product
+    ``x [G_1 .. G_Q]^T + u [H_1 .. H_Q]^T`` for all entries."""
+    Qd, n = disc.G.shape[0], disc.G.shape[1]
+    F = x @ disc.G.reshape(Qd * n, n).T
+    if disc.H.size:
+        F += u @ disc.H.reshape(Qd * n, -1).T
+    return F.reshape(-1, Qd, n).transpose(1, 0, 2)
 
 
 def _static_columns(model: LinearModel, x: np.ndarray, u: np.ndarray, out: np.ndarray) -> None:
