@@ -213,7 +213,7 @@ def _separable(disc: Discretization, k: int) -> tuple[np.ndarray, int] | None:
     return Mk[:, cols[0]].copy(), int(cols[0])
 
 
-ROWS_PER_CHUNK_BYTES = 64 * 2 ** 20   # work array of the windowed sums
+CHUNK_SAMPLES = 4096   # outputs per pass of the windowed sums (kept in cache)
 
 
 def rapid_window_sums(K: np.ndarray, F: np.ndarray, terms: list) -> np.ndarray:
@@ -228,9 +228,9 @@ def rapid_window_sums(K: np.ndarray, F: np.ndarray, terms: list) -> np.ndarray:
     terms : list of length c
         Per entry, None or ``(b, w)`` when ``f_k(q) = b w(q)`` (``w`` of shape (N,)): then
         ``|K_j b| |w|`` is a correlation with nonnegative taps, summed directly by
-        :func:`numpy.convolve`. Other entries: all products ``K_j f_k(q)`` of a chunk of
-        samples as one matrix product, their absolute values summed along the anti-diagonals
-        (a strided view), the same terms as the loop over taps.
+        :func:`numpy.convolve`. The other entries' terms are summed tap by tap as in the
+        definition, all those entries at once and a chunk of samples at a time (one small
+        matrix product, absolute value and sum per tap and chunk, in cache).
 
     Returns
     -------
@@ -242,30 +242,37 @@ def rapid_window_sums(K: np.ndarray, F: np.ndarray, terms: list) -> np.ndarray:
     P = min(P, N - 1)
     if P < 1:
         return R
-    K = K[:P]
-    Kflat = K.reshape(P * m, n)
-    B = max(P, ROWS_PER_CHUNK_BYTES // (8 * P * m) - P)     # outputs per chunk
+    full = []
     for k in range(c):
         sep = terms[k]
-        if sep is not None:
-            b, w = sep
-            h = np.abs(K @ b)                                  # (P, m) nonnegative taps
-            aw = np.abs(w[:N - 1])
-            for o in range(m):
-                R[1:, o, k] = np.convolve(aw, h[:, o])[:N - 1]
+        if sep is None:
+            full.append(k)
             continue
-        # forcing rows q = p - 1 - j; P zero rows before sample 0
-        Fp = np.concatenate([np.zeros((P, n)), F[k, :N - 1]])
-        for p0 in range(1, N, B):
-            nb = min(B, N - p0)
-            # forcing rows q = p0-P .. p0+nb-2 (Fp rows p0 .. p0+nb+P-2)
-            Z = Fp[p0:p0 + nb + P - 1] @ Kflat.T              # (nb+P-1, P*m)
-            np.abs(Z, out=Z)
-            rs = Z.strides[0]
-            # V[t, j, o] = Z[t + P - 1 - j, j, o]: output p0 + t, tap j
-            V = np.lib.stride_tricks.as_strided(
-                Z[P - 1:], shape=(nb, P, m), strides=(rs, 8 * m - rs, 8), writeable=False)
-            R[p0:p0 + nb, :, k] = V.sum(axis=1)
+        b, w = sep
+        h = np.abs(K[:P] @ b)                                 # (P, m) nonnegative taps
+        aw = np.abs(w[:N - 1])
+        for o in range(m):
+            R[1:, o, k] = np.convolve(aw, h[:, o])[:N - 1]
+    if not full:
+        return R
+    cf = len(full)
+    # forcing rows q (sample-major, then entry): P zero rows before sample 0
+    Fp = np.zeros((P + N, cf, n))
+    Fp[P:] = F[full].transpose(1, 0, 2)
+    Fp = Fp.reshape(-1, n)
+    KT = np.ascontiguousarray(K[:P].transpose(0, 2, 1))       # (P, n, m)
+    Rf = np.zeros((N, cf, m))
+    Z = np.empty((CHUNK_SAMPLES * cf, m))
+    for p0 in range(1, N, CHUNK_SAMPLES):
+        nb = min(CHUNK_SAMPLES, N - p0)
+        acc = Rf[p0:p0 + nb].reshape(nb * cf, m)
+        z = Z[:nb * cf]
+        for j in range(P):
+            q0 = P + p0 - 1 - j                                # Fp row of q = p0 - 1 - j
+            np.matmul(Fp[q0 * cf:(q0 + nb) * cf], KT[j], out=z)
+            np.abs(z, out=z)
+            acc += z
+    R[:, :, full] = Rf.transpose(0, 2, 1)
     return R
 
 
