@@ -201,3 +201,36 @@ def test_csv_readers_agree_on_unusual_files(tmp_path, text):
     rows, _ = _read_rows(path, model)
     arr = np.array(rows)
     np.testing.assert_array_equal(np.column_stack([rec.time, rec.u, rec.y]), arr)
+
+
+@pytest.mark.parametrize('k', [1, 3, 7])
+def test_alarm_rule_equals_run_counter(k):
+    from modelerr_ros.core.rmi import alarm_rule
+    rng = np.random.default_rng(k)
+    out = rng.random((5000, 3)) < 0.6
+    run = np.zeros(3, dtype=int)
+    ref = np.zeros(out.shape[0], dtype=bool)
+    for p in range(out.shape[0]):
+        run = np.where(out[p], run + 1, 0)
+        ref[p] = bool(np.any(run >= k))
+    assert ref.any() and not ref.all()
+    np.testing.assert_array_equal(alarm_rule(out, k), ref)
+    np.testing.assert_array_equal(alarm_rule(out[:k - 1], k), ref[:k - 1])
+
+
+def test_write_csv_text_equals_row_by_row_writer(tmp_path):
+    import csv
+
+    from modelerr_ros.core.records import write_csv
+    rng = np.random.default_rng(11)
+    data = rng.normal(size=(70000, 4)) * 10.0 ** rng.integers(-30, 30, size=(70000, 4))
+    data[:6, 0] = [0.0, -0.0, np.nan, np.inf, 1e16, 0.1]
+    path = tmp_path / 'fast.csv'
+    write_csv(path, ['a', 'b,c', 'd', 'e'], data)
+    ref = tmp_path / 'ref.csv'
+    with ref.open('w', newline='') as fh:
+        w = csv.writer(fh)
+        w.writerow(['a', 'b,c', 'd', 'e'])
+        for row in data:
+            w.writerow([repr(float(v)) for v in row])
+    assert path.read_bytes() == ref.read_bytes()

@@ -252,8 +252,13 @@ def write_csv(path: str | Path, columns: Sequence[str], data: npt.ArrayLike) -> 
     with atomic_file(path) as fh:
         w = csv.writer(fh)
         w.writerow(list(columns))
-        for row in arr:
-            w.writerow([repr(float(v)) for v in row])
+        # numpy's float to text is the shortest round-trip form, the same text as repr
+        # (test); numbers need no quoting, lines end as the csv writer ends them
+        end = w.dialect.lineterminator
+        for start in range(0, arr.shape[0], 65536):
+            block = arr[start:start + 65536]
+            if block.size:
+                fh.write(end.join(map(','.join, block.astype(str).tolist())) + end)
 
 
 def write_record_csv(path: str | Path, model: LinearModel, rec: Record) -> None:

@@ -84,11 +84,14 @@ def alarm_rule(outside: npt.ArrayLike, k: int = DEFAULT_K) -> np.ndarray:
     out = np.asarray(outside, dtype=bool)
     if out.ndim == 1:
         out = out[:, None]
-    run = np.zeros(out.shape[1], dtype=int)
-    alarm = np.zeros(out.shape[0], dtype=bool)
-    for p in range(out.shape[0]):
-        run = np.where(out[p], run + 1, 0)
-        alarm[p] = bool(np.any(run >= k))
+    N = out.shape[0]
+    alarm = np.zeros(N, dtype=bool)
+    if N < k:
+        return alarm
+    # the run at p reaches k exactly when samples p-k+1 .. p are all outside: a window count
+    c = np.concatenate([np.zeros((1, out.shape[1]), dtype=np.int64),
+                        np.cumsum(out, axis=0, dtype=np.int64)])
+    alarm[k - 1:] = np.any(c[k:] - c[:N - k + 1] == k, axis=1)
     return alarm
 
 
@@ -112,7 +115,13 @@ def intervals(estimate: Estimate, record: Record, k: int = DEFAULT_K,
     model = estimate.model
     if record.u.shape[1] != model.r or record.y.shape[1] != model.m:
         raise DataError(f'record {record.name!r} does not fit the model {model.name!r}')
-    sens = record_sensitivities(estimate, record, x0)
+    return intervals_of(estimate, record, record_sensitivities(estimate, record, x0), k,
+                        margin)
+
+
+def intervals_of(estimate: Estimate, record: Record, sens, k: int = DEFAULT_K,
+                 margin: float | None = None) -> Intervals:
+    """:func:`intervals` from the record's sensitivities ``sens`` already computed."""
     half = half_widths(estimate, sens.coef, margin)
     outside = is_outside(record.y, sens.yn, half)
     outside[:estimate.settle] = False

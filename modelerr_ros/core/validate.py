@@ -19,7 +19,7 @@ import numpy as np
 from .errors import DataError
 from .estimate import Estimate
 from .records import Record
-from .rmi import DEFAULT_K, intervals, record_sensitivities
+from .rmi import DEFAULT_K, intervals, intervals_of, record_sensitivities
 from .solver import EstimateOptions, estimate
 
 
@@ -64,8 +64,8 @@ class RecordValidation:
         return self.delay is not None
 
 
-def _ratios(est: Estimate, rec: Record) -> tuple[np.ndarray, np.ndarray]:
-    sens = record_sensitivities(est, rec)
+def _ratios(est: Estimate, rec: Record, sens=None) -> tuple[np.ndarray, np.ndarray]:
+    sens = record_sensitivities(est, rec) if sens is None else sens
     w = sens.coef @ est.tolerances
     b = np.maximum(np.abs(rec.y - sens.yn) - est.noise, 0.0)
     b[:est.settle] = 0.0
@@ -76,7 +76,10 @@ def _ratios(est: Estimate, rec: Record) -> tuple[np.ndarray, np.ndarray]:
 
 def margin_needed(est: Estimate, rec: Record, k: int = DEFAULT_K) -> float:
     """Smallest margin (never below 1) with which ``rec`` raises no alarm."""
-    rho, _ = _ratios(est, rec)
+    return _margin_from(_ratios(est, rec)[0], k)
+
+
+def _margin_from(rho: np.ndarray, k: int) -> float:
     N = rho.shape[0]
     if N < k:
         return 1.0
@@ -87,8 +90,9 @@ def margin_needed(est: Estimate, rec: Record, k: int = DEFAULT_K) -> float:
 def validate_record(est: Estimate, rec: Record, k: int = DEFAULT_K,
                     onset: float | None = None) -> RecordValidation:
     """Outside samples, alarms, needed margin and dominant entries for one record."""
-    iv = intervals(est, rec, k=k)
-    _, terms = _ratios(est, rec)
+    sens = record_sensitivities(est, rec)          # once: intervals, ratios and margin
+    iv = intervals_of(est, rec, sens, k=k)
+    rho, terms = _ratios(est, rec, sens)
     dominant = {}
     names = est.model.entry_names
     for o, out in enumerate(est.model.outputs):
@@ -110,7 +114,7 @@ def validate_record(est: Estimate, rec: Record, k: int = DEFAULT_K,
     return RecordValidation(
         name=rec.name, samples=rec.N, outside=int(iv.outside.any(axis=1).sum()),
         alarm_samples=int(iv.alarm.sum()), episodes=iv.alarm_episodes,
-        first_alarm=iv.first_alarm, margin_needed=margin_needed(est, rec, k),
+        first_alarm=iv.first_alarm, margin_needed=_margin_from(rho, k),
         dominant=dominant, onset=onset, delay=delay)
 
 
