@@ -252,13 +252,15 @@ def write_csv(path: str | Path, columns: Sequence[str], data: npt.ArrayLike) -> 
     with atomic_file(path) as fh:
         w = csv.writer(fh)
         w.writerow(list(columns))
-        # numpy's float to text is the shortest round-trip form, the same text as repr
-        # (test); numbers need no quoting, lines end as the csv writer ends them
+        # the same text as the csv writer with repr of each value (numbers need no quoting),
+        # without its per-value overhead: Python floats by tolist, rows joined in blocks
         end = w.dialect.lineterminator
         for start in range(0, arr.shape[0], 65536):
-            block = arr[start:start + 65536]
-            if block.size:
-                fh.write(end.join(map(','.join, block.astype(str).tolist())) + end)
+            rows = arr[start:start + 65536].tolist()
+            if rows and rows[0]:
+                fh.write(end.join([','.join(map(repr, r)) for r in rows]) + end)
+            elif rows:
+                fh.write(end * len(rows))
 
 
 def write_record_csv(path: str | Path, model: LinearModel, rec: Record) -> None:
