@@ -16,8 +16,11 @@
 End-to-end cost of an estimate on a long flight, against a straightforward pipeline.
 
     python benchmarks/bench_pipeline.py [--hours 10] [--bag] [--rapid] [--out DIR]
+                                        [--before DIR]
+    python benchmarks/bench_pipeline.py --rows-1e7 [--records 1,5,20]
 
-Writes a simulated F-16 flight (``modelerr simulate f16``, 5 Hz), then times in the same run:
+Writes a simulated F-16 flight (the simulator of ``modelerr simulate f16``, 5 Hz, run in
+this process: the command itself stops at one hour), then times in the same run:
 
 - ``modelerr estimate`` end to end (a new process: start-up, CSV read, sensitivities,
   correction, LP, JSON write), and ``modelerr monitor`` / ``modelerr validate`` on the flight;
@@ -31,35 +34,54 @@ Both must reach the same LP objective (rtol 1e-5: the transfer-function form of 
 straightforward filters loses a few digits for the poles near 1, the phugoid and altitude); the
 table prints the times and the ratio. With ``--bag`` the flight is also written as an MCAP
 bag and estimated from it; the bag read is compared with ``rosbags``' own iteration over the
-same bag (the floor). ``--rapid`` adds the rapid-variation estimate.
+same bag (the floor). ``--rapid`` adds the rapid-variation estimate. ``--before DIR`` also
+times the commands with the package found in ``DIR`` (e.g. ``git archive`` of an older
+commit), as a before/after column.
+
+``--rows-1e7`` estimates 1, 5 and 20 copies of the ten-hour flight in one estimate (20 copies:
+3.6 million samples, 10.8 million LP rows), each in a new process, and prints wall time and
+peak resident memory against rows.
+
+Both sides run with one BLAS thread (``OPENBLAS_NUM_THREADS=1``, the ``modelerr`` command's
+default): the products are skinny and threads only contend on a shared machine.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 import subprocess
 import sys
 import tempfile
 import time
 
-import numpy as np
-from scipy.linalg import expm, expm_frechet
-from scipy.optimize import linprog
-from scipy.signal import lfilter, ss2tf
-import yaml
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
+
+import numpy as np  # noqa: E402
+from scipy.linalg import expm, expm_frechet  # noqa: E402
+from scipy.optimize import linprog  # noqa: E402
+from scipy.signal import lfilter, ss2tf  # noqa: E402
+import yaml  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / 'config' / 'f16_longitudinal.yaml'
 SIGNALS = REPO / 'config' / 'estimator.yaml'
 
 
-def cli(*args: str, cwd: Path) -> float:
-    """Run ``modelerr ARGS`` in a new process; return its wall time (s)."""
+def cli(*args: str, cwd: Path, package: Path | None = None) -> float:
+    """Run ``modelerr ARGS`` in a new process; return its wall time (s).
+
+    ``package``: a folder holding another version of ``modelerr_ros`` to run instead.
+    """
+    env = dict(os.environ)
+    if package is not None:
+        env['PYTHONPATH'] = str(package)
     t0 = time.perf_counter()
     r = subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', *args], cwd=cwd,
-                       capture_output=True, text=True)
+                       capture_output=True, text=True, env=env)
     dt = time.perf_counter() - t0
     if r.returncode != 0:
         raise SystemExit(f'modelerr {" ".join(args)} failed: {r.stderr.strip()}')
@@ -207,50 +229,132 @@ def bag_read(bag: Path) -> float:
     return time.perf_counter() - t0
 
 
+def write_flight(path: Path, hours: float, bag: Path | None = None) -> float:
+    """Simulate the F-16 flight (seed 7) and write it as CSV (and a bag); return seconds."""
+    from modelerr_ros.core.records import write_record_csv
+    from modelerr_ros.examples import f16
+
+    t0 = time.perf_counter()
+    model = f16.f16_model()
+    rec, _ = f16.simulate(duration=hours * 3600.0, seed=7, model=model)
+    write_record_csv(path, model, rec)
+    if bag is not None:
+        from modelerr_ros.bag import write_bag
+        from modelerr_ros.player import record_messages
+        from modelerr_ros.signals import load_params_file, signal_specs
+
+        specs = signal_specs(model, load_params_file(SIGNALS))
+        for sp in specs:
+            sp.bind()
+        write_bag(bag, record_messages(rec, specs, 0))
+    return time.perf_counter() - t0
+
+
+def peak(cmd: list[str], cwd: Path) -> tuple[float, float]:
+    """Run ``cmd``; return (wall seconds, peak resident memory in MB) of the process."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    dt = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise SystemExit(f'{" ".join(cmd)} failed: {proc.stderr.read().decode()[-500:]}')
+    return dt, usage.ru_maxrss / 1024.0
+
+
+def rows_table(work: Path, hours: float, counts: list[int]) -> int:
+    """Wall time and peak memory of one estimate on 1 .. K copies of the flight."""
+    flight = work / 'flight.csv'
+    if not flight.exists():
+        write_flight(flight, hours)
+    N = int(round(hours * 3600.0 / 0.2)) + 1
+    print('| records | samples | LP rows | wall time | peak RSS | per million rows |\n'
+          '| --- | --- | --- | --- | --- | --- |', flush=True)
+    for k in counts:
+        files = []
+        for i in range(k):
+            f = work / f'flight_{i:02d}.csv'
+            if not f.exists():
+                os.link(flight, f)
+            files.append(str(f))
+        dt, mb = peak([sys.executable, '-m', 'modelerr_ros.cli', 'estimate', str(MODEL), *files,
+                       '-o', str(work / f'rows_{k}.json')], cwd=work)
+        rows = 3 * N * k
+        print(f'| {k} | {N * k:,} | {rows:,} | {dt:.1f} s | {mb:,.0f} MB | '
+              f'{dt / rows * 1e6:.2f} s, {mb / rows * 1e6:,.0f} MB |', flush=True)
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--hours', type=float, default=10.0, help='flight length (default 10 h)')
     ap.add_argument('--bag', action='store_true', help='also the bag of the flight')
     ap.add_argument('--rapid', action='store_true', help='also --variation rapid')
     ap.add_argument('--out', help='work folder (default: a temporary one)')
+    ap.add_argument('--before', help='folder with an older modelerr_ros to time as well')
+    ap.add_argument('--rows-1e7', dest='rows', action='store_true',
+                    help='time and peak memory against LP rows (1, 5, 20 flights)')
+    ap.add_argument('--records', default='1,5,20', help='flight copies for --rows-1e7')
     args = ap.parse_args()
     work = Path(args.out or tempfile.mkdtemp(prefix='bench_pipeline_'))
     work.mkdir(parents=True, exist_ok=True)
-    duration = args.hours * 3600.0
+    if args.rows:
+        return rows_table(work, args.hours, [int(k) for k in args.records.split(',')])
+    before = Path(args.before).resolve() if args.before else None
     flight = work / 'flight.csv'
-    rows: list[tuple[str, str]] = []
-    t_sim = cli('simulate', 'f16', '-o', str(flight), '--duration', str(duration), '--seed',
-                '7', cwd=work)
-    N = int(round(duration / 0.2)) + 1
+    rows: list[tuple[str, ...]] = []
+    t_sim = write_flight(flight, args.hours)
+    N = int(round(args.hours * 3600.0 / 0.2)) + 1
     print(f'flight: {args.hours:g} h at 5 Hz, {N} samples, {3 * N} LP rows '
           f'(simulated in {t_sim:.1f} s)', flush=True)
 
-    t_est = cli('estimate', str(MODEL), str(flight), '-o', str(work / 'est.json'), cwd=work)
+    def both(*cmd: str) -> tuple[str, ...]:
+        """Wall time of a command now (and with the older package)."""
+        now = f'{cli(*cmd, cwd=work):.2f} s'
+        if before is None:
+            return (now,)
+        old = list(cmd)
+        if '-o' in old:    # the older version writes its own outputs
+            i = old.index('-o') + 1
+            old[i] = str(Path(old[i]).with_name('before_' + Path(old[i]).name))
+        return (now, f'{cli(*old, cwd=work, package=before):.2f} s')
+
+    est_cmd = ('estimate', str(MODEL), str(flight), '-o', str(work / 'est.json'))
+    t_est = cli(*est_cmd, cwd=work)
     est = json.loads((work / 'est.json').read_text())
     ours_obj = est['lp']['objective']
     iterations = est['correction']['iterations']
     ref = straightforward(flight, MODEL, iterations)
     rel = abs(ours_obj - ref['objective']) / abs(ref['objective'])
     agree = rel <= 1e-5
-    rows.append(('estimate, CSV in (end to end)', f'{t_est:.2f} s'))
+    est_row = (f'{t_est:.2f} s',)
+    if before is not None:
+        old_cmd = list(est_cmd)
+        old_cmd[-1] = str(work / 'before_est.json')
+        t_old = cli(*old_cmd, cwd=work, package=before)
+        old_obj = json.loads((work / 'before_est.json').read_text())['lp']['objective']
+        est_row += (f'{t_old:.2f} s (objective rel. diff. '
+                    f'{abs(old_obj - ours_obj) / abs(old_obj):.1e})',)
+    rows.append(('estimate, CSV in (end to end)',) + est_row)
     rows.append(('straightforward pipeline', f'{ref["timings"]["total"]:.2f} s ('
                  + ', '.join(f'{k} {v:.2f}' for k, v in ref['timings'].items()
                              if k != 'total') + ')'))
-    rows.append(('ratio straightforward / estimate', f'{ref["timings"]["total"] / t_est:.1f}x'))
+    rows.append(('ratio straightforward / estimate', f'{ref["timings"]["total"] / t_est:.1f}x')
+                + ((f'{ref["timings"]["total"] / t_old:.1f}x',) if before is not None else ()))
     rows.append(('objectives (ours, straightforward)',
                  f'{ours_obj:.9g}, {ref["objective"]:.9g}: relative difference {rel:.1e}, '
                  + ('agree (rtol 1e-5)' if agree else 'DIFFER')))
-    rows.append(('monitor on the flight (end to end)',
-                 f'{cli("monitor", str(MODEL), str(work / "est.json"), str(flight), "-o", str(work / "mon.csv"), cwd=work):.2f} s'))  # noqa: E501
-    rows.append(('validate on the flight (end to end)',
-                 f'{cli("validate", str(MODEL), str(work / "est.json"), str(flight), cwd=work):.2f} s'))  # noqa: E501
+    rows.append(('monitor on the flight (end to end)',)
+                + both('monitor', str(MODEL), str(work / 'est.json'), str(flight), '-o',
+                       str(work / 'mon.csv')))
+    rows.append(('validate on the flight (end to end)',)
+                + both('validate', str(MODEL), str(work / 'est.json'), str(flight)))
     if args.rapid:
         rows.append(('estimate --variation rapid',
                      f'{cli("estimate", str(MODEL), str(flight), "-o", str(work / "rapid.json"), "--variation", "rapid", cwd=work):.2f} s'))  # noqa: E501
     if args.bag:
         bag = work / 'flight_bag'
-        cli('simulate', 'f16', '-o', str(work / 'flight_b.csv'), '--duration', str(duration),
-            '--seed', '7', '--bag', str(bag), cwd=work)
+        write_flight(work / 'flight_b.csv', args.hours, bag)
         t_bag = cli('estimate', str(MODEL), str(bag), '--signals', str(SIGNALS), '-o',
                     str(work / 'est_bag.json'), cwd=work)
         floor_s, count = bag_floor(bag)
@@ -261,10 +365,13 @@ def main() -> int:
         rows.append(('rosbags iteration of the bag (floor)',
                      f'{floor_s:.2f} s, {count / floor_s:,.0f} messages/s'))
         rows.append(('ours / floor', f'{ours_s / floor_s:.2f}x'))
-    width = max(len(k) for k, _ in rows)
-    print(f'\n| {"what".ljust(width)} | result |\n| {"-" * width} | --- |')
-    for k, v in rows:
-        print(f'| {k.ljust(width)} | {v} |')
+    width = max(len(r[0]) for r in rows)
+    head = ['result'] + (['before'] if before is not None else [])
+    print(f'\n| {"what".ljust(width)} | ' + ' | '.join(head) + ' |\n'
+          f'| {"-" * width} | ' + ' | '.join('---' for _ in head) + ' |')
+    for r in rows:
+        print(f'| {r[0].ljust(width)} | ' + ' | '.join(r[1:]) + ' |')
+    print(f'\nload average at the end: {os.getloadavg()[0]:.1f} (cores: {os.cpu_count()})')
     return 0 if agree else 1
 
 
