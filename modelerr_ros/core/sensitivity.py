@@ -68,29 +68,45 @@ def window_kernels(model: LinearModel, disc: Discretization, window: int,
     return K
 
 
-def _band(Ad: np.ndarray, N: int) -> np.ndarray:
-    """Band storage (LAPACK, lower) of the unit lower block-bidiagonal matrix of the
-    recursion: unknowns ``z(1) .. z(N-1)`` in sample-major order, ``-Ad`` below the
-    diagonal blocks."""
+def band_matrix(Ad: np.ndarray, N: int) -> np.ndarray:
+    """Band storage (LAPACK, lower, 2d rows) of the recursion's unit lower block-bidiagonal
+    matrix: unknowns ``z(0) .. z(N-1)`` in sample-major order, ``-Ad`` below the diagonal
+    blocks (the first block row is ``z(0) = z0``)."""
     d = Ad.shape[0]
-    # column j = (p, jj) of the matrix holds 1 on the diagonal and -Ad[i, jj] in row
-    # (p + 1, i), i.e. at band offset d + i - jj; entries past the last row are unreferenced
+    # column (p, jj) holds 1 on the diagonal and -Ad[i, jj] in row (p + 1, i), at band offset
+    # d + i - jj; the last block's entries point past the matrix and are not referenced
     pattern = np.zeros((d, 2 * d))
     pattern[:, 0] = 1.0
     for i in range(d):
         for jj in range(d):
             pattern[jj, d + i - jj] = -Ad[i, jj]
-    abT = np.empty((N - 1, d, 2 * d))
+    abT = np.empty((N, d, 2 * d))
     abT[:] = pattern
-    return abT.reshape((N - 1) * d, 2 * d).T
+    return abT.reshape(N * d, 2 * d).T
 
 
-def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None) -> np.ndarray:
+def solve_recursion(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Overwrite ``rhs`` (c, N, d), C-contiguous, holding ``z0`` in sample 0 and ``Bu(p)`` in
+    sample ``p + 1``, with the states ``z(p)``; ``ab`` from :func:`band_matrix`.
+
+    Forward substitution of the banded unit lower-triangular system (LAPACK ``dtbtrs``, no
+    pivoting): row by row the arithmetic of the plain recursion, in compiled code.
+    """
+    c, N, d = rhs.shape
+    if c == 0 or d == 0 or N == 1:
+        return rhs
+    b = rhs.reshape(c, N * d).T                        # Fortran order: solved in place
+    sol, info = lapack.dtbtrs(ab, b, uplo='L', diag='U', overwrite_b=1)
+    if info != 0:  # pragma: no cover - unit diagonal: never singular
+        raise ValueError(f'dtbtrs failed (info {info})')
+    if not np.shares_memory(sol, rhs):  # pragma: no cover - f2py copied
+        rhs[...] = sol.T.reshape(c, N, d)
+    return rhs
+
+
+def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None,
+                ab: np.ndarray | None = None) -> np.ndarray:
     """States of ``z(p+1) = Ad z(p) + B[k, p]`` for ``c`` systems stacked on the first axis.
-
-    The recursion is the forward substitution of a banded unit lower-triangular system
-    (LAPACK ``dtbtrs``, no pivoting): row by row the arithmetic of the plain recursion, run
-    in compiled code over all samples.
 
     Parameters
     ----------
@@ -99,6 +115,8 @@ def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None) -> 
         Forcing of each sample interval (sample ``N-1`` unused).
     z0 : ndarray (c, d), optional
         Initial states (default zero).
+    ab : ndarray, optional
+        :func:`band_matrix` of ``Ad`` and ``N``, when already built.
 
     Returns
     -------
@@ -107,17 +125,10 @@ def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None) -> 
     c, N, d = B.shape
     Z = np.empty((c, N, d))
     Z[:, 0] = 0.0 if z0 is None else z0
+    Z[:, 1:] = B[:, :N - 1]
     if N == 1 or c == 0 or d == 0:
         return Z
-    rhs = np.array(B[:, :N - 1])                      # (c, N-1, d), copied: overwritten
-    if z0 is not None:
-        rhs[:, 0] += np.asarray(z0) @ Ad.T
-    sol, info = lapack.dtbtrs(_band(Ad, N), rhs.reshape(c, -1).T, uplo='L', diag='U',
-                              overwrite_b=1)
-    if info != 0:  # pragma: no cover - unit diagonal: never singular
-        raise ValueError(f'dtbtrs failed (info {info})')
-    Z[:, 1:] = sol.T.reshape(c, N - 1, d)
-    return Z
+    return solve_recursion(band_matrix(Ad, N) if ab is None else ab, Z)
 
 
 def lti_response(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray, block: int = 64,
@@ -307,13 +318,23 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
     disc = model.discretize() if disc is None else disc
     if gain is not None:
         return _predictor_sensitivities(model, disc, U, y, x0, window, gain, rapid)
-    x, yn = simulate(model, disc, U, x0)
     N, Q = U.shape[0], model.Q
+    ab = band_matrix(disc.Ad, N) if N > 1 and model.n else None
+    z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
+    x = lti_columns(disc.Ad, (U @ disc.Bd.T)[None], z0[None], ab)[0]
+    yn = x @ model.C.T + U @ model.D.T
     S = np.zeros((N, model.m, Q))
     dyn = model.dynamic_index
     if dyn.size:
-        F = forcing_columns(disc, x, U)                         # (Qd, N, n)
-        s = lti_columns(disc.Ad, F)
+        # forcing of entry k in sample p + 1 of the solve buffer, zero initial state
+        s = np.empty((dyn.size, N, model.n))
+        s[:, 0] = 0.0
+        for k in range(dyn.size):
+            np.matmul(x[:N - 1], disc.G[k].T, out=s[k, 1:])
+            if disc.H.size:
+                s[k, 1:] += U[:N - 1] @ disc.H[k].T
+        if ab is not None:
+            solve_recursion(ab, s)
         S[:, :, dyn] = (s @ model.C.T).transpose(1, 2, 0)
     _static_columns(model, x, U, S)
     coef = np.abs(S)
@@ -321,6 +342,7 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
     if fast and rapid:
         P = model.default_window() if window is None else int(window)
         K = window_kernels(model, disc, P)
+        F = forcing_columns(disc, x, U)
         v = np.concatenate([x, U], axis=1)
         terms = []
         for k in fast:
@@ -377,8 +399,9 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
     fin = np.isfinite(Y)
     M = Ad - L @ C
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
+    abM = band_matrix(M, N) if fin.all() and N > 1 and model.n else None
     if fin.all():
-        x = lti_columns(M, (U @ (Bd - L @ D).T + Y @ L.T)[None], z0[None])[0]
+        x = lti_columns(M, (U @ (Bd - L @ D).T + Y @ L.T)[None], z0[None], abM)[0]
     else:
         x = np.empty((N, model.n))
         x[0] = z0
@@ -390,7 +413,7 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
     F, Dt, terms = _entry_forcing(model, disc, L, x, U, fin)
     Q = model.Q
     if fin.all():
-        S = (lti_columns(M, F) @ C.T).transpose(1, 2, 0) + Dt
+        S = (lti_columns(M, F, ab=abM) @ C.T).transpose(1, 2, 0) + Dt
     else:
         s = np.zeros((N, model.n, Q))
         Ft = F.transpose(1, 2, 0)
