@@ -12,17 +12,18 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Fast paths (Schur-form filters, stacked forcing, rapid windows, CSV reader) against the
-straightforward sample-by-sample implementations kept here as the reference."""
+"""Fast paths against the straightforward implementations kept here as the reference.
 
-import numpy as np
-import pytest
+Banded recursion, stacked forcing, rapid windows, CSV reader and writer, alarm rule.
+"""
 
+from conftest import random_input
 from modelerr_ros.core import solver
 from modelerr_ros.core.records import _read_rows, read_csv, write_record_csv
 from modelerr_ros.core.sensitivity import lti_response, Sensitivities, sensitivities
 from modelerr_ros.examples import f16
-from conftest import random_input
+import numpy as np
+import pytest
 
 # the fast filters reorder the arithmetic (orthogonal change of coordinates, one matrix
 # product for the forcing): 1e-9 relative, with an absolute floor of 1e-12 of the largest
@@ -40,8 +41,11 @@ def _close(a, b, what):
 
 def ref_sensitivities(model, u, x0=None, window=None, disc=None, y=None, gain=None,
                       rapid=True):
-    """Straightforward reference: every recursion sample by sample, the rapid window by a
-    loop over its taps, forcing by einsum over the entries' derivatives."""
+    """Compute the sensitivities the straightforward way (the reference).
+
+    Every recursion sample by sample, the rapid window by a loop over its taps, the forcing
+    by einsum over the entries' derivatives.
+    """
     U = np.asarray(u, dtype=float)
     disc = model.discretize() if disc is None else disc
     C, D, Ad, Bd = model.C, model.D, disc.Ad, disc.Bd

@@ -17,8 +17,8 @@
 from __future__ import annotations
 
 import csv
-import io
 from dataclasses import dataclass
+import io
 from pathlib import Path
 from typing import Sequence
 import warnings
@@ -170,7 +170,7 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
 
 
 def _read_fast(p: Path, model: LinearModel) -> np.ndarray | None:
-    """The needed columns of a plain all-numeric CSV by numpy's C reader, else None.
+    """Return the needed columns of a plain all-numeric CSV by numpy's C reader, or None.
 
     Only a file the row-by-row reader would accept with the same numbers takes this path: a
     header of plain names on the first line (no quotes), every data line with the header's

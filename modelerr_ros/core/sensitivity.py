@@ -69,9 +69,11 @@ def window_kernels(model: LinearModel, disc: Discretization, window: int,
 
 
 def band_matrix(Ad: np.ndarray, N: int) -> np.ndarray:
-    """Band storage (LAPACK, lower, 2d rows) of the recursion's unit lower block-bidiagonal
-    matrix: unknowns ``z(0) .. z(N-1)`` in sample-major order, ``-Ad`` below the diagonal
-    blocks (the first block row is ``z(0) = z0``)."""
+    """Return the band storage (LAPACK, lower, 2d rows) of the recursion's matrix.
+
+    The matrix is unit lower block-bidiagonal: unknowns ``z(0) .. z(N-1)`` in sample-major
+    order, ``-Ad`` below the diagonal blocks (the first block row is ``z(0) = z0``).
+    """
     d = Ad.shape[0]
     # column (p, jj) holds 1 on the diagonal and -Ad[i, jj] in row (p + 1, i), at band offset
     # d + i - jj; the last block's entries point past the matrix and are not referenced
@@ -86,8 +88,10 @@ def band_matrix(Ad: np.ndarray, N: int) -> np.ndarray:
 
 
 def solve_recursion(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Overwrite ``rhs`` (c, N, d), C-contiguous, holding ``z0`` in sample 0 and ``Bu(p)`` in
-    sample ``p + 1``, with the states ``z(p)``; ``ab`` from :func:`band_matrix`.
+    """Overwrite ``rhs`` with the states of the recursion and return it.
+
+    ``rhs`` (c, N, d), C-contiguous, holds ``z0`` in sample 0 and ``Bu(p)`` in sample
+    ``p + 1``; ``ab`` comes from :func:`band_matrix`.
 
     Forward substitution of the banded unit lower-triangular system (LAPACK ``dtbtrs``, no
     pivoting): row by row the arithmetic of the plain recursion, in compiled code.
@@ -161,18 +165,6 @@ def lti_response(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray, block: int = 64
     return Z[:, :, 0] if squeeze else Z
 
 
-def lti_response_plain(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray) -> np.ndarray:
-    """The same states by the plain sample-by-sample recursion (reference, slow)."""
-    squeeze = Bu.ndim == 2
-    F = Bu[:, :, None] if squeeze else Bu
-    N, d, c = F.shape
-    Z = np.empty((N, d, c))
-    Z[0] = np.asarray(z0, dtype=float).reshape(d, -1)
-    for p in range(N - 1):
-        Z[p + 1] = Ad @ Z[p] + F[p]
-    return Z[:, :, 0] if squeeze else Z
-
-
 def simulate(model: LinearModel, disc: Discretization, u: npt.ArrayLike,
              x0: npt.ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Nominal response ``x(p+1) = Ad x(p) + Bd u(p)``, ``y(p) = C x(p) + D u(p)``.
@@ -190,13 +182,15 @@ def simulate(model: LinearModel, disc: Discretization, u: npt.ArrayLike,
 
 
 def forcing(disc: Discretization, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Forcing of the dynamic entries' sensitivity states, shape (N, n, Q_dyn)."""
+    """Return the forcing of the dynamic entries' sensitivity states, shape (N, n, Q_dyn)."""
     return forcing_columns(disc, x, u).transpose(1, 2, 0)
 
 
 def forcing_columns(disc: Discretization, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """The same forcing with the entries first, shape (Q_dyn, N, n) (a view): one product
-    ``x [G_1 .. G_Q]^T + u [H_1 .. H_Q]^T`` for all entries."""
+    """Return the forcing with the entries first, shape (Q_dyn, N, n) (a view).
+
+    One product ``x [G_1 .. G_Q]^T + u [H_1 .. H_Q]^T`` for all entries.
+    """
     Qd, n = disc.G.shape[0], disc.G.shape[1]
     F = x @ disc.G.reshape(Qd * n, n).T
     if disc.H.size:
@@ -214,9 +208,11 @@ def _static_columns(model: LinearModel, x: np.ndarray, u: np.ndarray, out: np.nd
 
 
 def _separable(disc: Discretization, k: int) -> tuple[np.ndarray, int] | None:
-    """For a dynamic entry whose forcing is one fixed vector times one regressor (exactly one
-    nonzero column of ``[G_k H_k]``: B entries, A entries of discrete-time models), that
-    vector and the regressor's index in ``[x, u]``; None otherwise."""
+    """Return ``(b, index)`` when dynamic entry ``k`` has the forcing ``b w(q)``, else None.
+
+    That is exactly one nonzero column of ``[G_k H_k]`` (B entries, A entries of discrete-time
+    models); ``index`` is the regressor's column in ``[x, u]``.
+    """
     Mk = np.concatenate([disc.G[k], disc.H[k]], axis=1) if disc.H.size else disc.G[k]
     cols = np.flatnonzero(np.any(Mk != 0.0, axis=0))
     if cols.size != 1:
@@ -354,8 +350,9 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
 
 def _entry_forcing(model: LinearModel, disc: Discretization, L: np.ndarray, x: np.ndarray,
                    u: np.ndarray, fin: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
-    """Forcing (Q, N, n), direct term (N, m, Q) and separable form (None or ``(b, w)``) of
-    every entry's predictor sensitivity.
+    """Return the forcing, direct term and separable form of each predictor sensitivity.
+
+    Shapes (Q, N, n) and (N, m, Q); the separable form is None or ``(b, w)`` per entry.
 
     ``fin`` (N, m) marks the outputs that give an innovation.
     """
