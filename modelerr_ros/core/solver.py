@@ -277,6 +277,9 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
         for it in range(max_it):
             S_list, e_list = _masked(sens, records, 0 if info is None else info.settle)
             d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
+            # the step is taken: the old rows go before the new ones are built (peak memory)
+            del S_list, e_list
+            sens = []
             c = c + d
             steps.append(float(np.max(np.abs(W * d))))
             current = model.with_correction(c)
