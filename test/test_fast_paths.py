@@ -238,3 +238,18 @@ def test_write_csv_text_equals_row_by_row_writer(tmp_path):
         for row in data:
             w.writerow([repr(float(v)) for v in row])
     assert path.read_bytes() == ref.read_bytes()
+
+
+@pytest.mark.parametrize('case', ['open loop', 'observer'])
+def test_without_coefficients_same_sensitivities(flights, case):
+    """rapid=False (the correction iterations) gives S, yn, x unchanged and no coef."""
+    model, rec = flights[case]
+    model = model.with_variation('rapid')
+    info = model.observer_info()
+    kw = {} if info is None else {'y': rec.y, 'gain': info.L}
+    full = sensitivities(model, rec.u, window=50, **kw)
+    bare = sensitivities(model, rec.u, window=50, rapid=False, **kw)
+    for name in ('x', 'yn', 'S'):
+        np.testing.assert_array_equal(getattr(bare, name), getattr(full, name), err_msg=name)
+    assert bare.coef.shape == full.coef.shape and np.isnan(bare.coef).all()
+    assert bare.coef.strides == (0, 0, 0) and not bare.coef.flags.writeable

@@ -283,6 +283,11 @@ def rapid_window_sums(K: np.ndarray, F: np.ndarray, terms: list) -> np.ndarray:
     return R
 
 
+def _no_coef(shape: tuple[int, ...]) -> np.ndarray:
+    """Return a read-only all-NaN array of ``shape`` that takes no memory (a broadcast)."""
+    return np.broadcast_to(np.float64(np.nan), shape)
+
+
 def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None = None,
                   window: int | None = None, disc: Discretization | None = None,
                   y: npt.ArrayLike | None = None, gain: npt.ArrayLike | None = None,
@@ -305,8 +310,9 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
     gain : array_like, shape (n, m), optional
         Observer gain ``L``: the nominal response is the one-step predictor (None: open loop).
     rapid : bool
-        Compute the rapid coefficients (False: ``coef`` is ``|S|`` for every entry, for
-        callers that use only ``S``, e.g. the correction iterations).
+        Compute the interval coefficients (default). False, for callers that use only ``S``
+        and ``yn`` (the correction iterations): ``coef`` is not computed and is a read-only
+        all-NaN view of ``S``'s shape that takes no memory.
     """
     U = np.asarray(u, dtype=float)
     if U.ndim != 2 or U.shape[1] != model.r:
@@ -333,6 +339,8 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
             solve_recursion(ab, s)
         S[:, :, dyn] = (s @ model.C.T).transpose(1, 2, 0)
     _static_columns(model, x, U, S)
+    if not rapid:
+        return Sensitivities(x=x, yn=yn, S=S, coef=_no_coef(S.shape))
     coef = np.abs(S)
     fast = [k for k, q in enumerate(dyn) if model.uncertain[q].variation == 'rapid']
     if fast and rapid:
@@ -418,6 +426,8 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
             Mp = Ad - (L * fin[p][None, :]) @ C
             s[p + 1] = Mp @ s[p] + Ft[p]
         S = np.einsum('oa,pak->pok', C, s) + Dt
+    if not rapid:
+        return Sensitivities(x=x, yn=yn, S=S, coef=_no_coef(S.shape))
     coef = np.abs(S)
     fast = [q for q, e in enumerate(model.uncertain) if e.variation == 'rapid']
     if fast and rapid:

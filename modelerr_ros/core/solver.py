@@ -300,6 +300,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
 
     noise = model.noise if info is None else info.allowance
     coef, b, _ = _rows(sens, records, noise, 0 if info is None else info.settle)
+    sens = []   # the stacked rows are all the LP and the coverage need (peak memory)
     outliers: list[Outlier] = []
     lp_coef, lp_b = coef, b
     if opts.reject_outliers:
