@@ -253,3 +253,55 @@ def test_without_coefficients_same_sensitivities(flights, case):
         np.testing.assert_array_equal(getattr(bare, name), getattr(full, name), err_msg=name)
     assert bare.coef.shape == full.coef.shape and np.isnan(bare.coef).all()
     assert bare.coef.strides == (0, 0, 0) and not bare.coef.flags.writeable
+
+
+def _noise_terms_loop(Ad, C, L, max_terms, tail, settle_fraction):
+    """Return the summed terms, last big index and count the straightforward way."""
+    M = Ad - L @ C
+    total = np.zeros((C.shape[0], C.shape[0]))
+    CM = np.array(C, dtype=float)
+    peak, last_big, j = 0.0, 0, 0
+    for j in range(max_terms):
+        a = np.abs(CM @ L)
+        total += a
+        big = float(a.max())
+        peak = max(peak, big)
+        if big > settle_fraction * peak:
+            last_big = j
+        CM = CM @ M
+        if big <= tail * float(total.max()) and j > 10:
+            break
+    return total, last_big, j + 1, peak
+
+
+@pytest.mark.parametrize('case', ['f16', 'small-slow'])
+def test_noise_terms_equal_term_by_term_sum(case):
+    from modelerr_ros.core import observer
+    if case == 'f16':
+        model = f16.f16_observer_model()
+        disc = model.discretize()
+        L = model.observer_info(disc).L
+        Ad, C = disc.Ad, model.C
+    else:   # a slow mode: the sum runs to the term limit
+        Ad = np.array([[0.9995, 0.01], [0.0, 0.5]])
+        C = np.array([[1.0, 0.0], [0.0, 1.0]])
+        L = np.array([[1e-4, 0.0], [0.0, 0.1]])
+    total, settle = observer.noise_terms(Ad, C, L)
+    ref, last_big, J, peak = _noise_terms_loop(Ad, C, L, observer.MAX_TERMS,
+                                               observer.TAIL_START, observer.SETTLE_FRACTION)
+    M = Ad - L @ C
+    lam, V = np.linalg.eig(M)
+    mag = np.abs(lam)
+    tail = np.einsum('oi,i,ik->ok', np.abs(C @ V), mag ** J / (1.0 - mag),
+                     np.abs(np.linalg.inv(V) @ L))
+    # the blocked powers and products round like the one-at-a-time loop (1e-13 covers the
+    # product order of the batched matrix product)
+    np.testing.assert_allclose(total, ref + tail, rtol=1e-13, atol=0.0)
+    level = observer.SETTLE_FRACTION * peak
+    share = np.einsum('oi,ik->iok', np.abs(C @ V),
+                      np.abs(np.linalg.inv(V) @ L)).reshape(mag.size, -1).max(axis=1)
+    ref_settle = last_big + 1
+    for i in range(mag.size):
+        if share[i] * mag[i] ** J > level and 0 < mag[i] < 1:
+            ref_settle = max(ref_settle, int(np.ceil(np.log(level / share[i]) / np.log(mag[i]))))
+    assert settle == ref_settle

@@ -301,17 +301,32 @@ def noise_terms(Ad: np.ndarray, C: np.ndarray, L: np.ndarray) -> tuple[np.ndarra
     total = np.zeros((m, m))
     if not np.any(L):
         return total, 0
+    # the terms |C M^j L| in blocks (the powers by the same sequential products as one at a
+    # time), the stopping rule and the settling on the running sums of each block
     CM = np.array(C, dtype=float)     # C M^j
     peak, last_big, j = 0.0, 0, 0
-    for j in range(MAX_TERMS):
-        a = np.abs(CM @ L)
-        total += a
-        big = float(a.max())
-        peak = max(peak, big)
-        if big > SETTLE_FRACTION * peak:
-            last_big = j
-        CM = CM @ M
-        if big <= TAIL_START * float(total.max()) and j > 10:
+    block = 64
+    for j0 in range(0, MAX_TERMS, block):
+        nb = min(block, MAX_TERMS - j0)
+        P = np.empty((nb,) + CM.shape)
+        for i in range(nb):
+            P[i] = CM
+            CM = CM @ M
+        a = np.abs(P @ L)                                     # (nb, m, m)
+        # total after each term, added in the same order as one at a time
+        run = np.cumsum(np.concatenate([total[None], a]), axis=0)[1:]
+        big = a.reshape(nb, -1).max(axis=1)
+        peaks = np.maximum(peak, np.maximum.accumulate(big))
+        idx = np.arange(j0, j0 + nb)
+        stop = (big <= TAIL_START * run.reshape(nb, -1).max(axis=1)) & (idx > 10)
+        k = int(np.argmax(stop)) if stop.any() else nb - 1
+        above = np.flatnonzero(big[:k + 1] > SETTLE_FRACTION * peaks[:k + 1])
+        if above.size:
+            last_big = int(idx[above[-1]])
+        total = run[k]
+        peak = float(peaks[k])
+        j = int(idx[k])
+        if stop.any():
             break
     J = j + 1
     lam, V = np.linalg.eig(M)
