@@ -252,15 +252,11 @@ def write_csv(path: str | Path, columns: Sequence[str], data: npt.ArrayLike) -> 
     with atomic_file(path) as fh:
         w = csv.writer(fh)
         w.writerow(list(columns))
-        # the same text as the csv writer with repr of each value (numbers need no quoting),
-        # without its per-value overhead: Python floats by tolist, rows joined in blocks
-        end = w.dialect.lineterminator
+        # repr of Python floats (tolist, a block at a time), not of numpy scalars one by one
+        row = w.writerow
         for start in range(0, arr.shape[0], 65536):
-            rows = arr[start:start + 65536].tolist()
-            if rows and rows[0]:
-                fh.write(end.join([','.join(map(repr, r)) for r in rows]) + end)
-            elif rows:
-                fh.write(end * len(rows))
+            for r in arr[start:start + 65536].tolist():
+                row(map(repr, r))
 
 
 def write_record_csv(path: str | Path, model: LinearModel, rec: Record) -> None:
