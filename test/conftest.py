@@ -73,3 +73,18 @@ def f16_flight():
     model = f16.f16_model()
     rec, truth = f16.simulate(duration=500.0, seed=0, model=model)
     return model, rec, truth
+
+
+# test modules that start ROS 2 processes or bags without importing the helpers themselves
+ROS_MODULES = {'test_mission'}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark every test that needs rclpy and DDS ``ros`` (``-m 'not ros'`` runs the rest)."""
+    for item in items:
+        mod = getattr(item, 'module', None)
+        if mod is None:
+            continue
+        if mod.__name__ in ROS_MODULES or any(
+                getattr(v, '__module__', None) == 'ros_helpers' for v in vars(mod).values()):
+            item.add_marker(pytest.mark.ros)
