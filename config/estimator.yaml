@@ -1,7 +1,7 @@
 # Estimator node for the F-16 reference case (ros2 run modelerr_ros estimator --ros-args
 # --params-file config/estimator.yaml). The same file tells `modelerr estimate --signals` which
 # topic and field is which model input and output.
-estimator:
+/**:                               # any node name and namespace (-r __ns:=/f16, -r __node:=...)
   ros__parameters:
     model_file: ''                 # empty: the shipped F-16 model (config/f16_longitudinal.yaml)
     estimate_file: /tmp/modelerr/f16_estimate.json

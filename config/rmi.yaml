@@ -1,6 +1,6 @@
 # RMI node for the F-16 reference case (ros2 run modelerr_ros rmi_monitor --ros-args
 # --params-file config/rmi.yaml). Signals must match config/estimator.yaml.
-rmi_monitor:
+/**:                               # any node name and namespace (-r __ns:=/f16, -r __node:=...)
   ros__parameters:
     model_file: ''                 # empty: the shipped F-16 model (config/f16_longitudinal.yaml)
     estimate_file: ''              # empty: take the estimator's latched modelerr/estimate

@@ -1,7 +1,11 @@
 """Start the estimator and the RMI node with the F-16 configuration.
 
     ros2 launch modelerr_ros modelerr_f16.launch.py [mode:=learn_then_monitor]
-        [estimate_file:=/tmp/modelerr/f16_estimate.json] [use_sim_time:=true]
+        [estimate_file:=/tmp/modelerr/f16_estimate.json] [use_sim_time:=true] [namespace:=f16]
+
+The params files are keyed ``/**``, so they apply under any namespace: with ``namespace:=f16``
+the topics become ``/f16/modelerr/...`` and the services ``/f16/estimator/...``; give each
+vehicle its own ``estimate_file``.
 """
 
 import os
@@ -18,6 +22,7 @@ def generate_launch_description():
     mode = LaunchConfiguration('mode')
     estimate_file = LaunchConfiguration('estimate_file')
     sim_time = LaunchConfiguration('use_sim_time')
+    namespace = LaunchConfiguration('namespace')
     return LaunchDescription([
         DeclareLaunchArgument('mode', default_value='adaptive',
                               description='adaptive or learn_then_monitor'),
@@ -25,11 +30,14 @@ def generate_launch_description():
                               description='estimate JSON written after every solve'),
         DeclareLaunchArgument('use_sim_time', default_value='false',
                               description='follow /clock (bag replay)'),
-        Node(package='modelerr_ros', executable='estimator', name='estimator', output='screen',
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='namespace of both nodes and their topics, e.g. f16'),
+        Node(package='modelerr_ros', executable='estimator', name='estimator',
+             namespace=namespace, output='screen',
              parameters=[os.path.join(config, 'estimator.yaml'),
                          {'mode': mode, 'estimate_file': estimate_file,
                           'use_sim_time': sim_time}]),
         Node(package='modelerr_ros', executable='rmi_monitor', name='rmi_monitor',
-             output='screen',
+             namespace=namespace, output='screen',
              parameters=[os.path.join(config, 'rmi.yaml'), {'use_sim_time': sim_time}]),
     ])

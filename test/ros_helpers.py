@@ -178,3 +178,50 @@ class Listener:
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
         self._thread.join(timeout=5)
+
+
+def write_params(path: Path, sections: dict[str, dict[str, Any]]) -> Path:
+    """A params file: ``{'estimator': {...}, '/**': {...}}`` -> YAML (values as given)."""
+    import yaml
+
+    path.write_text(yaml.safe_dump({node: {'ros__parameters': vals}
+                                    for node, vals in sections.items()}, sort_keys=False))
+    return path
+
+
+def publish_latched(listener: Listener, cls: type, topic: str, msg: Any, subscribers: int = 1,
+                    timeout: float = 20.0) -> Any:
+    """Publish ``msg`` on a latched topic once ``subscribers`` subscriptions have matched."""
+    from modelerr_ros.nodes.common import latched
+
+    pub = listener.node.create_publisher(cls, topic, latched())
+    listener.wait_for(lambda: pub.get_subscription_count() >= subscribers, timeout,
+                      f'{subscribers} subscriber(s) on {topic}')
+    pub.publish(msg)
+    return pub
+
+
+def set_parameters(listener: Listener, node: str, values: dict[str, Any],
+                   timeout: float = 10.0) -> list:
+    """``/<node>/set_parameters`` through rclpy's AsyncParameterClient; the results."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(listener.node, node)
+    assert client.wait_for_services(timeout_sec=timeout), f'no parameter services of {node}'
+    fut = client.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+    listener.wait_for(fut.done, timeout, f'set_parameters on {node}')
+    return list(fut.result().results)
+
+
+def get_parameters(listener: Listener, node: str, names: list[str],
+                   timeout: float = 10.0) -> dict[str, Any]:
+    """``/<node>/get_parameters``: name -> value."""
+    from rclpy.parameter import parameter_value_to_python
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(listener.node, node)
+    assert client.wait_for_services(timeout_sec=timeout), f'no parameter services of {node}'
+    fut = client.get_parameters(names)
+    listener.wait_for(fut.done, timeout, f'get_parameters on {node}')
+    return {n: parameter_value_to_python(v) for n, v in zip(names, fut.result().values)}

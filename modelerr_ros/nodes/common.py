@@ -5,15 +5,18 @@ Topic names are relative (``modelerr/...``) so that a namespace or a remap moves
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
+import math
+import sys
 from typing import Any, Callable
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from ..core.errors import UsageError
 from ..core.model import LinearModel, load_model
+from ..core.sampler import OUTPUT_MODES
 from ..ingest import TopicRouter
 from ..signals import sampler_settings, signal_specs
 
@@ -23,6 +26,7 @@ MODEL_TOPIC = 'modelerr/model'
 INTERVALS_TOPIC = 'modelerr/intervals'
 ALARM_TOPIC = 'modelerr/alarm'
 DIAGNOSTICS_TOPIC = '/diagnostics'
+SAMPLING_MODES = OUTPUT_MODES
 
 
 def latched() -> QoSProfile:
@@ -43,17 +47,212 @@ def stream_qos(depth: int, reliability: str = 'reliable') -> QoSProfile:
                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 
 
-def declare(node: Node, name: str, default: Any, description: str,
-            dynamic: bool = False) -> Any:
-    """Declare a parameter with a description and return its value."""
-    desc = ParameterDescriptor(description=description, dynamic_typing=dynamic)
-    return node.declare_parameter(name, default, desc).value
+def fmt(value: Any) -> str:
+    """A parameter value as a message shows it (``-1``, ``0.5``, ``'x'``)."""
+    if isinstance(value, float):
+        return f'{value:g}'
+    return repr(value) if isinstance(value, str) else str(value)
 
 
-def declare_untyped(node: Node, name: str, description: str) -> Any:
-    """A parameter whose type the params file decides (e.g. an int or a float scale)."""
-    desc = ParameterDescriptor(description=description, dynamic_typing=True)
-    return node.declare_parameter(name, None, desc).value
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter: its type (from the default), limits and whether it can change
+    while the node runs (the others are read-only)."""
+
+    name: str
+    default: Any
+    description: str
+    runtime: bool = False
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] = ()
+
+    def check(self, value: Any) -> str | None:
+        """Why ``value`` is not acceptable for this parameter, or None."""
+        kind = type(self.default)
+        if kind is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                return f'{self.name} = {fmt(value)} must be a number'
+            value = float(value)
+            if not math.isfinite(value):
+                return f'{self.name} = {fmt(value)} must be finite'
+        elif kind is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                return f'{self.name} = {fmt(value)} must be an integer'
+        elif kind is bool:
+            if not isinstance(value, bool):
+                return f'{self.name} = {fmt(value)} must be true or false'
+        elif kind is str and not isinstance(value, str):
+            return f'{self.name} = {fmt(value)} must be a string'
+        if self.lo is not None and value < self.lo:
+            return f'{self.name} = {fmt(value)} must be >= {fmt(self.lo)}'
+        if self.hi is not None and value > self.hi:
+            return f'{self.name} = {fmt(value)} must be <= {fmt(self.hi)}'
+        if self.choices and value not in self.choices:
+            return (f'{self.name} {value!r} is unknown: use one of '
+                    f'{", ".join(self.choices)}')
+        return None
+
+    def coerce(self, value: Any) -> Any:
+        """An integer given for a float parameter, as a float."""
+        if type(self.default) is float and isinstance(value, int) and not isinstance(value, bool):
+            return float(value)
+        return value
+
+    def descriptor(self) -> ParameterDescriptor:
+        """The ROS descriptor: description (with the choices), range, read-only flag."""
+        text = self.description
+        if self.choices:
+            text += f' (one of: {", ".join(self.choices)})'
+        if not self.runtime:
+            text += ' [read-only: set at startup]'
+        desc = ParameterDescriptor(name=self.name, description=text, read_only=not self.runtime)
+        if self.choices:
+            desc.additional_constraints = f'one of: {", ".join(self.choices)}'
+        if self.lo is not None or self.hi is not None:
+            if type(self.default) is int:
+                desc.integer_range = [IntegerRange(
+                    from_value=int(self.lo if self.lo is not None else -2**63),
+                    to_value=int(self.hi if self.hi is not None else 2**63 - 1), step=0)]
+            else:
+                desc.floating_point_range = [FloatingPointRange(
+                    from_value=float(self.lo if self.lo is not None else -sys.float_info.max),
+                    to_value=float(self.hi if self.hi is not None else sys.float_info.max),
+                    step=0.0)]
+        return desc
+
+
+class Parameters:
+    """A node's declared parameters, with their specs for the on-set check.
+
+    Every parameter is declared with a descriptor; an integer given for a float parameter
+    (``solve_period_s:=5``) is taken as a float, at startup and at run time; a value out of
+    range, not among the choices or of the wrong type is a startup :class:`UsageError` naming
+    the parameter, and a rejected ``set_parameters`` with the same reason at run time.
+    """
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.specs: dict[str, ParamSpec] = {}
+
+    def _override(self, name: str) -> Any:
+        # rclpy keeps the params-file and -p values meant for this node here (resolved by
+        # node name, namespace and /** wildcards)
+        ov = getattr(self.node, '_parameter_overrides', {}).get(name)
+        return None if ov is None else ov.value
+
+    def declare(self, name: str, default: Any, description: str, *, runtime: bool = False,
+                lo: float | None = None, hi: float | None = None,
+                choices: tuple[str, ...] = ()) -> Any:
+        """Declare a typed parameter and return its value (checked)."""
+        from rclpy.exceptions import (InvalidParameterTypeException,
+                                      InvalidParameterValueException)
+
+        spec = ParamSpec(name, default, description, runtime, lo, hi, tuple(choices))
+        self.specs[name] = spec
+        ov = self._override(name)
+        value, ignore = default, False
+        if ov is not None:
+            reason = spec.check(ov)
+            if reason:
+                raise UsageError(reason)
+            value, ignore = spec.coerce(ov), True
+        try:
+            got = self.node.declare_parameter(name, value, spec.descriptor(),
+                                              ignore_override=ignore).value
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise UsageError(f'parameter {name}: {exc}') from None
+        return got
+
+    def declare_untyped(self, name: str, description: str) -> Any:
+        """A read-only parameter whose type the params file decides (an int or a float scale,
+        empty for the default)."""
+        desc = ParameterDescriptor(name=name, description=description + ' [read-only: set at '
+                                   'startup]', dynamic_typing=True, read_only=True)
+        return self.node.declare_parameter(name, None, desc).value
+
+    def unknown(self) -> list[str]:
+        """Parameters given to this node (params file, ``-p``) that it does not declare."""
+        given = getattr(self.node, '_parameter_overrides', {})
+        return sorted(n for n in given if not self.node.has_parameter(n))
+
+    def warn_unknown(self) -> list[str]:
+        """Log a warning for each unknown parameter, with the closest declared name."""
+        import difflib
+
+        names = list(self.node._parameters) if hasattr(self.node, '_parameters') else []
+        unknown = self.unknown()
+        for n in unknown:
+            close = difflib.get_close_matches(n, names, n=1, cutoff=0.7)
+            hint = f' (did you mean {close[0]!r}?)' if close else ''
+            self.node.get_logger().warning(f'unknown parameter {n!r} ignored: this node has '
+                                           f'no such parameter{hint}')
+        return unknown
+
+    def pre_set(self, params: list) -> list:
+        """``add_pre_set_parameters_callback``: integers for float parameters as floats."""
+        from rclpy.parameter import Parameter
+
+        out = []
+        for p in params:
+            spec = self.specs.get(p.name)
+            if spec is not None and p.type_ == Parameter.Type.INTEGER \
+                    and type(spec.default) is float:
+                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            out.append(p)
+        return out
+
+    def check(self, params: list) -> tuple[dict[str, Any], str | None]:
+        """Values of the node's own parameters in ``params`` and the first reason to reject
+        them (read-only ones are rejected by rclpy before this)."""
+        changes: dict[str, Any] = {}
+        for p in params:
+            spec = self.specs.get(p.name)
+            if spec is None:
+                continue   # e.g. use_sim_time: rclpy's own
+            if not spec.runtime:
+                return changes, f'{p.name} is read-only: set it at startup'
+            reason = spec.check(p.value)
+            if reason:
+                return changes, reason
+            changes[p.name] = spec.coerce(p.value)
+        return changes, None
+
+    def install(self, apply: Callable[[dict[str, Any]], str | None]) -> None:
+        """Warn about unknown parameters; then check and ``apply`` run-time sets (``apply``
+        returns a reason to reject, or None once applied)."""
+        from rcl_interfaces.msg import SetParametersResult
+
+        self.warn_unknown()
+
+        def on_set(params: list) -> SetParametersResult:
+            changes, reason = self.check(params)
+            if reason is None and changes:
+                try:
+                    reason = apply(changes)
+                except Exception as exc:  # noqa: BLE001 - a bad set must not end the node
+                    reason = f'not applied: {type(exc).__name__}: {exc}'
+            if reason:
+                self.node.get_logger().warning(f'parameter set rejected: {reason}')
+                return SetParametersResult(successful=False, reason=reason)
+            if changes:
+                self.node.get_logger().info('parameters changed: ' + ', '.join(
+                    f'{k} = {fmt(v)}' for k, v in changes.items()))
+            return SetParametersResult(successful=True)
+
+        self.node.add_pre_set_parameters_callback(self.pre_set)
+        self.node.add_on_set_parameters_callback(on_set)
+
+
+def replace_config(cfg: Any, changes: dict[str, Any]) -> Any:
+    """``cfg`` (a frozen config dataclass with an ``inputs`` :class:`InputConfig`) with the
+    changed parameters, by field name."""
+    own = {f.name for f in fields(cfg)}
+    mine = {k: v for k, v in changes.items() if k in own}
+    shared = {k: v for k, v in changes.items() if k not in own}
+    if shared:
+        mine['inputs'] = replace(cfg.inputs, **shared)
+    return replace(cfg, **mine)
 
 
 def default_model() -> LinearModel:
@@ -68,10 +267,10 @@ def load_node_model(path: str) -> LinearModel:
     return default_model() if not path else load_model(path)
 
 
-def declare_signals(node: Node, model: LinearModel) -> dict[str, Any]:
-    """Declare ``signals.<name>.*`` for every model input and output and ``sampling.*``;
-    return them flattened."""
-    params: dict[str, Any] = {}
+def declare_signals(params: Parameters, model: LinearModel) -> dict[str, Any]:
+    """Declare ``signals.<name>.*`` for every model input and output and ``sampling.*``
+    (all read-only); return them flattened."""
+    out: dict[str, Any] = {}
     for name in list(model.inputs) + list(model.outputs):
         kind = 'input' if name in model.inputs else 'output'
         for key, desc in (('topic', f'topic carrying model {kind} {name!r}'),
@@ -79,23 +278,22 @@ def declare_signals(node: Node, model: LinearModel) -> dict[str, Any]:
                           ('field', f'field path to {name!r} in that message, e.g. '
                                     'angular_velocity.y, position[elevator], '
                                     'quaternion.pitch')):
-            params[f'signals.{name}.{key}'] = declare(node, f'signals.{name}.{key}', '', desc)
-        scale = declare_untyped(node, f'signals.{name}.scale',
-                                f'factor from the field to the model units of {name!r} '
-                                '(default 1)')
-        params[f'signals.{name}.scale'] = scale
-    params['sampling.tolerance_s'] = declare_untyped(
-        node, 'sampling.tolerance_s', 'largest distance (s) between an output message and the '
+            out[f'signals.{name}.{key}'] = params.declare(f'signals.{name}.{key}', '', desc)
+        out[f'signals.{name}.scale'] = params.declare_untyped(
+            f'signals.{name}.scale', f'factor from the field to the model units of {name!r} '
+            '(default 1)')
+    out['sampling.tolerance_s'] = params.declare_untyped(
+        'sampling.tolerance_s', 'largest distance (s) between an output message and the '
         'grid instant it is used for (default dt/2)')
-    params['sampling.mode'] = declare(node, 'sampling.mode', 'nearest',
-                                      'output sampling: nearest or linear')
-    params['sampling.max_gap_s'] = declare_untyped(
-        node, 'sampling.max_gap_s', 'longest input hold and longest wait for a stalled signal '
+    out['sampling.mode'] = params.declare('sampling.mode', 'nearest', 'output sampling',
+                                          choices=SAMPLING_MODES)
+    out['sampling.max_gap_s'] = params.declare_untyped(
+        'sampling.max_gap_s', 'longest input hold and longest wait for a stalled signal '
         '(s); a longer gap ends the record (default 5 dt)')
-    params['sampling.wait_s'] = declare_untyped(
-        node, 'sampling.wait_s', 'longest wait (s of stamp time) for a signal lagging behind '
+    out['sampling.wait_s'] = params.declare_untyped(
+        'sampling.wait_s', 'longest wait (s of stamp time) for a signal lagging behind '
         'the others before its value counts as missing (default max(2 s, max_gap))')
-    return params
+    return out
 
 
 @dataclass(frozen=True)
@@ -119,28 +317,25 @@ class InputConfig:
         return warmup_samples(model.dt, self.warmup_s) if self.record_start == 'estimate' else 0
 
 
-def read_input_config(node: Node, warmup_note: str) -> InputConfig:
+def read_input_config(params: Parameters, warmup_note: str) -> InputConfig:
     """Declare and check the shared parameters; ``warmup_note`` says what the warm-up
-    samples do in this node."""
+    samples do in this node. Only ``diagnostics_period_s`` can change at run time."""
     from ..core.initial import START_MODES
 
+    d = params.declare
     cfg = InputConfig(
-        diagnostics_period_s=float(declare(node, 'diagnostics_period_s', 1.0, 'seconds '
-                                           'between status messages on /diagnostics',
-                                           dynamic=True)),
-        qos_depth=int(declare(node, 'qos_depth', 1000, 'subscription queue depth')),
-        qos_reliability=declare(node, 'qos_reliability', 'reliable',
-                                'reliable or best_effort'),
-        record_start=declare(node, 'record_start', 'model', 'initial state of a new record: '
-                             "model (the model's x0, e.g. trim at takeoff) or estimate (fitted "
-                             'to the first warmup_s of outputs, for a start mid-flight)'),
-        warmup_s=float(declare(node, 'warmup_s', 20.0, 'seconds of data used to fit the '
-                               f'initial state when record_start is estimate ({warmup_note})',
-                               dynamic=True)),
+        diagnostics_period_s=d('diagnostics_period_s', 1.0, 'seconds between status messages '
+                               'on /diagnostics', runtime=True, lo=0.01, hi=3600.0),
+        qos_depth=d('qos_depth', 1000, 'subscription queue depth', lo=1, hi=10_000_000),
+        qos_reliability=d('qos_reliability', 'reliable', 'QoS reliability of the signal '
+                          'subscriptions', choices=('reliable', 'best_effort')),
+        record_start=d('record_start', 'model', 'initial state of a new record: model (the '
+                       "model's x0, e.g. trim at takeoff) or estimate (fitted to the first "
+                       'warmup_s of outputs, for a start mid-flight)',
+                       choices=tuple(START_MODES)),
+        warmup_s=d('warmup_s', 20.0, 'seconds of data used to fit the initial state when '
+                   f'record_start is estimate ({warmup_note})', lo=0.0, hi=86400.0),
     )
-    if cfg.record_start not in START_MODES:
-        raise UsageError(f'record_start {cfg.record_start!r} is unknown: use one of '
-                         f'{START_MODES}')
     if cfg.record_start == 'estimate' and not cfg.warmup_s > 0:
         raise UsageError(f'warmup_s = {cfg.warmup_s} must be > 0 when record_start is '
                          'estimate')
@@ -159,10 +354,10 @@ def sampler_status(sampler: Any) -> dict[str, Any]:
     return vals
 
 
-def model_and_router(node: Node, model_file: str) -> tuple[LinearModel, TopicRouter]:
+def model_and_router(params: Parameters, model_file: str) -> tuple[LinearModel, TopicRouter]:
     """Load the model, declare its signal parameters and build the router."""
     model = load_node_model(model_file)
-    return model, make_router(model, declare_signals(node, model))
+    return model, make_router(model, declare_signals(params, model))
 
 
 def make_router(model: LinearModel, params: dict[str, Any]) -> TopicRouter:
@@ -181,6 +376,8 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
         try:
             handler(topic, msg)
         except Exception as exc:  # noqa: BLE001 - keep the node and its data alive
+            if not node.context.ok():
+                return   # stopping (Ctrl-C): the publishers' context is gone
             router.sampler.reject('internal_error')
             node.get_logger().error(f'message on {topic} not processed: '
                                     f'{type(exc).__name__}: {exc}', throttle_duration_sec=5.0)
@@ -192,8 +389,20 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
     return subs
 
 
+def status_name(node: Node, what: str) -> str:
+    """Name of the node's /diagnostics status: ``estimator: ...`` at the root namespace,
+    ``f16/estimator: ...`` under ``/f16``, so vehicles sharing /diagnostics stay apart."""
+    return f'{node.get_fully_qualified_name().lstrip("/")}: {what}'
+
+
 def run(node_factory: Callable[[], Node], args=None) -> int:
-    """Jazzy's init / spin / try_shutdown, with configuration errors as one line."""
+    """Jazzy's init / spin / try_shutdown, with configuration errors as one line.
+
+    Ctrl-C (SIGINT) ends the node cleanly from any state, exit code 0: rclpy's signal handler
+    shuts the context down, so a callback or the node's worker may find its publisher invalid
+    at that moment; such an error after the context has gone down is part of the stop, not a
+    failure. ``node.close()`` (when the node has one) runs before the node is destroyed.
+    """
     import sys
 
     import rclpy
@@ -201,6 +410,8 @@ def run(node_factory: Callable[[], Node], args=None) -> int:
 
     try:
         rclpy.init(args=args)
+    except KeyboardInterrupt:
+        return 0
     except Exception as exc:  # noqa: BLE001 - rcl's own argument errors (RCLError)
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f'error: invalid ROS arguments: {first}', file=sys.stderr)
@@ -220,7 +431,9 @@ def run(node_factory: Callable[[], Node], args=None) -> int:
         if isinstance(exc, ModelerrError):
             print(f'error: {exc}', file=sys.stderr)
             return 2
-        raise
+        if rclpy.ok():
+            raise
+        # the context went down under a callback (Ctrl-C): a clean stop
     finally:
         if node is not None:
             close = getattr(node, 'close', None)

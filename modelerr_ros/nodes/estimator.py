@@ -23,11 +23,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from msg_adapters import encode
 from ..core.errors import ModelerrError, UsageError
 from ..core.estimate import Estimate
+from ..core.lp import METHODS as LP_METHODS
 from ..core.solver import EstimateOptions
 from ..core.stream import StreamingEstimator, load_samples, samples_path, save_samples
 from . import common
 
 MODES = ('adaptive', 'learn_then_monitor')
+CORRECTIONS = ('model', 'on', 'off')
 OK, WARN, ERROR = 0, 1, 2
 
 
@@ -56,38 +58,38 @@ class EstimatorConfig:
                                window=self.window or None)
 
 
-def read_config(node: Node) -> EstimatorConfig:
-    d = common.declare
+def read_config(params: common.Parameters) -> EstimatorConfig:
+    """Declare the estimator's parameters and read them once. ``solve_period_s``,
+    ``min_samples``, ``pause_on_alarm``, ``alarm_hold_s`` and ``diagnostics_period_s`` can
+    change at run time; the others are read-only."""
+    d = params.declare
     cfg = EstimatorConfig(
-        model_file=d(node, 'model_file', '', 'model YAML file (empty: the shipped F-16 model)'),
-        estimate_file=d(node, 'estimate_file', '', 'estimate JSON written after every solve '
+        model_file=d('model_file', '', 'model YAML file (empty: the shipped F-16 model)'),
+        estimate_file=d('estimate_file', '', 'estimate JSON written after every solve '
                         '(samples beside it as .samples.npz); empty: no file'),
-        resume=d(node, 'resume', False, 'start from estimate_file and its samples: publish the '
+        resume=d('resume', False, 'start from estimate_file and its samples: publish the '
                  'estimate at once and keep its rows'),
-        solve_period_s=float(d(node, 'solve_period_s', 120.0, 'seconds of node time between '
-                               'solves', dynamic=True)),
-        mode=d(node, 'mode', 'adaptive', 'adaptive (keep learning) or learn_then_monitor '
-               '(learn for learn_duration_s of data, solve, then freeze)'),
-        learn_duration_s=float(d(node, 'learn_duration_s', 300.0, 'seconds of data to learn '
-                                 'from in learn_then_monitor mode', dynamic=True)),
-        min_samples=int(d(node, 'min_samples', 10, 'samples needed before the first solve')),
-        correction=d(node, 'correction', 'model', 'constant correction: model (as the model '
-                     'file says), on or off'),
-        lp_method=d(node, 'lp_method', 'generation', 'LP: generation, full or heuristic'),
-        window=int(d(node, 'window', 0, 'rapid-sensitivity window in samples (0: default)')),
-        pause_on_alarm=d(node, 'pause_on_alarm', True, 'stop learning while the RMI node '
-                         'reports an alarm'),
-        alarm_hold_s=float(d(node, 'alarm_hold_s', 30.0, 'seconds of data after an alarm '
-                             'clears before learning resumes', dynamic=True)),
-        alarm_topic=d(node, 'alarm_topic', common.ALARM_TOPIC, 'the RMI alarm (std_msgs/Bool)'),
-        inputs=common.read_input_config(node, 'they give no rows'),
+        solve_period_s=d('solve_period_s', 120.0, 'seconds of node time between solves (a '
+                         'solve needs new samples)', runtime=True, lo=0.01, hi=1e9),
+        mode=d('mode', 'adaptive', 'adaptive (keep learning, solve every solve_period_s) or '
+               'learn_then_monitor (learn for learn_duration_s of data, solve once, freeze)',
+               choices=MODES),
+        learn_duration_s=d('learn_duration_s', 300.0, 'seconds of data to learn from in '
+                           'learn_then_monitor mode', lo=0.0, hi=1e9),
+        min_samples=d('min_samples', 10, 'learned samples needed before a solve', runtime=True,
+                      lo=1, hi=1_000_000_000),
+        correction=d('correction', 'model', 'constant correction: model (as the model file '
+                     'says), on or off', choices=CORRECTIONS),
+        lp_method=d('lp_method', 'generation', 'tolerance LP method', choices=LP_METHODS),
+        window=d('window', 0, 'rapid-sensitivity window in samples (0: default)', lo=0,
+                 hi=1_000_000),
+        pause_on_alarm=d('pause_on_alarm', True, 'stop learning while the RMI node reports an '
+                         'alarm', runtime=True),
+        alarm_hold_s=d('alarm_hold_s', 30.0, 'seconds of data after an alarm clears before '
+                       'learning resumes', runtime=True, lo=0.0, hi=1e9),
+        alarm_topic=d('alarm_topic', common.ALARM_TOPIC, 'the RMI alarm (std_msgs/Bool)'),
+        inputs=common.read_input_config(params, 'they give no rows'),
     )
-    if cfg.mode not in MODES:
-        raise UsageError(f'mode {cfg.mode!r} is unknown: use one of {MODES}')
-    if cfg.correction not in ('model', 'on', 'off'):
-        raise UsageError(f'correction {cfg.correction!r} is unknown: use model, on or off')
-    if not cfg.solve_period_s > 0:
-        raise UsageError(f'solve_period_s = {cfg.solve_period_s} must be > 0')
     if cfg.resume and not cfg.estimate_file:
         raise UsageError('resume is true but estimate_file is empty: name the file to resume')
     return cfg
@@ -98,8 +100,9 @@ class EstimatorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('estimator', **kwargs)
-        self.cfg = read_config(self)
-        self.model, self.router = common.model_and_router(self, self.cfg.model_file)
+        self.params = common.Parameters(self)
+        self.cfg = read_config(self.params)
+        self.model, self.router = common.model_and_router(self.params, self.cfg.model_file)
         self.core = StreamingEstimator(
             self.model, self.cfg.options(),
             warmup=self.cfg.inputs.warmup(self.model))
@@ -107,15 +110,26 @@ class EstimatorNode(Node):
         self._record_id: int | None = None
         self.rejected_core = 0
         self.frozen = False
-        self.alarm = False
+        self.rmi_alarm = False
         self.learned_out = False
+        self.final_done = False
         self.learned_samples = 0
         self.latest: Estimate | None = None
         self.last_solve: dict[str, Any] = {}
+        self.last_outcome = 'no solve yet'
         self.solves = 0
         self.last_error = ''
-        self._rows_at_solve = -1
+        self.write_error = ''
+        self._info_at_solve = -1     # learned samples of the latest estimate
+        self._info_at_fail = -1      # learned samples of the last failed solve
+        self._generation = 0         # bumped by reset: a solve started before it is dropped
+        self._force = False
+        self._state = threading.Lock()
         self._hold_from: float | None = None
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._busy = False
+        self._info_busy = -1         # learned samples of the solve under way
 
         self.pub_estimate = self.create_publisher(String, common.ESTIMATE_TOPIC,
                                                   common.latched())
@@ -130,24 +144,44 @@ class EstimatorNode(Node):
             self._resume()
         self.subs = common.subscribe_signals(self, self.router, self.cfg.inputs.qos(),
                                              self.on_message)
-        if self.cfg.pause_on_alarm:
-            self.create_subscription(Bool, self.cfg.alarm_topic, self.on_alarm, common.latched())
+        # always followed, so pause_on_alarm can be switched on at run time
+        self.create_subscription(Bool, self.cfg.alarm_topic, self.on_alarm, common.latched())
         self.create_service(SetBool, '~/freeze', self.on_freeze)
         self.create_service(Trigger, '~/reset', self.on_reset)
         self.create_service(Trigger, '~/solve_now', self.on_solve_now)
-        self.create_timer(self.cfg.solve_period_s, self.request_solve)
-        self.create_timer(self.cfg.inputs.diagnostics_period_s, self.publish_diagnostics)
-
-        self._wake = threading.Event()
-        self._stop = threading.Event()
-        self._busy = False
-        self._worker = threading.Thread(target=self._work, name='modelerr-solver', daemon=True)
-        self._worker.start()
+        self._solve_timer = self.create_timer(self.cfg.solve_period_s, self.request_solve)
+        self._diag_timer = self.create_timer(self.cfg.inputs.diagnostics_period_s,
+                                             self.publish_diagnostics)
+        self.params.install(self.apply_parameters)
         topics = ', '.join(f'{t} ({c.__name__})' for t, c in self.router.types.items())
         self.get_logger().info(f'model {self.model.name!r}, mode {self.cfg.mode}, solving every '
                                f'{self.cfg.solve_period_s:g} s; listening on {topics}')
+        self._worker = threading.Thread(target=self._work, name='modelerr-solver', daemon=True)
+        self._worker.start()
+
+    # ------------------------------------------------------------------ parameters
+    def apply_parameters(self, changes: dict[str, Any]) -> str | None:
+        """Apply accepted run-time parameters: a new config, timers re-created."""
+        old, new = self.cfg, common.replace_config(self.cfg, changes)
+        self.cfg = new
+        if new.solve_period_s != old.solve_period_s:
+            self.destroy_timer(self._solve_timer)
+            self._solve_timer = self.create_timer(new.solve_period_s, self.request_solve)
+        if new.inputs.diagnostics_period_s != old.inputs.diagnostics_period_s:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = self.create_timer(new.inputs.diagnostics_period_s,
+                                                 self.publish_diagnostics)
+        if new.pause_on_alarm != old.pause_on_alarm:
+            # switched off: no hold; switched on: an alarm in force pauses at once
+            self._hold_from = None
+        return None
 
     # ------------------------------------------------------------------ learning state
+    @property
+    def alarm(self) -> bool:
+        """The RMI alarm, when it pauses learning (``pause_on_alarm``)."""
+        return self.rmi_alarm and self.cfg.pause_on_alarm
+
     @property
     def _holding(self) -> bool:
         return self._hold_from is not None and not self.alarm
@@ -207,15 +241,19 @@ class EstimatorNode(Node):
                 self.request_solve()
 
     def on_alarm(self, msg: Bool) -> None:
-        if bool(msg.data) != self.alarm:
-            was_learning = self.learning
-            self.alarm = bool(msg.data)
-            # learning resumes alarm_hold_s of data after the alarm clears (-1: from next sample)
-            self._hold_from = None if self.alarm else -1.0
-            if self.alarm and was_learning:
-                self.get_logger().warning(
-                    'RMI alarm: learning paused until the alarm has been clear for '
-                    f'{self.cfg.alarm_hold_s:g} s of data (see /diagnostics)')
+        alarm = bool(msg.data)
+        if alarm == self.rmi_alarm:
+            return
+        was_learning = self.learning
+        self.rmi_alarm = alarm
+        if not self.cfg.pause_on_alarm:
+            return
+        # learning resumes alarm_hold_s of data after the alarm clears (-1: from next sample)
+        self._hold_from = None if alarm else -1.0
+        if alarm and was_learning:
+            self.get_logger().warning(
+                'RMI alarm: learning paused until the alarm has been clear for '
+                f'{self.cfg.alarm_hold_s:g} s of data (see /diagnostics)')
 
     def on_freeze(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
         self.frozen = bool(req.data)
@@ -227,32 +265,65 @@ class EstimatorNode(Node):
 
     def on_reset(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
         n = self.core.samples
-        self.core.reset()
-        self._record_id = None
-        self._rows_at_solve = -1
-        self.learned_samples = 0
-        self.learned_out = False
+        with self._state:
+            self.core.reset()
+            self._generation += 1
+            self._record_id = None
+            self._info_at_solve = -1
+            self._info_at_fail = -1
+            self.last_error = ''
+            self.learned_samples = 0
+            self.learned_out = False
+            self.final_done = False
+            self.last_outcome = 'reset: no solve since'
         resp.success = True
         resp.message = f'forgot {n} samples (the estimate file is kept until the next solve)'
         return resp
 
     def on_solve_now(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
-        n = self.core.samples
-        if n < self.cfg.min_samples:
-            resp.success = False
-            resp.message = f'only {n} samples, need {self.cfg.min_samples}'
+        """Queue a solve, or say why none will happen; the outcome goes to /diagnostics."""
+        info = learned_in(self.core.snapshot())
+        if self._busy and info == self._info_busy:
+            resp.success = True
+            resp.message = (f'a solve on these {info} samples is under way; the outcome goes '
+                            'to /diagnostics')
             return resp
-        self.request_solve(force=True)
+        with self._state:
+            why = self._skip_reason(info, force=True)
+            if why is None:
+                self._force = True
+        if why is not None:
+            resp.success, resp.message = False, why
+            return resp
+        self._wake.set()
         resp.success = True
-        resp.message = f'solving on {n} samples'
+        resp.message = (f'solve queued on {info} samples'
+                        + (' (after the solve in progress)' if self._busy else '')
+                        + '; the outcome goes to /diagnostics')
         return resp
 
-    def request_solve(self, force: bool = False) -> None:
-        if force:
-            self._rows_at_solve = -1
+    def request_solve(self) -> None:
+        """Timer tick (or the end of learning): wake the worker, which solves if there is
+        anything new to solve on."""
         self._wake.set()
 
     # ------------------------------------------------------------------ worker
+    def _skip_reason(self, info: int, force: bool) -> str | None:
+        """Why no solve on ``info`` learned samples now (state lock held), or None."""
+        if self.final_done:
+            return ('learn_then_monitor: learning is over and the final estimate is published; '
+                    '~/reset to learn again')
+        if info < self.cfg.min_samples:
+            return f'only {info} samples, need {self.cfg.min_samples}'
+        if info == self._info_at_fail:
+            return (f'the last solve on these {info} samples failed ({self.last_error}); '
+                    'waiting for new samples')
+        if self.latest is not None and info == self._info_at_solve:
+            return f'no new samples since the estimate on {info} samples'
+        if self.cfg.mode == 'learn_then_monitor' and not self.learned_out and not force:
+            return 'learning (learn_then_monitor solves when learning is over)'
+        return None
+
     def _work(self) -> None:
         while not self._stop.is_set():
             if not self._wake.wait(0.2):
@@ -261,48 +332,83 @@ class EstimatorNode(Node):
             if self._stop.is_set():
                 break
             snap = self.core.snapshot()
-            n = sum(s.record.N for s in snap)
-            if n < self.cfg.min_samples or (n == self._rows_at_solve and self.latest):
-                continue
-            self._busy = True
+            info = learned_in(snap)
+            with self._state:
+                force, self._force = self._force, False
+                gen = self._generation
+                if (self.learned_out and self.latest is not None
+                        and info == self._info_at_solve):
+                    self.final_done = True   # the estimate in force is already the final one
+                if self._skip_reason(info, force) is not None:
+                    continue
+                final = self.learned_out
+                self._info_busy = info
+                self._busy = True
             try:
-                self._solve(snap, n)
+                self._solve(snap, info, gen, final)
             finally:
                 self._busy = False
 
-    def _solve(self, snap, n: int) -> None:
+    def _solve(self, snap, n: int, gen: int, final: bool) -> None:
         """One solve on a snapshot: publish, write the files, or report the failure."""
+        started = self.get_clock().now().nanoseconds
         t0 = time.perf_counter()
         try:
             est = self.core.estimate(snap)
+            error = ''
         except Exception as exc:  # noqa: BLE001 - keep the node and its rows alive
-            self.last_error = (str(exc) if isinstance(exc, ModelerrError)
-                               else f'internal error: {exc!r}')
-            self.get_logger().error(f'solve on {n} samples failed: {self.last_error}')
-            return
+            est = None
+            error = (str(exc) if isinstance(exc, ModelerrError)
+                     else f'internal error: {exc!r}')
         seconds = time.perf_counter() - t0
-        self._rows_at_solve = n
-        self.last_error = ''
-        self.solves += 1
-        self.last_solve = {'samples': n, 'seconds': seconds, 'lp_status': est.lp.status,
-                           'stamp_ns': self.get_clock().now().nanoseconds}
-        self.publish_estimate(est)
+        with self._state:
+            if gen != self._generation:
+                self.get_logger().info('a solve started before ~/reset finished: dropped')
+                return
+            if est is None:
+                self._info_at_fail = n
+                self.last_error = error
+                self.last_outcome = f'failed on {n} samples: {error}'
+            else:
+                self._info_at_solve = n
+                self._info_at_fail = -1
+                self.last_error = ''
+                self.solves += 1
+                self.final_done = final
+                self.last_solve = {'samples': n, 'seconds': seconds, 'lp_status': est.lp.status,
+                                   'started_ns': started,
+                                   'stamp_ns': self.get_clock().now().nanoseconds}
+                self.last_outcome = (f'estimate from {n} samples in {seconds:.3f} s' +
+                                     (' (final)' if final else ''))
+                self.latest = est
+        if est is None:
+            self.get_logger().error(f'solve on {n} samples failed: {error} (not retried '
+                                    'until new samples arrive)')
+            return
+        if not self._stop.is_set():
+            self.publish_estimate(est)
         if self.cfg.estimate_file:
             try:
                 save_samples(samples_path(self.cfg.estimate_file), snap, self.model)
                 est.save(self.cfg.estimate_file)
+                self.write_error = ''
             except OSError as exc:
-                self.last_error = f'cannot write {self.cfg.estimate_file}: {exc}'
-                self.get_logger().error(self.last_error)
+                self.write_error = f'cannot write {self.cfg.estimate_file}: {exc}'
+                self.get_logger().error(self.write_error)
         self.get_logger().info(f'estimate from {n} samples in {1e3 * seconds:.0f} ms, LP '
-                               f'{est.lp.status}')
+                               f'{est.lp.status}' + (': final, now monitoring' if final else ''))
 
     def publish_estimate(self, est: Estimate) -> None:
+        """The estimate on its latched topics (quietly nothing when the node is stopping)."""
         self.latest = est
-        self.pub_estimate.publish(encode.estimate_msg(est))
-        self.pub_tol.publish(encode.tolerances_msg(est))
-        for k, msg in encode.model_msgs(est).items():
-            self.pub_model[k].publish(msg)
+        try:
+            self.pub_estimate.publish(encode.estimate_msg(est))
+            self.pub_tol.publish(encode.tolerances_msg(est))
+            for k, msg in encode.model_msgs(est).items():
+                self.pub_model[k].publish(msg)
+        except Exception:  # noqa: BLE001 - the context may go down under Ctrl-C
+            if self.context.ok() and not self._stop.is_set():
+                raise
 
     def _resume(self) -> None:
         path = self.cfg.estimate_file
@@ -314,7 +420,7 @@ class EstimatorNode(Node):
         spath = samples_path(path)
         if spath.exists():
             n = self.core.restore(load_samples(spath, self.model))
-            self._rows_at_solve = n
+            self._info_at_solve = learned_in(self.core.snapshot())
             self.get_logger().info(f'resumed from {path}: {n} samples in '
                                    f'{self.core.record_count} record(s)')
         else:
@@ -328,35 +434,58 @@ class EstimatorNode(Node):
             'mode': self.cfg.mode, 'learning': self.learning, 'paused': self.pause_reason(),
             'samples_ingested': self.core.samples, 'samples_learned': self.learned_samples,
             'records': self.core.record_count, 'solves': self.solves, 'solving': self._busy,
+            'last_outcome': self.last_outcome, 'solve_period_s': self.cfg.solve_period_s,
             **common.sampler_status(self.sampler),
         }
         vals['rejected_core'] = self.rejected_core
+        if self.cfg.mode == 'learn_then_monitor':
+            vals['final_estimate'] = self.final_done
         if self.last_solve:
             vals['last_solve_samples'] = self.last_solve['samples']
             vals['last_solve_seconds'] = f'{self.last_solve["seconds"]:.4f}'
+            vals['last_solve_started_ns'] = self.last_solve['started_ns']
             vals['last_solve_stamp_ns'] = self.last_solve['stamp_ns']
             vals['lp_status'] = self.last_solve['lp_status']
         if self.last_error:
             vals['last_error'] = self.last_error
+        if self.write_error:
+            vals['write_error'] = self.write_error
         return vals
 
     def publish_diagnostics(self) -> None:
         if self.last_error:
-            level, text = ERROR, f'last solve failed: {self.last_error}'
+            level, text = ERROR, (f'last solve failed: {self.last_error} (not retried until '
+                                  'new samples arrive)')
+        elif self.write_error:
+            level, text = ERROR, f'estimate not written: {self.write_error}'
+        elif self.final_done:
+            level, text = OK, (f'learning over, final estimate from '
+                               f'{self.last_solve.get("samples", 0)} samples, monitoring')
         elif not self.learning:
             level, text = WARN, f'learning paused: {self.pause_reason()}'
         elif self.latest is None:
             level, text = WARN, f'learning, no estimate yet ({self.core.samples} samples)'
         else:
             level, text = OK, f'learning, {self.core.samples} samples, {self.solves} solves'
-        st = encode.diagnostic_status(f'{self.get_name()}: modelerr estimator', level, text,
-                                      self.status_values())
+        st = encode.diagnostic_status(common.status_name(self, 'modelerr estimator'), level,
+                                      text, self.status_values())
         self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
     def close(self) -> None:
+        """Stop the worker and wait for it: a solve under way finishes and its files are
+        written (nothing is published any more)."""
         self._stop.set()
         self._wake.set()
-        self._worker.join(timeout=30.0)
+        if self._worker.is_alive() and self._busy:
+            self.get_logger().info('stopping: waiting for the solve under way')
+        self._worker.join(timeout=120.0)
+        if self._worker.is_alive():
+            self.get_logger().warning('the solve did not end within 120 s: stopping without it')
+
+
+def learned_in(snap) -> int:
+    """Samples in a snapshot that give rows: some output measured, past the warm-up."""
+    return int(sum(np.isfinite(s.record.y[s.warmup:]).any(axis=1).sum() for s in snap))
 
 
 def main(args=None) -> int:

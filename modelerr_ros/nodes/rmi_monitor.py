@@ -29,6 +29,8 @@ from ..core.rmi import IntervalMonitor
 from . import common
 
 OK, WARN, ERROR = 0, 1, 2
+MAX_K = 1000
+MAX_MARGIN = 1000.0
 
 
 @dataclass(frozen=True)
@@ -45,28 +47,29 @@ class RmiConfig:
     inputs: common.InputConfig
 
 
-def read_config(node: Node) -> RmiConfig:
-    d = common.declare
+def read_config(params: common.Parameters) -> RmiConfig:
+    """Declare the RMI node's parameters and read them once. ``k``, ``margin`` and
+    ``diagnostics_period_s`` can change at run time (the current record is re-run with them);
+    the others are read-only."""
+    d = params.declare
     cfg = RmiConfig(
-        model_file=d(node, 'model_file', '', 'nominal model YAML (names the signals; empty: '
-                     'the shipped F-16 model)'),
-        estimate_file=d(node, 'estimate_file', '', 'estimate JSON to load at startup (empty: '
-                        'wait for estimate_topic)'),
-        estimate_topic=d(node, 'estimate_topic', common.ESTIMATE_TOPIC, 'latched estimate '
-                         'topic of the estimator (std_msgs/String JSON)'),
-        follow_topic=d(node, 'follow_topic', True, 'switch to every new estimate published on '
+        model_file=d('model_file', '', 'nominal model YAML (names the signals; empty: the '
+                     'shipped F-16 model)'),
+        estimate_file=d('estimate_file', '', 'estimate JSON to load at startup (empty: wait '
+                        'for estimate_topic)'),
+        estimate_topic=d('estimate_topic', common.ESTIMATE_TOPIC, 'latched estimate topic of '
+                         'the estimator (std_msgs/String JSON)'),
+        follow_topic=d('follow_topic', True, 'switch to every new estimate published on '
                        'estimate_topic'),
-        k=int(d(node, 'k', 3, 'alarm persistence: consecutive samples outside')),
-        margin=float(d(node, 'margin', 0.0, 'factor on the tolerances (0: the estimate\'s own '
-                       'margin)', dynamic=True)),
-        history_max_samples=int(d(node, 'history_max_samples', 200000, 'samples of the '
-                                  'current record kept to re-run it when the estimate changes')),
-        inputs=common.read_input_config(node, 'no intervals during the warm-up'),
+        k=d('k', 3, 'alarm persistence: consecutive samples outside', runtime=True, lo=1,
+            hi=MAX_K),
+        margin=d('margin', 0.0, "factor on the tolerances (0: the estimate's own margin)",
+                 runtime=True, lo=0.0, hi=MAX_MARGIN),
+        history_max_samples=d('history_max_samples', 200000, 'samples of the current record '
+                              'kept to re-run it when the estimate, k or margin changes', lo=0,
+                              hi=1_000_000_000),
+        inputs=common.read_input_config(params, 'no intervals during the warm-up'),
     )
-    if cfg.k < 1:
-        raise UsageError(f'k = {cfg.k} must be >= 1')
-    if cfg.margin < 0:
-        raise UsageError(f'margin = {cfg.margin} must be >= 0 (0: the estimate\'s own)')
     if not cfg.estimate_file and not cfg.follow_topic:
         raise UsageError('no estimate source: set estimate_file or follow_topic')
     return cfg
@@ -77,12 +80,15 @@ class RmiMonitorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('rmi_monitor', **kwargs)
-        self.cfg = read_config(self)
-        self.model, self.router = common.model_and_router(self, self.cfg.model_file)
+        self.params = common.Parameters(self)
+        self.cfg = read_config(self.params)
+        self.model, self.router = common.model_and_router(self.params, self.cfg.model_file)
         self.sampler = self.router.sampler
         self.names = encode.interval_names(self.model.outputs)
-        self.estimate: Estimate | None = None
+        self.source_estimate: Estimate | None = None   # as received
+        self.estimate: Estimate | None = None          # with the margin in force
         self.monitor: IntervalMonitor | None = None
+        self.history_t: list[int] = []
         self.history_u: list[np.ndarray] = []
         self.history_y: list[np.ndarray] = []
         self.history_full = False
@@ -91,6 +97,7 @@ class RmiMonitorNode(Node):
         self.published = 0
         self.unmonitored = 0
         self.switches = 0
+        self.reruns = 0
         self.rejected_estimates = 0
         self.alarm = False
         self.alarm_since_ns: int | None = None
@@ -114,14 +121,34 @@ class RmiMonitorNode(Node):
                                      common.latched())
         self.subs = common.subscribe_signals(self, self.router, self.cfg.inputs.qos(),
                                              self.on_message)
-        self.create_timer(self.cfg.inputs.diagnostics_period_s, self.publish_diagnostics)
+        self._diag_timer = self.create_timer(self.cfg.inputs.diagnostics_period_s,
+                                             self.publish_diagnostics)
+        self.params.install(self.apply_parameters)
         self.get_logger().info(
             f'k = {self.cfg.k}; estimate: '
             f'{"from " + self.cfg.estimate_file if self.estimate else "waiting for topic"}')
 
+    # ------------------------------------------------------------------ parameters
+    def apply_parameters(self, changes: dict[str, Any]) -> str | None:
+        """Apply accepted run-time parameters; a new k or margin re-runs the current record
+        (as a new estimate does), so the intervals are those of the new setting throughout."""
+        old, new = self.cfg, common.replace_config(self.cfg, changes)
+        self.cfg = new
+        if new.inputs.diagnostics_period_s != old.inputs.diagnostics_period_s:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = self.create_timer(new.inputs.diagnostics_period_s,
+                                                 self.publish_diagnostics)
+        if (new.k, new.margin) != (old.k, old.margin) and self.source_estimate is not None:
+            self.estimate = self._with_margin(self.source_estimate)
+            self._rerun()
+            self.reruns += 1
+            self.get_logger().info(f'k = {new.k}, margin {self.estimate.margin:g}: re-ran '
+                                   f'{len(self.history_u)} samples')
+        return None
+
     # ------------------------------------------------------------------ estimates
-    def _margin(self) -> float | None:
-        return self.cfg.margin if self.cfg.margin > 0 else None
+    def _with_margin(self, est: Estimate) -> Estimate:
+        return est.with_margin(self.cfg.margin) if self.cfg.margin > 0 else est
 
     def set_estimate(self, est: Estimate, source: str) -> None:
         """Switch to ``est``: re-run the current record with it (no transient)."""
@@ -131,21 +158,44 @@ class RmiMonitorNode(Node):
             raise UsageError(f'estimate from {source} is for inputs {list(m.inputs)} and outputs '
                              f'{list(m.outputs)}; the node is configured for '
                              f'{list(self.model.inputs)} and {list(self.model.outputs)}')
-        if self._margin() is not None:
-            est = est.with_margin(self._margin())
-        self.estimate = est
+        self.source_estimate = est
+        self.estimate = self._with_margin(est)
+        self._rerun()
+        self.switches += 1
+        self.get_logger().info(f'estimate from {source} ({len(est.records)} record(s), margin '
+                               f'{self.estimate.margin:g}); re-ran {len(self.history_u)} '
+                               'samples')
+
+    def _rerun(self) -> None:
+        """A new monitor over the current record's history; the alarm follows its verdict.
+        During a warm-up (or when the initial-state fit fails) there is no monitor yet and
+        the alarm state stays as it is."""
         try:
             self.monitor = self._new_monitor()
         except ModelerrError as exc:
             self.monitor = None
             self.get_logger().warning(f'initial-state fit: {exc}; waiting')
-        self.switches += 1
-        if self.monitor.alarm != self.alarm:
-            self.alarm = self.monitor.alarm
-            self.alarm_since_ns = None
+        if self.monitor is None:
+            return
+        alarm = self.monitor.alarm
+        if alarm != self.alarm:
+            self.alarm = alarm
+            since = self.monitor.alarm_since
+            self.alarm_since_ns = (self.history_t[since] if alarm and since is not None
+                                   and since < len(self.history_t) else None)
+            if alarm:
+                self.alarms += 1
+                self.get_logger().error(
+                    f'ALARM (record re-run with the new setting) since '
+                    f'{_secs(self.alarm_since_ns)}: {", ".join(self._in_alarm())} outside for '
+                    f'{self.cfg.k} samples')
             self.pub_alarm.publish(Bool(data=self.alarm))
-        self.get_logger().info(f'estimate from {source} ({len(est.records)} record(s), margin '
-                               f'{est.margin:g}); re-ran {len(self.history_u)} samples')
+            self.publish_diagnostics()
+
+    def _in_alarm(self) -> list[str]:
+        if self.monitor is None:
+            return []
+        return [o for o, b in zip(self.model.outputs, self.monitor.run >= self.cfg.k) if b]
 
     def _new_monitor(self) -> IntervalMonitor | None:
         """A monitor for the current record, run over its history (no publishing).
@@ -189,11 +239,12 @@ class RmiMonitorNode(Node):
     def step(self, s) -> None:
         if s.record != self._record_id:
             self._record_id = s.record
-            self.history_u, self.history_y = [], []
+            self.history_t, self.history_u, self.history_y = [], [], []
             self.history_full = False
             self.monitor = None if self.warmup else self._new_monitor()
         self.samples += 1
         if len(self.history_u) < self.cfg.history_max_samples:
+            self.history_t.append(s.stamp_ns)
             self.history_u.append(s.u)
             self.history_y.append(s.y)
         elif not self.history_full:
@@ -219,10 +270,9 @@ class RmiMonitorNode(Node):
             self.alarm_since_ns = s.stamp_ns if alarm else None
             if alarm:
                 self.alarms += 1
-                which = [o for o, b in zip(self.model.outputs, self.monitor.run >= self.cfg.k)
-                         if b]
                 self.get_logger().error(f'ALARM at {s.stamp_ns * 1e-9:.3f} s: '
-                                        f'{", ".join(which)} outside for {self.cfg.k} samples')
+                                        f'{", ".join(self._in_alarm())} outside for '
+                                        f'{self.cfg.k} samples')
             self.pub_alarm.publish(Bool(data=alarm))
             self.publish_diagnostics()
 
@@ -231,29 +281,34 @@ class RmiMonitorNode(Node):
         vals: dict[str, Any] = {'samples': self.samples, 'intervals_published': self.published,
                                 'samples_without_estimate': self.unmonitored,
                                 'estimate_switches': self.switches,
+                                'setting_reruns': self.reruns,
                                 'estimates_rejected': self.rejected_estimates,
-                                'alarm_episodes': self.alarms,
+                                'alarm_episodes': self.alarms, 'k': self.cfg.k,
                                 **common.sampler_status(self.sampler)}
+        if self.estimate is not None:
+            vals['margin'] = self.estimate.margin
         outside = [o for o, b in zip(self.model.outputs, self.outside) if b]
         vals['outputs_outside'] = ','.join(outside)
         if self.monitor is not None:
-            persisting = [o for o, b in zip(self.model.outputs, self.monitor.run >= self.cfg.k)
-                          if b]
-            vals['outputs_in_alarm'] = ','.join(persisting)
+            vals['outputs_in_alarm'] = ','.join(self._in_alarm())
         if self.alarm_since_ns is not None:
             vals['alarm_since_ns'] = self.alarm_since_ns
         if self.estimate is None:
             level, text = WARN, 'no estimate yet: no intervals'
         elif self.alarm:
             level, text = ERROR, (f'ALARM: {vals.get("outputs_in_alarm", "")} outside for '
-                                  f'{self.cfg.k}+ samples since '
-                                  f'{self.alarm_since_ns * 1e-9:.3f} s')
+                                  f'{self.cfg.k}+ samples since {_secs(self.alarm_since_ns)}')
         elif outside:
             level, text = WARN, f'{", ".join(outside)} outside (not persistent)'
         else:
             level, text = OK, 'all outputs inside their intervals'
-        st = encode.diagnostic_status(f'{self.get_name()}: modelerr rmi', level, text, vals)
+        st = encode.diagnostic_status(common.status_name(self, 'modelerr rmi'), level, text,
+                                      vals)
         self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
+
+
+def _secs(stamp_ns: int | None) -> str:
+    return 'an unknown time' if stamp_ns is None else f'{stamp_ns * 1e-9:.3f} s'
 
 
 def main(args=None) -> int:
