@@ -66,12 +66,15 @@ class Proc:
 
 
 def start_node(module: str, tmp: Path, name: str, domain: int, params: list[str],
-               overrides: dict[str, Any] | None = None) -> Proc:
+               overrides: dict[str, Any] | None = None, remaps: list[str] = ()) -> Proc:
+    """A node process; ``remaps`` e.g. ``['__ns:=/f16', '__node:=other']``."""
     args = ['-m', f'modelerr_ros.nodes.{module}', '--ros-args']
     for p in params:
         args += ['--params-file', str(p)]
     for k, v in (overrides or {}).items():
         args += ['-p', f'{k}:={v}']
+    for r in remaps:
+        args += ['-r', r]
     return Proc(args, tmp / f'{name}.log', domain)
 
 

@@ -140,8 +140,8 @@ class RmiMonitorNode(Node):
                                                  self.publish_diagnostics)
         if (new.k, new.margin) != (old.k, old.margin) and self.source_estimate is not None:
             self.estimate = self._with_margin(self.source_estimate)
-            self._rerun()
             self.reruns += 1
+            self._rerun()
             self.get_logger().info(f'k = {new.k}, margin {self.estimate.margin:g}: re-ran '
                                    f'{len(self.history_u)} samples')
         return None
