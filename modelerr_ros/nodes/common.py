@@ -389,6 +389,16 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
     return subs
 
 
+def logger(node: Node) -> Any:
+    """The node's logger; once the context is down (Ctrl-C) a console-only logger, since the
+    node's /rosout publisher can no longer publish (rcl would print an error for each line)."""
+    if node.context.ok():
+        return node.get_logger()
+    from rclpy.logging import get_logger
+
+    return get_logger(f'{node.get_name()}.stopping')
+
+
 def status_name(node: Node, what: str) -> str:
     """Name of the node's /diagnostics status: ``estimator: ...`` at the root namespace,
     ``f16/estimator: ...`` under ``/f16``, so vehicles sharing /diagnostics stay apart."""

@@ -363,7 +363,7 @@ class EstimatorNode(Node):
         seconds = time.perf_counter() - t0
         with self._state:
             if gen != self._generation:
-                self.get_logger().info('a solve started before ~/reset finished: dropped')
+                common.logger(self).info('a solve started before ~/reset finished: dropped')
                 return
             if est is None:
                 self._info_at_fail = n
@@ -382,7 +382,7 @@ class EstimatorNode(Node):
                                      (' (final)' if final else ''))
                 self.latest = est
         if est is None:
-            self.get_logger().error(f'solve on {n} samples failed: {error} (not retried '
+            common.logger(self).error(f'solve on {n} samples failed: {error} (not retried '
                                     'until new samples arrive)')
             return
         if not self._stop.is_set():
@@ -394,8 +394,8 @@ class EstimatorNode(Node):
                 self.write_error = ''
             except OSError as exc:
                 self.write_error = f'cannot write {self.cfg.estimate_file}: {exc}'
-                self.get_logger().error(self.write_error)
-        self.get_logger().info(f'estimate from {n} samples in {1e3 * seconds:.0f} ms, LP '
+                common.logger(self).error(self.write_error)
+        common.logger(self).info(f'estimate from {n} samples in {1e3 * seconds:.0f} ms, LP '
                                f'{est.lp.status}' + (': final, now monitoring' if final else ''))
 
     def publish_estimate(self, est: Estimate) -> None:
@@ -477,10 +477,10 @@ class EstimatorNode(Node):
         self._stop.set()
         self._wake.set()
         if self._worker.is_alive() and self._busy:
-            self.get_logger().info('stopping: waiting for the solve under way')
+            common.logger(self).info('stopping: waiting for the solve under way')
         self._worker.join(timeout=120.0)
         if self._worker.is_alive():
-            self.get_logger().warning('the solve did not end within 120 s: stopping without it')
+            common.logger(self).warning('the solve did not end within 120 s: stopping without it')
 
 
 def learned_in(snap) -> int:
