@@ -381,9 +381,10 @@ class EstimatorNode(Node):
                 self.last_outcome = (f'estimate from {n} samples in {seconds:.3f} s' +
                                      (' (final)' if final else ''))
                 self.latest = est
+        log = common.logger(self)
         if est is None:
-            common.logger(self).error(f'solve on {n} samples failed: {error} (not retried '
-                                    'until new samples arrive)')
+            log.error(f'solve on {n} samples failed: {error} (not retried until new samples '
+                      'arrive)')
             return
         if not self._stop.is_set():
             self.publish_estimate(est)
@@ -396,7 +397,8 @@ class EstimatorNode(Node):
                 self.write_error = f'cannot write {self.cfg.estimate_file}: {exc}'
                 common.logger(self).error(self.write_error)
         common.logger(self).info(f'estimate from {n} samples in {1e3 * seconds:.0f} ms, LP '
-                               f'{est.lp.status}' + (': final, now monitoring' if final else ''))
+                                 f'{est.lp.status}'
+                                 + (': final, now monitoring' if final else ''))
 
     def publish_estimate(self, est: Estimate) -> None:
         """The estimate on its latched topics (quietly nothing when the node is stopping)."""
