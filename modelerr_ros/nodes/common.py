@@ -406,30 +406,45 @@ def status_name(node: Node, what: str) -> str:
 
 
 def run(node_factory: Callable[[], Node], args=None) -> int:
-    """Jazzy's init / spin / try_shutdown, with configuration errors as one line.
+    """init / spin / try_shutdown, with configuration errors as one line.
 
-    Ctrl-C (SIGINT) ends the node cleanly from any state, exit code 0: rclpy's signal handler
-    shuts the context down, so a callback or the node's worker may find its publisher invalid
-    at that moment; such an error after the context has gone down is part of the stop, not a
-    failure. ``node.close()`` (when the node has one) runs before the node is destroyed.
+    Ctrl-C (SIGINT) or SIGTERM ends the node cleanly from any state, exit code 0. rclpy's own
+    signal handler is not installed: it shuts the context down from another thread at once,
+    while a callback or the node's worker may be publishing or logging; and an exception
+    raised by the signal at an arbitrary point can surface from rclpy's C++ layer as another
+    error. Here the signal only sets a flag; the executor wakes at least every 0.1 s and the
+    loop ends after the callback under way. ``node.close()`` (when the node has one, e.g. to
+    join a worker) runs while the context is still valid, then the node is destroyed and the
+    context shut down.
     """
+    import signal
     import sys
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
+    stop: list[int] = []
+
+    def interrupt(signum: int, frame: Any) -> None:
+        stop.append(signum)
+
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
     try:
-        rclpy.init(args=args)
-    except KeyboardInterrupt:
-        return 0
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - rcl's own argument errors (RCLError)
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f'error: invalid ROS arguments: {first}', file=sys.stderr)
         return 2
     node = None
+    executor = None
     try:
         node = node_factory()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not stop:
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except UsageError as exc:
@@ -443,12 +458,14 @@ def run(node_factory: Callable[[], Node], args=None) -> int:
             return 2
         if rclpy.ok():
             raise
-        # the context went down under a callback (Ctrl-C): a clean stop
+        # the context went down under a callback: a stop, not a failure
     finally:
         if node is not None:
             close = getattr(node, 'close', None)
             if close is not None:
                 close()
+            if executor is not None:
+                executor.shutdown(timeout_sec=1.0)
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
