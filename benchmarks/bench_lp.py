@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Benchmark of the tolerance LP and the F-16 pipeline.
+"""
+Benchmark of the tolerance LP and the F-16 pipeline.
 
 Prints a table: for each problem size, the plain full-LP solve (baseline) and the exact
 reduction by constraint generation, measured in the same run: time, speed-up, objective
@@ -80,7 +81,7 @@ def timed(fn):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='skip the 1M-row full LP')
     ap.add_argument('--observer-only', action='store_true',
                     help="only the observer's cost (open loop vs observer)")

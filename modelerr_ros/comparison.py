@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Open loop against the one-step predictor on held-out F-16 flights (``modelerr demo f16``).
+"""
+Open loop against the one-step predictor on held-out F-16 flights (``modelerr demo f16``).
 
 Both use the same flights of ``modelerr simulate f16 --noise`` (default statistics) and the
 same alarm rule; the noise allowance is 3 sensor sigmas with the observer and 4 open loop (the
@@ -44,7 +45,8 @@ STEPS = tuple(round(0.05 * k, 2) for k in range(1, 20))   # 5 % .. 95 %
 
 @dataclass(frozen=True)
 class Arm:
-    """One way of making intervals, measured on the held-out flights.
+    """
+    One way of making intervals, measured on the held-out flights.
 
     Attributes
     ----------
@@ -60,6 +62,7 @@ class Arm:
         Per flight, the smallest loss (5 % steps) found within ``WITHIN_S`` (when searched).
     seconds : float
         Estimate (with cross-validation) wall time.
+
     """
 
     name: str
@@ -126,7 +129,8 @@ def _measure(name: str, est, healthy, damaged: dict, onset: float, search: bool,
 def compare(losses: Sequence[float] = (0.05, 0.10, 0.15), nominal: bool = False,
             search: bool = False, process_noise: float | None = None,
             duration: float = DURATION, onset: float = ONSET, folds: int = 5) -> list[Arm]:
-    """Open loop and observer (and, with ``nominal``, nominal +-5 % widened to no false
+    """
+    Open loop and observer (and, with ``nominal``, nominal +-5 % widened to no false
     alarm on the held-out healthy flights, for both) on the same flights."""
     import time
 

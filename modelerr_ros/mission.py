@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""``modelerr demo mission``: battle-damage monitoring with the live nodes, from a bag.
+"""
+``modelerr demo mission``: battle-damage monitoring with the live nodes, from a bag.
 
 1. Five earlier healthy flights give a joint estimate with a leave-one-flight-out margin
    (issue 5); its samples file lets the estimator keep their rows.
@@ -100,7 +101,8 @@ def _read_outputs(bag: Path, model):
 
 def _detect(est, damaged, healthy_alarm: np.ndarray, onset: float,
             k: int = DEFAULT_K) -> float | None:
-    """Delay of the first alarm after onset that the same flight without damage does not
+    """
+    Delay of the first alarm after onset that the same flight without damage does not
     have (``healthy_alarm``: its alarm samples; an alarm it also raises is not a detection),
     or None."""
     iv_d = intervals(est, damaged, k=k)

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Bad input to the ``modelerr`` command line: a table of cases, each refused the same way.
+"""
+Bad input to the ``modelerr`` command line: a table of cases, each refused the same way.
 
 Every case must exit 2 with exactly one line on stderr, no traceback, a message naming the
 thing, and leave its folder exactly as it was (inputs byte-identical with the same mtime, no

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The estimation pipeline: correction recovers offsets, F-16 coverage and width order,
+"""
+The estimation pipeline: correction recovers offsets, F-16 coverage and width order,
 streaming equals batch, JSON round trip, outliers, noise."""
 
 import numpy as np
@@ -274,7 +275,8 @@ def test_initial_state_fit_recovers_the_state_closed_form(f16_flight):
 
 
 def test_mid_flight_record_needs_a_warm_start(f16_flight):
-    """Cut from the middle of a flight: from trim the LP is infeasible; with a warm-up the
+    """
+    Cut from the middle of a flight: from trim the LP is infeasible; with a warm-up the
     streaming estimator and the batch estimate (masked warm-up, fitted x0) agree."""
     from dataclasses import replace
     from modelerr_ros.core.initial import warm_start

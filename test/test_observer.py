@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Observer-based (one-step predictor) intervals: equality with open loop at L = 0, predictor
+"""
+Observer-based (one-step predictor) intervals: equality with open loop at L = 0, predictor
 sensitivities against finite differences, the noise bound against its worst case, streaming
 against batch, JSON round trip, masked start and bad input."""
 
@@ -167,7 +168,8 @@ def test_streaming_filter_equals_batch_with_observer(variation):
 
 # --------------------------------------------------------------------- noise bound
 def test_noise_allowance_bounds_the_worst_noise_sequence():
-    """Exact model, noise |n| <= nu chosen against one output at one sample: the prediction
+    """
+    Exact model, noise |n| <= nu chosen against one output at one sample: the prediction
     error reaches the allowance (up to the tail beyond the record) and never exceeds it."""
     model = _small(KALMAN)
     info = model.observer_info()
@@ -269,7 +271,8 @@ def test_streaming_estimator_and_monitor_equal_batch_with_observer(f16_noisy):
 
 
 def test_start_mid_flight_is_masked_and_converges_with_the_warm_up_fit():
-    """A record cut out of a flight at 150 s, started from trim: the first ``settle`` samples
+    """
+    A record cut out of a flight at 150 s, started from trim: the first ``settle`` samples
     (far outside) get no outside test; the speed and altitude errors are weakly observable and
     decay with the slow modes, so the state is fitted to a warm-up first: no alarm."""
     from dataclasses import replace
@@ -463,7 +466,8 @@ def test_cli_monitor_and_validate_use_the_stored_predictor(tmp_path):
 
 
 def test_warm_up_with_observer_streaming_equals_batch_and_restore(tmp_path):
-    """Mid-flight records with a warm-up fit: the warm-up outputs serve the fit only (no
+    """
+    Mid-flight records with a warm-up fit: the warm-up outputs serve the fit only (no
     innovation), in the streaming estimator, its restore and the batch solver alike."""
     from dataclasses import replace
     from modelerr_ros.core.initial import estimate_x0

@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Acceptance on the F-16: open loop against the one-step predictor on held-out flights.
+"""
+Acceptance on the F-16: open loop against the one-step predictor on held-out flights.
 
 Five training flights of ``modelerr simulate f16 --noise`` (seeds 1-5, the simulator's default
 statistics) with a leave-one-flight-out margin (``--cross-validate 5``); three held-out flights

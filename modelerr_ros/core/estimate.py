@@ -113,7 +113,8 @@ class RecordInfo:
 
 @dataclass(frozen=True)
 class Estimate:
-    """Constant correction, tolerances and the corrected model, with how they were obtained.
+    """
+    Constant correction, tolerances and the corrected model, with how they were obtained.
 
     Attributes
     ----------
@@ -138,6 +139,7 @@ class Estimate:
     observer : ObserverInfo or None
         The one-step predictor (gain, noise allowance, settling) the estimate was made with
         and that its intervals use; None: open loop.
+
     """
 
     model: LinearModel

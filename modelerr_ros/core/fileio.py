@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Bounded reading and atomic writing of the package's files.
+"""
+Bounded reading and atomic writing of the package's files.
 
 Input files (model and params YAML, estimate JSON) are read with a size limit, as strict UTF-8
 (a byte-order mark is accepted), and YAML without aliases and with bounded nesting, so a small
@@ -47,12 +48,14 @@ def short(value: Any, limit: int = EXCERPT) -> str:
 
 def read_text(path: str | Path, what: str, error: type[ModelerrError],
               limit: int = MAX_TEXT_BYTES) -> str:
-    """Return the text of a UTF-8 file of at most ``limit`` bytes (a leading BOM is dropped).
+    """
+    Return the text of a UTF-8 file of at most ``limit`` bytes (a leading BOM is dropped).
 
     Raises
     ------
     error
         Missing or unreadable file, a file over the limit, bytes that are not UTF-8.
+
     """
     p = Path(path)
     if not p.is_file():
@@ -71,7 +74,8 @@ def read_text(path: str | Path, what: str, error: type[ModelerrError],
 
 
 def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
-    """Parse one YAML document with the safe loader, refusing aliases and deep nesting.
+    """
+    Parse one YAML document with the safe loader, refusing aliases and deep nesting.
 
     The events are checked first (libyaml's parser when available, no recursion), so an alias
     bomb or a deeply nested file is refused before anything is built.
@@ -131,7 +135,8 @@ def _mkstemp(p: Path, tag: str) -> tuple[int, str]:
 
 @contextlib.contextmanager
 def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
-    """Open a temporary file beside ``path`` for writing; on success rename it over ``path``.
+    """
+    Open a temporary file beside ``path`` for writing; on success rename it over ``path``.
 
     On any error (or interrupt) the temporary file is removed and ``path`` is untouched. The
     file gets the umask's permissions.

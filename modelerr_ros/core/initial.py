@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Initial state of a record that does not start at the model's ``x0`` (mid-flight start).
+"""
+Initial state of a record that does not start at the model's ``x0`` (mid-flight start).
 
 Sensitivities start at zero, so at a record's first samples no tolerance can explain a state
 error: a record started mid-flight from the trim state is infeasible. With a warm-up of ``W``
@@ -46,7 +47,8 @@ def warmup_samples(dt: float, seconds: float) -> int:
 def estimate_x0(model: LinearModel, u: npt.ArrayLike, y: npt.ArrayLike,
                 prior: npt.ArrayLike | None = None, disc: Discretization | None = None,
                 rcond: float = RCOND) -> np.ndarray:
-    """Least-squares initial state from the first samples (NaN outputs are skipped).
+    """
+    Least-squares initial state from the first samples (NaN outputs are skipped).
 
     Parameters
     ----------
@@ -59,6 +61,7 @@ def estimate_x0(model: LinearModel, u: npt.ArrayLike, y: npt.ArrayLike,
     ------
     DataError
         No finite output in the warm-up.
+
     """
     U = np.asarray(u, dtype=float).reshape(-1, model.r)
     Y = np.asarray(y, dtype=float).reshape(-1, model.m)

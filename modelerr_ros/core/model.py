@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""The nominal linear model, its uncertain entries, YAML loading and zero-order-hold
+"""
+The nominal linear model, its uncertain entries, YAML loading and zero-order-hold
 discretisation.
 
 A :class:`LinearModel` is validated once when it is built; everything downstream can rely on
@@ -61,7 +62,8 @@ def _frozen(a: npt.ArrayLike) -> np.ndarray:
 
 @dataclass(frozen=True)
 class UncertainEntry:
-    """One uncertain element of A, B, C or D.
+    """
+    One uncertain element of A, B, C or D.
 
     Attributes
     ----------
@@ -79,6 +81,7 @@ class UncertainEntry:
         LP cost coefficient and least-squares regularisation weight (default ``1/|nominal|``).
     upper : float
         Upper bound on the tolerance (``inf`` when unbounded).
+
     """
 
     name: str
@@ -109,7 +112,8 @@ class CorrectionSettings:
 
 @dataclass(frozen=True)
 class Discretization:
-    """Zero-order-hold equivalents and the exact derivatives of the sampled model.
+    """
+    Zero-order-hold equivalents and the exact derivatives of the sampled model.
 
     Attributes
     ----------
@@ -120,6 +124,7 @@ class Discretization:
     G, H : ndarray
         ``dAd/dtheta_q`` (Q_dyn, n, n) and ``dBd/dtheta_q`` (Q_dyn, n, r) for the dynamic
         (A and B) entries, in the order of :attr:`LinearModel.dynamic_index`.
+
     """
 
     Ad: np.ndarray
@@ -131,7 +136,8 @@ class Discretization:
 
 @dataclass(frozen=True)
 class LinearModel:
-    """A validated nominal LTI model with its uncertain entries.
+    """
+    A validated nominal LTI model with its uncertain entries.
 
     Build it with :func:`load_model`, :func:`model_from_dict` or the constructor followed by
     :meth:`validated`. Arrays are read-only.
@@ -212,12 +218,14 @@ class LinearModel:
         return replace(self, **new).validated()
 
     def with_correction(self, correction: npt.ArrayLike) -> 'LinearModel':
-        """Return the model with ``correction[q]`` added to uncertain entry ``q``.
+        """
+        Return the model with ``correction[q]`` added to uncertain entry ``q``.
 
         Parameters
         ----------
         correction : array_like, shape (Q,)
             Constant correction of each uncertain entry.
+
         """
         c = np.asarray(correction, dtype=float)
         if c.shape != (self.Q,):
@@ -270,13 +278,15 @@ class LinearModel:
         return out
 
     def observer_info(self, disc: 'Discretization | None' = None) -> ObserverInfo | None:
-        """The predictor of this model (gain, noise allowance, settling), or None.
+        """
+        The predictor of this model (gain, noise allowance, settling), or None.
 
         Raises
         ------
         ModelError
             The pair (C, A) is not detectable, the given gain does not stabilise
             ``Ad - L C``, or the sensor noise is 0.
+
         """
         if self.observer is None:
             return None
@@ -286,7 +296,8 @@ class LinearModel:
 
     # ----------------------------------------------------------------- discretisation
     def discretize(self) -> Discretization:
-        """Zero-order-hold discretisation with BId and the exact entry derivatives.
+        """
+        Zero-order-hold discretisation with BId and the exact entry derivatives.
 
         For a continuous model the block matrix ``[[A, I, B], [0, 0, 0], [0, 0, 0]] T`` gives
         ``Ad``, ``BId`` and ``Bd`` in one ``expm``. The derivative of ``(Ad, Bd)`` with respect
@@ -330,7 +341,8 @@ class LinearModel:
         return Discretization(Ad=Ad, Bd=Bd, BId=BId, G=G, H=H)
 
     def default_window(self) -> int:
-        """Rapid-sensitivity window: the slowest mode decayed to 1 %, capped.
+        """
+        Rapid-sensitivity window: the slowest mode decayed to 1 %, capped.
 
         Returns ``rapid_window`` when the model sets it.
         """
@@ -349,7 +361,8 @@ class LinearModel:
 
     # ----------------------------------------------------------------- export
     def to_dict(self) -> dict[str, Any]:
-        """Plain dictionary in the model-file format (round-trips through
+        """
+        Plain dictionary in the model-file format (round-trips through
         :func:`model_from_dict`)."""
         d: dict[str, Any] = {
             'name': self.name, 'dt': self.dt, 'time_domain': self.time_domain,
@@ -379,7 +392,8 @@ class LinearModel:
 
 
 def check_stable(model: LinearModel) -> None:
-    """Raise :class:`ModelError` when the nominal model is unstable.
+    """
+    Raise :class:`ModelError` when the nominal model is unstable.
 
     Marginally stable modes (integrators) are accepted; the rapid window is then capped.
     """
@@ -555,7 +569,8 @@ def _entries(d: Mapping[str, Any], mats: dict[str, np.ndarray], states: tuple[st
 
 
 def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
-    """Build and validate a :class:`LinearModel` from a model-file dictionary.
+    """
+    Build and validate a :class:`LinearModel` from a model-file dictionary.
 
     Parameters
     ----------
@@ -563,6 +578,7 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
         Parsed YAML (see README, "Model file").
     source : str
         Used in error messages (usually the file name).
+
     """
     if not isinstance(d, Mapping):
         raise ModelError(f'{source}: the model file must be a YAML mapping of keys')
@@ -647,12 +663,14 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
 
 
 def load_model(path: str | Path) -> LinearModel:
-    """Load and validate a model YAML file.
+    """
+    Load and validate a model YAML file.
 
     Raises
     ------
     ModelError
         When the file is missing, is not YAML, or fails validation.
+
     """
     p = Path(path)
     text = read_text(p, 'model file', ModelError)

@@ -89,7 +89,8 @@ OPEN_LOOP_SIGMAS = 4.0
 
 def f16_noisy_dict(process_noise: float | None = OBSERVER_PROCESS_NOISE,
                    sigmas: float | None = None) -> dict:
-    """The F-16 model file for the flights of ``simulate --noise``.
+    """
+    The F-16 model file for the flights of ``simulate --noise``.
 
     Parameters
     ----------
@@ -100,6 +101,7 @@ def f16_noisy_dict(process_noise: float | None = OBSERVER_PROCESS_NOISE,
     sigmas : float, optional
         Noise allowance in sensor sigmas (default :data:`OBSERVER_SIGMAS` with the observer,
         :data:`OPEN_LOOP_SIGMAS` without).
+
     """
     import copy
 
