@@ -130,8 +130,11 @@ def compare(losses: Sequence[float] = (0.05, 0.10, 0.15), nominal: bool = False,
             search: bool = False, process_noise: float | None = None,
             duration: float = DURATION, onset: float = ONSET, folds: int = 5) -> list[Arm]:
     """
-    Open loop and observer (and, with ``nominal``, nominal +-5 % widened to no false
-    alarm on the held-out healthy flights, for both) on the same flights."""
+    Compare open loop and observer on the same flights.
+
+    With ``nominal``, also nominal +-5 % widened to no false alarm on the held-out healthy
+    flights, for both.
+    """
     import time
 
     obs = (f16.f16_observer_model() if process_noise is None

@@ -102,9 +102,11 @@ def _read_outputs(bag: Path, model):
 def _detect(est, damaged, healthy_alarm: np.ndarray, onset: float,
             k: int = DEFAULT_K) -> float | None:
     """
-    Delay of the first alarm after onset that the same flight without damage does not
-    have (``healthy_alarm``: its alarm samples; an alarm it also raises is not a detection),
-    or None."""
+    Return the delay of the first new alarm after onset, or None.
+
+    New: one the same flight without damage does not have (``healthy_alarm``: its alarm
+    samples; an alarm it also raises is not a detection).
+    """
     iv_d = intervals(est, damaged, k=k)
     new = np.flatnonzero(iv_d.alarm & ~healthy_alarm & (iv_d.time >= onset))
     return float(iv_d.time[new[0]] - onset) if new.size else None

@@ -125,7 +125,7 @@ def test_missing_ros_packages_give_an_install_hint(tmp_path):
     """Without rclpy (a core-only install), ROS commands say what to install, in one line."""
     import subprocess
     import sys
-    code = r'''
+    code = r"""
 import sys
 class Block:
     def find_spec(self, name, path=None, target=None):
@@ -134,7 +134,7 @@ class Block:
 sys.meta_path.insert(0, Block())
 from modelerr_ros.cli import main
 sys.exit(main(sys.argv[1:]))
-'''
+"""
     csv = tmp_path / 'f.csv'
     assert subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', 'simulate', 'f16', '-o',
                            str(csv), '--duration', '5'], capture_output=True).returncode == 0

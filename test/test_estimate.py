@@ -13,8 +13,11 @@
 # limitations under the License.
 
 """
-The estimation pipeline: correction recovers offsets, F-16 coverage and width order,
-streaming equals batch, JSON round trip, outliers, noise."""
+The estimation pipeline.
+
+Correction recovers offsets, F-16 coverage and width order, streaming equals batch, JSON
+round trip, outliers, noise.
+"""
 
 import numpy as np
 import pytest
@@ -31,7 +34,7 @@ from conftest import random_input
 
 
 def _linear_truth(model, offsets, N=600, seed=11):
-    """Data from the model itself with constant offsets of the uncertain entries."""
+    """Simulate the model itself with constant offsets of the uncertain entries."""
     u = random_input(N, model.r, seed)
     truth = model.with_correction(offsets)
     _, y = simulate(truth, truth.discretize(), u)
@@ -223,7 +226,7 @@ def test_streaming_monitor_equals_batch_intervals(f16_flight):
 
 
 def test_missing_outputs_give_no_rows(f16_flight):
-    """NaN outputs in the second half: same estimate as the first half alone (rows, LS)."""
+    """With NaN outputs in the second half: same estimate as the first half alone (rows, LS)."""
     from dataclasses import replace
     from modelerr_ros.core.solver import estimate
     model, rec, _ = f16_flight
@@ -276,8 +279,11 @@ def test_initial_state_fit_recovers_the_state_closed_form(f16_flight):
 
 def test_mid_flight_record_needs_a_warm_start(f16_flight):
     """
-    Cut from the middle of a flight: from trim the LP is infeasible; with a warm-up the
-    streaming estimator and the batch estimate (masked warm-up, fitted x0) agree."""
+    Cut from the middle of a flight: from trim the LP is infeasible.
+
+    With a warm-up the streaming estimator and the batch estimate (masked warm-up, fitted x0)
+    agree.
+    """
     from dataclasses import replace
     from modelerr_ros.core.initial import warm_start
     model, rec, _ = f16_flight

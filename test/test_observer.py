@@ -13,9 +13,12 @@
 # limitations under the License.
 
 """
-Observer-based (one-step predictor) intervals: equality with open loop at L = 0, predictor
-sensitivities against finite differences, the noise bound against its worst case, streaming
-against batch, JSON round trip, masked start and bad input."""
+Observer-based (one-step predictor) intervals.
+
+Equality with open loop at L = 0, predictor sensitivities against finite differences, the
+noise bound against its worst case, streaming against batch, JSON round trip, masked start and
+bad input.
+"""
 
 import copy
 import json
@@ -50,7 +53,7 @@ def _small(observer=None, **extra):
 
 
 def _record(model, N=300, seed=3, x0=(0.3, -0.2), noise=0.002):
-    """The model's own response (entries varied by a few %) plus seeded noise."""
+    """Simulate the model's own response (entries varied by a few %) plus seeded noise."""
     u = random_input(N, model.r, seed=seed)
     rng = np.random.default_rng(seed + 100)
     c = 0.03 * np.abs(model.nominal_values) * rng.choice([-1, 1], model.Q)
@@ -169,8 +172,11 @@ def test_streaming_filter_equals_batch_with_observer(variation):
 # --------------------------------------------------------------------- noise bound
 def test_noise_allowance_bounds_the_worst_noise_sequence():
     """
-    Exact model, noise |n| <= nu chosen against one output at one sample: the prediction
-    error reaches the allowance (up to the tail beyond the record) and never exceeds it."""
+    Exact model, noise |n| <= nu chosen against one output at one sample.
+
+    The prediction error reaches the allowance (up to the tail beyond the record) and never
+    exceeds it.
+    """
     model = _small(KALMAN)
     info = model.observer_info()
     disc = model.discretize()
@@ -272,9 +278,12 @@ def test_streaming_estimator_and_monitor_equal_batch_with_observer(f16_noisy):
 
 def test_start_mid_flight_is_masked_and_converges_with_the_warm_up_fit():
     """
-    A record cut out of a flight at 150 s, started from trim: the first ``settle`` samples
-    (far outside) get no outside test; the speed and altitude errors are weakly observable and
-    decay with the slow modes, so the state is fitted to a warm-up first: no alarm."""
+    A record cut out of a flight at 150 s, started from trim, raises no alarm.
+
+    The first ``settle`` samples (far outside) get no outside test; the speed and altitude
+    errors are weakly observable and decay with the slow modes, so the state is fitted to a
+    warm-up first.
+    """
     from dataclasses import replace
     from modelerr_ros.core.initial import warm_start
     model = f16_observer()
@@ -467,8 +476,11 @@ def test_cli_monitor_and_validate_use_the_stored_predictor(tmp_path):
 
 def test_warm_up_with_observer_streaming_equals_batch_and_restore(tmp_path):
     """
-    Mid-flight records with a warm-up fit: the warm-up outputs serve the fit only (no
-    innovation), in the streaming estimator, its restore and the batch solver alike."""
+    Mid-flight records with a warm-up fit: the warm-up outputs serve the fit only.
+
+    No innovation from them, in the streaming estimator, its restore and the batch solver
+    alike.
+    """
     from dataclasses import replace
     from modelerr_ros.core.initial import estimate_x0
     from modelerr_ros.core.stream import load_samples, save_samples

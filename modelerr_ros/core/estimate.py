@@ -158,12 +158,12 @@ class Estimate:
 
     @property
     def gain(self) -> np.ndarray | None:
-        """The observer gain ``L`` (None: open loop)."""
+        """Return the observer gain ``L`` (None: open loop)."""
         return None if self.observer is None else self.observer.L
 
     @property
     def settle(self) -> int:
-        """Samples at a record's start without rows or alarm test (0 open loop)."""
+        """Return the samples at a record's start without rows or alarm test (0 open loop)."""
         return 0 if self.observer is None else self.observer.settle
 
     @property

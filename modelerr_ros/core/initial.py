@@ -40,7 +40,7 @@ START_MODES = ('model', 'estimate')
 
 
 def warmup_samples(dt: float, seconds: float) -> int:
-    """A warm-up of ``seconds`` in samples of ``dt`` (at least 1)."""
+    """Return a warm-up of ``seconds`` in samples of ``dt`` (at least 1)."""
     return max(1, int(round(seconds / dt)))
 
 
@@ -52,10 +52,19 @@ def estimate_x0(model: LinearModel, u: npt.ArrayLike, y: npt.ArrayLike,
 
     Parameters
     ----------
+    model : LinearModel
+        The model whose initial state is fitted.
     u : array_like (W, r)
+        Inputs of the first ``W`` samples.
     y : array_like (W, m)
+        Outputs of the same samples; NaN entries are left out of the fit.
     prior : array_like (n,), optional
         Where unobservable directions stay (default ``model.x0``).
+    disc : Discretization, optional
+        The model's discretisation (default ``model.discretize()``).
+    rcond : float
+        Cut-off for small singular values of the column-scaled least-squares problem, passed
+        to :func:`numpy.linalg.lstsq` (default :data:`RCOND`).
 
     Raises
     ------

@@ -13,8 +13,7 @@
 # limitations under the License.
 
 """
-The nominal linear model, its uncertain entries, YAML loading and zero-order-hold
-discretisation.
+Nominal linear model, uncertain entries, YAML loading and zero-order-hold discretisation.
 
 A :class:`LinearModel` is validated once when it is built; everything downstream can rely on
 consistent shapes, finite values, a stable nominal system and resolvable uncertain entries.
@@ -95,7 +94,7 @@ class UncertainEntry:
 
     @property
     def dynamic(self) -> bool:
-        """True for A and B entries, whose effect passes through the state dynamics."""
+        """Return True for A and B entries, whose effect passes through the state dynamics."""
         return self.matrix in ('A', 'B')
 
 
@@ -164,22 +163,22 @@ class LinearModel:
     # ----------------------------------------------------------------- sizes and lookups
     @property
     def n(self) -> int:
-        """Number of states."""
+        """Return the number of states."""
         return len(self.states)
 
     @property
     def r(self) -> int:
-        """Number of inputs."""
+        """Return the number of inputs."""
         return len(self.inputs)
 
     @property
     def m(self) -> int:
-        """Number of outputs."""
+        """Return the number of outputs."""
         return len(self.outputs)
 
     @property
     def Q(self) -> int:  # noqa: N802 (the paper's symbol)
-        """Number of uncertain entries."""
+        """Return the number of uncertain entries."""
         return len(self.uncertain)
 
     @property
@@ -189,12 +188,12 @@ class LinearModel:
 
     @property
     def dynamic_index(self) -> np.ndarray:
-        """Indices (into :attr:`uncertain`) of the A and B entries."""
+        """Return the indices (into :attr:`uncertain`) of the A and B entries."""
         return np.array([q for q, e in enumerate(self.uncertain) if e.dynamic], dtype=int)
 
     @property
     def nominal_values(self) -> np.ndarray:
-        """Current values of the uncertain entries in this model."""
+        """Return the current values of the uncertain entries in this model."""
         return np.array([self.matrix(e.matrix)[e.row, e.col] for e in self.uncertain])
 
     @property
@@ -279,7 +278,7 @@ class LinearModel:
 
     def observer_info(self, disc: 'Discretization | None' = None) -> ObserverInfo | None:
         """
-        The predictor of this model (gain, noise allowance, settling), or None.
+        Return the predictor of this model (gain, noise allowance, settling), or None.
 
         Raises
         ------
@@ -362,8 +361,10 @@ class LinearModel:
     # ----------------------------------------------------------------- export
     def to_dict(self) -> dict[str, Any]:
         """
-        Plain dictionary in the model-file format (round-trips through
-        :func:`model_from_dict`)."""
+        Return a plain dictionary in the model-file format.
+
+        It round-trips through :func:`model_from_dict`.
+        """
         d: dict[str, Any] = {
             'name': self.name, 'dt': self.dt, 'time_domain': self.time_domain,
             'states': list(self.states), 'inputs': list(self.inputs),

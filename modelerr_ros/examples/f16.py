@@ -90,7 +90,7 @@ OPEN_LOOP_SIGMAS = 4.0
 def f16_noisy_dict(process_noise: float | None = OBSERVER_PROCESS_NOISE,
                    sigmas: float | None = None) -> dict:
     """
-    The F-16 model file for the flights of ``simulate --noise``.
+    Return the F-16 model file for the flights of ``simulate --noise``.
 
     Parameters
     ----------
@@ -119,12 +119,12 @@ def f16_noisy_dict(process_noise: float | None = OBSERVER_PROCESS_NOISE,
 
 def f16_observer_model(process_noise: float = OBSERVER_PROCESS_NOISE,
                        sigmas: float | None = None) -> LinearModel:
-    """The F-16 model with the one-step predictor (see :func:`f16_noisy_dict`)."""
+    """Return the F-16 model with the one-step predictor (see :func:`f16_noisy_dict`)."""
     return model_from_dict(f16_noisy_dict(process_noise, sigmas), source='f16_observer')
 
 
 def f16_noisy_model(sigmas: float | None = None) -> LinearModel:
-    """The open-loop F-16 model with a noise allowance for ``simulate --noise`` flights."""
+    """Return the open-loop F-16 model with a noise allowance for ``simulate --noise`` flights."""
     return model_from_dict(f16_noisy_dict(None, sigmas), source='f16_noisy')
 
 
