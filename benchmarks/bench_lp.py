@@ -35,12 +35,11 @@ import argparse
 import time
 import tracemalloc
 
-import numpy as np
-
 from modelerr_ros.core.lp import solve_tolerances
-from modelerr_ros.core.solver import EstimateOptions, _rows, estimate
 from modelerr_ros.core.sensitivity import sensitivities
+from modelerr_ros.core.solver import _rows, estimate, EstimateOptions
 from modelerr_ros.examples import f16
+import numpy as np
 
 
 def f16_rows(n_rows: int, Q: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -66,7 +65,7 @@ def f16_rows(n_rows: int, Q: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray
         mix = np.abs(rng.normal(size=(C.shape[1], Q - C.shape[1])))
         C = np.hstack([C, C @ mix * rng.uniform(0.5, 1.5, Q - C.shape[1])])
     cost = 1.0 / np.abs(np.concatenate([model.nominal_values,
-                                         rng.uniform(0.1, 2.0, max(0, Q - 7))]))
+                                        rng.uniform(0.1, 2.0, max(0, Q - 7))]))
     return C, B, cost[:Q]
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from .cli import estimate_table, table
 from .core.records import write_record_csv
 from .core.rmi import intervals
-from .core.solver import EstimateOptions, estimate, tolerance_estimate
+from .core.solver import estimate, EstimateOptions, tolerance_estimate
 from .examples import f16
 
 NOMINAL_FRACTION = 0.05

@@ -39,7 +39,7 @@ import numpy as np
 
 from .cli import table
 from .core.records import write_record_csv
-from .core.rmi import DEFAULT_K, Intervals, alarm_rule, intervals, is_outside
+from .core.rmi import alarm_rule, DEFAULT_K, Intervals, intervals, is_outside
 from .core.solver import estimate, tolerance_estimate
 from .core.stream import samples_path, save_samples
 from .core.validate import cross_validate
@@ -95,7 +95,7 @@ def _read_outputs(bag: Path, model):
                 estimates.append(decode_estimate(deserialize_message(bytes(raw), String)))
     stamps = sorted(ivs)
     get = {f: np.array([ivs[s][f] for s in stamps]) for f in ('lower', 'nominal', 'upper',
-                                                               'measured')}
+                                                              'measured')}
     return np.array(stamps), get, estimates
 
 
@@ -222,7 +222,7 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     healthy_alarm = {key: intervals(e, healthy, k=k).alarm for key, e in sets.items()}
     false_h = {key: int(a.sum()) for key, a in healthy_alarm.items()}
     rows = []
-    smallest: dict[str, float | None] = {key: None for key in sets}
+    smallest: dict[str, float | None] = dict.fromkeys(sets)
     for loss in LEVELS:
         r, _ = f16.simulate(duration=DURATION, seed=seed, model=model,
                             damage=[f16.Damage('M_de', 1.0 - loss, ONSET)])
@@ -242,6 +242,7 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
           + ', '.join(f'{key} {v}' for key, v in false_h.items()))
     print(f'(x{nominal_f:.3g} is the smallest widening of the nominal +-5 % tolerances with no '
           'alarm on the healthy flight, found on that flight itself)')
+
     def ratio(se, sn):
         if se and sn:
             return f'{sn / se:.3g}x'

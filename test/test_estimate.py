@@ -19,18 +19,17 @@ Correction recovers offsets, F-16 coverage and width order, streaming equals bat
 round trip, outliers, noise.
 """
 
-import numpy as np
-import pytest
-
+from conftest import random_input
 from modelerr_ros.core.errors import InfeasibleError
 from modelerr_ros.core.estimate import Estimate
 from modelerr_ros.core.records import make_record
-from modelerr_ros.core.rmi import alarm_rule, intervals, IntervalMonitor
+from modelerr_ros.core.rmi import alarm_rule, IntervalMonitor, intervals
 from modelerr_ros.core.sensitivity import simulate
-from modelerr_ros.core.solver import EstimateOptions, estimate, tolerance_estimate
+from modelerr_ros.core.solver import estimate, EstimateOptions, tolerance_estimate
 from modelerr_ros.core.stream import StreamingEstimator
 from modelerr_ros.demo import width_comparison
-from conftest import random_input
+import numpy as np
+import pytest
 
 
 def _linear_truth(model, offsets, N=600, seed=11):

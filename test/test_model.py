@@ -16,13 +16,12 @@
 
 import math
 
-import numpy as np
-import pytest
-import scipy.linalg
-
 from modelerr_ros.core.errors import ModelError, ShapeError
 from modelerr_ros.core.model import load_model, model_from_dict
 from modelerr_ros.examples import f16
+import numpy as np
+import pytest
+import scipy.linalg
 
 
 def _mod(d, **changes):

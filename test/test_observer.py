@@ -25,20 +25,19 @@ import json
 import subprocess
 import sys
 
-import numpy as np
-import pytest
-
+from conftest import random_input, SMALL
 from modelerr_ros.core.errors import ModelError
 from modelerr_ros.core.estimate import Estimate
 from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.core.observer import noise_terms
 from modelerr_ros.core.records import make_record
 from modelerr_ros.core.rmi import IntervalMonitor, intervals
-from modelerr_ros.core.sensitivity import SensitivityFilter, sensitivities, simulate
-from modelerr_ros.core.solver import EstimateOptions, estimate, tolerance_estimate
+from modelerr_ros.core.sensitivity import sensitivities, SensitivityFilter, simulate
+from modelerr_ros.core.solver import estimate, EstimateOptions, tolerance_estimate
 from modelerr_ros.core.stream import StreamingEstimator
 from modelerr_ros.examples import f16
-from conftest import SMALL, random_input
+import numpy as np
+import pytest
 
 KALMAN = {'kind': 'kalman', 'sensor_noise': {'y1': 0.01, 'y2': 0.02}, 'process_noise': 1e-3}
 

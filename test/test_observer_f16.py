@@ -20,9 +20,8 @@ statistics) with a leave-one-flight-out margin (``--cross-validate 5``); three h
 (seeds 101-103), healthy and with an elevator loss from 250 s; the alarm rule k = 3.
 """
 
+from modelerr_ros.comparison import compare, comparison_table
 import pytest
-
-from modelerr_ros.comparison import comparison_table, compare
 
 LOSSES = (0.05, 0.10, 0.15)
 

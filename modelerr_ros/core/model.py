@@ -32,7 +32,7 @@ import scipy.linalg
 
 from .errors import ModelError, ShapeError
 from .fileio import load_yaml, read_text, short
-from .observer import ObserverInfo, observer_info, ObserverSettings, parse_observer
+from .observer import observer_info, ObserverInfo, ObserverSettings, parse_observer
 
 MATRICES = ('A', 'B', 'C', 'D')
 VARIATIONS = ('slow', 'rapid')
