@@ -1,4 +1,19 @@
-"""``modelerr demo mission``: battle-damage monitoring with the live nodes, from a bag.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+``modelerr demo mission``: battle-damage monitoring with the live nodes, from a bag.
 
 1. Five earlier healthy flights give a joint estimate with a leave-one-flight-out margin
    (issue 5); its samples file lets the estimator keep their rows.
@@ -24,7 +39,7 @@ import numpy as np
 
 from .cli import table
 from .core.records import write_record_csv
-from .core.rmi import DEFAULT_K, Intervals, alarm_rule, intervals, is_outside
+from .core.rmi import alarm_rule, DEFAULT_K, Intervals, intervals, is_outside
 from .core.solver import estimate, tolerance_estimate
 from .core.stream import samples_path, save_samples
 from .core.validate import cross_validate
@@ -80,15 +95,18 @@ def _read_outputs(bag: Path, model):
                 estimates.append(decode_estimate(deserialize_message(bytes(raw), String)))
     stamps = sorted(ivs)
     get = {f: np.array([ivs[s][f] for s in stamps]) for f in ('lower', 'nominal', 'upper',
-                                                               'measured')}
+                                                              'measured')}
     return np.array(stamps), get, estimates
 
 
 def _detect(est, damaged, healthy_alarm: np.ndarray, onset: float,
             k: int = DEFAULT_K) -> float | None:
-    """Delay of the first alarm after onset that the same flight without damage does not
-    have (``healthy_alarm``: its alarm samples; an alarm it also raises is not a detection),
-    or None."""
+    """
+    Return the delay of the first new alarm after onset, or None.
+
+    New: one the same flight without damage does not have (``healthy_alarm``: its alarm
+    samples; an alarm it also raises is not a detection).
+    """
     iv_d = intervals(est, damaged, k=k)
     new = np.flatnonzero(iv_d.alarm & ~healthy_alarm & (iv_d.time >= onset))
     return float(iv_d.time[new[0]] - onset) if new.size else None
@@ -204,7 +222,7 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     healthy_alarm = {key: intervals(e, healthy, k=k).alarm for key, e in sets.items()}
     false_h = {key: int(a.sum()) for key, a in healthy_alarm.items()}
     rows = []
-    smallest: dict[str, float | None] = {key: None for key in sets}
+    smallest: dict[str, float | None] = dict.fromkeys(sets)
     for loss in LEVELS:
         r, _ = f16.simulate(duration=DURATION, seed=seed, model=model,
                             damage=[f16.Damage('M_de', 1.0 - loss, ONSET)])
@@ -224,6 +242,7 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
           + ', '.join(f'{key} {v}' for key, v in false_h.items()))
     print(f'(x{nominal_f:.3g} is the smallest widening of the nominal +-5 % tolerances with no '
           'alarm on the healthy flight, found on that flight itself)')
+
     def ratio(se, sn):
         if se and sn:
             return f'{sn / se:.3g}x'

@@ -1,4 +1,19 @@
-"""Initial state of a record that does not start at the model's ``x0`` (mid-flight start).
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Initial state of a record that does not start at the model's ``x0`` (mid-flight start).
 
 Sensitivities start at zero, so at a record's first samples no tolerance can explain a state
 error: a record started mid-flight from the trim state is infeasible. With a warm-up of ``W``
@@ -25,26 +40,37 @@ START_MODES = ('model', 'estimate')
 
 
 def warmup_samples(dt: float, seconds: float) -> int:
-    """A warm-up of ``seconds`` in samples of ``dt`` (at least 1)."""
+    """Return a warm-up of ``seconds`` in samples of ``dt`` (at least 1)."""
     return max(1, int(round(seconds / dt)))
 
 
 def estimate_x0(model: LinearModel, u: npt.ArrayLike, y: npt.ArrayLike,
                 prior: npt.ArrayLike | None = None, disc: Discretization | None = None,
                 rcond: float = RCOND) -> np.ndarray:
-    """Least-squares initial state from the first samples (NaN outputs are skipped).
+    """
+    Least-squares initial state from the first samples (NaN outputs are skipped).
 
     Parameters
     ----------
+    model : LinearModel
+        The model whose initial state is fitted.
     u : array_like (W, r)
+        Inputs of the first ``W`` samples.
     y : array_like (W, m)
+        Outputs of the same samples; NaN entries are left out of the fit.
     prior : array_like (n,), optional
         Where unobservable directions stay (default ``model.x0``).
+    disc : Discretization, optional
+        The model's discretisation (default ``model.discretize()``).
+    rcond : float
+        Cut-off for small singular values of the column-scaled least-squares problem, passed
+        to :func:`numpy.linalg.lstsq` (default :data:`RCOND`).
 
     Raises
     ------
     DataError
         No finite output in the warm-up.
+
     """
     U = np.asarray(u, dtype=float).reshape(-1, model.r)
     Y = np.asarray(y, dtype=float).reshape(-1, model.m)

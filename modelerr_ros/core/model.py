@@ -1,5 +1,19 @@
-"""The nominal linear model, its uncertain entries, YAML loading and zero-order-hold
-discretisation.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Nominal linear model, uncertain entries, YAML loading and zero-order-hold discretisation.
 
 A :class:`LinearModel` is validated once when it is built; everything downstream can rely on
 consistent shapes, finite values, a stable nominal system and resolvable uncertain entries.
@@ -18,7 +32,7 @@ import scipy.linalg
 
 from .errors import ModelError, ShapeError
 from .fileio import load_yaml, read_text, short
-from .observer import ObserverInfo, observer_info, ObserverSettings, parse_observer
+from .observer import observer_info, ObserverInfo, ObserverSettings, parse_observer
 
 MATRICES = ('A', 'B', 'C', 'D')
 VARIATIONS = ('slow', 'rapid')
@@ -47,7 +61,8 @@ def _frozen(a: npt.ArrayLike) -> np.ndarray:
 
 @dataclass(frozen=True)
 class UncertainEntry:
-    """One uncertain element of A, B, C or D.
+    """
+    One uncertain element of A, B, C or D.
 
     Attributes
     ----------
@@ -65,6 +80,7 @@ class UncertainEntry:
         LP cost coefficient and least-squares regularisation weight (default ``1/|nominal|``).
     upper : float
         Upper bound on the tolerance (``inf`` when unbounded).
+
     """
 
     name: str
@@ -78,7 +94,7 @@ class UncertainEntry:
 
     @property
     def dynamic(self) -> bool:
-        """True for A and B entries, whose effect passes through the state dynamics."""
+        """Return True for A and B entries, whose effect passes through the state dynamics."""
         return self.matrix in ('A', 'B')
 
 
@@ -95,7 +111,8 @@ class CorrectionSettings:
 
 @dataclass(frozen=True)
 class Discretization:
-    """Zero-order-hold equivalents and the exact derivatives of the sampled model.
+    """
+    Zero-order-hold equivalents and the exact derivatives of the sampled model.
 
     Attributes
     ----------
@@ -106,6 +123,7 @@ class Discretization:
     G, H : ndarray
         ``dAd/dtheta_q`` (Q_dyn, n, n) and ``dBd/dtheta_q`` (Q_dyn, n, r) for the dynamic
         (A and B) entries, in the order of :attr:`LinearModel.dynamic_index`.
+
     """
 
     Ad: np.ndarray
@@ -117,7 +135,8 @@ class Discretization:
 
 @dataclass(frozen=True)
 class LinearModel:
-    """A validated nominal LTI model with its uncertain entries.
+    """
+    A validated nominal LTI model with its uncertain entries.
 
     Build it with :func:`load_model`, :func:`model_from_dict` or the constructor followed by
     :meth:`validated`. Arrays are read-only.
@@ -144,22 +163,22 @@ class LinearModel:
     # ----------------------------------------------------------------- sizes and lookups
     @property
     def n(self) -> int:
-        """Number of states."""
+        """Return the number of states."""
         return len(self.states)
 
     @property
     def r(self) -> int:
-        """Number of inputs."""
+        """Return the number of inputs."""
         return len(self.inputs)
 
     @property
     def m(self) -> int:
-        """Number of outputs."""
+        """Return the number of outputs."""
         return len(self.outputs)
 
     @property
     def Q(self) -> int:  # noqa: N802 (the paper's symbol)
-        """Number of uncertain entries."""
+        """Return the number of uncertain entries."""
         return len(self.uncertain)
 
     @property
@@ -169,12 +188,12 @@ class LinearModel:
 
     @property
     def dynamic_index(self) -> np.ndarray:
-        """Indices (into :attr:`uncertain`) of the A and B entries."""
+        """Return the indices (into :attr:`uncertain`) of the A and B entries."""
         return np.array([q for q, e in enumerate(self.uncertain) if e.dynamic], dtype=int)
 
     @property
     def nominal_values(self) -> np.ndarray:
-        """Current values of the uncertain entries in this model."""
+        """Return the current values of the uncertain entries in this model."""
         return np.array([self.matrix(e.matrix)[e.row, e.col] for e in self.uncertain])
 
     @property
@@ -198,12 +217,14 @@ class LinearModel:
         return replace(self, **new).validated()
 
     def with_correction(self, correction: npt.ArrayLike) -> 'LinearModel':
-        """Return the model with ``correction[q]`` added to uncertain entry ``q``.
+        """
+        Return the model with ``correction[q]`` added to uncertain entry ``q``.
 
         Parameters
         ----------
         correction : array_like, shape (Q,)
             Constant correction of each uncertain entry.
+
         """
         c = np.asarray(correction, dtype=float)
         if c.shape != (self.Q,):
@@ -256,13 +277,15 @@ class LinearModel:
         return out
 
     def observer_info(self, disc: 'Discretization | None' = None) -> ObserverInfo | None:
-        """The predictor of this model (gain, noise allowance, settling), or None.
+        """
+        Return the predictor of this model (gain, noise allowance, settling), or None.
 
         Raises
         ------
         ModelError
             The pair (C, A) is not detectable, the given gain does not stabilise
             ``Ad - L C``, or the sensor noise is 0.
+
         """
         if self.observer is None:
             return None
@@ -272,7 +295,8 @@ class LinearModel:
 
     # ----------------------------------------------------------------- discretisation
     def discretize(self) -> Discretization:
-        """Zero-order-hold discretisation with BId and the exact entry derivatives.
+        """
+        Zero-order-hold discretisation with BId and the exact entry derivatives.
 
         For a continuous model the block matrix ``[[A, I, B], [0, 0, 0], [0, 0, 0]] T`` gives
         ``Ad``, ``BId`` and ``Bd`` in one ``expm``. The derivative of ``(Ad, Bd)`` with respect
@@ -316,7 +340,8 @@ class LinearModel:
         return Discretization(Ad=Ad, Bd=Bd, BId=BId, G=G, H=H)
 
     def default_window(self) -> int:
-        """Rapid-sensitivity window: the slowest mode decayed to 1 %, capped.
+        """
+        Rapid-sensitivity window: the slowest mode decayed to 1 %, capped.
 
         Returns ``rapid_window`` when the model sets it.
         """
@@ -335,8 +360,11 @@ class LinearModel:
 
     # ----------------------------------------------------------------- export
     def to_dict(self) -> dict[str, Any]:
-        """Plain dictionary in the model-file format (round-trips through
-        :func:`model_from_dict`)."""
+        """
+        Return a plain dictionary in the model-file format.
+
+        It round-trips through :func:`model_from_dict`.
+        """
         d: dict[str, Any] = {
             'name': self.name, 'dt': self.dt, 'time_domain': self.time_domain,
             'states': list(self.states), 'inputs': list(self.inputs),
@@ -365,7 +393,8 @@ class LinearModel:
 
 
 def check_stable(model: LinearModel) -> None:
-    """Raise :class:`ModelError` when the nominal model is unstable.
+    """
+    Raise :class:`ModelError` when the nominal model is unstable.
 
     Marginally stable modes (integrators) are accepted; the rapid window is then capped.
     """
@@ -541,7 +570,8 @@ def _entries(d: Mapping[str, Any], mats: dict[str, np.ndarray], states: tuple[st
 
 
 def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
-    """Build and validate a :class:`LinearModel` from a model-file dictionary.
+    """
+    Build and validate a :class:`LinearModel` from a model-file dictionary.
 
     Parameters
     ----------
@@ -549,6 +579,7 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
         Parsed YAML (see README, "Model file").
     source : str
         Used in error messages (usually the file name).
+
     """
     if not isinstance(d, Mapping):
         raise ModelError(f'{source}: the model file must be a YAML mapping of keys')
@@ -633,12 +664,14 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
 
 
 def load_model(path: str | Path) -> LinearModel:
-    """Load and validate a model YAML file.
+    """
+    Load and validate a model YAML file.
 
     Raises
     ------
     ModelError
         When the file is missing, is not YAML, or fails validation.
+
     """
     p = Path(path)
     text = read_text(p, 'model file', ModelError)
