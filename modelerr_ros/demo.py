@@ -71,6 +71,137 @@ def plot_intervals(path: Path, iv, output: int, title: str, window: tuple[float,
     plt.close(fig)
 
 
+UNITS = {'rad': ('deg', 180.0 / np.pi), 'rad/s': ('deg/s', 180.0 / np.pi)}
+F16_UNITS = {'theta': 'rad', 'q': 'rad/s', 'alpha': 'rad'}
+
+
+def _display(name: str) -> tuple[str, float]:
+    """Axis label and factor for an output: the F-16's radians are drawn in degrees."""
+    unit = F16_UNITS.get(name, '')
+    shown, k = UNITS.get(unit, (unit, 1.0))
+    return f'{name} ({shown})' if shown else name, k
+
+
+def plot_cases(path: Path, cases: list[tuple[str, object]], output: int, name: str,
+               window: tuple[float, float], sharey: bool = True,
+               onset: float | None = None) -> None:
+    """
+    Draw one output's interval for several tolerance sets, one panel each, on one figure.
+
+    Each panel title gives the mean interval width over the whole record and its ratio to
+    the first case's (the nominal tolerances): the paper's Figs. 1-3 in one picture.
+
+    Parameters
+    ----------
+    path : Path
+        PNG to write.
+    cases : list of (label, Intervals)
+        The first case is the reference of the width ratios.
+    output : int
+        Output index.
+    name : str
+        Output name (for the axis label and units).
+    window : (float, float)
+        Time window drawn (s).
+    sharey : bool
+        One vertical scale for every panel.
+    onset : float, optional
+        Damage onset, drawn as a dashed line.
+
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    label, k = _display(name)
+    ref = float(cases[0][1].width[:, output].mean())
+    fig, axes = plt.subplots(len(cases), 1, figsize=(9, 2.5 * len(cases) + 0.4), sharex=True,
+                             sharey=sharey, dpi=110)
+    for ax, (title, iv) in zip(np.atleast_1d(axes), cases):
+        t = iv.time
+        sel = (t >= window[0]) & (t <= window[1])
+        ax.fill_between(t[sel], k * iv.lower[sel, output], k * iv.upper[sel, output],
+                        color='tab:blue', alpha=0.3, lw=0, label='reachable interval')
+        ax.plot(t[sel], k * iv.nominal[sel, output], color='tab:blue', lw=0.9, ls='--',
+                label='nominal model')
+        ax.plot(t[sel], k * iv.y[sel, output], 'k.', ms=2.5, label='measurement')
+        out = sel & iv.outside[:, output]
+        if out.any():
+            ax.plot(t[out], k * iv.y[out, output], '.', color='tab:red', ms=3.5,
+                    label='outside')
+        if onset is not None:
+            ax.axvline(onset, color='tab:red', ls='--', lw=1, label='damage onset')
+        w = float(iv.width[:, output].mean())
+        ratio = '' if w == ref else f', {ref / w:.2f}x narrower than the top panel'
+        ax.set_title(f'{title}: mean width {k * w:.3g} {label.split("(")[-1].rstrip(")")}'
+                     f'{ratio}', fontsize=9.5)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[0].legend(loc='lower left', fontsize=8, ncol=3)
+    np.atleast_1d(axes)[-1].set_xlabel('time (s)')
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_outputs(path: Path, iv, names: list[str], title: str,
+                 window: tuple[float, float] | None = None, onset: float | None = None) -> None:
+    """
+    Draw every output's interval, one panel each, with the samples outside and the alarms.
+
+    Parameters
+    ----------
+    path : Path
+        PNG to write.
+    iv : Intervals
+        Intervals of one record.
+    names : list of str
+        Output names in model order.
+    title : str
+        Figure title.
+    window : (float, float), optional
+        Time window drawn (s).
+    onset : float, optional
+        Damage onset, drawn as a dashed line.
+
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    t = iv.time
+    sel = np.ones(t.size, dtype=bool) if window is None else (t >= window[0]) & (t <= window[1])
+    fig, axes = plt.subplots(len(names), 1, figsize=(9, 2.2 * len(names) + 0.6), sharex=True,
+                             dpi=110)
+    alarm = iv.alarm & sel
+    edges = np.diff(np.concatenate([[0], alarm.astype(int), [0]]))
+    spans = list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)))
+    for o, (ax, name) in enumerate(zip(np.atleast_1d(axes), names)):
+        label, k = _display(name)
+        ax.fill_between(t[sel], k * iv.lower[sel, o], k * iv.upper[sel, o], color='tab:blue',
+                        alpha=0.3, lw=0, label='reachable interval')
+        ax.plot(t[sel], k * iv.y[sel, o], 'k.', ms=2, label='measurement')
+        out = sel & iv.outside[:, o]
+        if out.any():
+            ax.plot(t[out], k * iv.y[out, o], '.', color='tab:red', ms=3.5,
+                    label=f'outside ({int(out.sum())})')
+        for a, b in spans:
+            ax.axvspan(t[a], t[b - 1] + (t[1] - t[0] if t.size > 1 else 0.0), color='tab:red',
+                       alpha=0.12, lw=0)
+        if onset is not None:
+            ax.axvline(onset, color='tab:red', ls='--', lw=1, label='damage onset')
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc='lower left', fontsize=7, ncol=4)
+    first = t[alarm][0] if alarm.any() else None
+    np.atleast_1d(axes)[-1].set_xlabel('time (s)')
+    fig.suptitle(title + ('' if first is None else f'; alarm (shaded) from {first:.1f} s'),
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def run_f16_demo(out: Path, seed: int = 0, duration: float = 500.0) -> int:
     """Simulate, estimate with and without correction, monitor, compare, plot."""
     out.mkdir(parents=True, exist_ok=True)
@@ -102,11 +233,12 @@ def run_f16_demo(out: Path, seed: int = 0, duration: float = 500.0) -> int:
     rows = []
     for o, name in enumerate(model.outputs):
         wn, we, wc = widths['nominal'][o], widths['estimated'][o], widths['corrected'][o]
-        rows.append([name, wn, we, wc, f'{wn / we:.2f}x', f'{wn / wc:.2f}x'])
-    print('\n== mean interval width on the training flight (paper: ~3x with estimated '
-          'tolerances, 5-8x with correction)')
-    print(table(['output', 'nominal +-5%', 'estimated', 'corr.+estimated', 'nominal/est',
-                 'nominal/corr'], rows))
+        rows.append([name, F16_UNITS.get(name, ''), wn, we, wc, f'{wn / we:.2f}x',
+                     f'{wn / wc:.2f}x'])
+    print('\n== mean interval width (upper - lower) on the training flight (paper: ~3x '
+          'narrower with estimated tolerances, 5-8x with correction)')
+    print(table(['output', 'unit', 'nominal +-5%', 'estimated', 'corr.+estimated',
+                 'nominal/est', 'nominal/corr'], rows))
     cov = {k: int(iv.outside.any(axis=1).sum()) for k, iv in ivs.items()}
     print(f'training samples outside their intervals: nominal +-5% {cov["nominal"]}, '
           f'estimated {cov["estimated"]}, corrected+estimated {cov["corrected"]}')
@@ -115,15 +247,14 @@ def run_f16_demo(out: Path, seed: int = 0, duration: float = 500.0) -> int:
     print(f'width order corrected < estimated < nominal for every output: '
           f'{"yes" if ordered else "NO"}')
     lo, hi = 30.0, 50.0
-    titles = {'nominal': 'Fig. 1: tolerances at +-5 % of nominal',
-              'estimated': 'Fig. 2: estimated tolerances, no correction',
-              'corrected': 'Fig. 3: constant correction + estimated tolerances'}
     o = model.outputs.index('theta')
-    for i, (key, iv) in enumerate(ivs.items(), start=1):
-        plot_intervals(out / f'fig{i}_{key}.png', iv, o, titles[key], (lo, hi))
-        plot_intervals(out / f'fig{i}_{key}_full.png', iv, o, titles[key] + ' (whole flight)',
-                       None)
-    print(f'figures: {", ".join(str(out / f"fig{i}_{k}.png") for i, k in enumerate(ivs, 1))}')
+    plot_cases(out / 'fig1-3_intervals.png',
+               [('Fig. 1: tolerances +-5 % of nominal', ivs['nominal']),
+                ('Fig. 2: estimated tolerances', ivs['estimated']),
+                ('Fig. 3: constant correction + estimated tolerances', ivs['corrected'])],
+               o, 'theta', (lo, hi))
+    print(f'figure: {out / "fig1-3_intervals.png"} (pitch angle, {lo:g}-{hi:g} s of the '
+          'training flight)')
     if cov['estimated'] or cov['corrected']:
         print('ERROR: a training sample lies outside its interval')
         return 1
@@ -155,15 +286,17 @@ def observer_section(out: Path) -> dict:
     seed, loss = HELDOUT_SEEDS[0], 0.10
     rec = flight(seed, loss)
     o = 0
-    for i, a in enumerate((ol, ob), start=4):
-        iv = intervals(a.estimate, rec)
+    cases = []
+    for a in (ol, ob):
         o = a.estimate.model.outputs.index('theta')
-        key = 'open_loop' if a is ol else 'observer'
-        plot_intervals(out / f'fig{i}_{key}.png', iv, o,
-                       f'Fig. {i}: {a.name} x{a.margin:.3g}, held-out seed {seed}, elevator '
-                       f'-{100 * loss:.0f} % at {ONSET:g} s', (ONSET - 50.0, ONSET + 50.0),
-                       alarm=True, onset=ONSET)
-    print(f'figures: {out / "fig4_open_loop.png"}, {out / "fig5_observer.png"}')
+        cases.append((f'{a.name} x{a.margin:.3g}', intervals(a.estimate, rec)))
+    plot_cases(out / 'fig4-5_open_loop_vs_observer.png', cases, o, 'theta',
+               (ONSET - 50.0, ONSET + 50.0), sharey=False, onset=ONSET)
+    plot_outputs(out / 'fig5_observer_outputs.png', cases[1][1], list(ob.estimate.model.outputs),
+                 f'Observer x{ob.margin:.3g}, held-out seed {seed}, elevator -{100 * loss:.0f} % '
+                 f'at {ONSET:g} s', (ONSET - 50.0, ONSET + 50.0), onset=ONSET)
+    print(f'figures: {out / "fig4-5_open_loop_vs_observer.png"} (pitch angle), '
+          f'{out / "fig5_observer_outputs.png"} (every output, alarms)')
     return {'arms': arms}
 
 

@@ -223,16 +223,20 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     false_h = {key: int(a.sum()) for key, a in healthy_alarm.items()}
     rows = []
     smallest: dict[str, float | None] = dict.fromkeys(sets)
+    by_loss = []
     for loss in LEVELS:
         r, _ = f16.simulate(duration=DURATION, seed=seed, model=model,
                             damage=[f16.Damage('M_de', 1.0 - loss, ONSET)])
         row = [f'{100 * loss:.0f} %']
+        delays = {}
         for key, e in sets.items():
             d = _detect(e, r, healthy_alarm[key], ONSET, k)
+            delays[key] = d
             row.append('-' if d is None else f'{d:.4g}')
             if d is not None and smallest[key] is None:
                 smallest[key] = loss
         rows.append(row)
+        by_loss.append({'loss': loss, 'detection_delay_s': delays})
     print(table(['loss', f'estimated x{margin:.3g} (deployed)', 'estimated x1',
                  'nominal +-5 %', f'nominal +-5 % x{nominal_f:.3g}',
                  f'observer, estimated x{obs_margin:.3g}',
@@ -243,23 +247,28 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     print(f'(x{nominal_f:.3g} is the smallest widening of the nominal +-5 % tolerances with no '
           'alarm on the healthy flight, found on that flight itself)')
 
-    def ratio(se, sn):
-        if se and sn:
-            return f'{sn / se:.3g}x'
-        if se:
-            return (f'> {LEVELS[-1] / se:.3g}x (nominal detects none up to '
-                    f'{100 * LEVELS[-1]:.0f} %)')
-        return 'n/a'
+    def ratio(se: float | None, sn: float | None) -> float | None:
+        """Smallest loss found with nominal / with the estimate (> 1: the estimate is better)."""
+        return sn / se if se and sn else None
+
+    def says(r: float | None, se: float | None) -> str:
+        if r is None:
+            if se:
+                return (f'> {LEVELS[-1] / se:.3g}x (nominal finds no loss up to '
+                        f'{100 * LEVELS[-1]:.0f} %)')
+            return 'n/a (the estimate finds no loss)'
+        if r >= 1:
+            return f'{r:.3g}x (the estimate finds losses {r:.3g}x smaller)'
+        return f'{r:.3g}x (the estimate needs losses {1 / r:.3g}x larger)'
     se, sn = smallest['estimated'], smallest['nominal_valid']
     factor = ratio(se, sn)
     so, son = smallest['observer'], smallest['observer_nominal_valid']
-    _plot(out / 'mission_theta.png', t, iv, alarm, model.outputs.index('theta'))
-    from .demo import plot_intervals
-    plot_intervals(out / 'mission_theta_observer.png', intervals(obs_est, rec, k=k),
-                   model.outputs.index('theta'),
-                   f'Mission flight offline with the observer (x{obs_margin:.3g}), elevator '
-                   f'-{100 * LOSS:.0f} % at {ONSET:g} s', (ONSET - 120.0, DURATION), alarm=True,
-                   onset=ONSET)
+    _plot(out / 'mission_intervals.png', t, iv, alarm, list(model.outputs))
+    from .demo import plot_outputs
+    plot_outputs(out / 'mission_intervals_observer.png', intervals(obs_est, rec, k=k),
+                 list(model.outputs),
+                 f'Mission flight offline with the observer (x{obs_margin:.3g}), elevator '
+                 f'-{100 * LOSS:.0f} % at {ONSET:g} s', (ONSET - 120.0, DURATION), onset=ONSET)
     summary = {
         'false_alarms_before_damage': false_alarms, 'onset_s': ONSET, 'loss': LOSS,
         'detection_delay_s': delay, 'learn_s': LEARN_S, 'margin': margin, 'rate': rate,
@@ -267,7 +276,7 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
         'smallest_detectable_loss_nominal_widened': sn,
         'reduction_factor': factor, 'intervals_recorded': int(len(stamps)),
         'samples': rec.N, 'seconds': time.perf_counter() - t_all,
-        'healthy_alarm_samples': false_h, 'detection_by_loss': rows,
+        'healthy_alarm_samples': false_h, 'detection_by_loss': by_loss,
         'nominal_widening_for_no_false_alarm': nominal_f,
         'smallest_detectable': smallest,
         'observer_margin': obs_margin, 'observer_nominal_widening': obs_f,
@@ -283,25 +292,28 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
          else f'{100 * se:.0f} %'],
         [f'smallest detectable loss, nominal +-5 % x{nominal_f:.3g} (no false alarm)',
          '-' if sn is None else f'{100 * sn:.0f} %'],
-        ['reduction of the smallest detectable failure', factor],
+        ['reduction of the smallest detectable failure (nominal widened / estimate)',
+         says(factor, se)],
         ['observer (offline): smallest detectable loss, estimated tolerances',
          '-' if so is None else f'{100 * so:.0f} %'],
         [f'observer (offline): smallest detectable loss, nominal +-5 % x{obs_f:.3g}',
          '-' if son is None else f'{100 * son:.0f} %'],
-        ['observer: reduction of the smallest detectable failure', ratio(so, son)],
+        ['observer: reduction of the smallest detectable failure', says(ratio(so, son), so)],
         ['alarm samples on the healthy flight with nominal +-5 % as is', false_h['nominal']]]))
-    print(f'figures: {out / "mission_theta.png"}, {out / "mission_theta_observer.png"}; '
+    print(f'figures: {out / "mission_intervals.png"}, {out / "mission_intervals_observer.png"}; '
           f'recorded outputs: {outputs}; '
           f'{summary["seconds"]:.0f} s in all')
     return 0 if false_alarms == 0 else 1
 
 
-def _plot(path: Path, t: np.ndarray, iv: dict, alarm: np.ndarray, o: int) -> None:
-    from .demo import plot_intervals
+def _plot(path: Path, t: np.ndarray, iv: dict, alarm: np.ndarray, names: list[str]) -> None:
+    """Draw the live RMI node's recorded intervals, every output, with its alarms."""
+    from .demo import plot_outputs
 
     y = iv['measured']
     data = Intervals(time=t, y=y, nominal=iv['nominal'], lower=iv['lower'], upper=iv['upper'],
-                     outside=np.zeros_like(y, dtype=bool), alarm=alarm)
-    plot_intervals(path, data, o, f'Mission: live RMI node, elevator -{100 * LOSS:.0f} % at '
-                   f'{ONSET:g} s (learned 0-{LEARN_S:g} s)', (ONSET - 120.0, DURATION),
-                   alarm=True, onset=ONSET)
+                     outside=is_outside(y, iv['nominal'], iv['upper'] - iv['nominal']),
+                     alarm=alarm)
+    plot_outputs(path, data, names, f'Mission: live RMI node, elevator -{100 * LOSS:.0f} % at '
+                 f'{ONSET:g} s (learned 0-{LEARN_S:g} s)', (ONSET - 120.0, DURATION),
+                 onset=ONSET)

@@ -29,10 +29,15 @@ def test_mission_demo(tmp_path, capsys):
     assert s['intervals_recorded'] == s['samples']        # every sample's interval recorded
     assert s['detection_delay_s'] is not None and s['detection_delay_s'] < 20.0
     assert s['healthy_alarm_samples']['estimated'] == 0
-    assert (out / 'mission_theta.png').stat().st_size > 10_000
+    assert (out / 'mission_intervals.png').stat().st_size > 10_000
     assert (out / 'mission_outputs' / 'metadata.yaml').exists()
     assert 'reduction of the smallest detectable failure' in text
+    # numbers are numbers in the summary (no '0.6x' strings)
+    assert s['reduction_factor'] is None or isinstance(s['reduction_factor'], float)
+    assert all(isinstance(r['loss'], float) for r in s['detection_by_loss'])
+    assert all(v is None or isinstance(v, float)
+               for r in s['detection_by_loss'] for v in r['detection_delay_s'].values())
     # the observer columns, offline on the same flight: quiet on the healthy flight
     assert s['healthy_alarm_samples']['observer'] == 0
     assert s['smallest_detectable']['observer'] is not None
-    assert (out / 'mission_theta_observer.png').stat().st_size > 10_000
+    assert (out / 'mission_intervals_observer.png').stat().st_size > 10_000
