@@ -161,6 +161,23 @@ def _options(args: argparse.Namespace):
                            iterations=args.iterations)
 
 
+def _parse_noise(text: str) -> dict[str, float]:
+    """Parse ``'theta=6e-4,q=9e-4'`` into {'theta': 6e-4, 'q': 9e-4} (the model checks them)."""
+    from .core.fileio import short
+
+    out: dict[str, float] = {}
+    for part in text.split(','):
+        name, sep, value = part.partition('=')
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise UsageError(f'--noise {short(text)}: write OUTPUT=VALUE pairs separated by '
+                             'commas, e.g. theta=6e-4,q=9e-4') from None
+    return out
+
+
 def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.model import load_model
     from .core.solver import estimate
@@ -172,6 +189,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
                    [args.model, *args.data, *(args.calibrate or []), args.signals])
     model = load_model(args.model)
+    if args.noise:
+        model = model.with_noise(_parse_noise(args.noise))
     records = _load_records(model, args.data, args)
     opts = _options(args)
     warm = _warmup_samples(model, args)
@@ -602,6 +621,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('model', help='model YAML file')
     sp.add_argument('data', nargs='+', help='CSV record(s); several are estimated jointly')
     sp.add_argument('-o', '--output', required=True, help='estimate JSON to write')
+    sp.add_argument('--noise', metavar='OUT=NU,...',
+                    help="noise allowance per output, overriding the model file's `noise` "
+                         '(in the output\'s unit, e.g. 3 sensor sigmas: '
+                         'theta=6e-4,q=9e-4,alpha=1.5e-3)')
     sp.add_argument('--no-correction', action='store_true',
                     help='skip the constant correction')
     sp.add_argument('--variation', choices=['slow', 'rapid'],

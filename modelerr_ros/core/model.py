@@ -234,6 +234,27 @@ class LinearModel:
             mats[e.matrix][e.row, e.col] += c[q]
         return replace(self, **{k: _frozen(v) for k, v in mats.items()})
 
+    def with_noise(self, noise: Mapping[str, float]) -> 'LinearModel':
+        """
+        Return a copy with other noise allowances for some outputs.
+
+        Parameters
+        ----------
+        noise : mapping
+            Output name -> allowance (finite, >= 0, in the output's unit).
+
+        """
+        new = np.array(self.noise, dtype=float)
+        for key, val in noise.items():
+            if key not in self.outputs:
+                raise ModelError(f'noise: {key!r} is not an output; outputs are '
+                                 f'{", ".join(self.outputs)}')
+            v = float(val)
+            if not (math.isfinite(v) and 0.0 <= v <= MAX_ABS):
+                raise ModelError(f'noise allowance {key}={val!r} must be finite and >= 0')
+            new[self.outputs.index(key)] = v
+        return replace(self, noise=_frozen(new))
+
     def with_variation(self, variation: str) -> 'LinearModel':
         """Return a copy whose every uncertain entry has variation ``variation``."""
         if variation not in VARIATIONS:

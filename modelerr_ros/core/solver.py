@@ -12,7 +12,7 @@ from typing import Sequence
 import numpy as np
 
 from .correction import correction_step
-from .errors import DataError, ModelError
+from .errors import DataError, InfeasibleError, ModelError
 from .estimate import (
     Coverage, CorrectionInfo, Estimate, LPSummary, Outlier, ParameterEstimate, RecordInfo,
 )
@@ -142,6 +142,30 @@ def _parameters(model: LinearModel, correction: np.ndarray, tolerances: np.ndarr
                                    tolerance=float(tolerances[q]), variation=e.variation,
                                    weight=e.weight)
                  for q, e in enumerate(model.uncertain))
+
+
+def _allowance_hint(coef: np.ndarray, b: np.ndarray, noise: np.ndarray,
+                    outputs: Sequence[str]) -> str:
+    """Say which noise allowance would cover the rows that no entry can explain."""
+    m = len(outputs)
+    dead = (b > 0) & ~np.any(coef > 0, axis=1)
+    if not dead.any():
+        return ''
+    need = {}
+    for o in range(m):
+        rows = dead[o::m]
+        if rows.any():
+            need[outputs[o]] = float(noise[o] + b[o::m][rows].max())
+    def up3(v: float) -> str:
+        """``v`` rounded up to 3 significant digits (the printed value must suffice)."""
+        if v <= 0:
+            return '0'
+        step = 10.0 ** (np.floor(np.log10(v)) - 2)
+        return f'{np.ceil(v * (1 + 1e-9) / step) * step:.3g}'
+    text = ','.join(f'{k}={up3(v)}' for k, v in need.items())
+    return (f'. A noise allowance of at least {text} (--noise {text}, or `noise:` in the '
+            'model file) covers the residuals that no entry affects; a noise allowance is '
+            'typically 3 sensor sigmas')
 
 
 def _row_labeler(records: Sequence[Record], outputs: Sequence[str]):
@@ -304,8 +328,12 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     groups = np.concatenate([
         (start + np.arange(r.N) // HEURISTIC_MERGE)[:, None] * m + np.arange(m)[None, :]
         for start, r in zip(starts, records)]).reshape(-1)
-    res = solve_tolerances(lp_coef, lp_b, W, model.uppers, method=opts.lp_method,
-                           row_label=_row_labeler(records, model.outputs), groups=groups)
+    try:
+        res = solve_tolerances(lp_coef, lp_b, W, model.uppers, method=opts.lp_method,
+                               row_label=_row_labeler(records, model.outputs), groups=groups)
+    except InfeasibleError as exc:
+        hint = '' if info is not None else _allowance_hint(lp_coef, lp_b, noise, model.outputs)
+        raise InfeasibleError(f'{exc}{hint}') from None
     timings['lp'] = res.seconds
     t = res.tolerances
 
