@@ -112,7 +112,7 @@ def est_edit(base, fn):
 
 def params_edit(fn):
     d = yaml.safe_load(PARAMS.read_text())
-    fn(d['estimator']['ros__parameters'])
+    fn(next(iter(d.values()))['ros__parameters'])
     return yaml.safe_dump(d)
 
 
