@@ -24,10 +24,8 @@ import argparse
 from pathlib import Path
 
 import matplotlib
-
-matplotlib.use('Agg')
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.patches import FancyBboxPatch  # noqa: E402
+from matplotlib.patches import FancyBboxPatch
+import matplotlib.pyplot as plt
 
 # (title, modules, detail), top to bottom along the data path
 LAYERS = [
@@ -62,6 +60,7 @@ FRONTS = [
 
 def draw(out: Path) -> None:
     """Draw the figure and save it to ``out``."""
+    matplotlib.use('Agg')
     fig, ax = plt.subplots(figsize=(12, 9.2))
     ax.set_xlim(0, 12)
     ax.set_ylim(0, 9.2)
