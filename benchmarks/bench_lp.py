@@ -1,4 +1,19 @@
-"""Benchmark of the tolerance LP and the F-16 pipeline.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Benchmark of the tolerance LP and the F-16 pipeline.
 
 Prints a table: for each problem size, the plain full-LP solve (baseline) and the exact
 reduction by constraint generation, measured in the same run: time, speed-up, objective
@@ -20,12 +35,11 @@ import argparse
 import time
 import tracemalloc
 
-import numpy as np
-
 from modelerr_ros.core.lp import solve_tolerances
-from modelerr_ros.core.solver import EstimateOptions, _rows, estimate
 from modelerr_ros.core.sensitivity import sensitivities
+from modelerr_ros.core.solver import _rows, estimate, EstimateOptions
 from modelerr_ros.examples import f16
+import numpy as np
 
 
 def f16_rows(n_rows: int, Q: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -51,7 +65,7 @@ def f16_rows(n_rows: int, Q: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray
         mix = np.abs(rng.normal(size=(C.shape[1], Q - C.shape[1])))
         C = np.hstack([C, C @ mix * rng.uniform(0.5, 1.5, Q - C.shape[1])])
     cost = 1.0 / np.abs(np.concatenate([model.nominal_values,
-                                         rng.uniform(0.1, 2.0, max(0, Q - 7))]))
+                                        rng.uniform(0.1, 2.0, max(0, Q - 7))]))
     return C, B, cost[:Q]
 
 
@@ -66,7 +80,7 @@ def timed(fn):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='skip the 1M-row full LP')
     ap.add_argument('--observer-only', action='store_true',
                     help="only the observer's cost (open loop vs observer)")

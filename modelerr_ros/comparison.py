@@ -1,4 +1,19 @@
-"""Open loop against the one-step predictor on held-out F-16 flights (``modelerr demo f16``).
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Open loop against the one-step predictor on held-out F-16 flights (``modelerr demo f16``).
 
 Both use the same flights of ``modelerr simulate f16 --noise`` (default statistics) and the
 same alarm rule; the noise allowance is 3 sensor sigmas with the observer and 4 open loop (the
@@ -30,7 +45,8 @@ STEPS = tuple(round(0.05 * k, 2) for k in range(1, 20))   # 5 % .. 95 %
 
 @dataclass(frozen=True)
 class Arm:
-    """One way of making intervals, measured on the held-out flights.
+    """
+    One way of making intervals, measured on the held-out flights.
 
     Attributes
     ----------
@@ -46,6 +62,7 @@ class Arm:
         Per flight, the smallest loss (5 % steps) found within ``WITHIN_S`` (when searched).
     seconds : float
         Estimate (with cross-validation) wall time.
+
     """
 
     name: str
@@ -112,8 +129,12 @@ def _measure(name: str, est, healthy, damaged: dict, onset: float, search: bool,
 def compare(losses: Sequence[float] = (0.05, 0.10, 0.15), nominal: bool = False,
             search: bool = False, process_noise: float | None = None,
             duration: float = DURATION, onset: float = ONSET, folds: int = 5) -> list[Arm]:
-    """Open loop and observer (and, with ``nominal``, nominal +-5 % widened to no false
-    alarm on the held-out healthy flights, for both) on the same flights."""
+    """
+    Compare open loop and observer on the same flights.
+
+    With ``nominal``, also nominal +-5 % widened to no false alarm on the held-out healthy
+    flights, for both.
+    """
     import time
 
     obs = (f16.f16_observer_model() if process_noise is None

@@ -1,3 +1,17 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The modelerr command line, run as a user runs it: a subprocess, exit codes, files."""
 
 import csv
@@ -111,7 +125,7 @@ def test_missing_ros_packages_give_an_install_hint(tmp_path):
     """Without rclpy (a core-only install), ROS commands say what to install, in one line."""
     import subprocess
     import sys
-    code = r'''
+    code = r"""
 import sys
 class Block:
     def find_spec(self, name, path=None, target=None):
@@ -120,7 +134,7 @@ class Block:
 sys.meta_path.insert(0, Block())
 from modelerr_ros.cli import main
 sys.exit(main(sys.argv[1:]))
-'''
+"""
     csv = tmp_path / 'f.csv'
     assert subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', 'simulate', 'f16', '-o',
                            str(csv), '--duration', '5'], capture_output=True).returncode == 0

@@ -1,22 +1,39 @@
-"""The estimation pipeline: correction recovers offsets, F-16 coverage and width order,
-streaming equals batch, JSON round trip, outliers, noise."""
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
 
-import numpy as np
-import pytest
+"""
+The estimation pipeline.
 
+Correction recovers offsets, F-16 coverage and width order, streaming equals batch, JSON
+round trip, outliers, noise.
+"""
+
+from conftest import random_input
 from modelerr_ros.core.errors import InfeasibleError
 from modelerr_ros.core.estimate import Estimate
 from modelerr_ros.core.records import make_record
-from modelerr_ros.core.rmi import alarm_rule, intervals, IntervalMonitor
+from modelerr_ros.core.rmi import alarm_rule, IntervalMonitor, intervals
 from modelerr_ros.core.sensitivity import simulate
-from modelerr_ros.core.solver import EstimateOptions, estimate, tolerance_estimate
+from modelerr_ros.core.solver import estimate, EstimateOptions, tolerance_estimate
 from modelerr_ros.core.stream import StreamingEstimator
 from modelerr_ros.demo import width_comparison
-from conftest import random_input
+import numpy as np
+import pytest
 
 
 def _linear_truth(model, offsets, N=600, seed=11):
-    """Data from the model itself with constant offsets of the uncertain entries."""
+    """Simulate the model itself with constant offsets of the uncertain entries."""
     u = random_input(N, model.r, seed)
     truth = model.with_correction(offsets)
     _, y = simulate(truth, truth.discretize(), u)
@@ -208,7 +225,7 @@ def test_streaming_monitor_equals_batch_intervals(f16_flight):
 
 
 def test_missing_outputs_give_no_rows(f16_flight):
-    """NaN outputs in the second half: same estimate as the first half alone (rows, LS)."""
+    """With NaN outputs in the second half: same estimate as the first half alone (rows, LS)."""
     from dataclasses import replace
     from modelerr_ros.core.solver import estimate
     model, rec, _ = f16_flight
@@ -260,8 +277,12 @@ def test_initial_state_fit_recovers_the_state_closed_form(f16_flight):
 
 
 def test_mid_flight_record_needs_a_warm_start(f16_flight):
-    """Cut from the middle of a flight: from trim the LP is infeasible; with a warm-up the
-    streaming estimator and the batch estimate (masked warm-up, fitted x0) agree."""
+    """
+    Cut from the middle of a flight: from trim the LP is infeasible.
+
+    With a warm-up the streaming estimator and the batch estimate (masked warm-up, fitted x0)
+    agree.
+    """
     from dataclasses import replace
     from modelerr_ros.core.initial import warm_start
     model, rec, _ = f16_flight

@@ -1,14 +1,27 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Model validation (a table of bad inputs) and the discretisation."""
 
 import math
 
-import numpy as np
-import pytest
-import scipy.linalg
-
 from modelerr_ros.core.errors import ModelError, ShapeError
 from modelerr_ros.core.model import load_model, model_from_dict
 from modelerr_ros.examples import f16
+import numpy as np
+import pytest
+import scipy.linalg
 
 
 def _mod(d, **changes):

@@ -1,26 +1,43 @@
-"""Observer-based (one-step predictor) intervals: equality with open loop at L = 0, predictor
-sensitivities against finite differences, the noise bound against its worst case, streaming
-against batch, JSON round trip, masked start and bad input."""
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Observer-based (one-step predictor) intervals.
+
+Equality with open loop at L = 0, predictor sensitivities against finite differences, the
+noise bound against its worst case, streaming against batch, JSON round trip, masked start and
+bad input.
+"""
 
 import copy
 import json
 import subprocess
 import sys
 
-import numpy as np
-import pytest
-
+from conftest import random_input, SMALL
 from modelerr_ros.core.errors import ModelError
 from modelerr_ros.core.estimate import Estimate
 from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.core.observer import noise_terms
 from modelerr_ros.core.records import make_record
 from modelerr_ros.core.rmi import IntervalMonitor, intervals
-from modelerr_ros.core.sensitivity import SensitivityFilter, sensitivities, simulate
-from modelerr_ros.core.solver import EstimateOptions, estimate, tolerance_estimate
+from modelerr_ros.core.sensitivity import sensitivities, SensitivityFilter, simulate
+from modelerr_ros.core.solver import estimate, EstimateOptions, tolerance_estimate
 from modelerr_ros.core.stream import StreamingEstimator
 from modelerr_ros.examples import f16
-from conftest import SMALL, random_input
+import numpy as np
+import pytest
 
 KALMAN = {'kind': 'kalman', 'sensor_noise': {'y1': 0.01, 'y2': 0.02}, 'process_noise': 1e-3}
 
@@ -35,7 +52,7 @@ def _small(observer=None, **extra):
 
 
 def _record(model, N=300, seed=3, x0=(0.3, -0.2), noise=0.002):
-    """The model's own response (entries varied by a few %) plus seeded noise."""
+    """Simulate the model's own response (entries varied by a few %) plus seeded noise."""
     u = random_input(N, model.r, seed=seed)
     rng = np.random.default_rng(seed + 100)
     c = 0.03 * np.abs(model.nominal_values) * rng.choice([-1, 1], model.Q)
@@ -153,8 +170,12 @@ def test_streaming_filter_equals_batch_with_observer(variation):
 
 # --------------------------------------------------------------------- noise bound
 def test_noise_allowance_bounds_the_worst_noise_sequence():
-    """Exact model, noise |n| <= nu chosen against one output at one sample: the prediction
-    error reaches the allowance (up to the tail beyond the record) and never exceeds it."""
+    """
+    Exact model, noise |n| <= nu chosen against one output at one sample.
+
+    The prediction error reaches the allowance (up to the tail beyond the record) and never
+    exceeds it.
+    """
     model = _small(KALMAN)
     info = model.observer_info()
     disc = model.discretize()
@@ -255,9 +276,13 @@ def test_streaming_estimator_and_monitor_equal_batch_with_observer(f16_noisy):
 
 
 def test_start_mid_flight_is_masked_and_converges_with_the_warm_up_fit():
-    """A record cut out of a flight at 150 s, started from trim: the first ``settle`` samples
-    (far outside) get no outside test; the speed and altitude errors are weakly observable and
-    decay with the slow modes, so the state is fitted to a warm-up first: no alarm."""
+    """
+    A record cut out of a flight at 150 s, started from trim, raises no alarm.
+
+    The first ``settle`` samples (far outside) get no outside test; the speed and altitude
+    errors are weakly observable and decay with the slow modes, so the state is fitted to a
+    warm-up first.
+    """
     from dataclasses import replace
     from modelerr_ros.core.initial import warm_start
     model = f16_observer()
@@ -449,8 +474,12 @@ def test_cli_monitor_and_validate_use_the_stored_predictor(tmp_path):
 
 
 def test_warm_up_with_observer_streaming_equals_batch_and_restore(tmp_path):
-    """Mid-flight records with a warm-up fit: the warm-up outputs serve the fit only (no
-    innovation), in the streaming estimator, its restore and the batch solver alike."""
+    """
+    Mid-flight records with a warm-up fit: the warm-up outputs serve the fit only.
+
+    No innovation from them, in the streaming estimator, its restore and the batch solver
+    alike.
+    """
     from dataclasses import replace
     from modelerr_ros.core.initial import estimate_x0
     from modelerr_ros.core.stream import load_samples, save_samples

@@ -1,3 +1,17 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """The :class:`Estimate` result (frozen) and its JSON form."""
 
 from __future__ import annotations
@@ -99,7 +113,8 @@ class RecordInfo:
 
 @dataclass(frozen=True)
 class Estimate:
-    """Constant correction, tolerances and the corrected model, with how they were obtained.
+    """
+    Constant correction, tolerances and the corrected model, with how they were obtained.
 
     Attributes
     ----------
@@ -124,6 +139,7 @@ class Estimate:
     observer : ObserverInfo or None
         The one-step predictor (gain, noise allowance, settling) the estimate was made with
         and that its intervals use; None: open loop.
+
     """
 
     model: LinearModel
@@ -142,12 +158,12 @@ class Estimate:
 
     @property
     def gain(self) -> np.ndarray | None:
-        """The observer gain ``L`` (None: open loop)."""
+        """Return the observer gain ``L`` (None: open loop)."""
         return None if self.observer is None else self.observer.L
 
     @property
     def settle(self) -> int:
-        """Samples at a record's start without rows or alarm test (0 open loop)."""
+        """Return the samples at a record's start without rows or alarm test (0 open loop)."""
         return 0 if self.observer is None else self.observer.settle
 
     @property
