@@ -778,7 +778,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # limits of the numeric options: dest -> (low, low included, high, unit); per command where
 # the meaning differs. Every number is also refused when it is NaN or infinite.
-MAX_SIM_SECONDS = 3600.0
+MAX_SIM_SECONDS = 36000.0   # 10 h at 5 Hz: 180k samples, about 0.6 GB and 8 s to simulate
 _LIMITS: dict[str, tuple[float, bool, float, str]] = {
     'k': (1, True, 10 ** 6, ''),
     'iterations': (1, True, 1000, ''),

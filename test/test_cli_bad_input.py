@@ -235,7 +235,7 @@ CASES = [
     # ---- numbers on the command line
     ('duration-nan', SIM.replace('5', 'nan'), {}, r'--duration must be > 0 .*\(got nan\)'),
     ('duration-inf', SIM.replace('5', 'inf'), {}, r'--duration must be .*\(got inf\)'),
-    ('duration-1e8', SIM.replace('5', '1e8'), {}, r'--duration must be > 0 and <= 3600'),
+    ('duration-1e8', SIM.replace('5', '1e8'), {}, r'--duration must be > 0 and <= 36000'),
     ('seed-negative', SIM + ' --seed -1', {}, r'--seed must be >= 0'),
     ('start-nan', SIM + ' --start nan', {}, r'--start must be >= 0'),
     ('window-1e9-text', E + ' --window 1e9', {}, r"--window: invalid int value: '1e9'"),
