@@ -1,4 +1,19 @@
-"""Benchmark of the nodes over DDS: lossless ingest rate with re-solves running, RMI latency.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Benchmark of the nodes over DDS: lossless ingest rate with re-solves running, RMI latency.
 
 1. Estimator throughput. The estimator runs as its own process; this process publishes F-16
    samples (one JointState input, three stamped outputs: four messages per sample) at a fixed
@@ -84,8 +99,8 @@ class Bench:
         qos = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
         self.pubs = {}
         for s in self.specs:
-            self.pubs.setdefault(s.topic, self.node.create_publisher(import_type(s.type),
-                                                                      s.topic, qos))
+            self.pubs.setdefault(s.topic, self.node.create_publisher(
+                import_type(s.type), s.topic, qos))
         self.status: dict[str, dict[str, str]] = {}
         self.iv_times: dict[int, float] = {}
         self.lock = threading.Lock()
@@ -134,7 +149,7 @@ class Bench:
         return default if v is None else int(v == 'True') if v in ('True', 'False') else int(v)
 
     def publish(self, first: int, count: int, rate: float) -> dict[int, float]:
-        """Samples first .. first+count-1 at ``rate`` samples/s; returns stamp -> send time."""
+        """Publish samples first .. first+count-1 at ``rate``/s; return stamp -> send time."""
         from modelerr_ros.player import record_messages
 
         rec = self.rec
@@ -228,8 +243,12 @@ def throughput(bench: Bench, rates: list[float], seconds: float, loaded: bool, t
 
 def latency(bench: Bench, rates: list[float], count: int, tmp: Path,
             observer: bool = False) -> list[tuple]:
-    """RMI latency; with ``observer`` the node runs config/f16_observer.yaml (the one-step
-    predictor) with an estimate made from it."""
+    """
+    Measure the RMI latency.
+
+    With ``observer`` the node runs config/f16_observer.yaml (the one-step predictor) with an
+    estimate made from it.
+    """
     from modelerr_ros.core.solver import estimate
     from modelerr_ros.examples.f16 import f16_observer_model
 
@@ -276,7 +295,7 @@ def table(headers, rows) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--quick', action='store_true', help='fewer rates, shorter runs')
     ap.add_argument('--rmi-only', action='store_true',
                     help='only the RMI latency (open loop and observer)')
@@ -307,7 +326,7 @@ def main() -> None:
 def rmi_latency(bench: Bench, args, tmp: Path) -> None:
     lat = latency(bench, [5.0, 50.0, 200.0], 300 if args.quick else 1000, tmp)
     lat += latency(bench, [5.0, 50.0, 200.0], 300 if args.quick else 1000, tmp, observer=True)
-    print('\nRMI: publish of a sample\'s last message -> its interval received (2 hops)')
+    print("\nRMI: publish of a sample's last message -> its interval received (2 hops)")
     print(table(['model', 'samples/s', 'sent', 'received', 'p50 ms', 'p99 ms', 'max ms'], lat))
     print(f'(logs in {tmp})')
 

@@ -72,7 +72,8 @@ SIGNALS = REPO / 'config' / 'estimator.yaml'
 
 
 def cli(*args: str, cwd: Path, package: Path | None = None) -> float:
-    """Run ``modelerr ARGS`` in a new process; return its wall time (s).
+    """
+    Run ``modelerr ARGS`` in a new process; return its wall time (s).
 
     ``package``: a folder holding another version of ``modelerr_ros`` to run instead.
     """
@@ -286,7 +287,7 @@ def rows_table(work: Path, hours: float, counts: list[int]) -> int:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().split('\n\n')[0])
     ap.add_argument('--hours', type=float, default=10.0, help='flight length (default 10 h)')
     ap.add_argument('--bag', action='store_true', help='also the bag of the flight')
     ap.add_argument('--rapid', action='store_true', help='also --variation rapid')

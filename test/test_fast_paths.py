@@ -12,7 +12,8 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Fast paths against the straightforward implementations kept here as the reference.
+"""
+Fast paths against the straightforward implementations kept here as the reference.
 
 Banded recursion, stacked forcing, rapid windows, CSV reader and writer, alarm rule.
 """
@@ -41,7 +42,8 @@ def _close(a, b, what):
 
 def ref_sensitivities(model, u, x0=None, window=None, disc=None, y=None, gain=None,
                       rapid=True):
-    """Compute the sensitivities the straightforward way (the reference).
+    """
+    Compute the sensitivities the straightforward way (the reference).
 
     Every recursion sample by sample, the rapid window by a loop over its taps, the forcing
     by einsum over the entries' derivatives.

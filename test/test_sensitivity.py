@@ -1,10 +1,23 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """Sensitivities against finite differences, rapid against slow, streaming against batch."""
 
+from conftest import random_input
+from modelerr_ros.core.sensitivity import sensitivities, SensitivityFilter, simulate
 import numpy as np
 import pytest
-
-from modelerr_ros.core.sensitivity import SensitivityFilter, sensitivities, simulate
-from conftest import random_input
 
 
 def _fd(model, u, q, rel=1e-5):

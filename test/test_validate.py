@@ -1,17 +1,30 @@
-"""Several records in one estimate, held-out validation, calibrated margin."""
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
 
-import numpy as np
-import pytest
+"""Several records in one estimate, held-out validation, calibrated margin."""
 
 from modelerr_ros.core.lp import solve_tolerances
 from modelerr_ros.core.records import make_record
 from modelerr_ros.core.rmi import intervals
 from modelerr_ros.core.sensitivity import sensitivities
-from modelerr_ros.core.solver import EstimateOptions, _rows, estimate
+from modelerr_ros.core.solver import _rows, estimate, EstimateOptions
 from modelerr_ros.core.validate import (
     calibrate, cross_validate, margin_needed, validate_record,
 )
 from modelerr_ros.examples import f16
+import numpy as np
+import pytest
 
 
 @pytest.fixture(scope='module')

@@ -1,4 +1,19 @@
-"""One-step predictor with a fixed gain: settings, gain, noise allowance, settling.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+One-step predictor with a fixed gain: settings, gain, noise allowance, settling.
 
 With an observer the nominal model runs as a one-step predictor corrected by the measured
 outputs through a fixed gain ``L`` (n x m)::
@@ -42,7 +57,8 @@ TAIL_START = 1e-6
 
 @dataclass(frozen=True)
 class ObserverSettings:
-    """The model file's ``observer`` key, resolved.
+    """
+    The model file's ``observer`` key, resolved.
 
     Attributes
     ----------
@@ -56,6 +72,7 @@ class ObserverSettings:
         Per-state factor of ``process_noise`` (kalman).
     L : ndarray or None
         The explicit gain (kind ``gain``), shape (n, m).
+
     """
 
     kind: str = 'kalman'
@@ -71,7 +88,7 @@ class ObserverSettings:
         return replace(self, process_noise=float(value))
 
     def to_dict(self, states: tuple[str, ...], outputs: tuple[str, ...]) -> dict[str, Any]:
-        """The model-file form."""
+        """Return the model-file form."""
         if self.kind == 'gain':
             return {'kind': 'gain', 'L': np.asarray(self.L).tolist()}
         d: dict[str, Any] = {'kind': 'kalman', 'process_noise': self.process_noise,
@@ -83,7 +100,8 @@ class ObserverSettings:
 
 @dataclass(frozen=True)
 class ObserverInfo:
-    """The predictor an estimate was made with (stored in the estimate JSON).
+    """
+    The predictor an estimate was made with (stored in the estimate JSON).
 
     Attributes
     ----------
@@ -96,6 +114,7 @@ class ObserverInfo:
         Noise allowance per output, ``nu_o + sum_j sum_o' |C M^j L|_oo' nu_o'``.
     settle : int
         Samples at a record's start that give no rows and no alarm test.
+
     """
 
     kind: str
@@ -225,23 +244,28 @@ def parse_observer(raw: Any, states: tuple[str, ...], outputs: tuple[str, ...]
 # --------------------------------------------------------------------- gain and bounds
 def observer_gain(settings: ObserverSettings, Ad: np.ndarray, C: np.ndarray,
                   noise: npt.ArrayLike, outputs: tuple[str, ...] = ()) -> np.ndarray:
-    """The predictor gain ``L`` (n x m); checks that ``Ad - L C`` is stable.
+    """
+    Return the predictor gain ``L`` (n x m); check that ``Ad - L C`` is stable.
 
     Parameters
     ----------
     settings : ObserverSettings
+        The model file's ``observer`` settings.
     Ad, C : ndarray
         Sampled model.
     noise : array_like (m,)
         Noise allowance per output (the default sensor sigma is a third of it).
+    outputs : tuple of str
+        Output names, for the messages.
 
     Raises
     ------
     ModelError
         Zero or missing sensor noise, a (C, A) pair that is not detectable, or an unstable
         ``Ad - L C``.
+
     """
-    n, m = Ad.shape[0], C.shape[0]
+    m = C.shape[0]
     outputs = tuple(outputs) or tuple(f'output {o}' for o in range(m))
     if settings.kind == 'gain':
         L = np.array(settings.L, dtype=float)
@@ -284,7 +308,8 @@ def spectral_radius(M: np.ndarray) -> float:
 
 
 def noise_terms(Ad: np.ndarray, C: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, int]:
-    """An upper bound of ``sum_j |C (Ad - L C)^j L|`` (m x m) and the settling length.
+    """
+    Bound ``sum_j |C (Ad - L C)^j L|`` (m x m) from above; return it and the settling length.
 
     The first terms are summed exactly, until the largest entry of a term is below
     ``TAIL_START`` of the sum so far (at most ``MAX_TERMS``); the rest is bounded through the

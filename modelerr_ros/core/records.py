@@ -170,7 +170,8 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
 
 
 def _read_fast(p: Path, model: LinearModel) -> np.ndarray | None:
-    """Return the needed columns of a plain all-numeric CSV by numpy's C reader, or None.
+    """
+    Return the needed columns of a plain all-numeric CSV by numpy's C reader, or None.
 
     Only a file the row-by-row reader would accept with the same numbers takes this path: a
     header of plain names on the first line (no quotes), every data line with the header's
@@ -244,7 +245,8 @@ def _read_rows(p: Path, model: LinearModel) -> tuple[list[list[float]], list[str
 
 
 def write_csv(path: str | Path, columns: Sequence[str], data: npt.ArrayLike) -> None:
-    """Write a table with a header line; floats with full precision (``repr``).
+    """
+    Write a table with a header line; floats with full precision (``repr``).
 
     The file is written atomically (a temporary file renamed over ``path``).
     """

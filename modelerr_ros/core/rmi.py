@@ -1,4 +1,19 @@
-"""Reachable measurement intervals (RMI) and the persistence alarm rule.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Reachable measurement intervals (RMI) and the persistence alarm rule.
 
 Interval of output ``o`` at sample ``p``:
 ``y_n,o(p) +- (margin * sum_q coef_oq(p) t_q + nu_o)`` with the corrected model.
@@ -20,7 +35,7 @@ import numpy.typing as npt
 from .errors import DataError
 from .estimate import Estimate
 from .records import Record
-from .sensitivity import SensitivityFilter, sensitivities
+from .sensitivity import sensitivities, SensitivityFilter
 
 DEFAULT_K = 3
 INSIDE_RTOL = 1e-9
@@ -28,7 +43,8 @@ INSIDE_RTOL = 1e-9
 
 @dataclass(frozen=True)
 class Intervals:
-    """Intervals of one record.
+    """
+    Intervals of one record.
 
     Attributes
     ----------
@@ -36,6 +52,7 @@ class Intervals:
     y, nominal, lower, upper : ndarray (N, m)
     outside : ndarray (N, m) of bool
     alarm : ndarray (N,) of bool
+
     """
 
     time: np.ndarray
@@ -59,7 +76,7 @@ class Intervals:
 
     @property
     def alarm_episodes(self) -> int:
-        """Number of separate alarm episodes (rising edges)."""
+        """Count the separate alarm episodes (rising edges)."""
         a = self.alarm.astype(int)
         return int(np.count_nonzero(np.diff(np.concatenate([[0], a])) == 1))
 
@@ -71,13 +88,16 @@ def is_outside(y: npt.ArrayLike, nominal: npt.ArrayLike, half: npt.ArrayLike) ->
 
 
 def alarm_rule(outside: npt.ArrayLike, k: int = DEFAULT_K) -> np.ndarray:
-    """Alarm where some output has been outside for ``k`` consecutive samples.
+    """
+    Alarm where some output has been outside for ``k`` consecutive samples.
 
     Parameters
     ----------
     outside : array_like (N, m) of bool
+        Whether each output is outside its interval at each sample.
     k : int
         Persistence (>= 1).
+
     """
     if k < 1:
         raise DataError(f'persistence k = {k} must be >= 1')
@@ -131,7 +151,8 @@ def intervals_of(estimate: Estimate, record: Record, sens, k: int = DEFAULT_K,
 
 
 class IntervalMonitor:
-    """Streaming RMI: one sample in, its interval and the alarm state out.
+    """
+    Streaming RMI: one sample in, its interval and the alarm state out.
 
     Bounded work per sample; gives the same numbers as :func:`intervals`.
     """
@@ -150,13 +171,15 @@ class IntervalMonitor:
 
     def step(self, u: npt.ArrayLike, y: npt.ArrayLike
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
-        """Advance one sample.
+        """
+        Advance one sample.
 
         Returns
         -------
         nominal, lower, upper : ndarray (m,)
         outside : ndarray (m,) of bool
         alarm : bool
+
         """
         yy = np.asarray(y, dtype=float)
         settling = self.filter.samples < self.estimate.settle

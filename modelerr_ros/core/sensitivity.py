@@ -1,4 +1,19 @@
-"""Nominal simulation and output sensitivities to the uncertain entries, batch and streaming.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Nominal simulation and output sensitivities to the uncertain entries, batch and streaming.
 
 Index convention (METHOD.md section 2): a perturbation acting during sample interval ``q``
 enters ``x(q + 1)`` and first shows in ``y`` at sample ``q + 1``. For an A or B entry ``k`` the
@@ -36,7 +51,8 @@ from .model import Discretization, LinearModel
 
 @dataclass(frozen=True)
 class Sensitivities:
-    """Nominal response and sensitivities of one record under one model.
+    """
+    Nominal response and sensitivities of one record under one model.
 
     Attributes
     ----------
@@ -48,6 +64,7 @@ class Sensitivities:
         Signed slow sensitivities of every entry (used by the least-squares correction).
     coef : ndarray, shape (N, m, Q)
         Nonnegative interval coefficients: ``|S|`` for slow entries, ``R`` for rapid ones.
+
     """
 
     x: np.ndarray
@@ -69,7 +86,8 @@ def window_kernels(model: LinearModel, disc: Discretization, window: int,
 
 
 def band_matrix(Ad: np.ndarray, N: int) -> np.ndarray:
-    """Return the band storage (LAPACK, lower, 2d rows) of the recursion's matrix.
+    """
+    Return the band storage (LAPACK, lower, 2d rows) of the recursion's matrix.
 
     The matrix is unit lower block-bidiagonal: unknowns ``z(0) .. z(N-1)`` in sample-major
     order, ``-Ad`` below the diagonal blocks (the first block row is ``z(0) = z0``).
@@ -88,7 +106,8 @@ def band_matrix(Ad: np.ndarray, N: int) -> np.ndarray:
 
 
 def solve_recursion(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Overwrite ``rhs`` with the states of the recursion and return it.
+    """
+    Overwrite ``rhs`` with the states of the recursion and return it.
 
     ``rhs`` (c, N, d), C-contiguous, holds ``z0`` in sample 0 and ``Bu(p)`` in sample
     ``p + 1``; ``ab`` comes from :func:`band_matrix`.
@@ -110,11 +129,13 @@ def solve_recursion(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None,
                 ab: np.ndarray | None = None) -> np.ndarray:
-    """States of ``z(p+1) = Ad z(p) + B[k, p]`` for ``c`` systems stacked on the first axis.
+    """
+    States of ``z(p+1) = Ad z(p) + B[k, p]`` for ``c`` systems stacked on the first axis.
 
     Parameters
     ----------
     Ad : ndarray (d, d)
+        State matrix shared by the systems.
     B : ndarray (c, N, d)
         Forcing of each sample interval (sample ``N-1`` unused).
     z0 : ndarray (c, d), optional
@@ -125,6 +146,7 @@ def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None,
     Returns
     -------
     ndarray (c, N, d)
+
     """
     c, N, d = B.shape
     Z = np.empty((c, N, d))
@@ -137,7 +159,8 @@ def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None,
 
 def lti_response(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray, block: int = 64,
                  output: np.ndarray | None = None) -> np.ndarray:
-    """States of ``z(p+1) = Ad z(p) + Bu(p)`` for ``p = 0 .. N-1`` given ``z(0) = z0``.
+    """
+    States of ``z(p+1) = Ad z(p) + Bu(p)`` for ``p = 0 .. N-1`` given ``z(0) = z0``.
 
     Several systems with the same ``Ad`` run at once when ``Bu`` has a third axis (see
     :func:`lti_columns`, which takes the systems on the first axis and avoids the copies).
@@ -145,13 +168,16 @@ def lti_response(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray, block: int = 64
     Parameters
     ----------
     Ad : ndarray (d, d)
+        State matrix.
     Bu : ndarray (N, d) or (N, d, c)
         Forcing of each sample interval (the last row is unused).
     z0 : ndarray (d,) or (d, c)
+        Initial state.
     block : int
         Unused (kept for callers of the former blocked recursion).
     output : ndarray (o, d), optional
         Return ``output @ z(p)`` instead of the states (shape (N, o) or (N, o, c)).
+
     """
     squeeze = Bu.ndim == 2
     F = Bu[:, :, None] if squeeze else Bu
@@ -167,12 +193,14 @@ def lti_response(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray, block: int = 64
 
 def simulate(model: LinearModel, disc: Discretization, u: npt.ArrayLike,
              x0: npt.ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Nominal response ``x(p+1) = Ad x(p) + Bd u(p)``, ``y(p) = C x(p) + D u(p)``.
+    """
+    Nominal response ``x(p+1) = Ad x(p) + Bd u(p)``, ``y(p) = C x(p) + D u(p)``.
 
     Returns
     -------
     x : ndarray, shape (N, n)
     y : ndarray, shape (N, m)
+
     """
     U = np.asarray(u, dtype=float)
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
@@ -187,7 +215,8 @@ def forcing(disc: Discretization, x: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def forcing_columns(disc: Discretization, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Return the forcing with the entries first, shape (Q_dyn, N, n) (a view).
+    """
+    Return the forcing with the entries first, shape (Q_dyn, N, n) (a view).
 
     One product ``x [G_1 .. G_Q]^T + u [H_1 .. H_Q]^T`` for all entries.
     """
@@ -208,7 +237,8 @@ def _static_columns(model: LinearModel, x: np.ndarray, u: np.ndarray, out: np.nd
 
 
 def _separable(disc: Discretization, k: int) -> tuple[np.ndarray, int] | None:
-    """Return ``(b, index)`` when dynamic entry ``k`` has the forcing ``b w(q)``, else None.
+    """
+    Return ``(b, index)`` when dynamic entry ``k`` has the forcing ``b w(q)``, else None.
 
     That is exactly one nonzero column of ``[G_k H_k]`` (B entries, A entries of discrete-time
     models); ``index`` is the regressor's column in ``[x, u]``.
@@ -224,7 +254,8 @@ CHUNK_SAMPLES = 4096   # outputs per pass of the windowed sums (kept in cache)
 
 
 def rapid_window_sums(K: np.ndarray, F: np.ndarray, terms: list) -> np.ndarray:
-    """``R[p, o, k] = sum_{j < P} |K[j, o] . f_k(p - 1 - j)|`` for every entry ``k``.
+    """
+    ``R[p, o, k] = sum_{j < P} |K[j, o] . f_k(p - 1 - j)|`` for every entry ``k``.
 
     Parameters
     ----------
@@ -242,6 +273,7 @@ def rapid_window_sums(K: np.ndarray, F: np.ndarray, terms: list) -> np.ndarray:
     Returns
     -------
     ndarray (N, m, c)
+
     """
     P, m, n = K.shape
     c, N, _ = F.shape
@@ -292,11 +324,13 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
                   window: int | None = None, disc: Discretization | None = None,
                   y: npt.ArrayLike | None = None, gain: npt.ArrayLike | None = None,
                   rapid: bool = True) -> Sensitivities:
-    """Batch nominal simulation, slow and rapid sensitivities for one record.
+    """
+    Batch nominal simulation, slow and rapid sensitivities for one record.
 
     Parameters
     ----------
     model : LinearModel
+        Model with its uncertain entries (and observer, if any).
     u : array_like, shape (N, r)
         Measured inputs.
     x0 : array_like, shape (n,), optional
@@ -313,6 +347,7 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
         Compute the interval coefficients (default). False, for callers that use only ``S``
         and ``yn`` (the correction iterations): ``coef`` is not computed and is a read-only
         all-NaN view of ``S``'s shape that takes no memory.
+
     """
     U = np.asarray(u, dtype=float)
     if U.ndim != 2 or U.shape[1] != model.r:
@@ -358,7 +393,8 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
 
 def _entry_forcing(model: LinearModel, disc: Discretization, L: np.ndarray, x: np.ndarray,
                    u: np.ndarray, fin: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
-    """Return the forcing, direct term and separable form of each predictor sensitivity.
+    """
+    Return the forcing, direct term and separable form of each predictor sensitivity.
 
     Shapes (Q, N, n) and (N, m, Q); the separable form is None or ``(b, w)`` per entry.
 
@@ -439,7 +475,8 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
 
 
 class SensitivityFilter:
-    """Streaming nominal simulation and sensitivities: one sample in, one row set out.
+    """
+    Streaming nominal simulation and sensitivities: one sample in, one row set out.
 
     Work per sample is bounded: ``O(n^2 Q)`` for slow entries plus ``O(P m n Q_rapid)`` for
     rapid ones, independent of how many samples came before.
@@ -455,6 +492,7 @@ class SensitivityFilter:
     gain : array_like (n, m), optional
         Observer gain: the nominal response is the one-step predictor, and :meth:`step` needs
         the measured outputs.
+
     """
 
     def __init__(self, model: LinearModel, x0: npt.ArrayLike | None = None,
@@ -549,8 +587,11 @@ class SensitivityFilter:
 
     def step(self, u: npt.ArrayLike, y: npt.ArrayLike | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Advance by one sample with input ``u`` (shape (r,)) and, with an observer, the
-        measured outputs ``y`` (shape (m,), NaN: missing).
+        """
+        Advance by one sample.
+
+        The input is ``u`` (shape (r,)) and, with an observer, the measured outputs ``y``
+        (shape (m,), NaN: missing).
 
         Returns
         -------
@@ -562,6 +603,7 @@ class SensitivityFilter:
             Signed slow sensitivities at this sample.
         coef : ndarray (m, Q)
             Interval coefficients at this sample.
+
         """
         model, disc = self.model, self.disc
         uu = np.asarray(u, dtype=float).reshape(model.r)

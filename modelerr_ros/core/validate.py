@@ -1,4 +1,19 @@
-"""Held-out validation, margin calibration and leave-one-record-out cross-validation.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Held-out validation, margin calibration and leave-one-record-out cross-validation.
 
 The margin multiplies the tolerance part of every interval (the noise allowance stays). For a
 record, the smallest margin with no alarm follows in closed form: a sample-output with
@@ -20,12 +35,13 @@ from .errors import DataError
 from .estimate import Estimate
 from .records import Record
 from .rmi import DEFAULT_K, intervals, intervals_of, record_sensitivities
-from .solver import EstimateOptions, estimate
+from .solver import estimate, EstimateOptions
 
 
 @dataclass(frozen=True)
 class RecordValidation:
-    """Validation of one record against an estimate.
+    """
+    Validation of one record against an estimate.
 
     Attributes
     ----------
@@ -45,6 +61,7 @@ class RecordValidation:
         Known fault onset (faulty records).
     delay : float or None
         First alarm at or after the onset minus the onset.
+
     """
 
     name: str
@@ -60,7 +77,7 @@ class RecordValidation:
 
     @property
     def detected(self) -> bool:
-        """An alarm at or after the onset (faulty records)."""
+        """Tell whether an alarm came at or after the onset (faulty records)."""
         return self.delay is not None
 
 
@@ -119,13 +136,15 @@ def validate_record(est: Estimate, rec: Record, k: int = DEFAULT_K,
 
 
 def calibrate(est: Estimate, heldout: Sequence[Record], k: int = DEFAULT_K) -> float:
-    """Smallest margin with zero alarms on every held-out record.
+    """
+    Smallest margin with zero alarms on every held-out record.
 
     Raises
     ------
     DataError
         When a held-out record cannot be covered by any margin (a residual where every
         tolerance term is zero).
+
     """
     if not heldout:
         raise DataError('calibration needs at least one held-out record')
@@ -139,7 +158,8 @@ def calibrate(est: Estimate, heldout: Sequence[Record], k: int = DEFAULT_K) -> f
 
 def cross_validate(model, records: Sequence[Record], options: EstimateOptions | None = None,
                    k: int = DEFAULT_K, folds: int | None = None) -> tuple[float, list[float]]:
-    """Leave-records-out calibration over the training records.
+    """
+    Leave-records-out calibration over the training records.
 
     Records are split into ``folds`` groups (default: one record each, leave-one-record-out);
     each group is held out in turn, the estimate made from the others, and the margin the
@@ -166,7 +186,8 @@ TUNE_GRID = tuple(10.0 ** e for e in range(-8, 1))
 
 @dataclass(frozen=True)
 class TuneRow:
-    """One process-noise scale of :func:`tune_observer`.
+    """
+    One process-noise scale of :func:`tune_observer`.
 
     Attributes
     ----------
@@ -179,6 +200,7 @@ class TuneRow:
         Mean over outputs of ``width / nu`` (the width in units of the noise allowance).
     error : str
         Why the scale failed (empty when it did not).
+
     """
 
     scale: float
@@ -191,7 +213,8 @@ class TuneRow:
 def tune_observer(model, records: Sequence[Record], options: EstimateOptions | None = None,
                   k: int = DEFAULT_K, grid: Sequence[float] = TUNE_GRID
                   ) -> tuple[float, float, list[TuneRow]]:
-    """Pick the observer's process-noise scale by leave-one-record-out.
+    """
+    Pick the observer's process-noise scale by leave-one-record-out.
 
     For every scale of ``grid`` each record is left out in turn, the estimate made from the
     others and the margin it needs for no alarm measured; the scale's margin is the largest of
@@ -210,6 +233,7 @@ def tune_observer(model, records: Sequence[Record], options: EstimateOptions | N
         Fewer than 2 records, or no scale of the grid works.
     ModelError
         The model has no ``observer`` of kind ``kalman``.
+
     """
     from .errors import ModelError, ModelerrError
 
