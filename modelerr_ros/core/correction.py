@@ -1,4 +1,9 @@
-"""Constant correction of the nominal entries by regularised least squares (paper Eqs. 23-24)."""
+"""Constant correction of the nominal entries by regularised least squares (paper Eqs. 23-24).
+
+The least-squares problem is solved through its ``Q x Q`` normal equations, accumulated record
+by record (:func:`normal_terms`), so that records can be processed apart (on other machines)
+and only the sums meet: :func:`solve_normal` is the same arithmetic for one process or many.
+"""
 
 from __future__ import annotations
 
@@ -8,13 +13,64 @@ import numpy as np
 import numpy.typing as npt
 
 
+def normal_terms(S: np.ndarray, e: np.ndarray, weights: npt.ArrayLike,
+                 output_weights: npt.ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One record's share ``(M^T M, M^T e)`` of the normal equations, ``M = S / W``.
+
+    Parameters
+    ----------
+    S : ndarray (N, m, Q)
+        Signed sensitivities of the record (missing outputs zeroed).
+    e : ndarray (N, m)
+        Residuals ``y - y_n`` (missing outputs zeroed).
+    weights : array_like (Q,)
+        ``W_q``; the unknowns are in relative units ``W d``.
+    output_weights : array_like (m,), optional
+        Per-output weights (default ones).
+
+    Returns
+    -------
+    A : ndarray (Q, Q)
+    r : ndarray (Q,)
+    """
+    W = np.asarray(weights, dtype=float)
+    Q = W.size
+    if output_weights is not None:
+        ow = np.asarray(output_weights, dtype=float)
+        S = S * ow[None, :, None]
+        e = e * ow[None, :]
+    M = S.reshape(-1, Q) / W[None, :]
+    return M.T @ M, M.T @ e.reshape(-1)
+
+
+def solve_normal(A: np.ndarray, r: np.ndarray, weights: npt.ArrayLike, g: float,
+                 current: npt.ArrayLike | None = None) -> np.ndarray:
+    """The increment ``d`` from summed normal terms: ``(A + g^2 I) W d = r - g^2 W c``."""
+    W = np.asarray(weights, dtype=float)
+    Q = W.size
+    c = np.zeros(Q) if current is None else np.asarray(current, dtype=float)
+    z = np.linalg.solve(A + g * g * np.eye(Q), r - g * g * (W * c))
+    return z / W
+
+
+def sum_terms(terms: Sequence[tuple[np.ndarray, np.ndarray]], Q: int
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Sum per-record normal terms in the given (record) order."""
+    A, r = np.zeros((Q, Q)), np.zeros(Q)
+    for Ak, rk in terms:
+        A = A + Ak
+        r = r + rk
+    return A, r
+
+
 def correction_step(S: Sequence[np.ndarray], e: Sequence[np.ndarray], weights: npt.ArrayLike,
                     g: float, current: npt.ArrayLike | None = None,
                     output_weights: npt.ArrayLike | None = None) -> np.ndarray:
     """One regularised least-squares step for the constant correction.
 
     Solves ``min sum_p,o w_o^2 (sum_q S_oq(p) d_q - e_o(p))^2 + g^2 sum_q (W_q (c_q + d_q))^2``
-    for the increment ``d`` of the current correction ``c``.
+    for the increment ``d`` of the current correction ``c``, through the normal equations
+    summed over the records in order.
 
     Parameters
     ----------
@@ -37,19 +93,5 @@ def correction_step(S: Sequence[np.ndarray], e: Sequence[np.ndarray], weights: n
         The increment ``d``.
     """
     W = np.asarray(weights, dtype=float)
-    Q = W.size
-    c = np.zeros(Q) if current is None else np.asarray(current, dtype=float)
-    blocks, rhs = [], []
-    for Sk, ek in zip(S, e):
-        if output_weights is not None:
-            ow = np.asarray(output_weights, dtype=float)
-            Sk = Sk * ow[None, :, None]
-            ek = ek * ow[None, :]
-        blocks.append(Sk.reshape(-1, Q) / W[None, :])  # unknowns in relative units W d
-        rhs.append(ek.reshape(-1))
-    blocks.append(g * np.eye(Q))
-    rhs.append(-g * W * c)
-    M = np.concatenate(blocks)
-    b = np.concatenate(rhs)
-    z, *_ = np.linalg.lstsq(M, b, rcond=None)
-    return z / W
+    A, r = sum_terms([normal_terms(Sk, ek, W, output_weights) for Sk, ek in zip(S, e)], W.size)
+    return solve_normal(A, r, W, g, current)

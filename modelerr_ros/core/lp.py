@@ -115,7 +115,8 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
                      upper: npt.ArrayLike | None = None, method: str = 'generation',
                      row_label: Callable[[int], str] | None = None,
                      groups: npt.ArrayLike | None = None, skip_fraction: float = 0.05,
-                     merge: int = 3, batch: int | None = None) -> LPResult:
+                     merge: int = 3, batch: int | None = None,
+                     blocks: npt.ArrayLike | None = None) -> LPResult:
     """
     Smallest weighted tolerances with ``coef @ t >= b`` row by row.
 
@@ -142,6 +143,9 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
         Heuristic: rows per group when ``groups`` is not given.
     batch : int, optional
         Constraint generation: rows added per round (default ``max(50, 10 Q)``).
+    blocks : array_like, optional
+        Constraint generation: row boundaries ``[0, R_1, ..., R]`` of the sources (e.g. one
+        per record); the result does not depend on them (see :func:`generate`).
 
     Raises
     ------
@@ -162,6 +166,18 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     if pos.size == 0:
         return LPResult(np.zeros(Q), 'trivial', 0.0, R, 0, 0, 0, 0,
                         time.perf_counter() - t0, method, 1.0, 0)
+    if method == 'generation':
+        bounds = [0, R] if blocks is None else [int(v) for v in blocks]
+        if bounds[0] != 0 or bounds[-1] != R or any(y < x for x, y in zip(bounds, bounds[1:])):
+            raise ValueError(f'row blocks {bounds[:3]}... must rise from 0 to {R} rows')
+
+        def label_of(off: int):
+            return (lambda i: row_label(off + i)) if row_label else (lambda i: f'row {off + i}')
+        sources = [RowBlock(coef[lo:hi], b[lo:hi], F, ub, lo, label_of(lo))
+                   for lo, hi in zip(bounds, bounds[1:])]
+        res = generate(lambda fn, *args: [fn(src, *args) for src in sources], F, ub,
+                       batch=batch)
+        return LPResult(**{**res.__dict__, 'seconds': time.perf_counter() - t0})
     a = coef[pos] / (b[pos, None] * F[None, :])
     with np.errstate(invalid='ignore'):
         reach = np.where(a > 0, a * ub[None, :], 0.0).sum(axis=1)
@@ -169,41 +185,13 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     if bad.size:
         r0 = int(pos[bad[0]])
         where = row_label(r0) if row_label else f'row {r0}'
-        if np.all(a[bad[0]] == 0):
-            why = ('no uncertain entry has any effect there (all sensitivities are zero), so no '
-                   'tolerance can explain it; check the data at that sample, add an uncertain '
-                   'entry that affects this output, or give a noise allowance')
-        else:
-            why = 'the upper bounds on the tolerances are too small to explain it; raise them'
-        raise InfeasibleError(f'tolerance LP infeasible at {where} (residual {b[r0]:.6g}; '
-                              f'{bad.size} such row(s)): {why}')
-    iterations = 0
+        raise InfeasibleError(_infeasible(where, b[r0], bad.size, bool(np.all(a[bad[0]] == 0))))
     if method == 'full':
         used = np.arange(pos.size)
         tau = _solve(a, ub)
-        iterations = 1
-    elif method == 'heuristic':
+    else:
         used = _heuristic_rows(a, b[pos], pos, groups, skip_fraction, merge)
         tau = _solve(a[used], ub)
-        iterations = 1
-    else:
-        k = batch or max(50, 10 * Q)
-        hardness = a.sum(axis=1)
-        n0 = min(pos.size, k)
-        used = np.argpartition(hardness, n0 - 1)[:n0] if n0 < pos.size else np.arange(pos.size)
-        in_set = np.zeros(pos.size, dtype=bool)
-        in_set[used] = True
-        while True:
-            tau = _solve(a[used], ub)
-            iterations += 1
-            lhs = a @ tau
-            viol = np.flatnonzero((lhs < 1.0 - 1e-9) & ~in_set)
-            if viol.size == 0:
-                break
-            if viol.size > k:
-                viol = viol[np.argpartition(lhs[viol], k - 1)[:k]]
-            in_set[viol] = True
-            used = np.flatnonzero(in_set)
     lhs = a @ tau
     bump = 1.0
     if method != 'heuristic':
@@ -224,8 +212,181 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     active = int(np.count_nonzero(np.abs(lhs - 1.0) <= 1e-7))
     return LPResult(tolerances=t, status='optimal', objective=float(tau.sum()), rows=R,
                     rows_positive=int(pos.size), rows_used=int(len(used)), rows_active=active,
-                    iterations=iterations, seconds=time.perf_counter() - t0, method=method,
+                    iterations=1, seconds=time.perf_counter() - t0, method=method,
                     bump=bump, outside=outside)
+
+
+def _infeasible(where: str, residual: float, count: int, all_zero: bool) -> str:
+    if all_zero:
+        why = ('no uncertain entry has any effect there (all sensitivities are zero), so no '
+               'tolerance can explain it; check the data at that sample, add an uncertain '
+               'entry that affects this output, or give a noise allowance')
+    else:
+        why = 'the upper bounds on the tolerances are too small to explain it; raise them'
+    return (f'tolerance LP infeasible at {where} (residual {residual:.6g}; '
+            f'{count} such row(s)): {why}')
+
+
+class RowBlock:
+    """
+    The LP rows of one source (a record, or a partition of records) for constraint generation.
+
+    The rows live where the block was built (e.g. on a Dask worker); the generation loop
+    (:func:`generate`) only asks each block for a few rows per round. Rows are named by their
+    global index ``offset + local index``.
+
+    Parameters
+    ----------
+    coef : ndarray (R_k, Q)
+    b : ndarray (R_k,)
+    cost, ub : ndarray (Q,)
+        ``F`` and ``G F``.
+    offset : int
+        Global index of the block's first row.
+    label : callable
+        Local row index -> description for error messages.
+    """
+
+    def __init__(self, coef: np.ndarray, b: np.ndarray, cost: np.ndarray, ub: np.ndarray,
+                 offset: int, label: Callable[[int], str]):
+        coef = np.asarray(coef, dtype=float)
+        b = np.asarray(b, dtype=float)
+        self.rows = int(b.size)
+        self.offset = int(offset)
+        self.pos = np.flatnonzero(b > 0)
+        self.b = b[self.pos]
+        self.coef = coef[self.pos]
+        self.a = self.coef / (self.b[:, None] * cost[None, :])
+        self.label = label
+        self.ub = ub
+
+    def check(self) -> tuple[int, int, str, float, bool]:
+        """Rows positive, rows no tolerance within the bounds meets, the first such row's
+        description, residual and whether all its coefficients are zero."""
+        with np.errstate(invalid='ignore'):
+            reach = np.where(self.a > 0, self.a * self.ub[None, :], 0.0).sum(axis=1)
+        bad = np.flatnonzero(reach < 1.0)
+        if not bad.size:
+            return int(self.pos.size), 0, '', 0.0, False
+        i = int(bad[0])
+        return (int(self.pos.size), int(bad.size), self.label(int(self.pos[i])),
+                float(self.b[i]), bool(np.all(self.a[i] == 0)))
+
+    def _ids(self, sel: np.ndarray) -> np.ndarray:
+        return self.offset + self.pos[sel]
+
+    def easiest(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Its ``k`` rows of smallest hardness ``sum a`` (global ids, keys, scaled rows)."""
+        hard = self.a.sum(axis=1)
+        sel = _smallest(hard, self._ids(np.arange(hard.size)), k)
+        return self._ids(sel), hard[sel], self.a[sel]
+
+    def violated(self, tau: np.ndarray, in_set: np.ndarray, k: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Its ``k`` most violated rows not in ``in_set`` (global ids, lhs, scaled rows)."""
+        lhs = self.a @ tau
+        ids = self._ids(np.arange(lhs.size))
+        cand = np.flatnonzero((lhs < 1.0 - 1e-9) & ~np.isin(ids, in_set))
+        sel = cand[_smallest(lhs[cand], ids[cand], k)]
+        return ids[sel], lhs[sel], self.a[sel]
+
+    def lowest(self, tau: np.ndarray) -> float:
+        """Smallest ``a . tau`` (inf for no row)."""
+        return float((self.a @ tau).min()) if self.pos.size else np.inf
+
+    def finish(self, tau: np.ndarray, bump: float, t: np.ndarray) -> tuple[float, int, int]:
+        """Worst ``b / coef . t``, rows outside and rows active at ``tau * bump``."""
+        if not self.pos.size:
+            return -np.inf, 0, 0
+        lhs = (self.a @ tau) * bump if bump != 1.0 else self.a @ tau
+        worst = float(np.max(self.b / (self.coef @ t)))
+        return (worst, int(np.count_nonzero(lhs < 1.0 - 1e-9)),
+                int(np.count_nonzero(np.abs(lhs - 1.0) <= 1e-7)))
+
+
+def _smallest(key: np.ndarray, ids: np.ndarray, k: int) -> np.ndarray:
+    """Positions of the ``k`` smallest ``key`` (ties: smaller id first), in id order."""
+    if key.size > k:
+        order = np.lexsort((ids, key))[:k]
+        return np.sort(order)
+    return np.arange(key.size)
+
+
+def generate(apply: Callable[..., list], cost: np.ndarray, ub: np.ndarray,
+             batch: int | None = None, report: Callable[[int, int], None] | None = None
+             ) -> LPResult:
+    """
+    Exact constraint generation over row sources (:class:`RowBlock`).
+
+    Parameters
+    ----------
+    apply : callable
+        ``apply(fn, *args)`` calls ``fn(block, *args)`` for every source, in source order, and
+        returns the results as a list (in this process, or on the workers that hold them).
+    cost, ub : ndarray (Q,)
+    batch : int, optional
+        Rows added per round (default ``max(50, 10 Q)``), taken globally.
+    report : callable, optional
+        ``report(round, rows in the LP)`` after every LP solve.
+
+    The LP always holds its rows in global index order, so the matrices solved (and the result)
+    do not depend on how the rows are split into sources.
+    """
+    t0 = time.perf_counter()
+    F = np.asarray(cost, dtype=float)
+    Q = F.size
+    checks = apply(RowBlock.check)
+    rows = int(sum(src_rows for src_rows in apply(_rows_of)))
+    n_pos = sum(c[0] for c in checks)
+    if n_pos == 0:
+        return LPResult(np.zeros(Q), 'trivial', 0.0, rows, 0, 0, 0, 0,
+                        time.perf_counter() - t0, 'generation', 1.0, 0)
+    n_bad = sum(c[1] for c in checks)
+    if n_bad:
+        first = next(c for c in checks if c[1])
+        raise InfeasibleError(_infeasible(first[2], first[3], n_bad, first[4]))
+    k = batch or max(50, 10 * Q)
+    got = apply(RowBlock.easiest, k)
+    ids, key, a = (np.concatenate([g[i] for g in got]) for i in range(3))
+    sel = _smallest(key, ids, k)
+    ids, a = ids[sel], a[sel]
+    iterations = 0
+    while True:
+        tau = _solve(a, ub)
+        iterations += 1
+        if report:
+            report(iterations, int(ids.size))
+        got = apply(RowBlock.violated, tau, ids, k)
+        nid, lhs, na = (np.concatenate([g[i] for g in got]) for i in range(3))
+        if nid.size == 0:
+            break
+        sel = _smallest(lhs, nid, k)
+        ids = np.concatenate([ids, nid[sel]])
+        a = np.concatenate([a, na[sel]])
+        order = np.argsort(ids, kind='stable')
+        ids, a = ids[order], a[order]
+    bump = 1.0
+    tau0 = tau
+    low = min(apply(RowBlock.lowest, tau))
+    if low < 1.0:
+        bump = 1.0 / low
+        tau = tau * bump
+    t = tau / F
+    fin = apply(RowBlock.finish, tau0, bump, t)
+    worst = max(f[0] for f in fin)
+    if worst > 1.0:
+        t = t * (worst * (1.0 + 4 * np.finfo(float).eps))
+        bump *= worst * (1.0 + 4 * np.finfo(float).eps)
+        tau = t * F
+    return LPResult(tolerances=t, status='optimal', objective=float(tau.sum()), rows=rows,
+                    rows_positive=int(n_pos), rows_used=int(ids.size),
+                    rows_active=int(sum(f[2] for f in fin)), iterations=iterations,
+                    seconds=time.perf_counter() - t0, method='generation', bump=bump,
+                    outside=int(sum(f[1] for f in fin)))
+
+
+def _rows_of(block: RowBlock) -> int:
+    return block.rows
 
 
 def _heuristic_rows(a: np.ndarray, b: np.ndarray, pos: np.ndarray, groups: npt.ArrayLike | None,

@@ -305,7 +305,8 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
         (start + np.arange(r.N) // HEURISTIC_MERGE)[:, None] * m + np.arange(m)[None, :]
         for start, r in zip(starts, records)]).reshape(-1)
     res = solve_tolerances(lp_coef, lp_b, W, model.uppers, method=opts.lp_method,
-                           row_label=_row_labeler(records, model.outputs), groups=groups)
+                           row_label=_row_labeler(records, model.outputs), groups=groups,
+                           blocks=np.cumsum([0] + [r.N * m for r in records]))
     timings['lp'] = res.seconds
     t = res.tolerances
 
