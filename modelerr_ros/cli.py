@@ -171,6 +171,10 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
                    [args.model, *args.data, *(args.calibrate or []), args.signals])
+    if _fleet_wanted(args):
+        return _estimate_fleet(args)
+    if args.skip_bad:
+        raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
     model = load_model(args.model)
     records = _load_records(model, args.data, args)
     opts = _options(args)
@@ -230,6 +234,63 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     if note:
         print(note)
     print(f'wrote {args.output} (samples: {samples_path(args.output)})')
+    return 0
+
+
+def _fleet_wanted(args: argparse.Namespace) -> bool:
+    if getattr(args, 'workers', None) is not None and getattr(args, 'dask', None):
+        raise UsageError('give --workers N (a local cluster) or --dask ADDRESS (a running '
+                         'scheduler), not both')
+    return getattr(args, 'workers', None) is not None or bool(getattr(args, 'dask', None))
+
+
+def _fleet(args: argparse.Namespace):
+    from .fleet import Fleet
+
+    return Fleet(workers=args.workers, address=args.dask)
+
+
+def _estimate_fleet(args: argparse.Namespace) -> int:
+    """``estimate`` on a Dask cluster: records read and processed on the workers."""
+    from .core.model import load_model
+
+    model = load_model(args.model)
+    if getattr(args, 'tune_observer', False) or _warmup_samples(model, args):
+        raise UsageError('--workers / --dask cannot be combined with --tune-observer or '
+                         '--start-state estimate yet')
+    opts = _options(args)
+    with _fleet(args) as fleet:
+        records, skipped = fleet.read(model, args.data, args.signals, args.skip_bad,
+                                      args.skip_bad_stamps)
+        est = fleet.estimate(model, records, opts)
+        note = ''
+        if args.calibrate:
+            held, skipped_held = fleet.read(model, args.calibrate, args.signals, args.skip_bad,
+                                            args.skip_bad_stamps)
+            skipped += skipped_held
+            margin = fleet.calibrate(est, held, args.k)
+            est = est.with_margin(margin)
+            note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on the '
+                    f'{len(held)} held-out record(s)')
+        elif args.cross_validate is not None:
+            margin, per = fleet.cross_validate(model, records, opts, args.k,
+                                               args.cross_validate)
+            est = est.with_margin(margin)
+            note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on every '
+                    f'left-out fold of {args.cross_validate} (per fold: '
+                    f'{", ".join(f"{m:.3g}" for m in per)})')
+    from dataclasses import replace
+
+    est = replace(est, records_skipped=tuple(skipped))
+    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+    est.save(args.output)
+    print(estimate_table(est))
+    print(f'records: {len(est.records)} ({sum(r.samples for r in est.records)} samples)')
+    if skipped:
+        print(f'records skipped (unreadable): {", ".join(skipped)}')
+    if note:
+        print(note)
+    print(f'wrote {args.output} (no samples file: the records stay where they are)')
     return 0
 
 
@@ -320,12 +381,28 @@ def cmd_validate(args: argparse.Namespace) -> int:
         raise UsageError('nothing to validate: give healthy DATA record(s) and/or --faulty '
                          'FILE[@ONSET]')
     model, est = _model_and_estimate(args)
-    healthy = [validate_record(est, r, args.k) for r in _load_records(model, args.data, args)]
-    faulty = []
-    for text in args.faulty:
-        path, onset = _faulty(text)
-        rec = _load_records(model, [path], args)[0]
-        faulty.append(validate_record(est, rec, args.k, onset))
+    if _fleet_wanted(args):
+        with _fleet(args) as fleet:
+            healthy = []
+            if args.data:
+                recs, _ = fleet.read(model, args.data, args.signals, args.skip_bad,
+                                     args.skip_bad_stamps)
+                healthy = fleet.validate(est, recs, args.k)
+            faulty = []
+            for text in args.faulty:
+                path, onset = _faulty(text)
+                recs, _ = fleet.read(model, [path], args.signals, False, args.skip_bad_stamps)
+                faulty.extend(fleet.validate(est, recs[:1], args.k, [onset]))
+    else:
+        if args.skip_bad:
+            raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
+        healthy = [validate_record(est, r, args.k)
+                   for r in _load_records(model, args.data, args)]
+        faulty = []
+        for text in args.faulty:
+            path, onset = _faulty(text)
+            rec = _load_records(model, [path], args)[0]
+            faulty.append(validate_record(est, rec, args.k, onset))
 
     def rows(vals):
         return [[v.name, v.samples, v.outside, v.alarm_samples,
@@ -502,6 +579,18 @@ def _bag_options(sp: argparse.ArgumentParser) -> None:
                          'instead of stopping')
 
 
+def _fleet_options(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument('--workers', type=int, metavar='N',
+                    help='run on a local Dask cluster of N worker processes (records are read '
+                         'and processed on the workers)')
+    sp.add_argument('--dask', metavar='ADDRESS',
+                    help='run on the running Dask scheduler at ADDRESS (e.g. tcp://host:8786); '
+                         'the workers must see the data files at the same paths')
+    sp.add_argument('--skip-bad', action='store_true',
+                    help='with --workers / --dask: leave out records that cannot be read (with '
+                         'a warning; listed in the estimate) instead of stopping')
+
+
 def cmd_bag_info(args: argparse.Namespace) -> int:
     from .bag import bag_info
     from .core.model import load_model
@@ -599,6 +688,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser('estimate', help='estimate correction and tolerances from records')
     _start_options(sp)
     _bag_options(sp)
+    _fleet_options(sp)
     sp.add_argument('model', help='model YAML file')
     sp.add_argument('data', nargs='+', help='CSV record(s); several are estimated jointly')
     sp.add_argument('-o', '--output', required=True, help='estimate JSON to write')
@@ -631,6 +721,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser('validate', help='check records against an estimate')
     _bag_options(sp)
+    _fleet_options(sp)
     sp.add_argument('model', help='model YAML file')
     sp.add_argument('estimate', help='estimate JSON')
     sp.add_argument('data', nargs='*', help='healthy CSV record(s)')
@@ -762,6 +853,7 @@ _LIMITS: dict[str, tuple[float, bool, float, str]] = {
     'warmup': (0, False, 1e6, ' seconds'),
     'idle': (0, True, 1e7, ' seconds'),
     'wait': (0, True, 1000, ''),
+    'workers': (1, True, 10000, ''),
 }
 _COMMAND_LIMITS = {('record', 'duration'): (0, True, 1e7, ' seconds')}
 MAX_MESSAGE = 600
@@ -812,7 +904,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except ImportError as exc:
         root = (exc.name or '').split('.')[0]
-        extra = {'rosbags': 'bags', 'mcap': 'bags', 'matplotlib': 'plot'}.get(root, 'ros')
+        extra = {'rosbags': 'bags', 'mcap': 'bags', 'matplotlib': 'plot', 'dask': 'fleet',
+                 'distributed': 'fleet'}.get(root, 'ros')
         if root and root != 'modelerr_ros':
             print(f'modelerr: error: {args.command} needs {root!r}, which is not installed: '
                   f"pip install 'modelerr_ros[{extra}]' (or use a ROS 2 installation)",

@@ -124,6 +124,8 @@ class Estimate:
     observer : ObserverInfo or None
         The one-step predictor (gain, noise allowance, settling) the estimate was made with
         and that its intervals use; None: open loop.
+    records_skipped : tuple of str
+        Records given but left out because they could not be read (``--skip-bad``).
     """
 
     model: LinearModel
@@ -139,6 +141,7 @@ class Estimate:
     timings: Mapping[str, float] = field(default_factory=dict)
     extra: Mapping[str, Any] = field(default_factory=dict)
     observer: ObserverInfo | None = None
+    records_skipped: tuple[str, ...] = ()
 
     @property
     def gain(self) -> np.ndarray | None:
@@ -197,6 +200,8 @@ class Estimate:
             'window': self.window,
             'records': [{'name': r.name, 'samples': r.samples, 'start': r.start, 'end': r.end}
                         for r in self.records],
+            **({'records_skipped': list(self.records_skipped)} if self.records_skipped
+               else {}),
             'outliers': [{'record': o.record, 'sample': o.sample, 'time': o.time,
                           'output': o.output, 'ratio': o.ratio, 'reference': o.reference}
                          for o in self.outliers],
@@ -273,7 +278,8 @@ class Estimate:
             return cls(model=model, parameters=params, lp=lp, coverage=cov, correction=corr,
                        noise=noise, margin=margin, window=window,
                        records=recs, outliers=outl, timings=dict(d.get('timings', {})),
-                       extra=dict(d.get('extra', {})), observer=obs)
+                       extra=dict(d.get('extra', {})), observer=obs,
+                       records_skipped=tuple(str(v) for v in d.get('records_skipped', ())))
         except ModelerrError:
             raise
         except (KeyError, TypeError, ValueError) as exc:

@@ -1,0 +1,531 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Fleet campaigns on Dask (dask.distributed): one estimate from many records, on many machines.
+
+The driver (this process) never loads the data. Every record is read on a worker and stays
+there, with its sensitivities and its LP rows, as Dask futures; the driver receives
+
+- per record: its name, length and first/last time (for the progress and the estimate);
+- per correction iteration: each record's ``Q x Q`` normal terms, summed in record order;
+- per constraint-generation round: each record's few most violated rows (the LP holds them in
+  global order, see :func:`modelerr_ros.core.lp.generate`).
+
+Every worker function is pure (its result depends only on its arguments), so a worker that dies
+mid-run is survived: Dask recomputes the lost results from their lineage. The arithmetic is the
+serial one (:func:`modelerr_ros.core.solver.estimate`) piece by piece, record by record, so the
+distributed estimate equals the serial one.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, replace
+import glob
+import math
+import os
+from pathlib import Path
+import sys
+import time
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .core.correction import normal_terms, solve_normal, sum_terms
+from .core.errors import DataError, ModelError, ModelerrError
+from .core.estimate import Coverage, CorrectionInfo, Estimate, LPSummary, RecordInfo
+from .core.lp import generate, RowBlock
+from .core.model import LinearModel
+from .core.records import Record
+from .core.sensitivity import Sensitivities, sensitivities
+from .core.solver import (
+    _masked, _outliers, _parameters, _residual, _row_labeler, COVERAGE_RTOL, EstimateOptions,
+)
+
+_GLOB = set('*?[')
+_DATA_SUFFIXES = ('.csv', '.mcap', '.db3')
+
+
+def expand_paths(paths: Sequence[str]) -> list[str]:
+    """Data arguments to record files: globs are expanded, a folder that is not a bag gives
+    its CSV files and bags (sorted); names only, nothing is read."""
+    out: list[str] = []
+    for p in paths:
+        if not os.path.exists(p) and _GLOB & set(p):
+            hits = sorted(glob.glob(p))
+            if not hits:
+                raise DataError(f'{p}: no file matches this pattern')
+            out.extend(expand_paths(hits))
+        elif os.path.isdir(p) and not os.path.exists(os.path.join(p, 'metadata.yaml')):
+            kids = sorted(str(c) for c in Path(p).iterdir()
+                          if (c.is_file() and c.suffix in _DATA_SUFFIXES)
+                          or (c.is_dir() and (c / 'metadata.yaml').exists()))
+            if not kids:
+                raise DataError(f'{p}: a folder with no CSV file or bag in it')
+            out.extend(kids)
+        else:
+            out.append(p)
+    return out
+
+
+# ---------------------------------------------------------------------- worker functions
+@dataclass(frozen=True)
+class _Read:
+    """What a read task returns: the records, or the reason they could not be read."""
+
+    records: tuple[Record, ...] = ()
+    error: str = ''
+    note: str = ''
+
+
+def read_path(model: LinearModel, path: str, signals: str | None, skip_bad_stamps: bool,
+              simulate: Callable[[str], Record] | None = None) -> _Read:
+    """Read one CSV or bag (on a worker); errors come back as text, never raised."""
+    try:
+        if simulate is not None:
+            return _Read((simulate(path),))
+        from .bag import is_bag
+        if not is_bag(path):
+            from .core.records import read_csv
+            return _Read((read_csv(path, model),))
+        from .bag import read_bag
+        from .signals import load_params_file, sampler_settings, shipped_config, signal_specs
+
+        params = load_params_file(signals or shipped_config('estimator.yaml'))
+        recs, report = read_bag(model, path, signal_specs(model, params),
+                                sampler_settings(model, params),
+                                skip_bad_stamps=skip_bad_stamps)
+        if not recs:
+            return _Read(error='the bag holds no complete sample of every signal')
+        note = '; '.join(report.warnings)
+        return _Read(tuple(recs), note=note)
+    except ModelerrError as exc:
+        return _Read(error=str(exc))
+    except OSError as exc:
+        return _Read(error=f'{exc.strerror or exc}: {exc.filename or path}')
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is reported, not raised
+        return _Read(error=f'{type(exc).__name__}: {exc}')
+
+
+def _meta(read: _Read) -> tuple[str, list[tuple[str, int, float, float, int, int]]]:
+    return read.error or read.note and ('note:' + read.note), [
+        (r.name, r.N, float(r.time[0]), float(r.time[-1]), r.u.shape[1], r.y.shape[1])
+        for r in read.records]
+
+
+def _pick(read: _Read, j: int, name: str) -> Record:
+    rec = read.records[j]
+    return rec if rec.name == name else replace(rec, name=name)
+
+
+def _sens(rec: Record, model: LinearModel, disc, gain, window: int) -> Sensitivities:
+    if gain is None:
+        return sensitivities(model, rec.u, None, window, disc)
+    return sensitivities(model, rec.u, None, window, disc, y=rec.y, gain=gain)
+
+
+def _terms(rec: Record, sens: Sensitivities, settle: int, W: np.ndarray, ow
+           ) -> tuple[np.ndarray, np.ndarray]:
+    S, e = _masked([sens], [rec], settle)
+    return normal_terms(S[0], e[0], W, ow)
+
+
+@dataclass
+class _Part:
+    """One record's LP rows on a worker."""
+
+    block: RowBlock
+    coef: np.ndarray
+    b: np.ndarray
+    outliers: tuple
+    samples: int
+
+
+def _part(rec: Record, sens: Sensitivities, noise: np.ndarray, settle: int, F: np.ndarray,
+          ub: np.ndarray, offset: int, outputs: tuple[str, ...], opts: EstimateOptions
+          ) -> _Part:
+    m = len(outputs)
+    coef = sens.coef.reshape(-1, sens.coef.shape[2])
+    e = _residual(rec, sens, settle).reshape(-1)
+    b = np.where(np.isnan(e), 0.0, np.maximum(np.abs(e) - np.tile(noise, e.size // m), 0.0))
+    lp_b, found = b, []
+    if opts.reject_outliers:
+        reject, found = _outliers(coef, b, 1.0 / F, [rec], outputs, opts.outlier_ratio,
+                                  opts.outlier_window)
+        lp_b = np.where(reject, 0.0, b)
+    label = _row_labeler([rec], outputs)
+    return _Part(RowBlock(coef, lp_b, F, ub, offset, label), coef, b, tuple(found), rec.N)
+
+
+def _on_block(part: _Part, fn: Callable, *args):
+    return fn(part.block, *args)
+
+
+def _coverage(part: _Part, t: np.ndarray, m: int) -> tuple[int, int, int, int]:
+    rows_out = part.b > (part.coef @ t) * (1.0 + COVERAGE_RTOL)
+    return (part.samples, int(part.b.size), int(rows_out.reshape(-1, m).any(axis=1).sum()),
+            int(rows_out.sum()))
+
+
+def _outliers_of(part: _Part) -> tuple:
+    return part.outliers
+
+
+def _margin(est: Estimate, rec: Record, k: int) -> float:
+    from .core.validate import margin_needed
+    return margin_needed(est, rec, k)
+
+
+def _validate(est: Estimate, rec: Record, k: int, onset: float | None):
+    from .core.validate import validate_record
+    return validate_record(est, rec, k, onset)
+
+
+# ---------------------------------------------------------------------- driver
+@dataclass(frozen=True)
+class FleetRecord:
+    """A record held on the cluster: its future and what the driver knows of it."""
+
+    future: Any
+    name: str
+    samples: int
+    start: float
+    end: float
+    source: str
+
+
+class Fleet:
+    """
+    A Dask client for fleet campaigns: a local cluster of ``workers`` processes, or the
+    scheduler at ``address``.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Start a :class:`distributed.LocalCluster` with this many single-threaded processes.
+    address : str, optional
+        Connect to a running scheduler (``tcp://host:8786``) instead.
+    log : callable, optional
+        Receives progress lines (default: stderr).
+    on_event : callable, optional
+        ``on_event(what, number)`` after every correction iteration (``'correction'``) and LP
+        round (``'lp'``), on the driver (tests use it to disturb the cluster at a known point).
+    client : distributed.Client, optional
+        An existing client (neither ``workers`` nor ``address``).
+    """
+
+    def __init__(self, workers: int | None = None, address: str | None = None,
+                 log: Callable[[str], None] | None = None,
+                 on_event: Callable[[str, int], None] | None = None, client: Any = None):
+        from distributed import Client, LocalCluster
+
+        self.log = log or (lambda text: print(f'fleet: {text}', file=sys.stderr, flush=True))
+        self.on_event = on_event
+        self._own = client is None
+        self.cluster = None
+        if client is not None:
+            self.client = client
+        elif address:
+            try:
+                self.client = Client(address, timeout='20s')
+            except (OSError, TimeoutError) as exc:
+                raise DataError(f'--dask {address}: no Dask scheduler answers there ({exc}); '
+                                'start one with `dask scheduler`') from None
+        else:
+            self.cluster = LocalCluster(n_workers=int(workers or 1), threads_per_worker=1,
+                                        processes=True, dashboard_address=':0',
+                                        silence_logs=40)
+            self.client = Client(self.cluster)
+        n = len(self.client.scheduler_info().get('workers', {}))
+        self.log(f'Dask scheduler {self.client.scheduler.address}, {n} worker(s), dashboard '
+                 f'{self.client.dashboard_link}')
+
+    def close(self) -> None:
+        """Close the client (and the local cluster this object started)."""
+        if self._own:
+            self.client.close()
+            if self.cluster is not None:
+                self.cluster.close()
+
+    def __enter__(self) -> 'Fleet':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ records
+    def read(self, model: LinearModel, paths: Sequence[str], signals: str | None = None,
+             skip_bad: bool = False, skip_bad_stamps: bool = False,
+             simulate: Callable[[str], Record] | None = None
+             ) -> tuple[list[FleetRecord], list[str]]:
+        """Read every path on the workers; returns the records and the skipped paths.
+
+        ``simulate`` (benchmarks, tests): a pure function ``name -> Record`` run on the
+        workers instead of reading files.
+        """
+        from distributed import as_completed
+
+        if simulate is None:
+            paths = expand_paths(paths)
+            from .bag import is_bag
+            if not signals and any(is_bag(p) for p in paths):
+                bag = next(p for p in paths if is_bag(p))
+                raise DataError(f'{bag} is a bag: pass --signals PARAMS.yaml (e.g. '
+                                'config/estimator.yaml) to say which topic is which signal')
+        if not paths:
+            raise DataError('no records given: pass at least one data file')
+        t0 = time.perf_counter()
+        reads = [self.client.submit(read_path, model, p, signals, skip_bad_stamps, simulate,
+                                    key=f'read-{i}-{_token(p)}', pure=False)
+                 for i, p in enumerate(paths)]
+        metas = [self.client.submit(_meta, r, pure=False) for r in reads]
+        index = {m.key: i for i, m in enumerate(metas)}
+        got: list[Any] = [None] * len(paths)
+        last, done, rows = t0, 0, 0
+        for fut in as_completed(metas):
+            i = index[fut.key]
+            got[i] = fut.result()
+            done += 1
+            rows += sum(n * mm for _, n, *_rest, mm in got[i][1])
+            now = time.perf_counter()
+            if now - last > 2.0 or done == len(paths):
+                last = now
+                self.log(f'records read {done}/{len(paths)}, {rows} rows ('
+                         f'{done / max(now - t0, 1e-9):.1f} records/s)')
+        skipped: list[str] = []
+        for p, (err, _) in zip(paths, got):
+            if err and not err.startswith('note:'):
+                if not skip_bad:
+                    raise DataError(f'record {p} cannot be read: {err} (fix or remove it, or '
+                                    'pass --skip-bad to leave unreadable records out)')
+                self.log(f'warning: skipping {p}: {err}')
+                skipped.append(p)
+            elif err:
+                self.log(f'warning: {p}: {err[5:]}')
+        entries = [(p, r, j, meta) for p, r, (err, metas_p) in zip(paths, reads, got)
+                   if p not in skipped for j, meta in enumerate(metas_p)]
+        names = [meta[0] for *_, meta in entries]
+        if len(set(names)) != len(names):
+            names = [f'{n}#{k}' for k, n in enumerate(names)]
+        recs = []
+        for (p, r, j, meta), name in zip(entries, names):
+            if meta[4] != model.r or meta[5] != model.m:
+                raise DataError(f'record {name!r} has {meta[4]} inputs and {meta[5]} outputs, '
+                                f'the model {model.r} and {model.m}')
+            recs.append(FleetRecord(self.client.submit(_pick, r, j, name), name, meta[1],
+                                    meta[2], meta[3], p))
+        if not recs:
+            raise DataError('no readable record left (every one was skipped)')
+        return recs, skipped
+
+    # ------------------------------------------------------------------ estimate
+    def _apply(self, parts: list) -> Callable[..., list]:
+        def apply(fn: Callable, *args) -> list:
+            big = [self.client.scatter(a, broadcast=False, hash=False)
+                   if isinstance(a, np.ndarray) and a.size > 1000 else a for a in args]
+            return self.client.gather([self.client.submit(_on_block, p, fn, *big)
+                                       for p in parts])
+        return apply
+
+    def estimate(self, model: LinearModel, records: Sequence[FleetRecord],
+                 options: EstimateOptions | None = None, label: str = '') -> Estimate:
+        """The estimate of :func:`modelerr_ros.core.solver.estimate`, computed on the cluster.
+
+        Not available here: ``--lp full / heuristic`` and fitted initial states.
+        """
+        opts = options or EstimateOptions()
+        c_ = self.client
+        tag = f'{label}: ' if label else ''
+        t_start = time.perf_counter()
+        timings: dict[str, float] = {}
+        if not records:
+            raise DataError('no records given: pass at least one data file')
+        if model.Q == 0:
+            raise ModelError(f'model {model.name!r} has no uncertain entries: list them under '
+                             "'uncertain'")
+        if opts.lp_method != 'generation':
+            raise ModelError(f'LP method {opts.lp_method!r} is not available on a cluster: '
+                             'use --lp generation (exact, the default)')
+        if opts.variation is not None:
+            model = model.with_variation(opts.variation)
+        window = model.default_window() if opts.window is None else int(opts.window)
+        if window < 1:
+            raise ModelError(f'rapid window {window} must be >= 1 sample')
+        rf = [r.future for r in records]
+
+        def observer(current: LinearModel, disc):
+            try:
+                info = current.observer_info(disc)
+            except ModelError as exc:
+                if current is model:
+                    raise
+                raise ModelError(f'with the constant correction applied, {exc}; disable the '
+                                 'correction (--no-correction) or raise correction.g') from None
+            if info is not None and all(r.samples <= info.settle for r in records):
+                raise DataError(f'observer: the predictor settles in {info.settle} samples '
+                                '(its output response to an innovation decays that slowly), '
+                                'every record is shorter, so no sample gives a row: raise '
+                                'observer.process_noise or give longer records')
+            return info
+
+        def simulate_all(current: LinearModel, disc, info) -> list:
+            mf = c_.scatter(current, broadcast=False, hash=False)
+            df = c_.scatter(disc, broadcast=False, hash=False)
+            gain = None if info is None else info.L
+            return [c_.submit(_sens, r, mf, df, gain, window) for r in rf]
+
+        W = model.weights
+        settings = model.correction
+        do_corr = settings.enabled if opts.correction is None else bool(opts.correction)
+        max_it = settings.iterations if opts.iterations is None else int(opts.iterations)
+        t0 = time.perf_counter()
+        disc = model.discretize()
+        info = observer(model, disc)
+        sens = simulate_all(model, disc, info)
+        timings['sensitivities'] = time.perf_counter() - t0
+        c = np.zeros(model.Q)
+        steps: list[float] = []
+        converged = False
+        current = model
+        t0 = time.perf_counter()
+        if do_corr:
+            for it in range(max_it):
+                settle = 0 if info is None else info.settle
+                terms = c_.gather([c_.submit(_terms, r, s, settle, W, settings.output_weights)
+                                   for r, s in zip(rf, sens)])
+                A, rhs = sum_terms(terms, model.Q)
+                d = solve_normal(A, rhs, W, settings.g, c)
+                c = c + d
+                steps.append(float(np.max(np.abs(W * d))))
+                current = model.with_correction(c)
+                try:
+                    current.validated()
+                except ModelError as exc:
+                    raise ModelError(f'the constant correction makes the model unstable '
+                                     f'({exc}); disable it (--no-correction) or raise '
+                                     'correction.g') from None
+                disc = current.discretize()
+                info = observer(current, disc)
+                sens = simulate_all(current, disc, info)
+                self.log(f'{tag}correction iteration {it + 1}: step {steps[-1]:.3g} '
+                         f'({time.perf_counter() - t0:.1f} s)')
+                if self.on_event:
+                    self.on_event('correction', it + 1)
+                if steps[-1] <= settings.tol:
+                    converged = True
+                    break
+        timings['correction'] = time.perf_counter() - t0
+        noise = model.noise if info is None else info.allowance
+        settle = 0 if info is None else info.settle
+        m = model.m
+        offsets = np.cumsum([0] + [r.samples * m for r in records])
+        F = np.asarray(W, dtype=float)
+        ub = model.uppers * F
+        parts = [c_.submit(_part, r, s, noise, settle, F, ub, int(off), tuple(model.outputs),
+                           opts) for r, s, off in zip(rf, sens, offsets)]
+        t_lp = time.perf_counter()
+
+        def report(rnd: int, used: int) -> None:
+            self.log(f'{tag}LP round {rnd}: {used} rows in the LP of {int(offsets[-1])} '
+                     f'({time.perf_counter() - t_lp:.1f} s)')
+            if self.on_event:
+                self.on_event('lp', rnd)
+        res = generate(self._apply(parts), F, ub, report=report)
+        timings['lp'] = res.seconds
+        t = res.tolerances
+        cov = c_.gather([c_.submit(_coverage, p, t, m) for p in parts])
+        outliers = [o for part in c_.gather([c_.submit(_outliers_of, p) for p in parts])
+                    for o in part]
+        coverage = Coverage(*(int(sum(v[i] for v in cov)) for i in range(4)))
+        lp = LPSummary(status=res.status, objective=res.objective, rows=res.rows,
+                       rows_positive=res.rows_positive, rows_used=res.rows_used,
+                       rows_active=res.rows_active, iterations=res.iterations,
+                       seconds=res.seconds, method=res.method, bump=res.bump)
+        timings['total'] = time.perf_counter() - t_start
+        return Estimate(
+            model=current, parameters=_parameters(model, c, t), lp=lp, coverage=coverage,
+            correction=CorrectionInfo(enabled=do_corr, g=settings.g, iterations=len(steps),
+                                      converged=converged, steps=tuple(steps)),
+            noise=np.array(noise), margin=1.0, window=window,
+            records=tuple(RecordInfo(r.name, r.samples, r.start, r.end) for r in records),
+            outliers=tuple(outliers), timings=timings, observer=info)
+
+    # ------------------------------------------------------------------ validation
+    def margins(self, est: Estimate, records: Sequence[FleetRecord], k: int) -> list[float]:
+        """:func:`modelerr_ros.core.validate.margin_needed` of every record, on the workers."""
+        ef = self.client.scatter(est, broadcast=False, hash=False)
+        return self.client.gather([self.client.submit(_margin, ef, r.future, k)
+                                   for r in records])
+
+    def calibrate(self, est: Estimate, heldout: Sequence[FleetRecord], k: int) -> float:
+        """:func:`modelerr_ros.core.validate.calibrate` on the workers."""
+        if not heldout:
+            raise DataError('calibration needs at least one held-out record')
+        margins = self.margins(est, heldout, k)
+        worst = int(np.argmax(margins))
+        if not math.isfinite(margins[worst]):
+            raise DataError(f'record {heldout[worst].name!r} has a residual that no margin '
+                            'covers (all tolerance terms are zero there); add it to the '
+                            'training records')
+        return float(margins[worst])
+
+    def cross_validate(self, model: LinearModel, records: Sequence[FleetRecord],
+                       options: EstimateOptions | None = None, k: int = 3,
+                       folds: int | None = None) -> tuple[float, list[float]]:
+        """:func:`modelerr_ros.core.validate.cross_validate` with the folds in parallel."""
+        n = len(records)
+        folds = n if folds is None else int(folds)
+        if n < 2:
+            raise DataError('cross-validation needs at least 2 training records')
+        if not 2 <= folds <= n:
+            raise DataError(f'--cross-validate {folds}: give between 2 and {n} folds')
+
+        def one(f: int) -> float:
+            held = [r for i, r in enumerate(records) if i % folds == f]
+            train = [r for i, r in enumerate(records) if i % folds != f]
+            est = self.estimate(model, train, options, label=f'fold {f + 1}/{folds}')
+            return self.calibrate(est, held, k)
+        with ThreadPoolExecutor(max_workers=min(folds, 8)) as pool:
+            per_fold = list(pool.map(one, range(folds)))
+        return max(per_fold), per_fold
+
+    def validate(self, est: Estimate, records: Sequence[FleetRecord], k: int,
+                 onsets: Sequence[float | None] | None = None) -> list:
+        """:func:`modelerr_ros.core.validate.validate_record` of every record, on the workers."""
+        ef = self.client.scatter(est, broadcast=False, hash=False)
+        onsets = list(onsets) if onsets is not None else [None] * len(records)
+        return self.client.gather([self.client.submit(_validate, ef, r.future, k, o)
+                                   for r, o in zip(records, onsets)])
+
+
+def _token(text: str) -> str:
+    from dask.base import tokenize
+    return tokenize(text)
+
+
+@dataclass(frozen=True)
+class SimulatedF16:
+    """A pure ``name -> Record`` for :meth:`Fleet.read` (tests, benchmarks): the name
+    ``'...-SEED'`` gives the F-16 flight of that seed, simulated on the worker."""
+
+    duration: float = 500.0
+    noise: bool = False
+
+    def __call__(self, name: str) -> Record:
+        from .examples import f16
+
+        seed = int(str(name).rsplit('-', 1)[-1])
+        rec, _ = f16.simulate(duration=self.duration, seed=seed, noise=self.noise)
+        return replace(rec, name=str(name))
