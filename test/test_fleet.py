@@ -1,0 +1,214 @@
+"""Fleet campaigns on Dask: a LocalCluster of 2 worker processes gives the serial estimate
+(with and without correction, with an observer, cross-validated), survives a worker killed
+mid-run, and stops on (or skips) an unreadable bag."""
+
+import json
+import os
+import signal
+from pathlib import Path
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from modelerr_ros.core.errors import DataError
+from modelerr_ros.core.model import load_model
+from modelerr_ros.core.solver import estimate, EstimateOptions
+from modelerr_ros.core.validate import cross_validate, validate_record
+from modelerr_ros.examples import f16
+
+distributed = pytest.importorskip('distributed')
+from modelerr_ros.fleet import expand_paths, Fleet, SimulatedF16  # noqa: E402
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+MODEL = str(CONFIG / 'f16_longitudinal.yaml')
+SIGNALS = str(CONFIG / 'estimator.yaml')
+N_RECORDS = 20
+DURATION = 80.0
+OBSERVER_DURATION = 100.0
+# the same arithmetic record by record, in the same order: equal to the last bits; the
+# tolerance the task asks for leaves room for a BLAS that splits a product differently
+RTOL = 1e-9
+
+
+def _cluster(n=2):
+    cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                       dashboard_address=':0', silence_logs=40)
+    return cluster, distributed.Client(cluster)
+
+
+@pytest.fixture(scope='module')
+def fleet():
+    cluster, client = _cluster()
+    lines = []
+    fl = Fleet(client=client, log=lines.append)
+    fl.lines = lines
+    yield fl
+    client.close()
+    cluster.close()
+
+
+@pytest.fixture(scope='module', params=['open loop', 'observer'])
+def flights(request):
+    if request.param == 'open loop':
+        model, sim = f16.f16_model(), SimulatedF16(duration=DURATION)
+    else:
+        # the predictor settles in 430 samples (86 s): longer flights give rows
+        model = load_model(CONFIG / 'f16_observer.yaml')
+        sim = SimulatedF16(OBSERVER_DURATION, noise=True)
+    names = [f'flight-{s}' for s in range(N_RECORDS)]
+    return model, sim, names, [sim(n) for n in names]
+
+
+def _same(dist, ser):
+    np.testing.assert_allclose(dist.tolerances, ser.tolerances, rtol=RTOL, atol=0)
+    np.testing.assert_allclose(dist.corrections, ser.corrections, rtol=RTOL, atol=1e-300)
+    np.testing.assert_allclose(dist.lp.objective, ser.lp.objective, rtol=RTOL)
+    assert (dist.lp.rows, dist.lp.rows_positive, dist.lp.rows_used, dist.lp.iterations) == \
+        (ser.lp.rows, ser.lp.rows_positive, ser.lp.rows_used, ser.lp.iterations)
+    assert dist.coverage == ser.coverage
+    assert dist.correction.iterations == ser.correction.iterations
+    np.testing.assert_allclose(dist.correction.steps, ser.correction.steps, rtol=RTOL)
+    assert dist.records == ser.records
+    np.testing.assert_allclose(dist.noise, ser.noise, rtol=RTOL)
+    if ser.observer is not None:
+        np.testing.assert_allclose(dist.gain, ser.gain, rtol=RTOL)
+
+
+@pytest.mark.parametrize('correction', [False, True], ids=['plain', 'corrected'])
+def test_distributed_equals_serial(fleet, flights, correction):
+    model, sim, names, recs = flights
+    opts = EstimateOptions(correction=correction)
+    ser = estimate(model, recs, opts)
+    fr, skipped = fleet.read(model, names, simulate=sim)
+    assert skipped == [] and [r.name for r in fr] == names
+    dist = fleet.estimate(model, fr, opts)
+    _same(dist, ser)
+    assert dist.coverage.outside == 0
+    if correction:
+        assert ser.correction.iterations >= 2, 'the correction iterates (the test means it)'
+    assert any('LP round 1' in line for line in fleet.lines)
+    assert any(f'records read {N_RECORDS}/{N_RECORDS}' in line for line in fleet.lines)
+
+
+def test_cross_validate_and_validate_equal_serial(fleet, flights):
+    model, sim, names, recs = flights
+    fr, _ = fleet.read(model, names, simulate=sim)
+    opts = EstimateOptions()
+    margin, per = fleet.cross_validate(model, fr, opts, 3, 4)
+    s_margin, s_per = cross_validate(model, recs, opts, 3, 4)
+    np.testing.assert_allclose(per, s_per, rtol=RTOL)
+    assert margin == max(per)
+    est = estimate(model, recs[:10], opts)
+    vals = fleet.validate(est, fr[10:], 3)
+    for v, r in zip(vals, recs[10:]):
+        s = validate_record(est, r, 3)
+        assert (v.name, v.outside, v.alarm_samples) == (s.name, s.outside, s.alarm_samples)
+        np.testing.assert_allclose(v.margin_needed, s.margin_needed, rtol=RTOL)
+
+
+def test_worker_killed_mid_run_changes_nothing():
+    model, sim = f16.f16_model(), SimulatedF16(duration=DURATION)
+    names = [f'flight-{s}' for s in range(8)]
+    ser = estimate(model, [sim(n) for n in names], EstimateOptions())
+    cluster, client = _cluster()
+    killed = []
+
+    def kill_after_first_iteration(what, number):
+        if what != 'correction' or number != 1:
+            return
+        # the driver is between the first and second correction iteration: the records and
+        # sensitivities are on the workers; kill the one holding the most of them
+        held = client.has_what()
+        victim = max(held, key=lambda w: len(held[w]))
+        assert held[victim], 'the victim holds results that must be recomputed'
+        pid = client.run(os.getpid, workers=[victim])[victim]
+        os.kill(pid, signal.SIGKILL)
+        deadline = time.monotonic() + 60
+        while victim in client.scheduler_info()['workers']:   # the scheduler saw it die
+            assert time.monotonic() < deadline, 'the scheduler did not notice the killed worker'
+            time.sleep(0.05)
+        killed.append(victim)
+    try:
+        fl = Fleet(client=client, log=lambda _: None, on_event=kill_after_first_iteration)
+        fr, _ = fl.read(model, names, simulate=sim)
+        dist = fl.estimate(model, fr, EstimateOptions())
+    finally:
+        client.close()
+        cluster.close()
+    assert killed, 'a worker was killed during the run'
+    _same(dist, ser)
+
+
+def _bags(tmp_path, n=3):
+    from modelerr_ros.cli import main as cli
+
+    paths = []
+    for s in range(n):
+        bag = tmp_path / f'good{s}'
+        assert cli(['simulate', 'f16', '--bag', str(bag), '--duration', '60', '--seed',
+                    str(s)]) == 0
+        paths.append(str(next(bag.glob('*.mcap'))))
+    bad = tmp_path / 'bad.mcap'
+    bad.write_bytes(b'\x89MCAP0\r\n' + b'not a bag' * 50)
+    return paths, str(bad)
+
+
+def test_bad_bag_stops_or_is_skipped(fleet, tmp_path):
+    good, bad = _bags(tmp_path)
+    model = f16.f16_model()
+    with pytest.raises(DataError, match=r'record .*bad\.mcap cannot be read: .*--skip-bad'):
+        fleet.read(model, [good[0], bad, good[1]], SIGNALS)
+    fr, skipped = fleet.read(model, [good[0], bad, *good[1:]], SIGNALS, skip_bad=True)
+    assert skipped == [bad] and len(fr) == len(good)
+    assert any('skipping' in line and 'bad.mcap' in line for line in fleet.lines)
+    with pytest.raises(DataError, match='is a bag: pass --signals'):
+        fleet.read(model, good, None)
+
+
+def test_expand_paths(tmp_path):
+    for name in ('b.csv', 'a.csv', 'c.mcap', 'notes.txt'):
+        (tmp_path / name).write_text('x')
+    (tmp_path / 'bagdir').mkdir()
+    (tmp_path / 'bagdir' / 'metadata.yaml').write_text('x')
+    got = expand_paths([str(tmp_path)])
+    assert got == [str(tmp_path / n) for n in ('a.csv', 'b.csv', 'bagdir', 'c.mcap')]
+    assert expand_paths([str(tmp_path / '*.csv')]) == got[:2]
+    with pytest.raises(DataError, match='no file matches'):
+        expand_paths([str(tmp_path / 'none*.csv')])
+
+
+def test_cli_workers_equals_serial_and_skip_bad(tmp_path):
+    good, bad = _bags(tmp_path)
+
+    def run(*args):
+        return subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', *map(str, args)],
+                              capture_output=True, text=True, timeout=300)
+    ser = run('estimate', MODEL, *good, '--signals', SIGNALS, '-o', tmp_path / 'ser.json')
+    assert ser.returncode == 0, ser.stderr
+    r = run('estimate', MODEL, *good, bad, '--signals', SIGNALS, '-o', tmp_path / 'd.json',
+            '--workers', '2')
+    assert r.returncode == 2
+    err = r.stderr.strip().splitlines()
+    assert err[-1].startswith('modelerr: error: record ') and 'bad.mcap' in err[-1]
+    assert 'Traceback' not in r.stderr and not (tmp_path / 'd.json').exists()
+    r = run('estimate', MODEL, str(tmp_path / 'good*') + '/*.mcap', bad, '--signals', SIGNALS,
+            '-o', tmp_path / 'd.json', '--workers', '2', '--skip-bad')
+    assert r.returncode == 0, r.stderr
+    assert 'dashboard http' in r.stderr and 'LP round' in r.stderr
+    d = json.loads((tmp_path / 'd.json').read_text())
+    s = json.loads((tmp_path / 'ser.json').read_text())
+    assert d['records_skipped'] == [bad]
+    np.testing.assert_allclose([p['tolerance'] for p in d['parameters']],
+                               [p['tolerance'] for p in s['parameters']], rtol=RTOL)
+    assert [r['name'] for r in d['records']] == [r['name'] for r in s['records']]
+    v = run('validate', MODEL, tmp_path / 'd.json', *good, '--signals', SIGNALS, '--workers',
+            '2')
+    vs = run('validate', MODEL, tmp_path / 'd.json', *good, '--signals', SIGNALS)
+    assert v.returncode == 0 and vs.returncode == 0, v.stderr + vs.stderr
+    # the serial command also prints each bag's message counts; the tables are the same
+    assert 'estimate margin' in v.stdout
+    assert v.stdout[v.stdout.index('estimate margin'):] == \
+        vs.stdout[vs.stdout.index('estimate margin'):]
