@@ -46,7 +46,7 @@ import numpy as np
 from .core.correction import normal_terms, solve_normal, sum_terms
 from .core.errors import DataError, ModelError, ModelerrError
 from .core.estimate import Coverage, CorrectionInfo, Estimate, LPSummary, RecordInfo
-from .core.lp import generate, RowBlock
+from .core.lp import _smallest, generate, RowBlock
 from .core.model import LinearModel
 from .core.records import Record
 from .core.sensitivity import Sensitivities, sensitivities
@@ -56,6 +56,7 @@ from .core.solver import (
 
 _GLOB = set('*?[')
 _DATA_SUFFIXES = ('.csv', '.mcap', '.db3')
+MERGE_FAN_IN = 16  # candidate-row sets merged per task
 
 
 def expand_paths(paths: Sequence[str]) -> list[str]:
@@ -171,6 +172,14 @@ def _part(rec: Record, sens: Sensitivities, noise: np.ndarray, settle: int, F: n
 
 def _on_block(part: _Part, fn: Callable, *args):
     return fn(part.block, *args)
+
+
+def _merge(k: int, *found: tuple[np.ndarray, np.ndarray, np.ndarray]
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``k`` smallest (key, then id) of several sources' candidate rows."""
+    ids, key, a = (np.concatenate([f[i] for f in found]) for i in range(3))
+    sel = _smallest(key, ids, k)
+    return ids[sel], key[sel], a[sel]
 
 
 def _coverage(part: _Part, t: np.ndarray, m: int) -> tuple[int, int, int, int]:
@@ -335,8 +344,15 @@ class Fleet:
         def apply(fn: Callable, *args) -> list:
             big = [self.client.scatter(a, broadcast=False, hash=False)
                    if isinstance(a, np.ndarray) and a.size > 1000 else a for a in args]
-            return self.client.gather([self.client.submit(_on_block, p, fn, *big)
-                                       for p in parts])
+            futs = [self.client.submit(_on_block, p, fn, *big) for p in parts]
+            if fn in (RowBlock.easiest, RowBlock.violated):
+                # candidate rows: merged on the workers in a tree, keeping the k smallest,
+                # so the driver receives k rows, not k per record
+                k = int(args[-1])
+                while len(futs) > 1:
+                    futs = [self.client.submit(_merge, k, *futs[i:i + MERGE_FAN_IN])
+                            for i in range(0, len(futs), MERGE_FAN_IN)]
+            return self.client.gather(futs)
         return apply
 
     def estimate(self, model: LinearModel, records: Sequence[FleetRecord],

@@ -1,0 +1,133 @@
+"""Benchmark of fleet campaigns on Dask: serial vs a local cluster of worker processes.
+
+For 10, 100 (and with ``--big`` 1,000) simulated 500 s F-16 flights (2,501 samples, 7,503 rows
+each), measured in the same run:
+
+- serial: flights simulated and estimated (correction + exact LP) in this one process;
+- fleet: the same flights simulated on the workers (the driver never holds them) and the same
+  estimate by :class:`modelerr_ros.fleet.Fleet`;
+
+wall time of each, the driver's peak traced memory (tracemalloc: Python and numpy
+allocations), the growth of the workers' total resident memory over the run, worker compute seconds per
+record (Dask task stream) and the number of tasks. From these the projected time of a
+100,000-flight campaign of ten-hour flights on 100 workers.
+
+Usage: python benchmarks/bench_fleet.py [--workers 2] [--big] [--no-serial-above N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import tracemalloc
+
+import numpy as np
+
+from modelerr_ros.core.solver import EstimateOptions, estimate
+from modelerr_ros.examples import f16
+from modelerr_ros.fleet import Fleet, SimulatedF16
+
+DURATION = 500.0
+
+
+def serial(n: int) -> tuple[float, float, object]:
+    model = f16.f16_model()
+    sim = SimulatedF16(DURATION)
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    recs = [sim(f'flight-{s}') for s in range(n)]
+    est = estimate(model, recs, EstimateOptions())
+    wall = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return wall, peak, est
+
+
+def fleet(fl: Fleet, n: int) -> dict:
+    model = f16.f16_model()
+    sim = SimulatedF16(DURATION)
+    client = fl.client
+    base = sum(client.run(_rss).values())
+    client.get_task_stream()  # prime the scheduler's task-stream plugin
+    start = time.time()
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    recs, _ = fl.read(model, [f'flight-{s}' for s in range(n)], simulate=sim)
+    est = fl.estimate(model, recs, EstimateOptions())
+    wall = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    rss = sum(client.run(_rss).values())
+    stream = client.get_task_stream(start=start)
+    compute: dict[str, float] = {}
+    for task in stream:
+        for part in task.get('startstops', ()):
+            if part.get('action') == 'compute':
+                kind = str(task['key']).split('-')[0].strip("('")
+                compute[kind] = compute.get(kind, 0.0) + part['stop'] - part['start']
+    del recs
+    return {'wall': wall, 'peak': peak, 'rss': rss - base, 'est': est, 'compute': compute,
+            'tasks': len(stream)}
+
+
+def _rss() -> int:
+    import psutil
+
+    return psutil.Process().memory_info().rss
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--workers', type=int, default=2)
+    ap.add_argument('--big', action='store_true', help='also 1,000 flights (7.5 M rows)')
+    ap.add_argument('--no-serial-above', type=int, default=100,
+                    help='skip the serial run above this many flights (memory)')
+    args = ap.parse_args()
+    sizes = [10, 100] + ([1000] if args.big else [])
+    rows = []
+    with Fleet(workers=args.workers, log=lambda _: None) as fl:
+        for n in sizes:
+            f = fleet(fl, n)
+            s_wall = s_peak = None
+            agree = '-'
+            if n <= args.no_serial_above:
+                s_wall, s_peak, s_est = serial(n)
+                agree = f'{np.max(np.abs(f["est"].tolerances / s_est.tolerances - 1)):.1e}'
+            rows.append((n, f, s_wall, s_peak, agree))
+            print(f'{n} flights done', flush=True)
+    print(f'\n{DURATION:g} s F-16 flights (2501 samples, 7503 rows each), correction + exact '
+          f'LP; fleet on a LocalCluster of {args.workers} single-threaded worker processes\n')
+    hdr = ('flights', 'rows', 'serial s', 'fleet s', 'speed-up', 'serial peak MB',
+           'driver peak MB', 'workers +RSS MB', 'compute s/flight', 'tasks', 'rel. diff')
+    print(' | '.join(hdr))
+    for n, f, s_wall, s_peak, agree in rows:
+        comp = sum(f['compute'].values()) / n
+        print(' | '.join([
+            str(n), str(n * 7503), '-' if s_wall is None else f'{s_wall:.1f}',
+            f'{f["wall"]:.1f}', '-' if s_wall is None else f'{s_wall / f["wall"]:.2f}',
+            '-' if s_peak is None else f'{s_peak / 1e6:.0f}', f'{f["peak"] / 1e6:.1f}',
+            f'{f["rss"] / 1e6:.0f}', f'{comp:.3f}', str(f['tasks']), agree]))
+    n, f, *_ = rows[-1]
+    print('\ncompute seconds by task kind (largest run):',
+          ', '.join(f'{k} {v:.1f}' for k, v in sorted(f['compute'].items(),
+                                                        key=lambda kv: -kv[1])))
+    # projection: compute scales with samples per flight (sensitivities and rows are linear
+    # in the record length); the scheduler's cost per task is what is left of the wall time
+    comp_flight = sum(f['compute'].values()) / n
+    overhead_task = max(0.0, f['wall'] - sum(f['compute'].values()) / args.workers) / f['tasks']
+    scale = 36000.0 / DURATION
+    flights, workers = 100_000, 100
+    tasks_flight = f['tasks'] / n
+    proj_compute = flights * comp_flight * scale / workers
+    proj_sched = flights * tasks_flight * overhead_task
+    print(f'\nprojection (not measured): {flights:,} ten-hour flights ({scale:.0f} x the samples '
+          f'of a 500 s flight) on {workers} workers: compute {comp_flight:.3f} s/flight x '
+          f'{scale:.0f} x {flights:,} / {workers} = {proj_compute / 3600:.1f} h, plus the '
+          f'scheduler: {tasks_flight:.0f} tasks/flight x {overhead_task * 1e3:.2f} ms = '
+          f'{proj_sched / 3600:.1f} h (one scheduler, does not shrink with workers); '
+          f'total ~{(proj_compute + proj_sched) / 3600:.1f} h; rows on the workers: '
+          f'{flights * 7503 * scale / 1e9:.0f} billion')
+
+
+if __name__ == '__main__':
+    main()
