@@ -8,8 +8,8 @@ each), measured in the same run:
   estimate by :class:`modelerr_ros.fleet.Fleet`;
 
 wall time of each, the driver's peak traced memory (tracemalloc: Python and numpy
-allocations), the growth of the workers' total resident memory over the run, worker compute seconds per
-record (Dask task stream) and the number of tasks. From these the projected time of a
+allocations), the growth of the workers' total resident memory over the run, worker compute
+seconds per record (Dask task stream) and the number of tasks. From these the projected time of a
 100,000-flight campaign of ten-hour flights on 100 workers.
 
 Usage: python benchmarks/bench_fleet.py [--workers 2] [--big] [--no-serial-above N]
@@ -21,11 +21,10 @@ import argparse
 import time
 import tracemalloc
 
-import numpy as np
-
-from modelerr_ros.core.solver import EstimateOptions, estimate
+from modelerr_ros.core.solver import estimate, EstimateOptions
 from modelerr_ros.examples import f16
 from modelerr_ros.fleet import Fleet, SimulatedF16
+import numpy as np
 
 DURATION = 500.0
 
@@ -108,9 +107,9 @@ def main() -> None:
             '-' if s_peak is None else f'{s_peak / 1e6:.0f}', f'{f["peak"] / 1e6:.1f}',
             f'{f["rss"] / 1e6:.0f}', f'{comp:.3f}', str(f['tasks']), agree]))
     n, f, *_ = rows[-1]
+    kinds = sorted(f['compute'].items(), key=lambda kv: -kv[1])
     print('\ncompute seconds by task kind (largest run):',
-          ', '.join(f'{k} {v:.1f}' for k, v in sorted(f['compute'].items(),
-                                                        key=lambda kv: -kv[1])))
+          ', '.join(f'{k} {v:.1f}' for k, v in kinds))
     # projection: compute scales with samples per flight (sensitivities and rows are linear
     # in the record length); the scheduler's cost per task is what is left of the wall time
     comp_flight = sum(f['compute'].values()) / n

@@ -44,8 +44,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .core.correction import normal_terms, solve_normal, sum_terms
-from .core.errors import DataError, ModelError, ModelerrError
-from .core.estimate import Coverage, CorrectionInfo, Estimate, LPSummary, RecordInfo
+from .core.errors import DataError, ModelerrError, ModelError
+from .core.estimate import CorrectionInfo, Coverage, Estimate, LPSummary, RecordInfo
 from .core.lp import _smallest, generate, RowBlock
 from .core.model import LinearModel
 from .core.records import Record
@@ -60,8 +60,11 @@ MERGE_FAN_IN = 16  # candidate-row sets merged per task
 
 
 def expand_paths(paths: Sequence[str]) -> list[str]:
-    """Data arguments to record files: globs are expanded, a folder that is not a bag gives
-    its CSV files and bags (sorted); names only, nothing is read."""
+    """
+    Expand data arguments to record files (names only, nothing is read).
+
+    Globs are expanded; a folder that is not a bag gives its CSV files and bags (sorted).
+    """
     out: list[str] = []
     for p in paths:
         if not os.path.exists(p) and _GLOB & set(p):
@@ -176,7 +179,7 @@ def _on_block(part: _Part, fn: Callable, *args):
 
 def _merge(k: int, *found: tuple[np.ndarray, np.ndarray, np.ndarray]
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The ``k`` smallest (key, then id) of several sources' candidate rows."""
+    """Keep the ``k`` smallest (key, then id) of several sources' candidate rows."""
     ids, key, a = (np.concatenate([f[i] for f in found]) for i in range(3))
     sel = _smallest(key, ids, k)
     return ids[sel], key[sel], a[sel]
@@ -217,8 +220,9 @@ class FleetRecord:
 
 class Fleet:
     """
-    A Dask client for fleet campaigns: a local cluster of ``workers`` processes, or the
-    scheduler at ``address``.
+    A Dask client for fleet campaigns.
+
+    It runs on a local cluster of ``workers`` processes, or on the scheduler at ``address``.
 
     Parameters
     ----------
@@ -357,7 +361,7 @@ class Fleet:
 
     def estimate(self, model: LinearModel, records: Sequence[FleetRecord],
                  options: EstimateOptions | None = None, label: str = '') -> Estimate:
-        """The estimate of :func:`modelerr_ros.core.solver.estimate`, computed on the cluster.
+        """Compute :func:`modelerr_ros.core.solver.estimate` on the cluster.
 
         Not available here: ``--lp full / heuristic`` and fitted initial states.
         """
@@ -533,8 +537,11 @@ def _token(text: str) -> str:
 
 @dataclass(frozen=True)
 class SimulatedF16:
-    """A pure ``name -> Record`` for :meth:`Fleet.read` (tests, benchmarks): the name
-    ``'...-SEED'`` gives the F-16 flight of that seed, simulated on the worker."""
+    """
+    A pure ``name -> Record`` for :meth:`Fleet.read` (tests, benchmarks).
+
+    The name ``'...-SEED'`` gives the F-16 flight of that seed, simulated on the worker.
+    """
 
     duration: float = 500.0
     noise: bool = False

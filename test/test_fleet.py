@@ -1,26 +1,29 @@
-"""Fleet campaigns on Dask: a LocalCluster of 2 worker processes gives the serial estimate
-(with and without correction, with an observer, cross-validated), survives a worker killed
-mid-run, and stops on (or skips) an unreadable bag."""
+"""
+Fleet campaigns on Dask.
+
+A LocalCluster of 2 worker processes gives the serial estimate (with and without correction,
+with an observer, cross-validated), survives a worker killed mid-run, and stops on (or skips)
+an unreadable bag.
+"""
 
 import json
 import os
-import signal
 from pathlib import Path
+import signal
 import subprocess
 import sys
 import time
-
-import numpy as np
-import pytest
 
 from modelerr_ros.core.errors import DataError
 from modelerr_ros.core.model import load_model
 from modelerr_ros.core.solver import estimate, EstimateOptions
 from modelerr_ros.core.validate import cross_validate, validate_record
 from modelerr_ros.examples import f16
+import numpy as np
+import pytest
 
 distributed = pytest.importorskip('distributed')
-from modelerr_ros.fleet import expand_paths, Fleet, SimulatedF16  # noqa: E402
+from modelerr_ros.fleet import expand_paths, Fleet, SimulatedF16  # noqa: E402, I100
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 MODEL = str(CONFIG / 'f16_longitudinal.yaml')

@@ -45,7 +45,7 @@ def normal_terms(S: np.ndarray, e: np.ndarray, weights: npt.ArrayLike,
 
 def solve_normal(A: np.ndarray, r: np.ndarray, weights: npt.ArrayLike, g: float,
                  current: npt.ArrayLike | None = None) -> np.ndarray:
-    """The increment ``d`` from summed normal terms: ``(A + g^2 I) W d = r - g^2 W c``."""
+    """Solve the summed normal equations ``(A + g^2 I) W d = r - g^2 W c`` for ``d``."""
     W = np.asarray(weights, dtype=float)
     Q = W.size
     c = np.zeros(Q) if current is None else np.asarray(current, dtype=float)

@@ -261,8 +261,12 @@ class RowBlock:
         self.ub = ub
 
     def check(self) -> tuple[int, int, str, float, bool]:
-        """Rows positive, rows no tolerance within the bounds meets, the first such row's
-        description, residual and whether all its coefficients are zero."""
+        """
+        Check that every row can be met within the bounds.
+
+        Returns rows positive, rows no tolerance within the bounds meets, the first such
+        row's description, its residual and whether all its coefficients are zero.
+        """
         with np.errstate(invalid='ignore'):
             reach = np.where(self.a > 0, self.a * self.ub[None, :], 0.0).sum(axis=1)
         bad = np.flatnonzero(reach < 1.0)
