@@ -690,7 +690,8 @@ def build_parser() -> argparse.ArgumentParser:
     _bag_options(sp)
     _fleet_options(sp)
     sp.add_argument('model', help='model YAML file')
-    sp.add_argument('data', nargs='+', help='CSV record(s); several are estimated jointly')
+    sp.add_argument('data', nargs='+', help='CSV record(s) or bags; several are estimated '
+                    'jointly (with --workers / --dask also folders and quoted globs)')
     sp.add_argument('-o', '--output', required=True, help='estimate JSON to write')
     sp.add_argument('--no-correction', action='store_true',
                     help='skip the constant correction')
