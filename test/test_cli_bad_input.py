@@ -128,6 +128,11 @@ SIM = 'simulate f16 -o sim.csv --duration 5'
 
 # id, argv, files {name: text | bytes | callable(base) -> text | bytes}, match (regex)
 CASES = [
+    # ---- fleet options (refused before any cluster is started)
+    ('fleet-workers-zero', E + ' --workers 0', {}, r'--workers must be >= 1'),
+    ('fleet-workers-and-dask', E + ' --workers 2 --dask tcp://127.0.0.1:1', {},
+     r'--workers N .* or --dask ADDRESS .*not both'),
+    ('fleet-skip-bad-alone', E + ' --skip-bad', {}, r'--skip-bad needs --workers N or --dask'),
     # ---- model files
     ('model-enabled-string', E.replace('model.yaml', 'm.yaml'),
      {'m.yaml': correction(enabled='false')}, r"correction\.enabled = 'false' must be true"),
