@@ -339,7 +339,8 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
         for start, r in zip(starts, records)]).reshape(-1)
     try:
         res = solve_tolerances(lp_coef, lp_b, W, model.uppers, method=opts.lp_method,
-                               row_label=_row_labeler(records, model.outputs), groups=groups)
+                               row_label=_row_labeler(records, model.outputs), groups=groups,
+                               blocks=np.cumsum([0] + [r.N * m for r in records]))
     except InfeasibleError as exc:
         hint = '' if info is not None else _allowance_hint(lp_coef, lp_b, noise, model.outputs)
         raise InfeasibleError(f'{exc}{hint}') from None
