@@ -1,4 +1,19 @@
-"""Benchmark of fleet campaigns on Dask: serial vs a local cluster of worker processes.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Benchmark of fleet campaigns on Dask: serial vs a local cluster of worker processes.
 
 For 10, 100 (and with ``--big`` 1,000) simulated 500 s F-16 flights (2,501 samples, 7,503 rows
 each), measured in the same run:

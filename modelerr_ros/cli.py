@@ -1,4 +1,19 @@
-"""The ``modelerr`` command line: simulate, estimate, monitor, validate, demo.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The ``modelerr`` command line: simulate, estimate, monitor, validate, demo.
 
 Exit codes: 0 success, 2 bad input (one line on stderr), 1 internal error (no traceback unless
 ``MODELERR_DEBUG=1``).
@@ -44,7 +59,7 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
 
 
 def estimate_table(est) -> str:
-    """The estimate as a readable table."""
+    """Format the estimate as a readable table."""
     rows = []
     for p in est.parameters:
         pct = (100 * p.tolerance / abs(p.nominal)) if p.nominal else float('nan')
@@ -321,7 +336,8 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
 
 
 def _save_pair(path: str, save, path2: Path, save2) -> None:
-    """Write two files that belong together (estimate and samples): both or neither.
+    """
+    Write two files that belong together (estimate and samples): both or neither.
 
     Each is written to a hidden temporary file beside its target; only when both are complete
     are they renamed over the targets, so a failure leaves the old pair (or nothing).
@@ -343,7 +359,8 @@ def _save_pair(path: str, save, path2: Path, save2) -> None:
 
 def _check_outputs(outputs: dict[str, str | Path | None],
                    inputs: Sequence[str | Path | None]) -> None:
-    """Refuse, before anything is read or written, an output that is one of the inputs.
+    """
+    Refuse, before anything is read or written, an output that is one of the inputs.
 
     Paths are compared resolved (symbolic links, ``..``) and by inode (hard links); an output
     that is an existing folder is refused too.
@@ -388,7 +405,7 @@ def _faulty(text: str) -> tuple[str, float | None]:
 
 
 def _model_and_estimate(args: argparse.Namespace):
-    """The model file and the estimate made for it, with an optional margin override."""
+    """Load the model file and the estimate made for it, with an optional margin override."""
     from .core.estimate import Estimate
     from .core.model import load_model
 
@@ -699,8 +716,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap',
                     help='bag storage (default mcap)')
     sp.add_argument('--signals',
-                    help="params file naming topic and field of every signal (default: the "
-                         "shipped config/estimator.yaml)")
+                    help='params file naming topic and field of every signal (default: the '
+                         'shipped config/estimator.yaml)')
     sp.add_argument('--start', type=float, default=1000.0,
                     help='bag stamp of the first sample, seconds (default 1000)')
     sp.add_argument('--duration', type=float, default=500.0, help='seconds (default 500)')
@@ -721,7 +738,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('-o', '--output', required=True, help='estimate JSON to write')
     sp.add_argument('--noise', metavar='OUT=NU,...',
                     help="noise allowance per output, overriding the model file's `noise` "
-                         '(in the output\'s unit, e.g. 3 sensor sigmas: '
+                         "(in the output's unit, e.g. 3 sensor sigmas: "
                          'theta=6e-4,q=9e-4,alpha=1.5e-3)')
     sp.add_argument('--no-correction', action='store_true',
                     help='skip the constant correction')
@@ -729,7 +746,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help='override the variation of every entry')
     sp.add_argument('--window', type=int,
                     help="rapid-sensitivity window in samples (default: the model file's "
-                         "rapid_window, else the slowest mode decayed to 1 %%, capped)")
+                         'rapid_window, else the slowest mode decayed to 1 %%, capped)')
     sp.add_argument('--lp', choices=['generation', 'full', 'heuristic'], default='generation',
                     help='LP reduction: generation (exact, default), full, heuristic (paper)')
     sp.add_argument('--reject-outliers', action='store_true',
@@ -857,7 +874,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help='seconds between refreshes (default 1)')
     sp.set_defaults(func=cmd_status)
 
-    sp = sub.add_parser('call', help="call an estimator service: solve_now, freeze, unfreeze, "
+    sp = sub.add_parser('call', help='call an estimator service: solve_now, freeze, unfreeze, '
                                      'reset (needs rclpy)')
     sp.add_argument('service', choices=['solve_now', 'freeze', 'unfreeze', 'reset'])
     sp.add_argument('--node', default='estimator',
@@ -912,7 +929,8 @@ def _one_line(text: str) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``modelerr``.
+    """
+    Entry point of ``modelerr``.
 
     Returns the exit code (0 success, 2 bad input, 1 internal error, 130 interrupted); only
     ``--help`` and ``--version``-like actions of argparse raise SystemExit(0).

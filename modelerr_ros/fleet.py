@@ -237,6 +237,7 @@ class Fleet:
         round (``'lp'``), on the driver (tests use it to disturb the cluster at a known point).
     client : distributed.Client, optional
         An existing client (neither ``workers`` nor ``address``).
+
     """
 
     def __init__(self, workers: int | None = None, address: str | None = None,
@@ -283,7 +284,8 @@ class Fleet:
              skip_bad: bool = False, skip_bad_stamps: bool = False,
              simulate: Callable[[str], Record] | None = None
              ) -> tuple[list[FleetRecord], list[str]]:
-        """Read every path on the workers; returns the records and the skipped paths.
+        """
+        Read every path on the workers; returns the records and the skipped paths.
 
         ``simulate`` (benchmarks, tests): a pure function ``name -> Record`` run on the
         workers instead of reading files.
@@ -361,7 +363,8 @@ class Fleet:
 
     def estimate(self, model: LinearModel, records: Sequence[FleetRecord],
                  options: EstimateOptions | None = None, label: str = '') -> Estimate:
-        """Compute :func:`modelerr_ros.core.solver.estimate` on the cluster.
+        """
+        Compute :func:`modelerr_ros.core.solver.estimate` on the cluster.
 
         Not available here: ``--lp full / heuristic`` and fitted initial states.
         """

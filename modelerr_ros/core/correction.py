@@ -1,4 +1,19 @@
-"""Constant correction of the nominal entries by regularised least squares (paper Eqs. 23-24).
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Constant correction of the nominal entries by regularised least squares (paper Eqs. 23-24).
 
 The least-squares problem is solved through its ``Q x Q`` normal equations, accumulated record
 by record (:func:`normal_terms`), so that records can be processed apart (on other machines)
@@ -15,7 +30,8 @@ import numpy.typing as npt
 
 def normal_terms(S: np.ndarray, e: np.ndarray, weights: npt.ArrayLike,
                  output_weights: npt.ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """One record's share ``(M^T M, M^T e)`` of the normal equations, ``M = S / W``.
+    """
+    One record's share ``(M^T M, M^T e)`` of the normal equations, ``M = S / W``.
 
     Parameters
     ----------
@@ -32,6 +48,7 @@ def normal_terms(S: np.ndarray, e: np.ndarray, weights: npt.ArrayLike,
     -------
     A : ndarray (Q, Q)
     r : ndarray (Q,)
+
     """
     W = np.asarray(weights, dtype=float)
     Q = W.size
@@ -66,7 +83,8 @@ def sum_terms(terms: Sequence[tuple[np.ndarray, np.ndarray]], Q: int
 def correction_step(S: Sequence[np.ndarray], e: Sequence[np.ndarray], weights: npt.ArrayLike,
                     g: float, current: npt.ArrayLike | None = None,
                     output_weights: npt.ArrayLike | None = None) -> np.ndarray:
-    """One regularised least-squares step for the constant correction.
+    """
+    One regularised least-squares step for the constant correction.
 
     Solves ``min sum_p,o w_o^2 (sum_q S_oq(p) d_q - e_o(p))^2 + g^2 sum_q (W_q (c_q + d_q))^2``
     for the increment ``d`` of the current correction ``c``, through the normal equations
@@ -91,6 +109,7 @@ def correction_step(S: Sequence[np.ndarray], e: Sequence[np.ndarray], weights: n
     -------
     ndarray (Q,)
         The increment ``d``.
+
     """
     W = np.asarray(weights, dtype=float)
     A, r = sum_terms([normal_terms(Sk, ek, W, output_weights) for Sk, ek in zip(S, e)], W.size)

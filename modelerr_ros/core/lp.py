@@ -245,6 +245,7 @@ class RowBlock:
         Global index of the block's first row.
     label : callable
         Local row index -> description for error messages.
+
     """
 
     def __init__(self, coef: np.ndarray, b: np.ndarray, cost: np.ndarray, ub: np.ndarray,
@@ -328,6 +329,7 @@ def generate(apply: Callable[..., list], cost: np.ndarray, ub: np.ndarray,
         ``apply(fn, *args)`` calls ``fn(block, *args)`` for every source, in source order, and
         returns the results as a list (in this process, or on the workers that hold them).
     cost, ub : ndarray (Q,)
+        Cost weights ``F`` and the scaled upper bounds ``G F`` of the tolerances.
     batch : int, optional
         Rows added per round (default ``max(50, 10 Q)``), taken globally.
     report : callable, optional
@@ -335,6 +337,7 @@ def generate(apply: Callable[..., list], cost: np.ndarray, ub: np.ndarray,
 
     The LP always holds its rows in global index order, so the matrices solved (and the result)
     do not depend on how the rows are split into sources.
+
     """
     t0 = time.perf_counter()
     F = np.asarray(cost, dtype=float)

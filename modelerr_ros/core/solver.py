@@ -1,4 +1,19 @@
-"""The estimation pipeline: correction, re-simulation, rows, outliers, LP, coverage.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The estimation pipeline: correction, re-simulation, rows, outliers, LP, coverage.
 
 One function, :func:`estimate`, serves the CLI, the streaming estimator and the nodes.
 """
@@ -14,7 +29,7 @@ import numpy as np
 from .correction import correction_step
 from .errors import DataError, InfeasibleError, ModelError
 from .estimate import (
-    Coverage, CorrectionInfo, Estimate, LPSummary, Outlier, ParameterEstimate, RecordInfo,
+    CorrectionInfo, Coverage, Estimate, LPSummary, Outlier, ParameterEstimate, RecordInfo,
 )
 from .lp import METHODS, solve_tolerances
 from .model import LinearModel
@@ -27,7 +42,8 @@ HEURISTIC_MERGE = 3  # adjacent samples per representative (the paper: 7500 -> 2
 
 @dataclass(frozen=True)
 class EstimateOptions:
-    """How to estimate (defaults follow the model file and the paper).
+    """
+    How to estimate (defaults follow the model file and the paper).
 
     Attributes
     ----------
@@ -47,6 +63,7 @@ class EstimateOptions:
         Neighbours on each side used for the reference median.
     iterations : int or None
         Maximum correction iterations (None: the model file's value).
+
     """
 
     correction: bool | None = None
@@ -70,8 +87,12 @@ def check_records(model: LinearModel, records: Sequence[Record]) -> None:
 
 
 def _residual(rec: Record, sens: Sensitivities, settle: int = 0) -> np.ndarray:
-    """``y - y_n``; NaN (no row) where an output is missing and at the first ``settle``
-    samples (the predictor has not converged there)."""
+    """
+    Return the residual ``y - y_n``.
+
+    NaN (no row) where an output is missing and at the first ``settle`` samples (the
+    predictor has not converged there).
+    """
     e = rec.y - sens.yn
     if settle:
         e = np.array(e)
@@ -156,8 +177,9 @@ def _allowance_hint(coef: np.ndarray, b: np.ndarray, noise: np.ndarray,
         rows = dead[o::m]
         if rows.any():
             need[outputs[o]] = float(noise[o] + b[o::m][rows].max())
+
     def up3(v: float) -> str:
-        """``v`` rounded up to 3 significant digits (the printed value must suffice)."""
+        """Round ``v`` up to 3 significant digits (the printed value must suffice)."""
         if v <= 0:
             return '0'
         step = 10.0 ** (np.floor(np.log10(v)) - 2)
@@ -185,7 +207,8 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
              base: Sequence[Sensitivities] | None = None,
              x0s: Sequence[np.ndarray | None] | None = None,
              warmups: Sequence[int] | None = None) -> Estimate:
-    """Estimate the constant correction and the tolerances from one or more records.
+    """
+    Estimate the constant correction and the tolerances from one or more records.
 
     Parameters
     ----------
@@ -194,6 +217,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     records : sequence of Record
         Training records (each simulated from its own initial state).
     options : EstimateOptions, optional
+        How to estimate (default: as the model file says).
     base : sequence of Sensitivities, optional
         Sensitivities of ``records`` under ``model`` (after ``options.variation``) with the
         window ``options.window``, already computed by the streaming estimator; computed here
@@ -214,6 +238,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     ------
     InfeasibleError
         A residual that no tolerance can explain (names record, sample and output).
+
     """
     opts = options or EstimateOptions()
     t_start = time.perf_counter()
@@ -370,7 +395,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
 
 def tolerance_estimate(model: LinearModel, tolerances: np.ndarray, window: int | None = None
                        ) -> Estimate:
-    """An :class:`Estimate` with given tolerances and no correction (e.g. nominal +-5 %)."""
+    """Make an :class:`Estimate` with given tolerances, no correction (e.g. nominal +-5 %)."""
     t = np.asarray(tolerances, dtype=float)
     params = _parameters(model, np.zeros(model.Q), t)
     info = model.observer_info()
