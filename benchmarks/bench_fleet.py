@@ -91,7 +91,7 @@ def _rss() -> int:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--workers', type=int, default=2)
     ap.add_argument('--big', action='store_true', help='also 1,000 flights (7.5 M rows)')
     ap.add_argument('--no-serial-above', type=int, default=100,
