@@ -51,6 +51,7 @@ class TopicRouter:
         self.sampler = Sampler(settings, model.r, model.m, names)
         self.topics: dict[str, list[tuple[int, Any]]] = {}
         self.types: dict[str, type] = {}
+        self.lost: dict[str, int] = {}   # messages the middleware reports lost, per topic
         for idx, b in enumerate(self.bound):
             t = b.spec.topic
             if t in self.types and self.types[t] is not b.cls:

@@ -87,9 +87,33 @@ def estimate_msg(est: Estimate):
     return String(data=json.dumps(est.to_dict(), allow_nan=False))
 
 
-def decode_estimate(msg) -> Estimate:
-    """Inverse of :func:`estimate_msg`."""
-    return Estimate.from_dict(json.loads(msg.data), source='estimate topic')
+def decode_estimate(msg, source: str = 'estimate topic') -> Estimate:
+    """Inverse of :func:`estimate_msg`, with the checks an estimate file gets.
+
+    Raises
+    ------
+    EstimateError
+        Text over ``MAX_TEXT_BYTES``, not JSON (NaN and Infinity are not JSON), nested too
+        deeply, not an object, or an estimate :meth:`Estimate.from_dict` rejects (NaN or
+        negative noise or tolerances, a window <= 0 or too large, a malformed model).
+    """
+    from modelerr_ros.core.errors import EstimateError
+    from modelerr_ros.core.fileio import MAX_TEXT_BYTES
+
+    text = msg.data
+    if len(text) > MAX_TEXT_BYTES:
+        raise EstimateError(f'{source}: {len(text)} characters, more than {MAX_TEXT_BYTES}')
+
+    def constant(name: str) -> None:
+        raise ValueError(f'{name} is not a number JSON allows')
+    try:
+        d = json.loads(text, parse_constant=constant)
+    except (ValueError, RecursionError) as exc:
+        why = 'nested too deeply' if isinstance(exc, RecursionError) else str(exc)[:100]
+        raise EstimateError(f'{source}: not valid JSON ({why})') from None
+    if not isinstance(d, dict):
+        raise EstimateError(f'{source}: not a JSON object')
+    return Estimate.from_dict(d, source=source)
 
 
 def interval_names(outputs: Sequence[str]) -> list[str]:

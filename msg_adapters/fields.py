@@ -111,9 +111,20 @@ def has_header(cls: type) -> bool:
     return cls.get_fields_and_field_types().get('header') == 'std_msgs/Header'
 
 
+QUATERNION_NORM_TOL = 1e-3
+
+
 def quaternion_euler(q: Any, which: str) -> float:
-    """Roll, pitch or yaw (rad, Z-Y-X) of a quaternion with fields x, y, z, w."""
+    """Roll, pitch or yaw (rad, Z-Y-X) of a quaternion with fields x, y, z, w.
+
+    A quaternion with a non-finite component or whose norm is not 1 within
+    ``QUATERNION_NORM_TOL`` (e.g. an all-zero orientation an IMU sends when it has none) gives
+    NaN, which the sampler rejects and counts as ``non_finite``: no angle is made up for it.
+    """
     x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if not abs(norm - 1.0) <= QUATERNION_NORM_TOL:   # also False for NaN and inf
+        return math.nan
     if which == 'pitch':
         s = 2.0 * (w * y - z * x)
         return math.asin(max(-1.0, min(1.0, s)))

@@ -94,6 +94,28 @@ def test_euler_round_trip_brute_force():
         np.testing.assert_allclose(got, [roll, pitch, yaw], rtol=0, atol=1e-9)   # fp rounding
 
 
+@pytest.mark.parametrize('xyzw', [
+    (math.nan, 0.0, 0.0, 1.0), (0.0, math.nan, 0.0, 1.0), (0.0, 0.0, 0.0, math.nan),
+    (0.0, math.inf, 0.0, 1.0), (0.0, -math.inf, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0),
+    (0.0, 0.5, 0.0, 0.5), (0.0, 1.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.01),
+], ids=['nan_x', 'nan_y', 'nan_w', 'inf_y', 'minus_inf_y', 'zero', 'norm_0.71', 'norm_1.41',
+        'norm_1.01'])
+@pytest.mark.parametrize('which', ['roll', 'pitch', 'yaw'])
+def test_bad_quaternion_gives_nan_not_an_angle(xyzw, which):
+    from geometry_msgs.msg import Quaternion
+    q = Quaternion()
+    q.x, q.y, q.z, q.w = xyzw
+    assert math.isnan(quaternion_euler(q, which))
+
+
+def test_nearly_unit_quaternion_still_gives_its_angle():
+    from geometry_msgs.msg import Quaternion
+    q = Quaternion()
+    x, y, z, w = euler_quaternion(0.0, 0.3, 0.0)
+    q.x, q.y, q.z, q.w = x * 1.0005, y * 1.0005, z * 1.0005, w * 1.0005   # float32 round trips
+    assert quaternion_euler(q, 'pitch') == pytest.approx(0.3, abs=1e-3)   # norm error 5e-4
+
+
 @pytest.mark.parametrize('tname, path, match', [
     ('sensor_msgs/msg/Imu', 'angular_velocty.y',
      r"'angular_velocty' does not exist in sensor_msgs/msg/Imu.*header, orientation"),

@@ -119,22 +119,33 @@ class StreamingEstimator:
         self._records: list[_RecordStore] = []
         self._current: _RecordStore | None = None
         self._pending: tuple[str | None, npt.ArrayLike | None] = (None, None)
+        self._pending_warmup: int | None = None
         self._lock = threading.Lock()
         self.samples = 0
         self.warmup = int(warmup)
         self._warm: list[tuple[float, np.ndarray, np.ndarray]] = []
 
     # ------------------------------------------------------------------ ingest
-    def new_record(self, name: str | None = None, x0: npt.ArrayLike | None = None) -> None:
-        """Close the current record; the next sample starts a new one (no continuity)."""
+    def new_record(self, name: str | None = None, x0: npt.ArrayLike | None = None,
+                   warmup: int | None = None) -> None:
+        """Close the current record; the next sample starts a new one (no continuity).
+
+        ``warmup`` (samples) overrides the estimator's warm-up for this record only, e.g. a
+        record that starts mid-flight after a gap gets its initial state fitted although the
+        first record started from ``x0`` (``warmup=0``: start from ``x0``).
+        """
+        if warmup is not None and not (isinstance(warmup, (int, np.integer)) and warmup >= 0):
+            raise DataError(f'warm-up of {warmup!r} samples: need a whole number >= 0')
         with self._lock:
             self._current = None
             self._pending = (name, x0)
+            self._pending_warmup = None if warmup is None else int(warmup)
             self._warm = []
 
     def _open(self, warmup: int = 0) -> _RecordStore:
         name, x0 = self._pending
         self._pending = (None, None)
+        self._pending_warmup = None
         store = _RecordStore(self.model, name or f'record{len(self._records)}',
                              self.model.x0 if x0 is None else np.asarray(x0, dtype=float),
                              self.window, warmup, self.gain)
@@ -177,9 +188,10 @@ class StreamingEstimator:
             if last is not None and abs((tt - last) - model.dt) > DT_RTOL * model.dt:
                 raise DataError(f'sample at time {tt}: expected time {last + model.dt:.9g} '
                                 f'(previous + dt); call new_record() after a gap')
-            if store is None and self.warmup and self._pending[1] is None:
+            warmup = self.warmup if self._pending_warmup is None else self._pending_warmup
+            if store is None and warmup and self._pending[1] is None:
                 self._warm.append((tt, uu, yy))
-                if len(self._warm) < self.warmup:
+                if len(self._warm) < warmup:
                     return
                 from .initial import estimate_x0
 
@@ -187,7 +199,7 @@ class StreamingEstimator:
                 x0 = estimate_x0(model, np.array([w[1] for w in W]), np.array([w[2] for w in W]))
                 self._warm = []
                 self._pending = (self._pending[0], x0)
-                store = self._open(self.warmup)
+                store = self._open(warmup)
                 for t_w, u_w, y_w in W:   # outputs kept: the solver masks and refits
                     self._store(store, t_w, u_w, y_w, warm=True)
                 return

@@ -134,6 +134,7 @@ class Parameters:
     def __init__(self, node: Node) -> None:
         self.node = node
         self.specs: dict[str, ParamSpec] = {}
+        self.rejected = 0     # run-time sets rejected (wrong type, out of range, read-only)
 
     def _override(self, name: str) -> Any:
         # rclpy keeps the params-file and -p values meant for this node here (resolved by
@@ -233,6 +234,7 @@ class Parameters:
                 except Exception as exc:  # noqa: BLE001 - a bad set must not end the node
                     reason = f'not applied: {type(exc).__name__}: {exc}'
             if reason:
+                self.rejected += 1
                 self.node.get_logger().warning(f'parameter set rejected: {reason}')
                 return SetParametersResult(successful=False, reason=reason)
             if changes:
@@ -316,6 +318,24 @@ class InputConfig:
 
         return warmup_samples(model.dt, self.warmup_s) if self.record_start == 'estimate' else 0
 
+    def record_warmup(self, model: LinearModel, sample: Any, fresh: bool) -> int:
+        """Warm-up (samples) of the record ``sample`` starts.
+
+        Only the very first record, from its first grid instant, on a node that has not been
+        reset (``fresh``), starts as ``record_start`` says. Every later record (after a gap in
+        an input, dropped messages, a time reset, a ``~/reset`` in mid-record) starts
+        mid-flight: its initial state is fitted to ``warmup_s`` of outputs (open loop), or the
+        observer's predictor converges from ``x0`` over its settling samples, which give no
+        rows and no alarm test. So no drop or restart can make the LP infeasible.
+        """
+        from ..core.initial import warmup_samples
+
+        if fresh and sample.record == 0 and sample.index == 0:
+            return self.warmup(model)
+        if model.observer is not None:
+            return 0
+        return warmup_samples(model.dt, self.warmup_s if self.warmup_s > 0 else 20.0)
+
 
 def read_input_config(params: Parameters, warmup_note: str) -> InputConfig:
     """Declare and check the shared parameters; ``warmup_note`` says what the warm-up
@@ -345,12 +365,21 @@ def read_input_config(params: Parameters, warmup_note: str) -> InputConfig:
 SAMPLE_LEVEL = ('record_reset', 'time_reset', 'output_missing')
 
 
-def sampler_status(sampler: Any) -> dict[str, Any]:
+def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict[str, Any]:
     """The sampler's counts for /diagnostics: ``rejected_<reason>`` for dropped messages,
-    the sample-level events under their own names."""
+    the sample-level events under their own names; ``messages_lost`` (the middleware's
+    message-lost event on the signal subscriptions, per topic when any) and
+    ``parameter_sets_rejected``."""
     vals: dict[str, Any] = {'messages_accepted': sampler.accepted}
     for reason, v in sampler.counts.items():
         vals[reason if reason in SAMPLE_LEVEL else f'rejected_{reason}'] = v
+    if router is not None:
+        lost = getattr(router, 'lost', {})
+        vals['messages_lost'] = sum(lost.values())
+        if any(lost.values()):
+            vals['messages_lost_by_topic'] = ','.join(f'{t}={n}' for t, n in lost.items() if n)
+    if params is not None:
+        vals['parameter_sets_rejected'] = params.rejected
     return vals
 
 
@@ -370,8 +399,21 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
     """One subscription per configured topic; ``handler(topic, msg)``.
 
     An unexpected error in the handler is logged (throttled) and counted in
-    ``router.sampler.counts['internal_error']``; it never ends the node.
+    ``router.sampler.counts['internal_error']``; it never ends the node. Messages the
+    middleware reports lost (rmw message-lost event: e.g. a best-effort sample dropped, or a
+    sample the publisher dropped from its history before this reader got it) are counted per
+    topic in ``router.lost``.
     """
+    from rclpy.event_handler import SubscriptionEventCallbacks
+
+    router.lost = {t: 0 for t in router.types}
+
+    def lost(topic: str, info: Any) -> None:
+        n = int(getattr(info, 'total_count_change', 0) or 0)
+        router.lost[topic] += n
+        node.get_logger().warning(f'{n} message(s) on {topic} lost before this node got them '
+                                  f'({router.lost[topic]} in all; see /diagnostics)',
+                                  throttle_duration_sec=5.0)
     def safe(topic: str, msg: Any) -> None:
         try:
             handler(topic, msg)
@@ -384,8 +426,9 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
 
     subs = []
     for topic, cls in router.types.items():
+        events = SubscriptionEventCallbacks(message_lost=lambda info, t=topic: lost(t, info))
         subs.append(node.create_subscription(cls, topic, lambda msg, t=topic: safe(t, msg),
-                                             qos, callback_group=group))
+                                             qos, callback_group=group, event_callbacks=events))
     return subs
 
 

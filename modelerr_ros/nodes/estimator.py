@@ -10,6 +10,7 @@ and written atomically to ``estimate_file`` (plus the samples beside it, so a re
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 import threading
 import time
 from typing import Any
@@ -108,6 +109,7 @@ class EstimatorNode(Node):
             warmup=self.cfg.inputs.warmup(self.model))
         self.sampler = self.router.sampler
         self._record_id: int | None = None
+        self._was_reset = False
         self.rejected_core = 0
         self.frozen = False
         self.rmi_alarm = False
@@ -213,8 +215,16 @@ class EstimatorNode(Node):
         """One grid sample into the core; while not learning its outputs are masked (NaN),
         so the nominal state goes on but no row is added."""
         if s.record != self._record_id:
+            fresh = self._record_id is None and not self._was_reset
             self._record_id = s.record
-            self.core.new_record(f'live{self.core.record_count}')
+            warm = self.cfg.inputs.record_warmup(self.model, s, fresh)
+            self.core.new_record(f'live{self.core.record_count}', warmup=warm)
+            if not fresh:
+                self.get_logger().info(
+                    f'record live{self.core.record_count} starts mid-flight at '
+                    f'{s.stamp_ns * 1e-9:.3f} s (after a gap, dropped messages or a time '
+                    f'reset): ' + (f'initial state fitted to its first {warm} samples' if warm
+                                   else "the observer's settling samples give no rows"))
         if self._hold_from is not None:
             if self._hold_from < 0:
                 self._hold_from = s.time
@@ -269,6 +279,7 @@ class EstimatorNode(Node):
             self.core.reset()
             self._generation += 1
             self._record_id = None
+            self._was_reset = True
             self._info_at_solve = -1
             self._info_at_fail = -1
             self.last_error = ''
@@ -383,8 +394,8 @@ class EstimatorNode(Node):
                 self.latest = est
         log = common.logger(self)
         if est is None:
-            log.error(f'solve on {n} samples failed: {error} (not retried until new samples '
-                      'arrive)')
+            log.error(f'solve on {n} learned samples failed: {error} (the estimate in force '
+                      'is kept; not retried until new samples arrive)')
             return
         if not self._stop.is_set():
             self.publish_estimate(est)
@@ -396,8 +407,9 @@ class EstimatorNode(Node):
             except OSError as exc:
                 self.write_error = f'cannot write {self.cfg.estimate_file}: {exc}'
                 common.logger(self).error(self.write_error)
-        common.logger(self).info(f'estimate from {n} samples in {1e3 * seconds:.0f} ms, LP '
-                                 f'{est.lp.status}'
+        received = sum(s.record.N for s in snap)
+        common.logger(self).info(f'estimate from {n} learned samples ({received} received) in '
+                                 f'{1e3 * seconds:.0f} ms, LP {est.lp.status}'
                                  + (': final, now monitoring' if final else ''))
 
     def publish_estimate(self, est: Estimate) -> None:
@@ -414,12 +426,18 @@ class EstimatorNode(Node):
 
     def _resume(self) -> None:
         path = self.cfg.estimate_file
+        spath = samples_path(path)
+        est = None
+        if not Path(path).exists() and spath.exists():
+            # stopped before its first solve: the samples only
+            n = self.core.restore(load_samples(spath, self.model))
+            self.get_logger().info(f'resumed {n} samples from {spath} (no estimate yet)')
+            return
         try:
             est = Estimate.load(path)
             est.check_model(self.model)
         except ModelerrError as exc:
             raise UsageError(f'cannot resume from {path!r}: {exc}') from None
-        spath = samples_path(path)
         if spath.exists():
             n = self.core.restore(load_samples(spath, self.model))
             self._info_at_solve = learned_in(self.core.snapshot())
@@ -437,7 +455,7 @@ class EstimatorNode(Node):
             'samples_ingested': self.core.samples, 'samples_learned': self.learned_samples,
             'records': self.core.record_count, 'solves': self.solves, 'solving': self._busy,
             'last_outcome': self.last_outcome, 'solve_period_s': self.cfg.solve_period_s,
-            **common.sampler_status(self.sampler),
+            **common.sampler_status(self.sampler, self.router, self.params),
         }
         vals['rejected_core'] = self.rejected_core
         if self.cfg.mode == 'learn_then_monitor':
@@ -474,8 +492,9 @@ class EstimatorNode(Node):
         self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
     def close(self) -> None:
-        """Stop the worker and wait for it: a solve under way finishes and its files are
-        written (nothing is published any more)."""
+        """Stop the worker and wait for it (a solve under way finishes and its files are
+        written; nothing is published any more), then write every sample received and the
+        last estimate, so a restart with ``resume`` loses nothing."""
         self._stop.set()
         self._wake.set()
         if self._worker.is_alive() and self._busy:
@@ -483,6 +502,33 @@ class EstimatorNode(Node):
         self._worker.join(timeout=120.0)
         if self._worker.is_alive():
             common.logger(self).warning('the solve did not end within 120 s: stopping without it')
+            return
+        self.final_write()
+
+    def final_write(self) -> None:
+        """At a stop: the samples the sampler still holds into the core, then the samples
+        file and the last estimate (when ``estimate_file`` is set)."""
+        log = common.logger(self)
+        try:
+            for s in self.sampler.flush():
+                self.ingest(s)
+        except Exception as exc:  # noqa: BLE001 - write what there is
+            log.error(f'stopping: the last samples were not taken: {type(exc).__name__}: {exc}')
+        if not self.cfg.estimate_file:
+            return
+        snap = self.core.snapshot()
+        try:
+            save_samples(samples_path(self.cfg.estimate_file), snap, self.model)
+            if self.latest is not None:
+                self.latest.save(self.cfg.estimate_file)
+        except OSError as exc:
+            log.error(f'stopping: cannot write {self.cfg.estimate_file}: {exc}')
+            return
+        n = sum(s.record.N for s in snap)
+        log.info(f'stopped: {n} samples written to {samples_path(self.cfg.estimate_file)}'
+                 + (f', the estimate from {self.last_solve.get("samples", 0)} samples to '
+                    f'{self.cfg.estimate_file}' if self.latest is not None else
+                    ' (no estimate yet)'))
 
 
 def learned_in(snap) -> int:

@@ -103,7 +103,8 @@ class RmiMonitorNode(Node):
         self.alarm_since_ns: int | None = None
         self.outside = np.zeros(self.model.m, dtype=bool)
         self.alarms = 0
-        self.warmup = self.cfg.inputs.warmup(self.model)
+        self.warmup = self.cfg.inputs.warmup(self.model)   # of the current record
+        self.record_starts = 0
         self.warming = 0
 
         self.pub_iv = self.create_publisher(JointState, common.INTERVALS_TOPIC,
@@ -158,6 +159,7 @@ class RmiMonitorNode(Node):
             raise UsageError(f'estimate from {source} is for inputs {list(m.inputs)} and outputs '
                              f'{list(m.outputs)}; the node is configured for '
                              f'{list(self.model.inputs)} and {list(self.model.outputs)}')
+        est.check_model(self.model)   # another model's shape, entries, dt or fixed values
         self.source_estimate = est
         self.estimate = self._with_margin(est)
         self._rerun()
@@ -189,6 +191,9 @@ class RmiMonitorNode(Node):
                     f'ALARM (record re-run with the new setting) since '
                     f'{_secs(self.alarm_since_ns)}: {", ".join(self._in_alarm())} outside for '
                     f'{self.cfg.k} samples')
+            else:
+                self.get_logger().info('alarm cleared (record re-run with the new setting): '
+                                       'every output inside its interval')
             self.pub_alarm.publish(Bool(data=self.alarm))
             self.publish_diagnostics()
 
@@ -223,12 +228,17 @@ class RmiMonitorNode(Node):
         return mon
 
     def on_estimate(self, msg: String) -> None:
+        """A new estimate from the topic; a rejected one is counted and logged, and the
+        estimate in force (if any) is kept."""
         try:
             est = encode.decode_estimate(msg)
             self.set_estimate(est, 'topic')
         except (ModelerrError, ValueError) as exc:
             self.rejected_estimates += 1
-            self.get_logger().error(f'estimate on {self.cfg.estimate_topic} rejected: {exc}')
+            keep = ('keeping the estimate in force' if self.estimate is not None
+                    else 'still no estimate')
+            self.get_logger().error(f'estimate on {self.cfg.estimate_topic} rejected '
+                                    f'({keep}): {str(exc)[:300]}')
 
     # ------------------------------------------------------------------ samples
     def on_message(self, topic: str, msg: Any) -> None:
@@ -238,7 +248,17 @@ class RmiMonitorNode(Node):
 
     def step(self, s) -> None:
         if s.record != self._record_id:
+            fresh = self._record_id is None
             self._record_id = s.record
+            self.warmup = self.cfg.inputs.record_warmup(self.model, s, fresh)
+            self.record_starts += 1
+            if not fresh:
+                self.get_logger().info(
+                    f'record starts mid-flight at {s.stamp_ns * 1e-9:.3f} s (after a gap, '
+                    'dropped messages or a time reset): '
+                    + (f'no intervals for its first {self.warmup} samples (initial-state fit)'
+                       if self.warmup else "the observer's settling samples have no alarm "
+                       'test'))
             self.history_t, self.history_u, self.history_y = [], [], []
             self.history_full = False
             self.monitor = None if self.warmup else self._new_monitor()
@@ -267,12 +287,16 @@ class RmiMonitorNode(Node):
         self.published += 1
         if alarm != self.alarm:
             self.alarm = alarm
+            since = self.alarm_since_ns
             self.alarm_since_ns = s.stamp_ns if alarm else None
             if alarm:
                 self.alarms += 1
                 self.get_logger().error(f'ALARM at {s.stamp_ns * 1e-9:.3f} s: '
                                         f'{", ".join(self._in_alarm())} outside for '
                                         f'{self.cfg.k} samples')
+            else:
+                self.get_logger().info(f'alarm cleared at {s.stamp_ns * 1e-9:.3f} s (raised at '
+                                       f'{_secs(since)}): every output inside its interval')
             self.pub_alarm.publish(Bool(data=alarm))
             self.publish_diagnostics()
 
@@ -284,7 +308,7 @@ class RmiMonitorNode(Node):
                                 'setting_reruns': self.reruns,
                                 'estimates_rejected': self.rejected_estimates,
                                 'alarm_episodes': self.alarms, 'k': self.cfg.k,
-                                **common.sampler_status(self.sampler)}
+                                **common.sampler_status(self.sampler, self.router, self.params)}
         if self.estimate is not None:
             vals['margin'] = self.estimate.margin
         outside = [o for o, b in zip(self.model.outputs, self.outside) if b]
