@@ -4,7 +4,8 @@
 /**:                               # any node name and namespace (-r __ns:=/f16, -r __node:=...)
   ros__parameters:
     model_file: ''                 # empty: the shipped F-16 model (config/f16_longitudinal.yaml)
-    estimate_file: /tmp/modelerr/f16_estimate.json
+    # estimate_file: default $XDG_STATE_HOME/modelerr_ros/<namespace>_estimator.json
+    #   (~/.local/state/modelerr_ros/estimator.json); '' for no file
     resume: false
     mode: adaptive                 # or learn_then_monitor
     learn_duration_s: 300.0

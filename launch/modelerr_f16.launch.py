@@ -1,11 +1,13 @@
 """Start the estimator and the RMI node with the F-16 configuration.
 
     ros2 launch modelerr_ros modelerr_f16.launch.py [mode:=learn_then_monitor]
-        [estimate_file:=/tmp/modelerr/f16_estimate.json] [use_sim_time:=true] [namespace:=f16]
+        [estimate_file:=PATH] [use_sim_time:=true] [namespace:=f16]
 
 The params files are keyed ``/**``, so they apply under any namespace: with ``namespace:=f16``
 the topics become ``/f16/modelerr/...`` and the services ``/f16/estimator/...``; give each
-vehicle its own ``estimate_file``.
+vehicle its own ``estimate_file``. The default estimate file is
+``$XDG_STATE_HOME/modelerr_ros/<namespace>_estimator.json`` (``~/.local/state/...`` when
+``XDG_STATE_HOME`` is not set), the user's own state directory.
 """
 
 import os
@@ -17,6 +19,13 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 
+def default_estimate_file(namespace: str = '') -> str:
+    state = os.environ.get('XDG_STATE_HOME') or os.path.join(os.path.expanduser('~'), '.local',
+                                                             'state')
+    name = (namespace.strip('/').replace('/', '_') + '_' if namespace.strip('/') else '')
+    return os.path.join(state, 'modelerr_ros', name + 'estimator.json')
+
+
 def generate_launch_description():
     config = os.path.join(get_package_share_directory('modelerr_ros'), 'config')
     mode = LaunchConfiguration('mode')
@@ -26,8 +35,9 @@ def generate_launch_description():
     return LaunchDescription([
         DeclareLaunchArgument('mode', default_value='adaptive',
                               description='adaptive or learn_then_monitor'),
-        DeclareLaunchArgument('estimate_file', default_value='/tmp/modelerr/f16_estimate.json',
-                              description='estimate JSON written after every solve'),
+        DeclareLaunchArgument('estimate_file', default_value=default_estimate_file(),
+                              description='estimate JSON written after every solve and at a '
+                              'stop (default under the user state directory)'),
         DeclareLaunchArgument('use_sim_time', default_value='false',
                               description='follow /clock (bag replay)'),
         DeclareLaunchArgument('namespace', default_value='',

@@ -52,9 +52,10 @@ class Proc:
     def __init__(self, args: list[str], log: Path, domain: int) -> None:
         self.log_path = log
         self._fh = open(log, 'w')
+        env = ros_env(domain)
+        env['XDG_STATE_HOME'] = str(log.parent / 'state')   # a node's default estimate file
         self.p = subprocess.Popen([sys.executable, *args], stdout=self._fh,
-                                  stderr=subprocess.STDOUT, env=ros_env(domain),
-                                  cwd=str(log.parent))
+                                  stderr=subprocess.STDOUT, env=env, cwd=str(log.parent))
 
     def log(self) -> str:
         if not self._fh.closed:

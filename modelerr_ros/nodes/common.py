@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
 import math
+import os
+from pathlib import Path
 import sys
 from typing import Any, Callable
 
@@ -45,6 +47,21 @@ def stream_qos(depth: int, reliability: str = 'reliable') -> QoSProfile:
                          'best_effort')
     return QoSProfile(depth=max(1, int(depth)), reliability=rel,
                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+
+
+def state_dir() -> Path:
+    """The user's state directory for the nodes: ``$XDG_STATE_HOME/modelerr_ros`` (default
+    ``~/.local/state/modelerr_ros``)."""
+    base = os.environ.get('XDG_STATE_HOME') or os.path.join(os.path.expanduser('~'), '.local',
+                                                            'state')
+    return Path(base) / 'modelerr_ros'
+
+
+def default_estimate_file(node: Any = None) -> str:
+    """Where the estimator keeps its estimate by default: one file per node (namespace and
+    name), e.g. ``~/.local/state/modelerr_ros/f16_estimator.json`` for ``/f16/estimator``."""
+    fqn = node.get_fully_qualified_name() if isinstance(node, Node) else '/estimator'
+    return str(state_dir() / (fqn.strip('/').replace('/', '_') + '.json'))
 
 
 def fmt(value: Any) -> str:
@@ -448,7 +465,66 @@ def status_name(node: Node, what: str) -> str:
     return f'{node.get_fully_qualified_name().lstrip("/")}: {what}'
 
 
-def run(node_factory: Callable[[], Node], args=None) -> int:
+class SpecCollector:
+    """Stands in for :class:`Parameters` to list a node's parameters without ROS (``--help``):
+    every ``declare`` records its spec and returns the default."""
+
+    def __init__(self) -> None:
+        self.specs: list[ParamSpec] = []
+
+    def declare(self, name: str, default: Any, description: str, *, runtime: bool = False,
+                lo: float | None = None, hi: float | None = None,
+                choices: tuple[str, ...] = ()) -> Any:
+        self.specs.append(ParamSpec(name, default, description, runtime, lo, hi,
+                                    tuple(choices)))
+        return default
+
+    def declare_untyped(self, name: str, description: str) -> Any:
+        self.specs.append(ParamSpec(name, None, description))
+        return None
+
+
+def usage(executable: str, doc: str, read_config: Callable[[Any], Any]) -> str:
+    """``--help`` text: what the node does, how to start it, every parameter with its
+    default and description (signals for the shipped F-16 model)."""
+    col = SpecCollector()
+    read_config(col)
+    declare_signals(col, default_model())
+    lines = [f'usage: {executable} [--help] [--ros-args --params-file FILE ... -p NAME:=VALUE '
+             '...]', '', doc.strip().splitlines()[0], '',
+             'parameters (default; [runtime]: can be set while the node runs):']
+    for sp in col.specs:
+        default = ('(by the params file)' if sp.default is None else
+                   str(sp.default).lower() if isinstance(sp.default, bool) else fmt(sp.default))
+        if sp.name.startswith('signals.'):
+            continue
+        text = sp.description + (f' (one of: {", ".join(sp.choices)})' if sp.choices else '')
+        rng = ''
+        if sp.lo is not None or sp.hi is not None:
+            rng = f' [{fmt(sp.lo) if sp.lo is not None else ""}..' \
+                  f'{fmt(sp.hi) if sp.hi is not None else ""}]'
+        lines.append(f'  {sp.name} = {default}{rng}{" [runtime]" if sp.runtime else ""}')
+        lines.append(f'      {text}')
+    lines += ['  signals.<name>.topic / .type / .field / .scale  for every model input and '
+              'output',
+              '      which topic, message type and field carries the signal, and the factor to '
+              'model units', '',
+              'Example: ' + executable + ' --ros-args --params-file config/signals.yaml '
+              f'--params-file config/{"estimator" if "estimator" in executable else "rmi"}'
+              '.yaml']
+    return '\n'.join(lines)
+
+
+def wants_help(args: list[str] | None) -> bool:
+    """``-h`` or ``--help`` before any ``--ros-args``."""
+    argv = sys.argv[1:] if args is None else list(args)
+    if '--ros-args' in argv:
+        argv = argv[:argv.index('--ros-args')]
+    return '-h' in argv or '--help' in argv
+
+
+def run(node_factory: Callable[[], Node], args=None,
+        help_text: Callable[[], str] | None = None) -> int:
     """init / spin / try_shutdown, with configuration errors as one line.
 
     Ctrl-C (SIGINT) or SIGTERM ends the node cleanly from any state, exit code 0. rclpy's own
@@ -467,6 +543,9 @@ def run(node_factory: Callable[[], Node], args=None) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    if help_text is not None and wants_help(args):
+        print(help_text())
+        return 0
     stop: list[int] = []
 
     def interrupt(signum: int, frame: Any) -> None:

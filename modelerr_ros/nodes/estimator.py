@@ -66,8 +66,12 @@ def read_config(params: common.Parameters) -> EstimatorConfig:
     d = params.declare
     cfg = EstimatorConfig(
         model_file=d('model_file', '', 'model YAML file (empty: the shipped F-16 model)'),
-        estimate_file=d('estimate_file', '', 'estimate JSON written after every solve '
-                        '(samples beside it as .samples.npz); empty: no file'),
+        estimate_file=d('estimate_file', common.default_estimate_file(getattr(params, 'node',
+                                                                              None)),
+                        'estimate JSON written after every solve and at a stop (samples beside '
+                        'it as .samples.npz); default: <namespace>_<node>.json under '
+                        '$XDG_STATE_HOME/modelerr_ros (~/.local/state/modelerr_ros); empty: no '
+                        'file'),
         resume=d('resume', False, 'start from estimate_file and its samples: publish the '
                  'estimate at once and keep its rows'),
         solve_period_s=d('solve_period_s', 120.0, 'seconds of node time between solves (a '
@@ -537,7 +541,8 @@ def learned_in(snap) -> int:
 
 
 def main(args=None) -> int:
-    return common.run(EstimatorNode, args)
+    return common.run(EstimatorNode, args, help_text=lambda: common.usage(
+        'modelerr-estimator', __doc__, read_config))
 
 
 if __name__ == '__main__':

@@ -336,7 +336,8 @@ def _secs(stamp_ns: int | None) -> str:
 
 
 def main(args=None) -> int:
-    return common.run(RmiMonitorNode, args)
+    return common.run(RmiMonitorNode, args, help_text=lambda: common.usage(
+        'modelerr-rmi-monitor', __doc__, read_config))
 
 
 if __name__ == '__main__':
