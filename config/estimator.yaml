@@ -19,6 +19,8 @@
     record_start: model            # model: records start at the model's x0 (trim, at takeoff);
                                    # estimate: fit x0 to the first warmup_s (start mid-flight)
     warmup_s: 20.0
+    gap_start: estimate            # a record after a gap, drop or time reset starts mid-flight
+                                   # (x0 fitted to its first warmup_s); model: from x0
     signals:
       elevator:                    # model input, deg; the surfaces topic carries rad
         topic: /fcs/surfaces

@@ -162,8 +162,9 @@ def test_both_nodes_under_a_namespace(tmp_path, flights, domain, listener):
     /f16/estimator/..., nothing is published on the root topics."""
     for topic in ('/modelerr/estimate', '/modelerr/intervals'):
         listener.msgs[topic].clear()
-    over = write_params(tmp_path / 'p.yaml', {'/**': {
-        'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1, 'pause_on_alarm': False}})
+    over = write_params(tmp_path / 'p.yaml', {'/**': {   # two flights from trim (gap_start)
+        'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1, 'pause_on_alarm': False,
+        'gap_start': 'model'}})
     est = start_node('estimator', tmp_path, 'estimator_ns', domain,
                      [CONFIG / 'estimator.yaml', over], remaps=['__ns:=/f16'])
     rmi = start_node('rmi_monitor', tmp_path, 'rmi_ns', domain, [CONFIG / 'rmi.yaml', over],

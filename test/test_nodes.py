@@ -80,12 +80,16 @@ def ingested(listener, node='estimator'):
 def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None):
     """Estimator (and RMI node, when ``rmi`` is a dict) with the shipped F-16 config plus
     this test's overrides; defaults: no periodic solve, status every 0.1 s, no alarm pause."""
-    base = {'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1, 'pause_on_alarm': 'false'}
+    # gap_start model: the flights played one after another each start at trim, as the CLI's
+    # records (each from x0) that the node's results are compared with
+    base = {'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1, 'pause_on_alarm': 'false',
+            'gap_start': 'model'}
     text = 'estimator:\n  ros__parameters:\n' + ''.join(
         f'    {k}: {v}\n' for k, v in {**base, **(estimator or {})}.items())
     if rmi is not None:
         text += 'rmi_monitor:\n  ros__parameters:\n' + ''.join(
-            f'    {k}: {v}\n' for k, v in {'diagnostics_period_s': 0.1, **rmi}.items())
+            f'    {k}: {v}\n' for k, v in {'diagnostics_period_s': 0.1, 'gap_start': 'model',
+                                          **rmi}.items())
     params = tmp_path / f'{tag}_params.yaml'
     params.write_text(text)
     est = start_node('estimator', tmp_path, f'estimator_{tag}', domain,

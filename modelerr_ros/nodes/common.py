@@ -324,6 +324,7 @@ class InputConfig:
     qos_reliability: str
     record_start: str
     warmup_s: float
+    gap_start: str = 'estimate'
 
     def qos(self) -> QoSProfile:
         """QoS of the signal subscriptions."""
@@ -349,6 +350,8 @@ class InputConfig:
 
         if fresh and sample.record == 0 and sample.index == 0:
             return self.warmup(model)
+        if self.record_start == 'model' and self.gap_start == 'model':
+            return 0    # every record a new flight from trim (the CLI's records)
         if model.observer is not None:
             return 0
         return warmup_samples(model.dt, self.warmup_s if self.warmup_s > 0 else 20.0)
@@ -372,6 +375,11 @@ def read_input_config(params: Parameters, warmup_note: str) -> InputConfig:
                        choices=tuple(START_MODES)),
         warmup_s=d('warmup_s', 20.0, 'seconds of data used to fit the initial state when '
                    f'record_start is estimate ({warmup_note})', lo=0.0, hi=86400.0),
+        gap_start=d('gap_start', 'estimate', 'initial state of a record that starts after a '
+                    'gap in an input, dropped messages, a time reset or ~/reset: estimate '
+                    '(mid-flight: fitted to its first warmup_s of outputs; with an observer, '
+                    "the predictor's settling samples are masked) or model (x0: only when "
+                    'every such record is a new flight from trim)', choices=tuple(START_MODES)),
     )
     if cfg.record_start == 'estimate' and not cfg.warmup_s > 0:
         raise UsageError(f'warmup_s = {cfg.warmup_s} must be > 0 when record_start is '

@@ -1,0 +1,451 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""Faults over real DDS: a link drop, a burst, bad values, a rogue estimate, a clean stop.
+
+The flights are published from this test's own node (so the test knows every message sent and
+its stamp); the nodes run as separate processes. Every wait is on the graph (subscription
+counts) or on the nodes' /diagnostics counts reaching what was sent, never on a sleep.
+"""
+
+import json
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from ros_helpers import CONFIG, Listener, domain_id, modelerr, start_node, write_params
+
+pytestmark = pytest.mark.ros
+
+DT = 0.2
+MODEL = str(CONFIG / 'f16_longitudinal.yaml')
+
+
+@pytest.fixture(scope='module')
+def domain():
+    return domain_id(41)
+
+
+@pytest.fixture(scope='module')
+def listener(domain):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool, String
+
+    from modelerr_ros.nodes.common import latched, stream_qos
+
+    lis = Listener(domain)
+    lis.subscribe(String, '/modelerr/estimate', latched())
+    lis.subscribe(Bool, '/modelerr/alarm', latched())
+    lis.subscribe(JointState, '/modelerr/intervals', stream_qos(20000))
+    lis.subscribe(DiagnosticArray, '/diagnostics', stream_qos(1000))
+    yield lis
+    lis.close()
+
+
+@pytest.fixture(scope='module')
+def flights(tmp_path_factory):
+    """Healthy flights: a, b, c (the flight under test, 240 s) and long (1100 s, for the
+    burst); an offline estimate from all four for the RMI node."""
+    d = tmp_path_factory.mktemp('flights')
+    for name, seed, dur in (('a', 31, 150), ('b', 32, 150), ('c', 33, 240), ('long', 34, 1100)):
+        modelerr('simulate', 'f16', '-o', str(d / f'{name}.csv'), '--duration', str(dur),
+                 '--seed', str(seed), cwd=d)
+    # the RMI node's estimate covers the flights under test: on them, any alarm is false
+    modelerr('estimate', MODEL, *(str(d / f'{n}.csv') for n in ('a', 'b', 'c', 'long')), '-o',
+             str(d / 'ab.json'), cwd=d)
+    return d
+
+
+class Feeder:
+    """A flight's messages published from the test's node, in stamp order."""
+
+    def __init__(self, listener, csv):
+        from modelerr_ros.core.records import read_csv
+        from modelerr_ros.examples.f16 import f16_model
+        from modelerr_ros.ingest import TopicRouter
+        from modelerr_ros.nodes.common import stream_qos
+        from modelerr_ros.player import record_messages
+        from modelerr_ros.signals import load_params_file, sampler_settings, signal_specs
+
+        model = f16_model()
+        params = load_params_file(CONFIG / 'estimator.yaml')
+        specs = signal_specs(model, params)
+        router = TopicRouter(model, specs, sampler_settings(model, params))
+        self.record = read_csv(csv, model)
+        self.messages = list(record_messages(self.record, specs, int(1000e9)))
+        self.pubs = {t: listener.node.create_publisher(cls, t, stream_qos(100000))
+                     for t, cls in router.types.items()}
+        self.types = dict(router.types)
+        self.sent = 0
+        self.listener = listener
+
+    def wait_matched(self, n):
+        self.listener.wait_for(lambda: all(p.get_subscription_count() >= n
+                                           for p in self.pubs.values()), 30,
+                               f'{n} subscriber(s) on every signal topic')
+
+    def play(self, t_from, t_to, rate):
+        """Publish the messages stamped in [1000 + t_from, 1000 + t_to) s; ``rate`` times real
+        time, 0: as fast as possible (a burst). Returns the number published."""
+        lo, hi = int((1000 + t_from) * 1e9), int((1000 + t_to) * 1e9)
+        chunk = [m for m in self.messages if lo <= m[0] < hi]
+        t0 = time.monotonic()
+        for stamp, topic, msg in chunk:
+            if rate > 0:
+                delay = t0 + (stamp - lo) * 1e-9 / rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            self.pubs[topic].publish(msg)
+        self.sent += len(chunk)
+        return len(chunk)
+
+    def last_stamp(self, t_to):
+        return max(m[0] for m in self.messages if m[0] < int((1000 + t_to) * 1e9))
+
+
+def status(listener, node):
+    return listener.status(node) or {}
+
+
+def count(listener, node, key):
+    return int(status(listener, node).get(key, -1))
+
+
+def wait_count(listener, node, key, n, timeout=120):
+    listener.wait_for(lambda: count(listener, node, key) >= n, timeout,
+                      f'{node} {key} >= {n} (now {count(listener, node, key)})')
+
+
+def wait_received(listener, node, feeder, timeout=120):
+    """Every message sent has reached ``node``: accepted, rejected or reported lost."""
+    def done():
+        st = status(listener, node)
+        if not st:
+            return False
+        got = int(st['messages_accepted']) + int(st['messages_lost']) + sum(
+            int(v) for k, v in st.items() if k.startswith('rejected_'))
+        return got >= feeder.sent
+    listener.wait_for(done, timeout, f'{node} to account for {feeder.sent} messages '
+                      f'(status {status(listener, node)})')
+
+
+def wait_interval(listener, stamp_ns, timeout=120):
+    from msg_adapters.fields import stamp_ns as stamp_of
+
+    listener.wait_for(lambda: any(stamp_of(m) >= stamp_ns
+                                  for m in listener.get('/modelerr/intervals')[-50:]),
+                      timeout, f'the interval stamped {stamp_ns * 1e-9:.1f} s')
+
+
+def solve_now(listener):
+    from msg_adapters.encode import decode_estimate
+
+    n0 = len(listener.get('/modelerr/estimate'))
+    s0 = count(listener, 'estimator', 'solves')
+    resp = listener.call_trigger('/estimator/solve_now')
+    assert resp.success, resp.message
+    listener.wait_for(lambda: count(listener, 'estimator', 'solves') > s0
+                      and len(listener.get('/modelerr/estimate')) > n0, 120, 'the new estimate')
+    return decode_estimate(listener.get('/modelerr/estimate')[-1])
+
+
+def offline_alarms(tmp_path, flights, name, estimate):
+    """Alarm samples ``modelerr monitor`` finds on a flight (the healthy reference)."""
+    out = tmp_path / f'{name}_iv.csv'
+    modelerr('monitor', MODEL, str(estimate), str(flights / f'{name}.csv'), '-o', str(out),
+             cwd=tmp_path)
+    with open(out) as fh:
+        head = fh.readline().strip().split(',')
+        data = np.loadtxt(fh, delimiter=',', ndmin=2)
+    return int(data[:, head.index('alarm')].sum()) if 'alarm' in head else 0
+
+
+def start_pair(tmp_path, tag, domain, flights, estimator=None, rmi=None):
+    params = write_params(tmp_path / f'{tag}.yaml', {
+        'estimator': {'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1,
+                      'pause_on_alarm': False, 'estimate_file': '', **(estimator or {})},
+        'rmi_monitor': {'diagnostics_period_s': 0.1, 'estimate_file': str(flights / 'ab.json'),
+                        **(rmi or {})}})
+    est = start_node('estimator', tmp_path, f'est_{tag}', domain,
+                     [CONFIG / 'estimator.yaml', params])
+    rmi_p = start_node('rmi_monitor', tmp_path, f'rmi_{tag}', domain, [CONFIG / 'rmi.yaml', params])
+    return est, rmi_p
+
+
+def assert_clean(proc):
+    log = proc.log()
+    for bad in ('Traceback', 'not processed', 'internal error'):
+        assert bad not in log, f'{bad!r} in the log:\n{log[-3000:]}'
+
+
+def test_link_drop_mid_flight_learning_goes_on_without_false_alarm(tmp_path, flights, domain,
+                                                                   listener):
+    """Every topic silent for 5 s at 80 s: a new record, started mid-flight, stays feasible."""
+    assert offline_alarms(tmp_path, flights, 'c', flights / 'ab.json') == 0   # healthy flight
+    listener.msgs['/diagnostics'].clear()
+    feeder = Feeder(listener, flights / 'c.csv')
+    est, rmi = start_pair(tmp_path, 'drop', domain, flights)
+    try:
+        feeder.wait_matched(2)
+        feeder.play(0, 80, rate=40)
+        feeder.play(85, 240, rate=40)
+        wait_received(listener, 'estimator', feeder)
+        wait_received(listener, 'rmi_monitor', feeder)
+        wait_interval(listener, feeder.last_stamp(240) - int(2 * DT * 1e9))
+        st = status(listener, 'estimator')
+        assert int(st['record_reset']) == 1 and int(st['records']) == 2, st
+        node_est = solve_now(listener)
+        assert node_est.lp.status == 'optimal'
+        assert [r.name for r in node_est.records] == ['live0', 'live1']
+        # the second record: its first 20 s fit the state, the rest gives rows
+        learned = int(status(listener, 'estimator')['samples_learned'])
+        assert learned >= int((240 - 85 - 20 - 1) / DT) + int(80 / DT), learned
+        # the RMI node switched to the node's estimate without alarm, on both records
+        wait_count(listener, 'rmi_monitor', 'estimate_switches', 2)
+        rst = status(listener, 'rmi_monitor')
+        assert rst['alarm_episodes'] == '0', rst
+        assert not listener.get('/modelerr/alarm')[-1].data
+        assert int(rst['intervals_published']) >= int((80 + 155 - 20) / DT) - 5, rst
+    finally:
+        est.stop()
+        rmi.stop()
+    assert_clean(est)
+    assert_clean(rmi)
+    assert 'starts mid-flight' in est.log()
+
+
+def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, flights, domain,
+                                                                    listener):
+    """1000 s of flight (20,000 messages) as fast as the publisher can, into queues of 50,
+    between two parts at 40x: drops, record resets, and still an optimal solve, 0 alarms."""
+    assert offline_alarms(tmp_path, flights, 'long', flights / 'ab.json') == 0
+    listener.msgs['/diagnostics'].clear()
+    feeder = Feeder(listener, flights / 'long.csv')
+    est, rmi = start_pair(tmp_path, 'burst', domain, flights, {'qos_depth': 50},
+                          {'qos_depth': 50})
+    try:
+        feeder.wait_matched(2)
+        feeder.play(0, 40, rate=40)
+        sent = feeder.play(40, 1040, rate=0)
+        assert sent == 20000
+        feeder.play(1040, 1100, rate=40)
+        # every message sent counted (accepted, rejected, lost) or the flight's end reached
+        wait_interval(listener, feeder.last_stamp(1100) - int(2 * DT * 1e9))
+        wait_count(listener, 'estimator', 'samples_ingested', 1)
+        node_est = solve_now(listener)
+        assert node_est.lp.status == 'optimal'
+        st = status(listener, 'estimator')
+        rst = status(listener, 'rmi_monitor')
+        assert rst['alarm_episodes'] == '0', rst
+        assert not listener.get('/modelerr/alarm')[-1].data
+        wait_count(listener, 'rmi_monitor', 'estimate_switches', 2)
+        assert status(listener, 'rmi_monitor')['alarm_episodes'] == '0'
+        # learning went on after the burst: the last 60 s at 40x gave rows
+        assert int(st['samples_learned']) >= int((40 + 60 - 20) / DT), st
+        print('burst: estimator', {k: st[k] for k in ('messages_accepted', 'messages_lost',
+                                                      'record_reset', 'records',
+                                                      'samples_learned')},
+              'rmi', {k: rst[k] for k in ('messages_accepted', 'messages_lost', 'record_reset')})
+    finally:
+        est.stop()
+        rmi.stop()
+    assert_clean(est)
+    assert_clean(rmi)
+
+
+def _bad_messages(feeder, stamp_ns):
+    """One message per field kind per bad value: (topic, msg), each with one bad signal."""
+    from msg_adapters.fields import set_stamp
+
+    out = []
+    for bad in (math.nan, math.inf, -math.inf):
+        for topic, cls in feeder.types.items():
+            msg = cls()
+            set_stamp(msg, stamp_ns)
+            if cls.__name__ == 'JointState':
+                msg.name, msg.position = ['elevator'], [bad]
+            elif cls.__name__ == 'QuaternionStamped':
+                msg.quaternion.x, msg.quaternion.y, msg.quaternion.z, msg.quaternion.w = \
+                    0.0, bad, 0.0, 1.0
+            elif cls.__name__ == 'Imu':
+                msg.angular_velocity.y = bad
+            elif cls.__name__ == 'Vector3Stamped':
+                msg.vector.y = bad
+            else:
+                raise AssertionError(f'no bad message for {cls.__name__}')
+            out.append((topic, msg))
+    for q in ((0.0, 0.0, 0.0, 0.0), (0.0, 0.5, 0.0, 0.5)):   # zero and non-unit quaternions
+        topic = next(t for t, c in feeder.types.items() if c.__name__ == 'QuaternionStamped')
+        msg = feeder.types[topic]()
+        set_stamp(msg, stamp_ns)
+        msg.quaternion.x, msg.quaternion.y, msg.quaternion.z, msg.quaternion.w = q
+        out.append((topic, msg))
+    return out
+
+
+def test_nan_and_inf_in_every_field_kind_are_rejected_and_counted(tmp_path, flights, domain,
+                                                                  listener):
+    listener.msgs['/diagnostics'].clear()
+    feeder = Feeder(listener, flights / 'c.csv')
+    est, rmi = start_pair(tmp_path, 'nan', domain, flights)
+    try:
+        feeder.wait_matched(2)
+        feeder.play(0, 100, rate=40)
+        bad = _bad_messages(feeder, feeder.last_stamp(100) + int(DT * 1e9 / 2))
+        for topic, msg in bad:
+            feeder.pubs[topic].publish(msg)
+        feeder.sent += len(bad)
+        feeder.play(100, 200, rate=40)
+        for node in ('estimator', 'rmi_monitor'):
+            wait_received(listener, node, feeder)
+            st = status(listener, node)
+            assert int(st['rejected_non_finite']) == len(bad) == 14, st
+            assert int(st['record_reset']) == 0, st
+        wait_interval(listener, feeder.last_stamp(200) - int(2 * DT * 1e9))
+        node_est = solve_now(listener)
+        assert node_est.lp.status == 'optimal'
+        assert np.all(np.isfinite(node_est.tolerances))
+        assert status(listener, 'rmi_monitor')['alarm_episodes'] == '0'
+    finally:
+        est.stop()
+        rmi.stop()
+    assert_clean(est)
+    assert_clean(rmi)
+
+
+def _rogue(d, kind):
+    d = json.loads(json.dumps(d))
+    if kind == 'nan_noise':
+        d['noise'][next(iter(d['noise']))] = math.nan   # json.dumps writes NaN
+    elif kind == 'negative_noise':
+        d['noise'] = {k: -abs(v) - 1.0 for k, v in d['noise'].items()}
+    elif kind == 'window_zero':
+        d['window'] = 0
+    elif kind == 'window_huge':
+        d['window'] = 10 ** 12
+    elif kind == 'other_model':
+        d['model']['name'] = 'someone else'
+    elif kind == 'other_shape':
+        d['model']['outputs'] = d['model']['outputs'][:-1]
+    elif kind == 'not_json':
+        return '{"format": '
+    elif kind == 'negative_tolerance':
+        d['parameters'][0]['tolerance'] = -1.0
+    return json.dumps(d)
+
+
+ROGUE = ('nan_noise', 'negative_noise', 'window_zero', 'window_huge', 'other_model',
+         'other_shape', 'not_json', 'negative_tolerance')
+
+
+def test_rogue_estimates_on_the_topic_are_rejected_and_the_good_one_kept(tmp_path, flights,
+                                                                         domain, listener):
+    from std_msgs.msg import String
+
+    from modelerr_ros.nodes.common import latched
+
+    listener.msgs['/diagnostics'].clear()
+    good = json.loads((flights / 'ab.json').read_text())
+    params = write_params(tmp_path / 'rogue.yaml', {'rmi_monitor': {
+        'diagnostics_period_s': 0.1, 'estimate_file': str(flights / 'ab.json')}})
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_rogue', domain, [CONFIG / 'rmi.yaml', params])
+    pub = listener.node.create_publisher(String, '/modelerr/estimate', latched())
+    try:
+        listener.wait_for(lambda: pub.get_subscription_count() >= 2, 30, 'the RMI node')
+        wait_count(listener, 'rmi_monitor', 'estimate_switches', 1)
+        for i, kind in enumerate(ROGUE):
+            pub.publish(String(data=_rogue(good, kind)))
+            wait_count(listener, 'rmi_monitor', 'estimates_rejected', i + 1, 30)
+            st = status(listener, 'rmi_monitor')
+            assert st['estimate_switches'] == '1', (kind, st)   # the file's estimate in force
+        pub.publish(String(data=json.dumps(good)))               # a good one is still taken
+        wait_count(listener, 'rmi_monitor', 'estimate_switches', 2, 30)
+        assert status(listener, 'rmi_monitor')['estimates_rejected'] == str(len(ROGUE))
+    finally:
+        listener.node.destroy_publisher(pub)
+        rmi.stop()
+    assert_clean(rmi)
+    log = rmi.log()
+    assert log.count('rejected (keeping the estimate in force)') == len(ROGUE), log[-3000:]
+
+
+def _samples(path):
+    from modelerr_ros.core.stream import load_samples, samples_path
+    from modelerr_ros.examples.f16 import f16_model
+
+    return load_samples(samples_path(path), f16_model())
+
+
+@pytest.mark.parametrize('when', ['during_ingest', 'after_the_flight'])
+def test_sigint_writes_every_sample_received_and_resume_has_them(tmp_path, flights, domain,
+                                                                 listener, when):
+    from modelerr_ros.core.estimate import Estimate
+
+    listener.msgs['/diagnostics'].clear()
+    est_file = tmp_path / 'stop.json'
+    feeder = Feeder(listener, flights / 'c.csv')
+    base = {'estimate_file': str(est_file), 'solve_period_s': 0.5, 'diagnostics_period_s': 0.05,
+            'pause_on_alarm': False}
+    p1 = write_params(tmp_path / 'stop.yaml', {'estimator': base})
+    est = start_node('estimator', tmp_path, 'est_stop', domain, [CONFIG / 'estimator.yaml', p1])
+    try:
+        feeder.wait_matched(1)
+        feeder.play(0, 120, rate=40)
+        wait_count(listener, 'estimator', 'solves', 1)
+        if when == 'during_ingest':
+            import threading
+
+            th = threading.Thread(target=feeder.play, args=(120, 240, 20), daemon=True)
+            th.start()
+            wait_count(listener, 'estimator', 'samples_ingested', int(150 / DT))
+            seen = count(listener, 'estimator', 'samples_ingested')
+            est.p.send_signal(signal.SIGINT)
+            assert est.wait(60) == 0
+            th.join(timeout=60)
+        else:
+            feeder.play(120, 240, rate=40)
+            wait_received(listener, 'estimator', feeder)
+            seen = count(listener, 'estimator', 'samples_ingested')
+            est.p.send_signal(signal.SIGINT)
+            assert est.wait(60) == 0
+    finally:
+        est.stop()
+    assert_clean(est)
+    recs = _samples(est_file)
+    n_file = sum(r.N for r, *_ in recs)
+    assert len(recs) == 1
+    assert n_file >= seen, (n_file, seen)
+    if when == 'after_the_flight':
+        # every grid sample of the flight, the last one too (the stop flushed the sampler)
+        assert n_file == feeder.record.N, (n_file, feeder.record.N)
+    # the samples are the flight's, unchanged
+    rec = recs[0][0]
+    np.testing.assert_allclose(rec.u, feeder.record.u[:rec.N], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(rec.y, feeder.record.y[:rec.N], rtol=1e-9, atol=1e-12)
+    Estimate.load(est_file)
+    # resume: the node starts with every sample of the file
+    listener.msgs['/diagnostics'].clear()
+    p2 = write_params(tmp_path / 'resume.yaml', {'estimator': {**base, 'resume': True}})
+    est2 = start_node('estimator', tmp_path, 'est_resume', domain,
+                      [CONFIG / 'estimator.yaml', p2])
+    try:
+        wait_count(listener, 'estimator', 'samples_ingested', 0, 60)
+        assert count(listener, 'estimator', 'samples_ingested') == n_file
+    finally:
+        est2.stop()
+    assert_clean(est2)
