@@ -78,7 +78,7 @@ class Bench:
         self.rclpy = rclpy
         self.node = rclpy.create_node('bench')
         self.model = f16_model()
-        self.specs = signal_specs(self.model, load_params_file(CONFIG / 'estimator.yaml'))
+        self.specs = signal_specs(self.model, load_params_file(CONFIG / 'signals.yaml'))
         rec, _ = simulate(duration=1500.0, seed=5, model=self.model)
         self.rec = rec
         qos = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
@@ -179,7 +179,7 @@ def throughput(bench: Bench, rates: list[float], seconds: float, loaded: bool, t
         over.update(resume='true', estimate_file=str(est_file), solve_period_s='0.2')
     else:
         over.update(solve_period_s='100000.0')
-    proc = start('estimator', [CONFIG / 'estimator.yaml'], over,
+    proc = start('estimator', [CONFIG / 'signals.yaml', CONFIG / 'estimator.yaml'], over,
                  tmp / f'estimator_{"loaded" if loaded else "base"}.log')
     rows = []
     try:
@@ -242,7 +242,8 @@ def latency(bench: Bench, rates: list[float], count: int, tmp: Path,
     over = {'estimate_file': str(est_file), 'follow_topic': 'false', 'qos_depth': '20000'}
     if observer:
         over['model_file'] = str(CONFIG / 'f16_observer.yaml')
-    proc = start('rmi_monitor', [CONFIG / 'rmi.yaml'], over, tmp / f'rmi_{tag}.log')
+    proc = start('rmi_monitor', [CONFIG / 'signals.yaml', CONFIG / 'rmi.yaml'], over,
+                 tmp / f'rmi_{tag}.log')
     rows = []
     try:
         bench.wait_subscribers(1)

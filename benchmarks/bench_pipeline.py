@@ -52,7 +52,7 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / 'config' / 'f16_longitudinal.yaml'
-SIGNALS = REPO / 'config' / 'estimator.yaml'
+SIGNALS = REPO / 'config' / 'signals.yaml'
 
 
 def cli(*args: str, cwd: Path) -> float:

@@ -1,5 +1,6 @@
 # RMI node for the F-16 reference case (ros2 run modelerr_ros rmi_monitor --ros-args
-# --params-file config/rmi.yaml). Signals must match config/estimator.yaml.
+# --params-file config/signals.yaml --params-file config/rmi.yaml). The signals are in
+# config/signals.yaml, shared with the estimator.
 /**:                               # any node name and namespace (-r __ns:=/f16, -r __node:=...)
   ros__parameters:
     model_file: ''                 # empty: the shipped F-16 model (config/f16_longitudinal.yaml)
@@ -13,29 +14,3 @@
     warmup_s: 20.0
     gap_start: estimate            # a record after a gap, drop or time reset starts mid-flight
                                    # (x0 fitted to its first warmup_s); model: from x0
-    signals:
-      elevator:                    # model input, deg; the surfaces topic carries rad
-        topic: /fcs/surfaces
-        type: sensor_msgs/msg/JointState
-        field: position[elevator]
-        scale: 57.29577951308232
-      theta:                       # pitch angle, rad
-        topic: /attitude
-        type: geometry_msgs/msg/QuaternionStamped
-        field: quaternion.pitch
-        scale: 1.0
-      q:                           # pitch rate, rad/s
-        topic: /imu
-        type: sensor_msgs/msg/Imu
-        field: angular_velocity.y
-        scale: 1.0
-      alpha:                       # angle of attack, rad (air data: x airspeed, y alpha, z beta)
-        topic: /air_data
-        type: geometry_msgs/msg/Vector3Stamped
-        field: vector.y
-        scale: 1.0
-    sampling:
-      tolerance_s: 0.1             # output message within 0.1 s of the grid instant
-      mode: nearest                # or linear
-      max_gap_s: 1.0               # longer input gaps end the record
-      wait_s: 2.0                  # longest wait for a lagging topic (stamp time)

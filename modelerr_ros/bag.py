@@ -331,13 +331,14 @@ def bag_info(path: str | Path, model: LinearModel | None = None,
 
 def replay(path: str | Path, rate: float = 1.0, start: float = 0.0,
            topics: Sequence[str] | None = None, clock: bool = False, wait_subscribers: int = 0,
-           wait_timeout: float = 20.0, progress: bool = True) -> int:
-    progress = progress and sys.stderr.isatty()
+           wait_timeout: float = 20.0, progress: bool = True, end: float = 0.0) -> int:
     """Publish the bag's messages on their topics in log-time order, as raw CDR bytes.
 
-    ``rate`` times real time (0: as fast as possible); ``start`` seconds into the bag;
-    ``/clock`` (rosgraph_msgs/Clock) for ``use_sim_time`` nodes when ``clock``.
+    ``rate`` times real time (0: as fast as possible); from ``start`` seconds into the bag up to
+    (not including) ``end`` seconds into it (0: to the end); ``/clock``
+    (rosgraph_msgs/Clock) for ``use_sim_time`` nodes when ``clock``.
     """
+    progress = progress and sys.stderr.isatty()
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
@@ -366,13 +367,15 @@ def replay(path: str | Path, rate: float = 1.0, start: float = 0.0,
         clock_pub = node.create_publisher(Clock, '/clock', 10) if clock else None
         wait_for_subscribers(pubs, wait_subscribers, wait_timeout)
         t0_bag = reader.start_time + int(start * 1e9)
-        duration = max(1e-9, (reader.end_time - t0_bag) * 1e-9)
+        t1_bag = reader.start_time + int(end * 1e9) if end > 0 else reader.end_time + 1
+        duration = max(1e-9, (min(reader.end_time, t1_bag) - t0_bag) * 1e-9)
 
         def show(stamp: int, n: int) -> None:
             print(f'\rreplay {(stamp - t0_bag) * 1e-9:8.1f} / {duration:.1f} s  {n} messages',
                   end='', file=sys.stderr, flush=True)
         items = ((stamp, conn.topic, bytes(raw))
-                 for conn, stamp, raw in reader.messages(connections=conns) if stamp >= t0_bag)
+                 for conn, stamp, raw in reader.messages(connections=conns)
+                 if t0_bag <= stamp < t1_bag)
         n = publish_paced(pubs, items, t0_bag, rate, clock_pub, show if progress else None)
         if progress:
             print(f'\rreplay {duration:8.1f} / {duration:.1f} s  {n} messages: done',
@@ -445,6 +448,7 @@ def record(out: str | Path, topics: dict[str, str] | None = None, duration: floa
         node.create_subscription(cls, t, lambda raw, t=t: cb(raw, t), qos, raw=True)
     n = 0
     t_start = time.monotonic()
+    ready = False
     try:
         with Writer(p, version=9, storage_plugin=plugin) as writer:
             conns = {t: writer.add_connection(t, ty, typestore=typestore)
@@ -459,6 +463,10 @@ def record(out: str | Path, topics: dict[str, str] | None = None, duration: floa
             while rclpy.ok():
                 rclpy.spin_once(node, timeout_sec=0.05)
                 n += drain()
+                if not ready and all(sub.get_publisher_count() > 0 for sub in node.subscriptions):
+                    ready = True   # a caller can start publishing now: nothing will be missed
+                    print(f'recording: a publisher matched on each of the {len(classes)} '
+                          'topics', flush=True)
                 now = time.monotonic()
                 if duration and now - t_start >= duration:
                     break

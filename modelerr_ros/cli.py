@@ -92,7 +92,7 @@ def _bag_records(model, path: str, args: argparse.Namespace | None):
     signals = getattr(args, 'signals', None)
     if not signals:
         raise UsageError(f'{path} is a bag: pass --signals PARAMS.yaml (e.g. '
-                         'config/estimator.yaml) to say which topic is which signal')
+                         'config/signals.yaml) to say which topic is which signal')
     specs, settings = _signals(model, signals)
     recs, report = read_bag(model, path, specs, settings,
                             skip_bad_stamps=getattr(args, 'skip_bad_stamps', False))
@@ -392,7 +392,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 def _signals(model, path: str | None):
     from .signals import load_params_file, sampler_settings, shipped_config, signal_specs
 
-    params = load_params_file(path or shipped_config('estimator.yaml'))
+    params = load_params_file(path or shipped_config('signals.yaml'))
     return signal_specs(model, params), sampler_settings(model, params)
 
 
@@ -496,7 +496,7 @@ def _start_options(sp: argparse.ArgumentParser) -> None:
 def _bag_options(sp: argparse.ArgumentParser) -> None:
     sp.add_argument('--signals', metavar='PARAMS.yaml',
                     help="for bags: the nodes' params file naming topic and field of every "
-                         'signal (e.g. config/estimator.yaml)')
+                         'signal (e.g. config/signals.yaml)')
     sp.add_argument('--skip-bad-stamps', action='store_true',
                     help='for bags: drop messages whose stamps go backwards (with a warning) '
                          'instead of stopping')
@@ -518,8 +518,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     if args.rate < 0:
         raise UsageError('--rate must be >= 0 (0: as fast as possible)')
+    if not (math.isfinite(args.end) and args.end >= 0):
+        raise UsageError(f'--end {args.end} must be a finite number of seconds >= 0')
+    if args.end and args.end <= args.start:
+        raise UsageError(f'--end {args.end:g} must be after --start {args.start:g}')
     n = replay(args.bag, rate=args.rate, start=args.start, topics=args.topics or None,
-               clock=args.clock, wait_subscribers=args.wait, progress=not args.quiet)
+               clock=args.clock, wait_subscribers=args.wait, progress=not args.quiet,
+               end=args.end)
     print(f'replayed {n} messages from {args.bag}')
     return 0
 
@@ -585,7 +590,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help='bag storage (default mcap)')
     sp.add_argument('--signals',
                     help="params file naming topic and field of every signal (default: the "
-                         "shipped config/estimator.yaml)")
+                         "shipped config/signals.yaml)")
     sp.add_argument('--start', type=float, default=1000.0,
                     help='bag stamp of the first sample, seconds (default 1000)')
     sp.add_argument('--duration', type=float, default=500.0, help='seconds (default 500)')
@@ -683,7 +688,7 @@ def build_parser() -> argparse.ArgumentParser:
                                          'configured signals it has')
     sp.add_argument('bag', help='rosbag2 folder, or a .mcap / .db3 file')
     sp.add_argument('--signals', help="the nodes' params file (default: the shipped "
-                                      'config/estimator.yaml)')
+                                      'config/signals.yaml)')
     sp.add_argument('--model', help='model YAML (default: the shipped F-16 model)')
     sp.set_defaults(func=cmd_bag_info)
 
@@ -693,6 +698,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--rate', type=float, default=1.0,
                     help='times real time (default 1; 0: as fast as possible)')
     sp.add_argument('--start', type=float, default=0.0, help='seconds into the bag')
+    sp.add_argument('--end', type=float, default=0.0,
+                    help='stop before this many seconds into the bag (default 0: the end)')
     sp.add_argument('--topics', nargs='+', help='only these topics')
     sp.add_argument('--clock', action='store_true',
                     help='publish /clock from the bag time (for use_sim_time nodes)')

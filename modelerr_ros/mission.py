@@ -102,9 +102,10 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
 
     out.mkdir(parents=True, exist_ok=True)
     model = f16.f16_model()
+    signals = shipped_config('signals.yaml')
     config = shipped_config('estimator.yaml')
     rmi_config = shipped_config('rmi.yaml')
-    specs = signal_specs(model, load_params_file(config))
+    specs = signal_specs(model, load_params_file(signals))
     t_all = time.perf_counter()
 
     print('== 1. earlier flights: joint estimate, leave-one-flight-out margin')
@@ -146,15 +147,23 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     stop_file = out / '.record_stop'
     stop_file.unlink(missing_ok=True)
     est_p = _spawn(['-m', 'modelerr_ros.nodes.estimator', '--ros-args', '--params-file',
-                    str(config), '--params-file', str(params)], out / 'estimator.log')
+                    str(signals), '--params-file', str(config), '--params-file', str(params)],
+                   out / 'estimator.log')
     rmi_p = _spawn(['-m', 'modelerr_ros.nodes.rmi_monitor', '--ros-args', '--params-file',
-                    str(rmi_config), '--params-file', str(params)], out / 'rmi_monitor.log')
+                    str(signals), '--params-file', str(rmi_config), '--params-file',
+                    str(params)], out / 'rmi_monitor.log')
     rec_p = _spawn(['-m', 'modelerr_ros.cli', 'record', str(outputs), '--stop-file',
                     str(stop_file), '--quiet'], out / 'record.log')
     try:
-        # the replay waits for the nodes' subscriptions; give the recorder the same time to
-        # discover the nodes' publishers (intervals are volatile: early ones would be lost)
-        time.sleep(2.0)
+        # the replay waits for the nodes' subscriptions; the recorder says when it has matched
+        # the nodes' publishers (intervals are volatile: early ones would be lost)
+        deadline = time.monotonic() + 60.0
+        log = out / 'record.log'
+        while time.monotonic() < deadline and not (
+                log.exists() and 'a publisher matched on each' in log.read_text()):
+            if rec_p.poll() is not None:
+                break
+            time.sleep(0.1)
         rp = subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', 'replay', str(bag),
                              '--rate', str(rate), '--clock', '--wait', '2'], env=_env(),
                             timeout=DURATION / max(rate, 0.1) + 120)

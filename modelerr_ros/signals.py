@@ -134,7 +134,8 @@ def signal_specs(model: LinearModel, params: Mapping[str, Any]):
     if missing:
         raise UsageError(f'no signal configured for {", ".join(missing)} of model '
                          f'{model.name!r}: set signals.<name>.topic, .type and .field for '
-                         'every model input and output')
+                         'every model input and output (the F-16 signals are in '
+                         'config/signals.yaml)')
     return specs
 
 

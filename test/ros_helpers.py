@@ -31,6 +31,9 @@ from typing import Any, Callable
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
+# the shipped params files of each node: the shared signals, then the node's own
+EST_CFG = (CONFIG / 'signals.yaml', CONFIG / 'estimator.yaml')
+RMI_CFG = (CONFIG / 'signals.yaml', CONFIG / 'rmi.yaml')
 
 
 def domain_id(offset: int = 0) -> int:
@@ -95,7 +98,7 @@ def start_node(module: str, tmp: Path, name: str, domain: int, params: list[str]
 
 
 def play(tmp: Path, csv: Path, domain: int, start: float, rate: float = 50.0, wait: int = 2,
-         signals: Path = CONFIG / 'estimator.yaml', timeout: float = 120.0) -> str:
+         signals: Path = CONFIG / 'signals.yaml', timeout: float = 120.0) -> str:
     proc = Proc(['-m', 'modelerr_ros.cli', 'publish', str(csv), '--signals', str(signals),
                  '--rate', str(rate), '--start', str(start), '--wait', str(wait), '--quiet'],
                 tmp / f'play_{csv.stem}_{int(start)}.log', domain)

@@ -20,10 +20,10 @@ from pathlib import Path
 from modelerr_ros.cli import main as cli
 import numpy as np
 import pytest
-from ros_helpers import CONFIG, domain_id, Listener, Proc, start_node
+from ros_helpers import CONFIG, EST_CFG, RMI_CFG, domain_id, Listener, Proc, start_node
 
 MODEL = str(CONFIG / 'f16_longitudinal.yaml')
-SIGNALS = str(CONFIG / 'estimator.yaml')
+SIGNALS = str(CONFIG / 'signals.yaml')
 
 
 def tolerances(path):
@@ -185,30 +185,52 @@ def test_replay_through_live_nodes_records_the_offline_estimate(tmp_path, replay
                       f'    learn_duration_s: {LEARN_S}\n    solve_period_s: 1000.0\n'
                       '    use_sim_time: true\n'
                       'rmi_monitor:\n  ros__parameters:\n    use_sim_time: true\n')
-    est = start_node('estimator', tmp_path, 'estimator', dom, [CONFIG / 'estimator.yaml', params])
-    rmi = start_node('rmi_monitor', tmp_path, 'rmi', dom, [CONFIG / 'rmi.yaml', params])
+    est = start_node('estimator', tmp_path, 'estimator', dom, [*EST_CFG, params])
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi', dom, [*RMI_CFG, params])
     out = tmp_path / 'outputs'
     stop = tmp_path / 'stop'
     rec = Proc(['-m', 'modelerr_ros.cli', 'record', str(out), '--stop-file', str(stop),
                 '--quiet'], tmp_path / 'record.log', dom)
+    lis = Listener(dom)
     try:
+        from msg_adapters.fields import stamp_ns
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+        from modelerr_ros.nodes.common import latched, stream_qos
+        lis.subscribe(Float64MultiArray, '/modelerr/tolerances', latched())
+        lis.subscribe(JointState, '/modelerr/intervals', stream_qos(5000))
+        # the recorder has matched the nodes' publishers (and we the RMI node's intervals)
+        lis.wait_for(lambda: 'a publisher matched on each' in rec.log(), 60,
+                     "the recorder to match the nodes' publishers")
+        lis.wait_for(lambda: lis.node.count_publishers('/modelerr/intervals') >= 1, 30,
+                     'the RMI node')
+        # the learning part, then (once the RMI node has the final estimate) the rest
+        split = LEARN_S + 2.0
         rp = Proc(['-m', 'modelerr_ros.cli', 'replay', str(replay_bag), '--rate', str(rate),
-                   '--clock', '--wait', '2', '--quiet'], tmp_path / 'replay.log', dom)
+                   '--clock', '--wait', '2', '--quiet', '--end', str(split)],
+                  tmp_path / 'replay1.log', dom)
         assert rp.wait(120) == 0, rp.log()
         rp.stop()
-        lis = Listener(dom)
-        try:
-            from std_msgs.msg import Float64MultiArray
-            from modelerr_ros.nodes.common import latched
-            lis.subscribe(Float64MultiArray, '/modelerr/tolerances', latched())
-            lis.wait_for(lambda: lis.get('/modelerr/tolerances'), 30, 'tolerances')
-        finally:
-            lis.close()
-        import time
-        time.sleep(1.0)
+        lis.wait_for(lambda: lis.get('/modelerr/tolerances'), 30, 'tolerances')
+        lis.wait_for(lambda: 'estimate from topic' in rmi.log(), 30,
+                     'the RMI node to take the estimate')
+        rp = Proc(['-m', 'modelerr_ros.cli', 'replay', str(replay_bag), '--rate', str(rate),
+                   '--clock', '--wait', '2', '--quiet', '--start', str(split)],
+                  tmp_path / 'replay2.log', dom)
+        assert rp.wait(120) == 0, rp.log()
+        rp.stop()
+        # the last interval (a few samples before the bag's end) reached us, so it reached
+        # the recorder too (same reliable publisher, matched before the replay)
+        end_ns = int((30.0 - 1.0) * 1e9)
+        lis.wait_for(lambda: any(stamp_ns(m) - stamp_ns(lis.get('/modelerr/intervals')[0])
+                                 >= end_ns - int(split * 1e9)
+                                 for m in lis.get('/modelerr/intervals')), 30,
+                     'the intervals up to the end of the bag')
+        n_live = len(lis.get('/modelerr/intervals'))
         stop.write_text('')
         assert rec.wait(30) == 0, rec.log()
     finally:
+        lis.close()
         rec.stop()
         est.stop()
         rmi.stop()
@@ -227,7 +249,7 @@ def test_replay_through_live_nodes_records_the_offline_estimate(tmp_path, replay
     ref = _offline_first(replay_bag, LEARN_S)
     np.testing.assert_allclose([got[p.name][2] for p in ref.parameters], ref.tolerances,
                                rtol=1e-6, atol=1e-12)
-    assert len(ivs) > 0
+    assert len(ivs) >= n_live > 0   # every interval the nodes published after the estimate
     assert 'Traceback' not in est.log() + rmi.log()
 
 

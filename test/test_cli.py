@@ -125,7 +125,7 @@ sys.exit(main(sys.argv[1:]))
     assert subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', 'simulate', 'f16', '-o',
                            str(csv), '--duration', '5'], capture_output=True).returncode == 0
     cfg = str(__import__('pathlib').Path(__file__).resolve().parents[1] / 'config'
-              / 'estimator.yaml')
+              / 'signals.yaml')
     for argv, pkg in ((['publish', str(csv), '--signals', cfg], 'rclpy'),
                       (['bag-info', str(tmp_path)], 'rosbags')):
         r = subprocess.run([sys.executable, '-c', code, *argv], capture_output=True, text=True,

@@ -37,7 +37,7 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / 'config' / 'f16_longitudinal.yaml'
-PARAMS = REPO / 'config' / 'estimator.yaml'
+PARAMS = REPO / 'config' / 'signals.yaml'
 
 
 @pytest.fixture(scope='module')

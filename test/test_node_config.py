@@ -9,8 +9,8 @@ read-only one is rejected, and an unknown name in a params file is warned about 
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, Listener, Proc, domain_id, get_parameters, modelerr, play,
-                         set_parameters, start_node, write_params)
+from ros_helpers import (CONFIG, EST_CFG, RMI_CFG, Listener, Proc, domain_id, get_parameters,
+                         modelerr, play, set_parameters, start_node, write_params)
 
 FLIGHT_S = 150.0
 ONSET = 75.0
@@ -74,7 +74,7 @@ def test_estimator_parameters_at_run_time(tmp_path, flights, domain, listener):
         'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1, 'pause_on_alarm': False,
         'solve_perod_s': 3.0}})
     est = start_node('estimator', tmp_path, 'estimator_params', domain,
-                     [CONFIG / 'estimator.yaml', params])
+                     [*EST_CFG, params])
     player = None
     try:
         listener.wait_for(lambda: status(listener, 'estimator'), 30, 'estimator status')
@@ -89,7 +89,7 @@ def test_estimator_parameters_at_run_time(tmp_path, flights, domain, listener):
             'solve_period_s': 1000.0, 'mode': 'adaptive'}
         # a flight at 20x (7.5 s); no solve at the 1000 s period, then the period changes
         player = Proc(['-m', 'modelerr_ros.cli', 'publish', str(flights / 'a.csv'), '--signals',
-                       str(CONFIG / 'estimator.yaml'), '--rate', '20', '--start', '1000',
+                       str(CONFIG / 'signals.yaml'), '--rate', '20', '--start', '1000',
                        '--wait', '1', '--quiet'], tmp_path / 'play_params.log', domain)
         listener.wait_for(lambda: int(status(listener, 'estimator').get('samples_ingested', 0))
                           > N // 5, 60, 'flight under way')
@@ -123,7 +123,7 @@ def test_rmi_parameters_at_run_time(tmp_path, flights, domain, listener):
     params = write_params(tmp_path / 'p.yaml', {'/**': {
         'diagnostics_period_s': 0.1, 'estimate_file': str(flights / 'a.json'),
         'follow_topic': False}})
-    rmi = start_node('rmi_monitor', tmp_path, 'rmi_params', domain, [CONFIG / 'rmi.yaml', params])
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_params', domain, [*RMI_CFG, params])
     try:
         play(tmp_path, flights / 'd.csv', domain, start=3000.0, wait=1)
         listener.wait_for(lambda: status(listener, 'rmi_monitor').get('samples') == str(N), 30,
@@ -166,8 +166,8 @@ def test_both_nodes_under_a_namespace(tmp_path, flights, domain, listener):
         'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1, 'pause_on_alarm': False,
         'gap_start': 'model'}})
     est = start_node('estimator', tmp_path, 'estimator_ns', domain,
-                     [CONFIG / 'estimator.yaml', over], remaps=['__ns:=/f16'])
-    rmi = start_node('rmi_monitor', tmp_path, 'rmi_ns', domain, [CONFIG / 'rmi.yaml', over],
+                     [*EST_CFG, over], remaps=['__ns:=/f16'])
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_ns', domain, [*RMI_CFG, over],
                      remaps=['__ns:=/f16', '__node:=rmi_f16'])
     try:
         play(tmp_path, flights / 'a.csv', domain, start=5000.0, wait=2)

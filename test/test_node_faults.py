@@ -27,7 +27,8 @@ import time
 import numpy as np
 import pytest
 
-from ros_helpers import CONFIG, Listener, domain_id, modelerr, start_node, write_params
+from ros_helpers import (CONFIG, EST_CFG, RMI_CFG, Listener, domain_id, modelerr, start_node,
+                         write_params)
 
 pytestmark = pytest.mark.ros
 
@@ -65,10 +66,30 @@ def flights(tmp_path_factory):
     for name, seed, dur in (('a', 31, 150), ('b', 32, 150), ('c', 33, 240), ('long', 34, 1100)):
         modelerr('simulate', 'f16', '-o', str(d / f'{name}.csv'), '--duration', str(dur),
                  '--seed', str(seed), cwd=d)
-    # the RMI node's estimate covers the flights under test: on them, any alarm is false
-    modelerr('estimate', MODEL, *(str(d / f'{n}.csv') for n in ('a', 'b', 'c', 'long')), '-o',
-             str(d / 'ab.json'), cwd=d)
+    modelerr('estimate', MODEL, str(d / 'a.csv'), str(d / 'b.csv'), '-o', str(d / 'ab.json'),
+             cwd=d)
     return d
+
+
+def drop_estimate(flights, path):
+    """An offline estimate (the Python API) on flights a, b and flight c as the nodes see it
+    with every topic silent from 80 s to 85 s: a record from x0 up to 80 s, and one from 85 s
+    whose initial state is fitted to its first 20 s. Monitoring c with it, any alarm is false.
+    """
+    from dataclasses import replace
+
+    from modelerr_ros.core.records import read_csv
+    from modelerr_ros.core.solver import estimate
+    from modelerr_ros.examples.f16 import f16_model
+
+    model = f16_model()
+    a, b, c = (read_csv(flights / f'{n}.csv', model) for n in 'abc')
+    c1 = replace(c, time=c.time[:400], u=c.u[:400], y=c.y[:400], name='c1')
+    c2 = replace(c, time=c.time[425:], u=c.u[425:], y=c.y[425:], name='c2')
+    est = estimate(model, [a, b, c1, c2], warmups=[0, 0, 0, int(20 / DT)])
+    assert est.lp.status == 'optimal'
+    est.save(path)
+    return path
 
 
 class Feeder:
@@ -83,7 +104,7 @@ class Feeder:
         from modelerr_ros.signals import load_params_file, sampler_settings, signal_specs
 
         model = f16_model()
-        params = load_params_file(CONFIG / 'estimator.yaml')
+        params = load_params_file(CONFIG / 'signals.yaml')
         specs = signal_specs(model, params)
         router = TopicRouter(model, specs, sampler_settings(model, params))
         self.record = read_csv(csv, model)
@@ -164,17 +185,6 @@ def solve_now(listener):
     return decode_estimate(listener.get('/modelerr/estimate')[-1])
 
 
-def offline_alarms(tmp_path, flights, name, estimate):
-    """Alarm samples ``modelerr monitor`` finds on a flight (the healthy reference)."""
-    out = tmp_path / f'{name}_iv.csv'
-    modelerr('monitor', MODEL, str(estimate), str(flights / f'{name}.csv'), '-o', str(out),
-             cwd=tmp_path)
-    with open(out) as fh:
-        head = fh.readline().strip().split(',')
-        data = np.loadtxt(fh, delimiter=',', ndmin=2)
-    return int(data[:, head.index('alarm')].sum()) if 'alarm' in head else 0
-
-
 def start_pair(tmp_path, tag, domain, flights, estimator=None, rmi=None):
     params = write_params(tmp_path / f'{tag}.yaml', {
         'estimator': {'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1,
@@ -182,8 +192,8 @@ def start_pair(tmp_path, tag, domain, flights, estimator=None, rmi=None):
         'rmi_monitor': {'diagnostics_period_s': 0.1, 'estimate_file': str(flights / 'ab.json'),
                         **(rmi or {})}})
     est = start_node('estimator', tmp_path, f'est_{tag}', domain,
-                     [CONFIG / 'estimator.yaml', params])
-    rmi_p = start_node('rmi_monitor', tmp_path, f'rmi_{tag}', domain, [CONFIG / 'rmi.yaml', params])
+                     [*EST_CFG, params])
+    rmi_p = start_node('rmi_monitor', tmp_path, f'rmi_{tag}', domain, [*RMI_CFG, params])
     return est, rmi_p
 
 
@@ -195,11 +205,12 @@ def assert_clean(proc):
 
 def test_link_drop_mid_flight_learning_goes_on_without_false_alarm(tmp_path, flights, domain,
                                                                    listener):
-    """Every topic silent for 5 s at 80 s: a new record, started mid-flight, stays feasible."""
-    assert offline_alarms(tmp_path, flights, 'c', flights / 'ab.json') == 0   # healthy flight
+    """Every topic silent for 5 s at 80 s: a new record, started mid-flight, stays feasible;
+    the RMI node, with an estimate that has seen such a record, raises no alarm."""
+    ref = drop_estimate(flights, tmp_path / 'drop_ref.json')
     listener.msgs['/diagnostics'].clear()
     feeder = Feeder(listener, flights / 'c.csv')
-    est, rmi = start_pair(tmp_path, 'drop', domain, flights)
+    est, rmi = start_pair(tmp_path, 'drop', domain, flights, {}, {'estimate_file': str(ref)})
     try:
         feeder.wait_matched(2)
         feeder.play(0, 80, rate=40)
@@ -232,28 +243,33 @@ def test_link_drop_mid_flight_learning_goes_on_without_false_alarm(tmp_path, fli
 def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, flights, domain,
                                                                     listener):
     """1000 s of flight (20,000 messages) as fast as the publisher can, into queues of 50,
-    between two parts at 40x: drops, record resets, and still an optimal solve, 0 alarms."""
-    assert offline_alarms(tmp_path, flights, 'long', flights / 'ab.json') == 0
+    between two parts at 40x: drops, record resets, and still an optimal solve; the RMI node,
+    following the estimator, re-runs the last record with that estimate without alarm."""
     listener.msgs['/diagnostics'].clear()
     feeder = Feeder(listener, flights / 'long.csv')
-    est, rmi = start_pair(tmp_path, 'burst', domain, flights, {'qos_depth': 50},
-                          {'qos_depth': 50})
+    # a lossy link: an input message lost ends the record (max_gap just above the inputs'
+    # 0.2 s period) instead of holding a stale input for up to 1 s, which corrupts rows
+    lossy = {'qos_depth': 50, 'sampling': {'max_gap_s': 0.3}}
+    est, rmi = start_pair(tmp_path, 'burst', domain, flights, lossy,
+                          {**lossy, 'estimate_file': ''})
     try:
         feeder.wait_matched(2)
         feeder.play(0, 40, rate=40)
         sent = feeder.play(40, 1040, rate=0)
         assert sent == 20000
         feeder.play(1040, 1100, rate=40)
-        # every message sent counted (accepted, rejected, lost) or the flight's end reached
-        wait_interval(listener, feeder.last_stamp(1100) - int(2 * DT * 1e9))
-        wait_count(listener, 'estimator', 'samples_ingested', 1)
+        # the flight's last samples reached both nodes
+        last = feeder.last_stamp(1100)
+        for node in ('estimator', 'rmi_monitor'):
+            listener.wait_for(lambda: int(status(listener, node).get('last_sample_ns', 0))
+                              >= last - int(2 * DT * 1e9), 120, f'{node} at the last sample')
         node_est = solve_now(listener)
         assert node_est.lp.status == 'optimal'
         st = status(listener, 'estimator')
         rst = status(listener, 'rmi_monitor')
         assert rst['alarm_episodes'] == '0', rst
         assert not listener.get('/modelerr/alarm')[-1].data
-        wait_count(listener, 'rmi_monitor', 'estimate_switches', 2)
+        wait_count(listener, 'rmi_monitor', 'estimate_switches', 1)
         assert status(listener, 'rmi_monitor')['alarm_episodes'] == '0'
         # learning went on after the burst: the last 60 s at 40x gave rows
         assert int(st['samples_learned']) >= int((40 + 60 - 20) / DT), st
@@ -363,7 +379,7 @@ def test_rogue_estimates_on_the_topic_are_rejected_and_the_good_one_kept(tmp_pat
     good = json.loads((flights / 'ab.json').read_text())
     params = write_params(tmp_path / 'rogue.yaml', {'rmi_monitor': {
         'diagnostics_period_s': 0.1, 'estimate_file': str(flights / 'ab.json')}})
-    rmi = start_node('rmi_monitor', tmp_path, 'rmi_rogue', domain, [CONFIG / 'rmi.yaml', params])
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_rogue', domain, [*RMI_CFG, params])
     pub = listener.node.create_publisher(String, '/modelerr/estimate', latched())
     try:
         listener.wait_for(lambda: pub.get_subscription_count() >= 2, 30, 'the RMI node')
@@ -402,7 +418,7 @@ def test_sigint_writes_every_sample_received_and_resume_has_them(tmp_path, fligh
     base = {'estimate_file': str(est_file), 'solve_period_s': 0.5, 'diagnostics_period_s': 0.05,
             'pause_on_alarm': False}
     p1 = write_params(tmp_path / 'stop.yaml', {'estimator': base})
-    est = start_node('estimator', tmp_path, 'est_stop', domain, [CONFIG / 'estimator.yaml', p1])
+    est = start_node('estimator', tmp_path, 'est_stop', domain, [*EST_CFG, p1])
     try:
         feeder.wait_matched(1)
         feeder.play(0, 120, rate=40)
@@ -442,7 +458,7 @@ def test_sigint_writes_every_sample_received_and_resume_has_them(tmp_path, fligh
     listener.msgs['/diagnostics'].clear()
     p2 = write_params(tmp_path / 'resume.yaml', {'estimator': {**base, 'resume': True}})
     est2 = start_node('estimator', tmp_path, 'est_resume', domain,
-                      [CONFIG / 'estimator.yaml', p2])
+                      [*EST_CFG, p2])
     try:
         wait_count(listener, 'estimator', 'samples_ingested', 0, 60)
         assert count(listener, 'estimator', 'samples_ingested') == n_file

@@ -19,8 +19,8 @@ import time
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, Listener, domain_id, modelerr, play, set_parameters,
-                         start_node, write_params)
+from ros_helpers import (CONFIG, EST_CFG, RMI_CFG, Listener, domain_id, modelerr, play,
+                         set_parameters, start_node, write_params)
 
 FLIGHT_S = 150.0
 N = int(FLIGHT_S / 0.2) + 1
@@ -72,7 +72,7 @@ class Feeder:
         from modelerr_ros.signals import load_params_file, sampler_settings, signal_specs
 
         model = f16_model()
-        params = load_params_file(CONFIG / 'estimator.yaml')
+        params = load_params_file(CONFIG / 'signals.yaml')
         self.specs = signal_specs(model, params)
         router = TopicRouter(model, self.specs, sampler_settings(model, params))
         self.record = read_csv(csv, model)
@@ -135,9 +135,9 @@ def test_sigint_from_any_state_exits_cleanly(tmp_path, flights, domain, listener
             'rmi_monitor': {'diagnostics_period_s': 0.05}})
         listener.msgs['/diagnostics'].clear()
         est = start_node('estimator', tmp_path, f'est{trial}', domain,
-                         [CONFIG / 'estimator.yaml', params])
+                         [*EST_CFG, params])
         rmi = start_node('rmi_monitor', tmp_path, f'rmi{trial}', domain,
-                         [CONFIG / 'rmi.yaml', params])
+                         [*RMI_CFG, params])
         try:
             listener.wait_for(lambda: feeder.matched(2), 30, 'both nodes subscribed')
             listener.wait_for(lambda: status(listener, 'rmi_monitor').get('estimate_switches')
@@ -179,7 +179,7 @@ def test_solve_now_answers_and_a_failed_solve_is_not_retried(tmp_path, flights, 
     params = write_params(tmp_path / 'p.yaml', {'estimator': {
         'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1, 'pause_on_alarm': False}})
     est = start_node('estimator', tmp_path, 'est_fail', domain,
-                     [CONFIG / 'estimator.yaml', params])
+                     [*EST_CFG, params])
     try:
         listener.wait_for(lambda: status(listener, 'estimator'), 30, 'estimator status')
         resp = listener.call_trigger('/estimator/solve_now')
@@ -234,7 +234,7 @@ def test_learn_then_monitor_solves_once(tmp_path, flights, domain, listener):
         'mode': 'learn_then_monitor', 'learn_duration_s': learn * 0.2, 'solve_period_s': 0.1,
         'diagnostics_period_s': 0.1, 'pause_on_alarm': False}})
     est = start_node('estimator', tmp_path, 'est_ltm', domain,
-                     [CONFIG / 'estimator.yaml', params])
+                     [*EST_CFG, params])
     try:
         play(tmp_path, flights / 'a.csv', domain, start=30000.0, wait=1)
         listener.wait_for(lambda: status(listener, 'estimator').get('samples_ingested')

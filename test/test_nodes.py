@@ -11,7 +11,8 @@ import json
 import numpy as np
 import pytest
 
-from ros_helpers import CONFIG, Listener, Proc, domain_id, modelerr, play, start_node
+from ros_helpers import (CONFIG, EST_CFG, RMI_CFG, Listener, Proc, domain_id, modelerr, play,
+                         start_node)
 
 FLIGHT_S = 150.0
 ONSET = 75.0
@@ -93,11 +94,11 @@ def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None):
     params = tmp_path / f'{tag}_params.yaml'
     params.write_text(text)
     est = start_node('estimator', tmp_path, f'estimator_{tag}', domain,
-                     [CONFIG / 'estimator.yaml', params])
+                     [*EST_CFG, params])
     if rmi is None:
         return est
     return est, start_node('rmi_monitor', tmp_path, f'rmi_{tag}', domain,
-                           [CONFIG / 'rmi.yaml', params])
+                           [*RMI_CFG, params])
 
 
 def solve_and_match_cli(listener, tmp_path, csvs, name, extra=(), model=MODEL):
@@ -257,7 +258,7 @@ def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, li
         listener.wait_for(lambda: ingested(listener) == base, 60, 'restored rows')
         # the flight plays for 15 s (50x); the solve is requested once samples are flowing
         player = Proc(['-m', 'modelerr_ros.cli', 'publish', str(flights / 'c.csv'), '--signals',
-                       str(CONFIG / 'estimator.yaml'), '--rate', '50', '--start', '9000',
+                       str(CONFIG / 'signals.yaml'), '--rate', '50', '--start', '9000',
                        '--wait', '1', '--quiet'], tmp_path / 'play_big.log', domain)
         try:
             listener.wait_for(lambda: ingested(listener) > base + 20, 60, 'samples flowing')
@@ -369,7 +370,7 @@ def test_rmi_switches_estimate_mid_record_without_spurious_alarm(tmp_path, fligh
             'estimate_switches') == '1', 20, 'RMI took estimate 1')
         # flight a, slowly enough to solve in the middle of it
         player = Proc(['-m', 'modelerr_ros.cli', 'publish', str(flights / 'a.csv'),
-                       '--signals', str(CONFIG / 'estimator.yaml'), '--rate', '25', '--start',
+                       '--signals', str(CONFIG / 'signals.yaml'), '--rate', '25', '--start',
                        '15000', '--wait', '2', '--quiet'], tmp_path / 'play_sw.log', domain)
         try:
             listener.wait_for(lambda: ingested(listener) > N + N // 3, 60, 'flight a under way')

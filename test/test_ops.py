@@ -19,7 +19,7 @@ import sys
 
 import pytest
 
-from ros_helpers import CONFIG, domain_id, ros_env, start_node
+from ros_helpers import domain_id, EST_CFG, ros_env, start_node
 
 
 @pytest.fixture(scope='module')
@@ -33,7 +33,7 @@ def estimator(tmp_path_factory, domain):
     params = tmp / 'params.yaml'
     params.write_text('/**:\n  ros__parameters:\n    diagnostics_period_s: 0.2\n'
                       f'    estimate_file: {tmp}/est.json\n')
-    proc = start_node('estimator', tmp, 'estimator', domain, [CONFIG / 'estimator.yaml', params])
+    proc = start_node('estimator', tmp, 'estimator', domain, [*EST_CFG, params])
     yield proc
     proc.stop()
     assert 'Traceback' not in proc.log(), proc.log()

@@ -144,7 +144,7 @@ def test_share_files_and_ament_index(installed):
     share = prefix / 'share' / 'modelerr_ros'
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages'
             / 'modelerr_ros').is_file()
-    for name in ('package.xml', 'config/estimator.yaml', 'config/rmi.yaml',
+    for name in ('package.xml', 'config/signals.yaml', 'config/estimator.yaml', 'config/rmi.yaml',
                  'config/f16_longitudinal.yaml', 'launch/modelerr_f16.launch.py'):
         assert (share / name).is_file(), name
     for exe in ('modelerr', 'modelerr-estimator', 'modelerr-rmi-monitor'):
@@ -189,9 +189,9 @@ CFG_NAMES = {'estimator': 'estimator.yaml', 'rmi_monitor': 'rmi.yaml'}
         'no-model', 'no-estimate', 'sampling-mode'])
 def test_wrapper_runs_the_node_and_reports_bad_parameters(prefix, outside, exe, arg, match):
     """The installed wrapper starts the installed node, which reads the installed config."""
-    params = prefix / 'share' / 'modelerr_ros' / 'config' / CFG_NAMES[exe]
-    r = run_exe(prefix, exe, '--ros-args', '--params-file', str(params), '-p', arg,
-                cwd=outside, timeout=60)
+    cfg = prefix / 'share' / 'modelerr_ros' / 'config'
+    r = run_exe(prefix, exe, '--ros-args', '--params-file', str(cfg / 'signals.yaml'),
+                '--params-file', str(cfg / CFG_NAMES[exe]), '-p', arg, cwd=outside, timeout=60)
     assert r.returncode == 2, r.stdout + r.stderr
     assert match in r.stderr
     assert 'Traceback' not in r.stderr
@@ -238,8 +238,8 @@ def test_installed_nodes_learn_and_publish_intervals_over_dds(installed, tmp_pat
     lis.subscribe(Float64MultiArray, '/modelerr/tolerances', latched())
     procs = []
     try:
-        for exe, files in (('estimator', [cfg / 'estimator.yaml', params]),
-                           ('rmi_monitor', [cfg / 'rmi.yaml', rmi_params])):
+        for exe, files in (('estimator', [cfg / 'signals.yaml', cfg / 'estimator.yaml', params]),
+                           ('rmi_monitor', [cfg / 'signals.yaml', cfg / 'rmi.yaml', rmi_params])):
             args = [str(prefix / 'lib' / 'modelerr_ros' / exe), '--ros-args']
             for f in files:
                 args += ['--params-file', str(f)]
@@ -252,7 +252,7 @@ def test_installed_nodes_learn_and_publish_intervals_over_dds(installed, tmp_pat
                      and lis.node.count_publishers('/modelerr/tolerances') == 1, 60,
                      "the nodes' publishers")
         r = run_exe(prefix, 'modelerr', 'publish', 'fly.csv', '--signals',
-                    str(cfg / 'estimator.yaml'), '--rate', '50', '--wait', '2', '--quiet',
+                    str(cfg / 'signals.yaml'), '--rate', '50', '--wait', '2', '--quiet',
                     cwd=outside, domain=domain, timeout=180, env=extra)
         assert r.returncode == 0, r.stderr
         lis.wait_for(lambda: len(lis.get('/modelerr/intervals')) >= n, 60,

@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, Listener, domain_id, modelerr, play, publish_latched,
+from ros_helpers import (CONFIG, RMI_CFG, Listener, domain_id, modelerr, play, publish_latched,
                          start_node, write_params)
 
 FLIGHT_S = 150.0
@@ -103,7 +103,7 @@ def test_estimate_whose_rerun_ends_in_alarm(tmp_path, flights, domain, listener)
         e -= 1
     cut_csv(flights / 'd.csv', tmp_path / 'd_cut.csv', 0, p + 1)
     params = write_params(tmp_path / 'p.yaml', {'rmi_monitor': {'diagnostics_period_s': 0.1}})
-    rmi = start_node('rmi_monitor', tmp_path, 'rmi_alarm', domain, [CONFIG / 'rmi.yaml', params])
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_alarm', domain, [*RMI_CFG, params])
     pub = None
     try:
         start = 1000.0
@@ -146,7 +146,7 @@ def test_estimate_during_the_warm_up(tmp_path, flights, domain, listener):
     cut_csv(flights / 'a.csv', tmp_path / 'a2.csv', half, N)
     params = write_params(tmp_path / 'p.yaml', {'rmi_monitor': {
         'diagnostics_period_s': 0.1, 'record_start': 'estimate', 'warmup_s': 20.0}})
-    rmi = start_node('rmi_monitor', tmp_path, 'rmi_warm', domain, [CONFIG / 'rmi.yaml', params])
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_warm', domain, [*RMI_CFG, params])
     pub = None
     try:
         start = 2000.0

@@ -193,6 +193,11 @@ class Sampler:
         self.counts[reason] += 1
 
     @property
+    def last_instant(self) -> int | None:
+        """The latest grid instant produced (or given up at a gap), None before the first."""
+        return self._last_done
+
+    @property
     def rejected(self) -> int:
         """Messages dropped (every reason except the sample-level ones)."""
         return sum(v for k, v in self.counts.items()

@@ -395,7 +395,8 @@ def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict
     the sample-level events under their own names; ``messages_lost`` (the middleware's
     message-lost event on the signal subscriptions, per topic when any) and
     ``parameter_sets_rejected``."""
-    vals: dict[str, Any] = {'messages_accepted': sampler.accepted}
+    vals: dict[str, Any] = {'messages_accepted': sampler.accepted,
+                            'last_sample_ns': sampler.last_instant or 0}
     for reason, v in sampler.counts.items():
         vals[reason if reason in SAMPLE_LEVEL else f'rejected_{reason}'] = v
     if router is not None:
