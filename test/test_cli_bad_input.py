@@ -111,7 +111,7 @@ def est_edit(base, fn):
 
 def params_edit(fn):
     d = yaml.safe_load(PARAMS.read_text())
-    fn(d['estimator']['ros__parameters'])
+    fn(d['/**']['ros__parameters'])   # the shipped params files are keyed /**
     return yaml.safe_dump(d)
 
 
