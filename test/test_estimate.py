@@ -283,3 +283,33 @@ def test_mid_flight_record_needs_a_warm_start(f16_flight):
     masked, x0 = warm_start(batch.model, cut, W)
     iv = intervals(batch, masked, x0=x0)
     assert int(iv.outside.sum()) == 0
+
+
+def test_a_record_after_a_gap_can_start_mid_flight_alone(f16_flight):
+    """``new_record(warmup=W)`` on an estimator without a warm-up: the first record from x0,
+    the second (cut mid-flight, as after a link drop) fitted to its warm-up; equal to the
+    batch estimate with the same per-record warm-ups, and feasible."""
+    from dataclasses import replace
+    model, rec, _ = f16_flight
+    first = replace(rec, time=rec.time[:600], u=rec.u[:600], y=rec.y[:600])
+    cut = replace(rec, time=rec.time[620:1400], u=rec.u[620:1400], y=rec.y[620:1400])
+    W = 100
+    live = StreamingEstimator(model)
+    live.new_record('first')
+    live.ingest_chunk(first.time, first.u, first.y)
+    live.new_record('after_gap', warmup=W)
+    live.ingest_chunk(cut.time, cut.u, cut.y)
+    snap = live.snapshot()
+    assert [s.warmup for s in snap] == [0, W]
+    streamed = live.estimate()
+    batch = estimate(model, [first, cut], warmups=[0, W])
+    np.testing.assert_allclose(streamed.tolerances, batch.tolerances, rtol=1e-7, atol=1e-13)
+    assert streamed.lp.status == 'optimal' and streamed.coverage.outside == 0
+
+
+@pytest.mark.parametrize('bad', [-1, 2.5, '3'], ids=['negative', 'fraction', 'string'])
+def test_new_record_warmup_must_be_a_whole_number(bad):
+    from modelerr_ros.core.errors import DataError
+    from modelerr_ros.examples.f16 import f16_model
+    with pytest.raises(DataError, match='warm-up of .* samples: need a whole number >= 0'):
+        StreamingEstimator(f16_model()).new_record('r', warmup=bad)
