@@ -249,8 +249,13 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
     feeder = Feeder(listener, flights / 'long.csv')
     # a lossy link: an input message lost ends the record (max_gap just above the inputs'
     # 0.2 s period) instead of holding a stale input for up to 1 s, which corrupts rows
+    # the observer model: a record that starts mid-flight (after every loss) is masked over
+    # the predictor's settling, then the predictor follows the outputs; open loop, each record
+    # has its own initial-state fit, and the RMI node's records (its own losses) are not the
+    # estimator's
     def lossy():   # a new dict for each node: the params file must not use YAML aliases
-        return {'qos_depth': 50, 'sampling': {'max_gap_s': 0.3}}
+        return {'qos_depth': 50, 'sampling': {'max_gap_s': 0.3},
+                'model_file': str(CONFIG / 'f16_observer.yaml')}
     est, rmi = start_pair(tmp_path, 'burst', domain, flights, lossy(),
                           {**lossy(), 'estimate_file': ''})
     try:
