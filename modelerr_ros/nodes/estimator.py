@@ -444,7 +444,9 @@ class EstimatorNode(Node):
             raise UsageError(f'cannot resume from {path!r}: {exc}') from None
         if spath.exists():
             n = self.core.restore(load_samples(spath, self.model))
-            self._info_at_solve = learned_in(self.core.snapshot())
+            # the estimate covers these samples unless a stop wrote more samples after it
+            covered = sum(r.samples for r in est.records) == n
+            self._info_at_solve = learned_in(self.core.snapshot()) if covered else -1
             self.get_logger().info(f'resumed from {path}: {n} samples in '
                                    f'{self.core.record_count} record(s)')
         else:
