@@ -251,6 +251,7 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
     feeder = Feeder(listener, flights / 'long.csv')
     # a lossy link: an input message lost ends the record (max_gap just above the inputs'
     # 0.2 s period) instead of holding a stale input for up to 1 s, which corrupts rows
+
     def lossy():   # a new dict for each node: the params file must not use YAML aliases
         return {'qos_depth': 50, 'sampling': {'max_gap_s': 0.3}}
     est, rmi = start_pair(tmp_path, 'burst', domain, flights, lossy(),
