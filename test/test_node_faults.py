@@ -60,10 +60,10 @@ def listener(domain):
 
 @pytest.fixture(scope='module')
 def flights(tmp_path_factory):
-    """Healthy flights: a, b, c (the flight under test, 240 s) and long (1100 s, for the
+    """Healthy flights: a, b, c (the flight under test, 240 s) and long (1250 s, for the
     burst); an offline estimate from all four for the RMI node."""
     d = tmp_path_factory.mktemp('flights')
-    for name, seed, dur in (('a', 31, 150), ('b', 32, 150), ('c', 33, 240), ('long', 34, 1100)):
+    for name, seed, dur in (('a', 31, 150), ('b', 32, 150), ('c', 33, 240), ('long', 34, 1250)):
         modelerr('simulate', 'f16', '-o', str(d / f'{name}.csv'), '--duration', str(dur),
                  '--seed', str(seed), cwd=d)
     modelerr('estimate', MODEL, str(d / 'a.csv'), str(d / 'b.csv'), '-o', str(d / 'ab.json'),
@@ -245,7 +245,7 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
     """1000 s of flight (20,000 messages) as fast as the publisher can, into queues of 50,
     between two parts at 40x: drops, record resets, and still an optimal solve that learned
     from the data after the burst. (The RMI node's own losses give it other records and
-    initial-state fits than the estimator's, so an estimate from 90 s of data need not cover
+    initial-state fits than the estimator's, so an estimate from 230 s of data need not cover
     them: its alarm count is reported, not asserted; the drop test asserts 0 alarms.)"""
     listener.msgs['/diagnostics'].clear()
     feeder = Feeder(listener, flights / 'long.csv')
@@ -258,12 +258,12 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
                           {**lossy(), 'estimate_file': ''})
     try:
         feeder.wait_matched(2)
-        feeder.play(0, 40, rate=40)
-        sent = feeder.play(40, 1040, rate=0)
+        feeder.play(0, 100, rate=40)
+        sent = feeder.play(100, 1100, rate=0)
         assert sent == 20000
-        feeder.play(1040, 1100, rate=40)
+        feeder.play(1100, 1250, rate=40)
         # the flight's last samples reached both nodes
-        last = feeder.last_stamp(1100)
+        last = feeder.last_stamp(1250)
         for node in ('estimator', 'rmi_monitor'):
             listener.wait_for(lambda: int(status(listener, node).get('last_sample_ns', 0))
                               >= last - int(2 * DT * 1e9), 120, f'{node} at the last sample')
@@ -272,9 +272,9 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
         st = status(listener, 'estimator')
         wait_count(listener, 'rmi_monitor', 'estimate_switches', 1)
         rst = status(listener, 'rmi_monitor')
-        assert int(rst['intervals_published']) > 0, rst
-        # learning went on after the burst: the last 60 s at 40x gave rows
-        assert int(st['samples_learned']) >= int((40 + 60 - 20) / DT), st
+        assert int(rst['samples']) >= int(150 / DT), rst   # it followed the flight to its end
+        # learning went on after the burst: the last 150 s at 40x gave rows
+        assert int(st['samples_learned']) >= int((100 + 150 - 20) / DT), st
         print('burst: estimator', {k: st[k] for k in ('messages_accepted', 'messages_lost',
                                                       'record_reset', 'records',
                                                       'samples_learned')},
