@@ -68,6 +68,9 @@ def flights(tmp_path_factory):
                  '--seed', str(seed), cwd=d)
     modelerr('estimate', MODEL, str(d / 'a.csv'), str(d / 'b.csv'), '-o', str(d / 'ab.json'),
              cwd=d)
+    # an estimate that covers flight c (from x0): on it, any alarm is false
+    modelerr('estimate', MODEL, *(str(d / f'{n}.csv') for n in 'abc'), '-o',
+             str(d / 'abc.json'), cwd=d)
     return d
 
 
@@ -321,7 +324,8 @@ def test_nan_and_inf_in_every_field_kind_are_rejected_and_counted(tmp_path, flig
                                                                   listener):
     listener.msgs['/diagnostics'].clear()
     feeder = Feeder(listener, flights / 'c.csv')
-    est, rmi = start_pair(tmp_path, 'nan', domain, flights)
+    est, rmi = start_pair(tmp_path, 'nan', domain, flights, {},
+                          {'estimate_file': str(flights / 'abc.json')})
     try:
         feeder.wait_matched(2)
         feeder.play(0, 100, rate=40)
