@@ -459,7 +459,13 @@ def test_sigint_writes_every_sample_received_and_resume_has_them(tmp_path, fligh
     # the samples are the flight's, unchanged
     rec = recs[0][0]
     np.testing.assert_allclose(rec.u, feeder.record.u[:rec.N], rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(rec.y, feeder.record.y[:rec.N], rtol=1e-9, atol=1e-12)
+    # (a stop in mid-stream flushes the sampler: the last instant may lack an output message
+    # that had not arrived, NaN there; every output received is kept)
+    ok = np.isfinite(rec.y)
+    assert ok[:-1].all(), np.argwhere(~ok)
+    np.testing.assert_allclose(rec.y[ok], feeder.record.y[:rec.N][ok], rtol=1e-9, atol=1e-12)
+    if when == 'after_the_flight':
+        assert ok.all()
     Estimate.load(est_file)
     # resume: the node starts with every sample of the file
     listener.msgs['/diagnostics'].clear()
