@@ -441,7 +441,7 @@ def test_sigint_writes_every_sample_received_and_resume_has_them(tmp_path, fligh
             assert est.wait(60) == 0
             th.join(timeout=60)
         else:
-            feeder.play(120, 240, rate=40)
+            feeder.play(120, 241, rate=40)   # to the flight's last sample, at 240 s
             wait_received(listener, 'estimator', feeder)
             seen = count(listener, 'estimator', 'samples_ingested')
             est.p.send_signal(signal.SIGINT)
