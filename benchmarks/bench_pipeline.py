@@ -68,7 +68,7 @@ import yaml  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / 'config' / 'f16_longitudinal.yaml'
-SIGNALS = REPO / 'config' / 'estimator.yaml'
+SIGNALS = REPO / 'config' / 'signals.yaml'
 
 
 def cli(*args: str, cwd: Path, package: Path | None = None) -> float:

@@ -38,7 +38,7 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / 'config' / 'f16_longitudinal.yaml'
-PARAMS = REPO / 'config' / 'estimator.yaml'
+PARAMS = REPO / 'config' / 'signals.yaml'
 
 
 @pytest.fixture(scope='module')
@@ -112,7 +112,7 @@ def est_edit(base, fn):
 
 def params_edit(fn):
     d = yaml.safe_load(PARAMS.read_text())
-    fn(next(iter(d.values()))['ros__parameters'])
+    fn(d['/**']['ros__parameters'])   # the shipped params files are keyed /**
     return yaml.safe_dump(d)
 
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
 import math
+import os
+from pathlib import Path
 import sys
 from typing import Any, Callable
 
@@ -45,6 +47,21 @@ def stream_qos(depth: int, reliability: str = 'reliable') -> QoSProfile:
                          'best_effort')
     return QoSProfile(depth=max(1, int(depth)), reliability=rel,
                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+
+
+def state_dir() -> Path:
+    """The user's state directory for the nodes: ``$XDG_STATE_HOME/modelerr_ros`` (default
+    ``~/.local/state/modelerr_ros``)."""
+    base = os.environ.get('XDG_STATE_HOME') or os.path.join(os.path.expanduser('~'), '.local',
+                                                            'state')
+    return Path(base) / 'modelerr_ros'
+
+
+def default_estimate_file(node: Any = None) -> str:
+    """Where the estimator keeps its estimate by default: one file per node (namespace and
+    name), e.g. ``~/.local/state/modelerr_ros/f16_estimator.json`` for ``/f16/estimator``."""
+    fqn = node.get_fully_qualified_name() if isinstance(node, Node) else '/estimator'
+    return str(state_dir() / (fqn.strip('/').replace('/', '_') + '.json'))
 
 
 def fmt(value: Any) -> str:
@@ -134,6 +151,7 @@ class Parameters:
     def __init__(self, node: Node) -> None:
         self.node = node
         self.specs: dict[str, ParamSpec] = {}
+        self.rejected = 0     # run-time sets rejected (wrong type, out of range, read-only)
 
     def _override(self, name: str) -> Any:
         # rclpy keeps the params-file and -p values meant for this node here (resolved by
@@ -233,6 +251,7 @@ class Parameters:
                 except Exception as exc:  # noqa: BLE001 - a bad set must not end the node
                     reason = f'not applied: {type(exc).__name__}: {exc}'
             if reason:
+                self.rejected += 1
                 self.node.get_logger().warning(f'parameter set rejected: {reason}')
                 return SetParametersResult(successful=False, reason=reason)
             if changes:
@@ -305,6 +324,7 @@ class InputConfig:
     qos_reliability: str
     record_start: str
     warmup_s: float
+    gap_start: str = 'estimate'
 
     def qos(self) -> QoSProfile:
         """QoS of the signal subscriptions."""
@@ -315,6 +335,26 @@ class InputConfig:
         from ..core.initial import warmup_samples
 
         return warmup_samples(model.dt, self.warmup_s) if self.record_start == 'estimate' else 0
+
+    def record_warmup(self, model: LinearModel, sample: Any, fresh: bool) -> int:
+        """Warm-up (samples) of the record ``sample`` starts.
+
+        Only the very first record, from its first grid instant, on a node that has not been
+        reset (``fresh``), starts as ``record_start`` says. Every later record (after a gap in
+        an input, dropped messages, a time reset, a ``~/reset`` in mid-record) starts
+        mid-flight: its initial state is fitted to ``warmup_s`` of outputs (open loop), or the
+        observer's predictor converges from ``x0`` over its settling samples, which give no
+        rows and no alarm test. So no drop or restart can make the LP infeasible.
+        """
+        from ..core.initial import warmup_samples
+
+        if fresh and sample.record == 0 and sample.index == 0:
+            return self.warmup(model)
+        if self.record_start == 'model' and self.gap_start == 'model':
+            return 0    # every record a new flight from trim (the CLI's records)
+        if model.observer is not None:
+            return 0
+        return warmup_samples(model.dt, self.warmup_s if self.warmup_s > 0 else 20.0)
 
 
 def read_input_config(params: Parameters, warmup_note: str) -> InputConfig:
@@ -335,6 +375,11 @@ def read_input_config(params: Parameters, warmup_note: str) -> InputConfig:
                        choices=tuple(START_MODES)),
         warmup_s=d('warmup_s', 20.0, 'seconds of data used to fit the initial state when '
                    f'record_start is estimate ({warmup_note})', lo=0.0, hi=86400.0),
+        gap_start=d('gap_start', 'estimate', 'initial state of a record that starts after a '
+                    'gap in an input, dropped messages, a time reset or ~/reset: estimate '
+                    '(mid-flight: fitted to its first warmup_s of outputs; with an observer, '
+                    "the predictor's settling samples are masked) or model (x0: only when "
+                    'every such record is a new flight from trim)', choices=tuple(START_MODES)),
     )
     if cfg.record_start == 'estimate' and not cfg.warmup_s > 0:
         raise UsageError(f'warmup_s = {cfg.warmup_s} must be > 0 when record_start is '
@@ -345,12 +390,22 @@ def read_input_config(params: Parameters, warmup_note: str) -> InputConfig:
 SAMPLE_LEVEL = ('record_reset', 'time_reset', 'output_missing')
 
 
-def sampler_status(sampler: Any) -> dict[str, Any]:
+def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict[str, Any]:
     """The sampler's counts for /diagnostics: ``rejected_<reason>`` for dropped messages,
-    the sample-level events under their own names."""
-    vals: dict[str, Any] = {'messages_accepted': sampler.accepted}
+    the sample-level events under their own names; ``messages_lost`` (the middleware's
+    message-lost event on the signal subscriptions, per topic when any) and
+    ``parameter_sets_rejected``."""
+    vals: dict[str, Any] = {'messages_accepted': sampler.accepted,
+                            'last_sample_ns': sampler.last_instant or 0}
     for reason, v in sampler.counts.items():
         vals[reason if reason in SAMPLE_LEVEL else f'rejected_{reason}'] = v
+    if router is not None:
+        lost = getattr(router, 'lost', {})
+        vals['messages_lost'] = sum(lost.values())
+        if any(lost.values()):
+            vals['messages_lost_by_topic'] = ','.join(f'{t}={n}' for t, n in lost.items() if n)
+    if params is not None:
+        vals['parameter_sets_rejected'] = params.rejected
     return vals
 
 
@@ -370,8 +425,21 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
     """One subscription per configured topic; ``handler(topic, msg)``.
 
     An unexpected error in the handler is logged (throttled) and counted in
-    ``router.sampler.counts['internal_error']``; it never ends the node.
+    ``router.sampler.counts['internal_error']``; it never ends the node. Messages the
+    middleware reports lost (rmw message-lost event: e.g. a best-effort sample dropped, or a
+    sample the publisher dropped from its history before this reader got it) are counted per
+    topic in ``router.lost``.
     """
+    from rclpy.event_handler import SubscriptionEventCallbacks
+
+    router.lost = {t: 0 for t in router.types}
+
+    def lost(topic: str, info: Any) -> None:
+        n = int(getattr(info, 'total_count_change', 0) or 0)
+        router.lost[topic] += n
+        node.get_logger().warning(f'{n} message(s) on {topic} lost before this node got them '
+                                  f'({router.lost[topic]} in all; see /diagnostics)',
+                                  throttle_duration_sec=5.0)
     def safe(topic: str, msg: Any) -> None:
         try:
             handler(topic, msg)
@@ -384,8 +452,9 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
 
     subs = []
     for topic, cls in router.types.items():
+        events = SubscriptionEventCallbacks(message_lost=lambda info, t=topic: lost(t, info))
         subs.append(node.create_subscription(cls, topic, lambda msg, t=topic: safe(t, msg),
-                                             qos, callback_group=group))
+                                             qos, callback_group=group, event_callbacks=events))
     return subs
 
 
@@ -405,7 +474,66 @@ def status_name(node: Node, what: str) -> str:
     return f'{node.get_fully_qualified_name().lstrip("/")}: {what}'
 
 
-def run(node_factory: Callable[[], Node], args=None) -> int:
+class SpecCollector:
+    """Stands in for :class:`Parameters` to list a node's parameters without ROS (``--help``):
+    every ``declare`` records its spec and returns the default."""
+
+    def __init__(self) -> None:
+        self.specs: list[ParamSpec] = []
+
+    def declare(self, name: str, default: Any, description: str, *, runtime: bool = False,
+                lo: float | None = None, hi: float | None = None,
+                choices: tuple[str, ...] = ()) -> Any:
+        self.specs.append(ParamSpec(name, default, description, runtime, lo, hi,
+                                    tuple(choices)))
+        return default
+
+    def declare_untyped(self, name: str, description: str) -> Any:
+        self.specs.append(ParamSpec(name, None, description))
+        return None
+
+
+def usage(executable: str, doc: str, read_config: Callable[[Any], Any]) -> str:
+    """``--help`` text: what the node does, how to start it, every parameter with its
+    default and description (signals for the shipped F-16 model)."""
+    col = SpecCollector()
+    read_config(col)
+    declare_signals(col, default_model())
+    lines = [f'usage: {executable} [--help] [--ros-args --params-file FILE ... -p NAME:=VALUE '
+             '...]', '', doc.strip().splitlines()[0], '',
+             'parameters (default; [runtime]: can be set while the node runs):']
+    for sp in col.specs:
+        default = ('(by the params file)' if sp.default is None else
+                   str(sp.default).lower() if isinstance(sp.default, bool) else fmt(sp.default))
+        if sp.name.startswith('signals.'):
+            continue
+        text = sp.description + (f' (one of: {", ".join(sp.choices)})' if sp.choices else '')
+        rng = ''
+        if sp.lo is not None or sp.hi is not None:
+            rng = f' [{fmt(sp.lo) if sp.lo is not None else ""}..' \
+                  f'{fmt(sp.hi) if sp.hi is not None else ""}]'
+        lines.append(f'  {sp.name} = {default}{rng}{" [runtime]" if sp.runtime else ""}')
+        lines.append(f'      {text}')
+    lines += ['  signals.<name>.topic / .type / .field / .scale  for every model input and '
+              'output',
+              '      which topic, message type and field carries the signal, and the factor to '
+              'model units', '',
+              'Example: ' + executable + ' --ros-args --params-file config/signals.yaml '
+              f'--params-file config/{"estimator" if "estimator" in executable else "rmi"}'
+              '.yaml']
+    return '\n'.join(lines)
+
+
+def wants_help(args: list[str] | None) -> bool:
+    """``-h`` or ``--help`` before any ``--ros-args``."""
+    argv = sys.argv[1:] if args is None else list(args)
+    if '--ros-args' in argv:
+        argv = argv[:argv.index('--ros-args')]
+    return '-h' in argv or '--help' in argv
+
+
+def run(node_factory: Callable[[], Node], args=None,
+        help_text: Callable[[], str] | None = None) -> int:
     """init / spin / try_shutdown, with configuration errors as one line.
 
     Ctrl-C (SIGINT) or SIGTERM ends the node cleanly from any state, exit code 0. rclpy's own
@@ -424,6 +552,9 @@ def run(node_factory: Callable[[], Node], args=None) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    if help_text is not None and wants_help(args):
+        print(help_text())
+        return 0
     stop: list[int] = []
 
     def interrupt(signum: int, frame: Any) -> None:
