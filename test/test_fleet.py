@@ -41,7 +41,7 @@ import pytest
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 MODEL = str(CONFIG / 'f16_longitudinal.yaml')
-SIGNALS = str(CONFIG / 'estimator.yaml')
+SIGNALS = str(CONFIG / 'signals.yaml')
 N_RECORDS = 20
 DURATION = 80.0
 OBSERVER_DURATION = 100.0
