@@ -332,7 +332,8 @@ def bag_info(path: str | Path, model: LinearModel | None = None,
 def replay(path: str | Path, rate: float = 1.0, start: float = 0.0,
            topics: Sequence[str] | None = None, clock: bool = False, wait_subscribers: int = 0,
            wait_timeout: float = 20.0, progress: bool = True, end: float = 0.0) -> int:
-    """Publish the bag's messages on their topics in log-time order, as raw CDR bytes.
+    """
+    Publish the bag's messages on their topics in log-time order, as raw CDR bytes.
 
     ``rate`` times real time (0: as fast as possible); from ``start`` seconds into the bag up to
     (not including) ``end`` seconds into it (0: to the end); ``/clock``

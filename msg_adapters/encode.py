@@ -88,7 +88,8 @@ def estimate_msg(est: Estimate):
 
 
 def decode_estimate(msg, source: str = 'estimate topic') -> Estimate:
-    """Inverse of :func:`estimate_msg`, with the checks an estimate file gets.
+    """
+    Inverse of :func:`estimate_msg`, with the checks an estimate file gets.
 
     Raises
     ------
@@ -96,6 +97,7 @@ def decode_estimate(msg, source: str = 'estimate topic') -> Estimate:
         Text over ``MAX_TEXT_BYTES``, not JSON (NaN and Infinity are not JSON), nested too
         deeply, not an object, or an estimate :meth:`Estimate.from_dict` rejects (NaN or
         negative noise or tolerances, a window <= 0 or too large, a malformed model).
+
     """
     from modelerr_ros.core.errors import EstimateError
     from modelerr_ros.core.fileio import MAX_TEXT_BYTES

@@ -75,7 +75,8 @@ def import_type(type_name: str) -> type:
 
 
 def is_interface_package(pkg: str) -> bool:
-    """Whether ``pkg`` is an installed ROS interface package, found without importing it.
+    """
+    Whether ``pkg`` is an installed ROS interface package, found without importing it.
 
     Such a package is a folder with a ``msg`` subpackage and the rosidl type-support libraries
     (``<pkg>_s__rosidl_typesupport_c...``) that rosidl generates beside it; any other module
@@ -115,7 +116,8 @@ QUATERNION_NORM_TOL = 1e-3
 
 
 def quaternion_euler(q: Any, which: str) -> float:
-    """Roll, pitch or yaw (rad, Z-Y-X) of a quaternion with fields x, y, z, w.
+    """
+    Roll, pitch or yaw (rad, Z-Y-X) of a quaternion with fields x, y, z, w.
 
     A quaternion with a non-finite component or whose norm is not 1 within
     ``QUATERNION_NORM_TOL`` (e.g. an all-zero orientation an IMU sends when it has none) gives

@@ -1,4 +1,19 @@
-"""Node parameters through rclpy's parameter services, and nodes under a namespace (real DDS).
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Node parameters through rclpy's parameter services, and nodes under a namespace (real DDS).
 
 This test's own node calls ``/<node>/set_parameters`` and ``get_parameters`` with rclpy's
 AsyncParameterClient: a good value is applied (the solves of the estimator come at the new
@@ -67,7 +82,8 @@ BAD_ESTIMATOR_SETS = [
 
 
 def test_estimator_parameters_at_run_time(tmp_path, flights, domain, listener):
-    """solve_period_s 1000 -> 1 (given as an integer): the solves come about 1 s apart while
+    """
+    solve_period_s 1000 -> 1 (given as an integer): the solves come about 1 s apart while
     a flight plays; bad values and read-only parameters are rejected with a reason; a
     misspelt parameter in the params file is warned about with the right name."""
     params = write_params(tmp_path / 'p.yaml', {'/**': {
@@ -118,7 +134,8 @@ def test_estimator_parameters_at_run_time(tmp_path, flights, domain, listener):
 
 
 def test_rmi_parameters_at_run_time(tmp_path, flights, domain, listener):
-    """The damaged flight raises the alarm with k = 3; k := 1000 re-runs the record and
+    """
+    The damaged flight raises the alarm with k = 3; k := 1000 re-runs the record and
     clears it; k = 0 and margin -1 are rejected with a reason, follow_topic is read-only."""
     params = write_params(tmp_path / 'p.yaml', {'/**': {
         'diagnostics_period_s': 0.1, 'estimate_file': str(flights / 'a.json'),
@@ -157,7 +174,8 @@ def test_rmi_parameters_at_run_time(tmp_path, flights, domain, listener):
 
 
 def test_both_nodes_under_a_namespace(tmp_path, flights, domain, listener):
-    """The shipped params files (keyed /**) under ``-r __ns:=/f16`` and a renamed RMI node:
+    """
+    The shipped params files (keyed /**) under ``-r __ns:=/f16`` and a renamed RMI node:
     the estimate and the intervals come on /f16/modelerr/..., the services are
     /f16/estimator/..., nothing is published on the root topics."""
     for topic in ('/modelerr/estimate', '/modelerr/intervals'):

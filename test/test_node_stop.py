@@ -1,4 +1,19 @@
-"""Stopping the nodes and what the estimator says about its solves (real DDS, separate
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Stopping the nodes and what the estimator says about its solves (real DDS, separate
 processes).
 
 * Ctrl-C (SIGINT) from any state: 20 trials, each with the estimator re-solving every 0.05 s on
@@ -166,7 +181,8 @@ def test_sigint_from_any_state_exits_cleanly(tmp_path, flights, domain, listener
 
 def test_solve_now_answers_and_a_failed_solve_is_not_retried(tmp_path, flights, domain,
                                                              listener):
-    """A record cut mid-flight started from trim: infeasible. solve_now queues it and says so;
+    """
+    A record cut mid-flight started from trim: infeasible. solve_now queues it and says so;
     /diagnostics gives the failure; neither the timer nor solve_now retries it before new
     samples arrive (one failure line in the log); reset clears the failure."""
     from modelerr_ros.core.records import read_csv, write_record_csv
@@ -217,7 +233,8 @@ def test_solve_now_answers_and_a_failed_solve_is_not_retried(tmp_path, flights, 
 
 
 def test_learn_then_monitor_solves_once(tmp_path, flights, domain, listener):
-    """Learn 60 s of a 150 s flight with the timer at 0.1 s: one estimate (equal to
+    """
+    Learn 60 s of a 150 s flight with the timer at 0.1 s: one estimate (equal to
     `modelerr estimate` on those 60 s), then no solve and no publication while the rest of
     the flight and 2 more seconds of ticks go by; solve_now says learning is over."""
     from modelerr_ros.core.records import read_csv, write_record_csv

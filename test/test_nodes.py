@@ -1,4 +1,19 @@
-"""The estimator and RMI nodes as separate processes over real DDS (issue 3 tests 1, 3, 4).
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The estimator and RMI nodes as separate processes over real DDS (issue 3 tests 1, 3, 4).
 
 A player process (``modelerr publish``) plays F-16 flights from ``modelerr simulate`` on the
 shipped topics (JointState surfaces, QuaternionStamped attitude, Imu, Vector3Stamped air data),
@@ -79,7 +94,8 @@ def ingested(listener, node='estimator'):
 
 
 def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None):
-    """Estimator (and RMI node, when ``rmi`` is a dict) with the shipped F-16 config plus
+    """
+    Estimator (and RMI node, when ``rmi`` is a dict) with the shipped F-16 config plus
     this test's overrides; defaults: no periodic solve, status every 0.1 s, no alarm pause."""
     # gap_start model: the flights played one after another each start at trim, as the CLI's
     # records (each from x0) that the node's results are compared with
@@ -102,7 +118,8 @@ def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None):
 
 
 def solve_and_match_cli(listener, tmp_path, csvs, name, extra=(), model=MODEL):
-    """solve_now, wait for the new estimate; it must equal `modelerr estimate` on ``csvs``
+    """
+    solve_now, wait for the new estimate; it must equal `modelerr estimate` on ``csvs``
     (same samples, same code: rtol 1e-6 as the issue asks). Returns the node's estimate."""
     from msg_adapters.encode import decode_estimate
     n0 = len(listener.get('/modelerr/estimate'))
@@ -286,7 +303,8 @@ def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, li
 
 def test_started_from_an_offline_estimate_keeps_earlier_flights(tmp_path, flights, domain,
                                                                  listener):
-    """Issue 5: `modelerr estimate` over earlier flights, then the node learns on in adaptive
+    """
+    Issue 5: `modelerr estimate` over earlier flights, then the node learns on in adaptive
     mode without forgetting them."""
     est_file = tmp_path / 'offline.json'
     modelerr('estimate', MODEL, str(flights / 'a.csv'), str(flights / 'b.csv'), '-o',
@@ -306,7 +324,8 @@ def test_started_from_an_offline_estimate_keeps_earlier_flights(tmp_path, flight
 
 
 def test_mid_flight_start_fits_the_initial_state(tmp_path, flights, domain, listener):
-    """Nodes started mid-flight (record_start: estimate): a cut of a flight gives a feasible
+    """
+    Nodes started mid-flight (record_start: estimate): a cut of a flight gives a feasible
     estimate equal to `modelerr estimate --start-state estimate`, and RMI intervals equal to
     `modelerr monitor --start-state estimate` (no intervals during the warm-up)."""
     from modelerr_ros.core.records import read_csv, write_record_csv
@@ -352,7 +371,8 @@ def test_mid_flight_start_fits_the_initial_state(tmp_path, flights, domain, list
 
 def test_rmi_switches_estimate_mid_record_without_spurious_alarm(tmp_path, flights, domain,
                                                                  listener):
-    """A new estimate arrives in the middle of a monitored record: the RMI node re-runs the
+    """
+    A new estimate arrives in the middle of a monitored record: the RMI node re-runs the
     record with it, so every interval equals `modelerr monitor` with the estimate in force at
     that sample (the old one up to the switch, the new one from it on). A node that restarted
     its filter at the switch would differ from there on (and raise a spurious alarm)."""
@@ -411,7 +431,8 @@ def test_rmi_switches_estimate_mid_record_without_spurious_alarm(tmp_path, fligh
 
 
 def test_infeasible_solve_is_reported_and_keeps_the_data(tmp_path, flights, domain, listener):
-    """A record cut mid-flight, started from trim (record_start: model): no tolerance can
+    """
+    A record cut mid-flight, started from trim (record_start: model): no tolerance can
     explain its first samples. The solve fails with the LP's message on /diagnostics (ERROR),
     the node keeps running and keeps every sample."""
     from modelerr_ros.core.records import read_csv, write_record_csv
@@ -474,7 +495,8 @@ def test_freeze_and_reset_services(tmp_path, flights, domain, listener):
 
 
 def test_rmi_intervals_with_the_observer_equal_cli_monitor(tmp_path, domain, listener):
-    """A model file with an observer reaches both nodes through model_file alone: the
+    """
+    A model file with an observer reaches both nodes through model_file alone: the
     estimator's estimate equals `modelerr estimate` (with its observer block), and the RMI
     node's intervals with it equal `modelerr monitor` on a noisy flight."""
     obs_model = str(CONFIG / 'f16_observer.yaml')

@@ -1,4 +1,19 @@
-"""The RMI node over real DDS when an estimate arrives at an awkward moment.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The RMI node over real DDS when an estimate arrives at an awkward moment.
 
 The node process gets its samples from a player process and its estimate from this test's
 node (a latched publisher, published once the node's subscription has matched). The node must
@@ -86,7 +101,8 @@ def estimate_msg(path):
 
 
 def test_estimate_whose_rerun_ends_in_alarm(tmp_path, flights, domain, listener):
-    """The RMI node has seen the damaged flight up to a sample in alarm, without an estimate;
+    """
+    The RMI node has seen the damaged flight up to a sample in alarm, without an estimate;
     the estimate arrives: the re-run ends in alarm. The node raises the alarm with its start
     (the first sample of that alarm episode in ``modelerr monitor``) and keeps running."""
     from std_msgs.msg import String
@@ -136,7 +152,8 @@ def test_estimate_whose_rerun_ends_in_alarm(tmp_path, flights, domain, listener)
 
 
 def test_estimate_during_the_warm_up(tmp_path, flights, domain, listener):
-    """``record_start: estimate``: the estimate arrives after 50 of the 100 warm-up samples.
+    """
+    ``record_start: estimate``: the estimate arrives after 50 of the 100 warm-up samples.
     The node keeps waiting, fits the state at the end of the warm-up and publishes exactly
     ``modelerr monitor --start-state estimate``'s intervals from there on."""
     from std_msgs.msg import String

@@ -1,4 +1,19 @@
-"""Streaming estimator: ingest samples one at a time, estimate on demand.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Streaming estimator: ingest samples one at a time, estimate on demand.
 
 Ingest updates the nominal state and the sensitivities recursively (bounded work per sample)
 and appends the sample's rows to a store that only grows. :meth:`StreamingEstimator.snapshot`
@@ -89,7 +104,8 @@ class _RecordStore:
 
 
 class StreamingEstimator:
-    """Recursive sensitivities per sample, the batch solver on demand.
+    """
+    Recursive sensitivities per sample, the batch solver on demand.
 
     Parameters
     ----------
@@ -103,6 +119,7 @@ class StreamingEstimator:
         mid-flight) waits for ``W`` samples, fits its initial state to them
         (:func:`modelerr_ros.core.initial.estimate_x0`) and stores them with their outputs
         masked, so they give no rows.
+
     """
 
     def __init__(self, model: LinearModel, options: EstimateOptions | None = None,
@@ -128,7 +145,8 @@ class StreamingEstimator:
     # ------------------------------------------------------------------ ingest
     def new_record(self, name: str | None = None, x0: npt.ArrayLike | None = None,
                    warmup: int | None = None) -> None:
-        """Close the current record; the next sample starts a new one (no continuity).
+        """
+        Close the current record; the next sample starts a new one (no continuity).
 
         ``warmup`` (samples) overrides the estimator's warm-up for this record only, e.g. a
         record that starts mid-flight after a gap gets its initial state fitted although the
@@ -154,7 +172,8 @@ class StreamingEstimator:
         return store
 
     def ingest(self, t: float, u: npt.ArrayLike, y: npt.ArrayLike) -> None:
-        """Add one sample (time ``t``, inputs ``u``, outputs ``y``).
+        """
+        Add one sample (time ``t``, inputs ``u``, outputs ``y``).
 
         An output given as NaN is missing: the nominal state and the sensitivities advance,
         but that output gives no row (no LP constraint, no least-squares term).
@@ -165,6 +184,7 @@ class StreamingEstimator:
             Non-finite values, wrong sizes, or a time that is not the previous time plus
             ``dt`` (start a new record with :meth:`new_record` after a gap). Nothing is stored
             for a rejected sample.
+
         """
         model = self.model
         uu = np.asarray(u, dtype=float).reshape(-1)
@@ -209,7 +229,8 @@ class StreamingEstimator:
 
     def _store(self, store: _RecordStore, tt: float, uu: np.ndarray, yy: np.ndarray,
                warm: bool = False) -> None:
-        """Advance the record's filter and append the sample's rows (lock held).
+        """
+        Advance the record's filter and append the sample's rows (lock held).
 
         Warm-up outputs are stored (the solver refits the initial state to them) but do not
         correct a predictor: they only serve the fit.
@@ -253,7 +274,8 @@ class StreamingEstimator:
         return est
 
     def restore(self, records: Sequence[tuple[Record, npt.ArrayLike | None]]) -> int:
-        """Add saved records (e.g. from :func:`load_samples`) as closed records.
+        """
+        Add saved records (e.g. from :func:`load_samples`) as closed records.
 
         Their rows are computed in one batch (the same numbers as ingesting them one by one).
         Returns the number of samples restored; the next :meth:`ingest` starts a new record.
@@ -322,7 +344,8 @@ def samples_path(estimate_path: str | Path) -> Path:
 
 def save_samples(path: str | Path, rows: Sequence[RecordRows] | Sequence[tuple[Record, Any]],
                  model: LinearModel) -> None:
-    """Write every record's samples (time, u, y with NaN for missing outputs, x0) atomically.
+    """
+    Write every record's samples (time, u, y with NaN for missing outputs, x0) atomically.
 
     With these, a restarted estimator rebuilds exactly the rows it had (sensitivities are
     recomputed from the samples).
@@ -351,12 +374,14 @@ def save_samples(path: str | Path, rows: Sequence[RecordRows] | Sequence[tuple[R
 
 def load_samples(path: str | Path, model: LinearModel
                  ) -> list[tuple[Record, np.ndarray, int]]:
-    """Read a samples file written by :func:`save_samples`; checks it fits ``model``.
+    """
+    Read a samples file written by :func:`save_samples`; checks it fits ``model``.
 
     Raises
     ------
     EstimateError
         Unreadable file, another format, or samples of another model.
+
     """
     p = Path(path)
     try:

@@ -1,4 +1,19 @@
-"""What the two nodes share: parameters for the model and the signals, QoS, the subscriptions.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+What the two nodes share: parameters for the model and the signals, QoS, the subscriptions.
 
 Topic names are relative (``modelerr/...``) so that a namespace or a remap moves them.
 """
@@ -50,7 +65,8 @@ def stream_qos(depth: int, reliability: str = 'reliable') -> QoSProfile:
 
 
 def state_dir() -> Path:
-    """The user's state directory for the nodes: ``$XDG_STATE_HOME/modelerr_ros`` (default
+    """
+    The user's state directory for the nodes: ``$XDG_STATE_HOME/modelerr_ros`` (default
     ``~/.local/state/modelerr_ros``)."""
     base = os.environ.get('XDG_STATE_HOME') or os.path.join(os.path.expanduser('~'), '.local',
                                                             'state')
@@ -58,7 +74,8 @@ def state_dir() -> Path:
 
 
 def default_estimate_file(node: Any = None) -> str:
-    """Where the estimator keeps its estimate by default: one file per node (namespace and
+    """
+    Where the estimator keeps its estimate by default: one file per node (namespace and
     name), e.g. ``~/.local/state/modelerr_ros/f16_estimator.json`` for ``/f16/estimator``."""
     fqn = node.get_fully_qualified_name() if isinstance(node, Node) else '/estimator'
     return str(state_dir() / (fqn.strip('/').replace('/', '_') + '.json'))
@@ -73,7 +90,8 @@ def fmt(value: Any) -> str:
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One declared parameter: its type (from the default), limits and whether it can change
+    """
+    One declared parameter: its type (from the default), limits and whether it can change
     while the node runs (the others are read-only)."""
 
     name: str
@@ -140,7 +158,8 @@ class ParamSpec:
 
 
 class Parameters:
-    """A node's declared parameters, with their specs for the on-set check.
+    """
+    A node's declared parameters, with their specs for the on-set check.
 
     Every parameter is declared with a descriptor; an integer given for a float parameter
     (``solve_period_s:=5``) is taken as a float, at startup and at run time; a value out of
@@ -183,7 +202,8 @@ class Parameters:
         return got
 
     def declare_untyped(self, name: str, description: str) -> Any:
-        """A read-only parameter whose type the params file decides (an int or a float scale,
+        """
+        A read-only parameter whose type the params file decides (an int or a float scale,
         empty for the default)."""
         desc = ParameterDescriptor(name=name, description=description + ' [read-only: set at '
                                    'startup]', dynamic_typing=True, read_only=True)
@@ -221,7 +241,8 @@ class Parameters:
         return out
 
     def check(self, params: list) -> tuple[dict[str, Any], str | None]:
-        """Values of the node's own parameters in ``params`` and the first reason to reject
+        """
+        Values of the node's own parameters in ``params`` and the first reason to reject
         them (read-only ones are rejected by rclpy before this)."""
         changes: dict[str, Any] = {}
         for p in params:
@@ -237,7 +258,8 @@ class Parameters:
         return changes, None
 
     def install(self, apply: Callable[[dict[str, Any]], str | None]) -> None:
-        """Warn about unknown parameters; then check and ``apply`` run-time sets (``apply``
+        """
+        Warn about unknown parameters; then check and ``apply`` run-time sets (``apply``
         returns a reason to reject, or None once applied)."""
         from rcl_interfaces.msg import SetParametersResult
 
@@ -264,7 +286,8 @@ class Parameters:
 
 
 def replace_config(cfg: Any, changes: dict[str, Any]) -> Any:
-    """``cfg`` (a frozen config dataclass with an ``inputs`` :class:`InputConfig`) with the
+    """
+    ``cfg`` (a frozen config dataclass with an ``inputs`` :class:`InputConfig`) with the
     changed parameters, by field name."""
     own = {f.name for f in fields(cfg)}
     mine = {k: v for k, v in changes.items() if k in own}
@@ -287,7 +310,8 @@ def load_node_model(path: str) -> LinearModel:
 
 
 def declare_signals(params: Parameters, model: LinearModel) -> dict[str, Any]:
-    """Declare ``signals.<name>.*`` for every model input and output and ``sampling.*``
+    """
+    Declare ``signals.<name>.*`` for every model input and output and ``sampling.*``
     (all read-only); return them flattened."""
     out: dict[str, Any] = {}
     for name in list(model.inputs) + list(model.outputs):
@@ -337,7 +361,8 @@ class InputConfig:
         return warmup_samples(model.dt, self.warmup_s) if self.record_start == 'estimate' else 0
 
     def record_warmup(self, model: LinearModel, sample: Any, fresh: bool) -> int:
-        """Warm-up (samples) of the record ``sample`` starts.
+        """
+        Warm-up (samples) of the record ``sample`` starts.
 
         Only the very first record, from its first grid instant, on a node that has not been
         reset (``fresh``), starts as ``record_start`` says. Every later record (after a gap in
@@ -358,7 +383,8 @@ class InputConfig:
 
 
 def read_input_config(params: Parameters, warmup_note: str) -> InputConfig:
-    """Declare and check the shared parameters; ``warmup_note`` says what the warm-up
+    """
+    Declare and check the shared parameters; ``warmup_note`` says what the warm-up
     samples do in this node. Only ``diagnostics_period_s`` can change at run time."""
     from ..core.initial import START_MODES
 
@@ -391,7 +417,8 @@ SAMPLE_LEVEL = ('record_reset', 'time_reset', 'output_missing')
 
 
 def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict[str, Any]:
-    """The sampler's counts for /diagnostics: ``rejected_<reason>`` for dropped messages,
+    """
+    The sampler's counts for /diagnostics: ``rejected_<reason>`` for dropped messages,
     the sample-level events under their own names; ``messages_lost`` (the middleware's
     message-lost event on the signal subscriptions, per topic when any) and
     ``parameter_sets_rejected``."""
@@ -422,7 +449,8 @@ def make_router(model: LinearModel, params: dict[str, Any]) -> TopicRouter:
 
 def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
                       handler: Callable[[str, Any], None], group=None) -> list:
-    """One subscription per configured topic; ``handler(topic, msg)``.
+    """
+    One subscription per configured topic; ``handler(topic, msg)``.
 
     An unexpected error in the handler is logged (throttled) and counted in
     ``router.sampler.counts['internal_error']``; it never ends the node. Messages the
@@ -459,7 +487,8 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
 
 
 def logger(node: Node) -> Any:
-    """The node's logger; once the context is down (Ctrl-C) a console-only logger, since the
+    """
+    The node's logger; once the context is down (Ctrl-C) a console-only logger, since the
     node's /rosout publisher can no longer publish (rcl would print an error for each line)."""
     if node.context.ok():
         return node.get_logger()
@@ -469,13 +498,15 @@ def logger(node: Node) -> Any:
 
 
 def status_name(node: Node, what: str) -> str:
-    """Name of the node's /diagnostics status: ``estimator: ...`` at the root namespace,
+    """
+    Name of the node's /diagnostics status: ``estimator: ...`` at the root namespace,
     ``f16/estimator: ...`` under ``/f16``, so vehicles sharing /diagnostics stay apart."""
     return f'{node.get_fully_qualified_name().lstrip("/")}: {what}'
 
 
 class SpecCollector:
-    """Stands in for :class:`Parameters` to list a node's parameters without ROS (``--help``):
+    """
+    Stands in for :class:`Parameters` to list a node's parameters without ROS (``--help``):
     every ``declare`` records its spec and returns the default."""
 
     def __init__(self) -> None:
@@ -494,7 +525,8 @@ class SpecCollector:
 
 
 def usage(executable: str, doc: str, read_config: Callable[[Any], Any]) -> str:
-    """``--help`` text: what the node does, how to start it, every parameter with its
+    """
+    ``--help`` text: what the node does, how to start it, every parameter with its
     default and description (signals for the shipped F-16 model)."""
     col = SpecCollector()
     read_config(col)
@@ -534,7 +566,8 @@ def wants_help(args: list[str] | None) -> bool:
 
 def run(node_factory: Callable[[], Node], args=None,
         help_text: Callable[[], str] | None = None) -> int:
-    """init / spin / try_shutdown, with configuration errors as one line.
+    """
+    init / spin / try_shutdown, with configuration errors as one line.
 
     Ctrl-C (SIGINT) or SIGTERM ends the node cleanly from any state, exit code 0. rclpy's own
     signal handler is not installed: it shuts the context down from another thread at once,

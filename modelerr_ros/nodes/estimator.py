@@ -1,4 +1,19 @@
-"""The online estimator node: learn the model's errors from the input and output topics.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The online estimator node: learn the model's errors from the input and output topics.
 
 Subscriptions feed the grid sampler and the streaming estimator (bounded work per message);
 a worker thread solves (correction + LP) on a snapshot of the rows every ``solve_period_s`` of
@@ -60,7 +75,8 @@ class EstimatorConfig:
 
 
 def read_config(params: common.Parameters) -> EstimatorConfig:
-    """Declare the estimator's parameters and read them once. ``solve_period_s``,
+    """
+    Declare the estimator's parameters and read them once. ``solve_period_s``,
     ``min_samples``, ``pause_on_alarm``, ``alarm_hold_s`` and ``diagnostics_period_s`` can
     change at run time; the others are read-only."""
     d = params.declare
@@ -216,7 +232,8 @@ class EstimatorNode(Node):
             self.ingest(s)
 
     def ingest(self, s) -> None:
-        """One grid sample into the core; while not learning its outputs are masked (NaN),
+        """
+        One grid sample into the core; while not learning its outputs are masked (NaN),
         so the nominal state goes on but no row is added."""
         if s.record != self._record_id:
             fresh = self._record_id is None and not self._was_reset
@@ -318,7 +335,8 @@ class EstimatorNode(Node):
         return resp
 
     def request_solve(self) -> None:
-        """Timer tick (or the end of learning): wake the worker, which solves if there is
+        """
+        Timer tick (or the end of learning): wake the worker, which solves if there is
         anything new to solve on."""
         self._wake.set()
 
@@ -498,7 +516,8 @@ class EstimatorNode(Node):
         self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
     def close(self) -> None:
-        """Stop the worker and wait for it (a solve under way finishes and its files are
+        """
+        Stop the worker and wait for it (a solve under way finishes and its files are
         written; nothing is published any more), then write every sample received and the
         last estimate, so a restart with ``resume`` loses nothing."""
         self._stop.set()
@@ -512,7 +531,8 @@ class EstimatorNode(Node):
         self.final_write()
 
     def final_write(self) -> None:
-        """At a stop: the samples the sampler still holds into the core, then the samples
+        """
+        At a stop: the samples the sampler still holds into the core, then the samples
         file and the last estimate (when ``estimate_file`` is set)."""
         log = common.logger(self)
         try:

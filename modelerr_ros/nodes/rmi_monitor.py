@@ -1,4 +1,19 @@
-"""The RMI node: reachable measurement intervals for every sample, and the alarm.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The RMI node: reachable measurement intervals for every sample, and the alarm.
 
 Gets its estimate from ``estimate_file`` and/or the estimator's latched estimate topic. Samples
 come from the same signal configuration and sampler as the estimator. Each sample's interval is
@@ -48,7 +63,8 @@ class RmiConfig:
 
 
 def read_config(params: common.Parameters) -> RmiConfig:
-    """Declare the RMI node's parameters and read them once. ``k``, ``margin`` and
+    """
+    Declare the RMI node's parameters and read them once. ``k``, ``margin`` and
     ``diagnostics_period_s`` can change at run time (the current record is re-run with them);
     the others are read-only."""
     d = params.declare
@@ -131,7 +147,8 @@ class RmiMonitorNode(Node):
 
     # ------------------------------------------------------------------ parameters
     def apply_parameters(self, changes: dict[str, Any]) -> str | None:
-        """Apply accepted run-time parameters; a new k or margin re-runs the current record
+        """
+        Apply accepted run-time parameters; a new k or margin re-runs the current record
         (as a new estimate does), so the intervals are those of the new setting throughout."""
         old, new = self.cfg, common.replace_config(self.cfg, changes)
         self.cfg = new
@@ -169,7 +186,8 @@ class RmiMonitorNode(Node):
                                'samples')
 
     def _rerun(self) -> None:
-        """A new monitor over the current record's history; the alarm follows its verdict.
+        """
+        A new monitor over the current record's history; the alarm follows its verdict.
         During a warm-up (or when the initial-state fit fails) there is no monitor yet and
         the alarm state stays as it is."""
         try:
@@ -203,7 +221,8 @@ class RmiMonitorNode(Node):
         return [o for o, b in zip(self.model.outputs, self.monitor.run >= self.cfg.k) if b]
 
     def _new_monitor(self) -> IntervalMonitor | None:
-        """A monitor for the current record, run over its history (no publishing).
+        """
+        A monitor for the current record, run over its history (no publishing).
 
         With ``record_start: estimate`` the record's initial state is fitted to its first
         ``warmup`` samples under the estimate's corrected model; before that, no monitor.
@@ -228,7 +247,8 @@ class RmiMonitorNode(Node):
         return mon
 
     def on_estimate(self, msg: String) -> None:
-        """A new estimate from the topic; a rejected one is counted and logged, and the
+        """
+        A new estimate from the topic; a rejected one is counted and logged, and the
         estimate in force (if any) is kept."""
         try:
             est = encode.decode_estimate(msg)
