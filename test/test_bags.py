@@ -20,7 +20,7 @@ from pathlib import Path
 from modelerr_ros.cli import main as cli
 import numpy as np
 import pytest
-from ros_helpers import CONFIG, EST_CFG, RMI_CFG, domain_id, Listener, Proc, start_node
+from ros_helpers import CONFIG, domain_id, EST_CFG, Listener, Proc, RMI_CFG, start_node
 
 MODEL = str(CONFIG / 'f16_longitudinal.yaml')
 SIGNALS = str(CONFIG / 'signals.yaml')

@@ -24,8 +24,8 @@ read-only one is rejected, and an unknown name in a params file is warned about 
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, EST_CFG, RMI_CFG, Listener, Proc, domain_id, get_parameters,
-                         modelerr, play, set_parameters, start_node, write_params)
+from ros_helpers import (CONFIG, domain_id, EST_CFG, get_parameters, Listener, modelerr, play,
+                         Proc, RMI_CFG, set_parameters, start_node, write_params)
 
 FLIGHT_S = 150.0
 ONSET = 75.0

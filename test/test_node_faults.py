@@ -28,7 +28,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, EST_CFG, RMI_CFG, Listener, domain_id, modelerr, start_node,
+from ros_helpers import (CONFIG, domain_id, EST_CFG, Listener, modelerr, RMI_CFG, start_node,
                          write_params)
 
 pytestmark = pytest.mark.ros

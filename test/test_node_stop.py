@@ -34,7 +34,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, EST_CFG, RMI_CFG, Listener, domain_id, modelerr, play,
+from ros_helpers import (CONFIG, domain_id, EST_CFG, Listener, modelerr, play, RMI_CFG,
                          set_parameters, start_node, write_params)
 
 FLIGHT_S = 150.0

@@ -26,7 +26,7 @@ import json
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, EST_CFG, RMI_CFG, Listener, Proc, domain_id, modelerr, play,
+from ros_helpers import (CONFIG, domain_id, EST_CFG, Listener, modelerr, play, Proc, RMI_CFG,
                          start_node)
 
 FLIGHT_S = 150.0
@@ -105,8 +105,8 @@ def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None):
         f'    {k}: {v}\n' for k, v in {**base, **(estimator or {})}.items())
     if rmi is not None:
         text += 'rmi_monitor:\n  ros__parameters:\n' + ''.join(
-            f'    {k}: {v}\n' for k, v in {'diagnostics_period_s': 0.1, 'gap_start': 'model',
-                                          **rmi}.items())
+            f'    {k}: {v}\n'
+            for k, v in {'diagnostics_period_s': 0.1, 'gap_start': 'model', **rmi}.items())
     params = tmp_path / f'{tag}_params.yaml'
     params.write_text(text)
     est = start_node('estimator', tmp_path, f'estimator_{tag}', domain,
@@ -265,11 +265,11 @@ def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, li
     from dataclasses import replace
     est_file = tmp_path / 'big.json'
     modelerr('estimate', MODEL, str(flights / 'b.csv'), '-o', str(est_file), cwd=tmp_path)
-    save_samples(samples_path(est_file), [(replace(rec, name=f'r{k}'), None)
-                                          for k in range(copies)], model)
+    save_samples(samples_path(est_file),
+                 [(replace(rec, name=f'r{k}'), None) for k in range(copies)], model)
     # resume from big.json and its 120k samples
-    proc = start_nodes(tmp_path, 'big', domain, {'estimate_file': est_file, 'resume': 'true',
-                                                  'diagnostics_period_s': 0.05})
+    proc = start_nodes(tmp_path, 'big', domain,
+                       {'estimate_file': est_file, 'resume': 'true', 'diagnostics_period_s': 0.05})
     try:
         base = copies * N
         listener.wait_for(lambda: ingested(listener) == base, 60, 'restored rows')
@@ -309,8 +309,7 @@ def test_started_from_an_offline_estimate_keeps_earlier_flights(tmp_path, flight
     est_file = tmp_path / 'offline.json'
     modelerr('estimate', MODEL, str(flights / 'a.csv'), str(flights / 'b.csv'), '-o',
              str(est_file), cwd=tmp_path)
-    proc = start_nodes(tmp_path, 'offline', domain, {'estimate_file': est_file,
-                                                      'resume': 'true'})
+    proc = start_nodes(tmp_path, 'offline', domain, {'estimate_file': est_file, 'resume': 'true'})
     try:
         listener.msgs['/diagnostics'].clear()
         listener.wait_for(lambda: ingested(listener) == 2 * N, 30, 'earlier flights restored')

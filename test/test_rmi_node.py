@@ -27,7 +27,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, RMI_CFG, Listener, domain_id, modelerr, play, publish_latched,
+from ros_helpers import (CONFIG, domain_id, Listener, modelerr, play, publish_latched, RMI_CFG,
                          start_node, write_params)
 
 FLIGHT_S = 150.0

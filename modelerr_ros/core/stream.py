@@ -41,7 +41,7 @@ from .fileio import atomic_file
 from .model import LinearModel
 from .records import DT_RTOL, Record
 from .sensitivity import Sensitivities, SensitivityFilter
-from .solver import EstimateOptions, estimate
+from .solver import estimate, EstimateOptions
 
 
 class _Grow:

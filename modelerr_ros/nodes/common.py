@@ -27,9 +27,9 @@ from pathlib import Path
 import sys
 from typing import Any, Callable
 
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from ..core.errors import UsageError
 from ..core.model import LinearModel, load_model
@@ -460,7 +460,7 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
     """
     from rclpy.event_handler import SubscriptionEventCallbacks
 
-    router.lost = {t: 0 for t in router.types}
+    router.lost = dict.fromkeys(router.types, 0)
 
     def lost(topic: str, info: Any) -> None:
         n = int(getattr(info, 'total_count_change', 0) or 0)
@@ -468,6 +468,7 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
         node.get_logger().warning(f'{n} message(s) on {topic} lost before this node got them '
                                   f'({router.lost[topic]} in all; see /diagnostics)',
                                   throttle_duration_sec=5.0)
+
     def safe(topic: str, msg: Any) -> None:
         try:
             handler(topic, msg)

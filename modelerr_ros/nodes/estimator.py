@@ -30,19 +30,19 @@ import threading
 import time
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
+from msg_adapters import encode
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
-from diagnostic_msgs.msg import DiagnosticArray
 
-from msg_adapters import encode
+from . import common
 from ..core.errors import ModelerrError, UsageError
 from ..core.estimate import Estimate
 from ..core.lp import METHODS as LP_METHODS
 from ..core.solver import EstimateOptions
-from ..core.stream import StreamingEstimator, load_samples, samples_path, save_samples
-from . import common
+from ..core.stream import load_samples, samples_path, save_samples, StreamingEstimator
 
 MODES = ('adaptive', 'learn_then_monitor')
 CORRECTIONS = ('model', 'on', 'off')

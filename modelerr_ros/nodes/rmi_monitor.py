@@ -31,17 +31,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
+from msg_adapters import encode
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
-from diagnostic_msgs.msg import DiagnosticArray
 
-from msg_adapters import encode
+from . import common
 from ..core.errors import ModelerrError, UsageError
 from ..core.estimate import Estimate
 from ..core.rmi import IntervalMonitor
-from . import common
 
 OK, WARN, ERROR = 0, 1, 2
 MAX_K = 1000
