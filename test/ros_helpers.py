@@ -86,7 +86,7 @@ class Proc:
 
 def start_node(module: str, tmp: Path, name: str, domain: int, params: list[str],
                overrides: dict[str, Any] | None = None, remaps: list[str] = ()) -> Proc:
-    """A node process; ``remaps`` e.g. ``['__ns:=/f16', '__node:=other']``."""
+    """Start a node process; ``remaps`` e.g. ``['__ns:=/f16', '__node:=other']``."""
     args = ['-m', f'modelerr_ros.nodes.{module}', '--ros-args']
     for p in params:
         args += ['--params-file', str(p)]
@@ -203,7 +203,7 @@ class Listener:
 
 
 def write_params(path: Path, sections: dict[str, dict[str, Any]]) -> Path:
-    """A params file: ``{'estimator': {...}, '/**': {...}}`` -> YAML (values as given)."""
+    """Write a params file: ``{'estimator': {...}, '/**': {...}}`` -> YAML (values as given)."""
     import yaml
 
     path.write_text(yaml.safe_dump({node: {'ros__parameters': vals}

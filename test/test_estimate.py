@@ -308,9 +308,11 @@ def test_mid_flight_record_needs_a_warm_start(f16_flight):
 
 def test_a_record_after_a_gap_can_start_mid_flight_alone(f16_flight):
     """
-    ``new_record(warmup=W)`` on an estimator without a warm-up: the first record from x0,
-    the second (cut mid-flight, as after a link drop) fitted to its warm-up; equal to the
-    batch estimate with the same per-record warm-ups, and feasible."""
+    Check ``new_record(warmup=W)`` on an estimator without a warm-up.
+
+    The first record from x0, the second (cut mid-flight, as after a link drop) fitted to its
+    warm-up; equal to the batch estimate with the same per-record warm-ups, and feasible.
+    """
     from dataclasses import replace
     model, rec, _ = f16_flight
     first = replace(rec, time=rec.time[:600], u=rec.u[:600], y=rec.y[:600])

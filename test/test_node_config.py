@@ -83,9 +83,12 @@ BAD_ESTIMATOR_SETS = [
 
 def test_estimator_parameters_at_run_time(tmp_path, flights, domain, listener):
     """
-    solve_period_s 1000 -> 1 (given as an integer): the solves come about 1 s apart while
-    a flight plays; bad values and read-only parameters are rejected with a reason; a
-    misspelt parameter in the params file is warned about with the right name."""
+    Change solve_period_s 1000 -> 1 (given as an integer) at run time.
+
+    The solves come about 1 s apart while a flight plays; bad values and read-only parameters
+    are rejected with a reason; a misspelt parameter in the params file is warned about with
+    the right name.
+    """
     params = write_params(tmp_path / 'p.yaml', {'/**': {
         'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1, 'pause_on_alarm': False,
         'solve_perod_s': 3.0}})
@@ -135,8 +138,10 @@ def test_estimator_parameters_at_run_time(tmp_path, flights, domain, listener):
 
 def test_rmi_parameters_at_run_time(tmp_path, flights, domain, listener):
     """
-    The damaged flight raises the alarm with k = 3; k := 1000 re-runs the record and
-    clears it; k = 0 and margin -1 are rejected with a reason, follow_topic is read-only."""
+    Raise the alarm on the damaged flight with k = 3; k := 1000 re-runs the record and clears it.
+
+    k = 0 and margin -1 are rejected with a reason, follow_topic is read-only.
+    """
     params = write_params(tmp_path / 'p.yaml', {'/**': {
         'diagnostics_period_s': 0.1, 'estimate_file': str(flights / 'a.json'),
         'follow_topic': False}})
@@ -175,9 +180,11 @@ def test_rmi_parameters_at_run_time(tmp_path, flights, domain, listener):
 
 def test_both_nodes_under_a_namespace(tmp_path, flights, domain, listener):
     """
-    The shipped params files (keyed /**) under ``-r __ns:=/f16`` and a renamed RMI node:
-    the estimate and the intervals come on /f16/modelerr/..., the services are
-    /f16/estimator/..., nothing is published on the root topics."""
+    Run the shipped params files (keyed /**) under ``-r __ns:=/f16`` and a renamed RMI node.
+
+    The estimate and the intervals come on /f16/modelerr/..., the services are
+    /f16/estimator/..., nothing is published on the root topics.
+    """
     for topic in ('/modelerr/estimate', '/modelerr/intervals'):
         listener.msgs[topic].clear()
     over = write_params(tmp_path / 'p.yaml', {'/**': {   # two flights from trim (gap_start)

@@ -62,8 +62,11 @@ def listener(domain):
 @pytest.fixture(scope='module')
 def flights(tmp_path_factory):
     """
-    Healthy flights: a, b, c (the flight under test, 240 s) and long (1250 s, for the
-    burst); an offline estimate from all four for the RMI node."""
+    Write the healthy flights and an offline estimate for the RMI node.
+
+    a, b, c (the flight under test, 240 s) and long (1250 s, for the burst); the offline
+    estimate is from all four.
+    """
     d = tmp_path_factory.mktemp('flights')
     for name, seed, dur in (('a', 31, 150), ('b', 32, 150), ('c', 33, 240), ('long', 34, 1250)):
         modelerr('simulate', 'f16', '-o', str(d / f'{name}.csv'), '--duration', str(dur),
@@ -78,9 +81,11 @@ def flights(tmp_path_factory):
 
 def drop_estimate(flights, path):
     """
-    An offline estimate (the Python API) on flights a, b and flight c as the nodes see it
-    with every topic silent from 80 s to 85 s: a record from x0 up to 80 s, and one from 85 s
-    whose initial state is fitted to its first 20 s. Monitoring c with it, any alarm is false.
+    Estimate offline (the Python API) on flights a, b and flight c as the nodes see it.
+
+    Flight c has every topic silent from 80 s to 85 s: a record from x0 up to 80 s, and one
+    from 85 s whose initial state is fitted to its first 20 s. Monitoring c with it, any alarm
+    is false.
     """
     from dataclasses import replace
 
@@ -128,8 +133,10 @@ class Feeder:
 
     def play(self, t_from, t_to, rate):
         """
-        Publish the messages stamped in [1000 + t_from, 1000 + t_to) s; ``rate`` times real
-        time, 0: as fast as possible (a burst). Returns the number published."""
+        Publish the messages stamped in [1000 + t_from, 1000 + t_to) s.
+
+        ``rate`` times real time, 0: as fast as possible (a burst). Returns the number published.
+        """
         lo, hi = int((1000 + t_from) * 1e9), int((1000 + t_to) * 1e9)
         chunk = [m for m in self.messages if lo <= m[0] < hi]
         t0 = time.monotonic()
@@ -213,8 +220,10 @@ def assert_clean(proc):
 def test_link_drop_mid_flight_learning_goes_on_without_false_alarm(tmp_path, flights, domain,
                                                                    listener):
     """
-    Every topic silent for 5 s at 80 s: a new record, started mid-flight, stays feasible;
-    the RMI node, with an estimate that has seen such a record, raises no alarm."""
+    Silence every topic for 5 s at 80 s: the new record, started mid-flight, stays feasible.
+
+    The RMI node, with an estimate that has seen such a record, raises no alarm.
+    """
     ref = drop_estimate(flights, tmp_path / 'drop_ref.json')
     listener.msgs['/diagnostics'].clear()
     feeder = Feeder(listener, flights / 'c.csv')
@@ -251,11 +260,13 @@ def test_link_drop_mid_flight_learning_goes_on_without_false_alarm(tmp_path, fli
 def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, flights, domain,
                                                                     listener):
     """
-    1000 s of flight (20,000 messages) as fast as the publisher can, into queues of 50,
-    between two parts at 40x: drops, record resets, and still an optimal solve that learned
+    Publish 1000 s of flight (20,000 messages) as fast as the publisher can, into queues of 50.
+
+    Between two parts at 40x: drops, record resets, and still an optimal solve that learned
     from the data after the burst. (The RMI node's own losses give it other records and
     initial-state fits than the estimator's, so an estimate from 230 s of data need not cover
-    them: its alarm count is reported, not asserted; the drop test asserts 0 alarms.)"""
+    them: its alarm count is reported, not asserted; the drop test asserts 0 alarms.)
+    """
     listener.msgs['/diagnostics'].clear()
     feeder = Feeder(listener, flights / 'long.csv')
     # a lossy link: an input message lost ends the record (max_gap just above the inputs'

@@ -13,8 +13,9 @@
 # limitations under the License.
 
 """
-Stopping the nodes and what the estimator says about its solves (real DDS, separate
-processes).
+Stopping the nodes and what the estimator says about its solves.
+
+Real DDS, separate processes.
 
 * Ctrl-C (SIGINT) from any state: 20 trials, each with the estimator re-solving every 0.05 s on
   a stream of new samples (so a solve, a write of the estimate file or an estimate switch in
@@ -182,9 +183,12 @@ def test_sigint_from_any_state_exits_cleanly(tmp_path, flights, domain, listener
 def test_solve_now_answers_and_a_failed_solve_is_not_retried(tmp_path, flights, domain,
                                                              listener):
     """
-    A record cut mid-flight started from trim: infeasible. solve_now queues it and says so;
-    /diagnostics gives the failure; neither the timer nor solve_now retries it before new
-    samples arrive (one failure line in the log); reset clears the failure."""
+    Solve a record cut mid-flight started from trim: infeasible, and not retried.
+
+    solve_now queues it and says so; /diagnostics gives the failure; neither the timer nor
+    solve_now retries it before new samples arrive (one failure line in the log); reset clears
+    the failure.
+    """
     from modelerr_ros.core.records import read_csv, write_record_csv
     from modelerr_ros.examples.f16 import f16_model
 
@@ -234,9 +238,12 @@ def test_solve_now_answers_and_a_failed_solve_is_not_retried(tmp_path, flights, 
 
 def test_learn_then_monitor_solves_once(tmp_path, flights, domain, listener):
     """
-    Learn 60 s of a 150 s flight with the timer at 0.1 s: one estimate (equal to
-    `modelerr estimate` on those 60 s), then no solve and no publication while the rest of
-    the flight and 2 more seconds of ticks go by; solve_now says learning is over."""
+    Learn 60 s of a 150 s flight with the timer at 0.1 s, then solve no more.
+
+    One estimate (equal to `modelerr estimate` on those 60 s), then no solve and no
+    publication while the rest of the flight and 2 more seconds of ticks go by; solve_now says
+    learning is over.
+    """
     from modelerr_ros.core.records import read_csv, write_record_csv
     from modelerr_ros.examples.f16 import f16_model
     from msg_adapters.encode import decode_estimate

@@ -95,8 +95,11 @@ def ingested(listener, node='estimator'):
 
 def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None):
     """
-    Estimator (and RMI node, when ``rmi`` is a dict) with the shipped F-16 config plus
-    this test's overrides; defaults: no periodic solve, status every 0.1 s, no alarm pause."""
+    Start the estimator (and RMI node, when ``rmi`` is a dict) with the shipped F-16 config.
+
+    Plus this test's overrides; defaults: no periodic solve, status every 0.1 s, no alarm
+    pause.
+    """
     # gap_start model: the flights played one after another each start at trim, as the CLI's
     # records (each from x0) that the node's results are compared with
     base = {'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1, 'pause_on_alarm': 'false',
@@ -119,8 +122,11 @@ def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None):
 
 def solve_and_match_cli(listener, tmp_path, csvs, name, extra=(), model=MODEL):
     """
-    solve_now, wait for the new estimate; it must equal `modelerr estimate` on ``csvs``
-    (same samples, same code: rtol 1e-6 as the issue asks). Returns the node's estimate."""
+    Call solve_now and wait for the new estimate; return the node's estimate.
+
+    It must equal `modelerr estimate` on ``csvs`` (same samples, same code: rtol 1e-6 as the
+    issue asks).
+    """
     from msg_adapters.encode import decode_estimate
     n0 = len(listener.get('/modelerr/estimate'))
     resp = listener.call_trigger('/estimator/solve_now')
@@ -301,11 +307,13 @@ def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, li
         proc.stop()
 
 
-def test_started_from_an_offline_estimate_keeps_earlier_flights(tmp_path, flights, domain,
-                                                                 listener):
+def test_started_from_an_offline_estimate_keeps_earlier_flights(
+        tmp_path, flights, domain, listener):
     """
-    Issue 5: `modelerr estimate` over earlier flights, then the node learns on in adaptive
-    mode without forgetting them."""
+    Start from `modelerr estimate` over earlier flights and learn on without forgetting them.
+
+    The node learns on in adaptive mode (issue 5).
+    """
     est_file = tmp_path / 'offline.json'
     modelerr('estimate', MODEL, str(flights / 'a.csv'), str(flights / 'b.csv'), '-o',
              str(est_file), cwd=tmp_path)
@@ -324,9 +332,12 @@ def test_started_from_an_offline_estimate_keeps_earlier_flights(tmp_path, flight
 
 def test_mid_flight_start_fits_the_initial_state(tmp_path, flights, domain, listener):
     """
-    Nodes started mid-flight (record_start: estimate): a cut of a flight gives a feasible
-    estimate equal to `modelerr estimate --start-state estimate`, and RMI intervals equal to
-    `modelerr monitor --start-state estimate` (no intervals during the warm-up)."""
+    Start the nodes mid-flight (record_start: estimate) and fit the initial state.
+
+    A cut of a flight gives a feasible estimate equal to `modelerr estimate --start-state
+    estimate`, and RMI intervals equal to `modelerr monitor --start-state estimate` (no
+    intervals during the warm-up).
+    """
     from modelerr_ros.core.records import read_csv, write_record_csv
     from modelerr_ros.examples.f16 import f16_model
     from dataclasses import replace
@@ -371,10 +382,13 @@ def test_mid_flight_start_fits_the_initial_state(tmp_path, flights, domain, list
 def test_rmi_switches_estimate_mid_record_without_spurious_alarm(tmp_path, flights, domain,
                                                                  listener):
     """
-    A new estimate arrives in the middle of a monitored record: the RMI node re-runs the
-    record with it, so every interval equals `modelerr monitor` with the estimate in force at
-    that sample (the old one up to the switch, the new one from it on). A node that restarted
-    its filter at the switch would differ from there on (and raise a spurious alarm)."""
+    Switch to a new estimate in the middle of a monitored record without a spurious alarm.
+
+    The RMI node re-runs the record with it, so every interval equals `modelerr monitor` with
+    the estimate in force at that sample (the old one up to the switch, the new one from it
+    on). A node that restarted its filter at the switch would differ from there on (and raise
+    a spurious alarm).
+    """
     est, rmi = start_nodes(tmp_path, 'sw', domain, {}, {})
     from msg_adapters.encode import decode_estimate
     try:
@@ -431,9 +445,12 @@ def test_rmi_switches_estimate_mid_record_without_spurious_alarm(tmp_path, fligh
 
 def test_infeasible_solve_is_reported_and_keeps_the_data(tmp_path, flights, domain, listener):
     """
-    A record cut mid-flight, started from trim (record_start: model): no tolerance can
-    explain its first samples. The solve fails with the LP's message on /diagnostics (ERROR),
-    the node keeps running and keeps every sample."""
+    Report an infeasible solve and keep the data.
+
+    A record cut mid-flight, started from trim (record_start: model): no tolerance can explain
+    its first samples. The solve fails with the LP's message on /diagnostics (ERROR), the node
+    keeps running and keeps every sample.
+    """
     from modelerr_ros.core.records import read_csv, write_record_csv
     from modelerr_ros.examples.f16 import f16_model
     from dataclasses import replace
@@ -495,9 +512,11 @@ def test_freeze_and_reset_services(tmp_path, flights, domain, listener):
 
 def test_rmi_intervals_with_the_observer_equal_cli_monitor(tmp_path, domain, listener):
     """
-    A model file with an observer reaches both nodes through model_file alone: the
-    estimator's estimate equals `modelerr estimate` (with its observer block), and the RMI
-    node's intervals with it equal `modelerr monitor` on a noisy flight."""
+    Pass a model file with an observer to both nodes through model_file alone.
+
+    The estimator's estimate equals `modelerr estimate` (with its observer block), and the RMI
+    node's intervals with it equal `modelerr monitor` on a noisy flight.
+    """
     obs_model = str(CONFIG / 'f16_observer.yaml')
     flight = tmp_path / 'noisy.csv'
     modelerr('simulate', 'f16', '--noise', '-o', str(flight), '--duration', str(FLIGHT_S),

@@ -102,9 +102,11 @@ def estimate_msg(path):
 
 def test_estimate_whose_rerun_ends_in_alarm(tmp_path, flights, domain, listener):
     """
-    The RMI node has seen the damaged flight up to a sample in alarm, without an estimate;
-    the estimate arrives: the re-run ends in alarm. The node raises the alarm with its start
-    (the first sample of that alarm episode in ``modelerr monitor``) and keeps running."""
+    Send the estimate after the RMI node has seen the damaged flight up to a sample in alarm.
+
+    The re-run ends in alarm. The node raises the alarm with its start (the first sample of
+    that alarm episode in ``modelerr monitor``) and keeps running.
+    """
     from std_msgs.msg import String
 
     out = tmp_path / 'mon_d.csv'
@@ -153,9 +155,11 @@ def test_estimate_whose_rerun_ends_in_alarm(tmp_path, flights, domain, listener)
 
 def test_estimate_during_the_warm_up(tmp_path, flights, domain, listener):
     """
-    ``record_start: estimate``: the estimate arrives after 50 of the 100 warm-up samples.
+    Send the estimate after 50 of the 100 warm-up samples (``record_start: estimate``).
+
     The node keeps waiting, fits the state at the end of the warm-up and publishes exactly
-    ``modelerr monitor --start-state estimate``'s intervals from there on."""
+    ``modelerr monitor --start-state estimate``'s intervals from there on.
+    """
     from std_msgs.msg import String
 
     W, half = 100, 50

@@ -194,7 +194,7 @@ class Sampler:
 
     @property
     def last_instant(self) -> int | None:
-        """The latest grid instant produced (or given up at a gap), None before the first."""
+        """Return the last grid instant produced (or given up at a gap); None before the first."""
         return self._last_done
 
     @property

@@ -321,7 +321,7 @@ class StreamingEstimator:
 
     @property
     def record_count(self) -> int:
-        """Records held (including the open one)."""
+        """Return the number of records held (including the open one)."""
         return len(self._records)
 
     def reset(self) -> None:
@@ -337,7 +337,7 @@ SAMPLES_FORMAT = 'modelerr-samples/1'
 
 
 def samples_path(estimate_path: str | Path) -> Path:
-    """The samples file kept beside an estimate file (``est.json`` -> ``est.samples.npz``)."""
+    """Return the samples file beside an estimate file (``est.json`` -> ``est.samples.npz``)."""
     p = Path(estimate_path)
     return p.with_name(p.stem + '.samples.npz')
 

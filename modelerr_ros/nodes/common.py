@@ -66,8 +66,10 @@ def stream_qos(depth: int, reliability: str = 'reliable') -> QoSProfile:
 
 def state_dir() -> Path:
     """
-    The user's state directory for the nodes: ``$XDG_STATE_HOME/modelerr_ros`` (default
-    ``~/.local/state/modelerr_ros``)."""
+    Return the user's state directory for the nodes.
+
+    ``$XDG_STATE_HOME/modelerr_ros`` (default ``~/.local/state/modelerr_ros``).
+    """
     base = os.environ.get('XDG_STATE_HOME') or os.path.join(os.path.expanduser('~'), '.local',
                                                             'state')
     return Path(base) / 'modelerr_ros'
@@ -75,14 +77,17 @@ def state_dir() -> Path:
 
 def default_estimate_file(node: Any = None) -> str:
     """
-    Where the estimator keeps its estimate by default: one file per node (namespace and
-    name), e.g. ``~/.local/state/modelerr_ros/f16_estimator.json`` for ``/f16/estimator``."""
+    Return where the estimator keeps its estimate by default.
+
+    One file per node (namespace and name), e.g.
+    ``~/.local/state/modelerr_ros/f16_estimator.json`` for ``/f16/estimator``.
+    """
     fqn = node.get_fully_qualified_name() if isinstance(node, Node) else '/estimator'
     return str(state_dir() / (fqn.strip('/').replace('/', '_') + '.json'))
 
 
 def fmt(value: Any) -> str:
-    """A parameter value as a message shows it (``-1``, ``0.5``, ``'x'``)."""
+    """Format a parameter value as a message shows it (``-1``, ``0.5``, ``'x'``)."""
     if isinstance(value, float):
         return f'{value:g}'
     return repr(value) if isinstance(value, str) else str(value)
@@ -91,8 +96,11 @@ def fmt(value: Any) -> str:
 @dataclass(frozen=True)
 class ParamSpec:
     """
-    One declared parameter: its type (from the default), limits and whether it can change
-    while the node runs (the others are read-only)."""
+    Describe one declared parameter.
+
+    Its type (from the default), limits and whether it can change while the node runs (the
+    others are read-only).
+    """
 
     name: str
     default: Any
@@ -129,13 +137,13 @@ class ParamSpec:
         return None
 
     def coerce(self, value: Any) -> Any:
-        """An integer given for a float parameter, as a float."""
+        """Return an integer given for a float parameter as a float."""
         if type(self.default) is float and isinstance(value, int) and not isinstance(value, bool):
             return float(value)
         return value
 
     def descriptor(self) -> ParameterDescriptor:
-        """The ROS descriptor: description (with the choices), range, read-only flag."""
+        """Build the ROS descriptor: description (with the choices), range, read-only flag."""
         text = self.description
         if self.choices:
             text += f' (one of: {", ".join(self.choices)})'
@@ -203,8 +211,10 @@ class Parameters:
 
     def declare_untyped(self, name: str, description: str) -> Any:
         """
-        A read-only parameter whose type the params file decides (an int or a float scale,
-        empty for the default)."""
+        Declare a read-only parameter whose type the params file decides.
+
+        An int or a float scale, empty for the default.
+        """
         desc = ParameterDescriptor(name=name, description=description + ' [read-only: set at '
                                    'startup]', dynamic_typing=True, read_only=True)
         return self.node.declare_parameter(name, None, desc).value
@@ -242,8 +252,10 @@ class Parameters:
 
     def check(self, params: list) -> tuple[dict[str, Any], str | None]:
         """
-        Values of the node's own parameters in ``params`` and the first reason to reject
-        them (read-only ones are rejected by rclpy before this)."""
+        Return the values of the node's parameters in ``params`` and the first reason to reject.
+
+        Read-only ones are rejected by rclpy before this.
+        """
         changes: dict[str, Any] = {}
         for p in params:
             spec = self.specs.get(p.name)
@@ -259,8 +271,10 @@ class Parameters:
 
     def install(self, apply: Callable[[dict[str, Any]], str | None]) -> None:
         """
-        Warn about unknown parameters; then check and ``apply`` run-time sets (``apply``
-        returns a reason to reject, or None once applied)."""
+        Warn about unknown parameters; then check and ``apply`` run-time sets.
+
+        ``apply`` returns a reason to reject, or None once applied.
+        """
         from rcl_interfaces.msg import SetParametersResult
 
         self.warn_unknown()
@@ -287,8 +301,10 @@ class Parameters:
 
 def replace_config(cfg: Any, changes: dict[str, Any]) -> Any:
     """
-    ``cfg`` (a frozen config dataclass with an ``inputs`` :class:`InputConfig`) with the
-    changed parameters, by field name."""
+    Return ``cfg`` with the changed parameters, by field name.
+
+    ``cfg`` is a frozen config dataclass with an ``inputs`` :class:`InputConfig`.
+    """
     own = {f.name for f in fields(cfg)}
     mine = {k: v for k, v in changes.items() if k in own}
     shared = {k: v for k, v in changes.items() if k not in own}
@@ -298,21 +314,23 @@ def replace_config(cfg: Any, changes: dict[str, Any]) -> Any:
 
 
 def default_model() -> LinearModel:
-    """The F-16 reference model shipped with the package."""
+    """Return the F-16 reference model shipped with the package."""
     from ..examples.f16 import f16_model
 
     return f16_model()
 
 
 def load_node_model(path: str) -> LinearModel:
-    """The model file, or the shipped F-16 model when ``path`` is empty."""
+    """Load the model file, or the shipped F-16 model when ``path`` is empty."""
     return default_model() if not path else load_model(path)
 
 
 def declare_signals(params: Parameters, model: LinearModel) -> dict[str, Any]:
     """
-    Declare ``signals.<name>.*`` for every model input and output and ``sampling.*``
-    (all read-only); return them flattened."""
+    Declare ``signals.<name>.*`` for every model input and output and ``sampling.*``.
+
+    All are read-only; return them flattened.
+    """
     out: dict[str, Any] = {}
     for name in list(model.inputs) + list(model.outputs):
         kind = 'input' if name in model.inputs else 'output'
@@ -351,7 +369,7 @@ class InputConfig:
     gap_start: str = 'estimate'
 
     def qos(self) -> QoSProfile:
-        """QoS of the signal subscriptions."""
+        """Return the QoS of the signal subscriptions."""
         return stream_qos(self.qos_depth, self.qos_reliability)
 
     def warmup(self, model: LinearModel) -> int:
@@ -384,8 +402,11 @@ class InputConfig:
 
 def read_input_config(params: Parameters, warmup_note: str) -> InputConfig:
     """
-    Declare and check the shared parameters; ``warmup_note`` says what the warm-up
-    samples do in this node. Only ``diagnostics_period_s`` can change at run time."""
+    Declare and check the shared parameters.
+
+    ``warmup_note`` says what the warm-up samples do in this node. Only
+    ``diagnostics_period_s`` can change at run time.
+    """
     from ..core.initial import START_MODES
 
     d = params.declare
@@ -418,10 +439,12 @@ SAMPLE_LEVEL = ('record_reset', 'time_reset', 'output_missing')
 
 def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict[str, Any]:
     """
-    The sampler's counts for /diagnostics: ``rejected_<reason>`` for dropped messages,
-    the sample-level events under their own names; ``messages_lost`` (the middleware's
-    message-lost event on the signal subscriptions, per topic when any) and
-    ``parameter_sets_rejected``."""
+    Return the sampler's counts for /diagnostics.
+
+    ``rejected_<reason>`` for dropped messages, the sample-level events under their own names;
+    ``messages_lost`` (the middleware's message-lost event on the signal subscriptions, per
+    topic when any) and ``parameter_sets_rejected``.
+    """
     vals: dict[str, Any] = {'messages_accepted': sampler.accepted,
                             'last_sample_ns': sampler.last_instant or 0}
     for reason, v in sampler.counts.items():
@@ -489,8 +512,11 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
 
 def logger(node: Node) -> Any:
     """
-    The node's logger; once the context is down (Ctrl-C) a console-only logger, since the
-    node's /rosout publisher can no longer publish (rcl would print an error for each line)."""
+    Return the node's logger.
+
+    Once the context is down (Ctrl-C) a console-only logger, since the node's /rosout
+    publisher can no longer publish (rcl would print an error for each line).
+    """
     if node.context.ok():
         return node.get_logger()
     from rclpy.logging import get_logger
@@ -500,15 +526,20 @@ def logger(node: Node) -> Any:
 
 def status_name(node: Node, what: str) -> str:
     """
-    Name of the node's /diagnostics status: ``estimator: ...`` at the root namespace,
-    ``f16/estimator: ...`` under ``/f16``, so vehicles sharing /diagnostics stay apart."""
+    Return the name of the node's /diagnostics status.
+
+    ``estimator: ...`` at the root namespace, ``f16/estimator: ...`` under ``/f16``, so
+    vehicles sharing /diagnostics stay apart.
+    """
     return f'{node.get_fully_qualified_name().lstrip("/")}: {what}'
 
 
 class SpecCollector:
     """
-    Stands in for :class:`Parameters` to list a node's parameters without ROS (``--help``):
-    every ``declare`` records its spec and returns the default."""
+    Stand in for :class:`Parameters` to list a node's parameters without ROS (``--help``).
+
+    Every ``declare`` records its spec and returns the default.
+    """
 
     def __init__(self) -> None:
         self.specs: list[ParamSpec] = []
@@ -527,8 +558,11 @@ class SpecCollector:
 
 def usage(executable: str, doc: str, read_config: Callable[[Any], Any]) -> str:
     """
-    ``--help`` text: what the node does, how to start it, every parameter with its
-    default and description (signals for the shipped F-16 model)."""
+    Return the ``--help`` text.
+
+    What the node does, how to start it, every parameter with its default and description
+    (signals for the shipped F-16 model).
+    """
     col = SpecCollector()
     read_config(col)
     declare_signals(col, default_model())
@@ -568,7 +602,7 @@ def wants_help(args: list[str] | None) -> bool:
 def run(node_factory: Callable[[], Node], args=None,
         help_text: Callable[[], str] | None = None) -> int:
     """
-    init / spin / try_shutdown, with configuration errors as one line.
+    Init, spin and try_shutdown, with configuration errors as one line.
 
     Ctrl-C (SIGINT) or SIGTERM ends the node cleanly from any state, exit code 0. rclpy's own
     signal handler is not installed: it shuts the context down from another thread at once,

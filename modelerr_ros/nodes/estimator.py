@@ -76,9 +76,11 @@ class EstimatorConfig:
 
 def read_config(params: common.Parameters) -> EstimatorConfig:
     """
-    Declare the estimator's parameters and read them once. ``solve_period_s``,
-    ``min_samples``, ``pause_on_alarm``, ``alarm_hold_s`` and ``diagnostics_period_s`` can
-    change at run time; the others are read-only."""
+    Declare the estimator's parameters and read them once.
+
+    ``solve_period_s``, ``min_samples``, ``pause_on_alarm``, ``alarm_hold_s`` and
+    ``diagnostics_period_s`` can change at run time; the others are read-only.
+    """
     d = params.declare
     cfg = EstimatorConfig(
         model_file=d('model_file', '', 'model YAML file (empty: the shipped F-16 model)'),
@@ -201,7 +203,7 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------------ learning state
     @property
     def alarm(self) -> bool:
-        """The RMI alarm, when it pauses learning (``pause_on_alarm``)."""
+        """Handle the RMI alarm, when it pauses learning (``pause_on_alarm``)."""
         return self.rmi_alarm and self.cfg.pause_on_alarm
 
     @property
@@ -233,8 +235,11 @@ class EstimatorNode(Node):
 
     def ingest(self, s) -> None:
         """
-        One grid sample into the core; while not learning its outputs are masked (NaN),
-        so the nominal state goes on but no row is added."""
+        Feed one grid sample into the core.
+
+        While not learning its outputs are masked (NaN), so the nominal state goes on but no row
+        is added.
+        """
         if s.record != self._record_id:
             fresh = self._record_id is None and not self._was_reset
             self._record_id = s.record
@@ -336,8 +341,10 @@ class EstimatorNode(Node):
 
     def request_solve(self) -> None:
         """
-        Timer tick (or the end of learning): wake the worker, which solves if there is
-        anything new to solve on."""
+        Wake the worker at a timer tick (or the end of learning).
+
+        The worker solves if there is anything new to solve on.
+        """
         self._wake.set()
 
     # ------------------------------------------------------------------ worker
@@ -435,7 +442,7 @@ class EstimatorNode(Node):
                                  + (': final, now monitoring' if final else ''))
 
     def publish_estimate(self, est: Estimate) -> None:
-        """The estimate on its latched topics (quietly nothing when the node is stopping)."""
+        """Publish the estimate on its latched topics (quietly nothing when the node stops)."""
         self.latest = est
         try:
             self.pub_estimate.publish(encode.estimate_msg(est))
@@ -517,9 +524,12 @@ class EstimatorNode(Node):
 
     def close(self) -> None:
         """
-        Stop the worker and wait for it (a solve under way finishes and its files are
-        written; nothing is published any more), then write every sample received and the
-        last estimate, so a restart with ``resume`` loses nothing."""
+        Stop the worker and wait for it, then write what the node holds.
+
+        A solve under way finishes and its files are written; nothing is published any more. Then
+        every sample received and the last estimate are written, so a restart with ``resume``
+        loses nothing.
+        """
         self._stop.set()
         self._wake.set()
         if self._worker.is_alive() and self._busy:
@@ -532,8 +542,11 @@ class EstimatorNode(Node):
 
     def final_write(self) -> None:
         """
-        At a stop: the samples the sampler still holds into the core, then the samples
-        file and the last estimate (when ``estimate_file`` is set)."""
+        Write everything at a stop.
+
+        The samples the sampler still holds go into the core, then the samples file and the last
+        estimate are written (when ``estimate_file`` is set).
+        """
         log = common.logger(self)
         try:
             for s in self.sampler.flush():
@@ -558,7 +571,7 @@ class EstimatorNode(Node):
 
 
 def learned_in(snap) -> int:
-    """Samples in a snapshot that give rows: some output measured, past the warm-up."""
+    """Count the samples in a snapshot that give rows: some output measured, past the warm-up."""
     return int(sum(np.isfinite(s.record.y[s.warmup:]).any(axis=1).sum() for s in snap))
 
 

@@ -64,9 +64,11 @@ class RmiConfig:
 
 def read_config(params: common.Parameters) -> RmiConfig:
     """
-    Declare the RMI node's parameters and read them once. ``k``, ``margin`` and
-    ``diagnostics_period_s`` can change at run time (the current record is re-run with them);
-    the others are read-only."""
+    Declare the RMI node's parameters and read them once.
+
+    ``k``, ``margin`` and ``diagnostics_period_s`` can change at run time (the current record
+    is re-run with them); the others are read-only.
+    """
     d = params.declare
     cfg = RmiConfig(
         model_file=d('model_file', '', 'nominal model YAML (names the signals; empty: the '
@@ -148,8 +150,11 @@ class RmiMonitorNode(Node):
     # ------------------------------------------------------------------ parameters
     def apply_parameters(self, changes: dict[str, Any]) -> str | None:
         """
-        Apply accepted run-time parameters; a new k or margin re-runs the current record
-        (as a new estimate does), so the intervals are those of the new setting throughout."""
+        Apply accepted run-time parameters.
+
+        A new k or margin re-runs the current record (as a new estimate does), so the intervals
+        are those of the new setting throughout.
+        """
         old, new = self.cfg, common.replace_config(self.cfg, changes)
         self.cfg = new
         if new.inputs.diagnostics_period_s != old.inputs.diagnostics_period_s:
@@ -187,9 +192,11 @@ class RmiMonitorNode(Node):
 
     def _rerun(self) -> None:
         """
-        A new monitor over the current record's history; the alarm follows its verdict.
-        During a warm-up (or when the initial-state fit fails) there is no monitor yet and
-        the alarm state stays as it is."""
+        Build a new monitor over the current record's history; the alarm follows its verdict.
+
+        During a warm-up (or when the initial-state fit fails) there is no monitor yet and the
+        alarm state stays as it is.
+        """
         try:
             self.monitor = self._new_monitor()
         except ModelerrError as exc:
@@ -222,7 +229,7 @@ class RmiMonitorNode(Node):
 
     def _new_monitor(self) -> IntervalMonitor | None:
         """
-        A monitor for the current record, run over its history (no publishing).
+        Build a monitor for the current record, run over its history (no publishing).
 
         With ``record_start: estimate`` the record's initial state is fitted to its first
         ``warmup`` samples under the estimate's corrected model; before that, no monitor.
@@ -248,8 +255,10 @@ class RmiMonitorNode(Node):
 
     def on_estimate(self, msg: String) -> None:
         """
-        A new estimate from the topic; a rejected one is counted and logged, and the
-        estimate in force (if any) is kept."""
+        Take a new estimate from the topic.
+
+        A rejected one is counted and logged, and the estimate in force (if any) is kept.
+        """
         try:
             est = encode.decode_estimate(msg)
             self.set_estimate(est, 'topic')
