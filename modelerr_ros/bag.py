@@ -300,7 +300,7 @@ def write_bag(path: str | Path, messages: Iterator[tuple[int, str, Any]],
 
 def bag_info(path: str | Path, model: LinearModel | None = None,
              specs: Sequence[Any] | None = None) -> str:
-    """Topics, types, counts, duration, and which configured signals the bag has."""
+    """Report the topics, types, counts, duration, and which configured signals the bag has."""
     reader = _reader(path)
     try:
         lines = [f'bag: {path}', f'storage: {Path(path).suffix or "folder"}, '

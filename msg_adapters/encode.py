@@ -57,7 +57,7 @@ def _array(data: npt.ArrayLike, labels: Sequence[str]):
 
 
 def tolerances_msg(est: Estimate):
-    """Per-entry nominal, correction and tolerance as a Float64MultiArray."""
+    """Encode the per-entry nominal, correction and tolerance as a Float64MultiArray."""
     rows = [[p.nominal, p.correction, p.tolerance] for p in est.parameters]
     names = ','.join(p.name for p in est.parameters)
     return _array(np.array(rows).reshape(len(rows), 3),
@@ -65,7 +65,7 @@ def tolerances_msg(est: Estimate):
 
 
 def decode_tolerances(msg) -> dict[str, tuple[float, float, float]]:
-    """Inverse of :func:`tolerances_msg`: name -> (nominal, correction, tolerance)."""
+    """Invert :func:`tolerances_msg`: name -> (nominal, correction, tolerance)."""
     names = msg.layout.dim[0].label.split(':', 1)[1].split(',')
     data = np.asarray(msg.data, dtype=float).reshape(len(names), 3)
     return {n: tuple(float(v) for v in row) for n, row in zip(names, data)}
@@ -89,7 +89,7 @@ def estimate_msg(est: Estimate):
 
 def decode_estimate(msg, source: str = 'estimate topic') -> Estimate:
     """
-    Inverse of :func:`estimate_msg`, with the checks an estimate file gets.
+    Invert :func:`estimate_msg`, with the checks an estimate file gets.
 
     Raises
     ------
@@ -125,7 +125,7 @@ def interval_names(outputs: Sequence[str]) -> list[str]:
 
 def intervals_msg(stamp_ns: int, names: Sequence[str], lower: np.ndarray, nominal: np.ndarray,
                   upper: np.ndarray, measured: np.ndarray):
-    """One sample's intervals as a stamped sensor_msgs/JointState."""
+    """Encode one sample's intervals as a stamped sensor_msgs/JointState."""
     from sensor_msgs.msg import JointState
 
     msg = JointState()
@@ -136,7 +136,7 @@ def intervals_msg(stamp_ns: int, names: Sequence[str], lower: np.ndarray, nomina
 
 
 def decode_intervals(msg) -> dict[str, np.ndarray]:
-    """Inverse of :func:`intervals_msg`: field -> array (m,) in output order."""
+    """Invert :func:`intervals_msg`: field -> array (m,) in output order."""
     pos = np.asarray(msg.position, dtype=float).reshape(-1, len(INTERVAL_FIELDS))
     return {f: pos[:, k] for k, f in enumerate(INTERVAL_FIELDS)}
 

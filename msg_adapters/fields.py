@@ -76,7 +76,7 @@ def import_type(type_name: str) -> type:
 
 def is_interface_package(pkg: str) -> bool:
     """
-    Whether ``pkg`` is an installed ROS interface package, found without importing it.
+    Tell whether ``pkg`` is an installed ROS interface package, found without importing it.
 
     Such a package is a folder with a ``msg`` subpackage and the rosidl type-support libraries
     (``<pkg>_s__rosidl_typesupport_c...``) that rosidl generates beside it; any other module
@@ -103,12 +103,12 @@ def is_interface_package(pkg: str) -> bool:
 
 
 def type_name(cls: type) -> str:
-    """``'pkg/msg/Type'`` of an rclpy message class."""
+    """Return the ``'pkg/msg/Type'`` of an rclpy message class."""
     return f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
 
 
 def has_header(cls: type) -> bool:
-    """Whether the type has a ``header`` (std_msgs/Header) field."""
+    """Tell whether the type has a ``header`` (std_msgs/Header) field."""
     return cls.get_fields_and_field_types().get('header') == 'std_msgs/Header'
 
 
@@ -117,7 +117,7 @@ QUATERNION_NORM_TOL = 1e-3
 
 def quaternion_euler(q: Any, which: str) -> float:
     """
-    Roll, pitch or yaw (rad, Z-Y-X) of a quaternion with fields x, y, z, w.
+    Return the roll, pitch or yaw (rad, Z-Y-X) of a quaternion with fields x, y, z, w.
 
     A quaternion with a non-finite component or whose norm is not 1 within
     ``QUATERNION_NORM_TOL`` (e.g. an all-zero orientation an IMU sends when it has none) gives
@@ -136,7 +136,7 @@ def quaternion_euler(q: Any, which: str) -> float:
 
 
 def euler_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """Quaternion (x, y, z, w) of Z-Y-X Euler angles (rad)."""
+    """Return the quaternion (x, y, z, w) of Z-Y-X Euler angles (rad)."""
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
@@ -145,7 +145,7 @@ def euler_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, floa
 
 
 def _nested_class(field_type: str) -> type | None:
-    """Class of a nested message field type like ``geometry_msgs/Vector3``."""
+    """Return the class of a nested message field type like ``geometry_msgs/Vector3``."""
     if '/' not in field_type or field_type.startswith('sequence<'):
         return None
     pkg, name = field_type.split('/')[0], field_type.split('/')[-1]
@@ -153,7 +153,7 @@ def _nested_class(field_type: str) -> type | None:
 
 
 def _element(field_type: str) -> str | None:
-    """Element type of ``sequence<T>``, ``sequence<T, N>`` or ``T[N]``; None if not a sequence."""
+    """Return the element type of ``sequence<T>``, ``sequence<T, N>`` or ``T[N]``, else None."""
     m = re.match(r'^sequence<([^,>]+)(?:,\s*\d+)?>$', field_type)
     if m:
         return m.group(1)
@@ -354,7 +354,7 @@ class BoundSignal:
     stamped: bool
 
     def value(self, msg: Any) -> float | None:
-        """``scale * field`` of ``msg`` (None when the field is absent in this message)."""
+        """Return ``scale * field`` of ``msg`` (None when the field is absent in this message)."""
         v = self.path.extract(msg)
         return None if v is None else self.spec.scale * v
 
@@ -364,7 +364,7 @@ class BoundSignal:
 
 
 def stamp_ns(msg: Any) -> int | None:
-    """``header.stamp`` in nanoseconds, or None for a type without a header."""
+    """Return ``header.stamp`` in nanoseconds, or None for a type without a header."""
     header = getattr(msg, 'header', None)
     if header is None:
         return None

@@ -162,7 +162,7 @@ class Listener:
         raise AssertionError(f'timed out after {timeout} s waiting for {what}')
 
     def status(self, node_name: str) -> dict[str, str] | None:
-        """Key/values of the latest /diagnostics status whose name starts with node_name."""
+        """Return the key/values of the last /diagnostics status for ``node_name`` (name prefix)."""
         for msg in reversed(self.get('/diagnostics')):
             for st in msg.status:
                 if st.name.startswith(node_name + ':'):
@@ -225,7 +225,7 @@ def publish_latched(listener: Listener, cls: type, topic: str, msg: Any, subscri
 
 def set_parameters(listener: Listener, node: str, values: dict[str, Any],
                    timeout: float = 10.0) -> list:
-    """``/<node>/set_parameters`` through rclpy's AsyncParameterClient; the results."""
+    """Call ``/<node>/set_parameters`` through rclpy's AsyncParameterClient; return the results."""
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
@@ -238,7 +238,7 @@ def set_parameters(listener: Listener, node: str, values: dict[str, Any],
 
 def get_parameters(listener: Listener, node: str, names: list[str],
                    timeout: float = 10.0) -> dict[str, Any]:
-    """``/<node>/get_parameters``: name -> value."""
+    """Call ``/<node>/get_parameters``: name -> value."""
     from rclpy.parameter import parameter_value_to_python
     from rclpy.parameter_client import AsyncParameterClient
 

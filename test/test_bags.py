@@ -162,7 +162,7 @@ def replay_bag(tmp_path_factory):
 
 
 def _offline_first(bag, seconds):
-    """Offline estimate on the first `seconds` of the bag (what learn_then_monitor learns)."""
+    """Estimate offline on the first `seconds` of the bag (what learn_then_monitor learns)."""
     from dataclasses import replace
     from modelerr_ros.bag import read_bag
     from modelerr_ros.core.solver import estimate

@@ -167,7 +167,7 @@ def wait_count(listener, node, key, n, timeout=120):
 
 
 def wait_received(listener, node, feeder, timeout=120):
-    """Every message sent has reached ``node``: accepted, rejected or reported lost."""
+    """Wait until every message sent has reached ``node``: accepted, rejected or reported lost."""
     def done():
         st = status(listener, node)
         if not st:
@@ -308,7 +308,7 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
 
 
 def _bad_messages(feeder, stamp_ns):
-    """One message per field kind per bad value: (topic, msg), each with one bad signal."""
+    """Build one message per field kind per bad value: (topic, msg), each with one bad signal."""
     from msg_adapters.fields import set_stamp
 
     out = []

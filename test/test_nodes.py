@@ -261,7 +261,7 @@ def test_restart_resumes_without_losing_learned_rows(tmp_path, flights, domain, 
 
 
 def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, listener):
-    """A deliberately large accumulated set (restored): samples keep flowing during the solve."""
+    """Keep samples flowing during the solve of a deliberately large accumulated set (restored)."""
     from modelerr_ros.core.records import read_csv
     from modelerr_ros.core.stream import samples_path, save_samples
     from modelerr_ros.examples.f16 import f16_model
@@ -483,7 +483,11 @@ def test_infeasible_solve_is_reported_and_keeps_the_data(tmp_path, flights, doma
 
 
 def test_freeze_and_reset_services(tmp_path, flights, domain, listener):
-    """~/freeze stops learning (samples still advance the state, no rows), ~/reset forgets."""
+    """
+    Stop learning with ~/freeze and forget with ~/reset.
+
+    While frozen, samples still advance the state but add no rows.
+    """
     proc = start_nodes(tmp_path, 'svc', domain)
     try:
         listener.msgs['/diagnostics'].clear()

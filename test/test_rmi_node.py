@@ -59,7 +59,7 @@ def listener(domain):
 
 @pytest.fixture(scope='module')
 def flights(tmp_path_factory):
-    """Healthy flight a, the same flight damaged from ONSET (d), and the estimate from a."""
+    """Write healthy flight a, the same flight damaged from ONSET (d), and the estimate from a."""
     d = tmp_path_factory.mktemp('rmi_flights')
     for name, extra in (('a', []), ('d', ['--damage', f'M_de=0.6@{ONSET}'])):
         modelerr('simulate', 'f16', '-o', str(d / f'{name}.csv'), '--duration', str(FLIGHT_S),

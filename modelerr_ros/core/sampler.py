@@ -199,7 +199,7 @@ class Sampler:
 
     @property
     def rejected(self) -> int:
-        """Messages dropped (every reason except the sample-level ones)."""
+        """Return the messages dropped (every reason except the sample-level ones)."""
         return sum(v for k, v in self.counts.items()
                    if k not in ('record_reset', 'output_missing', 'time_reset'))
 
@@ -233,7 +233,7 @@ class Sampler:
         return self._advance(force_end=False)
 
     def flush(self) -> list[Sample]:
-        """End of data: produce every instant the data still determines."""
+        """Produce, at the end of the data, every instant the data still determines."""
         return self._advance(force_end=True)
 
     # ------------------------------------------------------------------ grid

@@ -256,7 +256,7 @@ class StreamingEstimator:
 
     # ------------------------------------------------------------------ solve
     def snapshot(self) -> list[RecordRows]:
-        """Read-only views of every record's rows so far (cheap, no copy)."""
+        """Return read-only views of every record's rows so far (cheap, no copy)."""
         with self._lock:
             snaps = [s.snapshot() for s in self._records]
         return [s for s in snaps if s is not None and s.record.N >= 2]

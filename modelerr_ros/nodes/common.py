@@ -47,14 +47,14 @@ SAMPLING_MODES = OUTPUT_MODES
 
 
 def latched() -> QoSProfile:
-    """Reliable, transient_local, depth 1: a late subscriber gets the latest message."""
+    """Return a reliable, transient_local, depth-1 QoS: a late subscriber gets the last message."""
     return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL,
                       history=HistoryPolicy.KEEP_LAST)
 
 
 def stream_qos(depth: int, reliability: str = 'reliable') -> QoSProfile:
-    """Volatile, keep-last ``depth``, reliable or best-effort."""
+    """Return a volatile, keep-last ``depth`` QoS, reliable or best-effort."""
     rel = {'reliable': ReliabilityPolicy.RELIABLE,
            'best_effort': ReliabilityPolicy.BEST_EFFORT}.get(reliability)
     if rel is None:
@@ -111,7 +111,7 @@ class ParamSpec:
     choices: tuple[str, ...] = ()
 
     def check(self, value: Any) -> str | None:
-        """Why ``value`` is not acceptable for this parameter, or None."""
+        """Return why ``value`` is not acceptable for this parameter, or None."""
         kind = type(self.default)
         if kind is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -220,7 +220,7 @@ class Parameters:
         return self.node.declare_parameter(name, None, desc).value
 
     def unknown(self) -> list[str]:
-        """Parameters given to this node (params file, ``-p``) that it does not declare."""
+        """Return the parameters given to this node (params file, ``-p``) it does not declare."""
         given = getattr(self.node, '_parameter_overrides', {})
         return sorted(n for n in given if not self.node.has_parameter(n))
 
@@ -238,7 +238,7 @@ class Parameters:
         return unknown
 
     def pre_set(self, params: list) -> list:
-        """``add_pre_set_parameters_callback``: integers for float parameters as floats."""
+        """Turn integers for float parameters into floats (``add_pre_set_parameters_callback``)."""
         from rclpy.parameter import Parameter
 
         out = []
@@ -373,14 +373,14 @@ class InputConfig:
         return stream_qos(self.qos_depth, self.qos_reliability)
 
     def warmup(self, model: LinearModel) -> int:
-        """Warm-up length in samples (0 when records start from the model's x0)."""
+        """Return the warm-up length in samples (0 when records start from the model's x0)."""
         from ..core.initial import warmup_samples
 
         return warmup_samples(model.dt, self.warmup_s) if self.record_start == 'estimate' else 0
 
     def record_warmup(self, model: LinearModel, sample: Any, fresh: bool) -> int:
         """
-        Warm-up (samples) of the record ``sample`` starts.
+        Return the warm-up (samples) of the record ``sample`` starts.
 
         Only the very first record, from its first grid instant, on a node that has not been
         reset (``fresh``), starts as ``record_start`` says. Every later record (after a gap in
@@ -466,14 +466,14 @@ def model_and_router(params: Parameters, model_file: str) -> tuple[LinearModel, 
 
 
 def make_router(model: LinearModel, params: dict[str, Any]) -> TopicRouter:
-    """Signals and sampler from declared parameters (UsageError names what is wrong)."""
+    """Build signals and sampler from declared parameters (UsageError names what is wrong)."""
     return TopicRouter(model, signal_specs(model, params), sampler_settings(model, params))
 
 
 def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
                       handler: Callable[[str, Any], None], group=None) -> list:
     """
-    One subscription per configured topic; ``handler(topic, msg)``.
+    Subscribe to every configured topic once; ``handler(topic, msg)``.
 
     An unexpected error in the handler is logged (throttled) and counted in
     ``router.sampler.counts['internal_error']``; it never ends the node. Messages the
@@ -592,7 +592,7 @@ def usage(executable: str, doc: str, read_config: Callable[[Any], Any]) -> str:
 
 
 def wants_help(args: list[str] | None) -> bool:
-    """``-h`` or ``--help`` before any ``--ros-args``."""
+    """Tell whether ``-h`` or ``--help`` comes before any ``--ros-args``."""
     argv = sys.argv[1:] if args is None else list(args)
     if '--ros-args' in argv:
         argv = argv[:argv.index('--ros-args')]

@@ -349,7 +349,7 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------------ worker
     def _skip_reason(self, info: int, force: bool) -> str | None:
-        """Why no solve on ``info`` learned samples now (state lock held), or None."""
+        """Return why no solve on ``info`` learned samples now (state lock held), or None."""
         if self.final_done:
             return ('learn_then_monitor: learning is over and the final estimate is published; '
                     '~/reset to learn again')
@@ -390,7 +390,7 @@ class EstimatorNode(Node):
                 self._busy = False
 
     def _solve(self, snap, n: int, gen: int, final: bool) -> None:
-        """One solve on a snapshot: publish, write the files, or report the failure."""
+        """Solve once on a snapshot: publish, write the files, or report the failure."""
         started = self.get_clock().now().nanoseconds
         t0 = time.perf_counter()
         try:
