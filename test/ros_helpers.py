@@ -162,7 +162,7 @@ class Listener:
         raise AssertionError(f'timed out after {timeout} s waiting for {what}')
 
     def status(self, node_name: str) -> dict[str, str] | None:
-        """Return the key/values of the last /diagnostics status for ``node_name`` (name prefix)."""
+        """Return the key/values of the last /diagnostics status for ``node_name`` (a prefix)."""
         for msg in reversed(self.get('/diagnostics')):
             for st in msg.status:
                 if st.name.startswith(node_name + ':'):
