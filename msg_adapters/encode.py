@@ -57,7 +57,7 @@ def _array(data: npt.ArrayLike, labels: Sequence[str]):
 
 
 def tolerances_msg(est: Estimate):
-    """Per-entry nominal, correction and tolerance as a Float64MultiArray."""
+    """Encode the per-entry nominal, correction and tolerance as a Float64MultiArray."""
     rows = [[p.nominal, p.correction, p.tolerance] for p in est.parameters]
     names = ','.join(p.name for p in est.parameters)
     return _array(np.array(rows).reshape(len(rows), 3),
@@ -65,7 +65,7 @@ def tolerances_msg(est: Estimate):
 
 
 def decode_tolerances(msg) -> dict[str, tuple[float, float, float]]:
-    """Inverse of :func:`tolerances_msg`: name -> (nominal, correction, tolerance)."""
+    """Invert :func:`tolerances_msg`: name -> (nominal, correction, tolerance)."""
     names = msg.layout.dim[0].label.split(':', 1)[1].split(',')
     data = np.asarray(msg.data, dtype=float).reshape(len(names), 3)
     return {n: tuple(float(v) for v in row) for n, row in zip(names, data)}
@@ -88,7 +88,8 @@ def estimate_msg(est: Estimate):
 
 
 def decode_estimate(msg, source: str = 'estimate topic') -> Estimate:
-    """Inverse of :func:`estimate_msg`, with the checks an estimate file gets.
+    """
+    Invert :func:`estimate_msg`, with the checks an estimate file gets.
 
     Raises
     ------
@@ -96,6 +97,7 @@ def decode_estimate(msg, source: str = 'estimate topic') -> Estimate:
         Text over ``MAX_TEXT_BYTES``, not JSON (NaN and Infinity are not JSON), nested too
         deeply, not an object, or an estimate :meth:`Estimate.from_dict` rejects (NaN or
         negative noise or tolerances, a window <= 0 or too large, a malformed model).
+
     """
     from modelerr_ros.core.errors import EstimateError
     from modelerr_ros.core.fileio import MAX_TEXT_BYTES
@@ -123,7 +125,7 @@ def interval_names(outputs: Sequence[str]) -> list[str]:
 
 def intervals_msg(stamp_ns: int, names: Sequence[str], lower: np.ndarray, nominal: np.ndarray,
                   upper: np.ndarray, measured: np.ndarray):
-    """One sample's intervals as a stamped sensor_msgs/JointState."""
+    """Encode one sample's intervals as a stamped sensor_msgs/JointState."""
     from sensor_msgs.msg import JointState
 
     msg = JointState()
@@ -134,7 +136,7 @@ def intervals_msg(stamp_ns: int, names: Sequence[str], lower: np.ndarray, nomina
 
 
 def decode_intervals(msg) -> dict[str, np.ndarray]:
-    """Inverse of :func:`intervals_msg`: field -> array (m,) in output order."""
+    """Invert :func:`intervals_msg`: field -> array (m,) in output order."""
     pos = np.asarray(msg.position, dtype=float).reshape(-1, len(INTERVAL_FIELDS))
     return {f: pos[:, k] for k, f in enumerate(INTERVAL_FIELDS)}
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from modelerr_ros.cli import main as cli
 import numpy as np
 import pytest
-from ros_helpers import CONFIG, EST_CFG, RMI_CFG, domain_id, Listener, Proc, start_node
+from ros_helpers import CONFIG, domain_id, EST_CFG, Listener, Proc, RMI_CFG, start_node
 
 MODEL = str(CONFIG / 'f16_longitudinal.yaml')
 SIGNALS = str(CONFIG / 'signals.yaml')
@@ -162,7 +162,7 @@ def replay_bag(tmp_path_factory):
 
 
 def _offline_first(bag, seconds):
-    """Offline estimate on the first `seconds` of the bag (what learn_then_monitor learns)."""
+    """Estimate offline on the first `seconds` of the bag (what learn_then_monitor learns)."""
     from dataclasses import replace
     from modelerr_ros.bag import read_bag
     from modelerr_ros.core.solver import estimate

@@ -1,4 +1,19 @@
-"""Node parameters through rclpy's parameter services, and nodes under a namespace (real DDS).
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Node parameters through rclpy's parameter services, and nodes under a namespace (real DDS).
 
 This test's own node calls ``/<node>/set_parameters`` and ``get_parameters`` with rclpy's
 AsyncParameterClient: a good value is applied (the solves of the estimator come at the new
@@ -9,8 +24,8 @@ read-only one is rejected, and an unknown name in a params file is warned about 
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, EST_CFG, RMI_CFG, Listener, Proc, domain_id, get_parameters,
-                         modelerr, play, set_parameters, start_node, write_params)
+from ros_helpers import (CONFIG, domain_id, EST_CFG, get_parameters, Listener, modelerr, play,
+                         Proc, RMI_CFG, set_parameters, start_node, write_params)
 
 FLIGHT_S = 150.0
 ONSET = 75.0
@@ -67,9 +82,13 @@ BAD_ESTIMATOR_SETS = [
 
 
 def test_estimator_parameters_at_run_time(tmp_path, flights, domain, listener):
-    """solve_period_s 1000 -> 1 (given as an integer): the solves come about 1 s apart while
-    a flight plays; bad values and read-only parameters are rejected with a reason; a
-    misspelt parameter in the params file is warned about with the right name."""
+    """
+    Change solve_period_s 1000 -> 1 (given as an integer) at run time.
+
+    The solves come about 1 s apart while a flight plays; bad values and read-only parameters
+    are rejected with a reason; a misspelt parameter in the params file is warned about with
+    the right name.
+    """
     params = write_params(tmp_path / 'p.yaml', {'/**': {
         'solve_period_s': 1000.0, 'diagnostics_period_s': 0.1, 'pause_on_alarm': False,
         'solve_perod_s': 3.0}})
@@ -118,8 +137,11 @@ def test_estimator_parameters_at_run_time(tmp_path, flights, domain, listener):
 
 
 def test_rmi_parameters_at_run_time(tmp_path, flights, domain, listener):
-    """The damaged flight raises the alarm with k = 3; k := 1000 re-runs the record and
-    clears it; k = 0 and margin -1 are rejected with a reason, follow_topic is read-only."""
+    """
+    Raise the alarm on the damaged flight with k = 3; k := 1000 re-runs the record and clears it.
+
+    k = 0 and margin -1 are rejected with a reason, follow_topic is read-only.
+    """
     params = write_params(tmp_path / 'p.yaml', {'/**': {
         'diagnostics_period_s': 0.1, 'estimate_file': str(flights / 'a.json'),
         'follow_topic': False}})
@@ -157,9 +179,12 @@ def test_rmi_parameters_at_run_time(tmp_path, flights, domain, listener):
 
 
 def test_both_nodes_under_a_namespace(tmp_path, flights, domain, listener):
-    """The shipped params files (keyed /**) under ``-r __ns:=/f16`` and a renamed RMI node:
-    the estimate and the intervals come on /f16/modelerr/..., the services are
-    /f16/estimator/..., nothing is published on the root topics."""
+    """
+    Run the shipped params files (keyed /**) under ``-r __ns:=/f16`` and a renamed RMI node.
+
+    The estimate and the intervals come on /f16/modelerr/..., the services are
+    /f16/estimator/..., nothing is published on the root topics.
+    """
     for topic in ('/modelerr/estimate', '/modelerr/intervals'):
         listener.msgs[topic].clear()
     over = write_params(tmp_path / 'p.yaml', {'/**': {   # two flights from trim (gap_start)

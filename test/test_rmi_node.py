@@ -1,4 +1,19 @@
-"""The RMI node over real DDS when an estimate arrives at an awkward moment.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The RMI node over real DDS when an estimate arrives at an awkward moment.
 
 The node process gets its samples from a player process and its estimate from this test's
 node (a latched publisher, published once the node's subscription has matched). The node must
@@ -12,7 +27,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, RMI_CFG, Listener, domain_id, modelerr, play, publish_latched,
+from ros_helpers import (CONFIG, domain_id, Listener, modelerr, play, publish_latched, RMI_CFG,
                          start_node, write_params)
 
 FLIGHT_S = 150.0
@@ -44,7 +59,7 @@ def listener(domain):
 
 @pytest.fixture(scope='module')
 def flights(tmp_path_factory):
-    """Healthy flight a, the same flight damaged from ONSET (d), and the estimate from a."""
+    """Write healthy flight a, the same flight damaged from ONSET (d), and the estimate from a."""
     d = tmp_path_factory.mktemp('rmi_flights')
     for name, extra in (('a', []), ('d', ['--damage', f'M_de=0.6@{ONSET}'])):
         modelerr('simulate', 'f16', '-o', str(d / f'{name}.csv'), '--duration', str(FLIGHT_S),
@@ -86,9 +101,12 @@ def estimate_msg(path):
 
 
 def test_estimate_whose_rerun_ends_in_alarm(tmp_path, flights, domain, listener):
-    """The RMI node has seen the damaged flight up to a sample in alarm, without an estimate;
-    the estimate arrives: the re-run ends in alarm. The node raises the alarm with its start
-    (the first sample of that alarm episode in ``modelerr monitor``) and keeps running."""
+    """
+    Send the estimate after the RMI node has seen the damaged flight up to a sample in alarm.
+
+    The re-run ends in alarm. The node raises the alarm with its start (the first sample of
+    that alarm episode in ``modelerr monitor``) and keeps running.
+    """
     from std_msgs.msg import String
 
     out = tmp_path / 'mon_d.csv'
@@ -136,9 +154,12 @@ def test_estimate_whose_rerun_ends_in_alarm(tmp_path, flights, domain, listener)
 
 
 def test_estimate_during_the_warm_up(tmp_path, flights, domain, listener):
-    """``record_start: estimate``: the estimate arrives after 50 of the 100 warm-up samples.
+    """
+    Send the estimate after 50 of the 100 warm-up samples (``record_start: estimate``).
+
     The node keeps waiting, fits the state at the end of the warm-up and publishes exactly
-    ``modelerr monitor --start-state estimate``'s intervals from there on."""
+    ``modelerr monitor --start-state estimate``'s intervals from there on.
+    """
     from std_msgs.msg import String
 
     W, half = 100, 50

@@ -194,12 +194,12 @@ class Sampler:
 
     @property
     def last_instant(self) -> int | None:
-        """The latest grid instant produced (or given up at a gap), None before the first."""
+        """Return the last grid instant produced (or given up at a gap); None before the first."""
         return self._last_done
 
     @property
     def rejected(self) -> int:
-        """Messages dropped (every reason except the sample-level ones)."""
+        """Return the messages dropped (every reason except the sample-level ones)."""
         return sum(v for k, v in self.counts.items()
                    if k not in ('record_reset', 'output_missing', 'time_reset'))
 
@@ -233,7 +233,7 @@ class Sampler:
         return self._advance(force_end=False)
 
     def flush(self) -> list[Sample]:
-        """End of data: produce every instant the data still determines."""
+        """Produce, at the end of the data, every instant the data still determines."""
         return self._advance(force_end=True)
 
     # ------------------------------------------------------------------ grid

@@ -1,4 +1,19 @@
-"""What the two nodes share: parameters for the model and the signals, QoS, the subscriptions.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+What the two nodes share: parameters for the model and the signals, QoS, the subscriptions.
 
 Topic names are relative (``modelerr/...``) so that a namespace or a remap moves them.
 """
@@ -12,9 +27,9 @@ from pathlib import Path
 import sys
 from typing import Any, Callable
 
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from ..core.errors import UsageError
 from ..core.model import LinearModel, load_model
@@ -32,14 +47,14 @@ SAMPLING_MODES = OUTPUT_MODES
 
 
 def latched() -> QoSProfile:
-    """Reliable, transient_local, depth 1: a late subscriber gets the latest message."""
+    """Return a reliable, transient_local, depth-1 QoS: a late subscriber gets the last message."""
     return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL,
                       history=HistoryPolicy.KEEP_LAST)
 
 
 def stream_qos(depth: int, reliability: str = 'reliable') -> QoSProfile:
-    """Volatile, keep-last ``depth``, reliable or best-effort."""
+    """Return a volatile, keep-last ``depth`` QoS, reliable or best-effort."""
     rel = {'reliable': ReliabilityPolicy.RELIABLE,
            'best_effort': ReliabilityPolicy.BEST_EFFORT}.get(reliability)
     if rel is None:
@@ -50,22 +65,29 @@ def stream_qos(depth: int, reliability: str = 'reliable') -> QoSProfile:
 
 
 def state_dir() -> Path:
-    """The user's state directory for the nodes: ``$XDG_STATE_HOME/modelerr_ros`` (default
-    ``~/.local/state/modelerr_ros``)."""
+    """
+    Return the user's state directory for the nodes.
+
+    ``$XDG_STATE_HOME/modelerr_ros`` (default ``~/.local/state/modelerr_ros``).
+    """
     base = os.environ.get('XDG_STATE_HOME') or os.path.join(os.path.expanduser('~'), '.local',
                                                             'state')
     return Path(base) / 'modelerr_ros'
 
 
 def default_estimate_file(node: Any = None) -> str:
-    """Where the estimator keeps its estimate by default: one file per node (namespace and
-    name), e.g. ``~/.local/state/modelerr_ros/f16_estimator.json`` for ``/f16/estimator``."""
+    """
+    Return where the estimator keeps its estimate by default.
+
+    One file per node (namespace and name), e.g.
+    ``~/.local/state/modelerr_ros/f16_estimator.json`` for ``/f16/estimator``.
+    """
     fqn = node.get_fully_qualified_name() if isinstance(node, Node) else '/estimator'
     return str(state_dir() / (fqn.strip('/').replace('/', '_') + '.json'))
 
 
 def fmt(value: Any) -> str:
-    """A parameter value as a message shows it (``-1``, ``0.5``, ``'x'``)."""
+    """Format a parameter value as a message shows it (``-1``, ``0.5``, ``'x'``)."""
     if isinstance(value, float):
         return f'{value:g}'
     return repr(value) if isinstance(value, str) else str(value)
@@ -73,8 +95,12 @@ def fmt(value: Any) -> str:
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One declared parameter: its type (from the default), limits and whether it can change
-    while the node runs (the others are read-only)."""
+    """
+    Describe one declared parameter.
+
+    Its type (from the default), limits and whether it can change while the node runs (the
+    others are read-only).
+    """
 
     name: str
     default: Any
@@ -85,7 +111,7 @@ class ParamSpec:
     choices: tuple[str, ...] = ()
 
     def check(self, value: Any) -> str | None:
-        """Why ``value`` is not acceptable for this parameter, or None."""
+        """Return why ``value`` is not acceptable for this parameter, or None."""
         kind = type(self.default)
         if kind is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -111,13 +137,13 @@ class ParamSpec:
         return None
 
     def coerce(self, value: Any) -> Any:
-        """An integer given for a float parameter, as a float."""
+        """Return an integer given for a float parameter as a float."""
         if type(self.default) is float and isinstance(value, int) and not isinstance(value, bool):
             return float(value)
         return value
 
     def descriptor(self) -> ParameterDescriptor:
-        """The ROS descriptor: description (with the choices), range, read-only flag."""
+        """Build the ROS descriptor: description (with the choices), range, read-only flag."""
         text = self.description
         if self.choices:
             text += f' (one of: {", ".join(self.choices)})'
@@ -140,7 +166,8 @@ class ParamSpec:
 
 
 class Parameters:
-    """A node's declared parameters, with their specs for the on-set check.
+    """
+    A node's declared parameters, with their specs for the on-set check.
 
     Every parameter is declared with a descriptor; an integer given for a float parameter
     (``solve_period_s:=5``) is taken as a float, at startup and at run time; a value out of
@@ -183,14 +210,17 @@ class Parameters:
         return got
 
     def declare_untyped(self, name: str, description: str) -> Any:
-        """A read-only parameter whose type the params file decides (an int or a float scale,
-        empty for the default)."""
+        """
+        Declare a read-only parameter whose type the params file decides.
+
+        An int or a float scale, empty for the default.
+        """
         desc = ParameterDescriptor(name=name, description=description + ' [read-only: set at '
                                    'startup]', dynamic_typing=True, read_only=True)
         return self.node.declare_parameter(name, None, desc).value
 
     def unknown(self) -> list[str]:
-        """Parameters given to this node (params file, ``-p``) that it does not declare."""
+        """Return the parameters given to this node (params file, ``-p``) it does not declare."""
         given = getattr(self.node, '_parameter_overrides', {})
         return sorted(n for n in given if not self.node.has_parameter(n))
 
@@ -208,7 +238,7 @@ class Parameters:
         return unknown
 
     def pre_set(self, params: list) -> list:
-        """``add_pre_set_parameters_callback``: integers for float parameters as floats."""
+        """Turn integers for float parameters into floats (``add_pre_set_parameters_callback``)."""
         from rclpy.parameter import Parameter
 
         out = []
@@ -221,8 +251,11 @@ class Parameters:
         return out
 
     def check(self, params: list) -> tuple[dict[str, Any], str | None]:
-        """Values of the node's own parameters in ``params`` and the first reason to reject
-        them (read-only ones are rejected by rclpy before this)."""
+        """
+        Return the values of the node's parameters in ``params`` and the first reason to reject.
+
+        Read-only ones are rejected by rclpy before this.
+        """
         changes: dict[str, Any] = {}
         for p in params:
             spec = self.specs.get(p.name)
@@ -237,8 +270,11 @@ class Parameters:
         return changes, None
 
     def install(self, apply: Callable[[dict[str, Any]], str | None]) -> None:
-        """Warn about unknown parameters; then check and ``apply`` run-time sets (``apply``
-        returns a reason to reject, or None once applied)."""
+        """
+        Warn about unknown parameters; then check and ``apply`` run-time sets.
+
+        ``apply`` returns a reason to reject, or None once applied.
+        """
         from rcl_interfaces.msg import SetParametersResult
 
         self.warn_unknown()
@@ -264,8 +300,11 @@ class Parameters:
 
 
 def replace_config(cfg: Any, changes: dict[str, Any]) -> Any:
-    """``cfg`` (a frozen config dataclass with an ``inputs`` :class:`InputConfig`) with the
-    changed parameters, by field name."""
+    """
+    Return ``cfg`` with the changed parameters, by field name.
+
+    ``cfg`` is a frozen config dataclass with an ``inputs`` :class:`InputConfig`.
+    """
     own = {f.name for f in fields(cfg)}
     mine = {k: v for k, v in changes.items() if k in own}
     shared = {k: v for k, v in changes.items() if k not in own}
@@ -275,20 +314,23 @@ def replace_config(cfg: Any, changes: dict[str, Any]) -> Any:
 
 
 def default_model() -> LinearModel:
-    """The F-16 reference model shipped with the package."""
+    """Return the F-16 reference model shipped with the package."""
     from ..examples.f16 import f16_model
 
     return f16_model()
 
 
 def load_node_model(path: str) -> LinearModel:
-    """The model file, or the shipped F-16 model when ``path`` is empty."""
+    """Load the model file, or the shipped F-16 model when ``path`` is empty."""
     return default_model() if not path else load_model(path)
 
 
 def declare_signals(params: Parameters, model: LinearModel) -> dict[str, Any]:
-    """Declare ``signals.<name>.*`` for every model input and output and ``sampling.*``
-    (all read-only); return them flattened."""
+    """
+    Declare ``signals.<name>.*`` for every model input and output and ``sampling.*``.
+
+    All are read-only; return them flattened.
+    """
     out: dict[str, Any] = {}
     for name in list(model.inputs) + list(model.outputs):
         kind = 'input' if name in model.inputs else 'output'
@@ -327,17 +369,18 @@ class InputConfig:
     gap_start: str = 'estimate'
 
     def qos(self) -> QoSProfile:
-        """QoS of the signal subscriptions."""
+        """Return the QoS of the signal subscriptions."""
         return stream_qos(self.qos_depth, self.qos_reliability)
 
     def warmup(self, model: LinearModel) -> int:
-        """Warm-up length in samples (0 when records start from the model's x0)."""
+        """Return the warm-up length in samples (0 when records start from the model's x0)."""
         from ..core.initial import warmup_samples
 
         return warmup_samples(model.dt, self.warmup_s) if self.record_start == 'estimate' else 0
 
     def record_warmup(self, model: LinearModel, sample: Any, fresh: bool) -> int:
-        """Warm-up (samples) of the record ``sample`` starts.
+        """
+        Return the warm-up (samples) of the record ``sample`` starts.
 
         Only the very first record, from its first grid instant, on a node that has not been
         reset (``fresh``), starts as ``record_start`` says. Every later record (after a gap in
@@ -358,8 +401,12 @@ class InputConfig:
 
 
 def read_input_config(params: Parameters, warmup_note: str) -> InputConfig:
-    """Declare and check the shared parameters; ``warmup_note`` says what the warm-up
-    samples do in this node. Only ``diagnostics_period_s`` can change at run time."""
+    """
+    Declare and check the shared parameters.
+
+    ``warmup_note`` says what the warm-up samples do in this node. Only
+    ``diagnostics_period_s`` can change at run time.
+    """
     from ..core.initial import START_MODES
 
     d = params.declare
@@ -391,10 +438,13 @@ SAMPLE_LEVEL = ('record_reset', 'time_reset', 'output_missing')
 
 
 def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict[str, Any]:
-    """The sampler's counts for /diagnostics: ``rejected_<reason>`` for dropped messages,
-    the sample-level events under their own names; ``messages_lost`` (the middleware's
-    message-lost event on the signal subscriptions, per topic when any) and
-    ``parameter_sets_rejected``."""
+    """
+    Return the sampler's counts for /diagnostics.
+
+    ``rejected_<reason>`` for dropped messages, the sample-level events under their own names;
+    ``messages_lost`` (the middleware's message-lost event on the signal subscriptions, per
+    topic when any) and ``parameter_sets_rejected``.
+    """
     vals: dict[str, Any] = {'messages_accepted': sampler.accepted,
                             'last_sample_ns': sampler.last_instant or 0}
     for reason, v in sampler.counts.items():
@@ -416,13 +466,14 @@ def model_and_router(params: Parameters, model_file: str) -> tuple[LinearModel, 
 
 
 def make_router(model: LinearModel, params: dict[str, Any]) -> TopicRouter:
-    """Signals and sampler from declared parameters (UsageError names what is wrong)."""
+    """Build signals and sampler from declared parameters (UsageError names what is wrong)."""
     return TopicRouter(model, signal_specs(model, params), sampler_settings(model, params))
 
 
 def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
                       handler: Callable[[str, Any], None], group=None) -> list:
-    """One subscription per configured topic; ``handler(topic, msg)``.
+    """
+    Subscribe to every configured topic once; ``handler(topic, msg)``.
 
     An unexpected error in the handler is logged (throttled) and counted in
     ``router.sampler.counts['internal_error']``; it never ends the node. Messages the
@@ -432,7 +483,7 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
     """
     from rclpy.event_handler import SubscriptionEventCallbacks
 
-    router.lost = {t: 0 for t in router.types}
+    router.lost = dict.fromkeys(router.types, 0)
 
     def lost(topic: str, info: Any) -> None:
         n = int(getattr(info, 'total_count_change', 0) or 0)
@@ -440,6 +491,7 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
         node.get_logger().warning(f'{n} message(s) on {topic} lost before this node got them '
                                   f'({router.lost[topic]} in all; see /diagnostics)',
                                   throttle_duration_sec=5.0)
+
     def safe(topic: str, msg: Any) -> None:
         try:
             handler(topic, msg)
@@ -459,8 +511,12 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
 
 
 def logger(node: Node) -> Any:
-    """The node's logger; once the context is down (Ctrl-C) a console-only logger, since the
-    node's /rosout publisher can no longer publish (rcl would print an error for each line)."""
+    """
+    Return the node's logger.
+
+    Once the context is down (Ctrl-C) a console-only logger, since the node's /rosout
+    publisher can no longer publish (rcl would print an error for each line).
+    """
     if node.context.ok():
         return node.get_logger()
     from rclpy.logging import get_logger
@@ -469,14 +525,21 @@ def logger(node: Node) -> Any:
 
 
 def status_name(node: Node, what: str) -> str:
-    """Name of the node's /diagnostics status: ``estimator: ...`` at the root namespace,
-    ``f16/estimator: ...`` under ``/f16``, so vehicles sharing /diagnostics stay apart."""
+    """
+    Return the name of the node's /diagnostics status.
+
+    ``estimator: ...`` at the root namespace, ``f16/estimator: ...`` under ``/f16``, so
+    vehicles sharing /diagnostics stay apart.
+    """
     return f'{node.get_fully_qualified_name().lstrip("/")}: {what}'
 
 
 class SpecCollector:
-    """Stands in for :class:`Parameters` to list a node's parameters without ROS (``--help``):
-    every ``declare`` records its spec and returns the default."""
+    """
+    Stand in for :class:`Parameters` to list a node's parameters without ROS (``--help``).
+
+    Every ``declare`` records its spec and returns the default.
+    """
 
     def __init__(self) -> None:
         self.specs: list[ParamSpec] = []
@@ -494,8 +557,12 @@ class SpecCollector:
 
 
 def usage(executable: str, doc: str, read_config: Callable[[Any], Any]) -> str:
-    """``--help`` text: what the node does, how to start it, every parameter with its
-    default and description (signals for the shipped F-16 model)."""
+    """
+    Return the ``--help`` text.
+
+    What the node does, how to start it, every parameter with its default and description
+    (signals for the shipped F-16 model).
+    """
     col = SpecCollector()
     read_config(col)
     declare_signals(col, default_model())
@@ -525,7 +592,7 @@ def usage(executable: str, doc: str, read_config: Callable[[Any], Any]) -> str:
 
 
 def wants_help(args: list[str] | None) -> bool:
-    """``-h`` or ``--help`` before any ``--ros-args``."""
+    """Tell whether ``-h`` or ``--help`` comes before any ``--ros-args``."""
     argv = sys.argv[1:] if args is None else list(args)
     if '--ros-args' in argv:
         argv = argv[:argv.index('--ros-args')]
@@ -534,7 +601,8 @@ def wants_help(args: list[str] | None) -> bool:
 
 def run(node_factory: Callable[[], Node], args=None,
         help_text: Callable[[], str] | None = None) -> int:
-    """init / spin / try_shutdown, with configuration errors as one line.
+    """
+    Init, spin and try_shutdown, with configuration errors as one line.
 
     Ctrl-C (SIGINT) or SIGTERM ends the node cleanly from any state, exit code 0. rclpy's own
     signal handler is not installed: it shuts the context down from another thread at once,

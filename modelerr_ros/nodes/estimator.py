@@ -1,4 +1,19 @@
-"""The online estimator node: learn the model's errors from the input and output topics.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The online estimator node: learn the model's errors from the input and output topics.
 
 Subscriptions feed the grid sampler and the streaming estimator (bounded work per message);
 a worker thread solves (correction + LP) on a snapshot of the rows every ``solve_period_s`` of
@@ -15,19 +30,19 @@ import threading
 import time
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
+from msg_adapters import encode
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
-from diagnostic_msgs.msg import DiagnosticArray
 
-from msg_adapters import encode
+from . import common
 from ..core.errors import ModelerrError, UsageError
 from ..core.estimate import Estimate
 from ..core.lp import METHODS as LP_METHODS
 from ..core.solver import EstimateOptions
-from ..core.stream import StreamingEstimator, load_samples, samples_path, save_samples
-from . import common
+from ..core.stream import load_samples, samples_path, save_samples, StreamingEstimator
 
 MODES = ('adaptive', 'learn_then_monitor')
 CORRECTIONS = ('model', 'on', 'off')
@@ -60,9 +75,12 @@ class EstimatorConfig:
 
 
 def read_config(params: common.Parameters) -> EstimatorConfig:
-    """Declare the estimator's parameters and read them once. ``solve_period_s``,
-    ``min_samples``, ``pause_on_alarm``, ``alarm_hold_s`` and ``diagnostics_period_s`` can
-    change at run time; the others are read-only."""
+    """
+    Declare the estimator's parameters and read them once.
+
+    ``solve_period_s``, ``min_samples``, ``pause_on_alarm``, ``alarm_hold_s`` and
+    ``diagnostics_period_s`` can change at run time; the others are read-only.
+    """
     d = params.declare
     cfg = EstimatorConfig(
         model_file=d('model_file', '', 'model YAML file (empty: the shipped F-16 model)'),
@@ -185,7 +203,7 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------------ learning state
     @property
     def alarm(self) -> bool:
-        """The RMI alarm, when it pauses learning (``pause_on_alarm``)."""
+        """Handle the RMI alarm, when it pauses learning (``pause_on_alarm``)."""
         return self.rmi_alarm and self.cfg.pause_on_alarm
 
     @property
@@ -216,8 +234,12 @@ class EstimatorNode(Node):
             self.ingest(s)
 
     def ingest(self, s) -> None:
-        """One grid sample into the core; while not learning its outputs are masked (NaN),
-        so the nominal state goes on but no row is added."""
+        """
+        Feed one grid sample into the core.
+
+        While not learning its outputs are masked (NaN), so the nominal state goes on but no row
+        is added.
+        """
         if s.record != self._record_id:
             fresh = self._record_id is None and not self._was_reset
             self._record_id = s.record
@@ -318,13 +340,16 @@ class EstimatorNode(Node):
         return resp
 
     def request_solve(self) -> None:
-        """Timer tick (or the end of learning): wake the worker, which solves if there is
-        anything new to solve on."""
+        """
+        Wake the worker at a timer tick (or the end of learning).
+
+        The worker solves if there is anything new to solve on.
+        """
         self._wake.set()
 
     # ------------------------------------------------------------------ worker
     def _skip_reason(self, info: int, force: bool) -> str | None:
-        """Why no solve on ``info`` learned samples now (state lock held), or None."""
+        """Return why no solve on ``info`` learned samples now (state lock held), or None."""
         if self.final_done:
             return ('learn_then_monitor: learning is over and the final estimate is published; '
                     '~/reset to learn again')
@@ -365,7 +390,7 @@ class EstimatorNode(Node):
                 self._busy = False
 
     def _solve(self, snap, n: int, gen: int, final: bool) -> None:
-        """One solve on a snapshot: publish, write the files, or report the failure."""
+        """Solve once on a snapshot: publish, write the files, or report the failure."""
         started = self.get_clock().now().nanoseconds
         t0 = time.perf_counter()
         try:
@@ -417,7 +442,7 @@ class EstimatorNode(Node):
                                  + (': final, now monitoring' if final else ''))
 
     def publish_estimate(self, est: Estimate) -> None:
-        """The estimate on its latched topics (quietly nothing when the node is stopping)."""
+        """Publish the estimate on its latched topics (quietly nothing when the node stops)."""
         self.latest = est
         try:
             self.pub_estimate.publish(encode.estimate_msg(est))
@@ -498,9 +523,13 @@ class EstimatorNode(Node):
         self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
 
     def close(self) -> None:
-        """Stop the worker and wait for it (a solve under way finishes and its files are
-        written; nothing is published any more), then write every sample received and the
-        last estimate, so a restart with ``resume`` loses nothing."""
+        """
+        Stop the worker and wait for it, then write what the node holds.
+
+        A solve under way finishes and its files are written; nothing is published any more. Then
+        every sample received and the last estimate are written, so a restart with ``resume``
+        loses nothing.
+        """
         self._stop.set()
         self._wake.set()
         if self._worker.is_alive() and self._busy:
@@ -512,8 +541,12 @@ class EstimatorNode(Node):
         self.final_write()
 
     def final_write(self) -> None:
-        """At a stop: the samples the sampler still holds into the core, then the samples
-        file and the last estimate (when ``estimate_file`` is set)."""
+        """
+        Write everything at a stop.
+
+        The samples the sampler still holds go into the core, then the samples file and the last
+        estimate are written (when ``estimate_file`` is set).
+        """
         log = common.logger(self)
         try:
             for s in self.sampler.flush():
@@ -538,7 +571,7 @@ class EstimatorNode(Node):
 
 
 def learned_in(snap) -> int:
-    """Samples in a snapshot that give rows: some output measured, past the warm-up."""
+    """Count the samples in a snapshot that give rows: some output measured, past the warm-up."""
     return int(sum(np.isfinite(s.record.y[s.warmup:]).any(axis=1).sum() for s in snap))
 
 
