@@ -1,4 +1,19 @@
-"""Start the estimator and the RMI node with the F-16 configuration.
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Start the estimator and the RMI node with the F-16 configuration.
 
     ros2 launch modelerr_ros modelerr_f16.launch.py [mode:=learn_then_monitor]
         [estimate_file:=PATH] [use_sim_time:=true] [namespace:=f16]

@@ -312,11 +312,13 @@ def test_started_from_an_offline_estimate_keeps_earlier_flights(
     """
     Start from `modelerr estimate` over earlier flights and learn on without forgetting them.
 
-    The node learns on in adaptive mode (issue 5).
+    The node learns on in adaptive mode and keeps the offline estimate's calibrated margin.
     """
     est_file = tmp_path / 'offline.json'
     modelerr('estimate', MODEL, str(flights / 'a.csv'), str(flights / 'b.csv'), '-o',
-             str(est_file), cwd=tmp_path)
+             str(est_file), '--cross-validate', '2', cwd=tmp_path)
+    margin = json.loads(est_file.read_text())['margin']
+    assert margin > 1.0   # so that keeping it is tested
     proc = start_nodes(tmp_path, 'offline', domain, {'estimate_file': est_file, 'resume': 'true'})
     try:
         listener.msgs['/diagnostics'].clear()
@@ -326,6 +328,8 @@ def test_started_from_an_offline_estimate_keeps_earlier_flights(
         after = solve_and_match_cli(listener, tmp_path, [flights / f'{x}.csv' for x in 'abc'],
                                     'abc')
         assert [r.samples for r in after.records] == [N, N, N]
+        # a margin cannot be re-measured live: the resumed estimate's is kept
+        assert after.margin == pytest.approx(margin, rel=1e-12)
     finally:
         proc.stop()
 

@@ -621,7 +621,10 @@ def run(node_factory: Callable[[], Node], args=None,
     from rclpy.signals import SignalHandlerOptions
 
     if help_text is not None and wants_help(args):
-        print(help_text())
+        try:
+            print(help_text(), flush=True)
+        except BrokenPipeError:   # `--help | head`: the reader has all it wanted
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     stop: list[int] = []
 

@@ -132,6 +132,7 @@ class EstimatorNode(Node):
         self.sampler = self.router.sampler
         self._record_id: int | None = None
         self._was_reset = False
+        self._margin = 1.0   # the resumed estimate's margin, kept on every re-solve
         self.rejected_core = 0
         self.frozen = False
         self.rmi_alarm = False
@@ -395,6 +396,10 @@ class EstimatorNode(Node):
         t0 = time.perf_counter()
         try:
             est = self.core.estimate(snap)
+            if self._margin != 1.0:
+                # a margin calibrated offline (the resumed estimate's) is kept: it cannot be
+                # re-measured live, where there are no held-out flights
+                est = est.with_margin(self._margin)
             error = ''
         except Exception as exc:  # noqa: BLE001 - keep the node and its rows alive
             est = None
@@ -467,6 +472,7 @@ class EstimatorNode(Node):
             est.check_model(self.model)
         except ModelerrError as exc:
             raise UsageError(f'cannot resume from {path!r}: {exc}') from None
+        self._margin = float(est.margin) if est.margin > 0 else 1.0
         if spath.exists():
             n = self.core.restore(load_samples(spath, self.model))
             # the estimate covers these samples unless a stop wrote more samples after it
