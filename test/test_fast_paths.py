@@ -173,8 +173,11 @@ def test_estimate_equals_reference_pipeline(flights, monkeypatch, case, variatio
     assert fast.correction.iterations == ref.correction.iterations
     np.testing.assert_allclose([p.correction for p in fast.parameters],
                                [p.correction for p in ref.parameters], rtol=RTOL, atol=1e-15)
+    # a tolerance solves the active rows' linear system, whose condition (about 1e3 on the
+    # observer case) amplifies the 1e-12 differences of the sensitivities: measured up to
+    # 2.3e-9 relative on one entry (the objective, a sum, stays within 1e-9)
     np.testing.assert_allclose([p.tolerance for p in fast.parameters],
-                               [p.tolerance for p in ref.parameters], rtol=RTOL, atol=1e-15)
+                               [p.tolerance for p in ref.parameters], rtol=1e-8, atol=1e-15)
     np.testing.assert_allclose(fast.lp.objective, ref.lp.objective, rtol=RTOL)
 
 
