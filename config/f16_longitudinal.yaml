@@ -1,5 +1,5 @@
 # Longitudinal F-16 (Stevens & Lewis), linearised at 502 ft/s, sea level, x_cg = 0.30.
-# The reference case of D. T. Horak's paper (see METHOD.md section 7).
+# The reference case of D. T. Horak's paper (docs/method.md, the F-16 reference case).
 name: f16_longitudinal
 description: Longitudinal F-16, 502 ft/s, sea level, x_cg = 0.30 (Stevens & Lewis)
 dt: 0.2                      # sampling period, s

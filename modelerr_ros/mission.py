@@ -16,7 +16,8 @@
 ``modelerr demo mission``: battle-damage monitoring with the live nodes, from a bag.
 
 1. Five earlier healthy flights give a joint estimate with a leave-one-flight-out margin
-   (issue 5); its samples file lets the estimator keep their rows.
+   (several flights and a calibrated margin); its samples file lets the estimator keep their
+   rows.
 2. The mission flight is a bag (MCAP) with a loss of elevator effectiveness mid-flight.
 3. The estimator (``learn_then_monitor``: learns the first minutes, then freezes) and the RMI
    node run as separate processes with simulated time; ``modelerr replay --clock`` plays the

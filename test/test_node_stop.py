@@ -161,7 +161,14 @@ def test_sigint_from_any_state_exits_cleanly(tmp_path, flights, domain, listener
             feeder.start(10000.0 + 1000.0 * trial)
             listener.wait_for(lambda: int(status(listener, 'estimator').get('solves', 0)) >= 1,
                               30, 'the first solve on new samples')
-            time.sleep(rng.uniform(0.0, 1.5))   # the random stop time (any state)
+            delay = rng.uniform(0.0, 1.5)   # the random stop time (any state)
+            if trial % 4 == 0:
+                # every fourth stop is made while the node reports a solve under way (a wait
+                # on the node's state, not on timing), so that state is always exercised
+                listener.wait_for(lambda: status(listener, 'estimator').get('solving')
+                                  == 'True', 30, 'a solve under way')
+            else:
+                time.sleep(delay)
             solving_at_stop += status(listener, 'estimator').get('solving') == 'True'
             for p in (est, rmi):
                 p.p.send_signal(2)

@@ -324,7 +324,7 @@ class LinearModel:
         to an A or B entry is the Frechet derivative of ``expm([[A, B], [0, 0]] T)`` in the
         direction of that entry (Van Loan). For B entries it equals ``BId[:, i] e_l^T``; for A
         entries it also carries the evolution of the state inside the sample interval, which
-        the first-order form ``BId[:, i] x_j`` of METHOD.md neglects. All derivatives come
+        the first-order form ``BId[:, i] x_j`` of the paper neglects. All derivatives come
         from one ``expm`` of a block upper-triangular matrix.
         """
         n, r = self.n, self.r

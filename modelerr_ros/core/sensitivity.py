@@ -15,7 +15,7 @@
 """
 Nominal simulation and output sensitivities to the uncertain entries, batch and streaming.
 
-Index convention (METHOD.md section 2): a perturbation acting during sample interval ``q``
+Index convention (docs/method.md): a perturbation acting during sample interval ``q``
 enters ``x(q + 1)`` and first shows in ``y`` at sample ``q + 1``. For an A or B entry ``k`` the
 forcing of the sensitivity state in interval ``q`` is ``f_k(q) = G_k x_n(q) + H_k u(q)`` with the
 exact derivatives ``G_k = dAd/dtheta_k``, ``H_k = dBd/dtheta_k`` of the sampled model (for a B

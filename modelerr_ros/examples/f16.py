@@ -15,7 +15,8 @@
 """
 The paper's reference case: longitudinal F-16 model, simulator with slowly varying entries.
 
-The model (METHOD.md section 7) is a linearisation at 502 ft/s, sea level, x_cg = 0.30:
+The model (docs/method.md, the F-16 reference case) is a linearisation at 502 ft/s, sea
+level, x_cg = 0.30:
 states [Vt ft/s, alpha rad, theta rad, q rad/s, h ft], input elevator (deg), outputs theta, q,
 alpha. Seven aerodynamic entries are uncertain.
 
