@@ -247,3 +247,32 @@ def get_parameters(listener: Listener, node: str, names: list[str],
     fut = client.get_parameters(names)
     listener.wait_for(fut.done, timeout, f'get_parameters on {node}')
     return {n: parameter_value_to_python(v) for n, v in zip(names, fut.result().values)}
+
+
+# the nodes' output topics a test can listen to: name -> (message type, latched)
+NODE_TOPICS = {'estimate': ('std_msgs.msg', 'String', True),
+               'tolerances': ('std_msgs.msg', 'Float64MultiArray', True),
+               'alarm': ('std_msgs.msg', 'Bool', True),
+               'intervals': ('sensor_msgs.msg', 'JointState', False)}
+
+
+def node_listener(domain: int, *topics: str, namespaces: tuple[str, ...] = ('',)) -> Listener:
+    """
+    Start a :class:`Listener` on some of the nodes' ``modelerr/...`` outputs and /diagnostics.
+
+    Latched outputs get the nodes' transient_local QoS, the intervals a deep volatile queue.
+    """
+    import importlib
+
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from modelerr_ros.nodes.common import latched, stream_qos
+
+    lis = Listener(domain)
+    for ns in namespaces:
+        for name in topics:
+            module, cls, is_latched = NODE_TOPICS[name]
+            lis.subscribe(getattr(importlib.import_module(module), cls),
+                          f'{ns}/modelerr/{name}', latched() if is_latched else stream_qos(20000))
+    lis.subscribe(DiagnosticArray, '/diagnostics', stream_qos(1000))
+    return lis

@@ -24,7 +24,7 @@ read-only one is rejected, and an unknown name in a params file is warned about 
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, domain_id, EST_CFG, get_parameters, Listener, modelerr, play,
+from ros_helpers import (CONFIG, domain_id, EST_CFG, get_parameters, modelerr, node_listener, play,
                          Proc, RMI_CFG, set_parameters, start_node, write_params)
 
 FLIGHT_S = 150.0
@@ -40,18 +40,7 @@ def domain():
 
 @pytest.fixture(scope='module')
 def listener(domain):
-    from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Bool, String
-
-    from modelerr_ros.nodes.common import latched, stream_qos
-
-    lis = Listener(domain)
-    for ns in ('', '/f16'):
-        lis.subscribe(String, f'{ns}/modelerr/estimate', latched())
-        lis.subscribe(Bool, f'{ns}/modelerr/alarm', latched())
-        lis.subscribe(JointState, f'{ns}/modelerr/intervals', stream_qos(20000))
-    lis.subscribe(DiagnosticArray, '/diagnostics', stream_qos(1000))
+    lis = node_listener(domain, 'estimate', 'alarm', 'intervals', namespaces=('', '/f16'))
     yield lis
     lis.close()
 

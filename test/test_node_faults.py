@@ -28,7 +28,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, domain_id, EST_CFG, Listener, modelerr, RMI_CFG, start_node,
+from ros_helpers import (CONFIG, domain_id, EST_CFG, modelerr, node_listener, RMI_CFG, start_node,
                          write_params)
 
 pytestmark = pytest.mark.ros
@@ -44,17 +44,7 @@ def domain():
 
 @pytest.fixture(scope='module')
 def listener(domain):
-    from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Bool, String
-
-    from modelerr_ros.nodes.common import latched, stream_qos
-
-    lis = Listener(domain)
-    lis.subscribe(String, '/modelerr/estimate', latched())
-    lis.subscribe(Bool, '/modelerr/alarm', latched())
-    lis.subscribe(JointState, '/modelerr/intervals', stream_qos(20000))
-    lis.subscribe(DiagnosticArray, '/diagnostics', stream_qos(1000))
+    lis = node_listener(domain, 'estimate', 'alarm', 'intervals')
     yield lis
     lis.close()
 

@@ -35,7 +35,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, domain_id, EST_CFG, Listener, modelerr, play, RMI_CFG,
+from ros_helpers import (CONFIG, domain_id, EST_CFG, modelerr, node_listener, play, RMI_CFG,
                          set_parameters, start_node, write_params)
 
 FLIGHT_S = 150.0
@@ -51,14 +51,7 @@ def domain():
 
 @pytest.fixture(scope='module')
 def listener(domain):
-    from diagnostic_msgs.msg import DiagnosticArray
-    from std_msgs.msg import String
-
-    from modelerr_ros.nodes.common import latched, stream_qos
-
-    lis = Listener(domain)
-    lis.subscribe(String, '/modelerr/estimate', latched())
-    lis.subscribe(DiagnosticArray, '/diagnostics', stream_qos(1000))
+    lis = node_listener(domain, 'estimate')
     yield lis
     lis.close()
 

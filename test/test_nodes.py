@@ -26,7 +26,7 @@ import json
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, domain_id, EST_CFG, Listener, modelerr, play, Proc, RMI_CFG,
+from ros_helpers import (CONFIG, domain_id, EST_CFG, modelerr, node_listener, play, Proc, RMI_CFG,
                          start_node)
 
 FLIGHT_S = 150.0
@@ -42,18 +42,7 @@ def domain():
 
 @pytest.fixture(scope='module')
 def listener(domain):
-    from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Bool, Float64MultiArray, String
-
-    from modelerr_ros.nodes.common import latched, stream_qos
-
-    lis = Listener(domain)
-    lis.subscribe(String, '/modelerr/estimate', latched())
-    lis.subscribe(Float64MultiArray, '/modelerr/tolerances', latched())
-    lis.subscribe(Bool, '/modelerr/alarm', latched())
-    lis.subscribe(JointState, '/modelerr/intervals', stream_qos(20000))
-    lis.subscribe(DiagnosticArray, '/diagnostics', stream_qos(1000))
+    lis = node_listener(domain, 'estimate', 'tolerances', 'alarm', 'intervals')
     yield lis
     lis.close()
 

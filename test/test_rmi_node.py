@@ -27,8 +27,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ros_helpers import (CONFIG, domain_id, Listener, modelerr, play, publish_latched, RMI_CFG,
-                         start_node, write_params)
+from ros_helpers import (CONFIG, domain_id, modelerr, node_listener, play, publish_latched,
+                         RMI_CFG, start_node, write_params)
 
 FLIGHT_S = 150.0
 ONSET = 75.0
@@ -43,16 +43,7 @@ def domain():
 
 @pytest.fixture(scope='module')
 def listener(domain):
-    from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Bool
-
-    from modelerr_ros.nodes.common import latched, stream_qos
-
-    lis = Listener(domain)
-    lis.subscribe(Bool, '/modelerr/alarm', latched())
-    lis.subscribe(JointState, '/modelerr/intervals', stream_qos(20000))
-    lis.subscribe(DiagnosticArray, '/diagnostics', stream_qos(1000))
+    lis = node_listener(domain, 'alarm', 'intervals')
     yield lis
     lis.close()
 
