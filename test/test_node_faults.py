@@ -66,6 +66,9 @@ def flights(tmp_path_factory):
     # an estimate that covers flight c (from x0): on it, any alarm is false
     modelerr('estimate', MODEL, *(str(d / f'{n}.csv') for n in 'abc'), '-o',
              str(d / 'abc.json'), cwd=d)
+    # the RMI node's estimate for the burst: it has seen the long flight (from x0)
+    modelerr('estimate', MODEL, *(str(d / f'{n}.csv') for n in ('a', 'b', 'long')), '-o',
+             str(d / 'abl.json'), cwd=d)
     return d
 
 
@@ -121,23 +124,30 @@ class Feeder:
                                            for p in self.pubs.values()), 30,
                                f'{n} subscriber(s) on every signal topic')
 
-    def play(self, t_from, t_to, rate):
+    def play(self, t_from, t_to, rate=0, pace=(), chunk=100):
         """
-        Publish the messages stamped in [1000 + t_from, 1000 + t_to) s.
+        Publish the messages stamped in [1000 + t_from, 1000 + t_to) s; return how many.
 
-        ``rate`` times real time, 0: as fast as possible (a burst). Returns the number published.
+        ``rate`` times real time, 0: as fast as possible (a burst). ``pace``: node names; then
+        the messages go out ``chunk`` at a time (25 per topic, half the smallest queue here),
+        each chunk once those nodes have taken every message sent before it (their
+        /diagnostics counts), so no queue can overflow however loaded the machine is: nothing
+        is lost, and what the nodes get does not depend on timing.
         """
         lo, hi = int((1000 + t_from) * 1e9), int((1000 + t_to) * 1e9)
-        chunk = [m for m in self.messages if lo <= m[0] < hi]
+        msgs = [m for m in self.messages if lo <= m[0] < hi]
         t0 = time.monotonic()
-        for stamp, topic, msg in chunk:
+        for i, (stamp, topic, msg) in enumerate(msgs):
+            if pace and i % chunk == 0:
+                for node in pace:
+                    wait_received(self.listener, node, self)
             if rate > 0:
                 delay = t0 + (stamp - lo) * 1e-9 / rate - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
             self.pubs[topic].publish(msg)
-        self.sent += len(chunk)
-        return len(chunk)
+            self.sent += 1
+        return len(msgs)
 
     def last_stamp(self, t_to):
         return max(m[0] for m in self.messages if m[0] < int((1000 + t_to) * 1e9))
@@ -156,17 +166,20 @@ def wait_count(listener, node, key, n, timeout=120):
                       f'{node} {key} >= {n} (now {count(listener, node, key)})')
 
 
+def taken(st):
+    """Return the messages a node's status accounts for: received, or dropped before that."""
+    return int(st.get('messages_received', 0)) + int(st.get('messages_dropped', 0))
+
+
 def wait_received(listener, node, feeder, timeout=120):
-    """Wait until every message sent has reached ``node``: accepted, rejected or reported lost."""
-    def done():
-        st = status(listener, node)
-        if not st:
-            return False
-        got = int(st['messages_accepted']) + int(st['messages_lost']) + sum(
-            int(v) for k, v in st.items() if k.startswith('rejected_'))
-        return got >= feeder.sent
-    listener.wait_for(done, timeout, f'{node} to account for {feeder.sent} messages '
-                      f'(status {status(listener, node)})')
+    """
+    Wait until every message sent has reached ``node``: received, or counted as dropped.
+
+    Exact: the last message a publisher sent is always delivered (a keep-last queue drops the
+    oldest), and every message before it is either received or a gap in the sequence numbers.
+    """
+    listener.wait_for(lambda: taken(status(listener, node)) >= feeder.sent, timeout,
+                      f'{node} to account for {feeder.sent} messages')
 
 
 def wait_interval(listener, stamp_ns, timeout=120):
@@ -178,14 +191,37 @@ def wait_interval(listener, stamp_ns, timeout=120):
 
 
 def solve_now(listener):
+    """
+    Ask for a solve and wait for its outcome as the estimator reports it; return the estimate.
+
+    The wait is on the node's own state, not on a guess of how long a solve takes: once its
+    /diagnostics count ``solves`` has gone up (the estimate is then published) the estimate is
+    taken from the topic; a ``last_outcome`` that says the solve failed fails the test at once
+    with the node's reason. The timeout is a safety net only: it fails with the node's last
+    status (``solving``, ``last_outcome``), which says whether the solve never started, is
+    still under way or never ended.
+    """
     from msg_adapters.encode import decode_estimate
 
     n0 = len(listener.get('/modelerr/estimate'))
-    s0 = count(listener, 'estimator', 'solves')
+    before = status(listener, 'estimator')
+    s0, outcome0 = int(before.get('solves', 0)), before.get('last_outcome', '')
     resp = listener.call_trigger('/estimator/solve_now')
     assert resp.success, resp.message
-    listener.wait_for(lambda: count(listener, 'estimator', 'solves') > s0
-                      and len(listener.get('/modelerr/estimate')) > n0, 120, 'the new estimate')
+
+    deadline = time.monotonic() + 600
+    while True:
+        st = status(listener, 'estimator')
+        if int(st.get('solves', 0)) > s0:
+            break
+        out = st.get('last_outcome', '')
+        assert not (out != outcome0 and out.startswith('failed')), \
+            f'the solve asked for ({resp.message}) failed: {out}'
+        assert time.monotonic() < deadline, \
+            f'no outcome 600 s after {resp.message!r}; the estimator reports {st}'
+        time.sleep(0.05)
+    listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n0, 30,
+                      'the new estimate on the topic')
     return decode_estimate(listener.get('/modelerr/estimate')[-1])
 
 
@@ -220,8 +256,8 @@ def test_link_drop_mid_flight_learning_goes_on_without_false_alarm(tmp_path, fli
     est, rmi = start_pair(tmp_path, 'drop', domain, flights, {}, {'estimate_file': str(ref)})
     try:
         feeder.wait_matched(2)
-        feeder.play(0, 80, rate=40)
-        feeder.play(85, 240, rate=40)
+        feeder.play(0, 80, pace=('estimator', 'rmi_monitor'))
+        feeder.play(85, 240, pace=('estimator', 'rmi_monitor'))
         wait_received(listener, 'estimator', feeder)
         wait_received(listener, 'rmi_monitor', feeder)
         wait_interval(listener, feeder.last_stamp(240) - int(2 * DT * 1e9))
@@ -252,11 +288,15 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
     """
     Publish 1000 s of flight (20,000 messages) as fast as the publisher can, into queues of 50.
 
-    Between two parts at 40x: drops, record resets, and still an optimal solve that learned
-    from the data after the burst. (The RMI node's own losses give it other records and
-    initial-state fits than the estimator's, so an estimate from 230 s of data need not cover
-    them: its alarm count is reported, not asserted; the drop test asserts 0 alarms.)
+    Before and after it, 100 s and 150 s of the flight paced by the nodes' counts (nothing
+    lost). The burst overflows the queues: each node counts exactly the messages it did not get
+    as dropped (sent = received + dropped), and none in the paced parts. Record resets, then an
+    optimal solve that learned from the data after the burst. The RMI node monitors the whole
+    flight with an offline estimate that has seen it (each of its records after a loss starts
+    mid-flight, its state fitted to its warm-up), then takes the estimator's: no alarm on this
+    healthy flight.
     """
+    nodes = ('estimator', 'rmi_monitor')
     listener.msgs['/diagnostics'].clear()
     feeder = Feeder(listener, flights / 'long.csv')
     # a lossy link: an input message lost ends the record (max_gap just above the inputs'
@@ -265,16 +305,35 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
     def lossy():   # a new dict for each node: the params file must not use YAML aliases
         return {'qos_depth': 50, 'sampling': {'max_gap_s': 0.3}}
     est, rmi = start_pair(tmp_path, 'burst', domain, flights, lossy(),
-                          {**lossy(), 'estimate_file': ''})
+                          {**lossy(), 'estimate_file': str(flights / 'abl.json')})
     try:
         feeder.wait_matched(2)
-        feeder.play(0, 100, rate=40)
+        feeder.play(0, 100, pace=nodes)
+        for node in nodes:
+            wait_received(listener, node, feeder)
+            assert count(listener, node, 'messages_dropped') == 0, status(listener, node)
         sent = feeder.play(100, 1100, rate=0)
         assert sent == 20000
-        feeder.play(1100, 1250, rate=40)
+        dropped = {}
+        for node in nodes:
+            wait_received(listener, node, feeder)
+            st = status(listener, node)
+            got, dropped[node] = int(st['messages_received']), int(st['messages_dropped'])
+            # what the node did not get is what it counts as dropped, no more, no less
+            assert got + dropped[node] == feeder.sent, st
+            assert 0 < dropped[node] < sent, st
+            assert int(st['record_reset']) > 0, st
+            assert st['messages_dropped_by_topic'].count('=') == len(feeder.pubs), st
+        feeder.play(1100, 1250, pace=nodes)
+        for node in nodes:
+            wait_received(listener, node, feeder)
+            st = status(listener, node)
+            # the paced part: every message received, no drop counted
+            assert int(st['messages_dropped']) == dropped[node], st
+            assert int(st['messages_received']) + dropped[node] == feeder.sent, st
         # the flight's last samples reached both nodes
         last = feeder.last_stamp(1250)
-        for node in ('estimator', 'rmi_monitor'):
+        for node in nodes:
             listener.wait_for(lambda: int(status(listener, node).get('last_sample_ns', 0))
                               >= last - int(2 * DT * 1e9), 120, f'{node} at the last sample')
         node_est = solve_now(listener)
@@ -283,18 +342,22 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
         wait_count(listener, 'rmi_monitor', 'estimate_switches', 1)
         rst = status(listener, 'rmi_monitor')
         assert int(rst['samples']) >= int(150 / DT), rst   # it followed the flight to its end
-        # learning went on after the burst: the last 150 s at 40x gave rows
+        # learning went on after the burst: the last 150 s gave rows
         assert int(st['samples_learned']) >= int((100 + 150 - 20) / DT), st
-        print('burst: estimator', {k: st[k] for k in ('messages_accepted', 'messages_lost',
-                                                      'record_reset', 'records',
-                                                      'samples_learned')},
-              'rmi', {k: rst[k] for k in ('messages_accepted', 'messages_lost', 'record_reset',
-                                          'alarm_episodes')})
+        # the RMI node's own record after the burst (re-run with the estimate): no alarm
+        assert rst['alarm_episodes'] == '0', rst
+        assert not listener.get('/modelerr/alarm')[-1].data
+        print('burst: estimator', {k: st[k] for k in (
+            'messages_received', 'messages_dropped', 'messages_lost', 'record_reset', 'records',
+            'samples_learned')}, 'rmi', {k: rst[k] for k in (
+                'messages_received', 'messages_dropped', 'messages_lost', 'record_reset',
+                'intervals_published', 'alarm_episodes')})
     finally:
         est.stop()
         rmi.stop()
     assert_clean(est)
     assert_clean(rmi)
+    assert 'messages dropped before this node took them' in est.log()
 
 
 def _bad_messages(feeder, stamp_ns):
@@ -335,12 +398,12 @@ def test_nan_and_inf_in_every_field_kind_are_rejected_and_counted(tmp_path, flig
                           {'estimate_file': str(flights / 'abc.json')})
     try:
         feeder.wait_matched(2)
-        feeder.play(0, 100, rate=40)
+        feeder.play(0, 100, pace=('estimator', 'rmi_monitor'))
         bad = _bad_messages(feeder, feeder.last_stamp(100) + int(DT * 1e9 / 2))
         for topic, msg in bad:
             feeder.pubs[topic].publish(msg)
         feeder.sent += len(bad)
-        feeder.play(100, 200, rate=40)
+        feeder.play(100, 200, pace=('estimator', 'rmi_monitor'))
         for node in ('estimator', 'rmi_monitor'):
             wait_received(listener, node, feeder)
             st = status(listener, node)
@@ -435,7 +498,7 @@ def test_sigint_writes_every_sample_received_and_resume_has_them(tmp_path, fligh
     est = start_node('estimator', tmp_path, 'est_stop', domain, [*EST_CFG, p1])
     try:
         feeder.wait_matched(1)
-        feeder.play(0, 120, rate=40)
+        feeder.play(0, 120, pace=('estimator',))
         wait_count(listener, 'estimator', 'solves', 1)
         if when == 'during_ingest':
             import threading
@@ -448,7 +511,7 @@ def test_sigint_writes_every_sample_received_and_resume_has_them(tmp_path, fligh
             assert est.wait(60) == 0
             th.join(timeout=60)
         else:
-            feeder.play(120, 241, rate=40)   # to the flight's last sample, at 240 s
+            feeder.play(120, 241, pace=('estimator',))   # to the flight's last sample, at 240 s
             wait_received(listener, 'estimator', feeder)
             seen = count(listener, 'estimator', 'samples_ingested')
             est.p.send_signal(signal.SIGINT)

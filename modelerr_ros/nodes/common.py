@@ -25,6 +25,7 @@ import math
 import os
 from pathlib import Path
 import sys
+import time
 from typing import Any, Callable
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -441,15 +442,24 @@ def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict
     """
     Return the sampler's counts for /diagnostics.
 
-    ``rejected_<reason>`` for dropped messages, the sample-level events under their own names;
-    ``messages_lost`` (the middleware's message-lost event on the signal subscriptions, per
-    topic when any) and ``parameter_sets_rejected``.
+    ``rejected_<reason>`` for rejected messages, the sample-level events under their own
+    names; ``messages_received`` and ``messages_dropped`` on the signal subscriptions (the gaps
+    in the publishers' sequence numbers: e.g. a queue overflow; per topic when any;
+    ``unknown`` when the middleware gives no sequence numbers), ``messages_lost`` (the
+    middleware's message-lost event, per topic when any) and ``parameter_sets_rejected``.
     """
     vals: dict[str, Any] = {'messages_accepted': sampler.accepted,
                             'last_sample_ns': sampler.last_instant or 0}
     for reason, v in sampler.counts.items():
         vals[reason if reason in SAMPLE_LEVEL else f'rejected_{reason}'] = v
     if router is not None:
+        drops = getattr(router, 'drops', None)
+        if drops is not None:
+            vals['messages_received'] = drops.received
+            vals['messages_dropped'] = drops.dropped if drops.numbered() else 'unknown'
+            if drops.dropped:
+                vals['messages_dropped_by_topic'] = ','.join(
+                    f'{t}={g.dropped}' for t, g in drops.topics.items() if g.dropped)
         lost = getattr(router, 'lost', {})
         vals['messages_lost'] = sum(lost.values())
         if any(lost.values()):
@@ -471,19 +481,31 @@ def make_router(model: LinearModel, params: dict[str, Any]) -> TopicRouter:
 
 
 def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
-                      handler: Callable[[str, Any], None], group=None) -> list:
+                      handler: Callable[[str, Any], None], group=None,
+                      log_period_s: float = 5.0) -> list:
     """
     Subscribe to every configured topic once; ``handler(topic, msg)``.
 
     An unexpected error in the handler is logged (throttled) and counted in
-    ``router.sampler.counts['internal_error']``; it never ends the node. Messages the
-    middleware reports lost (rmw message-lost event: e.g. a best-effort sample dropped, or a
-    sample the publisher dropped from its history before this reader got it) are counted per
-    topic in ``router.lost``.
+    ``router.sampler.counts['internal_error']``; it never ends the node. Losses are counted two
+    ways, per topic:
+
+    * ``router.drops`` (:class:`~modelerr_ros.drops.SequenceGaps`): messages received, and
+      messages dropped before the node took them, from the gaps in each publisher's sequence
+      numbers (the message info of the callback). A keep-last queue that overflowed because the
+      node fell behind shows only here: Fast DDS does not report it as lost. Logged as one
+      warning line per topic every ``log_period_s`` at most while drops go on (with the count
+      since the last line), not one per message.
+    * ``router.lost``: what the middleware reports through the message-lost event (e.g. a
+      best-effort sample lost on the way); such a message can show as a gap too.
     """
     from rclpy.event_handler import SubscriptionEventCallbacks
 
+    from ..drops import SequenceGaps
+
     router.lost = dict.fromkeys(router.types, 0)
+    router.drops = drops = SequenceGaps(router.types)
+    last_log = [-float('inf')]
 
     def lost(topic: str, info: Any) -> None:
         n = int(getattr(info, 'total_count_change', 0) or 0)
@@ -492,7 +514,23 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
                                   f'({router.lost[topic]} in all; see /diagnostics)',
                                   throttle_duration_sec=5.0)
 
-    def safe(topic: str, msg: Any) -> None:
+    def log_drops(force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - last_log[0] < log_period_s:
+            return
+        pending = drops.take_pending()
+        if not pending:
+            return
+        last_log[0] = now
+        logger(node).warning(
+            'messages dropped before this node took them (the queue overflowed: the node fell '
+            'behind the publishers, or the link lost them; raise qos_depth if this goes on): '
+            + ', '.join(f'{n} on {t} ({drops.topics[t].dropped} in all)'
+                        for t, n in pending.items()) + '; see /diagnostics')
+
+    def safe(topic: str, msg: Any, info: Any) -> None:
+        if drops.seen(topic, info):
+            log_drops()
         try:
             handler(topic, msg)
         except Exception as exc:  # noqa: BLE001 - keep the node and its data alive
@@ -502,11 +540,17 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
             node.get_logger().error(f'message on {topic} not processed: '
                                     f'{type(exc).__name__}: {exc}', throttle_duration_sec=5.0)
 
+    def callback(topic: str) -> Callable[[Any, Any], None]:
+        # two arguments: rclpy passes the message info (with the sequence number)
+        return lambda msg, info: safe(topic, msg, info)
+
     subs = []
     for topic, cls in router.types.items():
         events = SubscriptionEventCallbacks(message_lost=lambda info, t=topic: lost(t, info))
-        subs.append(node.create_subscription(cls, topic, lambda msg, t=topic: safe(t, msg),
-                                             qos, callback_group=group, event_callbacks=events))
+        subs.append(node.create_subscription(cls, topic, callback(topic), qos,
+                                             callback_group=group, event_callbacks=events))
+    # the last drops of a burst are logged once it is over
+    node.create_timer(log_period_s, lambda: log_drops(force=True), callback_group=group)
     return subs
 
 

@@ -395,7 +395,7 @@ class EstimatorNode(Node):
         started = self.get_clock().now().nanoseconds
         t0 = time.perf_counter()
         try:
-            est = self.core.estimate(snap)
+            est = self.core.estimate(solvable(snap))
             if self._margin != 1.0:
                 # a margin calibrated offline (the resumed estimate's) is kept: it cannot be
                 # re-measured live, where there are no held-out flights
@@ -579,6 +579,18 @@ class EstimatorNode(Node):
 def learned_in(snap) -> int:
     """Count the samples in a snapshot that give rows: some output measured, past the warm-up."""
     return int(sum(np.isfinite(s.record.y[s.warmup:]).any(axis=1).sum() for s in snap))
+
+
+def solvable(snap) -> list:
+    """
+    Return the records of a snapshot that a solve can use: some sample past the warm-up.
+
+    A record that ended (a gap, dropped messages) just as its warm-up was complete holds only
+    the samples its initial state was fitted to: no rows, and the solver refuses a record with
+    nothing past its warm-up. Left in, it would fail every later solve; its samples stay in the
+    samples file.
+    """
+    return [s for s in snap if s.record.N > s.warmup]
 
 
 def main(args=None) -> int:
