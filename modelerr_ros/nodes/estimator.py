@@ -40,6 +40,7 @@ from std_srvs.srv import SetBool, Trigger
 from . import common
 from ..core.errors import ModelerrError, UsageError
 from ..core.estimate import Estimate
+from ..core.gate import LearningGate
 from ..core.lp import METHODS as LP_METHODS
 from ..core.solver import EstimateOptions
 from ..core.stream import load_samples, samples_path, save_samples, StreamingEstimator
@@ -134,11 +135,12 @@ class EstimatorNode(Node):
         self._was_reset = False
         self._margin = 1.0   # the resumed estimate's margin, kept on every re-solve
         self.rejected_core = 0
-        self.frozen = False
-        self.rmi_alarm = False
-        self.learned_out = False
-        self.final_done = False
-        self.learned_samples = 0
+        # frozen, alarm, hold, learned: one small state machine (events below, under _state
+        # where the worker reads it)
+        self.gate = LearningGate(
+            pause_on_alarm=self.cfg.pause_on_alarm, alarm_hold_s=self.cfg.alarm_hold_s,
+            learn_s=(self.cfg.learn_duration_s if self.cfg.mode == 'learn_then_monitor'
+                     else None), dt=self.model.dt)
         self.latest: Estimate | None = None
         self.last_solve: dict[str, Any] = {}
         self.last_outcome = 'no solve yet'
@@ -150,7 +152,6 @@ class EstimatorNode(Node):
         self._generation = 0         # bumped by reset: a solve started before it is dropped
         self._force = False
         self._state = threading.Lock()
-        self._hold_from: float | None = None
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._busy = False
@@ -196,36 +197,19 @@ class EstimatorNode(Node):
             self.destroy_timer(self._diag_timer)
             self._diag_timer = self.create_timer(new.inputs.diagnostics_period_s,
                                                  self.publish_diagnostics)
-        if new.pause_on_alarm != old.pause_on_alarm:
-            # switched off: no hold; switched on: an alarm in force pauses at once
-            self._hold_from = None
+        # pause_on_alarm switched off: no hold; switched on: an alarm in force pauses at once
+        self.gate.configure(pause_on_alarm=new.pause_on_alarm, alarm_hold_s=new.alarm_hold_s)
         return None
 
     # ------------------------------------------------------------------ learning state
     @property
-    def alarm(self) -> bool:
-        """Handle the RMI alarm, when it pauses learning (``pause_on_alarm``)."""
-        return self.rmi_alarm and self.cfg.pause_on_alarm
-
-    @property
-    def _holding(self) -> bool:
-        return self._hold_from is not None and not self.alarm
-
-    @property
     def learning(self) -> bool:
-        return not (self.frozen or self.alarm or self.learned_out or self._holding)
+        """Tell whether samples are learned now (see :class:`LearningGate`)."""
+        return self.gate.learning
 
     def pause_reason(self) -> str:
-        reasons = []
-        if self.frozen:
-            reasons.append('frozen by service')
-        if self.alarm:
-            reasons.append('RMI alarm (damage is not learned)')
-        elif self._holding:
-            reasons.append(f'RMI alarm cleared less than {self.cfg.alarm_hold_s:g} s ago')
-        if self.learned_out:
-            reasons.append(f'learned {self.cfg.learn_duration_s:g} s, now monitoring')
-        return '; '.join(reasons)
+        """Return why learning is paused ('' when learning)."""
+        return self.gate.reason()
 
     # ------------------------------------------------------------------ callbacks
     def on_message(self, topic: str, msg: Any) -> None:
@@ -252,15 +236,11 @@ class EstimatorNode(Node):
                     f'{s.stamp_ns * 1e-9:.3f} s (after a gap, dropped messages or a time '
                     f'reset): ' + (f'initial state fitted to its first {warm} samples' if warm
                                    else "the observer's settling samples give no rows"))
-        if self._hold_from is not None:
-            if self._hold_from < 0:
-                self._hold_from = s.time
-            if s.time - self._hold_from >= self.cfg.alarm_hold_s:
-                self._hold_from = None
-                if self.learning:
-                    self.get_logger().info(f'no RMI alarm for {self.cfg.alarm_hold_s:g} s of '
-                                           'data: learning again')
-        learning = self.learning
+        verdict = self.gate.sample(s.time)
+        if verdict.resumed:
+            self.get_logger().info(f'no RMI alarm for {self.cfg.alarm_hold_s:g} s of data: '
+                                   'learning again')
+        learning = verdict.learn
         y = s.y if learning else np.full(self.model.m, np.nan)
         try:
             self.core.ingest(s.time, s.u, y)
@@ -268,34 +248,25 @@ class EstimatorNode(Node):
             self.rejected_core += 1
             self.get_logger().warning(f'sample rejected: {exc}', throttle_duration_sec=5.0)
             return
-        if learning:
-            self.learned_samples += 1
-        if self.cfg.mode == 'learn_then_monitor' and not self.learned_out:
-            if self.learned_samples * self.model.dt >= self.cfg.learn_duration_s - 1e-9:
-                self.learned_out = True
-                self.get_logger().info(f'learned {self.cfg.learn_duration_s:g} s of data: '
-                                       'final solve, then monitoring only')
-                self.request_solve()
+        with self._state:
+            over = self.gate.taken(learning)
+        if over:
+            self.get_logger().info(f'learned {self.cfg.learn_duration_s:g} s of data: '
+                                   'final solve, then monitoring only')
+            self.request_solve()
 
     def on_alarm(self, msg: Bool) -> None:
-        alarm = bool(msg.data)
-        if alarm == self.rmi_alarm:
-            return
-        was_learning = self.learning
-        self.rmi_alarm = alarm
-        if not self.cfg.pause_on_alarm:
-            return
-        # learning resumes alarm_hold_s of data after the alarm clears (-1: from next sample)
-        self._hold_from = None if alarm else -1.0
-        if alarm and was_learning:
+        # learning resumes alarm_hold_s of data after the alarm clears, counted from the next
+        # sample (the Bool carries no stamp)
+        if self.gate.alarm(bool(msg.data)):
             self.get_logger().warning(
                 'RMI alarm: learning paused until the alarm has been clear for '
                 f'{self.cfg.alarm_hold_s:g} s of data (see /diagnostics)')
 
     def on_freeze(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
-        self.frozen = bool(req.data)
+        self.gate.freeze(bool(req.data))
         resp.success = True
-        resp.message = 'learning frozen' if self.frozen else (
+        resp.message = 'learning frozen' if self.gate.frozen else (
             'learning unfrozen' + (f' (still paused: {self.pause_reason()})'
                                    if not self.learning else ''))
         return resp
@@ -310,9 +281,7 @@ class EstimatorNode(Node):
             self._info_at_solve = -1
             self._info_at_fail = -1
             self.last_error = ''
-            self.learned_samples = 0
-            self.learned_out = False
-            self.final_done = False
+            self.gate.reset()
             self.last_outcome = 'reset: no solve since'
         resp.success = True
         resp.message = f'forgot {n} samples (the estimate file is kept until the next solve)'
@@ -351,7 +320,7 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------------ worker
     def _skip_reason(self, info: int, force: bool) -> str | None:
         """Return why no solve on ``info`` learned samples now (state lock held), or None."""
-        if self.final_done:
+        if self.gate.final_done:
             return ('learn_then_monitor: learning is over and the final estimate is published; '
                     '~/reset to learn again')
         if info < self.cfg.min_samples:
@@ -361,7 +330,7 @@ class EstimatorNode(Node):
                     'waiting for new samples')
         if self.latest is not None and info == self._info_at_solve:
             return f'no new samples since the estimate on {info} samples'
-        if self.cfg.mode == 'learn_then_monitor' and not self.learned_out and not force:
+        if self.cfg.mode == 'learn_then_monitor' and not self.gate.learned_out and not force:
             return 'learning (learn_then_monitor solves when learning is over)'
         return None
 
@@ -372,17 +341,18 @@ class EstimatorNode(Node):
             self._wake.clear()
             if self._stop.is_set():
                 break
+            with self._state:
+                # read before the snapshot: learning over means the snapshot has all it learned
+                final = self.gate.learned_out
             snap = self.core.snapshot()
             info = learned_in(snap)
             with self._state:
                 force, self._force = self._force, False
                 gen = self._generation
-                if (self.learned_out and self.latest is not None
-                        and info == self._info_at_solve):
-                    self.final_done = True   # the estimate in force is already the final one
+                if final and self.latest is not None and info == self._info_at_solve:
+                    self.gate.solved(final=True)   # the estimate in force is the final one
                 if self._skip_reason(info, force) is not None:
                     continue
-                final = self.learned_out
                 self._info_busy = info
                 self._busy = True
             try:
@@ -419,7 +389,7 @@ class EstimatorNode(Node):
                 self._info_at_fail = -1
                 self.last_error = ''
                 self.solves += 1
-                self.final_done = final
+                self.gate.solved(final)
                 self.last_solve = {'samples': n, 'seconds': seconds, 'lp_status': est.lp.status,
                                    'started_ns': started,
                                    'stamp_ns': self.get_clock().now().nanoseconds}
@@ -489,14 +459,15 @@ class EstimatorNode(Node):
     def status_values(self) -> dict[str, Any]:
         vals: dict[str, Any] = {
             'mode': self.cfg.mode, 'learning': self.learning, 'paused': self.pause_reason(),
-            'samples_ingested': self.core.samples, 'samples_learned': self.learned_samples,
+            'samples_ingested': self.core.samples,
+            'samples_learned': self.gate.learned_samples, 'learning_state': self.gate.state,
             'records': self.core.record_count, 'solves': self.solves, 'solving': self._busy,
             'last_outcome': self.last_outcome, 'solve_period_s': self.cfg.solve_period_s,
             **common.sampler_status(self.sampler, self.router, self.params),
         }
         vals['rejected_core'] = self.rejected_core
         if self.cfg.mode == 'learn_then_monitor':
-            vals['final_estimate'] = self.final_done
+            vals['final_estimate'] = self.gate.final_done
         if self.last_solve:
             vals['last_solve_samples'] = self.last_solve['samples']
             vals['last_solve_seconds'] = f'{self.last_solve["seconds"]:.4f}'
@@ -515,7 +486,7 @@ class EstimatorNode(Node):
                                   'new samples arrive)')
         elif self.write_error:
             level, text = ERROR, f'estimate not written: {self.write_error}'
-        elif self.final_done:
+        elif self.gate.final_done:
             level, text = OK, (f'learning over, final estimate from '
                                f'{self.last_solve.get("samples", 0)} samples, monitoring')
         elif not self.learning:
