@@ -1,3 +1,17 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 Messages dropped before a node took them, counted from the publishers' sequence numbers.
 
@@ -32,7 +46,7 @@ class TopicGaps:
 
     def seen(self, seq: int | None) -> int:
         """
-        Count one message numbered ``seq`` (None: no number); return the messages dropped before it.
+        Count one message numbered ``seq`` (None: none); return the messages dropped before it.
 
         The first message of a stream (a publisher heard for the first time, or restarted: its
         number is not above any stream's) starts a stream and counts no drop, since a
@@ -72,7 +86,7 @@ class SequenceGaps:
         self.pending: dict[str, int] = dict.fromkeys(self.topics, 0)   # dropped, not logged
 
     def seen(self, topic: str, info: Mapping[str, Any] | None) -> int:
-        """Count one message of ``topic`` with its rclpy message info; return the drops before it."""
+        """Count one message of ``topic`` with its rclpy message info; return the drops before."""
         seq = None if not info else info.get('publication_sequence_number')
         gap = self.topics[topic].seen(int(seq) if isinstance(seq, int) else None)
         self.pending[topic] += gap

@@ -1,3 +1,17 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The learning gate without ROS: event sequences and the state, reason and counts they lead to.
 
@@ -7,9 +21,8 @@ feeds the samples at t0, t0 + 1, ..., t1 - 1 and ingests each as the estimator d
 when the gate says so).
 """
 
-import pytest
-
 from modelerr_ros.core.gate import LearningGate, STATES
+import pytest
 
 
 def run(gate, t0, t1):

@@ -22,6 +22,7 @@ counts) or on the nodes' /diagnostics counts reaching what was sent, never on a 
 
 import json
 import math
+import re
 import signal
 import time
 
@@ -355,9 +356,15 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
     finally:
         est.stop()
         rmi.stop()
-    assert_clean(est)
-    assert_clean(rmi)
-    assert 'messages dropped before this node took them' in est.log()
+    for proc, node in ((est, 'estimator'), (rmi, 'rmi_monitor')):
+        assert_clean(proc)
+        # the burst is logged as a burst (one line, a few if the node stalled in it), not a
+        # line per gap; the lines add up to the count on /diagnostics
+        lines = [ln.split('took them: ', 1)[1].split(' within ')[0]
+                 for ln in proc.log().splitlines() if 'dropped before this node took them' in ln]
+        assert 1 <= len(lines) <= 3, lines
+        assert sum(int(n) for ln in lines for n in re.findall(r'(\d+) on /', ln)) \
+            == dropped[node], (lines, dropped[node])
 
 
 def _bad_messages(feeder, stamp_ns):

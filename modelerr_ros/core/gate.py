@@ -1,3 +1,17 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
 """
 The learning gate: whether a live estimator learns the sample at hand, and why not.
 
@@ -106,7 +120,7 @@ class LearningGate:
 
     def sample(self, t: float) -> Verdict:
         """
-        Take a sample's time ``t``: end a hold that has lasted ``alarm_hold_s``; learn it?
+        Take a sample's time ``t``: end a hold that has lasted ``alarm_hold_s``, say if learned.
 
         The first sample after a clearance (without a stamp) starts the hold.
         """

@@ -482,7 +482,7 @@ def make_router(model: LinearModel, params: dict[str, Any]) -> TopicRouter:
 
 def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
                       handler: Callable[[str, Any], None], group=None,
-                      log_period_s: float = 5.0) -> list:
+                      quiet_s: float = 1.0, long_s: float = 30.0) -> list:
     """
     Subscribe to every configured topic once; ``handler(topic, msg)``.
 
@@ -494,8 +494,8 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
       messages dropped before the node took them, from the gaps in each publisher's sequence
       numbers (the message info of the callback). A keep-last queue that overflowed because the
       node fell behind shows only here: Fast DDS does not report it as lost. Logged as one
-      warning line per topic every ``log_period_s`` at most while drops go on (with the count
-      since the last line), not one per message.
+      warning line per burst (once no drop has come for ``quiet_s`` of steady time; every
+      ``long_s`` while drops go on), with the count per topic, not one line per message.
     * ``router.lost``: what the middleware reports through the message-lost event (e.g. a
       best-effort sample lost on the way); such a message can show as a gap too.
     """
@@ -505,7 +505,7 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
 
     router.lost = dict.fromkeys(router.types, 0)
     router.drops = drops = SequenceGaps(router.types)
-    last_log = [-float('inf')]
+    burst = {'start': 0.0, 'last': 0.0, 'on': False}
 
     def lost(topic: str, info: Any) -> None:
         n = int(getattr(info, 'total_count_change', 0) or 0)
@@ -514,23 +514,30 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
                                   f'({router.lost[topic]} in all; see /diagnostics)',
                                   throttle_duration_sec=5.0)
 
-    def log_drops(force: bool = False) -> None:
+    def dropped() -> None:
         now = time.monotonic()
-        if not force and now - last_log[0] < log_period_s:
+        if not burst['on']:
+            burst.update(on=True, start=now)
+        burst['last'] = now
+
+    def log_drops() -> None:
+        now = time.monotonic()
+        if not burst['on'] or (now - burst['last'] < quiet_s and now - burst['start'] < long_s):
             return
         pending = drops.take_pending()
-        if not pending:
-            return
-        last_log[0] = now
-        logger(node).warning(
-            'messages dropped before this node took them (the queue overflowed: the node fell '
-            'behind the publishers, or the link lost them; raise qos_depth if this goes on): '
-            + ', '.join(f'{n} on {t} ({drops.topics[t].dropped} in all)'
-                        for t, n in pending.items()) + '; see /diagnostics')
+        seconds = burst['last'] - burst['start']
+        burst.update(on=False, start=now)
+        if pending:
+            logger(node).warning(
+                'messages dropped before this node took them: '
+                + ', '.join(f'{n} on {t}' for t, n in pending.items())
+                + f' within {seconds:.1f} s ({drops.dropped} in all; the queue overflowed '
+                'because the node fell behind the publishers, or the link lost them: raise '
+                'qos_depth if this recurs; see /diagnostics)')
 
     def safe(topic: str, msg: Any, info: Any) -> None:
         if drops.seen(topic, info):
-            log_drops()
+            dropped()
         try:
             handler(topic, msg)
         except Exception as exc:  # noqa: BLE001 - keep the node and its data alive
@@ -549,8 +556,11 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
         events = SubscriptionEventCallbacks(message_lost=lambda info, t=topic: lost(t, info))
         subs.append(node.create_subscription(cls, topic, callback(topic), qos,
                                              callback_group=group, event_callbacks=events))
-    # the last drops of a burst are logged once it is over
-    node.create_timer(log_period_s, lambda: log_drops(force=True), callback_group=group)
+    # a burst is logged once it is over, on steady time (sim time may stand still)
+    from rclpy.clock import Clock, ClockType
+
+    node.create_timer(min(quiet_s, long_s) / 4, log_drops, callback_group=group,
+                      clock=Clock(clock_type=ClockType.STEADY_TIME))
     return subs
 
 
