@@ -367,6 +367,38 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
             == dropped[node], (lines, dropped[node])
 
 
+def test_a_record_holding_only_its_warm_up_is_left_out_of_the_solve(flights):
+    """
+    A record cut by a loss just as its warm-up is complete holds no rows (found by the burst).
+
+    The solver refuses such a record; the estimator leaves it out of the solve (it stays in
+    the samples), so it cannot fail every later solve. Without DDS: the node's core and its
+    snapshot filter on flight c cut at 80 s, 80 + 20 s (exactly the warm-up) and after a gap.
+    """
+    from modelerr_ros.core.errors import DataError
+    from modelerr_ros.core.records import read_csv
+    from modelerr_ros.core.stream import StreamingEstimator
+    from modelerr_ros.examples.f16 import f16_model
+    from modelerr_ros.nodes.estimator import learned_in, solvable
+
+    model = f16_model()
+    rec = read_csv(flights / 'c.csv', model)
+    warm = int(20 / DT)
+    core = StreamingEstimator(model)
+    for lo, hi, w in ((0, 400, 0), (400, 400 + warm, warm), (425 + warm, rec.N, warm)):
+        core.new_record(warmup=w)
+        for k in range(lo, hi):
+            core.ingest(rec.time[k], rec.u[k], rec.y[k])
+    snap = core.snapshot()
+    assert [s.record.N for s in snap] == [400, warm, rec.N - 425 - warm]
+    with pytest.raises(DataError, match='not more than its warm-up'):
+        core.estimate(snap)
+    used = solvable(snap)
+    assert [s.record.N for s in used] == [400, rec.N - 425 - warm]
+    assert learned_in(used) == learned_in(snap)       # it gave no rows
+    assert core.estimate(used).lp.status == 'optimal'
+
+
 def _bad_messages(feeder, stamp_ns):
     """Build one message per field kind per bad value: (topic, msg), each with one bad signal."""
     from msg_adapters.fields import set_stamp
