@@ -32,15 +32,19 @@ from pathlib import Path
 import shutil
 import sys
 import tempfile
+import threading
 import time
 from typing import Any, Iterator, Sequence
 
+from msg_adapters.fields import import_type, type_name
 import numpy as np
 
 from .core.errors import DataError, UsageError
 from .core.model import LinearModel
 from .core.records import Record
 from .core.sampler import SamplerSettings
+from .ingest import TopicRouter
+from .player import publish_paced, wait_for_subscribers
 
 BAG_SUFFIXES = ('.mcap', '.db3')
 STORAGES = ('mcap', 'sqlite3')
@@ -172,8 +176,6 @@ def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
     """
     from rclpy.serialization import deserialize_message
 
-    from .ingest import TopicRouter
-
     p = str(path)
     router = TopicRouter(model, specs, settings)
     report = BagReport(path=p)
@@ -266,8 +268,6 @@ def write_bag(path: str | Path, messages: Iterator[tuple[int, str, Any]],
     from rosbags.rosbag2.enums import StoragePlugin
     from rosbags.typesys import Stores, get_typestore
 
-    from msg_adapters.fields import type_name
-
     if storage not in STORAGES:
         raise UsageError(f'storage {storage!r} is unknown: use one of {STORAGES}')
     p = Path(path)
@@ -344,9 +344,6 @@ def replay(path: str | Path, rate: float = 1.0, start: float = 0.0,
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
-    from msg_adapters.fields import import_type
-    from .player import publish_paced, wait_for_subscribers
-
     reader = _reader(path)
     rclpy.init()
     node = rclpy.create_node('modelerr_replay')
@@ -407,15 +404,11 @@ def record(out: str | Path, topics: dict[str, str] | None = None, duration: floa
     Recording stops after ``duration`` s, after ``idle`` s without a message once the first one
     came, when ``stop_file`` appears, or on Ctrl-C.
     """
-    import threading
-
     import rclpy
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosbags.rosbag2 import Writer
     from rosbags.rosbag2.enums import StoragePlugin
     from rosbags.typesys import Stores, get_typestore
-
-    from msg_adapters.fields import import_type
 
     progress = progress and sys.stderr.isatty()
     topics = dict(DEFAULT_RECORD_TOPICS if topics is None else topics)

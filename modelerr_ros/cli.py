@@ -22,6 +22,7 @@ Exit codes: 0 success, 2 bad input (one line on stderr), 1 internal error (no tr
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import math
 import os
 from pathlib import Path
@@ -37,80 +38,55 @@ for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
 
 import numpy as np  # noqa: E402
 
+# The package modules the commands use. Three are imported by the one command that needs
+# them, so that `modelerr --help` and every other command start without them (together about
+# 35 ms of start-up, measured): .demo and .mission (`modelerr demo`, which also load the F-16
+# comparison) and .fleet (`--workers` / `--dask`). The optional stacks (rclpy and the ROS
+# messages, rosbags, matplotlib, dask) are imported inside the functions that use them.
+from . import __version__  # noqa: E402
+from .bag import (  # noqa: E402
+    bag_info, DEFAULT_RECORD_TOPICS, is_bag, read_bag, record, replay, write_bag,
+)
 from .core.errors import DataError, ModelerrError, UsageError  # noqa: E402
-
-
-# ---------------------------------------------------------------------- output helpers
-def table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
-    """Plain-text table with right-aligned numeric columns."""
-    def fmt(v: object) -> str:
-        if isinstance(v, float):
-            return f'{v:.4g}'
-        return str(v)
-    cells = [[fmt(v) for v in row] for row in rows]
-    widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h)
-              for i, h in enumerate(headers)]
-    line = '  '.join(h.ljust(w) for h, w in zip(headers, widths))
-    out = [line, '  '.join('-' * w for w in widths)]
-    for r in cells:
-        out.append('  '.join(c.rjust(w) if i else c.ljust(w)
-                             for i, (c, w) in enumerate(zip(r, widths))))
-    return '\n'.join(out)
-
-
-def estimate_table(est) -> str:
-    """Format the estimate as a readable table."""
-    rows = []
-    for p in est.parameters:
-        pct = (100 * p.tolerance / abs(p.nominal)) if p.nominal else float('nan')
-        cpct = (100 * p.correction / abs(p.nominal)) if p.nominal else float('nan')
-        rows.append([p.name, f'{p.matrix}[{p.row},{p.col}]', p.nominal, p.correction,
-                     f'{cpct:+.2f}%', p.tolerance, f'{pct:.2f}%', p.variation])
-    text = table(['entry', 'element', 'nominal', 'correction', 'corr %', 'tolerance', 'tol %',
-                  'variation'], rows)
-    lp, cov = est.lp, est.coverage
-    text += (f'\nLP: {lp.status}, objective {lp.objective:.6g}, {lp.rows} rows '
-             f'({lp.rows_positive} with residual, {lp.rows_used} used, {lp.rows_active} '
-             f'active), {lp.iterations} solve(s), {lp.method}, {1e3 * lp.seconds:.1f} ms')
-    if est.correction.enabled:
-        text += (f'\ncorrection: {est.correction.iterations} iteration(s), '
-                 f'{"converged" if est.correction.converged else "NOT converged"} '
-                 f'(last step {est.correction.steps[-1]:.2e} relative)')
-    text += (f'\ncoverage: {cov.samples} samples, {cov.outside} outside their intervals '
-             f'({cov.rows_outside} rows)')
-    if est.outliers:
-        text += f'\noutliers rejected: {len(est.outliers)} row(s)'
-        for o in est.outliers[:10]:
-            text += (f'\n  {o.record} sample {o.sample} (t={o.time:.6g} s) {o.output}: ratio '
-                     f'{o.ratio:.3g} vs neighbours {o.reference:.3g}')
-        if len(est.outliers) > 10:
-            text += f'\n  ... {len(est.outliers) - 10} more (see the JSON)'
-    text += f'\ntotal {1e3 * est.timings.get("total", 0.0):.1f} ms'
-    return text
+from .core.estimate import Estimate  # noqa: E402
+from .core.fileio import short, temp_sibling  # noqa: E402
+from .core.initial import estimate_x0, warm_start, warmup_samples  # noqa: E402
+from .core.model import load_model  # noqa: E402
+from .core.records import read_csv, write_csv, write_record_csv  # noqa: E402
+from .core.rmi import intervals  # noqa: E402
+from .core.solver import estimate, EstimateOptions  # noqa: E402
+from .core.stream import samples_path, save_samples  # noqa: E402
+from .core.validate import (  # noqa: E402
+    calibrate, cross_validate, tune_observer, validate_record,
+)
+from .examples import f16  # noqa: E402
+from .examples.f16 import f16_model  # noqa: E402
+from .ops import call, status  # noqa: E402
+from .player import play, record_messages  # noqa: E402
+from .plot import plot_intervals_csv  # noqa: E402
+from .progress import Progress  # noqa: E402
+from .report import estimate_table, table  # noqa: E402
+from .signals import (  # noqa: E402
+    load_params_file, sampler_settings, shipped_config, signal_specs,
+)
 
 
 # ---------------------------------------------------------------------- commands
 def _load_records(model, paths: Sequence[str], args: argparse.Namespace | None = None):
     """CSV files and bags (a bag may hold several records: one per continuous stretch)."""
-    from .core.records import read_csv
-
     recs = []
     for p in paths:
-        from .bag import is_bag
         if is_bag(p):
             recs.extend(_bag_records(model, p, args))
         else:
             recs.append(read_csv(p, model))
     names = [r.name for r in recs]
     if len(set(names)) != len(names):
-        from dataclasses import replace
         recs = [replace(r, name=f'{r.name}#{k}') for k, r in enumerate(recs)]
     return recs
 
 
 def _bag_records(model, path: str, args: argparse.Namespace | None):
-    from .bag import read_bag
-
     signals = getattr(args, 'signals', None)
     if not signals:
         raise UsageError(f'{path} is a bag: pass --signals PARAMS.yaml (e.g. '
@@ -126,10 +102,6 @@ def _bag_records(model, path: str, args: argparse.Namespace | None):
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from .core.records import write_record_csv
-    from .examples import f16
-    from .progress import Progress
-
     model = f16.f16_model()
     damage = [f16.parse_damage(d, model) for d in args.damage]
     if args.duration <= 0:
@@ -154,8 +126,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             raise UsageError('the damaged flight diverges (values overflow): use a damage '
                              'factor that keeps the aircraft flyable') from None
     if args.bag:
-        from .bag import write_bag
-        from .player import record_messages
         n = write_bag(args.bag, record_messages(rec, specs, int(round(args.start * 1e9))),
                       storage=args.storage)
         print(f'wrote {args.bag}: {n} messages on {len({s.topic for s in specs})} topics '
@@ -175,8 +145,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _options(args: argparse.Namespace):
-    from .core.solver import EstimateOptions
-
     return EstimateOptions(correction=False if args.no_correction else None,
                            variation=args.variation, window=args.window, lp_method=args.lp,
                            reject_outliers=args.reject_outliers,
@@ -185,8 +153,6 @@ def _options(args: argparse.Namespace):
 
 def _parse_noise(text: str) -> dict[str, float]:
     """Parse ``'theta=6e-4,q=9e-4'`` into {'theta': 6e-4, 'q': 9e-4} (the model checks them)."""
-    from .core.fileio import short
-
     out: dict[str, float] = {}
     for part in text.split(','):
         name, sep, value = part.partition('=')
@@ -201,13 +167,6 @@ def _parse_noise(text: str) -> dict[str, float]:
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
-    from .core.model import load_model
-    from .core.solver import estimate
-
-    from .core.validate import calibrate, cross_validate
-
-    from .core.stream import samples_path
-
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
                    [args.model, *args.data, *(args.calibrate or []), args.signals])
     if _fleet_wanted(args):
@@ -222,8 +181,6 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     warm = _warmup_samples(model, args)
     tuned = None
     if getattr(args, 'tune_observer', False):
-        from .core.validate import tune_observer
-
         if warm:
             raise UsageError('--start-state estimate cannot be combined with --tune-observer '
                              'yet')
@@ -239,8 +196,6 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         tuned = (scale, margin)
     x0s = warmups = None
     if warm:
-        from .core.initial import estimate_x0
-
         if args.calibrate or args.cross_validate is not None:
             raise UsageError('--start-state estimate cannot be combined with --calibrate or '
                              '--cross-validate yet')
@@ -266,7 +221,6 @@ def cmd_estimate(args: argparse.Namespace) -> int:
                 f'left-out fold of {args.cross_validate} (per fold: '
                 f'{", ".join(f"{m:.3g}" for m in per)})')
     # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
-    from .core.stream import save_samples
     _save_pair(args.output, est.save, samples_path(args.output),
                lambda p: save_samples(p, [(r, None if x0s is None else x0s[i], warm)
                                           for i, r in enumerate(records)], model))
@@ -286,15 +240,13 @@ def _fleet_wanted(args: argparse.Namespace) -> bool:
 
 
 def _fleet(args: argparse.Namespace):
-    from .fleet import Fleet
+    from .fleet import Fleet  # local: only --workers / --dask need it (see the imports above)
 
     return Fleet(workers=args.workers, address=args.dask)
 
 
 def _estimate_fleet(args: argparse.Namespace) -> int:
     """``estimate`` on a Dask cluster: records read and processed on the workers."""
-    from .core.model import load_model
-
     model = load_model(args.model)
     if getattr(args, 'tune_observer', False) or _warmup_samples(model, args):
         raise UsageError('--workers / --dask cannot be combined with --tune-observer or '
@@ -320,7 +272,6 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
             note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on every '
                     f'left-out fold of {args.cross_validate} (per fold: '
                     f'{", ".join(f"{m:.3g}" for m in per)})')
-    from dataclasses import replace
 
     est = replace(est, records_skipped=tuple(skipped))
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
@@ -342,8 +293,6 @@ def _save_pair(path: str, save, path2: Path, save2) -> None:
     Each is written to a hidden temporary file beside its target; only when both are complete
     are they renamed over the targets, so a failure leaves the old pair (or nothing).
     """
-    from .core.fileio import temp_sibling
-
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     tmp, tmp2 = temp_sibling(path), temp_sibling(path2)
     try:
@@ -365,8 +314,6 @@ def _check_outputs(outputs: dict[str, str | Path | None],
     Paths are compared resolved (symbolic links, ``..``) and by inode (hard links); an output
     that is an existing folder is refused too.
     """
-    from .core.fileio import short
-
     def same(a: Path, b: Path) -> bool:
         try:
             return a.resolve() == b.resolve() or (a.exists() and b.exists()
@@ -406,9 +353,6 @@ def _faulty(text: str) -> tuple[str, float | None]:
 
 def _model_and_estimate(args: argparse.Namespace):
     """Load the model file and the estimate made for it, with an optional margin override."""
-    from .core.estimate import Estimate
-    from .core.model import load_model
-
     model = load_model(args.model)
     est = Estimate.load(args.estimate)
     est.check_model(model)
@@ -418,8 +362,6 @@ def _model_and_estimate(args: argparse.Namespace):
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from .core.validate import validate_record
-
     if not args.data and not args.faulty:
         raise UsageError('nothing to validate: give healthy DATA record(s) and/or --faulty '
                          'FILE[@ONSET]')
@@ -476,9 +418,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
-    from .core.records import write_csv
-    from .core.rmi import intervals
-
     _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
     model, est = _model_and_estimate(args)
     recs = _load_records(model, [args.data], args)
@@ -510,18 +449,11 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def _signals(model, path: str | None):
-    from .signals import load_params_file, sampler_settings, shipped_config, signal_specs
-
     params = load_params_file(path or shipped_config('signals.yaml'))
     return signal_specs(model, params), sampler_settings(model, params)
 
 
 def cmd_publish(args: argparse.Namespace) -> int:
-    from .core.model import load_model
-    from .core.records import read_csv
-    from .examples.f16 import f16_model
-    from .player import play
-
     model = load_model(args.model) if args.model else f16_model()
     rec = read_csv(args.data, model)
     specs, _ = _signals(model, args.signals)
@@ -536,8 +468,6 @@ def cmd_publish(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from .plot import plot_intervals_csv
-
     out = Path(args.output) if args.output else Path(args.intervals).with_suffix('.png')
     if out.resolve() == Path(args.intervals).resolve():
         raise UsageError(f'-o {out} is the input file: choose another name')
@@ -552,16 +482,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    from .ops import status
-
     if not (args.timeout > 0 and args.period > 0):
         raise UsageError('--timeout and --period must be > 0 seconds')
     return status(once=args.once, timeout=args.timeout, period=args.period)
 
 
 def cmd_call(args: argparse.Namespace) -> int:
-    from .ops import call
-
     if not args.timeout > 0:
         raise UsageError('--timeout must be > 0 seconds')
     return call(args.service, node=args.node, timeout=args.timeout)
@@ -569,13 +495,13 @@ def cmd_call(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     if args.case == 'mission':
-        from .mission import run_mission_demo
+        from .mission import run_mission_demo  # local: only this command (see the imports)
 
         if args.rate <= 0:
             raise UsageError('--rate must be > 0 for the mission demo')
         return run_mission_demo(Path(args.out), rate=args.rate,
                                 seed=301 if args.seed is None else args.seed)
-    from .demo import run_f16_demo
+    from .demo import run_f16_demo  # local: only this command (see the imports above)
 
     return run_f16_demo(Path(args.out), seed=0 if args.seed is None else args.seed,
                         duration=args.duration)
@@ -588,7 +514,6 @@ def _warmup_samples(model, args: argparse.Namespace) -> int:
         return 0
     if not args.warmup > 0:
         raise UsageError('--warmup must be > 0 seconds')
-    from .core.initial import warmup_samples
 
     return warmup_samples(model.dt, args.warmup)
 
@@ -598,7 +523,6 @@ def _warm(model, records, args: argparse.Namespace):
     W = _warmup_samples(model, args)
     if not W:
         return records, None
-    from .core.initial import warm_start
 
     pairs = [warm_start(model, r, W) for r in records]
     return [p[0] for p in pairs], [p[1] for p in pairs]
@@ -635,10 +559,6 @@ def _fleet_options(sp: argparse.ArgumentParser) -> None:
 
 
 def cmd_bag_info(args: argparse.Namespace) -> int:
-    from .bag import bag_info
-    from .core.model import load_model
-    from .examples.f16 import f16_model
-
     model = load_model(args.model) if args.model else f16_model()
     specs, _ = _signals(model, args.signals)
     print(bag_info(args.bag, specs=specs))
@@ -646,8 +566,6 @@ def cmd_bag_info(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from .bag import replay
-
     if args.rate < 0:
         raise UsageError('--rate must be >= 0 (0: as fast as possible)')
     if not (math.isfinite(args.end) and args.end >= 0):
@@ -662,8 +580,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    from .bag import DEFAULT_RECORD_TOPICS, record
-
     topics = None
     if args.topics:
         topics = {}
@@ -699,8 +615,6 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
-
     ap = _Parser(
         prog='modelerr', formatter_class=_HelpFormatter,
         description='Estimate modeling errors of a linear model from flight data (Horak) and '

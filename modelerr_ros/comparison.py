@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import functools
+import time
 from typing import Sequence
 
 import numpy as np
@@ -135,8 +136,6 @@ def compare(losses: Sequence[float] = (0.05, 0.10, 0.15), nominal: bool = False,
     With ``nominal``, also nominal +-5 % widened to no false alarm on the held-out healthy
     flights, for both.
     """
-    import time
-
     obs = (f16.f16_observer_model() if process_noise is None
            else f16.f16_observer_model(process_noise))
     arms_models = (('open loop', f16.f16_noisy_model()), ('observer', obs))

@@ -21,11 +21,13 @@ import time
 
 import numpy as np
 
-from .cli import estimate_table, table
+from .comparison import compare, comparison_table, flight, HELDOUT_SEEDS, ONSET, WITHIN_S
 from .core.records import write_record_csv
 from .core.rmi import intervals
 from .core.solver import estimate, EstimateOptions, tolerance_estimate
+from .core.validate import cross_validate, validate_record
 from .examples import f16
+from .report import estimate_table, table
 
 NOMINAL_FRACTION = 0.05
 
@@ -265,8 +267,6 @@ def run_f16_demo(out: Path, seed: int = 0, duration: float = 500.0) -> int:
 
 def observer_section(out: Path) -> dict:
     """Open loop against the one-step predictor on noisy held-out flights, with figures."""
-    from .comparison import HELDOUT_SEEDS, ONSET, WITHIN_S, compare, comparison_table, flight
-
     out.mkdir(parents=True, exist_ok=True)
     losses = (0.05, 0.10, 0.15)
     print('\n== open loop against the observer (one-step predictor, steady-state Kalman gain) '
@@ -302,8 +302,6 @@ def observer_section(out: Path) -> dict:
 
 def held_out_section(model, one_flight, duration: float, loss: float = 0.2) -> dict:
     """One-flight tolerances vs five flights + leave-one-out margin, on held-out flights."""
-    from .core.validate import cross_validate, validate_record
-
     print('\n== tolerances on new flights (held-out seeds 101-103, healthy and with a '
           f'{100 * loss:.0f} % elevator loss from {duration / 2:g} s)')
     train = [f16.simulate(duration=duration, seed=s, model=model)[0] for s in range(1, 6)]

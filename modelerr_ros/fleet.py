@@ -43,16 +43,20 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from .bag import is_bag, read_bag
 from .core.correction import normal_terms, solve_normal, sum_terms
 from .core.errors import DataError, ModelerrError, ModelError
 from .core.estimate import CorrectionInfo, Coverage, Estimate, LPSummary, RecordInfo
 from .core.lp import _smallest, generate, RowBlock
 from .core.model import LinearModel
-from .core.records import Record
+from .core.records import read_csv, Record
 from .core.sensitivity import Sensitivities, sensitivities
 from .core.solver import (
     _masked, _outliers, _parameters, _residual, _row_labeler, COVERAGE_RTOL, EstimateOptions,
 )
+from .core.validate import margin_needed, validate_record
+from .examples import f16
+from .signals import load_params_file, sampler_settings, shipped_config, signal_specs
 
 _GLOB = set('*?[')
 _DATA_SUFFIXES = ('.csv', '.mcap', '.db3')
@@ -100,12 +104,8 @@ def read_path(model: LinearModel, path: str, signals: str | None, skip_bad_stamp
     try:
         if simulate is not None:
             return _Read((simulate(path),))
-        from .bag import is_bag
         if not is_bag(path):
-            from .core.records import read_csv
             return _Read((read_csv(path, model),))
-        from .bag import read_bag
-        from .signals import load_params_file, sampler_settings, shipped_config, signal_specs
 
         params = load_params_file(signals or shipped_config('estimator.yaml'))
         recs, report = read_bag(model, path, signal_specs(model, params),
@@ -196,12 +196,10 @@ def _outliers_of(part: _Part) -> tuple:
 
 
 def _margin(est: Estimate, rec: Record, k: int) -> float:
-    from .core.validate import margin_needed
     return margin_needed(est, rec, k)
 
 
 def _validate(est: Estimate, rec: Record, k: int, onset: float | None):
-    from .core.validate import validate_record
     return validate_record(est, rec, k, onset)
 
 
@@ -294,7 +292,6 @@ class Fleet:
 
         if simulate is None:
             paths = expand_paths(paths)
-            from .bag import is_bag
             if not signals and any(is_bag(p) for p in paths):
                 bag = next(p for p in paths if is_bag(p))
                 raise DataError(f'{bag} is a bag: pass --signals PARAMS.yaml (e.g. '
@@ -550,8 +547,6 @@ class SimulatedF16:
     noise: bool = False
 
     def __call__(self, name: str) -> Record:
-        from .examples import f16
-
         seed = int(str(name).rsplit('-', 1)[-1])
         rec, _ = f16.simulate(duration=self.duration, seed=seed, noise=self.noise)
         return replace(rec, name=str(name))

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
+from msg_adapters.fields import stamp_ns
+
 from .core.errors import UsageError
 from .core.model import LinearModel
 from .core.sampler import Sample, Sampler, SamplerSettings
@@ -68,8 +70,6 @@ class TopicRouter:
         A type without a header is stamped by ``receive_ns``. A zero header stamp (never set)
         is rejected as ``no_stamp``, as is a header-less message without a receive time.
         """
-        from msg_adapters.fields import stamp_ns
-
         sigs = self.topics.get(topic)
         if not sigs:
             return []

@@ -36,15 +36,21 @@ import subprocess
 import sys
 import time
 
+from msg_adapters.encode import decode_estimate, decode_intervals
+from msg_adapters.fields import stamp_ns
 import numpy as np
 
-from .cli import table
+from .bag import write_bag
 from .core.records import write_record_csv
 from .core.rmi import alarm_rule, DEFAULT_K, Intervals, intervals, is_outside
 from .core.solver import estimate, tolerance_estimate
 from .core.stream import samples_path, save_samples
-from .core.validate import cross_validate
+from .core.validate import cross_validate, margin_needed
+from .demo import plot_outputs
 from .examples import f16
+from .player import record_messages
+from .report import table
+from .signals import load_params_file, shipped_config, signal_specs
 
 ONSET = 400.0
 LOSS = 0.4
@@ -82,9 +88,6 @@ def _read_outputs(bag: Path, model):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
-    from msg_adapters.encode import decode_estimate, decode_intervals
-    from msg_adapters.fields import stamp_ns
-
     ivs: dict[int, dict] = {}
     estimates = []
     with Reader(bag) as reader:
@@ -115,10 +118,6 @@ def _detect(est, damaged, healthy_alarm: np.ndarray, onset: float,
 
 def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     """Run the mission demo; returns 0 when there was no false alarm before the damage."""
-    from .bag import write_bag
-    from .player import record_messages
-    from .signals import load_params_file, shipped_config, signal_specs
-
     out.mkdir(parents=True, exist_ok=True)
     model = f16.f16_model()
     signals = shipped_config('signals.yaml')
@@ -214,7 +213,6 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     final_m = final.with_margin(margin)
     nominal = tolerance_estimate(model, 0.05 * np.abs(model.nominal_values),
                                  window=final.window)
-    from .core.validate import margin_needed
 
     healthy, _ = f16.simulate(duration=DURATION, seed=seed, model=model)
     nominal_f = margin_needed(nominal, healthy, k)
@@ -274,7 +272,6 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     factor = ratio(se, sn)
     so, son = smallest['observer'], smallest['observer_nominal_valid']
     _plot(out / 'mission_intervals.png', t, iv, alarm, list(model.outputs))
-    from .demo import plot_outputs
     plot_outputs(out / 'mission_intervals_observer.png', intervals(obs_est, rec, k=k),
                  list(model.outputs),
                  f'Mission flight offline with the observer (x{obs_margin:.3g}), elevator '
@@ -318,8 +315,6 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
 
 def _plot(path: Path, t: np.ndarray, iv: dict, alarm: np.ndarray, names: list[str]) -> None:
     """Draw the live RMI node's recorded intervals, every output, with its alarms."""
-    from .demo import plot_outputs
-
     y = iv['measured']
     data = Intervals(time=t, y=y, nominal=iv['nominal'], lower=iv['lower'], upper=iv['upper'],
                      outside=is_outside(y, iv['nominal'], iv['upper'] - iv['nominal']),

@@ -131,6 +131,7 @@ def status(once: bool = False, timeout: float = 10.0, period: float = 1.0,
     """
     from diagnostic_msgs.msg import DiagnosticArray
 
+    # local like the ROS messages: nodes.common imports rclpy at its top
     from .nodes.common import DIAGNOSTICS_TOPIC, stream_qos
 
     latest: dict[str, Any] = {}

@@ -26,6 +26,8 @@ import sys
 import time
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
+from msg_adapters.fields import import_type, set_stamp
+
 from .core.errors import UsageError
 from .core.records import Record
 
@@ -41,7 +43,6 @@ def record_messages(record: Record, specs: Sequence[Any], start_ns: int
     order = sorted(topics, key=lambda t: min(i for i, _ in topics[t]))
     if start_ns <= 0:
         raise UsageError('the first stamp must be > 0 (a zero stamp means unstamped)')
-    from msg_adapters.fields import set_stamp
 
     for k in range(record.N):
         stamp = int(start_ns) + int(round(float(record.time[k] - record.time[0]) * 1e9))
@@ -117,8 +118,6 @@ def play(record: Record, specs: Sequence[Any], start_ns: int, rate: float,
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
-
-    from msg_adapters.fields import import_type
 
     progress = progress and sys.stdout.isatty()
     rclpy.init()

@@ -26,9 +26,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+import sys
 from typing import Any, Mapping
 
+from msg_adapters.fields import Signal
+
 from .core.errors import UsageError
+from .core.fileio import load_yaml, read_text, short
 from .core.model import LinearModel
 from .core.sampler import SamplerSettings
 
@@ -37,8 +41,6 @@ SIGNAL_KEYS = ('topic', 'type', 'field', 'scale')
 
 def shipped_config(name: str) -> Path:
     """Find a file of the package's ``config/`` (source tree or ``share/modelerr_ros/config``)."""
-    import sys
-
     here = Path(__file__).resolve().parents[1] / 'config' / name
     candidates = [here, Path(sys.prefix) / 'share' / 'modelerr_ros' / 'config' / name]
     for c in candidates:
@@ -72,8 +74,6 @@ def load_params_file(path: str | Path, node: str | None = None) -> dict[str, Any
         with ``/**`` entries merged underneath.
 
     """
-    from .core.fileio import load_yaml, read_text, short
-
     p = Path(path)
     if not p.exists():
         raise UsageError(f'params file {short(str(p))} not found')
@@ -112,8 +112,6 @@ def signal_specs(model: LinearModel, params: Mapping[str, Any]):
     list of msg_adapters.fields.Signal
 
     """
-    from msg_adapters.fields import Signal
-
     specs = []
     missing = []
     for name in list(model.inputs) + list(model.outputs):
@@ -140,8 +138,6 @@ def signal_specs(model: LinearModel, params: Mapping[str, Any]):
 
 
 def _short(value: Any) -> str:
-    from .core.fileio import short
-
     return short(value)
 
 

@@ -32,7 +32,9 @@ from __future__ import annotations
 import json
 from typing import Sequence
 
+from modelerr_ros.core.errors import EstimateError
 from modelerr_ros.core.estimate import Estimate
+from modelerr_ros.core.fileio import MAX_TEXT_BYTES
 import numpy as np
 import numpy.typing as npt
 
@@ -99,9 +101,6 @@ def decode_estimate(msg, source: str = 'estimate topic') -> Estimate:
         negative noise or tolerances, a window <= 0 or too large, a malformed model).
 
     """
-    from modelerr_ros.core.errors import EstimateError
-    from modelerr_ros.core.fileio import MAX_TEXT_BYTES
-
     text = msg.data
     if len(text) > MAX_TEXT_BYTES:
         raise EstimateError(f'{source}: {len(text)} characters, more than {MAX_TEXT_BYTES}')

@@ -29,7 +29,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import importlib
+import importlib.util
 import math
+from pathlib import Path
 import re
 from typing import Any
 
@@ -82,8 +84,6 @@ def is_interface_package(pkg: str) -> bool:
     (``<pkg>_s__rosidl_typesupport_c...``) that rosidl generates beside it; any other module
     named in a bag or a params file is never imported.
     """
-    import importlib.util
-
     if not _PACKAGE.match(pkg):
         return False
     try:
@@ -92,7 +92,6 @@ def is_interface_package(pkg: str) -> bool:
         return False
     if spec is None or not spec.submodule_search_locations:
         return False
-    from pathlib import Path
 
     for loc in spec.submodule_search_locations:
         base = Path(loc)

@@ -400,15 +400,14 @@ def test_simulated_bag_appears_only_when_complete(tmp_path, monkeypatch, capsys,
     """``simulate --bag`` writes in a hidden folder; the bag's name appears only when closed."""
     monkeypatch.chdir(tmp_path)
     if fail:
-        import modelerr_ros.player as player
-        real = player.record_messages
+        real = cli.record_messages   # the name the command line calls (imported at its top)
 
         def fail_midway(*a, **kw):
             for i, item in enumerate(real(*a, **kw)):
                 if i == 100:
                     raise OSError(28, 'No space left on device')
                 yield item
-        monkeypatch.setattr(player, 'record_messages', fail_midway)
+        monkeypatch.setattr(cli, 'record_messages', fail_midway)
     code = cli.main(['simulate', 'f16', '--bag', 'b', '-o', 'b.csv', '--duration', '10'])
     err = capsys.readouterr().err
     if fail:

@@ -80,7 +80,7 @@ def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
     The events are checked first (libyaml's parser when available, no recursion), so an alias
     bomb or a deeply nested file is refused before anything is built.
     """
-    import yaml
+    import yaml  # local: the core imports only numpy and scipy until a YAML file is read
 
     loader_cls = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
     depth = nodes = 0

@@ -27,6 +27,8 @@ Directions of ``x0`` that the outputs do not see (truncated singular values) sta
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import numpy.typing as npt
 
@@ -96,8 +98,6 @@ def estimate_x0(model: LinearModel, u: npt.ArrayLike, y: npt.ArrayLike,
 
 def warm_start(model: LinearModel, rec: Record, warmup: int) -> tuple[Record, np.ndarray]:
     """``rec`` with its first ``warmup`` outputs masked (NaN) and the fitted initial state."""
-    from dataclasses import replace
-
     if warmup < 1:
         raise DataError(f'warm-up of {warmup} samples: need at least 1')
     if rec.N <= warmup:

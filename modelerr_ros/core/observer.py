@@ -33,7 +33,7 @@ becomes ``nu_o + sum_j sum_o' |C M^j L|_oo' nu_o'``. ``L = 0`` gives ``nu`` (the
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import Any, Mapping
 
@@ -83,8 +83,6 @@ class ObserverSettings:
 
     def with_process_noise(self, value: float) -> 'ObserverSettings':
         """Copy with another process-noise scale (kalman)."""
-        from dataclasses import replace
-
         return replace(self, process_noise=float(value))
 
     def to_dict(self, states: tuple[str, ...], outputs: tuple[str, ...]) -> dict[str, Any]:

@@ -20,7 +20,7 @@ One function, :func:`estimate`, serves the CLI, the streaming estimator and the 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import time
 from typing import Sequence
 
@@ -31,6 +31,7 @@ from .errors import DataError, InfeasibleError, ModelError
 from .estimate import (
     CorrectionInfo, Coverage, Estimate, LPSummary, Outlier, ParameterEstimate, RecordInfo,
 )
+from .initial import estimate_x0
 from .lp import METHODS, solve_tolerances
 from .model import LinearModel
 from .records import Record
@@ -258,10 +259,6 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     warm = [int(w) for w in warmups] if warmups is not None else [0] * len(records)
     fit_records = list(records)
     if any(warm):
-        from dataclasses import replace
-
-        from .initial import estimate_x0
-
         for r, w in zip(fit_records, warm):
             if w and r.N <= w:
                 raise DataError(f'record {r.name!r} has {r.N} samples, not more than its '

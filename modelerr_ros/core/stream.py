@@ -38,9 +38,10 @@ import numpy.typing as npt
 from .errors import DataError, EstimateError
 from .estimate import Estimate
 from .fileio import atomic_file
+from .initial import estimate_x0
 from .model import LinearModel
 from .records import DT_RTOL, Record
-from .sensitivity import Sensitivities, SensitivityFilter
+from .sensitivity import Sensitivities, sensitivities, SensitivityFilter
 from .solver import estimate, EstimateOptions
 
 
@@ -213,7 +214,6 @@ class StreamingEstimator:
                 self._warm.append((tt, uu, yy))
                 if len(self._warm) < warmup:
                     return
-                from .initial import estimate_x0
 
                 W = self._warm
                 x0 = estimate_x0(model, np.array([w[1] for w in W]), np.array([w[2] for w in W]))
@@ -280,8 +280,6 @@ class StreamingEstimator:
         Their rows are computed in one batch (the same numbers as ingesting them one by one).
         Returns the number of samples restored; the next :meth:`ingest` starts a new record.
         """
-        from .sensitivity import sensitivities
-
         model = self.model
         disc = model.discretize()
         count = 0

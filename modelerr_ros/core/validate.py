@@ -31,7 +31,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import DataError
+from .errors import DataError, ModelerrError, ModelError
 from .estimate import Estimate
 from .records import Record
 from .rmi import DEFAULT_K, intervals, intervals_of, record_sensitivities
@@ -235,8 +235,6 @@ def tune_observer(model, records: Sequence[Record], options: EstimateOptions | N
         The model has no ``observer`` of kind ``kalman``.
 
     """
-    from .errors import ModelError, ModelerrError
-
     if model.observer is None or model.observer.kind != 'kalman':
         raise ModelError('--tune-observer needs an observer of kind kalman in the model file '
                          "(add 'observer: {kind: kalman}')")

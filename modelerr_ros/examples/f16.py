@@ -27,6 +27,7 @@ elevator held constant over each sample interval, and optional sensor noise and 
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 import re
 from typing import Callable, Sequence
@@ -104,8 +105,6 @@ def f16_noisy_dict(process_noise: float | None = OBSERVER_PROCESS_NOISE,
         :data:`OPEN_LOOP_SIGMAS` without).
 
     """
-    import copy
-
     d = copy.deepcopy(F16_MODEL)
     if sigmas is None:
         sigmas = OPEN_LOOP_SIGMAS if process_noise is None else OBSERVER_SIGMAS

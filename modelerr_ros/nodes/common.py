@@ -21,9 +21,11 @@ Topic names are relative (``modelerr/...``) so that a namespace or a remap moves
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
+import difflib
 import math
 import os
 from pathlib import Path
+import signal
 import sys
 from typing import Any, Callable
 
@@ -31,9 +33,11 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..core.errors import UsageError
+from ..core.errors import ModelerrError, UsageError
+from ..core.initial import START_MODES, warmup_samples
 from ..core.model import LinearModel, load_model
 from ..core.sampler import OUTPUT_MODES
+from ..examples.f16 import f16_model
 from ..ingest import TopicRouter
 from ..signals import sampler_settings, signal_specs
 
@@ -226,8 +230,6 @@ class Parameters:
 
     def warn_unknown(self) -> list[str]:
         """Log a warning for each unknown parameter, with the closest declared name."""
-        import difflib
-
         names = list(self.node._parameters) if hasattr(self.node, '_parameters') else []
         unknown = self.unknown()
         for n in unknown:
@@ -315,8 +317,6 @@ def replace_config(cfg: Any, changes: dict[str, Any]) -> Any:
 
 def default_model() -> LinearModel:
     """Return the F-16 reference model shipped with the package."""
-    from ..examples.f16 import f16_model
-
     return f16_model()
 
 
@@ -374,8 +374,6 @@ class InputConfig:
 
     def warmup(self, model: LinearModel) -> int:
         """Return the warm-up length in samples (0 when records start from the model's x0)."""
-        from ..core.initial import warmup_samples
-
         return warmup_samples(model.dt, self.warmup_s) if self.record_start == 'estimate' else 0
 
     def record_warmup(self, model: LinearModel, sample: Any, fresh: bool) -> int:
@@ -389,8 +387,6 @@ class InputConfig:
         observer's predictor converges from ``x0`` over its settling samples, which give no
         rows and no alarm test. So no drop or restart can make the LP infeasible.
         """
-        from ..core.initial import warmup_samples
-
         if fresh and sample.record == 0 and sample.index == 0:
             return self.warmup(model)
         if self.record_start == 'model' and self.gap_start == 'model':
@@ -407,8 +403,6 @@ def read_input_config(params: Parameters, warmup_note: str) -> InputConfig:
     ``warmup_note`` says what the warm-up samples do in this node. Only
     ``diagnostics_period_s`` can change at run time.
     """
-    from ..core.initial import START_MODES
-
     d = params.declare
     cfg = InputConfig(
         diagnostics_period_s=d('diagnostics_period_s', 1.0, 'seconds between status messages '
@@ -613,9 +607,6 @@ def run(node_factory: Callable[[], Node], args=None,
     join a worker) runs while the context is still valid, then the node is destroyed and the
     context shut down.
     """
-    import signal
-    import sys
-
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -653,8 +644,6 @@ def run(node_factory: Callable[[], Node], args=None,
         print(f'error: {exc}', file=sys.stderr)
         return 2
     except Exception as exc:  # noqa: BLE001 - configuration errors from the core
-        from ..core.errors import ModelerrError
-
         if isinstance(exc, ModelerrError):
             print(f'error: {exc}', file=sys.stderr)
             return 2
