@@ -614,19 +614,8 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f'{message} (see {self.prog} --help)')
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = _Parser(
-        prog='modelerr', formatter_class=_HelpFormatter,
-        description='Estimate modeling errors of a linear model from flight data (Horak) and '
-                    'monitor new data with reachable measurement intervals.')
-    ap.add_argument('--version', action='version', version=f'modelerr {__version__}')
-    sub = ap.add_subparsers(dest='command', required=True, metavar='COMMAND')
-    sub_add = sub.add_parser
-
-    def add_parser(name: str, **kw) -> argparse.ArgumentParser:
-        return sub_add(name, formatter_class=_HelpFormatter, **kw)
-    sub.add_parser = add_parser  # every command's --help shows its defaults
-
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr simulate``: simulate the F-16 reference case."""
     sp = sub.add_parser('simulate', help='simulate the F-16 reference case to CSV')
     sp.add_argument('case', choices=['f16'])
     sp.add_argument('-o', '--output', help='CSV file to write')
@@ -647,6 +636,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--noise', action='store_true', help='add Gaussian sensor noise')
     sp.set_defaults(func=cmd_simulate)
 
+
+def _add_estimate(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr estimate``: correction and tolerances from records."""
     sp = sub.add_parser('estimate', help='estimate correction and tolerances from records')
     _start_options(sp)
     _bag_options(sp)
@@ -686,6 +678,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('-k', type=int, default=3, help='alarm persistence for calibration')
     sp.set_defaults(func=cmd_estimate)
 
+
+def _add_validate(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr validate``: check records against an estimate."""
     sp = sub.add_parser('validate', help='check records against an estimate')
     _bag_options(sp)
     _fleet_options(sp)
@@ -698,6 +693,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--margin', type=float, help="override the estimate's margin")
     sp.set_defaults(func=cmd_validate)
 
+
+def _add_monitor(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr monitor``: intervals and alarms of a record."""
     sp = sub.add_parser('monitor', help='reachable intervals and alarms for a record')
     _start_options(sp)
     _bag_options(sp)
@@ -710,6 +708,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
     sp.set_defaults(func=cmd_monitor)
 
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr demo``: the F-16 and mission demos."""
     sp = sub.add_parser('demo', help="f16: the paper's example end to end; mission: battle "
                                      'damage monitored by the live nodes from a bag')
     sp.add_argument('case', choices=['f16', 'mission'])
@@ -721,6 +722,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help='f16: length of each simulated flight, s')
     sp.set_defaults(func=cmd_demo)
 
+
+def _add_publish(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr publish``: play a CSV record on ROS topics."""
     sp = sub.add_parser('publish', help='play a CSV record on the configured ROS topics, '
                                         'stamped (needs rclpy)')
     sp.add_argument('data', help='CSV record (e.g. from modelerr simulate)')
@@ -737,6 +741,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--quiet', action='store_true', help='no progress line')
     sp.set_defaults(func=cmd_publish)
 
+
+def _add_bag_info(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr bag-info``: what a bag holds."""
     sp = sub.add_parser('bag-info', help='topics, types, counts, duration of a bag and which '
                                          'configured signals it has')
     sp.add_argument('bag', help='rosbag2 folder, or a .mcap / .db3 file')
@@ -745,6 +752,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--model', help='model YAML (default: the shipped F-16 model)')
     sp.set_defaults(func=cmd_bag_info)
 
+
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr replay``: publish a bag's messages."""
     sp = sub.add_parser('replay', help="publish a bag's messages on their topics (raw bytes), "
                                        'with /clock, at a chosen rate (needs rclpy)')
     sp.add_argument('bag', help='rosbag2 folder, or a .mcap / .db3 file')
@@ -761,6 +771,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--quiet', action='store_true', help='no progress line')
     sp.set_defaults(func=cmd_replay)
 
+
+def _add_record(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr record``: record topics into a bag."""
     sp = sub.add_parser('record', help="record the nodes' outputs (or any topics) into a bag "
                                        '(needs rclpy)')
     sp.add_argument('output', help='new bag folder')
@@ -776,6 +789,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--quiet', action='store_true', help='no progress line')
     sp.set_defaults(func=cmd_record)
 
+
+def _add_plot(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr plot``: draw an intervals CSV."""
     sp = sub.add_parser('plot', help='a figure of the intervals CSV that monitor wrote: every '
                                      'output, samples outside, alarms (needs matplotlib)')
     sp.add_argument('intervals', help='CSV from modelerr monitor -o')
@@ -786,6 +802,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--title', help='figure title (default: the CSV name)')
     sp.set_defaults(func=cmd_plot)
 
+
+def _add_status(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr status``: the running nodes' /diagnostics."""
     sp = sub.add_parser('status', help="the running nodes' /diagnostics as a table, refreshing "
                                        '(needs rclpy)')
     sp.add_argument('--once', action='store_true', help='print one table and exit')
@@ -795,6 +814,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help='seconds between refreshes (default 1)')
     sp.set_defaults(func=cmd_status)
 
+
+def _add_call(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr call``: call an estimator service."""
     sp = sub.add_parser('call', help='call an estimator service: solve_now, freeze, unfreeze, '
                                      'reset (needs rclpy)')
     sp.add_argument('service', choices=['solve_now', 'freeze', 'unfreeze', 'reset'])
@@ -803,6 +825,27 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument('--timeout', type=float, default=10.0,
                     help='seconds to wait for the service and its answer (default 10)')
     sp.set_defaults(func=cmd_call)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the ``modelerr`` parser; each subcommand's options are in its ``_add_*``."""
+    ap = _Parser(
+        prog='modelerr', formatter_class=_HelpFormatter,
+        description='Estimate modeling errors of a linear model from flight data (Horak) and '
+                    'monitor new data with reachable measurement intervals.')
+    ap.add_argument('--version', action='version', version=f'modelerr {__version__}')
+    sub = ap.add_subparsers(dest='command', required=True, metavar='COMMAND')
+    sub_add = sub.add_parser
+
+    def add_parser(name: str, **kw) -> argparse.ArgumentParser:
+        return sub_add(name, formatter_class=_HelpFormatter, **kw)
+    sub.add_parser = add_parser  # every command's --help shows its defaults
+
+    # in the order of the COMMAND list in --help
+    for add in (_add_simulate, _add_estimate, _add_validate, _add_monitor, _add_demo,
+                _add_publish, _add_bag_info, _add_replay, _add_record, _add_plot, _add_status,
+                _add_call):
+        add(sub)
     return ap
 
 
