@@ -14,11 +14,21 @@
 
 """Shared fixtures: small models and seeded records."""
 
-from modelerr_ros.core.model import model_from_dict
-from modelerr_ros.core.records import make_record
-from modelerr_ros.examples import f16
-import numpy as np
-import pytest
+import os
+from pathlib import Path
+
+# one BLAS thread, as the modelerr command sets (see modelerr_ros/cli.py): the products in the
+# tests are skinny and, on a machine shared with other work, BLAS threads spin against it.
+# Effective only before numpy is first imported, so it comes before the imports below.
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
+
+from modelerr_ros import cli  # noqa: E402
+from modelerr_ros.core.model import model_from_dict  # noqa: E402
+from modelerr_ros.core.records import make_record  # noqa: E402
+from modelerr_ros.examples import f16  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 SMALL = {
     'name': 'small', 'dt': 0.1, 'states': ['x1', 'x2'], 'inputs': ['u1', 'u2'],
@@ -75,8 +85,42 @@ def f16_flight():
     return model, rec, truth
 
 
+@pytest.fixture(scope='session')
+def f16_csv(tmp_path_factory):
+    """
+    Return ``make(seed, duration, noise=False, damage=None) -> Path`` of a simulated F-16 CSV.
+
+    Each flight is written once per session by ``modelerr simulate f16`` run in-process (the
+    same ``main`` and the same file as the command; the tests that check the command itself
+    run it as a process), so the tests that only need a flight on disk share it instead of
+    each starting an interpreter for it. The files are inputs: no test writes beside them.
+    """
+    folder = tmp_path_factory.mktemp('f16_csv')
+    made: dict[tuple, Path] = {}
+
+    def make(seed: int, duration: float, noise: bool = False, damage: str | None = None):
+        key = (seed, float(duration), noise, damage)
+        if key not in made:
+            path = folder / f'f16-{len(made)}.csv'
+            argv = ['simulate', 'f16', '-o', str(path), '--seed', str(seed), '--duration',
+                    str(duration)] + (['--noise'] if noise else []) + (
+                    ['--damage', damage] if damage else [])
+            assert cli.main(argv) == 0, argv
+            made[key] = path
+        return made[key]
+    return make
+
+
 # test modules that start ROS 2 processes or bags without importing the helpers themselves
 ROS_MODULES = {'test_mission'}
+
+
+def pytest_configure(config):
+    """Register ``slow``: the long end-to-end checks the quick run leaves out."""
+    config.addinivalue_line(
+        'markers', 'slow: a long end-to-end check (Dask cluster, the README commands, F-16 '
+        'statistics over many flights, the whole-tree lint); the full run includes it, '
+        "-m 'not ros and not slow' leaves it out")
 
 
 def pytest_collection_modifyitems(config, items):

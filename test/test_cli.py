@@ -121,7 +121,7 @@ def test_estimate_for_another_model_is_refused(files, tmp_path):
     assert r.returncode == 2 and 'estimate has entries' in r.stderr
 
 
-def test_missing_ros_packages_give_an_install_hint(tmp_path):
+def test_missing_ros_packages_give_an_install_hint(tmp_path, f16_csv):
     """Without rclpy (a core-only install), ROS commands say what to install, in one line."""
     import subprocess
     import sys
@@ -135,9 +135,7 @@ sys.meta_path.insert(0, Block())
 from modelerr_ros.cli import main
 sys.exit(main(sys.argv[1:]))
 """
-    csv = tmp_path / 'f.csv'
-    assert subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', 'simulate', 'f16', '-o',
-                           str(csv), '--duration', '5'], capture_output=True).returncode == 0
+    csv = f16_csv(0, 5)   # any record: publish stops at the missing rclpy before it plays
     cfg = str(__import__('pathlib').Path(__file__).resolve().parents[1] / 'config'
               / 'signals.yaml')
     for argv, pkg in ((['publish', str(csv), '--signals', cfg], 'rclpy'),

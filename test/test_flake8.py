@@ -25,6 +25,7 @@ CHECKED = ['modelerr_ros', 'msg_adapters', 'test', 'benchmarks', 'launch', 'setu
 
 @pytest.mark.flake8
 @pytest.mark.linter
+@pytest.mark.slow   # about 45 s over the whole tree
 def test_flake8(monkeypatch):
     monkeypatch.chdir(REPO)
     rc, errors = main_with_errors(argv=CHECKED)

@@ -94,6 +94,7 @@ def _same(dist, ser):
         np.testing.assert_allclose(dist.gain, ser.gain, rtol=RTOL)
 
 
+@pytest.mark.slow   # a Dask LocalCluster of 2 worker processes
 @pytest.mark.parametrize('correction', [False, True], ids=['plain', 'corrected'])
 def test_distributed_equals_serial(fleet, flights, correction):
     model, sim, names, recs = flights
@@ -110,6 +111,7 @@ def test_distributed_equals_serial(fleet, flights, correction):
     assert any(f'records read {N_RECORDS}/{N_RECORDS}' in line for line in fleet.lines)
 
 
+@pytest.mark.slow   # a Dask LocalCluster of 2 worker processes
 def test_cross_validate_and_validate_equal_serial(fleet, flights):
     model, sim, names, recs = flights
     fr, _ = fleet.read(model, names, simulate=sim)
@@ -126,6 +128,7 @@ def test_cross_validate_and_validate_equal_serial(fleet, flights):
         np.testing.assert_allclose(v.margin_needed, s.margin_needed, rtol=RTOL)
 
 
+@pytest.mark.slow   # a Dask LocalCluster of 2 worker processes
 def test_worker_killed_mid_run_changes_nothing():
     model, sim = f16.f16_model(), SimulatedF16(duration=DURATION)
     names = [f'flight-{s}' for s in range(8)]
@@ -173,6 +176,7 @@ def _bags(tmp_path, n=3):
     return paths, str(bad)
 
 
+@pytest.mark.slow   # a Dask LocalCluster of 2 worker processes
 def test_bad_bag_stops_or_is_skipped(fleet, tmp_path):
     good, bad = _bags(tmp_path)
     model = f16.f16_model()
@@ -197,6 +201,7 @@ def test_expand_paths(tmp_path):
         expand_paths([str(tmp_path / 'none*.csv')])
 
 
+@pytest.mark.slow   # a Dask LocalCluster of 2 worker processes
 def test_cli_workers_equals_serial_and_skip_bad(tmp_path):
     good, bad = _bags(tmp_path)
 

@@ -402,17 +402,13 @@ def test_tune_observer_needs_a_kalman_observer():
         tune_observer(_small(), [_record(_small())] * 2)
 
 
-def test_cli_tune_observer_prints_the_grid_and_stores_the_choice(tmp_path):
+def test_cli_tune_observer_prints_the_grid_and_stores_the_choice(tmp_path, f16_csv):
     from pathlib import Path
     model = Path(__file__).parents[1] / 'config' / 'f16_observer.yaml'
     cli = [sys.executable, '-m', 'modelerr_ros.cli']
-    for s in (1, 2):
-        r = subprocess.run([*cli, 'simulate', 'f16', '--noise', '--duration', '300', '--seed',
-                            str(s), '-o', str(tmp_path / f'f{s}.csv')], capture_output=True,
-                           text=True, timeout=120)
-        assert r.returncode == 0, r.stderr
-    r = subprocess.run([*cli, 'estimate', str(model), str(tmp_path / 'f1.csv'),
-                        str(tmp_path / 'f2.csv'), '-o', str(tmp_path / 'e.json'),
+    flights = [f16_csv(s, 300, noise=True) for s in (1, 2)]   # modelerr simulate, shared
+    r = subprocess.run([*cli, 'estimate', str(model), *map(str, flights),
+                        '-o', str(tmp_path / 'e.json'),
                         '--tune-observer'], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     lines = [ln for ln in r.stdout.splitlines() if ln[:5] in ('1e-08', '1e-04', '1e+00')]
@@ -445,7 +441,7 @@ def test_restarted_estimator_rebuilds_the_same_predictor_rows(tmp_path, f16_nois
     np.testing.assert_allclose(e2.observer.L, e1.observer.L, rtol=1e-7, atol=1e-12)
 
 
-def test_cli_monitor_and_validate_use_the_stored_predictor(tmp_path):
+def test_cli_monitor_and_validate_use_the_stored_predictor(tmp_path, f16_csv):
     from pathlib import Path
     model = Path(__file__).parents[1] / 'config' / 'f16_observer.yaml'
     cli = [sys.executable, '-m', 'modelerr_ros.cli']
@@ -455,21 +451,21 @@ def test_cli_monitor_and_validate_use_the_stored_predictor(tmp_path):
                            timeout=300)
         assert r.returncode == 0, r.stderr
         return r.stdout
-    run('simulate', 'f16', '--noise', '--duration', 200, '--seed', 3, '-o', tmp_path / 't.csv')
-    run('simulate', 'f16', '--noise', '--duration', 200, '--seed', 3, '--damage',
-        'M_de=0.6@150', '-o', tmp_path / 'd.csv')
-    run('estimate', model, tmp_path / 't.csv', '-o', tmp_path / 'e.json')
-    out = run('monitor', model, tmp_path / 'e.json', tmp_path / 't.csv', '-o', tmp_path / 'i.csv')
+    # the flights come from modelerr simulate (in-process, shared); the commands under test run
+    # as processes
+    train = f16_csv(3, 200, noise=True)
+    damaged = f16_csv(3, 200, noise=True, damage='M_de=0.6@150')
+    run('estimate', model, train, '-o', tmp_path / 'e.json')
+    out = run('monitor', model, tmp_path / 'e.json', train, '-o', tmp_path / 'i.csv')
     assert 'first alarm: none' in out
     est = Estimate.load(tmp_path / 'e.json')
     from modelerr_ros.core.records import read_csv
-    rec = read_csv(tmp_path / 't.csv', est.model)
+    rec = read_csv(train, est.model)
     iv = intervals(est, rec)
     data = np.genfromtxt(tmp_path / 'i.csv', delimiter=',', names=True)
     # the CSV holds 17 significant digits
     np.testing.assert_allclose(data['theta_upper'], iv.upper[:, 0], rtol=1e-12, atol=1e-15)
-    out = run('validate', model, tmp_path / 'e.json', tmp_path / 't.csv', '--faulty',
-              f'{tmp_path / "d.csv"}@150')
+    out = run('validate', model, tmp_path / 'e.json', train, '--faulty', f'{damaged}@150')
     assert 'yes' in out.split('faulty records')[1]
 
 

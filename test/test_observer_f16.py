@@ -23,6 +23,8 @@ statistics) with a leave-one-flight-out margin (``--cross-validate 5``); three h
 from modelerr_ros.comparison import compare, comparison_table
 import pytest
 
+# eight simulated 500 s flights (five training, three held-out), damaged at three losses
+pytestmark = pytest.mark.slow
 LOSSES = (0.05, 0.10, 0.15)
 
 

@@ -28,6 +28,8 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / 'README.md'
 BLOCK = re.compile(r'<!-- readme-(test|output) -->\s*\n```(\w+)\n(.*?)\n```', re.S)
@@ -68,6 +70,7 @@ def test_parser_pairs_blocks():
     assert readme_steps(text) == [('echo a', ['a', 'b'])]
 
 
+@pytest.mark.slow   # 18 simulate/estimate/validate runs of 500 s flights
 def test_readme_first_result_commands(tmp_path):
     """Run the README's first-result commands and find their stated output lines."""
     modelerr = Path(sys.executable).with_name('modelerr')

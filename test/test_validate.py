@@ -82,6 +82,7 @@ def test_margin_needed_is_exactly_the_alarm_threshold(flights):
     assert calibrate(est, [rec, train[2]]) == max(m, margin_needed(est, train[2]))
 
 
+@pytest.mark.slow   # twelve 500 s held-out flights (three healthy, nine damaged)
 def test_leave_one_out_calibration_on_held_out_and_damaged_flights(flights):
     """Issue 5, item 2: the same flight statistics as `modelerr simulate` by default."""
     model, train = flights
@@ -104,7 +105,7 @@ def test_leave_one_out_calibration_on_held_out_and_damaged_flights(flights):
     assert all(delays[(0.3, s)] is not None for s in (101, 102, 103)), delays
 
 
-def test_cli_validate_and_calibrate(tmp_path):
+def test_cli_validate_and_calibrate(tmp_path, f16_csv):
     import subprocess
     import sys
     from pathlib import Path
@@ -113,15 +114,15 @@ def test_cli_validate_and_calibrate(tmp_path):
     def run(*a):
         return subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', *map(str, a)],
                               capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    for s in (1, 2, 9):
-        assert run('simulate', 'f16', '-o', f't{s}.csv', '--seed', s, '--duration', 150
-                   ).returncode == 0
-    r = run('estimate', model, 't1.csv', 't2.csv', '-o', 'e.json', '--calibrate', 't9.csv')
+    # the flights come from modelerr simulate (in-process, shared); estimate and validate run
+    # as processes
+    t1, t2, t9 = (f16_csv(s, 150) for s in (1, 2, 9))
+    r = run('estimate', model, t1, t2, '-o', 'e.json', '--calibrate', t9)
     assert r.returncode == 0, r.stderr
     import json
     est = json.loads((tmp_path / 'e.json').read_text())
     assert est['margin'] >= 1.0 and len(est['records']) == 2
-    r = run('validate', model, 'e.json', 't9.csv', 't1.csv')
+    r = run('validate', model, 'e.json', t9, t1)
     assert r.returncode == 0, r.stderr
     # calibrated for zero alarms: isolated exceedances may remain, alarms may not
     import re
