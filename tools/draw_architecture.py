@@ -49,12 +49,14 @@ LAYERS = [
 
 # front end: (title, modules, the layers it drives)
 FRONTS = [
-    ('modelerr CLI', 'cli.py: simulate, estimate,\nvalidate, monitor, plot, demo',
+    ('modelerr CLI', 'cli.py, report.py, plot.py,\nops.py, demo.py, mission.py',
      'CSV or bag -> records -> batch\nsensitivities -> solver -> RMI'),
     ('ROS 2 nodes', 'nodes/estimator.py (learn, solve)\nnodes/rmi_monitor.py (monitor)',
      'messages -> adapters -> Sampler ->\nStreamingEstimator / IntervalMonitor'),
     ('bag tools', 'bag.py, player.py: read, write,\nreplay, record, publish',
      'bag -> adapters -> Sampler -> records;\nrecords -> stamped messages'),
+    ('fleet (Dask)', 'fleet.py: estimate, validate,\ncross-validate on a cluster',
+     'records and rows on the workers,\nthe LP on the driver'),
 ]
 
 
@@ -90,8 +92,9 @@ def draw(out: Path) -> None:
             va='center', ha='right', fontsize=9, color='#4a6fa5')
     # front ends at the right: what each one is and which layers it drives
     fx, fw = 8.3, 3.55
+    step = 1.9
     for j, (title, detail, uses) in enumerate(FRONTS):
-        y = top - j * 2.0 - 1.75
+        y = top - j * step - 1.75
         ax.add_patch(FancyBboxPatch((fx, y), fw, 1.6,
                                     boxstyle='round,pad=0.02,rounding_size=0.08',
                                     fc='#fbeee0', ec='#b5651d', lw=1.2))
@@ -99,7 +102,7 @@ def draw(out: Path) -> None:
         ax.text(fx + 0.15, y + 0.88, detail, fontsize=8.6, va='center', family='monospace')
         ax.text(fx + 0.15, y + 0.3, uses, fontsize=8.6, va='center', color='#7a4210',
                 style='italic')
-    ax.text(fx, top - 3 * 2.0 - 0.05,
+    ax.text(fx, top - len(FRONTS) * step - 0.05,
             'front ends: thin layers over the same\npath, so the CLI, the nodes and the bag\n'
             'tools give the same samples, estimates\nand intervals for the same data',
             fontsize=9, va='top', color='#444444')
