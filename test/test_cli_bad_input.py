@@ -176,8 +176,10 @@ CASES = [
      {'m.yaml': model_with(time_domain='x' * 200000)}, r'time_domain .*chars'),
     ('model-file-over-limit', E.replace('model.yaml', 'm.yaml'),
      {'m.yaml': '#' * (17 * 2 ** 20) + '\n'}, r'over the 16 MB limit'),
-    ('model-400-states', E.replace('model.yaml', 'm.yaml'), {'m.yaml': big_model(400)},
-     r'400 states; the limit is 100'),
+    # one state over the limit (the refusal does not depend on how far over; 400 states took
+    # 4 s of YAML parsing for the same message)
+    ('model-101-states', E.replace('model.yaml', 'm.yaml'), {'m.yaml': big_model(101)},
+     r'101 states; the limit is 100'),
     ('model-not-a-mapping', E.replace('model.yaml', 'm.yaml'), {'m.yaml': '- 1\n- 2\n'},
      r'must be a YAML mapping'),
     ('model-missing', 'estimate nope.yaml train.csv -o out.json', {},
