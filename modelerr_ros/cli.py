@@ -39,10 +39,11 @@ for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
 import numpy as np  # noqa: E402
 
 # The package modules the commands use. Three are imported by the one command that needs
-# them, so that `modelerr --help` and every other command start without them (together about
-# 35 ms of start-up, measured): .demo and .mission (`modelerr demo`, which also load the F-16
-# comparison) and .fleet (`--workers` / `--dask`). The optional stacks (rclpy and the ROS
-# messages, rosbags, matplotlib, dask) are imported inside the functions that use them.
+# them, so that `modelerr --help` and every other command start without them: .demo and
+# .mission (`modelerr demo`; they also load the F-16 comparison) and .fleet (`--workers` /
+# `--dask`), together 35 ms of start-up when the bytecode is not cached (measured on a loaded
+# 2-core VM). The optional stacks (rclpy and the ROS messages, rosbags, matplotlib, dask) are
+# imported inside the functions that use them.
 from . import __version__  # noqa: E402
 from .bag import (  # noqa: E402
     bag_info, DEFAULT_RECORD_TOPICS, is_bag, read_bag, record, replay, write_bag,
