@@ -176,8 +176,10 @@ CASES = [
      {'m.yaml': model_with(time_domain='x' * 200000)}, r'time_domain .*chars'),
     ('model-file-over-limit', E.replace('model.yaml', 'm.yaml'),
      {'m.yaml': '#' * (17 * 2 ** 20) + '\n'}, r'over the 16 MB limit'),
-    ('model-400-states', E.replace('model.yaml', 'm.yaml'), {'m.yaml': big_model(400)},
-     r'400 states; the limit is 100'),
+    # one state over the limit (the refusal does not depend on how far over; 400 states took
+    # 4 s of YAML parsing for the same message)
+    ('model-101-states', E.replace('model.yaml', 'm.yaml'), {'m.yaml': big_model(101)},
+     r'101 states; the limit is 100'),
     ('model-not-a-mapping', E.replace('model.yaml', 'm.yaml'), {'m.yaml': '- 1\n- 2\n'},
      r'must be a YAML mapping'),
     ('model-missing', 'estimate nope.yaml train.csv -o out.json', {},
@@ -400,15 +402,14 @@ def test_simulated_bag_appears_only_when_complete(tmp_path, monkeypatch, capsys,
     """``simulate --bag`` writes in a hidden folder; the bag's name appears only when closed."""
     monkeypatch.chdir(tmp_path)
     if fail:
-        import modelerr_ros.player as player
-        real = player.record_messages
+        real = cli.record_messages   # the name the command line calls (imported at its top)
 
         def fail_midway(*a, **kw):
             for i, item in enumerate(real(*a, **kw)):
                 if i == 100:
                     raise OSError(28, 'No space left on device')
                 yield item
-        monkeypatch.setattr(player, 'record_messages', fail_midway)
+        monkeypatch.setattr(cli, 'record_messages', fail_midway)
     code = cli.main(['simulate', 'f16', '--bag', 'b', '-o', 'b.csv', '--duration', '10'])
     err = capsys.readouterr().err
     if fail:
