@@ -15,104 +15,160 @@
 """
 Streaming estimator: ingest samples one at a time, estimate on demand.
 
-Ingest updates the nominal state and the sensitivities recursively (bounded work per sample)
-and appends the sample's rows to a store that only grows. :meth:`StreamingEstimator.snapshot`
-returns read-only views of the rows so far; :meth:`StreamingEstimator.estimate` solves on a
-snapshot without touching the ingest state, so a worker thread can solve while samples keep
-arriving.
+Ingest stores what a sample is (its time, inputs and outputs, NaN for a missing or masked
+output) in preallocated float64 arrays that grow geometrically: 8 (1 + r + m) bytes a sample,
+40 for the F-16 model, whatever the number of uncertain entries. Everything else (the nominal
+response, the sensitivities, the rows) is recomputed at solve time, under the model the solve
+needs. :meth:`StreamingEstimator.snapshot` returns read-only views of the samples so far;
+:meth:`StreamingEstimator.estimate` solves on a snapshot without touching the ingest state, so
+a worker thread can solve while samples keep arriving.
+
+A solve is the batch estimate on the snapshot's samples (:func:`solve_samples`), with two
+differences that leave its result where the batch estimate's is (within the correction's
+convergence tolerance; tests): the correction iterations start from the previous solve's
+correction (warm start), and the tolerance LP's constraint generation starts from the rows the
+previous solve's LP held. For open-loop models with slow entries the nominal response and the
+sensitivities are simulated a segment at a time (:func:`simulate_segments`), and the
+least-squares terms and the LP rows are taken from each segment as it is made, so nothing of
+size (samples x outputs x entries) but the LP rows of the last simulation is ever held.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 import json
 import math
 from pathlib import Path
 import threading
-from typing import Any, Sequence
+import time as _time
+from typing import Any, Callable, Iterator, Sequence
 import zipfile
 
 import numpy as np
 import numpy.typing as npt
 
-from .errors import DataError, EstimateError
-from .estimate import Estimate
+from .correction import solve_normal
+from .errors import DataError, EstimateError, InfeasibleError, ModelError
+from .estimate import (
+    CorrectionInfo, Coverage, Estimate, LPSummary, ParameterEstimate, RecordInfo,
+)
 from .fileio import atomic_file
-from .model import LinearModel
+from .lp import generate, RowBlock
+from .model import Discretization, LinearModel
 from .records import DT_RTOL, Record
-from .sensitivity import Sensitivities, SensitivityFilter
+from .sensitivity import Sensitivities, sensitivities
 from .solver import estimate, EstimateOptions
+
+COVERAGE_RTOL = 1e-9      # as the batch estimate's coverage test
+SEGMENT_SAMPLES = 32768   # samples simulated at once by simulate_segments
+GROWTH = 1.5              # capacity factor of the sample arrays when full
 
 
 class _Grow:
-    """Append-only array; views handed out stay valid after growth."""
+    """Append-only float64 array, grown geometrically; views handed out stay valid."""
 
     def __init__(self, shape: tuple[int, ...], capacity: int = 1024) -> None:
         self.data = np.empty((capacity,) + shape)
         self.size = 0
 
-    def append(self, row: np.ndarray) -> None:
+    def append(self, row: np.ndarray | float) -> None:
         if self.size == self.data.shape[0]:
-            new = np.empty((2 * self.data.shape[0],) + self.data.shape[1:])
+            cap = max(int(self.data.shape[0] * GROWTH), self.data.shape[0] + 1024)
+            new = np.empty((cap,) + self.data.shape[1:])
             new[:self.size] = self.data[:self.size]
             self.data = new
         self.data[self.size] = row
         self.size += 1
 
+    def set(self, arr: np.ndarray) -> None:
+        self.data = np.array(arr, dtype=float)
+        self.size = self.data.shape[0]
+
     def view(self, n: int) -> np.ndarray:
-        v = self.data[:n]
-        v = v.view()
+        v = self.data[:n].view()
         v.setflags(write=False)
         return v
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.data.nbytes)
 
 
 @dataclass(frozen=True)
 class RecordRows:
-    """Read-only snapshot of one record's samples and rows."""
+    """
+    Read-only snapshot of one record's samples.
+
+    Attributes
+    ----------
+    record : Record
+        Time, inputs, outputs (NaN: missing, or masked because not learned).
+    x0 : ndarray
+        The initial state (fitted to the warm-up for a record started mid-flight).
+    warmup : int
+        Samples at the start that only serve the initial-state fit (no rows).
+    key : int
+        The record's index in its estimator (stable until a reset).
+
+    """
 
     record: Record
-    sens: Sensitivities
     x0: np.ndarray
     warmup: int = 0
+    key: int = -1
+    model: LinearModel | None = field(default=None, repr=False, compare=False)
+    window: int | None = field(default=None, repr=False, compare=False)
+    gain: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    @cached_property
+    def sens(self) -> Sensitivities:
+        """Nominal response and sensitivities under the nominal model (computed on first use)."""
+        if self.model is None:
+            raise DataError('these samples carry no model to compute sensitivities with')
+        rec = self.record
+        if self.gain is None:
+            return sensitivities(self.model, rec.u, self.x0, self.window)
+        y = np.array(rec.y)
+        y[:self.warmup] = np.nan       # warm-up outputs serve the fit only, no innovation
+        return sensitivities(self.model, rec.u, self.x0, self.window, y=y, gain=self.gain)
 
 
 class _RecordStore:
-    def __init__(self, model: LinearModel, name: str, x0: np.ndarray, window: int,
-                 warmup: int = 0, gain: np.ndarray | None = None) -> None:
+    def __init__(self, model: LinearModel, name: str, x0: np.ndarray, warmup: int = 0,
+                 key: int = 0) -> None:
         self.name = name
         self.warmup = int(warmup)
+        self.key = int(key)
         self.x0 = np.array(x0, dtype=float)
-        n, r, m, Q = model.n, model.r, model.m, model.Q
         self.t = _Grow(())
-        self.u = _Grow((r,))
-        self.y = _Grow((m,))
-        self.x = _Grow((n,))
-        self.yn = _Grow((m,))
-        self.S = _Grow((m, Q))
-        self.coef = _Grow((m, Q))
-        self.filter = SensitivityFilter(model, x0, window, gain=gain)
+        self.u = _Grow((model.r,))
+        self.y = _Grow((model.m,))
         self.count = 0
 
-    def snapshot(self) -> RecordRows | None:
+    def snapshot(self, model: LinearModel, window: int, gain: np.ndarray | None
+                 ) -> RecordRows | None:
         n = self.count
         if n == 0:
             return None
         rec = Record(time=self.t.view(n), u=self.u.view(n), y=self.y.view(n), name=self.name)
-        sens = Sensitivities(x=self.x.view(n), yn=self.yn.view(n), S=self.S.view(n),
-                             coef=self.coef.view(n))
-        return RecordRows(rec, sens, self.x0, self.warmup)
+        return RecordRows(rec, self.x0, self.warmup, self.key, model, window, gain)
+
+    @property
+    def nbytes(self) -> int:
+        return self.t.nbytes + self.u.nbytes + self.y.nbytes
 
 
 class StreamingEstimator:
     """
-    Recursive sensitivities per sample, the batch solver on demand.
+    Samples stored as they come, the estimate solved on demand.
 
     Parameters
     ----------
     model : LinearModel
     options : EstimateOptions, optional
-        Passed to :func:`modelerr_ros.core.solver.estimate`; ``variation`` and ``window`` are
-        applied at ingest.
+        As for :func:`modelerr_ros.core.solver.estimate`; ``variation`` and ``window`` are
+        applied to the model once.
     warmup : int, optional
         0 (default): a record starts from the model's ``x0`` (or the one given to
         :meth:`new_record`). ``W > 0``: a record without a given ``x0`` (e.g. started
@@ -141,6 +197,11 @@ class StreamingEstimator:
         self.samples = 0
         self.warmup = int(warmup)
         self._warm: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._epoch = 0                       # bumped by reset: warm starts are dropped
+        self._start: np.ndarray | None = None  # correction to start the next solve from
+        self._lp_rows: dict[int, np.ndarray] = {}   # record key -> local LP rows last held
+        self._cache: dict[int, dict[str, Any]] = {}  # record key -> terms of the last solve
+        self._last: tuple[Any, Estimate] | None = None   # the last solve's samples and result
 
     # ------------------------------------------------------------------ ingest
     def new_record(self, name: str | None = None, x0: npt.ArrayLike | None = None,
@@ -166,7 +227,7 @@ class StreamingEstimator:
         self._pending_warmup = None
         store = _RecordStore(self.model, name or f'record{len(self._records)}',
                              self.model.x0 if x0 is None else np.asarray(x0, dtype=float),
-                             self.window, warmup, self.gain)
+                             warmup, len(self._records))
         self._records.append(store)
         self._current = store
         return store
@@ -175,8 +236,8 @@ class StreamingEstimator:
         """
         Add one sample (time ``t``, inputs ``u``, outputs ``y``).
 
-        An output given as NaN is missing: the nominal state and the sensitivities advance,
-        but that output gives no row (no LP constraint, no least-squares term).
+        An output given as NaN is missing: that output gives no row (no LP constraint, no
+        least-squares term); the nominal state goes on.
 
         Raises
         ------
@@ -221,28 +282,17 @@ class StreamingEstimator:
                 self._pending = (self._pending[0], x0)
                 store = self._open(warmup)
                 for t_w, u_w, y_w in W:   # outputs kept: the solver masks and refits
-                    self._store(store, t_w, u_w, y_w, warm=True)
+                    self._store(store, t_w, u_w, y_w)
                 return
             if store is None:
                 store = self._open()
             self._store(store, tt, uu, yy)
 
-    def _store(self, store: _RecordStore, tt: float, uu: np.ndarray, yy: np.ndarray,
-               warm: bool = False) -> None:
-        """
-        Advance the record's filter and append the sample's rows (lock held).
-
-        Warm-up outputs are stored (the solver refits the initial state to them) but do not
-        correct a predictor: they only serve the fit.
-        """
-        x, yn, S, coef = store.filter.step(uu, np.full_like(yy, np.nan) if warm else yy)
+    def _store(self, store: _RecordStore, tt: float, uu: np.ndarray, yy: np.ndarray) -> None:
+        """Append the sample (lock held)."""
         store.t.append(tt)
         store.u.append(uu)
         store.y.append(yy)
-        store.x.append(x)
-        store.yn.append(yn)
-        store.S.append(S)
-        store.coef.append(coef)
         store.count += 1
         self.samples += 1
 
@@ -254,12 +304,33 @@ class StreamingEstimator:
         for k in range(T.size):
             self.ingest(T[k], U[k], Y[k])
 
+    @property
+    def nbytes(self) -> int:
+        """Return the bytes held by the sample arrays (capacity, not only the samples)."""
+        with self._lock:
+            return sum(s.nbytes for s in self._records)
+
     # ------------------------------------------------------------------ solve
     def snapshot(self) -> list[RecordRows]:
-        """Return read-only views of every record's rows so far (cheap, no copy)."""
+        """Return read-only views of every record's samples so far (cheap, no copy)."""
         with self._lock:
-            snaps = [s.snapshot() for s in self._records]
+            snaps = [s.snapshot(self.model, self.window, self.gain) for s in self._records]
         return [s for s in snaps if s is not None and s.record.N >= 2]
+
+    def warm_start(self, est: Estimate | None) -> None:
+        """
+        Start the next solve's correction from ``est``'s (e.g. a resumed estimate).
+
+        Only a starting point: the solve iterates to the same result (within the correction's
+        convergence tolerance) from any start that converges.
+        """
+        if est is None:
+            self._start = None
+            return
+        c = np.asarray(est.corrections, dtype=float)
+        ok = (c.size == self.model.Q and np.all(np.isfinite(c)) and est.correction.enabled
+              and est.correction.converged)
+        self._start = c.copy() if ok else None
 
     def estimate(self, snapshot: Sequence[RecordRows] | None = None) -> Estimate:
         """Solve on a snapshot (default: now). Does not change the ingest state."""
@@ -268,24 +339,39 @@ class StreamingEstimator:
             raise DataError('no complete record yet: ingest at least 2 consecutive samples')
         opts = EstimateOptions(**{**self.options.__dict__, 'variation': None,
                                   'window': self.window})
-        est = estimate(self.model, [s.record for s in snaps], opts,
-                       base=[s.sens for s in snaps], x0s=[s.x0 for s in snaps],
-                       warmups=[s.warmup for s in snaps])
+        epoch = self._epoch
+        sig = (epoch, tuple((s.key, s.record.N, s.warmup) for s in snaps))
+        last = self._last
+        if last is not None and last[0] == sig:
+            return last[1]    # the same samples: the same estimate (a solve is deterministic)
+        start, rows, cache = self._start, self._lp_rows, self._cache
+        try:
+            est, used, cache = solve_samples(self.model, snaps, opts, start, rows, cache)
+        except ModelError:
+            if start is None:
+                raise
+            # a warm start that fails (e.g. a step to an unstable model) is retried from zero,
+            # as the batch estimate starts
+            est, used, cache = solve_samples(self.model, snaps, opts, None, rows)
+        if epoch == self._epoch:
+            # only a converged correction is a start: one stopped by the iteration limit is
+            # where the batch estimate's iterations happen to end
+            self._start = (np.asarray(est.corrections, dtype=float)
+                           if est.correction.enabled and est.correction.converged else None)
+            self._lp_rows, self._cache = used, cache
+            self._last = (sig, est)
         return est
 
     def restore(self, records: Sequence[tuple[Record, npt.ArrayLike | None]]) -> int:
         """
         Add saved records (e.g. from :func:`load_samples`) as closed records.
 
-        Their rows are computed in one batch (the same numbers as ingesting them one by one).
         Returns the number of samples restored; the next :meth:`ingest` starts a new record.
         """
-        from .sensitivity import sensitivities
-
         model = self.model
-        disc = model.discretize()
         count = 0
         stores = []
+        base = len(self._records)
         for item in records:
             rec, x0 = item[0], item[1]
             warm = int(item[2]) if len(item) > 2 else 0
@@ -297,22 +383,20 @@ class StreamingEstimator:
                 raise DataError(f'saved record {rec.name!r}: non-finite time or input')
             if T.size > 1 and np.any(np.abs(np.diff(T) - model.dt) > DT_RTOL * model.dt):
                 raise DataError(f'saved record {rec.name!r}: times are not spaced by dt')
+            if U.shape[0] != T.size or Y.shape[0] != T.size:
+                raise DataError(f'saved record {rec.name!r}: {T.size} times, {U.shape[0]} '
+                                f'inputs and {Y.shape[0]} outputs')
             x0v = model.x0 if x0 is None else np.asarray(x0, dtype=float)
-            Yp = Y
-            if warm and self.gain is not None:   # warm-up outputs only serve the fit
-                Yp = np.array(Y)
-                Yp[:warm] = np.nan
-            sens = sensitivities(model, U, x0v, self.window, disc,
-                                 **({} if self.gain is None else {'y': Yp, 'gain': self.gain}))
-            store = _RecordStore(model, rec.name, x0v, self.window, warm, self.gain)
-            for grow, arr in ((store.t, T), (store.u, U), (store.y, Y), (store.x, sens.x),
-                              (store.yn, sens.yn), (store.S, sens.S), (store.coef, sens.coef)):
-                grow.data = np.array(arr, dtype=float)
-                grow.size = arr.shape[0]
+            store = _RecordStore(model, rec.name, x0v, warm, base + len(stores))
+            store.t.set(T)
+            store.u.set(U)
+            store.y.set(Y)
             store.count = T.size
             stores.append(store)
             count += T.size
         with self._lock:
+            for k, st in enumerate(stores):
+                st.key = len(self._records) + k
             self._records.extend(stores)
             self._current = None
             self._pending = (None, None)
@@ -325,11 +409,468 @@ class StreamingEstimator:
         return len(self._records)
 
     def reset(self) -> None:
-        """Forget every sample."""
+        """Forget every sample (and the warm starts of the solves)."""
         with self._lock:
             self._records = []
             self._current = None
             self.samples = 0
+            self._epoch += 1
+            self._start = None
+            self._lp_rows = {}
+            self._cache = {}
+            self._last = None
+
+
+# ---------------------------------------------------------------------- the solve
+def _powers_t(A: np.ndarray, L: int) -> np.ndarray:
+    """Return ``(A^i)^T`` for ``i = 0 .. L-1``, shape (L, d, d)."""
+    d = A.shape[0]
+    P = np.empty((L, d, d))
+    P[0] = np.eye(d)
+    AT = A.T
+    for i in range(1, L):
+        np.matmul(P[i - 1], AT, out=P[i])
+    return P
+
+
+def block_length(G: int) -> int:
+    """Return the block length of :func:`lti_scan` for ``G`` samples (about sqrt(G))."""
+    return max(2, int(math.ceil(math.sqrt(G))))
+
+
+def lti_scan(A: np.ndarray, F: np.ndarray, z0: np.ndarray, G: int,
+             PT: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """
+    States of ``z(p+1) = A z(p) + f(p)`` from ``z(0) = z0``, blocks of samples at once.
+
+    Parameters
+    ----------
+    A : ndarray (d, d)
+    F : ndarray (L, B, c, d)
+        Forcing in block layout: ``f(j L + i)`` of system ``k`` at ``F[i, j, k]``, for
+        ``c`` systems sharing ``A`` (``B`` blocks of ``L`` samples; zero past ``G``).
+    z0 : ndarray (c, d)
+    G : int
+        Samples wanted (``<= L B``).
+    PT : ndarray (L, d, d), optional
+        ``(A^i)^T`` for ``i < L`` (:func:`_powers_t`).
+
+    Returns
+    -------
+    Z : ndarray (L, B, c, d)
+        ``z(j L + i)`` at ``Z[i, j]`` (entries past ``G`` are padding).
+    z_next : ndarray (c, d)
+        ``z(G)``, the state the next segment starts from.
+
+    The zero-state response of every block is one recursion run over all blocks at once
+    (``L`` products), the block start states are the recursion over blocks (``B`` small
+    products with ``A^L``), and each block's free response ``A^i z(j L)`` is added in one
+    product. No change of coordinates: the powers of ``A`` itself, so poles near 1 lose
+    nothing (equal to the plain recursion to rounding, test).
+    """
+    L, B, c, d = F.shape
+    if PT is None:
+        PT = _powers_t(A, L)
+    AT = A.T
+    Z = np.empty((L, B, c, d))
+    Z[0] = 0.0
+    Z2 = Z.reshape(L, B * c, d)
+    F2 = F.reshape(L, B * c, d)
+    for i in range(1, L):
+        np.matmul(Z2[i - 1], AT, out=Z2[i])
+        Z2[i] += F2[i - 1]
+    # start of block j: z(jL) = A^L z((j-1)L) + A w_{j-1}(L-1) + f(jL - 1)
+    E = (Z2[L - 1] @ AT + F2[L - 1]).reshape(B, c, d)
+    ALT = PT[L - 1] @ AT
+    starts = np.empty((B, c, d))
+    st = np.asarray(z0, dtype=float).reshape(c, d)
+    starts[0] = st
+    for j in range(1, B):
+        st = st @ ALT + E[j - 1]
+        starts[j] = st
+    Z2 += np.matmul(starts.reshape(B * c, d), PT)
+    jl, il = divmod(G - 1, L)
+    z_next = Z[il, jl] @ AT + F[il, jl]
+    return Z, z_next
+
+
+def to_samples(X: np.ndarray, G: int) -> np.ndarray:
+    """Block layout (L, B, ...) -> sample order (G, ...)."""
+    L, B = X.shape[:2]
+    return X.swapaxes(0, 1).reshape((B * L,) + X.shape[2:])[:G]
+
+
+def _blocks(X: np.ndarray, L: int, B: int) -> np.ndarray:
+    """Sample order (G, ...) -> block layout (L, B, ...) padded with NaN (a copy)."""
+    out = np.full((B * L,) + X.shape[1:], np.nan)
+    out[:X.shape[0]] = X
+    return out.reshape((B, L) + X.shape[1:]).swapaxes(0, 1)
+
+
+@dataclass
+class SegmentState:
+    """Where a record's simulation stands: its next sample and the states there."""
+
+    count: int
+    x: np.ndarray       # (1, n)
+    s: np.ndarray       # (Q_dyn, n)
+
+
+def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
+                      x0: np.ndarray, state: SegmentState | None = None,
+                      segment: int = SEGMENT_SAMPLES, out: SegmentState | None = None
+                      ) -> Iterator[tuple[int, int, np.ndarray, np.ndarray]]:
+    """
+    Nominal output and signed sensitivities of an open-loop model, a segment at a time.
+
+    The same quantities as :func:`modelerr_ros.core.sensitivity.sensitivities` (``yn`` and
+    ``S``; ``|S|`` are the interval coefficients of slow entries), yielded in block layout
+    as ``(start, end, yn (L, B, m), S (L, B, m, Q))`` for consecutive segments of at most
+    ``segment`` samples (:func:`to_samples` gives sample order); the states carry over from
+    one segment to the next. ``state`` resumes from a sample other than 0 (from an earlier
+    call's ``out``, which is filled with the state after the last sample).
+    """
+    N, n, m, Q = u.shape[0], model.n, model.m, model.Q
+    dyn = model.dynamic_index
+    Qd = dyn.size
+    Ad, Bd, C, D = disc.Ad, disc.Bd, model.C, model.D
+    GfT = disc.G.reshape(Qd * n, n).T if Qd else None
+    HfT = disc.H.reshape(Qd * n, -1).T if Qd and disc.H.size else None
+    static = [(q, e) for q, e in enumerate(model.uncertain) if e.matrix in ('C', 'D')]
+    all_dyn = Qd == Q and np.array_equal(dyn, np.arange(Q))
+    if state is None:
+        first, x, s = 0, np.array(x0, dtype=float).reshape(1, n), np.zeros((Qd, n))
+    else:
+        first, x, s = state.count, state.x, state.s
+    Ps: dict[int, np.ndarray] = {}
+    for a in range(first, N, segment):
+        b = min(N, a + segment)
+        G = b - a
+        L = block_length(G)
+        B = -(-G // L)
+        if L not in Ps:
+            Ps[L] = _powers_t(Ad, L)
+        Ub = _blocks(u[a:b], L, B)
+        Ub[np.isnan(Ub)] = 0.0
+        Xb, x = lti_scan(Ad, (Ub @ Bd.T)[:, :, None, :], x, G, Ps[L])
+        X = Xb[:, :, 0, :]                                     # (L, B, n)
+        yn = X @ C.T + Ub @ D.T
+        if Qd:
+            Fs = X @ GfT
+            if HfT is not None:
+                Fs += Ub @ HfT
+            Sb, s = lti_scan(Ad, Fs.reshape(L, B, Qd, n), s, G, Ps[L])
+            Sd = np.ascontiguousarray((Sb @ C.T).swapaxes(2, 3))   # (L, B, m, Qd)
+        if all_dyn:
+            S = Sd
+        else:
+            S = np.zeros((L, B, m, Q))
+            if Qd:
+                S[..., dyn] = Sd
+            for q, e in static:
+                S[:, :, e.row, q] = X[:, :, e.col] if e.matrix == 'C' else Ub[:, :, e.col]
+        yield a, b, yn, S
+    if out is not None:
+        out.count, out.x, out.s = N, x, s
+
+
+class _Rows(RowBlock):
+    """
+    One record's LP rows, with the rows its previous solve held to start from.
+
+    :func:`modelerr_ros.core.lp.generate` is exact from any starting set; a good one (the
+    previous solve's rows, which differ little) saves the search for the easiest rows and
+    most of the rounds.
+    """
+
+    def __init__(self, coef, b, cost, ub, offset, label, warm: np.ndarray | None) -> None:
+        super().__init__(coef, b, cost, ub, offset, label)
+        self.warm = None
+        if warm is not None and warm.size:
+            w = np.unique(np.asarray(warm, dtype=np.int64))
+            idx = np.searchsorted(self.pos, w)
+            ok = idx < self.pos.size
+            idx = idx[ok]
+            idx = idx[self.pos[idx] == w[ok]]      # rows that still need a tolerance
+            self.warm = idx if idx.size else None
+        self.held: np.ndarray | None = None
+
+    def check(self) -> tuple[int, int, str, float, bool]:
+        if np.all(np.isinf(self.ub)):
+            # with no upper bound a row is met unless every coefficient is zero (as the
+            # general check says, without its products)
+            bad = np.flatnonzero(~np.any(self.a > 0, axis=1))
+            if not bad.size:
+                return int(self.pos.size), 0, '', 0.0, False
+            i = int(bad[0])
+            return (int(self.pos.size), int(bad.size), self.label(int(self.pos[i])),
+                    float(self.b[i]), True)
+        return super().check()
+
+    def easiest(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.warm is None:
+            return super().easiest(k)
+        # the previous rows first (keys below any hardness), in id order
+        sel = self.warm
+        return self._ids(sel), np.full(sel.size, -1.0), self.a[sel]
+
+    def violated(self, tau: np.ndarray, in_set: np.ndarray, k: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self.held = in_set
+        return super().violated(tau, in_set, k)
+
+
+def _dispatch(sources: Sequence[RowBlock]) -> Callable[..., list]:
+    """``apply`` for :func:`generate` that lets each source's own methods answer."""
+    def apply(fn, *args):
+        name = getattr(fn, '__name__', '')
+        if getattr(RowBlock, name, None) is fn:
+            return [getattr(src, name)(*args) for src in sources]
+        return [fn(src, *args) for src in sources]
+    return apply
+
+
+def _label(records: Sequence[Record], outputs: Sequence[str]) -> Callable[[int], str]:
+    m = len(outputs)
+    offsets = np.cumsum([0] + [r.N * m for r in records])
+
+    def label(row: int) -> str:
+        k = int(np.searchsorted(offsets, row, side='right') - 1)
+        rec = records[k]
+        p, o = divmod(row - int(offsets[k]), m)
+        return (f'record {rec.name!r} sample {p} (time {rec.time[p]:.6g} s), output '
+                f'{outputs[o]!r}')
+    return label
+
+
+def fast_path(model: LinearModel, opts: EstimateOptions) -> bool:
+    """Say whether :func:`solve_samples` simulates by segments (else: the batch solver)."""
+    rapid = any(model.uncertain[q].variation == 'rapid' for q in model.dynamic_index)
+    return (model.observer is None and not rapid and opts.lp_method == 'generation'
+            and not opts.reject_outliers)
+
+
+def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
+                  options: EstimateOptions | None = None, start: npt.ArrayLike | None = None,
+                  lp_rows: dict[int, np.ndarray] | None = None,
+                  cache: dict[int, dict[str, Any]] | None = None
+                  ) -> tuple[Estimate, dict[int, np.ndarray], dict[int, dict[str, Any]]]:
+    """
+    The batch estimate (:func:`modelerr_ros.core.solver.estimate`) on stored samples.
+
+    Parameters
+    ----------
+    model : LinearModel
+        The nominal model (``options.variation`` already applied).
+    snaps : sequence of RecordRows
+        The records with their initial states and warm-ups.
+    options : EstimateOptions, optional
+    start : array_like (Q,), optional
+        Correction to start the iterations from (default zero, as the batch estimate). The
+        iterations stop, as the batch's, at the first step whose relative size is at most
+        ``correction.tol``, so from a start near the result (the previous solve's) one or two
+        steps are taken instead of four or five.
+    lp_rows : dict, optional
+        Record key -> local LP row indices to start constraint generation from.
+    cache : dict, optional
+        The third value an earlier call returned: per record, its least-squares terms under
+        that call's final correction and the states after its last sample. When the
+        iterations start from that correction (``start``), those records only simulate
+        their new samples for the first step.
+
+    Returns
+    -------
+    Estimate, dict, dict
+        The estimate, the LP rows it held (record key -> local row indices) and the cache
+        for the next call.
+
+    """
+    opts = options or EstimateOptions()
+    records = [s.record for s in snaps]
+    if not fast_path(model, opts):
+        est = estimate(model, records, opts, x0s=[s.x0 for s in snaps],
+                       warmups=[s.warmup for s in snaps])
+        return est, {}, {}
+    t_start = _time.perf_counter()
+    timings: dict[str, float] = {}
+    if not records:
+        raise DataError('no records given: pass at least one data file')
+    if model.Q == 0:
+        raise ModelError(f'model {model.name!r} has no uncertain entries: list them under '
+                         "'uncertain'")
+    window = model.default_window() if opts.window is None else int(opts.window)
+    warm = [int(s.warmup) for s in snaps]
+    x0s = [np.asarray(s.x0, dtype=float) for s in snaps]
+    for r, w in zip(records, warm):
+        if w and r.N <= w:
+            raise DataError(f'record {r.name!r} has {r.N} samples, not more than its '
+                            f'warm-up of {w}')
+    # warm-up outputs give no rows; they serve the initial-state fit
+    ys = [r.y if not w else np.concatenate([np.full((w, r.y.shape[1]), np.nan), r.y[w:]])
+          for r, w in zip(records, warm)]
+    W = model.weights
+    settings = model.correction
+    do_corr = settings.enabled if opts.correction is None else bool(opts.correction)
+    max_it = settings.iterations if opts.iterations is None else int(opts.iterations)
+    ow = settings.output_weights
+    m, Q = model.m, model.Q
+
+    def refit(current: LinearModel, disc: Discretization) -> None:
+        if any(warm):
+            from .initial import estimate_x0
+            for i, (r, w) in enumerate(zip(records, warm)):
+                if w:
+                    x0s[i] = estimate_x0(current, r.u[:w], r.y[:w], disc=disc)
+
+    def checked(c: np.ndarray) -> LinearModel:
+        current = model.with_correction(c)
+        try:
+            current.validated()
+        except ModelError as exc:
+            raise ModelError(f'the constant correction makes the model unstable ({exc}); '
+                             'disable it (--no-correction) or raise correction.g') from None
+        return current
+
+    noise = np.asarray(model.noise, dtype=float)
+    WW = np.outer(W, W)
+    if ow is not None:
+        ow = np.asarray(ow, dtype=float)
+    cache = cache or {}
+    new_cache: dict[int, dict[str, Any]] = {}
+
+    def normal(current: LinearModel, disc: Discretization, c: np.ndarray,
+               rows: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Sum the least-squares terms over every record; with ``rows``, keep the LP rows.
+
+        A record whose terms under this very correction are in the cache (the previous
+        solve's last simulation) only simulates its new samples, from the cached states.
+        """
+        A, r = np.zeros((Q, Q)), np.zeros(Q)
+        new_cache.clear()
+        for i, rec in enumerate(records):
+            key = snaps[i].key
+            ent = cache.get(key) if rows is None else None
+            if ent is not None and not (ent['count'] <= rec.N and np.array_equal(ent['c'], c)
+                                        and np.array_equal(ent['x0'], x0s[i])):
+                ent = None
+            if ent is not None:
+                Ak, rk = ent['A'].copy(), ent['r'].copy()
+                state = SegmentState(ent['count'], ent['x'], ent['s'])
+            else:
+                Ak, rk, state = np.zeros((Q, Q)), np.zeros(Q), None
+            out = SegmentState(0, np.empty(0), np.empty(0))
+            if rows is not None:
+                coef = np.empty((rec.N * m, Q))
+                b = np.empty(rec.N * m)
+            for a0, b0, yn, S in simulate_segments(current, disc, rec.u, x0s[i], state,
+                                                   out=out):
+                G = b0 - a0
+                L, B = yn.shape[:2]
+                e = _blocks(ys[i][a0:b0], L, B) - yn      # NaN: missing, masked or padding
+                miss = np.isnan(e)
+                if rows is not None:
+                    coef[a0 * m:b0 * m] = np.abs(to_samples(S, G)).reshape(-1, Q)
+                    es = to_samples(e, G)
+                    b[a0 * m:b0 * m] = np.where(np.isnan(es), 0.0, np.maximum(
+                        np.abs(es) - noise[None, :], 0.0)).reshape(-1)
+                if do_corr:
+                    if miss.any():
+                        e = np.where(miss, 0.0, e)
+                        S = np.where(miss[..., None], 0.0, S)
+                    if ow is not None:
+                        S = S * ow[None, None, :, None]
+                        e = e * ow[None, None, :]
+                    M = S.reshape(-1, Q)
+                    # normal_terms' sums with the 1/W scaling taken out of the products
+                    Ak += (M.T @ M) / WW
+                    rk += (M.T @ e.reshape(-1)) / W
+            if rows is not None:
+                rows.append((coef, b))
+            if do_corr:
+                new_cache[key] = {'c': np.array(c), 'x0': np.array(x0s[i]), 'count': rec.N,
+                                  'A': Ak.copy(), 'r': rk.copy(), 'x': out.x, 's': out.s}
+            A += Ak
+            r += rk
+        return A, r
+
+    t0 = _time.perf_counter()
+    c = np.zeros(Q) if (start is None or not do_corr) else np.asarray(start, dtype=float)
+    current = model if not np.any(c) else checked(c)
+    disc = current.discretize()
+    refit(current, disc)
+    timings['sensitivities'] = 0.0
+    steps: list[float] = []
+    converged = False
+    rows: list = []
+    if do_corr and max_it > 0:
+        A, r = normal(current, disc, c)
+        for it in range(max_it):
+            d = solve_normal(A, r, W, settings.g, c)
+            c = c + d
+            steps.append(float(np.max(np.abs(W * d))))
+            current = checked(c)
+            disc = current.discretize()
+            refit(current, disc)
+            last = steps[-1] <= settings.tol or it == max_it - 1
+            A, r = normal(current, disc, c, rows if last else None)
+            if steps[-1] <= settings.tol:
+                converged = True
+                break
+    else:
+        normal(current, disc, c, rows)
+    timings['correction'] = _time.perf_counter() - t0
+
+    coef = np.concatenate([cf for cf, _ in rows]) if len(rows) > 1 else rows[0][0]
+    b = np.concatenate([bb for _, bb in rows]) if len(rows) > 1 else rows[0][1]
+    rows = []
+    F = np.asarray(W, dtype=float)
+    ub = model.uppers * F
+    blocks = np.cumsum([0] + [rec.N * m for rec in records])
+    label = _label(records, model.outputs)
+    lp_rows = lp_rows or {}
+    sources = [_Rows(coef[lo:hi], b[lo:hi], F, ub, int(lo),
+                     (lambda off: (lambda i: label(off + i)))(int(lo)),
+                     lp_rows.get(s.key))
+               for s, lo, hi in zip(snaps, blocks[:-1], blocks[1:])]
+    n_warm = sum(0 if src.warm is None else src.warm.size for src in sources)
+    try:
+        res = generate(_dispatch(sources), F, ub, batch=max(50, 10 * Q, n_warm))
+    except InfeasibleError as exc:
+        from .solver import _allowance_hint
+        raise InfeasibleError(f'{exc}{_allowance_hint(coef, b, noise, model.outputs)}'
+                              ) from None
+    timings['lp'] = res.seconds
+    held = {}
+    for s, src in zip(snaps, sources):
+        if src.held is not None:
+            loc = src.held[(src.held >= src.offset) & (src.held < src.offset + src.rows)]
+            held[s.key] = loc - src.offset
+    t = res.tolerances
+    half = coef @ t
+    rows_out = b > half * (1.0 + COVERAGE_RTOL)
+    per_sample = rows_out.reshape(-1, m).any(axis=1)
+    coverage = Coverage(samples=int(sum(r.N for r in records)), rows=int(b.size),
+                        outside=int(per_sample.sum()), rows_outside=int(rows_out.sum()))
+    params = tuple(ParameterEstimate(name=e.name, matrix=e.matrix, row=e.row, col=e.col,
+                                     nominal=float(model.matrix(e.matrix)[e.row, e.col]),
+                                     correction=float(c[q]), tolerance=float(t[q]),
+                                     variation=e.variation, weight=e.weight)
+                   for q, e in enumerate(model.uncertain))
+    lp = LPSummary(status=res.status, objective=res.objective, rows=res.rows,
+                   rows_positive=res.rows_positive, rows_used=res.rows_used,
+                   rows_active=res.rows_active, iterations=res.iterations, seconds=res.seconds,
+                   method=res.method, bump=res.bump)
+    timings['total'] = _time.perf_counter() - t_start
+    est = Estimate(
+        model=current, parameters=params, lp=lp, coverage=coverage,
+        correction=CorrectionInfo(enabled=do_corr, g=settings.g, iterations=len(steps),
+                                  converged=converged, steps=tuple(steps)),
+        noise=np.array(model.noise), margin=1.0, window=window,
+        records=tuple(RecordInfo(r.name, r.N, float(r.time[0]), float(r.time[-1]))
+                      for r in records),
+        outliers=(), timings=timings, observer=None)
+    return est, held, dict(new_cache)
 
 
 # ---------------------------------------------------------------------- sample files
