@@ -415,10 +415,11 @@ def test_rogue_estimates_on_the_topic_are_rejected_and_the_good_one_kept(tmp_pat
 
 
 def _samples(path):
-    from modelerr_ros.core.stream import load_samples, samples_path
+    from modelerr_ros.core.stream import resume_samples
     from modelerr_ros.examples.f16 import f16_model
 
-    return load_samples(samples_path(path), f16_model())
+    # the node's samples file (the append-only log) as a restart reads it
+    return resume_samples(path, f16_model()).records
 
 
 @pytest.mark.parametrize('when', ['during_ingest', 'after_the_flight'])

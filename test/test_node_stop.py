@@ -126,7 +126,7 @@ def clean_exit(proc):
 
 def test_sigint_from_any_state_exits_cleanly(tmp_path, flights, domain, listener):
     from modelerr_ros.core.estimate import Estimate
-    from modelerr_ros.core.stream import load_samples, samples_path
+    from modelerr_ros.core.stream import resume_samples, samples_path
     from modelerr_ros.examples.f16 import f16_model
 
     rng = np.random.default_rng(20261213)
@@ -175,7 +175,7 @@ def test_sigint_from_any_state_exits_cleanly(tmp_path, flights, domain, listener
         clean_exit(rmi)
         # the files are whole, whatever the stop interrupted
         Estimate.load(est_file).check_model(model)
-        assert sum(r.N for r, *_ in load_samples(samples_path(est_file), model)) >= N
+        assert sum(r.N for r, *_ in resume_samples(est_file, model).records) >= N
     # the states were exercised: a solve was under way at many of the stops
     assert solving_at_stop >= TRIALS // 4, solving_at_stop
 

@@ -883,6 +883,36 @@ def samples_path(estimate_path: str | Path) -> Path:
     return p.with_name(p.stem + '.samples.npz')
 
 
+@dataclass(frozen=True)
+class ResumeSamples:
+    """The samples a restarted estimator takes: from which file, and what was ignored."""
+
+    records: list
+    path: Path
+    valid: int | None = None     # the log's bytes of whole blocks (None: an .npz)
+    ignored: int = 0             # the log's bytes of a torn last write, not read
+
+
+def resume_samples(estimate_path: str | Path, model: LinearModel) -> ResumeSamples | None:
+    """
+    Read the samples beside an estimate file for a restart (None: there are none).
+
+    The node's append-only log (``<name>.samples.bin``, :mod:`modelerr_ros.core.samplelog`)
+    unless the ``.samples.npz`` that ``modelerr estimate`` writes is newer (an offline
+    estimate written over the node's files) or the only one.
+    """
+    from .samplelog import log_path, read_log
+
+    log, npz = log_path(estimate_path), samples_path(estimate_path)
+    if log.exists() and (not npz.exists()
+                         or log.stat().st_mtime_ns >= npz.stat().st_mtime_ns):
+        recs, valid, ignored = read_log(log, model)
+        return ResumeSamples(recs, log, valid, ignored)
+    if npz.exists():
+        return ResumeSamples(load_samples(npz, model), npz)
+    return None
+
+
 def save_samples(path: str | Path, rows: Sequence[RecordRows] | Sequence[tuple[Record, Any]],
                  model: LinearModel) -> None:
     """

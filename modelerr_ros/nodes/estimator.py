@@ -42,7 +42,8 @@ from ..core.errors import ModelerrError, UsageError
 from ..core.estimate import Estimate
 from ..core.lp import METHODS as LP_METHODS
 from ..core.solver import EstimateOptions
-from ..core.stream import load_samples, samples_path, save_samples, StreamingEstimator
+from ..core.samplelog import log_path, SampleLog
+from ..core.stream import resume_samples, StreamingEstimator
 
 MODES = ('adaptive', 'learn_then_monitor')
 CORRECTIONS = ('model', 'on', 'off')
@@ -87,7 +88,7 @@ def read_config(params: common.Parameters) -> EstimatorConfig:
         estimate_file=d('estimate_file', common.default_estimate_file(getattr(params, 'node',
                                                                               None)),
                         'estimate JSON written after every solve and at a stop (samples beside '
-                        'it as .samples.npz); default: <namespace>_<node>.json under '
+                        'it as .samples.bin, appended); default: <namespace>_<node>.json under '
                         '$XDG_STATE_HOME/modelerr_ros (~/.local/state/modelerr_ros); empty: no '
                         'file'),
         resume=d('resume', False, 'start from estimate_file and its samples: publish the '
@@ -130,6 +131,9 @@ class EstimatorNode(Node):
             self.model, self.cfg.options(),
             warmup=self.cfg.inputs.warmup(self.model))
         self.sampler = self.router.sampler
+        # the samples file, appended at every solve and at a stop
+        self.samples_log = (SampleLog(log_path(self.cfg.estimate_file), self.model)
+                            if self.cfg.estimate_file else None)
         self._record_id: int | None = None
         self._was_reset = False
         self._margin = 1.0   # the resumed estimate's margin, kept on every re-solve
@@ -435,7 +439,7 @@ class EstimatorNode(Node):
             self.publish_estimate(est)
         if self.cfg.estimate_file:
             try:
-                save_samples(samples_path(self.cfg.estimate_file), snap, self.model)
+                self.samples_log.write(snap)
                 est.save(self.cfg.estimate_file)
                 self.write_error = ''
             except OSError as exc:
@@ -458,30 +462,54 @@ class EstimatorNode(Node):
             if self.context.ok() and not self._stop.is_set():
                 raise
 
+    def _restore(self) -> tuple[int, Path] | None:
+        """Take the samples beside ``estimate_file`` (the node's log or an offline .npz)."""
+        path = self.cfg.estimate_file
+        try:
+            saved = resume_samples(path, self.model)
+        except ModelerrError as exc:
+            raise UsageError(f'cannot resume from {path!r}: {exc}') from None
+        if saved is None:
+            return None
+        n = self.core.restore(saved.records)
+        if saved.valid is not None:
+            # appended to from here; a torn last write is cut off at the next append
+            self.samples_log.adopt(self.core.snapshot(), saved.valid)
+            if saved.ignored:
+                self.get_logger().warning(
+                    f'{saved.path}: the last {saved.ignored} bytes (a write cut short) were '
+                    'ignored; every sample before them is resumed')
+        return n, saved.path
+
     def _resume(self) -> None:
         path = self.cfg.estimate_file
-        spath = samples_path(path)
         est = None
-        if not Path(path).exists() and spath.exists():
+        if not Path(path).exists():
             # stopped before its first solve: the samples only
-            n = self.core.restore(load_samples(spath, self.model))
-            self.get_logger().info(f'resumed {n} samples from {spath} (no estimate yet)')
-            return
+            got = self._restore()
+            if got is not None:
+                self.get_logger().info(f'resumed {got[0]} samples from {got[1]} (no estimate '
+                                       'yet)')
+                return
         try:
             est = Estimate.load(path)
             est.check_model(self.model)
         except ModelerrError as exc:
             raise UsageError(f'cannot resume from {path!r}: {exc}') from None
         self._margin = float(est.margin) if est.margin > 0 else 1.0
-        if spath.exists():
-            n = self.core.restore(load_samples(spath, self.model))
+        got = self._restore()
+        if got is not None:
+            n = got[0]
             # the estimate covers these samples unless a stop wrote more samples after it
             covered = sum(r.samples for r in est.records) == n
             self._info_at_solve = learned_in(self.core.snapshot()) if covered else -1
+            # the next solve's correction starts from the resumed one (same result, fewer steps)
+            self.core.warm_start(est)
             self.get_logger().info(f'resumed from {path}: {n} samples in '
-                                   f'{self.core.record_count} record(s)')
+                                   f'{self.core.record_count} record(s) ({got[1].name})')
         else:
-            self.get_logger().warning(f'resumed from {path} without samples ({spath} missing): '
+            self.get_logger().warning(f'resumed from {path} without samples (no '
+                                      f'{log_path(path).name} or .samples.npz beside it): '
                                       'earlier rows are not kept')
         self.publish_estimate(est)
 
@@ -563,14 +591,14 @@ class EstimatorNode(Node):
             return
         snap = self.core.snapshot()
         try:
-            save_samples(samples_path(self.cfg.estimate_file), snap, self.model)
+            self.samples_log.write(snap)
             if self.latest is not None:
                 self.latest.save(self.cfg.estimate_file)
         except OSError as exc:
             log.error(f'stopping: cannot write {self.cfg.estimate_file}: {exc}')
             return
         n = sum(s.record.N for s in snap)
-        log.info(f'stopped: {n} samples written to {samples_path(self.cfg.estimate_file)}'
+        log.info(f'stopped: {n} samples written to {self.samples_log.path}'
                  + (f', the estimate from {self.last_solve.get("samples", 0)} samples to '
                     f'{self.cfg.estimate_file}' if self.latest is not None else
                     ' (no estimate yet)'))
