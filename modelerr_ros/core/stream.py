@@ -353,6 +353,11 @@ class StreamingEstimator:
             # a warm start that fails (e.g. a step to an unstable model) is retried from zero,
             # as the batch estimate starts
             est, used, cache = solve_samples(self.model, snaps, opts, None, rows)
+            start = None
+        if start is not None and est.correction.enabled and not est.correction.converged:
+            # not converged within the iteration limit: the result depends on where the
+            # iterations started, so start where the batch estimate does
+            est, used, cache = solve_samples(self.model, snaps, opts, None, rows)
         if epoch == self._epoch:
             # only a converged correction is a start: one stopped by the iteration limit is
             # where the batch estimate's iterations happen to end

@@ -1,0 +1,179 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The streaming estimator's solve: segment simulation, warm starts, memory per sample.
+
+Against the core's batch sensitivities and the batch estimate on the same samples.
+"""
+
+import numpy as np
+import pytest
+
+from modelerr_ros.core.records import make_record
+from modelerr_ros.core.sensitivity import sensitivities
+from modelerr_ros.core.solver import estimate, EstimateOptions
+from modelerr_ros.core.stream import (
+    lti_scan, SegmentState, simulate_segments, StreamingEstimator, to_samples,
+)
+
+
+def segments(model, u, x0, segment, split=None):
+    """Run simulate_segments, optionally stopped at ``split`` and resumed from its state."""
+    disc = model.discretize()
+    N = u.shape[0]
+    yn, S = np.empty((N, model.m)), np.empty((N, model.m, model.Q))
+    parts = [(0, N)] if split is None else [(0, split), (split, N)]
+    state = None
+    for lo, hi in parts:
+        out = SegmentState(0, np.empty(0), np.empty(0))
+        for a, b, y_, S_ in simulate_segments(model, disc, u[:hi], x0, state, segment, out):
+            yn[a:b], S[a:b] = to_samples(y_, b - a), to_samples(S_, b - a)
+        state = out
+    return yn, S
+
+
+@pytest.mark.parametrize('which,segment,split', [
+    ('f16', 32768, None), ('f16', 999, None), ('f16', 640, 1777), ('small', 97, 150),
+], ids=['f16-one-segment', 'f16-segments', 'f16-resumed', 'small-C-and-D-entries'])
+def test_segment_simulation_equals_the_batch_sensitivities(f16_flight, small_model,
+                                                            small_record, which, segment,
+                                                            split):
+    if which == 'f16':
+        model, rec, _ = f16_flight
+        x0 = model.x0 + np.array([1.0, 0.01, -0.01, 0.002, 5.0])
+    else:
+        model, rec = small_model, small_record
+        x0 = np.array([0.3, -0.2])
+    ref = sensitivities(model, rec.u, x0)
+    yn, S = segments(model, rec.u, x0, segment, split)
+    # the same recursion (no change of coordinates), products grouped by blocks: rounding
+    scale = np.abs(ref.S).max(axis=0)
+    np.testing.assert_allclose(yn, ref.yn, rtol=1e-9, atol=1e-12 * np.abs(ref.yn).max())
+    np.testing.assert_allclose(S, ref.S, rtol=1e-9, atol=1e-12 * scale.max())
+
+
+def test_lti_scan_equals_the_plain_recursion():
+    rng = np.random.default_rng(7)
+    d, c, G, L = 4, 3, 101, 9
+    A = rng.normal(size=(d, d))
+    A *= 0.98 / max(abs(np.linalg.eigvals(A)))
+    B = -(-G // L)
+    f = rng.normal(size=(G, c, d))
+    Fs = np.zeros((B * L, c, d))
+    Fs[:G] = f
+    F = np.ascontiguousarray(Fs.reshape(B, L, c, d).swapaxes(0, 1))   # block layout
+    z0 = rng.normal(size=(c, d))
+    Z, z_next = lti_scan(A, F, z0, G)
+    ref = np.empty((G + 1, c, d))
+    ref[0] = z0
+    for p in range(G):
+        ref[p + 1] = ref[p] @ A.T + f[p]
+    # a stable A: the same sums, grouped by blocks (rounding only)
+    np.testing.assert_allclose(to_samples(Z, G), ref[:G], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(z_next, ref[G], rtol=1e-10, atol=1e-12)
+
+
+def chunks(se, rec, edges):
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        se.ingest_chunk(rec.time[lo:hi], rec.u[lo:hi], rec.y[lo:hi])
+        yield se.estimate()
+
+
+@pytest.mark.parametrize('correction', [True, False], ids=['corrected', 'plain'])
+def test_repeated_solves_equal_the_batch_estimate_on_all_samples(f16_flight, correction):
+    """
+    Solve after every chunk, as the node does: warm starts, cached terms, the LP's rows.
+
+    The last solve equals the batch estimate on every sample.
+    """
+    model, rec, _ = f16_flight
+    opts = EstimateOptions(correction=correction)
+    se = StreamingEstimator(model, opts)
+    se.new_record('flight')
+    # the last chunk a small part of the whole, as 120 s of a long mission
+    ests = list(chunks(se, rec, [0, 600, 1500, 1800, 2400, 2420]))
+    snap = se.snapshot()
+    batch = estimate(model, [s.record for s in snap], opts)
+    got = ests[-1]
+    W = model.weights
+    # both stop at the first relative correction step <= correction.tol (1e-6), from other
+    # starts, so each is within about 1e-8 of the converged correction (the steps shrink by
+    # about 100x each); the tolerances follow it through the residuals (measured: 3e-8)
+    np.testing.assert_allclose(got.corrections * W, batch.corrections * W, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(got.tolerances * W, batch.tolerances * W, rtol=1e-6,
+                               atol=1e-9)
+    assert got.coverage == batch.coverage and got.lp.status == 'optimal'
+    if correction:
+        # the warm start saves steps: the batch needs 4-5 from zero
+        assert got.correction.converged and batch.correction.converged
+        assert got.correction.iterations < batch.correction.iterations
+        # the LP started from the previous rows: one round
+        assert got.lp.iterations == 1
+
+
+def test_unconverged_and_reset_solves_start_cold_and_equal_the_batch(f16_flight):
+    from dataclasses import replace
+    model, rec, _ = f16_flight
+    se = StreamingEstimator(model)
+    se.new_record('first')
+    se.ingest_chunk(rec.time[:700], rec.u[:700], rec.y[:700])
+    se.estimate()
+    se.new_record('after_gap', warmup=100)
+    se.ingest_chunk(rec.time[900:1600], rec.u[900:1600], rec.y[900:1600])
+    got = se.estimate()
+    first = replace(rec, time=rec.time[:700], u=rec.u[:700], y=rec.y[:700])
+    cut = replace(rec, time=rec.time[900:1600], u=rec.u[900:1600], y=rec.y[900:1600])
+    batch = estimate(model, [first, cut], warmups=[0, 100])
+    W = model.weights
+    # the correction does not converge within its 5 iterations here (the refitted initial
+    # state slows it), so the result depends on the start: the solve is redone from zero, the
+    # batch's own iterations (rounding only)
+    assert not batch.correction.converged
+    assert got.correction.steps == pytest.approx(batch.correction.steps, rel=1e-6)
+    np.testing.assert_allclose(got.tolerances * W, batch.tolerances * W, rtol=1e-9, atol=1e-12)
+    se.reset()
+    se.new_record('fresh')
+    se.ingest_chunk(rec.time[:500], rec.u[:500], rec.y[:500])
+    fresh = se.estimate()
+    ref = estimate(model, [replace(rec, time=rec.time[:500], u=rec.u[:500], y=rec.y[:500])])
+    # after a reset nothing of the old solves is used: the batch's own iterations
+    assert fresh.correction.steps == pytest.approx(ref.correction.steps, rel=1e-6)
+    np.testing.assert_allclose(fresh.tolerances * W, ref.tolerances * W, rtol=1e-9, atol=1e-12)
+
+
+def test_a_sample_costs_its_numbers_only(f16_flight):
+    """Time, inputs, outputs: 8 (1 + r + m) bytes, at most GROWTH times that with the slack."""
+    from modelerr_ros.core.stream import GROWTH
+    model, rec, _ = f16_flight
+    se = StreamingEstimator(model)
+    for k in range(6):        # 15,000 samples, in records as after gaps
+        se.new_record(f'r{k}')
+        se.ingest_chunk(rec.time[:2500], rec.u[:2500], rec.y[:2500])
+    per = se.nbytes / se.samples
+    assert 8 * (1 + model.r + model.m) <= per <= GROWTH * 8 * (1 + model.r + model.m) + 1
+    assert per <= 200
+
+
+def test_observer_models_take_the_batch_solver(f16_flight):
+    from modelerr_ros.examples.f16 import f16_observer_model, simulate
+    model = f16_observer_model()
+    rec, _ = simulate(duration=200.0, seed=3, noise=True, model=model)
+    se = StreamingEstimator(model)
+    se.new_record('noisy')
+    se.ingest_chunk(rec.time, rec.u, rec.y)
+    got = se.estimate()
+    ref = estimate(model, [make_record(model, rec.time, rec.u, rec.y, name='noisy')])
+    # the batch solver itself on the same samples
+    np.testing.assert_allclose(got.tolerances, ref.tolerances, rtol=1e-9, atol=1e-14)
