@@ -27,7 +27,23 @@ Benchmark of the nodes over DDS: lossless ingest rate with re-solves running, RM
    rates; open loop (config/f16_longitudinal.yaml) and with the one-step predictor
    (config/f16_observer.yaml).
 
-Usage: python benchmarks/bench_nodes.py [--quick] [--rmi-only]
+3. Long mission (``--long-hours H``). The estimator's memory and solve time against the hours
+   of samples it holds. In-process (10 h through DDS would take hours here): a worker process
+   makes an estimator node with the shipped configuration and feeds its subscription callback
+   (``on_message``: adapters, grid sampler, ingest) the messages of an H-hour F-16 flight,
+   then at each mark solves as the node's worker does (the solve, the samples file append, the
+   estimate file) 120 s of data after a solve, as the default ``solve_period_s`` gives.
+   Reported: resident memory (after a garbage collection) and its growth per sample, the
+   sample arrays' bytes per sample, the solve time, the bytes appended to the samples file.
+   Baselines in the same run: the batch estimate (:func:`modelerr_ros.core.solver.estimate`)
+   on the same samples, and the bytes per sample of the layout the node held before (the
+   samples plus their nominal response and sensitivities, measured on the same samples).
+   Plus a real-DDS row (``--dds-hours``): the node resumes from a long samples file and takes
+   a further stretch of flight over DDS while it re-solves every second; its own RSS (from
+   /proc) before and after, its last solve time, lossless or not.
+
+Usage: python benchmarks/bench_nodes.py [--quick] [--rmi-only] [--long-only]
+       [--long-hours 10] [--dds-hours 5]
 """
 
 from __future__ import annotations
@@ -284,6 +300,192 @@ def latency(bench: Bench, rates: list[float], count: int, tmp: Path,
     return rows
 
 
+def rss_kb(pid: int | str = 'self') -> int:
+    """Return the resident memory of a process in kB (VmRSS)."""
+    with open(f'/proc/{pid}/status') as fh:
+        for line in fh:
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1])
+    return -1
+
+
+def flight(hours: float):
+    """The F-16 flight of ``hours`` (simulated once, cached beside the other temporaries)."""
+    from modelerr_ros.core.records import Record
+    from modelerr_ros.examples.f16 import f16_model, simulate
+
+    cache = Path(tempfile.gettempdir()) / f'bench_nodes_flight_{hours:g}h.npz'
+    if cache.exists():
+        z = np.load(cache)
+        return Record(z['t'], z['u'], z['y'], 'long')
+    rec, _ = simulate(duration=hours * 3600.0, seed=5, model=f16_model())
+    np.savez(cache, t=rec.time, u=rec.u, y=rec.y)
+    return rec
+
+
+def long_worker(hours: float, tmp: str) -> None:
+    """In a process of its own: feed an estimator node in-process, print one JSON per mark."""
+    import gc
+    import json
+
+    import rclpy
+
+    from modelerr_ros.core.sensitivity import sensitivities
+    from modelerr_ros.core.solver import estimate
+    from modelerr_ros.nodes.estimator import EstimatorNode, learned_in
+    from modelerr_ros.player import record_messages
+    from modelerr_ros.signals import load_params_file, signal_specs
+
+    rec = flight(hours)
+    est_file = Path(tmp) / 'long.json'
+    args = ['--ros-args', '--params-file', str(CONFIG / 'signals.yaml'), '--params-file',
+            str(CONFIG / 'estimator.yaml'), '-p', f'estimate_file:={est_file}', '-p',
+            'pause_on_alarm:=false', '-p', 'solve_period_s:=1e8', '-p',
+            'diagnostics_period_s:=3600.0']
+    ctx = rclpy.Context()
+    rclpy.init(args=args, context=ctx, domain_id=DOMAIN + 20)
+    node = EstimatorNode(context=ctx)
+    specs = signal_specs(node.model, load_params_file(CONFIG / 'signals.yaml'))
+    per_h = int(round(3600.0 / node.model.dt))
+    marks = [h for h in (0.5, 1, 2, 3, 5, 7.5, 10, 15, 20) if h <= hours]
+    period = int(round(120.0 / node.model.dt))
+    stamp0 = 10_000 * 10**9
+    fed = 0
+    gc.collect()
+    rss0 = rss_kb()
+
+    def feed(upto: int) -> None:
+        nonlocal fed
+        while fed < upto:
+            hi = min(upto, fed + 20_000)
+            part = replace(rec, time=rec.time[fed:hi], u=rec.u[fed:hi], y=rec.y[fed:hi])
+            for _, topic, msg in record_messages(part, specs,
+                                                 stamp0 + int(round(rec.time[fed] * 1e9))):
+                node.on_message(topic, msg)
+            fed = hi
+
+    def solve() -> float:
+        snap = node.core.snapshot()
+        node._solve(snap, learned_in(snap), node._generation, False)
+        return float(node.last_solve['seconds'])
+
+    log = node.samples_log
+    first = None
+    for h in marks:
+        n = int(h * per_h)
+        feed(n - period)
+        solve()                       # the solve 120 s of data before the mark
+        size0 = log.path.stat().st_size
+        feed(n)
+        t = solve()
+        appended = log.path.stat().st_size - size0
+        gc.collect()
+        rss = rss_kb()
+        samples = node.core.samples
+        if first is None:
+            first = (samples, rss)
+        snap = node.core.snapshot()
+        t0 = time.perf_counter()
+        batch = estimate(node.model, [s.record for s in snap])
+        t_batch = time.perf_counter() - t0
+        W = node.model.weights
+        diff = float(np.max(np.abs((node.latest.tolerances - batch.tolerances) * W))
+                     / np.max(np.abs(batch.tolerances * W)))
+        sens = sensitivities(node.model, snap[0].record.u[:20000])
+        old = (sum(a.nbytes for a in (sens.x, sens.yn, sens.S, np.abs(sens.S)))
+               / 20000 + 8 * (1 + node.model.r + node.model.m))
+        del sens, batch, snap
+        gc.collect()
+        print(json.dumps({'hours': h, 'samples': samples, 'rss_mb': rss / 1024,
+                          'growth_b': (1024 * (rss - first[1]) / (samples - first[0])
+                                       if samples > first[0] else None),
+                          'arrays_b': node.core.nbytes / samples, 'old_b': old,
+                          'solve_s': t, 'steps': node.latest.correction.iterations,
+                          'batch_s': t_batch, 'appended_kb': appended / 1024,
+                          'file_mb': log.path.stat().st_size / 2**20,
+                          'rel_diff': diff, 'rss0_mb': rss0 / 1024}), flush=True)
+    node.close()
+    node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def long_mission(hours: float, tmp: Path) -> list[tuple]:
+    import json
+
+    flight(hours)    # simulated before the timed process starts
+    env1 = dict(os.environ, OPENBLAS_NUM_THREADS='1', PYTHONUNBUFFERED='1')
+    out = subprocess.run([sys.executable, __file__, '--long-worker', str(hours), str(tmp)],
+                         capture_output=True, text=True, env=env1, timeout=7200)
+    if out.returncode != 0:
+        raise RuntimeError(out.stderr[-3000:])
+    rows = []
+    for line in out.stdout.splitlines():
+        if line.startswith('{'):
+            d = json.loads(line)
+            rows.append((d['hours'], d['samples'], d['rss_mb'],
+                         '-' if d['growth_b'] is None else f'{d["growth_b"]:.0f}',
+                         d['arrays_b'], d['old_b'], d['solve_s'], d['steps'], d['batch_s'],
+                         d['batch_s'] / d['solve_s'], d['appended_kb'], d['file_mb'],
+                         f'{d["rel_diff"]:.1e}'))
+    return rows
+
+
+def dds_long(bench: 'Bench', hours: float, tmp: Path, minutes: float = 30.0,
+             rate: float = 600.0) -> list[tuple]:
+    """Resume the node from ``hours`` of samples, stream ``minutes`` more over DDS."""
+    from modelerr_ros.core.samplelog import log_path, SampleLog
+    from modelerr_ros.core.solver import estimate
+    from modelerr_ros.core.stream import StreamingEstimator
+
+    rec = flight(hours + minutes / 60.0 + 0.01)
+    n0 = int(round(hours * 3600.0 / bench.model.dt))
+    est_file = tmp / 'dds_long.json'
+    head = replace(rec, time=rec.time[:n0], u=rec.u[:n0], y=rec.y[:n0], name='earlier')
+    estimate(bench.model, [head]).save(est_file)
+    se = StreamingEstimator(bench.model)
+    se.restore([(head, None)])
+    SampleLog(log_path(est_file), bench.model).write(se.snapshot())
+    over = {'diagnostics_period_s': '0.2', 'pause_on_alarm': 'false', 'resume': 'true',
+            'estimate_file': str(est_file), 'solve_period_s': '1.0', 'qos_depth': '1000'}
+    proc = start('estimator', [CONFIG / 'signals.yaml', CONFIG / 'estimator.yaml'], over,
+                 tmp / 'estimator_dds_long.log')
+    try:
+        bench.wait_subscribers(1)
+        deadline = time.monotonic() + 120
+        while bench.get('estimator', 'samples_ingested') < n0 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)
+        rss_before = rss_kb(proc.pid)
+        solves0 = bench.get('estimator', 'solves')
+        count = int(minutes * 60.0 / bench.model.dt)
+        saved, bench.rec = bench.rec, replace(rec, time=rec.time[n0:], u=rec.u[n0:],
+                                              y=rec.y[n0:])
+        bench.stamp0 += 10**13
+        try:
+            t0 = time.perf_counter()
+            bench.publish(0, count, rate)
+            achieved = count / (time.perf_counter() - t0)
+        finally:
+            bench.rec = saved
+        deadline = time.monotonic() + 60
+        while (bench.get('estimator', 'samples_ingested') < n0 + count
+               and time.monotonic() < deadline):
+            time.sleep(0.2)
+        time.sleep(2.5)     # a last solve on every sample
+        got = bench.get('estimator', 'samples_ingested') - n0
+        rss_after = rss_kb(proc.pid)
+        st = dict(bench.status.get('estimator', {}))
+        rejected = sum(bench.get('estimator', f'rejected_{r}', 0)
+                       for r in ('late', 'out_of_order', 'duplicate'))
+        lossless = got == count and rejected == 0
+    finally:
+        stop(proc)
+    return [(f'{hours:g} h + {minutes:g} min', rate, achieved, count, got,
+             bench.get('estimator', 'solves') - solves0, st.get('last_solve_samples', '?'),
+             st.get('last_solve_seconds', '?'), rss_before / 1024, rss_after / 1024,
+             1024 * (rss_after - rss_before) / max(got, 1), 'yes' if lossless else 'NO')]
+
+
 def table(headers, rows) -> str:
     def f(v):
         return f'{v:.4g}' if isinstance(v, float) else str(v)
@@ -300,15 +502,40 @@ def main() -> None:
     ap.add_argument('--quick', action='store_true', help='fewer rates, shorter runs')
     ap.add_argument('--rmi-only', action='store_true',
                     help='only the RMI latency (open loop and observer)')
+    ap.add_argument('--long-only', action='store_true',
+                    help='only the long mission (in-process and over DDS)')
+    ap.add_argument('--long-hours', type=float, default=None,
+                    help='hours of the in-process long mission (default 10, --quick 1)')
+    ap.add_argument('--dds-hours', type=float, default=None,
+                    help='hours of samples the DDS long row resumes from (default 5, --quick 1;'
+                    ' 0: no DDS row)')
+    ap.add_argument('--long-worker', nargs=2, metavar=('HOURS', 'DIR'), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.long_worker:
+        long_worker(float(args.long_worker[0]), args.long_worker[1])
+        return
+    long_hours = args.long_hours if args.long_hours is not None else (1.0 if args.quick
+                                                                       else 10.0)
+    dds_hours = args.dds_hours if args.dds_hours is not None else (1.0 if args.quick else 5.0)
     rates = [100.0, 200.0, 400.0] if args.quick else [200.0, 400.0, 800.0, 1200.0, 1600.0,
                                                       2400.0]
     seconds = 3.0 if args.quick else 5.0
     tmp = Path(tempfile.mkdtemp(prefix='bench_nodes_'))
+    if long_hours > 0 and not args.rmi_only:
+        long_rows = long_mission(long_hours, tmp)
+        print('Estimator over a long mission, in-process (the node fed through its subscription '
+              'callback; a solve 120 s of data after the previous one)')
+        print(table(['hours', 'samples', 'RSS MB', 'growth B/sample', 'arrays B/sample',
+                     'before B/sample', 'solve s', 'steps', 'batch s', 'batch/solve',
+                     'appended kB', 'file MB', 'rel. diff'], long_rows))
+        print()
     bench = Bench()
     try:
-        if args.rmi_only:
-            rmi_latency(bench, args, tmp)
+        if args.long_only or args.rmi_only:
+            if args.long_only and dds_hours > 0:
+                print_dds(dds_long(bench, dds_hours, tmp))
+            if args.rmi_only:
+                rmi_latency(bench, args, tmp)
             return
         rows = throughput(bench, rates, seconds, False, tmp, 0)
         rows += throughput(bench, rates, seconds, True, tmp, 20 if args.quick else 40)
@@ -319,9 +546,18 @@ def main() -> None:
             ok = [r[1] for r in rows if r[0] == cond and r[-1] == 'yes']
             print(f'highest lossless rate, {cond}: '
                   f'{max(ok) if ok else 0:g} samples/s ({4 * max(ok) if ok else 0:g} msgs/s)')
+        if dds_hours > 0:
+            print_dds(dds_long(bench, dds_hours, tmp))
         rmi_latency(bench, args, tmp)
     finally:
         bench.close()
+
+
+def print_dds(rows: list[tuple]) -> None:
+    print('\nEstimator over DDS after resuming a long samples file (re-solving every 1 s)')
+    print(table(['samples held', 'samples/s', 'achieved/s', 'sent', 'ingested', 'solves',
+                 'last solve samples', 'last solve s', 'RSS before MB', 'RSS after MB',
+                 'growth B/sample', 'lossless'], rows))
 
 
 def rmi_latency(bench: Bench, args, tmp: Path) -> None:

@@ -61,7 +61,7 @@ from .sensitivity import Sensitivities, sensitivities
 from .solver import estimate, EstimateOptions
 
 COVERAGE_RTOL = 1e-9      # as the batch estimate's coverage test
-SEGMENT_SAMPLES = 32768   # samples simulated at once by simulate_segments
+SEGMENT_SAMPLES = 8192    # samples simulated at once by simulate_segments (in cache)
 GROWTH = 1.5              # capacity factor of the sample arrays when full
 
 
@@ -444,7 +444,8 @@ def block_length(G: int) -> int:
 
 
 def lti_scan(A: np.ndarray, F: np.ndarray, z0: np.ndarray, G: int,
-             PT: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+             PT: np.ndarray | None = None, C: np.ndarray | None = None,
+             CPT: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """
     States of ``z(p+1) = A z(p) + f(p)`` from ``z(0) = z0``, blocks of samples at once.
 
@@ -459,11 +460,14 @@ def lti_scan(A: np.ndarray, F: np.ndarray, z0: np.ndarray, G: int,
         Samples wanted (``<= L B``).
     PT : ndarray (L, d, d), optional
         ``(A^i)^T`` for ``i < L`` (:func:`_powers_t`).
+    C, CPT : ndarray (o, d) and (L, d, o), optional
+        Return the outputs ``C z`` instead of the states (``CPT[i] = (C A^i)^T``): the free
+        responses are then added to the outputs only.
 
     Returns
     -------
-    Z : ndarray (L, B, c, d)
-        ``z(j L + i)`` at ``Z[i, j]`` (entries past ``G`` are padding).
+    Z : ndarray (L, B, c, d) or (L, B, c, o)
+        ``z(j L + i)`` (or ``C z(j L + i)``) at ``Z[i, j]`` (entries past ``G`` are padding).
     z_next : ndarray (c, d)
         ``z(G)``, the state the next segment starts from.
 
@@ -493,9 +497,14 @@ def lti_scan(A: np.ndarray, F: np.ndarray, z0: np.ndarray, G: int,
     for j in range(1, B):
         st = st @ ALT + E[j - 1]
         starts[j] = st
-    Z2 += np.matmul(starts.reshape(B * c, d), PT)
     jl, il = divmod(G - 1, L)
-    z_next = Z[il, jl] @ AT + F[il, jl]
+    z_last = Z[il, jl] + starts[jl] @ PT[il]
+    z_next = z_last @ AT + F[il, jl]
+    if C is not None:
+        Y = (Z2.reshape(-1, d) @ C.T).reshape(L, B * c, -1)
+        Y += np.matmul(starts.reshape(B * c, d), CPT)
+        return Y.reshape(L, B, c, -1), z_next
+    Z2 += np.matmul(starts.reshape(B * c, d), PT)
     return Z, z_next
 
 
@@ -548,6 +557,7 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
     else:
         first, x, s = state.count, state.x, state.s
     Ps: dict[int, np.ndarray] = {}
+    CPs: dict[int, np.ndarray] = {}
     for a in range(first, N, segment):
         b = min(N, a + segment)
         G = b - a
@@ -555,6 +565,7 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
         B = -(-G // L)
         if L not in Ps:
             Ps[L] = _powers_t(Ad, L)
+            CPs[L] = Ps[L] @ C.T                                # (C A^i)^T
         Ub = _blocks(u[a:b], L, B)
         Ub[np.isnan(Ub)] = 0.0
         Xb, x = lti_scan(Ad, (Ub @ Bd.T)[:, :, None, :], x, G, Ps[L])
@@ -564,8 +575,8 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
             Fs = X @ GfT
             if HfT is not None:
                 Fs += Ub @ HfT
-            Sb, s = lti_scan(Ad, Fs.reshape(L, B, Qd, n), s, G, Ps[L])
-            Sd = np.ascontiguousarray((Sb @ C.T).swapaxes(2, 3))   # (L, B, m, Qd)
+            Sb, s = lti_scan(Ad, Fs.reshape(L, B, Qd, n), s, G, Ps[L], C, CPs[L])
+            Sd = np.ascontiguousarray(Sb.swapaxes(2, 3))    # (L, B, m, Qd)
         if all_dyn:
             S = Sd
         else:
