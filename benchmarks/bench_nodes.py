@@ -310,7 +310,7 @@ def rss_kb(pid: int | str = 'self') -> int:
 
 
 def flight(hours: float):
-    """The F-16 flight of ``hours`` (simulated once, cached beside the other temporaries)."""
+    """Return the F-16 flight of ``hours`` (simulated once, cached in the temporary folder)."""
     from modelerr_ros.core.records import Record
     from modelerr_ros.examples.f16 import f16_model, simulate
 
@@ -364,10 +364,18 @@ def long_worker(hours: float, tmp: str) -> None:
                 node.on_message(topic, msg)
             fed = hi
 
-    def solve() -> float:
+    def solve() -> tuple[float, float]:
         snap = node.core.snapshot()
+        c0 = time.thread_time()
         node._solve(snap, learned_in(snap), node._generation, False)
-        return float(node.last_solve['seconds'])
+        return float(node.last_solve['seconds']), time.thread_time() - c0
+
+    try:
+        import ctypes
+        trim = ctypes.CDLL('libc.so.6').malloc_trim
+    except (OSError, AttributeError):   # not glibc
+        def trim(_pad: int) -> int:
+            return 0
 
     log = node.samples_log
     first = None
@@ -377,31 +385,35 @@ def long_worker(hours: float, tmp: str) -> None:
         solve()                       # the solve 120 s of data before the mark
         size0 = log.path.stat().st_size
         feed(n)
-        t = solve()
+        t, cpu = solve()
         appended = log.path.stat().st_size - size0
         gc.collect()
+        trim(0)          # freed heap back to the system, so RSS is what is held
         rss = rss_kb()
         samples = node.core.samples
         if first is None:
             first = (samples, rss)
         snap = node.core.snapshot()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         batch = estimate(node.model, [s.record for s in snap])
-        t_batch = time.perf_counter() - t0
+        t_batch, cpu_batch = time.perf_counter() - t0, time.thread_time() - c0
         W = node.model.weights
         diff = float(np.max(np.abs((node.latest.tolerances - batch.tolerances) * W))
                      / np.max(np.abs(batch.tolerances * W)))
-        sens = sensitivities(node.model, snap[0].record.u[:20000])
+        u = snap[0].record.u[:20000]
+        sens = sensitivities(node.model, u)
         old = (sum(a.nbytes for a in (sens.x, sens.yn, sens.S, np.abs(sens.S)))
-               / 20000 + 8 * (1 + node.model.r + node.model.m))
+               / u.shape[0] + 8 * (1 + node.model.r + node.model.m))
         del sens, batch, snap
         gc.collect()
         print(json.dumps({'hours': h, 'samples': samples, 'rss_mb': rss / 1024,
                           'growth_b': (1024 * (rss - first[1]) / (samples - first[0])
                                        if samples > first[0] else None),
                           'arrays_b': node.core.nbytes / samples, 'old_b': old,
-                          'solve_s': t, 'steps': node.latest.correction.iterations,
-                          'batch_s': t_batch, 'appended_kb': appended / 1024,
+                          'solve_s': t, 'solve_cpu': cpu,
+                          'steps': node.latest.correction.iterations,
+                          'batch_s': t_batch, 'batch_cpu': cpu_batch,
+                          'load': os.getloadavg()[0], 'appended_kb': appended / 1024,
                           'file_mb': log.path.stat().st_size / 2**20,
                           'rel_diff': diff, 'rss0_mb': rss0 / 1024}), flush=True)
     node.close()
@@ -424,9 +436,10 @@ def long_mission(hours: float, tmp: Path) -> list[tuple]:
             d = json.loads(line)
             rows.append((d['hours'], d['samples'], d['rss_mb'],
                          '-' if d['growth_b'] is None else f'{d["growth_b"]:.0f}',
-                         d['arrays_b'], d['old_b'], d['solve_s'], d['steps'], d['batch_s'],
-                         d['batch_s'] / d['solve_s'], d['appended_kb'], d['file_mb'],
-                         f'{d["rel_diff"]:.1e}'))
+                         d['arrays_b'], d['old_b'], d['solve_s'], d['solve_cpu'], d['steps'],
+                         d['batch_s'], d['batch_cpu'], d['batch_cpu'] / d['solve_cpu'],
+                         d['appended_kb'], d['file_mb'], f'{d["rel_diff"]:.1e}',
+                         f'{d["load"]:.1f}'))
     return rows
 
 
@@ -514,8 +527,8 @@ def main() -> None:
     if args.long_worker:
         long_worker(float(args.long_worker[0]), args.long_worker[1])
         return
-    long_hours = args.long_hours if args.long_hours is not None else (1.0 if args.quick
-                                                                       else 10.0)
+    long_hours = (args.long_hours if args.long_hours is not None
+                  else 1.0 if args.quick else 10.0)
     dds_hours = args.dds_hours if args.dds_hours is not None else (1.0 if args.quick else 5.0)
     rates = [100.0, 200.0, 400.0] if args.quick else [200.0, 400.0, 800.0, 1200.0, 1600.0,
                                                       2400.0]
@@ -526,8 +539,11 @@ def main() -> None:
         print('Estimator over a long mission, in-process (the node fed through its subscription '
               'callback; a solve 120 s of data after the previous one)')
         print(table(['hours', 'samples', 'RSS MB', 'growth B/sample', 'arrays B/sample',
-                     'before B/sample', 'solve s', 'steps', 'batch s', 'batch/solve',
-                     'appended kB', 'file MB', 'rel. diff'], long_rows))
+                     'before B/sample', 'solve s', 'solve CPU s', 'steps', 'batch s',
+                     'batch CPU s', 'batch/solve CPU', 'appended kB', 'file MB', 'rel. diff',
+                     'load'], long_rows))
+        print('(growth: RSS from the first mark; rel. diff: largest tolerance difference to '
+              'the batch estimate, relative to the largest tolerance, both weighted)')
         print()
     bench = Bench()
     try:

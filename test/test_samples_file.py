@@ -21,15 +21,14 @@ The file is :mod:`modelerr_ros.core.samplelog`; ``resume_samples`` picks it or t
 
 import os
 
-import numpy as np
-import pytest
-
 from modelerr_ros.core.errors import EstimateError
 from modelerr_ros.core.samplelog import log_path, read_log, SampleLog
 from modelerr_ros.core.stream import (
     resume_samples, samples_path, save_samples, StreamingEstimator,
 )
 from modelerr_ros.examples.f16 import f16_model
+import numpy as np
+import pytest
 
 
 @pytest.fixture

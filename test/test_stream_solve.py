@@ -18,15 +18,14 @@ The streaming estimator's solve: segment simulation, warm starts, memory per sam
 Against the core's batch sensitivities and the batch estimate on the same samples.
 """
 
-import numpy as np
-import pytest
-
 from modelerr_ros.core.records import make_record
 from modelerr_ros.core.sensitivity import sensitivities
 from modelerr_ros.core.solver import estimate, EstimateOptions
 from modelerr_ros.core.stream import (
     lti_scan, SegmentState, simulate_segments, StreamingEstimator, to_samples,
 )
+import numpy as np
+import pytest
 
 
 def segments(model, u, x0, segment, split=None):
@@ -47,9 +46,8 @@ def segments(model, u, x0, segment, split=None):
 @pytest.mark.parametrize('which,segment,split', [
     ('f16', 32768, None), ('f16', 999, None), ('f16', 640, 1777), ('small', 97, 150),
 ], ids=['f16-one-segment', 'f16-segments', 'f16-resumed', 'small-C-and-D-entries'])
-def test_segment_simulation_equals_the_batch_sensitivities(f16_flight, small_model,
-                                                            small_record, which, segment,
-                                                            split):
+def test_segment_simulation_equals_the_batch_sensitivities(
+        f16_flight, small_model, small_record, which, segment, split):
     if which == 'f16':
         model, rec, _ = f16_flight
         x0 = model.x0 + np.array([1.0, 0.01, -0.01, 0.002, 5.0])

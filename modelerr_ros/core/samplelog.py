@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""
+r"""
 The estimator node's samples file: append-only, safe against a crash in mid-write.
 
 ``<name>.samples.bin`` beside the estimate file ``<name>.json``. A header, then blocks:

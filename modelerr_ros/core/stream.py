@@ -35,7 +35,7 @@ size (samples x outputs x entries) but the LP rows of the last simulation is eve
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import cached_property
 import json
 import math
@@ -81,7 +81,7 @@ class _Grow:
         self.data[self.size] = row
         self.size += 1
 
-    def set(self, arr: np.ndarray) -> None:
+    def assign(self, arr: np.ndarray) -> None:
         self.data = np.array(arr, dtype=float)
         self.size = self.data.shape[0]
 
@@ -393,9 +393,9 @@ class StreamingEstimator:
                                 f'inputs and {Y.shape[0]} outputs')
             x0v = model.x0 if x0 is None else np.asarray(x0, dtype=float)
             store = _RecordStore(model, rec.name, x0v, warm, base + len(stores))
-            store.t.set(T)
-            store.u.set(U)
-            store.y.set(Y)
+            store.t.assign(T)
+            store.u.assign(U)
+            store.y.assign(Y)
             store.count = T.size
             stores.append(store)
             count += T.size
@@ -452,10 +452,12 @@ def lti_scan(A: np.ndarray, F: np.ndarray, z0: np.ndarray, G: int,
     Parameters
     ----------
     A : ndarray (d, d)
+        The state matrix shared by the systems.
     F : ndarray (L, B, c, d)
         Forcing in block layout: ``f(j L + i)`` of system ``k`` at ``F[i, j, k]``, for
         ``c`` systems sharing ``A`` (``B`` blocks of ``L`` samples; zero past ``G``).
     z0 : ndarray (c, d)
+        The initial states.
     G : int
         Samples wanted (``<= L B``).
     PT : ndarray (L, d, d), optional
@@ -476,6 +478,7 @@ def lti_scan(A: np.ndarray, F: np.ndarray, z0: np.ndarray, G: int,
     products with ``A^L``), and each block's free response ``A^i z(j L)`` is added in one
     product. No change of coordinates: the powers of ``A`` itself, so poles near 1 lose
     nothing (equal to the plain recursion to rounding, test).
+
     """
     L, B, c, d = F.shape
     if PT is None:
@@ -672,7 +675,7 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
                   cache: dict[int, dict[str, Any]] | None = None
                   ) -> tuple[Estimate, dict[int, np.ndarray], dict[int, dict[str, Any]]]:
     """
-    The batch estimate (:func:`modelerr_ros.core.solver.estimate`) on stored samples.
+    Solve as the batch estimate (:func:`modelerr_ros.core.solver.estimate`) on stored samples.
 
     Parameters
     ----------
@@ -681,6 +684,8 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
     snaps : sequence of RecordRows
         The records with their initial states and warm-ups.
     options : EstimateOptions, optional
+        How to estimate (``window`` resolved); other LP methods, outlier rejection, rapid
+        entries and observer models go to the batch solver.
     start : array_like (Q,), optional
         Correction to start the iterations from (default zero, as the batch estimate). The
         iterations stop, as the batch's, at the first step whose relative size is at most
@@ -786,7 +791,7 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
                 e = _blocks(ys[i][a0:b0], L, B) - yn      # NaN: missing, masked or padding
                 miss = np.isnan(e)
                 if rows is not None:
-                    coef[a0 * m:b0 * m] = np.abs(to_samples(S, G)).reshape(-1, Q)
+                    np.abs(to_samples(S, G), out=coef[a0 * m:b0 * m].reshape(G, m, Q))
                     es = to_samples(e, G)
                     b[a0 * m:b0 * m] = np.where(np.isnan(es), 0.0, np.maximum(
                         np.abs(es) - noise[None, :], 0.0)).reshape(-1)

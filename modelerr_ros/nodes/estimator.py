@@ -41,8 +41,8 @@ from . import common
 from ..core.errors import ModelerrError, UsageError
 from ..core.estimate import Estimate
 from ..core.lp import METHODS as LP_METHODS
-from ..core.solver import EstimateOptions
 from ..core.samplelog import log_path, SampleLog
+from ..core.solver import EstimateOptions
 from ..core.stream import resume_samples, StreamingEstimator
 
 MODES = ('adaptive', 'learn_then_monitor')
