@@ -450,7 +450,7 @@ def dds_long(bench: 'Bench', hours: float, tmp: Path, minutes: float = 30.0,
     from modelerr_ros.core.solver import estimate
     from modelerr_ros.core.stream import StreamingEstimator
 
-    rec = flight(hours + minutes / 60.0 + 0.01)
+    rec = flight(max(hours, minutes / 60.0))
     n0 = int(round(hours * 3600.0 / bench.model.dt))
     est_file = tmp / 'dds_long.json'
     head = replace(rec, time=rec.time[:n0], u=rec.u[:n0], y=rec.y[:n0], name='earlier')
@@ -467,17 +467,24 @@ def dds_long(bench: 'Bench', hours: float, tmp: Path, minutes: float = 30.0,
         deadline = time.monotonic() + 120
         while bench.get('estimator', 'samples_ingested') < n0 and time.monotonic() < deadline:
             time.sleep(0.1)
-        time.sleep(1.0)
-        rss_before = rss_kb(proc.pid)
         solves0 = bench.get('estimator', 'solves')
         count = int(minutes * 60.0 / bench.model.dt)
-        saved, bench.rec = bench.rec, replace(rec, time=rec.time[n0:], u=rec.u[n0:],
-                                              y=rec.y[n0:])
+        first = count // 5
+        # the flight again from its start (trim), as a new record: the node's first live
+        # record starts from the model's x0 (record_start: model). The first fifth and a solve
+        # on it before RSS is read: the solve's one-time allocations are not growth
+        saved, bench.rec = bench.rec, rec
         bench.stamp0 += 10**13
         try:
+            bench.publish(0, first, rate)
+            deadline = time.monotonic() + 60
+            while (bench.get('estimator', 'solves') < solves0 + 1
+                   and time.monotonic() < deadline):
+                time.sleep(0.2)
+            rss_before = rss_kb(proc.pid)
             t0 = time.perf_counter()
-            bench.publish(0, count, rate)
-            achieved = count / (time.perf_counter() - t0)
+            bench.publish(first, count - first, rate)
+            achieved = (count - first) / (time.perf_counter() - t0)
         finally:
             bench.rec = saved
         deadline = time.monotonic() + 60
@@ -496,7 +503,8 @@ def dds_long(bench: 'Bench', hours: float, tmp: Path, minutes: float = 30.0,
     return [(f'{hours:g} h + {minutes:g} min', rate, achieved, count, got,
              bench.get('estimator', 'solves') - solves0, st.get('last_solve_samples', '?'),
              st.get('last_solve_seconds', '?'), rss_before / 1024, rss_after / 1024,
-             1024 * (rss_after - rss_before) / max(got, 1), 'yes' if lossless else 'NO')]
+             1024 * (rss_after - rss_before) / max(count - first, 1),
+             'yes' if lossless else 'NO')]
 
 
 def table(headers, rows) -> str:
@@ -549,7 +557,7 @@ def main() -> None:
     try:
         if args.long_only or args.rmi_only:
             if args.long_only and dds_hours > 0:
-                print_dds(dds_long(bench, dds_hours, tmp))
+                print_dds(dds_long(bench, dds_hours, tmp, 5.0 if args.quick else 30.0))
             if args.rmi_only:
                 rmi_latency(bench, args, tmp)
             return
@@ -563,7 +571,7 @@ def main() -> None:
             print(f'highest lossless rate, {cond}: '
                   f'{max(ok) if ok else 0:g} samples/s ({4 * max(ok) if ok else 0:g} msgs/s)')
         if dds_hours > 0:
-            print_dds(dds_long(bench, dds_hours, tmp))
+            print_dds(dds_long(bench, dds_hours, tmp, 5.0 if args.quick else 30.0))
         rmi_latency(bench, args, tmp)
     finally:
         bench.close()
@@ -574,6 +582,8 @@ def print_dds(rows: list[tuple]) -> None:
     print(table(['samples held', 'samples/s', 'achieved/s', 'sent', 'ingested', 'solves',
                  'last solve samples', 'last solve s', 'RSS before MB', 'RSS after MB',
                  'growth B/sample', 'lossless'], rows))
+    print('(RSS before: after the first fifth and a solve on it; growth over the other four '
+          'fifths)')
 
 
 def rmi_latency(bench: Bench, args, tmp: Path) -> None:

@@ -446,6 +446,7 @@ class EstimatorNode(Node):
                 self.write_error = f'cannot write {self.cfg.estimate_file}: {exc}'
                 common.logger(self).error(self.write_error)
         received = sum(s.record.N for s in snap)
+        release_memory()
         common.logger(self).info(f'estimate from {n} learned samples ({received} received) in '
                                  f'{1e3 * seconds:.0f} ms, LP {est.lp.status}'
                                  + (': final, now monitoring' if final else ''))
@@ -602,6 +603,30 @@ class EstimatorNode(Node):
                  + (f', the estimate from {self.last_solve.get("samples", 0)} samples to '
                     f'{self.cfg.estimate_file}' if self.latest is not None else
                     ' (no estimate yet)'))
+
+
+def _trimmer():
+    try:
+        import ctypes
+
+        return ctypes.CDLL('libc.so.6').malloc_trim
+    except (OSError, AttributeError):   # not glibc: nothing to do
+        return None
+
+
+_TRIM = _trimmer()
+
+
+def release_memory() -> None:
+    """
+    Give the heap a solve freed back to the system (glibc's ``malloc_trim``).
+
+    A solve's working arrays grow with the samples held; glibc keeps freed blocks under its
+    (adaptive) mmap threshold in the heap, so without this the resident memory would follow
+    the largest solve instead of the samples.
+    """
+    if _TRIM is not None:
+        _TRIM(0)
 
 
 def learned_in(snap) -> int:
