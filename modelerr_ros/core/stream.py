@@ -109,7 +109,7 @@ class RecordRows:
     warmup : int
         Samples at the start that only serve the initial-state fit (no rows).
     key : int
-        The record's index in its estimator (stable until a reset).
+        The record's key in its estimator (never reused, not even after a reset).
 
     """
 
@@ -198,10 +198,16 @@ class StreamingEstimator:
         self.warmup = int(warmup)
         self._warm: list[tuple[float, np.ndarray, np.ndarray]] = []
         self._epoch = 0                       # bumped by reset: warm starts are dropped
+        self._keys = 0                        # record keys handed out (never reused)
         self._start: np.ndarray | None = None  # correction to start the next solve from
         self._lp_rows: dict[int, np.ndarray] = {}   # record key -> local LP rows last held
         self._cache: dict[int, dict[str, Any]] = {}  # record key -> terms of the last solve
         self._last: tuple[Any, Estimate] | None = None   # the last solve's samples and result
+
+    def _new_key(self) -> int:
+        """Return a record key never used before, not even before a reset."""
+        self._keys += 1
+        return self._keys - 1
 
     # ------------------------------------------------------------------ ingest
     def new_record(self, name: str | None = None, x0: npt.ArrayLike | None = None,
@@ -227,7 +233,7 @@ class StreamingEstimator:
         self._pending_warmup = None
         store = _RecordStore(self.model, name or f'record{len(self._records)}',
                              self.model.x0 if x0 is None else np.asarray(x0, dtype=float),
-                             warmup, len(self._records))
+                             warmup, self._new_key())
         self._records.append(store)
         self._current = store
         return store
@@ -376,7 +382,6 @@ class StreamingEstimator:
         model = self.model
         count = 0
         stores = []
-        base = len(self._records)
         for item in records:
             rec, x0 = item[0], item[1]
             warm = int(item[2]) if len(item) > 2 else 0
@@ -392,7 +397,7 @@ class StreamingEstimator:
                 raise DataError(f'saved record {rec.name!r}: {T.size} times, {U.shape[0]} '
                                 f'inputs and {Y.shape[0]} outputs')
             x0v = model.x0 if x0 is None else np.asarray(x0, dtype=float)
-            store = _RecordStore(model, rec.name, x0v, warm, base + len(stores))
+            store = _RecordStore(model, rec.name, x0v, warm, -1)
             store.t.assign(T)
             store.u.assign(U)
             store.y.assign(Y)
@@ -400,8 +405,8 @@ class StreamingEstimator:
             stores.append(store)
             count += T.size
         with self._lock:
-            for k, st in enumerate(stores):
-                st.key = len(self._records) + k
+            for st in stores:
+                st.key = self._new_key()
             self._records.extend(stores)
             self._current = None
             self._pending = (None, None)
