@@ -42,7 +42,7 @@ Benchmark of the nodes over DDS: lossless ingest rate with re-solves running, RM
    a further stretch of flight over DDS while it re-solves every second; its own RSS (from
    /proc) before and after, its last solve time, lossless or not.
 
-Usage: python benchmarks/bench_nodes.py [--quick] [--rmi-only] [--long-only]
+Usage: python benchmarks/bench_nodes.py [--quick] [--rmi-only | --ingest-only | --long-only]
        [--long-hours 10] [--dds-hours 5]
 """
 
@@ -523,6 +523,8 @@ def main() -> None:
     ap.add_argument('--quick', action='store_true', help='fewer rates, shorter runs')
     ap.add_argument('--rmi-only', action='store_true',
                     help='only the RMI latency (open loop and observer)')
+    ap.add_argument('--ingest-only', action='store_true',
+                    help='only the estimator ingest rates (baseline and re-solving)')
     ap.add_argument('--long-only', action='store_true',
                     help='only the long mission (in-process and over DDS)')
     ap.add_argument('--long-hours', type=float, default=None,
@@ -542,7 +544,7 @@ def main() -> None:
                                                       2400.0]
     seconds = 3.0 if args.quick else 5.0
     tmp = Path(tempfile.mkdtemp(prefix='bench_nodes_'))
-    if long_hours > 0 and not args.rmi_only:
+    if long_hours > 0 and not (args.rmi_only or args.ingest_only):
         long_rows = long_mission(long_hours, tmp)
         print('Estimator over a long mission, in-process (the node fed through its subscription '
               'callback; a solve 120 s of data after the previous one)')
@@ -570,6 +572,8 @@ def main() -> None:
             ok = [r[1] for r in rows if r[0] == cond and r[-1] == 'yes']
             print(f'highest lossless rate, {cond}: '
                   f'{max(ok) if ok else 0:g} samples/s ({4 * max(ok) if ok else 0:g} msgs/s)')
+        if args.ingest_only:
+            return
         if dds_hours > 0:
             print_dds(dds_long(bench, dds_hours, tmp, 5.0 if args.quick else 30.0))
         rmi_latency(bench, args, tmp)
