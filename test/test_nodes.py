@@ -223,6 +223,8 @@ def test_restart_resumes_without_losing_learned_rows(tmp_path, flights, domain, 
         listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n0, 30, 'estimate')
         listener.wait_for(est_file.exists, 10, 'estimate file')
         written = json.loads(est_file.read_text())
+        from modelerr_ros.core.samplelog import log_path, read_log
+        first_write = log_path(est_file).read_bytes()   # written before the estimate file
         # more data after the last write, then a hard kill (no shutdown handler runs)
         play(tmp_path, flights / 'c.csv', domain, start=6000.0, wait=1)
     finally:
@@ -247,6 +249,12 @@ def test_restart_resumes_without_losing_learned_rows(tmp_path, flights, domain, 
         assert [r.samples for r in after.records] == [N, N]
     finally:
         proc.stop()
+    # the samples file was appended to, never rewritten: the first write is its beginning
+    final = log_path(est_file).read_bytes()
+    assert len(final) > len(first_write) and final.startswith(first_write)
+    from modelerr_ros.examples.f16 import f16_model
+    recs, _, ignored = read_log(log_path(est_file), f16_model())
+    assert [r.N for r, *_ in recs] == [N, N] and ignored == 0
 
 
 def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, listener):

@@ -175,3 +175,20 @@ def test_observer_models_take_the_batch_solver(f16_flight):
     ref = estimate(model, [make_record(model, rec.time, rec.u, rec.y, name='noisy')])
     # the batch solver itself on the same samples
     np.testing.assert_allclose(got.tolerances, ref.tolerances, rtol=1e-9, atol=1e-14)
+
+
+def test_a_record_that_is_only_its_warm_up_gives_no_rows_and_no_error(f16_flight):
+    """A record cut short by the next gap within its warm-up: left out, as it has no rows."""
+    from dataclasses import replace
+    model, rec, _ = f16_flight
+    se = StreamingEstimator(model)
+    se.new_record('first')
+    se.ingest_chunk(rec.time[:700], rec.u[:700], rec.y[:700])
+    se.new_record('short', warmup=100)
+    se.ingest_chunk(rec.time[800:900], rec.u[800:900], rec.y[800:900])
+    assert [s.record.N for s in se.snapshot()] == [700, 100]    # kept (and saved)
+    got = se.estimate()
+    ref = estimate(model, [replace(rec, time=rec.time[:700], u=rec.u[:700], y=rec.y[:700])])
+    assert [r.name for r in got.records] == ['first']
+    # the same single record: the batch's own iterations (rounding only)
+    np.testing.assert_allclose(got.tolerances, ref.tolerances, rtol=1e-9, atol=1e-14)

@@ -341,8 +341,11 @@ class StreamingEstimator:
     def estimate(self, snapshot: Sequence[RecordRows] | None = None) -> Estimate:
         """Solve on a snapshot (default: now). Does not change the ingest state."""
         snaps = self.snapshot() if snapshot is None else list(snapshot)
+        # a record that is only its warm-up (e.g. cut short by the next gap) has no rows
+        snaps = [s for s in snaps if s.record.N > s.warmup]
         if not snaps:
-            raise DataError('no complete record yet: ingest at least 2 consecutive samples')
+            raise DataError('no complete record yet: ingest at least 2 consecutive samples '
+                            '(past any warm-up)')
         opts = EstimateOptions(**{**self.options.__dict__, 'variation': None,
                                   'window': self.window})
         epoch = self._epoch
