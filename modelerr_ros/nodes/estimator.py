@@ -16,10 +16,11 @@
 The online estimator node: learn the model's errors from the input and output topics.
 
 Subscriptions feed the grid sampler and the streaming estimator (bounded work per message);
-a worker thread solves (correction + LP) on a snapshot of the rows every ``solve_period_s`` of
-node time, so callbacks never wait for a solve. Each estimate is published on latched topics
-and written atomically to ``estimate_file`` (plus the samples beside it, so a restart with
-``resume`` loses nothing learned before the last write).
+a worker thread solves (correction + LP) on a snapshot of the samples every ``solve_period_s``
+of node time, so callbacks never wait for a solve. Each estimate is published on latched topics
+and written atomically to ``estimate_file``, after the new samples are appended to the samples
+file beside it (``<name>.samples.bin``), so a restart with ``resume`` loses nothing learned
+before the last write.
 """
 
 from __future__ import annotations
