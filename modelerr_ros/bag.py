@@ -33,7 +33,7 @@ import shutil
 import sys
 import tempfile
 import time
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -158,10 +158,14 @@ def _check_topics(reader, specs: Sequence[Any], path: str) -> dict[str, Any]:
 
 
 def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
-             settings: SamplerSettings, skip_bad_stamps: bool = False
+             settings: SamplerSettings, skip_bad_stamps: bool = False, *,
+             progress: Callable[[int, int], None] | None = None
              ) -> tuple[list[Record], BagReport]:
     """
     Read the records (one per continuous stretch) from a bag, sampled as the nodes sample.
+
+    ``progress(done, total)`` (optional) is called with the messages read on the configured
+    topics every 4096 messages and at the end.
 
     Raises
     ------
@@ -199,8 +203,13 @@ def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
         conns = [by_topic[t] for t in router.topics]
         for c in reader.connections:
             report.topics[c.topic] = (c.msgtype, c.msgcount)
+        total = sum(int(getattr(c, 'msgcount', 0) or 0) for c in conns)
+        seen = 0
         try:
             for conn, stamp, raw in reader.messages(connections=conns):
+                seen += 1
+                if progress is not None and not seen & 4095:
+                    progress(seen, total)
                 cls = router.types[conn.topic]
                 try:
                     msg = deserialize_message(bytes(raw), cls)
@@ -222,6 +231,8 @@ def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
                 'that')
     finally:
         reader.close()
+    if progress is not None:
+        progress(seen, total)
     samples.extend(router.sampler.flush())
     counts = dict(router.sampler.counts)
     report.counts.update({k: v for k, v in counts.items() if v})

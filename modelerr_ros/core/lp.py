@@ -116,7 +116,8 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
                      row_label: Callable[[int], str] | None = None,
                      groups: npt.ArrayLike | None = None, skip_fraction: float = 0.05,
                      merge: int = 3, batch: int | None = None,
-                     blocks: npt.ArrayLike | None = None) -> LPResult:
+                     blocks: npt.ArrayLike | None = None, *,
+                     report: Callable[[int, int], None] | None = None) -> LPResult:
     """
     Smallest weighted tolerances with ``coef @ t >= b`` row by row.
 
@@ -146,6 +147,8 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     blocks : array_like, optional
         Constraint generation: row boundaries ``[0, R_1, ..., R]`` of the sources (e.g. one
         per record); the result does not depend on them (see :func:`generate`).
+    report : callable, optional
+        ``report(round, rows in the LP)`` after every LP solve (None: nothing is reported).
 
     Raises
     ------
@@ -176,7 +179,7 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
         sources = [RowBlock(coef[lo:hi], b[lo:hi], F, ub, lo, label_of(lo))
                    for lo, hi in zip(bounds, bounds[1:])]
         res = generate(lambda fn, *args: [fn(src, *args) for src in sources], F, ub,
-                       batch=batch)
+                       batch=batch, report=report)
         return LPResult(**{**res.__dict__, 'seconds': time.perf_counter() - t0})
     a = coef[pos] / (b[pos, None] * F[None, :])
     with np.errstate(invalid='ignore'):
@@ -192,6 +195,8 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     else:
         used = _heuristic_rows(a, b[pos], pos, groups, skip_fraction, merge)
         tau = _solve(a[used], ub)
+    if report is not None:
+        report(1, int(len(used)))
     lhs = a @ tau
     bump = 1.0
     if method != 'heuristic':

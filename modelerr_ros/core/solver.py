@@ -20,9 +20,9 @@ One function, :func:`estimate`, serves the CLI, the streaming estimator and the 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 import time
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -31,6 +31,7 @@ from .errors import DataError, InfeasibleError, ModelError
 from .estimate import (
     CorrectionInfo, Coverage, Estimate, LPSummary, Outlier, ParameterEstimate, RecordInfo,
 )
+from .initial import estimate_x0
 from .lp import METHODS, solve_tolerances
 from .model import LinearModel
 from .records import Record
@@ -38,6 +39,8 @@ from .sensitivity import Sensitivities, sensitivities
 
 COVERAGE_RTOL = 1e-9
 HEURISTIC_MERGE = 3  # adjacent samples per representative (the paper: 7500 -> 2500)
+
+Progress = Callable[[str, int, int], None]   # progress(stage, done, total)
 
 
 @dataclass(frozen=True)
@@ -203,10 +206,155 @@ def _row_labeler(records: Sequence[Record], outputs: Sequence[str]):
     return label
 
 
+class _Runs:
+    """
+    The records of one estimate and how each is simulated (initial state, warm-up).
+
+    ``records`` are the records that give rows (warm-up outputs masked); ``fit_records`` keep
+    the warm-up outputs, which only serve the initial-state fit.
+    """
+
+    def __init__(self, model: LinearModel, records: Sequence[Record], window: int,
+                 x0s: Sequence[np.ndarray | None] | None, warmups: Sequence[int] | None,
+                 progress: Progress | None) -> None:
+        self.model = model          # the model after options.variation (uncorrected)
+        self.window = window
+        self.progress = progress
+        self.x0s = list(x0s) if x0s is not None else [None] * len(records)
+        self.warm = [int(w) for w in warmups] if warmups is not None else [0] * len(records)
+        self.fit_records = list(records)
+        for r, w in zip(self.fit_records, self.warm):
+            if w and r.N <= w:
+                raise DataError(f'record {r.name!r} has {r.N} samples, not more than its '
+                                f'warm-up of {w}')
+        self.records = [r if not w else replace(r, y=np.concatenate(
+            [np.full((w, r.y.shape[1]), np.nan), r.y[w:]]))
+            for r, w in zip(self.fit_records, self.warm)]
+
+    def refit(self, current: LinearModel, disc) -> None:
+        """Fit the warm-up records' initial states under ``current``."""
+        for i, (r, w) in enumerate(zip(self.fit_records, self.warm)):
+            if w:
+                self.x0s[i] = estimate_x0(current, r.u[:w], r.y[:w], disc=disc)
+
+    def observer(self, current: LinearModel, disc):
+        """Return the predictor of ``current`` (None: open loop), with the estimate's errors."""
+        try:
+            info = current.observer_info(disc)
+        except ModelError as exc:
+            if current is self.model:
+                raise
+            raise ModelError(f'with the constant correction applied, {exc}; disable the '
+                             'correction (--no-correction) or raise correction.g') from None
+        if info is not None and all(r.N <= info.settle for r in self.records):
+            raise DataError(f'observer: the predictor settles in {info.settle} samples (its '
+                            'output response to an innovation decays that slowly), every '
+                            'record is shorter, so no sample gives a row: raise '
+                            'observer.process_noise or give longer records')
+        return info
+
+    def simulate(self, current: LinearModel, disc, info, rapid: bool = True,
+                 stage: str | None = None) -> list[Sensitivities]:
+        """
+        Sensitivities of every record under ``current``.
+
+        Warm-up outputs (masked in ``records``) correct no predictor, as in ``monitor
+        --start-state estimate`` and the RMI node. ``rapid=False``: the correction uses only
+        ``S``, so its intermediate re-simulations skip the rapid windows (the LP's
+        coefficients come from the last one). ``stage``: report each record done under this
+        name.
+        """
+        kw = {} if rapid else {'rapid': False}
+        if info is not None:
+            kw.update(gain=info.L)
+        out = []
+        for k, (r, x0) in enumerate(zip(self.records, self.x0s)):
+            if info is not None:
+                kw['y'] = r.y
+            out.append(sensitivities(current, r.u, x0, self.window, disc, **kw))
+            if stage is not None and self.progress is not None:
+                self.progress(stage, k + 1, len(self.records))
+        return out
+
+
+def _prepared(model: LinearModel, records: Sequence[Record], opts: EstimateOptions
+              ) -> tuple[LinearModel, int]:
+    """Check the inputs; return the model with ``opts.variation`` and the rapid window."""
+    check_records(model, records)
+    if model.Q == 0:
+        raise ModelError(f'model {model.name!r} has no uncertain entries: list them under '
+                         "'uncertain'")
+    if opts.lp_method not in METHODS:
+        raise ModelError(f'LP method {opts.lp_method!r} is unknown: use one of {METHODS}')
+    if opts.variation is not None:
+        model = model.with_variation(opts.variation)
+    window = model.default_window() if opts.window is None else int(opts.window)
+    if window < 1:
+        raise ModelError(f'rapid window {window} must be >= 1 sample')
+    return model, window
+
+
+def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
+             max_it: int, progress: Progress | None):
+    """
+    Iterate the constant correction (paper Eqs. 23-24) from the sensitivities ``sens``.
+
+    ``sens`` is replaced in place by the last re-simulation (the old rows are released before
+    the new ones are built: peak memory). Returns the correction, its steps (largest
+    relative change), whether it converged, the corrected model and its predictor.
+    """
+    settings = model.correction
+    W = model.weights
+    c = np.zeros(model.Q)
+    steps: list[float] = []
+    current = model
+    for it in range(max_it):
+        S_list, e_list = _masked(sens, runs.records, 0 if info is None else info.settle)
+        d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
+        del S_list, e_list
+        sens.clear()
+        c = c + d
+        steps.append(float(np.max(np.abs(W * d))))
+        current = model.with_correction(c)
+        try:
+            current.validated()
+        except ModelError as exc:
+            raise ModelError(f'the constant correction makes the model unstable ({exc}); '
+                             'disable it (--no-correction) or raise correction.g') from None
+        disc = current.discretize()
+        info = runs.observer(current, disc)
+        runs.refit(current, disc)
+        done = steps[-1] <= settings.tol
+        sens.extend(runs.simulate(current, disc, info, rapid=done or it == max_it - 1))
+        if progress is not None:
+            progress('correction', it + 1, max_it)
+        if done:
+            return c, steps, True, current, info
+    return c, steps, False, current, info
+
+
+def _merge_groups(records: Sequence[Record], m: int) -> np.ndarray:
+    """Heuristic merge key of every row: (record, block of HEURISTIC_MERGE samples, output)."""
+    starts = np.cumsum([0] + [r.N for r in records])  # no block spans two records
+    return np.concatenate([
+        (start + np.arange(r.N) // HEURISTIC_MERGE)[:, None] * m + np.arange(m)[None, :]
+        for start, r in zip(starts, records)]).reshape(-1)
+
+
+def _coverage(coef: np.ndarray, b: np.ndarray, t: np.ndarray, records: Sequence[Record],
+              m: int) -> Coverage:
+    """Training rows and samples outside the intervals of the tolerances ``t``."""
+    rows_out = b > (coef @ t) * (1.0 + COVERAGE_RTOL)
+    per_sample = rows_out.reshape(-1, m).any(axis=1)
+    return Coverage(samples=int(sum(r.N for r in records)), rows=int(b.size),
+                    outside=int(per_sample.sum()), rows_outside=int(rows_out.sum()))
+
+
 def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOptions | None = None,
              base: Sequence[Sensitivities] | None = None,
              x0s: Sequence[np.ndarray | None] | None = None,
-             warmups: Sequence[int] | None = None) -> Estimate:
+             warmups: Sequence[int] | None = None, *,
+             progress: Progress | None = None) -> Estimate:
     """
     Estimate the constant correction and the tolerances from one or more records.
 
@@ -229,6 +377,11 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
         its first ``W`` outputs under the current model (refitted after every correction
         step; :func:`modelerr_ros.core.initial.estimate_x0`) and those samples give no rows.
         ``x0s`` is then only the state the given ``base`` sensitivities were computed from.
+    progress : callable, optional
+        ``progress(stage, done, total)`` after each record simulated (stage
+        ``'sensitivities'``), each correction iteration (``'correction'``, ``total`` the
+        iteration limit) and each LP solve (``'LP rounds'``, ``total`` 0: not known ahead).
+        None (default): nothing is reported. The result does not depend on it.
 
     Returns
     -------
@@ -243,148 +396,57 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     opts = options or EstimateOptions()
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
-    check_records(model, records)
-    if model.Q == 0:
-        raise ModelError(f'model {model.name!r} has no uncertain entries: list them under '
-                         "'uncertain'")
-    if opts.lp_method not in METHODS:
-        raise ModelError(f'LP method {opts.lp_method!r} is unknown: use one of {METHODS}')
-    if opts.variation is not None:
-        model = model.with_variation(opts.variation)
-    window = model.default_window() if opts.window is None else int(opts.window)
-    if window < 1:
-        raise ModelError(f'rapid window {window} must be >= 1 sample')
-    x0s = list(x0s) if x0s is not None else [None] * len(records)
-    warm = [int(w) for w in warmups] if warmups is not None else [0] * len(records)
-    fit_records = list(records)
-    if any(warm):
-        from dataclasses import replace
-
-        from .initial import estimate_x0
-
-        for r, w in zip(fit_records, warm):
-            if w and r.N <= w:
-                raise DataError(f'record {r.name!r} has {r.N} samples, not more than its '
-                                f'warm-up of {w}')
-        records = [r if not w else replace(r, y=np.concatenate([np.full((w, r.y.shape[1]),
-                                                                        np.nan), r.y[w:]]))
-                   for r, w in zip(fit_records, warm)]
-
-    def refit(current: LinearModel, disc) -> None:
-        for i, (r, w) in enumerate(zip(fit_records, warm)):
-            if w:
-                x0s[i] = estimate_x0(current, r.u[:w], r.y[:w], disc=disc)
-
-    def observer(current: LinearModel, disc):
-        try:
-            info = current.observer_info(disc)
-        except ModelError as exc:
-            if current is model:
-                raise
-            raise ModelError(f'with the constant correction applied, {exc}; disable the '
-                             'correction (--no-correction) or raise correction.g') from None
-        if info is not None and all(r.N <= info.settle for r in records):
-            raise DataError(f'observer: the predictor settles in {info.settle} samples (its '
-                            'output response to an innovation decays that slowly), every '
-                            'record is shorter, so no sample gives a row: raise '
-                            'observer.process_noise or give longer records')
-        return info
-
-    def simulate_all(current: LinearModel, disc, info, rapid: bool = True
-                     ) -> list[Sensitivities]:
-        # warm-up outputs (masked in records) only serve the initial-state fit, as in
-        # monitor --start-state estimate and the RMI node: they correct no predictor.
-        # rapid=False: the correction uses only S, so its intermediate re-simulations skip
-        # the rapid windows (the LP's coefficients come from the last one)
-        kw = {} if rapid else {'rapid': False}
-        if info is None:
-            return [sensitivities(current, r.u, x0, window, disc, **kw)
-                    for r, x0 in zip(records, x0s)]
-        return [sensitivities(current, r.u, x0, window, disc, y=r.y, gain=info.L, **kw)
-                for r, x0 in zip(records, x0s)]
-    W = model.weights
+    model, window = _prepared(model, records, opts)
+    runs = _Runs(model, records, window, x0s, warmups, progress)
+    records = runs.records
     settings = model.correction
     do_corr = settings.enabled if opts.correction is None else bool(opts.correction)
     max_it = settings.iterations if opts.iterations is None else int(opts.iterations)
 
     t0 = time.perf_counter()
     disc = model.discretize()
-    info = observer(model, disc)
+    info = runs.observer(model, disc)
     if base is None:
-        refit(model, disc)
-        sens = simulate_all(model, disc, info, rapid=not (do_corr and max_it > 0))
+        runs.refit(model, disc)
+        sens = runs.simulate(model, disc, info, rapid=not (do_corr and max_it > 0),
+                             stage='sensitivities')
     else:
         sens = list(base)
     timings['sensitivities'] = time.perf_counter() - t0
 
-    c = np.zeros(model.Q)
-    steps: list[float] = []
-    converged = False
-    current = model
     t0 = time.perf_counter()
+    c, steps, converged, current = np.zeros(model.Q), [], False, model
     if do_corr:
-        for it in range(max_it):
-            S_list, e_list = _masked(sens, records, 0 if info is None else info.settle)
-            d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
-            # the step is taken: the old rows go before the new ones are built (peak memory)
-            del S_list, e_list
-            sens = []
-            c = c + d
-            steps.append(float(np.max(np.abs(W * d))))
-            current = model.with_correction(c)
-            try:
-                current.validated()
-            except ModelError as exc:
-                raise ModelError(f'the constant correction makes the model unstable ({exc}); '
-                                 'disable it (--no-correction) or raise correction.g') from None
-            disc = current.discretize()
-            info = observer(current, disc)
-            refit(current, disc)
-            last = steps[-1] <= settings.tol or it == max_it - 1
-            sens = simulate_all(current, disc, info, rapid=last)
-            if steps[-1] <= settings.tol:
-                converged = True
-                break
+        c, steps, converged, current, info = _correct(model, runs, sens, info, max_it,
+                                                      progress)
     timings['correction'] = time.perf_counter() - t0
 
     noise = model.noise if info is None else info.allowance
     coef, b, _ = _rows(sens, records, noise, 0 if info is None else info.settle)
     sens = []   # the stacked rows are all the LP and the coverage need (peak memory)
     outliers: list[Outlier] = []
-    lp_coef, lp_b = coef, b
+    lp_b = b
     if opts.reject_outliers:
-        reject, outliers = _outliers(coef, b, 1.0 / W, records, model.outputs,
+        reject, outliers = _outliers(coef, b, 1.0 / model.weights, records, model.outputs,
                                      opts.outlier_ratio, opts.outlier_window)
         lp_b = np.where(reject, 0.0, b)
-    m = model.m
-    # heuristic merge groups: (record, block of HEURISTIC_MERGE samples, output)
-    starts = np.cumsum([0] + [r.N for r in records])  # no block spans two records
-    groups = np.concatenate([
-        (start + np.arange(r.N) // HEURISTIC_MERGE)[:, None] * m + np.arange(m)[None, :]
-        for start, r in zip(starts, records)]).reshape(-1)
+    report = None if progress is None else (lambda k, rows: progress('LP rounds', k, 0))
     try:
-        res = solve_tolerances(lp_coef, lp_b, W, model.uppers, method=opts.lp_method,
-                               row_label=_row_labeler(records, model.outputs), groups=groups,
-                               blocks=np.cumsum([0] + [r.N * m for r in records]))
+        res = solve_tolerances(coef, lp_b, model.weights, model.uppers, method=opts.lp_method,
+                               row_label=_row_labeler(records, model.outputs),
+                               groups=_merge_groups(records, model.m),
+                               blocks=np.cumsum([0] + [r.N * model.m for r in records]),
+                               report=report)
     except InfeasibleError as exc:
-        hint = '' if info is not None else _allowance_hint(lp_coef, lp_b, noise, model.outputs)
+        hint = '' if info is not None else _allowance_hint(coef, lp_b, noise, model.outputs)
         raise InfeasibleError(f'{exc}{hint}') from None
     timings['lp'] = res.seconds
-    t = res.tolerances
-
-    half = coef @ t
-    rows_out = b > half * (1.0 + COVERAGE_RTOL)
-    per_sample = rows_out.reshape(-1, m).any(axis=1)
-    coverage = Coverage(samples=int(sum(r.N for r in records)), rows=int(b.size),
-                        outside=int(per_sample.sum()), rows_outside=int(rows_out.sum()))
-    params = _parameters(model, c, t)
-    lp = LPSummary(status=res.status, objective=res.objective, rows=res.rows,
-                   rows_positive=res.rows_positive, rows_used=res.rows_used,
-                   rows_active=res.rows_active, iterations=res.iterations, seconds=res.seconds,
-                   method=res.method, bump=res.bump)
+    coverage = _coverage(coef, b, res.tolerances, records, model.m)
+    lp = LPSummary(**{f.name: getattr(res, f.name) for f in fields(LPSummary)})
     timings['total'] = time.perf_counter() - t_start
     return Estimate(
-        model=current, parameters=params, lp=lp, coverage=coverage,
+        model=current, parameters=_parameters(model, c, res.tolerances), lp=lp,
+        coverage=coverage,
         correction=CorrectionInfo(enabled=do_corr, g=settings.g, iterations=len(steps),
                                   converged=converged, steps=tuple(steps)),
         noise=np.array(noise), margin=1.0, window=window,
