@@ -247,7 +247,7 @@ def write_flight(path: Path, hours: float, bag: Path | None = None) -> float:
         specs = signal_specs(model, load_params_file(SIGNALS))
         for sp in specs:
             sp.bind()
-        write_bag(bag, record_messages(rec, specs, 0))
+        write_bag(bag, record_messages(rec, specs, 10**12))
     return time.perf_counter() - t0
 
 

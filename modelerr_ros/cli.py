@@ -116,8 +116,12 @@ def _bag_records(model, path: str, args: argparse.Namespace | None):
         raise UsageError(f'{path} is a bag: pass --signals PARAMS.yaml (e.g. '
                          'config/signals.yaml) to say which topic is which signal')
     specs, settings = _signals(model, signals)
-    recs, report = read_bag(model, path, specs, settings,
-                            skip_bad_stamps=getattr(args, 'skip_bad_stamps', False))
+    from .progress import Stages
+
+    with Stages(Path(path).name, {'messages read': 'messages'}) as stages:
+        recs, report = read_bag(model, path, specs, settings,
+                                skip_bad_stamps=getattr(args, 'skip_bad_stamps', False),
+                                progress=lambda done, total: stages('messages read', done, total))
     for w in report.warnings:
         print(f'modelerr: warning: {w}', file=sys.stderr)
     print(f'{path}: {report.messages} messages -> {report.samples} samples in '
@@ -207,6 +211,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.validate import calibrate, cross_validate
 
     from .core.stream import samples_path
+    from .progress import Stages
 
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
                    [args.model, *args.data, *(args.calibrate or []), args.signals])
@@ -246,7 +251,9 @@ def cmd_estimate(args: argparse.Namespace) -> int:
                              '--cross-validate yet')
         warmups = [warm] * len(records)
         x0s = [estimate_x0(model, r.u[:warm], r.y[:warm]) for r in records]
-    est = estimate(model, records, opts, x0s=x0s, warmups=warmups)
+    with Stages('estimate', {'sensitivities': 'records', 'correction': 'iterations',
+                             'LP rounds': 'rounds'}) as stages:
+        est = estimate(model, records, opts, x0s=x0s, warmups=warmups, progress=stages)
     note = ''
     if tuned is not None:
         est = est.with_margin(tuned[1])
@@ -419,6 +426,7 @@ def _model_and_estimate(args: argparse.Namespace):
 
 def cmd_validate(args: argparse.Namespace) -> int:
     from .core.validate import validate_record
+    from .progress import Stages
 
     if not args.data and not args.faulty:
         raise UsageError('nothing to validate: give healthy DATA record(s) and/or --faulty '
@@ -439,13 +447,19 @@ def cmd_validate(args: argparse.Namespace) -> int:
     else:
         if args.skip_bad:
             raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
-        healthy = [validate_record(est, r, args.k)
-                   for r in _load_records(model, args.data, args)]
-        faulty = []
-        for text in args.faulty:
-            path, onset = _faulty(text)
-            rec = _load_records(model, [path], args)[0]
-            faulty.append(validate_record(est, rec, args.k, onset))
+        with Stages('validate', {'healthy records': 'records', 'faulty records': 'records'}
+                    ) as stages:
+            healthy = []
+            stages('healthy records', 0, 0)
+            for rec in _load_records(model, args.data, args):
+                healthy.append(validate_record(est, rec, args.k))
+                stages('healthy records', len(healthy), 0)
+            faulty = []
+            for text in args.faulty:
+                path, onset = _faulty(text)
+                rec = _load_records(model, [path], args)[0]
+                faulty.append(validate_record(est, rec, args.k, onset))
+                stages('faulty records', len(faulty), len(args.faulty))
 
     def rows(vals):
         return [[v.name, v.samples, v.outside, v.alarm_samples,
@@ -476,15 +490,21 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
-    from .core.records import write_csv
+    from .core.records import write_csv, write_npz
     from .core.rmi import intervals
+    from .progress import Stages
 
     _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
     model, est = _model_and_estimate(args)
     recs = _load_records(model, [args.data], args)
     recs, x0s = _warm(est.model, recs, args)
-    ivs = [intervals(est, rec, k=args.k, x0=x0)   # each record from its own state
-           for rec, x0 in zip(recs, x0s or [None] * len(recs))]
+    stages = Stages('monitor', {'intervals': 'records', 'write': 'rows'})
+    ivs = []
+    with stages:
+        stages('intervals', 0, len(recs))
+        for rec, x0 in zip(recs, x0s or [None] * len(recs)):
+            ivs.append(intervals(est, rec, k=args.k, x0=x0))  # each from its own state
+            stages('intervals', len(ivs), len(recs))
     cols = ['time']
     blocks = [np.concatenate([iv.time for iv in ivs])[:, None]]
     for o, name in enumerate(model.outputs):
@@ -493,7 +513,12 @@ def cmd_monitor(args: argparse.Namespace) -> int:
                                        for f in ('y', 'nominal', 'lower', 'upper')]))
     cols.append('alarm')
     blocks.append(np.concatenate([iv.alarm for iv in ivs])[:, None].astype(float))
-    write_csv(args.output, cols, np.hstack(blocks))
+    if str(args.output).lower().endswith('.npz'):   # binary: the same columns, exact
+        write_npz(args.output, cols, np.hstack(blocks))
+    else:
+        with stages:
+            write_csv(args.output, cols, np.hstack(blocks),
+                      progress=lambda done, total: stages('write', done, total))
     outside = sum(int(iv.outside.any(axis=1).sum()) for iv in ivs)
     firsts = [iv.first_alarm for iv in ivs if iv.first_alarm is not None]
     rows = [[name, sum(int(iv.outside[:, o].sum()) for iv in ivs),

@@ -310,3 +310,31 @@ def test_noise_terms_equal_term_by_term_sum(case):
         if share[i] * mag[i] ** J > level and 0 < mag[i] < 1:
             ref_settle = max(ref_settle, int(np.ceil(np.log(level / share[i]) / np.log(mag[i]))))
     assert settle == ref_settle
+
+
+def test_write_npz_holds_the_csv_columns_exactly(tmp_path):
+    """``monitor -o x.npz``: the CSV's columns as float64 arrays, bit for bit."""
+    from modelerr_ros.core.records import write_csv, write_npz
+    rng = np.random.default_rng(12)
+    data = rng.normal(size=(5000, 3)) * 10.0 ** rng.integers(-30, 30, size=(5000, 3))
+    data[:4, 1] = [0.0, -0.0, np.inf, 1e16]
+    write_npz(tmp_path / 't.npz', ['time', 'q', 'alarm'], data)
+    write_csv(tmp_path / 't.csv', ['time', 'q', 'alarm'], data)
+    with np.load(tmp_path / 't.npz') as z:
+        assert list(z.keys()) == ['time', 'q', 'alarm']
+        back = np.column_stack([z[k] for k in z.keys()])
+    text = np.loadtxt(tmp_path / 't.csv', delimiter=',', skiprows=1)
+    assert back.tobytes() == data.tobytes() == text.tobytes()
+    assert not list(tmp_path.glob('.*'))       # written atomically: no temporary left
+
+
+@pytest.mark.parametrize('bad, match', [
+    (np.zeros((3, 2)), r'table has shape \(3, 2\), expected \(3, 3\)'),
+    (np.zeros((3, 3)), 'not unique'),
+], ids=['columns', 'duplicate'])
+def test_write_npz_bad_table(tmp_path, bad, match):
+    from modelerr_ros.core.errors import ModelerrError
+    from modelerr_ros.core.records import write_npz
+    names = ['a', 'b', 'c'] if bad.shape[1] == 2 else ['a', 'a', 'c']
+    with pytest.raises((ModelerrError, ValueError), match=match):
+        write_npz(tmp_path / 't.npz', names, bad)

@@ -38,7 +38,6 @@ from typing import Callable
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linprog
 
 from .errors import InfeasibleError, SolverError
 
@@ -99,6 +98,10 @@ def _solve(a: np.ndarray, ub: np.ndarray) -> np.ndarray:
     # rows with a tiny residual have huge coefficients; normalise each row by its largest
     # coefficient so the matrix lies in [0, 1] (the bump afterwards restores exactness)
     big = a.max(axis=1)
+    # imported here: scipy.optimize costs 0.2-0.3 s of start-up, and monitor and validate
+    # (which import this module through the solver) never solve an LP
+    from scipy.optimize import linprog
+
     res = linprog(np.ones(Q), A_ub=-(a / big[:, None]), b_ub=-1.0 / big,
                   bounds=list(zip(np.zeros(Q), np.where(np.isfinite(ub), ub, None))),
                   method='highs', options=_HIGHS_OPTIONS)

@@ -20,7 +20,7 @@ import csv
 from dataclasses import dataclass
 import io
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 import warnings
 
 import numpy as np
@@ -244,11 +244,13 @@ def _read_rows(p: Path, model: LinearModel) -> tuple[list[list[float]], list[str
     return rows, header
 
 
-def write_csv(path: str | Path, columns: Sequence[str], data: npt.ArrayLike) -> None:
+def write_csv(path: str | Path, columns: Sequence[str], data: npt.ArrayLike, *,
+              progress: Callable[[int, int], None] | None = None) -> None:
     """
     Write a table with a header line; floats with full precision (``repr``).
 
-    The file is written atomically (a temporary file renamed over ``path``).
+    The file is written atomically (a temporary file renamed over ``path``). ``progress(rows
+    written, rows)`` (optional) is called after every block of 65536 rows.
     """
     arr = np.asarray(data, dtype=float)
     with atomic_file(path) as fh:
@@ -259,6 +261,26 @@ def write_csv(path: str | Path, columns: Sequence[str], data: npt.ArrayLike) -> 
         for start in range(0, arr.shape[0], 65536):
             for r in arr[start:start + 65536].tolist():
                 row(map(repr, r))
+            if progress is not None:
+                progress(min(start + 65536, arr.shape[0]), arr.shape[0])
+
+
+def write_npz(path: str | Path, columns: Sequence[str], data: npt.ArrayLike) -> None:
+    """
+    Write a table as an uncompressed NumPy archive: one float64 array per column, by name.
+
+    The binary counterpart of :func:`write_csv` (the same columns and the same numbers, exact),
+    tens of times faster to write and read (``numpy.load(path)['q_lower']``). Written
+    atomically.
+    """
+    arr = np.asarray(data, dtype=float)
+    names = list(columns)
+    if arr.ndim != 2 or arr.shape[1] != len(names):
+        raise ShapeError('table', (arr.shape[0] if arr.ndim else 0, len(names)), arr.shape)
+    if len(set(names)) != len(names):
+        raise DataError(f'table columns {names} are not unique')
+    with atomic_file(path, binary=True) as fh:
+        np.savez(fh, **{name: np.ascontiguousarray(arr[:, k]) for k, name in enumerate(names)})
 
 
 def write_record_csv(path: str | Path, model: LinearModel, rec: Record) -> None:

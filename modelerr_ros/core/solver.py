@@ -308,6 +308,8 @@ def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
     c = np.zeros(model.Q)
     steps: list[float] = []
     current = model
+    if progress is not None:
+        progress('correction', 0, max_it)
     for it in range(max_it):
         S_list, e_list = _masked(sens, runs.records, 0 if info is None else info.settle)
         d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
