@@ -338,3 +338,17 @@ def test_write_npz_bad_table(tmp_path, bad, match):
     names = ['a', 'b', 'c'] if bad.shape[1] == 2 else ['a', 'a', 'c']
     with pytest.raises((ModelerrError, ValueError), match=match):
         write_npz(tmp_path / 't.npz', names, bad)
+
+
+@pytest.mark.parametrize('ties', [False, True], ids=['distinct', 'ties'])
+def test_smallest_rows_equal_a_full_sort(ties):
+    """The LP's k smallest rows by partition: the first k of the sort by (key, id)."""
+    from modelerr_ros.core.lp import _smallest
+    rng = np.random.default_rng(5)
+    for trial in range(50):
+        n = int(rng.integers(1, 400))
+        key = rng.integers(0, 6, n).astype(float) if ties else rng.random(n)
+        ids = rng.permutation(10 * n)[:n]
+        k = int(rng.integers(1, n + 3))
+        ref = np.sort(np.lexsort((ids, key))[:k])
+        np.testing.assert_array_equal(_smallest(key, ids, k), ref)

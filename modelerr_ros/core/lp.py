@@ -318,11 +318,23 @@ class RowBlock:
 
 
 def _smallest(key: np.ndarray, ids: np.ndarray, k: int) -> np.ndarray:
-    """Positions of the ``k`` smallest ``key`` (ties: smaller id first), in id order."""
-    if key.size > k:
-        order = np.lexsort((ids, key))[:k]
-        return np.sort(order)
-    return np.arange(key.size)
+    """
+    Positions of the ``k`` smallest ``key`` (ties: smaller id first), in position order.
+
+    The same set as the first ``k`` of a sort by (key, id), found by a partition (linear
+    time): every key below the ``k``-th smallest, then the ties at it by id.
+    """
+    if key.size <= k:
+        return np.arange(key.size)
+    kth = np.partition(key, k - 1)[k - 1]
+    if np.isnan(kth):   # pragma: no cover - NaN keys sort last: the plain sort says where
+        return np.sort(np.lexsort((ids, key))[:k])
+    below = np.flatnonzero(key < kth)
+    tie = np.flatnonzero(key == kth)
+    need = k - below.size
+    if need < tie.size:
+        tie = tie[np.argsort(ids[tie], kind='stable')[:need]]
+    return np.sort(np.concatenate([below, tie]))
 
 
 def generate(apply: Callable[..., list], cost: np.ndarray, ub: np.ndarray,

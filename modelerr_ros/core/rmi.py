@@ -115,10 +115,25 @@ def alarm_rule(outside: npt.ArrayLike, k: int = DEFAULT_K) -> np.ndarray:
     return alarm
 
 
-def half_widths(estimate: Estimate, coef: np.ndarray, margin: float | None = None) -> np.ndarray:
-    """``margin * coef @ t + nu`` for coefficient rows ``coef`` (..., m, Q)."""
+def tolerance_part(estimate: Estimate, coef: np.ndarray) -> np.ndarray:
+    """``coef @ t`` for coefficient rows ``coef`` (..., m, Q): one product over all rows."""
+    coef = np.asarray(coef)
+    t = estimate.tolerances
+    if coef.ndim < 2 or not coef.flags.c_contiguous:
+        return coef @ t
+    # a (rows, Q) @ (Q,) product, not one tiny (m, Q) product per sample (20x faster)
+    return (coef.reshape(-1, coef.shape[-1]) @ t).reshape(coef.shape[:-1])
+
+
+def half_widths(estimate: Estimate, coef: np.ndarray, margin: float | None = None, *,
+                part: np.ndarray | None = None) -> np.ndarray:
+    """
+    ``margin * coef @ t + nu`` for coefficient rows ``coef`` (..., m, Q).
+
+    ``part``: :func:`tolerance_part` of ``coef``, when already computed.
+    """
     mg = estimate.margin if margin is None else float(margin)
-    return mg * (coef @ estimate.tolerances) + estimate.noise
+    return mg * (tolerance_part(estimate, coef) if part is None else part) + estimate.noise
 
 
 def record_sensitivities(estimate: Estimate, record: Record, x0: npt.ArrayLike | None = None):
@@ -140,9 +155,13 @@ def intervals(estimate: Estimate, record: Record, k: int = DEFAULT_K,
 
 
 def intervals_of(estimate: Estimate, record: Record, sens, k: int = DEFAULT_K,
-                 margin: float | None = None) -> Intervals:
-    """:func:`intervals` from the record's sensitivities ``sens`` already computed."""
-    half = half_widths(estimate, sens.coef, margin)
+                 margin: float | None = None, *, part: np.ndarray | None = None) -> Intervals:
+    """
+    :func:`intervals` from the record's sensitivities ``sens`` already computed.
+
+    ``part``: :func:`tolerance_part` of ``sens.coef``, when already computed.
+    """
+    half = half_widths(estimate, sens.coef, margin, part=part)
     outside = is_outside(record.y, sens.yn, half)
     outside[:estimate.settle] = False
     return Intervals(time=np.array(record.time), y=np.array(record.y), nominal=sens.yn,

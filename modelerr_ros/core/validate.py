@@ -34,7 +34,7 @@ import numpy as np
 from .errors import DataError
 from .estimate import Estimate
 from .records import Record
-from .rmi import DEFAULT_K, intervals, intervals_of, record_sensitivities
+from .rmi import DEFAULT_K, intervals, intervals_of, record_sensitivities, tolerance_part
 from .solver import estimate, EstimateOptions
 
 
@@ -81,19 +81,20 @@ class RecordValidation:
         return self.delay is not None
 
 
-def _ratios(est: Estimate, rec: Record, sens=None) -> tuple[np.ndarray, np.ndarray]:
+def _ratios(est: Estimate, rec: Record, sens=None, w: np.ndarray | None = None) -> np.ndarray:
+    """``rho = b / w`` per sample and output (``w``: the tolerance part ``coef @ t``)."""
     sens = record_sensitivities(est, rec) if sens is None else sens
-    w = sens.coef @ est.tolerances
+    w = tolerance_part(est, sens.coef) if w is None else w
     b = np.maximum(np.abs(rec.y - sens.yn) - est.noise, 0.0)
     b[:est.settle] = 0.0
     with np.errstate(divide='ignore', invalid='ignore'):
         rho = np.where(b > 0, np.where(w > 0, b / w, np.inf), 0.0)
-    return rho, sens.coef * est.tolerances
+    return rho
 
 
 def margin_needed(est: Estimate, rec: Record, k: int = DEFAULT_K) -> float:
     """Smallest margin (never below 1) with which ``rec`` raises no alarm."""
-    return _margin_from(_ratios(est, rec)[0], k)
+    return _margin_from(_ratios(est, rec), k)
 
 
 def _margin_from(rho: np.ndarray, k: int) -> float:
@@ -108,15 +109,17 @@ def validate_record(est: Estimate, rec: Record, k: int = DEFAULT_K,
                     onset: float | None = None) -> RecordValidation:
     """Outside samples, alarms, needed margin and dominant entries for one record."""
     sens = record_sensitivities(est, rec)          # once: intervals, ratios and margin
-    iv = intervals_of(est, rec, sens, k=k)
-    rho, terms = _ratios(est, rec, sens)
+    w = tolerance_part(est, sens.coef)             # once: the intervals and the ratios
+    iv = intervals_of(est, rec, sens, k=k, part=w)
+    rho = _ratios(est, rec, sens, w)
     dominant = {}
     names = est.model.entry_names
     for o, out in enumerate(est.model.outputs):
         sel = iv.outside[:, o]
         if not sel.any():
             continue
-        tot = terms[sel, o, :].sum(axis=0)
+        # the tolerance terms coef * t at the outside samples only
+        tot = (sens.coef[sel, o, :] * est.tolerances).sum(axis=0)
         if tot.sum() <= 0:
             dominant[out] = []
             continue
