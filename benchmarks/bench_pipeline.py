@@ -23,7 +23,9 @@ Writes a simulated F-16 flight (the simulator of ``modelerr simulate f16``, 5 Hz
 this process: the command itself stops at one hour), then times in the same run:
 
 - ``modelerr estimate`` end to end (a new process: start-up, CSV read, sensitivities,
-  correction, LP, JSON write), and ``modelerr monitor`` / ``modelerr validate`` on the flight;
+  correction, LP, JSON write), ``modelerr monitor`` (CSV and ``.npz`` output) and
+  ``modelerr validate`` on the flight, and the interpreter start-up alone
+  (``modelerr --version``);
 - a straightforward script written from the method alone, sharing no code with the package:
   ``numpy.genfromtxt``, zero-order hold and its Frechet derivatives from ``scipy.linalg``,
   sensitivities by ``scipy.signal.lfilter`` of each state-to-output transfer function, the
@@ -348,8 +350,11 @@ def main() -> int:
     rows.append(('monitor on the flight (end to end)',)
                 + both('monitor', str(MODEL), str(work / 'est.json'), str(flight), '-o',
                        str(work / 'mon.csv')))
+    rows.append(('monitor -o intervals.npz (binary)', f'{cli("monitor", str(MODEL), str(work / "est.json"), str(flight), "-o", str(work / "mon.npz"), cwd=work):.2f} s'))  # noqa: E501
     rows.append(('validate on the flight (end to end)',)
                 + both('validate', str(MODEL), str(work / 'est.json'), str(flight)))
+    rows.append(('start-up alone (modelerr --version)',)
+                + both('--version'))
     if args.rapid:
         rows.append(('estimate --variation rapid',
                      f'{cli("estimate", str(MODEL), str(flight), "-o", str(work / "rapid.json"), "--variation", "rapid", cwd=work):.2f} s'))  # noqa: E501
