@@ -26,7 +26,7 @@ fresh seed per flight) so the LP has the structure of the real problem.
 Last: the observer's cost, the F-16 estimate on five noisy flights open loop and with the
 one-step predictor (median of 5 runs each, measured in the same run).
 
-Usage: python benchmarks/bench_lp.py [--quick] [--observer-only]
+Usage: python benchmarks/bench_lp.py [--quick] [--observer-only] [--f16-only]
 """
 
 from __future__ import annotations
@@ -84,9 +84,14 @@ def main() -> None:
     ap.add_argument('--quick', action='store_true', help='skip the 1M-row full LP')
     ap.add_argument('--observer-only', action='store_true',
                     help="only the observer's cost (open loop vs observer)")
+    ap.add_argument('--f16-only', action='store_true',
+                    help="only the paper's F-16 case (500 s), 50 runs")
     args = ap.parse_args()
     if args.observer_only:
         observer_cost()
+        return
+    if args.f16_only:
+        f16_case()
         return
     cases = [(7_500, 7), (100_000, 7), (1_000_000, 7), (100_000, 30)]
     print(f'{"rows":>9} {"Q":>3} {"full LP s":>10} {"reduced s":>10} {"speed-up":>9} '
@@ -105,6 +110,13 @@ def main() -> None:
               f'{diff:>12.2e} {gen.rows_used:>9} {peak_full / 1e6:>8.1f} '
               f'{peak_gen / 1e6:>10.1f} {in_mb:>8.1f}')
     print()
+    f16_case()
+    records_cost()
+    observer_cost()
+
+
+def f16_case(reps: int = 50) -> None:
+    """Time the paper's F-16 case (500 s, 7503 rows): median and best of ``reps`` runs."""
     model = f16.f16_model()
     rec, _ = f16.simulate(duration=500.0, seed=0, model=model)
     t0 = time.perf_counter()
@@ -113,7 +125,6 @@ def main() -> None:
     for _ in range(5):  # warm-up: the allocator settles after the first few large arrays
         estimate(model, [rec])
     print(f'F-16 estimate, first (cold) call in this process: {1e3 * cold:.1f} ms')
-    reps = 20
     for label, opts in (('F-16 estimate, correction + LP', EstimateOptions()),
                         ('F-16 estimate, LP only', EstimateOptions(correction=False))):
         times = []
@@ -127,8 +138,6 @@ def main() -> None:
               f'(sensitivities {1e3 * st["sensitivities"]:.1f}, correction '
               f'{1e3 * st["correction"]:.1f} in {est.correction.iterations} iterations, '
               f'LP {1e3 * st["lp"]:.1f} ms)')
-    records_cost()
-    observer_cost()
 
 
 def observer_cost() -> None:
