@@ -449,11 +449,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
             raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
         with Stages('validate', {'healthy records': 'records', 'faulty records': 'records'}
                     ) as stages:
+            recs = _load_records(model, args.data, args)
             healthy = []
-            stages('healthy records', 0, 0)
-            for rec in _load_records(model, args.data, args):
+            stages('healthy records', 0, len(recs))
+            for rec in recs:
                 healthy.append(validate_record(est, rec, args.k))
-                stages('healthy records', len(healthy), 0)
+                stages('healthy records', len(healthy), len(recs))
             faulty = []
             for text in args.faulty:
                 path, onset = _faulty(text)

@@ -84,7 +84,7 @@ class Progress:
 
             self._bar = tqdm(total=self.total or None, desc=what, unit=unit, delay=delay,
                              file=self.stream, leave=False, dynamic_ncols=True,
-                             unit_scale=True)
+                             unit_scale=self.total >= 10000)
 
     def update(self, done: int) -> None:
         """Set the units done so far."""

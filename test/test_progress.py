@@ -121,7 +121,7 @@ def test_commands_print_progress_when_forced_and_results_do_not_change(
     expected = {'estimate': ['estimate: sensitivities: 1/1 records',
                              'estimate: correction: 1/', 'estimate: LP rounds: 1 rounds'],
                 'monitor': ['monitor: intervals: 1/1 records', 'monitor: write: 601/601 rows'],
-                'validate': ['validate: healthy records: 1 records']}[command]
+                'validate': ['validate: healthy records: 1/1 records']}[command]
     for text in expected:
         assert text in outs['always'].err
     assert outs['never'].err == ''
