@@ -360,8 +360,9 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
     x = lti_columns(disc.Ad, (U @ disc.Bd.T)[None], z0[None], ab)[0]
     yn = x @ model.C.T + U @ model.D.T
-    S = np.zeros((N, model.m, Q))
     dyn = model.dynamic_index
+    # every column is written below when all entries are A or B entries (no zero fill)
+    S = np.empty((N, model.m, Q)) if dyn.size == Q else np.zeros((N, model.m, Q))
     if dyn.size:
         # forcing of entry k in sample p + 1 of the solve buffer, zero initial state
         s = np.empty((dyn.size, N, model.n))
