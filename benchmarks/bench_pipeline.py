@@ -16,7 +16,7 @@
 End-to-end cost of an estimate on a long flight, against a straightforward pipeline.
 
     python benchmarks/bench_pipeline.py [--hours 10] [--bag] [--rapid] [--out DIR]
-                                        [--before DIR]
+                                        [--before DIR] [--repeat N]
     python benchmarks/bench_pipeline.py --rows-1e7 [--records 1,5,20]
 
 Writes a simulated F-16 flight (the simulator of ``modelerr simulate f16``, 5 Hz, run in
@@ -43,6 +43,9 @@ commit), as a before/after column.
 ``--rows-1e7`` estimates 1, 5 and 20 copies of the ten-hour flight in one estimate (20 copies:
 3.6 million samples, 10.8 million LP rows), each in a new process, and prints wall time and
 peak resident memory against rows.
+
+``--repeat N`` runs every timing N times (each side in turn, per command) and reports the
+best, which is what the code costs when the shared machine lets it run.
 
 Both sides run with one BLAS thread (``OPENBLAS_NUM_THREADS=1``, the ``modelerr`` command's
 default): the products are skinny and threads only contend on a shared machine.
@@ -73,22 +76,27 @@ MODEL = REPO / 'config' / 'f16_longitudinal.yaml'
 SIGNALS = REPO / 'config' / 'signals.yaml'
 
 
+REPEAT = 1   # runs of every timing; the best is reported (--repeat)
+
+
 def cli(*args: str, cwd: Path, package: Path | None = None) -> float:
     """
-    Run ``modelerr ARGS`` in a new process; return its wall time (s).
+    Run ``modelerr ARGS`` in a new process; return its best wall time (s) of ``REPEAT`` runs.
 
     ``package``: a folder holding another version of ``modelerr_ros`` to run instead.
     """
     env = dict(os.environ)
     if package is not None:
         env['PYTHONPATH'] = str(package)
-    t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', *args], cwd=cwd,
-                       capture_output=True, text=True, env=env)
-    dt = time.perf_counter() - t0
-    if r.returncode != 0:
-        raise SystemExit(f'modelerr {" ".join(args)} failed: {r.stderr.strip()}')
-    return dt
+    best = float('inf')
+    for _ in range(REPEAT):
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', *args], cwd=cwd,
+                           capture_output=True, text=True, env=env)
+        best = min(best, time.perf_counter() - t0)
+        if r.returncode != 0:
+            raise SystemExit(f'modelerr {" ".join(args)} failed: {r.stderr.strip()}')
+    return best
 
 
 def straightforward(csv_path: Path, model_path: Path, iterations: int) -> dict:
@@ -298,7 +306,11 @@ def main() -> int:
     ap.add_argument('--rows-1e7', dest='rows', action='store_true',
                     help='time and peak memory against LP rows (1, 5, 20 flights)')
     ap.add_argument('--records', default='1,5,20', help='flight copies for --rows-1e7')
+    ap.add_argument('--repeat', type=int, default=1,
+                    help='runs of every timing, the best reported (a shared machine)')
     args = ap.parse_args()
+    global REPEAT
+    REPEAT = max(1, args.repeat)
     work = Path(args.out or tempfile.mkdtemp(prefix='bench_pipeline_'))
     work.mkdir(parents=True, exist_ok=True)
     if args.rows:
@@ -327,7 +339,8 @@ def main() -> int:
     est = json.loads((work / 'est.json').read_text())
     ours_obj = est['lp']['objective']
     iterations = est['correction']['iterations']
-    ref = straightforward(flight, MODEL, iterations)
+    ref = min((straightforward(flight, MODEL, iterations) for _ in range(REPEAT)),
+              key=lambda res: res['timings']['total'])
     rel = abs(ours_obj - ref['objective']) / abs(ref['objective'])
     agree = rel <= 1e-5
     est_row = (f'{t_est:.2f} s',)
