@@ -16,14 +16,16 @@
 End-to-end cost of an estimate on a long flight, against a straightforward pipeline.
 
     python benchmarks/bench_pipeline.py [--hours 10] [--bag] [--rapid] [--out DIR]
-                                        [--before DIR]
+                                        [--before DIR] [--repeat N]
     python benchmarks/bench_pipeline.py --rows-1e7 [--records 1,5,20]
 
 Writes a simulated F-16 flight (the simulator of ``modelerr simulate f16``, 5 Hz, run in
 this process: the command itself stops at one hour), then times in the same run:
 
 - ``modelerr estimate`` end to end (a new process: start-up, CSV read, sensitivities,
-  correction, LP, JSON write), and ``modelerr monitor`` / ``modelerr validate`` on the flight;
+  correction, LP, JSON write), ``modelerr monitor`` (CSV and ``.npz`` output) and
+  ``modelerr validate`` on the flight, and the interpreter start-up alone
+  (``modelerr --version``);
 - a straightforward script written from the method alone, sharing no code with the package:
   ``numpy.genfromtxt``, zero-order hold and its Frechet derivatives from ``scipy.linalg``,
   sensitivities by ``scipy.signal.lfilter`` of each state-to-output transfer function, the
@@ -41,6 +43,9 @@ commit), as a before/after column.
 ``--rows-1e7`` estimates 1, 5 and 20 copies of the ten-hour flight in one estimate (20 copies:
 3.6 million samples, 10.8 million LP rows), each in a new process, and prints wall time and
 peak resident memory against rows.
+
+``--repeat N`` runs every timing N times (each side in turn, per command) and reports the
+best, which is what the code costs when the shared machine lets it run.
 
 Both sides run with one BLAS thread (``OPENBLAS_NUM_THREADS=1``, the ``modelerr`` command's
 default): the products are skinny and threads only contend on a shared machine.
@@ -71,22 +76,27 @@ MODEL = REPO / 'config' / 'f16_longitudinal.yaml'
 SIGNALS = REPO / 'config' / 'signals.yaml'
 
 
+REPEAT = 1   # runs of every timing; the best is reported (--repeat)
+
+
 def cli(*args: str, cwd: Path, package: Path | None = None) -> float:
     """
-    Run ``modelerr ARGS`` in a new process; return its wall time (s).
+    Run ``modelerr ARGS`` in a new process; return its best wall time (s) of ``REPEAT`` runs.
 
     ``package``: a folder holding another version of ``modelerr_ros`` to run instead.
     """
     env = dict(os.environ)
     if package is not None:
         env['PYTHONPATH'] = str(package)
-    t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', *args], cwd=cwd,
-                       capture_output=True, text=True, env=env)
-    dt = time.perf_counter() - t0
-    if r.returncode != 0:
-        raise SystemExit(f'modelerr {" ".join(args)} failed: {r.stderr.strip()}')
-    return dt
+    best = float('inf')
+    for _ in range(REPEAT):
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', *args], cwd=cwd,
+                           capture_output=True, text=True, env=env)
+        best = min(best, time.perf_counter() - t0)
+        if r.returncode != 0:
+            raise SystemExit(f'modelerr {" ".join(args)} failed: {r.stderr.strip()}')
+    return best
 
 
 def straightforward(csv_path: Path, model_path: Path, iterations: int) -> dict:
@@ -247,7 +257,7 @@ def write_flight(path: Path, hours: float, bag: Path | None = None) -> float:
         specs = signal_specs(model, load_params_file(SIGNALS))
         for sp in specs:
             sp.bind()
-        write_bag(bag, record_messages(rec, specs, 0))
+        write_bag(bag, record_messages(rec, specs, 10**12))
     return time.perf_counter() - t0
 
 
@@ -296,7 +306,11 @@ def main() -> int:
     ap.add_argument('--rows-1e7', dest='rows', action='store_true',
                     help='time and peak memory against LP rows (1, 5, 20 flights)')
     ap.add_argument('--records', default='1,5,20', help='flight copies for --rows-1e7')
+    ap.add_argument('--repeat', type=int, default=1,
+                    help='runs of every timing, the best reported (a shared machine)')
     args = ap.parse_args()
+    global REPEAT
+    REPEAT = max(1, args.repeat)
     work = Path(args.out or tempfile.mkdtemp(prefix='bench_pipeline_'))
     work.mkdir(parents=True, exist_ok=True)
     if args.rows:
@@ -325,7 +339,8 @@ def main() -> int:
     est = json.loads((work / 'est.json').read_text())
     ours_obj = est['lp']['objective']
     iterations = est['correction']['iterations']
-    ref = straightforward(flight, MODEL, iterations)
+    ref = min((straightforward(flight, MODEL, iterations) for _ in range(REPEAT)),
+              key=lambda res: res['timings']['total'])
     rel = abs(ours_obj - ref['objective']) / abs(ref['objective'])
     agree = rel <= 1e-5
     est_row = (f'{t_est:.2f} s',)
@@ -348,8 +363,11 @@ def main() -> int:
     rows.append(('monitor on the flight (end to end)',)
                 + both('monitor', str(MODEL), str(work / 'est.json'), str(flight), '-o',
                        str(work / 'mon.csv')))
+    rows.append(('monitor -o intervals.npz (binary)', f'{cli("monitor", str(MODEL), str(work / "est.json"), str(flight), "-o", str(work / "mon.npz"), cwd=work):.2f} s'))  # noqa: E501
     rows.append(('validate on the flight (end to end)',)
                 + both('validate', str(MODEL), str(work / 'est.json'), str(flight)))
+    rows.append(('start-up alone (modelerr --version)',)
+                + both('--version'))
     if args.rapid:
         rows.append(('estimate --variation rapid',
                      f'{cli("estimate", str(MODEL), str(flight), "-o", str(work / "rapid.json"), "--variation", "rapid", cwd=work):.2f} s'))  # noqa: E501

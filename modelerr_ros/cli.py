@@ -53,7 +53,7 @@ from .core.estimate import Estimate  # noqa: E402
 from .core.fileio import short, temp_sibling  # noqa: E402
 from .core.initial import estimate_x0, warm_start, warmup_samples  # noqa: E402
 from .core.model import load_model  # noqa: E402
-from .core.records import read_csv, write_csv, write_record_csv  # noqa: E402
+from .core.records import read_csv, write_csv, write_npz, write_record_csv  # noqa: E402
 from .core.rmi import intervals  # noqa: E402
 from .core.solver import estimate, EstimateOptions  # noqa: E402
 from .core.stream import samples_path, save_samples  # noqa: E402
@@ -65,7 +65,7 @@ from .examples.f16 import f16_model  # noqa: E402
 from .ops import call, status  # noqa: E402
 from .player import play, record_messages  # noqa: E402
 from .plot import plot_intervals_csv  # noqa: E402
-from .progress import Progress  # noqa: E402
+from .progress import Progress, Stages  # noqa: E402
 from .report import estimate_table, table  # noqa: E402
 from .signals import (  # noqa: E402
     load_params_file, sampler_settings, shipped_config, signal_specs,
@@ -93,8 +93,12 @@ def _bag_records(model, path: str, args: argparse.Namespace | None):
         raise UsageError(f'{path} is a bag: pass --signals PARAMS.yaml (e.g. '
                          'config/signals.yaml) to say which topic is which signal')
     specs, settings = _signals(model, signals)
-    recs, report = read_bag(model, path, specs, settings,
-                            skip_bad_stamps=getattr(args, 'skip_bad_stamps', False))
+    from .progress import Stages
+
+    with Stages(Path(path).name, {'messages read': 'messages'}) as stages:
+        recs, report = read_bag(model, path, specs, settings,
+                                skip_bad_stamps=getattr(args, 'skip_bad_stamps', False),
+                                progress=lambda done, total: stages('messages read', done, total))
     for w in report.warnings:
         print(f'modelerr: warning: {w}', file=sys.stderr)
     print(f'{path}: {report.messages} messages -> {report.samples} samples in '
@@ -202,7 +206,9 @@ def cmd_estimate(args: argparse.Namespace) -> int:
                              '--cross-validate yet')
         warmups = [warm] * len(records)
         x0s = [estimate_x0(model, r.u[:warm], r.y[:warm]) for r in records]
-    est = estimate(model, records, opts, x0s=x0s, warmups=warmups)
+    with Stages('estimate', {'sensitivities': 'records', 'correction': 'iterations',
+                             'LP rounds': 'rounds'}) as stages:
+        est = estimate(model, records, opts, x0s=x0s, warmups=warmups, progress=stages)
     note = ''
     if tuned is not None:
         est = est.with_margin(tuned[1])
@@ -382,13 +388,20 @@ def cmd_validate(args: argparse.Namespace) -> int:
     else:
         if args.skip_bad:
             raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
-        healthy = [validate_record(est, r, args.k)
-                   for r in _load_records(model, args.data, args)]
-        faulty = []
-        for text in args.faulty:
-            path, onset = _faulty(text)
-            rec = _load_records(model, [path], args)[0]
-            faulty.append(validate_record(est, rec, args.k, onset))
+        with Stages('validate', {'healthy records': 'records', 'faulty records': 'records'}
+                    ) as stages:
+            recs = _load_records(model, args.data, args)
+            healthy = []
+            stages('healthy records', 0, len(recs))
+            for rec in recs:
+                healthy.append(validate_record(est, rec, args.k))
+                stages('healthy records', len(healthy), len(recs))
+            faulty = []
+            for text in args.faulty:
+                path, onset = _faulty(text)
+                rec = _load_records(model, [path], args)[0]
+                faulty.append(validate_record(est, rec, args.k, onset))
+                stages('faulty records', len(faulty), len(args.faulty))
 
     def rows(vals):
         return [[v.name, v.samples, v.outside, v.alarm_samples,
@@ -423,8 +436,13 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     model, est = _model_and_estimate(args)
     recs = _load_records(model, [args.data], args)
     recs, x0s = _warm(est.model, recs, args)
-    ivs = [intervals(est, rec, k=args.k, x0=x0)   # each record from its own state
-           for rec, x0 in zip(recs, x0s or [None] * len(recs))]
+    stages = Stages('monitor', {'intervals': 'records', 'write': 'rows'})
+    ivs = []
+    with stages:
+        stages('intervals', 0, len(recs))
+        for rec, x0 in zip(recs, x0s or [None] * len(recs)):
+            ivs.append(intervals(est, rec, k=args.k, x0=x0))  # each from its own state
+            stages('intervals', len(ivs), len(recs))
     cols = ['time']
     blocks = [np.concatenate([iv.time for iv in ivs])[:, None]]
     for o, name in enumerate(model.outputs):
@@ -433,7 +451,12 @@ def cmd_monitor(args: argparse.Namespace) -> int:
                                        for f in ('y', 'nominal', 'lower', 'upper')]))
     cols.append('alarm')
     blocks.append(np.concatenate([iv.alarm for iv in ivs])[:, None].astype(float))
-    write_csv(args.output, cols, np.hstack(blocks))
+    if str(args.output).lower().endswith('.npz'):   # binary: the same columns, exact
+        write_npz(args.output, cols, np.hstack(blocks))
+    else:
+        with stages:
+            write_csv(args.output, cols, np.hstack(blocks),
+                      progress=lambda done, total: stages('write', done, total))
     outside = sum(int(iv.outside.any(axis=1).sum()) for iv in ivs)
     firsts = [iv.first_alarm for iv in ivs if iv.first_alarm is not None]
     rows = [[name, sum(int(iv.outside[:, o].sum()) for iv in ivs),

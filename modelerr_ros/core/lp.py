@@ -38,7 +38,6 @@ from typing import Callable
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linprog
 
 from .errors import InfeasibleError, SolverError
 
@@ -99,6 +98,10 @@ def _solve(a: np.ndarray, ub: np.ndarray) -> np.ndarray:
     # rows with a tiny residual have huge coefficients; normalise each row by its largest
     # coefficient so the matrix lies in [0, 1] (the bump afterwards restores exactness)
     big = a.max(axis=1)
+    # imported here: scipy.optimize costs 0.2-0.3 s of start-up, and monitor and validate
+    # (which import this module through the solver) never solve an LP
+    from scipy.optimize import linprog
+
     res = linprog(np.ones(Q), A_ub=-(a / big[:, None]), b_ub=-1.0 / big,
                   bounds=list(zip(np.zeros(Q), np.where(np.isfinite(ub), ub, None))),
                   method='highs', options=_HIGHS_OPTIONS)
@@ -116,7 +119,8 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
                      row_label: Callable[[int], str] | None = None,
                      groups: npt.ArrayLike | None = None, skip_fraction: float = 0.05,
                      merge: int = 3, batch: int | None = None,
-                     blocks: npt.ArrayLike | None = None) -> LPResult:
+                     blocks: npt.ArrayLike | None = None, *,
+                     report: Callable[[int, int], None] | None = None) -> LPResult:
     """
     Smallest weighted tolerances with ``coef @ t >= b`` row by row.
 
@@ -146,6 +150,8 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     blocks : array_like, optional
         Constraint generation: row boundaries ``[0, R_1, ..., R]`` of the sources (e.g. one
         per record); the result does not depend on them (see :func:`generate`).
+    report : callable, optional
+        ``report(round, rows in the LP)`` after every LP solve (None: nothing is reported).
 
     Raises
     ------
@@ -176,7 +182,7 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
         sources = [RowBlock(coef[lo:hi], b[lo:hi], F, ub, lo, label_of(lo))
                    for lo, hi in zip(bounds, bounds[1:])]
         res = generate(lambda fn, *args: [fn(src, *args) for src in sources], F, ub,
-                       batch=batch)
+                       batch=batch, report=report)
         return LPResult(**{**res.__dict__, 'seconds': time.perf_counter() - t0})
     a = coef[pos] / (b[pos, None] * F[None, :])
     with np.errstate(invalid='ignore'):
@@ -192,6 +198,8 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     else:
         used = _heuristic_rows(a, b[pos], pos, groups, skip_fraction, merge)
         tau = _solve(a[used], ub)
+    if report is not None:
+        report(1, int(len(used)))
     lhs = a @ tau
     bump = 1.0
     if method != 'heuristic':
@@ -310,11 +318,23 @@ class RowBlock:
 
 
 def _smallest(key: np.ndarray, ids: np.ndarray, k: int) -> np.ndarray:
-    """Positions of the ``k`` smallest ``key`` (ties: smaller id first), in id order."""
-    if key.size > k:
-        order = np.lexsort((ids, key))[:k]
-        return np.sort(order)
-    return np.arange(key.size)
+    """
+    Positions of the ``k`` smallest ``key`` (ties: smaller id first), in position order.
+
+    The same set as the first ``k`` of a sort by (key, id), found by a partition (linear
+    time): every key below the ``k``-th smallest, then the ties at it by id.
+    """
+    if key.size <= k:
+        return np.arange(key.size)
+    kth = np.partition(key, k - 1)[k - 1]
+    if np.isnan(kth):   # pragma: no cover - NaN keys sort last: the plain sort says where
+        return np.sort(np.lexsort((ids, key))[:k])
+    below = np.flatnonzero(key < kth)
+    tie = np.flatnonzero(key == kth)
+    need = k - below.size
+    if need < tie.size:
+        tie = tie[np.argsort(ids[tie], kind='stable')[:need]]
+    return np.sort(np.concatenate([below, tie]))
 
 
 def generate(apply: Callable[..., list], cost: np.ndarray, ub: np.ndarray,
