@@ -47,6 +47,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
 DOMAIN = 90 + os.getpid() % 10
+OPEN_LOOP = 'package://modelerr_ros/config/f16_longitudinal.yaml'
 
 
 def env() -> dict[str, str]:
@@ -183,7 +184,9 @@ def throughput(bench: Bench, rates: list[float], seconds: float, loaded: bool, t
     from modelerr_ros.core.solver import estimate
 
     # the node's default queue depth (1000 messages per topic): what a user gets
-    over = {'diagnostics_period_s': '0.2', 'pause_on_alarm': 'false'}
+    # open loop (the shipped config runs the observer model, whose estimates bench.model's
+    # are not)
+    over = {'diagnostics_period_s': '0.2', 'pause_on_alarm': 'false', 'model_file': OPEN_LOOP}
     if loaded:
         est_file = tmp / 'big.json'
         rec = bench.rec
@@ -259,8 +262,7 @@ def latency(bench: Bench, rates: list[float], count: int, tmp: Path,
     model = f16_observer_model() if observer else bench.model
     estimate(model, [part]).save(est_file)
     over = {'estimate_file': str(est_file), 'follow_topic': 'false', 'qos_depth': '20000'}
-    if observer:
-        over['model_file'] = str(CONFIG / 'f16_observer.yaml')
+    over['model_file'] = str(CONFIG / 'f16_observer.yaml') if observer else OPEN_LOOP
     proc = start('rmi_monitor', [CONFIG / 'signals.yaml', CONFIG / 'rmi.yaml'], over,
                  tmp / f'rmi_{tag}.log')
     rows = []

@@ -4,7 +4,9 @@
 # RMI node and the CLI.
 /**:                               # any node name and namespace (-r __ns:=/f16, -r __node:=...)
   ros__parameters:
-    model_file: ''                 # empty: the shipped F-16 model (config/f16_longitudinal.yaml)
+    # the F-16 with its observer, found wherever the package is installed; open loop (the
+    # paper's method): package://modelerr_ros/config/f16_longitudinal.yaml (or '')
+    model_file: package://modelerr_ros/config/f16_observer.yaml
     # estimate_file: default $XDG_STATE_HOME/modelerr_ros/<namespace>_estimator.json
     #   (~/.local/state/modelerr_ros/estimator.json); '' for no file
     resume: false

@@ -3,7 +3,9 @@
 # config/signals.yaml, shared with the estimator.
 /**:                               # any node name and namespace (-r __ns:=/f16, -r __node:=...)
   ros__parameters:
-    model_file: ''                 # empty: the shipped F-16 model (config/f16_longitudinal.yaml)
+    # the F-16 with its observer, found wherever the package is installed; open loop (the
+    # paper's method): package://modelerr_ros/config/f16_longitudinal.yaml (or '')
+    model_file: package://modelerr_ros/config/f16_observer.yaml
     estimate_file: ''              # empty: take the estimator's latched modelerr/estimate
     follow_topic: true             # switch to every new estimate (re-runs the current record)
     k: 3                           # alarm after k consecutive samples outside

@@ -16,18 +16,21 @@
 ``modelerr demo mission``: battle-damage monitoring with the live nodes, from a bag.
 
 1. Five earlier healthy flights give a joint estimate with a leave-one-flight-out margin
-   (several flights and a calibrated margin); its samples file lets the estimator keep their
-   rows.
+   (several flights and a calibrated margin), with the model the shipped node configs run
+   (the F-16 with its observer); its samples file lets the estimator keep their rows.
 2. The mission flight is a bag (MCAP) with a loss of elevator effectiveness mid-flight.
 3. The estimator (``learn_then_monitor``: learns the first minutes, then freezes) and the RMI
-   node run as separate processes with simulated time; ``modelerr replay --clock`` plays the
-   bag faster than real time; ``modelerr record`` records what the nodes publish.
+   node run as separate processes with simulated time and the shipped configs;
+   ``modelerr replay --clock`` plays the bag faster than real time; ``modelerr record`` records
+   what the nodes publish.
 4. From the recorded bag: false alarms before the damage, detection delay; offline, with the
-   same final estimate: the smallest detectable loss against nominal +-5 % tolerances.
+   live estimator's final estimate: the smallest detectable loss against nominal +-5 %
+   tolerances; beside it the open-loop model (the paper's method) on the same data, offline.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import json
 import os
 from pathlib import Path
@@ -39,11 +42,13 @@ import time
 import numpy as np
 
 from .cli import table
-from .core.records import write_record_csv
+from .core.estimate import Estimate
+from .core.model import LinearModel
+from .core.records import make_record, Record, write_record_csv
 from .core.rmi import alarm_rule, DEFAULT_K, Intervals, intervals, is_outside
 from .core.solver import estimate, tolerance_estimate
 from .core.stream import samples_path, save_samples
-from .core.validate import cross_validate
+from .core.validate import cross_validate, margin_needed
 from .examples import f16
 
 ONSET = 400.0
@@ -51,6 +56,7 @@ LOSS = 0.4
 DURATION = 600.0
 LEARN_S = 180.0
 LEVELS = tuple(round(0.05 * k, 2) for k in range(1, 20))   # 5 % .. 95 %
+START_S = 1000.0          # the bag's first stamp, s
 
 
 def _env() -> dict[str, str]:
@@ -113,45 +119,71 @@ def _detect(est, damaged, healthy_alarm: np.ndarray, onset: float,
     return float(iv_d.time[new[0]] - onset) if new.size else None
 
 
-def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
-    """Run the mission demo; returns 0 when there was no false alarm before the damage."""
-    from .bag import write_bag
-    from .player import record_messages
+@dataclass(frozen=True)
+class Setup:
+    """What the demo runs: the shipped configs, the nodes' model, the open-loop model."""
+
+    out: Path
+    rate: float
+    seed: int
+    signals: Path
+    est_config: Path
+    rmi_config: Path
+    model: LinearModel         # what the shipped node configs run (the F-16 with its observer)
+    open_loop: LinearModel     # the paper's open-loop F-16, for the comparison
+    specs: list
+
+
+def _setup(out: Path, rate: float, seed: int) -> Setup:
+    from .nodes.common import load_node_model
     from .signals import load_params_file, shipped_config, signal_specs
 
-    out.mkdir(parents=True, exist_ok=True)
-    model = f16.f16_model()
     signals = shipped_config('signals.yaml')
-    config = shipped_config('estimator.yaml')
-    rmi_config = shipped_config('rmi.yaml')
-    specs = signal_specs(model, load_params_file(signals))
-    t_all = time.perf_counter()
+    est_config = shipped_config('estimator.yaml')
+    model = load_node_model(load_params_file(est_config)['model_file'])
+    return Setup(out, rate, seed, signals, est_config, shipped_config('rmi.yaml'), model,
+                 f16.f16_model(), signal_specs(model, load_params_file(signals)))
 
-    print('== 1. earlier flights: joint estimate, leave-one-flight-out margin')
-    train = [f16.simulate(duration=500.0, seed=s, model=model)[0] for s in range(1, 6)]
-    margin, per = cross_validate(model, train)
-    prior = estimate(model, train).with_margin(margin)
-    est_file = out / 'mission_estimate.json'
-    prior.save(out / 'prior_estimate.json')
+
+def _earlier_flights(su: Setup) -> tuple[list[Record], Estimate, Path]:
+    """Estimate on five earlier flights with the nodes' model; write it and its samples."""
+    print('== 1. earlier flights: joint estimate, leave-one-flight-out margin '
+          f'({su.model.name})')
+    train = [f16.simulate(duration=500.0, seed=s, model=su.open_loop)[0] for s in range(1, 6)]
+    margin, per = cross_validate(su.model, train)
+    prior = estimate(su.model, train).with_margin(margin)
+    est_file = su.out / 'mission_estimate.json'
+    prior.save(su.out / 'prior_estimate.json')
     prior.save(est_file)
-    save_samples(samples_path(est_file), [(r, None) for r in train], model)
+    save_samples(samples_path(est_file), [(r, None) for r in train], su.model)
     per_text = ', '.join(f'{m:.3g}' for m in per)
     print(f'5 flights x 500 s, margin {margin:.3g} (per flight {per_text})')
+    return train, prior, est_file
 
-    print(f'\n== 2. mission flight: seed {seed}, {DURATION:g} s, elevator effectiveness '
+
+def _mission_bag(su: Setup) -> tuple[Record, Path]:
+    """Simulate the damaged mission flight; write it as CSV and as an MCAP bag."""
+    from .bag import write_bag
+    from .player import record_messages
+
+    print(f'\n== 2. mission flight: seed {su.seed}, {DURATION:g} s, elevator effectiveness '
           f'-{100 * LOSS:.0f} % from {ONSET:g} s')
-    damage = [f16.Damage('M_de', 1.0 - LOSS, ONSET)]
-    rec, _ = f16.simulate(duration=DURATION, seed=seed, model=model, damage=damage)
-    write_record_csv(out / 'mission.csv', model, rec)
-    bag = out / 'mission_bag'
+    rec, _ = f16.simulate(duration=DURATION, seed=su.seed, model=su.open_loop,
+                          damage=[f16.Damage('M_de', 1.0 - LOSS, ONSET)])
+    write_record_csv(su.out / 'mission.csv', su.open_loop, rec)
+    bag = su.out / 'mission_bag'
     if bag.exists():
         shutil.rmtree(bag)
-    start_s = 1000.0
-    n_msgs = write_bag(bag, record_messages(rec, specs, int(start_s * 1e9)), storage='mcap')
-    print(f'bag {bag}: {n_msgs} messages on {len({s.topic for s in specs})} topics')
+    n_msgs = write_bag(bag, record_messages(rec, su.specs, int(START_S * 1e9)), storage='mcap')
+    print(f'bag {bag}: {n_msgs} messages on {len({s.topic for s in su.specs})} topics')
+    return rec, bag
 
-    print(f'\n== 3. live nodes (separate processes, use_sim_time), replay at {rate:g}x with '
-          '/clock')
+
+def _run_nodes(su: Setup, bag: Path, est_file: Path, margin: float) -> Path | None:
+    """Run both nodes, the recorder and the replay; return the recorded bag (None: failed)."""
+    print(f'\n== 3. live nodes (separate processes, use_sim_time, the shipped configs: '
+          f'{su.model.name}), replay at {su.rate:g}x with /clock')
+    out = su.out
     params = out / 'mission_params.yaml'
     params.write_text(
         'estimator:\n  ros__parameters:\n'
@@ -166,10 +198,10 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     stop_file = out / '.record_stop'
     stop_file.unlink(missing_ok=True)
     est_p = _spawn(['-m', 'modelerr_ros.nodes.estimator', '--ros-args', '--params-file',
-                    str(signals), '--params-file', str(config), '--params-file', str(params)],
-                   out / 'estimator.log')
+                    str(su.signals), '--params-file', str(su.est_config), '--params-file',
+                    str(params)], out / 'estimator.log')
     rmi_p = _spawn(['-m', 'modelerr_ros.nodes.rmi_monitor', '--ros-args', '--params-file',
-                    str(signals), '--params-file', str(rmi_config), '--params-file',
+                    str(su.signals), '--params-file', str(su.rmi_config), '--params-file',
                     str(params)], out / 'rmi_monitor.log')
     rec_p = _spawn(['-m', 'modelerr_ros.cli', 'record', str(outputs), '--stop-file',
                     str(stop_file), '--quiet'], out / 'record.log')
@@ -184,11 +216,11 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
                 break
             time.sleep(0.1)
         rp = subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', 'replay', str(bag),
-                             '--rate', str(rate), '--clock', '--wait', '2'], env=_env(),
-                            timeout=DURATION / max(rate, 0.1) + 120)
+                             '--rate', str(su.rate), '--clock', '--wait', '2'], env=_env(),
+                            timeout=DURATION / max(su.rate, 0.1) + 120)
         if rp.returncode != 0:
             print('replay failed; see the logs in', out)
-            return 1
+            return None
         time.sleep(2.0)
     finally:
         stop_file.write_text('')
@@ -198,44 +230,73 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
             _stop(rec_p)
         _stop(est_p)
         _stop(rmi_p)
+    return outputs
+
+
+@dataclass(frozen=True)
+class Live:
+    """What the live RMI node published, by sample time."""
+
+    t: np.ndarray
+    iv: dict
+    alarm: np.ndarray
+    false_alarms: int
+    delay: float | None
+    estimates: list
+
+
+def _live_results(outputs: Path, model: LinearModel) -> Live:
     stamps, iv, estimates = _read_outputs(outputs, model)
-    t = (stamps - int(start_s * 1e9)) * 1e-9
-    k = DEFAULT_K
+    t = (stamps - int(START_S * 1e9)) * 1e-9
     outside = is_outside(iv['measured'], iv['nominal'], iv['upper'] - iv['nominal'])
-    alarm = alarm_rule(outside, k)
-    false_alarms = int(alarm[t < ONSET].sum())
+    alarm = alarm_rule(outside, DEFAULT_K)
     after = np.flatnonzero(alarm & (t >= ONSET))
-    delay = float(t[after[0]] - ONSET) if after.size else None
-    final = estimates[-1]
-    print(f'recorded {len(stamps)} intervals of {rec.N} samples, {len(estimates)} estimate(s) '
-          f'(resumed prior, then the one after learning {LEARN_S:g} s)')
+    return Live(t, iv, alarm, int(alarm[t < ONSET].sum()),
+                float(t[after[0]] - ONSET) if after.size else None, estimates)
 
-    print('\n== 4. smallest detectable elevator loss (same flight, offline, same rule k=3)')
-    final_m = final.with_margin(margin)
-    nominal = tolerance_estimate(model, 0.05 * np.abs(model.nominal_values),
-                                 window=final.window)
-    from .core.validate import margin_needed
 
-    healthy, _ = f16.simulate(duration=DURATION, seed=seed, model=model)
-    nominal_f = margin_needed(nominal, healthy, k)
-    # the same flights with the one-step predictor (offline): the five earlier flights, their
-    # leave-one-flight-out margin; nominal +-5 % with the predictor widened like the above
-    obs_model = f16.f16_observer_model()
-    obs_margin, _ = cross_validate(obs_model, train)
-    obs_est = estimate(obs_model, train).with_margin(obs_margin)
-    obs_nom = tolerance_estimate(obs_model, 0.05 * np.abs(obs_model.nominal_values),
-                                 window=obs_est.window)
-    obs_f = margin_needed(obs_nom, healthy, k)
-    sets = {'estimated': final_m, 'estimated_margin1': final,
-            'nominal': nominal, 'nominal_valid': nominal.with_margin(nominal_f),
-            'observer': obs_est, 'observer_nominal_valid': obs_nom.with_margin(obs_f)}
+def _comparison_sets(su: Setup, final: Estimate, train: list[Record], rec: Record,
+                     healthy: Record) -> tuple[dict[str, Estimate], dict[str, float]]:
+    """
+    Return the tolerance sets to compare and each nominal set's widening to no false alarm.
+
+    ``observer``: the live estimator's final estimate (with the earlier flights' margin, which
+    the node keeps); ``open_loop``: the open-loop model on the same data offline (the five
+    flights and the mission's first ``LEARN_S`` s, as the live estimator learned them), with
+    its own leave-one-flight-out margin; nominal +-5 % with each, widened on the healthy flight
+    itself to no alarm.
+    """
+    k = DEFAULT_K
+    n = int(round(LEARN_S / su.open_loop.dt))
+    learned = make_record(su.open_loop, rec.time[:n], rec.u[:n], rec.y[:n],
+                          name=f'mission_first_{LEARN_S:g}s')
+    ol_margin, _ = cross_validate(su.open_loop, train)
+    ol_est = estimate(su.open_loop, [*train, learned])
+    widen = {}
+    noms = {}
+    for key, m, w in (('observer', su.model, final.window),
+                      ('open_loop', su.open_loop, ol_est.window)):
+        noms[key] = tolerance_estimate(m, 0.05 * np.abs(m.nominal_values), window=w)
+        widen[key] = margin_needed(noms[key], healthy, k)
+    sets = {'observer': final, 'observer_margin1': final.with_margin(1.0),
+            'observer_nominal_valid': noms['observer'].with_margin(widen['observer']),
+            'open_loop': ol_est.with_margin(ol_margin), 'open_loop_margin1': ol_est,
+            'open_loop_nominal': noms['open_loop'],
+            'open_loop_nominal_valid': noms['open_loop'].with_margin(widen['open_loop'])}
+    return sets, widen
+
+
+def _loss_table(su: Setup, sets: dict[str, Estimate], healthy: Record
+                ) -> tuple[list[list[str]], dict[str, float | None], list[dict], dict[str, int]]:
+    """Measure every set's detection delay at every loss level (5 % steps), same flight."""
+    k = DEFAULT_K
     healthy_alarm = {key: intervals(e, healthy, k=k).alarm for key, e in sets.items()}
     false_h = {key: int(a.sum()) for key, a in healthy_alarm.items()}
     rows = []
     smallest: dict[str, float | None] = dict.fromkeys(sets)
     by_loss = []
     for loss in LEVELS:
-        r, _ = f16.simulate(duration=DURATION, seed=seed, model=model,
+        r, _ = f16.simulate(duration=DURATION, seed=su.seed, model=su.open_loop,
                             damage=[f16.Damage('M_de', 1.0 - loss, ONSET)])
         row = [f'{100 * loss:.0f} %']
         delays = {}
@@ -247,76 +308,110 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
                 smallest[key] = loss
         rows.append(row)
         by_loss.append({'loss': loss, 'detection_delay_s': delays})
-    print(table(['loss', f'estimated x{margin:.3g} (deployed)', 'estimated x1',
-                 'nominal +-5 %', f'nominal +-5 % x{nominal_f:.3g}',
-                 f'observer, estimated x{obs_margin:.3g}',
-                 f'observer, nominal +-5 % x{obs_f:.3g}'], rows))
+    return rows, smallest, by_loss, false_h
+
+
+def _ratio(se: float | None, sn: float | None) -> float | None:
+    """Smallest loss found with nominal / with the estimate (> 1: the estimate is better)."""
+    return sn / se if se and sn else None
+
+
+def _says(r: float | None, se: float | None) -> str:
+    if r is None:
+        if se:
+            return (f'> {LEVELS[-1] / se:.3g}x (nominal finds no loss up to '
+                    f'{100 * LEVELS[-1]:.0f} %)')
+        return 'n/a (the estimate finds no loss)'
+    if r >= 1:
+        return f'{r:.3g}x (the estimate finds losses {r:.3g}x smaller)'
+    return f'{r:.3g}x (the estimate needs losses {1 / r:.3g}x larger)'
+
+
+def _pct(x: float | None) -> str:
+    return '-' if x is None else f'{100 * x:.0f} %'
+
+
+def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
+    """Run the mission demo; returns 0 when there was no false alarm before the damage."""
+    out.mkdir(parents=True, exist_ok=True)
+    su = _setup(out, rate, seed)
+    t_all = time.perf_counter()
+    train, prior, est_file = _earlier_flights(su)
+    rec, bag = _mission_bag(su)
+    outputs = _run_nodes(su, bag, est_file, prior.margin)
+    if outputs is None:
+        return 1
+    live = _live_results(outputs, su.model)
+    final = live.estimates[-1]
+    print(f'recorded {len(live.t)} intervals of {rec.N} samples, {len(live.estimates)} '
+          f'estimate(s) (resumed prior, then the one after learning {LEARN_S:g} s)')
+
+    print('\n== 4. smallest detectable elevator loss (same flight, offline, same rule k=3)')
+    healthy, _ = f16.simulate(duration=DURATION, seed=seed, model=su.open_loop)
+    sets, widen = _comparison_sets(su, final, train, rec, healthy)
+    rows, smallest, by_loss, false_h = _loss_table(su, sets, healthy)
+    mg = {key: e.margin for key, e in sets.items()}
+    print(table(['loss', f'observer x{mg["observer"]:.3g} (live, deployed)', 'observer x1',
+                 f'observer nominal +-5 % x{widen["observer"]:.3g}',
+                 f'open loop x{mg["open_loop"]:.3g}', 'open loop x1',
+                 'open loop nominal +-5 %', f'open loop nominal +-5 % x{widen["open_loop"]:.3g}'],
+                rows))
     print('detection delay (s) of the first alarm after onset that the same flight without '
-          'damage does not raise; alarm samples on that healthy flight: '
-          + ', '.join(f'{key} {v}' for key, v in false_h.items()))
-    print(f'(x{nominal_f:.3g} is the smallest widening of the nominal +-5 % tolerances with no '
-          'alarm on the healthy flight, found on that flight itself)')
-
-    def ratio(se: float | None, sn: float | None) -> float | None:
-        """Smallest loss found with nominal / with the estimate (> 1: the estimate is better)."""
-        return sn / se if se and sn else None
-
-    def says(r: float | None, se: float | None) -> str:
-        if r is None:
-            if se:
-                return (f'> {LEVELS[-1] / se:.3g}x (nominal finds no loss up to '
-                        f'{100 * LEVELS[-1]:.0f} %)')
-            return 'n/a (the estimate finds no loss)'
-        if r >= 1:
-            return f'{r:.3g}x (the estimate finds losses {r:.3g}x smaller)'
-        return f'{r:.3g}x (the estimate needs losses {1 / r:.3g}x larger)'
-    se, sn = smallest['estimated'], smallest['nominal_valid']
-    factor = ratio(se, sn)
+          "damage does not raise; observer: the live estimator's final estimate; open loop: "
+          f'the same five flights and first {LEARN_S:g} s, offline; alarm samples on that '
+          'healthy flight: ' + ', '.join(f'{key} {v}' for key, v in false_h.items()))
+    print('(nominal +-5 % x...: the smallest widening with no alarm on the healthy flight, '
+          'found on that flight itself)')
     so, son = smallest['observer'], smallest['observer_nominal_valid']
-    _plot(out / 'mission_intervals.png', t, iv, alarm, list(model.outputs))
+    sl, sln = smallest['open_loop'], smallest['open_loop_nominal_valid']
+    _plot(out / 'mission_intervals.png', live.t, live.iv, live.alarm, list(su.model.outputs),
+          f'Mission: live RMI node ({su.model.name}), elevator -{100 * LOSS:.0f} % at '
+          f'{ONSET:g} s (learned 0-{LEARN_S:g} s)')
     from .demo import plot_outputs
-    plot_outputs(out / 'mission_intervals_observer.png', intervals(obs_est, rec, k=k),
-                 list(model.outputs),
-                 f'Mission flight offline with the observer (x{obs_margin:.3g}), elevator '
+    plot_outputs(out / 'mission_intervals_open_loop.png',
+                 intervals(sets['open_loop'], rec, k=DEFAULT_K), list(su.open_loop.outputs),
+                 f'Mission flight offline, open loop (x{mg["open_loop"]:.3g}), elevator '
                  f'-{100 * LOSS:.0f} % at {ONSET:g} s', (ONSET - 120.0, DURATION), onset=ONSET)
     summary = {
-        'false_alarms_before_damage': false_alarms, 'onset_s': ONSET, 'loss': LOSS,
-        'detection_delay_s': delay, 'learn_s': LEARN_S, 'margin': margin, 'rate': rate,
-        'smallest_detectable_loss_estimated': se,
-        'smallest_detectable_loss_nominal_widened': sn,
-        'reduction_factor': factor, 'intervals_recorded': int(len(stamps)),
+        'model': su.model.name, 'observer': su.model.observer is not None,
+        'false_alarms_before_damage': live.false_alarms, 'onset_s': ONSET, 'loss': LOSS,
+        'detection_delay_s': live.delay, 'learn_s': LEARN_S, 'margin': prior.margin,
+        'rate': rate, 'smallest_detectable_loss_estimated': so,
+        'smallest_detectable_loss_nominal_widened': son,
+        'reduction_factor': _ratio(so, son), 'intervals_recorded': int(len(live.t)),
         'samples': rec.N, 'seconds': time.perf_counter() - t_all,
         'healthy_alarm_samples': false_h, 'detection_by_loss': by_loss,
-        'nominal_widening_for_no_false_alarm': nominal_f,
-        'smallest_detectable': smallest,
-        'observer_margin': obs_margin, 'observer_nominal_widening': obs_f,
-        'observer_reduction_factor': ratio(so, son),
+        'nominal_widening_for_no_false_alarm': widen['observer'],
+        'smallest_detectable': smallest, 'margins': mg,
+        'open_loop_margin': mg['open_loop'], 'open_loop_nominal_widening': widen['open_loop'],
+        'open_loop_reduction_factor': _ratio(sl, sln),
     }
     (out / 'mission_summary.json').write_text(json.dumps(summary, indent=1))
     print('\n== mission summary')
     print(table(['quantity', 'value'], [
-        ['false alarms before the damage', false_alarms],
-        [f'detection delay after onset ({100 * LOSS:.0f} % loss)',
-         'not detected' if delay is None else f'{delay:.4g} s'],
-        ['smallest detectable loss, estimated tolerances (deployed)', '-' if se is None
-         else f'{100 * se:.0f} %'],
-        [f'smallest detectable loss, nominal +-5 % x{nominal_f:.3g} (no false alarm)',
-         '-' if sn is None else f'{100 * sn:.0f} %'],
+        ['false alarms before the damage (live RMI node)', live.false_alarms],
+        [f'detection delay after onset ({100 * LOSS:.0f} % loss, live)',
+         'not detected' if live.delay is None else f'{live.delay:.4g} s'],
+        [f'smallest detectable loss, live estimate x{mg["observer"]:.3g} (deployed)', _pct(so)],
+        [f'smallest detectable loss, nominal +-5 % x{widen["observer"]:.3g} (no false alarm)',
+         _pct(son)],
         ['reduction of the smallest detectable failure (nominal widened / estimate)',
-         says(factor, se)],
-        ['observer (offline): smallest detectable loss, estimated tolerances',
-         '-' if so is None else f'{100 * so:.0f} %'],
-        [f'observer (offline): smallest detectable loss, nominal +-5 % x{obs_f:.3g}',
-         '-' if son is None else f'{100 * son:.0f} %'],
-        ['observer: reduction of the smallest detectable failure', says(ratio(so, son), so)],
-        ['alarm samples on the healthy flight with nominal +-5 % as is', false_h['nominal']]]))
-    print(f'figures: {out / "mission_intervals.png"}, {out / "mission_intervals_observer.png"}; '
-          f'recorded outputs: {outputs}; '
-          f'{summary["seconds"]:.0f} s in all')
-    return 0 if false_alarms == 0 else 1
+         _says(_ratio(so, son), so)],
+        [f'open loop (offline): smallest detectable loss, estimated x{mg["open_loop"]:.3g}',
+         _pct(sl)],
+        [f'open loop (offline): smallest detectable loss, nominal +-5 % '
+         f'x{widen["open_loop"]:.3g}', _pct(sln)],
+        ['open loop: reduction of the smallest detectable failure', _says(_ratio(sl, sln), sl)],
+        ['alarm samples on the healthy flight with open-loop nominal +-5 % as is',
+         false_h['open_loop_nominal']]]))
+    print(f'figures: {out / "mission_intervals.png"} (live), '
+          f'{out / "mission_intervals_open_loop.png"} (open loop, offline); '
+          f'recorded outputs: {outputs}; {summary["seconds"]:.0f} s in all')
+    return 0 if live.false_alarms == 0 else 1
 
 
-def _plot(path: Path, t: np.ndarray, iv: dict, alarm: np.ndarray, names: list[str]) -> None:
+def _plot(path: Path, t: np.ndarray, iv: dict, alarm: np.ndarray, names: list[str],
+          title: str) -> None:
     """Draw the live RMI node's recorded intervals, every output, with its alarms."""
     from .demo import plot_outputs
 
@@ -324,6 +419,4 @@ def _plot(path: Path, t: np.ndarray, iv: dict, alarm: np.ndarray, names: list[st
     data = Intervals(time=t, y=y, nominal=iv['nominal'], lower=iv['lower'], upper=iv['upper'],
                      outside=is_outside(y, iv['nominal'], iv['upper'] - iv['nominal']),
                      alarm=alarm)
-    plot_outputs(path, data, names, f'Mission: live RMI node, elevator -{100 * LOSS:.0f} % at '
-                 f'{ONSET:g} s (learned 0-{LEARN_S:g} s)', (ONSET - 120.0, DURATION),
-                 onset=ONSET)
+    plot_outputs(path, data, names, title, (ONSET - 120.0, DURATION), onset=ONSET)

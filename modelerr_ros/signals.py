@@ -25,7 +25,9 @@ use one configuration.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
+import sys
 from typing import Any, Mapping
 
 from .core.errors import UsageError
@@ -35,17 +37,64 @@ from .core.sampler import SamplerSettings
 SIGNAL_KEYS = ('topic', 'type', 'field', 'scale')
 
 
+PACKAGE = 'modelerr_ros'
+PACKAGE_URL = 'package://'
+
+
+def share_dirs(package: str = PACKAGE) -> list[Path]:
+    """
+    Return where a package's shared files may be, most specific first.
+
+    For this package: the source tree (a checkout or an editable install), then the install
+    prefix the package itself was installed under (``<prefix>/share/modelerr_ros``: a wheel, a
+    ``pip install --user``, a colcon install space), then ``sys.prefix``; for every package the
+    ``share/<package>`` of each ``AMENT_PREFIX_PATH`` entry (a sourced ROS 2 workspace).
+    """
+    dirs: list[Path] = []
+    if package == PACKAGE:
+        here = Path(__file__).resolve()
+        if (here.parents[1] / 'package.xml').is_file():
+            dirs.append(here.parents[1])
+        if len(here.parents) > 4:   # <prefix>/lib/pythonX.Y/site-packages/modelerr_ros/
+            dirs.append(here.parents[4] / 'share' / package)
+        dirs.append(Path(sys.prefix) / 'share' / package)
+    for entry in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
+        if entry:
+            dirs.append(Path(entry) / 'share' / package)
+    return list(dict.fromkeys(dirs))
+
+
 def shipped_config(name: str) -> Path:
     """Find a file of the package's ``config/`` (source tree or ``share/modelerr_ros/config``)."""
-    import sys
-
-    here = Path(__file__).resolve().parents[1] / 'config' / name
-    candidates = [here, Path(sys.prefix) / 'share' / 'modelerr_ros' / 'config' / name]
+    candidates = [d / 'config' / name for d in share_dirs()]
     for c in candidates:
         if c.exists():
             return c
     raise UsageError(f'the shipped {name} was not found (looked in '
                      f'{", ".join(str(c.parent) for c in candidates)}); pass --signals')
+
+
+def resolve_package_path(value: str) -> str:
+    """
+    Return a file name with a ``package://<package>/<path>`` prefix resolved.
+
+    ``package://modelerr_ros/config/f16_observer.yaml`` names a file the package ships,
+    wherever it is installed (see :func:`share_dirs`); any other value is returned as it is.
+    A shipped name that is not found is a :class:`UsageError` saying where it was looked for.
+    """
+    if not value.startswith(PACKAGE_URL):
+        return value
+    package, _, rel = value[len(PACKAGE_URL):].partition('/')
+    if not package or not rel:
+        raise UsageError(f'{value!r} is not a package file name: use '
+                         f'{PACKAGE_URL}<package>/<path>, e.g. '
+                         f'{PACKAGE_URL}{PACKAGE}/config/f16_observer.yaml')
+    dirs = share_dirs(package)
+    for d in dirs:
+        if (d / rel).is_file():
+            return str(d / rel)
+    where = ', '.join(str(d) for d in dirs) or 'nowhere: AMENT_PREFIX_PATH is not set'
+    raise UsageError(f"{value!r} was not found (looked in {where}); give the file's path")
 
 
 def _flatten(d: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:

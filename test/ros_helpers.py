@@ -31,9 +31,16 @@ from typing import Any, Callable
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config'
-# the shipped params files of each node: the shared signals, then the node's own
-EST_CFG = (CONFIG / 'signals.yaml', CONFIG / 'estimator.yaml')
-RMI_CFG = (CONFIG / 'signals.yaml', CONFIG / 'rmi.yaml')
+# the shipped params files of each node: the shared signals, then the node's own (whose
+# model_file is the F-16 with its observer)
+SHIPPED_EST_CFG = (CONFIG / 'signals.yaml', CONFIG / 'estimator.yaml')
+SHIPPED_RMI_CFG = (CONFIG / 'signals.yaml', CONFIG / 'rmi.yaml')
+# what most node tests run: the shipped files with the open-loop F-16 model, since the
+# observer's predictor masks the first ~86 s of every record (its settling) and their flights
+# are 150 s or shorter; a test's own params file after these can name another model
+OPEN_LOOP = REPO / 'test' / 'open_loop.yaml'
+EST_CFG = (*SHIPPED_EST_CFG, OPEN_LOOP)
+RMI_CFG = (*SHIPPED_RMI_CFG, OPEN_LOOP)
 
 
 def domain_id(offset: int = 0) -> int:

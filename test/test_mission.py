@@ -25,10 +25,15 @@ def test_mission_demo(tmp_path, capsys):
     text = capsys.readouterr().out
     assert rc == 0, text
     s = json.loads((out / 'mission_summary.json').read_text())
+    # the live nodes ran the shipped configs: the F-16 with its observer
+    assert s['model'] == 'f16_longitudinal_observer' and s['observer'] is True
     assert s['false_alarms_before_damage'] == 0
     assert s['intervals_recorded'] == s['samples']        # every sample's interval recorded
     assert s['detection_delay_s'] is not None and s['detection_delay_s'] < 20.0
-    assert s['healthy_alarm_samples']['estimated'] == 0
+    # the deployed (live) estimate is quiet on the healthy flight and finds some loss
+    assert s['healthy_alarm_samples']['observer'] == 0
+    assert s['smallest_detectable']['observer'] is not None
+    assert s['smallest_detectable_loss_estimated'] == s['smallest_detectable']['observer']
     assert (out / 'mission_intervals.png').stat().st_size > 10_000
     assert (out / 'mission_outputs' / 'metadata.yaml').exists()
     assert 'reduction of the smallest detectable failure' in text
@@ -37,7 +42,7 @@ def test_mission_demo(tmp_path, capsys):
     assert all(isinstance(r['loss'], float) for r in s['detection_by_loss'])
     assert all(v is None or isinstance(v, float)
                for r in s['detection_by_loss'] for v in r['detection_delay_s'].values())
-    # the observer columns, offline on the same flight: quiet on the healthy flight
-    assert s['healthy_alarm_samples']['observer'] == 0
-    assert s['smallest_detectable']['observer'] is not None
-    assert (out / 'mission_intervals_observer.png').stat().st_size > 10_000
+    # the open-loop columns, offline on the same data: quiet with their calibrated margin
+    assert s['healthy_alarm_samples']['open_loop'] == 0
+    assert s['healthy_alarm_samples']['open_loop_nominal_valid'] == 0
+    assert (out / 'mission_intervals_open_loop.png').stat().st_size > 10_000

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from ros_helpers import (CONFIG, domain_id, EST_CFG, modelerr, node_listener, play, Proc, RMI_CFG,
-                         start_node)
+                         SHIPPED_EST_CFG, SHIPPED_RMI_CFG, start_node)
 
 FLIGHT_S = 150.0
 ONSET = 75.0
@@ -82,12 +82,12 @@ def ingested(listener, node='estimator'):
     return int(st['samples_ingested']) if st else -1
 
 
-def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None):
+def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None, cfg=(EST_CFG, RMI_CFG)):
     """
     Start the estimator (and RMI node, when ``rmi`` is a dict) with the shipped F-16 config.
 
-    Plus this test's overrides; defaults: no periodic solve, status every 0.1 s, no alarm
-    pause.
+    Open loop unless ``cfg`` is the shipped files as they are; plus this test's overrides;
+    defaults: no periodic solve, status every 0.1 s, no alarm pause.
     """
     # gap_start model: the flights played one after another each start at trim, as the CLI's
     # records (each from x0) that the node's results are compared with
@@ -102,11 +102,11 @@ def start_nodes(tmp_path, tag, domain, estimator=None, rmi=None):
     params = tmp_path / f'{tag}_params.yaml'
     params.write_text(text)
     est = start_node('estimator', tmp_path, f'estimator_{tag}', domain,
-                     [*EST_CFG, params])
+                     [*cfg[0], params])
     if rmi is None:
         return est
     return est, start_node('rmi_monitor', tmp_path, f'rmi_{tag}', domain,
-                           [*RMI_CFG, params])
+                           [*cfg[1], params])
 
 
 def solve_and_match_cli(listener, tmp_path, csvs, name, extra=(), model=MODEL):
@@ -507,19 +507,21 @@ def test_freeze_and_reset_services(tmp_path, flights, domain, listener):
     assert 'Traceback' not in proc.log()
 
 
-def test_rmi_intervals_with_the_observer_equal_cli_monitor(tmp_path, domain, listener):
+def test_shipped_configs_run_the_observer_and_rmi_equals_cli_monitor(tmp_path, domain,
+                                                                     listener):
     """
-    Pass a model file with an observer to both nodes through model_file alone.
+    Run both nodes with the shipped params files as they are: the F-16 with its observer.
 
-    The estimator's estimate equals `modelerr estimate` (with its observer block), and the RMI
-    node's intervals with it equal `modelerr monitor` on a noisy flight.
+    The estimator's estimate equals `modelerr estimate` with config/f16_observer.yaml (and has
+    its observer block), and the RMI node's intervals with it equal `modelerr monitor` on a
+    noisy flight.
     """
     obs_model = str(CONFIG / 'f16_observer.yaml')
     flight = tmp_path / 'noisy.csv'
     modelerr('simulate', 'f16', '--noise', '-o', str(flight), '--duration', str(FLIGHT_S),
              '--seed', '24', cwd=tmp_path)
-    est, rmi = start_nodes(tmp_path, 'obs', domain, {'model_file': obs_model},
-                           {'model_file': obs_model})
+    est, rmi = start_nodes(tmp_path, 'obs', domain, {}, {},
+                           cfg=(SHIPPED_EST_CFG, SHIPPED_RMI_CFG))
     try:
         n0 = len(listener.get('/modelerr/estimate'))
         play(tmp_path, flight, domain, start=20000.0)

@@ -145,10 +145,41 @@ def test_share_files_and_ament_index(installed):
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages'
             / 'modelerr_ros').is_file()
     for name in ('package.xml', 'config/signals.yaml', 'config/estimator.yaml', 'config/rmi.yaml',
-                 'config/f16_longitudinal.yaml', 'launch/modelerr_f16.launch.py'):
+                 'config/f16_longitudinal.yaml', 'config/f16_observer.yaml',
+                 'launch/modelerr_f16.launch.py'):
         assert (share / name).is_file(), name
     for exe in ('modelerr', 'modelerr-estimator', 'modelerr-rmi-monitor'):
         assert (prefix / 'bin' / exe).is_file(), exe
+
+
+def test_installed_shipped_configs_name_the_observer_model(installed, outside):
+    """
+    The installed node configs' ``model_file`` (``package://...``) resolves in the install.
+
+    Both name the F-16 with its observer, found in the install's share directory (not in the
+    checkout); the open-loop name the node tests use resolves there too.
+    """
+    prefix, extra = installed
+    python = (prefix / 'bin' / 'modelerr').read_text().splitlines()[0][2:].strip()
+    cfg = prefix / 'share' / 'modelerr_ros' / 'config'
+    code = ('import sys\n'
+            'from modelerr_ros.nodes.common import load_node_model\n'
+            'from modelerr_ros.signals import load_params_file, resolve_package_path\n'
+            'for f in sys.argv[1:]:\n'
+            '    name = load_params_file(f)["model_file"]\n'
+            '    m = load_node_model(name)\n'
+            '    print(resolve_package_path(name), m.name, m.observer is not None)\n'
+            'print(resolve_package_path("package://modelerr_ros/config/f16_longitudinal.yaml"))')
+    r = subprocess.run([python, '-c', code, str(cfg / 'estimator.yaml'), str(cfg / 'rmi.yaml')],
+                       capture_output=True, text=True, timeout=60, cwd=outside,
+                       env=clean_env(97, extra))
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.split('\n')
+    for line in lines[:2]:
+        path, name, has_observer = line.split()
+        assert Path(path) == cfg / 'f16_observer.yaml', line
+        assert (name, has_observer) == ('f16_longitudinal_observer', 'True'), line
+    assert Path(lines[2]) == cfg / 'f16_longitudinal.yaml'
 
 
 def test_installed_package_comes_from_the_install_not_the_checkout(installed, outside):
@@ -227,12 +258,15 @@ def test_installed_nodes_learn_and_publish_intervals_over_dds(installed, tmp_pat
         r = run_exe(prefix, 'modelerr', *args, cwd=outside, env=extra)
         assert r.returncode == 0, r.stderr
     params = outside / 'params.yaml'
+    # the open-loop model by its shipped name (the observer masks the first ~86 s of a record,
+    # longer than these flights)
+    open_loop = '    model_file: package://modelerr_ros/config/f16_longitudinal.yaml\n'
     params.write_text(f'/**:\n  ros__parameters:\n    solve_period_s: 1000.0\n'
                       f'    diagnostics_period_s: 0.2\n    estimate_file: {outside}/node.json\n'
-                      f'    pause_on_alarm: false\n')
+                      f'    pause_on_alarm: false\n{open_loop}')
     rmi_params = outside / 'rmi_params.yaml'
     rmi_params.write_text(f'/**:\n  ros__parameters:\n    estimate_file: {outside}/est.json\n'
-                          f'    follow_topic: false\n')
+                          f'    follow_topic: false\n{open_loop}')
     lis = Listener(domain)
     lis.subscribe(JointState, '/modelerr/intervals', stream_qos(5000))
     lis.subscribe(Float64MultiArray, '/modelerr/tolerances', latched())

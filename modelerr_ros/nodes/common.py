@@ -35,7 +35,7 @@ from ..core.errors import UsageError
 from ..core.model import LinearModel, load_model
 from ..core.sampler import OUTPUT_MODES
 from ..ingest import TopicRouter
-from ..signals import sampler_settings, signal_specs
+from ..signals import resolve_package_path, sampler_settings, signal_specs
 
 ESTIMATE_TOPIC = 'modelerr/estimate'
 TOLERANCES_TOPIC = 'modelerr/tolerances'
@@ -321,8 +321,13 @@ def default_model() -> LinearModel:
 
 
 def load_node_model(path: str) -> LinearModel:
-    """Load the model file, or the shipped F-16 model when ``path`` is empty."""
-    return default_model() if not path else load_model(path)
+    """
+    Load the model file, or the shipped F-16 model when ``path`` is empty.
+
+    ``package://modelerr_ros/config/<name>`` names a model file the package ships, found
+    wherever it is installed (source tree, wheel, colcon install space).
+    """
+    return default_model() if not path else load_model(resolve_package_path(path))
 
 
 def declare_signals(params: Parameters, model: LinearModel) -> dict[str, Any]:
