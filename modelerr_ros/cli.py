@@ -296,16 +296,35 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
     from .core.model import load_model
 
     model = load_model(args.model)
-    if getattr(args, 'tune_observer', False) or _warmup_samples(model, args):
-        raise UsageError('--workers / --dask cannot be combined with --tune-observer or '
-                         '--start-state estimate yet')
+    if args.noise:
+        model = model.with_noise(_parse_noise(args.noise))
+    warm = _warmup_samples(model, args)
+    tune = getattr(args, 'tune_observer', False)
+    if warm and (tune or args.calibrate or args.cross_validate is not None):
+        raise UsageError('--start-state estimate cannot be combined with --tune-observer, '
+                         '--calibrate or --cross-validate yet')
     opts = _options(args)
     with _fleet(args) as fleet:
         records, skipped = fleet.read(model, args.data, args.signals, args.skip_bad,
                                       args.skip_bad_stamps)
-        est = fleet.estimate(model, records, opts)
         note = ''
-        if args.calibrate:
+        if tune:
+            scale, margin, grid = fleet.tune_observer(model, records, opts, args.k)
+            print(table(['process noise scale', 'margin', *[f'mean width {o}'
+                                                            for o in model.outputs],
+                         'width / noise', 'note'],
+                        [[f'{r.scale:.0e}', '-' if r.error else f'{r.margin:.4g}',
+                          *(['-'] * model.m if r.error else [float(w) for w in r.width]),
+                          '-' if r.error else f'{r.score:.4g}',
+                          r.error or ('chosen' if r.scale == scale else '')] for r in grid]))
+            model = model.with_observer(model.observer.with_process_noise(scale))
+            note = (f'observer process noise scale {scale:.0e}, margin {margin:.4g}: the '
+                    'narrowest left-out intervals with no left-out alarm (k='
+                    f'{args.k}, leave-one-record-out)')
+        est = fleet.estimate(model, records, opts, warmups=[warm] * len(records))
+        if tune:
+            est = est.with_margin(margin)
+        elif args.calibrate:
             held, skipped_held = fleet.read(model, args.calibrate, args.signals, args.skip_bad,
                                             args.skip_bad_stamps)
             skipped += skipped_held

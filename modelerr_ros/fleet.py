@@ -46,12 +46,13 @@ import numpy as np
 from .core.correction import normal_terms, solve_normal, sum_terms
 from .core.errors import DataError, ModelerrError, ModelError
 from .core.estimate import CorrectionInfo, Coverage, Estimate, LPSummary, RecordInfo
-from .core.lp import _smallest, generate, RowBlock
+from .core.lp import _smallest, generate, METHODS, RowBlock, solve_tolerances
 from .core.model import LinearModel
 from .core.records import Record
 from .core.sensitivity import Sensitivities, sensitivities
 from .core.solver import (
     _masked, _outliers, _parameters, _residual, _row_labeler, COVERAGE_RTOL, EstimateOptions,
+    HEURISTIC_MERGE,
 )
 
 _GLOB = set('*?[')
@@ -107,7 +108,7 @@ def read_path(model: LinearModel, path: str, signals: str | None, skip_bad_stamp
         from .bag import read_bag
         from .signals import load_params_file, sampler_settings, shipped_config, signal_specs
 
-        params = load_params_file(signals or shipped_config('estimator.yaml'))
+        params = load_params_file(signals or shipped_config('signals.yaml'))
         recs, report = read_bag(model, path, signal_specs(model, params),
                                 sampler_settings(model, params),
                                 skip_bad_stamps=skip_bad_stamps)
@@ -134,10 +135,31 @@ def _pick(read: _Read, j: int, name: str) -> Record:
     return rec if rec.name == name else replace(rec, name=name)
 
 
-def _sens(rec: Record, model: LinearModel, disc, gain, window: int) -> Sensitivities:
+def _sens(rec: Record, model: LinearModel, disc, gain, window: int, x0=None) -> Sensitivities:
     if gain is None:
-        return sensitivities(model, rec.u, None, window, disc)
-    return sensitivities(model, rec.u, None, window, disc, y=rec.y, gain=gain)
+        return sensitivities(model, rec.u, x0, window, disc)
+    return sensitivities(model, rec.u, x0, window, disc, y=rec.y, gain=gain)
+
+
+def _mask_warmup(rec: Record, w: int) -> Record:
+    """Mask the record's first ``w`` outputs (they only serve the state fit)."""
+    return replace(rec, y=np.concatenate([np.full((w, rec.y.shape[1]), np.nan), rec.y[w:]]))
+
+
+def _fit_x0(rec: Record, model: LinearModel, disc, w: int) -> np.ndarray:
+    from .core.initial import estimate_x0
+    return estimate_x0(model, rec.u[:w], rec.y[:w], disc=disc)
+
+
+def _lp_rows(part: '_Part') -> tuple[np.ndarray, np.ndarray]:
+    return part.coef, part.lp_b
+
+
+def _width_sum(est: Estimate, rec: Record, margin: float, k: int) -> tuple[np.ndarray, int]:
+    """Sum and count of the interval widths after the predictor's settling (tuning)."""
+    from .core.rmi import intervals
+    w = intervals(est.with_margin(margin), rec, k=k).width[est.settle:]
+    return w.sum(axis=0), int(w.shape[0])
 
 
 def _terms(rec: Record, sens: Sensitivities, settle: int, W: np.ndarray, ow
@@ -155,6 +177,7 @@ class _Part:
     b: np.ndarray
     outliers: tuple
     samples: int
+    lp_b: np.ndarray      # b with rejected outliers zeroed (b itself without rejection)
 
 
 def _part(rec: Record, sens: Sensitivities, noise: np.ndarray, settle: int, F: np.ndarray,
@@ -170,7 +193,8 @@ def _part(rec: Record, sens: Sensitivities, noise: np.ndarray, settle: int, F: n
                                   opts.outlier_window)
         lp_b = np.where(reject, 0.0, b)
     label = _row_labeler([rec], outputs)
-    return _Part(RowBlock(coef, lp_b, F, ub, offset, label), coef, b, tuple(found), rec.N)
+    return _Part(RowBlock(coef, lp_b, F, ub, offset, label), coef, b, tuple(found), rec.N,
+                 lp_b)
 
 
 def _on_block(part: _Part, fn: Callable, *args):
@@ -298,7 +322,7 @@ class Fleet:
             if not signals and any(is_bag(p) for p in paths):
                 bag = next(p for p in paths if is_bag(p))
                 raise DataError(f'{bag} is a bag: pass --signals PARAMS.yaml (e.g. '
-                                'config/estimator.yaml) to say which topic is which signal')
+                                'config/signals.yaml) to say which topic is which signal')
         if not paths:
             raise DataError('no records given: pass at least one data file')
         t0 = time.perf_counter()
@@ -362,11 +386,17 @@ class Fleet:
         return apply
 
     def estimate(self, model: LinearModel, records: Sequence[FleetRecord],
-                 options: EstimateOptions | None = None, label: str = '') -> Estimate:
+                 options: EstimateOptions | None = None, label: str = '',
+                 warmups: Sequence[int] | None = None) -> Estimate:
         """
         Compute :func:`modelerr_ros.core.solver.estimate` on the cluster.
 
-        Not available here: ``--lp full / heuristic`` and fitted initial states.
+        ``warmups`` (samples per record, ``--start-state estimate``): each record's initial
+        state is fitted on its worker to its first samples, which give no rows, and refitted
+        after every correction step, as the serial estimate does. With ``--lp full`` or
+        ``heuristic`` the rows are built on the workers but the one LP over all of them is
+        solved on the driver, which then holds every row (``generation``, the default, holds
+        only the active ones).
         """
         opts = options or EstimateOptions()
         c_ = self.client
@@ -378,15 +408,21 @@ class Fleet:
         if model.Q == 0:
             raise ModelError(f'model {model.name!r} has no uncertain entries: list them under '
                              "'uncertain'")
-        if opts.lp_method != 'generation':
-            raise ModelError(f'LP method {opts.lp_method!r} is not available on a cluster: '
-                             'use --lp generation (exact, the default)')
+        if opts.lp_method not in METHODS:
+            raise ModelError(f'LP method {opts.lp_method!r} is unknown: use one of {METHODS}')
         if opts.variation is not None:
             model = model.with_variation(opts.variation)
         window = model.default_window() if opts.window is None else int(opts.window)
         if window < 1:
             raise ModelError(f'rapid window {window} must be >= 1 sample')
-        rf = [r.future for r in records]
+        warm = [int(w) for w in warmups] if warmups is not None else [0] * len(records)
+        for r, w in zip(records, warm):
+            if w and r.samples <= w:
+                raise DataError(f'record {r.name!r} has {r.samples} samples, not more than its '
+                                f'warm-up of {w}')
+        # the warm-up outputs only serve the state fit: masked in the records the rows use
+        fit_f = [r.future for r in records]
+        rf = [c_.submit(_mask_warmup, f, w) if w else f for f, w in zip(fit_f, warm)]
 
         def observer(current: LinearModel, disc):
             try:
@@ -407,7 +443,9 @@ class Fleet:
             mf = c_.scatter(current, broadcast=False, hash=False)
             df = c_.scatter(disc, broadcast=False, hash=False)
             gain = None if info is None else info.L
-            return [c_.submit(_sens, r, mf, df, gain, window) for r in rf]
+            x0s = [c_.submit(_fit_x0, f, mf, df, w) if w else None
+                   for f, w in zip(fit_f, warm)]
+            return [c_.submit(_sens, r, mf, df, gain, window, x0) for r, x0 in zip(rf, x0s)]
 
         W = model.weights
         settings = model.correction
@@ -465,7 +503,10 @@ class Fleet:
                      f'({time.perf_counter() - t_lp:.1f} s)')
             if self.on_event:
                 self.on_event('lp', rnd)
-        res = generate(self._apply(parts), F, ub, report=report)
+        if opts.lp_method == 'generation':
+            res = generate(self._apply(parts), F, ub, report=report)
+        else:
+            res = self._one_lp(model, records, parts, opts.lp_method)
         timings['lp'] = res.seconds
         t = res.tolerances
         cov = c_.gather([c_.submit(_coverage, p, t, m) for p in parts])
@@ -484,6 +525,29 @@ class Fleet:
             noise=np.array(noise), margin=1.0, window=window,
             records=tuple(RecordInfo(r.name, r.samples, r.start, r.end) for r in records),
             outliers=tuple(outliers), timings=timings, observer=info)
+
+    def _one_lp(self, model: LinearModel, records: Sequence[FleetRecord], parts: list,
+                method: str):
+        """Solve ``--lp full / heuristic`` on the driver over every record's rows."""
+        m = model.m
+        rows = self.client.gather([self.client.submit(_lp_rows, p) for p in parts])
+        coef = np.concatenate([r[0] for r in rows])
+        b = np.concatenate([r[1] for r in rows])
+        del rows
+        starts = np.cumsum([0] + [r.samples for r in records])
+        groups = np.concatenate([
+            (start + np.arange(r.samples) // HEURISTIC_MERGE)[:, None] * m
+            + np.arange(m)[None, :] for start, r in zip(starts, records)]).reshape(-1)
+        offsets = np.cumsum([0] + [r.samples * m for r in records])
+
+        def label(row: int) -> str:
+            k = int(np.searchsorted(offsets, row, side='right') - 1)
+            p, o = divmod(row - int(offsets[k]), m)
+            return (f'record {records[k].name!r} sample {p} (time '
+                    f'{records[k].start + p * model.dt:.6g} s), output {model.outputs[o]!r}')
+        self.log(f'LP ({method}) on the driver: {b.size} rows')
+        return solve_tolerances(coef, b, model.weights, model.uppers, method=method,
+                                row_label=label, groups=groups, blocks=offsets)
 
     # ------------------------------------------------------------------ validation
     def margins(self, est: Estimate, records: Sequence[FleetRecord], k: int) -> list[float]:
@@ -523,6 +587,58 @@ class Fleet:
         with ThreadPoolExecutor(max_workers=min(folds, 8)) as pool:
             per_fold = list(pool.map(one, range(folds)))
         return max(per_fold), per_fold
+
+    def tune_observer(self, model: LinearModel, records: Sequence[FleetRecord],
+                      options: EstimateOptions | None = None, k: int = 3,
+                      grid: Sequence[float] | None = None) -> tuple[float, float, list]:
+        """
+        :func:`modelerr_ros.core.validate.tune_observer` with the left-out estimates in parallel.
+
+        Every scale's leave-one-record-out estimates run on the cluster at once; the left-out
+        margins and interval widths are measured on the workers (the driver receives a sum and a
+        count per record).
+        """
+        from .core.validate import TUNE_GRID, TuneRow
+
+        grid = TUNE_GRID if grid is None else tuple(grid)
+        if model.observer is None or model.observer.kind != 'kalman':
+            raise ModelError('--tune-observer needs an observer of kind kalman in the model '
+                             "file (add 'observer: {kind: kalman}')")
+        if len(records) < 2:
+            raise DataError('--tune-observer needs at least 2 training records (leave-one-out)')
+        nu = np.where(model.noise > 0, model.noise, 1.0)
+
+        def fold(m: LinearModel, i: int, label: str) -> tuple[Estimate, float]:
+            others = [r for j, r in enumerate(records) if j != i]
+            est = self.estimate(m, others, options, label=label)
+            return est, self.margins(est, [records[i]], k)[0]
+
+        def one(scale: float) -> TuneRow:
+            try:
+                m = model.with_observer(model.observer.with_process_noise(scale))
+                with ThreadPoolExecutor(max_workers=min(len(records), 8)) as pool:
+                    folds = list(pool.map(
+                        lambda i: fold(m, i, f'scale {scale:.0e} left out {records[i].name}'),
+                        range(len(records))))
+                margin = max(f[1] for f in folds)
+                if not math.isfinite(margin):
+                    raise DataError('a left-out record has a residual no margin covers')
+                sums = self.client.gather([
+                    self.client.submit(_width_sum, self.client.scatter(
+                        est, broadcast=False, hash=False), r.future, margin, k)
+                    for (est, _), r in zip(folds, records)])
+                width = sum(w for w, _ in sums) / sum(n for _, n in sums)
+                return TuneRow(scale, margin, width, float(np.mean(width / nu)))
+            except ModelerrError as exc:
+                return TuneRow(scale, math.nan, np.full(model.m, math.nan), math.inf,
+                               str(exc).split(' (')[0][:70])
+        rows = [one(scale) for scale in grid]
+        ok = [r for r in rows if not r.error]
+        if not ok:
+            raise DataError('--tune-observer: no process-noise scale of the grid works ('
+                            f'{rows[0].error}); check the observer settings')
+        best = min(ok, key=lambda r: r.score)
+        return best.scale, best.margin, rows
 
     def validate(self, est: Estimate, records: Sequence[FleetRecord], k: int,
                  onsets: Sequence[float | None] | None = None) -> list:

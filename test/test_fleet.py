@@ -20,6 +20,7 @@ with an observer, cross-validated), survives a worker killed mid-run, and stops 
 an unreadable bag.
 """
 
+from dataclasses import replace
 import json
 import os
 from pathlib import Path
@@ -229,3 +230,84 @@ def test_cli_workers_equals_serial_and_skip_bad(tmp_path):
     assert 'estimate margin' in v.stdout
     assert v.stdout[v.stdout.index('estimate margin'):] == \
         vs.stdout[vs.stdout.index('estimate margin'):]
+
+
+@pytest.mark.parametrize('method', ['full', 'heuristic'])
+def test_full_and_heuristic_lp_equal_serial(fleet, flights, method):
+    """The one LP over every record's rows, solved on the driver, as the serial one."""
+    model, sim, names, recs = flights
+    opts = EstimateOptions(lp_method=method)
+    ser = estimate(model, recs, opts)
+    fr, _ = fleet.read(model, names, simulate=sim)
+    dist = fleet.estimate(model, fr, opts)
+    assert ser.lp.method == method
+    _same(dist, ser)
+    assert dist.lp.method == method
+    assert any(f'LP ({method}) on the driver' in line for line in fleet.lines)
+
+
+def test_start_state_estimate_equals_serial(fleet):
+    """
+    Initial states fitted on the workers to a 10 s warm-up, refitted after each step.
+
+    Open loop: with the observer the predictor converges from any state (no fit needed).
+    """
+    model, sim = f16.f16_model(), SimulatedF16(duration=DURATION)
+    names = [f'flight-{s}' for s in range(N_RECORDS)]
+    recs = [sim(n) for n in names]
+    w = 50
+    ser = estimate(model, recs, EstimateOptions(), warmups=[w] * len(recs))
+    plain = estimate(model, recs, EstimateOptions())
+    fr, _ = fleet.read(model, names, simulate=sim)
+    dist = fleet.estimate(model, fr, EstimateOptions(), warmups=[w] * len(fr))
+    _same(dist, ser)
+    # the fitted states and masked warm-ups change the rows: the test compares something
+    assert ser.lp.rows_positive != plain.lp.rows_positive
+    short = [replace(r, samples=w) for r in fr[:1]] + fr[1:]
+    with pytest.raises(DataError, match=f"record 'flight-0' has {w} samples, not more than "
+                       f'its warm-up of {w}'):
+        fleet.estimate(model, short, EstimateOptions(), warmups=[w] * len(fr))
+
+
+def test_tune_observer_equals_serial(fleet):
+    """Every scale's leave-one-record-out estimates on the cluster, the serial choice."""
+    from modelerr_ros.core.validate import tune_observer
+
+    model = load_model(CONFIG / 'f16_observer.yaml')
+    # 200 s: a left-out 100 s record has samples no margin covers at every working scale
+    sim = SimulatedF16(200.0, noise=True)
+    names = [f'flight-{s}' for s in range(3)]
+    recs = [sim(n) for n in names]
+    grid = (1e-8, 1e-2, 1.0)
+    scale, margin, rows = tune_observer(model, recs, EstimateOptions(), 3, grid)
+    fr, _ = fleet.read(model, names, simulate=sim)
+    d_scale, d_margin, d_rows = fleet.tune_observer(model, fr, EstimateOptions(), 3, grid)
+    assert d_scale == scale
+    np.testing.assert_allclose(d_margin, margin, rtol=RTOL)
+    assert [r.error for r in d_rows] == [r.error for r in rows]
+    assert any(r.error for r in rows) and any(not r.error for r in rows), \
+        'the grid has a failing and a working scale (both paths are compared)'
+    for d, s in zip(d_rows, rows):
+        if not s.error:
+            np.testing.assert_allclose(d.width, s.width, rtol=RTOL)
+            np.testing.assert_allclose(d.score, s.score, rtol=RTOL)
+
+
+def test_cli_workers_with_start_state_and_full_lp_equals_serial(tmp_path):
+    """``--start-state estimate`` and ``--lp full`` with ``--workers``: the serial file."""
+    good, _ = _bags(tmp_path)
+    args = ['estimate', MODEL, *good, '--signals', SIGNALS, '--start-state', 'estimate',
+            '--warmup', '10', '--lp', 'full', '--no-correction']
+    # (no correction: on these three 60 s bags it makes the model unstable, serially too)
+    out = {}
+    for tag, extra in (('ser', []), ('dist', ['--workers', '2'])):
+        r = subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', *args, '-o',
+                            str(tmp_path / f'{tag}.json'), *extra], capture_output=True,
+                           text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        out[tag] = json.loads((tmp_path / f'{tag}.json').read_text())
+    assert 'LP (full) on the driver' in r.stderr
+    assert out['dist']['lp']['method'] == out['ser']['lp']['method'] == 'full'
+    np.testing.assert_allclose([p['tolerance'] for p in out['dist']['parameters']],
+                               [p['tolerance'] for p in out['ser']['parameters']], rtol=RTOL)
+    assert out['dist']['coverage'] == out['ser']['coverage']
