@@ -34,7 +34,7 @@ driver connecting with ``--dask``; then the driver's memory is the driver's own,
 scheduler's resident memory growth is shown beside it.
 
 Usage: python benchmarks/bench_fleet.py [--workers 2] [--big] [--no-serial-above N]
-       [--scheduler both|local|external]
+       [--scheduler both|local|external] [--sizes 10,100]
 """
 
 from __future__ import annotations
@@ -174,8 +174,9 @@ def main() -> None:
     ap.add_argument('--scheduler', choices=('both', 'local', 'external'), default='both',
                     help='LocalCluster (scheduler in the driver), external dask scheduler '
                     'and workers on 127.0.0.1, or both (default)')
+    ap.add_argument('--sizes', default='10,100', help='flight counts (comma-separated)')
     args = ap.parse_args()
-    sizes = [10, 100] + ([1000] if args.big else [])
+    sizes = [int(n) for n in args.sizes.split(',')] + ([1000] if args.big else [])
     serial_runs: dict[int, tuple] = {}
     results: dict[str, list] = {}
     kinds = ['local', 'external'] if args.scheduler == 'both' else [args.scheduler]

@@ -58,6 +58,7 @@ from .core.solver import (
 _GLOB = set('*?[')
 _DATA_SUFFIXES = ('.csv', '.mcap', '.db3')
 MERGE_FAN_IN = 16  # candidate-row sets merged per task
+MESSAGE_LOG = 10   # batches of messages the driver's Dask client keeps for debugging
 
 
 def expand_paths(paths: Sequence[str]) -> list[str]:
@@ -267,25 +268,30 @@ class Fleet:
     def __init__(self, workers: int | None = None, address: str | None = None,
                  log: Callable[[str], None] | None = None,
                  on_event: Callable[[str, int], None] | None = None, client: Any = None):
+        import dask
         from distributed import Client, LocalCluster
 
         self.log = log or (lambda text: print(f'fleet: {text}', file=sys.stderr, flush=True))
         self.on_event = on_event
         self._own = client is None
         self.cluster = None
-        if client is not None:
-            self.client = client
-        elif address:
-            try:
-                self.client = Client(address, timeout='20s')
-            except (OSError, TimeoutError) as exc:
-                raise DataError(f'--dask {address}: no Dask scheduler answers there ({exc}); '
-                                'start one with `dask scheduler`') from None
-        else:
-            self.cluster = LocalCluster(n_workers=int(workers or 1), threads_per_worker=1,
-                                        processes=True, dashboard_address=':0',
-                                        silence_logs=40)
-            self.client = Client(self.cluster)
+        # the client keeps its last N batches of messages to the scheduler for debugging
+        # (1000 by default: every task specification of a campaign of a few hundred records,
+        # 66 kB per record measured): kept short, the driver's memory does not grow with them
+        with dask.config.set({'distributed.admin.low-level-log-length': MESSAGE_LOG}):
+            if client is not None:
+                self.client = client
+            elif address:
+                try:
+                    self.client = Client(address, timeout='20s')
+                except (OSError, TimeoutError) as exc:
+                    raise DataError(f'--dask {address}: no Dask scheduler answers there '
+                                    f'({exc}); start one with `dask scheduler`') from None
+            else:
+                self.cluster = LocalCluster(n_workers=int(workers or 1), threads_per_worker=1,
+                                            processes=True, dashboard_address=':0',
+                                            silence_logs=40)
+                self.client = Client(self.cluster)
         n = len(self.client.scheduler_info().get('workers', {}))
         self.log(f'Dask scheduler {self.client.scheduler.address}, {n} worker(s), dashboard '
                  f'{self.client.dashboard_link}')
