@@ -311,3 +311,20 @@ def test_cli_workers_with_start_state_and_full_lp_equals_serial(tmp_path):
     np.testing.assert_allclose([p['tolerance'] for p in out['dist']['parameters']],
                                [p['tolerance'] for p in out['ser']['parameters']], rtol=RTOL)
     assert out['dist']['coverage'] == out['ser']['coverage']
+
+
+def test_cli_workers_refuses_start_state_with_margin_choices(tmp_path, capsys):
+    """Refused before any cluster starts, with one line (not in one process either)."""
+    from modelerr_ros.cli import main as cli
+
+    csv = tmp_path / 'a.csv'
+    assert cli(['simulate', 'f16', '-o', str(csv), '--duration', '30']) == 0
+    for extra in (['--cross-validate', '2'], ['--calibrate', str(csv)]):
+        capsys.readouterr()
+        rc = cli(['estimate', MODEL, str(csv), str(csv), '-o', str(tmp_path / 'e.json'),
+                  '--workers', '2', '--start-state', 'estimate', *extra])
+        err = capsys.readouterr().err
+        assert rc == 2, err
+        assert '--start-state estimate cannot be combined with --tune-observer, --calibrate ' \
+            'or --cross-validate' in err
+        assert 'Dask scheduler' not in err and not (tmp_path / 'e.json').exists()
