@@ -137,15 +137,20 @@ class Listener:
         self.executor.add_node(self.node)
         self.lock = threading.Lock()
         self.msgs: dict[str, list] = {}
+        self.errors: list[str] = []   # what spinning raised (reported by a timed-out wait)
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
+        # an exception while the context is alive must not end the spinning: a listener that
+        # stopped receiving would fail every later wait of the module with a misleading reason
         while self.context.ok():
             try:
                 self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - context shut down
-                break
+            except Exception as exc:  # noqa: BLE001 - kept and reported, or the shutdown
+                if not self.context.ok():
+                    break
+                self.errors.append(repr(exc))
 
     def subscribe(self, cls: type, topic: str, qos) -> None:
         self.msgs.setdefault(topic, [])
@@ -166,7 +171,8 @@ class Listener:
             if v:
                 return v
             time.sleep(0.05)
-        raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+        extra = f' (the listener\'s spinning raised: {self.errors[-3:]})' if self.errors else ''
+        raise AssertionError(f'timed out after {timeout} s waiting for {what}{extra}')
 
     def status(self, node_name: str) -> dict[str, str] | None:
         """Return the key/values of the last /diagnostics status for ``node_name`` (a prefix)."""
@@ -194,10 +200,19 @@ class Listener:
         cli = self.node.create_client(srv, service)
         assert cli.wait_for_service(timeout_sec=timeout), f'service {service} not available'
         req = srv.Request() if data is None else SetBool.Request(data=data)
-        fut = cli.call_async(req)
+        # Fast DDS can drop a response when the server has not yet matched this client's
+        # response reader ("failed to send response (timeout)" in the server's log), although
+        # wait_for_service saw the request topic: the request is sent again (these services
+        # are idempotent: freeze/unfreeze, reset, solve_now queues a solve)
         deadline = time.monotonic() + timeout
-        while not fut.done() and time.monotonic() < deadline:
-            time.sleep(0.02)
+        while True:
+            fut = cli.call_async(req)
+            retry = min(deadline, time.monotonic() + 3.0)
+            while not fut.done() and time.monotonic() < retry:
+                time.sleep(0.02)
+            if fut.done() or time.monotonic() >= deadline:
+                break
+            cli.remove_pending_request(fut)
         assert fut.done(), f'no response from {service}'
         return fut.result()
 

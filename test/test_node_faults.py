@@ -377,6 +377,7 @@ def test_a_record_holding_only_its_warm_up_is_left_out_of_the_solve(flights):
     """
     from modelerr_ros.core.errors import DataError
     from modelerr_ros.core.records import read_csv
+    from modelerr_ros.core.solver import estimate
     from modelerr_ros.core.stream import StreamingEstimator
     from modelerr_ros.examples.f16 import f16_model
     from modelerr_ros.nodes.estimator import learned_in, solvable
@@ -391,12 +392,25 @@ def test_a_record_holding_only_its_warm_up_is_left_out_of_the_solve(flights):
             core.ingest(rec.time[k], rec.u[k], rec.y[k])
     snap = core.snapshot()
     assert [s.record.N for s in snap] == [400, warm, rec.N - 425 - warm]
+    # the batch solver refuses a record with nothing past its warm-up
     with pytest.raises(DataError, match='not more than its warm-up'):
-        core.estimate(snap)
+        estimate(model, [s.record for s in snap], x0s=[s.x0 for s in snap],
+                 warmups=[s.warmup for s in snap])
     used = solvable(snap)
     assert [s.record.N for s in used] == [400, rec.N - 425 - warm]
     assert learned_in(used) == learned_in(snap)       # it gave no rows
-    assert core.estimate(used).lp.status == 'optimal'
+    filtered = core.estimate(used)
+    assert filtered.lp.status == 'optimal'
+    # the streaming core leaves such a record out by itself too: the same estimate (rtol 1e-6:
+    # the second solve is warm-started from the first, both stop at a 1e-6 correction step)
+    whole = StreamingEstimator(model)
+    for lo, hi, w in ((0, 400, 0), (400, 400 + warm, warm), (425 + warm, rec.N, warm)):
+        whole.new_record(warmup=w)
+        for k in range(lo, hi):
+            whole.ingest(rec.time[k], rec.u[k], rec.y[k])
+    unfiltered = whole.estimate(whole.snapshot())
+    assert unfiltered.lp.status == 'optimal'
+    np.testing.assert_allclose(unfiltered.tolerances, filtered.tolerances, rtol=1e-6)
 
 
 def _bad_messages(feeder, stamp_ns):

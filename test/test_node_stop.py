@@ -42,6 +42,7 @@ FLIGHT_S = 150.0
 N = int(FLIGHT_S / 0.2) + 1
 MODEL = str(CONFIG / 'f16_longitudinal.yaml')
 TRIALS = 20
+LONG_S = 7200.0
 
 
 @pytest.fixture(scope='module')
@@ -63,6 +64,12 @@ def flights(tmp_path_factory):
              '--seed', '21', cwd=d)
     # the estimate and its samples file: the trials resume from them
     modelerr('estimate', MODEL, str(d / 'a.csv'), '-o', str(d / 'a.json'), cwd=d)
+    # a 2 h flight for the stops made during a solve: a solve on 751 resumed samples takes a
+    # few ms (warm-started), too short for /diagnostics to show it under way; on 36,000 it
+    # takes a good part of a second
+    modelerr('simulate', 'f16', '-o', str(d / 'long.csv'), '--duration', str(LONG_S),
+             '--seed', '22', cwd=d)
+    modelerr('estimate', MODEL, str(d / 'long.csv'), '-o', str(d / 'long.json'), cwd=d)
     return d
 
 
@@ -135,8 +142,10 @@ def test_sigint_from_any_state_exits_cleanly(tmp_path, flights, domain, listener
     solving_at_stop = 0
     for trial in range(TRIALS):
         est_file = tmp_path / f'est{trial}.json'
-        shutil.copy(flights / 'a.json', est_file)
-        shutil.copy(samples_path(flights / 'a.json'), samples_path(est_file))
+        # every fourth stop is made during a solve: those trials resume a long flight
+        resumed = flights / ('long.json' if trial % 4 == 0 else 'a.json')
+        shutil.copy(resumed, est_file)
+        shutil.copy(samples_path(resumed), samples_path(est_file))
         params = write_params(tmp_path / f'p{trial}.yaml', {
             'estimator': {'estimate_file': str(est_file), 'resume': True,
                           'solve_period_s': 0.05, 'diagnostics_period_s': 0.05,
@@ -157,7 +166,8 @@ def test_sigint_from_any_state_exits_cleanly(tmp_path, flights, domain, listener
             delay = rng.uniform(0.0, 1.5)   # the random stop time (any state)
             if trial % 4 == 0:
                 # every fourth stop is made while the node reports a solve under way (a wait
-                # on the node's state, not on timing), so that state is always exercised
+                # on the node's state, not on timing), so that state is always exercised; the
+                # long resumed flight makes its solves long enough to be seen
                 listener.wait_for(lambda: status(listener, 'estimator').get('solving')
                                   == 'True', 30, 'a solve under way')
             else:

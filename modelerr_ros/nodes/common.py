@@ -323,7 +323,7 @@ def default_model() -> LinearModel:
 
 def load_node_model(path: str) -> LinearModel:
     """
-    Load the model file, or the shipped F-16 model when ``path`` is empty.
+    Load the model file, or the built-in open-loop F-16 model when ``path`` is empty.
 
     ``package://modelerr_ros/config/<name>`` names a model file the package ships, found
     wherever it is installed (source tree, wheel, colcon install space).

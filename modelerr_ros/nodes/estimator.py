@@ -86,7 +86,9 @@ def read_config(params: common.Parameters) -> EstimatorConfig:
     """
     d = params.declare
     cfg = EstimatorConfig(
-        model_file=d('model_file', '', 'model YAML file (empty: the shipped F-16 model)'),
+        model_file=d('model_file', '', 'model YAML file or package://modelerr_ros/config/'
+                     '<name> (empty: the built-in open-loop F-16; the shipped configs name its '
+                     'observer model)'),
         estimate_file=d('estimate_file', common.default_estimate_file(getattr(params, 'node',
                                                                               None)),
                         'estimate JSON written after every solve and at a stop (samples beside '
