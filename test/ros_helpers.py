@@ -171,7 +171,7 @@ class Listener:
             if v:
                 return v
             time.sleep(0.05)
-        extra = f' (the listener\'s spinning raised: {self.errors[-3:]})' if self.errors else ''
+        extra = f" (the listener's spinning raised: {self.errors[-3:]})" if self.errors else ''
         raise AssertionError(f'timed out after {timeout} s waiting for {what}{extra}')
 
     def status(self, node_name: str) -> dict[str, str] | None:

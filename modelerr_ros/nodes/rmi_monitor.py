@@ -71,9 +71,9 @@ def read_config(params: common.Parameters) -> RmiConfig:
     """
     d = params.declare
     cfg = RmiConfig(
-        model_file=d('model_file', '', 'nominal model YAML or package://modelerr_ros/config/<name> (names the '
-                     'signals; empty: the built-in open-loop F-16; the shipped configs name '
-                     'its observer model)'),
+        model_file=d('model_file', '', 'nominal model YAML or package://modelerr_ros/config/'
+                     '<name> (names the signals; empty: the built-in open-loop F-16; the '
+                     'shipped configs name its observer model)'),
         estimate_file=d('estimate_file', '', 'estimate JSON to load at startup (empty: wait '
                         'for estimate_topic)'),
         estimate_topic=d('estimate_topic', common.ESTIMATE_TOPIC, 'latched estimate topic of '
