@@ -178,63 +178,14 @@ def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
         ``skip_bad_stamps``), no complete sample.
 
     """
-    from rclpy.serialization import deserialize_message
-
     p = str(path)
     router = TopicRouter(model, specs, settings)
     report = BagReport(path=p)
+    reader = _open_reader(path, report)
     try:
-        reader = _reader(path)
-    except DataError as exc:
-        mfile = _mcap_file(Path(path))
-        if mfile is None:
-            raise
-        try:
-            reader = _McapStream(mfile)
-        except ImportError:
-            raise exc from None
-        if not reader.items:
-            raise DataError(f'{exc}; no complete chunk of messages could be read either') \
-                from None
-        report.warnings.append(f'bag {p!r} has no valid end (truncated or corrupt: '
-                               f'{reader.error}); read the {len(reader.items)} messages before '
-                               'the damage sequentially, everything after is skipped')
-    samples: list = []
-    try:
-        by_topic = _check_topics(reader, specs, p)
-        conns = [by_topic[t] for t in router.topics]
-        for c in reader.connections:
-            report.topics[c.topic] = (c.msgtype, c.msgcount)
-        total = sum(int(getattr(c, 'msgcount', 0) or 0) for c in conns)
-        seen = 0
-        try:
-            for conn, stamp, raw in reader.messages(connections=conns):
-                seen += 1
-                if progress is not None and not seen & 4095:
-                    progress(seen, total)
-                cls = router.types[conn.topic]
-                try:
-                    msg = deserialize_message(bytes(raw), cls)
-                except Exception as exc:  # noqa: BLE001
-                    report.counts['undecodable'] = report.counts.get('undecodable', 0) + 1
-                    if report.counts['undecodable'] == 1:
-                        report.warnings.append(f'message on {conn.topic} at log time '
-                                               f'{stamp * 1e-9:.6f} s cannot be decoded ({exc})')
-                    continue
-                report.messages += 1
-                samples.extend(router.feed(conn.topic, msg, receive_ns=int(stamp)))
-        except Exception as exc:  # noqa: BLE001 - truncated or corrupt storage
-            if not samples:
-                raise DataError(f'bag {p!r} is unreadable after {report.messages} messages '
-                                f'({type(exc).__name__}: {exc})') from None
-            report.warnings.append(
-                f'bag {p!r} is truncated or corrupt after {report.messages} messages '
-                f'({type(exc).__name__}: {exc}); using the {len(samples)} samples read before '
-                'that')
+        samples = _feed(reader, router, specs, report, progress)
     finally:
         reader.close()
-    if progress is not None:
-        progress(seen, total)
     samples.extend(router.sampler.flush())
     counts = dict(router.sampler.counts)
     report.counts.update({k: v for k, v in counts.items() if v})
@@ -247,18 +198,7 @@ def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
                         f'message(s) older than their predecessor, {counts.get("time_reset", 0)} '
                         'jump(s) back); fix the recording or pass --skip-bad-stamps to drop '
                         'them')
-    records: list[Record] = []
-    groups: dict[int, list] = {}
-    for s in samples:
-        groups.setdefault(s.record, []).append(s)
-    name = Path(p).name
-    for k, (rid, ss) in enumerate(sorted(groups.items())):
-        if len(ss) < 2:
-            report.warnings.append(f'record {rid} of {name} has only {len(ss)} sample: skipped')
-            continue
-        records.append(Record(time=np.array([s.time for s in ss]),
-                              u=np.array([s.u for s in ss]), y=np.array([s.y for s in ss]),
-                              name=f'{name}#{rid}' if len(groups) > 1 else name))
+    records = _records(samples, p, report)
     skipped = {k: v for k, v in counts.items() if v and k not in ('record_reset',)}
     if skipped:
         report.warnings.append('skipped: ' + ', '.join(f'{v} {k.replace("_", " ")}'
@@ -269,6 +209,86 @@ def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
     report.records = len(records)
     report.samples = sum(r.N for r in records)
     return records, report
+
+
+def _open_reader(path: str | Path, report: BagReport):
+    """Open a bag; a damaged MCAP file is read sequentially up to the damage (warned)."""
+    try:
+        return _reader(path)
+    except DataError as exc:
+        mfile = _mcap_file(Path(path))
+        if mfile is None:
+            raise
+        try:
+            reader = _McapStream(mfile)
+        except ImportError:
+            raise exc from None
+        if not reader.items:
+            raise DataError(f'{exc}; no complete chunk of messages could be read either') \
+                from None
+        report.warnings.append(f'bag {report.path!r} has no valid end (truncated or corrupt: '
+                               f'{reader.error}); read the {len(reader.items)} messages before '
+                               'the damage sequentially, everything after is skipped')
+        return reader
+
+
+def _feed(reader, router: TopicRouter, specs: Sequence[Any], report: BagReport,
+          progress: Callable[[int, int], None] | None) -> list:
+    """Decode the configured topics' messages in log order and sample them; count the bad."""
+    from rclpy.serialization import deserialize_message
+
+    p = report.path
+    by_topic = _check_topics(reader, specs, p)
+    conns = [by_topic[t] for t in router.topics]
+    for c in reader.connections:
+        report.topics[c.topic] = (c.msgtype, c.msgcount)
+    total = sum(int(getattr(c, 'msgcount', 0) or 0) for c in conns)
+    seen = 0
+    samples: list = []
+    try:
+        for conn, stamp, raw in reader.messages(connections=conns):
+            seen += 1
+            if progress is not None and not seen & 4095:
+                progress(seen, total)
+            cls = router.types[conn.topic]
+            try:
+                msg = deserialize_message(bytes(raw), cls)
+            except Exception as exc:  # noqa: BLE001
+                report.counts['undecodable'] = report.counts.get('undecodable', 0) + 1
+                if report.counts['undecodable'] == 1:
+                    report.warnings.append(f'message on {conn.topic} at log time '
+                                           f'{stamp * 1e-9:.6f} s cannot be decoded ({exc})')
+                continue
+            report.messages += 1
+            samples.extend(router.feed(conn.topic, msg, receive_ns=int(stamp)))
+    except Exception as exc:  # noqa: BLE001 - truncated or corrupt storage
+        if not samples:
+            raise DataError(f'bag {p!r} is unreadable after {report.messages} messages '
+                            f'({type(exc).__name__}: {exc})') from None
+        report.warnings.append(
+            f'bag {p!r} is truncated or corrupt after {report.messages} messages '
+            f'({type(exc).__name__}: {exc}); using the {len(samples)} samples read before '
+            'that')
+    if progress is not None:
+        progress(seen, total)
+    return samples
+
+
+def _records(samples: list, p: str, report: BagReport) -> list[Record]:
+    """Group the samples by record; a record of fewer than two samples is skipped (warned)."""
+    records: list[Record] = []
+    groups: dict[int, list] = {}
+    for s in samples:
+        groups.setdefault(s.record, []).append(s)
+    name = Path(p).name
+    for rid, ss in sorted(groups.items()):
+        if len(ss) < 2:
+            report.warnings.append(f'record {rid} of {name} has only {len(ss)} sample: skipped')
+            continue
+        records.append(Record(time=np.array([s.time for s in ss]),
+                              u=np.array([s.u for s in ss]), y=np.array([s.y for s in ss]),
+                              name=f'{name}#{rid}' if len(groups) > 1 else name))
+    return records
 
 
 def write_bag(path: str | Path, messages: Iterator[tuple[int, str, Any]],
