@@ -23,8 +23,11 @@ there, with its sensitivities and its LP rows, as Dask futures; the driver recei
 - per constraint-generation round: each record's few most violated rows (the LP holds them in
   global order, see :func:`modelerr_ros.core.lp.generate`).
 
-Every worker function is pure (its result depends only on its arguments), so a worker that dies
-mid-run is survived: Dask recomputes the lost results from their lineage. The arithmetic is the
+Every worker function is pure (its result depends only on its arguments), and every value a
+worker holds is the result of a task (the driver's models, estimates and LP vectors too: they go
+to the cluster as the argument of a task, never with ``Client.scatter``, whose data Dask cannot
+recompute), so a worker that dies mid-run is survived: Dask recomputes the lost results from
+their lineage. The arithmetic is the
 serial one (:func:`modelerr_ros.core.solver.estimate`) piece by piece, record by record, so the
 distributed estimate equals the serial one.
 """
@@ -196,6 +199,22 @@ def _part(rec: Record, sens: Sensitivities, noise: np.ndarray, settle: int, F: n
     label = _row_labeler([rec], outputs)
     return _Part(RowBlock(coef, lp_b, F, ub, offset, label), coef, b, tuple(found), rec.N,
                  lp_b)
+
+
+def _value(value: Any) -> Any:
+    """Return ``value``: a task holding a driver's value on the cluster (see :func:`_put`)."""
+    return value
+
+
+def _put(client: Any, value: Any) -> Any:
+    """
+    Put a driver's value on the cluster as a task's result, a future the tasks share.
+
+    Unlike ``client.scatter``, whose data is lost with its worker (the tasks needing it then
+    fail with ``lost dependencies``), the scheduler keeps the task, so it recomputes the value
+    on another worker.
+    """
+    return client.submit(_value, value, pure=False)
 
 
 def _on_block(part: _Part, fn: Callable, *args):
@@ -375,8 +394,8 @@ class Fleet:
     # ------------------------------------------------------------------ estimate
     def _apply(self, parts: list) -> Callable[..., list]:
         def apply(fn: Callable, *args) -> list:
-            big = [self.client.scatter(a, broadcast=False, hash=False)
-                   if isinstance(a, np.ndarray) and a.size > 1000 else a for a in args]
+            big = [_put(self.client, a) if isinstance(a, np.ndarray) and a.size > 1000 else a
+                   for a in args]
             futs = [self.client.submit(_on_block, p, fn, *big) for p in parts]
             if fn in (RowBlock.easiest, RowBlock.violated):
                 # candidate rows: merged on the workers in a tree, keeping the k smallest,
@@ -443,8 +462,7 @@ class Fleet:
             return info
 
         def simulate_all(current: LinearModel, disc, info) -> list:
-            mf = c_.scatter(current, broadcast=False, hash=False)
-            df = c_.scatter(disc, broadcast=False, hash=False)
+            mf, df = _put(c_, current), _put(c_, disc)
             gain = None if info is None else info.L
             x0s = [c_.submit(_fit_x0, f, mf, df, w) if w else None
                    for f, w in zip(fit_f, warm)]
@@ -555,7 +573,7 @@ class Fleet:
     # ------------------------------------------------------------------ validation
     def margins(self, est: Estimate, records: Sequence[FleetRecord], k: int) -> list[float]:
         """:func:`modelerr_ros.core.validate.margin_needed` of every record, on the workers."""
-        ef = self.client.scatter(est, broadcast=False, hash=False)
+        ef = _put(self.client, est)
         return self.client.gather([self.client.submit(_margin, ef, r.future, k)
                                    for r in records])
 
@@ -627,8 +645,7 @@ class Fleet:
                 if not math.isfinite(margin):
                     raise DataError('a left-out record has a residual no margin covers')
                 sums = self.client.gather([
-                    self.client.submit(_width_sum, self.client.scatter(
-                        est, broadcast=False, hash=False), r.future, margin, k)
+                    self.client.submit(_width_sum, _put(self.client, est), r.future, margin, k)
                     for (est, _), r in zip(folds, records)])
                 width = sum(w for w, _ in sums) / sum(n for _, n in sums)
                 return TuneRow(scale, margin, width, float(np.mean(width / nu)))
@@ -646,7 +663,7 @@ class Fleet:
     def validate(self, est: Estimate, records: Sequence[FleetRecord], k: int,
                  onsets: Sequence[float | None] | None = None) -> list:
         """:func:`modelerr_ros.core.validate.validate_record` of every record, on the workers."""
-        ef = self.client.scatter(est, broadcast=False, hash=False)
+        ef = _put(self.client, est)
         onsets = list(onsets) if onsets is not None else [None] * len(records)
         return self.client.gather([self.client.submit(_validate, ef, r.future, k, o)
                                    for r, o in zip(records, onsets)])
