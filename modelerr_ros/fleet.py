@@ -37,6 +37,7 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 import glob
+import logging
 import math
 import os
 from pathlib import Path
@@ -314,11 +315,29 @@ class Fleet:
                  f'{self.client.dashboard_link}')
 
     def close(self) -> None:
-        """Close the client (and the local cluster this object started)."""
-        if self._own:
+        """
+        Close the client (and the local cluster this object started), quietly.
+
+        A local cluster's workers and scheduler log their shutdown races (a worker's heartbeat
+        meeting a closed scheduler, a comm closed mid-message) as errors with tracebacks, on
+        the driver's stderr, after the campaign's own last line: they are silenced, in the
+        workers first, then here while the client and the cluster close (client first).
+        """
+        if not self._own:
+            return
+        if self.cluster is not None:
+            try:
+                self.client.run(_silence_logs, on_error='ignore')
+            except Exception:  # noqa: BLE001 - a cluster that cannot be told still closes
+                pass
+        before = logging.root.manager.disable
+        logging.disable(logging.ERROR)
+        try:
             self.client.close()
             if self.cluster is not None:
                 self.cluster.close()
+        finally:
+            logging.disable(before)
 
     def __enter__(self) -> 'Fleet':
         return self
@@ -667,6 +686,11 @@ class Fleet:
         onsets = list(onsets) if onsets is not None else [None] * len(records)
         return self.client.gather([self.client.submit(_validate, ef, r.future, k, o)
                                    for r, o in zip(records, onsets)])
+
+
+def _silence_logs() -> None:
+    """Drop log records up to errors in this process (a worker of a closing local cluster)."""
+    logging.disable(logging.ERROR)
 
 
 def _token(text: str) -> str:
