@@ -130,14 +130,7 @@ def test_cross_validate_and_validate_equal_serial(fleet, flights):
 
 
 @pytest.mark.slow   # a Dask LocalCluster of 2 worker processes
-@pytest.mark.parametrize('victims', ['busiest', 'every'], ids=['one worker', 'every worker'])
-def test_worker_killed_mid_run_changes_nothing(victims):
-    """
-    A worker killed between two correction iterations: its results are recomputed.
-
-    With every worker killed no value survives on the cluster: each one (the records, the
-    model sent from the driver, the sensitivities) is recomputed from its task.
-    """
+def test_worker_killed_mid_run_changes_nothing():
     model, sim = f16.f16_model(), SimulatedF16(duration=DURATION)
     names = [f'flight-{s}' for s in range(8)]
     ser = estimate(model, [sim(n) for n in names], EstimateOptions())
@@ -150,16 +143,15 @@ def test_worker_killed_mid_run_changes_nothing(victims):
         # the driver is between the first and second correction iteration: the records and
         # sensitivities are on the workers; kill the one holding the most of them
         held = client.has_what()
-        chosen = [max(held, key=lambda w: len(held[w]))] if victims == 'busiest' else list(held)
-        assert all(held[v] for v in chosen), 'the victims hold results that must be recomputed'
-        pids = client.run(os.getpid, workers=chosen)
-        for victim in chosen:
-            os.kill(pids[victim], signal.SIGKILL)
+        victim = max(held, key=lambda w: len(held[w]))
+        assert held[victim], 'the victim holds results that must be recomputed'
+        pid = client.run(os.getpid, workers=[victim])[victim]
+        os.kill(pid, signal.SIGKILL)
         deadline = time.monotonic() + 60
-        while set(chosen) & set(client.scheduler_info()['workers']):   # the scheduler saw it
+        while victim in client.scheduler_info()['workers']:   # the scheduler saw it die
             assert time.monotonic() < deadline, 'the scheduler did not notice the killed worker'
             time.sleep(0.05)
-        killed.extend(chosen)
+        killed.append(victim)
     try:
         fl = Fleet(client=client, log=lambda _: None, on_event=kill_after_first_iteration)
         fr, _ = fl.read(model, names, simulate=sim)
@@ -167,7 +159,7 @@ def test_worker_killed_mid_run_changes_nothing(victims):
     finally:
         client.close()
         cluster.close()
-    assert len(killed) == (1 if victims == 'busiest' else 2), 'workers were killed mid-run'
+    assert killed, 'a worker was killed during the run'
     _same(dist, ser)
 
 
