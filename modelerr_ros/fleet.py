@@ -27,9 +27,8 @@ Every worker function is pure (its result depends only on its arguments), and ev
 worker holds is the result of a task (the driver's models, estimates and LP vectors too: they go
 to the cluster as the argument of a task, never with ``Client.scatter``, whose data Dask cannot
 recompute), so a worker that dies mid-run is survived: Dask recomputes the lost results from
-their lineage. The arithmetic is the
-serial one (:func:`modelerr_ros.core.solver.estimate`) piece by piece, record by record, so the
-distributed estimate equals the serial one.
+their lineage. The arithmetic is the serial one (:func:`modelerr_ros.core.solver.estimate`)
+piece by piece, record by record, so the distributed estimate equals the serial one.
 """
 
 from __future__ import annotations
