@@ -22,7 +22,8 @@ from modelerr_ros.core.records import make_record
 from modelerr_ros.core.sensitivity import sensitivities
 from modelerr_ros.core.solver import estimate, EstimateOptions
 from modelerr_ros.core.stream import (
-    lti_scan, SegmentState, simulate_segments, StreamingEstimator, to_samples,
+    fast_path, lti_scan, SegmentState, simulate_predictor_segments, simulate_segments,
+    StreamingEstimator, to_samples,
 )
 import numpy as np
 import pytest
@@ -164,15 +165,138 @@ def test_a_sample_costs_its_numbers_only(f16_flight):
     assert per <= 200
 
 
-def test_observer_models_take_the_batch_solver(f16_flight):
+@pytest.fixture(scope='module')
+def observer_flight():
+    """Return the F-16 with its Kalman predictor and a noisy 600 s flight (3001 samples)."""
     from modelerr_ros.examples.f16 import f16_observer_model, simulate
     model = f16_observer_model()
-    rec, _ = simulate(duration=200.0, seed=3, noise=True, model=model)
-    se = StreamingEstimator(model)
+    rec, _ = simulate(duration=600.0, seed=3, noise=True, model=model)
+    return model, rec
+
+
+def small_observer_model(small_dict):
+    """Return the small model (A, B, C and D entries) as a Kalman predictor."""
+    from modelerr_ros.core.model import model_from_dict
+    small_dict['noise'] = {'y1': 0.03, 'y2': 0.03}
+    small_dict['observer'] = {'kind': 'kalman', 'sensor_noise': [0.01, 0.01],
+                              'process_noise': 0.01}
+    return model_from_dict(small_dict)
+
+
+def predictor_segments(model, gain, u, y, x0, segment, split=None):
+    """Run simulate_predictor_segments, optionally stopped at ``split`` and resumed."""
+    disc = model.discretize()
+    N = u.shape[0]
+    yn, S = np.empty((N, model.m)), np.empty((N, model.m, model.Q))
+    parts = [(0, N)] if split is None else [(0, split), (split, N)]
+    state = None
+    for lo, hi in parts:
+        out = SegmentState(0, np.empty(0), np.empty(0))
+        for a, b, y_, S_ in simulate_predictor_segments(model, disc, gain, u[:hi], y[:hi], x0,
+                                                        state, segment, out):
+            yn[a:b], S[a:b] = to_samples(y_, b - a), to_samples(S_, b - a)
+        state = out
+    return yn, S
+
+
+@pytest.mark.parametrize('which,segment,split,missing', [
+    ('f16', 32768, None, False), ('f16', 999, None, False), ('f16', 640, 1777, False),
+    ('f16', 700, 1500, True), ('small', 97, 150, False), ('small', 64, 201, True),
+], ids=['f16-one-segment', 'f16-segments', 'f16-resumed', 'f16-missing-outputs',
+        'small-C-and-D-entries', 'small-missing-outputs'])
+def test_predictor_segments_equal_the_core_sensitivities(
+        observer_flight, small_dict, small_record, which, segment, split, missing):
+    if which == 'f16':
+        model, rec = observer_flight
+        x0 = model.x0 + np.array([1.0, 0.01, -0.01, 0.002, 5.0])
+    else:
+        model, rec = small_observer_model(small_dict), small_record
+        x0 = np.array([0.3, -0.2])
+    y = np.array(rec.y)
+    if missing:
+        # a warm-up's masked outputs, a dropout of one output and one of all
+        y[:40] = np.nan
+        y[300:305, 1] = np.nan
+        y[333] = np.nan
+    gain = model.observer_info().L
+    ref = sensitivities(model, rec.u, x0, y=y, gain=gain)
+    yn, S = predictor_segments(model, gain, rec.u, y, x0, segment, split)
+    # the same recursions with M = Ad - L C (segments without a missing output: products
+    # grouped by blocks; with one: the batch's own loop): rounding
+    scale = np.abs(ref.S).max(axis=0)
+    np.testing.assert_allclose(yn, ref.yn, rtol=1e-9, atol=1e-12 * np.abs(ref.yn).max())
+    np.testing.assert_allclose(S, ref.S, rtol=1e-9, atol=1e-12 * scale.max())
+
+
+@pytest.mark.parametrize(
+    'correction,gap', [(True, False), (False, False), (True, True)],
+    ids=['corrected', 'plain', 'corrected-with-a-warm-up-record'])
+def test_observer_solves_equal_the_batch_estimate_on_all_samples(
+        observer_flight, correction, gap):
+    """
+    The predictor by segments, warm starts, cached terms and the LP's rows, as the node runs.
+
+    With a dropout (NaN) in the first record (and a second record with a warm-up), the last
+    solve equals the batch estimate on every sample; the gain is the corrected model's.
+    """
+    from dataclasses import replace
+    model, rec = observer_flight
+    opts = EstimateOptions(correction=correction)
+    y = np.array(rec.y)
+    y[1200:1203, 2] = np.nan
+    flight = replace(rec, y=y)
+    se = StreamingEstimator(model, opts)
+    se.new_record('flight')
+    end = 1820 if gap else 2920
+    # the last chunk a small part of the whole, as 120 s of a long mission
+    ests = list(chunks(se, flight, [0, 900, 1500, end - 20, end]))
+    first = replace(flight, time=flight.time[:end], u=flight.u[:end], y=flight.y[:end])
+    records, warmups = [first], [0]
+    if gap:
+        se.new_record('after_gap', warmup=100)
+        ests += list(chunks(se, flight, [2000, 2900, 2920]))
+        records.append(replace(flight, time=flight.time[2000:2920], u=flight.u[2000:2920],
+                               y=flight.y[2000:2920]))
+        warmups.append(100)
+    assert [s.record.N for s in se.snapshot()] == [r.N for r in records]
+    batch = estimate(model, records, opts, warmups=warmups)
+    got = ests[-1]
+    W = model.weights
+    # both stop at the first relative correction step <= correction.tol (1e-6), from other
+    # starts (so within about 1e-8 of the converged correction); the tolerances, the gain and
+    # the noise allowance follow it
+    np.testing.assert_allclose(got.corrections * W, batch.corrections * W, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(got.tolerances * W, batch.tolerances * W, rtol=1e-6,
+                               atol=1e-9)
+    np.testing.assert_allclose(got.observer.L, batch.observer.L, rtol=1e-6,
+                               atol=1e-9 * np.abs(batch.observer.L).max())
+    np.testing.assert_allclose(got.noise, batch.noise, rtol=1e-6)
+    assert got.observer.settle == batch.observer.settle
+    assert got.coverage == batch.coverage and got.lp.status == 'optimal'
+    if correction:
+        # the gain is the corrected model's, not the nominal one
+        assert not np.allclose(got.observer.L, model.observer_info().L, rtol=1e-3)
+    if correction and gap:
+        # the refitted initial state slows the correction: not converged within 5 iterations,
+        # so the solve is redone from zero, the batch's own iterations (rounding only)
+        assert not batch.correction.converged
+        assert got.correction.steps == pytest.approx(batch.correction.steps, rel=1e-6)
+    elif correction:
+        # the warm start saves steps, the LP starts from the previous rows: one round
+        assert got.correction.converged and batch.correction.converged
+        assert got.correction.iterations < batch.correction.iterations
+        assert got.lp.iterations == 1
+
+
+def test_rapid_observer_models_take_the_batch_solver(observer_flight):
+    model, rec = observer_flight
+    opts = EstimateOptions(variation='rapid')
+    assert not fast_path(model.with_variation('rapid'), opts)
+    se = StreamingEstimator(model, opts)
     se.new_record('noisy')
     se.ingest_chunk(rec.time, rec.u, rec.y)
     got = se.estimate()
-    ref = estimate(model, [make_record(model, rec.time, rec.u, rec.y, name='noisy')])
+    ref = estimate(model, [make_record(model, rec.time, rec.u, rec.y, name='noisy')], opts)
     # the batch solver itself on the same samples
     np.testing.assert_allclose(got.tolerances, ref.tolerances, rtol=1e-9, atol=1e-14)
 

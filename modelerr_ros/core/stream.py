@@ -601,6 +601,107 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
         out.count, out.x, out.s = N, x, s
 
 
+def _block_zeros(X: np.ndarray, L: int, B: int) -> np.ndarray:
+    """Sample order (G, ...) -> block layout (L, B, ...) padded with zeros (a copy)."""
+    out = np.zeros((B * L,) + X.shape[1:])
+    out[:X.shape[0]] = X
+    return out.reshape((B, L) + X.shape[1:]).swapaxes(0, 1)
+
+
+def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: np.ndarray,
+                                u: np.ndarray, y: np.ndarray, x0: np.ndarray,
+                                state: SegmentState | None = None,
+                                segment: int = SEGMENT_SAMPLES, out: SegmentState | None = None
+                                ) -> Iterator[tuple[int, int, np.ndarray, np.ndarray]]:
+    """
+    One-step prediction and its signed sensitivities (gain held fixed), a segment at a time.
+
+    The same quantities as :func:`modelerr_ros.core.sensitivity.sensitivities` with ``y``
+    and ``gain`` (``yn`` the prediction ``C xhat + D u``, ``S`` of every entry), yielded as
+    :func:`simulate_segments` yields them. The predictor ``xhat(p+1) = M xhat(p) + (Bd - L D)
+    u(p) + L y(p)`` with ``M = Ad - L C`` is a linear system driven by ``[u, y]``, and every
+    sensitivity state ``s(p+1) = M s(p) + f(p)`` is driven by a forcing of ``xhat`` and ``u``
+    (A and B entries: ``G_k xhat + H_k u``; C and D entries: ``-L[:, o]`` times the regressor),
+    so a segment whose outputs are all present is two block scans with ``M``
+    (:func:`lti_scan`). A segment with a missing output (NaN: a dropout, or a record's
+    warm-up) has a time-varying transition there (``Ad - L diag(present) C``) and is run
+    sample by sample, as the batch does. ``state`` and ``out`` as for
+    :func:`simulate_segments` (``s`` of shape (Q, n)).
+    """
+    N, n, m, Q = u.shape[0], model.n, model.m, model.Q
+    Lg = np.asarray(gain, dtype=float)
+    Ad, Bd, C, D = disc.Ad, disc.Bd, model.C, model.D
+    M = Ad - Lg @ C
+    BuT = (Bd - Lg @ D).T
+    dyn = model.dynamic_index
+    Qd = dyn.size
+    GfT = disc.G.reshape(Qd * n, n).T if Qd else None
+    HfT = disc.H.reshape(Qd * n, -1).T if Qd and disc.H.size else None
+    cd = [(q, e) for q, e in enumerate(model.uncertain) if e.matrix in ('C', 'D')]
+    if state is None:
+        first, x, s = 0, np.array(x0, dtype=float).reshape(1, n), np.zeros((Q, n))
+    else:
+        first, x, s = state.count, state.x, state.s
+    Ps: dict[int, np.ndarray] = {}
+    CPs: dict[int, np.ndarray] = {}
+
+    def entry_forcing(X: np.ndarray, U: np.ndarray, fin: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Return the forcing (..., Q, n) and direct term (..., m, Q) of ``X``, ``U``."""
+        lead = X.shape[:-1]
+        F = np.zeros(lead + (Q, n))
+        Dt = np.zeros(lead + (m, Q))
+        if Qd:
+            Fd = X @ GfT
+            if HfT is not None:
+                Fd += U @ HfT
+            F[..., dyn, :] = Fd.reshape(lead + (Qd, n))
+        for q, e in cd:
+            w = X[..., e.col] if e.matrix == 'C' else U[..., e.col]
+            Dt[..., e.row, q] = w
+            F[..., q, :] = -(w * fin[..., e.row])[..., None] * Lg[:, e.row]
+        return F, Dt
+
+    for a in range(first, N, segment):
+        b = min(N, a + segment)
+        G = b - a
+        Lb = block_length(G)
+        B = -(-G // Lb)
+        fin = np.isfinite(y[a:b])
+        if fin.all():
+            if Lb not in Ps:
+                Ps[Lb] = _powers_t(M, Lb)
+                CPs[Lb] = Ps[Lb] @ C.T                       # (C M^i)^T
+            Ub = _block_zeros(u[a:b], Lb, B)
+            Yb = _block_zeros(y[a:b], Lb, B)
+            Xb, x = lti_scan(M, (Ub @ BuT + Yb @ Lg.T)[:, :, None, :], x, G, Ps[Lb])
+            X = Xb[:, :, 0, :]                                 # (Lb, B, n)
+            F, Dt = entry_forcing(X, Ub, np.ones((Lb, B, m), dtype=bool))
+            Sb, s = lti_scan(M, F, s, G, Ps[Lb], C, CPs[Lb])  # (Lb, B, Q, m)
+            yield a, b, X @ C.T + Ub @ D.T, Sb.swapaxes(2, 3) + Dt
+            continue
+        # a missing output: the batch's recursion, sample by sample
+        U = u[a:b]
+        Y0 = np.where(fin, y[a:b], 0.0)
+        X = np.empty((G, n))
+        xv = x.reshape(n)
+        for p in range(G):
+            X[p] = xv
+            e = np.where(fin[p], Y0[p] - C @ xv - D @ U[p], 0.0)
+            xv = Ad @ xv + Bd @ U[p] + Lg @ e
+        x = xv.reshape(1, n)
+        F, Dt = entry_forcing(X, U, fin)
+        Sx = np.empty((G, Q, n))
+        for p in range(G):
+            Sx[p] = s
+            Mp = Ad - (Lg * fin[p][None, :]) @ C
+            s = s @ Mp.T + F[p]
+        S = (Sx @ C.T).swapaxes(1, 2) + Dt                     # (G, m, Q)
+        yield a, b, _block_zeros(X @ C.T + U @ D.T, Lb, B), _block_zeros(S, Lb, B)
+    if out is not None:
+        out.count, out.x, out.s = N, x, s
+
+
 class _Rows(RowBlock):
     """
     One record's LP rows, with the rows its previous solve held to start from.
@@ -672,9 +773,12 @@ def _label(records: Sequence[Record], outputs: Sequence[str]) -> Callable[[int],
 
 def fast_path(model: LinearModel, opts: EstimateOptions) -> bool:
     """Say whether :func:`solve_samples` simulates by segments (else: the batch solver)."""
-    rapid = any(model.uncertain[q].variation == 'rapid' for q in model.dynamic_index)
-    return (model.observer is None and not rapid and opts.lp_method == 'generation'
-            and not opts.reject_outliers)
+    if model.observer is None:
+        rapid = any(model.uncertain[q].variation == 'rapid' for q in model.dynamic_index)
+    else:
+        # a predictor's rapid coefficients of C and D entries are windowed sums too
+        rapid = any(e.variation == 'rapid' for e in model.uncertain)
+    return not rapid and opts.lp_method == 'generation' and not opts.reject_outliers
 
 
 def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
@@ -692,8 +796,8 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
     snaps : sequence of RecordRows
         The records with their initial states and warm-ups.
     options : EstimateOptions, optional
-        How to estimate (``window`` resolved); other LP methods, outlier rejection, rapid
-        entries and observer models go to the batch solver.
+        How to estimate (``window`` resolved); other LP methods, outlier rejection and rapid
+        entries go to the batch solver (:func:`fast_path`).
     start : array_like (Q,), optional
         Correction to start the iterations from (default zero, as the batch estimate). The
         iterations stop, as the batch's, at the first step whose relative size is at most
@@ -750,6 +854,22 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
                 if w:
                     x0s[i] = estimate_x0(current, r.u[:w], r.y[:w], disc=disc)
 
+    def predictor(current: LinearModel, disc: Discretization):
+        """Return the predictor of ``current`` (None: open loop), as the batch solver does."""
+        try:
+            info = current.observer_info(disc)
+        except ModelError as exc:
+            if current is model:
+                raise
+            raise ModelError(f'with the constant correction applied, {exc}; disable the '
+                             'correction (--no-correction) or raise correction.g') from None
+        if info is not None and all(r.N <= info.settle for r in records):
+            raise DataError(f'observer: the predictor settles in {info.settle} samples (its '
+                            'output response to an innovation decays that slowly), every '
+                            'record is shorter, so no sample gives a row: raise '
+                            'observer.process_noise or give longer records')
+        return info
+
     def checked(c: np.ndarray) -> LinearModel:
         current = model.with_correction(c)
         try:
@@ -759,21 +879,23 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
                              'disable it (--no-correction) or raise correction.g') from None
         return current
 
-    noise = np.asarray(model.noise, dtype=float)
     WW = np.outer(W, W)
     if ow is not None:
         ow = np.asarray(ow, dtype=float)
     cache = cache or {}
     new_cache: dict[int, dict[str, Any]] = {}
 
-    def normal(current: LinearModel, disc: Discretization, c: np.ndarray,
+    def normal(current: LinearModel, disc: Discretization, c: np.ndarray, info,
                rows: list | None = None) -> tuple[np.ndarray, np.ndarray]:
         """
         Sum the least-squares terms over every record; with ``rows``, keep the LP rows.
 
         A record whose terms under this very correction are in the cache (the previous
-        solve's last simulation) only simulates its new samples, from the cached states.
+        solve's last simulation) only simulates its new samples, from the cached states (the
+        predictor's gain, allowance and settling follow from the correction).
         """
+        noise = np.asarray(model.noise if info is None else info.allowance, dtype=float)
+        settle = 0 if info is None else int(info.settle)
         A, r = np.zeros((Q, Q)), np.zeros(Q)
         new_cache.clear()
         for i, rec in enumerate(records):
@@ -791,11 +913,20 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
             if rows is not None:
                 coef = np.empty((rec.N * m, Q))
                 b = np.empty(rec.N * m)
-            for a0, b0, yn, S in simulate_segments(current, disc, rec.u, x0s[i], state,
-                                                   out=out):
+            if info is None:
+                segs = simulate_segments(current, disc, rec.u, x0s[i], state, out=out)
+            else:
+                segs = simulate_predictor_segments(current, disc, info.L, rec.u, ys[i],
+                                                   x0s[i], state, out=out)
+            for a0, b0, yn, S in segs:
                 G = b0 - a0
                 L, B = yn.shape[:2]
-                e = _blocks(ys[i][a0:b0], L, B) - yn      # NaN: missing, masked or padding
+                yseg = ys[i][a0:b0]
+                if settle > a0:
+                    # the predictor's start gives no rows (as the batch's residual)
+                    yseg = np.array(yseg)
+                    yseg[:settle - a0] = np.nan
+                e = _blocks(yseg, L, B) - yn      # NaN: missing, masked, settling or padding
                 miss = np.isnan(e)
                 if rows is not None:
                     np.abs(to_samples(S, G), out=coef[a0 * m:b0 * m].reshape(G, m, Q))
@@ -826,27 +957,29 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
     c = np.zeros(Q) if (start is None or not do_corr) else np.asarray(start, dtype=float)
     current = model if not np.any(c) else checked(c)
     disc = current.discretize()
+    info = predictor(current, disc)
     refit(current, disc)
     timings['sensitivities'] = 0.0
     steps: list[float] = []
     converged = False
     rows: list = []
     if do_corr and max_it > 0:
-        A, r = normal(current, disc, c)
+        A, r = normal(current, disc, c, info)
         for it in range(max_it):
             d = solve_normal(A, r, W, settings.g, c)
             c = c + d
             steps.append(float(np.max(np.abs(W * d))))
             current = checked(c)
             disc = current.discretize()
+            info = predictor(current, disc)
             refit(current, disc)
             last = steps[-1] <= settings.tol or it == max_it - 1
-            A, r = normal(current, disc, c, rows if last else None)
+            A, r = normal(current, disc, c, info, rows if last else None)
             if steps[-1] <= settings.tol:
                 converged = True
                 break
     else:
-        normal(current, disc, c, rows)
+        normal(current, disc, c, info, rows)
     timings['correction'] = _time.perf_counter() - t0
 
     coef = np.concatenate([cf for cf, _ in rows]) if len(rows) > 1 else rows[0][0]
@@ -866,8 +999,8 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
         res = generate(_dispatch(sources), F, ub, batch=max(50, 10 * Q, n_warm))
     except InfeasibleError as exc:
         from .solver import _allowance_hint
-        raise InfeasibleError(f'{exc}{_allowance_hint(coef, b, noise, model.outputs)}'
-                              ) from None
+        hint = '' if info is not None else _allowance_hint(coef, b, model.noise, model.outputs)
+        raise InfeasibleError(f'{exc}{hint}') from None
     timings['lp'] = res.seconds
     held = {}
     for s, src in zip(snaps, sources):
@@ -894,10 +1027,11 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
         model=current, parameters=params, lp=lp, coverage=coverage,
         correction=CorrectionInfo(enabled=do_corr, g=settings.g, iterations=len(steps),
                                   converged=converged, steps=tuple(steps)),
-        noise=np.array(model.noise), margin=1.0, window=window,
+        noise=np.array(model.noise if info is None else info.allowance), margin=1.0,
+        window=window,
         records=tuple(RecordInfo(r.name, r.N, float(r.time[0]), float(r.time[-1]))
                       for r in records),
-        outliers=(), timings=timings, observer=None)
+        outliers=(), timings=timings, observer=info)
     return est, held, dict(new_cache)
 
 
