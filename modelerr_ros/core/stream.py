@@ -435,12 +435,23 @@ class StreamingEstimator:
 
 
 # ---------------------------------------------------------------------- the solve
+def _ct(A: np.ndarray) -> np.ndarray:
+    """
+    Return ``A.T`` as a C-contiguous copy.
+
+    A product with a transposed view of a small matrix takes another BLAS path that, with the
+    default BLAS threads on a loaded machine, was measured 50 times slower (23 ms instead of
+    0.4 ms for 58,000 x 5 times 5 x 3); the copy costs nothing.
+    """
+    return np.ascontiguousarray(np.asarray(A, dtype=float).T)
+
+
 def _powers_t(A: np.ndarray, L: int) -> np.ndarray:
     """Return ``(A^i)^T`` for ``i = 0 .. L-1``, shape (L, d, d)."""
     d = A.shape[0]
     P = np.empty((L, d, d))
     P[0] = np.eye(d)
-    AT = A.T
+    AT = _ct(A)
     for i in range(1, L):
         np.matmul(P[i - 1], AT, out=P[i])
     return P
@@ -491,7 +502,7 @@ def lti_scan(A: np.ndarray, F: np.ndarray, z0: np.ndarray, G: int,
     L, B, c, d = F.shape
     if PT is None:
         PT = _powers_t(A, L)
-    AT = A.T
+    AT = _ct(A)
     Z = np.empty((L, B, c, d))
     Z[0] = 0.0
     Z2 = Z.reshape(L, B * c, d)
@@ -512,7 +523,7 @@ def lti_scan(A: np.ndarray, F: np.ndarray, z0: np.ndarray, G: int,
     z_last = Z[il, jl] + starts[jl] @ PT[il]
     z_next = z_last @ AT + F[il, jl]
     if C is not None:
-        Y = (Z2.reshape(-1, d) @ C.T).reshape(L, B * c, -1)
+        Y = (Z2.reshape(-1, d) @ _ct(C)).reshape(L, B * c, -1)
         Y += np.matmul(starts.reshape(B * c, d), CPT)
         return Y.reshape(L, B, c, -1), z_next
     Z2 += np.matmul(starts.reshape(B * c, d), PT)
@@ -559,8 +570,9 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
     dyn = model.dynamic_index
     Qd = dyn.size
     Ad, Bd, C, D = disc.Ad, disc.Bd, model.C, model.D
-    GfT = disc.G.reshape(Qd * n, n).T if Qd else None
-    HfT = disc.H.reshape(Qd * n, -1).T if Qd and disc.H.size else None
+    GfT = _ct(disc.G.reshape(Qd * n, n)) if Qd else None
+    HfT = _ct(disc.H.reshape(Qd * n, -1)) if Qd and disc.H.size else None
+    BdT, CT, DT = _ct(Bd), _ct(C), _ct(D)
     static = [(q, e) for q, e in enumerate(model.uncertain) if e.matrix in ('C', 'D')]
     all_dyn = Qd == Q and np.array_equal(dyn, np.arange(Q))
     if state is None:
@@ -576,12 +588,12 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
         B = -(-G // L)
         if L not in Ps:
             Ps[L] = _powers_t(Ad, L)
-            CPs[L] = Ps[L] @ C.T                                # (C A^i)^T
+            CPs[L] = Ps[L] @ CT                                 # (C A^i)^T
         Ub = _blocks(u[a:b], L, B)
         Ub[np.isnan(Ub)] = 0.0
-        Xb, x = lti_scan(Ad, (Ub @ Bd.T)[:, :, None, :], x, G, Ps[L])
+        Xb, x = lti_scan(Ad, (Ub @ BdT)[:, :, None, :], x, G, Ps[L])
         X = Xb[:, :, 0, :]                                     # (L, B, n)
-        yn = X @ C.T + Ub @ D.T
+        yn = X @ CT + Ub @ DT
         if Qd:
             Fs = X @ GfT
             if HfT is not None:
@@ -632,11 +644,11 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
     Lg = np.asarray(gain, dtype=float)
     Ad, Bd, C, D = disc.Ad, disc.Bd, model.C, model.D
     M = Ad - Lg @ C
-    BuT = (Bd - Lg @ D).T
+    BuT, LT, CT, DT = _ct(Bd - Lg @ D), _ct(Lg), _ct(C), _ct(D)
     dyn = model.dynamic_index
     Qd = dyn.size
-    GfT = disc.G.reshape(Qd * n, n).T if Qd else None
-    HfT = disc.H.reshape(Qd * n, -1).T if Qd and disc.H.size else None
+    GfT = _ct(disc.G.reshape(Qd * n, n)) if Qd else None
+    HfT = _ct(disc.H.reshape(Qd * n, -1)) if Qd and disc.H.size else None
     cd = [(q, e) for q, e in enumerate(model.uncertain) if e.matrix in ('C', 'D')]
     if state is None:
         first, x, s = 0, np.array(x0, dtype=float).reshape(1, n), np.zeros((Q, n))
@@ -649,12 +661,15 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
                       ) -> tuple[np.ndarray, np.ndarray]:
         """Return the forcing (..., Q, n) and direct term (..., m, Q) of ``X``, ``U``."""
         lead = X.shape[:-1]
-        F = np.zeros(lead + (Q, n))
-        Dt = np.zeros(lead + (m, Q))
         if Qd:
             Fd = X @ GfT
             if HfT is not None:
                 Fd += U @ HfT
+        if not cd:                                  # A and B entries only (in order)
+            return Fd.reshape(lead + (Q, n)), None
+        F = np.zeros(lead + (Q, n))
+        Dt = np.zeros(lead + (m, Q))
+        if Qd:
             F[..., dyn, :] = Fd.reshape(lead + (Qd, n))
         for q, e in cd:
             w = X[..., e.col] if e.matrix == 'C' else U[..., e.col]
@@ -671,14 +686,17 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
         if fin.all():
             if Lb not in Ps:
                 Ps[Lb] = _powers_t(M, Lb)
-                CPs[Lb] = Ps[Lb] @ C.T                       # (C M^i)^T
+                CPs[Lb] = Ps[Lb] @ CT                        # (C M^i)^T
             Ub = _block_zeros(u[a:b], Lb, B)
             Yb = _block_zeros(y[a:b], Lb, B)
-            Xb, x = lti_scan(M, (Ub @ BuT + Yb @ Lg.T)[:, :, None, :], x, G, Ps[Lb])
+            Xb, x = lti_scan(M, (Ub @ BuT + Yb @ LT)[:, :, None, :], x, G, Ps[Lb])
             X = Xb[:, :, 0, :]                                 # (Lb, B, n)
             F, Dt = entry_forcing(X, Ub, np.ones((Lb, B, m), dtype=bool))
             Sb, s = lti_scan(M, F, s, G, Ps[Lb], C, CPs[Lb])  # (Lb, B, Q, m)
-            yield a, b, X @ C.T + Ub @ D.T, Sb.swapaxes(2, 3) + Dt
+            S = np.ascontiguousarray(Sb.swapaxes(2, 3))
+            if Dt is not None:
+                S += Dt
+            yield a, b, X @ CT + Ub @ DT, S
             continue
         # a missing output: the batch's recursion, sample by sample
         U = u[a:b]
@@ -696,8 +714,10 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
             Sx[p] = s
             Mp = Ad - (Lg * fin[p][None, :]) @ C
             s = s @ Mp.T + F[p]
-        S = (Sx @ C.T).swapaxes(1, 2) + Dt                     # (G, m, Q)
-        yield a, b, _block_zeros(X @ C.T + U @ D.T, Lb, B), _block_zeros(S, Lb, B)
+        S = (Sx @ CT).swapaxes(1, 2)                           # (G, m, Q)
+        if Dt is not None:
+            S = S + Dt
+        yield a, b, _block_zeros(X @ CT + U @ DT, Lb, B), _block_zeros(S, Lb, B)
     if out is not None:
         out.count, out.x, out.s = N, x, s
 
