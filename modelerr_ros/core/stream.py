@@ -27,10 +27,12 @@ A solve is the batch estimate on the snapshot's samples (:func:`solve_samples`),
 differences that leave its result where the batch estimate's is (within the correction's
 convergence tolerance; tests): the correction iterations start from the previous solve's
 correction (warm start), and the tolerance LP's constraint generation starts from the rows the
-previous solve's LP held. For open-loop models with slow entries the nominal response and the
-sensitivities are simulated a segment at a time (:func:`simulate_segments`), and the
-least-squares terms and the LP rows are taken from each segment as it is made, so nothing of
-size (samples x outputs x entries) but the LP rows of the last simulation is ever held.
+previous solve's LP held. For models with slow entries the nominal response and the
+sensitivities are simulated a segment at a time (open loop: :func:`simulate_segments`; with an
+observer, the one-step predictor and its sensitivities with the gain of the current corrected
+model: :func:`simulate_predictor_segments`), and the least-squares terms and the LP rows are
+taken from each segment as it is made, so nothing of size (samples x outputs x entries) but
+the LP rows of the last simulation is ever held. Rapid entries go to the batch solver.
 """
 
 from __future__ import annotations
