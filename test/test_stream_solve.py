@@ -22,8 +22,8 @@ from modelerr_ros.core.records import make_record
 from modelerr_ros.core.sensitivity import sensitivities
 from modelerr_ros.core.solver import estimate, EstimateOptions
 from modelerr_ros.core.stream import (
-    fast_path, lti_scan, SegmentState, simulate_predictor_segments, simulate_segments,
-    StreamingEstimator, to_samples,
+    fast_path, lti_scan, PREDICTOR_KEY, SegmentState, simulate_predictor_segments,
+    simulate_segments, StreamingEstimator, to_samples,
 )
 import numpy as np
 import pytest
@@ -276,6 +276,11 @@ def test_observer_solves_equal_the_batch_estimate_on_all_samples(
     if correction:
         # the gain is the corrected model's, not the nominal one
         assert not np.allclose(got.observer.L, model.observer_info().L, rtol=1e-3)
+        # the predictor kept for the next solve is the final corrected model's, exactly
+        kept = se._cache[PREDICTOR_KEY]
+        np.testing.assert_array_equal(kept['c'], got.corrections)
+        np.testing.assert_array_equal(kept['info'].L, got.model.observer_info().L)
+        np.testing.assert_array_equal(kept['info'].allowance, got.noise)
     if correction and gap:
         # the refitted initial state slows the correction: not converged within 5 iterations,
         # so the solve is redone from zero, the batch's own iterations (rounding only)

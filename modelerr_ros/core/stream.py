@@ -65,6 +65,7 @@ from .solver import estimate, EstimateOptions
 
 COVERAGE_RTOL = 1e-9      # as the batch estimate's coverage test
 SEGMENT_SAMPLES = 8192    # samples simulated at once by simulate_segments (in cache)
+PREDICTOR_KEY = 'predictor'   # solve_samples' cache: the last corrected model's predictor
 GROWTH = 1.5              # capacity factor of the sample arrays when full
 
 
@@ -204,7 +205,7 @@ class StreamingEstimator:
         self._keys = 0                        # record keys handed out (never reused)
         self._start: np.ndarray | None = None  # correction to start the next solve from
         self._lp_rows: dict[int, np.ndarray] = {}   # record key -> local LP rows last held
-        self._cache: dict[int, dict[str, Any]] = {}  # record key -> terms of the last solve
+        self._cache: dict[Any, dict[str, Any]] = {}  # record key -> terms of the last solve
         self._last: tuple[Any, Estimate] | None = None   # the last solve's samples and result
 
     def _new_key(self) -> int:
@@ -806,8 +807,8 @@ def fast_path(model: LinearModel, opts: EstimateOptions) -> bool:
 def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
                   options: EstimateOptions | None = None, start: npt.ArrayLike | None = None,
                   lp_rows: dict[int, np.ndarray] | None = None,
-                  cache: dict[int, dict[str, Any]] | None = None
-                  ) -> tuple[Estimate, dict[int, np.ndarray], dict[int, dict[str, Any]]]:
+                  cache: dict[Any, dict[str, Any]] | None = None
+                  ) -> tuple[Estimate, dict[int, np.ndarray], dict[Any, dict[str, Any]]]:
     """
     Solve as the batch estimate (:func:`modelerr_ros.core.solver.estimate`) on stored samples.
 
@@ -831,7 +832,9 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
         The third value an earlier call returned: per record, its least-squares terms under
         that call's final correction and the states after its last sample. When the
         iterations start from that correction (``start``), those records only simulate
-        their new samples for the first step.
+        their new samples for the first step. With an observer it also holds (under
+        ``PREDICTOR_KEY``) the predictor of that call's final corrected model, taken again for
+        the same correction instead of recomputed.
 
     Returns
     -------
@@ -876,10 +879,20 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
                 if w:
                     x0s[i] = estimate_x0(current, r.u[:w], r.y[:w], disc=disc)
 
-    def predictor(current: LinearModel, disc: Discretization):
-        """Return the predictor of ``current`` (None: open loop), as the batch solver does."""
+    last_predictor = (cache or {}).get(PREDICTOR_KEY)
+
+    def predictor(current: LinearModel, disc: Discretization, c: np.ndarray):
+        """
+        Return the predictor of ``current`` (None: open loop), as the batch solver does.
+
+        The previous solve's last one is taken again when ``c`` is its correction (the gain,
+        allowance and settling are a function of the corrected model).
+        """
         try:
-            info = current.observer_info(disc)
+            if last_predictor is not None and np.array_equal(last_predictor['c'], c):
+                info = last_predictor['info']
+            else:
+                info = current.observer_info(disc)
         except ModelError as exc:
             if current is model:
                 raise
@@ -979,7 +992,7 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
     c = np.zeros(Q) if (start is None or not do_corr) else np.asarray(start, dtype=float)
     current = model if not np.any(c) else checked(c)
     disc = current.discretize()
-    info = predictor(current, disc)
+    info = predictor(current, disc, c)
     refit(current, disc)
     timings['sensitivities'] = 0.0
     steps: list[float] = []
@@ -993,7 +1006,7 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
             steps.append(float(np.max(np.abs(W * d))))
             current = checked(c)
             disc = current.discretize()
-            info = predictor(current, disc)
+            info = predictor(current, disc, c)
             refit(current, disc)
             last = steps[-1] <= settings.tol or it == max_it - 1
             A, r = normal(current, disc, c, info, rows if last else None)
@@ -1054,7 +1067,10 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
         records=tuple(RecordInfo(r.name, r.N, float(r.time[0]), float(r.time[-1]))
                       for r in records),
         outliers=(), timings=timings, observer=info)
-    return est, held, dict(new_cache)
+    out_cache: dict[Any, dict[str, Any]] = dict(new_cache)
+    if info is not None:
+        out_cache[PREDICTOR_KEY] = {'c': np.array(c), 'info': info}
+    return est, held, out_cache
 
 
 # ---------------------------------------------------------------------- sample files
