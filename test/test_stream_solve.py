@@ -214,10 +214,11 @@ def test_predictor_segments_equal_the_core_sensitivities(
         x0 = np.array([0.3, -0.2])
     y = np.array(rec.y)
     if missing:
-        # a warm-up's masked outputs, a dropout of one output and one of all
+        # a warm-up's masked outputs, a dropout of one output and of all, one sample between
         y[:40] = np.nan
         y[300:305, 1] = np.nan
         y[333] = np.nan
+        y[335, 0] = np.nan
     gain = model.observer_info().L
     ref = sensitivities(model, rec.u, x0, y=y, gain=gain)
     yn, S = predictor_segments(model, gain, rec.u, y, x0, segment, split)

@@ -638,9 +638,9 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
     sensitivity state ``s(p+1) = M s(p) + f(p)`` is driven by a forcing of ``xhat`` and ``u``
     (A and B entries: ``G_k xhat + H_k u``; C and D entries: ``-L[:, o]`` times the regressor),
     so a segment whose outputs are all present is two block scans with ``M``
-    (:func:`lti_scan`). A segment with a missing output (NaN: a dropout, or a record's
-    warm-up) has a time-varying transition there (``Ad - L diag(present) C``) and is run
-    sample by sample, as the batch does. ``state`` and ``out`` as for
+    (:func:`lti_scan`). At a sample with a missing output (NaN: a dropout, or a record's
+    warm-up) the transition is ``Ad - L diag(present) C``: that sample is one step of the
+    batch's recursion, the runs between are block scans. ``state`` and ``out`` as for
     :func:`simulate_segments` (``s`` of shape (Q, n)).
     """
     N, n, m, Q = u.shape[0], model.n, model.m, model.Q
@@ -680,47 +680,56 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
             F[..., q, :] = -(w * fin[..., e.row])[..., None] * Lg[:, e.row]
         return F, Dt
 
+    def scan(lo: int, hi: int, x: np.ndarray, s: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Block scans over samples ``lo .. hi-1``, every output present (block layout)."""
+        G = hi - lo
+        Lb = block_length(G)
+        B = -(-G // Lb)
+        if Lb not in Ps:
+            Ps[Lb] = _powers_t(M, Lb)
+            CPs[Lb] = Ps[Lb] @ CT                            # (C M^i)^T
+        Ub = _block_zeros(u[lo:hi], Lb, B)
+        Yb = _block_zeros(y[lo:hi], Lb, B)
+        Xb, x = lti_scan(M, (Ub @ BuT + Yb @ LT)[:, :, None, :], x, G, Ps[Lb])
+        X = Xb[:, :, 0, :]                                     # (Lb, B, n)
+        F, Dt = entry_forcing(X, Ub, np.ones((Lb, B, m), dtype=bool))
+        Sb, s = lti_scan(M, F, s, G, Ps[Lb], C, CPs[Lb])      # (Lb, B, Q, m)
+        S = np.ascontiguousarray(Sb.swapaxes(2, 3))
+        if Dt is not None:
+            S += Dt
+        return X @ CT + Ub @ DT, S, x, s
+
     for a in range(first, N, segment):
         b = min(N, a + segment)
         G = b - a
-        Lb = block_length(G)
-        B = -(-G // Lb)
         fin = np.isfinite(y[a:b])
         if fin.all():
-            if Lb not in Ps:
-                Ps[Lb] = _powers_t(M, Lb)
-                CPs[Lb] = Ps[Lb] @ CT                        # (C M^i)^T
-            Ub = _block_zeros(u[a:b], Lb, B)
-            Yb = _block_zeros(y[a:b], Lb, B)
-            Xb, x = lti_scan(M, (Ub @ BuT + Yb @ LT)[:, :, None, :], x, G, Ps[Lb])
-            X = Xb[:, :, 0, :]                                 # (Lb, B, n)
-            F, Dt = entry_forcing(X, Ub, np.ones((Lb, B, m), dtype=bool))
-            Sb, s = lti_scan(M, F, s, G, Ps[Lb], C, CPs[Lb])  # (Lb, B, Q, m)
-            S = np.ascontiguousarray(Sb.swapaxes(2, 3))
-            if Dt is not None:
-                S += Dt
-            yield a, b, X @ CT + Ub @ DT, S
+            yn, S, x, s = scan(a, b, x, s)
+            yield a, b, yn, S
             continue
-        # a missing output: the batch's recursion, sample by sample
-        U = u[a:b]
-        Y0 = np.where(fin, y[a:b], 0.0)
-        X = np.empty((G, n))
-        xv = x.reshape(n)
-        for p in range(G):
-            X[p] = xv
-            e = np.where(fin[p], Y0[p] - C @ xv - D @ U[p], 0.0)
-            xv = Ad @ xv + Bd @ U[p] + Lg @ e
-        x = xv.reshape(1, n)
-        F, Dt = entry_forcing(X, U, fin)
-        Sx = np.empty((G, Q, n))
-        for p in range(G):
-            Sx[p] = s
-            Mp = Ad - (Lg * fin[p][None, :]) @ C
-            s = s @ Mp.T + F[p]
-        S = (Sx @ CT).swapaxes(1, 2)                           # (G, m, Q)
-        if Dt is not None:
-            S = S + Dt
-        yield a, b, _block_zeros(X @ CT + U @ DT, Lb, B), _block_zeros(S, Lb, B)
+        # a missing output: block scans over the runs of samples with every output present,
+        # the batch's recursion (transition Ad - L diag(present) C) at the others
+        Lb = block_length(G)
+        B = -(-G // Lb)
+        yn = np.empty((G, m))
+        S = np.empty((G, m, Q))
+        lo = 0
+        for p in list(np.flatnonzero(~fin.all(axis=1))) + [G]:
+            if p > lo:
+                yr, Sr, x, s = scan(a + lo, a + p, x, s)
+                yn[lo:p], S[lo:p] = to_samples(yr, p - lo), to_samples(Sr, p - lo)
+            if p == G:
+                break
+            xv, uv, fp = x.reshape(n), u[a + p], fin[p]
+            Fp, Dp = entry_forcing(xv[None], uv[None], fp[None])
+            yn[p] = C @ xv + D @ uv
+            S[p] = (s @ CT).T if Dp is None else (s @ CT).T + Dp[0]
+            e = np.where(fp, np.where(fp, y[a + p], 0.0) - yn[p], 0.0)
+            x = (Ad @ xv + Bd @ uv + Lg @ e).reshape(1, n)
+            s = s @ _ct(Ad - (Lg * fp[None, :]) @ C) + Fp[0]
+            lo = p + 1
+        yield a, b, _block_zeros(yn, Lb, B), _block_zeros(S, Lb, B)
     if out is not None:
         out.count, out.x, out.s = N, x, s
 
