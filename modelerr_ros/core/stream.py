@@ -27,10 +27,12 @@ A solve is the batch estimate on the snapshot's samples (:func:`solve_samples`),
 differences that leave its result where the batch estimate's is (within the correction's
 convergence tolerance; tests): the correction iterations start from the previous solve's
 correction (warm start), and the tolerance LP's constraint generation starts from the rows the
-previous solve's LP held. For open-loop models with slow entries the nominal response and the
-sensitivities are simulated a segment at a time (:func:`simulate_segments`), and the
-least-squares terms and the LP rows are taken from each segment as it is made, so nothing of
-size (samples x outputs x entries) but the LP rows of the last simulation is ever held.
+previous solve's LP held. For models with slow entries the nominal response and the
+sensitivities are simulated a segment at a time (open loop: :func:`simulate_segments`; with an
+observer, the one-step predictor and its sensitivities with the gain of the current corrected
+model: :func:`simulate_predictor_segments`), and the least-squares terms and the LP rows are
+taken from each segment as it is made, so nothing of size (samples x outputs x entries) but
+the LP rows of the last simulation is ever held. Rapid entries go to the batch solver.
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ from .solver import estimate, EstimateOptions
 
 COVERAGE_RTOL = 1e-9      # as the batch estimate's coverage test
 SEGMENT_SAMPLES = 8192    # samples simulated at once by simulate_segments (in cache)
+PREDICTOR_KEY = 'predictor'   # solve_samples' cache: the last corrected model's predictor
 GROWTH = 1.5              # capacity factor of the sample arrays when full
 
 
@@ -202,7 +205,7 @@ class StreamingEstimator:
         self._keys = 0                        # record keys handed out (never reused)
         self._start: np.ndarray | None = None  # correction to start the next solve from
         self._lp_rows: dict[int, np.ndarray] = {}   # record key -> local LP rows last held
-        self._cache: dict[int, dict[str, Any]] = {}  # record key -> terms of the last solve
+        self._cache: dict[Any, dict[str, Any]] = {}  # record key -> terms of the last solve
         self._last: tuple[Any, Estimate] | None = None   # the last solve's samples and result
 
     def _new_key(self) -> int:
@@ -435,12 +438,23 @@ class StreamingEstimator:
 
 
 # ---------------------------------------------------------------------- the solve
+def _ct(A: np.ndarray) -> np.ndarray:
+    """
+    Return ``A.T`` as a C-contiguous copy.
+
+    A product with a transposed view of a small matrix takes another BLAS path that, with the
+    default BLAS threads on a loaded machine, was measured 50 times slower (23 ms instead of
+    0.4 ms for 58,000 x 5 times 5 x 3); the copy costs nothing.
+    """
+    return np.ascontiguousarray(np.asarray(A, dtype=float).T)
+
+
 def _powers_t(A: np.ndarray, L: int) -> np.ndarray:
     """Return ``(A^i)^T`` for ``i = 0 .. L-1``, shape (L, d, d)."""
     d = A.shape[0]
     P = np.empty((L, d, d))
     P[0] = np.eye(d)
-    AT = A.T
+    AT = _ct(A)
     for i in range(1, L):
         np.matmul(P[i - 1], AT, out=P[i])
     return P
@@ -491,7 +505,7 @@ def lti_scan(A: np.ndarray, F: np.ndarray, z0: np.ndarray, G: int,
     L, B, c, d = F.shape
     if PT is None:
         PT = _powers_t(A, L)
-    AT = A.T
+    AT = _ct(A)
     Z = np.empty((L, B, c, d))
     Z[0] = 0.0
     Z2 = Z.reshape(L, B * c, d)
@@ -512,7 +526,7 @@ def lti_scan(A: np.ndarray, F: np.ndarray, z0: np.ndarray, G: int,
     z_last = Z[il, jl] + starts[jl] @ PT[il]
     z_next = z_last @ AT + F[il, jl]
     if C is not None:
-        Y = (Z2.reshape(-1, d) @ C.T).reshape(L, B * c, -1)
+        Y = (Z2.reshape(-1, d) @ _ct(C)).reshape(L, B * c, -1)
         Y += np.matmul(starts.reshape(B * c, d), CPT)
         return Y.reshape(L, B, c, -1), z_next
     Z2 += np.matmul(starts.reshape(B * c, d), PT)
@@ -559,8 +573,9 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
     dyn = model.dynamic_index
     Qd = dyn.size
     Ad, Bd, C, D = disc.Ad, disc.Bd, model.C, model.D
-    GfT = disc.G.reshape(Qd * n, n).T if Qd else None
-    HfT = disc.H.reshape(Qd * n, -1).T if Qd and disc.H.size else None
+    GfT = _ct(disc.G.reshape(Qd * n, n)) if Qd else None
+    HfT = _ct(disc.H.reshape(Qd * n, -1)) if Qd and disc.H.size else None
+    BdT, CT, DT = _ct(Bd), _ct(C), _ct(D)
     static = [(q, e) for q, e in enumerate(model.uncertain) if e.matrix in ('C', 'D')]
     all_dyn = Qd == Q and np.array_equal(dyn, np.arange(Q))
     if state is None:
@@ -576,12 +591,12 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
         B = -(-G // L)
         if L not in Ps:
             Ps[L] = _powers_t(Ad, L)
-            CPs[L] = Ps[L] @ C.T                                # (C A^i)^T
+            CPs[L] = Ps[L] @ CT                                 # (C A^i)^T
         Ub = _blocks(u[a:b], L, B)
         Ub[np.isnan(Ub)] = 0.0
-        Xb, x = lti_scan(Ad, (Ub @ Bd.T)[:, :, None, :], x, G, Ps[L])
+        Xb, x = lti_scan(Ad, (Ub @ BdT)[:, :, None, :], x, G, Ps[L])
         X = Xb[:, :, 0, :]                                     # (L, B, n)
-        yn = X @ C.T + Ub @ D.T
+        yn = X @ CT + Ub @ DT
         if Qd:
             Fs = X @ GfT
             if HfT is not None:
@@ -597,6 +612,124 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
             for q, e in static:
                 S[:, :, e.row, q] = X[:, :, e.col] if e.matrix == 'C' else Ub[:, :, e.col]
         yield a, b, yn, S
+    if out is not None:
+        out.count, out.x, out.s = N, x, s
+
+
+def _block_zeros(X: np.ndarray, L: int, B: int) -> np.ndarray:
+    """Sample order (G, ...) -> block layout (L, B, ...) padded with zeros (a copy)."""
+    out = np.zeros((B * L,) + X.shape[1:])
+    out[:X.shape[0]] = X
+    return out.reshape((B, L) + X.shape[1:]).swapaxes(0, 1)
+
+
+def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: np.ndarray,
+                                u: np.ndarray, y: np.ndarray, x0: np.ndarray,
+                                state: SegmentState | None = None,
+                                segment: int = SEGMENT_SAMPLES, out: SegmentState | None = None
+                                ) -> Iterator[tuple[int, int, np.ndarray, np.ndarray]]:
+    """
+    One-step prediction and its signed sensitivities (gain held fixed), a segment at a time.
+
+    The same quantities as :func:`modelerr_ros.core.sensitivity.sensitivities` with ``y``
+    and ``gain`` (``yn`` the prediction ``C xhat + D u``, ``S`` of every entry), yielded as
+    :func:`simulate_segments` yields them. The predictor ``xhat(p+1) = M xhat(p) + (Bd - L D)
+    u(p) + L y(p)`` with ``M = Ad - L C`` is a linear system driven by ``[u, y]``, and every
+    sensitivity state ``s(p+1) = M s(p) + f(p)`` is driven by a forcing of ``xhat`` and ``u``
+    (A and B entries: ``G_k xhat + H_k u``; C and D entries: ``-L[:, o]`` times the regressor),
+    so a segment whose outputs are all present is two block scans with ``M``
+    (:func:`lti_scan`). At a sample with a missing output (NaN: a dropout, or a record's
+    warm-up) the transition is ``Ad - L diag(present) C``: that sample is one step of the
+    batch's recursion, the runs between are block scans. ``state`` and ``out`` as for
+    :func:`simulate_segments` (``s`` of shape (Q, n)).
+    """
+    N, n, m, Q = u.shape[0], model.n, model.m, model.Q
+    Lg = np.asarray(gain, dtype=float)
+    Ad, Bd, C, D = disc.Ad, disc.Bd, model.C, model.D
+    M = Ad - Lg @ C
+    BuT, LT, CT, DT = _ct(Bd - Lg @ D), _ct(Lg), _ct(C), _ct(D)
+    dyn = model.dynamic_index
+    Qd = dyn.size
+    GfT = _ct(disc.G.reshape(Qd * n, n)) if Qd else None
+    HfT = _ct(disc.H.reshape(Qd * n, -1)) if Qd and disc.H.size else None
+    cd = [(q, e) for q, e in enumerate(model.uncertain) if e.matrix in ('C', 'D')]
+    if state is None:
+        first, x, s = 0, np.array(x0, dtype=float).reshape(1, n), np.zeros((Q, n))
+    else:
+        first, x, s = state.count, state.x, state.s
+    Ps: dict[int, np.ndarray] = {}
+    CPs: dict[int, np.ndarray] = {}
+
+    def entry_forcing(X: np.ndarray, U: np.ndarray, fin: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Return the forcing (..., Q, n) and direct term (..., m, Q) of ``X``, ``U``."""
+        lead = X.shape[:-1]
+        if Qd:
+            Fd = X @ GfT
+            if HfT is not None:
+                Fd += U @ HfT
+        if not cd:                                  # A and B entries only (in order)
+            return Fd.reshape(lead + (Q, n)), None
+        F = np.zeros(lead + (Q, n))
+        Dt = np.zeros(lead + (m, Q))
+        if Qd:
+            F[..., dyn, :] = Fd.reshape(lead + (Qd, n))
+        for q, e in cd:
+            w = X[..., e.col] if e.matrix == 'C' else U[..., e.col]
+            Dt[..., e.row, q] = w
+            F[..., q, :] = -(w * fin[..., e.row])[..., None] * Lg[:, e.row]
+        return F, Dt
+
+    def scan(lo: int, hi: int, x: np.ndarray, s: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Block scans over samples ``lo .. hi-1``, every output present (block layout)."""
+        G = hi - lo
+        Lb = block_length(G)
+        B = -(-G // Lb)
+        if Lb not in Ps:
+            Ps[Lb] = _powers_t(M, Lb)
+            CPs[Lb] = Ps[Lb] @ CT                            # (C M^i)^T
+        Ub = _block_zeros(u[lo:hi], Lb, B)
+        Yb = _block_zeros(y[lo:hi], Lb, B)
+        Xb, x = lti_scan(M, (Ub @ BuT + Yb @ LT)[:, :, None, :], x, G, Ps[Lb])
+        X = Xb[:, :, 0, :]                                     # (Lb, B, n)
+        F, Dt = entry_forcing(X, Ub, np.ones((Lb, B, m), dtype=bool))
+        Sb, s = lti_scan(M, F, s, G, Ps[Lb], C, CPs[Lb])      # (Lb, B, Q, m)
+        S = np.ascontiguousarray(Sb.swapaxes(2, 3))
+        if Dt is not None:
+            S += Dt
+        return X @ CT + Ub @ DT, S, x, s
+
+    for a in range(first, N, segment):
+        b = min(N, a + segment)
+        G = b - a
+        fin = np.isfinite(y[a:b])
+        if fin.all():
+            yn, S, x, s = scan(a, b, x, s)
+            yield a, b, yn, S
+            continue
+        # a missing output: block scans over the runs of samples with every output present,
+        # the batch's recursion (transition Ad - L diag(present) C) at the others
+        Lb = block_length(G)
+        B = -(-G // Lb)
+        yn = np.empty((G, m))
+        S = np.empty((G, m, Q))
+        lo = 0
+        for p in list(np.flatnonzero(~fin.all(axis=1))) + [G]:
+            if p > lo:
+                yr, Sr, x, s = scan(a + lo, a + p, x, s)
+                yn[lo:p], S[lo:p] = to_samples(yr, p - lo), to_samples(Sr, p - lo)
+            if p == G:
+                break
+            xv, uv, fp = x.reshape(n), u[a + p], fin[p]
+            Fp, Dp = entry_forcing(xv[None], uv[None], fp[None])
+            yn[p] = C @ xv + D @ uv
+            S[p] = (s @ CT).T if Dp is None else (s @ CT).T + Dp[0]
+            e = np.where(fp, np.where(fp, y[a + p], 0.0) - yn[p], 0.0)
+            x = (Ad @ xv + Bd @ uv + Lg @ e).reshape(1, n)
+            s = s @ _ct(Ad - (Lg * fp[None, :]) @ C) + Fp[0]
+            lo = p + 1
+        yield a, b, _block_zeros(yn, Lb, B), _block_zeros(S, Lb, B)
     if out is not None:
         out.count, out.x, out.s = N, x, s
 
@@ -672,16 +805,19 @@ def _label(records: Sequence[Record], outputs: Sequence[str]) -> Callable[[int],
 
 def fast_path(model: LinearModel, opts: EstimateOptions) -> bool:
     """Say whether :func:`solve_samples` simulates by segments (else: the batch solver)."""
-    rapid = any(model.uncertain[q].variation == 'rapid' for q in model.dynamic_index)
-    return (model.observer is None and not rapid and opts.lp_method == 'generation'
-            and not opts.reject_outliers)
+    if model.observer is None:
+        rapid = any(model.uncertain[q].variation == 'rapid' for q in model.dynamic_index)
+    else:
+        # a predictor's rapid coefficients of C and D entries are windowed sums too
+        rapid = any(e.variation == 'rapid' for e in model.uncertain)
+    return not rapid and opts.lp_method == 'generation' and not opts.reject_outliers
 
 
 def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
                   options: EstimateOptions | None = None, start: npt.ArrayLike | None = None,
                   lp_rows: dict[int, np.ndarray] | None = None,
-                  cache: dict[int, dict[str, Any]] | None = None
-                  ) -> tuple[Estimate, dict[int, np.ndarray], dict[int, dict[str, Any]]]:
+                  cache: dict[Any, dict[str, Any]] | None = None
+                  ) -> tuple[Estimate, dict[int, np.ndarray], dict[Any, dict[str, Any]]]:
     """
     Solve as the batch estimate (:func:`modelerr_ros.core.solver.estimate`) on stored samples.
 
@@ -692,8 +828,8 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
     snaps : sequence of RecordRows
         The records with their initial states and warm-ups.
     options : EstimateOptions, optional
-        How to estimate (``window`` resolved); other LP methods, outlier rejection, rapid
-        entries and observer models go to the batch solver.
+        How to estimate (``window`` resolved); other LP methods, outlier rejection and rapid
+        entries go to the batch solver (:func:`fast_path`).
     start : array_like (Q,), optional
         Correction to start the iterations from (default zero, as the batch estimate). The
         iterations stop, as the batch's, at the first step whose relative size is at most
@@ -705,7 +841,9 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
         The third value an earlier call returned: per record, its least-squares terms under
         that call's final correction and the states after its last sample. When the
         iterations start from that correction (``start``), those records only simulate
-        their new samples for the first step.
+        their new samples for the first step. With an observer it also holds (under
+        ``PREDICTOR_KEY``) the predictor of that call's final corrected model, taken again for
+        the same correction instead of recomputed.
 
     Returns
     -------
@@ -750,6 +888,32 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
                 if w:
                     x0s[i] = estimate_x0(current, r.u[:w], r.y[:w], disc=disc)
 
+    last_predictor = (cache or {}).get(PREDICTOR_KEY)
+
+    def predictor(current: LinearModel, disc: Discretization, c: np.ndarray):
+        """
+        Return the predictor of ``current`` (None: open loop), as the batch solver does.
+
+        The previous solve's last one is taken again when ``c`` is its correction (the gain,
+        allowance and settling are a function of the corrected model).
+        """
+        try:
+            if last_predictor is not None and np.array_equal(last_predictor['c'], c):
+                info = last_predictor['info']
+            else:
+                info = current.observer_info(disc)
+        except ModelError as exc:
+            if current is model:
+                raise
+            raise ModelError(f'with the constant correction applied, {exc}; disable the '
+                             'correction (--no-correction) or raise correction.g') from None
+        if info is not None and all(r.N <= info.settle for r in records):
+            raise DataError(f'observer: the predictor settles in {info.settle} samples (its '
+                            'output response to an innovation decays that slowly), every '
+                            'record is shorter, so no sample gives a row: raise '
+                            'observer.process_noise or give longer records')
+        return info
+
     def checked(c: np.ndarray) -> LinearModel:
         current = model.with_correction(c)
         try:
@@ -759,21 +923,23 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
                              'disable it (--no-correction) or raise correction.g') from None
         return current
 
-    noise = np.asarray(model.noise, dtype=float)
     WW = np.outer(W, W)
     if ow is not None:
         ow = np.asarray(ow, dtype=float)
     cache = cache or {}
     new_cache: dict[int, dict[str, Any]] = {}
 
-    def normal(current: LinearModel, disc: Discretization, c: np.ndarray,
+    def normal(current: LinearModel, disc: Discretization, c: np.ndarray, info,
                rows: list | None = None) -> tuple[np.ndarray, np.ndarray]:
         """
         Sum the least-squares terms over every record; with ``rows``, keep the LP rows.
 
         A record whose terms under this very correction are in the cache (the previous
-        solve's last simulation) only simulates its new samples, from the cached states.
+        solve's last simulation) only simulates its new samples, from the cached states (the
+        predictor's gain, allowance and settling follow from the correction).
         """
+        noise = np.asarray(model.noise if info is None else info.allowance, dtype=float)
+        settle = 0 if info is None else int(info.settle)
         A, r = np.zeros((Q, Q)), np.zeros(Q)
         new_cache.clear()
         for i, rec in enumerate(records):
@@ -791,11 +957,20 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
             if rows is not None:
                 coef = np.empty((rec.N * m, Q))
                 b = np.empty(rec.N * m)
-            for a0, b0, yn, S in simulate_segments(current, disc, rec.u, x0s[i], state,
-                                                   out=out):
+            if info is None:
+                segs = simulate_segments(current, disc, rec.u, x0s[i], state, out=out)
+            else:
+                segs = simulate_predictor_segments(current, disc, info.L, rec.u, ys[i],
+                                                   x0s[i], state, out=out)
+            for a0, b0, yn, S in segs:
                 G = b0 - a0
                 L, B = yn.shape[:2]
-                e = _blocks(ys[i][a0:b0], L, B) - yn      # NaN: missing, masked or padding
+                yseg = ys[i][a0:b0]
+                if settle > a0:
+                    # the predictor's start gives no rows (as the batch's residual)
+                    yseg = np.array(yseg)
+                    yseg[:settle - a0] = np.nan
+                e = _blocks(yseg, L, B) - yn      # NaN: missing, masked, settling or padding
                 miss = np.isnan(e)
                 if rows is not None:
                     np.abs(to_samples(S, G), out=coef[a0 * m:b0 * m].reshape(G, m, Q))
@@ -826,27 +1001,29 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
     c = np.zeros(Q) if (start is None or not do_corr) else np.asarray(start, dtype=float)
     current = model if not np.any(c) else checked(c)
     disc = current.discretize()
+    info = predictor(current, disc, c)
     refit(current, disc)
     timings['sensitivities'] = 0.0
     steps: list[float] = []
     converged = False
     rows: list = []
     if do_corr and max_it > 0:
-        A, r = normal(current, disc, c)
+        A, r = normal(current, disc, c, info)
         for it in range(max_it):
             d = solve_normal(A, r, W, settings.g, c)
             c = c + d
             steps.append(float(np.max(np.abs(W * d))))
             current = checked(c)
             disc = current.discretize()
+            info = predictor(current, disc, c)
             refit(current, disc)
             last = steps[-1] <= settings.tol or it == max_it - 1
-            A, r = normal(current, disc, c, rows if last else None)
+            A, r = normal(current, disc, c, info, rows if last else None)
             if steps[-1] <= settings.tol:
                 converged = True
                 break
     else:
-        normal(current, disc, c, rows)
+        normal(current, disc, c, info, rows)
     timings['correction'] = _time.perf_counter() - t0
 
     coef = np.concatenate([cf for cf, _ in rows]) if len(rows) > 1 else rows[0][0]
@@ -866,8 +1043,8 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
         res = generate(_dispatch(sources), F, ub, batch=max(50, 10 * Q, n_warm))
     except InfeasibleError as exc:
         from .solver import _allowance_hint
-        raise InfeasibleError(f'{exc}{_allowance_hint(coef, b, noise, model.outputs)}'
-                              ) from None
+        hint = '' if info is not None else _allowance_hint(coef, b, model.noise, model.outputs)
+        raise InfeasibleError(f'{exc}{hint}') from None
     timings['lp'] = res.seconds
     held = {}
     for s, src in zip(snaps, sources):
@@ -894,11 +1071,15 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
         model=current, parameters=params, lp=lp, coverage=coverage,
         correction=CorrectionInfo(enabled=do_corr, g=settings.g, iterations=len(steps),
                                   converged=converged, steps=tuple(steps)),
-        noise=np.array(model.noise), margin=1.0, window=window,
+        noise=np.array(model.noise if info is None else info.allowance), margin=1.0,
+        window=window,
         records=tuple(RecordInfo(r.name, r.N, float(r.time[0]), float(r.time[-1]))
                       for r in records),
-        outliers=(), timings=timings, observer=None)
-    return est, held, dict(new_cache)
+        outliers=(), timings=timings, observer=info)
+    out_cache: dict[Any, dict[str, Any]] = dict(new_cache)
+    if info is not None:
+        out_cache[PREDICTOR_KEY] = {'c': np.array(c), 'info': info}
+    return est, held, out_cache
 
 
 # ---------------------------------------------------------------------- sample files
