@@ -237,6 +237,7 @@ def test_cli_workers_equals_serial_and_skip_bad(tmp_path):
         vs.stdout[vs.stdout.index('estimate margin'):]
 
 
+@pytest.mark.slow   # a Dask LocalCluster of 2 worker processes
 @pytest.mark.parametrize('method', ['full', 'heuristic'])
 def test_full_and_heuristic_lp_equal_serial(fleet, flights, method):
     """The one LP over every record's rows, solved on the driver, as the serial one."""
@@ -251,6 +252,7 @@ def test_full_and_heuristic_lp_equal_serial(fleet, flights, method):
     assert any(f'LP ({method}) on the driver' in line for line in fleet.lines)
 
 
+@pytest.mark.slow   # a Dask LocalCluster of 2 worker processes
 def test_start_state_estimate_equals_serial(fleet):
     """
     Initial states fitted on the workers to a 10 s warm-up, refitted after each step.
@@ -274,6 +276,7 @@ def test_start_state_estimate_equals_serial(fleet):
         fleet.estimate(model, short, EstimateOptions(), warmups=[w] * len(fr))
 
 
+@pytest.mark.slow   # a Dask LocalCluster of 2 worker processes
 def test_tune_observer_equals_serial(fleet):
     """Every scale's leave-one-record-out estimates on the cluster, the serial choice."""
     from modelerr_ros.core.validate import tune_observer
@@ -298,6 +301,7 @@ def test_tune_observer_equals_serial(fleet):
             np.testing.assert_allclose(d.score, s.score, rtol=RTOL)
 
 
+@pytest.mark.slow   # a Dask LocalCluster of 2 worker processes
 def test_cli_workers_with_start_state_and_full_lp_equals_serial(tmp_path):
     """``--start-state estimate`` and ``--lp full`` with ``--workers``: the serial file."""
     good, _ = _bags(tmp_path)
