@@ -55,8 +55,8 @@ from .core.model import LinearModel
 from .core.records import read_csv, Record
 from .core.sensitivity import Sensitivities, sensitivities
 from .core.solver import (
-    _masked, _outliers, _parameters, _residual, _row_labeler, COVERAGE_RTOL, EstimateOptions,
-    HEURISTIC_MERGE,
+    _masked, _outliers, _parameters, _residual, _row_labeler, checked_observer, corrected_model,
+    COVERAGE_RTOL, EstimateOptions, HEURISTIC_MERGE,
 )
 from .core.validate import margin_needed, validate_record
 from .examples import f16
@@ -465,19 +465,8 @@ class Fleet:
         rf = [c_.submit(_mask_warmup, f, w) if w else f for f, w in zip(fit_f, warm)]
 
         def observer(current: LinearModel, disc):
-            try:
-                info = current.observer_info(disc)
-            except ModelError as exc:
-                if current is model:
-                    raise
-                raise ModelError(f'with the constant correction applied, {exc}; disable the '
-                                 'correction (--no-correction) or raise correction.g') from None
-            if info is not None and all(r.samples <= info.settle for r in records):
-                raise DataError(f'observer: the predictor settles in {info.settle} samples '
-                                '(its output response to an innovation decays that slowly), '
-                                'every record is shorter, so no sample gives a row: raise '
-                                'observer.process_noise or give longer records')
-            return info
+            return checked_observer(model, current, [r.samples for r in records],
+                                    lambda: current.observer_info(disc))
 
         def simulate_all(current: LinearModel, disc, info) -> list:
             mf, df = _put(c_, current), _put(c_, disc)
@@ -509,13 +498,7 @@ class Fleet:
                 d = solve_normal(A, rhs, W, settings.g, c)
                 c = c + d
                 steps.append(float(np.max(np.abs(W * d))))
-                current = model.with_correction(c)
-                try:
-                    current.validated()
-                except ModelError as exc:
-                    raise ModelError(f'the constant correction makes the model unstable '
-                                     f'({exc}); disable it (--no-correction) or raise '
-                                     'correction.g') from None
+                current = corrected_model(model, c)
                 disc = current.discretize()
                 info = observer(current, disc)
                 sens = simulate_all(current, disc, info)

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
 import time
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -193,6 +193,41 @@ def _allowance_hint(coef: np.ndarray, b: np.ndarray, noise: np.ndarray,
             'typically 3 sensor sigmas')
 
 
+def corrected_model(model: LinearModel, c: np.ndarray) -> LinearModel:
+    """Return ``model`` with the constant correction ``c``; refuse one that makes it unstable."""
+    current = model.with_correction(c)
+    try:
+        current.validated()
+    except ModelError as exc:
+        raise ModelError(f'the constant correction makes the model unstable ({exc}); '
+                         'disable it (--no-correction) or raise correction.g') from None
+    return current
+
+
+def checked_observer(nominal: LinearModel, current: LinearModel, lengths: Sequence[int],
+                     get_info: Callable[[], Any]) -> Any:
+    """
+    Return the predictor of ``current`` from ``get_info()`` (None: open loop), checked.
+
+    A predictor the corrected model cannot have (no stabilising gain) is refused naming the
+    correction; one that settles slower than every record (``lengths``: samples per record)
+    is refused, since no sample would give a row.
+    """
+    try:
+        info = get_info()
+    except ModelError as exc:
+        if current is nominal:
+            raise
+        raise ModelError(f'with the constant correction applied, {exc}; disable the '
+                         'correction (--no-correction) or raise correction.g') from None
+    if info is not None and all(n <= info.settle for n in lengths):
+        raise DataError(f'observer: the predictor settles in {info.settle} samples (its '
+                        'output response to an innovation decays that slowly), every '
+                        'record is shorter, so no sample gives a row: raise '
+                        'observer.process_noise or give longer records')
+    return info
+
+
 def _row_labeler(records: Sequence[Record], outputs: Sequence[str]):
     m = len(outputs)
     offsets = np.cumsum([0] + [r.N * m for r in records])
@@ -239,19 +274,8 @@ class _Runs:
 
     def observer(self, current: LinearModel, disc):
         """Return the predictor of ``current`` (None: open loop), with the estimate's errors."""
-        try:
-            info = current.observer_info(disc)
-        except ModelError as exc:
-            if current is self.model:
-                raise
-            raise ModelError(f'with the constant correction applied, {exc}; disable the '
-                             'correction (--no-correction) or raise correction.g') from None
-        if info is not None and all(r.N <= info.settle for r in self.records):
-            raise DataError(f'observer: the predictor settles in {info.settle} samples (its '
-                            'output response to an innovation decays that slowly), every '
-                            'record is shorter, so no sample gives a row: raise '
-                            'observer.process_noise or give longer records')
-        return info
+        return checked_observer(self.model, current, [r.N for r in self.records],
+                                lambda: current.observer_info(disc))
 
     def simulate(self, current: LinearModel, disc, info, rapid: bool = True,
                  stage: str | None = None) -> list[Sensitivities]:
@@ -317,12 +341,7 @@ def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
         sens.clear()
         c = c + d
         steps.append(float(np.max(np.abs(W * d))))
-        current = model.with_correction(c)
-        try:
-            current.validated()
-        except ModelError as exc:
-            raise ModelError(f'the constant correction makes the model unstable ({exc}); '
-                             'disable it (--no-correction) or raise correction.g') from None
+        current = corrected_model(model, c)
         disc = current.discretize()
         info = runs.observer(current, disc)
         runs.refit(current, disc)

@@ -61,7 +61,7 @@ from .lp import generate, RowBlock
 from .model import Discretization, LinearModel
 from .records import DT_RTOL, Record
 from .sensitivity import Sensitivities, sensitivities
-from .solver import estimate, EstimateOptions
+from .solver import _row_labeler, checked_observer, corrected_model, estimate, EstimateOptions
 
 COVERAGE_RTOL = 1e-9      # as the batch estimate's coverage test
 SEGMENT_SAMPLES = 8192    # samples simulated at once by simulate_segments (in cache)
@@ -790,19 +790,6 @@ def _dispatch(sources: Sequence[RowBlock]) -> Callable[..., list]:
     return apply
 
 
-def _label(records: Sequence[Record], outputs: Sequence[str]) -> Callable[[int], str]:
-    m = len(outputs)
-    offsets = np.cumsum([0] + [r.N * m for r in records])
-
-    def label(row: int) -> str:
-        k = int(np.searchsorted(offsets, row, side='right') - 1)
-        rec = records[k]
-        p, o = divmod(row - int(offsets[k]), m)
-        return (f'record {rec.name!r} sample {p} (time {rec.time[p]:.6g} s), output '
-                f'{outputs[o]!r}')
-    return label
-
-
 def fast_path(model: LinearModel, opts: EstimateOptions) -> bool:
     """Say whether :func:`solve_samples` simulates by segments (else: the batch solver)."""
     if model.observer is None:
@@ -897,31 +884,14 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
         The previous solve's last one is taken again when ``c`` is its correction (the gain,
         allowance and settling are a function of the corrected model).
         """
-        try:
-            if last_predictor is not None and np.array_equal(last_predictor['c'], c):
-                info = last_predictor['info']
-            else:
-                info = current.observer_info(disc)
-        except ModelError as exc:
-            if current is model:
-                raise
-            raise ModelError(f'with the constant correction applied, {exc}; disable the '
-                             'correction (--no-correction) or raise correction.g') from None
-        if info is not None and all(r.N <= info.settle for r in records):
-            raise DataError(f'observer: the predictor settles in {info.settle} samples (its '
-                            'output response to an innovation decays that slowly), every '
-                            'record is shorter, so no sample gives a row: raise '
-                            'observer.process_noise or give longer records')
-        return info
+        if last_predictor is not None and np.array_equal(last_predictor['c'], c):
+            return checked_observer(model, current, [r.N for r in records],
+                                    lambda: last_predictor['info'])
+        return checked_observer(model, current, [r.N for r in records],
+                                lambda: current.observer_info(disc))
 
     def checked(c: np.ndarray) -> LinearModel:
-        current = model.with_correction(c)
-        try:
-            current.validated()
-        except ModelError as exc:
-            raise ModelError(f'the constant correction makes the model unstable ({exc}); '
-                             'disable it (--no-correction) or raise correction.g') from None
-        return current
+        return corrected_model(model, c)
 
     WW = np.outer(W, W)
     if ow is not None:
@@ -1032,7 +1002,7 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
     F = np.asarray(W, dtype=float)
     ub = model.uppers * F
     blocks = np.cumsum([0] + [rec.N * m for rec in records])
-    label = _label(records, model.outputs)
+    label = _row_labeler(records, model.outputs)
     lp_rows = lp_rows or {}
     sources = [_Rows(coef[lo:hi], b[lo:hi], F, ub, int(lo),
                      (lambda off: (lambda i: label(off + i)))(int(lo)),
