@@ -50,13 +50,13 @@ from .bag import is_bag, read_bag
 from .core.correction import normal_terms, solve_normal, sum_terms
 from .core.errors import DataError, ModelerrError, ModelError
 from .core.estimate import CorrectionInfo, Coverage, Estimate, LPSummary, RecordInfo
-from .core.lp import _smallest, generate, METHODS, RowBlock, solve_tolerances
+from .core.lp import _smallest, generate, RowBlock, solve_tolerances
 from .core.model import LinearModel
 from .core.records import read_csv, Record
 from .core.sensitivity import Sensitivities, sensitivities
 from .core.solver import (
-    _masked, _outliers, _parameters, _residual, _row_labeler, checked_observer, corrected_model,
-    COVERAGE_RTOL, EstimateOptions, HEURISTIC_MERGE,
+    _masked, _outliers, _parameters, _residual, _row_labeler, checked_observer, checked_options,
+    corrected_model, COVERAGE_RTOL, EstimateOptions, HEURISTIC_MERGE,
 )
 from .core.validate import margin_needed, validate_record
 from .examples import f16
@@ -445,16 +445,7 @@ class Fleet:
         timings: dict[str, float] = {}
         if not records:
             raise DataError('no records given: pass at least one data file')
-        if model.Q == 0:
-            raise ModelError(f'model {model.name!r} has no uncertain entries: list them under '
-                             "'uncertain'")
-        if opts.lp_method not in METHODS:
-            raise ModelError(f'LP method {opts.lp_method!r} is unknown: use one of {METHODS}')
-        if opts.variation is not None:
-            model = model.with_variation(opts.variation)
-        window = model.default_window() if opts.window is None else int(opts.window)
-        if window < 1:
-            raise ModelError(f'rapid window {window} must be >= 1 sample')
+        model, window = checked_options(model, opts)
         warm = [int(w) for w in warmups] if warmups is not None else [0] * len(records)
         for r, w in zip(records, warm):
             if w and r.samples <= w:

@@ -305,6 +305,11 @@ def _prepared(model: LinearModel, records: Sequence[Record], opts: EstimateOptio
               ) -> tuple[LinearModel, int]:
     """Check the inputs; return the model with ``opts.variation`` and the rapid window."""
     check_records(model, records)
+    return checked_options(model, opts)
+
+
+def checked_options(model: LinearModel, opts: EstimateOptions) -> tuple[LinearModel, int]:
+    """Check the model and options; return the model with ``opts.variation``, the window."""
     if model.Q == 0:
         raise ModelError(f'model {model.name!r} has no uncertain entries: list them under '
                          "'uncertain'")

@@ -539,9 +539,9 @@ def to_samples(X: np.ndarray, G: int) -> np.ndarray:
     return X.swapaxes(0, 1).reshape((B * L,) + X.shape[2:])[:G]
 
 
-def _blocks(X: np.ndarray, L: int, B: int) -> np.ndarray:
-    """Sample order (G, ...) -> block layout (L, B, ...) padded with NaN (a copy)."""
-    out = np.full((B * L,) + X.shape[1:], np.nan)
+def _blocks(X: np.ndarray, L: int, B: int, fill: float = np.nan) -> np.ndarray:
+    """Sample order (G, ...) -> block layout (L, B, ...) padded with ``fill`` (a copy)."""
+    out = np.full((B * L,) + X.shape[1:], fill)
     out[:X.shape[0]] = X
     return out.reshape((B, L) + X.shape[1:]).swapaxes(0, 1)
 
@@ -616,13 +616,6 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
         out.count, out.x, out.s = N, x, s
 
 
-def _block_zeros(X: np.ndarray, L: int, B: int) -> np.ndarray:
-    """Sample order (G, ...) -> block layout (L, B, ...) padded with zeros (a copy)."""
-    out = np.zeros((B * L,) + X.shape[1:])
-    out[:X.shape[0]] = X
-    return out.reshape((B, L) + X.shape[1:]).swapaxes(0, 1)
-
-
 def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: np.ndarray,
                                 u: np.ndarray, y: np.ndarray, x0: np.ndarray,
                                 state: SegmentState | None = None,
@@ -689,8 +682,8 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
         if Lb not in Ps:
             Ps[Lb] = _powers_t(M, Lb)
             CPs[Lb] = Ps[Lb] @ CT                            # (C M^i)^T
-        Ub = _block_zeros(u[lo:hi], Lb, B)
-        Yb = _block_zeros(y[lo:hi], Lb, B)
+        Ub = _blocks(u[lo:hi], Lb, B, 0.0)
+        Yb = _blocks(y[lo:hi], Lb, B, 0.0)
         Xb, x = lti_scan(M, (Ub @ BuT + Yb @ LT)[:, :, None, :], x, G, Ps[Lb])
         X = Xb[:, :, 0, :]                                     # (Lb, B, n)
         F, Dt = entry_forcing(X, Ub, np.ones((Lb, B, m), dtype=bool))
@@ -729,7 +722,7 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
             x = (Ad @ xv + Bd @ uv + Lg @ e).reshape(1, n)
             s = s @ _ct(Ad - (Lg * fp[None, :]) @ C) + Fp[0]
             lo = p + 1
-        yield a, b, _block_zeros(yn, Lb, B), _block_zeros(S, Lb, B)
+        yield a, b, _blocks(yn, Lb, B, 0.0), _blocks(S, Lb, B, 0.0)
     if out is not None:
         out.count, out.x, out.s = N, x, s
 
