@@ -14,7 +14,7 @@
 
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = 'modelerr_ros'
 
@@ -49,7 +49,11 @@ setup(
         # ROS 2 Jazzy from PyPI (in a ROS workspace these come from the distribution)
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
     },
-    zip_safe=True,
+    # the sensitivity recursions' inner loops (plain C, no NumPy headers); optional: without a
+    # compiler the package installs and runs the same recursions in NumPy, slower
+    ext_modules=[Extension('modelerr_ros.core._kernels', ['modelerr_ros/core/_kernels.c'],
+                           optional=True)],
+    zip_safe=False,
     maintainer='modelerr_ros developers',
     maintainer_email='modelerr-ros@example.com',
     description='Experimental estimation of modeling errors (Horak) and reachable measurement '

@@ -54,7 +54,7 @@ def clean_env(domain: int, extra: dict[str, str] | None = None) -> dict[str, str
 
 def copy_tree(dest: Path) -> Path:
     shutil.copytree(REPO, dest, ignore=lambda d, names: [
-        n for n in names if n in SKIP_COPY or n.endswith('.egg-info')])
+        n for n in names if n in SKIP_COPY or n.endswith(('.egg-info', '.so'))])
     return dest
 
 
@@ -189,6 +189,18 @@ def test_installed_package_comes_from_the_install_not_the_checkout(installed, ou
     r = subprocess.run([python, '-c',
                         'import modelerr_ros.nodes.estimator, modelerr_ros.nodes.rmi_monitor, '
                         'msg_adapters.fields, modelerr_ros; print(modelerr_ros.__file__)'],
+                       capture_output=True, text=True, timeout=60, cwd=outside,
+                       env=clean_env(97, extra))
+    assert r.returncode == 0, r.stderr
+    assert Path(r.stdout.strip()).is_relative_to(prefix), r.stdout
+
+
+def test_installed_package_has_its_compiled_kernel(installed, outside):
+    # built by the install itself (the copied tree holds no compiled file)
+    prefix, extra = installed
+    python = (prefix / 'bin' / 'modelerr').read_text().splitlines()[0][2:].strip()
+    r = subprocess.run([python, '-c', 'from modelerr_ros.core import _kernels, sensitivity; '
+                        'assert sensitivity._kernels is _kernels; print(_kernels.__file__)'],
                        capture_output=True, text=True, timeout=60, cwd=outside,
                        env=clean_env(97, extra))
     assert r.returncode == 0, r.stderr

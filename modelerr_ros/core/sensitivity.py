@@ -43,10 +43,15 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import lapack
 
 from .errors import ShapeError
 from .model import Discretization, LinearModel
+
+try:
+    # the recursions' inner loops in C (setup.py builds them when a compiler is there)
+    from . import _kernels
+except ImportError:  # pragma: no cover - installed without a compiler: NumPy and LAPACK
+    _kernels = None
 
 
 @dataclass(frozen=True)
@@ -118,6 +123,9 @@ def solve_recursion(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     c, N, d = rhs.shape
     if c == 0 or d == 0 or N == 1:
         return rhs
+    # imported here: scipy.linalg costs 0.3 s of start-up, and the compiled kernel needs none
+    from scipy.linalg import lapack
+
     b = rhs.reshape(c, N * d).T                        # Fortran order: solved in place
     sol, info = lapack.dtbtrs(ab, b, uplo='L', diag='U', overwrite_b=1)
     if info != 0:  # pragma: no cover - unit diagonal: never singular
@@ -125,6 +133,52 @@ def solve_recursion(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     if not np.shares_memory(sol, rhs):  # pragma: no cover - f2py copied
         rhs[...] = sol.T.reshape(c, N, d)
     return rhs
+
+
+def recursion(Ad: np.ndarray, rhs: np.ndarray, ab: np.ndarray | None = None) -> np.ndarray:
+    """
+    Overwrite ``rhs`` (c, N, d) with the states of ``z(p+1) = Ad z(p) + rhs[:, p+1]``.
+
+    ``rhs`` is C-contiguous and holds ``z0`` in sample 0 (the layout of :func:`solve_recursion`).
+    The compiled kernel runs the plain recursion; without it the banded solve does (``ab`` is
+    its :func:`band_matrix`, built here when not given).
+    """
+    c, N, d = rhs.shape
+    if c == 0 or d == 0 or N == 1:
+        return rhs
+    if _kernels is not None:
+        _kernels.recurse(np.ascontiguousarray(Ad, dtype=float), rhs, c, N, d)
+        return rhs
+    return solve_recursion(band_matrix(Ad, N) if ab is None else ab, rhs)
+
+
+def _entry_sensitivities(M: np.ndarray, G: np.ndarray, H: np.ndarray, C: np.ndarray,
+                         x: np.ndarray, u: np.ndarray, cols: np.ndarray, S: np.ndarray) -> None:
+    """
+    Write ``C s_k(p)`` into ``S[:, :, cols[k]]`` for ``s_k(p+1) = M s_k(p) + G_k x + H_k u``.
+
+    Zero initial sensitivity states; ``S`` (N, m, Q) C-contiguous. One pass of the compiled
+    kernel, or the forcing products and the banded solve in NumPy.
+    """
+    N, m, Q = S.shape
+    K, n = G.shape[0], M.shape[0]
+    r = u.shape[1]
+    if K == 0:
+        return
+    if _kernels is not None and n:
+        f = np.ascontiguousarray
+        _kernels.sensitivity(f(M, dtype=float), f(G, dtype=float), f(H, dtype=float),
+                             f(C, dtype=float), f(x, dtype=float), f(u, dtype=float),
+                             f(cols, dtype=np.int64), S, N, n, r, m, Q, K)
+        return
+    s = np.empty((K, N, n))
+    s[:, 0] = 0.0
+    for k in range(K):
+        np.matmul(x[:N - 1], G[k].T, out=s[k, 1:])
+        if H.size and np.any(H[k]):
+            s[k, 1:] += u[:N - 1] @ H[k].T
+    recursion(M, s)
+    S[:, :, cols] = (s @ C.T).transpose(1, 2, 0)
 
 
 def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None,
@@ -152,9 +206,7 @@ def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None,
     Z = np.empty((c, N, d))
     Z[:, 0] = 0.0 if z0 is None else z0
     Z[:, 1:] = B[:, :N - 1]
-    if N == 1 or c == 0 or d == 0:
-        return Z
-    return solve_recursion(band_matrix(Ad, N) if ab is None else ab, Z)
+    return recursion(Ad, Z, ab)
 
 
 def lti_response(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray, block: int = 64,
@@ -356,24 +408,14 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
     if gain is not None:
         return _predictor_sensitivities(model, disc, U, y, x0, window, gain, rapid)
     N, Q = U.shape[0], model.Q
-    ab = band_matrix(disc.Ad, N) if N > 1 and model.n else None
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
-    x = lti_columns(disc.Ad, (U @ disc.Bd.T)[None], z0[None], ab)[0]
+    x = lti_columns(disc.Ad, (U @ disc.Bd.T)[None], z0[None])[0]
     yn = x @ model.C.T + U @ model.D.T
     dyn = model.dynamic_index
     # every column is written below when all entries are A or B entries (no zero fill)
     S = np.empty((N, model.m, Q)) if dyn.size == Q else np.zeros((N, model.m, Q))
-    if dyn.size:
-        # forcing of entry k in sample p + 1 of the solve buffer, zero initial state
-        s = np.empty((dyn.size, N, model.n))
-        s[:, 0] = 0.0
-        for k in range(dyn.size):
-            np.matmul(x[:N - 1], disc.G[k].T, out=s[k, 1:])
-            if disc.H.size:
-                s[k, 1:] += U[:N - 1] @ disc.H[k].T
-        if ab is not None:
-            solve_recursion(ab, s)
-        S[:, :, dyn] = (s @ model.C.T).transpose(1, 2, 0)
+    H = disc.H if disc.H.size else np.zeros((dyn.size, model.n, model.r))
+    _entry_sensitivities(disc.Ad, disc.G, H, model.C, x, U, dyn, S)
     _static_columns(model, x, U, S)
     if not rapid:
         return Sensitivities(x=x, yn=yn, S=S, coef=_no_coef(S.shape))
@@ -423,6 +465,39 @@ def _entry_forcing(model: LinearModel, disc: Discretization, L: np.ndarray, x: n
     return F, Dt, terms
 
 
+def _predictor_matrices(model: LinearModel, disc: Discretization, L: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return ``G_q`` (Q, n, n) and ``H_q`` (Q, n, r) of every predictor sensitivity.
+
+    The forcing is ``G_q xhat + H_q u`` when every output gives an innovation (see
+    :func:`_entry_forcing`).
+    """
+    Q, n, r = model.Q, model.n, model.r
+    G = np.zeros((Q, n, n))
+    H = np.zeros((Q, n, r))
+    dyn = model.dynamic_index
+    if dyn.size:
+        G[dyn] = disc.G
+        if disc.H.size:
+            H[dyn] = disc.H
+    for q, e in enumerate(model.uncertain):
+        if e.matrix == 'C':
+            G[q][:, e.col] = -L[:, e.row]
+        elif e.matrix == 'D':
+            H[q][:, e.col] = -L[:, e.row]
+    return G, H
+
+
+def _add_direct(model: LinearModel, x: np.ndarray, u: np.ndarray, S: np.ndarray) -> None:
+    """Add the direct term of the C and D entries (``xhat_i`` or ``u_l`` in output ``o``)."""
+    for q, e in enumerate(model.uncertain):
+        if e.matrix == 'C':
+            S[:, e.row, q] += x[:, e.col]
+        elif e.matrix == 'D':
+            S[:, e.row, q] += u[:, e.col]
+
+
 def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.ndarray,
                              y: npt.ArrayLike | None, x0: npt.ArrayLike | None,
                              window: int | None, gain: npt.ArrayLike,
@@ -441,9 +516,8 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
     fin = np.isfinite(Y)
     M = Ad - L @ C
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
-    abM = band_matrix(M, N) if fin.all() and N > 1 and model.n else None
     if fin.all():
-        x = lti_columns(M, (U @ (Bd - L @ D).T + Y @ L.T)[None], z0[None], abM)[0]
+        x = lti_columns(M, (U @ (Bd - L @ D).T + Y @ L.T)[None], z0[None])[0]
     else:
         x = np.empty((N, model.n))
         x[0] = z0
@@ -452,11 +526,17 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
             e = np.where(fin[p], Y0[p] - C @ x[p] - D @ U[p], 0.0)
             x[p + 1] = Ad @ x[p] + Bd @ U[p] + L @ e
     yn = x @ C.T + U @ D.T
-    F, Dt, terms = _entry_forcing(model, disc, L, x, U, fin)
+    fast = [q for q, e in enumerate(model.uncertain) if e.variation == 'rapid']
     Q = model.Q
+    F = Dt = terms = None
     if fin.all():
-        S = (lti_columns(M, F, ab=abM) @ C.T).transpose(1, 2, 0) + Dt
+        # every innovation present: the forcing of each entry is G_q xhat + H_q u
+        Gq, Hq = _predictor_matrices(model, disc, L)
+        S = np.empty((N, model.m, Q))
+        _entry_sensitivities(M, Gq, Hq, C, x, U, np.arange(Q), S)
+        _add_direct(model, x, U, S)
     else:
+        F, Dt, terms = _entry_forcing(model, disc, L, x, U, fin)
         s = np.zeros((N, model.n, Q))
         Ft = F.transpose(1, 2, 0)
         for p in range(N - 1):
@@ -466,8 +546,9 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
     if not rapid:
         return Sensitivities(x=x, yn=yn, S=S, coef=_no_coef(S.shape))
     coef = np.abs(S)
-    fast = [q for q, e in enumerate(model.uncertain) if e.variation == 'rapid']
     if fast and rapid:
+        if F is None:
+            F, Dt, terms = _entry_forcing(model, disc, L, x, U, fin)
         P = model.default_window() if window is None else int(window)
         K = window_kernels(model, disc, P, M)
         R = rapid_window_sums(K, F[fast], [terms[q] for q in fast])

@@ -1,0 +1,282 @@
+/*
+ * Copyright 2026 modelerr_ros developers
+ *
+ * Licensed under the Apache License, Version 2.0 (the "License");
+ * you may not use this file except in compliance with the License.
+ * You may obtain a copy of the License at
+ *
+ *     http://www.apache.org/licenses/LICENSE-2.0
+ *
+ * Unless required by applicable law or agreed to in writing, software
+ * distributed under the License is distributed on an "AS IS" BASIS,
+ * WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+ * See the License for the specific language governing permissions and
+ * limitations under the License.
+ */
+
+/*
+ * Compiled inner loops of the sensitivity recursions (modelerr_ros.core.sensitivity).
+ *
+ * The recursions are sequential in the sample index and tiny per sample (a few states), so
+ * in NumPy they cost either one call per sample or a banded solve with ten times the needed
+ * memory traffic. Here each is one pass over the samples with its state in registers.
+ *
+ * Arrays come in through the buffer protocol (C-contiguous float64, int64 for indices): no
+ * NumPy headers are needed to build this module. The Python wrappers check shapes and
+ * layouts; the functions here check that every buffer is at least as long as the loops read
+ * or write, so a wrong call raises ValueError instead of touching memory it does not own.
+ * The loops run without the GIL.
+ */
+
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+#include <string.h>
+
+static int
+get_buffer(PyObject *obj, Py_buffer *view, int writable, char kind, const char *name)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) != 0) {
+        PyErr_Format(PyExc_ValueError,
+                     "%s: expected a C-contiguous%s array", name, writable ? " writable" : "");
+        return -1;
+    }
+    const char *fmt = view->format ? view->format : "B";
+    if (fmt[0] == '<' || fmt[0] == '=' || fmt[0] == '@') {
+        fmt++;
+    }
+    int ok = (kind == 'd') ? (fmt[0] == 'd' && view->itemsize == 8)
+                           : ((fmt[0] == 'q' || fmt[0] == 'l') && view->itemsize == 8);
+    if (!ok) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %s", name,
+                     kind == 'd' ? "float64" : "int64");
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+static int
+check_len(Py_buffer *view, Py_ssize_t items, const char *name)
+{
+    if (items < 0 || view->len / view->itemsize < items) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd values needed, %zd given", name, items,
+                     view->len / view->itemsize);
+        return -1;
+    }
+    return 0;
+}
+
+PyDoc_STRVAR(recurse_doc,
+"recurse(A, Z, c, N, d)\n"
+"\n"
+"In place: for each of the c systems, Z[k, p + 1] += A @ Z[k, p] for p = 0 .. N-2.\n"
+"Z (c, N, d) holds z0 in sample 0 and the forcing of interval p in sample p + 1;\n"
+"A is (d, d). The sum runs over A's columns in order, as a forward substitution does.");
+
+static PyObject *
+recurse(PyObject *self, PyObject *args)
+{
+    PyObject *oa, *oz;
+    Py_ssize_t c, n_samp, d;
+    if (!PyArg_ParseTuple(args, "OOnnn", &oa, &oz, &c, &n_samp, &d)) {
+        return NULL;
+    }
+    Py_buffer a, z;
+    if (get_buffer(oa, &a, 0, 'd', "A") != 0) {
+        return NULL;
+    }
+    if (get_buffer(oz, &z, 1, 'd', "Z") != 0) {
+        PyBuffer_Release(&a);
+        return NULL;
+    }
+    PyObject *ret = NULL;
+    if (check_len(&a, d * d, "A") == 0 && check_len(&z, c * n_samp * d, "Z") == 0) {
+        const double *A = (const double *)a.buf;
+        double *Z = (double *)z.buf;
+        Py_BEGIN_ALLOW_THREADS
+        for (Py_ssize_t k = 0; k < c; k++) {
+            double *zk = Z + k * n_samp * d;
+            for (Py_ssize_t p = 0; p + 1 < n_samp; p++) {
+                const double *cur = zk + p * d;
+                double *nxt = zk + (p + 1) * d;
+                for (Py_ssize_t i = 0; i < d; i++) {
+                    const double *row = A + i * d;
+                    double acc = nxt[i];
+                    for (Py_ssize_t j = 0; j < d; j++) {
+                        acc += row[j] * cur[j];
+                    }
+                    nxt[i] = acc;
+                }
+            }
+        }
+        Py_END_ALLOW_THREADS
+        ret = Py_None;
+        Py_INCREF(ret);
+    }
+    PyBuffer_Release(&a);
+    PyBuffer_Release(&z);
+    return ret;
+}
+
+/*
+ * One pass over the samples (the state count NS a constant for small models, so the
+ * compiler unrolls the products). Per sample and entry: the output row, then the update
+ * s <- M s + G x + H u (forcing first, then M's columns in order).
+ */
+#define SENS_LOOP(NS)                                                                     \
+    do {                                                                                  \
+        const Py_ssize_t ns_ = (NS);                                                      \
+        for (Py_ssize_t k = 0; k < n_ent; k++) {                                          \
+            double s[(NS) > 0 ? (NS) : 1], t[(NS) > 0 ? (NS) : 1];                        \
+            double *restrict sk = (NS) <= 8 ? s : state;                                  \
+            double *restrict tk = (NS) <= 8 ? t : state + ns_;                            \
+            const double *restrict gk = G + k * ns_ * ns_, *restrict hk = H + k * ns_ * r; \
+            const int ug = use[2 * k], uh = use[2 * k + 1];                               \
+            double *restrict out = S + cols[k];                                           \
+            for (Py_ssize_t i = 0; i < ns_; i++) {                                        \
+                sk[i] = 0.0;                                                              \
+            }                                                                             \
+            for (Py_ssize_t p = 0; p < n_samp; p++) {                                     \
+                const double *restrict x = X + p * ns_, *restrict u = U + p * r;          \
+                double *restrict srow = out + p * m * q_all;                              \
+                for (Py_ssize_t o = 0; o < m; o++) {                                      \
+                    const double *restrict co = C + o * ns_;                              \
+                    double acc = 0.0;                                                     \
+                    for (Py_ssize_t i = 0; i < ns_; i++) {                                \
+                        acc += co[i] * sk[i];                                             \
+                    }                                                                     \
+                    srow[o * q_all] = acc;                                                \
+                }                                                                         \
+                if (p + 1 == n_samp) {                                                    \
+                    break;                                                                \
+                }                                                                         \
+                for (Py_ssize_t i = 0; i < ns_; i++) {                                    \
+                    double f = 0.0;                                                       \
+                    if (ug) {                                                             \
+                        for (Py_ssize_t j = 0; j < ns_; j++) {                            \
+                            f += gk[i * ns_ + j] * x[j];                                  \
+                        }                                                                 \
+                    }                                                                     \
+                    if (uh) {                                                             \
+                        for (Py_ssize_t l = 0; l < r; l++) {                              \
+                            f += hk[i * r + l] * u[l];                                    \
+                        }                                                                 \
+                    }                                                                     \
+                    const double *restrict row = M + i * ns_;                             \
+                    for (Py_ssize_t j = 0; j < ns_; j++) {                                \
+                        f += row[j] * sk[j];                                              \
+                    }                                                                     \
+                    tk[i] = f;                                                            \
+                }                                                                         \
+                for (Py_ssize_t i = 0; i < ns_; i++) {                                    \
+                    sk[i] = tk[i];                                                        \
+                }                                                                         \
+            }                                                                             \
+        }                                                                                 \
+    } while (0)
+
+PyDoc_STRVAR(sensitivity_doc,
+"sensitivity(M, G, H, C, X, U, cols, S, N, n, r, m, Q, K)\n"
+"\n"
+"Output sensitivities of K entries, written into columns cols of S (N, m, Q):\n"
+"s_k(0) = 0, S[p, :, cols[k]] = C @ s_k(p),\n"
+"s_k(p + 1) = M @ s_k(p) + G[k] @ X[p] + H[k] @ U[p].\n"
+"M (n, n), G (K, n, n), H (K, n, r), C (m, n), X (N, n), U (N, r).\n"
+"An all-zero G[k] or H[k] is skipped (B entries have no state term).");
+
+static PyObject *
+sensitivity(PyObject *self, PyObject *args)
+{
+    PyObject *om, *og, *oh, *oc, *ox, *ou, *ocols, *os;
+    Py_ssize_t n_samp, n, r, m, q_all, n_ent;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOnnnnnn", &om, &og, &oh, &oc, &ox, &ou, &ocols, &os,
+                          &n_samp, &n, &r, &m, &q_all, &n_ent)) {
+        return NULL;
+    }
+    PyObject *objs[8] = {om, og, oh, oc, ox, ou, ocols, os};
+    const char *names[8] = {"M", "G", "H", "C", "X", "U", "cols", "S"};
+    const char kinds[8] = {'d', 'd', 'd', 'd', 'd', 'd', 'q', 'd'};
+    Py_ssize_t sizes[8] = {n * n, n_ent * n * n, n_ent * n * r, m * n, n_samp * n, n_samp * r,
+                           n_ent, n_samp * m * q_all};
+    Py_buffer v[8];
+    int got = 0;
+    PyObject *ret = NULL;
+    for (; got < 8; got++) {
+        if (get_buffer(objs[got], &v[got], got == 7, kinds[got], names[got]) != 0) {
+            goto done;
+        }
+        if (check_len(&v[got], sizes[got], names[got]) != 0) {
+            got++;
+            goto done;
+        }
+    }
+    const double *M = (const double *)v[0].buf, *G = (const double *)v[1].buf;
+    const double *H = (const double *)v[2].buf, *C = (const double *)v[3].buf;
+    const double *X = (const double *)v[4].buf, *U = (const double *)v[5].buf;
+    const int64_t *cols = (const int64_t *)v[6].buf;
+    double *S = (double *)v[7].buf;
+    for (Py_ssize_t k = 0; k < n_ent; k++) {
+        if (cols[k] < 0 || cols[k] >= q_all) {
+            PyErr_Format(PyExc_ValueError, "cols[%zd] = %lld is outside 0 .. %zd", k,
+                         (long long)cols[k], q_all - 1);
+            goto done;
+        }
+    }
+    double *state = PyMem_Calloc((size_t)(n_ent * n + n + 1), sizeof(double));
+    unsigned char *use = PyMem_Calloc((size_t)(2 * n_ent + 1), 1);
+    if (state == NULL || use == NULL) {
+        PyMem_Free(state);
+        PyMem_Free(use);
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (Py_ssize_t k = 0; k < n_ent; k++) {
+        for (Py_ssize_t i = 0; i < n * n; i++) {
+            use[2 * k] |= G[k * n * n + i] != 0.0;
+        }
+        for (Py_ssize_t i = 0; i < n * r; i++) {
+            use[2 * k + 1] |= H[k * n * r + i] != 0.0;
+        }
+    }
+    Py_BEGIN_ALLOW_THREADS
+    switch (n) {
+    case 1: SENS_LOOP(1); break;
+    case 2: SENS_LOOP(2); break;
+    case 3: SENS_LOOP(3); break;
+    case 4: SENS_LOOP(4); break;
+    case 5: SENS_LOOP(5); break;
+    case 6: SENS_LOOP(6); break;
+    case 7: SENS_LOOP(7); break;
+    case 8: SENS_LOOP(8); break;
+    default: SENS_LOOP(n); break;
+    }
+    Py_END_ALLOW_THREADS
+    PyMem_Free(state);
+    PyMem_Free(use);
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    for (int i = 0; i < got; i++) {
+        PyBuffer_Release(&v[i]);
+    }
+    return ret;
+}
+
+static PyMethodDef methods[] = {
+    {"recurse", recurse, METH_VARARGS, recurse_doc},
+    {"sensitivity", sensitivity, METH_VARARGS, sensitivity_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_kernels",
+    "Compiled inner loops of the sensitivity recursions.", -1, methods,
+};
+
+PyMODINIT_FUNC
+PyInit__kernels(void)
+{
+    return PyModule_Create(&module);
+}

@@ -1,0 +1,174 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The compiled recursion kernels against the NumPy path they replace (banded solve, products).
+
+Both paths stay in the package: the NumPy one runs where no compiler was found at install.
+"""
+
+from conftest import random_input
+from modelerr_ros.core import sensitivity as se
+from modelerr_ros.core.model import model_from_dict
+from modelerr_ros.core.solver import estimate, EstimateOptions
+from modelerr_ros.examples import f16
+import numpy as np
+import pytest
+
+# the kernel sums the same terms in another order than BLAS and the banded solve: rounding
+# only, far below the 1e-9 the estimates are held to
+RTOL = 1e-12
+
+
+@pytest.fixture
+def numpy_only(monkeypatch):
+    """Run the NumPy fallback (as an install without a compiler does)."""
+    monkeypatch.setattr(se, '_kernels', None)
+
+
+def test_kernel_is_built():
+    # CI and every install with a compiler build it; the fallback is tested beside it
+    assert se._kernels is not None
+
+
+def _both(fn):
+    ref_kernels = se._kernels
+    fast = fn()
+    se._kernels = None
+    try:
+        slow = fn()
+    finally:
+        se._kernels = ref_kernels
+    return fast, slow
+
+
+def _close(a, b, what):
+    scale = max(float(np.max(np.abs(b), initial=0.0)), 1e-300)
+    np.testing.assert_allclose(a, b, rtol=RTOL, atol=RTOL * scale, err_msg=what)
+
+
+@pytest.mark.parametrize('d, c, N', [(5, 7, 3000), (1, 1, 10), (3, 2, 2), (9, 4, 500),
+                                     (4, 0, 20), (2, 3, 1)],
+                         ids=['f16', 'scalar', 'two-samples', 'nine-states', 'no-system',
+                              'one-sample'])
+def test_recursion_equals_banded_solve_and_plain_loop(d, c, N):
+    rng = np.random.default_rng(d * 100 + c * 10 + N)
+    Ad = (f16.f16_model().discretize().Ad if d == 5
+          else 0.9 * np.linalg.qr(rng.normal(size=(d, d)))[0])
+    rhs = rng.normal(size=(c, N, d))
+    plain = rhs.copy()
+    for p in range(N - 1):
+        plain[:, p + 1] += plain[:, p] @ Ad.T
+    fast, slow = _both(lambda: se.recursion(Ad, rhs.copy()))
+    _close(fast, plain, 'kernel vs plain loop')
+    _close(slow, plain, 'banded solve vs plain loop')
+
+
+def _random_model(seed, n=4, r=2, m=3, with_cd=True, continuous=True):
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n, n)) * 0.3 - 1.5 * np.eye(n)
+    if not continuous:
+        A = 0.8 * np.linalg.qr(rng.normal(size=(n, n)))[0]
+    ents = [('a01', 'A', 0, 1), ('a22', 'A', 2, 2), ('b10', 'B', 1, 0)]
+    if with_cd:
+        ents += [('c02', 'C', 0, 2), ('d11', 'D', 1, 1)]
+    return model_from_dict({
+        'name': 'random', 'dt': 0.1, 'time_domain': 'continuous' if continuous else 'discrete',
+        'states': [f'x{i}' for i in range(n)], 'inputs': [f'u{i}' for i in range(r)],
+        'outputs': [f'y{i}' for i in range(m)], 'A': A.tolist(),
+        'B': rng.normal(size=(n, r)).tolist(), 'C': rng.normal(size=(m, n)).tolist(),
+        'D': (0.1 * rng.normal(size=(m, r))).tolist(),
+        'uncertain': [{'name': a, 'matrix': b, 'row': i, 'col': j} for a, b, i, j in ents
+                      if b != 'D' or j < r]})
+
+
+CASES = {
+    'f16 open loop': lambda: (f16.f16_model(), None),
+    'f16 observer': lambda: (f16.f16_observer_model(), 'observer'),
+    'random with C and D entries': lambda: (_random_model(1), None),
+    'random discrete': lambda: (_random_model(2, n=3, r=1, m=2, continuous=False), None),
+}
+
+
+@pytest.mark.parametrize('case', list(CASES), ids=list(CASES))
+@pytest.mark.parametrize('variation', ['slow', 'rapid'])
+def test_sensitivities_equal_numpy_path(case, variation):
+    model, kind = CASES[case]()
+    model = model.with_variation(variation)
+    N = 1500
+    U = random_input(N, model.r, 7)
+    kw = {}
+    if kind == 'observer':
+        rec, _ = f16.simulate(duration=N * model.dt, seed=5, noise=True, model=model)
+        U = rec.u
+        kw = {'y': rec.y, 'gain': model.observer_info().L}
+    fast, slow = _both(lambda: se.sensitivities(model, U, window=40, **kw))
+    for name in ('x', 'yn', 'S', 'coef'):
+        _close(getattr(fast, name), getattr(slow, name), name)
+
+
+def test_estimate_equals_numpy_path():
+    # the estimate the issue's targets are measured on: held to the 1e-9 of every fast path
+    model = f16.f16_model()
+    rec, _ = f16.simulate(duration=500.0, seed=0, model=model)
+    fast, slow = _both(lambda: estimate(model, [rec], EstimateOptions()))
+    for name in ('tolerance', 'correction'):
+        np.testing.assert_allclose([getattr(p, name) for p in fast.parameters],
+                                   [getattr(p, name) for p in slow.parameters], rtol=1e-9,
+                                   err_msg=name)
+    np.testing.assert_allclose(fast.lp.objective, slow.lp.objective, rtol=1e-9)
+    assert fast.lp.rows_used == slow.lp.rows_used
+    assert fast.correction.iterations == slow.correction.iterations
+
+
+def _args(N=4, n=2, r=1, m=1, Q=2, K=2):
+    return [np.eye(n), np.zeros((K, n, n)), np.zeros((K, n, r)), np.ones((m, n)),
+            np.zeros((N, n)), np.zeros((N, r)), np.arange(K, dtype=np.int64),
+            np.zeros((N, m, Q)), N, n, r, m, Q, K]
+
+
+BAD = [
+    ('M as float32', lambda a: a.__setitem__(0, np.eye(2, dtype=np.float32)),
+     'M: expected float64'),
+    ('G too short', lambda a: a.__setitem__(1, np.zeros((1, 2, 2))),
+     'G: 8 values needed, 4 given'),
+    ('X not contiguous', lambda a: a.__setitem__(4, np.zeros((4, 4))[:, ::2]),
+     'X: expected a C-contiguous array'),
+    ('cols as float', lambda a: a.__setitem__(6, np.arange(2.0)), 'cols: expected int64'),
+    ('cols out of range', lambda a: a.__setitem__(6, np.array([0, 5])), r'cols\[1\] = 5'),
+    ('S read-only', lambda a: a.__setitem__(7, np.broadcast_to(0.0, (4, 1, 2))),
+     'S: expected a C-contiguous writable array'),
+    ('S too short', lambda a: a.__setitem__(8, 40), 'X: 80 values needed'),
+]
+
+
+@pytest.mark.parametrize('what, change, match', BAD, ids=[b[0] for b in BAD])
+def test_kernel_refuses_bad_buffers(what, change, match):
+    args = _args()
+    change(args)
+    with pytest.raises(ValueError, match=match):
+        se._kernels.sensitivity(*args)
+
+
+@pytest.mark.parametrize('args, match', [
+    ((np.eye(2), np.zeros((3, 5, 2)), 3, 6, 2), 'Z: 36 values needed, 30 given'),
+    ((np.eye(3), np.zeros((1, 4, 2)), 1, 4, 2), None),
+    ((np.eye(2), np.zeros((1, 4, 2), dtype=np.int64), 1, 4, 2), 'Z: expected float64'),
+], ids=['Z too short', 'A larger than needed', 'Z as integers'])
+def test_recurse_refuses_bad_buffers(args, match):
+    if match is None:       # a longer buffer than the loops read is fine (only shorter is not)
+        se._kernels.recurse(*args)
+        return
+    with pytest.raises(ValueError, match=match):
+        se._kernels.recurse(*args)
