@@ -121,57 +121,68 @@ recurse(PyObject *self, PyObject *args)
 }
 
 /*
- * One pass over the samples (the state count NS a constant for small models, so the
- * compiler unrolls the products). Per sample and entry: the output row, then the update
- * s <- M s + G x + H u (forcing first, then M's columns in order).
+ * The samples in chunks that stay in cache; within a chunk one entry after the other, its
+ * state in registers (the state count NS a constant for small models, so the compiler
+ * unrolls the products). Per sample: the output row, then the update s <- M s + G x + H u
+ * (forcing first, then M's columns in order).
  */
+#define SENS_CHUNK 256
 #define SENS_LOOP(NS)                                                                     \
     do {                                                                                  \
         const Py_ssize_t ns_ = (NS);                                                      \
-        for (Py_ssize_t k = 0; k < n_ent; k++) {                                          \
-            double s[(NS) > 0 ? (NS) : 1], t[(NS) > 0 ? (NS) : 1];                        \
-            double *restrict sk = (NS) <= 8 ? s : state;                                  \
-            double *restrict tk = (NS) <= 8 ? t : state + ns_;                            \
-            const double *restrict gk = G + k * ns_ * ns_, *restrict hk = H + k * ns_ * r; \
-            const int ug = use[2 * k], uh = use[2 * k + 1];                               \
-            double *restrict out = S + cols[k];                                           \
-            for (Py_ssize_t i = 0; i < ns_; i++) {                                        \
-                sk[i] = 0.0;                                                              \
-            }                                                                             \
-            for (Py_ssize_t p = 0; p < n_samp; p++) {                                     \
-                const double *restrict x = X + p * ns_, *restrict u = U + p * r;          \
-                double *restrict srow = out + p * m * q_all;                              \
-                for (Py_ssize_t o = 0; o < m; o++) {                                      \
-                    const double *restrict co = C + o * ns_;                              \
-                    double acc = 0.0;                                                     \
+        for (Py_ssize_t p0 = 0; p0 < n_samp; p0 += SENS_CHUNK) {                          \
+            const Py_ssize_t p1 = n_samp - p0 < SENS_CHUNK ? n_samp : p0 + SENS_CHUNK;    \
+            for (Py_ssize_t k = 0; k < n_ent; k++) {                                      \
+                double s[(NS) > 0 && (NS) <= 8 ? (NS) : 1];                               \
+                double t[(NS) > 0 && (NS) <= 8 ? (NS) : 1];                               \
+                double *restrict keep = state + k * ns_;                                  \
+                double *restrict sk = (NS) <= 8 ? s : tmp_big;                            \
+                double *restrict tk = (NS) <= 8 ? t : tmp_big + ns_;                      \
+                const double *restrict gk = G + k * ns_ * ns_;                            \
+                const double *restrict hk = H + k * ns_ * r;                              \
+                const int ug = use[2 * k], uh = use[2 * k + 1];                           \
+                double *restrict out = S + cols[k];                                       \
+                for (Py_ssize_t i = 0; i < ns_; i++) {                                    \
+                    sk[i] = keep[i];                                                      \
+                }                                                                         \
+                for (Py_ssize_t p = p0; p < p1; p++) {                                    \
+                    const double *restrict x = X + p * ns_, *restrict u = U + p * r;      \
+                    double *restrict srow = out + p * m * q_all;                          \
+                    for (Py_ssize_t o = 0; o < m; o++) {                                  \
+                        const double *restrict co = C + o * ns_;                          \
+                        double acc = 0.0;                                                 \
+                        for (Py_ssize_t i = 0; i < ns_; i++) {                            \
+                            acc += co[i] * sk[i];                                         \
+                        }                                                                 \
+                        srow[o * q_all] = acc;                                            \
+                    }                                                                     \
+                    if (p + 1 == n_samp) {                                                \
+                        break;                                                            \
+                    }                                                                     \
                     for (Py_ssize_t i = 0; i < ns_; i++) {                                \
-                        acc += co[i] * sk[i];                                             \
-                    }                                                                     \
-                    srow[o * q_all] = acc;                                                \
-                }                                                                         \
-                if (p + 1 == n_samp) {                                                    \
-                    break;                                                                \
-                }                                                                         \
-                for (Py_ssize_t i = 0; i < ns_; i++) {                                    \
-                    double f = 0.0;                                                       \
-                    if (ug) {                                                             \
+                        double f = 0.0;                                                   \
+                        if (ug) {                                                         \
+                            for (Py_ssize_t j = 0; j < ns_; j++) {                        \
+                                f += gk[i * ns_ + j] * x[j];                              \
+                            }                                                             \
+                        }                                                                 \
+                        if (uh) {                                                         \
+                            for (Py_ssize_t l = 0; l < r; l++) {                          \
+                                f += hk[i * r + l] * u[l];                                \
+                            }                                                             \
+                        }                                                                 \
+                        const double *restrict row = M + i * ns_;                         \
                         for (Py_ssize_t j = 0; j < ns_; j++) {                            \
-                            f += gk[i * ns_ + j] * x[j];                                  \
+                            f += row[j] * sk[j];                                          \
                         }                                                                 \
+                        tk[i] = f;                                                        \
                     }                                                                     \
-                    if (uh) {                                                             \
-                        for (Py_ssize_t l = 0; l < r; l++) {                              \
-                            f += hk[i * r + l] * u[l];                                    \
-                        }                                                                 \
+                    for (Py_ssize_t i = 0; i < ns_; i++) {                                \
+                        sk[i] = tk[i];                                                    \
                     }                                                                     \
-                    const double *restrict row = M + i * ns_;                             \
-                    for (Py_ssize_t j = 0; j < ns_; j++) {                                \
-                        f += row[j] * sk[j];                                              \
-                    }                                                                     \
-                    tk[i] = f;                                                            \
                 }                                                                         \
                 for (Py_ssize_t i = 0; i < ns_; i++) {                                    \
-                    sk[i] = tk[i];                                                        \
+                    keep[i] = sk[i];                                                      \
                 }                                                                         \
             }                                                                             \
         }                                                                                 \
@@ -224,7 +235,8 @@ sensitivity(PyObject *self, PyObject *args)
             goto done;
         }
     }
-    double *state = PyMem_Calloc((size_t)(n_ent * n + n + 1), sizeof(double));
+    /* per entry its sensitivity state between chunks, then scratch for large models */
+    double *state = PyMem_Calloc((size_t)(n_ent * n + 2 * n + 1), sizeof(double));
     unsigned char *use = PyMem_Calloc((size_t)(2 * n_ent + 1), 1);
     if (state == NULL || use == NULL) {
         PyMem_Free(state);
@@ -240,6 +252,7 @@ sensitivity(PyObject *self, PyObject *args)
             use[2 * k + 1] |= H[k * n * r + i] != 0.0;
         }
     }
+    double *tmp_big = state + n_ent * n;
     Py_BEGIN_ALLOW_THREADS
     switch (n) {
     case 1: SENS_LOOP(1); break;
