@@ -135,7 +135,7 @@ def test_estimate_equals_numpy_path():
 def _args(N=4, n=2, r=1, m=1, Q=2, K=2):
     return [np.eye(n), np.zeros((K, n, n)), np.zeros((K, n, r)), np.ones((m, n)),
             np.zeros((N, n)), np.zeros((N, r)), np.arange(K, dtype=np.int64),
-            np.zeros((N, m, Q)), N, n, r, m, Q, K]
+            np.zeros((N, m, Q)), np.zeros((K, n)), N, n, r, m, Q, K]
 
 
 BAD = [
@@ -149,7 +149,9 @@ BAD = [
     ('cols out of range', lambda a: a.__setitem__(6, np.array([0, 5])), r'cols\[1\] = 5'),
     ('S read-only', lambda a: a.__setitem__(7, np.broadcast_to(0.0, (4, 1, 2))),
      'S: expected a C-contiguous writable array'),
-    ('S too short', lambda a: a.__setitem__(8, 40), 'X: 80 values needed'),
+    ('s0 too short', lambda a: a.__setitem__(8, np.zeros(3)), 's0: 4 values needed, 3 given'),
+    ('N too large', lambda a: a.__setitem__(9, 40), 'X: 80 values needed'),
+    ('negative size', lambda a: a.__setitem__(10, -1), 'sizes must be >= 0'),
 ]
 
 

@@ -18,6 +18,7 @@ The streaming estimator's solve: segment simulation, warm starts, memory per sam
 Against the core's batch sensitivities and the batch estimate on the same samples.
 """
 
+from modelerr_ros.core import sensitivity
 from modelerr_ros.core.records import make_record
 from modelerr_ros.core.sensitivity import sensitivities
 from modelerr_ros.core.solver import estimate, EstimateOptions
@@ -47,8 +48,11 @@ def segments(model, u, x0, segment, split=None):
 @pytest.mark.parametrize('which,segment,split', [
     ('f16', 32768, None), ('f16', 999, None), ('f16', 640, 1777), ('small', 97, 150),
 ], ids=['f16-one-segment', 'f16-segments', 'f16-resumed', 'small-C-and-D-entries'])
+@pytest.mark.parametrize('path', ['compiled', 'numpy'])
 def test_segment_simulation_equals_the_batch_sensitivities(
-        f16_flight, small_model, small_record, which, segment, split):
+        f16_flight, small_model, small_record, which, segment, split, path, monkeypatch):
+    if path == 'numpy':     # an install without a compiler: block scans in NumPy
+        monkeypatch.setattr(sensitivity, '_kernels', None)
     if which == 'f16':
         model, rec, _ = f16_flight
         x0 = model.x0 + np.array([1.0, 0.01, -0.01, 0.002, 5.0])
@@ -204,8 +208,12 @@ def predictor_segments(model, gain, u, y, x0, segment, split=None):
     ('f16', 700, 1500, True), ('small', 97, 150, False), ('small', 64, 201, True),
 ], ids=['f16-one-segment', 'f16-segments', 'f16-resumed', 'f16-missing-outputs',
         'small-C-and-D-entries', 'small-missing-outputs'])
+@pytest.mark.parametrize('path', ['compiled', 'numpy'])
 def test_predictor_segments_equal_the_core_sensitivities(
-        observer_flight, small_dict, small_record, which, segment, split, missing):
+        observer_flight, small_dict, small_record, which, segment, split, missing, path,
+        monkeypatch):
+    if path == 'numpy':
+        monkeypatch.setattr(sensitivity, '_kernels', None)
     if which == 'f16':
         model, rec = observer_flight
         x0 = model.x0 + np.array([1.0, 0.01, -0.01, 0.002, 5.0])

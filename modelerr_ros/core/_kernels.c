@@ -156,9 +156,6 @@ recurse(PyObject *self, PyObject *args)
                         }                                                                 \
                         srow[o * q_all] = acc;                                            \
                     }                                                                     \
-                    if (p + 1 == n_samp) {                                                \
-                        break;                                                            \
-                    }                                                                     \
                     for (Py_ssize_t i = 0; i < ns_; i++) {                                \
                         double f = 0.0;                                                   \
                         if (ug) {                                                         \
@@ -189,33 +186,38 @@ recurse(PyObject *self, PyObject *args)
     } while (0)
 
 PyDoc_STRVAR(sensitivity_doc,
-"sensitivity(M, G, H, C, X, U, cols, S, N, n, r, m, Q, K)\n"
+"sensitivity(M, G, H, C, X, U, cols, S, s0, N, n, r, m, Q, K)\n"
 "\n"
 "Output sensitivities of K entries, written into columns cols of S (N, m, Q):\n"
-"s_k(0) = 0, S[p, :, cols[k]] = C @ s_k(p),\n"
+"s_k(0) = s0[k], S[p, :, cols[k]] = C @ s_k(p),\n"
 "s_k(p + 1) = M @ s_k(p) + G[k] @ X[p] + H[k] @ U[p].\n"
-"M (n, n), G (K, n, n), H (K, n, r), C (m, n), X (N, n), U (N, r).\n"
+"M (n, n), G (K, n, n), H (K, n, r), C (m, n), X (N, n), U (N, r), s0 (K, n);\n"
+"s0 is overwritten with s_k(N), the states a following segment starts from.\n"
 "An all-zero G[k] or H[k] is skipped (B entries have no state term).");
 
 static PyObject *
 sensitivity(PyObject *self, PyObject *args)
 {
-    PyObject *om, *og, *oh, *oc, *ox, *ou, *ocols, *os;
+    PyObject *om, *og, *oh, *oc, *ox, *ou, *ocols, *os, *os0;
     Py_ssize_t n_samp, n, r, m, q_all, n_ent;
-    if (!PyArg_ParseTuple(args, "OOOOOOOOnnnnnn", &om, &og, &oh, &oc, &ox, &ou, &ocols, &os,
-                          &n_samp, &n, &r, &m, &q_all, &n_ent)) {
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOnnnnnn", &om, &og, &oh, &oc, &ox, &ou, &ocols, &os,
+                          &os0, &n_samp, &n, &r, &m, &q_all, &n_ent)) {
         return NULL;
     }
-    PyObject *objs[8] = {om, og, oh, oc, ox, ou, ocols, os};
-    const char *names[8] = {"M", "G", "H", "C", "X", "U", "cols", "S"};
-    const char kinds[8] = {'d', 'd', 'd', 'd', 'd', 'd', 'q', 'd'};
-    Py_ssize_t sizes[8] = {n * n, n_ent * n * n, n_ent * n * r, m * n, n_samp * n, n_samp * r,
-                           n_ent, n_samp * m * q_all};
-    Py_buffer v[8];
+    PyObject *objs[9] = {om, og, oh, oc, ox, ou, ocols, os, os0};
+    const char *names[9] = {"M", "G", "H", "C", "X", "U", "cols", "S", "s0"};
+    const char kinds[9] = {'d', 'd', 'd', 'd', 'd', 'd', 'q', 'd', 'd'};
+    Py_ssize_t sizes[9] = {n * n, n_ent * n * n, n_ent * n * r, m * n, n_samp * n, n_samp * r,
+                           n_ent, n_samp * m * q_all, n_ent * n};
+    Py_buffer v[9];
     int got = 0;
     PyObject *ret = NULL;
-    for (; got < 8; got++) {
-        if (get_buffer(objs[got], &v[got], got == 7, kinds[got], names[got]) != 0) {
+    if (n_samp < 0 || n < 0 || r < 0 || m < 0 || q_all < 0 || n_ent < 0) {
+        PyErr_SetString(PyExc_ValueError, "sizes must be >= 0");
+        return NULL;
+    }
+    for (; got < 9; got++) {
+        if (get_buffer(objs[got], &v[got], got >= 7, kinds[got], names[got]) != 0) {
             goto done;
         }
         if (check_len(&v[got], sizes[got], names[got]) != 0) {
@@ -228,6 +230,7 @@ sensitivity(PyObject *self, PyObject *args)
     const double *X = (const double *)v[4].buf, *U = (const double *)v[5].buf;
     const int64_t *cols = (const int64_t *)v[6].buf;
     double *S = (double *)v[7].buf;
+    double *state = (double *)v[8].buf;      /* per entry its state between chunks */
     for (Py_ssize_t k = 0; k < n_ent; k++) {
         if (cols[k] < 0 || cols[k] >= q_all) {
             PyErr_Format(PyExc_ValueError, "cols[%zd] = %lld is outside 0 .. %zd", k,
@@ -235,11 +238,10 @@ sensitivity(PyObject *self, PyObject *args)
             goto done;
         }
     }
-    /* per entry its sensitivity state between chunks, then scratch for large models */
-    double *state = PyMem_Calloc((size_t)(n_ent * n + 2 * n + 1), sizeof(double));
+    double *tmp_big = PyMem_Calloc((size_t)(2 * n + 1), sizeof(double));  /* large models */
     unsigned char *use = PyMem_Calloc((size_t)(2 * n_ent + 1), 1);
-    if (state == NULL || use == NULL) {
-        PyMem_Free(state);
+    if (tmp_big == NULL || use == NULL) {
+        PyMem_Free(tmp_big);
         PyMem_Free(use);
         PyErr_NoMemory();
         goto done;
@@ -252,7 +254,6 @@ sensitivity(PyObject *self, PyObject *args)
             use[2 * k + 1] |= H[k * n * r + i] != 0.0;
         }
     }
-    double *tmp_big = state + n_ent * n;
     Py_BEGIN_ALLOW_THREADS
     switch (n) {
     case 1: SENS_LOOP(1); break;
@@ -266,7 +267,7 @@ sensitivity(PyObject *self, PyObject *args)
     default: SENS_LOOP(n); break;
     }
     Py_END_ALLOW_THREADS
-    PyMem_Free(state);
+    PyMem_Free(tmp_big);
     PyMem_Free(use);
     ret = Py_None;
     Py_INCREF(ret);

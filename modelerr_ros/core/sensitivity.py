@@ -153,32 +153,39 @@ def recursion(Ad: np.ndarray, rhs: np.ndarray, ab: np.ndarray | None = None) -> 
 
 
 def _entry_sensitivities(M: np.ndarray, G: np.ndarray, H: np.ndarray, C: np.ndarray,
-                         x: np.ndarray, u: np.ndarray, cols: np.ndarray, S: np.ndarray) -> None:
+                         x: np.ndarray, u: np.ndarray, cols: np.ndarray, S: np.ndarray,
+                         s0: np.ndarray | None = None) -> np.ndarray:
     """
     Write ``C s_k(p)`` into ``S[:, :, cols[k]]`` for ``s_k(p+1) = M s_k(p) + G_k x + H_k u``.
 
-    Zero initial sensitivity states; ``S`` (N, m, Q) C-contiguous. One pass of the compiled
-    kernel, or the forcing products and the banded solve in NumPy.
+    ``S`` (N, m, Q) is C-contiguous; ``s0`` (K, n) the initial sensitivity states (default
+    zero). Returns ``s_k(N)`` (K, n), where a following segment starts. One pass of the
+    compiled kernel, or the forcing products and the banded solve in NumPy.
     """
     N, m, Q = S.shape
     K, n = G.shape[0], M.shape[0]
     r = u.shape[1]
-    if K == 0:
-        return
+    state = np.zeros((K, n)) if s0 is None else np.array(s0, dtype=float).reshape(K, n)
+    if K == 0 or N == 0:
+        return state
+    f = np.ascontiguousarray
     if _kernels is not None and n:
-        f = np.ascontiguousarray
         _kernels.sensitivity(f(M, dtype=float), f(G, dtype=float), f(H, dtype=float),
                              f(C, dtype=float), f(x, dtype=float), f(u, dtype=float),
-                             f(cols, dtype=np.int64), S, N, n, r, m, Q, K)
-        return
+                             f(cols, dtype=np.int64), S, state, N, n, r, m, Q, K)
+        return state
     s = np.empty((K, N, n))
-    s[:, 0] = 0.0
+    s[:, 0] = state
     for k in range(K):
         np.matmul(x[:N - 1], G[k].T, out=s[k, 1:])
         if H.size and np.any(H[k]):
             s[k, 1:] += u[:N - 1] @ H[k].T
     recursion(M, s)
     S[:, :, cols] = (s @ C.T).transpose(1, 2, 0)
+    last = s[:, N - 1] @ M.T + np.einsum('kab,b->ka', G, x[N - 1])
+    if H.size:
+        last += np.einsum('kab,b->ka', H, u[N - 1])
+    return last
 
 
 def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None,

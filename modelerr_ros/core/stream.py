@@ -50,6 +50,7 @@ import zipfile
 import numpy as np
 import numpy.typing as npt
 
+from . import sensitivity as _sens
 from .correction import solve_normal
 from .errors import DataError, EstimateError, InfeasibleError, ModelError
 from .estimate import (
@@ -546,6 +547,22 @@ def _blocks(X: np.ndarray, L: int, B: int, fill: float = np.nan) -> np.ndarray:
     return out.reshape((B, L) + X.shape[1:]).swapaxes(0, 1)
 
 
+def _kernel_states(A: np.ndarray, AT: np.ndarray, Fx: np.ndarray, x: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    States ``z(p+1) = A z(p) + Fx(p)`` of one segment from ``z(0) = x`` (the compiled kernel).
+
+    Returns the states (G, d) in sample order and ``z(G)`` (1, d), where the next segment
+    starts.
+    """
+    G, d = Fx.shape
+    Z = np.empty((1, G, d))
+    Z[0, 0] = x.reshape(d)
+    Z[0, 1:] = Fx[:G - 1]
+    _sens.recursion(A, Z)
+    return Z[0], (Z[0, G - 1] @ AT + Fx[G - 1]).reshape(1, d)
+
+
 @dataclass
 class SegmentState:
     """Where a record's simulation stands: its next sample and the states there."""
@@ -584,9 +601,23 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
         first, x, s = state.count, state.x, state.s
     Ps: dict[int, np.ndarray] = {}
     CPs: dict[int, np.ndarray] = {}
+    kernel = _sens._kernels is not None
+    AdT = _ct(Ad)
+    H = disc.H if disc.H.size else np.zeros((Qd, n, model.r))
     for a in range(first, N, segment):
         b = min(N, a + segment)
         G = b - a
+        if kernel:
+            # one pass of the compiled kernel per segment, in sample order (one block of G)
+            Us = np.ascontiguousarray(u[a:b], dtype=float)
+            X, x = _kernel_states(Ad, AdT, Us @ BdT, x)
+            S = np.empty((G, m, Q)) if all_dyn else np.zeros((G, m, Q))
+            if Qd:
+                s = _sens._entry_sensitivities(Ad, disc.G, H, C, X, Us, dyn, S, s)
+            for q, e in static:
+                S[:, e.row, q] = X[:, e.col] if e.matrix == 'C' else Us[:, e.col]
+            yield a, b, (X @ CT + Us @ DT)[:, None], S[:, None]
+            continue
         L = block_length(G)
         B = -(-G // L)
         if L not in Ps:
@@ -673,10 +704,24 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
             F[..., q, :] = -(w * fin[..., e.row])[..., None] * Lg[:, e.row]
         return F, Dt
 
+    kernel = _sens._kernels is not None
+    if kernel:
+        MT = _ct(M)
+        Gq, Hq = _sens._predictor_matrices(model, disc, Lg)
+        every = np.arange(Q)
+
     def scan(lo: int, hi: int, x: np.ndarray, s: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Block scans over samples ``lo .. hi-1``, every output present (block layout)."""
         G = hi - lo
+        if kernel:
+            # the compiled kernel: sample order, as one block of G samples
+            Us = np.ascontiguousarray(u[lo:hi], dtype=float)
+            X, x = _kernel_states(M, MT, Us @ BuT + y[lo:hi] @ LT, x)
+            S = np.empty((G, m, Q))
+            s = _sens._entry_sensitivities(M, Gq, Hq, C, X, Us, every, S, s)
+            _sens._add_direct(model, X, Us, S)
+            return (X @ CT + Us @ DT)[:, None], S[:, None], x, s
         Lb = block_length(G)
         B = -(-G // Lb)
         if Lb not in Ps:
