@@ -8,6 +8,10 @@
   <maintainer email="modelerr-ros@example.com">modelerr_ros developers</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- the compiled sensitivity kernel (plain C; without a compiler the package runs the
+       same recursions in NumPy) -->
+  <build_depend>python3-dev</build_depend>
+
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
