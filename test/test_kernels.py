@@ -20,6 +20,7 @@ Both paths stay in the package: the NumPy one runs where no compiler was found a
 
 from conftest import random_input
 from modelerr_ros.core import sensitivity as se
+from modelerr_ros.core.correction import normal_terms
 from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.core.solver import estimate, EstimateOptions
 from modelerr_ros.examples import f16
@@ -174,3 +175,72 @@ def test_recurse_refuses_bad_buffers(args, match):
         return
     with pytest.raises(ValueError, match=match):
         se._kernels.recurse(*args)
+
+
+TERM_CASES = {
+    'f16 open loop': ('f16', None, 0, False),
+    'f16 observer settling': ('observer', None, 87, False),
+    'C and D entries, output weights': ('random', [1.0, 0.5, 2.0], 0, False),
+    'missing outputs, open loop': ('random', None, 10, True),
+}
+
+
+@pytest.mark.parametrize('case', list(TERM_CASES), ids=list(TERM_CASES))
+def test_least_squares_terms_equal_normal_terms_of_the_rows(case):
+    which, ow, settle, missing = TERM_CASES[case]
+    if which == 'random':
+        model = _random_model(3)
+        N = 900
+        U = random_input(N, model.r, 4)
+        Y = se.sensitivities(model, U).yn + 0.01 * random_input(N, model.m, 5)
+        gain = None
+    else:
+        model = f16.f16_model() if which == 'f16' else f16.f16_observer_model()
+        rec, _ = f16.simulate(duration=300.0, seed=6, noise=which == 'observer', model=model)
+        U, Y = rec.u, np.array(rec.y)
+        info = model.observer_info()
+        gain = None if info is None else info.L
+    if missing:
+        Y[40:45, 1] = np.nan
+        Y[100] = np.nan
+    disc = model.discretize()
+    kw = {} if gain is None else {'y': Y, 'gain': gain}
+    sens = se.sensitivities(model, U, disc=disc, rapid=False, **kw)
+    e = Y - sens.yn
+    e[:settle] = np.nan
+    miss = np.isnan(e)
+    W = model.weights
+    A0, r0 = normal_terms(np.where(miss[..., None], 0.0, sens.S), np.where(miss, 0.0, e), W,
+                          ow)
+    A1, r1 = se.least_squares_terms(model, disc, U, Y, gain=gain, settle=settle,
+                                    output_weights=ow)
+    # sums in another order (chunks of samples, row by row) than the BLAS products
+    np.testing.assert_allclose(A1 / np.outer(W, W), A0, rtol=1e-11, atol=1e-13 * abs(A0).max())
+    np.testing.assert_allclose(r1 / W, r0, rtol=1e-11, atol=1e-13 * abs(r0).max())
+
+
+def test_least_squares_terms_decline_what_the_kernel_cannot_do(numpy_only):
+    model = f16.f16_model()
+    rec, _ = f16.simulate(duration=60.0, seed=1, model=model)
+    assert se.least_squares_terms(model, model.discretize(), rec.u, rec.y) is None
+
+
+def test_least_squares_terms_decline_a_predictor_with_a_missing_output():
+    model = f16.f16_observer_model()
+    rec, _ = f16.simulate(duration=60.0, seed=1, noise=True, model=model)
+    Y = np.array(rec.y)
+    Y[7, 0] = np.nan
+    got = se.least_squares_terms(model, model.discretize(), rec.u, Y,
+                                 gain=model.observer_info().L)
+    assert got is None
+
+
+def test_observer_estimate_equals_numpy_path():
+    model = f16.f16_observer_model()
+    rec, _ = f16.simulate(duration=400.0, seed=2, noise=True, model=model)
+    fast, slow = _both(lambda: estimate(model, [rec], EstimateOptions()))
+    for name in ('tolerance', 'correction'):
+        np.testing.assert_allclose([getattr(p, name) for p in fast.parameters],
+                                   [getattr(p, name) for p in slow.parameters], rtol=1e-9,
+                                   err_msg=name)
+    assert fast.correction.iterations == slow.correction.iterations

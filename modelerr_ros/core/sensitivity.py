@@ -441,6 +441,67 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
     return Sensitivities(x=x, yn=yn, S=S, coef=coef)
 
 
+def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLike,
+                        y: npt.ArrayLike, x0: npt.ArrayLike | None = None,
+                        gain: npt.ArrayLike | None = None, settle: int = 0,
+                        output_weights: npt.ArrayLike | None = None
+                        ) -> tuple[np.ndarray, np.ndarray] | None:
+    """
+    One record's least-squares sums ``(S^T S, S^T e)`` without keeping its sensitivities.
+
+    The sums of :func:`modelerr_ros.core.correction.normal_terms` before its ``1/W``
+    scaling: ``S`` the signed sensitivities of :func:`sensitivities` (the one-step predictor's
+    with ``gain``), ``e = y - yn``, every row weighted by its output's weight, rows where
+    ``y`` is missing (NaN) or among the first ``settle`` samples left out. The compiled
+    kernel sums the rows a chunk of samples at a time, so the (N, m, Q) array is never
+    built: what every correction step but the last needs.
+
+    Returns None where the kernel does not apply (not compiled, or a predictor with a
+    missing output, whose transition changes at that sample): the caller then takes
+    :func:`sensitivities` and ``normal_terms``.
+    """
+    U = np.ascontiguousarray(u, dtype=float)
+    Y = np.asarray(y, dtype=float)
+    N, n, m, Q = U.shape[0], model.n, model.m, model.Q
+    if _kernels is None or n == 0 or U.shape != (N, model.r) or Y.shape != (N, m):
+        return None
+    z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
+    C, D = model.C, model.D
+    fin = np.isfinite(Y)
+    if gain is None:
+        x = lti_columns(disc.Ad, (U @ disc.Bd.T)[None], z0[None])[0]
+        dyn = model.dynamic_index
+        M, G = disc.Ad, disc.G
+        H = disc.H if disc.H.size else np.zeros((dyn.size, n, model.r))
+    else:
+        if not fin.all():
+            return None
+        L = np.asarray(gain, dtype=float)
+        M = disc.Ad - L @ C
+        x = lti_columns(M, (U @ (disc.Bd - L @ D).T + Y @ L.T)[None], z0[None])[0]
+        dyn = np.arange(Q)
+        G, H = _predictor_matrices(model, disc, L)
+    e = Y - (x @ C.T + U @ D.T)
+    ok = np.isfinite(e)
+    if settle:
+        ok[:settle] = False
+    ow = np.ones(m) if output_weights is None else np.asarray(output_weights, dtype=float)
+    Om = np.where(ok, ow[None, :], 0.0)
+    E = np.where(ok, e, 0.0) * Om
+    direct = [(q, e_.row, e_.col if e_.matrix == 'C' else n + e_.col)
+              for q, e_ in enumerate(model.uncertain) if e_.matrix in ('C', 'D')]
+    dq, dor, dsrc = (np.array([d[i] for d in direct], dtype=np.int64) for i in range(3))
+    A = np.zeros((Q, Q))
+    r = np.zeros(Q)
+    f = np.ascontiguousarray
+    _kernels.sensitivity_terms(
+        f(M, dtype=float), f(G, dtype=float), f(H, dtype=float), f(C, dtype=float), x, U,
+        f(dyn, dtype=np.int64), E, Om, dq, dor, dsrc, np.zeros((dyn.size, n)), A, r,
+        N, n, model.r, m, Q, int(dyn.size))
+    A = np.triu(A) + np.triu(A, 1).T
+    return A, r
+
+
 def _entry_forcing(model: LinearModel, disc: Discretization, L: np.ndarray, x: np.ndarray,
                    u: np.ndarray, fin: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
     """

@@ -26,7 +26,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .correction import correction_step
+from .correction import correction_step, solve_normal, sum_terms
 from .errors import DataError, InfeasibleError, ModelError
 from .estimate import (
     CorrectionInfo, Coverage, Estimate, LPSummary, Outlier, ParameterEstimate, RecordInfo,
@@ -35,7 +35,7 @@ from .initial import estimate_x0
 from .lp import METHODS, solve_tolerances
 from .model import LinearModel
 from .records import Record
-from .sensitivity import Sensitivities, sensitivities
+from .sensitivity import least_squares_terms, Sensitivities, sensitivities
 
 COVERAGE_RTOL = 1e-9
 HEURISTIC_MERGE = 3  # adjacent samples per representative (the paper: 7500 -> 2500)
@@ -277,6 +277,30 @@ class _Runs:
         return checked_observer(self.model, current, [r.N for r in self.records],
                                 lambda: current.observer_info(disc))
 
+    def terms(self, current: LinearModel, disc, info, W: np.ndarray,
+              stage: str | None = None) -> list[tuple[np.ndarray, np.ndarray]] | None:
+        """
+        Every record's least-squares terms under ``current``, or None.
+
+        As :func:`modelerr_ros.core.correction.normal_terms` of :meth:`simulate`'s
+        sensitivities (settling samples and missing outputs left out), summed by the compiled
+        kernel without keeping the rows (``W``: the nominal model's weights); None when it
+        does not apply to some record (then :meth:`simulate` is taken).
+        """
+        settings = current.correction
+        settle = 0 if info is None else int(info.settle)
+        out = []
+        for k, (r, x0) in enumerate(zip(self.records, self.x0s)):
+            got = least_squares_terms(current, disc, r.u, r.y, x0,
+                                      None if info is None else info.L, settle,
+                                      settings.output_weights)
+            if got is None:
+                return None
+            out.append((got[0] / np.outer(W, W), got[1] / W))
+            if stage is not None and self.progress is not None:
+                self.progress(stage, k + 1, len(self.records))
+        return out
+
     def simulate(self, current: LinearModel, disc, info, rapid: bool = True,
                  stage: str | None = None) -> list[Sensitivities]:
         """
@@ -324,13 +348,16 @@ def checked_options(model: LinearModel, opts: EstimateOptions) -> tuple[LinearMo
 
 
 def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
-             max_it: int, progress: Progress | None):
+             max_it: int, progress: Progress | None,
+             terms: list[tuple[np.ndarray, np.ndarray]] | None = None):
     """
     Iterate the constant correction (paper Eqs. 23-24) from the sensitivities ``sens``.
 
-    ``sens`` is replaced in place by the last re-simulation (the old rows are released before
-    the new ones are built: peak memory). Returns the correction, its steps (largest
-    relative change), whether it converged, the corrected model and its predictor.
+    ``terms``: the records' least-squares terms instead (:meth:`_Runs.terms`, ``sens``
+    empty). Every re-simulation but the last gives only terms when the kernel can; the last
+    one (converged, or the iteration limit) replaces ``sens`` in place (the old rows are
+    released before the new ones are built: peak memory). Returns the correction, its steps
+    (largest relative change), whether it converged, the corrected model and its predictor.
     """
     settings = model.correction
     W = model.weights
@@ -340,10 +367,14 @@ def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
     if progress is not None:
         progress('correction', 0, max_it)
     for it in range(max_it):
-        S_list, e_list = _masked(sens, runs.records, 0 if info is None else info.settle)
-        d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
-        del S_list, e_list
+        if terms is None:
+            S_list, e_list = _masked(sens, runs.records, 0 if info is None else info.settle)
+            d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
+            del S_list, e_list
+        else:
+            d = solve_normal(*sum_terms(terms, model.Q), W, settings.g, c)
         sens.clear()
+        terms = None
         c = c + d
         steps.append(float(np.max(np.abs(W * d))))
         current = corrected_model(model, c)
@@ -351,7 +382,11 @@ def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
         info = runs.observer(current, disc)
         runs.refit(current, disc)
         done = steps[-1] <= settings.tol
-        sens.extend(runs.simulate(current, disc, info, rapid=done or it == max_it - 1))
+        final = done or it == max_it - 1
+        if not final:
+            terms = runs.terms(current, disc, info, W)
+        if terms is None:
+            sens.extend(runs.simulate(current, disc, info, rapid=final))
         if progress is not None:
             progress('correction', it + 1, max_it)
         if done:
@@ -432,10 +467,14 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     t0 = time.perf_counter()
     disc = model.discretize()
     info = runs.observer(model, disc)
+    terms = None
     if base is None:
         runs.refit(model, disc)
-        sens = runs.simulate(model, disc, info, rapid=not (do_corr and max_it > 0),
-                             stage='sensitivities')
+        if do_corr and max_it > 0:
+            # only the correction's least-squares terms: the kernel sums them directly
+            terms = runs.terms(model, disc, info, model.weights, stage='sensitivities')
+        sens = [] if terms is not None else runs.simulate(
+            model, disc, info, rapid=not (do_corr and max_it > 0), stage='sensitivities')
     else:
         sens = list(base)
     timings['sensitivities'] = time.perf_counter() - t0
@@ -444,7 +483,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     c, steps, converged, current = np.zeros(model.Q), [], False, model
     if do_corr:
         c, steps, converged, current, info = _correct(model, runs, sens, info, max_it,
-                                                      progress)
+                                                      progress, terms)
     timings['correction'] = time.perf_counter() - t0
 
     noise = model.noise if info is None else info.allowance
