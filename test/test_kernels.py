@@ -244,3 +244,76 @@ def test_observer_estimate_equals_numpy_path():
                                    [getattr(p, name) for p in slow.parameters], rtol=1e-9,
                                    err_msg=name)
     assert fast.correction.iterations == slow.correction.iterations
+
+
+def _parse(text: bytes, ncols: int, rows: int | None = None):
+    out = np.full((text.count(b'\n') + 1 if rows is None else rows, ncols), -7.0)
+    k = se._kernels.parse_csv(text, ncols, out)
+    return k, out[:max(k, 0)]
+
+
+GOOD = {
+    'LF': (b'1,2\n3,4\n', [[1, 2], [3, 4]]),
+    'CRLF, no final newline': (b'1,2\r\n3,4', [[1, 2], [3, 4]]),
+    'spaces around fields': (b' 1 , 2\n', [[1, 2]]),
+    'signs, points, exponents': (b'+.5,-5.\n1e3,-2.5E-3\n', [[0.5, -5.0], [1e3, -2.5e-3]]),
+    'seventeen digits': (b'0.30000000000000004,-1.2345678901234567e-300\n',
+                         [[0.30000000000000004, -1.2345678901234567e-300]]),
+    'subnormal and overflow as float()': (b'4.9e-324,1e999\n', [[5e-324, float('inf')]]),
+}
+
+
+@pytest.mark.parametrize('case', list(GOOD), ids=list(GOOD))
+def test_parse_csv_reads_plain_decimals_as_float_does(case):
+    text, want = GOOD[case]
+    k, got = _parse(text, 2)
+    assert k == len(want)
+    np.testing.assert_array_equal(got, np.array(want, dtype=float))
+
+
+def test_parse_csv_rounds_as_python_float():
+    rng = np.random.default_rng(11)
+    vals = rng.normal(size=3000) * 10.0 ** rng.integers(-300, 300, size=3000)
+    fields = [repr(float(v)) for v in vals] + [f'{v:.6e}' for v in vals[:500]] + \
+        [f'{v:.25f}' for v in vals[:200] if abs(v) < 1e20]
+    text = ('\n'.join(fields) + '\n').encode()
+    k, got = _parse(text, 1)
+    assert k == len(fields)
+    assert got[:, 0].tolist() == [float(f) for f in fields]
+
+
+BAD_LINES = {
+    'nan': (b'1,2\nnan,3\n', 1),
+    'inf': (b'inf,1\n', 0),
+    'hex': (b'1,2\n3,0x1p3\n', 1),
+    'underscores': (b'1_000,2\n', 0),
+    'empty cell': (b'1,\n', 0),
+    'extra field': (b'1,2,3\n', 0),
+    'missing field': (b'1,2\n3\n', 1),
+    'blank line': (b'1,2\n\n3,4\n', 1),
+    'lone CR': (b'1,2\r3,4\n', 0),
+    'tab separator': (b'1\t2\n', 0),
+    'quoted': (b'"1",2\n', 0),
+    'exponent without digits': (b'1e,2\n', 0),
+    'a sign alone': (b'-,2\n', 0),
+}
+
+
+@pytest.mark.parametrize('case', list(BAD_LINES), ids=list(BAD_LINES))
+def test_parse_csv_names_the_first_line_it_cannot_read(case):
+    text, line = BAD_LINES[case]
+    assert _parse(text, 2)[0] == -(line + 1)
+
+
+def test_parse_csv_stops_at_the_capacity_of_out():
+    assert _parse(b'1,2\n3,4\n5,6\n', 2, rows=2)[0] == -3
+
+
+@pytest.mark.parametrize('args, match', [
+    ((b'1\n', 0, np.zeros(2)), 'ncols must be >= 1'),
+    ((b'1\n', 1, np.zeros(2, dtype=np.int64)), 'out: expected float64'),
+    (('1\n', 1, np.zeros(2)), 'bytes-like'),
+], ids=['no columns', 'integer output', 'text not bytes'])
+def test_parse_csv_refuses_bad_arguments(args, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        se._kernels.parse_csv(*args)

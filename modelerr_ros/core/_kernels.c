@@ -31,6 +31,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 static int
@@ -423,10 +424,144 @@ done:
     return ret;
 }
 
+/* One field of plain decimal notation: [+-]digits[.digits][(e|E)[+-]digits], at least one
+ * digit before the exponent. Returns its length, 0 for anything else. */
+static Py_ssize_t
+decimal_token(const char *p, const char *end)
+{
+    const char *q = p;
+    int digits = 0;
+    if (q < end && (*q == '+' || *q == '-')) {
+        q++;
+    }
+    while (q < end && *q >= '0' && *q <= '9') {
+        q++;
+        digits++;
+    }
+    if (q < end && *q == '.') {
+        q++;
+        while (q < end && *q >= '0' && *q <= '9') {
+            q++;
+            digits++;
+        }
+    }
+    if (!digits) {
+        return 0;
+    }
+    if (q < end && (*q == 'e' || *q == 'E')) {
+        const char *e = q + 1;
+        if (e < end && (*e == '+' || *e == '-')) {
+            e++;
+        }
+        const char *d0 = e;
+        while (e < end && *e >= '0' && *e <= '9') {
+            e++;
+        }
+        if (e == d0) {
+            return 0;
+        }
+        q = e;
+    }
+    return q - p;
+}
+
+PyDoc_STRVAR(parse_csv_doc,
+"parse_csv(data, ncols, out) -> rows\n"
+"\n"
+"Parse lines of ncols comma-separated numbers in plain decimal notation (spaces around a\n"
+"field allowed; lines end with LF or CRLF; the last may lack it) into out (float64, C order,\n"
+"at least rows * ncols values), correctly rounded as Python's float() does. Returns the\n"
+"number of rows, or -(k + 1) when line k (0-based) is not such a line (an empty line, another\n"
+"field count, a field that is not plain decimal: nan, inf, hex, digits with underscores, an\n"
+"empty cell), or -(capacity + 1) when out holds fewer rows than there are lines.");
+
+static PyObject *
+parse_csv(PyObject *self, PyObject *args)
+{
+    Py_buffer data, out;
+    Py_ssize_t ncols;
+    if (!PyArg_ParseTuple(args, "y*nO", &data, &ncols, &self)) {
+        return NULL;
+    }
+    if (get_buffer(self, &out, 1, 'd', "out") != 0) {
+        PyBuffer_Release(&data);
+        return NULL;
+    }
+    if (ncols < 1) {
+        PyBuffer_Release(&data);
+        PyBuffer_Release(&out);
+        PyErr_SetString(PyExc_ValueError, "ncols must be >= 1");
+        return NULL;
+    }
+    const char *p = (const char *)data.buf, *end = p + data.len;
+    double *o = (double *)out.buf;
+    const Py_ssize_t capacity = out.len / 8 / ncols;
+    Py_ssize_t rows = 0, bad = -1;
+    char tok[80];
+    Py_BEGIN_ALLOW_THREADS
+    while (p < end) {
+        if (rows >= capacity) {
+            bad = capacity;
+            break;
+        }
+        for (Py_ssize_t c = 0; c < ncols; c++) {
+            while (p < end && *p == ' ') {
+                p++;
+            }
+            Py_ssize_t len = decimal_token(p, end);
+            if (len == 0 || len >= (Py_ssize_t)sizeof(tok)) {
+                bad = rows;
+                goto stop;
+            }
+            memcpy(tok, p, (size_t)len);
+            tok[len] = '\0';
+            char *stop = NULL;
+            double v = strtod(tok, &stop);
+            if (stop != tok + len) {            /* a locale whose decimal point is not '.' */
+                bad = rows;
+                goto stop;
+            }
+            o[rows * ncols + c] = v;
+            p += len;
+            while (p < end && *p == ' ') {
+                p++;
+            }
+            if (c + 1 < ncols) {
+                if (p >= end || *p != ',') {
+                    bad = rows;
+                    goto stop;
+                }
+                p++;
+            }
+        }
+        if (p < end && *p == '\r') {
+            p++;
+            if (p >= end || *p != '\n') {
+                bad = rows;
+                break;
+            }
+        }
+        if (p < end) {
+            if (*p != '\n') {
+                bad = rows;
+                break;
+            }
+            p++;
+        }
+        rows++;
+    }
+stop:
+    Py_END_ALLOW_THREADS
+    PyBuffer_Release(&data);
+    PyBuffer_Release(&out);
+    return PyLong_FromSsize_t(bad >= 0 ? -(bad + 1) : rows);
+}
+
 static PyMethodDef methods[] = {
     {"recurse", recurse, METH_VARARGS, recurse_doc},
     {"sensitivity", sensitivity, METH_VARARGS, sensitivity_doc},
     {"sensitivity_terms", sensitivity_terms, METH_VARARGS, sensitivity_terms_doc},
+    {"parse_csv", parse_csv, METH_VARARGS, parse_csv_doc},
     {NULL, NULL, 0, NULL},
 };
 
