@@ -126,21 +126,13 @@ recurse(PyObject *self, PyObject *args)
  * state in registers (the state count NS a constant for small models, so the compiler
  * unrolls the products). Per sample: the output row, then the update s <- M s + G x + H u
  * (forcing first, then M's columns in order).
- *
- * TERMS (a constant) 0: the rows go to S (N, m, Q). 1: S is one chunk of scratch; after each
- * chunk the direct terms are added (nd of them: S[p, dor, dq] += [X U][p, dsrc]) and the
- * chunk's weighted rows are summed into A (Q, Q) += w^2 S^T S and rv (Q) += w S^T E, with
- * the weight w = Om[p, o] of each row (0: no row) and E the weighted residual.
  */
 #define SENS_CHUNK 256
-#define SENS_LOOP(NS, TERMS)                                                              \
+#define SENS_LOOP(NS)                                                              \
     do {                                                                                  \
         const Py_ssize_t ns_ = (NS);                                                      \
         for (Py_ssize_t p0 = 0; p0 < n_samp; p0 += SENS_CHUNK) {                          \
             const Py_ssize_t p1 = n_samp - p0 < SENS_CHUNK ? n_samp : p0 + SENS_CHUNK;    \
-            if ((TERMS) && nd) {                                                          \
-                memset(S, 0, (size_t)((p1 - p0) * m * q_all) * sizeof(double));           \
-            }                                                                             \
             for (Py_ssize_t k = 0; k < n_ent; k++) {                                      \
                 double s[(NS) > 0 && (NS) <= 8 ? (NS) : 1];                               \
                 double t[(NS) > 0 && (NS) <= 8 ? (NS) : 1];                               \
@@ -150,7 +142,7 @@ recurse(PyObject *self, PyObject *args)
                 const double *restrict gk = G + k * ns_ * ns_;                            \
                 const double *restrict hk = H + k * ns_ * r;                              \
                 const int ug = use[2 * k], uh = use[2 * k + 1];                           \
-                double *restrict out = S + cols[k] - ((TERMS) ? p0 * m * q_all : 0);      \
+                double *restrict out = S + cols[k];                                       \
                 for (Py_ssize_t i = 0; i < ns_; i++) {                                    \
                     sk[i] = keep[i];                                                      \
                 }                                                                         \
@@ -191,49 +183,20 @@ recurse(PyObject *self, PyObject *args)
                     keep[i] = sk[i];                                                      \
                 }                                                                         \
             }                                                                             \
-            if (TERMS) {                                                                  \
-                for (Py_ssize_t p = p0; p < p1; p++) {                                    \
-                    double *restrict srow = S + (p - p0) * m * q_all;                     \
-                    for (Py_ssize_t d = 0; d < nd; d++) {                                 \
-                        const Py_ssize_t src = dsrc[d];                                   \
-                        srow[dor[d] * q_all + dq[d]] +=                                   \
-                            src < ns_ ? X[p * ns_ + src] : U[p * r + (src - ns_)];        \
-                    }                                                                     \
-                    for (Py_ssize_t o = 0; o < m; o++) {                                  \
-                        const double w = Om[p * m + o];                                   \
-                        if (w == 0.0) {                                                   \
-                            continue;                                                     \
-                        }                                                                 \
-                        const double ew = E[p * m + o];                                   \
-                        double *restrict v = srow + o * q_all;                            \
-                        for (Py_ssize_t q = 0; q < q_all; q++) {                          \
-                            v[q] *= w;                                                    \
-                        }                                                                 \
-                        for (Py_ssize_t q = 0; q < q_all; q++) {                          \
-                            const double vq = v[q];                                       \
-                            double *restrict aq = A + q * q_all;                          \
-                            for (Py_ssize_t q2 = q; q2 < q_all; q2++) {                   \
-                                aq[q2] += vq * v[q2];                                     \
-                            }                                                             \
-                            rv[q] += vq * ew;                                             \
-                        }                                                                 \
-                    }                                                                     \
-                }                                                                         \
-            }                                                                             \
         }                                                                                 \
     } while (0)
 
-#define SENS_SWITCH(TERMS)                                                                \
+#define SENS_SWITCH()                                                                     \
     switch (n) {                                                                          \
-    case 1: SENS_LOOP(1, TERMS); break;                                                   \
-    case 2: SENS_LOOP(2, TERMS); break;                                                   \
-    case 3: SENS_LOOP(3, TERMS); break;                                                   \
-    case 4: SENS_LOOP(4, TERMS); break;                                                   \
-    case 5: SENS_LOOP(5, TERMS); break;                                                   \
-    case 6: SENS_LOOP(6, TERMS); break;                                                   \
-    case 7: SENS_LOOP(7, TERMS); break;                                                   \
-    case 8: SENS_LOOP(8, TERMS); break;                                                   \
-    default: SENS_LOOP(n, TERMS); break;                                                  \
+    case 1: SENS_LOOP(1); break;                                                          \
+    case 2: SENS_LOOP(2); break;                                                          \
+    case 3: SENS_LOOP(3); break;                                                          \
+    case 4: SENS_LOOP(4); break;                                                          \
+    case 5: SENS_LOOP(5); break;                                                          \
+    case 6: SENS_LOOP(6); break;                                                          \
+    case 7: SENS_LOOP(7); break;                                                          \
+    case 8: SENS_LOOP(8); break;                                                          \
+    default: SENS_LOOP(n); break;                                                         \
     }
 
 PyDoc_STRVAR(sensitivity_doc,
@@ -282,11 +245,6 @@ sensitivity(PyObject *self, PyObject *args)
     const int64_t *cols = (const int64_t *)v[6].buf;
     double *S = (double *)v[7].buf;
     double *state = (double *)v[8].buf;      /* per entry its state between chunks */
-    const double *E = NULL, *Om = NULL;      /* the row sums' inputs: unused here */
-    const int64_t *dq = NULL, *dor = NULL, *dsrc = NULL;
-    double *A = NULL, *rv = NULL;
-    const Py_ssize_t nd = 0;
-    (void)E, (void)Om, (void)dq, (void)dor, (void)dsrc, (void)A, (void)rv;
     for (Py_ssize_t k = 0; k < n_ent; k++) {
         if (cols[k] < 0 || cols[k] >= q_all) {
             PyErr_Format(PyExc_ValueError, "cols[%zd] = %lld is outside 0 .. %zd", k,
@@ -311,7 +269,7 @@ sensitivity(PyObject *self, PyObject *args)
         }
     }
     Py_BEGIN_ALLOW_THREADS
-    SENS_SWITCH(0)
+    SENS_SWITCH()
     Py_END_ALLOW_THREADS
     PyMem_Free(tmp_big);
     PyMem_Free(use);
@@ -324,105 +282,6 @@ done:
     return ret;
 }
 
-PyDoc_STRVAR(sensitivity_terms_doc,
-"sensitivity_terms(M, G, H, C, X, U, cols, E, Om, dq, dor, dsrc, s0, A, rv, N, n, r, m, Q, K)\n"
-"\n"
-"The least-squares sums of the sensitivities without keeping them: the rows of\n"
-"sensitivity() (K entries in columns cols of Q), plus the direct terms\n"
-"S[p, dor[d], dq[d]] += [X U][p, dsrc[d]], weighted by Om (N, m) (0: no row), summed:\n"
-"A (Q, Q) += upper triangle of sum w^2 S[p, o]^T S[p, o], rv (Q) += sum w S[p, o] E[p, o]\n"
-"(E the weighted residual). s0 (K, n) in: initial states, out: s_k(N).");
-
-static PyObject *
-sensitivity_terms(PyObject *self, PyObject *args)
-{
-    PyObject *o[15];
-    Py_ssize_t n_samp, n, r, m, q_all, n_ent;
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOOOnnnnnn", &o[0], &o[1], &o[2], &o[3], &o[4],
-                          &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &o[12], &o[13],
-                          &o[14], &n_samp, &n, &r, &m, &q_all, &n_ent)) {
-        return NULL;
-    }
-    if (n_samp < 0 || n < 0 || r < 0 || m < 0 || q_all < 0 || n_ent < 0) {
-        PyErr_SetString(PyExc_ValueError, "sizes must be >= 0");
-        return NULL;
-    }
-    const char *names[15] = {"M", "G", "H", "C", "X", "U", "cols", "E", "Om", "dq", "dor",
-                             "dsrc", "s0", "A", "rv"};
-    const char kinds[15] = {'d', 'd', 'd', 'd', 'd', 'd', 'q', 'd', 'd', 'q', 'q', 'q', 'd',
-                            'd', 'd'};
-    Py_buffer v[15];
-    int got = 0;
-    PyObject *ret = NULL;
-    double *tmp_big = NULL, *S = NULL;
-    unsigned char *use = NULL;
-    for (; got < 15; got++) {
-        if (get_buffer(o[got], &v[got], got >= 12, kinds[got], names[got]) != 0) {
-            goto done;
-        }
-    }
-    const Py_ssize_t nd = v[9].len / 8;
-    Py_ssize_t sizes[15] = {n * n, n_ent * n * n, n_ent * n * r, m * n, n_samp * n,
-                            n_samp * r, n_ent, n_samp * m, n_samp * m, nd, nd, nd,
-                            n_ent * n, q_all * q_all, q_all};
-    for (int i = 0; i < 15; i++) {
-        if (check_len(&v[i], sizes[i], names[i]) != 0) {
-            goto done;
-        }
-    }
-    const double *M = (const double *)v[0].buf, *G = (const double *)v[1].buf;
-    const double *H = (const double *)v[2].buf, *C = (const double *)v[3].buf;
-    const double *X = (const double *)v[4].buf, *U = (const double *)v[5].buf;
-    const int64_t *cols = (const int64_t *)v[6].buf;
-    const double *E = (const double *)v[7].buf, *Om = (const double *)v[8].buf;
-    const int64_t *dq = (const int64_t *)v[9].buf, *dor = (const int64_t *)v[10].buf;
-    const int64_t *dsrc = (const int64_t *)v[11].buf;
-    double *state = (double *)v[12].buf, *A = (double *)v[13].buf, *rv = (double *)v[14].buf;
-    for (Py_ssize_t k = 0; k < n_ent; k++) {
-        if (cols[k] < 0 || cols[k] >= q_all) {
-            PyErr_Format(PyExc_ValueError, "cols[%zd] = %lld is outside 0 .. %zd", k,
-                         (long long)cols[k], q_all - 1);
-            goto done;
-        }
-    }
-    for (Py_ssize_t d = 0; d < nd; d++) {
-        if (dq[d] < 0 || dq[d] >= q_all || dor[d] < 0 || dor[d] >= m || dsrc[d] < 0
-                || dsrc[d] >= n + r) {
-            PyErr_Format(PyExc_ValueError, "direct term %zd (entry %lld, output %lld, source "
-                         "%lld) is out of range", d, (long long)dq[d], (long long)dor[d],
-                         (long long)dsrc[d]);
-            goto done;
-        }
-    }
-    tmp_big = PyMem_Calloc((size_t)(2 * n + 1), sizeof(double));
-    S = PyMem_Calloc((size_t)(SENS_CHUNK * m * q_all + 1), sizeof(double));
-    use = PyMem_Calloc((size_t)(2 * n_ent + 1), 1);
-    if (tmp_big == NULL || S == NULL || use == NULL) {
-        PyErr_NoMemory();
-        goto done;
-    }
-    for (Py_ssize_t k = 0; k < n_ent; k++) {
-        for (Py_ssize_t i = 0; i < n * n; i++) {
-            use[2 * k] |= G[k * n * n + i] != 0.0;
-        }
-        for (Py_ssize_t i = 0; i < n * r; i++) {
-            use[2 * k + 1] |= H[k * n * r + i] != 0.0;
-        }
-    }
-    Py_BEGIN_ALLOW_THREADS
-    SENS_SWITCH(1)
-    Py_END_ALLOW_THREADS
-    ret = Py_None;
-    Py_INCREF(ret);
-done:
-    PyMem_Free(tmp_big);
-    PyMem_Free(S);
-    PyMem_Free(use);
-    for (int i = 0; i < got; i++) {
-        PyBuffer_Release(&v[i]);
-    }
-    return ret;
-}
 
 /* One field of plain decimal notation: [+-]digits[.digits][(e|E)[+-]digits], at least one
  * digit before the exponent. Returns its length, 0 for anything else. */
@@ -560,7 +419,6 @@ stop:
 static PyMethodDef methods[] = {
     {"recurse", recurse, METH_VARARGS, recurse_doc},
     {"sensitivity", sensitivity, METH_VARARGS, sensitivity_doc},
-    {"sensitivity_terms", sensitivity_terms, METH_VARARGS, sensitivity_terms_doc},
     {"parse_csv", parse_csv, METH_VARARGS, parse_csv_doc},
     {NULL, NULL, 0, NULL},
 };

@@ -441,6 +441,9 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
     return Sensitivities(x=x, yn=yn, S=S, coef=coef)
 
 
+TERMS_CHUNK = 8192   # samples per pass of least_squares_terms (their rows stay in cache)
+
+
 def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLike,
                         y: npt.ArrayLike, x0: npt.ArrayLike | None = None,
                         gain: npt.ArrayLike | None = None, settle: int = 0,
@@ -453,8 +456,9 @@ def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLi
     scaling: ``S`` the signed sensitivities of :func:`sensitivities` (the one-step predictor's
     with ``gain``), ``e = y - yn``, every row weighted by its output's weight, rows where
     ``y`` is missing (NaN) or among the first ``settle`` samples left out. The compiled
-    kernel sums the rows a chunk of samples at a time, so the (N, m, Q) array is never
-    built: what every correction step but the last needs.
+    kernel gives the rows a chunk of samples at a time (its states carried from one chunk to
+    the next) and each chunk is summed at once, so the (N, m, Q) array is never built: what
+    every correction step but the last needs.
 
     Returns None where the kernel does not apply (not compiled, or a predictor with a
     missing output, whose transition changes at that sample): the caller then takes
@@ -467,38 +471,50 @@ def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLi
         return None
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
     C, D = model.C, model.D
-    fin = np.isfinite(Y)
     if gain is None:
-        x = lti_columns(disc.Ad, (U @ disc.Bd.T)[None], z0[None])[0]
-        dyn = model.dynamic_index
         M, G = disc.Ad, disc.G
-        H = disc.H if disc.H.size else np.zeros((dyn.size, n, model.r))
+        x = lti_columns(M, (U @ disc.Bd.T)[None], z0[None])[0]
+        cols = model.dynamic_index
+        H = disc.H if disc.H.size else np.zeros((cols.size, n, model.r))
     else:
-        if not fin.all():
+        if not np.isfinite(Y).all():
             return None
         L = np.asarray(gain, dtype=float)
         M = disc.Ad - L @ C
         x = lti_columns(M, (U @ (disc.Bd - L @ D).T + Y @ L.T)[None], z0[None])[0]
-        dyn = np.arange(Q)
+        cols = np.arange(Q)
         G, H = _predictor_matrices(model, disc, L)
     e = Y - (x @ C.T + U @ D.T)
     ok = np.isfinite(e)
     if settle:
         ok[:settle] = False
-    ow = np.ones(m) if output_weights is None else np.asarray(output_weights, dtype=float)
-    Om = np.where(ok, ow[None, :], 0.0)
-    E = np.where(ok, e, 0.0) * Om
-    direct = [(q, e_.row, e_.col if e_.matrix == 'C' else n + e_.col)
-              for q, e_ in enumerate(model.uncertain) if e_.matrix in ('C', 'D')]
-    dq, dor, dsrc = (np.array([d[i] for d in direct], dtype=np.int64) for i in range(3))
+    if output_weights is not None:
+        ow = np.asarray(output_weights, dtype=float)
+    direct = [(q, e_.row, e_.matrix, e_.col) for q, e_ in enumerate(model.uncertain)
+              if e_.matrix in ('C', 'D')]
     A = np.zeros((Q, Q))
     r = np.zeros(Q)
-    f = np.ascontiguousarray
-    _kernels.sensitivity_terms(
-        f(M, dtype=float), f(G, dtype=float), f(H, dtype=float), f(C, dtype=float), x, U,
-        f(dyn, dtype=np.int64), E, Om, dq, dor, dsrc, np.zeros((dyn.size, n)), A, r,
-        N, n, model.r, m, Q, int(dyn.size))
-    A = np.triu(A) + np.triu(A, 1).T
+    state = None
+    buf = np.zeros((min(N, TERMS_CHUNK), m, Q))
+    for a in range(0, N, TERMS_CHUNK):
+        b = min(N, a + TERMS_CHUNK)
+        S = buf[:b - a]
+        if direct:
+            S[...] = 0.0
+        state = _entry_sensitivities(M, G, H, C, x[a:b], U[a:b], cols, S, state)
+        for q, o, which, col in direct:
+            S[:, o, q] += x[a:b, col] if which == 'C' else U[a:b, col]
+        ek = e[a:b]
+        okk = ok[a:b]
+        if not okk.all():
+            S = np.where(okk[:, :, None], S, 0.0)
+            ek = np.where(okk, ek, 0.0)
+        if output_weights is not None:
+            S = S * ow[None, :, None]
+            ek = ek * ow[None, :]
+        Sf = S.reshape(-1, Q)
+        A += Sf.T @ Sf
+        r += Sf.T @ ek.reshape(-1)
     return A, r
 
 
