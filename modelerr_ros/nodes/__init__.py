@@ -13,3 +13,11 @@
 # limitations under the License.
 
 """The ROS 2 nodes: ``estimator`` (learns tolerances) and ``rmi_monitor`` (intervals, alarms)."""
+
+import os
+
+# one BLAS thread unless the user says otherwise, as the modelerr command: the nodes' products
+# are skinny (samples x 5 by 5 x 35) and BLAS threads would only spin against the executor's
+# and DDS's threads. This package is imported before numpy by the nodes' entry points.
+for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+    os.environ.setdefault(_var, '1')
