@@ -1,0 +1,125 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The derivatives of a zero-order-hold discretisation, every uncertain entry at once, in numpy.
+
+The derivative of ``expm(X)`` in the direction ``E`` (the Frechet derivative) is the upper
+right block of ``expm([[X, E], [0, X]])`` (Van Loan). A model with ``k`` uncertain A and B
+entries needs ``k`` of them, one per entry, all of the same matrix ``X = [[A, B], [0, 0]] T``
+and so of the same scale: :func:`expm_batch` takes the ``k`` pair matrices as one stack, with
+one scaling for all, so that discretising costs a few batched products instead of one
+exponential of the ``(k + 1) (n + r)`` block matrix that holds every pair (ten times the
+arithmetic, and tens of small calls per step of a general-purpose exponential).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+# Higham (2005): the degree-13 Pade approximant meets unit roundoff for 1-norms up to this
+THETA_13 = 5.371920351148152
+# its coefficients b_0 .. b_13
+PADE_13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0,
+           1187353796428800.0, 129060195264000.0, 10559470521600.0, 670442572800.0,
+           33522128640.0, 1323241920.0, 40840800.0, 960960.0, 16380.0, 182.0, 1.0)
+
+
+def expm_batch(X: npt.ArrayLike) -> np.ndarray:
+    """
+    Return ``exp`` of every matrix of a stack ``X`` (k, d, d), all with one scaling.
+
+    Higham's 2005 scaling and squaring: the degree-13 Pade approximant of ``X / 2^s``, ``s``
+    the smallest power of two that brings the largest 1-norm in the stack to at most 5.37,
+    then ``s`` squarings; every step is one batched product for the whole stack. For
+    matrices of one scale (as :func:`zoh_derivatives` gives it) the common scaling is the one
+    each would get alone.
+    """
+    A = np.array(X, dtype=float)
+    if A.ndim != 3 or A.shape[1] != A.shape[2]:
+        raise ValueError(f'expm_batch: expected a stack of square matrices (k, d, d), got '
+                         f'shape {A.shape}')
+    k, d, _ = A.shape
+    if A.size == 0:
+        return np.broadcast_to(np.eye(d), A.shape).copy()
+    if not np.all(np.isfinite(A)):
+        raise ValueError('expm_batch: every matrix must be finite')
+    norm = float(np.abs(A).sum(axis=1).max())
+    s = max(0, math.ceil(math.log2(norm / THETA_13))) if norm > THETA_13 else 0
+    if s:
+        A *= 2.0 ** -s
+    b = PADE_13
+    eye = np.eye(d)
+    A2 = A @ A
+    A4 = A2 @ A2
+    A6 = A4 @ A2
+    U = A @ (A6 @ (b[13] * A6 + b[11] * A4 + b[9] * A2)
+             + b[7] * A6 + b[5] * A4 + b[3] * A2 + b[1] * eye)
+    V = (A6 @ (b[12] * A6 + b[10] * A4 + b[8] * A2)
+         + b[6] * A6 + b[4] * A4 + b[2] * A2 + b[0] * eye)
+    R = np.linalg.solve(V - U, V + U)
+    for _ in range(s):
+        R = R @ R
+    return R
+
+
+def zoh_derivatives(A: np.ndarray, B: np.ndarray, dt: float,
+                    entries: Sequence[tuple[str, int, int]],
+                    scaling: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return the derivatives of the sampled ``(Ad, Bd)`` with respect to A and B entries.
+
+    Parameters
+    ----------
+    A, B : ndarray (n, n), (n, r)
+        The continuous-time model.
+    dt : float
+        The sampling period.
+    entries : sequence of (matrix, row, col)
+        The entries (``'A'`` or ``'B'``).
+    scaling : ndarray (n + r,), optional
+        A diagonal balancing of ``[[A, B], [0, 0]]`` (powers of two, so exact): each pair is
+        exponentiated as ``D^-1 X D`` and scaled back.
+
+    Returns
+    -------
+    G : ndarray (k, n, n)
+        ``dAd / d theta_k``.
+    H : ndarray (k, n, r)
+        ``dBd / d theta_k``.
+
+    """
+    n, r = B.shape
+    d = n + r
+    k = len(entries)
+    X = np.zeros((k, 2 * d, 2 * d))
+    X[:, :n, :n] = A * dt
+    X[:, :n, n:d] = B * dt
+    X[:, d:d + n, d:d + n] = A * dt
+    X[:, d:d + n, d + n:] = B * dt
+    for j, (mat, row, col) in enumerate(entries):
+        X[j, row, d + (col if mat == 'A' else n + col)] = dt
+    if scaling is not None:
+        sc = np.tile(np.asarray(scaling, dtype=float), 2)
+        X = X / sc[None, :, None] * sc[None, None, :]
+    E = expm_batch(X)
+    L = E[:, :d, d:]
+    if scaling is not None:
+        sd = np.asarray(scaling, dtype=float)
+        L = L * sd[None, :, None] / sd[None, None, :]
+    return L[:, :n, :n].copy(), L[:, :n, n:].copy()
