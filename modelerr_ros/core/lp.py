@@ -44,6 +44,9 @@ from .errors import InfeasibleError, SolverError
 METHODS = ('generation', 'full', 'heuristic')
 _HIGHS_OPTIONS = {'primal_feasibility_tolerance': 1e-9, 'dual_feasibility_tolerance': 1e-9,
                   'presolve': True}
+#: how :func:`_solve` calls HiGHS: ``'auto'`` (the ``highspy`` package when it is installed,
+#: else ``scipy.optimize.linprog``), ``'highspy'`` or ``'linprog'``; the results are the same
+BACKEND = 'auto'
 
 
 @dataclass(frozen=True)
@@ -94,24 +97,136 @@ class LPResult:
 
 
 def _solve(a: np.ndarray, ub: np.ndarray) -> np.ndarray:
-    Q = a.shape[1]
+    """
+    Solve ``min sum tau`` subject to ``a tau >= 1`` and ``0 <= tau <= ub``; return ``tau``.
+
+    Raises InfeasibleError (HiGHS: infeasible) or SolverError (any other failure, naming the
+    status).
+    """
     # rows with a tiny residual have huge coefficients; normalise each row by its largest
     # coefficient so the matrix lies in [0, 1] (the bump afterwards restores exactness)
     big = a.max(axis=1)
-    # imported here: scipy.optimize costs 0.2-0.3 s of start-up, and monitor and validate
-    # (which import this module through the solver) never solve an LP
-    from scipy.optimize import linprog
-
-    res = linprog(np.ones(Q), A_ub=-(a / big[:, None]), b_ub=-1.0 / big,
-                  bounds=list(zip(np.zeros(Q), np.where(np.isfinite(ub), ub, None))),
-                  method='highs', options=_HIGHS_OPTIONS)
-    if res.status == 2:
+    A = -(a / big[:, None])
+    rhs = -1.0 / big
+    hs = None if BACKEND == 'linprog' else _highspy()
+    if hs is None and BACKEND == 'highspy':
+        raise SolverError("LP backend 'highspy' was asked for, but the highspy package is not "
+                          "installed: pip install highspy, or use the backend 'auto'")
+    status, message, x = (_run_linprog(A, rhs, ub) if hs is None
+                          else _run_highs(hs, A, rhs, ub))
+    if status == 2:
         raise InfeasibleError('the tolerance LP is infeasible: the upper bounds on the '
                               'tolerances are too small for the data; raise the upper bounds')
-    if res.status != 0 or res.x is None:
-        raise SolverError(f'HiGHS failed on the tolerance LP (status {res.status}: '
-                          f'{res.message})')
-    return np.maximum(np.asarray(res.x, dtype=float), 0.0)
+    if status != 0 or x is None:
+        raise SolverError(f'HiGHS failed on the tolerance LP (status {status}: {message})')
+    return np.maximum(np.asarray(x, dtype=float), 0.0)
+
+
+def _highspy():
+    """Return the ``highspy`` module, or None when it is not installed."""
+    try:
+        # imported on first use (0.05 s), as scipy.optimize in the fallback (0.5 s): monitor
+        # and validate import this module through the solver but never solve an LP
+        import highspy
+    except ImportError:
+        return None
+    return highspy
+
+
+def _run_linprog(A: np.ndarray, rhs: np.ndarray, ub: np.ndarray
+                 ) -> tuple[int, str, np.ndarray | None]:
+    """``A tau <= rhs`` by ``scipy.optimize.linprog(method='highs')``: status, message, x."""
+    from scipy.optimize import linprog
+
+    Q = A.shape[1]
+    res = linprog(np.ones(Q), A_ub=A, b_ub=rhs,
+                  bounds=list(zip(np.zeros(Q), np.where(np.isfinite(ub), ub, None))),
+                  method='highs', options=_HIGHS_OPTIONS)
+    return int(res.status), str(res.message), res.x
+
+
+# HiGHS options as linprog(method='highs', options=_HIGHS_OPTIONS) passes them (scipy 1.11 to
+# 1.17, scipy/optimize/_linprog_highs.py): the LP and its solution are the same either way
+_HIGHS_DIRECT = {'presolve': 'on', 'highs_debug_level': 0, 'log_to_console': False,
+                 'output_flag': False, 'simplex_strategy': 1,   # kSimplexStrategyDual
+                 'primal_feasibility_tolerance': _HIGHS_OPTIONS['primal_feasibility_tolerance'],
+                 'dual_feasibility_tolerance': _HIGHS_OPTIONS['dual_feasibility_tolerance']}
+_CHECK_TOL = np.sqrt(1e-9) * 10   # linprog's check of the returned solution (_check_result)
+_options_cache: dict = {}
+
+
+def _highs_options(hs):
+    """The options object for :data:`_HIGHS_DIRECT`, made once per ``highspy`` module."""
+    opts = _options_cache.get(id(hs))
+    if opts is None:
+        opts = hs.HighsOptions()
+        for key, value in _HIGHS_DIRECT.items():
+            setattr(opts, key, value)
+        _options_cache[id(hs)] = opts
+    return opts
+
+
+def _scipy_status(hs, model_status) -> int:
+    """linprog's status code for a HiGHS model status (0 optimal, 2 infeasible, ...)."""
+    st = hs.HighsModelStatus
+    if model_status == st.kOptimal:
+        return 0
+    if model_status in (st.kInfeasible, st.kModelError):
+        return 2
+    if model_status in (st.kTimeLimit, st.kIterationLimit):
+        return 1
+    if model_status == st.kUnbounded:
+        return 3
+    return 4
+
+
+def _run_highs(hs, A: np.ndarray, rhs: np.ndarray, ub: np.ndarray
+               ) -> tuple[int, str, np.ndarray | None]:
+    """
+    ``A tau <= rhs`` by HiGHS through ``highspy``: status, message, x.
+
+    The same model (the column-wise matrix of the nonzeros, as ``scipy.sparse.csc_array``
+    makes it), the same options and the same checks of the answer as linprog's HiGHS path,
+    without its input cleaning and option validation (most of its time on these small LPs).
+    """
+    R, Q = A.shape
+    At = A.T
+    nz = At != 0
+    lp = hs.HighsLp()
+    lp.num_col_ = Q
+    lp.num_row_ = R
+    lp.col_cost_ = np.ones(Q)
+    lp.col_lower_ = np.zeros(Q)
+    lp.col_upper_ = np.where(np.isfinite(ub), ub, hs.kHighsInf)
+    lp.row_lower_ = np.full(R, -hs.kHighsInf)
+    lp.row_upper_ = rhs
+    mat = lp.a_matrix_
+    mat.format_ = hs.MatrixFormat.kColwise
+    mat.num_col_ = Q
+    mat.num_row_ = R
+    mat.start_ = np.concatenate([[0], np.cumsum(np.count_nonzero(nz, axis=1))])
+    mat.index_ = np.nonzero(nz)[1]
+    mat.value_ = At[nz]
+    highs = hs.Highs()
+    highs.passOptions(_highs_options(hs))
+    if highs.passModel(lp) == hs.HighsStatus.kError:
+        return 2, 'HiGHS refused the model (model error)', None
+    highs.run()
+    model_status = highs.getModelStatus()
+    status = _scipy_status(hs, model_status)
+    message = f'{highs.modelStatusToString(model_status)} (HiGHS model status {int(model_status)})'
+    if status != 0:
+        return status, message, None
+    sol = highs.getSolution()
+    x = np.array(sol.col_value, dtype=float)
+    slack = rhs - np.asarray(sol.row_value, dtype=float)
+    ok = (not (np.isnan(x).any() or np.isnan(slack).any())
+          and bool(np.all((x >= -_CHECK_TOL) & (x <= ub + _CHECK_TOL)))
+          and not bool((slack < -_CHECK_TOL).any()))
+    if not ok:
+        return 4, ('the solution does not satisfy the constraints within the required '
+                   f'tolerance of {_CHECK_TOL:.2E}'), None
+    return 0, message, x
 
 
 def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
