@@ -378,11 +378,26 @@ class RowBlock:
         self.rows = int(b.size)
         self.offset = int(offset)
         self.pos = np.flatnonzero(b > 0)
-        self.b = b[self.pos]
-        self.coef = coef[self.pos]
-        self.a = self.coef / (self.b[:, None] * cost[None, :])
+        if self.pos.size == b.size and coef.flags.c_contiguous:
+            # every row needs a tolerance: the rows as given (no copy)
+            self.b, self.coef = b, coef
+        else:
+            self.b, self.coef = b[self.pos], coef.take(self.pos, axis=0)
+        # a = coef / (b F), the denominator's buffer reused for the quotient
+        den = np.multiply(self.b[:, None], np.asarray(cost, dtype=float)[None, :])
+        self.a = np.divide(self.coef, den, out=den)
         self.label = label
         self.ub = ub
+        self._at: tuple[np.ndarray, np.ndarray] | None = None   # (tau, a @ tau) last asked
+
+    def _lhs(self, tau: np.ndarray) -> np.ndarray:
+        """``a @ tau``, kept for the next call with the same ``tau`` (the last rounds ask thrice)."""
+        at = self._at
+        if at is not None and np.array_equal(at[0], tau):
+            return at[1]
+        lhs = self.a @ tau
+        self._at = (np.array(tau, dtype=float), lhs)
+        return lhs
 
     def check(self) -> tuple[int, int, str, float, bool]:
         """
@@ -391,9 +406,14 @@ class RowBlock:
         Returns rows positive, rows no tolerance within the bounds meets, the first such
         row's description, its residual and whether all its coefficients are zero.
         """
-        with np.errstate(invalid='ignore'):
-            reach = np.where(self.a > 0, self.a * self.ub[None, :], 0.0).sum(axis=1)
-        bad = np.flatnonzero(reach < 1.0)
+        if np.all(np.isinf(self.ub)):
+            # with no upper bound a row is met unless every coefficient is zero (what the
+            # sum below gives, without its products)
+            bad = np.flatnonzero(~np.any(self.a > 0, axis=1))
+        else:
+            with np.errstate(invalid='ignore'):
+                reach = np.where(self.a > 0, self.a * self.ub[None, :], 0.0).sum(axis=1)
+            bad = np.flatnonzero(reach < 1.0)
         if not bad.size:
             return int(self.pos.size), 0, '', 0.0, False
         i = int(bad[0])
@@ -406,27 +426,33 @@ class RowBlock:
     def easiest(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Its ``k`` rows of smallest hardness ``sum a`` (global ids, keys, scaled rows)."""
         hard = self.a.sum(axis=1)
-        sel = _smallest(hard, self._ids(np.arange(hard.size)), k)
+        # ties go by global id, which orders as the local position ``pos``
+        sel = _smallest(hard, self.pos, k)
         return self._ids(sel), hard[sel], self.a[sel]
 
     def violated(self, tau: np.ndarray, in_set: np.ndarray, k: int
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Its ``k`` most violated rows not in ``in_set`` (global ids, lhs, scaled rows)."""
-        lhs = self.a @ tau
-        ids = self._ids(np.arange(lhs.size))
-        cand = np.flatnonzero((lhs < 1.0 - 1e-9) & ~np.isin(ids, in_set))
-        sel = cand[_smallest(lhs[cand], ids[cand], k)]
-        return ids[sel], lhs[sel], self.a[sel]
+        lhs = self._lhs(tau)
+        cand = np.flatnonzero(lhs < 1.0 - 1e-9)
+        if cand.size:
+            # only the violated rows are looked up in the set (not every row)
+            cand = cand[~np.isin(self._ids(cand), in_set)]
+        sel = cand[_smallest(lhs[cand], self.pos[cand], k)]
+        return self._ids(sel), lhs[sel], self.a[sel]
 
     def lowest(self, tau: np.ndarray) -> float:
         """Smallest ``a . tau`` (inf for no row)."""
-        return float((self.a @ tau).min()) if self.pos.size else np.inf
+        return float(self._lhs(tau).min()) if self.pos.size else np.inf
 
     def finish(self, tau: np.ndarray, bump: float, t: np.ndarray) -> tuple[float, int, int]:
         """Worst ``b / coef . t``, rows outside and rows active at ``tau * bump``."""
         if not self.pos.size:
             return -np.inf, 0, 0
-        lhs = (self.a @ tau) * bump if bump != 1.0 else self.a @ tau
+        lhs = self._lhs(tau)
+        self._at = None     # the last call of a solve: release the products
+        if bump != 1.0:
+            lhs = lhs * bump
         worst = float(np.max(self.b / (self.coef @ t)))
         return (worst, int(np.count_nonzero(lhs < 1.0 - 1e-9)),
                 int(np.count_nonzero(np.abs(lhs - 1.0) <= 1e-7)))
