@@ -96,21 +96,27 @@ def _residual(rec: Record, sens: Sensitivities, settle: int = 0) -> np.ndarray:
     NaN (no row) where an output is missing and at the first ``settle`` samples (the
     predictor has not converged there).
     """
-    e = rec.y - sens.yn
+    e = rec.y - sens.yn     # a new array: the settling samples are masked in place
     if settle:
-        e = np.array(e)
         e[:settle] = np.nan
     return e
 
 
 def _rows(sens: Sequence[Sensitivities], records: Sequence[Record], noise: np.ndarray,
           settle: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    coef = np.concatenate([s.coef.reshape(-1, s.coef.shape[2]) for s in sens])
-    e = np.concatenate([_residual(r, s, settle).reshape(-1) for r, s in zip(records, sens)])
-    m = noise.size
+    Q = sens[0].coef.shape[2]
+    if len(sens) == 1:
+        coef = sens[0].coef.reshape(-1, Q)      # one record: its rows as they are (no copy)
+        e = _residual(records[0], sens[0], settle)
+    else:
+        coef = np.concatenate([s.coef.reshape(-1, Q) for s in sens])
+        e = np.concatenate([_residual(r, s, settle) for r, s in zip(records, sens)])
     # a missing output (NaN, e.g. a sensor message that did not arrive) gives no row: b = 0
-    b = np.where(np.isnan(e), 0.0, np.maximum(np.abs(e) - np.tile(noise, e.size // m), 0.0))
-    return coef, b, e
+    b = np.abs(e)
+    b -= np.asarray(noise, dtype=float)[None, :]
+    np.maximum(b, 0.0, out=b)
+    b[np.isnan(e)] = 0.0
+    return coef, b.reshape(-1), e.reshape(-1)
 
 
 def _masked(sens: Sequence[Sensitivities], records: Sequence[Record], settle: int = 0
