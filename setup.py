@@ -31,7 +31,8 @@ setup(
         # so ship executable wrappers there as data files (pip keeps the exec bit)
         ('lib/' + package_name, glob('scripts/*')),
     ],
-    install_requires=['setuptools', 'numpy>=1.24', 'scipy>=1.11', 'pyyaml>=6', 'tqdm>=4.60'],
+    install_requires=['setuptools', 'numpy>=1.24', 'scipy>=1.11', 'pyyaml>=6', 'tqdm>=4.60',
+                      'highspy>=1.7'],
     extras_require={
         # the lints a ROS 2 Python package runs (ament_flake8, ament_pep257: Jazzy's PyPI
         # wheels, which leave flake8 and its plugins to the installer) and colcon for the

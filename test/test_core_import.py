@@ -45,9 +45,10 @@ def test_core_imports_without_rclpy():
     assert out.returncode == 0, out.stderr
     mods = set(eval(out.stdout.strip().splitlines()[-1]))
     assert 'rclpy' not in mods
-    # only the package itself, numpy and scipy (and what they load) may appear
-    allowed_roots = {'modelerr_ros', 'numpy', 'scipy', '_distutils_hack', 'mpl_toolkits',
-                     'cython_runtime', 'ros_wheels_bootstrapper', 'sitecustomize',
+    # only the package itself, numpy and scipy (and what they load) may appear, and highspy
+    # (HiGHS, which the tolerance LP calls directly when it is installed)
+    allowed_roots = {'modelerr_ros', 'numpy', 'scipy', 'highspy', '_distutils_hack',
+                     'mpl_toolkits', 'cython_runtime', 'ros_wheels_bootstrapper', 'sitecustomize',
                      'usercustomize', '_virtualenv'}
     unexpected = {m for m in mods if m not in allowed_roots and not m.startswith('_')}
     assert unexpected == set(), unexpected
