@@ -347,3 +347,41 @@ def test_rows_match_the_definition(settle):
         np.testing.assert_array_equal(e, want_e)
         np.testing.assert_array_equal(coef, np.concatenate(
             [s.coef.reshape(-1, model.Q) for s in sens[:n]]))
+
+
+def _plain_outliers(ratio, N, m, factor, half):
+    """The ratio test sample by sample: each positive ratio against its neighbours' median."""
+    out = []
+    block = ratio.reshape(N, m)
+    for o in range(m):
+        series = block[:, o]
+        for p in np.flatnonzero(series > 0):
+            neigh = np.concatenate([series[max(0, p - half):p], series[p + 1:p + half + 1]])
+            ref = float(np.median(neigh)) if neigh.size else 0.0
+            if series[p] > factor * ref:
+                out.append((o, int(p), float(series[p]), ref))
+    return out
+
+
+@pytest.mark.parametrize('N,half', [(400, 5), (400, 1), (7, 5), (11, 5), (300, 0)],
+                         ids=['long', 'half-1', 'shorter-than-window', 'one-window', 'half-0'])
+def test_outlier_test_matches_the_sample_by_sample_rule(N, half):
+    from modelerr_ros.core.records import Record
+    from modelerr_ros.core.solver import _outliers
+    rng = np.random.default_rng(N + half)
+    m, Q = 3, 4
+    coef = np.abs(rng.normal(size=(N * m, Q)))
+    coef[rng.random(N * m) < 0.05] = 0.0                     # ratio inf there
+    b = np.round(rng.uniform(0, 1, N * m) ** 4 * 8) / 8      # zeros and ties
+    b[rng.random(N * m) < 0.02] *= 50.0                      # spikes
+    scale = np.ones(Q)
+    rec = Record(name='r', time=np.arange(N) * 0.1, u=np.zeros((N, 1)), y=np.zeros((N, m)))
+    reject, found = _outliers(coef, b, scale, [rec], ['a', 'b', 'c'], 10.0, half)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        d = coef @ scale
+        ratio = np.where(b > 0, np.where(d > 0, b / d, np.inf), 0.0)
+    want = _plain_outliers(ratio, N, m, 10.0, half)
+    assert [(['a', 'b', 'c'].index(f.output), f.sample, f.ratio, f.reference)
+            for f in found] == want
+    assert sorted(np.flatnonzero(reject)) == sorted(p * m + o for o, p, _, _ in want)
+    assert want, 'the table has outliers to find'

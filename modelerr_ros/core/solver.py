@@ -150,17 +150,44 @@ def _outliers(coef: np.ndarray, b: np.ndarray, scale: np.ndarray, records: Seque
         block = ratio[start:start + N * m].reshape(N, m)
         for o in range(m):
             series = block[:, o]
-            for p in np.flatnonzero(series > 0):
-                lo, hi = max(0, p - half), min(N, p + half + 1)
-                neigh = np.concatenate([series[lo:p], series[p + 1:hi]])
-                ref = float(np.median(neigh)) if neigh.size else 0.0
-                if series[p] > factor * ref:
-                    reject[start + p * m + o] = True
-                    found.append(Outlier(record=rec.name, sample=int(p),
-                                         time=float(rec.time[p]), output=outputs[o],
-                                         ratio=float(series[p]), reference=ref))
+            test = np.flatnonzero(series > 0)
+            ref = _neighbour_median(series, test, half)
+            hit = series[test] > factor * ref
+            reject[start + test[hit] * m + o] = True
+            for p, r in zip(test[hit], ref[hit]):
+                found.append(Outlier(record=rec.name, sample=int(p), time=float(rec.time[p]),
+                                     output=outputs[o], ratio=float(series[p]),
+                                     reference=float(r)))
         start += N * m
     return reject, found
+
+
+def _neighbour_median(series: np.ndarray, at: np.ndarray, half: int,
+                      chunk: int = 1 << 16) -> np.ndarray:
+    """
+    Median of ``series`` over the ``half`` samples on each side of each position ``at``.
+
+    The samples themselves are left out and the window is cut at the ends (0 for no
+    neighbour). Interior positions take their neighbours from a sliding window, ``chunk``
+    positions at a time; the median of the same values is the same in any order.
+    """
+    N = series.size
+    ref = np.zeros(at.size)
+    if half < 1 or not at.size:
+        return ref
+    inner = (at >= half) & (at < N - half)
+    for i in np.flatnonzero(~inner):           # at most 2 half positions near the ends
+        p = int(at[i])
+        neigh = np.concatenate([series[max(0, p - half):p], series[p + 1:min(N, p + half + 1)]])
+        ref[i] = float(np.median(neigh)) if neigh.size else 0.0
+    idx = np.flatnonzero(inner)
+    if idx.size:
+        win = np.lib.stride_tricks.sliding_window_view(series, 2 * half + 1)
+        keep = np.r_[0:half, half + 1:2 * half + 1]          # the window without its centre
+        for lo in range(0, idx.size, chunk):
+            sel = idx[lo:lo + chunk]
+            ref[sel] = np.median(win[at[sel] - half][:, keep], axis=1)
+    return ref
 
 
 def _parameters(model: LinearModel, correction: np.ndarray, tolerances: np.ndarray
