@@ -26,7 +26,11 @@ fresh seed per flight) so the LP has the structure of the real problem.
 Last: the observer's cost, the F-16 estimate on five noisy flights open loop and with the
 one-step predictor (median of 5 runs each, measured in the same run).
 
+The F-16 case and --flight run once per LP backend: scipy's linprog (the baseline) and
+highspy's HiGHS called directly (when installed), in the same run.
+
 Usage: python benchmarks/bench_lp.py [--quick] [--observer-only] [--f16-only]
+       [--flight CSV [--model YAML]]
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ import argparse
 import time
 import tracemalloc
 
+from modelerr_ros.core import lp
 from modelerr_ros.core.lp import solve_tolerances
 from modelerr_ros.core.sensitivity import sensitivities
 from modelerr_ros.core.solver import _rows, estimate, EstimateOptions
@@ -86,7 +91,15 @@ def main() -> None:
                     help="only the observer's cost (open loop vs observer)")
     ap.add_argument('--f16-only', action='store_true',
                     help="only the paper's F-16 case (500 s), 50 runs")
+    ap.add_argument('--flight', metavar='CSV',
+                    help='only the LP stage and row passes of this flight (e.g. a 10 h one '
+                         'from bench_pipeline.py), in process')
+    ap.add_argument('--model', default='config/f16_longitudinal.yaml',
+                    help='model file for --flight (default: %(default)s)')
     args = ap.parse_args()
+    if args.flight:
+        flight_case(args.flight, args.model)
+        return
     if args.observer_only:
         observer_cost()
         return
@@ -116,28 +129,84 @@ def main() -> None:
 
 
 def f16_case(reps: int = 50) -> None:
-    """Time the paper's F-16 case (500 s, 7503 rows): median and best of ``reps`` runs."""
+    """
+    Time the paper's F-16 case (500 s, 7503 rows): median and best of ``reps`` runs.
+
+    Once per LP backend, in the same run: ``linprog`` (scipy.optimize.linprog, the baseline)
+    and ``auto`` (HiGHS called through highspy when it is installed).
+    """
     model = f16.f16_model()
     rec, _ = f16.simulate(duration=500.0, seed=0, model=model)
     t0 = time.perf_counter()
     estimate(model, [rec])
     cold = time.perf_counter() - t0
-    for _ in range(5):  # warm-up: the allocator settles after the first few large arrays
-        estimate(model, [rec])
-    print(f'F-16 estimate, first (cold) call in this process: {1e3 * cold:.1f} ms')
-    for label, opts in (('F-16 estimate, correction + LP', EstimateOptions()),
-                        ('F-16 estimate, LP only', EstimateOptions(correction=False))):
-        times = []
-        for _ in range(reps):
+    print(f'F-16 estimate, first (cold) call in this process: {1e3 * cold:.1f} ms '
+          f'(LP backend {lp.BACKEND!r})')
+    print(f'{"F-16 estimate (500 s, 7503 rows)":<34} {"LP backend":>10} {"median ms":>9} '
+          f'{"best ms":>7} {"LP stage ms":>11} {"correction ms":>13} {"sens. ms":>8} '
+          f'{"objective":>12}')
+    backend = lp.BACKEND
+    try:
+        for label, opts in (('correction + LP', EstimateOptions()),
+                            ('LP only', EstimateOptions(correction=False))):
+            for name in ('linprog', backend):
+                lp.BACKEND = name
+                for _ in range(5):  # warm-up: the allocator settles after the first arrays
+                    estimate(model, [rec], opts)
+                times, stage = [], {'lp': [], 'correction': [], 'sensitivities': []}
+                for _ in range(reps):
+                    t0 = time.perf_counter()
+                    est = estimate(model, [rec], opts)
+                    times.append(time.perf_counter() - t0)
+                    for k, v in stage.items():
+                        v.append(est.timings[k])
+                med = {k: 1e3 * float(np.median(v)) for k, v in stage.items()}
+                print(f'{label:<34} {name:>10} {1e3 * np.median(times):>9.1f} '
+                      f'{1e3 * min(times):>7.1f} {med["lp"]:>11.2f} {med["correction"]:>13.1f} '
+                      f'{med["sensitivities"]:>8.1f} {est.lp.objective:>12.9g}')
+    finally:
+        lp.BACKEND = backend
+
+
+def flight_case(path: str, model_path: str) -> None:
+    """
+    Time the LP stage and the row passes of one long flight (a CSV), in this process.
+
+    Per LP backend (the linprog baseline, then ``auto``): the estimate's stages, then the
+    interval pass of ``validate`` and ``monitor`` (sensitivities included: they are most of it).
+    """
+    from modelerr_ros.core.model import load_model
+    from modelerr_ros.core.records import read_csv
+    from modelerr_ros.core.rmi import intervals
+    from modelerr_ros.core.validate import validate_record
+
+    model = load_model(model_path)
+    rec = read_csv(path, model)
+    print(f'{path}: {rec.N} samples, {rec.N * model.m} LP rows')
+    print(f'{"LP backend":>10} {"estimate s":>10} {"sens. s":>8} {"correction s":>12} '
+          f'{"LP stage s":>10} {"rounds":>6} {"rows used":>9} {"objective":>13}')
+    backend = lp.BACKEND
+    try:
+        for name in ('linprog', backend):
+            lp.BACKEND = name
+            estimate(model, [rec])       # warm-up: imports, first solve
             t0 = time.perf_counter()
-            est = estimate(model, [rec], opts)
-            times.append(time.perf_counter() - t0)
-        st = est.timings
-        print(f'{label} ({est.lp.rows} rows): median {1e3 * np.median(times):.1f} ms, '
-              f'best {1e3 * min(times):.1f} ms over {reps} runs '
-              f'(sensitivities {1e3 * st["sensitivities"]:.1f}, correction '
-              f'{1e3 * st["correction"]:.1f} in {est.correction.iterations} iterations, '
-              f'LP {1e3 * st["lp"]:.1f} ms)')
+            est = estimate(model, [rec])
+            dt = time.perf_counter() - t0
+            st = est.timings
+            print(f'{name:>10} {dt:>10.3f} {st["sensitivities"]:>8.3f} '
+                  f'{st["correction"]:>12.3f} {st["lp"]:>10.3f} {est.lp.iterations:>6} '
+                  f'{est.lp.rows_used:>9} {est.lp.objective:>13.10g}')
+    finally:
+        lp.BACKEND = backend
+    t0 = time.perf_counter()
+    validate_record(est, rec, 3)
+    t_val = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    iv = intervals(est, rec, k=3)
+    [float(iv.width[:, o].mean()) for o in range(model.m)]
+    t_mon = time.perf_counter() - t0
+    print(f'validate_record {t_val:.3f} s, intervals (monitor) {t_mon:.3f} s, in process')
 
 
 def observer_cost() -> None:

@@ -187,7 +187,7 @@ def test_auto_uses_highspy_when_installed(backend, monkeypatch):
 def test_highspy_backend_without_highspy_names_the_package(backend, monkeypatch):
     backend('highspy')
     monkeypatch.setitem(sys.modules, 'highspy', None)
-    with pytest.raises(SolverError, match=r"highspy package is not installed: pip install"):
+    with pytest.raises(SolverError, match=r'highspy package is not installed: pip install'):
         lp._solve(np.ones((2, 2)), np.full(2, np.inf))
 
 
@@ -239,7 +239,7 @@ def test_f16_estimate_equals_the_linprog_path(backend, model_name):
 # ---------------------------------------------------------------- the row passes
 
 def _plain_violated(a, ids, tau, in_set, k):
-    """The k most violated rows not in the set, ties by id: a sort of every row."""
+    """Return the k most violated rows not in the set, ties by id: a sort of every row."""
     lhs = a @ tau
     cand = [i for i in range(lhs.size) if lhs[i] < 1.0 - 1e-9 and ids[i] not in set(in_set)]
     cand.sort(key=lambda i: (lhs[i], ids[i]))
@@ -269,7 +269,7 @@ def test_violated_rows_match_a_plain_sort(seed):
 
 
 def test_kept_products_follow_tau():
-    """lowest and finish after violated: with the same tau and with another one."""
+    """After violated, lowest and finish with the same tau and with another one."""
     coef, b, cost, _ = _random(500, 5, 31)
     blk = RowBlock(coef, b, cost, np.full(5, np.inf), 0, str)
     t1, t2 = np.full(5, 0.3), np.full(5, 0.7)
@@ -325,7 +325,7 @@ def test_smallest_orders_ties_by_position_as_by_id():
 
 @pytest.mark.parametrize('settle', [0, 4], ids=['open-loop', 'settle-4'])
 def test_rows_match_the_definition(settle):
-    """b = max(|y - y_n| - nu, 0) per sample and output, 0 where missing or settling."""
+    """Rows b = max(|y - y_n| - nu, 0) per sample and output, 0 where missing or settling."""
     model = f16.f16_model()
     recs = [f16.simulate(duration=d, seed=s, model=model)[0] for s, d in ((0, 20.0), (1, 8.0))]
     y = np.array(recs[1].y)
@@ -350,7 +350,7 @@ def test_rows_match_the_definition(settle):
 
 
 def _plain_outliers(ratio, N, m, factor, half):
-    """The ratio test sample by sample: each positive ratio against its neighbours' median."""
+    """Run the ratio test sample by sample: each positive ratio against its neighbours."""
     out = []
     block = ratio.reshape(N, m)
     for o in range(m):

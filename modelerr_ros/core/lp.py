@@ -135,7 +135,7 @@ def _highspy():
 
 def _run_linprog(A: np.ndarray, rhs: np.ndarray, ub: np.ndarray
                  ) -> tuple[int, str, np.ndarray | None]:
-    """``A tau <= rhs`` by ``scipy.optimize.linprog(method='highs')``: status, message, x."""
+    """Solve ``A tau <= rhs`` by scipy's ``linprog(method='highs')``: status, message, x."""
     from scipy.optimize import linprog
 
     Q = A.shape[1]
@@ -156,7 +156,7 @@ _options_cache: dict = {}
 
 
 def _highs_options(hs):
-    """The options object for :data:`_HIGHS_DIRECT`, made once per ``highspy`` module."""
+    """Return the options object for :data:`_HIGHS_DIRECT` (made once per ``highspy``)."""
     opts = _options_cache.get(id(hs))
     if opts is None:
         opts = hs.HighsOptions()
@@ -167,7 +167,7 @@ def _highs_options(hs):
 
 
 def _scipy_status(hs, model_status) -> int:
-    """linprog's status code for a HiGHS model status (0 optimal, 2 infeasible, ...)."""
+    """Return linprog's status code for a HiGHS model status (0 optimal, 2 infeasible...)."""
     st = hs.HighsModelStatus
     if model_status == st.kOptimal:
         return 0
@@ -183,7 +183,7 @@ def _scipy_status(hs, model_status) -> int:
 def _run_highs(hs, A: np.ndarray, rhs: np.ndarray, ub: np.ndarray
                ) -> tuple[int, str, np.ndarray | None]:
     """
-    ``A tau <= rhs`` by HiGHS through ``highspy``: status, message, x.
+    Solve ``A tau <= rhs`` by HiGHS through ``highspy``: status, message, x.
 
     The same model (the column-wise matrix of the nonzeros, as ``scipy.sparse.csc_array``
     makes it), the same options and the same checks of the answer as linprog's HiGHS path,
@@ -207,7 +207,8 @@ def _run_highs(hs, A: np.ndarray, rhs: np.ndarray, ub: np.ndarray
     mat.start_ = np.concatenate([[0], np.cumsum(np.count_nonzero(nz, axis=1))])
     mat.index_ = np.nonzero(nz)[1]
     mat.value_ = At[nz]
-    highs = hs.Highs()
+    # the C++ Highs itself (highspy.Highs adds Python callbacks, 0.1 ms per object, unused)
+    highs = getattr(hs, '_Highs', hs.Highs)()
     highs.passOptions(_highs_options(hs))
     if highs.passModel(lp) == hs.HighsStatus.kError:
         return 2, 'HiGHS refused the model (model error)', None
@@ -391,7 +392,7 @@ class RowBlock:
         self._at: tuple[np.ndarray, np.ndarray] | None = None   # (tau, a @ tau) last asked
 
     def _lhs(self, tau: np.ndarray) -> np.ndarray:
-        """``a @ tau``, kept for the next call with the same ``tau`` (the last rounds ask thrice)."""
+        """Return ``a @ tau``, kept for the next call with the same ``tau`` (asked thrice)."""
         at = self._at
         if at is not None and np.array_equal(at[0], tau):
             return at[1]
