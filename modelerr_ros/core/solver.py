@@ -493,7 +493,8 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     try:
         res = solve_tolerances(coef, lp_b, model.weights, model.uppers, method=opts.lp_method,
                                row_label=_row_labeler(records, model.outputs),
-                               groups=_merge_groups(records, model.m),
+                               groups=(_merge_groups(records, model.m)  # heuristic only
+                                       if opts.lp_method == 'heuristic' else None),
                                blocks=np.cumsum([0] + [r.N * model.m for r in records]),
                                report=report)
     except InfeasibleError as exc:
