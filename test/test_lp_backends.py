@@ -385,3 +385,23 @@ def test_outlier_test_matches_the_sample_by_sample_rule(N, half):
             for f in found] == want
     assert sorted(np.flatnonzero(reject)) == sorted(p * m + o for o, p, _, _ in want)
     assert want, 'the table has outliers to find'
+
+
+def test_check_without_bounds_matches_the_sum_on_odd_rows():
+    """NaN, negative and zero coefficients: the shortcut counts what the full sum counts."""
+    rng = np.random.default_rng(9)
+    coef = rng.normal(size=(400, 4))
+    coef[rng.random(coef.shape) < 0.3] = 0.0
+    coef[rng.random(coef.shape) < 0.05] = np.nan
+    coef[::13] = 0.0
+    coef[5] = [-1.0, 2.0, -3.0, 0.0]          # sum below 0, one positive entry: met
+    coef[6] = [-1.0, np.nan, 0.0, 0.0]        # none positive: not met
+    b = rng.uniform(0.1, 1.0, 400)
+    ub = np.full(4, np.inf)
+    blk = RowBlock(coef, b, np.ones(4), ub, 0, lambda i: f'row {i}')
+    with np.errstate(invalid='ignore'):
+        reach = np.where(blk.a > 0, blk.a * ub, 0.0).sum(axis=1)
+    bad = np.flatnonzero(reach < 1.0)
+    assert 6 in bad and 5 not in bad
+    assert blk.check() == (400, bad.size, f'row {bad[0]}', b[bad[0]],
+                           bool(np.all(blk.a[bad[0]] == 0)))

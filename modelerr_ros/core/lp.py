@@ -379,17 +379,26 @@ class RowBlock:
         self.rows = int(b.size)
         self.offset = int(offset)
         self.pos = np.flatnonzero(b > 0)
-        if self.pos.size == b.size and coef.flags.c_contiguous:
-            # every row needs a tolerance: the rows as given (no copy)
-            self.b, self.coef = b, coef
-        else:
-            self.b, self.coef = b[self.pos], coef.take(self.pos, axis=0)
+        self._all = self.pos.size == b.size
+        self._src = coef        # every row as given (the caller's; no copy is kept)
+        self.b = b if self._all else b[self.pos]
         # a = coef / (b F), the denominator's buffer reused for the quotient
         den = np.multiply(self.b[:, None], np.asarray(cost, dtype=float)[None, :])
-        self.a = np.divide(self.coef, den, out=den)
+        self.a = np.divide(coef if self._all else coef.take(self.pos, axis=0), den, out=den)
         self.label = label
         self.ub = ub
         self._at: tuple[np.ndarray, np.ndarray] | None = None   # (tau, a @ tau) last asked
+        self._hard: np.ndarray | None = None                    # sum a per row, once
+
+    @property
+    def coef(self) -> np.ndarray:
+        """The coefficient rows with ``b > 0`` (a copy unless every row has ``b > 0``)."""
+        return self._src if self._all else self._src.take(self.pos, axis=0)
+
+    def _hardness(self) -> np.ndarray:
+        if self._hard is None:
+            self._hard = self.a.sum(axis=1)
+        return self._hard
 
     def _lhs(self, tau: np.ndarray) -> np.ndarray:
         """Return ``a @ tau``, kept for the next call with the same ``tau`` (asked thrice)."""
@@ -408,9 +417,11 @@ class RowBlock:
         row's description, its residual and whether all its coefficients are zero.
         """
         if np.all(np.isinf(self.ub)):
-            # with no upper bound a row is met unless every coefficient is zero (what the
-            # sum below gives, without its products)
-            bad = np.flatnonzero(~np.any(self.a > 0, axis=1))
+            # with no upper bound a row is met unless no coefficient is positive (what the
+            # sum below gives, without its products); a positive sum a (the hardness, needed
+            # next) has one, so only the other rows are looked at
+            cand = np.flatnonzero(~(self._hardness() > 0))
+            bad = cand[~np.any(self.a[cand] > 0, axis=1)]
         else:
             with np.errstate(invalid='ignore'):
                 reach = np.where(self.a > 0, self.a * self.ub[None, :], 0.0).sum(axis=1)
@@ -426,7 +437,8 @@ class RowBlock:
 
     def easiest(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Its ``k`` rows of smallest hardness ``sum a`` (global ids, keys, scaled rows)."""
-        hard = self.a.sum(axis=1)
+        hard = self._hardness()
+        self._hard = None       # asked once per solve
         # ties go by global id, which orders as the local position ``pos``
         sel = _smallest(hard, self.pos, k)
         return self._ids(sel), hard[sel], self.a[sel]
@@ -454,7 +466,9 @@ class RowBlock:
         self._at = None     # the last call of a solve: release the products
         if bump != 1.0:
             lhs = lhs * bump
-        worst = float(np.max(self.b / (self.coef @ t)))
+        # coef @ t of the rows as given, as the coverage computes it
+        ct = self._src @ t
+        worst = float(np.max(self.b / (ct if self._all else ct[self.pos])))
         return (worst, int(np.count_nonzero(lhs < 1.0 - 1e-9)),
                 int(np.count_nonzero(np.abs(lhs - 1.0) <= 1e-7)))
 
