@@ -448,9 +448,12 @@ class RowBlock:
         """Its ``k`` most violated rows not in ``in_set`` (global ids, lhs, scaled rows)."""
         lhs = self._lhs(tau)
         cand = np.flatnonzero(lhs < 1.0 - 1e-9)
-        if cand.size:
-            # only the violated rows are looked up in the set (not every row)
-            cand = cand[~np.isin(self._ids(cand), in_set)]
+        if cand.size and len(in_set):
+            # only the violated rows are looked up in the set (not every row), by bisection
+            held = np.sort(np.asarray(in_set))
+            ids = self._ids(cand)
+            at = np.minimum(np.searchsorted(held, ids), held.size - 1)
+            cand = cand[held[at] != ids]
         sel = cand[_smallest(lhs[cand], self.pos[cand], k)]
         return self._ids(sel), lhs[sel], self.a[sel]
 
