@@ -28,6 +28,7 @@ With an observer (``estimate.observer``) ``y_n`` is the one-step prediction with
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -63,9 +64,9 @@ class Intervals:
     outside: np.ndarray
     alarm: np.ndarray
 
-    @property
+    @cached_property
     def width(self) -> np.ndarray:
-        """Full interval width per sample and output."""
+        """Full interval width per sample and output (computed once: callers ask per output)."""
         return self.upper - self.lower
 
     @property
@@ -84,7 +85,9 @@ class Intervals:
 def is_outside(y: npt.ArrayLike, nominal: npt.ArrayLike, half: npt.ArrayLike) -> np.ndarray:
     """Outside test with a relative slack of 1e-9 on the half-width (float rounding only)."""
     y, nominal, half = (np.asarray(v, dtype=float) for v in (y, nominal, half))
-    return np.abs(y - nominal) > half * (1.0 + INSIDE_RTOL)
+    dev = np.subtract(y, nominal)
+    np.abs(dev, out=dev)
+    return dev > half * (1.0 + INSIDE_RTOL)
 
 
 def alarm_rule(outside: npt.ArrayLike, k: int = DEFAULT_K) -> np.ndarray:
@@ -108,7 +111,15 @@ def alarm_rule(outside: npt.ArrayLike, k: int = DEFAULT_K) -> np.ndarray:
     alarm = np.zeros(N, dtype=bool)
     if N < k:
         return alarm
-    # the run at p reaches k exactly when samples p-k+1 .. p are all outside: a window count
+    # the run at p reaches k exactly when samples p-k+1 .. p are all outside
+    if k <= 16:
+        # the AND of k shifted flag arrays (bytes: a few passes over N x m bytes)
+        run = out[k - 1:].copy()
+        for j in range(1, k):
+            run &= out[k - 1 - j:N - j]
+        alarm[k - 1:] = run.any(axis=1)
+        return alarm
+    # a window count of the flags (one cumulative sum, for any k)
     c = np.concatenate([np.zeros((1, out.shape[1]), dtype=np.int64),
                         np.cumsum(out, axis=0, dtype=np.int64)])
     alarm[k - 1:] = np.any(c[k:] - c[:N - k + 1] == k, axis=1)
@@ -133,7 +144,9 @@ def half_widths(estimate: Estimate, coef: np.ndarray, margin: float | None = Non
     ``part``: :func:`tolerance_part` of ``coef``, when already computed.
     """
     mg = estimate.margin if margin is None else float(margin)
-    return mg * (tolerance_part(estimate, coef) if part is None else part) + estimate.noise
+    half = mg * (tolerance_part(estimate, coef) if part is None else part)
+    half += estimate.noise
+    return half
 
 
 def record_sensitivities(estimate: Estimate, record: Record, x0: npt.ArrayLike | None = None):

@@ -85,10 +85,17 @@ def _ratios(est: Estimate, rec: Record, sens=None, w: np.ndarray | None = None) 
     """``rho = b / w`` per sample and output (``w``: the tolerance part ``coef @ t``)."""
     sens = record_sensitivities(est, rec) if sens is None else sens
     w = tolerance_part(est, sens.coef) if w is None else w
-    b = np.maximum(np.abs(rec.y - sens.yn) - est.noise, 0.0)
+    b = np.subtract(rec.y, sens.yn)
+    np.abs(b, out=b)
+    b -= est.noise
+    np.maximum(b, 0.0, out=b)
     b[:est.settle] = 0.0
+    # b / w where b > 0 and w > 0, inf where b > 0 and not w > 0, 0 elsewhere (NaN b too)
+    pos = b > 0
     with np.errstate(divide='ignore', invalid='ignore'):
-        rho = np.where(b > 0, np.where(w > 0, b / w, np.inf), 0.0)
+        rho = np.divide(b, w, out=b)
+    rho[pos & ~(w > 0)] = np.inf
+    rho[~pos] = 0.0
     return rho
 
 
@@ -101,7 +108,9 @@ def _margin_from(rho: np.ndarray, k: int) -> float:
     N = rho.shape[0]
     if N < k:
         return 1.0
-    window_min = np.minimum.reduce([rho[i:N - k + 1 + i] for i in range(k)])
+    window_min = rho[:N - k + 1].copy()      # the smallest rho of each window of k samples
+    for i in range(1, k):
+        np.minimum(window_min, rho[i:N - k + 1 + i], out=window_min)
     return max(1.0, float(window_min.max()))
 
 
