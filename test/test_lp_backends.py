@@ -405,3 +405,20 @@ def test_check_without_bounds_matches_the_sum_on_odd_rows():
     assert 6 in bad and 5 not in bad
     assert blk.check() == (400, bad.size, f'row {bad[0]}', b[bad[0]],
                            bool(np.all(blk.a[bad[0]] == 0)))
+
+
+def test_unknown_backend_is_named(backend):
+    backend('glpk')
+    with pytest.raises(ValueError, match=r"LP backend 'glpk' is unknown: use one of"):
+        lp._solve(np.ones((2, 2)), np.full(2, np.inf))
+
+
+@pytest.mark.parametrize('bound', [np.nan, -np.inf], ids=['nan', 'minus-inf'])
+def test_non_finite_upper_bounds_read_as_none_by_both(backend, bound):
+    """linprog takes a non-finite upper bound as none; the direct call does the same."""
+    a = np.array([[1.0, 0.5], [0.2, 1.0]])
+    out = []
+    for name in ('linprog', 'highspy'):
+        backend(name)
+        out.append(lp._solve(a, np.array([bound, np.inf])))
+    np.testing.assert_allclose(out[1], out[0], rtol=RTOL, atol=0)

@@ -47,6 +47,7 @@ _HIGHS_OPTIONS = {'primal_feasibility_tolerance': 1e-9, 'dual_feasibility_tolera
 #: how :func:`_solve` calls HiGHS: ``'auto'`` (the ``highspy`` package when it is installed,
 #: else ``scipy.optimize.linprog``), ``'highspy'`` or ``'linprog'``; the results are the same
 BACKEND = 'auto'
+BACKENDS = ('auto', 'highspy', 'linprog')
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,8 @@ def _solve(a: np.ndarray, ub: np.ndarray) -> np.ndarray:
     big = a.max(axis=1)
     A = -(a / big[:, None])
     rhs = -1.0 / big
+    if BACKEND not in BACKENDS:
+        raise ValueError(f'LP backend {BACKEND!r} is unknown: use one of {BACKENDS}')
     hs = None if BACKEND == 'linprog' else _highspy()
     if hs is None and BACKEND == 'highspy':
         raise SolverError("LP backend 'highspy' was asked for, but the highspy package is not "
@@ -192,12 +195,13 @@ def _run_highs(hs, A: np.ndarray, rhs: np.ndarray, ub: np.ndarray
     R, Q = A.shape
     At = A.T
     nz = At != 0
+    upper = np.where(np.isfinite(ub), ub, np.inf)    # as linprog reads the bounds given it
     lp = hs.HighsLp()
     lp.num_col_ = Q
     lp.num_row_ = R
     lp.col_cost_ = np.ones(Q)
     lp.col_lower_ = np.zeros(Q)
-    lp.col_upper_ = np.where(np.isfinite(ub), ub, hs.kHighsInf)
+    lp.col_upper_ = np.where(np.isfinite(upper), upper, hs.kHighsInf)
     lp.row_lower_ = np.full(R, -hs.kHighsInf)
     lp.row_upper_ = rhs
     mat = lp.a_matrix_
@@ -222,7 +226,7 @@ def _run_highs(hs, A: np.ndarray, rhs: np.ndarray, ub: np.ndarray
     x = np.array(sol.col_value, dtype=float)
     slack = rhs - np.asarray(sol.row_value, dtype=float)
     ok = (not (np.isnan(x).any() or np.isnan(slack).any())
-          and bool(np.all((x >= -_CHECK_TOL) & (x <= ub + _CHECK_TOL)))
+          and bool(np.all((x >= -_CHECK_TOL) & (x <= upper + _CHECK_TOL)))
           and not bool((slack < -_CHECK_TOL).any()))
     if not ok:
         return 4, ('the solution does not satisfy the constraints within the required '
