@@ -415,7 +415,7 @@ def test_unknown_backend_is_named(backend):
 
 @pytest.mark.parametrize('bound', [np.nan, -np.inf], ids=['nan', 'minus-inf'])
 def test_non_finite_upper_bounds_read_as_none_by_both(backend, bound):
-    """linprog takes a non-finite upper bound as none; the direct call does the same."""
+    """A non-finite upper bound is none for linprog, and for the direct call too."""
     a = np.array([[1.0, 0.5], [0.2, 1.0]])
     out = []
     for name in ('linprog', 'highspy'):

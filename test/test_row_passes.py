@@ -50,7 +50,7 @@ def flight_and_estimate():
 
 
 def test_ratios_match_their_definition(flight_and_estimate):
-    """rho = b / w where b > 0 and w > 0, inf where only b > 0, 0 elsewhere (NaN y too)."""
+    """Ratios rho = b / w where b > 0 and w > 0, inf where only b > 0, else 0 (NaN y too)."""
     est, rec = flight_and_estimate
     y = np.array(rec.y)
     y[10, 1] = np.nan                                       # a missing output

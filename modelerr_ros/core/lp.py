@@ -396,7 +396,7 @@ class RowBlock:
 
     @property
     def coef(self) -> np.ndarray:
-        """The coefficient rows with ``b > 0`` (a copy unless every row has ``b > 0``)."""
+        """Return the coefficient rows with ``b > 0`` (a copy unless every row has ``b > 0``)."""
         return self._src if self._all else self._src.take(self.pos, axis=0)
 
     def _hardness(self) -> np.ndarray:
