@@ -19,9 +19,10 @@ Both paths stay in the package: the NumPy one runs where no compiler was found a
 """
 
 from conftest import random_input
-from modelerr_ros.core import sensitivity as se
+from modelerr_ros.core import records, sensitivity as se
 from modelerr_ros.core.correction import normal_terms
 from modelerr_ros.core.model import model_from_dict
+from modelerr_ros.core.records import write_record_csv
 from modelerr_ros.core.solver import estimate, EstimateOptions
 from modelerr_ros.examples import f16
 import numpy as np
@@ -317,3 +318,22 @@ def test_parse_csv_stops_at_the_capacity_of_out():
 def test_parse_csv_refuses_bad_arguments(args, match):
     with pytest.raises((ValueError, TypeError), match=match):
         se._kernels.parse_csv(*args)
+
+
+def test_csv_reader_takes_the_kernel_and_equals_the_row_reader(tmp_path, monkeypatch):
+    model = f16.f16_model()
+    rec, _ = f16.simulate(duration=200.0, seed=9, model=model)
+    path = tmp_path / 'flight.csv'
+    write_record_csv(path, model, rec)
+    rows, _ = records._read_rows(path, model)
+    ref = np.array(rows)
+
+    def no_numpy_reader(*args, **kwargs):
+        raise AssertionError('numpy.loadtxt called: the kernel did not read the file')
+
+    monkeypatch.setattr(records.np, 'loadtxt', no_numpy_reader)
+    got = records.read_csv(path, model)
+    r = model.r
+    np.testing.assert_array_equal(got.time, ref[:, 0])
+    np.testing.assert_array_equal(got.u, ref[:, 1:1 + r])
+    np.testing.assert_array_equal(got.y, ref[:, 1 + r:])

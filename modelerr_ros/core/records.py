@@ -30,6 +30,12 @@ from .errors import DataError, ShapeError
 from .fileio import atomic_file, short
 from .model import LinearModel
 
+try:
+    # the C parser of plain decimal lines (setup.py builds it when a compiler is there)
+    from . import _kernels
+except ImportError:  # pragma: no cover - installed without a compiler: numpy's reader
+    _kernels = None
+
 DT_RTOL = 1e-6
 MAX_VALUE = 1e12   # magnitude of any time, input or output value
 
@@ -171,11 +177,12 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
 
 def _read_fast(p: Path, model: LinearModel) -> np.ndarray | None:
     """
-    Return the needed columns of a plain all-numeric CSV by numpy's C reader, or None.
+    Return the needed columns of a plain all-numeric CSV by a C reader, or None.
 
     Only a file the row-by-row reader would accept with the same numbers takes this path: a
     header of plain names on the first line (no quotes), every data line with the header's
-    number of numeric fields (numpy checks the count and every value). Anything else (text in
+    number of numeric fields (the package's parser of plain decimals, or else numpy's reader,
+    checks the count and every value). Anything else (text in
     an extra column, quotes, blank-cell rows, a decoding error, a bad line) returns None and
     :func:`_read_rows` reads the file again, with its checks and line-numbered messages.
     """
@@ -198,6 +205,14 @@ def _read_fast(p: Path, model: LinearModel) -> np.ndarray | None:
     if any(header.count(c) != 1 for c in need):
         return None
     cols = [header.index(c) for c in need]
+    if _kernels is not None and ends.size:
+        # plain decimal numbers only (what this package and most tools write): strtod, as
+        # float() correctly rounded; any other line (nan, quotes, blank, another field
+        # count, a byte that is not ASCII) declines, and numpy's reader takes the file
+        out = np.empty((ends.size + 1, len(header)))
+        k = _kernels.parse_csv(memoryview(raw)[int(ends[0]) + 1:], len(header), out)
+        if k > 0:
+            return out[:k, cols]
     try:
         with warnings.catch_warnings():
             warnings.simplefilter('ignore')     # 'no data': the row reader says it
