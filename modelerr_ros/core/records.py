@@ -188,16 +188,10 @@ def _read_fast(p: Path, model: LinearModel) -> np.ndarray | None:
     """
     try:
         raw = p.read_bytes()
-        ends = np.flatnonzero(np.frombuffer(raw, dtype=np.uint8) == 10)
-        # a line longer than the csv module's field limit: let the row reader name it
-        if ends.size and max(int(ends[0]), int(np.diff(ends).max(initial=0)),
-                             len(raw) - 1 - int(ends[-1])) >= csv.field_size_limit():
-            return None
-        text = raw.decode('utf-8-sig')
+        cut = raw.find(b'\n')
+        first = raw[:max(cut, 0)].decode('utf-8-sig')
     except (UnicodeDecodeError, OSError):
         return None
-    cut = text.find('\n')
-    first = text[:cut]
     if cut < 0 or '"' in first or '\r' in first.rstrip('\r'):
         return None
     header = [h.strip() for h in first.rstrip('\r').split(',')]
@@ -205,14 +199,24 @@ def _read_fast(p: Path, model: LinearModel) -> np.ndarray | None:
     if any(header.count(c) != 1 for c in need):
         return None
     cols = [header.index(c) for c in need]
-    if _kernels is not None and ends.size:
+    if _kernels is not None and cut < csv.field_size_limit():
         # plain decimal numbers only (what this package and most tools write): strtod, as
         # float() correctly rounded; any other line (nan, quotes, blank, another field
         # count, a byte that is not ASCII) declines, and numpy's reader takes the file
-        out = np.empty((ends.size + 1, len(header)))
-        k = _kernels.parse_csv(memoryview(raw)[int(ends[0]) + 1:], len(header), out)
+        out = np.empty((raw.count(b'\n') + 1, len(header)))
+        k = _kernels.parse_csv(memoryview(raw)[cut + 1:], len(header), out)
         if k > 0:
             return out[:k, cols]
+    ends = np.flatnonzero(np.frombuffer(raw, dtype=np.uint8) == 10)
+    # a line longer than the csv module's field limit: let the row reader name it
+    if max(int(ends[0]), int(np.diff(ends).max(initial=0)),
+           len(raw) - 1 - int(ends[-1])) >= csv.field_size_limit():
+        return None
+    try:
+        text = raw.decode('utf-8-sig')
+    except UnicodeDecodeError:
+        return None
+    cut = text.find('\n')
     try:
         with warnings.catch_warnings():
             warnings.simplefilter('ignore')     # 'no data': the row reader says it
