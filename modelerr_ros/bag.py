@@ -183,11 +183,10 @@ def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
     report = BagReport(path=p)
     reader = _open_reader(path, report)
     try:
-        samples = _feed(reader, router, specs, report, progress)
+        batch = _feed(reader, router, specs, report, progress)
     finally:
         reader.close()
-    samples.extend(router.sampler.flush())
-    counts = dict(router.sampler.counts)
+    counts = batch.counts
     report.counts.update({k: v for k, v in counts.items() if v})
     if report.messages == 0:
         raise DataError(f'bag {p!r} has no messages on the configured topics '
@@ -198,7 +197,7 @@ def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
                         f'message(s) older than their predecessor, {counts.get("time_reset", 0)} '
                         'jump(s) back); fix the recording or pass --skip-bad-stamps to drop '
                         'them')
-    records = _records(samples, p, report)
+    records = _records(batch, p, report)
     skipped = {k: v for k, v in counts.items() if v and k not in ('record_reset',)}
     if skipped:
         report.warnings.append('skipped: ' + ', '.join(f'{v} {k.replace("_", " ")}'
@@ -233,8 +232,14 @@ def _open_reader(path: str | Path, report: BagReport):
 
 
 def _feed(reader, router: TopicRouter, specs: Sequence[Any], report: BagReport,
-          progress: Callable[[int, int], None] | None) -> list:
-    """Decode the configured topics' messages in log order and sample them; count the bad."""
+          progress: Callable[[int, int], None] | None):
+    """
+    Decode the configured topics' messages in log order and sample them; count the bad.
+
+    The values are collected per message (:class:`modelerr_ros.ingest.ValueLog`) and sampled
+    once at the end, which gives the samples and counts feeding the router message by message
+    gives. Returns the :class:`modelerr_ros.core.sampler.SampledBatch`.
+    """
     from rclpy.serialization import deserialize_message
 
     p = report.path
@@ -243,51 +248,57 @@ def _feed(reader, router: TopicRouter, specs: Sequence[Any], report: BagReport,
     for c in reader.connections:
         report.topics[c.topic] = (c.msgtype, c.msgcount)
     total = sum(int(getattr(c, 'msgcount', 0) or 0) for c in conns)
-    seen = 0
-    samples: list = []
+    log = router.collector()
+    route = {t: (router.types[t], f) for t, f in log.feeders.items()}
+    seen = decoded = undecodable = 0
+    failure = None
     try:
         for conn, stamp, raw in reader.messages(connections=conns):
             seen += 1
             if progress is not None and not seen & 4095:
                 progress(seen, total)
-            cls = router.types[conn.topic]
+            cls, feed = route[conn.topic]
             try:
                 msg = deserialize_message(bytes(raw), cls)
             except Exception as exc:  # noqa: BLE001
-                report.counts['undecodable'] = report.counts.get('undecodable', 0) + 1
-                if report.counts['undecodable'] == 1:
+                undecodable += 1
+                if undecodable == 1:
                     report.warnings.append(f'message on {conn.topic} at log time '
                                            f'{stamp * 1e-9:.6f} s cannot be decoded ({exc})')
                 continue
-            report.messages += 1
-            samples.extend(router.feed(conn.topic, msg, receive_ns=int(stamp)))
+            decoded += 1
+            feed(msg, int(stamp))
     except Exception as exc:  # noqa: BLE001 - truncated or corrupt storage
-        if not samples:
+        failure = exc
+    report.messages = decoded
+    if undecodable:
+        report.counts['undecodable'] = undecodable
+    batch = log.sample()
+    if failure is not None:
+        if not batch.live:
             raise DataError(f'bag {p!r} is unreadable after {report.messages} messages '
-                            f'({type(exc).__name__}: {exc})') from None
+                            f'({type(failure).__name__}: {failure})') from None
         report.warnings.append(
             f'bag {p!r} is truncated or corrupt after {report.messages} messages '
-            f'({type(exc).__name__}: {exc}); using the {len(samples)} samples read before '
-            'that')
+            f'({type(failure).__name__}: {failure}); using the {batch.live} samples read '
+            'before that')
     if progress is not None:
         progress(seen, total)
-    return samples
+    return batch
 
 
-def _records(samples: list, p: str, report: BagReport) -> list[Record]:
-    """Group the samples by record; a record of fewer than two samples is skipped (warned)."""
+def _records(batch, p: str, report: BagReport) -> list[Record]:
+    """Split the samples by record; a record of fewer than two samples is skipped (warned)."""
     records: list[Record] = []
-    groups: dict[int, list] = {}
-    for s in samples:
-        groups.setdefault(s.record, []).append(s)
+    rids, starts, sizes = np.unique(batch.record, return_index=True, return_counts=True)
     name = Path(p).name
-    for rid, ss in sorted(groups.items()):
-        if len(ss) < 2:
-            report.warnings.append(f'record {rid} of {name} has only {len(ss)} sample: skipped')
+    for rid, i, n in zip(rids.tolist(), starts.tolist(), sizes.tolist()):
+        if n < 2:
+            report.warnings.append(f'record {rid} of {name} has only {n} sample: skipped')
             continue
-        records.append(Record(time=np.array([s.time for s in ss]),
-                              u=np.array([s.u for s in ss]), y=np.array([s.y for s in ss]),
-                              name=f'{name}#{rid}' if len(groups) > 1 else name))
+        records.append(Record(time=batch.time[i:i + n].copy(), u=batch.u[i:i + n].copy(),
+                              y=batch.y[i:i + n].copy(),
+                              name=f'{name}#{rid}' if len(rids) > 1 else name))
     return records
 
 

@@ -21,13 +21,14 @@ give the same samples from the same messages.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from msg_adapters.fields import stamp_ns
+import numpy as np
 
 from .core.errors import UsageError
 from .core.model import LinearModel
-from .core.sampler import Sample, Sampler, SamplerSettings
+from .core.sampler import Sample, sample_all, SampledBatch, Sampler, SamplerSettings
 
 
 class TopicRouter:
@@ -87,3 +88,62 @@ class TopicRouter:
                 continue
             out.extend(self.sampler.add(idx, stamp, v))
         return out
+
+    def collector(self) -> 'ValueLog':
+        """Return a log that takes whole reads (a bag) and samples them at once."""
+        return ValueLog(self)
+
+
+class ValueLog:
+    """
+    The stamped values of a whole read, in arrival order, sampled at the end.
+
+    ``feeders[topic](msg, receive_ns)`` does what :meth:`TopicRouter.feed` does for one
+    message (header stamp, else the receive time; ``no_stamp`` and ``field_missing`` counted)
+    but only records the values; :meth:`sample` then gives the samples the router's sampler
+    would have given, with its counts.
+    """
+
+    def __init__(self, router: TopicRouter) -> None:
+        self.router = router
+        self.signal: list[int] = []
+        self.stamp: list[int] = []
+        self.value: list[float] = []
+        self.counts = {'no_stamp': 0, 'field_missing': 0}
+        self.feeders: dict[str, Callable[[Any, int | None], None]] = {
+            t: self._feeder(sigs) for t, sigs in router.topics.items()}
+
+    def _feeder(self, sigs: list[tuple[int, Any]]) -> Callable[[Any, int | None], None]:
+        signal, stamps, values, counts = self.signal, self.stamp, self.value, self.counts
+        funcs = [(idx, b.value_function()) for idx, b in sigs]
+
+        def feed(msg: Any, receive_ns: int | None = None) -> None:
+            stamp = stamp_ns(msg)
+            if stamp is None:
+                stamp = receive_ns
+            if not stamp:   # a zero header stamp, or no stamp at all
+                counts['no_stamp'] += 1
+                return
+            for idx, value in funcs:
+                v = value(msg)
+                if v is None:
+                    counts['field_missing'] += 1
+                    continue
+                signal.append(idx)
+                stamps.append(stamp)
+                values.append(v)
+        return feed
+
+    def sample(self) -> SampledBatch:
+        """Sample every value logged so far (as the router's sampler fed in order, flushed)."""
+        sampler = self.router.sampler
+        try:
+            stamps = np.array(self.stamp, dtype=np.int64)
+        except OverflowError:   # stamps past int64 nanoseconds: the sampler's own integers
+            stamps = self.stamp
+        batch = sample_all(sampler.settings, sampler.r, sampler.m,
+                           np.array(self.signal, dtype=np.int64), stamps,
+                           np.array(self.value, dtype=np.float64))
+        for k, v in self.counts.items():
+            batch.counts[k] = batch.counts.get(k, 0) + v
+        return batch

@@ -31,9 +31,10 @@ from dataclasses import dataclass
 import importlib
 import importlib.util
 import math
+from operator import attrgetter
 from pathlib import Path
 import re
-from typing import Any
+from typing import Any, Callable
 
 from modelerr_ros.core.errors import UsageError
 
@@ -264,6 +265,34 @@ class FieldPath:
                 return quaternion_euler(obj, arg)
         return float(obj)
 
+    def compiled(self) -> Callable[[Any], float | None]:
+        """
+        Return a function equal to :meth:`extract`, with the steps resolved once.
+
+        Runs of attribute steps become one :func:`operator.attrgetter`; the checks (an index
+        past the end, a name not in the message's list) and the values are those of
+        :meth:`extract`, so a bag read with it gives the same floats bit for bit.
+        """
+        ops: list[tuple[str, Any]] = []
+        for kind, arg in self.steps:
+            if kind == 'attr' and ops and ops[-1][0] == 'attrs':
+                ops[-1] = ('attrs', ops[-1][1] + (arg,))
+            else:
+                ops.append(('attrs', (arg,)) if kind == 'attr' else (kind, arg))
+        if len(ops) == 1 and ops[0][0] == 'attrs':
+            get = attrgetter('.'.join(ops[0][1]))
+
+            def plain(msg: Any) -> float | None:
+                return float(get(msg))
+            return plain
+        if len(ops) == 2 and ops[0][0] == 'attrs' and ops[1][0] == 'euler':
+            get, which = attrgetter('.'.join(ops[0][1])), ops[1][1]
+
+            def euler(msg: Any) -> float | None:
+                return quaternion_euler(get(msg), which)
+            return euler
+        return self.extract
+
     def assign(self, msg: Any, value: float) -> None:
         """
         Set the field to ``value``.
@@ -356,6 +385,15 @@ class BoundSignal:
         """Return ``scale * field`` of ``msg`` (None when the field is absent in this message)."""
         v = self.path.extract(msg)
         return None if v is None else self.spec.scale * v
+
+    def value_function(self) -> Callable[[Any], float | None]:
+        """Return a function equal to :meth:`value`, the field path resolved once."""
+        get, scale = self.path.compiled(), self.spec.scale
+
+        def value(msg: Any) -> float | None:
+            v = get(msg)
+            return None if v is None else scale * v
+        return value
 
     def put(self, msg: Any, value: float) -> None:
         """Write ``value`` (in model units) into ``msg``."""

@@ -349,3 +349,201 @@ class Sampler:
         buf = sig.buf
         while len(buf) > 1 and buf[1][0] <= t:
             buf.popleft()
+
+
+# ---------------------------------------------------------------------- batch (a whole read)
+@dataclass(frozen=True)
+class SampledBatch:
+    """
+    The samples of a whole read (e.g. a bag), as arrays.
+
+    Attributes
+    ----------
+    stamp_ns : ndarray (N,) of int64
+    u : ndarray (N, r)
+    y : ndarray (N, m)
+    record : ndarray (N,) of int64
+    time : ndarray (N,)
+        As in :class:`Sample`.
+    live : int
+        How many of the samples were complete before the end of the data (the rest came from
+        :meth:`Sampler.flush`).
+    counts : dict
+        Rejections and events by reason, as :attr:`Sampler.counts`.
+
+    """
+
+    stamp_ns: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    record: np.ndarray
+    time: np.ndarray
+    live: int
+    counts: dict
+
+
+def sample_all(settings: SamplerSettings, n_inputs: int, n_outputs: int,
+               signal: np.ndarray, stamp_ns: np.ndarray, value: np.ndarray) -> SampledBatch:
+    """
+    Sample a whole read at once: the same samples as :class:`Sampler` fed in that order.
+
+    ``signal``, ``stamp_ns`` and ``value`` are the ``add`` calls in arrival order. The common
+    case (every signal's stamps increasing, no input gap longer than ``max_gap`` inside the
+    record, no late message, no signal whose next message would still have counted when an
+    instant was produced without it) is computed with array operations; anything else is fed
+    through a :class:`Sampler` message by message. Both give the same samples and counts, bit
+    for bit.
+    """
+    if isinstance(stamp_ns, np.ndarray) and stamp_ns.dtype == np.int64:
+        fast = _sample_fast(settings.resolved(), int(n_inputs), int(n_outputs),
+                            np.asarray(signal, dtype=np.int64), stamp_ns,
+                            np.asarray(value, dtype=np.float64))
+        if fast is not None:
+            return fast
+    return _sample_stream(settings, n_inputs, n_outputs, signal, stamp_ns, value)
+
+
+def _sample_stream(settings: SamplerSettings, n_inputs: int, n_outputs: int,
+                   signal, stamp_ns, value) -> SampledBatch:
+    """Feed the values one by one through a :class:`Sampler` (the reference)."""
+    sampler = Sampler(settings, n_inputs, n_outputs)
+    out: list[Sample] = []
+    add = sampler.add
+    stamps = stamp_ns.tolist() if isinstance(stamp_ns, np.ndarray) else list(stamp_ns)
+    for s, t, v in zip(np.asarray(signal).tolist(), stamps,
+                       np.asarray(value, dtype=np.float64).tolist()):
+        out.extend(add(s, t, v))
+    live = len(out)
+    out.extend(sampler.flush())
+    r, m = sampler.r, sampler.m
+    instants = [s.stamp_ns for s in out]
+    try:
+        stamps = np.array(instants, dtype=np.int64)
+    except OverflowError:   # past int64 nanoseconds: kept as Python integers
+        stamps = np.array(instants, dtype=object)
+    return SampledBatch(
+        stamp_ns=stamps,
+        u=np.array([s.u for s in out]).reshape(len(out), r),
+        y=np.array([s.y for s in out]).reshape(len(out), m),
+        record=np.array([s.record for s in out], dtype=np.int64),
+        time=np.array([s.time for s in out], dtype=np.float64),
+        live=live, counts=dict(sampler.counts))
+
+
+_NONE = -(1 << 62)
+
+
+def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np.ndarray,
+                 value: np.ndarray) -> SampledBatch | None:
+    """
+    Sample with array operations; return None when the data leave the case it covers.
+
+    It follows :class:`Sampler` step by step: the values it rejects without a change of state
+    (non-finite) are counted and dropped; then the grid instants, when each one is produced
+    (the arrival at which every signal has reached it, or one is ``wait`` past it), and the
+    checks that the streaming state at that arrival would have given the same values.
+    """
+    S = r + m
+    dt, tol = int(round(st.dt * 1e9)), int(round(st.tolerance * 1e9))
+    gap, wait = int(round(st.max_gap * 1e9)), int(round(st.wait * 1e9))
+    counts = dict.fromkeys(REASONS, 0)
+    finite = np.isfinite(value)
+    counts['non_finite'] = int(np.count_nonzero(~finite))
+    if not finite.all():
+        sig, stamp, value = sig[finite], stamp[finite], value[finite]
+    A = sig.size
+    if A == 0 or sig.min() < 0 or sig.max() >= S:
+        return None
+    pos = [np.flatnonzero(sig == s) for s in range(S)]   # arrival indices per signal
+    ts = [stamp[p] for p in pos]
+    vs = [value[p] for p in pos]
+    if any(p.size == 0 for p in pos[:r]):
+        return None                      # an input never starts: nothing to sample
+    if any(t.size > 1 and not (np.diff(t) > 0).all() for t in ts):
+        return None                      # duplicate, out of order or time reset
+    # arrival at which the last input gets its first value: the record's origin is set then;
+    # before it, every buffer keeps only the last wait + tolerance of its signal's stamps
+    p0 = max(int(p[0]) for p in pos[:r])
+    kts, kvs = [], []
+    for s in range(S):
+        before = int(np.searchsorted(pos[s], p0))     # values that arrived before p0
+        cut = 0
+        if before:
+            cut = int(np.searchsorted(ts[s][:before], ts[s][before - 1] - (wait + tol),
+                                      side='left'))
+        kts.append(ts[s][cut:])
+        kvs.append(vs[s][cut:])
+    origin = max(int(kts[j][0]) for j in range(r))
+    for j in range(r):
+        t = kts[j]
+        i = int(np.searchsorted(t, origin, side='right')) - 1
+        if origin - int(t[i]) > gap:
+            return None                  # a stale input at the origin
+        later = t[max(i, 0):]
+        if later.size > 1 and int(np.diff(later).max()) > gap:
+            return None                  # an input gap inside the record: a record reset
+    newest = int(stamp.max())
+    K = (newest - origin) // dt + 1
+    grid = origin + dt * np.arange(K, dtype=np.int64)
+    # latest stamp of every signal after each arrival
+    lat = np.full((S, A), _NONE, dtype=np.int64)
+    for s in range(S):
+        lat[s, pos[s]] = ts[s]
+    np.maximum.accumulate(lat, axis=1, out=lat)
+    lo, hi = lat.min(axis=0), lat.max(axis=0)
+    when = np.minimum(np.searchsorted(lo, grid, side='left'),
+                      np.searchsorted(hi, grid + wait, side='left'))
+    np.maximum(when, p0, out=when)
+    live = int(np.count_nonzero(when < A))
+    # inputs: held values; a hold longer than max_gap (after an input's last value) ends the
+    # data in the flush, or resets the record when it is produced while data still arrive
+    u = np.empty((K, r))
+    miss = np.zeros(K, dtype=bool)
+    for j in range(r):
+        i = np.searchsorted(kts[j], grid, side='right') - 1
+        miss |= grid - kts[j][i] > gap
+        u[:, j] = kvs[j][i]
+    if miss.any():
+        k = int(np.argmax(miss))
+        if k < live:
+            return None
+        K = k
+        grid, u, when = grid[:K], u[:K], when[:K]
+    if K == 0:
+        return None
+    # a late value (at or before an instant already produced when it arrives)
+    done = np.searchsorted(when, np.arange(A) - 1, side='right')
+    has = done > 0
+    if np.any(stamp[has] <= grid[done[has] - 1]):
+        return None
+    y = np.empty((K, m))
+    at = np.minimum(when, A - 1)
+    for o in range(m):
+        t, v = kts[r + o], kvs[r + o]
+        ip = np.searchsorted(t, grid, side='right') - 1
+        inx = np.searchsorted(t, grid, side='left')
+        has_p, has_n = ip >= 0, inx < t.size
+        pt = np.where(has_p, t[np.maximum(ip, 0)], _NONE)
+        nt = np.where(has_n, t[np.minimum(inx, t.size - 1)], -_NONE)
+        pv = v[np.maximum(ip, 0)] if t.size else np.zeros(K)
+        nv = v[np.minimum(inx, t.size - 1)] if t.size else np.zeros(K)
+        # an instant produced before this output's next value arrived must not need it
+        ahead = lat[r + o, at] >= grid
+        if np.any((when < A) & ~ahead & has_n & (nt - grid <= tol)):
+            return None
+        dp, dn = grid - pt, nt - grid
+        exact = has_p & (dp == 0)
+        if st.mode == 'linear':
+            ok = has_p & has_n & (dp <= tol) & (dn <= tol) & ~exact
+            w = np.where(ok, dp, 0).astype(np.float64) / np.where(ok, nt - pt, 1).astype(
+                np.float64)
+            lin = pv + w * (nv - pv)
+            y[:, o] = np.where(exact, pv, np.where(ok, lin, np.nan))
+        else:
+            use_p = has_p & (dp <= tol) & (~has_n | (dn > tol) | (dp <= dn))
+            use_n = ~use_p & has_n & (dn <= tol)
+            y[:, o] = np.where(use_p, pv, np.where(use_n, nv, np.nan))
+    counts['output_missing'] = int(np.count_nonzero(np.isnan(y)))
+    return SampledBatch(stamp_ns=grid, u=u, y=y, record=np.zeros(K, dtype=np.int64),
+                        time=(grid - origin).astype(np.float64) * 1e-9, live=min(live, K),
+                        counts=counts)
