@@ -123,10 +123,10 @@ SETTINGS = {
 }
 # streams the vectorised path must take (not only hand over)
 VECTORISED = ('grid', 'jitter', 'drops', 'nan', 'late_start', 'early_outputs', 'lag',
-              'output_gap')
+              'output_gap', 'gaps')
 # what the vectorised path hands over to the streaming sampler
-HANDED_OVER = ('duplicate', 'out_of_order', 'late', 'time_reset', 'record_reset')
-KINDS = VECTORISED + ('gaps', 'duplicate', 'swapped', 'late', 'reset', 'messy')
+HANDED_OVER = ('duplicate', 'out_of_order', 'late', 'time_reset')
+KINDS = VECTORISED + ('duplicate', 'swapped', 'late', 'reset', 'messy')
 
 
 @pytest.mark.parametrize('mode', list(SETTINGS), ids=list(SETTINGS))
@@ -145,11 +145,13 @@ def test_whole_read_equals_the_streaming_sampler(mode, kind, shape):
         if fast is not None:
             taken += 1
             assert_same(fast, settings, r, m, events)
-        elif not any(counts[k] for k in HANDED_OVER):
-            pytest.fail(f'seed {seed}: a single record without late or reordered values was '
-                        f'handed over ({counts})')
+        elif mode != 'nearest-wide' and not any(counts[k] for k in HANDED_OVER):
+            # (with a wait of 0.6 s an instant can be produced before an output's value that
+            # arrives later and is not late: handed over rightly, and not seen in the counts)
+            pytest.fail(f'seed {seed}: a read without late or reordered values was handed '
+                        f'over ({counts})')
         assert_same(sample_all(settings, r, m, sig, stamp, value), settings, r, m, events)
-    if kind in VECTORISED and not (mode == 'nearest-wide' and kind in ('lag', 'drops', 'nan')):
+    if kind in VECTORISED and not (mode == 'nearest-wide' and kind == 'lag'):
         assert taken >= 3, f'the vectorised path took only {taken} of 6 {kind} streams'
 
 

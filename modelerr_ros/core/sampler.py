@@ -439,9 +439,11 @@ def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np
     Sample with array operations; return None when the data leave the case it covers.
 
     It follows :class:`Sampler` step by step: the values it rejects without a change of state
-    (non-finite) are counted and dropped; then the grid instants, when each one is produced
-    (the arrival at which every signal has reached it, or one is ``wait`` past it), and the
-    checks that the streaming state at that arrival would have given the same values.
+    (non-finite) are counted and dropped; then, record by record, the grid instants, when
+    each one is produced (the arrival at which every signal has reached it, or one is
+    ``wait`` past it), where an input gap ends the record, and the checks that the streaming
+    state at each of those arrivals would have given the same values. Duplicate,
+    out-of-order, late and time-reset values are left to the streaming sampler.
     """
     S = r + m
     dt, tol = int(round(st.dt * 1e9)), int(round(st.tolerance * 1e9))
@@ -457,93 +459,141 @@ def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np
     pos = [np.flatnonzero(sig == s) for s in range(S)]   # arrival indices per signal
     ts = [stamp[p] for p in pos]
     vs = [value[p] for p in pos]
-    if any(p.size == 0 for p in pos[:r]):
-        return None                      # an input never starts: nothing to sample
     if any(t.size > 1 and not (np.diff(t) > 0).all() for t in ts):
         return None                      # duplicate, out of order or time reset
-    # arrival at which the last input gets its first value: the record's origin is set then;
-    # before it, every buffer keeps only the last wait + tolerance of its signal's stamps
-    p0 = max(int(p[0]) for p in pos[:r])
-    kts, kvs = [], []
-    for s in range(S):
-        before = int(np.searchsorted(pos[s], p0))     # values that arrived before p0
-        cut = 0
-        if before:
-            cut = int(np.searchsorted(ts[s][:before], ts[s][before - 1] - (wait + tol),
-                                      side='left'))
-        kts.append(ts[s][cut:])
-        kvs.append(vs[s][cut:])
-    origin = max(int(kts[j][0]) for j in range(r))
-    for j in range(r):
-        t = kts[j]
-        i = int(np.searchsorted(t, origin, side='right')) - 1
-        if origin - int(t[i]) > gap:
-            return None                  # a stale input at the origin
-        later = t[max(i, 0):]
-        if later.size > 1 and int(np.diff(later).max()) > gap:
-            return None                  # an input gap inside the record: a record reset
-    newest = int(stamp.max())
-    K = (newest - origin) // dt + 1
-    grid = origin + dt * np.arange(K, dtype=np.int64)
     # latest stamp of every signal after each arrival
     lat = np.full((S, A), _NONE, dtype=np.int64)
     for s in range(S):
         lat[s, pos[s]] = ts[s]
     np.maximum.accumulate(lat, axis=1, out=lat)
     lo, hi = lat.min(axis=0), lat.max(axis=0)
-    when = np.minimum(np.searchsorted(lo, grid, side='left'),
-                      np.searchsorted(hi, grid + wait, side='left'))
-    np.maximum(when, p0, out=when)
-    live = int(np.count_nonzero(when < A))
-    # inputs: held values; a hold longer than max_gap (after an input's last value) ends the
-    # data in the flush, or resets the record when it is produced while data still arrive
-    u = np.empty((K, r))
-    miss = np.zeros(K, dtype=bool)
-    for j in range(r):
-        i = np.searchsorted(kts[j], grid, side='right') - 1
-        miss |= grid - kts[j][i] > gap
-        u[:, j] = kvs[j][i]
-    if miss.any():
-        k = int(np.argmax(miss))
-        if k < live:
+    newest = int(hi[-1])
+    start = [0] * S          # first value of each signal still buffered
+    a_r, t_r = -1, None      # arrival and instant of the last record reset
+    epoch = None
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
+    done_t: list[np.ndarray] = []     # instants produced or given up, and the arrival when
+    done_a: list[np.ndarray] = []
+    live = 0
+    while True:
+        if t_r is not None:
+            # a record reset at t_r drops every input value up to t_r, and every output value
+            # before the last one at or before t_r
+            for j in range(r):
+                start[j] = max(start[j], int(np.searchsorted(ts[j], t_r, side='right')))
+            for o in range(r, S):
+                start[o] = max(start[o], int(np.searchsorted(ts[o], t_r, side='right')) - 1)
+        if any(start[j] >= ts[j].size for j in range(r)):
+            break                        # an input without a value after the last reset
+        # arrival at which the last input has a value: the record's origin is set then;
+        # until then every buffer keeps only the last wait + tolerance of its stamps
+        p0 = max(a_r, max(int(pos[j][start[j]]) for j in range(r)))
+        if p0 > a_r and p0 >= 1:
+            for s in range(S):
+                latest = int(lat[s, p0 - 1])
+                if latest != _NONE:
+                    start[s] = max(start[s], int(np.searchsorted(ts[s], latest - (wait + tol),
+                                                                 side='left')))
+        origin = max(int(ts[j][start[j]]) for j in range(r))
+        gap_end = newest
+        for j in range(r):
+            t = ts[j]
+            i = int(np.searchsorted(t, origin, side='right')) - 1
+            # the streaming sampler sees the values arrived by then: the last of them at or
+            # before the origin must not be stale (a later one may still arrive and be used)
+            arrived = int(np.searchsorted(pos[j], p0, side='right'))
+            if origin - int(t[min(i, arrived - 1)]) > gap:
+                return None              # a stale input at the origin
+            big = np.flatnonzero(np.diff(t[i:]) > gap)
+            if big.size:
+                gap_end = min(gap_end, int(t[i + int(big[0])]))
+        if epoch is None:
+            epoch = origin
+        # the instants up to the end of the data, or (first) just past the first input gap
+        K_all = (newest - origin) // dt + 1
+        K = min(K_all, max(1, (gap_end - origin) // dt + 2))
+        while True:
+            grid = origin + dt * np.arange(K, dtype=np.int64)
+            when = np.minimum(np.searchsorted(lo, grid, side='left'),
+                              np.searchsorted(hi, grid + wait, side='left'))
+            np.maximum(when, p0, out=when)
+            at = np.minimum(when, A - 1)
+            # inputs: held values; missing where the hold is longer than max_gap, or where the
+            # instant lies in a longer gap and the value after it had arrived when the instant
+            # was produced (the streaming sampler sees only what arrived)
+            u = np.empty((K, r))
+            seen = np.zeros(K, dtype=bool)
+            for j in range(r):
+                t = ts[j]
+                ip = np.searchsorted(t, grid, side='right') - 1
+                inx = np.searchsorted(t, grid + 1, side='left')
+                nx = np.minimum(inx, t.size - 1)
+                in_gap = (inx < t.size) & (t[nx] - t[ip] > gap) & (pos[j][nx] <= at)
+                seen |= (grid - t[ip] > gap) | in_gap
+                u[:, j] = vs[j][ip]
+            if seen.any() or K == K_all:
+                break
+            K = K_all
+        k_end = K
+        reset = False
+        if seen.any():
+            k_end = int(np.argmax(seen))
+            reset = bool(when[k_end] < A)
+        grid_r, when_r, u, at = grid[:k_end], when[:k_end], u[:k_end], at[:k_end]
+        y = np.empty((k_end, m))
+        for o in range(m):
+            t, v = ts[r + o][start[r + o]:], vs[r + o][start[r + o]:]
+            if t.size == 0:
+                y[:, o] = np.nan
+                continue
+            ip = np.searchsorted(t, grid_r, side='right') - 1
+            inx = np.searchsorted(t, grid_r, side='left')
+            has_p, has_n = ip >= 0, inx < t.size
+            pt = np.where(has_p, t[np.maximum(ip, 0)], _NONE)
+            nt = np.where(has_n, t[np.minimum(inx, t.size - 1)], -_NONE)
+            pv, nv = v[np.maximum(ip, 0)], v[np.minimum(inx, t.size - 1)]
+            # an instant produced before this output's next value arrived must not need it
+            ahead = lat[r + o, at] >= grid_r
+            if np.any((when_r < A) & ~ahead & has_n & (nt - grid_r <= tol)):
+                return None
+            dp, dn = grid_r - pt, nt - grid_r
+            exact = has_p & (dp == 0)
+            if st.mode == 'linear':
+                ok = has_p & has_n & (dp <= tol) & (dn <= tol) & ~exact
+                w = np.where(ok, dp, 0).astype(np.float64) / np.where(
+                    ok, nt - pt, 1).astype(np.float64)
+                lin = pv + w * (nv - pv)
+                y[:, o] = np.where(exact, pv, np.where(ok, lin, np.nan))
+            else:
+                use_p = has_p & (dp <= tol) & (~has_n | (dn > tol) | (dp <= dn))
+                use_n = ~use_p & has_n & (dn <= tol)
+                y[:, o] = np.where(use_p, pv, np.where(use_n, nv, np.nan))
+        parts.append((grid_r, u, y, len(parts)))
+        n_live = int(np.count_nonzero(when_r < A))
+        live += n_live
+        done_t.append(grid_r[:n_live])
+        done_a.append(when_r[:n_live])
+        if not reset:
+            break
+        counts['record_reset'] += 1
+        a_r, t_r = int(when[k_end]), int(grid[k_end])
+        done_t.append(grid[k_end:k_end + 1])
+        done_a.append(when[k_end:k_end + 1])
+    # a late value (at or before an instant already produced or given up when it arrives)
+    if done_t:
+        dts, das = np.concatenate(done_t), np.concatenate(done_a)
+        done = np.searchsorted(das, np.arange(A) - 1, side='right')
+        has = done > 0
+        if np.any(stamp[has] <= dts[done[has] - 1]):
             return None
-        K = k
-        grid, u, when = grid[:K], u[:K], when[:K]
-    if K == 0:
+    parts = [p for p in parts if p[0].size]
+    if not parts:
         return None
-    # a late value (at or before an instant already produced when it arrives)
-    done = np.searchsorted(when, np.arange(A) - 1, side='right')
-    has = done > 0
-    if np.any(stamp[has] <= grid[done[has] - 1]):
-        return None
-    y = np.empty((K, m))
-    at = np.minimum(when, A - 1)
-    for o in range(m):
-        t, v = kts[r + o], kvs[r + o]
-        ip = np.searchsorted(t, grid, side='right') - 1
-        inx = np.searchsorted(t, grid, side='left')
-        has_p, has_n = ip >= 0, inx < t.size
-        pt = np.where(has_p, t[np.maximum(ip, 0)], _NONE)
-        nt = np.where(has_n, t[np.minimum(inx, t.size - 1)], -_NONE)
-        pv = v[np.maximum(ip, 0)] if t.size else np.zeros(K)
-        nv = v[np.minimum(inx, t.size - 1)] if t.size else np.zeros(K)
-        # an instant produced before this output's next value arrived must not need it
-        ahead = lat[r + o, at] >= grid
-        if np.any((when < A) & ~ahead & has_n & (nt - grid <= tol)):
-            return None
-        dp, dn = grid - pt, nt - grid
-        exact = has_p & (dp == 0)
-        if st.mode == 'linear':
-            ok = has_p & has_n & (dp <= tol) & (dn <= tol) & ~exact
-            w = np.where(ok, dp, 0).astype(np.float64) / np.where(ok, nt - pt, 1).astype(
-                np.float64)
-            lin = pv + w * (nv - pv)
-            y[:, o] = np.where(exact, pv, np.where(ok, lin, np.nan))
-        else:
-            use_p = has_p & (dp <= tol) & (~has_n | (dn > tol) | (dp <= dn))
-            use_n = ~use_p & has_n & (dn <= tol)
-            y[:, o] = np.where(use_p, pv, np.where(use_n, nv, np.nan))
+    grid = np.concatenate([p[0] for p in parts])
+    y = np.concatenate([p[2] for p in parts])
     counts['output_missing'] = int(np.count_nonzero(np.isnan(y)))
-    return SampledBatch(stamp_ns=grid, u=u, y=y, record=np.zeros(K, dtype=np.int64),
-                        time=(grid - origin).astype(np.float64) * 1e-9, live=min(live, K),
+    return SampledBatch(stamp_ns=grid, u=np.concatenate([p[1] for p in parts]), y=y,
+                        record=np.concatenate([np.full(p[0].size, p[3], dtype=np.int64)
+                                               for p in parts]),
+                        time=(grid - epoch).astype(np.float64) * 1e-9, live=live,
                         counts=counts)
