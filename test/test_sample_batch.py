@@ -107,9 +107,12 @@ def stream(rng, r, m, kind, seconds=60.0):
         j = next(k for k in range(i + 1, len(events)) if events[k][0] == events[i][0])
         events[i], events[j] = events[j], events[i]
     if kind == 'late':
-        i = int(rng.integers(len(events) // 2, len(events) - 10))
+        # one output value arrives 3 s (more than wait) late, its signal silent meanwhile
+        i = next(k for k in range(len(events) // 2, len(events)) if events[k][0] == r + m - 1)
         s, t, v = events[i]
-        events.append((s, t - 1, v))     # an old value arrives at the end
+        rest = [e for e in events[i + 1:] if not (e[0] == s and e[1] < t + 3 * NS)]
+        cut = next(k for k, e in enumerate(rest) if e[1] >= t + 3 * NS)
+        events = events[:i] + rest[:cut] + [(s, t, v)] + rest[cut:]
     if kind == 'reset':
         half = len(events) // 2
         events = events[:half] + [(s, t - 30 * NS, v) for s, t, v in events[half:]]
@@ -123,10 +126,10 @@ SETTINGS = {
 }
 # streams the vectorised path must take (not only hand over)
 VECTORISED = ('grid', 'jitter', 'drops', 'nan', 'late_start', 'early_outputs', 'lag',
-              'output_gap', 'gaps')
+              'output_gap', 'gaps', 'duplicate', 'swapped')
 # what the vectorised path hands over to the streaming sampler
-HANDED_OVER = ('duplicate', 'out_of_order', 'late', 'time_reset')
-KINDS = VECTORISED + ('duplicate', 'swapped', 'late', 'reset', 'messy')
+HANDED_OVER = ('late', 'time_reset')
+KINDS = VECTORISED + ('late', 'reset', 'messy')
 
 
 @pytest.mark.parametrize('mode', list(SETTINGS), ids=list(SETTINGS))
@@ -153,6 +156,9 @@ def test_whole_read_equals_the_streaming_sampler(mode, kind, shape):
         assert_same(sample_all(settings, r, m, sig, stamp, value), settings, r, m, events)
     if kind in VECTORISED and not (mode == 'nearest-wide' and kind == 'lag'):
         assert taken >= 3, f'the vectorised path took only {taken} of 6 {kind} streams'
+    if kind in ('late', 'reset'):
+        assert counts['late' if kind == 'late' else 'time_reset'] > 0
+        assert taken == 0, f'{kind}: the vectorised path must hand these over'
 
 
 @pytest.mark.parametrize('case', ['empty', 'no-input', 'one-value', 'all-nan', 'huge-stamps'],

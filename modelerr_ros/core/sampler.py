@@ -442,8 +442,8 @@ def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np
     (non-finite) are counted and dropped; then, record by record, the grid instants, when
     each one is produced (the arrival at which every signal has reached it, or one is
     ``wait`` past it), where an input gap ends the record, and the checks that the streaming
-    state at each of those arrivals would have given the same values. Duplicate,
-    out-of-order, late and time-reset values are left to the streaming sampler.
+    state at each of those arrivals would have given the same values. Late values and time
+    resets are left to the streaming sampler.
     """
     S = r + m
     dt, tol = int(round(st.dt * 1e9)), int(round(st.tolerance * 1e9))
@@ -456,11 +456,29 @@ def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np
     A = sig.size
     if A == 0 or sig.min() < 0 or sig.max() >= S:
         return None
+    # a value stamped at or before its signal's latest is a duplicate or out of order, dropped
+    # without a change of state; more than max_gap before it is a time reset (handed over)
+    order = np.argsort(sig, kind='stable')
+    bounds = np.searchsorted(sig[order], np.arange(S + 1))
+    drop = np.zeros(A, dtype=bool)
+    for s in range(S):
+        p = order[bounds[s]:bounds[s + 1]]
+        t = stamp[p]
+        if t.size > 1 and not (t[1:] > t[:-1]).all():
+            before = np.maximum.accumulate(t)[:-1]
+            dup, back = t[1:] == before, t[1:] < before
+            if np.any(before[back] - t[1:][back] > gap):
+                return None
+            counts['duplicate'] += int(np.count_nonzero(dup))
+            counts['out_of_order'] += int(np.count_nonzero(back))
+            drop[p[1:][dup | back]] = True
+    if drop.any():
+        keep = ~drop
+        sig, stamp, value = sig[keep], stamp[keep], value[keep]
+        A = sig.size
     pos = [np.flatnonzero(sig == s) for s in range(S)]   # arrival indices per signal
     ts = [stamp[p] for p in pos]
     vs = [value[p] for p in pos]
-    if any(t.size > 1 and not (np.diff(t) > 0).all() for t in ts):
-        return None                      # duplicate, out of order or time reset
     # latest stamp of every signal after each arrival
     lat = np.full((S, A), _NONE, dtype=np.int64)
     for s in range(S):
