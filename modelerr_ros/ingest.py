@@ -21,9 +21,10 @@ give the same samples from the same messages.
 
 from __future__ import annotations
 
+from operator import attrgetter
 from typing import Any, Callable, Sequence
 
-from msg_adapters.fields import stamp_ns
+from msg_adapters.fields import has_header, stamp_ns
 import numpy as np
 
 from .core.errors import UsageError
@@ -111,14 +112,23 @@ class ValueLog:
         self.value: list[float] = []
         self.counts = {'no_stamp': 0, 'field_missing': 0}
         self.feeders: dict[str, Callable[[Any, int | None], None]] = {
-            t: self._feeder(sigs) for t, sigs in router.topics.items()}
+            t: self._feeder(sigs, router.types[t]) for t, sigs in router.topics.items()}
 
-    def _feeder(self, sigs: list[tuple[int, Any]]) -> Callable[[Any, int | None], None]:
+    def _feeder(self, sigs: list[tuple[int, Any]], cls: type
+                ) -> Callable[[Any, int | None], None]:
         signal, stamps, values, counts = self.signal, self.stamp, self.value, self.counts
         funcs = [(idx, b.value_function()) for idx, b in sigs]
+        if has_header(cls):    # stamp_ns with the attribute chain resolved once
+            get_stamp = attrgetter('header.stamp.sec', 'header.stamp.nanosec')
+
+            def stamp_of(msg: Any) -> int | None:
+                sec, nanosec = get_stamp(msg)
+                return int(sec) * 1_000_000_000 + int(nanosec)
+        else:
+            stamp_of = stamp_ns
 
         def feed(msg: Any, receive_ns: int | None = None) -> None:
-            stamp = stamp_ns(msg)
+            stamp = stamp_of(msg)
             if stamp is None:
                 stamp = receive_ns
             if not stamp:   # a zero header stamp, or no stamp at all
