@@ -126,10 +126,10 @@ SETTINGS = {
 }
 # streams the vectorised path must take (not only hand over)
 VECTORISED = ('grid', 'jitter', 'drops', 'nan', 'late_start', 'early_outputs', 'lag',
-              'output_gap', 'gaps', 'duplicate', 'swapped')
+              'output_gap', 'gaps', 'duplicate', 'swapped', 'reset')
 # what the vectorised path hands over to the streaming sampler
-HANDED_OVER = ('late', 'time_reset')
-KINDS = VECTORISED + ('late', 'reset', 'messy')
+HANDED_OVER = ('late',)
+KINDS = VECTORISED + ('late', 'messy')
 
 
 @pytest.mark.parametrize('mode', list(SETTINGS), ids=list(SETTINGS))
@@ -156,9 +156,11 @@ def test_whole_read_equals_the_streaming_sampler(mode, kind, shape):
         assert_same(sample_all(settings, r, m, sig, stamp, value), settings, r, m, events)
     if kind in VECTORISED and not (mode == 'nearest-wide' and kind == 'lag'):
         assert taken >= 3, f'the vectorised path took only {taken} of 6 {kind} streams'
-    if kind in ('late', 'reset'):
-        assert counts['late' if kind == 'late' else 'time_reset'] > 0
-        assert taken == 0, f'{kind}: the vectorised path must hand these over'
+    if kind == 'reset':
+        assert counts['time_reset'] > 0
+    if kind == 'late':
+        assert counts['late'] > 0
+        assert taken == 0, 'late values: the vectorised path must hand these over'
 
 
 @pytest.mark.parametrize('case', ['empty', 'no-input', 'one-value', 'all-nan', 'huge-stamps'],

@@ -439,15 +439,13 @@ def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np
     Sample with array operations; return None when the data leave the case it covers.
 
     It follows :class:`Sampler` step by step: the values it rejects without a change of state
-    (non-finite) are counted and dropped; then, record by record, the grid instants, when
-    each one is produced (the arrival at which every signal has reached it, or one is
-    ``wait`` past it), where an input gap ends the record, and the checks that the streaming
-    state at each of those arrivals would have given the same values. Late values and time
-    resets are left to the streaming sampler.
+    (non-finite) are counted and dropped; a time reset (a value more than ``max_gap`` before
+    its signal's latest) starts the sampler afresh, so the values are cut there into pieces
+    sampled on their own (:func:`_sample_piece`), each but the last without its flush.
+    Late values are left to the streaming sampler.
     """
     S = r + m
-    dt, tol = int(round(st.dt * 1e9)), int(round(st.tolerance * 1e9))
-    gap, wait = int(round(st.max_gap * 1e9)), int(round(st.wait * 1e9))
+    gap = int(round(st.max_gap * 1e9))
     counts = dict.fromkeys(REASONS, 0)
     finite = np.isfinite(value)
     counts['non_finite'] = int(np.count_nonzero(~finite))
@@ -456,6 +454,71 @@ def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np
     A = sig.size
     if A == 0 or sig.min() < 0 or sig.max() >= S:
         return None
+    grids, us, ys, recs, times = [], [], [], [], []
+    live = base = 0
+    b = 0
+    while b < A:
+        e = b + _time_reset(sig[b:], stamp[b:], S, gap)
+        piece = _sample_piece(st, r, m, sig[b:e], stamp[b:e], value[b:e])
+        if piece is None:
+            return None
+        grid, u, y, rec, time, n_live, n_records, piece_counts = piece
+        if e < A:     # the time reset drops what only the flush would have given
+            grid, u, y, rec, time = grid[:n_live], u[:n_live], y[:n_live], rec[:n_live], \
+                time[:n_live]
+            counts['time_reset'] += 1
+        for k, v in piece_counts.items():
+            counts[k] += v
+        grids.append(grid)
+        us.append(u)
+        ys.append(y)
+        recs.append(rec + base)
+        times.append(time)
+        live += n_live
+        base += n_records
+        b = e
+    grid = np.concatenate(grids)
+    if grid.size == 0:
+        return None
+    y = np.concatenate(ys)
+    counts['output_missing'] = int(np.count_nonzero(np.isnan(y)))
+    return SampledBatch(stamp_ns=grid, u=np.concatenate(us), y=y, record=np.concatenate(recs),
+                        time=np.concatenate(times), live=live, counts=counts)
+
+
+def _time_reset(sig: np.ndarray, stamp: np.ndarray, S: int, gap: int) -> int:
+    """Return the index of the first value more than ``gap`` before its signal's latest."""
+    A = sig.size
+    first = A
+    order = np.argsort(sig, kind='stable')
+    bounds = np.searchsorted(sig[order], np.arange(S + 1))
+    for s in range(S):
+        p = order[bounds[s]:bounds[s + 1]]
+        t = stamp[p]
+        if t.size > 1 and not (t[1:] > t[:-1]).all():
+            back = np.flatnonzero(np.maximum.accumulate(t)[:-1] - t[1:] > gap)
+            if back.size:
+                first = min(first, int(p[1 + int(back[0])]))
+    return first
+
+
+def _sample_piece(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np.ndarray,
+                  value: np.ndarray) -> tuple | None:
+    """
+    Sample finite values from a fresh sampler on; None when the streaming one must do it.
+
+    Record by record: the grid instants, when each one is produced (the arrival at which
+    every signal has reached it, or one is ``wait`` past it), where an input gap ends the
+    record, and the checks that the streaming state at each of those arrivals would have given
+    the same values. Returns the instants, u, y, record numbers (from 0), times, how many
+    instants were produced before the end of the values, how many records started, and the
+    counts.
+    """
+    S = r + m
+    dt, tol = int(round(st.dt * 1e9)), int(round(st.tolerance * 1e9))
+    gap, wait = int(round(st.max_gap * 1e9)), int(round(st.wait * 1e9))
+    counts = dict.fromkeys(('duplicate', 'out_of_order', 'record_reset'), 0)
+    A = sig.size
     # a value stamped at or before its signal's latest is a duplicate or out of order, dropped
     # without a change of state; more than max_gap before it is a time reset (handed over)
     order = np.argsort(sig, kind='stable')
@@ -604,14 +667,10 @@ def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np
         has = done > 0
         if np.any(stamp[has] <= dts[done[has] - 1]):
             return None
-    parts = [p for p in parts if p[0].size]
     if not parts:
-        return None
+        return (np.zeros(0, dtype=np.int64), np.zeros((0, r)), np.zeros((0, m)),
+                np.zeros(0, dtype=np.int64), np.zeros(0), 0, 0, counts)
     grid = np.concatenate([p[0] for p in parts])
-    y = np.concatenate([p[2] for p in parts])
-    counts['output_missing'] = int(np.count_nonzero(np.isnan(y)))
-    return SampledBatch(stamp_ns=grid, u=np.concatenate([p[1] for p in parts]), y=y,
-                        record=np.concatenate([np.full(p[0].size, p[3], dtype=np.int64)
-                                               for p in parts]),
-                        time=(grid - epoch).astype(np.float64) * 1e-9, live=live,
-                        counts=counts)
+    return (grid, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts]),
+            np.concatenate([np.full(p[0].size, p[3], dtype=np.int64) for p in parts]),
+            (grid - epoch).astype(np.float64) * 1e-9, live, len(parts), counts)
