@@ -542,12 +542,23 @@ def _sample_piece(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: n
     pos = [np.flatnonzero(sig == s) for s in range(S)]   # arrival indices per signal
     ts = [stamp[p] for p in pos]
     vs = [value[p] for p in pos]
-    # latest stamp of every signal after each arrival
-    lat = np.full((S, A), _NONE, dtype=np.int64)
+    # the lowest and the highest of the signals' latest stamps after each arrival
+    hi = np.maximum.accumulate(stamp)
+    lo = np.full(A, -_NONE, dtype=np.int64)
+    each = np.empty(A, dtype=np.int64)
     for s in range(S):
-        lat[s, pos[s]] = ts[s]
-    np.maximum.accumulate(lat, axis=1, out=lat)
-    lo, hi = lat.min(axis=0), lat.max(axis=0)
+        each.fill(_NONE)
+        each[pos[s]] = ts[s]
+        np.maximum.accumulate(each, out=each)
+        np.minimum(lo, each, out=lo)
+    del each
+
+    def latest(s: int, at: np.ndarray) -> np.ndarray:
+        """Signal ``s``'s latest stamp after the arrivals ``at`` (``_NONE`` before its first)."""
+        i = np.searchsorted(pos[s], at, side='right') - 1
+        if ts[s].size == 0:
+            return np.full(np.shape(at), _NONE, dtype=np.int64)
+        return np.where(i >= 0, ts[s][np.maximum(i, 0)], _NONE)
     newest = int(hi[-1])
     start = [0] * S          # first value of each signal still buffered
     a_r, t_r = -1, None      # arrival and instant of the last record reset
@@ -571,9 +582,9 @@ def _sample_piece(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: n
         p0 = max(a_r, max(int(pos[j][start[j]]) for j in range(r)))
         if p0 > a_r and p0 >= 1:
             for s in range(S):
-                latest = int(lat[s, p0 - 1])
-                if latest != _NONE:
-                    start[s] = max(start[s], int(np.searchsorted(ts[s], latest - (wait + tol),
+                last = int(latest(s, np.array(p0 - 1)))
+                if last != _NONE:
+                    start[s] = max(start[s], int(np.searchsorted(ts[s], last - (wait + tol),
                                                                  side='left')))
         origin = max(int(ts[j][start[j]]) for j in range(r))
         gap_end = newest
@@ -634,7 +645,7 @@ def _sample_piece(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: n
             nt = np.where(has_n, t[np.minimum(inx, t.size - 1)], -_NONE)
             pv, nv = v[np.maximum(ip, 0)], v[np.minimum(inx, t.size - 1)]
             # an instant produced before this output's next value arrived must not need it
-            ahead = lat[r + o, at] >= grid_r
+            ahead = latest(r + o, at) >= grid_r
             if np.any((when_r < A) & ~ahead & has_n & (nt - grid_r <= tol)):
                 return None
             dp, dn = grid_r - pt, nt - grid_r
