@@ -64,6 +64,7 @@ def spoil(msgs, kind, rng):
         return msgs
     out = []
     imu = [i for i, m in enumerate(msgs) if m[1] == '/imu']
+    air = next(i for i in range(len(msgs) // 2, len(msgs)) if msgs[i][1] == '/air_data')
     for i, (stamp, topic, msg) in enumerate(msgs):
         if kind == 'drops' and rng.random() < 0.08:
             continue
@@ -80,14 +81,28 @@ def spoil(msgs, kind, rng):
         if kind == 'reordered' and i in (imu[40], imu[41]):
             a, b = msgs[imu[40]], msgs[imu[41]]
             set_stamp(msg, (b if i == imu[40] else a)[0])
+        if kind == 'restart' and i >= len(msgs) // 2:
+            set_stamp(msg, stamp - 30 * 10**9)     # the clock restarted 30 s back
+        if kind == 'late' and topic == '/air_data':
+            if i == air:
+                stamp += 3 * 10**9                 # logged 3 s (more than wait) late
+            elif air < i < air + 4 * 16:
+                continue                           # and the topic silent meanwhile
         out.append((stamp, topic, msg))
-    return out
+    return sorted(out, key=lambda m: m[0]) if kind == 'late' else out
+
+
+KINDS = ['clean', 'drops', 'input-gap', 'spoilt-values', 'reordered', 'restart', 'late']
 
 
 @pytest.mark.parametrize('mode', ['nearest', 'linear'], ids=['nearest', 'linear'])
-@pytest.mark.parametrize('kind', ['clean', 'drops', 'input-gap', 'spoilt-values', 'reordered'],
-                         ids=['clean', 'drops', 'input-gap', 'spoilt-values', 'reordered'])
-def test_bag_read_equals_the_reference_reader(tmp_path, kind, mode):
+@pytest.mark.parametrize('kind', KINDS, ids=KINDS)
+def test_bag_read_equals_the_reference_reader(tmp_path, monkeypatch, kind, mode):
+    import modelerr_ros.core.sampler as sampler_module
+    streamed = []
+    stream = sampler_module._sample_stream
+    monkeypatch.setattr(sampler_module, '_sample_stream',
+                        lambda *a: streamed.append(1) or stream(*a))
     model = f16_model()
     rec, _ = simulate(duration=60.0, seed=5, model=model)
     params = load_params_file(SIGNALS)
@@ -103,7 +118,7 @@ def test_bag_read_equals_the_reference_reader(tmp_path, kind, mode):
     records, report = read_bag(model, bag, specs, settings, skip_bad_stamps=True)
     want, counts = reference_read(model, bag, specs, settings)
     assert {k: v for k, v in report.counts.items() if k != 'undecodable'} == counts
-    assert len(records) == len(want) == (2 if kind == 'input-gap' else 1)
+    assert len(records) == len(want) == (2 if kind in ('input-gap', 'restart') else 1)
     for got, (t, u, y) in zip(records, want):
         # bit for bit, NaN where the same outputs are missing
         assert got.time.tobytes() == t.tobytes()
@@ -113,4 +128,10 @@ def test_bag_read_equals_the_reference_reader(tmp_path, kind, mode):
         assert counts['no_stamp'] and counts['field_missing'] and counts['non_finite']
     if kind == 'reordered':
         assert counts['out_of_order'] == 1
+    if kind == 'restart':
+        assert counts['time_reset'] == 1
+    if kind == 'late':
+        assert counts['late'] == 1
+    # a late value is left to the message-by-message sampler, everything else is vectorised
+    assert streamed == ([1] if kind == 'late' else [])
     assert report.messages == len(msgs)
