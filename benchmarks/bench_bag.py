@@ -15,7 +15,8 @@
 """
 The bag read against ``rosbags``' plain iteration over the same bag (the floor).
 
-    python benchmarks/bench_bag.py [--hours 1] [--out DIR] [--before DIR] [--repeat 3]
+    python benchmarks/bench_bag.py [--hours 1] [--out DIR] [--before DIR] [--stream]
+                                   [--repeat 3]
 
 Writes a simulated F-16 flight (seed 7, 5 Hz, four topics) as an MCAP bag, as
 ``modelerr simulate --bag`` does, then times in the same run, each timing in a new process
@@ -24,6 +25,8 @@ Writes a simulated F-16 flight (seed 7, 5 Hz, four topics) as an MCAP bag, as
 - the floor: ``rosbags`` iterating over every message and deserialising it with rclpy's
   ``deserialize_message`` (what any reader into rclpy messages must at least do);
 - ``read_bag`` (the bag into records, sampled on the model's grid as the nodes sample);
+- with ``--stream``, ``read_bag`` with the message-by-message sampler instead of the
+  vectorised one (what a bag with a late value costs);
 - with ``--before DIR``, ``read_bag`` of the package found in ``DIR`` (e.g. ``git archive`` of
   an older commit), whose records must equal today's bit for bit.
 
@@ -73,6 +76,9 @@ def worker(kind: str, bag: Path) -> dict:
                 count += 1
         out.update(wall=time.perf_counter() - t0, cpu=time.process_time() - c0, messages=count)
         return out
+    if kind == 'stream':   # the message-by-message sampler (what a late value falls back to)
+        from modelerr_ros.core import sampler
+        sampler._sample_fast = lambda *args: None
     model = load_model(MODEL)
     params = load_params_file(SIGNALS)
     specs, settings = signal_specs(model, params), sampler_settings(model, params)
@@ -124,6 +130,8 @@ def main() -> int:
                     'there is reused')
     ap.add_argument('--before', help='folder with an older modelerr_ros to time as well')
     ap.add_argument('--repeat', type=int, default=3, help='runs of every timing, best reported')
+    ap.add_argument('--stream', action='store_true',
+                    help='also read_bag with the message-by-message sampler (no vectorised path)')
     ap.add_argument('--worker', nargs=2, metavar=('KIND', 'BAG'), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -136,11 +144,13 @@ def main() -> int:
         t = write_flight(bag, args.hours)
         print(f'bag: {args.hours:g} h flight written in {t:.1f} s', flush=True)
     before = Path(args.before).resolve() if args.before else None
-    sides = [('floor', None), ('ours', None)] + ([('before', before)] if before else [])
+    sides = [('floor', None), ('ours', None)] + ([('stream', None)] if args.stream else []) \
+        + ([('before', before)] if before else [])
     runs: dict[str, list[dict]] = {name: [] for name, _ in sides}
     for _ in range(max(1, args.repeat)):
         for name, package in sides:
-            runs[name].append(run('floor' if name == 'floor' else 'read', bag, package))
+            runs[name].append(run({'ours': 'read', 'before': 'read'}.get(name, name), bag,
+                                  package))
     best = {name: (min(x['wall'] for x in rs), min(x['cpu'] for x in rs))
             for name, rs in runs.items()}
     count = runs['floor'][0]['messages']
@@ -148,20 +158,21 @@ def main() -> int:
     print('| read | wall | CPU | messages/s (wall) | / floor (wall) | / floor (CPU) |\n'
           '| --- | --- | --- | --- | --- | --- |')
     labels = {'floor': 'rosbags iteration + rclpy deserialise (floor)',
-              'ours': 'read_bag into records (now)', 'before': f'read_bag ({before})'}
+              'ours': 'read_bag into records (now)',
+              'stream': 'read_bag, message-by-message sampler', 'before': f'read_bag ({before})'}
     for name in runs:
         w, c = best[name]
         print(f'| {labels[name]} | {w:.2f} s | {c:.2f} s | {count / w:,.0f} | '
               f'{w / best["floor"][0]:.2f}x | {c / best["floor"][1]:.2f}x |')
     print('\nall runs (wall s): ' + '; '.join(
         f'{name} ' + ', '.join(f'{x["wall"]:.2f}' for x in rs) for name, rs in runs.items()))
-    if before is not None:
-        same = {x['digest'] for x in runs['ours']} == {x['digest'] for x in runs['before']}
-        print(f'records now and before: {"identical" if same else "DIFFER"} (digest '
-              f'{runs["ours"][0]["digest"]}); packages: {runs["ours"][0]["package"]}, '
-              f'{runs["before"][0]["package"]}')
-        if not same:
-            return 1
+    digests = {name: {x['digest'] for x in rs} for name, rs in runs.items() if name != 'floor'}
+    same = len(set().union(*digests.values())) == 1
+    print(f'records ({", ".join(digests)}): {"identical" if same else "DIFFER"} (digest '
+          f'{runs["ours"][0]["digest"]}); packages: '
+          + ', '.join(sorted({x['package'] for rs in runs.values() for x in rs})))
+    if not same:
+        return 1
     print(f'load average at the end: {os.getloadavg()[0]:.1f} (cores: {os.cpu_count()})')
     return 0
 
