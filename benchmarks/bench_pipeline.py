@@ -36,7 +36,8 @@ Both must reach the same LP objective (rtol 1e-5: the transfer-function form of 
 straightforward filters loses a few digits for the poles near 1, the phugoid and altitude); the
 table prints the times and the ratio. With ``--bag`` the flight is also written as an MCAP
 bag and estimated from it; the bag read is compared with ``rosbags``' own iteration over the
-same bag (the floor). ``--rapid`` adds the rapid-variation estimate. ``--before DIR`` also
+same bag (the floor); ``benchmarks/bench_bag.py`` times that read alone, each side in a new
+process, best of N, with a before column. ``--rapid`` adds the rapid-variation estimate. ``--before DIR`` also
 times the commands with the package found in ``DIR`` (e.g. ``git archive`` of an older
 commit), as a before/after column.
 
