@@ -37,9 +37,9 @@ straightforward filters loses a few digits for the poles near 1, the phugoid and
 table prints the times and the ratio. With ``--bag`` the flight is also written as an MCAP
 bag and estimated from it; the bag read is compared with ``rosbags``' own iteration over the
 same bag (the floor); ``benchmarks/bench_bag.py`` times that read alone, each side in a new
-process, best of N, with a before column. ``--rapid`` adds the rapid-variation estimate. ``--before DIR`` also
-times the commands with the package found in ``DIR`` (e.g. ``git archive`` of an older
-commit), as a before/after column.
+process, best of N, with a before column. ``--rapid`` adds the rapid-variation estimate.
+``--before DIR`` also times the commands with the package found in ``DIR`` (e.g. ``git
+archive`` of an older commit), as a before/after column.
 
 ``--rows-1e7`` estimates 1, 5 and 20 copies of the ten-hour flight in one estimate (20 copies:
 3.6 million samples, 10.8 million LP rows), each in a new process, and prints wall time and
