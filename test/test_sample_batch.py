@@ -51,8 +51,8 @@ def as_arrays(events):
     return sig, stamp, value
 
 
-def assert_same(batch, settings, r, m, events):
-    live, flushed, counts = reference(settings, r, m, events)
+def assert_same(batch, settings, r, m, events, ref=None):
+    live, flushed, counts = ref or reference(settings, r, m, events)
     out = live + flushed
     assert batch.live == len(live)
     assert batch.counts == counts
@@ -144,16 +144,17 @@ def test_whole_read_equals_the_streaming_sampler(mode, kind, shape):
         events = stream(rng, r, m, kind)
         sig, stamp, value = as_arrays(events)
         fast = _sample_fast(settings.resolved(), r, m, sig, stamp, value)
-        counts = reference(settings, r, m, events)[2]
+        ref = reference(settings, r, m, events)
+        counts = ref[2]
         if fast is not None:
             taken += 1
-            assert_same(fast, settings, r, m, events)
+            assert_same(fast, settings, r, m, events, ref)
         elif mode != 'nearest-wide' and not any(counts[k] for k in HANDED_OVER):
             # (with a wait of 0.6 s an instant can be produced before an output's value that
             # arrives later and is not late: handed over rightly, and not seen in the counts)
             pytest.fail(f'seed {seed}: a read without late or reordered values was handed '
                         f'over ({counts})')
-        assert_same(sample_all(settings, r, m, sig, stamp, value), settings, r, m, events)
+        assert_same(sample_all(settings, r, m, sig, stamp, value), settings, r, m, events, ref)
     if kind in VECTORISED and not (mode == 'nearest-wide' and kind == 'lag'):
         assert taken >= 3, f'the vectorised path took only {taken} of 6 {kind} streams'
     if kind == 'reset':
