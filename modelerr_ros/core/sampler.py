@@ -349,3 +349,339 @@ class Sampler:
         buf = sig.buf
         while len(buf) > 1 and buf[1][0] <= t:
             buf.popleft()
+
+
+# ---------------------------------------------------------------------- batch (a whole read)
+@dataclass(frozen=True)
+class SampledBatch:
+    """
+    The samples of a whole read (e.g. a bag), as arrays.
+
+    Attributes
+    ----------
+    stamp_ns : ndarray (N,) of int64
+    u : ndarray (N, r)
+    y : ndarray (N, m)
+    record : ndarray (N,) of int64
+    time : ndarray (N,)
+        As in :class:`Sample`.
+    live : int
+        How many of the samples were complete before the end of the data (the rest came from
+        :meth:`Sampler.flush`).
+    counts : dict
+        Rejections and events by reason, as :attr:`Sampler.counts`.
+
+    """
+
+    stamp_ns: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    record: np.ndarray
+    time: np.ndarray
+    live: int
+    counts: dict
+
+
+def sample_all(settings: SamplerSettings, n_inputs: int, n_outputs: int,
+               signal: np.ndarray, stamp_ns: np.ndarray, value: np.ndarray) -> SampledBatch:
+    """
+    Sample a whole read at once: the same samples as :class:`Sampler` fed in that order.
+
+    ``signal``, ``stamp_ns`` and ``value`` are the ``add`` calls in arrival order. The common
+    case (every signal's stamps increasing, no input gap longer than ``max_gap`` inside the
+    record, no late message, no signal whose next message would still have counted when an
+    instant was produced without it) is computed with array operations; anything else is fed
+    through a :class:`Sampler` message by message. Both give the same samples and counts, bit
+    for bit.
+    """
+    if isinstance(stamp_ns, np.ndarray) and stamp_ns.dtype == np.int64:
+        fast = _sample_fast(settings.resolved(), int(n_inputs), int(n_outputs),
+                            np.asarray(signal, dtype=np.int64), stamp_ns,
+                            np.asarray(value, dtype=np.float64))
+        if fast is not None:
+            return fast
+    return _sample_stream(settings, n_inputs, n_outputs, signal, stamp_ns, value)
+
+
+def _sample_stream(settings: SamplerSettings, n_inputs: int, n_outputs: int,
+                   signal, stamp_ns, value) -> SampledBatch:
+    """Feed the values one by one through a :class:`Sampler` (the reference)."""
+    sampler = Sampler(settings, n_inputs, n_outputs)
+    out: list[Sample] = []
+    add = sampler.add
+    stamps = stamp_ns.tolist() if isinstance(stamp_ns, np.ndarray) else list(stamp_ns)
+    for s, t, v in zip(np.asarray(signal).tolist(), stamps,
+                       np.asarray(value, dtype=np.float64).tolist()):
+        out.extend(add(s, t, v))
+    live = len(out)
+    out.extend(sampler.flush())
+    r, m = sampler.r, sampler.m
+    instants = [s.stamp_ns for s in out]
+    try:
+        stamps = np.array(instants, dtype=np.int64)
+    except OverflowError:   # past int64 nanoseconds: kept as Python integers
+        stamps = np.array(instants, dtype=object)
+    return SampledBatch(
+        stamp_ns=stamps,
+        u=np.array([s.u for s in out]).reshape(len(out), r),
+        y=np.array([s.y for s in out]).reshape(len(out), m),
+        record=np.array([s.record for s in out], dtype=np.int64),
+        time=np.array([s.time for s in out], dtype=np.float64),
+        live=live, counts=dict(sampler.counts))
+
+
+_NONE = -(1 << 62)
+
+
+def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np.ndarray,
+                 value: np.ndarray) -> SampledBatch | None:
+    """
+    Sample with array operations; return None when the data leave the case it covers.
+
+    It follows :class:`Sampler` step by step: the values it rejects without a change of state
+    (non-finite) are counted and dropped; a time reset (a value more than ``max_gap`` before
+    its signal's latest) starts the sampler afresh, so the values are cut there into pieces
+    sampled on their own (:func:`_sample_piece`), each but the last without its flush.
+    Late values are left to the streaming sampler.
+    """
+    S = r + m
+    gap = int(round(st.max_gap * 1e9))
+    counts = dict.fromkeys(REASONS, 0)
+    finite = np.isfinite(value)
+    counts['non_finite'] = int(np.count_nonzero(~finite))
+    if not finite.all():
+        sig, stamp, value = sig[finite], stamp[finite], value[finite]
+    A = sig.size
+    if A == 0 or sig.min() < 0 or sig.max() >= S:
+        return None
+    grids, us, ys, recs, times = [], [], [], [], []
+    live = base = 0
+    b = 0
+    while b < A:
+        e = b + _time_reset(sig[b:], stamp[b:], S, gap)
+        piece = _sample_piece(st, r, m, sig[b:e], stamp[b:e], value[b:e])
+        if piece is None:
+            return None
+        grid, u, y, rec, time, n_live, n_records, piece_counts = piece
+        if e < A:     # the time reset drops what only the flush would have given
+            grid, u, y, rec, time = grid[:n_live], u[:n_live], y[:n_live], rec[:n_live], \
+                time[:n_live]
+            counts['time_reset'] += 1
+        for k, v in piece_counts.items():
+            counts[k] += v
+        grids.append(grid)
+        us.append(u)
+        ys.append(y)
+        recs.append(rec + base)
+        times.append(time)
+        live += n_live
+        base += n_records
+        b = e
+    grid = np.concatenate(grids)
+    if grid.size == 0:
+        return None
+    y = np.concatenate(ys)
+    counts['output_missing'] = int(np.count_nonzero(np.isnan(y)))
+    return SampledBatch(stamp_ns=grid, u=np.concatenate(us), y=y, record=np.concatenate(recs),
+                        time=np.concatenate(times), live=live, counts=counts)
+
+
+def _time_reset(sig: np.ndarray, stamp: np.ndarray, S: int, gap: int) -> int:
+    """Return the index of the first value more than ``gap`` before its signal's latest."""
+    A = sig.size
+    first = A
+    order = np.argsort(sig, kind='stable')
+    bounds = np.searchsorted(sig[order], np.arange(S + 1))
+    for s in range(S):
+        p = order[bounds[s]:bounds[s + 1]]
+        t = stamp[p]
+        if t.size > 1 and not (t[1:] > t[:-1]).all():
+            back = np.flatnonzero(np.maximum.accumulate(t)[:-1] - t[1:] > gap)
+            if back.size:
+                first = min(first, int(p[1 + int(back[0])]))
+    return first
+
+
+def _sample_piece(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np.ndarray,
+                  value: np.ndarray) -> tuple | None:
+    """
+    Sample finite values from a fresh sampler on; None when the streaming one must do it.
+
+    Record by record: the grid instants, when each one is produced (the arrival at which
+    every signal has reached it, or one is ``wait`` past it), where an input gap ends the
+    record, and the checks that the streaming state at each of those arrivals would have given
+    the same values. Returns the instants, u, y, record numbers (from 0), times, how many
+    instants were produced before the end of the values, how many records started, and the
+    counts.
+    """
+    S = r + m
+    dt, tol = int(round(st.dt * 1e9)), int(round(st.tolerance * 1e9))
+    gap, wait = int(round(st.max_gap * 1e9)), int(round(st.wait * 1e9))
+    counts = dict.fromkeys(('duplicate', 'out_of_order', 'record_reset'), 0)
+    A = sig.size
+    # a value stamped at or before its signal's latest is a duplicate or out of order, dropped
+    # without a change of state; more than max_gap before it is a time reset (handed over)
+    order = np.argsort(sig, kind='stable')
+    bounds = np.searchsorted(sig[order], np.arange(S + 1))
+    drop = np.zeros(A, dtype=bool)
+    for s in range(S):
+        p = order[bounds[s]:bounds[s + 1]]
+        t = stamp[p]
+        if t.size > 1 and not (t[1:] > t[:-1]).all():
+            before = np.maximum.accumulate(t)[:-1]
+            dup, back = t[1:] == before, t[1:] < before
+            if np.any(before[back] - t[1:][back] > gap):
+                return None
+            counts['duplicate'] += int(np.count_nonzero(dup))
+            counts['out_of_order'] += int(np.count_nonzero(back))
+            drop[p[1:][dup | back]] = True
+    if drop.any():
+        keep = ~drop
+        sig, stamp, value = sig[keep], stamp[keep], value[keep]
+        A = sig.size
+    pos = [np.flatnonzero(sig == s) for s in range(S)]   # arrival indices per signal
+    ts = [stamp[p] for p in pos]
+    vs = [value[p] for p in pos]
+    # the lowest and the highest of the signals' latest stamps after each arrival
+    hi = np.maximum.accumulate(stamp)
+    lo = np.full(A, -_NONE, dtype=np.int64)
+    each = np.empty(A, dtype=np.int64)
+    for s in range(S):
+        each.fill(_NONE)
+        each[pos[s]] = ts[s]
+        np.maximum.accumulate(each, out=each)
+        np.minimum(lo, each, out=lo)
+    del each
+
+    def latest(s: int, at: np.ndarray) -> np.ndarray:
+        """Signal ``s``'s latest stamp after the arrivals ``at`` (``_NONE`` before its first)."""
+        i = np.searchsorted(pos[s], at, side='right') - 1
+        if ts[s].size == 0:
+            return np.full(np.shape(at), _NONE, dtype=np.int64)
+        return np.where(i >= 0, ts[s][np.maximum(i, 0)], _NONE)
+    newest = int(hi[-1])
+    start = [0] * S          # first value of each signal still buffered
+    a_r, t_r = -1, None      # arrival and instant of the last record reset
+    epoch = None
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
+    done_t: list[np.ndarray] = []     # instants produced or given up, and the arrival when
+    done_a: list[np.ndarray] = []
+    live = 0
+    while True:
+        if t_r is not None:
+            # a record reset at t_r drops every input value up to t_r, and every output value
+            # before the last one at or before t_r
+            for j in range(r):
+                start[j] = max(start[j], int(np.searchsorted(ts[j], t_r, side='right')))
+            for o in range(r, S):
+                start[o] = max(start[o], int(np.searchsorted(ts[o], t_r, side='right')) - 1)
+        if any(start[j] >= ts[j].size for j in range(r)):
+            break                        # an input without a value after the last reset
+        # arrival at which the last input has a value: the record's origin is set then;
+        # until then every buffer keeps only the last wait + tolerance of its stamps
+        p0 = max(a_r, max(int(pos[j][start[j]]) for j in range(r)))
+        if p0 > a_r and p0 >= 1:
+            for s in range(S):
+                last = int(latest(s, np.array(p0 - 1)))
+                if last != _NONE:
+                    start[s] = max(start[s], int(np.searchsorted(ts[s], last - (wait + tol),
+                                                                 side='left')))
+        origin = max(int(ts[j][start[j]]) for j in range(r))
+        gap_end = newest
+        for j in range(r):
+            t = ts[j]
+            i = int(np.searchsorted(t, origin, side='right')) - 1
+            # the streaming sampler sees the values arrived by then: the last of them at or
+            # before the origin must not be stale (a later one may still arrive and be used)
+            arrived = int(np.searchsorted(pos[j], p0, side='right'))
+            if origin - int(t[min(i, arrived - 1)]) > gap:
+                return None              # a stale input at the origin
+            big = np.flatnonzero(np.diff(t[i:]) > gap)
+            if big.size:
+                gap_end = min(gap_end, int(t[i + int(big[0])]))
+        if epoch is None:
+            epoch = origin
+        # the instants up to the end of the data, or (first) just past the first input gap
+        K_all = (newest - origin) // dt + 1
+        K = min(K_all, max(1, (gap_end - origin) // dt + 2))
+        while True:
+            grid = origin + dt * np.arange(K, dtype=np.int64)
+            when = np.minimum(np.searchsorted(lo, grid, side='left'),
+                              np.searchsorted(hi, grid + wait, side='left'))
+            np.maximum(when, p0, out=when)
+            at = np.minimum(when, A - 1)
+            # inputs: held values; missing where the hold is longer than max_gap, or where the
+            # instant lies in a longer gap and the value after it had arrived when the instant
+            # was produced (the streaming sampler sees only what arrived)
+            u = np.empty((K, r))
+            seen = np.zeros(K, dtype=bool)
+            for j in range(r):
+                t = ts[j]
+                ip = np.searchsorted(t, grid, side='right') - 1
+                inx = np.searchsorted(t, grid + 1, side='left')
+                nx = np.minimum(inx, t.size - 1)
+                in_gap = (inx < t.size) & (t[nx] - t[ip] > gap) & (pos[j][nx] <= at)
+                seen |= (grid - t[ip] > gap) | in_gap
+                u[:, j] = vs[j][ip]
+            if seen.any() or K == K_all:
+                break
+            K = K_all
+        k_end = K
+        reset = False
+        if seen.any():
+            k_end = int(np.argmax(seen))
+            reset = bool(when[k_end] < A)
+        grid_r, when_r, u, at = grid[:k_end], when[:k_end], u[:k_end], at[:k_end]
+        y = np.empty((k_end, m))
+        for o in range(m):
+            t, v = ts[r + o][start[r + o]:], vs[r + o][start[r + o]:]
+            if t.size == 0:
+                y[:, o] = np.nan
+                continue
+            ip = np.searchsorted(t, grid_r, side='right') - 1
+            inx = np.searchsorted(t, grid_r, side='left')
+            has_p, has_n = ip >= 0, inx < t.size
+            pt = np.where(has_p, t[np.maximum(ip, 0)], _NONE)
+            nt = np.where(has_n, t[np.minimum(inx, t.size - 1)], -_NONE)
+            pv, nv = v[np.maximum(ip, 0)], v[np.minimum(inx, t.size - 1)]
+            # an instant produced before this output's next value arrived must not need it
+            ahead = latest(r + o, at) >= grid_r
+            if np.any((when_r < A) & ~ahead & has_n & (nt - grid_r <= tol)):
+                return None
+            dp, dn = grid_r - pt, nt - grid_r
+            exact = has_p & (dp == 0)
+            if st.mode == 'linear':
+                ok = has_p & has_n & (dp <= tol) & (dn <= tol) & ~exact
+                w = np.where(ok, dp, 0).astype(np.float64) / np.where(
+                    ok, nt - pt, 1).astype(np.float64)
+                lin = pv + w * (nv - pv)
+                y[:, o] = np.where(exact, pv, np.where(ok, lin, np.nan))
+            else:
+                use_p = has_p & (dp <= tol) & (~has_n | (dn > tol) | (dp <= dn))
+                use_n = ~use_p & has_n & (dn <= tol)
+                y[:, o] = np.where(use_p, pv, np.where(use_n, nv, np.nan))
+        parts.append((grid_r, u, y, len(parts)))
+        n_live = int(np.count_nonzero(when_r < A))
+        live += n_live
+        done_t.append(grid_r[:n_live])
+        done_a.append(when_r[:n_live])
+        if not reset:
+            break
+        counts['record_reset'] += 1
+        a_r, t_r = int(when[k_end]), int(grid[k_end])
+        done_t.append(grid[k_end:k_end + 1])
+        done_a.append(when[k_end:k_end + 1])
+    # a late value (at or before an instant already produced or given up when it arrives)
+    if done_t:
+        dts, das = np.concatenate(done_t), np.concatenate(done_a)
+        done = np.searchsorted(das, np.arange(A) - 1, side='right')
+        has = done > 0
+        if np.any(stamp[has] <= dts[done[has] - 1]):
+            return None
+    if not parts:
+        return (np.zeros(0, dtype=np.int64), np.zeros((0, r)), np.zeros((0, m)),
+                np.zeros(0, dtype=np.int64), np.zeros(0), 0, 0, counts)
+    grid = np.concatenate([p[0] for p in parts])
+    return (grid, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts]),
+            np.concatenate([np.full(p[0].size, p[3], dtype=np.int64) for p in parts]),
+            (grid - epoch).astype(np.float64) * 1e-9, live, len(parts), counts)
