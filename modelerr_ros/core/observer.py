@@ -39,7 +39,6 @@ from typing import Any, Mapping
 
 import numpy as np
 import numpy.typing as npt
-import scipy.linalg
 
 from .errors import ModelError
 
@@ -283,6 +282,10 @@ def observer_gain(settings: ObserverSettings, Ad: np.ndarray, C: np.ndarray,
                          'observer.sensor_noise > 0 for every output')
     V = np.diag(sigma ** 2)
     W = settings.process_noise * np.diag(np.asarray(settings.process_scale, dtype=float))
+    # imported here: only a Kalman predictor needs scipy (the Riccati solver); models without
+    # one, and every command that does not design one, start without scipy.linalg
+    import scipy.linalg
+
     try:
         P = scipy.linalg.solve_discrete_are(Ad.T, C.T, W, V)
     except (np.linalg.LinAlgError, ValueError) as exc:
