@@ -34,17 +34,20 @@ import sys
 import tempfile
 import threading
 import time
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence, TYPE_CHECKING
 
-from msg_adapters.fields import import_type, type_name
 import numpy as np
 
 from .core.errors import DataError, UsageError
-from .core.model import LinearModel
-from .core.records import Record
-from .core.sampler import SamplerSettings
-from .ingest import TopicRouter
-from .player import publish_paced, wait_for_subscribers
+
+# The message layer (msg_adapters, the topic router, the player) is imported by the functions
+# that use it: the ``modelerr`` command imports this module for :func:`is_bag` on every data
+# path, and a CSV estimate should not pay for the bag machinery.
+if TYPE_CHECKING:
+    from .core.model import LinearModel
+    from .core.records import Record
+    from .core.sampler import SamplerSettings
+    from .ingest import TopicRouter
 
 BAG_SUFFIXES = ('.mcap', '.db3')
 STORAGES = ('mcap', 'sqlite3')
@@ -178,6 +181,8 @@ def read_bag(model: LinearModel, path: str | Path, specs: Sequence[Any],
         ``skip_bad_stamps``), no complete sample.
 
     """
+    from .ingest import TopicRouter
+
     p = str(path)
     router = TopicRouter(model, specs, settings)
     report = BagReport(path=p)
@@ -276,6 +281,8 @@ def _feed(reader, router: TopicRouter, specs: Sequence[Any], report: BagReport,
 
 def _records(samples: list, p: str, report: BagReport) -> list[Record]:
     """Group the samples by record; a record of fewer than two samples is skipped (warned)."""
+    from .core.records import Record
+
     records: list[Record] = []
     groups: dict[int, list] = {}
     for s in samples:
@@ -294,6 +301,7 @@ def _records(samples: list, p: str, report: BagReport) -> list[Record]:
 def write_bag(path: str | Path, messages: Iterator[tuple[int, str, Any]],
               storage: str = 'mcap') -> int:
     """Write ``(stamp_ns, topic, message)`` (rclpy messages) to a new rosbag2 bag."""
+    from msg_adapters.fields import type_name
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import Writer
     from rosbags.rosbag2.enums import StoragePlugin
@@ -371,9 +379,12 @@ def replay(path: str | Path, rate: float = 1.0, start: float = 0.0,
     (rosgraph_msgs/Clock) for ``use_sim_time`` nodes when ``clock``.
     """
     progress = progress and sys.stderr.isatty()
+    from msg_adapters.fields import import_type
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
+
+    from .player import publish_paced, wait_for_subscribers
 
     reader = _reader(path)
     rclpy.init()
@@ -435,6 +446,7 @@ def record(out: str | Path, topics: dict[str, str] | None = None, duration: floa
     Recording stops after ``duration`` s, after ``idle`` s without a message once the first one
     came, when ``stop_file`` appears, or on Ctrl-C.
     """
+    from msg_adapters.fields import import_type
     import rclpy
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosbags.rosbag2 import Writer

@@ -36,45 +36,29 @@ from typing import Sequence
 for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
     os.environ.setdefault(_var, '1')
 
-import numpy as np  # noqa: E402
-
-# The package modules the commands use. Three are imported by the one command that needs
-# them, so that `modelerr --help` and every other command start without them: .demo and
-# .mission (`modelerr demo`; they also load the F-16 comparison) and .fleet (`--workers` /
-# `--dask`), together 35 ms of start-up when the bytecode is not cached (measured on a loaded
-# 2-core VM). The optional stacks (rclpy and the ROS messages, rosbags, matplotlib, dask) are
-# imported inside the functions that use them.
+# Start-up: ``modelerr --help`` and ``--version`` import argparse and the error classes only;
+# every command imports, inside its functions, the package modules it uses (numpy with the
+# first of them): a CSV estimate never loads the bag stack (msg_adapters, the topic router),
+# monitor never loads the solver, no command loads the demos, matplotlib, rclpy or dask
+# unless it needs them.
 from . import __version__  # noqa: E402
-from .bag import (  # noqa: E402
-    bag_info, DEFAULT_RECORD_TOPICS, is_bag, read_bag, record, replay, write_bag,
-)
 from .core.errors import DataError, ModelerrError, UsageError  # noqa: E402
-from .core.estimate import Estimate  # noqa: E402
 from .core.fileio import short, temp_sibling  # noqa: E402
-from .core.initial import estimate_x0, warm_start, warmup_samples  # noqa: E402
-from .core.model import load_model  # noqa: E402
-from .core.records import read_csv, write_csv, write_npz, write_record_csv  # noqa: E402
-from .core.rmi import intervals  # noqa: E402
-from .core.solver import estimate, EstimateOptions  # noqa: E402
-from .core.stream import samples_path, save_samples  # noqa: E402
-from .core.validate import (  # noqa: E402
-    calibrate, cross_validate, tune_observer, validate_record,
-)
-from .examples import f16  # noqa: E402
-from .examples.f16 import f16_model  # noqa: E402
-from .ops import call, status  # noqa: E402
-from .player import play, record_messages  # noqa: E402
-from .plot import plot_intervals_csv  # noqa: E402
-from .progress import Progress, Stages  # noqa: E402
-from .report import estimate_table, table  # noqa: E402
-from .signals import (  # noqa: E402
-    load_params_file, sampler_settings, shipped_config, signal_specs,
-)
+
+
+def record_messages(*args, **kwargs):
+    """Return :func:`modelerr_ros.player.record_messages` (``simulate --bag``; imported here)."""
+    from .player import record_messages as messages
+
+    return messages(*args, **kwargs)
 
 
 # ---------------------------------------------------------------------- commands
 def _load_records(model, paths: Sequence[str], args: argparse.Namespace | None = None):
     """CSV files and bags (a bag may hold several records: one per continuous stretch)."""
+    from .bag import is_bag
+    from .core.records import read_csv
+
     recs = []
     for p in paths:
         if is_bag(p):
@@ -93,6 +77,7 @@ def _bag_records(model, path: str, args: argparse.Namespace | None):
         raise UsageError(f'{path} is a bag: pass --signals PARAMS.yaml (e.g. '
                          'config/signals.yaml) to say which topic is which signal')
     specs, settings = _signals(model, signals)
+    from .bag import read_bag
     from .progress import Stages
 
     with Stages(Path(path).name, {'messages read': 'messages'}) as stages:
@@ -107,6 +92,13 @@ def _bag_records(model, path: str, args: argparse.Namespace | None):
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .bag import write_bag
+    from .core.records import write_record_csv
+    from .examples import f16
+    from .progress import Progress
+
     model = f16.f16_model()
     damage = [f16.parse_damage(d, model) for d in args.damage]
     if args.duration <= 0:
@@ -150,6 +142,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _options(args: argparse.Namespace):
+    from .core.solver import EstimateOptions
+
     return EstimateOptions(correction=False if args.no_correction else None,
                            variation=args.variation, window=args.window, lp_method=args.lp,
                            reject_outliers=args.reject_outliers,
@@ -172,12 +166,22 @@ def _parse_noise(text: str) -> dict[str, float]:
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
+    from .core.stream import samples_path
+
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
                    [args.model, *args.data, *(args.calibrate or []), args.signals])
     if _fleet_wanted(args):
         return _estimate_fleet(args)
     if args.skip_bad:
         raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
+    from .core.initial import estimate_x0
+    from .core.model import load_model
+    from .core.solver import estimate
+    from .core.stream import save_samples
+    from .core.validate import calibrate, cross_validate, tune_observer
+    from .progress import Stages
+    from .report import estimate_table, table
+
     model = load_model(args.model)
     if args.noise:
         model = model.with_noise(_parse_noise(args.noise))
@@ -254,6 +258,9 @@ def _fleet(args: argparse.Namespace):
 
 def _estimate_fleet(args: argparse.Namespace) -> int:
     """``estimate`` on a Dask cluster: records read and processed on the workers."""
+    from .core.model import load_model
+    from .report import estimate_table, table
+
     model = load_model(args.model)
     if args.noise:
         model = model.with_noise(_parse_noise(args.noise))
@@ -379,6 +386,9 @@ def _faulty(text: str) -> tuple[str, float | None]:
 
 def _model_and_estimate(args: argparse.Namespace):
     """Load the model file and the estimate made for it, with an optional margin override."""
+    from .core.estimate import Estimate
+    from .core.model import load_model
+
     model = load_model(args.model)
     est = Estimate.load(args.estimate)
     est.check_model(model)
@@ -391,6 +401,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if not args.data and not args.faulty:
         raise UsageError('nothing to validate: give healthy DATA record(s) and/or --faulty '
                          'FILE[@ONSET]')
+    from .report import table
+
     model, est = _model_and_estimate(args)
     if _fleet_wanted(args):
         with _fleet(args) as fleet:
@@ -407,6 +419,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
     else:
         if args.skip_bad:
             raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
+        from .core.validate import validate_record
+        from .progress import Stages
+
         with Stages('validate', {'healthy records': 'records', 'faulty records': 'records'}
                     ) as stages:
             recs = _load_records(model, args.data, args)
@@ -451,6 +466,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .core.records import write_csv, write_npz
+    from .core.rmi import intervals
+    from .progress import Stages
+    from .report import table
+
     _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
     model, est = _model_and_estimate(args)
     recs = _load_records(model, [args.data], args)
@@ -492,11 +514,18 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 
 def _signals(model, path: str | None):
+    from .signals import load_params_file, sampler_settings, shipped_config, signal_specs
+
     params = load_params_file(path or shipped_config('signals.yaml'))
     return signal_specs(model, params), sampler_settings(model, params)
 
 
 def cmd_publish(args: argparse.Namespace) -> int:
+    from .core.model import load_model
+    from .core.records import read_csv
+    from .examples.f16 import f16_model
+    from .player import play
+
     model = load_model(args.model) if args.model else f16_model()
     rec = read_csv(args.data, model)
     specs, _ = _signals(model, args.signals)
@@ -511,6 +540,8 @@ def cmd_publish(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
+    from .plot import plot_intervals_csv
+
     out = Path(args.output) if args.output else Path(args.intervals).with_suffix('.png')
     if out.resolve() == Path(args.intervals).resolve():
         raise UsageError(f'-o {out} is the input file: choose another name')
@@ -527,12 +558,16 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_status(args: argparse.Namespace) -> int:
     if not (args.timeout > 0 and args.period > 0):
         raise UsageError('--timeout and --period must be > 0 seconds')
+    from .ops import status
+
     return status(once=args.once, timeout=args.timeout, period=args.period)
 
 
 def cmd_call(args: argparse.Namespace) -> int:
     if not args.timeout > 0:
         raise UsageError('--timeout must be > 0 seconds')
+    from .ops import call
+
     return call(args.service, node=args.node, timeout=args.timeout)
 
 
@@ -557,6 +592,7 @@ def _warmup_samples(model, args: argparse.Namespace) -> int:
         return 0
     if not args.warmup > 0:
         raise UsageError('--warmup must be > 0 seconds')
+    from .core.initial import warmup_samples
 
     return warmup_samples(model.dt, args.warmup)
 
@@ -566,6 +602,7 @@ def _warm(model, records, args: argparse.Namespace):
     W = _warmup_samples(model, args)
     if not W:
         return records, None
+    from .core.initial import warm_start
 
     pairs = [warm_start(model, r, W) for r in records]
     return [p[0] for p in pairs], [p[1] for p in pairs]
@@ -602,6 +639,10 @@ def _fleet_options(sp: argparse.ArgumentParser) -> None:
 
 
 def cmd_bag_info(args: argparse.Namespace) -> int:
+    from .bag import bag_info
+    from .core.model import load_model
+    from .examples.f16 import f16_model
+
     model = load_model(args.model) if args.model else f16_model()
     specs, _ = _signals(model, args.signals)
     print(bag_info(args.bag, specs=specs))
@@ -615,6 +656,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise UsageError(f'--end {args.end} must be a finite number of seconds >= 0')
     if args.end and args.end <= args.start:
         raise UsageError(f'--end {args.end:g} must be after --start {args.start:g}')
+    from .bag import replay
+
     n = replay(args.bag, rate=args.rate, start=args.start, topics=args.topics or None,
                clock=args.clock, wait_subscribers=args.wait, progress=not args.quiet,
                end=args.end)
@@ -623,6 +666,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    from .bag import DEFAULT_RECORD_TOPICS, record
+
     topics = None
     if args.topics:
         topics = {}
