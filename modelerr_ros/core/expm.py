@@ -31,6 +31,7 @@ It exists so that discretising a model (``LinearModel.discretize``) does not imp
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -58,7 +59,14 @@ def _error_coefficient(m: int) -> float:
 
 _B = {m: _pade_coefficients(m) for m in THETA}
 _LOG2_COEFF = {m: math.log2(_error_coefficient(m)) for m in THETA}
-BALANCE_SWEEPS = 16
+BALANCE_SWEEPS = 4
+
+
+@functools.lru_cache(maxsize=32)
+def _off_diagonal(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return the flat indices of the entries below and above the diagonal of an n x n."""
+    i, j = np.divmod(np.arange(n * n), n)
+    return np.flatnonzero(i > j), np.flatnonzero(i < j)
 
 
 def _norm1(a: np.ndarray) -> float:
@@ -68,35 +76,41 @@ def _norm1(a: np.ndarray) -> float:
 
 class _AbsPowers:
     """
-    1-norms of powers of ``|A|`` by repeated products of a row vector (``1^T |A|^k``).
+    1-norms of powers of ``|A|`` by products of a row vector (``1^T |A|^k``).
 
     ``1^T |A|^k`` holds the column sums of the non-negative ``|A|^k``, so its largest entry is
-    the exact 1-norm. The vector is renormalised when it is read (and at every product when
-    the norm of A is large enough for a power to overflow), its logarithm kept.
+    the exact 1-norm. The vector advances by ``|A|^4`` where it can (the norms asked for are
+    of powers 7, 11, 15, 19 and 27) and is renormalised at every product, its logarithm kept,
+    so that no power overflows.
     """
 
     def __init__(self, a: np.ndarray, norm_a: float):
         self.absa = np.abs(a)
+        self.abs4 = None if norm_a > 1e60 else False    # False: not computed yet
         self.v = np.ones(a.shape[0])
         self.power = 0
         self.log2 = 0.0        # log2 of the scale factored out of v
         self.shift = 0.0       # log2 of the scaling of A since power 0 (per power)
-        self.every = 1 if norm_a > 1e30 else 8     # products between renormalisations
 
     def log2_norm(self, power: int) -> float:
         """Return log2 of the 1-norm of ``|2^-s A|^power`` (-inf when it is 0)."""
-        while self.power < power:
-            self.v = self.v @ self.absa
-            self.power += 1
-            if self.power == power or self.power % self.every == 0:
-                top = float(self.v.max())
-                if top == 0.0:
-                    self.log2 = -math.inf
-                    self.power = power
-                    break
-                self.v /= top
-                self.log2 += math.log2(top)
-        return self.log2 - self.shift * self.power
+        while self.power < power and self.log2 > -math.inf:
+            if power - self.power >= 4 and self.abs4 is not None:
+                if self.abs4 is False:
+                    a2 = self.absa @ self.absa
+                    self.abs4 = a2 @ a2
+                self.v = self.v @ self.abs4
+                self.power += 4
+            else:
+                self.v = self.v @ self.absa
+                self.power += 1
+            top = float(self.v.max())
+            if top == 0.0:
+                self.log2 = -math.inf
+                break
+            self.v /= top
+            self.log2 += math.log2(top)
+        return self.log2 - self.shift * power
 
     def scale(self, s: int) -> None:
         """Make later norms those of ``2^-s |A|``."""
@@ -182,10 +196,10 @@ def balance(a: np.ndarray) -> np.ndarray:
 
     Every index is scaled at once towards the power of two that equalises its off-diagonal
     row and column sums (Osborne's balancing, which LAPACK's ``gebal`` does one index at a
-    time); the sweeps stop when no index changes (the F-16's 1-norm falls from 107 to 0.74 in
-    six sweeps). Powers of two make the similarity exact, so it changes
-    only the rounding: small entries of a badly scaled matrix (the F-16's ft and ft/s against
-    rad) are then computed to their own precision, not to that of the largest entry.
+    time); the sweeps stop when no index changes, after four at most (the F-16's 1-norm falls
+    from 107 to 1.8 in one, 0.72 in four). Powers of two make the similarity exact, so it
+    changes only the rounding: small entries of a badly scaled matrix (the F-16's ft and ft/s
+    against rad) are then computed to their own precision, not to that of the largest entry.
     """
     n = a.shape[0]
     off = np.abs(a)
@@ -223,7 +237,7 @@ def _exp_divided_difference(x: np.ndarray, h: np.ndarray) -> np.ndarray:
     return np.exp(mid) * np.where(half == 0.0, 1.0, np.sinh(safe) / safe)
 
 
-def expm(a: npt.ArrayLike) -> np.ndarray:
+def expm(a: npt.ArrayLike, scaling: np.ndarray | None = None) -> np.ndarray:
     """
     Return the matrix exponential of a real square matrix.
 
@@ -231,6 +245,10 @@ def expm(a: npt.ArrayLike) -> np.ndarray:
     ----------
     a : array_like, shape (n, n)
         A real matrix.
+    scaling : ndarray, shape (n,), optional
+        Balancing exponents to use instead of computing them (:func:`balance`), e.g. those of
+        a matrix of the same structure; any exponents give the same exponential (the
+        similarity is exact), good ones make its small entries accurate.
 
     Returns
     -------
@@ -248,23 +266,26 @@ def expm(a: npt.ArrayLike) -> np.ndarray:
         return np.zeros((0, 0))
     if n == 1:
         return np.exp(a)
-    upper = not np.any(np.tril(a, -1))
-    lower = not np.any(np.triu(a, 1))
+    below, above = _off_diagonal(n)
+    flat = a.ravel()
+    upper = not flat[below].any()
+    lower = not flat[above].any()
     if upper and lower:
         return np.diag(np.exp(np.diag(a)))
-    b, e = balanced(a)
+    b, e = balanced(a, scaling)
     if b is a:
         return _expm(a, upper, lower)
     return _expm(b, upper, lower) * (np.exp2(e)[:, None] * np.exp2(-e)[None, :])
 
 
-def balanced(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def balanced(a: np.ndarray, scaling: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
     """
-    Return ``(D^-1 a D, e)``, ``D = diag(2^e)`` from :func:`balance`, or ``(a, 0)``.
+    Return ``(D^-1 a D, e)``, ``D = diag(2^e)`` (:func:`balance`, or ``scaling``), or ``(a, 0)``.
 
     The balanced matrix is kept only when it has a smaller 1-norm (balancing can raise it).
     """
-    e = balance(a)
+    e = balance(a) if scaling is None else np.asarray(scaling, dtype=float)
     if np.any(e):
         b = a * (np.exp2(e)[None, :] * np.exp2(-e)[:, None])
         if _norm1(b) < _norm1(a):

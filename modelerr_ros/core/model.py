@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import ModelError, ShapeError
-from .expm import expm
+from .expm import balance, expm
 from .fileio import load_yaml, read_text, short
 from .observer import observer_info, ObserverInfo, ObserverSettings, parse_observer
 
@@ -341,7 +341,9 @@ class LinearModel:
             big[:n, :n] = self.A
             big[:n, n:2 * n] = np.eye(n)
             big[:n, 2 * n:] = self.B
-            E = expm(big * T)
+            zoh = big * T
+            scaling = balance(zoh)
+            E = expm(zoh, scaling)
             Ad, BId, Bd = E[:n, :n], E[:n, n:2 * n], E[:n, 2 * n:]
             if dyn:
                 # all Frechet derivatives from one expm: for the block upper-triangular
@@ -354,7 +356,8 @@ class LinearModel:
                     big[j * d:j * d + n, j * d + n:(j + 1) * d] = self.B * T
                 for j, e in enumerate(dyn, start=1):
                     big[e.row, j * d + (e.col if e.matrix == 'A' else n + e.col)] = T
-                E = expm(big)
+                # the states' and inputs' balancing of the first expm, for every block
+                E = expm(big, np.tile(np.concatenate([scaling[:n], scaling[2 * n:]]), k + 1))
                 for j in range(k):
                     L = E[:d, (j + 1) * d:(j + 2) * d]
                     G[j], H[j] = L[:n, :n], L[:n, n:]
