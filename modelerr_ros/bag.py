@@ -40,15 +40,15 @@ import numpy as np
 
 from .core.errors import DataError, UsageError
 
-# The message layer (msg_adapters, the topic router, the player) is imported by the functions
-# that use it: the ``modelerr`` command imports this module for :func:`is_bag` on every data
-# path, and a CSV estimate should not pay for the bag machinery.
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # for the annotations only
     from .core.model import LinearModel
     from .core.records import Record
     from .core.sampler import SamplerSettings
     from .ingest import TopicRouter
 
+# The message layer (msg_adapters, the topic router, the player) is imported by the functions
+# that use it: the ``modelerr`` command imports this module for :func:`is_bag` on every data
+# path, and a CSV estimate should not pay for the bag machinery.
 BAG_SUFFIXES = ('.mcap', '.db3')
 STORAGES = ('mcap', 'sqlite3')
 

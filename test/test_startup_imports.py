@@ -61,7 +61,7 @@ def _scipy(mods):
 
 @pytest.fixture(scope='module')
 def flight(tmp_path_factory):
-    """A 60 s F-16 flight as CSV and its estimate (made in this process)."""
+    """Return a folder with a 60 s F-16 flight as CSV (simulated in this process)."""
     d = tmp_path_factory.mktemp('startup')
     model = f16.f16_model()
     rec, _ = f16.simulate(duration=60.0, seed=4, model=model)
