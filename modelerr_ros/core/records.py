@@ -30,6 +30,12 @@ from .errors import DataError, ShapeError
 from .fileio import atomic_file, short
 from .model import LinearModel
 
+try:
+    # the C parser of plain decimal lines (setup.py builds it when a compiler is there)
+    from . import _kernels
+except ImportError:  # pragma: no cover - installed without a compiler: numpy's reader
+    _kernels = None
+
 DT_RTOL = 1e-6
 MAX_VALUE = 1e12   # magnitude of any time, input or output value
 
@@ -171,26 +177,21 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
 
 def _read_fast(p: Path, model: LinearModel) -> np.ndarray | None:
     """
-    Return the needed columns of a plain all-numeric CSV by numpy's C reader, or None.
+    Return the needed columns of a plain all-numeric CSV by a C reader, or None.
 
     Only a file the row-by-row reader would accept with the same numbers takes this path: a
     header of plain names on the first line (no quotes), every data line with the header's
-    number of numeric fields (numpy checks the count and every value). Anything else (text in
+    number of numeric fields (the package's parser of plain decimals, or else numpy's reader,
+    checks the count and every value). Anything else (text in
     an extra column, quotes, blank-cell rows, a decoding error, a bad line) returns None and
     :func:`_read_rows` reads the file again, with its checks and line-numbered messages.
     """
     try:
         raw = p.read_bytes()
-        ends = np.flatnonzero(np.frombuffer(raw, dtype=np.uint8) == 10)
-        # a line longer than the csv module's field limit: let the row reader name it
-        if ends.size and max(int(ends[0]), int(np.diff(ends).max(initial=0)),
-                             len(raw) - 1 - int(ends[-1])) >= csv.field_size_limit():
-            return None
-        text = raw.decode('utf-8-sig')
+        cut = raw.find(b'\n')
+        first = raw[:max(cut, 0)].decode('utf-8-sig')
     except (UnicodeDecodeError, OSError):
         return None
-    cut = text.find('\n')
-    first = text[:cut]
     if cut < 0 or '"' in first or '\r' in first.rstrip('\r'):
         return None
     header = [h.strip() for h in first.rstrip('\r').split(',')]
@@ -198,6 +199,24 @@ def _read_fast(p: Path, model: LinearModel) -> np.ndarray | None:
     if any(header.count(c) != 1 for c in need):
         return None
     cols = [header.index(c) for c in need]
+    if _kernels is not None and cut < csv.field_size_limit():
+        # plain decimal numbers only (what this package and most tools write): strtod, as
+        # float() correctly rounded; any other line (nan, quotes, blank, another field
+        # count, a byte that is not ASCII) declines, and numpy's reader takes the file
+        out = np.empty((raw.count(b'\n') + 1, len(header)))
+        k = _kernels.parse_csv(memoryview(raw)[cut + 1:], len(header), out)
+        if k > 0:
+            return out[:k, cols]
+    ends = np.flatnonzero(np.frombuffer(raw, dtype=np.uint8) == 10)
+    # a line longer than the csv module's field limit: let the row reader name it
+    if max(int(ends[0]), int(np.diff(ends).max(initial=0)),
+           len(raw) - 1 - int(ends[-1])) >= csv.field_size_limit():
+        return None
+    try:
+        text = raw.decode('utf-8-sig')
+    except UnicodeDecodeError:
+        return None
+    cut = text.find('\n')
     try:
         with warnings.catch_warnings():
             warnings.simplefilter('ignore')     # 'no data': the row reader says it

@@ -43,10 +43,15 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import lapack
 
 from .errors import ShapeError
 from .model import Discretization, LinearModel
+
+try:
+    # the recursions' inner loops in C (setup.py builds them when a compiler is there)
+    from . import _kernels
+except ImportError:  # pragma: no cover - installed without a compiler: NumPy and LAPACK
+    _kernels = None
 
 
 @dataclass(frozen=True)
@@ -118,6 +123,9 @@ def solve_recursion(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     c, N, d = rhs.shape
     if c == 0 or d == 0 or N == 1:
         return rhs
+    # imported here: scipy.linalg costs 0.3 s of start-up, and the compiled kernel needs none
+    from scipy.linalg import lapack
+
     b = rhs.reshape(c, N * d).T                        # Fortran order: solved in place
     sol, info = lapack.dtbtrs(ab, b, uplo='L', diag='U', overwrite_b=1)
     if info != 0:  # pragma: no cover - unit diagonal: never singular
@@ -125,6 +133,59 @@ def solve_recursion(ab: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     if not np.shares_memory(sol, rhs):  # pragma: no cover - f2py copied
         rhs[...] = sol.T.reshape(c, N, d)
     return rhs
+
+
+def recursion(Ad: np.ndarray, rhs: np.ndarray, ab: np.ndarray | None = None) -> np.ndarray:
+    """
+    Overwrite ``rhs`` (c, N, d) with the states of ``z(p+1) = Ad z(p) + rhs[:, p+1]``.
+
+    ``rhs`` is C-contiguous and holds ``z0`` in sample 0 (the layout of :func:`solve_recursion`).
+    The compiled kernel runs the plain recursion; without it the banded solve does (``ab`` is
+    its :func:`band_matrix`, built here when not given).
+    """
+    c, N, d = rhs.shape
+    if c == 0 or d == 0 or N == 1:
+        return rhs
+    if _kernels is not None:
+        _kernels.recurse(np.ascontiguousarray(Ad, dtype=float), rhs, c, N, d)
+        return rhs
+    return solve_recursion(band_matrix(Ad, N) if ab is None else ab, rhs)
+
+
+def _entry_sensitivities(M: np.ndarray, G: np.ndarray, H: np.ndarray, C: np.ndarray,
+                         x: np.ndarray, u: np.ndarray, cols: np.ndarray, S: np.ndarray,
+                         s0: np.ndarray | None = None) -> np.ndarray:
+    """
+    Write ``C s_k(p)`` into ``S[:, :, cols[k]]`` for ``s_k(p+1) = M s_k(p) + G_k x + H_k u``.
+
+    ``S`` (N, m, Q) is C-contiguous; ``s0`` (K, n) the initial sensitivity states (default
+    zero). Returns ``s_k(N)`` (K, n), where a following segment starts. One pass of the
+    compiled kernel, or the forcing products and the banded solve in NumPy.
+    """
+    N, m, Q = S.shape
+    K, n = G.shape[0], M.shape[0]
+    r = u.shape[1]
+    state = np.zeros((K, n)) if s0 is None else np.array(s0, dtype=float).reshape(K, n)
+    if K == 0 or N == 0:
+        return state
+    f = np.ascontiguousarray
+    if _kernels is not None and n:
+        _kernels.sensitivity(f(M, dtype=float), f(G, dtype=float), f(H, dtype=float),
+                             f(C, dtype=float), f(x, dtype=float), f(u, dtype=float),
+                             f(cols, dtype=np.int64), S, state, N, n, r, m, Q, K)
+        return state
+    s = np.empty((K, N, n))
+    s[:, 0] = state
+    for k in range(K):
+        np.matmul(x[:N - 1], G[k].T, out=s[k, 1:])
+        if H.size and np.any(H[k]):
+            s[k, 1:] += u[:N - 1] @ H[k].T
+    recursion(M, s)
+    S[:, :, cols] = (s @ C.T).transpose(1, 2, 0)
+    last = s[:, N - 1] @ M.T + np.einsum('kab,b->ka', G, x[N - 1])
+    if H.size:
+        last += np.einsum('kab,b->ka', H, u[N - 1])
+    return last
 
 
 def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None,
@@ -152,9 +213,7 @@ def lti_columns(Ad: np.ndarray, B: np.ndarray, z0: np.ndarray | None = None,
     Z = np.empty((c, N, d))
     Z[:, 0] = 0.0 if z0 is None else z0
     Z[:, 1:] = B[:, :N - 1]
-    if N == 1 or c == 0 or d == 0:
-        return Z
-    return solve_recursion(band_matrix(Ad, N) if ab is None else ab, Z)
+    return recursion(Ad, Z, ab)
 
 
 def lti_response(Ad: np.ndarray, Bu: np.ndarray, z0: np.ndarray, block: int = 64,
@@ -356,24 +415,14 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
     if gain is not None:
         return _predictor_sensitivities(model, disc, U, y, x0, window, gain, rapid)
     N, Q = U.shape[0], model.Q
-    ab = band_matrix(disc.Ad, N) if N > 1 and model.n else None
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
-    x = lti_columns(disc.Ad, (U @ disc.Bd.T)[None], z0[None], ab)[0]
+    x = lti_columns(disc.Ad, (U @ disc.Bd.T)[None], z0[None])[0]
     yn = x @ model.C.T + U @ model.D.T
     dyn = model.dynamic_index
     # every column is written below when all entries are A or B entries (no zero fill)
     S = np.empty((N, model.m, Q)) if dyn.size == Q else np.zeros((N, model.m, Q))
-    if dyn.size:
-        # forcing of entry k in sample p + 1 of the solve buffer, zero initial state
-        s = np.empty((dyn.size, N, model.n))
-        s[:, 0] = 0.0
-        for k in range(dyn.size):
-            np.matmul(x[:N - 1], disc.G[k].T, out=s[k, 1:])
-            if disc.H.size:
-                s[k, 1:] += U[:N - 1] @ disc.H[k].T
-        if ab is not None:
-            solve_recursion(ab, s)
-        S[:, :, dyn] = (s @ model.C.T).transpose(1, 2, 0)
+    H = disc.H if disc.H.size else np.zeros((dyn.size, model.n, model.r))
+    _entry_sensitivities(disc.Ad, disc.G, H, model.C, x, U, dyn, S)
     _static_columns(model, x, U, S)
     if not rapid:
         return Sensitivities(x=x, yn=yn, S=S, coef=_no_coef(S.shape))
@@ -390,6 +439,83 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
             terms.append(None if sep is None else (sep[0], v[:, sep[1]]))
         coef[:, :, dyn[fast]] = rapid_window_sums(K, F[fast], terms)
     return Sensitivities(x=x, yn=yn, S=S, coef=coef)
+
+
+TERMS_CHUNK = 8192   # samples per pass of least_squares_terms (their rows stay in cache)
+
+
+def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLike,
+                        y: npt.ArrayLike, x0: npt.ArrayLike | None = None,
+                        gain: npt.ArrayLike | None = None, settle: int = 0,
+                        output_weights: npt.ArrayLike | None = None
+                        ) -> tuple[np.ndarray, np.ndarray] | None:
+    """
+    One record's least-squares sums ``(S^T S, S^T e)`` without keeping its sensitivities.
+
+    The sums of :func:`modelerr_ros.core.correction.normal_terms` before its ``1/W``
+    scaling: ``S`` the signed sensitivities of :func:`sensitivities` (the one-step predictor's
+    with ``gain``), ``e = y - yn``, every row weighted by its output's weight, rows where
+    ``y`` is missing (NaN) or among the first ``settle`` samples left out. The compiled
+    kernel gives the rows a chunk of samples at a time (its states carried from one chunk to
+    the next) and each chunk is summed at once, so the (N, m, Q) array is never built: what
+    every correction step but the last needs.
+
+    Returns None where the kernel does not apply (not compiled, or a predictor with a
+    missing output, whose transition changes at that sample): the caller then takes
+    :func:`sensitivities` and ``normal_terms``.
+    """
+    U = np.ascontiguousarray(u, dtype=float)
+    Y = np.asarray(y, dtype=float)
+    N, n, m, Q = U.shape[0], model.n, model.m, model.Q
+    if _kernels is None or n == 0 or U.shape != (N, model.r) or Y.shape != (N, m):
+        return None
+    z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
+    C, D = model.C, model.D
+    if gain is None:
+        M, G = disc.Ad, disc.G
+        x = lti_columns(M, (U @ disc.Bd.T)[None], z0[None])[0]
+        cols = model.dynamic_index
+        H = disc.H if disc.H.size else np.zeros((cols.size, n, model.r))
+    else:
+        if not np.isfinite(Y).all():
+            return None
+        L = np.asarray(gain, dtype=float)
+        M = disc.Ad - L @ C
+        x = lti_columns(M, (U @ (disc.Bd - L @ D).T + Y @ L.T)[None], z0[None])[0]
+        cols = np.arange(Q)
+        G, H = _predictor_matrices(model, disc, L)
+    e = Y - (x @ C.T + U @ D.T)
+    ok = np.isfinite(e)
+    if settle:
+        ok[:settle] = False
+    if output_weights is not None:
+        ow = np.asarray(output_weights, dtype=float)
+    direct = [(q, e_.row, e_.matrix, e_.col) for q, e_ in enumerate(model.uncertain)
+              if e_.matrix in ('C', 'D')]
+    A = np.zeros((Q, Q))
+    r = np.zeros(Q)
+    state = None
+    buf = np.zeros((min(N, TERMS_CHUNK), m, Q))
+    for a in range(0, N, TERMS_CHUNK):
+        b = min(N, a + TERMS_CHUNK)
+        S = buf[:b - a]
+        if direct:
+            S[...] = 0.0
+        state = _entry_sensitivities(M, G, H, C, x[a:b], U[a:b], cols, S, state)
+        for q, o, which, col in direct:
+            S[:, o, q] += x[a:b, col] if which == 'C' else U[a:b, col]
+        ek = e[a:b]
+        okk = ok[a:b]
+        if not okk.all():
+            S = np.where(okk[:, :, None], S, 0.0)
+            ek = np.where(okk, ek, 0.0)
+        if output_weights is not None:
+            S = S * ow[None, :, None]
+            ek = ek * ow[None, :]
+        Sf = S.reshape(-1, Q)
+        A += Sf.T @ Sf
+        r += Sf.T @ ek.reshape(-1)
+    return A, r
 
 
 def _entry_forcing(model: LinearModel, disc: Discretization, L: np.ndarray, x: np.ndarray,
@@ -423,6 +549,39 @@ def _entry_forcing(model: LinearModel, disc: Discretization, L: np.ndarray, x: n
     return F, Dt, terms
 
 
+def _predictor_matrices(model: LinearModel, disc: Discretization, L: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return ``G_q`` (Q, n, n) and ``H_q`` (Q, n, r) of every predictor sensitivity.
+
+    The forcing is ``G_q xhat + H_q u`` when every output gives an innovation (see
+    :func:`_entry_forcing`).
+    """
+    Q, n, r = model.Q, model.n, model.r
+    G = np.zeros((Q, n, n))
+    H = np.zeros((Q, n, r))
+    dyn = model.dynamic_index
+    if dyn.size:
+        G[dyn] = disc.G
+        if disc.H.size:
+            H[dyn] = disc.H
+    for q, e in enumerate(model.uncertain):
+        if e.matrix == 'C':
+            G[q][:, e.col] = -L[:, e.row]
+        elif e.matrix == 'D':
+            H[q][:, e.col] = -L[:, e.row]
+    return G, H
+
+
+def _add_direct(model: LinearModel, x: np.ndarray, u: np.ndarray, S: np.ndarray) -> None:
+    """Add the direct term of the C and D entries (``xhat_i`` or ``u_l`` in output ``o``)."""
+    for q, e in enumerate(model.uncertain):
+        if e.matrix == 'C':
+            S[:, e.row, q] += x[:, e.col]
+        elif e.matrix == 'D':
+            S[:, e.row, q] += u[:, e.col]
+
+
 def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.ndarray,
                              y: npt.ArrayLike | None, x0: npt.ArrayLike | None,
                              window: int | None, gain: npt.ArrayLike,
@@ -441,9 +600,8 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
     fin = np.isfinite(Y)
     M = Ad - L @ C
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
-    abM = band_matrix(M, N) if fin.all() and N > 1 and model.n else None
     if fin.all():
-        x = lti_columns(M, (U @ (Bd - L @ D).T + Y @ L.T)[None], z0[None], abM)[0]
+        x = lti_columns(M, (U @ (Bd - L @ D).T + Y @ L.T)[None], z0[None])[0]
     else:
         x = np.empty((N, model.n))
         x[0] = z0
@@ -452,11 +610,17 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
             e = np.where(fin[p], Y0[p] - C @ x[p] - D @ U[p], 0.0)
             x[p + 1] = Ad @ x[p] + Bd @ U[p] + L @ e
     yn = x @ C.T + U @ D.T
-    F, Dt, terms = _entry_forcing(model, disc, L, x, U, fin)
+    fast = [q for q, e in enumerate(model.uncertain) if e.variation == 'rapid']
     Q = model.Q
+    F = Dt = terms = None
     if fin.all():
-        S = (lti_columns(M, F, ab=abM) @ C.T).transpose(1, 2, 0) + Dt
+        # every innovation present: the forcing of each entry is G_q xhat + H_q u
+        Gq, Hq = _predictor_matrices(model, disc, L)
+        S = np.empty((N, model.m, Q))
+        _entry_sensitivities(M, Gq, Hq, C, x, U, np.arange(Q), S)
+        _add_direct(model, x, U, S)
     else:
+        F, Dt, terms = _entry_forcing(model, disc, L, x, U, fin)
         s = np.zeros((N, model.n, Q))
         Ft = F.transpose(1, 2, 0)
         for p in range(N - 1):
@@ -466,8 +630,9 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
     if not rapid:
         return Sensitivities(x=x, yn=yn, S=S, coef=_no_coef(S.shape))
     coef = np.abs(S)
-    fast = [q for q, e in enumerate(model.uncertain) if e.variation == 'rapid']
     if fast and rapid:
+        if F is None:
+            F, Dt, terms = _entry_forcing(model, disc, L, x, U, fin)
         P = model.default_window() if window is None else int(window)
         K = window_kernels(model, disc, P, M)
         R = rapid_window_sums(K, F[fast], [terms[q] for q in fast])

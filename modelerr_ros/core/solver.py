@@ -26,7 +26,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .correction import correction_step
+from .correction import correction_step, solve_normal, sum_terms
 from .errors import DataError, InfeasibleError, ModelError
 from .estimate import (
     CorrectionInfo, Coverage, Estimate, LPSummary, Outlier, ParameterEstimate, RecordInfo,
@@ -35,7 +35,7 @@ from .initial import estimate_x0
 from .lp import METHODS, solve_tolerances
 from .model import LinearModel
 from .records import Record
-from .sensitivity import Sensitivities, sensitivities
+from .sensitivity import least_squares_terms, Sensitivities, sensitivities
 
 COVERAGE_RTOL = 1e-9
 HEURISTIC_MERGE = 3  # adjacent samples per representative (the paper: 7500 -> 2500)
@@ -96,21 +96,27 @@ def _residual(rec: Record, sens: Sensitivities, settle: int = 0) -> np.ndarray:
     NaN (no row) where an output is missing and at the first ``settle`` samples (the
     predictor has not converged there).
     """
-    e = rec.y - sens.yn
+    e = rec.y - sens.yn     # a new array: the settling samples are masked in place
     if settle:
-        e = np.array(e)
         e[:settle] = np.nan
     return e
 
 
 def _rows(sens: Sequence[Sensitivities], records: Sequence[Record], noise: np.ndarray,
           settle: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    coef = np.concatenate([s.coef.reshape(-1, s.coef.shape[2]) for s in sens])
-    e = np.concatenate([_residual(r, s, settle).reshape(-1) for r, s in zip(records, sens)])
-    m = noise.size
+    Q = sens[0].coef.shape[2]
+    if len(sens) == 1:
+        coef = sens[0].coef.reshape(-1, Q)      # one record: its rows as they are (no copy)
+        e = _residual(records[0], sens[0], settle)
+    else:
+        coef = np.concatenate([s.coef.reshape(-1, Q) for s in sens])
+        e = np.concatenate([_residual(r, s, settle) for r, s in zip(records, sens)])
     # a missing output (NaN, e.g. a sensor message that did not arrive) gives no row: b = 0
-    b = np.where(np.isnan(e), 0.0, np.maximum(np.abs(e) - np.tile(noise, e.size // m), 0.0))
-    return coef, b, e
+    b = np.abs(e)
+    b -= np.asarray(noise, dtype=float)[None, :]
+    np.maximum(b, 0.0, out=b)
+    b[np.isnan(e)] = 0.0
+    return coef, b.reshape(-1), e.reshape(-1)
 
 
 def _masked(sens: Sequence[Sensitivities], records: Sequence[Record], settle: int = 0
@@ -144,17 +150,44 @@ def _outliers(coef: np.ndarray, b: np.ndarray, scale: np.ndarray, records: Seque
         block = ratio[start:start + N * m].reshape(N, m)
         for o in range(m):
             series = block[:, o]
-            for p in np.flatnonzero(series > 0):
-                lo, hi = max(0, p - half), min(N, p + half + 1)
-                neigh = np.concatenate([series[lo:p], series[p + 1:hi]])
-                ref = float(np.median(neigh)) if neigh.size else 0.0
-                if series[p] > factor * ref:
-                    reject[start + p * m + o] = True
-                    found.append(Outlier(record=rec.name, sample=int(p),
-                                         time=float(rec.time[p]), output=outputs[o],
-                                         ratio=float(series[p]), reference=ref))
+            test = np.flatnonzero(series > 0)
+            ref = _neighbour_median(series, test, half)
+            hit = series[test] > factor * ref
+            reject[start + test[hit] * m + o] = True
+            for p, r in zip(test[hit], ref[hit]):
+                found.append(Outlier(record=rec.name, sample=int(p), time=float(rec.time[p]),
+                                     output=outputs[o], ratio=float(series[p]),
+                                     reference=float(r)))
         start += N * m
     return reject, found
+
+
+def _neighbour_median(series: np.ndarray, at: np.ndarray, half: int,
+                      chunk: int = 1 << 16) -> np.ndarray:
+    """
+    Median of ``series`` over the ``half`` samples on each side of each position ``at``.
+
+    The samples themselves are left out and the window is cut at the ends (0 for no
+    neighbour). Interior positions take their neighbours from a sliding window, ``chunk``
+    positions at a time; the median of the same values is the same in any order.
+    """
+    N = series.size
+    ref = np.zeros(at.size)
+    if half < 1 or not at.size:
+        return ref
+    inner = (at >= half) & (at < N - half)
+    for i in np.flatnonzero(~inner):           # at most 2 half positions near the ends
+        p = int(at[i])
+        neigh = np.concatenate([series[max(0, p - half):p], series[p + 1:min(N, p + half + 1)]])
+        ref[i] = float(np.median(neigh)) if neigh.size else 0.0
+    idx = np.flatnonzero(inner)
+    if idx.size:
+        win = np.lib.stride_tricks.sliding_window_view(series, 2 * half + 1)
+        keep = np.r_[0:half, half + 1:2 * half + 1]          # the window without its centre
+        for lo in range(0, idx.size, chunk):
+            sel = idx[lo:lo + chunk]
+            ref[sel] = np.median(win[at[sel] - half][:, keep], axis=1)
+    return ref
 
 
 def _parameters(model: LinearModel, correction: np.ndarray, tolerances: np.ndarray
@@ -277,6 +310,30 @@ class _Runs:
         return checked_observer(self.model, current, [r.N for r in self.records],
                                 lambda: current.observer_info(disc))
 
+    def terms(self, current: LinearModel, disc, info, W: np.ndarray,
+              stage: str | None = None) -> list[tuple[np.ndarray, np.ndarray]] | None:
+        """
+        Every record's least-squares terms under ``current``, or None.
+
+        As :func:`modelerr_ros.core.correction.normal_terms` of :meth:`simulate`'s
+        sensitivities (settling samples and missing outputs left out), summed by the compiled
+        kernel without keeping the rows (``W``: the nominal model's weights); None when it
+        does not apply to some record (then :meth:`simulate` is taken).
+        """
+        settings = current.correction
+        settle = 0 if info is None else int(info.settle)
+        out = []
+        for k, (r, x0) in enumerate(zip(self.records, self.x0s)):
+            got = least_squares_terms(current, disc, r.u, r.y, x0,
+                                      None if info is None else info.L, settle,
+                                      settings.output_weights)
+            if got is None:
+                return None
+            out.append((got[0] / np.outer(W, W), got[1] / W))
+            if stage is not None and self.progress is not None:
+                self.progress(stage, k + 1, len(self.records))
+        return out
+
     def simulate(self, current: LinearModel, disc, info, rapid: bool = True,
                  stage: str | None = None) -> list[Sensitivities]:
         """
@@ -324,13 +381,16 @@ def checked_options(model: LinearModel, opts: EstimateOptions) -> tuple[LinearMo
 
 
 def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
-             max_it: int, progress: Progress | None):
+             max_it: int, progress: Progress | None,
+             terms: list[tuple[np.ndarray, np.ndarray]] | None = None):
     """
     Iterate the constant correction (paper Eqs. 23-24) from the sensitivities ``sens``.
 
-    ``sens`` is replaced in place by the last re-simulation (the old rows are released before
-    the new ones are built: peak memory). Returns the correction, its steps (largest
-    relative change), whether it converged, the corrected model and its predictor.
+    ``terms``: the records' least-squares terms instead (:meth:`_Runs.terms`, ``sens``
+    empty). Every re-simulation but the last gives only terms when the kernel can; the last
+    one (converged, or the iteration limit) replaces ``sens`` in place (the old rows are
+    released before the new ones are built: peak memory). Returns the correction, its steps
+    (largest relative change), whether it converged, the corrected model and its predictor.
     """
     settings = model.correction
     W = model.weights
@@ -340,10 +400,14 @@ def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
     if progress is not None:
         progress('correction', 0, max_it)
     for it in range(max_it):
-        S_list, e_list = _masked(sens, runs.records, 0 if info is None else info.settle)
-        d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
-        del S_list, e_list
+        if terms is None:
+            S_list, e_list = _masked(sens, runs.records, 0 if info is None else info.settle)
+            d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
+            del S_list, e_list
+        else:
+            d = solve_normal(*sum_terms(terms, model.Q), W, settings.g, c)
         sens.clear()
+        terms = None
         c = c + d
         steps.append(float(np.max(np.abs(W * d))))
         current = corrected_model(model, c)
@@ -351,7 +415,11 @@ def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
         info = runs.observer(current, disc)
         runs.refit(current, disc)
         done = steps[-1] <= settings.tol
-        sens.extend(runs.simulate(current, disc, info, rapid=done or it == max_it - 1))
+        final = done or it == max_it - 1
+        if not final:
+            terms = runs.terms(current, disc, info, W)
+        if terms is None:
+            sens.extend(runs.simulate(current, disc, info, rapid=final))
         if progress is not None:
             progress('correction', it + 1, max_it)
         if done:
@@ -432,10 +500,14 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     t0 = time.perf_counter()
     disc = model.discretize()
     info = runs.observer(model, disc)
+    terms = None
     if base is None:
         runs.refit(model, disc)
-        sens = runs.simulate(model, disc, info, rapid=not (do_corr and max_it > 0),
-                             stage='sensitivities')
+        if do_corr and max_it > 0:
+            # only the correction's least-squares terms: the kernel sums them directly
+            terms = runs.terms(model, disc, info, model.weights, stage='sensitivities')
+        sens = [] if terms is not None else runs.simulate(
+            model, disc, info, rapid=not (do_corr and max_it > 0), stage='sensitivities')
     else:
         sens = list(base)
     timings['sensitivities'] = time.perf_counter() - t0
@@ -444,7 +516,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     c, steps, converged, current = np.zeros(model.Q), [], False, model
     if do_corr:
         c, steps, converged, current, info = _correct(model, runs, sens, info, max_it,
-                                                      progress)
+                                                      progress, terms)
     timings['correction'] = time.perf_counter() - t0
 
     noise = model.noise if info is None else info.allowance
@@ -460,7 +532,8 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     try:
         res = solve_tolerances(coef, lp_b, model.weights, model.uppers, method=opts.lp_method,
                                row_label=_row_labeler(records, model.outputs),
-                               groups=_merge_groups(records, model.m),
+                               groups=(_merge_groups(records, model.m)  # heuristic only
+                                       if opts.lp_method == 'heuristic' else None),
                                blocks=np.cumsum([0] + [r.N * model.m for r in records]),
                                report=report)
     except InfeasibleError as exc:
