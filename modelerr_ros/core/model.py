@@ -31,6 +31,7 @@ import numpy.typing as npt
 
 from .errors import ModelError, ShapeError
 from .expm import balance, expm
+from .frechet import zoh_derivatives
 from .fileio import load_yaml, read_text, short
 from .observer import observer_info, ObserverInfo, ObserverSettings, parse_observer
 
@@ -325,7 +326,9 @@ class LinearModel:
         direction of that entry (Van Loan). For B entries it equals ``BId[:, i] e_l^T``; for A
         entries it also carries the evolution of the state inside the sample interval, which
         the first-order form ``BId[:, i] x_j`` of the paper neglects. All derivatives come
-        from one ``expm`` of a block upper-triangular matrix.
+        from one batched exponential of the pairs ``[[X, E_j], [0, X]]``, ``X = [[A, B], [0,
+        0]] T`` (:mod:`core.frechet`). Both exponentials are numpy's (:mod:`core.expm`),
+        balanced by the same powers of two: no scipy.
         """
         n, r = self.n, self.r
         dyn = [self.uncertain[q] for q in self.dynamic_index]
@@ -346,21 +349,11 @@ class LinearModel:
             E = expm(zoh, scaling)
             Ad, BId, Bd = E[:n, :n], E[:n, n:2 * n], E[:n, 2 * n:]
             if dyn:
-                # all Frechet derivatives from one expm: for the block upper-triangular
-                # [[M, E_1, .., E_k], [0, M, 0, ..], ...] T, block (0, j) is L(MT, E_j T)
-                d = n + r
-                k = len(dyn)
-                big = np.zeros(((k + 1) * d, (k + 1) * d))
-                for j in range(k + 1):
-                    big[j * d:j * d + n, j * d:j * d + n] = self.A * T
-                    big[j * d:j * d + n, j * d + n:(j + 1) * d] = self.B * T
-                for j, e in enumerate(dyn, start=1):
-                    big[e.row, j * d + (e.col if e.matrix == 'A' else n + e.col)] = T
-                # the states' and inputs' balancing of the first expm, for every block
-                E = expm(big, np.tile(np.concatenate([scaling[:n], scaling[2 * n:]]), k + 1))
-                for j in range(k):
-                    L = E[:d, (j + 1) * d:(j + 2) * d]
-                    G[j], H[j] = L[:n, :n], L[:n, n:]
+                # the Frechet derivatives as one stack of [[X, E], [0, X]] pair exponentials
+                # (core.frechet), balanced by the states' and inputs' scaling of the first
+                G[:], H[:] = zoh_derivatives(
+                    self.A, self.B, T, [(e.matrix, e.row, e.col) for e in dyn],
+                    np.exp2(np.concatenate([scaling[:n], scaling[2 * n:]])))
         return Discretization(Ad=Ad, Bd=Bd, BId=BId, G=G, H=H)
 
     def default_window(self) -> int:
