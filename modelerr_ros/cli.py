@@ -178,10 +178,13 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.model import load_model
     from .core.solver import estimate
     from .core.stream import save_samples
-    from .core.validate import calibrate, cross_validate, tune_observer
     from .progress import Stages
     from .report import estimate_table, table
 
+    if args.calibrate or args.cross_validate is not None or getattr(args, 'tune_observer',
+                                                                     False):
+        # only these options: a plain estimate does not load the validation module
+        from .core.validate import calibrate, cross_validate, tune_observer
     model = load_model(args.model)
     if args.noise:
         model = model.with_noise(_parse_noise(args.noise))

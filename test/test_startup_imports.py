@@ -103,6 +103,14 @@ def test_observer_model_imports_scipy_for_its_riccati_equation(request):
     assert 'scipy.linalg' in mods
 
 
+def _compiled_kernel_and_highspy():
+    """Tell whether the sensitivity kernel is compiled, and whether highspy is installed."""
+    import importlib.util
+
+    from modelerr_ros.core import sensitivity
+    return sensitivity._kernels is not None, importlib.util.find_spec('highspy') is not None
+
+
 def test_csv_commands_import_no_bag_stack(flight, request):
     """estimate, validate and monitor of CSV records: no bag stack, demos, plots or cluster."""
     csv, est = str(flight / 'flight.csv'), str(flight / 'est.json')
@@ -117,3 +125,10 @@ def test_csv_commands_import_no_bag_stack(flight, request):
                         'scipy.optimize'} & mods
         if name in ('validate', 'monitor'):   # no LP is solved: scipy.optimize stays out
             assert 'scipy.optimize' not in mods
+        # the open-loop model: numpy's expm, the compiled recursion and (estimate) HiGHS
+        # through highspy; scipy is the fallback of the last two, imported only when used
+        kernel, highs = _compiled_kernel_and_highspy()
+        if kernel and (highs or name != 'estimate'):
+            assert not _scipy(mods), (name, sorted(_scipy(mods))[:5])
+        else:
+            assert _scipy(mods), name
