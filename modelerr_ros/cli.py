@@ -181,8 +181,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from .progress import Stages
     from .report import estimate_table, table
 
-    if args.calibrate or args.cross_validate is not None or getattr(args, 'tune_observer',
-                                                                     False):
+    tuning = getattr(args, 'tune_observer', False)
+    if args.calibrate or args.cross_validate is not None or tuning:
         # only these options: a plain estimate does not load the validation module
         from .core.validate import calibrate, cross_validate, tune_observer
     model = load_model(args.model)

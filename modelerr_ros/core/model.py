@@ -31,8 +31,8 @@ import numpy.typing as npt
 
 from .errors import ModelError, ShapeError
 from .expm import balance, expm
-from .frechet import zoh_derivatives
 from .fileio import load_yaml, read_text, short
+from .frechet import zoh_derivatives
 from .observer import observer_info, ObserverInfo, ObserverSettings, parse_observer
 
 MATRICES = ('A', 'B', 'C', 'D')
