@@ -30,9 +30,9 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import ModelError, ShapeError
-from .expm import balance, balanced, expm
+from .expm import balance, expm
 from .fileio import load_yaml, read_text, short
-from .frechet import expm_batch, zoh_derivatives
+from .frechet import zoh_derivatives
 from .observer import observer_info, ObserverInfo, ObserverSettings, parse_observer
 
 MATRICES = ('A', 'B', 'C', 'D')
@@ -346,8 +346,7 @@ class LinearModel:
             big[:n, 2 * n:] = self.B
             zoh = big * T
             scaling = balance(zoh)
-            bz, ez = balanced(zoh, scaling)
-            E = expm_batch(bz[None])[0] * (np.exp2(ez)[:, None] * np.exp2(-ez)[None, :])
+            E = expm(zoh, scaling)
             Ad, BId, Bd = E[:n, :n], E[:n, n:2 * n], E[:n, 2 * n:]
             if dyn:
                 # the Frechet derivatives as one stack of [[X, E], [0, X]] pair exponentials
