@@ -100,6 +100,9 @@ CASES = {
     'f16 observer': lambda: (f16.f16_observer_model(), 'observer'),
     'random with C and D entries': lambda: (_random_model(1), None),
     'random discrete': lambda: (_random_model(2, n=3, r=1, m=2, continuous=False), None),
+    # past the kernel's unrolled sizes (8 states, 8 inputs): its general loop
+    'nine states': lambda: (_random_model(4, n=9, r=2, m=3), None),
+    'nine inputs': lambda: (_random_model(5, n=4, r=9, m=2), None),
 }
 
 

@@ -186,17 +186,113 @@ recurse(PyObject *self, PyObject *args)
         }                                                                                 \
     } while (0)
 
+/*
+ * The same recursion four entries at a time (small state counts): the entries of a block on
+ * the innermost axis, so each product is four independent multiply-adds the compiler puts in
+ * vector registers, and four dependency chains run side by side. Entries past K in the last
+ * block have zero forcing and are not written. Per entry the same sums in the same order as
+ * SENS_LOOP (a block whose other entries have a state or input term adds exact zeros for an
+ * entry without one).
+ */
+#define SENS_BLOCK 4
+#define SENS_LOOP4(NS)                                                                    \
+    do {                                                                                  \
+        enum { ns_ = (NS), kb_ = SENS_BLOCK };                                            \
+        double gt[ns_][ns_][kb_], mt[ns_][ns_], ht[ns_ * kb_ * 8 + 1];                \
+        for (Py_ssize_t i = 0; i < ns_; i++) {                                            \
+            for (Py_ssize_t j = 0; j < ns_; j++) {                                        \
+                mt[i][j] = M[i * ns_ + j];                                                \
+            }                                                                             \
+        }                                                                                 \
+        for (Py_ssize_t k0 = 0; k0 < n_ent; k0 += kb_) {                                  \
+            const Py_ssize_t kb = n_ent - k0 < kb_ ? n_ent - k0 : kb_;                    \
+            int ug = 0, uh = 0;                                                           \
+            for (Py_ssize_t i = 0; i < ns_; i++) {                                        \
+                for (Py_ssize_t b = 0; b < kb_; b++) {                                    \
+                    for (Py_ssize_t j = 0; j < ns_; j++) {                                \
+                        gt[i][j][b] = b < kb ? G[((k0 + b) * ns_ + i) * ns_ + j] : 0.0;   \
+                    }                                                                     \
+                    for (Py_ssize_t l = 0; l < r; l++) {                                  \
+                        ht[(i * r + l) * kb_ + b] =                                       \
+                            b < kb ? H[((k0 + b) * ns_ + i) * r + l] : 0.0;               \
+                    }                                                                     \
+                }                                                                         \
+            }                                                                             \
+            for (Py_ssize_t b = 0; b < kb; b++) {                                         \
+                ug |= use[2 * (k0 + b)];                                                  \
+                uh |= use[2 * (k0 + b) + 1];                                              \
+            }                                                                             \
+            double sv[ns_][kb_], tv[ns_][kb_];                                            \
+            for (Py_ssize_t i = 0; i < ns_; i++) {                                        \
+                for (Py_ssize_t b = 0; b < kb_; b++) {                                    \
+                    sv[i][b] = b < kb ? state[(k0 + b) * ns_ + i] : 0.0;                  \
+                }                                                                         \
+            }                                                                             \
+            for (Py_ssize_t p = 0; p < n_samp; p++) {                                     \
+                const double *restrict x = X + p * ns_, *restrict u = U + p * r;          \
+                double *restrict srow = S + p * m * q_all;                                \
+                for (Py_ssize_t o = 0; o < m; o++) {                                      \
+                    const double *restrict co = C + o * ns_;                              \
+                    double acc[kb_] = {0.0};                                              \
+                    for (Py_ssize_t i = 0; i < ns_; i++) {                                \
+                        for (Py_ssize_t b = 0; b < kb_; b++) {                            \
+                            acc[b] += co[i] * sv[i][b];                                   \
+                        }                                                                 \
+                    }                                                                     \
+                    for (Py_ssize_t b = 0; b < kb; b++) {                                 \
+                        srow[o * q_all + cols[k0 + b]] = acc[b];                          \
+                    }                                                                     \
+                }                                                                         \
+                for (Py_ssize_t i = 0; i < ns_; i++) {                                    \
+                    double f[kb_] = {0.0};                                                \
+                    if (ug) {                                                             \
+                        for (Py_ssize_t j = 0; j < ns_; j++) {                            \
+                            for (Py_ssize_t b = 0; b < kb_; b++) {                        \
+                                f[b] += gt[i][j][b] * x[j];                               \
+                            }                                                             \
+                        }                                                                 \
+                    }                                                                     \
+                    if (uh) {                                                             \
+                        for (Py_ssize_t l = 0; l < r; l++) {                              \
+                            for (Py_ssize_t b = 0; b < kb_; b++) {                        \
+                                f[b] += ht[(i * r + l) * kb_ + b] * u[l];                 \
+                            }                                                             \
+                        }                                                                 \
+                    }                                                                     \
+                    for (Py_ssize_t j = 0; j < ns_; j++) {                                \
+                        for (Py_ssize_t b = 0; b < kb_; b++) {                            \
+                            f[b] += mt[i][j] * sv[j][b];                                  \
+                        }                                                                 \
+                    }                                                                     \
+                    for (Py_ssize_t b = 0; b < kb_; b++) {                                \
+                        tv[i][b] = f[b];                                                  \
+                    }                                                                     \
+                }                                                                         \
+                memcpy(sv, tv, sizeof(sv));                                               \
+            }                                                                             \
+            for (Py_ssize_t i = 0; i < ns_; i++) {                                        \
+                for (Py_ssize_t b = 0; b < kb; b++) {                                     \
+                    state[(k0 + b) * ns_ + i] = sv[i][b];                                 \
+                }                                                                         \
+            }                                                                             \
+        }                                                                                 \
+    } while (0)
+
 #define SENS_SWITCH()                                                                     \
-    switch (n) {                                                                          \
-    case 1: SENS_LOOP(1); break;                                                          \
-    case 2: SENS_LOOP(2); break;                                                          \
-    case 3: SENS_LOOP(3); break;                                                          \
-    case 4: SENS_LOOP(4); break;                                                          \
-    case 5: SENS_LOOP(5); break;                                                          \
-    case 6: SENS_LOOP(6); break;                                                          \
-    case 7: SENS_LOOP(7); break;                                                          \
-    case 8: SENS_LOOP(8); break;                                                          \
-    default: SENS_LOOP(n); break;                                                         \
+    if (r <= 8) {                                                                         \
+        switch (n) {                                                                      \
+        case 1: SENS_LOOP4(1); break;                                                     \
+        case 2: SENS_LOOP4(2); break;                                                     \
+        case 3: SENS_LOOP4(3); break;                                                     \
+        case 4: SENS_LOOP4(4); break;                                                     \
+        case 5: SENS_LOOP4(5); break;                                                     \
+        case 6: SENS_LOOP4(6); break;                                                     \
+        case 7: SENS_LOOP4(7); break;                                                     \
+        case 8: SENS_LOOP4(8); break;                                                     \
+        default: SENS_LOOP(n); break;                                                     \
+        }                                                                                 \
+    } else {                                                                              \
+        SENS_LOOP(n);                                                                     \
     }
 
 PyDoc_STRVAR(sensitivity_doc,
