@@ -47,7 +47,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .bag import is_bag, read_bag
-from .core.correction import normal_terms, solve_normal, sum_terms
+from .core.correction import solve_normal, sum_terms
 from .core.errors import DataError, ModelerrError, ModelError
 from .core.estimate import CorrectionInfo, Coverage, Estimate, LPSummary, RecordInfo
 from .core.lp import _smallest, generate, RowBlock, solve_tolerances
@@ -55,8 +55,8 @@ from .core.model import LinearModel
 from .core.records import read_csv, Record
 from .core.sensitivity import Sensitivities, sensitivities
 from .core.solver import (
-    _masked, _outliers, _parameters, _residual, _row_labeler, checked_observer, checked_options,
-    corrected_model, COVERAGE_RTOL, EstimateOptions, HEURISTIC_MERGE,
+    _outliers, _parameters, _residual, _row_labeler, checked_observer, checked_options,
+    corrected_model, COVERAGE_RTOL, EstimateOptions, HEURISTIC_MERGE, record_terms,
 )
 from .core.validate import margin_needed, validate_record
 from .examples import f16
@@ -166,10 +166,6 @@ def _width_sum(est: Estimate, rec: Record, margin: float, k: int) -> tuple[np.nd
     return w.sum(axis=0), int(w.shape[0])
 
 
-def _terms(rec: Record, sens: Sensitivities, settle: int, W: np.ndarray, ow
-           ) -> tuple[np.ndarray, np.ndarray]:
-    S, e = _masked([sens], [rec], settle)
-    return normal_terms(S[0], e[0], W, ow)
 
 
 @dataclass
@@ -466,6 +462,16 @@ class Fleet:
                    for f, w in zip(fit_f, warm)]
             return [c_.submit(_sens, r, mf, df, gain, window, x0) for r, x0 in zip(rf, x0s)]
 
+        def terms_all(current: LinearModel, disc, info) -> list:
+            """Every record's share of a correction step, as the batch estimate's."""
+            mf, df = _put(c_, current), _put(c_, disc)
+            gain = None if info is None else info.L
+            settle = 0 if info is None else int(info.settle)
+            x0s = [c_.submit(_fit_x0, f, mf, df, w) if w else None
+                   for f, w in zip(fit_f, warm)]
+            return [c_.submit(record_terms, r, mf, df, gain, settle, window, W, x0)
+                    for r, x0 in zip(rf, x0s)]
+
         W = model.weights
         settings = model.correction
         do_corr = settings.enabled if opts.correction is None else bool(opts.correction)
@@ -473,26 +479,29 @@ class Fleet:
         t0 = time.perf_counter()
         disc = model.discretize()
         info = observer(model, disc)
-        sens = simulate_all(model, disc, info)
+        corr = do_corr and max_it > 0
+        # with a correction only its least-squares terms until its last step (the batch's)
+        terms_f = terms_all(model, disc, info) if corr else None
+        sens = None if corr else simulate_all(model, disc, info)
         timings['sensitivities'] = time.perf_counter() - t0
         c = np.zeros(model.Q)
         steps: list[float] = []
         converged = False
         current = model
         t0 = time.perf_counter()
-        if do_corr:
+        if corr:
             for it in range(max_it):
-                settle = 0 if info is None else info.settle
-                terms = c_.gather([c_.submit(_terms, r, s, settle, W, settings.output_weights)
-                                   for r, s in zip(rf, sens)])
-                A, rhs = sum_terms(terms, model.Q)
+                A, rhs = sum_terms(c_.gather(terms_f), model.Q)
                 d = solve_normal(A, rhs, W, settings.g, c)
                 c = c + d
                 steps.append(float(np.max(np.abs(W * d))))
                 current = corrected_model(model, c)
                 disc = current.discretize()
                 info = observer(current, disc)
-                sens = simulate_all(current, disc, info)
+                if steps[-1] <= settings.tol or it == max_it - 1:
+                    sens = simulate_all(current, disc, info)
+                else:
+                    terms_f = terms_all(current, disc, info)
                 self.log(f'{tag}correction iteration {it + 1}: step {steps[-1]:.3g} '
                          f'({time.perf_counter() - t0:.1f} s)')
                 if self.on_event:

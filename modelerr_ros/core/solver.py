@@ -26,7 +26,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .correction import correction_step, solve_normal, sum_terms
+from .correction import correction_step, normal_terms, solve_normal, sum_terms
 from .errors import DataError, InfeasibleError, ModelError
 from .estimate import (
     CorrectionInfo, Coverage, Estimate, LPSummary, Outlier, ParameterEstimate, RecordInfo,
@@ -274,6 +274,29 @@ def _row_labeler(records: Sequence[Record], outputs: Sequence[str]):
     return label
 
 
+def record_terms(rec: Record, current: LinearModel, disc, gain: np.ndarray | None,
+                 settle: int, window: int, W: np.ndarray, x0: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """
+    One record's share of a correction step's normal equations under ``current``.
+
+    :func:`modelerr_ros.core.correction.normal_terms` of the record's signed sensitivities
+    (``gain``: the predictor's; its first ``settle`` samples and missing outputs left out,
+    ``W`` the nominal model's weights): summed by the compiled kernel without keeping the
+    rows where it applies (:func:`~modelerr_ros.core.sensitivity.least_squares_terms`), from
+    the rows otherwise. The batch estimate and the Dask driver both call this, so their
+    correction steps are the same numbers.
+    """
+    ow = current.correction.output_weights
+    got = least_squares_terms(current, disc, rec.u, rec.y, x0, gain, settle, ow)
+    if got is not None:
+        return got[0] / np.outer(W, W), got[1] / W
+    kw = {} if gain is None else {'y': rec.y, 'gain': gain}
+    sens = sensitivities(current, rec.u, x0, window, disc, rapid=False, **kw)
+    S, e = _masked([sens], [rec], settle)
+    return normal_terms(S[0], e[0], W, ow)
+
+
 class _Runs:
     """
     The records of one estimate and how each is simulated (initial state, warm-up).
@@ -311,25 +334,18 @@ class _Runs:
                                 lambda: current.observer_info(disc))
 
     def terms(self, current: LinearModel, disc, info, W: np.ndarray,
-              stage: str | None = None) -> list[tuple[np.ndarray, np.ndarray]] | None:
+              stage: str | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
         """
-        Every record's least-squares terms under ``current``, or None.
+        Every record's least-squares terms under ``current`` (:func:`record_terms`).
 
-        As :func:`modelerr_ros.core.correction.normal_terms` of :meth:`simulate`'s
-        sensitivities (settling samples and missing outputs left out), summed by the compiled
-        kernel without keeping the rows (``W``: the nominal model's weights); None when it
-        does not apply to some record (then :meth:`simulate` is taken).
+        ``W``: the nominal model's weights. ``stage``: report each record done under this
+        name.
         """
-        settings = current.correction
+        gain = None if info is None else info.L
         settle = 0 if info is None else int(info.settle)
         out = []
         for k, (r, x0) in enumerate(zip(self.records, self.x0s)):
-            got = least_squares_terms(current, disc, r.u, r.y, x0,
-                                      None if info is None else info.L, settle,
-                                      settings.output_weights)
-            if got is None:
-                return None
-            out.append((got[0] / np.outer(W, W), got[1] / W))
+            out.append(record_terms(r, current, disc, gain, settle, self.window, W, x0))
             if stage is not None and self.progress is not None:
                 self.progress(stage, k + 1, len(self.records))
         return out
@@ -387,8 +403,8 @@ def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
     Iterate the constant correction (paper Eqs. 23-24) from the sensitivities ``sens``.
 
     ``terms``: the records' least-squares terms instead (:meth:`_Runs.terms`, ``sens``
-    empty). Every re-simulation but the last gives only terms when the kernel can; the last
-    one (converged, or the iteration limit) replaces ``sens`` in place (the old rows are
+    empty). Every re-simulation but the last gives only terms (:func:`record_terms`); the
+    last one (converged, or the iteration limit) replaces ``sens`` in place (the old rows are
     released before the new ones are built: peak memory). Returns the correction, its steps
     (largest relative change), whether it converged, the corrected model and its predictor.
     """
@@ -416,10 +432,10 @@ def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
         runs.refit(current, disc)
         done = steps[-1] <= settings.tol
         final = done or it == max_it - 1
-        if not final:
+        if final:
+            sens.extend(runs.simulate(current, disc, info))
+        else:
             terms = runs.terms(current, disc, info, W)
-        if terms is None:
-            sens.extend(runs.simulate(current, disc, info, rapid=final))
         if progress is not None:
             progress('correction', it + 1, max_it)
         if done:
@@ -504,10 +520,11 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     if base is None:
         runs.refit(model, disc)
         if do_corr and max_it > 0:
-            # only the correction's least-squares terms: the kernel sums them directly
+            # only the correction's least-squares terms: the rows come after its last step
             terms = runs.terms(model, disc, info, model.weights, stage='sensitivities')
-        sens = [] if terms is not None else runs.simulate(
-            model, disc, info, rapid=not (do_corr and max_it > 0), stage='sensitivities')
+            sens = []
+        else:
+            sens = runs.simulate(model, disc, info, stage='sensitivities')
     else:
         sens = list(base)
     timings['sensitivities'] = time.perf_counter() - t0
