@@ -166,8 +166,6 @@ def _width_sum(est: Estimate, rec: Record, margin: float, k: int) -> tuple[np.nd
     return w.sum(axis=0), int(w.shape[0])
 
 
-
-
 @dataclass
 class _Part:
     """One record's LP rows on a worker."""
