@@ -295,3 +295,46 @@ def test_learn_then_monitor_solves_once(tmp_path, flights, domain, listener):
     # same rows (the samples after the learning are masked), same code: float rounding only
     np.testing.assert_allclose(node_est.tolerances, [p['tolerance'] for p in ref['parameters']],
                                rtol=1e-6, atol=1e-12)
+
+
+HUNG_CLOSE = r"""
+import sys, time
+from rclpy.node import Node
+from modelerr_ros.nodes import common
+
+common.STOP_CLOSE_S = 1.0
+
+
+class Hung(Node):
+    def __init__(self):
+        super().__init__('hung_close')
+        self.create_timer(0.05, lambda: print('spinning', flush=True))
+
+    def close(self):
+        time.sleep(600)     # a close (or a teardown) that never ends
+
+
+sys.exit(common.run(Hung))
+"""
+
+
+def test_a_stop_that_hangs_is_ended_with_the_stacks(tmp_path, domain):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    p = subprocess.Popen([sys.executable, '-c', HUNG_CLOSE], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert p.stdout.readline().strip() == 'spinning'   # the node is up and spinning
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+    finally:
+        p.kill()
+    assert p.returncode == 0, err
+    assert time.monotonic() - t0 < 15.0
+    assert 'warning: stop: the node did not close within 1 s of the signal' in err
+    assert 'in close' in err and 'Traceback' not in err    # where it hung, not an exception

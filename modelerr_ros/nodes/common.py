@@ -27,6 +27,7 @@ import os
 from pathlib import Path
 import signal
 import sys
+import threading
 import time
 from typing import Any, Callable
 
@@ -652,6 +653,53 @@ def wants_help(args: list[str] | None) -> bool:
     return '-h' in argv or '--help' in argv
 
 
+# after a stop signal: the spin loop ends within this (it wakes every 0.1 s), the node's close
+# (which waits up to 120 s for a solve under way and writes its files) within the next, and the
+# executor, node and context teardown within the last; past any of them the process exits
+STOP_LOOP_S = 10.0
+STOP_CLOSE_S = 150.0
+STOP_TEARDOWN_S = 10.0
+
+
+def _stop_watchdog(rfd: int, phases: dict[str, threading.Event]) -> None:
+    """
+    End the process when a stop does not finish (a thread of its own).
+
+    Woken by the signal itself (the interpreter's wakeup fd, written by its C-level handler,
+    so even when the main thread is stuck in C code). A teardown that hangs (seen once in many
+    stops: the DDS layer destroying entities while a peer leaves at the same moment) is ended
+    with a warning and every thread's stack on stderr, exit code 0: the node's own files were
+    written by then (or it was stuck before it could write them, which the message says).
+    """
+    try:
+        os.read(rfd, 1)
+    except OSError:   # pragma: no cover - the pipe went away with the process
+        return
+    for name, wait, what in (('closing', STOP_LOOP_S, 'the spin loop did not end'),
+                             ('closed', STOP_CLOSE_S, 'the node did not close'),
+                             ('done', STOP_TEARDOWN_S, 'the ROS teardown did not finish')):
+        if not phases[name].wait(wait):
+            if phases['done'].is_set():
+                return
+            import faulthandler
+            sys.stderr.write(f'warning: stop: {what} within {wait:g} s of the signal; exiting '
+                             'without it (where each thread was, most recent call first):\n')
+            faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+            sys.stderr.flush()
+            os._exit(0)
+
+
+def _arm_stop_watchdog() -> dict[str, threading.Event]:
+    """Start :func:`_stop_watchdog` on the interpreter's signal wakeup fd; return its phases."""
+    phases = {k: threading.Event() for k in ('closing', 'closed', 'done')}
+    rfd, wfd = os.pipe()
+    os.set_blocking(wfd, False)
+    signal.set_wakeup_fd(wfd)
+    threading.Thread(target=_stop_watchdog, args=(rfd, phases), daemon=True,
+                     name='stop-watchdog').start()
+    return phases
+
+
 def run(node_factory: Callable[[], Node], args=None,
         help_text: Callable[[], str] | None = None) -> int:
     """
@@ -683,6 +731,7 @@ def run(node_factory: Callable[[], Node], args=None,
 
     signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
+    phases = _arm_stop_watchdog()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - rcl's own argument errors (RCLError)
@@ -710,12 +759,16 @@ def run(node_factory: Callable[[], Node], args=None,
             raise
         # the context went down under a callback: a stop, not a failure
     finally:
+        phases['closing'].set()
         if node is not None:
             close = getattr(node, 'close', None)
             if close is not None:
                 close()
+            phases['closed'].set()
             if executor is not None:
                 executor.shutdown(timeout_sec=1.0)
             node.destroy_node()
+        phases['closed'].set()
         rclpy.try_shutdown()
+        phases['done'].set()
     return 0
