@@ -264,7 +264,9 @@ def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, li
     from modelerr_ros.examples.f16 import f16_model
     model = f16_model()
     rec = read_csv(flights / 'b.csv', model)
-    copies = 160   # 160 records x 751 samples = 120k samples, 360k rows
+    # 640 records x 751 samples = 480k samples, 1.4M rows: a solve long enough (about a second
+    # on the 2-core VM with the compiled kernel) for hundreds of samples to arrive during it
+    copies = 640
     from dataclasses import replace
     est_file = tmp_path / 'big.json'
     modelerr('estimate', MODEL, str(flights / 'b.csv'), '-o', str(est_file), cwd=tmp_path)
