@@ -490,8 +490,7 @@ def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLi
         ok[:settle] = False
     if output_weights is not None:
         ow = np.asarray(output_weights, dtype=float)
-    direct = [(q, e_.row, e_.matrix, e_.col) for q, e_ in enumerate(model.uncertain)
-              if e_.matrix in ('C', 'D')]
+    direct = any(e_.matrix in ('C', 'D') for e_ in model.uncertain)
     A = np.zeros((Q, Q))
     r = np.zeros(Q)
     state = None
@@ -502,8 +501,7 @@ def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLi
         if direct:
             S[...] = 0.0
         state = _entry_sensitivities(M, G, H, C, x[a:b], U[a:b], cols, S, state)
-        for q, o, which, col in direct:
-            S[:, o, q] += x[a:b, col] if which == 'C' else U[a:b, col]
+        _add_direct(model, x[a:b], U[a:b], S)
         ek = e[a:b]
         okk = ok[a:b]
         if not okk.all():

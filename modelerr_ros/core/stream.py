@@ -555,12 +555,8 @@ def _kernel_states(A: np.ndarray, AT: np.ndarray, Fx: np.ndarray, x: np.ndarray
     Returns the states (G, d) in sample order and ``z(G)`` (1, d), where the next segment
     starts.
     """
-    G, d = Fx.shape
-    Z = np.empty((1, G, d))
-    Z[0, 0] = x.reshape(d)
-    Z[0, 1:] = Fx[:G - 1]
-    _sens.recursion(A, Z)
-    return Z[0], (Z[0, G - 1] @ AT + Fx[G - 1]).reshape(1, d)
+    X = _sens.lti_columns(A, Fx[None], x.reshape(1, -1))[0]
+    return X, (X[-1] @ AT + Fx[-1]).reshape(1, -1)
 
 
 @dataclass
