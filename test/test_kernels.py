@@ -186,18 +186,25 @@ TERM_CASES = {
     'f16 observer settling': ('observer', None, 87, False),
     'C and D entries, output weights': ('random', [1.0, 0.5, 2.0], 0, False),
     'missing outputs, open loop': ('random', None, 10, True),
+    # the predictor's C and D entries have a dynamic part and the direct term
+    'C and D entries, predictor, settling': ('random predictor', [2.0, 1.0, 0.5], 300, False),
+    # fewer samples than one chunk of the kernel (256), and one sample
+    'short record': ('random 5', None, 0, False),
+    'one sample': ('random 1', None, 0, False),
 }
 
 
 @pytest.mark.parametrize('case', list(TERM_CASES), ids=list(TERM_CASES))
 def test_least_squares_terms_equal_normal_terms_of_the_rows(case):
     which, ow, settle, missing = TERM_CASES[case]
-    if which == 'random':
+    if which.startswith('random'):
         model = _random_model(3)
-        N = 900
+        N = int(which.split()[1]) if which.split()[-1].isdigit() else 900
         U = random_input(N, model.r, 4)
         Y = se.sensitivities(model, U).yn + 0.01 * random_input(N, model.m, 5)
-        gain = None
+        # any gain serves the comparison; a small one keeps the predictor stable
+        gain = (0.05 * np.random.default_rng(6).normal(size=(model.n, model.m))
+                if which == 'random predictor' else None)
     else:
         model = f16.f16_model() if which == 'f16' else f16.f16_observer_model()
         rec, _ = f16.simulate(duration=300.0, seed=6, noise=which == 'observer', model=model)
@@ -221,6 +228,40 @@ def test_least_squares_terms_equal_normal_terms_of_the_rows(case):
     # sums in another order (chunks of samples, row by row) than the BLAS products
     np.testing.assert_allclose(A1 / np.outer(W, W), A0, rtol=1e-11, atol=1e-13 * abs(A0).max())
     np.testing.assert_allclose(r1 / W, r0, rtol=1e-11, atol=1e-13 * abs(r0).max())
+
+
+def _terms_args():
+    # one C entry (output 0, state 1), 3 states, 1 input, 2 outputs, 2 entries, 4 samples
+    n, r, m, N = 3, 1, 2, 4
+    direct = np.zeros((2, 3), dtype=np.int64)
+    direct[1] = (1, 0, 1)
+    return [np.eye(n), np.zeros((n, r)), np.zeros((N, r)), np.zeros(n), np.ones((m, n)),
+            np.zeros((m, r)), np.zeros((N, r)), np.zeros((N, m)), np.ones(m),
+            np.zeros((1, n, n)), np.zeros((1, n, r)), np.array([0]), direct, np.zeros((2, 2)),
+            np.zeros(2), N, n, r, m, 2, 1, r, 0]
+
+
+TERMS_BAD = [
+    ('direct kind unknown', lambda a: a[12].__setitem__((1, 0), 3), r'direct\[1\] = \(3, 0, 1\)'),
+    ('direct row outside the outputs', lambda a: a[12].__setitem__((1, 1), 2),
+     r'direct\[1\] = \(1, 2, 1\) is not a C or D entry'),
+    ('direct state outside the states', lambda a: a[12].__setitem__((1, 2), 3),
+     r'direct\[1\] = \(1, 0, 3\)'),
+    ('cols out of range', lambda a: a.__setitem__(11, np.array([2])), r'cols\[0\] = 2'),
+    ('Y too short', lambda a: a.__setitem__(7, np.zeros((3, 2))), 'Y: 8 values needed, 6 given'),
+    ('A read-only', lambda a: a.__setitem__(13, np.broadcast_to(0.0, (2, 2))),
+     'A: expected a C-contiguous writable array'),
+    ('no states', lambda a: a.__setitem__(16, 0), r'sizes must be >= 0 \(n >= 1\)'),
+]
+
+
+@pytest.mark.parametrize('what, change, match', TERMS_BAD, ids=[b[0] for b in TERMS_BAD])
+def test_terms_kernel_refuses_bad_buffers(what, change, match):
+    args = _terms_args()
+    se._kernels.terms(*_terms_args())       # the unchanged arguments are accepted
+    change(args)
+    with pytest.raises(ValueError, match=match):
+        se._kernels.terms(*args)
 
 
 def test_least_squares_terms_decline_what_the_kernel_cannot_do(numpy_only):

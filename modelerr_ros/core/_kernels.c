@@ -30,6 +30,7 @@
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -378,6 +379,243 @@ done:
     return ret;
 }
 
+PyDoc_STRVAR(terms_doc,
+"terms(M, P, V, z0, C, D, U, Y, ow, G, H, cols, direct, A, b, N, n, r, m, Q, K, nv, settle)\n"
+"\n"
+"The least-squares sums A += S^T S, b += S^T e of one record's weighted sensitivity rows,\n"
+"without keeping the rows. The nominal state runs x(0) = z0, x(p + 1) = M x(p) + P V[p]\n"
+"(M (n, n), P (n, nv), V (N, nv)); e = Y - C x - D U (C (m, n), D (m, r), U (N, r),\n"
+"Y (N, m)). The K entries' sensitivities are those of sensitivity() (G (K, n, n),\n"
+"H (K, n, r), written into columns cols of a row of Q); direct (Q, 3) gives per column\n"
+"(kind, row, col): kind 1 adds x[col] to output row, kind 2 adds U[col], 0 nothing.\n"
+"Every output o of sample p is weighted by ow[o] and left out when p < settle or e is\n"
+"not finite. A (Q, Q) and b (Q,) are added to.");
+
+/*
+ * A += R^T R and b += R^T e over the rows R (nr, QQ) of a chunk (already weighted; rows
+ * without a residual are zero): for a small column count QQ a constant, so the compiler
+ * unrolls the products over a row into vector registers.
+ */
+#define TERMS_SUM(QQ, NR)                                                                 \
+    do {                                                                                  \
+        enum { qq_ = (QQ) > 0 && (QQ) <= 8 ? (QQ) : 1 };                                  \
+        const Py_ssize_t nr_ = (NR);                                                      \
+        for (Py_ssize_t a_ = 0; a_ < qq_; a_++) {                                         \
+            double acc_[qq_ + 1];                                                         \
+            for (Py_ssize_t c_ = 0; c_ <= qq_; c_++) {                                    \
+                acc_[c_] = 0.0;                                                           \
+            }                                                                             \
+            for (Py_ssize_t i_ = 0; i_ < nr_; i_++) {                                     \
+                const double *restrict s_ = sbuf + i_ * qq_;                              \
+                const double sa_ = s_[a_];                                                \
+                for (Py_ssize_t c_ = 0; c_ < qq_; c_++) {                                 \
+                    acc_[c_] += sa_ * s_[c_];                                             \
+                }                                                                         \
+                acc_[qq_] += sa_ * ebuf[i_];                                              \
+            }                                                                             \
+            for (Py_ssize_t c_ = 0; c_ < qq_; c_++) {                                     \
+                acc_a[a_ * qq_ + c_] += acc_[c_];                                         \
+            }                                                                             \
+            acc_b[a_] += acc_[qq_];                                                       \
+        }                                                                                 \
+    } while (0)
+
+/* the same for any column count, the sums in memory */
+#define TERMS_SUM_ANY(NR)                                                                 \
+    do {                                                                                  \
+        const Py_ssize_t nr_ = (NR);                                                      \
+        for (Py_ssize_t i_ = 0; i_ < nr_; i_++) {                                         \
+            const double *restrict s_ = sbuf + i_ * q_all;                                \
+            for (Py_ssize_t a_ = 0; a_ < q_all; a_++) {                                   \
+                double *restrict row_ = acc_a + a_ * q_all;                               \
+                const double sa_ = s_[a_];                                                \
+                for (Py_ssize_t c_ = 0; c_ < q_all; c_++) {                               \
+                    row_[c_] += sa_ * s_[c_];                                             \
+                }                                                                         \
+                acc_b[a_] += sa_ * ebuf[i_];                                              \
+            }                                                                             \
+        }                                                                                 \
+    } while (0)
+
+#define TERMS_SUM_SWITCH(NR)                                                              \
+    switch (q_all) {                                                                      \
+    case 1: TERMS_SUM(1, NR); break;                                                      \
+    case 2: TERMS_SUM(2, NR); break;                                                      \
+    case 3: TERMS_SUM(3, NR); break;                                                      \
+    case 4: TERMS_SUM(4, NR); break;                                                      \
+    case 5: TERMS_SUM(5, NR); break;                                                      \
+    case 6: TERMS_SUM(6, NR); break;                                                      \
+    case 7: TERMS_SUM(7, NR); break;                                                      \
+    case 8: TERMS_SUM(8, NR); break;                                                      \
+    default: TERMS_SUM_ANY(NR); break;                                                 \
+    }
+
+#define TERMS_CHUNK 256   /* samples whose rows are built, then summed, in cache */
+
+static PyObject *
+terms(PyObject *self, PyObject *args)
+{
+    PyObject *o[15];
+    Py_ssize_t n_all, n, r, m, q_all, n_ent, nv, settle;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOOOOnnnnnnnn", &o[0], &o[1], &o[2], &o[3], &o[4],
+                          &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &o[12], &o[13],
+                          &o[14], &n_all, &n, &r, &m, &q_all, &n_ent, &nv, &settle)) {
+        return NULL;
+    }
+    const char *names[15] = {"M", "P", "V", "z0", "C", "D", "U", "Y", "ow", "G", "H", "cols",
+                             "direct", "A", "b"};
+    const char kinds[15] = {'d', 'd', 'd', 'd', 'd', 'd', 'd', 'd', 'd', 'd', 'd', 'q', 'q',
+                            'd', 'd'};
+    Py_ssize_t sizes[15] = {n * n, n * nv, n_all * nv, n, m * n, m * r, n_all * r, n_all * m, m,
+                            n_ent * n * n, n_ent * n * r, n_ent, 3 * q_all, q_all * q_all,
+                            q_all};
+    Py_buffer v[15];
+    int got = 0;
+    PyObject *ret = NULL;
+    double *work = NULL;
+    unsigned char *use = NULL;
+    if (n_all < 0 || n < 1 || r < 0 || m < 0 || q_all < 0 || n_ent < 0 || nv < 0) {
+        PyErr_SetString(PyExc_ValueError, "sizes must be >= 0 (n >= 1)");
+        return NULL;
+    }
+    for (; got < 15; got++) {
+        if (get_buffer(o[got], &v[got], got >= 13, kinds[got], names[got]) != 0) {
+            goto done;
+        }
+        if (check_len(&v[got], sizes[got], names[got]) != 0) {
+            got++;
+            goto done;
+        }
+    }
+    const double *M = (const double *)v[0].buf, *Pm = (const double *)v[1].buf;
+    const double *Vall = (const double *)v[2].buf, *z0 = (const double *)v[3].buf;
+    const double *C = (const double *)v[4].buf, *Dm = (const double *)v[5].buf;
+    const double *Uall = (const double *)v[6].buf, *Y = (const double *)v[7].buf;
+    const double *ow = (const double *)v[8].buf, *G = (const double *)v[9].buf;
+    const double *H = (const double *)v[10].buf;
+    const int64_t *cols = (const int64_t *)v[11].buf, *direct = (const int64_t *)v[12].buf;
+    double *A = (double *)v[13].buf, *bv = (double *)v[14].buf;
+    for (Py_ssize_t k = 0; k < n_ent; k++) {
+        if (cols[k] < 0 || cols[k] >= q_all) {
+            PyErr_Format(PyExc_ValueError, "cols[%zd] = %lld is outside 0 .. %zd", k,
+                         (long long)cols[k], q_all - 1);
+            goto done;
+        }
+    }
+    for (Py_ssize_t q = 0; q < q_all; q++) {
+        const int64_t kind = direct[3 * q], row = direct[3 * q + 1], col = direct[3 * q + 2];
+        if (kind < 0 || kind > 2 || (kind && (row < 0 || row >= m || col < 0
+                                             || col >= (kind == 1 ? n : r)))) {
+            PyErr_Format(PyExc_ValueError, "direct[%zd] = (%lld, %lld, %lld) is not a C or D "
+                         "entry of this model", q, (long long)kind, (long long)row,
+                         (long long)col);
+            goto done;
+        }
+    }
+    /* per chunk: its nominal states, its rows; the entries' states; the big-model scratch;
+     * the sums of this record (added to A and b at the end) */
+    const Py_ssize_t ch = n_all < TERMS_CHUNK ? (n_all > 0 ? n_all : 1) : TERMS_CHUNK;
+    const size_t n_work = (size_t)(ch * n + ch * m * q_all + n_ent * n + 2 * n + 1 + 2 * n
+                                   + q_all * q_all + q_all + ch * m);
+    work = PyMem_Calloc(n_work, sizeof(double));
+    use = PyMem_Calloc((size_t)(2 * n_ent + 1), 1);
+    if (work == NULL || use == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    double *xbuf = work, *sbuf = xbuf + ch * n, *state = sbuf + ch * m * q_all;
+    double *tmp_big = state + n_ent * n, *xcur = tmp_big + 2 * n + 1, *xnext = xcur + n;
+    double *acc_a = xnext + n, *acc_b = acc_a + q_all * q_all, *ebuf = acc_b + q_all;
+    for (Py_ssize_t k = 0; k < n_ent; k++) {
+        for (Py_ssize_t i = 0; i < n * n; i++) {
+            use[2 * k] |= G[k * n * n + i] != 0.0;
+        }
+        for (Py_ssize_t i = 0; i < n * r; i++) {
+            use[2 * k + 1] |= H[k * n * r + i] != 0.0;
+        }
+    }
+    memcpy(xcur, z0, (size_t)n * sizeof(double));
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t p0 = 0; p0 < n_all; p0 += ch) {
+        const Py_ssize_t nb = n_all - p0 < ch ? n_all - p0 : ch;
+        /* 1. the nominal states of the chunk: x(p + 1) = M x(p) + P v(p), forcing first */
+        for (Py_ssize_t i = 0; i < nb; i++) {
+            const double *vp = Vall + (p0 + i) * nv;
+            memcpy(xbuf + i * n, xcur, (size_t)n * sizeof(double));
+            for (Py_ssize_t a = 0; a < n; a++) {
+                double f = 0.0;
+                for (Py_ssize_t l = 0; l < nv; l++) {
+                    f += Pm[a * nv + l] * vp[l];
+                }
+                for (Py_ssize_t j = 0; j < n; j++) {
+                    f += M[a * n + j] * xcur[j];
+                }
+                xnext[a] = f;
+            }
+            memcpy(xcur, xnext, (size_t)n * sizeof(double));
+        }
+        /* 2. the rows of the chunk: the entries' sensitivities (as sensitivity() writes
+         * them), then the C and D entries' direct terms */
+        memset(sbuf, 0, (size_t)(nb * m * q_all) * sizeof(double));
+        {
+            const Py_ssize_t n_samp = nb;
+            const double *X = xbuf, *U = Uall + p0 * r;
+            double *S = sbuf;
+            SENS_SWITCH()
+        }
+        for (Py_ssize_t q = 0; q < q_all; q++) {
+            const int64_t kind = direct[3 * q], row = direct[3 * q + 1];
+            const int64_t col = direct[3 * q + 2];
+            if (kind == 0) {
+                continue;
+            }
+            for (Py_ssize_t i = 0; i < nb; i++) {
+                sbuf[(i * m + row) * q_all + q] += kind == 1 ? xbuf[i * n + col]
+                                                             : Uall[(p0 + i) * r + col];
+            }
+        }
+        /* 3. the weighted rows that have a residual (the others zero), summed */
+        for (Py_ssize_t i = 0; i < nb; i++) {
+            const Py_ssize_t p = p0 + i;
+            const double *x = xbuf + i * n, *u = Uall + p * r;
+            for (Py_ssize_t oo = 0; oo < m; oo++) {
+                double yn = 0.0;
+                for (Py_ssize_t j = 0; j < n; j++) {
+                    yn += C[oo * n + j] * x[j];
+                }
+                for (Py_ssize_t l = 0; l < r; l++) {
+                    yn += Dm[oo * r + l] * u[l];
+                }
+                const double e = Y[p * m + oo] - yn;
+                double *s = sbuf + (i * m + oo) * q_all;
+                const double w = (p < settle || !isfinite(e)) ? 0.0 : ow[oo];
+                ebuf[i * m + oo] = w == 0.0 ? 0.0 : w * e;
+                for (Py_ssize_t a = 0; a < q_all; a++) {
+                    s[a] = w == 0.0 ? 0.0 : w * s[a];
+                }
+            }
+        }
+        TERMS_SUM_SWITCH(nb * m);
+    }
+    Py_END_ALLOW_THREADS
+    for (Py_ssize_t a = 0; a < q_all; a++) {
+        for (Py_ssize_t c2 = 0; c2 < q_all; c2++) {
+            /* the upper triangle's sums, so that A is exactly symmetric */
+            A[a * q_all + c2] += c2 >= a ? acc_a[a * q_all + c2] : acc_a[c2 * q_all + a];
+        }
+        bv[a] += acc_b[a];
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    PyMem_Free(work);
+    PyMem_Free(use);
+    for (int i = 0; i < got; i++) {
+        PyBuffer_Release(&v[i]);
+    }
+    return ret;
+}
+
 
 /* One field of plain decimal notation: [+-]digits[.digits][(e|E)[+-]digits], at least one
  * digit before the exponent. Returns its length, 0 for anything else. */
@@ -515,6 +753,7 @@ stop:
 static PyMethodDef methods[] = {
     {"recurse", recurse, METH_VARARGS, recurse_doc},
     {"sensitivity", sensitivity, METH_VARARGS, sensitivity_doc},
+    {"terms", terms, METH_VARARGS, terms_doc},
     {"parse_csv", parse_csv, METH_VARARGS, parse_csv_doc},
     {NULL, NULL, 0, NULL},
 };

@@ -155,17 +155,24 @@ _HIGHS_DIRECT = {'presolve': 'on', 'highs_debug_level': 0, 'log_to_console': Fal
                  'primal_feasibility_tolerance': _HIGHS_OPTIONS['primal_feasibility_tolerance'],
                  'dual_feasibility_tolerance': _HIGHS_OPTIONS['dual_feasibility_tolerance']}
 _CHECK_TOL = np.sqrt(1e-9) * 10   # linprog's check of the returned solution (_check_result)
+# below this many rows HiGHS solves without presolve: on the generation's LPs of a few hundred
+# rows and a few columns presolve takes half of the solve (0.25 of 0.5 ms) and removes
+# nothing; the optimum is the same (tests compare with linprog, which presolves)
+PRESOLVE_MIN_ROWS = 5000
 _options_cache: dict = {}
 
 
-def _highs_options(hs):
+def _highs_options(hs, presolve: bool = True):
     """Return the options object for :data:`_HIGHS_DIRECT` (made once per ``highspy``)."""
-    opts = _options_cache.get(id(hs))
+    key = (id(hs), bool(presolve))
+    opts = _options_cache.get(key)
     if opts is None:
         opts = hs.HighsOptions()
-        for key, value in _HIGHS_DIRECT.items():
-            setattr(opts, key, value)
-        _options_cache[id(hs)] = opts
+        for name, value in _HIGHS_DIRECT.items():
+            setattr(opts, name, value)
+        if not presolve:
+            opts.presolve = 'off'
+        _options_cache[key] = opts
     return opts
 
 
@@ -189,32 +196,28 @@ def _run_highs(hs, A: np.ndarray, rhs: np.ndarray, ub: np.ndarray
     Solve ``A tau <= rhs`` by HiGHS through ``highspy``: status, message, x.
 
     The same model (the column-wise matrix of the nonzeros, as ``scipy.sparse.csc_array``
-    makes it), the same options and the same checks of the answer as linprog's HiGHS path,
-    without its input cleaning and option validation (most of its time on these small LPs).
+    makes it), the same options (but no presolve below :data:`PRESOLVE_MIN_ROWS` rows) and
+    the same checks of the answer as linprog's HiGHS path, without its input cleaning and
+    option validation (most of its time on these small LPs). The model goes in as flat
+    arrays (one call; no ``HighsLp`` object whose every field is a converted copy).
     """
     R, Q = A.shape
     At = A.T
     nz = At != 0
     upper = np.where(np.isfinite(ub), ub, np.inf)    # as linprog reads the bounds given it
-    lp = hs.HighsLp()
-    lp.num_col_ = Q
-    lp.num_row_ = R
-    lp.col_cost_ = np.ones(Q)
-    lp.col_lower_ = np.zeros(Q)
-    lp.col_upper_ = np.where(np.isfinite(upper), upper, hs.kHighsInf)
-    lp.row_lower_ = np.full(R, -hs.kHighsInf)
-    lp.row_upper_ = rhs
-    mat = lp.a_matrix_
-    mat.format_ = hs.MatrixFormat.kColwise
-    mat.num_col_ = Q
-    mat.num_row_ = R
-    mat.start_ = np.concatenate([[0], np.cumsum(np.count_nonzero(nz, axis=1))])
-    mat.index_ = np.nonzero(nz)[1]
-    mat.value_ = At[nz]
+    inf = hs.kHighsInf
+    start = np.zeros(Q, dtype=np.int32)              # column starts (the end is the count)
+    np.cumsum(np.count_nonzero(nz[:-1], axis=1), out=start[1:])
+    value = At[nz]
     # the C++ Highs itself (highspy.Highs adds Python callbacks, 0.1 ms per object, unused)
     highs = getattr(hs, '_Highs', hs.Highs)()
-    highs.passOptions(_highs_options(hs))
-    if highs.passModel(lp) == hs.HighsStatus.kError:
+    highs.passOptions(_highs_options(hs, presolve=R >= PRESOLVE_MIN_ROWS))
+    status = highs.passModel(
+        Q, R, int(value.size), int(hs.MatrixFormat.kColwise), int(hs.ObjSense.kMinimize), 0.0,
+        np.ones(Q), np.zeros(Q), np.where(np.isfinite(upper), upper, inf), np.full(R, -inf),
+        np.ascontiguousarray(rhs, dtype=float), start,
+        np.nonzero(nz)[1].astype(np.int32), value, np.zeros(Q, dtype=np.int32))
+    if status == hs.HighsStatus.kError:
         return 2, 'HiGHS refused the model (model error)', None
     highs.run()
     model_status = highs.getModelStatus()

@@ -441,9 +441,6 @@ def sensitivities(model: LinearModel, u: npt.ArrayLike, x0: npt.ArrayLike | None
     return Sensitivities(x=x, yn=yn, S=S, coef=coef)
 
 
-TERMS_CHUNK = 8192   # samples per pass of least_squares_terms (their rows stay in cache)
-
-
 def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLike,
                         y: npt.ArrayLike, x0: npt.ArrayLike | None = None,
                         gain: npt.ArrayLike | None = None, settle: int = 0,
@@ -455,25 +452,25 @@ def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLi
     The sums of :func:`modelerr_ros.core.correction.normal_terms` before its ``1/W``
     scaling: ``S`` the signed sensitivities of :func:`sensitivities` (the one-step predictor's
     with ``gain``), ``e = y - yn``, every row weighted by its output's weight, rows where
-    ``y`` is missing (NaN) or among the first ``settle`` samples left out. The compiled
-    kernel gives the rows a chunk of samples at a time (its states carried from one chunk to
-    the next) and each chunk is summed at once, so the (N, m, Q) array is never built: what
-    every correction step but the last needs.
+    ``y`` is missing (NaN) or among the first ``settle`` samples left out. One call of the
+    compiled kernel (``_kernels.terms``) runs the nominal state (or the predictor), builds
+    the rows 256 samples at a time (the states carried from one chunk to the next) and sums
+    each chunk while it is in cache, so the (N, m, Q) array is never built: what every
+    correction step but the last needs.
 
     Returns None where the kernel does not apply (not compiled, or a predictor with a
     missing output, whose transition changes at that sample): the caller then takes
     :func:`sensitivities` and ``normal_terms``.
     """
     U = np.ascontiguousarray(u, dtype=float)
-    Y = np.asarray(y, dtype=float)
+    Y = np.ascontiguousarray(y, dtype=float)
     N, n, m, Q = U.shape[0], model.n, model.m, model.Q
     if _kernels is None or n == 0 or U.shape != (N, model.r) or Y.shape != (N, m):
         return None
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
     C, D = model.C, model.D
     if gain is None:
-        M, G = disc.Ad, disc.G
-        x = lti_columns(M, (U @ disc.Bd.T)[None], z0[None])[0]
+        M, G, P, V = disc.Ad, disc.G, disc.Bd, U
         cols = model.dynamic_index
         H = disc.H if disc.H.size else np.zeros((cols.size, n, model.r))
     else:
@@ -481,38 +478,23 @@ def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLi
             return None
         L = np.asarray(gain, dtype=float)
         M = disc.Ad - L @ C
-        x = lti_columns(M, (U @ (disc.Bd - L @ D).T + Y @ L.T)[None], z0[None])[0]
+        # the predictor's state is driven by [u, y]: x(p+1) = M x(p) + (Bd - L D) u + L y
+        P = np.concatenate([disc.Bd - L @ D, L], axis=1)
+        V = np.concatenate([U, Y], axis=1)
         cols = np.arange(Q)
         G, H = _predictor_matrices(model, disc, L)
-    e = Y - (x @ C.T + U @ D.T)
-    ok = np.isfinite(e)
-    if settle:
-        ok[:settle] = False
-    if output_weights is not None:
-        ow = np.asarray(output_weights, dtype=float)
-    direct = any(e_.matrix in ('C', 'D') for e_ in model.uncertain)
+    ow = np.ones(m) if output_weights is None else np.asarray(output_weights, dtype=float)
+    direct = np.zeros((Q, 3), dtype=np.int64)
+    for q, e_ in enumerate(model.uncertain):
+        if e_.matrix in ('C', 'D'):
+            direct[q] = (1 if e_.matrix == 'C' else 2, e_.row, e_.col)
     A = np.zeros((Q, Q))
     r = np.zeros(Q)
-    state = None
-    buf = np.zeros((min(N, TERMS_CHUNK), m, Q))
-    for a in range(0, N, TERMS_CHUNK):
-        b = min(N, a + TERMS_CHUNK)
-        S = buf[:b - a]
-        if direct:
-            S[...] = 0.0
-        state = _entry_sensitivities(M, G, H, C, x[a:b], U[a:b], cols, S, state)
-        _add_direct(model, x[a:b], U[a:b], S)
-        ek = e[a:b]
-        okk = ok[a:b]
-        if not okk.all():
-            S = np.where(okk[:, :, None], S, 0.0)
-            ek = np.where(okk, ek, 0.0)
-        if output_weights is not None:
-            S = S * ow[None, :, None]
-            ek = ek * ow[None, :]
-        Sf = S.reshape(-1, Q)
-        A += Sf.T @ Sf
-        r += Sf.T @ ek.reshape(-1)
+    f = np.ascontiguousarray
+    _kernels.terms(f(M, dtype=float), f(P, dtype=float), f(V, dtype=float), z0,
+                   f(C, dtype=float), f(D, dtype=float), U, Y, f(ow, dtype=float),
+                   f(G, dtype=float), f(H, dtype=float), f(cols, dtype=np.int64), direct, A, r,
+                   N, n, model.r, m, Q, int(cols.size), P.shape[1], int(settle))
     return A, r
 
 
