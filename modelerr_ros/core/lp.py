@@ -404,7 +404,8 @@ class RowBlock:
 
     def _hardness(self) -> np.ndarray:
         if self._hard is None:
-            self._hard = self.a.sum(axis=1)
+            # a product with ones: numpy's sum along rows of 7 is 7x slower on tall arrays
+            self._hard = self.a @ np.ones(self.a.shape[1])
         return self._hard
 
     def _lhs(self, tau: np.ndarray) -> np.ndarray:
