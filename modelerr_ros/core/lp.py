@@ -269,7 +269,8 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     merge : int
         Heuristic: rows per group when ``groups`` is not given.
     batch : int, optional
-        Constraint generation: rows added per round (default ``max(50, 10 Q)``).
+        Constraint generation: rows of the first set and added per round (default: the
+        first set ``max(100, 20 Q)``, then ``max(50, 10 Q)`` per round).
     blocks : array_like, optional
         Constraint generation: row boundaries ``[0, R_1, ..., R]`` of the sources (e.g. one
         per record); the result does not depend on them (see :func:`generate`).
@@ -518,7 +519,8 @@ def generate(apply: Callable[..., list], cost: np.ndarray, ub: np.ndarray,
     cost, ub : ndarray (Q,)
         Cost weights ``F`` and the scaled upper bounds ``G F`` of the tolerances.
     batch : int, optional
-        Rows added per round (default ``max(50, 10 Q)``), taken globally.
+        Rows of the first set and added per round, taken globally (default: the first set
+        ``max(100, 20 Q)``, then ``max(50, 10 Q)`` per round).
     report : callable, optional
         ``report(round, rows in the LP)`` after every LP solve.
 
@@ -540,9 +542,12 @@ def generate(apply: Callable[..., list], cost: np.ndarray, ub: np.ndarray,
         first = next(c for c in checks if c[1])
         raise InfeasibleError(_infeasible(first[2], first[3], n_bad, first[4]))
     k = batch or max(50, 10 * Q)
-    got = apply(RowBlock.easiest, k)
+    # the first set twice a round's batch: a solve of a few hundred rows costs about what one
+    # of half as many does, and the larger set often leaves no row violated (one round less)
+    k0 = batch or 2 * k
+    got = apply(RowBlock.easiest, k0)
     ids, key, a = (np.concatenate([g[i] for g in got]) for i in range(3))
-    sel = _smallest(key, ids, k)
+    sel = _smallest(key, ids, k0)
     ids, a = ids[sel], a[sel]
     iterations = 0
     while True:
