@@ -422,3 +422,25 @@ def test_non_finite_upper_bounds_read_as_none_by_both(backend, bound):
         backend(name)
         out.append(lp._solve(a, np.array([bound, np.inf])))
     np.testing.assert_allclose(out[1], out[0], rtol=RTOL, atol=0)
+
+
+def test_a_reused_highs_solves_as_a_new_one(monkeypatch):
+    """Small LPs share one HiGHS per thread: each answer is a new instance's, bit for bit."""
+    hs = lp._highspy()       # an install requirement
+    lps = []
+    for R, Q, seed, upper in [(140, 7, 1, False), (60, 3, 2, True), (400, 12, 3, False),
+                              (140, 7, 1, False)]:
+        coef, b, cost, G = _random(R, Q, seed, upper=upper)
+        pos = b > 0
+        a = coef[pos] / (b[pos, None] * cost[None, :])
+        big = a.max(axis=1)
+        ub = np.full(Q, np.inf) if G is None else G * cost
+        lps.append((-(a / big[:, None]), -1.0 / big, ub))
+    reused = [lp._run_highs(hs, *args) for args in lps]
+    assert lp._highs_instance(hs, small=True) is lp._highs_instance(hs, small=True)
+    monkeypatch.setattr(lp, '_highs_instance',
+                        lambda hs, small: getattr(hs, '_Highs', hs.Highs)())
+    for args, got in zip(lps, reused):
+        new = lp._run_highs(hs, *args)
+        assert got[0] == new[0] == 0
+        np.testing.assert_array_equal(got[2], new[2])

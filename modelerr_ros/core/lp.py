@@ -33,6 +33,7 @@ Reductions:
 from __future__ import annotations
 
 from dataclasses import dataclass
+import threading
 import time
 from typing import Callable
 
@@ -176,6 +177,27 @@ def _highs_options(hs, presolve: bool = True):
     return opts
 
 
+_local = threading.local()
+
+
+def _highs_instance(hs, small: bool):
+    """
+    Return a HiGHS solver for one LP: a new one, or for a small LP this thread's own.
+
+    Creating one costs 0.1 ms, a fifth of a generation round's solve; ``passModel`` resets
+    it (model, basis and solution: the same iterations and answer as a new one, tested).
+    Large LPs get a new one so that no thread keeps their model in memory. The C++ Highs
+    itself: ``highspy.Highs`` adds Python callbacks (0.1 ms per object) that are not used.
+    """
+    make = getattr(hs, '_Highs', hs.Highs)
+    if not small:
+        return make()
+    cache = getattr(_local, 'highs', None)
+    if cache is None or cache[0] is not hs:
+        cache = _local.highs = (hs, make())
+    return cache[1]
+
+
 def _scipy_status(hs, model_status) -> int:
     """Return linprog's status code for a HiGHS model status (0 optimal, 2 infeasible...)."""
     st = hs.HighsModelStatus
@@ -209,8 +231,7 @@ def _run_highs(hs, A: np.ndarray, rhs: np.ndarray, ub: np.ndarray
     start = np.zeros(Q, dtype=np.int32)              # column starts (the end is the count)
     np.cumsum(np.count_nonzero(nz[:-1], axis=1), out=start[1:])
     value = At[nz]
-    # the C++ Highs itself (highspy.Highs adds Python callbacks, 0.1 ms per object, unused)
-    highs = getattr(hs, '_Highs', hs.Highs)()
+    highs = _highs_instance(hs, small=R < PRESOLVE_MIN_ROWS)
     highs.passOptions(_highs_options(hs, presolve=R >= PRESOLVE_MIN_ROWS))
     status = highs.passModel(
         Q, R, int(value.size), int(hs.MatrixFormat.kColwise), int(hs.ObjSense.kMinimize), 0.0,
