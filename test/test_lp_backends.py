@@ -238,9 +238,8 @@ def test_f16_estimate_equals_the_linprog_path(backend, model_name):
 
 # ---------------------------------------------------------------- the row passes
 
-def _plain_violated(a, ids, tau, in_set, k):
+def _plain_violated(lhs, ids, in_set, k):
     """Return the k most violated rows not in the set, ties by id: a sort of every row."""
-    lhs = a @ tau
     cand = [i for i in range(lhs.size) if lhs[i] < 1.0 - 1e-9 and ids[i] not in set(in_set)]
     cand.sort(key=lambda i: (lhs[i], ids[i]))
     return sorted(cand[:k])
@@ -257,11 +256,13 @@ def test_violated_rows_match_a_plain_sort(seed):
     ids = 1000 + blk.pos
     for _ in range(4):
         tau = rng.uniform(0.0, 0.6, Q)
-        lhs = blk.a @ tau
+        # the block's products of the rows: a @ tau in another order of the same sums
+        lhs = blk._products(tau)
+        np.testing.assert_allclose(lhs, blk.a @ tau, rtol=1e-14, atol=0)
         viol = np.flatnonzero(lhs < 1 - 1e-9)
         in_set = np.sort(rng.choice(ids[viol], size=viol.size // 3, replace=False))
         got_ids, got_lhs, got_a = blk.violated(tau, in_set, 25)
-        want = _plain_violated(blk.a, ids, tau, in_set, 25)
+        want = _plain_violated(lhs, ids, in_set, 25)
         np.testing.assert_array_equal(got_ids, ids[want])
         np.testing.assert_array_equal(got_lhs, lhs[want])
         np.testing.assert_array_equal(got_a, blk.a[want])
@@ -274,11 +275,11 @@ def test_kept_products_follow_tau():
     blk = RowBlock(coef, b, cost, np.full(5, np.inf), 0, str)
     t1, t2 = np.full(5, 0.3), np.full(5, 0.7)
     blk.violated(t1, np.array([], dtype=np.int64), 10)
-    assert blk.lowest(t2) == (blk.a @ t2).min()
-    assert blk.lowest(t1) == (blk.a @ t1).min()
+    assert blk.lowest(t2) == blk._products(t2).min()
+    assert blk.lowest(t1) == blk._products(t1).min()
     t = t2 / cost
     worst, outside, active = blk.finish(t2, 1.5, t)
-    lhs = (blk.a @ t2) * 1.5
+    lhs = blk._products(t2) * 1.5
     assert worst == np.max(blk.b / (blk.coef @ t))
     assert outside == np.count_nonzero(lhs < 1 - 1e-9)
     assert active == np.count_nonzero(np.abs(lhs - 1) <= 1e-7)
@@ -444,3 +445,23 @@ def test_a_reused_highs_solves_as_a_new_one(monkeypatch):
         new = lp._run_highs(hs, *args)
         assert got[0] == new[0] == 0
         np.testing.assert_array_equal(got[2], new[2])
+
+
+@pytest.mark.parametrize('all_positive', [True, False], ids=['every b > 0', 'some b = 0'])
+def test_rows_put_in_the_lp_are_the_scaled_rows(all_positive):
+    """The rows easiest and violated hand out are those of ``a`` bit for bit, made or not."""
+    coef, b, cost, _ = _random(600, 6, 41)
+    if all_positive:
+        b = np.where(b > 0, b, 0.5)
+    lazy = RowBlock(coef, b, cost, np.full(6, np.inf), 0, str)
+    ready = RowBlock(coef, b, cost, np.full(6, np.inf), 0, str)
+    ready.a      # made before any pass
+    assert lazy._a is None
+    for fn, args in ((RowBlock.easiest, (40,)),
+                     (RowBlock.violated, (np.full(6, 0.2), np.array([], dtype=np.int64), 40))):
+        got, want = fn(lazy, *args), fn(ready, *args)
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g, w)
+        # ids are offset (0) + the row's index; its place among the rows with b > 0
+        np.testing.assert_array_equal(got[2], ready.a[np.searchsorted(ready.pos, got[0])])
+    assert lazy._a is None      # the generation never made the whole scaled matrix

@@ -411,23 +411,47 @@ class RowBlock:
         self._all = self.pos.size == b.size
         self._src = coef        # every row as given (the caller's; no copy is kept)
         self.b = b if self._all else b[self.pos]
-        # a = coef / (b F), the denominator's buffer reused for the quotient
-        den = np.multiply(self.b[:, None], np.asarray(cost, dtype=float)[None, :])
-        self.a = np.divide(coef if self._all else coef.take(self.pos, axis=0), den, out=den)
+        self._cost = np.asarray(cost, dtype=float)
+        self._inv_cost = 1.0 / self._cost
+        self._a: np.ndarray | None = None   # the scaled rows, made only if asked for
         self.label = label
         self.ub = ub
         self._at: tuple[np.ndarray, np.ndarray] | None = None   # (tau, a @ tau) last asked
         self._hard: np.ndarray | None = None                    # sum a per row, once
 
     @property
+    def a(self) -> np.ndarray:
+        """
+        Return the scaled rows ``a = coef / (b F)`` of the rows with ``b > 0``.
+
+        Made on first use: the generation itself needs only the products of the rows
+        (:meth:`_products`) and the few rows it puts in the LP (:meth:`_scaled`).
+        """
+        if self._a is None:
+            den = np.multiply(self.b[:, None], self._cost[None, :])
+            self._a = np.divide(self.coef, den, out=den)
+        return self._a
+
+    @property
     def coef(self) -> np.ndarray:
         """Return the coefficient rows with ``b > 0`` (a copy unless every row has ``b > 0``)."""
         return self._src if self._all else self._src.take(self.pos, axis=0)
 
+    def _scaled(self, sel: np.ndarray) -> np.ndarray:
+        """Return the rows ``sel`` of :attr:`a` (the same numbers; only those are divided)."""
+        if self._a is not None:
+            return self._a[sel]
+        rows = self._src[sel] if self._all else self._src[self.pos[sel]]
+        return rows / (self.b[sel, None] * self._cost[None, :])
+
+    def _products(self, tau: np.ndarray) -> np.ndarray:
+        """Return ``a @ tau`` per row as ``(coef @ (tau / F)) / b`` (one product, no ``a``)."""
+        ct = self._src @ (np.asarray(tau, dtype=float) * self._inv_cost)
+        return (ct if self._all else ct[self.pos]) / self.b
+
     def _hardness(self) -> np.ndarray:
         if self._hard is None:
-            # a product with ones: numpy's sum along rows of 7 is 7x slower on tall arrays
-            self._hard = self.a @ np.ones(self.a.shape[1])
+            self._hard = self._products(np.ones(self._cost.size))
         return self._hard
 
     def _lhs(self, tau: np.ndarray) -> np.ndarray:
@@ -435,7 +459,7 @@ class RowBlock:
         at = self._at
         if at is not None and np.array_equal(at[0], tau):
             return at[1]
-        lhs = self.a @ tau
+        lhs = self._products(tau)
         self._at = (np.array(tau, dtype=float), lhs)
         return lhs
 
@@ -451,7 +475,7 @@ class RowBlock:
             # sum below gives, without its products); a positive sum a (the hardness, needed
             # next) has one, so only the other rows are looked at
             cand = np.flatnonzero(~(self._hardness() > 0))
-            bad = cand[~np.any(self.a[cand] > 0, axis=1)]
+            bad = cand[~np.any(self._scaled(cand) > 0, axis=1)]
         else:
             with np.errstate(invalid='ignore'):
                 reach = np.where(self.a > 0, self.a * self.ub[None, :], 0.0).sum(axis=1)
@@ -460,7 +484,7 @@ class RowBlock:
             return int(self.pos.size), 0, '', 0.0, False
         i = int(bad[0])
         return (int(self.pos.size), int(bad.size), self.label(int(self.pos[i])),
-                float(self.b[i]), bool(np.all(self.a[i] == 0)))
+                float(self.b[i]), bool(np.all(self._scaled(bad[:1]) == 0)))
 
     def _ids(self, sel: np.ndarray) -> np.ndarray:
         return self.offset + self.pos[sel]
@@ -471,7 +495,7 @@ class RowBlock:
         self._hard = None       # asked once per solve
         # ties go by global id, which orders as the local position ``pos``
         sel = _smallest(hard, self.pos, k)
-        return self._ids(sel), hard[sel], self.a[sel]
+        return self._ids(sel), hard[sel], self._scaled(sel)
 
     def violated(self, tau: np.ndarray, in_set: np.ndarray, k: int
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -485,7 +509,7 @@ class RowBlock:
             at = np.minimum(np.searchsorted(held, ids), held.size - 1)
             cand = cand[held[at] != ids]
         sel = cand[_smallest(lhs[cand], self.pos[cand], k)]
-        return self._ids(sel), lhs[sel], self.a[sel]
+        return self._ids(sel), lhs[sel], self._scaled(sel)
 
     def lowest(self, tau: np.ndarray) -> float:
         """Smallest ``a . tau`` (inf for no row)."""
