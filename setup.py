@@ -52,7 +52,11 @@ setup(
     },
     # the sensitivity recursions' inner loops (plain C, no NumPy headers); optional: without a
     # compiler the package installs and runs the same recursions in NumPy, slower
+    # the zero-order-hold discretisation's matrix exponentials (plain C as well; the same
+    # algorithms as core.expm and core.frechet, which stay as the fallback)
     ext_modules=[Extension('modelerr_ros.core._kernels', ['modelerr_ros/core/_kernels.c'],
+                           optional=True),
+                 Extension('modelerr_ros.core._matexp', ['modelerr_ros/core/_matexp.c'],
                            optional=True)],
     zip_safe=False,
     maintainer='modelerr_ros developers',
