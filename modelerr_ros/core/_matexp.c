@@ -127,6 +127,9 @@ matmul(const double *restrict a, const double *restrict b, double *restrict c, P
         }
         for (Py_ssize_t l = 0; l < n; l++) {
             const double ail = a[i * n + l];
+            if (ail == 0.0) {
+                continue;       /* an exact zero adds nothing (the blocks' zero rows) */
+            }
             const double *bl = b + l * n;
             for (Py_ssize_t j = 0; j < n; j++) {
                 ci[j] += ail * bl[j];
@@ -148,6 +151,20 @@ matmul2(const double *restrict a1, const double *restrict b1, const double *rest
         for (Py_ssize_t l = 0; l < n; l++) {
             const double x1 = a1[i * n + l], x2 = a2[i * n + l];
             const double *r1 = b1 + l * n, *r2 = b2 + l * n;
+            if (x2 == 0.0) {
+                if (x1 != 0.0) {
+                    for (Py_ssize_t j = 0; j < n; j++) {
+                        ci[j] += x1 * r1[j];
+                    }
+                }
+                continue;
+            }
+            if (x1 == 0.0) {
+                for (Py_ssize_t j = 0; j < n; j++) {
+                    ci[j] += x2 * r2[j];
+                }
+                continue;
+            }
             for (Py_ssize_t j = 0; j < n; j++) {
                 ci[j] += x1 * r1[j] + x2 * r2[j];
             }

@@ -27,6 +27,11 @@ squaring.
 It exists so that discretising a model (``LinearModel.discretize``) does not import scipy: the
 ``modelerr`` commands that do not design an observer then start without ``scipy.linalg``
 (a quarter of a second of start-up on a 2-core VM).
+
+:func:`expm` and :func:`balance` run the same algorithms in C (``core._matexp``) when the
+package was built with a compiler: the numbers are these functions' to rounding, ten times
+faster on small matrices. A triangular matrix (its diagonal fix-ups), a non-finite one and an
+install without the extension take the numpy functions here.
 """
 
 from __future__ import annotations
@@ -36,6 +41,12 @@ import math
 
 import numpy as np
 import numpy.typing as npt
+
+try:
+    # the same algorithms in C (setup.py builds them when a compiler is there)
+    from . import _matexp
+except ImportError:  # pragma: no cover - installed without a compiler: numpy alone
+    _matexp = None
 
 UNIT_ROUNDOFF = 2.0 ** -53
 # theta_m: the largest 1-norm (of the scaled matrix, through the eta bounds) for which the
@@ -202,6 +213,16 @@ def balance(a: np.ndarray) -> np.ndarray:
     against rad) are then computed to their own precision, not to that of the largest entry.
     """
     n = a.shape[0]
+    if _matexp is not None and n and a.ndim == 2 and np.all(np.isfinite(a)):
+        e = np.empty(n)
+        _matexp.balance(np.ascontiguousarray(a, dtype=float), n, e)
+        return e
+    return _balance(a)
+
+
+def _balance(a: np.ndarray) -> np.ndarray:
+    """Return :func:`balance`'s exponents, computed in numpy."""
+    n = a.shape[0]
     off = np.abs(a)
     off[np.diag_indices(n)] = 0.0
     e = np.zeros(n)
@@ -272,6 +293,12 @@ def expm(a: npt.ArrayLike, scaling: np.ndarray | None = None) -> np.ndarray:
     lower = not flat[above].any()
     if upper and lower:
         return np.diag(np.exp(np.diag(a)))
+    if _matexp is not None and not (upper or lower) and (scaling is None
+                                                         or np.shape(scaling) == (n,)):
+        out = np.empty((n, n))
+        sc = None if scaling is None else np.ascontiguousarray(scaling, dtype=float)
+        if _matexp.expm(a, n, sc, out) == 0:
+            return out
     b, e = balanced(a, scaling)
     if b is a:
         return _expm(a, upper, lower)

@@ -22,6 +22,9 @@ and so of the same scale: :func:`expm_batch` takes the ``k`` pair matrices as on
 one scaling for all, so that discretising costs a few batched products instead of one
 exponential of the ``(k + 1) (n + r)`` block matrix that holds every pair (ten times the
 arithmetic, and tens of small calls per step of a general-purpose exponential).
+
+:func:`zoh_derivatives` runs the same algorithm in C (``core._matexp.pairs``) when the package
+was built with a compiler; the numpy functions here are its fallback and its reference.
 """
 
 from __future__ import annotations
@@ -31,6 +34,12 @@ from typing import Sequence
 
 import numpy as np
 import numpy.typing as npt
+
+try:
+    # the same algorithm in C (setup.py builds it when a compiler is there)
+    from . import _matexp
+except ImportError:  # pragma: no cover - installed without a compiler: numpy alone
+    _matexp = None
 
 # Higham (2005): the degree-13 Pade approximant meets unit roundoff for 1-norms up to this
 THETA_13 = 5.371920351148152
@@ -107,6 +116,10 @@ def zoh_derivatives(A: np.ndarray, B: np.ndarray, dt: float,
     n, r = B.shape
     d = n + r
     k = len(entries)
+    if _matexp is not None and k and n:
+        out = _pairs_c(A, B, dt, entries, scaling)
+        if out is not None:
+            return out
     X = np.zeros((k, 2 * d, 2 * d))
     X[:, :n, :n] = A * dt
     X[:, :n, n:d] = B * dt
@@ -123,3 +136,24 @@ def zoh_derivatives(A: np.ndarray, B: np.ndarray, dt: float,
         sd = np.asarray(scaling, dtype=float)
         L = L * sd[None, :, None] / sd[None, None, :]
     return L[:, :n, :n].copy(), L[:, :n, n:].copy()
+
+
+def _pairs_c(A: np.ndarray, B: np.ndarray, dt: float, entries: Sequence[tuple[str, int, int]],
+             scaling: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Return :func:`zoh_derivatives` from ``_matexp.pairs``, or None where it does not apply."""
+    n, r = B.shape
+    k = len(entries)
+    if A.shape != (n, n) or (scaling is not None and np.shape(scaling) != (n + r,)):
+        return None
+    ent = np.empty((k, 3), dtype=np.int64)
+    for j, (mat, row, col) in enumerate(entries):
+        kind = 0 if mat == 'A' else 1
+        if not (0 <= row < n and 0 <= col < (n if kind == 0 else r)):
+            return None    # numpy's own indexing (and its errors)
+        ent[j] = kind, row, col
+    G, H = np.empty((k, n, n)), np.empty((k, n, r))
+    sc = None if scaling is None else np.ascontiguousarray(scaling, dtype=float)
+    code = _matexp.pairs(np.ascontiguousarray(A, dtype=float),
+                         np.ascontiguousarray(B, dtype=float), float(dt), n, r, sc, ent, k,
+                         G, H)
+    return (G, H) if code == 0 else None

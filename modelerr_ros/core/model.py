@@ -35,6 +35,12 @@ from .fileio import load_yaml, read_text, short
 from .frechet import zoh_derivatives
 from .observer import observer_info, ObserverInfo, ObserverSettings, parse_observer
 
+try:
+    # discretize's exponentials in C (setup.py builds them when a compiler is there)
+    from . import _matexp
+except ImportError:  # pragma: no cover - installed without a compiler: core.expm, core.frechet
+    _matexp = None
+
 MATRICES = ('A', 'B', 'C', 'D')
 VARIATIONS = ('slow', 'rapid')
 TOP_KEYS = {
@@ -328,7 +334,10 @@ class LinearModel:
         the first-order form ``BId[:, i] x_j`` of the paper neglects. All derivatives come
         from one batched exponential of the pairs ``[[X, E_j], [0, X]]``, ``X = [[A, B], [0,
         0]] T`` (:mod:`core.frechet`). Both exponentials are numpy's (:mod:`core.expm`),
-        balanced by the same powers of two: no scipy.
+        balanced by the same powers of two: no scipy. With the C extension (``core._matexp``)
+        the same steps run in one compiled call, the same numbers to rounding; a case it
+        does not handle (an upper triangular A, whose block takes the exact diagonal
+        fix-ups) runs the numpy functions.
         """
         n, r = self.n, self.r
         dyn = [self.uncertain[q] for q in self.dynamic_index]
@@ -340,6 +349,17 @@ class LinearModel:
                 (G if e.matrix == 'A' else H)[k, e.row, e.col] = 1.0
         else:
             T = self.dt
+            if _matexp is not None and n:
+                # the same steps in one compiled call (core._matexp); a case it does not
+                # handle (code != 0) runs the numpy functions below
+                ent = np.array([(0 if e.matrix == 'A' else 1, e.row, e.col) for e in dyn],
+                               dtype=np.int64).reshape(len(dyn), 3)
+                Ad, BId, Bd = np.empty((n, n)), np.empty((n, n)), np.empty((n, r))
+                code = _matexp.zoh(np.ascontiguousarray(self.A, dtype=float),
+                                   np.ascontiguousarray(self.B, dtype=float), float(T), n, r,
+                                   ent, len(dyn), Ad, BId, Bd, G, H)
+                if code == 0:
+                    return Discretization(Ad=Ad, Bd=Bd, BId=BId, G=G, H=H)
             big = np.zeros((2 * n + r, 2 * n + r))
             big[:n, :n] = self.A
             big[:n, n:2 * n] = np.eye(n)
