@@ -200,11 +200,17 @@ def test_installed_package_has_its_compiled_kernel(installed, outside):
     prefix, extra = installed
     python = (prefix / 'bin' / 'modelerr').read_text().splitlines()[0][2:].strip()
     r = subprocess.run([python, '-c', 'from modelerr_ros.core import _kernels, sensitivity; '
-                        'assert sensitivity._kernels is _kernels; print(_kernels.__file__)'],
+                        'assert sensitivity._kernels is _kernels; print(_kernels.__file__); '
+                        'from modelerr_ros.core import _matexp, expm, frechet, model; '
+                        'assert expm._matexp is frechet._matexp is model._matexp is _matexp; '
+                        'print(_matexp.__file__)'],
                        capture_output=True, text=True, timeout=60, cwd=outside,
                        env=clean_env(97, extra))
     assert r.returncode == 0, r.stderr
-    assert Path(r.stdout.strip()).is_relative_to(prefix), r.stdout
+    lines = r.stdout.split()
+    assert len(lines) == 2, r.stdout
+    for line in lines:
+        assert Path(line).is_relative_to(prefix), r.stdout
 
 
 def test_cli_wrapper_runs(installed, outside):

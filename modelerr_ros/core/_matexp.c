@@ -530,6 +530,10 @@ expm_core(const double *a_in, Py_ssize_t n, const double *scaling, double *out)
             const double d10 = pow(norm1(W, n), 0.1);
             const double m810 = d8 > d10 ? d8 : d10;
             const double eta5 = eta3 < m810 ? eta3 : m810;
+            if (!isfinite(eta5)) {
+                code = MX_NONFINITE;           /* the powers overflow: numpy's own error */
+                goto done;
+            }
             if (eta5 != 0.0) {
                 const double q = ceil(log2(eta5 / THETA13));
                 s = q > 0.0 ? (int)q : 0;
@@ -690,6 +694,10 @@ pairs_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize
         if (sum > norm) {
             norm = sum;
         }
+    }
+    if (!all_finite(X, dd) || !isfinite(norm)) {
+        code = MX_NONFINITE;
+        goto done;
     }
     int s = 0;
     if (norm > THETA13_2005) {
