@@ -116,9 +116,22 @@ static const double PADE13[] = {64764752532480000.0, 32382376266240000.0, 777177
 
 /* ------------------------------------------------------------------ dense helpers */
 
+/*
+ * The products are written once (matmul_n, matmul2_n) and instantiated for the small sizes
+ * with n a constant (SMALL_CASES), so that the compiler unrolls and vectorises the rows: the
+ * same operations in the same order as the general loop.
+ */
+#define SMALL_CASES(CALL) \
+    switch (n) { \
+    case 2: CALL(2); return; case 3: CALL(3); return; case 4: CALL(4); return; \
+    case 5: CALL(5); return; case 6: CALL(6); return; case 7: CALL(7); return; \
+    case 8: CALL(8); return; case 9: CALL(9); return; case 10: CALL(10); return; \
+    case 11: CALL(11); return; case 12: CALL(12); return; default: CALL(n); return; \
+    }
+
 /* c = a b, all n x n row-major; c must not alias a or b */
-static void
-matmul(const double *restrict a, const double *restrict b, double *restrict c, Py_ssize_t n)
+static inline __attribute__((always_inline)) void
+matmul_n(const double *restrict a, const double *restrict b, double *restrict c, Py_ssize_t n)
 {
     for (Py_ssize_t i = 0; i < n; i++) {
         double *ci = c + i * n;
@@ -138,10 +151,18 @@ matmul(const double *restrict a, const double *restrict b, double *restrict c, P
     }
 }
 
-/* c = a1 b1 + a2 b2 (the off-diagonal block of a product of block triangular matrices) */
 static void
-matmul2(const double *restrict a1, const double *restrict b1, const double *restrict a2,
-        const double *restrict b2, double *restrict c, Py_ssize_t n)
+matmul(const double *restrict a, const double *restrict b, double *restrict c, Py_ssize_t n)
+{
+#define MATMUL_CALL(N) matmul_n(a, b, c, N)
+    SMALL_CASES(MATMUL_CALL)
+#undef MATMUL_CALL
+}
+
+/* c = a1 b1 + a2 b2 (the off-diagonal block of a product of block triangular matrices) */
+static inline __attribute__((always_inline)) void
+matmul2_n(const double *restrict a1, const double *restrict b1, const double *restrict a2,
+          const double *restrict b2, double *restrict c, Py_ssize_t n)
 {
     for (Py_ssize_t i = 0; i < n; i++) {
         double *ci = c + i * n;
@@ -170,6 +191,15 @@ matmul2(const double *restrict a1, const double *restrict b1, const double *rest
             }
         }
     }
+}
+
+static void
+matmul2(const double *restrict a1, const double *restrict b1, const double *restrict a2,
+        const double *restrict b2, double *restrict c, Py_ssize_t n)
+{
+#define MATMUL2_CALL(N) matmul2_n(a1, b1, a2, b2, c, N)
+    SMALL_CASES(MATMUL2_CALL)
+#undef MATMUL2_CALL
 }
 
 /* the 1-norm (largest absolute column sum; each column summed over the rows in order) */
