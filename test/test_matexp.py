@@ -206,7 +206,11 @@ MODELS = {
     'a-entries-only': lambda: _model(5, ents=[('A', 1, 2), ('A', 3, 0)]),
     'b-entries-only': lambda: _model(6, ents=[('B', 0, 1), ('B', 2, 0)]),
     'no-dynamic-entries': lambda: _model(7, ents=[('C', 0, 1)]),
-    'nine-states': lambda: _model(8, n=9, r=3),
+    'nine-states': lambda: _model(8, n=9, r=3),       # past the unrolled sizes (ZOH 21 x 21)
+    'no-inputs': lambda: model_from_dict({
+        'name': 'no-inputs', 'dt': 0.1, 'states': ['x0', 'x1'], 'inputs': [], 'outputs': ['y'],
+        'A': [[-1.0, 0.5], [-0.3, -2.0]], 'B': [[], []], 'C': [[1.0, 0.0]],
+        'uncertain': [{'name': 'a01', 'matrix': 'A', 'row': 0, 'col': 1}]}),
 }
 
 
