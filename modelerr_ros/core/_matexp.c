@@ -309,7 +309,12 @@ all_finite(const double *a, Py_ssize_t len)
 
 /* ------------------------------------------------------------------ balance (expm.balance) */
 
-/* e (n) <- the balancing exponents of a; work: n * n + 3 n */
+/*
+ * e (n) <- the balancing exponents of a; work: n * n + 3 n. The sums run over the rows and
+ * columns in order (numpy sums a long row pairwise): they can differ in the last bit, which
+ * moves an exponent only at an exact tie of rint or of the 5 % test, and any exponents give
+ * the same exponential (the similarity is exact).
+ */
 static void
 balance_core(const double *a, Py_ssize_t n, double *e, double *work)
 {

@@ -213,7 +213,7 @@ def balance(a: np.ndarray) -> np.ndarray:
     against rad) are then computed to their own precision, not to that of the largest entry.
     """
     n = a.shape[0]
-    if _matexp is not None and n and a.ndim == 2 and np.all(np.isfinite(a)):
+    if _matexp is not None and n and a.shape == (n, n) and np.all(np.isfinite(a)):
         e = np.empty(n)
         _matexp.balance(np.ascontiguousarray(a, dtype=float), n, e)
         return e
