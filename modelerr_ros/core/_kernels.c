@@ -392,31 +392,32 @@ PyDoc_STRVAR(terms_doc,
 "not finite. A (Q, Q) and b (Q,) are added to.");
 
 /*
- * A += R^T R and b += R^T e over the rows R (nr, QQ) of a chunk (already weighted; rows
- * without a residual are zero): for a small column count QQ a constant, so the compiler
- * unrolls the products over a row into vector registers.
+ * The sums of a chunk's rows. Each row of sbuf holds the Q weighted sensitivities, then the
+ * weighted residual, then zeros up to the row stride qs (even, so that for a small Q, a
+ * compile-time constant here, a row is a whole number of vector registers): per column a of
+ * the sensitivities one pass over the rows adds s_a [s, e] to row a of acc_a (Q x qs);
+ * column Q of it is then b's entry.
  */
+#define TERMS_STRIDE(Q) ((((Q) + 2) / 2) * 2)
 #define TERMS_SUM(QQ, NR)                                                                 \
     do {                                                                                  \
-        enum { qq_ = (QQ) > 0 && (QQ) <= 8 ? (QQ) : 1 };                                  \
+        enum { qq_ = (QQ), w_ = TERMS_STRIDE(QQ) };                                       \
         const Py_ssize_t nr_ = (NR);                                                      \
         for (Py_ssize_t a_ = 0; a_ < qq_; a_++) {                                         \
-            double acc_[qq_ + 1];                                                         \
-            for (Py_ssize_t c_ = 0; c_ <= qq_; c_++) {                                    \
+            double acc_[w_];                                                              \
+            for (Py_ssize_t c_ = 0; c_ < w_; c_++) {                                      \
                 acc_[c_] = 0.0;                                                           \
             }                                                                             \
             for (Py_ssize_t i_ = 0; i_ < nr_; i_++) {                                     \
-                const double *restrict s_ = sbuf + i_ * qq_;                              \
+                const double *restrict s_ = sbuf + i_ * w_;                               \
                 const double sa_ = s_[a_];                                                \
-                for (Py_ssize_t c_ = 0; c_ < qq_; c_++) {                                 \
+                for (Py_ssize_t c_ = 0; c_ < w_; c_++) {                                  \
                     acc_[c_] += sa_ * s_[c_];                                             \
                 }                                                                         \
-                acc_[qq_] += sa_ * ebuf[i_];                                              \
             }                                                                             \
-            for (Py_ssize_t c_ = 0; c_ < qq_; c_++) {                                     \
-                acc_a[a_ * qq_ + c_] += acc_[c_];                                         \
+            for (Py_ssize_t c_ = 0; c_ < w_; c_++) {                                      \
+                acc_a[a_ * w_ + c_] += acc_[c_];                                          \
             }                                                                             \
-            acc_b[a_] += acc_[qq_];                                                       \
         }                                                                                 \
     } while (0)
 
@@ -425,14 +426,13 @@ PyDoc_STRVAR(terms_doc,
     do {                                                                                  \
         const Py_ssize_t nr_ = (NR);                                                      \
         for (Py_ssize_t i_ = 0; i_ < nr_; i_++) {                                         \
-            const double *restrict s_ = sbuf + i_ * q_all;                                \
+            const double *restrict s_ = sbuf + i_ * qs;                                   \
             for (Py_ssize_t a_ = 0; a_ < q_all; a_++) {                                   \
-                double *restrict row_ = acc_a + a_ * q_all;                               \
+                double *restrict row_ = acc_a + a_ * qs;                                  \
                 const double sa_ = s_[a_];                                                \
-                for (Py_ssize_t c_ = 0; c_ < q_all; c_++) {                               \
+                for (Py_ssize_t c_ = 0; c_ <= q_all; c_++) {                              \
                     row_[c_] += sa_ * s_[c_];                                             \
                 }                                                                         \
-                acc_b[a_] += sa_ * ebuf[i_];                                              \
             }                                                                             \
         }                                                                                 \
     } while (0)
@@ -447,7 +447,7 @@ PyDoc_STRVAR(terms_doc,
     case 6: TERMS_SUM(6, NR); break;                                                      \
     case 7: TERMS_SUM(7, NR); break;                                                      \
     case 8: TERMS_SUM(8, NR); break;                                                      \
-    default: TERMS_SUM_ANY(NR); break;                                                 \
+    default: TERMS_SUM_ANY(NR); break;                                                    \
     }
 
 #define TERMS_CHUNK 256   /* samples whose rows are built, then summed, in cache */
@@ -515,17 +515,18 @@ terms(PyObject *self, PyObject *args)
     /* per chunk: its nominal states, its rows; the entries' states; the big-model scratch;
      * the sums of this record (added to A and b at the end) */
     const Py_ssize_t ch = n_all < TERMS_CHUNK ? (n_all > 0 ? n_all : 1) : TERMS_CHUNK;
-    const size_t n_work = (size_t)(ch * n + ch * m * q_all + n_ent * n + 2 * n + 1 + 2 * n
-                                   + q_all * q_all + q_all + ch * m);
+    const Py_ssize_t qs = TERMS_STRIDE(q_all);     /* row stride: Q entries, e, padding */
+    const size_t n_work = (size_t)(ch * n + ch * m * qs + n_ent * n + 2 * n + 1 + 2 * n
+                                   + q_all * qs);
     work = PyMem_Calloc(n_work, sizeof(double));
     use = PyMem_Calloc((size_t)(2 * n_ent + 1), 1);
     if (work == NULL || use == NULL) {
         PyErr_NoMemory();
         goto done;
     }
-    double *xbuf = work, *sbuf = xbuf + ch * n, *state = sbuf + ch * m * q_all;
+    double *xbuf = work, *sbuf = xbuf + ch * n, *state = sbuf + ch * m * qs;
     double *tmp_big = state + n_ent * n, *xcur = tmp_big + 2 * n + 1, *xnext = xcur + n;
-    double *acc_a = xnext + n, *acc_b = acc_a + q_all * q_all, *ebuf = acc_b + q_all;
+    double *acc_a = xnext + n;      /* (Q, qs): S^T S in its first Q columns, S^T e next */
     for (Py_ssize_t k = 0; k < n_ent; k++) {
         for (Py_ssize_t i = 0; i < n * n; i++) {
             use[2 * k] |= G[k * n * n + i] != 0.0;
@@ -556,9 +557,10 @@ terms(PyObject *self, PyObject *args)
         }
         /* 2. the rows of the chunk: the entries' sensitivities (as sensitivity() writes
          * them), then the C and D entries' direct terms */
-        memset(sbuf, 0, (size_t)(nb * m * q_all) * sizeof(double));
+        memset(sbuf, 0, (size_t)(nb * m * qs) * sizeof(double));
         {
-            const Py_ssize_t n_samp = nb;
+            /* the names the loops use: rows of stride qs */
+            const Py_ssize_t n_samp = nb, q_all = qs;
             const double *X = xbuf, *U = Uall + p0 * r;
             double *S = sbuf;
             SENS_SWITCH()
@@ -570,7 +572,7 @@ terms(PyObject *self, PyObject *args)
                 continue;
             }
             for (Py_ssize_t i = 0; i < nb; i++) {
-                sbuf[(i * m + row) * q_all + q] += kind == 1 ? xbuf[i * n + col]
+                sbuf[(i * m + row) * qs + q] += kind == 1 ? xbuf[i * n + col]
                                                              : Uall[(p0 + i) * r + col];
             }
         }
@@ -587,9 +589,9 @@ terms(PyObject *self, PyObject *args)
                     yn += Dm[oo * r + l] * u[l];
                 }
                 const double e = Y[p * m + oo] - yn;
-                double *s = sbuf + (i * m + oo) * q_all;
+                double *s = sbuf + (i * m + oo) * qs;
                 const double w = (p < settle || !isfinite(e)) ? 0.0 : ow[oo];
-                ebuf[i * m + oo] = w == 0.0 ? 0.0 : w * e;
+                s[q_all] = w == 0.0 ? 0.0 : w * e;
                 for (Py_ssize_t a = 0; a < q_all; a++) {
                     s[a] = w == 0.0 ? 0.0 : w * s[a];
                 }
@@ -601,9 +603,9 @@ terms(PyObject *self, PyObject *args)
     for (Py_ssize_t a = 0; a < q_all; a++) {
         for (Py_ssize_t c2 = 0; c2 < q_all; c2++) {
             /* the upper triangle's sums, so that A is exactly symmetric */
-            A[a * q_all + c2] += c2 >= a ? acc_a[a * q_all + c2] : acc_a[c2 * q_all + a];
+            A[a * q_all + c2] += c2 >= a ? acc_a[a * qs + c2] : acc_a[c2 * qs + a];
         }
-        bv[a] += acc_b[a];
+        bv[a] += acc_a[a * qs + q_all];
     }
     ret = Py_None;
     Py_INCREF(ret);
