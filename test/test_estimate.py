@@ -20,14 +20,15 @@ round trip, outliers, noise.
 """
 
 from conftest import random_input
-from modelerr_ros.core.errors import InfeasibleError
+from modelerr_ros.core.errors import InfeasibleError, ModelError
 from modelerr_ros.core.estimate import Estimate
 from modelerr_ros.core.records import make_record
 from modelerr_ros.core.rmi import alarm_rule, IntervalMonitor, intervals
 from modelerr_ros.core.sensitivity import simulate
-from modelerr_ros.core.solver import estimate, EstimateOptions, tolerance_estimate
+from modelerr_ros.core.solver import corrected_model, estimate, EstimateOptions, tolerance_estimate
 from modelerr_ros.core.stream import StreamingEstimator
 from modelerr_ros.demo import width_comparison
+from modelerr_ros.examples import f16
 import numpy as np
 import pytest
 
@@ -337,3 +338,26 @@ def test_new_record_warmup_must_be_a_whole_number(bad):
     from modelerr_ros.examples.f16 import f16_model
     with pytest.raises(DataError, match='warm-up of .* samples: need a whole number >= 0'):
         StreamingEstimator(f16_model()).new_record('r', warmup=bad)
+
+
+# corrections the model cannot take: (id, entry index, value, message)
+BAD_CORRECTIONS = [
+    # M_alpha (q row, alpha column) turned positive enough: the short-period mode diverges
+    ('unstable', 'M_alpha', 40.0, r'makes the model unstable \(.*real part .* > 0'),
+    ('not finite', 'X_V', np.inf, r'makes the model unstable \(A\[0, 0\] is not finite\)'),
+    ('nan', 'M_de', np.nan, r'makes the model unstable \(B\[3, 0\] is not finite\)'),
+]
+
+
+@pytest.mark.parametrize('what, entry, value, match', BAD_CORRECTIONS,
+                         ids=[b[0] for b in BAD_CORRECTIONS])
+def test_a_correction_the_model_cannot_take_is_refused(what, entry, value, match):
+    model = f16.f16_model()
+    c = np.zeros(model.Q)
+    c[model.entry_names.index(entry)] = value
+    with pytest.raises(ModelError, match=match):
+        corrected_model(model, c)
+    small = np.zeros(model.Q)
+    small[model.entry_names.index('M_q')] = -0.01       # more pitch damping: still stable
+    ok = corrected_model(model, small)
+    np.testing.assert_array_equal(ok.nominal_values, model.nominal_values + small)

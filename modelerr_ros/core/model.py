@@ -285,7 +285,7 @@ class LinearModel:
                                  f'the model has {n} states, {r} inputs and {m} outputs')
             if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(arr))[0]
-                raise ModelError(f'{key}{list(bad)} is not finite: give a finite number')
+                raise ModelError(f'{key}{bad.tolist()} is not finite: give a finite number')
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ModelError(f'dt = {self.dt} is invalid: give the sampling period in seconds '
                              '(> 0)')

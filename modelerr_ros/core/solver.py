@@ -33,7 +33,7 @@ from .estimate import (
 )
 from .initial import estimate_x0
 from .lp import METHODS, solve_tolerances
-from .model import LinearModel
+from .model import check_stable, LinearModel
 from .records import Record
 from .sensitivity import least_squares_terms, Sensitivities, sensitivities
 
@@ -227,10 +227,20 @@ def _allowance_hint(coef: np.ndarray, b: np.ndarray, noise: np.ndarray,
 
 
 def corrected_model(model: LinearModel, c: np.ndarray) -> LinearModel:
-    """Return ``model`` with the constant correction ``c``; refuse one that makes it unstable."""
+    """
+    Return ``model`` with the constant correction ``c``; refuse one that makes it unstable.
+
+    Only what the correction changes is checked again: the four matrices (finite) and the
+    stability; the rest is the nominal model's (checked where it was made).
+    """
     current = model.with_correction(c)
     try:
-        current.validated()
+        for key in ('A', 'B', 'C', 'D'):
+            arr = getattr(current, key)
+            if not np.isfinite(arr).all():
+                bad = np.argwhere(~np.isfinite(arr))[0]
+                raise ModelError(f'{key}{bad.tolist()} is not finite')
+        check_stable(current)
     except ModelError as exc:
         raise ModelError(f'the constant correction makes the model unstable ({exc}); '
                          'disable it (--no-correction) or raise correction.g') from None
