@@ -35,6 +35,19 @@
 #include <stdlib.h>
 #include <string.h>
 
+/*
+ * Where the compiler can (GCC on x86-64 Linux with glibc), the recursions are built twice,
+ * for the baseline x86-64 and for AVX2, and the loader picks the one the CPU runs (an
+ * ifunc): four lanes per register instead of two, the same products and sums in the same
+ * order (no fused multiply-add), so the same numbers on every CPU.
+ */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__) \
+    && defined(__GLIBC__)
+#define VECTOR_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define VECTOR_CLONES
+#endif
+
 static int
 get_buffer(PyObject *obj, Py_buffer *view, int writable, char kind, const char *name)
 {
@@ -306,7 +319,7 @@ PyDoc_STRVAR(sensitivity_doc,
 "s0 is overwritten with s_k(N), the states a following segment starts from.\n"
 "An all-zero G[k] or H[k] is skipped (B entries have no state term).");
 
-static PyObject *
+VECTOR_CLONES static PyObject *
 sensitivity(PyObject *self, PyObject *args)
 {
     PyObject *om, *og, *oh, *oc, *ox, *ou, *ocols, *os, *os0;
@@ -452,7 +465,7 @@ PyDoc_STRVAR(terms_doc,
 
 #define TERMS_CHUNK 256   /* samples whose rows are built, then summed, in cache */
 
-static PyObject *
+VECTOR_CLONES static PyObject *
 terms(PyObject *self, PyObject *args)
 {
     PyObject *o[15];
