@@ -789,24 +789,12 @@ class _Rows(RowBlock):
             self.warm = idx if idx.size else None
         self.held: np.ndarray | None = None
 
-    def check(self) -> tuple[int, int, str, float, bool]:
-        if np.all(np.isinf(self.ub)):
-            # with no upper bound a row is met unless every coefficient is zero (as the
-            # general check says, without its products)
-            bad = np.flatnonzero(~np.any(self.a > 0, axis=1))
-            if not bad.size:
-                return int(self.pos.size), 0, '', 0.0, False
-            i = int(bad[0])
-            return (int(self.pos.size), int(bad.size), self.label(int(self.pos[i])),
-                    float(self.b[i]), True)
-        return super().check()
-
     def easiest(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.warm is None:
             return super().easiest(k)
         # the previous rows first (keys below any hardness), in id order
         sel = self.warm
-        return self._ids(sel), np.full(sel.size, -1.0), self.a[sel]
+        return self._ids(sel), np.full(sel.size, -1.0), self._scaled(sel)
 
     def violated(self, tau: np.ndarray, in_set: np.ndarray, k: int
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
