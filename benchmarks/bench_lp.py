@@ -27,15 +27,22 @@ Last: the observer's cost, the F-16 estimate on five noisy flights open loop and
 one-step predictor (median of 5 runs each, measured in the same run).
 
 The F-16 case and --flight run once per LP backend: scipy's linprog (the baseline) and
-highspy's HiGHS called directly (when installed), in the same run.
+highspy's HiGHS called directly (when installed), in the same run. With --before DIR (a
+checkout of an older modelerr_ros, its extensions built in place: ``python setup.py build_ext
+--inplace``) the F-16 case of that version runs too, in turns with this one (two rounds each,
+every one a new process), the same measurement.
 
-Usage: python benchmarks/bench_lp.py [--quick] [--observer-only] [--f16-only]
+Usage: python benchmarks/bench_lp.py [--quick] [--observer-only] [--f16-only [--before DIR]]
        [--flight CSV [--model YAML]]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+from pathlib import Path
+import subprocess
+import sys
 import time
 import tracemalloc
 
@@ -96,6 +103,10 @@ def main() -> None:
                          'from bench_pipeline.py), in process')
     ap.add_argument('--model', default='config/f16_longitudinal.yaml',
                     help='model file for --flight (default: %(default)s)')
+    ap.add_argument('--before', metavar='DIR',
+                    help='with --f16-only: also the F-16 case of the modelerr_ros in DIR, in '
+                         'turns with this one')
+    ap.add_argument('--label', default='', help=argparse.SUPPRESS)   # the turns' own rows
     args = ap.parse_args()
     if args.flight:
         flight_case(args.flight, args.model)
@@ -103,8 +114,11 @@ def main() -> None:
     if args.observer_only:
         observer_cost()
         return
+    if args.f16_only and args.before:
+        f16_turns(Path(args.before))
+        return
     if args.f16_only:
-        f16_case()
+        f16_case(label=args.label)
         return
     cases = [(7_500, 7), (100_000, 7), (1_000_000, 7), (100_000, 30)]
     print(f'{"rows":>9} {"Q":>3} {"full LP s":>10} {"reduced s":>10} {"speed-up":>9} '
@@ -128,27 +142,42 @@ def main() -> None:
     observer_cost()
 
 
-def f16_case(reps: int = 50) -> None:
+def f16_turns(before: Path, rounds: int = 2) -> None:
+    """Run the F-16 case of ``before`` and of this checkout in turns, each a new process."""
+    here = Path(__file__).resolve().parents[1]
+    for k in range(rounds):
+        for name, root in (('before', before.resolve()), ('now', here)):
+            env = dict(os.environ, PYTHONPATH=str(root))
+            out = subprocess.run([sys.executable, str(here / 'benchmarks' / 'bench_lp.py'),
+                                  '--f16-only', '--label', f'{name} ({root.name})'], env=env,
+                                 capture_output=True, text=True, check=True, cwd=here).stdout
+            lines = out.splitlines()
+            print('\n'.join(lines if k == 0 and name == 'before' else lines[2:]))
+
+
+def f16_case(reps: int = 50, label: str = '') -> None:
     """
     Time the paper's F-16 case (500 s, 7503 rows): median and best of ``reps`` runs.
 
     Once per LP backend, in the same run: ``linprog`` (scipy.optimize.linprog, the baseline)
-    and ``auto`` (HiGHS called through highspy when it is installed).
+    and ``auto`` (HiGHS called through highspy when it is installed). ``label``: said before
+    each row (the turns of ``--before``).
     """
     model = f16.f16_model()
     rec, _ = f16.simulate(duration=500.0, seed=0, model=model)
     t0 = time.perf_counter()
     estimate(model, [rec])
     cold = time.perf_counter() - t0
-    print(f'F-16 estimate, first (cold) call in this process: {1e3 * cold:.1f} ms '
+    print(f'{label + ": " if label else ""}F-16 estimate, first (cold) call in this process: '
+          f'{1e3 * cold:.1f} ms '
           f'(LP backend {lp.BACKEND!r})')
     print(f'{"F-16 estimate (500 s, 7503 rows)":<34} {"LP backend":>10} {"median ms":>9} '
           f'{"best ms":>7} {"LP stage ms":>11} {"correction ms":>13} {"sens. ms":>8} '
           f'{"objective":>12}')
     backend = lp.BACKEND
     try:
-        for label, opts in (('correction + LP', EstimateOptions()),
-                            ('LP only', EstimateOptions(correction=False))):
+        for what, opts in (('correction + LP', EstimateOptions()),
+                           ('LP only', EstimateOptions(correction=False))):
             for name in ('linprog', backend):
                 lp.BACKEND = name
                 for _ in range(5):  # warm-up: the allocator settles after the first arrays
@@ -161,7 +190,8 @@ def f16_case(reps: int = 50) -> None:
                     for k, v in stage.items():
                         v.append(est.timings[k])
                 med = {k: 1e3 * float(np.median(v)) for k, v in stage.items()}
-                print(f'{label:<34} {name:>10} {1e3 * np.median(times):>9.1f} '
+                print(f'{(label + " " if label else "") + what:<34} {name:>10} '
+                      f'{1e3 * np.median(times):>9.1f} '
                       f'{1e3 * min(times):>7.1f} {med["lp"]:>11.2f} {med["correction"]:>13.1f} '
                       f'{med["sensitivities"]:>8.1f} {est.lp.objective:>12.9g}')
     finally:
