@@ -54,10 +54,11 @@ setup(
     # compiler the package installs and runs the same recursions in NumPy, slower
     # the zero-order-hold discretisation's matrix exponentials (plain C as well; the same
     # algorithms as core.expm and core.frechet, which stay as the fallback)
+    # (both include _buffers.h, their buffer checks; listed so that the sdist carries it)
     ext_modules=[Extension('modelerr_ros.core._kernels', ['modelerr_ros/core/_kernels.c'],
-                           optional=True),
+                           depends=['modelerr_ros/core/_buffers.h'], optional=True),
                  Extension('modelerr_ros.core._matexp', ['modelerr_ros/core/_matexp.c'],
-                           optional=True)],
+                           depends=['modelerr_ros/core/_buffers.h'], optional=True)],
     zip_safe=False,
     maintainer='modelerr_ros developers',
     maintainer_email='modelerr-ros@example.com',

@@ -35,6 +35,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "_buffers.h"
+
 /*
  * Where the compiler can (GCC on x86-64 Linux with glibc), the recursions are built twice,
  * for the baseline x86-64 and for AVX2, and the loader picks the one the CPU runs (an
@@ -47,41 +49,6 @@
 #else
 #define VECTOR_CLONES
 #endif
-
-static int
-get_buffer(PyObject *obj, Py_buffer *view, int writable, char kind, const char *name)
-{
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(obj, view, flags) != 0) {
-        PyErr_Format(PyExc_ValueError,
-                     "%s: expected a C-contiguous%s array", name, writable ? " writable" : "");
-        return -1;
-    }
-    const char *fmt = view->format ? view->format : "B";
-    if (fmt[0] == '<' || fmt[0] == '=' || fmt[0] == '@') {
-        fmt++;
-    }
-    int ok = (kind == 'd') ? (fmt[0] == 'd' && view->itemsize == 8)
-                           : ((fmt[0] == 'q' || fmt[0] == 'l') && view->itemsize == 8);
-    if (!ok) {
-        PyErr_Format(PyExc_ValueError, "%s: expected %s", name,
-                     kind == 'd' ? "float64" : "int64");
-        PyBuffer_Release(view);
-        return -1;
-    }
-    return 0;
-}
-
-static int
-check_len(Py_buffer *view, Py_ssize_t items, const char *name)
-{
-    if (items < 0 || view->len / view->itemsize < items) {
-        PyErr_Format(PyExc_ValueError, "%s: %zd values needed, %zd given", name, items,
-                     view->len / view->itemsize);
-        return -1;
-    }
-    return 0;
-}
 
 PyDoc_STRVAR(recurse_doc,
 "recurse(A, Z, c, N, d)\n"

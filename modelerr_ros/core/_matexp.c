@@ -47,48 +47,13 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "_buffers.h"
+
 #define MX_OK 0
 #define MX_TRIANGULAR 1     /* triangular (or diagonal, or 1 x 1): the NumPy path */
 #define MX_NONFINITE 2      /* a non-finite input or result */
 #define MX_SINGULAR 3       /* a zero pivot in the Pade solve */
 #define MX_NOMEM 4
-
-/* ------------------------------------------------------------------ buffers (as _kernels) */
-
-static int
-get_buffer(PyObject *obj, Py_buffer *view, int writable, char kind, const char *name)
-{
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(obj, view, flags) != 0) {
-        PyErr_Format(PyExc_ValueError,
-                     "%s: expected a C-contiguous%s array", name, writable ? " writable" : "");
-        return -1;
-    }
-    const char *fmt = view->format ? view->format : "B";
-    if (fmt[0] == '<' || fmt[0] == '=' || fmt[0] == '@') {
-        fmt++;
-    }
-    int ok = (kind == 'd') ? (fmt[0] == 'd' && view->itemsize == 8)
-                           : ((fmt[0] == 'q' || fmt[0] == 'l') && view->itemsize == 8);
-    if (!ok) {
-        PyErr_Format(PyExc_ValueError, "%s: expected %s", name,
-                     kind == 'd' ? "float64" : "int64");
-        PyBuffer_Release(view);
-        return -1;
-    }
-    return 0;
-}
-
-static int
-check_len(Py_buffer *view, Py_ssize_t items, const char *name)
-{
-    if (items < 0 || view->len / view->itemsize < items) {
-        PyErr_Format(PyExc_ValueError, "%s: %zd values needed, %zd given", name, items,
-                     view->len / view->itemsize);
-        return -1;
-    }
-    return 0;
-}
 
 /* ------------------------------------------------------------------ constants (core.expm) */
 
