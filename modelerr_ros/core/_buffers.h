@@ -25,6 +25,7 @@
 #define MODELERR_BUFFERS_H
 
 #include <Python.h>
+#include <string.h>
 
 static int
 get_buffer(PyObject *obj, Py_buffer *view, int writable, char kind, const char *name)
@@ -57,6 +58,59 @@ check_len(Py_buffer *view, Py_ssize_t items, const char *name)
         PyErr_Format(PyExc_ValueError, "%s: %zd values needed, %zd given", name, items,
                      view->len / view->itemsize);
         return -1;
+    }
+    return 0;
+}
+
+/* the size of an argument whose length the caller checks itself (other negative sizes are
+ * refused as "values needed") */
+#define ANY_LENGTH PY_SSIZE_T_MIN
+
+/*
+ * One array argument of a call: the object, its name, its kind ('d' or 'q'), whether the
+ * call writes it, whether None stands for "not given" (its view is then empty: buf NULL),
+ * and the values it must hold at least (ANY_LENGTH: the caller checks).
+ */
+typedef struct {
+    PyObject *obj;
+    const char *name;
+    char kind;
+    char writable;
+    char optional;
+    Py_ssize_t size;
+} ArrayArg;
+
+static void
+release_buffers(Py_buffer *views, int count)
+{
+    for (int i = 0; i < count; i++) {
+        PyBuffer_Release(&views[i]);    /* an empty view (obj NULL) is left alone */
+    }
+}
+
+/*
+ * Get the views of count arguments in order, each checked for its kind and length as soon as
+ * it is gotten. Returns 0, or -1 with ValueError set for the first one that fails (every
+ * view gotten is then released already).
+ */
+static int
+get_buffers(const ArrayArg *args, Py_buffer *views, int count)
+{
+    for (int i = 0; i < count; i++) {
+        if (args[i].optional && args[i].obj == Py_None) {
+            memset(&views[i], 0, sizeof(Py_buffer));
+            continue;
+        }
+        if (get_buffer(args[i].obj, &views[i], args[i].writable, args[i].kind,
+                       args[i].name) != 0) {
+            release_buffers(views, i);
+            return -1;
+        }
+        if (args[i].size != ANY_LENGTH
+                && check_len(&views[i], args[i].size, args[i].name) != 0) {
+            release_buffers(views, i + 1);
+            return -1;
+        }
     }
     return 0;
 }

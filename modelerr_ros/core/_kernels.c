@@ -65,18 +65,15 @@ recurse(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "OOnnn", &oa, &oz, &c, &n_samp, &d)) {
         return NULL;
     }
-    Py_buffer a, z;
-    if (get_buffer(oa, &a, 0, 'd', "A") != 0) {
-        return NULL;
-    }
-    if (get_buffer(oz, &z, 1, 'd', "Z") != 0) {
-        PyBuffer_Release(&a);
-        return NULL;
-    }
+    Py_buffer v[2];
+    const ArrayArg arg[2] = {{oa, "A", 'd', 0, 0, d * d}, {oz, "Z", 'd', 1, 0, c * n_samp * d}};
     PyObject *ret = NULL;
-    if (check_len(&a, d * d, "A") == 0 && check_len(&z, c * n_samp * d, "Z") == 0) {
-        const double *A = (const double *)a.buf;
-        double *Z = (double *)z.buf;
+    if (get_buffers(arg, v, 2) != 0) {
+        return NULL;
+    }
+    {
+        const double *A = (const double *)v[0].buf;
+        double *Z = (double *)v[1].buf;
         Py_BEGIN_ALLOW_THREADS
         for (Py_ssize_t k = 0; k < c; k++) {
             double *zk = Z + k * n_samp * d;
@@ -97,8 +94,7 @@ recurse(PyObject *self, PyObject *args)
         ret = Py_None;
         Py_INCREF(ret);
     }
-    PyBuffer_Release(&a);
-    PyBuffer_Release(&z);
+    release_buffers(v, 2);
     return ret;
 }
 
@@ -295,26 +291,21 @@ sensitivity(PyObject *self, PyObject *args)
                           &os0, &n_samp, &n, &r, &m, &q_all, &n_ent)) {
         return NULL;
     }
-    PyObject *objs[9] = {om, og, oh, oc, ox, ou, ocols, os, os0};
-    const char *names[9] = {"M", "G", "H", "C", "X", "U", "cols", "S", "s0"};
-    const char kinds[9] = {'d', 'd', 'd', 'd', 'd', 'd', 'q', 'd', 'd'};
-    Py_ssize_t sizes[9] = {n * n, n_ent * n * n, n_ent * n * r, m * n, n_samp * n, n_samp * r,
-                           n_ent, n_samp * m * q_all, n_ent * n};
     Py_buffer v[9];
-    int got = 0;
+    const int got = 9;
     PyObject *ret = NULL;
     if (n_samp < 0 || n < 0 || r < 0 || m < 0 || q_all < 0 || n_ent < 0) {
         PyErr_SetString(PyExc_ValueError, "sizes must be >= 0");
         return NULL;
     }
-    for (; got < 9; got++) {
-        if (get_buffer(objs[got], &v[got], got >= 7, kinds[got], names[got]) != 0) {
-            goto done;
-        }
-        if (check_len(&v[got], sizes[got], names[got]) != 0) {
-            got++;
-            goto done;
-        }
+    const ArrayArg arg[9] = {
+        {om, "M", 'd', 0, 0, n * n}, {og, "G", 'd', 0, 0, n_ent * n * n},
+        {oh, "H", 'd', 0, 0, n_ent * n * r}, {oc, "C", 'd', 0, 0, m * n},
+        {ox, "X", 'd', 0, 0, n_samp * n}, {ou, "U", 'd', 0, 0, n_samp * r},
+        {ocols, "cols", 'q', 0, 0, n_ent}, {os, "S", 'd', 1, 0, n_samp * m * q_all},
+        {os0, "s0", 'd', 1, 0, n_ent * n}};
+    if (get_buffers(arg, v, 9) != 0) {
+        return NULL;
     }
     const double *M = (const double *)v[0].buf, *G = (const double *)v[1].buf;
     const double *H = (const double *)v[2].buf, *C = (const double *)v[3].buf;
@@ -353,9 +344,7 @@ sensitivity(PyObject *self, PyObject *args)
     ret = Py_None;
     Py_INCREF(ret);
 done:
-    for (int i = 0; i < got; i++) {
-        PyBuffer_Release(&v[i]);
-    }
+    release_buffers(v, got);
     return ret;
 }
 
@@ -442,15 +431,8 @@ terms(PyObject *self, PyObject *args)
                           &o[14], &n_all, &n, &r, &m, &q_all, &n_ent, &nv, &settle)) {
         return NULL;
     }
-    const char *names[15] = {"M", "P", "V", "z0", "C", "D", "U", "Y", "ow", "G", "H", "cols",
-                             "direct", "A", "b"};
-    const char kinds[15] = {'d', 'd', 'd', 'd', 'd', 'd', 'd', 'd', 'd', 'd', 'd', 'q', 'q',
-                            'd', 'd'};
-    Py_ssize_t sizes[15] = {n * n, n * nv, n_all * nv, n, m * n, m * r, n_all * r, n_all * m, m,
-                            n_ent * n * n, n_ent * n * r, n_ent, 3 * q_all, q_all * q_all,
-                            q_all};
     Py_buffer v[15];
-    int got = 0;
+    const int got = 15;
     PyObject *ret = NULL;
     double *work = NULL;
     unsigned char *use = NULL;
@@ -458,14 +440,17 @@ terms(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "sizes must be >= 0 (n >= 1)");
         return NULL;
     }
-    for (; got < 15; got++) {
-        if (get_buffer(o[got], &v[got], got >= 13, kinds[got], names[got]) != 0) {
-            goto done;
-        }
-        if (check_len(&v[got], sizes[got], names[got]) != 0) {
-            got++;
-            goto done;
-        }
+    const ArrayArg arg[15] = {
+        {o[0], "M", 'd', 0, 0, n * n}, {o[1], "P", 'd', 0, 0, n * nv},
+        {o[2], "V", 'd', 0, 0, n_all * nv}, {o[3], "z0", 'd', 0, 0, n},
+        {o[4], "C", 'd', 0, 0, m * n}, {o[5], "D", 'd', 0, 0, m * r},
+        {o[6], "U", 'd', 0, 0, n_all * r}, {o[7], "Y", 'd', 0, 0, n_all * m},
+        {o[8], "ow", 'd', 0, 0, m}, {o[9], "G", 'd', 0, 0, n_ent * n * n},
+        {o[10], "H", 'd', 0, 0, n_ent * n * r}, {o[11], "cols", 'q', 0, 0, n_ent},
+        {o[12], "direct", 'q', 0, 0, 3 * q_all}, {o[13], "A", 'd', 1, 0, q_all * q_all},
+        {o[14], "b", 'd', 1, 0, q_all}};
+    if (get_buffers(arg, v, 15) != 0) {
+        return NULL;
     }
     const double *M = (const double *)v[0].buf, *Pm = (const double *)v[1].buf;
     const double *Vall = (const double *)v[2].buf, *z0 = (const double *)v[3].buf;
@@ -592,9 +577,7 @@ terms(PyObject *self, PyObject *args)
 done:
     PyMem_Free(work);
     PyMem_Free(use);
-    for (int i = 0; i < got; i++) {
-        PyBuffer_Release(&v[i]);
-    }
+    release_buffers(v, got);
     return ret;
 }
 

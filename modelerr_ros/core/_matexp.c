@@ -893,14 +893,6 @@ check_entries(Py_buffer *view, Py_ssize_t k, Py_ssize_t n, Py_ssize_t r)
     return 0;
 }
 
-static void
-release(Py_buffer **views, int count)
-{
-    for (int i = 0; i < count; i++) {
-        PyBuffer_Release(views[i]);
-    }
-}
-
 PyDoc_STRVAR(balance_doc,
 "balance(a, n, e)\n"
 "\n"
@@ -919,36 +911,30 @@ py_balance(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "n must be >= 1");
         return NULL;
     }
-    Py_buffer a, e;
-    if (get_buffer(oa, &a, 0, 'd', "a") != 0) {
+    Py_buffer v[2];
+    const ArrayArg arg[2] = {{oa, "a", 'd', 0, 0, n * n}, {oe, "e", 'd', 1, 0, n}};
+    if (get_buffers(arg, v, 2) != 0) {
         return NULL;
     }
-    if (get_buffer(oe, &e, 1, 'd', "e") != 0) {
-        PyBuffer_Release(&a);
-        return NULL;
-    }
-    Py_buffer *views[] = {&a, &e};
     PyObject *ret = NULL;
-    if (check_len(&a, n * n, "a") == 0 && check_len(&e, n, "e") == 0) {
-        if (!all_finite((const double *)a.buf, n * n)) {
-            PyErr_SetString(PyExc_ValueError, "a: every entry must be finite");
+    if (!all_finite((const double *)v[0].buf, n * n)) {
+        PyErr_SetString(PyExc_ValueError, "a: every entry must be finite");
+    }
+    else {
+        double *work = malloc(sizeof(double) * (size_t)(n * n + 3 * n));
+        if (!work) {
+            PyErr_NoMemory();
         }
         else {
-            double *work = malloc(sizeof(double) * (size_t)(n * n + 3 * n));
-            if (!work) {
-                PyErr_NoMemory();
-            }
-            else {
-                Py_BEGIN_ALLOW_THREADS
-                balance_core((const double *)a.buf, n, (double *)e.buf, work);
-                Py_END_ALLOW_THREADS
-                free(work);
-                ret = Py_None;
-                Py_INCREF(ret);
-            }
+            Py_BEGIN_ALLOW_THREADS
+            balance_core((const double *)v[0].buf, n, (double *)v[1].buf, work);
+            Py_END_ALLOW_THREADS
+            free(work);
+            ret = Py_None;
+            Py_INCREF(ret);
         }
     }
-    release(views, 2);
+    release_buffers(v, 2);
     return ret;
 }
 
@@ -972,38 +958,19 @@ py_expm(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "n must be >= 1");
         return NULL;
     }
-    Py_buffer a, sc, out;
-    int have_sc = osc != Py_None;
-    if (get_buffer(oa, &a, 0, 'd', "a") != 0) {
+    Py_buffer v[3];     /* a, scaling (None: balanced here), out */
+    const ArrayArg arg[3] = {{oa, "a", 'd', 0, 0, n * n}, {osc, "scaling", 'd', 0, 1, n},
+                             {oo, "out", 'd', 1, 0, n * n}};
+    if (get_buffers(arg, v, 3) != 0) {
         return NULL;
     }
-    if (have_sc && get_buffer(osc, &sc, 0, 'd', "scaling") != 0) {
-        PyBuffer_Release(&a);
-        return NULL;
-    }
-    if (get_buffer(oo, &out, 1, 'd', "out") != 0) {
-        PyBuffer_Release(&a);
-        if (have_sc) {
-            PyBuffer_Release(&sc);
-        }
-        return NULL;
-    }
-    PyObject *ret = NULL;
-    if (check_len(&a, n * n, "a") == 0 && (!have_sc || check_len(&sc, n, "scaling") == 0)
-            && check_len(&out, n * n, "out") == 0) {
-        int code;
-        Py_BEGIN_ALLOW_THREADS
-        code = expm_core((const double *)a.buf, n, have_sc ? (const double *)sc.buf : NULL,
-                         (double *)out.buf);
-        Py_END_ALLOW_THREADS
-        ret = code == MX_NOMEM ? PyErr_NoMemory() : PyLong_FromLong(code);
-    }
-    PyBuffer_Release(&a);
-    if (have_sc) {
-        PyBuffer_Release(&sc);
-    }
-    PyBuffer_Release(&out);
-    return ret;
+    int code;
+    Py_BEGIN_ALLOW_THREADS
+    code = expm_core((const double *)v[0].buf, n, (const double *)v[1].buf,
+                     (double *)v[2].buf);
+    Py_END_ALLOW_THREADS
+    release_buffers(v, 3);
+    return code == MX_NOMEM ? PyErr_NoMemory() : PyLong_FromLong(code);
 }
 
 PyDoc_STRVAR(pairs_doc,
@@ -1028,53 +995,26 @@ py_pairs(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "need n >= 1, r >= 0 and k >= 0");
         return NULL;
     }
-    int have_sc = osc != Py_None;
-    Py_buffer a, b, sc, ent, g, h;
-    Py_buffer *views[6];
-    int got = 0;
-    if (get_buffer(oa, &a, 0, 'd', "A") != 0) {
-        goto fail;
+    Py_buffer v[6];     /* A, B, scaling (None: unbalanced), entries, G, H */
+    const ArrayArg arg[6] = {
+        {oa, "A", 'd', 0, 0, n * n}, {ob, "B", 'd', 0, 0, n * r},
+        {osc, "scaling", 'd', 0, 1, n + r}, {oent, "entries", 'q', 0, 0, ANY_LENGTH},
+        {og, "G", 'd', 1, 0, k * n * n}, {oh, "H", 'd', 1, 0, k * n * r}};
+    if (get_buffers(arg, v, 6) != 0) {
+        return NULL;
     }
-    views[got++] = &a;
-    if (get_buffer(ob, &b, 0, 'd', "B") != 0) {
-        goto fail;
-    }
-    views[got++] = &b;
-    if (have_sc) {
-        if (get_buffer(osc, &sc, 0, 'd', "scaling") != 0) {
-            goto fail;
-        }
-        views[got++] = &sc;
-    }
-    if (get_buffer(oent, &ent, 0, 'q', "entries") != 0) {
-        goto fail;
-    }
-    views[got++] = &ent;
-    if (get_buffer(og, &g, 1, 'd', "G") != 0) {
-        goto fail;
-    }
-    views[got++] = &g;
-    if (get_buffer(oh, &h, 1, 'd', "H") != 0) {
-        goto fail;
-    }
-    views[got++] = &h;
-    if (check_len(&a, n * n, "A") != 0 || check_len(&b, n * r, "B") != 0
-            || (have_sc && check_len(&sc, n + r, "scaling") != 0)
-            || check_entries(&ent, k, n, r) != 0 || check_len(&g, k * n * n, "G") != 0
-            || check_len(&h, k * n * r, "H") != 0) {
-        goto fail;
+    if (check_entries(&v[3], k, n, r) != 0) {
+        release_buffers(v, 6);
+        return NULL;
     }
     int code;
     Py_BEGIN_ALLOW_THREADS
-    code = pairs_core((const double *)a.buf, (const double *)b.buf, dt, n, r,
-                      have_sc ? (const double *)sc.buf : NULL, (const int64_t *)ent.buf, k,
-                      (double *)g.buf, (double *)h.buf);
+    code = pairs_core((const double *)v[0].buf, (const double *)v[1].buf, dt, n, r,
+                      (const double *)v[2].buf, (const int64_t *)v[3].buf, k,
+                      (double *)v[4].buf, (double *)v[5].buf);
     Py_END_ALLOW_THREADS
-    release(views, got);
+    release_buffers(v, 6);
     return code == MX_NOMEM ? PyErr_NoMemory() : PyLong_FromLong(code);
-fail:
-    release(views, got);
-    return NULL;
 }
 
 PyDoc_STRVAR(zoh_doc,
@@ -1100,35 +1040,27 @@ py_zoh(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "need n >= 1, r >= 0 and k >= 0");
         return NULL;
     }
-    Py_buffer a, b, ent, ad, bid, bd, g, h;
-    Py_buffer *views[8];
-    int got = 0;
-    PyObject *objs[] = {oa, ob, oent, oad, obid, obd, og, oh};
-    Py_buffer *bufs[] = {&a, &b, &ent, &ad, &bid, &bd, &g, &h};
-    const char *names[] = {"A", "B", "entries", "Ad", "BId", "Bd", "G", "H"};
-    for (int i = 0; i < 8; i++) {
-        if (get_buffer(objs[i], bufs[i], i >= 3, i == 2 ? 'q' : 'd', names[i]) != 0) {
-            goto fail;
-        }
-        views[got++] = bufs[i];
+    Py_buffer v[8];
+    const ArrayArg arg[8] = {
+        {oa, "A", 'd', 0, 0, n * n}, {ob, "B", 'd', 0, 0, n * r},
+        {oent, "entries", 'q', 0, 0, ANY_LENGTH}, {oad, "Ad", 'd', 1, 0, n * n},
+        {obid, "BId", 'd', 1, 0, n * n}, {obd, "Bd", 'd', 1, 0, n * r},
+        {og, "G", 'd', 1, 0, k * n * n}, {oh, "H", 'd', 1, 0, k * n * r}};
+    if (get_buffers(arg, v, 8) != 0) {
+        return NULL;
     }
-    if (check_len(&a, n * n, "A") != 0 || check_len(&b, n * r, "B") != 0
-            || check_entries(&ent, k, n, r) != 0 || check_len(&ad, n * n, "Ad") != 0
-            || check_len(&bid, n * n, "BId") != 0 || check_len(&bd, n * r, "Bd") != 0
-            || check_len(&g, k * n * n, "G") != 0 || check_len(&h, k * n * r, "H") != 0) {
-        goto fail;
+    if (check_entries(&v[2], k, n, r) != 0) {
+        release_buffers(v, 8);
+        return NULL;
     }
     int code;
     Py_BEGIN_ALLOW_THREADS
-    code = zoh_core((const double *)a.buf, (const double *)b.buf, dt, n, r,
-                    (const int64_t *)ent.buf, k, (double *)ad.buf, (double *)bid.buf,
-                    (double *)bd.buf, (double *)g.buf, (double *)h.buf);
+    code = zoh_core((const double *)v[0].buf, (const double *)v[1].buf, dt, n, r,
+                    (const int64_t *)v[2].buf, k, (double *)v[3].buf, (double *)v[4].buf,
+                    (double *)v[5].buf, (double *)v[6].buf, (double *)v[7].buf);
     Py_END_ALLOW_THREADS
-    release(views, got);
+    release_buffers(v, 8);
     return code == MX_NOMEM ? PyErr_NoMemory() : PyLong_FromLong(code);
-fail:
-    release(views, got);
-    return NULL;
 }
 
 static PyMethodDef methods[] = {
