@@ -172,7 +172,11 @@ def test_kernel_refuses_bad_buffers(what, change, match):
     ((np.eye(2), np.zeros((3, 5, 2)), 3, 6, 2), 'Z: 36 values needed, 30 given'),
     ((np.eye(3), np.zeros((1, 4, 2)), 1, 4, 2), None),
     ((np.eye(2), np.zeros((1, 4, 2), dtype=np.int64), 1, 4, 2), 'Z: expected float64'),
-], ids=['Z too short', 'A larger than needed', 'Z as integers'])
+    # sizes whose product wraps round in 64 bits must not pass a short buffer
+    ((np.ones(1), np.zeros(0), 2 ** 32, 2 ** 32, 1), 'Z: the sizes given make more values'),
+    ((np.ones(1), np.zeros(4), 1, 4, -1), 'A: -1 values needed'),
+], ids=['Z too short', 'A larger than needed', 'Z as integers', 'sizes overflow',
+        'negative size'])
 def test_recurse_refuses_bad_buffers(args, match):
     if match is None:       # a longer buffer than the loops read is fine (only shorter is not)
         se._kernels.recurse(*args)
@@ -252,6 +256,8 @@ TERMS_BAD = [
     ('A read-only', lambda a: a.__setitem__(13, np.broadcast_to(0.0, (2, 2))),
      'A: expected a C-contiguous writable array'),
     ('no states', lambda a: a.__setitem__(16, 0), r'sizes must be >= 0 \(n >= 1\)'),
+    ('sizes overflow', lambda a: (a.__setitem__(15, 2 ** 44), a.__setitem__(21, 2 ** 20)),
+     'V: the sizes given make more values than an array can hold'),
 ]
 
 

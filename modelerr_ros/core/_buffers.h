@@ -65,6 +65,31 @@ check_len(Py_buffer *view, Py_ssize_t items, const char *name)
 /* the size of an argument whose length the caller checks itself (other negative sizes are
  * refused as "values needed") */
 #define ANY_LENGTH PY_SSIZE_T_MIN
+/* a size whose product does not fit in Py_ssize_t (refused as too large, see MUL) */
+#define TOO_LARGE (PY_SSIZE_T_MIN + 1)
+
+/*
+ * The product of two sizes, or TOO_LARGE when it does not fit (or either is TOO_LARGE), so
+ * that sizes given as huge numbers are refused instead of wrapping round to a small product
+ * that a short buffer would pass. A negative size stays negative (refused by check_len).
+ */
+static Py_ssize_t
+mul_size(Py_ssize_t a, Py_ssize_t b)
+{
+    if (a == TOO_LARGE || b == TOO_LARGE) {
+        return TOO_LARGE;
+    }
+    if (a < 0 || b < 0) {
+        return -1;
+    }
+    if (a != 0 && b > PY_SSIZE_T_MAX / a) {
+        return TOO_LARGE;
+    }
+    return a * b;
+}
+
+#define MUL(a, b) mul_size((a), (b))
+#define MUL3(a, b, c) mul_size(mul_size((a), (b)), (c))
 
 /*
  * One array argument of a call: the object, its name, its kind ('d' or 'q'), whether the
@@ -104,6 +129,12 @@ get_buffers(const ArrayArg *args, Py_buffer *views, int count)
         if (get_buffer(args[i].obj, &views[i], args[i].writable, args[i].kind,
                        args[i].name) != 0) {
             release_buffers(views, i);
+            return -1;
+        }
+        if (args[i].size == TOO_LARGE) {
+            PyErr_Format(PyExc_ValueError, "%s: the sizes given make more values than an "
+                         "array can hold", args[i].name);
+            release_buffers(views, i + 1);
             return -1;
         }
         if (args[i].size != ANY_LENGTH

@@ -66,7 +66,8 @@ recurse(PyObject *self, PyObject *args)
         return NULL;
     }
     Py_buffer v[2];
-    const ArrayArg arg[2] = {{oa, "A", 'd', 0, 0, d * d}, {oz, "Z", 'd', 1, 0, c * n_samp * d}};
+    const ArrayArg arg[2] = {{oa, "A", 'd', 0, 0, MUL(d, d)},
+                             {oz, "Z", 'd', 1, 0, MUL3(c, n_samp, d)}};
     PyObject *ret = NULL;
     if (get_buffers(arg, v, 2) != 0) {
         return NULL;
@@ -299,11 +300,11 @@ sensitivity(PyObject *self, PyObject *args)
         return NULL;
     }
     const ArrayArg arg[9] = {
-        {om, "M", 'd', 0, 0, n * n}, {og, "G", 'd', 0, 0, n_ent * n * n},
-        {oh, "H", 'd', 0, 0, n_ent * n * r}, {oc, "C", 'd', 0, 0, m * n},
-        {ox, "X", 'd', 0, 0, n_samp * n}, {ou, "U", 'd', 0, 0, n_samp * r},
-        {ocols, "cols", 'q', 0, 0, n_ent}, {os, "S", 'd', 1, 0, n_samp * m * q_all},
-        {os0, "s0", 'd', 1, 0, n_ent * n}};
+        {om, "M", 'd', 0, 0, MUL(n, n)}, {og, "G", 'd', 0, 0, MUL3(n_ent, n, n)},
+        {oh, "H", 'd', 0, 0, MUL3(n_ent, n, r)}, {oc, "C", 'd', 0, 0, MUL(m, n)},
+        {ox, "X", 'd', 0, 0, MUL(n_samp, n)}, {ou, "U", 'd', 0, 0, MUL(n_samp, r)},
+        {ocols, "cols", 'q', 0, 0, n_ent}, {os, "S", 'd', 1, 0, MUL3(n_samp, m, q_all)},
+        {os0, "s0", 'd', 1, 0, MUL(n_ent, n)}};
     if (get_buffers(arg, v, 9) != 0) {
         return NULL;
     }
@@ -441,13 +442,13 @@ terms(PyObject *self, PyObject *args)
         return NULL;
     }
     const ArrayArg arg[15] = {
-        {o[0], "M", 'd', 0, 0, n * n}, {o[1], "P", 'd', 0, 0, n * nv},
-        {o[2], "V", 'd', 0, 0, n_all * nv}, {o[3], "z0", 'd', 0, 0, n},
-        {o[4], "C", 'd', 0, 0, m * n}, {o[5], "D", 'd', 0, 0, m * r},
-        {o[6], "U", 'd', 0, 0, n_all * r}, {o[7], "Y", 'd', 0, 0, n_all * m},
-        {o[8], "ow", 'd', 0, 0, m}, {o[9], "G", 'd', 0, 0, n_ent * n * n},
-        {o[10], "H", 'd', 0, 0, n_ent * n * r}, {o[11], "cols", 'q', 0, 0, n_ent},
-        {o[12], "direct", 'q', 0, 0, 3 * q_all}, {o[13], "A", 'd', 1, 0, q_all * q_all},
+        {o[0], "M", 'd', 0, 0, MUL(n, n)}, {o[1], "P", 'd', 0, 0, MUL(n, nv)},
+        {o[2], "V", 'd', 0, 0, MUL(n_all, nv)}, {o[3], "z0", 'd', 0, 0, n},
+        {o[4], "C", 'd', 0, 0, MUL(m, n)}, {o[5], "D", 'd', 0, 0, MUL(m, r)},
+        {o[6], "U", 'd', 0, 0, MUL(n_all, r)}, {o[7], "Y", 'd', 0, 0, MUL(n_all, m)},
+        {o[8], "ow", 'd', 0, 0, m}, {o[9], "G", 'd', 0, 0, MUL3(n_ent, n, n)},
+        {o[10], "H", 'd', 0, 0, MUL3(n_ent, n, r)}, {o[11], "cols", 'q', 0, 0, n_ent},
+        {o[12], "direct", 'q', 0, 0, MUL(3, q_all)}, {o[13], "A", 'd', 1, 0, MUL(q_all, q_all)},
         {o[14], "b", 'd', 1, 0, q_all}};
     if (get_buffers(arg, v, 15) != 0) {
         return NULL;
