@@ -256,7 +256,9 @@ TERMS_BAD = [
     ('A read-only', lambda a: a.__setitem__(13, np.broadcast_to(0.0, (2, 2))),
      'A: expected a C-contiguous writable array'),
     ('no states', lambda a: a.__setitem__(16, 0), r'sizes must be >= 0 \(n >= 1\)'),
-    ('sizes overflow', lambda a: (a.__setitem__(15, 2 ** 44), a.__setitem__(21, 2 ** 20)),
+    # 2**62 samples of 2 values: 2**63, one more than a 64-bit size holds
+    ('sizes overflow', lambda a: (a.__setitem__(1, np.zeros(6)), a.__setitem__(21, 2),
+                                  a.__setitem__(15, 2 ** 62)),
      'V: the sizes given make more values than an array can hold'),
 ]
 
