@@ -33,6 +33,7 @@ Reductions:
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 import threading
 import time
 from typing import Callable
@@ -40,7 +41,7 @@ from typing import Callable
 import numpy as np
 import numpy.typing as npt
 
-from .errors import InfeasibleError, SolverError
+from .errors import DataError, InfeasibleError, ShapeError, SolverError
 
 METHODS = ('generation', 'full', 'heuristic')
 _HIGHS_OPTIONS = {'primal_feasibility_tolerance': 1e-9, 'dual_feasibility_tolerance': 1e-9,
@@ -110,6 +111,13 @@ def _solve(a: np.ndarray, ub: np.ndarray) -> np.ndarray:
     big = a.max(axis=1)
     A = -(a / big[:, None])
     rhs = -1.0 / big
+    # HiGHS's feasibility tolerances are absolute (1e-9): when the tolerances (and so the
+    # right-hand sides) are far from 1, solve for tau / s instead, s a power of two near the
+    # largest right-hand side (exact), so that the solver sees a problem of unit scale
+    s = _unit_scale(float(-rhs.min()))
+    if s != 1.0:
+        rhs = rhs / s
+        ub = ub / s
     if BACKEND not in BACKENDS:
         raise ValueError(f'LP backend {BACKEND!r} is unknown: use one of {BACKENDS}')
     hs = None if BACKEND == 'linprog' else _highspy()
@@ -123,7 +131,35 @@ def _solve(a: np.ndarray, ub: np.ndarray) -> np.ndarray:
                               'tolerances are too small for the data; raise the upper bounds')
     if status != 0 or x is None:
         raise SolverError(f'HiGHS failed on the tolerance LP (status {status}: {message})')
-    return np.maximum(np.asarray(x, dtype=float), 0.0)
+    return np.maximum(np.asarray(x, dtype=float), 0.0) * s
+
+
+# the LP is rescaled when its largest right-hand side lies outside [2^-10, 2^10]: inside, the
+# solver's absolute tolerances cost at most 1e-6 of the objective and the answer stays what
+# it has always been; outside, the scale is brought to 1
+SCALE_BAND = 10
+
+
+def _unit_scale(top: float) -> float:
+    """Return 1, or the power of two nearest ``top`` when it is outside the band."""
+    if not (math.isfinite(top) and top > 0.0):
+        return 1.0
+    e = math.log2(top)
+    return 1.0 if abs(e) <= SCALE_BAND else 2.0 ** round(e)
+
+
+def _bump(low: float) -> float:
+    """
+    Return ``1 / low``, the factor that lifts the LP's answer onto its tightest row.
+
+    ``low`` is the smallest ``a . tau`` of the rows; 0 (or less) means the solver's answer
+    meets no row at all, which only a badly scaled problem gives.
+    """
+    if not low > 0.0:
+        raise SolverError('the tolerance LP is too badly scaled for the solver (its answer '
+                          'meets no row): check the cost weights and the residuals for '
+                          'values that differ by more than about 1e12')
+    return 1.0 / low
 
 
 def _highspy():
@@ -310,8 +346,11 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     coef = np.asarray(coef, dtype=float)
     b = np.asarray(b, dtype=float)
     F = np.asarray(cost, dtype=float)
+    if coef.ndim != 2:
+        raise ShapeError('coef', ('R', 'Q'), coef.shape, 'one row of coefficients per residual')
     R, Q = coef.shape
     G = np.full(Q, np.inf) if upper is None else np.asarray(upper, dtype=float)
+    _check_inputs(coef, b, F, G, batch, row_label)
     ub = G * F
     pos = np.flatnonzero(b > 0)
     if pos.size == 0:
@@ -350,7 +389,7 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     if method != 'heuristic':
         low = float(lhs.min())
         if low < 1.0:
-            bump = 1.0 / low
+            bump = _bump(low)
             tau = tau * bump
             lhs = lhs * bump
     t = tau / F
@@ -367,6 +406,41 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
                     rows_positive=int(pos.size), rows_used=int(len(used)), rows_active=active,
                     iterations=1, seconds=time.perf_counter() - t0, method=method,
                     bump=bump, outside=outside)
+
+
+def _check_inputs(coef: np.ndarray, b: np.ndarray, F: np.ndarray, G: np.ndarray,
+                  batch: int | None, row_label: Callable[[int], str] | None) -> None:
+    """
+    Refuse inputs the LP cannot take, naming the first bad value.
+
+    The coefficients of the rows with ``b > 0`` must be finite and >= 0 (one pass: their sum
+    and minimum; only when those say so are the rows looked at), the cost weights finite and
+    > 0, the upper bounds >= 0 (inf: none) and the batch, when given, >= 1.
+    """
+    R, Q = coef.shape
+    for name, arr, shape in (('b', b, (R,)), ('cost', F, (Q,)), ('upper', G, (Q,))):
+        if arr.shape != shape:
+            raise ShapeError(name, shape, arr.shape, f'the coefficients have {R} rows, {Q} '
+                             'columns')
+    bad = np.flatnonzero(~(np.isfinite(F) & (F > 0)))
+    if bad.size:
+        raise ValueError(f'cost weight {bad[0]} is {float(F[bad[0]])!r}: every weight must be '
+                         'finite and > 0')
+    bad = np.flatnonzero(~(G >= 0))
+    if bad.size:
+        raise ValueError(f'upper bound {bad[0]} is {float(G[bad[0]])!r}: give a bound >= 0, or '
+                         'inf for none')
+    if batch is not None and int(batch) < 1:
+        raise ValueError(f'batch {batch!r} must be >= 1 rows per round (or None)')
+    if not R or (np.isfinite(coef.sum()) and coef.min() >= 0.0):
+        return
+    rows = np.flatnonzero((~np.isfinite(coef) | (coef < 0)).any(axis=1) & (b > 0))
+    if rows.size:
+        i = int(rows[0])
+        where = row_label(i) if row_label else f'row {i}'
+        raise DataError(f'the LP coefficients at {where} are {coef[i].tolist()}: every '
+                        'coefficient must be finite and >= 0 (non-finite sensitivities come '
+                        'from an unstable or diverging model, or non-finite data)')
 
 
 def _infeasible(where: str, residual: float, count: int, all_zero: bool) -> str:
@@ -613,7 +687,7 @@ def generate(apply: Callable[..., list], cost: np.ndarray, ub: np.ndarray,
     tau0 = tau
     low = min(apply(RowBlock.lowest, tau))
     if low < 1.0:
-        bump = 1.0 / low
+        bump = _bump(low)
         tau = tau * bump
     t = tau / F
     fin = apply(RowBlock.finish, tau0, bump, t)
