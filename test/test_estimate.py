@@ -361,4 +361,3 @@ def test_a_correction_the_model_cannot_take_is_refused(what, entry, value, match
     small[model.entry_names.index('M_q')] = -0.01       # more pitch damping: still stable
     ok = corrected_model(model, small)
     np.testing.assert_array_equal(ok.nominal_values, model.nominal_values + small)
-
