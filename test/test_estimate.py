@@ -344,8 +344,11 @@ def test_new_record_warmup_must_be_a_whole_number(bad):
 BAD_CORRECTIONS = [
     # M_alpha (q row, alpha column) turned positive enough: the short-period mode diverges
     ('unstable', 'M_alpha', 40.0, r'makes the model unstable \(.*real part .* > 0'),
-    ('not finite', 'X_V', np.inf, r'makes the model unstable \(A\[0, 0\] is not finite\)'),
-    ('nan', 'M_de', np.nan, r'makes the model unstable \(B\[3, 0\] is not finite\)'),
+    ('not finite', 'X_V', np.inf, r'makes the model unstable \(A\[0, 0\] = inf, not finite\)'),
+    ('nan', 'M_de', np.nan, r'makes the model unstable \(B\[3, 0\] = nan, not finite\)'),
+    # finite but past what a model file may hold: its discretisation would be NaN
+    ('huge', 'M_de', 1e300, r'\(B\[3, 0\] = 1e\+300, larger than 1e\+12 in magnitude\)'),
+    ('huge and stable', 'X_V', -1e300, r'\(A\[0, 0\] = -1e\+300, larger than 1e\+12'),
 ]
 
 

@@ -21,6 +21,7 @@ Both paths stay in the package: the NumPy one runs where no compiler was found a
 from conftest import random_input
 from modelerr_ros.core import records, sensitivity as se
 from modelerr_ros.core.correction import normal_terms
+from modelerr_ros.core.errors import ShapeError
 from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.core.records import write_record_csv
 from modelerr_ros.core.solver import estimate, EstimateOptions
@@ -389,3 +390,27 @@ def test_csv_reader_takes_the_kernel_and_equals_the_row_reader(tmp_path, monkeyp
     np.testing.assert_array_equal(got.time, ref[:, 0])
     np.testing.assert_array_equal(got.u, ref[:, 1:1 + r])
     np.testing.assert_array_equal(got.y, ref[:, 1 + r:])
+
+
+# (id, keyword changes, message): least_squares_terms refuses shapes the kernel would
+# otherwise read as the leading part of a larger array
+LST_BAD = [
+    ('x0 too long', {'x0': np.zeros(6)}, r'x0 has shape \(6,\), expected \(5,\)'),
+    ('output weights too short', {'output_weights': [1.0, 2.0]},
+     r'output_weights has shape \(2,\), expected \(3,\)'),
+    ('gain of another size', {'gain': np.zeros((5, 2))},
+     r'observer gain L has shape \(5, 2\), expected \(5, 3\)'),
+    ('discretisation of another model', {'disc': 'other'}, r'Ad has shape \(4, 4\)'),
+]
+
+
+@pytest.mark.parametrize('what, change, match', LST_BAD, ids=[b[0] for b in LST_BAD])
+def test_least_squares_terms_refuse_wrong_shapes(what, change, match):
+    model = f16.f16_model()
+    rec, _ = f16.simulate(duration=20.0, seed=1, model=model)
+    kw = {'disc': model.discretize(), **change}
+    if kw['disc'] == 'other':
+        kw['disc'] = _random_model(3).discretize()
+    disc = kw.pop('disc')
+    with pytest.raises(ShapeError, match=match):
+        se.least_squares_terms(model, disc, rec.u, rec.y, **kw)

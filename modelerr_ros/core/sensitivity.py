@@ -468,6 +468,15 @@ def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLi
     if _kernels is None or n == 0 or U.shape != (N, model.r) or Y.shape != (N, m):
         return None
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
+    # the kernel reads only as much of each array as the sizes say: wrong shapes must not
+    # pass as the leading part of a larger array
+    K = model.dynamic_index.size
+    for what, arr, shape in (('x0', z0, (n,)), ('Ad', disc.Ad, (n, n)),
+                             ('Bd', disc.Bd, (n, model.r)), ('G', disc.G, (K, n, n))):
+        if arr.shape != shape:
+            raise ShapeError(what, shape, arr.shape, f'model {model.name!r} has {n} states')
+    if output_weights is not None and np.shape(output_weights) != (m,):
+        raise ShapeError('output_weights', (m,), np.shape(output_weights), 'one per output')
     C, D = model.C, model.D
     if gain is None:
         M, G, P, V = disc.Ad, disc.G, disc.Bd, U
@@ -477,6 +486,8 @@ def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLi
         if not np.isfinite(Y).all():
             return None
         L = np.asarray(gain, dtype=float)
+        if L.shape != (n, m):
+            raise ShapeError('observer gain L', (n, m), L.shape)
         M = disc.Ad - L @ C
         # the predictor's state is driven by [u, y]: x(p+1) = M x(p) + (Bd - L D) u + L y
         P = np.concatenate([disc.Bd - L @ D, L], axis=1)

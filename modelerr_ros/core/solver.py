@@ -21,6 +21,7 @@ One function, :func:`estimate`, serves the CLI, the streaming estimator and the 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
+import math
 import time
 from typing import Any, Callable, Sequence
 
@@ -33,7 +34,7 @@ from .estimate import (
 )
 from .initial import estimate_x0
 from .lp import METHODS, solve_tolerances
-from .model import check_stable, LinearModel
+from .model import check_stable, LinearModel, MAX_ABS
 from .records import Record
 from .sensitivity import least_squares_terms, Sensitivities, sensitivities
 
@@ -230,16 +231,20 @@ def corrected_model(model: LinearModel, c: np.ndarray) -> LinearModel:
     """
     Return ``model`` with the constant correction ``c``; refuse one that makes it unstable.
 
-    Only what the correction changes is checked again: the four matrices (finite) and the
-    stability; the rest is the nominal model's (checked where it was made).
+    Only what the correction changes is checked again: the four matrices (finite, within
+    the magnitude a model file may have) and the stability; the rest is the nominal model's
+    (checked where it was made).
     """
     current = model.with_correction(c)
     try:
         for key in ('A', 'B', 'C', 'D'):
             arr = getattr(current, key)
-            if not np.isfinite(arr).all():
-                bad = np.argwhere(~np.isfinite(arr))[0]
-                raise ModelError(f'{key}{bad.tolist()} is not finite')
+            if not (np.isfinite(arr).all() and np.abs(arr).max(initial=0.0) <= MAX_ABS):
+                bad = np.argwhere(~(np.abs(arr) <= MAX_ABS))[0]
+                v = float(arr[tuple(bad)])
+                raise ModelError(f'{key}{bad.tolist()} = {v:.6g}, ' + (
+                    'not finite' if not math.isfinite(v) else
+                    f'larger than {MAX_ABS:g} in magnitude'))
         check_stable(current)
     except ModelError as exc:
         raise ModelError(f'the constant correction makes the model unstable ({exc}); '
