@@ -639,6 +639,25 @@ entry_col(const int64_t *entries, Py_ssize_t q, Py_ssize_t n)
 }
 
 /*
+ * The power p of two that brings |value| 2^p to a quarter to a half of norm
+ * (frechet._direction_shift): with norm in [2^(e - 1), 2^e), |value| 2^p is in
+ * [2^(e - 2), 2^(e - 1)) (e = 1 when norm is 0); 0 for a zero or non-finite value.
+ */
+static int
+direction_shift(double value, double norm)
+{
+    if (value == 0.0 || !isfinite(value)) {
+        return 0;
+    }
+    int ev, en = 1;
+    frexp(value, &ev);
+    if (norm > 0.0 && isfinite(norm)) {
+        frexp(norm, &en);
+    }
+    return en - ev - 1;
+}
+
+/*
  * G (k, n, n), H (k, n, r) <- the derivatives of (Ad, Bd) for k A or B entries
  * (frechet.zoh_derivatives; sc: its scaling, n + r powers of two, or NULL for none).
  * entries: k triples (kind 0 = A or 1 = B, row, col).
@@ -682,19 +701,11 @@ pairs_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize
         }
     }
 
-    /* step 2: one scaling 2^-s for the stack (frechet.expm_batch) from the largest 1-norm of
-       a pair: its columns are X's, and E_j's single entry on top of X's column */
-    double norm = norm1(X, d);
-    for (Py_ssize_t q = 0; q < k; q++) {
-        const Py_ssize_t row = (Py_ssize_t)entries[3 * q + 1], c = entry_col(entries, q, n);
-        double sum = fabs(dt / sc[row] * sc[c]);
-        for (Py_ssize_t i = 0; i < d; i++) {
-            sum += fabs(X[i * d + c]);
-        }
-        if (sum > norm) {
-            norm = sum;
-        }
-    }
+    /* step 2: one scaling 2^-s for the stack (frechet.expm_batch) from X's 1-norm alone: the
+       error of the Pade approximant's Frechet derivative is X's, whatever the size of E_j
+       (each E_j is brought to a quarter to a half of that norm by a power of two in step 4,
+       frechet._direction_shift) */
+    const double norm = norm1(X, d);
     if (!all_finite(X, dd) || !isfinite(norm)) {
         code = MX_NONFINITE;
         goto done;
@@ -756,7 +767,11 @@ pairs_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize
         for (Py_ssize_t i = 0; i < dd; i++) {
             Q[i] = 0.0;
         }
-        Q[row * d + c] = dt / sc[row] * sc[c] * f;
+        /* E_j times 2^p (exact; the derivative is linear in E_j), divided out at the end */
+        const double ej = dt / sc[row] * sc[c];
+        const int p = direction_shift(ej, norm);
+        const double unshift = ldexp(1.0, -p);
+        Q[row * d + c] = ldexp(ej, p) * f;
         /* the powers: A2 = A A, A4 = A2 A2, A6 = A4 A2 */
         matmul2(X, Q, Q, X, Q2, d);
         matmul2(X2, Q2, Q2, X2, Q4, d);
@@ -790,10 +805,10 @@ pairs_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize
         /* undo the balancing, L_ij * sc_i / sc_j, split into G and H */
         for (Py_ssize_t i = 0; i < n; i++) {
             for (Py_ssize_t j = 0; j < n; j++) {
-                G[(q * n + i) * n + j] = Qr[i * d + j] * sc[i] / sc[j];
+                G[(q * n + i) * n + j] = Qr[i * d + j] * sc[i] / sc[j] * unshift;
             }
             for (Py_ssize_t j = 0; j < r; j++) {
-                H[(q * n + i) * r + j] = Qr[i * d + n + j] * sc[i] / sc[n + j];
+                H[(q * n + i) * r + j] = Qr[i * d + n + j] * sc[i] / sc[n + j] * unshift;
             }
         }
     }

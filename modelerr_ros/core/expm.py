@@ -71,6 +71,7 @@ def _error_coefficient(m: int) -> float:
 _B = {m: _pade_coefficients(m) for m in THETA}
 _LOG2_COEFF = {m: math.log2(_error_coefficient(m)) for m in THETA}
 BALANCE_SWEEPS = 4
+_TINY = np.finfo(float).tiny    # the smallest normal number
 
 
 @functools.lru_cache(maxsize=32)
@@ -250,12 +251,24 @@ def _exp_divided_difference(x: np.ndarray, h: np.ndarray) -> np.ndarray:
 
     ``x`` are the diagonal entries (scaled), ``h`` their consecutive differences; the form
     ``exp((x1 + x2) / 2) sinh(h / 2) / (h / 2)`` has no cancellation when they are close
-    (Higham, Functions of Matrices, eq. 10.42).
+    (Higham, Functions of Matrices, eq. 10.42). Far apart it overflows or underflows: past
+    ``|h| / 2 ~ 710`` sinh is inf (times an exp(mid) of 0: NaN), and an exp(mid) below the
+    smallest normal number loses what sinh would restore. There the difference is taken
+    directly, as ``exp(max(x1, x2)) (1 - exp(-|h|)) / |h|`` (the same quotient, with no
+    ``inf - inf``), which has no cancellation either once ``|h| > 2``; wherever the sinh
+    form is a finite normal number it is kept, bit for bit.
     """
     mid = 0.5 * (x[:-1] + x[1:])
     half = 0.5 * h
     safe = np.where(half == 0.0, 1.0, half)
-    return np.exp(mid) * np.where(half == 0.0, 1.0, np.sinh(safe) / safe)
+    with np.errstate(over='ignore', under='ignore', invalid='ignore'):
+        out = np.exp(mid) * np.where(half == 0.0, 1.0, np.sinh(safe) / safe)
+        bad = ~(np.isfinite(out) & (out >= _TINY)) & (np.abs(half) > 1.0)
+        if bad.any():
+            top = np.maximum(x[:-1], x[1:])[bad]
+            gap = np.abs(h[bad])
+            out[bad] = np.exp(top) * -np.expm1(-gap) / gap
+    return out
 
 
 def expm(a: npt.ArrayLike, scaling: np.ndarray | None = None) -> np.ndarray:
@@ -279,7 +292,9 @@ def expm(a: npt.ArrayLike, scaling: np.ndarray | None = None) -> np.ndarray:
         higher degree or one more squaring).
 
     """
-    a = np.array(a, dtype=float)
+    # a C-ordered copy: the compiled path takes C-contiguous buffers only (a transposed or
+    # Fortran-ordered input would be refused there)
+    a = np.array(a, dtype=float, order='C')
     if a.ndim != 2 or a.shape[0] != a.shape[1]:
         raise ValueError(f'expm needs a square matrix, got shape {a.shape}')
     n = a.shape[0]

@@ -49,15 +49,30 @@ PADE_13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0,
            33522128640.0, 1323241920.0, 40840800.0, 960960.0, 16380.0, 182.0, 1.0)
 
 
-def expm_batch(X: npt.ArrayLike) -> np.ndarray:
+def expm_batch(X: npt.ArrayLike, norm: float | None = None) -> np.ndarray:
     """
     Return ``exp`` of every matrix of a stack ``X`` (k, d, d), all with one scaling.
 
     Higham's 2005 scaling and squaring: the degree-13 Pade approximant of ``X / 2^s``, ``s``
-    the smallest power of two that brings the largest 1-norm in the stack to at most 5.37,
-    then ``s`` squarings; every step is one batched product for the whole stack. For
-    matrices of one scale (as :func:`zoh_derivatives` gives it) the common scaling is the one
-    each would get alone.
+    the smallest power of two that brings the largest 1-norm in the stack (or ``norm``) to
+    at most 5.37, then ``s`` squarings; every step is one batched product for the whole
+    stack. For matrices of one scale the common scaling is the one each would get alone.
+
+    Parameters
+    ----------
+    X : array_like, shape (k, d, d)
+        The stack of real matrices.
+    norm : float, optional
+        The 1-norm that chooses the scaling instead of the stack's largest.
+        :func:`zoh_derivatives` gives that of ``X`` in the pairs ``[[X, E], [0, X]]``: the
+        error of the Pade approximant's Frechet derivative depends on ``X`` alone (Al-Mohy
+        and Higham, SIAM J. Matrix Anal. Appl. 30, 2009), not on the size of ``E``.
+
+    Returns
+    -------
+    ndarray, shape (k, d, d)
+        The exponentials.
+
     """
     A = np.array(X, dtype=float)
     if A.ndim != 3 or A.shape[1] != A.shape[2]:
@@ -68,7 +83,8 @@ def expm_batch(X: npt.ArrayLike) -> np.ndarray:
         return np.broadcast_to(np.eye(d), A.shape).copy()
     if not np.all(np.isfinite(A)):
         raise ValueError('expm_batch: every matrix must be finite')
-    norm = float(np.abs(A).sum(axis=1).max())
+    if norm is None:
+        norm = float(np.abs(A).sum(axis=1).max())
     s = max(0, math.ceil(math.log2(norm / THETA_13))) if norm > THETA_13 else 0
     if s:
         A *= 2.0 ** -s
@@ -125,17 +141,43 @@ def zoh_derivatives(A: np.ndarray, B: np.ndarray, dt: float,
     X[:, :n, n:d] = B * dt
     X[:, d:d + n, d:d + n] = A * dt
     X[:, d:d + n, d + n:] = B * dt
-    for j, (mat, row, col) in enumerate(entries):
-        X[j, row, d + (col if mat == 'A' else n + col)] = dt
+    cols = [d + (col if mat == 'A' else n + col) for mat, _, col in entries]
+    for j, (_, row, _) in enumerate(entries):
+        X[j, row, cols[j]] = dt
     if scaling is not None:
         sc = np.tile(np.asarray(scaling, dtype=float), 2)
         X = X / sc[None, :, None] * sc[None, None, :]
-    E = expm_batch(X)
+    # the scaling from X's 1-norm alone (the pair's Pade error is X's), and every direction
+    # E_j brought by a power of two 2^p_j to between a quarter and a half of that norm: the
+    # derivative is linear in E_j, so the result divided by 2^p_j is the same to rounding,
+    # whatever the balancing made of the entry (a tiny A entry balanced to a huge E_j set s
+    # for the whole stack and left nothing of X)
+    norm = float(np.abs(X[0, :d, :d]).sum(axis=0).max()) if k else 0.0
+    shift = np.zeros(k)
+    for j, (_, row, _) in enumerate(entries):
+        shift[j] = _direction_shift(float(X[j, row, cols[j]]), norm)
+        X[j, row, cols[j]] *= 2.0 ** shift[j]
+    E = expm_batch(X, norm)
     L = E[:, :d, d:]
     if scaling is not None:
         sd = np.asarray(scaling, dtype=float)
         L = L * sd[None, :, None] / sd[None, None, :]
+    L = L * np.exp2(-shift)[:, None, None]
     return L[:, :n, :n].copy(), L[:, :n, n:].copy()
+
+
+def _direction_shift(value: float, norm: float) -> int:
+    """
+    Return the power p of two that brings ``|value| 2^p`` to a quarter to a half of ``norm``.
+
+    With ``norm`` in ``[2^(e - 1), 2^e)``, ``|value| 2^p`` is in ``[2^(e - 2), 2^(e - 1))``
+    (e = 1 when ``norm`` is 0 or not finite); p is 0 for a zero or non-finite value (left to
+    :func:`expm_batch`'s own checks). ``_matexp.c`` (direction_shift) computes the same.
+    """
+    if value == 0.0 or not math.isfinite(value):
+        return 0
+    target = math.frexp(norm)[1] if norm > 0.0 and math.isfinite(norm) else 1
+    return target - math.frexp(value)[1] - 1
 
 
 def _pairs_c(A: np.ndarray, B: np.ndarray, dt: float, entries: Sequence[tuple[str, int, int]],
