@@ -14,10 +14,11 @@
 
 """The numpy matrix exponential against scipy's, closed forms and exact finite sums."""
 
+import decimal
 from fractions import Fraction
 import math
 
-from modelerr_ros.core.expm import balanced, expm, pade_structure
+from modelerr_ros.core.expm import _exp_divided_difference, balanced, expm, pade_structure
 from modelerr_ros.core.model import load_model, model_from_dict
 from modelerr_ros.examples import f16
 import numpy as np
@@ -224,3 +225,128 @@ def test_discretize_equals_scipy_discretization(source):
     for got, want in ((disc.Ad, Ad), (disc.BId, BId), (disc.Bd, Bd), (disc.G, G), (disc.H, H)):
         # the same algorithm: rounding only, far inside the project's 1e-9 for results
         np.testing.assert_allclose(got, want, rtol=RTOL, atol=RTOL * np.max(np.abs(want)))
+
+
+# ----------------------------------------------------------------- far-apart diagonal entries
+
+
+def _decimal_divided_difference(x1, x2):
+    """(e^x2 - e^x1) / (x2 - x1) in 60-digit decimal arithmetic, rounded once (the reference)."""
+    with decimal.localcontext() as ctx:
+        ctx.prec = 60
+        a, b = decimal.Decimal(x1), decimal.Decimal(x2)
+        return float((b.exp() - a.exp()) / (b - a))
+
+
+# (id, x1, x2): the sinh form overflows (|h| / 2 > 710) or its exp(mid) underflows
+FAR_APART = [
+    ('fast-pole-and-slow', -2000.0, -1.0),
+    ('fast-pole-and-integrator', -1e4, 0.0),
+    ('very-fast-pole', -1e6, 0.0),
+    ('mid-underflows', -1500.0, -100.0),          # sinh(700) finite, exp(-800) = 0
+    ('near-overflow', -1420.0, 709.0),            # sinh inf, exp(mid) finite: was inf
+    ('reversed', 0.0, -3000.0),
+    ('both-underflow', -5000.0, -2000.0),         # 0 is the nearest double
+    ('overflows', 800.0, 2500.0),                 # the quotient itself overflows: inf
+]
+
+
+@pytest.mark.parametrize('x1, x2', [(a, b) for _, a, b in FAR_APART],
+                         ids=[i for i, _, _ in FAR_APART])
+def test_divided_difference_of_far_apart_entries(x1, x2):
+    got = _exp_divided_difference(np.array([x1, x2]), np.array([x2 - x1]))[0]
+    want = _decimal_divided_difference(x1, x2)     # inf where it overflows
+    # exp, expm1 and a quotient: a few units of rounding (the arguments are exact integers)
+    assert got == pytest.approx(want, rel=1e-15, abs=0.0) or got == want
+
+
+def test_divided_difference_elsewhere_is_the_sinh_form_bit_for_bit():
+    """Where the sinh form is a finite normal number it is kept: ordinary results unchanged."""
+    rng = _rng(50)
+    x = np.concatenate([rng.uniform(-50.0, 50.0, 200), [3.0, 3.0, -700.0, 700.0, 0.0]])
+    h = np.diff(x)
+    mid, half = 0.5 * (x[:-1] + x[1:]), 0.5 * h
+    safe = np.where(half == 0.0, 1.0, half)
+    want = np.exp(mid) * np.where(half == 0.0, 1.0, np.sinh(safe) / safe)
+    np.testing.assert_array_equal(_exp_divided_difference(x, h), want)
+
+
+def _upper_2x2_exp(a, b, c):
+    """exp([[a, b], [0, c]]) in closed form (its off-diagonal: b times the divided difference)."""
+    return np.array([[math.exp(a), b * _decimal_divided_difference(a, c)],
+                     [0.0, math.exp(c)]])
+
+
+@pytest.mark.parametrize('a, b, c', [(-2000.0, 3.0, -1.0), (-0.5, 2.0, -1600.0),
+                                     (-1e4, 1.0, 0.0), (-1500.0, -7.0, -100.0)],
+                         ids=['fast-first', 'fast-second', 'integrator', 'mid-underflows'])
+def test_triangular_with_a_fast_pole_closed_form(a, b, c):
+    got = expm(np.array([[a, b], [0.0, c]]))
+    want = _upper_2x2_exp(a, b, c)
+    assert np.all(np.isfinite(got))
+    # the closed form rounded once; the squarings' fix-ups recompute these entries exactly
+    np.testing.assert_allclose(got, want, rtol=1e-14, atol=0)
+    np.testing.assert_allclose(got, scipy.linalg.expm(np.array([[a, b], [0.0, c]])),
+                               rtol=1e-13, atol=0)
+
+
+def _fast_pole_model(A, B, entries, dt=1.0):
+    n, r = len(A), len(B[0])
+    return model_from_dict({
+        'name': 'fast', 'dt': dt, 'states': [f'x{i}' for i in range(n)],
+        'inputs': [f'u{i}' for i in range(r)], 'outputs': ['y'], 'A': A, 'B': B,
+        'C': [[1.0] * n],
+        'uncertain': [{'name': f'{m}{i}{j}', 'matrix': m, 'row': i, 'col': j, 'weight': 1.0}
+                      for m, i, j in entries]})
+
+
+def _first_order_zoh(a, dt):
+    """Return (e^(a dt), (e^(a dt) - 1) / a, d/da of both) of x' = a x + u, in decimal."""
+    with decimal.localcontext() as ctx:
+        ctx.prec = 60
+        A, T = decimal.Decimal(a), decimal.Decimal(dt)
+        ead = (A * T).exp()
+        bd = (ead - 1) / A
+        return float(ead), float(bd), float(T * ead), float((T * ead * A - (ead - 1)) / A ** 2)
+
+
+# G and H come from the pairs, up to 20 squarings of a decaying block without the triangular
+# fix-ups: 2.3e-13 of the largest entry at -1e4; at -1e6 2.9e-11, where
+# scipy.linalg.expm_frechet is as far off (the pairs' accuracy falls as ||A|| dt grows)
+@pytest.mark.parametrize('poles, tol', [((-2000.0, -1.0), 1e-12), ((-1e4,), 1e-12),
+                                        ((-1e6,), 1e-10), ((-3000.0, -0.5), 1e-12)],
+                         ids=['diagonal-2000', 'one-state-1e4', 'one-state-1e6',
+                              'diagonal-3000'])
+def test_discretize_fast_pole_closed_form(poles, tol):
+    """A diagonal A: every state is a first-order lag, Ad, Bd, BId, G and H in closed form."""
+    n = len(poles)
+    A = np.diag(poles).tolist()
+    B = [[1.0 + i] for i in range(n)]
+    entries = [('A', 0, 0), ('B', n - 1, 0)]
+    disc = _fast_pole_model(A, B, entries).discretize()
+    parts = [_first_order_zoh(p, 1.0) for p in poles]
+    Ad = np.diag([q[0] for q in parts])
+    BId = np.diag([q[1] for q in parts])
+    Bd = BId @ np.array(B)
+    G = np.zeros((2, n, n))
+    G[0, 0, 0] = parts[0][2]
+    H = np.zeros((2, n, 1))
+    H[0, 0, 0] = parts[0][3] * B[0][0]
+    H[1, n - 1, 0] = parts[n - 1][1]
+    for got, want, name in ((disc.Ad, Ad, 'Ad'), (disc.BId, BId, 'BId'), (disc.Bd, Bd, 'Bd')):
+        # the exponential's triangular fix-ups: the closed forms to rounding
+        np.testing.assert_allclose(got, want, rtol=1e-14, atol=0, err_msg=name)
+    for got, want, name in ((disc.G, G, 'G'), (disc.H, H, 'H')):
+        np.testing.assert_allclose(got, want, rtol=0, atol=tol * np.abs(want).max(),
+                                   err_msg=name)
+
+
+@pytest.mark.parametrize('order', ['transposed', 'fortran'])
+def test_expm_of_a_non_c_ordered_array(order):
+    M = _rng(60).standard_normal((5, 5))
+    a = M.T if order == 'transposed' else np.asfortranarray(M)
+    want = scipy.linalg.expm(np.array(a))
+    got = expm(a)
+    np.testing.assert_allclose(got, want, rtol=RTOL, atol=RTOL * np.max(np.abs(want)))
+    # the same numbers as the C-ordered copy's (the compiled path took it)
+    np.testing.assert_array_equal(got, expm(np.ascontiguousarray(a)))

@@ -14,7 +14,9 @@
 
 """The batched exponential and the discretisation's derivatives against scipy."""
 
+from modelerr_ros.core import expm as ex, frechet as fr, model as mo
 from modelerr_ros.core.frechet import expm_batch, zoh_derivatives
+from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.examples import f16
 import numpy as np
 import pytest
@@ -68,3 +70,113 @@ def test_zoh_derivatives_equal_scipy_frechet(balanced):
         _, L = scipy.linalg.expm_frechet(X, E)
         np.testing.assert_allclose(G[j], L[:n, :n], rtol=RTOL, atol=RTOL * np.abs(L).max())
         np.testing.assert_allclose(H[j], L[:n, n:], rtol=RTOL, atol=RTOL * np.abs(L).max())
+
+
+# ----------------------------------------------------------------- tiny entries, huge directions
+
+
+def _tiny_entry_model(eps):
+    return model_from_dict({
+        'name': 'tiny', 'dt': 0.1, 'states': ['x0', 'x1'], 'inputs': ['u'], 'outputs': ['y'],
+        'A': [[-1.0, eps], [0.3, -2.0]], 'B': [[1.0], [1.0]], 'C': [[1.0, 1.0]],
+        'uncertain': [{'name': 'a01', 'matrix': 'A', 'row': 0, 'col': 1, 'weight': 1.0},
+                      {'name': 'b00', 'matrix': 'B', 'row': 0, 'col': 0, 'weight': 1.0}]})
+
+
+def _scipy_derivatives(model):
+    """G, H from scipy.linalg.expm_frechet of the unbalanced, unscaled pair (the reference)."""
+    n, r, dt = model.n, model.r, model.dt
+    X = np.zeros((n + r, n + r))
+    X[:n, :n], X[:n, n:] = model.A * dt, model.B * dt
+    G, H = [], []
+    for q in model.dynamic_index:
+        e = model.uncertain[q]
+        E = np.zeros_like(X)
+        E[e.row, e.col if e.matrix == 'A' else n + e.col] = dt
+        _, L = scipy.linalg.expm_frechet(X, E)
+        G.append(L[:n, :n])
+        H.append(L[:n, n:])
+    return np.array(G), np.array(H)
+
+
+def _complex_step_derivatives(model, h=1e-30):
+    """G, H by the complex step on scipy.linalg.expm (independent of the Frechet code)."""
+    n, r, dt = model.n, model.r, model.dt
+    X = np.zeros((n + r, n + r), dtype=complex)
+    X[:n, :n], X[:n, n:] = model.A * dt, model.B * dt
+    G, H = [], []
+    for q in model.dynamic_index:
+        e = model.uncertain[q]
+        Xh = X.copy()
+        Xh[e.row, e.col if e.matrix == 'A' else n + e.col] += 1j * h * dt
+        L = scipy.linalg.expm(Xh).imag / h
+        G.append(L[:n, :n])
+        H.append(L[:n, n:])
+    return np.array(G), np.array(H)
+
+
+def _hide_extension(monkeypatch):
+    for m in (ex, fr, mo):
+        monkeypatch.setattr(m, '_matexp', None)
+
+
+@pytest.mark.parametrize('path', ['compiled', 'numpy'])
+@pytest.mark.parametrize('eps', [0.0, 1e-25, 1e-40, 1e-50, 1e-60, 1e-200],
+                         ids=['0', '1e-25', '1e-40', '1e-50', '1e-60', '1e-200'])
+def test_tiny_entry_keeps_every_derivative(eps, path, monkeypatch):
+    """
+    A tiny A entry that the balancing scales by 2^72 (or more) leaves the derivatives exact.
+
+    Its direction in the balanced pair used to be 1e20 against an X of norm 0.2, so the one
+    scaling of the stack took 67 squarings and every derivative came out 0 (1e-60).
+    """
+    model = _tiny_entry_model(eps)
+    if path == 'numpy':
+        _hide_extension(monkeypatch)
+    disc = model.discretize()
+    G, H = _scipy_derivatives(model)
+    Gc, Hc = _complex_step_derivatives(model)
+    # the two references agree to rounding; the derivatives are of norm 0.1 with no squaring:
+    # a few units of rounding of the largest entry
+    for got, want, name in ((disc.G, G, 'G'), (disc.H, H, 'H'), (disc.G, Gc, 'G cs'),
+                            (disc.H, Hc, 'H cs')):
+        np.testing.assert_allclose(got, want, rtol=RTOL, atol=RTOL * np.abs(want).max(),
+                                   err_msg=name)
+    # and the value of the entry exactly 0 (its derivatives move by eps at most)
+    want_h = _scipy_derivatives(_tiny_entry_model(0.0))[1]
+    np.testing.assert_allclose(disc.H, want_h, rtol=RTOL, atol=RTOL * np.abs(want_h).max())
+
+
+@pytest.mark.parametrize('exponent', [-300, -60, 60, 300],
+                         ids=['2^-300', '2^-60', '2^60', '2^300'])
+def test_direction_scale_does_not_matter(exponent, monkeypatch):
+    """
+    A balancing that leaves X alone but scales the inputs' columns scales each B direction.
+
+    The pair's derivative is linear in it: the results are those of no balancing, to rounding,
+    on both paths (the scaling is chosen from X's norm, E_j brought to it by a power of two).
+    """
+    model = f16.f16_model()
+    n, r, dt = model.n, model.r, model.dt
+    A, B = model.A, np.zeros_like(model.B)     # B = 0: the inputs' scaling changes E_j only
+    entries = [('B', 0, 0), ('B', 3, 0), ('A', 1, 3)]
+    scaling = np.concatenate([np.ones(n), np.full(r, 2.0 ** exponent)])
+    want = fr.zoh_derivatives(A, B, dt, entries)
+    fast = fr.zoh_derivatives(A, B, dt, entries, scaling)
+    _hide_extension(monkeypatch)
+    slow = fr.zoh_derivatives(A, B, dt, entries, scaling)
+    for a, b, c, name in zip(fast, slow, want, 'GH'):
+        # C and numpy: the same steps, the sums in another order (rounding)
+        np.testing.assert_allclose(a, b, rtol=RTOL, atol=RTOL * np.abs(b).max(), err_msg=name)
+        np.testing.assert_allclose(a, c, rtol=RTOL, atol=RTOL * np.abs(c).max(), err_msg=name)
+
+
+def test_expm_batch_scaling_from_a_given_norm():
+    """``norm`` sets the scaling: a larger one squares more, the same exponential to rounding."""
+    X = np.random.default_rng(70).normal(size=(3, 5, 5))
+    ref = [scipy.linalg.expm(x) for x in X]
+    for norm in (None, 100.0, 1e6):
+        got = expm_batch(X, norm)
+        for g, want in zip(got, ref):
+            # up to 18 squarings of a Pade approximant at a tiny norm: ~2^18 u at most
+            np.testing.assert_allclose(g, want, rtol=1e-10, atol=1e-10 * np.abs(want).max())

@@ -207,6 +207,12 @@ MODELS = {
     'b-entries-only': lambda: _model(6, ents=[('B', 0, 1), ('B', 2, 0)]),
     'no-dynamic-entries': lambda: _model(7, ents=[('C', 0, 1)]),
     'nine-states': lambda: _model(8, n=9, r=3),       # past the unrolled sizes (ZOH 21 x 21)
+    # balanced by 2^37 and 2^109: the A entry's direction is 1e20 against an X of norm 0.2
+    'tiny-entry': lambda: model_from_dict({
+        'name': 'tiny', 'dt': 0.1, 'states': ['x0', 'x1'], 'inputs': ['u'], 'outputs': ['y'],
+        'A': [[-1.0, 1e-60], [0.3, -2.0]], 'B': [[1.0], [1.0]], 'C': [[1.0, 1.0]],
+        'uncertain': [{'name': 'a01', 'matrix': 'A', 'row': 0, 'col': 1, 'weight': 1.0},
+                      {'name': 'b00', 'matrix': 'B', 'row': 0, 'col': 0}]}),
     'no-inputs': lambda: model_from_dict({
         'name': 'no-inputs', 'dt': 0.1, 'states': ['x0', 'x1'], 'inputs': [], 'outputs': ['y'],
         'A': [[-1.0, 0.5], [-0.3, -2.0]], 'B': [[], []], 'C': [[1.0, 0.0]],
@@ -352,3 +358,38 @@ def test_readonly_output_is_refused():
         _matexp.pairs(np.eye(2), np.ones((2, 1)), 0.1, 2, 1, None,
                       np.array([[1, 0, 0]], dtype=np.int64), 1, np.empty((1, 2, 2)),
                       np.empty(1))
+
+
+def test_expm_leaves_out_untouched_when_it_declines():
+    """Code 2 after the computation (the result overflows): out keeps what it held."""
+    a = np.array([[800.0, 1.0], [2.0, 790.0]])       # exp overflows, finite input
+    out = np.full((2, 2), 7.0)
+    assert _matexp.expm(a, 2, None, out) == 2
+    np.testing.assert_array_equal(out, np.full((2, 2), 7.0))
+
+
+_ENT = np.array([[0, 1, 0]], dtype=np.int64)
+HUGE = 2 ** 32      # its square, or its product with a few more, wraps round in 64 bits
+
+
+@pytest.mark.parametrize('call, name', [
+    (lambda: _matexp.balance(np.ones(4), HUGE, np.zeros(4)), 'a'),
+    (lambda: _matexp.expm(np.ones(4), HUGE, None, np.zeros(4)), 'a'),
+    (lambda: _matexp.pairs(np.ones(4), np.ones(2), 0.1, 2, 2 ** 62, None, _ENT, 1,
+                           np.zeros(4), np.zeros(2)), 'B'),
+    (lambda: _matexp.pairs(np.ones(4), np.ones(2), 0.1, 2, 1, None, _ENT, 2 ** 62,
+                           np.zeros(4), np.zeros(2)), 'G'),
+    (lambda: _matexp.zoh(np.ones(4), np.ones(2), 0.1, HUGE, 1, _ENT, 1, np.zeros(4),
+                         np.zeros(4), np.zeros(2), np.zeros(4), np.zeros(2)), 'A'),
+    (lambda: _matexp.zoh(np.ones(4), np.ones(2), 0.1, 2, 2 ** 62, _ENT, 1, np.zeros(4),
+                         np.zeros(4), np.zeros(2), np.zeros(4), np.zeros(2)), 'B'),
+    (lambda: _matexp.zoh(np.ones(4), np.ones(2), 0.1, 2, 1, _ENT, 2 ** 62, np.zeros(4),
+                         np.zeros(4), np.zeros(2), np.zeros(4), np.zeros(2)), 'G'),
+], ids=['balance-n', 'expm-n', 'pairs-r', 'pairs-k', 'zoh-n', 'zoh-r', 'zoh-k'])
+def test_sizes_that_overflow_are_refused(call, name):
+    # n * n (or k n n, n r) past 2^63 used to wrap round to a small product that the short
+    # buffers passed (expm with n = 2^32: n * n = 2^64 -> 0, then read and wrote past them;
+    # k = 2^62 with n = 2: k n n = 2^64 -> 0)
+    with pytest.raises(ValueError, match=f'^{name}: the sizes given make more values than an '
+                                         'array can hold'):
+        call()

@@ -613,14 +613,18 @@ expm_core(const double *a_in, Py_ssize_t n, const double *scaling, double *out)
         T = t;
     }
 
-    /* step 5: undo the balancing, D R D^-1 */
+    /* step 5: undo the balancing, D R D^-1, into T (free after the squarings); out is
+       written only with a finite result (otherwise it is left as it was) */
     for (Py_ssize_t i = 0; i < n; i++) {
         for (Py_ssize_t j = 0; j < n; j++) {
-            out[i * n + j] = balanced ? R[i * n + j] * (exp2(e[i]) * exp2(-e[j]))
-                                      : R[i * n + j];
+            T[i * n + j] = balanced ? R[i * n + j] * (exp2(e[i]) * exp2(-e[j]))
+                                    : R[i * n + j];
         }
     }
-    if (!all_finite(out, nn)) {
+    if (all_finite(T, nn)) {
+        memcpy(out, T, (size_t)nn * sizeof(double));
+    }
+    else {
         code = MX_NONFINITE;
     }
 done:
@@ -883,10 +887,29 @@ zoh_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize_t
 
 /* ------------------------------------------------------------------ Python wrappers */
 
+/* the sum of two sizes, or TOO_LARGE when it does not fit (as MUL for a product) */
+static Py_ssize_t
+add_size(Py_ssize_t a, Py_ssize_t b)
+{
+    if (a == TOO_LARGE || b == TOO_LARGE) {
+        return TOO_LARGE;
+    }
+    if (a < 0 || b < 0) {
+        return -1;
+    }
+    return b > PY_SSIZE_T_MAX - a ? TOO_LARGE : a + b;
+}
+
 static int
 check_entries(Py_buffer *view, Py_ssize_t k, Py_ssize_t n, Py_ssize_t r)
 {
-    if (check_len(view, 3 * k, "entries") != 0) {
+    const Py_ssize_t need = MUL(3, k);
+    if (need == TOO_LARGE) {
+        PyErr_SetString(PyExc_ValueError,
+                        "entries: the sizes given make more values than an array can hold");
+        return -1;
+    }
+    if (check_len(view, need, "entries") != 0) {
         return -1;
     }
     const int64_t *ent = (const int64_t *)view->buf;
@@ -927,7 +950,7 @@ py_balance(PyObject *self, PyObject *args)
         return NULL;
     }
     Py_buffer v[2];
-    const ArrayArg arg[2] = {{oa, "a", 'd', 0, 0, n * n}, {oe, "e", 'd', 1, 0, n}};
+    const ArrayArg arg[2] = {{oa, "a", 'd', 0, 0, MUL(n, n)}, {oe, "e", 'd', 1, 0, n}};
     if (get_buffers(arg, v, 2) != 0) {
         return NULL;
     }
@@ -958,8 +981,8 @@ PyDoc_STRVAR(expm_doc,
 "\n"
 "Fill out (n x n) with exp(a) (expm.expm), balanced by the exponents scaling (n), or by\n"
 "expm.balance's when scaling is None. Returns 0, or 1 (a is triangular), 2 (a non-finite\n"
-"input or result), 3 (a singular Pade denominator): out is then not set and the caller\n"
-"runs the NumPy path.");
+"input or result), 3 (a singular Pade denominator): out is then left as it was and the\n"
+"caller runs the NumPy path.");
 
 static PyObject *
 py_expm(PyObject *self, PyObject *args)
@@ -974,8 +997,8 @@ py_expm(PyObject *self, PyObject *args)
         return NULL;
     }
     Py_buffer v[3];     /* a, scaling (None: balanced here), out */
-    const ArrayArg arg[3] = {{oa, "a", 'd', 0, 0, n * n}, {osc, "scaling", 'd', 0, 1, n},
-                             {oo, "out", 'd', 1, 0, n * n}};
+    const ArrayArg arg[3] = {{oa, "a", 'd', 0, 0, MUL(n, n)}, {osc, "scaling", 'd', 0, 1, n},
+                             {oo, "out", 'd', 1, 0, MUL(n, n)}};
     if (get_buffers(arg, v, 3) != 0) {
         return NULL;
     }
@@ -994,7 +1017,8 @@ PyDoc_STRVAR(pairs_doc,
 "Fill G (k, n, n) and H (k, n, r) with the derivatives of the sampled (Ad, Bd) with respect\n"
 "to k A or B entries (frechet.zoh_derivatives); scaling: its n + r powers of two, or None.\n"
 "entries (int64, k x 3): kind (0 = A, 1 = B), row, col. Returns 0, or 2 (a non-finite input\n"
-"or result), 3 (a singular Pade denominator): the caller then runs the NumPy path.");
+"or result), 3 (a singular Pade denominator): G and H are then not valid (they may be\n"
+"written) and the caller runs the NumPy path.");
 
 static PyObject *
 py_pairs(PyObject *self, PyObject *args)
@@ -1012,9 +1036,9 @@ py_pairs(PyObject *self, PyObject *args)
     }
     Py_buffer v[6];     /* A, B, scaling (None: unbalanced), entries, G, H */
     const ArrayArg arg[6] = {
-        {oa, "A", 'd', 0, 0, n * n}, {ob, "B", 'd', 0, 0, n * r},
-        {osc, "scaling", 'd', 0, 1, n + r}, {oent, "entries", 'q', 0, 0, ANY_LENGTH},
-        {og, "G", 'd', 1, 0, k * n * n}, {oh, "H", 'd', 1, 0, k * n * r}};
+        {oa, "A", 'd', 0, 0, MUL(n, n)}, {ob, "B", 'd', 0, 0, MUL(n, r)},
+        {osc, "scaling", 'd', 0, 1, add_size(n, r)}, {oent, "entries", 'q', 0, 0, ANY_LENGTH},
+        {og, "G", 'd', 1, 0, MUL3(k, n, n)}, {oh, "H", 'd', 1, 0, MUL3(k, n, r)}};
     if (get_buffers(arg, v, 6) != 0) {
         return NULL;
     }
@@ -1039,7 +1063,7 @@ PyDoc_STRVAR(zoh_doc,
 "balanced ZOH block's exponential and G (k, n, n), H (k, n, r) from its pairs (entries as\n"
 "for pairs). Returns 0, or 1 (the ZOH block is triangular: A is upper triangular), 2 (a\n"
 "non-finite input or result), 3 (a singular Pade denominator): the outputs are then not\n"
-"all set and the caller runs the NumPy path.");
+"valid (some may be written) and the caller runs the NumPy path.");
 
 static PyObject *
 py_zoh(PyObject *self, PyObject *args)
@@ -1057,10 +1081,10 @@ py_zoh(PyObject *self, PyObject *args)
     }
     Py_buffer v[8];
     const ArrayArg arg[8] = {
-        {oa, "A", 'd', 0, 0, n * n}, {ob, "B", 'd', 0, 0, n * r},
-        {oent, "entries", 'q', 0, 0, ANY_LENGTH}, {oad, "Ad", 'd', 1, 0, n * n},
-        {obid, "BId", 'd', 1, 0, n * n}, {obd, "Bd", 'd', 1, 0, n * r},
-        {og, "G", 'd', 1, 0, k * n * n}, {oh, "H", 'd', 1, 0, k * n * r}};
+        {oa, "A", 'd', 0, 0, MUL(n, n)}, {ob, "B", 'd', 0, 0, MUL(n, r)},
+        {oent, "entries", 'q', 0, 0, ANY_LENGTH}, {oad, "Ad", 'd', 1, 0, MUL(n, n)},
+        {obid, "BId", 'd', 1, 0, MUL(n, n)}, {obd, "Bd", 'd', 1, 0, MUL(n, r)},
+        {og, "G", 'd', 1, 0, MUL3(k, n, n)}, {oh, "H", 'd', 1, 0, MUL3(k, n, r)}};
     if (get_buffers(arg, v, 8) != 0) {
         return NULL;
     }
