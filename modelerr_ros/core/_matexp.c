@@ -25,8 +25,9 @@
  *   _pade, the squarings), for matrices that are not triangular. A triangular matrix takes
  *   the NumPy path's exact diagonal fix-ups at every squaring, so it is not handled here.
  * - pairs: the Frechet derivatives of the ZOH block (frechet.zoh_derivatives): Higham's 2005
- *   degree-13 Pade approximant of every pair [[X, E_j], [0, X]] with one scaling, the stack's
- *   products done block by block. The diagonal blocks are X's in every pair, so their powers,
+ *   degree-13 Pade approximant of every pair [[X, E_j], [0, X]] with one scaling (from X's
+ *   1-norm, each E_j brought to that norm by a power of two), the stack's products done
+ *   block by block. The diagonal blocks are X's in every pair, so their powers,
  *   the LU factors of V - U and the squares are computed once; each pair adds only its
  *   off-diagonal block (the blocks below the diagonal are exact zeros that add nothing).
  * - zoh: all of LinearModel.discretize for a continuous model in one call.

@@ -19,9 +19,11 @@ The derivative of ``expm(X)`` in the direction ``E`` (the Frechet derivative) is
 right block of ``expm([[X, E], [0, X]])`` (Van Loan). A model with ``k`` uncertain A and B
 entries needs ``k`` of them, one per entry, all of the same matrix ``X = [[A, B], [0, 0]] T``
 and so of the same scale: :func:`expm_batch` takes the ``k`` pair matrices as one stack, with
-one scaling for all, so that discretising costs a few batched products instead of one
-exponential of the ``(k + 1) (n + r)`` block matrix that holds every pair (ten times the
-arithmetic, and tens of small calls per step of a general-purpose exponential).
+one scaling for all (chosen from ``X``'s norm, each direction ``E_j`` brought to that norm by
+a power of two and the result divided by it), so that discretising costs a few batched
+products instead of one exponential of the ``(k + 1) (n + r)`` block matrix that holds every
+pair (ten times the arithmetic, and tens of small calls per step of a general-purpose
+exponential).
 
 :func:`zoh_derivatives` runs the same algorithm in C (``core._matexp.pairs``) when the package
 was built with a compiler; the numpy functions here are its fallback and its reference.
