@@ -147,8 +147,8 @@ def test_tiny_entry_keeps_every_derivative(eps, path, monkeypatch):
     np.testing.assert_allclose(disc.H, want_h, rtol=RTOL, atol=RTOL * np.abs(want_h).max())
 
 
-@pytest.mark.parametrize('exponent', [-300, -60, 60, 300],
-                         ids=['2^-300', '2^-60', '2^60', '2^300'])
+@pytest.mark.parametrize('exponent', [-1010, -300, -60, 60, 300, 1010],
+                         ids=['2^-1010', '2^-300', '2^-60', '2^60', '2^300', '2^1010'])
 def test_direction_scale_does_not_matter(exponent, monkeypatch):
     """
     A balancing that leaves X alone but scales the inputs' columns scales each B direction.

@@ -775,8 +775,11 @@ pairs_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize
         /* E_j times 2^p (exact; the derivative is linear in E_j), divided out at the end */
         const double ej = dt / sc[row] * sc[c];
         const int p = direction_shift(ej, norm);
-        const double unshift = ldexp(1.0, -p);
         Q[row * d + c] = ldexp(ej, p) * f;
+        /* 2^-p as a factor where it is a normal number (the product is then ldexp's, both
+           rounded once), ldexp itself beyond */
+        const int by_factor = p >= -1000 && p <= 1000;
+        const double unshift = ldexp(1.0, -p);
         /* the powers: A2 = A A, A4 = A2 A2, A6 = A4 A2 */
         matmul2(X, Q, Q, X, Q2, d);
         matmul2(X2, Q2, Q2, X2, Q4, d);
@@ -807,13 +810,15 @@ pairs_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize
             matmul2(sq + i * dd, Qr, Qr, sq + i * dd, T1, d);
             memcpy(Qr, T1, (size_t)dd * sizeof(double));
         }
-        /* undo the balancing, L_ij * sc_i / sc_j, split into G and H */
+        /* undo the balancing, L_ij * sc_i / sc_j, and E_j's 2^p; split into G and H */
         for (Py_ssize_t i = 0; i < n; i++) {
             for (Py_ssize_t j = 0; j < n; j++) {
-                G[(q * n + i) * n + j] = Qr[i * d + j] * sc[i] / sc[j] * unshift;
+                const double g = Qr[i * d + j] * sc[i] / sc[j];
+                G[(q * n + i) * n + j] = by_factor ? g * unshift : ldexp(g, -p);
             }
             for (Py_ssize_t j = 0; j < r; j++) {
-                H[(q * n + i) * r + j] = Qr[i * d + n + j] * sc[i] / sc[n + j] * unshift;
+                const double h = Qr[i * d + n + j] * sc[i] / sc[n + j];
+                H[(q * n + i) * r + j] = by_factor ? h * unshift : ldexp(h, -p);
             }
         }
     }

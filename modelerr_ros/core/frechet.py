@@ -155,16 +155,17 @@ def zoh_derivatives(A: np.ndarray, B: np.ndarray, dt: float,
     # whatever the balancing made of the entry (a tiny A entry balanced to a huge E_j set s
     # for the whole stack and left nothing of X)
     norm = float(np.abs(X[0, :d, :d]).sum(axis=0).max()) if k else 0.0
-    shift = np.zeros(k)
+    shift = np.zeros(k, dtype=int)
     for j, (_, row, _) in enumerate(entries):
-        shift[j] = _direction_shift(float(X[j, row, cols[j]]), norm)
-        X[j, row, cols[j]] *= 2.0 ** shift[j]
+        value = float(X[j, row, cols[j]])
+        shift[j] = _direction_shift(value, norm)
+        X[j, row, cols[j]] = math.ldexp(value, int(shift[j]))
     E = expm_batch(X, norm)
     L = E[:, :d, d:]
     if scaling is not None:
         sd = np.asarray(scaling, dtype=float)
         L = L * sd[None, :, None] / sd[None, None, :]
-    L = L * np.exp2(-shift)[:, None, None]
+    L = np.ldexp(L, -shift[:, None, None])
     return L[:, :n, :n].copy(), L[:, :n, n:].copy()
 
 
