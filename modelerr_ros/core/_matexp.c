@@ -25,8 +25,9 @@
  *   _pade, the squarings), for matrices that are not triangular. A triangular matrix takes
  *   the NumPy path's exact diagonal fix-ups at every squaring, so it is not handled here.
  * - pairs: the Frechet derivatives of the ZOH block (frechet.zoh_derivatives): Higham's 2005
- *   degree-13 Pade approximant of every pair [[X, E_j], [0, X]] with one scaling, the stack's
- *   products done block by block. The diagonal blocks are X's in every pair, so their powers,
+ *   degree-13 Pade approximant of every pair [[X, E_j], [0, X]] with one scaling (from X's
+ *   1-norm, each E_j brought to that norm by a power of two), the stack's products done
+ *   block by block. The diagonal blocks are X's in every pair, so their powers,
  *   the LU factors of V - U and the squares are computed once; each pair adds only its
  *   off-diagonal block (the blocks below the diagonal are exact zeros that add nothing).
  * - zoh: all of LinearModel.discretize for a continuous model in one call.
@@ -613,14 +614,18 @@ expm_core(const double *a_in, Py_ssize_t n, const double *scaling, double *out)
         T = t;
     }
 
-    /* step 5: undo the balancing, D R D^-1 */
+    /* step 5: undo the balancing, D R D^-1, into T (free after the squarings); out is
+       written only with a finite result (otherwise it is left as it was) */
     for (Py_ssize_t i = 0; i < n; i++) {
         for (Py_ssize_t j = 0; j < n; j++) {
-            out[i * n + j] = balanced ? R[i * n + j] * (exp2(e[i]) * exp2(-e[j]))
-                                      : R[i * n + j];
+            T[i * n + j] = balanced ? R[i * n + j] * (exp2(e[i]) * exp2(-e[j]))
+                                    : R[i * n + j];
         }
     }
-    if (!all_finite(out, nn)) {
+    if (all_finite(T, nn)) {
+        memcpy(out, T, (size_t)nn * sizeof(double));
+    }
+    else {
         code = MX_NONFINITE;
     }
 done:
@@ -636,6 +641,25 @@ entry_col(const int64_t *entries, Py_ssize_t q, Py_ssize_t n)
 {
     return entries[3 * q] == 0 ? (Py_ssize_t)entries[3 * q + 2]
                                : n + (Py_ssize_t)entries[3 * q + 2];
+}
+
+/*
+ * The power p of two that brings |value| 2^p to a quarter to a half of norm
+ * (frechet._direction_shift): with norm in [2^(e - 1), 2^e), |value| 2^p is in
+ * [2^(e - 2), 2^(e - 1)) (e = 1 when norm is 0); 0 for a zero or non-finite value.
+ */
+static int
+direction_shift(double value, double norm)
+{
+    if (value == 0.0 || !isfinite(value)) {
+        return 0;
+    }
+    int ev, en = 1;
+    frexp(value, &ev);
+    if (norm > 0.0 && isfinite(norm)) {
+        frexp(norm, &en);
+    }
+    return en - ev - 1;
 }
 
 /*
@@ -682,19 +706,11 @@ pairs_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize
         }
     }
 
-    /* step 2: one scaling 2^-s for the stack (frechet.expm_batch) from the largest 1-norm of
-       a pair: its columns are X's, and E_j's single entry on top of X's column */
-    double norm = norm1(X, d);
-    for (Py_ssize_t q = 0; q < k; q++) {
-        const Py_ssize_t row = (Py_ssize_t)entries[3 * q + 1], c = entry_col(entries, q, n);
-        double sum = fabs(dt / sc[row] * sc[c]);
-        for (Py_ssize_t i = 0; i < d; i++) {
-            sum += fabs(X[i * d + c]);
-        }
-        if (sum > norm) {
-            norm = sum;
-        }
-    }
+    /* step 2: one scaling 2^-s for the stack (frechet.expm_batch) from X's 1-norm alone: the
+       error of the Pade approximant's Frechet derivative is X's, whatever the size of E_j
+       (each E_j is brought to a quarter to a half of that norm by a power of two in step 4,
+       frechet._direction_shift) */
+    const double norm = norm1(X, d);
     if (!all_finite(X, dd) || !isfinite(norm)) {
         code = MX_NONFINITE;
         goto done;
@@ -756,7 +772,14 @@ pairs_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize
         for (Py_ssize_t i = 0; i < dd; i++) {
             Q[i] = 0.0;
         }
-        Q[row * d + c] = dt / sc[row] * sc[c] * f;
+        /* E_j times 2^p (exact; the derivative is linear in E_j), divided out at the end */
+        const double ej = dt / sc[row] * sc[c];
+        const int p = direction_shift(ej, norm);
+        Q[row * d + c] = ldexp(ej, p) * f;
+        /* 2^-p as a factor where it is a normal number (the product is then ldexp's, both
+           rounded once), ldexp itself beyond */
+        const int by_factor = p >= -1000 && p <= 1000;
+        const double unshift = ldexp(1.0, -p);
         /* the powers: A2 = A A, A4 = A2 A2, A6 = A4 A2 */
         matmul2(X, Q, Q, X, Q2, d);
         matmul2(X2, Q2, Q2, X2, Q4, d);
@@ -787,13 +810,15 @@ pairs_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize
             matmul2(sq + i * dd, Qr, Qr, sq + i * dd, T1, d);
             memcpy(Qr, T1, (size_t)dd * sizeof(double));
         }
-        /* undo the balancing, L_ij * sc_i / sc_j, split into G and H */
+        /* undo the balancing, L_ij * sc_i / sc_j, and E_j's 2^p; split into G and H */
         for (Py_ssize_t i = 0; i < n; i++) {
             for (Py_ssize_t j = 0; j < n; j++) {
-                G[(q * n + i) * n + j] = Qr[i * d + j] * sc[i] / sc[j];
+                const double g = Qr[i * d + j] * sc[i] / sc[j];
+                G[(q * n + i) * n + j] = by_factor ? g * unshift : ldexp(g, -p);
             }
             for (Py_ssize_t j = 0; j < r; j++) {
-                H[(q * n + i) * r + j] = Qr[i * d + n + j] * sc[i] / sc[n + j];
+                const double h = Qr[i * d + n + j] * sc[i] / sc[n + j];
+                H[(q * n + i) * r + j] = by_factor ? h * unshift : ldexp(h, -p);
             }
         }
     }
@@ -868,10 +893,29 @@ zoh_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize_t
 
 /* ------------------------------------------------------------------ Python wrappers */
 
+/* the sum of two sizes, or TOO_LARGE when it does not fit (as MUL for a product) */
+static Py_ssize_t
+add_size(Py_ssize_t a, Py_ssize_t b)
+{
+    if (a == TOO_LARGE || b == TOO_LARGE) {
+        return TOO_LARGE;
+    }
+    if (a < 0 || b < 0) {
+        return -1;
+    }
+    return b > PY_SSIZE_T_MAX - a ? TOO_LARGE : a + b;
+}
+
 static int
 check_entries(Py_buffer *view, Py_ssize_t k, Py_ssize_t n, Py_ssize_t r)
 {
-    if (check_len(view, 3 * k, "entries") != 0) {
+    const Py_ssize_t need = MUL(3, k);
+    if (need == TOO_LARGE) {
+        PyErr_SetString(PyExc_ValueError,
+                        "entries: the sizes given make more values than an array can hold");
+        return -1;
+    }
+    if (check_len(view, need, "entries") != 0) {
         return -1;
     }
     const int64_t *ent = (const int64_t *)view->buf;
@@ -912,7 +956,7 @@ py_balance(PyObject *self, PyObject *args)
         return NULL;
     }
     Py_buffer v[2];
-    const ArrayArg arg[2] = {{oa, "a", 'd', 0, 0, n * n}, {oe, "e", 'd', 1, 0, n}};
+    const ArrayArg arg[2] = {{oa, "a", 'd', 0, 0, MUL(n, n)}, {oe, "e", 'd', 1, 0, n}};
     if (get_buffers(arg, v, 2) != 0) {
         return NULL;
     }
@@ -943,8 +987,8 @@ PyDoc_STRVAR(expm_doc,
 "\n"
 "Fill out (n x n) with exp(a) (expm.expm), balanced by the exponents scaling (n), or by\n"
 "expm.balance's when scaling is None. Returns 0, or 1 (a is triangular), 2 (a non-finite\n"
-"input or result), 3 (a singular Pade denominator): out is then not set and the caller\n"
-"runs the NumPy path.");
+"input or result), 3 (a singular Pade denominator): out is then left as it was and the\n"
+"caller runs the NumPy path.");
 
 static PyObject *
 py_expm(PyObject *self, PyObject *args)
@@ -959,8 +1003,8 @@ py_expm(PyObject *self, PyObject *args)
         return NULL;
     }
     Py_buffer v[3];     /* a, scaling (None: balanced here), out */
-    const ArrayArg arg[3] = {{oa, "a", 'd', 0, 0, n * n}, {osc, "scaling", 'd', 0, 1, n},
-                             {oo, "out", 'd', 1, 0, n * n}};
+    const ArrayArg arg[3] = {{oa, "a", 'd', 0, 0, MUL(n, n)}, {osc, "scaling", 'd', 0, 1, n},
+                             {oo, "out", 'd', 1, 0, MUL(n, n)}};
     if (get_buffers(arg, v, 3) != 0) {
         return NULL;
     }
@@ -979,7 +1023,8 @@ PyDoc_STRVAR(pairs_doc,
 "Fill G (k, n, n) and H (k, n, r) with the derivatives of the sampled (Ad, Bd) with respect\n"
 "to k A or B entries (frechet.zoh_derivatives); scaling: its n + r powers of two, or None.\n"
 "entries (int64, k x 3): kind (0 = A, 1 = B), row, col. Returns 0, or 2 (a non-finite input\n"
-"or result), 3 (a singular Pade denominator): the caller then runs the NumPy path.");
+"or result), 3 (a singular Pade denominator): G and H are then not valid (they may be\n"
+"written) and the caller runs the NumPy path.");
 
 static PyObject *
 py_pairs(PyObject *self, PyObject *args)
@@ -997,9 +1042,9 @@ py_pairs(PyObject *self, PyObject *args)
     }
     Py_buffer v[6];     /* A, B, scaling (None: unbalanced), entries, G, H */
     const ArrayArg arg[6] = {
-        {oa, "A", 'd', 0, 0, n * n}, {ob, "B", 'd', 0, 0, n * r},
-        {osc, "scaling", 'd', 0, 1, n + r}, {oent, "entries", 'q', 0, 0, ANY_LENGTH},
-        {og, "G", 'd', 1, 0, k * n * n}, {oh, "H", 'd', 1, 0, k * n * r}};
+        {oa, "A", 'd', 0, 0, MUL(n, n)}, {ob, "B", 'd', 0, 0, MUL(n, r)},
+        {osc, "scaling", 'd', 0, 1, add_size(n, r)}, {oent, "entries", 'q', 0, 0, ANY_LENGTH},
+        {og, "G", 'd', 1, 0, MUL3(k, n, n)}, {oh, "H", 'd', 1, 0, MUL3(k, n, r)}};
     if (get_buffers(arg, v, 6) != 0) {
         return NULL;
     }
@@ -1024,7 +1069,7 @@ PyDoc_STRVAR(zoh_doc,
 "balanced ZOH block's exponential and G (k, n, n), H (k, n, r) from its pairs (entries as\n"
 "for pairs). Returns 0, or 1 (the ZOH block is triangular: A is upper triangular), 2 (a\n"
 "non-finite input or result), 3 (a singular Pade denominator): the outputs are then not\n"
-"all set and the caller runs the NumPy path.");
+"valid (some may be written) and the caller runs the NumPy path.");
 
 static PyObject *
 py_zoh(PyObject *self, PyObject *args)
@@ -1042,10 +1087,10 @@ py_zoh(PyObject *self, PyObject *args)
     }
     Py_buffer v[8];
     const ArrayArg arg[8] = {
-        {oa, "A", 'd', 0, 0, n * n}, {ob, "B", 'd', 0, 0, n * r},
-        {oent, "entries", 'q', 0, 0, ANY_LENGTH}, {oad, "Ad", 'd', 1, 0, n * n},
-        {obid, "BId", 'd', 1, 0, n * n}, {obd, "Bd", 'd', 1, 0, n * r},
-        {og, "G", 'd', 1, 0, k * n * n}, {oh, "H", 'd', 1, 0, k * n * r}};
+        {oa, "A", 'd', 0, 0, MUL(n, n)}, {ob, "B", 'd', 0, 0, MUL(n, r)},
+        {oent, "entries", 'q', 0, 0, ANY_LENGTH}, {oad, "Ad", 'd', 1, 0, MUL(n, n)},
+        {obid, "BId", 'd', 1, 0, MUL(n, n)}, {obd, "Bd", 'd', 1, 0, MUL(n, r)},
+        {og, "G", 'd', 1, 0, MUL3(k, n, n)}, {oh, "H", 'd', 1, 0, MUL3(k, n, r)}};
     if (get_buffers(arg, v, 8) != 0) {
         return NULL;
     }
