@@ -73,7 +73,7 @@ check_len(Py_buffer *view, Py_ssize_t items, const char *name)
  * that sizes given as huge numbers are refused instead of wrapping round to a small product
  * that a short buffer would pass. A negative size stays negative (refused by check_len).
  */
-static Py_ssize_t
+static inline Py_ssize_t
 mul_size(Py_ssize_t a, Py_ssize_t b)
 {
     if (a == TOO_LARGE || b == TOO_LARGE) {
@@ -86,6 +86,19 @@ mul_size(Py_ssize_t a, Py_ssize_t b)
         return TOO_LARGE;
     }
     return a * b;
+}
+
+/* the sum of two sizes, or TOO_LARGE when it does not fit (as mul_size for a product) */
+static inline Py_ssize_t
+add_size(Py_ssize_t a, Py_ssize_t b)
+{
+    if (a == TOO_LARGE || b == TOO_LARGE) {
+        return TOO_LARGE;
+    }
+    if (a < 0 || b < 0) {
+        return -1;
+    }
+    return b > PY_SSIZE_T_MAX - a ? TOO_LARGE : a + b;
 }
 
 #define MUL(a, b) mul_size((a), (b))

@@ -893,19 +893,6 @@ zoh_core(const double *Am, const double *Bm, double dt, Py_ssize_t n, Py_ssize_t
 
 /* ------------------------------------------------------------------ Python wrappers */
 
-/* the sum of two sizes, or TOO_LARGE when it does not fit (as MUL for a product) */
-static Py_ssize_t
-add_size(Py_ssize_t a, Py_ssize_t b)
-{
-    if (a == TOO_LARGE || b == TOO_LARGE) {
-        return TOO_LARGE;
-    }
-    if (a < 0 || b < 0) {
-        return -1;
-    }
-    return b > PY_SSIZE_T_MAX - a ? TOO_LARGE : a + b;
-}
-
 static int
 check_entries(Py_buffer *view, Py_ssize_t k, Py_ssize_t n, Py_ssize_t r)
 {
