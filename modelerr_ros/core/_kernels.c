@@ -50,6 +50,16 @@
 #define VECTOR_CLONES
 #endif
 
+/* acc + a . x over n values, in order (every recursion and output row here sums this way) */
+static inline double
+dot_from(double acc, const double *a, const double *x, Py_ssize_t n)
+{
+    for (Py_ssize_t j = 0; j < n; j++) {
+        acc += a[j] * x[j];
+    }
+    return acc;
+}
+
 PyDoc_STRVAR(recurse_doc,
 "recurse(A, Z, c, N, d)\n"
 "\n"
@@ -82,12 +92,7 @@ recurse(PyObject *self, PyObject *args)
                 const double *cur = zk + p * d;
                 double *nxt = zk + (p + 1) * d;
                 for (Py_ssize_t i = 0; i < d; i++) {
-                    const double *row = A + i * d;
-                    double acc = nxt[i];
-                    for (Py_ssize_t j = 0; j < d; j++) {
-                        acc += row[j] * cur[j];
-                    }
-                    nxt[i] = acc;
+                    nxt[i] = dot_from(nxt[i], A + i * d, cur, d);
                 }
             }
         }
@@ -510,14 +515,7 @@ terms(PyObject *self, PyObject *args)
             const double *vp = Vall + (p0 + i) * nv;
             memcpy(xbuf + i * n, xcur, (size_t)n * sizeof(double));
             for (Py_ssize_t a = 0; a < n; a++) {
-                double f = 0.0;
-                for (Py_ssize_t l = 0; l < nv; l++) {
-                    f += Pm[a * nv + l] * vp[l];
-                }
-                for (Py_ssize_t j = 0; j < n; j++) {
-                    f += M[a * n + j] * xcur[j];
-                }
-                xnext[a] = f;
+                xnext[a] = dot_from(dot_from(0.0, Pm + a * nv, vp, nv), M + a * n, xcur, n);
             }
             memcpy(xcur, xnext, (size_t)n * sizeof(double));
         }
@@ -547,13 +545,7 @@ terms(PyObject *self, PyObject *args)
             const Py_ssize_t p = p0 + i;
             const double *x = xbuf + i * n, *u = Uall + p * r;
             for (Py_ssize_t oo = 0; oo < m; oo++) {
-                double yn = 0.0;
-                for (Py_ssize_t j = 0; j < n; j++) {
-                    yn += C[oo * n + j] * x[j];
-                }
-                for (Py_ssize_t l = 0; l < r; l++) {
-                    yn += Dm[oo * r + l] * u[l];
-                }
+                const double yn = dot_from(dot_from(0.0, C + oo * n, x, n), Dm + oo * r, u, r);
                 const double e = Y[p * m + oo] - yn;
                 double *s = sbuf + (i * m + oo) * qs;
                 const double w = (p < settle || !isfinite(e)) ? 0.0 : ow[oo];
