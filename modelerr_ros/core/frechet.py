@@ -183,6 +183,21 @@ def _direction_shift(value: float, norm: float) -> int:
     return target - math.frexp(value)[1] - 1
 
 
+def entry_codes(entries: Sequence[tuple[str, int, int]], n: int, r: int) -> np.ndarray | None:
+    """
+    Return the entries as ``_matexp`` takes them: int64 rows (kind, row, col), kind 0 for A, 1 B.
+
+    None when one lies outside the (n, n) A or the (n, r) B.
+    """
+    rows = []
+    for mat, row, col in entries:
+        kind = 0 if mat == 'A' else 1
+        if not (0 <= row < n and 0 <= col < (n if kind == 0 else r)):
+            return None
+        rows.append((kind, row, col))
+    return np.array(rows, dtype=np.int64).reshape(len(rows), 3)   # one conversion (2 us)
+
+
 def _pairs_c(A: np.ndarray, B: np.ndarray, dt: float, entries: Sequence[tuple[str, int, int]],
              scaling: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
     """Return :func:`zoh_derivatives` from ``_matexp.pairs``, or None where it does not apply."""
@@ -190,12 +205,9 @@ def _pairs_c(A: np.ndarray, B: np.ndarray, dt: float, entries: Sequence[tuple[st
     k = len(entries)
     if A.shape != (n, n) or (scaling is not None and np.shape(scaling) != (n + r,)):
         return None
-    ent = np.empty((k, 3), dtype=np.int64)
-    for j, (mat, row, col) in enumerate(entries):
-        kind = 0 if mat == 'A' else 1
-        if not (0 <= row < n and 0 <= col < (n if kind == 0 else r)):
-            return None    # numpy's own indexing (and its errors)
-        ent[j] = kind, row, col
+    ent = entry_codes(entries, n, r)
+    if ent is None:
+        return None    # numpy's own indexing (and its errors)
     G, H = np.empty((k, n, n)), np.empty((k, n, r))
     sc = None if scaling is None else np.ascontiguousarray(scaling, dtype=float)
     code = _matexp.pairs(np.ascontiguousarray(A, dtype=float),

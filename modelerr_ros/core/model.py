@@ -32,7 +32,7 @@ import numpy.typing as npt
 from .errors import ModelError, ShapeError
 from .expm import balance, expm
 from .fileio import load_yaml, read_text, short
-from .frechet import zoh_derivatives
+from .frechet import entry_codes, zoh_derivatives
 from .observer import observer_info, ObserverInfo, ObserverSettings, parse_observer
 
 try:
@@ -349,11 +349,11 @@ class LinearModel:
                 (G if e.matrix == 'A' else H)[k, e.row, e.col] = 1.0
         else:
             T = self.dt
-            if _matexp is not None and n:
+            ent = (entry_codes([(e.matrix, e.row, e.col) for e in dyn], n, r)
+                   if _matexp is not None and n else None)
+            if ent is not None:
                 # the same steps in one compiled call (core._matexp); a case it does not
                 # handle (code != 0) runs the numpy functions below
-                ent = np.array([(0 if e.matrix == 'A' else 1, e.row, e.col) for e in dyn],
-                               dtype=np.int64).reshape(len(dyn), 3)
                 Ad, BId, Bd = np.empty((n, n)), np.empty((n, n)), np.empty((n, r))
                 code = _matexp.zoh(np.ascontiguousarray(self.A, dtype=float),
                                    np.ascontiguousarray(self.B, dtype=float), float(T), n, r,
@@ -492,14 +492,28 @@ def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int]) -> np.ndarra
     if arr.shape != shape:
         raise ShapeError(key, shape, arr.shape, 'its size must agree with the names in states, '
                          'inputs and outputs')
-    if not np.all(np.isfinite(arr)):
-        bad = [int(i) for i in np.argwhere(~np.isfinite(arr))[0]]
-        raise ModelError(f'{key}{bad} is not finite: give a finite number')
-    if arr.size and float(np.max(np.abs(arr))) > MAX_ABS:
-        bad = [int(i) for i in np.argwhere(np.abs(arr) > MAX_ABS)[0]]
-        raise ModelError(f'{key}{bad} = {arr[tuple(bad)]:.6g} is larger than {MAX_ABS:g} in '
+    bad = first_bad_value(arr)
+    if bad is not None:
+        index, value = bad
+        if not math.isfinite(value):
+            raise ModelError(f'{key}{index} is not finite: give a finite number')
+        raise ModelError(f'{key}{index} = {value:.6g} is larger than {MAX_ABS:g} in '
                          'magnitude: rescale the units')
     return arr
+
+
+def first_bad_value(arr: np.ndarray) -> tuple[list[int], float] | None:
+    """
+    Return the index and value of a model number ``arr`` may not hold, or None.
+
+    The first entry that is not finite, else the first larger than :data:`MAX_ABS` in
+    magnitude (what a model file may hold; a correction must keep to it too).
+    """
+    for bad in (~np.isfinite(arr), np.abs(arr) > MAX_ABS):
+        if bad.any():
+            index = [int(i) for i in np.argwhere(bad)[0]]
+            return index, float(arr[tuple(index)])
+    return None
 
 
 def _index(value: Any, names: tuple[str, ...], what: str, where: str) -> int:

@@ -470,9 +470,9 @@ def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLi
     z0 = np.array(model.x0 if x0 is None else x0, dtype=float)
     # the kernel reads only as much of each array as the sizes say: wrong shapes must not
     # pass as the leading part of a larger array
-    K = model.dynamic_index.size
+    dyn = model.dynamic_index
     for what, arr, shape in (('x0', z0, (n,)), ('Ad', disc.Ad, (n, n)),
-                             ('Bd', disc.Bd, (n, model.r)), ('G', disc.G, (K, n, n))):
+                             ('Bd', disc.Bd, (n, model.r)), ('G', disc.G, (dyn.size, n, n))):
         if arr.shape != shape:
             raise ShapeError(what, shape, arr.shape, f'model {model.name!r} has {n} states')
     if output_weights is not None and np.shape(output_weights) != (m,):
@@ -480,7 +480,7 @@ def least_squares_terms(model: LinearModel, disc: Discretization, u: npt.ArrayLi
     C, D = model.C, model.D
     if gain is None:
         M, G, P, V = disc.Ad, disc.G, disc.Bd, U
-        cols = model.dynamic_index
+        cols = dyn
         H = disc.H if disc.H.size else np.zeros((cols.size, n, model.r))
     else:
         if not np.isfinite(Y).all():

@@ -34,7 +34,7 @@ from .estimate import (
 )
 from .initial import estimate_x0
 from .lp import METHODS, solve_tolerances
-from .model import check_stable, LinearModel, MAX_ABS
+from .model import check_stable, first_bad_value, LinearModel, MAX_ABS
 from .records import Record
 from .sensitivity import least_squares_terms, Sensitivities, sensitivities
 
@@ -238,11 +238,10 @@ def corrected_model(model: LinearModel, c: np.ndarray) -> LinearModel:
     current = model.with_correction(c)
     try:
         for key in ('A', 'B', 'C', 'D'):
-            arr = getattr(current, key)
-            if not (np.isfinite(arr).all() and np.abs(arr).max(initial=0.0) <= MAX_ABS):
-                bad = np.argwhere(~(np.abs(arr) <= MAX_ABS))[0]
-                v = float(arr[tuple(bad)])
-                raise ModelError(f'{key}{bad.tolist()} = {v:.6g}, ' + (
+            bad = first_bad_value(getattr(current, key))
+            if bad is not None:
+                index, v = bad
+                raise ModelError(f'{key}{index} = {v:.6g}, ' + (
                     'not finite' if not math.isfinite(v) else
                     f'larger than {MAX_ABS:g} in magnitude'))
         check_stable(current)
