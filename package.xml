@@ -27,6 +27,9 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <!-- optional, no rosdep key: the JSBSim testbed (modelerr linearize jsbsim, modelerr
+       simulate jsbsim) needs PyPI's jsbsim >= 1.3.3, pip install 'modelerr_ros[jsbsim]';
+       everything else runs without it -->
 
   <test_depend>ament_copyright</test_depend>
   <test_depend>ament_flake8</test_depend>

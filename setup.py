@@ -47,6 +47,9 @@ setup(
         'bags': ['rosbags>=0.10', 'mcap>=1.1'],
         # fleet campaigns: estimate / validate on a Dask cluster (--workers, --dask)
         'fleet': ['dask[distributed]>=2023.1'],
+        # the JSBSim testbed (modelerr linearize jsbsim, simulate jsbsim): PyPI's jsbsim ships
+        # its aircraft, engine and systems data
+        'jsbsim': ['jsbsim>=1.3.3'],
         # ROS 2 Jazzy from PyPI (in a ROS workspace these come from the distribution)
         'ros': ['ros-jazzy-rclpy[fastrtps]', 'ros-jazzy-common-interfaces'],
     },

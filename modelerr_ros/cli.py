@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The ``modelerr`` command line: simulate, estimate, monitor, validate, demo.
+The ``modelerr`` command line: simulate, linearize, estimate, monitor, validate, demo.
 
 Exit codes: 0 success, 2 bad input (one line on stderr), 1 internal error (no traceback unless
 ``MODELERR_DEBUG=1``).
@@ -99,8 +99,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .examples import f16
     from .progress import Progress
 
-    model = f16.f16_model()
-    damage = [f16.parse_damage(d, model) for d in args.damage]
+    jsb = args.case == 'jsbsim'
+    _check_case_options(args)
+    model = f16.f16_model()   # for jsbsim: the same signal names (elevator; theta, q, alpha)
+    if jsb:
+        from .examples import jsbsim
+
+        damage = [jsbsim.parse_damage(d) for d in args.damage]
+    else:
+        damage = [f16.parse_damage(d, model) for d in args.damage]
     if args.duration <= 0:
         raise UsageError('--duration must be > 0 seconds')
     if not args.output and not args.bag:
@@ -111,33 +118,112 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         specs, _ = _signals(model, args.signals)
         for s in specs:
             s.bind()
-    with np.errstate(all='ignore'):   # a diverging damaged flight is reported below
-        try:
-            with Progress('simulate', int(round(args.duration / model.dt)) + 1,
-                          'samples') as bar:
-                rec, _ = f16.simulate(duration=args.duration, seed=args.seed, damage=damage,
-                                      noise=args.noise, model=model, progress=bar.callback())
-        except DataError as exc:
-            if 'non-finite' not in str(exc) and 'larger than' not in str(exc):
-                raise
-            raise UsageError('the damaged flight diverges (values overflow): use a damage '
-                             'factor that keeps the aircraft flyable') from None
+    if jsb:
+        aircraft = jsbsim.check_aircraft(args.aircraft)
+        speed, alt = jsbsim.condition(aircraft, args.speed_kt, args.altitude_ft)
+        with Progress('simulate', int(round(args.duration / jsbsim.DT)) + 1, 'samples') as bar:
+            rec, truth = jsbsim.simulate(aircraft, speed, alt, duration=args.duration,
+                                         seed=args.seed, turbulence=args.turbulence,
+                                         damage=damage, noise=not args.clean,
+                                         progress=bar.callback())
+    else:
+        with np.errstate(all='ignore'):   # a diverging damaged flight is reported below
+            try:
+                with Progress('simulate', int(round(args.duration / model.dt)) + 1,
+                              'samples') as bar:
+                    rec, _ = f16.simulate(duration=args.duration, seed=args.seed,
+                                          damage=damage, noise=args.noise, model=model,
+                                          progress=bar.callback())
+            except DataError as exc:
+                if 'non-finite' not in str(exc) and 'larger than' not in str(exc):
+                    raise
+                raise UsageError('the damaged flight diverges (values overflow): use a '
+                                 'damage factor that keeps the aircraft flyable') from None
     if args.bag:
         n = write_bag(args.bag, record_messages(rec, specs, int(round(args.start * 1e9))),
                       storage=args.storage)
         print(f'wrote {args.bag}: {n} messages on {len({s.topic for s in specs})} topics '
               f'({args.storage})')
     if args.output:
-        write_record_csv(args.output, model, rec)
-    extra = ''
-    if damage:
-        extra = ', damage ' + ', '.join(f'{d.name} x{d.factor:g} from {d.time:g} s'
-                                        for d in damage)
-    if args.noise:
-        extra += ', sensor noise sigma ' + ', '.join(f'{k}={v:g}'
-                                                     for k, v in f16.NOISE_SIGMA.items())
-    print(f'simulated {rec.N} samples at {model.dt} s, seed {args.seed}{extra}'
+        if jsb:
+            jsbsim.write_flight_csv(args.output, rec)
+        else:
+            write_record_csv(args.output, model, rec)
+    if jsb:
+        p = truth['trim']
+        extra = (f', {aircraft} at {p.speed_kt:g} kt, {p.altitude_ft:g} ft, turbulence '
+                 f'{args.turbulence}')
+        if args.turbulence != 'none':
+            extra += ' (gust sigma N/E/D ' + '/'.join(f'{v:.2f}' for v in truth['gust_sigma'])
+            extra += ' ft/s)'
+        if damage:
+            extra += ', damage ' + ', '.join(f'{d.kind} x{d.factor:g} from {d.time:g} s'
+                                             for d in damage)
+        if not args.clean:
+            extra += ', sensor noise sigma ' + ', '.join(
+                f'{k}={v:g}' for k, v in jsbsim.SENSOR_SIGMA.items())
+        dt = jsbsim.DT
+    else:
+        extra = ''
+        if damage:
+            extra = ', damage ' + ', '.join(f'{d.name} x{d.factor:g} from {d.time:g} s'
+                                            for d in damage)
+        if args.noise:
+            extra += ', sensor noise sigma ' + ', '.join(f'{k}={v:g}'
+                                                         for k, v in f16.NOISE_SIGMA.items())
+        dt = model.dt
+    print(f'simulated {rec.N} samples at {dt} s, seed {args.seed}{extra}'
           + (f'; wrote {args.output}' if args.output else ''))
+    return 0
+
+
+_JSBSIM_ONLY = {'aircraft': '--aircraft', 'speed_kt': '--speed-kt',
+                'altitude_ft': '--altitude-ft', 'turbulence': '--turbulence',
+                'clean': '--clean'}
+
+
+def _check_case_options(args: argparse.Namespace) -> None:
+    """Refuse options of the other simulation case (f16: --noise; jsbsim: its own)."""
+    if args.case == 'jsbsim':
+        if args.noise:
+            raise UsageError('--noise is for simulate f16; jsbsim flights carry sensor noise '
+                             'unless --clean')
+        if not args.aircraft:
+            raise UsageError('simulate jsbsim needs --aircraft NAME (e.g. c172p, 737)')
+        if args.turbulence is None:
+            args.turbulence = 'none'
+        return
+    used = [opt for key, opt in _JSBSIM_ONLY.items() if getattr(args, key) not in (None, False)]
+    if used:
+        raise UsageError(f'{", ".join(used)} {"is" if len(used) == 1 else "are"} for '
+                         'simulate jsbsim, not f16')
+
+
+def cmd_linearize(args: argparse.Namespace) -> int:
+    from .core.fileio import atomic_file
+    from .core.model import model_from_dict
+    from .examples import jsbsim
+
+    _check_outputs({'-o': args.output}, [])
+    aircraft = jsbsim.check_aircraft(args.aircraft)
+    speed, alt = jsbsim.condition(aircraft, args.speed_kt, args.altitude_ft)
+    lin = jsbsim.linearize(aircraft, speed, alt)
+    observer = not args.open_loop
+    try:
+        model_from_dict(jsbsim.model_dict(lin, observer), source=f'jsbsim:{aircraft}')
+    except ModelerrError as exc:
+        raise UsageError(f'the FGLinearization of {aircraft} at {speed:g} kt, {alt:g} ft is '
+                         f'not a usable model: {exc}') from None
+    command = (f'modelerr linearize jsbsim {aircraft} --speed-kt {speed:g} --altitude-ft '
+               f'{alt:g}' + (' --open-loop' if args.open_loop else '')
+               + f' -o {Path(args.output).name}')
+    text = jsbsim.model_yaml(lin, command=command, observer=observer)
+    with atomic_file(args.output) as fh:
+        fh.write(text)
+    p = lin.point
+    print(f'{aircraft} trimmed at {p.speed_kt:g} kt, {p.altitude_ft:g} ft (alpha '
+          f'{p.alpha_deg:.3f} deg, elevator {p.elevator_deg:.3f} deg, FCS gain '
+          f'{p.elevator_gain_deg:.4g} deg per unit command); wrote {args.output}')
     return 0
 
 
@@ -706,9 +792,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
-    """Add ``modelerr simulate``: simulate the F-16 reference case."""
-    sp = sub.add_parser('simulate', help='simulate the F-16 reference case to CSV')
-    sp.add_argument('case', choices=['f16'])
+    """Add ``modelerr simulate``: the F-16 reference case or a JSBSim aircraft."""
+    sp = sub.add_parser('simulate', help='simulate the F-16 reference case or a JSBSim '
+                                         'aircraft to CSV')
+    sp.add_argument('case', choices=['f16', 'jsbsim'])
     sp.add_argument('-o', '--output', help='CSV file to write')
     sp.add_argument('--bag', help='also (or instead) write a rosbag2 bag on the topics of '
                                   '--signals')
@@ -722,10 +809,40 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('--duration', type=float, default=500.0, help='seconds (default 500)')
     sp.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
     sp.add_argument('--damage', action='append', default=[], metavar='NAME=FACTOR@T',
-                    help='scale entry NAME by FACTOR from time T (repeatable), e.g. '
-                         'M_de=0.8@250')
-    sp.add_argument('--noise', action='store_true', help='add Gaussian sensor noise')
+                    help='f16: scale entry NAME by FACTOR from time T, e.g. M_de=0.8@250; '
+                         'jsbsim: elevator=FACTOR@T (commanded elevator scaled before the '
+                         'FCS) or pitch_damping=FACTOR@T (repeatable)')
+    sp.add_argument('--noise', action='store_true', help='f16: add Gaussian sensor noise')
+    sp.add_argument('--aircraft', help='jsbsim: a shipped aircraft, e.g. c172p or 737')
+    sp.add_argument('--speed-kt', type=float,
+                    help='jsbsim: trim true airspeed, kt (default: per aircraft, c172p 100, '
+                         '737 250)')
+    sp.add_argument('--altitude-ft', type=float,
+                    help='jsbsim: trim altitude, ft (default: per aircraft, c172p 4500, 737 '
+                         '5000)')
+    sp.add_argument('--turbulence', choices=['none', 'light', 'moderate'],
+                    help='jsbsim: milspec Dryden turbulence, severity 2 (light) or 4 '
+                         '(moderate) (default none)')
+    sp.add_argument('--clean', action='store_true',
+                    help='jsbsim: no sensor noise (default: sigma theta 0.02 deg, q 0.05 '
+                         'deg/s, alpha 0.05 deg)')
     sp.set_defaults(func=cmd_simulate)
+
+
+def _add_linearize(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr linearize``: a JSBSim aircraft's longitudinal model file."""
+    sp = sub.add_parser('linearize', help="trim a JSBSim aircraft and write its longitudinal "
+                                          'model file (FGLinearization)')
+    sp.add_argument('case', choices=['jsbsim'])
+    sp.add_argument('aircraft', help='a shipped aircraft, e.g. c172p or 737')
+    sp.add_argument('--speed-kt', type=float,
+                    help='trim true airspeed, kt (default: per aircraft, c172p 100, 737 250)')
+    sp.add_argument('--altitude-ft', type=float,
+                    help='trim altitude, ft (default: per aircraft, c172p 4500, 737 5000)')
+    sp.add_argument('-o', '--output', required=True, help='model file (YAML) to write')
+    sp.add_argument('--open-loop', action='store_true',
+                    help='no observer block (the paper\'s open-loop method)')
+    sp.set_defaults(func=cmd_linearize)
 
 
 def _add_estimate(sub: argparse._SubParsersAction) -> None:
@@ -933,9 +1050,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser = add_parser  # every command's --help shows its defaults
 
     # in the order of the COMMAND list in --help
-    for add in (_add_simulate, _add_estimate, _add_validate, _add_monitor, _add_demo,
-                _add_publish, _add_bag_info, _add_replay, _add_record, _add_plot, _add_status,
-                _add_call):
+    for add in (_add_simulate, _add_linearize, _add_estimate, _add_validate, _add_monitor,
+                _add_demo, _add_publish, _add_bag_info, _add_replay, _add_record, _add_plot,
+                _add_status, _add_call):
         add(sub)
     return ap
 
@@ -1009,7 +1126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ImportError as exc:
         root = (exc.name or '').split('.')[0]
         extra = {'rosbags': 'bags', 'mcap': 'bags', 'matplotlib': 'plot', 'dask': 'fleet',
-                 'distributed': 'fleet'}.get(root, 'ros')
+                 'distributed': 'fleet', 'jsbsim': 'jsbsim'}.get(root, 'ros')
         if root and root != 'modelerr_ros':
             print(f'modelerr: error: {args.command} needs {root!r}, which is not installed: '
                   f"pip install 'modelerr_ros[{extra}]' (or use a ROS 2 installation)",
