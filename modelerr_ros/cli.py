@@ -831,7 +831,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
 
 def _add_linearize(sub: argparse._SubParsersAction) -> None:
     """Add ``modelerr linearize``: a JSBSim aircraft's longitudinal model file."""
-    sp = sub.add_parser('linearize', help="trim a JSBSim aircraft and write its longitudinal "
+    sp = sub.add_parser('linearize', help='trim a JSBSim aircraft and write its longitudinal '
                                           'model file (FGLinearization)')
     sp.add_argument('case', choices=['jsbsim'])
     sp.add_argument('aircraft', help='a shipped aircraft, e.g. c172p or 737')
@@ -841,7 +841,7 @@ def _add_linearize(sub: argparse._SubParsersAction) -> None:
                     help='trim altitude, ft (default: per aircraft, c172p 4500, 737 5000)')
     sp.add_argument('-o', '--output', required=True, help='model file (YAML) to write')
     sp.add_argument('--open-loop', action='store_true',
-                    help='no observer block (the paper\'s open-loop method)')
+                    help="no observer block (the paper's open-loop method)")
     sp.set_defaults(func=cmd_linearize)
 
 
