@@ -115,7 +115,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     _check_outputs({'-o': args.output, '--bag': args.bag}, [args.signals])
     specs = None
     if args.bag:   # the signals (types, fields) are checked before anything is simulated
-        specs, _ = _signals(model, args.signals)
+        signals = args.signals
+        if jsb and signals is None:   # the JSBSim models are in degrees
+            from .signals import shipped_config
+
+            signals = str(shipped_config('jsbsim_signals.yaml'))
+        specs, _ = _signals(model, signals)
         for s in specs:
             s.bind()
     if jsb:
@@ -803,7 +808,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
                     help='bag storage (default mcap)')
     sp.add_argument('--signals',
                     help='params file naming topic and field of every signal (default: the '
-                         'shipped config/signals.yaml)')
+                         'shipped config/signals.yaml; jsbsim: config/jsbsim_signals.yaml)')
     sp.add_argument('--start', type=float, default=1000.0,
                     help='bag stamp of the first sample, seconds (default 1000)')
     sp.add_argument('--duration', type=float, default=500.0, help='seconds (default 500)')

@@ -206,3 +206,21 @@ def test_jsbsim_missing_names_the_extra(tmp_path, monkeypatch, capsys):
     assert cli.main(['linearize', 'jsbsim', 'c172p', '-o', str(tmp_path / 'm.yaml')]) == 2
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and 'modelerr_ros[jsbsim]' in err
+
+
+def test_bag_carries_si_units_and_reads_back_as_the_csv(tmp_path):
+    import argparse
+
+    from modelerr_ros.core.records import read_csv
+
+    bag, csv = tmp_path / 'bag', tmp_path / 'f.csv'
+    assert cli.main(['simulate', 'jsbsim', '--aircraft', 'c172p', '--duration', '20',
+                     '--seed', '8', '--bag', str(bag), '-o', str(csv)]) == 0
+    model = load_model(REPO / 'config' / 'c172p_longitudinal.yaml')
+    args = argparse.Namespace(signals=str(REPO / 'config' / 'jsbsim_signals.yaml'))
+    recs = cli._load_records(model, [str(bag)], args)
+    ref = read_csv(csv, model)
+    assert len(recs) == 1 and recs[0].N == ref.N
+    # rtol: deg -> rad -> deg and the quaternion round trip (a few ulps)
+    np.testing.assert_allclose(recs[0].y, ref.y, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(recs[0].u, ref.u, rtol=1e-9, atol=1e-12)
