@@ -224,3 +224,18 @@ def test_bag_carries_si_units_and_reads_back_as_the_csv(tmp_path):
     # rtol: deg -> rad -> deg and the quaternion round trip (a few ulps)
     np.testing.assert_allclose(recs[0].y, ref.y, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(recs[0].u, ref.u, rtol=1e-9, atol=1e-12)
+
+
+def test_the_testbed_opens_no_socket_and_writes_no_log(tmp_path, monkeypatch):
+    import psutil
+
+    monkeypatch.chdir(tmp_path)
+    before = {c.laddr for c in psutil.Process().net_connections(kind='inet')}
+    fdm, _ = J.trim('737')           # its XML declares input sockets on ports 5137 and 5139
+    fdm.run()
+    fdm2, _ = J.trim('c310', 100.0, 5000.0)   # its XML logs to C310.csv in the working folder
+    for _ in range(20):
+        fdm2.run()
+    after = {c.laddr for c in psutil.Process().net_connections(kind='inet')}
+    assert after - before == set()
+    assert list(tmp_path.iterdir()) == []

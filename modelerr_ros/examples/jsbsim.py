@@ -193,22 +193,28 @@ class TrimPoint:
     elevator_gain_deg: float
 
 
-def _new_fdm(aircraft: str, aircraft_dir: Path | None = None):
-    """Return an FGFDMExec with the aircraft loaded (from a private folder if given)."""
+def _new_fdm(aircraft: str) -> tuple[Any, bool]:
+    """
+    Return an FGFDMExec with the aircraft loaded from a private copy of its folder.
+
+    The copy (:func:`_private_aircraft`) has no sockets or log files and multiplies the
+    pitch-damping coefficient by :data:`DAMPING_PROPERTY`; the second value says whether the
+    aircraft has that coefficient.
+    """
     jsbsim = _jsbsim()
     root = jsbsim_root()
-    with _quiet():
-        fdm = jsbsim.FGFDMExec(str(root))
-        fdm.set_debug_level(0)
-        if aircraft_dir is None:
-            ok = fdm.load_model(aircraft)
-        else:
-            ok = fdm.load_model_with_paths(aircraft, str(aircraft_dir), str(root / 'engine'),
-                                           str(root / 'systems'))
+    with tempfile.TemporaryDirectory(prefix='modelerr_jsbsim_') as tmp:
+        has_cmq = _private_aircraft(aircraft, Path(tmp))
+        with _quiet():
+            fdm = jsbsim.FGFDMExec(str(root))
+            fdm.set_debug_level(0)
+            ok = fdm.load_model_with_paths(aircraft, str(Path(tmp) / 'aircraft'),
+                                           str(root / 'engine'), str(root / 'systems'))
     if not ok:
         raise DataError(f'JSBSim could not load aircraft {aircraft!r}')
+    fdm.disable_output()
     fdm.set_dt(1.0 / RATE_HZ)
-    return fdm
+    return fdm, has_cmq
 
 
 def _fcs_probe(fdm, cmds: np.ndarray) -> np.ndarray:
@@ -295,7 +301,7 @@ def trim(aircraft: str, speed_kt: float | None = None, altitude_ft: float | None
     """
     check_aircraft(aircraft)
     speed_kt, altitude_ft = condition(aircraft, speed_kt, altitude_ft)
-    fdm = _new_fdm(aircraft)
+    fdm, _ = _new_fdm(aircraft)
     return fdm, _trim_fdm(fdm, aircraft, speed_kt, altitude_ft)
 
 
@@ -555,17 +561,31 @@ def random_term(N: int, dt: float, rng: np.random.Generator, sigma: float = RAND
     return out
 
 
+#: the aircraft files' ``<input port=...>`` (JSBSim listens on a socket) and ``<output
+#: type=...>`` (sockets, FlightGear links, CSV logs in the working folder): both with
+#: attributes, unlike the FCS components' ``<input>PROPERTY</input>`` and ``<output>``
+_IO = re.compile(r'<(input|output)\s[^>]*?/>|<(input|output)\s[^>]*>.*?</\2\s*>', re.S)
+
+
 def _private_aircraft(aircraft: str, folder: Path) -> bool:
     """
-    Copy the aircraft's folder under ``folder/aircraft``, Cmq multiplied by a new property.
+    Copy the aircraft's folder under ``folder/aircraft`` for the testbed.
 
-    Returns whether the aircraft has an ``aero/coefficient/Cmq`` product to multiply.
+    In every XML file of the copy the ``<input port=...>`` and ``<output type=...>``
+    elements are removed (the testbed opens no socket and writes no log), and the
+    ``aero/coefficient/Cmq`` product is multiplied by :data:`DAMPING_PROPERTY` (declared 1.0).
+    Returns whether the aircraft has that product.
     """
     src = jsbsim_root() / 'aircraft' / aircraft
     dst = folder / 'aircraft' / aircraft
     shutil.copytree(src, dst)
+    for f in dst.rglob('*.xml'):
+        raw = f.read_text(encoding='utf-8', errors='surrogateescape')
+        clean = _IO.sub('', raw)
+        if clean != raw:
+            f.write_text(clean, encoding='utf-8', errors='surrogateescape')
     xml = dst / f'{aircraft}.xml'
-    text = xml.read_text(encoding='utf-8')
+    text = xml.read_text(encoding='utf-8', errors='surrogateescape')
     mt = re.search(r'<function\s+name="' + re.escape(_CMQ) + r'"\s*>(.*?)</function>', text,
                    re.S)
     if not mt or '<product>' not in mt.group(1):
@@ -578,7 +598,7 @@ def _private_aircraft(aircraft: str, folder: Path) -> bool:
                       + DAMPING_PROPERTY + '</property>', text, count=1)
     if n != 1:
         return False
-    xml.write_text(text, encoding='utf-8')
+    xml.write_text(text, encoding='utf-8', errors='surrogateescape')
     return True
 
 
@@ -664,12 +684,10 @@ def simulate(aircraft: str = 'c172p', speed_kt: float | None = None,
     for d in damage:
         fac = elev_fac if d.kind == 'elevator' else damp_fac
         fac[t >= d.time - 1e-9] *= d.factor
-    with tempfile.TemporaryDirectory(prefix='modelerr_jsbsim_') as tmp:
-        has_cmq = _private_aircraft(aircraft, Path(tmp))
-        if not has_cmq and np.any(damp_fac != 1.0):
-            raise UsageError(f'{aircraft} has no {_CMQ} product function: pitch_damping '
-                             'damage cannot be injected into it')
-        fdm = _new_fdm(aircraft, Path(tmp) / 'aircraft')
+    fdm, has_cmq = _new_fdm(aircraft)
+    if not has_cmq and np.any(damp_fac != 1.0):
+        raise UsageError(f'{aircraft} has no {_CMQ} product function: pitch_damping '
+                         'damage cannot be injected into it')
     fdm['propulsion/fuel_freeze'] = 1
     point = _trim_fdm(fdm, aircraft, speed_kt, altitude_ft)
     # the FCS map from command to deflection, for commanding a deflection in degrees
