@@ -278,6 +278,7 @@ def _feed(reader, router: TopicRouter, specs: Sequence[Any], report: BagReport,
     report.messages = decoded
     if undecodable:
         report.counts['undecodable'] = undecodable
+    check_spacing(log.signal, log.stamp, log.value, router.sampler, p)
     batch = log.sample()
     if failure is not None:
         if not batch.live:
@@ -290,6 +291,66 @@ def _feed(reader, router: TopicRouter, specs: Sequence[Any], report: BagReport,
     if progress is not None:
         progress(seen, total)
     return batch
+
+
+OFF_GRID_SHARE = 0.05   # share of an input's value changes off the dt grid that is refused
+SLOWER_FACTOR = 1.5     # every signal's spacing this many dt or more: a dt that does not fit
+
+
+def check_spacing(signal: Sequence[int], stamp: Sequence[int], value: Sequence[float],
+                  sampler: Any, path: str) -> None:
+    """
+    Refuse a bag whose message spacing does not fit the model's ``dt`` by a factor.
+
+    Two cases change the result silently otherwise. Every signal slower than the grid (all
+    median spacings ``SLOWER_FACTOR`` dt or more): each message would make several samples.
+    An input whose value changes off the grid (more than ``OFF_GRID_SHARE`` of its changes
+    less than 0.75 dt after the previous change, or not about a whole number of dt after
+    it): holding the value at each grid instant drops the changes between them, and the
+    model is fed an input the aircraft never had. Outputs faster than the grid are sampled
+    at the grid instants (right), and so is an input published faster than the grid whose
+    value only changes on it (a held command republished).
+    """
+    sig = np.asarray(signal, dtype=np.int64)
+    if sig.size == 0:
+        return
+    st = np.asarray(stamp, dtype=np.int64)
+    val = np.asarray(value, dtype=float)
+    dt_ns = float(sampler.dt_ns)
+    dt = dt_ns * 1e-9
+    names = list(sampler.names)
+    spacings = []
+    for i, name in enumerate(names):
+        sel = sig == i
+        if np.count_nonzero(sel) < 3:
+            continue
+        order = np.argsort(st[sel], kind='stable')
+        s_i, v_i = st[sel][order], val[sel][order]
+        d = np.diff(s_i)
+        d = d[d > 0]
+        if d.size:
+            spacings.append(float(np.median(d)))
+        if i >= sampler.r:
+            continue
+        changed = np.flatnonzero(v_i[1:] != v_i[:-1]) + 1
+        if changed.size < 3:
+            continue
+        gaps = np.diff(s_i[changed]) / dt_ns
+        off = (gaps < 0.75) | (np.abs(gaps - np.round(gaps)) > 0.25)
+        if np.count_nonzero(off) > OFF_GRID_SHARE * gaps.size:
+            step = float(np.median(d)) * 1e-9 if d.size else float('nan')
+            raise DataError(
+                f'bag {path!r}: input {name!r} comes every {step:.6g} s and changes between '
+                f'the model\'s {dt:.6g} s samples ({int(np.count_nonzero(off))} of '
+                f'{gaps.size} changes off the dt grid); holding it at dt would drop those '
+                f'changes: set the model dt to the data\'s {step:.6g} s, or low-pass and '
+                f'resample the input to {dt:.6g} s before')
+    if len(spacings) == len(names) and min(spacings) >= SLOWER_FACTOR * dt_ns:
+        step = min(spacings) * 1e-9
+        raise DataError(f'bag {path!r}: every signal comes every {step:.6g} s or slower, '
+                        f'{step / dt:.3g} times the model dt {dt:.6g} s: each message would '
+                        f'make several samples; set the model dt to the data\'s {step:.6g} s '
+                        '(or record the signals at dt)')
 
 
 def _records(batch, p: str, report: BagReport) -> list[Record]:

@@ -103,6 +103,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     damage = [f16.parse_damage(d, model) for d in args.damage]
     if args.duration <= 0:
         raise UsageError('--duration must be > 0 seconds')
+    for text, d in zip(args.damage, damage):
+        if d.time >= args.duration:
+            raise UsageError(f'--damage {text[:100]!r}: the damage time {d.time:g} s is not '
+                             f'before the end of the {args.duration:g} s flight: give a time '
+                             'before it, or a longer --duration')
     if not args.output and not args.bag:
         raise UsageError('give -o FILE.csv and/or --bag DIR')
     _check_outputs({'-o': args.output, '--bag': args.bag}, [args.signals])
@@ -150,19 +155,94 @@ def _options(args: argparse.Namespace):
                            iterations=args.iterations)
 
 
-def _parse_noise(text: str) -> dict[str, float]:
-    """Parse ``'theta=6e-4,q=9e-4'`` into {'theta': 6e-4, 'q': 9e-4} (the model checks them)."""
+def _parse_noise(texts: str | Sequence[str]) -> dict[str, float]:
+    """
+    Parse ``'theta=6e-4,q=9e-4'`` into {'theta': 6e-4, 'q': 9e-4} (the model checks them).
+
+    ``texts``: one ``--noise`` value or several (the option repeated); an output named twice
+    is refused, whichever value would have won.
+    """
     out: dict[str, float] = {}
-    for part in text.split(','):
-        name, sep, value = part.partition('=')
-        try:
-            if not sep:
-                raise ValueError
-            out[name.strip()] = float(value)
-        except ValueError:
-            raise UsageError(f'--noise {short(text)}: write OUTPUT=VALUE pairs separated by '
-                             'commas, e.g. theta=6e-4,q=9e-4') from None
+    for text in [texts] if isinstance(texts, str) else texts:
+        for part in text.split(','):
+            name, sep, value = part.partition('=')
+            try:
+                if not sep:
+                    raise ValueError
+                val = float(value)
+            except ValueError:
+                raise UsageError(f'--noise {short(text)}: write OUTPUT=VALUE pairs separated '
+                                 'by commas, e.g. theta=6e-4,q=9e-4') from None
+            key = name.strip()
+            if key in out:
+                raise UsageError(f'--noise names {key!r} twice ({key}={out[key]:g} and '
+                                 f'{key}={val:g}): give each output once')
+            out[key] = val
     return out
+
+
+def _file_digest(path: Path) -> str:
+    """SHA-256 of a file, or of a folder's files (names and bytes) in sorted order."""
+    import hashlib
+
+    h = hashlib.sha256()
+    files = [path] if path.is_file() else sorted(q for q in path.rglob('*') if q.is_file())
+    for q in files:
+        if q != path:
+            h.update(str(q.relative_to(path)).encode() + b'\0')
+        with open(q, 'rb') as fh:
+            for block in iter(lambda: fh.read(1 << 20), b''):
+                h.update(block)
+    return h.hexdigest()
+
+
+def _check_distinct_records(groups: Sequence[tuple[str, str, Sequence[str] | None, str]]
+                            ) -> None:
+    """
+    Refuse a record given twice: the same path (resolved, or a hard link) or the same bytes.
+
+    ``groups``: per list of record paths its option (``DATA``, ``--calibrate``,
+    ``--faulty``), what its records are (``training record``), the paths, and the fix when a
+    later group repeats one of its records. A record counted twice weighs twice in the fit,
+    and one held out or called faulty that is also a training or healthy record proves
+    nothing. Paths that do not exist (globs, typing errors) are left to the reader.
+    """
+    seen: list[tuple[str, str, str, Path, tuple]] = []
+    digests: dict[Path, str] = {}
+
+    def size_key(p: Path) -> tuple:
+        if p.is_file():
+            return ('file', p.stat().st_size)
+        return ('folder', tuple(sorted((str(q.relative_to(p)), q.stat().st_size)
+                                       for q in p.rglob('*') if q.is_file())))
+
+    def digest(p: Path) -> str:
+        if p not in digests:
+            digests[p] = _file_digest(p)
+        return digests[p]
+    for role, noun, paths, fix in groups:
+        for text in paths or ():
+            p = Path(text)
+            try:
+                if not p.exists():
+                    continue
+                key = size_key(p)
+                for role0, noun0, text0, p0, key0 in seen:
+                    if p.resolve() == p0.resolve() or os.path.samefile(p, p0):
+                        how = 'the same file'
+                    elif key == key0 and digest(p) == digest(p0):
+                        how = 'identical content'
+                    else:
+                        continue
+                    if role == role0:
+                        raise UsageError(f'{role} {short(text)} is the same record as '
+                                         f'{short(text0)} ({how}): give each record once (a '
+                                         'repeated record counts twice)')
+                    raise UsageError(f'{role} {short(text)} is the same record as the {noun0} '
+                                     f'{short(text0)} ({how}): {fix}')
+            except OSError:
+                continue
+            seen.append((role, noun, text, p, key))
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
@@ -170,6 +250,11 @@ def cmd_estimate(args: argparse.Namespace) -> int:
 
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
                    [args.model, *args.data, *(args.calibrate or []), args.signals])
+    _check_distinct_records([
+        ('DATA', 'training record', args.data, ''),
+        ('--calibrate', 'held-out record', args.calibrate,
+         'calibrate on held-out flights the estimate is not made from')])
+    _warmup_samples(None, args)   # --warmup without --start-state estimate: before reading
     if _fleet_wanted(args):
         return _estimate_fleet(args)
     if args.skip_bad:
@@ -387,6 +472,14 @@ def _faulty(text: str) -> tuple[str, float | None]:
     return path, value
 
 
+def _check_onset(text: str, onset: float | None, name: str, start: float, end: float) -> None:
+    """Refuse a fault onset after the faulty record's last sample (no delay can be measured)."""
+    if onset is not None and onset > end:
+        raise UsageError(f'--faulty {text[:200]!r}: the onset {onset:g} s is after the end of '
+                         f'record {name!r} ({end:g} s; it starts at {start:g} s): give the '
+                         "onset in the record's time")
+
+
 def _model_and_estimate(args: argparse.Namespace):
     """Load the model file and the estimate made for it, with an optional margin override."""
     from .core.estimate import Estimate
@@ -406,8 +499,17 @@ def cmd_validate(args: argparse.Namespace) -> int:
                          'FILE[@ONSET]')
     from .report import table
 
+    faulty_args = [_faulty(text) for text in args.faulty]
+    _check_distinct_records([
+        ('DATA', 'healthy record', args.data, ''),
+        ('--faulty', 'faulty record', [path for path, _ in faulty_args],
+         'a record is either healthy (DATA) or faulty (--faulty)')])
+    _warmup_samples(None, args)
     model, est = _model_and_estimate(args)
     if _fleet_wanted(args):
+        if args.start_state == 'estimate':
+            raise UsageError('--start-state estimate cannot be combined with --workers or '
+                             '--dask in validate yet: leave out one of them')
         with _fleet(args) as fleet:
             healthy = []
             if args.data:
@@ -415,9 +517,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
                                      args.skip_bad_stamps)
                 healthy = fleet.validate(est, recs, args.k)
             faulty = []
-            for text in args.faulty:
-                path, onset = _faulty(text)
+            for (path, onset), text in zip(faulty_args, args.faulty):
                 recs, _ = fleet.read(model, [path], args.signals, False, args.skip_bad_stamps)
+                _check_onset(text, onset, recs[0].name, recs[0].start, recs[0].end)
                 faulty.extend(fleet.validate(est, recs[:1], args.k, [onset]))
     else:
         if args.skip_bad:
@@ -427,17 +529,20 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
         with Stages('validate', {'healthy records': 'records', 'faulty records': 'records'}
                     ) as stages:
-            recs = _load_records(model, args.data, args)
+            recs, x0s = _warm(est.model, _load_records(model, args.data, args), args)
             healthy = []
             stages('healthy records', 0, len(recs))
-            for rec in recs:
-                healthy.append(validate_record(est, rec, args.k))
+            for i, rec in enumerate(recs):
+                healthy.append(validate_record(est, rec, args.k,
+                                               x0=None if x0s is None else x0s[i]))
                 stages('healthy records', len(healthy), len(recs))
             faulty = []
-            for text in args.faulty:
-                path, onset = _faulty(text)
+            for (path, onset), text in zip(faulty_args, args.faulty):
                 rec = _load_records(model, [path], args)[0]
-                faulty.append(validate_record(est, rec, args.k, onset))
+                _check_onset(text, onset, rec.name, float(rec.time[0]), float(rec.time[-1]))
+                (rec,), x0s = _warm(est.model, [rec], args)
+                faulty.append(validate_record(est, rec, args.k, onset,
+                                              x0=None if x0s is None else x0s[0]))
                 stages('faulty records', len(faulty), len(args.faulty))
 
     def rows(vals):
@@ -487,6 +592,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
         for rec, x0 in zip(recs, x0s or [None] * len(recs)):
             ivs.append(intervals(est, rec, k=args.k, x0=x0))  # each from its own state
             stages('intervals', len(ivs), len(recs))
+    ivs, skipped = _unmonitored_start(est, ivs, recs, _warmup_samples(est.model, args))
     cols = ['time']
     blocks = [np.concatenate([iv.time for iv in ivs])[:, None]]
     for o, name in enumerate(model.outputs):
@@ -507,13 +613,42 @@ def cmd_monitor(args: argparse.Namespace) -> int:
              float(np.mean(np.concatenate([iv.width[:, o] for iv in ivs])))]
             for o, name in enumerate(model.outputs)]
     print(table(['output', 'outside', 'mean width'], rows))
-    n = sum(r.N for r in recs)
+    n = sum(iv.time.size for iv in ivs)   # the samples with rows
     print(f'{n} samples{f" in {len(recs)} records" if len(recs) > 1 else ""}, {outside} with '
           f'an output outside its interval; {sum(int(iv.alarm.sum()) for iv in ivs)} alarm '
           f'sample(s) in {sum(iv.alarm_episodes for iv in ivs)} episode(s) (k={args.k}, margin '
           f'{est.margin:g}); first alarm: {"none" if not firsts else f"{firsts[0]:.6g} s"}')
+    if skipped:
+        print(skipped)
     print(f'wrote {args.output}')
     return 0
+
+
+def _unmonitored_start(est, ivs: list, recs: list, warmup: int):
+    """
+    Drop each record's first samples that have no outside test from its intervals.
+
+    Those are the observer's settling samples (``settle_samples``) and the ``--warmup`` of
+    ``--start-state estimate``: they give no rows. Returns the shortened intervals and a line
+    saying what was left out ('' when nothing).
+    """
+    from dataclasses import fields
+
+    from .core.rmi import Intervals
+
+    skip = max(est.settle, warmup)
+    if not skip:
+        return ivs, ''
+    out = [Intervals(*(getattr(iv, f.name)[skip:] for f in fields(Intervals))) for iv in ivs]
+    if not any(iv.time.size for iv in out):
+        rec = recs[0]
+        raise UsageError(f'record {rec.name!r} has {rec.N} samples, all within the first {skip} '
+                         f'that give no rows ({skip * est.model.dt:g} s of observer settling '
+                         'or warm-up): nothing to monitor; give a longer record')
+    why = ' and '.join(w for w, n in (('observer settling', est.settle), ('warm-up', warmup))
+                       if n)
+    return out, (f'the first {skip} samples ({skip * est.model.dt:g} s, {why}) of each record '
+                 'give no rows and no alarm test')
 
 
 def _signals(model, path: str | None):
@@ -574,7 +709,21 @@ def cmd_call(args: argparse.Namespace) -> int:
     return call(args.service, node=args.node, timeout=args.timeout)
 
 
+def _installed(module: str) -> bool:
+    """Tell whether ``module`` can be imported (found, not imported)."""
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
+    # both demos end with their figures: say at once what is missing, not after the run
+    if not _installed('matplotlib'):
+        raise UsageError(f"demo {args.case} draws figures and needs 'matplotlib', which is not "
+                         "installed: pip install 'modelerr_ros[plot]'")
     if args.case == 'mission':
         from .mission import run_mission_demo  # local: only this command (see the imports)
 
@@ -589,15 +738,32 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------- parser
+DEFAULT_WARMUP = 20.0   # s, --warmup with --start-state estimate
+
+
 def _warmup_samples(model, args: argparse.Namespace) -> int:
-    """0, or the warm-up in samples with ``--start-state estimate``."""
+    """
+    0, or the warm-up in samples with ``--start-state estimate``.
+
+    ``--warmup`` without ``--start-state estimate`` is refused (it would change nothing);
+    ``model`` None: only that check.
+    """
+    warmup = getattr(args, 'warmup', None)
     if getattr(args, 'start_state', 'model') != 'estimate':
+        if warmup is not None:
+            raise UsageError(f'--warmup {warmup:g} has no effect without --start-state '
+                             'estimate (records start from the model\'s x0): add '
+                             '--start-state estimate, or leave out --warmup')
         return 0
-    if not args.warmup > 0:
+    if warmup is None:
+        warmup = DEFAULT_WARMUP
+    if not warmup > 0:
         raise UsageError('--warmup must be > 0 seconds')
+    if model is None:
+        return 0
     from .core.initial import warmup_samples
 
-    return warmup_samples(model.dt, args.warmup)
+    return warmup_samples(model.dt, warmup)
 
 
 def _warm(model, records, args: argparse.Namespace):
@@ -615,9 +781,9 @@ def _start_options(sp: argparse.ArgumentParser) -> None:
     sp.add_argument('--start-state', choices=['model', 'estimate'], default='model',
                     help="initial state of each record: the model's x0 (default) or fitted to "
                          'the first --warmup seconds of outputs (records cut mid-flight)')
-    sp.add_argument('--warmup', type=float, default=20.0,
-                    help='seconds used for the initial-state fit; they give no rows and no '
-                         'alarm test (default 20)')
+    sp.add_argument('--warmup', type=float,
+                    help='with --start-state estimate: seconds used for the initial-state '
+                         f'fit; they give no rows and no alarm test (default {DEFAULT_WARMUP:g})')
 
 
 def _bag_options(sp: argparse.ArgumentParser) -> None:
@@ -738,7 +904,7 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('data', nargs='+', help='CSV record(s) or bags; several are estimated '
                     'jointly (with --workers / --dask also folders and quoted globs)')
     sp.add_argument('-o', '--output', required=True, help='estimate JSON to write')
-    sp.add_argument('--noise', metavar='OUT=NU,...',
+    sp.add_argument('--noise', metavar='OUT=NU,...', action='append',
                     help="noise allowance per output, overriding the model file's `noise` "
                          "(in the output's unit, e.g. 3 sensor sigmas: "
                          'theta=6e-4,q=9e-4,alpha=1.5e-3)')
@@ -773,13 +939,16 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
 def _add_validate(sub: argparse._SubParsersAction) -> None:
     """Add ``modelerr validate``: check records against an estimate."""
     sp = sub.add_parser('validate', help='check records against an estimate')
+    _start_options(sp)
     _bag_options(sp)
     _fleet_options(sp)
     sp.add_argument('model', help='model YAML file')
     sp.add_argument('estimate', help='estimate JSON')
     sp.add_argument('data', nargs='*', help='healthy CSV record(s)')
-    sp.add_argument('--faulty', action='append', default=[], metavar='FILE[@ONSET]',
-                    help='a record with a known fault (onset time in s for the delay)')
+    sp.add_argument('--faulty', action='extend', nargs='+', default=[],
+                    metavar='FILE[@ONSET]',
+                    help='record(s) with a known fault (onset time in s for the delay); '
+                         'several after one --faulty, or the option repeated')
     sp.add_argument('-k', type=int, default=3, help='alarm persistence (default 3)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin")
     sp.set_defaults(func=cmd_validate)
@@ -954,6 +1123,7 @@ _LIMITS: dict[str, tuple[float, bool, float, str]] = {
     'rate': (0, True, 1e6, ''),
     'margin': (0, True, 1e12, ''),
     'warmup': (0, False, 1e6, ' seconds'),
+    'end': (0, True, 1e9, ' seconds'),
     'idle': (0, True, 1e7, ' seconds'),
     'wait': (0, True, 1000, ''),
     'workers': (1, True, 10000, ''),

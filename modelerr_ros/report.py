@@ -62,6 +62,16 @@ def estimate_table(est: Estimate) -> str:
         text += (f'\ncorrection: {est.correction.iterations} iteration(s), '
                  f'{"converged" if est.correction.converged else "NOT converged"} '
                  f'(last step {est.correction.steps[-1]:.2e} relative)')
+        if not est.correction.converged:
+            text += (f'; the result is the last of {est.correction.iterations} iterations: '
+                     f'raise --iterations (e.g. --iterations {2 * est.correction.iterations}) '
+                     "or the model file's correction.iterations")
+    if (est.parameters and all(p.tolerance == 0 for p in est.parameters)
+            and lp.rows_positive == 0):
+        text += ('\nevery tolerance is 0: the noise allowance covers every residual, so '
+                 'the intervals are the nominal output +- the allowance alone; if the '
+                 "allowance is larger than the sensors' noise, lower it (--noise or the "
+                 "model file's noise) to learn the model's errors")
     text += (f'\ncoverage: {cov.samples} samples, {cov.outside} outside their intervals '
              f'({cov.rows_outside} rows)')
     if est.outliers:

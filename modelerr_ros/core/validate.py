@@ -115,9 +115,14 @@ def _margin_from(rho: np.ndarray, k: int) -> float:
 
 
 def validate_record(est: Estimate, rec: Record, k: int = DEFAULT_K,
-                    onset: float | None = None) -> RecordValidation:
-    """Outside samples, alarms, needed margin and dominant entries for one record."""
-    sens = record_sensitivities(est, rec)          # once: intervals, ratios and margin
+                    onset: float | None = None,
+                    x0: np.ndarray | None = None) -> RecordValidation:
+    """
+    Outside samples, alarms, needed margin and dominant entries for one record.
+
+    ``x0``: the record's initial state (default: the model's), e.g. fitted to a warm-up.
+    """
+    sens = record_sensitivities(est, rec, x0)      # once: intervals, ratios and margin
     w = tolerance_part(est, sens.coef)             # once: the intervals and the ratios
     iv = intervals_of(est, rec, sens, k=k, part=w)
     rho = _ratios(est, rec, sens, w)
