@@ -107,6 +107,36 @@ def status_table(statuses: dict[str, Any]) -> str:
     return '\n'.join([line(head), line(['-' * w for w in widths])] + [line(r) for r in rows])
 
 
+STABLE_S = 2.0   # the publishers of /diagnostics unchanged this long: discovery is complete
+
+
+class _GraphSettled:
+    """
+    Tell when every publisher of a topic is discovered and has been heard from.
+
+    True once the set of publishing nodes has not changed for :data:`STABLE_S` and each of
+    them has sent a status whose name starts with its name (``f16/estimator: ...``), as the
+    modelerr nodes and diagnostic_updater name theirs. Discovery over DDS is gradual: the
+    first status to arrive is one node's, the others' publishers may not be matched yet.
+    """
+
+    def __init__(self, node: Any, topic: str, heard: set[str]) -> None:
+        self.node, self.topic, self.heard = node, topic, heard
+        self.pubs: frozenset[str] = frozenset()
+        self.since = time.monotonic()
+
+    def __call__(self) -> bool:
+        pubs = frozenset(f'{i.node_namespace.rstrip("/")}/{i.node_name}'.lstrip('/')
+                         for i in self.node.get_publishers_info_by_topic(self.topic))
+        now = time.monotonic()
+        if pubs != self.pubs:
+            self.pubs, self.since = pubs, now
+            return False
+        if now - self.since < STABLE_S:
+            return False
+        return all(any(h.startswith(f'{p}:') for h in self.heard) for p in pubs)
+
+
 def status(once: bool = False, timeout: float = 10.0, period: float = 1.0,
            out: TextIO = sys.stdout) -> int:
     """
@@ -115,9 +145,11 @@ def status(once: bool = False, timeout: float = 10.0, period: float = 1.0,
     Parameters
     ----------
     once : bool
-        Print the first table and return.
+        Print one table and return: once every publisher of /diagnostics is discovered and
+        heard from (or ``timeout`` is over), not at the first node's status.
     timeout : float
-        Seconds to wait for the first status before giving up (exit 2).
+        Seconds to wait for the first status before giving up (exit 2); with ``once`` also
+        the longest wait for the other nodes.
     period : float
         Seconds between refreshes.
     out : file
@@ -135,19 +167,25 @@ def status(once: bool = False, timeout: float = 10.0, period: float = 1.0,
     from .nodes.common import DIAGNOSTICS_TOPIC, stream_qos
 
     latest: dict[str, Any] = {}
+    heard: set[str] = set()   # every status name on the topic, modelerr's or not
 
     def on_diag(msg: DiagnosticArray) -> None:
         for st in msg.status:
+            heard.add(st.name)
             if st.hardware_id == HARDWARE_ID:
                 latest[st.name] = st
     session = _Session('modelerr_status')
     try:
+        start = time.monotonic()
         session.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diag,
                                          stream_qos(100))
         if not session.spin_until(lambda: bool(latest), timeout):
             raise UsageError(f'no modelerr node published on {DIAGNOSTICS_TOPIC} within '
                              f'{timeout:g} s: are the nodes running, with the same '
                              'ROS_DOMAIN_ID as this shell?')
+        if once:   # the first status is one node's: wait for the others to be discovered
+            session.spin_until(_GraphSettled(session.node, DIAGNOSTICS_TOPIC, heard),
+                               max(0.0, timeout - (time.monotonic() - start)))
         tty = out.isatty()
         while True:
             text = status_table(latest)

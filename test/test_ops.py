@@ -19,7 +19,7 @@ import sys
 
 import pytest
 
-from ros_helpers import domain_id, EST_CFG, ros_env, start_node
+from ros_helpers import domain_id, EST_CFG, RMI_CFG, ros_env, start_node
 
 
 @pytest.fixture(scope='module')
@@ -71,6 +71,31 @@ def test_call_to_a_missing_node_is_one_line(domain):
     assert r.returncode == 2
     assert r.stderr.count('\n') == 1 and 'Traceback' not in r.stderr
     assert 'service /f16/estimator/reset is not available' in r.stderr
+
+
+def test_status_once_shows_every_node(tmp_path):
+    """
+    Two nodes, two columns: ``--once`` waits until every /diagnostics publisher is heard.
+
+    The first status to arrive is one node's; the table is printed only when the publishers
+    have stayed the same for a while and each has sent its status.
+    """
+    dom = domain_id(59)
+    params = tmp_path / 'params.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    diagnostics_period_s: 0.5\n'
+                      f'    estimate_file: {tmp_path}/est.json\n')
+    rmi_params = tmp_path / 'rmi.yaml'   # no estimate yet: it follows the estimator's topic
+    rmi_params.write_text('/**:\n  ros__parameters:\n    diagnostics_period_s: 0.5\n')
+    est = start_node('estimator', tmp_path, 'estimator', dom, [*EST_CFG, params])
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi', dom, [*RMI_CFG, rmi_params])
+    try:
+        r = modelerr(dom, 'status', '--once', '--timeout', '30')
+        assert r.returncode == 0, r.stderr
+        assert sorted(r.stdout.splitlines()[0].split()) == ['estimator', 'rmi_monitor'], \
+            r.stdout
+    finally:
+        est.stop()
+        rmi.stop()
 
 
 def test_status_without_nodes_is_one_line():
