@@ -564,3 +564,144 @@ class _Failing:
         if self.rows > 50:
             raise OSError(28, 'No space left on device')
         self.w.writerow(row)
+
+
+# ---------------------------------------------------------------------- as the usage reads
+def test_faulty_takes_several_records_after_one_option(base, tmp_path, monkeypatch, capsys):
+    """``--faulty a@T b@T`` and ``--faulty a@T --faulty b@T`` give the same table."""
+    monkeypatch.chdir(base)
+    assert cli.main(['simulate', 'f16', '-o', str(tmp_path / 'f.csv'), '--duration', '40',
+                     '--seed', '2', '--damage', 'M_de=0.3@10']) == 0
+    capsys.readouterr()
+    f = str(tmp_path / 'f.csv')
+    runs = []
+    for tail in (['--faulty', 'train.csv@10', f + '@10'],
+                 ['--faulty', 'train.csv@10', '--faulty', f + '@10']):
+        assert cli.main(['validate', 'model.yaml', 'est.json', *tail]) == 0
+        runs.append(capsys.readouterr().out)
+    assert runs[0] == runs[1]
+    rows = [ln.split()[0] for ln in runs[0].splitlines()[4:]]
+    assert rows == ['train', 'f'], runs[0]
+
+
+def test_validate_start_state_estimate_fits_a_record_cut_mid_flight(base, tmp_path,
+                                                                    monkeypatch, capsys):
+    """``validate --start-state estimate`` starts from the fitted state, as ``monitor`` does."""
+    monkeypatch.chdir(tmp_path)
+    lines = (base / 'train.csv').read_text().splitlines()
+    (tmp_path / 'cut.csv').write_text('\n'.join(lines[:1] + lines[60:]) + '\n')   # from 11.8 s
+
+    def needed(*extra):
+        assert cli.main(['validate', str(base / 'model.yaml'), str(base / 'est.json'),
+                         'cut.csv', *extra]) == 0
+        out = capsys.readouterr().out
+        return float(re.search(r'margin needed (\S+)', out).group(1))
+    from_model = needed()
+    fitted = needed('--start-state', 'estimate', '--warmup', '4')
+    # the model's x0 = 0 does not fit the state at 11.8 s (maneuvers already flown): the
+    # residuals need a larger margin than from the state fitted to the first 4 s
+    assert fitted < from_model
+    # the same fitted start as monitor: monitor with that margin raises no alarm
+    assert cli.main(['monitor', str(base / 'model.yaml'), str(base / 'est.json'), 'cut.csv',
+                     '-o', 'iv.csv', '--start-state', 'estimate', '--warmup', '4',
+                     '--margin', str(fitted * 1.0001)]) == 0
+    assert 'first alarm: none' in capsys.readouterr().out
+
+
+def test_monitor_gives_no_rows_for_the_observer_settling(tmp_path, monkeypatch, capsys):
+    """The observer's first ``settle_samples`` give no interval rows (and no alarm test)."""
+    monkeypatch.chdir(tmp_path)
+    obs = REPO / 'config' / 'f16_observer.yaml'
+    for seed in (1, 2):
+        assert cli.main(['simulate', 'f16', '-o', f'f{seed}.csv', '--duration', '150',
+                         '--seed', str(seed), '--noise']) == 0
+    assert cli.main(['estimate', str(obs), 'f1.csv', 'f2.csv', '-o', 'e.json']) == 0
+    settle = json.loads((tmp_path / 'e.json').read_text())['observer']['settle_samples']
+    assert 0 < settle < 751
+    capsys.readouterr()
+    assert cli.main(['monitor', str(obs), 'e.json', 'f1.csv', '-o', 'iv.csv']) == 0
+    out = capsys.readouterr().out
+    assert f'the first {settle} samples' in out and f'{751 - settle} samples, ' in out
+    rows = (tmp_path / 'iv.csv').read_text().splitlines()[1:]
+    assert len(rows) == 751 - settle
+    assert float(rows[0].split(',')[0]) == pytest.approx(settle * 0.2, abs=1e-9)   # on dt
+
+
+def test_a_record_inside_the_settling_is_refused(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    obs = REPO / 'config' / 'f16_observer.yaml'
+    for seed, dur in ((1, '150'), (2, '150'), (3, '20')):
+        assert cli.main(['simulate', 'f16', '-o', f'f{seed}.csv', '--duration', dur,
+                         '--seed', str(seed), '--noise']) == 0
+    assert cli.main(['estimate', str(obs), 'f1.csv', 'f2.csv', '-o', 'e.json']) == 0
+    capsys.readouterr()
+    assert cli.main(['monitor', str(obs), 'e.json', 'f3.csv', '-o', 'iv.csv']) == 2
+    err = capsys.readouterr().err
+    assert re.search(r"record 'f3' has 101 samples, all within the first \d+ that give no "
+                     r'rows .*give a longer record', err), err
+    assert not (tmp_path / 'iv.csv').exists()
+
+
+@pytest.mark.parametrize('argv,expect', [
+    (['--iterations', '1'], r'NOT converged .*raise --iterations \(e\.g\. --iterations 2\)'),
+    (['--noise', 'theta=1,q=1,alpha=1'],
+     r'every tolerance is 0: the noise allowance covers every residual'),
+], ids=['not-converged', 'all-tolerances-zero'])
+def test_estimate_explains_its_result(base, tmp_path, capsys, argv, expect):
+    assert cli.main(['estimate', str(base / 'model.yaml'), str(base / 'train.csv'), '-o',
+                     str(tmp_path / 'e.json'), *argv]) == 0
+    assert re.search(expect, capsys.readouterr().out)
+
+
+def test_estimate_says_nothing_extra_when_all_is_well(base, tmp_path, capsys):
+    assert cli.main(['estimate', str(base / 'model.yaml'), str(base / 'train.csv'), '-o',
+                     str(tmp_path / 'e.json')]) == 0
+    out = capsys.readouterr().out
+    assert 'raise --iterations' not in out and 'every tolerance is 0' not in out
+
+
+@pytest.mark.parametrize('case', ['mission', 'f16'])
+def test_demo_without_matplotlib_stops_at_once(tmp_path, monkeypatch, capsys, case):
+    """No 47 s run before the figure fails: the missing extra is named before anything runs."""
+    import time
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(cli, '_installed', lambda name: name != 'matplotlib')
+    t0 = time.monotonic()
+    code = cli.main(['demo', case, '--out', 'demo'])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert "needs 'matplotlib'" in err and "pip install 'modelerr_ros[plot]'" in err
+    assert time.monotonic() - t0 < 5.0   # generous: a check, not a run (about 1 ms)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope='module')
+def bag_02(tmp_path_factory):
+    """A simulated bag: every signal every 0.2 s, the elevator changing on that grid."""
+    d = tmp_path_factory.mktemp('bag')
+    assert cli.main(['simulate', 'f16', '--bag', str(d / 'bg'), '--duration', '60',
+                     '--seed', '1']) == 0
+    return d / 'bg'
+
+
+@pytest.mark.parametrize('dt,match', [
+    (0.1, r"every signal comes every 0\.2 s or slower, 2 times the model dt 0\.1 s: .*set "
+          r"the model dt to the data's 0\.2 s"),
+    (0.4, r"input 'elevator' comes every 0\.2 s and changes between the model's 0\.4 s "
+          r"samples .*set the model dt to the data's 0\.2 s, or low-pass and resample"),
+], ids=['data-slower-than-dt', 'input-decimated'])
+def test_bag_spacing_that_does_not_fit_dt_is_refused(bag_02, tmp_path, monkeypatch, capsys,
+                                                     dt, match):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / 'm.yaml').write_text(model_with(dt=dt))
+    before = snapshot(tmp_path)
+    code = cli.main(['estimate', 'm.yaml', str(bag_02), '--signals', str(PARAMS), '-o',
+                     'e.json'])
+    check_refused(code, capsys.readouterr().err, match, before, snapshot(tmp_path))
+
+
+def test_bag_at_dt_is_read(bag_02, tmp_path, capsys):
+    assert cli.main(['estimate', str(MODEL), str(bag_02), '--signals', str(PARAMS), '-o',
+                     str(tmp_path / 'e.json')]) == 0
+    assert '301 samples in 1 record(s)' in capsys.readouterr().out
