@@ -324,8 +324,7 @@ def check_spacing(signal: Sequence[int], stamp: Sequence[int], value: Sequence[f
         sel = sig == i
         if np.count_nonzero(sel) < 3:
             continue
-        order = np.argsort(st[sel], kind='stable')
-        s_i, v_i = st[sel][order], val[sel][order]
+        s_i, v_i = st[sel], val[sel]   # in log order: a clock restart is a gap below 0
         d = np.diff(s_i)
         d = d[d > 0]
         if d.size:
@@ -333,23 +332,25 @@ def check_spacing(signal: Sequence[int], stamp: Sequence[int], value: Sequence[f
         if i >= sampler.r:
             continue
         changed = np.flatnonzero(v_i[1:] != v_i[:-1]) + 1
-        if changed.size < 3:
-            continue
         gaps = np.diff(s_i[changed]) / dt_ns
+        # only changes within one stretch (no clock restart, no gap that ends a record)
+        gaps = gaps[(gaps > 0) & (gaps * dt_ns <= sampler.gap_ns)]
+        if gaps.size < 3:
+            continue
         off = (gaps < 0.75) | (np.abs(gaps - np.round(gaps)) > 0.25)
         if np.count_nonzero(off) > OFF_GRID_SHARE * gaps.size:
             step = float(np.median(d)) * 1e-9 if d.size else float('nan')
             raise DataError(
                 f'bag {path!r}: input {name!r} comes every {step:.6g} s and changes between '
-                f'the model\'s {dt:.6g} s samples ({int(np.count_nonzero(off))} of '
+                f"the model's {dt:.6g} s samples ({int(np.count_nonzero(off))} of "
                 f'{gaps.size} changes off the dt grid); holding it at dt would drop those '
-                f'changes: set the model dt to the data\'s {step:.6g} s, or low-pass and '
+                f"changes: set the model dt to the data's {step:.6g} s, or low-pass and "
                 f'resample the input to {dt:.6g} s before')
     if len(spacings) == len(names) and min(spacings) >= SLOWER_FACTOR * dt_ns:
         step = min(spacings) * 1e-9
         raise DataError(f'bag {path!r}: every signal comes every {step:.6g} s or slower, '
                         f'{step / dt:.3g} times the model dt {dt:.6g} s: each message would '
-                        f'make several samples; set the model dt to the data\'s {step:.6g} s '
+                        f"make several samples; set the model dt to the data's {step:.6g} s "
                         '(or record the signals at dt)')
 
 

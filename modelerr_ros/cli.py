@@ -752,7 +752,7 @@ def _warmup_samples(model, args: argparse.Namespace) -> int:
     if getattr(args, 'start_state', 'model') != 'estimate':
         if warmup is not None:
             raise UsageError(f'--warmup {warmup:g} has no effect without --start-state '
-                             'estimate (records start from the model\'s x0): add '
+                             "estimate (records start from the model's x0): add "
                              '--start-state estimate, or leave out --warmup')
         return 0
     if warmup is None:

@@ -678,7 +678,7 @@ def test_demo_without_matplotlib_stops_at_once(tmp_path, monkeypatch, capsys, ca
 
 @pytest.fixture(scope='module')
 def bag_02(tmp_path_factory):
-    """A simulated bag: every signal every 0.2 s, the elevator changing on that grid."""
+    """Simulate a bag: every signal every 0.2 s, the elevator changing on that grid."""
     d = tmp_path_factory.mktemp('bag')
     assert cli.main(['simulate', 'f16', '--bag', str(d / 'bg'), '--duration', '60',
                      '--seed', '1']) == 0
@@ -686,7 +686,7 @@ def bag_02(tmp_path_factory):
 
 
 @pytest.mark.parametrize('dt,match', [
-    (0.1, r"every signal comes every 0\.2 s or slower, 2 times the model dt 0\.1 s: .*set "
+    (0.1, r'every signal comes every 0\.2 s or slower, 2 times the model dt 0\.1 s: .*set '
           r"the model dt to the data's 0\.2 s"),
     (0.4, r"input 'elevator' comes every 0\.2 s and changes between the model's 0\.4 s "
           r"samples .*set the model dt to the data's 0\.2 s, or low-pass and resample"),

@@ -326,11 +326,13 @@ def test_cli_workers_refuses_start_state_with_margin_choices(tmp_path, capsys):
     """Refused before any cluster starts, with one line (not in one process either)."""
     from modelerr_ros.cli import main as cli
 
-    csv = tmp_path / 'a.csv'
-    assert cli(['simulate', 'f16', '-o', str(csv), '--duration', '30']) == 0
-    for extra in (['--cross-validate', '2'], ['--calibrate', str(csv)]):
+    csv, csv2, held = (tmp_path / f'{n}.csv' for n in 'abc')
+    for seed, path in enumerate((csv, csv2, held)):   # three flights: a record is given once
+        assert cli(['simulate', 'f16', '-o', str(path), '--duration', '30',
+                    '--seed', str(seed)]) == 0
+    for extra in (['--cross-validate', '2'], ['--calibrate', str(held)]):
         capsys.readouterr()
-        rc = cli(['estimate', MODEL, str(csv), str(csv), '-o', str(tmp_path / 'e.json'),
+        rc = cli(['estimate', MODEL, str(csv), str(csv2), '-o', str(tmp_path / 'e.json'),
                   '--workers', '2', '--start-state', 'estimate', *extra])
         err = capsys.readouterr().err
         assert rc == 2, err

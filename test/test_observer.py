@@ -463,8 +463,10 @@ def test_cli_monitor_and_validate_use_the_stored_predictor(tmp_path, f16_csv):
     rec = read_csv(train, est.model)
     iv = intervals(est, rec)
     data = np.genfromtxt(tmp_path / 'i.csv', delimiter=',', names=True)
-    # the CSV holds 17 significant digits
-    np.testing.assert_allclose(data['theta_upper'], iv.upper[:, 0], rtol=1e-12, atol=1e-15)
+    # the predictor's settling samples give no rows; the CSV holds 17 significant digits
+    assert est.settle > 0 and data['time'][0] == rec.time[est.settle]
+    np.testing.assert_allclose(data['theta_upper'], iv.upper[est.settle:, 0], rtol=1e-12,
+                               atol=1e-15)
     out = run('validate', model, tmp_path / 'e.json', train, '--faulty', f'{damaged}@150')
     assert 'yes' in out.split('faulty records')[1]
 
