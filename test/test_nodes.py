@@ -374,7 +374,8 @@ def test_mid_flight_start_fits_the_initial_state(tmp_path, flights, domain, list
         assert len(ivs) == cut.N - W
         for o, name in enumerate(['theta', 'q', 'alpha']):
             got = np.array([iv['upper'][o] for iv in ivs])
-            np.testing.assert_allclose(got, ref_iv[name + '_upper'][W:], rtol=1e-9, atol=1e-13)
+            # monitor writes no rows for the warm-up either (as the node publishes none)
+            np.testing.assert_allclose(got, ref_iv[name + '_upper'], rtol=1e-9, atol=1e-13)
         assert ref_iv['alarm'].sum() == 0
     finally:
         est.stop()
@@ -557,9 +558,13 @@ def test_shipped_configs_run_the_observer_and_rmi_equals_cli_monitor(tmp_path, d
     ref = read_monitor_csv(out)
     ivs, _ = intervals_between(listener, int(21000e9), int((21000 + FLIGHT_S) * 1e9))
     assert len(ivs) == N
+    # the node publishes the settling samples' intervals (no alarm test); monitor writes no
+    # rows for them: the rows are the node's from sample `settle` on
+    S = node_est.settle
+    assert len(ref['time']) == N - S and ref['time'][0] == pytest.approx(S * 0.2, abs=1e-9)
     for o, out_name in enumerate(['theta', 'q', 'alpha']):
         for field, col in (('lower', '_lower'), ('upper', '_upper'), ('nominal', '_nominal')):
-            got = np.array([iv[field][o] for iv in ivs])
+            got = np.array([iv[field][o] for iv in ivs])[S:]
             # CSV holds 17 significant digits; the live path reorders a few sums
             np.testing.assert_allclose(got, ref[out_name + col], rtol=1e-9, atol=1e-13,
                                        err_msg=f'{out_name} {field}')

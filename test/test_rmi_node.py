@@ -200,5 +200,5 @@ def test_estimate_during_the_warm_up(tmp_path, flights, domain, listener):
         for field in ('lower', 'upper'):
             # CSV holds 17 significant digits; the live path reorders a few sums
             np.testing.assert_allclose([iv[field][o] for iv in ivs],
-                                       ref[f'{name}_{field}'][W:], rtol=1e-9, atol=1e-13,
+                                       ref[f'{name}_{field}'], rtol=1e-9, atol=1e-13,
                                        err_msg=f'{name} {field}')
