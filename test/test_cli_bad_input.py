@@ -325,6 +325,9 @@ CASES = [
      r'--warmup 5 has no effect without --start-state estimate'),
     ('validate-warmup-without-start-state', 'validate model.yaml est.json train.csv --warmup 5',
      {}, r'--warmup 5 has no effect'),
+    ('validate-start-state-with-workers', 'validate model.yaml est.json train.csv '
+     '--start-state estimate --workers 2', {},
+     r'--start-state estimate cannot be combined with --workers or --dask in validate yet'),
     ('damage-past-the-flight', 'simulate f16 -o sim.csv --damage M_de=0.7@900', {},
      r"--damage 'M_de=0\.7@900': the damage time 900 s is not before the end of the 500 s "
      r'flight'),
