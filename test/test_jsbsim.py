@@ -179,7 +179,7 @@ BAD = [
     (['simulate', 'jsbsim', '--aircraft', 'c172p', '--damage', 'elevator=-1@10', '-o',
       'f.csv'], r'FACTOR must be between 0 and'),
     (['simulate', 'jsbsim', '--aircraft', 'c172p', '--duration', '30', '--damage',
-      'elevator=0.7@250', '-o', 'f.csv'], r"past the flight's end \(30 s\)"),
+      'elevator=0.7@250', '-o', 'f.csv'], r'not before the end of the 30 s flight'),
     (['simulate', 'jsbsim', '--aircraft', 'c172p', '--turbulence', 'severe', '-o', 'f.csv'],
      r'invalid choice'),
     (['simulate', 'jsbsim', '--aircraft', 'c172p', '--noise', '-o', 'f.csv'],
