@@ -42,4 +42,4 @@ correction: {enabled: true, g: 0.01}
 observer:
   kind: kalman
   sensor_noise: {theta: 0.02, q: 0.05, alpha: 0.05}   # sigma per output
-  process_noise: 0.0   # the smallest the schema allows (absent, it means 1.0)
+  process_noise: learn   # learned by modelerr estimate from the training flights

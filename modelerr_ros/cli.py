@@ -336,6 +336,24 @@ def _check_distinct_records(groups: Sequence[tuple[str, str, Sequence[str] | Non
             seen.append((role, noun, text, p, key))
 
 
+def _learn_process_noise(model, records, args: argparse.Namespace):
+    """Return the model with the process noise learned from ``records`` (``learn``)."""
+    from .core.disturbance import learn_process_noise
+
+    if getattr(args, 'tune_observer', False):
+        raise UsageError('--tune-observer picks a process-noise scale, but the model file '
+                         'says process_noise: learn: use one or the other')
+    fit = learn_process_noise(model, records)
+    values = ', '.join(f'{s}={w:.3g}' for s, w in zip(model.states, fit.W))
+    sd = ', '.join(f'{o}={v:.3g}' for o, v in zip(model.outputs, fit.innovation_sd))
+    print(f'process noise learned from {len(records)} record(s) ({fit.samples} samples): '
+          f'{values} (variance per state per sample); innovation sd {sd}', flush=True)
+    if fit.at_bound:
+        print(f'note: the process noise of {list(fit.at_bound)} ended at the edge of its search '
+              'range: the records do not pin it down', flush=True)
+    return model.with_observer(fit.settings(model.observer))
+
+
 def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.stream import samples_path
 
@@ -368,6 +386,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     opts = _options(args)
     warm = _warmup_samples(model, args)
     tuned = None
+    if model.observer is not None and model.observer.learn:
+        model = _learn_process_noise(model, records, args)
     if getattr(args, 'tune_observer', False):
         if warm:
             raise UsageError('--start-state estimate cannot be combined with --tune-observer '
@@ -443,6 +463,10 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
     model = load_model(args.model)
     if args.noise:
         model = model.with_noise(_parse_noise(args.noise))
+    if model.observer is not None and model.observer.learn:
+        raise UsageError('process_noise: learn is not available with --workers or --dask yet: '
+                         'estimate once without them and put the printed process_noise values '
+                         'in the model file')
     warm = _warmup_samples(model, args)
     tune = getattr(args, 'tune_observer', False)
     if warm and (tune or args.calibrate or args.cross_validate is not None):

@@ -63,7 +63,7 @@ def test_model_file_loads_with_the_seven_entries_and_the_observer(lin):
     model = model_from_dict(J.model_dict(lin), source='test')
     assert model.states == J.STATES and model.outputs == J.OUTPUTS
     assert model.entry_names == tuple(u[0] for u in J.UNCERTAIN)
-    assert model.observer is not None and model.observer.process_noise == 0.0
+    assert model.observer is not None and model.observer.learn
     assert model_from_dict(J.model_dict(lin, observer=False), source='t').observer is None
 
 

@@ -709,7 +709,7 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
         noise=_frozen(noise), correction=settings, rapid_window=window, rapid_window_max=wmax,
         observer=obs)
     model = model.validated()
-    if obs is not None:
+    if obs is not None and not obs.learn:
         model.observer_info()   # refuse an undetectable pair or a destabilising gain now
     return model
 

@@ -43,6 +43,8 @@ import numpy.typing as npt
 from .errors import ModelError
 
 KINDS = ('kalman', 'gain')
+#: the ``process_noise`` value that asks for the process noise to be learned from the records
+LEARN = 'learn'
 OBSERVER_KEYS = {'kind', 'sensor_noise', 'process_noise', 'process_scale', 'L'}
 #: time constants of the predictor's output response masked at a record's start
 SETTLE_TIME_CONSTANTS = 5.0
@@ -71,6 +73,9 @@ class ObserverSettings:
         Per-state factor of ``process_noise`` (kalman).
     L : ndarray or None
         The explicit gain (kind ``gain``), shape (n, m).
+    learn : bool
+        ``process_noise: learn``: the process noise is to be learned from the training records
+        (:func:`modelerr_ros.core.disturbance.learn_process_noise`) before a gain exists.
 
     """
 
@@ -79,6 +84,7 @@ class ObserverSettings:
     process_noise: float = 1.0
     process_scale: tuple[float, ...] = ()
     L: np.ndarray | None = None
+    learn: bool = False
 
     def with_process_noise(self, value: float) -> 'ObserverSettings':
         """Copy with another process-noise scale (kalman)."""
@@ -88,8 +94,12 @@ class ObserverSettings:
         """Return the model-file form."""
         if self.kind == 'gain':
             return {'kind': 'gain', 'L': np.asarray(self.L).tolist()}
-        d: dict[str, Any] = {'kind': 'kalman', 'process_noise': self.process_noise,
-                             'process_scale': dict(zip(states, self.process_scale))}
+        d: dict[str, Any]
+        if self.learn:
+            d = {'kind': 'kalman', 'process_noise': LEARN}
+        else:
+            d = {'kind': 'kalman', 'process_noise': self.process_noise,
+                 'process_scale': dict(zip(states, self.process_scale))}
         if self.sensor_noise is not None:
             d['sensor_noise'] = dict(zip(outputs, self.sensor_noise))
         return d
@@ -223,6 +233,20 @@ def parse_observer(raw: Any, states: tuple[str, ...], outputs: tuple[str, ...]
                              'for every output')
     scale = (1.0,) * n
     pn = raw.get('process_noise', 1.0)
+    if isinstance(pn, str) and pn == LEARN:
+        if raw.get('process_scale') is not None:
+            raise ModelError('observer: process_noise: learn learns a variance per state; '
+                             'remove process_scale')
+        if sensor is None:
+            raise ModelError('observer: process_noise: learn needs observer.sensor_noise (the '
+                             'sensor sigma of every output, > 0): the process noise is learned '
+                             'against it')
+        bad = [o for o, v in zip(outputs, sensor) if not v > 0]
+        if bad:
+            raise ModelError(f'observer.sensor_noise of {bad} must be > 0 to learn the process '
+                             'noise: give each sensor its standard deviation')
+        return ObserverSettings(kind='kalman', sensor_noise=sensor, process_noise=math.nan,
+                                process_scale=scale, learn=True)
     if isinstance(pn, (Mapping, list, tuple)):
         if raw.get('process_scale') is not None:
             raise ModelError('observer: give process_noise per state or process_noise (one '
@@ -230,6 +254,9 @@ def parse_observer(raw: Any, states: tuple[str, ...], outputs: tuple[str, ...]
         scale = _per_name(pn, states, 'state', 'observer.process_noise', 0.0)
         pn = 1.0
     else:
+        if isinstance(pn, str):
+            raise ModelError(f'observer.process_noise = {pn!r} is not a number: give a variance '
+                             f'>= 0, one per state, or {LEARN!r} to learn it from the records')
         pn = _nonneg(pn, 'observer.process_noise')
         if raw.get('process_scale') is not None:
             scale = _per_name(raw['process_scale'], states, 'state', 'observer.process_scale',
@@ -264,6 +291,11 @@ def observer_gain(settings: ObserverSettings, Ad: np.ndarray, C: np.ndarray,
     """
     m = C.shape[0]
     outputs = tuple(outputs) or tuple(f'output {o}' for o in range(m))
+    if settings.learn:
+        raise ModelError("observer.process_noise is 'learn': the gain exists only once the "
+                         'process noise is learned from training records (modelerr estimate '
+                         'does it and stores the gain in the estimate); here give '
+                         'process_noise values, e.g. those an estimate printed')
     if settings.kind == 'gain':
         L = np.array(settings.L, dtype=float)
         rho = spectral_radius(Ad - L @ C)

@@ -387,8 +387,8 @@ def model_dict(lin: Linearization, observer: bool = True) -> dict:
 
     The noise allowance is :data:`NOISE_SIGMAS` sensor sigmas; with ``observer`` the file
     carries a Kalman observer block with the sensor sigma of :data:`SENSOR_SIGMA` and
-    ``process_noise: 0`` (the smallest the schema allows: without the key the schema's
-    default is 1.0 per state per sample).
+    ``process_noise: learn`` (``modelerr estimate`` learns the process noise from the
+    training flights' innovations).
     """
     p = lin.point
     d = {
@@ -412,7 +412,7 @@ def model_dict(lin: Linearization, observer: bool = True) -> dict:
     if observer:
         d['name'] += '_observer'
         d['observer'] = {'kind': 'kalman', 'sensor_noise': dict(SENSOR_SIGMA),
-                         'process_noise': 0.0}
+                         'process_noise': 'learn'}
     return d
 
 
@@ -473,7 +473,7 @@ def model_yaml(lin: Linearization, command: str = '', observer: bool = True) -> 
             '  kind: kalman',
             '  sensor_noise: {' + ', '.join(f'{k}: {v!r}' for k, v in SENSOR_SIGMA.items())
             + '}   # sigma per output',
-            '  process_noise: 0.0   # the smallest the schema allows (absent, it means 1.0)',
+            '  process_noise: learn   # learned by modelerr estimate from the training flights',
         ]
     return '\n'.join(lines) + '\n'
 
