@@ -443,29 +443,42 @@ def cmd_validate(args: argparse.Namespace) -> int:
     def rows(vals):
         return [[v.name, v.samples, v.outside, v.alarm_samples,
                  '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
-                 f'{v.margin_needed:.4g}'] for v in vals]
-    hdr = ['record', 'samples', 'outside', 'alarm samples', 'first alarm s', 'margin needed']
+                 f'{v.margin_needed:.4g}', v.unmonitored] for v in vals]
+    hdr = ['record', 'samples', 'outside', 'alarm samples', 'first alarm s', 'margin needed',
+           'not monitored']
     print(f'estimate margin {est.margin:g}, k={args.k}')
     if healthy:
         print(table(hdr, rows(healthy)))
         worst = max(v.margin_needed for v in healthy)
         print(f'overall: {sum(v.outside for v in healthy)} outside, '
               f'{sum(v.alarm_samples for v in healthy)} alarm samples, margin needed '
-              f'{worst:.4g}')
+              f'{worst:.4g}, {sum(v.unmonitored for v in healthy)} not monitored')
         for v in healthy:
             for out, dom in v.dominant.items():
                 terms = ', '.join(f'{n} {100 * sh:.0f}%' for n, sh in dom)
                 print(f'  {v.name} {out}: exceedances dominated by {terms}')
     if faulty:
         print('faulty records (detection with this margin):')
-        print(table(['record', 'onset s', 'detected', 'delay s', 'first alarm s'],
+        print(table(['record', 'onset s', 'detected', 'delay s', 'first alarm s',
+                     'not monitored'],
                     [[v.name, '-' if v.onset is None else f'{v.onset:g}',
                       'yes' if (v.delay is not None or (v.onset is None and v.first_alarm
                                                         is not None)) else 'no',
                       '-' if v.delay is None else f'{v.delay:.4g}',
-                      '-' if v.first_alarm is None else f'{v.first_alarm:.4g}']
+                      '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
+                      v.unmonitored]
                      for v in faulty]))
+    _warn_unmonitored(sum(v.unmonitored for v in healthy + faulty),
+                      sum(v.samples for v in healthy + faulty))
     return 0
+
+
+def _warn_unmonitored(unmonitored: int, samples: int) -> None:
+    """One stderr line when some samples had no finite interval (they are never 'inside')."""
+    if unmonitored:
+        print(f'modelerr: warning: {unmonitored} of {samples} samples not monitored (an output '
+              'without a finite interval or value: no alarm can come from them); check the '
+              'estimate and the record', file=sys.stderr)
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
@@ -503,17 +516,29 @@ def cmd_monitor(args: argparse.Namespace) -> int:
                       progress=lambda done, total: stages('write', done, total))
     outside = sum(int(iv.outside.any(axis=1).sum()) for iv in ivs)
     firsts = [iv.first_alarm for iv in ivs if iv.first_alarm is not None]
+    unmonitored = sum(iv.unmonitored_samples for iv in ivs)
     rows = [[name, sum(int(iv.outside[:, o].sum()) for iv in ivs),
-             float(np.mean(np.concatenate([iv.width[:, o] for iv in ivs])))]
+             sum(int(iv.unmonitored[o]) for iv in ivs),
+             _mean_finite(np.concatenate([iv.width[:, o] for iv in ivs]))]
             for o, name in enumerate(model.outputs)]
-    print(table(['output', 'outside', 'mean width'], rows))
+    print(table(['output', 'outside', 'not monitored', 'mean width'], rows))
     n = sum(r.N for r in recs)
     print(f'{n} samples{f" in {len(recs)} records" if len(recs) > 1 else ""}, {outside} with '
-          f'an output outside its interval; {sum(int(iv.alarm.sum()) for iv in ivs)} alarm '
+          f'an output outside its interval, {unmonitored} with an output not monitored; '
+          f'{sum(int(iv.alarm.sum()) for iv in ivs)} alarm '
           f'sample(s) in {sum(iv.alarm_episodes for iv in ivs)} episode(s) (k={args.k}, margin '
           f'{est.margin:g}); first alarm: {"none" if not firsts else f"{firsts[0]:.6g} s"}')
     print(f'wrote {args.output}')
+    _warn_unmonitored(unmonitored, n)
     return 0
+
+
+def _mean_finite(values) -> float:
+    """Mean of the finite values (nan when there is none): a width only where monitored."""
+    import numpy as np
+
+    fin = values[np.isfinite(values)]
+    return float(fin.mean()) if fin.size else math.nan
 
 
 def _signals(model, path: str | None):

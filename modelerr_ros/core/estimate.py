@@ -24,10 +24,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .errors import EstimateError, ModelerrError
+from .errors import EstimateError, ModelerrError, ModelError
 from .fileio import atomic_file, read_text, short
 from .model import LinearModel, MAX_WINDOW, model_from_dict
-from .observer import ObserverInfo
+from .observer import check_gain, ObserverInfo
 
 FORMAT = 'modelerr-estimate/1'
 
@@ -288,6 +288,13 @@ class Estimate:
                                         'settings in the model; write it again')
                 obs = ObserverInfo.from_dict(d['observer'], model.n, model.m, model.outputs,
                                              source)
+                # the stored gain is used as it is: one that does not stabilise the corrected
+                # model's predictor would turn every interval into inf or NaN
+                try:
+                    check_gain(model.discretize().Ad, model.C, obs.L, f'{source}: observer.L',
+                               'write the estimate again with modelerr estimate')
+                except ModelError as exc:
+                    raise EstimateError(str(exc)) from None
             elif model.observer is not None:
                 raise EstimateError(f'{source}: the model has an observer but the estimate '
                                     'has no observer block; write it again')
@@ -322,7 +329,18 @@ class Estimate:
         return cls.from_dict(d, source=str(p))
 
     def check_model(self, model: LinearModel) -> None:
-        """Raise :class:`EstimateError` if this estimate was not made for ``model``."""
+        """
+        Raise :class:`EstimateError` if this estimate was not made for ``model``.
+
+        The two must agree on everything the intervals depend on: name, dt, time domain,
+        states, inputs and outputs, the uncertain entries (positions and nominal values), the
+        fixed values of A, B, C and D, the initial state ``x0``, and whether there is an
+        observer and its settings (kind; the gain of kind ``gain``; the sensor noise and
+        per-state process scale of kind ``kalman``; the process-noise scale may differ, since
+        ``--tune-observer`` picks it). The message names the key that differs. The noise
+        allowances, variations and window are the estimate's own (``--noise``, ``--variation``,
+        ``--window``).
+        """
         mine = self.model
         if mine.name != model.name:
             raise EstimateError(f'the estimate was made for model {short(mine.name)}, not for '
@@ -355,3 +373,45 @@ class Estimate:
                                rtol=1e-9, atol=0.0):
                 raise EstimateError(f"the estimate's {key} differs from the model's outside "
                                     'the uncertain entries: use the estimate made from this model')
+        for p, e in zip(self.parameters, model.uncertain):
+            if not math.isclose(p.nominal, e.nominal, rel_tol=1e-9, abs_tol=0.0):
+                raise EstimateError(f'entry {p.name!r} ({e.matrix}[{e.row},{e.col}]) has the '
+                                    f'nominal {p.nominal:.10g} in the estimate, '
+                                    f'{e.nominal:.10g} in the model: use the estimate made from '
+                                    'this model')
+        if not np.allclose(mine.x0, model.x0, rtol=1e-9, atol=0.0):
+            k = int(np.argmax(~np.isclose(mine.x0, model.x0, rtol=1e-9, atol=0.0)))
+            raise EstimateError(f'the estimate has x0 {mine.x0.tolist()}, the model '
+                                f'{model.x0.tolist()} (state {model.states[k]!r} differs): use '
+                                'the estimate made from this model')
+        _check_observer(mine.observer, model.observer, model)
+
+
+def _check_observer(mine, theirs, model: LinearModel) -> None:
+    """Raise :class:`EstimateError` when the observer settings of estimate and model differ."""
+    fix = 'use the estimate made from this model'
+    if (mine is None) != (theirs is None):
+        has, lacks = ('estimate', 'model') if theirs is None else ('model', 'estimate')
+        raise EstimateError(f'the {has} has an observer, the {lacks} has none (open loop): '
+                            f'{fix}')
+    if mine is None:
+        return
+    if mine.kind != theirs.kind:
+        raise EstimateError(f'the estimate has an observer of kind {mine.kind}, the model of '
+                            f'kind {theirs.kind}: {fix}')
+    if mine.kind == 'gain':
+        if not np.allclose(mine.L, theirs.L, rtol=1e-9, atol=0.0):
+            raise EstimateError(f'the estimate has another observer.L than the model: {fix}')
+        return
+
+    def differs(a, b) -> bool:
+        if a is None or b is None:
+            return (a is None) != (b is None)
+        return not np.allclose(a, b, rtol=1e-9, atol=0.0)
+    for key, names in (('sensor_noise', model.outputs), ('process_scale', model.states)):
+        a, b = getattr(mine, key), getattr(theirs, key)
+        if differs(a, b):
+            show = (lambda v: 'the default' if v is None
+                    else dict(zip(names, (float(x) for x in v))))
+            raise EstimateError(f'the estimate has observer.{key} {short(show(a))}, the model '
+                                f'{short(show(b))}: {fix}')

@@ -137,10 +137,17 @@ class ObserverInfo:
         if not np.all(np.isfinite(L)):
             raise ModelError(f'{source}: observer.L is not finite; write the estimate again')
         allowance = np.array([float(d['noise_allowance'][o]) for o in outputs])
+        if not np.all(np.isfinite(allowance)) or np.any(allowance < 0):
+            raise ModelError(f'{source}: observer.noise_allowance must be finite and >= 0; '
+                             'write the estimate again')
+        settle = d['settle_samples']
+        if isinstance(settle, bool) or not isinstance(settle, int) or settle < 0:
+            raise ModelError(f'{source}: observer.settle_samples {settle!r} must be a whole '
+                             'number >= 0; write the estimate again')
         L.setflags(write=False)
         allowance.setflags(write=False)
         return cls(kind=str(d['kind']), settings=dict(d.get('settings', {})), L=L,
-                   allowance=allowance, settle=int(d['settle_samples']))
+                   allowance=allowance, settle=settle)
 
 
 # --------------------------------------------------------------------- parsing
@@ -266,11 +273,7 @@ def observer_gain(settings: ObserverSettings, Ad: np.ndarray, C: np.ndarray,
     outputs = tuple(outputs) or tuple(f'output {o}' for o in range(m))
     if settings.kind == 'gain':
         L = np.array(settings.L, dtype=float)
-        rho = spectral_radius(Ad - L @ C)
-        if not rho < 1.0:
-            raise ModelError(f'observer.L gives Ad - L C a spectral radius of {rho:.6g} >= 1 '
-                             '(the predictor diverges): give a stabilising gain, or use '
-                             'kind: kalman')
+        check_gain(Ad, C, L, 'observer.L', 'give a stabilising gain, or use kind: kalman')
         return L
     sigma = (np.asarray(noise, dtype=float) / 3.0 if settings.sensor_noise is None
              else np.array(settings.sensor_noise))
@@ -301,6 +304,33 @@ def observer_gain(settings: ObserverSettings, Ad: np.ndarray, C: np.ndarray,
         raise ModelError(f'observer: (C, A) is not detectable (Ad - L C has spectral radius '
                          f'{rho:.6g} >= 1); measure more states or use kind: gain')
     return L
+
+
+def check_gain(Ad: np.ndarray, C: np.ndarray, L: np.ndarray, what: str, fix: str) -> float:
+    """
+    Raise :class:`ModelError` unless the predictor ``Ad - L C`` is stable; return its radius.
+
+    A gain that fails this makes the one-step prediction, and so every interval, diverge to
+    infinity or NaN within a few samples: the monitor would be blind.
+
+    Parameters
+    ----------
+    Ad, C, L : ndarray
+        Sampled state matrix, output matrix and gain (n x m).
+    what : str
+        Names the gain in the message, e.g. ``'observer.L'``.
+    fix : str
+        How to fix it (the end of the message).
+
+    """
+    try:
+        rho = spectral_radius(Ad - L @ C)
+    except (np.linalg.LinAlgError, ValueError):
+        rho = math.inf
+    if not rho < 1.0:
+        raise ModelError(f'{what} gives Ad - L C a spectral radius of {rho:.6g} >= 1 (the '
+                         f'predictor diverges and the intervals with it): {fix}')
+    return rho
 
 
 def spectral_radius(M: np.ndarray) -> float:

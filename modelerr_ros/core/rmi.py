@@ -23,6 +23,11 @@ consecutive samples (a single exceedance is treated as noise).
 With an observer (``estimate.observer``) ``y_n`` is the one-step prediction with the stored gain,
 ``nu`` the allowance that includes the noise passed on through the gain, and the first
 ``estimate.settle`` samples of a record get no outside test (the predictor converges there).
+
+A sample-output whose interval or measurement is not finite (a predictor that diverged, a
+measurement that is missing) is *not monitored*: it is never counted as inside, never as outside
+(it breaks a run of outside samples), and every front end reports how many there were
+(:attr:`Intervals.monitored`, :attr:`IntervalMonitor.monitored`).
 """
 
 from __future__ import annotations
@@ -53,6 +58,10 @@ class Intervals:
     y, nominal, lower, upper : ndarray (N, m)
     outside : ndarray (N, m) of bool
     alarm : ndarray (N,) of bool
+    monitored : ndarray (N, m) of bool
+        Whether the sample-output has a finite interval and a finite measurement (default:
+        computed from ``y``, ``lower`` and ``upper``). A sample-output that is not monitored is
+        neither inside nor outside.
 
     """
 
@@ -63,6 +72,21 @@ class Intervals:
     upper: np.ndarray
     outside: np.ndarray
     alarm: np.ndarray
+    monitored: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.monitored is None:
+            object.__setattr__(self, 'monitored', is_monitored(self.y, self.lower, self.upper))
+
+    @property
+    def unmonitored(self) -> np.ndarray:
+        """Per output, the samples that are not monitored (no finite interval or value)."""
+        return np.count_nonzero(~self.monitored, axis=0)
+
+    @property
+    def unmonitored_samples(self) -> int:
+        """Samples where some output is not monitored."""
+        return int(np.count_nonzero(~self.monitored.all(axis=1)))
 
     @cached_property
     def width(self) -> np.ndarray:
@@ -83,11 +107,28 @@ class Intervals:
 
 
 def is_outside(y: npt.ArrayLike, nominal: npt.ArrayLike, half: npt.ArrayLike) -> np.ndarray:
-    """Outside test with a relative slack of 1e-9 on the half-width (float rounding only)."""
+    """
+    Outside test with a relative slack of 1e-9 on the half-width (float rounding only).
+
+    False where any of the three is not finite (such a sample-output is not monitored: see
+    :func:`is_monitored`).
+    """
     y, nominal, half = (np.asarray(v, dtype=float) for v in (y, nominal, half))
     dev = np.subtract(y, nominal)
     np.abs(dev, out=dev)
     return dev > half * (1.0 + INSIDE_RTOL)
+
+
+def is_monitored(y: npt.ArrayLike, lower: npt.ArrayLike, upper: npt.ArrayLike) -> np.ndarray:
+    """
+    Tell which sample-outputs are monitored: finite measurement and finite interval bounds.
+
+    The others (a diverged predictor, an overflow, a missing measurement) are never inside.
+    """
+    ok = np.isfinite(np.asarray(y, dtype=float))
+    ok &= np.isfinite(np.asarray(lower, dtype=float))
+    ok &= np.isfinite(np.asarray(upper, dtype=float))
+    return ok
 
 
 def alarm_rule(outside: npt.ArrayLike, k: int = DEFAULT_K) -> np.ndarray:
@@ -177,9 +218,12 @@ def intervals_of(estimate: Estimate, record: Record, sens, k: int = DEFAULT_K,
     half = half_widths(estimate, sens.coef, margin, part=part)
     outside = is_outside(record.y, sens.yn, half)
     outside[:estimate.settle] = False
+    lower, upper = sens.yn - half, sens.yn + half
+    with np.errstate(invalid='ignore'):
+        monitored = is_monitored(record.y, lower, upper)
     return Intervals(time=np.array(record.time), y=np.array(record.y), nominal=sens.yn,
-                     lower=sens.yn - half, upper=sens.yn + half, outside=outside,
-                     alarm=alarm_rule(outside, k))
+                     lower=lower, upper=upper, outside=outside,
+                     alarm=alarm_rule(outside, k), monitored=monitored)
 
 
 class IntervalMonitor:
@@ -187,6 +231,16 @@ class IntervalMonitor:
     Streaming RMI: one sample in, its interval and the alarm state out.
 
     Bounded work per sample; gives the same numbers as :func:`intervals`.
+
+    Attributes
+    ----------
+    monitored : ndarray (m,) of bool
+        Whether each output of the last sample was monitored (finite interval and value).
+    unmonitored : ndarray (m,) of int
+        Per output, the samples so far that were not monitored.
+    unmonitored_run : ndarray (m,) of int
+        Per output, the consecutive samples up to the last one that were not monitored.
+
     """
 
     def __init__(self, estimate: Estimate, k: int = DEFAULT_K,
@@ -198,6 +252,9 @@ class IntervalMonitor:
         self.filter = SensitivityFilter(estimate.model, x0, estimate.window,
                                         gain=estimate.gain)
         self.run = np.zeros(estimate.model.m, dtype=int)
+        self.monitored = np.ones(estimate.model.m, dtype=bool)
+        self.unmonitored = np.zeros(estimate.model.m, dtype=int)
+        self.unmonitored_run = np.zeros(estimate.model.m, dtype=int)
         self.alarm = False
         self.alarm_since: int | None = None
 
@@ -220,6 +277,11 @@ class IntervalMonitor:
         out = is_outside(yy, yn, half)
         if settling:
             out = np.zeros_like(out)
+        lower, upper = yn - half, yn + half
+        with np.errstate(invalid='ignore'):
+            self.monitored = is_monitored(yy, lower, upper)
+        self.unmonitored += ~self.monitored
+        self.unmonitored_run = np.where(self.monitored, 0, self.unmonitored_run + 1)
         self.run = np.where(out, self.run + 1, 0)
         alarm = bool(np.any(self.run >= self.k))
         if alarm and not self.alarm:
@@ -227,4 +289,4 @@ class IntervalMonitor:
         if not alarm:
             self.alarm_since = None
         self.alarm = alarm
-        return yn, yn - half, yn + half, out, alarm
+        return yn, lower, upper, out, alarm

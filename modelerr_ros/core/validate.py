@@ -61,6 +61,9 @@ class RecordValidation:
         Known fault onset (faulty records).
     delay : float or None
         First alarm at or after the onset minus the onset.
+    unmonitored : int
+        Samples where some output is not monitored (no finite interval or measurement):
+        neither inside nor outside, so no alarm can come from them.
 
     """
 
@@ -74,6 +77,7 @@ class RecordValidation:
     dominant: dict
     onset: float | None = None
     delay: float | None = None
+    unmonitored: int = 0
 
     @property
     def detected(self) -> bool:
@@ -144,7 +148,7 @@ def validate_record(est: Estimate, rec: Record, k: int = DEFAULT_K,
         name=rec.name, samples=rec.N, outside=int(iv.outside.any(axis=1).sum()),
         alarm_samples=int(iv.alarm.sum()), episodes=iv.alarm_episodes,
         first_alarm=iv.first_alarm, margin_needed=_margin_from(rho, k),
-        dominant=dominant, onset=onset, delay=delay)
+        dominant=dominant, onset=onset, delay=delay, unmonitored=iv.unmonitored_samples)
 
 
 def calibrate(est: Estimate, heldout: Sequence[Record], k: int = DEFAULT_K) -> float:
