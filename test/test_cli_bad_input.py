@@ -38,6 +38,7 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL = REPO / 'config' / 'f16_longitudinal.yaml'
+OBS_MODEL = REPO / 'config' / 'f16_observer.yaml'
 PARAMS = REPO / 'config' / 'signals.yaml'
 
 
@@ -51,6 +52,12 @@ def base(tmp_path_factory):
                      '--seed', '1']) == 0
     assert cli.main(['estimate', str(d / 'model.yaml'), str(d / 'train.csv'), '-o',
                      str(d / 'est.json')]) == 0
+    # the model with its observer, and its estimate (a record longer than its settling)
+    shutil.copy(OBS_MODEL, d / 'obs.yaml')
+    assert cli.main(['simulate', 'f16', '-o', str(d / 'ntrain.csv'), '--duration', '300',
+                     '--seed', '1', '--noise']) == 0
+    assert cli.main(['estimate', str(d / 'obs.yaml'), str(d / 'ntrain.csv'), '-o',
+                     str(d / 'est_obs.json')]) == 0
     return d
 
 
@@ -69,10 +76,15 @@ def model_with(**changes):
     return yaml.safe_dump(d)
 
 
-def model_edit(fn):
-    d = model_dict()
+def model_edit(fn, path=MODEL):
+    d = yaml.safe_load(path.read_text())
     fn(d)
     return yaml.safe_dump(d)
+
+
+def obs_edit(fn):
+    """Return the observer model's YAML text after ``fn`` changed its dictionary."""
+    return model_edit(fn, OBS_MODEL)
 
 
 def correction(**kw):
@@ -104,10 +116,15 @@ def csv_text(base, fn):
     return '\n'.join(fn(lines)) + '\n'
 
 
-def est_edit(base, fn):
-    d = json.loads((base / 'est.json').read_text())
+def est_edit(base, fn, name='est.json'):
+    d = json.loads((base / name).read_text())
     fn(d)
     return json.dumps(d)
+
+
+def gain_100(d):
+    """Set every entry of the stored observer gain to 100 (Ad - L C then diverges)."""
+    d['observer']['L'] = [[100.0] * len(row) for row in d['observer']['L']]
 
 
 def params_edit(fn):
@@ -125,6 +142,7 @@ def _set(d, path, value):
 
 E = 'estimate model.yaml train.csv -o out.json'
 MON = 'monitor model.yaml est.json train.csv -o iv.csv'
+OMON = 'monitor obs.yaml est_obs.json ntrain.csv -o iv.csv'
 SIM = 'simulate f16 -o sim.csv --duration 5'
 
 # id, argv, files {name: text | bytes | callable(base) -> text | bytes}, match (regex)
@@ -235,6 +253,49 @@ CASES = [
     ('estimate-parameter-moved', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d['parameters'][0].__setitem__('row', 4))},
      r"parameter 'X_V' is A\[4,0\], its model entry A\[0,0\]"),
+    # ---- the estimate must agree with the model on all the intervals depend on
+    ('estimate-gain-diverges', OMON.replace('est_obs.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, gain_100, 'est_obs.json')},
+     r'e\.json: observer\.L gives Ad - L C a spectral radius of [\d.]+ >= 1 \(the predictor '
+     r'diverges'),
+    ('validate-estimate-gain-diverges', 'validate obs.yaml e.json ntrain.csv',
+     {'e.json': lambda b: est_edit(b, gain_100, 'est_obs.json')},
+     r'observer\.L gives Ad - L C a spectral radius'),
+    ('estimate-gain-nan-allowance', OMON.replace('est_obs.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['observer']['noise_allowance'].__setitem__(
+         'q', -1.0), 'est_obs.json')},
+     r'observer\.noise_allowance must be finite and >= 0'),
+    ('model-x0-differs', MON.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_edit(lambda d: d.__setitem__('x0', [0.0, 0.01, 0.0, 0.0, 0.0]))},
+     r"the estimate has x0 \[0\.0, 0\.0, .*\], the model \[0\.0, 0\.01, .*\] \(state 'alpha' "
+     r'differs\)'),
+    ('estimate-x0-differs', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['model'].__setitem__(
+         'x0', [5.0, 0.0, 0.0, 0.0, 0.0]))},
+     r"the estimate has x0 \[5\.0, .*\(state 'Vt' differs\)"),
+    ('model-entry-nominal-differs', MON.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_edit(lambda d: d['A'][0].__setitem__(0, -0.03))},
+     r"entry 'X_V' \(A\[0,0\]\) has the nominal -0\.02\d* in the estimate, -0\.03 in the model"),
+    ('estimate-entry-nominal-differs', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: next(
+         p for p in d['parameters'] if p['name'] == 'M_de').__setitem__('nominal', -0.2))},
+     r"entry 'M_de' \(B\[3,0\]\) has the nominal -0\.2 in the estimate"),
+    ('model-has-observer-estimate-not', MON.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': obs_edit(lambda d: d.__setitem__('name', 'f16_longitudinal'))},
+     r'the model has an observer, the estimate has none \(open loop\)'),
+    ('estimate-has-observer-model-not', OMON.replace('obs.yaml', 'm.yaml'),
+     {'m.yaml': model_edit(lambda d: d.__setitem__('name', 'f16_longitudinal_observer'))},
+     r'the estimate has an observer, the model has none'),
+    ('observer-kind-differs', OMON.replace('obs.yaml', 'm.yaml'),
+     {'m.yaml': obs_edit(lambda d: d.__setitem__('observer', {
+         'kind': 'gain', 'L': [[0.0] * 3 for _ in range(5)]}))},
+     r'the estimate has an observer of kind kalman, the model of kind gain'),
+    ('observer-sensor-noise-differs', 'validate m.yaml est_obs.json ntrain.csv',
+     {'m.yaml': obs_edit(lambda d: d['observer']['sensor_noise'].__setitem__('q', 1e-3))},
+     r"the estimate has observer\.sensor_noise \{.*'q': 0\.0003.*\}, the model \{.*'q': 0\.001"),
+    ('observer-process-scale-differs', OMON.replace('obs.yaml', 'm.yaml'),
+     {'m.yaml': obs_edit(lambda d: d['observer'].__setitem__('process_scale', 1e-5))},
+     r'the estimate has observer\.process_scale'),
     ('estimate-deep-json', MON.replace('est.json', 'e.json'),
      {'e.json': '[' * 200000 + ']' * 200000}, r'nested too deeply'),
     ('estimate-not-utf8', MON.replace('est.json', 'e.json'), {'e.json': b'{"a": "\xff"}'},
@@ -317,7 +378,8 @@ def snapshot(d: Path) -> dict:
 
 
 def prepare(base: Path, d: Path, files: dict) -> None:
-    for name in ('model.yaml', 'params.yaml', 'train.csv', 'est.json', 'est.samples.npz'):
+    for name in ('model.yaml', 'params.yaml', 'train.csv', 'est.json', 'est.samples.npz',
+                 'obs.yaml', 'ntrain.csv', 'est_obs.json'):
         shutil.copy2(base / name, d / name)
     for name, content in files.items():
         (d / name).parent.mkdir(parents=True, exist_ok=True)
@@ -361,7 +423,7 @@ def test_bad_input_in_process(base, tmp_path, monkeypatch, capsys, argv, files, 
 
 
 SUBPROCESS = ('model-alias-bomb', 'csv-duplicate-column', 'duration-nan', 'output-is-data',
-              'window-1e9-text', 'estimate-of-other-fixed-entry')
+              'window-1e9-text', 'estimate-of-other-fixed-entry', 'estimate-gain-diverges')
 
 
 def entry_point():

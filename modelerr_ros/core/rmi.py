@@ -80,12 +80,12 @@ class Intervals:
 
     @property
     def unmonitored(self) -> np.ndarray:
-        """Per output, the samples that are not monitored (no finite interval or value)."""
+        """Count, per output, the samples not monitored (no finite interval or value)."""
         return np.count_nonzero(~self.monitored, axis=0)
 
     @property
     def unmonitored_samples(self) -> int:
-        """Samples where some output is not monitored."""
+        """Count the samples where some output is not monitored."""
         return int(np.count_nonzero(~self.monitored.all(axis=1)))
 
     @cached_property

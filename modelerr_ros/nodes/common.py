@@ -446,7 +446,9 @@ def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict
     names; ``messages_received`` and ``messages_dropped`` on the signal subscriptions (the gaps
     in the publishers' sequence numbers: e.g. a queue overflow; per topic when any;
     ``unknown`` when the middleware gives no sequence numbers), ``messages_lost`` (the
-    middleware's message-lost event, per topic when any) and ``parameter_sets_rejected``.
+    middleware's message-lost event, per topic when any), ``topics_wrong_type`` (signal topics
+    with a publisher of another type: ``topic=type|type,...``, when any) and
+    ``parameter_sets_rejected``.
     """
     vals: dict[str, Any] = {'messages_accepted': sampler.accepted,
                             'last_sample_ns': sampler.last_instant or 0}
@@ -464,6 +466,9 @@ def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict
         vals['messages_lost'] = sum(lost.values())
         if any(lost.values()):
             vals['messages_lost_by_topic'] = ','.join(f'{t}={n}' for t, n in lost.items() if n)
+        wrong = wrong_types_text(router)
+        if wrong:
+            vals['topics_wrong_type'] = wrong
     if params is not None:
         vals['parameter_sets_rejected'] = params.rejected
     return vals
@@ -561,7 +566,65 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
 
     node.create_timer(min(quiet_s, long_s) / 4, log_drops, callback_group=group,
                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+    watch_topic_types(node, router, group)
     return subs
+
+
+#: seconds of steady time between two checks of the signal topics' publisher types
+TYPE_CHECK_PERIOD_S = 1.0
+
+
+def type_name(cls: type) -> str:
+    """Return the ROS name of a message class, e.g. ``'std_msgs/msg/Float64'``."""
+    return f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
+
+
+def watch_topic_types(node: Node, router: TopicRouter, group=None,
+                      period_s: float = TYPE_CHECK_PERIOD_S) -> None:
+    """
+    Check the publishers of every signal topic against its configured type, every ``period_s``.
+
+    A publisher of another type never matches the node's subscription, so its messages never
+    arrive and the signals on that topic are never fed; the middleware says nothing. The graph
+    does: ``router.wrong_types`` maps each such topic to the other types published on it (shown
+    on /diagnostics as ``topics_wrong_type`` with a WARN), logged once when it appears (and once
+    when it is gone), not once per check.
+    """
+    from rclpy.clock import Clock, ClockType
+
+    router.wrong_types = {}
+    expected = {t: type_name(cls) for t, cls in router.types.items()}
+
+    def check() -> None:
+        if not node.context.ok():
+            return
+        for topic, want in expected.items():
+            try:
+                infos = node.get_publishers_info_by_topic(topic)
+            except Exception:  # noqa: BLE001 - a graph query must never end the node
+                continue
+            others = sorted({i.topic_type for i in infos if i.topic_type != want})
+            before = router.wrong_types.get(topic)
+            if others and others != before:
+                router.wrong_types[topic] = others
+                sigs = [b.spec.name for _, b in router.topics.get(topic, [])]
+                logger(node).warning(
+                    f'{topic}: published as {", ".join(others)}, but the signal(s) '
+                    f'{", ".join(sigs)} expect {want}: those messages never reach this node '
+                    f'({", ".join(sigs)} not fed); fix the publisher or the signal\'s type in '
+                    'the signals configuration (see /diagnostics topics_wrong_type)')
+            elif not others and before:
+                del router.wrong_types[topic]
+                logger(node).info(f'{topic}: no publisher of another type than {want} any more')
+
+    node.create_timer(period_s, check, callback_group=group,
+                      clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+def wrong_types_text(router: Any) -> str:
+    """Return the /diagnostics form of ``router.wrong_types`` ('' when there is none)."""
+    wrong = getattr(router, 'wrong_types', None) or {}
+    return ','.join(f'{t}={"|".join(v)}' for t, v in sorted(wrong.items()))
 
 
 def logger(node: Node) -> Any:

@@ -527,6 +527,10 @@ class EstimatorNode(Node):
             level, text = WARN, f'learning, no estimate yet ({self.core.samples} samples)'
         else:
             level, text = OK, f'learning, {self.core.samples} samples, {self.solves} solves'
+        wrong = common.wrong_types_text(self.router)
+        if wrong:
+            level = max(level, WARN)
+            text += f'; a signal topic has a publisher of the wrong type ({wrong})'
         st = encode.diagnostic_status(common.status_name(self, 'modelerr estimator'), level,
                                       text, self.status_values())
         self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))

@@ -24,6 +24,11 @@ When a new estimate arrives mid-record, the current record is run again from its
 the new corrected model, so the switch carries no transient and raises no spurious alarm; the
 intervals from then on are exactly what ``modelerr monitor`` gives on the record with the new
 estimate.
+
+An output whose interval or measurement is not finite (a missing measurement, a predictor that
+diverged) is *not monitored*, never inside: counted per output, and on /diagnostics a WARN once
+an output has been unmonitored for ``UNMONITORED_WARN_S`` of stamp time, an ERROR after
+``UNMONITORED_ERROR_S``.
 """
 
 from __future__ import annotations
@@ -46,6 +51,9 @@ from ..core.rmi import IntervalMonitor
 OK, WARN, ERROR = 0, 1, 2
 MAX_K = 1000
 MAX_MARGIN = 1000.0
+#: seconds (stamp time) an output may go unmonitored before /diagnostics says WARN, then ERROR
+UNMONITORED_WARN_S = 2.0
+UNMONITORED_ERROR_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -121,6 +129,10 @@ class RmiMonitorNode(Node):
         self.alarm = False
         self.alarm_since_ns: int | None = None
         self.outside = np.zeros(self.model.m, dtype=bool)
+        self.not_monitored = np.zeros(self.model.m, dtype=int)   # samples, per output
+        self.unmonitored_since: list[int | None] = [None] * self.model.m   # first stamp
+        self.unmonitored_logged = np.zeros(self.model.m, dtype=bool)
+        self.last_stamp_ns = 0
         self.alarms = 0
         self.warmup = self.cfg.inputs.warmup(self.model)   # of the current record
         self.record_starts = 0
@@ -312,6 +324,7 @@ class RmiMonitorNode(Node):
             return
         nominal, lower, upper, outside, alarm = self.monitor.step(s.u, s.y)
         self.outside = outside
+        self._track_monitored(s.stamp_ns, self.monitor.monitored)
         self.pub_iv.publish(encode.intervals_msg(s.stamp_ns, self.names, lower, nominal, upper,
                                                  s.y))
         self.published += 1
@@ -330,6 +343,40 @@ class RmiMonitorNode(Node):
             self.pub_alarm.publish(Bool(data=alarm))
             self.publish_diagnostics()
 
+    def _track_monitored(self, stamp_ns: int, monitored: np.ndarray) -> None:
+        """Count the outputs not monitored at this sample; log a long stretch once."""
+        self.last_stamp_ns = stamp_ns
+        self.not_monitored += ~monitored
+        for o, ok in enumerate(monitored):
+            since = self.unmonitored_since[o]
+            name = self.model.outputs[o]
+            if ok:
+                if since is not None and self.unmonitored_logged[o]:
+                    self.get_logger().info(f'{name} monitored again at {stamp_ns * 1e-9:.3f} s '
+                                           f'(not monitored since {_secs(since)})')
+                self.unmonitored_since[o] = None
+                self.unmonitored_logged[o] = False
+                continue
+            if since is None:
+                self.unmonitored_since[o] = since = stamp_ns
+            if not self.unmonitored_logged[o] and self._unmonitored_s(o) >= UNMONITORED_WARN_S:
+                self.unmonitored_logged[o] = True
+                self.get_logger().warning(
+                    f'{name} not monitored since {_secs(since)}: no finite interval or '
+                    'measurement (a missing or never-published output, or a diverged '
+                    'predictor), so no alarm can come from it; see /diagnostics')
+
+    def _unmonitored_s(self, o: int) -> float:
+        """Seconds of stamp time output ``o`` has been unmonitored (0 when it is monitored)."""
+        since = self.unmonitored_since[o]
+        if since is None:
+            return 0.0
+        return (self.last_stamp_ns - since) * 1e-9 + self.model.dt
+
+    def _unmonitored_now(self) -> list[tuple[str, float]]:
+        return [(name, self._unmonitored_s(o)) for o, name in enumerate(self.model.outputs)
+                if self.unmonitored_since[o] is not None]
+
     # ------------------------------------------------------------------ status
     def publish_diagnostics(self) -> None:
         vals: dict[str, Any] = {'samples': self.samples, 'intervals_published': self.published,
@@ -347,15 +394,35 @@ class RmiMonitorNode(Node):
             vals['outputs_in_alarm'] = ','.join(self._in_alarm())
         if self.alarm_since_ns is not None:
             vals['alarm_since_ns'] = self.alarm_since_ns
+        vals['samples_not_monitored'] = ','.join(
+            f'{o}={int(n)}' for o, n in zip(self.model.outputs, self.not_monitored))
+        unmon = self._unmonitored_now()
+        vals['outputs_not_monitored'] = ','.join(f'{o}={sec:.1f}s' for o, sec in unmon)
+        longest = max((sec for _, sec in unmon), default=0.0)
+        unmon_text = (f'{", ".join(o for o, _ in unmon)} not monitored for {longest:.1f} s (no '
+                      'finite interval or measurement: no alarm can come from it)')
         if self.estimate is None:
             level, text = WARN, 'no estimate yet: no intervals'
         elif self.alarm:
             level, text = ERROR, (f'ALARM: {vals.get("outputs_in_alarm", "")} outside for '
                                   f'{self.cfg.k}+ samples since {_secs(self.alarm_since_ns)}')
+            if unmon:
+                text += f'; {unmon_text}'
+        elif unmon and longest >= UNMONITORED_WARN_S:
+            level = ERROR if longest >= UNMONITORED_ERROR_S else WARN
+            text = unmon_text + (f'; {", ".join(outside)} outside' if outside else '')
         elif outside:
             level, text = WARN, f'{", ".join(outside)} outside (not persistent)'
+            if unmon:
+                text += f'; {unmon_text}'
+        elif unmon:
+            level, text = OK, f'{unmon_text}; the others inside their intervals'
         else:
             level, text = OK, 'all outputs inside their intervals'
+        wrong = common.wrong_types_text(self.router)
+        if wrong:
+            level = max(level, WARN)
+            text += f'; a signal topic has a publisher of the wrong type ({wrong})'
         st = encode.diagnostic_status(common.status_name(self, 'modelerr rmi'), level, text,
                                       vals)
         self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))

@@ -1,0 +1,178 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The nodes over real DDS never go blind silently.
+
+* A publisher of another message type on a signal topic: both nodes see it in the graph, log
+  it once and WARN on /diagnostics within seconds.
+* An output that never arrives is *not monitored*: counted per output on /diagnostics, WARN
+  then ERROR as the stretch grows, never "all outputs inside".
+* An estimate on the topic whose stored observer gain makes the predictor diverge is rejected,
+  counted and logged; the estimate in force stays.
+
+Every wait is on the graph or on the nodes' /diagnostics, never on a sleep.
+"""
+
+import json
+
+import pytest
+from ros_helpers import (CONFIG, domain_id, EST_CFG, modelerr, node_listener, play,
+                         publish_latched, RMI_CFG, start_node, write_params)
+import yaml
+
+pytestmark = pytest.mark.ros
+
+MODEL = str(CONFIG / 'f16_longitudinal.yaml')
+OBS_MODEL = str(CONFIG / 'f16_observer.yaml')
+FLIGHT_S = 40.0
+
+
+@pytest.fixture(scope='module')
+def domain():
+    return domain_id(57)
+
+
+@pytest.fixture(scope='module')
+def listener(domain):
+    lis = node_listener(domain, 'alarm')
+    yield lis
+    lis.close()
+
+
+@pytest.fixture(scope='module')
+def flights(tmp_path_factory):
+    """Write a flight and its open-loop estimate, a noisy flight and its observer estimate."""
+    d = tmp_path_factory.mktemp('blind')
+    modelerr('simulate', 'f16', '-o', str(d / 'a.csv'), '--duration', str(FLIGHT_S), '--seed',
+             '51', cwd=d)
+    modelerr('estimate', MODEL, str(d / 'a.csv'), '-o', str(d / 'a.json'), cwd=d)
+    modelerr('simulate', 'f16', '-o', str(d / 'n.csv'), '--duration', '300', '--seed', '52',
+             '--noise', cwd=d)
+    modelerr('estimate', OBS_MODEL, str(d / 'n.csv'), '-o', str(d / 'n.json'), cwd=d)
+    return d
+
+
+def status(listener, name):
+    return listener.status(name) or {}
+
+
+def test_wrong_type_publisher_and_an_output_never_monitored(tmp_path, flights, domain,
+                                                            listener):
+    """
+    A std_msgs/Float64 publisher on /air_data (alpha's topic, Vector3Stamped).
+
+    Both nodes name the topic and the type on /diagnostics (WARN) and log it once. The flight
+    is then played with alpha on another topic, so alpha never reaches the RMI node: every
+    sample has alpha not monitored, the status is ERROR (far longer than the thresholds), and
+    theta and q stay monitored.
+    """
+    from std_msgs.msg import Float64
+
+    from modelerr_ros.nodes.common import stream_qos
+    from modelerr_ros.nodes.rmi_monitor import UNMONITORED_ERROR_S
+
+    params = write_params(tmp_path / 'p.yaml', {
+        'rmi_monitor': {'diagnostics_period_s': 0.2, 'estimate_file': str(flights / 'a.json'),
+                        'follow_topic': False},
+        'estimator': {'diagnostics_period_s': 0.2, 'estimate_file': ''}})
+    listener.msgs['/diagnostics'].clear()   # no status of an earlier test's node
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_blind', domain, [*RMI_CFG, params])
+    est = start_node('estimator', tmp_path, 'est_blind', domain, [*EST_CFG, params])
+    pub = listener.node.create_publisher(Float64, '/air_data', stream_qos(10))
+    try:
+        wrong = '/air_data=std_msgs/msg/Float64'
+        for name in ('rmi_monitor', 'estimator'):
+            st = listener.wait_for(
+                lambda n=name: (s := status(listener, n)).get('topics_wrong_type') == wrong
+                and s, 20, f'{name}: topics_wrong_type on /diagnostics')
+            assert st['_level'] >= 1, st
+            assert 'publisher of the wrong type (/air_data=std_msgs/msg/Float64)' in \
+                st['_message'], st
+        # alpha on a topic no node listens to: the RMI node never gets it
+        sig = yaml.safe_load((CONFIG / 'signals.yaml').read_text())
+        sig['/**']['ros__parameters']['signals']['alpha']['topic'] = '/air_data_elsewhere'
+        signals = tmp_path / 'signals_elsewhere.yaml'
+        signals.write_text(yaml.safe_dump(sig))
+        from geometry_msgs.msg import Vector3Stamped
+
+        listener.subscribe(Vector3Stamped, '/air_data_elsewhere', stream_qos(10))   # for the
+        # player, which waits for a subscriber on every topic
+        play(tmp_path, flights / 'a.csv', domain, start=1000.0, wait=1, signals=signals)
+
+        def all_alpha_unmonitored():
+            s = status(listener, 'rmi_monitor')
+            n = int(s.get('intervals_published', 0))
+            return (n * 0.2 > UNMONITORED_ERROR_S
+                    and s.get('samples_not_monitored') == f'theta=0,q=0,alpha={n}' and s)
+        st = listener.wait_for(all_alpha_unmonitored, 30, 'alpha not monitored on every sample')
+        assert st['_level'] == 2, st
+        assert st['_message'].startswith('alpha not monitored for '), st
+        assert 'all outputs inside' not in st['_message']
+        assert st['outputs_not_monitored'].startswith('alpha='), st
+        assert st['topics_wrong_type'] == wrong
+        assert pub.get_subscription_count() == 0   # the types never matched
+    finally:
+        listener.node.destroy_publisher(pub)
+        rmi.stop()
+        est.stop()
+    for proc in (rmi, est):
+        log = proc.log()
+        assert 'Traceback' not in log, log
+        assert proc.p.returncode == 0, log
+        # once per topic, though the graph was checked every second
+        assert log.count('/air_data: published as std_msgs/msg/Float64') == 1, log
+    assert rmi.log().count('alpha not monitored since') == 1, rmi.log()
+
+
+def test_estimate_with_a_diverging_gain_from_the_topic(tmp_path, flights, domain, listener):
+    """
+    The good observer estimate, then the same with every entry of L = 100, on the topic.
+
+    The second is rejected (counted, logged with the spectral radius), the first stays in
+    force: one switch, one rejection.
+    """
+    from std_msgs.msg import String
+
+    from modelerr_ros.core.estimate import Estimate
+    from msg_adapters.encode import estimate_msg
+
+    params = write_params(tmp_path / 'p.yaml', {
+        'rmi_monitor': {'diagnostics_period_s': 0.2, 'model_file': OBS_MODEL}})
+    listener.msgs['/diagnostics'].clear()   # no status of an earlier test's node
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_gain', domain, [*RMI_CFG, params])
+    good = estimate_msg(Estimate.load(flights / 'n.json'))
+    d = json.loads(good.data)
+    d['observer']['L'] = [[100.0] * len(row) for row in d['observer']['L']]
+    bad = String(data=json.dumps(d))
+    pubs = []
+    try:
+        pubs.append(publish_latched(listener, String, '/modelerr/estimate', good))
+        listener.wait_for(lambda: status(listener, 'rmi_monitor').get('estimate_switches')
+                          == '1', 30, 'the good estimate taken')
+        listener.node.destroy_publisher(pubs.pop())
+        pubs.append(publish_latched(listener, String, '/modelerr/estimate', bad))
+        st = listener.wait_for(lambda: (s := status(listener, 'rmi_monitor')).get(
+            'estimates_rejected') == '1' and s, 30, 'the diverging estimate rejected')
+        assert st['estimate_switches'] == '1', st
+        assert st['margin'] == '1.0', st
+    finally:
+        for p in pubs:
+            listener.node.destroy_publisher(p)
+        rmi.stop()
+    log = rmi.log()
+    assert 'Traceback' not in log, log
+    assert rmi.p.returncode == 0, log
+    assert 'estimate on modelerr/estimate rejected (keeping the estimate in force)' in log, log
+    assert 'observer.L gives Ad - L C a spectral radius of' in log, log
