@@ -26,6 +26,7 @@ Every wait is on the graph or on the nodes' /diagnostics, never on a sleep.
 """
 
 import json
+import re
 
 import pytest
 from ros_helpers import (CONFIG, domain_id, EST_CFG, modelerr, node_listener, play,
@@ -81,7 +82,7 @@ def test_wrong_type_publisher_and_an_output_never_monitored(tmp_path, flights, d
     from std_msgs.msg import Float64
 
     from modelerr_ros.nodes.common import stream_qos
-    from modelerr_ros.nodes.rmi_monitor import UNMONITORED_ERROR_S
+    from modelerr_ros.nodes.rmi_monitor import UNMONITORED_ERROR_S, UNMONITORED_WARN_S
 
     params = write_params(tmp_path / 'p.yaml', {
         'rmi_monitor': {'diagnostics_period_s': 0.2, 'estimate_file': str(flights / 'a.json'),
@@ -109,7 +110,10 @@ def test_wrong_type_publisher_and_an_output_never_monitored(tmp_path, flights, d
 
         listener.subscribe(Vector3Stamped, '/air_data_elsewhere', stream_qos(10))   # for the
         # player, which waits for a subscriber on every topic
-        play(tmp_path, flights / 'a.csv', domain, start=1000.0, wait=1, signals=signals)
+        # slow enough (5 x real time, a status every 0.2 s: 1 s of stamp time) that every
+        # stage of the stretch shows on /diagnostics
+        play(tmp_path, flights / 'a.csv', domain, start=1000.0, rate=5.0, wait=1,
+             signals=signals)
 
         def all_alpha_unmonitored():
             s = status(listener, 'rmi_monitor')
@@ -123,6 +127,24 @@ def test_wrong_type_publisher_and_an_output_never_monitored(tmp_path, flights, d
         assert st['outputs_not_monitored'].startswith('alpha='), st
         assert st['topics_wrong_type'] == wrong
         assert pub.get_subscription_count() == 0   # the types never matched
+        # each status with samples: the level follows the stretch's length (WARN at least, for
+        # the wrong type), never "all outputs inside"
+        seen = set()
+        for msg in listener.get('/diagnostics'):
+            for s in msg.status:
+                vals = {kv.key: kv.value for kv in s.values}
+                if not s.name.startswith('rmi_monitor:') or vals['intervals_published'] == '0':
+                    continue
+                level = s.level[0] if isinstance(s.level, bytes) else s.level
+                m = re.match(r'alpha not monitored for (\d+\.\d) s \(no finite', s.message)
+                assert m, s.message
+                sec = float(m.group(1))
+                stage = (0 if sec < UNMONITORED_WARN_S else 1 if sec < UNMONITORED_ERROR_S
+                         else 2)
+                assert level == max(stage, 1), (level, s.message)
+                assert ('the others inside their intervals' in s.message) == (stage == 0)
+                seen.add(stage)
+        assert seen == {0, 1, 2}, seen
     finally:
         listener.node.destroy_publisher(pub)
         rmi.stop()

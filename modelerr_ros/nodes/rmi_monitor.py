@@ -371,7 +371,8 @@ class RmiMonitorNode(Node):
         since = self.unmonitored_since[o]
         if since is None:
             return 0.0
-        return (self.last_stamp_ns - since) * 1e-9 + self.model.dt
+        # whole nanoseconds, then one division: a stretch of n samples is exactly n dt
+        return (self.last_stamp_ns - since + round(self.model.dt * 1e9)) / 1e9
 
     def _unmonitored_now(self) -> list[tuple[str, float]]:
         return [(name, self._unmonitored_s(o)) for o, name in enumerate(self.model.outputs)
