@@ -192,14 +192,19 @@ def test_cli_reports_samples_not_monitored(observer_case, tmp_path, monkeypatch,
         assert cli.main(argv) == 0
     out, err = capsys.readouterr()
     n = iv.unmonitored_samples
+    total = damaged.N
     assert n > 0
     if command == 'monitor':
+        # monitor's file and counts leave out the observer's settling samples (no rows there)
+        rows = ~iv.monitored[bad.settle:]
+        n, total = int(rows.any(axis=1).sum()), damaged.N - bad.settle
+        assert n > 0
         for o, name in enumerate(model.outputs):
-            assert re.search(rf'^{name}\s+\d+\s+{iv.unmonitored[o]}\s', out, re.M), out
+            assert re.search(rf'^{name}\s+\d+\s+{int(rows[:, o].sum())}\s', out, re.M), out
         assert f', {n} with an output not monitored;' in out
     else:
         assert re.search(rf'^d\s+{damaged.N}\s+\d+\s+\d+\s+\S+\s+\S+\s+{n}$', out, re.M), out
         assert f', {n} not monitored' in out
-    assert err.splitlines() == [f'modelerr: warning: {n} of {damaged.N} samples not monitored '
+    assert err.splitlines() == [f'modelerr: warning: {n} of {total} samples not monitored '
                                 '(an output without a finite interval or value: no alarm can '
                                 'come from them); check the estimate and the record']

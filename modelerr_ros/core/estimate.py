@@ -409,6 +409,8 @@ def _check_observer(mine, theirs, model: LinearModel) -> None:
             return (a is None) != (b is None)
         return not np.allclose(a, b, rtol=1e-9, atol=0.0)
     for key, names in (('sensor_noise', model.outputs), ('process_scale', model.states)):
+        if key == 'process_scale' and (theirs.learn or mine.learn):
+            continue    # process_noise: learn: the estimate holds what was learned
         a, b = getattr(mine, key), getattr(theirs, key)
         if differs(a, b):
             show = (lambda v: 'the default' if v is None
