@@ -20,9 +20,12 @@ The file is :mod:`modelerr_ros.core.samplelog`; ``resume_samples`` picks it or t
 """
 
 import os
+import struct
 
 from modelerr_ros.core.errors import EstimateError
-from modelerr_ros.core.samplelog import log_path, read_log, SampleLog
+from modelerr_ros.core.samplelog import (
+    _BLOCK, _header, damaged_copy_name, log_path, MAGIC, read_log, SampleLog, scan_log,
+)
 from modelerr_ros.core.stream import (
     resume_samples, samples_path, save_samples, StreamingEstimator,
 )
@@ -181,3 +184,117 @@ def test_a_log_of_another_model_is_refused(tmp_path, live, small_model):
     SampleLog(path, model).write(se.snapshot())
     with pytest.raises(EstimateError, match="is for model 'f16_longitudinal'"):
         read_log(path, small_model)
+
+
+@pytest.fixture
+def five_blocks(tmp_path, live):
+    """
+    Write a log of five blocks in four writes; return it and where each block starts.
+
+    B0: 'first' [0, 400); B1: 'after_gap' [0, 300); B2: 'after_gap' [300, 500);
+    B3: 'third' [0, 120); B4: 'third' [120, 220).
+    """
+    model, rec, se = live
+    path = log_path(tmp_path / 'est.json')
+    log = SampleLog(path, model)
+    starts = [len(_header(model))]
+    log.write(se.snapshot())
+    starts.append(starts[0] + _BLOCK.size + struct.unpack_from(
+        '<I', path.read_bytes(), starts[0] + 4)[0])
+    se.ingest_chunk(rec.time[800:1000], rec.u[800:1000], rec.y[800:1000])
+    starts.append(path.stat().st_size)
+    log.write(se.snapshot())
+    se.new_record('third')
+    se.ingest_chunk(rec.time[:120], rec.u[:120], rec.y[:120])
+    starts.append(path.stat().st_size)
+    log.write(se.snapshot())
+    se.ingest_chunk(rec.time[120:220], rec.u[120:220], rec.y[120:220])
+    starts.append(path.stat().st_size)
+    log.write(se.snapshot())
+    assert log.rewrites == 1 and log.appends == 3
+    return model, se, path, starts
+
+
+# (where the byte is flipped, the samples that survive: (record, first, end) of the originals,
+#  samples known lost, whether the file may be appended to)
+FLIPS = [
+    (('magic', 3), [(0, 0, 400), (1, 0, 500), (2, 0, 220)], 0, False),
+    (('meta', 10), [(0, 0, 400), (1, 0, 500), (2, 0, 220)], 0, False),
+    (('B0', 40), [(1, 0, 500), (2, 0, 220)], 0, False),
+    (('B1', 1), [(0, 0, 400), (1, 300, 500), (2, 0, 220)], 300, False),
+    (('B1', 5), [(0, 0, 400), (1, 300, 500), (2, 0, 220)], 300, False),
+    (('B1', 200), [(0, 0, 400), (1, 300, 500), (2, 0, 220)], 300, False),
+    (('B2', 60), [(0, 0, 400), (1, 0, 300), (2, 0, 220)], 0, False),
+    (('B3', 30), [(0, 0, 400), (1, 0, 500), (2, 120, 220)], 120, False),
+    (('B4', 300), [(0, 0, 400), (1, 0, 500), (2, 0, 120)], 0, False),
+]
+
+
+@pytest.mark.parametrize('where,survive,known,appendable', FLIPS,
+                         ids=['magic', 'header-json', 'first-block', 'block-tag',
+                              'block-length', 'block-data', 'middle-block', 'record-start',
+                              'last-block'])
+def test_a_damaged_byte_loses_its_block_only(five_blocks, where, survive, known, appendable):
+    model, se, path, starts = five_blocks
+    snap = se.snapshot()
+    raw = bytearray(path.read_bytes())
+    part, at = where
+    off = at if part in ('magic', 'meta') else starts[int(part[1])] + at
+    if part == 'meta':
+        off += len(MAGIC) + 8
+    raw[off] ^= 0x5A
+    path.write_bytes(bytes(raw))
+    scan = scan_log(path, model)
+    assert scan.appendable == appendable and scan.samples_lost == known
+    assert len(scan.lost) == 1 and scan.ignored > 0
+    assert len(scan.records) == len(survive)
+    for (rec, x0, warm), (k, a, b) in zip(scan.records, survive):
+        src = snap[k].record
+        np.testing.assert_array_equal(rec.time, src.time[a:b])
+        np.testing.assert_array_equal(rec.u, src.u[a:b])
+        np.testing.assert_array_equal(rec.y, src.y[a:b])
+        if a == 0:      # a record from its start keeps its initial state and warm-up
+            assert rec.name == src.name and warm == snap[k].warmup
+            np.testing.assert_array_equal(x0, snap[k].x0)
+        else:           # after a lost block: a record of its own, started mid-flight
+            assert rec.name == f'{src.name}@{a}' and warm > 0 and np.all(np.isfinite(x0))
+    note = scan.describe(path)
+    assert note.startswith(f"samples file '{path}': skipped ") and 'resumed' in note
+    assert f'{known} samples known lost' in note
+
+
+def test_a_damaged_file_is_kept_aside_never_cut_and_the_next_write_holds_every_sample(
+        five_blocks, live):
+    model, se, path, starts = five_blocks
+    _, rec, _ = live
+    raw = bytearray(path.read_bytes())
+    raw[starts[1] + 100] ^= 0x01                 # 'after_gap' loses its first 300 samples
+    path.write_bytes(bytes(raw))
+    got = resume_samples(path.with_name('est.json'), model)
+    assert not got.appendable and '300 samples known lost' in got.note
+    back = StreamingEstimator(model)
+    assert back.restore(got.records) == se.samples - 300
+    log = SampleLog(path, model)
+    log.adopt(back.snapshot(), got.valid, got.appendable)
+    assert path.read_bytes() == bytes(raw)       # nothing changes before the next write
+    back.new_record('later')
+    back.ingest_chunk(rec.time[:60], rec.u[:60], rec.y[:60])
+    log.write(back.snapshot())
+    assert log.rewrites == 1 and log.kept == path.with_name('est.samples.bin.damaged')
+    assert log.kept.read_bytes() == bytes(raw)   # the damaged file as it was, kept whole
+    again = scan_log(path, model)
+    assert again.lost == () and again.appendable
+    same(again.records, back.snapshot())
+    # a second damaged file later is kept beside the first, not over it
+    assert damaged_copy_name(path).name == 'est.samples.bin.damaged.2'
+
+
+@pytest.mark.parametrize('cut', [3, 10, 500], ids=['in-tag', 'in-length', 'in-data'])
+def test_a_truncated_tail_is_a_write_cut_short(five_blocks, cut):
+    model, se, path, starts = five_blocks
+    with open(path, 'r+b') as fh:
+        fh.truncate(starts[4] + cut)
+    scan = scan_log(path, model)
+    assert scan.appendable and [lo.what for lo in scan.lost] == ['torn']
+    assert (scan.valid, scan.ignored) == (starts[4], cut)
+    assert [r.N for r, *_ in scan.records] == [400, 500, 120]

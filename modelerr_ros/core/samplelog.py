@@ -27,25 +27,31 @@ The estimator node's samples file: append-only, safe against a crash in mid-writ
   outputs; NaN: a missing output or one not learned).
 
 A solve appends one block per record with new samples (then flush and fsync); nothing written
-is rewritten. A write cut short (power loss, kill) leaves a torn last block: its length or
-CRC does not match, and the reader ignores it and anything after it (the samples of that one
-write are lost, nothing before them). The next append truncates the torn tail first. After a
-reset (the node forgot its samples) the file is rewritten whole, atomically.
+is rewritten. A write cut short (power loss, kill) leaves a torn last block: its length runs
+past the end of the file; the reader ignores it (the samples of that one write are lost,
+nothing before them) and the next append truncates it. A damaged block elsewhere (its CRC
+does not match) loses that block only: the reader looks for the next intact block (tag,
+length and CRC right) and goes on; a damaged header is passed over the same way. Such a file
+is not appended to: the next write keeps it aside whole (``<file>.damaged``) and writes a new
+one. After a reset (the node forgot its samples) the file is rewritten whole, atomically.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import json
 import os
 from pathlib import Path
+import shutil
 import struct
 from typing import Any, Sequence
 import zlib
 
 import numpy as np
 
-from .errors import EstimateError
+from .errors import EstimateError, ModelerrError
 from .fileio import atomic_file
+from .initial import estimate_x0, warmup_samples
 from .model import LinearModel
 from .records import DT_RTOL, Record
 
@@ -86,23 +92,152 @@ def _block(index: int, name: str, x0: np.ndarray, warmup: int, start: int, t: np
     return _BLOCK.pack(_TAG, len(payload), zlib.crc32(payload)) + payload
 
 
-def read_log(path: str | Path, model: LinearModel
-             ) -> tuple[list[tuple[Record, np.ndarray, int]], int, int]:
-    """
-    Read a samples log; check it fits ``model``.
+@dataclass(frozen=True)
+class Lost:
+    """A stretch of the file that could not be used, and the samples known to be in it."""
 
-    Returns
-    -------
+    offset: int                   # first byte of the stretch
+    size: int                     # its bytes
+    what: str                     # 'header', 'block' (damaged), 'torn' (a write cut short)
+    samples: tuple[tuple[str, int, int], ...] = ()  # (record name, first sample, count)
+
+
+@dataclass(frozen=True)
+class LogScan:
+    """
+    What :func:`scan_log` found in a samples file.
+
+    Attributes
+    ----------
     records : list of (Record, x0, warmup)
+        Every sample of an intact block. A record that lost a block in its middle goes on
+        as a record of its own after the gap, started mid-flight (initial state fitted to a
+        warm-up, or the observer's settling).
     valid : int
-        Bytes of whole blocks (the header included): where the next block goes.
+        End of the last intact block (the header included).
     ignored : int
-        Bytes after them (a torn or corrupt last write), not read.
+        Bytes in damaged or torn stretches, not used.
+    lost : tuple of Lost
+        Those stretches, in file order.
+    appendable : bool
+        True when the only damage is a write cut short at the end: the next write may cut it
+        off and append. False when intact blocks follow a damaged one (or the header is
+        damaged): the next write keeps the file aside and writes a new one.
+
+    """
+
+    records: list
+    valid: int
+    ignored: int
+    lost: tuple[Lost, ...] = ()
+    appendable: bool = True
+
+    @property
+    def samples_lost(self) -> int:
+        """Return the samples known lost (a damaged record's later blocks tell how many)."""
+        return sum(c for lo in self.lost for _, _, c in lo.samples)
+
+    def describe(self, path: str | Path) -> str:
+        """Return one line on what was lost, or '' when nothing was."""
+        if not self.lost:
+            return ''
+        parts = []
+        for lo in self.lost:
+            kind = {'header': 'a damaged header', 'block': 'a damaged block',
+                    'torn': 'a write cut short'}[lo.what]
+            known = ', '.join(f'{c} samples of record {n!r} from sample {s}'
+                              for n, s, c in lo.samples)
+            parts.append(f'{kind} ({lo.size} bytes at byte {lo.offset}'
+                         + (f'; {known}' if known else '') + ')')
+        kept = sum(r.N for r, *_ in self.records)
+        return (f'samples file {str(path)!r}: skipped ' + '; '.join(parts)
+                + f'; {self.samples_lost} samples known lost, {kept} samples of intact blocks '
+                + 'resumed' + ('' if self.appendable else
+                               ' (the file is kept aside as '
+                               f'{damaged_copy_name(Path(path)).name} at the next write)'))
+
+
+def damaged_copy_name(path: Path) -> Path:
+    """Return the first unused ``<file>.damaged``, ``<file>.damaged.2``, ... beside ``path``."""
+    cand = path.with_name(path.name + '.damaged')
+    k = 2
+    while os.path.lexists(cand):
+        cand = path.with_name(f'{path.name}.damaged.{k}')
+        k += 1
+    return cand
+
+
+def _parse_block(raw: bytes, off: int,
+                 width: int) -> tuple[dict[str, Any], np.ndarray, int] | None:
+    """Return (head, data, end) of an intact block at ``off``, else None."""
+    if raw[off:off + 4] != _TAG or off + _BLOCK.size > len(raw):
+        return None
+    _, size, crc = _BLOCK.unpack_from(raw, off)
+    end = off + _BLOCK.size + size
+    if end > len(raw) or size < 4:
+        return None
+    body = raw[off + _BLOCK.size:end]
+    if zlib.crc32(body) != crc:
+        return None
+    try:
+        (n_head,) = struct.unpack_from('<I', body, 0)
+        head = json.loads(body[4:4 + n_head].decode())
+        k, start, count = int(head['record']), int(head['start']), int(head['count'])
+        str(head['name']), int(head['warmup'])
+        x0 = np.array(head['x0'], dtype=float)
+    except (ValueError, KeyError, TypeError, struct.error, UnicodeDecodeError):
+        return None
+    if (len(body) - 4 - n_head) % 8 or (len(body) - 4 - n_head) // 8 != count * width \
+            or k < 0 or start < 0 or x0.ndim != 1:
+        return None           # another model's layout (or a header that is not ours)
+    data = np.frombuffer(body, dtype='<f8', offset=4 + n_head).reshape(-1, width)
+    return head, data, end
+
+
+def _resync(raw: bytes, off: int, width: int) -> int:
+    """Return the offset of the next intact block at or after ``off`` (len(raw): none)."""
+    while True:
+        off = raw.find(_TAG, off)
+        if off < 0:
+            return len(raw)
+        if _parse_block(raw, off, width) is not None:
+            return off
+        off += 1
+
+
+def _torn(raw: bytes, off: int) -> bool:
+    """Tell whether the bytes from ``off`` to the end are one write cut short."""
+    rest = len(raw) - off
+    if rest < _BLOCK.size:
+        n = min(rest, len(_TAG))
+        return raw[off:off + n] == _TAG[:n]
+    tag, size, _ = _BLOCK.unpack_from(raw, off)
+    return tag == _TAG and _BLOCK.size + size > rest
+
+
+def scan_log(path: str | Path, model: LinearModel, gap_warmup: int | None = None) -> LogScan:
+    """
+    Read a samples log, passing over damaged stretches; check it fits ``model``.
+
+    Every block carries its length and CRC-32, so a damaged block is found and only it is
+    lost: the reader looks for the next intact block after it (its tag, length and CRC all
+    right) and goes on. A damaged header is passed over the same way (the blocks are read
+    with ``model``'s layout; those of another model do not fit it).
+
+    Parameters
+    ----------
+    path : path
+        The file (:func:`log_path`).
+    model : LinearModel
+        The node's model: the file's inputs, outputs and dt must be its.
+    gap_warmup : int, optional
+        Warm-up (samples) of a record's samples after a lost block, which start mid-flight
+        (default: none with an observer, else 20 s of samples).
 
     Raises
     ------
     EstimateError
-        Not such a file, another model, or blocks that do not continue their records.
+        Not such a file, another model, or intact blocks that contradict each other.
 
     """
     p = Path(path)
@@ -113,17 +248,89 @@ def read_log(path: str | Path, model: LinearModel
     except OSError as exc:
         raise EstimateError(f'samples file {str(p)!r} is unreadable ({exc})') from None
     where = f'samples file {str(p)!r}'
+    width = 1 + model.r + model.m
+    lost: list[Lost] = []
+    off = _header_end(raw, where, model)
+    if off is None:               # a damaged header: the first intact block, if any
+        off = _resync(raw, 0, width)
+        if off == len(raw):
+            raise EstimateError(f'{where} is not a modelerr samples log (no header, no intact '
+                                'block); delete it to start learning afresh')
+        lost.append(Lost(0, off, 'header'))
+    segs: list[dict[str, Any]] = []           # runs of blocks that continue each other
+    ends: dict[int, tuple[int, dict[str, Any]]] = {}  # record -> (samples seen up to, seg)
+    names: dict[int, str] = {}
+    valid = off
+    pending: Lost | None = None
+    while off < len(raw):
+        got = _parse_block(raw, off, width)
+        if got is None:
+            nxt = _resync(raw, off + 1, width)
+            pending = Lost(off, nxt - off, 'torn' if nxt == len(raw) and _torn(raw, off)
+                           else 'block')
+            lost.append(pending)
+            off = nxt
+            continue
+        head, data, end = got
+        k, start = int(head['record']), int(head['start'])
+        names.setdefault(k, str(head['name']))
+        seen, seg = ends.get(k, (0, None))
+        if start < seen:
+            raise EstimateError(f'{where}: a block for record {k} at sample {start} repeats '
+                                f'samples before {seen}; delete the file to start learning '
+                                'afresh')
+        if seg is not None and start == seen:
+            seg['parts'].append(data)
+        elif start > seen and pending is None:
+            raise EstimateError(f'{where}: a block for record {k} at sample {start} does not '
+                                'continue the records before it; delete the file to start '
+                                'learning afresh')
+        else:
+            if start > seen and pending is not None:
+                lost[-1] = pending = Lost(pending.offset, pending.size, pending.what,
+                                          pending.samples + ((names[k], seen, start - seen),))
+            seg = {'key': k, 'name': str(head['name']), 'x0': np.array(head['x0'], dtype=float),
+                   'warmup': int(head['warmup']), 'start': start, 'parts': [data]}
+            segs.append(seg)
+        ends[k] = (start + data.shape[0], seg)
+        off = valid = end
+    segs.sort(key=lambda s: (s['key'], s['start']))
+    out = []
+    for seg in segs:
+        data = np.array(np.concatenate(seg['parts']), dtype=float)
+        rec = Record(time=data[:, 0], u=data[:, 1:1 + model.r], y=data[:, 1 + model.r:],
+                     name=seg['name'] if seg['start'] == 0 else
+                     f'{seg["name"]}@{seg["start"]}')
+        if seg['start'] == 0:
+            out.append((rec, seg['x0'], seg['warmup']))
+            continue
+        warm = gap_warmup
+        if warm is None:
+            warm = 0 if model.observer is not None else warmup_samples(model.dt, 20.0)
+        warm = min(int(warm), rec.N)
+        x0 = model.x0
+        if warm:
+            try:
+                x0 = estimate_x0(model, rec.u[:warm], rec.y[:warm])
+            except ModelerrError:
+                pass          # no output in the warm-up: from the model's x0
+        out.append((rec, np.array(x0, dtype=float), warm))
+    ignored = sum(lo.size for lo in lost)
+    appendable = all(lo.what == 'torn' for lo in lost)
+    return LogScan(out, valid, ignored, tuple(lost), appendable)
+
+
+def _header_end(raw: bytes, where: str, model: LinearModel) -> int | None:
+    """Return where the blocks start after an intact header (None: the header is damaged)."""
     if not raw.startswith(MAGIC) or len(raw) < len(MAGIC) + _HEAD.size:
-        raise EstimateError(f'{where} is not a modelerr samples log (no header); delete it '
-                            'to start learning afresh')
+        return None
     off = len(MAGIC)
     n_meta, crc = _HEAD.unpack_from(raw, off)
     off += _HEAD.size
     meta_b = raw[off:off + n_meta]
     if len(meta_b) != n_meta or zlib.crc32(meta_b) != crc:
-        raise EstimateError(f'{where}: damaged header; delete it to start learning afresh')
+        return None
     meta = json.loads(meta_b.decode())
-    off += n_meta
     if meta.get('format') != LOG_FORMAT:
         raise EstimateError(f'{where}: format {meta.get("format")!r}, expected {LOG_FORMAT!r}')
     if (meta.get('inputs') != list(model.inputs) or meta.get('outputs') != list(model.outputs)
@@ -131,39 +338,30 @@ def read_log(path: str | Path, model: LinearModel
         raise EstimateError(f'{where} is for model {meta.get("model")!r} (inputs '
                             f'{meta.get("inputs")}, outputs {meta.get("outputs")}, dt '
                             f'{meta.get("dt")}), not for {model.name!r}')
-    width = 1 + model.r + model.m
-    recs: list[dict[str, Any]] = []
-    while off + _BLOCK.size <= len(raw):
-        tag, size, crc = _BLOCK.unpack_from(raw, off)
-        body = raw[off + _BLOCK.size:off + _BLOCK.size + size]
-        if tag != _TAG or len(body) != size or zlib.crc32(body) != crc:
-            break                     # a torn (or damaged) write: it and what follows
-        (n_head,) = struct.unpack_from('<I', body, 0)
-        head = json.loads(body[4:4 + n_head].decode())
-        data = np.frombuffer(body, dtype='<f8', offset=4 + n_head).reshape(-1, width)
-        k, start = int(head['record']), int(head['start'])
-        if data.shape[0] != int(head['count']):
-            raise EstimateError(f'{where}: a block of record {k} holds {data.shape[0]} samples, '
-                                f'its header says {head["count"]}')
-        if k == len(recs) and start == 0:
-            recs.append({'name': str(head['name']), 'x0': np.array(head['x0'], dtype=float),
-                         'warmup': int(head['warmup']), 'parts': [data], 'count': 0})
-        elif not (k < len(recs) and start == recs[k]['count']):
-            raise EstimateError(f'{where}: a block for record {k} at sample {start} does not '
-                                'continue the records before it; delete the file to start '
-                                'learning afresh')
-        else:
-            recs[k]['parts'].append(data)
-        recs[k]['count'] += data.shape[0]
-        off += _BLOCK.size + size
-    out = []
-    for rec in recs:
-        data = np.concatenate(rec['parts']) if len(rec['parts']) > 1 else rec['parts'][0]
-        data = np.array(data, dtype=float)
-        out.append((Record(time=data[:, 0], u=data[:, 1:1 + model.r],
-                           y=data[:, 1 + model.r:], name=rec['name']),
-                    rec['x0'], rec['warmup']))
-    return out, off, len(raw) - off
+    return off + n_meta
+
+
+def read_log(path: str | Path, model: LinearModel
+             ) -> tuple[list[tuple[Record, np.ndarray, int]], int, int]:
+    """
+    Read a samples log (:func:`scan_log`); check it fits ``model``.
+
+    Returns
+    -------
+    records : list of (Record, x0, warmup)
+    valid : int
+        Bytes up to the end of the last intact block (the header included).
+    ignored : int
+        Bytes of damaged or torn stretches, not used.
+
+    Raises
+    ------
+    EstimateError
+        Not such a file, another model, or blocks that contradict each other.
+
+    """
+    scan = scan_log(path, model)
+    return scan.records, scan.valid, scan.ignored
 
 
 class SampleLog:
@@ -183,14 +381,23 @@ class SampleLog:
         self.model = model
         self._written: dict[int, tuple[int, int, float]] = {}  # key -> index, count, t0
         self._end: int | None = None          # bytes of whole blocks; None: rewrite first
+        self._keep_aside = False              # the file holds damage: keep it before a rewrite
+        self.kept: Path | None = None         # where the damaged file was kept
         self.appends = 0
         self.rewrites = 0
 
-    def adopt(self, rows: Sequence[Any], valid: int) -> None:
-        """Take the records just read from this file (:func:`read_log`) as written."""
+    def adopt(self, rows: Sequence[Any], valid: int, appendable: bool = True) -> None:
+        """
+        Take the records just read from this file (:func:`scan_log`) as written.
+
+        With ``appendable`` False (intact blocks after a damaged one), the next write keeps
+        the file as it is under :func:`damaged_copy_name` and writes a new one: nothing that
+        was in the file is cut off or written over.
+        """
         self._written = {int(r.key): (i, r.record.N, float(r.record.time[0]))
                          for i, r in enumerate(rows)}
-        self._end = int(valid)
+        self._end = int(valid) if appendable else None
+        self._keep_aside = not appendable
 
     def write(self, rows: Sequence[Any]) -> int:
         """
@@ -251,6 +458,14 @@ class SampleLog:
         data = b''.join(parts)
         with atomic_file(self.path, binary=True) as fh:
             fh.write(data)
+            fh.flush()
+            if self._keep_aside and self.path.exists():
+                self.kept = damaged_copy_name(self.path)
+                try:
+                    os.link(self.path, self.kept)      # the old bytes, no copy
+                except OSError:
+                    shutil.copy2(self.path, self.kept)
+                self._keep_aside = False
         self._written = written
         self._end = len(data)
         self.rewrites += 1

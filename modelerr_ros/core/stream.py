@@ -1091,7 +1091,9 @@ class ResumeSamples:
     records: list
     path: Path
     valid: int | None = None     # the log's bytes of whole blocks (None: an .npz)
-    ignored: int = 0             # the log's bytes of a torn last write, not read
+    ignored: int = 0             # the log's bytes of damaged or torn stretches, not used
+    appendable: bool = True      # False: damage before intact blocks (kept aside, rewritten)
+    note: str = ''               # what was lost, one line ('' when nothing)
 
 
 def resume_samples(estimate_path: str | Path, model: LinearModel) -> ResumeSamples | None:
@@ -1102,13 +1104,14 @@ def resume_samples(estimate_path: str | Path, model: LinearModel) -> ResumeSampl
     unless the ``.samples.npz`` that ``modelerr estimate`` writes is newer (an offline
     estimate written over the node's files) or the only one.
     """
-    from .samplelog import log_path, read_log
+    from .samplelog import log_path, scan_log
 
     log, npz = log_path(estimate_path), samples_path(estimate_path)
     if log.exists() and (not npz.exists()
                          or log.stat().st_mtime_ns >= npz.stat().st_mtime_ns):
-        recs, valid, ignored = read_log(log, model)
-        return ResumeSamples(recs, log, valid, ignored)
+        scan = scan_log(log, model)
+        return ResumeSamples(scan.records, log, scan.valid, scan.ignored, scan.appendable,
+                             scan.describe(log))
     if npz.exists():
         return ResumeSamples(load_samples(npz, model), npz)
     return None

@@ -447,12 +447,11 @@ class EstimatorNode(Node):
             return None
         n = self.core.restore(saved.records)
         if saved.valid is not None:
-            # appended to from here; a torn last write is cut off at the next append
-            self.samples_log.adopt(self.core.snapshot(), saved.valid)
-            if saved.ignored:
-                self.get_logger().warning(
-                    f'{saved.path}: the last {saved.ignored} bytes (a write cut short) were '
-                    'ignored; every sample before them is resumed')
+            # appended to from here; a torn last write is cut off at the next append, a file
+            # with damage before intact blocks is kept aside and written anew
+            self.samples_log.adopt(self.core.snapshot(), saved.valid, saved.appendable)
+            if saved.note:
+                self.get_logger().warning(saved.note)
         return n, saved.path
 
     def _resume(self) -> None:
