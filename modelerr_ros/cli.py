@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import replace
+import errno
 import math
 import os
 from pathlib import Path
@@ -43,7 +44,9 @@ for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
 # unless it needs them.
 from . import __version__  # noqa: E402
 from .core.errors import DataError, ModelerrError, UsageError  # noqa: E402
-from .core.fileio import short, temp_sibling  # noqa: E402
+from .core.fileio import (  # noqa: E402
+    DIRECT_KINDS, parent_not_folder, short, special_kind, temp_sibling,
+)
 
 
 def record_messages(*args, **kwargs):
@@ -105,7 +108,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise UsageError('--duration must be > 0 seconds')
     if not args.output and not args.bag:
         raise UsageError('give -o FILE.csv and/or --bag DIR')
-    _check_outputs({'-o': args.output, '--bag': args.bag}, [args.signals])
+    _check_outputs({'-o': args.output, '--bag': args.bag}, [args.signals], direct=('-o',))
     specs = None
     if args.bag:   # the signals (types, fields) are checked before anything is simulated
         specs, _ = _signals(model, args.signals)
@@ -168,8 +171,10 @@ def _parse_noise(text: str) -> dict[str, float]:
 def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.stream import samples_path
 
+    # an estimate goes with a samples file beside it: regular files only, both renamed in
+    _check_outputs({'-o': args.output}, [], direct=())     # before the samples file's name
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
-                   [args.model, *args.data, *(args.calibrate or []), args.signals])
+                   [args.model, *args.data, *(args.calibrate or []), args.signals], direct=())
     if _fleet_wanted(args):
         return _estimate_fleet(args)
     if args.skip_bad:
@@ -329,6 +334,10 @@ def _save_pair(path: str, save, path2: Path, save2) -> None:
     Each is written to a hidden temporary file beside its target; only when both are complete
     are they renamed over the targets, so a failure leaves the old pair (or nothing).
     """
+    for p in (path, path2):       # never renamed over a FIFO or device
+        kind = special_kind(p)
+        if kind is not None:
+            raise OSError(errno.EINVAL, f'is {kind}, not a file to write', str(p))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     tmp, tmp2 = temp_sibling(path), temp_sibling(path2)
     try:
@@ -343,12 +352,15 @@ def _save_pair(path: str, save, path2: Path, save2) -> None:
 
 
 def _check_outputs(outputs: dict[str, str | Path | None],
-                   inputs: Sequence[str | Path | None]) -> None:
+                   inputs: Sequence[str | Path | None], direct: Sequence[str] = ('-o',)
+                   ) -> None:
     """
     Refuse, before anything is read or written, an output that is one of the inputs.
 
-    Paths are compared resolved (symbolic links, ``..``) and by inode (hard links); an output
-    that is an existing folder is refused too.
+    Paths are compared resolved (symbolic links, ``..``) and by inode (hard links). Refused
+    too: an empty name, an existing folder, a path under a file, and a special file, except
+    a FIFO or character device (``/dev/null``) for the outputs named in ``direct``, which are
+    written to in place.
     """
     def same(a: Path, b: Path) -> bool:
         try:
@@ -357,10 +369,25 @@ def _check_outputs(outputs: dict[str, str | Path | None],
         except (OSError, RuntimeError):   # RuntimeError: a symbolic link loop
             return False
     ins = [Path(p) for p in inputs if p]
-    outs = {k: Path(v) for k, v in outputs.items() if v}
+    outs = {}
+    for k, v in outputs.items():
+        if v is not None and not str(v).strip():
+            raise UsageError(f'{k} {short(str(v))} is an empty name: give a file name')
+        if v:
+            outs[k] = Path(v)
     for what, out in outs.items():
-        if out.is_dir():
+        kind = special_kind(out)
+        if kind == 'a folder' or out.name in ('', '.', '..'):
             raise UsageError(f'{what} {short(str(out))} is an existing folder: give a new name')
+        if kind is not None and (what not in direct or kind not in DIRECT_KINDS):
+            raise UsageError(f'{what} {short(str(out))} is {kind}, which {what} cannot be '
+                             'written to: give a new name'
+                             + (' (or a regular file, FIFO or character device)'
+                                if what in direct else ''))
+        bad = parent_not_folder(out)
+        if bad is not None:
+            raise UsageError(f'{what} {short(str(out))}: {short(str(bad))} is a file, not a '
+                             'folder; choose another path')
         for inp in ins:
             if same(out, inp):
                 raise UsageError(f'{what} {short(str(out))} is also an input ({short(str(inp))}):'
@@ -550,6 +577,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise UsageError(f'-o {out} is the input file: choose another name')
     if out.suffix.lower() not in ('.png', '.pdf', '.svg'):
         raise UsageError(f'-o {out}: use a .png, .pdf or .svg file name')
+    _check_outputs({'-o': out}, [args.intervals])
     counts = plot_intervals_csv(args.intervals, out, title=args.title, start=args.start,
                                 end=args.end)
     alarms = counts.pop('alarm')

@@ -23,13 +23,16 @@ inputs work (a BOM before the CSV header, a model with an exact integrator), out
 umask's permissions, and a failed write leaves nothing behind.
 """
 
+import io
 import json
 import os
 from pathlib import Path
 import re
 import shutil
+import stat
 import subprocess
 import sys
+import threading
 
 from modelerr_ros import cli
 import numpy as np
@@ -524,3 +527,103 @@ class _Failing:
         if self.rows > 50:
             raise OSError(28, 'No space left on device')
         self.w.writerow(row)
+
+
+# ---- outputs that cannot be written as asked (a FIFO or device is never renamed over)
+OUTPUT_CASES = [
+    ('estimate-output-empty', ['estimate', 'model.yaml', 'train.csv', '-o', ''],
+     r"-o '' is an empty name"),
+    ('monitor-output-empty', ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o', ' '],
+     r"-o ' ' is an empty name"),
+    ('simulate-bag-empty', ['simulate', 'f16', '--duration', '5', '--bag', ''],
+     r"give -o FILE\.csv and/or --bag DIR|--bag '' is an empty name"),
+    ('simulate-bag-empty-with-csv', ['simulate', 'f16', '--duration', '5', '-o', 's.csv',
+                                     '--bag', ''], r"--bag '' is an empty name"),
+    ('estimate-output-dot', ['estimate', 'model.yaml', 'train.csv', '-o', '.'],
+     r"-o '\.' is an existing folder"),
+    ('estimate-output-dotdot', ['estimate', 'model.yaml', 'train.csv', '-o', 'sub/..'],
+     r"-o 'sub/\.\.' is an existing folder"),
+    ('estimate-parent-is-file', ['estimate', 'model.yaml', 'train.csv', '-o', 'train.csv/e.json'],
+     r"'train\.csv' is a file, not a folder"),
+    ('monitor-parent-is-file', ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o',
+                                'est.json/a/iv.csv'], r"'est\.json' is a file, not a folder"),
+    ('simulate-parent-is-file', ['simulate', 'f16', '--duration', '5', '-o', 'model.yaml/s.csv'],
+     r"'model\.yaml' is a file, not a folder"),
+    ('simulate-bag-parent-is-file', ['simulate', 'f16', '--duration', '5', '--bag',
+                                     'model.yaml/b'], r"'model\.yaml' is a file, not a folder"),
+    ('plot-parent-is-file', ['plot', 'train.csv', '-o', 'model.yaml/f.png'],
+     r"'model\.yaml' is a file, not a folder"),
+    ('estimate-output-fifo', ['estimate', 'model.yaml', 'train.csv', '-o', 'ff'],
+     r"-o 'ff' is a FIFO, which -o cannot be written to: give a new name$"),
+    ('simulate-bag-fifo', ['simulate', 'f16', '--duration', '5', '--bag', 'ff'],
+     r"--bag 'ff' is a FIFO, which --bag cannot be written to"),
+    ('estimate-samples-file-fifo', ['estimate', 'model.yaml', 'train.csv', '-o', 'x.json'],
+     r"samples file 'x\.samples\.npz' is a FIFO"),
+]
+
+
+@pytest.mark.parametrize('argv,match', [c[1:] for c in OUTPUT_CASES],
+                         ids=[c[0] for c in OUTPUT_CASES])
+def test_bad_output_paths(base, tmp_path, monkeypatch, capsys, argv, match):
+    prepare(base, tmp_path, {})
+    os.mkfifo(tmp_path / 'ff')
+    os.mkfifo(tmp_path / 'x.samples.npz')
+    (tmp_path / 'sub').mkdir()
+    monkeypatch.chdir(tmp_path)
+    before = snapshot(tmp_path)
+    code = cli.main(argv)
+    _, err = capsys.readouterr()
+    check_refused(code, err, match, before, snapshot(tmp_path))
+    for fifo in ('ff', 'x.samples.npz'):
+        assert (tmp_path / fifo).is_fifo()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith('.')) == []
+
+
+def _drain(path: Path, got: list) -> threading.Thread:
+    """Read a FIFO to its end in a thread (a writer blocks until a reader opens it)."""
+    def run():
+        with open(path, 'rb') as fh:
+            got.append(fh.read())
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return th
+
+
+@pytest.mark.parametrize('argv,name', [
+    (['simulate', 'f16', '--duration', '5', '--seed', '3', '-o'], 'sim.csv'),
+    (['monitor', 'model.yaml', 'est.json', 'train.csv', '-o'], 'iv.csv'),
+    (['monitor', 'model.yaml', 'est.json', 'train.csv', '-o'], 'iv.npz'),
+], ids=['simulate-csv', 'monitor-csv', 'monitor-npz'])
+def test_a_fifo_output_is_written_in_place(base, tmp_path, monkeypatch, capsys, argv, name):
+    """The FIFO gets exactly the bytes a regular file gets, and stays a FIFO."""
+    prepare(base, tmp_path, {})
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(argv + [f'regular.{name}']) == 0
+    os.mkfifo(tmp_path / name)
+    got: list = []
+    th = _drain(tmp_path / name, got)
+    assert cli.main(argv + [name]) == 0, capsys.readouterr().err
+    th.join(timeout=60)
+    assert (tmp_path / name).is_fifo() and len(got) == 1
+    if name.endswith('.npz'):   # a zip streamed (no seeking back): the same arrays
+        with np.load(io.BytesIO(got[0])) as a, np.load(tmp_path / f'regular.{name}') as b:
+            assert a.files == b.files
+            for k in a.files:
+                np.testing.assert_array_equal(a[k], b[k])
+    else:
+        assert got == [(tmp_path / f'regular.{name}').read_bytes()]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith('.')]
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason='creating a device node (mknod) needs root')
+def test_a_character_device_output_is_written_in_place(base, tmp_path, monkeypatch, capsys):
+    """A private null device (not /dev/null itself): written to, not replaced by a file."""
+    prepare(base, tmp_path, {})
+    monkeypatch.chdir(tmp_path)
+    dev = tmp_path / 'null'
+    os.mknod(dev, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+    assert cli.main(['monitor', 'model.yaml', 'est.json', 'train.csv', '-o', 'null']) == 0
+    assert cli.main(['simulate', 'f16', '--duration', '5', '-o', 'null']) == 0
+    assert stat.S_ISCHR(dev.stat().st_mode) and dev.stat().st_rdev == os.makedev(1, 3)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith('.')]
+    capsys.readouterr()

@@ -19,14 +19,18 @@ Input files (model and params YAML, estimate JSON) are read with a size limit, a
 (a byte-order mark is accepted), and YAML without aliases and with bounded nesting, so a small
 hostile file cannot cost unbounded time or memory. Outputs are written to a temporary file in
 the same folder and renamed over the target, so a failure never leaves a partial file; they get
-the permissions of the umask (as ``open`` gives), not ``mkstemp``'s 0600.
+the permissions of the umask (as ``open`` gives), not ``mkstemp``'s 0600. An output that is a
+FIFO or a character device (``/dev/null``, ``/dev/stdout`` on a pipe) is written to directly,
+never renamed over; a block device, a socket or a folder is refused.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 from pathlib import Path
+import stat
 import tempfile
 from typing import Any, Iterator
 
@@ -133,16 +137,67 @@ def _mkstemp(p: Path, tag: str) -> tuple[int, str]:
         raise OSError(exc.errno, exc.strerror, str(p)) from None
 
 
+DIRECT_KINDS = ('a FIFO', 'a character device')   # outputs written to in place
+
+
+def special_kind(path: str | Path) -> str | None:
+    """
+    Return what an existing ``path`` is when it is not a regular file (links followed).
+
+    None for a regular file or nothing there; else ``'a folder'``, ``'a FIFO'``,
+    ``'a character device'``, ``'a block device'``, ``'a socket'``.
+    """
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return None
+    if stat.S_ISREG(mode):
+        return None
+    for test, kind in ((stat.S_ISDIR, 'a folder'), (stat.S_ISFIFO, 'a FIFO'),
+                       (stat.S_ISCHR, 'a character device'), (stat.S_ISBLK, 'a block device'),
+                       (stat.S_ISSOCK, 'a socket')):
+        if test(mode):
+            return kind
+    return 'a special file'
+
+
+def parent_not_folder(path: str | Path) -> Path | None:
+    """Return the nearest existing ancestor of ``path`` when it is not a folder (else None)."""
+    for anc in Path(path).parents:
+        if os.path.lexists(anc):
+            return None if anc.is_dir() else anc
+    return None
+
+
+def _make_parent(p: Path) -> None:
+    """Create the folder of ``p``; an ancestor that is a file is named as such."""
+    bad = parent_not_folder(p)
+    if bad is not None:
+        raise NotADirectoryError(errno.ENOTDIR, 'is a file, not a folder (in the output path '
+                                 f'{short(str(p))})', str(bad))
+    p.parent.mkdir(parents=True, exist_ok=True)
+
+
 @contextlib.contextmanager
 def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
     """
     Open a temporary file beside ``path`` for writing; on success rename it over ``path``.
 
     On any error (or interrupt) the temporary file is removed and ``path`` is untouched. The
-    file gets the umask's permissions.
+    file gets the umask's permissions. A FIFO or a character device is written to directly
+    (nothing to rename over it); a folder, block device or socket raises an ``OSError``.
     """
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
+    kind = special_kind(p)
+    if kind in DIRECT_KINDS:
+        with open(p, 'wb' if binary else 'w', **({} if binary else {'newline': ''})) as fh:
+            yield fh
+            fh.flush()
+        return
+    if kind is not None:
+        raise OSError(errno.EISDIR if kind == 'a folder' else errno.EINVAL,
+                      f'is {kind}, not a file to write', str(p))
+    _make_parent(p)
     fd, tmp = _mkstemp(p, 'tmp')
     try:
         os.fchmod(fd, _mode())
