@@ -35,7 +35,19 @@ BAD_CSV = [
     ('inf-input', _rows((1, '0.1,inf,0,0.1,0.2')), r'line 3 has a non-finite input value'),
     ('time-back', _rows((2, '0.05,1,0,0.1,0.2')), r'line 4: time 0.05 does not increase'),
     ('step', _rows((3, '0.45,1,0,0.1,0.2')), r'line 5: time step 0.25 s is not the model dt'),
-    ('text', _rows((1, '0.1,one,0,0.1,0.2')), r'line 3 has a non-numeric value'),
+    ('text', _rows((1, '0.1,one,0,0.1,0.2')), r"line 3, column 'u1' has 'one', not a number"),
+    # Python's float() reads these; a CSV reader does not (they were read as 15, -5, 12, ...)
+    ('underscore', _rows((1, '0.1,1_5,0,0.1,0.2')), r"line 3, column 'u1' has '1_5', not a"),
+    ('underscore-negative', _rows((2, '0.2,1,0,-0_5,0.2')),
+     r"line 4, column 'y1' has '-0_5', not a number"),
+    ('underscore-time', _rows((3, '0_3,1,0,0.1,0.2')), r"line 5, column 'time' has '0_3'"),
+    ('arabic-digits', _rows((1, '0.1,\u0661\u0662,0,0.1,0.2')), r"column 'u1' has '\u0661\u0662'"),
+    ('fullwidth-digits', _rows((1, '0.1,1,\uff15,0.1,0.2')), r"column 'u2' has '\uff15'"),
+    ('hex', _rows((1, '0.1,0x10,0,0.1,0.2')), r"column 'u1' has '0x10', not a number"),
+    ('two-points', _rows((1, '0.1,1.5.2,0,0.1,0.2')), r"column 'u1' has '1\.5\.2'"),
+    ('empty-cell', _rows((1, '0.1,,0,0.1,0.2')), r"line 3, column 'u1' has an empty cell"),
+    ('quoted-text', _rows((1, '0.1,"1_0",0,0.1,0.2')), r"column 'u1' has '1_0'"),
+    ('infinity-word', _rows((1, '0.1,Infinity,0,0.1,0.2')), r'line 3 has a non-finite input'),
     ('short', _rows((1, '0.1,1')), r'line 3 has 2 fields'),
     ('missing-column', 'time,u1,y1,y2\n0,1,0,0\n', r"column\(s\) \['u2'\] missing"),
     ('empty', '', r'the file is empty'),
@@ -49,6 +61,19 @@ def test_bad_csv_names_the_row(tmp_path, small_model, text, match):
     p.write_text(text)
     with pytest.raises(DataError, match=match):
         read_csv(p, small_model)
+
+
+def test_the_row_reader_takes_the_numbers_the_fast_reader_takes(tmp_path, small_model):
+    """Sign, point, exponent, blanks, quotes: both readers give the same (exact) values."""
+    cells = ['1', '+1', '.5', '5.', '1e-3', '-2.5E+2', ' 3 ', '\t4']
+    body = [f'{0.1 * k:.1f},{c},0,0.1,0.2' for k, c in enumerate(cells)]
+    fast = tmp_path / 'fast.csv'
+    fast.write_text(HEADER + '\n'.join(body) + '\n')
+    rows = tmp_path / 'rows.csv'    # a quoted cell: only the row reader takes the file
+    rows.write_text(HEADER + '\n'.join(body).replace('0.1,0.2', '"0.1",0.2', 1) + '\n')
+    want = [1, 1, 0.5, 5, 1e-3, -250, 3, 4]
+    for p in (fast, rows):
+        np.testing.assert_array_equal(read_csv(p, small_model).u[:, 0], want)
 
 
 def test_columns_in_any_order_and_extra_columns_ignored(tmp_path, small_model):

@@ -20,6 +20,7 @@ import csv
 from dataclasses import dataclass
 import io
 from pathlib import Path
+import re
 from typing import Callable, Sequence
 import warnings
 
@@ -229,6 +230,13 @@ def _read_fast(p: Path, model: LinearModel) -> np.ndarray | None:
     return data[:, cols]
 
 
+# The numbers a CSV reader (numpy's, the fast path's) takes: ASCII decimal digits with an
+# optional sign, point and exponent, inf/infinity/nan (refused later as non-finite), blanks
+# around. Not Python's other float() syntax: '1_5' (15), '١٢' (other scripts' digits).
+_NUMBER = re.compile(r'[ \t]*[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?'
+                     r'|inf|infinity|nan)[ \t]*', re.IGNORECASE)
+
+
 def _read_rows(p: Path, model: LinearModel) -> tuple[list[list[float]], list[str]]:
     """Header and the needed columns of every data row (UTF-8, a BOM is accepted)."""
     with p.open(newline='', encoding='utf-8-sig') as fh:
@@ -256,10 +264,16 @@ def _read_rows(p: Path, model: LinearModel) -> tuple[list[list[float]], list[str
             if len(row) != len(header):
                 raise DataError(f'{p}: line {line} has {len(row)} fields, the header has '
                                 f'{len(header)}')
-            try:
-                rows.append([float(row[c]) for c in cols])
-            except ValueError:
-                raise DataError(f'{p}: line {line} has a non-numeric value') from None
+            vals = []
+            for c in cols:
+                cell = row[c]
+                if not _NUMBER.fullmatch(cell):
+                    what = 'an empty cell' if not cell.strip() else f'{short(cell)}'
+                    raise DataError(f'{p}: line {line}, column {header[c]!r} has {what}, not a '
+                                    'number (decimal digits with an optional sign, point and '
+                                    'exponent, e.g. -0.5 or 1.2e-3)')
+                vals.append(float(cell))
+            rows.append(vals)
     return rows, header
 
 
