@@ -34,7 +34,7 @@ from typing import Sequence
 
 from modelerr_ros.core.errors import EstimateError
 from modelerr_ros.core.estimate import Estimate
-from modelerr_ros.core.fileio import MAX_TEXT_BYTES
+from modelerr_ros.core.fileio import DuplicateKeyError, MAX_TEXT_BYTES, unique_pairs
 import numpy as np
 import numpy.typing as npt
 
@@ -97,8 +97,9 @@ def decode_estimate(msg, source: str = 'estimate topic') -> Estimate:
     ------
     EstimateError
         Text over ``MAX_TEXT_BYTES``, not JSON (NaN and Infinity are not JSON), nested too
-        deeply, not an object, or an estimate :meth:`Estimate.from_dict` rejects (NaN or
-        negative noise or tolerances, a window <= 0 or too large, a malformed model).
+        deeply, a key twice in one object, not an object, or an estimate
+        :meth:`Estimate.from_dict` rejects (NaN or negative noise or tolerances, a window <= 0
+        or too large, a malformed model).
 
     """
     text = msg.data
@@ -108,7 +109,9 @@ def decode_estimate(msg, source: str = 'estimate topic') -> Estimate:
     def constant(name: str) -> None:
         raise ValueError(f'{name} is not a number JSON allows')
     try:
-        d = json.loads(text, parse_constant=constant)
+        d = json.loads(text, parse_constant=constant, object_pairs_hook=unique_pairs)
+    except DuplicateKeyError as exc:
+        raise EstimateError(f'{source}: {exc}') from None
     except (ValueError, RecursionError) as exc:
         why = 'nested too deeply' if isinstance(exc, RecursionError) else str(exc)[:100]
         raise EstimateError(f'{source}: not valid JSON ({why})') from None

@@ -16,7 +16,7 @@
 
 import math
 
-from modelerr_ros.core.errors import UsageError
+from modelerr_ros.core.errors import EstimateError, UsageError
 from modelerr_ros.core.sampler import SamplerSettings
 from modelerr_ros.ingest import TopicRouter
 from msg_adapters import encode
@@ -230,6 +230,11 @@ def test_encoders_round_trip(f16_flight):
         assert tol[p.name] == (p.nominal, p.correction, p.tolerance)
     back = encode.decode_estimate(encode.estimate_msg(est))
     np.testing.assert_array_equal(back.tolerances, est.tolerances)
+    # a key twice in the topic's JSON: refused as in a file, not the last one winning
+    msg = encode.estimate_msg(est)
+    msg.data = msg.data.replace('"tolerance":', '"tolerance": 1e9, "tolerance":', 1)
+    with pytest.raises(EstimateError, match=r"estimate topic: key 'tolerance' appears twice"):
+        encode.decode_estimate(msg)
     mats = encode.model_msgs(est)
     a = mats['A']
     assert a.layout.dim[0].label == 'rows:' + ','.join(model.states)

@@ -187,6 +187,29 @@ CASES = [
      r'must be a YAML mapping'),
     ('model-missing', 'estimate nope.yaml train.csv -o out.json', {},
      r"model file 'nope\.yaml' does not exist"),
+    # a key given twice: refused, not the last one winning
+    ('model-duplicate-A', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with() + 'A: [[1]]\n'},
+     r"model file 'm\.yaml': key 'A' appears twice in one mapping \(lines \d+ and \d+\)"),
+    ('model-duplicate-uncertain', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with() + 'uncertain: []\n'}, r"key 'uncertain' appears twice"),
+    ('model-duplicate-in-entry', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with(uncertain=[{'name': 'X_V', 'matrix': 'A', 'row': 0, 'col': 0}])
+      .replace('row: 0', 'row: 0\n  row: 1')}, r"key 'row' appears twice"),
+    ('model-duplicate-flow-style', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with(correction={'enabled': True}).replace(
+         'enabled: true', 'enabled: true\n  enabled: false')}, r"key 'enabled' appears twice"),
+    ('params-duplicate', 'simulate f16 --bag b --duration 5 --signals p.yaml',
+     {'p.yaml': params_edit(lambda p: None) + '/**:\n  ros__parameters: {}\n'},
+     r"params file 'p\.yaml': key '/\*\*' appears twice"),
+    ('estimate-duplicate-tolerance', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: (b / 'est.json').read_text().replace(
+         '"tolerance":', '"tolerance": 0.5, "tolerance":', 1)},
+     r"estimate file 'e\.json': key 'tolerance' appears twice in one object \(the object "
+     r"named 'X_V'\)"),
+    ('estimate-duplicate-top-level', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: (b / 'est.json').read_text().replace('{', '{"margin": 9, ', 1)},
+     r"key 'margin' appears twice in one object; keep one"),
     # ---- CSV records
     ('csv-duplicate-column', E.replace('train.csv', 'd.csv'),
      {'d.csv': lambda b: csv_text(b, lambda ls: [ls[0] + ',theta']

@@ -25,7 +25,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .errors import EstimateError, ModelerrError
-from .fileio import atomic_file, read_text, short
+from .fileio import atomic_file, DuplicateKeyError, read_text, short, unique_pairs
 from .model import LinearModel, MAX_WINDOW, model_from_dict
 from .observer import ObserverInfo
 
@@ -312,7 +312,9 @@ class Estimate:
         def constant(name: str) -> None:
             raise ValueError(f'{name} is not a number JSON allows')
         try:
-            d = json.loads(text, parse_constant=constant)
+            d = json.loads(text, parse_constant=constant, object_pairs_hook=unique_pairs)
+        except DuplicateKeyError as exc:
+            raise EstimateError(f'estimate file {short(str(p))}: {exc}') from None
         except (ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
             why = 'nested too deeply' if isinstance(exc, RecursionError) else str(exc)[:100]
             raise EstimateError(f'estimate file {short(str(p))} is not valid JSON ({why})') \

@@ -86,7 +86,26 @@ def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
     """
     import yaml  # local: the core imports only numpy and scipy until a YAML file is read
 
-    loader_cls = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+    base = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+    class loader_cls(base):  # type: ignore[misc, valid-type]  # noqa: N801
+        """The safe loader, refusing a key given twice in one mapping (the last would win)."""
+
+        def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+            seen: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    line = seen.get(key)
+                except TypeError:         # an unhashable key: the base class says so
+                    continue
+                if line is not None:
+                    raise error(f'{source}: key {short(key)} appears twice in one mapping '
+                                f'(lines {line + 1} and {key_node.start_mark.line + 1}); keep '
+                                'one')
+                seen[key] = key_node.start_mark.line
+            return super().construct_mapping(node, deep=deep)
+
     depth = nodes = 0
     try:
         for ev in yaml.parse(text, Loader=loader_cls):
@@ -113,6 +132,31 @@ def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
         raise error(f'{source} is not valid YAML{where} ({str(problem)[:80]})') from None
     except RecursionError:
         raise error(f'{source}: nested too deeply') from None
+
+
+class DuplicateKeyError(ValueError):
+    """A JSON object names a key twice (see :func:`unique_pairs`)."""
+
+
+def unique_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """
+    Build a JSON object, refusing a key given twice (``object_pairs_hook`` of ``json.loads``).
+
+    Raises
+    ------
+    DuplicateKeyError
+        Naming the key (and the object's ``name``, when it has one).
+
+    """
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            names = [v for k, v in pairs if k == 'name' and isinstance(v, str)]
+            where = f' (the object named {short(names[0])})' if names else ''
+            raise DuplicateKeyError(f'key {short(key)} appears twice in one object{where}; '
+                                    'keep one')
+        out[key] = value
+    return out
 
 
 def _mode() -> int:
