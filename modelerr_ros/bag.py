@@ -27,14 +27,17 @@ and live give the same samples. Message bytes are CDR; they are deserialized wit
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import mmap
 import os
 from pathlib import Path
 import shutil
+import struct
 import sys
 import tempfile
 import threading
 import time
 from typing import Any, Callable, Iterator, Sequence, TYPE_CHECKING
+import zlib
 
 import numpy as np
 
@@ -59,6 +62,110 @@ def is_bag(path: str | Path) -> bool:
     return p.is_dir() or p.suffix in BAG_SUFFIXES
 
 
+_MCAP_MAGIC = b'\x89MCAP0\r\n'
+_OP_CHUNK, _OP_DATA_END = 0x06, 0x0F
+
+
+class ChecksumError(DataError):
+    """An MCAP chunk whose bytes do not match its CRC-32: the bag was changed or damaged."""
+
+
+def _chunks(view: Any) -> Iterator[tuple[int, int, int, int, str, int, int]]:
+    """
+    Yield the chunk records of an MCAP file's data section (bytes or mmap) up to its end or a cut.
+
+    Each as (index, offset, start_ns, end_ns, compression, offset of the records, CRC offset);
+    the records' (compressed) size is the uint64 before them.
+    """
+    if bytes(view[:8]) != _MCAP_MAGIC:
+        return
+    off, k, total = 8, 0, len(view)
+    while off + 9 <= total:
+        op = view[off]
+        (length,) = struct.unpack_from('<Q', view, off + 1)
+        body, end = off + 9, off + 9 + length
+        if end > total or op == _OP_DATA_END:
+            return                   # a file cut short (read up to it), or the summary
+        if op == _OP_CHUNK and length >= 40:
+            t0, t1 = struct.unpack_from('<QQ', view, body)
+            (n_comp,) = struct.unpack_from('<I', view, body + 28)
+            comp = bytes(view[body + 32:body + 32 + n_comp]).decode('utf-8', 'replace')
+            yield k, off, t0, t1, comp, body + 40 + n_comp, body + 24
+            k += 1
+        off = end
+
+
+def _chunk_records(view: Any, comp: str, at: int, crc_at: int) -> bytes | None:
+    """Return a chunk's records as written (None: a compression this cannot undo here)."""
+    (usize,) = struct.unpack_from('<Q', view, crc_at - 8)
+    (size,) = struct.unpack_from('<Q', view, at - 8)
+    data = view[at:at + size]
+    if not comp:
+        return data
+    try:
+        from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
+        return DECOMPRESSORS[comp](bytes(data), usize)
+    except Exception:  # noqa: BLE001 - left to the bag reader, which checks the CRC too
+        return None
+
+
+def check_chunk_crcs(path: str | Path, bag: str | None = None) -> tuple[int, int]:
+    """
+    Check every MCAP chunk's CRC-32 (a chunk written without one, CRC 0, is not checked).
+
+    Returns (chunks checked, chunks without a CRC); a folder bag's single ``.mcap`` is checked,
+    anything else returns (0, 0).
+
+    Raises
+    ------
+    ChecksumError
+        Naming the bag, the chunk (its index, byte offset and time span).
+
+    """
+    mfile = _mcap_file(Path(path))
+    if mfile is None:
+        return 0, 0
+    checked = unchecked = 0
+    with open(mfile, 'rb') as fh:
+        try:
+            mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+        except ValueError:          # an empty file: the reader says what it is
+            return 0, 0
+        with mm:
+            for k, off, t0, t1, comp, at, crc_at in _chunks(mm):
+                (crc,) = struct.unpack_from('<I', mm, crc_at)
+                raw = _chunk_records(mm, comp, at, crc_at) if crc else None
+                if raw is None:
+                    unchecked += 1
+                    continue
+                if zlib.crc32(raw) != crc:
+                    raise ChecksumError(
+                        f'bag {str(bag or path)!r}: chunk {k} ({mfile.name} byte {off}, '
+                        f'messages {t0 * 1e-9:.3f} to {t1 * 1e-9:.3f} s) does not match its '
+                        'CRC-32: the bag was changed or damaged after it was written; use the '
+                        'original recording')
+                checked += 1
+    return checked, unchecked
+
+
+def _write_chunk_crcs(mfile: Path) -> int:
+    """Fill in the CRC-32 of every chunk written without one (rosbags writes 0); return them."""
+    n = 0
+    with open(mfile, 'r+b') as fh:
+        with mmap.mmap(fh.fileno(), 0) as mm:
+            for _, _, _, _, comp, at, crc_at in _chunks(mm):
+                if struct.unpack_from('<I', mm, crc_at)[0]:
+                    continue
+                raw = _chunk_records(mm, comp, at, crc_at)
+                if raw is None:
+                    continue
+                struct.pack_into('<I', mm, crc_at, zlib.crc32(raw))
+                n += 1
+            mm.flush()
+        os.fsync(fh.fileno())
+    return n
+
+
 def _reader(path: str | Path):
     from rosbags.rosbag2 import Reader
 
@@ -68,6 +175,7 @@ def _reader(path: str | Path):
     if p.is_dir() and not (p / 'metadata.yaml').exists():
         raise DataError(f'bag {str(p)!r}: no metadata.yaml in the folder; pass the .mcap or '
                         '.db3 file itself')
+    check_chunk_crcs(p)         # a changed byte is refused before any message is used
     try:
         reader = Reader(p)
         reader.open()
@@ -219,6 +327,8 @@ def _open_reader(path: str | Path, report: BagReport):
     """Open a bag; a damaged MCAP file is read sequentially up to the damage (warned)."""
     try:
         return _reader(path)
+    except ChecksumError:
+        raise
     except DataError as exc:
         mfile = _mcap_file(Path(path))
         if mfile is None:
@@ -342,6 +452,8 @@ def write_bag(path: str | Path, messages: Iterator[tuple[int, str, Any]],
                     conns[topic] = conn
                 writer.write(conn, int(stamp), serialize_message(msg))
                 n += 1
+        for mfile in (stage / p.name).glob('*.mcap'):
+            _write_chunk_crcs(mfile)    # rosbags leaves them 0 (none); readers check them
         os.rename(stage / p.name, p)
     finally:
         shutil.rmtree(stage, ignore_errors=True)

@@ -16,6 +16,7 @@
 
 import json
 from pathlib import Path
+import struct
 
 from modelerr_ros.cli import main as cli
 import numpy as np
@@ -147,6 +148,99 @@ def test_truncated_bag_yields_what_it_holds_with_a_warning(tmp_path, capsys):
     assert 'truncated or corrupt' in cap.err and 'skipped' in cap.err
     got = json.loads((tmp_path / 'e.json').read_text())['coverage']['samples']
     assert 0 < got < rec.N
+
+
+@pytest.fixture(scope='module')
+def long_bag(tmp_path_factory):
+    """Simulate a bag of several MCAP chunks; return it, its .mcap and its chunks."""
+    from modelerr_ros.bag import _chunks
+    d = tmp_path_factory.mktemp('crc')
+    bag = d / 'flight'
+    assert cli(['simulate', 'f16', '--bag', str(bag), '--duration', '900', '--seed', '4']) == 0
+    mcap = next(bag.glob('*.mcap'))
+    chunks = list(_chunks(mcap.read_bytes()))
+    assert len(chunks) >= 3
+    return bag, mcap, chunks
+
+
+def test_simulated_bags_carry_chunk_crcs(long_bag):
+    import zlib
+
+    from mcap.reader import make_reader
+    from modelerr_ros.bag import _reader, check_chunk_crcs
+    bag, mcap, chunks = long_bag
+    data = mcap.read_bytes()
+    for _, _, _, _, comp, at, crc_at in chunks:
+        (crc,) = struct.unpack_from('<I', data, crc_at)
+        (size,) = struct.unpack_from('<Q', data, at - 8)
+        assert comp == '' and crc != 0 and crc == zlib.crc32(data[at:at + size])
+    assert check_chunk_crcs(bag) == (len(chunks), 0)
+    with open(mcap, 'rb') as fh:        # the mcap library's own check agrees
+        n = sum(1 for _ in make_reader(fh, validate_crcs=True).iter_messages())
+    reader = _reader(bag)
+    try:
+        assert n == reader.message_count > 0
+    finally:
+        reader.close()
+
+
+def _flip(src, dst, at):
+    data = bytearray(src.read_bytes())
+    data[at] ^= 0x01
+    dst.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize('chunk', [0, 1, -1], ids=['first', 'middle', 'last'])
+@pytest.mark.parametrize('command', ['estimate', 'monitor', 'bag-info'])
+def test_a_changed_byte_in_a_bag_is_refused_naming_the_chunk(tmp_path, capsys, long_bag,
+                                                             chunk, command):
+    import shutil
+    import re
+    bag, mcap, chunks = long_bag
+    k, off, t0, t1, _, at, _ = chunks[chunk]
+    copy = tmp_path / 'flight'
+    shutil.copytree(bag, copy)
+    _flip(mcap, copy / mcap.name, at + 5000)     # inside a message of that chunk
+    args = {'estimate': ['estimate', MODEL, str(copy), '--signals', SIGNALS, '-o',
+                         str(tmp_path / 'e.json')],
+            'monitor': ['monitor', MODEL, str(tmp_path / 'none.json'), str(copy),
+                        '--signals', SIGNALS, '-o', str(tmp_path / 'iv.csv')],
+            'bag-info': ['bag-info', str(copy)]}[command]
+    if command == 'monitor':
+        assert cli(['estimate', MODEL, str(bag), '--signals', SIGNALS, '-o',
+                    str(tmp_path / 'none.json')]) == 0
+        capsys.readouterr()
+    rc = cli(args)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert len(err.strip().splitlines()) == 1 and 'Traceback' not in err
+    want = (rf"bag '{re.escape(str(copy))}': chunk {k} \({mcap.name} byte {off}, messages "
+            rf'{t0 * 1e-9:.3f} to {t1 * 1e-9:.3f} s\) does not match its CRC-32')
+    assert re.search(want, err), err
+    assert not (tmp_path / 'e.json').exists() and not (tmp_path / 'iv.csv').exists()
+
+
+def test_a_changed_byte_before_a_cut_is_refused_and_a_bag_without_crcs_is_read(
+        tmp_path, capsys, long_bag):
+    from modelerr_ros.bag import check_chunk_crcs
+    bag, mcap, chunks = long_bag
+    data = bytearray(mcap.read_bytes())
+    cut_at = chunks[2][1] + 100          # cut inside the third chunk
+    data[chunks[1][5] + 300] ^= 0x10      # and a changed byte in the second
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(bytes(data[:cut_at]))
+    rc = cli(['estimate', MODEL, str(cut), '--signals', SIGNALS, '-o', str(tmp_path / 'e.json')])
+    err = capsys.readouterr().err
+    assert rc == 2 and 'chunk 1 (cut.mcap byte' in err and 'CRC-32' in err, err
+    # a bag written without CRCs (0: none, as MCAP allows) is read, nothing to check
+    old = bytearray(mcap.read_bytes())
+    for c in chunks:
+        struct.pack_into('<I', old, c[6], 0)
+    plain = tmp_path / 'old.mcap'
+    plain.write_bytes(bytes(old))
+    assert check_chunk_crcs(plain) == (0, len(chunks))
+    assert cli(['estimate', MODEL, str(plain), '--signals', SIGNALS, '-o',
+                str(tmp_path / 'old.json')]) == 0
 
 
 # ---------------------------------------------------------------------- replay (live nodes)
