@@ -28,7 +28,7 @@ import math
 import os
 from pathlib import Path
 import sys
-from typing import Sequence
+from typing import Any, Sequence
 
 # one BLAS thread unless the user says otherwise: the products here are skinny (N x 5 by
 # 5 x 35), threads gain nothing on them and, on a machine shared with other work, spin
@@ -1011,19 +1011,56 @@ def _one_line(text: str) -> str:
     return text
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that it unwinds as Ctrl-C does (temporaries go)."""
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise Terminated()
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: stdout to /dev/null, so the exit's flush has nothing to complain of."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """
     Entry point of ``modelerr``.
 
-    Returns the exit code (0 success, 2 bad input, 1 internal error, 130 interrupted); only
-    ``--help`` and ``--version``-like actions of argparse raise SystemExit(0).
+    Returns the exit code (0 success, 2 bad input, 1 internal error, 130 interrupted, 143
+    terminated by SIGTERM, 141 when the reader of stdout went away, e.g. ``| head``: quietly);
+    only ``--help`` and ``--version``-like actions of argparse raise SystemExit(0). SIGTERM
+    unwinds as Ctrl-C does: a partial output's temporary file or folder is removed.
     """
+    import signal
+    import threading
+
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = argparse.Namespace(command=None)
     try:
         args = parser.parse_args(argv)
         _check_numbers(args)
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()      # a closed pipe is seen here, not at the interpreter's exit
+        return code
+    except BrokenPipeError:
+        _quiet_stdout()         # `modelerr ... | head`: the reader has what it wanted
+        return 141
     except ModelerrError as exc:
         print(f'modelerr: error: {_one_line(exc)}', file=sys.stderr)
         return 2
@@ -1031,7 +1068,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         what = _one_line(f'{exc.strerror or exc}: {exc.filename or ""}'.rstrip(': '))
         print(f'modelerr: error: {what}', file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, Terminated):
+            print('modelerr: terminated', file=sys.stderr)
+            return 143
         print('modelerr: interrupted', file=sys.stderr)
         return 130
     except ImportError as exc:

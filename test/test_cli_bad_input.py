@@ -650,3 +650,67 @@ def test_a_character_device_output_is_written_in_place(base, tmp_path, monkeypat
     assert stat.S_ISCHR(dev.stat().st_mode) and dev.stat().st_rdev == os.makedev(1, 3)
     assert not [p for p in tmp_path.iterdir() if p.name.startswith('.')]
     capsys.readouterr()
+
+
+# ---- SIGTERM and a closed stdout
+TERM_AT = r"""
+import csv, os, signal, sys
+from modelerr_ros import cli
+
+def term():
+    os.kill(os.getpid(), signal.SIGTERM)   # delivered here, in the middle of the write
+
+real_writer, real_messages = csv.writer, cli.record_messages
+
+def writer(fh):
+    w = real_writer(fh)
+    class Rows:
+        n = 0
+        def writerow(self, row):
+            Rows.n += 1
+            if Rows.n == 1000:
+                term()
+            return w.writerow(row)
+    return Rows()
+
+def messages(*a, **kw):
+    for i, item in enumerate(real_messages(*a, **kw)):
+        if i == 100:
+            term()
+        yield item
+
+csv.writer, cli.record_messages = writer, messages
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize('argv', [
+    ['simulate', 'f16', '--duration', '600', '-o', 'big.csv'],
+    ['simulate', 'f16', '--duration', '600', '--bag', 'bag'],
+], ids=['csv', 'bag'])
+def test_sigterm_mid_write_leaves_no_temporary(tmp_path, argv):
+    """SIGTERM unwinds as Ctrl-C does: exit 143, one line, no output, no hidden temporary."""
+    r = subprocess.run([sys.executable, '-c', TERM_AT] + argv, capture_output=True, text=True,
+                       cwd=tmp_path, timeout=300)
+    assert r.returncode == 143, r.stderr[-2000:]
+    assert r.stderr.splitlines()[-1] == 'modelerr: terminated' and 'Traceback' not in r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize('argv', [
+    ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o', 'iv.csv'],
+    ['estimate', 'model.yaml', 'train.csv', '-o', 'e.json'],
+    ['--help'],
+], ids=['monitor', 'estimate', 'help'])
+def test_a_closed_stdout_ends_quietly(base, tmp_path, argv):
+    """``modelerr ... | head -1``: no 'Broken pipe' error, exit 141 (or 0 when all was written)."""
+    prepare(base, tmp_path, {})
+    proc = subprocess.Popen(entry_point() + argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            cwd=tmp_path)
+    proc.stdout.close()         # the reader is gone before the first line
+    err = proc.stderr.read().decode()
+    code = proc.wait(timeout=300)
+    assert err == '' and code in (0, 141), (code, err)
+    if argv[0] != '--help':
+        assert code == 141      # a table is printed after the file is written
+        assert (tmp_path / argv[-1]).is_file()
