@@ -57,9 +57,17 @@ STORAGES = ('mcap', 'sqlite3')
 
 
 def is_bag(path: str | Path) -> bool:
-    """Tell whether ``path`` is a rosbag2 directory (with metadata.yaml) or a .mcap / .db3 file."""
+    """
+    Tell whether ``path`` is a rosbag2 folder or a .mcap / .db3 file.
+
+    A folder is one when it holds a ``metadata.yaml`` or a ``.mcap`` / ``.db3`` file (a folder
+    named ``d.csv`` with neither is not a bag; the CSV reader says it is a folder).
+    """
     p = Path(path)
-    return p.is_dir() or p.suffix in BAG_SUFFIXES
+    if p.is_dir():
+        return (p / 'metadata.yaml').exists() or any(
+            q.suffix in BAG_SUFFIXES for q in p.iterdir() if q.is_file())
+    return p.suffix in BAG_SUFFIXES
 
 
 _MCAP_MAGIC = b'\x89MCAP0\r\n'

@@ -125,7 +125,7 @@ def load_params_file(path: str | Path, node: str | None = None) -> dict[str, Any
 
     """
     p = Path(path)
-    if not p.exists():
+    if not os.path.lexists(p):
         raise UsageError(f'params file {short(str(p))} not found')
     doc = load_yaml(read_text(p, 'params file', UsageError), f'params file {short(str(p))}',
                     UsageError)

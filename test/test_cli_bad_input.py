@@ -576,6 +576,23 @@ OUTPUT_CASES = [
                                      'model.yaml/b'], r"'model\.yaml' is a file, not a folder"),
     ('plot-parent-is-file', ['plot', 'train.csv', '-o', 'model.yaml/f.png'],
      r"'model\.yaml' is a file, not a folder"),
+    # inputs that are not files: named for what they are, not 'does not exist' / 'is a bag'
+    ('data-is-folder-named-csv', ['estimate', 'model.yaml', 'd.csv', '-o', 'e.json'],
+     r"data file 'd\.csv' is a folder without a bag in it \(no metadata\.yaml"),
+    ('data-is-fifo', ['estimate', 'model.yaml', 'ff', '-o', 'e.json'],
+     r"data file 'ff' is a FIFO, not a regular file"),
+    ('monitor-data-is-folder', ['monitor', 'model.yaml', 'est.json', 'sub', '-o', 'iv.csv'],
+     r"data file 'sub' is a folder without a bag"),
+    ('model-is-folder', ['estimate', 'sub', 'train.csv', '-o', 'e.json'],
+     r"model file 'sub' is a folder, not a file"),
+    ('model-is-fifo', ['estimate', 'ff', 'train.csv', '-o', 'e.json'],
+     r"model file 'ff' is a FIFO, not a regular file"),
+    ('estimate-is-folder', ['monitor', 'model.yaml', 'sub', 'train.csv', '-o', 'iv.csv'],
+     r"estimate file 'sub' is a folder, not a file"),
+    ('params-is-folder', ['simulate', 'f16', '--duration', '5', '--bag', 'b', '--signals', 'sub'],
+     r"params file 'sub' is a folder, not a file"),
+    ('data-is-broken-link', ['estimate', 'model.yaml', 'gone.csv', '-o', 'e.json'],
+     r"data file 'gone\.csv' is a broken symbolic link"),
     ('estimate-output-fifo', ['estimate', 'model.yaml', 'train.csv', '-o', 'ff'],
      r"-o 'ff' is a FIFO, which -o cannot be written to: give a new name$"),
     ('simulate-bag-fifo', ['simulate', 'f16', '--duration', '5', '--bag', 'ff'],
@@ -592,6 +609,8 @@ def test_bad_output_paths(base, tmp_path, monkeypatch, capsys, argv, match):
     os.mkfifo(tmp_path / 'ff')
     os.mkfifo(tmp_path / 'x.samples.npz')
     (tmp_path / 'sub').mkdir()
+    (tmp_path / 'd.csv').mkdir()
+    (tmp_path / 'gone.csv').symlink_to('nowhere.csv')
     monkeypatch.chdir(tmp_path)
     before = snapshot(tmp_path)
     code = cli.main(argv)

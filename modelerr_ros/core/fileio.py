@@ -50,6 +50,24 @@ def short(value: Any, limit: int = EXCERPT) -> str:
     return f'{text[:limit - 20]}...({len(text)} chars)'
 
 
+def not_a_file(path: str | Path) -> str | None:
+    """
+    Say why ``path`` cannot be read as an input file, or None when it is a regular file.
+
+    'does not exist', 'is a folder, not a file', 'is a FIFO, not a regular file', ...
+    """
+    if not os.path.lexists(path):
+        return 'does not exist'
+    if not os.path.exists(path):
+        return 'is a broken symbolic link'
+    kind = special_kind(path)
+    if kind is None:
+        return None
+    if kind == 'a folder':
+        return 'is a folder, not a file'
+    return f'is {kind}, not a regular file: save its content to a file and give that'
+
+
 def read_text(path: str | Path, what: str, error: type[ModelerrError],
               limit: int = MAX_TEXT_BYTES) -> str:
     """
@@ -62,8 +80,9 @@ def read_text(path: str | Path, what: str, error: type[ModelerrError],
 
     """
     p = Path(path)
-    if not p.is_file():
-        raise error(f'{what} {short(str(p))} does not exist')
+    why = not_a_file(p)
+    if why is not None:
+        raise error(f'{what} {short(str(p))} {why}')
     size = p.stat().st_size
     if size > limit:
         raise error(f'{what} {short(str(p))} is {size / 2 ** 20:.1f} MB, over the '

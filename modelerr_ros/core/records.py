@@ -28,7 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import DataError, ShapeError
-from .fileio import atomic_file, short
+from .fileio import atomic_file, not_a_file, short
 from .model import LinearModel
 
 try:
@@ -154,8 +154,12 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
 
     """
     p = Path(path)
-    if not p.is_file():
-        raise DataError(f'data file {short(str(p))} does not exist')
+    why = not_a_file(p)
+    if why is not None:
+        if p.is_dir():
+            why = ('is a folder without a bag in it (no metadata.yaml, .mcap or .db3): give a '
+                   'CSV file or a rosbag2 folder')
+        raise DataError(f'data file {short(str(p))} {why}')
     arr = _read_fast(p, model)
     if arr is not None:
         r = model.r
