@@ -32,6 +32,21 @@ from .observer import ObserverInfo
 FORMAT = 'modelerr-estimate/1'
 
 
+def _number(value: Any, where: str) -> float:
+    """Return a JSON number as a float; a string ("0.1"), a bool or null is refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise EstimateError(f'{where} = {short(value)} is not a number: write it again with '
+                            'modelerr estimate (numbers unquoted)')
+    return float(value)
+
+
+def _whole(value: Any, where: str) -> int:
+    """Return a JSON whole number; a float, a string or a bool is refused."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise EstimateError(f'{where} = {short(value)} is not a whole number')
+    return value
+
+
 @dataclass(frozen=True)
 class ParameterEstimate:
     """Correction and tolerance of one uncertain entry."""
@@ -243,12 +258,20 @@ class Estimate:
             md = dict(d['model'])
             md.pop('corrected', None)
             model = model_from_dict(md, source=f'{source}: model')
+            raw = d['parameters']
+            if not isinstance(raw, list):
+                raise EstimateError(f'{source}: parameters must be a list')
+
+            def where(k: int, key: str) -> str:
+                return f'{source}: parameters[{k}] ({short(raw[k].get("name"))}) {key}'
             params = tuple(ParameterEstimate(
-                name=str(p['name']), matrix=str(p['matrix']), row=int(p['row']),
-                col=int(p['col']), nominal=float(p['nominal']),
-                correction=float(p['correction']), tolerance=float(p['tolerance']),
-                variation=str(p['variation']), weight=float(p['weight']))
-                for p in d['parameters'])
+                name=str(p['name']), matrix=str(p['matrix']),
+                row=_whole(p['row'], where(k, 'row')), col=_whole(p['col'], where(k, 'col')),
+                nominal=_number(p['nominal'], where(k, 'nominal')),
+                correction=_number(p['correction'], where(k, 'correction')),
+                tolerance=_number(p['tolerance'], where(k, 'tolerance')),
+                variation=str(p['variation']), weight=_number(p['weight'], where(k, 'weight')))
+                for k, p in enumerate(raw))
             if tuple(p.name for p in params) != model.entry_names:
                 raise EstimateError(f'{source}: parameters {short([p.name for p in params])} do '
                                     f'not match the model entries {list(model.entry_names)}')
@@ -266,7 +289,8 @@ class Estimate:
                                   iterations=int(cd['iterations']),
                                   converged=bool(cd['converged']),
                                   steps=tuple(float(v) for v in cd.get('steps', ())))
-            noise = np.array([float(d['noise'].get(o, 0.0)) for o in model.outputs])
+            noise = np.array([_number(d['noise'].get(o, 0.0), f'{source}: noise[{o}]')
+                              for o in model.outputs])
             if not np.all(np.isfinite(noise)) or np.any(noise < 0):
                 raise EstimateError(f'{source}: noise allowances must be finite and >= 0, got '
                                     f'{short(noise.tolist())}')
@@ -278,7 +302,7 @@ class Estimate:
             recs = tuple(RecordInfo(str(r['name']), int(r['samples']), float(r['start']),
                                     float(r['end'])) for r in d.get('records', ()))
             outl = tuple(Outlier(**o) for o in d.get('outliers', ()))
-            margin = float(d.get('margin', 1.0))
+            margin = _number(d.get('margin', 1.0), f'{source}: margin')
             if not (math.isfinite(margin) and margin >= 0):
                 raise EstimateError(f'{source}: margin {margin} must be finite and >= 0')
             obs = None

@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 import math
 from pathlib import Path
+import re
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -480,6 +481,7 @@ def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int]) -> np.ndarra
             return np.zeros(shape)
         raise ModelError(f'model key {key!r} is missing: give {key} as a nested list of shape '
                          f'{shape}')
+    _numbers_only(d[key], key)
     try:
         arr = np.array(d[key], dtype=float)
     except (TypeError, ValueError, OverflowError) as exc:
@@ -500,6 +502,22 @@ def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int]) -> np.ndarra
         raise ModelError(f'{key}{index} = {value:.6g} is larger than {MAX_ABS:g} in '
                          'magnitude: rescale the units')
     return arr
+
+
+_REAL = (int, float, np.integer, np.floating)
+
+
+def _numbers_only(value: Any, key: str) -> None:
+    """Refuse a matrix element that is not a number: a string ('-0.02'), a bool, null."""
+    stack: list[tuple[Any, list[int]]] = [(value, [])]
+    while stack:
+        item, index = stack.pop()
+        if isinstance(item, (list, tuple)):
+            stack.extend((v, index + [i]) for i, v in reversed(list(enumerate(item))))
+        elif isinstance(item, bool) or not isinstance(item, _REAL):
+            where = str(index) if index else ''
+            raise ModelError(f'{key}{where} = {short(item)} is not a number: write numbers '
+                             'unquoted (true/false and null are not numbers either)')
 
 
 def first_bad_value(arr: np.ndarray) -> tuple[list[int], float] | None:
@@ -578,7 +596,10 @@ def _entries(d: Mapping[str, Any], mats: dict[str, np.ndarray], states: tuple[st
         if unknown:
             raise ModelError(f'{where} has unknown key(s) {sorted(unknown)}: allowed are '
                              f'{sorted(ENTRY_KEYS)}')
-        name = str(item.get('name', f'entry{k}'))
+        name = item.get('name')
+        if not (isinstance(name, str) and ENTRY_NAME.fullmatch(name)):
+            raise ModelError(f'{where}: name {short(name)} is not a name: give letters, digits '
+                             'and _, starting with a letter or _ (e.g. M_de), at most 64')
         where = f'uncertain[{k}] ({name})'
         mat = str(item.get('matrix', '')).upper()
         if mat not in MATRICES:
@@ -714,6 +735,9 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
     return model
 
 
+ENTRY_NAME = re.compile(r'[A-Za-z_][A-Za-z0-9_]{0,63}')
+
+
 def load_model(path: str | Path) -> LinearModel:
     """
     Load and validate a model YAML file.
@@ -727,6 +751,9 @@ def load_model(path: str | Path) -> LinearModel:
     p = Path(path)
     text = read_text(p, 'model file', ModelError)
     data = load_yaml(text, f'model file {short(str(p))}', ModelError)
+    if isinstance(data, Mapping) and 'name' not in data:
+        raise ModelError(f"model file {short(str(p))}: key 'name' is missing: give the model a "
+                         'name (an estimate is checked against it)')
     return model_from_dict(data, source=str(p))
 
 
