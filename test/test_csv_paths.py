@@ -44,8 +44,8 @@ WELL_FORMED = [
 ]
 
 # files the fast path must hand to the row reader, or whose values the checks reject: the
-# outcome (the error, or the arrays; blank lines, quotes, a lone CR, an underscore are the
-# row reader's to accept) is the row reader's
+# outcome (the error, or the arrays; blank lines, quotes, a lone CR are the row reader's to
+# accept) is the row reader's
 NOT_PLAIN = [
     ('blank-line', HEADER + '\n0,1,0,0.1,0.2\n\n0.1,1,0,0.1,0.2\n', 'ok'),
     ('blank-cells-line', HEADER + '\n0,1,0,0.1,0.2\n,,,,\n0.1,1,0,0.1,0.2\n', 'ok'),
@@ -58,7 +58,8 @@ NOT_PLAIN = [
     ('quoted-header', '"time",u1,u2,y1,y2\n0,1,0,0.1,0.2\n0.1,1,0,0.1,0.2\n', 'ok'),
     ('nan', HEADER + '\n0,1,0,0.1,0.2\n0.1,1,0,nan,0.2\n', 'error'),
     ('inf', HEADER + '\n0,1,0,0.1,0.2\n0.1,inf,0,0.1,0.2\n', 'error'),
-    ('underscore', HEADER + '\n0,1,0,0.1,0.2\n0.1,1_0,0,0.1,0.2\n', 'ok'),
+    # Python's float() reads '1_0' as 10; a CSV reader does not: refused by both paths
+    ('underscore', HEADER + '\n0,1,0,0.1,0.2\n0.1,1_0,0,0.1,0.2\n', 'error'),
     ('lone-cr', HEADER + '\n0,1,0,0.1,0.2\r0.1,1,0,0.1,0.2\n', 'ok'),
     ('cr-inside-cell', HEADER + '\n0,1,0\r,0.1,0.2\n0.1,1,0,0.1,0.2\n', 'error'),
     ('time-back', HEADER + '\n0,1,0,0.1,0.2\n0.1,1,0,0.1,0.2\n0.05,1,0,0.1,0.2\n', 'error'),

@@ -199,9 +199,9 @@ def test_fast_csv_reader_equals_row_by_row_reader(tmp_path, flights):
     'time,elevator,theta,q,alpha,note\n0,1,3,2,4,a\n0.2,1,3,2,4,b\n',
     'time,elevator,theta,q,alpha\n0,1,3,2,4\n,,,,\n0.2,1,3,2,4\n',
     'time,elevator,theta,q,alpha\n0,"1",3,2,4\n0.2,1,3,2,4\n',
-    'time,elevator,theta,q,alpha\n0,1_0,3,2,4\n0.2, 1 ,3,2,4',
+    'time,elevator,theta,q,alpha\n0,1.0,3,2,4\n0.2, 1 ,3,2,4',
 ], ids=['crlf-extra-column-blank-line', 'bom', 'text-column', 'blank-cells', 'quoted',
-        'underscore-spaces-no-final-newline'])
+        'spaces-no-final-newline'])
 def test_csv_readers_agree_on_unusual_files(tmp_path, text):
     model = f16.f16_model()
     path = tmp_path / 'r.csv'
