@@ -594,9 +594,17 @@ def cmd_status(args: argparse.Namespace) -> int:
     return status(once=args.once, timeout=args.timeout, period=args.period)
 
 
+_ROS_NAME = r'[A-Za-z_][A-Za-z0-9_]*'
+
+
 def cmd_call(args: argparse.Namespace) -> int:
+    import re
+
     if not args.timeout > 0:
         raise UsageError('--timeout must be > 0 seconds')
+    if not re.fullmatch(rf'/?(?:{_ROS_NAME}/)*{_ROS_NAME}', args.node):
+        raise UsageError(f'--node {short(args.node)} is not a ROS node name: letters, digits '
+                         'and _ (not first), namespaces separated by / (e.g. /f16/estimator)')
     from .ops import call
 
     return call(args.service, node=args.node, timeout=args.timeout)
