@@ -257,6 +257,56 @@ def test_restart_resumes_without_losing_learned_rows(tmp_path, flights, domain, 
     assert [r.N for r, *_ in recs] == [N, N] and ignored == 0
 
 
+def test_a_damaged_samples_file_costs_one_block_and_is_kept_aside(tmp_path, flights, domain,
+                                                                  listener):
+    """
+    Resume from a samples file with a damaged middle block: only that flight is lost.
+
+    The node resumes the flights before and after it, says what was lost, learns the same
+    estimate as the CLI on those flights, and at its first write keeps the damaged file whole
+    beside the new one.
+    """
+    import struct
+
+    from modelerr_ros.core.records import read_csv
+    from modelerr_ros.core.samplelog import _header, log_path, SampleLog, scan_log
+    from modelerr_ros.core.stream import StreamingEstimator
+    from modelerr_ros.examples.f16 import f16_model
+    model = f16_model()
+    se = StreamingEstimator(model)
+    for name in 'abc':
+        rec = read_csv(flights / f'{name}.csv', model)
+        se.new_record(name, warmup=0)
+        se.ingest_chunk(rec.time, rec.u, rec.y)
+    est_file = tmp_path / 'damaged.json'
+    path = log_path(est_file)
+    SampleLog(path, model).write(se.snapshot())      # the header, then one block per flight
+    raw = bytearray(path.read_bytes())
+    second = len(_header(model))
+    second += 12 + struct.unpack_from('<I', raw, second + 4)[0]
+    raw[second + 500] ^= 0x04                        # a flipped bit in flight b's block
+    path.write_bytes(bytes(raw))
+    listener.msgs['/diagnostics'].clear()            # no status of an earlier test's node
+    proc = start_nodes(tmp_path, 'damaged', domain, {'estimate_file': est_file,
+                                                     'resume': 'true'})
+    try:
+        listener.wait_for(lambda: ingested(listener) == 2 * N, 30, 'flights a and c restored')
+        assert 'skipped a damaged block' in proc.log(), proc.log()
+        assert f'{2 * N} samples of intact blocks resumed' in proc.log()
+        assert path.read_bytes() == bytes(raw)       # untouched until the next write
+        after = solve_and_match_cli(listener, tmp_path, [flights / 'a.csv', flights / 'c.csv'],
+                                    'ac')
+        assert [r.samples for r in after.records] == [N, N]
+        listener.wait_for(lambda: path.with_name(path.name + '.damaged').exists(), 10,
+                          'damaged file kept aside')
+    finally:
+        proc.stop()
+    assert path.with_name(path.name + '.damaged').read_bytes() == bytes(raw)
+    scan = scan_log(path, model)
+    assert scan.lost == () and [r.N for r, *_ in scan.records] == [N, N]
+    assert 'Traceback' not in proc.log(), proc.log()
+
+
 def test_ingest_continues_while_a_large_solve_runs(tmp_path, flights, domain, listener):
     """Keep samples flowing during the solve of a deliberately large accumulated set (restored)."""
     from modelerr_ros.core.records import read_csv
