@@ -45,7 +45,7 @@ for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
 from . import __version__  # noqa: E402
 from .core.errors import DataError, ModelerrError, UsageError  # noqa: E402
 from .core.fileio import (  # noqa: E402
-    DIRECT_KINDS, parent_not_folder, short, special_kind, temp_sibling,
+    DIRECT_KINDS, link_target, parent_not_folder, short, special_kind, temp_sibling,
 )
 
 
@@ -338,6 +338,7 @@ def _save_pair(path: str, save, path2: Path, save2) -> None:
         kind = special_kind(p)
         if kind is not None:
             raise OSError(errno.EINVAL, f'is {kind}, not a file to write', str(p))
+    path, path2 = str(link_target(path)), link_target(path2)   # a link stays a link
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     tmp, tmp2 = temp_sibling(path), temp_sibling(path2)
     try:

@@ -691,6 +691,23 @@ def test_a_fifo_output_is_written_in_place(base, tmp_path, monkeypatch, capsys, 
     assert not [p for p in tmp_path.iterdir() if p.name.startswith('.')]
 
 
+@pytest.mark.parametrize('argv', [
+    ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o', 'link.csv'],
+    ['estimate', 'model.yaml', 'train.csv', '-o', 'link.csv'],
+], ids=['monitor', 'estimate'])
+def test_an_output_given_as_a_link_writes_its_target(base, tmp_path, monkeypatch, capsys, argv):
+    """The link stays a link (e.g. -o /dev/stdout redirected to a file is never replaced)."""
+    prepare(base, tmp_path, {})
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / 'out').mkdir()
+    (tmp_path / 'out' / 'real.csv').write_text('old\n')
+    (tmp_path / 'link.csv').symlink_to(tmp_path / 'out' / 'real.csv')
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    assert (tmp_path / 'link.csv').is_symlink()
+    assert (tmp_path / 'out' / 'real.csv').read_text() != 'old\n'
+    assert not [p for p in (tmp_path / 'out').iterdir() if p.name.startswith('.')]
+
+
 @pytest.mark.skipif(os.geteuid() != 0, reason='creating a device node (mknod) needs root')
 def test_a_character_device_output_is_written_in_place(base, tmp_path, monkeypatch, capsys):
     """A private null device (not /dev/null itself): written to, not replaced by a file."""

@@ -232,6 +232,17 @@ def parent_not_folder(path: str | Path) -> Path | None:
     return None
 
 
+def link_target(path: str | Path) -> Path:
+    """
+    Return the file a symbolic link points to (``path`` itself when it is not a link).
+
+    An output given as a link is renamed over the link's target, so the link stays a link
+    (``-o /dev/stdout`` redirected to a file, a link into a shared folder).
+    """
+    p = Path(path)
+    return Path(os.path.realpath(p)) if p.is_symlink() else p
+
+
 def _make_parent(p: Path) -> None:
     """Create the folder of ``p``; an ancestor that is a file is named as such."""
     bad = parent_not_folder(p)
@@ -248,7 +259,8 @@ def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
 
     On any error (or interrupt) the temporary file is removed and ``path`` is untouched. The
     file gets the umask's permissions. A FIFO or a character device is written to directly
-    (nothing to rename over it); a folder, block device or socket raises an ``OSError``.
+    (nothing to rename over it); a folder, block device or socket raises an ``OSError``; a
+    symbolic link's target is written (the link stays).
     """
     p = Path(path)
     kind = special_kind(p)
@@ -260,6 +272,7 @@ def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
     if kind is not None:
         raise OSError(errno.EISDIR if kind == 'a folder' else errno.EINVAL,
                       f'is {kind}, not a file to write', str(p))
+    p = link_target(p)
     _make_parent(p)
     fd, tmp = _mkstemp(p, 'tmp')
     try:
