@@ -612,6 +612,7 @@ def cmd_call(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    _check_folder('--out', args.out, may_exist=True)
     if args.case == 'mission':
         from .mission import run_mission_demo  # local: only this command (see the imports)
 
@@ -705,8 +706,26 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_folder(what: str, path: str, may_exist: bool) -> None:
+    """Refuse an output folder that is an empty name, under a file, or an existing non-folder."""
+    if not path.strip():
+        raise UsageError(f'{what} {short(path)} is an empty name: give a folder name')
+    kind = special_kind(path)
+    if os.path.lexists(path) and kind != 'a folder':
+        raise UsageError(f'{what} {short(path)} is {kind or "a file"}, not a folder: give a '
+                         'new name')
+    if kind == 'a folder' and not may_exist:
+        raise UsageError(f'{what} {short(path)} exists: choose a new name')
+    bad = parent_not_folder(path)
+    if bad is not None:
+        raise UsageError(f'{what} {short(path)}: {short(str(bad))} is a file, not a folder; '
+                         'choose another path')
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from .bag import DEFAULT_RECORD_TOPICS, record
+
+    _check_folder('bag', args.output, may_exist=False)
 
     topics = None
     if args.topics:
