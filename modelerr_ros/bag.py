@@ -121,8 +121,8 @@ def check_chunk_crcs(path: str | Path, bag: str | None = None) -> tuple[int, int
     """
     Check every MCAP chunk's CRC-32 (a chunk written without one, CRC 0, is not checked).
 
-    Returns (chunks checked, chunks without a CRC); a folder bag's single ``.mcap`` is checked,
-    anything else returns (0, 0).
+    Returns (chunks checked, chunks without a CRC) over a ``.mcap`` file or every ``.mcap`` of
+    a bag folder (a split recording has several); anything else returns (0, 0).
 
     Raises
     ------
@@ -130,9 +130,17 @@ def check_chunk_crcs(path: str | Path, bag: str | None = None) -> tuple[int, int
         Naming the bag, the chunk (its index, byte offset and time span).
 
     """
-    mfile = _mcap_file(Path(path))
-    if mfile is None:
-        return 0, 0
+    p = Path(path)
+    files = sorted(p.glob('*.mcap')) if p.is_dir() else [p] if p.suffix == '.mcap' else []
+    checked = unchecked = 0
+    for mfile in files:
+        a, b = _check_file_crcs(mfile, bag or path)
+        checked += a
+        unchecked += b
+    return checked, unchecked
+
+
+def _check_file_crcs(mfile: Path, bag: str | Path) -> tuple[int, int]:
     checked = unchecked = 0
     with open(mfile, 'rb') as fh:
         try:
@@ -148,7 +156,7 @@ def check_chunk_crcs(path: str | Path, bag: str | None = None) -> tuple[int, int
                     continue
                 if zlib.crc32(raw) != crc:
                     raise ChecksumError(
-                        f'bag {str(bag or path)!r}: chunk {k} ({mfile.name} byte {off}, '
+                        f'bag {str(bag)!r}: chunk {k} ({mfile.name} byte {off}, '
                         f'messages {t0 * 1e-9:.3f} to {t1 * 1e-9:.3f} s) does not match its '
                         'CRC-32: the bag was changed or damaged after it was written; use the '
                         'original recording')

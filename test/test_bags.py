@@ -375,3 +375,17 @@ def test_bag_metadata_type_hashes_match_what_ros_reports(tmp_path):
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def test_every_mcap_of_a_split_bag_is_checked(tmp_path, long_bag):
+    """A recording split into several .mcap files: each file's chunks are checked."""
+    from modelerr_ros.bag import check_chunk_crcs, ChecksumError
+    bag, mcap, chunks = long_bag
+    split = tmp_path / 'split'
+    split.mkdir()
+    (split / 'split_0.mcap').write_bytes(mcap.read_bytes())
+    _flip(mcap, split / 'split_1.mcap', chunks[1][5] + 64)
+    with pytest.raises(ChecksumError, match=r"bag '.*split': chunk 1 \(split_1\.mcap byte"):
+        check_chunk_crcs(split)
+    (split / 'split_1.mcap').write_bytes(mcap.read_bytes())
+    assert check_chunk_crcs(split) == (2 * len(chunks), 0)
