@@ -261,6 +261,8 @@ def test_a_damaged_byte_loses_its_block_only(five_blocks, where, survive, known,
     note = scan.describe(path)
     assert note.startswith(f"samples file '{path}': skipped ") and 'resumed' in note
     assert f'{known} samples known lost' in note
+    # a block no later block of its record follows: its size in samples is not known
+    assert ('no later block tells' in note) == (part in ('B0', 'B2', 'B4'))
 
 
 def test_a_damaged_file_is_kept_aside_never_cut_and_the_next_write_holds_every_sample(

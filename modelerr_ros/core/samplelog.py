@@ -150,9 +150,12 @@ class LogScan:
             parts.append(f'{kind} ({lo.size} bytes at byte {lo.offset}'
                          + (f'; {known}' if known else '') + ')')
         kept = sum(r.N for r, *_ in self.records)
+        unknown = sum(1 for lo in self.lost if lo.what != 'header' and not lo.samples)
+        more = (f' (and those of {unknown} stretch(es) no later block tells the size of)'
+                if unknown else '')
         return (f'samples file {str(path)!r}: skipped ' + '; '.join(parts)
-                + f'; {self.samples_lost} samples known lost, {kept} samples of intact blocks '
-                + 'resumed' + ('' if self.appendable else
+                + f'; {self.samples_lost} samples known lost{more}, {kept} samples of intact '
+                + 'blocks resumed' + ('' if self.appendable else
                                ' (the file is kept aside as '
                                f'{damaged_copy_name(Path(path)).name} at the next write)'))
 
