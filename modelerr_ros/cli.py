@@ -23,11 +23,12 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import replace
+import errno
 import math
 import os
 from pathlib import Path
 import sys
-from typing import Sequence
+from typing import Any, Sequence
 
 # one BLAS thread unless the user says otherwise: the products here are skinny (N x 5 by
 # 5 x 35), threads gain nothing on them and, on a machine shared with other work, spin
@@ -43,7 +44,9 @@ for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
 # unless it needs them.
 from . import __version__  # noqa: E402
 from .core.errors import DataError, ModelerrError, UsageError  # noqa: E402
-from .core.fileio import short, temp_sibling  # noqa: E402
+from .core.fileio import (  # noqa: E402
+    DIRECT_KINDS, link_target, parent_not_folder, short, special_kind, temp_sibling,
+)
 
 
 def record_messages(*args, **kwargs):
@@ -117,7 +120,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                              'before it, or a longer --duration')
     if not args.output and not args.bag:
         raise UsageError('give -o FILE.csv and/or --bag DIR')
-    _check_outputs({'-o': args.output, '--bag': args.bag}, [args.signals])
+    _check_outputs({'-o': args.output, '--bag': args.bag}, [args.signals], direct=('-o',))
     specs = None
     if args.bag:   # the signals (types, fields) are checked before anything is simulated
         signals = args.signals
@@ -357,8 +360,10 @@ def _learn_process_noise(model, records, args: argparse.Namespace):
 def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.stream import samples_path
 
+    # an estimate goes with a samples file beside it: regular files only, both renamed in
+    _check_outputs({'-o': args.output}, [], direct=())     # before the samples file's name
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
-                   [args.model, *args.data, *(args.calibrate or []), args.signals])
+                   [args.model, *args.data, *(args.calibrate or []), args.signals], direct=())
     _check_distinct_records([
         ('DATA', 'training record', args.data, ''),
         ('--calibrate', 'held-out record', args.calibrate,
@@ -529,6 +534,11 @@ def _save_pair(path: str, save, path2: Path, save2) -> None:
     Each is written to a hidden temporary file beside its target; only when both are complete
     are they renamed over the targets, so a failure leaves the old pair (or nothing).
     """
+    for p in (path, path2):       # never renamed over a FIFO or device
+        kind = special_kind(p)
+        if kind is not None:
+            raise OSError(errno.EINVAL, f'is {kind}, not a file to write', str(p))
+    path, path2 = str(link_target(path)), link_target(path2)   # a link stays a link
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     tmp, tmp2 = temp_sibling(path), temp_sibling(path2)
     try:
@@ -543,12 +553,15 @@ def _save_pair(path: str, save, path2: Path, save2) -> None:
 
 
 def _check_outputs(outputs: dict[str, str | Path | None],
-                   inputs: Sequence[str | Path | None]) -> None:
+                   inputs: Sequence[str | Path | None], direct: Sequence[str] = ('-o',)
+                   ) -> None:
     """
     Refuse, before anything is read or written, an output that is one of the inputs.
 
-    Paths are compared resolved (symbolic links, ``..``) and by inode (hard links); an output
-    that is an existing folder is refused too.
+    Paths are compared resolved (symbolic links, ``..``) and by inode (hard links). Refused
+    too: an empty name, an existing folder, a path under a file, and a special file, except
+    a FIFO or character device (``/dev/null``) for the outputs named in ``direct``, which are
+    written to in place.
     """
     def same(a: Path, b: Path) -> bool:
         try:
@@ -557,10 +570,25 @@ def _check_outputs(outputs: dict[str, str | Path | None],
         except (OSError, RuntimeError):   # RuntimeError: a symbolic link loop
             return False
     ins = [Path(p) for p in inputs if p]
-    outs = {k: Path(v) for k, v in outputs.items() if v}
+    outs = {}
+    for k, v in outputs.items():
+        if v is not None and not str(v).strip():
+            raise UsageError(f'{k} {short(str(v))} is an empty name: give a file name')
+        if v:
+            outs[k] = Path(v)
     for what, out in outs.items():
-        if out.is_dir():
+        kind = special_kind(out)
+        if kind == 'a folder' or out.name in ('', '.', '..'):
             raise UsageError(f'{what} {short(str(out))} is an existing folder: give a new name')
+        if kind is not None and (what not in direct or kind not in DIRECT_KINDS):
+            raise UsageError(f'{what} {short(str(out))} is {kind}, which {what} cannot be '
+                             'written to: give a new name'
+                             + (' (or a regular file, FIFO or character device)'
+                                if what in direct else ''))
+        bad = parent_not_folder(out)
+        if bad is not None:
+            raise UsageError(f'{what} {short(str(out))}: {short(str(bad))} is a file, not a '
+                             'folder; choose another path')
         for inp in ins:
             if same(out, inp):
                 raise UsageError(f'{what} {short(str(out))} is also an input ({short(str(inp))}):'
@@ -825,6 +853,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise UsageError(f'-o {out} is the input file: choose another name')
     if out.suffix.lower() not in ('.png', '.pdf', '.svg'):
         raise UsageError(f'-o {out}: use a .png, .pdf or .svg file name')
+    _check_outputs({'-o': out}, [args.intervals])
     counts = plot_intervals_csv(args.intervals, out, title=args.title, start=args.start,
                                 end=args.end)
     alarms = counts.pop('alarm')
@@ -841,9 +870,17 @@ def cmd_status(args: argparse.Namespace) -> int:
     return status(once=args.once, timeout=args.timeout, period=args.period)
 
 
+_ROS_NAME = r'[A-Za-z_][A-Za-z0-9_]*'
+
+
 def cmd_call(args: argparse.Namespace) -> int:
+    import re
+
     if not args.timeout > 0:
         raise UsageError('--timeout must be > 0 seconds')
+    if not re.fullmatch(rf'/?(?:{_ROS_NAME}/)*{_ROS_NAME}', args.node):
+        raise UsageError(f'--node {short(args.node)} is not a ROS node name: letters, digits '
+                         'and _ (not first), namespaces separated by / (e.g. /f16/estimator)')
     from .ops import call
 
     return call(args.service, node=args.node, timeout=args.timeout)
@@ -860,6 +897,7 @@ def _installed(module: str) -> bool:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    _check_folder('--out', args.out, may_exist=True)
     # both demos end with their figures: say at once what is missing, not after the run
     if not _installed('matplotlib'):
         raise UsageError(f"demo {args.case} draws figures and needs 'matplotlib', which is not "
@@ -974,8 +1012,26 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_folder(what: str, path: str, may_exist: bool) -> None:
+    """Refuse an output folder that is an empty name, under a file, or an existing non-folder."""
+    if not path.strip():
+        raise UsageError(f'{what} {short(path)} is an empty name: give a folder name')
+    kind = special_kind(path)
+    if os.path.lexists(path) and kind != 'a folder':
+        raise UsageError(f'{what} {short(path)} is {kind or "a file"}, not a folder: give a '
+                         'new name')
+    if kind == 'a folder' and not may_exist:
+        raise UsageError(f'{what} {short(path)} exists: choose a new name')
+    bad = parent_not_folder(path)
+    if bad is not None:
+        raise UsageError(f'{what} {short(path)}: {short(str(bad))} is a file, not a folder; '
+                         'choose another path')
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from .bag import DEFAULT_RECORD_TOPICS, record
+
+    _check_folder('bag', args.output, may_exist=False)
 
     topics = None
     if args.topics:
@@ -1324,19 +1380,56 @@ def _one_line(text: str) -> str:
     return text
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that it unwinds as Ctrl-C does (temporaries go)."""
+
+
+def _terminate(signum: int, frame: Any) -> None:
+    raise Terminated()
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: stdout to /dev/null, so the exit's flush has nothing to complain of."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """
     Entry point of ``modelerr``.
 
-    Returns the exit code (0 success, 2 bad input, 1 internal error, 130 interrupted); only
-    ``--help`` and ``--version``-like actions of argparse raise SystemExit(0).
+    Returns the exit code (0 success, 2 bad input, 1 internal error, 130 interrupted, 143
+    terminated by SIGTERM, 141 when the reader of stdout went away, e.g. ``| head``: quietly);
+    only ``--help`` and ``--version``-like actions of argparse raise SystemExit(0). SIGTERM
+    unwinds as Ctrl-C does: a partial output's temporary file or folder is removed.
     """
+    import signal
+    import threading
+
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _main(argv)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = argparse.Namespace(command=None)
     try:
         args = parser.parse_args(argv)
         _check_numbers(args)
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()      # a closed pipe is seen here, not at the interpreter's exit
+        return code
+    except BrokenPipeError:
+        _quiet_stdout()         # `modelerr ... | head`: the reader has what it wanted
+        return 141
     except ModelerrError as exc:
         print(f'modelerr: error: {_one_line(exc)}', file=sys.stderr)
         return 2
@@ -1344,7 +1437,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         what = _one_line(f'{exc.strerror or exc}: {exc.filename or ""}'.rstrip(': '))
         print(f'modelerr: error: {what}', file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, Terminated):
+            print('modelerr: terminated', file=sys.stderr)
+            return 143
         print('modelerr: interrupted', file=sys.stderr)
         return 130
     except ImportError as exc:

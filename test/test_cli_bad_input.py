@@ -23,13 +23,16 @@ inputs work (a BOM before the CSV header, a model with an exact integrator), out
 umask's permissions, and a failed write leaves nothing behind.
 """
 
+import io
 import json
 import os
 from pathlib import Path
 import re
 import shutil
+import stat
 import subprocess
 import sys
+import threading
 
 from modelerr_ros import cli
 import numpy as np
@@ -202,6 +205,59 @@ CASES = [
      r'must be a YAML mapping'),
     ('model-missing', 'estimate nope.yaml train.csv -o out.json', {},
      r"model file 'nope\.yaml' does not exist"),
+    # a key given twice: refused, not the last one winning
+    ('model-duplicate-A', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with() + 'A: [[1]]\n'},
+     r"model file 'm\.yaml': key 'A' appears twice in one mapping \(lines \d+ and \d+\)"),
+    ('model-duplicate-uncertain', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with() + 'uncertain: []\n'}, r"key 'uncertain' appears twice"),
+    ('model-duplicate-in-entry', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with(uncertain=[{'name': 'X_V', 'matrix': 'A', 'row': 0, 'col': 0}])
+      .replace('row: 0', 'row: 0\n  row: 1')}, r"key 'row' appears twice"),
+    ('model-duplicate-flow-style', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with(correction={'enabled': True}).replace(
+         'enabled: true', 'enabled: true\n  enabled: false')}, r"key 'enabled' appears twice"),
+    ('params-duplicate', 'simulate f16 --bag b --duration 5 --signals p.yaml',
+     {'p.yaml': params_edit(lambda p: None) + '/**:\n  ros__parameters: {}\n'},
+     r"params file 'p\.yaml': key '/\*\*' appears twice"),
+    ('estimate-duplicate-tolerance', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: (b / 'est.json').read_text().replace(
+         '"tolerance":', '"tolerance": 0.5, "tolerance":', 1)},
+     r"estimate file 'e\.json': key 'tolerance' appears twice in one object \(the object "
+     r"named 'X_V'\)"),
+    ('estimate-duplicate-top-level', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: (b / 'est.json').read_text().replace('{', '{"margin": 9, ', 1)},
+     r"key 'margin' appears twice in one object; keep one"),
+    # strict types: strings, bools or null where numbers belong; names that are not names
+    ('model-A-quoted-number', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_edit(lambda d: d['A'][0].__setitem__(0, '-0.02'))},
+     r"A\[0, 0\] = '-0\.02' is not a number"),
+    ('model-A-bool', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_edit(lambda d: d['A'][1].__setitem__(1, True))},
+     r'A\[1, 1\] = True is not a number'),
+    ('model-entry-name-space', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_edit(lambda d: d['uncertain'][2].__setitem__('name', 'Z alpha'))},
+     r"uncertain\[2\]: name 'Z alpha' is not a name"),
+    ('model-without-name', E.replace('model.yaml', 'm.yaml'), {'m.yaml': model_with(name=None)},
+     r"model file 'm\.yaml': key 'name' is missing"),
+    ('estimate-tolerance-string', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['parameters'][1].update(tolerance='0.1'))},
+     r"e\.json: parameters\[1\] \('Z_V'\) tolerance = '0\.1' is not a number"),
+    ('estimate-correction-bool', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['parameters'][0].update(correction=False))},
+     r"parameters\[0\] \('X_V'\) correction = False is not a number"),
+    ('estimate-row-float', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['parameters'][0].__setitem__('row', 0.0))},
+     r"parameters\[0\] \('X_V'\) row = 0\.0 is not a whole number"),
+    ('estimate-margin-string', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('margin', '2'))},
+     r"e\.json: margin = '2' is not a number"),
+    ('estimate-noise-string', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['noise'].__setitem__('q', '1e-3'))},
+     r"e\.json: noise\[q\] = '1e-3' is not a number"),
+    ('estimate-model-matrix-string', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['model']['A'][0].__setitem__(0, '-0.02'))},
+     r"A\[0, 0\] = '-0\.02' is not a number"),
     # ---- CSV records
     ('csv-duplicate-column', E.replace('train.csv', 'd.csv'),
      {'d.csv': lambda b: csv_text(b, lambda ls: [ls[0] + ',theta']
@@ -326,6 +382,10 @@ CASES = [
      r'cross-validation needs at least 2 training records'),
     ('validate-nothing', 'validate model.yaml est.json', {}, r'nothing to validate'),
     ('bag-info-not-a-bag', 'bag-info train.csv', {}, r"bag 'train\.csv' cannot be opened"),
+    ('call-node-not-a-name', 'call solve_now --node bad-name! --timeout 1', {},
+     r"--node 'bad-name!' is not a ROS node name"),
+    ('call-node-digit-first', 'call solve_now --node /f16/1estimator --timeout 1', {},
+     r"--node '/f16/1estimator' is not a ROS node name"),
     ('unknown-option', E + ' --bogus', {}, r'unrecognized arguments: --bogus'),
     ('missing-output', 'estimate model.yaml train.csv', {},
      r'the following arguments are required: -o/--output'),
@@ -660,7 +720,7 @@ def test_validate_start_state_estimate_fits_a_record_cut_mid_flight(base, tmp_pa
         assert cli.main(['validate', str(base / 'model.yaml'), str(base / 'est.json'),
                          'cut.csv', *extra]) == 0
         out = capsys.readouterr().out
-        return float(re.search(r'margin needed (\S+)', out).group(1))
+        return float(re.search(r'margin needed ([^,\s]+)', out).group(1))
     from_model = needed()
     fitted = needed('--start-state', 'estimate', '--warmup', '4')
     # the model's x0 = 0 does not fit the state at 11.8 s (maneuvers already flown): the
@@ -770,3 +830,213 @@ def test_bag_at_dt_is_read(bag_02, tmp_path, capsys):
     assert cli.main(['estimate', str(MODEL), str(bag_02), '--signals', str(PARAMS), '-o',
                      str(tmp_path / 'e.json')]) == 0
     assert '301 samples in 1 record(s)' in capsys.readouterr().out
+
+
+# ---- outputs that cannot be written as asked (a FIFO or device is never renamed over)
+OUTPUT_CASES = [
+    ('estimate-output-empty', ['estimate', 'model.yaml', 'train.csv', '-o', ''],
+     r"-o '' is an empty name"),
+    ('monitor-output-empty', ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o', ' '],
+     r"-o ' ' is an empty name"),
+    ('simulate-bag-empty', ['simulate', 'f16', '--duration', '5', '--bag', ''],
+     r"give -o FILE\.csv and/or --bag DIR|--bag '' is an empty name"),
+    ('simulate-bag-empty-with-csv', ['simulate', 'f16', '--duration', '5', '-o', 's.csv',
+                                     '--bag', ''], r"--bag '' is an empty name"),
+    ('estimate-output-dot', ['estimate', 'model.yaml', 'train.csv', '-o', '.'],
+     r"-o '\.' is an existing folder"),
+    ('estimate-output-dotdot', ['estimate', 'model.yaml', 'train.csv', '-o', 'sub/..'],
+     r"-o 'sub/\.\.' is an existing folder"),
+    ('estimate-parent-is-file', ['estimate', 'model.yaml', 'train.csv', '-o', 'train.csv/e.json'],
+     r"'train\.csv' is a file, not a folder"),
+    ('monitor-parent-is-file', ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o',
+                                'est.json/a/iv.csv'], r"'est\.json' is a file, not a folder"),
+    ('simulate-parent-is-file', ['simulate', 'f16', '--duration', '5', '-o', 'model.yaml/s.csv'],
+     r"'model\.yaml' is a file, not a folder"),
+    ('simulate-bag-parent-is-file', ['simulate', 'f16', '--duration', '5', '--bag',
+                                     'model.yaml/b'], r"'model\.yaml' is a file, not a folder"),
+    ('plot-parent-is-file', ['plot', 'train.csv', '-o', 'model.yaml/f.png'],
+     r"'model\.yaml' is a file, not a folder"),
+    # inputs that are not files: named for what they are, not 'does not exist' / 'is a bag'
+    ('data-is-folder-named-csv', ['estimate', 'model.yaml', 'd.csv', '-o', 'e.json'],
+     r"data file 'd\.csv' is a folder without a bag in it \(no metadata\.yaml"),
+    ('data-is-fifo', ['estimate', 'model.yaml', 'ff', '-o', 'e.json'],
+     r"data file 'ff' is a FIFO, not a regular file"),
+    ('monitor-data-is-folder', ['monitor', 'model.yaml', 'est.json', 'sub', '-o', 'iv.csv'],
+     r"data file 'sub' is a folder without a bag"),
+    ('model-is-folder', ['estimate', 'sub', 'train.csv', '-o', 'e.json'],
+     r"model file 'sub' is a folder, not a file"),
+    ('model-is-fifo', ['estimate', 'ff', 'train.csv', '-o', 'e.json'],
+     r"model file 'ff' is a FIFO, not a regular file"),
+    ('estimate-is-folder', ['monitor', 'model.yaml', 'sub', 'train.csv', '-o', 'iv.csv'],
+     r"estimate file 'sub' is a folder, not a file"),
+    ('params-is-folder', ['simulate', 'f16', '--duration', '5', '--bag', 'b', '--signals', 'sub'],
+     r"params file 'sub' is a folder, not a file"),
+    ('data-is-broken-link', ['estimate', 'model.yaml', 'gone.csv', '-o', 'e.json'],
+     r"data file 'gone\.csv' is a broken symbolic link"),
+    ('record-empty', ['record', '', '--duration', '1'], r"bag '' is an empty name"),
+    ('record-exists', ['record', 'sub', '--duration', '1'], r"bag 'sub' exists: choose a new"),
+    ('record-parent-is-file', ['record', 'model.yaml/b', '--duration', '1'],
+     r"'model\.yaml' is a file, not a folder"),
+    ('record-is-fifo', ['record', 'ff', '--duration', '1'], r"bag 'ff' is a FIFO, not a folder"),
+    ('demo-out-empty', ['demo', 'f16', '--out', ''], r"--out '' is an empty name"),
+    ('demo-out-is-file', ['demo', 'f16', '--out', 'train.csv'],
+     r"--out 'train\.csv' is a file, not a folder"),
+    ('demo-out-parent-is-file', ['demo', 'mission', '--out', 'train.csv/d'],
+     r"'train\.csv' is a file, not a folder"),
+    ('estimate-output-fifo', ['estimate', 'model.yaml', 'train.csv', '-o', 'ff'],
+     r"-o 'ff' is a FIFO, which -o cannot be written to: give a new name$"),
+    ('simulate-bag-fifo', ['simulate', 'f16', '--duration', '5', '--bag', 'ff'],
+     r"--bag 'ff' is a FIFO, which --bag cannot be written to"),
+    ('estimate-samples-file-fifo', ['estimate', 'model.yaml', 'train.csv', '-o', 'x.json'],
+     r"samples file 'x\.samples\.npz' is a FIFO"),
+]
+
+
+@pytest.mark.parametrize('argv,match', [c[1:] for c in OUTPUT_CASES],
+                         ids=[c[0] for c in OUTPUT_CASES])
+def test_bad_output_paths(base, tmp_path, monkeypatch, capsys, argv, match):
+    prepare(base, tmp_path, {})
+    os.mkfifo(tmp_path / 'ff')
+    os.mkfifo(tmp_path / 'x.samples.npz')
+    (tmp_path / 'sub').mkdir()
+    (tmp_path / 'd.csv').mkdir()
+    (tmp_path / 'gone.csv').symlink_to('nowhere.csv')
+    monkeypatch.chdir(tmp_path)
+    before = snapshot(tmp_path)
+    code = cli.main(argv)
+    _, err = capsys.readouterr()
+    check_refused(code, err, match, before, snapshot(tmp_path))
+    for fifo in ('ff', 'x.samples.npz'):
+        assert (tmp_path / fifo).is_fifo()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith('.')) == []
+
+
+def _drain(path: Path, got: list) -> threading.Thread:
+    """Read a FIFO to its end in a thread (a writer blocks until a reader opens it)."""
+    def run():
+        with open(path, 'rb') as fh:
+            got.append(fh.read())
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return th
+
+
+@pytest.mark.parametrize('argv,name', [
+    (['simulate', 'f16', '--duration', '5', '--seed', '3', '-o'], 'sim.csv'),
+    (['monitor', 'model.yaml', 'est.json', 'train.csv', '-o'], 'iv.csv'),
+    (['monitor', 'model.yaml', 'est.json', 'train.csv', '-o'], 'iv.npz'),
+], ids=['simulate-csv', 'monitor-csv', 'monitor-npz'])
+def test_a_fifo_output_is_written_in_place(base, tmp_path, monkeypatch, capsys, argv, name):
+    """The FIFO gets exactly the bytes a regular file gets, and stays a FIFO."""
+    prepare(base, tmp_path, {})
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(argv + [f'regular.{name}']) == 0
+    os.mkfifo(tmp_path / name)
+    got: list = []
+    th = _drain(tmp_path / name, got)
+    assert cli.main(argv + [name]) == 0, capsys.readouterr().err
+    th.join(timeout=60)
+    assert (tmp_path / name).is_fifo() and len(got) == 1
+    if name.endswith('.npz'):   # a zip streamed (no seeking back): the same arrays
+        with np.load(io.BytesIO(got[0])) as a, np.load(tmp_path / f'regular.{name}') as b:
+            assert a.files == b.files
+            for k in a.files:
+                np.testing.assert_array_equal(a[k], b[k])
+    else:
+        assert got == [(tmp_path / f'regular.{name}').read_bytes()]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith('.')]
+
+
+@pytest.mark.parametrize('argv', [
+    ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o', 'link.csv'],
+    ['estimate', 'model.yaml', 'train.csv', '-o', 'link.csv'],
+], ids=['monitor', 'estimate'])
+def test_an_output_given_as_a_link_writes_its_target(base, tmp_path, monkeypatch, capsys, argv):
+    """The link stays a link (e.g. -o /dev/stdout redirected to a file is never replaced)."""
+    prepare(base, tmp_path, {})
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / 'out').mkdir()
+    (tmp_path / 'out' / 'real.csv').write_text('old\n')
+    (tmp_path / 'link.csv').symlink_to(tmp_path / 'out' / 'real.csv')
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    assert (tmp_path / 'link.csv').is_symlink()
+    assert (tmp_path / 'out' / 'real.csv').read_text() != 'old\n'
+    assert not [p for p in (tmp_path / 'out').iterdir() if p.name.startswith('.')]
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason='creating a device node (mknod) needs root')
+def test_a_character_device_output_is_written_in_place(base, tmp_path, monkeypatch, capsys):
+    """A private null device (not /dev/null itself): written to, not replaced by a file."""
+    prepare(base, tmp_path, {})
+    monkeypatch.chdir(tmp_path)
+    dev = tmp_path / 'null'
+    os.mknod(dev, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+    assert cli.main(['monitor', 'model.yaml', 'est.json', 'train.csv', '-o', 'null']) == 0
+    assert cli.main(['simulate', 'f16', '--duration', '5', '-o', 'null']) == 0
+    assert stat.S_ISCHR(dev.stat().st_mode) and dev.stat().st_rdev == os.makedev(1, 3)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith('.')]
+    capsys.readouterr()
+
+
+# ---- SIGTERM and a closed stdout
+TERM_AT = r"""
+import csv, os, signal, sys
+from modelerr_ros import cli
+
+def term():
+    os.kill(os.getpid(), signal.SIGTERM)   # delivered here, in the middle of the write
+
+real_writer, real_messages = csv.writer, cli.record_messages
+
+def writer(fh):
+    w = real_writer(fh)
+    class Rows:
+        n = 0
+        def writerow(self, row):
+            Rows.n += 1
+            if Rows.n == 1000:
+                term()
+            return w.writerow(row)
+    return Rows()
+
+def messages(*a, **kw):
+    for i, item in enumerate(real_messages(*a, **kw)):
+        if i == 100:
+            term()
+        yield item
+
+csv.writer, cli.record_messages = writer, messages
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize('argv', [
+    ['simulate', 'f16', '--duration', '600', '-o', 'big.csv'],
+    ['simulate', 'f16', '--duration', '600', '--bag', 'bag'],
+], ids=['csv', 'bag'])
+def test_sigterm_mid_write_leaves_no_temporary(tmp_path, argv):
+    """SIGTERM unwinds as Ctrl-C does: exit 143, one line, no output, no hidden temporary."""
+    r = subprocess.run([sys.executable, '-c', TERM_AT] + argv, capture_output=True, text=True,
+                       cwd=tmp_path, timeout=300)
+    assert r.returncode == 143, r.stderr[-2000:]
+    assert r.stderr.splitlines()[-1] == 'modelerr: terminated' and 'Traceback' not in r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize('argv', [
+    ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o', 'iv.csv'],
+    ['estimate', 'model.yaml', 'train.csv', '-o', 'e.json'],
+    ['--help'],
+], ids=['monitor', 'estimate', 'help'])
+def test_a_closed_stdout_ends_quietly(base, tmp_path, argv):
+    """``modelerr ... | head -1``: no 'Broken pipe' error, exit 141 (or 0 when all was written)."""
+    prepare(base, tmp_path, {})
+    proc = subprocess.Popen(entry_point() + argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            cwd=tmp_path)
+    proc.stdout.close()         # the reader is gone before the first line
+    err = proc.stderr.read().decode()
+    code = proc.wait(timeout=300)
+    assert err == '' and code in (0, 141), (code, err)
+    if argv[0] != '--help':
+        assert code == 141      # a table is printed after the file is written
+        assert (tmp_path / argv[-1]).is_file()

@@ -19,14 +19,18 @@ Input files (model and params YAML, estimate JSON) are read with a size limit, a
 (a byte-order mark is accepted), and YAML without aliases and with bounded nesting, so a small
 hostile file cannot cost unbounded time or memory. Outputs are written to a temporary file in
 the same folder and renamed over the target, so a failure never leaves a partial file; they get
-the permissions of the umask (as ``open`` gives), not ``mkstemp``'s 0600.
+the permissions of the umask (as ``open`` gives), not ``mkstemp``'s 0600. An output that is a
+FIFO or a character device (``/dev/null``, ``/dev/stdout`` on a pipe) is written to directly,
+never renamed over; a block device, a socket or a folder is refused.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 from pathlib import Path
+import stat
 import tempfile
 from typing import Any, Iterator
 
@@ -46,6 +50,24 @@ def short(value: Any, limit: int = EXCERPT) -> str:
     return f'{text[:limit - 20]}...({len(text)} chars)'
 
 
+def not_a_file(path: str | Path) -> str | None:
+    """
+    Say why ``path`` cannot be read as an input file, or None when it is a regular file.
+
+    'does not exist', 'is a folder, not a file', 'is a FIFO, not a regular file', ...
+    """
+    if not os.path.lexists(path):
+        return 'does not exist'
+    if not os.path.exists(path):
+        return 'is a broken symbolic link'
+    kind = special_kind(path)
+    if kind is None:
+        return None
+    if kind == 'a folder':
+        return 'is a folder, not a file'
+    return f'is {kind}, not a regular file: save its content to a file and give that'
+
+
 def read_text(path: str | Path, what: str, error: type[ModelerrError],
               limit: int = MAX_TEXT_BYTES) -> str:
     """
@@ -58,8 +80,9 @@ def read_text(path: str | Path, what: str, error: type[ModelerrError],
 
     """
     p = Path(path)
-    if not p.is_file():
-        raise error(f'{what} {short(str(p))} does not exist')
+    why = not_a_file(p)
+    if why is not None:
+        raise error(f'{what} {short(str(p))} {why}')
     size = p.stat().st_size
     if size > limit:
         raise error(f'{what} {short(str(p))} is {size / 2 ** 20:.1f} MB, over the '
@@ -82,7 +105,26 @@ def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
     """
     import yaml  # local: the core imports only numpy and scipy until a YAML file is read
 
-    loader_cls = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+    base = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+    class loader_cls(base):  # type: ignore[misc, valid-type]  # noqa: N801
+        """The safe loader, refusing a key given twice in one mapping (the last would win)."""
+
+        def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+            seen: dict[Any, int] = {}
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    line = seen.get(key)
+                except TypeError:         # an unhashable key: the base class says so
+                    continue
+                if line is not None:
+                    raise error(f'{source}: key {short(key)} appears twice in one mapping '
+                                f'(lines {line + 1} and {key_node.start_mark.line + 1}); keep '
+                                'one')
+                seen[key] = key_node.start_mark.line
+            return super().construct_mapping(node, deep=deep)
+
     depth = nodes = 0
     try:
         for ev in yaml.parse(text, Loader=loader_cls):
@@ -111,6 +153,31 @@ def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
         raise error(f'{source}: nested too deeply') from None
 
 
+class DuplicateKeyError(ValueError):
+    """A JSON object names a key twice (see :func:`unique_pairs`)."""
+
+
+def unique_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """
+    Build a JSON object, refusing a key given twice (``object_pairs_hook`` of ``json.loads``).
+
+    Raises
+    ------
+    DuplicateKeyError
+        Naming the key (and the object's ``name``, when it has one).
+
+    """
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            names = [v for k, v in pairs if k == 'name' and isinstance(v, str)]
+            where = f' (the object named {short(names[0])})' if names else ''
+            raise DuplicateKeyError(f'key {short(key)} appears twice in one object{where}; '
+                                    'keep one')
+        out[key] = value
+    return out
+
+
 def _mode() -> int:
     """Return ``0o666`` minus the process umask (read without changing it on Linux)."""
     try:
@@ -133,16 +200,80 @@ def _mkstemp(p: Path, tag: str) -> tuple[int, str]:
         raise OSError(exc.errno, exc.strerror, str(p)) from None
 
 
+DIRECT_KINDS = ('a FIFO', 'a character device')   # outputs written to in place
+
+
+def special_kind(path: str | Path) -> str | None:
+    """
+    Return what an existing ``path`` is when it is not a regular file (links followed).
+
+    None for a regular file or nothing there; else ``'a folder'``, ``'a FIFO'``,
+    ``'a character device'``, ``'a block device'``, ``'a socket'``.
+    """
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return None
+    if stat.S_ISREG(mode):
+        return None
+    for test, kind in ((stat.S_ISDIR, 'a folder'), (stat.S_ISFIFO, 'a FIFO'),
+                       (stat.S_ISCHR, 'a character device'), (stat.S_ISBLK, 'a block device'),
+                       (stat.S_ISSOCK, 'a socket')):
+        if test(mode):
+            return kind
+    return 'a special file'
+
+
+def parent_not_folder(path: str | Path) -> Path | None:
+    """Return the nearest existing ancestor of ``path`` when it is not a folder (else None)."""
+    for anc in Path(path).parents:
+        if os.path.lexists(anc):
+            return None if anc.is_dir() else anc
+    return None
+
+
+def link_target(path: str | Path) -> Path:
+    """
+    Return the file a symbolic link points to (``path`` itself when it is not a link).
+
+    An output given as a link is renamed over the link's target, so the link stays a link
+    (``-o /dev/stdout`` redirected to a file, a link into a shared folder).
+    """
+    p = Path(path)
+    return Path(os.path.realpath(p)) if p.is_symlink() else p
+
+
+def _make_parent(p: Path) -> None:
+    """Create the folder of ``p``; an ancestor that is a file is named as such."""
+    bad = parent_not_folder(p)
+    if bad is not None:
+        raise NotADirectoryError(errno.ENOTDIR, 'is a file, not a folder (in the output path '
+                                 f'{short(str(p))})', str(bad))
+    p.parent.mkdir(parents=True, exist_ok=True)
+
+
 @contextlib.contextmanager
 def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
     """
     Open a temporary file beside ``path`` for writing; on success rename it over ``path``.
 
     On any error (or interrupt) the temporary file is removed and ``path`` is untouched. The
-    file gets the umask's permissions.
+    file gets the umask's permissions. A FIFO or a character device is written to directly
+    (nothing to rename over it); a folder, block device or socket raises an ``OSError``; a
+    symbolic link's target is written (the link stays).
     """
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
+    kind = special_kind(p)
+    if kind in DIRECT_KINDS:
+        with open(p, 'wb' if binary else 'w', **({} if binary else {'newline': ''})) as fh:
+            yield fh
+            fh.flush()
+        return
+    if kind is not None:
+        raise OSError(errno.EISDIR if kind == 'a folder' else errno.EINVAL,
+                      f'is {kind}, not a file to write', str(p))
+    p = link_target(p)
+    _make_parent(p)
     fd, tmp = _mkstemp(p, 'tmp')
     try:
         os.fchmod(fd, _mode())
