@@ -705,7 +705,8 @@ def run(node_factory: Callable[[], Node], args=None,
     """
     Init, spin and try_shutdown, with configuration errors as one line.
 
-    Ctrl-C (SIGINT) or SIGTERM ends the node cleanly from any state, exit code 0. rclpy's own
+    Ctrl-C (SIGINT) or SIGTERM ends the node cleanly from any state, exit code 0 (or the
+    node's ``exit_code`` after its ``close``: 1 when it could not write what it held). rclpy's own
     signal handler is not installed: it shuts the context down from another thread at once,
     while a callback or the node's worker may be publishing or logging; and an exception
     raised by the signal at an arbitrary point can surface from rclpy's C++ layer as another
@@ -740,6 +741,7 @@ def run(node_factory: Callable[[], Node], args=None,
         return 2
     node = None
     executor = None
+    code = 0
     try:
         node = node_factory()
         executor = SingleThreadedExecutor()
@@ -764,6 +766,8 @@ def run(node_factory: Callable[[], Node], args=None,
             close = getattr(node, 'close', None)
             if close is not None:
                 close()
+            # a node that could not write what it held at the stop says so (e.g. 1)
+            code = int(getattr(node, 'exit_code', 0) or 0)
             phases['closed'].set()
             if executor is not None:
                 executor.shutdown(timeout_sec=1.0)
@@ -771,4 +775,4 @@ def run(node_factory: Callable[[], Node], args=None,
         phases['closed'].set()
         rclpy.try_shutdown()
         phases['done'].set()
-    return 0
+    return code

@@ -25,8 +25,13 @@ before the last write.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
+import fcntl
+import math
+import os
 from pathlib import Path
+import tempfile
 import threading
 import time
 from typing import Any
@@ -44,8 +49,8 @@ from ..core.estimate import Estimate
 from ..core.gate import LearningGate
 from ..core.lp import METHODS as LP_METHODS
 from ..core.samplelog import log_path, SampleLog
-from ..core.solver import EstimateOptions
-from ..core.stream import resume_samples, StreamingEstimator
+from ..core.solver import corrected_model, EstimateOptions
+from ..core.stream import resume_samples, samples_path, StreamingEstimator
 
 MODES = ('adaptive', 'learn_then_monitor')
 CORRECTIONS = ('model', 'on', 'off')
@@ -173,8 +178,19 @@ class EstimatorNode(Node):
                           for k in 'ABCD'}
         self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC, 10)
 
+        self._lock_fd: int | None = None
+        self.exit_code = 0           # non-zero: the stop could not write what the node held
+        if self.cfg.estimate_file:
+            check_state_files(self.cfg.estimate_file)
+            self._lock_fd, stale = lock_state(self.cfg.estimate_file)
+            if stale:
+                self.get_logger().info(f'took over the lock of a stopped estimator ({stale})')
         if self.cfg.resume:
             self._resume()
+        elif self.cfg.estimate_file:
+            for old, new in rotate_state(self.cfg.estimate_file):
+                self.get_logger().info(f'resume is false: the previous {old.name} is kept as '
+                                       f'{new.name}')
         self.subs = common.subscribe_signals(self, self.router, self.cfg.inputs.qos(),
                                              self.on_message)
         # always followed, so pause_on_alarm can be switched on at run time
@@ -470,6 +486,16 @@ class EstimatorNode(Node):
             est.check_model(self.model)
         except ModelerrError as exc:
             raise UsageError(f'cannot resume from {path!r}: {exc}') from None
+        why = resume_refusal(est)
+        if why is not None:
+            # an estimate the node could neither publish nor re-solve from: learn afresh,
+            # keeping every sample (the file is replaced at the next solve)
+            got = self._restore()
+            self.get_logger().error(
+                f'cannot resume the estimate in {path}: {why}; learning afresh from '
+                + (f'the {got[0]} resumed samples' if got is not None else 'no samples')
+                + ' (the file is replaced at the next solve)')
+            return
         self._margin = float(est.margin) if est.margin > 0 else 1.0
         got = self._restore()
         if got is not None:
@@ -545,9 +571,13 @@ class EstimatorNode(Node):
             common.logger(self).info('stopping: waiting for the solve under way')
         self._worker.join(timeout=120.0)
         if self._worker.is_alive():
-            common.logger(self).warning('the solve did not end within 120 s: stopping without it')
+            common.logger(self).error('the solve did not end within 120 s: stopping without it '
+                                      'and without writing the samples since the last solve')
+            self.exit_code = 1
             return
         self.final_write()
+        unlock_state(self.cfg.estimate_file, self._lock_fd)
+        self._lock_fd = None
 
     def final_write(self) -> None:
         """
@@ -565,18 +595,148 @@ class EstimatorNode(Node):
         if not self.cfg.estimate_file:
             return
         snap = self.core.snapshot()
+        if not snap and self.latest is None and not self.samples_log.path.exists():
+            log.info('stopped: no samples to write')
+            return
         try:
             self.samples_log.write(snap)
             if self.latest is not None:
                 self.latest.save(self.cfg.estimate_file)
         except OSError as exc:
-            log.error(f'stopping: cannot write {self.cfg.estimate_file}: {exc}')
+            log.error(f'stopping: cannot write {self.cfg.estimate_file}: {exc}; the samples '
+                      'since the last solve are lost')
+            self.exit_code = 1
             return
         n = sum(s.record.N for s in snap)
         log.info(f'stopped: {n} samples written to {self.samples_log.path}'
                  + (f', the estimate from {self.last_solve.get("samples", 0)} samples to '
                     f'{self.cfg.estimate_file}' if self.latest is not None else
                     ' (no estimate yet)'))
+
+
+def check_state_files(estimate_file: str) -> None:
+    """
+    Check at start that the estimate and samples files can be written; raise UsageError if not.
+
+    The folder is made if missing, then a probe file is created in it and removed (write
+    permission alone does not tell a read-only file system); an estimate or samples path that
+    names a folder or a special file is refused.
+    """
+    est = Path(estimate_file)
+    fix = 'make it writable or set estimate_file to another path (\'\' for no file)'
+    for up in (est.parent, *est.parent.parents):
+        if up.exists():
+            if not up.is_dir():
+                raise UsageError(f'estimate_file {estimate_file!r}: {str(up)!r} is a file, not '
+                                 "a folder; set estimate_file to another path ('' for no file)")
+            break
+    try:
+        est.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f'estimate_file {estimate_file!r}: cannot make its folder '
+                         f'{str(est.parent)!r} ({exc.strerror or exc}); {fix}') from None
+    for p in (est, log_path(est)):
+        if p.exists() and not p.is_file():
+            raise UsageError(f'estimate_file {estimate_file!r}: {str(p)!r} is not a regular '
+                             "file (a folder or a special file); set estimate_file to another "
+                             "path ('' for no file)")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f'.{est.name}.', suffix='.probe', dir=est.parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UsageError(f'estimate_file {estimate_file!r}: cannot write in its folder '
+                         f'{str(est.parent)!r} ({exc.strerror or exc}); {fix}') from None
+
+
+def lock_path(estimate_file: str | Path) -> Path:
+    """Return the lock file of an estimate file's state (``est.json`` -> ``est.json.lock``)."""
+    p = Path(estimate_file)
+    return p.with_name(p.name + '.lock')
+
+
+def lock_state(estimate_file: str) -> tuple[int, str]:
+    """
+    Take the state's lock (a file holding the pid, locked while the node runs).
+
+    Returns the lock's file descriptor and, when the file named an estimator that is gone
+    (a stale lock, taken over), its pid; raises UsageError while another process holds it.
+    """
+    path = lock_path(estimate_file)
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise UsageError(f'cannot open the lock file {str(path)!r} ({exc.strerror or exc})'
+                             ) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = _read_pid(fd)
+            os.close(fd)
+            raise UsageError(f'another estimator{f" (pid {holder})" if holder else ""} uses '
+                             f'{estimate_file!r} (its lock {str(path)!r} is held): stop it, or '
+                             'give this one another estimate_file') from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except OSError:
+            same = False
+        if same:
+            break
+        os.close(fd)   # the holder removed the file as it stopped: lock the new one
+    stale = _read_pid(fd)
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f'{os.getpid()}\n'.encode(), 0)
+    return fd, (f'pid {stale}' if stale and stale != str(os.getpid()) else '')
+
+
+def _read_pid(fd: int) -> str:
+    try:
+        text = os.pread(fd, 32, 0).decode('ascii', 'replace').strip()
+    except OSError:
+        return ''
+    return text if text.isdigit() else ''
+
+
+def unlock_state(estimate_file: str, fd: int | None) -> None:
+    """Remove the lock file and release the lock (at a clean stop)."""
+    if fd is None:
+        return
+    with contextlib.suppress(OSError):
+        os.unlink(lock_path(estimate_file))
+    os.close(fd)
+
+
+def rotate_state(estimate_file: str) -> list[tuple[Path, Path]]:
+    """
+    Keep a previous run's files when the node starts afresh (``resume`` false).
+
+    The estimate, its samples file and an offline ``.samples.npz`` beside it are renamed to the
+    first free numbered backup, ``<name>~N.json`` with ``<name>~N.samples.bin`` (a pair
+    ``resume`` can start from). Returns the (old, new) paths renamed.
+    """
+    est = Path(estimate_file)
+    files = [p for p in (est, log_path(est), samples_path(est)) if p.exists()]
+    if not files:
+        return []
+    n = 1
+    while True:
+        backup = est.with_name(f'{est.stem}~{n}{est.suffix}')
+        targets = (backup, log_path(backup), samples_path(backup))
+        if not any(t.exists() for t in targets):
+            break
+        n += 1
+    pairs = []
+    for old, new in zip((est, log_path(est), samples_path(est)), targets):
+        if old.exists():
+            try:
+                os.replace(old, new)
+            except OSError as exc:
+                raise UsageError(f'resume is false but the previous {str(old)!r} cannot be '
+                                 f'kept as {new.name!r} ({exc.strerror or exc}); move it away '
+                                 'or set resume to true') from None
+            pairs.append((old, new))
+    return pairs
 
 
 def _trimmer():
@@ -601,6 +761,41 @@ def release_memory() -> None:
     """
     if _TRIM is not None:
         _TRIM(0)
+
+
+def first_non_finite(value: Any, where: str = '') -> tuple[str, float] | None:
+    """Return the path and value of the first non-finite number in a JSON-like value."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else (where, value)
+    if isinstance(value, dict):
+        items = ((f'{where}.{k}' if where else str(k), v) for k, v in value.items())
+    elif isinstance(value, (list, tuple)):
+        items = ((f'{where}[{i}]', v) for i, v in enumerate(value))
+    else:
+        return None
+    for key, v in items:
+        bad = first_non_finite(v, key)
+        if bad is not None:
+            return bad
+    return None
+
+
+def resume_refusal(est: Estimate) -> str | None:
+    """
+    Return why a resumed estimate cannot be the node's estimate in force (None: it can).
+
+    Every number it carries must be finite (the node publishes it as JSON, which has no NaN or
+    infinity, and a solve writes none), and its correction must leave the model stable (the
+    next solve starts from it).
+    """
+    bad = first_non_finite(est.to_dict())
+    if bad is not None:
+        return f'{bad[0]} = {bad[1]} is not a finite number'
+    try:
+        corrected_model(est.model, np.asarray(est.corrections, dtype=float))
+    except ModelerrError as exc:
+        return str(exc)
+    return None
 
 
 def learned_in(snap) -> int:
