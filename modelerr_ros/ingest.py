@@ -70,7 +70,7 @@ class TopicRouter:
         Feed one message of ``topic``: every signal on it, stamped by its header.
 
         A type without a header is stamped by ``receive_ns``. A zero header stamp (never set)
-        is rejected as ``no_stamp``, as is a header-less message without a receive time.
+        or a negative one is rejected as ``no_stamp``, as is a header-less message without a receive time.
         """
         sigs = self.topics.get(topic)
         if not sigs:
@@ -78,7 +78,7 @@ class TopicRouter:
         stamp = stamp_ns(msg)
         if stamp is None:
             stamp = receive_ns
-        if not stamp:   # a zero header stamp, or no stamp at all
+        if not stamp or stamp < 0:   # a zero (never set) or negative stamp, or none at all
             self.sampler.reject('no_stamp')
             return []
         out: list[Sample] = []
@@ -131,7 +131,7 @@ class ValueLog:
             stamp = stamp_of(msg)
             if stamp is None:
                 stamp = receive_ns
-            if not stamp:   # a zero header stamp, or no stamp at all
+            if not stamp or stamp < 0:   # a zero or negative stamp, or none at all
                 counts['no_stamp'] += 1
                 return
             for idx, value in funcs:

@@ -209,6 +209,25 @@ def test_router_unstamped_type_uses_receive_time_and_zero_stamp_is_rejected(smal
     assert router.sampler.counts['no_stamp'] == 1
 
 
+@pytest.mark.parametrize('sec, nanosec', [(-1, 0), (-30, 500_000_000), (-(1 << 31), 0)],
+                         ids=['minus-1s', 'minus-29.5s', 'int32-min'])
+def test_router_rejects_a_negative_stamp_like_a_zero_one(small_model, sec, nanosec):
+    from geometry_msgs.msg import PointStamped
+    specs = [Signal('u1', '/u', 'geometry_msgs/msg/PointStamped', 'point.x'),
+             Signal('u2', '/u', 'geometry_msgs/msg/PointStamped', 'point.y'),
+             Signal('y1', '/y', 'geometry_msgs/msg/PointStamped', 'point.x'),
+             Signal('y2', '/y', 'geometry_msgs/msg/PointStamped', 'point.y')]
+    router = _router(small_model, specs)
+    collector = router.collector()
+    p = PointStamped()
+    p.header.stamp.sec, p.header.stamp.nanosec = sec, nanosec
+    assert router.feed('/u', p) == []
+    collector.feeders['/u'](p)
+    # counted, and the sampler never saw it (no signal has a latest stamp)
+    assert router.sampler.counts['no_stamp'] == 1 and collector.counts['no_stamp'] == 1
+    assert router.sampler.accepted == 0 and collector.stamp == []
+
+
 @pytest.mark.parametrize('specs_fn, match', [
     (lambda: F16_SIGNALS[:3], r'do not match the model'),
     (lambda: F16_SIGNALS[:3] + [Signal('alpha', '/imu', 'geometry_msgs/msg/Vector3Stamped',

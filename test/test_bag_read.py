@@ -132,6 +132,7 @@ def test_bag_read_equals_the_reference_reader(tmp_path, monkeypatch, kind, mode)
         assert counts['time_reset'] == 1
     if kind == 'late':
         assert counts['late'] == 1
-    # a late value is left to the message-by-message sampler, everything else is vectorised
-    assert streamed == ([1] if kind == 'late' else [])
+    # a late value, or one far back in time (a restart), is left to the message-by-message
+    # sampler, everything else is vectorised
+    assert streamed == ([1] if kind in ('late', 'restart') else [])
     assert report.messages == len(msgs)

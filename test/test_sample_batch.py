@@ -126,10 +126,11 @@ SETTINGS = {
 }
 # streams the vectorised path must take (not only hand over)
 VECTORISED = ('grid', 'jitter', 'drops', 'nan', 'late_start', 'early_outputs', 'lag',
-              'output_gap', 'gaps', 'duplicate', 'swapped', 'reset')
-# what the vectorised path hands over to the streaming sampler
-HANDED_OVER = ('late',)
-KINDS = VECTORISED + ('late', 'messy')
+              'output_gap', 'gaps', 'duplicate', 'swapped')
+# what the vectorised path hands over to the streaming sampler (a value far back in time: a
+# stray or a time reset, told apart by the messages held after it)
+HANDED_OVER = ('late', 'time_reset', 'out_of_order')
+KINDS = VECTORISED + ('late', 'messy', 'reset')
 
 
 @pytest.mark.parametrize('mode', list(SETTINGS), ids=list(SETTINGS))

@@ -204,3 +204,73 @@ def test_random_streams_terminate_and_stay_on_the_grid():
 def test_bad_settings(kwargs, match):
     with pytest.raises(DataError, match=match):
         SamplerSettings(**kwargs).resolved()
+
+
+def stray(events, at, sig, back_s):
+    """Insert, after event ``at``, one message of ``sig`` stamped ``back_s`` before it."""
+    stamp = events[at][1] - int(back_s * NS)
+    return events[:at + 1] + [(sig, stamp, -1.0)] + events[at + 1:]
+
+
+@pytest.mark.parametrize('sig, back_s', [
+    (0, 30.0),          # the input, 30 s in the past
+    (1, 30.0),          # an output
+    (0, 1000.0),        # before the first record's origin (the stamp is near 0)
+    (0, 2.0),           # just over max_gap
+], ids=['input-30s', 'output-30s', 'input-near-zero', 'input-just-over-gap'])
+def test_one_stale_message_is_a_counted_rejection_not_a_restart(sig, back_s):
+    clean = feed(Sampler(SamplerSettings(dt=DT, max_gap=1.0), 1, 2), grid_events(40))
+    s = Sampler(SamplerSettings(dt=DT, max_gap=1.0), 1, 2)
+    out = feed(s, stray(grid_events(40), 60, sig, back_s))
+    assert s.counts['time_reset'] == 0
+    assert s.counts['out_of_order'] == 1
+    # the record goes on: the same samples as without the stray, one record
+    assert [x.record for x in out] == [0] * 40
+    np.testing.assert_array_equal([x.u for x in out], [x.u for x in clean])
+    np.testing.assert_array_equal([x.y for x in out], [x.y for x in clean])
+
+
+def test_stale_messages_each_counted_the_record_kept():
+    events = grid_events(60)
+    for at in (150, 100, 50):          # three strays, on each signal, far apart
+        events = stray(events, at, (at // 50) % 3, 30.0)
+    s = Sampler(SamplerSettings(dt=DT, max_gap=1.0), 1, 2)
+    out = feed(s, events)
+    assert (s.counts['time_reset'], s.counts['out_of_order']) == (0, 3)
+    assert len(out) == 60 and {x.record for x in out} == {0}
+
+
+def test_a_stray_held_to_the_end_is_counted_at_the_flush():
+    s = Sampler(SamplerSettings(dt=DT, max_gap=1.0), 1, 2)
+    events = grid_events(20)
+    out = feed(s, events + [(0, events[-1][1] - 30 * NS, -1.0)])
+    out += s.flush()
+    assert (s.counts['time_reset'], s.counts['out_of_order']) == (0, 1)
+    assert len(out) == 20
+
+
+@pytest.mark.parametrize('r, order', [(1, 'inputs_first'), (1, 'outputs_first'),
+                                      (2, 'inputs_first')],
+                         ids=['r1', 'r1-outputs-first', 'r2'])
+def test_a_sustained_jump_back_is_a_time_reset_that_loses_no_message(r, order):
+    """The same data again (a replay restarted): a fresh start, and its first sample kept."""
+    s = Sampler(SamplerSettings(dt=DT, max_gap=1.0), r, 2)
+    again = grid_events(20, r=r, order=order)
+    out = feed(s, grid_events(20, r=r, order=order) + again)
+    out += s.flush()
+    assert s.counts['time_reset'] == 1 and s.counts['out_of_order'] == 0
+    second = [x for x in out if x.record == 1]
+    assert len(second) == 20 and second[0].index == 0 and second[0].stamp_ns == BASE
+    np.testing.assert_array_equal([x.u[0] for x in second], 10.0 * np.arange(20))
+
+
+def test_one_signal_held_back_for_wait_is_a_time_reset():
+    """Only an output goes back (its clock was reset): after ``wait`` of its stamps, a reset."""
+    s = Sampler(SamplerSettings(dt=DT, max_gap=1.0, wait=2.0), 1, 1)
+    feed(s, grid_events(40, m=1))
+    back = BASE - 100 * NS
+    for k in range(10):                 # 1.8 s of the output's stamps: still held
+        s.add(1, back + k * STEP, 0.0)
+    assert s.counts['time_reset'] == 0
+    s.add(1, back + 10 * STEP, 0.0)     # 2.0 s: sustained
+    assert s.counts['time_reset'] == 1

@@ -40,9 +40,16 @@ Rules
   after the gap, from the model's initial state.
 * **Rejected messages** (dropped, counted by reason): ``non_finite`` value; ``duplicate`` stamp
   (equal to that signal's previous stamp); ``out_of_order`` (older than that signal's previous
-  stamp); ``late`` (at or before an instant already produced). A stamp more than ``max_gap``
-  *before* that signal's previous stamp means time went backwards (a replay restarted, the
-  clock was reset): every record is closed and the sampler starts afresh (``time_reset``).
+  stamp); ``late`` (at or before an instant already produced).
+* **Time going backwards.** A stamp more than ``max_gap`` *before* that signal's previous
+  stamp is held aside, not used: one stray message (a stale stamp from a buffer, a clock
+  glitch) must not end a flight's record. Time went backwards (a replay restarted, the clock
+  was reset) only on sustained evidence: every input has delivered at least two such
+  messages, each later than the one before, or one signal's held messages span ``wait`` of
+  stamp time. Then every record is closed, the sampler starts afresh (``time_reset``) and
+  the held messages are taken in the order they came. A message of that signal back on its
+  old time line instead shows the held ones were strays: they are dropped and counted
+  ``out_of_order`` (as are any still held at the end of the data).
 """
 
 from __future__ import annotations
@@ -183,6 +190,10 @@ class Sampler:
     # ------------------------------------------------------------------ state
     def _reset_all(self) -> None:
         self._sig = [_Signal() for _ in range(self.r + self.m)]
+        # messages more than max_gap before their signal's latest, per signal, held until
+        # they prove a time reset or strays
+        self._back: list[list[tuple[int, float, int]]] = [[] for _ in self._sig]
+        self._arrivals = 0
         self._origin: int | None = None
         self._k = 0
         self._last_done: int | None = None   # last instant produced (or given up)
@@ -212,18 +223,26 @@ class Sampler:
         if not math.isfinite(v):
             self.counts['non_finite'] += 1
             return []
+        back = self._back[signal]
+        if sig.latest is not None and sig.latest - stamp > self.gap_ns:
+            # far back in time: a stray, or the start of a new time line
+            if back and stamp <= back[-1][0]:
+                self.counts['out_of_order'] += 1     # out of order on the new time line
+                return []
+            self._arrivals += 1
+            back.append((stamp, v, self._arrivals))
+            return self._time_reset() if self._went_back() else []
+        if back:
+            # back on the old time line: the held messages were strays
+            self.counts['out_of_order'] += len(back)
+            back.clear()
         if sig.latest is not None:
             if stamp == sig.latest:
                 self.counts['duplicate'] += 1
                 return []
             if stamp < sig.latest:
-                if sig.latest - stamp > self.gap_ns:
-                    self.counts['time_reset'] += 1
-                    self._reset_all()
-                    sig = self._sig[signal]
-                else:
-                    self.counts['out_of_order'] += 1
-                    return []
+                self.counts['out_of_order'] += 1
+                return []
         if self._last_done is not None and stamp <= self._last_done:
             self.counts['late'] += 1
             return []
@@ -234,7 +253,26 @@ class Sampler:
 
     def flush(self) -> list[Sample]:
         """Produce, at the end of the data, every instant the data still determines."""
+        for back in self._back:    # held back to the end without proving a time reset
+            self.counts['out_of_order'] += len(back)
+            back.clear()
         return self._advance(force_end=True)
+
+    def _went_back(self) -> bool:
+        """Tell whether the held messages prove that time went backwards."""
+        if all(len(b) >= 2 for b in self._back[:self.r]):
+            return True
+        return any(b and b[-1][0] - b[0][0] >= self.wait_ns for b in self._back)
+
+    def _time_reset(self) -> list[Sample]:
+        """Start afresh and take the held messages in the order they came."""
+        held = sorted(((a, i, t, v) for i, b in enumerate(self._back) for t, v, a in b))
+        self.counts['time_reset'] += 1
+        self._reset_all()
+        out: list[Sample] = []
+        for _, i, t, v in held:
+            out.extend(self.add(i, t, v))
+        return out
 
     # ------------------------------------------------------------------ grid
     def _start(self) -> bool:
@@ -439,10 +477,9 @@ def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np
     Sample with array operations; return None when the data leave the case it covers.
 
     It follows :class:`Sampler` step by step: the values it rejects without a change of state
-    (non-finite) are counted and dropped; a time reset (a value more than ``max_gap`` before
-    its signal's latest) starts the sampler afresh, so the values are cut there into pieces
-    sampled on their own (:func:`_sample_piece`), each but the last without its flush.
-    Late values are left to the streaming sampler.
+    (non-finite) are counted and dropped. A value more than ``max_gap`` before its signal's
+    latest (a stray or a time reset, told apart only by the values held after it) and late
+    values are left to the streaming sampler.
     """
     S = r + m
     gap = int(round(st.max_gap * 1e9))
@@ -453,6 +490,10 @@ def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np
         sig, stamp, value = sig[finite], stamp[finite], value[finite]
     A = sig.size
     if A == 0 or sig.min() < 0 or sig.max() >= S:
+        return None
+    if _time_reset(sig, stamp, S, gap) < A:
+        # a value far back in time: a stray or a time reset, which only the held messages
+        # that follow tell apart (the streaming sampler's rule)
         return None
     grids, us, ys, recs, times = [], [], [], [], []
     live = base = 0
