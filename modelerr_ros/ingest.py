@@ -70,7 +70,8 @@ class TopicRouter:
         Feed one message of ``topic``: every signal on it, stamped by its header.
 
         A type without a header is stamped by ``receive_ns``. A zero header stamp (never set)
-        or a negative one is rejected as ``no_stamp``, as is a header-less message without a receive time.
+        or a negative one is rejected as ``no_stamp``, as is a header-less message without a
+        receive time.
         """
         sigs = self.topics.get(topic)
         if not sigs:

@@ -44,7 +44,7 @@ def domain():
 
 @pytest.fixture(scope='module')
 def flights(tmp_path_factory):
-    """A 150 s flight's estimate and its samples (``a.json``, ``a.samples.npz``)."""
+    """Write a 150 s flight, its estimate and its samples (``a.json``, ``a.samples.npz``)."""
     d = tmp_path_factory.mktemp('state_flights')
     modelerr('simulate', 'f16', '-o', str(d / 'a.csv'), '--duration', '150', '--seed', '51',
              cwd=d)
@@ -209,7 +209,7 @@ def test_a_second_estimator_on_one_state_folder_is_refused(tmp_path, domain):
         assert code == 2, log
         assert log.strip().splitlines() == [
             f"error: another estimator (pid {first.p.pid}) uses '{est}' (its lock '{lock}' is "
-            "held): stop it, or give this one another estimate_file"]
+            'held): stop it, or give this one another estimate_file']
     finally:
         code, log = stopped(first)
     assert code == 0, log

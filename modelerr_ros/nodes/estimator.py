@@ -623,7 +623,7 @@ def check_state_files(estimate_file: str) -> None:
     names a folder or a special file is refused.
     """
     est = Path(estimate_file)
-    fix = 'make it writable or set estimate_file to another path (\'\' for no file)'
+    fix = "make it writable or set estimate_file to another path ('' for no file)"
     for up in (est.parent, *est.parent.parents):
         if up.exists():
             if not up.is_dir():
@@ -638,7 +638,7 @@ def check_state_files(estimate_file: str) -> None:
     for p in (est, log_path(est)):
         if p.exists() and not p.is_file():
             raise UsageError(f'estimate_file {estimate_file!r}: {str(p)!r} is not a regular '
-                             "file (a folder or a special file); set estimate_file to another "
+                             'file (a folder or a special file); set estimate_file to another '
                              "path ('' for no file)")
     try:
         fd, probe = tempfile.mkstemp(prefix=f'.{est.name}.', suffix='.probe', dir=est.parent)
