@@ -474,6 +474,56 @@ def test_nan_and_inf_in_every_field_kind_are_rejected_and_counted(tmp_path, flig
     assert_clean(rmi)
 
 
+def test_one_stale_or_negative_stamp_neither_resets_nor_blinds(tmp_path, flights, domain,
+                                                                listener):
+    """
+    One message per topic stamped 30 s in the past, and one with a negative stamp, mid-flight.
+
+    Each is a counted rejection; the record goes on in both nodes (no time reset, no new
+    record, so no warm-up that would leave the RMI node without intervals).
+    """
+    import copy
+
+    listener.msgs['/diagnostics'].clear()
+    feeder = Feeder(listener, flights / 'c.csv')
+    est, rmi = start_pair(tmp_path, 'stale', domain, flights, {},
+                          {'estimate_file': str(flights / 'abc.json')})
+    try:
+        feeder.wait_matched(2)
+        feeder.play(0, 100, pace=('estimator', 'rmi_monitor'))
+        at = int((1000 + 70) * 1e9)
+        stale = [(t, m) for stamp, t, m in feeder.messages if stamp == at]
+        negative = []
+        for topic, msg in stale:
+            neg = copy.deepcopy(msg)
+            neg.header.stamp.sec, neg.header.stamp.nanosec = -5, 0
+            negative.append((topic, neg))
+        assert len(stale) == len(feeder.pubs) == 4
+        for topic, msg in stale + negative:
+            feeder.pubs[topic].publish(msg)
+        feeder.sent += len(stale) + len(negative)
+        feeder.play(100, 200, pace=('estimator', 'rmi_monitor'))
+        for node in ('estimator', 'rmi_monitor'):
+            wait_received(listener, node, feeder)
+            st = status(listener, node)
+            assert int(st['rejected_out_of_order']) == len(stale), st
+            assert int(st['rejected_no_stamp']) == len(negative), st
+            assert (int(st['time_reset']), int(st['record_reset'])) == (0, 0), st
+        # intervals for every sample after the strays (none missing, no new warm-up)
+        from msg_adapters.fields import stamp_ns as stamp_of
+        wait_interval(listener, feeder.last_stamp(200) - int(2 * DT * 1e9))
+        lo, hi = int((1000 + 100) * 1e9), int((1000 + 130) * 1e9)
+        after = {stamp_of(m) for m in listener.get('/modelerr/intervals')
+                 if lo <= stamp_of(m) < hi}
+        assert len(after) == int(round(30 / DT)), len(after)
+        assert status(listener, 'rmi_monitor')['alarm_episodes'] == '0'
+    finally:
+        est.stop()
+        rmi.stop()
+    assert_clean(est)
+    assert_clean(rmi)
+
+
 def _rogue(d, kind):
     d = json.loads(json.dumps(d))
     if kind == 'nan_noise':
