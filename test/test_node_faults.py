@@ -475,7 +475,7 @@ def test_nan_and_inf_in_every_field_kind_are_rejected_and_counted(tmp_path, flig
 
 
 def test_one_stale_or_negative_stamp_neither_resets_nor_blinds(tmp_path, flights, domain,
-                                                                listener):
+                                                               listener):
     """
     One message per topic stamped 30 s in the past, and one with a negative stamp, mid-flight.
 
