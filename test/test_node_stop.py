@@ -308,6 +308,8 @@ common.STOP_CLOSE_S = 1.0
 class Hung(Node):
     def __init__(self):
         super().__init__('hung_close')
+        if sys.argv[1:] == ['keeps-files']:
+            self.exit_code = 0      # a node with files to write (as the estimator)
         self.create_timer(0.05, lambda: print('spinning', flush=True))
 
     def close(self):
@@ -318,14 +320,16 @@ sys.exit(common.run(Hung))
 """
 
 
-def test_a_stop_that_hangs_is_ended_with_the_stacks(tmp_path, domain):
+@pytest.mark.parametrize('kind, code', [('plain', 0), ('keeps-files', 1)],
+                         ids=['no-files-exit-0', 'files-unwritten-exit-1'])
+def test_a_stop_that_hangs_is_ended_with_the_stacks(tmp_path, domain, kind, code):
     import os
     import signal
     import subprocess
     import sys
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
-    p = subprocess.Popen([sys.executable, '-c', HUNG_CLOSE], stdout=subprocess.PIPE,
+    p = subprocess.Popen([sys.executable, '-c', HUNG_CLOSE, kind], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert p.stdout.readline().strip() == 'spinning'   # the node is up and spinning
@@ -334,7 +338,8 @@ def test_a_stop_that_hangs_is_ended_with_the_stacks(tmp_path, domain):
         out, err = p.communicate(timeout=30)
     finally:
         p.kill()
-    assert p.returncode == 0, err
+    assert p.returncode == code, err
     assert time.monotonic() - t0 < 15.0
     assert 'warning: stop: the node did not close within 1 s of the signal' in err
+    assert ('may not be written' in err) == bool(code), err
     assert 'in close' in err and 'Traceback' not in err    # where it hung, not an exception

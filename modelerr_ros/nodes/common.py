@@ -661,15 +661,18 @@ STOP_CLOSE_S = 150.0
 STOP_TEARDOWN_S = 10.0
 
 
-def _stop_watchdog(rfd: int, phases: dict[str, threading.Event]) -> None:
+def _stop_watchdog(rfd: int, phases: dict[str, threading.Event], outcome: dict[str, int]
+                   ) -> None:
     """
     End the process when a stop does not finish (a thread of its own).
 
     Woken by the signal itself (the interpreter's wakeup fd, written by its C-level handler,
     so even when the main thread is stuck in C code). A teardown that hangs (seen once in many
     stops: the DDS layer destroying entities while a peer leaves at the same moment) is ended
-    with a warning and every thread's stack on stderr, exit code 0: the node's own files were
-    written by then (or it was stuck before it could write them, which the message says).
+    with a warning and every thread's stack on stderr. The exit code is the node's own once
+    its close has finished (``outcome['code']``: 0, or 1 when it could not write what it
+    held); a node that keeps files (``outcome['writes']``) stuck before its close finished
+    exits 1, since what it held may not be written; any other node exits 0.
     """
     try:
         os.read(rfd, 1)
@@ -682,22 +685,32 @@ def _stop_watchdog(rfd: int, phases: dict[str, threading.Event]) -> None:
             if phases['done'].is_set():
                 return
             import faulthandler
+            closed = phases['closed'].is_set()
+            code = outcome.get('code', 0) if closed else (1 if outcome.get('writes') else 0)
+            lost = ('' if closed or not code else
+                    '; what the node held since its last write may not be written')
             sys.stderr.write(f'warning: stop: {what} within {wait:g} s of the signal; exiting '
-                             'without it (where each thread was, most recent call first):\n')
+                             f'without it{lost} (where each thread was, most recent call '
+                             'first):\n')
             faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
             sys.stderr.flush()
-            os._exit(0)
+            os._exit(code)
 
 
-def _arm_stop_watchdog() -> dict[str, threading.Event]:
-    """Start :func:`_stop_watchdog` on the interpreter's signal wakeup fd; return its phases."""
+def _arm_stop_watchdog() -> tuple[dict[str, threading.Event], dict[str, int]]:
+    """
+    Start :func:`_stop_watchdog` on the interpreter's signal wakeup fd.
+
+    Returns its phases and the outcome it exits with (filled in by :func:`run`).
+    """
     phases = {k: threading.Event() for k in ('closing', 'closed', 'done')}
+    outcome: dict[str, int] = {'code': 0, 'writes': 0}
     rfd, wfd = os.pipe()
     os.set_blocking(wfd, False)
     signal.set_wakeup_fd(wfd)
-    threading.Thread(target=_stop_watchdog, args=(rfd, phases), daemon=True,
+    threading.Thread(target=_stop_watchdog, args=(rfd, phases, outcome), daemon=True,
                      name='stop-watchdog').start()
-    return phases
+    return phases, outcome
 
 
 def run(node_factory: Callable[[], Node], args=None,
@@ -732,7 +745,7 @@ def run(node_factory: Callable[[], Node], args=None,
 
     signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
-    phases = _arm_stop_watchdog()
+    phases, outcome = _arm_stop_watchdog()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - rcl's own argument errors (RCLError)
@@ -744,6 +757,8 @@ def run(node_factory: Callable[[], Node], args=None,
     code = 0
     try:
         node = node_factory()
+        # a node that keeps files says how its stop went (``exit_code``)
+        outcome['writes'] = int(hasattr(node, 'exit_code'))
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok() and not stop:
@@ -768,6 +783,7 @@ def run(node_factory: Callable[[], Node], args=None,
                 close()
             # a node that could not write what it held at the stop says so (e.g. 1)
             code = int(getattr(node, 'exit_code', 0) or 0)
+            outcome['code'] = code
             phases['closed'].set()
             if executor is not None:
                 executor.shutdown(timeout_sec=1.0)
