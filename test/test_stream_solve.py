@@ -330,3 +330,28 @@ def test_a_record_that_is_only_its_warm_up_gives_no_rows_and_no_error(f16_flight
     assert [r.name for r in got.records] == ['first']
     # the same single record: the batch's own iterations (rounding only)
     np.testing.assert_allclose(got.tolerances, ref.tolerances, rtol=1e-9, atol=1e-14)
+
+
+@pytest.mark.parametrize('length', [3, 13, 200], ids=['3-samples', '13-samples', '200-samples'])
+def test_short_records_hold_only_their_samples(length):
+    """
+    Many short records (a burst that overflowed the queues) cost what they hold.
+
+    A closed record's arrays are trimmed to its samples: time, inputs and outputs, 8 bytes
+    each (a fixed preallocation per record had made each one cost tens of kilobytes).
+    """
+    from modelerr_ros.core.stream import StreamingEstimator
+    from modelerr_ros.examples.f16 import f16_model
+
+    model = f16_model()
+    core = StreamingEstimator(model)
+    rng = np.random.default_rng(7)
+    records = 300
+    for k in range(records):
+        core.new_record(f'r{k}')
+        for i in range(length):
+            core.ingest(i * model.dt, rng.normal(size=model.r), rng.normal(size=model.m))
+    core.new_record()          # closes the last one
+    row = 8 * (1 + model.r + model.m)
+    assert core.nbytes == records * length * row
+    assert core.samples == records * length

@@ -73,7 +73,8 @@ GROWTH = 1.5              # capacity factor of the sample arrays when full
 class _Grow:
     """Append-only float64 array, grown geometrically; views handed out stay valid."""
 
-    def __init__(self, shape: tuple[int, ...], capacity: int = 1024) -> None:
+    def __init__(self, shape: tuple[int, ...], capacity: int = 64) -> None:
+        # small at first: a burst that overflows the queues leaves many short records
         self.data = np.empty((capacity,) + shape)
         self.size = 0
 
@@ -85,6 +86,11 @@ class _Grow:
             self.data = new
         self.data[self.size] = row
         self.size += 1
+
+    def trim(self) -> None:
+        """Give back the capacity past the rows held (views handed out stay valid)."""
+        if self.data.shape[0] > self.size:
+            self.data = self.data[:self.size].copy()
 
     def assign(self, arr: np.ndarray) -> None:
         self.data = np.array(arr, dtype=float)
@@ -159,6 +165,11 @@ class _RecordStore:
         rec = Record(time=self.t.view(n), u=self.u.view(n), y=self.y.view(n), name=self.name)
         return RecordRows(rec, self.x0, self.warmup, self.key, model, window, gain)
 
+    def close(self) -> None:
+        """Trim the arrays to the samples held: a closed record takes no more."""
+        for g in (self.t, self.u, self.y):
+            g.trim()
+
     @property
     def nbytes(self) -> int:
         return self.t.nbytes + self.u.nbytes + self.y.nbytes
@@ -227,6 +238,8 @@ class StreamingEstimator:
         if warmup is not None and not (isinstance(warmup, (int, np.integer)) and warmup >= 0):
             raise DataError(f'warm-up of {warmup!r} samples: need a whole number >= 0')
         with self._lock:
+            if self._current is not None:
+                self._current.close()
             self._current = None
             self._pending = (name, x0)
             self._pending_warmup = None if warmup is None else int(warmup)
