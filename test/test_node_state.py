@@ -119,8 +119,10 @@ def test_resume_refuses_an_estimate_with_a_bad_value_and_keeps_the_samples(
     n = read_csv(flights / 'a.csv', f16_model()).N
     proc = start_node('estimator', tmp_path, 'est', domain, list(EST_CFG),
                       {'estimate_file': str(est), 'resume': 'true'})
-    wait_log(proc, READY)
-    code, log = stopped(proc)
+    try:
+        wait_log(proc, READY)
+    finally:
+        code, log = stopped(proc)
     assert code == 0, log
     no_traceback(log)
     refused = [line for line in log.splitlines() if 'cannot resume the estimate' in line]
@@ -156,11 +158,13 @@ def test_a_stop_that_cannot_write_exits_non_zero(tmp_path, flights, domain):
     est = state(flights, folder)
     proc = start_node('estimator', tmp_path, 'est', domain, list(EST_CFG),
                       {'estimate_file': str(est), 'resume': 'true'})
-    wait_log(proc, READY)
-    # the folder goes away under the node, a file in its place: nothing can be written there
-    folder.rename(tmp_path / 'moved')
-    folder.write_text('not a folder')
-    code, log = stopped(proc)
+    try:
+        wait_log(proc, READY)
+        # the folder goes away under the node, a file in its place: nothing can be written
+        folder.rename(tmp_path / 'moved')
+        folder.write_text('not a folder')
+    finally:
+        code, log = stopped(proc)
     no_traceback(log)
     assert code == 1, log
     assert 'stopping: cannot write' in log and 'are lost' in log, log
@@ -174,20 +178,24 @@ def test_a_start_without_resume_keeps_the_previous_files(tmp_path, flights, doma
     before = {p.name: p.read_bytes() for p in (est, samples_path(est))}
     proc = start_node('estimator', tmp_path, 'est', domain, list(EST_CFG),
                       {'estimate_file': str(est), 'resume': 'false'})
-    log = wait_log(proc, READY)
+    try:
+        wait_log(proc, READY)
+    finally:
+        code, log = stopped(proc)
+    assert code == 0, log
     assert not est.exists() and not samples_path(est).exists()
     kept = {'e.json': est.with_name('e~2.json'), 'e.samples.npz': est.with_name('e~2.samples.npz')}
     for name, path in kept.items():
         assert path.read_bytes() == before[name]
         assert f'the previous {name} is kept as {path.name}' in log, log
     assert (tmp_path / 'state' / 'e~1.json').read_text() == 'an older backup'
-    code, log = stopped(proc)
-    assert code == 0, log
     # the backup is a pair a node can resume from
     proc = start_node('estimator', tmp_path, 'est2', domain, list(EST_CFG),
                       {'estimate_file': str(kept['e.json']), 'resume': 'true'})
-    log = wait_log(proc, READY)
-    code, log = stopped(proc)
+    try:
+        wait_log(proc, READY)
+    finally:
+        code, log = stopped(proc)
     assert code == 0 and 'resumed from' in log, log
 
 
@@ -225,9 +233,11 @@ def test_a_stale_lock_is_taken_over(tmp_path, domain):
     est.with_name('e.json.lock').write_text(f'{pid}\n')
     proc = start_node('estimator', tmp_path, 'est', domain, list(EST_CFG),
                       {'estimate_file': str(est)})
-    log = wait_log(proc, READY)
-    assert f'took over the lock of a stopped estimator (pid {pid})' in log, log
-    assert est.with_name('e.json.lock').read_text().strip() == str(proc.p.pid)
-    assert os.getpid() != pid
-    code, log = stopped(proc)
+    try:
+        wait_log(proc, READY)
+        holder = est.with_name('e.json.lock').read_text().strip()
+    finally:
+        code, log = stopped(proc)
     assert code == 0, log
+    assert f'took over the lock of a stopped estimator (pid {pid})' in log, log
+    assert holder == str(proc.p.pid) and os.getpid() != pid
