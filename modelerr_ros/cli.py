@@ -357,6 +357,27 @@ def _learn_process_noise(model, records, args: argparse.Namespace):
     return model.with_observer(fit.settings(model.observer))
 
 
+def _with_window_test(est, records):
+    """Return ``est`` with its window test calibrated on the training ``records``."""
+    import numpy as np
+
+    from .core.disturbance import calibrate_window_test
+    from .core.rmi import record_sensitivities
+
+    parts = []
+    for r in records:
+        s = record_sensitivities(est, r)
+        parts.append((s.S, np.subtract(r.y, s.yn)))
+    dm = calibrate_window_test(est.disturbance, parts)
+    frac = ', '.join(f'{r.name} {100 * f:.0f} %' for r, f in zip(records, dm.disturbed_fraction))
+    print(f'disturbance: samples disturbed (no LP rows; their intervals add {dm.z:g} local '
+          f'scales) per record: {frac}', flush=True)
+    folds = ', '.join(f'{f:.3g}' for f in dm.folds) or 'fewer than 3 records: none'
+    print(f'window test over {dm.window * est.model.dt:g} s: margin {dm.margin:.4g} (the largest '
+          f'leave-one-record-out ratio of calm windows: {folds})', flush=True)
+    return replace(est, disturbance=dm)
+
+
 def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.stream import samples_path
 
@@ -391,8 +412,10 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     opts = _options(args)
     warm = _warmup_samples(model, args)
     tuned = None
-    if model.observer is not None and model.observer.learn:
+    learned = model.observer is not None and model.observer.learn
+    if learned:
         model = _learn_process_noise(model, records, args)
+        opts = replace(opts, disturbance=True)
     if getattr(args, 'tune_observer', False):
         if warm:
             raise UsageError('--start-state estimate cannot be combined with --tune-observer '
@@ -417,6 +440,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     with Stages('estimate', {'sensitivities': 'records', 'correction': 'iterations',
                              'LP rounds': 'rounds'}) as stages:
         est = estimate(model, records, opts, x0s=x0s, warmups=warmups, progress=stages)
+    if learned:
+        est = _with_window_test(est, records)
     note = ''
     if tuned is not None:
         est = est.with_margin(tuned[1])

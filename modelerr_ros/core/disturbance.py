@@ -35,7 +35,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -243,3 +243,271 @@ def learn_process_noise(model: LinearModel, records: Sequence[Record],
     return ProcessNoiseFit(W=W, nll=float(min(res.fun, best_val)),
                            innovation_sd=np.sqrt(np.diag(S)), evaluations=counter[0],
                            converged=bool(res.success), at_bound=at_bound, samples=int(used))
+
+
+# --------------------------------------------------------------------- the disturbance model
+#: the local disturbance scale: a trailing window of this many seconds ...
+SCALE_WINDOW_S = 20.0
+#: ... that ends this many seconds before the sample (so a failure's first seconds do not
+#: raise the scale that is to detect them)
+SCALE_LAG_S = 3.0
+#: the scale is known once this many seconds of innovations are in its window
+SCALE_MIN_S = 5.0
+#: the window test fits each entry's change over this many seconds
+TEST_WINDOW_S = 30.0
+#: a sample is disturbed when an output's local scale exceeds this factor times its calm one
+DISTURBED_FACTOR = 2.0
+#: a disturbed sample's interval adds this many local scales (the gusts' part of the residual)
+DISTURBED_Z = 5.0
+#: 1 / Phi^-1(3/4): a normal variable's standard deviation from the median of its magnitude
+MAD_TO_SD = 1.482602218505602
+
+
+@dataclass(frozen=True)
+class DisturbanceModel:
+    """
+    Where the disturbance goes: a local scale per output, disturbed samples, the window test.
+
+    Attributes
+    ----------
+    calm_sd : ndarray (m,)
+        Innovation standard deviation per output of the calmest training record (robust: from
+        the median magnitude); the local scale never goes below it.
+    lag, width, min_samples : int
+        The local scale of sample ``p`` is the robust standard deviation of the innovations in
+        ``[p - lag - width, p - lag)`` (at least ``min_samples`` of them; unknown before).
+    window : int
+        Samples of the window test.
+    factor : float
+        Disturbed: an output's local scale above ``factor * calm_sd`` (or not known yet).
+    z : float
+        A disturbed sample's interval adds ``z`` local scales.
+    limits_calm, limits_disturbed : ndarray (Q,) or None
+        Largest window score per entry on the training records, in windows mostly calm and
+        mostly disturbed (None until calibrated).
+    margin : float
+        Factor on the limits: the largest leave-one-record-out ratio of the calm windows.
+    folds : tuple of float
+        That ratio per training record.
+    disturbed_fraction : tuple of float
+        Fraction of each training record's samples that were disturbed (no LP rows).
+
+    """
+
+    calm_sd: np.ndarray
+    lag: int
+    width: int
+    min_samples: int
+    window: int
+    factor: float = DISTURBED_FACTOR
+    z: float = DISTURBED_Z
+    limits_calm: np.ndarray | None = None
+    limits_disturbed: np.ndarray | None = None
+    margin: float = 1.0
+    folds: tuple[float, ...] = ()
+    disturbed_fraction: tuple[float, ...] = ()
+
+    @classmethod
+    def for_dt(cls, dt: float, calm_sd: npt.ArrayLike) -> 'DisturbanceModel':
+        """Return the default windows for a sampling period ``dt`` (seconds)."""
+        def n(s: float) -> int:
+            return max(1, int(round(s / dt)))
+        return cls(calm_sd=np.asarray(calm_sd, dtype=float), lag=n(SCALE_LAG_S),
+                   width=n(SCALE_WINDOW_S), min_samples=n(SCALE_MIN_S), window=n(TEST_WINDOW_S))
+
+    @property
+    def calibrated(self) -> bool:
+        """Tell whether the window test has its limits."""
+        return self.limits_calm is not None
+
+    def to_dict(self, outputs: Sequence[str], entries: Sequence[str]) -> dict:
+        """Return the JSON form."""
+        d = {'calm_sd': dict(zip(outputs, map(float, self.calm_sd))), 'lag_samples': self.lag,
+             'scale_window_samples': self.width, 'scale_min_samples': self.min_samples,
+             'test_window_samples': self.window, 'disturbed_factor': self.factor,
+             'disturbed_z': self.z, 'margin': self.margin, 'folds': list(self.folds),
+             'disturbed_fraction': list(self.disturbed_fraction)}
+        if self.calibrated:
+            d['limits_calm'] = dict(zip(entries, map(float, self.limits_calm)))
+            d['limits_disturbed'] = dict(zip(entries, map(float, self.limits_disturbed)))
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping, outputs: Sequence[str], entries: Sequence[str],
+                  source: str = 'estimate') -> 'DisturbanceModel':
+        """Rebuild from :meth:`to_dict` (raises ValueError, KeyError or TypeError)."""
+        def num(v, what: str, positive: bool = False) -> float:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f'{source}: disturbance.{what} must be a number')
+            f = float(v)
+            if not math.isfinite(f) or f < 0 or (positive and f <= 0):
+                raise ValueError(f'{source}: disturbance.{what} must be finite and '
+                                 f'{"> 0" if positive else ">= 0"}')
+            return f
+
+        def whole(v, what: str) -> int:
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f'{source}: disturbance.{what} must be a whole number >= 1')
+            return int(v)
+
+        def per(key: str, names: Sequence[str], positive: bool = False) -> np.ndarray:
+            raw = d[key]
+            if not isinstance(raw, Mapping) or set(raw) != set(names):
+                raise ValueError(f'{source}: disturbance.{key} must give a value for each of '
+                                 f'{list(names)}')
+            return np.array([num(raw[k], f'{key}[{k}]', positive) for k in names])
+        cal = d.get('limits_calm') is not None
+        return cls(calm_sd=per('calm_sd', outputs, True), lag=whole(d['lag_samples'], 'lag'),
+                   width=whole(d['scale_window_samples'], 'scale_window_samples'),
+                   min_samples=whole(d['scale_min_samples'], 'scale_min_samples'),
+                   window=whole(d['test_window_samples'], 'test_window_samples'),
+                   factor=num(d['disturbed_factor'], 'disturbed_factor', True),
+                   z=num(d['disturbed_z'], 'disturbed_z'),
+                   limits_calm=per('limits_calm', entries) if cal else None,
+                   limits_disturbed=per('limits_disturbed', entries) if cal else None,
+                   margin=num(d['margin'], 'margin', True),
+                   folds=tuple(num(v, 'folds') for v in d.get('folds', ())),
+                   disturbed_fraction=tuple(num(v, 'disturbed_fraction')
+                                            for v in d.get('disturbed_fraction', ())))
+
+    # ------------------------------------------------------------------ per record
+    def scale(self, e: np.ndarray, start: int = 0) -> np.ndarray:
+        """
+        Local disturbance scale per sample and output (NaN where not known yet).
+
+        ``e`` (N, m) innovations; samples before ``start`` (the predictor's settling) are not
+        used. The scale is causal: sample ``p`` uses innovations before ``p - lag`` only.
+        """
+        from scipy.ndimage import median_filter
+
+        e = np.asarray(e, dtype=float)
+        N, m = e.shape
+        out = np.full((N, m), np.nan)
+        a = np.abs(e[start:])
+        a = np.where(np.isnan(a), 0.0, a)
+        M = a.shape[0]
+        if M == 0:
+            return out
+        w = min(self.width, M)
+        med = np.empty_like(a)
+        for o in range(m):
+            med[:, o] = median_filter(a[:, o], size=w, origin=(w - 1) // 2, mode='nearest')
+        for k in range(min(w - 1, M)):          # the window still filling: all so far
+            med[k] = np.median(a[:k + 1], axis=0)
+        known = np.arange(M) >= self.min_samples - 1
+        med[~known] = np.nan
+        # sample j (relative) takes the window that ends at j - lag - 1
+        j = np.arange(M) - self.lag - 1
+        ok = j >= 0
+        rel = np.full((M, m), np.nan)
+        rel[ok] = med[j[ok]] * MAD_TO_SD
+        out[start:] = np.maximum(rel, self.calm_sd)     # NaN (not known yet) stays NaN
+        return out
+
+    def disturbed(self, scale: np.ndarray) -> np.ndarray:
+        """Samples (N,) that are disturbed: a scale above ``factor * calm_sd``, or unknown."""
+        with np.errstate(invalid='ignore'):
+            return ~np.all(scale <= self.factor * self.calm_sd, axis=1)
+
+    def scores(self, S: np.ndarray, e: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        """
+        Window scores (N, Q): each entry's change fitted alone over the last ``window`` samples.
+
+        With ``g = S_q / scale`` and ``z = e / scale`` per sample and output, the score of
+        entry ``q`` at ``p`` is ``sum g z / sqrt(sum g^2)`` over the window ending at ``p``
+        (a least-squares change of that entry divided by its standard error under white
+        innovations of the local scale); 0 where the window holds an unknown scale.
+        """
+        with np.errstate(invalid='ignore', divide='ignore'):
+            G = S / scale[:, :, None]
+            z = e / scale
+        bad = ~np.isfinite(z).all(axis=1) | ~np.isfinite(G).all(axis=(1, 2))
+        G = np.where(bad[:, None, None], 0.0, G)
+        z = np.where(bad[:, None], 0.0, z)
+        h = np.einsum('pmq,pm->pq', G, z)
+        gg = np.einsum('pmq,pmq->pq', G, G)
+        W = self.window
+        N = h.shape[0]
+        out = np.zeros_like(h)
+        if N <= W:
+            return out
+        ch = np.cumsum(h, axis=0)
+        cg = np.cumsum(gg, axis=0)
+        cb = np.cumsum(bad.astype(float))
+        num = ch[W:] - ch[:-W]
+        den = cg[W:] - cg[:-W]
+        full = (cb[W:] - cb[:-W]) == 0
+        with np.errstate(invalid='ignore', divide='ignore'):
+            sc = np.where(den > 0, num / np.sqrt(den), 0.0)
+        out[W:] = np.where(full[:, None], sc, 0.0)
+        return out
+
+    def disturbed_windows(self, disturbed: np.ndarray) -> np.ndarray:
+        """Windows (N,) ending at each sample of which more than half the samples are disturbed."""
+        W = self.window
+        c = np.concatenate([[0.0], np.cumsum(disturbed.astype(float))])
+        out = np.zeros(disturbed.shape[0], dtype=bool)
+        if disturbed.shape[0] > W:
+            out[W:] = (c[W + 1:] - c[1:-W]) > W / 2
+        return out
+
+    def window_alarm(self, scores: np.ndarray, disturbed: np.ndarray) -> np.ndarray:
+        """Samples (N,) where some entry's window score exceeds its limit times the margin."""
+        if not self.calibrated:
+            raise ValueError('the window test is not calibrated')
+        lim = np.where(self.disturbed_windows(disturbed)[:, None], self.limits_disturbed,
+                       self.limits_calm) * self.margin
+        return np.any(np.abs(scores) > lim, axis=1)
+
+
+def calm_sd(residuals: Sequence[np.ndarray], start: int = 0) -> np.ndarray:
+    """
+    Innovation standard deviation per output of the calmest record (robust: median magnitude).
+
+    ``residuals``: one (N, m) array per record; samples before ``start`` are left out.
+    """
+    per = []
+    for e in residuals:
+        a = np.abs(np.asarray(e, dtype=float)[start:])
+        per.append(np.nanmedian(a, axis=0) * MAD_TO_SD)
+    sd = np.nanmin(np.array(per), axis=0)
+    return np.where(np.isfinite(sd) & (sd > 0), sd, np.nan)
+
+
+def calibrate_window_test(dm: DisturbanceModel, parts: Sequence[tuple[np.ndarray, np.ndarray]]
+                          ) -> DisturbanceModel:
+    """
+    Limits of the window test from the training records, and its margin.
+
+    ``parts``: per training record its signed sensitivities ``S`` (N, m, Q) and innovations
+    ``e`` (N, m) under the estimate. The limits are the largest score magnitudes per entry over
+    the mostly calm and the mostly disturbed windows (the disturbed limit at least the calm
+    one). The margin is the largest ratio, over the records, of a record's calm maxima to the
+    limits of the other records (leave-one-record-out), at least 1.
+    """
+    calm_max, dist_max, frac = [], [], []
+    Q = parts[0][0].shape[2]
+    for S, e in parts:
+        sc = dm.scale(e)
+        dist = dm.disturbed(sc)
+        frac.append(float(dist.mean()))
+        T = np.abs(dm.scores(S, e, sc))
+        dw = dm.disturbed_windows(dist)
+        calm_max.append(T[~dw].max(axis=0) if (~dw).any() else np.zeros(Q))
+        dist_max.append(T[dw].max(axis=0) if dw.any() else np.zeros(Q))
+    cm, dmx = np.array(calm_max), np.array(dist_max)
+    lim_c = cm.max(axis=0)
+    lim_d = np.maximum(dmx.max(axis=0), lim_c)
+    folds = []
+    if len(parts) >= 3:
+        for i in range(len(parts)):
+            other = np.delete(cm, i, axis=0).max(axis=0)
+            with np.errstate(invalid='ignore', divide='ignore'):
+                r = np.where(other > 0, cm[i] / other, np.where(cm[i] > 0, np.inf, 0.0))
+            folds.append(float(np.max(r)))
+    finite = [f for f in folds if math.isfinite(f)]
+    margin = max([1.0, *finite])
+    return DisturbanceModel(calm_sd=dm.calm_sd, lag=dm.lag, width=dm.width,
+                            min_samples=dm.min_samples, window=dm.window, factor=dm.factor,
+                            z=dm.z, limits_calm=lim_c, limits_disturbed=lim_d, margin=margin,
+                            folds=tuple(folds), disturbed_fraction=tuple(frac))

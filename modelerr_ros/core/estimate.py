@@ -156,6 +156,9 @@ class Estimate:
         and that its intervals use; None: open loop.
     records_skipped : tuple of str
         Records given but left out because they could not be read (``--skip-bad``).
+    disturbance : DisturbanceModel or None
+        Where the disturbance is and the window test
+        (:class:`modelerr_ros.core.disturbance.DisturbanceModel`); None: not learned.
 
     """
 
@@ -173,6 +176,7 @@ class Estimate:
     extra: Mapping[str, Any] = field(default_factory=dict)
     observer: ObserverInfo | None = None
     records_skipped: tuple[str, ...] = ()
+    disturbance: Any = None
 
     @property
     def gain(self) -> np.ndarray | None:
@@ -240,6 +244,8 @@ class Estimate:
             **({'extra': dict(self.extra)} if self.extra else {}),
             **({'observer': self.observer.to_dict(m.outputs)} if self.observer is not None
                else {}),
+            **({'disturbance': self.disturbance.to_dict(m.outputs, m.entry_names)}
+               if self.disturbance is not None else {}),
         }
 
     def save(self, path: str | Path) -> None:
@@ -322,11 +328,21 @@ class Estimate:
             elif model.observer is not None:
                 raise EstimateError(f'{source}: the model has an observer but the estimate '
                                     'has no observer block; write it again')
+            dist = None
+            if d.get('disturbance') is not None:
+                if obs is None:
+                    raise EstimateError(f'{source}: a disturbance block without an observer; '
+                                        'write it again')
+                from .disturbance import DisturbanceModel
+
+                dist = DisturbanceModel.from_dict(d['disturbance'], model.outputs,
+                                                  model.entry_names, source)
             return cls(model=model, parameters=params, lp=lp, coverage=cov, correction=corr,
                        noise=noise, margin=margin, window=window,
                        records=recs, outliers=outl, timings=dict(d.get('timings', {})),
                        extra=dict(d.get('extra', {})), observer=obs,
-                       records_skipped=tuple(str(v) for v in d.get('records_skipped', ())))
+                       records_skipped=tuple(str(v) for v in d.get('records_skipped', ())),
+                       disturbance=dist)
         except ModelerrError:
             raise
         except (KeyError, TypeError, ValueError) as exc:

@@ -38,7 +38,7 @@ from functools import cached_property
 import numpy as np
 import numpy.typing as npt
 
-from .errors import DataError
+from .errors import DataError, EstimateError
 from .estimate import Estimate
 from .records import Record
 from .sensitivity import sensitivities, SensitivityFilter
@@ -216,14 +216,30 @@ def intervals_of(estimate: Estimate, record: Record, sens, k: int = DEFAULT_K,
     ``part``: :func:`tolerance_part` of ``sens.coef``, when already computed.
     """
     half = half_widths(estimate, sens.coef, margin, part=part)
-    outside = is_outside(record.y, sens.yn, half)
+    window = None
+    dm = estimate.disturbance
+    if dm is not None:
+        # disturbed samples: the gusts' part of the residual, z local scales (NaN: the scale
+        # is not known yet at the record's start, so those samples are not monitored)
+        e = np.subtract(record.y, sens.yn)
+        scale = dm.scale(e, estimate.settle)
+        dist = dm.disturbed(scale)
+        dist[:estimate.settle] = False
+        half = half + np.where(dist[:, None], dm.z * scale, 0.0)
+        if dm.calibrated:
+            window = dm.window_alarm(dm.scores(sens.S, e, scale), dist)
+    with np.errstate(invalid='ignore'):
+        outside = is_outside(record.y, sens.yn, half)
     outside[:estimate.settle] = False
     lower, upper = sens.yn - half, sens.yn + half
     with np.errstate(invalid='ignore'):
         monitored = is_monitored(record.y, lower, upper)
+    alarm = alarm_rule(outside, k)
+    if window is not None:
+        alarm = alarm | window
     return Intervals(time=np.array(record.time), y=np.array(record.y), nominal=sens.yn,
-                     lower=lower, upper=upper, outside=outside,
-                     alarm=alarm_rule(outside, k), monitored=monitored)
+                     lower=lower, upper=upper, outside=outside, alarm=alarm,
+                     monitored=monitored)
 
 
 class IntervalMonitor:
@@ -247,6 +263,11 @@ class IntervalMonitor:
                  x0: npt.ArrayLike | None = None) -> None:
         if k < 1:
             raise DataError(f'persistence k = {k} must be >= 1')
+        if estimate.disturbance is not None:
+            raise EstimateError('this estimate has a learned disturbance model (model file: '
+                                'process_noise: learn) and its window test, which the '
+                                'sample-by-sample monitor does not run yet: monitor it with '
+                                'modelerr monitor or modelerr validate')
         self.estimate = estimate
         self.k = int(k)
         self.filter = SensitivityFilter(estimate.model, x0, estimate.window,

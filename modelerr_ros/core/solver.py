@@ -28,7 +28,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .correction import correction_step, normal_terms, solve_normal, sum_terms
-from .errors import DataError, InfeasibleError, ModelError
+from .errors import DataError, EstimateError, InfeasibleError, ModelError
 from .estimate import (
     CorrectionInfo, Coverage, Estimate, LPSummary, Outlier, ParameterEstimate, RecordInfo,
 )
@@ -67,6 +67,10 @@ class EstimateOptions:
         Neighbours on each side used for the reference median.
     iterations : int or None
         Maximum correction iterations (None: the model file's value).
+    disturbance : bool
+        Learn where the disturbance is (with an observer): samples whose local innovation
+        scale is well above the calmest record's give no LP rows, so gusts are not turned into
+        tolerances (:class:`modelerr_ros.core.disturbance.DisturbanceModel`).
 
     """
 
@@ -78,6 +82,7 @@ class EstimateOptions:
     outlier_ratio: float = 10.0
     outlier_window: int = 5
     iterations: int | None = None
+    disturbance: bool = False
 
 
 def check_records(model: LinearModel, records: Sequence[Record]) -> None:
@@ -551,7 +556,10 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
     timings['correction'] = time.perf_counter() - t0
 
     noise = model.noise if info is None else info.allowance
-    coef, b, _ = _rows(sens, records, noise, 0 if info is None else info.settle)
+    coef, b, e_all = _rows(sens, records, noise, 0 if info is None else info.settle)
+    dmodel = None
+    if opts.disturbance:
+        dmodel, b = _disturbed_rows(model, records, info, e_all, b)
     sens = []   # the stacked rows are all the LP and the coverage need (peak memory)
     outliers: list[Outlier] = []
     lp_b = b
@@ -582,7 +590,40 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
         noise=np.array(noise), margin=1.0, window=window,
         records=tuple(RecordInfo(r.name, r.N, float(r.time[0]), float(r.time[-1]))
                       for r in records),
-        outliers=tuple(outliers), timings=timings, observer=info)
+        outliers=tuple(outliers), timings=timings, observer=info, disturbance=dmodel)
+
+
+def _disturbed_rows(model: LinearModel, records: Sequence[Record], info, e_all: np.ndarray,
+                    b: np.ndarray):
+    """The disturbance model of the records and the rows ``b`` without disturbed samples."""
+    from .disturbance import calm_sd, DisturbanceModel
+
+    if info is None:
+        raise EstimateError('learning the disturbance needs an observer (the innovations of '
+                            'a one-step predictor): give the model an observer block')
+    m = model.m
+    bounds = np.cumsum([0] + [r.N * m for r in records])
+    res = [e_all[lo:hi].reshape(-1, m) for lo, hi in zip(bounds[:-1], bounds[1:])]
+    sd = calm_sd(res, info.settle)
+    if not np.all(np.isfinite(sd)):
+        bad = [o for o, v in zip(model.outputs, sd) if not np.isfinite(v)]
+        raise EstimateError(f'the innovations of {bad} are zero or missing on every record: '
+                            'no disturbance level can be learned for them')
+    dm = DisturbanceModel.for_dt(model.dt, sd)
+    b = b.copy()
+    kept = 0
+    for (lo, hi), e in zip(zip(bounds[:-1], bounds[1:]), res):
+        dist = dm.disturbed(dm.scale(e, info.settle))
+        dist[:info.settle] = False        # no rows there anyway
+        blk = b[lo:hi].reshape(-1, m)
+        blk[dist] = 0.0
+        kept += int((~dist[info.settle:]).sum())
+    if kept == 0:
+        raise EstimateError('every training sample is disturbed (the innovation scale is more '
+                            f'than {dm.factor:g} times the calmest record\'s everywhere): the '
+                            'tolerances cannot be told apart from the disturbance; add calm '
+                            'flights')
+    return dm, b
 
 
 def tolerance_estimate(model: LinearModel, tolerances: np.ndarray, window: int | None = None

@@ -92,6 +92,13 @@ def _ratios(est: Estimate, rec: Record, sens=None, w: np.ndarray | None = None) 
     b = np.subtract(rec.y, sens.yn)
     np.abs(b, out=b)
     b -= est.noise
+    dm = est.disturbance
+    if dm is not None:      # a disturbed sample's interval has the gusts' part too
+        scale = dm.scale(np.subtract(rec.y, sens.yn), est.settle)
+        dist = dm.disturbed(scale)
+        dist[:est.settle] = False
+        b -= np.where(dist[:, None], dm.z * scale, 0.0)
+        b[np.isnan(b)] = 0.0      # the scale not known yet: not monitored, no margin needed
     np.maximum(b, 0.0, out=b)
     b[:est.settle] = 0.0
     # b / w where b > 0 and w > 0, inf where b > 0 and not w > 0, 0 elsewhere (NaN b too)
