@@ -27,8 +27,10 @@ Three ways to run the model, each from the same model file:
 - ``open loop``: the paper's method (no observer);
 - ``observer, fixed``: a Kalman predictor with the F-16 model file's process noise (1e-10 per
   state per sample), the setting that was shipped before the process noise could be learned;
-- ``observer, learned``: ``process_noise: learn`` (maximum likelihood of the training
-  innovations).
+- ``observer, learned``: ``process_noise: learn``, what ``modelerr estimate`` does with the
+  shipped JSBSim model files: the process noise learned from the training innovations, the
+  disturbed samples (local innovation scale above twice the calmest record's) left out of the
+  LP and given an interval of their own, and the window test of each entry's change.
 
 Per way and training set the table gives the largest tolerance (% of |nominal|), the largest
 ratio of a tolerance with the turbulent flight to the tolerance without it, the held-out
@@ -75,7 +77,7 @@ def main(argv=None) -> int:
     ap.add_argument('--aircraft', default='c172p')
     ap.add_argument('--duration', type=float, default=500.0)
     args = ap.parse_args(argv)
-    from modelerr_ros.core.disturbance import learn_process_noise
+    from modelerr_ros.core.disturbance import learned_estimate
     from modelerr_ros.core.errors import ModelerrError
     from modelerr_ros.core.records import make_record
     from modelerr_ros.core.solver import estimate
@@ -108,11 +110,11 @@ def main(argv=None) -> int:
                                                       CALM_TRAIN + (TURB_TRAIN,))):
             recs = [make_record(model, r.time, r.u, r.y, name=r.name) for r in
                     (flights[s] for s in seeds)]
-            m = model
             try:
-                if m.observer is not None and m.observer.learn:
-                    m = m.with_observer(learn_process_noise(m, recs).settings(m.observer))
-                est = estimate(m, recs)
+                if model.observer is not None and model.observer.learn:
+                    est, _ = learned_estimate(model, recs)
+                else:
+                    est = estimate(model, recs)
             except ModelerrError as exc:
                 rows.append([way, label, f'refused: {str(exc)[:60]}'] + [''] * 7)
                 continue

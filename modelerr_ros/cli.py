@@ -358,24 +358,18 @@ def _learn_process_noise(model, records, args: argparse.Namespace):
 
 
 def _with_window_test(est, records):
-    """Return ``est`` with its window test calibrated on the training ``records``."""
-    import numpy as np
+    """Return ``est`` with its window test calibrated on ``records``, said on the console."""
+    from .core.disturbance import with_window_test
 
-    from .core.disturbance import calibrate_window_test
-    from .core.rmi import record_sensitivities
-
-    parts = []
-    for r in records:
-        s = record_sensitivities(est, r)
-        parts.append((s.S, np.subtract(r.y, s.yn)))
-    dm = calibrate_window_test(est.disturbance, parts)
+    est = with_window_test(est, records)
+    dm = est.disturbance
     frac = ', '.join(f'{r.name} {100 * f:.0f} %' for r, f in zip(records, dm.disturbed_fraction))
     print(f'disturbance: samples disturbed (no LP rows; their intervals add {dm.z:g} local '
           f'scales) per record: {frac}', flush=True)
     folds = ', '.join(f'{f:.3g}' for f in dm.folds) or 'fewer than 3 records: none'
     print(f'window test over {dm.window * est.model.dt:g} s: margin {dm.margin:.4g} (the largest '
           f'leave-one-record-out ratio of calm windows: {folds})', flush=True)
-    return replace(est, disturbance=dm)
+    return est
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:

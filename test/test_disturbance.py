@@ -189,3 +189,192 @@ def test_cli_learn_refuses_combinations(learn_files, monkeypatch, capsys, extra,
     assert cli.main(['estimate', 'm.yaml', 'r11.csv', 'r12.csv', '-o', 'e.json', *extra]) == 2
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and match in err, err
+
+
+# ---------------------------------------------------------------------- the disturbance model
+from modelerr_ros.core.disturbance import (  # noqa: E402  (grouped with their tests)
+    calibrate_window_test, DisturbanceModel, MAD_TO_SD)
+
+
+def _dm(m=2, **kw):
+    base = dict(calm_sd=np.full(m, 0.1), lag=3, width=20, min_samples=5, window=15)
+    base.update(kw)
+    return DisturbanceModel(**base)
+
+
+def test_local_scale_is_a_lagged_trailing_median():
+    rng = np.random.default_rng(21)
+    e = rng.normal(0, 1, (200, 2)) * np.array([0.2, 1.0])
+    dm = _dm()
+    start = 7
+    sc = dm.scale(e, start)
+    a = np.abs(e[start:])
+    for p in range(200):
+        j = p - start - dm.lag - 1           # the window's last innovation (relative)
+        if p < start or j < dm.min_samples - 1:
+            assert np.isnan(sc[p]).all(), p
+            continue
+        # brute force: the median of the innovations in the window ending at j
+        win = np.sort(a[max(0, j - dm.width + 1):j + 1], axis=0)
+        want = win[win.shape[0] // 2] * MAD_TO_SD     # the middle (upper of an even count)
+        # rtol 1e-12: the same median, by scipy's filter against numpy's
+        np.testing.assert_allclose(sc[p], np.maximum(want, dm.calm_sd), rtol=1e-12)
+
+
+def test_the_scale_does_not_see_a_step_until_the_lag_has_passed():
+    e = np.full((120, 1), 0.1)
+    e[60:] = 5.0
+    dm = _dm(m=1, lag=10, width=20, min_samples=5)
+    sc = dm.scale(e)
+    assert np.all(sc[40:71, 0] < 0.2)        # a step at 60 is not seen before 71 ...
+    assert sc[119, 0] > 5.0                  # ... and is seen once it fills the window
+    assert not dm.disturbed(sc[40:71]).any() and dm.disturbed(sc[119:]).all()
+
+
+def test_window_scores_equal_single_entry_least_squares():
+    rng = np.random.default_rng(22)
+    N, m, Q = 120, 2, 3
+    S = rng.normal(size=(N, m, Q))
+    e = rng.normal(size=(N, m))
+    scale = np.abs(rng.normal(1, 0.2, size=(N, m))) + 0.5
+    dm = _dm(window=15)
+    T = dm.scores(S, e, scale)
+    for p in range(dm.window, N, 7):
+        sl = slice(p - dm.window + 1, p + 1)
+        for q in range(Q):
+            # second method: the least-squares fit of the weighted residual on one column
+            g = (S[sl, :, q] / scale[sl]).ravel()
+            z = (e[sl] / scale[sl]).ravel()
+            d, *_ = np.linalg.lstsq(g[:, None], z, rcond=None)
+            se = 1.0 / np.sqrt(g @ g)
+            assert T[p, q] == pytest.approx(d[0] / se, rel=1e-9)   # rel: sums reordered
+    assert np.all(T[:dm.window] == 0)
+
+
+def test_calibration_limits_and_leave_one_out_margin():
+    rng = np.random.default_rng(23)
+    parts = [(rng.normal(size=(300, 2, 2)), rng.normal(size=(300, 2)) * 0.1 * (1 + 0.1 * i))
+             for i in range(4)]
+    dm = calibrate_window_test(_dm(calm_sd=np.array([0.1, 0.1])), parts)
+    # brute force: the maxima per record over its calm windows
+    maxima = []
+    for S, e in parts:
+        sc = dm.scale(e)
+        dw = dm.disturbed_windows(dm.disturbed(sc))
+        maxima.append(np.abs(dm.scores(S, e, sc))[~dw].max(axis=0))
+    maxima = np.array(maxima)
+    np.testing.assert_allclose(dm.limits_calm, maxima.max(axis=0), rtol=0)
+    folds = [np.max(maxima[i] / np.delete(maxima, i, axis=0).max(axis=0)) for i in range(4)]
+    assert not dm.disturbed(dm.scale(parts[3][1])).all()     # calm windows in every record
+    np.testing.assert_allclose(dm.folds, folds, rtol=1e-12)
+    assert dm.margin == pytest.approx(max(1.0, *folds), rel=1e-12)
+    assert np.all(dm.limits_disturbed >= dm.limits_calm)
+    # a training record never alarms at margin 1 ... (the limits are its own maxima)
+    for S, e in parts:
+        sc = dm.scale(e)
+        one = DisturbanceModel(**{**dm.__dict__, 'margin': 1.0})
+        assert not one.window_alarm(one.scores(S, e, sc), one.disturbed(sc)).any()
+
+
+def test_disturbance_model_json_round_trip():
+    dm = _dm(limits_calm=np.array([1.0, 2.0]), limits_disturbed=np.array([3.0, 4.0]),
+             margin=1.3, folds=(1.3, 0.9, 1.1), disturbed_fraction=(0.0, 1.0, 0.5))
+    d = json.loads(json.dumps(dm.to_dict(['y1', 'y2'], ['k1', 'k2'])))
+    back = DisturbanceModel.from_dict(d, ['y1', 'y2'], ['k1', 'k2'])
+    for f in ('calm_sd', 'limits_calm', 'limits_disturbed'):
+        np.testing.assert_array_equal(getattr(back, f), getattr(dm, f))
+    assert (back.lag, back.width, back.min_samples, back.window, back.margin, back.folds) == \
+        (dm.lag, dm.width, dm.min_samples, dm.window, dm.margin, dm.folds)
+
+
+@pytest.mark.parametrize('key, value, match', [
+    ('calm_sd', {'y1': 0.0, 'y2': 0.1}, r'calm_sd\[y1\] must be finite and > 0'),
+    ('calm_sd', {'y1': 0.1}, 'must give a value for each'),
+    ('lag_samples', 0, 'lag must be a whole number'),
+    ('margin', 'x', 'margin must be a number'),
+    ('limits_calm', {'k1': -1.0, 'k2': 1.0}, r'limits_calm\[k1\] must be finite and >= 0'),
+], ids=['zero-sd', 'missing-output', 'zero-lag', 'text-margin', 'negative-limit'])
+def test_disturbance_model_bad_json(key, value, match):
+    d = _dm(limits_calm=np.ones(2), limits_disturbed=np.ones(2)).to_dict(['y1', 'y2'],
+                                                                          ['k1', 'k2'])
+    d[key] = value
+    with pytest.raises(ValueError, match=match):
+        DisturbanceModel.from_dict(d, ['y1', 'y2'], ['k1', 'k2'])
+
+
+# ---------------------------------------------------------------------- on JSBSim flights
+@pytest.fixture(scope='module')
+def c172p_flights():
+    """JSBSim c172p flights of 500 s: five calm and one turbulent for training, held-out ones."""
+    from modelerr_ros.examples import jsbsim as J
+
+    def fly(seed, turbulence='none', damage=''):
+        dmg = (J.parse_damage(damage),) if damage else ()
+        return J.simulate('c172p', duration=500.0, seed=seed, turbulence=turbulence,
+                          damage=dmg)[0]
+    train = [fly(s) for s in (1, 2, 3, 4, 5)] + [fly(6, 'light')]
+    held = {'calm': fly(101), 'turbulent': fly(201, 'light'),
+            'elevator': fly(301, damage='elevator=0.7@250'),
+            'elevator 15': fly(302, damage='elevator=0.85@250'),
+            'pitch damping': fly(303, damage='pitch_damping=0.5@250'),
+            'elevator turbulent': fly(304, 'light', damage='elevator=0.7@250')}
+    return J.jsbsim_model('c172p'), train, held
+
+
+def _learned(model, records):
+    from modelerr_ros.core.disturbance import learned_estimate
+
+    return learned_estimate(model, records)[0]
+
+
+def test_a_turbulent_training_flight_is_not_turned_into_tolerances(c172p_flights):
+    from modelerr_ros.core.validate import validate_record
+
+    model, train, held = c172p_flights
+    calm = _learned(model, train[:5])
+    mixed = _learned(model, train)
+    assert mixed.disturbance.disturbed_fraction[-1] > 0.9      # the turbulent flight
+    assert max(mixed.disturbance.disturbed_fraction[:5]) < 0.1  # the calm ones
+    # the tolerances with the turbulent flight stay within 2x of calm-only training (were
+    # 10-100x before the disturbance had a place of its own)
+    assert np.all(mixed.tolerances <= 2.0 * calm.tolerances + 1e-12)
+    for name in ('calm', 'turbulent'):
+        assert validate_record(mixed, held[name]).alarm_samples == 0, name
+    # the delays the real-flight requirements ask for (measured 7-15 s on these seeds)
+    for name, within in (('elevator', 20.0), ('elevator 15', 100.0), ('pitch damping', 30.0),
+                         ('elevator turbulent', 60.0)):
+        v = validate_record(mixed, held[name], onset=250.0)
+        assert v.first_alarm is not None and v.first_alarm >= 250.0, (name, v.first_alarm)
+        assert v.delay <= within, (name, v.delay)
+
+
+def test_the_streaming_monitor_refuses_a_window_test_estimate(c172p_flights):
+    from modelerr_ros.core.errors import EstimateError
+    from modelerr_ros.core.estimate import Estimate
+    from modelerr_ros.core.rmi import IntervalMonitor
+
+    model, train, _ = c172p_flights
+    est = _learned(model, train[:3])
+    back = Estimate.from_dict(json.loads(json.dumps(est.to_dict())))
+    assert back.disturbance is not None and back.disturbance.calibrated
+    with pytest.raises(EstimateError, match='does not run yet'):
+        IntervalMonitor(back)
+
+
+def test_all_training_disturbed_says_so(c172p_flights):
+    from modelerr_ros.core.errors import EstimateError
+    from modelerr_ros.core.solver import estimate, EstimateOptions
+
+    model, train, _ = c172p_flights
+    m = model.with_observer(learn_process_noise(model, train[:2]).settings(model.observer))
+    with pytest.raises(EstimateError, match='open loop|needs an observer'):
+        estimate(m.without_observer(), train[:2], EstimateOptions(disturbance=True))
+
+
+def test_a_lull_in_turbulence_stays_disturbed_for_a_scale_window():
+    dm = _dm(m=1, lag=2, width=10, min_samples=3)
+    scale = np.full((60, 1), 1.0)            # disturbed (10 x calm) ...
+    scale[30:] = 0.1                          # ... then calm from sample 30
+    dist = dm.disturbed(scale)
+    assert dist[:30].all() and dist[30:41].all()     # the width after the last disturbed one
+    assert not dist[41:].any()

@@ -286,11 +286,17 @@ class DisturbanceModel:
         Largest window score per entry on the training records, in windows mostly calm and
         mostly disturbed (None until calibrated).
     margin : float
-        Factor on the limits: the largest leave-one-record-out ratio of the calm windows.
+        Factor on the calm limits: the largest leave-one-record-out ratio of the calm windows.
     folds : tuple of float
         That ratio per training record.
     disturbed_fraction : tuple of float
         Fraction of each training record's samples that were disturbed (no LP rows).
+    margin_disturbed : float
+        Factor on the disturbed limits: the largest ratio of a stretch's disturbed windows to
+        those of every other stretch (each record's disturbed windows cut into halves in time,
+        so that one turbulent record still gives two), at least ``margin``.
+    folds_disturbed : tuple of float
+        That ratio per stretch.
 
     """
 
@@ -306,6 +312,8 @@ class DisturbanceModel:
     margin: float = 1.0
     folds: tuple[float, ...] = ()
     disturbed_fraction: tuple[float, ...] = ()
+    margin_disturbed: float = 1.0
+    folds_disturbed: tuple[float, ...] = ()
 
     @classmethod
     def for_dt(cls, dt: float, calm_sd: npt.ArrayLike) -> 'DisturbanceModel':
@@ -326,7 +334,9 @@ class DisturbanceModel:
              'scale_window_samples': self.width, 'scale_min_samples': self.min_samples,
              'test_window_samples': self.window, 'disturbed_factor': self.factor,
              'disturbed_z': self.z, 'margin': self.margin, 'folds': list(self.folds),
-             'disturbed_fraction': list(self.disturbed_fraction)}
+             'disturbed_fraction': list(self.disturbed_fraction),
+             'margin_disturbed': self.margin_disturbed,
+             'folds_disturbed': list(self.folds_disturbed)}
         if self.calibrated:
             d['limits_calm'] = dict(zip(entries, map(float, self.limits_calm)))
             d['limits_disturbed'] = dict(zip(entries, map(float, self.limits_disturbed)))
@@ -368,7 +378,11 @@ class DisturbanceModel:
                    margin=num(d['margin'], 'margin', True),
                    folds=tuple(num(v, 'folds') for v in d.get('folds', ())),
                    disturbed_fraction=tuple(num(v, 'disturbed_fraction')
-                                            for v in d.get('disturbed_fraction', ())))
+                                            for v in d.get('disturbed_fraction', ())),
+                   margin_disturbed=num(d.get('margin_disturbed', 1.0), 'margin_disturbed',
+                                        True),
+                   folds_disturbed=tuple(num(v, 'folds_disturbed')
+                                         for v in d.get('folds_disturbed', ())))
 
     # ------------------------------------------------------------------ per record
     def scale(self, e: np.ndarray, start: int = 0) -> np.ndarray:
@@ -376,7 +390,9 @@ class DisturbanceModel:
         Local disturbance scale per sample and output (NaN where not known yet).
 
         ``e`` (N, m) innovations; samples before ``start`` (the predictor's settling) are not
-        used. The scale is causal: sample ``p`` uses innovations before ``p - lag`` only.
+        used. The scale is causal: sample ``p`` uses innovations before ``p - lag`` only. The
+        median of a window is its middle value (the upper one of an even count), times
+        :data:`MAD_TO_SD`.
         """
         from scipy.ndimage import median_filter
 
@@ -393,7 +409,7 @@ class DisturbanceModel:
         for o in range(m):
             med[:, o] = median_filter(a[:, o], size=w, origin=(w - 1) // 2, mode='nearest')
         for k in range(min(w - 1, M)):          # the window still filling: all so far
-            med[k] = np.median(a[:k + 1], axis=0)
+            med[k] = np.sort(a[:k + 1], axis=0)[(k + 1) // 2]
         known = np.arange(M) >= self.min_samples - 1
         med[~known] = np.nan
         # sample j (relative) takes the window that ends at j - lag - 1
@@ -405,9 +421,18 @@ class DisturbanceModel:
         return out
 
     def disturbed(self, scale: np.ndarray) -> np.ndarray:
-        """Samples (N,) that are disturbed: a scale above ``factor * calm_sd``, or unknown."""
+        """
+        Samples (N,) that are disturbed: a scale above ``factor * calm_sd``, or unknown.
+
+        A sample stays disturbed for ``width`` samples after its scale has come down (a lull
+        in turbulence still carries the gusts' memory in its residual). Causal.
+        """
         with np.errstate(invalid='ignore'):
-            return ~np.all(scale <= self.factor * self.calm_sd, axis=1)
+            raw = ~np.all(scale <= self.factor * self.calm_sd, axis=1)
+        c = np.concatenate([[0], np.cumsum(raw)])
+        idx = np.arange(raw.shape[0])
+        lo = np.maximum(idx - self.width, 0)
+        return (c[idx + 1] - c[lo]) > 0
 
     def scores(self, S: np.ndarray, e: np.ndarray, scale: np.ndarray) -> np.ndarray:
         """
@@ -455,8 +480,9 @@ class DisturbanceModel:
         """Samples (N,) where some entry's window score exceeds its limit times the margin."""
         if not self.calibrated:
             raise ValueError('the window test is not calibrated')
-        lim = np.where(self.disturbed_windows(disturbed)[:, None], self.limits_disturbed,
-                       self.limits_calm) * self.margin
+        dw = self.disturbed_windows(disturbed)[:, None]
+        lim = np.where(dw, self.limits_disturbed * self.margin_disturbed,
+                       self.limits_calm * self.margin)
         return np.any(np.abs(scores) > lim, axis=1)
 
 
@@ -485,7 +511,7 @@ def calibrate_window_test(dm: DisturbanceModel, parts: Sequence[tuple[np.ndarray
     one). The margin is the largest ratio, over the records, of a record's calm maxima to the
     limits of the other records (leave-one-record-out), at least 1.
     """
-    calm_max, dist_max, frac = [], [], []
+    calm_max, dist_max, stretches, frac = [], [], [], []
     Q = parts[0][0].shape[2]
     for S, e in parts:
         sc = dm.scale(e)
@@ -495,19 +521,76 @@ def calibrate_window_test(dm: DisturbanceModel, parts: Sequence[tuple[np.ndarray
         dw = dm.disturbed_windows(dist)
         calm_max.append(T[~dw].max(axis=0) if (~dw).any() else np.zeros(Q))
         dist_max.append(T[dw].max(axis=0) if dw.any() else np.zeros(Q))
+        at = np.flatnonzero(dw)
+        if at.size >= 2 * dm.window:      # two halves in time, each at least a window long
+            half = at[at.size // 2]
+            for sel in (dw & (np.arange(dw.size) < half), dw & (np.arange(dw.size) >= half)):
+                stretches.append(T[sel].max(axis=0))
     cm, dmx = np.array(calm_max), np.array(dist_max)
     lim_c = cm.max(axis=0)
     lim_d = np.maximum(dmx.max(axis=0), lim_c)
-    folds = []
-    if len(parts) >= 3:
-        for i in range(len(parts)):
-            other = np.delete(cm, i, axis=0).max(axis=0)
-            with np.errstate(invalid='ignore', divide='ignore'):
-                r = np.where(other > 0, cm[i] / other, np.where(cm[i] > 0, np.inf, 0.0))
-            folds.append(float(np.max(r)))
-    finite = [f for f in folds if math.isfinite(f)]
-    margin = max([1.0, *finite])
+    folds = _leave_one_out(cm) if len(parts) >= 3 else []
+    margin = max([1.0, *(f for f in folds if math.isfinite(f))])
+    folds_d = _leave_one_out(np.array(stretches)) if len(stretches) >= 2 else []
+    margin_d = max([margin, *(f for f in folds_d if math.isfinite(f))])
     return DisturbanceModel(calm_sd=dm.calm_sd, lag=dm.lag, width=dm.width,
                             min_samples=dm.min_samples, window=dm.window, factor=dm.factor,
                             z=dm.z, limits_calm=lim_c, limits_disturbed=lim_d, margin=margin,
-                            folds=tuple(folds), disturbed_fraction=tuple(frac))
+                            folds=tuple(folds), disturbed_fraction=tuple(frac),
+                            margin_disturbed=margin_d, folds_disturbed=tuple(folds_d))
+
+
+def _leave_one_out(maxima: np.ndarray) -> list[float]:
+    """Per row, the largest ratio of its maxima to the largest of the other rows."""
+    folds = []
+    for i in range(maxima.shape[0]):
+        other = np.delete(maxima, i, axis=0).max(axis=0)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            r = np.where(other > 0, maxima[i] / other, np.where(maxima[i] > 0, np.inf, 0.0))
+        folds.append(float(np.max(r)))
+    return folds
+
+
+def with_window_test(est, records: Sequence[Record]):
+    """
+    Return ``est`` with its window test calibrated on its training ``records``.
+
+    ``est`` is an estimate made with ``EstimateOptions(disturbance=True)``.
+    """
+    from dataclasses import replace
+
+    from .rmi import record_sensitivities
+
+    if est.disturbance is None:
+        raise ValueError('the estimate has no disturbance model: make it with '
+                         'EstimateOptions(disturbance=True)')
+    parts = []
+    for r in records:
+        s = record_sensitivities(est, r)
+        parts.append((s.S, np.subtract(r.y, s.yn)))
+    return replace(est, disturbance=calibrate_window_test(est.disturbance, parts))
+
+
+def learned_estimate(model: LinearModel, records: Sequence[Record], options=None):
+    """
+    Estimate with the disturbance learned: process noise, disturbed samples, window test.
+
+    The process noise is learned from the records' innovations (:func:`learn_process_noise`),
+    the estimate is made with the disturbed samples left out of the LP
+    (``EstimateOptions(disturbance=True)``), and the window test is calibrated on the records.
+    What ``modelerr estimate`` does for a model file with ``process_noise: learn``.
+
+    Returns
+    -------
+    estimate : Estimate
+    fit : ProcessNoiseFit
+
+    """
+    from dataclasses import replace
+
+    from .solver import estimate, EstimateOptions
+
+    fit = learn_process_noise(model, records)
+    learned = model.with_observer(fit.settings(model.observer))
+    opts = replace(options or EstimateOptions(), disturbance=True)
+    return with_window_test(estimate(learned, records, opts), records), fit
