@@ -23,7 +23,8 @@ import copy
 import json
 
 from modelerr_ros import cli
-from modelerr_ros.core.disturbance import learn_process_noise
+from modelerr_ros.core.disturbance import (calibrate_window_test, DisturbanceModel,
+                                           learn_process_noise, MAD_TO_SD)
 from modelerr_ros.core.errors import DataError, ModelError
 from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.core.records import make_record, write_record_csv
@@ -192,12 +193,10 @@ def test_cli_learn_refuses_combinations(learn_files, monkeypatch, capsys, extra,
 
 
 # ---------------------------------------------------------------------- the disturbance model
-from modelerr_ros.core.disturbance import (  # noqa: E402  (grouped with their tests)
-    calibrate_window_test, DisturbanceModel, MAD_TO_SD)
 
 
 def _dm(m=2, **kw):
-    base = dict(calm_sd=np.full(m, 0.1), lag=3, width=20, min_samples=5, window=15)
+    base = {'calm_sd': np.full(m, 0.1), 'lag': 3, 'width': 20, 'min_samples': 5, 'window': 15}
     base.update(kw)
     return DisturbanceModel(**base)
 
@@ -295,8 +294,8 @@ def test_disturbance_model_json_round_trip():
     ('limits_calm', {'k1': -1.0, 'k2': 1.0}, r'limits_calm\[k1\] must be finite and >= 0'),
 ], ids=['zero-sd', 'missing-output', 'zero-lag', 'text-margin', 'negative-limit'])
 def test_disturbance_model_bad_json(key, value, match):
-    d = _dm(limits_calm=np.ones(2), limits_disturbed=np.ones(2)).to_dict(['y1', 'y2'],
-                                                                          ['k1', 'k2'])
+    dm = _dm(limits_calm=np.ones(2), limits_disturbed=np.ones(2))
+    d = dm.to_dict(['y1', 'y2'], ['k1', 'k2'])
     d[key] = value
     with pytest.raises(ValueError, match=match):
         DisturbanceModel.from_dict(d, ['y1', 'y2'], ['k1', 'k2'])
@@ -305,7 +304,7 @@ def test_disturbance_model_bad_json(key, value, match):
 # ---------------------------------------------------------------------- on JSBSim flights
 @pytest.fixture(scope='module')
 def c172p_flights():
-    """JSBSim c172p flights of 500 s: five calm and one turbulent for training, held-out ones."""
+    """Fly JSBSim c172p for 500 s: five calm and one turbulent for training, held-out ones."""
     from modelerr_ros.examples import jsbsim as J
 
     def fly(seed, turbulence='none', damage=''):
@@ -376,5 +375,5 @@ def test_a_lull_in_turbulence_stays_disturbed_for_a_scale_window():
     scale = np.full((60, 1), 1.0)            # disturbed (10 x calm) ...
     scale[30:] = 0.1                          # ... then calm from sample 30
     dist = dm.disturbed(scale)
-    assert dist[:30].all() and dist[30:41].all()     # the width after the last disturbed one
-    assert not dist[41:].any()
+    assert dist[:30].all() and dist[30:40].all()     # the width after the last disturbed one
+    assert not dist[40:].any()

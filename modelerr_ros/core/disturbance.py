@@ -387,7 +387,7 @@ class DisturbanceModel:
     # ------------------------------------------------------------------ per record
     def scale(self, e: np.ndarray, start: int = 0) -> np.ndarray:
         """
-        Local disturbance scale per sample and output (NaN where not known yet).
+        Return the local disturbance scale per sample and output (NaN: not known yet).
 
         ``e`` (N, m) innovations; samples before ``start`` (the predictor's settling) are not
         used. The scale is causal: sample ``p`` uses innovations before ``p - lag`` only. The
@@ -422,7 +422,7 @@ class DisturbanceModel:
 
     def disturbed(self, scale: np.ndarray) -> np.ndarray:
         """
-        Samples (N,) that are disturbed: a scale above ``factor * calm_sd``, or unknown.
+        Return the disturbed samples (N,): a scale above ``factor * calm_sd``, or unknown.
 
         A sample stays disturbed for ``width`` samples after its scale has come down (a lull
         in turbulence still carries the gusts' memory in its residual). Causal.
@@ -436,7 +436,7 @@ class DisturbanceModel:
 
     def scores(self, S: np.ndarray, e: np.ndarray, scale: np.ndarray) -> np.ndarray:
         """
-        Window scores (N, Q): each entry's change fitted alone over the last ``window`` samples.
+        Return each entry's change fitted alone over a window, in standard errors (N, Q).
 
         With ``g = S_q / scale`` and ``z = e / scale`` per sample and output, the score of
         entry ``q`` at ``p`` is ``sum g z / sqrt(sum g^2)`` over the window ending at ``p``
@@ -468,7 +468,7 @@ class DisturbanceModel:
         return out
 
     def disturbed_windows(self, disturbed: np.ndarray) -> np.ndarray:
-        """Windows (N,) ending at each sample of which more than half the samples are disturbed."""
+        """Return the windows (N,), by their last sample, more than half disturbed."""
         W = self.window
         c = np.concatenate([[0.0], np.cumsum(disturbed.astype(float))])
         out = np.zeros(disturbed.shape[0], dtype=bool)
@@ -477,7 +477,7 @@ class DisturbanceModel:
         return out
 
     def window_alarm(self, scores: np.ndarray, disturbed: np.ndarray) -> np.ndarray:
-        """Samples (N,) where some entry's window score exceeds its limit times the margin."""
+        """Return the samples (N,) where an entry's window score exceeds its limit x margin."""
         if not self.calibrated:
             raise ValueError('the window test is not calibrated')
         dw = self.disturbed_windows(disturbed)[:, None]
@@ -488,7 +488,7 @@ class DisturbanceModel:
 
 def calm_sd(residuals: Sequence[np.ndarray], start: int = 0) -> np.ndarray:
     """
-    Innovation standard deviation per output of the calmest record (robust: median magnitude).
+    Return the innovation standard deviation per output of the calmest record (robust).
 
     ``residuals``: one (N, m) array per record; samples before ``start`` are left out.
     """
@@ -503,7 +503,7 @@ def calm_sd(residuals: Sequence[np.ndarray], start: int = 0) -> np.ndarray:
 def calibrate_window_test(dm: DisturbanceModel, parts: Sequence[tuple[np.ndarray, np.ndarray]]
                           ) -> DisturbanceModel:
     """
-    Limits of the window test from the training records, and its margin.
+    Return the window test's limits from the training records, and its margins.
 
     ``parts``: per training record its signed sensitivities ``S`` (N, m, Q) and innovations
     ``e`` (N, m) under the estimate. The limits are the largest score magnitudes per entry over
@@ -541,7 +541,7 @@ def calibrate_window_test(dm: DisturbanceModel, parts: Sequence[tuple[np.ndarray
 
 
 def _leave_one_out(maxima: np.ndarray) -> list[float]:
-    """Per row, the largest ratio of its maxima to the largest of the other rows."""
+    """Return per row the largest ratio of its maxima to the largest of the other rows."""
     folds = []
     for i in range(maxima.shape[0]):
         other = np.delete(maxima, i, axis=0).max(axis=0)
@@ -573,7 +573,7 @@ def with_window_test(est, records: Sequence[Record]):
 
 def learned_estimate(model: LinearModel, records: Sequence[Record], options=None):
     """
-    Estimate with the disturbance learned: process noise, disturbed samples, window test.
+    Estimate with the disturbance learned: the process noise, disturbed samples, window test.
 
     The process noise is learned from the records' innovations (:func:`learn_process_noise`),
     the estimate is made with the disturbed samples left out of the LP

@@ -595,7 +595,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
 
 def _disturbed_rows(model: LinearModel, records: Sequence[Record], info, e_all: np.ndarray,
                     b: np.ndarray):
-    """The disturbance model of the records and the rows ``b`` without disturbed samples."""
+    """Return the disturbance model of the records and the rows ``b`` without disturbed ones."""
     from .disturbance import calm_sd, DisturbanceModel
 
     if info is None:
@@ -620,7 +620,7 @@ def _disturbed_rows(model: LinearModel, records: Sequence[Record], info, e_all: 
         kept += int((~dist[info.settle:]).sum())
     if kept == 0:
         raise EstimateError('every training sample is disturbed (the innovation scale is more '
-                            f'than {dm.factor:g} times the calmest record\'s everywhere): the '
+                            f"than {dm.factor:g} times the calmest record's everywhere): the "
                             'tolerances cannot be told apart from the disturbance; add calm '
                             'flights')
     return dm, b
