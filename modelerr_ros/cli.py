@@ -367,8 +367,10 @@ def _with_window_test(est, records):
     print(f'disturbance: samples disturbed (no LP rows; their intervals add {dm.z:g} local '
           f'scales) per record: {frac}', flush=True)
     folds = ', '.join(f'{f:.3g}' for f in dm.folds) or 'fewer than 3 records: none'
-    print(f'window test over {dm.window * est.model.dt:g} s: margin {dm.margin:.4g} (the largest '
-          f'leave-one-record-out ratio of calm windows: {folds})', flush=True)
+    stretches = ', '.join(f'{f:.3g}' for f in dm.folds_disturbed) or 'fewer than 2: none'
+    print(f'window test over {dm.window * est.model.dt:g} s: margin {dm.margin:.4g} in calm air '
+          f'(the largest leave-one-record-out ratio: {folds}), {dm.margin_disturbed:.4g} in '
+          f'disturbance (leave-one-stretch-out: {stretches})', flush=True)
     return est
 
 

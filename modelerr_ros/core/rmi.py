@@ -219,18 +219,23 @@ def intervals_of(estimate: Estimate, record: Record, sens, k: int = DEFAULT_K,
     window = None
     dm = estimate.disturbance
     if dm is not None:
-        # disturbed samples: the gusts' part of the residual, z local scales (NaN: the scale
-        # is not known yet at the record's start, so those samples are not monitored)
+        # disturbed samples: the gusts' part of the residual, z local scales. Where the scale
+        # is not known yet (a record's first seconds after the settling) the samples have no
+        # outside test, like the settling itself: their interval is the calm one
         e = np.subtract(record.y, sens.yn)
         scale = dm.scale(e, estimate.settle)
         dist = dm.disturbed(scale)
         dist[:estimate.settle] = False
-        half = half + np.where(dist[:, None], dm.z * scale, 0.0)
+        unknown = np.isnan(scale).any(axis=1)
+        unknown[:estimate.settle] = False
+        half = half + np.where((dist & ~unknown)[:, None], dm.z * scale, 0.0)
         if dm.calibrated:
             window = dm.window_alarm(dm.scores(sens.S, e, scale), dist)
     with np.errstate(invalid='ignore'):
         outside = is_outside(record.y, sens.yn, half)
     outside[:estimate.settle] = False
+    if dm is not None:
+        outside[unknown] = False
     lower, upper = sens.yn - half, sens.yn + half
     with np.errstate(invalid='ignore'):
         monitored = is_monitored(record.y, lower, upper)

@@ -98,7 +98,7 @@ def _ratios(est: Estimate, rec: Record, sens=None, w: np.ndarray | None = None) 
         dist = dm.disturbed(scale)
         dist[:est.settle] = False
         b -= np.where(dist[:, None], dm.z * scale, 0.0)
-        b[np.isnan(b)] = 0.0      # the scale not known yet: not monitored, no margin needed
+        b[np.isnan(b)] = 0.0      # the scale not known yet: no outside test, no margin needed
     np.maximum(b, 0.0, out=b)
     b[:est.settle] = 0.0
     # b / w where b > 0 and w > 0, inf where b > 0 and not w > 0, 0 elsewhere (NaN b too)
