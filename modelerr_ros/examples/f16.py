@@ -159,17 +159,19 @@ def parse_damage(text: str, model: LinearModel | None = None) -> Damage:
     return Damage(name, factor, t)
 
 
-def elevator_sequence(N: int, dt: float, rng: np.random.Generator) -> np.ndarray:
+def elevator_sequence(N: int, dt: float, rng: np.random.Generator,
+                      amplitude: tuple[float, float] = (0.25, 1.0)) -> np.ndarray:
     """
     Flight-test elevator input (deg): doublets and 3-2-1-1 sequences with quiet gaps.
 
     Both maneuvers have zero net area, as flight-test inputs do, so the slow phugoid is
-    excited without a sustained climb or dive.
+    excited without a sustained climb or dive. The first starts at 5 s; pulses are 0.6-1.6 s
+    wide, gaps 5-15 s, amplitudes drawn from ``amplitude`` (deg) with a random sign.
     """
     u = np.zeros(N)
     p = int(round(5.0 / dt))
     while p < N:
-        amp = rng.uniform(0.25, 1.0) * rng.choice([-1.0, 1.0])
+        amp = rng.uniform(*amplitude) * rng.choice([-1.0, 1.0])
         width = max(1, int(round(rng.uniform(0.6, 1.6) / dt)))
         if rng.random() < 0.5:
             pattern = [(1, 1.0), (1, -1.0)]  # doublet

@@ -528,24 +528,12 @@ def elevator_sequence(N: int, dt: float, rng: np.random.Generator,
     """
     Flight-test elevator input (deg from trim): doublets and 3-2-1-1s with quiet gaps.
 
-    The schedule of :func:`modelerr_ros.examples.f16.elevator_sequence` (first maneuver at
-    5 s, pulse width 0.6-1.6 s, gaps 5-15 s, each maneuver of zero net area) with
-    amplitudes drawn from ``amplitude`` and a random sign.
+    The schedule of :func:`modelerr_ros.examples.f16.elevator_sequence` with amplitudes drawn
+    from ``amplitude``.
     """
-    u = np.zeros(N)
-    p = int(round(5.0 / dt))
-    while p < N:
-        amp = rng.uniform(*amplitude) * rng.choice([-1.0, 1.0])
-        width = max(1, int(round(rng.uniform(0.6, 1.6) / dt)))
-        if rng.random() < 0.5:
-            pattern = [(1, 1.0), (1, -1.0)]  # doublet
-        else:
-            pattern = [(3, 1.0), (2, -1.0), (1, 1.0), (1, -1.0)]  # 3-2-1-1
-        for mult, sign in pattern:
-            u[p:p + mult * width] = sign * amp
-            p += mult * width
-        p += int(round(rng.uniform(5.0, 15.0) / dt))
-    return u
+    from . import f16
+
+    return f16.elevator_sequence(N, dt, rng, amplitude)
 
 
 def random_term(N: int, dt: float, rng: np.random.Generator, sigma: float = RANDOM_DEG,
