@@ -347,17 +347,27 @@ def test_a_turbulent_training_flight_is_not_turned_into_tolerances(c172p_flights
         assert v.delay <= within, (name, v.delay)
 
 
-def test_the_streaming_monitor_refuses_a_window_test_estimate(c172p_flights):
-    from modelerr_ros.core.errors import EstimateError
+def test_the_streaming_monitor_equals_the_batch_intervals(c172p_flights):
     from modelerr_ros.core.estimate import Estimate
-    from modelerr_ros.core.rmi import IntervalMonitor
+    from modelerr_ros.core.rmi import IntervalMonitor, intervals
 
-    model, train, _ = c172p_flights
-    est = _learned(model, train[:3])
+    model, train, held = c172p_flights
+    est = _learned(model, train)
     back = Estimate.from_dict(json.loads(json.dumps(est.to_dict())))
     assert back.disturbance is not None and back.disturbance.calibrated
-    with pytest.raises(EstimateError, match='does not run yet'):
-        IntervalMonitor(back)
+    for name in ('turbulent', 'elevator turbulent'):
+        rec = held[name]
+        iv = intervals(back, rec)
+        mon = IntervalMonitor(back)
+        rows = [mon.step(u, y) for u, y in zip(rec.u, rec.y)]
+        lower = np.array([r[1] for r in rows])
+        upper = np.array([r[2] for r in rows])
+        # rtol 1e-9: the window sums run (streaming) against cumulative sums (batch)
+        np.testing.assert_allclose(lower, iv.lower, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(upper, iv.upper, rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(np.array([r[3] for r in rows]), iv.outside)
+        np.testing.assert_array_equal(np.array([r[4] for r in rows]), iv.alarm)
+    assert iv.alarm.any()           # the damaged flight's alarm came through both
 
 
 def test_all_training_disturbed_says_so(c172p_flights):

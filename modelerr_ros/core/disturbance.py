@@ -404,7 +404,7 @@ class DisturbanceModel:
         M = a.shape[0]
         if M == 0:
             return out
-        w = min(self.width, M)
+        w = self.width
         med = np.empty_like(a)
         for o in range(m):
             med[:, o] = median_filter(a[:, o], size=w, origin=(w - 1) // 2, mode='nearest')
@@ -419,6 +419,21 @@ class DisturbanceModel:
         rel[ok] = med[j[ok]] * MAD_TO_SD
         out[start:] = np.maximum(rel, self.calm_sd)     # NaN (not known yet) stays NaN
         return out
+
+    def assess(self, e: np.ndarray, settle: int = 0
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Return the local scale (N, m), the disturbed samples (N,) and those with no scale yet.
+
+        ``settle``: the predictor's settling samples, which are neither disturbed nor unknown
+        (they have no rows and no outside test anyway); their innovations are not used.
+        """
+        scale = self.scale(e, settle)
+        dist = self.disturbed(scale)
+        dist[:settle] = False
+        unknown = np.isnan(scale).any(axis=1)
+        unknown[:settle] = False
+        return scale, dist, unknown
 
     def disturbed(self, scale: np.ndarray) -> np.ndarray:
         """
@@ -500,22 +515,23 @@ def calm_sd(residuals: Sequence[np.ndarray], start: int = 0) -> np.ndarray:
     return np.where(np.isfinite(sd) & (sd > 0), sd, np.nan)
 
 
-def calibrate_window_test(dm: DisturbanceModel, parts: Sequence[tuple[np.ndarray, np.ndarray]]
-                          ) -> DisturbanceModel:
+def calibrate_window_test(dm: DisturbanceModel, parts: Sequence[tuple[np.ndarray, np.ndarray]],
+                          settle: int = 0) -> DisturbanceModel:
     """
     Return the window test's limits from the training records, and its margins.
 
     ``parts``: per training record its signed sensitivities ``S`` (N, m, Q) and innovations
-    ``e`` (N, m) under the estimate. The limits are the largest score magnitudes per entry over
-    the mostly calm and the mostly disturbed windows (the disturbed limit at least the calm
-    one). The margin is the largest ratio, over the records, of a record's calm maxima to the
-    limits of the other records (leave-one-record-out), at least 1.
+    ``e`` (N, m) under the estimate; ``settle``: the predictor's settling samples. The limits
+    are the largest score magnitudes per entry over the mostly calm and the mostly disturbed
+    windows (the disturbed limit at least the calm one). The calm margin is the largest ratio,
+    over the records, of a record's calm maxima to the others' limits (leave-one-record-out),
+    at least 1; the disturbed margin the same over halves in time of each record's disturbed
+    windows, at least the calm margin.
     """
     calm_max, dist_max, stretches, frac = [], [], [], []
     Q = parts[0][0].shape[2]
     for S, e in parts:
-        sc = dm.scale(e)
-        dist = dm.disturbed(sc)
+        sc, dist, _ = dm.assess(e, settle)
         frac.append(float(dist.mean()))
         T = np.abs(dm.scores(S, e, sc))
         dw = dm.disturbed_windows(dist)
@@ -568,7 +584,7 @@ def with_window_test(est, records: Sequence[Record]):
     for r in records:
         s = record_sensitivities(est, r)
         parts.append((s.S, np.subtract(r.y, s.yn)))
-    return replace(est, disturbance=calibrate_window_test(est.disturbance, parts))
+    return replace(est, disturbance=calibrate_window_test(est.disturbance, parts, est.settle))
 
 
 def learned_estimate(model: LinearModel, records: Sequence[Record], options=None):
@@ -594,3 +610,91 @@ def learned_estimate(model: LinearModel, records: Sequence[Record], options=None
     learned = model.with_observer(fit.settings(model.observer))
     opts = replace(options or EstimateOptions(), disturbance=True)
     return with_window_test(estimate(learned, records, opts), records), fit
+
+
+class DisturbanceMonitor:
+    """
+    The disturbance model sample by sample: local scale, disturbed, window alarm.
+
+    Bounded memory (the scale's lag and window, the test window); the same numbers as
+    :meth:`DisturbanceModel.assess`, :meth:`DisturbanceModel.scores` and
+    :meth:`DisturbanceModel.window_alarm` on the whole record.
+    """
+
+    def __init__(self, dm: DisturbanceModel, settle: int = 0) -> None:
+        if not dm.calibrated:
+            raise ValueError('the window test is not calibrated')
+        self.dm = dm
+        self.settle = int(settle)
+        self.p = 0                      # samples seen
+        self.a: list[np.ndarray] = []  # |e| since the settling, the last lag + width
+        self.seen = 0                   # samples since the settling
+        self.last_raw = -10 ** 12       # the last raw-disturbed sample
+        W = dm.window
+        self.h = np.zeros((W, dm.limits_calm.size))
+        self.gg = np.zeros_like(self.h)
+        self.bad = np.ones(W, dtype=bool)
+        self.dist = np.zeros(W, dtype=bool)
+        self.sum_h = np.zeros(dm.limits_calm.size)
+        self.sum_gg = np.zeros_like(self.sum_h)
+
+    def step(self, e: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, bool, bool, bool]:
+        """
+        Advance by one sample with its innovations ``e`` (m,) and signed sensitivities ``S``.
+
+        Returns
+        -------
+        scale : ndarray (m,)
+        disturbed, unknown, window_alarm : bool
+
+        """
+        dm = self.dm
+        m = e.shape[0]
+        p = self.p
+        scale = np.full(m, np.nan)
+        if p >= self.settle:
+            j = self.seen
+            k = j - dm.lag - 1             # the scale window ends at relative sample k
+            if k >= dm.min_samples - 1:
+                end = len(self.a) - dm.lag  # a holds samples j - len(a) .. j - 1
+                lo = max(0, end - min(dm.width, k + 1))
+                win = np.sort(np.array(self.a[lo:end]), axis=0)
+                scale = np.maximum(win[win.shape[0] // 2] * MAD_TO_SD, dm.calm_sd)
+            a = np.abs(np.asarray(e, dtype=float))
+            self.a.append(np.where(np.isnan(a), 0.0, a))
+            if len(self.a) > dm.lag + dm.width:
+                del self.a[0]
+            self.seen += 1
+        with np.errstate(invalid='ignore'):
+            raw = not bool(np.all(scale <= dm.factor * dm.calm_sd))
+        if raw:
+            self.last_raw = p
+        settling = p < self.settle
+        disturbed = (p - self.last_raw <= dm.width) and not settling
+        unknown = bool(np.isnan(scale).any()) and not settling
+        # the window sums
+        with np.errstate(invalid='ignore', divide='ignore'):
+            G = S / scale[:, None]
+            z = e / scale
+        bad = not (np.isfinite(z).all() and np.isfinite(G).all())
+        if bad:
+            h = np.zeros(S.shape[1])
+            gg = np.zeros(S.shape[1])
+        else:
+            h = np.einsum('mq,m->q', G, z)
+            gg = np.einsum('mq,mq->q', G, G)
+        W = dm.window
+        i = p % W
+        self.sum_h += h - self.h[i]
+        self.sum_gg += gg - self.gg[i]
+        self.h[i], self.gg[i], self.bad[i], self.dist[i] = h, gg, bad, disturbed
+        alarm = False
+        if p >= W and not self.bad.any():
+            with np.errstate(invalid='ignore', divide='ignore'):
+                sc = np.where(self.sum_gg > 0, self.sum_h / np.sqrt(self.sum_gg), 0.0)
+            dw = int(self.dist.sum()) > W / 2
+            lim = (dm.limits_disturbed * dm.margin_disturbed if dw
+                   else dm.limits_calm * dm.margin)
+            alarm = bool(np.any(np.abs(sc) > lim))
+        self.p += 1
+        return scale, disturbed, unknown, alarm

@@ -223,11 +223,7 @@ def intervals_of(estimate: Estimate, record: Record, sens, k: int = DEFAULT_K,
         # is not known yet (a record's first seconds after the settling) the samples have no
         # outside test, like the settling itself: their interval is the calm one
         e = np.subtract(record.y, sens.yn)
-        scale = dm.scale(e, estimate.settle)
-        dist = dm.disturbed(scale)
-        dist[:estimate.settle] = False
-        unknown = np.isnan(scale).any(axis=1)
-        unknown[:estimate.settle] = False
+        scale, dist, unknown = dm.assess(e, estimate.settle)
         half = half + np.where((dist & ~unknown)[:, None], dm.z * scale, 0.0)
         if dm.calibrated:
             window = dm.window_alarm(dm.scores(sens.S, e, scale), dist)
@@ -268,12 +264,15 @@ class IntervalMonitor:
                  x0: npt.ArrayLike | None = None) -> None:
         if k < 1:
             raise DataError(f'persistence k = {k} must be >= 1')
-        if estimate.disturbance is not None:
-            raise EstimateError('this estimate has a learned disturbance model (model file: '
-                                'process_noise: learn) and its window test, which the '
-                                'sample-by-sample monitor does not run yet: monitor it with '
-                                'modelerr monitor or modelerr validate')
         self.estimate = estimate
+        self.disturbance = None
+        if estimate.disturbance is not None:
+            from .disturbance import DisturbanceMonitor
+
+            if not estimate.disturbance.calibrated:
+                raise EstimateError('the estimate has a disturbance model without its window '
+                                    'test: make it with modelerr estimate')
+            self.disturbance = DisturbanceMonitor(estimate.disturbance, estimate.settle)
         self.k = int(k)
         self.filter = SensitivityFilter(estimate.model, x0, estimate.window,
                                         gain=estimate.gain)
@@ -298,10 +297,17 @@ class IntervalMonitor:
         """
         yy = np.asarray(y, dtype=float)
         settling = self.filter.samples < self.estimate.settle
-        _, yn, _, coef = self.filter.step(u, yy)
+        _, yn, S, coef = self.filter.step(u, yy)
         half = half_widths(self.estimate, coef)
-        out = is_outside(yy, yn, half)
-        if settling:
+        window = False
+        if self.disturbance is not None:
+            e = yy - yn
+            scale, dist, unknown, window = self.disturbance.step(e, S)
+            if dist and not unknown:
+                half = half + self.disturbance.dm.z * scale
+        with np.errstate(invalid='ignore'):
+            out = is_outside(yy, yn, half)
+        if settling or (self.disturbance is not None and unknown):
             out = np.zeros_like(out)
         lower, upper = yn - half, yn + half
         with np.errstate(invalid='ignore'):
@@ -309,7 +315,7 @@ class IntervalMonitor:
         self.unmonitored += ~self.monitored
         self.unmonitored_run = np.where(self.monitored, 0, self.unmonitored_run + 1)
         self.run = np.where(out, self.run + 1, 0)
-        alarm = bool(np.any(self.run >= self.k))
+        alarm = bool(np.any(self.run >= self.k)) or window
         if alarm and not self.alarm:
             self.alarm_since = self.filter.samples - 1
         if not alarm:

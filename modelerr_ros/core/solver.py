@@ -613,8 +613,7 @@ def _disturbed_rows(model: LinearModel, records: Sequence[Record], info, e_all: 
     b = b.copy()
     kept = 0
     for (lo, hi), e in zip(zip(bounds[:-1], bounds[1:]), res):
-        dist = dm.disturbed(dm.scale(e, info.settle))
-        dist[:info.settle] = False        # no rows there anyway
+        dist = dm.assess(e, info.settle)[1]
         blk = b[lo:hi].reshape(-1, m)
         blk[dist] = 0.0
         kept += int((~dist[info.settle:]).sum())

@@ -94,9 +94,7 @@ def _ratios(est: Estimate, rec: Record, sens=None, w: np.ndarray | None = None) 
     b -= est.noise
     dm = est.disturbance
     if dm is not None:      # a disturbed sample's interval has the gusts' part too
-        scale = dm.scale(np.subtract(rec.y, sens.yn), est.settle)
-        dist = dm.disturbed(scale)
-        dist[:est.settle] = False
+        scale, dist, _ = dm.assess(np.subtract(rec.y, sens.yn), est.settle)
         b -= np.where(dist[:, None], dm.z * scale, 0.0)
         b[np.isnan(b)] = 0.0      # the scale not known yet: no outside test, no margin needed
     np.maximum(b, 0.0, out=b)

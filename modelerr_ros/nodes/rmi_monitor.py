@@ -195,10 +195,6 @@ class RmiMonitorNode(Node):
                              f'{list(m.outputs)}; the node is configured for '
                              f'{list(self.model.inputs)} and {list(self.model.outputs)}')
         est.check_model(self.model)   # another model's shape, entries, dt or fixed values
-        if est.disturbance is not None:
-            raise UsageError(f'estimate from {source} has a learned disturbance model and its '
-                             'window test (process_noise: learn), which this node does not run '
-                             'yet: monitor such flights with modelerr monitor or validate')
         self.source_estimate = est
         self.estimate = self._with_margin(est)
         self._rerun()
