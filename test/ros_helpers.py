@@ -105,9 +105,11 @@ def start_node(module: str, tmp: Path, name: str, domain: int, params: list[str]
 
 
 def play(tmp: Path, csv: Path, domain: int, start: float, rate: float = 50.0, wait: int = 2,
-         signals: Path = CONFIG / 'signals.yaml', timeout: float = 120.0) -> str:
+         signals: Path = CONFIG / 'signals.yaml', timeout: float = 120.0,
+         model: str | None = None) -> str:
     proc = Proc(['-m', 'modelerr_ros.cli', 'publish', str(csv), '--signals', str(signals),
-                 '--rate', str(rate), '--start', str(start), '--wait', str(wait), '--quiet'],
+                 '--rate', str(rate), '--start', str(start), '--wait', str(wait), '--quiet',
+                 *(['--model', model] if model else [])],
                 tmp / f'play_{csv.stem}_{int(start)}.log', domain)
     rc = proc.wait(timeout)
     out = proc.log()
