@@ -13,12 +13,14 @@
 # limitations under the License.
 
 """
-The RMI node over real DDS with a learned disturbance model (JSBSim c172p in turbulence).
+The nodes over real DDS with a learned disturbance model (JSBSim c172p in turbulence).
 
 The estimate is made by ``modelerr estimate`` from the shipped c172p model file
-(``process_noise: learn``) on five calm flights and one turbulent one; the node monitors a
-held-out damaged flight in turbulence played from another process and publishes exactly the
-intervals and alarm of ``modelerr monitor``, the window test included.
+(``process_noise: learn``) on five calm flights and one turbulent one. The estimator node,
+given the same six flights over DDS, learns the same estimate (process noise, tolerances,
+window test). The RMI node monitors a held-out damaged flight in turbulence played from
+another process and publishes exactly the intervals of ``modelerr monitor``, the window test
+included, and the alarm.
 """
 
 import numpy as np
@@ -41,7 +43,7 @@ def domain():
 
 @pytest.fixture(scope='module')
 def listener(domain):
-    lis = node_listener(domain, 'alarm', 'intervals')
+    lis = node_listener(domain, 'alarm', 'intervals', 'estimate')
     yield lis
     lis.close()
 
@@ -110,3 +112,50 @@ def test_the_node_runs_the_window_test_as_monitor_does(tmp_path, flights, domain
                                        [ref[f'{name}_{field}'][idx[round(t, 6)]]
                                         for t in common], rtol=1e-9, atol=1e-12,
                                        err_msg=f'{name} {field}')
+
+
+def test_the_estimator_learns_what_modelerr_estimate_learns(tmp_path, flights, domain,
+                                                            listener):
+    import json
+    import time
+
+    from modelerr_ros.core.estimate import Estimate
+    from msg_adapters.encode import decode_estimate
+
+    params = write_params(tmp_path / 'e.yaml', {'estimator': {
+        'model_file': MODEL, 'solve_period_s': 1000.0, 'diagnostics_period_s': 0.2,
+        'pause_on_alarm': False, 'estimate_file': str(tmp_path / 'node.json')}})
+    est = start_node('estimator', tmp_path, 'est_jsb', domain, [SIGNALS, params])
+    try:
+        listener.wait_for(lambda: (listener.status('estimator') or {}).get(
+            'samples_ingested') is not None, 60, 'the estimator up')
+        N = int(FLIGHT_S / DT) + 1
+        for s in range(1, 7):   # each flight its own record: an hour apart
+            play(tmp_path, flights / f't{s}.csv', domain, start=10000.0 * s, rate=50.0,
+                 wait=1, signals=SIGNALS, timeout=300, model=MODEL)
+            listener.wait_for(lambda: int((listener.status('estimator') or {}).get(
+                'samples_ingested', 0)) >= s * N, 120, f'flight {s} stored')
+        n0 = len(listener.get('/modelerr/estimate'))
+        resp = listener.call_trigger('/estimator/solve_now')
+        assert resp.success, resp.message
+        deadline = time.monotonic() + 300
+        while len(listener.get('/modelerr/estimate')) <= n0:
+            st = listener.status('estimator') or {}
+            assert not st.get('last_outcome', '').startswith('failed'), st
+            assert time.monotonic() < deadline, st
+            time.sleep(0.1)
+        node = decode_estimate(listener.get('/modelerr/estimate')[-1])
+    finally:
+        est.stop()
+    assert 'Traceback' not in est.log()
+    cli = Estimate.from_dict(json.loads((flights / 'e.json').read_text()))
+    assert len(node.records) == 6
+    assert node.disturbance is not None and node.disturbance.calibrated
+    # the same samples, the same learning: rtol 1e-3 (the process noise is an optimiser's
+    # result, which stops within its own tolerance: measured 6e-6 apart, the node's samples
+    # decoded from messages, the CLI's read from the CSV); a learning that differed (another
+    # process noise, the turbulent rows in the LP) moves the tolerances by 10-100 %
+    np.testing.assert_allclose(node.tolerances, cli.tolerances, rtol=1e-3, atol=1e-9)
+    np.testing.assert_allclose(node.disturbance.limits_calm, cli.disturbance.limits_calm,
+                               rtol=1e-3)
+    assert node.disturbance.disturbed_fraction[-1] > 0.9

@@ -587,14 +587,18 @@ def with_window_test(est, records: Sequence[Record]):
     return replace(est, disturbance=calibrate_window_test(est.disturbance, parts, est.settle))
 
 
-def learned_estimate(model: LinearModel, records: Sequence[Record], options=None):
+def learned_estimate(model: LinearModel, records: Sequence[Record], options=None,
+                     x0s: Sequence[npt.ArrayLike | None] | None = None,
+                     warmups: Sequence[int] | None = None):
     """
     Estimate with the disturbance learned: the process noise, disturbed samples, window test.
 
     The process noise is learned from the records' innovations (:func:`learn_process_noise`),
     the estimate is made with the disturbed samples left out of the LP
     (``EstimateOptions(disturbance=True)``), and the window test is calibrated on the records.
-    What ``modelerr estimate`` does for a model file with ``process_noise: learn``.
+    What ``modelerr estimate`` and the estimator node do for a model file with
+    ``process_noise: learn``. ``x0s`` and ``warmups`` as for
+    :func:`modelerr_ros.core.solver.estimate`.
 
     Returns
     -------
@@ -606,10 +610,11 @@ def learned_estimate(model: LinearModel, records: Sequence[Record], options=None
 
     from .solver import estimate, EstimateOptions
 
-    fit = learn_process_noise(model, records)
+    fit = learn_process_noise(model, records, x0s)
     learned = model.with_observer(fit.settings(model.observer))
     opts = replace(options or EstimateOptions(), disturbance=True)
-    return with_window_test(estimate(learned, records, opts), records), fit
+    est = estimate(learned, records, opts, x0s=x0s, warmups=warmups)
+    return with_window_test(est, records), fit
 
 
 class DisturbanceMonitor:

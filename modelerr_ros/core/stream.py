@@ -202,8 +202,10 @@ class StreamingEstimator:
         self.model = model
         self.window = (model.default_window() if self.options.window is None
                        else int(self.options.window))
-        # the nominal model's predictor (the solver recomputes it after each correction step)
-        info = model.observer_info()
+        # the nominal model's predictor (the solver recomputes it after each correction step);
+        # with process_noise: learn there is none until a solve has learned the process noise
+        self.learn = model.observer is not None and model.observer.learn
+        info = None if self.learn else model.observer_info()
         self.gain = None if info is None else info.L
         self._records: list[_RecordStore] = []
         self._current: _RecordStore | None = None
@@ -370,6 +372,16 @@ class StreamingEstimator:
         last = self._last
         if last is not None and last[0] == sig:
             return last[1]    # the same samples: the same estimate (a solve is deterministic)
+        if self.learn:
+            # the disturbance learned afresh from every sample stored (the batch path)
+            from .disturbance import learned_estimate
+
+            est, _ = learned_estimate(self.model, [s.record for s in snaps], opts,
+                                      x0s=[s.x0 for s in snaps],
+                                      warmups=[s.warmup for s in snaps])
+            if epoch == self._epoch:
+                self._last = (sig, est)
+            return est
         start, rows, cache = self._start, self._lp_rows, self._cache
         try:
             est, used, cache = solve_samples(self.model, snaps, opts, start, rows, cache)
