@@ -38,7 +38,8 @@ healthy flights that alarm (calm, turbulent), and per damaged flight the delay f
 the first alarm ('-': none in the 250 s after onset; 'pre': an alarm before onset). Margin 1
 (no calibration): what the tolerances alone give.
 
-Usage: python benchmarks/bench_jsbsim.py [--aircraft c172p] [--duration 500]
+Usage: python benchmarks/bench_jsbsim.py [--aircraft c172p] [--duration 500] (damage from half
+the duration; the flights are those of ``modelerr demo jsbsim``)
 """
 
 from __future__ import annotations
@@ -48,15 +49,11 @@ import copy
 import sys
 import time
 
+from modelerr_ros.jsbsim_demo import (  # the flights of modelerr demo jsbsim
+    CALM_TRAIN, DAMAGED, fly, HEALTHY, tolerance_ratio, TRAINING,
+)
 import numpy as np
 
-CALM_TRAIN = (1, 2, 3, 4, 5)
-TURB_TRAIN = 6
-HEALTHY = {'calm': (101, 102, 103), 'turbulent': (201, 202, 203)}
-DAMAGE = [('elev -30%', 301, 'none', 'elevator=0.7@250'),
-          ('elev -15%', 302, 'none', 'elevator=0.85@250'),
-          ('Mq x0.5', 303, 'none', 'pitch_damping=0.5@250'),
-          ('elev -30% turb', 304, 'light', 'elevator=0.7@250')]
 FIXED_PROCESS_NOISE = 1e-10   # per state per sample: config/f16_observer.yaml's 1e-4 x 1e-6
 
 
@@ -90,24 +87,18 @@ def main(argv=None) -> int:
     base = J.model_dict(lin, observer=True)
     ways = _ways(base)
 
-    def fly(seed, turbulence='none', damage=''):
-        dmg = (J.parse_damage(damage),) if damage else ()
-        rec, _ = J.simulate(args.aircraft, duration=args.duration, seed=seed,
-                            turbulence=turbulence, damage=dmg)
-        return rec
-
-    flights = {s: fly(s) for s in CALM_TRAIN}
-    flights[TURB_TRAIN] = fly(TURB_TRAIN, 'light')
-    healthy = {kind: [fly(s, 'light' if kind == 'turbulent' else 'none') for s in seeds]
-               for kind, seeds in HEALTHY.items()}
-    damaged = [(name, fly(s, turb, d)) for name, s, turb, d in DAMAGE]
+    flights = {f.seed: fly(args.aircraft, f, args.duration) for f in TRAINING}
+    healthy = {kind: [fly(args.aircraft, f, args.duration) for f in HEALTHY
+                      if (f.turbulence == 'none') == (kind == 'calm')]
+               for kind in ('calm', 'turbulent')}
+    damaged = [(f.label, fly(args.aircraft, f, args.duration)) for f in DAMAGED]
     t_fly = time.perf_counter() - t0
-    onset = 250.0
+    onset = args.duration / 2
     rows = []
     tol_calm = {}
     for way, model in ways.items():
         for label, seeds in (('5 calm', CALM_TRAIN), ('5 calm + 1 turbulent',
-                                                      CALM_TRAIN + (TURB_TRAIN,))):
+                                                      tuple(f.seed for f in TRAINING))):
             recs = [make_record(model, r.time, r.u, r.y, name=r.name) for r in
                     (flights[s] for s in seeds)]
             try:
@@ -124,9 +115,7 @@ def main(argv=None) -> int:
                 tol_calm[way] = t
                 ratio = '-'
             else:
-                with np.errstate(divide='ignore', invalid='ignore'):
-                    r = np.where(t <= tol_calm[way] * 1.000001, 1.0, t / tol_calm[way])
-                ratio = f'{np.max(r):.3g}'
+                ratio = f'{np.max(tolerance_ratio(t, tol_calm[way])):.3g}'
             alarms = {k: sum(validate_record(est, h).alarm_samples > 0 for h in v)
                       for k, v in healthy.items()}
             delays = []
@@ -141,7 +130,7 @@ def main(argv=None) -> int:
           f'{sum(map(len, healthy.values())) + len(damaged)} held-out flights of '
           f'{args.duration:g} s flown in {t_fly:.1f} s')
     print(table(['model', 'training', 'max tol %', 'max tol ratio', 'calm alarms',
-                 'turb alarms', *(f'{d[0]} s' for d in DAMAGE)], rows))
+                 'turb alarms', *(f'{d.label} s' for d in DAMAGED)], rows))
     print(f'total {time.perf_counter() - t0:.1f} s')
     return 0
 

@@ -919,10 +919,24 @@ def _installed(module: str) -> bool:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     _check_folder('--out', args.out, may_exist=True)
-    # both demos end with their figures: say at once what is missing, not after the run
+    # every demo ends with its figures: say at once what is missing, not after the run
     if not _installed('matplotlib'):
         raise UsageError(f"demo {args.case} draws figures and needs 'matplotlib', which is not "
                          "installed: pip install 'modelerr_ros[plot]'")
+    if args.aircraft is not None and args.case != 'jsbsim':
+        raise UsageError(f'--aircraft is for demo jsbsim, not demo {args.case}')
+    if args.case == 'jsbsim':
+        if not _installed('jsbsim'):
+            raise UsageError("demo jsbsim flies JSBSim and needs 'jsbsim', which is not "
+                             "installed: pip install 'modelerr_ros[jsbsim]'")
+        if args.seed is not None:
+            raise UsageError('--seed is for demo f16 and mission: demo jsbsim flies its fixed '
+                             'seeds (training 1-6, held out 101-103, 201-203, 301-304)')
+        from .jsbsim_demo import check_duration, parse_aircraft, run_jsbsim_demo  # local
+
+        aircraft = parse_aircraft(args.aircraft)
+        check_duration(args.duration)
+        return run_jsbsim_demo(Path(args.out), aircraft, duration=args.duration)
     if args.case == 'mission':
         from .mission import run_mission_demo  # local: only this command (see the imports)
 
@@ -1218,16 +1232,21 @@ def _add_monitor(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_demo(sub: argparse._SubParsersAction) -> None:
-    """Add ``modelerr demo``: the F-16 and mission demos."""
+    """Add ``modelerr demo``: the F-16, mission and JSBSim demos."""
     sp = sub.add_parser('demo', help="f16: the paper's example end to end; mission: battle "
-                                     'damage monitored by the live nodes from a bag')
-    sp.add_argument('case', choices=['f16', 'mission'])
+                                     'damage monitored by the live nodes from a bag; jsbsim: '
+                                     'learning and detection in turbulence on JSBSim aircraft')
+    sp.add_argument('case', choices=['f16', 'mission', 'jsbsim'])
     sp.add_argument('--out', default='demo_out', help='folder for data, estimates, figures')
-    sp.add_argument('--seed', type=int, help='flight seed (default 0 for f16, 301 for mission)')
+    sp.add_argument('--seed', type=int, help='f16, mission: flight seed (default 0 for f16, '
+                                             '301 for mission)')
     sp.add_argument('--rate', type=float, default=20.0,
                     help='mission: replay speed, times real time (default 20)')
     sp.add_argument('--duration', type=float, default=500.0,
-                    help='f16: length of each simulated flight, s')
+                    help='f16, jsbsim: length of each simulated flight, s (jsbsim: at least '
+                         '100, the damage from half of it)')
+    sp.add_argument('--aircraft', help='jsbsim: aircraft separated by commas (default '
+                                       'c172p,737: those with a shipped model file)')
     sp.set_defaults(func=cmd_demo)
 
 

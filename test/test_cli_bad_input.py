@@ -785,7 +785,7 @@ def test_estimate_says_nothing_extra_when_all_is_well(base, tmp_path, capsys):
     assert 'raise --iterations' not in out and 'every tolerance is 0' not in out
 
 
-@pytest.mark.parametrize('case', ['mission', 'f16'])
+@pytest.mark.parametrize('case', ['mission', 'f16', 'jsbsim'])
 def test_demo_without_matplotlib_stops_at_once(tmp_path, monkeypatch, capsys, case):
     """No 47 s run before the figure fails: the missing extra is named before anything runs."""
     import time
