@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from pathlib import Path
 import time
-from typing import Sequence
 
 import numpy as np
 
@@ -78,9 +77,9 @@ UNITS = {'rad': ('deg', 180.0 / np.pi), 'rad/s': ('deg/s', 180.0 / np.pi)}
 F16_UNITS = {'theta': 'rad', 'q': 'rad/s', 'alpha': 'rad'}
 
 
-def _display(name: str, units: dict[str, str] | None = None) -> tuple[str, float]:
-    """Axis label and factor for an output: radians (the F-16's) are drawn in degrees."""
-    unit = (F16_UNITS if units is None else units).get(name, '')
+def _display(name: str) -> tuple[str, float]:
+    """Axis label and factor for an output: the F-16's radians are drawn in degrees."""
+    unit = F16_UNITS.get(name, '')
     shown, k = UNITS.get(unit, (unit, 1.0))
     return f'{name} ({shown})' if shown else name, k
 
@@ -148,9 +147,7 @@ def plot_cases(path: Path, cases: list[tuple[str, object]], output: int, name: s
 
 
 def plot_outputs(path: Path, iv, names: list[str], title: str,
-                 window: tuple[float, float] | None = None, onset: float | None = None,
-                 show: Sequence[str] | None = None, units: dict[str, str] | None = None
-                 ) -> None:
+                 window: tuple[float, float] | None = None, onset: float | None = None) -> None:
     """
     Draw every output's interval, one panel each, with the samples outside and the alarms.
 
@@ -168,10 +165,6 @@ def plot_outputs(path: Path, iv, names: list[str], title: str,
         Time window drawn (s).
     onset : float, optional
         Damage onset, drawn as a dashed line.
-    show : sequence of str, optional
-        Only these outputs (default: every one in ``names``).
-    units : dict, optional
-        Unit per output name (default: the F-16's, radians drawn in degrees).
 
     """
     import matplotlib
@@ -180,14 +173,13 @@ def plot_outputs(path: Path, iv, names: list[str], title: str,
 
     t = iv.time
     sel = np.ones(t.size, dtype=bool) if window is None else (t >= window[0]) & (t <= window[1])
-    drawn = [(o, n) for o, n in enumerate(names) if show is None or n in show]
-    fig, axes = plt.subplots(len(drawn), 1, figsize=(9, 2.2 * len(drawn) + 0.6), sharex=True,
+    fig, axes = plt.subplots(len(names), 1, figsize=(9, 2.2 * len(names) + 0.6), sharex=True,
                              dpi=110)
     alarm = iv.alarm & sel
     edges = np.diff(np.concatenate([[0], alarm.astype(int), [0]]))
     spans = list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)))
-    for ax, (o, name) in zip(np.atleast_1d(axes), drawn):
-        label, k = _display(name, units)
+    for o, (ax, name) in enumerate(zip(np.atleast_1d(axes), names)):
+        label, k = _display(name)
         ax.fill_between(t[sel], k * iv.lower[sel, o], k * iv.upper[sel, o], color='tab:blue',
                         alpha=0.3, lw=0, label='reachable interval')
         ax.plot(t[sel], k * iv.y[sel, o], 'k.', ms=2, label='measurement')

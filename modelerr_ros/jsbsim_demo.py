@@ -165,6 +165,81 @@ def _delay(v, onset: float | None) -> str:
     return f'{v.delay:.1f}'
 
 
+def plot_detection(path: Path, iv, ratio: np.ndarray, outputs: Sequence[str], name: str,
+                   entries: Sequence[str], title: str, window: tuple[float, float],
+                   onset: float) -> None:
+    """
+    Draw one output's intervals above the window test, the alarm shaded, the onset marked.
+
+    Parameters
+    ----------
+    path : Path
+        PNG to write.
+    iv : Intervals
+        The record's intervals (their alarm holds the window test's).
+    ratio : ndarray (N, Q)
+        :func:`~modelerr_ros.core.disturbance.window_test_ratio` of the record.
+    outputs : sequence of str
+        Output names in model order.
+    name : str
+        The output drawn (in degrees or deg/s, as the JSBSim models have them).
+    entries : sequence of str
+        Entry names; the one with the largest ratio after the onset is drawn in colour.
+    title : str
+        Figure title.
+    window : (float, float)
+        Time window drawn (s).
+    onset : float
+        Damage onset (s).
+
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    t = iv.time
+    sel = (t >= window[0]) & (t <= window[1])
+    output = list(outputs).index(name)
+    unit = JSBSIM_UNITS.get(name, '')
+    after = sel & (t >= onset - 1e-9)
+    top = int(np.argmax(np.where(np.isfinite(ratio[after]), ratio[after], 0.0).max(axis=0)))
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(8, 4.6), sharex=True, dpi=90,
+                                 gridspec_kw={'height_ratios': [3, 2]})
+    ax.fill_between(t[sel], iv.lower[sel, output], iv.upper[sel, output], color='tab:blue',
+                    alpha=0.3, lw=0, label='reachable interval')
+    ax.plot(t[sel], iv.y[sel, output], 'k.', ms=1.8, label='measurement')
+    out = sel & iv.outside[:, output]
+    ax.plot(t[out], iv.y[out, output], '.', color='tab:red', ms=4,
+            label=f'outside ({int(out.sum())})')
+    for q in range(ratio.shape[1]):
+        if q != top:
+            bx.plot(t[sel], ratio[sel, q], color='0.6', lw=0.6,
+                    label='other entries' if q == (1 if top == 0 else 0) else None)
+    bx.plot(t[sel], ratio[sel, top], color='tab:orange', lw=1.2, label=entries[top])
+    bx.axhline(1.0, color='k', lw=0.8, ls=':', label='limit')
+    alarm = iv.alarm & sel
+    edges = np.diff(np.concatenate([[0], alarm.astype(int), [0]]))
+    dt = t[1] - t[0] if t.size > 1 else 0.0
+    for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)):
+        for x in (ax, bx):
+            x.axvspan(t[a], t[b - 1] + dt, color='tab:red', alpha=0.12, lw=0)
+    for x in (ax, bx):
+        x.axvline(onset, color='tab:red', ls='--', lw=1, label='damage onset' if x is ax
+                  else None)
+        x.grid(alpha=0.3)
+    first = t[alarm][0] if alarm.any() else None
+    ax.set_ylabel(f'{name} ({unit})' if unit else name)
+    ax.legend(loc='lower left', fontsize=7, ncol=4)
+    ax.set_title(title + ('' if first is None else f'; alarm (shaded) from {first:.1f} s'),
+                 fontsize=9)
+    bx.set_ylabel('window score / limit', fontsize=8)
+    bx.set_xlabel('time (s)')
+    bx.legend(loc='upper left', fontsize=7, ncol=4)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def run_aircraft(aircraft: str, out: Path, duration: float = DURATION) -> dict:
     """
     Run the demo on one aircraft; print its tables; write CSVs, model, estimates, figure.
@@ -177,7 +252,7 @@ def run_aircraft(aircraft: str, out: Path, duration: float = DURATION) -> dict:
         ``'missed'`` the held-out flights whose result is not the expected one.
 
     """
-    from .core.disturbance import learned_estimate
+    from .core.disturbance import learned_estimate, window_test_ratio
     from .core.model import load_model
     from .core.records import read_csv
     from .core.rmi import intervals
@@ -262,18 +337,14 @@ def run_aircraft(aircraft: str, out: Path, duration: float = DURATION) -> dict:
     figure = out / f'jsbsim_{aircraft}_turbulent_damage.png'
     rec = read_csv(paths[FIGURE_FLIGHT], model)
     iv = intervals(est, rec)
+    ratio_w = window_test_ratio(est, rec)
     lo, hi = max(0.0, onset - 100.0), min(float(rec.time[-1]), onset + 100.0)
-    from .demo import plot_outputs  # local: matplotlib only here
-
-    after = iv.time >= onset - 1e-9
-    outside = int(iv.outside[after].any(axis=1).sum())
-    plot_outputs(figure, iv, list(model.outputs),
-                 f'JSBSim {aircraft}, held-out flight {FIGURE_FLIGHT.seed}: light turbulence, '
-                 f'elevator -30 % from {onset:g} s\n{outside} samples outside an interval '
-                 'after the onset (red: q); alarms: intervals and window test', (lo, hi),
-                 onset=onset, show=('q',), units=JSBSIM_UNITS)
-    print(f'figure: {figure} (pitch rate q, {lo:g}-{hi:g} s; {outside} samples outside an '
-          'interval after the onset)')
+    outside = int(iv.outside[iv.time >= onset - 1e-9].any(axis=1).sum())
+    plot_detection(figure, iv, ratio_w, model.outputs, 'q', model.entry_names,
+                   f'JSBSim {aircraft}, held-out flight {FIGURE_FLIGHT.seed}: light turbulence,'
+                   f' elevator -30 % from {onset:g} s', (lo, hi), onset)
+    print(f'figure: {figure} (pitch rate q and the window test, {lo:g}-{hi:g} s; {outside} '
+          'samples outside an interval after the onset)')
     return {'rows': rows, 'ratio': ratio, 'estimate': est, 'calm_only': calm_only,
             'figure': figure, 'missed': missed}
 

@@ -117,6 +117,40 @@ def test_short_run_validates_as_modelerr_validate(short_run, tmp_path):
         assert (int(alarmed.group(1)) > 0) == says, (name, vout)
 
 
+@pytest.mark.parametrize('flight', [DAMAGED[0], DAMAGED[-1], HEALTHY[-1]],
+                         ids=['elevator', 'elevator-turbulent', 'healthy-turbulent'])
+def test_window_test_ratio_is_the_window_alarm_of_the_intervals(short_run, flight):
+    """The figure's lower panel: above 1 exactly where the intervals' window test alarms."""
+    from modelerr_ros.core.disturbance import window_test_ratio
+    from modelerr_ros.core.model import load_model
+    from modelerr_ros.core.records import read_csv
+    from modelerr_ros.core.rmi import alarm_rule, intervals
+
+    folder = short_run[0] / 'c172p'
+    model = load_model(folder / 'c172p_longitudinal.yaml')
+    est = Estimate.load(folder / 'est.json')
+    rec = read_csv(folder / f'heldout_{flight.stem}.csv', model)
+    iv = intervals(est, rec)
+    ratio = window_test_ratio(est, rec)
+    assert ratio.shape == (rec.N, model.Q) and np.all(ratio >= 0)
+    window = (ratio > 1).any(axis=1)
+    np.testing.assert_array_equal(iv.alarm, alarm_rule(iv.outside, 3) | window)
+    if flight.damage:
+        assert window[rec.time >= SHORT_S / 2].any()   # the damage is seen by the window test
+
+
+def test_window_test_ratio_needs_a_window_test():
+    from modelerr_ros.core.disturbance import window_test_ratio
+    from modelerr_ros.core.solver import tolerance_estimate
+    from modelerr_ros.examples import f16
+
+    model = f16.f16_model()
+    est = tolerance_estimate(model, 0.05 * np.abs(model.nominal_values))
+    rec, _ = f16.simulate(duration=5.0, seed=1, model=model)
+    with pytest.raises(ValueError, match='no calibrated window test'):
+        window_test_ratio(est, rec)
+
+
 @pytest.mark.parametrize('argv,match', [
     (['--aircraft', 'nosuch'], r"no model file for 'nosuch': use c172p, 737"),
     (['--aircraft', 'c310'], r"no model file for 'c310'.*modelerr linearize jsbsim"),

@@ -571,6 +571,44 @@ def with_window_test(est, records: Sequence[Record]):
     return replace(est, disturbance=calibrate_window_test(est.disturbance, parts))
 
 
+def window_test_ratio(est, record: Record) -> np.ndarray:
+    """
+    Return each entry's window score over its limit, per sample (N, Q): the window test's view.
+
+    The score of :meth:`DisturbanceModel.scores` (absolute) divided by the limit the window
+    test applies at that sample (the calm or the disturbed limit times its margin, as in
+    :meth:`DisturbanceModel.window_alarm`): above 1 the window test alarms. 0 where there is no
+    score (the settling, a window with an unknown local scale); inf where a limit of 0 meets a
+    score. The record's intervals (:func:`~modelerr_ros.core.rmi.intervals`) fold these alarms
+    into theirs; this gives the margin of each entry, e.g. for a figure.
+
+    Parameters
+    ----------
+    est : Estimate
+        With a calibrated window test (``process_noise: learn``).
+    record : Record
+        Any record of the model.
+
+    """
+    from .rmi import record_sensitivities
+
+    dm = est.disturbance
+    if dm is None or not dm.calibrated:
+        raise ValueError('the estimate has no calibrated window test: make it with '
+                         'learned_estimate (model file: process_noise: learn)')
+    sens = record_sensitivities(est, record)
+    e = np.subtract(record.y, sens.yn)
+    scale = dm.scale(e, est.settle)      # as the intervals do (core.rmi.intervals_of)
+    dist = dm.disturbed(scale)
+    dist[:est.settle] = False
+    score = np.abs(dm.scores(sens.S, e, scale))
+    dw = dm.disturbed_windows(dist)[:, None]
+    lim = np.where(dw, dm.limits_disturbed * dm.margin_disturbed, dm.limits_calm * dm.margin)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return np.where(lim > 0, score / np.where(lim > 0, lim, 1.0),
+                        np.where(score > 0, np.inf, 0.0))
+
+
 def learned_estimate(model: LinearModel, records: Sequence[Record], options=None):
     """
     Estimate with the disturbance learned: the process noise, disturbed samples, window test.
