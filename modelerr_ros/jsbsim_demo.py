@@ -295,7 +295,8 @@ def run_aircraft(aircraft: str, out: Path, duration: float = DURATION) -> dict:
           f'{folder / "est_calm_only.json"}')
     print(f'learned process noise {", ".join(f"{s}={w:.3g}" for s, w in zip(model.states, fit.W))}'
           f' (per state per sample); samples disturbed per training flight: {frac}')
-    print(f'same as: modelerr estimate {model_path} {folder}/train_*.csv -o est.json', flush=True)
+    print(f'the same as: modelerr estimate {model_path} {folder}/train_*.csv -o '
+          f'{folder / "est.json"}', flush=True)
 
     rows, missed = [], []
     for f in HEALTHY + DAMAGED:
