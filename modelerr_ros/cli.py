@@ -491,8 +491,7 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
         model = model.with_noise(_parse_noise(args.noise))
     if model.observer is not None and model.observer.learn:
         raise UsageError('process_noise: learn is not available with --workers or --dask yet: '
-                         'estimate once without them and put the printed process_noise values '
-                         'in the model file')
+                         'estimate without them (the disturbance is learned in this process)')
     warm = _warmup_samples(model, args)
     tune = getattr(args, 'tune_observer', False)
     if warm and (tune or args.calibrate or args.cross_validate is not None):

@@ -291,14 +291,26 @@ def test_disturbance_model_json_round_trip():
     ('calm_sd', {'y1': 0.1}, 'must give a value for each'),
     ('lag_samples', 0, 'lag must be a whole number'),
     ('margin', 'x', 'margin must be a number'),
-    ('limits_calm', {'k1': -1.0, 'k2': 1.0}, r'limits_calm\[k1\] must be finite and >= 0'),
-], ids=['zero-sd', 'missing-output', 'zero-lag', 'text-margin', 'negative-limit'])
+    ('limits_calm', {'k1': -1.0, 'k2': 1.0}, r'limits_calm\[k1\] must be finite and > 0'),
+    ('limits_calm', {'k1': 0.0, 'k2': 1.0}, r'limits_calm\[k1\] must be finite and > 0'),
+    ('limits_calm', None, 'limits_calm and limits_disturbed are needed'),
+    ('calm_sd', '__delete__', r"disturbance has no \['calm_sd'\]"),
+], ids=['zero-sd', 'missing-output', 'zero-lag', 'text-margin', 'negative-limit', 'zero-limit',
+        'no-limits', 'no-calm-sd'])
 def test_disturbance_model_bad_json(key, value, match):
     dm = _dm(limits_calm=np.ones(2), limits_disturbed=np.ones(2))
     d = dm.to_dict(['y1', 'y2'], ['k1', 'k2'])
-    d[key] = value
+    if value == '__delete__':
+        del d[key]
+    else:
+        d[key] = value
     with pytest.raises(ValueError, match=match):
         DisturbanceModel.from_dict(d, ['y1', 'y2'], ['k1', 'k2'])
+
+
+def test_disturbance_block_not_a_mapping():
+    with pytest.raises(ValueError, match='disturbance must be a mapping of keys, not list'):
+        DisturbanceModel.from_dict([1, 2], ['y1', 'y2'], ['k1', 'k2'])
 
 
 # ---------------------------------------------------------------------- on JSBSim flights
@@ -368,6 +380,32 @@ def test_the_streaming_monitor_equals_the_batch_intervals(c172p_flights):
         np.testing.assert_array_equal(np.array([r[3] for r in rows]), iv.outside)
         np.testing.assert_array_equal(np.array([r[4] for r in rows]), iv.alarm)
     assert iv.alarm.any()           # the damaged flight's alarm came through both
+
+
+def test_training_that_cannot_separate_the_disturbance_says_so(c172p_flights):
+    from modelerr_ros.core.disturbance import learned_estimate
+    from modelerr_ros.core.errors import EstimateError
+
+    model, train, held = c172p_flights
+    with pytest.raises(EstimateError, match=r'no training record is calm: .* times its sensor '
+                                            r'sigma .*add flights in calm air'):
+        learned_estimate(model, [train[5]])          # the turbulent flight alone
+    short = [type(r)(time=r.time[:150], u=r.u[:150], y=r.y[:150], name=r.name)
+             for r in train[:2]]
+    with pytest.raises(EstimateError, match='too short to learn the disturbance'):
+        learned_estimate(model, short)
+
+
+def test_an_estimate_without_its_disturbance_model_is_refused(c172p_flights):
+    from modelerr_ros.core.errors import EstimateError
+    from modelerr_ros.core.estimate import Estimate
+
+    model, train, _ = c172p_flights
+    d = _learned(model, train[:3]).to_dict()
+    d['disturbance'] = None
+    est = Estimate.from_dict(d)
+    with pytest.raises(EstimateError, match='the estimate has no disturbance model'):
+        est.check_model(model)
 
 
 def test_all_training_disturbed_says_so(c172p_flights):

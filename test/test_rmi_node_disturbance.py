@@ -34,6 +34,9 @@ SIGNALS = CONFIG / 'jsbsim_signals.yaml'
 DT = 0.1
 FLIGHT_S = 500.0
 ONSET = 250.0
+# queues deep enough for a whole flight played at 50x, so that no message is dropped however
+# slowly the node runs beside other work (the tests compare every sample)
+QOS_DEPTH = 6000
 
 
 @pytest.fixture(scope='module')
@@ -80,7 +83,7 @@ def test_the_node_runs_the_window_test_as_monitor_does(tmp_path, flights, domain
     assert alarm.any() and not alarm[ref['time'] < ONSET].any()
     params = write_params(tmp_path / 'p.yaml', {'rmi_monitor': {
         'model_file': MODEL, 'estimate_file': str(flights / 'e.json'),
-        'diagnostics_period_s': 0.2}})
+        'diagnostics_period_s': 0.2, 'qos_depth': QOS_DEPTH}})
     rmi = start_node('rmi_monitor', tmp_path, 'rmi_jsb', domain, [SIGNALS, params])
     try:
         listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get(
@@ -90,7 +93,7 @@ def test_the_node_runs_the_window_test_as_monitor_does(tmp_path, flights, domain
              signals=SIGNALS, timeout=300, model=MODEL)
         N = int(FLIGHT_S / DT) + 1
         listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get('samples')
-                          == str(N), 120, 'every sample')
+                          == str(N), 300, 'every sample')
         listener.wait_for(lambda: listener.get('/modelerr/alarm')
                           and listener.get('/modelerr/alarm')[-1].data, 30, 'alarm True')
     finally:
@@ -124,7 +127,8 @@ def test_the_estimator_learns_what_modelerr_estimate_learns(tmp_path, flights, d
 
     params = write_params(tmp_path / 'e.yaml', {'estimator': {
         'model_file': MODEL, 'solve_period_s': 1000.0, 'diagnostics_period_s': 0.2,
-        'pause_on_alarm': False, 'estimate_file': str(tmp_path / 'node.json')}})
+        'pause_on_alarm': False, 'estimate_file': str(tmp_path / 'node.json'),
+        'qos_depth': QOS_DEPTH}})
     est = start_node('estimator', tmp_path, 'est_jsb', domain, [SIGNALS, params])
     try:
         listener.wait_for(lambda: (listener.status('estimator') or {}).get(
@@ -134,7 +138,7 @@ def test_the_estimator_learns_what_modelerr_estimate_learns(tmp_path, flights, d
             play(tmp_path, flights / f't{s}.csv', domain, start=10000.0 * s, rate=50.0,
                  wait=1, signals=SIGNALS, timeout=300, model=MODEL)
             listener.wait_for(lambda: int((listener.status('estimator') or {}).get(
-                'samples_ingested', 0)) >= s * N, 120, f'flight {s} stored')
+                'samples_ingested', 0)) >= s * N, 300, f'flight {s} stored')
         n0 = len(listener.get('/modelerr/estimate'))
         resp = listener.call_trigger('/estimator/solve_now')
         assert resp.success, resp.message

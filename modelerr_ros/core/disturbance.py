@@ -263,6 +263,13 @@ DISTURBED_Z = 5.0
 MAD_TO_SD = 1.482602218505602
 
 
+#: the keys an estimate's disturbance block must have
+_REQUIRED = ('calm_sd', 'lag_samples', 'scale_window_samples', 'scale_min_samples',
+             'test_window_samples', 'disturbed_factor', 'disturbed_z', 'margin')
+#: a window-test limit is never below this (an entry without effect has scores of 0 only)
+LIMIT_FLOOR = 1e-12
+
+
 @dataclass(frozen=True)
 class DisturbanceModel:
     """
@@ -346,6 +353,18 @@ class DisturbanceModel:
     def from_dict(cls, d: Mapping, outputs: Sequence[str], entries: Sequence[str],
                   source: str = 'estimate') -> 'DisturbanceModel':
         """Rebuild from :meth:`to_dict` (raises ValueError, KeyError or TypeError)."""
+        if not isinstance(d, Mapping):
+            raise ValueError(f'{source}: disturbance must be a mapping of keys, not '
+                             f'{type(d).__name__}')
+        missing = sorted(set(_REQUIRED) - set(d))
+        if missing:
+            raise ValueError(f'{source}: disturbance has no {missing}: write the estimate again '
+                             'with modelerr estimate')
+        if d.get('limits_calm') is None or d.get('limits_disturbed') is None:
+            raise ValueError(f'{source}: disturbance.limits_calm and limits_disturbed are '
+                             'needed (the window test): write the estimate again with modelerr '
+                             'estimate')
+
         def num(v, what: str, positive: bool = False) -> float:
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ValueError(f'{source}: disturbance.{what} must be a number')
@@ -373,8 +392,8 @@ class DisturbanceModel:
                    window=whole(d['test_window_samples'], 'test_window_samples'),
                    factor=num(d['disturbed_factor'], 'disturbed_factor', True),
                    z=num(d['disturbed_z'], 'disturbed_z'),
-                   limits_calm=per('limits_calm', entries) if cal else None,
-                   limits_disturbed=per('limits_disturbed', entries) if cal else None,
+                   limits_calm=per('limits_calm', entries, True) if cal else None,
+                   limits_disturbed=per('limits_disturbed', entries, True) if cal else None,
                    margin=num(d['margin'], 'margin', True),
                    folds=tuple(num(v, 'folds') for v in d.get('folds', ())),
                    disturbed_fraction=tuple(num(v, 'disturbed_fraction')
@@ -543,7 +562,7 @@ def calibrate_window_test(dm: DisturbanceModel, parts: Sequence[tuple[np.ndarray
             for sel in (dw & (np.arange(dw.size) < half), dw & (np.arange(dw.size) >= half)):
                 stretches.append(T[sel].max(axis=0))
     cm, dmx = np.array(calm_max), np.array(dist_max)
-    lim_c = cm.max(axis=0)
+    lim_c = np.maximum(cm.max(axis=0), LIMIT_FLOOR)
     lim_d = np.maximum(dmx.max(axis=0), lim_c)
     folds = _leave_one_out(cm) if len(parts) >= 3 else []
     margin = max([1.0, *(f for f in folds if math.isfinite(f))])

@@ -427,6 +427,11 @@ class Estimate:
                                 f'{model.x0.tolist()} (state {model.states[k]!r} differs): use '
                                 'the estimate made from this model')
         _check_observer(mine.observer, model.observer, model)
+        if (model.observer is not None and model.observer.learn
+                and self.disturbance is None):
+            raise EstimateError('the model file learns the disturbance (process_noise: learn) '
+                                'but the estimate has no disturbance model: make the estimate '
+                                'with modelerr estimate from this model file')
 
 
 def _check_observer(mine, theirs, model: LinearModel) -> None:

@@ -596,7 +596,7 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
 def _disturbed_rows(model: LinearModel, records: Sequence[Record], info, e_all: np.ndarray,
                     b: np.ndarray):
     """Return the disturbance model of the records and the rows ``b`` without disturbed ones."""
-    from .disturbance import calm_sd, DisturbanceModel
+    from .disturbance import calm_sd, DISTURBED_FACTOR, DisturbanceModel
 
     if info is None:
         raise EstimateError('learning the disturbance needs an observer (the innovations of '
@@ -610,6 +610,17 @@ def _disturbed_rows(model: LinearModel, records: Sequence[Record], info, e_all: 
         raise EstimateError(f'the innovations of {bad} are zero or missing on every record: '
                             'no disturbance level can be learned for them')
     dm = DisturbanceModel.for_dt(model.dt, sd)
+    obs = model.observer
+    sigma = (np.asarray(model.noise, dtype=float) / 3.0 if obs is None or obs.sensor_noise is None
+             else np.asarray(obs.sensor_noise, dtype=float))
+    ratio = sd / sigma
+    if np.max(ratio) > DISTURBED_FACTOR ** 2:
+        o = int(np.argmax(ratio))
+        raise EstimateError(
+            f"no training record is calm: the calmest one's innovations of {model.outputs[o]} "
+            f'are {ratio[o]:.3g} times its sensor sigma (more than {DISTURBED_FACTOR ** 2:g}), '
+            'so the disturbance cannot be told apart from the modelling error; add flights in '
+            'calm air (or check observer.sensor_noise)')
     b = b.copy()
     kept = 0
     for (lo, hi), e in zip(zip(bounds[:-1], bounds[1:]), res):
@@ -617,6 +628,13 @@ def _disturbed_rows(model: LinearModel, records: Sequence[Record], info, e_all: 
         blk = b[lo:hi].reshape(-1, m)
         blk[dist] = 0.0
         kept += int((~dist[info.settle:]).sum())
+    first = info.settle + dm.lag + dm.min_samples + dm.width   # the first sample that can be calm
+    if kept == 0 and all(r.N <= first for r in records):
+        need = first * model.dt
+        raise EstimateError('the training records are too short to learn the disturbance: a '
+                            f'sample can count as calm only {need:g} s into a record (the '
+                            "predictor's settling, the local scale's lag, first samples and "
+                            'window); give longer records')
     if kept == 0:
         raise EstimateError('every training sample is disturbed (the innovation scale is more '
                             f"than {dm.factor:g} times the calmest record's everywhere): the "
