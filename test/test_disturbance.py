@@ -136,11 +136,14 @@ BAD_OBSERVERS = [
     ({'process_noise': 'learn', 'sensor_noise': None}, 'needs observer.sensor_noise'),
     ({'process_noise': 'learn', 'sensor_noise': {'y1': 0.0, 'y2': 0.1}}, r"\['y1'\]"),
     ({'process_noise': 'lern'}, "'learn' to learn it"),
+    ({'process_noise': 'learn', 'sensor_noise': {'y1': '0.05', 'y2': 0.1}},
+     r"sensor_noise\[y1\] = '0.05' is not a number"),
 ]
 
 
 @pytest.mark.parametrize('observer, match', BAD_OBSERVERS,
-                         ids=['with-scale', 'no-sensor', 'zero-sensor', 'misspelt'])
+                         ids=['with-scale', 'no-sensor', 'zero-sensor', 'misspelt',
+                              'quoted-sensor'])
 def test_bad_observer_blocks(observer, match):
     d = copy.deepcopy(TWO)
     d['observer'].update(observer)

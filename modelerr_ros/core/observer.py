@@ -162,6 +162,9 @@ class ObserverInfo:
 
 # --------------------------------------------------------------------- parsing
 def _nonneg(value: Any, where: str) -> float:
+    if isinstance(value, (str, bool)):     # "0.02" or yes: a number written as text
+        raise ModelError(f'{where} = {value!r} is not a number: give a finite value >= 0 '
+                         '(unquoted)')
     try:
         v = float(value)
     except (TypeError, ValueError):
