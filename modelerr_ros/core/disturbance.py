@@ -101,8 +101,7 @@ def _sensor_sigma(model: LinearModel) -> np.ndarray:
     if obs is None or obs.kind != 'kalman':
         raise ModelError(f'model {model.name!r}: learning the process noise needs an observer '
                          'of kind kalman (observer: {kind: kalman, sensor_noise: ...})')
-    sigma = (np.asarray(model.noise, dtype=float) / 3.0 if obs.sensor_noise is None
-             else np.asarray(obs.sensor_noise, dtype=float))
+    sigma = obs.sensor_sigma(model.noise)
     bad = [o for o, s in zip(model.outputs, sigma) if not (math.isfinite(s) and s > 0)]
     if bad:
         raise ModelError(f'model {model.name!r}: the sensor noise of {bad} is missing or <= 0: '
@@ -454,6 +453,18 @@ class DisturbanceModel:
         unknown[:settle] = False
         return scale, dist, unknown
 
+    def gust_part(self, scale: np.ndarray, disturbed: npt.ArrayLike, unknown: npt.ArrayLike
+                  ) -> np.ndarray:
+        """
+        Return what the disturbance adds to the half-widths (..., m): ``z`` local scales.
+
+        On disturbed samples whose scale is known; 0 elsewhere (a sample whose scale is not
+        known yet has no outside test). ``scale``, ``disturbed``, ``unknown`` as
+        :meth:`assess` gives them, for a record or one sample.
+        """
+        on = np.asarray(disturbed, dtype=bool) & ~np.asarray(unknown, dtype=bool)
+        return np.where(on[..., None], self.z * scale, 0.0)
+
     def disturbed(self, scale: np.ndarray) -> np.ndarray:
         """
         Return the disturbed samples (N,): a scale above ``factor * calm_sd``, or unknown.
@@ -510,14 +521,22 @@ class DisturbanceModel:
             out[W:] = (c[W + 1:] - c[1:-W]) > W / 2
         return out
 
-    def window_alarm(self, scores: np.ndarray, disturbed: np.ndarray) -> np.ndarray:
-        """Return the samples (N,) where an entry's window score exceeds its limit x margin."""
+    def limits(self, disturbed_window: npt.ArrayLike) -> np.ndarray:
+        """
+        Return what the window test compares with (..., Q): a calm or disturbed limit x margin.
+
+        ``disturbed_window``: per window (or one), whether it is mostly disturbed
+        (:meth:`disturbed_windows`).
+        """
         if not self.calibrated:
             raise ValueError('the window test is not calibrated')
-        dw = self.disturbed_windows(disturbed)[:, None]
-        lim = np.where(dw, self.limits_disturbed * self.margin_disturbed,
-                       self.limits_calm * self.margin)
-        return np.any(np.abs(scores) > lim, axis=1)
+        dw = np.asarray(disturbed_window, dtype=bool)[..., None]
+        return np.where(dw, self.limits_disturbed * self.margin_disturbed,
+                        self.limits_calm * self.margin)
+
+    def window_alarm(self, scores: np.ndarray, disturbed: np.ndarray) -> np.ndarray:
+        """Return the samples (N,) where an entry's window score exceeds its limit x margin."""
+        return np.any(np.abs(scores) > self.limits(self.disturbed_windows(disturbed)), axis=1)
 
 
 def calm_sd(residuals: Sequence[np.ndarray], start: int = 0) -> np.ndarray:
@@ -635,8 +654,7 @@ def window_test_ratio(est, record: Record) -> np.ndarray:
     e = np.subtract(record.y, sens.yn)
     scale, dist, _ = dm.assess(e, est.settle)      # as the intervals do
     score = np.abs(dm.scores(sens.S, e, scale))
-    dw = dm.disturbed_windows(dist)[:, None]
-    lim = np.where(dw, dm.limits_disturbed * dm.margin_disturbed, dm.limits_calm * dm.margin)
+    lim = dm.limits(dm.disturbed_windows(dist))
     with np.errstate(divide='ignore', invalid='ignore'):
         return np.where(lim > 0, score / np.where(lim > 0, lim, 1.0),
                         np.where(score > 0, np.inf, 0.0))
@@ -752,9 +770,6 @@ class DisturbanceMonitor:
         if p >= W and not self.bad.any():
             with np.errstate(invalid='ignore', divide='ignore'):
                 sc = np.where(self.sum_gg > 0, self.sum_h / np.sqrt(self.sum_gg), 0.0)
-            dw = int(self.dist.sum()) > W / 2
-            lim = (dm.limits_disturbed * dm.margin_disturbed if dw
-                   else dm.limits_calm * dm.margin)
-            alarm = bool(np.any(np.abs(sc) > lim))
+            alarm = bool(np.any(np.abs(sc) > dm.limits(int(self.dist.sum()) > W / 2)))
         self.p += 1
         return scale, disturbed, unknown, alarm

@@ -86,6 +86,11 @@ class ObserverSettings:
     L: np.ndarray | None = None
     learn: bool = False
 
+    def sensor_sigma(self, noise: npt.ArrayLike) -> np.ndarray:
+        """Sensor-noise sigma per output: ``sensor_noise``, else the noise allowance / 3."""
+        return (np.asarray(noise, dtype=float) / 3.0 if self.sensor_noise is None
+                else np.array(self.sensor_noise, dtype=float))
+
     def with_process_noise(self, value: float) -> 'ObserverSettings':
         """Copy with another process-noise scale (kalman)."""
         return replace(self, process_noise=float(value))
@@ -310,8 +315,7 @@ def observer_gain(settings: ObserverSettings, Ad: np.ndarray, C: np.ndarray,
         L = np.array(settings.L, dtype=float)
         check_gain(Ad, C, L, 'observer.L', 'give a stabilising gain, or use kind: kalman')
         return L
-    sigma = (np.asarray(noise, dtype=float) / 3.0 if settings.sensor_noise is None
-             else np.array(settings.sensor_noise))
+    sigma = settings.sensor_sigma(noise)
     if np.any(sigma <= 0):
         bad = [o for o, s in zip(outputs, sigma) if s <= 0]
         src = ('the noise allowance / 3' if settings.sensor_noise is None

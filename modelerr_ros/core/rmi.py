@@ -224,7 +224,7 @@ def intervals_of(estimate: Estimate, record: Record, sens, k: int = DEFAULT_K,
         # outside test, like the settling itself: their interval is the calm one
         e = np.subtract(record.y, sens.yn)
         scale, dist, unknown = dm.assess(e, estimate.settle)
-        half = half + np.where((dist & ~unknown)[:, None], dm.z * scale, 0.0)
+        half = half + dm.gust_part(scale, dist, unknown)
         if dm.calibrated:
             window = dm.window_alarm(dm.scores(sens.S, e, scale), dist)
     with np.errstate(invalid='ignore'):
@@ -303,8 +303,7 @@ class IntervalMonitor:
         if self.disturbance is not None:
             e = yy - yn
             scale, dist, unknown, window = self.disturbance.step(e, S)
-            if dist and not unknown:
-                half = half + self.disturbance.dm.z * scale
+            half = half + self.disturbance.dm.gust_part(scale, dist, unknown)
         with np.errstate(invalid='ignore'):
             out = is_outside(yy, yn, half)
         if settling or (self.disturbance is not None and unknown):

@@ -610,10 +610,7 @@ def _disturbed_rows(model: LinearModel, records: Sequence[Record], info, e_all: 
         raise EstimateError(f'the innovations of {bad} are zero or missing on every record: '
                             'no disturbance level can be learned for them')
     dm = DisturbanceModel.for_dt(model.dt, sd)
-    obs = model.observer
-    sigma = (np.asarray(model.noise, dtype=float) / 3.0 if obs is None or obs.sensor_noise is None
-             else np.asarray(obs.sensor_noise, dtype=float))
-    ratio = sd / sigma
+    ratio = sd / model.observer.sensor_sigma(model.noise)
     if np.max(ratio) > DISTURBED_FACTOR ** 2:
         o = int(np.argmax(ratio))
         raise EstimateError(

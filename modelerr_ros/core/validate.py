@@ -94,9 +94,10 @@ def _ratios(est: Estimate, rec: Record, sens=None, w: np.ndarray | None = None) 
     b -= est.noise
     dm = est.disturbance
     if dm is not None:      # a disturbed sample's interval has the gusts' part too
-        scale, dist, _ = dm.assess(np.subtract(rec.y, sens.yn), est.settle)
-        b -= np.where(dist[:, None], dm.z * scale, 0.0)
-        b[np.isnan(b)] = 0.0      # the scale not known yet: no outside test, no margin needed
+        scale, dist, unknown = dm.assess(np.subtract(rec.y, sens.yn), est.settle)
+        b -= dm.gust_part(scale, dist, unknown)
+        b[unknown] = 0.0          # the scale not known yet: no outside test, no margin needed
+        b[np.isnan(b)] = 0.0
     np.maximum(b, 0.0, out=b)
     b[:est.settle] = 0.0
     # b / w where b > 0 and w > 0, inf where b > 0 and not w > 0, 0 elsewhere (NaN b too)
