@@ -456,6 +456,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on every '
                 f'left-out fold of {args.cross_validate} (per fold: '
                 f'{", ".join(f"{m:.3g}" for m in per)})')
+    est, restart_note = _with_restart(est, records, warm)
     # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
     _save_pair(args.output, est.save, samples_path(args.output),
                lambda p: save_samples(p, [(r, None if x0s is None else x0s[i], warm)
@@ -464,8 +465,37 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     print(f'records: {", ".join(f"{r.name} ({r.samples})" for r in est.records)}')
     if note:
         print(note)
+    if restart_note:
+        print(restart_note)
     print(f'wrote {args.output} (samples: {samples_path(args.output)})')
     return 0
+
+
+def _with_restart(est, records, warm: int):
+    """
+    Return ``est`` with its restart factor measured on ``records``, and the line saying it.
+
+    ``warm``: the warm-up of the records' own initial-state fit (0: they start at ``x0``); a
+    start mid-flight is fitted to the same warm-up (the default one when 0). The line is
+    printed after the files are written (a closed stdout must not cost the estimate).
+    """
+    from .core.initial import warmup_samples
+    from .core.validate import restart_factor
+
+    W = warm or warmup_samples(est.model.dt, DEFAULT_WARMUP)
+    try:
+        est = restart_factor(est, records, W)
+    except DataError as exc:
+        print(f'warning: {exc}; a record that starts mid-flight is monitored with the margin '
+              f'{est.margin:.4g}', file=sys.stderr)
+        return est, ''
+    if not est.restart_cuts:
+        return est, ''
+    how = ('the predictor started from x0' if est.gain is not None
+           else f'the state fitted to {W * est.model.dt:g} s of outputs')
+    return est, (f'a record that starts mid-flight ({how}) is monitored with margin '
+                 f'{est.restart_margin:.4g} (x{est.restart_factor:.3g}: the most that '
+                 f'{est.restart_cuts} such starts within these records needed)')
 
 
 def _fleet_wanted(args: argparse.Namespace) -> bool:
@@ -761,6 +791,8 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     model, est = _model_and_estimate(args)
     recs = _load_records(model, [args.data], args)
     recs, x0s = _warm(est.model, recs, args)
+    if x0s is not None:       # records cut mid-flight: the margin a start there needs
+        est = est.for_restart()
     stages = Stages('monitor', {'intervals': 'records', 'write': 'rows'})
     ivs = []
     with stages:

@@ -305,14 +305,11 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
 
     def lossy():   # a new dict for each node: the params file must not use YAML aliases
         return {'qos_depth': 50, 'sampling': {'max_gap_s': 0.3}}
-    # the RMI node monitors with margin 2: the estimator's estimate is made from what it kept
-    # of the flight (its own random part of the burst), and the RMI node's record after the
-    # burst holds samples of the burst that estimate never saw; the check here is that the
-    # burst is handled (counted, learning going on, the monitor following), not how far an
-    # estimate from 250 s of flight covers samples it did not learn from
+    # each of the RMI node's records after a loss starts mid-flight, its state fitted to a
+    # warm-up: it is monitored with the estimate's restart margin (the most such a start within
+    # the training records needed), with the offline estimate and with the estimator's
     est, rmi = start_pair(tmp_path, 'burst', domain, flights, lossy(),
-                          {**lossy(), 'estimate_file': str(flights / 'abl.json'),
-                           'margin': 2.0})
+                          {**lossy(), 'estimate_file': str(flights / 'abl.json')})
     try:
         feeder.wait_matched(2)
         feeder.play(0, 100, pace=nodes)

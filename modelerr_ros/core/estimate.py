@@ -159,6 +159,15 @@ class Estimate:
     disturbance : DisturbanceModel or None
         Where the disturbance is and the window test
         (:class:`modelerr_ros.core.disturbance.DisturbanceModel`); None: not learned.
+    restart_factor : float
+        Extra factor on the margin for a record that starts mid-flight (its state fitted to a
+        warm-up, or the observer started from ``x0``): the largest margin any such start
+        within the training records needed (:func:`modelerr_ros.core.validate.restart_factor`);
+        1.0 when not measured.
+    restart_warmup : int
+        The warm-up (samples) ``restart_factor`` was measured with (0: observer settling).
+    restart_cuts : int
+        How many mid-flight starts were tried (0: not measured).
 
     """
 
@@ -177,6 +186,9 @@ class Estimate:
     observer: ObserverInfo | None = None
     records_skipped: tuple[str, ...] = ()
     disturbance: Any = None
+    restart_factor: float = 1.0
+    restart_warmup: int = 0
+    restart_cuts: int = 0
 
     @property
     def gain(self) -> np.ndarray | None:
@@ -203,6 +215,15 @@ class Estimate:
         if not (math.isfinite(margin) and margin >= 0):
             raise EstimateError(f'margin {margin} must be finite and >= 0')
         return replace(self, margin=float(margin))
+
+    @property
+    def restart_margin(self) -> float:
+        """Return the margin for a record that starts mid-flight (``margin`` x factor)."""
+        return self.margin * self.restart_factor
+
+    def for_restart(self) -> 'Estimate':
+        """Copy whose margin is :attr:`restart_margin` (for a record started mid-flight)."""
+        return replace(self, margin=self.restart_margin)
 
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict[str, Any]:
@@ -232,6 +253,9 @@ class Estimate:
                            'steps': list(self.correction.steps)},
             'noise': {o: float(v) for o, v in zip(m.outputs, self.noise)},
             'margin': self.margin,
+            **({'restart': {'factor': self.restart_factor,
+                            'warmup_samples': self.restart_warmup,
+                            'cuts': self.restart_cuts}} if self.restart_cuts else {}),
             'window': self.window,
             'records': [{'name': r.name, 'samples': r.samples, 'start': r.start, 'end': r.end}
                         for r in self.records],
@@ -311,6 +335,18 @@ class Estimate:
             margin = _number(d.get('margin', 1.0), f'{source}: margin')
             if not (math.isfinite(margin) and margin >= 0):
                 raise EstimateError(f'{source}: margin {margin} must be finite and >= 0')
+            rs = d.get('restart')
+            rfac, rwarm, rcuts = 1.0, 0, 0
+            if rs is not None:
+                if not isinstance(rs, Mapping):
+                    raise EstimateError(f'{source}: restart must be a mapping with factor, '
+                                        'warmup_samples and cuts; write it again')
+                rfac = _number(rs['factor'], f'{source}: restart.factor')
+                rwarm = _whole(rs['warmup_samples'], f'{source}: restart.warmup_samples')
+                rcuts = _whole(rs['cuts'], f'{source}: restart.cuts')
+                if not (math.isfinite(rfac) and rfac >= 1.0) or rwarm < 0 or rcuts < 1:
+                    raise EstimateError(f'{source}: restart factor {rfac} must be finite and '
+                                        '>= 1, warmup_samples >= 0 and cuts >= 1')
             obs = None
             if d.get('observer') is not None:
                 if model.observer is None:
@@ -342,7 +378,8 @@ class Estimate:
                        records=recs, outliers=outl, timings=dict(d.get('timings', {})),
                        extra=dict(d.get('extra', {})), observer=obs,
                        records_skipped=tuple(str(v) for v in d.get('records_skipped', ())),
-                       disturbance=dist)
+                       disturbance=dist, restart_factor=rfac, restart_warmup=rwarm,
+                       restart_cuts=rcuts)
         except ModelerrError:
             raise
         except (KeyError, TypeError, ValueError) as exc:

@@ -124,6 +124,87 @@ def _margin_from(rho: np.ndarray, k: int) -> float:
     return max(1.0, float(window_min.max()))
 
 
+RESTART_SPACING_S = 5.0     # one mid-flight start tried every 5 s of each training record
+RESTART_HORIZON_S = 300.0   # each judged over the 300 s after its warm-up
+
+
+def restart_factor(est: Estimate, records: Sequence[Record], warmup: int,
+                   k: int = DEFAULT_K, spacing: int | None = None,
+                   horizon: int | None = None) -> Estimate:
+    """
+    Measure the margin a record started mid-flight needs, on the estimate's training records.
+
+    A record that does not start at the model's ``x0`` (after a gap, dropped messages or a
+    restart) has its state fitted to a ``warmup`` of outputs (open loop), or the observer's
+    predictor starts from ``x0`` and settles. That fit leaves an error in the directions the
+    outputs see badly (on the F-16, the airspeed of the phugoid), and the tolerances, learned
+    from records that started at ``x0``, do not cover it: cut out of the middle of a healthy
+    training flight, such a start needed up to 8.6 times the tolerance part.
+
+    Every ``spacing`` samples of every record, a start mid-flight is made as the monitors make
+    it and judged over ``horizon`` samples after its warm-up; the factor is the largest margin
+    (:func:`margin_needed`) any of them needed, never below 1. The monitors apply
+    ``margin x factor`` to a record that starts mid-flight.
+
+    Parameters
+    ----------
+    est : Estimate
+        The estimate (its corrected model, tolerances and observer).
+    records : sequence of Record
+        The records it was made from.
+    warmup : int
+        Warm-up samples of the initial-state fit (open loop); ignored with an observer, whose
+        predictor starts from ``x0`` and settles over ``est.settle`` samples.
+    k : int
+        Consecutive samples outside for an alarm.
+    spacing, horizon : int, optional
+        Samples between starts (default 5 s) and judged after each warm-up (default 300 s).
+
+    Returns
+    -------
+    Estimate
+        ``est`` with ``restart_factor``, ``restart_warmup`` and ``restart_cuts`` set
+        (``restart_cuts`` 0 when no record is long enough for a start).
+
+    """
+    from dataclasses import replace
+
+    from .initial import warm_start
+
+    dt = est.model.dt
+    spacing = max(1, int(round(RESTART_SPACING_S / dt))) if spacing is None else spacing
+    horizon = max(1, int(round(RESTART_HORIZON_S / dt))) if horizon is None else horizon
+    observer = est.gain is not None
+    lead = est.settle if observer else warmup
+    if not observer and warmup < 1:
+        raise DataError(f'restart factor: warm-up of {warmup} samples, need at least 1')
+    base = est.with_margin(1.0)
+    worst, cuts = 1.0, 0
+    for rec in records:
+        for c in range(spacing, rec.N - lead - k, spacing):
+            e = min(rec.N, c + lead + horizon)
+            cut = replace(rec, time=rec.time[c:e], u=rec.u[c:e], y=rec.y[c:e],
+                          name=f'{rec.name}@{c}')
+            if not np.isfinite(cut.y[:max(lead, 1)]).any():
+                continue                  # nothing to fit the state to: no monitor either
+            if observer:
+                x0 = None
+            else:
+                try:
+                    cut, x0 = warm_start(est.model, cut, warmup)
+                except DataError:
+                    continue
+            rho = _ratios(base, cut, record_sensitivities(base, cut, x0))
+            worst = max(worst, _margin_from(rho, k))
+            cuts += 1
+    if not math.isfinite(worst):
+        raise DataError('restart factor: a start mid-flight within the training records '
+                        'left an output outside any margin (an interval of width 0); '
+                        'give the entries tolerances or the outputs a noise allowance')
+    return replace(est, restart_factor=float(worst), restart_warmup=0 if observer else warmup,
+                   restart_cuts=cuts)
+
+
 def validate_record(est: Estimate, rec: Record, k: int = DEFAULT_K,
                     onset: float | None = None,
                     x0: np.ndarray | None = None) -> RecordValidation:

@@ -383,6 +383,17 @@ class InputConfig:
         """Return the warm-up length in samples (0 when records start from the model's x0)."""
         return warmup_samples(model.dt, self.warmup_s) if self.record_start == 'estimate' else 0
 
+    def starts_mid_flight(self, sample: Any, fresh: bool) -> bool:
+        """
+        Return whether the record ``sample`` starts is monitored as started mid-flight.
+
+        Such a record's state is fitted to a warm-up (open loop) or its predictor starts from
+        ``x0`` away from it (observer): its intervals use the estimate's restart margin.
+        """
+        if fresh and sample.record == 0 and sample.index == 0:
+            return self.record_start == 'estimate'
+        return not (self.record_start == 'model' and self.gap_start == 'model')
+
     def record_warmup(self, model: LinearModel, sample: Any, fresh: bool) -> int:
         """
         Return the warm-up (samples) of the record ``sample`` starts.

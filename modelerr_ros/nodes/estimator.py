@@ -44,13 +44,15 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from . import common
-from ..core.errors import ModelerrError, UsageError
+from ..core.errors import DataError, ModelerrError, UsageError
 from ..core.estimate import Estimate
 from ..core.gate import LearningGate
+from ..core.initial import warmup_samples
 from ..core.lp import METHODS as LP_METHODS
 from ..core.samplelog import log_path, SampleLog
 from ..core.solver import corrected_model, EstimateOptions
 from ..core.stream import resume_samples, samples_path, StreamingEstimator
+from ..core.validate import restart_factor
 
 MODES = ('adaptive', 'learn_then_monitor')
 CORRECTIONS = ('model', 'on', 'off')
@@ -389,6 +391,7 @@ class EstimatorNode(Node):
         t0 = time.perf_counter()
         try:
             est = self.core.estimate(solvable(snap))
+            est = self._with_restart(est, snap)
             if self._margin != 1.0:
                 # a margin calibrated offline (the resumed estimate's) is kept: it cannot be
                 # re-measured live, where there are no held-out flights
@@ -439,6 +442,18 @@ class EstimatorNode(Node):
         common.logger(self).info(f'estimate from {n} learned samples ({received} received) in '
                                  f'{1e3 * seconds:.0f} ms, LP {est.lp.status}'
                                  + (': final, now monitoring' if final else ''))
+
+    def _with_restart(self, est: Estimate, snap) -> Estimate:
+        """``est`` with the margin a start mid-flight needed in the learned records."""
+        ic = self.cfg.inputs
+        W = warmup_samples(est.model.dt, ic.warmup_s if ic.warmup_s > 0 else 20.0)
+        try:
+            return restart_factor(est, [s.record for s in solvable(snap)], W)
+        except DataError as exc:
+            common.logger(self).warning(f'{exc}; a record that starts mid-flight is '
+                                        f'monitored with the margin {est.margin:g}',
+                                        throttle_duration_sec=60.0)
+            return est
 
     def publish_estimate(self, est: Estimate) -> None:
         """Publish the estimate on its latched topics (quietly nothing when the node stops)."""

@@ -135,6 +135,7 @@ class RmiMonitorNode(Node):
         self.last_stamp_ns = 0
         self.alarms = 0
         self.warmup = self.cfg.inputs.warmup(self.model)   # of the current record
+        self.mid_flight = False   # the current record started mid-flight: restart margin
         self.record_starts = 0
         self.warming = 0
 
@@ -258,7 +259,8 @@ class RmiMonitorNode(Node):
 
             x0 = estimate_x0(est.model, np.array(self.history_u[:self.warmup]),
                              np.array(self.history_y[:self.warmup]))
-        mon = IntervalMonitor(est, self.cfg.k, x0)
+        # a record started mid-flight: the margin such starts needed in the training records
+        mon = IntervalMonitor(est.for_restart() if self.mid_flight else est, self.cfg.k, x0)
         # (estimate_x0 raises DataError when the warm-up has no finite output: the caller
         # keeps waiting for one)
         nan = np.full(self.model.m, np.nan)
@@ -293,6 +295,7 @@ class RmiMonitorNode(Node):
             fresh = self._record_id is None
             self._record_id = s.record
             self.warmup = self.cfg.inputs.record_warmup(self.model, s, fresh)
+            self.mid_flight = self.cfg.inputs.starts_mid_flight(s, fresh)
             self.record_starts += 1
             if not fresh:
                 self.get_logger().info(
@@ -389,6 +392,8 @@ class RmiMonitorNode(Node):
                                 **common.sampler_status(self.sampler, self.router, self.params)}
         if self.estimate is not None:
             vals['margin'] = self.estimate.margin
+            vals['restart_margin'] = self.estimate.restart_margin
+            vals['record_mid_flight'] = self.mid_flight
         outside = [o for o, b in zip(self.model.outputs, self.outside) if b]
         vals['outputs_outside'] = ','.join(outside)
         if self.monitor is not None:
