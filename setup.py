@@ -42,7 +42,9 @@ setup(
                  'pydocstyle>=6', 'flake8-blind-except', 'flake8-builtins',
                  'flake8-class-newline', 'flake8-comprehensions', 'flake8-deprecated',
                  'flake8-docstrings', 'flake8-import-order', 'flake8-quotes',
-                 'dask[distributed]>=2023.1'],
+                 'dask[distributed]>=2023.1',
+                 # LinearModel.from_statespace is tested on python-control's StateSpace
+                 'control>=0.10'],
         'plot': ['matplotlib>=3.6'],
         'bags': ['rosbags>=0.10', 'mcap>=1.1'],
         # fleet campaigns: estimate / validate on a Dask cluster (--workers, --dask)

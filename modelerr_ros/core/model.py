@@ -168,6 +168,178 @@ class LinearModel:
     rapid_window_max: int = DEFAULT_WINDOW_MAX
     observer: ObserverSettings | None = None
 
+    # ----------------------------------------------------------------- building from arrays
+    @classmethod
+    def from_arrays(cls, A: npt.ArrayLike, B: npt.ArrayLike, C: npt.ArrayLike,
+                    D: npt.ArrayLike | None = None, *, dt: float,
+                    time_domain: str = 'continuous', states: Sequence[str] | None = None,
+                    inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None,
+                    name: str = 'model', x0: npt.ArrayLike | None = None,
+                    uncertain: Sequence[Mapping[str, Any]] = (),
+                    noise: Mapping[str, float] | None = None) -> 'LinearModel':
+        """
+        Build a model from its matrices, with the checks of a model file.
+
+        Parameters
+        ----------
+        A, B, C, D : array_like
+            The state-space matrices (``D`` omitted: zero).
+        dt : float
+            Sampling period of the records, s.
+        time_domain : {'continuous', 'discrete'}
+            ``continuous``: discretised by zero-order hold at ``dt``; ``discrete``: the matrices
+            are already the sampled model.
+        states, inputs, outputs : sequence of str, optional
+            Names (default ``x0, x1, ...``, ``u0, ...``, ``y0, ...``).
+        name : str
+            The model's name.
+        x0 : array_like, optional
+            Initial (trim) state; default zero.
+        uncertain : sequence of mapping
+            Uncertain entries as in a model file: ``{'name', 'matrix', 'row', 'col'}`` with
+            rows and columns given by name or index (see :meth:`with_uncertain`).
+        noise : mapping, optional
+            Noise allowance per output name.
+
+        Returns
+        -------
+        LinearModel
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from modelerr_ros.core.model import LinearModel
+        >>> m = LinearModel.from_arrays([[-1.0]], [[1.0]], [[1.0]], dt=0.1,
+        ...                             states=['v'], inputs=['thrust'], outputs=['v'],
+        ...                             uncertain=[{'name': 'drag', 'matrix': 'A',
+        ...                                         'row': 'v', 'col': 'v'}])
+        >>> m.entry_names, float(m.nominal_values[0])
+        (('drag',), -1.0)
+
+        """
+        A2 = np.atleast_2d(np.asarray(A, dtype=float))
+        B2 = np.asarray(B, dtype=float)
+        C2 = np.atleast_2d(np.asarray(C, dtype=float))
+        n = A2.shape[0]
+        B2 = B2.reshape(n, -1) if B2.size else np.zeros((n, 0))
+        m_ = C2.shape[0]
+        d: dict[str, Any] = {
+            'name': name, 'dt': dt, 'time_domain': time_domain,
+            'states': list(states) if states is not None else [f'x{i}' for i in range(n)],
+            'inputs': (list(inputs) if inputs is not None
+                       else [f'u{i}' for i in range(B2.shape[1])]),
+            'outputs': list(outputs) if outputs is not None else [f'y{i}' for i in range(m_)],
+            'A': A2.tolist(), 'B': B2.tolist(), 'C': C2.tolist(),
+            'uncertain': [dict(e) for e in uncertain],
+        }
+        if D is not None:
+            d['D'] = np.atleast_2d(np.asarray(D, dtype=float)).reshape(m_, -1).tolist()
+        if x0 is not None:
+            d['x0'] = np.asarray(x0, dtype=float).reshape(-1).tolist()
+        if noise is not None:
+            d['noise'] = dict(noise)
+        return model_from_dict(d, source=f'model {name!r}')
+
+    @classmethod
+    def from_statespace(cls, sys: Any, dt: float | None = None, **kwargs: Any) -> 'LinearModel':
+        """
+        Build a model from a ``control.StateSpace`` or a ``scipy.signal.StateSpace``.
+
+        A continuous system is discretised by zero-order hold at ``dt``, which is then
+        required; a discrete one keeps its own sampling period (``dt``, if given, must equal
+        it). python-control's signal names become the state, input and output names unless
+        given.
+
+        Parameters
+        ----------
+        sys : control.StateSpace or scipy.signal.StateSpace
+            The nominal system.
+        dt : float, optional
+            Sampling period of the records (required for a continuous ``sys``).
+        **kwargs
+            ``states``, ``inputs``, ``outputs``, ``name``, ``x0``, ``uncertain``, ``noise``
+            as for :meth:`from_arrays`.
+
+        Returns
+        -------
+        LinearModel
+
+        Examples
+        --------
+        >>> from scipy import signal
+        >>> from modelerr_ros.core.model import LinearModel
+        >>> sys = signal.StateSpace([[0.0, 1.0], [-4.0, -0.4]], [[0.0], [1.0]], [[1.0, 0.0]],
+        ...                         [[0.0]])
+        >>> m = LinearModel.from_statespace(sys, dt=0.05, states=['pos', 'vel'],
+        ...                                 inputs=['force'], outputs=['pos'])
+        >>> m = m.with_uncertain({'name': 'stiffness', 'matrix': 'A', 'row': 'vel',
+        ...                       'col': 'pos'})
+        >>> m.time_domain, m.entry_names
+        ('continuous', ('stiffness',))
+
+        """
+        try:
+            A, B, C, D = (np.asarray(getattr(sys, k), dtype=float) for k in 'ABCD')
+        except (AttributeError, TypeError, ValueError):
+            raise ModelError(f'from_statespace: {type(sys).__name__} is not a state-space '
+                             'system: give a control.StateSpace or scipy.signal.StateSpace '
+                             '(control.ss(...), scipy.signal.StateSpace(A, B, C, D) or '
+                             '.to_ss() of a transfer function)') from None
+        own = getattr(sys, 'dt', None)
+        # python-control: dt 0 continuous, True discrete with no period, a number discrete;
+        # scipy: dt None continuous, a number discrete
+        if own is None or (not isinstance(own, bool) and own == 0):
+            domain = 'continuous'
+            if dt is None:
+                raise ModelError('from_statespace: the system is continuous: give dt, the '
+                                 'sampling period of the records (s), for its zero-order hold')
+        else:
+            domain = 'discrete'
+            if isinstance(own, bool):
+                if dt is None:
+                    raise ModelError('from_statespace: the system is discrete with no sampling '
+                                     'period (dt=True): give dt')
+            else:
+                if dt is not None and not math.isclose(float(dt), float(own), rel_tol=1e-9):
+                    raise ModelError(f'from_statespace: the system is discrete with dt {own:g}, '
+                                     f'not {dt:g}: resample it (control.sample_system) or give '
+                                     f'dt={own:g}')
+                dt = float(own)
+        for key, attr in (('states', 'state_labels'), ('inputs', 'input_labels'),
+                          ('outputs', 'output_labels')):
+            labels = getattr(sys, attr, None)
+            if kwargs.get(key) is None and labels is not None:
+                kwargs[key] = [str(v) for v in labels]
+        kwargs.setdefault('name', str(getattr(sys, 'name', None) or 'model'))
+        return cls.from_arrays(A, B, C, D, dt=float(dt), time_domain=domain, **kwargs)
+
+    def with_uncertain(self, *entries: Mapping[str, Any]) -> 'LinearModel':
+        """
+        Return a copy with more uncertain entries, each given as in a model file.
+
+        Parameters
+        ----------
+        *entries : mapping
+            ``{'name', 'matrix', 'row', 'col'}`` (rows and columns by state, input or output
+            name, or by 0-based index), optionally ``variation``, ``weight``, ``upper``.
+
+        Returns
+        -------
+        LinearModel
+
+        Examples
+        --------
+        >>> from modelerr_ros.examples.f16 import f16_model
+        >>> m = f16_model().with_uncertain({'name': 'C_theta', 'matrix': 'C', 'row': 'theta',
+        ...                                 'col': 'theta'})
+        >>> m.entry_names[-1]
+        'C_theta'
+
+        """
+        d = self.to_dict()
+        d['uncertain'] = list(d['uncertain']) + [dict(e) for e in entries]
+        return model_from_dict(d, source=f'model {self.name!r}')
+
     # ----------------------------------------------------------------- sizes and lookups
     @property
     def n(self) -> int:
