@@ -1,0 +1,562 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+Failure isolation and identification: which uncertain entry changed at an onset, and by how much.
+
+After the onset the data are fitted by a bank of hypotheses, each a constant change of some
+entries from the onset on, with the state at the onset from the healthy (corrected) model run
+up to it and the estimate's predictor gain held fixed:
+
+- *no change*: the healthy model;
+- *entry q alone*, and *every pair of entries*: the change that minimises the residual sum, by
+  Gauss-Newton steps of the least-squares correction
+  (:func:`modelerr_ros.core.correction.correction_step` on the output sensitivities of
+  :func:`modelerr_ros.core.sensitivity.sensitivities`, restricted to the free columns; a step
+  that raises the sum is halved);
+- *all entries jointly*.
+
+Residuals are whitened per output by the healthy innovation scale (1.4826 x the median absolute
+deviation of the residual before the onset). The 95 % interval of a fitted value is
+``value +- t(0.975) sd`` with ``sd`` from the Newey-West covariance of the least-squares change
+(the Jacobian and the residuals; the residuals of a flight are correlated in time, which
+``s^2 (J^T J)^-1`` ignores). The ratio of the two variances is the time-correlation factor; the
+residual rows divided by it (from the joint fit) are the *effective samples* of the tests.
+
+The choice (:func:`diagnose`):
+
+1. *A change at all*: the best single or pair hypothesis has a smaller BIC than no change (with
+   the effective samples) and removes at least :data:`DOMINANT` of the healthy model's residual
+   sum. Otherwise: "no entry outside its tolerance". (The healthy model is not exact: on healthy
+   flights every hypothesis removes some of the residual, significantly so with many samples;
+   a failure worth naming dominates the residual.)
+2. *The smallest hypothesis that explains it*: the single entries first, then the pairs; the
+   best (smallest residual sum) of those that remove at least :data:`EXPLAINED` of what the
+   joint fit removes. None does: "not isolable", more than two entries changed.
+3. *Told apart*: another hypothesis of the same size that also qualifies and whose BIC is
+   within :data:`BIC_CLOSE`: "not isolable", naming the entries and the cosine of their
+   whitened sensitivity columns.
+4. *Outside its tolerance*: the isolated entries are those of the chosen hypothesis whose whole
+   95 % interval lies outside ``healthy +- margin x tolerance``; none: "no entry outside its
+   tolerance".
+
+The onset, when not given, is the change point found by :func:`change_point` within
+:data:`LOOKBACK_S` before the first alarm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+from .correction import correction_step
+from .errors import DataError
+from .estimate import Estimate
+from .records import Record
+from .rmi import DEFAULT_K, intervals
+from .sensitivity import sensitivities
+
+#: post-onset data the fits need (seconds of flight)
+MIN_WINDOW_S = 10.0
+#: how far before the first alarm the onset is searched (seconds)
+LOOKBACK_S = 120.0
+#: confidence of the interval of a fitted value
+CONFIDENCE = 0.95
+#: level of the F tests (against no change, against the joint fit, forward selection)
+TEST_LEVEL = 0.01
+#: entries whose whitened sensitivity columns have a |cosine| above this cannot be told apart
+COLLINEAR = 0.95
+#: Gauss-Newton steps per hypothesis, and the relative step that ends them
+ITERATIONS = 8
+STEP_TOL = 1e-5
+
+VERDICT_NONE = 'no entry outside its tolerance'
+VERDICT_NOT_ISOLABLE = 'not isolable with these maneuvers'
+
+
+@dataclass(frozen=True)
+class EntryDiagnosis:
+    """
+    One uncertain entry under its single-entry hypothesis.
+
+    Attributes
+    ----------
+    name : str
+    healthy : float
+        The corrected nominal (the estimate's value).
+    value : float
+        Fitted after the onset (the entry alone free).
+    ci : tuple of float
+        95 % interval of ``value``.
+    change_rel : float
+        ``(value - healthy) / |nominal|``.
+    outside_tolerance : bool
+        The whole interval lies outside ``healthy +- margin * tolerance``.
+    tolerance : float
+        ``margin * tolerance``: the healthy half-range.
+    fit : float
+        Share of the no-change residual sum the hypothesis removes (0 .. 1).
+    joint_value : float
+        Fitted with every entry free.
+    joint_ci : tuple of float
+        Its 95 % interval.
+
+    """
+
+    name: str
+    healthy: float
+    value: float
+    ci: tuple[float, float]
+    change_rel: float
+    outside_tolerance: bool
+    tolerance: float = 0.0
+    fit: float = 0.0
+    joint_value: float = math.nan
+    joint_ci: tuple[float, float] = (math.nan, math.nan)
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """
+    The diagnosis of one record after an onset.
+
+    Attributes
+    ----------
+    onset_s : float
+        Onset time (given, or estimated).
+    alarm_s : float or None
+        First alarm of the record (None: none).
+    isolated : tuple of str
+        The entries isolated (empty: none).
+    entries : tuple of EntryDiagnosis
+        Every uncertain entry, in the model's order.
+    verdict : str
+    onset_estimated : bool
+        Whether the onset was found by the change-point search.
+    end_s : float
+        Last sample of the fit window.
+    samples : int
+        Samples in the fit window.
+    rss : dict
+        Whitened residual sums: ``'none'``, ``'joint'``, and per entry name.
+    effective_samples : float
+        Samples the tests count (the residual rows divided by the time-correlation factor).
+    collinear : tuple of (str, str, float)
+        Entry pairs whose whitened sensitivity columns are nearly collinear, with the cosine.
+
+    """
+
+    onset_s: float
+    alarm_s: float | None
+    isolated: tuple[str, ...]
+    entries: tuple[EntryDiagnosis, ...]
+    verdict: str
+    onset_estimated: bool = False
+    end_s: float = math.nan
+    samples: int = 0
+    rss: dict | None = None
+    effective_samples: float = math.nan
+    collinear: tuple = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary: onset, alarm, isolated entries, one row per entry, verdict."""
+        return {
+            'onset_s': float(self.onset_s),
+            'alarm_s': None if self.alarm_s is None else float(self.alarm_s),
+            'isolated': list(self.isolated),
+            'entries': [{'name': e.name, 'healthy': float(e.healthy), 'value': float(e.value),
+                         'ci': [float(e.ci[0]), float(e.ci[1])],
+                         'change_rel': float(e.change_rel),
+                         'outside_tolerance': bool(e.outside_tolerance)}
+                        for e in self.entries],
+            'verdict': self.verdict,
+        }
+
+    def entry(self, name: str) -> EntryDiagnosis:
+        """Return the row of entry ``name``."""
+        for e in self.entries:
+            if e.name == name:
+                return e
+        raise KeyError(name)
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """One hypothesis fitted: change per free entry, whitened residual sum, Jacobian."""
+
+    free: np.ndarray
+    change: np.ndarray          # (Q,), zero outside ``free``
+    rss: float
+    J: np.ndarray               # (rows, k) whitened sensitivities at the fit
+    r: np.ndarray               # (rows,) whitened residual at the fit
+    samples: int                # rows per output-sample block: samples in the window
+
+
+class _Window:
+    """The post-onset data and how to simulate a changed model on it."""
+
+    def __init__(self, est: Estimate, rec: Record, p0: int, p1: int, x0: np.ndarray,
+                 scale: np.ndarray) -> None:
+        self.est = est
+        self.u = np.ascontiguousarray(rec.u[p0:p1])
+        self.y = np.ascontiguousarray(rec.y[p0:p1])
+        self.x0 = x0
+        self.ow = 1.0 / scale
+        self.fin = np.isfinite(self.y)
+
+    def run(self, change: np.ndarray):
+        """Sensitivities of the predictor (or open loop) with ``change`` from the onset."""
+        est = self.est
+        model = est.model if not np.any(change) else est.model.with_correction(change)
+        kw = {} if est.gain is None else {'y': self.y, 'gain': est.gain}
+        with np.errstate(all='ignore'):
+            sens = sensitivities(model, self.u, self.x0, est.window, rapid=False, **kw)
+        e = np.where(self.fin, self.y - sens.yn, 0.0)
+        S = np.where(self.fin[:, :, None], sens.S, 0.0)
+        return S, e
+
+    def whiten(self, S: np.ndarray, e: np.ndarray, free: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Whitened Jacobian rows (N m, k) and residual (N m,)."""
+        J = (S[:, :, free] * self.ow[None, :, None]).reshape(S.shape[0] * S.shape[1], free.size)
+        r = (e * self.ow[None, :]).reshape(-1)
+        return J, r
+
+    def fit(self, free: Sequence[int]) -> _Fit:
+        """Gauss-Newton on the entries ``free`` (damped: a step that raises the sum is halved)."""
+        est = self.est
+        model = est.model
+        free = np.asarray(free, dtype=int)
+        W = model.weights
+        g = model.correction.g
+        c = np.zeros(model.Q)
+        S, e = self.run(c)
+        rss = _rss(e, self.ow)
+        for _ in range(ITERATIONS if free.size else 0):
+            d = correction_step([S[:, :, free]], [e], W[free], g, c[free], self.ow)
+            step = 1.0
+            while True:
+                trial = c.copy()
+                trial[free] += step * d
+                S2, e2 = self.run(trial)
+                rss2 = _rss(e2, self.ow)
+                if math.isfinite(rss2) and rss2 <= rss * (1 + 1e-12):
+                    break
+                step *= 0.5
+                if step < 1e-3:
+                    trial = None
+                    break
+            if trial is None:
+                break
+            c, S, e, rss = trial, S2, e2, rss2
+            if np.max(np.abs(W[free] * step * d)) <= STEP_TOL:
+                break
+        J, r = self.whiten(S, e, free)
+        return _Fit(free=free, change=c, rss=rss, J=J, r=r, samples=self.u.shape[0])
+
+
+def _rss(e: np.ndarray, ow: np.ndarray) -> float:
+    with np.errstate(all='ignore'):
+        v = float(np.sum((e * ow[None, :]) ** 2))
+    return v if math.isfinite(v) else math.inf
+
+
+def _robust_scale(e: np.ndarray) -> np.ndarray:
+    """Per output: 1.4826 x the median |e - median| of the finite values (NaN: none)."""
+    out = np.full(e.shape[1], np.nan)
+    for o in range(e.shape[1]):
+        v = e[np.isfinite(e[:, o]), o]
+        if v.size:
+            out[o] = 1.4826 * np.median(np.abs(v - np.median(v)))
+    return out
+
+
+def _hac_cov(J: np.ndarray, r: np.ndarray, m: int, lag: int) -> tuple[np.ndarray, float]:
+    """
+    Newey-West covariance of the least-squares change and the time-correlation factor.
+
+    ``J`` (N m, k), ``r`` (N m,) in sample-major rows. Returns the covariance (k, k) and the
+    factor by which it exceeds ``s^2 (J^T J)^-1`` (averaged over the diagonal, at least 1).
+    """
+    k = J.shape[1]
+    N = J.shape[0] // m
+    H = J.T @ J
+    Hi = np.linalg.pinv(H)
+    g = (J * r[:, None]).reshape(N, m, k).sum(axis=1)       # score per sample
+    meat = g.T @ g
+    for ell in range(1, min(lag, N - 1) + 1):
+        w = 1.0 - ell / (lag + 1.0)
+        G = g[ell:].T @ g[:-ell]
+        meat += w * (G + G.T)
+    cov = Hi @ meat @ Hi
+    dof = max(J.shape[0] - k, 1)
+    naive = float(r @ r) / dof * Hi
+    d0, d1 = np.diag(naive), np.diag(cov)
+    ok = d0 > 0
+    factor = float(np.mean(d1[ok] / d0[ok])) if ok.any() else 1.0
+    return cov, max(1.0, factor)
+
+
+def _bic(rss: float, rows: int, k: int, factor: float) -> float:
+    """BIC with the effective number of samples ``rows / factor``."""
+    n = rows / factor
+    return n * math.log(max(rss, 1e-300) / rows) + k * math.log(n)
+
+
+def _cosines(J: np.ndarray) -> np.ndarray:
+    """|cosine| between the whitened sensitivity columns (Q, Q)."""
+    norm = np.linalg.norm(J, axis=0)
+    norm[norm == 0] = 1.0
+    Jn = J / norm
+    return np.abs(Jn.T @ Jn)
+
+
+def _interval(value: float, sd: float, dof: float) -> tuple[float, float]:
+    from scipy.stats import t as student
+
+    h = float(student.ppf(0.5 + CONFIDENCE / 2, max(dof, 1.0))) * sd
+    return value - h, value + h
+
+
+def healthy_run(est: Estimate, rec: Record, x0: np.ndarray | None = None):
+    """Run the healthy (corrected) model over the whole record: state and residual."""
+    kw = {} if est.gain is None else {'y': rec.y, 'gain': est.gain}
+    sens = sensitivities(est.model, rec.u, x0, est.window, rapid=False, **kw)
+    return sens.x, rec.y - sens.yn
+
+
+def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray,
+                 e: np.ndarray, scale: np.ndarray, lookback: float = LOOKBACK_S) -> int:
+    """
+    Sample of the onset: the change point of "healthy, then one entry changed" before ``alarm``.
+
+    For every candidate onset ``p`` from ``alarm - lookback`` (not before the observer's
+    settling) to ``alarm``: the residual sum over ``[start, end)`` of the healthy model before
+    ``p`` plus, after ``p``, the best single entry's linear least-squares change (the
+    sensitivities from ``p`` on, from the healthy state at ``p``). The smallest wins.
+    """
+    dt = est.model.dt
+    start = max(est.settle, alarm - int(round(lookback / dt)))
+    ow = 1.0 / scale
+    z = np.where(np.isfinite(e), e * ow[None, :], 0.0)
+    head = np.concatenate([[0.0], np.cumsum((z ** 2).sum(axis=1))])
+    best, best_p = math.inf, alarm
+    kw = {}
+    for p in range(start, alarm + 1):
+        if est.gain is not None:
+            kw = {'y': rec.y[p:end], 'gain': est.gain}
+        with np.errstate(all='ignore'):
+            sens = sensitivities(est.model, rec.u[p:end], x[p], est.window, rapid=False, **kw)
+        fin = np.isfinite(rec.y[p:end])
+        S = np.where(fin[:, :, None], sens.S, 0.0) * ow[None, :, None]
+        r = z[p:end]
+        num = np.einsum('pok,po->k', S, r)
+        den = np.einsum('pok,pok->k', S, S)
+        ok = den > 0
+        red = np.zeros_like(num)
+        red[ok] = num[ok] ** 2 / den[ok]
+        total = head[p] - head[start] + float((r ** 2).sum()) - float(red.max())
+        if total < best:
+            best, best_p = total, p
+    return best_p
+
+
+def diagnose(est: Estimate, rec: Record, onset: float | None = None,
+             span: float | None = None, k: int = DEFAULT_K,
+             x0: np.ndarray | None = None, lookback: float = LOOKBACK_S) -> Diagnosis:
+    """
+    Which entry changed after the onset, by how much, and whether it left its tolerance.
+
+    Parameters
+    ----------
+    est : Estimate
+        The healthy estimate (corrected nominal, tolerances, margin, observer).
+    rec : Record
+        The flight.
+    onset : float, optional
+        Onset time in the record's time (default: found by :func:`change_point` before the
+        first alarm).
+    span : float, optional
+        Seconds after the onset that are fitted (default: to the end of the record).
+    k : int
+        Alarm persistence for the first alarm.
+    x0 : ndarray, optional
+        The record's initial state (default the model's).
+    lookback : float
+        Seconds before the first alarm in which the onset is searched.
+
+    Raises
+    ------
+    DataError
+        An onset outside the record, no alarm and no onset, too little data after the onset.
+
+    """
+    model = est.model
+    if rec.u.shape[1] != model.r or rec.y.shape[1] != model.m:
+        raise DataError(f'record {rec.name!r} does not fit the model {model.name!r}')
+    dt = model.dt
+    t0, t_end = float(rec.time[0]), float(rec.time[-1])
+    iv = intervals(est, rec, k=k, x0=x0)
+    alarm_s = iv.first_alarm
+    settle_s = t0 + est.settle * dt
+    if onset is not None:
+        if not math.isfinite(onset) or onset < t0 or onset > t_end:
+            raise DataError(f'onset {onset:g} s is outside record {rec.name!r} ({t0:g} .. '
+                            f'{t_end:g} s): give an onset in the time of the record')
+        if onset < settle_s:
+            raise DataError(f'onset {onset:g} s is within the settling of the observer (up to '
+                            f'{settle_s:g} s) of record {rec.name!r}: the healthy state at the '
+                            'onset is not known yet; give a later onset')
+    elif alarm_s is None:
+        raise DataError(f'record {rec.name!r} raises no alarm with this estimate: give the '
+                        'onset (--onset SECONDS) to diagnose it anyway')
+    x, e = healthy_run(est, rec, x0)
+    # the healthy innovation scale: before the onset (or the alarm), after the settling
+    before = int(np.searchsorted(rec.time, (onset if onset is not None else alarm_s) - 1e-9))
+    scale = _robust_scale(e[est.settle:before])
+    fallback = np.where(est.noise > 0, est.noise / 3.0, 1.0)
+    scale = np.where(np.isfinite(scale) & (scale > 0), scale, fallback)
+    estimated = onset is None
+    if estimated:
+        a = int(np.flatnonzero(rec.time >= alarm_s - 1e-9)[0])
+        end = rec.N if span is None else min(rec.N, a + int(round(span / dt)) + 1)
+        p0 = change_point(est, rec, a, end, x, e, scale, lookback)
+        onset = float(rec.time[p0])
+    else:
+        p0 = int(np.searchsorted(rec.time, onset - 1e-9))
+    p1 = rec.N if span is None else min(rec.N, p0 + int(round(span / dt)) + 1)
+    have = (p1 - p0) * dt
+    if have < MIN_WINDOW_S - 1e-9:
+        raise DataError(f'record {rec.name!r} has {have:g} s after the onset {onset:g} s, the '
+                        f'diagnosis needs {MIN_WINDOW_S:g} s: give {MIN_WINDOW_S - have:g} s '
+                        'more flight after the onset')
+    win = _Window(est, rec, p0, p1, x[p0], scale)
+    return _select(est, win, onset, alarm_s, estimated, float(rec.time[p1 - 1]))
+
+
+#: a hypothesis of the same size whose BIC is within this of the best explains the data about
+#: as well (Kass and Raftery: a difference below 6 is not strong evidence)
+BIC_CLOSE = 6.0
+#: a change must remove at least this share of the healthy model's residual sum after the onset
+DOMINANT = 0.5
+#: the isolated hypothesis must remove this share of the residual sum the joint fit removes
+EXPLAINED = 0.9
+
+
+def _lag(samples: int) -> int:
+    """Newey-West bandwidth (Newey and West 1994): ``4 (N / 100)^(2/9)`` samples."""
+    return max(1, int(4.0 * (samples / 100.0) ** (2.0 / 9.0)))
+
+
+def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
+            estimated: bool, end_s: float) -> Diagnosis:
+    """Fit the bank of hypotheses on ``win`` and choose by BIC; build the diagnosis."""
+    model = est.model
+    Q, m = model.Q, model.m
+    names = model.entry_names
+    none = win.fit([])
+    rows = int(win.fin.sum())
+    N = win.u.shape[0]
+    lag = _lag(N)
+    bank: dict[tuple[int, ...], _Fit] = {(): none}
+    for q in range(Q):
+        bank[(q,)] = win.fit([q])
+    for a in range(Q):
+        for b in range(a + 1, Q):
+            bank[(a, b)] = win.fit([a, b])
+    full = tuple(range(Q))
+    if full not in bank:
+        bank[full] = win.fit(full)
+    joint = bank[full]
+    _, factor = _hac_cov(joint.J, joint.r, m, lag)
+    bic = {h: _bic(f.rss, rows, len(h), factor) for h, f in bank.items()}
+    small = [h for h in bank if 0 < len(h) <= 2 and len(h) < Q]
+    best = min(small or [full], key=lambda h: bank[h].rss)
+    change = (bic[best] < bic[()] and none.rss > 0
+              and 1.0 - bank[best].rss / none.rss >= DOMINANT)
+    gain = none.rss - joint.rss
+    explains = {h: (none.rss - bank[h].rss) / gain if gain > 0 else 0.0 for h in bank}
+    chosen: tuple[int, ...] = ()
+    rivals: list[tuple[int, ...]] = []
+    if change:
+        for size in (1, 2, Q):
+            ok = [h for h in bank if len(h) == size and explains[h] >= EXPLAINED]
+            if ok:
+                chosen = min(ok, key=lambda h: bank[h].rss)
+                rivals = [h for h in ok if h != chosen and bic[h] - bic[chosen] < BIC_CLOSE]
+                break
+    dof = rows / factor - len(chosen)
+
+    def row(h: tuple[int, ...], q: int) -> EntryDiagnosis:
+        f = bank[h]
+        p = est.parameters[q]
+        i = h.index(q)
+        cov, _ = _hac_cov(f.J, f.r, m, lag)
+        sd = math.sqrt(max(float(cov[i, i]), 0.0))
+        healthy = p.corrected
+        value = healthy + float(f.change[q])
+        lo, hi = _interval(value, sd, dof)
+        tol = est.margin * p.tolerance
+        outside = change and (lo > healthy + tol or hi < healthy - tol)
+        jv = healthy + float(joint.change[q])
+        jcov, _ = _hac_cov(joint.J, joint.r, m, lag)
+        jsd = math.sqrt(max(float(jcov[q, q]), 0.0))
+        return EntryDiagnosis(
+            name=names[q], healthy=healthy, value=value, ci=(lo, hi),
+            change_rel=float(f.change[q]) / abs(p.nominal) if p.nominal else math.nan,
+            outside_tolerance=bool(outside), tolerance=tol,
+            fit=1.0 - bank[(q,)].rss / none.rss if none.rss > 0 else 0.0,
+            joint_value=jv, joint_ci=_interval(jv, jsd, dof))
+    pick = chosen if 0 < len(chosen) <= 2 and len(chosen) < Q else ()
+    entries = tuple(row(pick if q in pick else (q,), q) for q in range(Q))
+    cos = _cosines(joint.J)
+    collinear = tuple((names[a], names[b], float(cos[a, b])) for a in range(Q)
+                      for b in range(a + 1, Q) if cos[a, b] >= COLLINEAR)
+    isolated: tuple[str, ...] = ()
+    out = [q for q in (pick or range(Q)) if entries[q].outside_tolerance]
+    if not change or not out:
+        verdict = VERDICT_NONE
+    elif rivals:
+        them = sorted({names[q] for h in [chosen, *rivals] for q in h})
+        pairs = [f'{a}/{b} {c:.3f}' for a, b, c in collinear if a in them and b in them]
+        why = (f'cosine of their sensitivities {", ".join(pairs)}' if pairs else
+               'their hypotheses explain the data about equally well')
+        verdict = (f'{VERDICT_NOT_ISOLABLE}: {", ".join(them)} cannot be told apart on this '
+                   f'data ({why})')
+    elif not pick:
+        verdict = (f'{VERDICT_NOT_ISOLABLE}: no single entry and no pair explains the change '
+                   f'({100 * EXPLAINED:.0f} % of what all entries together explain); more '
+                   'entries changed, or the change is in none of the model entries')
+    else:
+        isolated = tuple(names[q] for q in out)
+        verdict = ', '.join(_say(entries[q]) for q in out)
+    return Diagnosis(onset_s=onset, alarm_s=alarm_s, isolated=isolated, entries=entries,
+                     verdict=verdict, onset_estimated=estimated, end_s=end_s, samples=N,
+                     rss={'none': none.rss, 'joint': joint.rss,
+                          **{names[q]: bank[(q,)].rss for q in range(Q)}},
+                     effective_samples=rows / factor, collinear=collinear)
+
+
+def _say(e: EntryDiagnosis) -> str:
+    """``M_de 20.1 % smaller in magnitude (x0.80, 0.79-0.81)``: the change in plain words."""
+    if e.healthy == 0:
+        return f'{e.name} changed by {e.value:.4g}'
+    f, lo, hi = e.value / e.healthy, e.ci[0] / e.healthy, e.ci[1] / e.healthy
+    lo, hi = min(lo, hi), max(lo, hi)
+    how = 'smaller' if abs(e.value) < abs(e.healthy) else 'larger'
+    return (f'{e.name} {100 * abs(1 - f):.1f} % {how} in magnitude (x{f:.3f}, '
+            f'{lo:.3f}-{hi:.3f})')
