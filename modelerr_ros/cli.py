@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The ``modelerr`` command line: simulate, linearize, estimate, monitor, validate, demo.
+The ``modelerr`` command line: simulate, linearize, estimate, monitor, validate, diagnose, demo.
 
 Exit codes: 0 success, 2 bad input (one line on stderr), 1 internal error (no traceback unless
 ``MODELERR_DEBUG=1``).
@@ -741,6 +741,34 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_diagnose(args: argparse.Namespace) -> int:
+    import json
+
+    from .core.diagnose import diagnose
+    from .core.fileio import atomic_file
+    from .report import diagnosis_table
+
+    _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
+    if args.onset is not None and not math.isfinite(args.onset):
+        raise UsageError(f'--onset {args.onset!r}: give a finite time in seconds')
+    if args.span is not None and not (math.isfinite(args.span) and args.span > 0):
+        raise UsageError(f'--span {args.span!r}: give a positive number of seconds')
+    model, est = _model_and_estimate(args)
+    recs = _load_records(model, [args.data], args)
+    if len(recs) != 1:
+        raise UsageError(f'{short(args.data)} holds {len(recs)} records (continuous stretches): '
+                         'diagnose takes one flight; cut the one to diagnose out of it')
+    recs, x0s = _warm(est.model, recs, args)
+    diag = diagnose(est, recs[0], onset=args.onset, span=args.span, k=args.k,
+                    x0=None if x0s is None else x0s[0])
+    print(diagnosis_table(diag))
+    if args.output:
+        with atomic_file(args.output) as fh:
+            fh.write(json.dumps(diag.to_dict(), indent=1, allow_nan=False))
+        print(f'wrote {args.output}')
+    return 0
+
+
 def _warn_unmonitored(unmonitored: int, samples: int) -> None:
     """One stderr line when some samples had no finite interval (they are never 'inside')."""
     if unmonitored:
@@ -1230,6 +1258,27 @@ def _add_monitor(sub: argparse._SubParsersAction) -> None:
     sp.set_defaults(func=cmd_monitor)
 
 
+def _add_diagnose(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr diagnose``: which entry failed after an alarm, and by how much."""
+    sp = sub.add_parser('diagnose', help='which uncertain entry changed after the onset of a '
+                                         'failure, by how much, outside its tolerance or not')
+    _start_options(sp)
+    _bag_options(sp)
+    sp.add_argument('model', help='model YAML file')
+    sp.add_argument('estimate', help='estimate JSON of the healthy aircraft')
+    sp.add_argument('data', help='CSV record (or bag) of the flight to diagnose')
+    sp.add_argument('--onset', type=float,
+                    help='onset of the failure, s in the record time (default: a change-point '
+                         'search in the 120 s before the first alarm)')
+    sp.add_argument('--span', type=float,
+                    help='seconds after the onset to fit (default: to the end of the record)')
+    sp.add_argument('-o', '--output', help='diagnosis JSON to write')
+    sp.add_argument('-k', type=int, default=3,
+                    help='alarm after k consecutive samples outside (default 3)')
+    sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
+    sp.set_defaults(func=cmd_diagnose)
+
+
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     """Add ``modelerr demo``: the F-16, mission and JSBSim demos."""
     sp = sub.add_parser('demo', help="f16: the paper's example end to end; mission: battle "
@@ -1369,7 +1418,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     # in the order of the COMMAND list in --help
     for add in (_add_simulate, _add_linearize, _add_estimate, _add_validate, _add_monitor,
-                _add_demo, _add_publish, _add_bag_info, _add_replay, _add_record, _add_plot,
+                _add_diagnose, _add_demo, _add_publish, _add_bag_info, _add_replay, _add_record, _add_plot,
                 _add_status, _add_call):
         add(sub)
     return ap

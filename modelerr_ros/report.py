@@ -23,7 +23,8 @@ from __future__ import annotations
 
 from typing import Sequence, TYPE_CHECKING
 
-if TYPE_CHECKING:  # for the annotation only
+if TYPE_CHECKING:  # for the annotations only
+    from .core.diagnose import Diagnosis
     from .core.estimate import Estimate
 
 
@@ -82,4 +83,34 @@ def estimate_table(est: Estimate) -> str:
         if len(est.outliers) > 10:
             text += f'\n  ... {len(est.outliers) - 10} more (see the JSON)'
     text += f'\ntotal {1e3 * est.timings.get("total", 0.0):.1f} ms'
+    return text
+
+
+def _pct(value: float) -> str:
+    return '-' if value != value else f'{100 * value:+.1f}%'
+
+
+def diagnosis_table(diag: 'Diagnosis') -> str:
+    """
+    Format a diagnosis: one row per entry, then the window, the alarm and the verdict.
+
+    ``value`` and its interval are the entry's fit in the chosen hypothesis when it belongs to
+    it, else its single-entry fit; ``fit`` is the share of the healthy model's residual sum the
+    entry's single-entry hypothesis removes; ``*`` marks the isolated entries.
+    """
+    rows = []
+    for e in diag.entries:
+        h = abs(e.healthy) if e.healthy else float('nan')
+        rows.append([('* ' if e.name in diag.isolated else '') + e.name, f'{e.healthy:.5g}',
+                     f'{e.value:.5g}', f'{e.ci[0]:.5g} .. {e.ci[1]:.5g}', _pct(e.change_rel),
+                     f'+-{100 * e.tolerance / h:.1f}%' if h == h else '-',
+                     'yes' if e.outside_tolerance else 'no', f'{100 * e.fit:.1f}%'])
+    text = table(['entry', 'healthy', 'value', '95 % interval', 'change', 'tolerance',
+                  'outside', 'fit'], rows)
+    onset = f'{diag.onset_s:g} s' + (' (estimated)' if diag.onset_estimated else '')
+    alarm = 'none' if diag.alarm_s is None else f'{diag.alarm_s:g} s'
+    text += (f'\nonset {onset}, first alarm {alarm}; fitted {diag.onset_s:g} .. '
+             f'{diag.end_s:g} s ({diag.samples} samples, {diag.effective_samples:.0f} '
+             'effective)')
+    text += f'\nverdict: {diag.verdict}'
     return text

@@ -414,9 +414,14 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
     alarm_s = iv.first_alarm
     settle_s = t0 + est.settle * dt
     if onset is not None:
-        if not math.isfinite(onset) or onset < t0 or onset > t_end:
-            raise DataError(f'onset {onset:g} s is outside record {rec.name!r} ({t0:g} .. '
-                            f'{t_end:g} s): give an onset in the time of the record')
+        if not math.isfinite(onset):
+            raise DataError(f'onset {onset!r}: give a finite time in seconds')
+        if onset < t0:
+            raise DataError(f'onset {onset:g} s is before the start of record {rec.name!r} '
+                            f'({t0:g} s): give an onset in the time of the record')
+        if onset > t_end:
+            raise DataError(f'onset {onset:g} s is after the end of record {rec.name!r} '
+                            f'({t_end:g} s): give an onset in the time of the record')
         if onset < settle_s:
             raise DataError(f'onset {onset:g} s is within the settling of the observer (up to '
                             f'{settle_s:g} s) of record {rec.name!r}: the healthy state at the '
@@ -441,9 +446,11 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
     p1 = rec.N if span is None else min(rec.N, p0 + int(round(span / dt)) + 1)
     have = (p1 - p0) * dt
     if have < MIN_WINDOW_S - 1e-9:
-        raise DataError(f'record {rec.name!r} has {have:g} s after the onset {onset:g} s, the '
-                        f'diagnosis needs {MIN_WINDOW_S:g} s: give {MIN_WINDOW_S - have:g} s '
-                        'more flight after the onset')
+        more = MIN_WINDOW_S - have
+        how = (f'give --span {MIN_WINDOW_S:g} or more' if p1 < rec.N else
+               f'give {more:.3g} s more flight after the onset')
+        raise DataError(f'record {rec.name!r} has {have:.3g} s after the onset {onset:g} s to '
+                        f'fit, the diagnosis needs {MIN_WINDOW_S:g} s: {how}')
     win = _Window(est, rec, p0, p1, x[p0], scale)
     return _select(est, win, onset, alarm_s, estimated, float(rec.time[p1 - 1]))
 
