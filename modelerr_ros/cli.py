@@ -684,6 +684,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 recs, _ = fleet.read(model, [path], args.signals, False, args.skip_bad_stamps)
                 _check_onset(text, onset, recs[0].name, recs[0].start, recs[0].end)
                 faulty.extend(fleet.validate(est, recs[:1], args.k, [onset]))
+        # the diagnosis runs here, on the faulty records read once more (a few flights)
+        diagnoses = [_diagnosis(est, _load_records(model, [path], args)[0], onset, args.k)
+                     for path, onset in faulty_args]
     else:
         if args.skip_bad:
             raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
@@ -700,12 +703,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
                                                x0=None if x0s is None else x0s[i]))
                 stages('healthy records', len(healthy), len(recs))
             faulty = []
+            diagnoses = []
             for (path, onset), text in zip(faulty_args, args.faulty):
                 rec = _load_records(model, [path], args)[0]
                 _check_onset(text, onset, rec.name, float(rec.time[0]), float(rec.time[-1]))
                 (rec,), x0s = _warm(est.model, [rec], args)
-                faulty.append(validate_record(est, rec, args.k, onset,
-                                              x0=None if x0s is None else x0s[0]))
+                x0 = None if x0s is None else x0s[0]
+                faulty.append(validate_record(est, rec, args.k, onset, x0=x0))
+                diagnoses.append(_diagnosis(est, rec, onset, args.k, x0))
                 stages('faulty records', len(faulty), len(args.faulty))
 
     def rows(vals):
@@ -726,16 +731,18 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 terms = ', '.join(f'{n} {100 * sh:.0f}%' for n, sh in dom)
                 print(f'  {v.name} {out}: exceedances dominated by {terms}')
     if faulty:
-        print('faulty records (detection with this margin):')
+        print('faulty records (detection with this margin; diagnosis after the onset):')
         print(table(['record', 'onset s', 'detected', 'delay s', 'first alarm s',
-                     'not monitored'],
+                     'not monitored', 'isolated', 'change'],
                     [[v.name, '-' if v.onset is None else f'{v.onset:g}',
                       'yes' if (v.delay is not None or (v.onset is None and v.first_alarm
                                                         is not None)) else 'no',
                       '-' if v.delay is None else f'{v.delay:.4g}',
                       '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
-                      v.unmonitored]
-                     for v in faulty]))
+                      v.unmonitored, *d[:2]]
+                     for v, d in zip(faulty, diagnoses)]))
+        for v, d in zip(faulty, diagnoses):
+            print(f'  {v.name}: {d[2]}')
     _warn_unmonitored(sum(v.unmonitored for v in healthy + faulty),
                       sum(v.samples for v in healthy + faulty))
     return 0
@@ -767,6 +774,26 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
             fh.write(json.dumps(diag.to_dict(), indent=1, allow_nan=False))
         print(f'wrote {args.output}')
     return 0
+
+
+def _diagnosis(est, rec, onset: float | None, k: int, x0=None) -> tuple[str, str, str]:
+    """
+    The isolated entries, their change (% of nominal) and the verdict, for validate's table.
+
+    A record the diagnosis cannot take (no alarm and no onset, too little data after the
+    onset) gets ``-`` and the reason instead of a verdict.
+    """
+    from .core.diagnose import diagnose
+
+    try:
+        d = diagnose(est, rec, onset=onset, k=k, x0=x0)
+    except DataError as exc:
+        return '-', '-', 'no diagnosis: ' + str(exc).replace('--onset SECONDS', 'FILE@ONSET')
+    if not d.isolated:
+        short_verdict = d.verdict.split(':')[0]
+        return short_verdict, '-', d.verdict
+    change = ', '.join(f'{100 * d.entry(n).change_rel:+.1f}%' for n in d.isolated)
+    return ', '.join(d.isolated), change, d.verdict
 
 
 def _warn_unmonitored(unmonitored: int, samples: int) -> None:
