@@ -778,7 +778,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
 def _diagnosis(est, rec, onset: float | None, k: int, x0=None) -> tuple[str, str, str]:
     """
-    The isolated entries, their change (% of nominal) and the verdict, for validate's table.
+    Return the isolated entries, their change (% of nominal) and the verdict, for validate.
 
     A record the diagnosis cannot take (no alarm and no onset, too little data after the
     onset) gets ``-`` and the reason instead of a verdict.
@@ -1445,8 +1445,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     # in the order of the COMMAND list in --help
     for add in (_add_simulate, _add_linearize, _add_estimate, _add_validate, _add_monitor,
-                _add_diagnose, _add_demo, _add_publish, _add_bag_info, _add_replay, _add_record, _add_plot,
-                _add_status, _add_call):
+                _add_diagnose, _add_demo, _add_publish, _add_bag_info, _add_replay, _add_record,
+                _add_plot, _add_status, _add_call):
         add(sub)
     return ap
 
