@@ -43,7 +43,9 @@ The choice (:func:`diagnose`):
    a failure worth naming dominates the residual.)
 2. *The smallest hypothesis that explains it*: the single entries first, then the pairs; the
    best (smallest residual sum) of those that remove at least :data:`EXPLAINED` of what the
-   joint fit removes. None does: "not isolable", more than two entries changed.
+   joint fit removes. None does: "not isolable" (more than two entries changed) when an entry of
+   the best single or pair hypothesis lies outside its tolerance (as in 4), else "no entry
+   outside its tolerance".
 3. *Told apart*: another hypothesis of the same size that also qualifies and whose BIC is
    within :data:`BIC_CLOSE`: "not isolable", naming the entries and the cosine of their
    whitened sensitivity columns.
@@ -534,7 +536,11 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
     collinear = tuple((names[a], names[b], float(cos[a, b])) for a in range(Q)
                       for b in range(a + 1, Q) if cos[a, b] >= COLLINEAR)
     isolated: tuple[str, ...] = ()
-    out = [q for q in (pick or range(Q)) if entries[q].outside_tolerance]
+    # the entries that could be named: those of the chosen hypothesis, or (none explains the
+    # change) of the best small one, fitted as that hypothesis
+    best_rows = pick or best
+    out = [q for q in best_rows if (entries[q] if pick or len(best) == 1 else
+                                     row(best, q)).outside_tolerance]
     if not change or not out:
         verdict = VERDICT_NONE
     elif rivals:
