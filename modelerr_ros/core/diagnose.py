@@ -538,9 +538,9 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
     isolated: tuple[str, ...] = ()
     # the entries that could be named: those of the chosen hypothesis, or (none explains the
     # change) of the best small one, fitted as that hypothesis
-    best_rows = pick or best
-    out = [q for q in best_rows if (entries[q] if pick or len(best) == 1 else
-                                     row(best, q)).outside_tolerance]
+    named = {q: entries[q] if pick or len(best) == 1 else row(best, q)
+             for q in (pick or best)}
+    out = [q for q, e in named.items() if e.outside_tolerance]
     if not change or not out:
         verdict = VERDICT_NONE
     elif rivals:
