@@ -741,8 +741,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
                       '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
                       v.unmonitored, *d[:2]]
                      for v, d in zip(faulty, diagnoses)]))
-        for v, d in zip(faulty, diagnoses):
-            print(f'  {v.name}: {d[2]}')
+        for v, d in zip(faulty, diagnoses):   # why a record has no diagnosis, or no entry
+            if d[0] == '-' or d[2].startswith('not isolable'):
+                print(f'  {v.name}: {d[2]}')
     _warn_unmonitored(sum(v.unmonitored for v in healthy + faulty),
                       sum(v.samples for v in healthy + faulty))
     return 0

@@ -261,5 +261,6 @@ def test_validate_faulty_has_the_diagnosis_columns(files, capsys):
     assert header.split()[-2:] == ['isolated', 'change']
     row = next(line for line in text.splitlines() if line.startswith('damaged '))
     assert row.split()[-2] == 'M_q' and row.split()[-1].endswith('%')
-    assert '  damaged: M_q' in text
+    # a record without a diagnosis says why, below the table
     assert '  healthy: no diagnosis: record' in text and 'FILE@ONSET' in text
+    assert '  damaged:' not in text

@@ -565,11 +565,12 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
 
 
 def _say(e: EntryDiagnosis) -> str:
-    """``M_de 20.1 % smaller in magnitude (x0.80, 0.79-0.81)``: the change in plain words."""
+    """``M_de 31.8 % smaller in magnitude: x0.682 of its healthy value (...)``, in words."""
+    pct = f'{100 * e.change_rel:+.1f} % of |nominal|'
     if e.healthy == 0:
-        return f'{e.name} changed by {e.value:.4g}'
+        return f'{e.name} changed by {e.value:.4g} ({pct})'
     f, lo, hi = e.value / e.healthy, e.ci[0] / e.healthy, e.ci[1] / e.healthy
     lo, hi = min(lo, hi), max(lo, hi)
     how = 'smaller' if abs(e.value) < abs(e.healthy) else 'larger'
-    return (f'{e.name} {100 * abs(1 - f):.1f} % {how} in magnitude (x{f:.3f}, '
-            f'{lo:.3f}-{hi:.3f})')
+    return (f'{e.name} {100 * abs(1 - f):.1f} % {how} in magnitude: x{f:.3f} of its healthy '
+            f'value (95 %: {lo:.3f}-{hi:.3f}), a change of {pct}')
