@@ -277,6 +277,7 @@ def get_parameters(listener: Listener, node: str, names: list[str],
 NODE_TOPICS = {'estimate': ('std_msgs.msg', 'String', True),
                'tolerances': ('std_msgs.msg', 'Float64MultiArray', True),
                'alarm': ('std_msgs.msg', 'Bool', True),
+               'diagnosis': ('std_msgs.msg', 'String', True),
                'intervals': ('sensor_msgs.msg', 'JointState', False)}
 
 

@@ -82,6 +82,8 @@ CONFIDENCE = 0.95
 TEST_LEVEL = 0.01
 #: entries whose whitened sensitivity columns have a |cosine| above this cannot be told apart
 COLLINEAR = 0.95
+#: candidate onsets whose residual sums are within this (relative) of the smallest tie
+CHANGE_POINT_RTOL = 1e-9
 #: Gauss-Newton steps per hypothesis, and the relative step that ends them
 ITERATIONS = 8
 STEP_TOL = 1e-5
@@ -349,14 +351,15 @@ def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray
     For every candidate onset ``p`` from ``alarm - lookback`` (not before the observer's
     settling) to ``alarm``: the residual sum over ``[start, end)`` of the healthy model before
     ``p`` plus, after ``p``, the best single entry's linear least-squares change (the
-    sensitivities from ``p`` on, from the healthy state at ``p``). The smallest wins.
+    sensitivities from ``p`` on, from the healthy state at ``p``). The smallest wins; of
+    candidates that tie (within :data:`CHANGE_POINT_RTOL`), the latest.
     """
     dt = est.model.dt
     start = max(est.settle, alarm - int(round(lookback / dt)))
     ow = 1.0 / scale
     z = np.where(np.isfinite(e), e * ow[None, :], 0.0)
     head = np.concatenate([[0.0], np.cumsum((z ** 2).sum(axis=1))])
-    best, best_p = math.inf, alarm
+    totals = []
     kw = {}
     for p in range(start, alarm + 1):
         if est.gain is not None:
@@ -371,10 +374,15 @@ def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray
         ok = den > 0
         red = np.zeros_like(num)
         red[ok] = num[ok] ** 2 / den[ok]
-        total = head[p] - head[start] + float((r ** 2).sum()) - float(red.max())
-        if total < best:
-            best, best_p = total, p
-    return best_p
+        totals.append(head[p] - head[start] + float((r ** 2).sum()) - float(red.max()))
+    # onsets within a quiet stretch (no input: no entry has any effect yet) tie; the latest of
+    # them is taken, so that rounding in the last digits does not choose among them
+    t = np.array(totals)
+    best = float(np.nanmin(t)) if np.isfinite(t).any() else math.inf
+    if not math.isfinite(best):
+        return alarm
+    near = np.flatnonzero(t <= best + CHANGE_POINT_RTOL * abs(best))
+    return start + int(near[-1])
 
 
 def diagnose(est: Estimate, rec: Record, onset: float | None = None,

@@ -25,6 +25,12 @@ the new corrected model, so the switch carries no transient and raises no spurio
 intervals from then on are exactly what ``modelerr monitor`` gives on the record with the new
 estimate.
 
+After the first alarm of a record, the node diagnoses it (:func:`modelerr_ros.core.diagnose.
+diagnose`, the onset found by its change-point search) every ``DIAGNOSIS_PERIOD_S`` of stamp
+time for ``DIAGNOSIS_FOR_S``, on the record's samples up to then, and publishes the diagnosis JSON
+(the form of ``modelerr diagnose -o``, times in stamp seconds) on ``modelerr/diagnosis``
+(std_msgs/String, latched) and its verdict on /diagnostics.
+
 An output whose interval or measurement is not finite (a missing measurement, a predictor that
 diverged) is *not monitored*, never inside: counted per output, and on /diagnostics a WARN once
 an output has been unmonitored for ``UNMONITORED_WARN_S`` of stamp time, an ERROR after
@@ -34,6 +40,7 @@ an output has been unmonitored for ``UNMONITORED_WARN_S`` of stamp time, an ERRO
 from __future__ import annotations
 
 from dataclasses import dataclass
+import json
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -54,6 +61,11 @@ MAX_MARGIN = 1000.0
 #: seconds (stamp time) an output may go unmonitored before /diagnostics says WARN, then ERROR
 UNMONITORED_WARN_S = 2.0
 UNMONITORED_ERROR_S = 10.0
+DIAGNOSIS_TOPIC = 'modelerr/diagnosis'
+#: after the first alarm of a record: a diagnosis every this many seconds of stamp time ...
+DIAGNOSIS_PERIOD_S = 5.0
+#: ... for this long
+DIAGNOSIS_FOR_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -137,11 +149,17 @@ class RmiMonitorNode(Node):
         self.warmup = self.cfg.inputs.warmup(self.model)   # of the current record
         self.record_starts = 0
         self.warming = 0
+        self.diag_alarm_ns: int | None = None    # first alarm of the record: diagnoses from it
+        self.diag_next = 1                       # the next diagnosis is at alarm + this x period
+        self.diagnoses = 0
+        self.diagnoses_failed = 0
+        self.diagnosis_text = ''
 
         self.pub_iv = self.create_publisher(JointState, common.INTERVALS_TOPIC,
                                             common.stream_qos(self.cfg.inputs.qos_depth))
         self.pub_alarm = self.create_publisher(Bool, common.ALARM_TOPIC, common.latched())
         self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC, 10)
+        self.pub_diagnosis = self.create_publisher(String, DIAGNOSIS_TOPIC, common.latched())
         self.pub_alarm.publish(Bool(data=False))
         if self.cfg.estimate_file:
             try:
@@ -223,6 +241,8 @@ class RmiMonitorNode(Node):
             since = self.monitor.alarm_since
             self.alarm_since_ns = (self.history_t[since] if alarm and since is not None
                                    and since < len(self.history_t) else None)
+            if alarm and self.diag_alarm_ns is None and self.alarm_since_ns is not None:
+                self.diag_alarm_ns, self.diag_next = self.alarm_since_ns, 1
             if alarm:
                 self.alarms += 1
                 self.get_logger().error(
@@ -303,6 +323,7 @@ class RmiMonitorNode(Node):
                        'test'))
             self.history_t, self.history_u, self.history_y = [], [], []
             self.history_full = False
+            self.diag_alarm_ns, self.diag_next = None, 1
             self.monitor = None if self.warmup else self._new_monitor()
         self.samples += 1
         if len(self.history_u) < self.cfg.history_max_samples:
@@ -342,6 +363,45 @@ class RmiMonitorNode(Node):
                                        f'{_secs(since)}): every output inside its interval')
             self.pub_alarm.publish(Bool(data=alarm))
             self.publish_diagnostics()
+        if alarm and self.diag_alarm_ns is None:
+            self.diag_alarm_ns, self.diag_next = s.stamp_ns, 1
+        self._maybe_diagnose(s.stamp_ns)
+
+    # ------------------------------------------------------------------ diagnosis
+    def _maybe_diagnose(self, stamp_ns: int) -> None:
+        """Diagnose the record so far when the next refresh after its first alarm is due."""
+        if self.diag_alarm_ns is None or self.estimate is None:
+            return
+        period = round(DIAGNOSIS_PERIOD_S * 1e9)
+        if self.diag_next * period > round(DIAGNOSIS_FOR_S * 1e9):
+            return
+        if stamp_ns < self.diag_alarm_ns + self.diag_next * period:
+            return
+        self.diag_next += 1
+        from ..core.diagnose import diagnose
+        from ..core.initial import estimate_x0
+        from ..core.records import Record
+
+        y = np.array(self.history_y, dtype=float)
+        u = np.array(self.history_u, dtype=float)
+        x0 = None
+        try:
+            if self.warmup:     # as the monitor: the state fitted to the warm-up, its outputs
+                x0 = estimate_x0(self.estimate.model, u[:self.warmup], y[:self.warmup])
+                y[:self.warmup] = np.nan
+            rec = Record(time=np.array(self.history_t, dtype=np.int64) * 1e-9, u=u, y=y,
+                         name='live')
+            d = diagnose(self.estimate, rec, k=self.cfg.k, x0=x0)
+        except (ModelerrError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            self.diagnoses_failed += 1
+            self.get_logger().warning(f'diagnosis at {stamp_ns * 1e-9:.3f} s: {exc}')
+            return
+        self.diagnoses += 1
+        self.diagnosis_text = d.verdict
+        self.pub_diagnosis.publish(String(data=json.dumps(d.to_dict(), allow_nan=False)))
+        self.get_logger().info(f'diagnosis at {stamp_ns * 1e-9:.3f} s (onset '
+                               f'{d.onset_s:.3f} s): {d.verdict}')
+        self.publish_diagnostics()
 
     def _track_monitored(self, stamp_ns: int, monitored: np.ndarray) -> None:
         """Count the outputs not monitored at this sample; log a long stretch once."""
@@ -395,6 +455,10 @@ class RmiMonitorNode(Node):
             vals['outputs_in_alarm'] = ','.join(self._in_alarm())
         if self.alarm_since_ns is not None:
             vals['alarm_since_ns'] = self.alarm_since_ns
+        vals['diagnoses_published'] = self.diagnoses
+        vals['diagnoses_failed'] = self.diagnoses_failed
+        if self.diagnosis_text:
+            vals['diagnosis'] = self.diagnosis_text
         vals['samples_not_monitored'] = ','.join(
             f'{o}={int(n)}' for o, n in zip(self.model.outputs, self.not_monitored))
         unmon = self._unmonitored_now()

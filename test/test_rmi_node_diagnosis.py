@@ -1,0 +1,105 @@
+# Copyright 2026 modelerr_ros developers
+#
+# Licensed under the Apache License, Version 2.0 (the "License");
+# you may not use this file except in compliance with the License.
+# You may obtain a copy of the License at
+#
+#     http://www.apache.org/licenses/LICENSE-2.0
+#
+# Unless required by applicable law or agreed to in writing, software
+# distributed under the License is distributed on an "AS IS" BASIS,
+# WITHOUT WARRANTIES OR CONDITIONS OF ANY KIND, either express or implied.
+# See the License for the specific language governing permissions and
+# limitations under the License.
+
+"""
+The RMI node's diagnosis over real DDS equals ``modelerr diagnose`` on the same samples.
+
+A player process publishes a damaged flight (elevator -40 % from 75 s, seed 7231, open-loop
+F-16); the RMI node process, with the estimate of the healthy flight of the same seed, alarms,
+then diagnoses every 5 s of stamp time for 60 s and publishes the JSON on modelerr/diagnosis
+(latched). Its last diagnosis must be what ``modelerr diagnose`` writes for the flight cut at
+that refresh, times shifted by the player's start stamp.
+"""
+
+from dataclasses import replace
+import json
+
+import numpy as np
+import pytest
+
+from ros_helpers import (CONFIG, domain_id, modelerr, node_listener, play, RMI_CFG, start_node,
+                         write_params)
+
+pytestmark = pytest.mark.ros
+
+FLIGHT_S = 150.0
+ONSET = 75.0
+START = 3000.0
+MODEL = str(CONFIG / 'f16_longitudinal.yaml')
+
+
+@pytest.fixture(scope='module')
+def flights(tmp_path_factory):
+    d = tmp_path_factory.mktemp('diag_flights')
+    for name, extra in (('a', []), ('d', ['--damage', f'M_de=0.6@{ONSET}'])):
+        modelerr('simulate', 'f16', '-o', str(d / f'{name}.csv'), '--duration', str(FLIGHT_S),
+                 '--seed', '7231', *extra, cwd=d)
+    modelerr('estimate', MODEL, str(d / 'a.csv'), '-o', str(d / 'a.json'), cwd=d)
+    return d
+
+
+def test_live_diagnosis_equals_modelerr_diagnose(tmp_path, flights):
+    from modelerr_ros.core.estimate import Estimate
+    from modelerr_ros.core.records import read_csv, write_record_csv
+    from modelerr_ros.core.rmi import intervals
+    from modelerr_ros.examples.f16 import f16_model
+
+    model = f16_model()
+    rec = read_csv(flights / 'd.csv', model)
+    alarm = intervals(Estimate.load(flights / 'a.json'), rec).first_alarm
+    assert alarm is not None and alarm > ONSET
+    due = [j for j in range(1, 13) if alarm + 5.0 * j <= FLIGHT_S + 1e-9]
+    assert len(due) >= 3
+    domain = domain_id(57)
+    listener = node_listener(domain, 'diagnosis')
+    params = write_params(tmp_path / 'p.yaml', {'rmi_monitor': {'diagnostics_period_s': 0.2}})
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_diag', domain, [*RMI_CFG, params],
+                     overrides={'estimate_file': str(flights / 'a.json')})
+    try:
+        play(tmp_path, flights / 'd.csv', domain, start=START, rate=20.0, wait=1)
+
+        def done():
+            st = listener.status('rmi_monitor') or {}
+            n = int(st.get('diagnoses_published', -1)) + int(st.get('diagnoses_failed', 0))
+            return n == len(due) and st
+        st = listener.wait_for(done, 60, f'{len(due)} diagnoses')
+        assert st['samples'] == str(rec.N)
+        msgs = listener.wait_for(lambda: listener.get('/modelerr/diagnosis'), 10,
+                                 'a diagnosis message')
+        assert rmi.p.poll() is None, rmi.log()
+    finally:
+        rmi.stop()
+        listener.close()
+    assert 'Traceback' not in rmi.log()
+    live = json.loads(msgs[-1].data)
+    # the same samples, cut at the last refresh, through the command line
+    end = alarm + 5.0 * due[-1]
+    keep = rec.time <= end + 1e-9
+    write_record_csv(tmp_path / 'cut.csv', model,
+                     replace(rec, time=rec.time[keep], u=rec.u[keep], y=rec.y[keep]))
+    modelerr('diagnose', MODEL, str(flights / 'a.json'), str(tmp_path / 'cut.csv'), '-o',
+             str(tmp_path / 'cli.json'), cwd=tmp_path)
+    cli = json.loads((tmp_path / 'cli.json').read_text())
+    assert set(live) == set(cli)
+    assert live['isolated'] == cli['isolated'] == ['M_de']
+    assert live['verdict'] == cli['verdict']
+    # stamp seconds against record seconds: the player's start apart (ns stamps, 1e-9 s)
+    assert live['onset_s'] - START == pytest.approx(cli['onset_s'], abs=1e-6)
+    assert live['alarm_s'] - START == pytest.approx(cli['alarm_s'], abs=1e-6)
+    for a, b in zip(live['entries'], cli['entries']):
+        assert a['name'] == b['name'] and a['outside_tolerance'] == b['outside_tolerance']
+        # the same samples and arithmetic; the CSV holds 17 significant digits
+        np.testing.assert_allclose([a['healthy'], a['value'], a['change_rel'], *a['ci']],
+                                   [b['healthy'], b['value'], b['change_rel'], *b['ci']],
+                                   rtol=1e-9, atol=1e-15, err_msg=a['name'])
