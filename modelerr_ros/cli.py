@@ -13,7 +13,7 @@
 # limitations under the License.
 
 """
-The ``modelerr`` command line: simulate, linearize, estimate, monitor, validate, demo.
+The ``modelerr`` command line: simulate, linearize, estimate, monitor, validate, diagnose, demo.
 
 Exit codes: 0 success, 2 bad input (one line on stderr), 1 internal error (no traceback unless
 ``MODELERR_DEBUG=1``).
@@ -714,6 +714,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 recs, _ = fleet.read(model, [path], args.signals, False, args.skip_bad_stamps)
                 _check_onset(text, onset, recs[0].name, recs[0].start, recs[0].end)
                 faulty.extend(fleet.validate(est, recs[:1], args.k, [onset]))
+        # the diagnosis runs here, on the faulty records read once more (a few flights)
+        diagnoses = [_diagnosis(est, _load_records(model, [path], args)[0], onset, args.k)
+                     for path, onset in faulty_args]
     else:
         if args.skip_bad:
             raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
@@ -730,12 +733,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
                                                x0=None if x0s is None else x0s[i]))
                 stages('healthy records', len(healthy), len(recs))
             faulty = []
+            diagnoses = []
             for (path, onset), text in zip(faulty_args, args.faulty):
                 rec = _load_records(model, [path], args)[0]
                 _check_onset(text, onset, rec.name, float(rec.time[0]), float(rec.time[-1]))
                 (rec,), x0s = _warm(est.model, [rec], args)
-                faulty.append(validate_record(est, rec, args.k, onset,
-                                              x0=None if x0s is None else x0s[0]))
+                x0 = None if x0s is None else x0s[0]
+                faulty.append(validate_record(est, rec, args.k, onset, x0=x0))
+                diagnoses.append(_diagnosis(est, rec, onset, args.k, x0))
                 stages('faulty records', len(faulty), len(args.faulty))
 
     def rows(vals):
@@ -756,19 +761,70 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 terms = ', '.join(f'{n} {100 * sh:.0f}%' for n, sh in dom)
                 print(f'  {v.name} {out}: exceedances dominated by {terms}')
     if faulty:
-        print('faulty records (detection with this margin):')
+        print('faulty records (detection with this margin; diagnosis after the onset):')
         print(table(['record', 'onset s', 'detected', 'delay s', 'first alarm s',
-                     'not monitored'],
+                     'not monitored', 'isolated', 'change'],
                     [[v.name, '-' if v.onset is None else f'{v.onset:g}',
                       'yes' if (v.delay is not None or (v.onset is None and v.first_alarm
                                                         is not None)) else 'no',
                       '-' if v.delay is None else f'{v.delay:.4g}',
                       '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
-                      v.unmonitored]
-                     for v in faulty]))
+                      v.unmonitored, *d[:2]]
+                     for v, d in zip(faulty, diagnoses)]))
+        for v, d in zip(faulty, diagnoses):   # why a record has no diagnosis, or no entry
+            if d[0] == '-' or d[2].startswith('not isolable'):
+                print(f'  {v.name}: {d[2]}')
     _warn_unmonitored(sum(v.unmonitored for v in healthy + faulty),
                       sum(v.samples for v in healthy + faulty))
     return 0
+
+
+def cmd_diagnose(args: argparse.Namespace) -> int:
+    import json
+
+    from .core.diagnose import diagnose
+    from .core.fileio import atomic_file
+    from .report import diagnosis_table
+
+    _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
+    if args.onset is not None and not math.isfinite(args.onset):
+        raise UsageError(f'--onset {args.onset!r}: give a finite time in seconds')
+    if args.span is not None and not (math.isfinite(args.span) and args.span > 0):
+        raise UsageError(f'--span {args.span!r}: give a positive number of seconds')
+    model, est = _model_and_estimate(args)
+    recs = _load_records(model, [args.data], args)
+    if len(recs) != 1:
+        raise UsageError(f'{short(args.data)} holds {len(recs)} records (continuous stretches): '
+                         'diagnose takes one flight; cut the one to diagnose out of it')
+    recs, x0s = _warm(est.model, recs, args)
+    diag = diagnose(est, recs[0], onset=args.onset, span=args.span, k=args.k,
+                    x0=None if x0s is None else x0s[0])
+    print(diagnosis_table(diag))
+    if args.output:
+        with atomic_file(args.output) as fh:
+            fh.write(json.dumps(diag.to_dict(), indent=1, allow_nan=False))
+        print(f'wrote {args.output}')
+    return 0
+
+
+def _diagnosis(est, rec, onset: float | None, k: int, x0=None) -> tuple[str, str, str]:
+    """
+    Return the isolated entries, their change (% of nominal) and the verdict, for validate.
+
+    A record the diagnosis cannot take (no alarm and no onset, too little data after the
+    onset) gets ``-`` and the reason instead of a verdict.
+    """
+    from .core.diagnose import diagnose
+
+    try:
+        d = diagnose(est, rec, onset=onset, k=k, x0=x0)
+    except DataError as exc:
+        return '-', '-', 'no diagnosis: ' + str(exc).replace('--onset SECONDS', 'FILE@ONSET')
+    if not d.isolated:
+        short_verdict = d.verdict.split(':')[0]
+        return short_verdict, '-', d.verdict
+    change = ', '.join(f'{100 * d.entry(n).change_rel:+.1f}%' for n in d.isolated)
+    return ', '.join(d.isolated), change, d.verdict
 
 
 def _warn_unmonitored(unmonitored: int, samples: int) -> None:
@@ -1262,6 +1318,27 @@ def _add_monitor(sub: argparse._SubParsersAction) -> None:
     sp.set_defaults(func=cmd_monitor)
 
 
+def _add_diagnose(sub: argparse._SubParsersAction) -> None:
+    """Add ``modelerr diagnose``: which entry failed after an alarm, and by how much."""
+    sp = sub.add_parser('diagnose', help='which uncertain entry changed after the onset of a '
+                                         'failure, by how much, outside its tolerance or not')
+    _start_options(sp)
+    _bag_options(sp)
+    sp.add_argument('model', help='model YAML file')
+    sp.add_argument('estimate', help='estimate JSON of the healthy aircraft')
+    sp.add_argument('data', help='CSV record (or bag) of the flight to diagnose')
+    sp.add_argument('--onset', type=float,
+                    help='onset of the failure, s in the record time (default: a change-point '
+                         'search in the 120 s before the first alarm)')
+    sp.add_argument('--span', type=float,
+                    help='seconds after the onset to fit (default: to the end of the record)')
+    sp.add_argument('-o', '--output', help='diagnosis JSON to write')
+    sp.add_argument('-k', type=int, default=3,
+                    help='alarm after k consecutive samples outside (default 3)')
+    sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
+    sp.set_defaults(func=cmd_diagnose)
+
+
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     """Add ``modelerr demo``: the F-16, mission and JSBSim demos."""
     sp = sub.add_parser('demo', help="f16: the paper's example end to end; mission: battle "
@@ -1401,8 +1478,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     # in the order of the COMMAND list in --help
     for add in (_add_simulate, _add_linearize, _add_estimate, _add_validate, _add_monitor,
-                _add_demo, _add_publish, _add_bag_info, _add_replay, _add_record, _add_plot,
-                _add_status, _add_call):
+                _add_diagnose, _add_demo, _add_publish, _add_bag_info, _add_replay, _add_record,
+                _add_plot, _add_status, _add_call):
         add(sub)
     return ap
 
