@@ -120,10 +120,21 @@ class Feeder:
         self.sent = 0
         self.listener = listener
 
-    def wait_matched(self, n):
+    def wait_matched(self, nodes):
+        """
+        Wait until every signal topic is matched both ways with each of ``nodes``.
+
+        The publishers' side (a subscriber count per node) and each node's side (its
+        ``signal_publishers`` on /diagnostics): a reliable volatile reader that has not yet
+        matched the writer can miss the first messages although the writer counts it.
+        """
+        n = len(nodes)
         self.listener.wait_for(lambda: all(p.get_subscription_count() >= n
                                            for p in self.pubs.values()), 30,
                                f'{n} subscriber(s) on every signal topic')
+        for node in nodes:
+            self.listener.wait_for(lambda: count(self.listener, node, 'signal_publishers') >= 1,
+                                   60, f'{node} matched to every signal publisher')
 
     def play(self, t_from, t_to, rate=0, pace=(), chunk=100):
         """
@@ -256,7 +267,7 @@ def test_link_drop_mid_flight_learning_goes_on_without_false_alarm(tmp_path, fli
     feeder = Feeder(listener, flights / 'c.csv')
     est, rmi = start_pair(tmp_path, 'drop', domain, flights, {}, {'estimate_file': str(ref)})
     try:
-        feeder.wait_matched(2)
+        feeder.wait_matched(('estimator', 'rmi_monitor'))
         feeder.play(0, 80, pace=('estimator', 'rmi_monitor'))
         feeder.play(85, 240, pace=('estimator', 'rmi_monitor'))
         wait_received(listener, 'estimator', feeder)
@@ -311,7 +322,7 @@ def test_burst_of_20k_messages_learning_goes_on_without_false_alarm(tmp_path, fl
     est, rmi = start_pair(tmp_path, 'burst', domain, flights, lossy(),
                           {**lossy(), 'estimate_file': str(flights / 'abl.json')})
     try:
-        feeder.wait_matched(2)
+        feeder.wait_matched(('estimator', 'rmi_monitor'))
         feeder.play(0, 100, pace=nodes)
         for node in nodes:
             wait_received(listener, node, feeder)
@@ -453,7 +464,7 @@ def test_nan_and_inf_in_every_field_kind_are_rejected_and_counted(tmp_path, flig
     est, rmi = start_pair(tmp_path, 'nan', domain, flights, {},
                           {'estimate_file': str(flights / 'abc.json')})
     try:
-        feeder.wait_matched(2)
+        feeder.wait_matched(('estimator', 'rmi_monitor'))
         feeder.play(0, 100, pace=('estimator', 'rmi_monitor'))
         bad = _bad_messages(feeder, feeder.last_stamp(100) + int(DT * 1e9 / 2))
         for topic, msg in bad:
@@ -492,7 +503,7 @@ def test_one_stale_or_negative_stamp_neither_resets_nor_blinds(tmp_path, flights
     est, rmi = start_pair(tmp_path, 'stale', domain, flights, {},
                           {'estimate_file': str(flights / 'abc.json')})
     try:
-        feeder.wait_matched(2)
+        feeder.wait_matched(('estimator', 'rmi_monitor'))
         feeder.play(0, 100, pace=('estimator', 'rmi_monitor'))
         at = int((1000 + 70) * 1e9)
         stale = [(t, m) for stamp, t, m in feeder.messages if stamp == at]
@@ -604,7 +615,7 @@ def test_sigint_writes_every_sample_received_and_resume_has_them(tmp_path, fligh
     p1 = write_params(tmp_path / 'stop.yaml', {'estimator': base})
     est = start_node('estimator', tmp_path, 'est_stop', domain, [*EST_CFG, p1])
     try:
-        feeder.wait_matched(1)
+        feeder.wait_matched(('estimator',))
         feeder.play(0, 120, pace=('estimator',))
         wait_count(listener, 'estimator', 'solves', 1)
         if when == 'during_ingest':

@@ -158,6 +158,9 @@ def test_sigint_from_any_state_exits_cleanly(tmp_path, flights, domain, listener
                          [*RMI_CFG, params])
         try:
             listener.wait_for(lambda: feeder.matched(2), 30, 'both nodes subscribed')
+            for node in ('estimator', 'rmi_monitor'):   # and matched on the nodes' side
+                listener.wait_for(lambda: int(status(listener, node).get(
+                    'signal_publishers', 0)) >= 1, 60, f'{node} matched to the publishers')
             listener.wait_for(lambda: status(listener, 'rmi_monitor').get('estimate_switches')
                               == '1', 30, 'the RMI node has the resumed estimate')
             feeder.start(10000.0 + 1000.0 * trial)

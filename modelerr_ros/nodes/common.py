@@ -459,7 +459,8 @@ def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict
     ``unknown`` when the middleware gives no sequence numbers), ``messages_lost`` (the
     middleware's message-lost event, per topic when any), ``topics_wrong_type`` (signal topics
     with a publisher of another type: ``topic=type|type,...``, when any) and
-    ``parameter_sets_rejected``.
+    ``parameter_sets_rejected``; ``signal_publishers``: the fewest publishers any signal
+    subscription has matched on the node's side.
     """
     vals: dict[str, Any] = {'messages_accepted': sampler.accepted,
                             'last_sample_ns': sampler.last_instant or 0}
@@ -480,6 +481,9 @@ def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict
         wrong = wrong_types_text(router)
         if wrong:
             vals['topics_wrong_type'] = wrong
+        subs = getattr(router, 'subscriptions', None)
+        if subs:   # the fewest publishers any signal subscription has matched (0: not yet)
+            vals['signal_publishers'] = min(sub.get_publisher_count() for sub in subs)
     if params is not None:
         vals['parameter_sets_rejected'] = params.rejected
     return vals
@@ -578,6 +582,7 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
     node.create_timer(min(quiet_s, long_s) / 4, log_drops, callback_group=group,
                       clock=Clock(clock_type=ClockType.STEADY_TIME))
     watch_topic_types(node, router, group)
+    router.subscriptions = subs
     return subs
 
 
