@@ -111,17 +111,33 @@ def _ratios(est: Estimate, rec: Record, sens=None, w: np.ndarray | None = None) 
 
 def margin_needed(est: Estimate, rec: Record, k: int = DEFAULT_K) -> float:
     """Smallest margin (never below 1) with which ``rec`` raises no alarm."""
-    return _margin_from(_ratios(est, rec), k)
+    return max(1.0, score_needed(est, rec, k))
 
 
-def _margin_from(rho: np.ndarray, k: int) -> float:
+def score_needed(est: Estimate, rec: Record, k: int = DEFAULT_K) -> float:
+    """
+    Smallest margin with which ``rec`` raises no alarm, not clipped at 1 (its score).
+
+    The largest, over outputs and windows of ``k`` samples, of the smallest exceedance ratio
+    in the window: 0 when every residual is within the noise allowance, below 1 when the
+    record would fit a narrower band; ``inf`` when no margin covers it. The false-alarm risk
+    ranks these (:mod:`modelerr_ros.core.risk`).
+    """
+    return _score_from(_ratios(est, rec), k)
+
+
+def _score_from(rho: np.ndarray, k: int) -> float:
     N = rho.shape[0]
     if N < k:
-        return 1.0
+        return 0.0
     window_min = rho[:N - k + 1].copy()      # the smallest rho of each window of k samples
     for i in range(1, k):
         np.minimum(window_min, rho[i:N - k + 1 + i], out=window_min)
-    return max(1.0, float(window_min.max()))
+    return float(window_min.max())
+
+
+def _margin_from(rho: np.ndarray, k: int) -> float:
+    return max(1.0, _score_from(rho, k))
 
 
 def validate_record(est: Estimate, rec: Record, k: int = DEFAULT_K,
@@ -192,18 +208,56 @@ def cross_validate(model, records: Sequence[Record], options: EstimateOptions | 
     each group is held out in turn, the estimate made from the others, and the margin the
     group needs is measured. Returns the largest and the list per fold.
     """
-    n = len(records)
+    scores = left_out_scores(model, records, options, k, folds)
+    return fold_margins(records, scores, folds)
+
+
+def check_folds(n: int, folds: int | None) -> int:
+    """Return the number of folds for ``n`` records (default ``n``), or raise DataError."""
     folds = n if folds is None else int(folds)
     if n < 2:
         raise DataError('cross-validation needs at least 2 training records')
     if not 2 <= folds <= n:
         raise DataError(f'--cross-validate {folds}: give between 2 and {n} folds')
-    per_fold = []
+    return folds
+
+
+def left_out_scores(model, records: Sequence[Record], options: EstimateOptions | None = None,
+                    k: int = DEFAULT_K, folds: int | None = None) -> list[float]:
+    """
+    Each record's score (:func:`score_needed`) under the estimate made without its fold.
+
+    Record ``i`` is in fold ``i % folds``; returned in record order.
+    """
+    folds = check_folds(len(records), folds)
+    scores = [0.0] * len(records)
     for f in range(folds):
-        held = [r for i, r in enumerate(records) if i % folds == f]
         train = [r for i, r in enumerate(records) if i % folds != f]
         est = estimate(model, train, options)
-        per_fold.append(calibrate(est, held, k))
+        for i, r in enumerate(records):
+            if i % folds == f:
+                scores[i] = score_needed(est, r, k)
+    return scores
+
+
+def fold_margins(records: Sequence[Record], scores: Sequence[float], folds: int | None = None
+                 ) -> tuple[float, list[float]]:
+    """
+    Return the margin each fold needs (its records' largest score, at least 1) and the largest.
+
+    Raises
+    ------
+    DataError
+        A left-out record no margin covers (named).
+
+    """
+    folds = check_folds(len(records), folds)
+    for r, s in zip(records, scores):
+        if not math.isfinite(s):
+            raise DataError(f'record {r.name!r} has a residual that no margin covers (all '
+                            'tolerance terms are zero there); add it to the training records')
+    per_fold = [max(1.0, max(s for i, s in enumerate(scores) if i % folds == f))
+                for f in range(folds)]
     return max(per_fold), per_fold
 
 
