@@ -57,8 +57,13 @@ def record_messages(*args, **kwargs):
 
 
 # ---------------------------------------------------------------------- commands
-def _load_records(model, paths: Sequence[str], args: argparse.Namespace | None = None):
-    """CSV files and bags (a bag may hold several records: one per continuous stretch)."""
+def _load_records(model, paths: Sequence[str], args: argparse.Namespace | None = None,
+                  sources: list | None = None):
+    """
+    CSV files and bags (a bag may hold several records: one per continuous stretch).
+
+    ``sources``: a list to which the path each record came from is appended.
+    """
     from .bag import is_bag
     from .core.records import read_csv
 
@@ -68,6 +73,8 @@ def _load_records(model, paths: Sequence[str], args: argparse.Namespace | None =
             recs.extend(_bag_records(model, p, args))
         else:
             recs.append(read_csv(p, model))
+        if sources is not None:
+            sources.extend([p] * (len(recs) - len(sources)))
     names = [r.name for r in recs]
     if len(set(names)) != len(names):
         recs = [replace(r, name=f'{r.name}#{k}') for k, r in enumerate(recs)]
@@ -377,6 +384,7 @@ def _with_window_test(est, records):
 def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.stream import samples_path
 
+    _check_risk_option(args)
     # an estimate goes with a samples file beside it: regular files only, both renamed in
     _check_outputs({'-o': args.output}, [], direct=())     # before the samples file's name
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
@@ -400,11 +408,12 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     tuning = getattr(args, 'tune_observer', False)
     if args.calibrate or args.cross_validate is not None or tuning:
         # only these options: a plain estimate does not load the validation module
-        from .core.validate import calibrate, cross_validate, tune_observer
+        from .core.validate import calibrate, left_out_scores, tune_observer
     model = load_model(args.model)
     if args.noise:
         model = model.with_noise(_parse_noise(args.noise))
-    records = _load_records(model, args.data, args)
+    sources: list[str] = []
+    records = _load_records(model, args.data, args, sources)
     opts = _options(args)
     warm = _warmup_samples(model, args)
     tuned = None
@@ -451,11 +460,9 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on the '
                 f'{len(held)} held-out record(s)')
     elif args.cross_validate is not None:
-        margin, per = cross_validate(model, records, opts, args.k, args.cross_validate)
-        est = est.with_margin(margin)
-        note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on every '
-                f'left-out fold of {args.cross_validate} (per fold: '
-                f'{", ".join(f"{m:.3g}" for m in per)})')
+        scores = left_out_scores(model, records, opts, args.k, args.cross_validate)
+        est, note = _with_risk(est, [(r.name, r.N, src) for r, src in zip(records, sources)],
+                               scores, args)
     # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
     _save_pair(args.output, est.save, samples_path(args.output),
                lambda p: save_samples(p, [(r, None if x0s is None else x0s[i], warm)
@@ -466,6 +473,65 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         print(note)
     print(f'wrote {args.output} (samples: {samples_path(args.output)})')
     return 0
+
+
+def _check_risk_option(args: argparse.Namespace) -> None:
+    """``--false-alarm-risk``: in (0, 1) and only with ``--cross-validate`` (before any work)."""
+    alpha = getattr(args, 'false_alarm_risk', None)
+    if alpha is None:
+        return
+    if args.cross_validate is None:
+        raise UsageError('--false-alarm-risk needs --cross-validate N: the risk is stated from '
+                         'the records left out of the estimate (add --cross-validate)')
+    if not (math.isfinite(alpha) and 0.0 < alpha < 1.0):
+        raise UsageError(f'--false-alarm-risk must be > 0 and < 1, a probability per record '
+                         f'such as 0.05 (got {alpha!r:.40})')
+
+
+def _with_risk(est, records: Sequence[tuple[str, int, str]], scores: Sequence[float],
+               args: argparse.Namespace):
+    """
+    Set the margin for ``--false-alarm-risk`` from the left-out scores; the note to print.
+
+    ``records``: (name, samples, source) per training record, in the order of ``scores``.
+    """
+    from .core.risk import false_alarm_risk, max_score_risk, records_needed
+    from .core.validate import fold_margins
+
+    alpha = 0.05 if args.false_alarm_risk is None else args.false_alarm_risk
+    folds = args.cross_validate
+    names = [r[0] for r in records]
+    worst, per = fold_margins([argparse.Namespace(name=n) for n in names], scores, folds)
+    shared: dict[str, list[str]] = {}
+    for name, _, src in records:
+        shared.setdefault(src, []).append(name)
+    shared = {src: ns for src, ns in shared.items() if len(ns) > 1}
+    if shared:
+        src, ns = next(iter(shared.items()))
+        more = f' (and {len(shared) - 1} more source(s))' if len(shared) > 1 else ''
+        print(f'modelerr: warning: records {", ".join(ns[:4])}{" ..." if len(ns) > 4 else ""} '
+              f'come from one source, {src}{more}: pieces of one flight are not independent '
+              'flights, so the stated false-alarm risk is too optimistic; give one record per '
+              'flight', file=sys.stderr)
+    dt = est.model.dt
+    risk = false_alarm_risk(scores, alpha, hours=[r[1] * dt / 3600.0 for r in records])
+    n, need = risk.records, records_needed(alpha)
+    per_rec = ', '.join(f'{s:.3g}' for s in scores)
+    hour = ''
+    if math.isfinite(risk.per_hour):
+        hour = (f'; {risk.per_hour:.2g} per flight hour, records of '
+                f'{risk.per_record / risk.per_hour:.3g} h on average')
+    bound = max_score_risk(n) if risk.extrapolated else risk.per_record
+    note = (f'margin {risk.margin:.4g}: a new flight like these alarms with probability <= '
+            f'{bound:.2g} ({n} records; {need} needed for {alpha:g})')
+    if risk.extrapolated:
+        note += (f'\n  EXTRAPOLATED to {alpha:g} per record{hour}: an exponential tail fitted '
+                 f"to the {n} left-out scores, a model's statement, not a bound")
+    else:
+        note += f'\n  order statistics of the left-out scores{hour}'
+    note += (f'\n  left-out scores (k={args.k}): {per_rec}; no alarm on any left-out fold of '
+             f'{folds} with margin {worst:.4g}')
+    return est.with_false_alarm(risk), note
 
 
 def _fleet_wanted(args: argparse.Namespace) -> bool:
@@ -527,12 +593,9 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
             note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on the '
                     f'{len(held)} held-out record(s)')
         elif args.cross_validate is not None:
-            margin, per = fleet.cross_validate(model, records, opts, args.k,
-                                               args.cross_validate)
-            est = est.with_margin(margin)
-            note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on every '
-                    f'left-out fold of {args.cross_validate} (per fold: '
-                    f'{", ".join(f"{m:.3g}" for m in per)})')
+            scores = fleet.left_out_scores(model, records, opts, args.k, args.cross_validate)
+            est, note = _with_risk(est, [(r.name, r.samples, r.source) for r in records],
+                                   scores, args)
 
     est = replace(est, records_skipped=tuple(skipped))
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
@@ -1189,6 +1252,12 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
     cal.add_argument('--cross-validate', type=int, metavar='K',
                      help='K-fold leave-records-out margin over the training records '
                           '(K = number of records: leave-one-record-out)')
+    sp.add_argument('--false-alarm-risk', type=float, metavar='ALPHA',
+                    help='with --cross-validate: the margin is set for this probability that a '
+                         'new record like the training ones raises an alarm (default 0.05): the '
+                         'order statistic of the left-out scores where there are at least '
+                         '1/ALPHA - 1 records, else an exponential tail fitted to them (said: '
+                         'extrapolated); stored as false_alarm in the estimate')
     cal.add_argument('--tune-observer', action='store_true',
                      help='pick the observer process-noise scale from 1e-8 .. 1 (decades) by '
                           'leave-one-record-out: the narrowest left-out intervals with no '

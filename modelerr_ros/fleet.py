@@ -58,7 +58,7 @@ from .core.solver import (
     _outliers, _parameters, _residual, _row_labeler, checked_observer, checked_options,
     corrected_model, COVERAGE_RTOL, EstimateOptions, HEURISTIC_MERGE, record_terms,
 )
-from .core.validate import margin_needed, validate_record
+from .core.validate import check_folds, fold_margins, margin_needed, score_needed, validate_record
 from .examples import f16
 from .signals import load_params_file, sampler_settings, shipped_config, signal_specs
 
@@ -235,6 +235,10 @@ def _outliers_of(part: _Part) -> tuple:
 
 def _margin(est: Estimate, rec: Record, k: int) -> float:
     return margin_needed(est, rec, k)
+
+
+def _score(est: Estimate, rec: Record, k: int) -> float:
+    return score_needed(est, rec, k)
 
 
 def _validate(est: Estimate, rec: Record, k: int, onset: float | None):
@@ -592,21 +596,29 @@ class Fleet:
                        options: EstimateOptions | None = None, k: int = 3,
                        folds: int | None = None) -> tuple[float, list[float]]:
         """:func:`modelerr_ros.core.validate.cross_validate` with the folds in parallel."""
-        n = len(records)
-        folds = n if folds is None else int(folds)
-        if n < 2:
-            raise DataError('cross-validation needs at least 2 training records')
-        if not 2 <= folds <= n:
-            raise DataError(f'--cross-validate {folds}: give between 2 and {n} folds')
+        return fold_margins(records, self.left_out_scores(model, records, options, k, folds),
+                            folds)
 
-        def one(f: int) -> float:
+    def left_out_scores(self, model: LinearModel, records: Sequence[FleetRecord],
+                        options: EstimateOptions | None = None, k: int = 3,
+                        folds: int | None = None) -> list[float]:
+        """:func:`modelerr_ros.core.validate.left_out_scores` with the folds in parallel."""
+        folds = check_folds(len(records), folds)
+
+        def one(f: int) -> list[float]:
             held = [r for i, r in enumerate(records) if i % folds == f]
             train = [r for i, r in enumerate(records) if i % folds != f]
             est = self.estimate(model, train, options, label=f'fold {f + 1}/{folds}')
-            return self.calibrate(est, held, k)
+            ef = _put(self.client, est)
+            return self.client.gather([self.client.submit(_score, ef, r.future, k)
+                                       for r in held])
         with ThreadPoolExecutor(max_workers=min(folds, 8)) as pool:
             per_fold = list(pool.map(one, range(folds)))
-        return max(per_fold), per_fold
+        scores = [0.0] * len(records)
+        for f, got in enumerate(per_fold):
+            for i, s in zip(range(f, len(records), folds), got):
+                scores[i] = s
+        return scores
 
     def tune_observer(self, model: LinearModel, records: Sequence[FleetRecord],
                       options: EstimateOptions | None = None, k: int = 3,

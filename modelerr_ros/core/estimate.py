@@ -28,6 +28,7 @@ from .errors import EstimateError, ModelerrError, ModelError
 from .fileio import atomic_file, DuplicateKeyError, read_text, short, unique_pairs
 from .model import LinearModel, MAX_WINDOW, model_from_dict
 from .observer import check_gain, ObserverInfo
+from .risk import EXPONENTIAL_TAIL, FalseAlarmRisk, ORDER_STATISTIC
 
 FORMAT = 'modelerr-estimate/1'
 
@@ -45,6 +46,36 @@ def _whole(value: Any, where: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise EstimateError(f'{where} = {short(value)} is not a whole number')
     return value
+
+
+def _false_alarm(raw: Any, margin: float, source: str) -> FalseAlarmRisk:
+    """Read ``false_alarm`` strictly: exactly its keys, each of its type and range."""
+    where = f'{source}: false_alarm'
+    keys = ('per_record', 'per_hour', 'records', 'method', 'extrapolated')
+    if not isinstance(raw, Mapping) or set(raw) != set(keys):
+        got = sorted(raw) if isinstance(raw, Mapping) else short(raw)
+        raise EstimateError(f'{where} must be an object with exactly {list(keys)} (got '
+                            f'{short(got)}); write it again with modelerr estimate')
+    per_record = _number(raw['per_record'], f'{where}.per_record')
+    if not 0.0 < per_record < 1.0:
+        raise EstimateError(f'{where}.per_record {per_record!r} must be in (0, 1)')
+    per_hour = math.nan
+    if raw['per_hour'] is not None:
+        per_hour = _number(raw['per_hour'], f'{where}.per_hour')
+        if not (math.isfinite(per_hour) and per_hour > 0):
+            raise EstimateError(f'{where}.per_hour {per_hour!r} must be > 0 (or null)')
+    records = _whole(raw['records'], f'{where}.records')
+    if records < 2:
+        raise EstimateError(f'{where}.records {records} must be at least 2')
+    method, extrapolated = raw['method'], raw['extrapolated']
+    if method not in (ORDER_STATISTIC, EXPONENTIAL_TAIL):
+        raise EstimateError(f'{where}.method {short(method)} must be {ORDER_STATISTIC!r} or '
+                            f'{EXPONENTIAL_TAIL!r}')
+    if not isinstance(extrapolated, bool) or extrapolated != (method == EXPONENTIAL_TAIL):
+        raise EstimateError(f'{where}.extrapolated {short(extrapolated)} must be '
+                            f'{str(method == EXPONENTIAL_TAIL).lower()} for method {method!r}')
+    return FalseAlarmRisk(per_record=per_record, per_hour=per_hour, records=records,
+                          method=method, extrapolated=extrapolated, margin=margin)
 
 
 @dataclass(frozen=True)
@@ -159,6 +190,10 @@ class Estimate:
     disturbance : DisturbanceModel or None
         Where the disturbance is and the window test
         (:class:`modelerr_ros.core.disturbance.DisturbanceModel`); None: not learned.
+    false_alarm : FalseAlarmRisk or None
+        The false-alarm risk the margin carries (:mod:`modelerr_ros.core.risk`, from
+        ``--cross-validate``); None: not stated. Dropped by :meth:`with_margin` with another
+        margin.
 
     """
 
@@ -177,6 +212,7 @@ class Estimate:
     observer: ObserverInfo | None = None
     records_skipped: tuple[str, ...] = ()
     disturbance: Any = None
+    false_alarm: FalseAlarmRisk | None = None
 
     @property
     def gain(self) -> np.ndarray | None:
@@ -202,7 +238,14 @@ class Estimate:
         """Copy with another margin factor (>= 0)."""
         if not (math.isfinite(margin) and margin >= 0):
             raise EstimateError(f'margin {margin} must be finite and >= 0')
-        return replace(self, margin=float(margin))
+        fa = self.false_alarm
+        if fa is not None and float(margin) != fa.margin:
+            fa = None           # the stated risk belongs to the margin it was stated for
+        return replace(self, margin=float(margin), false_alarm=fa)
+
+    def with_false_alarm(self, risk: FalseAlarmRisk) -> 'Estimate':
+        """Copy with the margin ``risk`` sets and the risk it carries."""
+        return replace(self.with_margin(risk.margin), false_alarm=risk)
 
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict[str, Any]:
@@ -246,6 +289,8 @@ class Estimate:
                else {}),
             **({'disturbance': self.disturbance.to_dict(m.outputs, m.entry_names)}
                if self.disturbance is not None else {}),
+            **({'false_alarm': self.false_alarm.to_dict()} if self.false_alarm is not None
+               else {}),
         }
 
     def save(self, path: str | Path) -> None:
@@ -337,12 +382,15 @@ class Estimate:
 
                 dist = DisturbanceModel.from_dict(d['disturbance'], model.outputs,
                                                   model.entry_names, source)
+            fa = None
+            if 'false_alarm' in d:
+                fa = _false_alarm(d['false_alarm'], margin, source)
             return cls(model=model, parameters=params, lp=lp, coverage=cov, correction=corr,
                        noise=noise, margin=margin, window=window,
                        records=recs, outliers=outl, timings=dict(d.get('timings', {})),
                        extra=dict(d.get('extra', {})), observer=obs,
                        records_skipped=tuple(str(v) for v in d.get('records_skipped', ())),
-                       disturbance=dist)
+                       disturbance=dist, false_alarm=fa)
         except ModelerrError:
             raise
         except (KeyError, TypeError, ValueError) as exc:

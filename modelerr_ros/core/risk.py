@@ -43,7 +43,6 @@ import math
 from typing import Sequence
 
 import numpy as np
-from scipy import stats
 
 from .errors import DataError
 
@@ -188,6 +187,8 @@ def clopper_pearson(alarms: int, flights: int, level: float = 0.95) -> tuple[flo
     """
     if not 0 <= alarms <= flights or flights < 1:
         raise ValueError(f'{alarms} of {flights}: need 0 <= alarms <= flights and flights >= 1')
+    from scipy import stats      # only here: the estimate's JSON reader imports this module
+
     a = 1.0 - level
     lo = 0.0 if alarms == 0 else float(stats.beta.ppf(a / 2, alarms, flights - alarms + 1))
     hi = 1.0 if alarms == flights else float(stats.beta.ppf(1 - a / 2, alarms + 1,

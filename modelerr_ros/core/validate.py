@@ -216,7 +216,8 @@ def check_folds(n: int, folds: int | None) -> int:
     """Return the number of folds for ``n`` records (default ``n``), or raise DataError."""
     folds = n if folds is None else int(folds)
     if n < 2:
-        raise DataError('cross-validation needs at least 2 training records')
+        raise DataError('cross-validation needs at least 2 training records (--cross-validate, '
+                        '--false-alarm-risk): give more training records')
     if not 2 <= folds <= n:
         raise DataError(f'--cross-validate {folds}: give between 2 and {n} folds')
     return folds
