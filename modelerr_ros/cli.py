@@ -788,20 +788,51 @@ def cmd_validate(args: argparse.Namespace) -> int:
             for out, dom in v.dominant.items():
                 terms = ', '.join(f'{n} {100 * sh:.0f}%' for n, sh in dom)
                 print(f'  {v.name} {out}: exceedances dominated by {terms}')
+    if healthy:
+        print(_healthy_rate(est, healthy))
     if faulty:
         print('faulty records (detection with this margin):')
+
+        def detected(v) -> str:
+            if v.onset is None:
+                return 'yes' if v.first_alarm is not None else 'no'
+            if v.pre_onset:      # a false alarm before the fault, never a detection at delay 0
+                return 'yes, after a pre-onset alarm' if v.detected else 'pre-onset alarm'
+            return 'yes' if v.detected else 'no'
         print(table(['record', 'onset s', 'detected', 'delay s', 'first alarm s',
                      'not monitored'],
-                    [[v.name, '-' if v.onset is None else f'{v.onset:g}',
-                      'yes' if (v.delay is not None or (v.onset is None and v.first_alarm
-                                                        is not None)) else 'no',
+                    [[v.name, '-' if v.onset is None else f'{v.onset:g}', detected(v),
                       '-' if v.delay is None else f'{v.delay:.4g}',
                       '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
                       v.unmonitored]
                      for v in faulty]))
+        pre = [v for v in faulty if v.pre_onset]
+        if pre:
+            print(f'pre-onset alarms: {len(pre)} of {len(faulty)} faulty record(s) '
+                  f'({", ".join(v.name for v in pre)}) alarmed before the onset: false alarms, '
+                  'not detections (a detection is an alarm episode that begins at or after the '
+                  'onset)')
     _warn_unmonitored(sum(v.unmonitored for v in healthy + faulty),
                       sum(v.samples for v in healthy + faulty))
     return 0
+
+
+def _healthy_rate(est, healthy) -> str:
+    """Return the fraction of healthy records that alarmed, its 95 % interval, the stated risk."""
+    from .core.risk import clopper_pearson
+
+    n = len(healthy)
+    x = sum(1 for v in healthy if v.alarm_samples)
+    lo, hi = clopper_pearson(x, n)
+    fa = est.false_alarm
+    if fa is None:
+        stated = ('the estimate states no false-alarm risk (estimate with --cross-validate N '
+                  'to have one)')
+    else:
+        stated = (f'stated risk per record {fa.per_record:.2g} '
+                  f'({"EXTRAPOLATED, " if fa.extrapolated else ""}{fa.records} records)')
+    return (f'healthy records that alarmed: {x} of {n} ({x / n:.2g}; 95 % Clopper-Pearson '
+            f'{lo:.2g}-{hi:.2g}); {stated}')
 
 
 def _warn_unmonitored(unmonitored: int, samples: int) -> None:

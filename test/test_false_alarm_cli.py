@@ -208,3 +208,70 @@ def test_older_estimate_without_false_alarm_loads(stated, tmp_path):
     assert 'false_alarm' not in est.to_dict()
     fresh = Estimate.load(stated)
     assert Estimate.from_dict(fresh.to_dict()).false_alarm == fresh.false_alarm
+
+
+@pytest.fixture(scope='module')
+def damaged(flights):
+    d, _ = flights
+    path = d / 'damaged.csv'
+    assert cli.main(['simulate', 'f16', '--noise', '--seed', '36', '--duration', '300',
+                     '--damage', 'M_de=0.5@150', '-o', str(path)]) == 0
+    return path
+
+
+def test_alarm_in_progress_at_the_onset_is_a_pre_onset_alarm_not_delay_0(stated, damaged,
+                                                                         capsys):
+    from modelerr_ros.core.rmi import intervals
+    from modelerr_ros.core.validate import validate_record
+
+    est = Estimate.load(stated)
+    rec = read_csv(str(damaged), est.model)
+    iv = intervals(est, rec)
+    # a declared onset inside an alarm episode that began before it (the damage is earlier)
+    inside = [p for p in range(1, rec.N) if iv.alarm[p] and iv.alarm[p - 1] and rec.time[p] > 150]
+    assert inside, 'the 50 % loss must raise an alarm on this flight'
+    onset = float(rec.time[inside[0]])
+    v = validate_record(est, rec, onset=onset)
+    assert v.pre_onset > 0
+    assert v.delay is None or v.delay > 0      # never "detected, delay 0"
+    code = cli.main(['validate', OBS_MODEL, str(stated), '--faulty', f'{damaged}@{onset:g}'])
+    out = capsys.readouterr().out
+    assert code == 0
+    row = next(line for line in out.splitlines() if line.startswith('damaged '))
+    assert 'pre-onset alarm' in row and ' 0 ' not in row.split('alarm')[-1][:12]
+    assert 'pre-onset alarms: 1 of 1 faulty record(s) (damaged)' in out
+    # the real onset: a detection, no pre-onset alarm
+    v = validate_record(est, rec, onset=150.0)
+    assert v.pre_onset == 0 and v.detected
+
+
+def test_validate_prints_the_healthy_alarm_rate_beside_the_stated_risk(stated, flights, damaged,
+                                                                       tmp_path, capsys):
+    from modelerr_ros.core.risk import clopper_pearson
+
+    d, files = flights
+    # held-out healthy flights: two new ones, and the damaged one given as healthy (it alarms)
+    new = []
+    for s in (37, 38):
+        path = tmp_path / f'h{s}.csv'
+        assert cli.main(['simulate', 'f16', '--noise', '--seed', str(s), '--duration', '300',
+                         '-o', str(path)]) == 0
+        new.append(str(path))
+    capsys.readouterr()
+    code = cli.main(['validate', OBS_MODEL, str(stated), *new, str(damaged)])
+    out = capsys.readouterr().out
+    assert code == 0
+    from modelerr_ros.core.validate import validate_record
+
+    est = Estimate.load(stated)
+    alarmed = sum(1 for f in (*new, str(damaged))
+                  if validate_record(est, read_csv(f, est.model)).alarm_samples > 0)
+    assert alarmed >= 1
+    lo, hi = clopper_pearson(alarmed, 3)
+    assert (f'healthy records that alarmed: {alarmed} of 3 ({alarmed / 3:.2g}; 95 % '
+            f'Clopper-Pearson {lo:.2g}-{hi:.2g}); stated risk per record '
+            f'{est.false_alarm.per_record:.2g} (EXTRAPOLATED, 5 records)') in out
+    # an estimate without a stated risk says so
+    old = _edit(stated, lambda e: e.pop('false_alarm'), tmp_path / 'old.json')
+    cli.main(['validate', OBS_MODEL, str(old), *new])
+    assert 'the estimate states no false-alarm risk' in capsys.readouterr().out

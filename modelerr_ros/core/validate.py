@@ -60,7 +60,10 @@ class RecordValidation:
     onset : float or None
         Known fault onset (faulty records).
     delay : float or None
-        First alarm at or after the onset minus the onset.
+        Start of the first alarm episode that begins at or after the onset, minus the onset
+        (an alarm already in progress at the onset is no detection).
+    pre_onset : int
+        Alarm samples before the onset (faulty records): false alarms before the fault.
     unmonitored : int
         Samples where some output is not monitored (no finite interval or measurement):
         neither inside nor outside, so no alarm can come from them.
@@ -78,10 +81,11 @@ class RecordValidation:
     onset: float | None = None
     delay: float | None = None
     unmonitored: int = 0
+    pre_onset: int = 0
 
     @property
     def detected(self) -> bool:
-        """Tell whether an alarm came at or after the onset (faulty records)."""
+        """Tell whether an alarm episode began at or after the onset (faulty records)."""
         return self.delay is not None
 
 
@@ -166,16 +170,21 @@ def validate_record(est: Estimate, rec: Record, k: int = DEFAULT_K,
         share = tot / tot.sum()
         order = np.argsort(-share)
         dominant[out] = [(names[q], float(share[q])) for q in order[:3] if share[q] > 0]
-    delay = None
+    delay, pre_onset = None, 0
     if onset is not None:
-        after = np.flatnonzero(iv.alarm & (iv.time >= onset - 1e-9))
+        at_or_after = iv.time >= onset - 1e-9
+        pre_onset = int((iv.alarm & ~at_or_after).sum())
+        starts = iv.alarm.copy()                 # the first sample of every alarm episode
+        starts[1:] &= ~iv.alarm[:-1]
+        after = np.flatnonzero(starts & at_or_after)
         if after.size:
             delay = float(iv.time[after[0]] - onset)
     return RecordValidation(
         name=rec.name, samples=rec.N, outside=int(iv.outside.any(axis=1).sum()),
         alarm_samples=int(iv.alarm.sum()), episodes=iv.alarm_episodes,
         first_alarm=iv.first_alarm, margin_needed=_margin_from(rho, k),
-        dominant=dominant, onset=onset, delay=delay, unmonitored=iv.unmonitored_samples)
+        dominant=dominant, onset=onset, delay=delay, unmonitored=iv.unmonitored_samples,
+        pre_onset=pre_onset)
 
 
 def calibrate(est: Estimate, heldout: Sequence[Record], k: int = DEFAULT_K) -> float:
