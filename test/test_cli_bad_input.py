@@ -705,8 +705,13 @@ def test_faulty_takes_several_records_after_one_option(base, tmp_path, monkeypat
         assert cli.main(['validate', 'model.yaml', 'est.json', *tail]) == 0
         runs.append(capsys.readouterr().out)
     assert runs[0] == runs[1]
-    rows = [ln.split()[0] for ln in runs[0].splitlines()[4:]]
+    lines = runs[0].splitlines()
+    rows = [ln.split()[0] for ln in lines[4:6]]
     assert rows == ['train', 'f'], runs[0]
+    # f alarms before its declared onset (margin 1, a 40 s training flight): said after the table
+    assert lines[6:] == ['pre-onset alarms: 1 of 2 faulty record(s) (f) alarmed before the '
+                         'onset: false alarms, not detections (a detection is an alarm episode '
+                         'that begins at or after the onset)'], runs[0]
 
 
 def test_validate_start_state_estimate_fits_a_record_cut_mid_flight(base, tmp_path,

@@ -109,6 +109,16 @@ def test_clopper_pearson_is_the_binomial_tail_definition(x, n):
     assert stats.binom.cdf(x, n, hi) == pytest.approx(0.025, rel=1e-8)
 
 
+@pytest.mark.parametrize('x, n', [(1, 3), (2, 60), (139, 4000), (59, 60), (30, 61)],
+                         ids=['1of3', '2of60', '139of4000', '59of60', '30of61'])
+def test_clopper_pearson_equals_the_beta_quantiles(x, n):
+    from scipy import stats
+
+    want = (stats.beta.ppf(0.025, x, n - x + 1), stats.beta.ppf(0.975, x + 1, n - x))
+    # bisection to the last bit; the binomial sums in logs lose a few ulps per term
+    assert clopper_pearson(x, n) == pytest.approx(want, rel=1e-9, abs=1e-12)
+
+
 def test_clopper_pearson_zero_alarms_closed_form():
     # 0 of n: the upper bound solves (1 - p)^n = 0.025
     assert clopper_pearson(0, 40)[1] == pytest.approx(1 - 0.025 ** (1 / 40), rel=1e-10)

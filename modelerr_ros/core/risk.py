@@ -169,9 +169,40 @@ def max_score_risk(n: int) -> float:
     return order_statistic_risk(n, n)
 
 
+def _binom_cdf(log_coef: np.ndarray, x: int, n: int, p: float) -> float:
+    """``P(X <= x)`` for X ~ Binomial(n, p), summed in logs (``log_coef``: log C(n, i))."""
+    if p <= 0.0:
+        return 1.0
+    if p >= 1.0:
+        return 1.0 if x >= n else 0.0
+    i = np.arange(x + 1)
+    terms = log_coef[:x + 1] + i * math.log(p) + (n - i) * math.log1p(-p)
+    top = float(terms.max())
+    return min(1.0, math.exp(top) * float(np.exp(terms - top).sum()))
+
+
+def _solve(f, target: float) -> float:
+    """Return the p in (0, 1) where the increasing ``f(p)`` reaches ``target`` (bisection)."""
+    lo, hi = 0.0, 1.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        if f(mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
 def clopper_pearson(alarms: int, flights: int, level: float = 0.95) -> tuple[float, float]:
     """
     Exact (Clopper-Pearson) two-sided interval of a binomial proportion.
+
+    The lower bound is the p with ``P(X >= alarms) = (1 - level)/2``, the upper the p with
+    ``P(X <= alarms) = (1 - level)/2`` (the beta quantiles ``B(a/2; x, n-x+1)`` and
+    ``B(1-a/2; x+1, n-x)``), found by bisection on the binomial sums: numpy only, so that
+    ``validate`` needs no scipy (tested against ``scipy.stats.beta``).
 
     Parameters
     ----------
@@ -187,10 +218,9 @@ def clopper_pearson(alarms: int, flights: int, level: float = 0.95) -> tuple[flo
     """
     if not 0 <= alarms <= flights or flights < 1:
         raise ValueError(f'{alarms} of {flights}: need 0 <= alarms <= flights and flights >= 1')
-    from scipy import stats      # only here: the estimate's JSON reader imports this module
-
-    a = 1.0 - level
-    lo = 0.0 if alarms == 0 else float(stats.beta.ppf(a / 2, alarms, flights - alarms + 1))
-    hi = 1.0 if alarms == flights else float(stats.beta.ppf(1 - a / 2, alarms + 1,
-                                                            flights - alarms))
+    n, x, a = int(flights), int(alarms), 1.0 - level
+    log_coef = np.array([math.lgamma(n + 1) - math.lgamma(i + 1) - math.lgamma(n - i + 1)
+                         for i in range(n + 1)])
+    lo = 0.0 if x == 0 else _solve(lambda p: 1.0 - _binom_cdf(log_coef, x - 1, n, p), a / 2)
+    hi = 1.0 if x == n else _solve(lambda p: -_binom_cdf(log_coef, x, n, p), -a / 2)
     return lo, hi
