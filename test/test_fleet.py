@@ -34,7 +34,7 @@ import distributed
 from modelerr_ros.core.errors import DataError
 from modelerr_ros.core.model import load_model
 from modelerr_ros.core.solver import estimate, EstimateOptions
-from modelerr_ros.core.validate import cross_validate, validate_record
+from modelerr_ros.core.validate import cross_validate, left_out_scores, validate_record
 from modelerr_ros.examples import f16
 from modelerr_ros.fleet import expand_paths, Fleet, SimulatedF16
 import numpy as np
@@ -121,6 +121,9 @@ def test_cross_validate_and_validate_equal_serial(fleet, flights):
     s_margin, s_per = cross_validate(model, recs, opts, 3, 4)
     np.testing.assert_allclose(per, s_per, rtol=RTOL)
     assert margin == max(per)
+    # the left-out scores behind them (the false-alarm risk ranks these), per record
+    np.testing.assert_allclose(fleet.left_out_scores(model, fr, opts, 3, 4),
+                               left_out_scores(model, recs, opts, 3, 4), rtol=RTOL)
     est = estimate(model, recs[:10], opts)
     vals = fleet.validate(est, fr[10:], 3)
     for v, r in zip(vals, recs[10:]):
