@@ -50,7 +50,8 @@ from .core.records import make_record, Record, write_record_csv
 from .core.rmi import alarm_rule, DEFAULT_K, Intervals, intervals, is_outside
 from .core.solver import estimate, tolerance_estimate
 from .core.stream import samples_path, save_samples
-from .core.validate import cross_validate, margin_needed
+from .core.risk import false_alarm_risk, max_score_risk, records_needed
+from .core.validate import cross_validate, fold_margins, left_out_scores, margin_needed
 from .demo import plot_outputs
 from .examples import f16
 from .player import record_messages
@@ -152,14 +153,20 @@ def _earlier_flights(su: Setup) -> tuple[list[Record], Estimate, Path]:
     print('== 1. earlier flights: joint estimate, leave-one-flight-out margin '
           f'({su.model.name})')
     train = [f16.simulate(duration=500.0, seed=s, model=su.open_loop)[0] for s in range(1, 6)]
-    margin, per = cross_validate(su.model, train)
-    prior = estimate(su.model, train).with_margin(margin)
+    scores = left_out_scores(su.model, train)
+    _, per = fold_margins(train, scores)
+    # the largest left-out score, and the risk it carries: 1/(n+1), by order statistics
+    risk = false_alarm_risk(scores, max_score_risk(len(train)),
+                            hours=[r.N * su.model.dt / 3600 for r in train])
+    prior = estimate(su.model, train).with_false_alarm(risk)
     est_file = su.out / 'mission_estimate.json'
     prior.save(su.out / 'prior_estimate.json')
     prior.save(est_file)
     save_samples(samples_path(est_file), [(r, None) for r in train], su.model)
     per_text = ', '.join(f'{m:.3g}' for m in per)
-    print(f'5 flights x 500 s, margin {margin:.3g} (per flight {per_text})')
+    print(f'5 flights x 500 s, margin {risk.margin:.3g} (per flight {per_text}): a new flight '
+          f'like these alarms with probability <= {risk.per_record:.2g} (5 flights; '
+          f'{records_needed(0.05)} needed for 0.05)')
     return train, prior, est_file
 
 
