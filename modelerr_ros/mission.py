@@ -47,10 +47,10 @@ from .bag import write_bag
 from .core.estimate import Estimate
 from .core.model import LinearModel
 from .core.records import make_record, Record, write_record_csv
+from .core.risk import false_alarm_risk, max_score_risk, records_needed
 from .core.rmi import alarm_rule, DEFAULT_K, Intervals, intervals, is_outside
 from .core.solver import estimate, tolerance_estimate
 from .core.stream import samples_path, save_samples
-from .core.risk import false_alarm_risk, max_score_risk, records_needed
 from .core.validate import cross_validate, fold_margins, left_out_scores, margin_needed
 from .demo import plot_outputs
 from .examples import f16
