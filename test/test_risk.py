@@ -139,3 +139,64 @@ def test_order_statistic_coverage_monte_carlo(n, alpha):
     # continuous scores: the risk is exactly (n+1-k)/(n+1); 20000 trials, 4 binomial sigmas
     sigma = math.sqrt(stated * (1 - stated) / trials)
     assert abs(rate - stated) < 4 * sigma
+
+
+# ---------------------------------------------------------------------- folds in time
+@pytest.fixture(scope='module')
+def observer_flights():
+    from pathlib import Path
+
+    from modelerr_ros.core.model import load_model
+    from modelerr_ros.examples import f16
+
+    model = load_model(Path(__file__).resolve().parents[1] / 'config' / 'f16_observer.yaml')
+    return model, [f16.simulate(duration=200.0, seed=s, noise=True)[0] for s in (61, 62, 63)]
+
+
+def test_time_folds_on_records_one_per_fold_equal_leave_one_record_out(observer_flights):
+    from modelerr_ros.core.validate import left_out_scores, time_fold_scores
+
+    model, recs = observer_flights
+    scores, hours = time_fold_scores(model, recs, None, 3, 3)
+    # three records of equal length, three stretches: each stretch is one record
+    np.testing.assert_allclose(scores, left_out_scores(model, recs, None, 3, 3),
+                               rtol=1e-12)   # the same estimates, up to summation order
+    assert hours == pytest.approx([r.N * model.dt / 3600 for r in recs], rel=1e-12)
+
+
+def test_time_folds_cut_one_record_into_stretches(observer_flights):
+    from modelerr_ros.core.solver import estimate
+    from modelerr_ros.core.validate import score_needed, time_fold_scores
+
+    from modelerr_ros.examples import f16
+
+    model, _ = observer_flights
+    joined = f16.simulate(duration=400.0, seed=64, noise=True)[0]   # two stretches of 200 s
+    scores, hours = time_fold_scores(model, [joined], None, 3, 2)
+    assert len(scores) == 2 and all(math.isfinite(s) and s >= 0 for s in scores)
+    half = joined.N // 2
+    first = type(joined)(joined.time[:half], joined.u[:half], joined.y[:half], 'a')
+    second = type(joined)(joined.time[half:], joined.u[half:], joined.y[half:], 'b')
+    # by hand: the estimate on the second half scores the first, and the other way round
+    assert scores[0] == pytest.approx(score_needed(estimate(model, [second]), first, 3),
+                                      rel=1e-12)   # the same arithmetic
+    assert scores[1] == pytest.approx(score_needed(estimate(model, [first]), second, 3),
+                                      rel=1e-12)
+
+
+@pytest.mark.parametrize('open_loop, folds, error, match', [
+    (True, 2, 'ModelError', 'folds in time need an observer'),
+    (False, 1, 'DataError', 'give at least 2 folds'),
+    (False, 4, 'DataError', r'shorter than twice the predictor.s settling \(430 samples\): '
+     r'give at most 3 folds'),
+], ids=['open-loop', 'one-fold', 'too-short'])
+def test_time_folds_bad_input(observer_flights, open_loop, folds, error, match):
+    from modelerr_ros.core import errors
+    from modelerr_ros.core.validate import time_fold_scores
+    from modelerr_ros.examples import f16
+
+    model, recs = observer_flights
+    if open_loop:
+        model = f16.f16_model()
+    with pytest.raises(getattr(errors, error), match=match):
+        time_fold_scores(model, recs, None, 3, folds)

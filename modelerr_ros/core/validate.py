@@ -250,6 +250,68 @@ def left_out_scores(model, records: Sequence[Record], options: EstimateOptions |
     return scores
 
 
+def time_fold_scores(model, records: Sequence[Record], options: EstimateOptions | None = None,
+                     k: int = DEFAULT_K, folds: int = 5) -> tuple[list[float], list[float]]:
+    """
+    Scores of stretches in time: for one record or a few, where no flights can be left out.
+
+    The samples (the records in order, as one timeline) are cut into ``folds`` stretches of
+    about equal length; each is left out in turn, the estimate made from the rest (the pieces
+    of other stretches as records of their own) and the margin the stretch needs measured (the
+    largest score of its pieces, as :func:`score_needed`). Needs an observer: a piece cut
+    mid-flight starts from an unknown state, which the predictor forgets in its settling
+    samples (those give no rows and no test); every stretch must be at least twice as long.
+    Stretches of one flight are not independent flights: a risk stated from them
+    (:func:`modelerr_ros.core.risk.false_alarm_risk`) is per stretch of that length, and too
+    optimistic where conditions persist across stretches.
+
+    Returns
+    -------
+    scores : list of float
+        One per stretch, in time order.
+    hours : list of float
+        The stretches' durations in hours.
+
+    Raises
+    ------
+    ModelError
+        The model has no observer.
+    DataError
+        Fewer than 2 folds, or stretches shorter than twice the predictor's settling.
+
+    """
+    if model.observer is None:
+        raise ModelError('folds in time need an observer in the model file: a stretch cut '
+                         'mid-flight starts from an unknown state the open-loop model keeps')
+    folds = int(folds)
+    total = sum(r.N for r in records)
+    settle = model.observer_info().settle
+    if folds < 2:
+        raise DataError(f'folds in time: give at least 2 folds (got {folds})')
+    if total // folds < 2 * settle:
+        raise DataError(f'folds in time: {folds} stretches of {total // folds} samples are '
+                        f"shorter than twice the predictor's settling ({settle} samples): give "
+                        f'at most {max(1, total // (2 * settle))} folds or more samples')
+    edges = [round(f * total / folds) for f in range(folds + 1)]
+    pieces: list[tuple[int, Record]] = []     # (stretch, piece)
+    start = 0
+    for rec in records:
+        for f in range(folds):
+            a, b = max(edges[f], start), min(edges[f + 1], start + rec.N)
+            if b - a > k:                        # a sliver at a record's end: no window
+                i, j = a - start, b - start
+                pieces.append((f, Record(rec.time[i:j], rec.u[i:j], rec.y[i:j],
+                                         f'{rec.name}[{i}:{j}]')))
+        start += rec.N
+    scores = []
+    for f in range(folds):
+        train = [r for g, r in pieces if g != f]
+        est = estimate(model, train, options)
+        scores.append(max(score_needed(est, r, k) for g, r in pieces if g == f))
+    hours = [(edges[f + 1] - edges[f]) * model.dt / 3600.0 for f in range(folds)]
+    return scores, hours
+
+
 def fold_margins(records: Sequence[Record], scores: Sequence[float], folds: int | None = None
                  ) -> tuple[float, list[float]]:
     """
