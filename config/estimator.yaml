@@ -17,6 +17,9 @@
     correction: model              # model | on | off
     lp_method: generation
     pause_on_alarm: true
+    time_folds: 0                  # >= 2: the live margin set for false_alarm_risk from
+                                   # that many stretches in time left out (observer models)
+    false_alarm_risk: 0.05
     alarm_hold_s: 30.0            # data seconds after an alarm clears before learning resumes
     qos_depth: 1000
     record_start: model            # model: records start at the model's x0 (trim, at takeoff);

@@ -75,6 +75,8 @@ class EstimatorConfig:
     alarm_hold_s: float
     alarm_topic: str
     inputs: common.InputConfig
+    time_folds: int = 0
+    false_alarm_risk: float = 0.05
 
     def options(self) -> EstimateOptions:
         corr = {'model': None, 'on': True, 'off': False}[self.correction]
@@ -122,7 +124,16 @@ def read_config(params: common.Parameters) -> EstimatorConfig:
                        'learning resumes', runtime=True, lo=0.0, hi=1e9),
         alarm_topic=d('alarm_topic', common.ALARM_TOPIC, 'the RMI alarm (std_msgs/Bool)'),
         inputs=common.read_input_config(params, 'they give no rows'),
+        time_folds=d('time_folds', 0, 'stretches in time each solve leaves out in turn to set '
+                     "the live estimate's margin for false_alarm_risk (0: off, margin 1 or the "
+                     "resumed estimate's; at least 2 otherwise; an observer model only)", lo=0,
+                     hi=1000),
+        false_alarm_risk=d('false_alarm_risk', 0.05, 'with time_folds: the probability per '
+                           'stretch of a false alarm the margin is set for', lo=1e-9,
+                           hi=1.0 - 1e-9),
     )
+    if cfg.time_folds == 1:
+        raise UsageError('time_folds 1: give 0 (off) or at least 2 stretches to leave out')
     if cfg.resume and not cfg.estimate_file:
         raise UsageError('resume is true but estimate_file is empty: name the file to resume')
     return cfg
@@ -136,6 +147,13 @@ class EstimatorNode(Node):
         self.params = common.Parameters(self)
         self.cfg = read_config(self.params)
         self.model, self.router = common.model_and_router(self.params, self.cfg.model_file)
+        if self.cfg.time_folds and self.model.observer is None:
+            raise UsageError(f'time_folds {self.cfg.time_folds} needs an observer model (a '
+                             'stretch cut mid-flight starts from an unknown state): set '
+                             'model_file to one with an observer, or time_folds 0')
+        if self.cfg.time_folds and self.model.observer.learn:
+            raise UsageError(f'time_folds {self.cfg.time_folds} is not available with '
+                             'process_noise: learn yet: set time_folds 0')
         self.core = StreamingEstimator(
             self.model, self.cfg.options(),
             warmup=self.cfg.inputs.warmup(self.model))
@@ -146,6 +164,7 @@ class EstimatorNode(Node):
         self._record_id: int | None = None
         self._was_reset = False
         self._margin = 1.0   # the resumed estimate's margin, kept on every re-solve
+        self.time_fold_note = ''   # what the last solve's folds in time gave (time_folds)
         self.rejected_core = 0
         # frozen, alarm, hold, learned: one small state machine (events below, under _state
         # where the worker reads it)
@@ -393,6 +412,8 @@ class EstimatorNode(Node):
                 # a margin calibrated offline (the resumed estimate's) is kept: it cannot be
                 # re-measured live, where there are no held-out flights
                 est = est.with_margin(self._margin)
+            elif self.cfg.time_folds:
+                est = self._time_fold_margin(est, solvable(snap))
             error = ''
         except Exception as exc:  # noqa: BLE001 - keep the node and its rows alive
             est = None
@@ -438,7 +459,26 @@ class EstimatorNode(Node):
         release_memory()
         common.logger(self).info(f'estimate from {n} learned samples ({received} received) in '
                                  f'{1e3 * seconds:.0f} ms, LP {est.lp.status}'
-                                 + (': final, now monitoring' if final else ''))
+                                 + (': final, now monitoring' if final else '')
+                                 + (f'; {self.time_fold_note}' if self.cfg.time_folds else ''))
+
+    def _time_fold_margin(self, est: Estimate, snaps) -> Estimate:
+        """Return ``est`` with the margin for ``false_alarm_risk`` from stretches in time."""
+        from ..core.errors import DataError
+        from ..core.risk import false_alarm_risk
+        from ..core.validate import time_fold_scores
+
+        try:
+            scores, hours = time_fold_scores(self.model, [s.record for s in snaps],
+                                             self.cfg.options(), folds=self.cfg.time_folds)
+            risk = false_alarm_risk(scores, self.cfg.false_alarm_risk, hours)
+        except DataError as exc:      # too few samples yet: margin 1, no stated risk
+            self.time_fold_note = f'no stated risk yet: {exc}'
+            return est
+        self.time_fold_note = (f'margin {risk.margin:.4g} from {self.cfg.time_folds} stretches '
+                               f'in time: false-alarm risk per stretch <= {risk.per_record:.2g}'
+                               + (' (EXTRAPOLATED)' if risk.extrapolated else ''))
+        return est.with_false_alarm(risk)
 
     def publish_estimate(self, est: Estimate) -> None:
         """Publish the estimate on its latched topics (quietly nothing when the node stops)."""
