@@ -501,7 +501,7 @@ def _with_risk(est, records: Sequence[tuple[str, int, str]], scores: Sequence[fl
     alpha = 0.05 if args.false_alarm_risk is None else args.false_alarm_risk
     folds = args.cross_validate
     names = [r[0] for r in records]
-    worst, per = fold_margins([argparse.Namespace(name=n) for n in names], scores, folds)
+    worst, per = fold_margins(names, scores, folds)
     shared: dict[str, list[str]] = {}
     for name, _, src in records:
         shared.setdefault(src, []).append(name)

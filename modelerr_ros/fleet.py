@@ -596,8 +596,8 @@ class Fleet:
                        options: EstimateOptions | None = None, k: int = 3,
                        folds: int | None = None) -> tuple[float, list[float]]:
         """:func:`modelerr_ros.core.validate.cross_validate` with the folds in parallel."""
-        return fold_margins(records, self.left_out_scores(model, records, options, k, folds),
-                            folds)
+        scores = self.left_out_scores(model, records, options, k, folds)
+        return fold_margins([r.name for r in records], scores, folds)
 
     def left_out_scores(self, model: LinearModel, records: Sequence[FleetRecord],
                         options: EstimateOptions | None = None, k: int = 3,

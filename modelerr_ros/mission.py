@@ -154,7 +154,7 @@ def _earlier_flights(su: Setup) -> tuple[list[Record], Estimate, Path]:
           f'({su.model.name})')
     train = [f16.simulate(duration=500.0, seed=s, model=su.open_loop)[0] for s in range(1, 6)]
     scores = left_out_scores(su.model, train)
-    _, per = fold_margins(train, scores)
+    _, per = fold_margins([r.name for r in train], scores)
     # the largest left-out score, and the risk it carries: 1/(n+1), by order statistics
     risk = false_alarm_risk(scores, max_score_risk(len(train)),
                             hours=[r.N * su.model.dt / 3600 for r in train])

@@ -218,7 +218,7 @@ def cross_validate(model, records: Sequence[Record], options: EstimateOptions | 
     group needs is measured. Returns the largest and the list per fold.
     """
     scores = left_out_scores(model, records, options, k, folds)
-    return fold_margins(records, scores, folds)
+    return fold_margins([r.name for r in records], scores, folds)
 
 
 def check_folds(n: int, folds: int | None) -> int:
@@ -312,10 +312,13 @@ def time_fold_scores(model, records: Sequence[Record], options: EstimateOptions 
     return scores, hours
 
 
-def fold_margins(records: Sequence[Record], scores: Sequence[float], folds: int | None = None
+def fold_margins(names: Sequence[str], scores: Sequence[float], folds: int | None = None
                  ) -> tuple[float, list[float]]:
     """
     Return the margin each fold needs (its records' largest score, at least 1) and the largest.
+
+    ``names``: the records' names, in the order of ``scores`` (record ``i`` in fold
+    ``i % folds``).
 
     Raises
     ------
@@ -323,10 +326,10 @@ def fold_margins(records: Sequence[Record], scores: Sequence[float], folds: int 
         A left-out record no margin covers (named).
 
     """
-    folds = check_folds(len(records), folds)
-    for r, s in zip(records, scores):
+    folds = check_folds(len(names), folds)
+    for name, s in zip(names, scores):
         if not math.isfinite(s):
-            raise DataError(f'record {r.name!r} has a residual that no margin covers (all '
+            raise DataError(f'record {name!r} has a residual that no margin covers (all '
                             'tolerance terms are zero there); add it to the training records')
     per_fold = [max(1.0, max(s for i, s in enumerate(scores) if i % folds == f))
                 for f in range(folds)]
