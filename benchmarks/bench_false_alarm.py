@@ -31,19 +31,28 @@ and flights, with a 95 % Clopper-Pearson interval (pooled over sets: the flights
 share its margin, so the interval is a guide, not exact) and the range of the per-set rates.
 Detection: the 10 % loss found within 20 s of its onset, of 3 flights per set (summed).
 
+Live (``--live-sets``, 3 sigma): one training record of 2500 s per set (seeds from 40001), its
+margin from 5 stretches in time (``time_fold_scores``, what the estimator node's ``time_folds``
+runs) for each stated risk, against the same held-out flights (500 s: the risk per stretch of
+500 s is per held-out flight).
+
 Usage: python benchmarks/bench_false_alarm.py [--heldout 200] [--sets5 10] [--sets20 3]
+       [--live-sets 10]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import platform
 import time
 
 from modelerr_ros.core.model import load_model
 from modelerr_ros.core.risk import clopper_pearson, false_alarm_risk, max_score_risk
 from modelerr_ros.core.solver import estimate
-from modelerr_ros.core.validate import left_out_scores, score_needed, validate_record
+from modelerr_ros.core.validate import (
+    left_out_scores, score_needed, time_fold_scores, validate_record,
+)
 from modelerr_ros.examples import f16
 import numpy as np
 
@@ -65,6 +74,8 @@ def main() -> int:
     ap.add_argument('--heldout', type=int, default=200, help='held-out healthy flights')
     ap.add_argument('--sets5', type=int, default=10, help='training sets of 5 flights')
     ap.add_argument('--sets20', type=int, default=3, help='training sets of 20 flights')
+    ap.add_argument('--live-sets', type=int, default=10,
+                    help='single 2500 s training records, margins from 5 stretches in time')
     args = ap.parse_args()
     t0 = time.perf_counter()
     t = time.perf_counter()
@@ -129,8 +140,51 @@ def main() -> int:
     print('| ' + ' | '.join('---' for _ in hdr) + ' |')
     for r in rows:
         print('| ' + ' | '.join(str(c) for c in r) + ' |')
+    live(args, held)
     print(f'total {time.perf_counter() - t0:.0f} s')
     return 0
+
+
+def live(args, held) -> None:
+    """One long record per set, margins from stretches in time."""
+    if not args.live_sets:
+        return
+    model = load_model(MODEL).with_noise({o: 3 * v for o, v in SIGMA.items()})
+    stats: dict = {}
+    t = time.perf_counter()
+    for s in range(args.live_sets):
+        rec = f16.simulate(duration=5 * DURATION, seed=40001 + s, noise=True)[0]
+        scores, hours = time_fold_scores(model, [rec], None, 3, 5)
+        est = estimate(model, [rec])
+        new = np.array([score_needed(est, r) for r in held])
+        for a in (0.1, 0.2):
+            risk = false_alarm_risk(scores, a, hours)
+            st = stats.setdefault(a, {'alarms': 0, 'rates': [], 'margins': [],
+                                      'stated': risk.per_record, 'extra': False})
+            st['alarms'] += int(np.sum(new > risk.margin))
+            st['rates'].append(float(np.mean(new > risk.margin)))
+            st['margins'].append(risk.margin)
+            st['extra'] |= risk.extrapolated
+        st = stats.setdefault('margin 1 (no stated risk)', {'alarms': 0, 'rates': [],
+                                                           'margins': [], 'stated': math.nan,
+                                                           'extra': False})
+        st['alarms'] += int(np.sum(new > 1.0))
+        st['rates'].append(float(np.mean(new > 1.0)))
+        st['margins'].append(1.0)
+    print(f'live: {args.live_sets} record(s) of {5 * DURATION:g} s, 5 stretches in time: '
+          f'{time.perf_counter() - t:.1f} s')
+    hdr = ['stated risk asked', 'stated per 500 s stretch', 'margin (range over sets)',
+           'observed alarmed / held-out', '95 % CP', 'per-set rate range']
+    print('| ' + ' | '.join(hdr) + ' |')
+    print('| ' + ' | '.join('---' for _ in hdr) + ' |')
+    for name, st in stats.items():
+        total = args.live_sets * len(held)
+        lo, hi = clopper_pearson(st['alarms'], total)
+        stated = '-' if math.isnan(st['stated']) else (
+            f'{st["stated"]:.3g}' + (' (extrapolated)' if st['extra'] else ''))
+        print(f'| {name} | {stated} | {min(st["margins"]):.3g}-{max(st["margins"]):.3g} | '
+              f'{st["alarms"]}/{total} = {st["alarms"] / total:.3f} | {lo:.3f}-{hi:.3f} | '
+              f'{min(st["rates"]):.3f}-{max(st["rates"]):.3f} |')
 
 
 if __name__ == '__main__':
