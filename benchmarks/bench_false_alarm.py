@@ -165,9 +165,8 @@ def live(args, held) -> None:
             st['rates'].append(float(np.mean(new > risk.margin)))
             st['margins'].append(risk.margin)
             st['extra'] |= risk.extrapolated
-        st = stats.setdefault('margin 1 (no stated risk)', {'alarms': 0, 'rates': [],
-                                                           'margins': [], 'stated': math.nan,
-                                                           'extra': False})
+        st = stats.setdefault('margin 1 (no stated risk)', {
+            'alarms': 0, 'rates': [], 'margins': [], 'stated': math.nan, 'extra': False})
         st['alarms'] += int(np.sum(new > 1.0))
         st['rates'].append(float(np.mean(new > 1.0)))
         st['margins'].append(1.0)
