@@ -57,8 +57,13 @@ def record_messages(*args, **kwargs):
 
 
 # ---------------------------------------------------------------------- commands
-def _load_records(model, paths: Sequence[str], args: argparse.Namespace | None = None):
-    """CSV files and bags (a bag may hold several records: one per continuous stretch)."""
+def _load_records(model, paths: Sequence[str], args: argparse.Namespace | None = None,
+                  sources: list | None = None):
+    """
+    CSV files and bags (a bag may hold several records: one per continuous stretch).
+
+    ``sources``: a list to which the path each record came from is appended.
+    """
     from .bag import is_bag
     from .core.records import read_csv
 
@@ -68,6 +73,8 @@ def _load_records(model, paths: Sequence[str], args: argparse.Namespace | None =
             recs.extend(_bag_records(model, p, args))
         else:
             recs.append(read_csv(p, model))
+        if sources is not None:
+            sources.extend([p] * (len(recs) - len(sources)))
     names = [r.name for r in recs]
     if len(set(names)) != len(names):
         recs = [replace(r, name=f'{r.name}#{k}') for k, r in enumerate(recs)]
@@ -377,6 +384,7 @@ def _with_window_test(est, records):
 def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.stream import samples_path
 
+    _check_risk_option(args)
     # an estimate goes with a samples file beside it: regular files only, both renamed in
     _check_outputs({'-o': args.output}, [], direct=())     # before the samples file's name
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
@@ -400,11 +408,12 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     tuning = getattr(args, 'tune_observer', False)
     if args.calibrate or args.cross_validate is not None or tuning:
         # only these options: a plain estimate does not load the validation module
-        from .core.validate import calibrate, cross_validate, tune_observer
+        from .core.validate import calibrate, left_out_scores, tune_observer
     model = load_model(args.model)
     if args.noise:
         model = model.with_noise(_parse_noise(args.noise))
-    records = _load_records(model, args.data, args)
+    sources: list[str] = []
+    records = _load_records(model, args.data, args, sources)
     opts = _options(args)
     warm = _warmup_samples(model, args)
     tuned = None
@@ -451,11 +460,9 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on the '
                 f'{len(held)} held-out record(s)')
     elif args.cross_validate is not None:
-        margin, per = cross_validate(model, records, opts, args.k, args.cross_validate)
-        est = est.with_margin(margin)
-        note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on every '
-                f'left-out fold of {args.cross_validate} (per fold: '
-                f'{", ".join(f"{m:.3g}" for m in per)})')
+        scores = left_out_scores(model, records, opts, args.k, args.cross_validate)
+        est, note = _with_risk(est, [(r.name, r.N, src) for r, src in zip(records, sources)],
+                               scores, args)
     est, restart_note = _with_restart(est, records, warm)
     # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
     _save_pair(args.output, est.save, samples_path(args.output),
@@ -496,6 +503,65 @@ def _with_restart(est, records, warm: int):
     return est, (f'a record that starts mid-flight ({how}) is monitored with margin '
                  f'{est.restart_margin:.4g} (x{est.restart_factor:.3g}: the most that '
                  f'{est.restart_cuts} such starts within these records needed)')
+
+
+def _check_risk_option(args: argparse.Namespace) -> None:
+    """``--false-alarm-risk``: in (0, 1) and only with ``--cross-validate`` (before any work)."""
+    alpha = getattr(args, 'false_alarm_risk', None)
+    if alpha is None:
+        return
+    if args.cross_validate is None:
+        raise UsageError('--false-alarm-risk needs --cross-validate N: the risk is stated from '
+                         'the records left out of the estimate (add --cross-validate)')
+    if not (math.isfinite(alpha) and 0.0 < alpha < 1.0):
+        raise UsageError(f'--false-alarm-risk must be > 0 and < 1, a probability per record '
+                         f'such as 0.05 (got {alpha!r:.40})')
+
+
+def _with_risk(est, records: Sequence[tuple[str, int, str]], scores: Sequence[float],
+               args: argparse.Namespace):
+    """
+    Set the margin for ``--false-alarm-risk`` from the left-out scores; the note to print.
+
+    ``records``: (name, samples, source) per training record, in the order of ``scores``.
+    """
+    from .core.risk import false_alarm_risk, max_score_risk, records_needed
+    from .core.validate import fold_margins
+
+    alpha = 0.05 if args.false_alarm_risk is None else args.false_alarm_risk
+    folds = args.cross_validate
+    names = [r[0] for r in records]
+    worst, per = fold_margins(names, scores, folds)
+    shared: dict[str, list[str]] = {}
+    for name, _, src in records:
+        shared.setdefault(src, []).append(name)
+    shared = {src: ns for src, ns in shared.items() if len(ns) > 1}
+    if shared:
+        src, ns = next(iter(shared.items()))
+        more = f' (and {len(shared) - 1} more source(s))' if len(shared) > 1 else ''
+        print(f'modelerr: warning: records {", ".join(ns[:4])}{" ..." if len(ns) > 4 else ""} '
+              f'come from one source, {src}{more}: pieces of one flight are not independent '
+              'flights, so the stated false-alarm risk is too optimistic; give one record per '
+              'flight', file=sys.stderr)
+    dt = est.model.dt
+    risk = false_alarm_risk(scores, alpha, hours=[r[1] * dt / 3600.0 for r in records])
+    n, need = risk.records, records_needed(alpha)
+    per_rec = ', '.join(f'{s:.3g}' for s in scores)
+    hour = ''
+    if math.isfinite(risk.per_hour):
+        hour = (f'; {risk.per_hour:.2g} per flight hour, records of '
+                f'{risk.per_record / risk.per_hour:.3g} h on average')
+    bound = max_score_risk(n) if risk.extrapolated else risk.per_record
+    note = (f'margin {risk.margin:.4g}: a new flight like these alarms with probability <= '
+            f'{bound:.2g} ({n} records; {need} needed for {alpha:g})')
+    if risk.extrapolated:
+        note += (f'\n  EXTRAPOLATED to {alpha:g} per record{hour}: an exponential tail fitted '
+                 f"to the {n} left-out scores, a model's statement, not a bound")
+    else:
+        note += f'\n  order statistics of the left-out scores{hour}'
+    note += (f'\n  left-out scores (k={args.k}): {per_rec}; no alarm on any left-out fold of '
+             f'{folds} with margin {worst:.4g}')
+    return est.with_false_alarm(risk), note
 
 
 def _fleet_wanted(args: argparse.Namespace) -> bool:
@@ -557,12 +623,9 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
             note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on the '
                     f'{len(held)} held-out record(s)')
         elif args.cross_validate is not None:
-            margin, per = fleet.cross_validate(model, records, opts, args.k,
-                                               args.cross_validate)
-            est = est.with_margin(margin)
-            note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on every '
-                    f'left-out fold of {args.cross_validate} (per fold: '
-                    f'{", ".join(f"{m:.3g}" for m in per)})')
+            scores = fleet.left_out_scores(model, records, opts, args.k, args.cross_validate)
+            est, note = _with_risk(est, [(r.name, r.samples, r.source) for r in records],
+                                   scores, args)
 
     est = replace(est, records_skipped=tuple(skipped))
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
@@ -760,13 +823,20 @@ def cmd_validate(args: argparse.Namespace) -> int:
             for out, dom in v.dominant.items():
                 terms = ', '.join(f'{n} {100 * sh:.0f}%' for n, sh in dom)
                 print(f'  {v.name} {out}: exceedances dominated by {terms}')
+    if healthy:
+        print(_healthy_rate(est, healthy))
     if faulty:
         print('faulty records (detection with this margin; diagnosis after the onset):')
+
+        def detected(v) -> str:
+            if v.onset is None:
+                return 'yes' if v.first_alarm is not None else 'no'
+            if v.pre_onset:      # a false alarm before the fault, never a detection at delay 0
+                return 'yes, after a pre-onset alarm' if v.detected else 'pre-onset alarm'
+            return 'yes' if v.detected else 'no'
         print(table(['record', 'onset s', 'detected', 'delay s', 'first alarm s',
                      'not monitored', 'isolated', 'change'],
-                    [[v.name, '-' if v.onset is None else f'{v.onset:g}',
-                      'yes' if (v.delay is not None or (v.onset is None and v.first_alarm
-                                                        is not None)) else 'no',
+                    [[v.name, '-' if v.onset is None else f'{v.onset:g}', detected(v),
                       '-' if v.delay is None else f'{v.delay:.4g}',
                       '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
                       v.unmonitored, *d[:2]]
@@ -774,6 +844,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
         for v, d in zip(faulty, diagnoses):   # why a record has no diagnosis, or no entry
             if d[0] == '-' or d[2].startswith('not isolable'):
                 print(f'  {v.name}: {d[2]}')
+        pre = [v for v in faulty if v.pre_onset]
+        if pre:
+            print(f'pre-onset alarms: {len(pre)} of {len(faulty)} faulty record(s) '
+                  f'({", ".join(v.name for v in pre)}) alarmed before the onset: false alarms, '
+                  'not detections (a detection is an alarm episode that begins at or after the '
+                  'onset)')
     _warn_unmonitored(sum(v.unmonitored for v in healthy + faulty),
                       sum(v.samples for v in healthy + faulty))
     return 0
@@ -825,6 +901,24 @@ def _diagnosis(est, rec, onset: float | None, k: int, x0=None) -> tuple[str, str
         return short_verdict, '-', d.verdict
     change = ', '.join(f'{100 * d.entry(n).change_rel:+.1f}%' for n in d.isolated)
     return ', '.join(d.isolated), change, d.verdict
+
+
+def _healthy_rate(est, healthy) -> str:
+    """Return the fraction of healthy records that alarmed, its 95 % interval, the stated risk."""
+    from .core.risk import clopper_pearson
+
+    n = len(healthy)
+    x = sum(1 for v in healthy if v.alarm_samples)
+    lo, hi = clopper_pearson(x, n)
+    fa = est.false_alarm
+    if fa is None:
+        stated = ('the estimate states no false-alarm risk (estimate with --cross-validate N '
+                  'to have one)')
+    else:
+        stated = (f'stated risk per record {fa.per_record:.2g} '
+                  f'({"EXTRAPOLATED, " if fa.extrapolated else ""}{fa.records} records)')
+    return (f'healthy records that alarmed: {x} of {n} ({x / n:.2g}; 95 % Clopper-Pearson '
+            f'{lo:.2g}-{hi:.2g}); {stated}')
 
 
 def _warn_unmonitored(unmonitored: int, samples: int) -> None:
@@ -1277,6 +1371,12 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
     cal.add_argument('--cross-validate', type=int, metavar='K',
                      help='K-fold leave-records-out margin over the training records '
                           '(K = number of records: leave-one-record-out)')
+    sp.add_argument('--false-alarm-risk', type=float, metavar='ALPHA',
+                    help='with --cross-validate: the margin is set for this probability that a '
+                         'new record like the training ones raises an alarm (default 0.05): the '
+                         'order statistic of the left-out scores where there are at least '
+                         '1/ALPHA - 1 records, else an exponential tail fitted to them (said: '
+                         'extrapolated); stored as false_alarm in the estimate')
     cal.add_argument('--tune-observer', action='store_true',
                      help='pick the observer process-noise scale from 1e-8 .. 1 (decades) by '
                           'leave-one-record-out: the narrowest left-out intervals with no '

@@ -60,7 +60,10 @@ class RecordValidation:
     onset : float or None
         Known fault onset (faulty records).
     delay : float or None
-        First alarm at or after the onset minus the onset.
+        Start of the first alarm episode that begins at or after the onset, minus the onset
+        (an alarm already in progress at the onset is no detection).
+    pre_onset : int
+        Alarm samples before the onset (faulty records): false alarms before the fault.
     unmonitored : int
         Samples where some output is not monitored (no finite interval or measurement):
         neither inside nor outside, so no alarm can come from them.
@@ -78,10 +81,11 @@ class RecordValidation:
     onset: float | None = None
     delay: float | None = None
     unmonitored: int = 0
+    pre_onset: int = 0
 
     @property
     def detected(self) -> bool:
-        """Tell whether an alarm came at or after the onset (faulty records)."""
+        """Tell whether an alarm episode began at or after the onset (faulty records)."""
         return self.delay is not None
 
 
@@ -111,17 +115,33 @@ def _ratios(est: Estimate, rec: Record, sens=None, w: np.ndarray | None = None) 
 
 def margin_needed(est: Estimate, rec: Record, k: int = DEFAULT_K) -> float:
     """Smallest margin (never below 1) with which ``rec`` raises no alarm."""
-    return _margin_from(_ratios(est, rec), k)
+    return max(1.0, score_needed(est, rec, k))
 
 
-def _margin_from(rho: np.ndarray, k: int) -> float:
+def score_needed(est: Estimate, rec: Record, k: int = DEFAULT_K) -> float:
+    """
+    Smallest margin with which ``rec`` raises no alarm, not clipped at 1 (its score).
+
+    The largest, over outputs and windows of ``k`` samples, of the smallest exceedance ratio
+    in the window: 0 when every residual is within the noise allowance, below 1 when the
+    record would fit a narrower band; ``inf`` when no margin covers it. The false-alarm risk
+    ranks these (:mod:`modelerr_ros.core.risk`).
+    """
+    return _score_from(_ratios(est, rec), k)
+
+
+def _score_from(rho: np.ndarray, k: int) -> float:
     N = rho.shape[0]
     if N < k:
-        return 1.0
+        return 0.0
     window_min = rho[:N - k + 1].copy()      # the smallest rho of each window of k samples
     for i in range(1, k):
         np.minimum(window_min, rho[i:N - k + 1 + i], out=window_min)
-    return max(1.0, float(window_min.max()))
+    return float(window_min.max())
+
+
+def _margin_from(rho: np.ndarray, k: int) -> float:
+    return max(1.0, _score_from(rho, k))
 
 
 RESTART_SPACING_S = 5.0     # one mid-flight start tried every 5 s of each training record
@@ -231,16 +251,21 @@ def validate_record(est: Estimate, rec: Record, k: int = DEFAULT_K,
         share = tot / tot.sum()
         order = np.argsort(-share)
         dominant[out] = [(names[q], float(share[q])) for q in order[:3] if share[q] > 0]
-    delay = None
+    delay, pre_onset = None, 0
     if onset is not None:
-        after = np.flatnonzero(iv.alarm & (iv.time >= onset - 1e-9))
+        at_or_after = iv.time >= onset - 1e-9
+        pre_onset = int((iv.alarm & ~at_or_after).sum())
+        starts = iv.alarm.copy()                 # the first sample of every alarm episode
+        starts[1:] &= ~iv.alarm[:-1]
+        after = np.flatnonzero(starts & at_or_after)
         if after.size:
             delay = float(iv.time[after[0]] - onset)
     return RecordValidation(
         name=rec.name, samples=rec.N, outside=int(iv.outside.any(axis=1).sum()),
         alarm_samples=int(iv.alarm.sum()), episodes=iv.alarm_episodes,
         first_alarm=iv.first_alarm, margin_needed=_margin_from(rho, k),
-        dominant=dominant, onset=onset, delay=delay, unmonitored=iv.unmonitored_samples)
+        dominant=dominant, onset=onset, delay=delay, unmonitored=iv.unmonitored_samples,
+        pre_onset=pre_onset)
 
 
 def calibrate(est: Estimate, heldout: Sequence[Record], k: int = DEFAULT_K) -> float:
@@ -273,18 +298,122 @@ def cross_validate(model, records: Sequence[Record], options: EstimateOptions | 
     each group is held out in turn, the estimate made from the others, and the margin the
     group needs is measured. Returns the largest and the list per fold.
     """
-    n = len(records)
+    scores = left_out_scores(model, records, options, k, folds)
+    return fold_margins([r.name for r in records], scores, folds)
+
+
+def check_folds(n: int, folds: int | None) -> int:
+    """Return the number of folds for ``n`` records (default ``n``), or raise DataError."""
     folds = n if folds is None else int(folds)
     if n < 2:
-        raise DataError('cross-validation needs at least 2 training records')
+        raise DataError('cross-validation needs at least 2 training records (--cross-validate, '
+                        '--false-alarm-risk): give more training records')
     if not 2 <= folds <= n:
         raise DataError(f'--cross-validate {folds}: give between 2 and {n} folds')
-    per_fold = []
+    return folds
+
+
+def left_out_scores(model, records: Sequence[Record], options: EstimateOptions | None = None,
+                    k: int = DEFAULT_K, folds: int | None = None) -> list[float]:
+    """
+    Each record's score (:func:`score_needed`) under the estimate made without its fold.
+
+    Record ``i`` is in fold ``i % folds``; returned in record order.
+    """
+    folds = check_folds(len(records), folds)
+    scores = [0.0] * len(records)
     for f in range(folds):
-        held = [r for i, r in enumerate(records) if i % folds == f]
         train = [r for i, r in enumerate(records) if i % folds != f]
         est = estimate(model, train, options)
-        per_fold.append(calibrate(est, held, k))
+        for i, r in enumerate(records):
+            if i % folds == f:
+                scores[i] = score_needed(est, r, k)
+    return scores
+
+
+def time_fold_scores(model, records: Sequence[Record], options: EstimateOptions | None = None,
+                     k: int = DEFAULT_K, folds: int = 5) -> tuple[list[float], list[float]]:
+    """
+    Scores of stretches in time: for one record or a few, where no flights can be left out.
+
+    The samples (the records in order, as one timeline) are cut into ``folds`` stretches of
+    about equal length; each is left out in turn, the estimate made from the rest (the pieces
+    of other stretches as records of their own) and the margin the stretch needs measured (the
+    largest score of its pieces, as :func:`score_needed`). Needs an observer: a piece cut
+    mid-flight starts from an unknown state, which the predictor forgets in its settling
+    samples (those give no rows and no test); every stretch must be at least twice as long.
+    Stretches of one flight are not independent flights: a risk stated from them
+    (:func:`modelerr_ros.core.risk.false_alarm_risk`) is per stretch of that length, and too
+    optimistic where conditions persist across stretches.
+
+    Returns
+    -------
+    scores : list of float
+        One per stretch, in time order.
+    hours : list of float
+        The stretches' durations in hours.
+
+    Raises
+    ------
+    ModelError
+        The model has no observer.
+    DataError
+        Fewer than 2 folds, or stretches shorter than twice the predictor's settling.
+
+    """
+    if model.observer is None:
+        raise ModelError('folds in time need an observer in the model file: a stretch cut '
+                         'mid-flight starts from an unknown state the open-loop model keeps')
+    folds = int(folds)
+    total = sum(r.N for r in records)
+    settle = model.observer_info().settle
+    if folds < 2:
+        raise DataError(f'folds in time: give at least 2 folds (got {folds})')
+    if total // folds < 2 * settle:
+        raise DataError(f'folds in time: {folds} stretches of {total // folds} samples are '
+                        f"shorter than twice the predictor's settling ({settle} samples): give "
+                        f'at most {max(1, total // (2 * settle))} folds or more samples')
+    edges = [round(f * total / folds) for f in range(folds + 1)]
+    pieces: list[tuple[int, Record]] = []     # (stretch, piece)
+    start = 0
+    for rec in records:
+        for f in range(folds):
+            a, b = max(edges[f], start), min(edges[f + 1], start + rec.N)
+            if b - a > k:                        # a sliver at a record's end: no window
+                i, j = a - start, b - start
+                pieces.append((f, Record(rec.time[i:j], rec.u[i:j], rec.y[i:j],
+                                         f'{rec.name}[{i}:{j}]')))
+        start += rec.N
+    scores = []
+    for f in range(folds):
+        train = [r for g, r in pieces if g != f]
+        est = estimate(model, train, options)
+        scores.append(max(score_needed(est, r, k) for g, r in pieces if g == f))
+    hours = [(edges[f + 1] - edges[f]) * model.dt / 3600.0 for f in range(folds)]
+    return scores, hours
+
+
+def fold_margins(names: Sequence[str], scores: Sequence[float], folds: int | None = None
+                 ) -> tuple[float, list[float]]:
+    """
+    Return the margin each fold needs (its records' largest score, at least 1) and the largest.
+
+    ``names``: the records' names, in the order of ``scores`` (record ``i`` in fold
+    ``i % folds``).
+
+    Raises
+    ------
+    DataError
+        A left-out record no margin covers (named).
+
+    """
+    folds = check_folds(len(names), folds)
+    for name, s in zip(names, scores):
+        if not math.isfinite(s):
+            raise DataError(f'record {name!r} has a residual that no margin covers (all '
+                            'tolerance terms are zero there); add it to the training records')
+    per_fold = [max(1.0, max(s for i, s in enumerate(scores) if i % folds == f))
+                for f in range(folds)]
     return max(per_fold), per_fold
 
 
