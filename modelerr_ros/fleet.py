@@ -27,8 +27,9 @@ Every worker function is pure (its result depends only on its arguments), and ev
 worker holds is the result of a task (the driver's models, estimates and LP vectors too: they go
 to the cluster as the argument of a task, never with ``Client.scatter``, whose data Dask cannot
 recompute), so a worker that dies mid-run is survived: Dask recomputes the lost results from
-their lineage. The arithmetic is the serial one (:func:`modelerr_ros.core.solver.estimate`)
-piece by piece, record by record, so the distributed estimate equals the serial one.
+their lineage. The estimate is the serial one's loop
+(:func:`modelerr_ros.core.solver.run_estimate`) over a record source whose parts are futures,
+record by record, so the distributed estimate equals the serial one.
 """
 
 from __future__ import annotations
@@ -47,16 +48,16 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .bag import is_bag, read_bag
-from .core.correction import solve_normal, sum_terms
+from .core.correction import sum_terms
 from .core.errors import DataError, ModelerrError, ModelError
-from .core.estimate import CorrectionInfo, Coverage, Estimate, LPSummary, RecordInfo
-from .core.lp import _smallest, generate, RowBlock, solve_tolerances
+from .core.estimate import Estimate, RecordInfo
+from .core.lp import _smallest, RowBlock
 from .core.model import LinearModel
 from .core.records import read_csv, Record
 from .core.sensitivity import Sensitivities, sensitivities
 from .core.solver import (
-    _outliers, _parameters, _residual, _row_labeler, checked_observer, checked_options,
-    corrected_model, COVERAGE_RTOL, EstimateOptions, HEURISTIC_MERGE, record_terms,
+    check_warmups, EstimateOptions, mask_warmup, on_block, record_terms, RecordSource,
+    run_estimate, sens_part,
 )
 from .core.validate import margin_needed, validate_record
 from .examples import f16
@@ -145,18 +146,9 @@ def _sens(rec: Record, model: LinearModel, disc, gain, window: int, x0=None) -> 
     return sensitivities(model, rec.u, x0, window, disc, y=rec.y, gain=gain)
 
 
-def _mask_warmup(rec: Record, w: int) -> Record:
-    """Mask the record's first ``w`` outputs (they only serve the state fit)."""
-    return replace(rec, y=np.concatenate([np.full((w, rec.y.shape[1]), np.nan), rec.y[w:]]))
-
-
 def _fit_x0(rec: Record, model: LinearModel, disc, w: int) -> np.ndarray:
     from .core.initial import estimate_x0
     return estimate_x0(model, rec.u[:w], rec.y[:w], disc=disc)
-
-
-def _lp_rows(part: '_Part') -> tuple[np.ndarray, np.ndarray]:
-    return part.coef, part.lp_b
 
 
 def _width_sum(est: Estimate, rec: Record, margin: float, k: int) -> tuple[np.ndarray, int]:
@@ -164,35 +156,6 @@ def _width_sum(est: Estimate, rec: Record, margin: float, k: int) -> tuple[np.nd
     from .core.rmi import intervals
     w = intervals(est.with_margin(margin), rec, k=k).width[est.settle:]
     return w.sum(axis=0), int(w.shape[0])
-
-
-@dataclass
-class _Part:
-    """One record's LP rows on a worker."""
-
-    block: RowBlock
-    coef: np.ndarray
-    b: np.ndarray
-    outliers: tuple
-    samples: int
-    lp_b: np.ndarray      # b with rejected outliers zeroed (b itself without rejection)
-
-
-def _part(rec: Record, sens: Sensitivities, noise: np.ndarray, settle: int, F: np.ndarray,
-          ub: np.ndarray, offset: int, outputs: tuple[str, ...], opts: EstimateOptions
-          ) -> _Part:
-    m = len(outputs)
-    coef = sens.coef.reshape(-1, sens.coef.shape[2])
-    e = _residual(rec, sens, settle).reshape(-1)
-    b = np.where(np.isnan(e), 0.0, np.maximum(np.abs(e) - np.tile(noise, e.size // m), 0.0))
-    lp_b, found = b, []
-    if opts.reject_outliers:
-        reject, found = _outliers(coef, b, 1.0 / F, [rec], outputs, opts.outlier_ratio,
-                                  opts.outlier_window)
-        lp_b = np.where(reject, 0.0, b)
-    label = _row_labeler([rec], outputs)
-    return _Part(RowBlock(coef, lp_b, F, ub, offset, label), coef, b, tuple(found), rec.N,
-                 lp_b)
 
 
 def _value(value: Any) -> Any:
@@ -211,10 +174,6 @@ def _put(client: Any, value: Any) -> Any:
     return client.submit(_value, value, pure=False)
 
 
-def _on_block(part: _Part, fn: Callable, *args):
-    return fn(part.block, *args)
-
-
 def _merge(k: int, *found: tuple[np.ndarray, np.ndarray, np.ndarray]
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Keep the ``k`` smallest (key, then id) of several sources' candidate rows."""
@@ -223,22 +182,107 @@ def _merge(k: int, *found: tuple[np.ndarray, np.ndarray, np.ndarray]
     return ids[sel], key[sel], a[sel]
 
 
-def _coverage(part: _Part, t: np.ndarray, m: int) -> tuple[int, int, int, int]:
-    rows_out = part.b > (part.coef @ t) * (1.0 + COVERAGE_RTOL)
-    return (part.samples, int(part.b.size), int(rows_out.reshape(-1, m).any(axis=1).sum()),
-            int(rows_out.sum()))
-
-
-def _outliers_of(part: _Part) -> tuple:
-    return part.outliers
-
-
 def _margin(est: Estimate, rec: Record, k: int) -> float:
     return margin_needed(est, rec, k)
 
 
 def _validate(est: Estimate, rec: Record, k: int, onset: float | None):
     return validate_record(est, rec, k, onset)
+
+
+class _DaskSource(RecordSource):
+    """
+    Records held on the cluster as a record source: every part is a future on a worker.
+
+    The correction's terms come back per record (``Q x Q``, summed in record order), the
+    generation's candidate rows merged on the workers (the driver receives ``k`` rows a
+    round, not ``k`` per record).
+    """
+
+    def __init__(self, fleet: 'Fleet', records: Sequence['FleetRecord'],
+                 warmups: Sequence[int] | None, method: str) -> None:
+        super().__init__([r.name for r in records], [r.samples for r in records])
+        self.fleet = fleet
+        self.method = method
+        self.client = fleet.client
+        self.fleet_records = list(records)
+        self.warm = [int(w) for w in warmups] if warmups is not None else [0] * len(records)
+
+    def prepare(self, model: LinearModel, window: int) -> None:
+        super().prepare(model, window)
+        check_warmups(self.names, self.lengths, self.warm)
+        # the warm-up outputs only serve the state fit: masked in the records the rows use
+        self.fit_f = [r.future for r in self.fleet_records]
+        self.rf = [self.client.submit(mask_warmup, f, w) if w else f
+                   for f, w in zip(self.fit_f, self.warm)]
+
+    def _on_cluster(self, current: LinearModel, disc) -> tuple[Any, Any, list]:
+        """Return the model and its discretisation as tasks, and the fitted initial states."""
+        c_ = self.client
+        mf, df = _put(c_, current), _put(c_, disc)
+        x0s = [c_.submit(_fit_x0, f, mf, df, w) if w else None
+               for f, w in zip(self.fit_f, self.warm)]
+        return mf, df, x0s
+
+    def terms(self, current: LinearModel, disc, info, c: np.ndarray,
+              stage: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Every record's share of a correction step, as the batch estimate's."""
+        c_ = self.client
+        mf, df, x0s = self._on_cluster(current, disc)
+        gain = None if info is None else info.L
+        settle = 0 if info is None else int(info.settle)
+        W = self.model.weights
+        futs = [c_.submit(record_terms, r, mf, df, gain, settle, self.window, W, x0)
+                for r, x0 in zip(self.rf, x0s)]
+        return sum_terms(c_.gather(futs), self.model.Q)
+
+    def rows(self, current: LinearModel, disc, info, c: np.ndarray, noise: np.ndarray,
+             settle: int, correcting: bool, stage: str | None = None) -> None:
+        c_ = self.client
+        mf, df, x0s = self._on_cluster(current, disc)
+        gain = None if info is None else info.L
+        offsets = self.offsets(current.m)
+        sens = [c_.submit(_sens, r, mf, df, gain, self.window, x0) for r, x0 in zip(self.rf, x0s)]
+        self.parts = [c_.submit(sens_part, r, s, noise, settle, int(off))
+                      for r, s, off in zip(self.rf, sens, offsets)]
+
+    def apply(self, fn: Callable, *args) -> list:
+        return self.client.gather([self.client.submit(fn, p, *args) for p in self.parts])
+
+    def update(self, fn: Callable, *args) -> None:
+        self.parts = [self.client.submit(fn, p, *args) for p in self.parts]
+
+    def lp_apply(self, fn: Callable, *args) -> list:
+        c_ = self.client
+        big = [_put(c_, a) if isinstance(a, np.ndarray) and a.size > 1000 else a for a in args]
+        futs = [c_.submit(on_block, p, fn, *big) for p in self.parts]
+        if fn in (RowBlock.easiest, RowBlock.violated):
+            # candidate rows: merged on the workers in a tree, keeping the k smallest,
+            # so the driver receives k rows, not k per record
+            k = int(args[-1])
+            while len(futs) > 1:
+                futs = [c_.submit(_merge, k, *futs[i:i + MERGE_FAN_IN])
+                        for i in range(0, len(futs), MERGE_FAN_IN)]
+        return c_.gather(futs)
+
+    def all_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        coef, b = super().all_rows()
+        self.fleet.log(f'LP ({self.method}) on the driver: {b.size} rows')
+        return coef, b
+
+    def row_label(self, outputs: Sequence[str]) -> Callable[[int], str]:
+        records, m, dt = self.fleet_records, len(outputs), self.model.dt
+        offsets = self.offsets(m)
+
+        def label(row: int) -> str:
+            k = int(np.searchsorted(offsets, row, side='right') - 1)
+            p, o = divmod(row - int(offsets[k]), m)
+            return (f'record {records[k].name!r} sample {p} (time '
+                    f'{records[k].start + p * dt:.6g} s), output {outputs[o]!r}')
+        return label
+
+    def infos(self) -> tuple[RecordInfo, ...]:
+        return tuple(RecordInfo(r.name, r.samples, r.start, r.end) for r in self.fleet_records)
 
 
 # ---------------------------------------------------------------------- driver
@@ -404,170 +448,36 @@ class Fleet:
         return recs, skipped
 
     # ------------------------------------------------------------------ estimate
-    def _apply(self, parts: list) -> Callable[..., list]:
-        def apply(fn: Callable, *args) -> list:
-            big = [_put(self.client, a) if isinstance(a, np.ndarray) and a.size > 1000 else a
-                   for a in args]
-            futs = [self.client.submit(_on_block, p, fn, *big) for p in parts]
-            if fn in (RowBlock.easiest, RowBlock.violated):
-                # candidate rows: merged on the workers in a tree, keeping the k smallest,
-                # so the driver receives k rows, not k per record
-                k = int(args[-1])
-                while len(futs) > 1:
-                    futs = [self.client.submit(_merge, k, *futs[i:i + MERGE_FAN_IN])
-                            for i in range(0, len(futs), MERGE_FAN_IN)]
-            return self.client.gather(futs)
-        return apply
-
     def estimate(self, model: LinearModel, records: Sequence[FleetRecord],
                  options: EstimateOptions | None = None, label: str = '',
                  warmups: Sequence[int] | None = None) -> Estimate:
         """
         Compute :func:`modelerr_ros.core.solver.estimate` on the cluster.
 
-        ``warmups`` (samples per record, ``--start-state estimate``): each record's initial
-        state is fitted on its worker to its first samples, which give no rows, and refitted
-        after every correction step, as the serial estimate does. With ``--lp full`` or
-        ``heuristic`` the rows are built on the workers but the one LP over all of them is
-        solved on the driver, which then holds every row (``generation``, the default, holds
-        only the active ones).
+        The estimate loop (:func:`modelerr_ros.core.solver.run_estimate`) with the records'
+        simulations, terms and rows on the workers. ``warmups`` (samples per record,
+        ``--start-state estimate``): each record's initial state is fitted on its worker to
+        its first samples, which give no rows, and refitted after every correction step, as
+        the serial estimate does. With ``--lp full`` or ``heuristic`` the rows are built on
+        the workers but the one LP over all of them is solved on the driver, which then holds
+        every row (``generation``, the default, holds only the active ones).
         """
         opts = options or EstimateOptions()
-        c_ = self.client
         tag = f'{label}: ' if label else ''
-        t_start = time.perf_counter()
-        timings: dict[str, float] = {}
-        if not records:
-            raise DataError('no records given: pass at least one data file')
-        model, window = checked_options(model, opts)
-        warm = [int(w) for w in warmups] if warmups is not None else [0] * len(records)
-        for r, w in zip(records, warm):
-            if w and r.samples <= w:
-                raise DataError(f'record {r.name!r} has {r.samples} samples, not more than its '
-                                f'warm-up of {w}')
-        # the warm-up outputs only serve the state fit: masked in the records the rows use
-        fit_f = [r.future for r in records]
-        rf = [c_.submit(_mask_warmup, f, w) if w else f for f, w in zip(fit_f, warm)]
-
-        def observer(current: LinearModel, disc):
-            return checked_observer(model, current, [r.samples for r in records],
-                                    lambda: current.observer_info(disc))
-
-        def simulate_all(current: LinearModel, disc, info) -> list:
-            mf, df = _put(c_, current), _put(c_, disc)
-            gain = None if info is None else info.L
-            x0s = [c_.submit(_fit_x0, f, mf, df, w) if w else None
-                   for f, w in zip(fit_f, warm)]
-            return [c_.submit(_sens, r, mf, df, gain, window, x0) for r, x0 in zip(rf, x0s)]
-
-        def terms_all(current: LinearModel, disc, info) -> list:
-            """Every record's share of a correction step, as the batch estimate's."""
-            mf, df = _put(c_, current), _put(c_, disc)
-            gain = None if info is None else info.L
-            settle = 0 if info is None else int(info.settle)
-            x0s = [c_.submit(_fit_x0, f, mf, df, w) if w else None
-                   for f, w in zip(fit_f, warm)]
-            return [c_.submit(record_terms, r, mf, df, gain, settle, window, W, x0)
-                    for r, x0 in zip(rf, x0s)]
-
-        W = model.weights
-        settings = model.correction
-        do_corr = settings.enabled if opts.correction is None else bool(opts.correction)
-        max_it = settings.iterations if opts.iterations is None else int(opts.iterations)
         t0 = time.perf_counter()
-        disc = model.discretize()
-        info = observer(model, disc)
-        corr = do_corr and max_it > 0
-        # with a correction only its least-squares terms until its last step (the batch's)
-        terms_f = terms_all(model, disc, info) if corr else None
-        sens = None if corr else simulate_all(model, disc, info)
-        timings['sensitivities'] = time.perf_counter() - t0
-        c = np.zeros(model.Q)
-        steps: list[float] = []
-        converged = False
-        current = model
-        t0 = time.perf_counter()
-        if corr:
-            for it in range(max_it):
-                A, rhs = sum_terms(c_.gather(terms_f), model.Q)
-                d = solve_normal(A, rhs, W, settings.g, c)
-                c = c + d
-                steps.append(float(np.max(np.abs(W * d))))
-                current = corrected_model(model, c)
-                disc = current.discretize()
-                info = observer(current, disc)
-                if steps[-1] <= settings.tol or it == max_it - 1:
-                    sens = simulate_all(current, disc, info)
-                else:
-                    terms_f = terms_all(current, disc, info)
-                self.log(f'{tag}correction iteration {it + 1}: step {steps[-1]:.3g} '
-                         f'({time.perf_counter() - t0:.1f} s)')
-                if self.on_event:
-                    self.on_event('correction', it + 1)
-                if steps[-1] <= settings.tol:
-                    converged = True
-                    break
-        timings['correction'] = time.perf_counter() - t0
-        noise = model.noise if info is None else info.allowance
-        settle = 0 if info is None else info.settle
-        m = model.m
-        offsets = np.cumsum([0] + [r.samples * m for r in records])
-        F = np.asarray(W, dtype=float)
-        ub = model.uppers * F
-        parts = [c_.submit(_part, r, s, noise, settle, F, ub, int(off), tuple(model.outputs),
-                           opts) for r, s, off in zip(rf, sens, offsets)]
-        t_lp = time.perf_counter()
+        rows = sum(r.samples for r in records) * model.m
 
-        def report(rnd: int, used: int) -> None:
-            self.log(f'{tag}LP round {rnd}: {used} rows in the LP of {int(offsets[-1])} '
-                     f'({time.perf_counter() - t_lp:.1f} s)')
+        def on_round(stage: str, number: int, value: float) -> None:
+            took = time.perf_counter() - t0
+            if stage == 'correction':
+                self.log(f'{tag}correction iteration {number}: step {value:.3g} ({took:.1f} s)')
+            else:
+                self.log(f'{tag}LP round {number}: {int(value)} rows in the LP of {rows} '
+                         f'({took:.1f} s)')
             if self.on_event:
-                self.on_event('lp', rnd)
-        if opts.lp_method == 'generation':
-            res = generate(self._apply(parts), F, ub, report=report)
-        else:
-            res = self._one_lp(model, records, parts, opts.lp_method)
-        timings['lp'] = res.seconds
-        t = res.tolerances
-        cov = c_.gather([c_.submit(_coverage, p, t, m) for p in parts])
-        outliers = [o for part in c_.gather([c_.submit(_outliers_of, p) for p in parts])
-                    for o in part]
-        coverage = Coverage(*(int(sum(v[i] for v in cov)) for i in range(4)))
-        lp = LPSummary(status=res.status, objective=res.objective, rows=res.rows,
-                       rows_positive=res.rows_positive, rows_used=res.rows_used,
-                       rows_active=res.rows_active, iterations=res.iterations,
-                       seconds=res.seconds, method=res.method, bump=res.bump)
-        timings['total'] = time.perf_counter() - t_start
-        return Estimate(
-            model=current, parameters=_parameters(model, c, t), lp=lp, coverage=coverage,
-            correction=CorrectionInfo(enabled=do_corr, g=settings.g, iterations=len(steps),
-                                      converged=converged, steps=tuple(steps)),
-            noise=np.array(noise), margin=1.0, window=window,
-            records=tuple(RecordInfo(r.name, r.samples, r.start, r.end) for r in records),
-            outliers=tuple(outliers), timings=timings, observer=info)
-
-    def _one_lp(self, model: LinearModel, records: Sequence[FleetRecord], parts: list,
-                method: str):
-        """Solve ``--lp full / heuristic`` on the driver over every record's rows."""
-        m = model.m
-        rows = self.client.gather([self.client.submit(_lp_rows, p) for p in parts])
-        coef = np.concatenate([r[0] for r in rows])
-        b = np.concatenate([r[1] for r in rows])
-        del rows
-        starts = np.cumsum([0] + [r.samples for r in records])
-        groups = np.concatenate([
-            (start + np.arange(r.samples) // HEURISTIC_MERGE)[:, None] * m
-            + np.arange(m)[None, :] for start, r in zip(starts, records)]).reshape(-1)
-        offsets = np.cumsum([0] + [r.samples * m for r in records])
-
-        def label(row: int) -> str:
-            k = int(np.searchsorted(offsets, row, side='right') - 1)
-            p, o = divmod(row - int(offsets[k]), m)
-            return (f'record {records[k].name!r} sample {p} (time '
-                    f'{records[k].start + p * model.dt:.6g} s), output {model.outputs[o]!r}')
-        self.log(f'LP ({method}) on the driver: {b.size} rows')
-        return solve_tolerances(coef, b, model.weights, model.uppers, method=method,
-                                row_label=label, groups=groups, blocks=offsets)
+                self.on_event('correction' if stage == 'correction' else 'lp', number)
+        source = _DaskSource(self, records, warmups, opts.lp_method)
+        return run_estimate(model, source, opts, on_round=on_round)
 
     # ------------------------------------------------------------------ validation
     def margins(self, est: Estimate, records: Sequence[FleetRecord], k: int) -> list[float]:

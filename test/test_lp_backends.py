@@ -27,7 +27,6 @@ from modelerr_ros.core import lp
 from modelerr_ros.core.errors import InfeasibleError, SolverError
 from modelerr_ros.core.lp import _smallest, RowBlock, solve_tolerances
 from modelerr_ros.core.solver import _rows, estimate, EstimateOptions
-from modelerr_ros.core.stream import _Rows
 from modelerr_ros.examples import f16
 import numpy as np
 import pytest
@@ -298,12 +297,12 @@ def test_check_counts_the_unmeetable_rows(upper):
 
 
 def test_stream_rows_keep_their_warm_start_and_held_rows():
-    """The streaming solver's RowBlock subclass on the same rows: the same answer."""
+    """Rows that start from given rows (the streaming solver's): the same answer."""
     coef, b, cost, _ = _random(2000, 7, 41)
     ub = np.full(7, np.inf)
     plain = lp.generate(lambda fn, *a: [fn(RowBlock(coef, b, cost, ub, 0, str), *a)],
                         cost, ub)
-    src = _Rows(coef, b, cost, ub, 0, str, np.array([3, 5, 8, 13]))
+    src = RowBlock(coef, b, cost, ub, 0, str, start=np.array([3, 5, 8, 13]))
     res = lp.generate(lambda fn, *a: [getattr(src, fn.__name__)(*a)
                                       if getattr(RowBlock, fn.__name__, None) is fn
                                       else fn(src, *a)], cost, ub)

@@ -437,10 +437,14 @@ def _check_inputs(coef: np.ndarray, b: np.ndarray, F: np.ndarray, G: np.ndarray,
     rows = np.flatnonzero((~np.isfinite(coef) | (coef < 0)).any(axis=1) & (b > 0))
     if rows.size:
         i = int(rows[0])
-        where = row_label(i) if row_label else f'row {i}'
-        raise DataError(f'the LP coefficients at {where} are {coef[i].tolist()}: every '
-                        'coefficient must be finite and >= 0 (non-finite sensitivities come '
-                        'from an unstable or diverging model, or non-finite data)')
+        raise DataError(_bad_coefficients(row_label(i) if row_label else f'row {i}', coef[i]))
+
+
+def _bad_coefficients(where: str, row: np.ndarray) -> str:
+    """Say that the coefficients ``row`` at ``where`` cannot go into the LP, and why."""
+    return (f'the LP coefficients at {where} are {row.tolist()}: every coefficient must be '
+            'finite and >= 0 (non-finite sensitivities come from an unstable or diverging '
+            'model, or non-finite data)')
 
 
 def _infeasible(where: str, residual: float, count: int, all_zero: bool) -> str:
@@ -472,11 +476,17 @@ class RowBlock:
         Global index of the block's first row.
     label : callable
         Local row index -> description for error messages.
+    start : ndarray, optional
+        Local indices of rows to start the generation from (e.g. the rows a previous solve on
+        the same record held, which differ little): they make the first set, before any
+        search for the easiest rows. The result does not depend on them (the generation is
+        exact from any starting set). After a solve, :attr:`held` is the last set the LP
+        held (global ids, of every source).
 
     """
 
     def __init__(self, coef: np.ndarray, b: np.ndarray, cost: np.ndarray, ub: np.ndarray,
-                 offset: int, label: Callable[[int], str]):
+                 offset: int, label: Callable[[int], str], start: np.ndarray | None = None):
         coef = np.asarray(coef, dtype=float)
         b = np.asarray(b, dtype=float)
         self.rows = int(b.size)
@@ -492,6 +502,15 @@ class RowBlock:
         self.ub = ub
         self._at: tuple[np.ndarray, np.ndarray] | None = None   # (tau, a @ tau) last asked
         self._hard: np.ndarray | None = None                    # sum a per row, once
+        self.warm: np.ndarray | None = None     # positions in ``pos`` of the start rows
+        if start is not None and np.size(start):
+            w = np.unique(np.asarray(start, dtype=np.int64))
+            idx = np.searchsorted(self.pos, w)
+            ok = idx < self.pos.size
+            idx = idx[ok]
+            idx = idx[self.pos[idx] == w[ok]]      # rows that still need a tolerance
+            self.warm = idx if idx.size else None
+        self.held: np.ndarray | None = None
 
     @property
     def a(self) -> np.ndarray:
@@ -560,11 +579,33 @@ class RowBlock:
         return (int(self.pos.size), int(bad.size), self.label(int(self.pos[i])),
                 float(self.b[i]), bool(np.all(self._scaled(bad[:1]) == 0)))
 
+    def check_finite(self) -> None:
+        """
+        Refuse a row with ``b > 0`` and a non-finite or negative coefficient, naming it.
+
+        As :func:`solve_tolerances` refuses its input; from the hardness (needed by the
+        generation anyway), so only rows whose hardness is not finite are looked at.
+        """
+        odd = np.flatnonzero(~np.isfinite(self._hardness()))
+        if odd.size:
+            rows = self._src[self.pos[odd]]
+            bad = odd[(~np.isfinite(rows) | (rows < 0)).any(axis=1)]
+            if bad.size:
+                i = int(self.pos[bad[0]])
+                raise DataError(_bad_coefficients(self.label(i), self._src[i]))
+
     def _ids(self, sel: np.ndarray) -> np.ndarray:
         return self.offset + self.pos[sel]
 
     def easiest(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Its ``k`` rows of smallest hardness ``sum a`` (global ids, keys, scaled rows)."""
+        """
+        Its ``k`` rows of smallest hardness ``sum a`` (global ids, keys, scaled rows).
+
+        With start rows: those, in id order, with keys below any hardness.
+        """
+        if self.warm is not None:
+            sel = self.warm
+            return self._ids(sel), np.full(sel.size, -1.0), self._scaled(sel)
         hard = self._hardness()
         self._hard = None       # asked once per solve
         # ties go by global id, which orders as the local position ``pos``
@@ -574,6 +615,7 @@ class RowBlock:
     def violated(self, tau: np.ndarray, in_set: np.ndarray, k: int
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Its ``k`` most violated rows not in ``in_set`` (global ids, lhs, scaled rows)."""
+        self.held = in_set
         lhs = self._lhs(tau)
         cand = np.flatnonzero(lhs < 1.0 - 1e-9)
         if cand.size and len(in_set):

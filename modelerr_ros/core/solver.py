@@ -15,25 +15,28 @@
 """
 The estimation pipeline: correction, re-simulation, rows, outliers, LP, coverage.
 
-One function, :func:`estimate`, serves the CLI, the streaming estimator and the nodes.
+One loop, :func:`run_estimate`, over a record source (:class:`RecordSource`): records in
+memory (:func:`estimate`, the command line), the estimator node's stored samples
+(:mod:`modelerr_ros.core.stream`) and Dask futures (:mod:`modelerr_ros.fleet`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 import math
 import time
 from typing import Any, Callable, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
-from .correction import correction_step, normal_terms, solve_normal, sum_terms
+from .correction import normal_terms, solve_normal, sum_terms
 from .errors import DataError, EstimateError, InfeasibleError, ModelError
 from .estimate import (
     CorrectionInfo, Coverage, Estimate, LPSummary, Outlier, ParameterEstimate, RecordInfo,
 )
 from .initial import estimate_x0
-from .lp import METHODS, solve_tolerances
+from .lp import generate, METHODS, RowBlock, solve_tolerances
 from .model import check_stable, first_bad_value, LinearModel, MAX_ABS
 from .records import Record
 from .sensitivity import least_squares_terms, Sensitivities, sensitivities
@@ -106,23 +109,6 @@ def _residual(rec: Record, sens: Sensitivities, settle: int = 0) -> np.ndarray:
     if settle:
         e[:settle] = np.nan
     return e
-
-
-def _rows(sens: Sequence[Sensitivities], records: Sequence[Record], noise: np.ndarray,
-          settle: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    Q = sens[0].coef.shape[2]
-    if len(sens) == 1:
-        coef = sens[0].coef.reshape(-1, Q)      # one record: its rows as they are (no copy)
-        e = _residual(records[0], sens[0], settle)
-    else:
-        coef = np.concatenate([s.coef.reshape(-1, Q) for s in sens])
-        e = np.concatenate([_residual(r, s, settle) for r, s in zip(records, sens)])
-    # a missing output (NaN, e.g. a sensor message that did not arrive) gives no row: b = 0
-    b = np.abs(e)
-    b -= np.asarray(noise, dtype=float)[None, :]
-    np.maximum(b, 0.0, out=b)
-    b[np.isnan(e)] = 0.0
-    return coef, b.reshape(-1), e.reshape(-1)
 
 
 def _masked(sens: Sequence[Sensitivities], records: Sequence[Record], settle: int = 0
@@ -207,18 +193,22 @@ def _parameters(model: LinearModel, correction: np.ndarray, tolerances: np.ndarr
                  for q, e in enumerate(model.uncertain))
 
 
-def _allowance_hint(coef: np.ndarray, b: np.ndarray, noise: np.ndarray,
+def _dead_need(part: 'RecordPart', m: int) -> np.ndarray:
+    """Per output, the largest ``b`` of the part's rows that no entry affects (NaN: none)."""
+    b = part.lp_b
+    dead = ((b > 0) & ~np.any(part.coef > 0, axis=1)).reshape(-1, m)
+    blk = b.reshape(-1, m)
+    return np.array([blk[dead[:, o], o].max() if dead[:, o].any() else np.nan
+                     for o in range(m)])
+
+
+def _allowance_hint(needs: Sequence[np.ndarray], noise: np.ndarray,
                     outputs: Sequence[str]) -> str:
     """Say which noise allowance would cover the rows that no entry can explain."""
-    m = len(outputs)
-    dead = (b > 0) & ~np.any(coef > 0, axis=1)
-    if not dead.any():
+    worst = np.fmax.reduce(np.array(needs), axis=0) if len(needs) else np.array([])
+    need = {outputs[o]: float(noise[o] + v) for o, v in enumerate(worst) if np.isfinite(v)}
+    if not need:
         return ''
-    need = {}
-    for o in range(m):
-        rows = dead[o::m]
-        if rows.any():
-            need[outputs[o]] = float(noise[o] + b[o::m][rows].max())
 
     def up3(v: float) -> str:
         """Round ``v`` up to 3 significant digits (the printed value must suffice)."""
@@ -316,88 +306,306 @@ def record_terms(rec: Record, current: LinearModel, disc, gain: np.ndarray | Non
     return normal_terms(S[0], e[0], W, ow)
 
 
-class _Runs:
-    """
-    The records of one estimate and how each is simulated (initial state, warm-up).
+def check_warmups(names: Sequence[str], lengths: Sequence[int], warmups: Sequence[int]) -> None:
+    """Every record with a warm-up must be longer than it (the warm-up gives no rows)."""
+    for name, n, w in zip(names, lengths, warmups):
+        if w and n <= w:
+            raise DataError(f'record {name!r} has {n} samples, not more than its '
+                            f'warm-up of {w}')
 
-    ``records`` are the records that give rows (warm-up outputs masked); ``fit_records`` keep
-    the warm-up outputs, which only serve the initial-state fit.
+
+def mask_warmup(rec: Record, w: int) -> Record:
+    """Return ``rec`` with its first ``w`` outputs masked (they only serve the state fit)."""
+    if not w:
+        return rec
+    return replace(rec, y=np.concatenate([np.full((w, rec.y.shape[1]), np.nan), rec.y[w:]]))
+
+
+# ---------------------------------------------------------------------- a record's rows
+@dataclass(frozen=True)
+class RecordPart:
+    """
+    One record's LP rows under the final corrected model, where its source keeps them.
+
+    Attributes
+    ----------
+    record : Record
+        The record as its rows see it (warm-up outputs masked).
+    coef : ndarray (N m, Q)
+        Interval coefficients, one row per sample and output.
+    b : ndarray (N m,)
+        Required half-widths ``max(|e| - nu, 0)`` (0: no row; disturbed samples too).
+    e : ndarray (N m,)
+        Residuals ``y - y_n`` (NaN: missing output, warm-up or settling).
+    offset : int
+        Global index of the record's first row.
+    lp_b : ndarray (N m,) or None
+        ``b`` with rejected outliers zeroed (None: ``b``).
+    outliers : tuple of Outlier
+        The rows the ratio test rejected.
+    kept : int
+        Samples past the settling that are not disturbed (the disturbance model).
+    start : ndarray or None
+        Local rows to start the constraint generation from (the previous solve's).
+    block : RowBlock or None
+        The rows for :func:`modelerr_ros.core.lp.generate` (made before the LP).
+
     """
 
-    def __init__(self, model: LinearModel, records: Sequence[Record], window: int,
-                 x0s: Sequence[np.ndarray | None] | None, warmups: Sequence[int] | None,
-                 progress: Progress | None) -> None:
-        self.model = model          # the model after options.variation (uncorrected)
-        self.window = window
+    record: Record
+    coef: np.ndarray
+    b: np.ndarray
+    e: np.ndarray
+    offset: int
+    lp_b: np.ndarray | None = None
+    outliers: tuple = ()
+    kept: int = 0
+    start: np.ndarray | None = None
+    block: RowBlock | None = None
+
+    def __post_init__(self) -> None:
+        if self.lp_b is None:
+            object.__setattr__(self, 'lp_b', self.b)
+
+
+def rows_part(rec: Record, coef: np.ndarray, e: np.ndarray, noise: np.ndarray, offset: int,
+              start: np.ndarray | None = None) -> RecordPart:
+    """Return the part of coefficients ``coef`` and residuals ``e`` (N, m): ``b`` per row."""
+    # a missing output (NaN, e.g. a sensor message that did not arrive) gives no row: b = 0
+    b = np.abs(e)
+    b -= np.asarray(noise, dtype=float)[None, :]
+    np.maximum(b, 0.0, out=b)
+    b[np.isnan(e)] = 0.0
+    return RecordPart(rec, coef, b.reshape(-1), e.reshape(-1), int(offset), start=start)
+
+
+def sens_part(rec: Record, sens: Sensitivities, noise: np.ndarray, settle: int, offset: int,
+              start: np.ndarray | None = None) -> RecordPart:
+    """Return the rows of ``rec`` from its sensitivities (the first ``settle`` give none)."""
+    coef = sens.coef.reshape(-1, sens.coef.shape[2])    # its rows as they are (no copy)
+    return rows_part(rec, coef, _residual(rec, sens, settle), noise, offset, start)
+
+
+def _rows(sens: Sequence[Sensitivities], records: Sequence[Record], noise: np.ndarray,
+          settle: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the rows of several records stacked: ``coef``, ``b``, ``e`` (tests, benchmarks)."""
+    parts = [sens_part(r, s, noise, settle, 0) for r, s in zip(records, sens)]
+    return tuple(np.concatenate([getattr(p, k) for p in parts]) for k in ('coef', 'b', 'e'))
+
+
+def _part_residuals(part: RecordPart, m: int) -> np.ndarray:
+    return part.e.reshape(-1, m)
+
+
+def _drop_disturbed(part: RecordPart, dm, settle: int, m: int) -> RecordPart:
+    """Return ``part`` without the rows of its disturbed samples (``b`` 0 there)."""
+    dist = dm.assess(part.e.reshape(-1, m), settle)[1]
+    b = part.b.copy()
+    b.reshape(-1, m)[dist] = 0.0
+    return replace(part, b=b, lp_b=b, kept=int((~dist[settle:]).sum()))
+
+
+def _part_kept(part: RecordPart) -> int:
+    return part.kept
+
+
+def _reject_outliers(part: RecordPart, scale: np.ndarray, outputs: tuple[str, ...],
+                     factor: float, half: int) -> RecordPart:
+    reject, found = _outliers(part.coef, part.b, scale, [part.record], outputs, factor, half)
+    return replace(part, lp_b=np.where(reject, 0.0, part.b), outliers=tuple(found))
+
+
+def _part_outliers(part: RecordPart) -> tuple:
+    return part.outliers
+
+
+def _part_block(part: RecordPart, cost: np.ndarray, ub: np.ndarray, outputs: tuple[str, ...]
+                ) -> RecordPart:
+    label = _row_labeler([part.record], outputs)
+    block = RowBlock(part.coef, part.lp_b, cost, ub, part.offset, label, start=part.start)
+    block.check_finite()
+    return replace(part, block=block)
+
+
+def on_block(part: RecordPart, fn: Callable, *args):
+    """Call ``fn(part.block, *args)`` (the generation's row passes on a part)."""
+    return fn(part.block, *args)
+
+
+def _part_rows(part: RecordPart) -> tuple[np.ndarray, np.ndarray]:
+    return part.coef, part.lp_b
+
+
+def _part_coverage(part: RecordPart, t: np.ndarray, m: int) -> tuple[int, int, int, int]:
+    """Count samples, rows, samples outside and rows outside the intervals of ``t``."""
+    rows_out = part.b > (part.coef @ t) * (1.0 + COVERAGE_RTOL)
+    return (part.record.N, int(part.b.size), int(rows_out.reshape(-1, m).any(axis=1).sum()),
+            int(rows_out.sum()))
+
+
+# ---------------------------------------------------------------------- record sources
+class RecordSource:
+    """
+    The records of an estimate, as the estimate loop (:func:`run_estimate`) sees them.
+
+    Given a model, a source yields the records' summed least-squares terms (:meth:`terms`)
+    and their LP rows (:meth:`rows`: one :class:`RecordPart` per record, kept where the
+    source keeps them); the loop then maps functions over the parts (:meth:`apply`,
+    :meth:`update`, :meth:`lp_apply`), as :func:`modelerr_ros.core.lp.generate` does over
+    row blocks. The loop does not know where the records are: in memory
+    (:class:`MemorySource`, ``modelerr estimate``), stored samples with warm-start state
+    (:class:`modelerr_ros.core.stream.SampleSource`, the estimator node) or Dask futures
+    (``modelerr_ros.fleet``).
+
+    Attributes
+    ----------
+    names : list of str
+    lengths : list of int
+        Samples per record.
+    parts : list
+        The parts of the last :meth:`rows` (or futures of them).
+    lp_batch : int or None
+        Rows per constraint-generation round (None: :func:`~modelerr_ros.core.lp.generate`'s).
+
+    """
+
+    lp_batch: int | None = None
+
+    def __init__(self, names: Sequence[str], lengths: Sequence[int]) -> None:
+        self.names = list(names)
+        self.lengths = [int(n) for n in lengths]
+        self.parts: list = []
+        self.model: LinearModel | None = None
+        self.window = 0
+
+    def check(self, model: LinearModel) -> None:
+        """Refuse records the model cannot take (none at all, wrong sizes)."""
+        if not self.names:
+            raise DataError('no records given: pass at least one data file')
+
+    def prepare(self, model: LinearModel, window: int) -> None:
+        """Take the nominal model (after ``variation``) and the rapid window."""
+        self.model, self.window = model, int(window)
+
+    def offsets(self, m: int) -> np.ndarray:
+        """Return the global row index of every record's first row, and the total."""
+        return np.cumsum([0] + [n * m for n in self.lengths])
+
+    def observer_info(self, current: LinearModel, disc, c: np.ndarray):
+        """Return the predictor of ``current`` (None: open loop), unchecked."""
+        return current.observer_info(disc)
+
+    def refit(self, current: LinearModel, disc) -> None:
+        """Fit the initial states of the records with a warm-up under ``current``."""
+
+    def terms(self, current: LinearModel, disc, info, c: np.ndarray,
+              stage: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Return the correction's normal terms summed over the records, in record order."""
+        raise NotImplementedError
+
+    def rows(self, current: LinearModel, disc, info, c: np.ndarray, noise: np.ndarray,
+             settle: int, correcting: bool, stage: str | None = None) -> None:
+        """Make every record's :class:`RecordPart` under ``current`` (in :attr:`parts`)."""
+        raise NotImplementedError
+
+    def apply(self, fn: Callable, *args) -> list:
+        """Return ``[fn(part, *args) for part in parts]``, run where the parts are."""
+        return [fn(p, *args) for p in self.parts]
+
+    def update(self, fn: Callable, *args) -> None:
+        """Replace every part by ``fn(part, *args)``."""
+        self.parts = [fn(p, *args) for p in self.parts]
+
+    def lp_apply(self, fn: Callable, *args) -> list:
+        """``apply`` of :func:`modelerr_ros.core.lp.generate`: ``fn`` on every part's block."""
+        return [fn(p.block, *args) for p in self.parts]
+
+    def all_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return every record's rows stacked (``coef``, ``b``): the one-LP methods."""
+        rows = self.apply(_part_rows)
+        if len(rows) == 1:
+            return rows[0]
+        return (np.concatenate([r[0] for r in rows]), np.concatenate([r[1] for r in rows]))
+
+    def row_label(self, outputs: Sequence[str]) -> Callable[[int], str]:
+        """Return global row index -> record, sample, time and output."""
+        raise NotImplementedError
+
+    def infos(self) -> tuple[RecordInfo, ...]:
+        """Return the records' names, lengths and first and last times."""
+        raise NotImplementedError
+
+
+class MemorySource(RecordSource):
+    """
+    Records in memory, each simulated from its own initial state (the command line).
+
+    ``x0s`` and ``warmups`` as for :func:`estimate`; ``progress`` reports each record
+    simulated. ``records`` (after :meth:`prepare`) are the records that give rows
+    (warm-up outputs masked); ``fit_records`` keep the warm-up outputs for the state fit.
+    """
+
+    def __init__(self, records: Sequence[Record], x0s: Sequence[np.ndarray | None] | None = None,
+                 warmups: Sequence[int] | None = None, progress: Progress | None = None
+                 ) -> None:
+        super().__init__([r.name for r in records], [r.N for r in records])
+        self.fit_records = list(records)
+        self.records = self.fit_records
         self.progress = progress
         self.x0s = list(x0s) if x0s is not None else [None] * len(records)
         self.warm = [int(w) for w in warmups] if warmups is not None else [0] * len(records)
-        self.fit_records = list(records)
-        for r, w in zip(self.fit_records, self.warm):
-            if w and r.N <= w:
-                raise DataError(f'record {r.name!r} has {r.N} samples, not more than its '
-                                f'warm-up of {w}')
-        self.records = [r if not w else replace(r, y=np.concatenate(
-            [np.full((w, r.y.shape[1]), np.nan), r.y[w:]]))
-            for r, w in zip(self.fit_records, self.warm)]
+
+    def check(self, model: LinearModel) -> None:
+        check_records(model, self.fit_records)
+
+    def prepare(self, model: LinearModel, window: int) -> None:
+        super().prepare(model, window)
+        check_warmups(self.names, self.lengths, self.warm)
+        self.records = [mask_warmup(r, w) for r, w in zip(self.fit_records, self.warm)]
 
     def refit(self, current: LinearModel, disc) -> None:
-        """Fit the warm-up records' initial states under ``current``."""
         for i, (r, w) in enumerate(zip(self.fit_records, self.warm)):
             if w:
                 self.x0s[i] = estimate_x0(current, r.u[:w], r.y[:w], disc=disc)
 
-    def observer(self, current: LinearModel, disc):
-        """Return the predictor of ``current`` (None: open loop), with the estimate's errors."""
-        return checked_observer(self.model, current, [r.N for r in self.records],
-                                lambda: current.observer_info(disc))
+    def _done(self, stage: str | None, k: int) -> None:
+        if stage is not None and self.progress is not None:
+            self.progress(stage, k + 1, len(self.records))
 
-    def terms(self, current: LinearModel, disc, info, W: np.ndarray,
-              stage: str | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
-        """
-        Every record's least-squares terms under ``current`` (:func:`record_terms`).
-
-        ``W``: the nominal model's weights. ``stage``: report each record done under this
-        name.
-        """
+    def terms(self, current: LinearModel, disc, info, c: np.ndarray,
+              stage: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Sum every record's terms, :func:`record_terms`, in record order."""
         gain = None if info is None else info.L
         settle = 0 if info is None else int(info.settle)
         out = []
         for k, (r, x0) in enumerate(zip(self.records, self.x0s)):
-            out.append(record_terms(r, current, disc, gain, settle, self.window, W, x0))
-            if stage is not None and self.progress is not None:
-                self.progress(stage, k + 1, len(self.records))
-        return out
+            out.append(record_terms(r, current, disc, gain, settle, self.window,
+                                    self.model.weights, x0))
+            self._done(stage, k)
+        return sum_terms(out, self.model.Q)
 
-    def simulate(self, current: LinearModel, disc, info, rapid: bool = True,
-                 stage: str | None = None) -> list[Sensitivities]:
+    def rows(self, current: LinearModel, disc, info, c: np.ndarray, noise: np.ndarray,
+             settle: int, correcting: bool, stage: str | None = None) -> None:
         """
-        Sensitivities of every record under ``current``.
+        Simulate every record under ``current`` and keep its rows, not its sensitivities.
 
         Warm-up outputs (masked in ``records``) correct no predictor, as in ``monitor
-        --start-state estimate`` and the RMI node. ``rapid=False``: the correction uses only
-        ``S``, so its intermediate re-simulations skip the rapid windows (the LP's
-        coefficients come from the last one). ``stage``: report each record done under this
-        name.
+        --start-state estimate`` and the RMI node.
         """
-        kw = {} if rapid else {'rapid': False}
-        if info is not None:
-            kw.update(gain=info.L)
-        out = []
+        self.parts = []
+        offsets = self.offsets(current.m)
         for k, (r, x0) in enumerate(zip(self.records, self.x0s)):
-            if info is not None:
-                kw['y'] = r.y
-            out.append(sensitivities(current, r.u, x0, self.window, disc, **kw))
-            if stage is not None and self.progress is not None:
-                self.progress(stage, k + 1, len(self.records))
-        return out
+            kw = {} if info is None else {'y': r.y, 'gain': info.L}
+            sens = sensitivities(current, r.u, x0, self.window, disc, **kw)
+            self.parts.append(sens_part(r, sens, noise, settle, offsets[k]))
+            self._done(stage, k)
 
+    def row_label(self, outputs: Sequence[str]) -> Callable[[int], str]:
+        return _row_labeler(self.records, outputs)
 
-def _prepared(model: LinearModel, records: Sequence[Record], opts: EstimateOptions
-              ) -> tuple[LinearModel, int]:
-    """Check the inputs; return the model with ``opts.variation`` and the rapid window."""
-    check_records(model, records)
-    return checked_options(model, opts)
+    def infos(self) -> tuple[RecordInfo, ...]:
+        return tuple(RecordInfo(r.name, r.N, float(r.time[0]), float(r.time[-1]))
+                     for r in self.records)
 
 
 def checked_options(model: LinearModel, opts: EstimateOptions) -> tuple[LinearModel, int]:
@@ -415,72 +623,223 @@ def checked_options(model: LinearModel, opts: EstimateOptions) -> tuple[LinearMo
     return model, window
 
 
-def _correct(model: LinearModel, runs: _Runs, sens: list[Sensitivities], info,
-             max_it: int, progress: Progress | None,
-             terms: list[tuple[np.ndarray, np.ndarray]] | None = None):
-    """
-    Iterate the constant correction (paper Eqs. 23-24) from the sensitivities ``sens``.
-
-    ``terms``: the records' least-squares terms instead (:meth:`_Runs.terms`, ``sens``
-    empty). Every re-simulation but the last gives only terms (:func:`record_terms`); the
-    last one (converged, or the iteration limit) replaces ``sens`` in place (the old rows are
-    released before the new ones are built: peak memory). Returns the correction, its steps
-    (largest relative change), whether it converged, the corrected model and its predictor.
-    """
-    settings = model.correction
-    W = model.weights
-    c = np.zeros(model.Q)
-    steps: list[float] = []
-    current = model
-    if progress is not None:
-        progress('correction', 0, max_it)
-    for it in range(max_it):
-        if terms is None:
-            S_list, e_list = _masked(sens, runs.records, 0 if info is None else info.settle)
-            d = correction_step(S_list, e_list, W, settings.g, c, settings.output_weights)
-            del S_list, e_list
-        else:
-            d = solve_normal(*sum_terms(terms, model.Q), W, settings.g, c)
-        sens.clear()
-        terms = None
-        c = c + d
-        steps.append(float(np.max(np.abs(W * d))))
-        current = corrected_model(model, c)
-        disc = current.discretize()
-        info = runs.observer(current, disc)
-        runs.refit(current, disc)
-        done = steps[-1] <= settings.tol
-        final = done or it == max_it - 1
-        if final:
-            sens.extend(runs.simulate(current, disc, info))
-        else:
-            terms = runs.terms(current, disc, info, W)
-        if progress is not None:
-            progress('correction', it + 1, max_it)
-        if done:
-            return c, steps, True, current, info
-    return c, steps, False, current, info
-
-
-def _merge_groups(records: Sequence[Record], m: int) -> np.ndarray:
+def _merge_groups(lengths: Sequence[int], m: int) -> np.ndarray:
     """Heuristic merge key of every row: (record, block of HEURISTIC_MERGE samples, output)."""
-    starts = np.cumsum([0] + [r.N for r in records])  # no block spans two records
+    starts = np.cumsum([0] + list(lengths))  # no block spans two records
     return np.concatenate([
-        (start + np.arange(r.N) // HEURISTIC_MERGE)[:, None] * m + np.arange(m)[None, :]
-        for start, r in zip(starts, records)]).reshape(-1)
+        (start + np.arange(n) // HEURISTIC_MERGE)[:, None] * m + np.arange(m)[None, :]
+        for start, n in zip(starts, lengths)]).reshape(-1)
 
 
-def _coverage(coef: np.ndarray, b: np.ndarray, t: np.ndarray, records: Sequence[Record],
-              m: int) -> Coverage:
-    """Training rows and samples outside the intervals of the tolerances ``t``."""
-    rows_out = b > (coef @ t) * (1.0 + COVERAGE_RTOL)
-    per_sample = rows_out.reshape(-1, m).any(axis=1)
-    return Coverage(samples=int(sum(r.N for r in records)), rows=int(b.size),
-                    outside=int(per_sample.sum()), rows_outside=int(rows_out.sum()))
+# ---------------------------------------------------------------------- the estimate loop
+@dataclass
+class _Fit:
+    """Where the correction iterations stand: the correction and what follows from it."""
+
+    c: np.ndarray
+    current: LinearModel
+    info: Any = None
+    steps: list = field(default_factory=list)
+    converged: bool = False
+
+
+class _Loop:
+    """One estimate over a record source: the steps of :func:`run_estimate`."""
+
+    def __init__(self, model: LinearModel, source: RecordSource, opts: EstimateOptions,
+                 progress: Progress | None, on_round: Callable[[str, int, float], None] | None
+                 ) -> None:
+        self.model, self.source, self.opts = model, source, opts
+        self.progress, self.on_round = progress, on_round
+        settings = model.correction
+        self.do_corr = settings.enabled if opts.correction is None else bool(opts.correction)
+        self.max_it = settings.iterations if opts.iterations is None else int(opts.iterations)
+        self.timings: dict[str, float] = {}
+
+    def _tell(self, stage: str, done: int, total: int, value: float) -> None:
+        if self.progress is not None:
+            self.progress(stage, done, total)
+        if self.on_round is not None:
+            self.on_round(stage, done, value)
+
+    def _move(self, fit: _Fit, c: np.ndarray):
+        """Go to the correction ``c``: the corrected model, its predictor, the refit states."""
+        model, src = self.model, self.source
+        fit.c = c
+        fit.current = model if c is None or not np.any(c) else corrected_model(model, c)
+        disc = fit.current.discretize()
+        fit.info = checked_observer(model, fit.current, src.lengths,
+                                    lambda: src.observer_info(fit.current, disc, fit.c))
+        src.refit(fit.current, disc)
+        return disc
+
+    def _rows(self, fit: _Fit, disc, stage: str | None = None) -> None:
+        info = fit.info
+        noise = np.asarray(self.model.noise if info is None else info.allowance, dtype=float)
+        self.source.rows(fit.current, disc, info, fit.c, noise,
+                         0 if info is None else int(info.settle), self.do_corr, stage)
+
+    def correct(self, start: npt.ArrayLike | None) -> _Fit:
+        """
+        Iterate the constant correction (paper Eqs. 23-24) from ``start`` (default zero).
+
+        Every re-simulation but the last gives only the least-squares terms; the last one
+        (converged, or the iteration limit) gives the LP rows.
+        """
+        model, settings, W = self.model, self.model.correction, self.model.weights
+        t0 = time.perf_counter()
+        c = np.zeros(model.Q) if start is None or not self.do_corr else np.array(
+            start, dtype=float)
+        fit = _Fit(c, model)
+        disc = self._move(fit, c)
+        if not (self.do_corr and self.max_it > 0):
+            self._rows(fit, disc, 'sensitivities')
+            self.timings['sensitivities'] = time.perf_counter() - t0
+            if self.do_corr and self.progress is not None:
+                self.progress('correction', 0, self.max_it)
+            self.timings['correction'] = 0.0
+            return fit
+        # only the correction's least-squares terms: the rows come after its last step
+        A, r = self.source.terms(fit.current, disc, fit.info, fit.c, 'sensitivities')
+        self.timings['sensitivities'] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if self.progress is not None:
+            self.progress('correction', 0, self.max_it)
+        for it in range(self.max_it):
+            d = solve_normal(A, r, W, settings.g, fit.c)
+            fit.steps.append(float(np.max(np.abs(W * d))))
+            disc = self._move(fit, fit.c + d)
+            done = fit.steps[-1] <= settings.tol
+            if done or it == self.max_it - 1:
+                self._rows(fit, disc)
+            else:
+                A, r = self.source.terms(fit.current, disc, fit.info, fit.c)
+            self._tell('correction', it + 1, self.max_it, fit.steps[-1])
+            if done:
+                fit.converged = True
+                break
+        self.timings['correction'] = time.perf_counter() - t0
+        return fit
+
+    def disturbance(self, info):
+        """Learn where the disturbance is; its samples' rows go (``b`` 0 there)."""
+        from .disturbance import calm_sd, DISTURBED_FACTOR, DisturbanceModel
+
+        model, src = self.model, self.source
+        if info is None:
+            raise EstimateError('learning the disturbance needs an observer (the innovations '
+                                'of a one-step predictor): give the model an observer block')
+        sd = calm_sd(src.apply(_part_residuals, model.m), info.settle)
+        if not np.all(np.isfinite(sd)):
+            bad = [o for o, v in zip(model.outputs, sd) if not np.isfinite(v)]
+            raise EstimateError(f'the innovations of {bad} are zero or missing on every '
+                                'record: no disturbance level can be learned for them')
+        dm = DisturbanceModel.for_dt(model.dt, sd)
+        ratio = sd / model.observer.sensor_sigma(model.noise)
+        if np.max(ratio) > DISTURBED_FACTOR ** 2:
+            o = int(np.argmax(ratio))
+            raise EstimateError(
+                f"no training record is calm: the calmest one's innovations of "
+                f'{model.outputs[o]} are {ratio[o]:.3g} times its sensor sigma (more than '
+                f'{DISTURBED_FACTOR ** 2:g}), so the disturbance cannot be told apart from the '
+                'modelling error; add flights in calm air (or check observer.sensor_noise)')
+        src.update(_drop_disturbed, dm, info.settle, model.m)
+        kept = sum(src.apply(_part_kept))
+        first = info.settle + dm.lag + dm.min_samples + dm.width  # the first that can be calm
+        if kept == 0 and all(n <= first for n in src.lengths):
+            raise EstimateError('the training records are too short to learn the disturbance: '
+                                f'a sample can count as calm only {first * model.dt:g} s into '
+                                "a record (the predictor's settling, the local scale's lag, "
+                                'first samples and window); give longer records')
+        if kept == 0:
+            raise EstimateError('every training sample is disturbed (the innovation scale is '
+                                f"more than {dm.factor:g} times the calmest record's "
+                                'everywhere): the tolerances cannot be told apart from the '
+                                'disturbance; add calm flights')
+        return dm
+
+    def tolerances(self, info):
+        """Solve the tolerance LP over the parts (constraint generation: part by part)."""
+        model, src, opts = self.model, self.source, self.opts
+        F = np.asarray(model.weights, dtype=float)
+        ub = model.uppers * F
+
+        def report(k: int, used: int) -> None:
+            self._tell('LP rounds', k, 0, used)
+        try:
+            if opts.lp_method == 'generation':
+                src.update(_part_block, F, ub, tuple(model.outputs))
+                return generate(src.lp_apply, F, ub, batch=src.lp_batch, report=report)
+            coef, b = src.all_rows()
+            return solve_tolerances(
+                coef, b, model.weights, model.uppers, method=opts.lp_method,
+                row_label=src.row_label(model.outputs),
+                groups=(_merge_groups(src.lengths, model.m)  # heuristic only
+                        if opts.lp_method == 'heuristic' else None),
+                blocks=src.offsets(model.m), report=report)
+        except InfeasibleError as exc:
+            hint = '' if info is not None else _allowance_hint(
+                src.apply(_dead_need, model.m), model.noise, model.outputs)
+            raise InfeasibleError(f'{exc}{hint}') from None
+
+
+def run_estimate(model: LinearModel, source: RecordSource,
+                 options: EstimateOptions | None = None, *, start: npt.ArrayLike | None = None,
+                 progress: Progress | None = None,
+                 on_round: Callable[[str, int, float], None] | None = None) -> Estimate:
+    """
+    Estimate over any record source: correction, LP rows, tolerance LP, coverage.
+
+    Parameters
+    ----------
+    model : LinearModel
+        Nominal model with its uncertain entries.
+    source : RecordSource
+        Where the records are (:class:`MemorySource`, the node's samples, Dask futures).
+    options : EstimateOptions, optional
+        How to estimate (default: as the model file says).
+    start : array_like (Q,), optional
+        Correction to start the iterations from (default zero). They stop at the first
+        step whose relative size is at most ``correction.tol``.
+    progress : callable, optional
+        As for :func:`estimate`.
+    on_round : callable, optional
+        ``on_round(stage, number, value)`` after each correction iteration (``'correction'``,
+        its step) and LP solve (``'LP rounds'``, the rows in the LP).
+
+    """
+    opts = options or EstimateOptions()
+    t_start = time.perf_counter()
+    source.check(model)
+    model, window = checked_options(model, opts)
+    source.prepare(model, window)
+    loop = _Loop(model, source, opts, progress, on_round)
+    fit = loop.correct(start)
+    info = fit.info
+    dmodel = loop.disturbance(info) if opts.disturbance else None
+    if opts.reject_outliers:
+        source.update(_reject_outliers, 1.0 / model.weights, tuple(model.outputs),
+                      opts.outlier_ratio, opts.outlier_window)
+    res = loop.tolerances(info)
+    timings = loop.timings
+    timings['lp'] = res.seconds
+    cov = source.apply(_part_coverage, res.tolerances, model.m)
+    outliers = [o for found in source.apply(_part_outliers) for o in found]
+    settings = model.correction
+    timings['total'] = time.perf_counter() - t_start
+    return Estimate(
+        model=fit.current, parameters=_parameters(model, fit.c, res.tolerances),
+        lp=LPSummary(**{f.name: getattr(res, f.name) for f in fields(LPSummary)}),
+        coverage=Coverage(*(int(sum(v[i] for v in cov)) for i in range(4))),
+        correction=CorrectionInfo(enabled=loop.do_corr, g=settings.g,
+                                  iterations=len(fit.steps), converged=fit.converged,
+                                  steps=tuple(fit.steps)),
+        noise=np.array(model.noise if info is None else info.allowance), margin=1.0,
+        window=window, records=source.infos(), outliers=tuple(outliers), timings=timings,
+        observer=info, disturbance=dmodel)
 
 
 def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOptions | None = None,
-             base: Sequence[Sensitivities] | None = None,
              x0s: Sequence[np.ndarray | None] | None = None,
              warmups: Sequence[int] | None = None, *,
              progress: Progress | None = None) -> Estimate:
@@ -495,17 +854,12 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
         Training records (each simulated from its own initial state).
     options : EstimateOptions, optional
         How to estimate (default: as the model file says).
-    base : sequence of Sensitivities, optional
-        Sensitivities of ``records`` under ``model`` (after ``options.variation``) with the
-        window ``options.window``, already computed by the streaming estimator; computed here
-        otherwise.
     x0s : sequence, optional
         Initial nominal state of each record (default ``model.x0``).
     warmups : sequence of int, optional
         Per record, 0 or a warm-up of ``W`` samples: that record's initial state is fitted to
         its first ``W`` outputs under the current model (refitted after every correction
         step; :func:`modelerr_ros.core.initial.estimate_x0`) and those samples give no rows.
-        ``x0s`` is then only the state the given ``base`` sensitivities were computed from.
     progress : callable, optional
         ``progress(stage, done, total)`` after each record simulated (stage
         ``'sensitivities'``), each correction iteration (``'correction'``, ``total`` the
@@ -522,122 +876,8 @@ def estimate(model: LinearModel, records: Sequence[Record], options: EstimateOpt
         A residual that no tolerance can explain (names record, sample and output).
 
     """
-    opts = options or EstimateOptions()
-    t_start = time.perf_counter()
-    timings: dict[str, float] = {}
-    model, window = _prepared(model, records, opts)
-    runs = _Runs(model, records, window, x0s, warmups, progress)
-    records = runs.records
-    settings = model.correction
-    do_corr = settings.enabled if opts.correction is None else bool(opts.correction)
-    max_it = settings.iterations if opts.iterations is None else int(opts.iterations)
-
-    t0 = time.perf_counter()
-    disc = model.discretize()
-    info = runs.observer(model, disc)
-    terms = None
-    if base is None:
-        runs.refit(model, disc)
-        if do_corr and max_it > 0:
-            # only the correction's least-squares terms: the rows come after its last step
-            terms = runs.terms(model, disc, info, model.weights, stage='sensitivities')
-            sens = []
-        else:
-            sens = runs.simulate(model, disc, info, stage='sensitivities')
-    else:
-        sens = list(base)
-    timings['sensitivities'] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    c, steps, converged, current = np.zeros(model.Q), [], False, model
-    if do_corr:
-        c, steps, converged, current, info = _correct(model, runs, sens, info, max_it,
-                                                      progress, terms)
-    timings['correction'] = time.perf_counter() - t0
-
-    noise = model.noise if info is None else info.allowance
-    coef, b, e_all = _rows(sens, records, noise, 0 if info is None else info.settle)
-    dmodel = None
-    if opts.disturbance:
-        dmodel, b = _disturbed_rows(model, records, info, e_all, b)
-    sens = []   # the stacked rows are all the LP and the coverage need (peak memory)
-    outliers: list[Outlier] = []
-    lp_b = b
-    if opts.reject_outliers:
-        reject, outliers = _outliers(coef, b, 1.0 / model.weights, records, model.outputs,
-                                     opts.outlier_ratio, opts.outlier_window)
-        lp_b = np.where(reject, 0.0, b)
-    report = None if progress is None else (lambda k, rows: progress('LP rounds', k, 0))
-    try:
-        res = solve_tolerances(coef, lp_b, model.weights, model.uppers, method=opts.lp_method,
-                               row_label=_row_labeler(records, model.outputs),
-                               groups=(_merge_groups(records, model.m)  # heuristic only
-                                       if opts.lp_method == 'heuristic' else None),
-                               blocks=np.cumsum([0] + [r.N * model.m for r in records]),
-                               report=report)
-    except InfeasibleError as exc:
-        hint = '' if info is not None else _allowance_hint(coef, lp_b, noise, model.outputs)
-        raise InfeasibleError(f'{exc}{hint}') from None
-    timings['lp'] = res.seconds
-    coverage = _coverage(coef, b, res.tolerances, records, model.m)
-    lp = LPSummary(**{f.name: getattr(res, f.name) for f in fields(LPSummary)})
-    timings['total'] = time.perf_counter() - t_start
-    return Estimate(
-        model=current, parameters=_parameters(model, c, res.tolerances), lp=lp,
-        coverage=coverage,
-        correction=CorrectionInfo(enabled=do_corr, g=settings.g, iterations=len(steps),
-                                  converged=converged, steps=tuple(steps)),
-        noise=np.array(noise), margin=1.0, window=window,
-        records=tuple(RecordInfo(r.name, r.N, float(r.time[0]), float(r.time[-1]))
-                      for r in records),
-        outliers=tuple(outliers), timings=timings, observer=info, disturbance=dmodel)
-
-
-def _disturbed_rows(model: LinearModel, records: Sequence[Record], info, e_all: np.ndarray,
-                    b: np.ndarray):
-    """Return the disturbance model of the records and the rows ``b`` without disturbed ones."""
-    from .disturbance import calm_sd, DISTURBED_FACTOR, DisturbanceModel
-
-    if info is None:
-        raise EstimateError('learning the disturbance needs an observer (the innovations of '
-                            'a one-step predictor): give the model an observer block')
-    m = model.m
-    bounds = np.cumsum([0] + [r.N * m for r in records])
-    res = [e_all[lo:hi].reshape(-1, m) for lo, hi in zip(bounds[:-1], bounds[1:])]
-    sd = calm_sd(res, info.settle)
-    if not np.all(np.isfinite(sd)):
-        bad = [o for o, v in zip(model.outputs, sd) if not np.isfinite(v)]
-        raise EstimateError(f'the innovations of {bad} are zero or missing on every record: '
-                            'no disturbance level can be learned for them')
-    dm = DisturbanceModel.for_dt(model.dt, sd)
-    ratio = sd / model.observer.sensor_sigma(model.noise)
-    if np.max(ratio) > DISTURBED_FACTOR ** 2:
-        o = int(np.argmax(ratio))
-        raise EstimateError(
-            f"no training record is calm: the calmest one's innovations of {model.outputs[o]} "
-            f'are {ratio[o]:.3g} times its sensor sigma (more than {DISTURBED_FACTOR ** 2:g}), '
-            'so the disturbance cannot be told apart from the modelling error; add flights in '
-            'calm air (or check observer.sensor_noise)')
-    b = b.copy()
-    kept = 0
-    for (lo, hi), e in zip(zip(bounds[:-1], bounds[1:]), res):
-        dist = dm.assess(e, info.settle)[1]
-        blk = b[lo:hi].reshape(-1, m)
-        blk[dist] = 0.0
-        kept += int((~dist[info.settle:]).sum())
-    first = info.settle + dm.lag + dm.min_samples + dm.width   # the first sample that can be calm
-    if kept == 0 and all(r.N <= first for r in records):
-        need = first * model.dt
-        raise EstimateError('the training records are too short to learn the disturbance: a '
-                            f'sample can count as calm only {need:g} s into a record (the '
-                            "predictor's settling, the local scale's lag, first samples and "
-                            'window); give longer records')
-    if kept == 0:
-        raise EstimateError('every training sample is disturbed (the innovation scale is more '
-                            f"than {dm.factor:g} times the calmest record's everywhere): the "
-                            'tolerances cannot be told apart from the disturbance; add calm '
-                            'flights')
-    return dm, b
+    return run_estimate(model, MemorySource(records, x0s, warmups, progress), options,
+                        progress=progress)
 
 
 def tolerance_estimate(model: LinearModel, tolerances: np.ndarray, window: int | None = None

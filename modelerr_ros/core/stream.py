@@ -27,12 +27,14 @@ A solve is the batch estimate on the snapshot's samples (:func:`solve_samples`),
 differences that leave its result where the batch estimate's is (within the correction's
 convergence tolerance; tests): the correction iterations start from the previous solve's
 correction (warm start), and the tolerance LP's constraint generation starts from the rows the
-previous solve's LP held. For models with slow entries the nominal response and the
-sensitivities are simulated a segment at a time (open loop: :func:`simulate_segments`; with an
-observer, the one-step predictor and its sensitivities with the gain of the current corrected
-model: :func:`simulate_predictor_segments`), and the least-squares terms and the LP rows are
-taken from each segment as it is made, so nothing of size (samples x outputs x entries) but
-the LP rows of the last simulation is ever held. Rapid entries go to the batch solver.
+previous solve's LP held. It is the estimate loop
+(:func:`modelerr_ros.core.solver.run_estimate`) over a :class:`SampleSource`: the nominal
+response and the sensitivities are simulated a segment at a time (open loop:
+:func:`simulate_segments`; with an observer, the one-step predictor and its sensitivities
+with the gain of the current corrected model: :func:`simulate_predictor_segments`), and the
+least-squares terms and the LP rows are taken from each segment as it is made, so nothing of
+size (samples x outputs x entries) but the LP rows of the last simulation is ever held. The
+rows of rapid entries (windowed sums) come from the whole-record simulation instead.
 """
 
 from __future__ import annotations
@@ -43,7 +45,6 @@ import json
 import math
 from pathlib import Path
 import threading
-import time as _time
 from typing import Any, Callable, Iterator, Sequence
 import zipfile
 
@@ -51,20 +52,18 @@ import numpy as np
 import numpy.typing as npt
 
 from . import sensitivity as _sens
-from .correction import solve_normal
-from .errors import DataError, EstimateError, InfeasibleError, ModelError
-from .estimate import (
-    CorrectionInfo, Coverage, Estimate, LPSummary, ParameterEstimate, RecordInfo,
-)
+from .errors import DataError, EstimateError, ModelError
+from .estimate import Estimate, RecordInfo
 from .fileio import atomic_file
 from .initial import estimate_x0
-from .lp import generate, RowBlock
 from .model import Discretization, LinearModel
 from .records import DT_RTOL, Record
 from .sensitivity import Sensitivities, sensitivities
-from .solver import _row_labeler, checked_observer, corrected_model, estimate, EstimateOptions
+from .solver import (
+    _row_labeler, check_warmups, EstimateOptions, mask_warmup, RecordSource, rows_part,
+    run_estimate, sens_part,
+)
 
-COVERAGE_RTOL = 1e-9      # as the batch estimate's coverage test
 SEGMENT_SAMPLES = 8192    # samples simulated at once by simulate_segments (in cache)
 PREDICTOR_KEY = 'predictor'   # solve_samples' cache: the last corrected model's predictor
 GROWTH = 1.5              # capacity factor of the sample arrays when full
@@ -793,58 +792,205 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
         out.count, out.x, out.s = N, x, s
 
 
-class _Rows(RowBlock):
+def fast_path(model: LinearModel, options: EstimateOptions | None = None) -> bool:
     """
-    One record's LP rows, with the rows its previous solve held to start from.
+    Say whether :class:`SampleSource` makes the LP rows by segments.
 
-    :func:`modelerr_ros.core.lp.generate` is exact from any starting set; a good one (the
-    previous solve's rows, which differ little) saves the search for the easiest rows and
-    most of the rounds.
+    Rapid entries need the windowed sums of the whole-record simulation
+    (:func:`modelerr_ros.core.sensitivity.sensitivities`), which it then runs per record; the
+    correction's least-squares terms, which need only the signed sensitivities, are made by
+    segments either way.
     """
-
-    def __init__(self, coef, b, cost, ub, offset, label, warm: np.ndarray | None) -> None:
-        super().__init__(coef, b, cost, ub, offset, label)
-        self.warm = None
-        if warm is not None and warm.size:
-            w = np.unique(np.asarray(warm, dtype=np.int64))
-            idx = np.searchsorted(self.pos, w)
-            ok = idx < self.pos.size
-            idx = idx[ok]
-            idx = idx[self.pos[idx] == w[ok]]      # rows that still need a tolerance
-            self.warm = idx if idx.size else None
-        self.held: np.ndarray | None = None
-
-    def easiest(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if self.warm is None:
-            return super().easiest(k)
-        # the previous rows first (keys below any hardness), in id order
-        sel = self.warm
-        return self._ids(sel), np.full(sel.size, -1.0), self._scaled(sel)
-
-    def violated(self, tau: np.ndarray, in_set: np.ndarray, k: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        self.held = in_set
-        return super().violated(tau, in_set, k)
-
-
-def _dispatch(sources: Sequence[RowBlock]) -> Callable[..., list]:
-    """``apply`` for :func:`generate` that lets each source's own methods answer."""
-    def apply(fn, *args):
-        name = getattr(fn, '__name__', '')
-        if getattr(RowBlock, name, None) is fn:
-            return [getattr(src, name)(*args) for src in sources]
-        return [fn(src, *args) for src in sources]
-    return apply
-
-
-def fast_path(model: LinearModel, opts: EstimateOptions) -> bool:
-    """Say whether :func:`solve_samples` simulates by segments (else: the batch solver)."""
     if model.observer is None:
-        rapid = any(model.uncertain[q].variation == 'rapid' for q in model.dynamic_index)
-    else:
-        # a predictor's rapid coefficients of C and D entries are windowed sums too
-        rapid = any(e.variation == 'rapid' for e in model.uncertain)
-    return not rapid and opts.lp_method == 'generation' and not opts.reject_outliers
+        return not any(model.uncertain[q].variation == 'rapid' for q in model.dynamic_index)
+    # a predictor's rapid coefficients of C and D entries are windowed sums too
+    return not any(e.variation == 'rapid' for e in model.uncertain)
+
+
+class SampleSource(RecordSource):
+    """
+    The estimator's stored samples as a record source, with the previous solve's state.
+
+    Parameters
+    ----------
+    snaps : sequence of RecordRows
+        The records with their initial states and warm-ups.
+    lp_rows : dict, optional
+        Record key -> local LP rows the previous solve held (the generation starts there).
+    cache : dict, optional
+        What the previous solve left (:meth:`new_cache`): per record, its least-squares terms
+        under that solve's final correction and the states after its last sample, so that a
+        correction step from that correction only simulates the new samples; with an
+        observer (under ``PREDICTOR_KEY``) the final corrected model's predictor.
+
+    Notes
+    -----
+    The nominal response and the sensitivities are simulated a segment at a time
+    (:func:`simulate_segments`, :func:`simulate_predictor_segments`) and the terms and the
+    rows taken from each segment as it is made.
+
+    """
+
+    def __init__(self, snaps: Sequence[RecordRows], lp_rows: dict[int, np.ndarray] | None = None,
+                 cache: dict[Any, dict[str, Any]] | None = None) -> None:
+        super().__init__([s.record.name for s in snaps], [s.record.N for s in snaps])
+        self.snaps = list(snaps)
+        self.lp_rows = lp_rows or {}
+        self.cache = cache or {}
+        self._new: dict[Any, dict[str, Any]] = {}
+        self._final: tuple[np.ndarray, Any] | None = None
+
+    def prepare(self, model: LinearModel, window: int) -> None:
+        super().prepare(model, window)
+        self.warm = [int(s.warmup) for s in self.snaps]
+        check_warmups(self.names, self.lengths, self.warm)
+        self.x0s = [np.asarray(s.x0, dtype=float) for s in self.snaps]
+        # warm-up outputs give no rows; they serve the initial-state fit
+        self.records = [mask_warmup(s.record, w) for s, w in zip(self.snaps, self.warm)]
+        self.segments = fast_path(model)
+        ow = model.correction.output_weights
+        self.ow = None if ow is None else np.asarray(ow, dtype=float)
+
+    def observer_info(self, current: LinearModel, disc, c: np.ndarray):
+        """Return the previous solve's last predictor again when ``c`` is its correction."""
+        last = self.cache.get(PREDICTOR_KEY)
+        if last is not None and np.array_equal(last['c'], c):
+            return last['info']
+        return current.observer_info(disc)
+
+    def refit(self, current: LinearModel, disc: Discretization) -> None:
+        for i, (s, w) in enumerate(zip(self.snaps, self.warm)):
+            if w:
+                r = s.record
+                self.x0s[i] = estimate_x0(current, r.u[:w], r.y[:w], disc=disc)
+
+    def _cached(self, i: int, c: np.ndarray) -> dict[str, Any] | None:
+        """Return the previous solve's terms of record ``i`` when they hold under ``c``."""
+        ent = self.cache.get(self.snaps[i].key)
+        if ent is not None and ent['count'] <= self.lengths[i] and np.array_equal(
+                ent['c'], c) and np.array_equal(ent['x0'], self.x0s[i]):
+            return ent
+        return None
+
+    def _segments(self, current: LinearModel, disc: Discretization, info, i: int,
+                  state: SegmentState | None, out: SegmentState):
+        rec = self.records[i]
+        if info is None:
+            return simulate_segments(current, disc, rec.u, self.x0s[i], state, out=out)
+        return simulate_predictor_segments(current, disc, info.L, rec.u, rec.y, self.x0s[i],
+                                           state, out=out)
+
+    def _record(self, current: LinearModel, disc: Discretization, info, c: np.ndarray, i: int,
+                rows: tuple | None, correcting: bool) -> tuple[np.ndarray, np.ndarray]:
+        """
+        One record's terms (with ``rows``, arrays ``(coef, e)`` to fill with its rows).
+
+        A record whose terms under this very correction are in the cache only simulates its
+        new samples, from the cached states (the predictor follows from the correction).
+        """
+        model, Q, m = self.model, self.model.Q, self.model.m
+        W = model.weights
+        ent = None if rows is not None else self._cached(i, c)
+        if ent is not None:
+            Ak, rk = ent['A'].copy(), ent['r'].copy()
+            state = SegmentState(ent['count'], ent['x'], ent['s'])
+        else:
+            Ak, rk, state = np.zeros((Q, Q)), np.zeros(Q), None
+        out = SegmentState(0, np.empty(0), np.empty(0))
+        y = self.records[i].y
+        settle = 0 if info is None else int(info.settle)
+        WW = np.outer(W, W)
+        for a0, b0, yn, S in self._segments(current, disc, info, i, state, out):
+            G = b0 - a0
+            L, B = yn.shape[:2]
+            yseg = y[a0:b0]
+            if settle > a0:
+                # the predictor's start gives no rows (as the batch's residual)
+                yseg = np.array(yseg)
+                yseg[:settle - a0] = np.nan
+            e = _blocks(yseg, L, B) - yn      # NaN: missing, masked, settling or padding
+            if rows is not None:
+                coef, es = rows
+                np.abs(to_samples(S, G), out=coef[a0 * m:b0 * m].reshape(G, m, Q))
+                es[a0:b0] = to_samples(e, G)
+            if correcting:
+                miss = np.isnan(e)
+                if miss.any():
+                    e = np.where(miss, 0.0, e)
+                    S = np.where(miss[..., None], 0.0, S)
+                if self.ow is not None:
+                    S = S * self.ow[None, None, :, None]
+                    e = e * self.ow[None, None, :]
+                M = S.reshape(-1, Q)
+                # normal_terms' sums with the 1/W scaling taken out of the products
+                Ak += (M.T @ M) / WW
+                rk += (M.T @ e.reshape(-1)) / W
+        if correcting:
+            self._new[self.snaps[i].key] = {
+                'c': np.array(c), 'x0': np.array(self.x0s[i]), 'count': self.lengths[i],
+                'A': Ak.copy(), 'r': rk.copy(), 'x': out.x, 's': out.s}
+        return Ak, rk
+
+    def terms(self, current: LinearModel, disc: Discretization, info, c: np.ndarray,
+              stage: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        Q = self.model.Q
+        A, r = np.zeros((Q, Q)), np.zeros(Q)
+        self._new = {}
+        for i in range(len(self.snaps)):
+            Ak, rk = self._record(current, disc, info, c, i, None, True)
+            A += Ak
+            r += rk
+        return A, r
+
+    def rows(self, current: LinearModel, disc: Discretization, info, c: np.ndarray,
+             noise: np.ndarray, settle: int, correcting: bool, stage: str | None = None
+             ) -> None:
+        """Make every record's rows; correcting, also its terms for the next solve's cache."""
+        m, Q = self.model.m, self.model.Q
+        self._new = {}
+        self._final = (np.array(c), info)
+        offsets = self.offsets(m)
+        self.parts = []
+        for i, rec in enumerate(self.records):
+            start = self.lp_rows.get(self.snaps[i].key)
+            if not self.segments:
+                kw = {} if info is None else {'y': rec.y, 'gain': info.L}
+                sens = sensitivities(current, rec.u, self.x0s[i], self.window, disc, **kw)
+                self.parts.append(sens_part(rec, sens, noise, settle, offsets[i], start))
+                continue
+            coef, e = np.empty((rec.N * m, Q)), np.empty((rec.N, m))
+            self._record(current, disc, info, c, i, (coef, e), correcting)
+            self.parts.append(rows_part(rec, coef, e, noise, offsets[i], start))
+
+    @property
+    def lp_batch(self) -> int:
+        """Rows per round: at least the previous solve's rows (they make the first set)."""
+        warm = sum(0 if p.block.warm is None else p.block.warm.size for p in self.parts)
+        return max(50, 10 * self.model.Q, warm)
+
+    def row_label(self, outputs: Sequence[str]) -> Callable[[int], str]:
+        return _row_labeler(self.records, outputs)
+
+    def infos(self) -> tuple[RecordInfo, ...]:
+        return tuple(RecordInfo(r.name, r.N, float(r.time[0]), float(r.time[-1]))
+                     for r in self.records)
+
+    def held(self) -> dict[int, np.ndarray]:
+        """Return record key -> the local rows the last LP held: the next solve starts there."""
+        out = {}
+        for s, p in zip(self.snaps, self.parts):
+            blk = p.block
+            if blk is not None and blk.held is not None:
+                loc = blk.held[(blk.held >= blk.offset) & (blk.held < blk.offset + blk.rows)]
+                out[s.key] = loc - blk.offset
+        return out
+
+    def new_cache(self) -> dict[Any, dict[str, Any]]:
+        """Return what the next solve takes (``cache``): this one's terms and predictor."""
+        out: dict[Any, dict[str, Any]] = dict(self._new)
+        if self._final is not None and self._final[1] is not None:
+            out[PREDICTOR_KEY] = {'c': self._final[0], 'info': self._final[1]}
+        return out
 
 
 def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
@@ -855,6 +1001,9 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
     """
     Solve as the batch estimate (:func:`modelerr_ros.core.solver.estimate`) on stored samples.
 
+    The estimate loop (:func:`modelerr_ros.core.solver.run_estimate`) over a
+    :class:`SampleSource`.
+
     Parameters
     ----------
     model : LinearModel
@@ -862,8 +1011,7 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
     snaps : sequence of RecordRows
         The records with their initial states and warm-ups.
     options : EstimateOptions, optional
-        How to estimate (``window`` resolved); other LP methods, outlier rejection and rapid
-        entries go to the batch solver (:func:`fast_path`).
+        How to estimate (``window`` resolved).
     start : array_like (Q,), optional
         Correction to start the iterations from (default zero, as the batch estimate). The
         iterations stop, as the batch's, at the first step whose relative size is at most
@@ -872,12 +1020,7 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
     lp_rows : dict, optional
         Record key -> local LP row indices to start constraint generation from.
     cache : dict, optional
-        The third value an earlier call returned: per record, its least-squares terms under
-        that call's final correction and the states after its last sample. When the
-        iterations start from that correction (``start``), those records only simulate
-        their new samples for the first step. With an observer it also holds (under
-        ``PREDICTOR_KEY``) the predictor of that call's final corrected model, taken again for
-        the same correction instead of recomputed.
+        The third value an earlier call returned (see :class:`SampleSource`).
 
     Returns
     -------
@@ -886,217 +1029,9 @@ def solve_samples(model: LinearModel, snaps: Sequence[RecordRows],
         for the next call.
 
     """
-    opts = options or EstimateOptions()
-    records = [s.record for s in snaps]
-    if not fast_path(model, opts):
-        est = estimate(model, records, opts, x0s=[s.x0 for s in snaps],
-                       warmups=[s.warmup for s in snaps])
-        return est, {}, {}
-    t_start = _time.perf_counter()
-    timings: dict[str, float] = {}
-    if not records:
-        raise DataError('no records given: pass at least one data file')
-    if model.Q == 0:
-        raise ModelError(f'model {model.name!r} has no uncertain entries: list them under '
-                         "'uncertain'")
-    window = model.default_window() if opts.window is None else int(opts.window)
-    warm = [int(s.warmup) for s in snaps]
-    x0s = [np.asarray(s.x0, dtype=float) for s in snaps]
-    for r, w in zip(records, warm):
-        if w and r.N <= w:
-            raise DataError(f'record {r.name!r} has {r.N} samples, not more than its '
-                            f'warm-up of {w}')
-    # warm-up outputs give no rows; they serve the initial-state fit
-    ys = [r.y if not w else np.concatenate([np.full((w, r.y.shape[1]), np.nan), r.y[w:]])
-          for r, w in zip(records, warm)]
-    W = model.weights
-    settings = model.correction
-    do_corr = settings.enabled if opts.correction is None else bool(opts.correction)
-    max_it = settings.iterations if opts.iterations is None else int(opts.iterations)
-    ow = settings.output_weights
-    m, Q = model.m, model.Q
-
-    def refit(current: LinearModel, disc: Discretization) -> None:
-        if any(warm):
-            for i, (r, w) in enumerate(zip(records, warm)):
-                if w:
-                    x0s[i] = estimate_x0(current, r.u[:w], r.y[:w], disc=disc)
-
-    last_predictor = (cache or {}).get(PREDICTOR_KEY)
-
-    def predictor(current: LinearModel, disc: Discretization, c: np.ndarray):
-        """
-        Return the predictor of ``current`` (None: open loop), as the batch solver does.
-
-        The previous solve's last one is taken again when ``c`` is its correction (the gain,
-        allowance and settling are a function of the corrected model).
-        """
-        if last_predictor is not None and np.array_equal(last_predictor['c'], c):
-            return checked_observer(model, current, [r.N for r in records],
-                                    lambda: last_predictor['info'])
-        return checked_observer(model, current, [r.N for r in records],
-                                lambda: current.observer_info(disc))
-
-    def checked(c: np.ndarray) -> LinearModel:
-        return corrected_model(model, c)
-
-    WW = np.outer(W, W)
-    if ow is not None:
-        ow = np.asarray(ow, dtype=float)
-    cache = cache or {}
-    new_cache: dict[int, dict[str, Any]] = {}
-
-    def normal(current: LinearModel, disc: Discretization, c: np.ndarray, info,
-               rows: list | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """
-        Sum the least-squares terms over every record; with ``rows``, keep the LP rows.
-
-        A record whose terms under this very correction are in the cache (the previous
-        solve's last simulation) only simulates its new samples, from the cached states (the
-        predictor's gain, allowance and settling follow from the correction).
-        """
-        noise = np.asarray(model.noise if info is None else info.allowance, dtype=float)
-        settle = 0 if info is None else int(info.settle)
-        A, r = np.zeros((Q, Q)), np.zeros(Q)
-        new_cache.clear()
-        for i, rec in enumerate(records):
-            key = snaps[i].key
-            ent = cache.get(key) if rows is None else None
-            if ent is not None and not (ent['count'] <= rec.N and np.array_equal(ent['c'], c)
-                                        and np.array_equal(ent['x0'], x0s[i])):
-                ent = None
-            if ent is not None:
-                Ak, rk = ent['A'].copy(), ent['r'].copy()
-                state = SegmentState(ent['count'], ent['x'], ent['s'])
-            else:
-                Ak, rk, state = np.zeros((Q, Q)), np.zeros(Q), None
-            out = SegmentState(0, np.empty(0), np.empty(0))
-            if rows is not None:
-                coef = np.empty((rec.N * m, Q))
-                b = np.empty(rec.N * m)
-            if info is None:
-                segs = simulate_segments(current, disc, rec.u, x0s[i], state, out=out)
-            else:
-                segs = simulate_predictor_segments(current, disc, info.L, rec.u, ys[i],
-                                                   x0s[i], state, out=out)
-            for a0, b0, yn, S in segs:
-                G = b0 - a0
-                L, B = yn.shape[:2]
-                yseg = ys[i][a0:b0]
-                if settle > a0:
-                    # the predictor's start gives no rows (as the batch's residual)
-                    yseg = np.array(yseg)
-                    yseg[:settle - a0] = np.nan
-                e = _blocks(yseg, L, B) - yn      # NaN: missing, masked, settling or padding
-                miss = np.isnan(e)
-                if rows is not None:
-                    np.abs(to_samples(S, G), out=coef[a0 * m:b0 * m].reshape(G, m, Q))
-                    es = to_samples(e, G)
-                    b[a0 * m:b0 * m] = np.where(np.isnan(es), 0.0, np.maximum(
-                        np.abs(es) - noise[None, :], 0.0)).reshape(-1)
-                if do_corr:
-                    if miss.any():
-                        e = np.where(miss, 0.0, e)
-                        S = np.where(miss[..., None], 0.0, S)
-                    if ow is not None:
-                        S = S * ow[None, None, :, None]
-                        e = e * ow[None, None, :]
-                    M = S.reshape(-1, Q)
-                    # normal_terms' sums with the 1/W scaling taken out of the products
-                    Ak += (M.T @ M) / WW
-                    rk += (M.T @ e.reshape(-1)) / W
-            if rows is not None:
-                rows.append((coef, b))
-            if do_corr:
-                new_cache[key] = {'c': np.array(c), 'x0': np.array(x0s[i]), 'count': rec.N,
-                                  'A': Ak.copy(), 'r': rk.copy(), 'x': out.x, 's': out.s}
-            A += Ak
-            r += rk
-        return A, r
-
-    t0 = _time.perf_counter()
-    c = np.zeros(Q) if (start is None or not do_corr) else np.asarray(start, dtype=float)
-    current = model if not np.any(c) else checked(c)
-    disc = current.discretize()
-    info = predictor(current, disc, c)
-    refit(current, disc)
-    timings['sensitivities'] = 0.0
-    steps: list[float] = []
-    converged = False
-    rows: list = []
-    if do_corr and max_it > 0:
-        A, r = normal(current, disc, c, info)
-        for it in range(max_it):
-            d = solve_normal(A, r, W, settings.g, c)
-            c = c + d
-            steps.append(float(np.max(np.abs(W * d))))
-            current = checked(c)
-            disc = current.discretize()
-            info = predictor(current, disc, c)
-            refit(current, disc)
-            last = steps[-1] <= settings.tol or it == max_it - 1
-            A, r = normal(current, disc, c, info, rows if last else None)
-            if steps[-1] <= settings.tol:
-                converged = True
-                break
-    else:
-        normal(current, disc, c, info, rows)
-    timings['correction'] = _time.perf_counter() - t0
-
-    coef = np.concatenate([cf for cf, _ in rows]) if len(rows) > 1 else rows[0][0]
-    b = np.concatenate([bb for _, bb in rows]) if len(rows) > 1 else rows[0][1]
-    rows = []
-    F = np.asarray(W, dtype=float)
-    ub = model.uppers * F
-    blocks = np.cumsum([0] + [rec.N * m for rec in records])
-    label = _row_labeler(records, model.outputs)
-    lp_rows = lp_rows or {}
-    sources = [_Rows(coef[lo:hi], b[lo:hi], F, ub, int(lo),
-                     (lambda off: (lambda i: label(off + i)))(int(lo)),
-                     lp_rows.get(s.key))
-               for s, lo, hi in zip(snaps, blocks[:-1], blocks[1:])]
-    n_warm = sum(0 if src.warm is None else src.warm.size for src in sources)
-    try:
-        res = generate(_dispatch(sources), F, ub, batch=max(50, 10 * Q, n_warm))
-    except InfeasibleError as exc:
-        from .solver import _allowance_hint
-        hint = '' if info is not None else _allowance_hint(coef, b, model.noise, model.outputs)
-        raise InfeasibleError(f'{exc}{hint}') from None
-    timings['lp'] = res.seconds
-    held = {}
-    for s, src in zip(snaps, sources):
-        if src.held is not None:
-            loc = src.held[(src.held >= src.offset) & (src.held < src.offset + src.rows)]
-            held[s.key] = loc - src.offset
-    t = res.tolerances
-    half = coef @ t
-    rows_out = b > half * (1.0 + COVERAGE_RTOL)
-    per_sample = rows_out.reshape(-1, m).any(axis=1)
-    coverage = Coverage(samples=int(sum(r.N for r in records)), rows=int(b.size),
-                        outside=int(per_sample.sum()), rows_outside=int(rows_out.sum()))
-    params = tuple(ParameterEstimate(name=e.name, matrix=e.matrix, row=e.row, col=e.col,
-                                     nominal=float(model.matrix(e.matrix)[e.row, e.col]),
-                                     correction=float(c[q]), tolerance=float(t[q]),
-                                     variation=e.variation, weight=e.weight)
-                   for q, e in enumerate(model.uncertain))
-    lp = LPSummary(status=res.status, objective=res.objective, rows=res.rows,
-                   rows_positive=res.rows_positive, rows_used=res.rows_used,
-                   rows_active=res.rows_active, iterations=res.iterations, seconds=res.seconds,
-                   method=res.method, bump=res.bump)
-    timings['total'] = _time.perf_counter() - t_start
-    est = Estimate(
-        model=current, parameters=params, lp=lp, coverage=coverage,
-        correction=CorrectionInfo(enabled=do_corr, g=settings.g, iterations=len(steps),
-                                  converged=converged, steps=tuple(steps)),
-        noise=np.array(model.noise if info is None else info.allowance), margin=1.0,
-        window=window,
-        records=tuple(RecordInfo(r.name, r.N, float(r.time[0]), float(r.time[-1]))
-                      for r in records),
-        outliers=(), timings=timings, observer=info)
-    out_cache: dict[Any, dict[str, Any]] = dict(new_cache)
-    if info is not None:
-        out_cache[PREDICTOR_KEY] = {'c': np.array(c), 'info': info}
-    return est, held, out_cache
+    source = SampleSource(snaps, lp_rows, cache)
+    est = run_estimate(model, source, options, start=start)
+    return est, source.held(), source.new_cache()
 
 
 # ---------------------------------------------------------------------- sample files
