@@ -42,37 +42,6 @@ def width_comparison(model, rec, est_plain, est_corr):
     return ivs, widths
 
 
-def plot_intervals(path: Path, iv, output: int, title: str, window: tuple[float, float] | None,
-                   alarm: bool = False, onset: float | None = None) -> None:
-    """Measured output with its reachable interval (degrees for angles)."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
-    t = iv.time
-    sel = np.ones(t.size, dtype=bool) if window is None else (t >= window[0]) & (t <= window[1])
-    k = 180.0 / np.pi
-    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
-    ax.fill_between(t[sel], k * iv.lower[sel, output], k * iv.upper[sel, output],
-                    color='tab:blue', alpha=0.25, label='reachable interval')
-    ax.plot(t[sel], k * iv.upper[sel, output], color='tab:blue', lw=0.8)
-    ax.plot(t[sel], k * iv.lower[sel, output], color='tab:blue', lw=0.8)
-    ax.plot(t[sel], k * iv.y[sel, output], 'k.', ms=2.5, label='measurement')
-    if alarm and iv.alarm.any():
-        ta = t[sel & iv.alarm]
-        ax.plot(ta, np.full(ta.size, ax.get_ylim()[1]), 'r|', ms=8, label='alarm')
-    if onset is not None:
-        ax.axvline(onset, color='tab:red', ls='--', lw=1, label='damage onset')
-    ax.set_xlabel('time (s)')
-    ax.set_ylabel('pitch angle (deg)')
-    ax.set_title(title, fontsize=10)
-    ax.legend(loc='lower left', fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-
-
 UNITS = {'rad': ('deg', 180.0 / np.pi), 'rad/s': ('deg/s', 180.0 / np.pi)}
 F16_UNITS = {'theta': 'rad', 'q': 'rad/s', 'alpha': 'rad'}
 

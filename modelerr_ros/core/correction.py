@@ -62,7 +62,14 @@ def normal_terms(S: np.ndarray, e: np.ndarray, weights: npt.ArrayLike,
 
 def solve_normal(A: np.ndarray, r: np.ndarray, weights: npt.ArrayLike, g: float,
                  current: npt.ArrayLike | None = None) -> np.ndarray:
-    """Solve the summed normal equations ``(A + g^2 I) W d = r - g^2 W c`` for ``d``."""
+    """
+    Solve the summed normal equations ``(A + g^2 I) W d = r - g^2 W c`` for ``d``.
+
+    One regularised least-squares step for the constant correction: the increment ``d`` of
+    the current correction ``c`` that minimises
+    ``sum_p,o w_o^2 (sum_q S_oq(p) d_q - e_o(p))^2 + g^2 sum_q (W_q (c_q + d_q))^2``, with
+    ``A`` and ``r`` the records' :func:`normal_terms` summed (:func:`sum_terms`).
+    """
     W = np.asarray(weights, dtype=float)
     Q = W.size
     c = np.zeros(Q) if current is None else np.asarray(current, dtype=float)
@@ -78,39 +85,3 @@ def sum_terms(terms: Sequence[tuple[np.ndarray, np.ndarray]], Q: int
         A = A + Ak
         r = r + rk
     return A, r
-
-
-def correction_step(S: Sequence[np.ndarray], e: Sequence[np.ndarray], weights: npt.ArrayLike,
-                    g: float, current: npt.ArrayLike | None = None,
-                    output_weights: npt.ArrayLike | None = None) -> np.ndarray:
-    """
-    One regularised least-squares step for the constant correction.
-
-    Solves ``min sum_p,o w_o^2 (sum_q S_oq(p) d_q - e_o(p))^2 + g^2 sum_q (W_q (c_q + d_q))^2``
-    for the increment ``d`` of the current correction ``c``, through the normal equations
-    summed over the records in order.
-
-    Parameters
-    ----------
-    S : sequence of ndarray, each (N_k, m, Q)
-        Signed sensitivities, one array per record.
-    e : sequence of ndarray, each (N_k, m)
-        Residuals ``y - y_n`` under the current model.
-    weights : array_like (Q,)
-        ``W_q`` (default ``1/|nominal|``); also used to scale the unknowns.
-    g : float
-        Regularisation constant (> 0).
-    current : array_like (Q,), optional
-        Correction already applied to the model (default zero).
-    output_weights : array_like (m,), optional
-        Per-output weights for outputs in different units (default ones).
-
-    Returns
-    -------
-    ndarray (Q,)
-        The increment ``d``.
-
-    """
-    W = np.asarray(weights, dtype=float)
-    A, r = sum_terms([normal_terms(Sk, ek, W, output_weights) for Sk, ek in zip(S, e)], W.size)
-    return solve_normal(A, r, W, g, current)

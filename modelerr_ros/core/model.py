@@ -219,11 +219,6 @@ class LinearModel:
         return {'A': self.A, 'B': self.B, 'C': self.C, 'D': self.D}[key]
 
     # ----------------------------------------------------------------- derived models
-    def with_matrices(self, **mats: npt.ArrayLike) -> 'LinearModel':
-        """Return a copy with some of A, B, C, D replaced (entries keep their positions)."""
-        new = {k: _frozen(v) for k, v in mats.items()}
-        return replace(self, **new).validated()
-
     def with_correction(self, correction: npt.ArrayLike) -> 'LinearModel':
         """
         Return the model with ``correction[q]`` added to uncertain entry ``q``.

@@ -268,11 +268,6 @@ def simulate(model: LinearModel, disc: Discretization, u: npt.ArrayLike,
     return x, y
 
 
-def forcing(disc: Discretization, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Return the forcing of the dynamic entries' sensitivity states, shape (N, n, Q_dyn)."""
-    return forcing_columns(disc, x, u).transpose(1, 2, 0)
-
-
 def forcing_columns(disc: Discretization, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """
     Return the forcing with the entries first, shape (Q_dyn, N, n) (a view).
