@@ -357,25 +357,24 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
         return LPResult(np.zeros(Q), 'trivial', 0.0, R, 0, 0, 0, 0,
                         time.perf_counter() - t0, method, 1.0, 0)
     if method == 'generation':
-        bounds = [0, R] if blocks is None else [int(v) for v in blocks]
-        if bounds[0] != 0 or bounds[-1] != R or any(y < x for x, y in zip(bounds, bounds[1:])):
-            raise ValueError(f'row blocks {bounds[:3]}... must rise from 0 to {R} rows')
-
-        def label_of(off: int):
-            return (lambda i: row_label(off + i)) if row_label else (lambda i: f'row {off + i}')
-        sources = [RowBlock(coef[lo:hi], b[lo:hi], F, ub, lo, label_of(lo))
-                   for lo, hi in zip(bounds, bounds[1:])]
-        res = generate(lambda fn, *args: [fn(src, *args) for src in sources], F, ub,
-                       batch=batch, report=report)
+        res = _generation(coef, b, F, ub, blocks, row_label, batch, report)
         return LPResult(**{**res.__dict__, 'seconds': time.perf_counter() - t0})
+    t, tau, bump, used, lhs = _one_lp(coef, b, F, ub, pos, method, row_label, groups,
+                                      skip_fraction, merge, report)
+    outside = int(np.count_nonzero(lhs < 1.0 - 1e-9))
+    active = int(np.count_nonzero(np.abs(lhs - 1.0) <= 1e-7))
+    return LPResult(tolerances=t, status='optimal', objective=float(tau.sum()), rows=R,
+                    rows_positive=int(pos.size), rows_used=int(len(used)), rows_active=active,
+                    iterations=1, seconds=time.perf_counter() - t0, method=method,
+                    bump=bump, outside=outside)
+
+
+def _one_lp(coef: np.ndarray, b: np.ndarray, F: np.ndarray, ub: np.ndarray, pos: np.ndarray,
+            method: str, row_label: Callable[[int], str] | None, groups: npt.ArrayLike | None,
+            skip_fraction: float, merge: int, report: Callable[[int, int], None] | None):
+    """Solve ``full`` or ``heuristic`` in one LP: ``t``, ``tau``, bump, rows used, ``a tau``."""
     a = coef[pos] / (b[pos, None] * F[None, :])
-    with np.errstate(invalid='ignore'):
-        reach = np.where(a > 0, a * ub[None, :], 0.0).sum(axis=1)
-    bad = np.flatnonzero(reach < 1.0)
-    if bad.size:
-        r0 = int(pos[bad[0]])
-        where = row_label(r0) if row_label else f'row {r0}'
-        raise InfeasibleError(_infeasible(where, b[r0], bad.size, bool(np.all(a[bad[0]] == 0))))
+    _check_reach(a, ub, pos, b, row_label)
     if method == 'full':
         used = np.arange(pos.size)
         tau = _solve(a, ub)
@@ -385,27 +384,62 @@ def solve_tolerances(coef: npt.ArrayLike, b: npt.ArrayLike, cost: npt.ArrayLike,
     if report is not None:
         report(1, int(len(used)))
     lhs = a @ tau
-    bump = 1.0
-    if method != 'heuristic':
-        low = float(lhs.min())
-        if low < 1.0:
-            bump = _bump(low)
-            tau = tau * bump
-            lhs = lhs * bump
+    if method == 'heuristic':
+        return tau / F, tau, 1.0, used, lhs
+    tau, bump = _lifted(tau, float(lhs.min()))
+    lhs = lhs * bump if bump != 1.0 else lhs
     t = tau / F
-    if method != 'heuristic':
-        # close the last rounding gap in the unscaled rows themselves
-        worst = float(np.max(b[pos] / (coef[pos] @ t)))
-        if worst > 1.0:
-            t = t * (worst * (1.0 + 4 * np.finfo(float).eps))
-            bump *= worst * (1.0 + 4 * np.finfo(float).eps)
-            tau = t * F
-    outside = int(np.count_nonzero(lhs < 1.0 - 1e-9))
-    active = int(np.count_nonzero(np.abs(lhs - 1.0) <= 1e-7))
-    return LPResult(tolerances=t, status='optimal', objective=float(tau.sum()), rows=R,
-                    rows_positive=int(pos.size), rows_used=int(len(used)), rows_active=active,
-                    iterations=1, seconds=time.perf_counter() - t0, method=method,
-                    bump=bump, outside=outside)
+    # close the last rounding gap in the unscaled rows themselves
+    t, tau, bump = _exact(t, tau, bump, F, float(np.max(b[pos] / (coef[pos] @ t))))
+    return t, tau, bump, used, lhs
+
+
+def _generation(coef: np.ndarray, b: np.ndarray, F: np.ndarray, ub: np.ndarray,
+                blocks: npt.ArrayLike | None, row_label: Callable[[int], str] | None,
+                batch: int | None, report: Callable[[int, int], None] | None) -> LPResult:
+    """Run :func:`generate` over one :class:`RowBlock` per block of rows (in this process)."""
+    R = coef.shape[0]
+    bounds = [0, R] if blocks is None else [int(v) for v in blocks]
+    if bounds[0] != 0 or bounds[-1] != R or any(y < x for x, y in zip(bounds, bounds[1:])):
+        raise ValueError(f'row blocks {bounds[:3]}... must rise from 0 to {R} rows')
+
+    def label_of(off: int):
+        return (lambda i: row_label(off + i)) if row_label else (lambda i: f'row {off + i}')
+    sources = [RowBlock(coef[lo:hi], b[lo:hi], F, ub, lo, label_of(lo))
+               for lo, hi in zip(bounds, bounds[1:])]
+    return generate(lambda fn, *args: [fn(src, *args) for src in sources], F, ub,
+                    batch=batch, report=report)
+
+
+def _check_reach(a: np.ndarray, ub: np.ndarray, pos: np.ndarray, b: np.ndarray,
+                 row_label: Callable[[int], str] | None) -> None:
+    """Refuse rows (scaled: ``a``) that no tolerances within the bounds meet."""
+    with np.errstate(invalid='ignore'):
+        reach = np.where(a > 0, a * ub[None, :], 0.0).sum(axis=1)
+    bad = np.flatnonzero(reach < 1.0)
+    if bad.size:
+        r0 = int(pos[bad[0]])
+        where = row_label(r0) if row_label else f'row {r0}'
+        raise InfeasibleError(_infeasible(where, b[r0], bad.size, bool(np.all(a[bad[0]] == 0))))
+
+
+def _lifted(tau: np.ndarray, low: float) -> tuple[np.ndarray, float]:
+    """Return ``tau`` lifted onto its tightest row (``low``: the smallest ``a . tau``)."""
+    if low < 1.0:
+        bump = _bump(low)
+        return tau * bump, bump
+    return tau, 1.0
+
+
+def _exact(t: np.ndarray, tau: np.ndarray, bump: float, F: np.ndarray, worst: float
+           ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Scale the tolerances up when the worst row's ``b / coef . t`` is still above 1."""
+    if worst > 1.0:
+        f = worst * (1.0 + 4 * np.finfo(float).eps)
+        t = t * f
+        bump *= f
+        tau = t * F
+    return t, tau, bump
 
 
 def _check_inputs(coef: np.ndarray, b: np.ndarray, F: np.ndarray, G: np.ndarray,
@@ -709,7 +743,22 @@ def generate(apply: Callable[..., list], cost: np.ndarray, ub: np.ndarray,
     got = apply(RowBlock.easiest, k0)
     ids, key, a = (np.concatenate([g[i] for g in got]) for i in range(3))
     sel = _smallest(key, ids, k0)
-    ids, a = ids[sel], a[sel]
+    tau, ids, iterations = _rounds(apply, ids[sel], a[sel], ub, k, report)
+    tau0 = tau
+    tau, bump = _lifted(tau, min(apply(RowBlock.lowest, tau)))
+    t = tau / F
+    fin = apply(RowBlock.finish, tau0, bump, t)
+    t, tau, bump = _exact(t, tau, bump, F, max(f[0] for f in fin))
+    return LPResult(tolerances=t, status='optimal', objective=float(tau.sum()), rows=rows,
+                    rows_positive=int(n_pos), rows_used=int(ids.size),
+                    rows_active=int(sum(f[2] for f in fin)), iterations=iterations,
+                    seconds=time.perf_counter() - t0, method='generation', bump=bump,
+                    outside=int(sum(f[1] for f in fin)))
+
+
+def _rounds(apply: Callable[..., list], ids: np.ndarray, a: np.ndarray, ub: np.ndarray, k: int,
+            report: Callable[[int, int], None] | None) -> tuple[np.ndarray, np.ndarray, int]:
+    """Solve on the set, add the ``k`` most violated rows, until none is: tau, set, solves."""
     iterations = 0
     while True:
         tau = _solve(a, ub)
@@ -719,30 +768,12 @@ def generate(apply: Callable[..., list], cost: np.ndarray, ub: np.ndarray,
         got = apply(RowBlock.violated, tau, ids, k)
         nid, lhs, na = (np.concatenate([g[i] for g in got]) for i in range(3))
         if nid.size == 0:
-            break
+            return tau, ids, iterations
         sel = _smallest(lhs, nid, k)
         ids = np.concatenate([ids, nid[sel]])
         a = np.concatenate([a, na[sel]])
         order = np.argsort(ids, kind='stable')
         ids, a = ids[order], a[order]
-    bump = 1.0
-    tau0 = tau
-    low = min(apply(RowBlock.lowest, tau))
-    if low < 1.0:
-        bump = _bump(low)
-        tau = tau * bump
-    t = tau / F
-    fin = apply(RowBlock.finish, tau0, bump, t)
-    worst = max(f[0] for f in fin)
-    if worst > 1.0:
-        t = t * (worst * (1.0 + 4 * np.finfo(float).eps))
-        bump *= worst * (1.0 + 4 * np.finfo(float).eps)
-        tau = t * F
-    return LPResult(tolerances=t, status='optimal', objective=float(tau.sum()), rows=rows,
-                    rows_positive=int(n_pos), rows_used=int(ids.size),
-                    rows_active=int(sum(f[2] for f in fin)), iterations=iterations,
-                    seconds=time.perf_counter() - t0, method='generation', bump=bump,
-                    outside=int(sum(f[1] for f in fin)))
 
 
 def _rows_of(block: RowBlock) -> int:

@@ -381,20 +381,7 @@ class StreamingEstimator:
             if epoch == self._epoch:
                 self._last = (sig, est)
             return est
-        start, rows, cache = self._start, self._lp_rows, self._cache
-        try:
-            est, used, cache = solve_samples(self.model, snaps, opts, start, rows, cache)
-        except ModelError:
-            if start is None:
-                raise
-            # a warm start that fails (e.g. a step to an unstable model) is retried from zero,
-            # as the batch estimate starts
-            est, used, cache = solve_samples(self.model, snaps, opts, None, rows)
-            start = None
-        if start is not None and est.correction.enabled and not est.correction.converged:
-            # not converged within the iteration limit: the result depends on where the
-            # iterations started, so start where the batch estimate does
-            est, used, cache = solve_samples(self.model, snaps, opts, None, rows)
+        est, used, cache = self._solve(snaps, opts)
         if epoch == self._epoch:
             # only a converged correction is a start: one stopped by the iteration limit is
             # where the batch estimate's iterations happen to end
@@ -403,6 +390,25 @@ class StreamingEstimator:
             self._lp_rows, self._cache = used, cache
             self._last = (sig, est)
         return est
+
+    def _solve(self, snaps: list[RecordRows], opts: EstimateOptions
+               ) -> tuple[Estimate, dict[int, np.ndarray], dict[Any, dict[str, Any]]]:
+        """Solve warm-started (:func:`solve_samples`), from zero where the start matters."""
+        start, rows, cache = self._start, self._lp_rows, self._cache
+        try:
+            got = solve_samples(self.model, snaps, opts, start, rows, cache)
+        except ModelError:
+            if start is None:
+                raise
+            # a warm start that fails (e.g. a step to an unstable model) is retried from zero,
+            # as the batch estimate starts
+            return solve_samples(self.model, snaps, opts, None, rows)
+        est = got[0]
+        if start is not None and est.correction.enabled and not est.correction.converged:
+            # not converged within the iteration limit: the result depends on where the
+            # iterations started, so start where the batch estimate does
+            return solve_samples(self.model, snaps, opts, None, rows)
+        return got
 
     def restore(self, records: Sequence[tuple[Record, npt.ArrayLike | None]]) -> int:
         """
@@ -606,65 +612,84 @@ def simulate_segments(model: LinearModel, disc: Discretization, u: np.ndarray,
     one segment to the next. ``state`` resumes from a sample other than 0 (from an earlier
     call's ``out``, which is filled with the state after the last sample).
     """
-    N, n, m, Q = u.shape[0], model.n, model.m, model.Q
-    dyn = model.dynamic_index
-    Qd = dyn.size
-    Ad, Bd, C, D = disc.Ad, disc.Bd, model.C, model.D
-    GfT = _ct(disc.G.reshape(Qd * n, n)) if Qd else None
-    HfT = _ct(disc.H.reshape(Qd * n, -1)) if Qd and disc.H.size else None
-    BdT, CT, DT = _ct(Bd), _ct(C), _ct(D)
-    static = [(q, e) for q, e in enumerate(model.uncertain) if e.matrix in ('C', 'D')]
-    all_dyn = Qd == Q and np.array_equal(dyn, np.arange(Q))
+    n = model.n
+    sim = _OpenLoop(model, disc, u)
     if state is None:
-        first, x, s = 0, np.array(x0, dtype=float).reshape(1, n), np.zeros((Qd, n))
+        first, x, s = 0, np.array(x0, dtype=float).reshape(1, n), np.zeros((sim.dyn.size, n))
     else:
         first, x, s = state.count, state.x, state.s
-    Ps: dict[int, np.ndarray] = {}
-    CPs: dict[int, np.ndarray] = {}
-    kernel = _sens._kernels is not None
-    AdT = _ct(Ad)
-    H = disc.H if disc.H.size else np.zeros((Qd, n, model.r))
+    N = u.shape[0]
     for a in range(first, N, segment):
         b = min(N, a + segment)
-        G = b - a
-        if kernel:
-            # one pass of the compiled kernel per segment, in sample order (one block of G)
-            Us = np.ascontiguousarray(u[a:b], dtype=float)
-            X, x = _kernel_states(Ad, AdT, Us @ BdT, x)
-            S = np.empty((G, m, Q)) if all_dyn else np.zeros((G, m, Q))
-            if Qd:
-                s = _sens._entry_sensitivities(Ad, disc.G, H, C, X, Us, dyn, S, s)
-            for q, e in static:
-                S[:, e.row, q] = X[:, e.col] if e.matrix == 'C' else Us[:, e.col]
-            yield a, b, (X @ CT + Us @ DT)[:, None], S[:, None]
-            continue
-        L = block_length(G)
-        B = -(-G // L)
-        if L not in Ps:
-            Ps[L] = _powers_t(Ad, L)
-            CPs[L] = Ps[L] @ CT                                 # (C A^i)^T
-        Ub = _blocks(u[a:b], L, B)
-        Ub[np.isnan(Ub)] = 0.0
-        Xb, x = lti_scan(Ad, (Ub @ BdT)[:, :, None, :], x, G, Ps[L])
-        X = Xb[:, :, 0, :]                                     # (L, B, n)
-        yn = X @ CT + Ub @ DT
-        if Qd:
-            Fs = X @ GfT
-            if HfT is not None:
-                Fs += Ub @ HfT
-            Sb, s = lti_scan(Ad, Fs.reshape(L, B, Qd, n), s, G, Ps[L], C, CPs[L])
-            Sd = np.ascontiguousarray(Sb.swapaxes(2, 3))    # (L, B, m, Qd)
-        if all_dyn:
-            S = Sd
-        else:
-            S = np.zeros((L, B, m, Q))
-            if Qd:
-                S[..., dyn] = Sd
-            for q, e in static:
-                S[:, :, e.row, q] = X[:, :, e.col] if e.matrix == 'C' else Ub[:, :, e.col]
+        yn, S, x, s = (sim.kernel_segment if sim.kernel else sim.block_segment)(a, b, x, s)
         yield a, b, yn, S
     if out is not None:
         out.count, out.x, out.s = N, x, s
+
+
+class _OpenLoop:
+    """The open-loop simulation of :func:`simulate_segments`, one segment at a time."""
+
+    def __init__(self, model: LinearModel, disc: Discretization, u: np.ndarray) -> None:
+        n, Q = model.n, model.Q
+        self.model, self.disc, self.u = model, disc, u
+        self.dyn = dyn = model.dynamic_index
+        Qd = dyn.size
+        self.GfT = _ct(disc.G.reshape(Qd * n, n)) if Qd else None
+        self.HfT = _ct(disc.H.reshape(Qd * n, -1)) if Qd and disc.H.size else None
+        self.BdT, self.CT, self.DT = _ct(disc.Bd), _ct(model.C), _ct(model.D)
+        self.static = [(q, e) for q, e in enumerate(model.uncertain) if e.matrix in ('C', 'D')]
+        self.all_dyn = Qd == Q and np.array_equal(dyn, np.arange(Q))
+        self.Ps: dict[int, np.ndarray] = {}
+        self.CPs: dict[int, np.ndarray] = {}
+        self.kernel = _sens._kernels is not None
+        self.AdT = _ct(disc.Ad)
+        self.H = disc.H if disc.H.size else np.zeros((Qd, n, model.r))
+
+    def kernel_segment(self, a: int, b: int, x: np.ndarray, s: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One pass of the compiled kernel per segment, in sample order (one block of G)."""
+        model, disc, dyn = self.model, self.disc, self.dyn
+        G, m, Q = b - a, model.m, model.Q
+        Us = np.ascontiguousarray(self.u[a:b], dtype=float)
+        X, x = _kernel_states(disc.Ad, self.AdT, Us @ self.BdT, x)
+        S = np.empty((G, m, Q)) if self.all_dyn else np.zeros((G, m, Q))
+        if dyn.size:
+            s = _sens._entry_sensitivities(disc.Ad, disc.G, self.H, model.C, X, Us, dyn, S, s)
+        for q, e in self.static:
+            S[:, e.row, q] = X[:, e.col] if e.matrix == 'C' else Us[:, e.col]
+        return (X @ self.CT + Us @ self.DT)[:, None], S[:, None], x, s
+
+    def block_segment(self, a: int, b: int, x: np.ndarray, s: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Block scans (:func:`lti_scan`) of the segment, in block layout."""
+        model, Ad, dyn = self.model, self.disc.Ad, self.dyn
+        G, n, m, Q, Qd = b - a, model.n, model.m, model.Q, dyn.size
+        L = block_length(G)
+        B = -(-G // L)
+        if L not in self.Ps:
+            self.Ps[L] = _powers_t(Ad, L)
+            self.CPs[L] = self.Ps[L] @ self.CT                  # (C A^i)^T
+        Ub = _blocks(self.u[a:b], L, B)
+        Ub[np.isnan(Ub)] = 0.0
+        Xb, x = lti_scan(Ad, (Ub @ self.BdT)[:, :, None, :], x, G, self.Ps[L])
+        X = Xb[:, :, 0, :]                                     # (L, B, n)
+        yn = X @ self.CT + Ub @ self.DT
+        if Qd:
+            Fs = X @ self.GfT
+            if self.HfT is not None:
+                Fs += Ub @ self.HfT
+            Sb, s = lti_scan(Ad, Fs.reshape(L, B, Qd, n), s, G, self.Ps[L], model.C,
+                             self.CPs[L])
+            Sd = np.ascontiguousarray(Sb.swapaxes(2, 3))    # (L, B, m, Qd)
+        if self.all_dyn:
+            return yn, Sd, x, s
+        S = np.zeros((L, B, m, Q))
+        if Qd:
+            S[..., dyn] = Sd
+        for q, e in self.static:
+            S[:, :, e.row, q] = X[:, :, e.col] if e.matrix == 'C' else Ub[:, :, e.col]
+        return yn, S, x, s
 
 
 def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: np.ndarray,
@@ -687,87 +712,114 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
     batch's recursion, the runs between are block scans. ``state`` and ``out`` as for
     :func:`simulate_segments` (``s`` of shape (Q, n)).
     """
-    N, n, m, Q = u.shape[0], model.n, model.m, model.Q
-    Lg = np.asarray(gain, dtype=float)
-    Ad, Bd, C, D = disc.Ad, disc.Bd, model.C, model.D
-    M = Ad - Lg @ C
-    BuT, LT, CT, DT = _ct(Bd - Lg @ D), _ct(Lg), _ct(C), _ct(D)
-    dyn = model.dynamic_index
-    Qd = dyn.size
-    GfT = _ct(disc.G.reshape(Qd * n, n)) if Qd else None
-    HfT = _ct(disc.H.reshape(Qd * n, -1)) if Qd and disc.H.size else None
-    cd = [(q, e) for q, e in enumerate(model.uncertain) if e.matrix in ('C', 'D')]
+    n = model.n
+    pred = _Predictor(model, disc, gain, u, y)
     if state is None:
-        first, x, s = 0, np.array(x0, dtype=float).reshape(1, n), np.zeros((Q, n))
+        first, x, s = 0, np.array(x0, dtype=float).reshape(1, n), np.zeros((model.Q, n))
     else:
         first, x, s = state.count, state.x, state.s
-    Ps: dict[int, np.ndarray] = {}
-    CPs: dict[int, np.ndarray] = {}
+    N = u.shape[0]
+    for a in range(first, N, segment):
+        b = min(N, a + segment)
+        fin = np.isfinite(y[a:b])
+        if fin.all():
+            yn, S, x, s = pred.scan(a, b, x, s)
+        else:
+            yn, S, x, s = pred.with_dropouts(a, b, fin, x, s)
+        yield a, b, yn, S
+    if out is not None:
+        out.count, out.x, out.s = N, x, s
 
-    def entry_forcing(X: np.ndarray, U: np.ndarray, fin: np.ndarray
+
+class _Predictor:
+    """The one-step predictor of :func:`simulate_predictor_segments` and its sensitivities."""
+
+    def __init__(self, model: LinearModel, disc: Discretization, gain: np.ndarray,
+                 u: np.ndarray, y: np.ndarray) -> None:
+        n = model.n
+        self.model, self.disc, self.u, self.y = model, disc, u, y
+        self.Lg = Lg = np.asarray(gain, dtype=float)
+        self.M = M = disc.Ad - Lg @ model.C
+        self.BuT, self.LT = _ct(disc.Bd - Lg @ model.D), _ct(Lg)
+        self.CT, self.DT = _ct(model.C), _ct(model.D)
+        self.dyn = model.dynamic_index
+        Qd = self.dyn.size
+        self.GfT = _ct(disc.G.reshape(Qd * n, n)) if Qd else None
+        self.HfT = _ct(disc.H.reshape(Qd * n, -1)) if Qd and disc.H.size else None
+        self.cd = [(q, e) for q, e in enumerate(model.uncertain) if e.matrix in ('C', 'D')]
+        self.Ps: dict[int, np.ndarray] = {}
+        self.CPs: dict[int, np.ndarray] = {}
+        self.kernel = _sens._kernels is not None
+        if self.kernel:
+            self.MT = _ct(M)
+            self.Gq, self.Hq = _sens._predictor_matrices(model, disc, Lg)
+            self.every = np.arange(model.Q)
+
+    def entry_forcing(self, X: np.ndarray, U: np.ndarray, fin: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray]:
         """Return the forcing (..., Q, n) and direct term (..., m, Q) of ``X``, ``U``."""
+        model, dyn, Lg = self.model, self.dyn, self.Lg
+        n, m, Q, Qd = model.n, model.m, model.Q, dyn.size
         lead = X.shape[:-1]
         if Qd:
-            Fd = X @ GfT
-            if HfT is not None:
-                Fd += U @ HfT
-        if not cd:                                  # A and B entries only (in order)
+            Fd = X @ self.GfT
+            if self.HfT is not None:
+                Fd += U @ self.HfT
+        if not self.cd:                             # A and B entries only (in order)
             return Fd.reshape(lead + (Q, n)), None
         F = np.zeros(lead + (Q, n))
         Dt = np.zeros(lead + (m, Q))
         if Qd:
             F[..., dyn, :] = Fd.reshape(lead + (Qd, n))
-        for q, e in cd:
+        for q, e in self.cd:
             w = X[..., e.col] if e.matrix == 'C' else U[..., e.col]
             Dt[..., e.row, q] = w
             F[..., q, :] = -(w * fin[..., e.row])[..., None] * Lg[:, e.row]
         return F, Dt
 
-    kernel = _sens._kernels is not None
-    if kernel:
-        MT = _ct(M)
-        Gq, Hq = _sens._predictor_matrices(model, disc, Lg)
-        every = np.arange(Q)
-
-    def scan(lo: int, hi: int, x: np.ndarray, s: np.ndarray
+    def scan(self, lo: int, hi: int, x: np.ndarray, s: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Block scans over samples ``lo .. hi-1``, every output present (block layout)."""
+        model, u, y, M = self.model, self.u, self.y, self.M
+        m, Q = model.m, model.Q
         G = hi - lo
-        if kernel:
+        if self.kernel:
             # the compiled kernel: sample order, as one block of G samples
             Us = np.ascontiguousarray(u[lo:hi], dtype=float)
-            X, x = _kernel_states(M, MT, Us @ BuT + y[lo:hi] @ LT, x)
+            X, x = _kernel_states(M, self.MT, Us @ self.BuT + y[lo:hi] @ self.LT, x)
             S = np.empty((G, m, Q))
-            s = _sens._entry_sensitivities(M, Gq, Hq, C, X, Us, every, S, s)
+            s = _sens._entry_sensitivities(M, self.Gq, self.Hq, model.C, X, Us, self.every,
+                                           S, s)
             _sens._add_direct(model, X, Us, S)
-            return (X @ CT + Us @ DT)[:, None], S[:, None], x, s
+            return (X @ self.CT + Us @ self.DT)[:, None], S[:, None], x, s
         Lb = block_length(G)
         B = -(-G // Lb)
-        if Lb not in Ps:
-            Ps[Lb] = _powers_t(M, Lb)
-            CPs[Lb] = Ps[Lb] @ CT                            # (C M^i)^T
+        if Lb not in self.Ps:
+            self.Ps[Lb] = _powers_t(M, Lb)
+            self.CPs[Lb] = self.Ps[Lb] @ self.CT                  # (C M^i)^T
         Ub = _blocks(u[lo:hi], Lb, B, 0.0)
         Yb = _blocks(y[lo:hi], Lb, B, 0.0)
-        Xb, x = lti_scan(M, (Ub @ BuT + Yb @ LT)[:, :, None, :], x, G, Ps[Lb])
+        Xb, x = lti_scan(M, (Ub @ self.BuT + Yb @ self.LT)[:, :, None, :], x, G, self.Ps[Lb])
         X = Xb[:, :, 0, :]                                     # (Lb, B, n)
-        F, Dt = entry_forcing(X, Ub, np.ones((Lb, B, m), dtype=bool))
-        Sb, s = lti_scan(M, F, s, G, Ps[Lb], C, CPs[Lb])      # (Lb, B, Q, m)
+        F, Dt = self.entry_forcing(X, Ub, np.ones((Lb, B, m), dtype=bool))
+        Sb, s = lti_scan(M, F, s, G, self.Ps[Lb], model.C, self.CPs[Lb])   # (Lb, B, Q, m)
         S = np.ascontiguousarray(Sb.swapaxes(2, 3))
         if Dt is not None:
             S += Dt
-        return X @ CT + Ub @ DT, S, x, s
+        return X @ self.CT + Ub @ self.DT, S, x, s
 
-    for a in range(first, N, segment):
-        b = min(N, a + segment)
+    def with_dropouts(self, a: int, b: int, fin: np.ndarray, x: np.ndarray, s: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Simulate samples ``a .. b-1``, some with a missing output (``fin``: those present).
+
+        Block scans over the runs of samples with every output present, the batch's recursion
+        (transition ``Ad - L diag(present) C``) at the others.
+        """
+        model, disc, u, y, Lg = self.model, self.disc, self.u, self.y, self.Lg
+        n, m, Q = model.n, model.m, model.Q
+        C, D = model.C, model.D
         G = b - a
-        fin = np.isfinite(y[a:b])
-        if fin.all():
-            yn, S, x, s = scan(a, b, x, s)
-            yield a, b, yn, S
-            continue
-        # a missing output: block scans over the runs of samples with every output present,
-        # the batch's recursion (transition Ad - L diag(present) C) at the others
         Lb = block_length(G)
         B = -(-G // Lb)
         yn = np.empty((G, m))
@@ -775,21 +827,19 @@ def simulate_predictor_segments(model: LinearModel, disc: Discretization, gain: 
         lo = 0
         for p in list(np.flatnonzero(~fin.all(axis=1))) + [G]:
             if p > lo:
-                yr, Sr, x, s = scan(a + lo, a + p, x, s)
+                yr, Sr, x, s = self.scan(a + lo, a + p, x, s)
                 yn[lo:p], S[lo:p] = to_samples(yr, p - lo), to_samples(Sr, p - lo)
             if p == G:
                 break
             xv, uv, fp = x.reshape(n), u[a + p], fin[p]
-            Fp, Dp = entry_forcing(xv[None], uv[None], fp[None])
+            Fp, Dp = self.entry_forcing(xv[None], uv[None], fp[None])
             yn[p] = C @ xv + D @ uv
-            S[p] = (s @ CT).T if Dp is None else (s @ CT).T + Dp[0]
+            S[p] = (s @ self.CT).T if Dp is None else (s @ self.CT).T + Dp[0]
             e = np.where(fp, np.where(fp, y[a + p], 0.0) - yn[p], 0.0)
-            x = (Ad @ xv + Bd @ uv + Lg @ e).reshape(1, n)
-            s = s @ _ct(Ad - (Lg * fp[None, :]) @ C) + Fp[0]
+            x = (disc.Ad @ xv + disc.Bd @ uv + Lg @ e).reshape(1, n)
+            s = s @ _ct(disc.Ad - (Lg * fp[None, :]) @ C) + Fp[0]
             lo = p + 1
-        yield a, b, _blocks(yn, Lb, B, 0.0), _blocks(S, Lb, B, 0.0)
-    if out is not None:
-        out.count, out.x, out.s = N, x, s
+        return _blocks(yn, Lb, B, 0.0), _blocks(S, Lb, B, 0.0), x, s
 
 
 def fast_path(model: LinearModel, options: EstimateOptions | None = None) -> bool:
