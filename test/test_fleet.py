@@ -339,3 +339,22 @@ def test_cli_workers_refuses_start_state_with_margin_choices(tmp_path, capsys):
         assert '--start-state estimate cannot be combined with --tune-observer, --calibrate ' \
             'or --cross-validate' in err
         assert 'Dask scheduler' not in err and not (tmp_path / 'e.json').exists()
+
+
+@pytest.mark.slow   # a Dask LocalCluster of 2 worker processes
+def test_disturbance_on_the_cluster_equals_serial(fleet):
+    """The disturbance model learned from the workers' residuals, its rows left out, as serial."""
+    model = load_model(CONFIG / 'f16_observer.yaml')
+    sim = SimulatedF16(300.0, noise=True)          # long enough past the predictor's settling
+    names = [f'flight-{s}' for s in range(4)]
+    opts = EstimateOptions(disturbance=True)
+    ser = estimate(model, [sim(n) for n in names], opts)
+    assert ser.lp.rows_positive < estimate(model, [sim(n) for n in names]).lp.rows_positive, \
+        'the disturbance model leaves rows out (the test means it)'
+    fr, _ = fleet.read(model, names, simulate=sim)
+    dist = fleet.estimate(model, fr, opts)
+    _same(dist, ser)
+    assert dist.disturbance is not None
+    np.testing.assert_allclose(dist.disturbance.calm_sd, ser.disturbance.calm_sd, rtol=RTOL)
+    assert (dist.disturbance.lag, dist.disturbance.width, dist.disturbance.window) == (
+        ser.disturbance.lag, ser.disturbance.width, ser.disturbance.window)

@@ -355,3 +355,29 @@ def test_short_records_hold_only_their_samples(length):
     row = 8 * (1 + model.r + model.m)
     assert core.nbytes == records * length * row
     assert core.samples == records * length
+
+
+@pytest.mark.parametrize('opts', [EstimateOptions(reject_outliers=True, outlier_ratio=3.0),
+                                  EstimateOptions(lp_method='full'),
+                                  EstimateOptions(lp_method='heuristic')],
+                         ids=['outliers', 'full-lp', 'heuristic-lp'])
+def test_the_node_solves_with_any_lp_method_and_outlier_rejection_as_the_batch(f16_flight, opts):
+    """The same loop, warm-started: a second solve on more samples as the batch estimate."""
+    model, rec, _ = f16_flight
+    se = StreamingEstimator(model, opts)
+    se.new_record('flight')
+    se.ingest_chunk(rec.time[:1500], rec.u[:1500], rec.y[:1500])
+    se.estimate()
+    se.ingest_chunk(rec.time[1500:], rec.u[1500:], rec.y[1500:])
+    got = se.estimate()
+    ref = estimate(model, [make_record(model, rec.time, rec.u, rec.y, name='flight')], opts)
+    W = model.weights
+    # both stop at the first correction step <= correction.tol (1e-6 relative), from other
+    # starts: within about 1e-8 of each other; the LP of a heuristic follows its rows
+    np.testing.assert_allclose(got.corrections * W, ref.corrections * W, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(got.tolerances * W, ref.tolerances * W, rtol=1e-6, atol=1e-9)
+    assert got.lp.method == ref.lp.method and got.coverage == ref.coverage
+    assert [(o.sample, o.output) for o in got.outliers] == [
+        (o.sample, o.output) for o in ref.outliers]
+    if opts.reject_outliers:
+        assert ref.outliers, 'the ratio test rejects rows here (the test means it)'
