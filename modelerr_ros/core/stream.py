@@ -60,7 +60,7 @@ from .model import Discretization, LinearModel
 from .records import DT_RTOL, Record
 from .sensitivity import Sensitivities, sensitivities
 from .solver import (
-    _row_labeler, check_warmups, EstimateOptions, mask_warmup, RecordSource, rows_part,
+    _row_labeler, check_warmups, EstimateOptions, mask_warmup, RecordPart, RecordSource,
     run_estimate, sens_part,
 )
 
@@ -857,6 +857,14 @@ def fast_path(model: LinearModel, options: EstimateOptions | None = None) -> boo
     return not any(e.variation == 'rapid' for e in model.uncertain)
 
 
+def _row_b(e: np.ndarray, noise: np.ndarray, out: np.ndarray) -> None:
+    """Write ``b = max(|e| - noise, 0)`` of residuals ``e`` into ``out`` (0 where ``e`` is NaN)."""
+    np.abs(e, out=out)
+    out -= noise[None, :]
+    np.maximum(out, 0.0, out=out)
+    out[np.isnan(e)] = 0.0
+
+
 class SampleSource(RecordSource):
     """
     The estimator's stored samples as a record source, with the previous solve's state.
@@ -933,7 +941,7 @@ class SampleSource(RecordSource):
     def _record(self, current: LinearModel, disc: Discretization, info, c: np.ndarray, i: int,
                 rows: tuple | None, correcting: bool) -> tuple[np.ndarray, np.ndarray]:
         """
-        One record's terms (with ``rows``, arrays ``(coef, e)`` to fill with its rows).
+        One record's terms (with ``rows``, ``(coef, b, e, noise)``: fill its rows).
 
         A record whose terms under this very correction are in the cache only simulates its
         new samples, from the cached states (the predictor follows from the correction).
@@ -960,9 +968,10 @@ class SampleSource(RecordSource):
                 yseg[:settle - a0] = np.nan
             e = _blocks(yseg, L, B) - yn      # NaN: missing, masked, settling or padding
             if rows is not None:
-                coef, es = rows
+                coef, b, es, noise = rows
                 np.abs(to_samples(S, G), out=coef[a0 * m:b0 * m].reshape(G, m, Q))
                 es[a0:b0] = to_samples(e, G)
+                _row_b(es[a0:b0], noise, b[a0:b0])
             if correcting:
                 miss = np.isnan(e)
                 if miss.any():
@@ -1008,9 +1017,10 @@ class SampleSource(RecordSource):
                 sens = sensitivities(current, rec.u, self.x0s[i], self.window, disc, **kw)
                 self.parts.append(sens_part(rec, sens, noise, settle, offsets[i], start))
                 continue
-            coef, e = np.empty((rec.N * m, Q)), np.empty((rec.N, m))
-            self._record(current, disc, info, c, i, (coef, e), correcting)
-            self.parts.append(rows_part(rec, coef, e, noise, offsets[i], start))
+            coef, b, e = np.empty((rec.N * m, Q)), np.empty((rec.N, m)), np.empty((rec.N, m))
+            self._record(current, disc, info, c, i, (coef, b, e, noise), correcting)
+            self.parts.append(RecordPart(rec, coef, b.reshape(-1), e.reshape(-1),
+                                         int(offsets[i]), start=start))
 
     @property
     def lp_batch(self) -> int:
