@@ -62,7 +62,14 @@ def normal_terms(S: np.ndarray, e: np.ndarray, weights: npt.ArrayLike,
 
 def solve_normal(A: np.ndarray, r: np.ndarray, weights: npt.ArrayLike, g: float,
                  current: npt.ArrayLike | None = None) -> np.ndarray:
-    """Solve the summed normal equations ``(A + g^2 I) W d = r - g^2 W c`` for ``d``."""
+    """
+    Solve the summed normal equations ``(A + g^2 I) W d = r - g^2 W c`` for ``d``.
+
+    One regularised least-squares step for the constant correction: the increment ``d`` of
+    the current correction ``c`` that minimises
+    ``sum_p,o w_o^2 (sum_q S_oq(p) d_q - e_o(p))^2 + g^2 sum_q (W_q (c_q + d_q))^2``, with
+    ``A`` and ``r`` the records' :func:`normal_terms` summed (:func:`sum_terms`).
+    """
     W = np.asarray(weights, dtype=float)
     Q = W.size
     c = np.zeros(Q) if current is None else np.asarray(current, dtype=float)
