@@ -7,8 +7,8 @@
     # the F-16 with its observer, found wherever the package is installed; open loop (the
     # paper's method): package://modelerr_ros/config/f16_longitudinal.yaml (or '')
     model_file: package://modelerr_ros/config/f16_observer.yaml
-    # estimate_file: default $XDG_STATE_HOME/modelerr_ros/<namespace>_estimator.json
-    #   (~/.local/state/modelerr_ros/estimator.json); '' for no file
+    # estimate_file: default $XDG_STATE_HOME/modelerr_ros/<namespace>/estimator.json, one per
+    #   node (~/.local/state/modelerr_ros/estimator.json at the root); '' for no file
     resume: false
     mode: adaptive                 # or learn_then_monitor
     learn_duration_s: 300.0

@@ -19,52 +19,60 @@ Start the estimator and the RMI node with the F-16 configuration.
         [estimate_file:=PATH] [use_sim_time:=true] [namespace:=f16]
 
 The params files are keyed ``/**``, so they apply under any namespace: with ``namespace:=f16``
-the topics become ``/f16/modelerr/...`` and the services ``/f16/estimator/...``; give each
-vehicle its own ``estimate_file``. The default estimate file is
-``$XDG_STATE_HOME/modelerr_ros/<namespace>_estimator.json`` (``~/.local/state/...`` when
-``XDG_STATE_HOME`` is not set), the user's own state directory.
+the topics become ``/f16/modelerr/...`` and the services ``/f16/estimator/...``. Without
+``estimate_file`` the estimator picks its own file from its fully qualified name, whatever set
+the namespace (``namespace:=f16``, a ``PushRosNamespace`` around an include of this file, or
+``-r __ns:=``): ``$XDG_STATE_HOME/modelerr_ros/f16/estimator.json`` for ``/f16/estimator``
+(``~/.local/state/...`` when ``XDG_STATE_HOME`` is not set), so two vehicles never share one.
+``estimate_file:=''`` writes no file.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-
-def default_estimate_file(namespace: str = '') -> str:
-    state = os.environ.get('XDG_STATE_HOME') or os.path.join(os.path.expanduser('~'), '.local',
-                                                             'state')
-    name = (namespace.strip('/').replace('/', '_') + '_' if namespace.strip('/') else '')
-    return os.path.join(state, 'modelerr_ros', name + 'estimator.json')
+#: the estimate_file argument's default: leave the path to the node (per namespace and name)
+NODE_DEFAULT = 'default'
 
 
-def generate_launch_description():
-    config = os.path.join(get_package_share_directory('modelerr_ros'), 'config')
+def nodes(context, config: str):
+    """Build both nodes; ``estimate_file`` is passed only when the user gave one."""
     mode = LaunchConfiguration('mode')
-    estimate_file = LaunchConfiguration('estimate_file')
     sim_time = LaunchConfiguration('use_sim_time')
     namespace = LaunchConfiguration('namespace')
-    return LaunchDescription([
-        DeclareLaunchArgument('mode', default_value='adaptive',
-                              description='adaptive or learn_then_monitor'),
-        DeclareLaunchArgument('estimate_file', default_value=default_estimate_file(),
-                              description='estimate JSON written after every solve and at a '
-                              'stop (default under the user state directory)'),
-        DeclareLaunchArgument('use_sim_time', default_value='false',
-                              description='follow /clock (bag replay)'),
-        DeclareLaunchArgument('namespace', default_value='',
-                              description='namespace of both nodes and their topics, e.g. f16'),
+    est = {'mode': mode, 'use_sim_time': sim_time}
+    estimate_file = LaunchConfiguration('estimate_file').perform(context)
+    if estimate_file != NODE_DEFAULT:
+        est['estimate_file'] = estimate_file
+    return [
         Node(package='modelerr_ros', executable='estimator', name='estimator',
              namespace=namespace, output='screen',
              parameters=[os.path.join(config, 'signals.yaml'),
-                         os.path.join(config, 'estimator.yaml'),
-                         {'mode': mode, 'estimate_file': estimate_file,
-                          'use_sim_time': sim_time}]),
+                         os.path.join(config, 'estimator.yaml'), est]),
         Node(package='modelerr_ros', executable='rmi_monitor', name='rmi_monitor',
              namespace=namespace, output='screen',
              parameters=[os.path.join(config, 'signals.yaml'), os.path.join(config, 'rmi.yaml'),
                          {'use_sim_time': sim_time}]),
+    ]
+
+
+def generate_launch_description():
+    config = os.path.join(get_package_share_directory('modelerr_ros'), 'config')
+    return LaunchDescription([
+        DeclareLaunchArgument('mode', default_value='adaptive',
+                              description='adaptive or learn_then_monitor'),
+        DeclareLaunchArgument('estimate_file', default_value=NODE_DEFAULT,
+                              description='estimate JSON written after every solve and at a '
+                              'stop; default: one per node under the user state directory '
+                              "($XDG_STATE_HOME/modelerr_ros/<namespace>/estimator.json); '' "
+                              'for no file'),
+        DeclareLaunchArgument('use_sim_time', default_value='false',
+                              description='follow /clock (bag replay)'),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='namespace of both nodes and their topics, e.g. f16'),
+        OpaqueFunction(function=nodes, kwargs={'config': config}),
     ])

@@ -274,3 +274,49 @@ def test_one_signal_held_back_for_wait_is_a_time_reset():
     assert s.counts['time_reset'] == 0
     s.add(1, back + 10 * STEP, 0.0)     # 2.0 s: sustained
     assert s.counts['time_reset'] == 1
+
+
+@pytest.mark.parametrize('second, conflicts, why', [
+    ('same_values', 0, 'a second source agreeing: duplicates, no conflict'),
+    ('other_values', 10, 'every repeated stamp carries another value'),
+    ('other_values_late', 10, 'the second source one sample behind: out of order, compared'),
+], ids=['agreeing', 'disagreeing', 'disagreeing-late'])
+def test_a_second_source_on_one_signal_disagreeing_is_counted(second, conflicts, why):
+    """Two publishers of the elevator command with the same stamps: differing values counted."""
+    s = Sampler(SamplerSettings(dt=DT), 1, 1)
+    events = []
+    for k in range(10):
+        st = BASE + k * STEP
+        events += [(0, st, 10.0 * k), (1, st, 100.0 * k)]
+        if second == 'other_values_late' and k:
+            events.append((0, st - STEP, 10.0 * (k - 1) + 0.5))
+        elif second != 'other_values_late':
+            events.append((0, st, 10.0 * k + (0.5 if second == 'other_values' else 0.0)))
+    if second == 'other_values_late':
+        events.append((0, BASE + 9 * STEP, 90.5))
+    out = feed(s, events)
+    assert s.conflicts == [conflicts, 0], why
+    # the first value for each stamp is the one taken
+    np.testing.assert_array_equal([x.u[0] for x in out], 10.0 * np.arange(len(out)))
+
+
+def test_an_input_that_stops_gives_no_sample_past_max_gap_while_outputs_go_on():
+    """
+    The input stops at 1 s; the output goes on to 20 s.
+
+    No sample is formed with a held input older than max_gap: the record ends within max_gap
+    of the input's last stamp and no later sample comes; the input's latest stamp stays behind.
+    """
+    s = Sampler(SamplerSettings(dt=DT, max_gap=0.5), 1, 1)
+    events = []
+    for k in range(101):
+        st = BASE + k * STEP
+        if k <= 5:
+            events.append((0, st, 1.0))
+        events.append((1, st, 2.0))
+    out = feed(s, events)
+    last_input = BASE + 5 * STEP
+    assert out and max(x.stamp_ns for x in out) - last_input <= s.gap_ns
+    assert s.counts['record_reset'] == 1
+    assert s.latest_stamps() == [last_input, BASE + 100 * STEP]
+    assert s.first_stamp == BASE

@@ -145,12 +145,18 @@ class Sample:
     time: float
 
 
+#: accepted (stamp, value) pairs each signal remembers, to tell a repeated stamp that carries
+#: another value (two sources disagreeing) from a plain duplicate
+RECENT = 32
+
+
 class _Signal:
-    __slots__ = ('buf', 'latest')
+    __slots__ = ('buf', 'latest', 'recent')
 
     def __init__(self) -> None:
         self.buf: deque[tuple[int, float]] = deque()
         self.latest: int | None = None
+        self.recent: deque[tuple[int, float]] = deque(maxlen=RECENT)
 
 
 class Sampler:
@@ -181,6 +187,10 @@ class Sampler:
         self.gap_ns = int(round(self.settings.max_gap * 1e9))
         self.wait_ns = int(round(self.settings.wait * 1e9))
         self.counts = dict.fromkeys(REASONS, 0)
+        # per signal: rejected messages (duplicate or out of order) whose stamp equals one of
+        # the signal's last RECENT accepted stamps but whose value differs: two publishers (or
+        # a replay and a live source) disagreeing about the same instant
+        self.conflicts = [0] * (self.r + self.m)
         self.accepted = 0
         self.produced = 0
         self.records = 0
@@ -198,6 +208,7 @@ class Sampler:
         self._k = 0
         self._last_done: int | None = None   # last instant produced (or given up)
         self._epoch = None
+        self.first_stamp: int | None = None   # the first accepted stamp on this time line
 
     def reject(self, reason: str) -> None:
         """Count a message rejected before it reached the sampler (e.g. ``field_missing``)."""
@@ -207,6 +218,10 @@ class Sampler:
     def last_instant(self) -> int | None:
         """Return the last grid instant produced (or given up at a gap); None before the first."""
         return self._last_done
+
+    def latest_stamps(self) -> list[int | None]:
+        """Return each signal's latest accepted stamp (None: none yet on this time line)."""
+        return [s.latest for s in self._sig]
 
     @property
     def rejected(self) -> int:
@@ -236,18 +251,22 @@ class Sampler:
             # back on the old time line: the held messages were strays
             self.counts['out_of_order'] += len(back)
             back.clear()
-        if sig.latest is not None:
-            if stamp == sig.latest:
-                self.counts['duplicate'] += 1
-                return []
-            if stamp < sig.latest:
-                self.counts['out_of_order'] += 1
-                return []
+        if sig.latest is not None and stamp <= sig.latest:
+            self.counts['duplicate' if stamp == sig.latest else 'out_of_order'] += 1
+            for t_seen, v_seen in sig.recent:
+                if t_seen == stamp:
+                    if v_seen != v:
+                        self.conflicts[signal] += 1
+                    break
+            return []
         if self._last_done is not None and stamp <= self._last_done:
             self.counts['late'] += 1
             return []
         sig.buf.append((stamp, v))
+        sig.recent.append((stamp, v))
         sig.latest = stamp
+        if self.first_stamp is None:
+            self.first_stamp = stamp
         self.accepted += 1
         return self._advance(force_end=False)
 

@@ -85,11 +85,17 @@ def default_estimate_file(node: Any = None) -> str:
     """
     Return where the estimator keeps its estimate by default.
 
-    One file per node (namespace and name), e.g.
-    ``~/.local/state/modelerr_ros/f16_estimator.json`` for ``/f16/estimator``.
+    One file per node, from its fully qualified name (namespace and name, as a remap
+    ``-r __ns:=``, a launch file's ``namespace`` or ``PushRosNamespace`` set it): a folder per
+    namespace level, e.g. ``~/.local/state/modelerr_ros/estimator.json`` for ``/estimator``,
+    ``.../modelerr_ros/f16/estimator.json`` for ``/f16/estimator`` and
+    ``.../modelerr_ros/fleet/a/estimator.json`` for ``/fleet/a/estimator``. ROS names hold only
+    letters, digits, ``_`` and ``/``, so two nodes never share a path (``/a_b`` and ``/a/b``
+    included).
     """
     fqn = node.get_fully_qualified_name() if isinstance(node, Node) else '/estimator'
-    return str(state_dir() / (fqn.strip('/').replace('/', '_') + '.json'))
+    parts = [p for p in fqn.split('/') if p]
+    return str(state_dir().joinpath(*parts[:-1], parts[-1] + '.json'))
 
 
 def fmt(value: Any) -> str:
@@ -184,7 +190,9 @@ class Parameters:
     def __init__(self, node: Node) -> None:
         self.node = node
         self.specs: dict[str, ParamSpec] = {}
-        self.rejected = 0     # run-time sets rejected (wrong type, out of range, read-only)
+        # run-time sets refused, by rclpy (type, descriptor range, read-only, undeclared) or by
+        # the node's own check
+        self.rejected = 0
 
     def _override(self, name: str) -> Any:
         # rclpy keeps the params-file and -p values meant for this node here (resolved by
@@ -291,8 +299,7 @@ class Parameters:
                 except Exception as exc:  # noqa: BLE001 - a bad set must not end the node
                     reason = f'not applied: {type(exc).__name__}: {exc}'
             if reason:
-                self.rejected += 1
-                self.node.get_logger().warning(f'parameter set rejected: {reason}')
+                # counted and logged with rclpy's own refusals, by the set's wrapper below
                 return SetParametersResult(successful=False, reason=reason)
             if changes:
                 self.node.get_logger().info('parameters changed: ' + ', '.join(
@@ -301,6 +308,50 @@ class Parameters:
 
         self.node.add_pre_set_parameters_callback(self.pre_set)
         self.node.add_on_set_parameters_callback(on_set)
+        self._count_refusals()
+
+    def _count_refusals(self) -> None:
+        """
+        Count and log every refused set, wherever it was refused.
+
+        rclpy refuses some sets before the node's on-set callback sees them: a value of another
+        type than the parameter's, one outside a descriptor's range, a read-only parameter, an
+        undeclared name (``ParameterNotDeclaredException``). The parameter services
+        (``~/set_parameters``, ``~/set_parameters_atomically``) and in-process sets all go
+        through the node's public ``set_parameters`` and ``set_parameters_atomically``: wrapped
+        here (on this node object only), each refused result counts once in
+        :attr:`rejected` and is logged with its reason.
+        """
+        from rclpy.exceptions import ParameterNotDeclaredException
+
+        node = self.node
+
+        def refused(reason: str) -> None:
+            self.rejected += 1
+            node.get_logger().warning(f'parameter set rejected: {reason}')
+
+        def atomically(orig: Callable[[list], Any]) -> Callable[[list], Any]:
+            def wrapped(parameter_list: list) -> Any:
+                try:
+                    result = orig(parameter_list)
+                except ParameterNotDeclaredException:
+                    names = [p.name for p in parameter_list if not node.has_parameter(p.name)]
+                    refused(f'{", ".join(names) or "a parameter"}: this node has no such '
+                            'parameter')
+                    raise
+                if not result.successful:
+                    refused(result.reason or 'refused')
+                return result
+            return wrapped
+
+        one_by_one = atomically(node.set_parameters_atomically)
+        node.set_parameters_atomically = one_by_one
+
+        def set_parameters(parameter_list: list) -> list:
+            # as rclpy's: one atomic set per parameter, in order
+            return [one_by_one([p]) for p in parameter_list]
+
+        node.set_parameters = set_parameters
 
 
 def replace_config(cfg: Any, changes: dict[str, Any]) -> Any:
@@ -469,6 +520,7 @@ def sampler_status(sampler: Any, router: Any = None, params: Any = None) -> dict
         wrong = wrong_types_text(router)
         if wrong:
             vals['topics_wrong_type'] = wrong
+        vals.update(topic_warnings(router)[0])
     if params is not None:
         vals['parameter_sets_rejected'] = params.rejected
     return vals
@@ -570,8 +622,10 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
     return subs
 
 
-#: seconds of steady time between two checks of the signal topics' publisher types
+#: seconds of steady time between two checks of the signal topics (graph and stamps)
 TYPE_CHECK_PERIOD_S = 1.0
+#: seconds of steady time /diagnostics keeps a WARN after the last conflicting message
+CONFLICT_WARN_S = 10.0
 
 
 def type_name(cls: type) -> str:
@@ -579,52 +633,188 @@ def type_name(cls: type) -> str:
     return f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
 
 
+def silent_topics(router: TopicRouter) -> dict[str, float]:
+    """
+    Return the signal topics that stopped while others go on, with how long (s of stamp time).
+
+    A topic is silent when the newest stamp of any signal is more than the sampler's ``wait``
+    (default ``max(2 s, max_gap)``) past the latest stamp on that topic (or past the first
+    stamp of all, for a topic that never delivered). Past that the sampler no longer waits for
+    it: an input's held value is older than ``max_gap``, so the record ends and no sample is
+    formed until the input is back; an output is missing in every sample. Stamp time, so a
+    replay at any rate says the same; when every topic stops, none is silent (nothing is
+    sampled at all).
+    """
+    sampler = router.sampler
+    latest = sampler.latest_stamps()
+    seen = [t for t in latest if t is not None]
+    if not seen or sampler.first_stamp is None:
+        return {}
+    newest = max(seen)
+    out: dict[str, float] = {}
+    for topic, sigs in router.topics.items():
+        stamps = [latest[idx] for idx, _ in sigs if latest[idx] is not None]
+        last = max(stamps) if stamps else sampler.first_stamp
+        if newest - last > sampler.wait_ns:
+            out[topic] = (newest - last) * 1e-9
+    return out
+
+
 def watch_topic_types(node: Node, router: TopicRouter, group=None,
                       period_s: float = TYPE_CHECK_PERIOD_S) -> None:
     """
-    Check the publishers of every signal topic against its configured type, every ``period_s``.
+    Check every signal topic every ``period_s`` of steady time: its publishers and its stamps.
 
-    A publisher of another type never matches the node's subscription, so its messages never
-    arrive and the signals on that topic are never fed; the middleware says nothing. The graph
-    does: ``router.wrong_types`` maps each such topic to the other types published on it (shown
-    on /diagnostics as ``topics_wrong_type`` with a WARN), logged once when it appears (and once
-    when it is gone), not once per check.
+    * **Wrong type.** A publisher of another type never matches the node's subscription, so
+      its messages never arrive and the signals on that topic are never fed; the middleware
+      says nothing. The graph does: ``router.wrong_types`` maps each such topic to the other
+      types published on it (``topics_wrong_type`` on /diagnostics, WARN).
+    * **Several publishers.** A signal has one source: with two, the sampler takes whichever
+      message comes first for each stamp (a later one with the same stamp is a duplicate) and
+      interleaves their messages when their stamps differ, so the samples mix two sources
+      without a word. ``router.publishers`` maps each topic with more than one publisher of its
+      type to their nodes (``topics_multiple_publishers``, WARN), even while they agree: the
+      node cannot tell which one is right.
+    * **Conflicting messages.** A message repeating a stamp already taken for its signal with
+      another value (``router.sampler.conflicts``; ``stamp_conflicts`` on /diagnostics, WARN
+      for ``CONFLICT_WARN_S`` after the last one). This catches what the graph cannot see: two
+      sources merged behind one publisher (a relay, a bridge, a replay into a live system).
+    * **Silent topic.** A topic whose stamps stopped while the others go on
+      (:func:`silent_topics`; ``topics_silent``, WARN, naming the topic).
+
+    Each is logged once when it appears (and once when it is gone), not once per check.
     """
     from rclpy.clock import Clock, ClockType
 
     router.wrong_types = {}
+    router.publishers = {}
+    router.silent = {}
+    router.conflict_at = None    # steady time of the last new conflicting message
     expected = {t: type_name(cls) for t, cls in router.types.items()}
+    signal_names = {t: [b.spec.name for _, b in sigs] for t, sigs in router.topics.items()}
+    conflicts_seen = [0, -math.inf]   # the count seen, when last logged (steady s)
+
+    def check_graph(topic: str, want: str) -> None:
+        try:
+            infos = node.get_publishers_info_by_topic(topic)
+        except Exception:  # noqa: BLE001 - a graph query must never end the node
+            return
+        sigs = ', '.join(signal_names.get(topic, []))
+        others = sorted({i.topic_type for i in infos if i.topic_type != want})
+        before = router.wrong_types.get(topic)
+        if others and others != before:
+            router.wrong_types[topic] = others
+            logger(node).warning(
+                f'{topic}: published as {", ".join(others)}, but the signal(s) {sigs} expect '
+                f'{want}: those messages never reach this node ({sigs} not fed); fix the '
+                "publisher or the signal's type in the signals configuration (see "
+                '/diagnostics topics_wrong_type)')
+        elif not others and before:
+            del router.wrong_types[topic]
+            logger(node).info(f'{topic}: no publisher of another type than {want} any more')
+        writers = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos
+                         if i.topic_type == want)
+        before = router.publishers.get(topic)
+        if len(writers) > 1 and writers != before:
+            router.publishers[topic] = writers
+            logger(node).warning(
+                f'{topic}: {len(writers)} publishers ({", ".join(writers)}) for the signal(s) '
+                f'{sigs}: their messages are mixed into one signal (for a stamp both send, the '
+                'first to arrive is taken); keep one source per signal topic (see /diagnostics '
+                'topics_multiple_publishers, stamp_conflicts)')
+        elif len(writers) <= 1 and before:
+            del router.publishers[topic]
+            logger(node).info(f'{topic}: one publisher again')
+
+    def check_conflicts() -> None:
+        total = sum(router.sampler.conflicts)
+        if total <= conflicts_seen[0]:
+            return
+        conflicts_seen[0] = total
+        now = time.monotonic()
+        router.conflict_at = now
+        if now - conflicts_seen[1] >= CONFLICT_WARN_S:   # one line per 10 s at most
+            conflicts_seen[1] = now
+            logger(node).warning(
+                f'{conflicts_text(router)}: message(s) repeating a stamp already taken with '
+                'another value: two sources disagree about the same instant (the first '
+                'value was kept); keep one source per signal topic (see /diagnostics '
+                'stamp_conflicts)')
+
+    def check_silent() -> None:
+        now = silent_topics(router)
+        for topic, secs in now.items():
+            if topic not in router.silent:
+                sigs = ', '.join(signal_names.get(topic, []))
+                logger(node).warning(
+                    f'{topic}: no message for {secs:.1f} s of stamp time while the other signal '
+                    f'topics go on: {sigs} stopped (an input held longer than max_gap ends the '
+                    'record and no sample is formed until it is back; an output is missing in '
+                    'every sample); see /diagnostics topics_silent')
+        for topic in router.silent:
+            if topic not in now:
+                logger(node).info(f'{topic}: messages again')
+        router.silent = now
 
     def check() -> None:
         if not node.context.ok():
             return
         for topic, want in expected.items():
-            try:
-                infos = node.get_publishers_info_by_topic(topic)
-            except Exception:  # noqa: BLE001 - a graph query must never end the node
-                continue
-            others = sorted({i.topic_type for i in infos if i.topic_type != want})
-            before = router.wrong_types.get(topic)
-            if others and others != before:
-                router.wrong_types[topic] = others
-                sigs = [b.spec.name for _, b in router.topics.get(topic, [])]
-                logger(node).warning(
-                    f'{topic}: published as {", ".join(others)}, but the signal(s) '
-                    f'{", ".join(sigs)} expect {want}: those messages never reach this node '
-                    f'({", ".join(sigs)} not fed); fix the publisher or the signal\'s type in '
-                    'the signals configuration (see /diagnostics topics_wrong_type)')
-            elif not others and before:
-                del router.wrong_types[topic]
-                logger(node).info(f'{topic}: no publisher of another type than {want} any more')
+            check_graph(topic, want)
+        check_conflicts()
+        check_silent()
 
     node.create_timer(period_s, check, callback_group=group,
                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
+def conflicts_text(router: Any) -> str:
+    """Return the conflicting messages per topic, ``topic=n,...`` ('' when none)."""
+    conflicts = router.sampler.conflicts
+    per: dict[str, int] = {}
+    for topic, sigs in router.topics.items():
+        n = sum(conflicts[idx] for idx, _ in sigs)
+        if n:
+            per[topic] = n
+    return ','.join(f'{t}={n}' for t, n in per.items())
 
 
 def wrong_types_text(router: Any) -> str:
     """Return the /diagnostics form of ``router.wrong_types`` ('' when there is none)."""
     wrong = getattr(router, 'wrong_types', None) or {}
     return ','.join(f'{t}={"|".join(v)}' for t, v in sorted(wrong.items()))
+
+
+def topic_warnings(router: Any) -> tuple[dict[str, Any], list[str]]:
+    """
+    Return the signal topics' /diagnostics values and the WARN texts (none: no WARN).
+
+    Wrong publisher types, several publishers, conflicting messages (recent), silent topics.
+    """
+    vals: dict[str, Any] = {}
+    texts: list[str] = []
+    wrong = wrong_types_text(router)
+    if wrong:
+        texts.append(f'a signal topic has a publisher of the wrong type ({wrong})')
+    pubs = getattr(router, 'publishers', None) or {}
+    if pubs:
+        vals['topics_multiple_publishers'] = ','.join(
+            f'{t}={"|".join(w)}' for t, w in sorted(pubs.items()))
+        texts.append('several publishers on ' + ', '.join(sorted(pubs)) + ' (mixed into one '
+                     'signal)')
+    vals['stamp_conflicts'] = sum(router.sampler.conflicts)
+    conflicts = conflicts_text(router)
+    if conflicts:
+        vals['stamp_conflicts_by_topic'] = conflicts
+        at = getattr(router, 'conflict_at', None)
+        if at is not None and time.monotonic() - at < CONFLICT_WARN_S:
+            texts.append(f'messages disagreeing about the same stamp ({conflicts})')
+    silent = getattr(router, 'silent', None) or {}
+    if silent:
+        vals['topics_silent'] = ','.join(f'{t}={s:.1f}s' for t, s in sorted(silent.items()))
+        texts.append('no message on ' + ', '.join(
+            f'{t} for {s:.1f} s' for t, s in sorted(silent.items())) + ' while the others go on')
+    return vals, texts
 
 
 def logger(node: Node) -> Any:

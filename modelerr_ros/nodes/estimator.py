@@ -97,9 +97,9 @@ def read_config(params: common.Parameters) -> EstimatorConfig:
         estimate_file=d('estimate_file', common.default_estimate_file(getattr(params, 'node',
                                                                               None)),
                         'estimate JSON written after every solve and at a stop (samples beside '
-                        'it as .samples.bin, appended); default: <namespace>_<node>.json under '
-                        '$XDG_STATE_HOME/modelerr_ros (~/.local/state/modelerr_ros); empty: no '
-                        'file'),
+                        'it as .samples.bin, appended); default: <namespace>/<node>.json under '
+                        '$XDG_STATE_HOME/modelerr_ros (~/.local/state/modelerr_ros), one file '
+                        'per node; empty: no file'),
         resume=d('resume', False, 'start from estimate_file and its samples: publish the '
                  'estimate at once and keep its rows'),
         solve_period_s=d('solve_period_s', 120.0, 'seconds of node time between solves (a '
@@ -552,10 +552,10 @@ class EstimatorNode(Node):
             level, text = WARN, f'learning, no estimate yet ({self.core.samples} samples)'
         else:
             level, text = OK, f'learning, {self.core.samples} samples, {self.solves} solves'
-        wrong = common.wrong_types_text(self.router)
-        if wrong:
+        warnings = common.topic_warnings(self.router)[1]
+        if warnings:
             level = max(level, WARN)
-            text += f'; a signal topic has a publisher of the wrong type ({wrong})'
+            text += '; ' + '; '.join(warnings)
         st = encode.diagnostic_status(common.status_name(self, 'modelerr estimator'), level,
                                       text, self.status_values())
         self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))

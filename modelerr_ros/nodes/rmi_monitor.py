@@ -420,10 +420,10 @@ class RmiMonitorNode(Node):
             level, text = OK, f'{unmon_text}; the others inside their intervals'
         else:
             level, text = OK, 'all outputs inside their intervals'
-        wrong = common.wrong_types_text(self.router)
-        if wrong:
+        warnings = common.topic_warnings(self.router)[1]
+        if warnings:
             level = max(level, WARN)
-            text += f'; a signal topic has a publisher of the wrong type ({wrong})'
+            text += '; ' + '; '.join(warnings)
         st = encode.diagnostic_status(common.status_name(self, 'modelerr rmi'), level, text,
                                       vals)
         self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
