@@ -321,3 +321,74 @@ class IntervalMonitor:
             self.alarm_since = None
         self.alarm = alarm
         return yn, lower, upper, out, alarm
+
+
+class SampleHistory:
+    """
+    The samples of the current record kept for a re-run: stamps, inputs and outputs as arrays.
+
+    A live monitor keeps its record so that a new estimate or setting can run it again from
+    its start. Kept as a list of each sample's own arrays this costs about 300 bytes a sample
+    (two small numpy arrays and an integer, with their object headers); here the numbers go
+    into preallocated arrays grown geometrically (factor 1.5), 8 bytes a number: ``8 (1 + r +
+    m)`` bytes a sample plus at most half that in spare capacity.
+
+    Parameters
+    ----------
+    n_inputs, n_outputs : int
+    capacity : int, optional
+        Rows allocated at first (and again after :meth:`clear`).
+
+    """
+
+    GROWTH = 1.5
+
+    def __init__(self, n_inputs: int, n_outputs: int, capacity: int = 1024) -> None:
+        self.r, self.m = int(n_inputs), int(n_outputs)
+        self._capacity0 = max(1, int(capacity))
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget every sample (a new record) and give back the grown capacity."""
+        cap = self._capacity0
+        self._t = np.empty(cap, dtype=np.int64)
+        self._u = np.empty((cap, self.r))
+        self._y = np.empty((cap, self.m))
+        self.size = 0
+
+    def append(self, stamp_ns: int, u: npt.ArrayLike, y: npt.ArrayLike) -> None:
+        """Add one sample (its stamp, inputs and outputs: NaN where missing)."""
+        if self.size == self._t.shape[0]:
+            cap = max(int(self.size * self.GROWTH), self.size + 1024)
+            for name in ('_t', '_u', '_y'):
+                old = getattr(self, name)
+                new = np.empty((cap,) + old.shape[1:], dtype=old.dtype)
+                new[:self.size] = old[:self.size]
+                setattr(self, name, new)
+        self._t[self.size] = stamp_ns
+        self._u[self.size] = u
+        self._y[self.size] = y
+        self.size += 1
+
+    def __len__(self) -> int:
+        return self.size
+
+    @property
+    def t(self) -> np.ndarray:
+        """Return the stamps (ns), a view of the samples held."""
+        return self._t[:self.size]
+
+    @property
+    def u(self) -> np.ndarray:
+        """Return the inputs (samples x r), a view."""
+        return self._u[:self.size]
+
+    @property
+    def y(self) -> np.ndarray:
+        """Return the outputs (samples x m), a view."""
+        return self._y[:self.size]
+
+    @property
+    def nbytes(self) -> int:
+        """Return the bytes of the arrays (held and spare)."""
+        return int(self._t.nbytes + self._u.nbytes + self._y.nbytes)

@@ -633,7 +633,7 @@ def type_name(cls: type) -> str:
     return f'{cls.__module__.split(".")[0]}/msg/{cls.__name__}'
 
 
-def silent_topics(router: TopicRouter) -> dict[str, float]:
+def silent_topics(router: TopicRouter, arriving: set[str] = frozenset()) -> dict[str, float]:
     """
     Return the signal topics that stopped while others go on, with how long (s of stamp time).
 
@@ -643,7 +643,9 @@ def silent_topics(router: TopicRouter) -> dict[str, float]:
     it: an input's held value is older than ``max_gap``, so the record ends and no sample is
     formed until the input is back; an output is missing in every sample. Stamp time, so a
     replay at any rate says the same; when every topic stops, none is silent (nothing is
-    sampled at all).
+    sampled at all). A topic in ``arriving`` (messages came since the last check) is not
+    silent: in a burst the node takes one topic's queue after another, so a topic can lag the
+    others by many seconds of stamps while its messages are still coming.
     """
     sampler = router.sampler
     latest = sampler.latest_stamps()
@@ -655,7 +657,7 @@ def silent_topics(router: TopicRouter) -> dict[str, float]:
     for topic, sigs in router.topics.items():
         stamps = [latest[idx] for idx, _ in sigs if latest[idx] is not None]
         last = max(stamps) if stamps else sampler.first_stamp
-        if newest - last > sampler.wait_ns:
+        if newest - last > sampler.wait_ns and topic not in arriving:
             out[topic] = (newest - last) * 1e-9
     return out
 
@@ -692,6 +694,7 @@ def watch_topic_types(node: Node, router: TopicRouter, group=None,
     router.conflict_at = None    # steady time of the last new conflicting message
     expected = {t: type_name(cls) for t, cls in router.types.items()}
     signal_names = {t: [b.spec.name for _, b in sigs] for t, sigs in router.topics.items()}
+    received: dict[str, int] = {}     # messages received per topic at the last check
     conflicts_seen = [0, -math.inf]   # the count seen, when last logged (steady s)
 
     def check_graph(topic: str, want: str) -> None:
@@ -742,7 +745,13 @@ def watch_topic_types(node: Node, router: TopicRouter, group=None,
                 'stamp_conflicts)')
 
     def check_silent() -> None:
-        now = silent_topics(router)
+        drops = getattr(router, 'drops', None)
+        counts = ({t: g.received for t, g in drops.topics.items()} if drops is not None
+                  else {})
+        arriving = {t for t, n in counts.items() if n != received.get(t)}
+        received.clear()
+        received.update(counts)
+        now = silent_topics(router, arriving)
         for topic, secs in now.items():
             if topic not in router.silent:
                 sigs = ', '.join(signal_names.get(topic, []))

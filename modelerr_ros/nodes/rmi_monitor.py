@@ -46,7 +46,7 @@ from std_msgs.msg import Bool, String
 from . import common
 from ..core.errors import ModelerrError, UsageError
 from ..core.estimate import Estimate
-from ..core.rmi import IntervalMonitor
+from ..core.rmi import IntervalMonitor, SampleHistory
 
 OK, WARN, ERROR = 0, 1, 2
 MAX_K = 1000
@@ -115,9 +115,8 @@ class RmiMonitorNode(Node):
         self.source_estimate: Estimate | None = None   # as received
         self.estimate: Estimate | None = None          # with the margin in force
         self.monitor: IntervalMonitor | None = None
-        self.history_t: list[int] = []
-        self.history_u: list[np.ndarray] = []
-        self.history_y: list[np.ndarray] = []
+        # the current record, for a re-run (arrays: 8 bytes a number, not a list of arrays)
+        self.history = SampleHistory(self.model.r, self.model.m)
         self.history_full = False
         self._record_id: int | None = None
         self.samples = 0
@@ -179,7 +178,7 @@ class RmiMonitorNode(Node):
             self.reruns += 1
             self._rerun()
             self.get_logger().info(f'k = {new.k}, margin {self.estimate.margin:g}: re-ran '
-                                   f'{len(self.history_u)} samples')
+                                   f'{len(self.history)} samples')
         return None
 
     # ------------------------------------------------------------------ estimates
@@ -200,7 +199,7 @@ class RmiMonitorNode(Node):
         self._rerun()
         self.switches += 1
         self.get_logger().info(f'estimate from {source} ({len(est.records)} record(s), margin '
-                               f'{self.estimate.margin:g}); re-ran {len(self.history_u)} '
+                               f'{self.estimate.margin:g}); re-ran {len(self.history)} '
                                'samples')
 
     def _rerun(self) -> None:
@@ -221,8 +220,8 @@ class RmiMonitorNode(Node):
         if alarm != self.alarm:
             self.alarm = alarm
             since = self.monitor.alarm_since
-            self.alarm_since_ns = (self.history_t[since] if alarm and since is not None
-                                   and since < len(self.history_t) else None)
+            self.alarm_since_ns = (int(self.history.t[since]) if alarm and since is not None
+                                   and since < len(self.history) else None)
             if alarm:
                 self.alarms += 1
                 self.get_logger().error(
@@ -252,17 +251,17 @@ class RmiMonitorNode(Node):
             return None
         x0 = None
         if self.warmup:
-            if len(self.history_u) < self.warmup:
+            if len(self.history) < self.warmup:
                 return None
             from ..core.initial import estimate_x0
 
-            x0 = estimate_x0(est.model, np.array(self.history_u[:self.warmup]),
-                             np.array(self.history_y[:self.warmup]))
+            x0 = estimate_x0(est.model, self.history.u[:self.warmup],
+                             self.history.y[:self.warmup])
         mon = IntervalMonitor(est, self.cfg.k, x0)
         # (estimate_x0 raises DataError when the warm-up has no finite output: the caller
         # keeps waiting for one)
         nan = np.full(self.model.m, np.nan)
-        for i, (u, y) in enumerate(zip(self.history_u, self.history_y)):
+        for i, (u, y) in enumerate(zip(self.history.u, self.history.y)):
             mon.step(u, nan if i < self.warmup else y)   # warm-up outputs: no alarm test
         return mon
 
@@ -301,20 +300,18 @@ class RmiMonitorNode(Node):
                     + (f'no intervals for its first {self.warmup} samples (initial-state fit)'
                        if self.warmup else "the observer's settling samples have no alarm "
                        'test'))
-            self.history_t, self.history_u, self.history_y = [], [], []
+            self.history.clear()
             self.history_full = False
             self.monitor = None if self.warmup else self._new_monitor()
         self.samples += 1
-        if len(self.history_u) < self.cfg.history_max_samples:
-            self.history_t.append(s.stamp_ns)
-            self.history_u.append(s.u)
-            self.history_y.append(s.y)
+        if len(self.history) < self.cfg.history_max_samples:
+            self.history.append(s.stamp_ns, s.u, s.y)
         elif not self.history_full:
             self.history_full = True
             self.get_logger().warning('history_max_samples reached: a new estimate will apply '
                                       'from the start of the kept history')
         if self.monitor is None:
-            if self.warmup and len(self.history_u) >= self.warmup:
+            if self.warmup and len(self.history) >= self.warmup:
                 try:
                     self.monitor = self._new_monitor()   # warm-up done: fit x0, catch up
                 except ModelerrError as exc:
