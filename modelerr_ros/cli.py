@@ -381,10 +381,105 @@ def _with_window_test(est, records):
     return est
 
 
+def _tuning(args: argparse.Namespace) -> bool:
+    """Tell whether ``estimate`` chooses settings (``--tune-observer``, ``--tune-allowance``)."""
+    return bool(getattr(args, 'tune_observer', False)) \
+        or getattr(args, 'tune_allowance', None) is not None
+
+
+def _parse_sigmas(text: str) -> tuple[float, ...]:
+    """``--tune-allowance 3,4,5``: noise allowances in sensor sigmas, each > 0."""
+    try:
+        vals = tuple(float(v) for v in text.split(','))
+    except ValueError:
+        vals = ()
+    if not vals or len(vals) > 50 or not all(math.isfinite(v) and 0 < v <= 100 for v in vals):
+        raise UsageError(f'--tune-allowance {short(text)}: give noise allowances in sensor '
+                         'sigmas, each > 0 and <= 100, separated by commas, e.g. 3,4,5')
+    return vals
+
+
+def _check_tune_options(args: argparse.Namespace) -> None:
+    """Tuning options that do not go together (before any work)."""
+    if not _tuning(args):
+        if getattr(args, 'detect_window', None) is not None:
+            raise UsageError('--detect-window is for --tune-observer or --tune-allowance: add '
+                             'one of them or leave it out')
+        return
+    if args.calibrate:
+        raise UsageError('--calibrate sets the margin on held-out records, --tune-observer and '
+                         '--tune-allowance set it from the records left out of the estimate: '
+                         'use one or the other')
+    if args.tune_allowance is not None:
+        _parse_sigmas(args.tune_allowance)
+
+
+def _tune(model, records, opts, args: argparse.Namespace):
+    """
+    Choose the process-noise scale and/or noise allowance for the smallest detectable change.
+
+    Prints the grid; returns the model with the chosen setting and ``(selection, folds)``.
+    """
+    from .core.detect import candidate_model, DEFAULT_WINDOW_S, select_setting
+    from .core.validate import TUNE_GRID
+    from .report import table
+
+    sigmas = None if args.tune_allowance is None else _parse_sigmas(args.tune_allowance)
+    scales = TUNE_GRID if args.tune_observer else None
+    folds = len(records) if args.cross_validate is None else args.cross_validate
+    alpha = 0.05 if args.false_alarm_risk is None else args.false_alarm_risk
+    seconds = DEFAULT_WINDOW_S if args.detect_window is None else args.detect_window
+    window = max(args.k, int(round(seconds / model.dt)))
+    sel = select_setting(model, records, opts, args.k, folds, alpha, scales=scales,
+                         sigmas=sigmas, window=window)
+    head = (['process noise scale'] if scales else []) + (['allowance (sigmas)'] if sigmas
+                                                          else [])
+    head += ['margin', 'stated risk', 'extrapolated', *[f'{q} %' for q in model.entry_names],
+             'median %', 'note']
+    rows = []
+    for i, r in enumerate(sel.rows):
+        row = ([f'{r.scale:.0e}'] if scales else []) + ([f'{r.sigmas:g}'] if sigmas else [])
+        if r.error:
+            row += ['-'] * (3 + model.Q + 1) + [r.error]
+        else:
+            row += [f'{r.margin:.4g}', f'{r.risk.per_record:.2g}',
+                    'yes' if r.risk.extrapolated else 'no',
+                    *[_percent(c) for c in r.detect.change], _percent(r.detect.summary),
+                    'chosen' if i == sel.chosen else '']
+        rows.append(row)
+    print(f'smallest entry change (% of its value, median over onsets every 10 s of the '
+          f'left-out records) that raises an alarm within {window * model.dt:g} s, at the '
+          f'margin for a false-alarm risk of {alpha:g} per record ({folds} folds):', flush=True)
+    print(table(head, rows), flush=True)
+    best = sel.best
+    return candidate_model(model, best.scale, best.sigmas), (sel, folds)
+
+
+def _percent(c: float) -> str:
+    return f'{100 * c:.3g}' if math.isfinite(c) else 'not found'
+
+
+def _tune_note(sel, args: argparse.Namespace) -> str:
+    """Say what was chosen, and where the choice lies at an edge of a grid."""
+    best = sel.best
+    what = []
+    if best.scale is not None:
+        what.append(f'observer process noise scale {best.scale:.0e}')
+    if best.sigmas is not None:
+        what.append(f'noise allowance {best.sigmas:g} sensor sigmas')
+    note = (f'{" and ".join(what)}: the smallest detectable entry change (median over entries '
+            f'{100 * best.summary:.3g} %) at the stated false-alarm risk')
+    if sel.edges:
+        note += (f'; the choice is at {" and ".join(sel.edges)}: a wider grid may do better '
+                 '(the grid does not bracket the best setting)')
+    return note
+
+
 def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.stream import samples_path
 
     _check_risk_option(args)
+    _check_tune_options(args)
     # an estimate goes with a samples file beside it: regular files only, both renamed in
     _check_outputs({'-o': args.output}, [], direct=())     # before the samples file's name
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
@@ -403,14 +498,17 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from .core.solver import estimate
     from .core.stream import save_samples
     from .progress import Stages
-    from .report import estimate_table, table
+    from .report import estimate_table
 
-    tuning = getattr(args, 'tune_observer', False)
+    tuning = _tuning(args)
     if args.calibrate or args.cross_validate is not None or tuning:
         # only these options: a plain estimate does not load the validation module
-        from .core.validate import calibrate, left_out_scores, tune_observer
+        from .core.validate import calibrate, left_out_scores
     model = load_model(args.model)
     if args.noise:
+        if getattr(args, 'tune_allowance', None) is not None:
+            raise UsageError('--noise sets the noise allowance and --tune-allowance chooses it: '
+                             'use one or the other')
         model = model.with_noise(_parse_noise(args.noise))
     sources: list[str] = []
     records = _load_records(model, args.data, args, sources)
@@ -421,20 +519,11 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     if learned:
         model = _learn_process_noise(model, records, args)
         opts = replace(opts, disturbance=True)
-    if getattr(args, 'tune_observer', False):
+    if tuning:
         if warm:
             raise UsageError('--start-state estimate cannot be combined with --tune-observer '
-                             'yet')
-        scale, margin, grid = tune_observer(model, records, opts, args.k)
-        print(table(['process noise scale', 'margin', *[f'mean width {o}'
-                                                        for o in model.outputs],
-                     'width / noise', 'note'],
-                    [[f'{r.scale:.0e}', '-' if r.error else f'{r.margin:.4g}',
-                      *(['-'] * model.m if r.error else [float(w) for w in r.width]),
-                      '-' if r.error else f'{r.score:.4g}',
-                      r.error or ('chosen' if r.scale == scale else '')] for r in grid]))
-        model = model.with_observer(model.observer.with_process_noise(scale))
-        tuned = (scale, margin)
+                             'or --tune-allowance yet')
+        model, tuned = _tune(model, records, opts, args)
     x0s = warmups = None
     if warm:
         if args.calibrate or args.cross_validate is not None:
@@ -449,10 +538,10 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         est = _with_window_test(est, records)
     note = ''
     if tuned is not None:
-        est = est.with_margin(tuned[1])
-        note = (f'observer process noise scale {tuned[0]:.0e}, margin {tuned[1]:.4g}: the '
-                'narrowest left-out intervals with no left-out alarm (k='
-                f'{args.k}, leave-one-record-out)')
+        sel, folds = tuned
+        est, note = _with_risk(est, [(r.name, r.N, src) for r, src in zip(records, sources)],
+                               sel.best.scores, args, folds=folds)
+        note = _tune_note(sel, args) + '\n' + note
     elif args.calibrate:
         held = _load_records(model, args.calibrate, args)
         margin = calibrate(est, held, args.k)
@@ -510,7 +599,7 @@ def _check_risk_option(args: argparse.Namespace) -> None:
     alpha = getattr(args, 'false_alarm_risk', None)
     if alpha is None:
         return
-    if args.cross_validate is None:
+    if args.cross_validate is None and not _tuning(args):
         raise UsageError('--false-alarm-risk needs --cross-validate N: the risk is stated from '
                          'the records left out of the estimate (add --cross-validate)')
     if not (math.isfinite(alpha) and 0.0 < alpha < 1.0):
@@ -519,17 +608,18 @@ def _check_risk_option(args: argparse.Namespace) -> None:
 
 
 def _with_risk(est, records: Sequence[tuple[str, int, str]], scores: Sequence[float],
-               args: argparse.Namespace):
+               args: argparse.Namespace, folds: int | None = None):
     """
     Set the margin for ``--false-alarm-risk`` from the left-out scores; the note to print.
 
-    ``records``: (name, samples, source) per training record, in the order of ``scores``.
+    ``records``: (name, samples, source) per training record, in the order of ``scores``;
+    ``folds``: the folds they were left out in (default ``--cross-validate``).
     """
     from .core.risk import false_alarm_risk, max_score_risk, records_needed
     from .core.validate import fold_margins
 
     alpha = 0.05 if args.false_alarm_risk is None else args.false_alarm_risk
-    folds = args.cross_validate
+    folds = args.cross_validate if folds is None else folds
     names = [r[0] for r in records]
     worst, per = fold_margins(names, scores, folds)
     shared: dict[str, list[str]] = {}
@@ -580,7 +670,7 @@ def _fleet(args: argparse.Namespace):
 def _estimate_fleet(args: argparse.Namespace) -> int:
     """``estimate`` on a Dask cluster: records read and processed on the workers."""
     from .core.model import load_model
-    from .report import estimate_table, table
+    from .report import estimate_table
 
     model = load_model(args.model)
     if args.noise:
@@ -589,32 +679,20 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
         raise UsageError('process_noise: learn is not available with --workers or --dask yet: '
                          'estimate without them (the disturbance is learned in this process)')
     warm = _warmup_samples(model, args)
-    tune = getattr(args, 'tune_observer', False)
-    if warm and (tune or args.calibrate or args.cross_validate is not None):
-        raise UsageError('--start-state estimate cannot be combined with --tune-observer, '
-                         '--calibrate or --cross-validate yet')
+    if _tuning(args):
+        raise UsageError('--tune-observer and --tune-allowance are not available with '
+                         '--workers or --dask yet: tune without them, then estimate with the '
+                         'chosen settings in the model file')
+    if warm and (args.calibrate or args.cross_validate is not None):
+        raise UsageError('--start-state estimate cannot be combined with --calibrate or '
+                         '--cross-validate yet')
     opts = _options(args)
     with _fleet(args) as fleet:
         records, skipped = fleet.read(model, args.data, args.signals, args.skip_bad,
                                       args.skip_bad_stamps)
         note = ''
-        if tune:
-            scale, margin, grid = fleet.tune_observer(model, records, opts, args.k)
-            print(table(['process noise scale', 'margin', *[f'mean width {o}'
-                                                            for o in model.outputs],
-                         'width / noise', 'note'],
-                        [[f'{r.scale:.0e}', '-' if r.error else f'{r.margin:.4g}',
-                          *(['-'] * model.m if r.error else [float(w) for w in r.width]),
-                          '-' if r.error else f'{r.score:.4g}',
-                          r.error or ('chosen' if r.scale == scale else '')] for r in grid]))
-            model = model.with_observer(model.observer.with_process_noise(scale))
-            note = (f'observer process noise scale {scale:.0e}, margin {margin:.4g}: the '
-                    'narrowest left-out intervals with no left-out alarm (k='
-                    f'{args.k}, leave-one-record-out)')
         est = fleet.estimate(model, records, opts, warmups=[warm] * len(records))
-        if tune:
-            est = est.with_margin(margin)
-        elif args.calibrate:
+        if args.calibrate:
             held, skipped_held = fleet.read(model, args.calibrate, args.signals, args.skip_bad,
                                             args.skip_bad_stamps)
             skipped += skipped_held
@@ -1377,10 +1455,19 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
                          'order statistic of the left-out scores where there are at least '
                          '1/ALPHA - 1 records, else an exponential tail fitted to them (said: '
                          'extrapolated); stored as false_alarm in the estimate')
-    cal.add_argument('--tune-observer', action='store_true',
-                     help='pick the observer process-noise scale from 1e-8 .. 1 (decades) by '
-                          'leave-one-record-out: the narrowest left-out intervals with no '
-                          'left-out alarm, stored with its margin; prints the grid')
+    sp.add_argument('--tune-observer', action='store_true',
+                    help='choose the observer process-noise scale from 1e-8 .. 1 (decades): '
+                         'each with its margin for the false-alarm risk from the records left '
+                         'out by --cross-validate (default: one at a time), the one whose '
+                         'intervals detect the smallest entry change on the left-out records; '
+                         'prints the grid')
+    sp.add_argument('--tune-allowance', nargs='?', const='3,4,5', metavar='SIGMAS',
+                    help='choose the noise allowance among these multiples of the sensor sigma '
+                         '(observer.sensor_noise; default 3,4,5) the same way; with '
+                         '--tune-observer every pair is tried')
+    sp.add_argument('--detect-window', type=float, metavar='SECONDS',
+                    help='tuning: an entry change counts as detected when it raises an alarm '
+                         'within this time after its onset (default 20)')
     sp.add_argument('-k', type=int, default=3, help='alarm persistence for calibration')
     sp.set_defaults(func=cmd_estimate)
 
@@ -1592,6 +1679,7 @@ _LIMITS: dict[str, tuple[float, bool, float, str]] = {
     'iterations': (1, True, 1000, ''),
     'window': (1, True, 10000, ' samples'),
     'cross_validate': (1, True, 1000, ''),
+    'detect_window': (0, False, 1e6, ' seconds'),
     'seed': (0, True, 2 ** 63 - 1, ''),
     'duration': (0, False, MAX_SIM_SECONDS, ' seconds'),
     'start': (0, True, 1e9, ' seconds'),
