@@ -102,7 +102,7 @@ class Detectability:
         return float(np.median(self.change)) if self.onsets else math.inf
 
     def of(self, name: str) -> float:
-        """The detectable change of entry ``name``."""
+        """Return the detectable change of entry ``name``."""
         return float(self.change[self.entries.index(name)])
 
 
@@ -118,7 +118,7 @@ def onset_thresholds(est: Estimate, rec: Record, k: int = DEFAULT_K, window: int
                      spacing: int | None = None, x0: np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray, int]:
     """
-    Detection thresholds of every entry for onsets along one record (module doc).
+    Return the detection thresholds of every entry for onsets along one record.
 
     Parameters
     ----------
@@ -248,12 +248,12 @@ class SettingRow:
 
     @property
     def margin(self) -> float:
-        """The margin at the requested risk (``nan`` when the setting failed)."""
+        """Return the margin at the requested risk (``nan`` when the setting failed)."""
         return math.nan if self.risk is None else self.risk.margin
 
     @property
     def summary(self) -> float:
-        """The selection's criterion (``inf`` when the setting failed)."""
+        """Return the selection's criterion (``inf`` when the setting failed)."""
         return math.inf if self.detect is None else self.detect.summary
 
 
@@ -280,12 +280,12 @@ class Selection:
 
     @property
     def best(self) -> SettingRow:
-        """The chosen row."""
+        """Return the chosen row."""
         return self.rows[self.chosen]
 
 
 def sensor_sigmas(model) -> np.ndarray:
-    """The sensor sigmas of the model's observer (for a noise allowance in sigmas)."""
+    """Return the sensor sigmas of the model's observer (for an allowance in sigmas)."""
     obs = model.observer
     if obs is None or obs.sensor_noise is None:
         raise ModelError('--tune-allowance needs the sensor noise sigma of every output: give '
@@ -300,7 +300,7 @@ def sensor_sigmas(model) -> np.ndarray:
 
 
 def candidate_model(model, scale: float | None, sigmas: float | None):
-    """The model with process-noise ``scale`` and a noise allowance of ``sigmas`` sigmas."""
+    """Return the model with process-noise ``scale`` and an allowance of ``sigmas`` sigmas."""
     if scale is not None:
         model = model.with_observer(model.observer.with_process_noise(scale))
     if sigmas is not None:

@@ -451,7 +451,13 @@ def tune_observer(model, records: Sequence[Record], options: EstimateOptions | N
                   k: int = DEFAULT_K, grid: Sequence[float] = TUNE_GRID
                   ) -> tuple[float, float, list[TuneRow]]:
     """
-    Pick the observer's process-noise scale by leave-one-record-out.
+    Compare the observer's process-noise scales by left-out interval width.
+
+    Width is not what detection needs: a predictor of high gain narrows the interval and the
+    failure's signature together. ``modelerr estimate --tune-observer`` compares the scales by
+    the smallest detectable entry change at a stated false-alarm risk instead
+    (:func:`modelerr_ros.core.detect.select_setting`); this comparison remains for the cluster's
+    parallel version, which reproduces it.
 
     For every scale of ``grid`` each record is left out in turn, the estimate made from the
     others and the margin it needs for no alarm measured; the scale's margin is the largest of
