@@ -679,13 +679,13 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
         raise UsageError('process_noise: learn is not available with --workers or --dask yet: '
                          'estimate without them (the disturbance is learned in this process)')
     warm = _warmup_samples(model, args)
+    if warm and (_tuning(args) or args.calibrate or args.cross_validate is not None):
+        raise UsageError('--start-state estimate cannot be combined with --tune-observer, '
+                         '--calibrate or --cross-validate yet')
     if _tuning(args):
         raise UsageError('--tune-observer and --tune-allowance are not available with '
                          '--workers or --dask yet: tune without them, then estimate with the '
                          'chosen settings in the model file')
-    if warm and (args.calibrate or args.cross_validate is not None):
-        raise UsageError('--start-state estimate cannot be combined with --calibrate or '
-                         '--cross-validate yet')
     opts = _options(args)
     with _fleet(args) as fleet:
         records, skipped = fleet.read(model, args.data, args.signals, args.skip_bad,
