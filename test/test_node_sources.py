@@ -106,7 +106,7 @@ def test_two_publishers_disagreeing_on_the_elevator_are_warned_about(tmp_path, f
     node, pub = second_source(listener, 'second_fcs')
     est, rmi = start_pair(tmp_path, 'two_pubs', domain, flights)
     try:
-        feeder.wait_matched(2)
+        feeder.wait_matched(('estimator', 'rmi_monitor'))
         listener.wait_for(lambda: pub.get_subscription_count() >= 2, 30,
                           'both nodes on the second publisher')
 
@@ -167,7 +167,7 @@ def test_an_input_topic_that_stops_while_the_outputs_go_on_is_warned_about(tmp_p
     est, rmi = start_pair(tmp_path, 'silent', domain, flights)
     nodes = ('estimator', 'rmi_monitor')
     try:
-        feeder.wait_matched(2)
+        feeder.wait_matched(('estimator', 'rmi_monitor'))
         paced(feeder, 0, 40, nodes)
         last_elevator = max(s for s, t, _ in feeder.messages
                             if t == SURFACES and s < int(1040e9))
