@@ -53,7 +53,7 @@ from .errors import DataError, ModelerrError, ModelError
 from .estimate import Estimate
 from .records import Record
 from .risk import false_alarm_risk, FalseAlarmRisk
-from .rmi import DEFAULT_K, intervals_of, record_sensitivities
+from .rmi import DEFAULT_K, intervals_of, is_monitored, record_sensitivities
 from .sensitivity import sensitivities
 from .solver import estimate, EstimateOptions
 
@@ -154,7 +154,8 @@ def onset_thresholds(est: Estimate, rec: Record, k: int = DEFAULT_K, window: int
     iv = intervals_of(est, rec, sens, k=k)
     half = 0.5 * (iv.upper - iv.lower)
     e = np.subtract(rec.y, sens.yn)
-    testable = iv.monitored.copy()
+    testable = (is_monitored(rec.y, iv.lower, iv.upper) if iv.monitored is None
+                else iv.monitored.copy())
     testable[:est.settle] = False
     dm = est.disturbance
     if dm is not None:
@@ -202,7 +203,7 @@ def detectability(pairs: Sequence[tuple[Estimate, Record]], k: int = DEFAULT_K,
         raise DataError('detectability needs at least one record')
     est0 = pairs[0][0]
     Q = est0.model.Q
-    ths, skipped, W = [], 0, None
+    ths, skipped, W = [], 0, 0
     for est, rec in pairs:
         _, th, sk = onset_thresholds(est, rec, k, window, spacing)
         ths.append(th)

@@ -112,7 +112,7 @@ def order_statistic_risk(n: int, k: int) -> float:
     return (n + 1 - k) / (n + 1)
 
 
-def tail_margin(scores: Sequence[float], alpha: float) -> float:
+def tail_margin(scores: Sequence[float] | np.ndarray, alpha: float) -> float:
     """Score with exceedance probability ``alpha`` under the exponential tail (module doc)."""
     s = np.sort(np.asarray(scores, dtype=float))
     n = s.size

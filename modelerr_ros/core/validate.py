@@ -237,7 +237,7 @@ def validate_record(est: Estimate, rec: Record, k: int = DEFAULT_K,
     w = tolerance_part(est, sens.coef)             # once: the intervals and the ratios
     iv = intervals_of(est, rec, sens, k=k, part=w)
     rho = _ratios(est, rec, sens, w)
-    dominant = {}
+    dominant: dict[str, list[tuple[str, float]]] = {}
     names = est.model.entry_names
     for o, out in enumerate(est.model.outputs):
         sel = iv.outside[:, o]
