@@ -44,7 +44,9 @@ setup(
                  'flake8-docstrings', 'flake8-import-order', 'flake8-quotes',
                  'dask[distributed]>=2023.1',
                  # LinearModel.from_statespace is tested on python-control's StateSpace
-                 'control>=0.10'],
+                 'control>=0.10',
+                 # the core's static types (test_mypy.py)
+                 'mypy>=1.8'],
         'plot': ['matplotlib>=3.6'],
         'bags': ['rosbags>=0.10', 'mcap>=1.1'],
         # fleet campaigns: estimate / validate on a Dask cluster (--workers, --dask)

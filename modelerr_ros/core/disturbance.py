@@ -334,6 +334,12 @@ class DisturbanceModel:
         """Tell whether the window test has its limits."""
         return self.limits_calm is not None
 
+    def _limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the calm and the disturbed limits (both set or both None)."""
+        if self.limits_calm is None or self.limits_disturbed is None:
+            raise ValueError('the window test is not calibrated')
+        return self.limits_calm, self.limits_disturbed
+
     def to_dict(self, outputs: Sequence[str], entries: Sequence[str]) -> dict:
         """Return the JSON form."""
         d = {'calm_sd': dict(zip(outputs, map(float, self.calm_sd))), 'lag_samples': self.lag,
@@ -344,8 +350,9 @@ class DisturbanceModel:
              'margin_disturbed': self.margin_disturbed,
              'folds_disturbed': list(self.folds_disturbed)}
         if self.calibrated:
-            d['limits_calm'] = dict(zip(entries, map(float, self.limits_calm)))
-            d['limits_disturbed'] = dict(zip(entries, map(float, self.limits_disturbed)))
+            calm, disturbed = self._limits()
+            d['limits_calm'] = dict(zip(entries, map(float, calm)))
+            d['limits_disturbed'] = dict(zip(entries, map(float, disturbed)))
         return d
 
     @classmethod
@@ -528,11 +535,9 @@ class DisturbanceModel:
         ``disturbed_window``: per window (or one), whether it is mostly disturbed
         (:meth:`disturbed_windows`).
         """
-        if not self.calibrated:
-            raise ValueError('the window test is not calibrated')
+        calm, disturbed = self._limits()
         dw = np.asarray(disturbed_window, dtype=bool)[..., None]
-        return np.where(dw, self.limits_disturbed * self.margin_disturbed,
-                        self.limits_calm * self.margin)
+        return np.where(dw, disturbed * self.margin_disturbed, calm * self.margin)
 
     def window_alarm(self, scores: np.ndarray, disturbed: np.ndarray) -> np.ndarray:
         """Return the samples (N,) where an entry's window score exceeds its limit x margin."""
@@ -684,9 +689,12 @@ def learned_estimate(model: LinearModel, records: Sequence[Record], options=None
     from .solver import estimate, EstimateOptions
 
     fit = learn_process_noise(model, records, x0s)
+    assert model.observer is not None  # learn_process_noise refuses a model without one
     learned = model.with_observer(fit.settings(model.observer))
     opts = replace(options or EstimateOptions(), disturbance=True)
-    est = estimate(learned, records, opts, x0s=x0s, warmups=warmups)
+    starts = None if x0s is None else [None if x is None else np.asarray(x, dtype=float)
+                                       for x in x0s]
+    est = estimate(learned, records, opts, x0s=starts, warmups=warmups)
     return with_window_test(est, records), fit
 
 
@@ -709,11 +717,12 @@ class DisturbanceMonitor:
         self.seen = 0                   # samples since the settling
         self.last_raw = -10 ** 12       # the last raw-disturbed sample
         W = dm.window
-        self.h = np.zeros((W, dm.limits_calm.size))
+        Q = dm._limits()[0].size
+        self.h = np.zeros((W, Q))
         self.gg = np.zeros_like(self.h)
         self.bad = np.ones(W, dtype=bool)
         self.dist = np.zeros(W, dtype=bool)
-        self.sum_h = np.zeros(dm.limits_calm.size)
+        self.sum_h = np.zeros(Q)
         self.sum_gg = np.zeros_like(self.sum_h)
 
     def step(self, e: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, bool, bool, bool]:

@@ -265,7 +265,7 @@ def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
     p = Path(path)
     kind = special_kind(p)
     if kind in DIRECT_KINDS:
-        with open(p, 'wb' if binary else 'w', **({} if binary else {'newline': ''})) as fh:
+        with open(p, 'wb') if binary else open(p, 'w', newline='') as fh:
             yield fh
             fh.flush()
         return
@@ -277,8 +277,7 @@ def atomic_file(path: str | Path, binary: bool = False) -> Iterator[Any]:
     fd, tmp = _mkstemp(p, 'tmp')
     try:
         os.fchmod(fd, _mode())
-        with os.fdopen(fd, 'wb' if binary else 'w', **({} if binary else {'newline': ''})
-                       ) as fh:
+        with os.fdopen(fd, 'wb') if binary else os.fdopen(fd, 'w', newline='') as fh:
             yield fh
             fh.flush()
             os.fsync(fh.fileno())

@@ -34,8 +34,16 @@ ingested), :meth:`solved`, :meth:`reset`, :meth:`configure`. Queries: :attr:`lea
 from __future__ import annotations
 
 from dataclasses import dataclass
+import enum
 
-PENDING = object()   # a hold that starts at the next sample's time
+
+class _Pending(enum.Enum):
+    """The sentinel of a hold that starts at the next sample's time."""
+
+    PENDING = 'pending'
+
+
+PENDING = _Pending.PENDING   # a hold that starts at the next sample's time
 
 STATES = ('learning', 'frozen', 'alarm', 'hold', 'learned', 'final')
 
@@ -76,7 +84,7 @@ class LearningGate:
         self.dt = float(dt)
         self.frozen = False
         self.rmi_alarm = False          # the detector's alarm as last reported
-        self._hold_from: object = None  # None, PENDING or the time the hold started
+        self._hold_from: float | _Pending | None = None  # None, PENDING or the hold's start
         self.learned_samples = 0
         self.learned_out = False        # learn-then-monitor: learning is over
         self.final_done = False         # ... and the final estimate is out

@@ -180,7 +180,7 @@ def _run_linprog(A: np.ndarray, rhs: np.ndarray, ub: np.ndarray
 
     Q = A.shape[1]
     res = linprog(np.ones(Q), A_ub=A, b_ub=rhs,
-                  bounds=list(zip(np.zeros(Q), np.where(np.isfinite(ub), ub, None))),
+                  bounds=[(0.0, float(v) if np.isfinite(v) else None) for v in ub],
                   method='highs', options=_HIGHS_OPTIONS)
     return int(res.status), str(res.message), res.x
 
@@ -399,7 +399,7 @@ def _generation(coef: np.ndarray, b: np.ndarray, F: np.ndarray, ub: np.ndarray,
                 batch: int | None, report: Callable[[int, int], None] | None) -> LPResult:
     """Run :func:`generate` over one :class:`RowBlock` per block of rows (in this process)."""
     R = coef.shape[0]
-    bounds = [0, R] if blocks is None else [int(v) for v in blocks]
+    bounds = [0, R] if blocks is None else [int(v) for v in np.asarray(blocks)]
     if bounds[0] != 0 or bounds[-1] != R or any(y < x for x, y in zip(bounds, bounds[1:])):
         raise ValueError(f'row blocks {bounds[:3]}... must rise from 0 to {R} rows')
 

@@ -407,7 +407,8 @@ class LinearModel:
         mats = {k: np.array(self.matrix(k)) for k in MATRICES}
         for q, e in enumerate(self.uncertain):
             mats[e.matrix][e.row, e.col] += c[q]
-        return replace(self, **{k: _frozen(v) for k, v in mats.items()})
+        return replace(self, A=_frozen(mats['A']), B=_frozen(mats['B']), C=_frozen(mats['C']),
+                       D=_frozen(mats['D']))
 
     def with_noise(self, noise: Mapping[str, float]) -> 'LinearModel':
         """

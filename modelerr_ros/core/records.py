@@ -317,7 +317,9 @@ def write_npz(path: str | Path, columns: Sequence[str], data: npt.ArrayLike) -> 
     if len(set(names)) != len(names):
         raise DataError(f'table columns {names} are not unique')
     with atomic_file(path, binary=True) as fh:
-        np.savez(fh, **{name: np.ascontiguousarray(arr[:, k]) for k, name in enumerate(names)})
+        # numpy's stubs type savez's **kwds against its allow_pickle keyword too
+        np.savez(fh, **{name: np.ascontiguousarray(arr[:, k])  # type: ignore[arg-type]
+                        for k, name in enumerate(names)})
 
 
 def write_record_csv(path: str | Path, model: LinearModel, rec: Record) -> None:

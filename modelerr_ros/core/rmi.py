@@ -81,11 +81,13 @@ class Intervals:
     @property
     def unmonitored(self) -> np.ndarray:
         """Count, per output, the samples not monitored (no finite interval or value)."""
+        assert self.monitored is not None  # __post_init__ fills it in
         return np.count_nonzero(~self.monitored, axis=0)
 
     @property
     def unmonitored_samples(self) -> int:
         """Count the samples where some output is not monitored."""
+        assert self.monitored is not None  # __post_init__ fills it in
         return int(np.count_nonzero(~self.monitored.all(axis=1)))
 
     @cached_property

@@ -116,6 +116,13 @@ class SamplerSettings:
                                wait=wait)
 
 
+def _ns(seconds: float | None) -> int:
+    """Return a resolved setting (:meth:`SamplerSettings.resolved`) in whole nanoseconds."""
+    if seconds is None:
+        raise ValueError('sampler settings are used before resolved()')
+    return int(round(seconds * 1e9))
+
+
 @dataclass(frozen=True)
 class Sample:
     """
@@ -182,10 +189,10 @@ class Sampler:
             raise DataError('the sampler needs at least one input signal')
         self.names = list(names) if names is not None else (
             [f'u{j}' for j in range(self.r)] + [f'y{o}' for o in range(self.m)])
-        self.dt_ns = int(round(self.settings.dt * 1e9))
-        self.tol_ns = int(round(self.settings.tolerance * 1e9))
-        self.gap_ns = int(round(self.settings.max_gap * 1e9))
-        self.wait_ns = int(round(self.settings.wait * 1e9))
+        self.dt_ns = _ns(self.settings.dt)
+        self.tol_ns = _ns(self.settings.tolerance)
+        self.gap_ns = _ns(self.settings.max_gap)
+        self.wait_ns = _ns(self.settings.wait)
         self.counts = dict.fromkeys(REASONS, 0)
         # per signal: rejected messages (duplicate or out of order) whose stamp equals one of
         # the signal's last RECENT accepted stamps but whose value differs: two publishers (or
@@ -294,14 +301,17 @@ class Sampler:
         return out
 
     # ------------------------------------------------------------------ grid
-    def _start(self) -> bool:
+    def _start(self) -> int | None:
+        """Start a record: return its origin (None: an input has no value yet)."""
         inputs = self._sig[:self.r]
         if any(not s.buf for s in inputs):
             # waiting for an input that has not started: keep only the last max_gap of the others
             for s in self._sig:
-                while len(s.buf) > 1 and s.latest - s.buf[0][0] > self.wait_ns + self.tol_ns:
+                latest = s.latest
+                while (latest is not None and len(s.buf) > 1
+                       and latest - s.buf[0][0] > self.wait_ns + self.tol_ns):
                     s.buf.popleft()
-            return False
+            return None
         origin = max(s.buf[0][0] for s in inputs)
         # an input value stamped more than max_gap before the origin is stale: drop it
         for s in inputs:
@@ -317,14 +327,15 @@ class Sampler:
         if self._epoch is None:
             self._epoch = origin
         self.records += 1
-        return True
+        return origin
 
     def _advance(self, force_end: bool) -> list[Sample]:
         out: list[Sample] = []
         while True:
-            if self._origin is None and not self._start():
+            origin = self._origin if self._origin is not None else self._start()
+            if origin is None:
                 return out
-            t = self._origin + self._k * self.dt_ns
+            t = origin + self._k * self.dt_ns
             latest = [s.latest if s.latest is not None else -(1 << 62) for s in self._sig]
             newest = max(latest)
             ready = all(x >= t for x in latest) or newest >= t + self.wait_ns
@@ -360,8 +371,10 @@ class Sampler:
             nmiss = int(np.count_nonzero(np.isnan(y)))
             if nmiss:
                 self.counts['output_missing'] += nmiss
+            epoch = self._epoch
+            assert epoch is not None  # set by the first _start()
             out.append(Sample(stamp_ns=t, u=u, y=y, record=self.records - 1, index=self._k,
-                              time=(t - self._epoch) * 1e-9))
+                              time=(t - epoch) * 1e-9))
             self.produced += 1
             self._last_done = t
             self._k += 1
@@ -501,7 +514,7 @@ def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np
     values are left to the streaming sampler.
     """
     S = r + m
-    gap = int(round(st.max_gap * 1e9))
+    gap = _ns(st.max_gap)
     counts = dict.fromkeys(REASONS, 0)
     finite = np.isfinite(value)
     counts['non_finite'] = int(np.count_nonzero(~finite))
@@ -575,8 +588,8 @@ def _sample_piece(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: n
     counts.
     """
     S = r + m
-    dt, tol = int(round(st.dt * 1e9)), int(round(st.tolerance * 1e9))
-    gap, wait = int(round(st.max_gap * 1e9)), int(round(st.wait * 1e9))
+    dt, tol = _ns(st.dt), _ns(st.tolerance)
+    gap, wait = _ns(st.max_gap), _ns(st.wait)
     counts = dict.fromkeys(('duplicate', 'out_of_order', 'record_reset'), 0)
     A = sig.size
     # a value stamped at or before its signal's latest is a duplicate or out of order, dropped
@@ -622,7 +635,7 @@ def _sample_piece(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: n
     newest = int(hi[-1])
     start = [0] * S          # first value of each signal still buffered
     a_r, t_r = -1, None      # arrival and instant of the last record reset
-    epoch = None
+    epoch: int | None = None
     parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
     done_t: list[np.ndarray] = []     # instants produced or given up, and the arrival when
     done_a: list[np.ndarray] = []
@@ -742,6 +755,7 @@ def _sample_piece(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: n
         return (np.zeros(0, dtype=np.int64), np.zeros((0, r)), np.zeros((0, m)),
                 np.zeros(0, dtype=np.int64), np.zeros(0), 0, 0, counts)
     grid = np.concatenate([p[0] for p in parts])
+    assert epoch is not None  # set by the first part
     return (grid, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts]),
             np.concatenate([np.full(p[0].size, p[3], dtype=np.int64) for p in parts]),
             (grid - epoch).astype(np.float64) * 1e-9, live, len(parts), counts)

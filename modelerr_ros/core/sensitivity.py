@@ -598,7 +598,9 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
     yn = x @ C.T + U @ D.T
     fast = [q for q, e in enumerate(model.uncertain) if e.variation == 'rapid']
     Q = model.Q
-    F = Dt = terms = None
+    F: np.ndarray | None = None
+    Dt: np.ndarray | None = None
+    terms: list | None = None
     if fin.all():
         # every innovation present: the forcing of each entry is G_q xhat + H_q u
         Gq, Hq = _predictor_matrices(model, disc, L)
@@ -617,7 +619,7 @@ def _predictor_sensitivities(model: LinearModel, disc: Discretization, U: np.nda
         return Sensitivities(x=x, yn=yn, S=S, coef=_no_coef(S.shape))
     coef = np.abs(S)
     if fast and rapid:
-        if F is None:
+        if F is None or Dt is None or terms is None:
             F, Dt, terms = _entry_forcing(model, disc, L, x, U, fin)
         P = model.default_window() if window is None else int(window)
         K = window_kernels(model, disc, P, M)
@@ -699,6 +701,7 @@ class SensitivityFilter:
         model, disc, L = self.model, self.disc, self.gain
         if y is None:
             raise ValueError('the predictor needs the measured outputs y at every step')
+        assert L is not None, 'an observer step without a gain'  # set with the observer
         yy = np.asarray(y, dtype=float).reshape(model.m)
         fin = np.isfinite(yy)
         x = self.x

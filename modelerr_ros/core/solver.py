@@ -196,6 +196,7 @@ def _parameters(model: LinearModel, correction: np.ndarray, tolerances: np.ndarr
 def _dead_need(part: 'RecordPart', m: int) -> np.ndarray:
     """Per output, the largest ``b`` of the part's rows that no entry affects (NaN: none)."""
     b = part.lp_b
+    assert b is not None  # RecordPart.__post_init__ fills it in
     dead = ((b > 0) & ~np.any(part.coef > 0, axis=1)).reshape(-1, m)
     blk = b.reshape(-1, m)
     return np.array([blk[dead[:, o], o].max() if dead[:, o].any() else np.nan
@@ -390,7 +391,8 @@ def _rows(sens: Sequence[Sensitivities], records: Sequence[Record], noise: np.nd
           settle: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Return the rows of several records stacked: ``coef``, ``b``, ``e`` (tests, benchmarks)."""
     parts = [sens_part(r, s, noise, settle, 0) for r, s in zip(records, sens)]
-    return tuple(np.concatenate([getattr(p, k) for p in parts]) for k in ('coef', 'b', 'e'))
+    coef, b, e = (np.concatenate([getattr(p, k) for p in parts]) for k in ('coef', 'b', 'e'))
+    return coef, b, e
 
 
 def _part_residuals(part: RecordPart, m: int) -> np.ndarray:
@@ -422,6 +424,7 @@ def _part_outliers(part: RecordPart) -> tuple:
 def _part_block(part: RecordPart, cost: np.ndarray, ub: np.ndarray, outputs: tuple[str, ...]
                 ) -> RecordPart:
     label = _row_labeler([part.record], outputs)
+    assert part.lp_b is not None  # RecordPart.__post_init__ fills it in
     block = RowBlock(part.coef, part.lp_b, cost, ub, part.offset, label, start=part.start)
     block.check_finite()
     return replace(part, block=block)
@@ -433,6 +436,7 @@ def on_block(part: RecordPart, fn: Callable, *args):
 
 
 def _part_rows(part: RecordPart) -> tuple[np.ndarray, np.ndarray]:
+    assert part.lp_b is not None  # RecordPart.__post_init__ fills it in
     return part.coef, part.lp_b
 
 
@@ -469,7 +473,10 @@ class RecordSource:
 
     """
 
-    lp_batch: int | None = None
+    @property
+    def lp_batch(self) -> int | None:
+        """Rows per constraint-generation round (None: the generation's default)."""
+        return None
 
     def __init__(self, names: Sequence[str], lengths: Sequence[int]) -> None:
         self.names = list(names)
@@ -486,6 +493,12 @@ class RecordSource:
     def prepare(self, model: LinearModel, window: int) -> None:
         """Take the nominal model (after ``variation``) and the rapid window."""
         self.model, self.window = model, int(window)
+
+    def prepared_model(self) -> LinearModel:
+        """Return the model of :meth:`prepare` (an error before it)."""
+        if self.model is None:
+            raise RuntimeError('the record source is used before prepare()')
+        return self.model
 
     def offsets(self, m: int) -> np.ndarray:
         """Return the global row index of every record's first row, and the total."""
@@ -552,7 +565,8 @@ class MemorySource(RecordSource):
         self.fit_records = list(records)
         self.records = self.fit_records
         self.progress = progress
-        self.x0s = list(x0s) if x0s is not None else [None] * len(records)
+        self.x0s: list[np.ndarray | None] = (list(x0s) if x0s is not None
+                                             else [None] * len(records))
         self.warm = [int(w) for w in warmups] if warmups is not None else [0] * len(records)
 
     def check(self, model: LinearModel) -> None:
@@ -577,12 +591,13 @@ class MemorySource(RecordSource):
         """Sum every record's terms, :func:`record_terms`, in record order."""
         gain = None if info is None else info.L
         settle = 0 if info is None else int(info.settle)
+        model = self.prepared_model()
         out = []
         for k, (r, x0) in enumerate(zip(self.records, self.x0s)):
             out.append(record_terms(r, current, disc, gain, settle, self.window,
-                                    self.model.weights, x0))
+                                    model.weights, x0))
             self._done(stage, k)
-        return sum_terms(out, self.model.Q)
+        return sum_terms(out, model.Q)
 
     def rows(self, current: LinearModel, disc, info, c: np.ndarray, noise: np.ndarray,
              settle: int, correcting: bool, stage: str | None = None) -> None:

@@ -39,7 +39,7 @@ rows of rapid entries (windowed sums) come from the whole-record simulation inst
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 import json
 import math
@@ -364,8 +364,7 @@ class StreamingEstimator:
         if not snaps:
             raise DataError('no complete record yet: ingest at least 2 consecutive samples '
                             '(past any warm-up)')
-        opts = EstimateOptions(**{**self.options.__dict__, 'variation': None,
-                                  'window': self.window})
+        opts = replace(self.options, variation=None, window=self.window)
         epoch = self._epoch
         sig = (epoch, tuple((s.key, s.record.N, s.warmup) for s in snaps))
         last = self._last
@@ -557,6 +556,8 @@ def lti_scan(A: np.ndarray, F: np.ndarray, z0: np.ndarray, G: int,
     z_last = Z[il, jl] + starts[jl] @ PT[il]
     z_next = z_last @ AT + F[il, jl]
     if C is not None:
+        if CPT is None:
+            CPT = PT @ _ct(C)
         Y = (Z2.reshape(-1, d) @ _ct(C)).reshape(L, B * c, -1)
         Y += np.matmul(starts.reshape(B * c, d), CPT)
         return Y.reshape(L, B, c, -1), z_next
@@ -756,8 +757,8 @@ class _Predictor:
             self.every = np.arange(model.Q)
 
     def entry_forcing(self, X: np.ndarray, U: np.ndarray, fin: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray]:
-        """Return the forcing (..., Q, n) and direct term (..., m, Q) of ``X``, ``U``."""
+                      ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Return the forcing (..., Q, n) and direct term (..., m, Q; None: no C, D entry)."""
         model, dyn, Lg = self.model, self.dyn, self.Lg
         n, m, Q, Qd = model.n, model.m, model.Q, dyn.size
         lead = X.shape[:-1]
@@ -825,7 +826,7 @@ class _Predictor:
         yn = np.empty((G, m))
         S = np.empty((G, m, Q))
         lo = 0
-        for p in list(np.flatnonzero(~fin.all(axis=1))) + [G]:
+        for p in [int(v) for v in np.flatnonzero(~fin.all(axis=1))] + [G]:
             if p > lo:
                 yr, Sr, x, s = self.scan(a + lo, a + p, x, s)
                 yn[lo:p], S[lo:p] = to_samples(yr, p - lo), to_samples(Sr, p - lo)
@@ -946,7 +947,8 @@ class SampleSource(RecordSource):
         A record whose terms under this very correction are in the cache only simulates its
         new samples, from the cached states (the predictor follows from the correction).
         """
-        model, Q, m = self.model, self.model.Q, self.model.m
+        model = self.prepared_model()
+        Q, m = model.Q, model.m
         W = model.weights
         ent = None if rows is not None else self._cached(i, c)
         if ent is not None:
@@ -992,7 +994,7 @@ class SampleSource(RecordSource):
 
     def terms(self, current: LinearModel, disc: Discretization, info, c: np.ndarray,
               stage: str | None = None) -> tuple[np.ndarray, np.ndarray]:
-        Q = self.model.Q
+        Q = self.prepared_model().Q
         A, r = np.zeros((Q, Q)), np.zeros(Q)
         self._new = {}
         for i in range(len(self.snaps)):
@@ -1005,7 +1007,8 @@ class SampleSource(RecordSource):
              noise: np.ndarray, settle: int, correcting: bool, stage: str | None = None
              ) -> None:
         """Make every record's rows; correcting, also its terms for the next solve's cache."""
-        m, Q = self.model.m, self.model.Q
+        model = self.prepared_model()
+        m, Q = model.m, model.Q
         self._new = {}
         self._final = (np.array(c), info)
         offsets = self.offsets(m)
@@ -1026,7 +1029,7 @@ class SampleSource(RecordSource):
     def lp_batch(self) -> int:
         """Rows per round: at least the previous solve's rows (they make the first set)."""
         warm = sum(0 if p.block.warm is None else p.block.warm.size for p in self.parts)
-        return max(50, 10 * self.model.Q, warm)
+        return max(50, 10 * self.prepared_model().Q, warm)
 
     def row_label(self, outputs: Sequence[str]) -> Callable[[int], str]:
         return _row_labeler(self.records, outputs)
@@ -1137,7 +1140,7 @@ def resume_samples(estimate_path: str | Path, model: LinearModel) -> ResumeSampl
     return None
 
 
-def save_samples(path: str | Path, rows: Sequence[RecordRows] | Sequence[tuple[Record, Any]],
+def save_samples(path: str | Path, rows: Sequence[RecordRows | tuple[Any, ...]],
                  model: LinearModel) -> None:
     """
     Write every record's samples (time, u, y with NaN for missing outputs, x0) atomically.
@@ -1164,7 +1167,8 @@ def save_samples(path: str | Path, rows: Sequence[RecordRows] | Sequence[tuple[R
             'outputs': list(model.outputs), 'dt': model.dt, 'names': names}
     arrays['meta'] = np.array(json.dumps(meta))
     with atomic_file(path, binary=True) as fh:
-        np.savez(fh, **arrays)
+        # numpy's stubs type savez's **kwds against its allow_pickle keyword too
+        np.savez(fh, **arrays)  # type: ignore[arg-type]
 
 
 def load_samples(path: str | Path, model: LinearModel
