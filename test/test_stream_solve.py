@@ -88,6 +88,32 @@ def test_lti_scan_equals_the_plain_recursion():
     np.testing.assert_allclose(z_next, ref[G], rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.parametrize('given_cpt', [True, False], ids=['cpt-given', 'cpt-derived'])
+def test_lti_scan_outputs_equal_the_plain_recursion(given_cpt):
+    """With ``C`` (and with or without its ``CPT``) the scan returns ``C z`` per sample."""
+    rng = np.random.default_rng(11)
+    d, c, o, G, L = 4, 2, 3, 57, 8
+    A = rng.normal(size=(d, d))
+    A *= 0.95 / max(abs(np.linalg.eigvals(A)))
+    C = rng.normal(size=(o, d))
+    B = -(-G // L)
+    f = rng.normal(size=(G, c, d))
+    Fs = np.zeros((B * L, c, d))
+    Fs[:G] = f
+    F = np.ascontiguousarray(Fs.reshape(B, L, c, d).swapaxes(0, 1))   # block layout
+    z0 = rng.normal(size=(c, d))
+    PT = np.stack([np.linalg.matrix_power(A, i).T for i in range(L)])
+    CPT = np.stack([(C @ np.linalg.matrix_power(A, i)).T for i in range(L)]) if given_cpt else None
+    Y, z_next = lti_scan(A, F, z0, G, PT=PT, C=C, CPT=CPT)
+    ref = np.empty((G + 1, c, d))
+    ref[0] = z0
+    for p in range(G):
+        ref[p + 1] = ref[p] @ A.T + f[p]
+    # a stable A: the same sums, grouped by blocks (rounding only)
+    np.testing.assert_allclose(to_samples(Y, G), ref[:G] @ C.T, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(z_next, ref[G], rtol=1e-10, atol=1e-12)
+
+
 def chunks(se, rec, edges):
     for lo, hi in zip(edges[:-1], edges[1:]):
         se.ingest_chunk(rec.time[lo:hi], rec.u[lo:hi], rec.y[lo:hi])
