@@ -342,44 +342,56 @@ class Sampler:
             if not ready:
                 if not force_end or newest < t:
                     return out
-            u = np.empty(self.r)
-            missing_input = False
-            for j in range(self.r):
-                prev = self._prev(self._sig[j], t)
-                nxt = self._next(self._sig[j], t + 1)
-                if (prev is None or t - prev[0] > self.gap_ns
-                        or (nxt is not None and nxt[0] - prev[0] > self.gap_ns)):
-                    missing_input = True
-                    break
-                u[j] = prev[1]
-            if missing_input:
+            u = self._inputs_at(t)
+            if u is None:
                 if force_end and not ready:
                     return out
-                self._last_done = t
-                self._origin = None
-                self.counts['record_reset'] += 1
-                # the next record starts after the gap: drop every input value up to t
-                for s in self._sig[:self.r]:
-                    while s.buf and s.buf[0][0] <= t:
-                        s.buf.popleft()
-                for s in self._sig[self.r:]:
-                    self._prune(s, t)
+                self._end_record(t)
                 continue
-            y = np.empty(self.m)
-            for o in range(self.m):
-                y[o] = self._output(self._sig[self.r + o], t)
-            nmiss = int(np.count_nonzero(np.isnan(y)))
-            if nmiss:
-                self.counts['output_missing'] += nmiss
-            epoch = self._epoch
-            assert epoch is not None  # set by the first _start()
-            out.append(Sample(stamp_ns=t, u=u, y=y, record=self.records - 1, index=self._k,
-                              time=(t - epoch) * 1e-9))
-            self.produced += 1
-            self._last_done = t
-            self._k += 1
-            for s in self._sig:
-                self._prune(s, t)
+            out.append(self._sample_at(t, u))
+
+    def _inputs_at(self, t: int) -> np.ndarray | None:
+        """Return the inputs held at ``t`` (None: one is missing, its hold spans a gap)."""
+        u = np.empty(self.r)
+        for j in range(self.r):
+            prev = self._prev(self._sig[j], t)
+            nxt = self._next(self._sig[j], t + 1)
+            if (prev is None or t - prev[0] > self.gap_ns
+                    or (nxt is not None and nxt[0] - prev[0] > self.gap_ns)):
+                return None
+            u[j] = prev[1]
+        return u
+
+    def _end_record(self, t: int) -> None:
+        """End the record at the instant ``t`` (an input is missing there)."""
+        self._last_done = t
+        self._origin = None
+        self.counts['record_reset'] += 1
+        # the next record starts after the gap: drop every input value up to t
+        for s in self._sig[:self.r]:
+            while s.buf and s.buf[0][0] <= t:
+                s.buf.popleft()
+        for s in self._sig[self.r:]:
+            self._prune(s, t)
+
+    def _sample_at(self, t: int, u: np.ndarray) -> Sample:
+        """Produce the instant ``t`` with the inputs ``u``: the outputs sampled there."""
+        y = np.empty(self.m)
+        for o in range(self.m):
+            y[o] = self._output(self._sig[self.r + o], t)
+        nmiss = int(np.count_nonzero(np.isnan(y)))
+        if nmiss:
+            self.counts['output_missing'] += nmiss
+        epoch = self._epoch
+        assert epoch is not None  # set by the first _start()
+        sample = Sample(stamp_ns=t, u=u, y=y, record=self.records - 1, index=self._k,
+                        time=(t - epoch) * 1e-9)
+        self.produced += 1
+        self._last_done = t
+        self._k += 1
+        for s in self._sig:
+            self._prune(s, t)
+        return sample
 
     @staticmethod
     def _prev(sig: _Signal, t: int) -> tuple[int, float] | None:
@@ -575,6 +587,214 @@ def _time_reset(sig: np.ndarray, stamp: np.ndarray, S: int, gap: int) -> int:
     return first
 
 
+class _HandOver(Exception):
+    """The values leave the case :func:`_sample_piece` covers: the streaming sampler takes them."""
+
+
+def _repeats(S: int, gap: int, sig: np.ndarray, stamp: np.ndarray,
+             counts: dict[str, int]) -> np.ndarray:
+    """
+    Return the arrivals to drop: a value stamped at or before its signal's latest.
+
+    Duplicates and values out of order are dropped without a change of state (and counted);
+    one more than ``max_gap`` before the latest is a time reset (handed over).
+    """
+    order = np.argsort(sig, kind='stable')
+    bounds = np.searchsorted(sig[order], np.arange(S + 1))
+    drop = np.zeros(sig.size, dtype=bool)
+    for s in range(S):
+        p = order[bounds[s]:bounds[s + 1]]
+        t = stamp[p]
+        if t.size > 1 and not (t[1:] > t[:-1]).all():
+            before = np.maximum.accumulate(t)[:-1]
+            dup, back = t[1:] == before, t[1:] < before
+            if np.any(before[back] - t[1:][back] > gap):
+                raise _HandOver
+            counts['duplicate'] += int(np.count_nonzero(dup))
+            counts['out_of_order'] += int(np.count_nonzero(back))
+            drop[p[1:][dup | back]] = True
+    return drop
+
+
+def _latest_range(stamp: np.ndarray, pos: list[np.ndarray], ts: list[np.ndarray]
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Return the lowest and the highest of the signals' latest stamps after each arrival."""
+    A = stamp.size
+    hi = np.maximum.accumulate(stamp)
+    lo = np.full(A, -_NONE, dtype=np.int64)
+    each = np.empty(A, dtype=np.int64)
+    for p, t in zip(pos, ts):
+        each.fill(_NONE)
+        each[p] = t
+        np.maximum.accumulate(each, out=each)
+        np.minimum(lo, each, out=lo)
+    return lo, hi
+
+
+def _latest(pos: np.ndarray, ts: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Return a signal's latest stamp after the arrivals ``at`` (``_NONE`` before its first)."""
+    i = np.searchsorted(pos, at, side='right') - 1
+    if ts.size == 0:
+        return np.full(np.shape(at), _NONE, dtype=np.int64)
+    return np.where(i >= 0, ts[np.maximum(i, 0)], _NONE)
+
+
+def _after_reset(start: list[int], ts: list[np.ndarray], r: int, t_r: int) -> None:
+    """
+    Advance ``start`` past a record reset at ``t_r``.
+
+    The reset drops every input value up to ``t_r``, and every output value before the last
+    one at or before ``t_r``.
+    """
+    for j in range(r):
+        start[j] = max(start[j], int(np.searchsorted(ts[j], t_r, side='right')))
+    for o in range(r, len(ts)):
+        start[o] = max(start[o], int(np.searchsorted(ts[o], t_r, side='right')) - 1)
+
+
+def _record_origin(start: list[int], pos: list[np.ndarray], ts: list[np.ndarray], r: int,
+                   a_r: int, keep: int, gap: int, newest: int) -> tuple[int, int, int]:
+    """
+    Return the arrival that starts a record, its origin and where its first input gap begins.
+
+    The origin is set at the arrival at which the last input has a value; until then every
+    buffer keeps only the last ``keep`` (wait + tolerance) of its stamps (``start`` advances).
+    """
+    S = len(ts)
+    p0 = max(a_r, max(int(pos[j][start[j]]) for j in range(r)))
+    if p0 > a_r and p0 >= 1:
+        for s in range(S):
+            last = int(_latest(pos[s], ts[s], np.array(p0 - 1)))
+            if last != _NONE:
+                start[s] = max(start[s], int(np.searchsorted(ts[s], last - keep, side='left')))
+    origin = max(int(ts[j][start[j]]) for j in range(r))
+    gap_end = newest
+    for j in range(r):
+        t = ts[j]
+        i = int(np.searchsorted(t, origin, side='right')) - 1
+        # the streaming sampler sees the values arrived by then: the last of them at or
+        # before the origin must not be stale (a later one may still arrive and be used)
+        arrived = int(np.searchsorted(pos[j], p0, side='right'))
+        if origin - int(t[min(i, arrived - 1)]) > gap:
+            raise _HandOver              # a stale input at the origin
+        big = np.flatnonzero(np.diff(t[i:]) > gap)
+        if big.size:
+            gap_end = min(gap_end, int(t[i + int(big[0])]))
+    return p0, origin, gap_end
+
+
+def _produced(grid: np.ndarray, lo: np.ndarray, hi: np.ndarray, wait: int, p0: int
+              ) -> np.ndarray:
+    """
+    Return the arrival at which each instant is produced (``A``: after the end of the values).
+
+    Every signal has reached the instant then, or one is ``wait`` past it; not before the
+    record's first arrival ``p0``.
+    """
+    when = np.minimum(np.searchsorted(lo, grid, side='left'),
+                      np.searchsorted(hi, grid + wait, side='left'))
+    np.maximum(when, p0, out=when)
+    return when
+
+
+def _record_grid(origin: int, dt: int, K: int, K_all: int,
+                 produced: tuple[np.ndarray, np.ndarray, int, int], pos: list[np.ndarray],
+                 ts: list[np.ndarray], vs: list[np.ndarray], r: int, gap: int
+                 ) -> tuple[np.ndarray, ...]:
+    """
+    Return a record's first ``K`` instants (all ``K_all`` when no input is missing in them).
+
+    With, per instant, the arrival that produces it (:func:`_produced` of ``produced``), the
+    last arrival seen then, the held inputs and where one is missing (:func:`_held_inputs`).
+    """
+    lo, hi, wait, p0 = produced
+    while True:
+        grid = origin + dt * np.arange(K, dtype=np.int64)
+        when = _produced(grid, lo, hi, wait, p0)
+        at = np.minimum(when, lo.size - 1)
+        u, seen = _held_inputs(grid, at, pos, ts, vs, r, gap)
+        if seen.any() or K == K_all:
+            return grid, when, at, u, seen
+        K = K_all
+
+
+def _held_inputs(grid: np.ndarray, at: np.ndarray, pos: list[np.ndarray], ts: list[np.ndarray],
+                 vs: list[np.ndarray], r: int, gap: int) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return the inputs held at the instants and where an input is missing.
+
+    Missing where the hold is longer than max_gap, or where the instant lies in a longer gap
+    and the value after it had arrived when the instant was produced (the streaming sampler
+    sees only what arrived).
+    """
+    u = np.empty((grid.size, r))
+    seen = np.zeros(grid.size, dtype=bool)
+    for j in range(r):
+        t = ts[j]
+        ip = np.searchsorted(t, grid, side='right') - 1
+        inx = np.searchsorted(t, grid + 1, side='left')
+        nx = np.minimum(inx, t.size - 1)
+        in_gap = (inx < t.size) & (t[nx] - t[ip] > gap) & (pos[j][nx] <= at)
+        seen |= (grid - t[ip] > gap) | in_gap
+        u[:, j] = vs[j][ip]
+    return u, seen
+
+
+def _output_column(mode: str, tol: int, t: np.ndarray, v: np.ndarray, grid: np.ndarray,
+                   ahead: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """
+    Return one output at the instants ``grid`` from its values ``v`` stamped ``t``.
+
+    ``ahead``: the output's latest stamp had reached the instant when it was produced;
+    ``live``: the instant was produced before the end of the values.
+    """
+    if t.size == 0:
+        return np.full(grid.size, np.nan)
+    ip = np.searchsorted(t, grid, side='right') - 1
+    inx = np.searchsorted(t, grid, side='left')
+    has_p, has_n = ip >= 0, inx < t.size
+    pt = np.where(has_p, t[np.maximum(ip, 0)], _NONE)
+    nt = np.where(has_n, t[np.minimum(inx, t.size - 1)], -_NONE)
+    pv, nv = v[np.maximum(ip, 0)], v[np.minimum(inx, t.size - 1)]
+    # an instant produced before this output's next value arrived must not need it
+    if np.any(live & ~ahead & has_n & (nt - grid <= tol)):
+        raise _HandOver
+    dp, dn = grid - pt, nt - grid
+    exact = has_p & (dp == 0)
+    if mode == 'linear':
+        ok = has_p & has_n & (dp <= tol) & (dn <= tol) & ~exact
+        w = np.where(ok, dp, 0).astype(np.float64) / np.where(
+            ok, nt - pt, 1).astype(np.float64)
+        lin = pv + w * (nv - pv)
+        return np.where(exact, pv, np.where(ok, lin, np.nan))
+    use_p = has_p & (dp <= tol) & (~has_n | (dn > tol) | (dp <= dn))
+    use_n = ~use_p & has_n & (dn <= tol)
+    return np.where(use_p, pv, np.where(use_n, nv, np.nan))
+
+
+def _check_late(done_t: list[np.ndarray], done_a: list[np.ndarray], stamp: np.ndarray) -> None:
+    """Hand over a late value (at or before an instant already produced or given up)."""
+    if done_t:
+        dts, das = np.concatenate(done_t), np.concatenate(done_a)
+        done = np.searchsorted(das, np.arange(stamp.size) - 1, side='right')
+        has = done > 0
+        if np.any(stamp[has] <= dts[done[has] - 1]):
+            raise _HandOver
+
+
+def _joined(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]], epoch: int | None,
+            r: int, m: int, live: int, counts: dict[str, int]) -> tuple:
+    """Return the records' instants, u, y, record numbers and times, one after the other."""
+    if not parts:
+        return (np.zeros(0, dtype=np.int64), np.zeros((0, r)), np.zeros((0, m)),
+                np.zeros(0, dtype=np.int64), np.zeros(0), 0, 0, counts)
+    grid = np.concatenate([p[0] for p in parts])
+    assert epoch is not None  # set by the first part
+    return (grid, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts]),
+            np.concatenate([np.full(p[0].size, p[3], dtype=np.int64) for p in parts]),
+            (grid - epoch).astype(np.float64) * 1e-9, live, len(parts), counts)
+
+
 def _sample_piece(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np.ndarray,
                   value: np.ndarray) -> tuple | None:
     """
@@ -591,171 +811,60 @@ def _sample_piece(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: n
     dt, tol = _ns(st.dt), _ns(st.tolerance)
     gap, wait = _ns(st.max_gap), _ns(st.wait)
     counts = dict.fromkeys(('duplicate', 'out_of_order', 'record_reset'), 0)
-    A = sig.size
-    # a value stamped at or before its signal's latest is a duplicate or out of order, dropped
-    # without a change of state; more than max_gap before it is a time reset (handed over)
-    order = np.argsort(sig, kind='stable')
-    bounds = np.searchsorted(sig[order], np.arange(S + 1))
-    drop = np.zeros(A, dtype=bool)
-    for s in range(S):
-        p = order[bounds[s]:bounds[s + 1]]
-        t = stamp[p]
-        if t.size > 1 and not (t[1:] > t[:-1]).all():
-            before = np.maximum.accumulate(t)[:-1]
-            dup, back = t[1:] == before, t[1:] < before
-            if np.any(before[back] - t[1:][back] > gap):
-                return None
-            counts['duplicate'] += int(np.count_nonzero(dup))
-            counts['out_of_order'] += int(np.count_nonzero(back))
-            drop[p[1:][dup | back]] = True
-    if drop.any():
-        keep = ~drop
-        sig, stamp, value = sig[keep], stamp[keep], value[keep]
+    try:
+        drop = _repeats(S, gap, sig, stamp, counts)
+        if drop.any():
+            keep = ~drop
+            sig, stamp, value = sig[keep], stamp[keep], value[keep]
         A = sig.size
-    pos = [np.flatnonzero(sig == s) for s in range(S)]   # arrival indices per signal
-    ts = [stamp[p] for p in pos]
-    vs = [value[p] for p in pos]
-    # the lowest and the highest of the signals' latest stamps after each arrival
-    hi = np.maximum.accumulate(stamp)
-    lo = np.full(A, -_NONE, dtype=np.int64)
-    each = np.empty(A, dtype=np.int64)
-    for s in range(S):
-        each.fill(_NONE)
-        each[pos[s]] = ts[s]
-        np.maximum.accumulate(each, out=each)
-        np.minimum(lo, each, out=lo)
-    del each
-
-    def latest(s: int, at: np.ndarray) -> np.ndarray:
-        """Signal ``s``'s latest stamp after the arrivals ``at`` (``_NONE`` before its first)."""
-        i = np.searchsorted(pos[s], at, side='right') - 1
-        if ts[s].size == 0:
-            return np.full(np.shape(at), _NONE, dtype=np.int64)
-        return np.where(i >= 0, ts[s][np.maximum(i, 0)], _NONE)
-    newest = int(hi[-1])
-    start = [0] * S          # first value of each signal still buffered
-    a_r, t_r = -1, None      # arrival and instant of the last record reset
-    epoch: int | None = None
-    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
-    done_t: list[np.ndarray] = []     # instants produced or given up, and the arrival when
-    done_a: list[np.ndarray] = []
-    live = 0
-    while True:
-        if t_r is not None:
-            # a record reset at t_r drops every input value up to t_r, and every output value
-            # before the last one at or before t_r
-            for j in range(r):
-                start[j] = max(start[j], int(np.searchsorted(ts[j], t_r, side='right')))
-            for o in range(r, S):
-                start[o] = max(start[o], int(np.searchsorted(ts[o], t_r, side='right')) - 1)
-        if any(start[j] >= ts[j].size for j in range(r)):
-            break                        # an input without a value after the last reset
-        # arrival at which the last input has a value: the record's origin is set then;
-        # until then every buffer keeps only the last wait + tolerance of its stamps
-        p0 = max(a_r, max(int(pos[j][start[j]]) for j in range(r)))
-        if p0 > a_r and p0 >= 1:
-            for s in range(S):
-                last = int(latest(s, np.array(p0 - 1)))
-                if last != _NONE:
-                    start[s] = max(start[s], int(np.searchsorted(ts[s], last - (wait + tol),
-                                                                 side='left')))
-        origin = max(int(ts[j][start[j]]) for j in range(r))
-        gap_end = newest
-        for j in range(r):
-            t = ts[j]
-            i = int(np.searchsorted(t, origin, side='right')) - 1
-            # the streaming sampler sees the values arrived by then: the last of them at or
-            # before the origin must not be stale (a later one may still arrive and be used)
-            arrived = int(np.searchsorted(pos[j], p0, side='right'))
-            if origin - int(t[min(i, arrived - 1)]) > gap:
-                return None              # a stale input at the origin
-            big = np.flatnonzero(np.diff(t[i:]) > gap)
-            if big.size:
-                gap_end = min(gap_end, int(t[i + int(big[0])]))
-        if epoch is None:
-            epoch = origin
-        # the instants up to the end of the data, or (first) just past the first input gap
-        K_all = (newest - origin) // dt + 1
-        K = min(K_all, max(1, (gap_end - origin) // dt + 2))
+        pos = [np.flatnonzero(sig == s) for s in range(S)]   # arrival indices per signal
+        ts = [stamp[p] for p in pos]
+        vs = [value[p] for p in pos]
+        lo, hi = _latest_range(stamp, pos, ts)
+        newest = int(hi[-1])
+        start = [0] * S          # first value of each signal still buffered
+        a_r, t_r = -1, None      # arrival and instant of the last record reset
+        epoch: int | None = None
+        parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
+        done_t: list[np.ndarray] = []     # instants produced or given up, and the arrival when
+        done_a: list[np.ndarray] = []
+        live = 0
         while True:
-            grid = origin + dt * np.arange(K, dtype=np.int64)
-            when = np.minimum(np.searchsorted(lo, grid, side='left'),
-                              np.searchsorted(hi, grid + wait, side='left'))
-            np.maximum(when, p0, out=when)
-            at = np.minimum(when, A - 1)
-            # inputs: held values; missing where the hold is longer than max_gap, or where the
-            # instant lies in a longer gap and the value after it had arrived when the instant
-            # was produced (the streaming sampler sees only what arrived)
-            u = np.empty((K, r))
-            seen = np.zeros(K, dtype=bool)
-            for j in range(r):
-                t = ts[j]
-                ip = np.searchsorted(t, grid, side='right') - 1
-                inx = np.searchsorted(t, grid + 1, side='left')
-                nx = np.minimum(inx, t.size - 1)
-                in_gap = (inx < t.size) & (t[nx] - t[ip] > gap) & (pos[j][nx] <= at)
-                seen |= (grid - t[ip] > gap) | in_gap
-                u[:, j] = vs[j][ip]
-            if seen.any() or K == K_all:
+            if t_r is not None:
+                _after_reset(start, ts, r, t_r)
+            if any(start[j] >= ts[j].size for j in range(r)):
+                break                        # an input without a value after the last reset
+            p0, origin, gap_end = _record_origin(start, pos, ts, r, a_r, wait + tol, gap,
+                                                 newest)
+            if epoch is None:
+                epoch = origin
+            # the instants up to the end of the data, or (first) just past the first input gap
+            K_all = (newest - origin) // dt + 1
+            K = min(K_all, max(1, (gap_end - origin) // dt + 2))
+            grid, when, at, u, seen = _record_grid(origin, dt, K, K_all, (lo, hi, wait, p0),
+                                                   pos, ts, vs, r, gap)
+            k_end = grid.size
+            reset = False
+            if seen.any():
+                k_end = int(np.argmax(seen))
+                reset = bool(when[k_end] < A)
+            grid_r, when_r, u, at = grid[:k_end], when[:k_end], u[:k_end], at[:k_end]
+            y = np.column_stack([
+                _output_column(st.mode, tol, ts[o][start[o]:], vs[o][start[o]:], grid_r,
+                               _latest(pos[o], ts[o], at) >= grid_r, when_r < A)
+                for o in range(r, S)]) if m else np.empty((k_end, 0))
+            parts.append((grid_r, u, y, len(parts)))
+            n_live = int(np.count_nonzero(when_r < A))
+            live += n_live
+            done_t.append(grid_r[:n_live])
+            done_a.append(when_r[:n_live])
+            if not reset:
                 break
-            K = K_all
-        k_end = K
-        reset = False
-        if seen.any():
-            k_end = int(np.argmax(seen))
-            reset = bool(when[k_end] < A)
-        grid_r, when_r, u, at = grid[:k_end], when[:k_end], u[:k_end], at[:k_end]
-        y = np.empty((k_end, m))
-        for o in range(m):
-            t, v = ts[r + o][start[r + o]:], vs[r + o][start[r + o]:]
-            if t.size == 0:
-                y[:, o] = np.nan
-                continue
-            ip = np.searchsorted(t, grid_r, side='right') - 1
-            inx = np.searchsorted(t, grid_r, side='left')
-            has_p, has_n = ip >= 0, inx < t.size
-            pt = np.where(has_p, t[np.maximum(ip, 0)], _NONE)
-            nt = np.where(has_n, t[np.minimum(inx, t.size - 1)], -_NONE)
-            pv, nv = v[np.maximum(ip, 0)], v[np.minimum(inx, t.size - 1)]
-            # an instant produced before this output's next value arrived must not need it
-            ahead = latest(r + o, at) >= grid_r
-            if np.any((when_r < A) & ~ahead & has_n & (nt - grid_r <= tol)):
-                return None
-            dp, dn = grid_r - pt, nt - grid_r
-            exact = has_p & (dp == 0)
-            if st.mode == 'linear':
-                ok = has_p & has_n & (dp <= tol) & (dn <= tol) & ~exact
-                w = np.where(ok, dp, 0).astype(np.float64) / np.where(
-                    ok, nt - pt, 1).astype(np.float64)
-                lin = pv + w * (nv - pv)
-                y[:, o] = np.where(exact, pv, np.where(ok, lin, np.nan))
-            else:
-                use_p = has_p & (dp <= tol) & (~has_n | (dn > tol) | (dp <= dn))
-                use_n = ~use_p & has_n & (dn <= tol)
-                y[:, o] = np.where(use_p, pv, np.where(use_n, nv, np.nan))
-        parts.append((grid_r, u, y, len(parts)))
-        n_live = int(np.count_nonzero(when_r < A))
-        live += n_live
-        done_t.append(grid_r[:n_live])
-        done_a.append(when_r[:n_live])
-        if not reset:
-            break
-        counts['record_reset'] += 1
-        a_r, t_r = int(when[k_end]), int(grid[k_end])
-        done_t.append(grid[k_end:k_end + 1])
-        done_a.append(when[k_end:k_end + 1])
-    # a late value (at or before an instant already produced or given up when it arrives)
-    if done_t:
-        dts, das = np.concatenate(done_t), np.concatenate(done_a)
-        done = np.searchsorted(das, np.arange(A) - 1, side='right')
-        has = done > 0
-        if np.any(stamp[has] <= dts[done[has] - 1]):
-            return None
-    if not parts:
-        return (np.zeros(0, dtype=np.int64), np.zeros((0, r)), np.zeros((0, m)),
-                np.zeros(0, dtype=np.int64), np.zeros(0), 0, 0, counts)
-    grid = np.concatenate([p[0] for p in parts])
-    assert epoch is not None  # set by the first part
-    return (grid, np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts]),
-            np.concatenate([np.full(p[0].size, p[3], dtype=np.int64) for p in parts]),
-            (grid - epoch).astype(np.float64) * 1e-9, live, len(parts), counts)
+            counts['record_reset'] += 1
+            a_r, t_r = int(when[k_end]), int(grid[k_end])
+            done_t.append(grid[k_end:k_end + 1])
+            done_a.append(when[k_end:k_end + 1])
+        _check_late(done_t, done_a, stamp)
+    except _HandOver:
+        return None
+    return _joined(parts, epoch, r, m, live, counts)
