@@ -333,91 +333,21 @@ class Estimate:
             md = dict(d['model'])
             md.pop('corrected', None)
             model = model_from_dict(md, source=f'{source}: model')
-            raw = d['parameters']
-            if not isinstance(raw, list):
-                raise EstimateError(f'{source}: parameters must be a list')
-
-            def where(k: int, key: str) -> str:
-                return f'{source}: parameters[{k}] ({short(raw[k].get("name"))}) {key}'
-            params = tuple(ParameterEstimate(
-                name=str(p['name']), matrix=str(p['matrix']),
-                row=_whole(p['row'], where(k, 'row')), col=_whole(p['col'], where(k, 'col')),
-                nominal=_number(p['nominal'], where(k, 'nominal')),
-                correction=_number(p['correction'], where(k, 'correction')),
-                tolerance=_number(p['tolerance'], where(k, 'tolerance')),
-                variation=str(p['variation']), weight=_number(p['weight'], where(k, 'weight')))
-                for k, p in enumerate(raw))
-            if tuple(p.name for p in params) != model.entry_names:
-                raise EstimateError(f'{source}: parameters {short([p.name for p in params])} do '
-                                    f'not match the model entries {list(model.entry_names)}')
-            for p, e in zip(params, model.uncertain):
-                if (p.matrix, p.row, p.col) != (e.matrix, e.row, e.col):
-                    raise EstimateError(f'{source}: parameter {p.name!r} is {p.matrix}[{p.row},'
-                                        f'{p.col}], its model entry {e.matrix}[{e.row},{e.col}]')
-            tol = np.array([p.tolerance for p in params])
-            if not np.all(np.isfinite(tol)) or np.any(tol < 0):
-                raise EstimateError(f'{source}: tolerances must be finite and >= 0')
+            params = _read_parameters(d['parameters'], model, source)
             lp = LPSummary(**{k: d['lp'][k] for k in LPSummary.__dataclass_fields__})
             cov = Coverage(**{k: d['coverage'][k] for k in Coverage.__dataclass_fields__})
-            cd = d['correction']
-            corr = CorrectionInfo(enabled=bool(cd['enabled']), g=float(cd['g']),
-                                  iterations=int(cd['iterations']),
-                                  converged=bool(cd['converged']),
-                                  steps=tuple(float(v) for v in cd.get('steps', ())))
-            noise = np.array([_number(d['noise'].get(o, 0.0), f'{source}: noise[{o}]')
-                              for o in model.outputs])
-            if not np.all(np.isfinite(noise)) or np.any(noise < 0):
-                raise EstimateError(f'{source}: noise allowances must be finite and >= 0, got '
-                                    f'{short(noise.tolist())}')
-            window = d.get('window', 1)
-            if (isinstance(window, bool) or not isinstance(window, int)
-                    or not 1 <= window <= MAX_WINDOW):
-                raise EstimateError(f'{source}: window {short(window)} must be a whole number '
-                                    f'of samples from 1 to {MAX_WINDOW}')
+            corr = _read_correction(d['correction'])
+            noise = _read_noise(d['noise'], model, source)
+            window = _read_window(d.get('window', 1), source)
             recs = tuple(RecordInfo(str(r['name']), int(r['samples']), float(r['start']),
                                     float(r['end'])) for r in d.get('records', ()))
             outl = tuple(Outlier(**o) for o in d.get('outliers', ()))
             margin = _number(d.get('margin', 1.0), f'{source}: margin')
             if not (math.isfinite(margin) and margin >= 0):
                 raise EstimateError(f'{source}: margin {margin} must be finite and >= 0')
-            rs = d.get('restart')
-            rfac, rwarm, rcuts = 1.0, 0, 0
-            if rs is not None:
-                if not isinstance(rs, Mapping):
-                    raise EstimateError(f'{source}: restart must be a mapping with factor, '
-                                        'warmup_samples and cuts; write it again')
-                rfac = _number(rs['factor'], f'{source}: restart.factor')
-                rwarm = _whole(rs['warmup_samples'], f'{source}: restart.warmup_samples')
-                rcuts = _whole(rs['cuts'], f'{source}: restart.cuts')
-                if not (math.isfinite(rfac) and rfac >= 1.0) or rwarm < 0 or rcuts < 1:
-                    raise EstimateError(f'{source}: restart factor {rfac} must be finite and '
-                                        '>= 1, warmup_samples >= 0 and cuts >= 1')
-            obs = None
-            if d.get('observer') is not None:
-                if model.observer is None:
-                    raise EstimateError(f'{source}: an observer block without observer '
-                                        'settings in the model; write it again')
-                obs = ObserverInfo.from_dict(d['observer'], model.n, model.m, model.outputs,
-                                             source)
-                # the stored gain is used as it is: one that does not stabilise the corrected
-                # model's predictor would turn every interval into inf or NaN
-                try:
-                    check_gain(model.discretize().Ad, model.C, obs.L, f'{source}: observer.L',
-                               'write the estimate again with modelerr estimate')
-                except ModelError as exc:
-                    raise EstimateError(str(exc)) from None
-            elif model.observer is not None:
-                raise EstimateError(f'{source}: the model has an observer but the estimate '
-                                    'has no observer block; write it again')
-            dist = None
-            if d.get('disturbance') is not None:
-                if obs is None:
-                    raise EstimateError(f'{source}: a disturbance block without an observer; '
-                                        'write it again')
-                from .disturbance import DisturbanceModel
-
-                dist = DisturbanceModel.from_dict(d['disturbance'], model.outputs,
-                                                  model.entry_names, source)
+            rfac, rwarm, rcuts = _read_restart(d.get('restart'), source)
+            obs = _read_observer(d.get('observer'), model, source)
+            dist = _read_disturbance(d.get('disturbance'), obs, model, source)
             fa = None
             if 'false_alarm' in d:
                 fa = _false_alarm(d['false_alarm'], margin, source)
@@ -549,3 +479,109 @@ def _check_observer(mine, theirs, model: LinearModel) -> None:
                     else dict(zip(names, (float(x) for x in v))))
             raise EstimateError(f'the estimate has observer.{key} {short(show(a))}, the model '
                                 f'{short(show(b))}: {fix}')
+
+
+def _read_parameters(raw: Any, model: LinearModel, source: str
+                     ) -> tuple[ParameterEstimate, ...]:
+    """Read an estimate's parameters: one per model entry, in order, at its place."""
+    if not isinstance(raw, list):
+        raise EstimateError(f'{source}: parameters must be a list')
+
+    def where(k: int, key: str) -> str:
+        return f'{source}: parameters[{k}] ({short(raw[k].get("name"))}) {key}'
+    params = tuple(ParameterEstimate(
+        name=str(p['name']), matrix=str(p['matrix']),
+        row=_whole(p['row'], where(k, 'row')), col=_whole(p['col'], where(k, 'col')),
+        nominal=_number(p['nominal'], where(k, 'nominal')),
+        correction=_number(p['correction'], where(k, 'correction')),
+        tolerance=_number(p['tolerance'], where(k, 'tolerance')),
+        variation=str(p['variation']), weight=_number(p['weight'], where(k, 'weight')))
+        for k, p in enumerate(raw))
+    if tuple(p.name for p in params) != model.entry_names:
+        raise EstimateError(f'{source}: parameters {short([p.name for p in params])} do '
+                            f'not match the model entries {list(model.entry_names)}')
+    for p, e in zip(params, model.uncertain):
+        if (p.matrix, p.row, p.col) != (e.matrix, e.row, e.col):
+            raise EstimateError(f'{source}: parameter {p.name!r} is {p.matrix}[{p.row},'
+                                f'{p.col}], its model entry {e.matrix}[{e.row},{e.col}]')
+    tol = np.array([p.tolerance for p in params])
+    if not np.all(np.isfinite(tol)) or np.any(tol < 0):
+        raise EstimateError(f'{source}: tolerances must be finite and >= 0')
+    return params
+
+
+def _read_correction(cd: Mapping[str, Any]) -> CorrectionInfo:
+    """Read an estimate's correction block."""
+    return CorrectionInfo(enabled=bool(cd['enabled']), g=float(cd['g']),
+                          iterations=int(cd['iterations']),
+                          converged=bool(cd['converged']),
+                          steps=tuple(float(v) for v in cd.get('steps', ())))
+
+
+def _read_noise(nd: Mapping[str, Any], model: LinearModel, source: str) -> np.ndarray:
+    """Read the noise allowance per output (0 for an output not given)."""
+    noise = np.array([_number(nd.get(o, 0.0), f'{source}: noise[{o}]')
+                      for o in model.outputs])
+    if not np.all(np.isfinite(noise)) or np.any(noise < 0):
+        raise EstimateError(f'{source}: noise allowances must be finite and >= 0, got '
+                            f'{short(noise.tolist())}')
+    return noise
+
+
+def _read_window(window: Any, source: str) -> int:
+    """Check the rapid-variation window: whole samples from 1 to ``MAX_WINDOW``."""
+    if (isinstance(window, bool) or not isinstance(window, int)
+            or not 1 <= window <= MAX_WINDOW):
+        raise EstimateError(f'{source}: window {short(window)} must be a whole number '
+                            f'of samples from 1 to {MAX_WINDOW}')
+    return window
+
+
+def _read_restart(rs: Any, source: str) -> tuple[float, int, int]:
+    """Read the restart block: factor, warm-up samples, cuts (1, 0, 0 without one)."""
+    if rs is None:
+        return 1.0, 0, 0
+    if not isinstance(rs, Mapping):
+        raise EstimateError(f'{source}: restart must be a mapping with factor, '
+                            'warmup_samples and cuts; write it again')
+    rfac = _number(rs['factor'], f'{source}: restart.factor')
+    rwarm = _whole(rs['warmup_samples'], f'{source}: restart.warmup_samples')
+    rcuts = _whole(rs['cuts'], f'{source}: restart.cuts')
+    if not (math.isfinite(rfac) and rfac >= 1.0) or rwarm < 0 or rcuts < 1:
+        raise EstimateError(f'{source}: restart factor {rfac} must be finite and '
+                            '>= 1, warmup_samples >= 0 and cuts >= 1')
+    return rfac, rwarm, rcuts
+
+
+def _read_observer(od: Any, model: LinearModel, source: str) -> ObserverInfo | None:
+    """Read the observer block: present exactly when the model has observer settings."""
+    if od is None:
+        if model.observer is not None:
+            raise EstimateError(f'{source}: the model has an observer but the estimate '
+                                'has no observer block; write it again')
+        return None
+    if model.observer is None:
+        raise EstimateError(f'{source}: an observer block without observer '
+                            'settings in the model; write it again')
+    obs = ObserverInfo.from_dict(od, model.n, model.m, model.outputs, source)
+    # the stored gain is used as it is: one that does not stabilise the corrected
+    # model's predictor would turn every interval into inf or NaN
+    try:
+        check_gain(model.discretize().Ad, model.C, obs.L, f'{source}: observer.L',
+                   'write the estimate again with modelerr estimate')
+    except ModelError as exc:
+        raise EstimateError(str(exc)) from None
+    return obs
+
+
+def _read_disturbance(dd: Any, obs: ObserverInfo | None, model: LinearModel, source: str
+                      ) -> Any:
+    """Read the disturbance block (it needs an observer); None without one."""
+    if dd is None:
+        return None
+    if obs is None:
+        raise EstimateError(f'{source}: a disturbance block without an observer; '
+                            'write it again')
+    from .disturbance import DisturbanceModel
+
+    return DisturbanceModel.from_dict(dd, model.outputs, model.entry_names, source)
