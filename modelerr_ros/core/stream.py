@@ -276,6 +276,23 @@ class StreamingEstimator:
         uu = np.asarray(u, dtype=float).reshape(-1)
         yy = np.asarray(y, dtype=float).reshape(-1)
         tt = float(t)
+        self._check_sample(tt, uu, yy)
+        with self._lock:
+            store = self._current
+            self._check_time(tt, store)
+            warmup = self.warmup if self._pending_warmup is None else self._pending_warmup
+            if store is None and warmup and self._pending[1] is None:
+                self._warm.append((tt, uu, yy))
+                if len(self._warm) >= warmup:
+                    self._open_warm(warmup)
+                return
+            if store is None:
+                store = self._open()
+            self._store(store, tt, uu, yy)
+
+    def _check_sample(self, tt: float, uu: np.ndarray, yy: np.ndarray) -> None:
+        """Refuse a sample of the wrong sizes, or with a non-finite time, input or output."""
+        model = self.model
         if uu.size != model.r or yy.size != model.m:
             raise DataError(f'sample at time {tt}: {uu.size} inputs and {yy.size} outputs, the '
                             f'model has {model.r} and {model.m}')
@@ -284,33 +301,28 @@ class StreamingEstimator:
         if np.any(np.isinf(yy)):
             raise DataError(f'sample at time {tt}: infinite output rejected (NaN marks a '
                             'missing output)')
-        with self._lock:
-            store = self._current
-            last = None
-            if store is not None and store.count:
-                last = store.t.data[store.count - 1]
-            elif store is None and self._warm:
-                last = self._warm[-1][0]
-            if last is not None and abs((tt - last) - model.dt) > DT_RTOL * model.dt:
-                raise DataError(f'sample at time {tt}: expected time {last + model.dt:.9g} '
-                                f'(previous + dt); call new_record() after a gap')
-            warmup = self.warmup if self._pending_warmup is None else self._pending_warmup
-            if store is None and warmup and self._pending[1] is None:
-                self._warm.append((tt, uu, yy))
-                if len(self._warm) < warmup:
-                    return
 
-                W = self._warm
-                x0 = estimate_x0(model, np.array([w[1] for w in W]), np.array([w[2] for w in W]))
-                self._warm = []
-                self._pending = (self._pending[0], x0)
-                store = self._open(warmup)
-                for t_w, u_w, y_w in W:   # outputs kept: the solver masks and refits
-                    self._store(store, t_w, u_w, y_w)
-                return
-            if store is None:
-                store = self._open()
-            self._store(store, tt, uu, yy)
+    def _check_time(self, tt: float, store: _RecordStore | None) -> None:
+        """Refuse a time that is not the previous sample's plus dt (lock held)."""
+        dt = self.model.dt
+        last = None
+        if store is not None and store.count:
+            last = store.t.data[store.count - 1]
+        elif store is None and self._warm:
+            last = self._warm[-1][0]
+        if last is not None and abs((tt - last) - dt) > DT_RTOL * dt:
+            raise DataError(f'sample at time {tt}: expected time {last + dt:.9g} '
+                            f'(previous + dt); call new_record() after a gap')
+
+    def _open_warm(self, warmup: int) -> None:
+        """Open the record after its warm-up: its start state fitted to the warm-up (lock held)."""
+        W = self._warm
+        x0 = estimate_x0(self.model, np.array([w[1] for w in W]), np.array([w[2] for w in W]))
+        self._warm = []
+        self._pending = (self._pending[0], x0)
+        store = self._open(warmup)
+        for t_w, u_w, y_w in W:   # outputs kept: the solver masks and refits
+            self._store(store, t_w, u_w, y_w)
 
     def _store(self, store: _RecordStore, tt: float, uu: np.ndarray, yy: np.ndarray) -> None:
         """Append the sample (lock held)."""
