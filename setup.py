@@ -45,8 +45,9 @@ setup(
                  'dask[distributed]>=2023.1',
                  # LinearModel.from_statespace is tested on python-control's StateSpace
                  'control>=0.10',
-                 # the core's static types (test_mypy.py)
-                 'mypy>=1.8'],
+                 # the core's static types (test_mypy.py), the functions' length and
+                 # complexity (test_code_shape.py)
+                 'mypy>=1.8', 'radon>=6'],
         'plot': ['matplotlib>=3.6'],
         'bags': ['rosbags>=0.10', 'mcap>=1.1'],
         # fleet campaigns: estimate / validate on a Dask cluster (--workers, --dask)

@@ -272,7 +272,6 @@ class StreamingEstimator:
             for a rejected sample.
 
         """
-        model = self.model
         uu = np.asarray(u, dtype=float).reshape(-1)
         yy = np.asarray(y, dtype=float).reshape(-1)
         tt = float(t)

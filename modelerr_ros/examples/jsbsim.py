@@ -595,6 +595,129 @@ _PROPS = ('velocities/vt-fps', 'aero/alpha-deg', 'attitude/theta-deg', 'velociti
           'atmosphere/turb-east-fps', 'atmosphere/turb-down-fps')
 
 
+def _flight_samples(turbulence: str, duration: float, damage: Sequence[Damage]) -> int:
+    """Check the turbulence, the duration and the damage; return the flight's samples."""
+    if turbulence not in TURBULENCE:
+        raise UsageError(f'turbulence {str(turbulence)[:40]!r} is unknown: use '
+                         f'{"|".join(TURBULENCE)}')
+    if not (math.isfinite(duration) and duration > 0):
+        raise UsageError(f'duration {duration!r} must be > 0 seconds')
+    N = int(round(duration / DT)) + 1
+    end = (N - 1) * DT
+    for d in damage:
+        if d.kind not in DAMAGE_KINDS:
+            raise UsageError(f'damage kind {d.kind!r} is unknown: use one of '
+                             f'{", ".join(DAMAGE_KINDS)}')
+        if d.time >= end:
+            raise UsageError(f'damage {d.kind}={d.factor:g}@{d.time:g}: the time is past the '
+                             f"flight's end ({end:g} s); give T below the duration")
+    return N
+
+
+def _damage_factors(damage: Sequence[Damage], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the elevator effectiveness and the pitch damping factor at each time ``t``."""
+    elev_fac = np.ones(t.size)
+    damp_fac = np.ones(t.size)
+    for d in damage:
+        fac = elev_fac if d.kind == 'elevator' else damp_fac
+        fac[t >= d.time - 1e-9] *= d.factor
+    return elev_fac, damp_fac
+
+
+def _trimmed_fdm(aircraft: str, speed_kt: float, altitude_ft: float, damp_fac: np.ndarray
+                 ) -> tuple[Any, bool, TrimPoint]:
+    """Return a new FDM trimmed (fuel frozen), whether it has the pitch damping, the trim."""
+    fdm, has_cmq = _new_fdm(aircraft)
+    if not has_cmq and np.any(damp_fac != 1.0):
+        raise UsageError(f'{aircraft} has no {_CMQ} product function: pitch_damping '
+                         'damage cannot be injected into it')
+    fdm['propulsion/fuel_freeze'] = 1
+    return fdm, has_cmq, _trim_fdm(fdm, aircraft, speed_kt, altitude_ft)
+
+
+def _elevator_map(fdm: Any, aircraft: str, point: TrimPoint) -> tuple[np.ndarray, np.ndarray]:
+    """Return the FCS map from command to deflection (to command a deflection in degrees)."""
+    grid = np.linspace(-1.0, 1.0, 401) - point.pitch_trim_norm
+    pos = _fcs_probe(fdm, grid)
+    keep = np.concatenate([[True], np.diff(pos) > 1e-9])
+    grid, pos = grid[keep], pos[keep]
+    if not np.all(np.diff(pos) > 0):  # pragma: no cover - a decreasing FCS map
+        raise DataError(f'{aircraft}: the elevator deflection does not increase with '
+                        'fcs/elevator-cmd-norm')
+    return grid, pos
+
+
+def _set_turbulence(fdm: Any, turbulence: str, jsb_seed: int) -> None:
+    """Seed JSBSim and set its milspec Dryden turbulence (or none)."""
+    sev, w20 = TURBULENCE[turbulence]
+    fdm['simulation/randomseed'] = jsb_seed
+    if sev:
+        fdm['atmosphere/turb-type'] = 3
+        fdm['atmosphere/turbulence/milspec/severity'] = sev
+        fdm['atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps'] = w20
+    else:
+        fdm['atmosphere/turb-type'] = 0
+
+
+def _fly(fdm: Any, commands: tuple[np.ndarray, np.ndarray | None],
+         fcs: tuple[np.ndarray, np.ndarray], N: int,
+         progress: Callable[[int, int], None] | None) -> np.ndarray:
+    """
+    Fly ``N`` samples; return the properties :data:`_PROPS` read at each one.
+
+    ``commands``: the elevator deflection (deg) and the pitch damping factor (None: not
+    set) per sample; ``fcs``: the deflections and the commands of :func:`_elevator_map`.
+    """
+    target, damping = commands
+    pos, grid = fcs
+    steps = int(round(DT * RATE_HZ))
+    raw = np.empty((N, len(_PROPS)))
+    get = fdm.get_property_value
+    set_ = fdm.set_property_value
+    for k in range(N):
+        raw[k] = [get(p) for p in _PROPS]
+        if k == N - 1:
+            break
+        set_('fcs/elevator-cmd-norm', float(np.interp(target[k], pos, grid)))
+        if damping is not None:
+            set_(DAMPING_PROPERTY, float(damping[k]))
+        for _ in range(steps):
+            fdm.run()
+        if progress is not None and (k % 500 == 0):
+            progress(k + 1, N)
+    if progress is not None:
+        progress(N, N)
+    return raw
+
+
+def _measured(y_clean: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
+    """Return the outputs measured: with :data:`SENSOR_SIGMA` noise from ``rng`` (None: none)."""
+    y = y_clean.copy()
+    if rng is not None:
+        sigma = np.array([SENSOR_SIGMA[o] for o in OUTPUTS])
+        y = y + rng.standard_normal(y.shape) * sigma[None, :]
+    return y
+
+
+def _read_only_record(t: np.ndarray, u: np.ndarray, y: np.ndarray, name: str) -> Record:
+    """Return the flight's record, its arrays read-only."""
+    for arr in (t, y):
+        arr.setflags(write=False)
+    U = u.reshape(-1, 1)
+    U.setflags(write=False)
+    return Record(time=t, u=U, y=y, name=name)
+
+
+def _trim_states(raw: np.ndarray, point: TrimPoint) -> np.ndarray:
+    """Return the states (:data:`STATES`) from trim of the properties read in flight."""
+    trim_vals = np.array([point.vt_fps, point.alpha_deg, point.theta_deg, 0.0, point.h_ft,
+                          point.elevator_deg])
+    x = raw[:, :5] - trim_vals[:5]
+    x[:, 3] = np.degrees(raw[:, 3])
+    x[:, 1] = raw[:, 1] - point.alpha_deg
+    return x
+
+
 def simulate(aircraft: str = 'c172p', speed_kt: float | None = None,
              altitude_ft: float | None = None, duration: float = 500.0, seed: int = 0,
              turbulence: str = 'none', damage: Sequence[Damage] = (), noise: bool = True,
@@ -648,90 +771,26 @@ def simulate(aircraft: str = 'c172p', speed_kt: float | None = None,
     t_start = _time.perf_counter()
     check_aircraft(aircraft)
     speed_kt, altitude_ft = condition(aircraft, speed_kt, altitude_ft)
-    if turbulence not in TURBULENCE:
-        raise UsageError(f'turbulence {str(turbulence)[:40]!r} is unknown: use '
-                         f'{"|".join(TURBULENCE)}')
-    if not (math.isfinite(duration) and duration > 0):
-        raise UsageError(f'duration {duration!r} must be > 0 seconds')
-    N = int(round(duration / DT)) + 1
-    end = (N - 1) * DT
-    for d in damage:
-        if d.kind not in DAMAGE_KINDS:
-            raise UsageError(f'damage kind {d.kind!r} is unknown: use one of '
-                             f'{", ".join(DAMAGE_KINDS)}')
-        if d.time >= end:
-            raise UsageError(f'damage {d.kind}={d.factor:g}@{d.time:g}: the time is past the '
-                             f"flight's end ({end:g} s); give T below the duration")
+    N = _flight_samples(turbulence, duration, damage)
     seeds = np.random.SeedSequence(int(seed)).spawn(3)
     rng_u, rng_n = np.random.default_rng(seeds[0]), np.random.default_rng(seeds[1])
     jsb_seed = int(seeds[2].generate_state(1)[0] % (2 ** 31 - 1))
     u = elevator_sequence(N, DT, rng_u) + random_term(N, DT, rng_u)
-    elev_fac = np.ones(N)
-    damp_fac = np.ones(N)
     t = np.arange(N) * DT
-    for d in damage:
-        fac = elev_fac if d.kind == 'elevator' else damp_fac
-        fac[t >= d.time - 1e-9] *= d.factor
-    fdm, has_cmq = _new_fdm(aircraft)
-    if not has_cmq and np.any(damp_fac != 1.0):
-        raise UsageError(f'{aircraft} has no {_CMQ} product function: pitch_damping '
-                         'damage cannot be injected into it')
-    fdm['propulsion/fuel_freeze'] = 1
-    point = _trim_fdm(fdm, aircraft, speed_kt, altitude_ft)
-    # the FCS map from command to deflection, for commanding a deflection in degrees
-    grid = np.linspace(-1.0, 1.0, 401) - point.pitch_trim_norm
-    pos = _fcs_probe(fdm, grid)
-    keep = np.concatenate([[True], np.diff(pos) > 1e-9])
-    grid, pos = grid[keep], pos[keep]
-    if not np.all(np.diff(pos) > 0):  # pragma: no cover - a decreasing FCS map
-        raise DataError(f'{aircraft}: the elevator deflection does not increase with '
-                        'fcs/elevator-cmd-norm')
-    sev, w20 = TURBULENCE[turbulence]
-    fdm['simulation/randomseed'] = jsb_seed
-    if sev:
-        fdm['atmosphere/turb-type'] = 3
-        fdm['atmosphere/turbulence/milspec/severity'] = sev
-        fdm['atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps'] = w20
-    else:
-        fdm['atmosphere/turb-type'] = 0
-    steps = int(round(DT * RATE_HZ))
-    trim_vals = np.array([point.vt_fps, point.alpha_deg, point.theta_deg, 0.0, point.h_ft,
-                          point.elevator_deg])
-    raw = np.empty((N, len(_PROPS)))
-    get = fdm.get_property_value
-    set_ = fdm.set_property_value
-    for k in range(N):
-        raw[k] = [get(p) for p in _PROPS]
-        if k == N - 1:
-            break
-        target = point.elevator_deg + elev_fac[k] * u[k]
-        set_('fcs/elevator-cmd-norm', float(np.interp(target, pos, grid)))
-        if has_cmq:
-            set_(DAMPING_PROPERTY, float(damp_fac[k]))
-        for _ in range(steps):
-            fdm.run()
-        if progress is not None and (k % 500 == 0):
-            progress(k + 1, N)
-    if progress is not None:
-        progress(N, N)
-    x = raw[:, :5] - trim_vals[:5]
-    x[:, 3] = np.degrees(raw[:, 3])
-    x[:, 1] = raw[:, 1] - point.alpha_deg
+    elev_fac, damp_fac = _damage_factors(damage, t)
+    fdm, has_cmq, point = _trimmed_fdm(aircraft, speed_kt, altitude_ft, damp_fac)
+    grid, pos = _elevator_map(fdm, aircraft, point)
+    _set_turbulence(fdm, turbulence, jsb_seed)
+    commands = (point.elevator_deg + elev_fac * u, damp_fac if has_cmq else None)
+    raw = _fly(fdm, commands, (pos, grid), N, progress)
+    x = _trim_states(raw, point)
     if not np.all(np.isfinite(raw)) or np.max(np.abs(x[:, 1])) > 30.0:
         raise DataError(f'the {aircraft} flight departed (alpha beyond 30 deg from trim or '
                         'non-finite values): use milder damage or inputs')
     y_clean = x[:, [2, 3, 1]]
-    y = y_clean.copy()
-    if noise:
-        sigma = np.array([SENSOR_SIGMA[o] for o in OUTPUTS])
-        y = y + rng_n.standard_normal(y.shape) * sigma[None, :]
+    y = _measured(y_clean, rng_n if noise else None)
     gust = raw[:, 6:9]
-    name = f'jsbsim_{aircraft}_seed{seed}_{turbulence}'
-    for arr in (t, y):
-        arr.setflags(write=False)
-    U = u.reshape(-1, 1)
-    U.setflags(write=False)
-    rec = Record(time=t, u=U, y=y, name=name)
+    rec = _read_only_record(t, u, y, f'jsbsim_{aircraft}_seed{seed}_{turbulence}')
     truth = {'x': x, 'y_clean': y_clean, 'elevator_deg': raw[:, 5] - point.elevator_deg,
              'gust': gust, 'gust_sigma': gust.std(axis=0), 'trim': point,
              'seconds': _time.perf_counter() - t_start}
