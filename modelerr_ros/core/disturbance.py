@@ -35,13 +35,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
 
 from .errors import DataError, ModelError
-from .model import LinearModel
+from .model import Discretization, LinearModel
 from .observer import ObserverSettings
 from .records import Record
 from .sensitivity import sensitivities
@@ -132,6 +132,78 @@ def _skip(rho: float, N: int) -> int:
     return int(min(max(MIN_SKIP, math.ceil(k)), N // 2))
 
 
+def _state_scale(bare: LinearModel, disc: Discretization, records: Sequence[Record],
+                 x0s: Sequence[npt.ArrayLike | None]) -> np.ndarray:
+    """Return each state's variance in the records' open-loop responses (1 where none)."""
+    resp = []
+    for r, x0 in zip(records, x0s):
+        s = sensitivities(bare, r.u, x0, 1, disc, rapid=False)
+        resp.append(np.nanvar(s.x, axis=0))
+    scale = np.mean(resp, axis=0)
+    return np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
+
+
+def _most_likely(evaluate: Callable[[np.ndarray], float], base: np.ndarray
+                 ) -> tuple[np.ndarray, float, bool, list[tuple[float, float]]]:
+    """
+    Return the log process noise of least ``evaluate``, its value, converged, the bounds.
+
+    The best common factor of ``base`` over :data:`SCALE_DECADES`, then L-BFGS-B within
+    :data:`SPAN_DECADES` of it (kept only if better).
+    """
+    grid = [(evaluate(base + d * math.log(10.0)), d) for d in SCALE_DECADES]
+    best_val, best_d = min(grid)
+    if not math.isfinite(best_val):
+        raise DataError('no process noise gives a stable predictor on these records: check '
+                        'that the outputs detect every unstable mode of the model')
+    from scipy.optimize import minimize
+
+    start = base + best_d * math.log(10.0)
+    span = SPAN_DECADES * math.log(10.0)
+    bounds = [(s - span, s + span) for s in start]
+    res = minimize(evaluate, start, method='L-BFGS-B', bounds=bounds,
+                   options={'maxiter': 200})
+    logw = np.asarray(res.x) if res.fun <= best_val else start
+    return logw, float(min(res.fun, best_val)), bool(res.success), bounds
+
+
+def _at_bound(states: Sequence[str], logw: np.ndarray, bounds: list[tuple[float, float]]
+              ) -> tuple[str, ...]:
+    """Return the states whose learned log noise ends near a bound of the search."""
+    edge = AT_BOUND_DECADES * math.log(10.0)
+    return tuple(states[i] for i in range(len(states))
+                 if logw[i] - bounds[i][0] < edge or bounds[i][1] - logw[i] < edge)
+
+
+class _InnovationLikelihood:
+    """The records' innovations' mean negative log-likelihood under a process noise."""
+
+    def __init__(self, bare: LinearModel, disc: Discretization, C: np.ndarray, V: np.ndarray,
+                 records: Sequence[Record], x0s: Sequence[npt.ArrayLike | None]) -> None:
+        self.bare, self.disc, self.C, self.V = bare, disc, C, V
+        self.records, self.x0s = records, x0s
+        self.evaluations = 0
+
+    def __call__(self, logw: np.ndarray) -> float:
+        """Return the mean over the samples for the process noise ``exp(logw)`` per state."""
+        self.evaluations += 1
+        W = np.exp(logw)
+        try:
+            L, S, rho = _predictor(self.disc.Ad, self.C, W, self.V)
+        except (np.linalg.LinAlgError, ValueError):
+            return math.inf
+        Si = np.linalg.inv(S)
+        logdet = float(np.linalg.slogdet(S)[1])
+        tot, cnt = 0.0, 0
+        for r, x0 in zip(self.records, self.x0s):
+            sens = sensitivities(self.bare, r.u, x0, 1, self.disc, y=r.y, gain=L, rapid=False)
+            e = (r.y - sens.yn)[_skip(rho, r.N):]
+            e = e[~np.isnan(e).any(axis=1)]
+            tot += float(np.einsum('pi,ij,pj->', e, Si, e)) + logdet * e.shape[0]
+            cnt += e.shape[0]
+        return tot / cnt if cnt else math.inf
+
+
 def learn_process_noise(model: LinearModel, records: Sequence[Record],
                         x0s: Sequence[npt.ArrayLike | None] | None = None) -> ProcessNoiseFit:
     """
@@ -193,55 +265,16 @@ def learn_process_noise(model: LinearModel, records: Sequence[Record],
                         f'the records have {total}')
     # a scale per state from its open-loop response, so that one common factor is a sensible
     # start whatever the units of the states
-    resp = []
-    for r, x0 in zip(records, x0s):
-        s = sensitivities(bare, r.u, x0, 1, disc, rapid=False)
-        resp.append(np.nanvar(s.x, axis=0))
-    scale = np.mean(resp, axis=0)
-    scale = np.where(np.isfinite(scale) & (scale > 0), scale, 1.0)
-    counter = [0]
-
-    def evaluate(logw: np.ndarray) -> float:
-        counter[0] += 1
-        W = np.exp(logw)
-        try:
-            L, S, rho = _predictor(Ad, C, W, V)
-        except (np.linalg.LinAlgError, ValueError):
-            return math.inf
-        Si = np.linalg.inv(S)
-        logdet = float(np.linalg.slogdet(S)[1])
-        tot, cnt = 0.0, 0
-        for r, x0 in zip(records, x0s):
-            sens = sensitivities(bare, r.u, x0, 1, disc, y=r.y, gain=L, rapid=False)
-            e = (r.y - sens.yn)[_skip(rho, r.N):]
-            e = e[~np.isnan(e).any(axis=1)]
-            tot += float(np.einsum('pi,ij,pj->', e, Si, e)) + logdet * e.shape[0]
-            cnt += e.shape[0]
-        return tot / cnt if cnt else math.inf
-
-    base = np.log(scale)
-    grid = [(evaluate(base + d * math.log(10.0)), d) for d in SCALE_DECADES]
-    best_val, best_d = min(grid)
-    if not math.isfinite(best_val):
-        raise DataError('no process noise gives a stable predictor on these records: check '
-                        'that the outputs detect every unstable mode of the model')
-    from scipy.optimize import minimize
-
-    start = base + best_d * math.log(10.0)
-    span = SPAN_DECADES * math.log(10.0)
-    bounds = [(s - span, s + span) for s in start]
-    res = minimize(evaluate, start, method='L-BFGS-B', bounds=bounds,
-                   options={'maxiter': 200})
-    logw = np.asarray(res.x) if res.fun <= best_val else start
+    scale = _state_scale(bare, disc, records, x0s)
+    evaluate = _InnovationLikelihood(bare, disc, C, V, records, x0s)
+    logw, nll, converged, bounds = _most_likely(evaluate, np.log(scale))
     W = np.exp(logw)
     L, S, rho = _predictor(Ad, C, W, V)
-    edge = AT_BOUND_DECADES * math.log(10.0)
-    at_bound = tuple(model.states[i] for i in range(n)
-                     if logw[i] - bounds[i][0] < edge or bounds[i][1] - logw[i] < edge)
+    at_bound = _at_bound(model.states, logw, bounds)
     used = sum(r.N - _skip(rho, r.N) for r in records)
-    return ProcessNoiseFit(W=W, nll=float(min(res.fun, best_val)),
-                           innovation_sd=np.sqrt(np.diag(S)), evaluations=counter[0],
-                           converged=bool(res.success), at_bound=at_bound, samples=int(used))
+    return ProcessNoiseFit(W=W, nll=nll,
+                           innovation_sd=np.sqrt(np.diag(S)), evaluations=evaluate.evaluations,
+                           converged=converged, at_bound=at_bound, samples=int(used))
 
 
 # --------------------------------------------------------------------- the disturbance model
