@@ -219,6 +219,80 @@ def _torn(raw: bytes, off: int) -> bool:
     return tag == _TAG and _BLOCK.size + size > rest
 
 
+def _segments(raw: bytes, off: int, width: int, where: str, lost: list[Lost]
+              ) -> tuple[list[dict[str, Any]], int]:
+    """
+    Return the runs of intact blocks that continue each other, and the last intact end.
+
+    From ``off`` on; damaged stretches are appended to ``lost``.
+    """
+    segs: list[dict[str, Any]] = []           # runs of blocks that continue each other
+    ends: dict[int, tuple[int, dict[str, Any] | None]] = {}  # record -> (samples up to, seg)
+    names: dict[int, str] = {}
+    valid = off
+    pending: Lost | None = None
+    while off < len(raw):
+        got = _parse_block(raw, off, width)
+        if got is None:
+            nxt = _resync(raw, off + 1, width)
+            pending = Lost(off, nxt - off, 'torn' if nxt == len(raw) and _torn(raw, off)
+                           else 'block')
+            lost.append(pending)
+            off = nxt
+            continue
+        head, data, end = got
+        k, start = int(head['record']), int(head['start'])
+        names.setdefault(k, str(head['name']))
+        seen, seg = ends.get(k, (0, None))
+        if start < seen:
+            raise EstimateError(f'{where}: a block for record {k} at sample {start} repeats '
+                                f'samples before {seen}; delete the file to start learning '
+                                'afresh')
+        if seg is not None and start == seen:
+            seg['parts'].append(data)
+        elif start > seen and pending is None:
+            raise EstimateError(f'{where}: a block for record {k} at sample {start} does not '
+                                'continue the records before it; delete the file to start '
+                                'learning afresh')
+        else:
+            if start > seen and pending is not None:
+                lost[-1] = pending = Lost(pending.offset, pending.size, pending.what,
+                                          pending.samples + ((names[k], seen, start - seen),))
+            seg = {'key': k, 'name': str(head['name']), 'x0': np.array(head['x0'], dtype=float),
+                   'warmup': int(head['warmup']), 'start': start, 'parts': [data]}
+            segs.append(seg)
+        ends[k] = (start + data.shape[0], seg)
+        off = valid = end
+    segs.sort(key=lambda s: (s['key'], s['start']))
+    return segs, valid
+
+
+def _segment_rows(seg: dict[str, Any], model: LinearModel, gap_warmup: int | None
+                  ) -> tuple[Record, np.ndarray, int]:
+    """
+    Return a run's record, start state and warm-up.
+
+    A run after a lost block starts mid-flight: its start state is fitted to its warm-up.
+    """
+    data = np.array(np.concatenate(seg['parts']), dtype=float)
+    rec = Record(time=data[:, 0], u=data[:, 1:1 + model.r], y=data[:, 1 + model.r:],
+                 name=seg['name'] if seg['start'] == 0 else
+                 f'{seg["name"]}@{seg["start"]}')
+    if seg['start'] == 0:
+        return rec, seg['x0'], seg['warmup']
+    warm = gap_warmup
+    if warm is None:
+        warm = 0 if model.observer is not None else warmup_samples(model.dt, 20.0)
+    warm = min(int(warm), rec.N)
+    x0 = model.x0
+    if warm:
+        try:
+            x0 = estimate_x0(model, rec.u[:warm], rec.y[:warm])
+        except ModelerrError:
+            pass          # no output in the warm-up: from the model's x0
+    return rec, np.array(x0, dtype=float), warm
+
+
 def scan_log(path: str | Path, model: LinearModel, gap_warmup: int | None = None) -> LogScan:
     """
     Read a samples log, passing over damaged stretches; check it fits ``model``.
@@ -261,64 +335,8 @@ def scan_log(path: str | Path, model: LinearModel, gap_warmup: int | None = None
             raise EstimateError(f'{where} is not a modelerr samples log (no header, no intact '
                                 'block); delete it to start learning afresh')
         lost.append(Lost(0, off, 'header'))
-    segs: list[dict[str, Any]] = []           # runs of blocks that continue each other
-    ends: dict[int, tuple[int, dict[str, Any]]] = {}  # record -> (samples seen up to, seg)
-    names: dict[int, str] = {}
-    valid = off
-    pending: Lost | None = None
-    while off < len(raw):
-        got = _parse_block(raw, off, width)
-        if got is None:
-            nxt = _resync(raw, off + 1, width)
-            pending = Lost(off, nxt - off, 'torn' if nxt == len(raw) and _torn(raw, off)
-                           else 'block')
-            lost.append(pending)
-            off = nxt
-            continue
-        head, data, end = got
-        k, start = int(head['record']), int(head['start'])
-        names.setdefault(k, str(head['name']))
-        seen, seg = ends.get(k, (0, None))
-        if start < seen:
-            raise EstimateError(f'{where}: a block for record {k} at sample {start} repeats '
-                                f'samples before {seen}; delete the file to start learning '
-                                'afresh')
-        if seg is not None and start == seen:
-            seg['parts'].append(data)
-        elif start > seen and pending is None:
-            raise EstimateError(f'{where}: a block for record {k} at sample {start} does not '
-                                'continue the records before it; delete the file to start '
-                                'learning afresh')
-        else:
-            if start > seen and pending is not None:
-                lost[-1] = pending = Lost(pending.offset, pending.size, pending.what,
-                                          pending.samples + ((names[k], seen, start - seen),))
-            seg = {'key': k, 'name': str(head['name']), 'x0': np.array(head['x0'], dtype=float),
-                   'warmup': int(head['warmup']), 'start': start, 'parts': [data]}
-            segs.append(seg)
-        ends[k] = (start + data.shape[0], seg)
-        off = valid = end
-    segs.sort(key=lambda s: (s['key'], s['start']))
-    out = []
-    for seg in segs:
-        data = np.array(np.concatenate(seg['parts']), dtype=float)
-        rec = Record(time=data[:, 0], u=data[:, 1:1 + model.r], y=data[:, 1 + model.r:],
-                     name=seg['name'] if seg['start'] == 0 else
-                     f'{seg["name"]}@{seg["start"]}')
-        if seg['start'] == 0:
-            out.append((rec, seg['x0'], seg['warmup']))
-            continue
-        warm = gap_warmup
-        if warm is None:
-            warm = 0 if model.observer is not None else warmup_samples(model.dt, 20.0)
-        warm = min(int(warm), rec.N)
-        x0 = model.x0
-        if warm:
-            try:
-                x0 = estimate_x0(model, rec.u[:warm], rec.y[:warm])
-            except ModelerrError:
-                pass          # no output in the warm-up: from the model's x0
-        out.append((rec, np.array(x0, dtype=float), warm))
+    segs, valid = _segments(raw, off, width, where, lost)
+    out = [_segment_rows(seg, model, gap_warmup) for seg in segs]
     ignored = sum(lo.size for lo in lost)
     appendable = all(lo.what == 'torn' for lo in lost)
     return LogScan(out, valid, ignored, tuple(lost), appendable)
