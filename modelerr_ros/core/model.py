@@ -747,6 +747,59 @@ def _bool(value: Any, where: str) -> bool:
     return bool(value)
 
 
+# per matrix: the names of its rows and of its columns, and what they are (for messages)
+_Axes = dict[str, tuple[tuple[str, ...], tuple[str, ...], str, str]]
+
+
+def _entry_place(item: Any, k: int, axes: _Axes) -> tuple[str, str, str, int, int]:
+    """Read an uncertain entry's name and place: where (for messages), name, matrix, row, col."""
+    where = f'uncertain[{k}]'
+    if not isinstance(item, Mapping):
+        raise ModelError(f'{where} must be a mapping with name, matrix, row, col')
+    unknown = set(item) - ENTRY_KEYS
+    if unknown:
+        raise ModelError(f'{where} has unknown key(s) {sorted(unknown)}: allowed are '
+                         f'{sorted(ENTRY_KEYS)}')
+    name = item.get('name')
+    if not (isinstance(name, str) and ENTRY_NAME.fullmatch(name)):
+        raise ModelError(f'{where}: name {short(name)} is not a name: give letters, digits '
+                         'and _, starting with a letter or _ (e.g. M_de), at most 64')
+    where = f'uncertain[{k}] ({name})'
+    mat = str(item.get('matrix', '')).upper()
+    if mat not in MATRICES:
+        raise ModelError(f'{where}: matrix {item.get("matrix")!r} must be one of A, B, C, D')
+    for key in ('row', 'col'):
+        if key not in item:
+            raise ModelError(f'{where}: {key} is missing')
+    rn, cn, rw, cw = axes[mat]
+    row = _index(item['row'], rn, f'row ({rw})', where)
+    col = _index(item['col'], cn, f'col ({cw})', where)
+    return where, name, mat, row, col
+
+
+def _entry_values(item: Mapping[str, Any], where: str, element: str, nominal: float
+                  ) -> tuple[str, float, float]:
+    """Read an uncertain entry's variation, weight (default 1/|nominal|) and upper bound."""
+    variation = str(item.get('variation', 'slow'))
+    if variation not in VARIATIONS:
+        raise ModelError(f'{where}: variation {variation!r} must be slow or rapid')
+    if 'weight' in item and item['weight'] is not None:
+        weight = _float(item['weight'], f'{where}: weight')
+        if not (math.isfinite(weight) and weight > 0):
+            raise ModelError(f'{where}: weight {weight} must be finite and > 0')
+    elif nominal == 0.0:
+        raise ModelError(f'{where}: the nominal {element} is 0, so the default '
+                         'weight 1/|nominal| is undefined: give a weight (> 0)')
+    else:
+        weight = 1.0 / abs(nominal)
+    upper = math.inf
+    if item.get('upper') is not None:
+        upper = _float(item['upper'], f'{where}: upper')
+        if not upper > 0:
+            raise ModelError(f'{where}: upper {upper} must be > 0')
+    return variation, weight, upper
+
+
 def _entries(d: Mapping[str, Any], mats: dict[str, np.ndarray], states: tuple[str, ...],
              inputs: tuple[str, ...], outputs: tuple[str, ...]) -> tuple[UncertainEntry, ...]:
     raw = d.get('uncertain') or []
@@ -757,49 +810,13 @@ def _entries(d: Mapping[str, Any], mats: dict[str, np.ndarray], states: tuple[st
     entries: list[UncertainEntry] = []
     seen: dict[tuple[str, int, int], str] = {}
     for k, item in enumerate(raw):
-        where = f'uncertain[{k}]'
-        if not isinstance(item, Mapping):
-            raise ModelError(f'{where} must be a mapping with name, matrix, row, col')
-        unknown = set(item) - ENTRY_KEYS
-        if unknown:
-            raise ModelError(f'{where} has unknown key(s) {sorted(unknown)}: allowed are '
-                             f'{sorted(ENTRY_KEYS)}')
-        name = item.get('name')
-        if not (isinstance(name, str) and ENTRY_NAME.fullmatch(name)):
-            raise ModelError(f'{where}: name {short(name)} is not a name: give letters, digits '
-                             'and _, starting with a letter or _ (e.g. M_de), at most 64')
-        where = f'uncertain[{k}] ({name})'
-        mat = str(item.get('matrix', '')).upper()
-        if mat not in MATRICES:
-            raise ModelError(f'{where}: matrix {item.get("matrix")!r} must be one of A, B, C, D')
-        for key in ('row', 'col'):
-            if key not in item:
-                raise ModelError(f'{where}: {key} is missing')
-        rn, cn, rw, cw = axes[mat]
-        row = _index(item['row'], rn, f'row ({rw})', where)
-        col = _index(item['col'], cn, f'col ({cw})', where)
+        where, name, mat, row, col = _entry_place(item, k, axes)
         if (mat, row, col) in seen:
             raise ModelError(f'{where}: {mat}[{row},{col}] is already uncertain entry '
                              f'{seen[(mat, row, col)]!r}; list each element once')
         seen[(mat, row, col)] = name
-        variation = str(item.get('variation', 'slow'))
-        if variation not in VARIATIONS:
-            raise ModelError(f'{where}: variation {variation!r} must be slow or rapid')
         nominal = float(mats[mat][row, col])
-        if 'weight' in item and item['weight'] is not None:
-            weight = _float(item['weight'], f'{where}: weight')
-            if not (math.isfinite(weight) and weight > 0):
-                raise ModelError(f'{where}: weight {weight} must be finite and > 0')
-        elif nominal == 0.0:
-            raise ModelError(f'{where}: the nominal {mat}[{row},{col}] is 0, so the default '
-                             'weight 1/|nominal| is undefined: give a weight (> 0)')
-        else:
-            weight = 1.0 / abs(nominal)
-        upper = math.inf
-        if item.get('upper') is not None:
-            upper = _float(item['upper'], f'{where}: upper')
-            if not upper > 0:
-                raise ModelError(f'{where}: upper {upper} must be > 0')
+        variation, weight, upper = _entry_values(item, where, f'{mat}[{row},{col}]', nominal)
         entries.append(UncertainEntry(name=name, matrix=mat, row=row, col=col, nominal=nominal,
                                       variation=variation, weight=weight, upper=upper))
     names = [e.name for e in entries]
@@ -807,6 +824,54 @@ def _entries(d: Mapping[str, Any], mats: dict[str, np.ndarray], states: tuple[st
     if dup:
         raise ModelError(f'uncertain entry name(s) {sorted(dup)} repeat: names must be unique')
     return tuple(entries)
+
+
+def _noise(raw_noise: Any, outputs: Sequence[str]) -> np.ndarray:
+    """Read the noise allowance per output (0 for an output not given)."""
+    noise = np.zeros(len(outputs))
+    if not isinstance(raw_noise, Mapping):
+        raise ModelError("model key 'noise' must map output names to allowances")
+    for key, val in raw_noise.items():
+        if key not in outputs:
+            raise ModelError(f'noise: {key!r} is not an output; outputs are {list(outputs)}')
+        noise[outputs.index(key)] = _float(val, f'noise[{key}]')
+    if not np.all(np.isfinite(noise)) or np.any(noise < 0):
+        raise ModelError('noise allowances must be finite and >= 0')
+    return noise
+
+
+def _correction(corr: Any, outputs: Sequence[str]) -> CorrectionSettings:
+    """Read the correction block (enabled, g, iterations, tol, output_weights)."""
+    if not isinstance(corr, Mapping):
+        raise ModelError("model key 'correction' must be a mapping (enabled, g, iterations, tol)")
+    unknown = set(corr) - CORRECTION_KEYS
+    if unknown:
+        raise ModelError(f'correction has unknown key(s) {sorted(unknown)}: allowed are '
+                         f'{sorted(CORRECTION_KEYS)}')
+    g = _float(corr.get('g', 0.01), 'correction.g')
+    if not (math.isfinite(g) and g > 0):
+        raise ModelError(f'correction.g = {g} must be finite and > 0')
+    iterations = _int(corr.get('iterations', 5), 'correction.iterations', 1, 1000)
+    tol = _float(corr.get('tol', 1e-6), 'correction.tol')
+    if not (math.isfinite(tol) and tol >= 0):
+        raise ModelError(f'correction.tol = {tol} must be finite and >= 0 (a relative step)')
+    ow = None
+    if corr.get('output_weights') is not None:
+        raw_ow = corr['output_weights']
+        if not isinstance(raw_ow, Mapping):
+            raise ModelError('correction.output_weights must map output names to weights')
+        w = np.ones(len(outputs))
+        for key, val in raw_ow.items():
+            if key not in outputs:
+                raise ModelError(f'correction.output_weights: {key!r} is not an output')
+            w[outputs.index(key)] = _float(val, f'correction.output_weights[{key}]')
+        if np.any(w <= 0) or not np.all(np.isfinite(w)):
+            raise ModelError('correction.output_weights must be finite and > 0')
+        ow = tuple(float(v) for v in w)
+    settings = CorrectionSettings(enabled=_bool(corr.get('enabled', True),
+                                                'correction.enabled'), g=g,
+                                  iterations=iterations, tol=tol, output_weights=ow)
+    return settings
 
 
 def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
@@ -845,46 +910,8 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
     if d.get('x0') is not None:
         x0 = np.array(_matrix({'x0': d['x0']}, 'x0', (n, 1))).reshape(n)
     entries = _entries(d, mats, states, inputs, outputs)
-    noise = np.zeros(m)
-    raw_noise = d.get('noise') or {}
-    if not isinstance(raw_noise, Mapping):
-        raise ModelError("model key 'noise' must map output names to allowances")
-    for key, val in raw_noise.items():
-        if key not in outputs:
-            raise ModelError(f'noise: {key!r} is not an output; outputs are {list(outputs)}')
-        noise[outputs.index(key)] = _float(val, f'noise[{key}]')
-    if not np.all(np.isfinite(noise)) or np.any(noise < 0):
-        raise ModelError('noise allowances must be finite and >= 0')
-    corr = d.get('correction') or {}
-    if not isinstance(corr, Mapping):
-        raise ModelError("model key 'correction' must be a mapping (enabled, g, iterations, tol)")
-    unknown = set(corr) - CORRECTION_KEYS
-    if unknown:
-        raise ModelError(f'correction has unknown key(s) {sorted(unknown)}: allowed are '
-                         f'{sorted(CORRECTION_KEYS)}')
-    g = _float(corr.get('g', 0.01), 'correction.g')
-    if not (math.isfinite(g) and g > 0):
-        raise ModelError(f'correction.g = {g} must be finite and > 0')
-    iterations = _int(corr.get('iterations', 5), 'correction.iterations', 1, 1000)
-    tol = _float(corr.get('tol', 1e-6), 'correction.tol')
-    if not (math.isfinite(tol) and tol >= 0):
-        raise ModelError(f'correction.tol = {tol} must be finite and >= 0 (a relative step)')
-    ow = None
-    if corr.get('output_weights') is not None:
-        raw_ow = corr['output_weights']
-        if not isinstance(raw_ow, Mapping):
-            raise ModelError('correction.output_weights must map output names to weights')
-        w = np.ones(m)
-        for key, val in raw_ow.items():
-            if key not in outputs:
-                raise ModelError(f'correction.output_weights: {key!r} is not an output')
-            w[outputs.index(key)] = _float(val, f'correction.output_weights[{key}]')
-        if np.any(w <= 0) or not np.all(np.isfinite(w)):
-            raise ModelError('correction.output_weights must be finite and > 0')
-        ow = tuple(float(v) for v in w)
-    settings = CorrectionSettings(enabled=_bool(corr.get('enabled', True),
-                                                'correction.enabled'), g=g,
-                                  iterations=iterations, tol=tol, output_weights=ow)
+    noise = _noise(d.get('noise') or {}, outputs)
+    settings = _correction(d.get('correction') or {}, outputs)
     window = d.get('rapid_window')
     if window is not None:
         window = _int(window, 'rapid_window (samples)', 1, MAX_WINDOW)
