@@ -27,8 +27,12 @@ MAX_COMPLEXITY = 20   # radon's cyclomatic complexity (``radon cc``)
 
 # the modules made to conform; extend the list as more do
 CONFORMING = (
-    'core/sampler.py',
+    'core/disturbance.py',
     'core/estimate.py',
+    'core/model.py',
+    'core/observer.py',
+    'core/samplelog.py',
+    'core/sampler.py',
     'core/stream.py',
     'examples/jsbsim.py',
 )

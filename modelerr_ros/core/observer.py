@@ -199,6 +199,69 @@ def _per_name(raw: Any, names: tuple[str, ...], what: str, where: str, default: 
     return (v,) * len(names)
 
 
+def _gain_observer(raw: Mapping[str, Any], n: int, m: int) -> ObserverSettings:
+    """Read an observer of kind gain: its L, (n, m)."""
+    extra = set(raw) - {'kind', 'L'}
+    if extra:
+        raise ModelError(f'observer kind gain takes only L; remove {sorted(extra)}')
+    if raw.get('L') is None:
+        raise ModelError(f'observer kind gain needs L: a nested list of shape ({n}, {m}) '
+                         '(states x outputs)')
+    try:
+        L = np.array(raw['L'], dtype=float)
+    except (TypeError, ValueError):
+        raise ModelError(f'observer.L must be a numeric nested list of shape ({n}, {m}) '
+                         '(states x outputs)') from None
+    if L.ndim == 1 and m == 1 and L.size == n:
+        L = L.reshape(n, 1)
+    if L.shape != (n, m):
+        raise ModelError(f'observer.L has shape {L.shape}, expected ({n}, {m}) (one row '
+                         'per state, one column per output)')
+    if not np.all(np.isfinite(L)):
+        raise ModelError('observer.L is not finite: give finite numbers')
+    L.setflags(write=False)
+    return ObserverSettings(kind='gain', L=L)
+
+
+def _learned_observer(raw: Mapping[str, Any], sensor: Any, outputs: tuple[str, ...],
+                      scale: tuple[float, ...]) -> ObserverSettings:
+    """Read a kalman observer whose process noise is learned (sensor sigmas all > 0)."""
+    if raw.get('process_scale') is not None:
+        raise ModelError('observer: process_noise: learn learns a variance per state; '
+                         'remove process_scale')
+    if sensor is None:
+        raise ModelError('observer: process_noise: learn needs observer.sensor_noise (the '
+                         'sensor sigma of every output, > 0): the process noise is learned '
+                         'against it')
+    bad = [o for o, v in zip(outputs, sensor) if not v > 0]
+    if bad:
+        raise ModelError(f'observer.sensor_noise of {bad} must be > 0 to learn the process '
+                         'noise: give each sensor its standard deviation')
+    return ObserverSettings(kind='kalman', sensor_noise=sensor, process_noise=math.nan,
+                            process_scale=scale, learn=True)
+
+
+def _process_noise(raw: Mapping[str, Any], pn: Any, states: tuple[str, ...]
+                   ) -> tuple[float, Any]:
+    """Read a kalman observer's process noise: one variance and its scale per state."""
+    scale: Any = (1.0,) * len(states)
+    if isinstance(pn, (Mapping, list, tuple)):
+        if raw.get('process_scale') is not None:
+            raise ModelError('observer: give process_noise per state or process_noise (one '
+                             'number) with process_scale, not both per state')
+        scale = _per_name(pn, states, 'state', 'observer.process_noise', 0.0)
+        pn = 1.0
+    else:
+        if isinstance(pn, str):
+            raise ModelError(f'observer.process_noise = {pn!r} is not a number: give a variance '
+                             f'>= 0, one per state, or {LEARN!r} to learn it from the records')
+        pn = _nonneg(pn, 'observer.process_noise')
+        if raw.get('process_scale') is not None:
+            scale = _per_name(raw['process_scale'], states, 'state', 'observer.process_scale',
+                              1.0)
+    return pn, scale
+
+
 def parse_observer(raw: Any, states: tuple[str, ...], outputs: tuple[str, ...]
                    ) -> ObserverSettings | None:
     """Resolve the model file's ``observer`` key (None or absent: open loop)."""
@@ -214,28 +277,8 @@ def parse_observer(raw: Any, states: tuple[str, ...], outputs: tuple[str, ...]
     kind = str(raw.get('kind', 'kalman'))
     if kind not in KINDS:
         raise ModelError(f'observer.kind {kind!r} is unknown: use kalman or gain')
-    n, m = len(states), len(outputs)
     if kind == 'gain':
-        extra = set(raw) - {'kind', 'L'}
-        if extra:
-            raise ModelError(f'observer kind gain takes only L; remove {sorted(extra)}')
-        if raw.get('L') is None:
-            raise ModelError(f'observer kind gain needs L: a nested list of shape ({n}, {m}) '
-                             '(states x outputs)')
-        try:
-            L = np.array(raw['L'], dtype=float)
-        except (TypeError, ValueError):
-            raise ModelError(f'observer.L must be a numeric nested list of shape ({n}, {m}) '
-                             '(states x outputs)') from None
-        if L.ndim == 1 and m == 1 and L.size == n:
-            L = L.reshape(n, 1)
-        if L.shape != (n, m):
-            raise ModelError(f'observer.L has shape {L.shape}, expected ({n}, {m}) (one row '
-                             'per state, one column per output)')
-        if not np.all(np.isfinite(L)):
-            raise ModelError('observer.L is not finite: give finite numbers')
-        L.setflags(write=False)
-        return ObserverSettings(kind='gain', L=L)
+        return _gain_observer(raw, len(states), len(outputs))
     if 'L' in raw:
         raise ModelError('observer.L is only for kind: gain (kind kalman computes it)')
     sensor = None
@@ -246,36 +289,10 @@ def parse_observer(raw: Any, states: tuple[str, ...], outputs: tuple[str, ...]
         if missing:
             raise ModelError(f'observer.sensor_noise has no value for {missing}: give sigma '
                              'for every output')
-    scale = (1.0,) * n
     pn = raw.get('process_noise', 1.0)
     if isinstance(pn, str) and pn == LEARN:
-        if raw.get('process_scale') is not None:
-            raise ModelError('observer: process_noise: learn learns a variance per state; '
-                             'remove process_scale')
-        if sensor is None:
-            raise ModelError('observer: process_noise: learn needs observer.sensor_noise (the '
-                             'sensor sigma of every output, > 0): the process noise is learned '
-                             'against it')
-        bad = [o for o, v in zip(outputs, sensor) if not v > 0]
-        if bad:
-            raise ModelError(f'observer.sensor_noise of {bad} must be > 0 to learn the process '
-                             'noise: give each sensor its standard deviation')
-        return ObserverSettings(kind='kalman', sensor_noise=sensor, process_noise=math.nan,
-                                process_scale=scale, learn=True)
-    if isinstance(pn, (Mapping, list, tuple)):
-        if raw.get('process_scale') is not None:
-            raise ModelError('observer: give process_noise per state or process_noise (one '
-                             'number) with process_scale, not both per state')
-        scale = _per_name(pn, states, 'state', 'observer.process_noise', 0.0)
-        pn = 1.0
-    else:
-        if isinstance(pn, str):
-            raise ModelError(f'observer.process_noise = {pn!r} is not a number: give a variance '
-                             f'>= 0, one per state, or {LEARN!r} to learn it from the records')
-        pn = _nonneg(pn, 'observer.process_noise')
-        if raw.get('process_scale') is not None:
-            scale = _per_name(raw['process_scale'], states, 'state', 'observer.process_scale',
-                              1.0)
+        return _learned_observer(raw, sensor, outputs, (1.0,) * len(states))
+    pn, scale = _process_noise(raw, pn, states)
     return ObserverSettings(kind='kalman', sensor_noise=sensor, process_noise=float(pn),
                             process_scale=tuple(scale))
 
