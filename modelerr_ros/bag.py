@@ -638,6 +638,69 @@ DEFAULT_RECORD_TOPICS = {
 LATCHED = ('/modelerr/estimate', '/modelerr/tolerances', '/modelerr/alarm')
 
 
+class _Received:
+    """The messages received and not yet written: (topic, stamp ns, raw bytes), thread-safe."""
+
+    def __init__(self, node: Any) -> None:
+        self.node = node
+        self.lock = threading.Lock()
+        self.items: list[tuple[str, int, bytes]] = []
+        self.first = 0.0   # monotonic time of the first message (0: none yet)
+        self.last = 0.0    # ... and of the last one
+        self.written = 0   # messages written to the bag (kept if Ctrl-C stops the recording)
+
+    def add(self, raw: bytes, topic: str) -> None:
+        """Keep a message (a subscription's callback)."""
+        now = time.monotonic()
+        with self.lock:
+            self.items.append((topic, self.node.get_clock().now().nanoseconds, raw))
+            self.last = now
+            if not self.first:
+                self.first = now
+
+    def take(self) -> list[tuple[str, int, bytes]]:
+        """Return the messages kept so far and forget them."""
+        with self.lock:
+            items, self.items[:] = list(self.items), []
+        return items
+
+
+def _spin_recording(node: Any, received: _Received, drain: Callable[[], int],
+                    stop: tuple[float, float, str | None], progress: bool, n_topics: int
+                    ) -> None:
+    """
+    Spin ``node``, writing what arrives (``drain``), until a stop (``received.written`` counts).
+
+    ``stop``: the duration, the idle time (after the first message) and the stop file.
+    """
+    import rclpy
+
+    duration, idle, stop_file = stop
+    t_start = time.monotonic()
+    ready = False
+    while rclpy.ok():
+        rclpy.spin_once(node, timeout_sec=0.05)
+        received.written += drain()
+        if not ready and all(sub.get_publisher_count() > 0 for sub in node.subscriptions):
+            ready = True   # a caller can start publishing now: nothing will be missed
+            print(f'recording: a publisher matched on each of the {n_topics} '
+                  'topics', flush=True)
+        now = time.monotonic()
+        if duration and now - t_start >= duration:
+            break
+        if idle and received.first and now - received.last >= idle:
+            break
+        if stop_file and Path(stop_file).exists():
+            # drain what is already queued
+            for _ in range(20):
+                rclpy.spin_once(node, timeout_sec=0.02)
+            received.written += drain()
+            break
+        if progress and int(now - t_start) != int(now - t_start - 0.05):
+            print(f'\rrecorded {received.written} messages', end='', file=sys.stderr,
+                  flush=True)
+
+
 def record(out: str | Path, topics: dict[str, str] | None = None, duration: float = 0.0,
            storage: str = 'mcap', idle: float = 0.0, stop_file: str | None = None,
            progress: bool = True) -> int:
@@ -666,63 +729,31 @@ def record(out: str | Path, topics: dict[str, str] | None = None, duration: floa
     plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
     rclpy.init()
     node = rclpy.create_node('modelerr_record')
-    lock = threading.Lock()
-    buf: list[tuple[str, int, bytes]] = []
-    first = [0.0]
-    last = [0.0]
-
-    def cb(raw, topic):
-        now = time.monotonic()
-        with lock:
-            buf.append((topic, node.get_clock().now().nanoseconds, raw))
-            last[0] = now
-            if not first[0]:
-                first[0] = now
+    received = _Received(node)
     for t, cls in classes.items():
         durability = (DurabilityPolicy.TRANSIENT_LOCAL if t in LATCHED
                       else DurabilityPolicy.VOLATILE)
         qos = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=durability)
-        node.create_subscription(cls, t, lambda raw, t=t: cb(raw, t), qos, raw=True)
-    n = 0
-    t_start = time.monotonic()
-    ready = False
+        node.create_subscription(cls, t, lambda raw, t=t: received.add(raw, t), qos, raw=True)
     try:
         with Writer(p, version=9, storage_plugin=plugin) as writer:
             conns = {t: writer.add_connection(t, ty, typestore=typestore)
                      for t, ty in topics.items()}
 
             def drain() -> int:
-                with lock:
-                    items, buf[:] = list(buf), []
+                items = received.take()
                 for topic, stamp, raw in items:
                     writer.write(conns[topic], stamp, raw)
                 return len(items)
-            while rclpy.ok():
-                rclpy.spin_once(node, timeout_sec=0.05)
-                n += drain()
-                if not ready and all(sub.get_publisher_count() > 0 for sub in node.subscriptions):
-                    ready = True   # a caller can start publishing now: nothing will be missed
-                    print(f'recording: a publisher matched on each of the {len(classes)} '
-                          'topics', flush=True)
-                now = time.monotonic()
-                if duration and now - t_start >= duration:
-                    break
-                if idle and first[0] and now - last[0] >= idle:
-                    break
-                if stop_file and Path(stop_file).exists():
-                    # drain what is already queued
-                    for _ in range(20):
-                        rclpy.spin_once(node, timeout_sec=0.02)
-                    n += drain()
-                    break
-                if progress and int(now - t_start) != int(now - t_start - 0.05):
-                    print(f'\rrecorded {n} messages', end='', file=sys.stderr, flush=True)
+            _spin_recording(node, received, drain, (duration, idle, stop_file), progress,
+                            len(classes))
     except KeyboardInterrupt:
         pass
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+    n = received.written
     if progress:
         print(f'\rrecorded {n} messages into {p}', file=sys.stderr, flush=True)
     return n

@@ -397,8 +397,6 @@ class Fleet:
         ``simulate`` (benchmarks, tests): a pure function ``name -> Record`` run on the
         workers instead of reading files.
         """
-        from distributed import as_completed
-
         if simulate is None:
             paths = expand_paths(paths)
             if not signals and any(is_bag(p) for p in paths):
@@ -412,29 +410,8 @@ class Fleet:
                                     key=f'read-{i}-{_token(p)}', pure=False)
                  for i, p in enumerate(paths)]
         metas = [self.client.submit(_meta, r, pure=False) for r in reads]
-        index = {m.key: i for i, m in enumerate(metas)}
-        got: list[Any] = [None] * len(paths)
-        last, done, rows = t0, 0, 0
-        for fut in as_completed(metas):
-            i = index[fut.key]
-            got[i] = fut.result()
-            done += 1
-            rows += sum(n * mm for _, n, *_rest, mm in got[i][1])
-            now = time.perf_counter()
-            if now - last > 2.0 or done == len(paths):
-                last = now
-                self.log(f'records read {done}/{len(paths)}, {rows} rows ('
-                         f'{done / max(now - t0, 1e-9):.1f} records/s)')
-        skipped: list[str] = []
-        for p, (err, _) in zip(paths, got):
-            if err and not err.startswith('note:'):
-                if not skip_bad:
-                    raise DataError(f'record {p} cannot be read: {err} (fix or remove it, or '
-                                    'pass --skip-bad to leave unreadable records out)')
-                self.log(f'warning: skipping {p}: {err}')
-                skipped.append(p)
-            elif err:
-                self.log(f'warning: {p}: {err[5:]}')
+        got = self._gather_meta(metas, len(paths), t0)
+        skipped = self._skipped(paths, got, skip_bad)
         entries = [(p, r, j, meta) for p, r, (err, metas_p) in zip(paths, reads, got)
                    if p not in skipped for j, meta in enumerate(metas_p)]
         names = [meta[0] for *_, meta in entries]
@@ -450,6 +427,39 @@ class Fleet:
         if not recs:
             raise DataError('no readable record left (every one was skipped)')
         return recs, skipped
+
+    def _gather_meta(self, metas: list[Any], count: int, t0: float) -> list[Any]:
+        """Return each path's (error, record summaries) as they arrive, logging the progress."""
+        from distributed import as_completed
+
+        index = {m.key: i for i, m in enumerate(metas)}
+        got: list[Any] = [None] * count
+        last, done, rows = t0, 0, 0
+        for fut in as_completed(metas):
+            i = index[fut.key]
+            got[i] = fut.result()
+            done += 1
+            rows += sum(n * mm for _, n, *_rest, mm in got[i][1])
+            now = time.perf_counter()
+            if now - last > 2.0 or done == count:
+                last = now
+                self.log(f'records read {done}/{count}, {rows} rows ('
+                         f'{done / max(now - t0, 1e-9):.1f} records/s)')
+        return got
+
+    def _skipped(self, paths: Sequence[str], got: list[Any], skip_bad: bool) -> list[str]:
+        """Return the paths that could not be read (an error without ``skip_bad``); log notes."""
+        skipped: list[str] = []
+        for p, (err, _) in zip(paths, got):
+            if err and not err.startswith('note:'):
+                if not skip_bad:
+                    raise DataError(f'record {p} cannot be read: {err} (fix or remove it, or '
+                                    'pass --skip-bad to leave unreadable records out)')
+                self.log(f'warning: skipping {p}: {err}')
+                skipped.append(p)
+            elif err:
+                self.log(f'warning: {p}: {err[5:]}')
+        return skipped
 
     # ------------------------------------------------------------------ estimate
     def estimate(self, model: LinearModel, records: Sequence[FleetRecord],

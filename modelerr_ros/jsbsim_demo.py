@@ -37,11 +37,15 @@ from dataclasses import dataclass
 from pathlib import Path
 import shutil
 import time
-from typing import Sequence
+from typing import Sequence, TYPE_CHECKING
 
 import numpy as np
 
 from .core.errors import UsageError
+
+if TYPE_CHECKING:   # the core is imported when the demo runs (a fast --help)
+    from .core.estimate import Estimate
+    from .core.model import LinearModel
 
 #: the aircraft the demo flies, with the shipped model file of each
 MODEL_FILES = {'c172p': 'c172p_longitudinal.yaml', '737': '737_longitudinal.yaml'}
@@ -240,37 +244,9 @@ def plot_detection(path: Path, iv, ratio: np.ndarray, outputs: Sequence[str], na
     plt.close(fig)
 
 
-def run_aircraft(aircraft: str, out: Path, duration: float = DURATION) -> dict:
-    """
-    Run the demo on one aircraft; print its tables; write CSVs, model, estimates, figure.
-
-    Returns
-    -------
-    dict
-        ``'rows'`` the held-out table's rows, ``'ratio'`` the tolerance ratio per entry,
-        ``'estimate'`` and ``'calm_only'`` the estimates, ``'figure'`` the PNG's path,
-        ``'missed'`` the held-out flights whose result is not the expected one.
-
-    """
-    from .core.disturbance import learned_estimate, window_test_ratio
-    from .core.model import load_model
-    from .core.records import read_csv
-    from .core.rmi import intervals
-    from .core.validate import validate_record
+def _fly_all(aircraft: str, folder: Path, duration: float) -> dict:
+    """Fly the training and the held-out flights; return each flight's CSV path."""
     from .examples import jsbsim
-    from .report import table
-    from .signals import shipped_config
-
-    folder = out / aircraft
-    folder.mkdir(parents=True, exist_ok=True)
-    shipped = shipped_config(MODEL_FILES[aircraft])
-    model_path = folder / shipped.name
-    shutil.copyfile(shipped, model_path)
-    model = load_model(model_path)
-    onset = duration / 2
-    speed, alt = jsbsim.DEFAULT_CONDITIONS[aircraft]
-    print(f'\n== JSBSim {aircraft}, trimmed at {speed:g} kt, {alt:g} ft; model file '
-          f'{model_path} (process_noise: learn)', flush=True)
 
     t0 = time.perf_counter()
     paths = {}
@@ -281,22 +257,15 @@ def run_aircraft(aircraft: str, out: Path, duration: float = DURATION) -> dict:
             paths[f] = p
     print(f'flew {len(TRAINING)} training and {len(HEALTHY) + len(DAMAGED)} held-out flights '
           f'of {duration:g} s in {time.perf_counter() - t0:.1f} s -> {folder}', flush=True)
+    return paths
 
-    # as modelerr estimate does: the records read back from the CSVs the user gets
-    train = [read_csv(paths[f], model) for f in TRAINING]
-    t0 = time.perf_counter()
-    est, fit = learned_estimate(model, train)
-    calm_only, _ = learned_estimate(model, train[:len(CALM_TRAIN)])
-    est.save(folder / 'est.json')
-    calm_only.save(folder / 'est_calm_only.json')
-    frac = ', '.join(f'{100 * f:.0f} %' for f in est.disturbance.disturbed_fraction)
-    print(f'estimated from the 6 training flights and from the 5 calm ones in '
-          f'{time.perf_counter() - t0:.1f} s -> {folder / "est.json"}, '
-          f'{folder / "est_calm_only.json"}')
-    print(f'learned process noise {", ".join(f"{s}={w:.3g}" for s, w in zip(model.states, fit.W))}'
-          f' (per state per sample); samples disturbed per training flight: {frac}')
-    print(f'the same as: modelerr estimate {model_path} {folder}/train_*.csv -o '
-          f'{folder / "est.json"}', flush=True)
+
+def _heldout_table(est: Estimate, model: LinearModel, paths: dict, onset: float
+                   ) -> tuple[list, list]:
+    """Validate every held-out flight and print the table; return its rows and the misses."""
+    from .core.records import read_csv
+    from .core.validate import validate_record
+    from .report import table
 
     rows, missed = [], []
     for f in HEALTHY + DAMAGED:
@@ -320,6 +289,12 @@ def run_aircraft(aircraft: str, out: Path, duration: float = DURATION) -> dict:
                  'required'], rows))
     print("required: the delay the damage must be found within ('none': no alarm on a healthy "
           'flight)')
+    return rows, missed
+
+
+def _tolerance_table(est: Estimate, calm_only: Estimate) -> np.ndarray:
+    """Print the tolerances with and without the turbulent flight; return their ratio."""
+    from .report import table
 
     ratio = tolerance_ratio(est.tolerances, calm_only.tolerances)
     trows = []
@@ -334,6 +309,15 @@ def run_aircraft(aircraft: str, out: Path, duration: float = DURATION) -> dict:
                  'ratio'], trows))
     print(f'largest tolerance ratio {np.max(ratio):.3g} (required <= 2: the gusts are not '
           'turned into tolerances; 0 over 0 counts as 1)')
+    return ratio
+
+
+def _detection_figure(aircraft: str, out: Path, est: Estimate, model: LinearModel, paths: dict,
+                      onset: float) -> Path:
+    """Draw the figure flight's pitch rate intervals and window test; return the PNG path."""
+    from .core.disturbance import window_test_ratio
+    from .core.records import read_csv
+    from .core.rmi import intervals
 
     figure = out / f'jsbsim_{aircraft}_turbulent_damage.png'
     rec = read_csv(paths[FIGURE_FLIGHT], model)
@@ -346,6 +330,58 @@ def run_aircraft(aircraft: str, out: Path, duration: float = DURATION) -> dict:
                    f' elevator -30 % from {onset:g} s', (lo, hi), onset)
     print(f'figure: {figure} (pitch rate q and the window test, {lo:g}-{hi:g} s; {outside} '
           'samples outside an interval after the onset)')
+    return figure
+
+
+def run_aircraft(aircraft: str, out: Path, duration: float = DURATION) -> dict:
+    """
+    Run the demo on one aircraft; print its tables; write CSVs, model, estimates, figure.
+
+    Returns
+    -------
+    dict
+        ``'rows'`` the held-out table's rows, ``'ratio'`` the tolerance ratio per entry,
+        ``'estimate'`` and ``'calm_only'`` the estimates, ``'figure'`` the PNG's path,
+        ``'missed'`` the held-out flights whose result is not the expected one.
+
+    """
+    from .core.disturbance import learned_estimate
+    from .core.model import load_model
+    from .core.records import read_csv
+    from .examples import jsbsim
+    from .signals import shipped_config
+
+    folder = out / aircraft
+    folder.mkdir(parents=True, exist_ok=True)
+    shipped = shipped_config(MODEL_FILES[aircraft])
+    model_path = folder / shipped.name
+    shutil.copyfile(shipped, model_path)
+    model = load_model(model_path)
+    onset = duration / 2
+    speed, alt = jsbsim.DEFAULT_CONDITIONS[aircraft]
+    print(f'\n== JSBSim {aircraft}, trimmed at {speed:g} kt, {alt:g} ft; model file '
+          f'{model_path} (process_noise: learn)', flush=True)
+    paths = _fly_all(aircraft, folder, duration)
+
+    # as modelerr estimate does: the records read back from the CSVs the user gets
+    train = [read_csv(paths[f], model) for f in TRAINING]
+    t0 = time.perf_counter()
+    est, fit = learned_estimate(model, train)
+    calm_only, _ = learned_estimate(model, train[:len(CALM_TRAIN)])
+    est.save(folder / 'est.json')
+    calm_only.save(folder / 'est_calm_only.json')
+    frac = ', '.join(f'{100 * f:.0f} %' for f in est.disturbance.disturbed_fraction)
+    print(f'estimated from the 6 training flights and from the 5 calm ones in '
+          f'{time.perf_counter() - t0:.1f} s -> {folder / "est.json"}, '
+          f'{folder / "est_calm_only.json"}')
+    print(f'learned process noise {", ".join(f"{s}={w:.3g}" for s, w in zip(model.states, fit.W))}'
+          f' (per state per sample); samples disturbed per training flight: {frac}')
+    print(f'the same as: modelerr estimate {model_path} {folder}/train_*.csv -o '
+          f'{folder / "est.json"}', flush=True)
+
+    rows, missed = _heldout_table(est, model, paths, onset)
+    ratio = _tolerance_table(est, calm_only)
+    figure = _detection_figure(aircraft, out, est, model, paths, onset)
     return {'rows': rows, 'ratio': ratio, 'estimate': est, 'calm_only': calm_only,
             'figure': figure, 'missed': missed}
 
