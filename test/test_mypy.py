@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CORE = ROOT / 'modelerr_ros' / 'core'
 
 # pending: being edited on other branches, their annotations are fixed after those merge
-PENDING = ('diagnose.py', 'validate.py', 'risk.py')
+PENDING = ('diagnose.py',)
 
 
 @pytest.mark.slow   # about 20 s: mypy checks the core without a cache

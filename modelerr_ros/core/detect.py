@@ -343,7 +343,7 @@ def select_setting(model, records: Sequence[Record], options: EstimateOptions | 
         Fewer than 2 records, a bad grid, or no candidate works.
 
     """
-    from .validate import check_folds, score_needed
+    from .validate import check_folds
 
     scales = _check_grid(scales, 'process-noise scales')
     sigmas = _check_grid(sigmas, 'noise allowance (sigmas)')
@@ -356,28 +356,9 @@ def select_setting(model, records: Sequence[Record], options: EstimateOptions | 
         raise DataError('tuning needs at least 2 training records (the settings are compared '
                         'on records left out of the estimate)')
     folds = check_folds(len(records), folds)
-    hours = [r.N * model.dt / 3600.0 for r in records]
-    rows = []
-    for scale in (scales or (None,)):
-        for sig in (sigmas or (None,)):
-            try:
-                m = candidate_model(model, scale, sig)
-                ests: list = [None] * len(records)
-                scores = [0.0] * len(records)
-                for f in range(folds):
-                    est = estimate(m, [r for i, r in enumerate(records) if i % folds != f],
-                                   options)
-                    for i, r in enumerate(records):
-                        if i % folds == f:
-                            ests[i] = est
-                            scores[i] = score_needed(est, r, k)
-                risk = false_alarm_risk(scores, alpha, hours)
-                det = detectability([(e.with_margin(risk.margin), r)
-                                     for e, r in zip(ests, records)], k, window, spacing)
-                rows.append(SettingRow(scale, sig, risk, det, tuple(scores)))
-            except ModelerrError as exc:
-                rows.append(SettingRow(scale, sig, None, None, (),
-                                       str(exc).split(' (')[0][:70]))
+    rows = [_candidate_row(model, records, options, k, folds, alpha, scale, sig, window,
+                           spacing)
+            for scale in (scales or (None,)) for sig in (sigmas or (None,))]
     ok = [i for i, r in enumerate(rows) if not r.error]
     if not ok:
         raise DataError(f'tuning: no candidate setting works ({rows[0].error}); check the '
@@ -387,8 +368,37 @@ def select_setting(model, records: Sequence[Record], options: EstimateOptions | 
                         'the detection window on the left-out records; give longer records or '
                         'more excitation')
     chosen = min(ok, key=lambda i: (rows[i].summary, rows[i].margin, i))
+    return Selection(tuple(rows), chosen, _edges(rows[chosen], scales, sigmas))
+
+
+def _candidate_row(model, records: Sequence[Record], options: EstimateOptions | None, k: int,
+                   folds: int, alpha: float, scale: float | None, sig: float | None,
+                   window: int | None, spacing: int | None) -> 'SettingRow':
+    """Cross-validate one candidate setting: its margin at ``alpha`` and what it detects."""
+    from .validate import score_needed
+
+    hours = [r.N * model.dt / 3600.0 for r in records]
+    try:
+        m = candidate_model(model, scale, sig)
+        ests: list = [None] * len(records)
+        scores = [0.0] * len(records)
+        for f in range(folds):
+            est = estimate(m, [r for i, r in enumerate(records) if i % folds != f], options)
+            for i, r in enumerate(records):
+                if i % folds == f:
+                    ests[i] = est
+                    scores[i] = score_needed(est, r, k)
+        risk = false_alarm_risk(scores, alpha, hours)
+        det = detectability([(e.with_margin(risk.margin), r) for e, r in zip(ests, records)],
+                            k, window, spacing)
+        return SettingRow(scale, sig, risk, det, tuple(scores))
+    except ModelerrError as exc:
+        return SettingRow(scale, sig, None, None, (), str(exc).split(' (')[0][:70])
+
+
+def _edges(best: 'SettingRow', scales: tuple | None, sigmas: tuple | None) -> tuple[str, ...]:
+    """Say when the chosen setting lies at an edge of its grid."""
     edges = []
-    best = rows[chosen]
     for grid, val, what in ((scales, best.scale, 'process-noise scales'),
                             (sigmas, best.sigmas, 'noise allowances')):
         if grid is None or len(grid) < 2:
@@ -397,4 +407,4 @@ def select_setting(model, records: Sequence[Record], options: EstimateOptions | 
             edges.append(f'the top of the grid of {what}')
         elif val == grid[0]:
             edges.append(f'the bottom of the grid of {what}')
-    return Selection(tuple(rows), chosen, tuple(edges))
+    return tuple(edges)
