@@ -782,11 +782,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_diagnose(args: argparse.Namespace) -> int:
     import json
 
-    from .core.diagnose import diagnose
+    from .core.diagnose import diagnose_after
     from .core.fileio import atomic_file
     from .report import diagnosis_table
 
-    _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
+    _check_outputs({'-o': args.output},
+                   [args.model, args.estimate, args.data, args.signals, *args.rebaseline])
     if args.onset is not None and not math.isfinite(args.onset):
         raise UsageError(f'--onset {args.onset!r}: give a finite time in seconds')
     if args.span is not None and not (math.isfinite(args.span) and args.span > 0):
@@ -797,14 +798,36 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         raise UsageError(f'{short(args.data)} holds {len(recs)} records (continuous stretches): '
                          'diagnose takes one flight; cut the one to diagnose out of it')
     recs, x0s = _warm(est.model, recs, args)
-    diag = diagnose(est, recs[0], onset=args.onset, span=args.span, k=args.k,
-                    x0=None if x0s is None else x0s[0])
+    diag = diagnose_after(est, recs[0], _load_diagnoses(args.rebaseline), onset=args.onset,
+                          span=args.span, k=args.k, x0=None if x0s is None else x0s[0])
     print(diagnosis_table(diag))
     if args.output:
         with atomic_file(args.output) as fh:
             fh.write(json.dumps(diag.to_dict(), indent=1, allow_nan=False))
         print(f'wrote {args.output}')
     return 0
+
+
+def _load_diagnoses(paths: Sequence[str]) -> list:
+    """Read the diagnosis JSON files of ``--rebaseline`` (in the order given)."""
+    import json
+
+    from .core.diagnose import diagnosis_from_dict
+
+    out = []
+    for path in paths:
+        try:
+            text = Path(path).read_text()
+        except OSError as exc:
+            raise UsageError(f'--rebaseline {short(path)}: cannot read it ({exc.strerror}): '
+                             'give a diagnosis JSON written by modelerr diagnose -o') from None
+        try:
+            d = json.loads(text)
+        except ValueError:
+            raise UsageError(f'--rebaseline {short(path)} is not JSON: give a diagnosis JSON '
+                             'written by modelerr diagnose -o') from None
+        out.append(diagnosis_from_dict(d, f'--rebaseline {short(path)}'))
+    return out
 
 
 def _diagnosis(est, rec, onset: float | None, k: int, x0=None) -> tuple[str, str, str]:
@@ -843,9 +866,14 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     from .progress import Stages
     from .report import table
 
-    _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
+    _check_outputs({'-o': args.output},
+                   [args.model, args.estimate, args.data, args.signals, *args.rebaseline])
     model, est = _model_and_estimate(args)
+    diagnoses = _load_diagnoses(args.rebaseline)
     recs = _load_records(model, [args.data], args)
+    if diagnoses and len(recs) != 1:
+        raise UsageError(f'{short(args.data)} holds {len(recs)} records (continuous stretches): '
+                         '--rebaseline takes one flight; cut the one its diagnoses are of')
     recs, x0s = _warm(est.model, recs, args)
     if x0s is not None:       # records cut mid-flight: the margin a start there needs
         est = est.for_restart()
@@ -854,7 +882,12 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     with stages:
         stages('intervals', 0, len(recs))
         for rec, x0 in zip(recs, x0s or [None] * len(recs)):
-            ivs.append(intervals(est, rec, k=args.k, x0=x0))  # each from its own state
+            if diagnoses:     # the damaged model from each accepted onset on
+                from .core.diagnose import rebaselined_intervals
+
+                ivs.append(rebaselined_intervals(est, rec, diagnoses, k=args.k, x0=x0))
+            else:
+                ivs.append(intervals(est, rec, k=args.k, x0=x0))  # each from its own state
             stages('intervals', len(ivs), len(recs))
     ivs, skipped = _unmonitored_start(est, ivs, recs, _warmup_samples(est.model, args))
     cols = ['time']
@@ -1315,6 +1348,10 @@ def _add_monitor(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('-k', type=int, default=3,
                     help='alarm after k consecutive samples outside (default 3)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
+    sp.add_argument('--rebaseline', action='append', default=[], metavar='DIAG_JSON',
+                    help='monitor on the damaged model from the onset of this diagnosis '
+                         '(modelerr diagnose -o) on: the isolated change applied, tolerances '
+                         'kept; repeat for successive failures, in time order')
     sp.set_defaults(func=cmd_monitor)
 
 
@@ -1336,6 +1373,9 @@ def _add_diagnose(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('-k', type=int, default=3,
                     help='alarm after k consecutive samples outside (default 3)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
+    sp.add_argument('--rebaseline', action='append', default=[], metavar='DIAG_JSON',
+                    help='an earlier failure accepted: diagnose the next one on the damaged '
+                         'model from the onset of this diagnosis on; repeat in time order')
     sp.set_defaults(func=cmd_diagnose)
 
 

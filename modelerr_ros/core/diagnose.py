@@ -59,7 +59,7 @@ The onset, when not given, is the change point found by :func:`change_point` wit
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import Any, Sequence
 
@@ -582,3 +582,171 @@ def _say(e: EntryDiagnosis) -> str:
     how = 'smaller' if abs(e.value) < abs(e.healthy) else 'larger'
     return (f'{e.name} {100 * abs(1 - f):.1f} % {how} in magnitude: x{f:.3f} of its healthy '
             f'value (95 %: {lo:.3f}-{hi:.3f}), a change of {pct}')
+
+
+# ---------------------------------------------------------------- monitoring after damage
+@dataclass(frozen=True)
+class Segment:
+    """
+    A stretch of a record monitored with one model: the healthy one, or a damaged one.
+
+    Attributes
+    ----------
+    start : int
+        First sample of the stretch (0: the record's start).
+    start_s : float
+        Its time.
+    estimate : Estimate
+        The estimate in force from ``start`` on.
+    x0 : ndarray or None
+        The predictor's state at ``start`` (None: the record's own initial state).
+
+    """
+
+    start: int
+    start_s: float
+    estimate: Estimate
+    x0: np.ndarray | None = None
+
+
+def diagnosis_from_dict(d: Any, source: str = 'diagnosis') -> Diagnosis:
+    """
+    Read a diagnosis back from its JSON form (:meth:`Diagnosis.to_dict`).
+
+    Raises
+    ------
+    DataError
+        A key is missing or a value is not a number where one is needed.
+
+    """
+    try:
+        entries = tuple(EntryDiagnosis(
+            name=str(e['name']), healthy=float(e['healthy']), value=float(e['value']),
+            ci=(float(e['ci'][0]), float(e['ci'][1])), change_rel=float(e['change_rel']),
+            outside_tolerance=bool(e['outside_tolerance'])) for e in d['entries'])
+        alarm = d['alarm_s']
+        return Diagnosis(onset_s=float(d['onset_s']),
+                         alarm_s=None if alarm is None else float(alarm),
+                         isolated=tuple(str(n) for n in d['isolated']), entries=entries,
+                         verdict=str(d['verdict']))
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        raise DataError(f'{source} is not a diagnosis (the JSON of modelerr diagnose -o): '
+                        f'{type(exc).__name__} {exc}') from None
+
+
+def apply_diagnosis(est: Estimate, diag: Diagnosis) -> Estimate:
+    """
+    Return the damaged model: ``est`` with the isolated entries changed as diagnosed.
+
+    Each isolated entry's correction grows by ``value - healthy`` (its fitted value under the
+    chosen hypothesis less the corrected nominal), so the corrected nominal becomes the fitted
+    value; the nominal values, the tolerances, the margin, the observer gain and the disturbance
+    model are kept. The estimate's ``extra['rebaselined']`` lists the changes applied.
+
+    Raises
+    ------
+    DataError
+        The diagnosis isolates nothing, or was made with another estimate (its healthy values
+        are not this estimate's corrected nominals).
+
+    """
+    names = est.model.entry_names
+    if not diag.isolated:
+        raise DataError(f'the diagnosis at onset {diag.onset_s:g} s isolates no entry '
+                        f'({diag.verdict}): there is no change to apply')
+    if [e.name for e in diag.entries] != list(names):
+        raise DataError(f'the diagnosis has entries {[e.name for e in diag.entries]}, the '
+                        f'estimate {list(names)}: diagnose with this estimate')
+    for p, e in zip(est.parameters, diag.entries):
+        if not math.isclose(e.healthy, p.corrected, rel_tol=1e-9, abs_tol=1e-12):
+            raise DataError(f'the diagnosis at onset {diag.onset_s:g} s was made with another '
+                            f'estimate: entry {p.name!r} is healthy at {e.healthy:.10g} there, '
+                            f'{p.corrected:.10g} here; diagnose with this estimate (after the '
+                            'earlier diagnoses applied)')
+    delta = np.zeros(est.model.Q)
+    for q, name in enumerate(names):
+        if name in diag.isolated:
+            delta[q] = diag.entries[q].value - diag.entries[q].healthy
+    params = tuple(replace(p, correction=p.correction + float(delta[q]))
+                   for q, p in enumerate(est.parameters))
+    done = list(est.extra.get('rebaselined', []))
+    done.append({'onset_s': float(diag.onset_s),
+                 'changes': {names[q]: float(delta[q]) for q in np.flatnonzero(delta)}})
+    return replace(est, model=est.model.with_correction(delta), parameters=params,
+                   extra={**est.extra, 'rebaselined': done})
+
+
+def _cut(rec: Record, p0: int, p1: int | None = None) -> Record:
+    return replace(rec, time=rec.time[p0:p1], u=rec.u[p0:p1], y=rec.y[p0:p1])
+
+
+def segments(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis],
+             x0: np.ndarray | None = None) -> tuple[Segment, ...]:
+    """
+    Return the stretches of ``rec`` and their models after each accepted diagnosis.
+
+    The first stretch is the healthy estimate from the record's start; each diagnosis (in
+    time order, each made with the estimate of the stretch before it) starts a new stretch at
+    its onset with :func:`apply_diagnosis` of that estimate, the predictor's state carried over
+    from the stretch before (the record re-run from the onset with the damaged model).
+
+    Raises
+    ------
+    DataError
+        An onset outside the record, onsets not increasing, or a diagnosis that does not apply.
+
+    """
+    out = [Segment(0, float(rec.time[0]), est, None if x0 is None else np.asarray(x0, float))]
+    for d in diagnoses:
+        last = out[-1]
+        if not (rec.time[0] <= d.onset_s <= rec.time[-1]):
+            raise DataError(f'the diagnosis onset {d.onset_s:g} s is outside record '
+                            f'{rec.name!r} ({rec.time[0]:g}-{rec.time[-1]:g} s): give the '
+                            'diagnoses of this record')
+        if d.onset_s <= last.start_s:
+            raise DataError(f'the diagnosis onset {d.onset_s:g} s is not after the one before '
+                            f'({last.start_s:g} s): give the diagnoses in time order')
+        p = int(np.searchsorted(rec.time, d.onset_s - 1e-9))
+        x, _ = healthy_run(last.estimate, _cut(rec, last.start, p + 1), last.x0)
+        out.append(Segment(p, float(rec.time[p]), apply_diagnosis(last.estimate, d),
+                           np.array(x[p - last.start])))
+    return tuple(out)
+
+
+def rebaselined_intervals(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis],
+                          k: int = DEFAULT_K, x0: np.ndarray | None = None):
+    """
+    Reachable intervals of ``rec`` with the monitor run on the damaged model after each onset.
+
+    Each stretch of :func:`segments` is monitored as a record of its own that starts from the
+    carried-over state (the alarm persistence counts afresh there, and the observer's settling
+    samples at its start have no outside test, as at a record's start).
+    """
+    from .rmi import Intervals
+
+    segs = segments(est, rec, diagnoses, x0)
+    ivs = []
+    for i, s in enumerate(segs):
+        end = segs[i + 1].start if i + 1 < len(segs) else None
+        ivs.append(intervals(s.estimate, _cut(rec, s.start, end), k=k, x0=s.x0))
+    if len(ivs) == 1:
+        return ivs[0]
+    cat = {f: np.concatenate([getattr(iv, f) for iv in ivs])
+           for f in ('time', 'y', 'nominal', 'lower', 'upper', 'outside', 'alarm', 'monitored')}
+    return Intervals(**cat)
+
+
+def diagnose_after(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis], **kw: Any
+                   ) -> Diagnosis:
+    """
+    :func:`diagnose` on the last stretch of :func:`segments`: the next failure after damage.
+
+    The record from the last accepted onset is diagnosed with the damaged model in force there,
+    from the carried-over state; times stay the record's. ``kw`` as for :func:`diagnose`
+    (``x0`` is the record's initial state).
+    """
+    x0 = kw.pop('x0', None)
+    if not diagnoses:
+        return diagnose(est, rec, x0=x0, **kw)
+    last = segments(est, rec, diagnoses, x0)[-1]
+    return diagnose(last.estimate, _cut(rec, last.start), x0=last.x0, **kw)
