@@ -29,7 +29,7 @@ import re
 from modelerr_ros import cli
 from modelerr_ros.comparison import flight, TRAIN_SEEDS
 from modelerr_ros.core.diagnose import (apply_diagnosis, diagnose, diagnose_after,
-                                        diagnosis_from_dict, rebaselined_intervals, segments)
+                                        diagnosis_from_dict, rebaselined_intervals, replay)
 from modelerr_ros.core.errors import DataError
 from modelerr_ros.core.records import read_csv, write_record_csv
 from modelerr_ros.core.rmi import intervals
@@ -103,8 +103,11 @@ def test_before_the_onset_the_rebaselined_monitor_is_the_healthy_one(est):
     a, b = intervals(est, rec), rebaselined_intervals(est, rec, [d1])
     before = rec.time < d1.onset_s
     for f in ('nominal', 'lower', 'upper'):
-        # the same run over the same samples
-        np.testing.assert_array_equal(getattr(a, f)[before], getattr(b, f)[before], err_msg=f)
+        # the streaming monitor against the batch intervals: the same arithmetic in another
+        # order, rounding only
+        np.testing.assert_allclose(getattr(a, f)[before], getattr(b, f)[before], rtol=1e-9,
+                                   atol=1e-12, err_msg=f)
+    np.testing.assert_array_equal(a.alarm[before], b.alarm[before])
     # after the onset: the predictor carries on from the healthy state (no jump at the onset)
     p = int(np.flatnonzero(~before)[0])
     step = np.abs(b.nominal[p] - b.nominal[p - 1])
@@ -146,9 +149,9 @@ def test_bad_rebaselines_refused(est, healthy_diag):
                                         r'healthy at'):
         apply_diagnosis(apply_diagnosis(est, d1), d1)
     with pytest.raises(DataError, match=r'not after the one before'):
-        segments(est, rec, [d1, d1])
+        replay(est, rec, [d1, d1])
     with pytest.raises(DataError, match=r'outside record'):
-        segments(est, cut(rec, 150.0), [d1])
+        replay(est, cut(rec, 150.0), [d1])
     with pytest.raises(DataError, match=r'is not a diagnosis.*KeyError'):
         diagnosis_from_dict({'onset_s': 1.0})
 

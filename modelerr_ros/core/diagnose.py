@@ -69,7 +69,7 @@ from .correction import correction_step
 from .errors import DataError
 from .estimate import Estimate
 from .records import Record
-from .rmi import DEFAULT_K, intervals
+from .rmi import DEFAULT_K, IntervalMonitor, intervals
 from .sensitivity import sensitivities
 
 #: post-onset data the fits need (seconds of flight)
@@ -387,7 +387,8 @@ def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray
 
 def diagnose(est: Estimate, rec: Record, onset: float | None = None,
              span: float | None = None, k: int = DEFAULT_K,
-             x0: np.ndarray | None = None, lookback: float = LOOKBACK_S) -> Diagnosis:
+             x0: np.ndarray | None = None, lookback: float = LOOKBACK_S,
+             alarm: float | None | str = 'find') -> Diagnosis:
     """
     Which entry changed after the onset, by how much, and whether it left its tolerance.
 
@@ -408,6 +409,9 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
         The record's initial state (default the model's).
     lookback : float
         Seconds before the first alarm in which the onset is searched.
+    alarm : float or None, optional
+        The record's first alarm when already known (None: none); default: from
+        :func:`modelerr_ros.core.rmi.intervals` with ``k`` and ``x0``.
 
     Raises
     ------
@@ -420,8 +424,7 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
         raise DataError(f'record {rec.name!r} does not fit the model {model.name!r}')
     dt = model.dt
     t0, t_end = float(rec.time[0]), float(rec.time[-1])
-    iv = intervals(est, rec, k=k, x0=x0)
-    alarm_s = iv.first_alarm
+    alarm_s = intervals(est, rec, k=k, x0=x0).first_alarm if alarm == 'find' else alarm
     settle_s = t0 + est.settle * dt
     if onset is not None:
         if not math.isfinite(onset):
@@ -680,15 +683,79 @@ def _cut(rec: Record, p0: int, p1: int | None = None) -> Record:
     return replace(rec, time=rec.time[p0:p1], u=rec.u[p0:p1], y=rec.y[p0:p1])
 
 
-def segments(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis],
-             x0: np.ndarray | None = None) -> tuple[Segment, ...]:
-    """
-    Return the stretches of ``rec`` and their models after each accepted diagnosis.
+def _settled(est: Estimate) -> Estimate:
+    """Copy whose observer has no settling: a stretch that starts from the carried-over state."""
+    if est.observer is None or est.observer.settle == 0:
+        return est
+    return replace(est, observer=replace(est.observer, settle=0))
 
-    The first stretch is the healthy estimate from the record's start; each diagnosis (in
-    time order, each made with the estimate of the stretch before it) starts a new stretch at
-    its onset with :func:`apply_diagnosis` of that estimate, the predictor's state carried over
-    from the stretch before (the record re-run from the onset with the damaged model).
+
+def continue_monitor(mon: IntervalMonitor, est: Estimate) -> IntervalMonitor:
+    """
+    Return a monitor on ``est`` that carries on from ``mon``'s state: the model switched.
+
+    The predictor's state, its sensitivities (and the rapid window), the sample count (so no
+    settling again), the persistence counts and the disturbance monitor are carried over; the
+    intervals from the next sample on are those of ``est``.
+    """
+    new = IntervalMonitor(est, mon.k)
+    f, g = mon.filter, new.filter
+    g.x, g.s, g.samples = f.x.copy(), f.s.copy(), f.samples
+    if hasattr(f, '_buf') and hasattr(g, '_buf'):
+        g._buf, g._pos = f._buf.copy(), f._pos
+    new.disturbance = mon.disturbance
+    new.run, new.monitored = mon.run.copy(), mon.monitored.copy()
+    new.unmonitored, new.unmonitored_run = mon.unmonitored.copy(), mon.unmonitored_run.copy()
+    new.alarm, new.alarm_since = mon.alarm, mon.alarm_since
+    return new
+
+
+@dataclass(frozen=True)
+class Replay:
+    """
+    A record monitored with the damaged model from each accepted onset on.
+
+    Attributes
+    ----------
+    segments : tuple of Segment
+        The stretches: the healthy estimate from the start, then one per diagnosis.
+    intervals : Intervals
+        Every sample's interval and the alarm.
+    monitor : IntervalMonitor
+        The monitor after the last sample (a live monitor carries on with it).
+
+    """
+
+    segments: tuple[Segment, ...]
+    intervals: Any
+    monitor: Any
+
+
+def replay(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis], k: int = DEFAULT_K,
+           x0: np.ndarray | None = None, blind: int = 0) -> Replay:
+    """
+    Monitor ``rec`` with the model switched to the damaged one at each accepted onset.
+
+    Up to the first onset this is the healthy monitor (:class:`IntervalMonitor`, the numbers
+    of :func:`modelerr_ros.core.rmi.intervals`); at each onset (in time order, each diagnosis
+    made with the estimate in force before it) the monitor carries on with
+    :func:`apply_diagnosis` of that estimate (:func:`continue_monitor`): the record re-run
+    from the onset with the new model, no transient and no new settling.
+
+    Parameters
+    ----------
+    est : Estimate
+        The healthy estimate.
+    rec : Record
+        The flight.
+    diagnoses : sequence of Diagnosis
+        The accepted diagnoses, in time order.
+    k : int
+        Alarm persistence.
+    x0 : ndarray, optional
+        The record's initial state (default the model's).
+    blind : int
+        The first samples' outputs are not tested (a warm-up spent fitting ``x0``).
 
     Raises
     ------
@@ -696,57 +763,70 @@ def segments(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis],
         An onset outside the record, onsets not increasing, or a diagnosis that does not apply.
 
     """
-    out = [Segment(0, float(rec.time[0]), est, None if x0 is None else np.asarray(x0, float))]
+    from .rmi import Intervals
+
+    if rec.u.shape[1] != est.model.r or rec.y.shape[1] != est.model.m:
+        raise DataError(f'record {rec.name!r} does not fit the model {est.model.name!r}')
+    starts = []
+    last = float(rec.time[0])
     for d in diagnoses:
-        last = out[-1]
         if not (rec.time[0] <= d.onset_s <= rec.time[-1]):
             raise DataError(f'the diagnosis onset {d.onset_s:g} s is outside record '
                             f'{rec.name!r} ({rec.time[0]:g}-{rec.time[-1]:g} s): give the '
                             'diagnoses of this record')
-        if d.onset_s <= last.start_s:
+        if starts and d.onset_s <= last:
             raise DataError(f'the diagnosis onset {d.onset_s:g} s is not after the one before '
-                            f'({last.start_s:g} s): give the diagnoses in time order')
-        p = int(np.searchsorted(rec.time, d.onset_s - 1e-9))
-        x, _ = healthy_run(last.estimate, _cut(rec, last.start, p + 1), last.x0)
-        out.append(Segment(p, float(rec.time[p]), apply_diagnosis(last.estimate, d),
-                           np.array(x[p - last.start])))
-    return tuple(out)
+                            f'({last:g} s): give the diagnoses in time order')
+        last = d.onset_s
+        starts.append(int(np.searchsorted(rec.time, d.onset_s - 1e-9)))
+    segs = [Segment(0, float(rec.time[0]), est, None if x0 is None else np.asarray(x0, float))]
+    mon = IntervalMonitor(est, k, x0)
+    N, m = rec.N, est.model.m
+    out = {f: np.empty((N, m)) for f in ('nominal', 'lower', 'upper')}
+    outside = np.zeros((N, m), dtype=bool)
+    monitored = np.zeros((N, m), dtype=bool)
+    alarm = np.zeros(N, dtype=bool)
+    nan = np.full(m, np.nan)
+    j = 0
+    for p in range(N):
+        while j < len(starts) and starts[j] == p:
+            damaged = apply_diagnosis(segs[-1].estimate, diagnoses[j])
+            segs.append(Segment(p, float(rec.time[p]), damaged, mon.filter.x.copy()))
+            mon = continue_monitor(mon, damaged)
+            j += 1
+        yn, lo, hi, out_p, al = mon.step(rec.u[p], nan if p < blind else rec.y[p])
+        out['nominal'][p], out['lower'][p], out['upper'][p] = yn, lo, hi
+        outside[p], alarm[p], monitored[p] = out_p, al, mon.monitored
+    iv = Intervals(time=np.array(rec.time), y=np.array(rec.y), outside=outside, alarm=alarm,
+                   monitored=monitored, **out)
+    return Replay(segments=tuple(segs), intervals=iv, monitor=mon)
 
 
 def rebaselined_intervals(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis],
                           k: int = DEFAULT_K, x0: np.ndarray | None = None):
-    """
-    Reachable intervals of ``rec`` with the monitor run on the damaged model after each onset.
-
-    Each stretch of :func:`segments` is monitored as a record of its own that starts from the
-    carried-over state (the alarm persistence counts afresh there, and the observer's settling
-    samples at its start have no outside test, as at a record's start).
-    """
-    from .rmi import Intervals
-
-    segs = segments(est, rec, diagnoses, x0)
-    ivs = []
-    for i, s in enumerate(segs):
-        end = segs[i + 1].start if i + 1 < len(segs) else None
-        ivs.append(intervals(s.estimate, _cut(rec, s.start, end), k=k, x0=s.x0))
-    if len(ivs) == 1:
-        return ivs[0]
-    cat = {f: np.concatenate([getattr(iv, f) for iv in ivs])
-           for f in ('time', 'y', 'nominal', 'lower', 'upper', 'outside', 'alarm', 'monitored')}
-    return Intervals(**cat)
+    """Reachable intervals of ``rec`` monitored on the damaged model (:func:`replay`)."""
+    return replay(est, rec, diagnoses, k, x0).intervals
 
 
 def diagnose_after(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis], **kw: Any
                    ) -> Diagnosis:
     """
-    :func:`diagnose` on the last stretch of :func:`segments`: the next failure after damage.
+    :func:`diagnose` after the accepted diagnoses: the next failure, on the damaged model.
 
-    The record from the last accepted onset is diagnosed with the damaged model in force there,
-    from the carried-over state; times stay the record's. ``kw`` as for :func:`diagnose`
+    The record from the last accepted onset is diagnosed with the damaged model in force there
+    (:func:`replay`), from the carried-over state and without a new settling; its first alarm
+    is that of the replayed monitor. Times stay the record's. ``kw`` as for :func:`diagnose`
     (``x0`` is the record's initial state).
     """
     x0 = kw.pop('x0', None)
     if not diagnoses:
         return diagnose(est, rec, x0=x0, **kw)
-    last = segments(est, rec, diagnoses, x0)[-1]
-    return diagnose(last.estimate, _cut(rec, last.start), x0=last.x0, **kw)
+    run = replay(est, rec, diagnoses, kw.get('k', DEFAULT_K), x0)
+    last = run.segments[-1]
+    iv = run.intervals
+    alarm = None
+    after = np.flatnonzero(iv.alarm[last.start:])
+    if after.size:
+        alarm = float(rec.time[last.start + after[0]])
+    return diagnose(_settled(last.estimate), _cut(rec, last.start), x0=last.x0, alarm=alarm,
+                    **kw)

@@ -31,6 +31,16 @@ time for ``DIAGNOSIS_FOR_S``, on the record's samples up to then, and publishes 
 (the form of ``modelerr diagnose -o``, times in stamp seconds) on ``modelerr/diagnosis``
 (std_msgs/String, latched) and its verdict on /diagnostics.
 
+A diagnosis that isolates entries can be *accepted*: by the ``~/accept_diagnosis`` service
+(std_srvs/Trigger, the last diagnosis published) or, with ``rebaseline: auto``, once the same
+entries have been isolated for ``rebaseline_after_s`` of stamp time. The monitor then runs on
+the damaged model (:func:`modelerr_ros.core.diagnose.apply_diagnosis`: the identified change
+applied to the corrected nominal, tolerances kept): the record is re-run from the onset with
+it (:func:`modelerr_ros.core.diagnose.replay`), which clears the alarm when the damaged model
+explains the data, and a later failure is detected and diagnosed on the damaged model. The
+damaged model stays in force for the records that follow; a new estimate (file or topic)
+replaces it.
+
 An output whose interval or measurement is not finite (a missing measurement, a predictor that
 diverged) is *not monitored*, never inside: counted per output, and on /diagnostics a WARN once
 an output has been unmonitored for ``UNMONITORED_WARN_S`` of stamp time, an ERROR after
@@ -49,6 +59,7 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
+from std_srvs.srv import Trigger
 
 from . import common
 from ..core.errors import ModelerrError, UsageError
@@ -80,6 +91,8 @@ class RmiConfig:
     margin: float
     history_max_samples: int
     inputs: common.InputConfig
+    rebaseline: str = 'off'
+    rebaseline_after_s: float = 15.0
 
 
 def read_config(params: common.Parameters) -> RmiConfig:
@@ -108,6 +121,13 @@ def read_config(params: common.Parameters) -> RmiConfig:
                               'kept to re-run it when the estimate, k or margin changes', lo=0,
                               hi=1_000_000_000),
         inputs=common.read_input_config(params, 'no intervals during the warm-up'),
+        rebaseline=d('rebaseline', 'off', 'off: a diagnosis is accepted only through the '
+                     '~/accept_diagnosis service; auto: also once the same entries have been '
+                     'isolated for rebaseline_after_s (then the monitor runs on the damaged '
+                     'model)', runtime=True, choices=('off', 'auto')),
+        rebaseline_after_s=d('rebaseline_after_s', 15.0, 'seconds of stamp time the same '
+                             'entries must stay isolated before rebaseline: auto accepts the '
+                             'diagnosis', runtime=True, lo=0.0, hi=3600.0),
     )
     if not cfg.estimate_file and not cfg.follow_topic:
         raise UsageError('no estimate source: set estimate_file or follow_topic')
@@ -155,6 +175,11 @@ class RmiMonitorNode(Node):
         self.diagnoses = 0
         self.diagnoses_failed = 0
         self.diagnosis_text = ''
+        self.last_diagnosis = None               # the last published, not yet accepted
+        self.accepted: list = []                 # diagnoses accepted in the current record
+        self.accepted_text = ''                  # the damaged model's changes, in words
+        self.rebaselines = 0
+        self._stable: tuple | None = None        # (isolated entries, first stamp ns) for auto
 
         self.pub_iv = self.create_publisher(JointState, common.INTERVALS_TOPIC,
                                             common.stream_qos(self.cfg.inputs.qos_depth))
@@ -162,6 +187,7 @@ class RmiMonitorNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC, 10)
         self.pub_diagnosis = self.create_publisher(String, DIAGNOSIS_TOPIC, common.latched())
         self.pub_alarm.publish(Bool(data=False))
+        self.create_service(Trigger, '~/accept_diagnosis', self.on_accept_diagnosis)
         if self.cfg.estimate_file:
             try:
                 self.set_estimate(Estimate.load(self.cfg.estimate_file), 'file')
@@ -214,6 +240,11 @@ class RmiMonitorNode(Node):
                              f'{list(m.outputs)}; the node is configured for '
                              f'{list(self.model.inputs)} and {list(self.model.outputs)}')
         est.check_model(self.model)   # another model's shape, entries, dt or fixed values
+        if self.accepted or self.accepted_text:
+            self.get_logger().warning(f'new estimate from {source}: the damaged model '
+                                      f'({self.accepted_text}) is replaced by it')
+            self.accepted, self.accepted_text = [], ''
+            self.last_diagnosis, self._stable = None, None
         self.source_estimate = est
         self.estimate = self._with_margin(est)
         self._rerun()
@@ -222,15 +253,15 @@ class RmiMonitorNode(Node):
                                f'{self.estimate.margin:g}); re-ran {len(self.history_u)} '
                                'samples')
 
-    def _rerun(self) -> None:
+    def _rerun(self, monitor: IntervalMonitor | None = None) -> None:
         """
         Build a new monitor over the current record's history; the alarm follows its verdict.
 
         During a warm-up (or when the initial-state fit fails) there is no monitor yet and the
-        alarm state stays as it is.
+        alarm state stays as it is. ``monitor``: one already built.
         """
         try:
-            self.monitor = self._new_monitor()
+            self.monitor = self._new_monitor() if monitor is None else monitor
         except ModelerrError as exc:
             self.monitor = None
             self.get_logger().warning(f'initial-state fit: {exc}; waiting')
@@ -261,13 +292,16 @@ class RmiMonitorNode(Node):
             return []
         return [o for o, b in zip(self.model.outputs, self.monitor.run >= self.cfg.k) if b]
 
-    def _new_monitor(self) -> IntervalMonitor | None:
+    def _new_monitor(self, accepted: list | None = None) -> IntervalMonitor | None:
         """
         Build a monitor for the current record, run over its history (no publishing).
 
         With ``record_start: estimate`` the record's initial state is fitted to its first
         ``warmup`` samples under the estimate's corrected model; before that, no monitor.
+        With accepted diagnoses (``accepted``, default those in force) the model switches to
+        the damaged one at each onset (:func:`modelerr_ros.core.diagnose.replay`).
         """
+        accepted = self.accepted if accepted is None else accepted
         est = self.estimate
         if est is None:
             return None
@@ -280,7 +314,14 @@ class RmiMonitorNode(Node):
             x0 = estimate_x0(est.model, np.array(self.history_u[:self.warmup]),
                              np.array(self.history_y[:self.warmup]))
         # a record started mid-flight: the margin such starts needed in the training records
-        mon = IntervalMonitor(est.for_restart() if self.mid_flight else est, self.cfg.k, x0)
+        if self.mid_flight:
+            est = est.for_restart()
+        if accepted:
+            from ..core.diagnose import replay
+
+            return replay(est, self._history_record(), accepted, self.cfg.k, x0,
+                          blind=self.warmup).monitor
+        mon = IntervalMonitor(est, self.cfg.k, x0)
         # (estimate_x0 raises DataError when the warm-up has no finite output: the caller
         # keeps waiting for one)
         nan = np.full(self.model.m, np.nan)
@@ -324,6 +365,7 @@ class RmiMonitorNode(Node):
                     + (f'no intervals for its first {self.warmup} samples (initial-state fit)'
                        if self.warmup else "the observer's settling samples have no alarm "
                        'test'))
+            self._bake_accepted()
             self.history_t, self.history_u, self.history_y = [], [], []
             self.history_full = False
             self.diag_alarm_ns, self.diag_next = None, 1
@@ -381,20 +423,17 @@ class RmiMonitorNode(Node):
         if stamp_ns < self.diag_alarm_ns + self.diag_next * period:
             return
         self.diag_next += 1
-        from ..core.diagnose import diagnose
+        from ..core.diagnose import diagnose_after
         from ..core.initial import estimate_x0
-        from ..core.records import Record
 
-        y = np.array(self.history_y, dtype=float)
-        u = np.array(self.history_u, dtype=float)
+        rec = self._history_record()
         x0 = None
         try:
             if self.warmup:     # as the monitor: the state fitted to the warm-up, its outputs
-                x0 = estimate_x0(self.estimate.model, u[:self.warmup], y[:self.warmup])
-                y[:self.warmup] = np.nan
-            rec = Record(time=np.array(self.history_t, dtype=np.int64) * 1e-9, u=u, y=y,
-                         name='live')
-            d = diagnose(self.estimate, rec, k=self.cfg.k, x0=x0)
+                x0 = estimate_x0(self.estimate.model, rec.u[:self.warmup], rec.y[:self.warmup])
+                rec.y[:self.warmup] = np.nan
+            # after accepted diagnoses: the record from the last onset, on the damaged model
+            d = diagnose_after(self.estimate, rec, self.accepted, k=self.cfg.k, x0=x0)
         except (ModelerrError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             self.diagnoses_failed += 1
             self.get_logger().warning(f'diagnosis at {stamp_ns * 1e-9:.3f} s: {exc}')
@@ -404,7 +443,80 @@ class RmiMonitorNode(Node):
         self.pub_diagnosis.publish(String(data=json.dumps(d.to_dict(), allow_nan=False)))
         self.get_logger().info(f'diagnosis at {stamp_ns * 1e-9:.3f} s (onset '
                                f'{d.onset_s:.3f} s): {d.verdict}')
+        self.last_diagnosis = d
+        if not d.isolated:
+            self._stable = None
+        elif self._stable is None or self._stable[0] != d.isolated:
+            self._stable = (d.isolated, stamp_ns)
+        if (self.cfg.rebaseline == 'auto' and d.isolated and stamp_ns - self._stable[1]
+                >= round(self.cfg.rebaseline_after_s * 1e9)):
+            self._accept(d, f'rebaseline: auto, the same entries isolated for '
+                            f'{(stamp_ns - self._stable[1]) * 1e-9:.3g} s')
         self.publish_diagnostics()
+
+    def _history_record(self):
+        """Return the current record's kept samples as a Record (stamp seconds)."""
+        from ..core.records import Record
+
+        return Record(time=np.array(self.history_t, dtype=np.int64) * 1e-9,
+                      u=np.array(self.history_u, dtype=float),
+                      y=np.array(self.history_y, dtype=float), name='live')
+
+    # ------------------------------------------------------------------ after damage
+    def on_accept_diagnosis(self, req: Trigger.Request, resp: Trigger.Response
+                            ) -> Trigger.Response:
+        """Accept the last diagnosis: monitor on the damaged model from its onset on."""
+        d = self.last_diagnosis
+        if d is None:
+            resp.success = bool(self.accepted)
+            resp.message = (f'already accepted: monitoring on the damaged model '
+                            f'({self.accepted_text})' if self.accepted else
+                            'no diagnosis to accept yet (one is made after an alarm)')
+        elif not d.isolated:
+            resp.success = False
+            resp.message = f'the last diagnosis isolates no entry: {d.verdict}'
+        else:
+            resp.success, resp.message = self._accept(d, 'service')
+        return resp
+
+    def _accept(self, d, how: str) -> tuple[bool, str]:
+        """Run the monitor on the damaged model of ``d``; return (success, message)."""
+        try:
+            monitor = self._new_monitor([*self.accepted, d])
+        except (ModelerrError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            self.get_logger().error(f'diagnosis at onset {d.onset_s:.3f} s not accepted: {exc}')
+            return False, f'not accepted: {exc}'
+        self.accepted.append(d)
+        self.rebaselines += 1
+        words = ', '.join(f'{n} {d.entry(n).healthy:.4g} -> {d.entry(n).value:.4g}'
+                          for n in d.isolated)
+        self.accepted_text = '; '.join(filter(None, [self.accepted_text, words]))
+        self.last_diagnosis, self._stable = None, None
+        self.diag_alarm_ns, self.diag_next = None, 1
+        self._rerun(monitor)
+        if self.monitor is not None and self.monitor.alarm and self.alarm_since_ns is not None:
+            self.diag_alarm_ns = self.alarm_since_ns    # still alarming: diagnose on
+        text = (f'diagnosis accepted ({how}) at {_secs(self.last_stamp_ns)}: monitoring on the '
+                f'damaged model from the onset '
+                f'{d.onset_s:.3f} s ({words}); re-ran {len(self.history_u)} samples, alarm '
+                f'{"still raised" if self.alarm else "clear"}')
+        self.get_logger().info(text)
+        self.publish_diagnostics()
+        return True, text
+
+    def _bake_accepted(self) -> None:
+        """Make the damaged model of the accepted diagnoses the estimate (a new record)."""
+        if not self.accepted or self.source_estimate is None:
+            self.accepted = []
+            return
+        from ..core.diagnose import apply_diagnosis
+
+        est = self.source_estimate
+        for d in self.accepted:
+            est = apply_diagnosis(est, d)
+        self.source_estimate = est
+        self.estimate = self._with_margin(est)
+        self.accepted, self.last_diagnosis, self._stable = [], None, None
 
     def _track_monitored(self, stamp_ns: int, monitored: np.ndarray) -> None:
         """Count the outputs not monitored at this sample; log a long stretch once."""
@@ -462,6 +574,10 @@ class RmiMonitorNode(Node):
             vals['alarm_since_ns'] = self.alarm_since_ns
         vals['diagnoses_published'] = self.diagnoses
         vals['diagnoses_failed'] = self.diagnoses_failed
+        vals['diagnoses_accepted'] = self.rebaselines
+        vals['rebaseline'] = self.cfg.rebaseline
+        if self.accepted_text:
+            vals['damaged_model'] = self.accepted_text
         if self.diagnosis_text:
             vals['diagnosis'] = self.diagnosis_text
         vals['samples_not_monitored'] = ','.join(
