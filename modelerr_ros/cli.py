@@ -111,11 +111,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         damage = [jsbsim.parse_damage(d) for d in args.damage]
     else:
         damage = [f16.parse_damage(d, model) for d in args.damage]
+    if jsb and args.fault:
+        raise UsageError('--fault is for simulate f16: a JSBSim flight takes --damage')
+    faults = [f16.parse_fault(text, model) for text in args.fault]
     if args.duration <= 0:
         raise UsageError('--duration must be > 0 seconds')
     for text, d in zip(args.damage, damage):
         if d.time >= args.duration:
             raise UsageError(f'--damage {text[:100]!r}: the damage time {d.time:g} s is not '
+                             f'before the end of the {args.duration:g} s flight: give a time '
+                             'before it, or a longer --duration')
+    for text, f in zip(args.fault, faults):
+        if f.time >= args.duration:
+            raise UsageError(f'--fault {text[:100]!r}: the fault time {f.time:g} s is not '
                              f'before the end of the {args.duration:g} s flight: give a time '
                              'before it, or a longer --duration')
     if not args.output and not args.bag:
@@ -146,7 +154,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                               'samples') as bar:
                     rec, _ = f16.simulate(duration=args.duration, seed=args.seed,
                                           damage=damage, noise=args.noise, model=model,
-                                          progress=bar.callback())
+                                          progress=bar.callback(), faults=faults)
             except DataError as exc:
                 if 'non-finite' not in str(exc) and 'larger than' not in str(exc):
                     raise
@@ -181,6 +189,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if damage:
             extra = ', damage ' + ', '.join(f'{d.name} x{d.factor:g} from {d.time:g} s'
                                             for d in damage)
+        if faults:
+            extra += ', fault ' + ', '.join(
+                f'{f.target} {f.mode}' + ('' if f.mode == 'stuck' else f' {f.value:g}')
+                + f' from {f.time:g} s' for f in faults)
         if args.noise:
             extra += ', sensor noise sigma ' + ', '.join(f'{k}={v:g}'
                                                          for k, v in f16.NOISE_SIGMA.items())
@@ -846,6 +858,11 @@ def _diagnosis(est, rec, onset: float | None, k: int, x0=None) -> tuple[str, str
     if not d.isolated:
         short_verdict = d.verdict.split(':')[0]
         return short_verdict, '-', d.verdict
+    if d.fault is not None:    # a sensor or actuator fault: the target and its size
+        f = d.fault
+        size = {'bias': f'{f.value:+.3g}', 'drift': f'{60 * f.value:+.3g}/min',
+                'stuck': f'at {f.value:.3g}', 'loss': f'-{100 * f.value:.1f}%'}[f.mode]
+        return f'{f.target} ({f.kind} {f.mode})', size, d.verdict
     change = ', '.join(f'{100 * d.entry(n).change_rel:+.1f}%' for n in d.isolated)
     return ', '.join(d.isolated), change, d.verdict
 
@@ -1243,6 +1260,12 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
                     help='f16: scale entry NAME by FACTOR from time T, e.g. M_de=0.8@250; '
                          'jsbsim: elevator=FACTOR@T (commanded elevator scaled before the '
                          'FCS) or pitch_damping=FACTOR@T (repeatable)')
+    sp.add_argument('--fault', action='append', default=[], metavar='TARGET:MODE[=VALUE]@T',
+                    help='f16: a sensor or actuator fault from time T: OUTPUT:bias=VALUE@T, '
+                         'OUTPUT:drift=RATE@T (per second), INPUT:stuck@T (the aircraft gets '
+                         'the input held at its value at T, the record the command) or '
+                         'INPUT:loss=FRACTION@T, e.g. alpha:drift=1.45e-4@150 (0.5 deg a '
+                         'minute); repeatable')
     sp.add_argument('--noise', action='store_true', help='f16: add Gaussian sensor noise')
     sp.add_argument('--aircraft', help='jsbsim: a shipped aircraft, e.g. c172p or 737')
     sp.add_argument('--speed-kt', type=float,

@@ -163,12 +163,14 @@ def test_to_dict_has_exactly_the_documented_keys(est):
     rec = damaged(7202, {'M_de': 0.8})
     d = diagnose(est, rec, onset=ONSET, span=40.0)
     out = json.loads(json.dumps(d.to_dict(), allow_nan=False))
-    assert set(out) == {'onset_s', 'alarm_s', 'isolated', 'entries', 'verdict'}
+    assert set(out) == {'onset_s', 'alarm_s', 'isolated', 'kind', 'fault', 'entries',
+                        'verdict'}
     assert [e['name'] for e in out['entries']] == list(est.model.entry_names)
     for e in out['entries']:
         assert set(e) == {'name', 'healthy', 'value', 'ci', 'change_rel', 'outside_tolerance'}
         assert len(e['ci']) == 2
     assert out['isolated'] == ['M_de'] and out['onset_s'] == ONSET
+    assert out['kind'] == 'entry' and out['fault'] is None
     assert d.end_s == pytest.approx(ONSET + 40.0)
 
 

@@ -134,6 +134,43 @@ class EntryDiagnosis:
 
 
 @dataclass(frozen=True)
+class FaultDiagnosis:
+    """
+    A sensor or actuator fault hypothesis fitted after the onset (no model entry changed).
+
+    Attributes
+    ----------
+    kind : str
+        ``'sensor'`` or ``'actuator'``.
+    target : str
+        The output (sensor) or input (actuator).
+    mode : str
+        ``'bias'`` (a step added to the output), ``'drift'`` (a ramp added to it: ``value``
+        per second), ``'stuck'`` (the input held at ``value`` from the onset) or ``'loss'``
+        (the fraction ``value`` of the input's effectiveness lost: its column of B and D).
+    value : float
+    ci : tuple of float
+        95 % interval of ``value``.
+    fit : float
+        Share of the no-change residual sum the hypothesis removes (0 .. 1).
+
+    """
+
+    kind: str
+    target: str
+    mode: str
+    value: float
+    ci: tuple[float, float]
+    fit: float = 0.0
+    rss: float = math.nan
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary."""
+        return {'kind': self.kind, 'target': self.target, 'mode': self.mode,
+                'value': float(self.value), 'ci': [float(self.ci[0]), float(self.ci[1])]}
+
+
+@dataclass(frozen=True)
 class Diagnosis:
     """
     The diagnosis of one record after an onset.
@@ -161,6 +198,13 @@ class Diagnosis:
         Samples the tests count (the residual rows divided by the time-correlation factor).
     collinear : tuple of (str, str, float)
         Entry pairs whose whitened sensitivity columns are nearly collinear, with the cosine.
+    kind : str or None
+        What is isolated: ``'entry'`` (model entries changed), ``'sensor'`` or ``'actuator'``
+        (``isolated`` then names the output or the input, ``fault`` says how); None: nothing.
+    fault : FaultDiagnosis or None
+        The sensor or actuator fault isolated.
+    faults : tuple of FaultDiagnosis
+        Every sensor and actuator hypothesis of the bank, fitted.
 
     """
 
@@ -175,6 +219,9 @@ class Diagnosis:
     rss: dict | None = None
     effective_samples: float = math.nan
     collinear: tuple = ()
+    kind: str | None = None
+    fault: FaultDiagnosis | None = None
+    faults: tuple = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary: onset, alarm, isolated entries, one row per entry, verdict."""
@@ -182,6 +229,8 @@ class Diagnosis:
             'onset_s': float(self.onset_s),
             'alarm_s': None if self.alarm_s is None else float(self.alarm_s),
             'isolated': list(self.isolated),
+            'kind': self.kind,
+            'fault': None if self.fault is None else self.fault.to_dict(),
             'entries': [{'name': e.name, 'healthy': float(e.healthy), 'value': float(e.value),
                          'ci': [float(e.ci[0]), float(e.ci[1])],
                          'change_rel': float(e.change_rel),
@@ -232,6 +281,17 @@ class _Window:
         e = np.where(self.fin, self.y - sens.yn, 0.0)
         S = np.where(self.fin[:, :, None], sens.S, 0.0)
         return S, e
+
+    def residual(self, du: np.ndarray | None = None, dy: np.ndarray | None = None
+                 ) -> np.ndarray:
+        """Residual of the healthy model with ``du`` added to the inputs, ``dy`` to the data."""
+        est = self.est
+        u = self.u if du is None else self.u + du
+        y = self.y if dy is None else self.y + dy
+        kw = {} if est.gain is None else {'y': y, 'gain': est.gain}
+        with np.errstate(all='ignore'):
+            sens = sensitivities(est.model, u, self.x0, est.window, rapid=False, **kw)
+        return np.where(self.fin, y - sens.yn, 0.0)
 
     def whiten(self, S: np.ndarray, e: np.ndarray, free: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -344,15 +404,19 @@ def healthy_run(est: Estimate, rec: Record, x0: np.ndarray | None = None):
 
 
 def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray,
-                 e: np.ndarray, scale: np.ndarray, lookback: float = LOOKBACK_S) -> int:
+                 e: np.ndarray, scale: np.ndarray, lookback: float = LOOKBACK_S,
+                 family: str = 'any') -> int:
     """
     Sample of the onset: the change point of "healthy, then one entry changed" before ``alarm``.
 
     For every candidate onset ``p`` from ``alarm - lookback`` (not before the observer's
     settling) to ``alarm``: the residual sum over ``[start, end)`` of the healthy model before
     ``p`` plus, after ``p``, the best single entry's linear least-squares change (the
-    sensitivities from ``p`` on, from the healthy state at ``p``). The smallest wins; of
-    candidates that tie (within :data:`CHANGE_POINT_RTOL`), the latest.
+    sensitivities from ``p`` on, from the healthy state at ``p``) or the best sensor bias or
+    drift (one output; the predictor is time-invariant, so its response to a step or ramp
+    from ``p`` is that from ``start`` shifted). The smallest wins; of candidates that tie
+    (within :data:`CHANGE_POINT_RTOL`), the latest. ``family`` ``'entry'`` or ``'sensor'``:
+    only those hypotheses.
     """
     dt = est.model.dt
     start = max(est.settle, alarm - int(round(lookback / dt)))
@@ -361,6 +425,16 @@ def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray
     head = np.concatenate([[0.0], np.cumsum((z ** 2).sum(axis=1))])
     totals = []
     kw = {}
+    # the whitened residual responses to a unit step and a unit ramp on each output from start
+    win = _Window(est, rec, start, end, x[start], scale)
+    base = win.residual()
+    tt = np.arange(end - start) * dt
+    cols = []
+    for o in range(est.model.m):
+        for col in (np.ones(end - start), tt):
+            dy = np.zeros((end - start, est.model.m))
+            dy[:, o] = col
+            cols.append((win.residual(dy=dy) - base) * ow[None, :])
     for p in range(start, alarm + 1):
         if est.gain is not None:
             kw = {'y': rec.y[p:end], 'gain': est.gain}
@@ -374,6 +448,13 @@ def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray
         ok = den > 0
         red = np.zeros_like(num)
         red[ok] = num[ok] ** 2 / den[ok]
+        if family == 'sensor':
+            red[:] = 0.0
+        for R in (cols if family != 'entry' else []):
+            Rp = np.where(fin, R[:end - p], 0.0)
+            dd = float((Rp * Rp).sum())
+            if dd > 0:
+                red = np.append(red, float((Rp * r).sum()) ** 2 / dd)
         totals.append(head[p] - head[start] + float((r ** 2).sum()) - float(red.max()))
     # onsets within a quiet stretch (no input: no entry has any effect yet) tie; the latest of
     # them is taken, so that rounding in the last digits does not choose among them
@@ -449,11 +530,16 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
     fallback = np.where(est.noise > 0, est.noise / 3.0, 1.0)
     scale = np.where(np.isfinite(scale) & (scale > 0), scale, fallback)
     estimated = onset is None
+    ps = -1
     if estimated:
         a = int(np.flatnonzero(rec.time >= alarm_s - 1e-9)[0])
         end = rec.N if span is None else min(rec.N, a + int(round(span / dt)) + 1)
         p0 = change_point(est, rec, a, end, x, e, scale, lookback)
         onset = float(rec.time[p0])
+        # a sensor fault has its own onset: the change point of the sensor hypotheses alone;
+        # the diagnosis there is taken when it names a sensor fault and the one at the common
+        # change point names nothing
+        ps = change_point(est, rec, a, end, x, e, scale, lookback, family='sensor')
     else:
         p0 = int(np.searchsorted(rec.time, onset - 1e-9))
     p1 = rec.N if span is None else min(rec.N, p0 + int(round(span / dt)) + 1)
@@ -465,7 +551,15 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
         raise DataError(f'record {rec.name!r} has {have:.3g} s after the onset {onset:g} s to '
                         f'fit, the diagnosis needs {MIN_WINDOW_S:g} s: {how}')
     win = _Window(est, rec, p0, p1, x[p0], scale)
-    return _select(est, win, onset, alarm_s, estimated, float(rec.time[p1 - 1]))
+    d = _select(est, win, onset, alarm_s, estimated, float(rec.time[p1 - 1]))
+    if estimated and not d.isolated and ps != p0:
+        q1 = rec.N if span is None else min(rec.N, ps + int(round(span / dt)) + 1)
+        if (q1 - ps) * dt >= MIN_WINDOW_S - 1e-9:
+            other = _select(est, _Window(est, rec, ps, q1, x[ps], scale), float(rec.time[ps]),
+                            alarm_s, estimated, float(rec.time[q1 - 1]))
+            if other.kind == 'sensor':
+                return other
+    return d
 
 
 #: a hypothesis of the same size whose BIC is within this of the best explains the data about
@@ -480,6 +574,73 @@ EXPLAINED = 0.9
 def _lag(samples: int) -> int:
     """Newey-West bandwidth (Newey and West 1994): ``4 (N / 100)^(2/9)`` samples."""
     return max(1, int(4.0 * (samples / 100.0) ** (2.0 / 9.0)))
+
+
+def _fault_bank(est: Estimate, win: _Window, lag: int) -> list[FaultDiagnosis]:
+    """
+    Fit the sensor and actuator hypotheses: each one parameter, linear in the residual.
+
+    A fault of size ``theta`` changes the healthy model's residual by ``theta R`` (with an
+    offset for a stuck input): ``R`` is the change of the residual (through the predictor, so
+    what the observer makes of it) for a unit bias or unit-per-second ramp added to one output,
+    or a unit added to one input; the least-squares ``theta`` and its Newey-West interval.
+    """
+    model = est.model
+    m, N = model.m, win.u.shape[0]
+    e0 = win.residual()
+    t = np.arange(N) * model.dt
+    none = _rss(e0, win.ow)
+    out = []
+
+    def fit(base, R, kind, target, mode):
+        bw = (base * win.ow[None, :]).reshape(-1)
+        Rw = (R * win.ow[None, :]).reshape(-1)
+        den = float(Rw @ Rw)
+        if not (math.isfinite(den) and den > 0):
+            return
+        theta = -float(bw @ Rw) / den
+        r = bw + theta * Rw
+        cov, _ = _hac_cov(Rw[:, None], r, m, lag)
+        sd = math.sqrt(max(float(cov[0, 0]), 0.0))
+        rss = float(r @ r)
+        dof = max(int(win.fin.sum()) - 1, 1)
+        out.append(FaultDiagnosis(kind=kind, target=target, mode=mode, value=theta,
+                                  ci=_interval(theta, sd, dof),
+                                  fit=1.0 - rss / none if none > 0 else 0.0, rss=rss))
+
+    for o, name in enumerate(model.outputs):
+        for mode, col in (('bias', np.ones(N)), ('drift', t)):
+            dy = np.zeros((N, m))
+            dy[:, o] = col
+            # the data = truth + theta col: the healthy residual is noise + theta R
+            fit(e0, -(win.residual(dy=dy) - e0), 'sensor', name, mode)
+    for j, name in enumerate(model.inputs):
+        one = np.zeros_like(win.u)
+        one[:, j] = 1.0
+        A = win.residual(du=one) - e0                  # a unit added to input j
+        B = win.residual(du=-win.u * one) - e0         # input j removed
+        # the aircraft got c instead of u_j: the residual with it is e0 + B + c A
+        fit(e0 + B, A, 'actuator', name, 'stuck')
+        # the aircraft got (1 - eta) u_j: e0 + eta B
+        fit(e0, B, 'actuator', name, 'loss')
+    return out
+
+
+def _say_fault(f: FaultDiagnosis) -> str:
+    """Say the fault in words: ``sensor fault: alpha drifting +0.0087 per minute (...)``."""
+    lo, hi = f.ci
+    if f.mode == 'bias':
+        return (f'sensor fault: {f.target} biased by {f.value:+.4g} (95 %: {lo:+.4g} .. '
+                f'{hi:+.4g}) from the onset; no model entry change explains it')
+    if f.mode == 'drift':
+        return (f'sensor fault: {f.target} drifting {60 * f.value:+.4g} per minute (95 %: '
+                f'{60 * lo:+.4g} .. {60 * hi:+.4g}) from the onset; no model entry change '
+                'explains it')
+    if f.mode == 'stuck':
+        return (f'actuator fault: {f.target} stuck at {f.value:.4g} (95 %: {lo:.4g} .. '
+                f'{hi:.4g}) from the onset')
+    return (f'actuator fault: {f.target} effectiveness down {100 * f.value:.1f} % (95 %: '
+            f'{100 * lo:.1f}-{100 * hi:.1f} %) from the onset')
 
 
 def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
@@ -508,6 +669,18 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
     best = min(small or [full], key=lambda h: bank[h].rss)
     change = (bic[best] < bic[()] and none.rss > 0
               and 1.0 - bank[best].rss / none.rss >= DOMINANT)
+    faults = _fault_bank(est, win, lag)
+    # a sensor or actuator fault: it dominates the residual like a change, and explains it
+    # clearly better (BIC_CLOSE) than any entry hypothesis, the joint fit included; its size
+    # (but a stuck input's value) significantly not zero
+    entry_bic = min(bic[h] for h in bank if h)
+    fault = None
+    for f in sorted(faults, key=lambda f: f.rss):
+        b = _bic(f.rss, rows, 1, factor)
+        if (none.rss > 0 and f.fit >= DOMINANT and b < bic[()] and b < entry_bic - BIC_CLOSE
+                and (f.mode == 'stuck' or f.ci[0] > 0 or f.ci[1] < 0)):
+            fault = f
+        break
     gain = none.rss - joint.rss
     explains = {h: (none.rss - bank[h].rss) / gain if gain > 0 else 0.0 for h in bank}
     chosen: tuple[int, ...] = ()
@@ -552,7 +725,11 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
     named = {q: entries[q] if pick or len(best) == 1 else row(best, q)
              for q in (pick or best)}
     out = [q for q, e in named.items() if e.outside_tolerance]
-    if not change or not out:
+    kind: str | None = None
+    if fault is not None:
+        isolated, kind = (fault.target,), fault.kind
+        verdict = _say_fault(fault)
+    elif not change or not out:
         verdict = VERDICT_NONE
     elif rivals:
         them = sorted({names[q] for h in [chosen, *rivals] for q in h})
@@ -566,13 +743,20 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
                    f'({100 * EXPLAINED:.0f} % of what all entries together explain); more '
                    'entries changed, or the change is in none of the model entries')
     else:
-        isolated = tuple(names[q] for q in out)
+        isolated, kind = tuple(names[q] for q in out), 'entry'
         verdict = ', '.join(_say(entries[q]) for q in out)
+        # an input's lost effectiveness (its whole column) that explains the data as well as
+        # the chosen entries: the data cannot tell the two apart, the verdict says both
+        alike = [f for f in faults if f.mode == 'loss' and (f.ci[0] > 0 or f.ci[1] < 0)
+                 and _bic(f.rss, rows, 1, factor) < bic[chosen] + BIC_CLOSE]
+        if alike:
+            verdict += '; alike on this data: ' + ', '.join(_say_fault(f) for f in alike)
     return Diagnosis(onset_s=onset, alarm_s=alarm_s, isolated=isolated, entries=entries,
                      verdict=verdict, onset_estimated=estimated, end_s=end_s, samples=N,
                      rss={'none': none.rss, 'joint': joint.rss,
                           **{names[q]: bank[(q,)].rss for q in range(Q)}},
-                     effective_samples=rows / factor, collinear=collinear)
+                     effective_samples=rows / factor, collinear=collinear, kind=kind,
+                     fault=fault, faults=tuple(faults))
 
 
 def _say(e: EntryDiagnosis) -> str:
@@ -628,10 +812,16 @@ def diagnosis_from_dict(d: Any, source: str = 'diagnosis') -> Diagnosis:
             ci=(float(e['ci'][0]), float(e['ci'][1])), change_rel=float(e['change_rel']),
             outside_tolerance=bool(e['outside_tolerance'])) for e in d['entries'])
         alarm = d['alarm_s']
+        f = d.get('fault')
+        fault = None if f is None else FaultDiagnosis(
+            kind=str(f['kind']), target=str(f['target']), mode=str(f['mode']),
+            value=float(f['value']), ci=(float(f['ci'][0]), float(f['ci'][1])))
+        isolated = tuple(str(n) for n in d['isolated'])
+        kind = d.get('kind', 'entry' if isolated else None)
         return Diagnosis(onset_s=float(d['onset_s']),
                          alarm_s=None if alarm is None else float(alarm),
-                         isolated=tuple(str(n) for n in d['isolated']), entries=entries,
-                         verdict=str(d['verdict']))
+                         isolated=isolated, entries=entries, verdict=str(d['verdict']),
+                         kind=None if kind is None else str(kind), fault=fault)
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         raise DataError(f'{source} is not a diagnosis (the JSON of modelerr diagnose -o): '
                         f'{type(exc).__name__} {exc}') from None
@@ -657,6 +847,11 @@ def apply_diagnosis(est: Estimate, diag: Diagnosis) -> Estimate:
     if not diag.isolated:
         raise DataError(f'the diagnosis at onset {diag.onset_s:g} s isolates no entry '
                         f'({diag.verdict}): there is no change to apply')
+    if diag.kind not in (None, 'entry'):
+        raise DataError(f'the diagnosis at onset {diag.onset_s:g} s is a {diag.kind} fault '
+                        f'({", ".join(diag.isolated)}), no model entry change: the damaged '
+                        'model takes entry changes only; repair or exclude the '
+                        f'{"output" if diag.kind == "sensor" else "input"} instead')
     if [e.name for e in diag.entries] != list(names):
         raise DataError(f'the diagnosis has entries {[e.name for e in diag.entries]}, the '
                         f'estimate {list(names)}: diagnose with this estimate')

@@ -159,6 +159,54 @@ def parse_damage(text: str, model: LinearModel | None = None) -> Damage:
     return Damage(name, factor, t)
 
 
+@dataclass(frozen=True)
+class Fault:
+    """
+    A sensor or actuator fault from time ``time`` on (no model entry changes).
+
+    ``kind`` ``'sensor'``: output ``target`` is recorded with ``mode`` ``'bias'`` (``value``
+    added) or ``'drift'`` (``value`` x seconds since ``time`` added: a rate in the output's unit
+    per second). ``kind`` ``'actuator'``: input ``target`` reaches the aircraft ``'stuck'`` at
+    its value at ``time`` (``value`` unused), or with ``'loss'`` of the fraction ``value`` of
+    its effectiveness; the record keeps the commanded input.
+    """
+
+    kind: str
+    target: str
+    mode: str
+    value: float
+    time: float
+
+
+_FAULT = re.compile(r'^\s*([A-Za-z_][A-Za-z0-9_]*)\s*:\s*(bias|drift|stuck|loss)\s*'
+                    r'(?:=\s*([-+0-9.eE]+))?\s*@\s*([-+0-9.eE]+)\s*$')
+FAULT_FORMS = 'OUTPUT:bias=VALUE@T, OUTPUT:drift=RATE@T, INPUT:stuck@T or INPUT:loss=FRACTION@T'
+
+
+def parse_fault(text: str, model: LinearModel | None = None) -> Fault:
+    """Parse ``alpha:drift=1.5e-4@150``, ``alpha:bias=0.002@150``, ``elevator:stuck@150``."""
+    model = model or f16_model()
+    mt = _FAULT.match(text)
+    if not mt:
+        raise DataError(f'fault {text[:100]!r} must look like {FAULT_FORMS}, e.g. '
+                        'alpha:drift=1.5e-4@150')
+    name, mode, value, t = mt.group(1), mt.group(2), mt.group(3), float(mt.group(4))
+    sensor = mode in ('bias', 'drift')
+    names = model.outputs if sensor else model.inputs
+    if name not in names:
+        raise DataError(f'fault {text[:100]!r}: {name!r} is not an '
+                        f'{"output" if sensor else "input"}; use one of {list(names)}')
+    if (value is None) != (mode == 'stuck'):
+        raise DataError(f'fault {text[:100]!r}: {mode} ' + ('takes no value (the input stays '
+                        'at its value at T)' if mode == 'stuck' else 'needs =VALUE'))
+    v = 0.0 if value is None else float(value)
+    if not (np.isfinite(v) and np.isfinite(t) and t >= 0) or (mode == 'loss'
+                                                              and not 0 < v <= 1):
+        raise DataError(f'fault {text[:100]!r}: the value must be finite (a loss in (0, 1]), '
+                        'T finite and >= 0')
+    return Fault('sensor' if sensor else 'actuator', name, mode, v, t)
+
+
 def elevator_sequence(N: int, dt: float, rng: np.random.Generator,
                       amplitude: tuple[float, float] = (0.25, 1.0)) -> np.ndarray:
     """
@@ -262,8 +310,8 @@ def _rk4_transitions(model: LinearModel, scale: np.ndarray, h: float
 
 def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = (),
              noise: bool = False, model: LinearModel | None = None,
-             progress: Callable[[int, int], None] | None = None
-             ) -> tuple[Record, dict[str, np.ndarray]]:
+             progress: Callable[[int, int], None] | None = None,
+             faults: Sequence[Fault] = ()) -> tuple[Record, dict[str, np.ndarray]]:
     """
     Simulate one F-16 flight.
 
@@ -281,6 +329,9 @@ def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = 
         The model to simulate; default: :func:`f16_model`.
     progress : callable, optional
         Called as ``progress(samples_done, samples)`` along the way.
+    faults : sequence of Fault
+        Sensor and actuator faults (see :class:`Fault`); the random draws are those of the
+        flight without them.
 
     Returns
     -------
@@ -297,6 +348,15 @@ def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = 
         raise DataError(f'duration {duration} s gives fewer than 2 samples')
     rng = np.random.default_rng(seed)
     u = elevator_sequence(N, dt, rng)
+    t = np.arange(N) * dt
+    u_plant = u.copy()      # what reaches the aircraft (the record keeps the command u)
+    for f in faults:
+        if f.kind == 'actuator':
+            on = t >= f.time - 1e-9
+            if f.mode == 'stuck' and on.any():
+                u_plant[on] = u_plant[np.flatnonzero(on)[0]]
+            elif f.mode == 'loss':
+                u_plant[on] *= 1.0 - f.value
     h = dt / SUBSTEPS
     fine = np.arange(2 * SUBSTEPS * (N - 1) + 1) * (h / 2)  # every half step
     delta = parameter_paths(fine, model.Q, rng)
@@ -312,16 +372,20 @@ def simulate(duration: float = 500.0, seed: int = 0, damage: Sequence[Damage] = 
         p1 = min(N - 1, p0 + chunk)
         Phi, Gam = _rk4_transitions(model, scale[2 * SUBSTEPS * p0:2 * SUBSTEPS * p1 + 1], h)
         for p in range(p0, p1):
-            xc = Phi[p - p0] @ xc + Gam[p - p0] * u[p]
+            xc = Phi[p - p0] @ xc + Gam[p - p0] * u_plant[p]
             x[p + 1] = xc
         if progress is not None:
             progress(p1 + 1, N)
-    y_clean = x @ model.C.T + u[:, None] @ model.D.T
+    y_clean = x @ model.C.T + u_plant[:, None] @ model.D.T
     y = y_clean.copy()
     if noise:
         sigma = np.array([NOISE_SIGMA.get(o, 0.0) for o in model.outputs])
         y = y + rng.standard_normal(y.shape) * sigma[None, :]
-    t = np.arange(N) * dt
+    for f in faults:
+        if f.kind == 'sensor':
+            o = model.outputs.index(f.target)
+            on = t >= f.time - 1e-9
+            y[on, o] += f.value if f.mode == 'bias' else f.value * (t[on] - f.time)
     rec = make_record(model, t, u[:, None], y, name=f'f16_seed{seed}')
     truth = {'delta': scale[::2 * SUBSTEPS] - 1.0, 'x': x, 'y_clean': y_clean}
     return rec, truth

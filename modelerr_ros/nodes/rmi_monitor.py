@@ -448,7 +448,8 @@ class RmiMonitorNode(Node):
             self._stable = None
         elif self._stable is None or self._stable[0] != d.isolated:
             self._stable = (d.isolated, stamp_ns)
-        if (self.cfg.rebaseline == 'auto' and d.isolated and stamp_ns - self._stable[1]
+        if (self.cfg.rebaseline == 'auto' and d.kind == 'entry'
+                and stamp_ns - self._stable[1]
                 >= round(self.cfg.rebaseline_after_s * 1e9)):
             self._accept(d, f'rebaseline: auto, the same entries isolated for '
                             f'{(stamp_ns - self._stable[1]) * 1e-9:.3g} s')
