@@ -23,8 +23,9 @@ successive failures: elevator effectiveness M_de -30 % at 120 s, pitch damping M
 - ``rebaseline: auto`` (``rebaseline_after_s`` 10): both failures are detected, diagnosed and
   accepted; after each acceptance the alarm clears, no alarm comes between the two, and the
   accepted diagnoses are those ``replay`` / ``diagnose_after`` give offline on the same samples.
-- ``rebaseline: off`` and the ``~/accept_diagnosis`` service called once the elevator is
-  named: the alarm clears, the second failure alarms again and is named, and stays raised.
+- ``rebaseline: off`` and the ``~/accept_diagnosis`` service called at 200 s (the flight played
+  in two parts, the call between them): the alarm clears, no alarm comes until the second
+  failure, which alarms again and is named.
 """
 
 from dataclasses import replace
@@ -166,35 +167,43 @@ def test_auto_rebaseline_two_failures_over_dds(tmp_path, files):
 
 
 def test_accept_diagnosis_service_over_dds(tmp_path, files):
-    from modelerr_ros.core.records import read_csv as rd
-
-    csv = files / 'f7342.csv'
-    rec = rd(csv, f16.f16_observer_model())
+    model = f16.f16_observer_model()
+    rec = read_csv(files / 'f7342.csv', model)
+    # the flight in two parts, the second continuing the first's stamps: the service is
+    # called between them, after the node has taken every sample of the first (no race with
+    # the player)
+    split = 200.0
+    first, second = rec.time <= split + 1e-9, rec.time > split + 1e-9
+    write_record_csv(tmp_path / 'a.csv', model, replace(rec, time=rec.time[first],
+                                                        u=rec.u[first], y=rec.y[first]))
+    write_record_csv(tmp_path / 'b.csv', model, replace(rec, time=rec.time[second],
+                                                        u=rec.u[second], y=rec.y[second]))
+    n1 = int(first.sum())
     responses = []
+    domain = domain_id(62)
 
     def during(listener, rmi):
-        import threading
+        play(tmp_path, tmp_path / 'a.csv', domain, start=START, rate=10.0, wait=1)
+        listener.wait_for(lambda: (listener.status('rmi_monitor') or {}).get('samples')
+                          == str(n1), 60, 'the first part taken')
+        msgs = listener.wait_for(lambda: listener.get('/modelerr/diagnosis'), 10,
+                                 'a diagnosis')
+        assert json.loads(msgs[-1].data)['isolated'] == ['M_de']
+        responses.append(listener.call_trigger('/rmi_monitor/accept_diagnosis'))
+        play(tmp_path, tmp_path / 'b.csv', domain, start=START + rec.time[second][0],
+             rate=10.0, wait=1)
 
-        th = threading.Thread(target=play, args=(tmp_path, csv, domain, START, 5.0, 1))
-        th.start()
-        try:
-            def named():
-                msgs = listener.get('/modelerr/diagnosis')
-                return msgs and json.loads(msgs[-1].data)['isolated'] == ['M_de']
-            listener.wait_for(named, 60, 'the elevator named')
-            responses.append(listener.call_trigger('/rmi_monitor/accept_diagnosis'))
-        finally:
-            th.join(120)
-    domain = domain_id(62)
     listener, st, log = run_node(tmp_path, files, 7342, domain, {'rebaseline': 'off'}, during)
     resp = responses[0]
     assert resp.success, resp.message
     assert 'monitoring on the damaged model' in resp.message and 'M_de' in resp.message
     assert 'alarm clear' in resp.message
-    # accepted once: no alarm from the acceptance to the second failure, which alarms again
-    # (on and off: its diagnosis is not accepted) and is named
+    # one record throughout (the second part continues the first), accepted once: no alarm
+    # from the acceptance to the second failure, which alarms again and is named
+    assert 'record starts mid-flight' not in log
     assert st['diagnoses_accepted'] == '1' and 'M_de' in st['damaged_model'], st
     at = stamp(resp.message, r'accepted \(service\) at')
+    assert at == pytest.approx(split, abs=1e-6)
     alarms = [stamp(line, 'ALARM at') for line in log.splitlines() if 'ALARM at' in line]
     assert not [t for t in alarms if at < t < FAILURES[1][2]], (at, alarms)
     assert [t for t in alarms if t >= FAILURES[1][2]], alarms
