@@ -118,11 +118,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         damage = [jsbsim.parse_damage(d) for d in args.damage]
     else:
         damage = [f16.parse_damage(d, model) for d in args.damage]
+    if jsb and args.fault:
+        raise UsageError('--fault is for simulate f16: a JSBSim flight takes --damage')
+    faults = [f16.parse_fault(text, model) for text in args.fault]
     if args.duration <= 0:
         raise UsageError('--duration must be > 0 seconds')
     for text, d in zip(args.damage, damage):
         if d.time >= args.duration:
             raise UsageError(f'--damage {text[:100]!r}: the damage time {d.time:g} s is not '
+                             f'before the end of the {args.duration:g} s flight: give a time '
+                             'before it, or a longer --duration')
+    for text, f in zip(args.fault, faults):
+        if f.time >= args.duration:
+            raise UsageError(f'--fault {text[:100]!r}: the fault time {f.time:g} s is not '
                              f'before the end of the {args.duration:g} s flight: give a time '
                              'before it, or a longer --duration')
     if not args.output and not args.bag:
@@ -153,7 +161,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                               'samples') as bar:
                     rec, _ = f16.simulate(duration=args.duration, seed=args.seed,
                                           damage=damage, noise=args.noise, model=model,
-                                          progress=bar.callback())
+                                          progress=bar.callback(), faults=faults)
             except DataError as exc:
                 if 'non-finite' not in str(exc) and 'larger than' not in str(exc):
                     raise
@@ -188,6 +196,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if damage:
             extra = ', damage ' + ', '.join(f'{d.name} x{d.factor:g} from {d.time:g} s'
                                             for d in damage)
+        if faults:
+            extra += ', fault ' + ', '.join(
+                f'{f.target} {f.mode}' + ('' if f.mode == 'stuck' else f' {f.value:g}')
+                + f' from {f.time:g} s' for f in faults)
         if args.noise:
             extra += ', sensor noise sigma ' + ', '.join(f'{k}={v:g}'
                                                          for k, v in f16.NOISE_SIGMA.items())
@@ -936,11 +948,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_diagnose(args: argparse.Namespace) -> int:
     import json
 
-    from .core.diagnose import diagnose
+    from .core.diagnose import diagnose_after
     from .core.fileio import atomic_file
     from .report import diagnosis_table
 
-    _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
+    _check_outputs({'-o': args.output},
+                   [args.model, args.estimate, args.data, args.signals, *args.rebaseline])
     if args.onset is not None and not math.isfinite(args.onset):
         raise UsageError(f'--onset {args.onset!r}: give a finite time in seconds')
     if args.span is not None and not (math.isfinite(args.span) and args.span > 0):
@@ -951,14 +964,36 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
         raise UsageError(f'{short(args.data)} holds {len(recs)} records (continuous stretches): '
                          'diagnose takes one flight; cut the one to diagnose out of it')
     recs, x0s = _warm(est.model, recs, args)
-    diag = diagnose(est, recs[0], onset=args.onset, span=args.span, k=args.k,
-                    x0=None if x0s is None else x0s[0])
+    diag = diagnose_after(est, recs[0], _load_diagnoses(args.rebaseline), onset=args.onset,
+                          span=args.span, k=args.k, x0=None if x0s is None else x0s[0])
     print(diagnosis_table(diag))
     if args.output:
         with atomic_file(args.output) as fh:
             fh.write(json.dumps(diag.to_dict(), indent=1, allow_nan=False))
         print(f'wrote {args.output}')
     return 0
+
+
+def _load_diagnoses(paths: Sequence[str]) -> list:
+    """Read the diagnosis JSON files of ``--rebaseline`` (in the order given)."""
+    import json
+
+    from .core.diagnose import diagnosis_from_dict
+
+    out = []
+    for path in paths:
+        try:
+            text = Path(path).read_text()
+        except OSError as exc:
+            raise UsageError(f'--rebaseline {short(path)}: cannot read it ({exc.strerror}): '
+                             'give a diagnosis JSON written by modelerr diagnose -o') from None
+        try:
+            d = json.loads(text)
+        except ValueError:
+            raise UsageError(f'--rebaseline {short(path)} is not JSON: give a diagnosis JSON '
+                             'written by modelerr diagnose -o') from None
+        out.append(diagnosis_from_dict(d, f'--rebaseline {short(path)}'))
+    return out
 
 
 def _diagnosis(est, rec, onset: float | None, k: int, x0=None) -> tuple[str, str, str]:
@@ -977,6 +1012,11 @@ def _diagnosis(est, rec, onset: float | None, k: int, x0=None) -> tuple[str, str
     if not d.isolated:
         short_verdict = d.verdict.split(':')[0]
         return short_verdict, '-', d.verdict
+    if d.fault is not None:    # a sensor or actuator fault: the target and its size
+        f = d.fault
+        size = {'bias': f'{f.value:+.3g}', 'drift': f'{60 * f.value:+.3g}/min',
+                'stuck': f'at {f.value:.3g}', 'loss': f'-{100 * f.value:.1f}%'}[f.mode]
+        return f'{f.target} ({f.kind} {f.mode})', size, d.verdict
     change = ', '.join(f'{100 * d.entry(n).change_rel:+.1f}%' for n in d.isolated)
     return ', '.join(d.isolated), change, d.verdict
 
@@ -1015,9 +1055,14 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     from .progress import Stages
     from .report import table
 
-    _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
+    _check_outputs({'-o': args.output},
+                   [args.model, args.estimate, args.data, args.signals, *args.rebaseline])
     model, est = _model_and_estimate(args)
+    diagnoses = _load_diagnoses(args.rebaseline)
     recs = _load_records(model, [args.data], args)
+    if diagnoses and len(recs) != 1:
+        raise UsageError(f'{short(args.data)} holds {len(recs)} records (continuous stretches): '
+                         '--rebaseline takes one flight; cut the one its diagnoses are of')
     recs, x0s = _warm(est.model, recs, args)
     if x0s is not None:       # records cut mid-flight: the margin a start there needs
         est = est.for_restart()
@@ -1026,7 +1071,12 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     with stages:
         stages('intervals', 0, len(recs))
         for rec, x0 in zip(recs, x0s or [None] * len(recs)):
-            ivs.append(intervals(est, rec, k=args.k, x0=x0))  # each from its own state
+            if diagnoses:     # the damaged model from each accepted onset on
+                from .core.diagnose import rebaselined_intervals
+
+                ivs.append(rebaselined_intervals(est, rec, diagnoses, k=args.k, x0=x0))
+            else:
+                ivs.append(intervals(est, rec, k=args.k, x0=x0))  # each from its own state
             stages('intervals', len(ivs), len(recs))
     ivs, skipped = _unmonitored_start(est, ivs, recs, _warmup_samples(est.model, args))
     cols = ['time']
@@ -1382,6 +1432,12 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
                     help='f16: scale entry NAME by FACTOR from time T, e.g. M_de=0.8@250; '
                          'jsbsim: elevator=FACTOR@T (commanded elevator scaled before the '
                          'FCS) or pitch_damping=FACTOR@T (repeatable)')
+    sp.add_argument('--fault', action='append', default=[], metavar='TARGET:MODE[=VALUE]@T',
+                    help='f16: a sensor or actuator fault from time T: OUTPUT:bias=VALUE@T, '
+                         'OUTPUT:drift=RATE@T (per second), INPUT:stuck@T (the aircraft gets '
+                         'the input held at its value at T, the record the command) or '
+                         'INPUT:loss=FRACTION@T, e.g. alpha:drift=1.45e-4@150 (0.5 deg a '
+                         'minute); repeatable')
     sp.add_argument('--noise', action='store_true', help='f16: add Gaussian sensor noise')
     sp.add_argument('--aircraft', help='jsbsim: a shipped aircraft, e.g. c172p or 737')
     sp.add_argument('--speed-kt', type=float,
@@ -1502,6 +1558,10 @@ def _add_monitor(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('-k', type=int, default=3,
                     help='alarm after k consecutive samples outside (default 3)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
+    sp.add_argument('--rebaseline', action='append', default=[], metavar='DIAG_JSON',
+                    help='monitor on the damaged model from the onset of this diagnosis '
+                         '(modelerr diagnose -o) on: the isolated change applied, tolerances '
+                         'kept; repeat for successive failures, in time order')
     sp.set_defaults(func=cmd_monitor)
 
 
@@ -1523,6 +1583,9 @@ def _add_diagnose(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('-k', type=int, default=3,
                     help='alarm after k consecutive samples outside (default 3)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
+    sp.add_argument('--rebaseline', action='append', default=[], metavar='DIAG_JSON',
+                    help='an earlier failure accepted: diagnose the next one on the damaged '
+                         'model from the onset of this diagnosis on; repeat in time order')
     sp.set_defaults(func=cmd_diagnose)
 
 

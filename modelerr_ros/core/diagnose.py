@@ -59,7 +59,7 @@ The onset, when not given, is the change point found by :func:`change_point` wit
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from typing import Any, Sequence
 
@@ -69,7 +69,7 @@ from .correction import correction_step
 from .errors import DataError
 from .estimate import Estimate
 from .records import Record
-from .rmi import DEFAULT_K, intervals
+from .rmi import DEFAULT_K, IntervalMonitor, intervals
 from .sensitivity import sensitivities
 
 #: post-onset data the fits need (seconds of flight)
@@ -134,6 +134,43 @@ class EntryDiagnosis:
 
 
 @dataclass(frozen=True)
+class FaultDiagnosis:
+    """
+    A sensor or actuator fault hypothesis fitted after the onset (no model entry changed).
+
+    Attributes
+    ----------
+    kind : str
+        ``'sensor'`` or ``'actuator'``.
+    target : str
+        The output (sensor) or input (actuator).
+    mode : str
+        ``'bias'`` (a step added to the output), ``'drift'`` (a ramp added to it: ``value``
+        per second), ``'stuck'`` (the input held at ``value`` from the onset) or ``'loss'``
+        (the fraction ``value`` of the input's effectiveness lost: its column of B and D).
+    value : float
+    ci : tuple of float
+        95 % interval of ``value``.
+    fit : float
+        Share of the no-change residual sum the hypothesis removes (0 .. 1).
+
+    """
+
+    kind: str
+    target: str
+    mode: str
+    value: float
+    ci: tuple[float, float]
+    fit: float = 0.0
+    rss: float = math.nan
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dictionary."""
+        return {'kind': self.kind, 'target': self.target, 'mode': self.mode,
+                'value': float(self.value), 'ci': [float(self.ci[0]), float(self.ci[1])]}
+
+
+@dataclass(frozen=True)
 class Diagnosis:
     """
     The diagnosis of one record after an onset.
@@ -161,6 +198,13 @@ class Diagnosis:
         Samples the tests count (the residual rows divided by the time-correlation factor).
     collinear : tuple of (str, str, float)
         Entry pairs whose whitened sensitivity columns are nearly collinear, with the cosine.
+    kind : str or None
+        What is isolated: ``'entry'`` (model entries changed), ``'sensor'`` or ``'actuator'``
+        (``isolated`` then names the output or the input, ``fault`` says how); None: nothing.
+    fault : FaultDiagnosis or None
+        The sensor or actuator fault isolated.
+    faults : tuple of FaultDiagnosis
+        Every sensor and actuator hypothesis of the bank, fitted.
 
     """
 
@@ -175,6 +219,9 @@ class Diagnosis:
     rss: dict | None = None
     effective_samples: float = math.nan
     collinear: tuple = ()
+    kind: str | None = None
+    fault: FaultDiagnosis | None = None
+    faults: tuple = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary: onset, alarm, isolated entries, one row per entry, verdict."""
@@ -182,6 +229,8 @@ class Diagnosis:
             'onset_s': float(self.onset_s),
             'alarm_s': None if self.alarm_s is None else float(self.alarm_s),
             'isolated': list(self.isolated),
+            'kind': self.kind,
+            'fault': None if self.fault is None else self.fault.to_dict(),
             'entries': [{'name': e.name, 'healthy': float(e.healthy), 'value': float(e.value),
                          'ci': [float(e.ci[0]), float(e.ci[1])],
                          'change_rel': float(e.change_rel),
@@ -232,6 +281,17 @@ class _Window:
         e = np.where(self.fin, self.y - sens.yn, 0.0)
         S = np.where(self.fin[:, :, None], sens.S, 0.0)
         return S, e
+
+    def residual(self, du: np.ndarray | None = None, dy: np.ndarray | None = None
+                 ) -> np.ndarray:
+        """Residual of the healthy model with ``du`` added to the inputs, ``dy`` to the data."""
+        est = self.est
+        u = self.u if du is None else self.u + du
+        y = self.y if dy is None else self.y + dy
+        kw = {} if est.gain is None else {'y': y, 'gain': est.gain}
+        with np.errstate(all='ignore'):
+            sens = sensitivities(est.model, u, self.x0, est.window, rapid=False, **kw)
+        return np.where(self.fin, y - sens.yn, 0.0)
 
     def whiten(self, S: np.ndarray, e: np.ndarray, free: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:
@@ -344,15 +404,19 @@ def healthy_run(est: Estimate, rec: Record, x0: np.ndarray | None = None):
 
 
 def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray,
-                 e: np.ndarray, scale: np.ndarray, lookback: float = LOOKBACK_S) -> int:
+                 e: np.ndarray, scale: np.ndarray, lookback: float = LOOKBACK_S,
+                 family: str = 'any') -> int:
     """
     Sample of the onset: the change point of "healthy, then one entry changed" before ``alarm``.
 
     For every candidate onset ``p`` from ``alarm - lookback`` (not before the observer's
     settling) to ``alarm``: the residual sum over ``[start, end)`` of the healthy model before
     ``p`` plus, after ``p``, the best single entry's linear least-squares change (the
-    sensitivities from ``p`` on, from the healthy state at ``p``). The smallest wins; of
-    candidates that tie (within :data:`CHANGE_POINT_RTOL`), the latest.
+    sensitivities from ``p`` on, from the healthy state at ``p``) or the best sensor bias or
+    drift (one output; the predictor is time-invariant, so its response to a step or ramp
+    from ``p`` is that from ``start`` shifted). The smallest wins; of candidates that tie
+    (within :data:`CHANGE_POINT_RTOL`), the latest. ``family`` ``'entry'`` or ``'sensor'``:
+    only those hypotheses.
     """
     dt = est.model.dt
     start = max(est.settle, alarm - int(round(lookback / dt)))
@@ -361,6 +425,16 @@ def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray
     head = np.concatenate([[0.0], np.cumsum((z ** 2).sum(axis=1))])
     totals = []
     kw = {}
+    # the whitened residual responses to a unit step and a unit ramp on each output from start
+    win = _Window(est, rec, start, end, x[start], scale)
+    base = win.residual()
+    tt = np.arange(end - start) * dt
+    cols = []
+    for o in range(est.model.m):
+        for col in (np.ones(end - start), tt):
+            dy = np.zeros((end - start, est.model.m))
+            dy[:, o] = col
+            cols.append((win.residual(dy=dy) - base) * ow[None, :])
     for p in range(start, alarm + 1):
         if est.gain is not None:
             kw = {'y': rec.y[p:end], 'gain': est.gain}
@@ -374,6 +448,13 @@ def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray
         ok = den > 0
         red = np.zeros_like(num)
         red[ok] = num[ok] ** 2 / den[ok]
+        if family == 'sensor':
+            red[:] = 0.0
+        for R in (cols if family != 'entry' else []):
+            Rp = np.where(fin, R[:end - p], 0.0)
+            dd = float((Rp * Rp).sum())
+            if dd > 0:
+                red = np.append(red, float((Rp * r).sum()) ** 2 / dd)
         totals.append(head[p] - head[start] + float((r ** 2).sum()) - float(red.max()))
     # onsets within a quiet stretch (no input: no entry has any effect yet) tie; the latest of
     # them is taken, so that rounding in the last digits does not choose among them
@@ -387,7 +468,8 @@ def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray
 
 def diagnose(est: Estimate, rec: Record, onset: float | None = None,
              span: float | None = None, k: int = DEFAULT_K,
-             x0: np.ndarray | None = None, lookback: float = LOOKBACK_S) -> Diagnosis:
+             x0: np.ndarray | None = None, lookback: float = LOOKBACK_S,
+             alarm: float | None | str = 'find') -> Diagnosis:
     """
     Which entry changed after the onset, by how much, and whether it left its tolerance.
 
@@ -408,6 +490,9 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
         The record's initial state (default the model's).
     lookback : float
         Seconds before the first alarm in which the onset is searched.
+    alarm : float or None, optional
+        The record's first alarm when already known (None: none); default: from
+        :func:`modelerr_ros.core.rmi.intervals` with ``k`` and ``x0``.
 
     Raises
     ------
@@ -420,8 +505,7 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
         raise DataError(f'record {rec.name!r} does not fit the model {model.name!r}')
     dt = model.dt
     t0, t_end = float(rec.time[0]), float(rec.time[-1])
-    iv = intervals(est, rec, k=k, x0=x0)
-    alarm_s = iv.first_alarm
+    alarm_s = intervals(est, rec, k=k, x0=x0).first_alarm if alarm == 'find' else alarm
     settle_s = t0 + est.settle * dt
     if onset is not None:
         if not math.isfinite(onset):
@@ -446,11 +530,16 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
     fallback = np.where(est.noise > 0, est.noise / 3.0, 1.0)
     scale = np.where(np.isfinite(scale) & (scale > 0), scale, fallback)
     estimated = onset is None
+    ps = -1
     if estimated:
         a = int(np.flatnonzero(rec.time >= alarm_s - 1e-9)[0])
         end = rec.N if span is None else min(rec.N, a + int(round(span / dt)) + 1)
         p0 = change_point(est, rec, a, end, x, e, scale, lookback)
         onset = float(rec.time[p0])
+        # a sensor fault has its own onset: the change point of the sensor hypotheses alone;
+        # the diagnosis there is taken when it names a sensor fault and the one at the common
+        # change point names nothing
+        ps = change_point(est, rec, a, end, x, e, scale, lookback, family='sensor')
     else:
         p0 = int(np.searchsorted(rec.time, onset - 1e-9))
     p1 = rec.N if span is None else min(rec.N, p0 + int(round(span / dt)) + 1)
@@ -462,7 +551,15 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
         raise DataError(f'record {rec.name!r} has {have:.3g} s after the onset {onset:g} s to '
                         f'fit, the diagnosis needs {MIN_WINDOW_S:g} s: {how}')
     win = _Window(est, rec, p0, p1, x[p0], scale)
-    return _select(est, win, onset, alarm_s, estimated, float(rec.time[p1 - 1]))
+    d = _select(est, win, onset, alarm_s, estimated, float(rec.time[p1 - 1]))
+    if estimated and not d.isolated and ps != p0:
+        q1 = rec.N if span is None else min(rec.N, ps + int(round(span / dt)) + 1)
+        if (q1 - ps) * dt >= MIN_WINDOW_S - 1e-9:
+            other = _select(est, _Window(est, rec, ps, q1, x[ps], scale), float(rec.time[ps]),
+                            alarm_s, estimated, float(rec.time[q1 - 1]))
+            if other.kind == 'sensor':
+                return other
+    return d
 
 
 #: a hypothesis of the same size whose BIC is within this of the best explains the data about
@@ -477,6 +574,73 @@ EXPLAINED = 0.9
 def _lag(samples: int) -> int:
     """Newey-West bandwidth (Newey and West 1994): ``4 (N / 100)^(2/9)`` samples."""
     return max(1, int(4.0 * (samples / 100.0) ** (2.0 / 9.0)))
+
+
+def _fault_bank(est: Estimate, win: _Window, lag: int) -> list[FaultDiagnosis]:
+    """
+    Fit the sensor and actuator hypotheses: each one parameter, linear in the residual.
+
+    A fault of size ``theta`` changes the healthy model's residual by ``theta R`` (with an
+    offset for a stuck input): ``R`` is the change of the residual (through the predictor, so
+    what the observer makes of it) for a unit bias or unit-per-second ramp added to one output,
+    or a unit added to one input; the least-squares ``theta`` and its Newey-West interval.
+    """
+    model = est.model
+    m, N = model.m, win.u.shape[0]
+    e0 = win.residual()
+    t = np.arange(N) * model.dt
+    none = _rss(e0, win.ow)
+    out = []
+
+    def fit(base, R, kind, target, mode):
+        bw = (base * win.ow[None, :]).reshape(-1)
+        Rw = (R * win.ow[None, :]).reshape(-1)
+        den = float(Rw @ Rw)
+        if not (math.isfinite(den) and den > 0):
+            return
+        theta = -float(bw @ Rw) / den
+        r = bw + theta * Rw
+        cov, _ = _hac_cov(Rw[:, None], r, m, lag)
+        sd = math.sqrt(max(float(cov[0, 0]), 0.0))
+        rss = float(r @ r)
+        dof = max(int(win.fin.sum()) - 1, 1)
+        out.append(FaultDiagnosis(kind=kind, target=target, mode=mode, value=theta,
+                                  ci=_interval(theta, sd, dof),
+                                  fit=1.0 - rss / none if none > 0 else 0.0, rss=rss))
+
+    for o, name in enumerate(model.outputs):
+        for mode, col in (('bias', np.ones(N)), ('drift', t)):
+            dy = np.zeros((N, m))
+            dy[:, o] = col
+            # the data = truth + theta col: the healthy residual is noise + theta R
+            fit(e0, -(win.residual(dy=dy) - e0), 'sensor', name, mode)
+    for j, name in enumerate(model.inputs):
+        one = np.zeros_like(win.u)
+        one[:, j] = 1.0
+        A = win.residual(du=one) - e0                  # a unit added to input j
+        B = win.residual(du=-win.u * one) - e0         # input j removed
+        # the aircraft got c instead of u_j: the residual with it is e0 + B + c A
+        fit(e0 + B, A, 'actuator', name, 'stuck')
+        # the aircraft got (1 - eta) u_j: e0 + eta B
+        fit(e0, B, 'actuator', name, 'loss')
+    return out
+
+
+def _say_fault(f: FaultDiagnosis) -> str:
+    """Say the fault in words: ``sensor fault: alpha drifting +0.0087 per minute (...)``."""
+    lo, hi = f.ci
+    if f.mode == 'bias':
+        return (f'sensor fault: {f.target} biased by {f.value:+.4g} (95 %: {lo:+.4g} .. '
+                f'{hi:+.4g}) from the onset; no model entry change explains it')
+    if f.mode == 'drift':
+        return (f'sensor fault: {f.target} drifting {60 * f.value:+.4g} per minute (95 %: '
+                f'{60 * lo:+.4g} .. {60 * hi:+.4g}) from the onset; no model entry change '
+                'explains it')
+    if f.mode == 'stuck':
+        return (f'actuator fault: {f.target} stuck at {f.value:.4g} (95 %: {lo:.4g} .. '
+                f'{hi:.4g}) from the onset')
+    return (f'actuator fault: {f.target} effectiveness down {100 * f.value:.1f} % (95 %: '
+            f'{100 * lo:.1f}-{100 * hi:.1f} %) from the onset')
 
 
 def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
@@ -505,6 +669,18 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
     best = min(small or [full], key=lambda h: bank[h].rss)
     change = (bic[best] < bic[()] and none.rss > 0
               and 1.0 - bank[best].rss / none.rss >= DOMINANT)
+    faults = _fault_bank(est, win, lag)
+    # a sensor or actuator fault: it dominates the residual like a change, and explains it
+    # clearly better (BIC_CLOSE) than any entry hypothesis, the joint fit included; its size
+    # (but a stuck input's value) significantly not zero
+    entry_bic = min(bic[h] for h in bank if h)
+    fault = None
+    for f in sorted(faults, key=lambda f: f.rss):
+        b = _bic(f.rss, rows, 1, factor)
+        if (none.rss > 0 and f.fit >= DOMINANT and b < bic[()] and b < entry_bic - BIC_CLOSE
+                and (f.mode == 'stuck' or f.ci[0] > 0 or f.ci[1] < 0)):
+            fault = f
+        break
     gain = none.rss - joint.rss
     explains = {h: (none.rss - bank[h].rss) / gain if gain > 0 else 0.0 for h in bank}
     chosen: tuple[int, ...] = ()
@@ -549,7 +725,11 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
     named = {q: entries[q] if pick or len(best) == 1 else row(best, q)
              for q in (pick or best)}
     out = [q for q, e in named.items() if e.outside_tolerance]
-    if not change or not out:
+    kind: str | None = None
+    if fault is not None:
+        isolated, kind = (fault.target,), fault.kind
+        verdict = _say_fault(fault)
+    elif not change or not out:
         verdict = VERDICT_NONE
     elif rivals:
         them = sorted({names[q] for h in [chosen, *rivals] for q in h})
@@ -563,13 +743,20 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
                    f'({100 * EXPLAINED:.0f} % of what all entries together explain); more '
                    'entries changed, or the change is in none of the model entries')
     else:
-        isolated = tuple(names[q] for q in out)
+        isolated, kind = tuple(names[q] for q in out), 'entry'
         verdict = ', '.join(_say(entries[q]) for q in out)
+        # an input's lost effectiveness (its whole column) that explains the data as well as
+        # the chosen entries: the data cannot tell the two apart, the verdict says both
+        alike = [f for f in faults if f.mode == 'loss' and (f.ci[0] > 0 or f.ci[1] < 0)
+                 and _bic(f.rss, rows, 1, factor) < bic[chosen] + BIC_CLOSE]
+        if alike:
+            verdict += '; alike on this data: ' + ', '.join(_say_fault(f) for f in alike)
     return Diagnosis(onset_s=onset, alarm_s=alarm_s, isolated=isolated, entries=entries,
                      verdict=verdict, onset_estimated=estimated, end_s=end_s, samples=N,
                      rss={'none': none.rss, 'joint': joint.rss,
                           **{names[q]: bank[(q,)].rss for q in range(Q)}},
-                     effective_samples=rows / factor, collinear=collinear)
+                     effective_samples=rows / factor, collinear=collinear, kind=kind,
+                     fault=fault, faults=tuple(faults))
 
 
 def _say(e: EntryDiagnosis) -> str:
@@ -582,3 +769,259 @@ def _say(e: EntryDiagnosis) -> str:
     how = 'smaller' if abs(e.value) < abs(e.healthy) else 'larger'
     return (f'{e.name} {100 * abs(1 - f):.1f} % {how} in magnitude: x{f:.3f} of its healthy '
             f'value (95 %: {lo:.3f}-{hi:.3f}), a change of {pct}')
+
+
+# ---------------------------------------------------------------- monitoring after damage
+@dataclass(frozen=True)
+class Segment:
+    """
+    A stretch of a record monitored with one model: the healthy one, or a damaged one.
+
+    Attributes
+    ----------
+    start : int
+        First sample of the stretch (0: the record's start).
+    start_s : float
+        Its time.
+    estimate : Estimate
+        The estimate in force from ``start`` on.
+    x0 : ndarray or None
+        The predictor's state at ``start`` (None: the record's own initial state).
+
+    """
+
+    start: int
+    start_s: float
+    estimate: Estimate
+    x0: np.ndarray | None = None
+
+
+def diagnosis_from_dict(d: Any, source: str = 'diagnosis') -> Diagnosis:
+    """
+    Read a diagnosis back from its JSON form (:meth:`Diagnosis.to_dict`).
+
+    Raises
+    ------
+    DataError
+        A key is missing or a value is not a number where one is needed.
+
+    """
+    try:
+        entries = tuple(EntryDiagnosis(
+            name=str(e['name']), healthy=float(e['healthy']), value=float(e['value']),
+            ci=(float(e['ci'][0]), float(e['ci'][1])), change_rel=float(e['change_rel']),
+            outside_tolerance=bool(e['outside_tolerance'])) for e in d['entries'])
+        alarm = d['alarm_s']
+        f = d.get('fault')
+        fault = None if f is None else FaultDiagnosis(
+            kind=str(f['kind']), target=str(f['target']), mode=str(f['mode']),
+            value=float(f['value']), ci=(float(f['ci'][0]), float(f['ci'][1])))
+        isolated = tuple(str(n) for n in d['isolated'])
+        kind = d.get('kind', 'entry' if isolated else None)
+        return Diagnosis(onset_s=float(d['onset_s']),
+                         alarm_s=None if alarm is None else float(alarm),
+                         isolated=isolated, entries=entries, verdict=str(d['verdict']),
+                         kind=None if kind is None else str(kind), fault=fault)
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        raise DataError(f'{source} is not a diagnosis (the JSON of modelerr diagnose -o): '
+                        f'{type(exc).__name__} {exc}') from None
+
+
+def apply_diagnosis(est: Estimate, diag: Diagnosis) -> Estimate:
+    """
+    Return the damaged model: ``est`` with the isolated entries changed as diagnosed.
+
+    Each isolated entry's correction grows by ``value - healthy`` (its fitted value under the
+    chosen hypothesis less the corrected nominal), so the corrected nominal becomes the fitted
+    value; the nominal values, the tolerances, the margin, the observer gain and the disturbance
+    model are kept. The estimate's ``extra['rebaselined']`` lists the changes applied.
+
+    Raises
+    ------
+    DataError
+        The diagnosis isolates nothing, or was made with another estimate (its healthy values
+        are not this estimate's corrected nominals).
+
+    """
+    names = est.model.entry_names
+    if not diag.isolated:
+        raise DataError(f'the diagnosis at onset {diag.onset_s:g} s isolates no entry '
+                        f'({diag.verdict}): there is no change to apply')
+    if diag.kind not in (None, 'entry'):
+        raise DataError(f'the diagnosis at onset {diag.onset_s:g} s is a {diag.kind} fault '
+                        f'({", ".join(diag.isolated)}), no model entry change: the damaged '
+                        'model takes entry changes only; repair or exclude the '
+                        f'{"output" if diag.kind == "sensor" else "input"} instead')
+    if [e.name for e in diag.entries] != list(names):
+        raise DataError(f'the diagnosis has entries {[e.name for e in diag.entries]}, the '
+                        f'estimate {list(names)}: diagnose with this estimate')
+    for p, e in zip(est.parameters, diag.entries):
+        if not math.isclose(e.healthy, p.corrected, rel_tol=1e-9, abs_tol=1e-12):
+            raise DataError(f'the diagnosis at onset {diag.onset_s:g} s was made with another '
+                            f'estimate: entry {p.name!r} is healthy at {e.healthy:.10g} there, '
+                            f'{p.corrected:.10g} here; diagnose with this estimate (after the '
+                            'earlier diagnoses applied)')
+    delta = np.zeros(est.model.Q)
+    for q, name in enumerate(names):
+        if name in diag.isolated:
+            delta[q] = diag.entries[q].value - diag.entries[q].healthy
+    params = tuple(replace(p, correction=p.correction + float(delta[q]))
+                   for q, p in enumerate(est.parameters))
+    done = list(est.extra.get('rebaselined', []))
+    done.append({'onset_s': float(diag.onset_s),
+                 'changes': {names[q]: float(delta[q]) for q in np.flatnonzero(delta)}})
+    return replace(est, model=est.model.with_correction(delta), parameters=params,
+                   extra={**est.extra, 'rebaselined': done})
+
+
+def _cut(rec: Record, p0: int, p1: int | None = None) -> Record:
+    return replace(rec, time=rec.time[p0:p1], u=rec.u[p0:p1], y=rec.y[p0:p1])
+
+
+def _settled(est: Estimate) -> Estimate:
+    """Copy whose observer has no settling: a stretch that starts from the carried-over state."""
+    if est.observer is None or est.observer.settle == 0:
+        return est
+    return replace(est, observer=replace(est.observer, settle=0))
+
+
+def continue_monitor(mon: IntervalMonitor, est: Estimate) -> IntervalMonitor:
+    """
+    Return a monitor on ``est`` that carries on from ``mon``'s state: the model switched.
+
+    The predictor's state, its sensitivities (and the rapid window), the sample count (so no
+    settling again), the persistence counts and the disturbance monitor are carried over; the
+    intervals from the next sample on are those of ``est``.
+    """
+    new = IntervalMonitor(est, mon.k)
+    f, g = mon.filter, new.filter
+    g.x, g.s, g.samples = f.x.copy(), f.s.copy(), f.samples
+    if hasattr(f, '_buf') and hasattr(g, '_buf'):
+        g._buf, g._pos = f._buf.copy(), f._pos
+    new.disturbance = mon.disturbance
+    new.run, new.monitored = mon.run.copy(), mon.monitored.copy()
+    new.unmonitored, new.unmonitored_run = mon.unmonitored.copy(), mon.unmonitored_run.copy()
+    new.alarm, new.alarm_since = mon.alarm, mon.alarm_since
+    return new
+
+
+@dataclass(frozen=True)
+class Replay:
+    """
+    A record monitored with the damaged model from each accepted onset on.
+
+    Attributes
+    ----------
+    segments : tuple of Segment
+        The stretches: the healthy estimate from the start, then one per diagnosis.
+    intervals : Intervals
+        Every sample's interval and the alarm.
+    monitor : IntervalMonitor
+        The monitor after the last sample (a live monitor carries on with it).
+
+    """
+
+    segments: tuple[Segment, ...]
+    intervals: Any
+    monitor: Any
+
+
+def replay(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis], k: int = DEFAULT_K,
+           x0: np.ndarray | None = None, blind: int = 0) -> Replay:
+    """
+    Monitor ``rec`` with the model switched to the damaged one at each accepted onset.
+
+    Up to the first onset this is the healthy monitor (:class:`IntervalMonitor`, the numbers
+    of :func:`modelerr_ros.core.rmi.intervals`); at each onset (in time order, each diagnosis
+    made with the estimate in force before it) the monitor carries on with
+    :func:`apply_diagnosis` of that estimate (:func:`continue_monitor`): the record re-run
+    from the onset with the new model, no transient and no new settling.
+
+    Parameters
+    ----------
+    est : Estimate
+        The healthy estimate.
+    rec : Record
+        The flight.
+    diagnoses : sequence of Diagnosis
+        The accepted diagnoses, in time order.
+    k : int
+        Alarm persistence.
+    x0 : ndarray, optional
+        The record's initial state (default the model's).
+    blind : int
+        The first samples' outputs are not tested (a warm-up spent fitting ``x0``).
+
+    Raises
+    ------
+    DataError
+        An onset outside the record, onsets not increasing, or a diagnosis that does not apply.
+
+    """
+    from .rmi import Intervals
+
+    if rec.u.shape[1] != est.model.r or rec.y.shape[1] != est.model.m:
+        raise DataError(f'record {rec.name!r} does not fit the model {est.model.name!r}')
+    starts = []
+    last = float(rec.time[0])
+    for d in diagnoses:
+        if not (rec.time[0] <= d.onset_s <= rec.time[-1]):
+            raise DataError(f'the diagnosis onset {d.onset_s:g} s is outside record '
+                            f'{rec.name!r} ({rec.time[0]:g}-{rec.time[-1]:g} s): give the '
+                            'diagnoses of this record')
+        if starts and d.onset_s <= last:
+            raise DataError(f'the diagnosis onset {d.onset_s:g} s is not after the one before '
+                            f'({last:g} s): give the diagnoses in time order')
+        last = d.onset_s
+        starts.append(int(np.searchsorted(rec.time, d.onset_s - 1e-9)))
+    segs = [Segment(0, float(rec.time[0]), est, None if x0 is None else np.asarray(x0, float))]
+    mon = IntervalMonitor(est, k, x0)
+    N, m = rec.N, est.model.m
+    out = {f: np.empty((N, m)) for f in ('nominal', 'lower', 'upper')}
+    outside = np.zeros((N, m), dtype=bool)
+    monitored = np.zeros((N, m), dtype=bool)
+    alarm = np.zeros(N, dtype=bool)
+    nan = np.full(m, np.nan)
+    j = 0
+    for p in range(N):
+        while j < len(starts) and starts[j] == p:
+            damaged = apply_diagnosis(segs[-1].estimate, diagnoses[j])
+            segs.append(Segment(p, float(rec.time[p]), damaged, mon.filter.x.copy()))
+            mon = continue_monitor(mon, damaged)
+            j += 1
+        yn, lo, hi, out_p, al = mon.step(rec.u[p], nan if p < blind else rec.y[p])
+        out['nominal'][p], out['lower'][p], out['upper'][p] = yn, lo, hi
+        outside[p], alarm[p], monitored[p] = out_p, al, mon.monitored
+    iv = Intervals(time=np.array(rec.time), y=np.array(rec.y), outside=outside, alarm=alarm,
+                   monitored=monitored, **out)
+    return Replay(segments=tuple(segs), intervals=iv, monitor=mon)
+
+
+def rebaselined_intervals(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis],
+                          k: int = DEFAULT_K, x0: np.ndarray | None = None):
+    """Reachable intervals of ``rec`` monitored on the damaged model (:func:`replay`)."""
+    return replay(est, rec, diagnoses, k, x0).intervals
+
+
+def diagnose_after(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis], **kw: Any
+                   ) -> Diagnosis:
+    """
+    :func:`diagnose` after the accepted diagnoses: the next failure, on the damaged model.
+
+    The record from the last accepted onset is diagnosed with the damaged model in force there
+    (:func:`replay`), from the carried-over state and without a new settling; its first alarm
+    is that of the replayed monitor. Times stay the record's. ``kw`` as for :func:`diagnose`
+    (``x0`` is the record's initial state).
+    """
+    x0 = kw.pop('x0', None)
+    if not diagnoses:
+        return diagnose(est, rec, x0=x0, **kw)
+    run = replay(est, rec, diagnoses, kw.get('k', DEFAULT_K), x0)
+    last = run.segments[-1]
+    iv = run.intervals
+    alarm = None
+    after = np.flatnonzero(iv.alarm[last.start:])
+    if after.size:
+        alarm = float(rec.time[last.start + after[0]])
+    return diagnose(_settled(last.estimate), _cut(rec, last.start), x0=last.x0, alarm=alarm,
+                    **kw)
