@@ -128,6 +128,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if not args.output and not args.bag:
         raise UsageError('give -o FILE.csv and/or --bag DIR')
     _check_outputs({'-o': args.output, '--bag': args.bag}, [args.signals], direct=('-o',))
+    _check_format('-o', args.output, ('.csv',), 'a flight CSV')
     specs = None
     if args.bag:   # the signals (types, fields) are checked before anything is simulated
         signals = args.signals
@@ -225,6 +226,7 @@ def cmd_linearize(args: argparse.Namespace) -> int:
     from .examples import jsbsim
 
     _check_outputs({'-o': args.output}, [])
+    _check_format('-o', args.output, ('.yaml', '.yml'), 'a model YAML')
     aircraft = jsbsim.check_aircraft(args.aircraft)
     speed, alt = jsbsim.condition(aircraft, args.speed_kt, args.altitude_ft)
     lin = jsbsim.linearize(aircraft, speed, alt)
@@ -484,6 +486,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     _check_outputs({'-o': args.output}, [], direct=())     # before the samples file's name
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
                    [args.model, *args.data, *(args.calibrate or []), args.signals], direct=())
+    _check_format('-o', args.output, ('.json',), 'an estimate')
     _check_distinct_records([
         ('DATA', 'training record', args.data, ''),
         ('--calibrate', 'held-out record', args.calibrate,
@@ -761,6 +764,11 @@ def _check_outputs(outputs: dict[str, str | Path | None],
         except (OSError, RuntimeError):   # RuntimeError: a symbolic link loop
             return False
     ins = [Path(p) for p in inputs if p]
+    for p in list(ins):         # an estimate's samples file is part of that input
+        if p.suffix.lower() == '.json':
+            from .core.stream import samples_path
+
+            ins.append(samples_path(p))
     outs = {}
     for k, v in outputs.items():
         if v is not None and not str(v).strip():
@@ -789,6 +797,45 @@ def _check_outputs(outputs: dict[str, str | Path | None],
         for b in keys[i + 1:]:
             if same(outs[a], outs[b]):
                 raise UsageError(f'{a} and {b} are the same path {short(str(outs[a]))}')
+
+
+# the file formats the commands read or write, by extension: an output named for another
+# one of them is refused (a CSV in a .npz, a CSV over a model's .yaml)
+_FORMATS = {'.csv': 'CSV', '.npz': 'NumPy .npz', '.json': 'JSON', '.yaml': 'YAML',
+            '.yml': 'YAML', '.png': 'PNG', '.pdf': 'PDF', '.svg': 'SVG', '.mcap': 'MCAP',
+            '.db3': 'SQLite', '.bin': 'samples log'}
+
+
+def _check_format(what: str, path: str | Path | None, writes: Sequence[str], content: str
+                  ) -> None:
+    """
+    Refuse an output whose extension names another format than the one written to it.
+
+    ``writes``: the extensions the command writes (their format chosen by the extension
+    where there are several). A name with no extension or one that names no format of the
+    commands (``.txt``) is taken, as is a FIFO or character device (``-o /dev/null``). An
+    existing estimate file (JSON of format ``modelerr-estimate/1``) is overwritten by
+    ``estimate`` only: ``content`` names what would be written instead.
+    """
+    if not path or special_kind(path) is not None:
+        return
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext in _FORMATS and ext not in writes:
+        raise UsageError(f'{what} {short(str(p))}: the name says {_FORMATS[ext]} but {content} '
+                         f'is written: give a {" or ".join(writes)} file name')
+    if '.json' not in writes or content == 'an estimate':
+        return
+    try:
+        with open(p, 'rb') as fh:
+            head = fh.read(4096)
+    except OSError:
+        return
+    from .core.estimate import FORMAT
+
+    if head.lstrip().startswith(b'{') and f'"{FORMAT}"'.encode() in head:
+        raise UsageError(f'{what} {short(str(p))} is an estimate file: {content} is not written '
+                         'over an estimate; give another name (or delete the estimate first)')
 
 
 def _faulty(text: str) -> tuple[str, float | None]:
@@ -941,6 +988,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     from .report import diagnosis_table
 
     _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
+    _check_format('-o', args.output, ('.json',), 'a diagnosis')
     if args.onset is not None and not math.isfinite(args.onset):
         raise UsageError(f'--onset {args.onset!r}: give a finite time in seconds')
     if args.span is not None and not (math.isfinite(args.span) and args.span > 0):
@@ -1016,6 +1064,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     from .report import table
 
     _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
+    _check_format('-o', args.output, ('.csv', '.npz'), 'an interval table')
     model, est = _model_and_estimate(args)
     recs = _load_records(model, [args.data], args)
     recs, x0s = _warm(est.model, recs, args)

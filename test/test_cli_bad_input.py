@@ -894,6 +894,31 @@ OUTPUT_CASES = [
      r"--bag 'ff' is a FIFO, which --bag cannot be written to"),
     ('estimate-samples-file-fifo', ['estimate', 'model.yaml', 'train.csv', '-o', 'x.json'],
      r"samples file 'x\.samples\.npz' is a FIFO"),
+    # the estimate's samples file is an input of every command that reads the estimate
+    ('monitor-over-samples-file', ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o',
+                                   'est.samples.npz'],
+     r"-o 'est\.samples\.npz' is also an input \('est\.samples\.npz'\)"),
+    ('monitor-over-link-to-samples', ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o',
+                                      'samples-link.npz'],
+     r"-o 'samples-link\.npz' is also an input \('est\.samples\.npz'\)"),
+    ('diagnose-over-samples-file', ['diagnose', 'model.yaml', 'est.json', 'train.csv', '-o',
+                                    'est.samples.npz'], r"is also an input"),
+    # an output named for another format than the one written
+    ('simulate-over-model-yaml', ['simulate', 'f16', '--duration', '5', '-o', 'model.yaml'],
+     r"-o 'model\.yaml': the name says YAML but a flight CSV is written: give a \.csv"),
+    ('simulate-into-npz', ['simulate', 'f16', '--duration', '5', '-o', 's.npz'],
+     r"the name says NumPy \.npz but a flight CSV is written"),
+    ('monitor-over-estimate', ['monitor', 'model.yaml', 'est_obs.json', 'train.csv', '-o',
+                               'est.json'], r"the name says JSON but an interval table"),
+    ('diagnose-over-model', ['diagnose', 'model.yaml', 'est.json', 'train.csv', '-o',
+                             'obs.yaml'], r"the name says YAML but a diagnosis is written"),
+    ('diagnose-over-other-estimate', ['diagnose', 'model.yaml', 'est.json', 'train.csv', '-o',
+                                      'est_obs.json'],
+     r"-o 'est_obs\.json' is an estimate file: a diagnosis is not written over an estimate"),
+    ('estimate-into-csv', ['estimate', 'model.yaml', 'train.csv', '-o', 'e.csv'],
+     r"the name says CSV but an estimate is written: give a \.json"),
+    ('linearize-into-json', ['linearize', 'jsbsim', 'c172p', '-o', 'm.json'],
+     r"the name says JSON but a model YAML is written"),
 ]
 
 
@@ -906,6 +931,7 @@ def test_bad_output_paths(base, tmp_path, monkeypatch, capsys, argv, match):
     (tmp_path / 'sub').mkdir()
     (tmp_path / 'd.csv').mkdir()
     (tmp_path / 'gone.csv').symlink_to('nowhere.csv')
+    (tmp_path / 'samples-link.npz').symlink_to('est.samples.npz')
     monkeypatch.chdir(tmp_path)
     before = snapshot(tmp_path)
     code = cli.main(argv)
@@ -954,18 +980,20 @@ def test_a_fifo_output_is_written_in_place(base, tmp_path, monkeypatch, capsys, 
 
 @pytest.mark.parametrize('argv', [
     ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o', 'link.csv'],
-    ['estimate', 'model.yaml', 'train.csv', '-o', 'link.csv'],
+    ['estimate', 'model.yaml', 'train.csv', '-o', 'link.json'],
 ], ids=['monitor', 'estimate'])
 def test_an_output_given_as_a_link_writes_its_target(base, tmp_path, monkeypatch, capsys, argv):
     """The link stays a link (e.g. -o /dev/stdout redirected to a file is never replaced)."""
     prepare(base, tmp_path, {})
     monkeypatch.chdir(tmp_path)
     (tmp_path / 'out').mkdir()
-    (tmp_path / 'out' / 'real.csv').write_text('old\n')
-    (tmp_path / 'link.csv').symlink_to(tmp_path / 'out' / 'real.csv')
+    link = Path(argv[-1])
+    real = tmp_path / 'out' / ('real' + link.suffix)
+    real.write_text('old\n')
+    (tmp_path / link).symlink_to(real)
     assert cli.main(argv) == 0, capsys.readouterr().err
-    assert (tmp_path / 'link.csv').is_symlink()
-    assert (tmp_path / 'out' / 'real.csv').read_text() != 'old\n'
+    assert (tmp_path / link).is_symlink()
+    assert real.read_text() != 'old\n'
     assert not [p for p in (tmp_path / 'out').iterdir() if p.name.startswith('.')]
 
 
