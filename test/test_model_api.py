@@ -111,6 +111,54 @@ def test_with_uncertain_checks_as_a_model_file(entry, match):
         F16.with_uncertain(entry)
 
 
+_A2 = [[-1.0, 0.5], [0.0, -2.0]]
+_B23 = np.array([[1.0, 0.0, 2.0], [0.0, 1.0, 3.0]])     # n = 2 states, r = 3 inputs
+_C12 = [[1.0, 0.0]]
+
+
+@pytest.mark.parametrize('args, kwargs, match', [
+    ((_A2, _B23.T, _C12, np.zeros((1, 3))), {},
+     r"B has shape \(3, 2\), expected \(2, 'r'\)"),
+    ((_A2, _B23, _C12, np.zeros((3, 1))), {}, r'D has shape \(3, 1\), expected \(1, 3\)'),
+    ((_A2, _B23, _C12, 0.0), {}, r'D has shape \(\), expected \(1, 3\)'),
+    ((_A2, _B23, [[1.0], [0.0]]), {}, r"C has shape \(2, 1\), expected \('m', 2\)"),
+    ((_A2, [1.0, 2.0, 3.0], _C12), {}, r"B has shape \(3,\), expected \(2, 'r'\)"),
+    (([[1j]], [[1.0]], [[1.0]]), {}, r'A\[0, 0\] = 1j is not a number'),
+    ((np.array([[1j]]), [[1.0]], [[1.0]]), {}, r'A is an array of complex128'),
+    (([[1.0, 2.0], [3.0]], [[1.0]], [[1.0]]), {}, r'A is ragged'),
+    (([['-1']], [[1.0]], [[1.0]]), {}, r"A\[0, 0\] = '-1' is not a number"),
+    (([[-1.0]], [[1.0]], [[1.0]]), {'dt': '0.1'}, r"dt = '0.1' is not a number"),
+    (([[-1.0]], [[1.0]], [[1.0]]), {'uncertain': [('a', 'A', 0, 0)]},
+     r'is a tuple, not a mapping'),
+], ids=['B-transposed', 'D-transposed', 'scalar-D-for-MIMO', 'C-transposed', 'B-1d-wrong-length',
+        'complex-list', 'complex-array', 'ragged-A', 'quoted-number', 'quoted-dt',
+        'uncertain-tuple'])
+def test_from_arrays_refuses_bad_matrices_by_name(args, kwargs, match):
+    """Nothing is reshaped or converted: the matrix, its shape and the expected one."""
+    kwargs = {'dt': 0.1, **kwargs}
+    with pytest.raises(ModelError, match=match):
+        LinearModel.from_arrays(*args, **kwargs)
+
+
+def test_from_arrays_takes_the_unambiguous_1d_forms():
+    m = LinearModel.from_arrays(_A2, [0.0, 1.0], [1.0, 0.0], [0.0], dt=0.1)
+    assert (m.B.shape, m.C.shape, m.D.shape) == ((2, 1), (1, 2), (1, 1))
+    np.testing.assert_array_equal(m.B[:, 0], [0.0, 1.0])
+    m = LinearModel.from_arrays(_A2, _B23, _C12, np.array([[0.0, 0.5, 0.0]]), dt=0.1)
+    np.testing.assert_array_equal(m.B, _B23)
+
+
+@pytest.mark.parametrize('call, match', [
+    (lambda: F16.with_uncertain(('M_x', 'A', 0, 0)), r'is a tuple, not a mapping'),
+    (lambda: LinearModel.from_statespace(signal.StateSpace(F16.A, F16.B, F16.C, F16.D),
+                                         dt=0.1, state_names=['a']),
+     r"unknown keyword\(s\) \['state_names'\]"),
+], ids=['with-uncertain-tuple', 'from-statespace-unknown-keyword'])
+def test_api_misuse_raises_model_error(call, match):
+    with pytest.raises(ModelError, match=match):
+        call()
+
+
 def test_examples_in_the_docstrings_run():
     failed, tried = doctest.testmod(model_module, optionflags=doctest.ELLIPSIS)
     assert tried >= 6 and failed == 0

@@ -183,7 +183,12 @@ class LinearModel:
         Parameters
         ----------
         A, B, C, D : array_like
-            The state-space matrices (``D`` omitted: zero).
+            The state-space matrices (``D`` omitted: zero), real numbers of exact shapes
+            (n, n), (n, r), (m, n), (m, r): nothing is reshaped. 1-D only where unambiguous:
+            B of length n is one input, C of length n one output, D of length r one output
+            or of length m one input; D a number only for one output and one input. A
+            wrong shape raises :class:`~modelerr_ros.core.errors.ShapeError` naming the
+            matrix; complex, ragged or quoted numbers raise ``ModelError``.
         dt : float
             Sampling period of the records, s.
         time_domain : {'continuous', 'discrete'}
@@ -217,26 +222,32 @@ class LinearModel:
         (('drag',), -1.0)
 
         """
-        A2 = np.atleast_2d(np.asarray(A, dtype=float))
-        B2 = np.asarray(B, dtype=float)
-        C2 = np.atleast_2d(np.asarray(C, dtype=float))
-        n = A2.shape[0]
-        B2 = B2.reshape(n, -1) if B2.size else np.zeros((n, 0))
-        m_ = C2.shape[0]
+        a, b, c = (_api_matrix(v, k) for v, k in ((A, 'A'), (B, 'B'), (C, 'C')))
+        shape = np.shape(a)
+        if len(shape) < 2 and np.size(a) == 1:       # one state: a number, [a]
+            a, shape = [[np.ravel(a)[0]]], (1, 1)
+        if len(shape) != 2 or shape[0] != shape[1]:
+            raise ShapeError('A', ('n', 'n'), shape, 'give A as a square 2-D array')
+        n = shape[0]
+        b = _api_shape(b, 'B', n, column=True)
+        r = int(np.shape(b)[1])
+        c = _api_shape(c, 'C', n, column=False)
+        m_ = int(np.shape(c)[0])
         d: dict[str, Any] = {
             'name': name, 'dt': dt, 'time_domain': time_domain,
-            'states': list(states) if states is not None else [f'x{i}' for i in range(n)],
-            'inputs': (list(inputs) if inputs is not None
-                       else [f'u{i}' for i in range(B2.shape[1])]),
-            'outputs': list(outputs) if outputs is not None else [f'y{i}' for i in range(m_)],
-            'A': A2.tolist(), 'B': B2.tolist(), 'C': C2.tolist(),
-            'uncertain': [dict(e) for e in uncertain],
+            'states': _api_names(states, 'states', [f'x{i}' for i in range(n)]),
+            'inputs': _api_names(inputs, 'inputs', [f'u{i}' for i in range(r)]),
+            'outputs': _api_names(outputs, 'outputs', [f'y{i}' for i in range(m_)]),
+            'A': a, 'B': b, 'C': c,
+            'uncertain': [_api_entry(e) for e in _api_sequence(uncertain, 'uncertain')],
         }
         if D is not None:
-            d['D'] = np.atleast_2d(np.asarray(D, dtype=float)).reshape(m_, -1).tolist()
+            d['D'] = _api_d(_api_matrix(D, 'D'), m_, r)
         if x0 is not None:
-            d['x0'] = np.asarray(x0, dtype=float).reshape(-1).tolist()
+            d['x0'] = _api_matrix(x0, 'x0')
         if noise is not None:
+            if not isinstance(noise, Mapping):
+                raise ModelError(f'noise = {short(noise)} must map output names to allowances')
             d['noise'] = dict(noise)
         return model_from_dict(d, source=f'model {name!r}')
 
@@ -278,6 +289,10 @@ class LinearModel:
         ('continuous', ('stiffness',))
 
         """
+        unknown = sorted(set(kwargs) - _STATESPACE_KEYS)
+        if unknown:
+            raise ModelError(f'from_statespace: unknown keyword(s) {unknown}: allowed are dt and '
+                             f'{sorted(_STATESPACE_KEYS)}')
         try:
             A, B, C, D = (np.asarray(getattr(sys, k), dtype=float) for k in 'ABCD')
         except (AttributeError, TypeError, ValueError):
@@ -337,7 +352,7 @@ class LinearModel:
 
         """
         d = self.to_dict()
-        d['uncertain'] = list(d['uncertain']) + [dict(e) for e in entries]
+        d['uncertain'] = list(d['uncertain']) + [_api_entry(e) for e in entries]
         return model_from_dict(d, source=f'model {self.name!r}')
 
     # ----------------------------------------------------------------- sizes and lookups
@@ -619,6 +634,94 @@ def check_stable(model: LinearModel) -> None:
                 f'model {model.name!r} is unstable: A has an eigenvalue with real part '
                 f'{worst:.6g} > 0; the method needs a stable nominal model (use the closed-loop '
                 'model, or the model with its stabilising controller)')
+
+
+# ------------------------------------------------------------- arrays from the API
+_STATESPACE_KEYS = frozenset({'states', 'inputs', 'outputs', 'name', 'x0', 'uncertain',
+                              'noise'})
+
+
+def _api_matrix(value: Any, key: str) -> Any:
+    """
+    Return a matrix given to the API as nested lists of its elements (checked later).
+
+    A NumPy array becomes lists of Python numbers (so a complex or text array is refused as
+    a model file's quoted number is); a ragged array is refused here, naming the matrix.
+    """
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in 'iuf':
+            raise ModelError(f'{key} is an array of {value.dtype} (kind {value.dtype.kind!r}): '
+                             'give real numbers')
+        return value.tolist()
+    try:
+        np.shape(value)
+    except ValueError:
+        raise ModelError(f'{key} is ragged (rows of unequal length): give a rectangular 2-D '
+                         'array') from None
+    if isinstance(value, (list, tuple)):
+        return [_api_matrix(v, key) if isinstance(v, (list, tuple, np.ndarray)) else
+                (v.item() if isinstance(v, np.generic) else v) for v in value]
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _api_shape(value: Any, key: str, n: int, column: bool) -> Any:
+    """
+    Return ``value`` (B or C) as a 2-D nested list with ``n`` rows (B) or columns (C).
+
+    1-D only where it is unambiguous: ``column`` (B) a vector of length n is one input
+    (n, 1); otherwise (C) a vector of length n is one output (1, n). Nothing is reshaped.
+    """
+    shape = np.shape(value)
+    if np.size(value) == 0:
+        return [[] for _ in range(n)] if column else []
+    if len(shape) == 1 and shape[0] == n:
+        return [[v] for v in value] if column else [list(value)]
+    if len(shape) == 2 and shape[0 if column else 1] == n:
+        return value
+    expected: tuple[int | str, int | str] = (n, 'r') if column else ('m', n)
+    raise ShapeError(key, expected, shape, f'give {key} as a 2-D array of shape {expected} '
+                     '(a 1-D array only of length n: ' + ('one input)' if column else
+                                                          'one output)'))
+
+
+def _api_d(value: Any, m: int, r: int) -> Any:
+    """D of shape (m, r); a number only for one output and one input, 1-D only for one of them."""
+    shape = np.shape(value)
+    if len(shape) == 0 and m == r == 1:
+        return [[value]]
+    if len(shape) == 1 and m == 1 and shape[0] == r:
+        return [list(value)]
+    if len(shape) == 1 and r == 1 and shape[0] == m:
+        return [[v] for v in value]
+    if len(shape) == 2 and tuple(shape) == (m, r) or (m * r == 0 and np.size(value) == 0):
+        return value
+    raise ShapeError('D', (m, r), shape, f'give D as a 2-D array of shape {(m, r)} (a number '
+                     'only for one output and one input; 1-D only for one of them)')
+
+
+def _api_names(value: Any, key: str, default: list[str]) -> Any:
+    """The names given (a list or tuple: checked as a model file's), or the defaults."""
+    if value is None:
+        return default
+    if isinstance(value, (list, tuple)):
+        return list(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value      # refused by the model file's check, naming the key
+
+
+def _api_sequence(value: Any, key: str) -> Sequence[Any]:
+    if isinstance(value, Mapping) or isinstance(value, str) or not isinstance(value, Sequence):
+        raise ModelError(f'{key} = {short(value)} must be a list of entries (mappings)')
+    return value
+
+
+def _api_entry(entry: Any) -> dict[str, Any]:
+    """An uncertain entry given to the API: a mapping, as in a model file."""
+    if not isinstance(entry, Mapping):
+        raise ModelError(f'uncertain entry {short(entry)} is a {type(entry).__name__}, not a '
+                         "mapping: give {'name': ..., 'matrix': ..., 'row': ..., 'col': ...}")
+    return dict(entry)
 
 
 # --------------------------------------------------------------------- loading
