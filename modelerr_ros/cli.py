@@ -854,7 +854,11 @@ def _faulty(text: str) -> tuple[str, float | None]:
 
 
 def _check_onset(text: str, onset: float | None, name: str, start: float, end: float) -> None:
-    """Refuse a fault onset after the faulty record's last sample (no delay can be measured)."""
+    """Refuse a fault onset outside the faulty record's time (no delay can be measured)."""
+    if onset is not None and onset < start:
+        raise UsageError(f'--faulty {text[:200]!r}: the onset {onset:g} s is before the start '
+                         f'of record {name!r} ({start:g} s; it ends at {end:g} s): give the '
+                         "onset in the record's time")
     if onset is not None and onset > end:
         raise UsageError(f'--faulty {text[:200]!r}: the onset {onset:g} s is after the end of '
                          f'record {name!r} ({end:g} s; it starts at {start:g} s): give the '

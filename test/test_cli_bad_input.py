@@ -64,6 +64,14 @@ def base(tmp_path_factory):
     return d
 
 
+def _later(path: Path, seconds: float) -> str:
+    """The CSV text of a record with its time column shifted by ``seconds``."""
+    lines = path.read_text().splitlines()
+    rows = [line.split(',') for line in lines[1:]]
+    return '\n'.join([lines[0]] + [','.join([repr(float(r[0]) + seconds)] + r[1:])
+                                    for r in rows]) + '\n'
+
+
 def model_dict():
     return yaml.safe_load(MODEL.read_text())
 
@@ -438,6 +446,10 @@ CASES = [
      r"--noise names 'theta' twice"),
     ('faulty-onset-past-end', 'validate model.yaml est.json --faulty train.csv@250', {},
      r"--faulty 'train\.csv@250': the onset 250 s is after the end of record 'train' \(40 s"),
+    ('faulty-onset-before-start', 'validate model.yaml est.json --faulty late.csv@100',
+     {'late.csv': lambda d: _later(d / 'train.csv', 1000.0)},
+     r"--faulty 'late\.csv@100': the onset 100 s is before the start of record 'late' "
+     r"\(1000 s; it ends at 1040 s\)"),
     ('plot-end-nan', 'plot iv.csv --end nan', {}, r'--end must be >= 0 .*\(got nan\)'),
     ('replay-end-nan', 'replay nobag --end nan', {}, r'--end must be >= 0'),
     ('estimate-warmup-without-start-state', E + ' --warmup 5', {},
