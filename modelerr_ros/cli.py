@@ -589,7 +589,10 @@ def _with_restart(est, records, warm: int):
               f'{est.margin:.4g}', file=sys.stderr)
         return est, ''
     if not est.restart_cuts:
-        return est, ''
+        return est, ('no restart factor: the records are too short for a start mid-flight '
+                     f'({W * est.model.dt:g} s warm-up and the time judged after it); a record '
+                     f'started mid-flight will be monitored with the margin {est.margin:.4g} '
+                     'only, measured on no start')
     how = ('the predictor started from x0' if est.gain is not None
            else f'the state fitted to {W * est.model.dt:g} s of outputs')
     return est, (f'a record that starts mid-flight ({how}) is monitored with margin '
@@ -891,6 +894,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
          'a record is either healthy (DATA) or faulty (--faulty)')])
     _warmup_samples(None, args)
     model, est = _model_and_estimate(args)
+    est, margin_line = _for_start(est, args)
     if _fleet_wanted(args):
         if args.start_state == 'estimate':
             raise UsageError('--start-state estimate cannot be combined with --workers or '
@@ -941,7 +945,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
                  f'{v.margin_needed:.4g}', v.unmonitored] for v in vals]
     hdr = ['record', 'samples', 'outside', 'alarm samples', 'first alarm s', 'margin needed',
            'not monitored']
-    print(f'estimate margin {est.margin:g}, k={args.k}')
+    print(f'estimate margin {est.margin:g}, k={args.k}' if not margin_line
+          else f'{margin_line}, k={args.k}')
     if healthy:
         print(table(hdr, rows(healthy)))
         worst = max(v.margin_needed for v in healthy)
@@ -1002,7 +1007,10 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     if len(recs) != 1:
         raise UsageError(f'{short(args.data)} holds {len(recs)} records (continuous stretches): '
                          'diagnose takes one flight; cut the one to diagnose out of it')
+    est, margin_line = _for_start(est, args)
     recs, x0s = _warm(est.model, recs, args)
+    if margin_line:
+        print(margin_line)
     diag = diagnose(est, recs[0], onset=args.onset, span=args.span, k=args.k,
                     x0=None if x0s is None else x0s[0])
     print(diagnosis_table(diag))
@@ -1071,9 +1079,8 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     _check_format('-o', args.output, ('.csv', '.npz'), 'an interval table')
     model, est = _model_and_estimate(args)
     recs = _load_records(model, [args.data], args)
+    est, margin_line = _for_start(est, args)   # records cut mid-flight: a start's margin
     recs, x0s = _warm(est.model, recs, args)
-    if x0s is not None:       # records cut mid-flight: the margin a start there needs
-        est = est.for_restart()
     stages = Stages('monitor', {'intervals': 'records', 'write': 'rows'})
     ivs = []
     with stages:
@@ -1112,6 +1119,8 @@ def cmd_monitor(args: argparse.Namespace) -> int:
           f'{est.margin:g}); first alarm: {"none" if not firsts else f"{firsts[0]:.6g} s"}')
     if skipped:
         print(skipped)
+    if margin_line:
+        print(margin_line)
     print(f'wrote {args.output}')
     _warn_unmonitored(unmonitored, n)
     return 0
@@ -1288,7 +1297,45 @@ def _warmup_samples(model, args: argparse.Namespace) -> int:
         return 0
     from .core.initial import warmup_samples
 
-    return warmup_samples(model.dt, warmup)
+    W = warmup_samples(model.dt, warmup)
+    need = -(-model.n // max(model.m, 1))       # ceil(n / m): samples to fit n states
+    if W < need:
+        raise UsageError(f'--warmup {warmup:g} s is {W} sample(s) of {model.dt:g} s: fitting '
+                         f'the {model.n} states from {model.m} output(s) needs at least {need} '
+                         f'samples ({need * model.dt:g} s); give a longer --warmup')
+    return W
+
+
+def _for_start(est, args: argparse.Namespace):
+    """
+    The estimate to monitor with: the restart margin for records started mid-flight.
+
+    With ``--start-state estimate`` the records start from a fitted state, which the margin
+    learned on starts at ``x0`` does not cover: the margin is ``margin x restart.factor``
+    (docs/method.md, "The restart margin"), the same in monitor, validate and diagnose. The
+    warm-up must be the one the factor was measured with. Returns the estimate and the line
+    saying which margin is used ('' for records that start at ``x0``).
+    """
+    if getattr(args, 'start_state', 'model') != 'estimate':
+        return est, ''
+    W = _warmup_samples(est.model, args)
+    if est.restart_cuts and est.restart_warmup and W != est.restart_warmup:
+        w0 = est.restart_warmup
+        raise UsageError(f'--warmup {W * est.model.dt:g} s ({W} samples) is not the warm-up '
+                         f"the estimate's restart factor was measured with ({w0} samples, "
+                         f'{w0 * est.model.dt:g} s): give --warmup {w0 * est.model.dt:g}, or '
+                         f'estimate again with --warmup {W * est.model.dt:g}')
+    if not est.restart_cuts:
+        print('modelerr: warning: the estimate has no measured restart factor (its training '
+              'records were too short for a start mid-flight, or it was made without one): '
+              f'records started mid-flight are monitored with the margin {est.margin:g} only, '
+              'measured on no such start', file=sys.stderr)
+        return est, (f'margin {est.margin:g} for records started mid-flight (--start-state '
+                     'estimate): no restart factor measured')
+    out = est.for_restart()
+    return out, (f'margin {out.margin:g} for records started mid-flight (--start-state '
+                 f'estimate): the restart margin, estimate margin {est.margin:g} x restart '
+                 f'factor {est.restart_factor:.3g}')
 
 
 def _warm(model, records, args: argparse.Namespace):

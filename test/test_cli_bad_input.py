@@ -384,7 +384,8 @@ CASES = [
     ('damage-1e308', SIM + ' --damage M_de=1e308@1', {}, r'FACTOR must be finite and at most'),
     ('damage-diverges', 'simulate f16 -o sim.csv --duration 60 --damage M_q=-100@1', {},
      r'the damaged flight diverges'),
-    ('warmup-longer-than-record', MON + ' --start-state estimate --warmup 100000', {},
+    ('warmup-longer-than-record', OMON.replace('ntrain', 'train') + ' --start-state estimate '
+     '--warmup 100000', {},
      r"record 'train' has 201 samples, not more than the warm-up"),
     ('cross-validate-one-record', E + ' --cross-validate 3', {},
      r'cross-validation needs at least 2 training records'),
@@ -446,6 +447,16 @@ CASES = [
      r"--noise names 'theta' twice"),
     ('faulty-onset-past-end', 'validate model.yaml est.json --faulty train.csv@250', {},
      r"--faulty 'train\.csv@250': the onset 250 s is after the end of record 'train' \(40 s"),
+    ('warmup-not-the-restart-one', 'monitor model.yaml est.json train.csv -o iv.csv '
+     '--start-state estimate --warmup 10', {},
+     r"--warmup 10 s \(50 samples\) is not the warm-up the estimate's restart factor was "
+     r"measured with \(100 samples, 20 s\): give --warmup 20, or estimate again with --warmup 10"),
+    ('validate-warmup-not-the-restart-one', 'validate model.yaml est.json train.csv '
+     '--start-state estimate --warmup 5', {}, r"--warmup 5 s \(25 samples\) is not the warm-up"),
+    ('warmup-shorter-than-the-state-fit', 'validate model.yaml est.json train.csv '
+     '--start-state estimate --warmup 0.1', {},
+     r"--warmup 0\.1 s is 1 sample\(s\) of 0\.2 s: fitting the 5 states from 3 output\(s\) "
+     r"needs at least 2 samples"),
     ('faulty-onset-before-start', 'validate model.yaml est.json --faulty late.csv@100',
      {'late.csv': lambda d: _later(d / 'train.csv', 1000.0)},
      r"--faulty 'late\.csv@100': the onset 100 s is before the start of record 'late' "
@@ -739,13 +750,13 @@ def test_validate_start_state_estimate_fits_a_record_cut_mid_flight(base, tmp_pa
         out = capsys.readouterr().out
         return float(re.search(r'margin needed ([^,\s]+)', out).group(1))
     from_model = needed()
-    fitted = needed('--start-state', 'estimate', '--warmup', '4')
+    fitted = needed('--start-state', 'estimate', '--warmup', '20')   # the restart factor's
     # the model's x0 = 0 does not fit the state at 11.8 s (maneuvers already flown): the
-    # residuals need a larger margin than from the state fitted to the first 4 s
+    # residuals need a larger margin than from the state fitted to the first 20 s
     assert fitted < from_model
     # the same fitted start as monitor: monitor with that margin raises no alarm
     assert cli.main(['monitor', str(base / 'model.yaml'), str(base / 'est.json'), 'cut.csv',
-                     '-o', 'iv.csv', '--start-state', 'estimate', '--warmup', '4',
+                     '-o', 'iv.csv', '--start-state', 'estimate', '--warmup', '20',
                      '--margin', str(fitted * 1.0001)]) == 0
     assert 'first alarm: none' in capsys.readouterr().out
 
