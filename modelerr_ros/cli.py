@@ -348,6 +348,36 @@ def _check_distinct_records(groups: Sequence[tuple[str, str, Sequence[str] | Non
             seen.append((role, noun, text, p, key))
 
 
+def _check_distinct_samples(groups: Sequence[tuple[str, Sequence[Any], Sequence[str], str]]
+                            ) -> None:
+    """
+    Refuse a record whose samples are another record's, or a stretch of another's.
+
+    ``groups``: per option (``DATA``, ``--calibrate``) its records, the path each came from
+    and the fix when a later group repeats one. Compared by value (the inputs and outputs,
+    sample by sample), so a copy with CRLF line endings, a truncated copy (``head -900``) or
+    one shifted in time is found where :func:`_check_distinct_records` (paths and bytes)
+    cannot: such a record weighs twice in the fit and, held out, is no unseen flight.
+    """
+    from .core.records import stretch_within
+
+    flat = [(role, rec, src, fix) for role, recs, srcs, fix in groups
+            for rec, src in zip(recs, srcs)]
+    for i, (role, a, sa, fix) in enumerate(flat):
+        for role0, b, sb, _ in flat[:i]:
+            for x, sx, y, sy in ((a, sa, b, sb), (b, sb, a, sa)):
+                at = stretch_within(x, y)
+                if at is None:
+                    continue
+                what = ('holds the same samples as' if x.N == y.N else
+                        f'holds samples {at}-{at + x.N - 1} of')
+                fix_ = (fix if role != role0 and fix else
+                        'give each record once (a repeated record counts twice)')
+                raise UsageError(f'{role} {short(sa)}: record {a.name!r} and record {b.name!r} '
+                                 f'({short(sb)}): {x.name!r} {what} {y.name!r} ({y.N} samples; '
+                                 f'compared by value, not bytes): {fix_}')
+
+
 def _learn_process_noise(model, records, args: argparse.Namespace):
     """Return the model with the process noise learned from ``records`` (``learn``)."""
     from .core.disturbance import learn_process_noise
@@ -515,6 +545,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         model = model.with_noise(_parse_noise(args.noise))
     sources: list[str] = []
     records = _load_records(model, args.data, args, sources)
+    _check_distinct_samples([('DATA', records, sources, '')])
     opts = _options(args)
     warm = _warmup_samples(model, args)
     tuned = None
@@ -546,7 +577,12 @@ def cmd_estimate(args: argparse.Namespace) -> int:
                                sel.best.scores, args, folds=folds)
         note = _tune_note(sel, args) + '\n' + note
     elif args.calibrate:
-        held = _load_records(model, args.calibrate, args)
+        held_sources: list[str] = []
+        held = _load_records(model, args.calibrate, args, held_sources)
+        _check_distinct_samples([
+            ('DATA', records, sources, ''),
+            ('--calibrate', held, held_sources,
+             'calibrate on held-out flights the estimate is not made from')])
         margin = calibrate(est, held, args.k)
         est = est.with_margin(margin)
         note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on the '

@@ -457,6 +457,24 @@ CASES = [
      '--start-state estimate --warmup 0.1', {},
      r"--warmup 0\.1 s is 1 sample\(s\) of 0\.2 s: fitting the 5 states from 3 output\(s\) "
      r"needs at least 2 samples"),
+    # the same samples in other bytes: compared by value
+    ('record-copy-crlf', 'estimate model.yaml train.csv crlf.csv -o e.json',
+     {'crlf.csv': lambda d: (d / 'train.csv').read_bytes().replace(b'\n', b'\r\n')},
+     r"DATA 'crlf\.csv': record 'crlf' and record 'train' \('train\.csv'\): 'crlf' holds the "
+     r"same samples as 'train' \(201 samples; compared by value, not bytes\): give each record "
+     r"once"),
+    ('record-truncated-copy', 'estimate model.yaml head.csv train.csv -o e.json',
+     {'head.csv': lambda d: ''.join((d / 'train.csv').read_text().splitlines(True)[:150])},
+     r"'head' holds samples 0-148 of 'train' \(201 samples"),
+    ('record-stretch-shifted', 'estimate model.yaml train.csv mid.csv -o e.json',
+     {'mid.csv': lambda d: _later(d / 'train.csv', 500.0).split('\n', 1)[0] + '\n'
+      + '\n'.join(_later(d / 'train.csv', 500.0).splitlines()[50:120]) + '\n'},
+     r"'mid' holds samples 49-118 of 'train'"),
+    ('calibrate-on-a-truncated-copy', 'estimate model.yaml train.csv --calibrate head.csv '
+     '-o e.json',
+     {'head.csv': lambda d: ''.join((d / 'train.csv').read_text().splitlines(True)[:150])},
+     r"--calibrate 'head\.csv': .*'head' holds samples 0-148 of 'train' .*: calibrate on "
+     r"held-out flights the estimate is not made from"),
     ('faulty-onset-before-start', 'validate model.yaml est.json --faulty late.csv@100',
      {'late.csv': lambda d: _later(d / 'train.csv', 1000.0)},
      r"--faulty 'late\.csv@100': the onset 100 s is before the start of record 'late' "

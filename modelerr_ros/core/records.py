@@ -66,6 +66,32 @@ class Record:
         return int(self.time.shape[0])
 
 
+def _sample_bytes(rec: Record) -> bytes:
+    """A record's samples (inputs and outputs, row by row) as bytes; -0.0 read as 0.0."""
+    rows = np.hstack([rec.u.reshape(rec.N, -1), rec.y.reshape(rec.N, -1)]).astype(float)
+    return np.ascontiguousarray(rows + 0.0).tobytes()
+
+
+def stretch_within(a: Record, b: Record) -> int | None:
+    """
+    Return the sample of ``b`` from which ``b`` holds every sample of ``a``, or None.
+
+    Samples are compared by value (inputs and outputs, NaN equal to NaN), not by time or by
+    file bytes: a copy with other line endings, a truncated copy or one shifted in time is
+    found. ``a`` must be no longer than ``b``; records of different widths are never within.
+    """
+    if a.N == 0 or a.N > b.N or a.u.shape[1:] != b.u.shape[1:] or a.y.shape[1:] != b.y.shape[1:]:
+        return None
+    row = (a.u.shape[1] + a.y.shape[1]) * 8           # bytes per sample
+    needle, hay = _sample_bytes(a), _sample_bytes(b)
+    pos = hay.find(needle)
+    while pos >= 0:                 # a match on a sample boundary, not inside a number
+        if pos % row == 0:
+            return pos // row
+        pos = hay.find(needle, pos + 1)
+    return None
+
+
 def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: npt.ArrayLike,
                 name: str = 'record', row_offset: int = 0) -> Record:
     """
