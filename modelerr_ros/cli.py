@@ -591,7 +591,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         scores = left_out_scores(model, records, opts, args.k, args.cross_validate)
         est, note = _with_risk(est, [(r.name, r.N, src) for r, src in zip(records, sources)],
                                scores, args)
-    est, restart_note = _with_restart(est, records, warm)
+    est, restart_note = _with_restart(replace(est, k=args.k), records, warm)
     # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
     _save_pair(args.output, est.save, samples_path(args.output),
                lambda p: save_samples(p, [(r, None if x0s is None else x0s[i], warm)
@@ -619,7 +619,7 @@ def _with_restart(est, records, warm: int):
 
     W = warm or warmup_samples(est.model.dt, DEFAULT_WARMUP)
     try:
-        est = restart_factor(est, records, W)
+        est = restart_factor(est, records, W, k=est.k if est.k is not None else DEFAULT_K)
     except DataError as exc:
         print(f'warning: {exc}; a record that starts mid-flight is monitored with the margin '
               f'{est.margin:.4g}', file=sys.stderr)
@@ -693,7 +693,7 @@ def _with_risk(est, records: Sequence[tuple[str, int, str]], scores: Sequence[fl
         note += f'\n  order statistics of the left-out scores{hour}'
     note += (f'\n  left-out scores (k={args.k}): {per_rec}; no alarm on any left-out fold of '
              f'{folds} with margin {worst:.4g}')
-    return est.with_false_alarm(risk), note
+    return est.with_false_alarm(replace(risk, over='records')), note
 
 
 def _fleet_wanted(args: argparse.Namespace) -> bool:
@@ -747,7 +747,7 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
             est, note = _with_risk(est, [(r.name, r.samples, r.source) for r in records],
                                    scores, args)
 
-    est = replace(est, records_skipped=tuple(skipped))
+    est = replace(est, records_skipped=tuple(skipped), k=args.k)
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     est.save(args.output)
     print(estimate_table(est))
@@ -912,8 +912,22 @@ def _model_and_estimate(args: argparse.Namespace):
     model = load_model(args.model)
     est = Estimate.load(args.estimate)
     est.check_model(model)
+    args.risk_dropped = ''      # why the estimate's stated false-alarm risk is not used
+    if args.k is None:          # the k the estimate was made with (older files: the default)
+        args.k = est.k if est.k is not None else DEFAULT_K
+    elif est.k is not None and args.k != est.k and est.false_alarm is not None:
+        args.risk_dropped = (f'-k {args.k} is not the k={est.k} the estimate was made with: its '
+                             'stated false-alarm risk does not hold for it and is dropped')
+        est = replace(est, false_alarm=None)
     if args.margin is not None:
+        stated = est.false_alarm is not None
         est = est.with_margin(args.margin)
+        if stated and est.false_alarm is None:
+            args.risk_dropped = (f'--margin {args.margin:g} overrides the margin the '
+                                 "estimate's false-alarm risk was stated for: the stated risk "
+                                 'is dropped')
+    if args.risk_dropped:
+        print(f'note: {args.risk_dropped}')
     return model, est
 
 
@@ -994,7 +1008,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 terms = ', '.join(f'{n} {100 * sh:.0f}%' for n, sh in dom)
                 print(f'  {v.name} {out}: exceedances dominated by {terms}')
     if healthy:
-        print(_healthy_rate(est, healthy))
+        print(_healthy_rate(est, healthy, args.risk_dropped))
     if faulty:
         print('faulty records (detection with this margin; diagnosis after the onset):')
 
@@ -1077,7 +1091,7 @@ def _diagnosis(est, rec, onset: float | None, k: int, x0=None) -> tuple[str, str
     return ', '.join(d.isolated), change, d.verdict
 
 
-def _healthy_rate(est, healthy) -> str:
+def _healthy_rate(est, healthy, dropped: str = '') -> str:
     """Return the fraction of healthy records that alarmed, its 95 % interval, the stated risk."""
     from .core.risk import clopper_pearson
 
@@ -1085,7 +1099,9 @@ def _healthy_rate(est, healthy) -> str:
     x = sum(1 for v in healthy if v.alarm_samples)
     lo, hi = clopper_pearson(x, n)
     fa = est.false_alarm
-    if fa is None:
+    if fa is None and dropped:
+        stated = f'no stated false-alarm risk ({dropped})'
+    elif fa is None:
         stated = ('the estimate states no false-alarm risk (estimate with --cross-validate N '
                   'to have one)')
     else:
@@ -1309,6 +1325,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------- parser
 DEFAULT_WARMUP = 20.0   # s, --warmup with --start-state estimate
+DEFAULT_K = 3           # alarm persistence, samples, of an estimate that does not store its k
 
 
 def _warmup_samples(model, args: argparse.Namespace) -> int:
@@ -1621,7 +1638,8 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
                     metavar='FILE[@ONSET]',
                     help='record(s) with a known fault (onset time in s for the delay); '
                          'several after one --faulty, or the option repeated')
-    sp.add_argument('-k', type=int, default=3, help='alarm persistence (default 3)')
+    sp.add_argument('-k', type=int, help="alarm persistence (default: the estimate's k, "
+                                         'the -k it was made with; 3 for older files)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin")
     sp.set_defaults(func=cmd_validate)
 
@@ -1635,8 +1653,9 @@ def _add_monitor(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('estimate', help='estimate JSON from modelerr estimate')
     sp.add_argument('data', help='CSV record to check')
     sp.add_argument('-o', '--output', required=True, help='intervals CSV to write')
-    sp.add_argument('-k', type=int, default=3,
-                    help='alarm after k consecutive samples outside (default 3)')
+    sp.add_argument('-k', type=int,
+                    help='alarm after k consecutive samples outside (default: the estimate\'s '
+                         'k, the -k it was made with; 3 for older files)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
     sp.set_defaults(func=cmd_monitor)
 
@@ -1656,8 +1675,9 @@ def _add_diagnose(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('--span', type=float,
                     help='seconds after the onset to fit (default: to the end of the record)')
     sp.add_argument('-o', '--output', help='diagnosis JSON to write')
-    sp.add_argument('-k', type=int, default=3,
-                    help='alarm after k consecutive samples outside (default 3)')
+    sp.add_argument('-k', type=int,
+                    help='alarm after k consecutive samples outside (default: the estimate\'s '
+                         'k, the -k it was made with; 3 for older files)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
     sp.set_defaults(func=cmd_diagnose)
 

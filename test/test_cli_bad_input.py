@@ -133,6 +133,11 @@ def est_edit(base, fn, name='est.json'):
     return json.dumps(d)
 
 
+# a false_alarm block as estimate --cross-validate writes it, for two records
+FA = {'per_record': 0.2, 'per_hour': None, 'records': 2, 'method': 'order statistic of '
+      'left-out scores', 'extrapolated': False, 'over': 'records'}
+
+
 def gain_100(d):
     """Set every entry of the stored observer gain to 100 (Ad - L C then diverges)."""
     d['observer']['L'] = [[100.0] * len(row) for row in d['observer']['L']]
@@ -475,6 +480,31 @@ CASES = [
      {'head.csv': lambda d: ''.join((d / 'train.csv').read_text().splitlines(True)[:150])},
      r"--calibrate 'head\.csv': .*'head' holds samples 0-148 of 'train' .*: calibrate on "
      r"held-out flights the estimate is not made from"),
+    # hand-edited estimate numbers: the CLI's --margin bound, and blocks that contradict it
+    ('estimate-margin-1e200', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('margin', 1e200))},
+     r"e\.json: margin 1e\+200 must be finite, >= 0 and at most 1e\+12"),
+    ('estimate-tolerance-1e300', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['parameters'][0].__setitem__('tolerance',
+                                                                               1e300))},
+     r"tolerances must be finite, >= 0 and at most 1e\+12 \(entry \['X_V'\]\)"),
+    ('estimate-false-alarm-records-contradict', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('false_alarm', dict(
+         FA, records=500)))},
+     r"false_alarm\.records 500 contradicts the 1 training record\(s\) the estimate lists"),
+    ('estimate-false-alarm-without-cross-validation', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('false_alarm', FA))},
+     r"false_alarm\.records 2 contradicts the 1 training record\(s\)"),
+    ('estimate-false-alarm-unknown-key', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('false_alarm', dict(
+         FA, alpha=0.05)))}, r"false_alarm must be an object with exactly"),
+    ('estimate-false-alarm-without-margin', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: (d.__setitem__('false_alarm', FA),
+                                                 d.pop('margin')))},
+     r"a false_alarm block without the margin it was stated for"),
+    ('estimate-k-quoted', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('k', '10'))},
+     r"e\.json: k = '10' is not a whole number"),
     ('faulty-onset-before-start', 'validate model.yaml est.json --faulty late.csv@100',
      {'late.csv': lambda d: _later(d / 'train.csv', 1000.0)},
      r"--faulty 'late\.csv@100': the onset 100 s is before the start of record 'late' "

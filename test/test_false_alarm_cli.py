@@ -72,7 +72,8 @@ def test_margin_set_for_the_risk_and_stored(flights, tmp_path, capsys, alpha, ex
     worst, _ = cross_validate(model, recs, None, 3, 5)
     d = json.loads(out_file.read_text())
     fa = d['false_alarm']
-    assert set(fa) == {'per_record', 'per_hour', 'records', 'method', 'extrapolated'}
+    assert set(fa) == {'per_record', 'per_hour', 'records', 'method', 'extrapolated', 'over'}
+    assert fa['over'] == 'records' and d['k'] == 3     # one left-out score per record, at -k
     assert fa['records'] == 5 and fa['extrapolated'] is extrapolated and d['margin'] > 1.0
     assert fa['method'] == (EXPONENTIAL_TAIL if extrapolated else ORDER_STATISTIC)
     assert d['margin'] == pytest.approx(want.margin, rel=1e-12)   # same arithmetic, same order

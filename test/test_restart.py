@@ -131,9 +131,14 @@ def test_restart_factor_round_trips_and_is_checked(trained, tmp_path):
     ({'factor': '2', 'warmup_samples': 100, 'cuts': 3}, 'restart.factor'),
     ({'factor': 2.0, 'warmup_samples': 1.5, 'cuts': 3}, 'restart.warmup_samples'),
     ({'factor': 2.0, 'warmup_samples': 100, 'cuts': 0}, 'cuts >= 1'),
-    ({'factor': 2.0, 'warmup_samples': 100}, 'malformed estimate'),
+    ({'factor': 2.0, 'warmup_samples': 100},
+     r"restart must have exactly the keys \['cuts', 'factor', 'warmup_samples'\]"),
     ([2.0], 'restart must be a mapping'),
-], ids=['below-1', 'text', 'fraction-warmup', 'no-cuts', 'missing-cuts', 'list'])
+    ({'factor': 1e300, 'warmup_samples': 100, 'cuts': 3}, r'at most 1e\+12'),
+    ({'factor': 2.0, 'warmup_samples': 100, 'cuts': 3, 'horizon': 1500},
+     r"exactly the keys .*got \['cuts', 'factor', 'horizon', 'warmup_samples'\]"),
+], ids=['below-1', 'text', 'fraction-warmup', 'no-cuts', 'missing-cuts', 'list', 'factor-1e300',
+        'unknown-key'])
 def test_bad_restart_block_is_refused(trained, restart, match):
     model, recs, est = trained
     d = restart_factor(est, recs, W).to_dict()

@@ -26,11 +26,13 @@ import numpy as np
 
 from .errors import EstimateError, ModelerrError, ModelError
 from .fileio import atomic_file, DuplicateKeyError, read_text, short, unique_pairs
-from .model import LinearModel, MAX_WINDOW, model_from_dict
+from .model import LinearModel, MAX_ABS, MAX_WINDOW, model_from_dict
 from .observer import check_gain, ObserverInfo
 from .risk import EXPONENTIAL_TAIL, FalseAlarmRisk, ORDER_STATISTIC
 
 FORMAT = 'modelerr-estimate/1'
+MAX_FACTOR = MAX_ABS     # margin, tolerance, restart factor read from a file: the CLI's --margin cap
+MAX_K = 10 ** 6          # alarm persistence, samples (the CLI's -k cap)
 
 
 def _number(value: Any, where: str) -> float:
@@ -52,7 +54,7 @@ def _false_alarm(raw: Any, margin: float, source: str) -> FalseAlarmRisk:
     """Read ``false_alarm`` strictly: exactly its keys, each of its type and range."""
     where = f'{source}: false_alarm'
     keys = ('per_record', 'per_hour', 'records', 'method', 'extrapolated')
-    if not isinstance(raw, Mapping) or set(raw) != set(keys):
+    if not isinstance(raw, Mapping) or set(raw) - {'over'} != set(keys):
         got = sorted(raw) if isinstance(raw, Mapping) else short(raw)
         raise EstimateError(f'{where} must be an object with exactly {list(keys)} (got '
                             f'{short(got)}); write it again with modelerr estimate')
@@ -74,8 +76,11 @@ def _false_alarm(raw: Any, margin: float, source: str) -> FalseAlarmRisk:
     if not isinstance(extrapolated, bool) or extrapolated != (method == EXPONENTIAL_TAIL):
         raise EstimateError(f'{where}.extrapolated {short(extrapolated)} must be '
                             f'{str(method == EXPONENTIAL_TAIL).lower()} for method {method!r}')
+    over = raw.get('over')
+    if over is not None and over != 'records':
+        raise EstimateError(f"{where}.over {short(over)} must be 'records' (or absent)")
     return FalseAlarmRisk(per_record=per_record, per_hour=per_hour, records=records,
-                          method=method, extrapolated=extrapolated, margin=margin)
+                          method=method, extrapolated=extrapolated, margin=margin, over=over)
 
 
 @dataclass(frozen=True)
@@ -203,6 +208,10 @@ class Estimate:
         The false-alarm risk the margin carries (:mod:`modelerr_ros.core.risk`, from
         ``--cross-validate``); None: not stated. Dropped by :meth:`with_margin` with another
         margin.
+    k : int or None
+        The alarm persistence (samples) the estimate's margin and risk were set with
+        (``modelerr estimate -k``); the default ``k`` of the monitors. None: not known (an
+        estimate written before it was stored).
 
     """
 
@@ -225,6 +234,7 @@ class Estimate:
     restart_warmup: int = 0
     restart_cuts: int = 0
     false_alarm: FalseAlarmRisk | None = None
+    k: int | None = None
 
     @property
     def gain(self) -> np.ndarray | None:
@@ -315,6 +325,7 @@ class Estimate:
                if self.disturbance is not None else {}),
             **({'false_alarm': self.false_alarm.to_dict()} if self.false_alarm is not None
                else {}),
+            **({'k': self.k} if self.k is not None else {}),
         }
 
     def save(self, path: str | Path) -> None:
@@ -355,8 +366,11 @@ class Estimate:
                     raise EstimateError(f'{source}: parameter {p.name!r} is {p.matrix}[{p.row},'
                                         f'{p.col}], its model entry {e.matrix}[{e.row},{e.col}]')
             tol = np.array([p.tolerance for p in params])
-            if not np.all(np.isfinite(tol)) or np.any(tol < 0):
-                raise EstimateError(f'{source}: tolerances must be finite and >= 0')
+            if not np.all(np.isfinite(tol)) or np.any(tol < 0) or np.any(tol > MAX_FACTOR):
+                big = [p.name for p in params if not 0 <= p.tolerance <= MAX_FACTOR]
+                raise EstimateError(f'{source}: tolerances must be finite, >= 0 and at most '
+                                    f'{MAX_FACTOR:g} (entry {short(big[:1])}); write it again '
+                                    'with modelerr estimate')
             lp = LPSummary(**{k: d['lp'][k] for k in LPSummary.__dataclass_fields__})
             cov = Coverage(**{k: d['coverage'][k] for k in Coverage.__dataclass_fields__})
             cd = d['correction']
@@ -377,21 +391,31 @@ class Estimate:
             recs = tuple(RecordInfo(str(r['name']), int(r['samples']), float(r['start']),
                                     float(r['end'])) for r in d.get('records', ()))
             outl = tuple(Outlier(**o) for o in d.get('outliers', ()))
+            if 'margin' not in d and 'false_alarm' in d:
+                raise EstimateError(f'{source}: a false_alarm block without the margin it was '
+                                    'stated for; write it again with modelerr estimate')
             margin = _number(d.get('margin', 1.0), f'{source}: margin')
-            if not (math.isfinite(margin) and margin >= 0):
-                raise EstimateError(f'{source}: margin {margin} must be finite and >= 0')
+            if not (math.isfinite(margin) and 0 <= margin <= MAX_FACTOR):
+                raise EstimateError(f'{source}: margin {margin} must be finite, >= 0 and at '
+                                    f'most {MAX_FACTOR:g}')
             rs = d.get('restart')
             rfac, rwarm, rcuts = 1.0, 0, 0
             if rs is not None:
                 if not isinstance(rs, Mapping):
                     raise EstimateError(f'{source}: restart must be a mapping with factor, '
                                         'warmup_samples and cuts; write it again')
+                if set(rs) != {'factor', 'warmup_samples', 'cuts'}:
+                    raise EstimateError(f'{source}: restart must have exactly the keys '
+                                        "['cuts', 'factor', 'warmup_samples'] (got "
+                                        f'{short(sorted(map(str, rs)))}); write it again')
                 rfac = _number(rs['factor'], f'{source}: restart.factor')
                 rwarm = _whole(rs['warmup_samples'], f'{source}: restart.warmup_samples')
                 rcuts = _whole(rs['cuts'], f'{source}: restart.cuts')
-                if not (math.isfinite(rfac) and rfac >= 1.0) or rwarm < 0 or rcuts < 1:
-                    raise EstimateError(f'{source}: restart factor {rfac} must be finite and '
-                                        '>= 1, warmup_samples >= 0 and cuts >= 1')
+                if not (math.isfinite(rfac) and 1.0 <= rfac <= MAX_FACTOR) or rwarm < 0 \
+                        or rcuts < 1:
+                    raise EstimateError(f'{source}: restart factor {rfac} must be finite, '
+                                        f'>= 1 and at most {MAX_FACTOR:g}, warmup_samples >= 0 '
+                                        'and cuts >= 1')
             obs = None
             if d.get('observer') is not None:
                 if model.observer is None:
@@ -421,13 +445,24 @@ class Estimate:
             fa = None
             if 'false_alarm' in d:
                 fa = _false_alarm(d['false_alarm'], margin, source)
+                if fa.over == 'records' and fa.records != len(recs) or (
+                        recs and fa.records > sum(r.samples for r in recs)):
+                    raise EstimateError(f'{source}: false_alarm.records {fa.records} '
+                                        f'contradicts the {len(recs)} training record(s) the '
+                                        'estimate lists (the risk rests on one left-out score '
+                                        'per record); write it again with modelerr estimate')
+            k = d.get('k')
+            if k is not None:
+                k = _whole(k, f'{source}: k')
+                if not 1 <= k <= MAX_K:
+                    raise EstimateError(f'{source}: k {k} must be from 1 to {MAX_K}')
             return cls(model=model, parameters=params, lp=lp, coverage=cov, correction=corr,
                        noise=noise, margin=margin, window=window,
                        records=recs, outliers=outl, timings=dict(d.get('timings', {})),
                        extra=dict(d.get('extra', {})), observer=obs,
                        records_skipped=tuple(str(v) for v in d.get('records_skipped', ())),
                        disturbance=dist, false_alarm=fa, restart_factor=rfac,
-                       restart_warmup=rwarm, restart_cuts=rcuts)
+                       restart_warmup=rwarm, restart_cuts=rcuts, k=k)
         except ModelerrError:
             raise
         except (KeyError, TypeError, ValueError) as exc:

@@ -72,6 +72,9 @@ class FalseAlarmRisk:
         True when the tail model set the margin (too few records for the risk asked).
     margin : float
         The margin (never below 1: at 1 every training sample lies inside its interval).
+    over : str or None
+        What was left out: ``'records'`` (one score per training record, ``modelerr
+        estimate --cross-validate``) or None (not said: stretches in time, older files).
 
     """
 
@@ -81,13 +84,15 @@ class FalseAlarmRisk:
     method: str
     extrapolated: bool
     margin: float
+    over: str | None = None
 
     def to_dict(self) -> dict:
         """JSON form stored in the estimate (``false_alarm``; the margin is stored beside)."""
         return {'per_record': self.per_record,
                 'per_hour': self.per_hour if math.isfinite(self.per_hour) else None,
                 'records': self.records, 'method': self.method,
-                'extrapolated': self.extrapolated}
+                'extrapolated': self.extrapolated,
+                **({'over': self.over} if self.over is not None else {})}
 
 
 def _check_alpha(alpha: float) -> float:
