@@ -57,6 +57,17 @@ BAD_MODELS = [
     ('noise-negative', {'noise': {'y1': -1}}, ModelError, r'noise allowances'),
     ('g-zero', {'correction': {'g': 0}}, ModelError, r'correction.g'),
     ('corr-key', {'correction': {'gain': 1}}, ModelError, r'correction has unknown key'),
+    # names that would give two CSV columns one name (a record's, monitor's intervals)
+    ('output-is-interval-column', {'outputs': ['y1', 'y1_lower']}, ModelError,
+     r"model output 'y1_lower' has the name of the interval column of output 'y1'"),
+    ('output-alarm', {'outputs': ['y1', 'alarm']}, ModelError,
+     r"model output 'alarm' has the name of the alarm column of monitor's intervals"),
+    ('output-time', {'outputs': ['time', 'y2']}, ModelError,
+     r"model output 'time' has the name of the time column"),
+    ('input-time', {'inputs': ['time', 'u2']}, ModelError,
+     r"model input 'time' has the name of the time column of a record"),
+    ('input-is-output', {'inputs': ['u1', 'y2']}, ModelError,
+     r"model name 'y2' is both an input and an output"),
 ]
 
 BAD_ENTRIES = [

@@ -745,6 +745,34 @@ def _names(d: Mapping[str, Any], key: str) -> tuple[str, ...]:
     return names
 
 
+INTERVAL_SUFFIXES = ('_nominal', '_lower', '_upper')   # monitor's columns per output
+
+
+def _check_columns(inputs: tuple[str, ...], outputs: tuple[str, ...]) -> None:
+    """
+    Refuse signal names that would make two columns of one name in a CSV file.
+
+    A record's CSV has ``time``, the inputs and the outputs; ``monitor``'s has ``time``, per
+    output ``<o>``, ``<o>_nominal``, ``<o>_lower``, ``<o>_upper``, then ``alarm``.
+    """
+    for name in inputs:
+        if name == 'time':
+            raise ModelError("model input 'time' has the name of the time column of a record: "
+                             'rename the input')
+        if name in outputs:
+            raise ModelError(f'model name {name!r} is both an input and an output: a record '
+                             'has one column of a name; rename one of them')
+    derived = {f'{o}{sfx}': o for o in outputs for sfx in INTERVAL_SUFFIXES}
+    for name in outputs:
+        if name in ('time', 'alarm'):
+            raise ModelError(f'model output {name!r} has the name of the {name} column of '
+                             "monitor's intervals: rename the output")
+        if name in derived:
+            raise ModelError(f'model output {name!r} has the name of the interval column of '
+                             f'output {derived[name]!r} (monitor writes <o>_nominal, '
+                             '<o>_lower, <o>_upper): rename the output')
+
+
 def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int]) -> np.ndarray:
     if key not in d or d[key] is None:
         if key == 'D' or 0 in shape:
@@ -939,6 +967,7 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
     if domain not in ('continuous', 'discrete'):
         raise ModelError(f'time_domain {short(domain)} must be continuous or discrete')
     states, inputs, outputs = _names(d, 'states'), _names(d, 'inputs'), _names(d, 'outputs')
+    _check_columns(inputs, outputs)
     n, r, m = len(states), len(inputs), len(outputs)
     _check_size(d, n, r, m)
     mats = {'A': _matrix(d, 'A', (n, n)), 'B': _matrix(d, 'B', (n, r)),
