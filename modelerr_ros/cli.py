@@ -644,9 +644,9 @@ def _check_risk_option(args: argparse.Namespace) -> None:
     if args.cross_validate is None and not _tuning(args):
         raise UsageError('--false-alarm-risk needs --cross-validate N: the risk is stated from '
                          'the records left out of the estimate (add --cross-validate)')
-    if not (math.isfinite(alpha) and 0.0 < alpha < 1.0):
-        raise UsageError(f'--false-alarm-risk must be > 0 and < 1, a probability per record '
-                         f'such as 0.05 (got {alpha!r:.40})')
+    if not (math.isfinite(alpha) and MIN_RISK <= alpha < 1.0):
+        raise UsageError(f'--false-alarm-risk must be >= {MIN_RISK:g} and < 1, a probability '
+                         f'per record such as 0.05 (got {alpha!r:.40})')
 
 
 def _with_risk(est, records: Sequence[tuple[str, int, str]], scores: Sequence[float],
@@ -1325,6 +1325,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------- parser
 DEFAULT_WARMUP = 20.0   # s, --warmup with --start-state estimate
+MIN_RISK = 1e-6         # --false-alarm-risk: smaller needs more records than any fleet flies
 DEFAULT_K = 3           # alarm persistence, samples, of an estimate that does not store its k
 
 

@@ -105,16 +105,19 @@ def test_estimate_without_cross_validation_states_no_risk(flights, tmp_path, cap
 
 
 @pytest.mark.parametrize('extra, match', [
-    (['--cross-validate', '2', '--false-alarm-risk', '0'], r'--false-alarm-risk must be > 0 '
-     r'and < 1'),
-    (['--cross-validate', '2', '--false-alarm-risk', '1'], r'--false-alarm-risk must be > 0'),
+    (['--cross-validate', '2', '--false-alarm-risk', '0'], r'--false-alarm-risk must be >= '
+     r'1e-06 and < 1'),
+    (['--cross-validate', '2', '--false-alarm-risk', '1'], r'--false-alarm-risk must be >= '),
+    (['--cross-validate', '2', '--false-alarm-risk', '1e-300'],
+     r'--false-alarm-risk must be >= 1e-06 and < 1.*\(got 1e-300\)'),
     (['--cross-validate', '2', '--false-alarm-risk', '1.5'], r'--false-alarm-risk must be'),
     (['--cross-validate', '2', '--false-alarm-risk', '-0.1'], r'--false-alarm-risk must be'),
     (['--cross-validate', '2', '--false-alarm-risk', 'nan'], r'--false-alarm-risk must be'),
     (['--false-alarm-risk', '0.05'], r'--false-alarm-risk needs --cross-validate N'),
     (['--calibrate', 'HELD', '--false-alarm-risk', '0.05'],
      r'--false-alarm-risk needs --cross-validate N'),
-], ids=['zero', 'one', 'above-one', 'negative', 'nan', 'no-cross-validate', 'with-calibrate'])
+], ids=['zero', 'one', 'tiny', 'above-one', 'negative', 'nan', 'no-cross-validate',
+        'with-calibrate'])
 def test_bad_risk_option_exit_2_one_line(flights, tmp_path, capsys, extra, match):
     d, files = flights
     extra = [files[2] if e == 'HELD' else e for e in extra]

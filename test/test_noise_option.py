@@ -67,9 +67,11 @@ def test_noise_option_equals_the_model_file_key(noisy, tmp_path):
     ('theta', 'write OUTPUT=VALUE pairs'),
     ('theta=x', 'write OUTPUT=VALUE pairs'),
     ('beta=1', "'beta' is not an output"),
-    ('theta=-1', 'must be finite and >= 0'),
-    ('theta=nan', 'must be finite and >= 0'),
-], ids=['no-value', 'not-a-number', 'unknown-output', 'negative', 'nan'])
+    ('theta=-1', 'must be finite, >= 0'),
+    ('theta=nan', 'must be finite, >= 0'),
+    ('theta=1e13', 'noise allowance theta=10000000000000.0 must be finite, >= 0 and at most '
+     '1e+12'),
+], ids=['no-value', 'not-a-number', 'unknown-output', 'negative', 'nan', 'above-the-bound'])
 def test_bad_noise_option(noisy, tmp_path, capsys, value, match):
     assert main(['estimate', MODEL, str(noisy / 'n.csv'), '-o', str(tmp_path / 'e.json'),
                  '--noise', value]) == 2

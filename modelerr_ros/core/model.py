@@ -441,7 +441,8 @@ class LinearModel:
                                  f'{", ".join(self.outputs)}')
             v = float(val)
             if not (math.isfinite(v) and 0.0 <= v <= MAX_ABS):
-                raise ModelError(f'noise allowance {key}={val!r} must be finite and >= 0')
+                raise ModelError(f'noise allowance {key}={val!r} must be finite, >= 0 and at '
+                                 f'most {MAX_ABS:g}')
             new[self.outputs.index(key)] = v
         return replace(self, noise=_frozen(new))
 
