@@ -913,12 +913,6 @@ def _model_and_estimate(args: argparse.Namespace):
     est = Estimate.load(args.estimate)
     est.check_model(model)
     args.risk_dropped = ''      # why the estimate's stated false-alarm risk is not used
-    if args.k is None:          # the k the estimate was made with (older files: the default)
-        args.k = est.k if est.k is not None else DEFAULT_K
-    elif est.k is not None and args.k != est.k and est.false_alarm is not None:
-        args.risk_dropped = (f'-k {args.k} is not the k={est.k} the estimate was made with: its '
-                             'stated false-alarm risk does not hold for it and is dropped')
-        est = replace(est, false_alarm=None)
     if args.margin is not None:
         stated = est.false_alarm is not None
         est = est.with_margin(args.margin)
@@ -926,9 +920,25 @@ def _model_and_estimate(args: argparse.Namespace):
             args.risk_dropped = (f'--margin {args.margin:g} overrides the margin the '
                                  "estimate's false-alarm risk was stated for: the stated risk "
                                  'is dropped')
-    if args.risk_dropped:
-        print(f'note: {args.risk_dropped}')
+            print(f'note: {args.risk_dropped}')
     return model, est
+
+
+def _with_k(est, args: argparse.Namespace):
+    """
+    Set ``args.k`` to the estimate's ``k`` when not given (older files: 3); return ``est``.
+
+    A ``-k`` other than the one the estimate's false-alarm risk was stated for drops that
+    risk (it does not hold for another persistence), with a note.
+    """
+    if args.k is None:
+        args.k = est.k if est.k is not None else DEFAULT_K
+    elif est.k is not None and args.k != est.k and est.false_alarm is not None:
+        args.risk_dropped = (f'-k {args.k} is not the k={est.k} the estimate was made with: its '
+                             'stated false-alarm risk does not hold for it and is dropped')
+        print(f'note: {args.risk_dropped}')
+        return replace(est, false_alarm=None)
+    return est
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
@@ -944,6 +954,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
          'a record is either healthy (DATA) or faulty (--faulty)')])
     _warmup_samples(None, args)
     model, est = _model_and_estimate(args)
+    est = _with_k(est, args)
     est, margin_line = _for_start(est, args)
     if _fleet_wanted(args):
         if args.start_state == 'estimate':
@@ -969,14 +980,20 @@ def cmd_validate(args: argparse.Namespace) -> int:
         from .core.validate import validate_record
         from .progress import Stages
 
+        warm = _warmup_samples(est.model, args)
+
+        def warm_part(v):
+            """The warm-up's samples are masked on purpose: not counted as not monitored."""
+            return replace(v, unmonitored=max(0, v.unmonitored - warm)) if warm else v
+
         with Stages('validate', {'healthy records': 'records', 'faulty records': 'records'}
                     ) as stages:
             recs, x0s = _warm(est.model, _load_records(model, args.data, args), args)
             healthy = []
             stages('healthy records', 0, len(recs))
             for i, rec in enumerate(recs):
-                healthy.append(validate_record(est, rec, args.k,
-                                               x0=None if x0s is None else x0s[i]))
+                healthy.append(warm_part(validate_record(est, rec, args.k,
+                                                         x0=None if x0s is None else x0s[i])))
                 stages('healthy records', len(healthy), len(recs))
             faulty = []
             diagnoses = []
@@ -985,7 +1002,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 _check_onset(text, onset, rec.name, float(rec.time[0]), float(rec.time[-1]))
                 (rec,), x0s = _warm(est.model, [rec], args)
                 x0 = None if x0s is None else x0s[0]
-                faulty.append(validate_record(est, rec, args.k, onset, x0=x0))
+                faulty.append(warm_part(validate_record(est, rec, args.k, onset, x0=x0)))
                 diagnoses.append(_diagnosis(est, rec, onset, args.k, x0))
                 stages('faulty records', len(faulty), len(args.faulty))
 
@@ -1008,7 +1025,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 terms = ', '.join(f'{n} {100 * sh:.0f}%' for n, sh in dom)
                 print(f'  {v.name} {out}: exceedances dominated by {terms}')
     if healthy:
-        print(_healthy_rate(est, healthy, args.risk_dropped))
+        print(_healthy_rate(est, healthy, getattr(args, 'risk_dropped', '')))
     if faulty:
         print('faulty records (detection with this margin; diagnosis after the onset):')
 
@@ -1034,6 +1051,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
                   f'({", ".join(v.name for v in pre)}) alarmed before the onset: false alarms, '
                   'not detections (a detection is an alarm episode that begins at or after the '
                   'onset)')
+    W = _warmup_samples(est.model, args)
+    if W:
+        print(f'the first {W} samples ({W * est.model.dt:g} s, warm-up) of each record fit its '
+              'state and give no alarm test; not counted as not monitored')
     _warn_unmonitored(sum(v.unmonitored for v in healthy + faulty),
                       sum(v.samples for v in healthy + faulty))
     return 0
@@ -1053,6 +1074,7 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
     if args.span is not None and not (math.isfinite(args.span) and args.span > 0):
         raise UsageError(f'--span {args.span!r}: give a positive number of seconds')
     model, est = _model_and_estimate(args)
+    est = _with_k(est, args)
     recs = _load_records(model, [args.data], args)
     if len(recs) != 1:
         raise UsageError(f'{short(args.data)} holds {len(recs)} records (continuous stretches): '
@@ -1130,6 +1152,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     _check_outputs({'-o': args.output}, [args.model, args.estimate, args.data, args.signals])
     _check_format('-o', args.output, ('.csv', '.npz'), 'an interval table')
     model, est = _model_and_estimate(args)
+    est = _with_k(est, args)
     recs = _load_records(model, [args.data], args)
     est, margin_line = _for_start(est, args)   # records cut mid-flight: a start's margin
     recs, x0s = _warm(est.model, recs, args)

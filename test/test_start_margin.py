@@ -90,3 +90,14 @@ def test_an_estimate_without_a_restart_factor_says_so(flights, monkeypatch, caps
                      '--start-state', 'estimate', '--warmup', '5']) == 0
     err = capsys.readouterr().err
     assert err.count('the estimate has no measured restart factor') == 1, err
+
+
+def test_validate_does_not_count_the_warm_up_as_not_monitored(flights, monkeypatch, capsys):
+    """The warm-up's outputs are masked on purpose: monitor gives them no rows, validate no count."""
+    monkeypatch.chdir(flights)
+    assert cli.main(['validate', MODEL, 'est.json', 'train.csv', '--start-state',
+                     'estimate']) == 0
+    out, err = capsys.readouterr()
+    assert re.search(r'overall: .*, 0 not monitored', out), out
+    assert 'the first 100 samples (20 s, warm-up) of each record fit its state' in out
+    assert 'not monitored' not in err, err
