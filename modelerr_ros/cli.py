@@ -988,7 +988,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
         with Stages('validate', {'healthy records': 'records', 'faulty records': 'records'}
                     ) as stages:
-            recs, x0s = _warm(est.model, _load_records(model, args.data, args), args)
+            sources: list[str] = []
+            raw = _load_records(model, args.data, args, sources)
+            _check_distinct_samples([('DATA', raw, sources, '')])
+            seen = [('DATA', raw, sources, '')]
+            recs, x0s = _warm(est.model, raw, args)
             healthy = []
             stages('healthy records', 0, len(recs))
             for i, rec in enumerate(recs):
@@ -999,6 +1003,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
             diagnoses = []
             for (path, onset), text in zip(faulty_args, args.faulty):
                 rec = _load_records(model, [path], args)[0]
+                _check_distinct_samples(seen + [('--faulty', [rec], [path], 'a record is '
+                                                 'either healthy (DATA) or faulty (--faulty)')])
+                seen.append(('--faulty', [rec], [path], ''))
                 _check_onset(text, onset, rec.name, float(rec.time[0]), float(rec.time[-1]))
                 (rec,), x0s = _warm(est.model, [rec], args)
                 x0 = None if x0s is None else x0s[0]

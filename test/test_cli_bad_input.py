@@ -475,6 +475,11 @@ CASES = [
      {'mid.csv': lambda d: _later(d / 'train.csv', 500.0).split('\n', 1)[0] + '\n'
       + '\n'.join(_later(d / 'train.csv', 500.0).splitlines()[50:120]) + '\n'},
      r"'mid' holds samples 49-118 of 'train'"),
+    ('validate-faulty-is-a-healthy-copy', 'validate model.yaml est.json train.csv --faulty '
+     'crlf.csv@10',
+     {'crlf.csv': lambda d: (d / 'train.csv').read_bytes().replace(b'\n', b'\r\n')},
+     r"--faulty 'crlf\.csv': .*'crlf' holds the same samples as 'train' .*: a record is either "
+     r"healthy \(DATA\) or faulty \(--faulty\)"),
     ('calibrate-on-a-truncated-copy', 'estimate model.yaml train.csv --calibrate head.csv '
      '-o e.json',
      {'head.csv': lambda d: ''.join((d / 'train.csv').read_text().splitlines(True)[:150])},
