@@ -983,7 +983,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         warm = _warmup_samples(est.model, args)
 
         def warm_part(v):
-            """The warm-up's samples are masked on purpose: not counted as not monitored."""
+            """Uncount the warm-up's samples: masked on purpose, not 'not monitored'."""
             return replace(v, unmonitored=max(0, v.unmonitored - warm)) if warm else v
 
         with Stages('validate', {'healthy records': 'records', 'faulty records': 'records'}
@@ -1392,7 +1392,7 @@ def _warmup_samples(model, args: argparse.Namespace) -> int:
 
 def _for_start(est, args: argparse.Namespace):
     """
-    The estimate to monitor with: the restart margin for records started mid-flight.
+    Return the estimate to monitor with: the restart margin for records started mid-flight.
 
     With ``--start-state estimate`` the records start from a fitted state, which the margin
     learned on starts at ``x0`` does not cover: the margin is ``margin x restart.factor``
@@ -1685,7 +1685,7 @@ def _add_monitor(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('data', help='CSV record to check')
     sp.add_argument('-o', '--output', required=True, help='intervals CSV to write')
     sp.add_argument('-k', type=int,
-                    help='alarm after k consecutive samples outside (default: the estimate\'s '
+                    help="alarm after k consecutive samples outside (default: the estimate's "
                          'k, the -k it was made with; 3 for older files)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
     sp.set_defaults(func=cmd_monitor)
@@ -1707,7 +1707,7 @@ def _add_diagnose(sub: argparse._SubParsersAction) -> None:
                     help='seconds after the onset to fit (default: to the end of the record)')
     sp.add_argument('-o', '--output', help='diagnosis JSON to write')
     sp.add_argument('-k', type=int,
-                    help='alarm after k consecutive samples outside (default: the estimate\'s '
+                    help="alarm after k consecutive samples outside (default: the estimate's "
                          'k, the -k it was made with; 3 for older files)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
     sp.set_defaults(func=cmd_diagnose)

@@ -65,11 +65,11 @@ def base(tmp_path_factory):
 
 
 def _later(path: Path, seconds: float) -> str:
-    """The CSV text of a record with its time column shifted by ``seconds``."""
+    """Return the CSV text of a record with its time column shifted by ``seconds``."""
     lines = path.read_text().splitlines()
     rows = [line.split(',') for line in lines[1:]]
-    return '\n'.join([lines[0]] + [','.join([repr(float(r[0]) + seconds)] + r[1:])
-                                    for r in rows]) + '\n'
+    shifted = [','.join([repr(float(r[0]) + seconds)] + r[1:]) for r in rows]
+    return '\n'.join([lines[0]] + shifted) + '\n'
 
 
 def model_dict():
@@ -455,19 +455,19 @@ CASES = [
     ('warmup-not-the-restart-one', 'monitor model.yaml est.json train.csv -o iv.csv '
      '--start-state estimate --warmup 10', {},
      r"--warmup 10 s \(50 samples\) is not the warm-up the estimate's restart factor was "
-     r"measured with \(100 samples, 20 s\): give --warmup 20, or estimate again with --warmup 10"),
+     r'measured with \(100 samples, 20 s\): give --warmup 20, or estimate again with --warmup 10'),
     ('validate-warmup-not-the-restart-one', 'validate model.yaml est.json train.csv '
-     '--start-state estimate --warmup 5', {}, r"--warmup 5 s \(25 samples\) is not the warm-up"),
+     '--start-state estimate --warmup 5', {}, r'--warmup 5 s \(25 samples\) is not the warm-up'),
     ('warmup-shorter-than-the-state-fit', 'validate model.yaml est.json train.csv '
      '--start-state estimate --warmup 0.1', {},
-     r"--warmup 0\.1 s is 1 sample\(s\) of 0\.2 s: fitting the 5 states from 3 output\(s\) "
-     r"needs at least 2 samples"),
+     r'--warmup 0\.1 s is 1 sample\(s\) of 0\.2 s: fitting the 5 states from 3 output\(s\) '
+     r'needs at least 2 samples'),
     # the same samples in other bytes: compared by value
     ('record-copy-crlf', 'estimate model.yaml train.csv crlf.csv -o e.json',
      {'crlf.csv': lambda d: (d / 'train.csv').read_bytes().replace(b'\n', b'\r\n')},
      r"DATA 'crlf\.csv': record 'crlf' and record 'train' \('train\.csv'\): 'crlf' holds the "
      r"same samples as 'train' \(201 samples; compared by value, not bytes\): give each record "
-     r"once"),
+     r'once'),
     ('record-truncated-copy', 'estimate model.yaml head.csv train.csv -o e.json',
      {'head.csv': lambda d: ''.join((d / 'train.csv').read_text().splitlines(True)[:150])},
      r"'head' holds samples 0-148 of 'train' \(201 samples"),
@@ -479,16 +479,16 @@ CASES = [
      'crlf.csv@10',
      {'crlf.csv': lambda d: (d / 'train.csv').read_bytes().replace(b'\n', b'\r\n')},
      r"--faulty 'crlf\.csv': .*'crlf' holds the same samples as 'train' .*: a record is either "
-     r"healthy \(DATA\) or faulty \(--faulty\)"),
+     r'healthy \(DATA\) or faulty \(--faulty\)'),
     ('calibrate-on-a-truncated-copy', 'estimate model.yaml train.csv --calibrate head.csv '
      '-o e.json',
      {'head.csv': lambda d: ''.join((d / 'train.csv').read_text().splitlines(True)[:150])},
      r"--calibrate 'head\.csv': .*'head' holds samples 0-148 of 'train' .*: calibrate on "
-     r"held-out flights the estimate is not made from"),
+     r'held-out flights the estimate is not made from'),
     # hand-edited estimate numbers: the CLI's --margin bound, and blocks that contradict it
     ('estimate-margin-1e200', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('margin', 1e200))},
-     r"e\.json: margin 1e\+200 must be finite, >= 0 and at most 1e\+12"),
+     r'e\.json: margin 1e\+200 must be finite, >= 0 and at most 1e\+12'),
     ('estimate-tolerance-1e300', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d['parameters'][0].__setitem__('tolerance',
                                                                                1e300))},
@@ -496,24 +496,24 @@ CASES = [
     ('estimate-false-alarm-records-contradict', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('false_alarm', dict(
          FA, records=500)))},
-     r"false_alarm\.records 500 contradicts the 1 training record\(s\) the estimate lists"),
+     r'false_alarm\.records 500 contradicts the 1 training record\(s\) the estimate lists'),
     ('estimate-false-alarm-without-cross-validation', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('false_alarm', FA))},
-     r"false_alarm\.records 2 contradicts the 1 training record\(s\)"),
+     r'false_alarm\.records 2 contradicts the 1 training record\(s\)'),
     ('estimate-false-alarm-unknown-key', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('false_alarm', dict(
-         FA, alpha=0.05)))}, r"false_alarm must be an object with exactly"),
+         FA, alpha=0.05)))}, r'false_alarm must be an object with exactly'),
     ('estimate-false-alarm-without-margin', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: (d.__setitem__('false_alarm', FA),
                                                  d.pop('margin')))},
-     r"a false_alarm block without the margin it was stated for"),
+     r'a false_alarm block without the margin it was stated for'),
     ('estimate-k-quoted', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('k', '10'))},
      r"e\.json: k = '10' is not a whole number"),
     ('faulty-onset-before-start', 'validate model.yaml est.json --faulty late.csv@100',
      {'late.csv': lambda d: _later(d / 'train.csv', 1000.0)},
      r"--faulty 'late\.csv@100': the onset 100 s is before the start of record 'late' "
-     r"\(1000 s; it ends at 1040 s\)"),
+     r'\(1000 s; it ends at 1040 s\)'),
     ('plot-end-nan', 'plot iv.csv --end nan', {}, r'--end must be >= 0 .*\(got nan\)'),
     ('replay-end-nan', 'replay nobag --end nan', {}, r'--end must be >= 0'),
     ('estimate-warmup-without-start-state', E + ' --warmup 5', {},
@@ -978,23 +978,23 @@ OUTPUT_CASES = [
                                       'samples-link.npz'],
      r"-o 'samples-link\.npz' is also an input \('est\.samples\.npz'\)"),
     ('diagnose-over-samples-file', ['diagnose', 'model.yaml', 'est.json', 'train.csv', '-o',
-                                    'est.samples.npz'], r"is also an input"),
+                                    'est.samples.npz'], r'is also an input'),
     # an output named for another format than the one written
     ('simulate-over-model-yaml', ['simulate', 'f16', '--duration', '5', '-o', 'model.yaml'],
      r"-o 'model\.yaml': the name says YAML but a flight CSV is written: give a \.csv"),
     ('simulate-into-npz', ['simulate', 'f16', '--duration', '5', '-o', 's.npz'],
-     r"the name says NumPy \.npz but a flight CSV is written"),
+     r'the name says NumPy \.npz but a flight CSV is written'),
     ('monitor-over-estimate', ['monitor', 'model.yaml', 'est_obs.json', 'train.csv', '-o',
-                               'est.json'], r"the name says JSON but an interval table"),
+                               'est.json'], r'the name says JSON but an interval table'),
     ('diagnose-over-model', ['diagnose', 'model.yaml', 'est.json', 'train.csv', '-o',
-                             'obs.yaml'], r"the name says YAML but a diagnosis is written"),
+                             'obs.yaml'], r'the name says YAML but a diagnosis is written'),
     ('diagnose-over-other-estimate', ['diagnose', 'model.yaml', 'est.json', 'train.csv', '-o',
                                       'est_obs.json'],
      r"-o 'est_obs\.json' is an estimate file: a diagnosis is not written over an estimate"),
     ('estimate-into-csv', ['estimate', 'model.yaml', 'train.csv', '-o', 'e.csv'],
-     r"the name says CSV but an estimate is written: give a \.json"),
+     r'the name says CSV but an estimate is written: give a \.json'),
     ('linearize-into-json', ['linearize', 'jsbsim', 'c172p', '-o', 'm.json'],
-     r"the name says JSON but a model YAML is written"),
+     r'the name says JSON but a model YAML is written'),
 ]
 
 

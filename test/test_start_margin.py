@@ -54,7 +54,7 @@ def _restart_margin(path: Path) -> float:
     ['monitor', MODEL, 'est.json', 'train.csv', '-o', 'iv.csv'],
 ], ids=['validate', 'diagnose', 'monitor'])
 def test_every_command_uses_the_restart_margin_mid_flight(flights, monkeypatch, capsys,
-                                                         command):
+                                                          command):
     monkeypatch.chdir(flights)
     code = cli.main(command + ['--start-state', 'estimate'])
     out, err = capsys.readouterr()
@@ -93,7 +93,7 @@ def test_an_estimate_without_a_restart_factor_says_so(flights, monkeypatch, caps
 
 
 def test_validate_does_not_count_the_warm_up_as_not_monitored(flights, monkeypatch, capsys):
-    """The warm-up's outputs are masked on purpose: monitor gives them no rows, validate no count."""
+    """The warm-up's outputs are masked on purpose: no rows in monitor, no count in validate."""
     monkeypatch.chdir(flights)
     assert cli.main(['validate', MODEL, 'est.json', 'train.csv', '--start-state',
                      'estimate']) == 0

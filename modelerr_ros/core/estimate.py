@@ -31,7 +31,7 @@ from .observer import check_gain, ObserverInfo
 from .risk import EXPONENTIAL_TAIL, FalseAlarmRisk, ORDER_STATISTIC
 
 FORMAT = 'modelerr-estimate/1'
-MAX_FACTOR = MAX_ABS     # margin, tolerance, restart factor read from a file: the CLI's --margin cap
+MAX_FACTOR = MAX_ABS     # margin, tolerance, restart factor on read: the CLI's --margin cap
 MAX_K = 10 ** 6          # alarm persistence, samples (the CLI's -k cap)
 
 

@@ -701,7 +701,7 @@ def _api_d(value: Any, m: int, r: int) -> Any:
 
 
 def _api_names(value: Any, key: str, default: list[str]) -> Any:
-    """The names given (a list or tuple: checked as a model file's), or the defaults."""
+    """Return the names given (a list or tuple: checked as a model file's), or the defaults."""
     if value is None:
         return default
     if isinstance(value, (list, tuple)):
@@ -718,7 +718,7 @@ def _api_sequence(value: Any, key: str) -> Sequence[Any]:
 
 
 def _api_entry(entry: Any) -> dict[str, Any]:
-    """An uncertain entry given to the API: a mapping, as in a model file."""
+    """Return an uncertain entry given to the API as a dict (a mapping, as in a model file)."""
     if not isinstance(entry, Mapping):
         raise ModelError(f'uncertain entry {short(entry)} is a {type(entry).__name__}, not a '
                          "mapping: give {'name': ..., 'matrix': ..., 'row': ..., 'col': ...}")

@@ -67,7 +67,7 @@ class Record:
 
 
 def _sample_bytes(rec: Record) -> bytes:
-    """A record's samples (inputs and outputs, row by row) as bytes; -0.0 read as 0.0."""
+    """Return a record's samples (inputs and outputs, row by row) as bytes; -0.0 as 0.0."""
     rows = np.hstack([rec.u.reshape(rec.N, -1), rec.y.reshape(rec.N, -1)]).astype(float)
     return np.ascontiguousarray(rows + 0.0).tobytes()
 
