@@ -803,11 +803,9 @@ def _check_outputs(outputs: dict[str, str | Path | None],
         except (OSError, RuntimeError):   # RuntimeError: a symbolic link loop
             return False
     ins = [Path(p) for p in inputs if p]
-    for p in list(ins):         # an estimate's samples file is part of that input
-        if p.suffix.lower() == '.json':
-            from .core.stream import samples_path
-
-            ins.append(samples_path(p))
+    for p in list(ins):         # an estimate's samples file is part of that input (the
+        if p.suffix.lower() == '.json':    # name of core.stream.samples_path; stream imports
+            ins.append(p.with_name(p.stem + '.samples.npz'))   # the solver, monitor must not)
     outs = {}
     for k, v in outputs.items():
         if v is not None and not str(v).strip():

@@ -212,7 +212,7 @@ BAD = [
      r'> 0'),
     ('window-nan', ['--tune-allowance', '--detect-window', 'nan'], r'--detect-window must be'),
     ('tune-risk-above-one', ['--tune-allowance', '--false-alarm-risk', '1.5'],
-     r'--false-alarm-risk must be > 0 and < 1'),
+     r'--false-alarm-risk must be >= 1e-06 and < 1'),
     ('tune-one-record', ['--tune-allowance', 'ONE'], r'at least 2 training records'),
 ]
 
