@@ -852,7 +852,8 @@ def _check_format(what: str, path: str | Path | None, writes: Sequence[str], con
     where there are several). A name with no extension or one that names no format of the
     commands (``.txt``) is taken, as is a FIFO or character device (``-o /dev/null``). An
     existing estimate file (JSON of format ``modelerr-estimate/1``) is overwritten by
-    ``estimate`` only: ``content`` names what would be written instead.
+    ``estimate`` only, an existing model YAML (``dt``, ``states``, ``outputs``, ``A``, ``C``
+    keys) by ``linearize`` only, whatever their names: ``content`` names what is written.
     """
     if not path or special_kind(path) is not None:
         return
@@ -861,18 +862,23 @@ def _check_format(what: str, path: str | Path | None, writes: Sequence[str], con
     if ext in _FORMATS and ext not in writes:
         raise UsageError(f'{what} {short(str(p))}: the name says {_FORMATS[ext]} but {content} '
                          f'is written: give a {" or ".join(writes)} file name')
-    if '.json' not in writes or content == 'an estimate':
-        return
     try:
         with open(p, 'rb') as fh:
-            head = fh.read(4096)
+            head = fh.read(1 << 16)
     except OSError:
         return
+    import re
+
     from .core.estimate import FORMAT
 
+    kind = None
     if head.lstrip().startswith(b'{') and f'"{FORMAT}"'.encode() in head:
-        raise UsageError(f'{what} {short(str(p))} is an estimate file: {content} is not written '
-                         'over an estimate; give another name (or delete the estimate first)')
+        kind = 'an estimate'
+    elif len(set(re.findall(rb'(?m)^(dt|states|outputs|A|C):', head))) >= 4:
+        kind = 'a model YAML'
+    if kind is not None and kind != content:
+        raise UsageError(f'{what} {short(str(p))} is {kind} file: {content} is not written over '
+                         f'{kind}; give another name (or delete the file first)')
 
 
 def _faulty(text: str) -> tuple[str, float | None]:

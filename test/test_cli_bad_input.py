@@ -991,6 +991,12 @@ OUTPUT_CASES = [
     ('diagnose-over-other-estimate', ['diagnose', 'model.yaml', 'est.json', 'train.csv', '-o',
                                       'est_obs.json'],
      r"-o 'est_obs\.json' is an estimate file: a diagnosis is not written over an estimate"),
+    ('simulate-over-estimate-without-extension', ['simulate', 'f16', '--duration', '5', '-o',
+                                                  'est_noext'],
+     r"-o 'est_noext' is an estimate file: a flight CSV is not written over an estimate"),
+    ('monitor-over-model-without-extension', ['monitor', 'model.yaml', 'est.json', 'train.csv',
+                                              '-o', 'model_noext'],
+     r"-o 'model_noext' is a model YAML file: an interval table is not written over a model"),
     ('estimate-into-csv', ['estimate', 'model.yaml', 'train.csv', '-o', 'e.csv'],
      r'the name says CSV but an estimate is written: give a \.json'),
     ('linearize-into-json', ['linearize', 'jsbsim', 'c172p', '-o', 'm.json'],
@@ -1008,6 +1014,8 @@ def test_bad_output_paths(base, tmp_path, monkeypatch, capsys, argv, match):
     (tmp_path / 'd.csv').mkdir()
     (tmp_path / 'gone.csv').symlink_to('nowhere.csv')
     (tmp_path / 'samples-link.npz').symlink_to('est.samples.npz')
+    shutil.copy(tmp_path / 'est.json', tmp_path / 'est_noext')
+    shutil.copy(tmp_path / 'model.yaml', tmp_path / 'model_noext')
     monkeypatch.chdir(tmp_path)
     before = snapshot(tmp_path)
     code = cli.main(argv)
