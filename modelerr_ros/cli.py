@@ -756,6 +756,9 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
         print(f'records skipped (unreadable): {", ".join(skipped)}')
     if note:
         print(note)
+    print('no restart factor: --workers/--dask do not measure it yet; a record started '
+          f'mid-flight will be monitored with the margin {est.margin:.4g} only, measured on no '
+          'start')
     print(f'wrote {args.output} (no samples file: the records stay where they are)')
     return 0
 

@@ -224,6 +224,8 @@ def test_cli_workers_equals_serial_and_skip_bad(tmp_path):
             '-o', tmp_path / 'd.json', '--workers', '2', '--skip-bad')
     assert r.returncode == 0, r.stderr
     assert 'dashboard http' in r.stderr and 'LP round' in r.stderr
+    # the cluster does not measure a restart factor: said, as a serial estimate without one
+    assert 'no restart factor: --workers/--dask do not measure it yet' in r.stdout
     d = json.loads((tmp_path / 'd.json').read_text())
     s = json.loads((tmp_path / 'ser.json').read_text())
     assert d['records_skipped'] == [bad]
