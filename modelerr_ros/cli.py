@@ -136,6 +136,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if not args.output and not args.bag:
         raise UsageError('give -o FILE.csv and/or --bag DIR')
     _check_outputs({'-o': args.output, '--bag': args.bag}, [args.signals], direct=('-o',))
+    _check_format('-o', args.output, ('.csv',), 'a flight CSV')
     specs = None
     if args.bag:   # the signals (types, fields) are checked before anything is simulated
         signals = args.signals
@@ -237,6 +238,7 @@ def cmd_linearize(args: argparse.Namespace) -> int:
     from .examples import jsbsim
 
     _check_outputs({'-o': args.output}, [])
+    _check_format('-o', args.output, ('.yaml', '.yml'), 'a model YAML')
     aircraft = jsbsim.check_aircraft(args.aircraft)
     speed, alt = jsbsim.condition(aircraft, args.speed_kt, args.altitude_ft)
     lin = jsbsim.linearize(aircraft, speed, alt)
@@ -356,6 +358,36 @@ def _check_distinct_records(groups: Sequence[tuple[str, str, Sequence[str] | Non
             except OSError:
                 continue
             seen.append((role, noun, text, p, key))
+
+
+def _check_distinct_samples(groups: Sequence[tuple[str, Sequence[Any], Sequence[str], str]]
+                            ) -> None:
+    """
+    Refuse a record whose samples are another record's, or a stretch of another's.
+
+    ``groups``: per option (``DATA``, ``--calibrate``) its records, the path each came from
+    and the fix when a later group repeats one. Compared by value (the inputs and outputs,
+    sample by sample), so a copy with CRLF line endings, a truncated copy (``head -900``) or
+    one shifted in time is found where :func:`_check_distinct_records` (paths and bytes)
+    cannot: such a record weighs twice in the fit and, held out, is no unseen flight.
+    """
+    from .core.records import stretch_within
+
+    flat = [(role, rec, src, fix) for role, recs, srcs, fix in groups
+            for rec, src in zip(recs, srcs)]
+    for i, (role, a, sa, fix) in enumerate(flat):
+        for role0, b, sb, _ in flat[:i]:
+            for x, sx, y, sy in ((a, sa, b, sb), (b, sb, a, sa)):
+                at = stretch_within(x, y)
+                if at is None:
+                    continue
+                what = ('holds the same samples as' if x.N == y.N else
+                        f'holds samples {at}-{at + x.N - 1} of')
+                fix_ = (fix if role != role0 and fix else
+                        'give each record once (a repeated record counts twice)')
+                raise UsageError(f'{role} {short(sa)}: record {a.name!r} and record {b.name!r} '
+                                 f'({short(sb)}): {x.name!r} {what} {y.name!r} ({y.N} samples; '
+                                 f'compared by value, not bytes): {fix_}')
 
 
 def _learn_process_noise(model, records, args: argparse.Namespace):
@@ -496,6 +528,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     _check_outputs({'-o': args.output}, [], direct=())     # before the samples file's name
     _check_outputs({'-o': args.output, 'samples file': samples_path(args.output)},
                    [args.model, *args.data, *(args.calibrate or []), args.signals], direct=())
+    _check_format('-o', args.output, ('.json',), 'an estimate')
     _check_distinct_records([
         ('DATA', 'training record', args.data, ''),
         ('--calibrate', 'held-out record', args.calibrate,
@@ -524,6 +557,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         model = model.with_noise(_parse_noise(args.noise))
     sources: list[str] = []
     records = _load_records(model, args.data, args, sources)
+    _check_distinct_samples([('DATA', records, sources, '')])
     opts = _options(args)
     warm = _warmup_samples(model, args)
     tuned = None
@@ -555,7 +589,12 @@ def cmd_estimate(args: argparse.Namespace) -> int:
                                sel.best.scores, args, folds=folds)
         note = _tune_note(sel, args) + '\n' + note
     elif args.calibrate:
-        held = _load_records(model, args.calibrate, args)
+        held_sources: list[str] = []
+        held = _load_records(model, args.calibrate, args, held_sources)
+        _check_distinct_samples([
+            ('DATA', records, sources, ''),
+            ('--calibrate', held, held_sources,
+             'calibrate on held-out flights the estimate is not made from')])
         margin = calibrate(est, held, args.k)
         est = est.with_margin(margin)
         note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on the '
@@ -564,7 +603,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         scores = left_out_scores(model, records, opts, args.k, args.cross_validate)
         est, note = _with_risk(est, [(r.name, r.N, src) for r, src in zip(records, sources)],
                                scores, args)
-    est, restart_note = _with_restart(est, records, warm)
+    est, restart_note = _with_restart(replace(est, k=args.k), records, warm)
     # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
     _save_pair(args.output, est.save, samples_path(args.output),
                lambda p: save_samples(p, [(r, None if x0s is None else x0s[i], warm)
@@ -592,13 +631,16 @@ def _with_restart(est, records, warm: int):
 
     W = warm or warmup_samples(est.model.dt, DEFAULT_WARMUP)
     try:
-        est = restart_factor(est, records, W)
+        est = restart_factor(est, records, W, k=est.k if est.k is not None else DEFAULT_K)
     except DataError as exc:
         print(f'warning: {exc}; a record that starts mid-flight is monitored with the margin '
               f'{est.margin:.4g}', file=sys.stderr)
         return est, ''
     if not est.restart_cuts:
-        return est, ''
+        return est, ('no restart factor: the records are too short for a start mid-flight '
+                     f'({W * est.model.dt:g} s warm-up and the time judged after it); a record '
+                     f'started mid-flight will be monitored with the margin {est.margin:.4g} '
+                     'only, measured on no start')
     how = ('the predictor started from x0' if est.gain is not None
            else f'the state fitted to {W * est.model.dt:g} s of outputs')
     return est, (f'a record that starts mid-flight ({how}) is monitored with margin '
@@ -614,9 +656,9 @@ def _check_risk_option(args: argparse.Namespace) -> None:
     if args.cross_validate is None and not _tuning(args):
         raise UsageError('--false-alarm-risk needs --cross-validate N: the risk is stated from '
                          'the records left out of the estimate (add --cross-validate)')
-    if not (math.isfinite(alpha) and 0.0 < alpha < 1.0):
-        raise UsageError(f'--false-alarm-risk must be > 0 and < 1, a probability per record '
-                         f'such as 0.05 (got {alpha!r:.40})')
+    if not (math.isfinite(alpha) and MIN_RISK <= alpha < 1.0):
+        raise UsageError(f'--false-alarm-risk must be >= {MIN_RISK:g} and < 1, a probability '
+                         f'per record such as 0.05 (got {alpha!r:.40})')
 
 
 def _with_risk(est, records: Sequence[tuple[str, int, str]], scores: Sequence[float],
@@ -663,7 +705,7 @@ def _with_risk(est, records: Sequence[tuple[str, int, str]], scores: Sequence[fl
         note += f'\n  order statistics of the left-out scores{hour}'
     note += (f'\n  left-out scores (k={args.k}): {per_rec}; no alarm on any left-out fold of '
              f'{folds} with margin {worst:.4g}')
-    return est.with_false_alarm(risk), note
+    return est.with_false_alarm(replace(risk, over='records')), note
 
 
 def _fleet_wanted(args: argparse.Namespace) -> bool:
@@ -717,7 +759,7 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
             est, note = _with_risk(est, [(r.name, r.samples, r.source) for r in records],
                                    scores, args)
 
-    est = replace(est, records_skipped=tuple(skipped))
+    est = replace(est, records_skipped=tuple(skipped), k=args.k)
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     est.save(args.output)
     print(estimate_table(est))
@@ -726,6 +768,9 @@ def _estimate_fleet(args: argparse.Namespace) -> int:
         print(f'records skipped (unreadable): {", ".join(skipped)}')
     if note:
         print(note)
+    print('no restart factor: --workers/--dask do not measure it yet; a record started '
+          f'mid-flight will be monitored with the margin {est.margin:.4g} only, measured on no '
+          'start')
     print(f'wrote {args.output} (no samples file: the records stay where they are)')
     return 0
 
@@ -773,6 +818,9 @@ def _check_outputs(outputs: dict[str, str | Path | None],
         except (OSError, RuntimeError):   # RuntimeError: a symbolic link loop
             return False
     ins = [Path(p) for p in inputs if p]
+    for p in list(ins):         # an estimate's samples file is part of that input (the
+        if p.suffix.lower() == '.json':    # name of core.stream.samples_path; stream imports
+            ins.append(p.with_name(p.stem + '.samples.npz'))   # the solver, monitor must not)
     outs = {}
     for k, v in outputs.items():
         if v is not None and not str(v).strip():
@@ -803,6 +851,51 @@ def _check_outputs(outputs: dict[str, str | Path | None],
                 raise UsageError(f'{a} and {b} are the same path {short(str(outs[a]))}')
 
 
+# the file formats the commands read or write, by extension: an output named for another
+# one of them is refused (a CSV in a .npz, a CSV over a model's .yaml)
+_FORMATS = {'.csv': 'CSV', '.npz': 'NumPy .npz', '.json': 'JSON', '.yaml': 'YAML',
+            '.yml': 'YAML', '.png': 'PNG', '.pdf': 'PDF', '.svg': 'SVG', '.mcap': 'MCAP',
+            '.db3': 'SQLite', '.bin': 'samples log'}
+
+
+def _check_format(what: str, path: str | Path | None, writes: Sequence[str], content: str
+                  ) -> None:
+    """
+    Refuse an output whose extension names another format than the one written to it.
+
+    ``writes``: the extensions the command writes (their format chosen by the extension
+    where there are several). A name with no extension or one that names no format of the
+    commands (``.txt``) is taken, as is a FIFO or character device (``-o /dev/null``). An
+    existing estimate file (JSON of format ``modelerr-estimate/1``) is overwritten by
+    ``estimate`` only, an existing model YAML (``dt``, ``states``, ``outputs``, ``A``, ``C``
+    keys) by ``linearize`` only, whatever their names: ``content`` names what is written.
+    """
+    if not path or special_kind(path) is not None:
+        return
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext in _FORMATS and ext not in writes:
+        raise UsageError(f'{what} {short(str(p))}: the name says {_FORMATS[ext]} but {content} '
+                         f'is written: give a {" or ".join(writes)} file name')
+    try:
+        with open(p, 'rb') as fh:
+            head = fh.read(1 << 16)
+    except OSError:
+        return
+    import re
+
+    from .core.estimate import FORMAT
+
+    kind = None
+    if head.lstrip().startswith(b'{') and f'"{FORMAT}"'.encode() in head:
+        kind = 'an estimate'
+    elif len(set(re.findall(rb'(?m)^(dt|states|outputs|A|C):', head))) >= 4:
+        kind = 'a model YAML'
+    if kind is not None and kind != content:
+        raise UsageError(f'{what} {short(str(p))} is {kind} file: {content} is not written over '
+                         f'{kind}; give another name (or delete the file first)')
+
+
 def _faulty(text: str) -> tuple[str, float | None]:
     path, sep, onset = text.rpartition('@')
     if not sep:
@@ -819,7 +912,11 @@ def _faulty(text: str) -> tuple[str, float | None]:
 
 
 def _check_onset(text: str, onset: float | None, name: str, start: float, end: float) -> None:
-    """Refuse a fault onset after the faulty record's last sample (no delay can be measured)."""
+    """Refuse a fault onset outside the faulty record's time (no delay can be measured)."""
+    if onset is not None and onset < start:
+        raise UsageError(f'--faulty {text[:200]!r}: the onset {onset:g} s is before the start '
+                         f'of record {name!r} ({start:g} s; it ends at {end:g} s): give the '
+                         "onset in the record's time")
     if onset is not None and onset > end:
         raise UsageError(f'--faulty {text[:200]!r}: the onset {onset:g} s is after the end of '
                          f'record {name!r} ({end:g} s; it starts at {start:g} s): give the '
@@ -834,9 +931,33 @@ def _model_and_estimate(args: argparse.Namespace):
     model = load_model(args.model)
     est = Estimate.load(args.estimate)
     est.check_model(model)
+    args.risk_dropped = ''      # why the estimate's stated false-alarm risk is not used
     if args.margin is not None:
+        stated = est.false_alarm is not None
         est = est.with_margin(args.margin)
+        if stated and est.false_alarm is None:
+            args.risk_dropped = (f'--margin {args.margin:g} overrides the margin the '
+                                 "estimate's false-alarm risk was stated for: the stated risk "
+                                 'is dropped')
+            print(f'note: {args.risk_dropped}')
     return model, est
+
+
+def _with_k(est, args: argparse.Namespace):
+    """
+    Set ``args.k`` to the estimate's ``k`` when not given (older files: 3); return ``est``.
+
+    A ``-k`` other than the one the estimate's false-alarm risk was stated for drops that
+    risk (it does not hold for another persistence), with a note.
+    """
+    if args.k is None:
+        args.k = est.k if est.k is not None else DEFAULT_K
+    elif est.k is not None and args.k != est.k and est.false_alarm is not None:
+        args.risk_dropped = (f'-k {args.k} is not the k={est.k} the estimate was made with: its '
+                             'stated false-alarm risk does not hold for it and is dropped')
+        print(f'note: {args.risk_dropped}')
+        return replace(est, false_alarm=None)
+    return est
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
@@ -852,6 +973,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
          'a record is either healthy (DATA) or faulty (--faulty)')])
     _warmup_samples(None, args)
     model, est = _model_and_estimate(args)
+    est = _with_k(est, args)
+    est, margin_line = _for_start(est, args)
     if _fleet_wanted(args):
         if args.start_state == 'estimate':
             raise UsageError('--start-state estimate cannot be combined with --workers or '
@@ -876,23 +999,36 @@ def cmd_validate(args: argparse.Namespace) -> int:
         from .core.validate import validate_record
         from .progress import Stages
 
+        warm = _warmup_samples(est.model, args)
+
+        def warm_part(v):
+            """Uncount the warm-up's samples: masked on purpose, not 'not monitored'."""
+            return replace(v, unmonitored=max(0, v.unmonitored - warm)) if warm else v
+
         with Stages('validate', {'healthy records': 'records', 'faulty records': 'records'}
                     ) as stages:
-            recs, x0s = _warm(est.model, _load_records(model, args.data, args), args)
+            sources: list[str] = []
+            raw = _load_records(model, args.data, args, sources)
+            _check_distinct_samples([('DATA', raw, sources, '')])
+            seen = [('DATA', raw, sources, '')]
+            recs, x0s = _warm(est.model, raw, args)
             healthy = []
             stages('healthy records', 0, len(recs))
             for i, rec in enumerate(recs):
-                healthy.append(validate_record(est, rec, args.k,
-                                               x0=None if x0s is None else x0s[i]))
+                healthy.append(warm_part(validate_record(est, rec, args.k,
+                                                         x0=None if x0s is None else x0s[i])))
                 stages('healthy records', len(healthy), len(recs))
             faulty = []
             diagnoses = []
             for (path, onset), text in zip(faulty_args, args.faulty):
                 rec = _load_records(model, [path], args)[0]
+                _check_distinct_samples(seen + [('--faulty', [rec], [path], 'a record is '
+                                                 'either healthy (DATA) or faulty (--faulty)')])
+                seen.append(('--faulty', [rec], [path], ''))
                 _check_onset(text, onset, rec.name, float(rec.time[0]), float(rec.time[-1]))
                 (rec,), x0s = _warm(est.model, [rec], args)
                 x0 = None if x0s is None else x0s[0]
-                faulty.append(validate_record(est, rec, args.k, onset, x0=x0))
+                faulty.append(warm_part(validate_record(est, rec, args.k, onset, x0=x0)))
                 diagnoses.append(_diagnosis(est, rec, onset, args.k, x0))
                 stages('faulty records', len(faulty), len(args.faulty))
 
@@ -902,7 +1038,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
                  f'{v.margin_needed:.4g}', v.unmonitored] for v in vals]
     hdr = ['record', 'samples', 'outside', 'alarm samples', 'first alarm s', 'margin needed',
            'not monitored']
-    print(f'estimate margin {est.margin:g}, k={args.k}')
+    print(f'estimate margin {est.margin:g}, k={args.k}' if not margin_line
+          else f'{margin_line}, k={args.k}')
     if healthy:
         print(table(hdr, rows(healthy)))
         worst = max(v.margin_needed for v in healthy)
@@ -914,7 +1051,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 terms = ', '.join(f'{n} {100 * sh:.0f}%' for n, sh in dom)
                 print(f'  {v.name} {out}: exceedances dominated by {terms}')
     if healthy:
-        print(_healthy_rate(est, healthy))
+        print(_healthy_rate(est, healthy, getattr(args, 'risk_dropped', '')))
     if faulty:
         print('faulty records (detection with this margin; diagnosis after the onset):')
 
@@ -940,6 +1077,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
                   f'({", ".join(v.name for v in pre)}) alarmed before the onset: false alarms, '
                   'not detections (a detection is an alarm episode that begins at or after the '
                   'onset)')
+    W = _warmup_samples(est.model, args)
+    if W:
+        print(f'the first {W} samples ({W * est.model.dt:g} s, warm-up) of each record fit its '
+              'state and give no alarm test; not counted as not monitored')
     _warn_unmonitored(sum(v.unmonitored for v in healthy + faulty),
                       sum(v.samples for v in healthy + faulty))
     return 0
@@ -954,16 +1095,21 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
 
     _check_outputs({'-o': args.output},
                    [args.model, args.estimate, args.data, args.signals, *args.rebaseline])
+    _check_format('-o', args.output, ('.json',), 'a diagnosis')
     if args.onset is not None and not math.isfinite(args.onset):
         raise UsageError(f'--onset {args.onset!r}: give a finite time in seconds')
     if args.span is not None and not (math.isfinite(args.span) and args.span > 0):
         raise UsageError(f'--span {args.span!r}: give a positive number of seconds')
     model, est = _model_and_estimate(args)
+    est = _with_k(est, args)
     recs = _load_records(model, [args.data], args)
     if len(recs) != 1:
         raise UsageError(f'{short(args.data)} holds {len(recs)} records (continuous stretches): '
                          'diagnose takes one flight; cut the one to diagnose out of it')
+    est, margin_line = _for_start(est, args)
     recs, x0s = _warm(est.model, recs, args)
+    if margin_line:
+        print(margin_line)
     diag = diagnose_after(est, recs[0], _load_diagnoses(args.rebaseline), onset=args.onset,
                           span=args.span, k=args.k, x0=None if x0s is None else x0s[0])
     print(diagnosis_table(diag))
@@ -1021,7 +1167,7 @@ def _diagnosis(est, rec, onset: float | None, k: int, x0=None) -> tuple[str, str
     return ', '.join(d.isolated), change, d.verdict
 
 
-def _healthy_rate(est, healthy) -> str:
+def _healthy_rate(est, healthy, dropped: str = '') -> str:
     """Return the fraction of healthy records that alarmed, its 95 % interval, the stated risk."""
     from .core.risk import clopper_pearson
 
@@ -1029,7 +1175,9 @@ def _healthy_rate(est, healthy) -> str:
     x = sum(1 for v in healthy if v.alarm_samples)
     lo, hi = clopper_pearson(x, n)
     fa = est.false_alarm
-    if fa is None:
+    if fa is None and dropped:
+        stated = f'no stated false-alarm risk ({dropped})'
+    elif fa is None:
         stated = ('the estimate states no false-alarm risk (estimate with --cross-validate N '
                   'to have one)')
     else:
@@ -1057,15 +1205,16 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
     _check_outputs({'-o': args.output},
                    [args.model, args.estimate, args.data, args.signals, *args.rebaseline])
+    _check_format('-o', args.output, ('.csv', '.npz'), 'an interval table')
     model, est = _model_and_estimate(args)
+    est = _with_k(est, args)
     diagnoses = _load_diagnoses(args.rebaseline)
     recs = _load_records(model, [args.data], args)
     if diagnoses and len(recs) != 1:
         raise UsageError(f'{short(args.data)} holds {len(recs)} records (continuous stretches): '
                          '--rebaseline takes one flight; cut the one its diagnoses are of')
+    est, margin_line = _for_start(est, args)   # records cut mid-flight: a start's margin
     recs, x0s = _warm(est.model, recs, args)
-    if x0s is not None:       # records cut mid-flight: the margin a start there needs
-        est = est.for_restart()
     stages = Stages('monitor', {'intervals': 'records', 'write': 'rows'})
     ivs = []
     with stages:
@@ -1109,6 +1258,8 @@ def cmd_monitor(args: argparse.Namespace) -> int:
           f'{est.margin:g}); first alarm: {"none" if not firsts else f"{firsts[0]:.6g} s"}')
     if skipped:
         print(skipped)
+    if margin_line:
+        print(margin_line)
     print(f'wrote {args.output}')
     _warn_unmonitored(unmonitored, n)
     return 0
@@ -1261,6 +1412,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------- parser
 DEFAULT_WARMUP = 20.0   # s, --warmup with --start-state estimate
+MIN_RISK = 1e-6         # --false-alarm-risk: smaller needs more records than any fleet flies
+DEFAULT_K = 3           # alarm persistence, samples, of an estimate that does not store its k
 
 
 def _warmup_samples(model, args: argparse.Namespace) -> int:
@@ -1285,7 +1438,45 @@ def _warmup_samples(model, args: argparse.Namespace) -> int:
         return 0
     from .core.initial import warmup_samples
 
-    return warmup_samples(model.dt, warmup)
+    W = warmup_samples(model.dt, warmup)
+    need = -(-model.n // max(model.m, 1))       # ceil(n / m): samples to fit n states
+    if W < need:
+        raise UsageError(f'--warmup {warmup:g} s is {W} sample(s) of {model.dt:g} s: fitting '
+                         f'the {model.n} states from {model.m} output(s) needs at least {need} '
+                         f'samples ({need * model.dt:g} s); give a longer --warmup')
+    return W
+
+
+def _for_start(est, args: argparse.Namespace):
+    """
+    Return the estimate to monitor with: the restart margin for records started mid-flight.
+
+    With ``--start-state estimate`` the records start from a fitted state, which the margin
+    learned on starts at ``x0`` does not cover: the margin is ``margin x restart.factor``
+    (docs/method.md, "The restart margin"), the same in monitor, validate and diagnose. The
+    warm-up must be the one the factor was measured with. Returns the estimate and the line
+    saying which margin is used ('' for records that start at ``x0``).
+    """
+    if getattr(args, 'start_state', 'model') != 'estimate':
+        return est, ''
+    W = _warmup_samples(est.model, args)
+    if est.restart_cuts and est.restart_warmup and W != est.restart_warmup:
+        w0 = est.restart_warmup
+        raise UsageError(f'--warmup {W * est.model.dt:g} s ({W} samples) is not the warm-up '
+                         f"the estimate's restart factor was measured with ({w0} samples, "
+                         f'{w0 * est.model.dt:g} s): give --warmup {w0 * est.model.dt:g}, or '
+                         f'estimate again with --warmup {W * est.model.dt:g}')
+    if not est.restart_cuts:
+        print('modelerr: warning: the estimate has no measured restart factor (its training '
+              'records were too short for a start mid-flight, or it was made without one): '
+              f'records started mid-flight are monitored with the margin {est.margin:g} only, '
+              'measured on no such start', file=sys.stderr)
+        return est, (f'margin {est.margin:g} for records started mid-flight (--start-state '
+                     'estimate): no restart factor measured')
+    out = est.for_restart()
+    return out, (f'margin {out.margin:g} for records started mid-flight (--start-state '
+                 f'estimate): the restart margin, estimate margin {est.margin:g} x restart '
+                 f'factor {est.restart_factor:.3g}')
 
 
 def _warm(model, records, args: argparse.Namespace):
@@ -1541,7 +1732,8 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
                     metavar='FILE[@ONSET]',
                     help='record(s) with a known fault (onset time in s for the delay); '
                          'several after one --faulty, or the option repeated')
-    sp.add_argument('-k', type=int, default=3, help='alarm persistence (default 3)')
+    sp.add_argument('-k', type=int, help="alarm persistence (default: the estimate's k, "
+                                         'the -k it was made with; 3 for older files)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin")
     sp.set_defaults(func=cmd_validate)
 
@@ -1555,8 +1747,9 @@ def _add_monitor(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('estimate', help='estimate JSON from modelerr estimate')
     sp.add_argument('data', help='CSV record to check')
     sp.add_argument('-o', '--output', required=True, help='intervals CSV to write')
-    sp.add_argument('-k', type=int, default=3,
-                    help='alarm after k consecutive samples outside (default 3)')
+    sp.add_argument('-k', type=int,
+                    help="alarm after k consecutive samples outside (default: the estimate's "
+                         'k, the -k it was made with; 3 for older files)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
     sp.add_argument('--rebaseline', action='append', default=[], metavar='DIAG_JSON',
                     help='monitor on the damaged model from the onset of this diagnosis '
@@ -1580,8 +1773,9 @@ def _add_diagnose(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('--span', type=float,
                     help='seconds after the onset to fit (default: to the end of the record)')
     sp.add_argument('-o', '--output', help='diagnosis JSON to write')
-    sp.add_argument('-k', type=int, default=3,
-                    help='alarm after k consecutive samples outside (default 3)')
+    sp.add_argument('-k', type=int,
+                    help="alarm after k consecutive samples outside (default: the estimate's "
+                         'k, the -k it was made with; 3 for older files)')
     sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
     sp.add_argument('--rebaseline', action='append', default=[], metavar='DIAG_JSON',
                     help='an earlier failure accepted: diagnose the next one on the damaged '

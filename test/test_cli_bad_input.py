@@ -64,6 +64,14 @@ def base(tmp_path_factory):
     return d
 
 
+def _later(path: Path, seconds: float) -> str:
+    """Return the CSV text of a record with its time column shifted by ``seconds``."""
+    lines = path.read_text().splitlines()
+    rows = [line.split(',') for line in lines[1:]]
+    shifted = [','.join([repr(float(r[0]) + seconds)] + r[1:]) for r in rows]
+    return '\n'.join([lines[0]] + shifted) + '\n'
+
+
 def model_dict():
     return yaml.safe_load(MODEL.read_text())
 
@@ -123,6 +131,11 @@ def est_edit(base, fn, name='est.json'):
     d = json.loads((base / name).read_text())
     fn(d)
     return json.dumps(d)
+
+
+# a false_alarm block as estimate --cross-validate writes it, for two records
+FA = {'per_record': 0.2, 'per_hour': None, 'records': 2, 'method': 'order statistic of '
+      'left-out scores', 'extrapolated': False, 'over': 'records'}
 
 
 def gain_100(d):
@@ -376,7 +389,8 @@ CASES = [
     ('damage-1e308', SIM + ' --damage M_de=1e308@1', {}, r'FACTOR must be finite and at most'),
     ('damage-diverges', 'simulate f16 -o sim.csv --duration 60 --damage M_q=-100@1', {},
      r'the damaged flight diverges'),
-    ('warmup-longer-than-record', MON + ' --start-state estimate --warmup 100000', {},
+    ('warmup-longer-than-record', OMON.replace('ntrain', 'train') + ' --start-state estimate '
+     '--warmup 100000', {},
      r"record 'train' has 201 samples, not more than the warm-up"),
     ('cross-validate-one-record', E + ' --cross-validate 3', {},
      r'cross-validation needs at least 2 training records'),
@@ -438,6 +452,68 @@ CASES = [
      r"--noise names 'theta' twice"),
     ('faulty-onset-past-end', 'validate model.yaml est.json --faulty train.csv@250', {},
      r"--faulty 'train\.csv@250': the onset 250 s is after the end of record 'train' \(40 s"),
+    ('warmup-not-the-restart-one', 'monitor model.yaml est.json train.csv -o iv.csv '
+     '--start-state estimate --warmup 10', {},
+     r"--warmup 10 s \(50 samples\) is not the warm-up the estimate's restart factor was "
+     r'measured with \(100 samples, 20 s\): give --warmup 20, or estimate again with --warmup 10'),
+    ('validate-warmup-not-the-restart-one', 'validate model.yaml est.json train.csv '
+     '--start-state estimate --warmup 5', {}, r'--warmup 5 s \(25 samples\) is not the warm-up'),
+    ('warmup-shorter-than-the-state-fit', 'validate model.yaml est.json train.csv '
+     '--start-state estimate --warmup 0.1', {},
+     r'--warmup 0\.1 s is 1 sample\(s\) of 0\.2 s: fitting the 5 states from 3 output\(s\) '
+     r'needs at least 2 samples'),
+    # the same samples in other bytes: compared by value
+    ('record-copy-crlf', 'estimate model.yaml train.csv crlf.csv -o e.json',
+     {'crlf.csv': lambda d: (d / 'train.csv').read_bytes().replace(b'\n', b'\r\n')},
+     r"DATA 'crlf\.csv': record 'crlf' and record 'train' \('train\.csv'\): 'crlf' holds the "
+     r"same samples as 'train' \(201 samples; compared by value, not bytes\): give each record "
+     r'once'),
+    ('record-truncated-copy', 'estimate model.yaml head.csv train.csv -o e.json',
+     {'head.csv': lambda d: ''.join((d / 'train.csv').read_text().splitlines(True)[:150])},
+     r"'head' holds samples 0-148 of 'train' \(201 samples"),
+    ('record-stretch-shifted', 'estimate model.yaml train.csv mid.csv -o e.json',
+     {'mid.csv': lambda d: _later(d / 'train.csv', 500.0).split('\n', 1)[0] + '\n'
+      + '\n'.join(_later(d / 'train.csv', 500.0).splitlines()[50:120]) + '\n'},
+     r"'mid' holds samples 49-118 of 'train'"),
+    ('validate-faulty-is-a-healthy-copy', 'validate model.yaml est.json train.csv --faulty '
+     'crlf.csv@10',
+     {'crlf.csv': lambda d: (d / 'train.csv').read_bytes().replace(b'\n', b'\r\n')},
+     r"--faulty 'crlf\.csv': .*'crlf' holds the same samples as 'train' .*: a record is either "
+     r'healthy \(DATA\) or faulty \(--faulty\)'),
+    ('calibrate-on-a-truncated-copy', 'estimate model.yaml train.csv --calibrate head.csv '
+     '-o e.json',
+     {'head.csv': lambda d: ''.join((d / 'train.csv').read_text().splitlines(True)[:150])},
+     r"--calibrate 'head\.csv': .*'head' holds samples 0-148 of 'train' .*: calibrate on "
+     r'held-out flights the estimate is not made from'),
+    # hand-edited estimate numbers: the CLI's --margin bound, and blocks that contradict it
+    ('estimate-margin-1e200', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('margin', 1e200))},
+     r'e\.json: margin 1e\+200 must be finite, >= 0 and at most 1e\+12'),
+    ('estimate-tolerance-1e300', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['parameters'][0].__setitem__('tolerance',
+                                                                               1e300))},
+     r"tolerances must be finite, >= 0 and at most 1e\+12 \(entry \['X_V'\]\)"),
+    ('estimate-false-alarm-records-contradict', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('false_alarm', dict(
+         FA, records=500)))},
+     r'false_alarm\.records 500 contradicts the 1 training record\(s\) the estimate lists'),
+    ('estimate-false-alarm-without-cross-validation', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('false_alarm', FA))},
+     r'false_alarm\.records 2 contradicts the 1 training record\(s\)'),
+    ('estimate-false-alarm-unknown-key', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('false_alarm', dict(
+         FA, alpha=0.05)))}, r'false_alarm must be an object with exactly'),
+    ('estimate-false-alarm-without-margin', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: (d.__setitem__('false_alarm', FA),
+                                                 d.pop('margin')))},
+     r'a false_alarm block without the margin it was stated for'),
+    ('estimate-k-quoted', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('k', '10'))},
+     r"e\.json: k = '10' is not a whole number"),
+    ('faulty-onset-before-start', 'validate model.yaml est.json --faulty late.csv@100',
+     {'late.csv': lambda d: _later(d / 'train.csv', 1000.0)},
+     r"--faulty 'late\.csv@100': the onset 100 s is before the start of record 'late' "
+     r'\(1000 s; it ends at 1040 s\)'),
     ('plot-end-nan', 'plot iv.csv --end nan', {}, r'--end must be >= 0 .*\(got nan\)'),
     ('replay-end-nan', 'replay nobag --end nan', {}, r'--end must be >= 0'),
     ('estimate-warmup-without-start-state', E + ' --warmup 5', {},
@@ -727,13 +803,13 @@ def test_validate_start_state_estimate_fits_a_record_cut_mid_flight(base, tmp_pa
         out = capsys.readouterr().out
         return float(re.search(r'margin needed ([^,\s]+)', out).group(1))
     from_model = needed()
-    fitted = needed('--start-state', 'estimate', '--warmup', '4')
+    fitted = needed('--start-state', 'estimate', '--warmup', '20')   # the restart factor's
     # the model's x0 = 0 does not fit the state at 11.8 s (maneuvers already flown): the
-    # residuals need a larger margin than from the state fitted to the first 4 s
+    # residuals need a larger margin than from the state fitted to the first 20 s
     assert fitted < from_model
     # the same fitted start as monitor: monitor with that margin raises no alarm
     assert cli.main(['monitor', str(base / 'model.yaml'), str(base / 'est.json'), 'cut.csv',
-                     '-o', 'iv.csv', '--start-state', 'estimate', '--warmup', '4',
+                     '-o', 'iv.csv', '--start-state', 'estimate', '--warmup', '20',
                      '--margin', str(fitted * 1.0001)]) == 0
     assert 'first alarm: none' in capsys.readouterr().out
 
@@ -894,6 +970,37 @@ OUTPUT_CASES = [
      r"--bag 'ff' is a FIFO, which --bag cannot be written to"),
     ('estimate-samples-file-fifo', ['estimate', 'model.yaml', 'train.csv', '-o', 'x.json'],
      r"samples file 'x\.samples\.npz' is a FIFO"),
+    # the estimate's samples file is an input of every command that reads the estimate
+    ('monitor-over-samples-file', ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o',
+                                   'est.samples.npz'],
+     r"-o 'est\.samples\.npz' is also an input \('est\.samples\.npz'\)"),
+    ('monitor-over-link-to-samples', ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o',
+                                      'samples-link.npz'],
+     r"-o 'samples-link\.npz' is also an input \('est\.samples\.npz'\)"),
+    ('diagnose-over-samples-file', ['diagnose', 'model.yaml', 'est.json', 'train.csv', '-o',
+                                    'est.samples.npz'], r'is also an input'),
+    # an output named for another format than the one written
+    ('simulate-over-model-yaml', ['simulate', 'f16', '--duration', '5', '-o', 'model.yaml'],
+     r"-o 'model\.yaml': the name says YAML but a flight CSV is written: give a \.csv"),
+    ('simulate-into-npz', ['simulate', 'f16', '--duration', '5', '-o', 's.npz'],
+     r'the name says NumPy \.npz but a flight CSV is written'),
+    ('monitor-over-estimate', ['monitor', 'model.yaml', 'est_obs.json', 'train.csv', '-o',
+                               'est.json'], r'the name says JSON but an interval table'),
+    ('diagnose-over-model', ['diagnose', 'model.yaml', 'est.json', 'train.csv', '-o',
+                             'obs.yaml'], r'the name says YAML but a diagnosis is written'),
+    ('diagnose-over-other-estimate', ['diagnose', 'model.yaml', 'est.json', 'train.csv', '-o',
+                                      'est_obs.json'],
+     r"-o 'est_obs\.json' is an estimate file: a diagnosis is not written over an estimate"),
+    ('simulate-over-estimate-without-extension', ['simulate', 'f16', '--duration', '5', '-o',
+                                                  'est_noext'],
+     r"-o 'est_noext' is an estimate file: a flight CSV is not written over an estimate"),
+    ('monitor-over-model-without-extension', ['monitor', 'model.yaml', 'est.json', 'train.csv',
+                                              '-o', 'model_noext'],
+     r"-o 'model_noext' is a model YAML file: an interval table is not written over a model"),
+    ('estimate-into-csv', ['estimate', 'model.yaml', 'train.csv', '-o', 'e.csv'],
+     r'the name says CSV but an estimate is written: give a \.json'),
+    ('linearize-into-json', ['linearize', 'jsbsim', 'c172p', '-o', 'm.json'],
+     r'the name says JSON but a model YAML is written'),
 ]
 
 
@@ -906,6 +1013,9 @@ def test_bad_output_paths(base, tmp_path, monkeypatch, capsys, argv, match):
     (tmp_path / 'sub').mkdir()
     (tmp_path / 'd.csv').mkdir()
     (tmp_path / 'gone.csv').symlink_to('nowhere.csv')
+    (tmp_path / 'samples-link.npz').symlink_to('est.samples.npz')
+    shutil.copy(tmp_path / 'est.json', tmp_path / 'est_noext')
+    shutil.copy(tmp_path / 'model.yaml', tmp_path / 'model_noext')
     monkeypatch.chdir(tmp_path)
     before = snapshot(tmp_path)
     code = cli.main(argv)
@@ -954,18 +1064,20 @@ def test_a_fifo_output_is_written_in_place(base, tmp_path, monkeypatch, capsys, 
 
 @pytest.mark.parametrize('argv', [
     ['monitor', 'model.yaml', 'est.json', 'train.csv', '-o', 'link.csv'],
-    ['estimate', 'model.yaml', 'train.csv', '-o', 'link.csv'],
+    ['estimate', 'model.yaml', 'train.csv', '-o', 'link.json'],
 ], ids=['monitor', 'estimate'])
 def test_an_output_given_as_a_link_writes_its_target(base, tmp_path, monkeypatch, capsys, argv):
     """The link stays a link (e.g. -o /dev/stdout redirected to a file is never replaced)."""
     prepare(base, tmp_path, {})
     monkeypatch.chdir(tmp_path)
     (tmp_path / 'out').mkdir()
-    (tmp_path / 'out' / 'real.csv').write_text('old\n')
-    (tmp_path / 'link.csv').symlink_to(tmp_path / 'out' / 'real.csv')
+    link = Path(argv[-1])
+    real = tmp_path / 'out' / ('real' + link.suffix)
+    real.write_text('old\n')
+    (tmp_path / link).symlink_to(real)
     assert cli.main(argv) == 0, capsys.readouterr().err
-    assert (tmp_path / 'link.csv').is_symlink()
-    assert (tmp_path / 'out' / 'real.csv').read_text() != 'old\n'
+    assert (tmp_path / link).is_symlink()
+    assert real.read_text() != 'old\n'
     assert not [p for p in (tmp_path / 'out').iterdir() if p.name.startswith('.')]
 
 

@@ -72,7 +72,8 @@ def test_margin_set_for_the_risk_and_stored(flights, tmp_path, capsys, alpha, ex
     worst, _ = cross_validate(model, recs, None, 3, 5)
     d = json.loads(out_file.read_text())
     fa = d['false_alarm']
-    assert set(fa) == {'per_record', 'per_hour', 'records', 'method', 'extrapolated'}
+    assert set(fa) == {'per_record', 'per_hour', 'records', 'method', 'extrapolated', 'over'}
+    assert fa['over'] == 'records' and d['k'] == 3     # one left-out score per record, at -k
     assert fa['records'] == 5 and fa['extrapolated'] is extrapolated and d['margin'] > 1.0
     assert fa['method'] == (EXPONENTIAL_TAIL if extrapolated else ORDER_STATISTIC)
     assert d['margin'] == pytest.approx(want.margin, rel=1e-12)   # same arithmetic, same order
@@ -104,16 +105,19 @@ def test_estimate_without_cross_validation_states_no_risk(flights, tmp_path, cap
 
 
 @pytest.mark.parametrize('extra, match', [
-    (['--cross-validate', '2', '--false-alarm-risk', '0'], r'--false-alarm-risk must be > 0 '
-     r'and < 1'),
-    (['--cross-validate', '2', '--false-alarm-risk', '1'], r'--false-alarm-risk must be > 0'),
+    (['--cross-validate', '2', '--false-alarm-risk', '0'], r'--false-alarm-risk must be >= '
+     r'1e-06 and < 1'),
+    (['--cross-validate', '2', '--false-alarm-risk', '1'], r'--false-alarm-risk must be >= '),
+    (['--cross-validate', '2', '--false-alarm-risk', '1e-300'],
+     r'--false-alarm-risk must be >= 1e-06 and < 1.*\(got 1e-300\)'),
     (['--cross-validate', '2', '--false-alarm-risk', '1.5'], r'--false-alarm-risk must be'),
     (['--cross-validate', '2', '--false-alarm-risk', '-0.1'], r'--false-alarm-risk must be'),
     (['--cross-validate', '2', '--false-alarm-risk', 'nan'], r'--false-alarm-risk must be'),
     (['--false-alarm-risk', '0.05'], r'--false-alarm-risk needs --cross-validate N'),
     (['--calibrate', 'HELD', '--false-alarm-risk', '0.05'],
      r'--false-alarm-risk needs --cross-validate N'),
-], ids=['zero', 'one', 'above-one', 'negative', 'nan', 'no-cross-validate', 'with-calibrate'])
+], ids=['zero', 'one', 'tiny', 'above-one', 'negative', 'nan', 'no-cross-validate',
+        'with-calibrate'])
 def test_bad_risk_option_exit_2_one_line(flights, tmp_path, capsys, extra, match):
     d, files = flights
     extra = [files[2] if e == 'HELD' else e for e in extra]
