@@ -23,8 +23,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 CORE = ROOT / 'modelerr_ros' / 'core'
 
-# pending: being edited on other branches, their annotations are fixed after those merge
-PENDING = ('diagnose.py',)
+# modules not yet checked (none: every core module is)
+PENDING: tuple[str, ...] = ()
 
 
 @pytest.mark.slow   # about 20 s: mypy checks the core without a cache

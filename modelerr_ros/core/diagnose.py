@@ -275,7 +275,7 @@ class _Window:
         """Sensitivities of the predictor (or open loop) with ``change`` from the onset."""
         est = self.est
         model = est.model if not np.any(change) else est.model.with_correction(change)
-        kw = {} if est.gain is None else {'y': self.y, 'gain': est.gain}
+        kw: dict[str, Any] = {} if est.gain is None else {'y': self.y, 'gain': est.gain}
         with np.errstate(all='ignore'):
             sens = sensitivities(model, self.u, self.x0, est.window, rapid=False, **kw)
         e = np.where(self.fin, self.y - sens.yn, 0.0)
@@ -288,7 +288,7 @@ class _Window:
         est = self.est
         u = self.u if du is None else self.u + du
         y = self.y if dy is None else self.y + dy
-        kw = {} if est.gain is None else {'y': y, 'gain': est.gain}
+        kw: dict[str, Any] = {} if est.gain is None else {'y': y, 'gain': est.gain}
         with np.errstate(all='ignore'):
             sens = sensitivities(est.model, u, self.x0, est.window, rapid=False, **kw)
         return np.where(self.fin, y - sens.yn, 0.0)
@@ -300,11 +300,11 @@ class _Window:
         r = (e * self.ow[None, :]).reshape(-1)
         return J, r
 
-    def fit(self, free: Sequence[int]) -> _Fit:
-        """Gauss-Newton on the entries ``free`` (damped: a step that raises the sum is halved)."""
+    def fit(self, entries: Sequence[int]) -> _Fit:
+        """Gauss-Newton on ``entries`` (damped: a step that raises the sum is halved)."""
         est = self.est
         model = est.model
-        free = np.asarray(free, dtype=int)
+        free = np.asarray(entries, dtype=int)
         W = model.weights
         g = model.correction.g
         c = np.zeros(model.Q)
@@ -312,19 +312,19 @@ class _Window:
         rss = _rss(e, self.ow)
         for _ in range(ITERATIONS if free.size else 0):
             d = correction_step([S[:, :, free]], [e], W[free], g, c[free], self.ow)
-            step = 1.0
+            step, accepted = 1.0, False
             while True:
                 trial = c.copy()
                 trial[free] += step * d
                 S2, e2 = self.run(trial)
                 rss2 = _rss(e2, self.ow)
                 if math.isfinite(rss2) and rss2 <= rss * (1 + 1e-12):
+                    accepted = True
                     break
                 step *= 0.5
                 if step < 1e-3:
-                    trial = None
                     break
-            if trial is None:
+            if not accepted:
                 break
             c, S, e, rss = trial, S2, e2, rss2
             if np.max(np.abs(W[free] * step * d)) <= STEP_TOL:
@@ -398,7 +398,7 @@ def _interval(value: float, sd: float, dof: float) -> tuple[float, float]:
 
 def healthy_run(est: Estimate, rec: Record, x0: np.ndarray | None = None):
     """Run the healthy (corrected) model over the whole record: state and residual."""
-    kw = {} if est.gain is None else {'y': rec.y, 'gain': est.gain}
+    kw: dict[str, Any] = {} if est.gain is None else {'y': rec.y, 'gain': est.gain}
     sens = sensitivities(est.model, rec.u, x0, est.window, rapid=False, **kw)
     return sens.x, rec.y - sens.yn
 
@@ -424,7 +424,7 @@ def change_point(est: Estimate, rec: Record, alarm: int, end: int, x: np.ndarray
     z = np.where(np.isfinite(e), e * ow[None, :], 0.0)
     head = np.concatenate([[0.0], np.cumsum((z ** 2).sum(axis=1))])
     totals = []
-    kw = {}
+    kw: dict[str, Any] = {}
     # the whitened residual responses to a unit step and a unit ramp on each output from start
     win = _Window(est, rec, start, end, x[start], scale)
     base = win.residual()
@@ -505,7 +505,13 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
         raise DataError(f'record {rec.name!r} does not fit the model {model.name!r}')
     dt = model.dt
     t0, t_end = float(rec.time[0]), float(rec.time[-1])
-    alarm_s = intervals(est, rec, k=k, x0=x0).first_alarm if alarm == 'find' else alarm
+    alarm_s: float | None
+    if isinstance(alarm, str):
+        if alarm != 'find':
+            raise DataError(f"alarm {alarm!r}: give the first alarm in seconds, None or 'find'")
+        alarm_s = intervals(est, rec, k=k, x0=x0).first_alarm
+    else:
+        alarm_s = alarm
     settle_s = t0 + est.settle * dt
     if onset is not None:
         if not math.isfinite(onset):
@@ -525,13 +531,16 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
                         'onset (--onset SECONDS) to diagnose it anyway')
     x, e = healthy_run(est, rec, x0)
     # the healthy innovation scale: before the onset (or the alarm), after the settling
-    before = int(np.searchsorted(rec.time, (onset if onset is not None else alarm_s) - 1e-9))
+    ref = onset if onset is not None else alarm_s
+    assert ref is not None          # (no onset and no alarm was refused above)
+    before = int(np.searchsorted(rec.time, ref - 1e-9))
     scale = _robust_scale(e[est.settle:before])
     fallback = np.where(est.noise > 0, est.noise / 3.0, 1.0)
     scale = np.where(np.isfinite(scale) & (scale > 0), scale, fallback)
     estimated = onset is None
     ps = -1
     if estimated:
+        assert alarm_s is not None      # (no onset and no alarm was refused above)
         a = int(np.flatnonzero(rec.time >= alarm_s - 1e-9)[0])
         end = rec.N if span is None else min(rec.N, a + int(round(span / dt)) + 1)
         p0 = change_point(est, rec, a, end, x, e, scale, lookback)
@@ -541,6 +550,7 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
         # change point names nothing
         ps = change_point(est, rec, a, end, x, e, scale, lookback, family='sensor')
     else:
+        assert onset is not None
         p0 = int(np.searchsorted(rec.time, onset - 1e-9))
     p1 = rec.N if span is None else min(rec.N, p0 + int(round(span / dt)) + 1)
     have = (p1 - p0) * dt
@@ -676,8 +686,8 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
     entry_bic = min(bic[h] for h in bank if h)
     fault = None
     for f in sorted(faults, key=lambda f: f.rss):
-        b = _bic(f.rss, rows, 1, factor)
-        if (none.rss > 0 and f.fit >= DOMINANT and b < bic[()] and b < entry_bic - BIC_CLOSE
+        fb = _bic(f.rss, rows, 1, factor)
+        if (none.rss > 0 and f.fit >= DOMINANT and fb < bic[()] and fb < entry_bic - BIC_CLOSE
                 and (f.mode == 'stuck' or f.ci[0] > 0 or f.ci[1] < 0)):
             fault = f
         break
@@ -962,7 +972,7 @@ def replay(est: Estimate, rec: Record, diagnoses: Sequence[Diagnosis], k: int = 
 
     if rec.u.shape[1] != est.model.r or rec.y.shape[1] != est.model.m:
         raise DataError(f'record {rec.name!r} does not fit the model {est.model.name!r}')
-    starts = []
+    starts: list[int] = []
     last = float(rec.time[0])
     for d in diagnoses:
         if not (rec.time[0] <= d.onset_s <= rec.time[-1]):
