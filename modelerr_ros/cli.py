@@ -1747,15 +1747,20 @@ def _add_monitor(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('estimate', help='estimate JSON from modelerr estimate')
     sp.add_argument('data', help='CSV record to check')
     sp.add_argument('-o', '--output', required=True, help='intervals CSV to write')
-    sp.add_argument('-k', type=int,
-                    help="alarm after k consecutive samples outside (default: the estimate's "
-                         'k, the -k it was made with; 3 for older files)')
-    sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
+    _alarm_options(sp)
     sp.add_argument('--rebaseline', action='append', default=[], metavar='DIAG_JSON',
                     help='monitor on the damaged model from the onset of this diagnosis '
                          '(modelerr diagnose -o) on: the isolated change applied, tolerances '
                          'kept; repeat for successive failures, in time order')
     sp.set_defaults(func=cmd_monitor)
+
+
+def _alarm_options(sp: argparse.ArgumentParser) -> None:
+    """Add ``-k`` and ``--margin`` (monitor, diagnose): the alarm rule of the intervals."""
+    sp.add_argument('-k', type=int,
+                    help="alarm after k consecutive samples outside (default: the estimate's "
+                         'k, the -k it was made with; 3 for older files)')
+    sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
 
 
 def _add_diagnose(sub: argparse._SubParsersAction) -> None:
@@ -1773,10 +1778,7 @@ def _add_diagnose(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('--span', type=float,
                     help='seconds after the onset to fit (default: to the end of the record)')
     sp.add_argument('-o', '--output', help='diagnosis JSON to write')
-    sp.add_argument('-k', type=int,
-                    help="alarm after k consecutive samples outside (default: the estimate's "
-                         'k, the -k it was made with; 3 for older files)')
-    sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
+    _alarm_options(sp)
     sp.add_argument('--rebaseline', action='append', default=[], metavar='DIAG_JSON',
                     help='an earlier failure accepted: diagnose the next one on the damaged '
                          'model from the onset of this diagnosis on; repeat in time order')

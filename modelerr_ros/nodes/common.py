@@ -456,10 +456,10 @@ class InputConfig:
         observer's predictor converges from ``x0`` over its settling samples, which give no
         rows and no alarm test. So no drop or restart can make the LP infeasible.
         """
+        if not self.starts_mid_flight(sample, fresh):
+            return 0    # from x0: trim (with gap_start: model, the CLI's records)
         if fresh and sample.record == 0 and sample.index == 0:
             return self.warmup(model)
-        if self.record_start == 'model' and self.gap_start == 'model':
-            return 0    # every record a new flight from trim (the CLI's records)
         if model.observer is not None:
             return 0
         return warmup_samples(model.dt, self.warmup_s if self.warmup_s > 0 else 20.0)

@@ -312,9 +312,7 @@ class RmiMonitorNode(Node):
 
             x0 = estimate_x0(est.model, self.history.u[:self.warmup],
                              self.history.y[:self.warmup])
-        # a record started mid-flight: the margin such starts needed in the training records
-        if self.mid_flight:
-            est = est.for_restart()
+        est = self._record_estimate()
         if accepted:
             from ..core.diagnose import replay
 
@@ -424,8 +422,7 @@ class RmiMonitorNode(Node):
         from ..core.initial import estimate_x0
 
         rec = self._history_record()
-        # as the monitor: a record started mid-flight with the restart margin
-        est = self.estimate.for_restart() if self.mid_flight else self.estimate
+        est = self._record_estimate()   # as the monitor
         x0 = None
         try:
             if self.warmup:     # as the monitor: the state fitted to the warm-up, its outputs
@@ -453,6 +450,16 @@ class RmiMonitorNode(Node):
             self._accept(d, f'rebaseline: auto, the same entries isolated for '
                             f'{(stamp_ns - self._stable[1]) * 1e-9:.3g} s')
         self.publish_diagnostics()
+
+    def _record_estimate(self) -> Estimate:
+        """
+        Return the estimate the current record is monitored with.
+
+        A record started mid-flight gets the restart margin: the most such starts needed in
+        the training records.
+        """
+        assert self.estimate is not None
+        return self.estimate.for_restart() if self.mid_flight else self.estimate
 
     def _history_record(self):
         """Return the current record's kept samples as a Record (stamp seconds)."""
