@@ -108,12 +108,15 @@ def main(argv=None) -> int:
                     est = estimate(model, recs)
             except ModelerrError as exc:
                 rows.append([way, label, f'refused: {str(exc)[:60]}'] + [''] * 7)
+                print(f'{way}, {label}: refused: {exc}', file=sys.stderr)
                 continue
             t = est.tolerances
             nom = np.abs([p.nominal for p in est.parameters])
             if label == '5 calm':
                 tol_calm[way] = t
                 ratio = '-'
+            elif way not in tol_calm:
+                ratio = '- (calm refused)'
             else:
                 ratio = f'{np.max(tolerance_ratio(t, tol_calm[way])):.3g}'
             alarms = {k: sum(validate_record(est, h).alarm_samples > 0 for h in v)

@@ -267,7 +267,14 @@ def _options(args: argparse.Namespace):
     return EstimateOptions(correction=False if args.no_correction else None,
                            variation=args.variation, window=args.window, lp_method=args.lp,
                            reject_outliers=args.reject_outliers,
-                           iterations=args.iterations)
+                           iterations=args.iterations,
+                           false_alarm_risk=_alpha(args))
+
+
+def _alpha(args: argparse.Namespace) -> float:
+    """Return ``--false-alarm-risk`` (0.05 where it is not given or the command has none)."""
+    alpha = getattr(args, 'false_alarm_risk', None)
+    return 0.05 if alpha is None else alpha
 
 
 def _parse_noise(texts: str | Sequence[str]) -> dict[str, float]:
@@ -408,11 +415,18 @@ def _learn_process_noise(model, records, args: argparse.Namespace):
     return model.with_observer(fit.settings(model.observer))
 
 
-def _with_window_test(est, records):
+def _window_risk(risk: float, extrapolated: bool) -> str:
+    """Say what a window-test margin's false-alarm risk per record is."""
+    if not math.isfinite(risk):
+        return '(the largest ratio: too few to state a risk)'
+    return f'(risk per record {risk:.2g}{", EXTRAPOLATED" if extrapolated else ""})'
+
+
+def _with_window_test(est, records, alpha: float):
     """Return ``est`` with its window test calibrated on ``records``, said on the console."""
     from .core.disturbance import with_window_test
 
-    est = with_window_test(est, records)
+    est = with_window_test(est, records, alpha)
     dm = est.disturbance
     frac = ', '.join(f'{r.name} {100 * f:.0f} %' for r, f in zip(records, dm.disturbed_fraction))
     print(f'disturbance: samples disturbed (no LP rows; their intervals add {dm.z:g} local '
@@ -420,8 +434,10 @@ def _with_window_test(est, records):
     folds = ', '.join(f'{f:.3g}' for f in dm.folds) or 'fewer than 3 records: none'
     stretches = ', '.join(f'{f:.3g}' for f in dm.folds_disturbed) or 'fewer than 2: none'
     print(f'window test over {dm.window * est.model.dt:g} s: margin {dm.margin:.4g} in calm air '
-          f'(the largest leave-one-record-out ratio: {folds}), {dm.margin_disturbed:.4g} in '
-          f'disturbance (leave-one-stretch-out: {stretches})', flush=True)
+          f'{_window_risk(dm.risk_calm, dm.extrapolated_calm)} (leave-one-record-out ratios: '
+          f'{folds}), {dm.margin_disturbed:.4g} in disturbance '
+          f'{_window_risk(dm.risk_disturbed, dm.extrapolated_disturbed)} (leave-one-stretch-out: '
+          f'{stretches})', flush=True)
     return est
 
 
@@ -471,7 +487,7 @@ def _tune(model, records, opts, args: argparse.Namespace):
     sigmas = None if args.tune_allowance is None else _parse_sigmas(args.tune_allowance)
     scales = TUNE_GRID if args.tune_observer else None
     folds = len(records) if args.cross_validate is None else args.cross_validate
-    alpha = 0.05 if args.false_alarm_risk is None else args.false_alarm_risk
+    alpha = _alpha(args)
     seconds = DEFAULT_WINDOW_S if args.detect_window is None else args.detect_window
     window = max(args.k, int(round(seconds / model.dt)))
     sel = select_setting(model, records, opts, args.k, folds, alpha, scales=scales,
@@ -562,6 +578,10 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     warm = _warmup_samples(model, args)
     tuned = None
     learned = model.observer is not None and model.observer.learn
+    if getattr(args, 'false_alarm_risk', None) is not None and args.cross_validate is None \
+            and not tuning and not learned:
+        raise UsageError('--false-alarm-risk needs --cross-validate N: the risk is stated from '
+                         'the records left out of the estimate (add --cross-validate)')
     if learned:
         model = _learn_process_noise(model, records, args)
         opts = replace(opts, disturbance=True)
@@ -581,7 +601,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
                              'LP rounds': 'rounds'}) as stages:
         est = estimate(model, records, opts, x0s=x0s, warmups=warmups, progress=stages)
     if learned:
-        est = _with_window_test(est, records)
+        est = _with_window_test(est, records, opts.false_alarm_risk)
     note = ''
     if tuned is not None:
         sel, folds = tuned
@@ -649,13 +669,10 @@ def _with_restart(est, records, warm: int):
 
 
 def _check_risk_option(args: argparse.Namespace) -> None:
-    """``--false-alarm-risk``: in (0, 1) and only with ``--cross-validate`` (before any work)."""
+    """``--false-alarm-risk``: in (0, 1) (before any work)."""
     alpha = getattr(args, 'false_alarm_risk', None)
     if alpha is None:
         return
-    if args.cross_validate is None and not _tuning(args):
-        raise UsageError('--false-alarm-risk needs --cross-validate N: the risk is stated from '
-                         'the records left out of the estimate (add --cross-validate)')
     if not (math.isfinite(alpha) and MIN_RISK <= alpha < 1.0):
         raise UsageError(f'--false-alarm-risk must be >= {MIN_RISK:g} and < 1, a probability '
                          f'per record such as 0.05 (got {alpha!r:.40})')
@@ -672,7 +689,7 @@ def _with_risk(est, records: Sequence[tuple[str, int, str]], scores: Sequence[fl
     from .core.risk import false_alarm_risk, max_score_risk, records_needed
     from .core.validate import fold_margins
 
-    alpha = 0.05 if args.false_alarm_risk is None else args.false_alarm_risk
+    alpha = _alpha(args)
     folds = args.cross_validate if folds is None else folds
     names = [r[0] for r in records]
     worst, per = fold_margins(names, scores, folds)
@@ -1701,7 +1718,10 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
                          'new record like the training ones raises an alarm (default 0.05): the '
                          'order statistic of the left-out scores where there are at least '
                          '1/ALPHA - 1 records, else an exponential tail fitted to them (said: '
-                         'extrapolated); stored as false_alarm in the estimate')
+                         'extrapolated); stored as false_alarm in the estimate. With a model '
+                         'that learns the disturbance (process_noise: learn) it also sets the '
+                         "window test's margins, from its left-out ratios, without "
+                         '--cross-validate')
     sp.add_argument('--tune-observer', action='store_true',
                     help='choose the observer process-noise scale from 1e-8 .. 1 (decades): '
                          'each with its margin for the false-alarm risk from the records left '

@@ -269,8 +269,22 @@ def test_calibration_limits_and_leave_one_out_margin():
     folds = [np.max(maxima[i] / np.delete(maxima, i, axis=0).max(axis=0)) for i in range(4)]
     assert not dm.disturbed(dm.scale(parts[3][1])).all()     # calm windows in every record
     np.testing.assert_allclose(dm.folds, folds, rtol=1e-12)
-    assert dm.margin == pytest.approx(max(1.0, *folds), rel=1e-12)
+    # four ratios cannot state 0.05: the exponential tail of core.risk, written out here
+    s = np.sort(folds)
+    beta = 4 / 3 * (s.mean() - s[0])
+    tail = s[-1] + beta * np.log(1 / (5 * 0.05))
+    assert dm.margin == pytest.approx(max(1.0, tail), rel=1e-12)   # rel: the same sums
+    assert dm.extrapolated_calm and dm.risk_calm == 0.05
+    # without a risk: the largest ratio, no risk stated
+    plain = calibrate_window_test(_dm(calm_sd=np.array([0.1, 0.1])), parts, alpha=None)
+    assert plain.margin == pytest.approx(max(1.0, *folds), rel=1e-12)
+    assert np.isnan(plain.risk_calm) and not plain.extrapolated_calm
+    # at the risk four ratios do state (1/5): the largest, an order statistic
+    at5 = calibrate_window_test(_dm(calm_sd=np.array([0.1, 0.1])), parts, alpha=0.2)
+    assert at5.margin == pytest.approx(max(1.0, *folds), rel=1e-12)
+    assert at5.risk_calm == pytest.approx(0.2) and not at5.extrapolated_calm
     assert np.all(dm.limits_disturbed >= dm.limits_calm)
+    assert dm.margin_disturbed >= dm.margin
     # a training record never alarms at margin 1 ... (the limits are its own maxima)
     for S, e in parts:
         sc = dm.scale(e)
@@ -278,15 +292,31 @@ def test_calibration_limits_and_leave_one_out_margin():
         assert not one.window_alarm(one.scores(S, e, sc), one.disturbed(sc)).any()
 
 
+def test_calibration_order_statistic_and_records_without_calm_windows():
+    rng = np.random.default_rng(29)
+    calm = [(rng.normal(size=(300, 2, 2)), rng.normal(size=(300, 2)) * 0.1) for _ in range(20)]
+    # a record disturbed throughout (innovations 10x the calm scale): no calm window, no ratio
+    loud = (rng.normal(size=(300, 2, 2)), rng.normal(size=(300, 2)))
+    dm = calibrate_window_test(_dm(calm_sd=np.array([0.1, 0.1])), calm + [loud], alpha=0.1)
+    assert len(dm.folds) == 21
+    scored = np.sort(dm.folds[:20])
+    # 20 ratios, risk 0.1: the ceil(21 * 0.9) = 19th smallest, a risk of 2/21
+    assert dm.margin == pytest.approx(max(1.0, scored[18]), rel=1e-12)
+    assert dm.risk_calm == pytest.approx(2 / 21) and not dm.extrapolated_calm
+
+
 def test_disturbance_model_json_round_trip():
     dm = _dm(limits_calm=np.array([1.0, 2.0]), limits_disturbed=np.array([3.0, 4.0]),
-             margin=1.3, folds=(1.3, 0.9, 1.1), disturbed_fraction=(0.0, 1.0, 0.5))
+             margin=1.3, folds=(1.3, 0.9, 1.1), disturbed_fraction=(0.0, 1.0, 0.5),
+             risk_calm=0.05, extrapolated_calm=True)
     d = json.loads(json.dumps(dm.to_dict(['y1', 'y2'], ['k1', 'k2'])))
     back = DisturbanceModel.from_dict(d, ['y1', 'y2'], ['k1', 'k2'])
     for f in ('calm_sd', 'limits_calm', 'limits_disturbed'):
         np.testing.assert_array_equal(getattr(back, f), getattr(dm, f))
     assert (back.lag, back.width, back.min_samples, back.window, back.margin, back.folds) == \
         (dm.lag, dm.width, dm.min_samples, dm.window, dm.margin, dm.folds)
+    assert (back.risk_calm, back.extrapolated_calm) == (0.05, True)
+    assert np.isnan(back.risk_disturbed) and 'risk_disturbed' not in d
 
 
 @pytest.mark.parametrize('key, value, match', [
@@ -298,8 +328,11 @@ def test_disturbance_model_json_round_trip():
     ('limits_calm', {'k1': 0.0, 'k2': 1.0}, r'limits_calm\[k1\] must be finite and > 0'),
     ('limits_calm', None, 'limits_calm and limits_disturbed are needed'),
     ('calm_sd', '__delete__', r"disturbance has no \['calm_sd'\]"),
+    ('risk_calm', 1.5, r'risk_calm must be a probability in \(0, 1\)'),
+    ('risk_calm', 0.05, r'extrapolated_calm true or false, both or neither'),
+    ('extrapolated_disturbed', True, r'risk_disturbed must be a probability'),
 ], ids=['zero-sd', 'missing-output', 'zero-lag', 'text-margin', 'negative-limit', 'zero-limit',
-        'no-limits', 'no-calm-sd'])
+        'no-limits', 'no-calm-sd', 'risk-above-1', 'risk-without-flag', 'flag-without-risk'])
 def test_disturbance_model_bad_json(key, value, match):
     dm = _dm(limits_calm=np.ones(2), limits_disturbed=np.ones(2))
     d = dm.to_dict(['y1', 'y2'], ['k1', 'k2'])

@@ -325,7 +325,10 @@ UNDETECTABLE = {
     ({'kind': 'luenberger'}, r'observer\.kind .* unknown'),
     ({'sensor_noise': {'y1': -0.1, 'y2': 0.1}}, r'sensor_noise\[y1\] .* >= 0'),
     ({'sensor_noise': {'y1': float('inf'), 'y2': 0.1}}, r'finite and >= 0'),
-    ({'sensor_noise': {'y1': 0.0, 'y2': 0.1}}, r"sensor noise of \['y1'\] is 0"),
+    ({'sensor_noise': {'y1': 0.0, 'y2': 0.1}, 'process_noise': 1.0},
+     r"sensor noise of \['y1'\] is 0"),
+    ({'sensor_noise': {'y1': 0.0, 'y2': 0.1}},
+     r"sensor_noise of \['y1'\] must be > 0 to learn the process noise"),
     ({'sensor_noise': {'y3': 0.1}}, r"'y3' is not an output"),
     ({'process_noise': -1.0}, r'process_noise = -1.0 must be finite and >= 0'),
     ({'process_noise': float('nan')}, r'finite and >= 0'),
@@ -334,8 +337,8 @@ UNDETECTABLE = {
     ({'gain': 1.0}, r'unknown key'),
     ({'kind': 'kalman', 'L': [[0.0]]}, r'only for kind: gain'),
 ], ids=['L-shape', 'L-unstable', 'L-missing', 'L-nan', 'kind', 'sensor-negative',
-        'sensor-inf', 'sensor-zero', 'sensor-name', 'process-negative', 'process-nan',
-        'process-name', 'scale-text', 'unknown-key', 'L-with-kalman'])
+        'sensor-inf', 'sensor-zero', 'sensor-zero-learned', 'sensor-name', 'process-negative',
+        'process-nan', 'process-name', 'scale-text', 'unknown-key', 'L-with-kalman'])
 def test_bad_observer_is_refused(observer, match):
     with pytest.raises(ModelError, match=match):
         _small(observer)
@@ -343,8 +346,25 @@ def test_bad_observer_is_refused(observer, match):
 
 def test_zero_noise_allowance_needs_sensor_noise():
     d = copy.deepcopy(SMALL)
-    d['observer'] = {'kind': 'kalman'}
+    d['observer'] = {'kind': 'kalman', 'process_noise': 1.0}
     with pytest.raises(ModelError, match=r'noise allowance / 3.*give observer\.sensor_noise'):
+        model_from_dict(d)
+
+
+def test_process_noise_is_learned_when_the_model_file_gives_none():
+    d = copy.deepcopy(SMALL)
+    d['observer'] = {'kind': 'kalman', 'sensor_noise': {'y1': 0.01, 'y2': 0.02}}
+    obs = model_from_dict(d).observer
+    assert obs.learn and np.isnan(obs.process_noise)
+    # a process_scale alone is a fixed process noise (scale 1), as before
+    d['observer'] = {'kind': 'kalman', 'sensor_noise': {'y1': 0.01, 'y2': 0.02},
+                     'process_scale': [1.0, 2.0]}
+    obs = model_from_dict(d).observer
+    assert not obs.learn and obs.process_noise == 1.0
+    # learning needs the sensor sigmas: said, with both ways out
+    d['observer'] = {'kind': 'kalman'}
+    with pytest.raises(ModelError, match=r'without observer\.process_noise the process noise is '
+                       r'learned.*sensor_noise.*or give a fixed observer\.process_noise'):
         model_from_dict(d)
 
 

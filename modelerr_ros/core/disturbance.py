@@ -331,11 +331,17 @@ class DisturbanceModel:
     disturbed_fraction : tuple of float
         Fraction of each training record's samples that were disturbed (no LP rows).
     margin_disturbed : float
-        Factor on the disturbed limits: the largest ratio of a stretch's disturbed windows to
+        Factor on the disturbed limits, from the ratios of a stretch's disturbed windows to
         those of every other stretch (each record's disturbed windows cut into halves in time,
         so that one turbulent record still gives two), at least ``margin``.
     folds_disturbed : tuple of float
         That ratio per stretch.
+    risk_calm, risk_disturbed : float
+        The false-alarm risk per record each margin is set for (nan: not stated, the largest
+        ratio: an estimate made before margins were set for a risk).
+    extrapolated_calm, extrapolated_disturbed : bool
+        True when the folds were too few for that risk and the margin comes from the
+        exponential tail of :mod:`modelerr_ros.core.risk` (a model's statement, not a bound).
 
     """
 
@@ -353,6 +359,10 @@ class DisturbanceModel:
     disturbed_fraction: tuple[float, ...] = ()
     margin_disturbed: float = 1.0
     folds_disturbed: tuple[float, ...] = ()
+    risk_calm: float = math.nan
+    risk_disturbed: float = math.nan
+    extrapolated_calm: bool = False
+    extrapolated_disturbed: bool = False
 
     @classmethod
     def for_dt(cls, dt: float, calm_sd: npt.ArrayLike) -> 'DisturbanceModel':
@@ -382,6 +392,11 @@ class DisturbanceModel:
              'disturbed_fraction': list(self.disturbed_fraction),
              'margin_disturbed': self.margin_disturbed,
              'folds_disturbed': list(self.folds_disturbed)}
+        for kind in ('calm', 'disturbed'):
+            risk = getattr(self, f'risk_{kind}')
+            if math.isfinite(risk):
+                d[f'risk_{kind}'] = risk
+                d[f'extrapolated_{kind}'] = getattr(self, f'extrapolated_{kind}')
         if self.calibrated:
             calm, disturbed = self._limits()
             d['limits_calm'] = dict(zip(entries, map(float, calm)))
@@ -440,7 +455,8 @@ class DisturbanceModel:
                    margin_disturbed=num(d.get('margin_disturbed', 1.0), 'margin_disturbed',
                                         True),
                    folds_disturbed=tuple(num(v, 'folds_disturbed')
-                                         for v in d.get('folds_disturbed', ())))
+                                         for v in d.get('folds_disturbed', ())),
+                   **_read_risks(d, source))
 
     # ------------------------------------------------------------------ per record
     def scale(self, e: np.ndarray, start: int = 0) -> np.ndarray:
@@ -577,6 +593,22 @@ class DisturbanceModel:
         return np.any(np.abs(scores) > self.limits(self.disturbed_windows(disturbed)), axis=1)
 
 
+def _read_risks(d: Mapping, source: str) -> dict:
+    """Read the optional ``risk_calm`` / ``risk_disturbed`` and their ``extrapolated_``."""
+    out: dict = {}
+    for kind in ('calm', 'disturbed'):
+        risk, extra = d.get(f'risk_{kind}'), d.get(f'extrapolated_{kind}')
+        if risk is None and extra is None:
+            continue
+        if isinstance(risk, bool) or not isinstance(risk, (int, float)) \
+                or not 0.0 < float(risk) < 1.0 or not isinstance(extra, bool):
+            raise ValueError(f'{source}: disturbance.risk_{kind} must be a probability in '
+                             f'(0, 1) and disturbance.extrapolated_{kind} true or false, both '
+                             'or neither: write the estimate again with modelerr estimate')
+        out[f'risk_{kind}'], out[f'extrapolated_{kind}'] = float(risk), extra
+    return out
+
+
 def calm_sd(residuals: Sequence[np.ndarray], start: int = 0) -> np.ndarray:
     """
     Return the innovation standard deviation per output of the calmest record (robust).
@@ -592,25 +624,29 @@ def calm_sd(residuals: Sequence[np.ndarray], start: int = 0) -> np.ndarray:
 
 
 def calibrate_window_test(dm: DisturbanceModel, parts: Sequence[tuple[np.ndarray, np.ndarray]],
-                          settle: int = 0) -> DisturbanceModel:
+                          settle: int = 0, alpha: float | None = 0.05) -> DisturbanceModel:
     """
     Return the window test's limits from the training records, and its margins.
 
     ``parts``: per training record its signed sensitivities ``S`` (N, m, Q) and innovations
     ``e`` (N, m) under the estimate; ``settle``: the predictor's settling samples. The limits
     are the largest score magnitudes per entry over the mostly calm and the mostly disturbed
-    windows (the disturbed limit at least the calm one). The calm margin is the largest ratio,
-    over the records, of a record's calm maxima to the others' limits (leave-one-record-out),
-    at least 1; the disturbed margin the same over halves in time of each record's disturbed
-    windows, at least the calm margin.
+    windows (the disturbed limit at least the calm one). Each record with calm windows has a
+    left-out ratio: its calm maxima over the others' limits (the largest over entries); each
+    half in time of a record's disturbed windows the same among the halves. The margins are set
+    from those ratios for a false-alarm risk ``alpha`` per record, as the intervals' margin is
+    (:func:`modelerr_ros.core.risk.false_alarm_risk`: an order statistic where the ratios
+    suffice, else the exponential tail, marked extrapolated), at least 1, and the disturbed
+    margin at least the calm one. ``alpha=None``, or fewer than two ratios: the largest ratio.
     """
-    calm_max, dist_max, stretches, frac = [], [], [], []
+    calm_max, dist_max, stretches, frac, has_calm = [], [], [], [], []
     Q = parts[0][0].shape[2]
     for S, e in parts:
         sc, dist, _ = dm.assess(e, settle)
         frac.append(float(dist.mean()))
         T = np.abs(dm.scores(S, e, sc))
         dw = dm.disturbed_windows(dist)
+        has_calm.append(bool((T[~dw] > 0).any()))     # a calm window with a score
         calm_max.append(T[~dw].max(axis=0) if (~dw).any() else np.zeros(Q))
         dist_max.append(T[dw].max(axis=0) if dw.any() else np.zeros(Q))
         at = np.flatnonzero(dw)
@@ -622,14 +658,34 @@ def calibrate_window_test(dm: DisturbanceModel, parts: Sequence[tuple[np.ndarray
     lim_c = np.maximum(cm.max(axis=0), LIMIT_FLOOR)
     lim_d = np.maximum(dmx.max(axis=0), lim_c)
     folds = _leave_one_out(cm) if len(parts) >= 3 else []
-    margin = max([1.0, *(f for f in folds if math.isfinite(f))])
+    scored = [f for f, c in zip(folds, has_calm) if c]
+    margin, risk_c, extra_c = _fold_margin(scored, alpha, 1.0)
     folds_d = _leave_one_out(np.array(stretches)) if len(stretches) >= 2 else []
-    margin_d = max([margin, *(f for f in folds_d if math.isfinite(f))])
+    margin_d, risk_d, extra_d = _fold_margin(folds_d, alpha, margin)
     return DisturbanceModel(calm_sd=dm.calm_sd, lag=dm.lag, width=dm.width,
                             min_samples=dm.min_samples, window=dm.window, factor=dm.factor,
                             z=dm.z, limits_calm=lim_c, limits_disturbed=lim_d, margin=margin,
                             folds=tuple(folds), disturbed_fraction=tuple(frac),
-                            margin_disturbed=margin_d, folds_disturbed=tuple(folds_d))
+                            margin_disturbed=margin_d, folds_disturbed=tuple(folds_d),
+                            risk_calm=risk_c, risk_disturbed=risk_d,
+                            extrapolated_calm=extra_c, extrapolated_disturbed=extra_d)
+
+
+def _fold_margin(folds: Sequence[float], alpha: float | None, floor: float
+                 ) -> tuple[float, float, bool]:
+    """
+    Return a margin from left-out ratios for risk ``alpha``, the risk it carries, extrapolated.
+
+    The finite ratios only (an infinite one meets a limit of 0: no margin covers it); fewer
+    than two, or ``alpha`` None: the largest ratio, risk nan. Never below ``floor``.
+    """
+    from .risk import false_alarm_risk
+
+    finite = [f for f in folds if math.isfinite(f)]
+    if alpha is None or len(finite) < 2:
+        return max([floor, *finite]), math.nan, False
+    risk = false_alarm_risk(finite, alpha)
+    return max(floor, risk.margin), risk.per_record, risk.extrapolated
 
 
 def _leave_one_out(maxima: np.ndarray) -> list[float]:
@@ -643,11 +699,12 @@ def _leave_one_out(maxima: np.ndarray) -> list[float]:
     return folds
 
 
-def with_window_test(est, records: Sequence[Record]):
+def with_window_test(est, records: Sequence[Record], alpha: float | None = 0.05):
     """
     Return ``est`` with its window test calibrated on its training ``records``.
 
-    ``est`` is an estimate made with ``EstimateOptions(disturbance=True)``.
+    ``est`` is an estimate made with ``EstimateOptions(disturbance=True)``; ``alpha``: the
+    false-alarm risk per record the margins are set for (:func:`calibrate_window_test`).
     """
     from dataclasses import replace
 
@@ -660,7 +717,8 @@ def with_window_test(est, records: Sequence[Record]):
     for r in records:
         s = record_sensitivities(est, r)
         parts.append((s.S, np.subtract(r.y, s.yn)))
-    return replace(est, disturbance=calibrate_window_test(est.disturbance, parts, est.settle))
+    dm = calibrate_window_test(est.disturbance, parts, est.settle, alpha)
+    return replace(est, disturbance=dm)
 
 
 def window_test_ratio(est, record: Record) -> np.ndarray:
@@ -728,7 +786,7 @@ def learned_estimate(model: LinearModel, records: Sequence[Record], options=None
     starts = None if x0s is None else [None if x is None else np.asarray(x, dtype=float)
                                        for x in x0s]
     est = estimate(learned, records, opts, x0s=starts, warmups=warmups)
-    return with_window_test(est, records), fit
+    return with_window_test(est, records, opts.false_alarm_risk), fit
 
 
 class DisturbanceMonitor:

@@ -224,15 +224,21 @@ def _gain_observer(raw: Mapping[str, Any], n: int, m: int) -> ObserverSettings:
 
 
 def _learned_observer(raw: Mapping[str, Any], sensor: Any, outputs: tuple[str, ...],
-                      scale: tuple[float, ...]) -> ObserverSettings:
-    """Read a kalman observer whose process noise is learned (sensor sigmas all > 0)."""
+                      scale: tuple[float, ...], absent: bool = False) -> ObserverSettings:
+    """
+    Read a kalman observer whose process noise is learned (sensor sigmas all > 0).
+
+    ``absent``: the model file gives no process_noise (learned by default).
+    """
     if raw.get('process_scale') is not None:
         raise ModelError('observer: process_noise: learn learns a variance per state; '
                          'remove process_scale')
     if sensor is None:
-        raise ModelError('observer: process_noise: learn needs observer.sensor_noise (the '
-                         'sensor sigma of every output, > 0): the process noise is learned '
-                         'against it')
+        why = ('without observer.process_noise the process noise is learned, and that needs'
+               if absent else 'observer: process_noise: learn needs')
+        raise ModelError(f'{why} observer.sensor_noise (the sensor sigma of every output, '
+                         '> 0): the process noise is learned against it; or give a fixed '
+                         'observer.process_noise')
     bad = [o for o, v in zip(outputs, sensor) if not v > 0]
     if bad:
         raise ModelError(f'observer.sensor_noise of {bad} must be > 0 to learn the process '
@@ -289,9 +295,11 @@ def parse_observer(raw: Any, states: tuple[str, ...], outputs: tuple[str, ...]
         if missing:
             raise ModelError(f'observer.sensor_noise has no value for {missing}: give sigma '
                              'for every output')
-    pn = raw.get('process_noise', 1.0)
+    # no process_noise (and no process_scale): learned, against the sensor sigmas
+    absent = raw.get('process_noise') is None and raw.get('process_scale') is None
+    pn = LEARN if absent else raw.get('process_noise', 1.0)
     if isinstance(pn, str) and pn == LEARN:
-        return _learned_observer(raw, sensor, outputs, (1.0,) * len(states))
+        return _learned_observer(raw, sensor, outputs, (1.0,) * len(states), absent)
     pn, scale = _process_noise(raw, pn, states)
     return ObserverSettings(kind='kalman', sensor_noise=sensor, process_noise=float(pn),
                             process_scale=tuple(scale))

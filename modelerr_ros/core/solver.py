@@ -74,6 +74,9 @@ class EstimateOptions:
         Learn where the disturbance is (with an observer): samples whose local innovation
         scale is well above the calmest record's give no LP rows, so gusts are not turned into
         tolerances (:class:`modelerr_ros.core.disturbance.DisturbanceModel`).
+    false_alarm_risk : float
+        With ``disturbance``: the false-alarm risk per record the window test's margins are
+        set for (:func:`modelerr_ros.core.disturbance.calibrate_window_test`).
 
     """
 
@@ -86,6 +89,7 @@ class EstimateOptions:
     outlier_window: int = 5
     iterations: int | None = None
     disturbance: bool = False
+    false_alarm_risk: float = 0.05
 
 
 def check_records(model: LinearModel, records: Sequence[Record]) -> None:

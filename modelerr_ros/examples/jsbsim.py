@@ -49,7 +49,7 @@ from ..core.errors import DataError, UsageError
 from ..core.records import Record
 
 #: speed (kt) and altitude (ft) of each aircraft when none is given
-DEFAULT_CONDITIONS = {'c172p': (100.0, 4500.0), '737': (250.0, 5000.0)}
+DEFAULT_CONDITIONS = {'c172p': (100.0, 4500.0), '737': (250.0, 5000.0), 'c182': (110.0, 5000.0)}
 #: sensor noise standard deviation per output (deg, deg/s, deg)
 SENSOR_SIGMA = {'theta': 0.02, 'q': 0.05, 'alpha': 0.05}
 #: noise allowance of the written model file, in sensor sigmas

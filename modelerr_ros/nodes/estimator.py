@@ -83,7 +83,8 @@ class EstimatorConfig:
     def options(self) -> EstimateOptions:
         corr = {'model': None, 'on': True, 'off': False}[self.correction]
         return EstimateOptions(correction=corr, lp_method=self.lp_method,
-                               window=self.window or None)
+                               window=self.window or None,
+                               false_alarm_risk=self.false_alarm_risk)
 
 
 def read_config(params: common.Parameters) -> EstimatorConfig:
@@ -130,9 +131,10 @@ def read_config(params: common.Parameters) -> EstimatorConfig:
                      "the live estimate's margin for false_alarm_risk (0: off, margin 1 or the "
                      "resumed estimate's; at least 2 otherwise; an observer model only)", lo=0,
                      hi=1000),
-        false_alarm_risk=d('false_alarm_risk', 0.05, 'with time_folds: the probability per '
-                           'stretch of a false alarm the margin is set for', lo=1e-9,
-                           hi=1.0 - 1e-9),
+        false_alarm_risk=d('false_alarm_risk', 0.05, 'the probability of a false alarm per '
+                           'stretch (time_folds) or record the margins are set for: the '
+                           "intervals' with time_folds, the window test's with a learned "
+                           'disturbance', lo=1e-9, hi=1.0 - 1e-9),
     )
     if cfg.time_folds == 1:
         raise UsageError('time_folds 1: give 0 (off) or at least 2 stretches to leave out')
