@@ -364,3 +364,43 @@ def test_a_correction_the_model_cannot_take_is_refused(what, entry, value, match
     small[model.entry_names.index('M_q')] = -0.01       # more pitch damping: still stable
     ok = corrected_model(model, small)
     np.testing.assert_array_equal(ok.nominal_values, model.nominal_values + small)
+
+
+def _slow_mode_flight(a_true: float, N: int, dt: float, seed: int):
+    """Exact samples of ``x' = a x + u, y = x`` (zero-order hold), sensor noise 1e-3."""
+    rng = np.random.default_rng(seed)
+    u = random_input(N, 1, seed)[:, 0]
+    ad, bd = np.exp(a_true * dt), (np.exp(a_true * dt) - 1.0) / a_true
+    x = np.zeros(N)
+    for p in range(N - 1):
+        x[p + 1] = ad * x[p] + bd * u[p]
+    return u[:, None], (x + rng.normal(scale=1e-3, size=N))[:, None]
+
+
+def test_an_observer_model_may_be_corrected_to_a_slowly_unstable_mode():
+    """
+    The predictor must be stable, not the corrected model, when the model runs with an observer.
+
+    An unpiloted aircraft's phugoid can be slightly unstable while its linearisation is stable:
+    the correction that finds it is kept with the observer (the measurements hold the
+    predictor), refused open loop (the paper's method simulates the model itself).
+    """
+    from modelerr_ros.core.model import model_from_dict
+
+    dt, N, a_true = 0.1, 1500, 0.02
+    u, y = _slow_mode_flight(a_true, N, dt, seed=5)
+    d = {'name': 'slow', 'dt': dt, 'states': ['x'], 'inputs': ['u'], 'outputs': ['y'],
+         'A': [[-0.02]], 'B': [[1.0]], 'C': [[1.0]], 'noise': {'y': 3e-3},
+         'uncertain': [{'name': 'a', 'matrix': 'A', 'row': 'x', 'col': 'x'}],
+         'correction': {'enabled': True, 'iterations': 20},
+         'observer': {'kind': 'kalman', 'sensor_noise': {'y': 1e-3}, 'process_noise': 1e-6}}
+    observed = model_from_dict(d)
+    rec = make_record(observed, np.arange(N) * dt, u, y, name='slow')
+    est = estimate(observed, [rec])
+    corrected = observed.nominal_values[0] + est.corrections[0]
+    # the least-squares correction finds the unstable mode (atol: 1e-3 sensor noise, 150 s)
+    assert corrected == pytest.approx(a_true, abs=5e-3)
+    assert est.coverage.outside == 0
+    d.pop('observer')
+    with pytest.raises(ModelError, match=r'makes the model unstable \(.*real part .* > 0'):
+        estimate(model_from_dict(d), [make_record(model_from_dict(d), rec.time, u, y)])

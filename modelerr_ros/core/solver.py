@@ -233,7 +233,10 @@ def corrected_model(model: LinearModel, c: np.ndarray) -> LinearModel:
 
     Only what the correction changes is checked again: the four matrices (finite, within
     the magnitude a model file may have) and the stability; the rest is the nominal model's
-    (checked where it was made).
+    (checked where it was made). With an observer the model runs as a predictor, and what
+    must be stable is the predictor (``Ad - L C``, checked with the gain,
+    :func:`checked_observer`): a corrected model with a slowly unstable mode (an unpiloted
+    aircraft's phugoid, say) is accepted there, the measurements keep the predictor on track.
     """
     current = model.with_correction(c)
     try:
@@ -244,7 +247,8 @@ def corrected_model(model: LinearModel, c: np.ndarray) -> LinearModel:
                 raise ModelError(f'{key}{index} = {v:.6g}, ' + (
                     'not finite' if not math.isfinite(v) else
                     f'larger than {MAX_ABS:g} in magnitude'))
-        check_stable(current)
+        if current.observer is None:
+            check_stable(current)
     except ModelError as exc:
         raise ModelError(f'the constant correction makes the model unstable ({exc}); '
                          'disable it (--no-correction) or raise correction.g') from None
