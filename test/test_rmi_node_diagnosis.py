@@ -70,27 +70,42 @@ def test_live_diagnosis_equals_modelerr_diagnose(tmp_path, flights):
         play(tmp_path, flights / 'd.csv', domain, start=START, rate=20.0, wait=1)
 
         def done():
+            # the last refresh can come before the flight's last samples: wait for both
             st = listener.status('rmi_monitor') or {}
             n = int(st.get('diagnoses_published', -1)) + int(st.get('diagnoses_failed', 0))
-            return n == len(due) and st
-        st = listener.wait_for(done, 60, f'{len(due)} diagnoses')
-        assert st['samples'] == str(rec.N)
-        msgs = listener.wait_for(lambda: listener.get('/modelerr/diagnosis'), 10,
-                                 'a diagnosis message')
+            return n == len(due) and st.get('samples') == str(rec.N) and st
+        st = listener.wait_for(done, 60, f'{len(due)} diagnoses and all {rec.N} samples')
+        # the same samples, cut at the last refresh, through the command line
+        end = alarm + 5.0 * due[-1]
+        keep = rec.time <= end + 1e-9
+        write_record_csv(tmp_path / 'cut.csv', model,
+                         replace(rec, time=rec.time[keep], u=rec.u[keep], y=rec.y[keep]))
+        modelerr('diagnose', MODEL, str(flights / 'a.json'), str(tmp_path / 'cut.csv'), '-o',
+                 str(tmp_path / 'cli.json'), cwd=tmp_path)
+        cli = json.loads((tmp_path / 'cli.json').read_text())
+
+        def last_refresh():
+            # the latched topic (depth 1) delivers the last diagnosis, perhaps after the
+            # status: wait for the one whose onset and alarm the command line found
+            msgs = listener.get('/modelerr/diagnosis')
+            if not msgs:
+                return None
+            d = json.loads(msgs[-1].data)
+            same = (abs(d['onset_s'] - START - cli['onset_s']) < 1e-6
+                    and abs(d['alarm_s'] - START - cli['alarm_s']) < 1e-6
+                    and np.allclose([e['value'] for e in d['entries']],
+                                    [e['value'] for e in cli['entries']], rtol=1e-9, atol=1e-15))
+            return d if same else None
+        try:
+            live = listener.wait_for(last_refresh, 10, 'the diagnosis of the last refresh')
+        except AssertionError:
+            msgs = listener.get('/modelerr/diagnosis')
+            live = json.loads(msgs[-1].data) if msgs else {}   # compared below, for the message
         assert rmi.p.poll() is None, rmi.log()
     finally:
         rmi.stop()
         listener.close()
     assert 'Traceback' not in rmi.log()
-    live = json.loads(msgs[-1].data)
-    # the same samples, cut at the last refresh, through the command line
-    end = alarm + 5.0 * due[-1]
-    keep = rec.time <= end + 1e-9
-    write_record_csv(tmp_path / 'cut.csv', model,
-                     replace(rec, time=rec.time[keep], u=rec.u[keep], y=rec.y[keep]))
-    modelerr('diagnose', MODEL, str(flights / 'a.json'), str(tmp_path / 'cut.csv'), '-o',
-             str(tmp_path / 'cli.json'), cwd=tmp_path)
-    cli = json.loads((tmp_path / 'cli.json').read_text())
     assert set(live) == set(cli)
     assert live['isolated'] == cli['isolated'] == ['M_de']
     assert live['verdict'] == cli['verdict']
