@@ -74,7 +74,7 @@ def test_live_diagnosis_equals_modelerr_diagnose(tmp_path, flights):
             st = listener.status('rmi_monitor') or {}
             n = int(st.get('diagnoses_published', -1)) + int(st.get('diagnoses_failed', 0))
             return n == len(due) and st.get('samples') == str(rec.N) and st
-        st = listener.wait_for(done, 60, f'{len(due)} diagnoses and all {rec.N} samples')
+        listener.wait_for(done, 60, f'{len(due)} diagnoses and all {rec.N} samples')
         # the same samples, cut at the last refresh, through the command line
         end = alarm + 5.0 * due[-1]
         keep = rec.time <= end + 1e-9
