@@ -282,14 +282,34 @@ def _heldout_table(est: Estimate, model: LinearModel, paths: dict, onset: float
         rows.append([paths[f].name, 'healthy' if not f.damage else f.kind, f.turbulence,
                      f'{at:g}' if at is not None else '-', 'yes' if alarm else 'no',
                      _delay(v, at),
-                     f'<= {WITHIN_S[f.seed]:g} s' if f.damage else 'none'])
+                     f'<= {WITHIN_S[f.seed]:g} s' if f.damage else 'none',
+                     _diagnosis(est, rec, v.first_alarm)])
     print('\nheld-out flights (no estimate was made from them), est.json, k=3; delay: s from '
-          'the onset to the first alarm (intervals or window test)')
+          'the onset to the first alarm (intervals or window test); diagnosis: the entry '
+          'isolated after the alarm, times its healthy value (modelerr diagnose)')
     print(table(['held-out flight', 'kind', 'turbulence', 'onset s', 'alarm', 'delay s',
-                 'required'], rows))
+                 'required', 'diagnosis'], rows))
     print("required: the delay the damage must be found within ('none': no alarm on a healthy "
           'flight)')
     return rows, missed
+
+
+def _diagnosis(est: Estimate, rec, first_alarm: float | None) -> str:
+    """Return what ``modelerr diagnose`` isolates on ``rec`` after its alarm ('-': no alarm)."""
+    from .core.diagnose import diagnose
+    from .core.errors import ModelerrError
+
+    if first_alarm is None:
+        return '-'
+    try:
+        d = diagnose(est, rec, alarm=first_alarm)
+    except ModelerrError as exc:
+        return f'none ({str(exc)[:40]})'
+    if not d.isolated:
+        return 'none isolated'
+    if d.kind != 'entry':
+        return f'{d.kind} fault: {", ".join(d.isolated)}'
+    return ', '.join(f'{n} x{d.entry(n).value / d.entry(n).healthy:.2f}' for n in d.isolated)
 
 
 def _tolerance_table(est: Estimate, calm_only: Estimate) -> np.ndarray:

@@ -201,3 +201,14 @@ def test_full_run_meets_the_requirements_on_both_aircraft(tmp_path):
     rows = [line for line in text.splitlines() if line.startswith('heldout_')]
     assert len(rows) == 20 and not any('before onset' in r for r in rows)
     assert np.all([' no ' in r for r in rows if 'healthy' in r])
+    # the diagnosis names the damaged entry, the elevator losses with their size (within 5
+    # points: the commanded deflection is scaled, M_de by the same factor), in turbulence too
+    for r in rows:
+        if 'elevator' in r:
+            factor = 0.7 if 'elev0.7' in r else 0.85
+            got = re.search(r'M_de x(\d\.\d\d)$', r.rstrip())
+            assert got and abs(float(got.group(1)) - factor) <= 0.05, r
+        elif 'damping' in r:
+            assert re.search(r'M_q x0\.\d\d$', r.rstrip()), r
+        else:
+            assert r.rstrip().endswith(' -'), r     # healthy: no alarm, nothing to diagnose

@@ -266,3 +266,34 @@ def test_validate_faulty_has_the_diagnosis_columns(files, capsys):
     # a record without a diagnosis says why, below the table
     assert '  healthy: no diagnosis: record' in text and 'FILE@ONSET' in text
     assert '  damaged:' not in text
+
+
+# (id, alarmed, pre-onset mean square, rss, removed, expected): 1000 rows after the onset
+# and 1000 before, no time correlation (factor 1); F(0.99; 1000, 1000) = 1.159
+DOMINANCE = [
+    # gusts before and after: the change removes 1100 of 3000, more than half of the 2000
+    # in excess of the pre-onset level, less than half of the whole
+    ('half-of-excess', True, 1.0, 3000.0, 1100.0, True),
+    ('less-than-half-of-excess', True, 1.0, 3000.0, 900.0, False),
+    # the residual after the onset no larger than before (within the F test): no change
+    ('not-significant', True, 1.0, 1100.0, 600.0, False),
+    # no alarm (an onset given on a record the monitor passed): half of the whole residual
+    ('no-alarm-whole', False, 1.0, 3000.0, 1100.0, False),
+    ('no-alarm-whole-met', False, 1.0, 3000.0, 1600.0, True),
+    # no samples before the onset: half of the whole residual
+    ('no-reference', True, float('nan'), 3000.0, 1100.0, False),
+]
+
+
+@pytest.mark.parametrize('what, alarmed, ref_ms, rss, removed, expected', DOMINANCE,
+                         ids=[c[0] for c in DOMINANCE])
+def test_a_change_must_explain_the_residual_beyond_the_pre_onset_level(
+        what, alarmed, ref_ms, rss, removed, expected):
+    from types import SimpleNamespace
+
+    from modelerr_ros.core.diagnose import _dominates
+    from scipy.stats import f as f_dist
+
+    assert f_dist.ppf(0.99, 1000, 1000) == pytest.approx(1.159, abs=1e-3)  # the table's F
+    win = SimpleNamespace(ref_ms=ref_ms, ref_rows=1000 if ref_ms == ref_ms else 0)
+    assert _dominates(removed, rss, 1000, 1.0, win, alarmed) is expected

@@ -263,13 +263,20 @@ class _Window:
     """The post-onset data and how to simulate a changed model on it."""
 
     def __init__(self, est: Estimate, rec: Record, p0: int, p1: int, x0: np.ndarray,
-                 scale: np.ndarray) -> None:
+                 scale: np.ndarray, before: np.ndarray | None = None) -> None:
         self.est = est
         self.u = np.ascontiguousarray(rec.u[p0:p1])
         self.y = np.ascontiguousarray(rec.y[p0:p1])
         self.x0 = x0
         self.ow = 1.0 / scale
         self.fin = np.isfinite(self.y)
+        # the healthy model's whitened residual before the onset: its mean square per row
+        # and rows (what the residual after it would be without a change)
+        self.ref_ms, self.ref_rows = math.nan, 0
+        if before is not None:
+            z = before[np.isfinite(before)]
+            if z.size:
+                self.ref_ms, self.ref_rows = float(np.mean(z ** 2)), int(z.size)
 
     def run(self, change: np.ndarray):
         """Sensitivities of the predictor (or open loop) with ``change`` from the onset."""
@@ -560,13 +567,14 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
                f'give {more:.3g} s more flight after the onset')
         raise DataError(f'record {rec.name!r} has {have:.3g} s after the onset {onset:g} s to '
                         f'fit, the diagnosis needs {MIN_WINDOW_S:g} s: {how}')
-    win = _Window(est, rec, p0, p1, x[p0], scale)
+    z = e / scale[None, :]
+    win = _Window(est, rec, p0, p1, x[p0], scale, z[est.settle:p0])
     d = _select(est, win, onset, alarm_s, estimated, float(rec.time[p1 - 1]))
     if estimated and not d.isolated and ps != p0:
         q1 = rec.N if span is None else min(rec.N, ps + int(round(span / dt)) + 1)
         if (q1 - ps) * dt >= MIN_WINDOW_S - 1e-9:
-            other = _select(est, _Window(est, rec, ps, q1, x[ps], scale), float(rec.time[ps]),
-                            alarm_s, estimated, float(rec.time[q1 - 1]))
+            other = _select(est, _Window(est, rec, ps, q1, x[ps], scale, z[est.settle:ps]),
+                            float(rec.time[ps]), alarm_s, estimated, float(rec.time[q1 - 1]))
             if other.kind == 'sensor':
                 return other
     return d
@@ -576,7 +584,36 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
 #: as well (Kass and Raftery: a difference below 6 is not strong evidence)
 BIC_CLOSE = 6.0
 #: a change must remove at least this share of the healthy model's residual sum after the onset
+#: in excess of what the healthy model leaves before it (disturbance and noise)
 DOMINANT = 0.5
+
+
+def _dominates(removed: float, rss: float, rows: int, factor: float, win: _Window,
+               alarmed: bool) -> bool:
+    """
+    Tell whether a change explains the residual after the onset (the part a change can).
+
+    Before the onset the healthy model leaves a residual too: sensor noise, gusts, the
+    modelling error its tolerances cover; no entry change removes that part. With an alarm
+    (``alarmed``: the data left what the tolerances explain) and the record's pre-onset
+    residual (mean square ``win.ref_ms`` per row over ``win.ref_rows`` rows), the post-onset
+    residual must be significantly larger (F test at :data:`TEST_LEVEL`, both sides' rows
+    divided by the time-correlation ``factor``), and the change must remove at least
+    :data:`DOMINANT` of the excess. Without an alarm (an onset given on a record the monitor
+    passed) or without pre-onset samples: of the whole residual, so that the healthy
+    variation of a record the tolerances explain is not named.
+    """
+    from scipy.stats import f as f_dist
+
+    if not (alarmed and math.isfinite(win.ref_ms) and win.ref_ms > 0 and win.ref_rows > 0):
+        return removed >= DOMINANT * rss
+    n1, n0 = max(rows / factor, 1.0), max(win.ref_rows / factor, 1.0)
+    ratio = (rss / rows) / win.ref_ms
+    if ratio <= f_dist.ppf(1.0 - TEST_LEVEL, n1, n0):
+        return False
+    return removed >= DOMINANT * (rss - win.ref_ms * rows)
+
+
 #: the isolated hypothesis must remove this share of the residual sum the joint fit removes
 EXPLAINED = 0.9
 
@@ -678,7 +715,8 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
     small = [h for h in bank if 0 < len(h) <= 2 and len(h) < Q]
     best = min(small or [full], key=lambda h: bank[h].rss)
     change = (bic[best] < bic[()] and none.rss > 0
-              and 1.0 - bank[best].rss / none.rss >= DOMINANT)
+              and _dominates(none.rss - bank[best].rss, none.rss, rows, factor, win,
+                             alarm_s is not None))
     faults = _fault_bank(est, win, lag)
     # a sensor or actuator fault: it dominates the residual like a change, and explains it
     # clearly better (BIC_CLOSE) than any entry hypothesis, the joint fit included; its size
