@@ -633,9 +633,11 @@ DEFAULT_RECORD_TOPICS = {
     '/modelerr/tolerances': 'std_msgs/msg/Float64MultiArray',
     '/modelerr/intervals': 'sensor_msgs/msg/JointState',
     '/modelerr/alarm': 'std_msgs/msg/Bool',
+    '/modelerr/diagnosis': 'std_msgs/msg/String',
     '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
-LATCHED = ('/modelerr/estimate', '/modelerr/tolerances', '/modelerr/alarm')
+LATCHED = ('/modelerr/estimate', '/modelerr/tolerances', '/modelerr/alarm',
+           '/modelerr/diagnosis')
 
 
 class _Received:

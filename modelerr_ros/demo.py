@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from pathlib import Path
 import time
+from typing import Sequence
 
 import numpy as np
 
@@ -76,8 +77,8 @@ def plot_cases(path: Path, cases: list[tuple[str, object]], output: int, name: s
         Time window drawn (s).
     sharey : bool
         One vertical scale for every panel.
-    onset : float, optional
-        Damage onset, drawn as a dashed line.
+    onset : float or sequence of float, optional
+        Damage onset (or onsets), drawn as a dashed line.
 
     """
     import matplotlib
@@ -100,8 +101,9 @@ def plot_cases(path: Path, cases: list[tuple[str, object]], output: int, name: s
         if out.any():
             ax.plot(t[out], k * iv.y[out, output], '.', color='tab:red', ms=3.5,
                     label='outside')
-        if onset is not None:
-            ax.axvline(onset, color='tab:red', ls='--', lw=1, label='damage onset')
+        for i, at in enumerate(np.atleast_1d(onset if onset is not None else [])):
+            ax.axvline(float(at), color='tab:red', ls='--', lw=1,
+                       label='damage onset' if i == 0 else None)
         w = float(iv.width[:, output].mean())
         ratio = '' if w == ref else f', {ref / w:.2f}x narrower than the top panel'
         ax.set_title(f'{title}: mean width {k * w:.3g} {label.split("(")[-1].rstrip(")")}'
@@ -116,7 +118,8 @@ def plot_cases(path: Path, cases: list[tuple[str, object]], output: int, name: s
 
 
 def plot_outputs(path: Path, iv, names: list[str], title: str,
-                 window: tuple[float, float] | None = None, onset: float | None = None) -> None:
+                 window: tuple[float, float] | None = None,
+                 onset: float | Sequence[float] | None = None) -> None:
     """
     Draw every output's interval, one panel each, with the samples outside and the alarms.
 
@@ -132,8 +135,8 @@ def plot_outputs(path: Path, iv, names: list[str], title: str,
         Figure title.
     window : (float, float), optional
         Time window drawn (s).
-    onset : float, optional
-        Damage onset, drawn as a dashed line.
+    onset : float or sequence of float, optional
+        Damage onset (or onsets), drawn as a dashed line.
 
     """
     import matplotlib
@@ -159,8 +162,9 @@ def plot_outputs(path: Path, iv, names: list[str], title: str,
         for a, b in spans:
             ax.axvspan(t[a], t[b - 1] + (t[1] - t[0] if t.size > 1 else 0.0), color='tab:red',
                        alpha=0.12, lw=0)
-        if onset is not None:
-            ax.axvline(onset, color='tab:red', ls='--', lw=1, label='damage onset')
+        for i, at in enumerate(np.atleast_1d(onset if onset is not None else [])):
+            ax.axvline(float(at), color='tab:red', ls='--', lw=1,
+                       label='damage onset' if i == 0 else None)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(loc='lower left', fontsize=7, ncol=4)

@@ -60,7 +60,11 @@ from .signals import load_params_file, shipped_config, signal_specs
 
 ONSET = 400.0
 LOSS = 0.4
-DURATION = 600.0
+#: the second failure of the mission flight: pitch damping M_q times DAMPING from ONSET2
+ONSET2 = 600.0
+DAMPING = 0.6
+DURATION = 600.0          # s, the offline flights of the loss table
+MISSION_S = 800.0         # s, the mission flight (both failures)
 LEARN_S = 180.0
 LEVELS = tuple(round(0.05 * k, 2) for k in range(1, 20))   # 5 % .. 95 %
 START_S = 1000.0          # the bag's first stamp, s
@@ -96,7 +100,7 @@ def _read_outputs(bag: Path, model):
     from std_msgs.msg import String
 
     ivs: dict[int, dict] = {}
-    estimates = []
+    estimates, diagnoses = [], []
     with Reader(bag) as reader:
         for c, _, raw in reader.messages():
             if c.topic == '/modelerr/intervals':
@@ -104,10 +108,12 @@ def _read_outputs(bag: Path, model):
                 ivs[stamp_ns(m)] = decode_intervals(m)
             elif c.topic == '/modelerr/estimate':
                 estimates.append(decode_estimate(deserialize_message(bytes(raw), String)))
+            elif c.topic == '/modelerr/diagnosis':
+                diagnoses.append(json.loads(deserialize_message(bytes(raw), String).data))
     stamps = sorted(ivs)
     get = {f: np.array([ivs[s][f] for s in stamps]) for f in ('lower', 'nominal', 'upper',
                                                               'measured')}
-    return np.array(stamps), get, estimates
+    return np.array(stamps), get, estimates, diagnoses
 
 
 def _detect(est, damaged, healthy_alarm: np.ndarray, onset: float,
@@ -172,10 +178,12 @@ def _earlier_flights(su: Setup) -> tuple[list[Record], Estimate, Path]:
 
 def _mission_bag(su: Setup) -> tuple[Record, Path]:
     """Simulate the damaged mission flight; write it as CSV and as an MCAP bag."""
-    print(f'\n== 2. mission flight: seed {su.seed}, {DURATION:g} s, elevator effectiveness '
-          f'-{100 * LOSS:.0f} % from {ONSET:g} s')
-    rec, _ = f16.simulate(duration=DURATION, seed=su.seed, model=su.open_loop,
-                          damage=[f16.Damage('M_de', 1.0 - LOSS, ONSET)])
+    print(f'\n== 2. mission flight: seed {su.seed}, {MISSION_S:g} s, elevator effectiveness '
+          f'-{100 * LOSS:.0f} % from {ONSET:g} s, then pitch damping M_q x{DAMPING:g} from '
+          f'{ONSET2:g} s')
+    rec, _ = f16.simulate(duration=MISSION_S, seed=su.seed, model=su.open_loop,
+                          damage=[f16.Damage('M_de', 1.0 - LOSS, ONSET),
+                                  f16.Damage('M_q', DAMPING, ONSET2)])
     write_record_csv(su.out / 'mission.csv', su.open_loop, rec)
     bag = su.out / 'mission_bag'
     if bag.exists():
@@ -197,7 +205,7 @@ def _run_nodes(su: Setup, bag: Path, est_file: Path, margin: float) -> Path | No
         f'    learn_duration_s: {LEARN_S}\n    solve_period_s: 1000000.0\n'
         '    use_sim_time: true\n'
         'rmi_monitor:\n  ros__parameters:\n'
-        f'    margin: {margin!r}\n    use_sim_time: true\n')
+        f'    margin: {margin!r}\n    use_sim_time: true\n    rebaseline: auto\n')
     outputs = out / 'mission_outputs'
     if outputs.exists():
         shutil.rmtree(outputs)
@@ -223,7 +231,7 @@ def _run_nodes(su: Setup, bag: Path, est_file: Path, margin: float) -> Path | No
             time.sleep(0.1)
         rp = subprocess.run([sys.executable, '-m', 'modelerr_ros.cli', 'replay', str(bag),
                              '--rate', str(su.rate), '--clock', '--wait', '2'], env=_env(),
-                            timeout=DURATION / max(su.rate, 0.1) + 120)
+                            timeout=MISSION_S / max(su.rate, 0.1) + 120)
         if rp.returncode != 0:
             print('replay failed; see the logs in', out)
             return None
@@ -249,16 +257,35 @@ class Live:
     false_alarms: int
     delay: float | None
     estimates: list
+    delay2: float | None = None
+    first: dict | None = None
+    second: dict | None = None
 
 
 def _live_results(outputs: Path, model: LinearModel) -> Live:
-    stamps, iv, estimates = _read_outputs(outputs, model)
+    """
+    Return the live alarm, both failures' delays and the RMI node's last diagnosis of each.
+
+    The second failure is found when an alarm rises again after ``ONSET2`` (the first alarm
+    cleared when its diagnosis was accepted and the monitor ran on the damaged model).
+    """
+    stamps, iv, estimates, diagnoses = _read_outputs(outputs, model)
     t = (stamps - int(START_S * 1e9)) * 1e-9
     outside = is_outside(iv['measured'], iv['nominal'], iv['upper'] - iv['nominal'])
     alarm = alarm_rule(outside, DEFAULT_K)
     after = np.flatnonzero(alarm & (t >= ONSET))
+    rising = np.flatnonzero(alarm[1:] & ~alarm[:-1]) + 1
+    again = rising[t[rising] >= ONSET2]
+    for d in diagnoses:     # stamp seconds to the record's
+        for key in ('onset_s', 'alarm_s'):
+            if d.get(key) is not None:
+                d[key] = d[key] - START_S
+    first = [d for d in diagnoses if d['onset_s'] < ONSET2]
+    second = [d for d in diagnoses if d['onset_s'] >= ONSET2 - 30.0]
     return Live(t, iv, alarm, int(alarm[t < ONSET].sum()),
-                float(t[after[0]] - ONSET) if after.size else None, estimates)
+                float(t[after[0]] - ONSET) if after.size else None, estimates,
+                float(t[again[0]] - ONSET2) if again.size else None,
+                first[-1] if first else None, second[-1] if second else None)
 
 
 def _comparison_sets(su: Setup, final: Estimate, train: list[Record], rec: Record,
@@ -317,6 +344,36 @@ def _loss_table(su: Setup, sets: dict[str, Estimate], healthy: Record
     return rows, smallest, by_loss, false_h
 
 
+def _named(d: dict | None) -> dict | None:
+    """Return what a diagnosis named: its entries and their factors of the healthy value."""
+    if d is None:
+        return None
+    by = {e['name']: e for e in d['entries']}
+    return {'onset_s': d['onset_s'], 'isolated': list(d['isolated']),
+            'factor': {n: by[n]['value'] / by[n]['healthy'] for n in d['isolated'] if n in by},
+            'verdict': d['verdict']}
+
+
+def _diag_text(d: dict | None) -> str:
+    n = _named(d)
+    if n is None:
+        return 'none published'
+    if not n['isolated']:
+        return f"nothing isolated: {n['verdict'][:60]}"
+    return ', '.join(f'{k} x{v:.2f}' for k, v in n['factor'].items()) + \
+        f" (onset {n['onset_s']:.1f} s)"
+
+
+def _say_failures(live: Live) -> None:
+    """Print both failures as the live RMI node found and named them."""
+    d1 = 'not detected' if live.delay is None else f'found after {live.delay:.3g} s'
+    d2 = 'not detected' if live.delay2 is None else f'found after {live.delay2:.3g} s'
+    print(f'first failure (elevator -{100 * LOSS:.0f} % at {ONSET:g} s): {d1}, named '
+          f'{_diag_text(live.first)}; accepted, the monitor runs on the damaged model')
+    print(f'second failure (pitch damping M_q x{DAMPING:g} at {ONSET2:g} s): {d2}, named '
+          f'{_diag_text(live.second)}')
+
+
 def _ratio(se: float | None, sn: float | None) -> float | None:
     """Smallest loss found with nominal / with the estimate (> 1: the estimate is better)."""
     return sn / se if se and sn else None
@@ -337,6 +394,34 @@ def _pct(x: float | None) -> str:
     return '-' if x is None else f'{100 * x:.0f} %'
 
 
+def _print_summary(live: Live, mg: dict, widen: dict, smallest: dict, false_h: dict) -> None:
+    """Print the mission summary table."""
+    so, son = smallest['observer'], smallest['observer_nominal_valid']
+    sl, sln = smallest['open_loop'], smallest['open_loop_nominal_valid']
+    print('\n== mission summary')
+    print(table(['quantity', 'value'], [
+        ['false alarms before the damage (live RMI node)', live.false_alarms],
+        [f'detection delay after onset ({100 * LOSS:.0f} % loss, live)',
+         'not detected' if live.delay is None else f'{live.delay:.4g} s'],
+        ['diagnosis of the first failure (live, accepted: rebaseline auto)',
+         _diag_text(live.first)],
+        [f'second failure (M_q x{DAMPING:g} at {ONSET2:g} s, on the damaged model): delay',
+         'not detected' if live.delay2 is None else f'{live.delay2:.4g} s'],
+        ['diagnosis of the second failure (live)', _diag_text(live.second)],
+        [f'smallest detectable loss, live estimate x{mg["observer"]:.3g} (deployed)', _pct(so)],
+        [f'smallest detectable loss, nominal +-5 % x{widen["observer"]:.3g} (no false alarm)',
+         _pct(son)],
+        ['reduction of the smallest detectable failure (nominal widened / estimate)',
+         _says(_ratio(so, son), so)],
+        [f'open loop (offline): smallest detectable loss, estimated x{mg["open_loop"]:.3g}',
+         _pct(sl)],
+        [f'open loop (offline): smallest detectable loss, nominal +-5 % '
+         f'x{widen["open_loop"]:.3g}', _pct(sln)],
+        ['open loop: reduction of the smallest detectable failure', _says(_ratio(sl, sln), sl)],
+        ['alarm samples on the healthy flight with open-loop nominal +-5 % as is',
+         false_h['open_loop_nominal']]]))
+
+
 def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     """Run the mission demo; returns 0 when there was no false alarm before the damage."""
     out.mkdir(parents=True, exist_ok=True)
@@ -351,6 +436,7 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     final = live.estimates[-1]
     print(f'recorded {len(live.t)} intervals of {rec.N} samples, {len(live.estimates)} '
           f'estimate(s) (resumed prior, then the one after learning {LEARN_S:g} s)')
+    _say_failures(live)
 
     print('\n== 4. smallest detectable elevator loss (same flight, offline, same rule k=3)')
     healthy, _ = f16.simulate(duration=DURATION, seed=seed, model=su.open_loop)
@@ -371,16 +457,20 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     so, son = smallest['observer'], smallest['observer_nominal_valid']
     sl, sln = smallest['open_loop'], smallest['open_loop_nominal_valid']
     _plot(out / 'mission_intervals.png', live.t, live.iv, live.alarm, list(su.model.outputs),
-          f'Mission: live RMI node ({su.model.name}), elevator -{100 * LOSS:.0f} % at '
-          f'{ONSET:g} s (learned 0-{LEARN_S:g} s)')
+          f'Mission, live RMI node: elevator -{100 * LOSS:.0f} % at {ONSET:g} s, M_q '
+          f'x{DAMPING:g} at {ONSET2:g} s (learned 0-{LEARN_S:g} s)')
     plot_outputs(out / 'mission_intervals_open_loop.png',
                  intervals(sets['open_loop'], rec, k=DEFAULT_K), list(su.open_loop.outputs),
                  f'Mission flight offline, open loop (x{mg["open_loop"]:.3g}), elevator '
-                 f'-{100 * LOSS:.0f} % at {ONSET:g} s', (ONSET - 120.0, DURATION), onset=ONSET)
+                 f'-{100 * LOSS:.0f} % at {ONSET:g} s, M_q x{DAMPING:g} at {ONSET2:g} s',
+                 (ONSET - 120.0, MISSION_S), onset=(ONSET, ONSET2))
     summary = {
         'model': su.model.name, 'observer': su.model.observer is not None,
         'false_alarms_before_damage': live.false_alarms, 'onset_s': ONSET, 'loss': LOSS,
         'detection_delay_s': live.delay, 'learn_s': LEARN_S, 'margin': prior.margin,
+        'second_onset_s': ONSET2, 'second_damping': DAMPING,
+        'second_detection_delay_s': live.delay2,
+        'diagnosis_first': _named(live.first), 'diagnosis_second': _named(live.second),
         'rate': rate, 'smallest_detectable_loss_estimated': so,
         'smallest_detectable_loss_nominal_widened': son,
         'reduction_factor': _ratio(so, son), 'intervals_recorded': int(len(live.t)),
@@ -392,23 +482,7 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
         'open_loop_reduction_factor': _ratio(sl, sln),
     }
     (out / 'mission_summary.json').write_text(json.dumps(summary, indent=1))
-    print('\n== mission summary')
-    print(table(['quantity', 'value'], [
-        ['false alarms before the damage (live RMI node)', live.false_alarms],
-        [f'detection delay after onset ({100 * LOSS:.0f} % loss, live)',
-         'not detected' if live.delay is None else f'{live.delay:.4g} s'],
-        [f'smallest detectable loss, live estimate x{mg["observer"]:.3g} (deployed)', _pct(so)],
-        [f'smallest detectable loss, nominal +-5 % x{widen["observer"]:.3g} (no false alarm)',
-         _pct(son)],
-        ['reduction of the smallest detectable failure (nominal widened / estimate)',
-         _says(_ratio(so, son), so)],
-        [f'open loop (offline): smallest detectable loss, estimated x{mg["open_loop"]:.3g}',
-         _pct(sl)],
-        [f'open loop (offline): smallest detectable loss, nominal +-5 % '
-         f'x{widen["open_loop"]:.3g}', _pct(sln)],
-        ['open loop: reduction of the smallest detectable failure', _says(_ratio(sl, sln), sl)],
-        ['alarm samples on the healthy flight with open-loop nominal +-5 % as is',
-         false_h['open_loop_nominal']]]))
+    _print_summary(live, mg, widen, smallest, false_h)
     print(f'figures: {out / "mission_intervals.png"} (live), '
           f'{out / "mission_intervals_open_loop.png"} (open loop, offline); '
           f'recorded outputs: {outputs}; {summary["seconds"]:.0f} s in all')
@@ -422,4 +496,4 @@ def _plot(path: Path, t: np.ndarray, iv: dict, alarm: np.ndarray, names: list[st
     data = Intervals(time=t, y=y, nominal=iv['nominal'], lower=iv['lower'], upper=iv['upper'],
                      outside=is_outside(y, iv['nominal'], iv['upper'] - iv['nominal']),
                      alarm=alarm)
-    plot_outputs(path, data, names, title, (ONSET - 120.0, DURATION), onset=ONSET)
+    plot_outputs(path, data, names, title, (ONSET - 120.0, MISSION_S), onset=(ONSET, ONSET2))

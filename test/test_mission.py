@@ -30,6 +30,13 @@ def test_mission_demo(tmp_path, capsys):
     assert s['false_alarms_before_damage'] == 0
     assert s['intervals_recorded'] == s['samples']        # every sample's interval recorded
     assert s['detection_delay_s'] is not None and s['detection_delay_s'] < 20.0
+    # both failures named live, the second found on the damaged model after the first was
+    # accepted (rebaseline: auto); the factors within 0.1 of the injected ones
+    first, second = s['diagnosis_first'], s['diagnosis_second']
+    assert first['isolated'] == ['M_de'] and abs(first['factor']['M_de'] - 0.6) < 0.1, first
+    assert s['second_detection_delay_s'] is not None and s['second_detection_delay_s'] < 30.0
+    assert second['isolated'] == ['M_q'] and abs(second['factor']['M_q'] - 0.6) < 0.1, second
+    assert 'second failure (pitch damping M_q x0.6 at 600 s): found after' in text
     # the deployed (live) estimate is quiet on the healthy flight and finds some loss
     assert s['healthy_alarm_samples']['observer'] == 0
     assert s['smallest_detectable']['observer'] is not None
