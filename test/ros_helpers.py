@@ -278,6 +278,7 @@ NODE_TOPICS = {'estimate': ('std_msgs.msg', 'String', True),
                'tolerances': ('std_msgs.msg', 'Float64MultiArray', True),
                'alarm': ('std_msgs.msg', 'Bool', True),
                'diagnosis': ('std_msgs.msg', 'String', True),
+               'accepted_diagnosis': ('std_msgs.msg', 'String', True),
                'intervals': ('sensor_msgs.msg', 'JointState', False)}
 
 

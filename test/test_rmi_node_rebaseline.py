@@ -108,7 +108,7 @@ def stamp(line, before):
 
 
 def run_node(tmp_path, files, seed, domain, params, during=None):
-    listener = node_listener(domain, 'diagnosis', 'alarm')
+    listener = node_listener(domain, 'diagnosis', 'alarm', 'accepted_diagnosis')
     p = write_params(tmp_path / 'p.yaml', {'rmi_monitor': {'diagnostics_period_s': 0.2,
                                                            **params}})
     rmi = start_node('rmi_monitor', tmp_path, 'rmi_rebase', domain, [*SHIPPED_RMI_CFG, p],
@@ -123,6 +123,12 @@ def run_node(tmp_path, files, seed, domain, params, during=None):
         st = listener.wait_for(
             lambda: (listener.status('rmi_monitor') or {}).get('samples') == str(N)
             and listener.status('rmi_monitor'), 60, 'every sample monitored')
+        # every acceptance is published for the estimator (latched: the last one at least)
+        n = int(st.get('diagnoses_accepted', 0))
+        if n:
+            listener.wait_for(lambda: any(json.loads(m.data)['accepted'] == n for m in
+                                          listener.get('/modelerr/accepted_diagnosis')),
+                              10, f'acceptance {n} on modelerr/accepted_diagnosis')
         assert rmi.p.poll() is None, rmi.log()
     finally:
         rmi.stop()
@@ -153,6 +159,9 @@ def test_auto_rebaseline_two_failures_over_dds(tmp_path, files):
     assert alarms
     for t in alarms:
         assert any(f[2] <= t <= a for f, a in zip(FAILURES, at)), (t, at)
+    last = json.loads(listener.get('/modelerr/accepted_diagnosis')[-1].data)
+    assert last['isolated'] == ['M_q'] and last['how'].startswith('rebaseline: auto')
+    assert abs(last['onset_s'] - START - want[1].onset_s) < 1e-6, last
     # the node's accepted diagnoses are the offline ones (stamp = record time + START)
     live = [json.loads(m.data) for m in listener.get('/modelerr/diagnosis')]
     for d in want:

@@ -161,12 +161,12 @@ class LogScan:
                    f'{damaged_copy_name(Path(path)).name} at the next write)'))
 
 
-def damaged_copy_name(path: Path) -> Path:
+def damaged_copy_name(path: Path, suffix: str = '.damaged') -> Path:
     """Return the first unused ``<file>.damaged``, ``<file>.damaged.2``, ... beside ``path``."""
-    cand = path.with_name(path.name + '.damaged')
+    cand = path.with_name(path.name + suffix)
     k = 2
     while os.path.lexists(cand):
-        cand = path.with_name(f'{path.name}.damaged.{k}')
+        cand = path.with_name(f'{path.name}{suffix}.{k}')
         k += 1
     return cand
 
@@ -403,7 +403,7 @@ class SampleLog:
         self.model = model
         self._written: dict[int, tuple[int, int, float]] = {}  # key -> index, count, t0
         self._end: int | None = None          # bytes of whole blocks; None: rewrite first
-        self._keep_aside = False              # the file holds damage: keep it before a rewrite
+        self._keep_aside: bool | str = False  # keep the file before a rewrite (str: suffix)
         self.kept: Path | None = None         # where the damaged file was kept
         self.appends = 0
         self.rewrites = 0
@@ -420,6 +420,10 @@ class SampleLog:
                          for i, r in enumerate(rows)}
         self._end = int(valid) if appendable else None
         self._keep_aside = not appendable
+
+    def keep_aside(self, suffix: str) -> None:
+        """Keep the file as it is under ``<file><suffix>`` (numbered) at the next rewrite."""
+        self._keep_aside = suffix
 
     def write(self, rows: Sequence[Any]) -> int:
         """
@@ -482,7 +486,9 @@ class SampleLog:
             fh.write(data)
             fh.flush()
             if self._keep_aside and self.path.exists():
-                self.kept = damaged_copy_name(self.path)
+                self.kept = damaged_copy_name(self.path, self._keep_aside
+                                              if isinstance(self._keep_aside, str)
+                                              else '.damaged')
                 try:
                     os.link(self.path, self.kept)      # the old bytes, no copy
                 except OSError:

@@ -48,6 +48,9 @@ TOLERANCES_TOPIC = 'modelerr/tolerances'
 MODEL_TOPIC = 'modelerr/model'
 INTERVALS_TOPIC = 'modelerr/intervals'
 ALARM_TOPIC = 'modelerr/alarm'
+#: the diagnoses the RMI node accepted (std_msgs/String JSON, latched): the estimator learns
+#: afresh from their onset on, so it learns the damaged aircraft, not a mix
+ACCEPTED_TOPIC = 'modelerr/accepted_diagnosis'
 DIAGNOSTICS_TOPIC = '/diagnostics'
 SAMPLING_MODES = OUTPUT_MODES
 

@@ -26,8 +26,9 @@ before the last write.
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import fcntl
+import json
 import math
 import os
 from pathlib import Path
@@ -201,6 +202,10 @@ class EstimatorNode(Node):
                           for k in 'ABCD'}
         self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC, 10)
 
+        self.rebased_s: float | None = None   # onset (stamp s) of the last accepted diagnosis
+        self.rebases = 0
+        self.rejected_accepted = 0
+
         self._lock_fd: int | None = None
         self.exit_code = 0           # non-zero: the stop could not write what the node held
         if self.cfg.estimate_file:
@@ -218,6 +223,9 @@ class EstimatorNode(Node):
                                              self.on_message)
         # always followed, so pause_on_alarm can be switched on at run time
         self.create_subscription(Bool, self.cfg.alarm_topic, self.on_alarm, common.latched())
+        # a diagnosis the RMI node accepted: learn the damaged aircraft afresh from then on
+        self.create_subscription(String, common.ACCEPTED_TOPIC, self.on_accepted,
+                                 common.latched())
         self.create_service(SetBool, '~/freeze', self.on_freeze)
         self.create_service(Trigger, '~/reset', self.on_reset)
         self.create_service(Trigger, '~/solve_now', self.on_solve_now)
@@ -333,6 +341,53 @@ class EstimatorNode(Node):
         resp.message = f'forgot {n} samples (the estimate file is kept until the next solve)'
         return resp
 
+    def on_accepted(self, msg: String) -> None:
+        """
+        Learn afresh after a diagnosis the RMI node accepted (it monitors the damaged model).
+
+        The samples learned so far are of the healthy aircraft: mixed with the damaged one's they
+        would turn the failure into tolerances. They are forgotten (the samples file is kept as
+        ``<file>.before-damage``) and learning starts again, as after ``~/reset``. The onset is
+        stored with the estimates that follow (``extra.learned_after_onset_s``), so the same
+        acceptance (latched, heard again after a restart with resume) is applied once.
+        """
+        try:
+            d = json.loads(msg.data)
+            onset = float(d['onset_s'])
+            names = [str(n) for n in d['isolated']]
+            if not math.isfinite(onset):
+                raise ValueError('onset_s is not finite')
+        except (ValueError, KeyError, TypeError) as exc:
+            self.rejected_accepted += 1
+            self.get_logger().error(f'accepted diagnosis on {common.ACCEPTED_TOPIC} not '
+                                    f'understood ({str(exc)[:120]}): ignored')
+            return
+        if self.rebased_s is not None and onset <= self.rebased_s + 1e-9:
+            self.get_logger().info(f'accepted diagnosis from {onset:.3f} s: already learning '
+                                   'after it')
+            return
+        if self.samples_log is not None:
+            self.samples_log.keep_aside('.before-damage')
+        n = self.core.samples
+        with self._state:
+            self.core.reset()
+            self._generation += 1
+            self._record_id = None
+            self._was_reset = True
+            self._info_at_solve = -1
+            self._info_at_fail = -1
+            self.last_error = ''
+            self.gate.reset()
+            self.rebased_s = onset
+            self.rebases += 1
+            self.last_outcome = (f'diagnosis accepted ({", ".join(names)} from {onset:.3f} s): '
+                                 'learning the damaged aircraft afresh, no solve since')
+        kept = (f' (the samples file is kept beside it, {log_path(self.cfg.estimate_file).name}'
+                '.before-damage, at the next write)' if self.samples_log is not None else '')
+        self.get_logger().warning(f'the RMI node accepted a diagnosis ({", ".join(names)} '
+                                  f'changed from {onset:.3f} s): forgot {n} samples of the '
+                                  f'healthy aircraft{kept}; learning the damaged one afresh')
+
     def on_solve_now(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
         """Queue a solve, or say why none will happen; the outcome goes to /diagnostics."""
         info = learned_in(self.core.snapshot())
@@ -413,6 +468,8 @@ class EstimatorNode(Node):
         try:
             est = self.core.estimate(solvable(snap))
             est = self._with_restart(est, snap)
+            if self.rebased_s is not None:
+                est = replace(est, extra={**est.extra, 'learned_after_onset_s': self.rebased_s})
             if self._margin != 1.0:
                 # a margin calibrated offline (the resumed estimate's) is kept: it cannot be
                 # re-measured live, where there are no held-out flights
@@ -553,6 +610,10 @@ class EstimatorNode(Node):
                 + ' (the file is replaced at the next solve)')
             return
         self._margin = float(est.margin) if est.margin > 0 else 1.0
+        after = est.extra.get('learned_after_onset_s')
+        if isinstance(after, (int, float)) and not isinstance(after, bool) \
+                and math.isfinite(after):
+            self.rebased_s = float(after)     # learned after an accepted diagnosis
         got = self._restore()
         if got is not None:
             n = got[0]
@@ -580,6 +641,11 @@ class EstimatorNode(Node):
             **common.sampler_status(self.sampler, self.router, self.params),
         }
         vals['rejected_core'] = self.rejected_core
+        vals['rebases'] = self.rebases
+        vals['rejected_accepted_diagnoses'] = self.rejected_accepted
+        if self.rebased_s is not None:
+            vals['learned_after_onset_s'] = f'{self.rebased_s:.3f}'
+
         if self.cfg.mode == 'learn_then_monitor':
             vals['final_estimate'] = self.gate.final_done
         if self.last_solve:

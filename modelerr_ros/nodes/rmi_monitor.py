@@ -185,6 +185,8 @@ class RmiMonitorNode(Node):
         self.pub_alarm = self.create_publisher(Bool, common.ALARM_TOPIC, common.latched())
         self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC, 10)
         self.pub_diagnosis = self.create_publisher(String, DIAGNOSIS_TOPIC, common.latched())
+        self.pub_accepted = self.create_publisher(String, common.ACCEPTED_TOPIC,
+                                                  common.latched())
         self.pub_alarm.publish(Bool(data=False))
         self.create_service(Trigger, '~/accept_diagnosis', self.on_accept_diagnosis)
         if self.cfg.estimate_file:
@@ -495,6 +497,9 @@ class RmiMonitorNode(Node):
             return False, f'not accepted: {exc}'
         self.accepted.append(d)
         self.rebaselines += 1
+        self.pub_accepted.publish(String(data=json.dumps(
+            {'accepted': self.rebaselines, 'onset_s': d.onset_s, 'isolated': list(d.isolated),
+             'how': how, 'diagnosis': d.to_dict()}, allow_nan=False)))
         words = ', '.join(f'{n} {d.entry(n).healthy:.4g} -> {d.entry(n).value:.4g}'
                           for n in d.isolated)
         self.accepted_text = '; '.join(filter(None, [self.accepted_text, words]))
