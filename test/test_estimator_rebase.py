@@ -28,10 +28,9 @@ from modelerr_ros.core.records import write_record_csv
 from modelerr_ros.core.samplelog import log_path, read_log
 from modelerr_ros.examples import f16
 import pytest
-from std_msgs.msg import String
-
 from ros_helpers import (domain_id, EST_CFG, node_listener, play, publish_latched, start_node,
                          write_params)
+from std_msgs.msg import String
 from test_node_faults import solve_now, status
 
 pytestmark = pytest.mark.ros
