@@ -191,7 +191,9 @@ class Listener:
         for msg in self.get('/diagnostics'):
             for st in msg.status:
                 if st.name.startswith(node_name + ':'):
-                    out.append({kv.key: kv.value for kv in st.values})
+                    out.append({kv.key: kv.value for kv in st.values} | {
+                        '_level': st.level[0] if isinstance(st.level, bytes) else st.level,
+                        '_message': st.message})
         return out
 
     def call_trigger(self, service: str, timeout: float = 10.0, data: bool | None = None):

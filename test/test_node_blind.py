@@ -200,3 +200,53 @@ def test_estimate_with_a_diverging_gain_from_the_topic(tmp_path, flights, domain
     assert rmi.p.returncode == 0, log
     assert 'estimate on modelerr/estimate rejected (keeping the estimate in force)' in log, log
     assert 'observer.L gives Ad - L C a spectral radius of' in log, log
+
+
+def test_no_sample_settling_and_stopped_topics_are_never_inside(tmp_path, flights, domain,
+                                                                listener):
+    """
+    Say WARN, never "inside", before the first sample, while settling and when the topics stop.
+
+    The RMI node tests nothing then, and /diagnostics never says "all outputs inside their
+    intervals".
+
+    The observer estimate of the noisy flight settles in more than 40 s of samples (checked
+    below), so the 40 s played are all settling; then nothing more comes, and once
+    ``STALE_S`` of wall time has passed the status says no sample came for that long.
+    """
+    from modelerr_ros.core.estimate import Estimate
+    from modelerr_ros.nodes.rmi_monitor import STALE_S
+
+    est = Estimate.load(flights / 'n.json')
+    assert est.settle * est.model.dt > FLIGHT_S       # the played stretch is all settling
+    params = write_params(tmp_path / 'p.yaml', {
+        'rmi_monitor': {'diagnostics_period_s': 0.1, 'estimate_file': str(flights / 'n.json'),
+                        'follow_topic': False, 'model_file': OBS_MODEL}})
+    listener.msgs['/diagnostics'].clear()
+    rmi = start_node('rmi_monitor', tmp_path, 'rmi_idle', domain, [*RMI_CFG, params])
+    try:
+        st = listener.wait_for(lambda: (s := status(listener, 'rmi_monitor')).get('_message')
+                               and s, 30, 'the first status')
+        assert st['_level'] == 1 and st['_message'] == \
+            'nothing monitored yet: no sample received', st
+        play(tmp_path, flights / 'n.csv', domain, start=3000.0, rate=20.0, wait=1)
+        n = int(round(FLIGHT_S / est.model.dt))
+        # (the CSV is 300 s: played whole; the first FLIGHT_S s are settling at the least)
+        st = listener.wait_for(
+            lambda: int(status(listener, 'rmi_monitor').get('samples', 0)) >= n
+            and status(listener, 'rmi_monitor'), 60, f'{n} samples')
+        seen = [s['_message'] for s in listener.statuses('rmi_monitor')]
+        settling = [m for m in seen if m.startswith('settling: no alarm test yet')]
+        assert settling, seen[-5:]
+        assert not any('all outputs inside' in m for m in seen[:seen.index(settling[-1])]), \
+            'a status before the end of the settling says "inside"'
+        st = listener.wait_for(
+            lambda: (s := status(listener, 'rmi_monitor')).get('_message', '').startswith(
+                'nothing monitored: no sample for') and s, STALE_S + 30,
+            f'no sample for {STALE_S:g} s said')
+        assert st['_level'] == 1 and 'every signal topic stopped' in st['_message'], st
+        assert 'inside' not in st['_message'], st
+        assert rmi.p.poll() is None, rmi.log()
+    finally:
+        rmi.stop()
+    assert 'Traceback' not in rmi.log()

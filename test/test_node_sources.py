@@ -179,6 +179,14 @@ def test_an_input_topic_that_stops_while_the_outputs_go_on_is_warned_about(tmp_p
                 lambda: silent_s(s := status(listener, name)) > 29.0 and s, 30,
                 f'{name}: {SURFACES} silent for 29+ s on /diagnostics')
             assert st['_level'] >= 1 and f'no message on {SURFACES}' in st['_message'], st
+            if name == 'rmi_monitor':
+                # an input missing: no sample is formed, nothing is monitored, and past 10 s
+                # of it the monitor says so as an ERROR, never "inside"
+                # (an alarm raised before, e.g. by the held elevator, holds and says it)
+                assert st['_level'] == 2, st
+                assert 'nothing monitored: no sample for' in st['_message'], st
+                assert f'input topic {SURFACES} silent' in st['_message'], st
+                assert 'inside' not in st['_message'], st
             # no sample with an elevator older than max_gap_s (1 s, config/signals.yaml): the
             # last instant is the one the record ended at, within max_gap + dt of it
             assert int(st['last_sample_ns']) <= last_elevator + int(1.2e9), st

@@ -259,6 +259,9 @@ class IntervalMonitor:
         Per output, the samples so far that were not monitored.
     unmonitored_run : ndarray (m,) of int
         Per output, the consecutive samples up to the last one that were not monitored.
+    tested : bool
+        Whether the last sample had an outside test (False during the observer's settling and
+        while the disturbance's local scale is not known yet: no alarm can come then).
 
     """
 
@@ -284,6 +287,12 @@ class IntervalMonitor:
         self.unmonitored_run = np.zeros(estimate.model.m, dtype=int)
         self.alarm = False
         self.alarm_since: int | None = None
+        self.tested = False
+
+    @property
+    def settling_left(self) -> int:
+        """Return the samples of the observer's settling still to come (0: past it)."""
+        return max(0, int(self.estimate.settle) - int(self.filter.samples))
 
     def step(self, u: npt.ArrayLike, y: npt.ArrayLike
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
@@ -308,7 +317,8 @@ class IntervalMonitor:
             half = half + self.disturbance.dm.gust_part(scale, dist, unknown)
         with np.errstate(invalid='ignore'):
             out = is_outside(yy, yn, half)
-        if settling or (self.disturbance is not None and unknown):
+        self.tested = not (settling or (self.disturbance is not None and unknown))
+        if not self.tested:
             out = np.zeros_like(out)
         lower, upper = yn - half, yn + half
         with np.errstate(invalid='ignore'):

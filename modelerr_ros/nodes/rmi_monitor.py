@@ -51,6 +51,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import json
+import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -72,6 +73,9 @@ MAX_MARGIN = 1000.0
 #: seconds (stamp time) an output may go unmonitored before /diagnostics says WARN, then ERROR
 UNMONITORED_WARN_S = 2.0
 UNMONITORED_ERROR_S = 10.0
+#: wall seconds without any sample after which /diagnostics says nothing is monitored (every
+#: signal topic stopped: a replay that ended, a dead bus)
+STALE_S = 30.0
 DIAGNOSIS_TOPIC = 'modelerr/diagnosis'
 #: after the first alarm of a record: a diagnosis every this many seconds of stamp time ...
 DIAGNOSIS_PERIOD_S = 5.0
@@ -152,6 +156,7 @@ class RmiMonitorNode(Node):
         self.history_full = False
         self._record_id: int | None = None
         self.samples = 0
+        self.last_sample_wall: float | None = None   # time.monotonic() of the last sample
         self.published = 0
         self.unmonitored = 0
         self.switches = 0
@@ -370,6 +375,7 @@ class RmiMonitorNode(Node):
             self.diag_alarm_ns, self.diag_next = None, 1
             self.monitor = None if self.warmup else self._new_monitor()
         self.samples += 1
+        self.last_sample_wall = time.monotonic()
         if len(self.history) < self.cfg.history_max_samples:
             self.history.append(s.stamp_ns, s.u, s.y)
         elif not self.history_full:
@@ -617,6 +623,14 @@ class RmiMonitorNode(Node):
             level, text = OK, f'{unmon_text}; the others inside their intervals'
         else:
             level, text = OK, 'all outputs inside their intervals'
+        blind = _blind_of(self)
+        if blind is not None and self.alarm:
+            text += f'; {blind[1]} (the alarm holds)'
+        elif blind is not None:
+            # nothing is tested now: never "inside", whatever the last tested sample said
+            level = max(level, blind[0])
+            text = blind[1] + ('' if text == 'all outputs inside their intervals' else
+                               f'; {text}')
         warnings = common.topic_warnings(self.router)[1]
         if warnings:
             level = max(level, WARN)
@@ -624,6 +638,43 @@ class RmiMonitorNode(Node):
         st = encode.diagnostic_status(common.status_name(self, 'modelerr rmi'), level, text,
                                       vals)
         self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
+
+
+def _blind_of(node: 'RmiMonitorNode') -> tuple[int, str] | None:
+    """
+    Return (level, text) when the node tests no sample now, else None.
+
+    No sample yet; every signal topic stopped (``STALE_S`` of wall time); an input topic
+    silent (no sample is formed without it: WARN, ERROR after ``UNMONITORED_ERROR_S`` of stamp
+    time); the record's warm-up (no intervals yet) or the observer's settling (no outside
+    test yet).
+    """
+    if node.estimate is None:
+        return None       # said already: no estimate yet
+    if node.last_sample_wall is None:
+        return WARN, 'nothing monitored yet: no sample received'
+    idle = time.monotonic() - node.last_sample_wall
+    if idle >= STALE_S:
+        return WARN, (f'nothing monitored: no sample for {idle:.0f} s (every signal topic '
+                      'stopped)')
+    silent = getattr(node.router, 'silent', None) or {}
+    inputs = {t: sec for t, sec in silent.items()
+              if any(idx < node.model.r for idx, _ in node.router.topics.get(t, []))}
+    if inputs:
+        secs = max(inputs.values())
+        return (ERROR if secs >= UNMONITORED_ERROR_S else WARN,
+                f'nothing monitored: no sample for {secs:.1f} s (input topic '
+                f'{", ".join(sorted(inputs))} silent: no sample is formed without it)')
+    mon = node.monitor
+    if mon is None:
+        return WARN, (f'warm-up: no intervals for the first {node.warmup} samples of the '
+                      'record (initial-state fit)')
+    if not mon.tested:
+        left = mon.settling_left * node.model.dt
+        return WARN, ('settling: no alarm test yet in this record (the observer settles, '
+                      + (f'{left:.1f} s left)' if left > 0 else
+                         'then the disturbance scale is learned)'))
+    return None
 
 
 def _secs(stamp_ns: int | None) -> str:
