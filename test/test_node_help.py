@@ -51,3 +51,22 @@ def test_default_estimate_file_is_per_node_under_the_state_directory(monkeypatch
     monkeypatch.delenv('XDG_STATE_HOME')
     monkeypatch.setenv('HOME', str(tmp_path / 'home'))
     assert state_dir() == tmp_path / 'home' / '.local' / 'state' / 'modelerr_ros'
+
+
+@pytest.mark.parametrize('argv, expected', [
+    (['node', '--ros-args', '-p', 'k:=5'], {'k': 5}),
+    (['node', '--ros-args', '--param', 'margin:=1.5', '-p', 'mode:=adaptive'],
+     {'margin': 1.5, 'mode': 'adaptive'}),
+    # rcl's booleans are true / false; YAML 1.1's no / on stay text
+    (['node', '--ros-args', '-p', 'a:=true', '-p', 'b:=no', '-p', 'c:=On'],
+     {'a': True, 'b': 'no', 'c': 'On'}),
+    (['node', '--ros-args', '-p', 'solve_period_s:=5s'], {'solve_period_s': '5s'}),
+    # before --ros-args, after --, or naming a node: not this node's -p rules
+    (['node', '-p', 'k:=5', '--ros-args', '-r', '__ns:=/x', '--', '-p', 'j:=1'], {}),
+    (['node', '--ros-args', '-p', 'estimator:k:=5'], {}),
+    (['node', '--ros-args', '-p', "estimate_file:=''"], {'estimate_file': ''}),
+], ids=['int', 'float-and-text', 'booleans', 'text', 'outside', 'node-prefix', 'empty'])
+def test_command_line_params_as_rcl_reads_them(argv, expected):
+    from modelerr_ros.nodes.common import command_line_params
+
+    assert command_line_params(argv) == expected

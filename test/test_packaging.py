@@ -234,8 +234,15 @@ CFG_NAMES = {'estimator': 'estimator.yaml', 'rmi_monitor': 'rmi.yaml'}
     ('estimator', 'model_file:=/nonexistent/model.yaml', 'does not exist'),
     ('rmi_monitor', 'estimate_file:=/nonexistent/est.json', 'est.json'),
     ('estimator', 'sampling.mode:=cubic', "mode 'cubic' is unknown"),
+    # a -p of another type than the params file's: rcl drops it when merging, the node
+    # refuses it as typed
+    ('estimator', 'solve_period_s:=5s', "solve_period_s = '5s' must be a number"),
+    ('estimator', 'pause_on_alarm:=no', "pause_on_alarm = 'no' must be true or false"),
+    ('rmi_monitor', 'k:=5.5', 'k = 5.5 must be an integer'),
+    ('rmi_monitor', 'margin:=two', "margin = 'two' must be a number"),
 ], ids=['estimator-mode', 'rmi-k', 'field-typo', 'type-typo', 'no-topic', 'bad-ros-args',
-        'no-model', 'no-estimate', 'sampling-mode'])
+        'no-model', 'no-estimate', 'sampling-mode', 'period-text', 'pause-yes-no', 'k-float',
+        'margin-text'])
 def test_wrapper_runs_the_node_and_reports_bad_parameters(prefix, outside, exe, arg, match):
     """The installed wrapper starts the installed node, which reads the installed config."""
     cfg = prefix / 'share' / 'modelerr_ros' / 'config'

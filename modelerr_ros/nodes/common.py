@@ -29,7 +29,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
@@ -197,6 +197,19 @@ class Parameters:
         # the node's own check
         self.rejected = 0
 
+    def _command_line(self, name: str, spec: 'ParamSpec') -> None:
+        """
+        Refuse a ``-p name:=value`` of the wrong type or range, whatever else gives the name.
+
+        rcl merges the ``-p`` rules with the params files, and a ``-p`` value of another type
+        than a file's (``solve_period_s:=5s`` over a file's 120.0) is dropped there without a
+        word: the file's value would run. The rule as typed is checked here instead.
+        """
+        if name in COMMAND_LINE_PARAMS:
+            reason = spec.check(COMMAND_LINE_PARAMS[name])
+            if reason:
+                raise UsageError(f'{reason} (from -p {name}:=...)')
+
     def _override(self, name: str) -> Any:
         # rclpy keeps the params-file and -p values meant for this node here (resolved by
         # node name, namespace and /** wildcards)
@@ -212,6 +225,7 @@ class Parameters:
 
         spec = ParamSpec(name, default, description, runtime, lo, hi, tuple(choices))
         self.specs[name] = spec
+        self._command_line(name, spec)
         ov = self._override(name)
         value, ignore = default, False
         if ov is not None:
@@ -994,6 +1008,44 @@ def _arm_stop_watchdog() -> tuple[dict[str, threading.Event], dict[str, int]]:
     return phases, outcome
 
 
+#: the ``-p name:=value`` rules of the node's command line (values parsed as YAML, as rcl
+#: does), set by :func:`run`
+COMMAND_LINE_PARAMS: dict[str, Any] = {}
+
+
+def command_line_params(argv: Sequence[str]) -> dict[str, Any]:
+    """
+    Return the ``-p`` / ``--param`` rules after ``--ros-args``: name -> value (YAML).
+
+    Rules that name a node (``node:name:=value``) are left out; a value YAML cannot read is
+    kept as its text (rcl refuses it before the node starts).
+    """
+    import yaml
+
+    out: dict[str, Any] = {}
+    ros, i, argv = False, 0, list(argv)
+    while i < len(argv):
+        a = argv[i]
+        if a == '--ros-args':
+            ros = True
+        elif a == '--':
+            ros = False
+        elif ros and a in ('-p', '--param') and i + 1 < len(argv):
+            name, sep, text = argv[i + 1].partition(':=')
+            if sep and ':' not in name:
+                try:
+                    value = yaml.safe_load(text)
+                except yaml.YAMLError:
+                    value = text
+                # YAML 1.1's yes/no/on/off are not rcl's booleans: text, as rcl reads them
+                if isinstance(value, bool) and text.strip().lower() not in ('true', 'false'):
+                    value = text
+                out[name] = value
+            i += 1
+        i += 1
+    return out
+
+
 def run(node_factory: Callable[[], Node], args=None,
         help_text: Callable[[], str] | None = None) -> int:
     """
@@ -1027,6 +1079,8 @@ def run(node_factory: Callable[[], Node], args=None,
     signal.signal(signal.SIGINT, interrupt)
     signal.signal(signal.SIGTERM, interrupt)
     phases, outcome = _arm_stop_watchdog()
+    global COMMAND_LINE_PARAMS
+    COMMAND_LINE_PARAMS = command_line_params(sys.argv if args is None else args)
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - rcl's own argument errors (RCLError)
