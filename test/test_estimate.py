@@ -404,3 +404,38 @@ def test_an_observer_model_may_be_corrected_to_a_slowly_unstable_mode():
     d.pop('observer')
     with pytest.raises(ModelError, match=r'makes the model unstable \(.*real part .* > 0'):
         estimate(model_from_dict(d), [make_record(model_from_dict(d), rec.time, u, y)])
+
+
+@pytest.mark.parametrize('name, npz, log', [
+    ('est.json', 'est.samples.npz', 'est.samples.bin'),
+    ('est.txt', 'est.txt.samples.npz', 'est.txt.samples.bin'),
+    ('est', 'est.samples.npz', 'est.samples.bin'),
+    ('a.b.json', 'a.b.samples.npz', 'a.b.samples.bin'),
+], ids=['json', 'other-suffix', 'no-suffix', 'dots'])
+def test_samples_files_are_named_so_that_estimates_never_share_one(name, npz, log):
+    from modelerr_ros.core.samplelog import log_path
+    from modelerr_ros.core.stream import samples_path
+
+    assert samples_path(name).name == npz and log_path(name).name == log
+
+
+def test_an_estimate_with_another_suffix_keeps_the_json_estimates_samples(tmp_path, f16_flight):
+    """``-o A.txt`` after ``-o A.json``: A.json's samples file is not overwritten."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from modelerr_ros import cli
+    from modelerr_ros.core.records import write_record_csv
+    from modelerr_ros.core.stream import load_samples
+
+    model, rec, _ = f16_flight
+    for i, n in enumerate((600, 300)):
+        write_record_csv(tmp_path / f'r{i}.csv', model, replace(
+            rec, time=rec.time[:n], u=rec.u[:n], y=rec.y[:n]))
+    cfg = str(Path(cli.__file__).parent.parent / 'config' / 'f16_longitudinal.yaml')
+    assert cli.main(['estimate', cfg, str(tmp_path / 'r0.csv'), '-o',
+                     str(tmp_path / 'A.json')]) == 0
+    assert cli.main(['estimate', cfg, str(tmp_path / 'r1.csv'), '-o',
+                     str(tmp_path / 'A.txt')]) == 0
+    first = load_samples(tmp_path / 'A.samples.npz', model)
+    assert sum(r[0].N for r in first) == 600

@@ -64,9 +64,14 @@ MAX_BLOCK_BYTES = 1 << 31
 
 
 def log_path(estimate_path: str | Path) -> Path:
-    """Return the node's samples file beside an estimate (``est.json`` -> ``est.samples.bin``)."""
+    """
+    Return the node's samples file beside an estimate (``est.json`` -> ``est.samples.bin``).
+
+    Another suffix stays in the name (``est.txt`` -> ``est.txt.samples.bin``), as for
+    :func:`modelerr_ros.core.stream.samples_path`.
+    """
     p = Path(estimate_path)
-    return p.with_name(p.stem + '.samples.bin')
+    return p.with_name((p.stem if p.suffix == '.json' else p.name) + '.samples.bin')
 
 
 def _meta(model: LinearModel) -> dict[str, Any]:

@@ -1113,9 +1113,14 @@ SAMPLES_FORMAT = 'modelerr-samples/1'
 
 
 def samples_path(estimate_path: str | Path) -> Path:
-    """Return the samples file beside an estimate file (``est.json`` -> ``est.samples.npz``)."""
+    """
+    Return the samples file beside an estimate file (``est.json`` -> ``est.samples.npz``).
+
+    Another suffix stays in the name (``est.txt`` -> ``est.txt.samples.npz``), so that two
+    estimates that differ only by their suffix never share (and overwrite) one samples file.
+    """
     p = Path(estimate_path)
-    return p.with_name(p.stem + '.samples.npz')
+    return p.with_name((p.stem if p.suffix == '.json' else p.name) + '.samples.npz')
 
 
 @dataclass(frozen=True)
