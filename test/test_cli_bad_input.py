@@ -127,6 +127,17 @@ def csv_text(base, fn):
     return '\n'.join(fn(lines)) + '\n'
 
 
+def _set_param(d, name, key, value):
+    next(p for p in d['parameters'] if p['name'] == name)[key] = value
+
+
+def _renominal(d, name, nominal):
+    """Set a parameter's nominal, its correction moved so that the corrected value stays."""
+    p = next(p for p in d['parameters'] if p['name'] == name)
+    p['correction'] = p['nominal'] + p['correction'] - nominal
+    p['nominal'] = nominal
+
+
 def est_edit(base, fn, name='est.json'):
     d = json.loads((base / name).read_text())
     fn(d)
@@ -345,10 +356,23 @@ CASES = [
     ('model-entry-nominal-differs', MON.replace('model.yaml', 'm.yaml'),
      {'m.yaml': model_edit(lambda d: d['A'][0].__setitem__(0, -0.03))},
      r"entry 'X_V' \(A\[0,0\]\) has the nominal -0\.02\d* in the estimate, -0\.03 in the model"),
+    # the nominal moved with the correction kept in step (the corrected value unchanged): a
+    # consistent estimate of another nominal model
     ('estimate-entry-nominal-differs', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: _renominal(d, 'M_de', -0.2))},
+     r"entry 'M_de' \(B\[3,0\]\) has the nominal -0\.2 in the estimate"),
+    # a parameter's nominal or correction that the model block does not hold: an edited file
+    ('estimate-parameter-disagrees', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: next(
          p for p in d['parameters'] if p['name'] == 'M_de').__setitem__('nominal', -0.2))},
-     r"entry 'M_de' \(B\[3,0\]\) has the nominal -0\.2 in the estimate"),
+     r"e\.json: parameter 'M_de': nominal \+ correction = -0\.2\d*, but the model block "
+     r'holds -0\.18\d* at B\[3,0\]: the parameters and the model do not agree'),
+    ('estimate-correction-huge', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: _set_param(d, 'Z_alpha', 'correction', 1e300))},
+     r"parameter 'Z_alpha' correction 1e\+300 is larger than 1e\+12"),
+    ('estimate-variation-differs', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: _set_param(d, 'Z_alpha', 'variation', 'fast'))},
+     r"parameter 'Z_alpha' variation 'fast', the model block says 'slow'"),
     ('model-has-observer-estimate-not', MON.replace('model.yaml', 'm.yaml'),
      {'m.yaml': obs_edit(lambda d: d.__setitem__('name', 'f16_longitudinal'))},
      r'the model has an observer, the estimate has none \(open loop\)'),

@@ -512,12 +512,38 @@ def _read_parameters(raw: Any, model: LinearModel, source: str
         if (p.matrix, p.row, p.col) != (e.matrix, e.row, e.col):
             raise EstimateError(f'{source}: parameter {p.name!r} is {p.matrix}[{p.row},'
                                 f'{p.col}], its model entry {e.matrix}[{e.row},{e.col}]')
+        _check_parameter(p, e, float(getattr(model, e.matrix)[e.row, e.col]), source)
     big = [p.name for p in params if not 0 <= p.tolerance <= MAX_FACTOR]   # NaN: not <=
     if big:
         raise EstimateError(f'{source}: tolerances must be finite, >= 0 and at most '
                             f'{MAX_FACTOR:g} (entry {short(big[:1])}); write it again with '
                             'modelerr estimate')
     return params
+
+
+def _check_parameter(p: 'ParameterEstimate', e: Any, value: float, source: str) -> None:
+    """
+    Refuse a parameter that does not say what the model block holds (value, variation, weight).
+
+    The model block is what the intervals run; the parameters are what the tables, the
+    diagnosis and the next solve read. Two that disagree are an edited or broken file.
+    """
+    fix = 'write it again with modelerr estimate'
+    if not abs(p.correction) <= MAX_ABS:
+        raise EstimateError(f'{source}: parameter {p.name!r} correction {p.correction:.6g} is '
+                            f'larger than {MAX_ABS:g} in magnitude (or not finite); {fix}')
+    corrected = p.nominal + p.correction
+    if not math.isclose(corrected, value, rel_tol=1e-9, abs_tol=1e-12 * max(1.0, abs(value))):
+        raise EstimateError(f'{source}: parameter {p.name!r}: nominal + correction = '
+                            f'{corrected:.10g}, but the model block holds {value:.10g} at '
+                            f'{p.matrix}[{p.row},{p.col}]: the parameters and the model do not '
+                            f'agree; {fix}')
+    if p.variation != e.variation:
+        raise EstimateError(f'{source}: parameter {p.name!r} variation {short(p.variation)}, '
+                            f'the model block says {e.variation!r}; {fix}')
+    if not math.isclose(p.weight, e.weight, rel_tol=1e-12):
+        raise EstimateError(f'{source}: parameter {p.name!r} weight {p.weight:g}, the model '
+                            f'block says {e.weight:g}; {fix}')
 
 
 def _read_correction(cd: Mapping[str, Any]) -> CorrectionInfo:
