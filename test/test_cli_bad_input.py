@@ -241,6 +241,15 @@ CASES = [
     ('model-duplicate-flow-style', E.replace('model.yaml', 'm.yaml'),
      {'m.yaml': model_with(correction={'enabled': True}).replace(
          'enabled: true', 'enabled: true\n  enabled: false')}, r"key 'enabled' appears twice"),
+    # numbers YAML 1.1 reads otherwise than written: refused, as in CSV cells
+    ('model-octal-x0', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with() + 'x0: [0, 0, 0, 0, 0100]\n'},
+     r"'0100' on line \d+ is not a plain decimal number \(YAML 1\.1 reads leading zeros as "
+     r'octal'),
+    ('model-underscore', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with().replace('dt: 0.2', 'dt: 0_2')}, r"'0_2' on line \d+ is not a plain"),
+    ('model-base-60', E.replace('model.yaml', 'm.yaml'),
+     {'m.yaml': model_with().replace('dt: 0.2', 'dt: 1:00')}, r"'1:00' on line \d+ is not a"),
     ('params-duplicate', 'simulate f16 --bag b --duration 5 --signals p.yaml',
      {'p.yaml': params_edit(lambda p: None) + '/**:\n  ros__parameters: {}\n'},
      r"params file 'p\.yaml': key '/\*\*' appears twice"),

@@ -29,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import re
 from pathlib import Path
 import stat
 import tempfile
@@ -96,6 +97,21 @@ def read_text(path: str | Path, what: str, error: type[ModelerrError],
                     f'on line {line}); save it as UTF-8') from None
 
 
+#: plain scalars YAML 1.1 reads as numbers that are no plain decimal (octal 0100 = 64, 1_000,
+#: base 60 1:00 = 60, 0x10, 0b10): refused, as in CSV cells
+_ODD_NUMBER = re.compile(r'^[-+]?(0[0-9]+|0[xXbBoO][0-9a-fA-F_]+|[0-9][0-9_]*(:[0-5]?[0-9])+'
+                         r'(\.[0-9_]*)?|[0-9.][0-9_.]*_[0-9_.]*([eE][-+]?[0-9]+)?)$')
+
+
+def _check_number_text(text: str, line: int, source: str, error: type[ModelerrError]) -> None:
+    """Refuse a plain scalar that YAML 1.1 would read as a number other than a decimal."""
+    if _ODD_NUMBER.match(text):
+        raise error(f'{source}: {text!r} on line {line} is not a plain decimal number (YAML 1.1 '
+                    'reads leading zeros as octal, drops underscores and reads a:b as base '
+                    '60); write it as a decimal, e.g. 100 or -0.0202, or quote it if it is '
+                    'text')
+
+
 def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
     """
     Parse one YAML document with the safe loader, refusing aliases and deep nesting.
@@ -139,6 +155,8 @@ def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
                                 f'{ev.start_mark.line + 1})')
             elif isinstance(ev, (yaml.SequenceEndEvent, yaml.MappingEndEvent)):
                 depth -= 1
+            if isinstance(ev, yaml.ScalarEvent) and not ev.style:
+                _check_number_text(ev.value, ev.start_mark.line + 1, source, error)
             if isinstance(ev, yaml.NodeEvent):
                 nodes += 1
                 if nodes > MAX_YAML_NODES:
