@@ -32,7 +32,7 @@ def tolerances(path):
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
-def test_bag_round_trip_equals_csv(tmp_path, storage):
+def test_bag_round_trip_equals_csv(tmp_path, storage, capsys):
     bag, csv = tmp_path / 'flight_bag', tmp_path / 'flight.csv'
     assert cli(['simulate', 'f16', '-o', str(csv), '--bag', str(bag), '--storage', storage,
                 '--duration', '120', '--seed', '7']) == 0
@@ -49,6 +49,11 @@ def test_bag_round_trip_equals_csv(tmp_path, storage):
                                   tolerances(tmp_path / 'bag.json'))
     assert cli(['monitor', MODEL, str(tmp_path / 'bag.json'), str(bag), '--signals', SIGNALS,
                 '-o', str(tmp_path / 'iv.csv')]) == 0
+    # the flight as a bag and as its CSV is one record (the last bits apart), given twice
+    assert cli(['estimate', MODEL, str(bag), str(csv), '--signals', SIGNALS, '-o',
+                str(tmp_path / 'twice.json')]) == 2
+    assert "'flight' holds the same samples as 'flight_bag'" in capsys.readouterr().err
+    assert not (tmp_path / 'twice.json').exists()
 
 
 def test_bag_info(tmp_path, capsys):

@@ -67,22 +67,28 @@ class Record:
 
 
 def _sample_bytes(rec: Record) -> bytes:
-    """Return a record's samples (inputs and outputs, row by row) as bytes; -0.0 as 0.0."""
+    """
+    Return a record's samples (inputs and outputs, row by row) as bytes; -0.0 as 0.0.
+
+    In single precision (7 significant digits): the same flight read from a bag (radians
+    scaled to degrees) and from its CSV differs in the last bits only, and is the same record.
+    """
     rows = np.hstack([rec.u.reshape(rec.N, -1), rec.y.reshape(rec.N, -1)]).astype(float)
-    return np.ascontiguousarray(rows + 0.0).tobytes()
+    with np.errstate(over='ignore'):
+        return np.ascontiguousarray((rows + 0.0).astype(np.float32) + np.float32(0.0)).tobytes()
 
 
 def stretch_within(a: Record, b: Record) -> int | None:
     """
     Return the sample of ``b`` from which ``b`` holds every sample of ``a``, or None.
 
-    Samples are compared by value (inputs and outputs, NaN equal to NaN), not by time or by
-    file bytes: a copy with other line endings, a truncated copy or one shifted in time is
-    found. ``a`` must be no longer than ``b``; records of different widths are never within.
+    Samples are compared by value to 7 significant digits (inputs and outputs, NaN equal to
+    NaN), not by time or by file bytes: a copy with other line endings, a truncated copy, one
+    shifted in time or the same flight from a bag is found. ``a`` must be no longer than ``b``; records of different widths are never within.
     """
     if a.N == 0 or a.N > b.N or a.u.shape[1:] != b.u.shape[1:] or a.y.shape[1:] != b.y.shape[1:]:
         return None
-    row = (a.u.shape[1] + a.y.shape[1]) * 8           # bytes per sample
+    row = (a.u.shape[1] + a.y.shape[1]) * 4           # bytes per sample (single precision)
     needle, hay = _sample_bytes(a), _sample_bytes(b)
     pos = hay.find(needle)
     while pos >= 0:                 # a match on a sample boundary, not inside a number
