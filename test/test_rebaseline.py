@@ -154,6 +154,19 @@ def test_bad_rebaselines_refused(est, healthy_diag):
         replay(est, cut(rec, 150.0), [d1])
     with pytest.raises(DataError, match=r'is not a diagnosis.*KeyError'):
         diagnosis_from_dict({'onset_s': 1.0})
+    # a value the damaged model cannot take: too large, or a predictor that diverges
+    q = est.model.entry_names.index('M_de')
+    entries = list(d1.entries)
+    entries[q] = replace(entries[q], value=1e300)
+    with pytest.raises(DataError, match=r"entry 'M_de' value 1e\+300 is not a finite number "
+                                        r'within 1e\+12'):
+        apply_diagnosis(est, replace(d1, entries=tuple(entries)))
+    # pitch damping turned into a strong anti-damping: the kept gain cannot hold the predictor
+    entries = list(d1.entries)
+    m = est.model.entry_names.index('M_q')
+    entries[m] = replace(entries[m], value=1e3)
+    with pytest.raises(DataError, match=r'the damaged model is unusable \(.*spectral radius'):
+        apply_diagnosis(est, replace(d1, isolated=('M_q',), entries=tuple(entries)))
 
 
 def test_diagnosis_json_round_trip_applies_the_same(est):

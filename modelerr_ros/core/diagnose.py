@@ -913,13 +913,45 @@ def apply_diagnosis(est: Estimate, diag: Diagnosis) -> Estimate:
     for q, name in enumerate(names):
         if name in diag.isolated:
             delta[q] = diag.entries[q].value - diag.entries[q].healthy
+    damaged = _damaged_model(est, diag, delta)
     params = tuple(replace(p, correction=p.correction + float(delta[q]))
                    for q, p in enumerate(est.parameters))
     done = list(est.extra.get('rebaselined', []))
     done.append({'onset_s': float(diag.onset_s),
                  'changes': {names[q]: float(delta[q]) for q in np.flatnonzero(delta)}})
-    return replace(est, model=est.model.with_correction(delta), parameters=params,
+    return replace(est, model=damaged, parameters=params,
                    extra={**est.extra, 'rebaselined': done})
+
+
+def _damaged_model(est: Estimate, diag: Diagnosis, delta: np.ndarray):
+    """
+    Return the estimate's model with ``delta``; refuse one the monitor could not run.
+
+    Each isolated entry's value must be a number within the magnitude a model file may hold,
+    and the damaged model's predictor (``Ad - L C`` with the estimate's gain; open loop, the
+    model itself) stable: else every interval would diverge and the monitor be blind.
+    """
+    from .errors import ModelError
+    from .model import check_stable, MAX_ABS
+    from .observer import check_gain
+
+    where = f'the diagnosis at onset {diag.onset_s:g} s'
+    for e in diag.entries:
+        if e.name in diag.isolated and not (math.isfinite(e.value) and abs(e.value) <= MAX_ABS):
+            raise DataError(f'{where}: entry {e.name!r} value {e.value:.6g} is not a finite '
+                            f'number within {MAX_ABS:g}: the damaged model cannot take it; '
+                            'diagnose again')
+    damaged = est.model.with_correction(delta)
+    try:
+        if est.gain is None:
+            check_stable(damaged)
+        else:
+            check_gain(damaged.discretize().Ad, damaged.C, est.gain, 'the observer gain',
+                       'the damaged model cannot be monitored with it')
+    except ModelError as exc:
+        raise DataError(f'{where}: the damaged model is unusable ({exc}); diagnose again or '
+                        'monitor without this diagnosis') from None
+    return damaged
 
 
 def _cut(rec: Record, p0: int, p1: int | None = None) -> Record:
