@@ -89,7 +89,8 @@ def tamper(path, fn):
     d = json.loads(path.read_text())
     fn(d)
     # 1e999 is how JSON says "infinite" (it reads as inf): what a damaged file can hold
-    path.write_text(json.dumps(d).replace('"INF"', '1e999').replace('"-INF"', '-1e999'))
+    path.write_text(json.dumps(d).replace('"INF"', '1e999').replace('"-INF"', '-1e999')
+                    .replace('"NAN"', 'NaN'))
 
 
 def set_key(*keys, value):
@@ -101,14 +102,19 @@ def set_key(*keys, value):
 
 
 @pytest.mark.parametrize('fn, says', [
-    (set_key('parameters', 0, 'correction', value='INF'), 'parameters[0].correction = inf'),
-    (set_key('parameters', 2, 'correction', value='-INF'), 'parameters[2].correction = -inf'),
+    (set_key('parameters', 0, 'correction', value='INF'),
+     "parameter 'X_V' correction inf is larger than 1e+12"),
+    (set_key('parameters', 2, 'correction', value='-INF'),
+     "parameter 'Z_alpha' correction -inf is larger than 1e+12"),
+    # NaN: no JSON at all (the file cannot be read)
+    (set_key('parameters', 0, 'correction', value='NAN'), 'NaN is not a number JSON allows'),
     (set_key('lp', 'objective', value='INF'), 'lp.objective = inf'),
     (set_key('records', 0, 'end', value='INF'), 'records[0].end = inf'),
-    # finite, but the corrected model is no model (the next solve would start from it)
-    (set_key('parameters', 0, 'correction', value=1e12), 'the constant correction makes'),
-], ids=['correction-inf', 'correction-minus-inf', 'lp-objective-inf', 'record-end-inf',
-        'correction-huge'])
+    # finite, but not what the model block holds (the next solve would start from it)
+    (set_key('parameters', 0, 'correction', value=1e12),
+     'the parameters and the model do not agree'),
+], ids=['correction-inf', 'correction-minus-inf', 'correction-nan', 'lp-objective-inf',
+        'record-end-inf', 'correction-huge'])
 def test_resume_refuses_an_estimate_with_a_bad_value_and_keeps_the_samples(
         tmp_path, flights, domain, fn, says):
     from modelerr_ros.core.records import read_csv
@@ -241,3 +247,24 @@ def test_a_stale_lock_is_taken_over(tmp_path, domain):
     assert code == 0, log
     assert f'took over the lock of a stopped estimator (pid {pid})' in log, log
     assert holder == str(proc.p.pid) and os.getpid() != pid
+
+
+def test_an_estimate_of_another_model_is_refused_and_leaves_no_lock(tmp_path, flights, domain):
+    """Resume from an estimate whose entries differ from the model's: exit 2, one line, no lock."""
+    from modelerr_ros.nodes.estimator import lock_path
+
+    est = state(flights, tmp_path / 'state')
+    d = json.loads(est.read_text())
+    d['model']['dt'] = 0.1          # the node's model samples at 0.2 s
+    est.write_text(json.dumps(d))
+    proc = start_node('estimator', tmp_path, 'est', domain, list(EST_CFG),
+                      {'estimate_file': str(est), 'resume': 'true'})
+    try:
+        code = proc.wait(60)
+    finally:
+        proc.stop()
+    log = proc.log()
+    assert code == 2, log
+    no_traceback(log)
+    assert 'cannot resume from' in log and 'dt' in log, log
+    assert not lock_path(est).exists()          # the next start is not told of a stale lock

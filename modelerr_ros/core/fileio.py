@@ -29,8 +29,8 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
-import re
 from pathlib import Path
+import re
 import stat
 import tempfile
 from typing import Any, Iterator

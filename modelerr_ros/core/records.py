@@ -84,7 +84,8 @@ def stretch_within(a: Record, b: Record) -> int | None:
 
     Samples are compared by value to 7 significant digits (inputs and outputs, NaN equal to
     NaN), not by time or by file bytes: a copy with other line endings, a truncated copy, one
-    shifted in time or the same flight from a bag is found. ``a`` must be no longer than ``b``; records of different widths are never within.
+    shifted in time or the same flight from a bag is found. ``a`` must be no longer than
+    ``b``; records of different widths are never within.
     """
     if a.N == 0 or a.N > b.N or a.u.shape[1:] != b.u.shape[1:] or a.y.shape[1:] != b.y.shape[1:]:
         return None

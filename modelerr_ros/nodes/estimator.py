@@ -214,7 +214,12 @@ class EstimatorNode(Node):
             if stale:
                 self.get_logger().info(f'took over the lock of a stopped estimator ({stale})')
         if self.cfg.resume:
-            self._resume()
+            try:
+                self._resume()
+            except BaseException:
+                unlock_state(self.cfg.estimate_file, self._lock_fd)   # no stale lock left
+                self._lock_fd = None
+                raise
         elif self.cfg.estimate_file:
             for old, new in rotate_state(self.cfg.estimate_file):
                 self.get_logger().info(f'resume is false: the previous {old.name} is kept as '
@@ -596,6 +601,15 @@ class EstimatorNode(Node):
                 return
         try:
             est = Estimate.load(path)
+        except ModelerrError as exc:
+            # a file it cannot read (NaN, cut short, edited): learn afresh with the samples
+            got = self._restore()
+            self.get_logger().error(
+                f'cannot resume the estimate in {path}: {str(exc)[:300]}; learning afresh '
+                'from ' + (f'the {got[0]} resumed samples' if got is not None else 'no samples')
+                + ' (the file is replaced at the next solve)')
+            return
+        try:
             est.check_model(self.model)
         except ModelerrError as exc:
             raise UsageError(f'cannot resume from {path!r}: {exc}') from None
