@@ -80,6 +80,16 @@ def stopped(proc):
     return proc.p.returncode, proc.log()
 
 
+def run_to_exit(tmp_path, domain, overrides):
+    """Start an estimator that is to exit by itself; return its exit code and log."""
+    proc = start_node('estimator', tmp_path, 'est', domain, list(EST_CFG), overrides)
+    try:
+        code = proc.wait(60)
+    finally:
+        proc.stop()
+    return code, proc.log()
+
+
 def no_traceback(log):
     for bad in ('Traceback', 'RCLError', 'internal error'):
         assert bad not in log, f'{bad!r} in the log:\n{log}'
@@ -146,13 +156,7 @@ def test_resume_refuses_an_estimate_with_a_bad_value_and_keeps_the_samples(
 ], ids=['parent-is-a-file', 'estimate-is-a-folder', 'samples-is-a-folder', 'read-only-fs'])
 def test_an_unusable_state_path_is_refused_at_start(tmp_path, domain, make, what):
     est = make(tmp_path)
-    proc = start_node('estimator', tmp_path, 'est', domain, list(EST_CFG),
-                      {'estimate_file': str(est)})
-    try:
-        code = proc.wait(60)
-    finally:
-        proc.stop()
-    log = proc.log()
+    code, log = run_to_exit(tmp_path, domain, {'estimate_file': str(est)})
     assert code == 2, log
     lines = [line for line in log.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith('error: estimate_file ') and what in lines[0], \
@@ -257,13 +261,7 @@ def test_an_estimate_of_another_model_is_refused_and_leaves_no_lock(tmp_path, fl
     d = json.loads(est.read_text())
     d['model']['dt'] = 0.1          # the node's model samples at 0.2 s
     est.write_text(json.dumps(d))
-    proc = start_node('estimator', tmp_path, 'est', domain, list(EST_CFG),
-                      {'estimate_file': str(est), 'resume': 'true'})
-    try:
-        code = proc.wait(60)
-    finally:
-        proc.stop()
-    log = proc.log()
+    code, log = run_to_exit(tmp_path, domain, {'estimate_file': str(est), 'resume': 'true'})
     assert code == 2, log
     no_traceback(log)
     assert 'cannot resume from' in log and 'dt' in log, log

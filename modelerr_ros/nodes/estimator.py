@@ -330,7 +330,8 @@ class EstimatorNode(Node):
                                    if not self.learning else ''))
         return resp
 
-    def on_reset(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+    def _forget(self, outcome: str) -> int:
+        """Forget every sample and learn afresh (a solve under way is dropped); return how many."""
         n = self.core.samples
         with self._state:
             self.core.reset()
@@ -341,7 +342,11 @@ class EstimatorNode(Node):
             self._info_at_fail = -1
             self.last_error = ''
             self.gate.reset()
-            self.last_outcome = 'reset: no solve since'
+            self.last_outcome = outcome
+        return n
+
+    def on_reset(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        n = self._forget('reset: no solve since')
         resp.success = True
         resp.message = f'forgot {n} samples (the estimate file is kept until the next solve)'
         return resp
@@ -373,20 +378,10 @@ class EstimatorNode(Node):
             return
         if self.samples_log is not None:
             self.samples_log.keep_aside('.before-damage')
-        n = self.core.samples
-        with self._state:
-            self.core.reset()
-            self._generation += 1
-            self._record_id = None
-            self._was_reset = True
-            self._info_at_solve = -1
-            self._info_at_fail = -1
-            self.last_error = ''
-            self.gate.reset()
-            self.rebased_s = onset
-            self.rebases += 1
-            self.last_outcome = (f'diagnosis accepted ({", ".join(names)} from {onset:.3f} s): '
-                                 'learning the damaged aircraft afresh, no solve since')
+        n = self._forget(f'diagnosis accepted ({", ".join(names)} from {onset:.3f} s): '
+                         'learning the damaged aircraft afresh, no solve since')
+        self.rebased_s = onset
+        self.rebases += 1
         kept = (f' (the samples file is kept beside it, {log_path(self.cfg.estimate_file).name}'
                 '.before-damage, at the next write)' if self.samples_log is not None else '')
         self.get_logger().warning(f'the RMI node accepted a diagnosis ({", ".join(names)} '
