@@ -78,6 +78,32 @@ def small_record(small_model):
     return make_record(small_model, np.arange(N) * small_model.dt, u, y, name='small')
 
 
+def cut(rec, end):
+    """Return ``rec`` up to and with the sample at ``end`` seconds (record time)."""
+    from dataclasses import replace
+
+    keep = rec.time <= end + 1e-9
+    return replace(rec, time=rec.time[keep], u=rec.u[keep], y=rec.y[keep])
+
+
+@pytest.fixture(scope='session')
+def f16_observer_estimate():
+    """
+    Return the F-16 observer estimate of the comparison's five training flights.
+
+    With the largest leave-one-flight-out margin: the healthy estimate the diagnosis, fault and
+    rebaseline tests diagnose with (made once per session; an Estimate is frozen).
+    """
+    from modelerr_ros.comparison import flight, TRAIN_SEEDS
+    from modelerr_ros.core.solver import estimate
+    from modelerr_ros.core.validate import cross_validate
+
+    model = f16.f16_observer_model()
+    train = [flight(s) for s in TRAIN_SEEDS]
+    margin, _ = cross_validate(model, train, folds=len(train))
+    return estimate(model, train).with_margin(margin)
+
+
 @pytest.fixture(scope='session')
 def f16_flight():
     model = f16.f16_model()

@@ -23,23 +23,21 @@ healthy), damaged from 250 s: elevator effectiveness M_de -10/-20/-30 %, pitch d
 after its first alarm: the diagnosis is what is known 30 s after the alarm.
 """
 
-from dataclasses import replace
 import json
 import math
 from pathlib import Path
 import re
 import shutil
 
+from conftest import cut
 from modelerr_ros import cli
-from modelerr_ros.comparison import flight, TRAIN_SEEDS
 from modelerr_ros.core.diagnose import _Window, diagnose, healthy_run, VERDICT_NONE
 from modelerr_ros.core.diagnose import VERDICT_NOT_ISOLABLE
 from modelerr_ros.core.errors import DataError
 from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.core.records import make_record, read_csv, write_record_csv
 from modelerr_ros.core.rmi import intervals
-from modelerr_ros.core.solver import estimate, tolerance_estimate
-from modelerr_ros.core.validate import cross_validate
+from modelerr_ros.core.solver import tolerance_estimate
 from modelerr_ros.examples import f16
 import numpy as np
 import pytest
@@ -61,21 +59,13 @@ SIZE_ATOL = 0.10
 
 
 @pytest.fixture(scope='module')
-def est():
-    model = f16.f16_observer_model()
-    train = [flight(s) for s in TRAIN_SEEDS]
-    margin, _ = cross_validate(model, train, folds=len(train))
-    return estimate(model, train).with_margin(margin)
+def est(f16_observer_estimate):
+    return f16_observer_estimate
 
 
 def damaged(seed, factors):
     dmg = [f16.Damage(name, factor, ONSET) for name, factor in factors.items()]
     return f16.simulate(duration=500.0, seed=seed, noise=True, damage=dmg)[0]
-
-
-def cut(rec, end):
-    keep = rec.time <= end + 1e-9
-    return replace(rec, time=rec.time[keep], u=rec.u[keep], y=rec.y[keep])
 
 
 @pytest.mark.parametrize('seed', DAMAGED_SEEDS, ids=[f'seed{s}' for s in DAMAGED_SEEDS])

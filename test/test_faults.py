@@ -24,19 +24,16 @@ onset found by the search) must name the sensor or the actuator. Healthy flights
 7421-7423) with a forced onset name nothing.
 """
 
-from dataclasses import replace
 import json
 import math
 import re
 
+from conftest import cut
 from modelerr_ros import cli
-from modelerr_ros.comparison import flight, TRAIN_SEEDS
 from modelerr_ros.core.diagnose import apply_diagnosis, diagnose, diagnosis_from_dict
 from modelerr_ros.core.errors import DataError
 from modelerr_ros.core.records import read_csv
 from modelerr_ros.core.rmi import intervals
-from modelerr_ros.core.solver import estimate
-from modelerr_ros.core.validate import cross_validate
 from modelerr_ros.examples import f16
 import numpy as np
 import pytest
@@ -58,16 +55,8 @@ HEALTHY_SEEDS = (7421, 7422, 7423)
 
 
 @pytest.fixture(scope='module')
-def est():
-    model = f16.f16_observer_model()
-    train = [flight(s) for s in TRAIN_SEEDS]
-    margin, _ = cross_validate(model, train, folds=len(train))
-    return estimate(model, train).with_margin(margin)
-
-
-def cut(rec, end):
-    keep = rec.time <= end + 1e-9
-    return replace(rec, time=rec.time[keep], u=rec.u[keep], y=rec.y[keep])
+def est(f16_observer_estimate):
+    return f16_observer_estimate
 
 
 PARAMS = [(c, s) for c in CASES for s in SEEDS[c[0]]]

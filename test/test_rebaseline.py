@@ -26,15 +26,13 @@ from dataclasses import replace
 import json
 import re
 
+from conftest import cut
 from modelerr_ros import cli
-from modelerr_ros.comparison import flight, TRAIN_SEEDS
 from modelerr_ros.core.diagnose import (apply_diagnosis, diagnose, diagnose_after,
                                         diagnosis_from_dict, rebaselined_intervals, replay)
 from modelerr_ros.core.errors import DataError
 from modelerr_ros.core.records import read_csv, write_record_csv
 from modelerr_ros.core.rmi import intervals
-from modelerr_ros.core.solver import estimate
-from modelerr_ros.core.validate import cross_validate
 from modelerr_ros.examples import f16
 import numpy as np
 import pytest
@@ -48,21 +46,13 @@ SIZE_ATOL = 0.10
 
 
 @pytest.fixture(scope='module')
-def est():
-    model = f16.f16_observer_model()
-    train = [flight(s) for s in TRAIN_SEEDS]
-    margin, _ = cross_validate(model, train, folds=len(train))
-    return estimate(model, train).with_margin(margin)
+def est(f16_observer_estimate):
+    return f16_observer_estimate
 
 
 def two_failures(seed, duration=600.0):
     dmg = [f16.Damage('M_de', FACTORS['M_de'], FIRST), f16.Damage('M_q', FACTORS['M_q'], SECOND)]
     return f16.simulate(duration=duration, seed=seed, noise=True, damage=dmg)[0]
-
-
-def cut(rec, end):
-    keep = rec.time <= end + 1e-9
-    return replace(rec, time=rec.time[keep], u=rec.u[keep], y=rec.y[keep])
 
 
 def true_change(est, name):

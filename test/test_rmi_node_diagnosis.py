@@ -22,9 +22,9 @@ then diagnoses every 5 s of stamp time for 60 s and publishes the JSON on modele
 that refresh, times shifted by the player's start stamp.
 """
 
-from dataclasses import replace
 import json
 
+from conftest import cut
 import numpy as np
 import pytest
 
@@ -79,9 +79,7 @@ def test_live_diagnosis_equals_modelerr_diagnose(tmp_path, flights):
         listener.wait_for(done, 60, f'{len(due)} diagnoses and all {rec.N} samples')
         # the same samples, cut at the last refresh, through the command line
         end = alarm + 5.0 * due[-1]
-        keep = rec.time <= end + 1e-9
-        write_record_csv(tmp_path / 'cut.csv', model,
-                         replace(rec, time=rec.time[keep], u=rec.u[keep], y=rec.y[keep]))
+        write_record_csv(tmp_path / 'cut.csv', model, cut(rec, end))
         modelerr('diagnose', MODEL, str(flights / 'a.json'), str(tmp_path / 'cut.csv'), '-o',
                  str(tmp_path / 'cli.json'), cwd=tmp_path)
         cli = json.loads((tmp_path / 'cli.json').read_text())

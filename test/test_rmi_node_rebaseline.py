@@ -32,13 +32,11 @@ from dataclasses import replace
 import json
 import re
 
-from modelerr_ros.comparison import flight, TRAIN_SEEDS
+from conftest import cut
 from modelerr_ros.core.diagnose import diagnose_after
 from modelerr_ros.core.errors import DataError
 from modelerr_ros.core.estimate import Estimate
 from modelerr_ros.core.records import read_csv, write_record_csv
-from modelerr_ros.core.solver import estimate
-from modelerr_ros.core.validate import cross_validate
 from modelerr_ros.examples import f16
 import numpy as np
 import pytest
@@ -56,22 +54,15 @@ AFTER_S = 10.0          # rebaseline_after_s
 
 
 @pytest.fixture(scope='module')
-def files(tmp_path_factory):
+def files(tmp_path_factory, f16_observer_estimate):
     d = tmp_path_factory.mktemp('rebaseline_node')
     model = f16.f16_observer_model()
-    train = [flight(s) for s in TRAIN_SEEDS]
-    margin, _ = cross_validate(model, train, folds=len(train))
-    estimate(model, train).with_margin(margin).save(d / 'est.json')
+    f16_observer_estimate.save(d / 'est.json')
     dmg = [f16.Damage(n, f, t) for n, f, t in FAILURES]
     for seed in (7341, 7342):
         rec = f16.simulate(duration=FLIGHT_S, seed=seed, noise=True, damage=dmg)[0]
         write_record_csv(d / f'f{seed}.csv', model, rec)
     return d
-
-
-def cut(rec, end):
-    keep = rec.time <= end + 1e-9
-    return replace(rec, time=rec.time[keep], u=rec.u[keep], y=rec.y[keep])
 
 
 def offline_auto(est, rec):
