@@ -408,7 +408,7 @@ class SampleLog:
         self.model = model
         self._written: dict[int, tuple[int, int, float]] = {}  # key -> index, count, t0
         self._end: int | None = None          # bytes of whole blocks; None: rewrite first
-        self._keep_aside: bool | str = False  # keep the file before a rewrite (str: suffix)
+        self._keep_aside: str | None = None   # keep the file under this suffix at a rewrite
         self.kept: Path | None = None         # where the damaged file was kept
         self.appends = 0
         self.rewrites = 0
@@ -424,7 +424,7 @@ class SampleLog:
         self._written = {int(r.key): (i, r.record.N, float(r.record.time[0]))
                          for i, r in enumerate(rows)}
         self._end = int(valid) if appendable else None
-        self._keep_aside = not appendable
+        self._keep_aside = None if appendable else '.damaged'
 
     def keep_aside(self, suffix: str) -> None:
         """Keep the file as it is under ``<file><suffix>`` (numbered) at the next rewrite."""
@@ -490,15 +490,13 @@ class SampleLog:
         with atomic_file(self.path, binary=True) as fh:
             fh.write(data)
             fh.flush()
-            if self._keep_aside and self.path.exists():
-                self.kept = damaged_copy_name(self.path, self._keep_aside
-                                              if isinstance(self._keep_aside, str)
-                                              else '.damaged')
+            if self._keep_aside is not None and self.path.exists():
+                self.kept = damaged_copy_name(self.path, self._keep_aside)
                 try:
                     os.link(self.path, self.kept)      # the old bytes, no copy
                 except OSError:
                     shutil.copy2(self.path, self.kept)
-                self._keep_aside = False
+                self._keep_aside = None
         self._written = written
         self._end = len(data)
         self.rewrites += 1
