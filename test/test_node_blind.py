@@ -108,11 +108,15 @@ def test_wrong_type_publisher_and_an_output_never_monitored(tmp_path, flights, d
         signals.write_text(yaml.safe_dump(sig))
         from geometry_msgs.msg import Vector3Stamped
 
-        listener.subscribe(Vector3Stamped, '/air_data_elsewhere', stream_qos(10))   # for the
-        # player, which waits for a subscriber on every topic
+        # the player waits for two subscribers on every topic: both nodes on the others, and
+        # two of the listener's on alpha's (with one, the player could start while the RMI
+        # node was not yet matched on the elevator: its record then started late, off trim,
+        # and theta and q left their intervals)
+        for _ in range(2):
+            listener.subscribe(Vector3Stamped, '/air_data_elsewhere', stream_qos(10))
         # slow enough (5 x real time, a status every 0.05 s: 0.25 s of stamp time) that the
         # stages of the stretch show on /diagnostics
-        play(tmp_path, flights / 'a.csv', domain, start=1000.0, rate=5.0, wait=1,
+        play(tmp_path, flights / 'a.csv', domain, start=1000.0, rate=5.0, wait=2,
              signals=signals)
 
         def all_alpha_unmonitored():
