@@ -164,7 +164,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                                           damage=damage, noise=args.noise, model=model,
                                           progress=bar.callback(), faults=faults)
             except DataError as exc:
-                if 'non-finite' not in str(exc) and 'larger than' not in str(exc):
+                if 'is not finite' not in str(exc) and 'larger than' not in str(exc):
                     raise
                 raise UsageError('the damaged flight diverges (values overflow): use a '
                                  'damage factor that keeps the aircraft flyable') from None

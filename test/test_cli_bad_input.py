@@ -273,6 +273,11 @@ CASES = [
      r"uncertain\[2\]: name 'Z alpha' is not a name"),
     ('model-without-name', E.replace('model.yaml', 'm.yaml'), {'m.yaml': model_with(name=None)},
      r"model file 'm\.yaml': key 'name' is missing"),
+    ('estimate-without-parameters', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d.pop('parameters'))},
+     r"e\.json: malformed estimate \(key 'parameters' is missing\)"),
+    ('arguments-swapped', 'monitor est.json model.yaml train.csv -o iv.csv', {},
+     r"'est\.json' is a modelerr estimate file, not a model file: give the model YAML first"),
     ('estimate-tolerance-string', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d['parameters'][1].update(tolerance='0.1'))},
      r"e\.json: parameters\[1\] \('Z_V'\) tolerance = '0\.1' is not a number"),
@@ -312,7 +317,7 @@ CASES = [
     ('csv-nan-value', E.replace('train.csv', 'd.csv'),
      {'d.csv': lambda b: csv_text(b, lambda ls: ls[:3] + [re.sub(r',[^,]+$', ',nan', ls[3])]
                                   + ls[4:])},
-     r'line 4 has a non-finite'),
+     r"d\.csv': line 4, column 'alpha': the output value nan is not finite"),
     ('csv-empty', E.replace('train.csv', 'd.csv'), {'d.csv': ''}, r'the file is empty'),
     # ---- estimate files
     ('estimate-of-other-entries', MON.replace('model.yaml', 'm.yaml'),

@@ -137,7 +137,7 @@ def test_streaming_rejects_gap_without_losing_data(small_model, small_record):
         stream.ingest(rec.time[p], rec.u[p], rec.y[p])
     with pytest.raises(DataError, match='expected time'):
         stream.ingest(rec.time[12], rec.u[12], rec.y[12])
-    with pytest.raises(DataError, match='non-finite'):
+    with pytest.raises(DataError, match='not finite|non-finite'):
         stream.ingest(rec.time[10], [np.nan, 0.0], rec.y[10])
     assert stream.samples == 10
     stream.new_record('second')

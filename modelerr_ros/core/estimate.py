@@ -343,7 +343,7 @@ class Estimate:
                                     f'{d.get("format")!r}, expected {FORMAT!r})')
             md = dict(d['model'])
             md.pop('corrected', None)
-            model = model_from_dict(md, source=f'{source}: model')
+            model = model_from_dict(md, source=f'{source}: its model block')
             params = _read_parameters(d['parameters'], model, source)
             lp = LPSummary(**{k: d['lp'][k] for k in LPSummary.__dataclass_fields__})
             cov = Coverage(**{k: d['coverage'][k] for k in Coverage.__dataclass_fields__})
@@ -368,7 +368,10 @@ class Estimate:
                        restart_warmup=rwarm, restart_cuts=rcuts, k=k)
         except ModelerrError:
             raise
-        except (KeyError, TypeError, ValueError) as exc:
+        except KeyError as exc:
+            raise EstimateError(f'{source}: malformed estimate (key {str(exc)[:60]} is '
+                                'missing); write it again with modelerr estimate') from None
+        except (TypeError, ValueError) as exc:
             raise EstimateError(f'{source}: malformed estimate ({type(exc).__name__}: '
                                 f'{str(exc)[:100]}); write it again with modelerr '
                                 'estimate') from None

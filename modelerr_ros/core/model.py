@@ -778,6 +778,20 @@ def _check_columns(inputs: tuple[str, ...], outputs: tuple[str, ...]) -> None:
                              '<o>_lower, <o>_upper): rename the output')
 
 
+def _check_rows(value: Any, key: str, shape: tuple[int, int]) -> None:
+    """Refuse a nested list whose rows differ in length, naming the row."""
+    if not isinstance(value, Sequence) or isinstance(value, str):
+        return
+    lengths = [len(row) if isinstance(row, Sequence) and not isinstance(row, str) else None
+               for row in value]
+    if any(n is not None for n in lengths) and len(set(lengths)) > 1:
+        want = shape[1] if shape[1] in lengths else max(lengths, key=lengths.count)
+        i = next(i for i, n in enumerate(lengths) if n != want)
+        got = 'a single number' if lengths[i] is None else f'{lengths[i]} values'
+        raise ModelError(f'model key {key!r}: row {i} has {got}, the others {want}: give {key} '
+                         f'as a nested list of shape {shape}')
+
+
 def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int]) -> np.ndarray:
     if key not in d or d[key] is None:
         if key == 'D' or 0 in shape:
@@ -785,6 +799,7 @@ def _matrix(d: Mapping[str, Any], key: str, shape: tuple[int, int]) -> np.ndarra
         raise ModelError(f'model key {key!r} is missing: give {key} as a nested list of shape '
                          f'{shape}')
     _numbers_only(d[key], key)
+    _check_rows(d[key], key, shape)
     try:
         arr = np.array(d[key], dtype=float)
     except (TypeError, ValueError, OverflowError) as exc:
@@ -1009,7 +1024,8 @@ def _correction(corr: Any, outputs: Sequence[str]) -> CorrectionSettings:
     return settings
 
 
-def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
+def model_from_dict(d: Mapping[str, Any], source: str = 'model',
+                    label: str | None = None) -> LinearModel:
     """
     Build and validate a :class:`LinearModel` from a model-file dictionary.
 
@@ -1019,8 +1035,22 @@ def model_from_dict(d: Mapping[str, Any], source: str = 'model') -> LinearModel:
         Parsed YAML (see README, "Model file").
     source : str
         Used in error messages (usually the file name).
+    label : str, optional
+        What every error message starts with (default ``source``; none for ``'model'``).
 
     """
+    try:
+        return _model_from_dict(d, source)
+    except ModelError as exc:
+        head = source if label is None else label
+        msg = str(exc)
+        if head != 'model' and head not in msg and source not in msg and len(exc.args) == 1:
+            exc.args = (f'{head}: {msg}',)
+        raise
+
+
+def _model_from_dict(d: Mapping[str, Any], source: str) -> LinearModel:
+    """Build the model of :func:`model_from_dict` (its errors without the file's name)."""
     if not isinstance(d, Mapping):
         raise ModelError(f'{source}: the model file must be a YAML mapping of keys')
     unknown = set(d) - TOP_KEYS
@@ -1082,10 +1112,14 @@ def load_model(path: str | Path) -> LinearModel:
     p = Path(path)
     text = read_text(p, 'model file', ModelError)
     data = load_yaml(text, f'model file {short(str(p))}', ModelError)
+    if isinstance(data, Mapping) and str(data.get('format', '')).startswith('modelerr-'):
+        kind = str(data['format'])[9:].split('/')[0]
+        raise ModelError(f'{short(str(p))} is a modelerr {kind[:40]} file, not a model file: '
+                         'give the model YAML first (MODEL, then the estimate or the records)')
     if isinstance(data, Mapping) and 'name' not in data:
         raise ModelError(f"model file {short(str(p))}: key 'name' is missing: give the model a "
                          'name (an estimate is checked against it)')
-    return model_from_dict(data, source=str(p))
+    return model_from_dict(data, source=str(p), label=f'model file {short(str(p))}')
 
 
 def _name(value: Any) -> str:

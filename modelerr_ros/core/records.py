@@ -100,7 +100,8 @@ def stretch_within(a: Record, b: Record) -> int | None:
 
 
 def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: npt.ArrayLike,
-                name: str = 'record', row_offset: int = 0) -> Record:
+                name: str = 'record', row_offset: int = 0, where: str | None = None
+                ) -> Record:
     """
     Validate arrays against ``model`` and return a :class:`Record`.
 
@@ -119,6 +120,8 @@ def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: np
     row_offset : int
         Added to sample indices in messages (a CSV file's header is line 1, its first data
         row line 2).
+    where : str, optional
+        What the messages call the record's source (default ``name``), e.g. its file.
 
     Raises
     ------
@@ -141,32 +144,36 @@ def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: np
     if Y.shape != (N, model.m):
         raise ShapeError(f'{name}: y', (N, model.m), Y.shape, 'one row per sample, one column '
                          'per model output')
+    src = name if where is None else where
     if N < 2:
-        raise DataError(f'{name}: {N} sample(s); a record needs at least 2')
+        raise DataError(f'{src}: {N} sample(s); a record needs at least 2')
     label = 'line' if row_offset else 'sample'
-    for arr, what in ((t, 'time'), (U, 'input'), (Y, 'output')):
+    for arr, what, cols in ((t, 'time', ('time',)), (U, 'input', model.inputs),
+                            (Y, 'output', model.outputs)):
         bad = ~np.isfinite(arr) if arr.ndim == 1 else ~np.all(np.isfinite(arr), axis=1)
         if np.any(bad):
             k = int(np.argmax(bad))
-            raise DataError(f'{name}: {label} {k + row_offset} has a non-finite {what} value; '
+            j = 0 if arr.ndim == 1 else int(np.argmax(~np.isfinite(arr[k])))
+            raise DataError(f'{src}: {label} {k + row_offset}, column {cols[j]!r}: the {what} '
+                            f'value {arr[k] if arr.ndim == 1 else arr[k, j]} is not finite; '
                             'remove or repair that row (no value is ever interpolated)')
         big = np.abs(arr) > MAX_VALUE
         if arr.ndim > 1:
             big = np.any(big, axis=1)
         if np.any(big):
             k = int(np.argmax(big))
-            raise DataError(f'{name}: {label} {k + row_offset} has a {what} value larger than '
+            raise DataError(f'{src}: {label} {k + row_offset} has a {what} value larger than '
                             f'{MAX_VALUE:g} in magnitude; rescale the units or repair that row')
     steps = np.diff(t)
     back = steps <= 0
     if np.any(back):
         k = int(np.argmax(back)) + 1
-        raise DataError(f'{name}: {label} {k + row_offset}: time {t[k]:.9g} does not increase '
+        raise DataError(f'{src}: {label} {k + row_offset}: time {t[k]:.9g} does not increase '
                         f'(previous {t[k - 1]:.9g}); sort the data or split it into records')
     off = np.abs(steps - model.dt) > DT_RTOL * model.dt
     if np.any(off):
         k = int(np.argmax(off)) + 1
-        raise DataError(f'{name}: {label} {k + row_offset}: time step {steps[k - 1]:.9g} s is '
+        raise DataError(f'{src}: {label} {k + row_offset}: time step {steps[k - 1]:.9g} s is '
                         f'not the model dt {model.dt:.9g} s; resample the data to dt or split '
                         'the record at the gap (nothing is resampled silently)')
     for arr in (t, U, Y):
@@ -197,7 +204,7 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
     if arr is not None:
         r = model.r
         return make_record(model, arr[:, 0], arr[:, 1:1 + r], arr[:, 1 + r:], name=p.stem,
-                           row_offset=2)
+                           row_offset=2, where=short(str(p)))
     try:
         rows, header = _read_rows(p, model)
     except UnicodeDecodeError as exc:
@@ -210,7 +217,7 @@ def read_csv(path: str | Path, model: LinearModel) -> Record:
     arr = np.array(rows)
     r = model.r
     return make_record(model, arr[:, 0], arr[:, 1:1 + r], arr[:, 1 + r:], name=p.stem,
-                       row_offset=2)
+                       row_offset=2, where=short(str(p)))
 
 
 def _read_fast(p: Path, model: LinearModel) -> np.ndarray | None:
