@@ -981,8 +981,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if not args.data and not args.faulty:
         raise UsageError('nothing to validate: give healthy DATA record(s) and/or --faulty '
                          'FILE[@ONSET]')
-    from .report import table
-
     faulty_args = [_faulty(text) for text in args.faulty]
     _check_distinct_records([
         ('DATA', 'healthy record', args.data, ''),
@@ -992,108 +990,14 @@ def cmd_validate(args: argparse.Namespace) -> int:
     model, est = _model_and_estimate(args)
     est = _with_k(est, args)
     est, margin_line = _for_start(est, args)
-    if _fleet_wanted(args):
-        if args.start_state == 'estimate':
-            raise UsageError('--start-state estimate cannot be combined with --workers or '
-                             '--dask in validate yet: leave out one of them')
-        with _fleet(args) as fleet:
-            healthy = []
-            if args.data:
-                recs, _ = fleet.read(model, args.data, args.signals, args.skip_bad,
-                                     args.skip_bad_stamps)
-                healthy = fleet.validate(est, recs, args.k)
-            faulty = []
-            for (path, onset), text in zip(faulty_args, args.faulty):
-                recs, _ = fleet.read(model, [path], args.signals, False, args.skip_bad_stamps)
-                _check_onset(text, onset, recs[0].name, recs[0].start, recs[0].end)
-                faulty.extend(fleet.validate(est, recs[:1], args.k, [onset]))
-        # the diagnosis runs here, on the faulty records read once more (a few flights)
-        diagnoses = [_diagnosis(est, _load_records(model, [path], args)[0], onset, args.k)
-                     for path, onset in faulty_args]
-    else:
-        if args.skip_bad:
-            raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
-        from .core.validate import validate_record
-        from .progress import Stages
-
-        warm = _warmup_samples(est.model, args)
-
-        def warm_part(v):
-            """Uncount the warm-up's samples: masked on purpose, not 'not monitored'."""
-            return replace(v, unmonitored=max(0, v.unmonitored - warm)) if warm else v
-
-        with Stages('validate', {'healthy records': 'records', 'faulty records': 'records'}
-                    ) as stages:
-            sources: list[str] = []
-            raw = _load_records(model, args.data, args, sources)
-            _check_distinct_samples([('DATA', raw, sources, '')])
-            seen = [('DATA', raw, sources, '')]
-            recs, x0s = _warm(est.model, raw, args)
-            healthy = []
-            stages('healthy records', 0, len(recs))
-            for i, rec in enumerate(recs):
-                healthy.append(warm_part(validate_record(est, rec, args.k,
-                                                         x0=None if x0s is None else x0s[i])))
-                stages('healthy records', len(healthy), len(recs))
-            faulty = []
-            diagnoses = []
-            for (path, onset), text in zip(faulty_args, args.faulty):
-                rec = _load_records(model, [path], args)[0]
-                _check_distinct_samples(seen + [('--faulty', [rec], [path], 'a record is '
-                                                 'either healthy (DATA) or faulty (--faulty)')])
-                seen.append(('--faulty', [rec], [path], ''))
-                _check_onset(text, onset, rec.name, float(rec.time[0]), float(rec.time[-1]))
-                (rec,), x0s = _warm(est.model, [rec], args)
-                x0 = None if x0s is None else x0s[0]
-                faulty.append(warm_part(validate_record(est, rec, args.k, onset, x0=x0)))
-                diagnoses.append(_diagnosis(est, rec, onset, args.k, x0))
-                stages('faulty records', len(faulty), len(args.faulty))
-
-    def rows(vals):
-        return [[v.name, v.samples, v.outside, v.alarm_samples,
-                 '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
-                 f'{v.margin_needed:.4g}', v.unmonitored] for v in vals]
-    hdr = ['record', 'samples', 'outside', 'alarm samples', 'first alarm s', 'margin needed',
-           'not monitored']
+    run = _validate_fleet if _fleet_wanted(args) else _validate_here
+    healthy, faulty, diagnoses, trained = run(args, model, est, faulty_args)
     print(f'estimate margin {est.margin:g}, k={args.k}' if not margin_line
           else f'{margin_line}, k={args.k}')
     if healthy:
-        print(table(hdr, rows(healthy)))
-        worst = max(v.margin_needed for v in healthy)
-        print(f'overall: {sum(v.outside for v in healthy)} outside, '
-              f'{sum(v.alarm_samples for v in healthy)} alarm samples, margin needed '
-              f'{worst:.4g}, {sum(v.unmonitored for v in healthy)} not monitored')
-        for v in healthy:
-            for out, dom in v.dominant.items():
-                terms = ', '.join(f'{n} {100 * sh:.0f}%' for n, sh in dom)
-                print(f'  {v.name} {out}: exceedances dominated by {terms}')
-    if healthy:
-        print(_healthy_rate(est, healthy, getattr(args, 'risk_dropped', '')))
+        _print_healthy(est, healthy, trained, getattr(args, 'risk_dropped', ''))
     if faulty:
-        print('faulty records (detection with this margin; diagnosis after the onset):')
-
-        def detected(v) -> str:
-            if v.onset is None:
-                return 'yes' if v.first_alarm is not None else 'no'
-            if v.pre_onset:      # a false alarm before the fault, never a detection at delay 0
-                return 'yes, after a pre-onset alarm' if v.detected else 'pre-onset alarm'
-            return 'yes' if v.detected else 'no'
-        print(table(['record', 'onset s', 'detected', 'delay s', 'first alarm s',
-                     'not monitored', 'isolated', 'change'],
-                    [[v.name, '-' if v.onset is None else f'{v.onset:g}', detected(v),
-                      '-' if v.delay is None else f'{v.delay:.4g}',
-                      '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
-                      v.unmonitored, *d[:2]]
-                     for v, d in zip(faulty, diagnoses)]))
-        for v, d in zip(faulty, diagnoses):   # why a record has no diagnosis, or no entry
-            if d[0] == '-' or d[2].startswith('not isolable'):
-                print(f'  {v.name}: {d[2]}')
-        pre = [v for v in faulty if v.pre_onset]
-        if pre:
-            print(f'pre-onset alarms: {len(pre)} of {len(faulty)} faulty record(s) '
-                  f'({", ".join(v.name for v in pre)}) alarmed before the onset: false alarms, '
-                  'not detections (a detection is an alarm episode that begins at or after the '
-                  'onset)')
+        _print_faulty(faulty, diagnoses)
     W = _warmup_samples(est.model, args)
     if W:
         print(f'the first {W} samples ({W * est.model.dt:g} s, warm-up) of each record fit its '
@@ -1101,6 +1005,143 @@ def cmd_validate(args: argparse.Namespace) -> int:
     _warn_unmonitored(sum(v.unmonitored for v in healthy + faulty),
                       sum(v.samples for v in healthy + faulty))
     return 0
+
+
+def _trained_on(est, recs) -> list[str]:
+    """
+    Return the names of the records in ``recs`` that trained ``est``.
+
+    A record is taken for a training record when its name, sample count, start and end are
+    those of one of the estimate's records (the estimate keeps no more of them).
+    """
+    seen = {(r.name, r.samples): (r.start, r.end) for r in est.records}
+    out = []
+    for rec in recs:
+        times = seen.get((rec.name, len(rec.time)))
+        if times is not None and abs(times[0] - float(rec.time[0])) <= 1e-6 \
+                and abs(times[1] - float(rec.time[-1])) <= 1e-6:
+            out.append(rec.name)
+    return out
+
+
+def _validate_fleet(args, model, est, faulty_args):
+    """Validate on the workers of ``--workers`` / ``--dask``; diagnose here."""
+    if args.start_state == 'estimate':
+        raise UsageError('--start-state estimate cannot be combined with --workers or '
+                         '--dask in validate yet: leave out one of them')
+    with _fleet(args) as fleet:
+        healthy, trained = [], []
+        if args.data:
+            recs, _ = fleet.read(model, args.data, args.signals, args.skip_bad,
+                                 args.skip_bad_stamps)
+            trained = _trained_on(est, recs)
+            healthy = fleet.validate(est, recs, args.k)
+        faulty = []
+        for (path, onset), text in zip(faulty_args, args.faulty):
+            recs, _ = fleet.read(model, [path], args.signals, False, args.skip_bad_stamps)
+            _check_onset(text, onset, recs[0].name, recs[0].start, recs[0].end)
+            faulty.extend(fleet.validate(est, recs[:1], args.k, [onset]))
+    # the diagnosis runs here, on the faulty records read once more (a few flights)
+    diagnoses = [_diagnosis(est, _load_records(model, [path], args)[0], onset, args.k)
+                 for path, onset in faulty_args]
+    return healthy, faulty, diagnoses, trained
+
+
+def _validate_here(args, model, est, faulty_args):
+    """Validate in this process, the healthy records, then each faulty one and its diagnosis."""
+    if args.skip_bad:
+        raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
+    from .core.validate import validate_record
+    from .progress import Stages
+
+    warm = _warmup_samples(est.model, args)
+
+    def warm_part(v):
+        """Uncount the warm-up's samples: masked on purpose, not 'not monitored'."""
+        return replace(v, unmonitored=max(0, v.unmonitored - warm)) if warm else v
+
+    with Stages('validate', {'healthy records': 'records', 'faulty records': 'records'}
+                ) as stages:
+        sources: list[str] = []
+        raw = _load_records(model, args.data, args, sources)
+        _check_distinct_samples([('DATA', raw, sources, '')])
+        seen = [('DATA', raw, sources, '')]
+        recs, x0s = _warm(est.model, raw, args)
+        healthy = []
+        stages('healthy records', 0, len(recs))
+        for i, rec in enumerate(recs):
+            healthy.append(warm_part(validate_record(est, rec, args.k,
+                                                     x0=None if x0s is None else x0s[i])))
+            stages('healthy records', len(healthy), len(recs))
+        faulty, diagnoses = [], []
+        for (path, onset), text in zip(faulty_args, args.faulty):
+            rec = _load_records(model, [path], args)[0]
+            _check_distinct_samples(seen + [('--faulty', [rec], [path], 'a record is '
+                                             'either healthy (DATA) or faulty (--faulty)')])
+            seen.append(('--faulty', [rec], [path], ''))
+            _check_onset(text, onset, rec.name, float(rec.time[0]), float(rec.time[-1]))
+            (rec,), x0s = _warm(est.model, [rec], args)
+            x0 = None if x0s is None else x0s[0]
+            faulty.append(warm_part(validate_record(est, rec, args.k, onset, x0=x0)))
+            diagnoses.append(_diagnosis(est, rec, onset, args.k, x0))
+            stages('faulty records', len(faulty), len(args.faulty))
+    return healthy, faulty, diagnoses, _trained_on(est, raw)
+
+
+def _print_healthy(est, healthy, trained: list[str], dropped: str) -> None:
+    """Print the healthy records' table, what dominated their exceedances, the alarm rate."""
+    from .report import table
+
+    print(table(['record', 'samples', 'outside', 'alarm samples', 'first alarm s',
+                 'margin needed', 'not monitored'],
+                [[v.name + (' (trained)' if v.name in trained else ''), v.samples, v.outside,
+                  v.alarm_samples, '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
+                  f'{v.margin_needed:.4g}', v.unmonitored] for v in healthy]))
+    worst = max(v.margin_needed for v in healthy)
+    print(f'overall: {sum(v.outside for v in healthy)} outside, '
+          f'{sum(v.alarm_samples for v in healthy)} alarm samples, margin needed '
+          f'{worst:.4g}, {sum(v.unmonitored for v in healthy)} not monitored')
+    for v in healthy:
+        for out, dom in v.dominant.items():
+            terms = ', '.join(f'{n} {100 * sh:.0f}%' for n, sh in dom)
+            print(f'  {v.name} {out}: exceedances dominated by {terms}')
+    new = [v for v in healthy if v.name not in trained]
+    if trained:
+        print(f'{len(trained)} of the healthy records trained this estimate '
+              f'({", ".join(trained)}: the same name, samples and times as a record of the '
+              'estimate): they say nothing about a new flight and are left out of the rate '
+              'below')
+    if new:
+        print(_healthy_rate(est, new, dropped))
+
+
+def _print_faulty(faulty, diagnoses) -> None:
+    """Print the faulty records' detection and diagnosis table and the pre-onset alarms."""
+    from .report import table
+
+    def detected(v) -> str:
+        if v.onset is None:
+            return 'yes' if v.first_alarm is not None else 'no'
+        if v.pre_onset:      # a false alarm before the fault, never a detection at delay 0
+            return 'yes, after a pre-onset alarm' if v.detected else 'pre-onset alarm'
+        return 'yes' if v.detected else 'no'
+    print('faulty records (detection with this margin; diagnosis after the onset):')
+    print(table(['record', 'onset s', 'detected', 'delay s', 'first alarm s',
+                 'not monitored', 'isolated', 'change'],
+                [[v.name, '-' if v.onset is None else f'{v.onset:g}', detected(v),
+                  '-' if v.delay is None else f'{v.delay:.4g}',
+                  '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
+                  v.unmonitored, *d[:2]]
+                 for v, d in zip(faulty, diagnoses)]))
+    for v, d in zip(faulty, diagnoses):   # why a record has no diagnosis, or no entry
+        if d[0] == '-' or d[2].startswith('not isolable'):
+            print(f'  {v.name}: {d[2]}')
+    pre = [v for v in faulty if v.pre_onset]
+    if pre:
+        print(f'pre-onset alarms: {len(pre)} of {len(faulty)} faulty record(s) '
+              f'({", ".join(v.name for v in pre)}) alarmed before the onset: false alarms, '
+              'not detections (a detection is an alarm episode that begins at or after the '
+              'onset)')
 
 
 def cmd_diagnose(args: argparse.Namespace) -> int:

@@ -17,6 +17,7 @@
 import argparse
 import json
 import math
+import re
 from pathlib import Path
 
 from modelerr_ros import cli
@@ -279,3 +280,24 @@ def test_validate_prints_the_healthy_alarm_rate_beside_the_stated_risk(stated, f
     old = _edit(stated, lambda e: e.pop('false_alarm'), tmp_path / 'old.json')
     cli.main(['validate', OBS_MODEL, str(old), *new])
     assert 'the estimate states no false-alarm risk' in capsys.readouterr().out
+
+
+def test_a_training_record_given_as_held_out_is_marked_and_left_out_of_the_rate(
+        stated, flights, tmp_path, capsys):
+    """validate on two training flights and a new one: the rate counts the new one only."""
+    d, files = flights
+    new = tmp_path / 'h39.csv'
+    assert cli.main(['simulate', 'f16', '--noise', '--seed', '39', '--duration', '300',
+                     '-o', str(new)]) == 0
+    # the same flight under another name is a new record to validate (the estimate keeps only
+    # names, lengths and times of its records)
+    renamed = tmp_path / 'renamed.csv'
+    renamed.write_bytes(Path(files[1]).read_bytes())
+    capsys.readouterr()
+    assert cli.main(['validate', OBS_MODEL, str(stated), files[0], str(new), str(renamed)]) == 0
+    out = capsys.readouterr().out
+    assert f'{Path(files[0]).stem} (trained)' in out
+    assert 'h39 (trained)' not in out and 'renamed (trained)' not in out
+    assert (f'1 of the healthy records trained this estimate ({Path(files[0]).stem}: the same '
+            'name, samples and times') in out
+    assert re.search(r'healthy records that alarmed: \d of 2 ', out), out
