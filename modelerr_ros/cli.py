@@ -102,72 +102,23 @@ def _bag_records(model, path: str, args: argparse.Namespace | None):
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from .bag import write_bag
     from .core.records import write_record_csv
     from .examples import f16
-    from .progress import Progress
 
     jsb = args.case == 'jsbsim'
     _check_case_options(args)
     model = f16.f16_model()   # for jsbsim: the same signal names (elevator; theta, q, alpha)
-    if jsb:
-        from .examples import jsbsim
-
-        damage = [jsbsim.parse_damage(d) for d in args.damage]
-    else:
-        damage = [f16.parse_damage(d, model) for d in args.damage]
-    if jsb and args.fault:
-        raise UsageError('--fault is for simulate f16: a JSBSim flight takes --damage')
-    faults = [f16.parse_fault(text, model) for text in args.fault]
-    if args.duration <= 0:
-        raise UsageError('--duration must be > 0 seconds')
-    for text, d in zip(args.damage, damage):
-        if d.time >= args.duration:
-            raise UsageError(f'--damage {text[:100]!r}: the damage time {d.time:g} s is not '
-                             f'before the end of the {args.duration:g} s flight: give a time '
-                             'before it, or a longer --duration')
-    for text, f in zip(args.fault, faults):
-        if f.time >= args.duration:
-            raise UsageError(f'--fault {text[:100]!r}: the fault time {f.time:g} s is not '
-                             f'before the end of the {args.duration:g} s flight: give a time '
-                             'before it, or a longer --duration')
+    damage, faults = _simulate_events(args, model)
     if not args.output and not args.bag:
         raise UsageError('give -o FILE.csv and/or --bag DIR')
     _check_outputs({'-o': args.output, '--bag': args.bag}, [args.signals], direct=('-o',))
     _check_format('-o', args.output, ('.csv',), 'a flight CSV')
-    specs = None
-    if args.bag:   # the signals (types, fields) are checked before anything is simulated
-        signals = args.signals
-        if jsb and signals is None:   # the JSBSim models are in degrees
-            from .signals import shipped_config
-
-            signals = str(shipped_config('jsbsim_signals.yaml'))
-        specs, _ = _signals(model, signals)
-        for s in specs:
-            s.bind()
+    specs = _simulate_specs(args, model) if args.bag else None
     if jsb:
-        aircraft = jsbsim.check_aircraft(args.aircraft)
-        speed, alt = jsbsim.condition(aircraft, args.speed_kt, args.altitude_ft)
-        with Progress('simulate', int(round(args.duration / jsbsim.DT)) + 1, 'samples') as bar:
-            rec, truth = jsbsim.simulate(aircraft, speed, alt, duration=args.duration,
-                                         seed=args.seed, turbulence=args.turbulence,
-                                         damage=damage, noise=not args.clean,
-                                         progress=bar.callback())
+        rec, truth, aircraft = _simulate_jsbsim(args, damage)
     else:
-        with np.errstate(all='ignore'):   # a diverging damaged flight is reported below
-            try:
-                with Progress('simulate', int(round(args.duration / model.dt)) + 1,
-                              'samples') as bar:
-                    rec, _ = f16.simulate(duration=args.duration, seed=args.seed,
-                                          damage=damage, noise=args.noise, model=model,
-                                          progress=bar.callback(), faults=faults)
-            except DataError as exc:
-                if 'is not finite' not in str(exc) and 'larger than' not in str(exc):
-                    raise
-                raise UsageError('the damaged flight diverges (values overflow): use a '
-                                 'damage factor that keeps the aircraft flyable') from None
+        rec = _simulate_f16(args, model, damage, faults)
     if args.bag:
         n = write_bag(args.bag, record_messages(rec, specs, int(round(args.start * 1e9))),
                       storage=args.storage)
@@ -175,39 +126,131 @@ def cmd_simulate(args: argparse.Namespace) -> int:
               f'({args.storage})')
     if args.output:
         if jsb:
+            from .examples import jsbsim
+
             jsbsim.write_flight_csv(args.output, rec)
         else:
             write_record_csv(args.output, model, rec)
     if jsb:
-        p = truth['trim']
-        extra = (f', {aircraft} at {p.speed_kt:g} kt, {p.altitude_ft:g} ft, turbulence '
-                 f'{args.turbulence}')
-        if args.turbulence != 'none':
-            extra += ' (gust sigma N/E/D ' + '/'.join(f'{v:.2f}' for v in truth['gust_sigma'])
-            extra += ' ft/s)'
-        if damage:
-            extra += ', damage ' + ', '.join(f'{d.kind} x{d.factor:g} from {d.time:g} s'
-                                             for d in damage)
-        if not args.clean:
-            extra += ', sensor noise sigma ' + ', '.join(
-                f'{k}={v:g}' for k, v in jsbsim.SENSOR_SIGMA.items())
-        dt = jsbsim.DT
+        extra, dt = _jsbsim_summary(args, aircraft, truth, damage)
     else:
-        extra = ''
-        if damage:
-            extra = ', damage ' + ', '.join(f'{d.name} x{d.factor:g} from {d.time:g} s'
-                                            for d in damage)
-        if faults:
-            extra += ', fault ' + ', '.join(
-                f'{f.target} {f.mode}' + ('' if f.mode == 'stuck' else f' {f.value:g}')
-                + f' from {f.time:g} s' for f in faults)
-        if args.noise:
-            extra += ', sensor noise sigma ' + ', '.join(f'{k}={v:g}'
-                                                         for k, v in f16.NOISE_SIGMA.items())
-        dt = model.dt
+        extra, dt = _f16_summary(args, damage, faults), model.dt
     print(f'simulated {rec.N} samples at {dt} s, seed {args.seed}{extra}'
           + (f'; wrote {args.output}' if args.output else ''))
     return 0
+
+
+def _simulate_events(args: argparse.Namespace, model) -> tuple[list, list]:
+    """Parse ``--damage`` and ``--fault``; refuse an event that is not before the flight's end."""
+    from .examples import f16
+
+    if args.case == 'jsbsim':
+        from .examples import jsbsim
+
+        damage = [jsbsim.parse_damage(d) for d in args.damage]
+        if args.fault:
+            raise UsageError('--fault is for simulate f16: a JSBSim flight takes --damage')
+    else:
+        damage = [f16.parse_damage(d, model) for d in args.damage]
+    faults = [f16.parse_fault(text, model) for text in args.fault]
+    if args.duration <= 0:
+        raise UsageError('--duration must be > 0 seconds')
+    for opt, texts, events, what in (('--damage', args.damage, damage, 'damage'),
+                                     ('--fault', args.fault, faults, 'fault')):
+        for text, ev in zip(texts, events):
+            if ev.time >= args.duration:
+                raise UsageError(f'{opt} {text[:100]!r}: the {what} time {ev.time:g} s is not '
+                                 f'before the end of the {args.duration:g} s flight: give a '
+                                 'time before it, or a longer --duration')
+    return damage, faults
+
+
+def _simulate_specs(args: argparse.Namespace, model) -> list:
+    """Return the bag's signals, checked (types, fields) before anything is simulated."""
+    signals = args.signals
+    if args.case == 'jsbsim' and signals is None:   # the JSBSim models are in degrees
+        from .signals import shipped_config
+
+        signals = str(shipped_config('jsbsim_signals.yaml'))
+    specs, _ = _signals(model, signals)
+    for s in specs:
+        s.bind()
+    return specs
+
+
+def _simulate_jsbsim(args: argparse.Namespace, damage: list):
+    """Fly the JSBSim aircraft; return the record, the truth and the aircraft's name."""
+    from .examples import jsbsim
+    from .progress import Progress
+
+    aircraft = jsbsim.check_aircraft(args.aircraft)
+    speed, alt = jsbsim.condition(aircraft, args.speed_kt, args.altitude_ft)
+    with Progress('simulate', int(round(args.duration / jsbsim.DT)) + 1, 'samples') as bar:
+        rec, truth = jsbsim.simulate(aircraft, speed, alt, duration=args.duration,
+                                     seed=args.seed, turbulence=args.turbulence,
+                                     damage=damage, noise=not args.clean,
+                                     progress=bar.callback())
+    return rec, truth, aircraft
+
+
+def _simulate_f16(args: argparse.Namespace, model, damage: list, faults: list):
+    """Fly the F-16 simulator; a damage that makes it diverge is refused as a usage error."""
+    import numpy as np
+
+    from .examples import f16
+    from .progress import Progress
+
+    with np.errstate(all='ignore'):   # a diverging damaged flight is reported below
+        try:
+            with Progress('simulate', int(round(args.duration / model.dt)) + 1,
+                          'samples') as bar:
+                rec, _ = f16.simulate(duration=args.duration, seed=args.seed,
+                                      damage=damage, noise=args.noise, model=model,
+                                      progress=bar.callback(), faults=faults)
+        except DataError as exc:
+            if 'is not finite' not in str(exc) and 'larger than' not in str(exc):
+                raise
+            raise UsageError('the damaged flight diverges (values overflow): use a '
+                             'damage factor that keeps the aircraft flyable') from None
+    return rec
+
+
+def _jsbsim_summary(args: argparse.Namespace, aircraft: str, truth, damage: list
+                    ) -> tuple[str, float]:
+    """Return what the JSBSim flight was (condition, turbulence, damage, noise) and its dt."""
+    from .examples import jsbsim
+
+    p = truth['trim']
+    extra = (f', {aircraft} at {p.speed_kt:g} kt, {p.altitude_ft:g} ft, turbulence '
+             f'{args.turbulence}')
+    if args.turbulence != 'none':
+        extra += ' (gust sigma N/E/D ' + '/'.join(f'{v:.2f}' for v in truth['gust_sigma'])
+        extra += ' ft/s)'
+    if damage:
+        extra += ', damage ' + ', '.join(f'{d.kind} x{d.factor:g} from {d.time:g} s'
+                                         for d in damage)
+    if not args.clean:
+        extra += ', sensor noise sigma ' + ', '.join(
+            f'{k}={v:g}' for k, v in jsbsim.SENSOR_SIGMA.items())
+    return extra, jsbsim.DT
+
+
+def _f16_summary(args: argparse.Namespace, damage: list, faults: list) -> str:
+    """Return what the F-16 flight was (damage, faults, noise)."""
+    from .examples import f16
+
+    extra = ''
+    if damage:
+        extra = ', damage ' + ', '.join(f'{d.name} x{d.factor:g} from {d.time:g} s'
+                                        for d in damage)
+    if faults:
+        extra += ', fault ' + ', '.join(
+            f'{f.target} {f.mode}' + ('' if f.mode == 'stuck' else f' {f.value:g}')
+            + f' from {f.time:g} s' for f in faults)
+    if args.noise:
+        extra += ', sensor noise sigma ' + ', '.join(f'{k}={v:g}'
+                                                     for k, v in f16.NOISE_SIGMA.items())
+    return extra
 
 
 _JSBSIM_ONLY = {'aircraft': '--aircraft', 'speed_kt': '--speed-kt',
