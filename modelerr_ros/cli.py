@@ -579,6 +579,56 @@ def _tune_note(sel, args: argparse.Namespace) -> str:
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
+    from .core.solver import estimate
+    from .core.stream import samples_path, save_samples
+    from .progress import Stages
+    from .report import estimate_table
+
+    _check_estimate_args(args)
+    if _fleet_wanted(args):
+        return _estimate_fleet(args)
+    if args.skip_bad:
+        raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
+    model, records, sources = _estimate_inputs(args)
+    opts = _options(args)
+    warm = _warmup_samples(model, args)
+    tuned = None
+    learned = model.observer is not None and model.observer.learn
+    if getattr(args, 'false_alarm_risk', None) is not None and args.cross_validate is None \
+            and not _tuning(args) and not learned:
+        raise UsageError('--false-alarm-risk needs --cross-validate N: the risk is stated from '
+                         'the records left out of the estimate (add --cross-validate)')
+    if learned:
+        model = _learn_process_noise(model, records, args)
+        opts = replace(opts, disturbance=True)
+    if _tuning(args):
+        if warm:
+            raise UsageError('--start-state estimate cannot be combined with --tune-observer '
+                             'or --tune-allowance yet')
+        model, tuned = _tune(model, records, opts, args)
+    x0s, warmups = _estimate_start(model, records, warm, args)
+    with Stages('estimate', {'sensitivities': 'records', 'correction': 'iterations',
+                             'LP rounds': 'rounds'}) as stages:
+        est = estimate(model, records, opts, x0s=x0s, warmups=warmups, progress=stages)
+    if learned:
+        est = _with_window_test(est, records, opts.false_alarm_risk)
+    est, note = _estimate_margin(est, model, records, sources, opts, tuned, args)
+    est, restart_note = _with_restart(replace(est, k=args.k), records, warm)
+    # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
+    _save_pair(args.output, est.save, samples_path(args.output),
+               lambda p: save_samples(p, [(r, None if x0s is None else x0s[i], warm)
+                                          for i, r in enumerate(records)], model))
+    print(estimate_table(est))
+    print(f'records: {", ".join(f"{r.name} ({r.samples})" for r in est.records)}')
+    for line in (note, restart_note):
+        if line:
+            print(line)
+    print(f'wrote {args.output} (samples: {samples_path(args.output)})')
+    return 0
+
+
+def _check_estimate_args(args: argparse.Namespace) -> None:
+    """Check estimate's options and output before any record is read."""
     from .core.stream import samples_path
 
     _check_risk_option(args)
@@ -593,21 +643,12 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         ('--calibrate', 'held-out record', args.calibrate,
          'calibrate on held-out flights the estimate is not made from')])
     _warmup_samples(None, args)   # --warmup without --start-state estimate: before reading
-    if _fleet_wanted(args):
-        return _estimate_fleet(args)
-    if args.skip_bad:
-        raise UsageError('--skip-bad needs --workers N or --dask ADDRESS')
-    from .core.initial import estimate_x0
-    from .core.model import load_model
-    from .core.solver import estimate
-    from .core.stream import save_samples
-    from .progress import Stages
-    from .report import estimate_table
 
-    tuning = _tuning(args)
-    if args.calibrate or args.cross_validate is not None or tuning:
-        # only these options: a plain estimate does not load the validation module
-        from .core.validate import calibrate, left_out_scores
+
+def _estimate_inputs(args: argparse.Namespace):
+    """Return the model (with ``--noise``), the training records and their sources."""
+    from .core.model import load_model
+
     model = load_model(args.model)
     if args.noise:
         if getattr(args, 'tune_allowance', None) is not None:
@@ -617,41 +658,32 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     sources: list[str] = []
     records = _load_records(model, args.data, args, sources)
     _check_distinct_samples([('DATA', records, sources, '')])
-    opts = _options(args)
-    warm = _warmup_samples(model, args)
-    tuned = None
-    learned = model.observer is not None and model.observer.learn
-    if getattr(args, 'false_alarm_risk', None) is not None and args.cross_validate is None \
-            and not tuning and not learned:
-        raise UsageError('--false-alarm-risk needs --cross-validate N: the risk is stated from '
-                         'the records left out of the estimate (add --cross-validate)')
-    if learned:
-        model = _learn_process_noise(model, records, args)
-        opts = replace(opts, disturbance=True)
-    if tuning:
-        if warm:
-            raise UsageError('--start-state estimate cannot be combined with --tune-observer '
-                             'or --tune-allowance yet')
-        model, tuned = _tune(model, records, opts, args)
-    x0s = warmups = None
-    if warm:
-        if args.calibrate or args.cross_validate is not None:
-            raise UsageError('--start-state estimate cannot be combined with --calibrate or '
-                             '--cross-validate yet')
-        warmups = [warm] * len(records)
-        x0s = [estimate_x0(model, r.u[:warm], r.y[:warm]) for r in records]
-    with Stages('estimate', {'sensitivities': 'records', 'correction': 'iterations',
-                             'LP rounds': 'rounds'}) as stages:
-        est = estimate(model, records, opts, x0s=x0s, warmups=warmups, progress=stages)
-    if learned:
-        est = _with_window_test(est, records, opts.false_alarm_risk)
-    note = ''
+    return model, records, sources
+
+
+def _estimate_start(model, records, warm: int, args: argparse.Namespace):
+    """Return each record's fitted initial state and warm-up (both None: from ``x0``)."""
+    if not warm:
+        return None, None
+    from .core.initial import estimate_x0
+
+    if args.calibrate or args.cross_validate is not None:
+        raise UsageError('--start-state estimate cannot be combined with --calibrate or '
+                         '--cross-validate yet')
+    return ([estimate_x0(model, r.u[:warm], r.y[:warm]) for r in records],
+            [warm] * len(records))
+
+
+def _estimate_margin(est, model, records, sources, opts, tuned, args: argparse.Namespace):
+    """Return ``est`` with the margin of the tuning, ``--calibrate`` or ``--cross-validate``."""
+    named = [(r.name, r.N, src) for r, src in zip(records, sources)]
     if tuned is not None:
         sel, folds = tuned
-        est, note = _with_risk(est, [(r.name, r.N, src) for r, src in zip(records, sources)],
-                               sel.best.scores, args, folds=folds)
-        note = _tune_note(sel, args) + '\n' + note
-    elif args.calibrate:
+        est, note = _with_risk(est, named, sel.best.scores, args, folds=folds)
+        return est, _tune_note(sel, args) + '\n' + note
+    if args.calibrate:
+        from .core.validate import calibrate
+
         held_sources: list[str] = []
         held = _load_records(model, args.calibrate, args, held_sources)
         _check_distinct_samples([
@@ -659,26 +691,14 @@ def cmd_estimate(args: argparse.Namespace) -> int:
             ('--calibrate', held, held_sources,
              'calibrate on held-out flights the estimate is not made from')])
         margin = calibrate(est, held, args.k)
-        est = est.with_margin(margin)
-        note = (f'margin {margin:.4g}: the smallest with no alarm (k={args.k}) on the '
-                f'{len(held)} held-out record(s)')
-    elif args.cross_validate is not None:
+        return est.with_margin(margin), (f'margin {margin:.4g}: the smallest with no alarm '
+                                         f'(k={args.k}) on the {len(held)} held-out record(s)')
+    if args.cross_validate is not None:
+        from .core.validate import left_out_scores
+
         scores = left_out_scores(model, records, opts, args.k, args.cross_validate)
-        est, note = _with_risk(est, [(r.name, r.N, src) for r, src in zip(records, sources)],
-                               scores, args)
-    est, restart_note = _with_restart(replace(est, k=args.k), records, warm)
-    # the samples beside the estimate let the estimator node resume from it (keep earlier rows)
-    _save_pair(args.output, est.save, samples_path(args.output),
-               lambda p: save_samples(p, [(r, None if x0s is None else x0s[i], warm)
-                                          for i, r in enumerate(records)], model))
-    print(estimate_table(est))
-    print(f'records: {", ".join(f"{r.name} ({r.samples})" for r in est.records)}')
-    if note:
-        print(note)
-    if restart_note:
-        print(restart_note)
-    print(f'wrote {args.output} (samples: {samples_path(args.output)})')
-    return 0
+        return _with_risk(est, named, scores, args)
+    return est, ''
 
 
 def _with_restart(est, records, warm: int):
@@ -1150,12 +1170,14 @@ def _print_healthy(est, healthy, trained: list[str], dropped: str) -> None:
             print(f'  {v.name} {out}: exceedances dominated by {terms}')
     new = [v for v in healthy if v.name not in trained]
     if trained:
+        left = ' and are left out of the rate below' if new else ''
         print(f'{len(trained)} of the healthy records trained this estimate '
               f'({", ".join(trained)}: the same name, samples and times as a record of the '
-              'estimate): they say nothing about a new flight and are left out of the rate '
-              'below')
+              f'estimate): they say nothing about a new flight{left}')
     if new:
         print(_healthy_rate(est, new, dropped))
+    else:   # every record trained the estimate: the rate is theirs, and says so
+        print('on the training records only: ' + _healthy_rate(est, healthy, dropped))
 
 
 def _print_faulty(faulty, diagnoses) -> None:
