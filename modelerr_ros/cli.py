@@ -891,12 +891,6 @@ def _check_outputs(outputs: dict[str, str | Path | None],
     a FIFO or character device (``/dev/null``) for the outputs named in ``direct``, which are
     written to in place.
     """
-    def same(a: Path, b: Path) -> bool:
-        try:
-            return a.resolve() == b.resolve() or (a.exists() and b.exists()
-                                                  and os.path.samefile(a, b))
-        except (OSError, RuntimeError):   # RuntimeError: a symbolic link loop
-            return False
     ins = [Path(p) for p in inputs if p]
     for p in list(ins):         # an estimate's samples file is part of that input (the
         if p.suffix.lower() == '.json':    # name of core.stream.samples_path; stream imports
@@ -908,27 +902,40 @@ def _check_outputs(outputs: dict[str, str | Path | None],
         if v:
             outs[k] = Path(v)
     for what, out in outs.items():
-        kind = special_kind(out)
-        if kind == 'a folder' or out.name in ('', '.', '..'):
-            raise UsageError(f'{what} {short(str(out))} is an existing folder: give a new name')
-        if kind is not None and (what not in direct or kind not in DIRECT_KINDS):
-            raise UsageError(f'{what} {short(str(out))} is {kind}, which {what} cannot be '
-                             'written to: give a new name'
-                             + (' (or a regular file, FIFO or character device)'
-                                if what in direct else ''))
-        bad = parent_not_folder(out)
-        if bad is not None:
-            raise UsageError(f'{what} {short(str(out))}: {short(str(bad))} is a file, not a '
-                             'folder; choose another path')
+        _check_output_path(what, out, what in direct)
         for inp in ins:
-            if same(out, inp):
+            if _same_path(out, inp):
                 raise UsageError(f'{what} {short(str(out))} is also an input ({short(str(inp))}):'
                                  ' choose another output name (inputs are never overwritten)')
     keys = list(outs)
     for i, a in enumerate(keys):
         for b in keys[i + 1:]:
-            if same(outs[a], outs[b]):
+            if _same_path(outs[a], outs[b]):
                 raise UsageError(f'{a} and {b} are the same path {short(str(outs[a]))}')
+
+
+def _same_path(a: Path, b: Path) -> bool:
+    """Tell whether two paths name one file (resolved, or by inode for hard links)."""
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists()
+                                              and os.path.samefile(a, b))
+    except (OSError, RuntimeError):   # RuntimeError: a symbolic link loop
+        return False
+
+
+def _check_output_path(what: str, out: Path, direct: bool) -> None:
+    """Refuse an output that is a folder, a special file it cannot write, or under a file."""
+    kind = special_kind(out)
+    if kind == 'a folder' or out.name in ('', '.', '..'):
+        raise UsageError(f'{what} {short(str(out))} is an existing folder: give a new name')
+    if kind is not None and (not direct or kind not in DIRECT_KINDS):
+        raise UsageError(f'{what} {short(str(out))} is {kind}, which {what} cannot be '
+                         'written to: give a new name'
+                         + (' (or a regular file, FIFO or character device)' if direct else ''))
+    bad = parent_not_folder(out)
+    if bad is not None:
+        raise UsageError(f'{what} {short(str(out))}: {short(str(bad))} is a file, not a '
+                         'folder; choose another path')
 
 
 # the file formats the commands read or write, by extension: an output named for another
@@ -1319,13 +1326,6 @@ def _warn_unmonitored(unmonitored: int, samples: int) -> None:
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from .core.records import write_csv, write_npz
-    from .core.rmi import intervals
-    from .progress import Stages
-    from .report import table
-
     _check_outputs({'-o': args.output},
                    [args.model, args.estimate, args.data, args.signals, *args.rebaseline])
     _check_format('-o', args.output, ('.csv', '.npz'), 'an interval table')
@@ -1338,7 +1338,29 @@ def cmd_monitor(args: argparse.Namespace) -> int:
                          '--rebaseline takes one flight; cut the one its diagnoses are of')
     est, margin_line = _for_start(est, args)   # records cut mid-flight: a start's margin
     recs, x0s = _warm(est.model, recs, args)
+    from .progress import Stages
+
     stages = Stages('monitor', {'intervals': 'records', 'write': 'rows'})
+    ivs = _monitor_intervals(est, recs, x0s, diagnoses, args.k, stages)
+    ivs, skipped = _unmonitored_start(est, ivs, recs, _warmup_samples(est.model, args))
+    _write_intervals(args.output, model, ivs, stages)
+    n, unmonitored = _monitor_summary(est, model, ivs, recs, args.k)
+    for line in (skipped, margin_line):
+        if line:
+            print(line)
+    print(f'wrote {args.output}')
+    _warn_unmonitored(unmonitored, n)
+    return 0
+
+
+def _monitor_intervals(est, recs: list, x0s, diagnoses: list, k: int, stages) -> list:
+    """
+    Return each record's intervals, each from its own state.
+
+    With ``--rebaseline``, the damaged model from each accepted diagnosis's onset on.
+    """
+    from .core.rmi import intervals
+
     ivs = []
     with stages:
         stages('intervals', 0, len(recs))
@@ -1346,11 +1368,19 @@ def cmd_monitor(args: argparse.Namespace) -> int:
             if diagnoses:     # the damaged model from each accepted onset on
                 from .core.diagnose import rebaselined_intervals
 
-                ivs.append(rebaselined_intervals(est, rec, diagnoses, k=args.k, x0=x0))
+                ivs.append(rebaselined_intervals(est, rec, diagnoses, k=k, x0=x0))
             else:
-                ivs.append(intervals(est, rec, k=args.k, x0=x0))  # each from its own state
+                ivs.append(intervals(est, rec, k=k, x0=x0))
             stages('intervals', len(ivs), len(recs))
-    ivs, skipped = _unmonitored_start(est, ivs, recs, _warmup_samples(est.model, args))
+    return ivs
+
+
+def _write_intervals(output: str, model, ivs: list, stages) -> None:
+    """Write the interval table: time, per output its value, nominal and bounds, the alarm."""
+    import numpy as np
+
+    from .core.records import write_csv, write_npz
+
     cols = ['time']
     blocks = [np.concatenate([iv.time for iv in ivs])[:, None]]
     for o, name in enumerate(model.outputs):
@@ -1359,12 +1389,20 @@ def cmd_monitor(args: argparse.Namespace) -> int:
                                        for f in ('y', 'nominal', 'lower', 'upper')]))
     cols.append('alarm')
     blocks.append(np.concatenate([iv.alarm for iv in ivs])[:, None].astype(float))
-    if str(args.output).lower().endswith('.npz'):   # binary: the same columns, exact
-        write_npz(args.output, cols, np.hstack(blocks))
+    if str(output).lower().endswith('.npz'):   # binary: the same columns, exact
+        write_npz(output, cols, np.hstack(blocks))
     else:
         with stages:
-            write_csv(args.output, cols, np.hstack(blocks),
+            write_csv(output, cols, np.hstack(blocks),
                       progress=lambda done, total: stages('write', done, total))
+
+
+def _monitor_summary(est, model, ivs: list, recs: list, k: int) -> tuple[int, int]:
+    """Print the per-output table and the alarm line; return the samples and those unmonitored."""
+    import numpy as np
+
+    from .report import table
+
     outside = sum(int(iv.outside.any(axis=1).sum()) for iv in ivs)
     firsts = [iv.first_alarm for iv in ivs if iv.first_alarm is not None]
     unmonitored = sum(iv.unmonitored_samples for iv in ivs)
@@ -1377,15 +1415,9 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     print(f'{n} samples{f" in {len(recs)} records" if len(recs) > 1 else ""}, {outside} with '
           f'an output outside its interval, {unmonitored} with an output not monitored; '
           f'{sum(int(iv.alarm.sum()) for iv in ivs)} alarm '
-          f'sample(s) in {sum(iv.alarm_episodes for iv in ivs)} episode(s) (k={args.k}, margin '
+          f'sample(s) in {sum(iv.alarm_episodes for iv in ivs)} episode(s) (k={k}, margin '
           f'{est.margin:g}); first alarm: {"none" if not firsts else f"{firsts[0]:.6g} s"}')
-    if skipped:
-        print(skipped)
-    if margin_line:
-        print(margin_line)
-    print(f'wrote {args.output}')
-    _warn_unmonitored(unmonitored, n)
-    return 0
+    return n, unmonitored
 
 
 def _unmonitored_start(est, ivs: list, recs: list, warmup: int):

@@ -25,10 +25,10 @@ ROOT = Path(__file__).resolve().parents[1] / 'modelerr_ros'
 MAX_LINES = 79        # a function's lines, from its ``def`` to its last line (docstring too)
 MAX_COMPLEXITY = 20   # radon's cyclomatic complexity (``radon cc``)
 
-# the modules that conform (every one but cli.py, core/diagnose.py and nodes/, whose long
+# the modules that conform (every one but core/diagnose.py and nodes/, whose long
 # functions are still to be split); extend the list as more do
 CONFORMING = (
-    '__init__.py', 'bag.py', 'comparison.py', 'demo.py', 'drops.py', 'fleet.py', 'ingest.py',
+    '__init__.py', 'bag.py', 'cli.py', 'comparison.py', 'demo.py', 'drops.py', 'fleet.py', 'ingest.py',
     'jsbsim_demo.py', 'mission.py', 'ops.py', 'player.py', 'plot.py', 'progress.py',
     'report.py', 'signals.py',
     'core/__init__.py', 'core/correction.py', 'core/disturbance.py', 'core/errors.py',

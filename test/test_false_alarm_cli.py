@@ -284,7 +284,7 @@ def test_validate_prints_the_healthy_alarm_rate_beside_the_stated_risk(stated, f
 
 def test_a_training_record_given_as_held_out_is_marked_and_left_out_of_the_rate(
         stated, flights, tmp_path, capsys):
-    """validate on two training flights and a new one: the rate counts the new one only."""
+    """Validate on a training flight, a new one and a renamed copy: the rate counts two."""
     d, files = flights
     new = tmp_path / 'h39.csv'
     assert cli.main(['simulate', 'f16', '--noise', '--seed', '39', '--duration', '300',
