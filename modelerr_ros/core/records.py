@@ -148,22 +148,8 @@ def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: np
     if N < 2:
         raise DataError(f'{src}: {N} sample(s); a record needs at least 2')
     label = 'line' if row_offset else 'sample'
-    for arr, what, cols in ((t, 'time', ('time',)), (U, 'input', model.inputs),
-                            (Y, 'output', model.outputs)):
-        bad = ~np.isfinite(arr) if arr.ndim == 1 else ~np.all(np.isfinite(arr), axis=1)
-        if np.any(bad):
-            k = int(np.argmax(bad))
-            j = 0 if arr.ndim == 1 else int(np.argmax(~np.isfinite(arr[k])))
-            raise DataError(f'{src}: {label} {k + row_offset}, column {cols[j]!r}: the {what} '
-                            f'value {arr[k] if arr.ndim == 1 else arr[k, j]} is not finite; '
-                            'remove or repair that row (no value is ever interpolated)')
-        big = np.abs(arr) > MAX_VALUE
-        if arr.ndim > 1:
-            big = np.any(big, axis=1)
-        if np.any(big):
-            k = int(np.argmax(big))
-            raise DataError(f'{src}: {label} {k + row_offset} has a {what} value larger than '
-                            f'{MAX_VALUE:g} in magnitude; rescale the units or repair that row')
+    _check_values(src, label, row_offset, ((t, 'time', ('time',)), (U, 'input', model.inputs),
+                                           (Y, 'output', model.outputs)))
     steps = np.diff(t)
     back = steps <= 0
     if np.any(back):
@@ -179,6 +165,25 @@ def make_record(model: LinearModel, time: npt.ArrayLike, u: npt.ArrayLike, y: np
     for arr in (t, U, Y):
         arr.setflags(write=False)
     return Record(time=t, u=U, y=Y, name=name)
+
+
+def _check_values(src: str, label: str, row_offset: int, arrays) -> None:
+    """Refuse a non-finite or too large value, naming the row (and the column when not finite)."""
+    for arr, what, cols in arrays:
+        bad = ~np.isfinite(arr) if arr.ndim == 1 else ~np.all(np.isfinite(arr), axis=1)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            j = 0 if arr.ndim == 1 else int(np.argmax(~np.isfinite(arr[k])))
+            raise DataError(f'{src}: {label} {k + row_offset}, column {cols[j]!r}: the {what} '
+                            f'value {arr[k] if arr.ndim == 1 else arr[k, j]} is not finite; '
+                            'remove or repair that row (no value is ever interpolated)')
+        big = np.abs(arr) > MAX_VALUE
+        if arr.ndim > 1:
+            big = np.any(big, axis=1)
+        if np.any(big):
+            k = int(np.argmax(big))
+            raise DataError(f'{src}: {label} {k + row_offset} has a {what} value larger than '
+                            f'{MAX_VALUE:g} in magnitude; rescale the units or repair that row')
 
 
 def read_csv(path: str | Path, model: LinearModel) -> Record:
