@@ -28,8 +28,8 @@ MAX_COMPLEXITY = 20   # radon's cyclomatic complexity (``radon cc``)
 # the modules that conform (every one but core/diagnose.py and nodes/, whose long
 # functions are still to be split); extend the list as more do
 CONFORMING = (
-    '__init__.py', 'bag.py', 'cli.py', 'comparison.py', 'demo.py', 'drops.py', 'fleet.py', 'ingest.py',
-    'jsbsim_demo.py', 'mission.py', 'ops.py', 'player.py', 'plot.py', 'progress.py',
+    '__init__.py', 'bag.py', 'cli.py', 'comparison.py', 'demo.py', 'drops.py', 'fleet.py',
+    'ingest.py', 'jsbsim_demo.py', 'mission.py', 'ops.py', 'player.py', 'plot.py', 'progress.py',
     'report.py', 'signals.py',
     'core/__init__.py', 'core/correction.py', 'core/disturbance.py', 'core/errors.py',
     'core/estimate.py', 'core/expm.py', 'core/fileio.py', 'core/frechet.py', 'core/gate.py',

@@ -17,8 +17,8 @@
 import argparse
 import json
 import math
-import re
 from pathlib import Path
+import re
 
 from modelerr_ros import cli
 from modelerr_ros.core.errors import EstimateError

@@ -31,8 +31,10 @@ def _rows(*changes):
 
 
 BAD_CSV = [
-    ('nan', _rows((2, '0.2,1,0,nan,0.2')), r"d\.csv': line 4, column 'y1': the output value nan is not finite"),
-    ('inf-input', _rows((1, '0.1,inf,0,0.1,0.2')), r"line 3, column 'u1': the input value inf is not finite"),
+    ('nan', _rows((2, '0.2,1,0,nan,0.2')),
+     r"d\.csv': line 4, column 'y1': the output value nan is not finite"),
+    ('inf-input', _rows((1, '0.1,inf,0,0.1,0.2')),
+     r"line 3, column 'u1': the input value inf is not finite"),
     ('time-back', _rows((2, '0.05,1,0,0.1,0.2')), r'line 4: time 0.05 does not increase'),
     ('step', _rows((3, '0.45,1,0,0.1,0.2')), r'line 5: time step 0.25 s is not the model dt'),
     ('text', _rows((1, '0.1,one,0,0.1,0.2')), r"line 3, column 'u1' has 'one', not a number"),
@@ -47,7 +49,8 @@ BAD_CSV = [
     ('two-points', _rows((1, '0.1,1.5.2,0,0.1,0.2')), r"column 'u1' has '1\.5\.2'"),
     ('empty-cell', _rows((1, '0.1,,0,0.1,0.2')), r"line 3, column 'u1' has an empty cell"),
     ('quoted-text', _rows((1, '0.1,"1_0",0,0.1,0.2')), r"column 'u1' has '1_0'"),
-    ('infinity-word', _rows((1, '0.1,Infinity,0,0.1,0.2')), r"line 3, column 'u1': the input value inf"),
+    ('infinity-word', _rows((1, '0.1,Infinity,0,0.1,0.2')),
+     r"line 3, column 'u1': the input value inf"),
     ('short', _rows((1, '0.1,1')), r'line 3 has 2 fields'),
     ('missing-column', 'time,u1,y1,y2\n0,1,0,0\n', r"column\(s\) \['u2'\] missing"),
     ('empty', '', r'the file is empty'),
