@@ -182,6 +182,55 @@ def _write_chunk_crcs(mfile: Path) -> int:
     return n
 
 
+CRC_KEY = 'modelerr.messages_crc32'   # custom_data: each topic's message count and CRC sum
+
+
+class _TopicCrcs:
+    """
+    Each topic's message count and the sum (mod 2**64) of its messages' CRC-32s.
+
+    A message's CRC-32 covers its stamp (8 bytes) and its bytes; the sum does not depend on
+    the order the messages are read in. A bag's own storage need not check its data (SQLite
+    does not): the bags this package writes carry these in ``custom_data`` of metadata.yaml,
+    and a reader that finds them checks every configured topic's messages against them.
+    """
+
+    def __init__(self) -> None:
+        self.sums: dict[str, tuple[int, int]] = {}
+
+    def add(self, topic: str, stamp: int, raw: Any) -> None:
+        c = zlib.crc32(raw, zlib.crc32(struct.pack('<q', int(stamp))))
+        n, total = self.sums.get(topic, (0, 0))
+        self.sums[topic] = (n + 1, (total + c) % (1 << 64))
+
+    def text(self) -> str:
+        return ','.join(f'{t}={n}:{c:016x}' for t, (n, c) in sorted(self.sums.items()))
+
+
+def _stored_crcs(path: str | Path) -> dict[str, tuple[int, int]] | None:
+    """Return the per-topic sums a bag folder's metadata.yaml carries (None: it has none)."""
+    import yaml
+
+    meta = Path(path) / 'metadata.yaml'
+    if not meta.is_file():
+        return None
+    try:
+        info = yaml.safe_load(meta.read_text()).get('rosbag2_bagfile_information', {})
+        text = (info.get('custom_data') or {}).get(CRC_KEY)
+        if text is None:
+            return None
+        out = {}
+        for item in str(text).split(','):
+            topic, value = item.rsplit('=', 1)
+            n, c = value.split(':')
+            out[topic] = (int(n), int(c, 16))
+        return out
+    except (AttributeError, ValueError, yaml.YAMLError) as exc:
+        raise ChecksumError(f'bag {str(path)!r}: its message checksums in metadata.yaml are '
+                            f'unreadable ({type(exc).__name__}); the bag was changed or damaged: '
+                            'record or simulate it again') from None
+
+
 def _reader(path: str | Path):
     from rosbags.rosbag2 import Reader
 
@@ -383,9 +432,13 @@ def _feed(reader, router: TopicRouter, specs: Sequence[Any], report: BagReport,
     route = {t: (router.types[t], f) for t, f in log.feeders.items()}
     seen = decoded = undecodable = 0
     failure = None
+    stored = None if isinstance(reader, _McapStream) else _stored_crcs(p)
+    crcs = _TopicCrcs()
     try:
         for conn, stamp, raw in reader.messages(connections=conns):
             seen += 1
+            if stored is not None:
+                crcs.add(conn.topic, stamp, raw)
             if progress is not None and not seen & 4095:
                 progress(seen, total)
             cls, feed = route[conn.topic]
@@ -402,6 +455,8 @@ def _feed(reader, router: TopicRouter, specs: Sequence[Any], report: BagReport,
     except Exception as exc:  # noqa: BLE001 - truncated or corrupt storage
         failure = exc
     report.messages = decoded
+    if stored is not None and failure is None:
+        _check_topic_crcs(p, stored, crcs, router.topics)
     if undecodable:
         report.counts['undecodable'] = undecodable
     check_spacing(log.signal, log.stamp, log.value, router.sampler, p)
@@ -417,6 +472,17 @@ def _feed(reader, router: TopicRouter, specs: Sequence[Any], report: BagReport,
     if progress is not None:
         progress(seen, total)
     return batch
+
+
+def _check_topic_crcs(p: str, stored: dict[str, tuple[int, int]], crcs: _TopicCrcs,
+                      topics: Sequence[str]) -> None:
+    """Refuse a bag whose messages on a configured topic differ from what was written."""
+    for t in topics:
+        if t in stored and crcs.sums.get(t, (0, 0)) != stored[t]:
+            raise ChecksumError(f'bag {p!r}: the messages on {t} do not match the checksum '
+                                'written with the bag (changed or damaged since it was '
+                                'written): record or simulate it again, or repair it from a '
+                                'copy')
 
 
 OFF_GRID_SHARE = 0.05   # share of an input's value changes off the dt grid that is refused
@@ -522,14 +588,18 @@ def write_bag(path: str | Path, messages: Iterator[tuple[int, str, Any]],
     try:
         with Writer(stage / p.name, version=9, storage_plugin=plugin) as writer:
             conns: dict[str, Any] = {}
+            crcs = _TopicCrcs()
             for stamp, topic, msg in messages:
                 conn = conns.get(topic)
                 if conn is None:
                     conn = writer.add_connection(topic, type_name(type(msg)),
                                                  typestore=typestore)
                     conns[topic] = conn
-                writer.write(conn, int(stamp), serialize_message(msg))
+                raw = serialize_message(msg)
+                writer.write(conn, int(stamp), raw)
+                crcs.add(topic, int(stamp), raw)
                 n += 1
+            writer.set_custom_data(CRC_KEY, crcs.text())
         for mfile in (stage / p.name).glob('*.mcap'):
             _write_chunk_crcs(mfile)    # rosbags leaves them 0 (none); readers check them
         os.rename(stage / p.name, p)
@@ -742,14 +812,19 @@ def record(out: str | Path, topics: dict[str, str] | None = None, duration: floa
         with Writer(p, version=9, storage_plugin=plugin) as writer:
             conns = {t: writer.add_connection(t, ty, typestore=typestore)
                      for t, ty in topics.items()}
+            crcs = _TopicCrcs()
 
             def drain() -> int:
                 items = received.take()
                 for topic, stamp, raw in items:
                     writer.write(conns[topic], stamp, raw)
+                    crcs.add(topic, stamp, raw)
                 return len(items)
-            _spin_recording(node, received, drain, (duration, idle, stop_file), progress,
-                            len(classes))
+            try:
+                _spin_recording(node, received, drain, (duration, idle, stop_file), progress,
+                                len(classes))
+            finally:
+                writer.set_custom_data(CRC_KEY, crcs.text())
     except KeyboardInterrupt:
         pass
     finally:

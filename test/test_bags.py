@@ -189,6 +189,64 @@ def test_simulated_bags_carry_chunk_crcs(long_bag):
         reader.close()
 
 
+@pytest.mark.parametrize('change', ['value', 'deleted', 'no-sums', 'sums-edited'])
+def test_sqlite3_bag_messages_are_checked_against_the_sums_written_with_it(tmp_path, capsys,
+                                                                          change):
+    """
+    SQLite checks no data: the bag's metadata carries each topic's message count and CRC sum.
+
+    One message's value changed, or one message deleted, is refused naming the topic; a bag
+    without the sums (another writer's) is read; unreadable sums are refused.
+    """
+    import shutil
+    import sqlite3
+
+    import yaml
+
+    bag = tmp_path / 'b'
+    assert cli(['simulate', 'f16', '--bag', str(bag), '--storage', 'sqlite3', '--duration', '20',
+                '--seed', '3']) == 0
+    ref = tmp_path / 'ref.json'
+    assert cli(['estimate', MODEL, str(bag), '--signals', SIGNALS, '-o', str(ref)]) == 0
+    copy = tmp_path / 'c'
+    shutil.copytree(bag, copy)
+    db = next(copy.glob('*.db3'))
+    meta = copy / 'metadata.yaml'
+    con = sqlite3.connect(db)
+    topic_id, topic = con.execute("select id, name from topics where name = '/imu'").fetchone()
+    rid, data = con.execute('select id, data from messages where topic_id = ? limit 1 offset 40',
+                            (topic_id,)).fetchone()
+    if change == 'value':
+        raw = bytearray(data)
+        raw[-3] ^= 0x10                  # inside the last float of the message
+        con.execute('update messages set data = ? where id = ?', (bytes(raw), rid))
+    elif change == 'deleted':
+        con.execute('delete from messages where id = ?', (rid,))
+    con.commit()
+    con.close()
+    d = yaml.safe_load(meta.read_text())
+    info = d['rosbag2_bagfile_information']
+    if change == 'no-sums':
+        info['custom_data'] = {}
+    elif change == 'sums-edited':
+        info['custom_data']['modelerr.messages_crc32'] = '/imu=12:zz'
+    if change in ('no-sums', 'sums-edited'):
+        meta.write_text(yaml.safe_dump(d))
+    capsys.readouterr()
+    rc = cli(['estimate', MODEL, str(copy), '--signals', SIGNALS, '-o', str(tmp_path / 'e.json')])
+    err = capsys.readouterr().err
+    if change == 'no-sums':       # nothing to check: the same estimate as from the bag
+        assert rc == 0, err
+        assert np.array_equal(tolerances(tmp_path / 'e.json'), tolerances(ref))
+        return
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and 'Traceback' not in err, err
+    if change == 'sums-edited':
+        assert 'its message checksums in metadata.yaml are unreadable' in err, err
+    else:
+        assert f"bag '{copy}': the messages on {topic} do not match the checksum" in err, err
+    assert not (tmp_path / 'e.json').exists()
+
+
 def _flip(src, dst, at):
     data = bytearray(src.read_bytes())
     data[at] ^= 0x01
