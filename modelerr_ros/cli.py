@@ -1164,7 +1164,7 @@ def _print_healthy(est, healthy, trained: list[str], dropped: str) -> None:
 
     print(table(['record', 'samples', 'outside', 'alarm samples', 'first alarm s',
                  'margin needed', 'not monitored'],
-                [[v.name + (' (trained)' if v.name in trained else ''), v.samples, v.outside,
+                [[v.name + ('*' if v.name in trained else ''), v.samples, v.outside,
                   v.alarm_samples, '-' if v.first_alarm is None else f'{v.first_alarm:.4g}',
                   f'{v.margin_needed:.4g}', v.unmonitored] for v in healthy]))
     worst = max(v.margin_needed for v in healthy)
@@ -1178,7 +1178,7 @@ def _print_healthy(est, healthy, trained: list[str], dropped: str) -> None:
     new = [v for v in healthy if v.name not in trained]
     if trained:
         left = ' and are left out of the rate below' if new else ''
-        print(f'{len(trained)} of the healthy records trained this estimate '
+        print(f'*: {len(trained)} of the healthy records trained this estimate '
               f'({", ".join(trained)}: the same name, samples and times as a record of the '
               f'estimate): they say nothing about a new flight{left}')
     if new:

@@ -21,6 +21,7 @@ grid, ``process_noise: learn`` in the model file and on the command line, and ba
 
 import copy
 import json
+import math
 
 from modelerr_ros import cli
 from modelerr_ros.core.disturbance import (calibrate_window_test, DisturbanceModel,
@@ -317,6 +318,17 @@ def test_disturbance_model_json_round_trip():
         (dm.lag, dm.width, dm.min_samples, dm.window, dm.margin, dm.folds)
     assert (back.risk_calm, back.extrapolated_calm) == (0.05, True)
     assert np.isnan(back.risk_disturbed) and 'risk_disturbed' not in d
+
+
+def test_an_infinite_left_out_ratio_is_stored_as_null():
+    """One record with calm windows among disturbed ones: its ratio meets limits of 0."""
+    dm = _dm(limits_calm=np.array([1.0, 2.0]), limits_disturbed=np.array([3.0, 4.0]),
+             margin=1.0, folds=(math.inf, 0.0, 0.0), folds_disturbed=(0.7, math.inf))
+    d = dm.to_dict(['y1', 'y2'], ['k1', 'k2'])
+    text = json.dumps(d, allow_nan=False)          # the estimate is written this way
+    assert d['folds'] == [None, 0.0, 0.0] and d['folds_disturbed'] == [0.7, None]
+    back = DisturbanceModel.from_dict(json.loads(text), ['y1', 'y2'], ['k1', 'k2'])
+    assert back.folds == dm.folds and back.folds_disturbed == dm.folds_disturbed
 
 
 @pytest.mark.parametrize('key, value, match', [

@@ -296,8 +296,8 @@ def test_a_training_record_given_as_held_out_is_marked_and_left_out_of_the_rate(
     capsys.readouterr()
     assert cli.main(['validate', OBS_MODEL, str(stated), files[0], str(new), str(renamed)]) == 0
     out = capsys.readouterr().out
-    assert f'{Path(files[0]).stem} (trained)' in out
-    assert 'h39 (trained)' not in out and 'renamed (trained)' not in out
-    assert (f'1 of the healthy records trained this estimate ({Path(files[0]).stem}: the same '
-            'name, samples and times') in out
+    assert f'\n{Path(files[0]).stem}* ' in out
+    assert 'h39*' not in out and 'renamed*' not in out
+    assert (f'*: 1 of the healthy records trained this estimate ({Path(files[0]).stem}: the '
+            'same name, samples and times') in out
     assert re.search(r'healthy records that alarmed: \d of 2 ', out), out

@@ -75,7 +75,7 @@ def test_validate_alarms_as_monitor_does_mid_flight(flights, monkeypatch, capsys
     assert cli.main(['validate', MODEL, 'est.json', 'train.csv', '--start-state', 'estimate',
                      '--margin', '0.2']) == 0
     out = capsys.readouterr().out
-    row = next(line for line in out.splitlines() if line.startswith('train '))
+    row = next(line for line in out.splitlines() if line.startswith(('train ', 'train* ')))
     assert int(row.split()[3]) == mon, out
 
 

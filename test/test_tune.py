@@ -217,6 +217,32 @@ BAD = [
 ]
 
 
+def test_allowance_tuned_with_learned_process_noise(csvs, tmp_path, capsys):
+    """
+    The model learns its process noise, so the estimates have a window test.
+
+    Its per-sample 'scale unknown' mask (one per sample) and the per-output monitored mask
+    (one per sample and output) are combined for each candidate: the choice is made and stored.
+    """
+    import yaml
+
+    d = yaml.safe_load(Path(OBS_MODEL).read_text())
+    d['observer'].pop('process_noise', None)
+    d['observer'].pop('process_scale', None)
+    learn = tmp_path / 'learn.yaml'
+    learn.write_text(yaml.safe_dump(d))
+    out_file = tmp_path / 'e.json'
+    code = cli.main(['estimate', str(learn), *csvs, '-o', str(out_file), '--tune-allowance',
+                     '3,5'])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    rows = [ln.split() for ln in out.splitlines() if re.match(r'^[35]\s+(\d|-)', ln)]
+    assert len(rows) == 2 and sum(r[-1] == 'chosen' for r in rows) == 1, out
+    est = Estimate.load(out_file)
+    assert est.disturbance is not None and est.disturbance.calibrated
+    assert est.false_alarm is not None
+
+
 @pytest.mark.parametrize('extra, match', [c[1:] for c in BAD], ids=[c[0] for c in BAD])
 def test_bad_tuning_input_exit_2_one_line(csvs, tmp_path, capsys, extra, match):
     model, files = OBS_MODEL, csvs[:2]

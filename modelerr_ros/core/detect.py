@@ -159,8 +159,8 @@ def onset_thresholds(est: Estimate, rec: Record, k: int = DEFAULT_K, window: int
     testable[:est.settle] = False
     dm = est.disturbance
     if dm is not None:
-        _, _, unknown = dm.assess(e, est.settle)
-        testable &= ~unknown
+        _, _, unknown = dm.assess(e, est.settle)     # (N,): per sample, over the outputs
+        testable &= ~unknown.reshape((-1,) + (1,) * (testable.ndim - 1))
     p = model.nominal_values
     start = est.settle
     onsets, rows, skipped = [], [], 0

@@ -388,10 +388,10 @@ class DisturbanceModel:
         d = {'calm_sd': dict(zip(outputs, map(float, self.calm_sd))), 'lag_samples': self.lag,
              'scale_window_samples': self.width, 'scale_min_samples': self.min_samples,
              'test_window_samples': self.window, 'disturbed_factor': self.factor,
-             'disturbed_z': self.z, 'margin': self.margin, 'folds': list(self.folds),
+             'disturbed_z': self.z, 'margin': self.margin, 'folds': _ratios(self.folds),
              'disturbed_fraction': list(self.disturbed_fraction),
              'margin_disturbed': self.margin_disturbed,
-             'folds_disturbed': list(self.folds_disturbed)}
+             'folds_disturbed': _ratios(self.folds_disturbed)}
         for kind in ('calm', 'disturbed'):
             risk = getattr(self, f'risk_{kind}')
             if math.isfinite(risk):
@@ -449,12 +449,13 @@ class DisturbanceModel:
                    limits_calm=per('limits_calm', entries, True) if cal else None,
                    limits_disturbed=per('limits_disturbed', entries, True) if cal else None,
                    margin=num(d['margin'], 'margin', True),
-                   folds=tuple(num(v, 'folds') for v in d.get('folds', ())),
+                   folds=tuple(math.inf if v is None else num(v, 'folds')
+                               for v in d.get('folds', ())),
                    disturbed_fraction=tuple(num(v, 'disturbed_fraction')
                                             for v in d.get('disturbed_fraction', ())),
                    margin_disturbed=num(d.get('margin_disturbed', 1.0), 'margin_disturbed',
                                         True),
-                   folds_disturbed=tuple(num(v, 'folds_disturbed')
+                   folds_disturbed=tuple(math.inf if v is None else num(v, 'folds_disturbed')
                                          for v in d.get('folds_disturbed', ())),
                    **_read_risks(d, source))
 
@@ -669,6 +670,11 @@ def calibrate_window_test(dm: DisturbanceModel, parts: Sequence[tuple[np.ndarray
                             margin_disturbed=margin_d, folds_disturbed=tuple(folds_d),
                             risk_calm=risk_c, risk_disturbed=risk_d,
                             extrapolated_calm=extra_c, extrapolated_disturbed=extra_d)
+
+
+def _ratios(folds: Sequence[float]) -> list[float | None]:
+    """Return left-out ratios for JSON: an infinite one (a score met a limit of 0) as null."""
+    return [float(f) if math.isfinite(f) else None for f in folds]
 
 
 def _fold_margin(folds: Sequence[float], alpha: float | None, floor: float
