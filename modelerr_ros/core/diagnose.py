@@ -511,28 +511,9 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
     if rec.u.shape[1] != model.r or rec.y.shape[1] != model.m:
         raise DataError(f'record {rec.name!r} does not fit the model {model.name!r}')
     dt = model.dt
-    t0, t_end = float(rec.time[0]), float(rec.time[-1])
-    alarm_s: float | None
-    if isinstance(alarm, str):
-        if alarm != 'find':
-            raise DataError(f"alarm {alarm!r}: give the first alarm in seconds, None or 'find'")
-        alarm_s = intervals(est, rec, k=k, x0=x0).first_alarm
-    else:
-        alarm_s = alarm
-    settle_s = t0 + est.settle * dt
+    alarm_s = _first_alarm(est, rec, alarm, k, x0)
     if onset is not None:
-        if not math.isfinite(onset):
-            raise DataError(f'onset {onset!r}: give a finite time in seconds')
-        if onset < t0:
-            raise DataError(f'onset {onset:g} s is before the start of record {rec.name!r} '
-                            f'({t0:g} s): give an onset in the time of the record')
-        if onset > t_end:
-            raise DataError(f'onset {onset:g} s is after the end of record {rec.name!r} '
-                            f'({t_end:g} s): give an onset in the time of the record')
-        if onset < settle_s:
-            raise DataError(f'onset {onset:g} s is within the settling of the observer (up to '
-                            f'{settle_s:g} s) of record {rec.name!r}: the healthy state at the '
-                            'onset is not known yet; give a later onset')
+        _check_onset(est, rec, onset)
     elif alarm_s is None:
         raise DataError(f'record {rec.name!r} raises no alarm with this estimate: give the '
                         'onset (--onset SECONDS) to diagnose it anyway')
@@ -540,16 +521,13 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
     # the healthy innovation scale: before the onset (or the alarm), after the settling
     ref = onset if onset is not None else alarm_s
     assert ref is not None          # (no onset and no alarm was refused above)
-    before = int(np.searchsorted(rec.time, ref - 1e-9))
-    scale = _robust_scale(e[est.settle:before])
-    fallback = np.where(est.noise > 0, est.noise / 3.0, 1.0)
-    scale = np.where(np.isfinite(scale) & (scale > 0), scale, fallback)
+    scale = _healthy_scale(est, rec, e, ref)
     estimated = onset is None
     ps = -1
     if estimated:
         assert alarm_s is not None      # (no onset and no alarm was refused above)
         a = int(np.flatnonzero(rec.time >= alarm_s - 1e-9)[0])
-        end = rec.N if span is None else min(rec.N, a + int(round(span / dt)) + 1)
+        end = _window_end(rec, a, span, dt)
         p0 = change_point(est, rec, a, end, x, e, scale, lookback)
         onset = float(rec.time[p0])
         # a sensor fault has its own onset: the change point of the sensor hypotheses alone;
@@ -559,7 +537,65 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
     else:
         assert onset is not None
         p0 = int(np.searchsorted(rec.time, onset - 1e-9))
-    p1 = rec.N if span is None else min(rec.N, p0 + int(round(span / dt)) + 1)
+    p1 = _window_end(rec, p0, span, dt)
+    _check_window(rec, p0, p1, onset, dt)
+    z = e / scale[None, :]
+    win = _Window(est, rec, p0, p1, x[p0], scale, z[est.settle:p0])
+    d = _select(est, win, onset, alarm_s, estimated, float(rec.time[p1 - 1]))
+    if estimated and not d.isolated and ps != p0:
+        other = _at_sensor_onset(est, rec, ps, span, x, z, scale, alarm_s)
+        if other is not None and other.kind == 'sensor':
+            return other
+    return d
+
+
+def _first_alarm(est: Estimate, rec: Record, alarm: float | None | str, k: int,
+                 x0: np.ndarray | None) -> float | None:
+    """Return the record's first alarm: ``alarm`` itself, or (``'find'``) the monitor's."""
+    if not isinstance(alarm, str):
+        return alarm
+    if alarm != 'find':
+        raise DataError(f"alarm {alarm!r}: give the first alarm in seconds, None or 'find'")
+    return intervals(est, rec, k=k, x0=x0).first_alarm
+
+
+def _check_onset(est: Estimate, rec: Record, onset: float) -> None:
+    """Refuse an onset that is not finite, outside the record or within the settling."""
+    t0, t_end = float(rec.time[0]), float(rec.time[-1])
+    settle_s = t0 + est.settle * est.model.dt
+    if not math.isfinite(onset):
+        raise DataError(f'onset {onset!r}: give a finite time in seconds')
+    if onset < t0:
+        raise DataError(f'onset {onset:g} s is before the start of record {rec.name!r} '
+                        f'({t0:g} s): give an onset in the time of the record')
+    if onset > t_end:
+        raise DataError(f'onset {onset:g} s is after the end of record {rec.name!r} '
+                        f'({t_end:g} s): give an onset in the time of the record')
+    if onset < settle_s:
+        raise DataError(f'onset {onset:g} s is within the settling of the observer (up to '
+                        f'{settle_s:g} s) of record {rec.name!r}: the healthy state at the '
+                        'onset is not known yet; give a later onset')
+
+
+def _healthy_scale(est: Estimate, rec: Record, e: np.ndarray, ref: float) -> np.ndarray:
+    """
+    Return the healthy innovation scale per output: of the residual from the settling to ``ref``.
+
+    Where it is not positive (or there is no residual): a third of the output's noise, or 1.
+    """
+    before = int(np.searchsorted(rec.time, ref - 1e-9))
+    scale = _robust_scale(e[est.settle:before])
+    fallback = np.where(est.noise > 0, est.noise / 3.0, 1.0)
+    return np.where(np.isfinite(scale) & (scale > 0), scale, fallback)
+
+
+def _window_end(rec: Record, p0: int, span: float | None, dt: float) -> int:
+    """Return the end (exclusive) of the fit window from ``p0``: ``span`` seconds, or the end."""
+    return rec.N if span is None else min(rec.N, p0 + int(round(span / dt)) + 1)
+
+
+def _check_window(rec: Record, p0: int, p1: int, onset: float, dt: float) -> None:
+    """Refuse a fit window shorter than :data:`MIN_WINDOW_S`, saying how to make it longer."""
     have = (p1 - p0) * dt
     if have < MIN_WINDOW_S - 1e-9:
         more = MIN_WINDOW_S - have
@@ -567,17 +603,22 @@ def diagnose(est: Estimate, rec: Record, onset: float | None = None,
                f'give {more:.3g} s more flight after the onset')
         raise DataError(f'record {rec.name!r} has {have:.3g} s after the onset {onset:g} s to '
                         f'fit, the diagnosis needs {MIN_WINDOW_S:g} s: {how}')
-    z = e / scale[None, :]
-    win = _Window(est, rec, p0, p1, x[p0], scale, z[est.settle:p0])
-    d = _select(est, win, onset, alarm_s, estimated, float(rec.time[p1 - 1]))
-    if estimated and not d.isolated and ps != p0:
-        q1 = rec.N if span is None else min(rec.N, ps + int(round(span / dt)) + 1)
-        if (q1 - ps) * dt >= MIN_WINDOW_S - 1e-9:
-            other = _select(est, _Window(est, rec, ps, q1, x[ps], scale, z[est.settle:ps]),
-                            float(rec.time[ps]), alarm_s, estimated, float(rec.time[q1 - 1]))
-            if other.kind == 'sensor':
-                return other
-    return d
+
+
+def _at_sensor_onset(est: Estimate, rec: Record, ps: int, span: float | None, x: np.ndarray,
+                     z: np.ndarray, scale: np.ndarray, alarm_s: float | None
+                     ) -> Diagnosis | None:
+    """
+    Return the diagnosis from the sensor hypotheses' own onset ``ps`` (an estimated onset).
+
+    ``z`` is the healthy residual whitened by ``scale``. None: too little data after ``ps``.
+    """
+    dt = est.model.dt
+    q1 = _window_end(rec, ps, span, dt)
+    if (q1 - ps) * dt < MIN_WINDOW_S - 1e-9:
+        return None
+    win = _Window(est, rec, ps, q1, x[ps], scale, z[est.settle:ps])
+    return _select(est, win, float(rec.time[ps]), alarm_s, True, float(rec.time[q1 - 1]))
 
 
 #: a hypothesis of the same size whose BIC is within this of the best explains the data about
@@ -690,89 +731,174 @@ def _say_fault(f: FaultDiagnosis) -> str:
             f'{100 * lo:.1f}-{100 * hi:.1f} %) from the onset')
 
 
+@dataclass(frozen=True)
+class _Bank:
+    """The entry hypotheses fitted on one window, with what their tests need."""
+
+    fits: dict[tuple[int, ...], _Fit]   # no change, each entry, each pair, every entry
+    bic: dict[tuple[int, ...], float]   # per hypothesis, with the effective samples
+    full: tuple[int, ...]               # every entry: the joint fit's hypothesis
+    rows: int                           # finite residual rows in the window
+    factor: float                       # the joint fit's time-correlation factor
+    lag: int                            # Newey-West bandwidth (samples)
+
+    @property
+    def none(self) -> _Fit:
+        """Return the no-change fit (the healthy model)."""
+        return self.fits[()]
+
+    @property
+    def joint(self) -> _Fit:
+        """Return the fit with every entry free."""
+        return self.fits[self.full]
+
+
+def _fit_bank(est: Estimate, win: _Window) -> _Bank:
+    """Fit no change, each entry alone, each pair and every entry jointly on ``win``."""
+    model = est.model
+    Q = model.Q
+    fits: dict[tuple[int, ...], _Fit] = {(): win.fit([])}
+    for q in range(Q):
+        fits[(q,)] = win.fit([q])
+    for a in range(Q):
+        for b in range(a + 1, Q):
+            fits[(a, b)] = win.fit([a, b])
+    full = tuple(range(Q))
+    if full not in fits:
+        fits[full] = win.fit(full)
+    rows = int(win.fin.sum())
+    lag = _lag(win.u.shape[0])
+    joint = fits[full]
+    _, factor = _hac_cov(joint.J, joint.r, model.m, lag)
+    bic = {h: _bic(f.rss, rows, len(h), factor) for h, f in fits.items()}
+    return _Bank(fits=fits, bic=bic, full=full, rows=rows, factor=factor, lag=lag)
+
+
+def _best_small(bank: _Bank) -> tuple[int, ...]:
+    """Return the single or pair hypothesis of smallest residual sum (none: the joint fit)."""
+    Q = len(bank.full)
+    small = [h for h in bank.fits if 0 < len(h) <= 2 and len(h) < Q]
+    return min(small or [bank.full], key=lambda h: bank.fits[h].rss)
+
+
+def _named_fault(bank: _Bank, faults: Sequence[FaultDiagnosis]) -> FaultDiagnosis | None:
+    """
+    Return the sensor or actuator fault that explains the residual (None: none does).
+
+    The best fitting fault hypothesis (smallest residual sum), when it dominates the residual
+    like a change and explains it clearly better (:data:`BIC_CLOSE`) than any entry hypothesis,
+    the joint fit included, and its size (but a stuck input's value) is significantly not zero.
+    """
+    entry_bic = min(bank.bic[h] for h in bank.fits if h)
+    ranked = sorted(faults, key=lambda f: f.rss)
+    if not ranked:
+        return None
+    f = ranked[0]
+    fb = _bic(f.rss, bank.rows, 1, bank.factor)
+    if (bank.none.rss > 0 and f.fit >= DOMINANT and fb < bank.bic[()]
+            and fb < entry_bic - BIC_CLOSE and (f.mode == 'stuck' or f.ci[0] > 0 or f.ci[1] < 0)):
+        return f
+    return None
+
+
+def _smallest_explaining(bank: _Bank) -> tuple[tuple[int, ...], list[tuple[int, ...]]]:
+    """
+    Return the smallest hypothesis that explains the change, and its rivals.
+
+    The single entries first, then the pairs, then every entry: the best (smallest residual
+    sum) of those that remove at least :data:`EXPLAINED` of what the joint fit removes. Its
+    rivals: the others of its size that do, with a BIC within :data:`BIC_CLOSE` of its own.
+    None does: ``()`` and no rivals.
+    """
+    none, bic = bank.none, bank.bic
+    gain = none.rss - bank.joint.rss
+    explains = {h: (none.rss - bank.fits[h].rss) / gain if gain > 0 else 0.0 for h in bank.fits}
+    for size in (1, 2, len(bank.full)):
+        ok = [h for h in bank.fits if len(h) == size and explains[h] >= EXPLAINED]
+        if ok:
+            chosen = min(ok, key=lambda h: bank.fits[h].rss)
+            rivals = [h for h in ok if h != chosen and bic[h] - bic[chosen] < BIC_CLOSE]
+            return chosen, rivals
+    return (), []
+
+
+def _entry_row(est: Estimate, bank: _Bank, h: tuple[int, ...], q: int, dof: float,
+               change: bool) -> EntryDiagnosis:
+    """
+    Return entry ``q`` as fitted under hypothesis ``h``, with its value in the joint fit.
+
+    ``dof``: the degrees of freedom of the intervals; ``change``: whether there is a change at
+    all (without one no entry is outside its tolerance).
+    """
+    f, joint, none = bank.fits[h], bank.joint, bank.none
+    m, lag = est.model.m, bank.lag
+    p = est.parameters[q]
+    i = h.index(q)
+    cov, _ = _hac_cov(f.J, f.r, m, lag)
+    sd = math.sqrt(max(float(cov[i, i]), 0.0))
+    healthy = p.corrected
+    value = healthy + float(f.change[q])
+    lo, hi = _interval(value, sd, dof)
+    tol = est.margin * p.tolerance
+    outside = change and (lo > healthy + tol or hi < healthy - tol)
+    jv = healthy + float(joint.change[q])
+    jcov, _ = _hac_cov(joint.J, joint.r, m, lag)
+    jsd = math.sqrt(max(float(jcov[q, q]), 0.0))
+    return EntryDiagnosis(
+        name=est.model.entry_names[q], healthy=healthy, value=value, ci=(lo, hi),
+        change_rel=float(f.change[q]) / abs(p.nominal) if p.nominal else math.nan,
+        outside_tolerance=bool(outside), tolerance=tol,
+        fit=1.0 - bank.fits[(q,)].rss / none.rss if none.rss > 0 else 0.0,
+        joint_value=jv, joint_ci=_interval(jv, jsd, dof))
+
+
+def _collinear(names: Sequence[str], J: np.ndarray) -> tuple[tuple[str, str, float], ...]:
+    """Return the entry pairs whose whitened sensitivity columns ``J`` are nearly collinear."""
+    cos = _cosines(J)
+    Q = len(names)
+    return tuple((names[a], names[b], float(cos[a, b])) for a in range(Q)
+                 for b in range(a + 1, Q) if cos[a, b] >= COLLINEAR)
+
+
+def _outside(est: Estimate, bank: _Bank, entries: Sequence[EntryDiagnosis],
+             pick: tuple[int, ...], best: tuple[int, ...], dof: float, change: bool
+             ) -> list[int]:
+    """
+    Return the entries that could be named and lie outside their tolerance.
+
+    Those of the chosen hypothesis ``pick`` (their rows in ``entries``), or (none explains the
+    change) of the best small one ``best``, fitted as that hypothesis.
+    """
+    named = {q: entries[q] if pick or len(best) == 1
+             else _entry_row(est, bank, best, q, dof, change) for q in (pick or best)}
+    return [q for q, e in named.items() if e.outside_tolerance]
+
+
 def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
             estimated: bool, end_s: float) -> Diagnosis:
     """Fit the bank of hypotheses on ``win`` and choose by BIC; build the diagnosis."""
     model = est.model
-    Q, m = model.Q, model.m
+    Q = model.Q
     names = model.entry_names
-    none = win.fit([])
-    rows = int(win.fin.sum())
-    N = win.u.shape[0]
-    lag = _lag(N)
-    bank: dict[tuple[int, ...], _Fit] = {(): none}
-    for q in range(Q):
-        bank[(q,)] = win.fit([q])
-    for a in range(Q):
-        for b in range(a + 1, Q):
-            bank[(a, b)] = win.fit([a, b])
-    full = tuple(range(Q))
-    if full not in bank:
-        bank[full] = win.fit(full)
-    joint = bank[full]
-    _, factor = _hac_cov(joint.J, joint.r, m, lag)
-    bic = {h: _bic(f.rss, rows, len(h), factor) for h, f in bank.items()}
-    small = [h for h in bank if 0 < len(h) <= 2 and len(h) < Q]
-    best = min(small or [full], key=lambda h: bank[h].rss)
-    change = (bic[best] < bic[()] and none.rss > 0
-              and _dominates(none.rss - bank[best].rss, none.rss, rows, factor, win,
-                             alarm_s is not None))
-    faults = _fault_bank(est, win, lag)
-    # a sensor or actuator fault: it dominates the residual like a change, and explains it
-    # clearly better (BIC_CLOSE) than any entry hypothesis, the joint fit included; its size
-    # (but a stuck input's value) significantly not zero
-    entry_bic = min(bic[h] for h in bank if h)
-    fault = None
-    for f in sorted(faults, key=lambda f: f.rss):
-        fb = _bic(f.rss, rows, 1, factor)
-        if (none.rss > 0 and f.fit >= DOMINANT and fb < bic[()] and fb < entry_bic - BIC_CLOSE
-                and (f.mode == 'stuck' or f.ci[0] > 0 or f.ci[1] < 0)):
-            fault = f
-        break
-    gain = none.rss - joint.rss
-    explains = {h: (none.rss - bank[h].rss) / gain if gain > 0 else 0.0 for h in bank}
+    bank = _fit_bank(est, win)
+    none, joint = bank.none, bank.joint
+    best = _best_small(bank)
+    change = (bank.bic[best] < bank.bic[()] and none.rss > 0
+              and _dominates(none.rss - bank.fits[best].rss, none.rss, bank.rows, bank.factor,
+                             win, alarm_s is not None))
+    faults = _fault_bank(est, win, bank.lag)
+    fault = _named_fault(bank, faults)
     chosen: tuple[int, ...] = ()
     rivals: list[tuple[int, ...]] = []
     if change:
-        for size in (1, 2, Q):
-            ok = [h for h in bank if len(h) == size and explains[h] >= EXPLAINED]
-            if ok:
-                chosen = min(ok, key=lambda h: bank[h].rss)
-                rivals = [h for h in ok if h != chosen and bic[h] - bic[chosen] < BIC_CLOSE]
-                break
-    dof = rows / factor - len(chosen)
-
-    def row(h: tuple[int, ...], q: int) -> EntryDiagnosis:
-        f = bank[h]
-        p = est.parameters[q]
-        i = h.index(q)
-        cov, _ = _hac_cov(f.J, f.r, m, lag)
-        sd = math.sqrt(max(float(cov[i, i]), 0.0))
-        healthy = p.corrected
-        value = healthy + float(f.change[q])
-        lo, hi = _interval(value, sd, dof)
-        tol = est.margin * p.tolerance
-        outside = change and (lo > healthy + tol or hi < healthy - tol)
-        jv = healthy + float(joint.change[q])
-        jcov, _ = _hac_cov(joint.J, joint.r, m, lag)
-        jsd = math.sqrt(max(float(jcov[q, q]), 0.0))
-        return EntryDiagnosis(
-            name=names[q], healthy=healthy, value=value, ci=(lo, hi),
-            change_rel=float(f.change[q]) / abs(p.nominal) if p.nominal else math.nan,
-            outside_tolerance=bool(outside), tolerance=tol,
-            fit=1.0 - bank[(q,)].rss / none.rss if none.rss > 0 else 0.0,
-            joint_value=jv, joint_ci=_interval(jv, jsd, dof))
+        chosen, rivals = _smallest_explaining(bank)
+    dof = bank.rows / bank.factor - len(chosen)
     pick = chosen if 0 < len(chosen) <= 2 and len(chosen) < Q else ()
-    entries = tuple(row(pick if q in pick else (q,), q) for q in range(Q))
-    cos = _cosines(joint.J)
-    collinear = tuple((names[a], names[b], float(cos[a, b])) for a in range(Q)
-                      for b in range(a + 1, Q) if cos[a, b] >= COLLINEAR)
+    entries = tuple(_entry_row(est, bank, pick if q in pick else (q,), q, dof, change)
+                    for q in range(Q))
+    collinear = _collinear(names, joint.J)
+    out = _outside(est, bank, entries, pick, best, dof, change)
     isolated: tuple[str, ...] = ()
-    # the entries that could be named: those of the chosen hypothesis, or (none explains the
-    # change) of the best small one, fitted as that hypothesis
-    named = {q: entries[q] if pick or len(best) == 1 else row(best, q)
-             for q in (pick or best)}
-    out = [q for q, e in named.items() if e.outside_tolerance]
     kind: str | None = None
     if fault is not None:
         isolated, kind = (fault.target,), fault.kind
@@ -780,31 +906,48 @@ def _select(est: Estimate, win: _Window, onset: float, alarm_s: float | None,
     elif not change or not out:
         verdict = VERDICT_NONE
     elif rivals:
-        them = sorted({names[q] for h in [chosen, *rivals] for q in h})
-        pairs = [f'{a}/{b} {c:.3f}' for a, b, c in collinear if a in them and b in them]
-        why = (f'cosine of their sensitivities {", ".join(pairs)}' if pairs else
-               'their hypotheses explain the data about equally well')
-        verdict = (f'{VERDICT_NOT_ISOLABLE}: {", ".join(them)} cannot be told apart on this '
-                   f'data ({why})')
+        verdict = _say_rivals(names, [chosen, *rivals], collinear)
     elif not pick:
         verdict = (f'{VERDICT_NOT_ISOLABLE}: no single entry and no pair explains the change '
                    f'({100 * EXPLAINED:.0f} % of what all entries together explain); more '
                    'entries changed, or the change is in none of the model entries')
     else:
         isolated, kind = tuple(names[q] for q in out), 'entry'
-        verdict = ', '.join(_say(entries[q]) for q in out)
-        # an input's lost effectiveness (its whole column) that explains the data as well as
-        # the chosen entries: the data cannot tell the two apart, the verdict says both
-        alike = [f for f in faults if f.mode == 'loss' and (f.ci[0] > 0 or f.ci[1] < 0)
-                 and _bic(f.rss, rows, 1, factor) < bic[chosen] + BIC_CLOSE]
-        if alike:
-            verdict += '; alike on this data: ' + ', '.join(_say_fault(f) for f in alike)
+        verdict = _say_isolated(bank, entries, out, chosen, faults)
     return Diagnosis(onset_s=onset, alarm_s=alarm_s, isolated=isolated, entries=entries,
-                     verdict=verdict, onset_estimated=estimated, end_s=end_s, samples=N,
+                     verdict=verdict, onset_estimated=estimated, end_s=end_s,
+                     samples=win.u.shape[0],
                      rss={'none': none.rss, 'joint': joint.rss,
-                          **{names[q]: bank[(q,)].rss for q in range(Q)}},
-                     effective_samples=rows / factor, collinear=collinear, kind=kind,
+                          **{names[q]: bank.fits[(q,)].rss for q in range(Q)}},
+                     effective_samples=bank.rows / bank.factor, collinear=collinear, kind=kind,
                      fault=fault, faults=tuple(faults))
+
+
+def _say_rivals(names: Sequence[str], hypotheses: Sequence[tuple[int, ...]],
+                collinear: Sequence[tuple[str, str, float]]) -> str:
+    """Say that the entries of ``hypotheses`` cannot be told apart, and why."""
+    them = sorted({names[q] for h in hypotheses for q in h})
+    pairs = [f'{a}/{b} {c:.3f}' for a, b, c in collinear if a in them and b in them]
+    why = (f'cosine of their sensitivities {", ".join(pairs)}' if pairs else
+           'their hypotheses explain the data about equally well')
+    return (f'{VERDICT_NOT_ISOLABLE}: {", ".join(them)} cannot be told apart on this '
+            f'data ({why})')
+
+
+def _say_isolated(bank: _Bank, entries: Sequence[EntryDiagnosis], out: Sequence[int],
+                  chosen: tuple[int, ...], faults: Sequence[FaultDiagnosis]) -> str:
+    """
+    Say the changes of the isolated entries ``out`` (of hypothesis ``chosen``).
+
+    An input's lost effectiveness (its whole column) that explains the data as well as the
+    chosen entries: the data cannot tell the two apart, the verdict says both.
+    """
+    verdict = ', '.join(_say(entries[q]) for q in out)
+    alike = [f for f in faults if f.mode == 'loss' and (f.ci[0] > 0 or f.ci[1] < 0)
+             and _bic(f.rss, bank.rows, 1, bank.factor) < bank.bic[chosen] + BIC_CLOSE]
+    if alike:
+        verdict += '; alike on this data: ' + ', '.join(_say_fault(f) for f in alike)
+    return verdict
 
 
 def _say(e: EntryDiagnosis) -> str:
