@@ -84,8 +84,9 @@ def _load_records(model, paths: Sequence[str], args: argparse.Namespace | None =
 def _bag_records(model, path: str, args: argparse.Namespace | None):
     signals = getattr(args, 'signals', None)
     if not signals:
-        raise UsageError(f'{path} is a bag: pass --signals PARAMS.yaml (e.g. '
-                         'config/signals.yaml) to say which topic is which signal')
+        from .signals import needs_signals
+
+        raise UsageError(needs_signals(path))
     specs, settings = _signals(model, signals)
     from .bag import read_bag
     from .progress import Stages
@@ -1087,9 +1088,13 @@ def _trained_on(est, recs) -> list[str]:
     seen = {(r.name, r.samples): (r.start, r.end) for r in est.records}
     out = []
     for rec in recs:
-        times = seen.get((rec.name, len(rec.time)))
-        if times is not None and abs(times[0] - float(rec.time[0])) <= 1e-6 \
-                and abs(times[1] - float(rec.time[-1])) <= 1e-6:
+        if hasattr(rec, 'time'):        # a record here, or one held on a fleet's workers
+            n, start, end = len(rec.time), float(rec.time[0]), float(rec.time[-1])
+        else:
+            n, start, end = rec.samples, rec.start, rec.end
+        times = seen.get((rec.name, n))
+        if times is not None and abs(times[0] - start) <= 1e-6 \
+                and abs(times[1] - end) <= 1e-6:
             out.append(rec.name)
     return out
 
@@ -1310,11 +1315,29 @@ def _healthy_rate(est, healthy, dropped: str = '') -> str:
     elif fa is None:
         stated = ('the estimate states no false-alarm risk (estimate with --cross-validate N '
                   'to have one)')
+        window = _window_margins_risk(est)
+        if window:
+            stated = ("the intervals' margin states no false-alarm risk (estimate with "
+                      f'--cross-validate N to have one); {window}')
     else:
         stated = (f'stated risk per record {fa.per_record:.2g} '
                   f'({"EXTRAPOLATED, " if fa.extrapolated else ""}{fa.records} records)')
     return (f'healthy records that alarmed: {x} of {n} ({x / n:.2g}; 95 % Clopper-Pearson '
             f'{lo:.2g}-{hi:.2g}); {stated}')
+
+
+def _window_margins_risk(est) -> str:
+    """Return what risk the window test's margins were set for ('' when none is stated)."""
+    dm = est.disturbance
+    if dm is None or not dm.calibrated:
+        return ''
+    parts = [f'{kind} {risk:.2g}{" EXTRAPOLATED" if extra else ""}'
+             for kind, risk, extra in (('calm', dm.risk_calm, dm.extrapolated_calm),
+                                       ('disturbed', dm.risk_disturbed,
+                                        dm.extrapolated_disturbed))
+             if math.isfinite(risk)]
+    return ("the window test's margins are set for a risk per record of " + ', '.join(parts)
+            if parts else '')
 
 
 def _warn_unmonitored(unmonitored: int, samples: int) -> None:

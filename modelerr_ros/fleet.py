@@ -401,8 +401,9 @@ class Fleet:
             paths = expand_paths(paths)
             if not signals and any(is_bag(p) for p in paths):
                 bag = next(p for p in paths if is_bag(p))
-                raise DataError(f'{bag} is a bag: pass --signals PARAMS.yaml (e.g. '
-                                'config/signals.yaml) to say which topic is which signal')
+                from .signals import needs_signals
+
+                raise DataError(needs_signals(bag))
         if not paths:
             raise DataError('no records given: pass at least one data file')
         t0 = time.perf_counter()

@@ -67,6 +67,13 @@ def share_dirs(package: str = PACKAGE) -> list[Path]:
     return list(dict.fromkeys(dirs))
 
 
+def needs_signals(bag: str) -> str:
+    """Return the message for a bag read without ``--signals``, naming the shipped files."""
+    return (f'{bag} is a bag: pass --signals PARAMS.yaml to say which topic is which signal '
+            '(shipped: config/signals.yaml for the F-16 models, config/jsbsim_signals.yaml '
+            'for the JSBSim ones, whose models are in degrees)')
+
+
 def shipped_config(name: str) -> Path:
     """Find a file of the package's ``config/`` (source tree or ``share/modelerr_ros/config``)."""
     candidates = [d / 'config' / name for d in share_dirs()]

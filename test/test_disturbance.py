@@ -27,6 +27,7 @@ from modelerr_ros import cli
 from modelerr_ros.core.disturbance import (calibrate_window_test, DisturbanceModel,
                                            learn_process_noise, MAD_TO_SD)
 from modelerr_ros.core.errors import DataError, ModelError
+from modelerr_ros.core.estimate import Estimate
 from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.core.records import make_record, write_record_csv
 import numpy as np
@@ -168,7 +169,7 @@ def test_a_learn_model_has_no_gain_until_learned():
 def learn_files(tmp_path):
     (tmp_path / 'm.yaml').write_text(yaml.safe_dump(TWO))
     model = model_from_dict(TWO)
-    for s in (11, 12):
+    for s in (11, 12, 13):
         write_record_csv(tmp_path / f'r{s}.csv', model,
                          _fly(np.array([2e-3, 1e-3]), s, N=3000)[1])
     return tmp_path
@@ -183,6 +184,20 @@ def test_cli_estimate_learns_and_stores_it(learn_files, monkeypatch, capsys):
     text = json.dumps(est)
     assert '"learn"' not in text          # the estimate holds the values, not the request
     assert cli.main(['validate', 'm.yaml', 'e.json', 'r11.csv']) == 0
+
+
+def test_validate_states_the_window_margins_risk(learn_files, monkeypatch, capsys):
+    """No --cross-validate: the intervals state no risk, the window test's margins do."""
+    monkeypatch.chdir(learn_files)
+    assert cli.main(['estimate', 'm.yaml', 'r11.csv', 'r12.csv', 'r13.csv', '-o', 'e.json']) == 0
+    dm = Estimate.load(learn_files / 'e.json').disturbance
+    assert dm.risk_calm == 0.05
+    capsys.readouterr()
+    assert cli.main(['validate', 'm.yaml', 'e.json', 'r11.csv']) == 0
+    out = capsys.readouterr().out
+    assert ("the intervals' margin states no false-alarm risk (estimate with --cross-validate "
+            "N to have one); the window test's margins are set for a risk per record of calm "
+            f'0.05{" EXTRAPOLATED" if dm.extrapolated_calm else ""}') in out, out
 
 
 @pytest.mark.parametrize('extra, match', [

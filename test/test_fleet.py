@@ -238,6 +238,8 @@ def test_cli_workers_equals_serial_and_skip_bad(tmp_path):
     assert v.returncode == 0 and vs.returncode == 0, v.stderr + vs.stderr
     # the serial command also prints each bag's message counts; the tables are the same
     assert 'estimate margin' in v.stdout
+    # the training bags are marked as such from the cluster's records too
+    assert f'*: {len(good)} of the healthy records trained this estimate' in v.stdout, v.stdout
     assert v.stdout[v.stdout.index('estimate margin'):] == \
         vs.stdout[vs.stdout.index('estimate margin'):]
 

@@ -323,8 +323,11 @@ UNDETECTABLE = {
     ({'kind': 'gain'}, r'kind gain needs L'),
     ({'kind': 'gain', 'L': [[float('nan'), 0.0], [0.0, 0.0]]}, r'observer\.L is not finite'),
     ({'kind': 'luenberger'}, r'observer\.kind .* unknown'),
-    ({'sensor_noise': {'y1': -0.1, 'y2': 0.1}}, r'sensor_noise\[y1\] .* >= 0'),
-    ({'sensor_noise': {'y1': float('inf'), 'y2': 0.1}}, r'finite and >= 0'),
+    ({'sensor_noise': {'y1': -0.1, 'y2': 0.1}},
+     r'sensor_noise\[y1\] = -0\.1 must be finite and > 0 \(a standard deviation\)'),
+    ({'sensor_noise': {'y1': float('inf'), 'y2': 0.1}}, r'finite and > 0'),
+    ({'sensor_noise': 0.1}, r'sensor_noise = 0\.1 is one number; give each output its own '
+     r'sigma, in its units \(e\.g\. \{y1: 0\.05, y2: 0\.05\}\)'),
     ({'sensor_noise': {'y1': 0.0, 'y2': 0.1}, 'process_noise': 1.0},
      r"sensor noise of \['y1'\] is 0"),
     ({'sensor_noise': {'y1': 0.0, 'y2': 0.1}},
@@ -337,7 +340,7 @@ UNDETECTABLE = {
     ({'gain': 1.0}, r'unknown key'),
     ({'kind': 'kalman', 'L': [[0.0]]}, r'only for kind: gain'),
 ], ids=['L-shape', 'L-unstable', 'L-missing', 'L-nan', 'kind', 'sensor-negative',
-        'sensor-inf', 'sensor-zero', 'sensor-zero-learned', 'sensor-name', 'process-negative',
+        'sensor-inf', 'sensor-scalar', 'sensor-zero', 'sensor-zero-learned', 'sensor-name', 'process-negative',
         'process-nan', 'process-name', 'scale-text', 'unknown-key', 'L-with-kalman'])
 def test_bad_observer_is_refused(observer, match):
     with pytest.raises(ModelError, match=match):

@@ -166,36 +166,38 @@ class ObserverInfo:
 
 
 # --------------------------------------------------------------------- parsing
-def _nonneg(value: Any, where: str) -> float:
+def _nonneg(value: Any, where: str, bound: str = '>= 0') -> float:
+    """Read a finite value >= 0; ``bound`` is what the messages ask for (0 is checked later)."""
     if isinstance(value, (str, bool)):     # "0.02" or yes: a number written as text
-        raise ModelError(f'{where} = {value!r} is not a number: give a finite value >= 0 '
+        raise ModelError(f'{where} = {value!r} is not a number: give a finite value {bound} '
                          '(unquoted)')
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ModelError(f'{where} = {value!r} is not a number: give a finite value >= 0') \
+        raise ModelError(f'{where} = {value!r} is not a number: give a finite value {bound}') \
             from None
     if not (math.isfinite(v) and v >= 0):
-        raise ModelError(f'{where} = {value!r} must be finite and >= 0')
+        raise ModelError(f'{where} = {value!r} must be finite and {bound}')
     return v
 
 
-def _per_name(raw: Any, names: tuple[str, ...], what: str, where: str, default: float
-              ) -> tuple[float, ...]:
+def _per_name(raw: Any, names: tuple[str, ...], what: str, where: str, default: float,
+              bound: str = '>= 0') -> tuple[float, ...]:
+    """Read one value per name: a mapping, a list in the names' order, or one for all."""
     if isinstance(raw, Mapping):
         out = [default] * len(names)
         for key, val in raw.items():
             if key not in names:
                 raise ModelError(f'{where}: {key!r} is not a{"n" if what[0] in "aeiou" else ""} '
                                  f'{what}; {what}s are {list(names)}')
-            out[names.index(key)] = _nonneg(val, f'{where}[{key}]')
+            out[names.index(key)] = _nonneg(val, f'{where}[{key}]', bound)
         return tuple(out)
     if isinstance(raw, (list, tuple)):
         if len(raw) != len(names):
             raise ModelError(f'{where} has {len(raw)} values, expected one per {what} '
                              f'({len(names)}): or map {what} names to values')
-        return tuple(_nonneg(v, f'{where}[{k}]') for k, v in enumerate(raw))
-    v = _nonneg(raw, where)
+        return tuple(_nonneg(v, f'{where}[{k}]', bound) for k, v in enumerate(raw))
+    v = _nonneg(raw, where, bound)
     return (v,) * len(names)
 
 
@@ -243,6 +245,7 @@ def _learned_observer(raw: Mapping[str, Any], sensor: Any, outputs: tuple[str, .
     if bad:
         raise ModelError(f'observer.sensor_noise of {bad} must be > 0 to learn the process '
                          'noise: give each sensor its standard deviation')
+
     return ObserverSettings(kind='kalman', sensor_noise=sensor, process_noise=math.nan,
                             process_scale=scale, learn=True)
 
@@ -289,8 +292,12 @@ def parse_observer(raw: Any, states: tuple[str, ...], outputs: tuple[str, ...]
         raise ModelError('observer.L is only for kind: gain (kind kalman computes it)')
     sensor = None
     if raw.get('sensor_noise') is not None:
+        if not isinstance(raw['sensor_noise'], (Mapping, list, tuple)):
+            raise ModelError(f'observer.sensor_noise = {str(raw["sensor_noise"])[:40]} is one '
+                             'number; give each output its own sigma, in its units (e.g. '
+                             f'{{{", ".join(f"{o}: 0.05" for o in outputs[:3])}}})')
         sensor = _per_name(raw['sensor_noise'], outputs, 'output', 'observer.sensor_noise',
-                           math.nan)
+                           math.nan, '> 0 (a standard deviation)')
         missing = [o for o, v in zip(outputs, sensor) if math.isnan(v)]
         if missing:
             raise ModelError(f'observer.sensor_noise has no value for {missing}: give sigma '
