@@ -190,10 +190,12 @@ def test_simulated_bags_carry_chunk_crcs(long_bag):
 
 
 @pytest.mark.parametrize('change', ['value', 'deleted', 'no-sums', 'sums-edited'])
-def test_sqlite3_bag_messages_are_checked_against_the_sums_written_with_it(tmp_path, capsys,
-                                                                          change):
+def test_sqlite3_bag_messages_are_checked_against_the_sums_written_with_it(
+        tmp_path, capsys, change):
     """
-    SQLite checks no data: the bag's metadata carries each topic's message count and CRC sum.
+    Check a SQLite bag's messages (SQLite checks no data) against the sums in its metadata.
+
+    The metadata carries each topic's message count and CRC sum.
 
     One message's value changed, or one message deleted, is refused naming the topic; a bag
     without the sums (another writer's) is read; unreadable sums are refused.
