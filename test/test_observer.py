@@ -341,7 +341,8 @@ UNDETECTABLE = {
     ({'kind': 'kalman', 'L': [[0.0]]}, r'only for kind: gain'),
 ], ids=['L-shape', 'L-unstable', 'L-missing', 'L-nan', 'kind', 'sensor-negative',
         'sensor-inf', 'sensor-scalar', 'sensor-zero', 'sensor-zero-learned', 'sensor-name',
-        'process-negative', 'process-nan', 'process-name', 'scale-text', 'unknown-key', 'L-with-kalman'])
+        'process-negative', 'process-nan', 'process-name', 'scale-text', 'unknown-key',
+        'L-with-kalman'])
 def test_bad_observer_is_refused(observer, match):
     with pytest.raises(ModelError, match=match):
         _small(observer)
