@@ -38,7 +38,7 @@ uncertain:
 - {name: M_de, matrix: B, row: q, col: elevator}
 # noise allowance: 3 sigma of the sensor noise (theta 0.02, q 0.05, alpha 0.05)
 noise: {theta: 0.06, q: 0.15, alpha: 0.15}
-correction: {enabled: true, g: 0.01}
+correction: {enabled: true, g: 0.01, iterations: 10}
 observer:
   kind: kalman
   sensor_noise: {theta: 0.02, q: 0.05, alpha: 0.05}   # sigma per output

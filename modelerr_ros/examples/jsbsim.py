@@ -54,6 +54,9 @@ DEFAULT_CONDITIONS = {'c172p': (100.0, 4500.0), '737': (250.0, 5000.0), 'c182': 
 SENSOR_SIGMA = {'theta': 0.02, 'q': 0.05, 'alpha': 0.05}
 #: noise allowance of the written model file, in sensor sigmas
 NOISE_SIGMAS = 3.0
+# the correction's iterations: the c172p's takes 7 from six 500 s flights (the default 5 stops
+# short of converged)
+CORRECTION_ITERATIONS = 10
 #: turbulence level -> JSBSim milspec severity (MIL-F-8785C probability-of-exceedance index)
 #: and wind speed at 20 ft (ft/s; used by the milspec model below 2000 ft only)
 TURBULENCE = {'none': (0, 0.0), 'light': (2, 25.0), 'moderate': (4, 50.0)}
@@ -407,7 +410,7 @@ def model_dict(lin: Linearization, observer: bool = True) -> dict:
         'uncertain': [{'name': n, 'matrix': m, 'row': r, 'col': c}
                       for n, m, r, c in UNCERTAIN],
         'noise': {o: _sig(NOISE_SIGMAS * SENSOR_SIGMA[o]) for o in OUTPUTS},
-        'correction': {'enabled': True, 'g': 0.01},
+        'correction': {'enabled': True, 'g': 0.01, 'iterations': CORRECTION_ITERATIONS},
     }
     if observer:
         d['name'] += '_observer'
@@ -466,7 +469,8 @@ def model_yaml(lin: Linearization, command: str = '', observer: bool = True) -> 
     sig = ', '.join(f'{k} {v:g}' for k, v in SENSOR_SIGMA.items())
     lines.append(f'# noise allowance: {NOISE_SIGMAS:g} sigma of the sensor noise ({sig})')
     lines.append('noise: {' + ', '.join(f'{k}: {v!r}' for k, v in d['noise'].items()) + '}')
-    lines.append('correction: {enabled: true, g: 0.01}')
+    lines.append('correction: {enabled: true, g: 0.01, iterations: '
+                 f'{CORRECTION_ITERATIONS}}}')
     if observer:
         lines += [
             'observer:',
