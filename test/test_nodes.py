@@ -540,9 +540,11 @@ def test_freeze_and_reset_services(tmp_path, flights, domain, listener):
     """
     Stop learning with ~/freeze and forget with ~/reset.
 
-    While frozen, samples still advance the state but add no rows.
+    While frozen, samples still advance the state but add no rows. The samples file written
+    before the reset is kept beside the new one, never written over.
     """
-    proc = start_nodes(tmp_path, 'svc', domain)
+    est_file = tmp_path / 'svc.json'
+    proc = start_nodes(tmp_path, 'svc', domain, {'estimate_file': est_file})
     try:
         listener.msgs['/diagnostics'].clear()
         resp = listener.call_trigger('/estimator/freeze', data=True)
@@ -558,14 +560,27 @@ def test_freeze_and_reset_services(tmp_path, flights, domain, listener):
         play(tmp_path, flights / 'c.csv', domain, start=18000.0, wait=1)
         listener.wait_for(lambda: ingested(listener) == 2 * N, 30, 'second flight')
         assert listener.status('estimator')['samples_learned'] == str(N)
+        n0 = len(listener.get('/modelerr/estimate'))
+        assert listener.call_trigger('/estimator/solve_now').success
+        listener.wait_for(lambda: len(listener.get('/modelerr/estimate')) > n0, 30, 'estimate')
+        from modelerr_ros.core.samplelog import log_path, read_log
+        from modelerr_ros.examples.f16 import f16_model
+        samples = log_path(est_file)
+        listener.wait_for(samples.exists, 10, 'the samples file')
         resp = listener.call_trigger('/estimator/reset')
-        assert resp.success and f'forgot {2 * N} samples' in resp.message
+        assert resp.success and f'forgot {2 * N} samples' in resp.message, resp.message
+        assert f'kept beside it as {samples.name}.before-reset' in resp.message, resp.message
         listener.wait_for(lambda: ingested(listener) == 0, 10, 'reset')
         resp = listener.call_trigger('/estimator/solve_now')
         assert not resp.success and 'only 0 samples' in resp.message
     finally:
         proc.stop()
     assert 'Traceback' not in proc.log()
+    assert f'(the file before was kept as {samples.name}.before-reset)' in proc.log(), proc.log()
+    kept, _, _ = read_log(samples.with_name(samples.name + '.before-reset'), f16_model())
+    assert sum(r.N for r, _, _ in kept) == 2 * N     # both flights, as before the reset
+    now, _, _ = read_log(samples, f16_model())
+    assert sum(r.N for r, _, _ in now) == 0
 
 
 def test_shipped_configs_run_the_observer_and_rmi_equals_cli_monitor(tmp_path, domain,

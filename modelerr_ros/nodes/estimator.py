@@ -346,9 +346,14 @@ class EstimatorNode(Node):
         return n
 
     def on_reset(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        if self.samples_log is not None:     # forgotten by the node, never lost on disk
+            self.samples_log.keep_aside('.before-reset')
         n = self._forget('reset: no solve since')
         resp.success = True
-        resp.message = f'forgot {n} samples (the estimate file is kept until the next solve)'
+        kept = (f'; the samples file is kept beside it as {self.samples_log.path.name}'
+                '.before-reset at the next write' if self.samples_log is not None else '')
+        resp.message = (f'forgot {n} samples (the estimate file is kept until the next '
+                        f'solve{kept})')
         return resp
 
     def on_accepted(self, msg: String) -> None:
@@ -743,7 +748,9 @@ class EstimatorNode(Node):
             self.exit_code = 1
             return
         n = sum(s.record.N for s in snap)
+        kept = self.samples_log.kept
         log.info(f'stopped: {n} samples written to {self.samples_log.path}'
+                 + (f' (the file before was kept as {kept.name})' if kept is not None else '')
                  + (f', the estimate from {self.last_solve.get("samples", 0)} samples to '
                     f'{self.cfg.estimate_file}' if self.latest is not None else
                     ' (no estimate yet)'))
