@@ -79,6 +79,8 @@ def plot_cases(path: Path, cases: list[tuple[str, object]], output: int, name: s
         One vertical scale for every panel.
     onset : float or sequence of float, optional
         Damage onset (or onsets), drawn as a dashed line.
+    notes : sequence of (float, str), optional
+        Text written at those times on the top panel (e.g. each diagnosis beside its alarm).
 
     """
     import matplotlib
@@ -119,7 +121,8 @@ def plot_cases(path: Path, cases: list[tuple[str, object]], output: int, name: s
 
 def plot_outputs(path: Path, iv, names: list[str], title: str,
                  window: tuple[float, float] | None = None,
-                 onset: float | Sequence[float] | None = None) -> None:
+                 onset: float | Sequence[float] | None = None,
+                 notes: Sequence[tuple[float, str]] = ()) -> None:
     """
     Draw every output's interval, one panel each, with the samples outside and the alarms.
 
@@ -137,6 +140,8 @@ def plot_outputs(path: Path, iv, names: list[str], title: str,
         Time window drawn (s).
     onset : float or sequence of float, optional
         Damage onset (or onsets), drawn as a dashed line.
+    notes : sequence of (float, str), optional
+        Text written at those times on the top panel (e.g. each diagnosis beside its alarm).
 
     """
     import matplotlib
@@ -168,6 +173,13 @@ def plot_outputs(path: Path, iv, names: list[str], title: str,
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(loc='lower left', fontsize=7, ncol=4)
+    top = np.atleast_1d(axes)[0]
+    for at, text in notes:
+        top.annotate(text, xy=(float(at), 1.0), xycoords=('data', 'axes fraction'),
+                     xytext=(3, -3), textcoords='offset points', ha='left', va='top',
+                     fontsize=7, color='tab:red',
+                     bbox={'boxstyle': 'round,pad=0.2', 'fc': 'white', 'ec': 'tab:red',
+                           'alpha': 0.85})
     first = t[alarm][0] if alarm.any() else None
     np.atleast_1d(axes)[-1].set_xlabel('time (s)')
     fig.suptitle(title + ('' if first is None else f'; alarm (shaded) from {first:.1f} s'),

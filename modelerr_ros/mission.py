@@ -38,6 +38,7 @@ import shutil
 import subprocess
 import sys
 import time
+from typing import Sequence
 
 from msg_adapters.encode import decode_estimate, decode_intervals
 from msg_adapters.fields import stamp_ns
@@ -458,7 +459,8 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     sl, sln = smallest['open_loop'], smallest['open_loop_nominal_valid']
     _plot(out / 'mission_intervals.png', live.t, live.iv, live.alarm, list(su.model.outputs),
           f'Mission, live RMI node: elevator -{100 * LOSS:.0f} % at {ONSET:g} s, M_q '
-          f'x{DAMPING:g} at {ONSET2:g} s (learned 0-{LEARN_S:g} s)')
+          f'x{DAMPING:g} at {ONSET2:g} s (learned 0-{LEARN_S:g} s)',
+          _diagnosis_notes(live))
     plot_outputs(out / 'mission_intervals_open_loop.png',
                  intervals(sets['open_loop'], rec, k=DEFAULT_K), list(su.open_loop.outputs),
                  f'Mission flight offline, open loop (x{mg["open_loop"]:.3g}), elevator '
@@ -489,11 +491,22 @@ def run_mission_demo(out: Path, rate: float = 20.0, seed: int = 301) -> int:
     return 0 if live.false_alarms == 0 else 1
 
 
+def _diagnosis_notes(live: Live) -> list[tuple[float, str]]:
+    """Return each failure's diagnosis as the node published it, placed at its alarm."""
+    notes = []
+    for d, onset, delay in ((live.first, ONSET, live.delay), (live.second, ONSET2, live.delay2)):
+        if d is not None:
+            at = onset + (delay or 0.0)
+            notes.append((at, f'alarm {at:.1f} s\ndiagnosis: {_diag_text(d)}'))
+    return notes
+
+
 def _plot(path: Path, t: np.ndarray, iv: dict, alarm: np.ndarray, names: list[str],
-          title: str) -> None:
+          title: str, notes: Sequence[tuple[float, str]] = ()) -> None:
     """Draw the live RMI node's recorded intervals, every output, with its alarms."""
     y = iv['measured']
     data = Intervals(time=t, y=y, nominal=iv['nominal'], lower=iv['lower'], upper=iv['upper'],
                      outside=is_outside(y, iv['nominal'], iv['upper'] - iv['nominal']),
                      alarm=alarm)
-    plot_outputs(path, data, names, title, (ONSET - 120.0, MISSION_S), onset=(ONSET, ONSET2))
+    plot_outputs(path, data, names, title, (ONSET - 120.0, MISSION_S), onset=(ONSET, ONSET2),
+                 notes=notes)

@@ -77,3 +77,30 @@ def test_version_and_help_show_defaults(capsys):
     text = ' '.join(capsys.readouterr().out.split())
     assert '-k K alarm persistence for calibration (default: 3)' in text
     assert 'correction.iterations, 5 when absent' in text
+
+
+def test_plot_outputs_writes_each_note_on_the_top_panel(tmp_path, monkeypatch):
+    """The mission figure's diagnoses: one annotation per note, on the first panel only."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.figure
+
+    from modelerr_ros import demo
+    from modelerr_ros.core.rmi import Intervals
+
+    t = np.arange(0.0, 20.0, 0.2)
+    y = np.column_stack([np.sin(t), np.cos(t)])
+    iv = Intervals(time=t, y=y, nominal=y, lower=y - 0.1, upper=y + 0.1,
+                   outside=np.zeros_like(y, dtype=bool), alarm=t > 10.0)
+    seen = []
+    save = matplotlib.figure.Figure.savefig
+
+    def spy(fig, *args, **kw):
+        seen.extend([[a.get_text() for a in ax.texts] for ax in fig.axes])
+        return save(fig, *args, **kw)
+    monkeypatch.setattr(matplotlib.figure.Figure, 'savefig', spy)
+    notes = [(10.2, 'alarm 10.2 s\ndiagnosis: M_de x0.58'), (15.0, 'second')]
+    demo.plot_outputs(tmp_path / 'f.png', iv, ['y1', 'y2'], 'title', onset=(10.0,),
+                      notes=notes)
+    assert seen == [[text for _, text in notes], []]
+    assert (tmp_path / 'f.png').stat().st_size > 5_000
