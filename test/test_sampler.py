@@ -56,6 +56,27 @@ def test_exact_grid_gives_every_sample(order):
     assert s.rejected == 0
 
 
+@pytest.mark.parametrize('first', ['input', 'output'])
+def test_a_flight_ends_where_its_data_end_whichever_topic_of_the_next_comes_first(first):
+    """
+    Two flights 100 s apart: the first ends at its last instant, nothing held past it.
+
+    The next flight's first message may be an input or an output (DDS delivers topics in any
+    order); when it was an output, the first flight's input used to be held for max_gap past
+    its end, giving samples without outputs: how many samples a flight gave depended on it.
+    """
+    s = Sampler(SamplerSettings(dt=DT), 1, 2)
+    one = grid_events(50)
+    later = [(sig, stamp + 100 * NS, v) for sig, stamp, v in grid_events(50)]
+    # the next flight's first instant: one input, then two outputs (or the outputs first)
+    head = later[:3] if first == 'input' else later[1:3] + later[:1]
+    out = feed(s, one + head + later[3:]) + s.flush()
+    assert len(out) == 100
+    assert [x.record for x in out] == [0] * 50 + [1] * 50
+    assert not any(np.isnan(x.y).any() for x in out)
+    assert out[49].stamp_ns == BASE + 49 * STEP and out[50].stamp_ns == BASE + 100 * NS
+
+
 def test_speed_independent_result_is_a_function_of_stamps_only():
     """Interleaving across signals (as DDS may deliver topics) does not change the samples."""
     rng = np.random.default_rng(3)

@@ -342,7 +342,7 @@ class Sampler:
             if not ready:
                 if not force_end or newest < t:
                     return out
-            u = self._inputs_at(t)
+            u = self._inputs_at(t, newest)
             if u is None:
                 if force_end and not ready:
                     return out
@@ -350,14 +350,23 @@ class Sampler:
                 continue
             out.append(self._sample_at(t, u))
 
-    def _inputs_at(self, t: int) -> np.ndarray | None:
-        """Return the inputs held at ``t`` (None: one is missing, its hold spans a gap)."""
+    def _inputs_at(self, t: int, newest: int) -> np.ndarray | None:
+        """
+        Return the inputs held at ``t`` (None: one is missing, its hold spans a gap).
+
+        An input with no message after ``t`` yet spans a gap when another signal has a message
+        (``newest``) more than ``max_gap`` after the input's last: the input fell silent while
+        the others went on (the end of a flight, before the next one's inputs arrive), as its
+        next message, when it comes, would show. Without this the samples after a flight's end
+        would depend on which topic's message of the next flight arrived first.
+        """
         u = np.empty(self.r)
         for j in range(self.r):
             prev = self._prev(self._sig[j], t)
             nxt = self._next(self._sig[j], t + 1)
             if (prev is None or t - prev[0] > self.gap_ns
-                    or (nxt is not None and nxt[0] - prev[0] > self.gap_ns)):
+                    or (nxt is not None and nxt[0] - prev[0] > self.gap_ns)
+                    or (nxt is None and newest - prev[0] > self.gap_ns)):
                 return None
             u[j] = prev[1]
         return u
@@ -712,20 +721,22 @@ def _record_grid(origin: int, dt: int, K: int, K_all: int,
         grid = origin + dt * np.arange(K, dtype=np.int64)
         when = _produced(grid, lo, hi, wait, p0)
         at = np.minimum(when, lo.size - 1)
-        u, seen = _held_inputs(grid, at, pos, ts, vs, r, gap)
+        u, seen = _held_inputs(grid, at, hi[at], pos, ts, vs, r, gap)
         if seen.any() or K == K_all:
             return grid, when, at, u, seen
         K = K_all
 
 
-def _held_inputs(grid: np.ndarray, at: np.ndarray, pos: list[np.ndarray], ts: list[np.ndarray],
-                 vs: list[np.ndarray], r: int, gap: int) -> tuple[np.ndarray, np.ndarray]:
+def _held_inputs(grid: np.ndarray, at: np.ndarray, newest: np.ndarray, pos: list[np.ndarray],
+                 ts: list[np.ndarray], vs: list[np.ndarray], r: int, gap: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """
     Return the inputs held at the instants and where an input is missing.
 
     Missing where the hold is longer than max_gap, or where the instant lies in a longer gap
     and the value after it had arrived when the instant was produced (the streaming sampler
-    sees only what arrived).
+    sees only what arrived), or where no value after it had arrived yet and another signal's
+    latest (``newest`` then) was more than max_gap past the input's last.
     """
     u = np.empty((grid.size, r))
     seen = np.zeros(grid.size, dtype=bool)
@@ -734,8 +745,10 @@ def _held_inputs(grid: np.ndarray, at: np.ndarray, pos: list[np.ndarray], ts: li
         ip = np.searchsorted(t, grid, side='right') - 1
         inx = np.searchsorted(t, grid + 1, side='left')
         nx = np.minimum(inx, t.size - 1)
-        in_gap = (inx < t.size) & (t[nx] - t[ip] > gap) & (pos[j][nx] <= at)
-        seen |= (grid - t[ip] > gap) | in_gap
+        arrived = (inx < t.size) & (pos[j][nx] <= at)
+        in_gap = arrived & (t[nx] - t[ip] > gap)
+        silent = ~arrived & (newest - t[ip] > gap)
+        seen |= (grid - t[ip] > gap) | in_gap | silent
         u[:, j] = vs[j][ip]
     return u, seen
 
