@@ -25,8 +25,8 @@ ROOT = Path(__file__).resolve().parents[1] / 'modelerr_ros'
 MAX_LINES = 79        # a function's lines, from its ``def`` to its last line (docstring too)
 MAX_COMPLEXITY = 20   # radon's cyclomatic complexity (``radon cc``)
 
-# the modules that conform (every one but cli.py, core/diagnose.py and nodes/, whose long
-# functions are still to be split); extend the list as more do
+# the modules that conform (every one but cli.py and core/diagnose.py, whose long functions
+# are still to be split); extend the list as more do
 CONFORMING = (
     '__init__.py', 'bag.py', 'comparison.py', 'demo.py', 'drops.py', 'fleet.py', 'ingest.py',
     'jsbsim_demo.py', 'mission.py', 'ops.py', 'player.py', 'plot.py', 'progress.py',
@@ -37,6 +37,7 @@ CONFORMING = (
     'core/rmi.py', 'core/samplelog.py', 'core/sampler.py', 'core/sensitivity.py',
     'core/solver.py', 'core/stream.py', 'core/validate.py', 'core/risk.py', 'core/detect.py',
     'examples/__init__.py', 'examples/f16.py', 'examples/jsbsim.py',
+    'nodes/__init__.py', 'nodes/common.py', 'nodes/estimator.py', 'nodes/rmi_monitor.py',
 )
 
 

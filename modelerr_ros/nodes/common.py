@@ -588,45 +588,91 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
     * ``router.lost``: what the middleware reports through the message-lost event (e.g. a
       best-effort sample lost on the way); such a message can show as a gap too.
     """
+    from rclpy.clock import Clock, ClockType
     from rclpy.event_handler import SubscriptionEventCallbacks
 
     from ..drops import SequenceGaps
 
     router.lost = dict.fromkeys(router.types, 0)
-    router.drops = drops = SequenceGaps(router.types)
-    burst = {'start': 0.0, 'last': 0.0, 'on': False}
+    router.drops = SequenceGaps(router.types)
+    bursts = _DropBursts(node, router.drops, quiet_s, long_s)
+    safe = _guarded_handler(node, router, handler, bursts)
+    subs = []
+    for topic, cls in router.types.items():
+        events = SubscriptionEventCallbacks(
+            message_lost=lambda info, t=topic: _count_lost(node, router, t, info))
+        subs.append(node.create_subscription(cls, topic, _with_info(safe, topic), qos,
+                                             callback_group=group, event_callbacks=events))
+    # a burst is logged once it is over, on steady time (sim time may stand still)
+    node.create_timer(min(quiet_s, long_s) / 4, bursts.log, callback_group=group,
+                      clock=Clock(clock_type=ClockType.STEADY_TIME))
+    watch_topic_types(node, router, group)
+    router.subscriptions = subs
+    return subs
 
-    def lost(topic: str, info: Any) -> None:
-        n = int(getattr(info, 'total_count_change', 0) or 0)
-        router.lost[topic] += n
-        node.get_logger().warning(f'{n} message(s) on {topic} lost before this node got them '
-                                  f'({router.lost[topic]} in all; see /diagnostics)',
-                                  throttle_duration_sec=5.0)
 
-    def dropped() -> None:
+def _count_lost(node: Node, router: TopicRouter, topic: str, info: Any) -> None:
+    """Count the messages the middleware reports lost on ``topic`` and warn (throttled)."""
+    n = int(getattr(info, 'total_count_change', 0) or 0)
+    router.lost[topic] += n
+    node.get_logger().warning(f'{n} message(s) on {topic} lost before this node got them '
+                              f'({router.lost[topic]} in all; see /diagnostics)',
+                              throttle_duration_sec=5.0)
+
+
+class _DropBursts:
+    """
+    Log the messages dropped before the node took them, one warning line per burst.
+
+    A burst is over once no drop has come for ``quiet_s`` of steady time; while drops go on,
+    a line is logged every ``long_s``.
+    """
+
+    def __init__(self, node: Node, drops: Any, quiet_s: float, long_s: float) -> None:
+        self.node = node
+        self.drops = drops
+        self.quiet_s = quiet_s
+        self.long_s = long_s
+        self.start = 0.0
+        self.last = 0.0
+        self.on = False
+
+    def dropped(self) -> None:
+        """Note a drop now: it starts a burst or extends the one under way."""
         now = time.monotonic()
-        if not burst['on']:
-            burst.update(on=True, start=now)
-        burst['last'] = now
+        if not self.on:
+            self.on, self.start = True, now
+        self.last = now
 
-    def log_drops() -> None:
+    def log(self) -> None:
+        """Log the burst under way once it is over (or has gone on for ``long_s``)."""
         now = time.monotonic()
-        if not burst['on'] or (now - burst['last'] < quiet_s and now - burst['start'] < long_s):
+        if not self.on or (now - self.last < self.quiet_s
+                           and now - self.start < self.long_s):
             return
-        pending = drops.take_pending()
-        seconds = burst['last'] - burst['start']
-        burst.update(on=False, start=now)
+        pending = self.drops.take_pending()
+        seconds = self.last - self.start
+        self.on, self.start = False, now
         if pending:
-            logger(node).warning(
+            logger(self.node).warning(
                 'messages dropped before this node took them: '
                 + ', '.join(f'{n} on {t}' for t, n in pending.items())
-                + f' within {seconds:.1f} s ({drops.dropped} in all; the queue overflowed '
+                + f' within {seconds:.1f} s ({self.drops.dropped} in all; the queue overflowed '
                 'because the node fell behind the publishers, or the link lost them: raise '
                 'qos_depth if this recurs; see /diagnostics)')
 
+
+def _guarded_handler(node: Node, router: TopicRouter, handler: Callable[[str, Any], None],
+                     bursts: _DropBursts) -> Callable[[str, Any, Any], None]:
+    """
+    Return ``safe(topic, msg, info)``: count the message's drops, then ``handler(topic, msg)``.
+
+    An error in the handler is logged (throttled) and counted as ``internal_error``; during a
+    stop (the context is gone) it is passed over.
+    """
     def safe(topic: str, msg: Any, info: Any) -> None:
-        if drops.seen(topic, info):
-            dropped()
+        if bursts.drops.seen(topic, info):
+            bursts.dropped()
         try:
             handler(topic, msg)
         except Exception as exc:  # noqa: BLE001 - keep the node and its data alive
@@ -636,23 +682,13 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
             node.get_logger().error(f'message on {topic} not processed: '
                                     f'{type(exc).__name__}: {exc}', throttle_duration_sec=5.0)
 
-    def callback(topic: str) -> Callable[[Any, Any], None]:
-        # two arguments: rclpy passes the message info (with the sequence number)
-        return lambda msg, info: safe(topic, msg, info)
+    return safe
 
-    subs = []
-    for topic, cls in router.types.items():
-        events = SubscriptionEventCallbacks(message_lost=lambda info, t=topic: lost(t, info))
-        subs.append(node.create_subscription(cls, topic, callback(topic), qos,
-                                             callback_group=group, event_callbacks=events))
-    # a burst is logged once it is over, on steady time (sim time may stand still)
-    from rclpy.clock import Clock, ClockType
 
-    node.create_timer(min(quiet_s, long_s) / 4, log_drops, callback_group=group,
-                      clock=Clock(clock_type=ClockType.STEADY_TIME))
-    watch_topic_types(node, router, group)
-    router.subscriptions = subs
-    return subs
+def _with_info(safe: Callable[[str, Any, Any], None], topic: str) -> Callable[[Any, Any], None]:
+    """Return the subscription callback of ``topic`` for ``safe``."""
+    # two arguments: rclpy passes the message info (with the sequence number)
+    return lambda msg, info: safe(topic, msg, info)
 
 
 #: seconds of steady time between two checks of the signal topics (graph and stamps)
@@ -721,93 +757,123 @@ def watch_topic_types(node: Node, router: TopicRouter, group=None,
     """
     from rclpy.clock import Clock, ClockType
 
-    router.wrong_types = {}
-    router.publishers = {}
-    router.silent = {}
-    router.conflict_at = None    # steady time of the last new conflicting message
-    expected = {t: type_name(cls) for t, cls in router.types.items()}
-    signal_names = {t: [b.spec.name for _, b in sigs] for t, sigs in router.topics.items()}
-    received: dict[str, int] = {}     # messages received per topic at the last check
-    conflicts_seen = [0, -math.inf]   # the count seen, when last logged (steady s)
+    watch = _TopicWatch(node, router)
+    node.create_timer(period_s, watch.check, callback_group=group,
+                      clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def check_graph(topic: str, want: str) -> None:
+
+class _TopicWatch:
+    """
+    Keep the state of :func:`watch_topic_types` between its checks.
+
+    Sets ``router.wrong_types``, ``router.publishers``, ``router.silent`` and
+    ``router.conflict_at`` (steady time of the last new conflicting message).
+    """
+
+    def __init__(self, node: Node, router: TopicRouter) -> None:
+        self.node = node
+        self.router = router
+        router.wrong_types = {}
+        router.publishers = {}
+        router.silent = {}
+        router.conflict_at = None    # steady time of the last new conflicting message
+        self.expected = {t: type_name(cls) for t, cls in router.types.items()}
+        self.signal_names = {t: [b.spec.name for _, b in sigs]
+                             for t, sigs in router.topics.items()}
+        self.received: dict[str, int] = {}   # messages received per topic at the last check
+        self.conflicts_seen = 0              # the count of conflicts seen
+        self.conflicts_logged = -math.inf    # when they were last logged (steady s)
+
+    def check(self) -> None:
+        """Check every signal topic's graph, the conflicting messages and the silent topics."""
+        if not self.node.context.ok():
+            return
+        for topic, want in self.expected.items():
+            self.check_graph(topic, want)
+        self.check_conflicts()
+        self.check_silent()
+
+    def check_graph(self, topic: str, want: str) -> None:
+        """Check the types and the number of the publishers on ``topic`` (of type ``want``)."""
         try:
-            infos = node.get_publishers_info_by_topic(topic)
+            infos = self.node.get_publishers_info_by_topic(topic)
         except Exception:  # noqa: BLE001 - a graph query must never end the node
             return
-        sigs = ', '.join(signal_names.get(topic, []))
+        sigs = ', '.join(self.signal_names.get(topic, []))
+        self._check_types(topic, want, sigs, infos)
+        self._check_writers(topic, want, sigs, infos)
+
+    def _check_types(self, topic: str, want: str, sigs: str, infos: list) -> None:
+        """Note and log a publisher of another type than ``want`` on ``topic`` (or its end)."""
+        router = self.router
         others = sorted({i.topic_type for i in infos if i.topic_type != want})
         before = router.wrong_types.get(topic)
         if others and others != before:
             router.wrong_types[topic] = others
-            logger(node).warning(
+            logger(self.node).warning(
                 f'{topic}: published as {", ".join(others)}, but the signal(s) {sigs} expect '
                 f'{want}: those messages never reach this node ({sigs} not fed); fix the '
                 "publisher or the signal's type in the signals configuration (see "
                 '/diagnostics topics_wrong_type)')
         elif not others and before:
             del router.wrong_types[topic]
-            logger(node).info(f'{topic}: no publisher of another type than {want} any more')
+            logger(self.node).info(f'{topic}: no publisher of another type than {want} any more')
+
+    def _check_writers(self, topic: str, want: str, sigs: str, infos: list) -> None:
+        """Note and log several publishers of type ``want`` on ``topic`` (or their end)."""
+        router = self.router
         writers = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos
                          if i.topic_type == want)
         before = router.publishers.get(topic)
         if len(writers) > 1 and writers != before:
             router.publishers[topic] = writers
-            logger(node).warning(
+            logger(self.node).warning(
                 f'{topic}: {len(writers)} publishers ({", ".join(writers)}) for the signal(s) '
                 f'{sigs}: their messages are mixed into one signal (for a stamp both send, the '
                 'first to arrive is taken); keep one source per signal topic (see /diagnostics '
                 'topics_multiple_publishers, stamp_conflicts)')
         elif len(writers) <= 1 and before:
             del router.publishers[topic]
-            logger(node).info(f'{topic}: one publisher again')
+            logger(self.node).info(f'{topic}: one publisher again')
 
-    def check_conflicts() -> None:
+    def check_conflicts(self) -> None:
+        """Note new conflicting messages and log them (one line per ``CONFLICT_WARN_S``)."""
+        router = self.router
         total = sum(router.sampler.conflicts)
-        if total <= conflicts_seen[0]:
+        if total <= self.conflicts_seen:
             return
-        conflicts_seen[0] = total
+        self.conflicts_seen = total
         now = time.monotonic()
         router.conflict_at = now
-        if now - conflicts_seen[1] >= CONFLICT_WARN_S:   # one line per 10 s at most
-            conflicts_seen[1] = now
-            logger(node).warning(
+        if now - self.conflicts_logged >= CONFLICT_WARN_S:   # one line per 10 s at most
+            self.conflicts_logged = now
+            logger(self.node).warning(
                 f'{conflicts_text(router)}: message(s) repeating a stamp already taken with '
                 'another value: two sources disagree about the same instant (the first '
                 'value was kept); keep one source per signal topic (see /diagnostics '
                 'stamp_conflicts)')
 
-    def check_silent() -> None:
+    def check_silent(self) -> None:
+        """Note the silent topics (:func:`silent_topics`); log each that falls or comes back."""
+        router = self.router
         drops = getattr(router, 'drops', None)
         counts = ({t: g.received for t, g in drops.topics.items()} if drops is not None
                   else {})
-        arriving = {t for t, n in counts.items() if n != received.get(t)}
-        received.clear()
-        received.update(counts)
+        arriving = {t for t, n in counts.items() if n != self.received.get(t)}
+        self.received = counts
         now = silent_topics(router, arriving)
         for topic, secs in now.items():
             if topic not in router.silent:
-                sigs = ', '.join(signal_names.get(topic, []))
-                logger(node).warning(
+                sigs = ', '.join(self.signal_names.get(topic, []))
+                logger(self.node).warning(
                     f'{topic}: no message for {secs:.1f} s of stamp time while the other signal '
                     f'topics go on: {sigs} stopped (an input held longer than max_gap ends the '
                     'record and no sample is formed until it is back; an output is missing in '
                     'every sample); see /diagnostics topics_silent')
         for topic in router.silent:
             if topic not in now:
-                logger(node).info(f'{topic}: messages again')
+                logger(self.node).info(f'{topic}: messages again')
         router.silent = now
-
-    def check() -> None:
-        if not node.context.ok():
-            return
-        for topic, want in expected.items():
-            check_graph(topic, want)
-        check_conflicts()
-        check_silent()
-
-    node.create_timer(period_s, check, callback_group=group,
-                      clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 def conflicts_text(router: Any) -> str:
@@ -1063,29 +1129,14 @@ def run(node_factory: Callable[[], Node], args=None,
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
 
     if help_text is not None and wants_help(args):
-        try:
-            print(help_text(), flush=True)
-        except BrokenPipeError:   # `--help | head`: the reader has all it wanted
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-    stop: list[int] = []
-
-    def interrupt(signum: int, frame: Any) -> None:
-        stop.append(signum)
-
-    signal.signal(signal.SIGINT, interrupt)
-    signal.signal(signal.SIGTERM, interrupt)
+        return _print_help(help_text)
+    stop = _catch_stop_signals()
     phases, outcome = _arm_stop_watchdog()
     global COMMAND_LINE_PARAMS
     COMMAND_LINE_PARAMS = command_line_params(sys.argv if args is None else args)
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: BLE001 - rcl's own argument errors (RCLError)
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f'error: invalid ROS arguments: {first}', file=sys.stderr)
+    if not _init_ros(args):
         return 2
     node = None
     executor = None
@@ -1100,30 +1151,79 @@ def run(node_factory: Callable[[], Node], args=None,
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except UsageError as exc:
+    except ModelerrError as exc:   # configuration errors from the core (UsageError too)
         print(f'error: {exc}', file=sys.stderr)
         return 2
-    except Exception as exc:  # noqa: BLE001 - configuration errors from the core
-        if isinstance(exc, ModelerrError):
-            print(f'error: {exc}', file=sys.stderr)
-            return 2
+    except Exception:  # noqa: BLE001 - the context went down under a callback: a stop
         if rclpy.ok():
             raise
-        # the context went down under a callback: a stop, not a failure
     finally:
         phases['closing'].set()
-        if node is not None:
-            close = getattr(node, 'close', None)
-            if close is not None:
-                close()
-            # a node that could not write what it held at the stop says so (e.g. 1)
-            code = int(getattr(node, 'exit_code', 0) or 0)
-            outcome['code'] = code
-            phases['closed'].set()
-            if executor is not None:
-                executor.shutdown(timeout_sec=1.0)
-            node.destroy_node()
+        code = _close_node(node, executor, phases, outcome)
         phases['closed'].set()
         rclpy.try_shutdown()
         phases['done'].set()
+    return code
+
+
+def _print_help(help_text: Callable[[], str]) -> int:
+    """Print the ``--help`` text; return the exit code, 0."""
+    try:
+        print(help_text(), flush=True)
+    except BrokenPipeError:   # `--help | head`: the reader has all it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
+def _catch_stop_signals() -> list[int]:
+    """
+    Install the SIGINT and SIGTERM handlers of :func:`run`.
+
+    Returns the list each signal received is appended to (the spin loop ends when it is not
+    empty).
+    """
+    stop: list[int] = []
+
+    def interrupt(signum: int, frame: Any) -> None:
+        stop.append(signum)
+
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+    return stop
+
+
+def _init_ros(args) -> bool:
+    """Init rclpy without its signal handler; tell whether it went (else say why, one line)."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - rcl's own argument errors (RCLError)
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f'error: invalid ROS arguments: {first}', file=sys.stderr)
+        return False
+    return True
+
+
+def _close_node(node: Node | None, executor: Any, phases: dict[str, threading.Event],
+                outcome: dict[str, int]) -> int:
+    """
+    Close the node (its ``close``, when it has one), shut the executor down, destroy the node.
+
+    Returns the node's ``exit_code`` (0 without a node): non-zero when it could not write what
+    it held at the stop. Sets ``outcome['code']`` and ``phases['closed']`` for the watchdog.
+    """
+    if node is None:
+        return 0
+    close = getattr(node, 'close', None)
+    if close is not None:
+        close()
+    # a node that could not write what it held at the stop says so (e.g. 1)
+    code = int(getattr(node, 'exit_code', 0) or 0)
+    outcome['code'] = code
+    phases['closed'].set()
+    if executor is not None:
+        executor.shutdown(timeout_sec=1.0)
+    node.destroy_node()
     return code

@@ -152,13 +152,7 @@ class EstimatorNode(Node):
         self.params = common.Parameters(self)
         self.cfg = read_config(self.params)
         self.model, self.router = common.model_and_router(self.params, self.cfg.model_file)
-        if self.cfg.time_folds and self.model.observer is None:
-            raise UsageError(f'time_folds {self.cfg.time_folds} needs an observer model (a '
-                             'stretch cut mid-flight starts from an unknown state): set '
-                             'model_file to one with an observer, or time_folds 0')
-        if self.cfg.time_folds and self.model.observer.learn:
-            raise UsageError(f'time_folds {self.cfg.time_folds} is not available with '
-                             'process_noise: learn yet: set time_folds 0')
+        self._check_time_folds()
         self.core = StreamingEstimator(
             self.model, self.cfg.options(),
             warmup=self.cfg.inputs.warmup(self.model))
@@ -166,6 +160,36 @@ class EstimatorNode(Node):
         # the samples file, appended at every solve and at a stop
         self.samples_log = (SampleLog(log_path(self.cfg.estimate_file), self.model)
                             if self.cfg.estimate_file else None)
+        self._init_state()
+        self._create_publishers()
+
+        self.rebased_s: float | None = None   # onset (stamp s) of the last accepted diagnosis
+        self.rebases = 0
+        self.rejected_accepted = 0
+
+        self._lock_fd: int | None = None
+        self.exit_code = 0           # non-zero: the stop could not write what the node held
+        self._open_state()
+        self._create_interfaces()
+        self.params.install(self.apply_parameters)
+        topics = ', '.join(f'{t} ({c.__name__})' for t, c in self.router.types.items())
+        self.get_logger().info(f'model {self.model.name!r}, mode {self.cfg.mode}, solving every '
+                               f'{self.cfg.solve_period_s:g} s; listening on {topics}')
+        self._worker = threading.Thread(target=self._work, name='modelerr-solver', daemon=True)
+        self._worker.start()
+
+    def _check_time_folds(self) -> None:
+        """Refuse ``time_folds`` without an observer model, or with a learned process noise."""
+        if self.cfg.time_folds and self.model.observer is None:
+            raise UsageError(f'time_folds {self.cfg.time_folds} needs an observer model (a '
+                             'stretch cut mid-flight starts from an unknown state): set '
+                             'model_file to one with an observer, or time_folds 0')
+        if self.cfg.time_folds and self.model.observer.learn:
+            raise UsageError(f'time_folds {self.cfg.time_folds} is not available with '
+                             'process_noise: learn yet: set time_folds 0')
+
+    def _init_state(self) -> None:
+        """Set the learning gate, the solve bookkeeping and the worker's events and lock."""
         self._record_id: int | None = None
         self._was_reset = False
         self._margin = 1.0   # the resumed estimate's margin, kept on every re-solve
@@ -193,6 +217,8 @@ class EstimatorNode(Node):
         self._busy = False
         self._info_busy = -1         # learned samples of the solve under way
 
+    def _create_publishers(self) -> None:
+        """Create the latched estimate, tolerances and model publishers, and /diagnostics."""
         self.pub_estimate = self.create_publisher(String, common.ESTIMATE_TOPIC,
                                                   common.latched())
         self.pub_tol = self.create_publisher(Float64MultiArray, common.TOLERANCES_TOPIC,
@@ -202,12 +228,12 @@ class EstimatorNode(Node):
                           for k in 'ABCD'}
         self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC, 10)
 
-        self.rebased_s: float | None = None   # onset (stamp s) of the last accepted diagnosis
-        self.rebases = 0
-        self.rejected_accepted = 0
+    def _open_state(self) -> None:
+        """
+        Lock the estimate file, then resume from it or keep the previous files aside.
 
-        self._lock_fd: int | None = None
-        self.exit_code = 0           # non-zero: the stop could not write what the node held
+        A resume that fails leaves no lock behind.
+        """
         if self.cfg.estimate_file:
             check_state_files(self.cfg.estimate_file)
             self._lock_fd, stale = lock_state(self.cfg.estimate_file)
@@ -224,6 +250,9 @@ class EstimatorNode(Node):
             for old, new in rotate_state(self.cfg.estimate_file):
                 self.get_logger().info(f'resume is false: the previous {old.name} is kept as '
                                        f'{new.name}')
+
+    def _create_interfaces(self) -> None:
+        """Subscribe to the signals, the alarm and accepted diagnoses; services and timers."""
         self.subs = common.subscribe_signals(self, self.router, self.cfg.inputs.qos(),
                                              self.on_message)
         # always followed, so pause_on_alarm can be switched on at run time
@@ -237,12 +266,6 @@ class EstimatorNode(Node):
         self._solve_timer = self.create_timer(self.cfg.solve_period_s, self.request_solve)
         self._diag_timer = self.create_timer(self.cfg.inputs.diagnostics_period_s,
                                              self.publish_diagnostics)
-        self.params.install(self.apply_parameters)
-        topics = ', '.join(f'{t} ({c.__name__})' for t, c in self.router.types.items())
-        self.get_logger().info(f'model {self.model.name!r}, mode {self.cfg.mode}, solving every '
-                               f'{self.cfg.solve_period_s:g} s; listening on {topics}')
-        self._worker = threading.Thread(target=self._work, name='modelerr-solver', daemon=True)
-        self._worker.start()
 
     # ------------------------------------------------------------------ parameters
     def apply_parameters(self, changes: dict[str, Any]) -> str | None:

@@ -573,6 +573,24 @@ class RmiMonitorNode(Node):
 
     # ------------------------------------------------------------------ status
     def publish_diagnostics(self) -> None:
+        """Publish the node's /diagnostics status: its counts, the alarm, what it cannot test."""
+        vals, outside, unmon = self._status_values()
+        level, text = self._status_level(vals, outside, unmon)
+        level, text = self._with_blind(level, text)
+        warnings = common.topic_warnings(self.router)[1]
+        if warnings:
+            level = max(level, WARN)
+            text += '; ' + '; '.join(warnings)
+        st = encode.diagnostic_status(common.status_name(self, 'modelerr rmi'), level, text,
+                                      vals)
+        self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
+
+    def _status_values(self) -> tuple[dict[str, Any], list[str], list[tuple[str, float]]]:
+        """
+        Return the /diagnostics values, the outputs outside and those not monitored.
+
+        The last are (output, seconds not monitored) pairs, as :meth:`_unmonitored_now`.
+        """
         vals: dict[str, Any] = {'samples': self.samples, 'intervals_published': self.published,
                                 'samples_without_estimate': self.unmonitored,
                                 'estimate_switches': self.switches,
@@ -602,6 +620,11 @@ class RmiMonitorNode(Node):
             f'{o}={int(n)}' for o, n in zip(self.model.outputs, self.not_monitored))
         unmon = self._unmonitored_now()
         vals['outputs_not_monitored'] = ','.join(f'{o}={sec:.1f}s' for o, sec in unmon)
+        return vals, outside, unmon
+
+    def _status_level(self, vals: dict[str, Any], outside: list[str],
+                      unmon: list[tuple[str, float]]) -> tuple[int, str]:
+        """Return the status level and text: no estimate, the alarm, outputs not monitored."""
         longest = max((sec for _, sec in unmon), default=0.0)
         unmon_text = (f'{", ".join(o for o, _ in unmon)} not monitored for {longest:.1f} s (no '
                       'finite interval or measurement: no alarm can come from it)')
@@ -623,6 +646,10 @@ class RmiMonitorNode(Node):
             level, text = OK, f'{unmon_text}; the others inside their intervals'
         else:
             level, text = OK, 'all outputs inside their intervals'
+        return level, text
+
+    def _with_blind(self, level: int, text: str) -> tuple[int, str]:
+        """Return the status level and text with what the node tests no sample for now."""
         blind = _blind_of(self)
         if blind is not None and self.alarm:
             text += f'; {blind[1]} (the alarm holds)'
@@ -631,13 +658,7 @@ class RmiMonitorNode(Node):
             level = max(level, blind[0])
             text = blind[1] + ('' if text == 'all outputs inside their intervals' else
                                f'; {text}')
-        warnings = common.topic_warnings(self.router)[1]
-        if warnings:
-            level = max(level, WARN)
-            text += '; ' + '; '.join(warnings)
-        st = encode.diagnostic_status(common.status_name(self, 'modelerr rmi'), level, text,
-                                      vals)
-        self.pub_diag.publish(encode.diagnostic_array(self.get_clock().now().nanoseconds, [st]))
+        return level, text
 
 
 def _blind_of(node: 'RmiMonitorNode') -> tuple[int, str] | None:
