@@ -12,7 +12,7 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-"""Short functions: in the modules listed, none is 80 lines or longer, none above complexity 20."""
+"""Short functions: in every module of the package, none is 80 lines or longer, none above 20."""
 
 import ast
 from pathlib import Path
@@ -20,25 +20,16 @@ from pathlib import Path
 import pytest
 from radon.complexity import cc_visit
 
-ROOT = Path(__file__).resolve().parents[1] / 'modelerr_ros'
+REPO = Path(__file__).resolve().parents[1]
+ROOT = REPO / 'modelerr_ros'
 
 MAX_LINES = 79        # a function's lines, from its ``def`` to its last line (docstring too)
 MAX_COMPLEXITY = 20   # radon's cyclomatic complexity (``radon cc``)
 
-# the modules that conform (every one but nodes/, whose long functions are still to be split);
-# extend the list as more do
-CONFORMING = (
-    '__init__.py', 'bag.py', 'cli.py', 'comparison.py', 'demo.py', 'drops.py', 'fleet.py',
-    'ingest.py', 'jsbsim_demo.py', 'mission.py', 'ops.py', 'player.py', 'plot.py', 'progress.py',
-    'report.py', 'signals.py',
-    'core/__init__.py', 'core/correction.py', 'core/disturbance.py', 'core/errors.py',
-    'core/estimate.py', 'core/expm.py', 'core/fileio.py', 'core/frechet.py', 'core/gate.py',
-    'core/initial.py', 'core/lp.py', 'core/model.py', 'core/observer.py', 'core/records.py',
-    'core/rmi.py', 'core/samplelog.py', 'core/sampler.py', 'core/sensitivity.py',
-    'core/solver.py', 'core/stream.py', 'core/validate.py', 'core/risk.py', 'core/detect.py',
-    'core/diagnose.py',
-    'examples/__init__.py', 'examples/f16.py', 'examples/jsbsim.py',
-)
+# every module of the package (modelerr_ros and msg_adapters), found on disk: a new one is held
+# to the same limits
+CONFORMING = tuple(sorted(str(p.relative_to(REPO)) for p in (
+    *ROOT.rglob('*.py'), *(REPO / 'msg_adapters').rglob('*.py'))))
 
 
 def function_lengths(path: Path) -> list[tuple[str, int, int]]:
@@ -50,14 +41,14 @@ def function_lengths(path: Path) -> list[tuple[str, int, int]]:
 
 @pytest.mark.parametrize('module', CONFORMING, ids=CONFORMING)
 def test_no_function_is_long(module):
-    long = [f'{name} (line {line}): {n} lines' for name, line, n in function_lengths(ROOT / module)
+    long = [f'{name} (line {line}): {n} lines' for name, line, n in function_lengths(REPO / module)
             if n > MAX_LINES]
     assert not long, f'{module}: split ' + '; '.join(long)
 
 
 @pytest.mark.parametrize('module', CONFORMING, ids=CONFORMING)
 def test_no_function_is_complex(module):
-    blocks = cc_visit((ROOT / module).read_text())
+    blocks = cc_visit((REPO / module).read_text())
     bad = [f'{b.fullname} (line {b.lineno}): {b.complexity}' for b in blocks
            if b.complexity > MAX_COMPLEXITY]
     assert not bad, f'{module}: simplify ' + '; '.join(bad)
