@@ -27,6 +27,7 @@ import errno
 import math
 import os
 from pathlib import Path
+import re
 import sys
 from typing import Any, Sequence
 
@@ -335,7 +336,7 @@ def _parse_noise(texts: str | Sequence[str]) -> dict[str, float]:
             try:
                 if not sep:
                     raise ValueError
-                val = float(value)
+                val = _strict_float(value)
             except ValueError:
                 raise UsageError(f'--noise {short(text)}: write OUTPUT=VALUE pairs separated '
                                  'by commas, e.g. theta=6e-4,q=9e-4') from None
@@ -494,7 +495,7 @@ def _tuning(args: argparse.Namespace) -> bool:
 def _parse_sigmas(text: str) -> tuple[float, ...]:
     """``--tune-allowance 3,4,5``: noise allowances in sensor sigmas, each > 0."""
     try:
-        vals = tuple(float(v) for v in text.split(','))
+        vals = tuple(_strict_float(v) for v in text.split(','))
     except ValueError:
         vals = ()
     if not vals or len(vals) > 50 or not all(math.isfinite(v) and 0 < v <= 100 for v in vals):
@@ -989,7 +990,7 @@ def _faulty(text: str) -> tuple[str, float | None]:
     if not sep:
         return text, None
     try:
-        value = float(onset)
+        value = _strict_float(onset)
     except ValueError:
         raise UsageError(f'--faulty {text[:200]!r}: expected FILE or FILE@ONSET_SECONDS') \
             from None
@@ -1672,7 +1673,7 @@ def _start_options(sp: argparse.ArgumentParser) -> None:
     sp.add_argument('--start-state', choices=['model', 'estimate'], default='model',
                     help="initial state of each record: the model's x0 (default) or fitted to "
                          'the first --warmup seconds of outputs (records cut mid-flight)')
-    sp.add_argument('--warmup', type=float,
+    sp.add_argument('--warmup', type=_decimal,
                     help='with --start-state estimate: seconds used for the initial-state '
                          f'fit; they give no rows and no alarm test (default {DEFAULT_WARMUP:g})')
 
@@ -1687,7 +1688,7 @@ def _bag_options(sp: argparse.ArgumentParser) -> None:
 
 
 def _fleet_options(sp: argparse.ArgumentParser) -> None:
-    sp.add_argument('--workers', type=int, metavar='N',
+    sp.add_argument('--workers', type=_whole, metavar='N',
                     help='run on a local Dask cluster of N worker processes (records are read '
                          'and processed on the workers)')
     sp.add_argument('--dask', metavar='ADDRESS',
@@ -1793,10 +1794,10 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('--signals',
                     help='params file naming topic and field of every signal (default: the '
                          'shipped config/signals.yaml; jsbsim: config/jsbsim_signals.yaml)')
-    sp.add_argument('--start', type=float, default=1000.0,
+    sp.add_argument('--start', type=_decimal, default=1000.0,
                     help='bag stamp of the first sample, seconds (default 1000)')
-    sp.add_argument('--duration', type=float, default=500.0, help='seconds (default 500)')
-    sp.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
+    sp.add_argument('--duration', type=_decimal, default=500.0, help='seconds (default 500)')
+    sp.add_argument('--seed', type=_whole, default=0, help='random seed (default 0)')
     sp.add_argument('--damage', action='append', default=[], metavar='NAME=FACTOR@T',
                     help='f16: scale entry NAME by FACTOR from time T, e.g. M_de=0.8@250; '
                          'jsbsim: elevator=FACTOR@T (commanded elevator scaled before the '
@@ -1809,10 +1810,10 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
                          'minute); repeatable')
     sp.add_argument('--noise', action='store_true', help='f16: add Gaussian sensor noise')
     sp.add_argument('--aircraft', help='jsbsim: a shipped aircraft, e.g. c172p or 737')
-    sp.add_argument('--speed-kt', type=float,
+    sp.add_argument('--speed-kt', type=_decimal,
                     help='jsbsim: trim true airspeed, kt (default: per aircraft, c172p 100, '
                          '737 250)')
-    sp.add_argument('--altitude-ft', type=float,
+    sp.add_argument('--altitude-ft', type=_decimal,
                     help='jsbsim: trim altitude, ft (default: per aircraft, c172p 4500, 737 '
                          '5000)')
     sp.add_argument('--turbulence', choices=['none', 'light', 'moderate'],
@@ -1830,9 +1831,9 @@ def _add_linearize(sub: argparse._SubParsersAction) -> None:
                                           'model file (FGLinearization)')
     sp.add_argument('case', choices=['jsbsim'])
     sp.add_argument('aircraft', help='a shipped aircraft, e.g. c172p or 737')
-    sp.add_argument('--speed-kt', type=float,
+    sp.add_argument('--speed-kt', type=_decimal,
                     help='trim true airspeed, kt (default: per aircraft, c172p 100, 737 250)')
-    sp.add_argument('--altitude-ft', type=float,
+    sp.add_argument('--altitude-ft', type=_decimal,
                     help='trim altitude, ft (default: per aircraft, c172p 4500, 737 5000)')
     sp.add_argument('-o', '--output', required=True, help='model file (YAML) to write')
     sp.add_argument('--open-loop', action='store_true',
@@ -1858,23 +1859,23 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
                     help='skip the constant correction')
     sp.add_argument('--variation', choices=['slow', 'rapid'],
                     help='override the variation of every entry')
-    sp.add_argument('--window', type=int,
+    sp.add_argument('--window', type=_whole,
                     help="rapid-sensitivity window in samples (default: the model file's "
                          'rapid_window, else the slowest mode decayed to 1 %%, capped)')
     sp.add_argument('--lp', choices=['generation', 'full', 'heuristic'], default='generation',
                     help='LP reduction: generation (exact, default), full, heuristic (paper)')
     sp.add_argument('--reject-outliers', action='store_true',
                     help='drop isolated spikes by the ratio test before the LP')
-    sp.add_argument('--iterations', type=int,
+    sp.add_argument('--iterations', type=_whole,
                     help="maximum correction iterations (default: the model file's "
                          'correction.iterations, 5 when absent)')
     cal = sp.add_mutually_exclusive_group()
     cal.add_argument('--calibrate', nargs='+', metavar='HELDOUT',
                      help='held-out healthy records: store the smallest margin with no alarm')
-    cal.add_argument('--cross-validate', type=int, metavar='K',
+    cal.add_argument('--cross-validate', type=_whole, metavar='K',
                      help='K-fold leave-records-out margin over the training records '
                           '(K = number of records: leave-one-record-out)')
-    sp.add_argument('--false-alarm-risk', type=float, metavar='ALPHA',
+    sp.add_argument('--false-alarm-risk', type=_decimal, metavar='ALPHA',
                     help='with --cross-validate: the margin is set for this probability that a '
                          'new record like the training ones raises an alarm (default 0.05): the '
                          'order statistic of the left-out scores where there are at least '
@@ -1893,10 +1894,10 @@ def _add_estimate(sub: argparse._SubParsersAction) -> None:
                     help='choose the noise allowance among these multiples of the sensor sigma '
                          '(observer.sensor_noise; default 3,4,5) the same way; with '
                          '--tune-observer every pair is tried')
-    sp.add_argument('--detect-window', type=float, metavar='SECONDS',
+    sp.add_argument('--detect-window', type=_decimal, metavar='SECONDS',
                     help='tuning: an entry change counts as detected when it raises an alarm '
                          'within this time after its onset (default 20)')
-    sp.add_argument('-k', type=int, default=3, help='alarm persistence for calibration')
+    sp.add_argument('-k', type=_whole, default=3, help='alarm persistence for calibration')
     sp.set_defaults(func=cmd_estimate)
 
 
@@ -1913,9 +1914,9 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
                     metavar='FILE[@ONSET]',
                     help='record(s) with a known fault (onset time in s for the delay); '
                          'several after one --faulty, or the option repeated')
-    sp.add_argument('-k', type=int, help="alarm persistence (default: the estimate's k, "
+    sp.add_argument('-k', type=_whole, help="alarm persistence (default: the estimate's k, "
                                          'the -k it was made with; 3 for older files)')
-    sp.add_argument('--margin', type=float, help="override the estimate's margin")
+    sp.add_argument('--margin', type=_decimal, help="override the estimate's margin")
     sp.set_defaults(func=cmd_validate)
 
 
@@ -1938,10 +1939,10 @@ def _add_monitor(sub: argparse._SubParsersAction) -> None:
 
 def _alarm_options(sp: argparse.ArgumentParser) -> None:
     """Add ``-k`` and ``--margin`` (monitor, diagnose): the alarm rule of the intervals."""
-    sp.add_argument('-k', type=int,
+    sp.add_argument('-k', type=_whole,
                     help="alarm after k consecutive samples outside (default: the estimate's "
                          'k, the -k it was made with; 3 for older files)')
-    sp.add_argument('--margin', type=float, help="override the estimate's margin factor")
+    sp.add_argument('--margin', type=_decimal, help="override the estimate's margin factor")
 
 
 def _add_diagnose(sub: argparse._SubParsersAction) -> None:
@@ -1953,10 +1954,10 @@ def _add_diagnose(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('model', help='model YAML file')
     sp.add_argument('estimate', help='estimate JSON of the healthy aircraft')
     sp.add_argument('data', help='CSV record (or bag) of the flight to diagnose')
-    sp.add_argument('--onset', type=float,
+    sp.add_argument('--onset', type=_decimal,
                     help='onset of the failure, s in the record time (default: a change-point '
                          'search in the 120 s before the first alarm)')
-    sp.add_argument('--span', type=float,
+    sp.add_argument('--span', type=_decimal,
                     help='seconds after the onset to fit (default: to the end of the record)')
     sp.add_argument('-o', '--output', help='diagnosis JSON to write')
     _alarm_options(sp)
@@ -1973,11 +1974,11 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
                                      'learning and detection in turbulence on JSBSim aircraft')
     sp.add_argument('case', choices=['f16', 'mission', 'jsbsim'])
     sp.add_argument('--out', default='demo_out', help='folder for data, estimates, figures')
-    sp.add_argument('--seed', type=int, help='f16, mission: flight seed (default 0 for f16, '
+    sp.add_argument('--seed', type=_whole, help='f16, mission: flight seed (default 0 for f16, '
                                              '301 for mission)')
-    sp.add_argument('--rate', type=float, default=20.0,
+    sp.add_argument('--rate', type=_decimal, default=20.0,
                     help='mission: replay speed, times real time (default 20)')
-    sp.add_argument('--duration', type=float, default=500.0,
+    sp.add_argument('--duration', type=_decimal, default=500.0,
                     help='f16, jsbsim: length of each simulated flight, s (jsbsim: at least '
                          '100, the damage from half of it)')
     sp.add_argument('--aircraft', help='jsbsim: aircraft separated by commas (default '
@@ -1993,11 +1994,11 @@ def _add_publish(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('--signals', required=True,
                     help="the nodes' params file naming topic and field of every signal")
     sp.add_argument('--model', help='model YAML (default: the shipped F-16 model)')
-    sp.add_argument('--rate', type=float, default=1.0,
+    sp.add_argument('--rate', type=_decimal, default=1.0,
                     help='times real time (default 1; 0: as fast as possible)')
-    sp.add_argument('--start', type=float, default=1000.0,
+    sp.add_argument('--start', type=_decimal, default=1000.0,
                     help='stamp of the first sample, seconds (default 1000)')
-    sp.add_argument('--wait', type=int, default=1,
+    sp.add_argument('--wait', type=_whole, default=1,
                     help='wait for this many subscribers on every topic (default 1)')
     sp.add_argument('--clock', action='store_true', help='publish /clock (for use_sim_time)')
     sp.add_argument('--quiet', action='store_true', help='no progress line')
@@ -2020,15 +2021,15 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     sp = sub.add_parser('replay', help="publish a bag's messages on their topics (raw bytes), "
                                        'with /clock, at a chosen rate (needs rclpy)')
     sp.add_argument('bag', help='rosbag2 folder, or a .mcap / .db3 file')
-    sp.add_argument('--rate', type=float, default=1.0,
+    sp.add_argument('--rate', type=_decimal, default=1.0,
                     help='times real time (default 1; 0: as fast as possible)')
-    sp.add_argument('--start', type=float, default=0.0, help='seconds into the bag')
-    sp.add_argument('--end', type=float, default=0.0,
+    sp.add_argument('--start', type=_decimal, default=0.0, help='seconds into the bag')
+    sp.add_argument('--end', type=_decimal, default=0.0,
                     help='stop before this many seconds into the bag (default 0: the end)')
     sp.add_argument('--topics', nargs='+', help='only these topics')
     sp.add_argument('--clock', action='store_true',
                     help='publish /clock from the bag time (for use_sim_time nodes)')
-    sp.add_argument('--wait', type=int, default=0,
+    sp.add_argument('--wait', type=_whole, default=0,
                     help='wait for this many subscribers on every topic first')
     sp.add_argument('--quiet', action='store_true', help='no progress line')
     sp.set_defaults(func=cmd_replay)
@@ -2042,8 +2043,8 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('--topics', nargs='+', metavar='TOPIC[:TYPE]',
                     help='default: /modelerr/estimate, tolerances, intervals, alarm and '
                          '/diagnostics')
-    sp.add_argument('--duration', type=float, default=0.0, help='stop after this many seconds')
-    sp.add_argument('--idle', type=float, default=0.0,
+    sp.add_argument('--duration', type=_decimal, default=0.0, help='stop after this many seconds')
+    sp.add_argument('--idle', type=_decimal, default=0.0,
                     help='stop after this many seconds without a message')
     sp.add_argument('--stop-file', help='stop when this file appears')
     sp.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap',
@@ -2059,8 +2060,8 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('intervals', help='CSV from modelerr monitor -o')
     sp.add_argument('-o', '--output', help='figure file, .png/.pdf/.svg (default: the CSV '
                                            'name with .png)')
-    sp.add_argument('--start', type=float, help='first time to draw, s')
-    sp.add_argument('--end', type=float, help='last time to draw, s')
+    sp.add_argument('--start', type=_decimal, help='first time to draw, s')
+    sp.add_argument('--end', type=_decimal, help='last time to draw, s')
     sp.add_argument('--title', help='figure title (default: the CSV name)')
     sp.set_defaults(func=cmd_plot)
 
@@ -2070,9 +2071,9 @@ def _add_status(sub: argparse._SubParsersAction) -> None:
     sp = sub.add_parser('status', help="the running nodes' /diagnostics as a table, refreshing "
                                        '(needs rclpy)')
     sp.add_argument('--once', action='store_true', help='print one table and exit')
-    sp.add_argument('--timeout', type=float, default=10.0,
+    sp.add_argument('--timeout', type=_decimal, default=10.0,
                     help='seconds to wait for a first status (default 10)')
-    sp.add_argument('--period', type=float, default=1.0,
+    sp.add_argument('--period', type=_decimal, default=1.0,
                     help='seconds between refreshes (default 1)')
     sp.set_defaults(func=cmd_status)
 
@@ -2084,7 +2085,7 @@ def _add_call(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('service', choices=['solve_now', 'freeze', 'unfreeze', 'reset'])
     sp.add_argument('--node', default='estimator',
                     help='node name with its namespace, e.g. /f16/estimator (default estimator)')
-    sp.add_argument('--timeout', type=float, default=10.0,
+    sp.add_argument('--timeout', type=_decimal, default=10.0,
                     help='seconds to wait for the service and its answer (default 10)')
     sp.set_defaults(func=cmd_call)
 
@@ -2133,6 +2134,31 @@ _LIMITS: dict[str, tuple[float, bool, float, str]] = {
 }
 _COMMAND_LIMITS = {('record', 'duration'): (0, True, 1e7, ' seconds')}
 MAX_MESSAGE = 600
+
+
+def _strict_float(text: str) -> float:
+    """Return a number written as a CSV reader takes it (not '1_5', not other scripts' digits)."""
+    from .core.records import parse_decimal
+
+    return parse_decimal(text)
+
+
+def _decimal(text: str) -> float:
+    """Argparse type of the numeric options: a decimal number (nan and inf, refused later)."""
+    try:
+        return _strict_float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f'{text[:40]!r} is not a number: write decimal digits with an optional sign, point '
+            'and exponent, e.g. 2.5 or 1e-3') from None
+
+
+def _whole(text: str) -> int:
+    """Argparse type of the whole-number options: ASCII digits with an optional sign."""
+    if not re.fullmatch(r'\s*[+-]?[0-9]+\s*', text) or len(text) > 40:
+        raise argparse.ArgumentTypeError(f'{text[:40]!r} is not a whole number: write decimal '
+                                         'digits, e.g. 3')
+    return int(text)
 
 
 def _check_numbers(args: argparse.Namespace) -> None:
@@ -2195,6 +2221,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None) -> int:
+    if sys.stdout is None:      # started with stdout closed (`>&-`): the tables go nowhere
+        sys.stdout = open(os.devnull, 'w')
     parser = build_parser()
     args = argparse.Namespace(command=None)
     try:

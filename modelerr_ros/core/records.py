@@ -286,6 +286,21 @@ _NUMBER = re.compile(r'[ \t]*[+-]?(?:(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-
                      r'|inf|infinity|nan)[ \t]*', re.IGNORECASE)
 
 
+def parse_decimal(text: str) -> float:
+    """
+    Return the number of ``text`` as a CSV reader takes it (see ``_NUMBER``).
+
+    Raises
+    ------
+    ValueError
+        For anything else, e.g. ``'1_5'`` or other scripts' digits, which ``float`` takes.
+
+    """
+    if not isinstance(text, str) or not _NUMBER.fullmatch(text):
+        raise ValueError(f'{text!r} is not a decimal number')
+    return float(text)
+
+
 def _read_rows(p: Path, model: LinearModel) -> tuple[list[list[float]], list[str]]:
     """Header and the needed columns of every data row (UTF-8, a BOM is accepted)."""
     with p.open(newline='', encoding='utf-8-sig') as fh:
