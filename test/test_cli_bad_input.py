@@ -346,7 +346,10 @@ CASES = [
      r'not valid JSON \(NaN is not a number JSON allows'),
     ('estimate-noise-negative', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d['noise'].__setitem__('theta', -1.0))},
-     r'noise allowances must be finite and >= 0'),
+     r'noise allowances must be finite, >= 0 and at most 1e\+12'),
+    ('estimate-noise-1e300', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['noise'].update(theta=1e300, q=1e300))},
+     r'noise allowances must be finite, >= 0 and at most 1e\+12, got \[1e\+300'),
     ('estimate-window-zero', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d.__setitem__('window', 0))},
      r'window 0 must be a whole number'),
@@ -368,6 +371,27 @@ CASES = [
      {'e.json': lambda b: est_edit(b, lambda d: d['observer']['noise_allowance'].__setitem__(
          'q', -1.0), 'est_obs.json')},
      r'observer\.noise_allowance must be finite and >= 0'),
+    ('estimate-gain-text', OMON.replace('est_obs.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['observer']['L'][0].__setitem__(0, '0.1'),
+                                   'est_obs.json')},
+     r"e\.json: observer\.L holds '0\.1', which is not a number"),
+    ('estimate-gain-bool', OMON.replace('est_obs.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['observer']['L'][1].__setitem__(0, True),
+                                   'est_obs.json')},
+     r'observer\.L holds True, which is not a number'),
+    ('estimate-gain-edited', OMON.replace('est_obs.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['observer'].__setitem__(
+         'L', [[0.5 * v for v in row] for row in d['observer']['L']]), 'est_obs.json')},
+     r'e\.json: observer\.L is not the gain its observer settings give \(kind kalman; '
+     r'largest difference'),
+    ('estimate-allowance-1e300', OMON.replace('est_obs.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['observer']['noise_allowance'].__setitem__(
+         'q', 1e300), 'est_obs.json')},
+     r'observer\.noise_allowance above 1e\+12'),
+    ('estimate-allowance-unknown-output', OMON.replace('est_obs.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['observer']['noise_allowance'].__setitem__(
+         'beta', 0.1), 'est_obs.json')},
+     r"observer\.noise_allowance must give a value for each of \['theta', 'q', 'alpha'\]"),
     ('model-x0-differs', MON.replace('model.yaml', 'm.yaml'),
      {'m.yaml': model_edit(lambda d: d.__setitem__('x0', [0.0, 0.01, 0.0, 0.0, 0.0]))},
      r"the estimate has x0 \[0\.0, 0\.0, .*\], the model \[0\.0, 0\.01, .*\] \(state 'alpha' "

@@ -26,7 +26,7 @@ import subprocess
 import sys
 
 from conftest import random_input, SMALL
-from modelerr_ros.core.errors import ModelError
+from modelerr_ros.core.errors import EstimateError, ModelError
 from modelerr_ros.core.estimate import Estimate
 from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.core.observer import noise_terms
@@ -80,6 +80,20 @@ def test_zero_gain_equals_open_loop(variation):
         np.testing.assert_allclose(ib.lower, ia.lower, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(ib.upper, ia.upper, rtol=1e-12, atol=1e-15)
         np.testing.assert_array_equal(ib.alarm, ia.alarm)
+
+
+@pytest.mark.parametrize('kind', ['gain', 'kalman'])
+def test_an_edited_stored_gain_is_refused_on_read(kind):
+    """The gain monitor uses is the stored one: it must be what the observer settings give."""
+    obs = ({'kind': 'gain', 'L': [[0.2, 0.0], [0.0, 0.1]]} if kind == 'gain' else KALMAN)
+    model = _small(obs)
+    est = estimate(model, [_record(model, seed=s) for s in (3, 4)])
+    d = est.to_dict()
+    assert Estimate.from_dict(json.loads(json.dumps(d))).observer.L.tolist() == d['observer']['L']
+    d['observer']['L'] = [[0.0] * len(row) for row in d['observer']['L']]   # still stable
+    with pytest.raises(EstimateError, match=rf'observer\.L is not the gain its observer '
+                       rf'settings give \(kind {kind}; largest difference'):
+        Estimate.from_dict(d)
 
 
 # --------------------------------------------------------------------- sensitivities

@@ -561,9 +561,9 @@ def _read_noise(nd: Mapping[str, Any], model: LinearModel, source: str) -> np.nd
     """Read the noise allowance per output (0 for an output not given)."""
     noise = np.array([_number(nd.get(o, 0.0), f'{source}: noise[{o}]')
                       for o in model.outputs])
-    if not np.all(np.isfinite(noise)) or np.any(noise < 0):
-        raise EstimateError(f'{source}: noise allowances must be finite and >= 0, got '
-                            f'{short(noise.tolist())}')
+    if not np.all(np.isfinite(noise)) or np.any(noise < 0) or np.any(noise > MAX_FACTOR):
+        raise EstimateError(f'{source}: noise allowances must be finite, >= 0 and at most '
+                            f'{MAX_FACTOR:g}, got {short(noise.tolist())}')
     return noise
 
 
@@ -643,15 +643,41 @@ def _read_observer(od: Any, model: LinearModel, source: str) -> ObserverInfo | N
     if model.observer is None:
         raise EstimateError(f'{source}: an observer block without observer '
                             'settings in the model; write it again')
+    _json_numbers(od.get('L') if isinstance(od, Mapping) else None, f'{source}: observer.L')
+    allowance = od.get('noise_allowance') if isinstance(od, Mapping) else None
+    if not isinstance(allowance, Mapping) or set(allowance) != set(model.outputs):
+        raise EstimateError(f'{source}: observer.noise_allowance must give a value for each '
+                            f'of {list(model.outputs)}; write it again with modelerr estimate')
+    _json_numbers(list(allowance.values()), f'{source}: observer.noise_allowance')
     obs = ObserverInfo.from_dict(od, model.n, model.m, model.outputs, source)
     # the stored gain is used as it is: one that does not stabilise the corrected
     # model's predictor would turn every interval into inf or NaN
     try:
         check_gain(model.discretize().Ad, model.C, obs.L, f'{source}: observer.L',
                    'write the estimate again with modelerr estimate')
+        own = (model.observer.L if model.observer.kind == 'gain'
+               else model.observer_info().L)     # what the settings give, recomputed
     except ModelError as exc:
         raise EstimateError(str(exc)) from None
+    if own is None or not np.allclose(obs.L, own, rtol=1e-6, atol=1e-9 * np.abs(own).max()):
+        raise EstimateError(f'{source}: observer.L is not the gain its observer settings give '
+                            f'(kind {model.observer.kind}; largest difference '
+                            f'{float(np.max(np.abs(obs.L - own))) if own is not None else 0:.3g})'
+                            ': the file was edited; write it again with modelerr estimate')
+    if np.any(obs.allowance > MAX_FACTOR):
+        raise EstimateError(f'{source}: observer.noise_allowance above {MAX_FACTOR:g}; write it '
+                            'again with modelerr estimate')
     return obs
+
+
+def _json_numbers(value: Any, where: str) -> None:
+    """Refuse a nested list with anything but JSON numbers in it (a string, a bool, null)."""
+    if isinstance(value, list):
+        for v in value:
+            _json_numbers(v, where)
+    elif isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise EstimateError(f'{where} holds {short(value)}, which is not a number: write it '
+                            'again with modelerr estimate (numbers unquoted)')
 
 
 def _read_disturbance(dd: Any, obs: ObserverInfo | None, model: LinearModel, source: str
