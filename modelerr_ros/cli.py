@@ -1915,7 +1915,7 @@ def _add_validate(sub: argparse._SubParsersAction) -> None:
                     help='record(s) with a known fault (onset time in s for the delay); '
                          'several after one --faulty, or the option repeated')
     sp.add_argument('-k', type=_whole, help="alarm persistence (default: the estimate's k, "
-                                         'the -k it was made with; 3 for older files)')
+                                            'the -k it was made with; 3 for older files)')
     sp.add_argument('--margin', type=_decimal, help="override the estimate's margin")
     sp.set_defaults(func=cmd_validate)
 
@@ -1975,7 +1975,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     sp.add_argument('case', choices=['f16', 'mission', 'jsbsim'])
     sp.add_argument('--out', default='demo_out', help='folder for data, estimates, figures')
     sp.add_argument('--seed', type=_whole, help='f16, mission: flight seed (default 0 for f16, '
-                                             '301 for mission)')
+                                                '301 for mission)')
     sp.add_argument('--rate', type=_decimal, default=20.0,
                     help='mission: replay speed, times real time (default 20)')
     sp.add_argument('--duration', type=_decimal, default=500.0,

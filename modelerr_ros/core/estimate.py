@@ -655,8 +655,8 @@ def _read_observer(od: Any, model: LinearModel, source: str) -> ObserverInfo | N
     try:
         check_gain(model.discretize().Ad, model.C, obs.L, f'{source}: observer.L',
                    'write the estimate again with modelerr estimate')
-        own = (model.observer.L if model.observer.kind == 'gain'
-               else model.observer_info().L)     # what the settings give, recomputed
+        info = None if model.observer.kind == 'gain' else model.observer_info()
+        own = model.observer.L if info is None else info.L   # what the settings give
     except ModelError as exc:
         raise EstimateError(str(exc)) from None
     if own is None or not np.allclose(obs.L, own, rtol=1e-6, atol=1e-9 * np.abs(own).max()):
