@@ -1261,6 +1261,7 @@ def _load_diagnoses(paths: Sequence[str]) -> list:
     import json
 
     from .core.diagnose import diagnosis_from_dict
+    from .core.fileio import DuplicateKeyError, unique_pairs
 
     out = []
     for path in paths:
@@ -1270,8 +1271,10 @@ def _load_diagnoses(paths: Sequence[str]) -> list:
             raise UsageError(f'--rebaseline {short(path)}: cannot read it ({exc.strerror}): '
                              'give a diagnosis JSON written by modelerr diagnose -o') from None
         try:
-            d = json.loads(text)
-        except ValueError:
+            d = json.loads(text, object_pairs_hook=unique_pairs)
+        except DuplicateKeyError as exc:
+            raise UsageError(f'--rebaseline {short(path)}: {exc}') from None
+        except (ValueError, RecursionError):
             raise UsageError(f'--rebaseline {short(path)} is not JSON: give a diagnosis JSON '
                              'written by modelerr diagnose -o') from None
         out.append(diagnosis_from_dict(d, f'--rebaseline {short(path)}'))

@@ -142,7 +142,7 @@ def test_bad_rebaselines_refused(est, healthy_diag):
         replay(est, rec, [d1, d1])
     with pytest.raises(DataError, match=r'outside record'):
         replay(est, cut(rec, 150.0), [d1])
-    with pytest.raises(DataError, match=r'is not a diagnosis.*KeyError'):
+    with pytest.raises(DataError, match=r"is not a diagnosis.*key 'entries' is missing"):
         diagnosis_from_dict({'onset_s': 1.0})
     # a value the damaged model cannot take: too large, or a predictor that diverges
     q = est.model.entry_names.index('M_de')
@@ -209,7 +209,8 @@ def test_cli_replays_two_failures(files, capsys):
 @pytest.mark.parametrize('name,text,match', [
     ('missing.json', None, r"--rebaseline .*missing.json'?: cannot read it"),
     ('bad.json', '{not json', r"--rebaseline .*bad.json'? is not JSON"),
-    ('partial.json', '{"onset_s": 3}', r"partial.json'? is not a diagnosis .*KeyError"),
+    ('partial.json', '{"onset_s": 3}', r"partial.json'? is not a diagnosis .*key 'entries' is "
+     'missing'),
 ], ids=['missing-file', 'not-json', 'not-a-diagnosis'])
 def test_cli_bad_rebaseline_exit_2_one_line(files, capsys, name, text, match):
     path = files / name
@@ -222,6 +223,45 @@ def test_cli_bad_rebaseline_exit_2_one_line(files, capsys, name, text, match):
     assert len(err.strip().splitlines()) == 1 and 'Traceback' not in err
     assert re.search(match, err), err
     assert not (files / 'x.csv').exists()
+
+
+@pytest.fixture(scope='module')
+def diagnosis_text(files):
+    """A diagnosis of the flight's first failure, as modelerr diagnose -o writes it."""
+    out = files / 'd_edit_base.json'
+    assert cli.main(['diagnose', str(files / 'model.yaml'), str(files / 'est.json'),
+                     str(files / 'flight.csv'), '--span', '40', '-o', str(out)]) == 0
+    return out.read_text()
+
+
+def _edit(text, fn):
+    d = json.loads(text)
+    fn(d)
+    return json.dumps(d)
+
+
+@pytest.mark.parametrize('edit,match', [
+    (lambda t: t[:-2] + ', "onset_s": 10.0\n}', r"key 'onset_s' appears twice in one object"),
+    (lambda t: _edit(t, lambda d: d.update(onset_s='5e2')),
+     r"onset_s = '5e2' is not a finite number"),
+    (lambda t: _edit(t, lambda d: d['entries'][0].update(value='1')),
+     r"value = '1' is not a finite number"),
+    (lambda t: _edit(t, lambda d: d.update(isolated='M_de')), r'isolated must be a list of names'),
+    (lambda t: _edit(t, lambda d: d.update(isolated=['ZZZ'])),
+     r"isolated names \['ZZZ'\], which are not among its entries"),
+], ids=['duplicate-key', 'onset-text', 'value-text', 'isolated-string', 'isolated-unknown'])
+def test_an_edited_diagnosis_is_refused(files, diagnosis_text, capsys, tmp_path, edit, match):
+    """A diagnosis changed by hand is refused, never applied with the last key or a guess."""
+    path = tmp_path / 'd.json'
+    path.write_text(edit(diagnosis_text))
+    argv = ['monitor', str(files / 'model.yaml'), str(files / 'est.json'),
+            str(files / 'flight.csv'), '--rebaseline', str(path), '-o', str(tmp_path / 'x.csv')]
+    capsys.readouterr()
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and 'Traceback' not in err, err
+    assert re.search(match, err), err
+    assert not (tmp_path / 'x.csv').exists()
 
 
 def test_read_back_record_rebaselines_like_the_core(est, files):

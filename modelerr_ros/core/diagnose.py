@@ -61,7 +61,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 import math
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -997,25 +997,46 @@ def diagnosis_from_dict(d: Any, source: str = 'diagnosis') -> Diagnosis:
         A key is missing or a value is not a number where one is needed.
 
     """
+    def num(v: Any, what: str) -> float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f'{what} = {str(v)[:40]!r} is not a finite number')
+        return float(v)
+
+    def names(v: Any, what: str) -> tuple[str, ...]:
+        if not isinstance(v, list) or not all(isinstance(n, str) for n in v):
+            raise ValueError(f'{what} must be a list of names')
+        return tuple(v)
     try:
+        if not isinstance(d, Mapping):
+            raise TypeError('not a JSON object')
         entries = tuple(EntryDiagnosis(
-            name=str(e['name']), healthy=float(e['healthy']), value=float(e['value']),
-            ci=(float(e['ci'][0]), float(e['ci'][1])), change_rel=float(e['change_rel']),
+            name=str(e['name']), healthy=num(e['healthy'], 'healthy'),
+            value=num(e['value'], 'value'),
+            ci=(num(e['ci'][0], 'ci'), num(e['ci'][1], 'ci')),
+            change_rel=num(e['change_rel'], 'change_rel'),
             outside_tolerance=bool(e['outside_tolerance'])) for e in d['entries'])
         alarm = d['alarm_s']
         f = d.get('fault')
         fault = None if f is None else FaultDiagnosis(
             kind=str(f['kind']), target=str(f['target']), mode=str(f['mode']),
-            value=float(f['value']), ci=(float(f['ci'][0]), float(f['ci'][1])))
-        isolated = tuple(str(n) for n in d['isolated'])
+            value=num(f['value'], 'fault.value'),
+            ci=(num(f['ci'][0], 'fault.ci'), num(f['ci'][1], 'fault.ci')))
+        isolated = names(d['isolated'], 'isolated')
         kind = d.get('kind', 'entry' if isolated else None)
-        return Diagnosis(onset_s=float(d['onset_s']),
-                         alarm_s=None if alarm is None else float(alarm),
+        if kind in (None, 'entry'):
+            unknown = [n for n in isolated if n not in {e.name for e in entries}]
+            if unknown:
+                raise ValueError(f'isolated names {unknown}, which are not among its entries')
+        return Diagnosis(onset_s=num(d['onset_s'], 'onset_s'),
+                         alarm_s=None if alarm is None else num(alarm, 'alarm_s'),
                          isolated=isolated, entries=entries, verdict=str(d['verdict']),
                          kind=None if kind is None else str(kind), fault=fault)
-    except (KeyError, IndexError, TypeError, ValueError) as exc:
+    except KeyError as exc:
+        raise DataError(f'{source} is not a diagnosis (the JSON of modelerr diagnose -o): key '
+                        f'{exc} is missing') from None
+    except (IndexError, TypeError, ValueError) as exc:
         raise DataError(f'{source} is not a diagnosis (the JSON of modelerr diagnose -o): '
-                        f'{type(exc).__name__} {exc}') from None
+                        f'{str(exc)[:120]}') from None
 
 
 def apply_diagnosis(est: Estimate, diag: Diagnosis) -> Estimate:
