@@ -227,7 +227,7 @@ def test_cli_bad_rebaseline_exit_2_one_line(files, capsys, name, text, match):
 
 @pytest.fixture(scope='module')
 def diagnosis_text(files):
-    """A diagnosis of the flight's first failure, as modelerr diagnose -o writes it."""
+    """Return a diagnosis of the flight's first failure, as modelerr diagnose -o writes it."""
     out = files / 'd_edit_base.json'
     assert cli.main(['diagnose', str(files / 'model.yaml'), str(files / 'est.json'),
                      str(files / 'flight.csv'), '--span', '40', '-o', str(out)]) == 0

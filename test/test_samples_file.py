@@ -300,3 +300,36 @@ def test_a_truncated_tail_is_a_write_cut_short(five_blocks, cut):
     assert scan.appendable and [lo.what for lo in scan.lost] == ['torn']
     assert (scan.valid, scan.ignored) == (starts[4], cut)
     assert [r.N for r, *_ in scan.records] == [400, 500, 120]
+
+
+def test_a_flipped_byte_in_an_npz_samples_file_is_one_refusal_never_a_crash(tmp_path, live):
+    """
+    A .samples.npz (the CLI's) with one flipped bit in its structure.
+
+    Every byte of each array's .npy header and of the zip's central directory at the end,
+    flipped: each read gives the samples (the flip fell where nothing is read) or the one
+    EstimateError the estimator's resume turns into a line; never tokenize's TokenError,
+    RuntimeError ('encrypted'), NotImplementedError or KeyError from inside numpy's reader.
+    """
+    from modelerr_ros.core.stream import load_samples
+
+    model, rec, se = live
+    good = tmp_path / 'e.samples.npz'
+    save_samples(good, [(s.record, s.x0, s.warmup) for s in se.snapshot()], model)
+    raw = good.read_bytes()
+    heads = [i for i in range(len(raw)) if raw.startswith(b'\x93NUMPY', i)]
+    assert heads                     # stored arrays: their headers are in the file as written
+    where = sorted({*(j for i in heads for j in range(i, min(i + 128, len(raw)))),
+                    *range(max(0, len(raw) - 600), len(raw))})
+    bad = tmp_path / 'x.samples.npz'
+    refused = 0
+    for at in where:
+        data = bytearray(raw)
+        data[at] ^= 1
+        bad.write_bytes(bytes(data))
+        try:
+            load_samples(bad, model)
+        except EstimateError as exc:
+            assert "samples file '" in str(exc) and 'delete it' in str(exc), exc
+            refused += 1
+    assert refused > len(where) // 4, (refused, len(where))

@@ -46,7 +46,6 @@ import math
 from pathlib import Path
 import threading
 from typing import Any, Callable, Iterator, Sequence
-import zipfile
 
 import numpy as np
 import numpy.typing as npt
@@ -1203,11 +1202,23 @@ def load_samples(path: str | Path, model: LinearModel
         with np.load(p, allow_pickle=False) as z:
             meta = json.loads(str(z['meta']))
             data = {k: np.array(z[k]) for k in z.files if k != 'meta'}
+        if not isinstance(meta, dict):
+            raise ValueError('its meta is not an object')
     except FileNotFoundError:
         raise EstimateError(f'samples file {str(p)!r} not found') from None
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-        raise EstimateError(f'samples file {str(p)!r} is unreadable ({exc}); delete it to '
-                            'start learning afresh') from None
+    except Exception as exc:  # noqa: BLE001 - a damaged zip or .npy header fails many ways
+        raise EstimateError(f'samples file {str(p)!r} is unreadable ({type(exc).__name__}: '
+                            f'{str(exc)[:120]}); delete it to start learning afresh') from None
+    try:
+        return _samples_of(p, meta, data, model)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise EstimateError(f'samples file {str(p)!r} is damaged ({type(exc).__name__}: '
+                            f'{str(exc)[:120]}); delete it to start learning afresh') from None
+
+
+def _samples_of(p: Path, meta: dict, data: dict, model: LinearModel
+                ) -> list[tuple[Record, np.ndarray, int]]:
+    """Return the records of a samples file's arrays, checked against ``model``."""
     if meta.get('format') != SAMPLES_FORMAT:
         raise EstimateError(f'samples file {str(p)!r}: format {meta.get("format")!r}, expected '
                             f'{SAMPLES_FORMAT!r}')
