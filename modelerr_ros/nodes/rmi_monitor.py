@@ -45,6 +45,11 @@ An output whose interval or measurement is not finite (a missing measurement, a 
 diverged) is *not monitored*, never inside: counted per output, and on /diagnostics a WARN once
 an output has been unmonitored for ``UNMONITORED_WARN_S`` of stamp time, an ERROR after
 ``UNMONITORED_ERROR_S``.
+
+The monitoring logic (the record, the monitor, the alarm, diagnoses and their acceptance) is
+:class:`modelerr_ros.nodes.rmi_core.RmiCore`, which has no ROS in it; this node holds the
+parameters, subscriptions, publishers, service and timers, feeds the core each sample and
+publishes what it returns.
 """
 
 from __future__ import annotations
@@ -56,31 +61,25 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from msg_adapters import encode
-import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
 from . import common
+from .rmi_core import (AlarmChange, CoreSettings, DIAGNOSIS_FOR_S, DIAGNOSIS_PERIOD_S, ERROR,
+                       Intervals, LogLine, OK, Outcome, Publication, RmiCore, secs, STALE_S,
+                       StatusDue, UNMONITORED_ERROR_S, UNMONITORED_WARN_S, WARN)
 from ..core.errors import ModelerrError, UsageError
 from ..core.estimate import Estimate
-from ..core.rmi import IntervalMonitor, SampleHistory
 
-OK, WARN, ERROR = 0, 1, 2
 MAX_K = 1000
 MAX_MARGIN = 1000.0
-#: seconds (stamp time) an output may go unmonitored before /diagnostics says WARN, then ERROR
-UNMONITORED_WARN_S = 2.0
-UNMONITORED_ERROR_S = 10.0
-#: wall seconds without any sample after which /diagnostics says nothing is monitored (every
-#: signal topic stopped: a replay that ended, a dead bus)
-STALE_S = 30.0
 DIAGNOSIS_TOPIC = 'modelerr/diagnosis'
-#: after the first alarm of a record: a diagnosis every this many seconds of stamp time ...
-DIAGNOSIS_PERIOD_S = 5.0
-#: ... for this long
-DIAGNOSIS_FOR_S = 60.0
+#: the monitoring constants live with the logic, in rmi_core; named here as before
+__all__ = ['DIAGNOSIS_FOR_S', 'DIAGNOSIS_PERIOD_S', 'DIAGNOSIS_TOPIC', 'ERROR', 'MAX_K',
+           'MAX_MARGIN', 'OK', 'RmiConfig', 'RmiMonitorNode', 'STALE_S', 'UNMONITORED_ERROR_S',
+           'UNMONITORED_WARN_S', 'WARN', 'main', 'read_config']
 
 
 @dataclass(frozen=True)
@@ -138,8 +137,19 @@ def read_config(params: common.Parameters) -> RmiConfig:
     return cfg
 
 
+def core_settings(cfg: RmiConfig) -> CoreSettings:
+    """Return the settings of the node's :class:`~modelerr_ros.nodes.rmi_core.RmiCore`."""
+    return CoreSettings(k=cfg.k, margin=cfg.margin, history_max_samples=cfg.history_max_samples,
+                        rebaseline=cfg.rebaseline, rebaseline_after_s=cfg.rebaseline_after_s)
+
+
 class RmiMonitorNode(Node):
-    """Intervals and alarms from the latest estimate."""
+    """
+    Intervals and alarms from the latest estimate.
+
+    The monitoring itself is :class:`~modelerr_ros.nodes.rmi_core.RmiCore` (``self.core``);
+    the node feeds it samples and estimates and publishes, logs and answers what it returns.
+    """
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('rmi_monitor', **kwargs)
@@ -148,45 +158,13 @@ class RmiMonitorNode(Node):
         self.model, self.router = common.model_and_router(self.params, self.cfg.model_file)
         self.sampler = self.router.sampler
         self.names = encode.interval_names(self.model.outputs)
-        self.source_estimate: Estimate | None = None   # as received
-        self.estimate: Estimate | None = None          # with the margin in force
-        self.monitor: IntervalMonitor | None = None
-        # the current record, for a re-run (arrays: 8 bytes a number, not a list of arrays)
-        self.history = SampleHistory(self.model.r, self.model.m)
-        self.history_full = False
-        self._record_id: int | None = None
-        self.samples = 0
-        self.last_sample_wall: float | None = None   # time.monotonic() of the last sample
-        self.published = 0
-        self.unmonitored = 0
-        self.switches = 0
-        self.reruns = 0
+        inputs = self.cfg.inputs
+        self.core = RmiCore(self.model, core_settings(self.cfg), self._record_start,
+                            inputs.warmup(self.model))
         self.rejected_estimates = 0
-        self.alarm = False
-        self.alarm_since_ns: int | None = None
-        self.outside = np.zeros(self.model.m, dtype=bool)
-        self.not_monitored = np.zeros(self.model.m, dtype=int)   # samples, per output
-        self.unmonitored_since: list[int | None] = [None] * self.model.m   # first stamp
-        self.unmonitored_logged = np.zeros(self.model.m, dtype=bool)
-        self.last_stamp_ns = 0
-        self.alarms = 0
-        self.warmup = self.cfg.inputs.warmup(self.model)   # of the current record
-        self.mid_flight = False   # the current record started mid-flight: restart margin
-        self.record_starts = 0
-        self.warming = 0
-        self.diag_alarm_ns: int | None = None    # first alarm of the record: diagnoses from it
-        self.diag_next = 1                       # the next diagnosis is at alarm + this x period
-        self.diagnoses = 0
-        self.diagnoses_failed = 0
-        self.diagnosis_text = ''
-        self.last_diagnosis = None               # the last published, not yet accepted
-        self.accepted: list = []                 # diagnoses accepted in the current record
-        self.accepted_text = ''                  # the damaged model's changes, in words
-        self.rebaselines = 0
-        self._stable: tuple | None = None        # (isolated entries, first stamp ns) for auto
 
         self.pub_iv = self.create_publisher(JointState, common.INTERVALS_TOPIC,
-                                            common.stream_qos(self.cfg.inputs.qos_depth))
+                                            common.stream_qos(inputs.qos_depth))
         self.pub_alarm = self.create_publisher(Bool, common.ALARM_TOPIC, common.latched())
         self.pub_diag = self.create_publisher(DiagnosticArray, common.DIAGNOSTICS_TOPIC, 10)
         self.pub_diagnosis = self.create_publisher(String, DIAGNOSIS_TOPIC, common.latched())
@@ -202,14 +180,48 @@ class RmiMonitorNode(Node):
         if self.cfg.follow_topic:
             self.create_subscription(String, self.cfg.estimate_topic, self.on_estimate,
                                      common.latched())
-        self.subs = common.subscribe_signals(self, self.router, self.cfg.inputs.qos(),
-                                             self.on_message)
-        self._diag_timer = self.create_timer(self.cfg.inputs.diagnostics_period_s,
+        self.subs = common.subscribe_signals(self, self.router, inputs.qos(), self.on_message)
+        self._diag_timer = self.create_timer(inputs.diagnostics_period_s,
                                              self.publish_diagnostics)
         self.params.install(self.apply_parameters)
         self.get_logger().info(
             f'k = {self.cfg.k}; estimate: '
-            f'{"from " + self.cfg.estimate_file if self.estimate else "waiting for topic"}')
+            f'{"from " + self.cfg.estimate_file if self.core.estimate else "waiting for topic"}')
+
+    def _record_start(self, sample: Any, fresh: bool) -> tuple[int, bool]:
+        """Return the warm-up and whether it starts mid-flight of the record ``sample`` starts."""
+        inputs = self.cfg.inputs
+        return (inputs.record_warmup(self.model, sample, fresh),
+                inputs.starts_mid_flight(sample, fresh))
+
+    # ------------------------------------------------------------------ the core's outcomes
+    def _apply(self, out: Outcome) -> None:
+        """Publish and log what the core asked for, in its order."""
+        for e in out.events:
+            if isinstance(e, LogLine):
+                self._log(e)
+            elif isinstance(e, Intervals):
+                self.pub_iv.publish(encode.intervals_msg(e.stamp_ns, self.names, e.lower,
+                                                         e.nominal, e.upper, e.y))
+            elif isinstance(e, AlarmChange):
+                self.pub_alarm.publish(Bool(data=e.alarm))
+            elif isinstance(e, StatusDue):
+                self.publish_diagnostics()
+            elif isinstance(e, Publication):
+                pub = self.pub_diagnosis if e.topic == 'diagnosis' else self.pub_accepted
+                pub.publish(String(data=json.dumps(e.data, allow_nan=False)))
+
+    def _log(self, line: LogLine) -> None:
+        """Log ``line`` (one call site a level: rclpy keys a logging call by its site)."""
+        log = self.get_logger()
+        if line.throttle_s is not None:
+            log.warning(line.text, throttle_duration_sec=line.throttle_s)
+        elif line.level == 'error':
+            log.error(line.text)
+        elif line.level == 'warning':
+            log.warning(line.text)
+        else:
+            log.info(line.text)
 
     # ------------------------------------------------------------------ parameters
     def apply_parameters(self, changes: dict[str, Any]) -> str | None:
@@ -225,113 +237,13 @@ class RmiMonitorNode(Node):
             self.destroy_timer(self._diag_timer)
             self._diag_timer = self.create_timer(new.inputs.diagnostics_period_s,
                                                  self.publish_diagnostics)
-        if (new.k, new.margin) != (old.k, old.margin) and self.source_estimate is not None:
-            self.estimate = self._with_margin(self.source_estimate)
-            self.reruns += 1
-            self._rerun()
-            self.get_logger().info(f'k = {new.k}, margin {self.estimate.margin:g}: re-ran '
-                                   f'{len(self.history)} samples')
+        self._apply(self.core.configure(core_settings(new)))
         return None
 
     # ------------------------------------------------------------------ estimates
-    def _with_margin(self, est: Estimate) -> Estimate:
-        return est.with_margin(self.cfg.margin) if self.cfg.margin > 0 else est
-
     def set_estimate(self, est: Estimate, source: str) -> None:
         """Switch to ``est``: re-run the current record with it (no transient)."""
-        m = est.model
-        if (list(m.inputs) != list(self.model.inputs)
-                or list(m.outputs) != list(self.model.outputs)):
-            raise UsageError(f'estimate from {source} is for inputs {list(m.inputs)} and outputs '
-                             f'{list(m.outputs)}; the node is configured for '
-                             f'{list(self.model.inputs)} and {list(self.model.outputs)}')
-        est.check_model(self.model)   # another model's shape, entries, dt or fixed values
-        if self.accepted or self.accepted_text:
-            self.get_logger().warning(f'new estimate from {source}: the damaged model '
-                                      f'({self.accepted_text}) is replaced by it')
-            self.accepted, self.accepted_text = [], ''
-            self.last_diagnosis, self._stable = None, None
-        self.source_estimate = est
-        self.estimate = self._with_margin(est)
-        self._rerun()
-        self.switches += 1
-        self.get_logger().info(f'estimate from {source} ({len(est.records)} record(s), margin '
-                               f'{self.estimate.margin:g}); re-ran {len(self.history)} '
-                               'samples')
-
-    def _rerun(self, monitor: IntervalMonitor | None = None) -> None:
-        """
-        Build a new monitor over the current record's history; the alarm follows its verdict.
-
-        During a warm-up (or when the initial-state fit fails) there is no monitor yet and the
-        alarm state stays as it is. ``monitor``: one already built.
-        """
-        try:
-            self.monitor = self._new_monitor() if monitor is None else monitor
-        except ModelerrError as exc:
-            self.monitor = None
-            self.get_logger().warning(f'initial-state fit: {exc}; waiting')
-        if self.monitor is None:
-            return
-        alarm = self.monitor.alarm
-        if alarm != self.alarm:
-            self.alarm = alarm
-            since = self.monitor.alarm_since
-            self.alarm_since_ns = (int(self.history.t[since]) if alarm and since is not None
-                                   and since < len(self.history) else None)
-            if alarm and self.diag_alarm_ns is None and self.alarm_since_ns is not None:
-                self.diag_alarm_ns, self.diag_next = self.alarm_since_ns, 1
-            if alarm:
-                self.alarms += 1
-                self.get_logger().error(
-                    f'ALARM (record re-run with the new setting) since '
-                    f'{_secs(self.alarm_since_ns)}: {", ".join(self._in_alarm())} outside for '
-                    f'{self.cfg.k} samples')
-            else:
-                self.get_logger().info('alarm cleared (record re-run with the new setting): '
-                                       'every output inside its interval')
-            self.pub_alarm.publish(Bool(data=self.alarm))
-            self.publish_diagnostics()
-
-    def _in_alarm(self) -> list[str]:
-        if self.monitor is None:
-            return []
-        return [o for o, b in zip(self.model.outputs, self.monitor.run >= self.cfg.k) if b]
-
-    def _new_monitor(self, accepted: list | None = None) -> IntervalMonitor | None:
-        """
-        Build a monitor for the current record, run over its history (no publishing).
-
-        With ``record_start: estimate`` the record's initial state is fitted to its first
-        ``warmup`` samples under the estimate's corrected model; before that, no monitor.
-        With accepted diagnoses (``accepted``, default those in force) the model switches to
-        the damaged one at each onset (:func:`modelerr_ros.core.diagnose.replay`).
-        """
-        accepted = self.accepted if accepted is None else accepted
-        est = self.estimate
-        if est is None:
-            return None
-        x0 = None
-        if self.warmup:
-            if len(self.history) < self.warmup:
-                return None
-            from ..core.initial import estimate_x0
-
-            x0 = estimate_x0(est.model, self.history.u[:self.warmup],
-                             self.history.y[:self.warmup])
-        est = self._record_estimate()
-        if accepted:
-            from ..core.diagnose import replay
-
-            return replay(est, self._history_record(), accepted, self.cfg.k, x0,
-                          blind=self.warmup).monitor
-        mon = IntervalMonitor(est, self.cfg.k, x0)
-        # (estimate_x0 raises DataError when the warm-up has no finite output: the caller
-        # keeps waiting for one)
-        nan = np.full(self.model.m, np.nan)
-        for i, (u, y) in enumerate(zip(self.history.u, self.history.y)):
-            mon.step(u, nan if i < self.warmup else y)   # warm-up outputs: no alarm test
-        return mon
+        self._apply(self.core.set_estimate(est, source))
 
     def on_estimate(self, msg: String) -> None:
         """
@@ -344,7 +256,7 @@ class RmiMonitorNode(Node):
             self.set_estimate(est, 'topic')
         except (ModelerrError, ValueError) as exc:
             self.rejected_estimates += 1
-            keep = ('keeping the estimate in force' if self.estimate is not None
+            keep = ('keeping the estimate in force' if self.core.estimate is not None
                     else 'still no estimate')
             self.get_logger().error(f'estimate on {self.cfg.estimate_topic} rejected '
                                     f'({keep}): {str(exc)[:300]}')
@@ -355,221 +267,17 @@ class RmiMonitorNode(Node):
         for s in self.router.feed(topic, msg, now):
             self.step(s)
 
-    def step(self, s) -> None:
-        if s.record != self._record_id:
-            fresh = self._record_id is None
-            self._record_id = s.record
-            self.warmup = self.cfg.inputs.record_warmup(self.model, s, fresh)
-            self.mid_flight = self.cfg.inputs.starts_mid_flight(s, fresh)
-            self.record_starts += 1
-            if not fresh:
-                self.get_logger().info(
-                    f'record starts mid-flight at {s.stamp_ns * 1e-9:.3f} s (after a gap, '
-                    'dropped messages or a time reset): '
-                    + (f'no intervals for its first {self.warmup} samples (initial-state fit)'
-                       if self.warmup else "the observer's settling samples have no alarm "
-                       'test'))
-            self._bake_accepted()
-            self.history.clear()
-            self.history_full = False
-            self.diag_alarm_ns, self.diag_next = None, 1
-            self.monitor = None if self.warmup else self._new_monitor()
-        self.samples += 1
-        self.last_sample_wall = time.monotonic()
-        if len(self.history) < self.cfg.history_max_samples:
-            self.history.append(s.stamp_ns, s.u, s.y)
-        elif not self.history_full:
-            self.history_full = True
-            self.get_logger().warning('history_max_samples reached: a new estimate will apply '
-                                      'from the start of the kept history')
-        if self.monitor is None:
-            if self.warmup and len(self.history) >= self.warmup:
-                try:
-                    self.monitor = self._new_monitor()   # warm-up done: fit x0, catch up
-                except ModelerrError as exc:
-                    self.get_logger().warning(f'initial-state fit: {exc}; waiting',
-                                              throttle_duration_sec=5.0)
-            self.unmonitored += 1
-            return
-        nominal, lower, upper, outside, alarm = self.monitor.step(s.u, s.y)
-        self.outside = outside
-        self._track_monitored(s.stamp_ns, self.monitor.monitored)
-        self.pub_iv.publish(encode.intervals_msg(s.stamp_ns, self.names, lower, nominal, upper,
-                                                 s.y))
-        self.published += 1
-        if alarm != self.alarm:
-            self.alarm = alarm
-            since = self.alarm_since_ns
-            self.alarm_since_ns = s.stamp_ns if alarm else None
-            if alarm:
-                self.alarms += 1
-                self.get_logger().error(f'ALARM at {s.stamp_ns * 1e-9:.3f} s: '
-                                        f'{", ".join(self._in_alarm())} outside for '
-                                        f'{self.cfg.k} samples')
-            else:
-                self.get_logger().info(f'alarm cleared at {s.stamp_ns * 1e-9:.3f} s (raised at '
-                                       f'{_secs(since)}): every output inside its interval')
-            self.pub_alarm.publish(Bool(data=alarm))
-            self.publish_diagnostics()
-        if alarm and self.diag_alarm_ns is None:
-            self.diag_alarm_ns, self.diag_next = s.stamp_ns, 1
-        self._maybe_diagnose(s.stamp_ns)
-
-    # ------------------------------------------------------------------ diagnosis
-    def _maybe_diagnose(self, stamp_ns: int) -> None:
-        """Diagnose the record so far when the next refresh after its first alarm is due."""
-        if self.diag_alarm_ns is None or self.estimate is None:
-            return
-        period = round(DIAGNOSIS_PERIOD_S * 1e9)
-        if self.diag_next * period > round(DIAGNOSIS_FOR_S * 1e9):
-            return
-        if stamp_ns < self.diag_alarm_ns + self.diag_next * period:
-            return
-        self.diag_next += 1
-        from ..core.diagnose import diagnose_after
-        from ..core.initial import estimate_x0
-
-        rec = self._history_record()
-        est = self._record_estimate()   # as the monitor
-        x0 = None
-        try:
-            if self.warmup:     # as the monitor: the state fitted to the warm-up, its outputs
-                x0 = estimate_x0(est.model, rec.u[:self.warmup], rec.y[:self.warmup])
-                rec.y[:self.warmup] = np.nan
-            # after accepted diagnoses: the record from the last onset, on the damaged model
-            d = diagnose_after(est, rec, self.accepted, k=self.cfg.k, x0=x0)
-        except (ModelerrError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            self.diagnoses_failed += 1
-            self.get_logger().warning(f'diagnosis at {stamp_ns * 1e-9:.3f} s: {exc}')
-            return
-        self.diagnoses += 1
-        self.diagnosis_text = d.verdict
-        self.pub_diagnosis.publish(String(data=json.dumps(d.to_dict(), allow_nan=False)))
-        self.get_logger().info(f'diagnosis at {stamp_ns * 1e-9:.3f} s (onset '
-                               f'{d.onset_s:.3f} s): {d.verdict}')
-        self.last_diagnosis = d
-        if not d.isolated:
-            self._stable = None
-        elif self._stable is None or self._stable[0] != d.isolated:
-            self._stable = (d.isolated, stamp_ns)
-        if (self.cfg.rebaseline == 'auto' and d.kind == 'entry'
-                and stamp_ns - self._stable[1]
-                >= round(self.cfg.rebaseline_after_s * 1e9)):
-            self._accept(d, f'rebaseline: auto, the same entries isolated for '
-                            f'{(stamp_ns - self._stable[1]) * 1e-9:.3g} s')
-        self.publish_diagnostics()
-
-    def _record_estimate(self) -> Estimate:
-        """
-        Return the estimate the current record is monitored with.
-
-        A record started mid-flight gets the restart margin: the most such starts needed in
-        the training records.
-        """
-        assert self.estimate is not None
-        return self.estimate.for_restart() if self.mid_flight else self.estimate
-
-    def _history_record(self):
-        """Return the current record's kept samples as a Record (stamp seconds)."""
-        from ..core.records import Record
-
-        return Record(time=np.array(self.history.t, dtype=np.int64) * 1e-9,
-                      u=np.array(self.history.u, dtype=float),
-                      y=np.array(self.history.y, dtype=float), name='live')
+    def step(self, s: Any) -> None:
+        """Monitor the sample ``s``: publish its intervals, the alarm and any diagnosis."""
+        self._apply(self.core.step(s, time.monotonic()))
 
     # ------------------------------------------------------------------ after damage
     def on_accept_diagnosis(self, req: Trigger.Request, resp: Trigger.Response
                             ) -> Trigger.Response:
         """Accept the last diagnosis: monitor on the damaged model from its onset on."""
-        d = self.last_diagnosis
-        if d is None:
-            resp.success = bool(self.accepted)
-            resp.message = (f'already accepted: monitoring on the damaged model '
-                            f'({self.accepted_text})' if self.accepted else
-                            'no diagnosis to accept yet (one is made after an alarm)')
-        elif not d.isolated:
-            resp.success = False
-            resp.message = f'the last diagnosis isolates no entry: {d.verdict}'
-        else:
-            resp.success, resp.message = self._accept(d, 'service')
+        resp.success, resp.message, out = self.core.accept_last()
+        self._apply(out)
         return resp
-
-    def _accept(self, d, how: str) -> tuple[bool, str]:
-        """Run the monitor on the damaged model of ``d``; return (success, message)."""
-        try:
-            monitor = self._new_monitor([*self.accepted, d])
-        except (ModelerrError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            self.get_logger().error(f'diagnosis at onset {d.onset_s:.3f} s not accepted: {exc}')
-            return False, f'not accepted: {exc}'
-        self.accepted.append(d)
-        self.rebaselines += 1
-        self.pub_accepted.publish(String(data=json.dumps(
-            {'accepted': self.rebaselines, 'onset_s': d.onset_s, 'isolated': list(d.isolated),
-             'how': how, 'diagnosis': d.to_dict()}, allow_nan=False)))
-        words = ', '.join(f'{n} {d.entry(n).healthy:.4g} -> {d.entry(n).value:.4g}'
-                          for n in d.isolated)
-        self.accepted_text = '; '.join(filter(None, [self.accepted_text, words]))
-        self.last_diagnosis, self._stable = None, None
-        self.diag_alarm_ns, self.diag_next = None, 1
-        self._rerun(monitor)
-        if self.monitor is not None and self.monitor.alarm and self.alarm_since_ns is not None:
-            self.diag_alarm_ns = self.alarm_since_ns    # still alarming: diagnose on
-        text = (f'diagnosis accepted ({how}) at {_secs(self.last_stamp_ns)}: monitoring on the '
-                f'damaged model from the onset '
-                f'{d.onset_s:.3f} s ({words}); re-ran {len(self.history)} samples, alarm '
-                f'{"still raised" if self.alarm else "clear"}')
-        self.get_logger().info(text)
-        self.publish_diagnostics()
-        return True, text
-
-    def _bake_accepted(self) -> None:
-        """Make the damaged model of the accepted diagnoses the estimate (a new record)."""
-        if not self.accepted or self.source_estimate is None:
-            self.accepted = []
-            return
-        from ..core.diagnose import apply_diagnosis
-
-        est = self.source_estimate
-        for d in self.accepted:
-            est = apply_diagnosis(est, d)
-        self.source_estimate = est
-        self.estimate = self._with_margin(est)
-        self.accepted, self.last_diagnosis, self._stable = [], None, None
-
-    def _track_monitored(self, stamp_ns: int, monitored: np.ndarray) -> None:
-        """Count the outputs not monitored at this sample; log a long stretch once."""
-        self.last_stamp_ns = stamp_ns
-        self.not_monitored += ~monitored
-        for o, ok in enumerate(monitored):
-            since = self.unmonitored_since[o]
-            name = self.model.outputs[o]
-            if ok:
-                if since is not None and self.unmonitored_logged[o]:
-                    self.get_logger().info(f'{name} monitored again at {stamp_ns * 1e-9:.3f} s '
-                                           f'(not monitored since {_secs(since)})')
-                self.unmonitored_since[o] = None
-                self.unmonitored_logged[o] = False
-                continue
-            if since is None:
-                self.unmonitored_since[o] = since = stamp_ns
-            if not self.unmonitored_logged[o] and self._unmonitored_s(o) >= UNMONITORED_WARN_S:
-                self.unmonitored_logged[o] = True
-                self.get_logger().warning(
-                    f'{name} not monitored since {_secs(since)}: no finite interval or '
-                    'measurement (a missing or never-published output, or a diverged '
-                    'predictor), so no alarm can come from it; see /diagnostics')
-
-    def _unmonitored_s(self, o: int) -> float:
-        """Seconds of stamp time output ``o`` has been unmonitored (0 when it is monitored)."""
-        since = self.unmonitored_since[o]
-        if since is None:
-            return 0.0
-        # whole nanoseconds, then one division: a stretch of n samples is exactly n dt
-        return (self.last_stamp_ns - since + round(self.model.dt * 1e9)) / 1e9
-
-    def _unmonitored_now(self) -> list[tuple[str, float]]:
-        return [(name, self._unmonitored_s(o)) for o, name in enumerate(self.model.outputs)
-                if self.unmonitored_since[o] is not None]
 
     # ------------------------------------------------------------------ status
     def publish_diagnostics(self) -> None:
@@ -589,36 +297,38 @@ class RmiMonitorNode(Node):
         """
         Return the /diagnostics values, the outputs outside and those not monitored.
 
-        The last are (output, seconds not monitored) pairs, as :meth:`_unmonitored_now`.
+        The last are (output, seconds not monitored) pairs, as
+        :meth:`~modelerr_ros.nodes.rmi_core.RmiCore.unmonitored_now`.
         """
-        vals: dict[str, Any] = {'samples': self.samples, 'intervals_published': self.published,
-                                'samples_without_estimate': self.unmonitored,
-                                'estimate_switches': self.switches,
-                                'setting_reruns': self.reruns,
+        c = self.core
+        vals: dict[str, Any] = {'samples': c.samples, 'intervals_published': c.published,
+                                'samples_without_estimate': c.unmonitored,
+                                'estimate_switches': c.switches,
+                                'setting_reruns': c.reruns,
                                 'estimates_rejected': self.rejected_estimates,
-                                'alarm_episodes': self.alarms, 'k': self.cfg.k,
+                                'alarm_episodes': c.alarms, 'k': self.cfg.k,
                                 **common.sampler_status(self.sampler, self.router, self.params)}
-        if self.estimate is not None:
-            vals['margin'] = self.estimate.margin
-            vals['restart_margin'] = self.estimate.restart_margin
-            vals['record_mid_flight'] = self.mid_flight
-        outside = [o for o, b in zip(self.model.outputs, self.outside) if b]
+        if c.estimate is not None:
+            vals['margin'] = c.estimate.margin
+            vals['restart_margin'] = c.estimate.restart_margin
+            vals['record_mid_flight'] = c.mid_flight
+        outside = [o for o, b in zip(self.model.outputs, c.outside) if b]
         vals['outputs_outside'] = ','.join(outside)
-        if self.monitor is not None:
-            vals['outputs_in_alarm'] = ','.join(self._in_alarm())
-        if self.alarm_since_ns is not None:
-            vals['alarm_since_ns'] = self.alarm_since_ns
-        vals['diagnoses_published'] = self.diagnoses
-        vals['diagnoses_failed'] = self.diagnoses_failed
-        vals['diagnoses_accepted'] = self.rebaselines
+        if c.monitor is not None:
+            vals['outputs_in_alarm'] = ','.join(c.in_alarm())
+        if c.alarm_since_ns is not None:
+            vals['alarm_since_ns'] = c.alarm_since_ns
+        vals['diagnoses_published'] = c.diagnoses
+        vals['diagnoses_failed'] = c.diagnoses_failed
+        vals['diagnoses_accepted'] = c.rebaselines
         vals['rebaseline'] = self.cfg.rebaseline
-        if self.accepted_text:
-            vals['damaged_model'] = self.accepted_text
-        if self.diagnosis_text:
-            vals['diagnosis'] = self.diagnosis_text
+        if c.accepted_text:
+            vals['damaged_model'] = c.accepted_text
+        if c.diagnosis_text:
+            vals['diagnosis'] = c.diagnosis_text
         vals['samples_not_monitored'] = ','.join(
-            f'{o}={int(n)}' for o, n in zip(self.model.outputs, self.not_monitored))
-        unmon = self._unmonitored_now()
+            f'{o}={int(n)}' for o, n in zip(self.model.outputs, c.not_monitored))
+        unmon = c.unmonitored_now()
         vals['outputs_not_monitored'] = ','.join(f'{o}={sec:.1f}s' for o, sec in unmon)
         return vals, outside, unmon
 
@@ -628,11 +338,11 @@ class RmiMonitorNode(Node):
         longest = max((sec for _, sec in unmon), default=0.0)
         unmon_text = (f'{", ".join(o for o, _ in unmon)} not monitored for {longest:.1f} s (no '
                       'finite interval or measurement: no alarm can come from it)')
-        if self.estimate is None:
+        if self.core.estimate is None:
             level, text = WARN, 'no estimate yet: no intervals'
-        elif self.alarm:
+        elif self.core.alarm:
             level, text = ERROR, (f'ALARM: {vals.get("outputs_in_alarm", "")} outside for '
-                                  f'{self.cfg.k}+ samples since {_secs(self.alarm_since_ns)}')
+                                  f'{self.cfg.k}+ samples since {secs(self.core.alarm_since_ns)}')
             if unmon:
                 text += f'; {unmon_text}'
         elif unmon and longest >= UNMONITORED_WARN_S:
@@ -650,8 +360,8 @@ class RmiMonitorNode(Node):
 
     def _with_blind(self, level: int, text: str) -> tuple[int, str]:
         """Return the status level and text with what the node tests no sample for now."""
-        blind = _blind_of(self)
-        if blind is not None and self.alarm:
+        blind = self.core.blind(time.monotonic(), self._silent_inputs())
+        if blind is not None and self.core.alarm:
             text += f'; {blind[1]} (the alarm holds)'
         elif blind is not None:
             # nothing is tested now: never "inside", whatever the last tested sample said
@@ -660,46 +370,11 @@ class RmiMonitorNode(Node):
                                f'; {text}')
         return level, text
 
-
-def _blind_of(node: 'RmiMonitorNode') -> tuple[int, str] | None:
-    """
-    Return (level, text) when the node tests no sample now, else None.
-
-    No sample yet; every signal topic stopped (``STALE_S`` of wall time); an input topic
-    silent (no sample is formed without it: WARN, ERROR after ``UNMONITORED_ERROR_S`` of stamp
-    time); the record's warm-up (no intervals yet) or the observer's settling (no outside
-    test yet).
-    """
-    if node.estimate is None:
-        return None       # said already: no estimate yet
-    if node.last_sample_wall is None:
-        return WARN, 'nothing monitored yet: no sample received'
-    idle = time.monotonic() - node.last_sample_wall
-    if idle >= STALE_S:
-        return WARN, (f'nothing monitored: no sample for {idle:.0f} s (every signal topic '
-                      'stopped)')
-    silent = getattr(node.router, 'silent', None) or {}
-    inputs = {t: sec for t, sec in silent.items()
-              if any(idx < node.model.r for idx, _ in node.router.topics.get(t, []))}
-    if inputs:
-        secs = max(inputs.values())
-        return (ERROR if secs >= UNMONITORED_ERROR_S else WARN,
-                f'nothing monitored: no sample for {secs:.1f} s (input topic '
-                f'{", ".join(sorted(inputs))} silent: no sample is formed without it)')
-    mon = node.monitor
-    if mon is None:
-        return WARN, (f'warm-up: no intervals for the first {node.warmup} samples of the '
-                      'record (initial-state fit)')
-    if not mon.tested:
-        left = mon.settling_left * node.model.dt
-        return WARN, ('settling: no alarm test yet in this record (the observer settles, '
-                      + (f'{left:.1f} s left)' if left > 0 else
-                         'then the disturbance scale is learned)'))
-    return None
-
-
-def _secs(stamp_ns: int | None) -> str:
-    return 'an unknown time' if stamp_ns is None else f'{stamp_ns * 1e-9:.3f} s'
+    def _silent_inputs(self) -> dict[str, float]:
+        """Return the silent topics that carry an input (topic -> seconds silent)."""
+        silent = getattr(self.router, 'silent', None) or {}
+        return {t: sec for t, sec in silent.items()
+                if any(idx < self.model.r for idx, _ in self.router.topics.get(t, []))}
 
 
 def main(args=None) -> int:
