@@ -189,6 +189,22 @@ def test_a_new_k_reruns_the_record(model, est, flights):
     assert any(line.text.startswith(f'k = {rec.N + 1}') for line in out.logs)
 
 
+def test_accepting_the_diagnosis_runs_on_the_damaged_model(model, est, flights):
+    core = _core(model, est)
+    ok, text, out = core.accept_last()
+    assert not ok and text.startswith('no diagnosis to accept yet') and not out.events
+    _run(core, flights['damaged'])
+    assert core.last_diagnosis is not None and core.last_diagnosis.isolated == ('M_de',)
+    ok, text, out = core.accept_last()
+    assert ok and text.startswith('diagnosis accepted (service)'), text
+    pubs = [e for e in out.events if getattr(e, 'topic', None) == 'accepted']
+    assert len(pubs) == 1 and pubs[0].data['isolated'] == ['M_de']
+    assert pubs[0].data['how'] == 'service' and core.rebaselines == 1
+    assert core.accepted_text.startswith('M_de') and core.last_diagnosis is None
+    ok, text, _ = core.accept_last()
+    assert ok and text.startswith('already accepted')
+
+
 def test_the_core_imports_without_ros():
     code = ('import sys\n'
             'class Block:\n'
