@@ -26,38 +26,33 @@ before the last write.
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 import fcntl
-import json
-import math
 import os
 from pathlib import Path
 import tempfile
 import threading
 import time
-from typing import Any
+from typing import Any, Iterable
 
 from diagnostic_msgs.msg import DiagnosticArray
 from msg_adapters import encode
-import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from . import common
-from ..core.errors import DataError, ModelerrError, UsageError
+from .estimator_core import (  # noqa: F401 - learned_in, solvable, the levels: also here
+    CoreSettings, ERROR, EstimatorCore, learned_in, Note, OK, solvable, SolveJob, WARN)
+from ..core.errors import UsageError
 from ..core.estimate import Estimate
-from ..core.gate import LearningGate
-from ..core.initial import warmup_samples
 from ..core.lp import METHODS as LP_METHODS
-from ..core.samplelog import log_path, SampleLog
-from ..core.solver import corrected_model, EstimateOptions
-from ..core.stream import resume_samples, samples_path, StreamingEstimator
-from ..core.validate import restart_factor
+from ..core.samplelog import log_path
+from ..core.solver import EstimateOptions
+from ..core.stream import samples_path
 
 MODES = ('adaptive', 'learn_then_monitor')
 CORRECTIONS = ('model', 'on', 'off')
-OK, WARN, ERROR = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -153,19 +148,15 @@ class EstimatorNode(Node):
         self.cfg = read_config(self.params)
         self.model, self.router = common.model_and_router(self.params, self.cfg.model_file)
         self._check_time_folds()
-        self.core = StreamingEstimator(
-            self.model, self.cfg.options(),
-            warmup=self.cfg.inputs.warmup(self.model))
+        inputs = self.cfg.inputs
+        self.core = EstimatorCore(
+            self.model, self.cfg.options(), core_settings(self.cfg),
+            record_warmup=lambda s, fresh: inputs.record_warmup(self.model, s, fresh),
+            warmup=inputs.warmup(self.model))
         self.sampler = self.router.sampler
-        # the samples file, appended at every solve and at a stop
-        self.samples_log = (SampleLog(log_path(self.cfg.estimate_file), self.model)
-                            if self.cfg.estimate_file else None)
-        self._init_state()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
         self._create_publishers()
-
-        self.rebased_s: float | None = None   # onset (stamp s) of the last accepted diagnosis
-        self.rebases = 0
-        self.rejected_accepted = 0
 
         self._lock_fd: int | None = None
         self.exit_code = 0           # non-zero: the stop could not write what the node held
@@ -187,35 +178,6 @@ class EstimatorNode(Node):
         if self.cfg.time_folds and self.model.observer.learn:
             raise UsageError(f'time_folds {self.cfg.time_folds} is not available with '
                              'process_noise: learn yet: set time_folds 0')
-
-    def _init_state(self) -> None:
-        """Set the learning gate, the solve bookkeeping and the worker's events and lock."""
-        self._record_id: int | None = None
-        self._was_reset = False
-        self._margin = 1.0   # the resumed estimate's margin, kept on every re-solve
-        self.time_fold_note = ''   # what the last solve's folds in time gave (time_folds)
-        self.rejected_core = 0
-        # frozen, alarm, hold, learned: one small state machine (events below, under _state
-        # where the worker reads it)
-        self.gate = LearningGate(
-            pause_on_alarm=self.cfg.pause_on_alarm, alarm_hold_s=self.cfg.alarm_hold_s,
-            learn_s=(self.cfg.learn_duration_s if self.cfg.mode == 'learn_then_monitor'
-                     else None), dt=self.model.dt)
-        self.latest: Estimate | None = None
-        self.last_solve: dict[str, Any] = {}
-        self.last_outcome = 'no solve yet'
-        self.solves = 0
-        self.last_error = ''
-        self.write_error = ''
-        self._info_at_solve = -1     # learned samples of the latest estimate
-        self._info_at_fail = -1      # learned samples of the last failed solve
-        self._generation = 0         # bumped by reset: a solve started before it is dropped
-        self._force = False
-        self._state = threading.Lock()
-        self._wake = threading.Event()
-        self._stop = threading.Event()
-        self._busy = False
-        self._info_busy = -1         # learned samples of the solve under way
 
     def _create_publishers(self) -> None:
         """Create the latched estimate, tolerances and model publishers, and /diagnostics."""
@@ -241,11 +203,14 @@ class EstimatorNode(Node):
                 self.get_logger().info(f'took over the lock of a stopped estimator ({stale})')
         if self.cfg.resume:
             try:
-                self._resume()
+                notes, est = self.core.resume()
             except BaseException:
                 unlock_state(self.cfg.estimate_file, self._lock_fd)   # no stale lock left
                 self._lock_fd = None
                 raise
+            self._say(notes)
+            if est is not None:
+                self.publish_estimate(est)
         elif self.cfg.estimate_file:
             for old, new in rotate_state(self.cfg.estimate_file):
                 self.get_logger().info(f'resume is false: the previous {old.name} is kept as '
@@ -267,6 +232,18 @@ class EstimatorNode(Node):
         self._diag_timer = self.create_timer(self.cfg.inputs.diagnostics_period_s,
                                              self.publish_diagnostics)
 
+    def _say(self, notes: Iterable[Note | None], log: Any = None) -> None:
+        """Log the core's lines (``log``: the node's logger unless given)."""
+        log = self.get_logger() if log is None else log
+        for note in notes:
+            if note is None:
+                continue
+            write = getattr(log, note.level)
+            if note.throttle_s:
+                write(note.text, throttle_duration_sec=note.throttle_s)
+            else:
+                write(note.text)
+
     # ------------------------------------------------------------------ parameters
     def apply_parameters(self, changes: dict[str, Any]) -> str | None:
         """Apply accepted run-time parameters: a new config, timers re-created."""
@@ -280,18 +257,8 @@ class EstimatorNode(Node):
             self._diag_timer = self.create_timer(new.inputs.diagnostics_period_s,
                                                  self.publish_diagnostics)
         # pause_on_alarm switched off: no hold; switched on: an alarm in force pauses at once
-        self.gate.configure(pause_on_alarm=new.pause_on_alarm, alarm_hold_s=new.alarm_hold_s)
+        self.core.configure(core_settings(new))
         return None
-
-    # ------------------------------------------------------------------ learning state
-    @property
-    def learning(self) -> bool:
-        """Tell whether samples are learned now (see :class:`LearningGate`)."""
-        return self.gate.learning
-
-    def pause_reason(self) -> str:
-        """Return why learning is paused ('' when learning)."""
-        return self.gate.reason()
 
     # ------------------------------------------------------------------ callbacks
     def on_message(self, topic: str, msg: Any) -> None:
@@ -301,141 +268,35 @@ class EstimatorNode(Node):
             self.ingest(s)
 
     def ingest(self, s) -> None:
-        """
-        Feed one grid sample into the core.
-
-        While not learning its outputs are masked (NaN), so the nominal state goes on but no row
-        is added.
-        """
-        if s.record != self._record_id:
-            fresh = self._record_id is None and not self._was_reset
-            self._record_id = s.record
-            warm = self.cfg.inputs.record_warmup(self.model, s, fresh)
-            self.core.new_record(f'live{self.core.record_count}', warmup=warm)
-            if not fresh:
-                self.get_logger().info(
-                    f'record live{self.core.record_count} starts mid-flight at '
-                    f'{s.stamp_ns * 1e-9:.3f} s (after a gap, dropped messages or a time '
-                    f'reset): ' + (f'initial state fitted to its first {warm} samples' if warm
-                                   else "the observer's settling samples give no rows"))
-        verdict = self.gate.sample(s.time)
-        if verdict.resumed:
-            self.get_logger().info(f'no RMI alarm for {self.cfg.alarm_hold_s:g} s of data: '
-                                   'learning again')
-        learning = verdict.learn
-        y = s.y if learning else np.full(self.model.m, np.nan)
-        try:
-            self.core.ingest(s.time, s.u, y)
-        except ModelerrError as exc:
-            self.rejected_core += 1
-            self.get_logger().warning(f'sample rejected: {exc}', throttle_duration_sec=5.0)
-            return
-        with self._state:
-            over = self.gate.taken(learning)
-        if over:
-            self.get_logger().info(f'learned {self.cfg.learn_duration_s:g} s of data: '
-                                   'final solve, then monitoring only')
+        """Feed one grid sample into the core (see :meth:`EstimatorCore.ingest`)."""
+        got = self.core.ingest(s)
+        self._say(got.notes)
+        if got.request_solve:
             self.request_solve()
 
     def on_alarm(self, msg: Bool) -> None:
-        # learning resumes alarm_hold_s of data after the alarm clears, counted from the next
-        # sample (the Bool carries no stamp)
-        if self.gate.alarm(bool(msg.data)):
-            self.get_logger().warning(
-                'RMI alarm: learning paused until the alarm has been clear for '
-                f'{self.cfg.alarm_hold_s:g} s of data (see /diagnostics)')
+        self._say([self.core.alarm(bool(msg.data))])
 
     def on_freeze(self, req: SetBool.Request, resp: SetBool.Response) -> SetBool.Response:
-        self.gate.freeze(bool(req.data))
+        resp.message = self.core.freeze(bool(req.data))
         resp.success = True
-        resp.message = 'learning frozen' if self.gate.frozen else (
-            'learning unfrozen' + (f' (still paused: {self.pause_reason()})'
-                                   if not self.learning else ''))
         return resp
 
-    def _forget(self, outcome: str) -> int:
-        """Forget every sample and learn afresh (a solve under way is dropped); return how many."""
-        n = self.core.samples
-        with self._state:
-            self.core.reset()
-            self._generation += 1
-            self._record_id = None
-            self._was_reset = True
-            self._info_at_solve = -1
-            self._info_at_fail = -1
-            self.last_error = ''
-            self.gate.reset()
-            self.last_outcome = outcome
-        return n
-
     def on_reset(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
-        if self.samples_log is not None:     # forgotten by the node, never lost on disk
-            self.samples_log.keep_aside('.before-reset')
-        n = self._forget('reset: no solve since')
+        resp.message = self.core.reset()
         resp.success = True
-        kept = (f'; the samples file is kept beside it as {self.samples_log.path.name}'
-                '.before-reset at the next write' if self.samples_log is not None else '')
-        resp.message = (f'forgot {n} samples (the estimate file is kept until the next '
-                        f'solve{kept})')
         return resp
 
     def on_accepted(self, msg: String) -> None:
-        """
-        Learn afresh after a diagnosis the RMI node accepted (it monitors the damaged model).
-
-        The samples learned so far are of the healthy aircraft: mixed with the damaged one's they
-        would turn the failure into tolerances. They are forgotten (the samples file is kept as
-        ``<file>.before-damage``) and learning starts again, as after ``~/reset``. The onset is
-        stored with the estimates that follow (``extra.learned_after_onset_s``), so the same
-        acceptance (latched, heard again after a restart with resume) is applied once.
-        """
-        try:
-            d = json.loads(msg.data)
-            onset = float(d['onset_s'])
-            names = [str(n) for n in d['isolated']]
-            if not math.isfinite(onset):
-                raise ValueError('onset_s is not finite')
-        except (ValueError, KeyError, TypeError) as exc:
-            self.rejected_accepted += 1
-            self.get_logger().error(f'accepted diagnosis on {common.ACCEPTED_TOPIC} not '
-                                    f'understood ({str(exc)[:120]}): ignored')
-            return
-        if self.rebased_s is not None and onset <= self.rebased_s + 1e-9:
-            self.get_logger().info(f'accepted diagnosis from {onset:.3f} s: already learning '
-                                   'after it')
-            return
-        if self.samples_log is not None:
-            self.samples_log.keep_aside('.before-damage')
-        n = self._forget(f'diagnosis accepted ({", ".join(names)} from {onset:.3f} s): '
-                         'learning the damaged aircraft afresh, no solve since')
-        self.rebased_s = onset
-        self.rebases += 1
-        kept = (f' (the samples file is kept beside it, {log_path(self.cfg.estimate_file).name}'
-                '.before-damage, at the next write)' if self.samples_log is not None else '')
-        self.get_logger().warning(f'the RMI node accepted a diagnosis ({", ".join(names)} '
-                                  f'changed from {onset:.3f} s): forgot {n} samples of the '
-                                  f'healthy aircraft{kept}; learning the damaged one afresh')
+        """Learn afresh after a diagnosis the RMI node accepted (:meth:`EstimatorCore.accept`)."""
+        self._say([self.core.accept(msg.data, common.ACCEPTED_TOPIC)])
 
     def on_solve_now(self, req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
         """Queue a solve, or say why none will happen; the outcome goes to /diagnostics."""
-        info = learned_in(self.core.snapshot())
-        if self._busy and info == self._info_busy:
-            resp.success = True
-            resp.message = (f'a solve on these {info} samples is under way; the outcome goes '
-                            'to /diagnostics')
-            return resp
-        with self._state:
-            why = self._skip_reason(info, force=True)
-            if why is None:
-                self._force = True
-        if why is not None:
-            resp.success, resp.message = False, why
-            return resp
-        self._wake.set()
-        resp.success = True
-        resp.message = (f'solve queued on {info} samples'
-                        + (' (after the solve in progress)' if self._busy else '')
-                        + '; the outcome goes to /diagnostics')
+        answer = self.core.solve_now()
+        if answer.wake:
+            self._wake.set()
+        resp.success, resp.message = answer.success, answer.message
         return resp
 
     def request_solve(self) -> None:
@@ -447,22 +308,6 @@ class EstimatorNode(Node):
         self._wake.set()
 
     # ------------------------------------------------------------------ worker
-    def _skip_reason(self, info: int, force: bool) -> str | None:
-        """Return why no solve on ``info`` learned samples now (state lock held), or None."""
-        if self.gate.final_done:
-            return ('learn_then_monitor: learning is over and the final estimate is published; '
-                    '~/reset to learn again')
-        if info < self.cfg.min_samples:
-            return f'only {info} samples, need {self.cfg.min_samples}'
-        if info == self._info_at_fail:
-            return (f'the last solve on these {info} samples failed ({self.last_error}); '
-                    'waiting for new samples')
-        if self.latest is not None and info == self._info_at_solve:
-            return f'no new samples since the estimate on {info} samples'
-        if self.cfg.mode == 'learn_then_monitor' and not self.gate.learned_out and not force:
-            return 'learning (learn_then_monitor solves when learning is over)'
-        return None
-
     def _work(self) -> None:
         while not self._stop.is_set():
             if not self._wake.wait(0.2):
@@ -470,121 +315,35 @@ class EstimatorNode(Node):
             self._wake.clear()
             if self._stop.is_set():
                 break
-            with self._state:
-                # read before the snapshot: learning over means the snapshot has all it learned
-                final = self.gate.learned_out
-            snap = self.core.snapshot()
-            info = learned_in(snap)
-            with self._state:
-                force, self._force = self._force, False
-                gen = self._generation
-                if final and self.latest is not None and info == self._info_at_solve:
-                    self.gate.solved(final=True)   # the estimate in force is the final one
-                if self._skip_reason(info, force) is not None:
-                    continue
-                self._info_busy = info
-                self._busy = True
+            job = self.core.next_job()
+            if job is None:
+                continue
             try:
-                self._solve(snap, info, gen, final)
+                self._solve(job)
             finally:
-                self._busy = False
+                self.core.end_job()
 
-    def _solve(self, snap, n: int, gen: int, final: bool) -> None:
+    def _solve(self, job: SolveJob) -> None:
         """Solve once on a snapshot: publish, write the files, or report the failure."""
         started = self.get_clock().now().nanoseconds
         t0 = time.perf_counter()
-        try:
-            est = self.core.estimate(solvable(snap))
-            est = self._with_restart(est, snap)
-            if self.rebased_s is not None:
-                est = replace(est, extra={**est.extra, 'learned_after_onset_s': self.rebased_s})
-            if self._margin != 1.0:
-                # a margin calibrated offline (the resumed estimate's) is kept: it cannot be
-                # re-measured live, where there are no held-out flights
-                est = est.with_margin(self._margin)
-            elif self.cfg.time_folds:
-                est = self._time_fold_margin(est, solvable(snap))
-            error = ''
-        except Exception as exc:  # noqa: BLE001 - keep the node and its rows alive
-            est = None
-            error = (str(exc) if isinstance(exc, ModelerrError)
-                     else f'internal error: {exc!r}')
+        solved = self.core.solve(job.snap)
         seconds = time.perf_counter() - t0
-        with self._state:
-            if gen != self._generation:
-                common.logger(self).info('a solve started before ~/reset finished: dropped')
-                return
-            if est is None:
-                self._info_at_fail = n
-                self.last_error = error
-                self.last_outcome = f'failed on {n} samples: {error}'
-            else:
-                self._info_at_solve = n
-                self._info_at_fail = -1
-                self.last_error = ''
-                self.solves += 1
-                self.gate.solved(final)
-                self.last_solve = {'samples': n, 'seconds': seconds, 'lp_status': est.lp.status,
-                                   'started_ns': started,
-                                   'stamp_ns': self.get_clock().now().nanoseconds}
-                self.last_outcome = (f'estimate from {n} samples in {seconds:.3f} s' +
-                                     (' (final)' if final else ''))
-                self.latest = est
         log = common.logger(self)
-        if est is None:
-            log.error(f'solve on {n} learned samples failed: {error} (the estimate in force '
-                      'is kept; not retried until new samples arrive)')
+        self._say(solved.notes, log)
+        note = self.core.finish(job, solved, seconds, started,
+                                self.get_clock().now().nanoseconds)
+        if note is not None:
+            self._say([note], log)
             return
         if not self._stop.is_set():
-            self.publish_estimate(est)
-        if self.cfg.estimate_file:
-            try:
-                self.samples_log.write(snap)
-                est.save(self.cfg.estimate_file)
-                self.write_error = ''
-            except OSError as exc:
-                self.write_error = f'cannot write {self.cfg.estimate_file}: {exc}'
-                common.logger(self).error(self.write_error)
-        received = sum(s.record.N for s in snap)
+            self.publish_estimate(solved.est)
+        self._say([self.core.write_files(job.snap, solved.est)], log)
         release_memory()
-        common.logger(self).info(f'estimate from {n} learned samples ({received} received) in '
-                                 f'{1e3 * seconds:.0f} ms, LP {est.lp.status}'
-                                 + (': final, now monitoring' if final else '')
-                                 + (f'; {self.time_fold_note}' if self.cfg.time_folds else ''))
-
-    def _time_fold_margin(self, est: Estimate, snaps) -> Estimate:
-        """Return ``est`` with the margin for ``false_alarm_risk`` from stretches in time."""
-        from ..core.errors import DataError
-        from ..core.risk import false_alarm_risk
-        from ..core.validate import time_fold_scores
-
-        try:
-            scores, hours = time_fold_scores(self.model, [s.record for s in snaps],
-                                             self.cfg.options(), folds=self.cfg.time_folds)
-            risk = false_alarm_risk(scores, self.cfg.false_alarm_risk, hours)
-        except DataError as exc:      # too few samples yet: margin 1, no stated risk
-            self.time_fold_note = f'no stated risk yet: {exc}'
-            return est
-        self.time_fold_note = (f'margin {risk.margin:.4g} from {self.cfg.time_folds} stretches '
-                               f'in time: false-alarm risk per stretch <= {risk.per_record:.2g}'
-                               + (' (EXTRAPOLATED)' if risk.extrapolated else ''))
-        return est.with_false_alarm(risk)
-
-    def _with_restart(self, est: Estimate, snap) -> Estimate:
-        """``est`` with the margin a start mid-flight needed in the learned records."""
-        ic = self.cfg.inputs
-        W = warmup_samples(est.model.dt, ic.warmup_s if ic.warmup_s > 0 else 20.0)
-        try:
-            return restart_factor(est, [s.record for s in solvable(snap)], W)
-        except DataError as exc:
-            common.logger(self).warning(f'{exc}; a record that starts mid-flight is '
-                                        f'monitored with the margin {est.margin:g}',
-                                        throttle_duration_sec=60.0)
-            return est
+        log.info(self.core.solved_line(job, solved.est, seconds))
 
     def publish_estimate(self, est: Estimate) -> None:
         """Publish the estimate on its latched topics (quietly nothing when the node stops)."""
-        self.latest = est
         try:
             self.pub_estimate.publish(encode.estimate_msg(est))
             self.pub_tol.publish(encode.tolerances_msg(est))
@@ -594,124 +353,13 @@ class EstimatorNode(Node):
             if self.context.ok() and not self._stop.is_set():
                 raise
 
-    def _restore(self) -> tuple[int, Path] | None:
-        """Take the samples beside ``estimate_file`` (the node's log or an offline .npz)."""
-        path = self.cfg.estimate_file
-        try:
-            saved = resume_samples(path, self.model)
-        except ModelerrError as exc:
-            raise UsageError(f'cannot resume from {path!r}: {exc}') from None
-        if saved is None:
-            return None
-        n = self.core.restore(saved.records)
-        if saved.valid is not None:
-            # appended to from here; a torn last write is cut off at the next append, a file
-            # with damage before intact blocks is kept aside and written anew
-            self.samples_log.adopt(self.core.snapshot(), saved.valid, saved.appendable)
-            if saved.note:
-                self.get_logger().warning(saved.note)
-        return n, saved.path
-
-    def _resume(self) -> None:
-        path = self.cfg.estimate_file
-        est = None
-        if not Path(path).exists():
-            # stopped before its first solve: the samples only
-            got = self._restore()
-            if got is not None:
-                self.get_logger().info(f'resumed {got[0]} samples from {got[1]} (no estimate '
-                                       'yet)')
-                return
-        try:
-            est = Estimate.load(path)
-        except ModelerrError as exc:
-            # a file it cannot read (NaN, cut short, edited): learn afresh with the samples
-            got = self._restore()
-            self.get_logger().error(
-                f'cannot resume the estimate in {path}: {str(exc)[:300]}; learning afresh '
-                'from ' + (f'the {got[0]} resumed samples' if got is not None else 'no samples')
-                + ' (the file is replaced at the next solve)')
-            return
-        try:
-            est.check_model(self.model)
-        except ModelerrError as exc:
-            raise UsageError(f'cannot resume from {path!r}: {exc}') from None
-        why = resume_refusal(est)
-        if why is not None:
-            # an estimate the node could neither publish nor re-solve from: learn afresh,
-            # keeping every sample (the file is replaced at the next solve)
-            got = self._restore()
-            self.get_logger().error(
-                f'cannot resume the estimate in {path}: {why}; learning afresh from '
-                + (f'the {got[0]} resumed samples' if got is not None else 'no samples')
-                + ' (the file is replaced at the next solve)')
-            return
-        self._margin = float(est.margin) if est.margin > 0 else 1.0
-        after = est.extra.get('learned_after_onset_s')
-        if isinstance(after, (int, float)) and not isinstance(after, bool) \
-                and math.isfinite(after):
-            self.rebased_s = float(after)     # learned after an accepted diagnosis
-        got = self._restore()
-        if got is not None:
-            n = got[0]
-            # the estimate covers these samples unless a stop wrote more samples after it
-            covered = sum(r.samples for r in est.records) == n
-            self._info_at_solve = learned_in(self.core.snapshot()) if covered else -1
-            # the next solve's correction starts from the resumed one (same result, fewer steps)
-            self.core.warm_start(est)
-            self.get_logger().info(f'resumed from {path}: {n} samples in '
-                                   f'{self.core.record_count} record(s) ({got[1].name})')
-        else:
-            self.get_logger().warning(f'resumed from {path} without samples (no '
-                                      f'{log_path(path).name} or .samples.npz beside it): '
-                                      'earlier rows are not kept')
-        self.publish_estimate(est)
-
     # ------------------------------------------------------------------ status
     def status_values(self) -> dict[str, Any]:
-        vals: dict[str, Any] = {
-            'mode': self.cfg.mode, 'learning': self.learning, 'paused': self.pause_reason(),
-            'samples_ingested': self.core.samples,
-            'samples_learned': self.gate.learned_samples, 'learning_state': self.gate.state,
-            'records': self.core.record_count, 'solves': self.solves, 'solving': self._busy,
-            'last_outcome': self.last_outcome, 'solve_period_s': self.cfg.solve_period_s,
-            **common.sampler_status(self.sampler, self.router, self.params),
-        }
-        vals['rejected_core'] = self.rejected_core
-        vals['rebases'] = self.rebases
-        vals['rejected_accepted_diagnoses'] = self.rejected_accepted
-        if self.rebased_s is not None:
-            vals['learned_after_onset_s'] = f'{self.rebased_s:.3f}'
-
-        if self.cfg.mode == 'learn_then_monitor':
-            vals['final_estimate'] = self.gate.final_done
-        if self.last_solve:
-            vals['last_solve_samples'] = self.last_solve['samples']
-            vals['last_solve_seconds'] = f'{self.last_solve["seconds"]:.4f}'
-            vals['last_solve_started_ns'] = self.last_solve['started_ns']
-            vals['last_solve_stamp_ns'] = self.last_solve['stamp_ns']
-            vals['lp_status'] = self.last_solve['lp_status']
-        if self.last_error:
-            vals['last_error'] = self.last_error
-        if self.write_error:
-            vals['write_error'] = self.write_error
-        return vals
+        return self.core.status_values(common.sampler_status(self.sampler, self.router,
+                                                             self.params))
 
     def publish_diagnostics(self) -> None:
-        if self.last_error:
-            level, text = ERROR, (f'last solve failed: {self.last_error} (not retried until '
-                                  'new samples arrive)')
-        elif self.write_error:
-            level, text = ERROR, f'estimate not written: {self.write_error}'
-        elif self.gate.final_done:
-            level, text = OK, (f'learning over, final estimate from '
-                               f'{self.last_solve.get("samples", 0)} samples, monitoring')
-        elif not self.learning:
-            level, text = WARN, f'learning paused: {self.pause_reason()}'
-        elif self.latest is None:
-            level, text = WARN, f'learning, no estimate yet ({self.core.samples} samples)'
-        else:
-            level, text = OK, f'learning, {self.core.samples} samples, {self.solves} solves'
+        level, text = self.core.summary()
         warnings = common.topic_warnings(self.router)[1]
         if warnings:
             level = max(level, WARN)
@@ -730,7 +378,7 @@ class EstimatorNode(Node):
         """
         self._stop.set()
         self._wake.set()
-        if self._worker.is_alive() and self._busy:
+        if self._worker.is_alive() and self.core.busy:
             common.logger(self).info('stopping: waiting for the solve under way')
         self._worker.join(timeout=120.0)
         if self._worker.is_alive():
@@ -755,28 +403,19 @@ class EstimatorNode(Node):
                 self.ingest(s)
         except Exception as exc:  # noqa: BLE001 - write what there is
             log.error(f'stopping: the last samples were not taken: {type(exc).__name__}: {exc}')
-        if not self.cfg.estimate_file:
-            return
-        snap = self.core.snapshot()
-        if not snap and self.latest is None and not self.samples_log.path.exists():
-            log.info('stopped: no samples to write')
-            return
-        try:
-            self.samples_log.write(snap)
-            if self.latest is not None:
-                self.latest.save(self.cfg.estimate_file)
-        except OSError as exc:
-            log.error(f'stopping: cannot write {self.cfg.estimate_file}: {exc}; the samples '
-                      'since the last solve are lost')
+        note = self.core.write_at_stop()
+        if note is not None and note.level == 'error':
             self.exit_code = 1
-            return
-        n = sum(s.record.N for s in snap)
-        kept = self.samples_log.kept
-        log.info(f'stopped: {n} samples written to {self.samples_log.path}'
-                 + (f' (the file before was kept as {kept.name})' if kept is not None else '')
-                 + (f', the estimate from {self.last_solve.get("samples", 0)} samples to '
-                    f'{self.cfg.estimate_file}' if self.latest is not None else
-                    ' (no estimate yet)'))
+        self._say([note], log)
+
+
+def core_settings(cfg: EstimatorConfig) -> CoreSettings:
+    """Return the settings the learning core reads from the node's config."""
+    return CoreSettings(
+        mode=cfg.mode, learn_duration_s=cfg.learn_duration_s, min_samples=cfg.min_samples,
+        pause_on_alarm=cfg.pause_on_alarm, alarm_hold_s=cfg.alarm_hold_s,
+        solve_period_s=cfg.solve_period_s, estimate_file=cfg.estimate_file,
+        time_folds=cfg.time_folds, warmup_s=cfg.inputs.warmup_s)
 
 
 def check_state_files(estimate_file: str) -> None:
@@ -926,58 +565,6 @@ def release_memory() -> None:
     """
     if _TRIM is not None:
         _TRIM(0)
-
-
-def first_non_finite(value: Any, where: str = '') -> tuple[str, float] | None:
-    """Return the path and value of the first non-finite number in a JSON-like value."""
-    if isinstance(value, float):
-        return None if math.isfinite(value) else (where, value)
-    if isinstance(value, dict):
-        items = ((f'{where}.{k}' if where else str(k), v) for k, v in value.items())
-    elif isinstance(value, (list, tuple)):
-        items = ((f'{where}[{i}]', v) for i, v in enumerate(value))
-    else:
-        return None
-    for key, v in items:
-        bad = first_non_finite(v, key)
-        if bad is not None:
-            return bad
-    return None
-
-
-def resume_refusal(est: Estimate) -> str | None:
-    """
-    Return why a resumed estimate cannot be the node's estimate in force (None: it can).
-
-    Every number it carries must be finite (the node publishes it as JSON, which has no NaN or
-    infinity, and a solve writes none), and its correction must leave the model stable (the
-    next solve starts from it).
-    """
-    bad = first_non_finite(est.to_dict())
-    if bad is not None:
-        return f'{bad[0]} = {bad[1]} is not a finite number'
-    try:
-        corrected_model(est.model, np.asarray(est.corrections, dtype=float))
-    except ModelerrError as exc:
-        return str(exc)
-    return None
-
-
-def learned_in(snap) -> int:
-    """Count the samples in a snapshot that give rows: some output measured, past the warm-up."""
-    return int(sum(np.isfinite(s.record.y[s.warmup:]).any(axis=1).sum() for s in snap))
-
-
-def solvable(snap) -> list:
-    """
-    Return the records of a snapshot that a solve can use: some sample past the warm-up.
-
-    A record that ended (a gap, dropped messages) just as its warm-up was complete holds only
-    the samples its initial state was fitted to: no rows, and the solver refuses a record with
-    nothing past its warm-up. Left in, it would fail every later solve; its samples stay in the
-    samples file.
-    """
-    return [s for s in snap if s.record.N > s.warmup]
 
 
 def main(args=None) -> int:
