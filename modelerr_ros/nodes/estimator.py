@@ -233,16 +233,21 @@ class EstimatorNode(Node):
                                              self.publish_diagnostics)
 
     def _say(self, notes: Iterable[Note | None], log: Any = None) -> None:
-        """Log the core's lines (``log``: the node's logger unless given)."""
+        """
+        Log the core's lines (``log``: the node's logger unless given).
+
+        One call a level: rclpy refuses another severity from the same line.
+        """
         log = self.get_logger() if log is None else log
         for note in notes:
             if note is None:
                 continue
-            write = getattr(log, note.level)
-            if note.throttle_s:
-                write(note.text, throttle_duration_sec=note.throttle_s)
+            if note.level == 'error':
+                log.error(note.text)
+            elif note.level == 'warning':
+                log.warning(note.text)
             else:
-                write(note.text)
+                log.info(note.text)
 
     # ------------------------------------------------------------------ parameters
     def apply_parameters(self, changes: dict[str, Any]) -> str | None:
@@ -271,6 +276,9 @@ class EstimatorNode(Node):
         """Feed one grid sample into the core (see :meth:`EstimatorCore.ingest`)."""
         got = self.core.ingest(s)
         self._say(got.notes)
+        if got.rejected:
+            self.get_logger().warning(f'sample rejected: {got.rejected}',
+                                      throttle_duration_sec=5.0)
         if got.request_solve:
             self.request_solve()
 
@@ -330,7 +338,8 @@ class EstimatorNode(Node):
         solved = self.core.solve(job.snap)
         seconds = time.perf_counter() - t0
         log = common.logger(self)
-        self._say(solved.notes, log)
+        if solved.restart_warning:
+            log.warning(solved.restart_warning, throttle_duration_sec=60.0)
         note = self.core.finish(job, solved, seconds, started,
                                 self.get_clock().now().nanoseconds)
         if note is not None:

@@ -52,15 +52,15 @@ class Note:
 
     level: str
     text: str
-    throttle_s: float = 0.0    # at most one such line in this many seconds (0: every one)
 
 
 @dataclass(frozen=True)
 class Ingested:
-    """What taking one sample gave: lines to log, and whether to wake the solver."""
+    """What taking one sample gave: lines to log, whether to wake the solver, a refusal."""
 
     notes: tuple[Note, ...] = ()
     request_solve: bool = False
+    rejected: str = ''     # why the sample was refused (the node logs it at most every 5 s)
 
 
 @dataclass(frozen=True)
@@ -84,11 +84,11 @@ class SolveJob:
 
 @dataclass(frozen=True)
 class Solved:
-    """What a solve gave: the estimate (None: failed), the error, and lines to log."""
+    """What a solve gave: the estimate (None: failed), the error, a warning to log."""
 
     est: Estimate | None
     error: str = ''
-    notes: tuple[Note, ...] = ()
+    restart_warning: str = ''    # no restart margin measured (logged at most every 60 s)
 
 
 @dataclass(frozen=True)
@@ -218,8 +218,7 @@ class EstimatorCore:
             self.stream.ingest(s.time, s.u, y)
         except ModelerrError as exc:
             self.rejected_core += 1
-            notes.append(Note('warning', f'sample rejected: {exc}', throttle_s=5.0))
-            return Ingested(tuple(notes))
+            return Ingested(tuple(notes), rejected=str(exc))
         with self.lock:
             over = self.gate.taken(learning)
         if over:
@@ -368,7 +367,7 @@ class EstimatorCore:
     # ------------------------------------------------------------------ solving
     def solve(self, snap: list) -> Solved:
         """Solve on a snapshot: the estimate with its restart margin, onset and margin."""
-        notes: list[Note] = []
+        notes: list[str] = []
         try:
             est = self.stream.estimate(solvable(snap))
             est = self._with_restart(est, snap, notes)
@@ -382,8 +381,8 @@ class EstimatorCore:
                 est = self._time_fold_margin(est, solvable(snap))
         except Exception as exc:  # noqa: BLE001 - keep the node and its rows alive
             return Solved(None, (str(exc) if isinstance(exc, ModelerrError)
-                                 else f'internal error: {exc!r}'), tuple(notes))
-        return Solved(est, '', tuple(notes))
+                                 else f'internal error: {exc!r}'), ''.join(notes))
+        return Solved(est, '', ''.join(notes))
 
     def _time_fold_margin(self, est: Estimate, snaps: list) -> Estimate:
         """Return ``est`` with the margin for ``false_alarm_risk`` from stretches in time."""
@@ -403,15 +402,15 @@ class EstimatorCore:
                                + (' (EXTRAPOLATED)' if risk.extrapolated else ''))
         return est.with_false_alarm(risk)
 
-    def _with_restart(self, est: Estimate, snap: list, notes: list[Note]) -> Estimate:
+    def _with_restart(self, est: Estimate, snap: list, notes: list[str]) -> Estimate:
         """``est`` with the margin a start mid-flight needed in the learned records."""
         ws = self.settings.warmup_s
         W = warmup_samples(est.model.dt, ws if ws > 0 else 20.0)
         try:
             return restart_factor(est, [s.record for s in solvable(snap)], W)
         except DataError as exc:
-            notes.append(Note('warning', f'{exc}; a record that starts mid-flight is monitored '
-                                         f'with the margin {est.margin:g}', throttle_s=60.0))
+            notes.append(f'{exc}; a record that starts mid-flight is monitored with the margin '
+                         f'{est.margin:g}')
             return est
 
     def finish(self, job: SolveJob, solved: Solved, seconds: float, started_ns: int,
