@@ -21,6 +21,7 @@ against the batch solver and the node's messages.
 """
 
 import json
+import re
 import subprocess
 import sys
 
@@ -188,6 +189,26 @@ def test_an_accepted_diagnosis_forgets_once_per_onset(flight):
     assert core.accept(json.dumps({'onset_s': 30.0, 'isolated': ['Cq']}),
                        'x').level == 'warning'
     assert core.rebases == 2 and core.stream.samples == 0
+
+
+@pytest.mark.parametrize('data, match', [
+    ('{"accepted": 1, "onset_s": "1_0", "onset_s": "5e2", "isolated": "M_de"}',
+     "key 'onset_s' appears twice"),
+    ('{"onset_s": "5e2", "isolated": ["Cq"]}', "onset_s '5e2' is not a finite number"),
+    ('{"onset_s": true, "isolated": ["Cq"]}', "onset_s 'True' is not a finite number"),
+    ('{"onset_s": 5.0, "isolated": "Cq"}', "isolated 'Cq' is not a list of entry names"),
+    ('{"onset_s": 5.0, "isolated": []}', r"isolated '\[\]' is not a list of entry names"),
+    ('[5.0]', 'not a JSON object'),
+], ids=['duplicate-key', 'onset-text', 'onset-bool', 'isolated-string', 'isolated-empty',
+        'not-an-object'])
+def test_a_malformed_accepted_diagnosis_forgets_nothing(flight, data, match):
+    """A message the RMI node would not send is counted and logged, the samples are kept."""
+    model, rec = flight
+    core = make_core(model)
+    feed(core, rec, hi=300)
+    note = core.accept(data, 'modelerr/accepted_diagnosis')
+    assert note.level == 'error' and re.search(match, note.text), note.text
+    assert core.rejected_accepted == 1 and core.rebases == 0 and core.stream.samples == 300
 
 
 def test_learn_then_monitor_solves_once_at_the_end(flight):

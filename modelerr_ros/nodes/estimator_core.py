@@ -36,6 +36,7 @@ import numpy as np
 
 from ..core.errors import DataError, ModelerrError, UsageError
 from ..core.estimate import Estimate
+from ..core.fileio import unique_pairs
 from ..core.gate import LearningGate
 from ..core.initial import warmup_samples
 from ..core.samplelog import log_path, SampleLog
@@ -283,11 +284,17 @@ class EstimatorCore:
         the line to log.
         """
         try:
-            d = json.loads(data)
-            onset = float(d['onset_s'])
-            names = [str(n) for n in d['isolated']]
-            if not math.isfinite(onset):
-                raise ValueError('onset_s is not finite')
+            d = json.loads(data, object_pairs_hook=unique_pairs)
+            if not isinstance(d, dict):
+                raise ValueError('not a JSON object')
+            onset, names = d['onset_s'], d['isolated']
+            if isinstance(onset, bool) or not isinstance(onset, (int, float)) \
+                    or not math.isfinite(onset):
+                raise ValueError(f'onset_s {str(onset)[:40]!r} is not a finite number')
+            if (not isinstance(names, list) or not names
+                    or not all(isinstance(n, str) for n in names)):
+                raise ValueError(f'isolated {str(names)[:60]!r} is not a list of entry names')
+            onset = float(onset)
         except (ValueError, KeyError, TypeError) as exc:
             self.rejected_accepted += 1
             return Note('error', f'accepted diagnosis on {topic} not understood '
