@@ -24,7 +24,7 @@ from __future__ import annotations
 from operator import attrgetter
 from typing import Any, Callable, Sequence
 
-from msg_adapters.fields import has_header, stamp_ns
+from msg_adapters.fields import has_header, join_stamp, stamp_ns
 import numpy as np
 
 from .core.errors import UsageError
@@ -69,9 +69,9 @@ class TopicRouter:
         """
         Feed one message of ``topic``: every signal on it, stamped by its header.
 
-        A type without a header is stamped by ``receive_ns``. A zero header stamp (never set)
-        or a negative one is rejected as ``no_stamp``, as is a header-less message without a
-        receive time.
+        A type without a header is stamped by ``receive_ns``. A zero header stamp (never set),
+        a negative one or one whose nanosec is 1e9 or more is rejected as ``no_stamp``, as is
+        a header-less message without a receive time.
         """
         sigs = self.topics.get(topic)
         if not sigs:
@@ -123,8 +123,7 @@ class ValueLog:
             get_stamp = attrgetter('header.stamp.sec', 'header.stamp.nanosec')
 
             def stamp_of(msg: Any) -> int | None:
-                sec, nanosec = get_stamp(msg)
-                return int(sec) * 1_000_000_000 + int(nanosec)
+                return join_stamp(*get_stamp(msg))
         else:
             stamp_of = stamp_ns
 

@@ -401,11 +401,24 @@ class BoundSignal:
 
 
 def stamp_ns(msg: Any) -> int | None:
-    """Return ``header.stamp`` in nanoseconds, or None for a type without a header."""
+    """
+    Return ``header.stamp`` in nanoseconds, or None for a type without a header.
+
+    A stamp whose ``nanosec`` is 1e9 or more (not a time: it overflows into the next second)
+    is returned as -1, which the readers reject as having no valid stamp.
+    """
     header = getattr(msg, 'header', None)
     if header is None:
         return None
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+    return join_stamp(header.stamp.sec, header.stamp.nanosec)
+
+
+def join_stamp(sec: Any, nanosec: Any) -> int:
+    """Return ``sec`` and ``nanosec`` in nanoseconds; -1 for a nanosec outside [0, 1e9)."""
+    ns = int(nanosec)
+    if not 0 <= ns < 1_000_000_000:
+        return -1
+    return int(sec) * 1_000_000_000 + ns
 
 
 def set_stamp(msg: Any, ns: int) -> None:

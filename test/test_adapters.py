@@ -209,8 +209,10 @@ def test_router_unstamped_type_uses_receive_time_and_zero_stamp_is_rejected(smal
     assert router.sampler.counts['no_stamp'] == 1
 
 
-@pytest.mark.parametrize('sec, nanosec', [(-1, 0), (-30, 500_000_000), (-(1 << 31), 0)],
-                         ids=['minus-1s', 'minus-29.5s', 'int32-min'])
+@pytest.mark.parametrize('sec, nanosec', [(-1, 0), (-30, 500_000_000), (-(1 << 31), 0),
+                                          (1000, 1_000_000_000), (1000, 1_999_999_999)],
+                         ids=['minus-1s', 'minus-29.5s', 'int32-min', 'nanosec-1e9',
+                              'nanosec-2e9-1'])
 def test_router_rejects_a_negative_stamp_like_a_zero_one(small_model, sec, nanosec):
     from geometry_msgs.msg import PointStamped
     specs = [Signal('u1', '/u', 'geometry_msgs/msg/PointStamped', 'point.x'),

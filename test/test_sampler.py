@@ -139,7 +139,8 @@ def test_linear_interpolation_matches_closed_form():
     ('duplicate', 'duplicate'),
     ('out_of_order', 'out_of_order'),
     ('non_finite', 'non_finite'),
-], ids=['duplicate', 'out-of-order', 'nan-value'])
+    ('huge', 'non_finite'),
+], ids=['duplicate', 'out-of-order', 'nan-value', '1e300-value'])
 def test_bad_messages_are_counted_and_dropped(case, reason):
     s = Sampler(SamplerSettings(dt=DT), 1, 1)
     events = grid_events(10, m=1)
@@ -147,6 +148,8 @@ def test_bad_messages_are_counted_and_dropped(case, reason):
         events.insert(6, events[4])
     elif case == 'out_of_order':
         events.insert(8, (0, events[2][1] + 1, 99.0))
+    elif case == 'huge':            # beyond 1e12, as a record's values: it would poison a fit
+        events.insert(5, (1, events[5][1] + 5, 1e300))
     else:
         events.insert(5, (1, events[5][1] + 5, float('nan')))
     out = feed(s, events)

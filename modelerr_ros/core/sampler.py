@@ -38,7 +38,8 @@ Rules
   inside a gap longer than ``max_gap`` between two messages of that input): the record ends
   before ``t_k`` (counted ``record_reset``); a new one starts where every input has a message
   after the gap, from the model's initial state.
-* **Rejected messages** (dropped, counted by reason): ``non_finite`` value; ``duplicate`` stamp
+* **Rejected messages** (dropped, counted by reason): ``non_finite`` value (or one beyond
+  ``MAX_VALUE`` in magnitude); ``duplicate`` stamp
   (equal to that signal's previous stamp); ``out_of_order`` (older than that signal's previous
   stamp); ``late`` (at or before an instant already produced).
 * **Time going backwards.** A stamp more than ``max_gap`` *before* that signal's previous
@@ -62,6 +63,8 @@ from typing import Sequence
 import numpy as np
 
 from .errors import DataError
+
+MAX_VALUE = 1e12   # a value of larger magnitude is refused as a record's is (records.MAX_VALUE)
 
 REASONS = ('non_finite', 'duplicate', 'out_of_order', 'late', 'time_reset', 'record_reset',
            'output_missing', 'field_missing', 'no_stamp', 'internal_error')
@@ -242,8 +245,8 @@ class Sampler:
         sig = self._sig[signal]
         stamp = int(stamp_ns)
         v = float(value)
-        if not math.isfinite(v):
-            self.counts['non_finite'] += 1
+        if not (math.isfinite(v) and abs(v) <= MAX_VALUE):
+            self.counts['non_finite'] += 1       # beyond a record's values too
             return []
         back = self._back[signal]
         if sig.latest is not None and sig.latest - stamp > self.gap_ns:
@@ -537,7 +540,7 @@ def _sample_fast(st: SamplerSettings, r: int, m: int, sig: np.ndarray, stamp: np
     S = r + m
     gap = _ns(st.max_gap)
     counts = dict.fromkeys(REASONS, 0)
-    finite = np.isfinite(value)
+    finite = np.isfinite(value) & (np.abs(value) <= MAX_VALUE)
     counts['non_finite'] = int(np.count_nonzero(~finite))
     if not finite.all():
         sig, stamp, value = sig[finite], stamp[finite], value[finite]
