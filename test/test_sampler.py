@@ -77,6 +77,28 @@ def test_a_flight_ends_where_its_data_end_whichever_topic_of_the_next_comes_firs
     assert out[49].stamp_ns == BASE + 49 * STEP and out[50].stamp_ns == BASE + 100 * NS
 
 
+@pytest.mark.parametrize('ahead_s', [1e5, 30.0, 2.0], ids=['1e5-s', '30-s', '2-s'])
+@pytest.mark.parametrize('signal', [0, 2], ids=['input', 'output'])
+def test_one_message_stamped_in_the_future_is_a_stray_not_a_new_time_line(ahead_s, signal):
+    """
+    One message stamped ahead of every signal, mid-record: dropped, nothing else changes.
+
+    It used to be taken as the signal's latest, so the next messages looked old and the record
+    was reset (the RMI node then settled for 85 s, blind to a failure just begun). A jump
+    that a second message confirms is a new time line (the flights test above).
+    """
+    clean = feed(Sampler(SamplerSettings(dt=DT), 1, 2), grid_events(60))
+    s = Sampler(SamplerSettings(dt=DT), 1, 2)
+    events = grid_events(60)
+    at = 3 * 30                                   # after instant 30's three messages
+    events.insert(at, (signal, events[at][1] + int(ahead_s * NS), 1.0))
+    out = feed(s, events)
+    assert [(x.stamp_ns, x.record) for x in out] == [(x.stamp_ns, x.record) for x in clean]
+    np.testing.assert_array_equal(np.array([x.y for x in out]), np.array([x.y for x in clean]))
+    assert s.counts['out_of_order'] == 1 and s.counts['record_reset'] == 0
+    assert s.counts['time_reset'] == 0
+
+
 def test_speed_independent_result_is_a_function_of_stamps_only():
     """Interleaving across signals (as DDS may deliver topics) does not change the samples."""
     rng = np.random.default_rng(3)

@@ -213,6 +213,11 @@ class Sampler:
         # messages more than max_gap before their signal's latest, per signal, held until
         # they prove a time reset or strays
         self._back: list[list[tuple[int, float, int]]] = [[] for _ in self._sig]
+        # messages more than max_gap after every signal's latest, held until a second one
+        # near them confirms the jump (a new flight later on) or one on the current time line
+        # shows them to be strays (a corrupt stamp in the future)
+        self._ahead: list[tuple[int, int, float]] = []
+        self._replaying = False
         self._arrivals = 0
         self._origin: int | None = None
         self._k = 0
@@ -248,6 +253,10 @@ class Sampler:
         if not (math.isfinite(v) and abs(v) <= MAX_VALUE):
             self.counts['non_finite'] += 1       # beyond a record's values too
             return []
+        if not self._replaying:
+            held = self._hold_ahead(signal, stamp, v)
+            if held is not None:
+                return held
         back = self._back[signal]
         if sig.latest is not None and sig.latest - stamp > self.gap_ns:
             # far back in time: a stray, or the start of a new time line
@@ -280,8 +289,37 @@ class Sampler:
         self.accepted += 1
         return self._advance(force_end=False)
 
+    def _hold_ahead(self, signal: int, stamp: int, v: float) -> list[Sample] | None:
+        """
+        Hold a message far ahead of every signal; return the samples it lets out, or None.
+
+        None: the message is on the current time line (the held ones, if any, were strays:
+        counted ``out_of_order`` and dropped) and goes on as usual. A second message within
+        ``max_gap`` of the held one confirms the jump: both are taken, in arrival order.
+        """
+        known = [s.latest for s in self._sig if s.latest is not None]
+        if not known or stamp <= max(known) + self.gap_ns:
+            if self._ahead:
+                self.counts['out_of_order'] += len(self._ahead)
+                self._ahead.clear()
+            return None
+        if self._ahead and abs(stamp - self._ahead[-1][1]) > self.gap_ns:
+            self.counts['out_of_order'] += len(self._ahead)    # another future: a stray
+            self._ahead.clear()
+        self._ahead.append((signal, stamp, v))
+        if len(self._ahead) < 2:
+            return []
+        held, self._ahead = self._ahead, []
+        self._replaying = True
+        try:
+            return [x for sig, t, val in held for x in self.add(sig, t, val)]
+        finally:
+            self._replaying = False
+
     def flush(self) -> list[Sample]:
         """Produce, at the end of the data, every instant the data still determines."""
+        self.counts['out_of_order'] += len(self._ahead)   # a jump never confirmed: strays
+        self._ahead.clear()
         for back in self._back:    # held back to the end without proving a time reset
             self.counts['out_of_order'] += len(back)
             back.clear()
