@@ -240,9 +240,15 @@ CFG_NAMES = {'estimator': 'estimator.yaml', 'rmi_monitor': 'rmi.yaml'}
     ('estimator', 'pause_on_alarm:=no', "pause_on_alarm = 'no' must be true or false"),
     ('rmi_monitor', 'k:=5.5', 'k = 5.5 must be an integer'),
     ('rmi_monitor', 'margin:=two', "margin = 'two' must be a number"),
+    # the untyped ones too (a scale is an int or a float, the params file's wins in rcl)
+    ('estimator', 'signals.q.scale:=abc', "signals.q.scale = 'abc' is not a number"),
+    ('rmi_monitor', 'sampling.tolerance_s:=abc', "sampling.tolerance_s = 'abc' is not a "
+     'number'),
+    ('estimator', 'signals.q.topic:=/bad topic', "signals.q.topic = '/bad topic' is not a "
+     'valid ROS topic name'),
 ], ids=['estimator-mode', 'rmi-k', 'field-typo', 'type-typo', 'no-topic', 'bad-ros-args',
         'no-model', 'no-estimate', 'sampling-mode', 'period-text', 'pause-yes-no', 'k-float',
-        'margin-text'])
+        'margin-text', 'scale-text', 'tolerance-text', 'topic-with-space'])
 def test_wrapper_runs_the_node_and_reports_bad_parameters(prefix, outside, exe, arg, match):
     """The installed wrapper starts the installed node, which reads the installed config."""
     cfg = prefix / 'share' / 'modelerr_ros' / 'config'

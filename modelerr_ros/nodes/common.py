@@ -248,7 +248,10 @@ class Parameters:
         """
         desc = ParameterDescriptor(name=name, description=description + ' [read-only: set at '
                                    'startup]', dynamic_typing=True, read_only=True)
-        return self.node.declare_parameter(name, None, desc).value
+        got = self.node.declare_parameter(name, None, desc).value
+        # a -p value rcl dropped for a params file's of another type ('abc' over 0.017): the
+        # rule as typed, for the readers' own checks to refuse
+        return COMMAND_LINE_PARAMS.get(name, got)
 
     def unknown(self) -> list[str]:
         """Return the parameters given to this node (params file, ``-p``) it does not declare."""
@@ -597,12 +600,20 @@ def subscribe_signals(node: Node, router: TopicRouter, qos: QoSProfile,
     router.drops = SequenceGaps(router.types)
     bursts = _DropBursts(node, router.drops, quiet_s, long_s)
     safe = _guarded_handler(node, router, handler, bursts)
+    from rclpy.exceptions import InvalidTopicNameException
+
     subs = []
     for topic, cls in router.types.items():
         events = SubscriptionEventCallbacks(
             message_lost=lambda info, t=topic: _count_lost(node, router, t, info))
-        subs.append(node.create_subscription(cls, topic, _with_info(safe, topic), qos,
-                                             callback_group=group, event_callbacks=events))
+        try:
+            subs.append(node.create_subscription(cls, topic, _with_info(safe, topic), qos,
+                                                 callback_group=group, event_callbacks=events))
+        except InvalidTopicNameException:
+            names = [b.spec.name for b in router.bound if b.spec.topic == topic]
+            raise UsageError(f'signals.{names[0] if names else "?"}.topic = {topic!r} is not a '
+                             'valid ROS topic name (letters, digits, _ and / only, no space, '
+                             'not starting with a digit)') from None
     # a burst is logged once it is over, on steady time (sim time may stand still)
     node.create_timer(min(quiet_s, long_s) / 4, bursts.log, callback_group=group,
                       clock=Clock(clock_type=ClockType.STEADY_TIME))
