@@ -71,7 +71,7 @@ def is_bag(path: str | Path) -> bool:
 
 
 _MCAP_MAGIC = b'\x89MCAP0\r\n'
-_OP_CHUNK, _OP_DATA_END = 0x06, 0x0F
+_OP_CHUNK, _OP_DATA_END, _OP_FOOTER = 0x06, 0x0F, 0x02
 
 
 class ChecksumError(DataError):
@@ -115,6 +115,26 @@ def _chunk_records(view: Any, comp: str, at: int, crc_at: int) -> bytes | None:
         return DECOMPRESSORS[comp](bytes(data), usize)
     except Exception:  # noqa: BLE001 - left to the bag reader, which checks the CRC too
         return None
+
+
+_FOOTER = 1 + 8 + 8 + 8 + 4      # opcode, length, summary start, offsets start, summary CRC
+
+
+def _summary(view: Any) -> tuple[int, int, int] | None:
+    """
+    Return (summary start, end of the CRC'd bytes, offset of the summary CRC), or None.
+
+    None: no footer at the end (a file cut short, read as such) or no summary section. The
+    summary CRC covers the summary section and the footer up to the CRC itself.
+    """
+    total = len(view)
+    at = total - 8 - _FOOTER
+    if at < 8 or bytes(view[total - 8:]) != _MCAP_MAGIC or view[at] != _OP_FOOTER:
+        return None
+    start, _ = struct.unpack_from('<QQ', view, at + 9)
+    if not 8 <= start < at:
+        return None
+    return start, at + _FOOTER - 4, at + _FOOTER - 4
 
 
 def check_chunk_crcs(path: str | Path, bag: str | None = None) -> tuple[int, int]:
@@ -161,7 +181,22 @@ def _check_file_crcs(mfile: Path, bag: str | Path) -> tuple[int, int]:
                         'CRC-32: the bag was changed or damaged after it was written; use the '
                         'original recording')
                 checked += 1
+            _check_summary(mm, mfile, bag)
     return checked, unchecked
+
+
+def _check_summary(mm: Any, mfile: Path, bag: str | Path) -> None:
+    """Refuse an MCAP file whose summary section (channels, indexes) fails its CRC-32."""
+    where = _summary(mm)
+    if where is None:
+        return
+    start, end, crc_at = where
+    (crc,) = struct.unpack_from('<I', mm, crc_at)
+    if crc and zlib.crc32(mm[start:end]) != crc:
+        raise ChecksumError(f'bag {str(bag)!r}: the summary section of {mfile.name} (its '
+                            'channels, schemas and indexes, from byte '
+                            f'{start}) does not match its CRC-32: the bag was changed or '
+                            'damaged after it was written; use the original recording')
 
 
 def _write_chunk_crcs(mfile: Path) -> int:
@@ -177,6 +212,9 @@ def _write_chunk_crcs(mfile: Path) -> int:
                     continue
                 struct.pack_into('<I', mm, crc_at, zlib.crc32(raw))
                 n += 1
+            where = _summary(mm)       # the summary's CRC too (rosbags writes 0: none)
+            if where is not None and not struct.unpack_from('<I', mm, where[2])[0]:
+                struct.pack_into('<I', mm, where[2], zlib.crc32(mm[where[0]:where[1]]))
             mm.flush()
         os.fsync(fh.fileno())
     return n
@@ -830,6 +868,8 @@ def record(out: str | Path, topics: dict[str, str] | None = None, duration: floa
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+    for mfile in sorted(p.glob('*.mcap')):   # the chunk and summary CRCs (rosbags writes 0)
+        _write_chunk_crcs(mfile)
     n = received.written
     if progress:
         print(f'\rrecorded {n} messages into {p}', file=sys.stderr, flush=True)

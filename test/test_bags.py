@@ -249,6 +249,37 @@ def test_sqlite3_bag_messages_are_checked_against_the_sums_written_with_it(
     assert not (tmp_path / 'e.json').exists()
 
 
+@pytest.mark.parametrize('command', ['estimate', 'bag-info'])
+def test_a_changed_byte_in_the_summary_section_is_refused(tmp_path, capsys, long_bag, command):
+    """
+    The summary section (channels, schemas, indexes) carries its own CRC-32, checked too.
+
+    A changed byte in a channel record's topic ('/imu' to '+imu') dropped that signal, read
+    as a record whose outputs were all missing.
+    """
+    import shutil
+
+    from mcap.reader import make_reader
+    bag, mcap, _ = long_bag
+    raw = mcap.read_bytes()
+    (crc,) = struct.unpack_from('<I', raw, len(raw) - 8 - 4)
+    assert crc != 0                                  # written, and the mcap library agrees:
+    with open(mcap, 'rb') as fh:
+        assert len(make_reader(fh, validate_crcs=True).get_summary().channels) == 4
+    copy = tmp_path / 'flight'
+    shutil.copytree(bag, copy)
+    at = raw.rfind(b'/imu')                          # the channel record in the summary
+    _flip(mcap, copy / mcap.name, at)
+    args = {'estimate': ['estimate', MODEL, str(copy), '--signals', SIGNALS, '-o',
+                         str(tmp_path / 'e.json')],
+            'bag-info': ['bag-info', str(copy)]}[command]
+    rc = cli(args)
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and 'Traceback' not in err, err
+    assert f'the summary section of {mcap.name}' in err and 'CRC-32' in err, err
+    assert not (tmp_path / 'e.json').exists()
+
+
 def _flip(src, dst, at):
     data = bytearray(src.read_bytes())
     data[at] ^= 0x01
@@ -410,6 +441,10 @@ def test_replay_through_live_nodes_records_the_offline_estimate(tmp_path, replay
                                rtol=1e-6, atol=1e-12)
     assert len(ivs) >= n_live > 0   # every interval the nodes published after the estimate
     assert 'Traceback' not in est.log() + rmi.log()
+    # the recording carries its chunks' and summary's CRCs, and they hold
+    from modelerr_ros.bag import check_chunk_crcs
+    checked, unchecked = check_chunk_crcs(out)
+    assert checked > 0 and unchecked == 0
 
 
 def test_bag_metadata_type_hashes_match_what_ros_reports(tmp_path):
