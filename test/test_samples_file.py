@@ -227,13 +227,16 @@ FLIPS = [
     (('B2', 60), [(0, 0, 400), (1, 0, 300), (2, 0, 220)], 0, False),
     (('B3', 30), [(0, 0, 400), (1, 0, 500), (2, 120, 220)], 120, False),
     (('B4', 300), [(0, 0, 400), (1, 0, 500), (2, 0, 120)], 0, False),
+    # the last block's length made larger than the file: a whole block, not a write cut
+    # short (its CRC matches the bytes there are), so the file is kept, never cut
+    (('B4', 6), [(0, 0, 400), (1, 0, 500), (2, 0, 120)], 0, False),
 ]
 
 
 @pytest.mark.parametrize('where,survive,known,appendable', FLIPS,
                          ids=['magic', 'header-json', 'first-block', 'block-tag',
                               'block-length', 'block-data', 'middle-block', 'record-start',
-                              'last-block'])
+                              'last-block', 'last-block-length'])
 def test_a_damaged_byte_loses_its_block_only(five_blocks, where, survive, known, appendable):
     model, se, path, starts = five_blocks
     snap = se.snapshot()

@@ -215,13 +215,20 @@ def _resync(raw: bytes, off: int, width: int) -> int:
 
 
 def _torn(raw: bytes, off: int) -> bool:
-    """Tell whether the bytes from ``off`` to the end are one write cut short."""
+    """
+    Tell whether the bytes from ``off`` to the end are one write cut short.
+
+    Not when they are a whole block whose length field was changed: its CRC-32 matches the
+    bytes there are. That block is damaged, not torn, and the file is kept, never cut.
+    """
     rest = len(raw) - off
     if rest < _BLOCK.size:
         n = min(rest, len(_TAG))
         return raw[off:off + n] == _TAG[:n]
-    tag, size, _ = _BLOCK.unpack_from(raw, off)
-    return tag == _TAG and _BLOCK.size + size > rest
+    tag, size, crc = _BLOCK.unpack_from(raw, off)
+    if tag != _TAG or _BLOCK.size + size <= rest:
+        return False
+    return zlib.crc32(raw[off + _BLOCK.size:]) != crc
 
 
 def _segments(raw: bytes, off: int, width: int, where: str, lost: list[Lost]
