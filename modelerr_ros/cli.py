@@ -155,6 +155,13 @@ def _simulate_events(args: argparse.Namespace, model) -> tuple[list, list]:
     else:
         damage = [f16.parse_damage(d, model) for d in args.damage]
     faults = [f16.parse_fault(text, model) for text in args.fault]
+    for what, events in (('--damage', damage), ('--fault', faults)):
+        seen = [(getattr(e, 'name', None) or getattr(e, 'target', None) or e.kind, e.time)
+                for e in events]
+        twice = sorted({f'{n}@{t:g}' for n, t in seen if seen.count((n, t)) > 1})
+        if twice:
+            raise UsageError(f'{what} changes {", ".join(twice)} twice at one time: give one '
+                             'change per time (later ones at later times)')
     if args.duration <= 0:
         raise UsageError('--duration must be > 0 seconds')
     for opt, texts, events, what in (('--damage', args.damage, damage, 'damage'),
@@ -212,6 +219,10 @@ def _simulate_f16(args: argparse.Namespace, model, damage: list, faults: list):
         except DataError as exc:
             if 'is not finite' not in str(exc) and 'larger than' not in str(exc):
                 raise
+            if faults:
+                raise UsageError('the faulty flight diverges (values overflow): use a fault '
+                                 'value the flight can take (a bias or drift of the '
+                                 'signal\'s own size)') from None
             raise UsageError('the damaged flight diverges (values overflow): use a '
                              'damage factor that keeps the aircraft flyable') from None
     return rec
@@ -1516,7 +1527,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise UsageError(f'-o {out} is the input file: choose another name')
     if out.suffix.lower() not in ('.png', '.pdf', '.svg'):
         raise UsageError(f'-o {out}: use a .png, .pdf or .svg file name')
-    _check_outputs({'-o': out}, [args.intervals])
+    _check_outputs({'-o': out}, [args.intervals], direct=())   # a figure is seeked: no FIFO
     counts = plot_intervals_csv(args.intervals, out, title=args.title, start=args.start,
                                 end=args.end)
     alarms = counts.pop('alarm')
@@ -2135,7 +2146,10 @@ _LIMITS: dict[str, tuple[float, bool, float, str]] = {
     'wait': (0, True, 1000, ''),
     'workers': (1, True, 10000, ''),
 }
-_COMMAND_LIMITS = {('record', 'duration'): (0, True, 1e7, ' seconds')}
+_COMMAND_LIMITS = {('record', 'duration'): (0, True, 1e7, ' seconds'),
+                   # an interval table's times are the record's: they may be negative
+                   ('plot', 'start'): (-1e9, True, 1e9, ' seconds'),
+                   ('plot', 'end'): (-1e9, True, 1e9, ' seconds')}
 MAX_MESSAGE = 600
 
 

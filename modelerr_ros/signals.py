@@ -99,6 +99,10 @@ def resolve_package_path(value: str) -> str:
         raise UsageError(f'{value!r} is not a package file name: use '
                          f'{PACKAGE_URL}<package>/<path>, e.g. '
                          f'{PACKAGE_URL}{PACKAGE}/config/f16_observer.yaml')
+    if '..' in Path(rel).parts or Path(rel).is_absolute():
+        raise UsageError(f'{value!r} leaves the package folder (..): name a file under '
+                         f'{PACKAGE_URL}{package}/, e.g. {PACKAGE_URL}{PACKAGE}/config/'
+                         'f16_observer.yaml, or give the path itself')
     dirs = share_dirs(package)
     for d in dirs:
         if (d / rel).is_file():

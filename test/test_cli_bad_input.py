@@ -282,6 +282,12 @@ CASES = [
      r'--noise .*: write OUTPUT=VALUE pairs'),
     ('faulty-onset-underscore', 'validate model.yaml est.json --faulty train.csv@3_0', {},
      r"--faulty 'train\.csv@3_0': expected FILE or FILE@ONSET_SECONDS"),
+    ('damage-twice-at-one-time', SIM + ' --damage M_de=0.7@1 --damage M_de=0.5@1', {},
+     r'--damage changes M_de@1 twice at one time'),
+    ('fault-twice-at-one-time', SIM + ' --fault q:bias=0.1@1 --fault q:drift=0.1@1', {},
+     r'--fault changes q@1 twice at one time'),
+    ('fault-overflows', SIM + ' --fault q:bias=1e13@1', {},
+     r'the faulty flight diverges \(values overflow\): use a fault value'),
     ('estimate-without-parameters', MON.replace('est.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d.pop('parameters'))},
      r"e\.json: malformed estimate \(key 'parameters' is missing\)"),
@@ -586,7 +592,7 @@ CASES = [
      {'late.csv': lambda d: _later(d / 'train.csv', 1000.0)},
      r"--faulty 'late\.csv@100': the onset 100 s is before the start of record 'late' "
      r'\(1000 s; it ends at 1040 s\)'),
-    ('plot-end-nan', 'plot iv.csv --end nan', {}, r'--end must be >= 0 .*\(got nan\)'),
+    ('plot-end-nan', 'plot iv.csv --end nan', {}, r'--end must be >= -1e\+09 .*\(got nan\)'),
     ('replay-end-nan', 'replay nobag --end nan', {}, r'--end must be >= 0'),
     ('estimate-warmup-without-start-state', E + ' --warmup 5', {},
      r'--warmup 5 has no effect without --start-state estimate'),
@@ -1038,6 +1044,9 @@ OUTPUT_CASES = [
      r"'train\.csv' is a file, not a folder"),
     ('estimate-output-fifo', ['estimate', 'model.yaml', 'train.csv', '-o', 'ff'],
      r"-o 'ff' is a FIFO, which -o cannot be written to: give a new name$"),
+    # a figure is written with seeks: never to a FIFO (it failed half-written in the FIFO)
+    ('plot-to-fifo', ['plot', 'train.csv', '-o', 'ff.png'],
+     r"-o 'ff\.png' is a FIFO, which -o cannot be written to: give a new name$"),
     ('simulate-bag-fifo', ['simulate', 'f16', '--duration', '5', '--bag', 'ff'],
      r"--bag 'ff' is a FIFO, which --bag cannot be written to"),
     ('estimate-samples-file-fifo', ['estimate', 'model.yaml', 'train.csv', '-o', 'x.json'],
@@ -1081,6 +1090,7 @@ OUTPUT_CASES = [
 def test_bad_output_paths(base, tmp_path, monkeypatch, capsys, argv, match):
     prepare(base, tmp_path, {})
     os.mkfifo(tmp_path / 'ff')
+    os.mkfifo(tmp_path / 'ff.png')
     os.mkfifo(tmp_path / 'x.samples.npz')
     (tmp_path / 'sub').mkdir()
     (tmp_path / 'd.csv').mkdir()

@@ -64,3 +64,16 @@ def test_bad_package_names_are_refused_with_the_fix(value, match, monkeypatch):
     monkeypatch.delenv('AMENT_PREFIX_PATH', raising=False)
     with pytest.raises(UsageError, match=match):
         load_node_model(value)
+
+
+@pytest.mark.parametrize('name', ['package://modelerr_ros/../../../etc/passwd',
+                                  'package://modelerr_ros/config/../../setup.py',
+                                  'package://modelerr_ros//etc/passwd'],
+                         ids=['up-three', 'up-from-config', 'absolute'])
+def test_a_package_path_never_leaves_the_package(name):
+    """package://modelerr_ros/... names a file the package ships, never one outside it."""
+    from modelerr_ros.core.errors import UsageError
+    from modelerr_ros.signals import resolve_package_path
+
+    with pytest.raises(UsageError, match=r'leaves the package folder \(\.\.\)'):
+        resolve_package_path(name)
