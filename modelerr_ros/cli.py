@@ -222,7 +222,7 @@ def _simulate_f16(args: argparse.Namespace, model, damage: list, faults: list):
             if faults:
                 raise UsageError('the faulty flight diverges (values overflow): use a fault '
                                  'value the flight can take (a bias or drift of the '
-                                 'signal\'s own size)') from None
+                                 "signal's own size)") from None
             raise UsageError('the damaged flight diverges (values overflow): use a '
                              'damage factor that keeps the aircraft flyable') from None
     return rec
