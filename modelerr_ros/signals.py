@@ -33,7 +33,7 @@ from typing import Any, Mapping
 from msg_adapters.fields import Signal
 
 from .core.errors import UsageError
-from .core.fileio import load_yaml, read_text, short
+from .core.fileio import load_yaml, number_hint, read_text, short
 from .core.model import LinearModel
 from .core.sampler import SamplerSettings
 
@@ -205,7 +205,7 @@ def _short(value: Any) -> str:
 def _number(value: Any, key: str) -> float:
     """Return ``value`` as a float: finite, at most 1e12 in magnitude, not a bool or a string."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise UsageError(f'{key} = {_short(value)} is not a number')
+        raise UsageError(f'{key} = {_short(value)} is not a number{number_hint(value)}')
     out = float(value)
     if not (math.isfinite(out) and abs(out) <= 1e12):
         raise UsageError(f'{key} = {_short(value)} must be finite and at most 1e12 in '

@@ -15,6 +15,7 @@
 """Model validation (a table of bad inputs) and the discretisation."""
 
 import math
+import re
 
 from modelerr_ros.core.errors import ModelError, ShapeError
 from modelerr_ros.core.model import load_model, model_from_dict
@@ -208,3 +209,16 @@ def test_default_window_covers_slowest_mode_and_is_capped(small_dict):
 def test_scipy_expm_agrees():
     m = f16.f16_model()
     np.testing.assert_allclose(m.discretize().Ad, scipy.linalg.expm(m.A * m.dt), rtol=1e-12)
+
+
+@pytest.mark.parametrize('text', ['2e-1', '1e400', '-3E2'], ids=['2e-1', '1e400', '-3E2'])
+def test_a_yaml_1_1_exponent_without_a_point_is_named_with_the_fix(text):
+    """Refuse a YAML 1.1 exponent without a point (PyYAML reads 2e-1 as text), naming the fix."""
+    import yaml
+
+    d = yaml.safe_load(f'dt: {text}\n')
+    assert isinstance(d['dt'], str)           # the premise: YAML 1.1 text, not a float
+    with pytest.raises(ModelError, match=rf"dt = '{re.escape(text)}' is not a number \(YAML "
+                       rf'reads {re.escape(text)} as text: write the mantissa with a point'):
+        model_from_dict({'name': 'm', 'dt': d['dt'], 'states': ['x'], 'inputs': ['u'],
+                         'outputs': ['y'], 'A': [[-1.0]], 'B': [[1.0]], 'C': [[1.0]]})

@@ -171,6 +171,22 @@ def load_yaml(text: str, source: str, error: type[ModelerrError]) -> Any:
         raise error(f'{source}: nested too deeply') from None
 
 
+_YAML11_FLOAT = re.compile(r'^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$')
+
+
+def number_hint(value: Any) -> str:
+    """
+    Return why a YAML value that reads as a number to a person is text, or ''.
+
+    YAML 1.1 (PyYAML) takes ``2e-1`` and ``1e400`` for strings: only an exponent with a point
+    in the mantissa (``2.0e-1``) is a float there.
+    """
+    if isinstance(value, str) and _YAML11_FLOAT.match(value.strip()):
+        return (f' (YAML reads {value.strip()[:20]} as text: write the mantissa with a point, '
+                'e.g. 2.0e-1)')
+    return ''
+
+
 class DuplicateKeyError(ValueError):
     """A JSON object names a key twice (see :func:`unique_pairs`)."""
 

@@ -32,7 +32,7 @@ import numpy.typing as npt
 
 from .errors import ModelError, ShapeError
 from .expm import balance, expm
-from .fileio import load_yaml, read_text, short
+from .fileio import load_yaml, number_hint, read_text, short
 from .frechet import entry_codes, zoh_derivatives
 from .observer import observer_info, ObserverInfo, ObserverSettings, parse_observer
 
@@ -834,8 +834,9 @@ def _numbers_only(value: Any, key: str) -> None:
             stack.extend((v, index + [i]) for i, v in reversed(list(enumerate(item))))
         elif isinstance(item, bool) or not isinstance(item, _REAL):
             where = str(index) if index else ''
-            raise ModelError(f'{key}{where} = {short(item)} is not a number: write numbers '
-                             'unquoted (true/false and null are not numbers either)')
+            raise ModelError(f'{key}{where} = {short(item)} is not a number{number_hint(item)}'
+                             ': write numbers unquoted (true/false and null are not numbers '
+                             'either)')
 
 
 def first_bad_value(arr: np.ndarray) -> tuple[list[int], float] | None:
@@ -868,7 +869,7 @@ def _index(value: Any, names: tuple[str, ...], what: str, where: str) -> int:
 
 def _float(value: Any, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ModelError(f'{where} = {short(value)} is not a number')
+        raise ModelError(f'{where} = {short(value)} is not a number{number_hint(value)}')
     try:
         out = float(value)
     except OverflowError:

@@ -41,6 +41,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import ModelError
+from .fileio import number_hint
 
 KINDS = ('kalman', 'gain')
 #: the ``process_noise`` value that asks for the process noise to be learned from the records
@@ -169,8 +170,8 @@ class ObserverInfo:
 def _nonneg(value: Any, where: str, bound: str = '>= 0') -> float:
     """Read a finite value >= 0; ``bound`` is what the messages ask for (0 is checked later)."""
     if isinstance(value, (str, bool)):     # "0.02" or yes: a number written as text
-        raise ModelError(f'{where} = {value!r} is not a number: give a finite value {bound} '
-                         '(unquoted)')
+        raise ModelError(f'{where} = {value!r} is not a number{number_hint(value)}: give a '
+                         f'finite value {bound} (unquoted)')
     try:
         v = float(value)
     except (TypeError, ValueError):
