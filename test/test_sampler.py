@@ -78,7 +78,7 @@ def test_a_flight_ends_where_its_data_end_whichever_topic_of_the_next_comes_firs
 
 
 @pytest.mark.parametrize('ahead_s', [1e5, 30.0, 2.0], ids=['1e5-s', '30-s', '2-s'])
-@pytest.mark.parametrize('signal', [0, 2], ids=['input', 'output'])
+@pytest.mark.parametrize('signal', [0, 2, (1, 2)], ids=['input', 'output', 'output-burst'])
 def test_one_message_stamped_in_the_future_is_a_stray_not_a_new_time_line(ahead_s, signal):
     """
     One message stamped ahead of every signal, mid-record: dropped, nothing else changes.
@@ -91,11 +91,13 @@ def test_one_message_stamped_in_the_future_is_a_stray_not_a_new_time_line(ahead_
     s = Sampler(SamplerSettings(dt=DT), 1, 2)
     events = grid_events(60)
     at = 3 * 30                                   # after instant 30's three messages
-    events.insert(at, (signal, events[at][1] + int(ahead_s * NS), 1.0))
+    strays = [(sig, events[at][1] + int(ahead_s * NS) + k * STEP, 1.0)
+              for k, sig in enumerate(signal if isinstance(signal, tuple) else (signal,))]
+    events[at:at] = strays          # a burst on the outputs: two near each other, no input
     out = feed(s, events)
     assert [(x.stamp_ns, x.record) for x in out] == [(x.stamp_ns, x.record) for x in clean]
     np.testing.assert_array_equal(np.array([x.y for x in out]), np.array([x.y for x in clean]))
-    assert s.counts['out_of_order'] == 1 and s.counts['record_reset'] == 0
+    assert s.counts['out_of_order'] == len(strays) and s.counts['record_reset'] == 0
     assert s.counts['time_reset'] == 0
 
 

@@ -294,8 +294,9 @@ class Sampler:
         Hold a message far ahead of every signal; return the samples it lets out, or None.
 
         None: the message is on the current time line (the held ones, if any, were strays:
-        counted ``out_of_order`` and dropped) and goes on as usual. A second message within
-        ``max_gap`` of the held one confirms the jump: both are taken, in arrival order.
+        counted ``out_of_order`` and dropped) and goes on as usual. Held messages within
+        ``max_gap`` of each other from every input (two at least) confirm the jump: all are
+        taken, in arrival order.
         """
         known = [s.latest for s in self._sig if s.latest is not None]
         if not known or stamp <= max(known) + self.gap_ns:
@@ -307,7 +308,9 @@ class Sampler:
             self.counts['out_of_order'] += len(self._ahead)    # another future: a stray
             self._ahead.clear()
         self._ahead.append((signal, stamp, v))
-        if len(self._ahead) < 2:
+        # confirmed by every input (a new flight's inputs come with it); outputs alone, however
+        # many, are a burst of strays
+        if len(self._ahead) < 2 or not set(range(self.r)) <= {sig for sig, _, _ in self._ahead}:
             return []
         held, self._ahead = self._ahead, []
         self._replaying = True
