@@ -393,7 +393,19 @@ CASES = [
     ('estimate-allowance-1e300', OMON.replace('est_obs.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d['observer']['noise_allowance'].__setitem__(
          'q', 1e300), 'est_obs.json')},
-     r'observer\.noise_allowance above 1e\+12'),
+     r'observer\.noise_allowance is not what the observer settings give'),
+    ('estimate-settle-edited', OMON.replace('est_obs.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['observer'].__setitem__(
+         'settle_samples', 1000), 'est_obs.json')},
+     r'observer\.settle_samples 1000 or observer\.noise_allowance is not what the observer '
+     r'settings give \(\d+ samples\)'),
+    ('estimate-noise-not-the-allowance', OMON.replace('est_obs.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['noise'].__setitem__(
+         'theta', 2 * d['noise']['theta']), 'est_obs.json')},
+     r"noise \[.*\] is not the observer's noise_allowance"),
+    ('estimate-noise-output-missing', MON.replace('est.json', 'e.json'),
+     {'e.json': lambda b: est_edit(b, lambda d: d['noise'].pop('alpha'))},
+     r"noise must give a value for each of \['theta', 'q', 'alpha'\] and nothing else"),
     ('estimate-allowance-unknown-output', OMON.replace('est_obs.json', 'e.json'),
      {'e.json': lambda b: est_edit(b, lambda d: d['observer']['noise_allowance'].__setitem__(
          'beta', 0.1), 'est_obs.json')},

@@ -356,6 +356,11 @@ class Estimate:
             margin = _read_margin(d, source)
             rfac, rwarm, rcuts = _read_restart(d.get('restart'), source)
             obs = _read_observer(d.get('observer'), model, source)
+            if obs is not None and not np.allclose(noise, obs.allowance, rtol=1e-9, atol=0.0):
+                raise EstimateError(f'{source}: noise {short(noise.tolist())} is not the '
+                                    "observer's noise_allowance "
+                                    f'{short(obs.allowance.tolist())}, which it must be: the '
+                                    'file was edited; write it again with modelerr estimate')
             dist = _read_disturbance(d.get('disturbance'), obs, model, source)
             fa = _read_false_alarm(d, margin, recs, source)
             k = _read_k(d.get('k'), source)
@@ -558,7 +563,11 @@ def _read_correction(cd: Mapping[str, Any]) -> CorrectionInfo:
 
 
 def _read_noise(nd: Mapping[str, Any], model: LinearModel, source: str) -> np.ndarray:
-    """Read the noise allowance per output (0 for an output not given)."""
+    """Read the noise allowance per output: one for each output, no other key."""
+    if not isinstance(nd, Mapping) or set(nd) != set(model.outputs):
+        raise EstimateError(f'{source}: noise must give a value for each of '
+                            f'{list(model.outputs)} and nothing else; write it again with '
+                            'modelerr estimate')
     noise = np.array([_number(nd.get(o, 0.0), f'{source}: noise[{o}]')
                       for o in model.outputs])
     if not np.all(np.isfinite(noise)) or np.any(noise < 0) or np.any(noise > MAX_FACTOR):
@@ -655,10 +664,17 @@ def _read_observer(od: Any, model: LinearModel, source: str) -> ObserverInfo | N
     try:
         check_gain(model.discretize().Ad, model.C, obs.L, f'{source}: observer.L',
                    'write the estimate again with modelerr estimate')
-        info = None if model.observer.kind == 'gain' else model.observer_info()
-        own = model.observer.L if info is None else info.L   # what the settings give
+        info = model.observer_info()                # what the settings give, recomputed
+        own = info.L if info is not None else None
     except ModelError as exc:
         raise EstimateError(str(exc)) from None
+    if info is not None and (obs.settle != info.settle
+                             or not np.allclose(obs.allowance, info.allowance, rtol=1e-6,
+                                                atol=1e-12)):
+        raise EstimateError(f'{source}: observer.settle_samples {obs.settle} or '
+                            'observer.noise_allowance is not what the observer settings give '
+                            f'({info.settle} samples): the file was edited; write it again '
+                            'with modelerr estimate')
     if own is None or not np.allclose(obs.L, own, rtol=1e-6, atol=1e-9 * np.abs(own).max()):
         raise EstimateError(f'{source}: observer.L is not the gain its observer settings give '
                             f'(kind {model.observer.kind}; largest difference '
