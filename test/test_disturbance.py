@@ -26,7 +26,7 @@ import math
 from modelerr_ros import cli
 from modelerr_ros.core.disturbance import (calibrate_window_test, DisturbanceModel,
                                            learn_process_noise, MAD_TO_SD)
-from modelerr_ros.core.errors import DataError, ModelError
+from modelerr_ros.core.errors import DataError, EstimateError, ModelError
 from modelerr_ros.core.estimate import Estimate
 from modelerr_ros.core.model import model_from_dict
 from modelerr_ros.core.records import make_record, write_record_csv
@@ -488,3 +488,22 @@ def test_a_lull_in_turbulence_stays_disturbed_for_a_scale_window():
     dist = dm.disturbed(scale)
     assert dist[:30].all() and dist[30:40].all()     # the width after the last disturbed one
     assert not dist[40:].any()
+
+
+@pytest.mark.parametrize('key, value, match', [
+    ('test_window_samples', 10 ** 9, r'disturbance window 1000000000 is not the \d+ its dt gives'),
+    ('margin', 1e300, r'disturbance margin above 1e\+12'),
+    ('calm_sd', 'big', r'disturbance calm_sd above 1e\+12'),
+], ids=['window-1e9', 'margin-1e300', 'calm-sd-1e300'])
+def test_an_edited_disturbance_block_is_refused(learn_files, monkeypatch, capsys, key, value,
+                                                match):
+    """Edits that would silence the window test: windows not of dt, values beyond the caps."""
+    monkeypatch.chdir(learn_files)
+    assert cli.main(['estimate', 'm.yaml', 'r11.csv', 'r12.csv', 'r13.csv', '-o', 'e.json']) == 0
+    d = json.loads((learn_files / 'e.json').read_text())
+    if value == 'big':
+        d['disturbance'][key] = dict.fromkeys(d['disturbance'][key], 1e300)
+    else:
+        d['disturbance'][key] = value
+    with pytest.raises(EstimateError, match=match):
+        Estimate.from_dict(d)

@@ -706,4 +706,19 @@ def _read_disturbance(dd: Any, obs: ObserverInfo | None, model: LinearModel, sou
                             'write it again')
     from .disturbance import DisturbanceModel
 
-    return DisturbanceModel.from_dict(dd, model.outputs, model.entry_names, source)
+    dm = DisturbanceModel.from_dict(dd, model.outputs, model.entry_names, source)
+    want = DisturbanceModel.for_dt(model.dt, dm.calm_sd)    # windows and factors of dt
+    for key in ('lag', 'width', 'min_samples', 'window', 'factor', 'z'):
+        if getattr(dm, key) != getattr(want, key):
+            raise EstimateError(f'{source}: disturbance {key} {getattr(dm, key)!r} is not the '
+                                f'{getattr(want, key)!r} its dt gives: the file was edited; '
+                                'write it again with modelerr estimate')
+    big = [k for k in ('margin', 'margin_disturbed') if getattr(dm, k) > MAX_FACTOR]
+    for key in ('calm_sd', 'limits_calm', 'limits_disturbed'):
+        v = getattr(dm, key)
+        if v is not None and np.any(np.asarray(v) > MAX_FACTOR):
+            big.append(key)
+    if big:
+        raise EstimateError(f'{source}: disturbance {", ".join(big)} above {MAX_FACTOR:g}: '
+                            'write it again with modelerr estimate')
+    return dm
