@@ -2240,6 +2240,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: Sequence[str] | None) -> int:
     if sys.stdout is None:      # started with stdout closed (`>&-`): the tables go nowhere
         sys.stdout = open(os.devnull, 'w')
+    if sys.stderr is None:      # stderr closed (`2>&-`): progress and errors go nowhere
+        sys.stderr = open(os.devnull, 'w')
     parser = build_parser()
     args = argparse.Namespace(command=None)
     try:

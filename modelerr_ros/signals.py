@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
+import re
 import sys
 from typing import Any, Mapping
 
@@ -99,7 +100,8 @@ def resolve_package_path(value: str) -> str:
         raise UsageError(f'{value!r} is not a package file name: use '
                          f'{PACKAGE_URL}<package>/<path>, e.g. '
                          f'{PACKAGE_URL}{PACKAGE}/config/f16_observer.yaml')
-    if '..' in Path(rel).parts or Path(rel).is_absolute():
+    if ('..' in Path(rel).parts or Path(rel).is_absolute()
+            or not re.fullmatch(r'[A-Za-z0-9_]+', package)):
         raise UsageError(f'{value!r} leaves the package folder (..): name a file under '
                          f'{PACKAGE_URL}{package}/, e.g. {PACKAGE_URL}{PACKAGE}/config/'
                          'f16_observer.yaml, or give the path itself')

@@ -282,6 +282,10 @@ CASES = [
      r'--noise .*: write OUTPUT=VALUE pairs'),
     ('faulty-onset-underscore', 'validate model.yaml est.json --faulty train.csv@3_0', {},
      r"--faulty 'train\.csv@3_0': expected FILE or FILE@ONSET_SECONDS"),
+    ('damage-not-a-number', SIM + ' --damage M_de=.7e@1', {},
+     r"damage 'M_de=\.7e@1': FACTOR and T must be numbers"),
+    ('fault-not-a-number', SIM + ' --fault q:bias=1e@1', {},
+     r"fault 'q:bias=1e@1': VALUE and T must be numbers"),
     ('damage-twice-at-one-time', SIM + ' --damage M_de=0.7@1 --damage M_de=0.5@1', {},
      r'--damage changes M_de@1 twice at one time'),
     ('fault-twice-at-one-time', SIM + ' --fault q:bias=0.1@1 --fault q:drift=0.1@1', {},
@@ -1251,3 +1255,15 @@ def test_a_closed_stdout_ends_quietly(base, tmp_path, argv):
     if argv[0] != '--help':
         assert code == 141      # a table is printed after the file is written
         assert (tmp_path / argv[-1]).is_file()
+
+
+def test_closed_stdout_and_stderr_still_write_the_outputs(tmp_path):
+    """`modelerr ... >&- 2>&-` (both closed, progress forced on): exit 0 and the file written."""
+    import shlex
+
+    cmd = ' '.join(shlex.quote(c) for c in entry_point())
+    env = {**os.environ, 'MODELERR_PROGRESS': 'always'}
+    r = subprocess.run(['sh', '-c', f'{cmd} simulate f16 -o s.csv --duration 5 >&- 2>&-'],
+                       cwd=tmp_path, timeout=120, env=env)
+    assert r.returncode == 0
+    assert (tmp_path / 's.csv').read_text().startswith('time,')

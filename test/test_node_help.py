@@ -65,7 +65,11 @@ def test_default_estimate_file_is_per_node_under_the_state_directory(monkeypatch
     (['node', '-p', 'k:=5', '--ros-args', '-r', '__ns:=/x', '--', '-p', 'j:=1'], {}),
     (['node', '--ros-args', '-p', 'estimator:k:=5'], {}),
     (['node', '--ros-args', '-p', "estimate_file:=''"], {'estimate_file': ''}),
-], ids=['int', 'float-and-text', 'booleans', 'text', 'outside', 'node-prefix', 'empty'])
+    # YAML 1.1's other numbers (rcl reads them as text or not at all): text, refused later
+    (['node', '--ros-args', '-p', 'a:=1_5', '-p', 'b:=1:30', '-p', 'c:=017', '-p', 'd:=0x10',
+      '-p', 'e:=-0.5e3'], {'a': '1_5', 'b': '1:30', 'c': '017', 'd': '0x10', 'e': '-0.5e3'}),
+], ids=['int', 'float-and-text', 'booleans', 'text', 'outside', 'node-prefix', 'empty',
+        'yaml-1.1-numbers'])
 def test_command_line_params_as_rcl_reads_them(argv, expected):
     from modelerr_ros.nodes.common import command_line_params
 

@@ -68,8 +68,9 @@ def test_bad_package_names_are_refused_with_the_fix(value, match, monkeypatch):
 
 @pytest.mark.parametrize('name', ['package://modelerr_ros/../../../etc/passwd',
                                   'package://modelerr_ros/config/../../setup.py',
-                                  'package://modelerr_ros//etc/passwd'],
-                         ids=['up-three', 'up-from-config', 'absolute'])
+                                  'package://modelerr_ros//etc/passwd',
+                                  'package://../pyvenv.cfg'],
+                         ids=['up-three', 'up-from-config', 'absolute', 'package-dotdot'])
 def test_a_package_path_never_leaves_the_package(name):
     """package://modelerr_ros/... names a file the package ships, never one outside it."""
     from modelerr_ros.core.errors import UsageError

@@ -103,6 +103,11 @@ _ODD_NUMBER = re.compile(r'^[-+]?(0[0-9]+|0[xXbBoO][0-9a-fA-F_]+|[0-9][0-9_]*(:[
                          r'(\.[0-9_]*)?|[0-9.][0-9_.]*_[0-9_.]*([eE][-+]?[0-9]+)?)$')
 
 
+def odd_number(text: str) -> bool:
+    """Tell whether YAML 1.1 reads ``text`` as a number that is no plain decimal (0x10, 1_5)."""
+    return bool(_ODD_NUMBER.match(text.strip()))
+
+
 def _check_number_text(text: str, line: int, source: str, error: type[ModelerrError]) -> None:
     """Refuse a plain scalar that YAML 1.1 would read as a number other than a decimal."""
     if _ODD_NUMBER.match(text):

@@ -148,7 +148,11 @@ def parse_damage(text: str, model: LinearModel | None = None) -> Damage:
     mt = _DAMAGE.match(text)
     if not mt:
         raise DataError(f'damage {text!r} must look like NAME=FACTOR@T, e.g. M_de=0.8@250')
-    name, factor, t = mt.group(1), float(mt.group(2)), float(mt.group(3))
+    try:
+        name, factor, t = mt.group(1), float(mt.group(2)), float(mt.group(3))
+    except ValueError:
+        raise DataError(f'damage {text[:100]!r}: FACTOR and T must be numbers, e.g. '
+                        'M_de=0.8@250') from None
     names = (model or f16_model()).entry_names
     if name not in names:
         raise DataError(f'damage {text!r}: {name!r} is not an uncertain entry; use one of '
@@ -190,7 +194,12 @@ def parse_fault(text: str, model: LinearModel | None = None) -> Fault:
     if not mt:
         raise DataError(f'fault {text[:100]!r} must look like {FAULT_FORMS}, e.g. '
                         'alpha:drift=1.5e-4@150')
-    name, mode, value, t = mt.group(1), mt.group(2), mt.group(3), float(mt.group(4))
+    try:
+        name, mode, value, t = mt.group(1), mt.group(2), mt.group(3), float(mt.group(4))
+        v = 0.0 if value is None else float(value)
+    except ValueError:
+        raise DataError(f'fault {text[:100]!r}: VALUE and T must be numbers, e.g. '
+                        'alpha:drift=1.5e-4@150') from None
     sensor = mode in ('bias', 'drift')
     names = model.outputs if sensor else model.inputs
     if name not in names:
@@ -199,7 +208,6 @@ def parse_fault(text: str, model: LinearModel | None = None) -> Fault:
     if (value is None) != (mode == 'stuck'):
         raise DataError(f'fault {text[:100]!r}: {mode} ' + ('takes no value (the input stays '
                         'at its value at T)' if mode == 'stuck' else 'needs =VALUE'))
-    v = 0.0 if value is None else float(value)
     if not (np.isfinite(v) and np.isfinite(t) and t >= 0) or (mode == 'loss'
                                                               and not 0 < v <= 1):
         raise DataError(f'fault {text[:100]!r}: the value must be finite (a loss in (0, 1]), '

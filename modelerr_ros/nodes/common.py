@@ -36,6 +36,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..core.errors import ModelerrError, UsageError
+from ..core.fileio import odd_number
 from ..core.initial import START_MODES, warmup_samples
 from ..core.model import LinearModel, load_model
 from ..core.sampler import OUTPUT_MODES
@@ -1111,7 +1112,9 @@ def command_line_params(argv: Sequence[str]) -> dict[str, Any]:
             name, sep, text = argv[i + 1].partition(':=')
             if sep and ':' not in name:
                 try:
-                    value = yaml.safe_load(text)
+                    # a number YAML 1.1 reads another way than rcl (1_5, 1:30, 017, 0x10) is
+                    # kept as text, for the parameter's check to refuse
+                    value = text if odd_number(text) else yaml.safe_load(text)
                 except yaml.YAMLError:
                     value = text
                 # YAML 1.1's yes/no/on/off are not rcl's booleans: text, as rcl reads them
