@@ -148,6 +148,12 @@ def test_reset_forgets_and_drops_a_solve_under_way(flight, tmp_path):
                    'write)')
     assert core.stream.samples == 0 and core.gate.learned_samples == 0
     assert core.last_outcome == 'reset: no solve since'
+    # no write before the reset: the 500 samples were written first, then kept at the next
+    # write, never lost
+    from modelerr_ros.core.samplelog import read_log
+    assert core.write_at_stop().level == 'info'
+    kept = core.samples_log.path.with_name(core.samples_log.path.name + '.before-reset')
+    assert sum(r.N for r, _, _ in read_log(kept, model)[0]) == 500
     # the solve started before the reset does not count
     assert core.finish(job, solved, 0.1, 0, 1) == Note(
         'info', 'a solve started before ~/reset finished: dropped')
@@ -166,10 +172,10 @@ def test_an_accepted_diagnosis_forgets_once_per_onset(flight):
     model, rec = flight
     core = make_core(model)
     feed(core, rec, hi=300)
-    data = json.dumps({'onset_s': 12.5, 'isolated': ['Cq']})
+    data = json.dumps({'onset_s': 12.5, 'isolated': ['M_de']})
     note = core.accept(data, 'modelerr/accepted_diagnosis')
     assert note.level == 'warning'
-    assert note.text == ('the RMI node accepted a diagnosis (Cq changed from 12.500 s): forgot '
+    assert note.text == ('the RMI node accepted a diagnosis (M_de changed from 12.500 s): forgot '
                          '300 samples of the healthy aircraft; learning the damaged one afresh')
     assert core.rebased_s == 12.5 and core.rebases == 1 and core.stream.samples == 0
     feed(core, rec, record=1, lo=300, hi=600)
@@ -186,7 +192,7 @@ def test_an_accepted_diagnosis_forgets_once_per_onset(flight):
     assert bad.text.startswith('accepted diagnosis on modelerr/accepted_diagnosis not '
                                'understood (')
     # a later onset forgets again
-    assert core.accept(json.dumps({'onset_s': 30.0, 'isolated': ['Cq']}),
+    assert core.accept(json.dumps({'onset_s': 30.0, 'isolated': ['M_de']}),
                        'x').level == 'warning'
     assert core.rebases == 2 and core.stream.samples == 0
 
@@ -194,13 +200,16 @@ def test_an_accepted_diagnosis_forgets_once_per_onset(flight):
 @pytest.mark.parametrize('data, match', [
     ('{"accepted": 1, "onset_s": "1_0", "onset_s": "5e2", "isolated": "M_de"}',
      "key 'onset_s' appears twice"),
-    ('{"onset_s": "5e2", "isolated": ["Cq"]}', "onset_s '5e2' is not a finite number"),
-    ('{"onset_s": true, "isolated": ["Cq"]}', "onset_s 'True' is not a finite number"),
-    ('{"onset_s": 5.0, "isolated": "Cq"}', "isolated 'Cq' is not a list of entry names"),
+    ('{"onset_s": "5e2", "isolated": ["M_de"]}', "onset_s '5e2' is not a finite number"),
+    ('{"onset_s": true, "isolated": ["M_de"]}', "onset_s 'True' is not a finite number"),
+    ('{"onset_s": 5.0, "isolated": "M_de"}', "isolated 'M_de' is not a list of entry names"),
     ('{"onset_s": 5.0, "isolated": []}', r"isolated '\[\]' is not a list of entry names"),
     ('[5.0]', 'not a JSON object'),
+    ('{"onset_s": 5.0, "isolated": ["M_dee"]}', r"isolated \['M_dee'\] are not entries"),
+    ('{"onset_s": 5.0, "isolated": ["M_de"], "kind": "sensor"}', 'a sensor fault is no entry'),
+    ('{"onset_s": 1e300, "isolated": ["M_de"]}', r'onset_s 1e\+300 is outside'),
 ], ids=['duplicate-key', 'onset-text', 'onset-bool', 'isolated-string', 'isolated-empty',
-        'not-an-object'])
+        'not-an-object', 'unknown-entry', 'sensor-kind', 'onset-huge'])
 def test_a_malformed_accepted_diagnosis_forgets_nothing(flight, data, match):
     """A message the RMI node would not send is counted and logged, the samples are kept."""
     model, rec = flight

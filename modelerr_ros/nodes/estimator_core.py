@@ -47,6 +47,9 @@ from ..core.validate import restart_factor
 OK, WARN, ERROR = 0, 1, 2
 
 
+MAX_ONSET_S = 1e10   # an accepted onset (s of stamp time): beyond it, not a time
+
+
 @dataclass(frozen=True)
 class Note:
     """A line for the node's log: its level (``info``, ``warning``, ``error``) and text."""
@@ -263,10 +266,26 @@ class EstimatorCore:
             self.last_outcome = outcome
         return n
 
+    def _keep_before(self, suffix: str) -> None:
+        """
+        Put the samples on disk, to be kept as ``<file><suffix>`` at the next rewrite.
+
+        The samples not yet written (all of them before the first solve) are written first,
+        so what the node forgets is never lost.
+        """
+        if self.samples_log is None:
+            return
+        snap = self.stream.snapshot()
+        if snap:
+            try:
+                self.samples_log.write(snap)
+            except OSError:
+                pass      # the next write (and its error line) says what could not be kept
+        self.samples_log.keep_aside(suffix)
+
     def reset(self) -> str:
         """Forget every sample (``~/reset``); return the service's message."""
-        if self.samples_log is not None:     # forgotten by the node, never lost on disk
-            self.samples_log.keep_aside('.before-reset')
+        self._keep_before('.before-reset')   # forgotten by the node, never lost on disk
         n = self.forget('reset: no solve since')
         kept = (f'; the samples file is kept beside it as {self.samples_log.path.name}'
                 '.before-reset at the next write' if self.samples_log is not None else '')
@@ -295,6 +314,13 @@ class EstimatorCore:
                     or not all(isinstance(n, str) for n in names)):
                 raise ValueError(f'isolated {str(names)[:60]!r} is not a list of entry names')
             onset = float(onset)
+            unknown = [n for n in names if n not in self.model.entry_names]
+            if unknown:
+                raise ValueError(f'isolated {unknown} are not entries of the model')
+            if d.get('kind', 'entry') not in (None, 'entry'):
+                raise ValueError(f'a {str(d["kind"])[:20]} fault is no entry change to learn')
+            if not 0.0 <= onset <= MAX_ONSET_S:
+                raise ValueError(f'onset_s {onset:.6g} is outside 0-{MAX_ONSET_S:g} s')
         except (ValueError, KeyError, TypeError) as exc:
             self.rejected_accepted += 1
             return Note('error', f'accepted diagnosis on {topic} not understood '
@@ -302,8 +328,7 @@ class EstimatorCore:
         if self.rebased_s is not None and onset <= self.rebased_s + 1e-9:
             return Note('info', f'accepted diagnosis from {onset:.3f} s: already learning '
                                 'after it')
-        if self.samples_log is not None:
-            self.samples_log.keep_aside('.before-damage')
+        self._keep_before('.before-damage')
         n = self.forget(f'diagnosis accepted ({", ".join(names)} from {onset:.3f} s): '
                         'learning the damaged aircraft afresh, no solve since')
         self.rebased_s = onset
