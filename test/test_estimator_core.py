@@ -267,3 +267,29 @@ def test_the_core_imports_without_rclpy():
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == '[]'
+
+
+def test_a_newer_offline_npz_is_resumed_and_the_nodes_log_kept(flight, tmp_path):
+    """Resume from a .npz newer than the node's log: the log is kept, never written over."""
+    import os
+
+    from modelerr_ros.core.samplelog import log_path, read_log
+    from modelerr_ros.core.stream import samples_path, save_samples
+
+    model, rec = flight
+    core = make_core(model, tmp_path)
+    feed(core, rec, hi=300)
+    assert core.write_at_stop().level == 'info'          # the node's log: 300 samples
+    log = log_path(tmp_path / 'est.json')
+    npz = samples_path(tmp_path / 'est.json')
+    save_samples(npz, [(rec, None, 0)], model)           # an offline one, 1001 samples
+    t = log.stat().st_mtime_ns
+    os.utime(npz, ns=(t + 10**9, t + 10**9))
+    again = make_core(model, tmp_path)
+    notes, est = again.resume()
+    assert est is None and again.stream.samples == rec.N
+    assert any(n.level == 'warning' and f'{log.name}.before-resume' in n.text for n in notes)
+    assert again.write_at_stop().level == 'info'
+    kept = log.with_name(log.name + '.before-resume')
+    assert sum(r.N for r, _, _ in read_log(kept, model)[0]) == 300
+    assert sum(r.N for r, _, _ in read_log(log, model)[0]) == rec.N

@@ -545,6 +545,14 @@ class EstimatorCore:
             self.samples_log.adopt(self.stream.snapshot(), saved.valid, saved.appendable)
             if saved.note:
                 notes.append(Note('warning', saved.note))
+        elif self.samples_log.path.exists():
+            # resumed from a newer offline .npz: the node's own log is kept at the first
+            # write, never written over (it may hold other samples)
+            self.samples_log.keep_aside('.before-resume')
+            notes.append(Note('warning', f'resumed from {saved.path.name}, newer than '
+                                         f'{self.samples_log.path.name}: that file is kept as '
+                                         f'{self.samples_log.path.name}.before-resume at the '
+                                         'next write'))
         return n, saved.path
 
     def _afresh(self, path: str, why: str, notes: list[Note]) -> None:
