@@ -516,6 +516,10 @@ def _check_topic_crcs(p: str, stored: dict[str, tuple[int, int]], crcs: _TopicCr
                       topics: Sequence[str]) -> None:
     """Refuse a bag whose messages on a configured topic differ from what was written."""
     for t in topics:
+        if t not in stored and t in crcs.sums:
+            raise ChecksumError(f'bag {p!r}: its checksums name no {t}, whose messages it has '
+                                '(metadata.yaml was edited): record or simulate it again, or '
+                                'repair it from a copy')
         if t in stored and crcs.sums.get(t, (0, 0)) != stored[t]:
             raise ChecksumError(f'bag {p!r}: the messages on {t} do not match the checksum '
                                 'written with the bag (changed or damaged since it was '

@@ -189,7 +189,8 @@ def test_simulated_bags_carry_chunk_crcs(long_bag):
         reader.close()
 
 
-@pytest.mark.parametrize('change', ['value', 'deleted', 'no-sums', 'sums-edited'])
+@pytest.mark.parametrize('change', ['value', 'deleted', 'no-sums', 'sums-edited',
+                                    'topic-sum-removed'])
 def test_sqlite3_bag_messages_are_checked_against_the_sums_written_with_it(
         tmp_path, capsys, change):
     """
@@ -232,7 +233,11 @@ def test_sqlite3_bag_messages_are_checked_against_the_sums_written_with_it(
         info['custom_data'] = {}
     elif change == 'sums-edited':
         info['custom_data']['modelerr.messages_crc32'] = '/imu=12:zz'
-    if change in ('no-sums', 'sums-edited'):
+    elif change == 'topic-sum-removed':      # one topic's sum taken out: it is not checked
+        sums = info['custom_data']['modelerr.messages_crc32'].split(',')
+        info['custom_data']['modelerr.messages_crc32'] = ','.join(
+            x for x in sums if not x.startswith('/imu='))
+    if change in ('no-sums', 'sums-edited', 'topic-sum-removed'):
         meta.write_text(yaml.safe_dump(d))
     capsys.readouterr()
     rc = cli(['estimate', MODEL, str(copy), '--signals', SIGNALS, '-o', str(tmp_path / 'e.json')])
@@ -244,6 +249,8 @@ def test_sqlite3_bag_messages_are_checked_against_the_sums_written_with_it(
     assert rc == 2 and len(err.strip().splitlines()) == 1 and 'Traceback' not in err, err
     if change == 'sums-edited':
         assert 'its message checksums in metadata.yaml are unreadable' in err, err
+    elif change == 'topic-sum-removed':
+        assert f"bag '{copy}': its checksums name no /imu, whose messages it has" in err, err
     else:
         assert f"bag '{copy}': the messages on {topic} do not match the checksum" in err, err
     assert not (tmp_path / 'e.json').exists()
