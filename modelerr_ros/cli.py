@@ -1255,14 +1255,15 @@ def cmd_diagnose(args: argparse.Namespace) -> int:
                          'diagnose takes one flight; cut the one to diagnose out of it')
     est, margin_line = _for_start(est, args)
     recs, x0s = _warm(est.model, recs, args)
-    if margin_line:
-        print(margin_line)
     diag = diagnose_after(est, recs[0], _load_diagnoses(args.rebaseline), onset=args.onset,
                           span=args.span, k=args.k, x0=None if x0s is None else x0s[0])
-    print(diagnosis_table(diag))
-    if args.output:
+    if args.output:     # written before anything is printed: a closed pipe must not cost it
         with atomic_file(args.output) as fh:
             fh.write(json.dumps(diag.to_dict(), indent=1, allow_nan=False))
+    if margin_line:
+        print(margin_line)
+    print(diagnosis_table(diag))
+    if args.output:
         print(f'wrote {args.output}')
     return 0
 

@@ -217,6 +217,22 @@ def test_cli_writes_the_core_diagnosis(est, files, capsys, tmp_path):
         diagnose(est, rec, onset=ONSET).to_dict()))
 
 
+def test_cli_writes_the_diagnosis_even_when_the_pipe_closes(files, tmp_path):
+    """`modelerr diagnose ... -o d.json | head -1`: the file is written before any line."""
+    import subprocess
+    import sys
+
+    out = tmp_path / 'diag.json'
+    exe = [sys.executable, '-m', 'modelerr_ros.cli', 'diagnose', str(files / 'model.yaml'),
+           str(files / 'est.json'), str(files / 'damaged.csv'), '--onset', '250', '-o',
+           str(out)]
+    p = subprocess.Popen(exe, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.readline()
+    p.stdout.close()                       # as head does after its line
+    assert p.wait(timeout=120) in (0, 141)
+    assert json.loads(out.read_text())['isolated'] == ['M_q']
+
+
 @pytest.mark.parametrize('extra,data,match', [
     (['--onset', '-3'], 'damaged.csv', r'onset -3 s is before the start of record'),
     (['--onset', '400'], 'damaged.csv', r'onset 400 s is after the end of record'),
