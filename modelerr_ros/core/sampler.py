@@ -63,8 +63,7 @@ from typing import Sequence
 import numpy as np
 
 from .errors import DataError
-
-MAX_VALUE = 1e12   # a value of larger magnitude is refused as a record's is (records.MAX_VALUE)
+from .records import MAX_VALUE   # a larger value is refused as in a record
 
 REASONS = ('non_finite', 'duplicate', 'out_of_order', 'late', 'time_reset', 'record_reset',
            'output_missing', 'field_missing', 'no_stamp', 'internal_error')
